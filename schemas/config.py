@@ -1,0 +1,171 @@
+"""Strict configuration Structs: controller parameters, robot limits, robot specs.
+
+Every Struct validates itself in ``__post_init__``, which msgspec runs both on
+construction and on decoding, so an invalid value is refused wherever it comes
+from (Python, TOML, JSON, CLI) with a message that names the field.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import msgspec
+
+from zentrack.schemas.errors import ConfigError
+
+
+def _require_finite(owner: str, **values: float) -> None:
+    for name, value in values.items():
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            raise ConfigError(f"{owner}.{name} must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{owner}.{name} must be finite, got {value!r}")
+
+
+def _require_positive(owner: str, **values: float) -> None:
+    _require_finite(owner, **values)
+    for name, value in values.items():
+        if value <= 0:
+            raise ConfigError(f"{owner}.{name} must be > 0, got {value!r}")
+
+
+class ControllerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """Parameters of the Xu-Yang tracking controller.
+
+    A, B, D are the shunting model's passive decay rate, upper bound and lower
+    bound (eq. 14; the paper uses A = 1, B = D = 1). D here is *not* the wheel
+    base of eq. 5, which is ``WheelModel.wheel_base``.
+
+    ``c_e`` is the cubic-spiral landing-curve constant (eq. 13) and ``dt`` the
+    control period (eqs. 9, 16, 19); the paper gives neither, see
+    docs/controller.md for why the defaults are what they are.
+
+    ``omega_p_max`` bounds the landing-curve feed-forward |ω_p − ω_t| (eq. 17),
+    which is singular at e_y = 0 (ERRATA note 3).
+    """
+
+    A: float = 1.0
+    B: float = 1.0
+    D: float = 1.0
+    c_e: float = 0.5
+    a_max: float = 0.3
+    beta_max: float = 1.2
+    dt: float = 0.02
+    omega_p_max: float = 1.0
+
+    def __post_init__(self) -> None:
+        _require_positive(
+            "controller",
+            A=self.A,
+            B=self.B,
+            D=self.D,
+            c_e=self.c_e,
+            a_max=self.a_max,
+            beta_max=self.beta_max,
+            dt=self.dt,
+            omega_p_max=self.omega_p_max,
+        )
+        if self.dt > 1.0:
+            raise ConfigError(f"controller.dt must be <= 1 s, got {self.dt!r}")
+
+
+class WheelModel(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """A differential drive (eq. 5): wheel radius r, wheel base, wheel accel bound.
+
+    ``wheel_accel_max`` bounds each wheel's angular acceleration |ω̇_r|, |ω̇_l|
+    (rad/s²), checked with the corrected eq. 6 (ERRATA note 7).
+    """
+
+    radius: float = 0.1
+    wheel_base: float = 0.5
+    wheel_accel_max: float = 10.0
+
+    def __post_init__(self) -> None:
+        _require_positive(
+            "wheels",
+            radius=self.radius,
+            wheel_base=self.wheel_base,
+            wheel_accel_max=self.wheel_accel_max,
+        )
+
+
+class RobotLimits(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """The acceleration box a robot enforces on the commands it is given (eq. 6)."""
+
+    a_max: float = 0.3
+    beta_max: float = 1.2
+    wheels: WheelModel | None = None
+
+    def __post_init__(self) -> None:
+        _require_positive("limits", a_max=self.a_max, beta_max=self.beta_max)
+
+
+PathKind = Literal["line", "circle"]
+
+
+class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """One robot of a fleet: its reference path and its initial tracking errors.
+
+    The path starts at (x0, y0, theta0) and runs at ``v_ref`` (m/s). A circle
+    turns at ``omega_ref`` (rad/s, positive counter-clockwise) or, when
+    ``radius`` is given instead, at v_ref / radius. The robot starts at the
+    posture whose error (eq. 2) to the reference at t = 0 is (ex0, ey0,
+    etheta0), with velocities (v0, omega0). An ``external`` robot is not
+    simulated by zentrack: it joins over the protocol.
+    """
+
+    id: str
+    path: PathKind = "line"
+    x0: float = 0.0
+    y0: float = 0.0
+    theta0: float = 0.0
+    v_ref: float = 1.0
+    omega_ref: float | None = None
+    radius: float | None = None
+    ex0: float = 0.0
+    ey0: float = 1.0
+    etheta0: float = 0.523
+    v0: float = 1.0
+    omega0: float = 0.0
+    external: bool = False
+
+    def __post_init__(self) -> None:
+        owner = f"robots[{self.id}]"
+        if not self.id or not all(c.isalnum() or c in "-_" for c in self.id):
+            raise ConfigError(
+                f"robot id {self.id!r} must be non-empty and use only letters, digits, '-' or '_'"
+            )
+        _require_finite(
+            owner,
+            x0=self.x0,
+            y0=self.y0,
+            theta0=self.theta0,
+            v_ref=self.v_ref,
+            ex0=self.ex0,
+            ey0=self.ey0,
+            etheta0=self.etheta0,
+            v0=self.v0,
+            omega0=self.omega0,
+        )
+        if self.path == "line":
+            if self.omega_ref not in (None, 0.0) or self.radius is not None:
+                raise ConfigError(f"{owner}: a line has no omega_ref or radius")
+        else:
+            if self.omega_ref is not None and self.radius is not None:
+                raise ConfigError(f"{owner}: give a circle omega_ref or radius, not both")
+            if self.omega_ref is not None:
+                _require_finite(owner, omega_ref=self.omega_ref)
+            if self.radius is not None:
+                _require_finite(owner, radius=self.radius)
+                if self.radius == 0:
+                    raise ConfigError(f"{owner}.radius must be non-zero")
+
+    @property
+    def angular_rate(self) -> float:
+        """ω_t of the path: 0 for a line; omega_ref, or v_ref / radius, for a circle."""
+        if self.path == "line":
+            return 0.0
+        if self.radius is not None:
+            return self.v_ref / self.radius
+        return 0.1 if self.omega_ref is None else self.omega_ref

@@ -1,0 +1,185 @@
+"""The Xu-Yang control law: linear (eqs. 15-16) and steering (eqs. 17-19) control.
+
+The controller keeps one piece of state per robot: the two shunting
+activities v_s1 (linear) and ω_s1 (steering) of eq. 14. Everything else is a
+function of the current error posture and velocities, so one step is a pure
+function ``control_step`` of (activities, inputs, parameters); the
+``TrackingController`` class only holds the activities of the robots it serves.
+
+Order of one control step k (a decision the paper leaves open):
+1. errors e(k) (eq. 2) and their rates ė(k) (eq. 3) from the postures and
+   velocities at k;
+2. the shunting activities are advanced over the period with the input of
+   step k held (``shunting_step``), and the advanced value enters the
+   switching functions, so a new error is felt in the same step;
+3. a_c(k), β_c(k) by eqs. 15-16 and 17-19, saturated to the box.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from zentrack.schemas.config import ControllerParams
+from zentrack.services.core.angles import FloatArray, wrap_angle
+from zentrack.services.core.error_posture import ErrorPosture, error_dynamics, error_posture
+from zentrack.services.core.landing_curve import landing_curve
+from zentrack.services.core.shunting import shunting_step
+
+
+class ShuntingActivities(NamedTuple):
+    """The controller's state per robot: v_s1 (eq. 15) and ω_s1 (eq. 18)."""
+
+    v_s1: FloatArray
+    omega_s1: FloatArray
+
+    @classmethod
+    def zeros(cls, n: int) -> ShuntingActivities:
+        return cls(np.zeros(n), np.zeros(n))
+
+
+class ControlInputs(NamedTuple):
+    """What the controller needs for N robots at one step, each of shape (N,)."""
+
+    x_t: FloatArray
+    y_t: FloatArray
+    theta_t: FloatArray
+    v_t: FloatArray
+    omega_t: FloatArray
+    x_c: FloatArray
+    y_c: FloatArray
+    theta_c: FloatArray
+    v_c: FloatArray
+    omega_c: FloatArray
+
+
+class ControlOutput(NamedTuple):
+    """The commands of one step and what produced them, each of shape (N,)."""
+
+    linear_accel: FloatArray
+    angular_accel: FloatArray
+    errors: ErrorPosture
+    landing_heading_error: FloatArray  # θ_p − θ_c, wrapped
+    omega_p: FloatArray
+
+
+def saturate(value: FloatArray, bound: float) -> FloatArray:
+    """Eqs. 16 and 19: ``value`` clipped to [−bound, bound]."""
+    return np.clip(value, -bound, bound)
+
+
+def linear_switching(
+    e_x: FloatArray, e_x_rate: FloatArray, v_s1: FloatArray, *, a_max: float
+) -> FloatArray:
+    """Eq. 15: v_s = ė_x + sqrt(2 a_max |e_x|) · v_s1."""
+    return e_x_rate + np.sqrt(2.0 * a_max * np.abs(e_x)) * v_s1
+
+
+def angular_switching(
+    heading_error: FloatArray,
+    omega_p: FloatArray,
+    omega_c: FloatArray,
+    omega_s1: FloatArray,
+    *,
+    beta_max: float,
+) -> FloatArray:
+    """Eq. 18 with β_max for ω_max (ERRATA note 4).
+
+    ω_s = (ω_p − ω_c) + sqrt(2 β_max |θ_p − θ_c|) · ω_s1, with θ_p − θ_c wrapped.
+    """
+    return (omega_p - omega_c) + np.sqrt(2.0 * beta_max * np.abs(heading_error)) * omega_s1
+
+
+def control_step(
+    activities: ShuntingActivities, inputs: ControlInputs, params: ControllerParams
+) -> tuple[ShuntingActivities, ControlOutput]:
+    """One control step for N robots: new activities and the acceleration commands."""
+    errors = error_posture(
+        inputs.x_t, inputs.y_t, inputs.theta_t, inputs.x_c, inputs.y_c, inputs.theta_c
+    )
+    rates = error_dynamics(errors, inputs.v_t, inputs.omega_t, inputs.v_c, inputs.omega_c)
+    landing = landing_curve(
+        errors.e_y,
+        rates.e_y,
+        inputs.omega_t,
+        c_e=params.c_e,
+        omega_p_max=params.omega_p_max,
+    )
+    # θ_p − θ_c = (θ_t − θ_c) + (θ_p − θ_t), wrapped (ERRATA, Symbols).
+    heading_error = wrap_angle(errors.e_theta + landing.landing_angle)
+
+    shunt = {"A": params.A, "B": params.B, "D": params.D, "dt": params.dt}
+    v_s1 = shunting_step(activities.v_s1, errors.e_x, **shunt)
+    omega_s1 = shunting_step(activities.omega_s1, heading_error, **shunt)
+
+    v_s = linear_switching(errors.e_x, rates.e_x, v_s1, a_max=params.a_max)
+    omega_s = angular_switching(
+        heading_error, landing.omega_p, inputs.omega_c, omega_s1, beta_max=params.beta_max
+    )
+    output = ControlOutput(
+        linear_accel=saturate(v_s / params.dt, params.a_max),
+        angular_accel=saturate(omega_s / params.dt, params.beta_max),
+        errors=errors,
+        landing_heading_error=heading_error,
+        omega_p=landing.omega_p,
+    )
+    return ShuntingActivities(v_s1, omega_s1), output
+
+
+class TrackingController:
+    """The controller of a set of robots: their activities, indexed by robot id.
+
+    Robots can be added and removed between steps; ``step`` takes the inputs in
+    the order of ``robot_ids``.
+    """
+
+    def __init__(self, params: ControllerParams, robot_ids: list[str] | None = None) -> None:
+        self.params = params
+        self._index: dict[str, int] = {}
+        self._activities = ShuntingActivities.zeros(0)
+        for robot_id in robot_ids or []:
+            self.add(robot_id)
+
+    @property
+    def robot_ids(self) -> list[str]:
+        return list(self._index)
+
+    def add(self, robot_id: str) -> None:
+        """Serve a new robot, starting from zero activity (the model at rest)."""
+        if robot_id in self._index:
+            return
+        self._index[robot_id] = len(self._index)
+        self._activities = ShuntingActivities(
+            np.append(self._activities.v_s1, 0.0), np.append(self._activities.omega_s1, 0.0)
+        )
+
+    def remove(self, robot_id: str) -> None:
+        """Stop serving a robot and forget its activities."""
+        position = self._index.pop(robot_id, None)
+        if position is None:
+            return
+        self._index = {rid: i for i, rid in enumerate(self._index)}
+        self._activities = ShuntingActivities(
+            np.delete(self._activities.v_s1, position),
+            np.delete(self._activities.omega_s1, position),
+        )
+
+    def reset(self) -> None:
+        """Return every robot's activities to zero."""
+        self._activities = ShuntingActivities.zeros(len(self._index))
+
+    def indices(self, robot_ids: list[str]) -> np.ndarray:
+        """Positions of ``robot_ids`` in the controller's arrays."""
+        return np.fromiter((self._index[r] for r in robot_ids), dtype=np.intp, count=len(robot_ids))
+
+    def step(self, inputs: ControlInputs, rows: np.ndarray | None = None) -> ControlOutput:
+        """One control step for all robots, or for the subset at positions ``rows``."""
+        if rows is None:
+            self._activities, output = control_step(self._activities, inputs, self.params)
+            return output
+        subset = ShuntingActivities(self._activities.v_s1[rows], self._activities.omega_s1[rows])
+        updated, output = control_step(subset, inputs, self.params)
+        self._activities.v_s1[rows] = updated.v_s1
+        self._activities.omega_s1[rows] = updated.omega_s1
+        return output

@@ -1,0 +1,53 @@
+"""The cubic-spiral landing curve y_p = c_e x_p³ (eq. 13) and its heading and rate (eq. 17).
+
+The printed eq. 17 cannot be used as it stands (ERRATA notes 1-3). Implemented:
+
+    θ_p = θ_t + sgn(e_y) · arctan(3 c_e |e_y / c_e|^(2/3))
+    ω_p = ω_t + clip(2 |e_y / c_e|^(−1/3) · ė_y / (1 + tan²(θ_p − θ_t)), ±ω_p,max)
+
+* The sign of the curve follows e_y (note 2), so one formula covers a robot on
+  either side of its path; at e_y = 0, sgn = 0 and θ_p = θ_t.
+* ω_p is the time derivative of θ_p, so it multiplies ė_y from eq. 3, not e_y
+  (note 1).
+* |e_y/c_e|^(−1/3) is singular as e_y → 0 with ė_y ≠ 0 (note 3). The magnitude
+  |e_y/c_e| is floored at ``SINGULAR_FLOOR`` before the power, which defines
+  the term at e_y = 0 by its limit (a saturated ±ω_p,max · sgn(ė_y)), and the
+  whole feed-forward is saturated to ±ω_p,max. On the landing curve itself
+  ė_y ~ −|e_y|^(2/3), so the term vanishes like |e_y|^(1/3) and the bound is
+  only reached when the robot crosses its path with a heading error.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from zentrack.services.core.angles import FloatArray
+
+SINGULAR_FLOOR = 1e-12
+"""Floor on |e_y / c_e| before the −1/3 power of eq. 17 (ERRATA note 3)."""
+
+
+class LandingCurve(NamedTuple):
+    """θ_p − θ_t (the landing angle) and ω_p of eq. 17, each of shape (N,)."""
+
+    landing_angle: FloatArray
+    omega_p: FloatArray
+
+
+def landing_curve(
+    e_y: FloatArray,
+    e_y_rate: FloatArray,
+    omega_t: FloatArray,
+    *,
+    c_e: float,
+    omega_p_max: float,
+) -> LandingCurve:
+    """Eq. 17 as corrected: the landing angle θ_p − θ_t and the landing rate ω_p."""
+    ratio = np.maximum(np.abs(e_y) / c_e, SINGULAR_FLOOR)
+    slope = 3.0 * c_e * np.cbrt(ratio * ratio)  # tan(θ_p − θ_t) = 3 c_e |e_y/c_e|^(2/3)
+    landing_angle = np.sign(e_y) * np.arctan(slope)
+    feed_forward = 2.0 * e_y_rate / (np.cbrt(ratio) * (1.0 + slope * slope))
+    omega_p = omega_t + np.clip(feed_forward, -omega_p_max, omega_p_max)
+    return LandingCurve(landing_angle=landing_angle, omega_p=omega_p)

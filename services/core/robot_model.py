@@ -1,0 +1,101 @@
+"""The differential-drive robot model: velocity update (eq. 9), arc integration
+(eqs. 10-11), the acceleration box (eq. 6) and an optional wheel model (eq. 5).
+
+One step k → k+1 of N robots:
+1. the commanded accelerations are saturated to the robot's own box
+   |a| ≤ a_max, |β| ≤ β_max (and, with a wheel model, scaled down so that
+   neither wheel exceeds its angular-acceleration bound, ERRATA note 7);
+2. eq. 9: v(k+1) = v(k) + a dt, ω(k+1) = ω(k) + β dt;
+3. eqs. 10-11 move the posture along the arc of constant (v(k+1), ω(k+1)).
+
+Eqs. 10 and 11 are one formula: with φ = ω dt,
+
+    sin(θ + φ) − sin θ = 2 cos(θ + φ/2) sin(φ/2),
+
+so Δx = v dt cos(θ + φ/2) sinc(φ/2) and Δy = v dt sin(θ + φ/2) sinc(φ/2),
+which equals eq. 10 for ω ≠ 0, eq. 11 at ω = 0, and loses no precision as
+ω → 0 where eq. 10 divides two vanishing numbers.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from zentrack.schemas.config import RobotLimits, WheelModel
+from zentrack.services.core.angles import FloatArray, wrap_angle
+
+
+class RobotState(NamedTuple):
+    """Posture and velocities of N robots, each of shape (N,)."""
+
+    x: FloatArray
+    y: FloatArray
+    theta: FloatArray
+    v: FloatArray
+    omega: FloatArray
+
+
+def arc_step(
+    x: FloatArray,
+    y: FloatArray,
+    theta: FloatArray,
+    v: FloatArray,
+    omega: FloatArray,
+    dt: float,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Eqs. 10-11: the posture after dt on the arc of constant (v, ω), θ wrapped."""
+    half_turn = 0.5 * omega * dt
+    # np.sinc(u) = sin(πu)/(πu), so sinc(φ/2) in the usual sense is np.sinc(φ/(2π)).
+    chord = v * dt * np.sinc(half_turn / np.pi)
+    mid_heading = theta + half_turn
+    return (
+        x + chord * np.cos(mid_heading),
+        y + chord * np.sin(mid_heading),
+        wrap_angle(theta + omega * dt),
+    )
+
+
+def wheel_rates(v: FloatArray, omega: FloatArray, wheels: WheelModel) -> tuple[FloatArray, FloatArray]:
+    """Eq. 5 inverted: right and left wheel angular velocities (rad/s)."""
+    half_base = 0.5 * wheels.wheel_base
+    return (v + omega * half_base) / wheels.radius, (v - omega * half_base) / wheels.radius
+
+
+def wheel_accelerations(
+    a: FloatArray, beta: FloatArray, wheels: WheelModel
+) -> tuple[FloatArray, FloatArray]:
+    """ERRATA note 7: ω̇_r = (a + β D/2)/r and ω̇_l = (a − β D/2)/r, D the wheel base."""
+    return wheel_rates(a, beta, wheels)
+
+
+def wheel_violations(a: FloatArray, beta: FloatArray, wheels: WheelModel) -> np.ndarray:
+    """True where either wheel's angular acceleration would exceed its bound."""
+    right, left = wheel_accelerations(a, beta, wheels)
+    return np.maximum(np.abs(right), np.abs(left)) > wheels.wheel_accel_max * (1.0 + 1e-12)
+
+
+def saturate_command(
+    a: FloatArray, beta: FloatArray, limits: RobotLimits
+) -> tuple[FloatArray, FloatArray]:
+    """The command the robot can execute: clipped to the box of eq. 6, then, with a
+    wheel model, scaled by one factor so that neither wheel exceeds its bound (the
+    scaling keeps the ratio β/a, the curvature of the manoeuvre)."""
+    a = np.clip(a, -limits.a_max, limits.a_max)
+    beta = np.clip(beta, -limits.beta_max, limits.beta_max)
+    if limits.wheels is None:
+        return a, beta
+    right, left = wheel_accelerations(a, beta, limits.wheels)
+    peak = np.maximum(np.abs(right), np.abs(left))
+    scale = np.minimum(1.0, limits.wheels.wheel_accel_max / np.maximum(peak, 1e-300))
+    return a * scale, beta * scale
+
+
+def robot_step(state: RobotState, a: FloatArray, beta: FloatArray, limits: RobotLimits, dt: float) -> RobotState:
+    """One period of the robot model: saturate, eq. 9, then eqs. 10-11."""
+    a, beta = saturate_command(a, beta, limits)
+    v = state.v + a * dt
+    omega = state.omega + beta * dt
+    x, y, theta = arc_step(state.x, state.y, state.theta, v, omega, dt)
+    return RobotState(x, y, theta, v, omega)
