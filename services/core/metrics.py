@@ -26,6 +26,18 @@ METRIC_KEYS = (
     "steps",
 )
 
+METRIC_LABELS = {
+    "settle_time_s": "settle s",
+    "final_position_error_m": "final pos m",
+    "final_heading_error_rad": "final θ rad",
+    "max_abs_linear_accel": "max|a|",
+    "max_abs_angular_accel": "max|β|",
+    "max_abs_angular_velocity": "max|ω|",
+    "rms_position_error_m": "rms pos m",
+    "steps": "steps",
+}
+"""Short column headings for tables of metrics."""
+
 
 class TrackingMetrics(TypedDict):
     settle_time_s: float

@@ -1,0 +1,1 @@
+"""The ``zentrack`` command line."""

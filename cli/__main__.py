@@ -1,0 +1,3 @@
+from zentrack.cli.main import main
+
+main()

@@ -1,0 +1,144 @@
+"""``zentrack simulate``: the offline closed loop of one robot, or the paper's four cases."""
+
+from __future__ import annotations
+
+import csv
+import json
+from enum import Enum
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from zentrack.cli.errors import clear_errors, fail
+from zentrack.cli.figures import plot_tracking
+from zentrack.schemas.config import ControllerParams, RobotSpec
+from zentrack.services.core.metrics import METRIC_KEYS, METRIC_LABELS, TrackingMetrics
+from zentrack.services.core.simulation import TRACE_COLUMNS, Trace, simulate_trace
+
+
+class PathChoice(str, Enum):
+    line = "line"
+    circle = "circle"
+
+
+class Scenario(str, Enum):
+    paper = "paper"
+
+
+PAPER_CASES = (("line", 1.0), ("circle", 1.0), ("line", 5.0), ("circle", 5.0))
+"""Section 4 (A = 1) and section 5 (A = 5) of the paper, on both paths."""
+
+
+def write_trace_csv(trace: Trace, out: Path, robot: int = 0) -> None:
+    """One row per control step, the columns of ``TRACE_COLUMNS``."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    columns = [trace.t] + [column[:, robot] for column in trace[1:]]
+    with out.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(TRACE_COLUMNS)
+        writer.writerows(zip(*(c.tolist() for c in columns), strict=True))
+
+
+def trace_columns(trace: Trace, robot: int = 0) -> dict[str, np.ndarray]:
+    return {name: (trace.t if name == "t" else getattr(trace, name)[:, robot]) for name in TRACE_COLUMNS}
+
+
+def _metrics_table(rows: list[tuple[str, TrackingMetrics]]) -> Table:
+    table = Table(title="Tracking metrics")
+    table.add_column("case", no_wrap=True)
+    for key in METRIC_KEYS:
+        table.add_column(METRIC_LABELS[key], justify="right")
+    for name, metrics in rows:
+        table.add_row(name, *(f"{metrics[k]:.3g}" for k in METRIC_KEYS))  # type: ignore[literal-required]
+    return table
+
+
+def simulate(
+    path: Annotated[PathChoice, typer.Option(help="Reference path: a straight line or a circle.")] = PathChoice.line,
+    duration: Annotated[float, typer.Option(help="Simulated time, s.")] = 30.0,
+    dt: Annotated[float, typer.Option(help="Control period, s (eqs. 9, 16, 19).")] = ControllerParams().dt,
+    A: Annotated[float, typer.Option("--A", help="Shunting decay rate A (eq. 14); the paper uses 1 and 5.")] = 1.0,
+    ce: Annotated[float, typer.Option("--ce", help="Landing-curve constant c_e (eq. 13).")] = ControllerParams().c_e,
+    a_max: Annotated[float, typer.Option(help="Linear acceleration bound, m/s².")] = 0.3,
+    beta_max: Annotated[float, typer.Option(help="Angular acceleration bound, rad/s².")] = 1.2,
+    v_ref: Annotated[float, typer.Option(help="Reference speed v_t, m/s.")] = 1.0,
+    omega_ref: Annotated[
+        float | None, typer.Option(help="Reference angular rate ω_t, rad/s [default: 0 for line, 0.1 for circle].")
+    ] = None,
+    ex0: Annotated[float, typer.Option(help="Initial tangential error e_x, m.")] = 0.0,
+    ey0: Annotated[float, typer.Option(help="Initial lateral error e_y, m.")] = 1.0,
+    etheta0: Annotated[float, typer.Option(help="Initial heading error e_θ, rad.")] = 0.523,
+    v0: Annotated[float, typer.Option(help="Initial linear velocity, m/s.")] = 1.0,
+    omega0: Annotated[float, typer.Option(help="Initial angular velocity, rad/s.")] = 0.0,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the metrics as one JSON object.")] = False,
+    trace: Annotated[Path | None, typer.Option(help="Write every control step to this CSV file.")] = None,
+    plot: Annotated[Path | None, typer.Option(help="Draw the paper's Figure 3 (four panels) to this PNG.")] = None,
+    scenario: Annotated[
+        Scenario | None, typer.Option(help="'paper': the paper's four cases (line, circle; A = 1, 5) as a table.")
+    ] = None,
+    plot_dir: Annotated[Path | None, typer.Option(help="With --scenario: write each case's figure here.")] = None,
+) -> None:
+    """Simulate the tracking controller and robot model offline, in one process.
+
+    The robot starts at the given errors (eq. 2) to its path and is driven by
+    the Xu-Yang controller (eqs. 14-19) through the robot model (eqs. 9-11).
+    """
+    with clear_errors():
+        if scenario is not None:
+            _run_paper(
+                duration=duration, dt=dt, ce=ce, a_max=a_max, beta_max=beta_max,
+                json_out=json_out, plot_dir=plot_dir,
+            )  # fmt: skip
+            return
+        if plot_dir is not None:
+            raise fail("--plot-dir goes with --scenario paper; use --plot FILE.png for one run")
+        if path is PathChoice.line and omega_ref not in (None, 0.0):
+            raise fail("--omega-ref must be 0 on a line; use --path circle to turn")
+        params = ControllerParams(A=A, c_e=ce, a_max=a_max, beta_max=beta_max, dt=dt)
+        spec = RobotSpec(
+            id="robot",
+            path=path.value,
+            v_ref=v_ref,
+            omega_ref=None if path is PathChoice.line else (0.1 if omega_ref is None else omega_ref),
+            ex0=ex0, ey0=ey0, etheta0=etheta0, v0=v0, omega0=omega0,
+        )  # fmt: skip
+        result = simulate_trace([spec], params, duration=duration)
+        metrics = result.metrics()
+        if trace is not None:
+            write_trace_csv(result, trace)
+        if plot is not None:
+            radius = "" if spec.angular_rate == 0 else f", radius {spec.v_ref / spec.angular_rate:.3g} m"
+            plot_tracking(
+                trace_columns(result), a_max=a_max, beta_max=beta_max, out=plot,
+                title=f"{path.value}{radius}: A = {A:g}, c_e = {ce:g}, dt = {dt:g} s",
+            )  # fmt: skip
+        if json_out:
+            typer.echo(json.dumps(metrics))
+        else:
+            Console().print(_metrics_table([(path.value, metrics)]))
+
+
+def _run_paper(
+    *, duration: float, dt: float, ce: float, a_max: float, beta_max: float,
+    json_out: bool, plot_dir: Path | None,
+) -> None:  # fmt: skip
+    rows: list[tuple[str, TrackingMetrics]] = []
+    for path, A in PAPER_CASES:
+        params = ControllerParams(A=A, c_e=ce, a_max=a_max, beta_max=beta_max, dt=dt)
+        spec = RobotSpec(id=f"{path}-A{A:g}", path=path, omega_ref=0.1 if path == "circle" else None)
+        result = simulate_trace([spec], params, duration=duration)
+        rows.append((spec.id, result.metrics()))
+        if plot_dir is not None:
+            plot_tracking(
+                trace_columns(result), a_max=a_max, beta_max=beta_max,
+                out=plot_dir / f"paper-{path}-A{A:g}.png",
+                title=f"Paper case: {path}, A = {A:g} (c_e = {ce:g}, dt = {dt:g} s)",
+            )  # fmt: skip
+    if json_out:
+        typer.echo(json.dumps({"cases": dict(rows)}))
+    else:
+        Console().print(_metrics_table(rows))
