@@ -13,9 +13,9 @@ import matplotlib
 
 matplotlib.use("Agg")  # no screen on robots or CI machines
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from numpy.typing import NDArray  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
 
@@ -71,9 +71,7 @@ def plot_tracking(
     return out
 
 
-def plot_fleet_paths(
-    robots: Sequence[tuple[str, Mapping[str, Array]]], *, title: str, out: Path
-) -> Path:
+def plot_fleet_paths(robots: Sequence[tuple[str, Mapping[str, Array]]], *, title: str, out: Path) -> Path:
     """Every robot's path against its reference, on one set of axes."""
     fig, ax = plt.subplots(figsize=(9, 8), constrained_layout=True)
     for robot_id, c in robots:

@@ -10,13 +10,12 @@ from typing import Annotated
 
 import numpy as np
 import typer
-from rich.console import Console
-from rich.table import Table
 
 from zentrack.cli.errors import clear_errors, fail
 from zentrack.cli.figures import plot_tracking
-from zentrack.schemas.config import ControllerParams, RobotSpec
-from zentrack.services.core.metrics import METRIC_KEYS, METRIC_LABELS, TrackingMetrics
+from zentrack.cli.tables import print_metrics
+from zentrack.schemas.config import ControllerParams, PathKind, RobotSpec
+from zentrack.services.core.metrics import TrackingMetrics
 from zentrack.services.core.simulation import TRACE_COLUMNS, Trace, simulate_trace
 
 
@@ -29,7 +28,7 @@ class Scenario(str, Enum):
     paper = "paper"
 
 
-PAPER_CASES = (("line", 1.0), ("circle", 1.0), ("line", 5.0), ("circle", 5.0))
+PAPER_CASES: tuple[tuple[PathKind, float], ...] = (("line", 1.0), ("circle", 1.0), ("line", 5.0), ("circle", 5.0))
 """Section 4 (A = 1) and section 5 (A = 5) of the paper, on both paths."""
 
 
@@ -47,16 +46,6 @@ def trace_columns(trace: Trace, robot: int = 0) -> dict[str, np.ndarray]:
     return {name: (trace.t if name == "t" else getattr(trace, name)[:, robot]) for name in TRACE_COLUMNS}
 
 
-def _metrics_table(rows: list[tuple[str, TrackingMetrics]]) -> Table:
-    table = Table(title="Tracking metrics")
-    table.add_column("case", no_wrap=True)
-    for key in METRIC_KEYS:
-        table.add_column(METRIC_LABELS[key], justify="right")
-    for name, metrics in rows:
-        table.add_row(name, *(f"{metrics[k]:.3g}" for k in METRIC_KEYS))  # type: ignore[literal-required]
-    return table
-
-
 def simulate(
     path: Annotated[PathChoice, typer.Option(help="Reference path: a straight line or a circle.")] = PathChoice.line,
     duration: Annotated[float, typer.Option(help="Simulated time, s.")] = 30.0,
@@ -67,7 +56,8 @@ def simulate(
     beta_max: Annotated[float, typer.Option(help="Angular acceleration bound, rad/s².")] = 1.2,
     v_ref: Annotated[float, typer.Option(help="Reference speed v_t, m/s.")] = 1.0,
     omega_ref: Annotated[
-        float | None, typer.Option(help="Reference angular rate ω_t, rad/s [default: 0 for line, 0.1 for circle].")
+        float | None,
+        typer.Option(help="Reference angular rate ω_t, rad/s [default: 0 for line, 0.1 for circle]."),
     ] = None,
     ex0: Annotated[float, typer.Option(help="Initial tangential error e_x, m.")] = 0.0,
     ey0: Annotated[float, typer.Option(help="Initial lateral error e_y, m.")] = 1.0,
@@ -78,7 +68,8 @@ def simulate(
     trace: Annotated[Path | None, typer.Option(help="Write every control step to this CSV file.")] = None,
     plot: Annotated[Path | None, typer.Option(help="Draw the paper's Figure 3 (four panels) to this PNG.")] = None,
     scenario: Annotated[
-        Scenario | None, typer.Option(help="'paper': the paper's four cases (line, circle; A = 1, 5) as a table.")
+        Scenario | None,
+        typer.Option(help="'paper': the paper's four cases (line, circle; A = 1, 5) as a table."),
     ] = None,
     plot_dir: Annotated[Path | None, typer.Option(help="With --scenario: write each case's figure here.")] = None,
 ) -> None:
@@ -119,7 +110,7 @@ def simulate(
         if json_out:
             typer.echo(json.dumps(metrics))
         else:
-            Console().print(_metrics_table([(path.value, metrics)]))
+            print_metrics([(path.value, metrics)], title="Tracking metrics", first="path")
 
 
 def _run_paper(
@@ -141,4 +132,4 @@ def _run_paper(
     if json_out:
         typer.echo(json.dumps({"cases": dict(rows)}))
     else:
-        Console().print(_metrics_table(rows))
+        print_metrics(rows, title="The paper's cases", first="case")

@@ -133,9 +133,7 @@ class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only
     def __post_init__(self) -> None:
         owner = f"robots[{self.id}]"
         if not self.id or not all(c.isalnum() or c in "-_" for c in self.id):
-            raise ConfigError(
-                f"robot id {self.id!r} must be non-empty and use only letters, digits, '-' or '_'"
-            )
+            raise ConfigError(f"robot id {self.id!r} must be non-empty and use only letters, digits, '-' or '_'")
         _require_finite(
             owner,
             x0=self.x0,
