@@ -1,0 +1,176 @@
+"""The fleet file (TOML): a fleet's name, controller parameters, robot limits, robots.
+
+    name = "demo"
+    [controller]          # ControllerParams; every field optional
+    A = 1.0
+    [limits]              # RobotLimits the simulated robots enforce (default: the controller's bounds)
+    [[robots]]            # one table per robot: RobotSpec
+    id = "r1"
+    path = "circle"
+    omega_ref = 0.1
+
+Decoding is strict: an unknown field, a wrong type or an invalid value is an
+error that names the field and the line of the file it is on.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import msgspec
+
+from zentrack.schemas.config import ControllerParams, RobotLimits, RobotSpec
+from zentrack.schemas.errors import ConfigError
+
+_FLEET_NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """A fleet: every service of it reads the same file."""
+
+    name: str = "fleet"
+    controller: ControllerParams = msgspec.field(default_factory=ControllerParams)
+    limits: RobotLimits | None = None
+    robots: list[RobotSpec] = msgspec.field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if not _FLEET_NAME.match(self.name):
+            raise ConfigError(f"fleet name {self.name!r} must be 1-64 letters, digits, '-' or '_'")
+        if not self.robots:
+            raise ConfigError("a fleet needs at least one [[robots]] table")
+        seen: set[str] = set()
+        for robot in self.robots:
+            if robot.id in seen:
+                raise ConfigError(f"robot id {robot.id!r} appears twice")
+            seen.add(robot.id)
+
+    @property
+    def robot_limits(self) -> RobotLimits:
+        """The box simulated robots enforce: ``limits``, or the controller's own bounds."""
+        return self.limits or RobotLimits(a_max=self.controller.a_max, beta_max=self.controller.beta_max)
+
+    def robot(self, robot_id: str) -> RobotSpec:
+        for robot in self.robots:
+            if robot.id == robot_id:
+                return robot
+        raise KeyError(robot_id)
+
+    @property
+    def simulated(self) -> list[RobotSpec]:
+        return [r for r in self.robots if not r.external]
+
+
+def _line_of(text: str, path: str) -> int | None:
+    """The line of ``text`` a msgspec error path such as ``$.robots[2].ex0`` points at."""
+    match = re.match(r"^\$\.(\w+)(?:\[(\d+)\])?(?:\.(\w+))?", path)
+    if match is None:
+        return None
+    table, index, field = match.group(1), match.group(2), match.group(3)
+    lines = text.splitlines()
+    start = 0
+    if index is not None:
+        headers = [i for i, line in enumerate(lines) if re.match(rf"^\s*\[\[\s*{table}\s*\]\]", line)]
+        if int(index) >= len(headers):
+            return None
+        start = headers[int(index)]
+        key = field
+    elif field is not None:
+        headers = [i for i, line in enumerate(lines) if re.match(rf"^\s*\[\s*{table}\s*\]", line)]
+        start = headers[0] if headers else 0
+        key = field
+    else:
+        key = table
+    if key is None:
+        return start + 1
+    for i in range(start + (1 if index is not None or field else 0), len(lines)):
+        if i > start and re.match(r"^\s*\[", lines[i]) and (index is not None or field):
+            break
+        if re.match(rf"^\s*{re.escape(key)}\s*=", lines[i]):
+            return i + 1
+    return start + 1
+
+
+def decode_fleet(text: str, *, source: str = "<fleet>") -> FleetConfig:
+    """Decode and validate a fleet file's text; errors name the field and line."""
+    try:
+        return msgspec.toml.decode(text.encode(), type=FleetConfig)
+    except msgspec.ValidationError as exc:
+        message = str(exc)
+        found = re.search(r"at `(\$[^`]*)`", message)
+        where_path = found.group(1) if found else None
+        unknown = re.search(r"unknown field `(\w+)`", message)
+        if where_path is not None and unknown is not None:
+            where_path = f"{where_path}.{unknown.group(1)}"
+        line = _line_of(text, where_path) if where_path else None
+        if line is None:
+            # __post_init__ errors carry no path; find the robot they name.
+            robot = re.search(r"robots\[([^\]]+)\]", message)
+            if robot:
+                for i, row in enumerate(text.splitlines()):
+                    if re.match(rf"^\s*id\s*=\s*[\"']{re.escape(robot.group(1))}[\"']", row):
+                        line = i + 1
+                        break
+        where = f"{source}:{line}" if line else source
+        raise ConfigError(f"{where}: {message}") from None
+    except msgspec.DecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+
+
+def load_fleet(path: Path) -> FleetConfig:
+    """Read and validate a fleet file."""
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"cannot read fleet file {path}: {exc.strerror}") from None
+    return decode_fleet(text, source=str(path))
+
+
+def encode_fleet(fleet: FleetConfig) -> str:
+    """The fleet as TOML, readable back by ``decode_fleet`` (None fields left out)."""
+    raw = msgspec.to_builtins(fleet)
+
+    def drop_none(value: object) -> object:
+        if isinstance(value, dict):
+            return {k: drop_none(v) for k, v in value.items() if v is not None}
+        if isinstance(value, list):
+            return [drop_none(v) for v in value]
+        return value
+
+    return msgspec.toml.encode(drop_none(raw)).decode()
+
+
+PAPER_ERRORS = {"ex0": 0.0, "ey0": 1.0, "etheta0": 0.523, "v0": 1.0, "omega0": 0.0}
+"""The initial errors and velocities of the paper's section 4."""
+
+
+def generated_fleet(
+    *, robots: int, path: str, name: str = "fleet", controller: ControllerParams | None = None
+) -> FleetConfig:
+    """N robots from the paper's initial errors, on lines, circles or both (``mixed``).
+
+    Paths are spread 30 m apart in y so that robots never share the same space;
+    circles turn at 0.1 rad/s (radius 10 m), as in the paper's section 4.2.
+    """
+    if robots < 1:
+        raise ConfigError(f"--robots must be >= 1, got {robots}")
+    if path not in ("line", "circle", "mixed"):
+        raise ConfigError(f"--path must be line, circle or mixed, got {path!r}")
+    specs = []
+    for i in range(robots):
+        kind = path if path != "mixed" else ("line" if i % 2 == 0 else "circle")
+        specs.append(
+            RobotSpec(
+                id=f"r{i:0{len(str(robots - 1))}d}",
+                path="line" if kind == "line" else "circle",
+                y0=30.0 * i,
+                omega_ref=None if kind == "line" else 0.1,
+                **PAPER_ERRORS,
+            )
+        )
+    return FleetConfig(name=name, controller=controller or ControllerParams(), robots=specs)
+
+
+def default_fleet() -> FleetConfig:
+    """The small mixed fleet that ``zentrack fleet launch`` runs with no arguments."""
+    return generated_fleet(robots=4, path="mixed", name="demo")

@@ -1,0 +1,114 @@
+"""The messages of the zentrack protocol, sent as JSON (Zenoh encoding application/json).
+
+Units are SI: metres, seconds, radians. Postures are in the fleet's world
+frame (x east, y north, θ counter-clockwise from x). A ``stamp`` is the time
+the message's values hold: Unix time in a real-time fleet, simulated time
+``seq × dt`` in a lockstep fleet. ``seq`` counts control periods of the
+publisher; a command carries the ``seq`` and ``stamp`` of the odometry it
+answers.
+
+Decoding validates every field (types, finite numbers, a known robot id
+shape), so a message that decodes is safe to hand to the maths. Unknown extra
+fields are ignored, so that a newer publisher can add fields without breaking
+older subscribers.
+"""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+
+from zentrack.schemas.errors import ZentrackError
+
+SCHEMA_VERSION = 1
+"""Bumped on any change that an existing subscriber could not decode."""
+
+MAX_ABS_POSITION_M = 1.0e6
+MAX_ABS_SPEED = 100.0
+"""Values beyond these are not a wheeled mobile robot's: rejected as out of range."""
+
+
+class MessageError(ZentrackError, ValueError):
+    """A payload that decodes as JSON but is not a valid message."""
+
+
+def _check_robot_id(robot_id: str) -> None:
+    if not robot_id or len(robot_id) > 64 or not all(c.isalnum() or c in "-_" for c in robot_id):
+        raise MessageError(f"robot_id {robot_id!r} must be 1-64 letters, digits, '-' or '_'")
+
+
+def _check_finite(message: str, **values: float) -> None:
+    for name, value in values.items():
+        if not math.isfinite(value):
+            raise MessageError(f"{message}.{name} must be finite, got {value!r}")
+
+
+def _check_header(message: str, robot_id: str, seq: int, stamp: float) -> None:
+    _check_robot_id(robot_id)
+    if seq < 0:
+        raise MessageError(f"{message}.seq must be >= 0, got {seq}")
+    _check_finite(message, stamp=stamp)
+
+
+def _check_posture(message: str, x: float, y: float, theta: float, v: float, omega: float) -> None:
+    _check_finite(message, x=x, y=y, theta=theta, v=v, omega=omega)
+    if abs(x) > MAX_ABS_POSITION_M or abs(y) > MAX_ABS_POSITION_M:
+        raise MessageError(f"{message}: position ({x}, {y}) is out of range (|x|, |y| <= {MAX_ABS_POSITION_M:g} m)")
+    if abs(v) > MAX_ABS_SPEED or abs(omega) > MAX_ABS_SPEED:
+        raise MessageError(f"{message}: velocity ({v}, {omega}) is out of range (<= {MAX_ABS_SPEED:g})")
+    if abs(theta) > 4 * math.pi:
+        raise MessageError(f"{message}.theta {theta} is out of range (|theta| <= 4π)")
+
+
+class Odometry(msgspec.Struct, frozen=True, kw_only=True):
+    """A robot's posture and velocities, published by the robot every control period."""
+
+    robot_id: str
+    seq: int
+    stamp: float
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+
+    def __post_init__(self) -> None:
+        _check_header("odometry", self.robot_id, self.seq, self.stamp)
+        _check_posture("odometry", self.x, self.y, self.theta, self.v, self.omega)
+
+
+class ReferencePosture(msgspec.Struct, frozen=True, kw_only=True):
+    """The posture p_t and velocities (v_t, ω_t) a robot should have at ``stamp``."""
+
+    robot_id: str
+    seq: int
+    stamp: float
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+
+    def __post_init__(self) -> None:
+        _check_header("reference", self.robot_id, self.seq, self.stamp)
+        _check_posture("reference", self.x, self.y, self.theta, self.v, self.omega)
+
+
+class AccelerationCommand(msgspec.Struct, frozen=True, kw_only=True):
+    """Linear and angular accelerations (a_c, β_c) to apply for the next control period."""
+
+    robot_id: str
+    seq: int
+    stamp: float
+    linear_accel: float
+    angular_accel: float
+
+    def __post_init__(self) -> None:
+        _check_header("command", self.robot_id, self.seq, self.stamp)
+        _check_finite("command", linear_accel=self.linear_accel, angular_accel=self.angular_accel)
+        if abs(self.linear_accel) > MAX_ABS_SPEED or abs(self.angular_accel) > MAX_ABS_SPEED:
+            raise MessageError("command: acceleration out of range")
+
+
+MESSAGE_TYPES: tuple[type[msgspec.Struct], ...] = (Odometry, ReferencePosture, AccelerationCommand)

@@ -1,0 +1,101 @@
+"""The one registry of Zenoh keys: every service, the recorder and the docs read it.
+
+Per-robot keys are ``zentrack/<fleet>/<robot>/<kind>``. Keys that are not a
+robot's start with an ``@`` chunk (``zentrack/<fleet>/@alive/...``): Zenoh
+never matches such a *verbatim* chunk with a wildcard, so
+``zentrack/<fleet>/*/odom`` or ``zentrack/<fleet>/**`` can never pick them up
+by accident, and no robot id can collide with them (ids cannot start with @).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import msgspec
+
+from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+
+ROOT = "zentrack"
+
+
+@dataclass(frozen=True)
+class Topic:
+    """A per-robot key and what flows on it."""
+
+    kind: str
+    schema: type[msgspec.Struct]
+    publisher: str
+    subscribers: str
+    rate: str
+    recorded: bool = True
+
+    def key(self, fleet: str, robot_id: str) -> str:
+        return f"{ROOT}/{fleet}/{robot_id}/{self.kind}"
+
+    def all_robots(self, fleet: str) -> str:
+        """The key expression matching this topic for every robot of ``fleet``."""
+        return f"{ROOT}/{fleet}/*/{self.kind}"
+
+    @property
+    def schema_name(self) -> str:
+        return f"zentrack.{self.schema.__name__}"
+
+
+ODOMETRY = Topic(
+    kind="odom",
+    schema=Odometry,
+    publisher="the robot (robot-sim, or an outside robot)",
+    subscribers="controller, planner (lockstep), recorder, launcher",
+    rate="1/dt (every control period)",
+)
+REFERENCE = Topic(
+    kind="reference",
+    schema=ReferencePosture,
+    publisher="planner",
+    subscribers="controller, recorder, launcher",
+    rate="1/dt (real-time); one per odometry (lockstep)",
+)
+COMMAND = Topic(
+    kind="cmd",
+    schema=AccelerationCommand,
+    publisher="controller",
+    subscribers="the robot, recorder, launcher",
+    rate="one per odometry",
+)
+
+TOPICS: tuple[Topic, ...] = (ODOMETRY, REFERENCE, COMMAND)
+TOPIC_BY_KIND = {topic.kind: topic for topic in TOPICS}
+
+
+def parse_key(key: str) -> tuple[str, str, Topic] | None:
+    """(fleet, robot_id, topic) of a per-robot key, or None for any other key."""
+    parts = key.split("/")
+    if len(parts) != 4 or parts[0] != ROOT or parts[2].startswith("@"):
+        return None
+    topic = TOPIC_BY_KIND.get(parts[3])
+    if topic is None:
+        return None
+    return parts[1], parts[2], topic
+
+
+def fleet_keys(fleet: str) -> str:
+    """Every per-robot key of a fleet (not the @ keys)."""
+    return f"{ROOT}/{fleet}/*/*"
+
+
+def alive_key(fleet: str, role: str, name: str) -> str:
+    """Liveliness token of a service (role planner, controller, robot-sim, ...) or a robot (role robot)."""
+    return f"{ROOT}/{fleet}/@alive/{role}/{name}"
+
+
+def alive_all(fleet: str, role: str = "*") -> str:
+    return f"{ROOT}/{fleet}/@alive/{role}/*"
+
+
+def health_key(fleet: str, role: str, name: str) -> str:
+    """Queryable answering a service's health as JSON."""
+    return f"{ROOT}/{fleet}/@health/{role}/{name}"
+
+
+def health_all(fleet: str) -> str:
+    return f"{ROOT}/{fleet}/@health/**"
