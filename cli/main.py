@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import typer
 
+from zentrack.cli import fleet
+from zentrack.cli.services import controller, planner, robot_sim
 from zentrack.cli.simulate import simulate
 
 app = typer.Typer(
@@ -14,6 +16,10 @@ app = typer.Typer(
     add_completion=False,
 )
 app.command()(simulate)
+app.command()(planner)
+app.command()(controller)
+app.command("robot-sim")(robot_sim)
+app.add_typer(fleet.app, name="fleet")
 
 
 @app.callback()

@@ -32,14 +32,17 @@ PAPER_CASES: tuple[tuple[PathKind, float], ...] = (("line", 1.0), ("circle", 1.0
 """Section 4 (A = 1) and section 5 (A = 5) of the paper, on both paths."""
 
 
-def write_trace_csv(trace: Trace, out: Path, robot: int = 0) -> None:
+def write_columns_csv(columns: dict[str, np.ndarray], out: Path) -> None:
     """One row per control step, the columns of ``TRACE_COLUMNS``."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    columns = [trace.t] + [column[:, robot] for column in trace[1:]]
     with out.open("w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(TRACE_COLUMNS)
-        writer.writerows(zip(*(c.tolist() for c in columns), strict=True))
+        writer.writerows(zip(*(columns[name].tolist() for name in TRACE_COLUMNS), strict=True))
+
+
+def write_trace_csv(trace: Trace, out: Path, robot: int = 0) -> None:
+    write_columns_csv(trace_columns(trace, robot), out)
 
 
 def trace_columns(trace: Trace, robot: int = 0) -> dict[str, np.ndarray]:
@@ -57,7 +60,7 @@ def simulate(
     v_ref: Annotated[float, typer.Option(help="Reference speed v_t, m/s.")] = 1.0,
     omega_ref: Annotated[
         float | None,
-        typer.Option(help="Reference angular rate ω_t, rad/s [default: 0 for line, 0.1 for circle]."),
+        typer.Option(help="Reference angular rate ω_t, rad/s (default: 0 for line, 0.1 for circle)."),
     ] = None,
     ex0: Annotated[float, typer.Option(help="Initial tangential error e_x, m.")] = 0.0,
     ey0: Annotated[float, typer.Option(help="Initial lateral error e_y, m.")] = 1.0,

@@ -165,7 +165,11 @@ def generated_fleet(
                 path="line" if kind == "line" else "circle",
                 y0=30.0 * i,
                 omega_ref=None if kind == "line" else 0.1,
-                **PAPER_ERRORS,
+                ex0=PAPER_ERRORS["ex0"],
+                ey0=PAPER_ERRORS["ey0"],
+                etheta0=PAPER_ERRORS["etheta0"],
+                v0=PAPER_ERRORS["v0"],
+                omega0=PAPER_ERRORS["omega0"],
             )
         )
     return FleetConfig(name=name, controller=controller or ControllerParams(), robots=specs)

@@ -18,4 +18,6 @@ def wrap_angle(angle: FloatArray | float) -> FloatArray:
     """
     a = np.asarray(angle, dtype=np.float64)
     wrapped = np.pi - np.mod(np.pi - a, TWO_PI)
+    # np.mod may round up to exactly 2π (e.g. a = nextafter(π, 4)), giving −π: map it to π.
+    wrapped = np.where(wrapped <= -np.pi, np.pi, wrapped)
     return np.where((a > -np.pi) & (a <= np.pi), a, wrapped)

@@ -69,9 +69,7 @@ def saturate(value: FloatArray, bound: float) -> FloatArray:
     return np.clip(value, -bound, bound)
 
 
-def linear_switching(
-    e_x: FloatArray, e_x_rate: FloatArray, v_s1: FloatArray, *, a_max: float
-) -> FloatArray:
+def linear_switching(e_x: FloatArray, e_x_rate: FloatArray, v_s1: FloatArray, *, a_max: float) -> FloatArray:
     """Eq. 15: v_s = ė_x + sqrt(2 a_max |e_x|) · v_s1."""
     return e_x_rate + np.sqrt(2.0 * a_max * np.abs(e_x)) * v_s1
 
@@ -95,9 +93,7 @@ def control_step(
     activities: ShuntingActivities, inputs: ControlInputs, params: ControllerParams
 ) -> tuple[ShuntingActivities, ControlOutput]:
     """One control step for N robots: new activities and the acceleration commands."""
-    errors = error_posture(
-        inputs.x_t, inputs.y_t, inputs.theta_t, inputs.x_c, inputs.y_c, inputs.theta_c
-    )
+    errors = error_posture(inputs.x_t, inputs.y_t, inputs.theta_t, inputs.x_c, inputs.y_c, inputs.theta_c)
     rates = error_dynamics(errors, inputs.v_t, inputs.omega_t, inputs.v_c, inputs.omega_c)
     landing = landing_curve(
         errors.e_y,
@@ -114,9 +110,7 @@ def control_step(
     omega_s1 = shunting_step(activities.omega_s1, heading_error, **shunt)
 
     v_s = linear_switching(errors.e_x, rates.e_x, v_s1, a_max=params.a_max)
-    omega_s = angular_switching(
-        heading_error, landing.omega_p, inputs.omega_c, omega_s1, beta_max=params.beta_max
-    )
+    omega_s = angular_switching(heading_error, landing.omega_p, inputs.omega_c, omega_s1, beta_max=params.beta_max)
     output = ControlOutput(
         linear_accel=saturate(v_s / params.dt, params.a_max),
         angular_accel=saturate(omega_s / params.dt, params.beta_max),

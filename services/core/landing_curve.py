@@ -10,11 +10,12 @@ The printed eq. 17 cannot be used as it stands (ERRATA notes 1-3). Implemented:
 * ω_p is the time derivative of θ_p, so it multiplies ė_y from eq. 3, not e_y
   (note 1).
 * |e_y/c_e|^(−1/3) is singular as e_y → 0 with ė_y ≠ 0 (note 3). The magnitude
-  |e_y/c_e| is floored at ``SINGULAR_FLOOR`` before the power, which defines
-  the term at e_y = 0 by its limit (a saturated ±ω_p,max · sgn(ė_y)), and the
-  whole feed-forward is saturated to ±ω_p,max. On the landing curve itself
-  ė_y ~ −|e_y|^(2/3), so the term vanishes like |e_y|^(1/3) and the bound is
-  only reached when the robot crosses its path with a heading error.
+  |e_y/c_e| is floored at ``SINGULAR_FLOOR`` before the −1/3 power (θ_p itself
+  needs no floor), which defines the term at e_y = 0 by its limit (a saturated
+  ±ω_p,max · sgn(ė_y)), and the whole feed-forward is saturated to ±ω_p,max.
+  On the landing curve itself ė_y ~ −|e_y|^(2/3), so the term vanishes like
+  |e_y|^(1/3) and the bound is only reached when the robot crosses its path
+  with a heading error.
 """
 
 from __future__ import annotations
@@ -45,9 +46,11 @@ def landing_curve(
     omega_p_max: float,
 ) -> LandingCurve:
     """Eq. 17 as corrected: the landing angle θ_p − θ_t and the landing rate ω_p."""
-    ratio = np.maximum(np.abs(e_y) / c_e, SINGULAR_FLOOR)
+    ratio = np.abs(e_y) / c_e
     slope = 3.0 * c_e * np.cbrt(ratio * ratio)  # tan(θ_p − θ_t) = 3 c_e |e_y/c_e|^(2/3)
     landing_angle = np.sign(e_y) * np.arctan(slope)
-    feed_forward = 2.0 * e_y_rate / (np.cbrt(ratio) * (1.0 + slope * slope))
+    # Only the singular −1/3 power is floored (ERRATA note 3); θ_p needs no floor.
+    floored = np.maximum(ratio, SINGULAR_FLOOR)
+    feed_forward = 2.0 * e_y_rate / (np.cbrt(floored) * (1.0 + slope * slope))
     omega_p = omega_t + np.clip(feed_forward, -omega_p_max, omega_p_max)
     return LandingCurve(landing_angle=landing_angle, omega_p=omega_p)

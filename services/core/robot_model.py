@@ -63,9 +63,7 @@ def wheel_rates(v: FloatArray, omega: FloatArray, wheels: WheelModel) -> tuple[F
     return (v + omega * half_base) / wheels.radius, (v - omega * half_base) / wheels.radius
 
 
-def wheel_accelerations(
-    a: FloatArray, beta: FloatArray, wheels: WheelModel
-) -> tuple[FloatArray, FloatArray]:
+def wheel_accelerations(a: FloatArray, beta: FloatArray, wheels: WheelModel) -> tuple[FloatArray, FloatArray]:
     """ERRATA note 7: ω̇_r = (a + β D/2)/r and ω̇_l = (a − β D/2)/r, D the wheel base."""
     return wheel_rates(a, beta, wheels)
 
@@ -76,9 +74,7 @@ def wheel_violations(a: FloatArray, beta: FloatArray, wheels: WheelModel) -> np.
     return np.maximum(np.abs(right), np.abs(left)) > wheels.wheel_accel_max * (1.0 + 1e-12)
 
 
-def saturate_command(
-    a: FloatArray, beta: FloatArray, limits: RobotLimits
-) -> tuple[FloatArray, FloatArray]:
+def saturate_command(a: FloatArray, beta: FloatArray, limits: RobotLimits) -> tuple[FloatArray, FloatArray]:
     """The command the robot can execute: clipped to the box of eq. 6, then, with a
     wheel model, scaled by one factor so that neither wheel exceeds its bound (the
     scaling keeps the ratio β/a, the curvature of the manoeuvre)."""

@@ -22,9 +22,7 @@ import numpy as np
 from zentrack.services.core.angles import FloatArray
 
 
-def shunting_equilibrium(
-    excitation: FloatArray, *, A: float, B: float, D: float
-) -> FloatArray:
+def shunting_equilibrium(excitation: FloatArray, *, A: float, B: float, D: float) -> FloatArray:
     """The steady state ζ∞ of eq. 14 for a constant input e."""
     e = np.asarray(excitation, dtype=np.float64)
     s_plus = np.maximum(e, 0.0)

@@ -1,0 +1,150 @@
+"""``zentrack fleet launch``: a fleet's services as processes, a progress bar, a metrics table."""
+
+from __future__ import annotations
+
+import json
+import signal
+from enum import Enum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+from zentrack.cli.errors import clear_errors, fail
+from zentrack.cli.options import ClockChoice
+from zentrack.cli.simulate import write_columns_csv
+from zentrack.cli.tables import print_metrics
+from zentrack.schemas.fleet import FleetConfig, default_fleet, generated_fleet, load_fleet
+from zentrack.services.launcher import FleetRun, RunOptions, RunResult
+
+app = typer.Typer(help="Run fleets of robots as separate service processes over Zenoh.", no_args_is_help=True)
+
+
+class FleetPath(str, Enum):
+    line = "line"
+    circle = "circle"
+    mixed = "mixed"
+
+
+def _fleet(fleet_file: Path | None, robots: int | None, path: FleetPath | None) -> FleetConfig:
+    if fleet_file is not None:
+        if robots is not None or path is not None:
+            raise fail("give a fleet file or --robots/--path, not both")
+        return load_fleet(fleet_file)
+    if robots is None and path is None:
+        return default_fleet()
+    return generated_fleet(robots=robots or 4, path=(path or FleetPath.mixed).value, name="fleet")
+
+
+def _summary(fleet: FleetConfig, result: RunResult, clock: str) -> dict[str, object]:
+    return {
+        "fleet": fleet.name,
+        "clock": clock,
+        "simulated_time_s": result.simulated_time,
+        "interrupted": result.interrupted,
+        "failures": result.failures,
+        "events": result.events,
+        "messages": result.message_counts,
+        "rejected": result.rejected,
+        "exit_codes": result.exit_codes,
+        "robots": {
+            rid: (m if m is not None else {"steps": 0, "status": "no complete control step received"})
+            for rid, m in result.metrics.items()
+        },
+    }
+
+
+@app.command()
+def launch(
+    fleet_file: Annotated[
+        Path | None, typer.Argument(help="Fleet file (TOML). Default: a small mixed demo fleet.")
+    ] = None,
+    robots: Annotated[int | None, typer.Option(help="Generate a fleet of N robots instead of reading a file.")] = None,
+    path: Annotated[FleetPath | None, typer.Option(help="Paths of a generated fleet.")] = None,
+    duration: Annotated[float, typer.Option(help="Simulated time of the run, s.")] = 20.0,
+    clock: Annotated[ClockChoice, typer.Option(help="real-time (wall clock at 1/dt) or lockstep (deterministic).")] = (
+        ClockChoice.real_time
+    ),
+    record: Annotated[Path | None, typer.Option(help="Record every message to this MCAP file.")] = None,
+    listen: Annotated[
+        list[str] | None,
+        typer.Option(help="Also listen here for outside sessions, e.g. tcp/0.0.0.0:7447 (repeatable)."),
+    ] = None,
+    json_out: Annotated[
+        Path | None, typer.Option("--json", help="Write the per-robot metrics to this JSON file.")
+    ] = None,
+    trace_dir: Annotated[
+        Path | None, typer.Option(help="Write each robot's run as CSV (simulate --trace columns).")
+    ] = None,
+    controllers: Annotated[int, typer.Option(min=1, help="Controller processes sharing the fleet.")] = 1,
+    robot_sims: Annotated[int, typer.Option(min=1, help="Robot-simulator processes sharing the fleet.")] = 1,
+    start_delay: Annotated[float, typer.Option(help="Real time: seconds between launch and the paths' start.")] = 3.0,
+    log_dir: Annotated[
+        Path | None, typer.Option(help="Where the services' logs go (default: a new temporary folder).")
+    ] = None,
+) -> None:
+    """Start the planner, controller(s), robot simulator(s) (and recorder) as processes and run the fleet.
+
+    Shows the simulated time as it runs, stops every process at the end or on
+    Ctrl-C (SIGINT, a grace period, then SIGTERM and SIGKILL), and prints each
+    robot's tracking metrics computed from the messages of the run.
+    """
+    with clear_errors():
+        if duration <= 0:
+            raise fail(f"--duration must be > 0 s, got {duration}")
+        fleet = _fleet(fleet_file, robots, path)
+        run = FleetRun(
+            fleet,
+            RunOptions(
+                duration=duration,
+                clock=clock.value,
+                record=record,
+                listen=tuple(listen or ()),
+                controllers=controllers,
+                robot_sims=robot_sims,
+                start_delay=start_delay,
+                log_dir=log_dir,
+            ),
+        )
+
+        def request_stop(_signum: int, _frame: object) -> None:
+            run.stop.set()
+
+        previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            with Progress(
+                TextColumn(f"[bold]{fleet.name}[/] {clock.value}"),
+                BarColumn(),
+                TextColumn("{task.completed:.1f}/{task.total:.0f} s simulated"),
+                TimeRemainingColumn(),
+                transient=True,
+            ) as bar:
+                task = bar.add_task("run", total=duration)
+                result = run.run(progress=lambda t: bar.update(task, completed=t))
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+
+        rows = [(rid, m) for rid, m in result.metrics.items() if m is not None]
+        print_metrics(rows, title=f"Fleet {fleet.name}: {len(fleet.robots)} robots, {clock.value}")
+        missing = [rid for rid, m in result.metrics.items() if m is None]
+        if missing:
+            typer.echo(f"No complete control step from: {', '.join(missing)}", err=True)
+        for event in result.events:
+            typer.echo(f"event: {event}", err=True)
+        if trace_dir is not None:
+            origin = 0.0 if clock is ClockChoice.lockstep else run.epoch
+            assert run.monitor is not None
+            for rid, _ in rows:
+                write_columns_csv(run.monitor.robot_columns(rid, time_origin=origin), trace_dir / f"{rid}.csv")
+        if json_out is not None:
+            json_out.parent.mkdir(parents=True, exist_ok=True)
+            json_out.write_text(json.dumps(_summary(fleet, result, clock.value), indent=2))
+        if result.interrupted:
+            typer.echo("Interrupted: every service stopped.", err=True)
+        if result.failures:
+            for failure in result.failures:
+                typer.echo(f"Error: {failure}", err=True)
+            typer.echo(f"Service logs: {result.log_dir}", err=True)
+            raise typer.Exit(1)

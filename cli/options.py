@@ -1,0 +1,96 @@
+"""Options shared by every command that joins Zenoh, and by the fleet services."""
+
+from __future__ import annotations
+
+from enum import Enum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from zentrack.schemas.fleet import FleetConfig, default_fleet, load_fleet
+from zentrack.services.transport import ZenohOptions
+
+ZENOH = "Zenoh connection"
+
+
+class ZenohModeChoice(str, Enum):
+    peer = "peer"
+    client = "client"
+    router = "router"
+
+
+class ClockChoice(str, Enum):
+    real_time = "real-time"
+    lockstep = "lockstep"
+
+
+ModeOption = Annotated[ZenohModeChoice, typer.Option("--zenoh-mode", help="Zenoh session mode.", rich_help_panel=ZENOH)]
+ConnectOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--connect", help="Endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable).", rich_help_panel=ZENOH
+    ),
+]
+ListenOption = Annotated[
+    list[str] | None,
+    typer.Option("--listen", help="Endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).", rich_help_panel=ZENOH),
+]
+ConfigOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--zenoh-config", help="Zenoh configuration file (JSON5); the flags above override it.", rich_help_panel=ZENOH
+    ),
+]
+ScoutingOption = Annotated[
+    bool,
+    typer.Option(
+        "--multicast-scouting/--no-multicast-scouting",
+        help="Find peers by UDP multicast on the local network.",
+        rich_help_panel=ZENOH,
+    ),
+]
+FleetOption = Annotated[
+    Path | None, typer.Option("--fleet", help="Fleet file (TOML) (default: the built-in demo fleet).")
+]
+ClockOption = Annotated[
+    ClockChoice,
+    typer.Option(
+        help="real-time: advance with the wall clock at 1/dt; lockstep: step k waits for every command of step k."
+    ),
+]
+RobotsOption = Annotated[
+    str | None, typer.Option("--robots", help="Serve only these robots: comma-separated ids (default: all).")
+]
+NameOption = Annotated[str | None, typer.Option("--name", help="Instance name, unique per role in a fleet.")]
+EpochOption = Annotated[
+    float | None, typer.Option("--epoch", help="Real time: Unix time at which the paths start (default: now).")
+]
+
+
+def zenoh_options(
+    mode: ZenohModeChoice, connect: list[str] | None, listen: list[str] | None, config: Path | None, scouting: bool
+) -> ZenohOptions:
+    return ZenohOptions(
+        mode=mode.value,
+        connect=tuple(connect or ()),
+        listen=tuple(listen or ()),
+        config_file=None if config is None else str(config),
+        multicast_scouting=scouting,
+    )
+
+
+def fleet_from(path: Path | None) -> FleetConfig:
+    return default_fleet() if path is None else load_fleet(path)
+
+
+def robot_list(robots: str | None, fleet: FleetConfig) -> list[str] | None:
+    """The ``--robots`` ids, each checked against the fleet."""
+    if robots is None:
+        return None
+    ids = [r.strip() for r in robots.split(",") if r.strip()]
+    known = {r.id for r in fleet.robots}
+    unknown = [r for r in ids if r not in known]
+    if unknown:
+        raise typer.BadParameter(f"not in fleet {fleet.name!r}: {', '.join(unknown)}", param_hint="--robots")
+    return ids

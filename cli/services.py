@@ -1,0 +1,125 @@
+"""The service commands: ``zentrack planner``, ``controller``, ``robot-sim``.
+
+Each runs one service in this process until SIGINT or SIGTERM.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from zentrack.cli.errors import clear_errors
+from zentrack.cli.options import (
+    ClockChoice,
+    ClockOption,
+    ConfigOption,
+    ConnectOption,
+    EpochOption,
+    FleetOption,
+    ListenOption,
+    ModeOption,
+    NameOption,
+    RobotsOption,
+    ScoutingOption,
+    ZenohModeChoice,
+    fleet_from,
+    robot_list,
+    zenoh_options,
+)
+from zentrack.services.controller import Controller
+from zentrack.services.planner import Planner
+from zentrack.services.robot_sim import RobotSim
+from zentrack.services.runtime import run_service
+
+
+def planner(
+    fleet: FleetOption = None,
+    clock: ClockOption = ClockChoice.real_time,
+    epoch: EpochOption = None,
+    name: NameOption = None,
+    zenoh_mode: ModeOption = ZenohModeChoice.peer,
+    connect: ConnectOption = None,
+    listen: ListenOption = None,
+    zenoh_config: ConfigOption = None,
+    multicast_scouting: ScoutingOption = True,
+) -> None:
+    """Publish every robot's reference posture along its path (zentrack/<fleet>/<robot>/reference)."""
+    with clear_errors():
+        config = fleet_from(fleet)
+        options = zenoh_options(zenoh_mode, connect, listen, zenoh_config, multicast_scouting)
+        raise typer.Exit(
+            run_service(lambda s: Planner(s, config, clock=clock.value, epoch=epoch, name=name or "planner"), options)
+        )
+
+
+def controller(
+    fleet: FleetOption = None,
+    clock: ClockOption = ClockChoice.real_time,
+    robots: RobotsOption = None,
+    name: NameOption = None,
+    odometry_timeout: Annotated[
+        float, typer.Option(help="Stop commanding a robot after this long without odometry, s.")
+    ] = 0.5,
+    reference_timeout: Annotated[float, typer.Option(help="Largest age of a usable reference, s.")] = 0.5,
+    zenoh_mode: ModeOption = ZenohModeChoice.peer,
+    connect: ConnectOption = None,
+    listen: ListenOption = None,
+    zenoh_config: ConfigOption = None,
+    multicast_scouting: ScoutingOption = True,
+) -> None:
+    """Answer each robot's odometry with an acceleration command (zentrack/<fleet>/<robot>/cmd)."""
+    with clear_errors():
+        config = fleet_from(fleet)
+        ids = robot_list(robots, config)
+        options = zenoh_options(zenoh_mode, connect, listen, zenoh_config, multicast_scouting)
+        raise typer.Exit(
+            run_service(
+                lambda s: Controller(
+                    s,
+                    config,
+                    clock=clock.value,
+                    robots=ids,
+                    name=name or "controller",
+                    odometry_timeout=odometry_timeout,
+                    reference_timeout=reference_timeout,
+                ),
+                options,
+            )
+        )
+
+
+def robot_sim(
+    fleet: FleetOption = None,
+    clock: ClockOption = ClockChoice.real_time,
+    robots: RobotsOption = None,
+    epoch: EpochOption = None,
+    duration: Annotated[
+        float | None, typer.Option(help="Stop after this much simulated time, s (default: run until stopped).")
+    ] = None,
+    name: NameOption = None,
+    zenoh_mode: ModeOption = ZenohModeChoice.peer,
+    connect: ConnectOption = None,
+    listen: ListenOption = None,
+    zenoh_config: ConfigOption = None,
+    multicast_scouting: ScoutingOption = True,
+) -> None:
+    """Simulate the fleet's robots (not the external ones) and publish their odometry."""
+    with clear_errors():
+        config = fleet_from(fleet)
+        ids = robot_list(robots, config)
+        options = zenoh_options(zenoh_mode, connect, listen, zenoh_config, multicast_scouting)
+        raise typer.Exit(
+            run_service(
+                lambda s: RobotSim(
+                    s,
+                    config,
+                    clock=clock.value,
+                    robots=ids,
+                    epoch=epoch,
+                    duration=duration,
+                    name=name or "robot-sim",
+                ),
+                options,
+            )
+        )

@@ -1,0 +1,202 @@
+"""The controller service: acceleration commands for the robots it serves.
+
+It keeps each robot's newest reference and answers each odometry message with
+a command carrying the odometry's ``seq`` and ``stamp``. Everything that
+arrived since the last pass is computed in one vectorised call of the core
+control law, whatever the number of robots.
+
+* Real time: the reference is brought to the odometry's stamp along its arc
+  (``advance_reference``), so a reference published a few milliseconds
+  earlier or later is exact; a reference older than ``reference_timeout``, or
+  odometry older than ``odometry_timeout``, is not used.
+* Lockstep: the command for step k waits for the reference of step k, so the
+  run is deterministic and equals the offline simulator.
+
+Robots join when their first odometry arrives and leave when none has arrived
+for ``odometry_timeout``; a robot that comes back starts with fresh shunting
+activities. A duplicate odometry (same seq) is answered with the same command,
+not recomputed, so the shunting state advances once per step.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import msgspec
+import numpy as np
+import zenoh
+
+from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE
+from zentrack.services.core.control import ControlInputs, TrackingController
+from zentrack.services.core.reference_path import ReferencePosture as ReferenceArrays
+from zentrack.services.core.reference_path import advance_reference
+from zentrack.services.inbox import Inbox, drain
+from zentrack.services.runtime import Service
+from zentrack.services.transport import Clock, declare_control_publisher
+
+log = logging.getLogger("zentrack.controller")
+
+
+@dataclass
+class RobotTrack:
+    """What the controller knows of one robot."""
+
+    reference: ReferencePosture | None = None
+    pending: Odometry | None = None
+    last_seq: int = -1
+    last_command: bytes | None = None
+    last_odometry_at: float = 0.0
+    active: bool = False
+    commands: int = 0
+
+
+class Controller(Service):
+    role = "controller"
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        fleet: FleetConfig,
+        *,
+        clock: Clock,
+        robots: list[str] | None = None,
+        name: str = "controller",
+        odometry_timeout: float = 0.5,
+        reference_timeout: float = 0.5,
+    ) -> None:
+        super().__init__(session, fleet, name=name, clock=clock)
+        fleet_ids = [r.id for r in fleet.robots]
+        self.ids = fleet_ids if robots is None else [r for r in fleet_ids if r in set(robots)]
+        self.params = fleet.controller
+        self.odometry_timeout = odometry_timeout
+        self.reference_timeout = reference_timeout
+        self.law = TrackingController(self.params)
+        self.tracks = {rid: RobotTrack() for rid in self.ids}
+        self._encoder = msgspec.json.Encoder()
+        self.publishers = {
+            rid: self.keep(declare_control_publisher(session, COMMAND, COMMAND.key(fleet.name, rid), clock=clock))
+            for rid in self.ids
+        }
+        self.odometry: Inbox[Odometry] = Inbox(ODOMETRY, self.counters, accept=self.tracks)
+        self.references: Inbox[ReferencePosture] = Inbox(
+            REFERENCE, self.counters, accept=self.tracks, sink=self.odometry.queue
+        )
+        # Both inboxes feed one queue, so one wait wakes the loop for either.
+        self.keep(session.declare_subscriber(REFERENCE.all_robots(fleet.name), self.references.callback))
+        self.keep(session.declare_subscriber(ODOMETRY.all_robots(fleet.name), self.odometry.callback))
+
+    def robot_states(self) -> dict[str, object]:
+        return {
+            rid: {"active": t.active, "last_seq": t.last_seq, "commands": t.commands} for rid, t in self.tracks.items()
+        }
+
+    # -- one pass of the loop -------------------------------------------------
+
+    def receive(self, items: list[tuple[object, msgspec.Struct]]) -> None:
+        now = time.monotonic()
+        for topic, message in items:
+            if topic is REFERENCE:
+                assert isinstance(message, ReferencePosture)
+                track = self.tracks[message.robot_id]
+                if track.reference is None or message.seq >= track.reference.seq or self.clock == "lockstep":
+                    track.reference = message
+            else:
+                assert isinstance(message, Odometry)
+                self._receive_odometry(self.tracks[message.robot_id], message, now)
+
+    def _receive_odometry(self, track: RobotTrack, odometry: Odometry, now: float) -> None:
+        if odometry.seq == track.last_seq and track.last_command is not None:
+            self.publishers[odometry.robot_id].put(track.last_command)  # a resent step: same answer
+            self.counters.count_sent()
+            return
+        if odometry.seq < track.last_seq and track.active:
+            self.counters.reject("out_of_order", f"{odometry.robot_id}: seq {odometry.seq} after {track.last_seq}")
+            return
+        if track.pending is not None and odometry.seq < track.pending.seq:
+            self.counters.reject("out_of_order", f"{odometry.robot_id}: seq {odometry.seq} after {track.pending.seq}")
+            return
+        if not track.active:
+            self.law.add(odometry.robot_id)
+            track.active = True
+            log.info("robot %s joined", odometry.robot_id)
+        track.pending = odometry
+        track.last_odometry_at = now
+
+    def _usable_reference(self, track: RobotTrack) -> bool:
+        odometry, reference = track.pending, track.reference
+        if odometry is None or reference is None:
+            return False
+        if self.clock == "lockstep":
+            return reference.seq == odometry.seq
+        return abs(odometry.stamp - reference.stamp) <= self.reference_timeout
+
+    def compute(self) -> int:
+        """Commands for every robot with new odometry and a usable reference; returns how many."""
+        ready = [rid for rid in self.ids if self._usable_reference(self.tracks[rid])]
+        if not ready:
+            return 0
+        odoms = [self.tracks[rid].pending for rid in ready]
+        refs = [self.tracks[rid].reference for rid in ready]
+        column = np.array
+        reference = ReferenceArrays(
+            column([r.x for r in refs]),  # type: ignore[union-attr]
+            column([r.y for r in refs]),  # type: ignore[union-attr]
+            column([r.theta for r in refs]),  # type: ignore[union-attr]
+            column([r.v for r in refs]),  # type: ignore[union-attr]
+            column([r.omega for r in refs]),  # type: ignore[union-attr]
+        )
+        if self.clock != "lockstep":
+            elapsed = column([o.stamp - r.stamp for o, r in zip(odoms, refs, strict=True)])  # type: ignore[union-attr]
+            reference = advance_reference(reference, elapsed)
+        inputs = ControlInputs(
+            *reference,
+            column([o.x for o in odoms]),  # type: ignore[union-attr]
+            column([o.y for o in odoms]),  # type: ignore[union-attr]
+            column([o.theta for o in odoms]),  # type: ignore[union-attr]
+            column([o.v for o in odoms]),  # type: ignore[union-attr]
+            column([o.omega for o in odoms]),  # type: ignore[union-attr]
+        )
+        output = self.law.step(inputs, rows=self.law.indices(ready))
+        for j, (rid, odometry) in enumerate(zip(ready, odoms, strict=True)):
+            assert odometry is not None
+            payload = self._encoder.encode(
+                AccelerationCommand(
+                    robot_id=rid,
+                    seq=odometry.seq,
+                    stamp=odometry.stamp,
+                    linear_accel=float(output.linear_accel[j]),
+                    angular_accel=float(output.angular_accel[j]),
+                )
+            )
+            self.publishers[rid].put(payload)
+            track = self.tracks[rid]
+            track.last_seq, track.last_command, track.pending = odometry.seq, payload, None
+            track.commands += 1
+        self.counters.count_sent(len(ready))
+        return len(ready)
+
+    def expire(self) -> None:
+        """Forget robots whose odometry stopped: they left, or their link is down."""
+        if self.clock == "lockstep":
+            return  # a lockstep fleet waits for its slowest member; nobody times out
+        now = time.monotonic()
+        for rid, track in self.tracks.items():
+            if track.active and now - track.last_odometry_at > self.odometry_timeout:
+                track.active, track.pending, track.last_seq, track.last_command = False, None, -1, None
+                self.law.remove(rid)
+                log.warning("robot %s left: no odometry for %.2f s", rid, self.odometry_timeout)
+
+    def run(self) -> None:
+        last_expiry = time.monotonic()
+        while not self.stop.is_set():
+            items = drain(self.odometry.queue, timeout=0.05)
+            if items:
+                self.receive(items)  # type: ignore[arg-type]
+                self.compute()
+            if time.monotonic() - last_expiry > 0.05:
+                self.expire()
+                last_expiry = time.monotonic()

@@ -1,0 +1,140 @@
+"""Receiving messages: decode and validate in the Zenoh callback, queue for the loop.
+
+A service's loop never sees a payload that failed to decode: the callback
+rejects it, counts it by reason and logs it without flooding the log.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Collection
+from typing import Any, Generic, TypeVar
+
+import msgspec
+import zenoh
+
+from zentrack.schemas.topics import Topic, parse_key
+
+T = TypeVar("T", bound=msgspec.Struct)
+
+log = logging.getLogger("zentrack")
+
+
+class Counters:
+    """Messages received, sent and rejected (by reason), safe to bump from any thread."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.received = 0
+        self.sent = 0
+        self.rejected: Counter[str] = Counter()
+        self._last_log: dict[str, float] = {}
+        self._unlogged: Counter[str] = Counter()
+
+    def count_received(self, n: int = 1) -> None:
+        with self._lock:
+            self.received += n
+
+    def count_sent(self, n: int = 1) -> None:
+        with self._lock:
+            self.sent += n
+
+    def reject(self, reason: str, detail: str, *, log_every: float = 5.0) -> None:
+        """Count a rejection; log the first of each reason, then at most one line per ``log_every`` s."""
+        now = time.monotonic()
+        with self._lock:
+            self.rejected[reason] += 1
+            last = self._last_log.get(reason)
+            if last is not None and now - last < log_every:
+                self._unlogged[reason] += 1
+                return
+            self._last_log[reason] = now
+            suppressed = self._unlogged.pop(reason, 0)
+        more = f" (and {suppressed} more since the last report)" if suppressed else ""
+        log.warning("rejected (%s): %s%s", reason, detail[:300], more)
+
+    def snapshot(self) -> dict[str, Any]:
+        with self._lock:
+            return {"received": self.received, "sent": self.sent, "rejected": dict(self.rejected)}
+
+
+def classify_rejection(payload: bytes, error: Exception) -> str:
+    """The reason a payload failed to decode, for counting."""
+    if isinstance(error, msgspec.DecodeError):
+        return "not_json"
+    text = str(error)
+    if "must be finite" in text:
+        return "non_finite"
+    if "out of range" in text:
+        return "out_of_range"
+    if "robot_id" in text:
+        return "bad_robot_id"
+    return "wrong_schema"
+
+
+class Inbox(Generic[T]):
+    """Typed messages of one topic from every robot of a fleet, queued for a service loop."""
+
+    def __init__(
+        self,
+        topic: Topic,
+        counters: Counters,
+        *,
+        accept: Collection[str] | Callable[[str], bool] | None = None,
+        sink: queue.SimpleQueue[tuple[Topic, Any]] | None = None,
+    ) -> None:
+        self.topic = topic
+        self.counters = counters
+        self._decoder: msgspec.json.Decoder[T] = msgspec.json.Decoder(topic.schema)
+        self._accept = accept
+        self.queue: queue.SimpleQueue[tuple[Topic, Any]] = sink if sink is not None else queue.SimpleQueue()
+
+    def accepts(self, robot_id: str) -> bool:
+        if self._accept is None:
+            return True
+        if callable(self._accept):
+            return self._accept(robot_id)
+        return robot_id in self._accept
+
+    def decode(self, key: str, payload: bytes) -> T | None:
+        """The message of ``payload`` on ``key``, or None after counting why not."""
+        parsed = parse_key(key)
+        if parsed is None or parsed[2] is not self.topic:
+            self.counters.reject("bad_key", f"{key}")
+            return None
+        robot_id = parsed[1]
+        try:
+            message = self._decoder.decode(payload)
+        except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+            self.counters.reject(classify_rejection(payload, exc), f"{key}: {exc}")
+            return None
+        if getattr(message, "robot_id", robot_id) != robot_id:
+            self.counters.reject("key_mismatch", f"{key}: robot_id {getattr(message, 'robot_id', '?')!r}")
+            return None
+        if not self.accepts(robot_id):
+            self.counters.reject("unknown_robot", f"{key}: robot {robot_id!r} is not served here")
+            return None
+        return message
+
+    def callback(self, sample: zenoh.Sample) -> None:
+        self.counters.count_received()
+        message = self.decode(str(sample.key_expr), sample.payload.to_bytes())
+        if message is not None:
+            self.queue.put((self.topic, message))
+
+
+def drain(inbox: queue.SimpleQueue[tuple[Topic, Any]], *, timeout: float) -> list[tuple[Topic, Any]]:
+    """Everything queued: waits up to ``timeout`` for the first item, then takes the rest."""
+    try:
+        items = [inbox.get(timeout=timeout)] if timeout > 0 else [inbox.get_nowait()]
+    except queue.Empty:
+        return []
+    while True:
+        try:
+            items.append(inbox.get_nowait())
+        except queue.Empty:
+            return items

@@ -1,0 +1,184 @@
+"""A fleet run: the process table of a fleet, started, watched and stopped.
+
+``FleetRun`` opens the launcher's own Zenoh session first (the hub every
+service connects to, on a free loopback port, and whatever ``listen``
+endpoints the user adds for outside sessions), subscribes its monitor, then
+starts the services. The run ends when the robot simulators have run their
+duration and exited (or, with no simulated robots, when the duration has
+passed), when a service fails, or on a stop request.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from zentrack.schemas.fleet import FleetConfig, encode_fleet
+from zentrack.services.core.metrics import TrackingMetrics
+from zentrack.services.manager import ProcessManager, ProcessSpec
+from zentrack.services.monitor import FleetMonitor
+from zentrack.services.transport import Clock, ZenohOptions, open_session
+
+log = logging.getLogger("zentrack.launcher")
+
+
+def free_tcp_port() -> int:
+    """A port that is free on 127.0.0.1 now (the hub binds it right after)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def shards(ids: list[str], count: int) -> list[list[str]]:
+    """``ids`` dealt round-robin into ``count`` non-empty shards."""
+    count = max(1, min(count, len(ids)))
+    return [ids[i::count] for i in range(count)]
+
+
+@dataclass
+class RunOptions:
+    duration: float
+    clock: Clock
+    record: Path | None = None
+    listen: tuple[str, ...] = ()
+    controllers: int = 1
+    robot_sims: int = 1
+    start_delay: float = 3.0
+    log_dir: Path | None = None
+
+
+@dataclass
+class RunResult:
+    metrics: dict[str, TrackingMetrics | None]
+    exit_codes: dict[str, int]
+    failures: list[str]
+    interrupted: bool
+    events: list[str]
+    message_counts: dict[str, int]
+    rejected: dict[str, int]
+    log_dir: Path
+    simulated_time: float
+
+
+class FleetRun:
+    def __init__(self, fleet: FleetConfig, options: RunOptions) -> None:
+        self.fleet = fleet
+        self.options = options
+        self.stop = threading.Event()
+        self.port = free_tcp_port()
+        self.hub = f"tcp/127.0.0.1:{self.port}"
+        self.log_dir = options.log_dir or Path(tempfile.mkdtemp(prefix=f"zentrack-{fleet.name}-"))
+        self.fleet_file = self.log_dir / "fleet.toml"
+        self.epoch = 0.0
+        self.monitor: FleetMonitor | None = None
+
+    def child_zenoh_args(self) -> list[str]:
+        options = ZenohOptions(mode="peer", connect=(self.hub,), listen=("tcp/127.0.0.1:0",), multicast_scouting=False)
+        return options.to_args()
+
+    def process_table(self) -> list[ProcessSpec]:
+        """Every service of the run, in start order (the recorder first, so it misses nothing)."""
+        o = self.options
+        common = ["--fleet", str(self.fleet_file), "--clock", o.clock, *self.child_zenoh_args()]
+        epoch = [] if o.clock == "lockstep" else ["--epoch", repr(self.epoch)]
+        table = []
+        if o.record is not None:
+            table.append(ProcessSpec("recorder", ("recorder", "--out", str(o.record), *common)))
+        table.append(ProcessSpec("planner", ("planner", "--name", "planner", *epoch, *common)))
+        all_ids = [r.id for r in self.fleet.robots]
+        for i, shard in enumerate(shards(all_ids, o.controllers)):
+            name = "controller" if o.controllers == 1 else f"controller-{i}"
+            robots = [] if o.controllers == 1 else ["--robots", ",".join(shard)]
+            table.append(ProcessSpec(name, ("controller", "--name", name, *robots, *common)))
+        simulated = [r.id for r in self.fleet.simulated]
+        if simulated:
+            for i, shard in enumerate(shards(simulated, o.robot_sims)):
+                name = "robot-sim" if o.robot_sims == 1 else f"robot-sim-{i}"
+                robots = [] if o.robot_sims == 1 and len(simulated) == len(all_ids) else ["--robots", ",".join(shard)]
+                args = ("robot-sim", "--name", name, "--duration", repr(o.duration), *robots, *epoch, *common)
+                table.append(ProcessSpec(name, args, exits_when_done=True))
+        return table
+
+    def simulated_time(self) -> float:
+        monitor = self.monitor
+        if monitor is None or monitor.latest_seq < 0:
+            return 0.0
+        if self.options.clock == "lockstep":
+            return monitor.latest_seq * self.fleet.controller.dt
+        return max(0.0, monitor.latest_stamp - self.epoch)
+
+    def run(self, progress: Callable[[float], None] | None = None) -> RunResult:
+        o = self.options
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.fleet_file.write_text(encode_fleet(self.fleet))
+        hub_options = ZenohOptions(mode="peer", listen=(self.hub, *o.listen), multicast_scouting=False)
+        manager = ProcessManager(self.log_dir)
+        failures: list[str] = []
+        with open_session(hub_options) as session:
+            self.monitor = monitor = FleetMonitor(session, self.fleet.name)
+            try:
+                self.epoch = time.time() + o.start_delay
+                for spec in self.process_table():
+                    manager.start(spec)
+                    if spec.name == "recorder":
+                        self._wait_for(lambda: "recorder" in monitor.alive_of("recorder"), timeout=20.0)
+                failures = self._watch(manager, progress)
+                time.sleep(0.3)  # the last commands and odometry still in flight
+            finally:
+                monitor.expecting_exits = True
+                codes = manager.stop_all()
+                monitor.close()
+        origin = 0.0 if o.clock == "lockstep" else self.epoch
+        metrics = {r.id: monitor.robot_metrics(r.id, time_origin=origin) for r in self.fleet.robots}
+        for name, code in codes.items():
+            if code not in (0, None) and not any(f.startswith(name) for f in failures) and not self.stop.is_set():
+                failures.append(f"{name} exited with code {code}")
+        # A robot-sim that ran its duration and exited took its robots' tokens with it: not a loss.
+        done = {p.spec.name for p in manager.processes if p.spec.exits_when_done and p.returncode == 0}
+        done_robots = {r.id for r in self.fleet.simulated} if done else set()
+        events = [
+            e for e in monitor.events
+            if not (e.startswith("lost robot-sim/") and e.split("/", 1)[1] in done)
+            and not (e.startswith("lost robot/") and e.split("/", 1)[1] in done_robots)
+        ]  # fmt: skip
+        return RunResult(
+            metrics=metrics,
+            exit_codes=codes,
+            failures=failures,
+            interrupted=self.stop.is_set(),
+            events=events,
+            message_counts=monitor.message_counts(),
+            rejected=dict(monitor.counters.rejected),
+            log_dir=self.log_dir,
+            simulated_time=self.simulated_time(),
+        )
+
+    def _wait_for(self, condition: Callable[[], bool], *, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while not condition():
+            if time.monotonic() > deadline or self.stop.wait(0.02):
+                return False
+        return True
+
+    def _watch(self, manager: ProcessManager, progress: Callable[[float], None] | None) -> list[str]:
+        """Wait for the end of the run; the failures seen on the way."""
+        o = self.options
+        has_sims = any(p.spec.exits_when_done for p in manager.processes)
+        wall_deadline = self.epoch + o.duration
+        while not self.stop.wait(0.05):
+            if progress is not None:
+                progress(min(self.simulated_time(), o.duration))
+            failed = manager.failed()
+            if failed:
+                return [f"{p.spec.name} exited with code {p.returncode}:\n{p.log_tail()}" for p in failed]
+            if has_sims and manager.finished():
+                return []
+            if not has_sims and time.time() >= wall_deadline:
+                return []
+        return []

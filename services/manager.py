@@ -1,0 +1,114 @@
+"""The process table and the manager that runs a fleet's services as OS processes.
+
+Each service is its own process in its own process group, started with this
+Python's ``-m zentrack.cli``. Stopping is always by the ids of the processes
+started here: SIGINT to the group, a grace period, then SIGTERM, then SIGKILL.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+log = logging.getLogger("zentrack.manager")
+
+
+@dataclass(frozen=True)
+class ProcessSpec:
+    """One service process: a name, and the ``zentrack`` arguments that start it."""
+
+    name: str
+    args: tuple[str, ...]
+    exits_when_done: bool = False  # a lockstep robot-sim ends the run by exiting
+
+
+@dataclass
+class ManagedProcess:
+    spec: ProcessSpec
+    popen: subprocess.Popen[bytes]
+    log_path: Path
+    log_file: IO[bytes] = field(repr=False)
+
+    @property
+    def returncode(self) -> int | None:
+        return self.popen.poll()
+
+    def signal_group(self, sig: int) -> None:
+        if self.popen.poll() is not None:
+            return
+        try:
+            os.killpg(self.popen.pid, sig)  # its own group: start_new_session=True
+        except ProcessLookupError:
+            pass
+
+    def log_tail(self, lines: int = 15) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return ""
+
+
+class ProcessManager:
+    """Starts the processes of a table, watches them, and stops them all."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.processes: list[ManagedProcess] = []
+
+    def start(self, spec: ProcessSpec) -> ManagedProcess:
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        log_path = self.log_dir / f"{spec.name}.log"
+        log_file = log_path.open("wb")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        popen = subprocess.Popen(
+            [sys.executable, "-m", "zentrack.cli", *spec.args],
+            stdin=subprocess.DEVNULL,
+            stdout=log_file,
+            stderr=subprocess.STDOUT,
+            env=env,
+            start_new_session=True,  # Ctrl-C in the terminal reaches the launcher only; it stops the rest in order
+        )
+        process = ManagedProcess(spec, popen, log_path, log_file)
+        self.processes.append(process)
+        return process
+
+    def failed(self) -> list[ManagedProcess]:
+        """Processes that exited on their own with an error, or early."""
+        return [
+            p for p in self.processes if p.returncode is not None and (p.returncode != 0 or not p.spec.exits_when_done)
+        ]
+
+    def finished(self) -> bool:
+        """Every process that ends the run has exited successfully."""
+        enders = [p for p in self.processes if p.spec.exits_when_done]
+        return bool(enders) and all(p.returncode == 0 for p in enders)
+
+    def stop_all(self, *, grace: float = 5.0) -> dict[str, int]:
+        """SIGINT every running process, then SIGTERM after ``grace``, then SIGKILL. Returns exit codes."""
+        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+            running = [p for p in self.processes if p.returncode is None]
+            if not running:
+                break
+            if sig != signal.SIGINT:
+                log.warning("%s still running; sending %s", ", ".join(p.spec.name for p in running), sig.name)
+            for process in running:
+                process.signal_group(sig)
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline and any(p.returncode is None for p in running):
+                time.sleep(0.02)
+        codes = {}
+        for process in self.processes:
+            try:
+                process.popen.wait(timeout=1.0)
+            except subprocess.TimeoutExpired:
+                pass
+            process.log_file.close()
+            codes[process.spec.name] = process.popen.returncode
+        return codes

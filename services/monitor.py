@@ -1,0 +1,108 @@
+"""The fleet monitor: every message of a fleet, kept per robot, and who is alive.
+
+The launcher runs one in its own session to draw its progress bar, notice lost
+services and robots, and compute each robot's metrics from the messages of
+the run, outside robots included.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections import defaultdict
+from typing import Any
+
+import msgspec
+import zenoh
+
+from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE, alive_all, fleet_keys, parse_key
+from zentrack.services.core.metrics import TrackingMetrics
+from zentrack.services.core.run_record import RunColumns, robot_run, run_metrics
+from zentrack.services.inbox import Counters, classify_rejection
+
+log = logging.getLogger("zentrack.monitor")
+
+
+class FleetMonitor:
+    """Subscribes to ``zentrack/<fleet>/*/*`` and to the fleet's liveliness tokens."""
+
+    def __init__(self, session: zenoh.Session, fleet: str) -> None:
+        self.fleet = fleet
+        self.counters = Counters()
+        self._lock = threading.Lock()
+        self.odometry: dict[str, list[Odometry]] = defaultdict(list)
+        self.references: dict[str, list[ReferencePosture]] = defaultdict(list)
+        self.commands: dict[str, list[AccelerationCommand]] = defaultdict(list)
+        self.latest_stamp = float("-inf")
+        self.latest_seq = -1
+        self.alive: set[str] = set()
+        self.events: list[str] = []
+        self.expecting_exits = False  # set once the launcher stops the services itself
+        self._decoders: dict[str, msgspec.json.Decoder[Any]] = {
+            t.kind: msgspec.json.Decoder(t.schema) for t in (ODOMETRY, REFERENCE, COMMAND)
+        }
+        self._store: dict[str, dict[str, list[Any]]] = {
+            ODOMETRY.kind: self.odometry,
+            REFERENCE.kind: self.references,
+            COMMAND.kind: self.commands,
+        }
+        self._subscriber = session.declare_subscriber(fleet_keys(fleet), self._on_sample)
+        self._liveliness = session.liveliness().declare_subscriber(alive_all(fleet, "*"), self._on_token, history=True)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        parsed = parse_key(key)
+        if parsed is None:
+            return
+        _, robot_id, topic = parsed
+        payload = sample.payload.to_bytes()
+        try:
+            message = self._decoders[topic.kind].decode(payload)
+        except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+            self.counters.reject(classify_rejection(payload, exc), f"{key}: {exc}")
+            return
+        if message.robot_id != robot_id:
+            self.counters.reject("key_mismatch", key)
+            return
+        self.counters.count_received()
+        with self._lock:
+            self._store[topic.kind][robot_id].append(message)
+            if topic is ODOMETRY:
+                self.latest_stamp = max(self.latest_stamp, message.stamp)
+                self.latest_seq = max(self.latest_seq, message.seq)
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        name = "/".join(str(sample.key_expr).split("/")[-2:])  # role/name
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(name)
+            else:
+                self.alive.discard(name)
+                if not self.expecting_exits:
+                    self.events.append(f"lost {name}")
+
+    def alive_of(self, role: str) -> set[str]:
+        with self._lock:
+            return {n.split("/", 1)[1] for n in self.alive if n.split("/", 1)[0] == role}
+
+    def robot_columns(self, robot_id: str, *, time_origin: float | None) -> RunColumns:
+        with self._lock:
+            odometry = list(self.odometry.get(robot_id, ()))
+            references = list(self.references.get(robot_id, ()))
+            commands = list(self.commands.get(robot_id, ()))
+        return robot_run(odometry, references, commands, time_origin=time_origin)
+
+    def robot_metrics(self, robot_id: str, *, time_origin: float | None) -> TrackingMetrics | None:
+        return run_metrics(self.robot_columns(robot_id, time_origin=time_origin))
+
+    def message_counts(self) -> dict[str, int]:
+        with self._lock:
+            return {kind: sum(len(v) for v in store.values()) for kind, store in self._store.items()}
+
+    def close(self) -> None:
+        for entity in (self._subscriber, self._liveliness):
+            try:
+                entity.undeclare()  # type: ignore[no-untyped-call]
+            except Exception as exc:  # the session may already be closing
+                log.debug("undeclare failed: %s", exc)

@@ -1,0 +1,108 @@
+"""The planner service: each robot's reference posture p_t, v_t, ω_t along its path.
+
+Real time: every control period it publishes every robot's reference at the
+current time, stamped with Unix time; the path's time origin is the fleet's
+``epoch``. Lockstep: it answers each odometry message with the reference at
+that step (t = seq × dt), so the controller never waits on a clock.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import msgspec
+import numpy as np
+import zenoh
+
+from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.messages import Odometry, ReferencePosture
+from zentrack.schemas.topics import ODOMETRY, REFERENCE
+from zentrack.services.core.reference_path import ReferencePaths, posture_at
+from zentrack.services.inbox import Inbox, drain
+from zentrack.services.runtime import Service, sleep_until
+from zentrack.services.transport import Clock, declare_control_publisher
+
+log = logging.getLogger("zentrack.planner")
+
+
+class Planner(Service):
+    role = "planner"
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        fleet: FleetConfig,
+        *,
+        clock: Clock,
+        epoch: float | None = None,
+        name: str = "planner",
+    ) -> None:
+        super().__init__(session, fleet, name=name, clock=clock)
+        self.specs = list(fleet.robots)  # outside robots are planned for too
+        self.ids = [s.id for s in self.specs]
+        self.row = {rid: i for i, rid in enumerate(self.ids)}
+        self.paths = ReferencePaths.from_specs(self.specs)
+        self.dt = fleet.controller.dt
+        self.epoch = time.time() if epoch is None else epoch
+        self.published = np.zeros(len(self.ids), dtype=np.int64)
+        self._encoder = msgspec.json.Encoder()
+        self.publishers = [
+            self.keep(declare_control_publisher(session, REFERENCE, REFERENCE.key(fleet.name, rid), clock=clock))
+            for rid in self.ids
+        ]
+        self.odometry: Inbox[Odometry] | None = None
+        if clock == "lockstep":
+            self.odometry = Inbox(ODOMETRY, self.counters, accept=self.row)
+            self.keep(session.declare_subscriber(ODOMETRY.all_robots(fleet.name), self.odometry.callback))
+
+    def robot_states(self) -> dict[str, object]:
+        return {rid: {"references_published": int(self.published[i])} for i, rid in enumerate(self.ids)}
+
+    def publish(self, rows: np.ndarray, t: np.ndarray, seq: np.ndarray, stamps: np.ndarray) -> None:
+        """Publish the references of robots ``rows`` at path times ``t``."""
+        subset = ReferencePaths(*(column[rows] for column in self.paths))
+        ref = posture_at(subset, t)
+        for j, row in enumerate(rows.tolist()):
+            message = ReferencePosture(
+                robot_id=self.ids[row],
+                seq=int(seq[j]),
+                stamp=float(stamps[j]),
+                x=float(ref.x[j]),
+                y=float(ref.y[j]),
+                theta=float(ref.theta[j]),
+                v=float(ref.v[j]),
+                omega=float(ref.omega[j]),
+            )
+            self.publishers[row].put(self._encoder.encode(message))
+        self.published[rows] += 1
+        self.counters.count_sent(len(rows))
+
+    def run(self) -> None:
+        if self.clock == "lockstep":
+            self._run_lockstep()
+        else:
+            self._run_real_time()
+
+    def _run_real_time(self) -> None:
+        all_rows = np.arange(len(self.ids))
+        k = max(0, int(np.ceil((time.time() - self.epoch) / self.dt)))
+        while sleep_until(self.epoch + k * self.dt, self.stop):
+            stamp = self.epoch + k * self.dt
+            n = len(all_rows)
+            self.publish(all_rows, np.full(n, k * self.dt), np.full(n, k), np.full(n, stamp))
+            # Skip periods that are already over rather than bursting to catch up.
+            k = max(k + 1, int((time.time() - self.epoch) / self.dt) + 1)
+
+    def _run_lockstep(self) -> None:
+        assert self.odometry is not None
+        while not self.stop.is_set():
+            items = drain(self.odometry.queue, timeout=0.1)
+            if not items:
+                continue
+            # One reference per (robot, step), whatever number of copies arrived.
+            wanted = {(m.robot_id, m.seq) for _, m in items}
+            rows = np.array([self.row[rid] for rid, _ in wanted], dtype=np.intp)
+            seq = np.array([s for _, s in wanted], dtype=np.int64)
+            t = seq * self.dt
+            self.publish(rows, t, seq, t)

@@ -1,0 +1,177 @@
+"""The robot simulator service: robots driven by the commands they receive.
+
+Each period it advances every robot it simulates with the robot model (eqs.
+9-11, the acceleration box enforced) under the newest command for that robot,
+and publishes their odometry.
+
+* Real time: the tick is the wall clock at 1/dt from the fleet's ``epoch``;
+  odometry of step k is stamped epoch + k dt.
+* Lockstep: step k is taken only when every robot's command for step k has
+  arrived; odometry still unanswered after ``resend_after`` is published again
+  (the controller answers a repeat with the same command), so a message lost
+  at start-up delays the run but never changes it. Stamps are k dt.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import msgspec
+import numpy as np
+import zenoh
+
+from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.messages import AccelerationCommand, Odometry
+from zentrack.schemas.topics import COMMAND, ODOMETRY, alive_key
+from zentrack.services.core.robot_model import RobotState, robot_step
+from zentrack.services.core.simulation import initial_state, step_count
+from zentrack.services.inbox import Inbox, drain
+from zentrack.services.runtime import Service, sleep_until, wait_for_roles
+from zentrack.services.transport import Clock, declare_control_publisher
+
+log = logging.getLogger("zentrack.robot_sim")
+
+
+@dataclass
+class LatestCommand:
+    seq: int = -1
+    linear_accel: float = 0.0
+    angular_accel: float = 0.0
+    received_at: float = 0.0
+
+
+class RobotSim(Service):
+    role = "robot-sim"
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        fleet: FleetConfig,
+        *,
+        clock: Clock,
+        robots: list[str] | None = None,
+        epoch: float | None = None,
+        duration: float | None = None,
+        name: str = "robot-sim",
+        resend_after: float = 0.25,
+        startup_timeout: float = 30.0,
+    ) -> None:
+        super().__init__(session, fleet, name=name, clock=clock)
+        wanted = None if robots is None else set(robots)
+        self.specs = [s for s in fleet.simulated if wanted is None or s.id in wanted]
+        if not self.specs:
+            raise ValueError("robot-sim has no robots to simulate (all external, or none selected)")
+        self.ids = [s.id for s in self.specs]
+        self.row = {rid: i for i, rid in enumerate(self.ids)}
+        self.dt = fleet.controller.dt
+        self.limits = fleet.robot_limits
+        self.epoch = time.time() if epoch is None else epoch
+        self.steps = None if duration is None else step_count(duration, self.dt)
+        self.resend_after = resend_after
+        self.startup_timeout = startup_timeout
+        self.state: RobotState = initial_state(self.specs)
+        self.k = 0
+        self.commands = [LatestCommand() for _ in self.ids]
+        self._encoder = msgspec.json.Encoder()
+        self.publishers = [
+            self.keep(declare_control_publisher(session, ODOMETRY, ODOMETRY.key(fleet.name, rid), clock=clock))
+            for rid in self.ids
+        ]
+        self.inbox: Inbox[AccelerationCommand] = Inbox(COMMAND, self.counters, accept=self.row)
+        self.keep(session.declare_subscriber(COMMAND.all_robots(fleet.name), self.inbox.callback))
+
+    def start(self) -> None:
+        super().start()
+        for rid in self.ids:
+            self.keep(self.session.liveliness().declare_token(alive_key(self.fleet.name, "robot", rid)))
+
+    def robot_states(self) -> dict[str, object]:
+        return {
+            rid: {"step": self.k, "last_command_seq": self.commands[i].seq, "v": float(self.state.v[i])}
+            for i, rid in enumerate(self.ids)
+        }
+
+    def stamp(self, k: int) -> float:
+        return k * self.dt if self.clock == "lockstep" else self.epoch + k * self.dt
+
+    def publish(self, rows: list[int] | None = None) -> None:
+        stamp = self.stamp(self.k)
+        s = self.state
+        for i in range(len(self.ids)) if rows is None else rows:
+            message = Odometry(
+                robot_id=self.ids[i],
+                seq=self.k,
+                stamp=stamp,
+                x=float(s.x[i]),
+                y=float(s.y[i]),
+                theta=float(s.theta[i]),
+                v=float(s.v[i]),
+                omega=float(s.omega[i]),
+            )
+            self.publishers[i].put(self._encoder.encode(message))
+        self.counters.count_sent(len(self.ids) if rows is None else len(rows))
+
+    def take_commands(self, timeout: float) -> None:
+        now = time.monotonic()
+        for _, command in drain(self.inbox.queue, timeout=timeout):
+            latest = self.commands[self.row[command.robot_id]]
+            if command.seq < latest.seq:
+                self.counters.reject("out_of_order", f"{command.robot_id}: command seq {command.seq} < {latest.seq}")
+                continue
+            latest.seq = command.seq
+            latest.linear_accel = command.linear_accel
+            latest.angular_accel = command.angular_accel
+            latest.received_at = now
+
+    def advance(self) -> None:
+        """One period of every robot under its newest command."""
+        a = np.array([c.linear_accel for c in self.commands])
+        beta = np.array([c.angular_accel for c in self.commands])
+        self.state = robot_step(self.state, a, beta, self.limits, self.dt)
+        self.k += 1
+
+    def finished(self) -> bool:
+        return self.steps is not None and self.k >= self.steps
+
+    def run(self) -> None:
+        if self.clock == "lockstep":
+            self._run_lockstep()
+        else:
+            self._run_real_time()
+
+    def _run_real_time(self) -> None:
+        if not sleep_until(self.epoch, self.stop):
+            return
+        self.publish()
+        while not self.stop.is_set() and not self.finished():
+            if not sleep_until(self.stamp(self.k + 1), self.stop):
+                return
+            self.take_commands(timeout=0)
+            self.advance()
+            self.publish()
+
+    def _run_lockstep(self) -> None:
+        deadline = time.monotonic() + self.startup_timeout
+        if not wait_for_roles(
+            self.session, self.fleet.name, ["planner", "controller"], deadline=deadline, stop=self.stop
+        ):
+            if not self.stop.is_set():
+                log.error("no planner or controller came up within %.0f s", self.startup_timeout)
+            return
+        while not self.stop.is_set() and not self.finished():
+            self.publish()
+            sent_at = time.monotonic()
+            while not self.stop.is_set():
+                self.take_commands(timeout=0.05)
+                missing = [i for i, c in enumerate(self.commands) if c.seq < self.k]
+                if not missing:
+                    break
+                if time.monotonic() - sent_at > self.resend_after:
+                    self.publish(missing)
+                    sent_at = time.monotonic()
+            else:
+                return
+            self.advance()
+        log.info("lockstep run complete: %d steps", self.k)

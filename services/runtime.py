@@ -1,0 +1,146 @@
+"""What every service has in common: liveliness, health, counters, signals, the loop.
+
+A service is constructed from its configuration and an open Zenoh session,
+declares its subscribers, then ``start()`` declares its liveliness token and
+health queryable (after the subscribers, so that a peer that sees the token
+knows the service is listening). ``run()`` loops until ``stop`` is set, by
+SIGINT or SIGTERM in a service process; ``close()`` undeclares everything.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, ClassVar
+
+import zenoh
+
+from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.topics import alive_all, alive_key, health_key
+from zentrack.services.inbox import Counters
+from zentrack.services.transport import JSON, Clock, ZenohOptions, open_session
+
+log = logging.getLogger("zentrack")
+
+
+class Service:
+    """Base of the planner, controller, robot-sim and recorder."""
+
+    role: ClassVar[str] = "service"
+
+    def __init__(self, session: zenoh.Session, fleet: FleetConfig, *, name: str, clock: Clock) -> None:
+        self.session = session
+        self.fleet = fleet
+        self.name = name
+        self.clock = clock
+        self.counters = Counters()
+        self.stop = threading.Event()
+        self._started = time.monotonic()
+        self._entities: list[Any] = []
+
+    def keep(self, entity: Any) -> Any:
+        """Hold a declared subscriber/publisher/token so it lives until ``close``."""
+        self._entities.append(entity)
+        return entity
+
+    def robot_states(self) -> dict[str, Any]:
+        """Per-robot state for the health answer; services override it."""
+        return {}
+
+    def health(self) -> dict[str, Any]:
+        return {
+            "service": self.role,
+            "name": self.name,
+            "fleet": self.fleet.name,
+            "clock": self.clock,
+            "uptime_s": round(time.monotonic() - self._started, 3),
+            **self.counters.snapshot(),
+            "robots": self.robot_states(),
+        }
+
+    def _answer_health(self, query: zenoh.Query) -> None:
+        try:
+            query.reply(query.key_expr, json.dumps(self.health()), encoding=JSON)
+        except Exception as exc:  # a health query must never take the service down
+            log.warning("health query failed: %s", exc)
+
+    def start(self) -> None:
+        """Announce the service: health queryable, then liveliness token."""
+        self.keep(
+            self.session.declare_queryable(health_key(self.fleet.name, self.role, self.name), self._answer_health)
+        )
+        self.keep(self.session.liveliness().declare_token(alive_key(self.fleet.name, self.role, self.name)))
+
+    def run(self) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        for entity in reversed(self._entities):
+            try:
+                entity.undeclare()
+            except Exception as exc:  # already gone with the session: nothing left to free
+                log.debug("undeclare failed: %s", exc)
+        self._entities.clear()
+
+
+def alive_names(session: zenoh.Session, fleet: str, role: str, *, timeout: float = 1.0) -> set[str]:
+    """Names of the live services of ``role`` (or robots, role ``robot``) in ``fleet``."""
+    names = set()
+    for reply in session.liveliness().get(alive_all(fleet, role), timeout=timeout):
+        if reply.ok is not None:
+            names.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+    return names
+
+
+def wait_for_roles(
+    session: zenoh.Session, fleet: str, roles: list[str], *, deadline: float, stop: threading.Event
+) -> bool:
+    """Wait until at least one service of every role is alive, or the deadline passes."""
+    while not stop.is_set():
+        missing = [role for role in roles if not alive_names(session, fleet, role, timeout=0.5)]
+        if not missing:
+            return True
+        if time.monotonic() > deadline:
+            log.warning("still waiting for %s", ", ".join(missing))
+            return False
+        stop.wait(0.05)
+    return False
+
+
+def sleep_until(wall_time: float, stop: threading.Event) -> bool:
+    """Sleep until the Unix time ``wall_time``; False if stopped first."""
+    while not stop.is_set():
+        remaining = wall_time - time.time()
+        if remaining <= 0:
+            return True
+        stop.wait(min(remaining, 0.05))
+    return False
+
+
+def run_service(build: Callable[[zenoh.Session], Service], options: ZenohOptions) -> int:
+    """Open a session, build the service, run it until SIGINT/SIGTERM, close everything."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    zenoh.init_log_from_env_or("error")
+    stop_requested = threading.Event()
+
+    def request_stop(signum: int, _frame: object) -> None:
+        stop_requested.set()
+
+    previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with open_session(options) as session:
+            service = build(session)
+            service.stop = stop_requested
+            service.start()
+            try:
+                service.run()
+            finally:
+                service.close()
+        return 0
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

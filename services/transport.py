@@ -1,0 +1,114 @@
+"""Zenoh sessions and publishers, configured the same way by every service.
+
+The connection flags (``--zenoh-mode``, ``--connect``, ``--listen``,
+``--zenoh-config``) become a ``ZenohOptions`` and then a ``zenoh.Config``
+here, and nowhere else.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Literal
+
+import msgspec
+import zenoh
+
+from zentrack.schemas.errors import ConfigError
+from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE, Topic
+
+ZenohMode = Literal["peer", "client", "router"]
+Clock = Literal["real-time", "lockstep"]
+
+
+class ZenohOptions(msgspec.Struct, frozen=True, kw_only=True):
+    """How a process joins Zenoh. The default is a peer that finds others by scouting."""
+
+    mode: ZenohMode = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config_file: str | None = None
+    multicast_scouting: bool = True
+
+    def to_args(self) -> list[str]:
+        """The same options as command-line flags, for starting a child process."""
+        args = ["--zenoh-mode", self.mode]
+        for endpoint in self.connect:
+            args += ["--connect", endpoint]
+        for endpoint in self.listen:
+            args += ["--listen", endpoint]
+        if self.config_file:
+            args += ["--zenoh-config", self.config_file]
+        if not self.multicast_scouting:
+            args.append("--no-multicast-scouting")
+        return args
+
+
+TX_QUEUE_SIZES = (
+    '{"control": 2, "real_time": 16, "interactive_high": 16, "interactive_low": 16,'
+    ' "data_high": 4, "data": 8, "data_low": 4, "background": 4}'
+)
+
+
+def zenoh_config(options: ZenohOptions) -> zenoh.Config:
+    """A ``zenoh.Config`` from a JSON5 file (if given) overridden by the flags."""
+    if options.config_file:
+        path = Path(options.config_file)
+        if not path.is_file():
+            raise ConfigError(f"--zenoh-config {path}: no such file")
+        try:
+            config = zenoh.Config.from_file(str(path))
+        except Exception as exc:  # zenoh raises its own ZError for any bad JSON5
+            raise ConfigError(f"--zenoh-config {path}: {exc}") from None
+    else:
+        config = zenoh.Config()
+    try:
+        config.insert_json5("mode", json.dumps(options.mode))
+        if options.connect:
+            config.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
+        if options.listen:
+            config.insert_json5("listen/endpoints", json.dumps(list(options.listen)))
+        if not options.multicast_scouting:
+            config.insert_json5("scouting/multicast/enabled", "false")
+        if not options.config_file:
+            # A fleet publishes in bursts (one message per robot per period); the
+            # default queues of one batch per priority drop most of a burst
+            # under DROP congestion control when the link is busy for a moment.
+            config.insert_json5("transport/link/tx/queue/size", TX_QUEUE_SIZES)
+    except Exception as exc:
+        raise ConfigError(f"invalid Zenoh option: {exc}") from None
+    return config
+
+
+def open_session(options: ZenohOptions) -> zenoh.Session:
+    """Open a session; a bad endpoint or an unreachable peer is a ConfigError, not a traceback."""
+    config = zenoh_config(options)
+    try:
+        return zenoh.open(config)
+    except Exception as exc:
+        raise ConfigError(f"cannot open a Zenoh session ({options.mode}, connect={list(options.connect)}, "
+                          f"listen={list(options.listen)}): {exc}") from None  # fmt: skip
+
+
+JSON = zenoh.Encoding.APPLICATION_JSON
+
+
+def declare_control_publisher(session: zenoh.Session, topic: Topic, key: str, *, clock: Clock) -> zenoh.Publisher:
+    """A publisher for control traffic (odometry, references, commands).
+
+    * ``express``: sent at once, not held back for batching: a command that
+      waits for a batch to fill is a late command.
+    * congestion control: in real time, ``DROP`` — a stale posture is worth
+      less than the next one, and a blocked publisher would stall the control
+      loop; in lockstep, ``BLOCK`` — every message is a step of the
+      simulation and must not be lost.
+    * priority: commands above odometry above references, so that under load
+      the message closing the loop goes first.
+    """
+    priority = {
+        COMMAND.kind: zenoh.Priority.REAL_TIME,
+        ODOMETRY.kind: zenoh.Priority.INTERACTIVE_HIGH,
+        REFERENCE.kind: zenoh.Priority.INTERACTIVE_LOW,
+    }.get(topic.kind, zenoh.Priority.DATA)
+    congestion = zenoh.CongestionControl.BLOCK if clock == "lockstep" else zenoh.CongestionControl.DROP
+    return session.declare_publisher(key, encoding=JSON, congestion_control=congestion, priority=priority, express=True)
