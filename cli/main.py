@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from zentrack.cli import fleet
+from zentrack.cli import fleet, protocol
 from zentrack.cli.services import controller, planner, robot_sim
 from zentrack.cli.simulate import simulate
 
@@ -20,6 +20,7 @@ app.command()(planner)
 app.command()(controller)
 app.command("robot-sim")(robot_sim)
 app.add_typer(fleet.app, name="fleet")
+app.add_typer(protocol.app, name="protocol")
 
 
 @app.callback()
