@@ -26,6 +26,12 @@ class PathChoice(str, Enum):
 
 class Scenario(str, Enum):
     paper = "paper"
+    sensitivity = "sensitivity"
+
+
+SENSITIVITY_CE = (0.05, 0.1, 0.2, 0.5, 1.0, 2.0)
+SENSITIVITY_DT = (0.005, 0.01, 0.02, 0.05, 0.1)
+SENSITIVITY_A = (0.5, 1.0, 2.0, 5.0)
 
 
 PAPER_CASES: tuple[tuple[PathKind, float], ...] = (("line", 1.0), ("circle", 1.0), ("line", 5.0), ("circle", 5.0))
@@ -72,7 +78,7 @@ def simulate(
     plot: Annotated[Path | None, typer.Option(help="Draw the paper's Figure 3 (four panels) to this PNG.")] = None,
     scenario: Annotated[
         Scenario | None,
-        typer.Option(help="'paper': the paper's four cases (line, circle; A = 1, 5) as a table."),
+        typer.Option(help="'paper': the paper's four cases (line, circle; A = 1, 5) as a table; 'sensitivity': a Markdown table over c_e, dt and A."),
     ] = None,
     plot_dir: Annotated[Path | None, typer.Option(help="With --scenario: write each case's figure here.")] = None,
 ) -> None:
@@ -82,6 +88,9 @@ def simulate(
     the Xu-Yang controller (eqs. 14-19) through the robot model (eqs. 9-11).
     """
     with clear_errors():
+        if scenario is Scenario.sensitivity:
+            typer.echo(sensitivity_markdown(duration=duration, ce=ce, dt=dt, A=A, a_max=a_max, beta_max=beta_max))
+            return
         if scenario is not None:
             _run_paper(
                 duration=duration, dt=dt, ce=ce, a_max=a_max, beta_max=beta_max,
@@ -136,3 +145,33 @@ def _run_paper(
         typer.echo(json.dumps({"cases": dict(rows)}))
     else:
         print_metrics(rows, title="The paper's cases", first="case")
+
+
+def sensitivity_markdown(*, duration: float, ce: float, dt: float, A: float, a_max: float, beta_max: float) -> str:
+    """Settle time and RMS position error of the paper's line and circle over c_e, dt and A.
+
+    Each sweep varies one parameter and holds the others at the given values.
+    """
+    sweeps: list[tuple[str, tuple[float, ...]]] = [("c_e", SENSITIVITY_CE), ("dt", SENSITIVITY_DT), ("A", SENSITIVITY_A)]
+    lines = [
+        f"Paper cases, {duration:g} s; fixed values: c_e = {ce:g}, dt = {dt:g} s, A = {A:g}, "
+        f"a_max = {a_max:g}, beta_max = {beta_max:g}.",
+        "",
+        "| parameter | value | line settle (s) | line rms pos (m) | circle settle (s) | circle rms pos (m) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, values in sweeps:
+        for value in values:
+            chosen = {"c_e": ce, "dt": dt, "A": A, name: value}
+            params = ControllerParams(A=chosen["A"], c_e=chosen["c_e"], dt=chosen["dt"], a_max=a_max, beta_max=beta_max)
+            specs = [
+                RobotSpec(id="line", path="line"),
+                RobotSpec(id="circle", path="circle", omega_ref=0.1),
+            ]
+            trace = simulate_trace(specs, params, duration=duration)
+            line, circle = trace.metrics(0), trace.metrics(1)
+            lines.append(
+                f"| {name} | {value:g} | {line['settle_time_s']:.2f} | {line['rms_position_error_m']:.3f} "
+                f"| {circle['settle_time_s']:.2f} | {circle['rms_position_error_m']:.3f} |"
+            )
+    return "\n".join(lines)

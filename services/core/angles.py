@@ -9,6 +9,9 @@ FloatArray = NDArray[np.float64]
 
 TWO_PI = 2.0 * np.pi
 
+_SINC_AT_ZERO = float(np.finfo(np.float64).eps)
+"""What np.sinc puts in place of 0 before sin(y)/y (sin(eps)/eps is exactly 1.0)."""
+
 
 def wrap_angle(angle: FloatArray | float) -> FloatArray:
     """Wrap angles to (−π, π]; π stays π and −π becomes π.
@@ -16,8 +19,41 @@ def wrap_angle(angle: FloatArray | float) -> FloatArray:
     Angles already in range are returned unchanged, bit for bit, so wrapping is
     idempotent (a posture that goes through it twice does not drift).
     """
-    a = np.asarray(angle, dtype=np.float64)
-    wrapped = np.pi - np.mod(np.pi - a, TWO_PI)
+    wrapped = np.array(angle, dtype=np.float64, copy=True)
+    wrap_angle_inplace(wrapped)
+    return wrapped
+
+
+def wrap_angle_inplace(angle: FloatArray) -> None:
+    """``wrap_angle`` written into ``angle`` itself, bit for bit the same values.
+
+    np.mod costs about 15 ns an element, and almost every angle of a step is
+    already in range, so only the elements outside (−π, π) go through
+    π − mod(π − a, 2π); a whole array in range costs two reductions.
+    """
+    if angle.size == 0:
+        return
+    # A NaN fails both comparisons and takes the slow path, where it stays NaN.
+    if angle.max() <= np.pi and angle.min() > -np.pi:
+        return
+    # |a| ≥ π also selects a = π, which the formula maps to π exactly.
+    outside = np.abs(angle) >= np.pi
+    wrapped = np.pi - np.mod(np.pi - angle[outside], TWO_PI)
     # np.mod may round up to exactly 2π (e.g. a = nextafter(π, 4)), giving −π: map it to π.
-    wrapped = np.where(wrapped <= -np.pi, np.pi, wrapped)
-    return np.where((a > -np.pi) & (a <= np.pi), a, wrapped)
+    wrapped[wrapped <= -np.pi] = np.pi
+    angle[outside] = wrapped
+
+
+def sinc(x: FloatArray | float) -> FloatArray:
+    """np.sinc(x) = sin(πx)/(πx), bit for bit, with fewer temporaries.
+
+    np.sinc evaluates ``where(πx, πx, eps)`` on every element; here the
+    replacement is done only when some πx is zero (it never is for a turning arc).
+    """
+    x = np.asarray(x, dtype=np.float64)
+    # Explicit outputs keep 0-d inputs arrays (a ufunc would return a scalar).
+    y = np.multiply(np.pi, x, out=np.empty(x.shape))
+    if not y.all():
+        y[y == 0.0] = _SINC_AT_ZERO
+    out = np.sin(y, out=np.empty(x.shape))
+    return np.divide(out, y, out=out)

@@ -47,10 +47,11 @@ def landing_curve(
 ) -> LandingCurve:
     """Eq. 17 as corrected: the landing angle θ_p − θ_t and the landing rate ω_p."""
     ratio = np.abs(e_y) / c_e
-    slope = 3.0 * c_e * np.cbrt(ratio * ratio)  # tan(θ_p − θ_t) = 3 c_e |e_y/c_e|^(2/3)
+    root = np.cbrt(ratio)  # squared after the root: no underflow of ratio² for tiny e_y
+    slope = 3.0 * c_e * root * root  # tan(θ_p − θ_t) = 3 c_e |e_y/c_e|^(2/3)
     landing_angle = np.sign(e_y) * np.arctan(slope)
     # Only the singular −1/3 power is floored (ERRATA note 3); θ_p needs no floor.
-    floored = np.maximum(ratio, SINGULAR_FLOOR)
-    feed_forward = 2.0 * e_y_rate / (np.cbrt(floored) * (1.0 + slope * slope))
+    floored_root = np.cbrt(np.maximum(ratio, SINGULAR_FLOOR))
+    feed_forward = 2.0 * e_y_rate / (floored_root * (1.0 + slope * slope))
     omega_p = omega_t + np.clip(feed_forward, -omega_p_max, omega_p_max)
     return LandingCurve(landing_angle=landing_angle, omega_p=omega_p)

@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 
 from zentrack.schemas.config import RobotSpec
-from zentrack.services.core.angles import FloatArray, wrap_angle
+from zentrack.services.core.angles import FloatArray, sinc, wrap_angle
 
 
 class ReferencePosture(NamedTuple):
@@ -55,7 +55,7 @@ def posture_at(paths: ReferencePaths, t: FloatArray | float) -> ReferencePosture
     """p_t, v_t, ω_t of every path at time ``t`` (s since the path's start)."""
     turn = paths.omega * t
     half_turn = 0.5 * turn
-    chord = paths.v * t * np.sinc(half_turn / np.pi)
+    chord = paths.v * t * sinc(half_turn / np.pi)
     mid_heading = paths.theta0 + half_turn
     return ReferencePosture(
         x=paths.x0 + chord * np.cos(mid_heading),

@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 
 from zentrack.schemas.config import RobotLimits, WheelModel
-from zentrack.services.core.angles import FloatArray, wrap_angle
+from zentrack.services.core.angles import FloatArray, sinc, wrap_angle
 
 
 class RobotState(NamedTuple):
@@ -47,8 +47,9 @@ def arc_step(
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Eqs. 10-11: the posture after dt on the arc of constant (v, ω), θ wrapped."""
     half_turn = 0.5 * omega * dt
-    # np.sinc(u) = sin(πu)/(πu), so sinc(φ/2) in the usual sense is np.sinc(φ/(2π)).
-    chord = v * dt * np.sinc(half_turn / np.pi)
+    # sinc(u) = sin(πu)/(πu) (np.sinc, bit for bit), so sinc(φ/2) in the usual
+    # sense is sinc(φ/(2π)).
+    chord = v * dt * sinc(half_turn / np.pi)
     mid_heading = theta + half_turn
     return (
         x + chord * np.cos(mid_heading),

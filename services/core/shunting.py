@@ -39,4 +39,7 @@ def shunting_step(
     s_minus = np.maximum(-e, 0.0)
     rate = A + s_plus + s_minus
     equilibrium = (B * s_plus - D * s_minus) / rate
-    return equilibrium + (activity - equilibrium) * np.exp(-rate * dt)
+    relaxed = equilibrium + (activity - equilibrium) * np.exp(-rate * dt)
+    # The exact solution lies between ζ(t) and ζ∞, both in [−D, B]; the clip only
+    # removes the last-ulp rounding of the formula (e.g. ζ = −D, dt = 0, D = 0.523).
+    return np.clip(relaxed, -D, B)

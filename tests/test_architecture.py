@@ -1,0 +1,43 @@
+"""The dependency rules of docs/architecture.md, checked on the source."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def imported_modules(folder: Path) -> dict[Path, set[str]]:
+    found: dict[Path, set[str]] = {}
+    for path in folder.rglob("*.py"):
+        names: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names.update(alias.name for alias in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names.add(node.module)
+        found[path] = names
+    return found
+
+
+@pytest.mark.parametrize(
+    ("folder", "forbidden"),
+    [
+        ("services/core", ("zentrack.services.", "zentrack.cli", "zenoh", "mcap", "typer", "matplotlib")),
+        ("schemas", ("zentrack.services", "zentrack.cli", "zenoh", "numpy", "mcap", "typer")),
+    ],
+)
+def test_layer_imports_nothing_above_it(folder: str, forbidden: tuple[str, ...]) -> None:
+    for path, names in imported_modules(REPO / folder).items():
+        for name in names:
+            if name.startswith("zentrack.services.core"):
+                continue
+            assert not name.startswith(forbidden), f"{path.relative_to(REPO)} imports {name}"
+
+
+def test_services_never_import_the_cli() -> None:
+    for path, names in imported_modules(REPO / "services").items():
+        assert not any(n.startswith("zentrack.cli") for n in names), f"{path.relative_to(REPO)} imports the CLI"
