@@ -30,7 +30,9 @@ def keys(fleet: Annotated[str, typer.Option(help="Fleet name to show the keys fo
 @app.command()
 def schemas(
     out: Annotated[Path, typer.Option(help="Folder to write the JSON Schemas to.")] = Path("schemas/jsonschema"),
-    check: Annotated[bool, typer.Option(help="Only check that the files in --out are up to date (exit 1 if not).")] = False,
+    check: Annotated[
+        bool, typer.Option(help="Only check that the files in --out are up to date (exit 1 if not).")
+    ] = False,
 ) -> None:
     """Write (or check) the JSON Schemas generated from the message Structs."""
     if check:

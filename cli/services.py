@@ -94,6 +94,9 @@ def robot_sim(
     clock: ClockOption = ClockChoice.real_time,
     robots: RobotsOption = None,
     epoch: EpochOption = None,
+    command_timeout: Annotated[
+        float, typer.Option(help="Watchdog: brake a robot to a stop after this long without a valid command, s.")
+    ] = 0.5,
     duration: Annotated[
         float | None, typer.Option(help="Stop after this much simulated time, s (default: run until stopped).")
     ] = None,
@@ -118,6 +121,7 @@ def robot_sim(
                     robots=ids,
                     epoch=epoch,
                     duration=duration,
+                    command_timeout=command_timeout,
                     name=name or "robot-sim",
                 ),
                 options,

@@ -78,7 +78,10 @@ def simulate(
     plot: Annotated[Path | None, typer.Option(help="Draw the paper's Figure 3 (four panels) to this PNG.")] = None,
     scenario: Annotated[
         Scenario | None,
-        typer.Option(help="'paper': the paper's four cases (line, circle; A = 1, 5) as a table; 'sensitivity': a Markdown table over c_e, dt and A."),
+        typer.Option(
+            help="'paper': the paper's four cases (line, circle; A = 1, 5) as a table; "
+            "'sensitivity': a Markdown table over c_e, dt and A."
+        ),
     ] = None,
     plot_dir: Annotated[Path | None, typer.Option(help="With --scenario: write each case's figure here.")] = None,
 ) -> None:
@@ -152,7 +155,11 @@ def sensitivity_markdown(*, duration: float, ce: float, dt: float, A: float, a_m
 
     Each sweep varies one parameter and holds the others at the given values.
     """
-    sweeps: list[tuple[str, tuple[float, ...]]] = [("c_e", SENSITIVITY_CE), ("dt", SENSITIVITY_DT), ("A", SENSITIVITY_A)]
+    sweeps: list[tuple[str, tuple[float, ...]]] = [
+        ("c_e", SENSITIVITY_CE),
+        ("dt", SENSITIVITY_DT),
+        ("A", SENSITIVITY_A),
+    ]
     lines = [
         f"Paper cases, {duration:g} s; fixed values: c_e = {ce:g}, dt = {dt:g} s, A = {A:g}, "
         f"a_max = {a_max:g}, beta_max = {beta_max:g}.",

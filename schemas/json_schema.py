@@ -17,7 +17,6 @@ import msgspec
 from zentrack.schemas.messages import SCHEMA_VERSION
 from zentrack.schemas.topics import TOPICS, Topic
 
-
 FIELD_DOCS = {
     "robot_id": "the robot's id: 1-64 letters, digits, '-' or '_'; equals the <robot> chunk of the key",
     "seq": "control period counter of the publisher, >= 0; a command repeats the seq of the odometry it answers",
@@ -29,6 +28,8 @@ FIELD_DOCS = {
     "omega": "rad/s, angular velocity, counter-clockwise positive; finite, |omega| <= 100",
     "linear_accel": "m/s^2, a_c to apply for the next period; finite",
     "angular_accel": "rad/s^2, beta_c to apply for the next period; finite",
+    "state": "tracking | braking | stopped | waiting",
+    "reason": "why the state changed, for people",
 }
 
 

@@ -111,4 +111,24 @@ class AccelerationCommand(msgspec.Struct, frozen=True, kw_only=True):
             raise MessageError("command: acceleration out of range")
 
 
-MESSAGE_TYPES: tuple[type[msgspec.Struct], ...] = (Odometry, ReferencePosture, AccelerationCommand)
+ROBOT_STATES = ("tracking", "braking", "stopped", "waiting")
+"""tracking: under fresh commands; braking: no valid command for command_timeout, decelerating at
+the bounds; stopped: braked to rest, waiting for commands; waiting: no command yet since start."""
+
+
+class RobotStatus(msgspec.Struct, frozen=True, kw_only=True):
+    """A robot's safety state, published on every change and once a second."""
+
+    robot_id: str
+    seq: int
+    stamp: float
+    state: str
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        _check_header("status", self.robot_id, self.seq, self.stamp)
+        if self.state not in ROBOT_STATES:
+            raise MessageError(f"status.state must be one of {', '.join(ROBOT_STATES)}, got {self.state!r}")
+
+
+MESSAGE_TYPES: tuple[type[msgspec.Struct], ...] = (Odometry, ReferencePosture, AccelerationCommand, RobotStatus)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import msgspec
 
-from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture, RobotStatus
 
 ROOT = "zentrack"
 
@@ -63,7 +63,15 @@ COMMAND = Topic(
     rate="one per odometry",
 )
 
-TOPICS: tuple[Topic, ...] = (ODOMETRY, REFERENCE, COMMAND)
+STATUS = Topic(
+    kind="status",
+    schema=RobotStatus,
+    publisher="the robot (robot-sim, or an outside robot)",
+    subscribers="recorder, launcher, dashboards",
+    rate="on every change of state, and 1 Hz",
+)
+
+TOPICS: tuple[Topic, ...] = (ODOMETRY, REFERENCE, COMMAND, STATUS)
 TOPIC_BY_KIND = {topic.kind: topic for topic in TOPICS}
 
 

@@ -12,6 +12,14 @@ control law, whatever the number of robots.
 * Lockstep: the command for step k waits for the reference of step k, so the
   run is deterministic and equals the offline simulator.
 
+Safety (real time): a robot is never commanded from data older than a stated
+bound. Odometry stamped more than ``odometry_timeout`` before the
+controller's clock is rejected as ``stale`` (robots' clocks must agree with
+the fleet's to within that bound: NTP does). When a robot's newest reference
+is more than ``reference_timeout`` older than its odometry, or none has come
+since the robot joined ``reference_timeout`` ago, the robot is commanded to
+brake to a stop within its box (``core.braking``) instead of tracking.
+
 Robots join when their first odometry arrives and leave when none has arrived
 for ``odometry_timeout``; a robot that comes back starts with fresh shunting
 activities. A duplicate odometry (same seq) is answered with the same command,
@@ -31,11 +39,12 @@ import zenoh
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
 from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE
+from zentrack.services.core.braking import braking_command
 from zentrack.services.core.control import ControlInputs, TrackingController
 from zentrack.services.core.reference_path import ReferencePosture as ReferenceArrays
 from zentrack.services.core.reference_path import advance_reference
 from zentrack.services.inbox import Inbox, drain
-from zentrack.services.runtime import Service
+from zentrack.services.runtime import PeerWatch, Service
 from zentrack.services.transport import Clock, declare_control_publisher
 
 log = logging.getLogger("zentrack.controller")
@@ -50,8 +59,10 @@ class RobotTrack:
     last_seq: int = -1
     last_command: bytes | None = None
     last_odometry_at: float = 0.0
+    joined_at: float = 0.0
     active: bool = False
     commands: int = 0
+    braking: bool = False
 
 
 class Controller(Service):
@@ -88,10 +99,17 @@ class Controller(Service):
         # Both inboxes feed one queue, so one wait wakes the loop for either.
         self.keep(session.declare_subscriber(REFERENCE.all_robots(fleet.name), self.references.callback))
         self.keep(session.declare_subscriber(ODOMETRY.all_robots(fleet.name), self.odometry.callback))
+        self.peers = PeerWatch(self, ("planner",))
 
     def robot_states(self) -> dict[str, object]:
         return {
-            rid: {"active": t.active, "last_seq": t.last_seq, "commands": t.commands} for rid, t in self.tracks.items()
+            rid: {
+                "active": t.active,
+                "state": "braking" if t.braking else ("tracking" if t.active else "idle"),
+                "last_seq": t.last_seq,
+                "commands": t.commands,
+            }
+            for rid, t in self.tracks.items()
         }
 
     # -- one pass of the loop -------------------------------------------------
@@ -119,26 +137,44 @@ class Controller(Service):
         if track.pending is not None and odometry.seq < track.pending.seq:
             self.counters.reject("out_of_order", f"{odometry.robot_id}: seq {odometry.seq} after {track.pending.seq}")
             return
+        if self.clock != "lockstep" and time.time() - odometry.stamp > self.odometry_timeout:
+            self.counters.reject(
+                "stale", f"{odometry.robot_id}: odometry stamped {time.time() - odometry.stamp:.3f} s ago"
+            )
+            return
         if not track.active:
             self.law.add(odometry.robot_id)
             track.active = True
+            track.joined_at = now
             log.info("robot %s joined", odometry.robot_id)
         track.pending = odometry
         track.last_odometry_at = now
 
-    def _usable_reference(self, track: RobotTrack) -> bool:
+    def _reference_state(self, track: RobotTrack, now: float) -> str:
+        """'ready' (track it), 'brake' (reference stale or missing too long) or 'wait'."""
         odometry, reference = track.pending, track.reference
-        if odometry is None or reference is None:
-            return False
+        if odometry is None:
+            return "wait"
         if self.clock == "lockstep":
-            return reference.seq == odometry.seq
-        return abs(odometry.stamp - reference.stamp) <= self.reference_timeout
+            return "ready" if reference is not None and reference.seq == odometry.seq else "wait"
+        if reference is None:
+            return "brake" if now - track.joined_at > self.reference_timeout else "wait"
+        return "ready" if odometry.stamp - reference.stamp <= self.reference_timeout else "brake"
 
     def compute(self) -> int:
-        """Commands for every robot with new odometry and a usable reference; returns how many."""
-        ready = [rid for rid in self.ids if self._usable_reference(self.tracks[rid])]
+        """Commands for every robot with new odometry; returns how many were sent."""
+        now = time.monotonic()
+        states = {rid: self._reference_state(self.tracks[rid], now) for rid in self.ids}
+        braking = [rid for rid, state in states.items() if state == "brake"]
+        if braking:
+            self._brake(braking)
+        ready = [rid for rid, state in states.items() if state == "ready"]
+        for rid in ready:
+            if self.tracks[rid].braking:
+                self.tracks[rid].braking = False
+                log.info("robot %s: reference fresh again, tracking", rid)
         if not ready:
-            return 0
+            return len(braking)
         odoms = [self.tracks[rid].pending for rid in ready]
         refs = [self.tracks[rid].reference for rid in ready]
         column = np.array
@@ -177,7 +213,36 @@ class Controller(Service):
             track.last_seq, track.last_command, track.pending = odometry.seq, payload, None
             track.commands += 1
         self.counters.count_sent(len(ready))
-        return len(ready)
+        return len(ready) + len(braking)
+
+    def _brake(self, robots: list[str]) -> None:
+        """Command a stop within the box to robots whose reference is stale."""
+        odoms = [self.tracks[rid].pending for rid in robots]
+        a, beta = braking_command(
+            np.array([o.v for o in odoms]),  # type: ignore[union-attr]
+            np.array([o.omega for o in odoms]),  # type: ignore[union-attr]
+            a_max=self.params.a_max,
+            beta_max=self.params.beta_max,
+            dt=self.params.dt,
+        )
+        for j, (rid, odometry) in enumerate(zip(robots, odoms, strict=True)):
+            assert odometry is not None
+            track = self.tracks[rid]
+            if not track.braking:
+                track.braking = True
+                log.warning("robot %s: reference stale or missing, braking", rid)
+            payload = self._encoder.encode(
+                AccelerationCommand(
+                    robot_id=rid,
+                    seq=odometry.seq,
+                    stamp=odometry.stamp,
+                    linear_accel=float(a[j]),
+                    angular_accel=float(beta[j]),
+                )
+            )
+            self.publishers[rid].put(payload)
+            track.last_seq, track.last_command, track.pending = odometry.seq, payload, None
+        self.counters.count_sent(len(robots))
 
     def expire(self) -> None:
         """Forget robots whose odometry stopped: they left, or their link is down."""

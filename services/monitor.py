@@ -56,6 +56,8 @@ class FleetMonitor:
         if parsed is None:
             return
         _, robot_id, topic = parsed
+        if topic.kind not in self._decoders:
+            return  # status and other kinds do not enter the metrics
         payload = sample.payload.to_bytes()
         try:
             message = self._decoders[topic.kind].decode(payload)

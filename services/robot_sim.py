@@ -6,6 +6,11 @@ and publishes their odometry.
 
 * Real time: the tick is the wall clock at 1/dt from the fleet's ``epoch``;
   odometry of step k is stamped epoch + k dt.
+* Command watchdog (real time): a robot whose newest valid command arrived
+  more than ``command_timeout`` ago, or answers odometry older than that,
+  brakes to a stop within its acceleration box (``core.braking``) and reports
+  ``braking`` then ``stopped`` on its status key; it resumes (``tracking``)
+  as soon as fresh commands return.
 * Lockstep: step k is taken only when every robot's command for step k has
   arrived; odometry still unanswered after ``resend_after`` is published again
   (the controller answers a repeat with the same command), so a message lost
@@ -23,13 +28,14 @@ import numpy as np
 import zenoh
 
 from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.messages import AccelerationCommand, Odometry
-from zentrack.schemas.topics import COMMAND, ODOMETRY, alive_key
+from zentrack.schemas.messages import AccelerationCommand, Odometry, RobotStatus
+from zentrack.schemas.topics import COMMAND, ODOMETRY, STATUS, alive_key
+from zentrack.services.core.braking import braking_command
 from zentrack.services.core.robot_model import RobotState, robot_step
 from zentrack.services.core.simulation import initial_state, step_count
 from zentrack.services.inbox import Inbox, drain
-from zentrack.services.runtime import Service, sleep_until, wait_for_roles
-from zentrack.services.transport import Clock, declare_control_publisher
+from zentrack.services.runtime import PeerWatch, Service, sleep_until, wait_for_roles
+from zentrack.services.transport import JSON, Clock, declare_control_publisher
 
 log = logging.getLogger("zentrack.robot_sim")
 
@@ -57,6 +63,7 @@ class RobotSim(Service):
         name: str = "robot-sim",
         resend_after: float = 0.25,
         startup_timeout: float = 30.0,
+        command_timeout: float = 0.5,
     ) -> None:
         super().__init__(session, fleet, name=name, clock=clock)
         wanted = None if robots is None else set(robots)
@@ -70,6 +77,12 @@ class RobotSim(Service):
         self.epoch = time.time() if epoch is None else epoch
         self.steps = None if duration is None else step_count(duration, self.dt)
         self.resend_after = resend_after
+        if not command_timeout > 0:
+            raise ValueError(f"command_timeout must be > 0 s, got {command_timeout}")
+        self.command_timeout = command_timeout
+        self.max_command_age = max(1, int(np.ceil(command_timeout / self.dt)))  # in steps
+        self.states = ["waiting"] * len(self.ids)
+        self._status_sent_at = [0.0] * len(self.ids)
         self.startup_timeout = startup_timeout
         self.state: RobotState = initial_state(self.specs)
         self.k = 0
@@ -79,8 +92,12 @@ class RobotSim(Service):
             self.keep(declare_control_publisher(session, ODOMETRY, ODOMETRY.key(fleet.name, rid), clock=clock))
             for rid in self.ids
         ]
+        self.status_publishers = [
+            self.keep(session.declare_publisher(STATUS.key(fleet.name, rid), encoding=JSON)) for rid in self.ids
+        ]
         self.inbox: Inbox[AccelerationCommand] = Inbox(COMMAND, self.counters, accept=self.row)
         self.keep(session.declare_subscriber(COMMAND.all_robots(fleet.name), self.inbox.callback))
+        self.peers = PeerWatch(self, ("controller", "planner"))
 
     def start(self) -> None:
         super().start()
@@ -89,7 +106,13 @@ class RobotSim(Service):
 
     def robot_states(self) -> dict[str, object]:
         return {
-            rid: {"step": self.k, "last_command_seq": self.commands[i].seq, "v": float(self.state.v[i])}
+            rid: {
+                "state": self.states[i],
+                "step": self.k,
+                "last_command_seq": self.commands[i].seq,
+                "v": float(self.state.v[i]),
+                "omega": float(self.state.omega[i]),
+            }
             for i, rid in enumerate(self.ids)
         }
 
@@ -125,12 +148,68 @@ class RobotSim(Service):
             latest.angular_accel = command.angular_accel
             latest.received_at = now
 
+    def fresh_commands(self) -> np.ndarray:
+        """True for robots whose newest command is valid now (the watchdog's test).
+
+        Valid: received within ``command_timeout`` and answering odometry at most
+        that old. Before its first command a robot keeps its velocity (zero
+        acceleration) for ``command_timeout`` from the start of the run, then brakes.
+        """
+        if self.clock == "lockstep":
+            return np.ones(len(self.ids), dtype=bool)
+        now = time.monotonic()
+        return np.array(
+            [
+                now - c.received_at <= self.command_timeout and (c.seq < 0 or self.k - c.seq <= self.max_command_age)
+                for c in self.commands
+            ]
+        )
+
     def advance(self) -> None:
-        """One period of every robot under its newest command."""
+        """One period of every robot under its newest command, or braking where it is stale."""
         a = np.array([c.linear_accel for c in self.commands])
         beta = np.array([c.angular_accel for c in self.commands])
+        fresh = self.fresh_commands()
+        if not fresh.all():
+            brake_a, brake_beta = braking_command(
+                self.state.v, self.state.omega, a_max=self.limits.a_max, beta_max=self.limits.beta_max, dt=self.dt
+            )
+            a = np.where(fresh, a, brake_a)
+            beta = np.where(fresh, beta, brake_beta)
         self.state = robot_step(self.state, a, beta, self.limits, self.dt)
         self.k += 1
+        self.update_states(fresh)
+
+    def update_states(self, fresh: np.ndarray) -> None:
+        """Track each robot's safety state; publish changes at once and every state once a second."""
+        now = time.monotonic()
+        at_rest = (self.state.v == 0.0) & (self.state.omega == 0.0)
+        for i, rid in enumerate(self.ids):
+            if fresh[i]:
+                state = "waiting" if self.commands[i].seq < 0 else "tracking"
+            else:
+                state = "stopped" if at_rest[i] else "braking"
+            changed = state != self.states[i]
+            if changed:
+                reason = (
+                    "commands resumed" if state == "tracking"
+                    else f"no valid command for {self.command_timeout:g} s" if state == "braking"
+                    else "braked to rest" if state == "stopped" else ""
+                )  # fmt: skip
+                level = logging.INFO if state == "tracking" else logging.WARNING
+                log.log(level, "robot %s: %s -> %s (%s)", rid, self.states[i], state, reason)
+                self.states[i] = state
+            else:
+                reason = ""
+            if changed or now - self._status_sent_at[i] >= 1.0:
+                self.publish_status(i, reason)
+                self._status_sent_at[i] = now
+
+    def publish_status(self, i: int, reason: str) -> None:
+        message = RobotStatus(
+            robot_id=self.ids[i], seq=self.k, stamp=self.stamp(self.k), state=self.states[i], reason=reason
+        )
+        self.status_publishers[i].put(self._encoder.encode(message))
 
     def finished(self) -> bool:
         return self.steps is not None and self.k >= self.steps
@@ -144,6 +223,9 @@ class RobotSim(Service):
     def _run_real_time(self) -> None:
         if not sleep_until(self.epoch, self.stop):
             return
+        started = time.monotonic()
+        for command in self.commands:
+            command.received_at = started  # the watchdog's grace period starts with the run
         self.publish()
         while not self.stop.is_set() and not self.finished():
             if not sleep_until(self.stamp(self.k + 1), self.stop):

@@ -41,6 +41,7 @@ class Service:
         self.stop = threading.Event()
         self._started = time.monotonic()
         self._entities: list[Any] = []
+        self.peers: PeerWatch | None = None
 
     def keep(self, entity: Any) -> Any:
         """Hold a declared subscriber/publisher/token so it lives until ``close``."""
@@ -60,6 +61,7 @@ class Service:
             "uptime_s": round(time.monotonic() - self._started, 3),
             **self.counters.snapshot(),
             "robots": self.robot_states(),
+            **({"peers": self.peers.snapshot()} if self.peers is not None else {}),
         }
 
     def _answer_health(self, query: zenoh.Query) -> None:
@@ -85,6 +87,48 @@ class Service:
             except Exception as exc:  # already gone with the session: nothing left to free
                 log.debug("undeclare failed: %s", exc)
         self._entities.clear()
+
+
+class PeerWatch:
+    """Who else is alive in the fleet, from liveliness tokens; logs each loss and return.
+
+    A service declares one for the roles it depends on (the controller watches
+    the planner, the robot-sim the controllers), so a lost peer is said in its
+    log the moment Zenoh notices, not when the data it sent runs stale.
+    """
+
+    def __init__(self, service: Service, roles: tuple[str, ...]) -> None:
+        self.roles = roles
+        self._lock = threading.Lock()
+        self.alive: set[str] = set()
+        self.lost: list[str] = []
+        self._service = service
+        service.keep(
+            service.session.liveliness().declare_subscriber(
+                alive_all(service.fleet.name, "*"), self._on_token, history=True
+            )
+        )
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        role, name = str(sample.key_expr).split("/")[-2:]
+        if role not in self.roles:
+            return
+        who = f"{role}/{name}"
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                if who in self.lost:
+                    self.lost.remove(who)
+                    log.warning("%s is back", who)
+                self.alive.add(who)
+            else:
+                self.alive.discard(who)
+                if not self._service.stop.is_set():
+                    self.lost.append(who)
+                    log.warning("lost %s", who)
+
+    def snapshot(self) -> dict[str, list[str]]:
+        with self._lock:
+            return {"alive": sorted(self.alive), "lost": list(self.lost)}
 
 
 def alive_names(session: zenoh.Session, fleet: str, role: str, *, timeout: float = 1.0) -> set[str]:

@@ -13,15 +13,15 @@ import zenoh
 
 endpoint, fleet, robot = sys.argv[1:4]
 x, y, theta, v, omega = (float(arg) for arg in sys.argv[4:9])
-dt, command = 0.02, {}  # 50 Hz; the newest command: until the first one, hold the start pose
+dt, command, key = 0.02, {}, f"zentrack/{fleet}/{robot}"  # 50 Hz; command: the newest one received
 
 config = zenoh.Config()
 config.insert_json5("mode", '"peer"')
 config.insert_json5("connect/endpoints", json.dumps([endpoint]))
 config.insert_json5("scouting/multicast/enabled", "false")
 with zenoh.open(config) as session:
-    odom = session.declare_publisher(f"zentrack/{fleet}/{robot}/odom", encoding=zenoh.Encoding.APPLICATION_JSON)
-    cmd = session.declare_subscriber(f"zentrack/{fleet}/{robot}/cmd", lambda s: command.update(json.loads(s.payload.to_bytes())))
+    odom = session.declare_publisher(f"{key}/odom", encoding=zenoh.Encoding.APPLICATION_JSON)
+    cmd = session.declare_subscriber(f"{key}/cmd", lambda sample: command.update(json.loads(sample.payload.to_bytes())))
     alive = session.liveliness().declare_token(f"zentrack/{fleet}/@alive/robot/{robot}")
     seq, tick = 0, time.time()
     while True:
@@ -29,7 +29,7 @@ with zenoh.open(config) as session:
         odom.put(json.dumps({"robot_id": robot, "seq": seq, "stamp": tick, **pose}))
         seq, tick = seq + 1, tick + dt
         time.sleep(max(0.0, tick - time.time()))
-        if command:  # eq. 9: v += a dt, omega += beta dt; then the pose along the arc of (v, omega) over dt
+        if command:  # until the first command, hold the start pose; then eq. 9 and the arc of (v, omega)
             v, omega = v + command["linear_accel"] * dt, omega + command["angular_accel"] * dt
             half = 0.5 * omega * dt
             chord = v * dt * (math.sin(half) / half if half else 1.0)

@@ -94,6 +94,21 @@ def control_step(
 ) -> tuple[ShuntingActivities, ControlOutput]:
     """One control step for N robots: new activities and the acceleration commands."""
     errors = error_posture(inputs.x_t, inputs.y_t, inputs.theta_t, inputs.x_c, inputs.y_c, inputs.theta_c)
+    return control_step_from_errors(activities, inputs, errors, params)
+
+
+def control_step_from_errors(
+    activities: ShuntingActivities,
+    inputs: ControlInputs,
+    errors: ErrorPosture,
+    params: ControllerParams,
+) -> tuple[ShuntingActivities, ControlOutput]:
+    """``control_step`` after eq. 2: ``errors`` must be ``error_posture`` of ``inputs``.
+
+    The offline simulator computes the error posture from cos θ_t and sin θ_t
+    evaluated ahead (``error_posture_from_trig``) and enters here, so the
+    control law itself has one implementation.
+    """
     rates = error_dynamics(errors, inputs.v_t, inputs.omega_t, inputs.v_c, inputs.omega_c)
     landing = landing_curve(
         errors.e_y,

@@ -31,10 +31,27 @@ def error_posture(
     theta_c: FloatArray,
 ) -> ErrorPosture:
     """Eq. 2: the current posture's error in the frame of the reference posture."""
+    return error_posture_from_trig(x_t, y_t, theta_t, np.cos(theta_t), np.sin(theta_t), x_c, y_c, theta_c)
+
+
+def error_posture_from_trig(
+    x_t: FloatArray,
+    y_t: FloatArray,
+    theta_t: FloatArray,
+    cos_t: FloatArray,
+    sin_t: FloatArray,
+    x_c: FloatArray,
+    y_c: FloatArray,
+    theta_c: FloatArray,
+) -> ErrorPosture:
+    """Eq. 2 given cos θ_t and sin θ_t, which the offline simulator computes ahead.
+
+    The reference posture does not depend on the robots, so its cos and sin can
+    be evaluated for many steps at once (see simulation.py); the values are the
+    same, bit for bit, as ``error_posture`` computes.
+    """
     dx = x_t - x_c
     dy = y_t - y_c
-    cos_t = np.cos(theta_t)
-    sin_t = np.sin(theta_t)
     return ErrorPosture(
         e_x=dx * cos_t + dy * sin_t,
         e_y=-dx * sin_t + dy * cos_t,

@@ -14,9 +14,17 @@ from typing import NamedTuple
 import numpy as np
 
 from zentrack.schemas.config import ControllerParams, RobotLimits, RobotSpec
-from zentrack.services.core.angles import FloatArray
-from zentrack.services.core.control import ControlInputs, TrackingController
-from zentrack.services.core.error_posture import ErrorPosture, posture_from_error
+from zentrack.services.core.angles import FloatArray, wrap_angle
+from zentrack.services.core.control import (
+    ControlInputs,
+    ShuntingActivities,
+    control_step_from_errors,
+)
+from zentrack.services.core.error_posture import (
+    ErrorPosture,
+    error_posture_from_trig,
+    posture_from_error,
+)
 from zentrack.services.core.metrics import TrackingMetrics, tracking_metrics
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
 from zentrack.services.core.robot_model import RobotState, robot_step
@@ -86,6 +94,102 @@ def step_count(duration: float, dt: float) -> int:
     return max(1, round(duration / dt))
 
 
+_REFERENCE_BLOCK = 1 << 18
+"""(step, robot) pairs of reference postures computed at once (2 MiB per column)."""
+
+
+class _FleetRun:
+    """One closed-loop run of N robots, the same maths as ``control_step`` and
+    ``robot_step`` in the order of ``simulate``'s docstring, arranged for speed:
+
+    * The robots are reordered, lines first and each group by start heading.
+      Every equation is elementwise, so the order changes no value, but
+      neighbours with close headings take the same branches in libm's sin and
+      cos, which then run about 1.5x faster.
+    * The reference postures do not depend on the robots, so p_t and cos θ_t,
+      sin θ_t (eq. 2) are computed for a block of steps at once: robot by robot
+      for the circles, whose angles then change slowly from one element to the
+      next (same libm branch effect), and once for all for the lines, whose θ_t
+      is constant. sin and cos are most of the run time (docs/performance.md).
+    """
+
+    def __init__(self, specs: Sequence[RobotSpec], params: ControllerParams, limits: RobotLimits) -> None:
+        paths = ReferencePaths.from_specs(specs)
+        state = initial_state(specs)
+        self.order = np.lexsort((paths.theta0, paths.omega != 0.0))
+        self.paths = ReferencePaths(*(np.ascontiguousarray(c[self.order]) for c in paths))
+        self.state = RobotState(*(np.ascontiguousarray(c[self.order]) for c in state))
+        self.activities = ShuntingActivities.zeros(len(specs))
+        self.params = params
+        self.limits = limits
+        self.lines = int(np.count_nonzero(paths.omega == 0.0))
+        n = len(specs)
+        self.block = max(1, _REFERENCE_BLOCK // n)
+        self.block_start = 0
+        self.block_steps = 0
+        self.x_t, self.y_t, self.theta_t, self.cos_t, self.sin_t = (np.empty((self.block, n)) for _ in range(5))
+        # A line (ω_t = 0, possibly −0) is posture_at with turn = ω_t·t = ±0 for
+        # every t ≥ 0, so θ_t and the chord's heading are constant and sinc = 1:
+        # p_t = (x0 + v t cos θ0', y0 + v t sin θ0', θ0'') exactly.
+        lines = slice(0, self.lines)
+        turn = self.paths.omega[lines] * 0.0
+        mid_heading = self.paths.theta0[lines] + 0.5 * turn
+        self.line_cos_mid = np.cos(mid_heading)
+        self.line_sin_mid = np.sin(mid_heading)
+        line_theta = wrap_angle(self.paths.theta0[lines] + turn)
+        self.theta_t[:, lines] = line_theta
+        self.cos_t[:, lines] = np.cos(line_theta)
+        self.sin_t[:, lines] = np.sin(line_theta)
+
+    def _fill_reference(self, k0: int, steps: int) -> None:
+        """p_t and cos θ_t, sin θ_t of steps k0 … k0 + steps − 1, one row per step."""
+        count = min(self.block, steps - k0)
+        # k·dt as a float64 product, the same number as posture_at(paths, k * dt).
+        t = np.arange(k0, k0 + count, dtype=np.float64) * self.params.dt
+        lines, circles = slice(0, self.lines), slice(self.lines, None)
+        rows = slice(0, count)
+        chord = self.paths.v[lines] * t[:, None]
+        np.add(self.paths.x0[lines], chord * self.line_cos_mid, out=self.x_t[rows, lines])
+        np.add(self.paths.y0[lines], chord * self.line_sin_mid, out=self.y_t[rows, lines])
+        if self.lines < len(self.order):
+            # Robot-major (robot, step) arrays, written through transposed views.
+            column = ReferencePaths(*(c[circles, None] for c in self.paths))
+            reference = posture_at(column, t[None, :])
+            self.x_t[rows, circles].T[...] = reference.x
+            self.y_t[rows, circles].T[...] = reference.y
+            self.theta_t[rows, circles].T[...] = reference.theta
+            np.cos(reference.theta, out=self.cos_t[rows, circles].T)
+            np.sin(reference.theta, out=self.sin_t[rows, circles].T)
+        self.block_start, self.block_steps = k0, count
+
+    def step(self, k: int, steps: int, trace: list[FloatArray] | None) -> None:
+        """Step k → k + 1 of every robot; with ``trace``, write row k of its columns."""
+        row = k - self.block_start
+        if row >= self.block_steps:
+            self._fill_reference(k, steps)
+            row = 0
+        x_t, y_t, theta_t = self.x_t[row], self.y_t[row], self.theta_t[row]
+        state = self.state
+        errors = error_posture_from_trig(
+            x_t, y_t, theta_t, self.cos_t[row], self.sin_t[row], state.x, state.y, state.theta
+        )
+        inputs = ControlInputs(x_t, y_t, theta_t, self.paths.v, self.paths.omega, *state)
+        self.activities, output = control_step_from_errors(self.activities, inputs, errors, self.params)
+        if trace is not None:
+            values = (
+                *state, output.linear_accel, output.angular_accel, *errors, x_t, y_t, theta_t,
+            )  # fmt: skip
+            for column, value in zip(trace, values, strict=True):
+                column[k] = value
+        self.state = robot_step(state, output.linear_accel, output.angular_accel, self.limits, self.params.dt)
+
+    def unordered(self, values: FloatArray) -> FloatArray:
+        """``values`` (robots along the last axis) back in the order of the specs."""
+        inverse = np.empty_like(self.order)
+        inverse[self.order] = np.arange(self.order.size)
+        return values[..., inverse]
+
+
 def simulate(
     specs: Sequence[RobotSpec],
     params: ControllerParams,
@@ -105,27 +209,17 @@ def simulate(
         raise ValueError("simulate needs at least one robot")
     limits = limits or RobotLimits(a_max=params.a_max, beta_max=params.beta_max)
     steps = step_count(duration, params.dt)
-    paths = ReferencePaths.from_specs(specs)
-    state = initial_state(specs)
-    controller = TrackingController(params, [s.id for s in specs])
-    columns: list[list[FloatArray]] = [[] for _ in TRACE_COLUMNS[1:]]
+    run = _FleetRun(specs, params, limits)
+    # Preallocated (K, N) columns, filled row by row (no per-step lists to stack).
+    trace = [np.empty((steps, len(specs))) for _ in TRACE_COLUMNS[1:]] if record else None
     for k in range(steps):
-        reference = posture_at(paths, k * params.dt)
-        output = controller.step(ControlInputs(*reference, *state))
-        if record:
-            row = (
-                *state, output.linear_accel, output.angular_accel, *output.errors,
-                reference.x, reference.y, reference.theta,
-            )  # fmt: skip
-            for column, value in zip(columns, row, strict=True):
-                column.append(value)
-        state = robot_step(state, output.linear_accel, output.angular_accel, limits, params.dt)
+        run.step(k, steps, trace)
         if progress is not None:
             progress(k)
-    if not record:
-        return state
+    if trace is None:
+        return RobotState(*(run.unordered(c) for c in run.state))
     t = np.arange(steps, dtype=np.float64) * params.dt
-    return Trace(t, *(np.stack(column) for column in columns))
+    return Trace(t, *(run.unordered(c) for c in trace))
 
 
 def simulate_trace(

@@ -1,0 +1,68 @@
+"""A lockstep fleet run over Zenoh equals the offline simulator, step for step.
+
+Three robots (two on lines, one on a circle, each with its own initial
+errors) run as planner, controller and robot-sim processes; each robot's CSV
+trace from ``fleet launch --trace-dir`` must equal ``simulate_trace`` row for
+row to 1e-9, and the JSON metrics must equal ``Trace.metrics``.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fleet_helpers import read_json, robot_table, run_cli, write_fleet
+
+from zentrack.schemas.fleet import load_fleet
+from zentrack.services.core.simulation import TRACE_COLUMNS, simulate_trace, step_count
+
+DURATION = 6.0
+
+
+def read_csv(path: Path) -> dict[str, np.ndarray]:
+    with path.open(newline="") as handle:
+        rows = list(csv.reader(handle))
+    header, body = rows[0], rows[1:]
+    assert tuple(header) == TRACE_COLUMNS
+    return {name: np.array([float(row[j]) for row in body]) for j, name in enumerate(header)}
+
+
+@pytest.mark.timeout(90)
+def test_lockstep_fleet_equals_offline_simulator(tmp_path: Path) -> None:
+    fleet_file = write_fleet(
+        tmp_path / "fleet.toml",
+        "lockstep3",
+        [
+            robot_table("line-a", path="line", ex0=0.0, ey0=1.0, etheta0=0.523, v0=1.0),
+            robot_table("line-b", path="line", y0=30.0, theta0=0.5, ex0=-0.4, ey0=-0.6, etheta0=-0.3, v0=0.5),
+            robot_table("circle-c", path="circle", y0=60.0, omega_ref=0.1, ex0=0.3, ey0=0.8, etheta0=0.2, v0=0.8),
+        ],
+    )
+    fleet = load_fleet(fleet_file)
+    out, traces = tmp_path / "out.json", tmp_path / "traces"
+    result = run_cli(
+        "fleet", "launch", str(fleet_file), "--clock", "lockstep", "--duration", str(DURATION),
+        "--trace-dir", str(traces), "--json", str(out), "--log-dir", str(tmp_path / "logs"),
+        timeout=75,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    summary = read_json(out)
+    assert summary["failures"] == [] and summary["events"] == [], summary
+
+    expected = simulate_trace(fleet.robots, fleet.controller, duration=DURATION, limits=fleet.robot_limits)
+    steps = step_count(DURATION, fleet.controller.dt)
+    assert expected.t.shape == (steps,)
+    for i, robot in enumerate(fleet.robots):
+        got = read_csv(traces / f"{robot.id}.csv")
+        assert got["t"].shape == (steps,), f"{robot.id}: {got['t'].size} rows, expected every one of {steps} steps"
+        for name in TRACE_COLUMNS:
+            want = expected.t if name == "t" else getattr(expected, name)[:, i]
+            np.testing.assert_allclose(got[name], want, rtol=0, atol=1e-9, err_msg=f"{robot.id}.{name}")
+
+        metrics, want_metrics = summary["robots"][robot.id], expected.metrics(i)
+        assert set(metrics) == set(want_metrics)
+        assert metrics["steps"] == want_metrics["steps"] == steps
+        for key, value in want_metrics.items():
+            assert metrics[key] == pytest.approx(value, rel=0, abs=1e-9), f"{robot.id}.{key}"

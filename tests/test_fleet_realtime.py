@@ -1,0 +1,208 @@
+"""Real-time fleets over Zenoh: convergence, an outside robot, robots joining and leaving.
+
+* A generated fleet of four robots (lines and circles) converges in 10 s.
+* One real-time fleet (one simulated robot, three ``external`` ones) runs
+  for 12 s with ``--listen`` on a free loopback port; the example program of
+  docs/protocol.md plays the outside robots:
+
+  - ``outside`` starts as soon as the fleet's controller is alive and must
+    converge (the example joins a running fleet);
+  - ``quitter`` starts at once too and is killed mid-run (a robot leaving);
+  - ``late`` starts once commands flow (a robot joining mid-run) and must
+    converge.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+import signal
+import threading
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+from fleet_helpers import (
+    EXAMPLE,
+    PROTOCOL_DOC,
+    Started,
+    fleet_session,
+    free_port,
+    read_json,
+    robot_table,
+    run_cli,
+    start_cli,
+    start_example,
+    wait_until,
+    write_fleet,
+)
+
+from zentrack.schemas.config import RobotSpec
+from zentrack.schemas.fleet import load_fleet
+from zentrack.services.core.simulation import initial_state
+
+CONVERGED_M = 0.05
+
+
+@pytest.mark.timeout(60)
+def test_realtime_fleet_of_four_converges(tmp_path: Path) -> None:
+    out = tmp_path / "out.json"
+    result = run_cli(
+        "fleet", "launch", "--robots", "4", "--path", "mixed", "--duration", "10", "--json", str(out),
+        "--log-dir", str(tmp_path / "logs"),
+        timeout=50,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    summary = read_json(out)
+    assert summary["clock"] == "real-time"
+    assert summary["failures"] == [] and summary["events"] == [], summary
+    assert set(summary["exit_codes"].values()) == {0}, summary["exit_codes"]
+    assert len(summary["robots"]) == 4
+    for robot_id, metrics in summary["robots"].items():
+        # 10 s at 50 Hz: allow for a few periods lost in start-up and shutdown.
+        assert metrics["steps"] >= 450, (robot_id, metrics)
+        assert metrics["final_position_error_m"] < CONVERGED_M, (robot_id, metrics)
+
+
+# -- the outside robots ----------------------------------------------------------
+
+FLEET = "outside"
+DURATION = 12.0
+
+
+def start_pose(spec: RobotSpec) -> tuple[float, float, float, float, float]:
+    """The posture of ``spec``'s initial errors to its path at t = 0, and its initial velocities."""
+    state = initial_state([spec])
+    return tuple(float(column[0]) for column in state)  # type: ignore[return-value]
+
+
+class CommandCounter:
+    """Counts the commands seen on zentrack/<fleet>/*/cmd, per robot."""
+
+    def __init__(self, session: zenoh.Session, fleet: str) -> None:
+        self._lock = threading.Lock()
+        self.counts: Counter[str] = Counter()
+        self.subscriber = session.declare_subscriber(f"zentrack/{fleet}/*/cmd", self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        robot_id = str(sample.key_expr).split("/")[2]
+        with self._lock:
+            self.counts[robot_id] += 1
+
+    def __getitem__(self, robot_id: str) -> int:
+        with self._lock:
+            return self.counts[robot_id]
+
+
+@dataclass
+class OutsideRun:
+    returncode: int
+    summary: dict[str, Any]
+    controller_log: str
+    launcher: Started
+    robots: dict[str, Started]
+
+
+@pytest.fixture(scope="module")
+def outside_run(tmp_path_factory: pytest.TempPathFactory) -> OutsideRun:
+    tmp = tmp_path_factory.mktemp("outside")
+    fleet_file = write_fleet(
+        tmp / "fleet.toml",
+        FLEET,
+        [
+            robot_table("sim", path="line"),
+            robot_table("outside", path="line", y0=30.0, external=True, ex0=0.2, ey0=1.0, etheta0=0.523),
+            robot_table("late", path="circle", y0=60.0, omega_ref=0.1, external=True, ey0=-0.5, etheta0=-0.2),
+            robot_table("quitter", path="line", y0=90.0, external=True),
+        ],
+    )
+    fleet = load_fleet(fleet_file)
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    out, logs = tmp / "out.json", tmp / "logs"
+    launcher = start_cli(
+        "fleet", "launch", str(fleet_file), "--duration", str(DURATION), "--listen", endpoint,
+        "--json", str(out), "--log-dir", str(logs),
+        out_dir=tmp, name="launcher",
+    )  # fmt: skip
+    robots: dict[str, Started] = {}
+
+    def example(robot_id: str) -> None:
+        robots[robot_id] = start_example(endpoint, FLEET, robot_id, start_pose(fleet.robot(robot_id)), out_dir=tmp)
+
+    try:
+        with fleet_session(launcher, port, FLEET) as session:
+            commands = CommandCounter(session, FLEET)
+            example("outside")
+            example("quitter")
+            # A robot joining a fleet that is already running: once commands flow (1 s of path).
+            wait_until(lambda: commands["quitter"] >= 50, timeout=30, what="commands for quitter")
+            example("late")
+            wait_until(lambda: commands["late"] >= 50, timeout=30, what="commands for late")
+            # A robot leaving mid-run: gone without a goodbye.
+            robots["quitter"].kill()
+            commands.subscriber.undeclare()
+        returncode = launcher.wait(timeout=DURATION + 30)
+    finally:
+        for process in robots.values():
+            process.stop()
+        launcher.stop()
+    assert out.is_file(), launcher.report()
+    return OutsideRun(returncode, read_json(out), (logs / "controller.log").read_text(), launcher, robots)
+
+
+@pytest.mark.timeout(90)
+def test_outside_robot_example_joins_and_converges(outside_run: OutsideRun) -> None:
+    assert outside_run.returncode == 0, outside_run.launcher.report()
+    metrics = outside_run.summary["robots"]["outside"]
+    assert metrics.get("steps", 0) > 0.7 * DURATION / 0.02, metrics
+    assert metrics["final_position_error_m"] < CONVERGED_M, metrics
+    # The simulated robot of the same fleet converges too: the outside robots did not disturb it.
+    assert outside_run.summary["robots"]["sim"]["final_position_error_m"] < CONVERGED_M
+
+
+@pytest.mark.timeout(90)
+def test_robot_joining_and_leaving_mid_run(outside_run: OutsideRun) -> None:
+    run = outside_run
+    assert run.returncode == 0, run.launcher.report()
+    assert run.summary["failures"] == [], run.summary
+    # The robot that joined late converges.
+    assert run.summary["robots"]["late"]["final_position_error_m"] < CONVERGED_M, run.summary["robots"]["late"]
+    # The robot that left has the metrics of the steps it ran.
+    quitter = run.summary["robots"]["quitter"]
+    assert 50 <= quitter.get("steps", 0) < 0.7 * DURATION / 0.02, quitter
+    # The controller saw both.
+    for robot_id in ("outside", "late", "quitter"):
+        assert f"robot {robot_id} joined" in run.controller_log, run.controller_log
+    assert re.search(r"robot quitter left", run.controller_log), run.controller_log
+    assert not re.search(r"robot (outside|late) left", run.controller_log), run.controller_log
+    assert "lost robot/quitter" in run.summary["events"], run.summary["events"]
+    assert run.robots["quitter"].popen.returncode == -signal.SIGKILL
+
+
+# -- the example is the one in the docs --------------------------------------------
+
+
+def protocol_doc_example() -> str:
+    text = PROTOCOL_DOC.read_text()
+    blocks = re.findall(r"```python\n# docs/examples/outside_robot\.py\n(.*?)```", text, flags=re.DOTALL)
+    assert len(blocks) == 1, "docs/protocol.md must hold exactly one '# docs/examples/outside_robot.py' block"
+    return blocks[0]
+
+
+@pytest.mark.timeout(10)
+def test_protocol_doc_example_is_the_example_file() -> None:
+    source = EXAMPLE.read_text()
+    assert protocol_doc_example() == source, "docs/protocol.md and docs/examples/outside_robot.py differ"
+    assert len(source.splitlines()) < 40
+    imported = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            imported.update(alias.name.split(".")[0] for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            imported.add((node.module or "").split(".")[0])
+    assert imported <= {"zenoh", "json", "math", "time", "sys"}, imported
+
