@@ -9,14 +9,28 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+import zenoh
+from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
 
 from zentrack.cli.errors import clear_errors, fail
-from zentrack.cli.options import ClockChoice
+from zentrack.cli.options import (
+    ClockChoice,
+    ConfigOption,
+    ConnectOption,
+    ListenOption,
+    ModeOption,
+    ScoutingOption,
+    ZenohModeChoice,
+    zenoh_options,
+)
 from zentrack.cli.simulate import write_columns_csv
 from zentrack.cli.tables import print_metrics
 from zentrack.schemas.fleet import FleetConfig, default_fleet, generated_fleet, load_fleet
+from zentrack.schemas.topics import health_all
 from zentrack.services.launcher import FleetRun, RunOptions, RunResult
+from zentrack.services.transport import open_session
 
 app = typer.Typer(help="Run fleets of robots as separate service processes over Zenoh.", no_args_is_help=True)
 
@@ -148,3 +162,73 @@ def launch(
                 typer.echo(f"Error: {failure}", err=True)
             typer.echo(f"Service logs: {result.log_dir}", err=True)
             raise typer.Exit(1)
+
+
+def _health_rows(replies: list[dict[str, object]]) -> Table:
+    table = Table(title="Fleet health")
+    for column in ("fleet", "service", "name", "uptime s", "received", "sent", "rejected", "robots", "peers lost"):
+        table.add_column(column, no_wrap=True)
+    for h in sorted(replies, key=lambda r: (str(r.get("fleet")), str(r.get("service")), str(r.get("name")))):
+        rejected = h.get("rejected") or {}
+        assert isinstance(rejected, dict)
+        robots = h.get("robots") or {}
+        assert isinstance(robots, dict)
+        states: dict[str, int] = {}
+        for info in robots.values():
+            state = str(info.get("state", "?")) if isinstance(info, dict) else "?"
+            states[state] = states.get(state, 0) + 1
+        peers = h.get("peers") or {}
+        lost = ", ".join(peers.get("lost", [])) if isinstance(peers, dict) else ""
+        table.add_row(
+            str(h.get("fleet")),
+            str(h.get("service")),
+            str(h.get("name")),
+            f"{float(h.get('uptime_s', 0.0)):.1f}",  # type: ignore[arg-type]
+            str(h.get("received")),
+            str(h.get("sent")),
+            ", ".join(f"{k}: {v}" for k, v in rejected.items()) or "0",
+            ", ".join(f"{n} {s}" for s, n in sorted(states.items())) or "-",
+            lost or "-",
+        )
+    return table
+
+
+@app.command()
+def status(
+    fleet_name: Annotated[str, typer.Option("--fleet-name", help="Fleet to ask; '*' for every fleet.")] = "*",
+    timeout: Annotated[float, typer.Option(help="How long to wait for answers, s.")] = 2.0,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the raw health answers as JSON.")] = False,
+    zenoh_mode: ModeOption = ZenohModeChoice.peer,
+    connect: ConnectOption = None,
+    listen: ListenOption = None,
+    zenoh_config: ConfigOption = None,
+    multicast_scouting: ScoutingOption = True,
+) -> None:
+    """Ask every service of a fleet for its health (uptime, messages, rejections, robots) and show a table.
+
+    To reach a fleet started with ``fleet launch --listen ENDPOINT``, pass ``--connect ENDPOINT``.
+    """
+    with clear_errors():
+        options = zenoh_options(zenoh_mode, connect, listen, zenoh_config, multicast_scouting)
+        replies: list[dict[str, object]] = []
+        with open_session(options) as session:
+            for reply in session.get(
+                health_all(fleet_name),
+                target=zenoh.QueryTarget.ALL,
+                consolidation=zenoh.ConsolidationMode.NONE,
+                timeout=timeout,
+            ):
+                if reply.ok is None:
+                    continue
+                try:
+                    answer = json.loads(reply.ok.payload.to_bytes())
+                except ValueError:
+                    continue
+                if isinstance(answer, dict):
+                    replies.append(answer)
+        if json_out:
+            typer.echo(json.dumps(replies, indent=2))
+            return
+        if not replies:
+            raise fail(f"no service of fleet {fleet_name!r} answered within {timeout:g} s", code=1)
+        Console(width=max(Console().width, 140)).print(_health_rows(replies))

@@ -23,7 +23,7 @@ from zentrack.schemas.fleet import FleetConfig, encode_fleet
 from zentrack.services.core.metrics import TrackingMetrics
 from zentrack.services.manager import ProcessManager, ProcessSpec
 from zentrack.services.monitor import FleetMonitor
-from zentrack.services.transport import Clock, ZenohOptions, open_session
+from zentrack.services.transport import Clock, ZenohMode, ZenohOptions, open_session
 
 log = logging.getLogger("zentrack.launcher")
 
@@ -50,6 +50,11 @@ class RunOptions:
     controllers: int = 1
     robot_sims: int = 1
     start_delay: float = 3.0
+    # The hub is the launcher's own session, embedded in its process. As a
+    # router it forwards between every session connected to it, so an outside
+    # robot or `fleet status` that connects to a --listen endpoint reaches
+    # every service, not only the peers it happens to gossip its way to.
+    hub_mode: ZenohMode = "router"
     log_dir: Path | None = None
 
 
@@ -117,7 +122,7 @@ class FleetRun:
         o = self.options
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.fleet_file.write_text(encode_fleet(self.fleet))
-        hub_options = ZenohOptions(mode="peer", listen=(self.hub, *o.listen), multicast_scouting=False)
+        hub_options = ZenohOptions(mode=o.hub_mode, listen=(self.hub, *o.listen), multicast_scouting=False)
         manager = ProcessManager(self.log_dir)
         failures: list[str] = []
         with open_session(hub_options) as session:

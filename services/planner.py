@@ -57,7 +57,9 @@ class Planner(Service):
             self.keep(session.declare_subscriber(ODOMETRY.all_robots(fleet.name), self.odometry.callback))
 
     def robot_states(self) -> dict[str, object]:
-        return {rid: {"references_published": int(self.published[i])} for i, rid in enumerate(self.ids)}
+        return {
+            rid: {"state": "planned", "references_published": int(self.published[i])} for i, rid in enumerate(self.ids)
+        }
 
     def publish(self, rows: np.ndarray, t: np.ndarray, seq: np.ndarray, stamps: np.ndarray) -> None:
         """Publish the references of robots ``rows`` at path times ``t``."""

@@ -142,9 +142,7 @@ class TestErrorPosture:
         # θ_t − θ_c = π − 0 = π stays π; 0 − π = −π → π.
         z = np.zeros(4)
         e = error_posture(z, z, arr(3.0, -3.0, PI, 0.0), z, z, arr(-3.0, 3.0, 0.0, PI))
-        np.testing.assert_allclose(
-            e.e_theta, [-0.28318530717958623, 0.28318530717958623, PI, PI], atol=1e-15
-        )
+        np.testing.assert_allclose(e.e_theta, [-0.28318530717958623, 0.28318530717958623, PI, PI], atol=1e-15)
         assert e.e_theta[2] == PI and e.e_theta[3] == PI
 
     def test_eq3_hand_values(self) -> None:
@@ -152,9 +150,7 @@ class TestErrorPosture:
         # ė_x = 1 − 0.8 cos 0.3 + 0.1·(−0.2) = 1 − 0.76426919 − 0.02 = 0.21573081
         # ė_y = −0.1·0.5 + 0.8 sin 0.3 = −0.05 + 0.23641617 = 0.18641617
         # ė_θ = 0.1 − 0.05 = 0.05
-        rates = error_dynamics(
-            ErrorPosture(arr(0.5), arr(-0.2), arr(0.3)), arr(1.0), arr(0.1), arr(0.8), arr(0.05)
-        )
+        rates = error_dynamics(ErrorPosture(arr(0.5), arr(-0.2), arr(0.3)), arr(1.0), arr(0.1), arr(0.8), arr(0.05))
         np.testing.assert_allclose(rates.e_x, [0.21573081], atol=1e-8)
         np.testing.assert_allclose(rates.e_y, [0.18641617], atol=1e-8)
         np.testing.assert_allclose(rates.e_theta, [0.05], atol=1e-15)
@@ -249,9 +245,7 @@ class TestShunting:
             atol=1e-15,
         )
         # A = 2, B = 3, D = 0.5: e = 1 → 3/3 = 1; e = −1 → −0.5/3 = −1/6.
-        np.testing.assert_allclose(
-            shunting_equilibrium(arr(1.0, -1.0), A=2, B=3, D=0.5), [1.0, -1 / 6], atol=1e-15
-        )
+        np.testing.assert_allclose(shunting_equilibrium(arr(1.0, -1.0), A=2, B=3, D=0.5), [1.0, -1 / 6], atol=1e-15)
 
     def test_exact_step_hand_value(self) -> None:
         # A = B = D = 1, e = 0.8, ζ0 = −0.5, dt = 0.1:
@@ -312,9 +306,7 @@ class TestShunting:
             assert -D <= equilibrium[0] <= B
 
     @FAST
-    @given(
-        zeta=st.floats(-1, 1), inputs=st.lists(st.floats(-1e9, 1e9), min_size=1, max_size=30)
-    )
+    @given(zeta=st.floats(-1, 1), inputs=st.lists(st.floats(-1e9, 1e9), min_size=1, max_size=30))
     def test_paper_bounds_exact(self, zeta: float, inputs: list[float]) -> None:
         # B = D = 1 (the paper's values): ζ stays in [−1, 1] for the controller's dt.
         z = arr(zeta)
@@ -422,7 +414,9 @@ class TestLandingCurve:
     def test_landing_angle_continuous_at_zero(self) -> None:
         # θ_p − θ_t → 0 like |e_y|^(2/3): for e_y = 1e-300 it is ~1e-200, not a
         # finite jump. (Regression: the singular floor used to leak into θ_p.)
-        lc = landing_curve(arr(1e-300, -5e-324, 1e-20), arr(0.0, 0.0, 0.0), arr(0.0, 0.0, 0.0), c_e=2.0, omega_p_max=1.0)
+        lc = landing_curve(
+            arr(1e-300, -5e-324, 1e-20), arr(0.0, 0.0, 0.0), arr(0.0, 0.0, 0.0), c_e=2.0, omega_p_max=1.0
+        )
         assert abs(lc.landing_angle[0]) < 1e-190
         assert abs(lc.landing_angle[1]) < 1e-200
         # 3·2·(1e-20/2)^(2/3) = 6·(5e-21)^(2/3) = 6·2.924e-14 = 1.7544e-13
@@ -465,9 +459,7 @@ class TestSwitchingAndSaturation:
     def test_eq16_saturation(self) -> None:
         # v_s/dt with dt = 0.02: 0.2/0.02 = 10 → a_max = 0.3; −10 → −0.3;
         # 0.002/0.02 = 0.1 → 0.1 (linear zone).
-        np.testing.assert_array_equal(
-            saturate(arr(0.2, -0.2, 0.002) / 0.02, 0.3), arr(0.3, -0.3, 0.002 / 0.02)
-        )
+        np.testing.assert_array_equal(saturate(arr(0.2, -0.2, 0.002) / 0.02, 0.3), arr(0.3, -0.3, 0.002 / 0.02))
         assert saturate(arr(0.3), 0.3)[0] == 0.3
 
     def test_eq18_hand_value_with_beta_max(self) -> None:
@@ -717,9 +709,7 @@ class TestReferencePaths:
 
     def test_radius(self) -> None:
         # v_t/ω_t: 1/0.1 = 10 m (note 6, the paper's circle), 1/(−0.2) = −5 m, line → inf
-        paths = ReferencePaths(
-            np.zeros(3), np.zeros(3), np.zeros(3), arr(1.0, 1.0, 1.0), arr(0.1, -0.2, 0.0)
-        )
+        paths = ReferencePaths(np.zeros(3), np.zeros(3), np.zeros(3), arr(1.0, 1.0, 1.0), arr(0.1, -0.2, 0.0))
         np.testing.assert_allclose(paths.radius()[:2], [10.0, -5.0], rtol=1e-15)
         assert paths.radius()[2] == math.inf
 
@@ -731,9 +721,7 @@ class TestReferencePaths:
         v=st.floats(-5, 5),
         omega=st.floats(-2, 2),
     )
-    def test_advance_by_zero_is_identity(
-        self, x: float, y: float, theta: float, v: float, omega: float
-    ) -> None:
+    def test_advance_by_zero_is_identity(self, x: float, y: float, theta: float, v: float, omega: float) -> None:
         ref = ReferencePosture(arr(x), arr(y), arr(theta), arr(v), arr(omega))
         out = advance_reference(ref, 0.0)
         for got, want in zip(out, ref, strict=True):
@@ -746,9 +734,7 @@ class TestReferencePaths:
         t1=st.floats(0, 50),
         t2=st.floats(0, 50),
     )
-    def test_advance_composes_with_posture_at(
-        self, theta0: float, omega: float, t1: float, t2: float
-    ) -> None:
+    def test_advance_composes_with_posture_at(self, theta0: float, omega: float, t1: float, t2: float) -> None:
         paths = ReferencePaths(arr(1.0), arr(-2.0), arr(theta0), arr(1.5), arr(omega))
         later = advance_reference(posture_at(paths, t1), t2)
         direct = posture_at(paths, t1 + t2)

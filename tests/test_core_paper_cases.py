@@ -48,9 +48,7 @@ def test_paper_defaults() -> None:
 @pytest.mark.parametrize("path", PATHS)
 def test_starts_at_the_paper_initial_errors(path: str) -> None:
     trace = paper_run(path, 1.0)
-    np.testing.assert_allclose(
-        [trace.e_x[0, 0], trace.e_y[0, 0], trace.e_theta[0, 0]], [0.0, 1.0, 0.523], atol=1e-12
-    )
+    np.testing.assert_allclose([trace.e_x[0, 0], trace.e_y[0, 0], trace.e_theta[0, 0]], [0.0, 1.0, 0.523], atol=1e-12)
     assert (trace.v[0, 0], trace.omega[0, 0]) == (1.0, 0.0)
     assert trace.t[0] == 0.0 and trace.t[1] == pytest.approx(0.02)
 

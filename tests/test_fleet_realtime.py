@@ -18,6 +18,7 @@ import ast
 import re
 import signal
 import threading
+import time
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -80,17 +81,19 @@ def start_pose(spec: RobotSpec) -> tuple[float, float, float, float, float]:
 
 
 class CommandCounter:
-    """Counts the commands seen on zentrack/<fleet>/*/cmd, per robot."""
+    """Counts the commands seen on zentrack/<fleet>/*/cmd, per robot, and when the first came (Unix time)."""
 
     def __init__(self, session: zenoh.Session, fleet: str) -> None:
         self._lock = threading.Lock()
         self.counts: Counter[str] = Counter()
+        self.first: dict[str, float] = {}
         self.subscriber = session.declare_subscriber(f"zentrack/{fleet}/*/cmd", self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         robot_id = str(sample.key_expr).split("/")[2]
         with self._lock:
             self.counts[robot_id] += 1
+            self.first.setdefault(robot_id, time.time())
 
     def __getitem__(self, robot_id: str) -> int:
         with self._lock:
@@ -125,17 +128,21 @@ def outside_run(tmp_path_factory: pytest.TempPathFactory) -> OutsideRun:
     out, logs = tmp / "out.json", tmp / "logs"
     launcher = start_cli(
         "fleet", "launch", str(fleet_file), "--duration", str(DURATION), "--listen", endpoint,
-        "--json", str(out), "--log-dir", str(logs),
+        "--json", str(out), "--log-dir", str(logs), "--trace-dir", str(tmp / "traces"),
         out_dir=tmp, name="launcher",
     )  # fmt: skip
     robots: dict[str, Started] = {}
 
+    started = {}
+
     def example(robot_id: str) -> None:
+        started[robot_id] = time.time()
         robots[robot_id] = start_example(endpoint, FLEET, robot_id, start_pose(fleet.robot(robot_id)), out_dir=tmp)
 
     try:
         with fleet_session(launcher, port, FLEET) as session:
             commands = CommandCounter(session, FLEET)
+            up = time.time()
             example("outside")
             example("quitter")
             # A robot joining a fleet that is already running: once commands flow (1 s of path).
@@ -145,6 +152,7 @@ def outside_run(tmp_path_factory: pytest.TempPathFactory) -> OutsideRun:
             # A robot leaving mid-run: gone without a goodbye.
             robots["quitter"].kill()
             commands.subscriber.undeclare()
+            print("DEBUG", up, started, commands.first)
         returncode = launcher.wait(timeout=DURATION + 30)
     finally:
         for process in robots.values():
