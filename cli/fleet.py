@@ -27,7 +27,13 @@ from zentrack.cli.options import (
 )
 from zentrack.cli.simulate import write_columns_csv
 from zentrack.cli.tables import print_metrics
-from zentrack.schemas.fleet import FleetConfig, default_fleet, generated_fleet, load_fleet
+from zentrack.schemas.fleet import (
+    FleetConfig,
+    default_fleet,
+    generated_fleet,
+    load_fleet,
+    load_fleet_refusing_invalid_robots,
+)
 from zentrack.schemas.topics import health_all
 from zentrack.services.launcher import FleetRun, RunOptions, RunResult
 from zentrack.services.transport import open_session
@@ -41,11 +47,16 @@ class FleetPath(str, Enum):
     mixed = "mixed"
 
 
-def _fleet(fleet_file: Path | None, robots: int | None, path: FleetPath | None) -> FleetConfig:
+def _fleet(fleet_file: Path | None, robots: int | None, path: FleetPath | None, skip_invalid: bool) -> FleetConfig:
     if fleet_file is not None:
         if robots is not None or path is not None:
             raise fail("give a fleet file or --robots/--path, not both")
-        return load_fleet(fleet_file)
+        if not skip_invalid:
+            return load_fleet(fleet_file)
+        fleet, refused = load_fleet_refusing_invalid_robots(fleet_file)
+        for message in refused:
+            typer.echo(f"Error: {message}", err=True)
+        return fleet
     if robots is None and path is None:
         return default_fleet()
     return generated_fleet(robots=robots or 4, path=(path or FleetPath.mixed).value, name="fleet")
@@ -94,6 +105,10 @@ def launch(
     controllers: Annotated[int, typer.Option(min=1, help="Controller processes sharing the fleet.")] = 1,
     robot_sims: Annotated[int, typer.Option(min=1, help="Robot-simulator processes sharing the fleet.")] = 1,
     start_delay: Annotated[float, typer.Option(help="Real time: seconds between launch and the paths' start.")] = 3.0,
+    skip_invalid_robots: Annotated[
+        bool,
+        typer.Option(help="Refuse only the robots whose tables are invalid (each with an error) and run the rest."),
+    ] = False,
     log_dir: Annotated[
         Path | None, typer.Option(help="Where the services' logs go (default: a new temporary folder).")
     ] = None,
@@ -107,7 +122,7 @@ def launch(
     with clear_errors():
         if duration <= 0:
             raise fail(f"--duration must be > 0 s, got {duration}")
-        fleet = _fleet(fleet_file, robots, path)
+        fleet = _fleet(fleet_file, robots, path, skip_invalid_robots)
         run = FleetRun(
             fleet,
             RunOptions(
@@ -135,7 +150,10 @@ def launch(
                 transient=True,
             ) as bar:
                 task = bar.add_task("run", total=duration)
-                result = run.run(progress=lambda t: bar.update(task, completed=t))
+                result = run.run(
+                    progress=lambda t: bar.update(task, completed=t),
+                    on_event=lambda event: bar.console.print(f"[yellow]{event}[/]"),
+                )
         finally:
             for s, handler in previous.items():
                 signal.signal(s, handler)
@@ -145,8 +163,6 @@ def launch(
         missing = [rid for rid, m in result.metrics.items() if m is None]
         if missing:
             typer.echo(f"No complete control step from: {', '.join(missing)}", err=True)
-        for event in result.events:
-            typer.echo(f"event: {event}", err=True)
         if trace_dir is not None:
             origin = 0.0 if clock is ClockChoice.lockstep else run.epoch
             assert run.monitor is not None

@@ -119,11 +119,46 @@ def decode_fleet(text: str, *, source: str = "<fleet>") -> FleetConfig:
 
 def load_fleet(path: Path) -> FleetConfig:
     """Read and validate a fleet file."""
+    return decode_fleet(_read(path), source=str(path))
+
+
+def _read(path: Path) -> str:
     try:
-        text = path.read_text()
+        return path.read_text()
     except OSError as exc:
         raise ConfigError(f"cannot read fleet file {path}: {exc.strerror}") from None
-    return decode_fleet(text, source=str(path))
+
+
+def load_fleet_refusing_invalid_robots(path: Path) -> tuple[FleetConfig, list[str]]:
+    """Read a fleet file, refusing only the robots whose tables are invalid.
+
+    Returns the fleet of the valid robots and one error per refused robot
+    (naming its line and field). Anything wrong outside the robot tables, or
+    no valid robot at all, is still an error for the whole file.
+    """
+    text = _read(path)
+    try:
+        raw = msgspec.toml.decode(text.encode())
+    except msgspec.DecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    robots = raw.get("robots") if isinstance(raw, dict) else None
+    if not isinstance(robots, list):
+        return decode_fleet(text, source=str(path)), []
+    refused: list[str] = []
+    kept = []
+    for index, table in enumerate(robots):
+        try:
+            msgspec.convert(table, RobotSpec)
+        except msgspec.ValidationError as exc:
+            line = _line_of(text, f"$.robots[{index}]")
+            robot_id = table.get("id", f"#{index + 1}") if isinstance(table, dict) else f"#{index + 1}"
+            refused.append(f"{path}:{line}: robot {robot_id!r} refused: {exc}")
+            continue
+        kept.append(table)
+    if not kept:
+        raise ConfigError(f"{path}: no valid robot: " + "; ".join(refused))
+    fleet = decode_fleet(msgspec.toml.encode({**raw, "robots": kept}).decode(), source=str(path))
+    return fleet, refused
 
 
 def encode_fleet(fleet: FleetConfig) -> str:

@@ -118,7 +118,9 @@ class FleetRun:
             return monitor.latest_seq * self.fleet.controller.dt
         return max(0.0, monitor.latest_stamp - self.epoch)
 
-    def run(self, progress: Callable[[float], None] | None = None) -> RunResult:
+    def run(
+        self, progress: Callable[[float], None] | None = None, on_event: Callable[[str], None] | None = None
+    ) -> RunResult:
         o = self.options
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.fleet_file.write_text(encode_fleet(self.fleet))
@@ -133,7 +135,7 @@ class FleetRun:
                     manager.start(spec)
                     if spec.name == "recorder":
                         self._wait_for(lambda: "recorder" in monitor.alive_of("recorder"), timeout=20.0)
-                failures = self._watch(manager, progress)
+                failures = self._watch(manager, progress, on_event)
                 time.sleep(0.3)  # the last commands and odometry still in flight
             finally:
                 monitor.expecting_exits = True
@@ -171,14 +173,26 @@ class FleetRun:
                 return False
         return True
 
-    def _watch(self, manager: ProcessManager, progress: Callable[[float], None] | None) -> list[str]:
-        """Wait for the end of the run; the failures seen on the way."""
+    def _watch(
+        self,
+        manager: ProcessManager,
+        progress: Callable[[float], None] | None,
+        on_event: Callable[[str], None] | None,
+    ) -> list[str]:
+        """Wait for the end of the run; the failures seen on the way. Losses are told as they happen."""
         o = self.options
+        assert self.monitor is not None
+        told = 0
         has_sims = any(p.spec.exits_when_done for p in manager.processes)
         wall_deadline = self.epoch + o.duration
         while not self.stop.wait(0.05):
             if progress is not None:
                 progress(min(self.simulated_time(), o.duration))
+            events = self.monitor.events
+            if on_event is not None and len(events) > told:
+                for event in events[told:]:
+                    on_event(event)
+                told = len(events)
             failed = manager.failed()
             if failed:
                 return [f"{p.spec.name} exited with code {p.returncode}:\n{p.log_tail()}" for p in failed]
