@@ -5,6 +5,7 @@ from __future__ import annotations
 import typer
 
 from zentrack.cli import fleet, protocol
+from zentrack.cli.router import router
 from zentrack.cli.services import controller, planner, robot_sim
 from zentrack.cli.simulate import simulate
 
@@ -19,6 +20,7 @@ app.command()(simulate)
 app.command()(planner)
 app.command()(controller)
 app.command("robot-sim")(robot_sim)
+app.command()(router)
 app.add_typer(fleet.app, name="fleet")
 app.add_typer(protocol.app, name="protocol")
 

@@ -43,6 +43,9 @@ class ControllerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True, 
 
     ``omega_p_max`` bounds the landing-curve feed-forward |ω_p − ω_t| (eq. 17),
     which is singular at e_y = 0 (ERRATA note 3).
+
+    ``allow_reverse`` (default false) lets the linear control drive v_c below
+    0; by default the robot never reverses (``control.forward_only``, ERRATA 8).
     """
 
     A: float = 1.0
@@ -53,8 +56,11 @@ class ControllerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True, 
     beta_max: float = 1.2
     dt: float = 0.02
     omega_p_max: float = 1.0
+    allow_reverse: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.allow_reverse, bool):
+            raise ConfigError(f"controller.allow_reverse must be true or false, got {self.allow_reverse!r}")
         _require_positive(
             "controller",
             A=self.A,

@@ -28,10 +28,9 @@ PI = math.pi
 LONG_RUN_S = 120.0
 LANDED_M = 0.05
 
-# Circles: the convergence claim is checked for initial position errors up to
-# CIRCLE_CONVERGENCE_RADIUS_M (see test_known_divergence_on_circle_far_ahead_inside
-# for a robot 5 m ahead and 5 m inside a circle that does not land).
-CIRCLE_CONVERGENCE_RADIUS_M = 4.0
+# Circles: besides the full box, a disc of initial position errors is drawn
+# separately so that the corner cases near |e| = 5 m are not left to chance.
+CIRCLE_CONVERGENCE_RADIUS_M = 5.0
 
 PROPERTY_SETTINGS = settings(
     max_examples=10,
@@ -124,27 +123,29 @@ def test_closed_loop_properties(
     np.testing.assert_allclose(trace.e_y[0], [s.ey0 for s in specs], atol=1e-9)
     # Every robot (lines, all circles): finite, inside the box.
     assert_finite_and_bounded(trace, params)
-    # Lines: lands from anywhere in the box. Circles: from within the disc.
-    n_lines, n_circles = len(lines), len(circles)
-    assert_landed(trace, range(n_lines), specs)
-    assert_landed(trace, range(n_lines + n_circles, len(specs)), specs)
+    # Every robot lands: lines and circles, from anywhere in the box.
+    assert_landed(trace, range(len(specs)), specs)
+    # The controller never drives a robot backwards (control.forward_only).
+    assert np.all(trace.v >= 0.0)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "known limitation: a robot 5 m ahead of and 5 m inside a circle (ω_t = 0.1), "
-        "facing backwards from rest, reverses, ends up perpendicular to the path with "
-        "v → −∞ (the linear law of eq. 15 has ~no authority when |e_θ| ≈ π/2) and "
-        "never lands; see ERRATA note 8"
-    ),
-)
-def test_known_divergence_on_circle_far_ahead_inside() -> None:
+@pytest.mark.parametrize("allow_reverse", [False, True])
+def test_far_ahead_inside_a_circle_lands_only_without_reversing(allow_reverse: bool) -> None:
+    """A robot 5 m ahead of and 5 m inside a circle (ω_t = 0.1), facing backwards from rest.
+
+    Allowed to reverse, it backs away, ends up perpendicular to the path where
+    eq. 15 has no authority over e_x (cos e_θ ≈ 0) and its speed runs away; the
+    forward-only bound (ERRATA 8) makes it stop, turn and land.
+    """
     spec = RobotSpec(id="far", path="circle", omega_ref=0.1, ex0=-5.0, ey0=-5.0, etheta0=-3.0, v0=0.0)
-    params = ControllerParams()
+    params = ControllerParams(allow_reverse=allow_reverse)
     trace = simulate_trace([spec], params, duration=LONG_RUN_S)
-    assert_finite_and_bounded(trace, params)  # this part holds
-    assert np.hypot(trace.e_x[-1, 0], trace.e_y[-1, 0]) < LANDED_M
+    assert_finite_and_bounded(trace, params)
+    final = np.hypot(trace.e_x[-1, 0], trace.e_y[-1, 0])
+    if allow_reverse:
+        assert final > 10.0 and trace.v.min() < -10.0
+    else:
+        assert final < LANDED_M and trace.v.min() >= 0.0
 
 
 # --------------------------------------------------------------------------- vectorisation

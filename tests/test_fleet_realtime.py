@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import ast
+import json
 import re
 import signal
 import threading
@@ -24,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import pytest
 import zenoh
 from fleet_helpers import (
@@ -43,6 +45,7 @@ from fleet_helpers import (
 
 from zentrack.schemas.config import RobotSpec
 from zentrack.schemas.fleet import load_fleet
+from zentrack.services.core.reference_path import ReferencePaths, posture_at
 from zentrack.services.core.simulation import initial_state
 
 CONVERGED_M = 0.05
@@ -72,32 +75,52 @@ def test_realtime_fleet_of_four_converges(tmp_path: Path) -> None:
 
 FLEET = "outside"
 DURATION = 12.0
+DT = 0.02
 
 
 def start_pose(spec: RobotSpec) -> tuple[float, float, float, float, float]:
     """The posture of ``spec``'s initial errors to its path at t = 0, and its initial velocities."""
     state = initial_state([spec])
-    return tuple(float(column[0]) for column in state)  # type: ignore[return-value]
+    return (float(state.x[0]), float(state.y[0]), float(state.theta[0]), float(state.v[0]), float(state.omega[0]))
 
 
-class CommandCounter:
-    """Counts the commands seen on zentrack/<fleet>/*/cmd, per robot, and when the first came (Unix time)."""
+def join_pose(spec: RobotSpec, t: float) -> tuple[float, float, float, float, float]:
+    """The posture of ``spec``'s initial errors to its reference at path time ``t``: a robot
+    joining at ``t`` starts as close to its path as one that was there from the start."""
+    reference = posture_at(ReferencePaths.from_specs([spec]), t)
+    moved = msgspec.structs.replace(
+        spec, x0=float(reference.x[0]), y0=float(reference.y[0]), theta0=float(reference.theta[0])
+    )
+    return start_pose(moved)
+
+
+class FleetTraffic:
+    """Counts the messages seen on zentrack/<fleet>/*/*, per robot and kind, and when the first came."""
 
     def __init__(self, session: zenoh.Session, fleet: str) -> None:
         self._lock = threading.Lock()
-        self.counts: Counter[str] = Counter()
-        self.first: dict[str, float] = {}
-        self.subscriber = session.declare_subscriber(f"zentrack/{fleet}/*/cmd", self._on_sample)
+        self.counts: Counter[tuple[str, str]] = Counter()
+        self.first: dict[tuple[str, str], float] = {}
+        self.epoch: float | None = None  # the paths' start, Unix time: a reference's stamp - seq dt
+        self.subscriber = session.declare_subscriber(f"zentrack/{fleet}/*/*", self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        robot_id = str(sample.key_expr).split("/")[2]
+        _, _, robot_id, kind = str(sample.key_expr).split("/")
         with self._lock:
-            self.counts[robot_id] += 1
-            self.first.setdefault(robot_id, time.time())
+            self.counts[robot_id, kind] += 1
+            self.first.setdefault((robot_id, kind), time.time())
+            if kind == "reference" and self.epoch is None:
+                message = json.loads(sample.payload.to_bytes())
+                self.epoch = message["stamp"] - message["seq"] * DT
 
-    def __getitem__(self, robot_id: str) -> int:
+    def count(self, robot_id: str, kind: str) -> int:
         with self._lock:
-            return self.counts[robot_id]
+            return self.counts[robot_id, kind]
+
+    def startup_latency(self, robot_id: str, started: float) -> float:
+        """Seconds from starting a robot's process to its first odometry on the wire."""
+        with self._lock:
+            return self.first[robot_id, "odom"] - started
 
 
 @dataclass
@@ -117,12 +140,13 @@ def outside_run(tmp_path_factory: pytest.TempPathFactory) -> OutsideRun:
         FLEET,
         [
             robot_table("sim", path="line"),
-            robot_table("outside", path="line", y0=30.0, external=True, ex0=0.2, ey0=1.0, etheta0=0.523),
+            robot_table("outside", path="line", y0=30.0, external=True, ex0=0.0, ey0=1.0, etheta0=0.523),
             robot_table("late", path="circle", y0=60.0, omega_ref=0.1, external=True, ey0=-0.5, etheta0=-0.2),
             robot_table("quitter", path="line", y0=90.0, external=True),
         ],
     )
     fleet = load_fleet(fleet_file)
+    assert fleet.controller.dt == DT
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     out, logs = tmp / "out.json", tmp / "logs"
@@ -132,27 +156,29 @@ def outside_run(tmp_path_factory: pytest.TempPathFactory) -> OutsideRun:
         out_dir=tmp, name="launcher",
     )  # fmt: skip
     robots: dict[str, Started] = {}
+    started: dict[str, float] = {}
 
-    started = {}
-
-    def example(robot_id: str) -> None:
+    def example(robot_id: str, pose: tuple[float, ...]) -> None:
         started[robot_id] = time.time()
-        robots[robot_id] = start_example(endpoint, FLEET, robot_id, start_pose(fleet.robot(robot_id)), out_dir=tmp)
+        robots[robot_id] = start_example(endpoint, FLEET, robot_id, pose, out_dir=tmp)
 
     try:
         with fleet_session(launcher, port, FLEET) as session:
-            commands = CommandCounter(session, FLEET)
-            up = time.time()
-            example("outside")
-            example("quitter")
-            # A robot joining a fleet that is already running: once commands flow (1 s of path).
-            wait_until(lambda: commands["quitter"] >= 50, timeout=30, what="commands for quitter")
-            example("late")
-            wait_until(lambda: commands["late"] >= 50, timeout=30, what="commands for late")
+            traffic = FleetTraffic(session, FLEET)
+            # The fleet is up: the outside robots start from their fleet entries' initial errors.
+            example("outside", start_pose(fleet.robot("outside")))
+            example("quitter", start_pose(fleet.robot("quitter")))
+            # A robot joining a running fleet, 1 s into the paths, close to where its reference
+            # will be once its process is up (a process takes about as long as quitter's did).
+            wait_until(lambda: traffic.count("late", "reference") >= 50, timeout=30, what="1 s of references")
+            assert traffic.epoch is not None
+            wait_until(lambda: traffic.count("quitter", "odom") > 0, timeout=10, what="quitter's odometry")
+            latency = traffic.startup_latency("quitter", started["quitter"])
+            example("late", join_pose(fleet.robot("late"), time.time() + latency - traffic.epoch))
+            wait_until(lambda: traffic.count("late", "cmd") >= 50, timeout=30, what="commands for late")
             # A robot leaving mid-run: gone without a goodbye.
             robots["quitter"].kill()
-            commands.subscriber.undeclare()
-            print("DEBUG", up, started, commands.first)
+            traffic.subscriber.undeclare()
         returncode = launcher.wait(timeout=DURATION + 30)
     finally:
         for process in robots.values():

@@ -69,6 +69,21 @@ def saturate(value: FloatArray, bound: float) -> FloatArray:
     return np.clip(value, -bound, bound)
 
 
+def forward_only(linear_accel: FloatArray, v_c: FloatArray, *, a_max: float, dt: float) -> FloatArray:
+    """Keep v_c ≥ 0: a_c ≥ −v_c/dt, and a robot already reversing accelerates forward.
+
+    a_c ← max(a_c, min(a_max, −v_c/dt)), still inside the box of eq. 16. The
+    landing curve (eq. 17) and the Lyapunov argument (section 3.5) assume a
+    robot driving forward: reversing along θ_p moves it away from its path.
+    Without this bound a robot that starts far ahead of its reference on a
+    circle reverses, ends up perpendicular to the path where cos e_θ ≈ 0
+    leaves eq. 15 no authority over e_x, and its speed runs away (ERRATA 8).
+    With it, such a robot stops, turns onto its landing curve and waits for the
+    reference to come by.
+    """
+    return np.maximum(linear_accel, np.minimum(a_max, -v_c / dt))
+
+
 def linear_switching(e_x: FloatArray, e_x_rate: FloatArray, v_s1: FloatArray, *, a_max: float) -> FloatArray:
     """Eq. 15: v_s = ė_x + sqrt(2 a_max |e_x|) · v_s1."""
     return e_x_rate + np.sqrt(2.0 * a_max * np.abs(e_x)) * v_s1
@@ -126,8 +141,11 @@ def control_step_from_errors(
 
     v_s = linear_switching(errors.e_x, rates.e_x, v_s1, a_max=params.a_max)
     omega_s = angular_switching(heading_error, landing.omega_p, inputs.omega_c, omega_s1, beta_max=params.beta_max)
+    linear_accel = saturate(v_s / params.dt, params.a_max)
+    if not params.allow_reverse:
+        linear_accel = forward_only(linear_accel, inputs.v_c, a_max=params.a_max, dt=params.dt)
     output = ControlOutput(
-        linear_accel=saturate(v_s / params.dt, params.a_max),
+        linear_accel=linear_accel,
         angular_accel=saturate(omega_s / params.dt, params.beta_max),
         errors=errors,
         landing_heading_error=heading_error,
