@@ -59,7 +59,7 @@ def _fleet(fleet_file: Path | None, robots: int | None, path: FleetPath | None, 
         return fleet
     if robots is None and path is None:
         return default_fleet()
-    return generated_fleet(robots=robots or 4, path=(path or FleetPath.mixed).value, name="fleet")
+    return generated_fleet(robots=4 if robots is None else robots, path=(path or FleetPath.mixed).value, name="fleet")
 
 
 def _summary(fleet: FleetConfig, result: RunResult, clock: str) -> dict[str, object]:

@@ -80,6 +80,9 @@ def _line_of(text: str, path: str) -> int | None:
         start = headers[0] if headers else 0
         key = field
     else:
+        headers = [i for i, line in enumerate(lines) if re.match(rf"^\s*\[\s*{table}\s*\]", line)]
+        if headers:  # a whole table, e.g. an error of [controller] as a whole
+            return headers[0] + 1
         key = table
     if key is None:
         return start + 1
@@ -102,15 +105,26 @@ def decode_fleet(text: str, *, source: str = "<fleet>") -> FleetConfig:
         unknown = re.search(r"unknown field `(\w+)`", message)
         if where_path is not None and unknown is not None:
             where_path = f"{where_path}.{unknown.group(1)}"
+        # A __post_init__ error has the path of its table only, and names the field
+        # first ("controller.dt must be > 0"): point at that field's line.
+        owner_field = re.match(r"^[\w-]+(?:\[[^\]]*\])?\.(\w+) ", message)
+        if where_path is not None and owner_field and re.fullmatch(r"\$\.\w+(?:\[\d+\])?", where_path):
+            where_path = f"{where_path}.{owner_field.group(1)}"
         line = _line_of(text, where_path) if where_path else None
         if line is None:
-            # __post_init__ errors carry no path; find the robot they name.
+            # FleetConfig's own errors carry no path; find the robot they name
+            # (for a duplicate id, its second table).
             robot = re.search(r"robots\[([^\]]+)\]", message)
-            if robot:
-                for i, row in enumerate(text.splitlines()):
-                    if re.match(rf"^\s*id\s*=\s*[\"']{re.escape(robot.group(1))}[\"']", row):
-                        line = i + 1
-                        break
+            duplicate = re.search(r"robot id '([^']+)' appears twice", message)
+            robot_id = duplicate.group(1) if duplicate else robot.group(1) if robot else None
+            if robot_id is not None:
+                rows = [
+                    i + 1
+                    for i, row in enumerate(text.splitlines())
+                    if re.match(rf"^\s*id\s*=\s*[\"']{re.escape(robot_id)}[\"']", row)
+                ]
+                if rows:
+                    line = rows[1] if duplicate and len(rows) > 1 else rows[0]
         where = f"{source}:{line}" if line else source
         raise ConfigError(f"{where}: {message}") from None
     except msgspec.DecodeError as exc:

@@ -40,6 +40,7 @@ import zlib
 from array import array
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
+from functools import lru_cache
 from importlib import metadata as importlib_metadata
 from importlib import resources
 from pathlib import Path
@@ -149,6 +150,7 @@ def to_nanoseconds(seconds: float) -> int:
 # -- schemas ---------------------------------------------------------------------
 
 
+@lru_cache(maxsize=None)
 def topic_schema(topic: Topic) -> bytes:
     """The JSON Schema of a protocol topic, as shipped with the package."""
     try:
@@ -157,12 +159,14 @@ def topic_schema(topic: Topic) -> bytes:
         return schema_text(topic).encode()
 
 
+@lru_cache(maxsize=None)
 def foxglove_schema(name: str) -> bytes:
     """Foxglove's published JSON Schema for ``foxglove.<Name>`` (vendored under schemas/foxglove/)."""
     file_name = name.removeprefix("foxglove.") + ".json"
     return (resources.files("zentrack.schemas") / "foxglove" / file_name).read_bytes()
 
 
+@lru_cache(maxsize=None)
 def struct_schema(struct_type: type[msgspec.Struct], title: str) -> bytes:
     schema = msgspec.json.schema(struct_type)
     body: dict[str, Any] = dict(schema["$defs"][struct_type.__name__])
@@ -336,6 +340,12 @@ def path_duration(spec: RobotSpec, horizon: float) -> tuple[float, bool]:
     return horizon, False
 
 
+def path_end(spec: RobotSpec, duration: float) -> tuple[float, float]:
+    """Where a robot's reference is after ``duration`` seconds."""
+    end = posture_at(ReferencePaths.from_specs([spec]), duration)
+    return float(end.x[0]), float(end.y[0])
+
+
 def path_points(spec: RobotSpec, horizon: float) -> list[Point3]:
     duration, _ = path_duration(spec, horizon)
     count = 2 if spec.angular_rate == 0.0 else CIRCLE_POINTS
@@ -387,6 +397,20 @@ _MAX_TIME = (1 << 64) - 1
 _LITTLE_ENDIAN = sys.byteorder == "little"
 
 
+def _chunk_index(
+    *, start: int, end: int, offset: int, length: int, index_offsets: list[int], index_length: int,
+    compressed_size: int, uncompressed_size: int,
+) -> bytes:  # fmt: skip
+    """A ChunkIndex record (the layout of ``mcap.records.ChunkIndex.write``), packed in one call.
+
+    ``index_offsets`` alternates channel id and the offset of its message index.
+    """
+    pairs = len(index_offsets) // 2
+    body = struct.pack(f"<QQQQI{'HQ' * pairs}QI", start, end, offset, length, 10 * pairs, *index_offsets,
+                       index_length, 4) + b"zstd" + struct.pack("<QQ", compressed_size, uncompressed_size)  # fmt: skip
+    return struct.pack("<BQ", Opcode.CHUNK_INDEX, len(body)) + body
+
+
 def _record(record: Any) -> bytes:
     builder = RecordBuilder()
     record.write(builder)
@@ -418,7 +442,7 @@ class LogWriter:
         self._position = 0
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
-        self._chunk_indexes: list[ChunkIndex] = []
+        self._chunk_indexes: list[bytes] = []
         self._metadata_indexes: list[MetadataIndex] = []
         self._counts: dict[int, int] = {}
         self._message_count = 0
@@ -513,28 +537,34 @@ class LogWriter:
             )
         )
         chunk_offset = self._write(chunk)
-        offsets: dict[int, int] = {}
+        # The message indexes of the chunk, one per channel, and the chunk's index entry, packed
+        # at once: with thousands of channels a record-by-record write costs more than the chunk.
         index_start = self._position
+        records = []
+        offsets = []
+        position = index_start
         for channel_id in sorted(self._index):
             entries = self._index[channel_id]
-            count = len(entries) // 2
             if not _LITTLE_ENDIAN:
                 entries.byteswap()
             body = entries.tobytes()
-            offsets[channel_id] = self._write(
-                _MESSAGE_INDEX.pack(Opcode.MESSAGE_INDEX, 6 + len(body), channel_id, len(body)) + body
-            )
+            records.append(_MESSAGE_INDEX.pack(Opcode.MESSAGE_INDEX, 6 + len(body), channel_id, len(body)))
+            records.append(body)
+            offsets.append(channel_id)
+            offsets.append(position)
+            position += 15 + len(body)
+            count = len(entries) // 2
             self._counts[channel_id] = self._counts.get(channel_id, 0) + count
             self._message_count += count
+        self._write(b"".join(records))
         self._chunk_indexes.append(
-            ChunkIndex(
-                message_start_time=self._chunk_start,
-                message_end_time=self._chunk_end,
-                chunk_start_offset=chunk_offset,
-                chunk_length=len(chunk),
-                message_index_offsets=offsets,
-                message_index_length=self._position - index_start,
-                compression="zstd",
+            _chunk_index(
+                start=self._chunk_start,
+                end=self._chunk_end,
+                offset=chunk_offset,
+                length=len(chunk),
+                index_offsets=offsets,
+                index_length=self._position - index_start,
                 compressed_size=len(compressed),
                 uncompressed_size=len(data),
             )
@@ -579,7 +609,7 @@ class LogWriter:
                     )
                 ),
             ),
-            (Opcode.CHUNK_INDEX, b"".join(_record(i) for i in self._chunk_indexes)),
+            (Opcode.CHUNK_INDEX, b"".join(self._chunk_indexes)),
             (Opcode.METADATA_INDEX, b"".join(_record(i) for i in self._metadata_indexes)),
         ]
         summary = bytearray()

@@ -81,7 +81,7 @@ class RobotSim(Service):
             raise ValueError(f"command_timeout must be > 0 s, got {command_timeout}")
         self.command_timeout = command_timeout
         self.max_command_age = max(1, int(np.ceil(command_timeout / self.dt)))  # in steps
-        self.states = ["waiting"] * len(self.ids)
+        self.states = ["tracking" if clock == "lockstep" else "waiting"] * len(self.ids)
         self._status_sent_at = [0.0] * len(self.ids)
         self.startup_timeout = startup_timeout
         self.state: RobotState = initial_state(self.specs)

@@ -96,8 +96,12 @@ JSON = zenoh.Encoding.APPLICATION_JSON
 def declare_control_publisher(session: zenoh.Session, topic: Topic, key: str, *, clock: Clock) -> zenoh.Publisher:
     """A publisher for control traffic (odometry, references, commands).
 
-    * ``express``: sent at once, not held back for batching: a command that
-      waits for a batch to fill is a late command.
+    * not ``express``: Zenoh's automatic batching packs the burst of one
+      message per robot per period into few network writes, and sends as soon
+      as the link is free, so it adds no wait. Measured on this machine
+      (bench/bench_transport.py): express publishing of 120-byte messages
+      reached 32k msg/s against 220k msg/s batched, and a single message's
+      round trip was no faster with express (p50 0.73 ms against 0.45 ms).
     * congestion control: in real time, ``DROP`` — a stale posture is worth
       less than the next one, and a blocked publisher would stall the control
       loop; in lockstep, ``BLOCK`` — every message is a step of the
@@ -111,4 +115,4 @@ def declare_control_publisher(session: zenoh.Session, topic: Topic, key: str, *,
         REFERENCE.kind: zenoh.Priority.INTERACTIVE_LOW,
     }.get(topic.kind, zenoh.Priority.DATA)
     congestion = zenoh.CongestionControl.BLOCK if clock == "lockstep" else zenoh.CongestionControl.DROP
-    return session.declare_publisher(key, encoding=JSON, congestion_control=congestion, priority=priority, express=True)
+    return session.declare_publisher(key, encoding=JSON, congestion_control=congestion, priority=priority, express=False)

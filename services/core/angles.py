@@ -45,15 +45,22 @@ def wrap_angle_inplace(angle: FloatArray) -> None:
 
 
 def sinc(x: FloatArray | float) -> FloatArray:
-    """np.sinc(x) = sin(πx)/(πx), bit for bit, with fewer temporaries.
+    """np.sinc(x) = sin(πx)/(πx), bit for bit, with fewer temporaries."""
+    x = np.asarray(x, dtype=np.float64)
+    # Explicit outputs keep 0-d inputs arrays (a ufunc would return a scalar).
+    out = np.empty(x.shape)
+    sinc_inplace(np.array(x, copy=True), out)
+    return out
+
+
+def sinc_inplace(x: FloatArray, out: FloatArray) -> None:
+    """``out`` = np.sinc(x), bit for bit; ``x`` is overwritten (with πx).
 
     np.sinc evaluates ``where(πx, πx, eps)`` on every element; here the
     replacement is done only when some πx is zero (it never is for a turning arc).
     """
-    x = np.asarray(x, dtype=np.float64)
-    # Explicit outputs keep 0-d inputs arrays (a ufunc would return a scalar).
-    y = np.multiply(np.pi, x, out=np.empty(x.shape))
-    if not y.all():
-        y[y == 0.0] = _SINC_AT_ZERO
-    out = np.sin(y, out=np.empty(x.shape))
-    return np.divide(out, y, out=out)
+    np.multiply(np.pi, x, out=x)
+    if not x.all():
+        x[x == 0.0] = _SINC_AT_ZERO
+    np.sin(x, out=out)
+    np.divide(out, x, out=out)

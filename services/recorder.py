@@ -1,0 +1,525 @@
+"""The recorder service: every message of a fleet into an MCAP file that opens in Foxglove.
+
+The Zenoh callback only queues (receive time, key, payload). The service loop
+decodes and validates each payload with the topic registry and writes the
+*original bytes* of a valid message to the typed channel of its key (so that
+replay is byte for byte), with ``log_time`` = receive time and
+``publish_time`` = the message's stamp. A payload that does not validate is
+counted by reason and kept in the fleet's ``@rejected`` channel, never in a
+typed one. From the valid messages it derives what Foxglove shows: a
+``foxglove.FrameTransform`` per odometry (world → robot) and per reference
+(world → robot/reference), the tracking errors of each control step, and a
+``foxglove.SceneUpdate`` with every reference path as a line.
+
+Durability: the open chunk is closed and handed to the OS at least every
+``flush_interval`` seconds, so a SIGKILL loses at most that much (plus what
+was still queued); ``zentrack log recover`` rebuilds the index of the cut
+file. On SIGINT/SIGTERM the loop ends and the file is finished properly
+(summary, indexes, footer).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import queue
+import socket
+import time
+from collections import Counter
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import IO, Any
+
+import msgspec
+import numpy as np
+import zenoh
+
+from zentrack.schemas.fleet import FleetConfig, encode_fleet
+from zentrack.schemas.messages import SCHEMA_VERSION, Odometry, ReferencePosture
+from zentrack.schemas.topics import ODOMETRY, REFERENCE, Topic, fleet_keys, parse_key
+from zentrack.services.core.error_posture import error_posture
+from zentrack.services.core.reference_path import ReferencePosture as ReferenceArrays
+from zentrack.services.core.reference_path import advance_reference
+from zentrack.services.inbox import Counters, classify_rejection
+from zentrack.services.mcap_log import (
+    DEFAULT_CHUNK_SIZE,
+    FRAME_TRANSFORM,
+    MESSAGE_ENCODING,
+    METADATA_RECORDING,
+    METADATA_RUN,
+    PATH_HORIZON_S,
+    REJECTED_KEEP_BYTES,
+    REJECTED_PAYLOAD,
+    SCENE_UPDATE,
+    SCHEMA_ENCODING,
+    SOURCE_DERIVED,
+    SOURCE_REJECTED,
+    SOURCE_ZENOH,
+    TRACKING_ERRORS,
+    WORLD_FRAME,
+    FrameTransform,
+    LogWriter,
+    Quaternion,
+    RejectedPayload,
+    Time,
+    TrackingErrors,
+    Vector3,
+    derived_topic,
+    foxglove_schema,
+    mcap_version,
+    path_duration,
+    path_end,
+    paths_topic,
+    reference_frame,
+    rejected_topic,
+    scene_update,
+    software_version,
+    struct_schema,
+    to_nanoseconds,
+    topic_schema,
+)
+from zentrack.services.runtime import Service
+from zentrack.services.transport import Clock
+
+log = logging.getLogger("zentrack.recorder")
+
+REFERENCE_TIMEOUT_S = 0.5
+"""Real time: a reference further than this from an odometry's stamp is not paired with it (as the controller)."""
+
+MAX_BATCH = 20_000
+"""Items taken from the queue per pass, so that the flush timer is never starved."""
+
+Item = tuple[int, str, bytes]
+"""What the Zenoh callback queues: receive time (Unix ns), key, payload."""
+
+
+@dataclass
+class RobotLog:
+    """What the recorder keeps of one robot between messages."""
+
+    robot_id: str
+    index: int
+    x0: float
+    y0: float
+    horizon: float
+    closed: bool
+    path_end: tuple[float, float]
+    tf_channel: int = 0
+    reference_tf_channel: int = 0
+    errors_channel: int = 0
+    reference: ReferencePosture | None = None
+    pending: tuple[Odometry, int] | None = None  # odometry waiting for its reference, and its receive time
+    last_paired_seq: int = -1
+
+
+@dataclass
+class Route:
+    """Where the payloads of one key go."""
+
+    topic: Topic
+    robot: RobotLog
+    channel: int
+    decoder: msgspec.json.Decoder[Any]
+    count: int = 0
+
+
+class FleetRecording:
+    """The recorder's write path, without Zenoh: items in, MCAP records out.
+
+    ``write`` takes what the Zenoh callback queued; ``flush`` is called on a
+    timer; ``finish`` completes the file. The benchmark drives this class
+    directly.
+    """
+
+    def __init__(
+        self,
+        stream: IO[bytes],
+        fleet: FleetConfig,
+        *,
+        clock: Clock,
+        counters: Counters | None = None,
+        name: str = "recorder",
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        fsync: bool = False,
+    ) -> None:
+        self.fleet = fleet
+        self.clock = clock
+        self.counters = counters or Counters()
+        self.writer = LogWriter(stream, chunk_size=chunk_size, fsync=fsync)
+        self.derived = 0
+        self.rejected = 0
+        self._encoder = msgspec.json.Encoder()
+        self._schemas: dict[str, int] = {}
+        self._routes: dict[str, Route] = {}
+        self._ignored: set[str] = set()
+        self._robots: dict[str, RobotLog] = {}
+        for i, spec in enumerate(fleet.robots):
+            duration, closed = path_duration(spec, PATH_HORIZON_S)
+            self._robots[spec.id] = RobotLog(
+                spec.id, i, spec.x0, spec.y0, PATH_HORIZON_S, closed, path_end(spec, duration)
+            )
+        self._pairs: list[tuple[RobotLog, Odometry, ReferencePosture, int]] = []
+        self._rejected_channel = 0
+        self._paths_channel = 0
+        self._last_receive_ns = 0
+        self.writer.start()
+        self.writer.add_metadata(
+            METADATA_RUN,
+            {
+                "fleet_name": fleet.name,
+                "fleet_toml": encode_fleet(fleet),
+                "clock": clock,
+                "robots": ",".join(r.id for r in fleet.robots),
+                "software": "zentrack",
+                "software_version": software_version(),
+                "mcap_version": mcap_version(),
+                "schema_version": str(SCHEMA_VERSION),
+                "recorder": name,
+                "host": socket.gethostname(),
+                "started_at": datetime.now(timezone.utc).isoformat(timespec="milliseconds"),
+                "layout": "docs/logs.md",
+            },
+        )
+
+    # -- channels ---------------------------------------------------------------
+
+    def _schema(self, name: str, data: bytes) -> int:
+        schema_id = self._schemas.get(name)
+        if schema_id is None:
+            schema_id = self._schemas[name] = self.writer.add_schema(name, SCHEMA_ENCODING, data)
+        return schema_id
+
+    def _derived_channel(self, robot: RobotLog, name: str, schema: str, data: bytes) -> int:
+        return self.writer.add_channel(
+            derived_topic(self.fleet.name, robot.robot_id, name),
+            MESSAGE_ENCODING,
+            self._schema(schema, data),
+            {"source": SOURCE_DERIVED, "fleet": self.fleet.name, "robot_id": robot.robot_id, "kind": name},
+        )
+
+    def _route(self, key: str) -> Route | tuple[str, str]:
+        """The route of a key, made on first sight; or (reason, detail) when the key is not recorded."""
+        parsed = parse_key(key)
+        if parsed is None or parsed[0] != self.fleet.name:
+            return "bad_key", "not a per-robot key of a known kind"
+        _, robot_id, topic = parsed
+        robot = self._robots.get(robot_id)
+        if robot is None:
+            return "unknown_robot", f"robot {robot_id!r} is not in fleet {self.fleet.name!r}"
+        if not topic.recorded:
+            return "not_recorded", f"{topic.kind} is not a recorded topic"
+        if not self._paths_channel:
+            self._write_paths(self._last_receive_ns)
+        channel = self.writer.add_channel(
+            key,
+            MESSAGE_ENCODING,
+            self._schema(topic.schema_name, topic_schema(topic)),
+            {"source": SOURCE_ZENOH, "fleet": self.fleet.name, "robot_id": robot_id, "kind": topic.kind},
+        )
+        route = self._routes[key] = Route(topic, robot, channel, msgspec.json.Decoder(topic.schema))
+        return route
+
+    # -- the write path -----------------------------------------------------------
+
+    def write(self, items: list[Item]) -> None:
+        """Record a batch of received payloads, in order."""
+        routes = self._routes
+        add = self.writer.add_message
+        for receive_ns, key, payload in items:
+            self._last_receive_ns = receive_ns
+            route = routes.get(key)
+            if route is None:
+                if key in self._ignored:
+                    continue
+                made = self._route(key)
+                if not isinstance(made, Route):
+                    if made[0] == "not_recorded":
+                        self._ignored.add(key)  # a fleet robot's key (bounded): valid, just not recorded
+                    else:
+                        self._reject(receive_ns, key, payload, *made)
+                    continue
+                route = made
+            try:
+                message = route.decoder.decode(payload)
+            except Exception as exc:  # ValidationError, DecodeError, or anything a payload could provoke
+                self._reject(receive_ns, key, payload, classify_rejection(payload, exc), str(exc))
+                continue
+            robot = route.robot
+            if message.robot_id != robot.robot_id:
+                self._reject(receive_ns, key, payload, "key_mismatch", f"robot_id {message.robot_id!r}")
+                continue
+            stamp_ns = to_nanoseconds(message.stamp)
+            add(route.channel, receive_ns, stamp_ns, payload, message.seq & 0xFFFFFFFF)
+            route.count += 1
+            topic = route.topic
+            if topic is ODOMETRY:
+                self._odometry(robot, message, receive_ns, stamp_ns)
+            elif topic is REFERENCE:
+                self._reference(robot, message, receive_ns, stamp_ns)
+        if self._pairs:
+            self._write_errors()
+
+    def _transform(self, channel: int, child: str, x: float, y: float, theta: float,
+                   receive_ns: int, stamp_ns: int, seq: int) -> None:  # fmt: skip
+        transform = FrameTransform(
+            Time(receive_ns // 1_000_000_000, receive_ns % 1_000_000_000),
+            WORLD_FRAME,
+            child,
+            Vector3(x, y, 0.0),
+            Quaternion(0.0, 0.0, math.sin(0.5 * theta), math.cos(0.5 * theta)),
+        )
+        self.writer.add_message(channel, receive_ns, stamp_ns, self._encoder.encode(transform), seq & 0xFFFFFFFF)
+        self.derived += 1
+
+    def _usable(self, odometry: Odometry, reference: ReferencePosture) -> bool:
+        if self.clock == "lockstep":
+            return reference.seq == odometry.seq
+        return abs(odometry.stamp - reference.stamp) <= REFERENCE_TIMEOUT_S
+
+    def _odometry(self, robot: RobotLog, odometry: Odometry, receive_ns: int, stamp_ns: int) -> None:
+        if not robot.tf_channel:
+            robot.tf_channel = self._derived_channel(robot, "tf", FRAME_TRANSFORM, foxglove_schema(FRAME_TRANSFORM))
+        self._transform(robot.tf_channel, robot.robot_id, odometry.x, odometry.y, odometry.theta,
+                        receive_ns, stamp_ns, odometry.seq)  # fmt: skip
+        if odometry.seq == robot.last_paired_seq:
+            return  # a resent step: its errors are written already
+        reference = robot.reference
+        if reference is not None and self._usable(odometry, reference):
+            self._pairs.append((robot, odometry, reference, receive_ns))
+            robot.last_paired_seq = odometry.seq
+            robot.pending = None
+        else:
+            robot.pending = (odometry, receive_ns)
+
+    def _reference(self, robot: RobotLog, reference: ReferencePosture, receive_ns: int, stamp_ns: int) -> None:
+        if not robot.reference_tf_channel:
+            robot.reference_tf_channel = self._derived_channel(
+                robot, "reference_tf", FRAME_TRANSFORM, foxglove_schema(FRAME_TRANSFORM)
+            )
+        self._transform(robot.reference_tf_channel, reference_frame(robot.robot_id), reference.x, reference.y,
+                        reference.theta, receive_ns, stamp_ns, reference.seq)  # fmt: skip
+        if self.clock == "lockstep" or robot.reference is None or reference.seq >= robot.reference.seq:
+            robot.reference = reference
+        if robot.pending is not None:
+            odometry, _ = robot.pending
+            if self._usable(odometry, robot.reference):
+                self._pairs.append((robot, odometry, robot.reference, receive_ns))
+                robot.last_paired_seq = odometry.seq
+                robot.pending = None
+
+    def _write_errors(self) -> None:
+        """The error posture of every step paired in this batch, computed at once with the core's eq. 2."""
+        pairs, self._pairs = self._pairs, []
+        refs = [p[2] for p in pairs]
+        odoms = [p[1] for p in pairs]
+        column = np.array
+        reference = ReferenceArrays(
+            column([r.x for r in refs]), column([r.y for r in refs]), column([r.theta for r in refs]),
+            column([r.v for r in refs]), column([r.omega for r in refs]),
+        )  # fmt: skip
+        reference = advance_reference(reference, column([o.stamp - r.stamp for o, r in zip(odoms, refs, strict=True)]))
+        errors = error_posture(
+            reference.x, reference.y, reference.theta,
+            column([o.x for o in odoms]), column([o.y for o in odoms]), column([o.theta for o in odoms]),
+        )  # fmt: skip
+        position = np.hypot(errors.e_x, errors.e_y)
+        encode = self._encoder.encode
+        add = self.writer.add_message
+        for (robot, odometry, _, receive_ns), e_x, e_y, e_theta, distance in zip(
+            pairs, errors.e_x.tolist(), errors.e_y.tolist(), errors.e_theta.tolist(), position.tolist(), strict=True
+        ):
+            if not robot.errors_channel:
+                robot.errors_channel = self._derived_channel(
+                    robot, "errors", TRACKING_ERRORS, struct_schema(TrackingErrors, TRACKING_ERRORS)
+                )
+            payload = encode(
+                TrackingErrors(robot_id=robot.robot_id, seq=odometry.seq, stamp=odometry.stamp,
+                               e_x=e_x, e_y=e_y, e_theta=e_theta, position_error=distance)
+            )  # fmt: skip
+            add(robot.errors_channel, receive_ns, to_nanoseconds(odometry.stamp), payload, odometry.seq & 0xFFFFFFFF)
+        self.derived += len(pairs)
+
+    def _reject(self, receive_ns: int, key: str, payload: bytes, reason: str, detail: str) -> None:
+        self.counters.reject(reason, f"{key}: {detail}")
+        self.rejected += 1
+        if not self._rejected_channel:
+            self._rejected_channel = self.writer.add_channel(
+                rejected_topic(self.fleet.name),
+                MESSAGE_ENCODING,
+                self._schema(REJECTED_PAYLOAD, struct_schema(RejectedPayload, REJECTED_PAYLOAD)),
+                {"source": SOURCE_REJECTED, "fleet": self.fleet.name},
+            )
+        kept = payload[:REJECTED_KEEP_BYTES]
+        record = RejectedPayload(
+            key=key[:1000], reason=reason, detail=detail[:500], size=len(payload),
+            truncated=len(kept) < len(payload), payload=kept,
+        )  # fmt: skip
+        self.writer.add_message(self._rejected_channel, receive_ns, receive_ns, self._encoder.encode(record))
+
+    # -- Foxglove's scene ---------------------------------------------------------
+
+    def _write_paths(self, stamp_ns: int) -> None:
+        if not self._paths_channel:
+            self._paths_channel = self.writer.add_channel(
+                paths_topic(self.fleet.name),
+                MESSAGE_ENCODING,
+                self._schema(SCENE_UPDATE, foxglove_schema(SCENE_UPDATE)),
+                {"source": SOURCE_DERIVED, "fleet": self.fleet.name, "kind": "paths"},
+            )
+        horizons = {rid: robot.horizon for rid, robot in self._robots.items()}
+        update = scene_update(self.fleet, horizons, stamp_ns)
+        self.writer.add_message(self._paths_channel, stamp_ns, stamp_ns, self._encoder.encode(update))
+        self.derived += 1
+
+    def _extend_paths(self) -> None:
+        """Draw open paths (lines) further once a reference gets near the end of what is drawn."""
+        grown = False
+        for robot in self._robots.values():
+            reference = robot.reference
+            if robot.closed or reference is None:
+                continue
+            end_x, end_y = robot.path_end
+            drawn = math.hypot(end_x - robot.x0, end_y - robot.y0)
+            if math.hypot(reference.x - robot.x0, reference.y - robot.y0) > 0.8 * drawn:
+                spec = self.fleet.robots[robot.index]
+                robot.horizon *= 2.0
+                duration, robot.closed = path_duration(spec, robot.horizon)
+                robot.path_end = path_end(spec, duration)
+                grown = True
+        if grown:
+            self._write_paths(self._last_receive_ns)
+
+    # -- timing -------------------------------------------------------------------
+
+    def flush(self) -> None:
+        """A chunk boundary: everything recorded so far goes to the OS."""
+        if self._paths_channel:
+            self._extend_paths()
+        self.writer.flush()
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "recorded": dict(self.recorded_counts()),
+            "derived": self.derived,
+            "rejected": self.rejected,
+            "messages": self.writer.message_count,
+        }
+
+    def recorded_counts(self) -> Counter[str]:
+        counts: Counter[str] = Counter()
+        for route in self._routes.values():
+            counts[route.topic.kind] += route.count
+        return counts
+
+    def finish(self) -> None:
+        """Write the recording's counters and complete the file (summary, indexes, footer)."""
+        snapshot = self.counters.snapshot()
+        self.writer.close_chunk()  # the counters come after every message they count
+        self.writer.add_metadata(
+            METADATA_RECORDING,
+            {
+                "stopped_at": datetime.now(timezone.utc).isoformat(timespec="milliseconds"),
+                "received": str(snapshot["received"]),
+                "recorded": json.dumps(dict(self.recorded_counts()), sort_keys=True),
+                "derived": str(self.derived),
+                "rejected": json.dumps(snapshot["rejected"], sort_keys=True),
+            },
+        )
+        self.writer.finish()
+
+
+class Recorder(Service):
+    """Subscribes to ``zentrack/<fleet>/*/*`` and records it to an MCAP file."""
+
+    role = "recorder"
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        fleet: FleetConfig,
+        out: Path,
+        *,
+        clock: Clock,
+        name: str = "recorder",
+        flush_interval: float = 0.5,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        fsync: bool = False,
+    ) -> None:
+        super().__init__(session, fleet, name=name, clock=clock)
+        if not flush_interval > 0:
+            raise ValueError(f"flush interval must be > 0 s, got {flush_interval}")
+        self.out = out
+        self.flush_interval = flush_interval
+        out.parent.mkdir(parents=True, exist_ok=True)
+        self._file = out.open("wb")
+        self.recording = FleetRecording(
+            self._file, fleet, clock=clock, counters=self.counters, name=name, chunk_size=chunk_size, fsync=fsync
+        )
+        self.recording.flush()  # header and metadata on disk before the first message
+        self.queue: queue.SimpleQueue[Item] = queue.SimpleQueue()
+        self._finished = False
+        self.keep(session.declare_subscriber(fleet_keys(fleet.name), self._on_sample))
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        # Nothing but queueing here: a slow disk must never hold up Zenoh's threads.
+        self.queue.put((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes()))
+
+    def _take(self, timeout: float) -> list[Item]:
+        try:
+            items = [self.queue.get(timeout=timeout) if timeout > 0 else self.queue.get_nowait()]
+        except queue.Empty:
+            return []
+        get = self.queue.get_nowait
+        try:
+            while len(items) < MAX_BATCH:
+                items.append(get())
+        except queue.Empty:
+            pass
+        return items
+
+    def _record(self, items: list[Item]) -> None:
+        self.counters.count_received(len(items))
+        self.recording.write(items)
+
+    def health(self) -> dict[str, Any]:
+        answer = super().health()
+        answer["recording"] = {
+            "file": str(self.out),
+            "queued": self.queue.qsize(),
+            **self.recording.summary(),
+        }
+        return answer
+
+    def run(self) -> None:
+        log.info("recording fleet %s to %s", self.fleet.name, self.out)
+        last_flush = time.monotonic()
+        while not self.stop.is_set():
+            items = self._take(timeout=0.05)
+            if items:
+                self._record(items)
+            if time.monotonic() - last_flush >= self.flush_interval:
+                self.recording.flush()
+                last_flush = time.monotonic()
+
+    def close(self) -> None:
+        super().close()  # the subscriber goes first: nothing more arrives
+        if self._finished:
+            return
+        self._finished = True
+        try:
+            while True:
+                items = self._take(timeout=0)
+                if not items:
+                    break
+                self._record(items)
+            self.recording.finish()
+        finally:
+            self._file.close()
+        summary = self.recording.summary()
+        log.info(
+            "recorded %d messages (%s), %d derived, %d rejected, to %s",
+            sum(summary["recorded"].values()), ", ".join(f"{k} {v}" for k, v in sorted(summary["recorded"].items())),
+            summary["derived"], summary["rejected"], self.out,
+        )  # fmt: skip

@@ -1,0 +1,109 @@
+"""The fleet command line as a user meets it: Ctrl-C stops everything, bad input is explained.
+
+* SIGINT to ``zentrack fleet launch`` (and to it alone: its services run in
+  their own sessions) stops every service it started and exits 0.
+* A bad fleet file or option is one ``Error:`` line naming the problem (the
+  file, line and field for a fleet file), exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+
+import pytest
+from fleet_helpers import (
+    children_of,
+    fleet_session,
+    free_port,
+    pid_alive,
+    run_cli,
+    start_cli,
+    wait_until,
+)
+
+
+@pytest.mark.timeout(60)
+def test_sigint_stops_every_service_and_exits_0(tmp_path: Path) -> None:
+    port = free_port()
+    launcher = start_cli(
+        "fleet", "launch", "--duration", "60", "--listen", f"tcp/127.0.0.1:{port}", "--log-dir", str(tmp_path / "logs"),
+        out_dir=tmp_path, name="launcher",
+    )  # fmt: skip
+    try:
+        services = ("planner", "controller", "robot-sim")
+        wait_until(lambda: len(children_of(launcher.pid)) >= len(services), timeout=30, what="the services' processes")
+        children = children_of(launcher.pid)
+        assert len(children) == len(services), children
+        # Running, not just started: the services are up on Zenoh.
+        with fleet_session(launcher, port, "demo"):
+            pass
+        launcher.popen.send_signal(signal.SIGINT)  # the launcher's pid only, not its group
+        code = launcher.wait(timeout=20)
+        assert code == 0, launcher.report()
+        assert "Traceback" not in launcher.stderr(), launcher.report()
+        wait_until(lambda: not any(pid_alive(pid) for pid in children), timeout=5, what="the services to be gone")
+    finally:
+        launcher.stop()
+    for name in services:
+        log = (tmp_path / "logs" / f"{name}.log").read_text()
+        assert "Traceback" not in log, f"{name}.log:\n{log}"
+
+
+GOOD_ROBOT = '[[robots]]\nid = "a"\npath = "line"\n'
+
+FLEET_ERRORS = {
+    # name: (fleet file text, words the error must contain)
+    "unknown field": (
+        'name = "bad"\n\n[controller]\nA = 1.0\n\n' + GOOD_ROBOT + "speed = 2.0\n",
+        ["fleet.toml:9", "speed"],
+    ),
+    "wrong type": (
+        'name = "bad"\n' + GOOD_ROBOT + 'ex0 = "one"\n',
+        ["fleet.toml:5", "ex0", "float"],
+    ),
+    "negative dt": (
+        'name = "bad"\n\n[controller]\nA = 1.0\ndt = -0.02\n\n' + GOOD_ROBOT,
+        ["fleet.toml:5", "dt", "-0.02"],
+    ),
+    "duplicate robot ids": (
+        'name = "bad"\n' + GOOD_ROBOT + '\n[[robots]]\nid = "b"\n\n[[robots]]\nid = "a"\n',
+        ["fleet.toml:10", "'a'", "twice"],
+    ),
+}
+
+
+def assert_usage_error(result: object, words: list[str]) -> None:
+    code, stderr = result.returncode, result.stderr  # type: ignore[attr-defined]
+    assert code == 2, f"exit {code}\nstderr:\n{stderr}"
+    assert "Traceback" not in stderr and "Traceback" not in result.stdout, stderr  # type: ignore[attr-defined]
+    for word in words:
+        assert word in stderr, f"{word!r} not in:\n{stderr}"
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("case", sorted(FLEET_ERRORS))
+def test_bad_fleet_file_is_a_clear_error(tmp_path: Path, case: str) -> None:
+    text, words = FLEET_ERRORS[case]
+    fleet_file = tmp_path / "fleet.toml"
+    fleet_file.write_text(text)
+    result = run_cli("fleet", "launch", str(fleet_file), "--duration", "1", timeout=20)
+    assert_usage_error(result, words)
+    assert result.stderr.startswith(f"Error: {fleet_file}:")
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["fleet", "launch", "{tmp}/no-such-fleet.toml"], ["no-such-fleet.toml", "No such file"]),
+        (["fleet", "launch", "--duration", "0"], ["--duration", "> 0"]),
+        (["fleet", "launch", "--robots", "0", "--duration", "1"], ["--robots", ">= 1"]),
+        (["fleet", "launch", "--path", "square", "--duration", "1"], ["--path", "square"]),
+        (["controller", "--robots", "nosuch"], ["--robots", "nosuch"]),
+    ],
+    ids=["missing file", "duration 0", "robots 0", "path square", "controller unknown robot"],
+)
+def test_bad_option_is_a_clear_error(tmp_path: Path, args: list[str], words: list[str]) -> None:
+    result = run_cli(*(arg.format(tmp=tmp_path) for arg in args), timeout=20)
+    assert_usage_error(result, words)
