@@ -16,6 +16,7 @@ older subscribers.
 from __future__ import annotations
 
 import math
+import re
 
 import msgspec
 
@@ -26,6 +27,8 @@ SCHEMA_VERSION = 1
 
 MAX_ABS_POSITION_M = 1.0e6
 MAX_ABS_SPEED = 100.0
+MAX_ABS_ANGLE = 4 * math.pi
+MAX_ABS_STAMP = 1.0e12
 """Values beyond these are not a wheeled mobile robot's: rejected as out of range."""
 
 
@@ -33,8 +36,11 @@ class MessageError(ZentrackError, ValueError):
     """A payload that decodes as JSON but is not a valid message."""
 
 
+_ROBOT_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
+
+
 def _check_robot_id(robot_id: str) -> None:
-    if not robot_id or len(robot_id) > 64 or not all(c.isalnum() or c in "-_" for c in robot_id):
+    if _ROBOT_ID.fullmatch(robot_id) is None:
         raise MessageError(f"robot_id {robot_id!r} must be 1-64 letters, digits, '-' or '_'")
 
 
@@ -49,6 +55,8 @@ def _check_header(message: str, robot_id: str, seq: int, stamp: float) -> None:
     if seq < 0:
         raise MessageError(f"{message}.seq must be >= 0, got {seq}")
     _check_finite(message, stamp=stamp)
+    if abs(stamp) > MAX_ABS_STAMP:
+        raise MessageError(f"{message}.stamp {stamp} is out of range (|stamp| <= {MAX_ABS_STAMP:g} s)")
 
 
 def _check_posture(message: str, x: float, y: float, theta: float, v: float, omega: float) -> None:
@@ -57,8 +65,23 @@ def _check_posture(message: str, x: float, y: float, theta: float, v: float, ome
         raise MessageError(f"{message}: position ({x}, {y}) is out of range (|x|, |y| <= {MAX_ABS_POSITION_M:g} m)")
     if abs(v) > MAX_ABS_SPEED or abs(omega) > MAX_ABS_SPEED:
         raise MessageError(f"{message}: velocity ({v}, {omega}) is out of range (<= {MAX_ABS_SPEED:g})")
-    if abs(theta) > 4 * math.pi:
+    if abs(theta) > MAX_ABS_ANGLE:
         raise MessageError(f"{message}.theta {theta} is out of range (|theta| <= 4π)")
+
+
+def _posture_ok(message: Odometry | ReferencePosture) -> bool:
+    """One expression for the common case; a comparison with NaN is False, so
+    ``abs(x) <= bound`` also rejects NaN and ±inf (the detailed checks then say which)."""
+    return (
+        message.seq >= 0
+        and abs(message.stamp) <= MAX_ABS_STAMP
+        and abs(message.x) <= MAX_ABS_POSITION_M
+        and abs(message.y) <= MAX_ABS_POSITION_M
+        and abs(message.theta) <= MAX_ABS_ANGLE
+        and abs(message.v) <= MAX_ABS_SPEED
+        and abs(message.omega) <= MAX_ABS_SPEED
+        and _ROBOT_ID.fullmatch(message.robot_id) is not None
+    )
 
 
 class Odometry(msgspec.Struct, frozen=True, kw_only=True):
@@ -74,6 +97,8 @@ class Odometry(msgspec.Struct, frozen=True, kw_only=True):
     omega: float
 
     def __post_init__(self) -> None:
+        if _posture_ok(self):
+            return
         _check_header("odometry", self.robot_id, self.seq, self.stamp)
         _check_posture("odometry", self.x, self.y, self.theta, self.v, self.omega)
 
@@ -91,6 +116,8 @@ class ReferencePosture(msgspec.Struct, frozen=True, kw_only=True):
     omega: float
 
     def __post_init__(self) -> None:
+        if _posture_ok(self):
+            return
         _check_header("reference", self.robot_id, self.seq, self.stamp)
         _check_posture("reference", self.x, self.y, self.theta, self.v, self.omega)
 
@@ -105,6 +132,14 @@ class AccelerationCommand(msgspec.Struct, frozen=True, kw_only=True):
     angular_accel: float
 
     def __post_init__(self) -> None:
+        if (
+            self.seq >= 0
+            and abs(self.stamp) <= MAX_ABS_STAMP
+            and abs(self.linear_accel) <= MAX_ABS_SPEED
+            and abs(self.angular_accel) <= MAX_ABS_SPEED
+            and _ROBOT_ID.fullmatch(self.robot_id) is not None
+        ):
+            return
         _check_header("command", self.robot_id, self.seq, self.stamp)
         _check_finite("command", linear_accel=self.linear_accel, angular_accel=self.angular_accel)
         if abs(self.linear_accel) > MAX_ABS_SPEED or abs(self.angular_accel) > MAX_ABS_SPEED:

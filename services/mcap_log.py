@@ -56,7 +56,6 @@ from mcap.reader import SeekingReader
 from mcap.records import (
     Channel,
     Chunk,
-    ChunkIndex,
     DataEnd,
     Footer,
     Header,
