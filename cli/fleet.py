@@ -62,6 +62,17 @@ def _fleet(fleet_file: Path | None, robots: int | None, path: FleetPath | None, 
     return generated_fleet(robots=4 if robots is None else robots, path=(path or FleetPath.mixed).value, name="fleet")
 
 
+def _throughput(result: RunResult) -> dict[str, float]:
+    """Robot-steps per second of wall time between the first and the last odometry."""
+    robot_steps = float(result.message_counts.get("odom", 0))
+    wall = result.stepping_wall_s
+    return {
+        "robot_steps": robot_steps,
+        "stepping_wall_s": wall,
+        "robot_steps_per_s": robot_steps / wall if wall > 0 else 0.0,
+    }
+
+
 def _summary(fleet: FleetConfig, result: RunResult, clock: str) -> dict[str, object]:
     return {
         "fleet": fleet.name,
@@ -72,6 +83,7 @@ def _summary(fleet: FleetConfig, result: RunResult, clock: str) -> dict[str, obj
         "events": result.events,
         "messages": result.message_counts,
         "rejected": result.rejected,
+        "throughput": _throughput(result),
         "exit_codes": result.exit_codes,
         "robots": {
             rid: (m if m is not None else {"steps": 0, "status": "no complete control step received"})

@@ -69,6 +69,7 @@ class RunResult:
     rejected: dict[str, int]
     log_dir: Path
     simulated_time: float
+    stepping_wall_s: float
 
 
 class FleetRun:
@@ -164,6 +165,7 @@ class FleetRun:
             rejected=dict(monitor.counters.rejected),
             log_dir=self.log_dir,
             simulated_time=self.simulated_time(),
+            stepping_wall_s=monitor.stepping_wall_time(),
         )
 
     def _wait_for(self, condition: Callable[[], bool], *, timeout: float) -> bool:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections import defaultdict
 from typing import Any
 
@@ -35,6 +36,8 @@ class FleetMonitor:
         self.references: dict[str, list[ReferencePosture]] = defaultdict(list)
         self.commands: dict[str, list[AccelerationCommand]] = defaultdict(list)
         self.latest_stamp = float("-inf")
+        self.first_odometry_at: float | None = None  # monotonic receive times, for throughput
+        self.last_odometry_at: float | None = None
         self.latest_seq = -1
         self.alive: set[str] = set()
         self.events: list[str] = []
@@ -71,6 +74,10 @@ class FleetMonitor:
         with self._lock:
             self._store[topic.kind][robot_id].append(message)
             if topic is ODOMETRY:
+                now = time.monotonic()
+                if self.first_odometry_at is None:
+                    self.first_odometry_at = now
+                self.last_odometry_at = now
                 self.latest_stamp = max(self.latest_stamp, message.stamp)
                 self.latest_seq = max(self.latest_seq, message.seq)
 
@@ -101,6 +108,12 @@ class FleetMonitor:
     def message_counts(self) -> dict[str, int]:
         with self._lock:
             return {kind: sum(len(v) for v in store.values()) for kind, store in self._store.items()}
+
+    def stepping_wall_time(self) -> float:
+        """Seconds from the first to the last odometry received: the run without start-up."""
+        if self.first_odometry_at is None or self.last_odometry_at is None:
+            return 0.0
+        return self.last_odometry_at - self.first_odometry_at
 
     def close(self) -> None:
         for entity in (self._subscriber, self._liveliness):

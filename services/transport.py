@@ -115,4 +115,6 @@ def declare_control_publisher(session: zenoh.Session, topic: Topic, key: str, *,
         REFERENCE.kind: zenoh.Priority.INTERACTIVE_LOW,
     }.get(topic.kind, zenoh.Priority.DATA)
     congestion = zenoh.CongestionControl.BLOCK if clock == "lockstep" else zenoh.CongestionControl.DROP
-    return session.declare_publisher(key, encoding=JSON, congestion_control=congestion, priority=priority, express=False)
+    return session.declare_publisher(
+        key, encoding=JSON, congestion_control=congestion, priority=priority, express=False
+    )
