@@ -175,6 +175,13 @@ class FleetRun:
                 return False
         return True
 
+    def _lost_at_the_end(self, event: str) -> bool:
+        """A robot-sim, or a simulated robot, whose token goes as it ends the run: not a loss."""
+        simulated = {r.id for r in self.fleet.simulated}
+        return event.startswith("lost robot-sim/") or (
+            event.startswith("lost robot/") and event.split("/", 1)[1] in simulated
+        )
+
     def _watch(
         self,
         manager: ProcessManager,
@@ -192,8 +199,10 @@ class FleetRun:
                 progress(min(self.simulated_time(), o.duration))
             events = self.monitor.events
             if on_event is not None and len(events) > told:
+                ending = has_sims and self.simulated_time() >= o.duration - 3 * self.fleet.controller.dt
                 for event in events[told:]:
-                    on_event(event)
+                    if not (ending and self._lost_at_the_end(event)):
+                        on_event(event)
                 told = len(events)
             failed = manager.failed()
             if failed:

@@ -42,7 +42,8 @@ def test_sigint_stops_every_service_and_exits_0(tmp_path: Path) -> None:
         code = launcher.wait(timeout=20)
         assert code == 0, launcher.report()
         assert "Traceback" not in launcher.stderr(), launcher.report()
-        wait_until(lambda: not any(pid_alive(pid) for pid in children), timeout=5, what="the services to be gone")
+        # The launcher waited for its services before it exited: none is left behind.
+        assert not [pid for pid in children if pid_alive(pid)], launcher.report()
     finally:
         launcher.stop()
     for name in services:

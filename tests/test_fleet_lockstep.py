@@ -1,9 +1,10 @@
 """A lockstep fleet run over Zenoh equals the offline simulator, step for step.
 
-Three robots (two on lines, one on a circle, each with its own initial
-errors) run as planner, controller and robot-sim processes; each robot's CSV
-trace from ``fleet launch --trace-dir`` must equal ``simulate_trace`` row for
-row to 1e-9, and the JSON metrics must equal ``Trace.metrics``.
+Three robots (one on a line, two on circles turning either way, each with its
+own initial errors) run as planner, controller and robot-sim processes; each
+robot's CSV trace from ``fleet launch --trace-dir`` must equal
+``simulate_trace`` row for row to 1e-9, and the JSON metrics must equal
+``Trace.metrics``.
 """
 
 from __future__ import annotations
@@ -36,8 +37,10 @@ def test_lockstep_fleet_equals_offline_simulator(tmp_path: Path) -> None:
         "lockstep3",
         [
             robot_table("line-a", path="line", ex0=0.0, ey0=1.0, etheta0=0.523, v0=1.0),
-            robot_table("line-b", path="line", y0=30.0, theta0=0.5, ex0=-0.4, ey0=-0.6, etheta0=-0.3, v0=0.5),
-            robot_table("circle-c", path="circle", y0=60.0, omega_ref=0.1, ex0=0.3, ey0=0.8, etheta0=0.2, v0=0.8),
+            robot_table("circle-b", path="circle", y0=30.0, omega_ref=0.1, ex0=0.3, ey0=0.8, etheta0=0.2, v0=0.8),
+            robot_table(
+                "circle-c", path="circle", y0=60.0, theta0=0.5, radius=-8.0, ex0=-0.4, ey0=-0.6, etheta0=-0.3, v0=0.5
+            ),
         ],
     )
     fleet = load_fleet(fleet_file)
@@ -48,6 +51,7 @@ def test_lockstep_fleet_equals_offline_simulator(tmp_path: Path) -> None:
         timeout=75,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
+    assert "lost" not in result.stderr, result.stderr
     summary = read_json(out)
     assert summary["failures"] == [] and summary["events"] == [], summary
 

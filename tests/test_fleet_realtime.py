@@ -64,6 +64,8 @@ def test_realtime_fleet_of_four_converges(tmp_path: Path) -> None:
     assert summary["clock"] == "real-time"
     assert summary["failures"] == [] and summary["events"] == [], summary
     assert set(summary["exit_codes"].values()) == {0}, summary["exit_codes"]
+    # The robot simulator ending the run at its duration is not "lost".
+    assert "lost" not in result.stderr, result.stderr
     assert len(summary["robots"]) == 4
     for robot_id, metrics in summary["robots"].items():
         # 10 s at 50 Hz: allow for a few periods lost in start-up and shutdown.
@@ -214,6 +216,9 @@ def test_robot_joining_and_leaving_mid_run(outside_run: OutsideRun) -> None:
     assert re.search(r"robot quitter left", run.controller_log), run.controller_log
     assert not re.search(r"robot (outside|late) left", run.controller_log), run.controller_log
     assert "lost robot/quitter" in run.summary["events"], run.summary["events"]
+    launcher_says = run.launcher.stderr() + run.launcher.stdout()
+    assert "lost robot/quitter" in launcher_says, launcher_says  # told as it happened
+    assert not re.search(r"lost robot(-sim)?/(sim|outside|late|robot-sim)\b", launcher_says), launcher_says
     assert run.robots["quitter"].popen.returncode == -signal.SIGKILL
 
 
@@ -221,9 +226,11 @@ def test_robot_joining_and_leaving_mid_run(outside_run: OutsideRun) -> None:
 
 
 def protocol_doc_example() -> str:
-    text = PROTOCOL_DOC.read_text()
-    blocks = re.findall(r"```python\n# docs/examples/outside_robot\.py\n(.*?)```", text, flags=re.DOTALL)
-    assert len(blocks) == 1, "docs/protocol.md must hold exactly one '# docs/examples/outside_robot.py' block"
+    """The Python block of the "## An outside robot" section of docs/protocol.md."""
+    section = PROTOCOL_DOC.read_text().split("\n## An outside robot\n", 1)
+    assert len(section) == 2, "docs/protocol.md has no '## An outside robot' section"
+    blocks = re.findall(r"^```python\n(.*?)^```$", section[1].split("\n## ", 1)[0], flags=re.DOTALL | re.MULTILINE)
+    assert len(blocks) == 1, "the outside robot section must hold exactly one Python block"
     return blocks[0]
 
 
@@ -239,4 +246,3 @@ def test_protocol_doc_example_is_the_example_file() -> None:
         elif isinstance(node, ast.ImportFrom):
             imported.add((node.module or "").split(".")[0])
     assert imported <= {"zenoh", "json", "math", "time", "sys"}, imported
-

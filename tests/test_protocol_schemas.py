@@ -1,0 +1,199 @@
+"""The protocol's JSON Schemas, the message decoders and the protocol page agree.
+
+* schemas/jsonschema/ holds exactly the schemas generated from the Structs
+  (``zentrack protocol schemas --check``), and the packaged copy is the same;
+* a sample message of each kind, and each example of docs/protocol.md,
+  validates against its schema with ``jsonschema`` and decodes with msgspec;
+* msgspec decoding rejects what the maths must never see: NaN, infinities,
+  values out of range, missing fields, wrong types, bad robot ids.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import msgspec
+import pytest
+from fleet_helpers import PROTOCOL_DOC, REPO, run_cli
+
+from zentrack.schemas.json_schema import message_schema, packaged_schema, schema_file_name, schema_text
+from zentrack.schemas.messages import MESSAGE_TYPES, SCHEMA_VERSION
+from zentrack.schemas.topics import TOPIC_BY_KIND, TOPICS, Topic
+
+SCHEMA_DIR = REPO / "schemas" / "jsonschema"
+
+HEADER = {"robot_id": "r-1_a", "seq": 12, "stamp": 1797081557.25}
+SAMPLES: dict[str, dict[str, Any]] = {
+    "odom": {**HEADER, "x": 1.5, "y": -2.0, "theta": 0.25, "v": 1.0, "omega": -0.1},
+    "reference": {**HEADER, "x": 1.4, "y": -2.1, "theta": 0.2, "v": 1.0, "omega": 0.0},
+    "cmd": {**HEADER, "linear_accel": 0.3, "angular_accel": -1.2},
+    "status": {**HEADER, "state": "braking", "reason": "no valid command for 0.5 s"},
+}
+
+
+def test_every_topic_has_a_sample() -> None:
+    assert set(SAMPLES) == set(TOPIC_BY_KIND)
+    assert {t.schema for t in TOPICS} == set(MESSAGE_TYPES)
+
+
+def validator(topic: Topic) -> jsonschema.protocols.Validator:
+    schema = json.loads((SCHEMA_DIR / schema_file_name(topic)).read_text())
+    cls = jsonschema.validators.validator_for(schema)
+    cls.check_schema(schema)
+    return cls(schema)
+
+
+def decode(topic: Topic, document: dict[str, Any] | bytes) -> msgspec.Struct:
+    payload = document if isinstance(document, bytes) else json.dumps(document).encode()
+    return msgspec.json.decode(payload, type=topic.schema)
+
+
+# -- the schema files are up to date ---------------------------------------------
+
+
+@pytest.mark.timeout(30)
+def test_schema_files_are_up_to_date() -> None:
+    result = run_cli("protocol", "schemas", "--check", "--out", str(SCHEMA_DIR), timeout=20)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert {p.name for p in SCHEMA_DIR.glob("*.json")} == {schema_file_name(t) for t in TOPICS}
+    for topic in TOPICS:
+        text = (SCHEMA_DIR / schema_file_name(topic)).read_text()
+        assert text == schema_text(topic), f"{schema_file_name(topic)} is stale: run zentrack protocol schemas"
+        assert packaged_schema(topic) == text
+        schema = json.loads(text)
+        assert schema["x-zentrack-key"] == f"zentrack/<fleet>/<robot>/{topic.kind}"
+        assert schema["x-zentrack-version"] == SCHEMA_VERSION
+        assert schema == message_schema(topic)
+
+
+@pytest.mark.timeout(30)
+def test_check_fails_on_a_stale_schema(tmp_path: Path) -> None:
+    for topic in TOPICS:
+        (tmp_path / schema_file_name(topic)).write_text(schema_text(topic))
+    stale = tmp_path / schema_file_name(TOPICS[0])
+    stale.write_text(stale.read_text().replace("finite", "whatever"))
+    result = run_cli("protocol", "schemas", "--check", "--out", str(tmp_path), timeout=20)
+    assert result.returncode == 1, result.stdout + result.stderr
+    assert schema_file_name(TOPICS[0]) in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+# -- samples validate --------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", sorted(SAMPLES))
+def test_sample_validates_and_decodes(kind: str) -> None:
+    topic = TOPIC_BY_KIND[kind]
+    sample = SAMPLES[kind]
+    validator(topic).validate(sample)
+    message = decode(topic, sample)
+    assert msgspec.to_builtins(message) == sample
+    # What a zentrack service encodes validates too.
+    validator(topic).validate(json.loads(msgspec.json.encode(message)))
+
+
+@pytest.mark.parametrize("kind", sorted(SAMPLES))
+def test_schema_rejects_missing_and_mistyped_fields(kind: str) -> None:
+    topic, sample = TOPIC_BY_KIND[kind], SAMPLES[kind]
+    check = validator(topic)
+    for field in check.schema["required"]:
+        assert not check.is_valid({k: v for k, v in sample.items() if k != field}), field
+    for field in sample:
+        assert not check.is_valid({**sample, field: [1]}), field
+    assert not check.is_valid({**sample, "seq": 1.5})
+
+
+def protocol_doc_examples() -> dict[str, list[dict[str, Any]]]:
+    """The JSON examples under each ``### `zentrack/<fleet>/<robot>/<kind>``` heading of docs/protocol.md."""
+    examples: dict[str, list[dict[str, Any]]] = {}
+    sections = re.split(r"^### ", PROTOCOL_DOC.read_text(), flags=re.MULTILINE)[1:]
+    for section in sections:
+        heading = section.splitlines()[0]
+        found = re.fullmatch(r"`zentrack/<fleet>/<robot>/(\w+)`", heading.strip())
+        if found is None:
+            continue
+        blocks = re.findall(r"```json\n(.*?)```", section, flags=re.DOTALL)
+        examples[found.group(1)] = [json.loads(block) for block in blocks]
+    return examples
+
+
+def test_protocol_doc_examples_validate_and_decode() -> None:
+    examples = protocol_doc_examples()
+    assert set(examples) == set(TOPIC_BY_KIND), "docs/protocol.md needs a section per per-robot key"
+    for kind, documents in examples.items():
+        assert documents, f"no JSON example for {kind}"
+        topic = TOPIC_BY_KIND[kind]
+        for document in documents:
+            validator(topic).validate(document)
+            decode(topic, document)
+
+
+def test_protocol_doc_names_every_key_and_field() -> None:
+    text = PROTOCOL_DOC.read_text()
+    for topic in TOPICS:
+        assert f"`zentrack/<fleet>/<robot>/{topic.kind}`" in text
+        assert topic.schema.__name__ in text
+        assert topic.rate in text, f"rate of {topic.kind}"
+        for field in topic.schema.__struct_fields__:
+            assert f"`{field}`" in text, f"{topic.schema.__name__}.{field}"
+    for key in ("zentrack/<fleet>/@alive/<role>/<name>", "zentrack/<fleet>/@health/<role>/<name>"):
+        assert key in text
+
+
+# -- msgspec refuses what the maths must never see -------------------------------------
+
+ODOM = SAMPLES["odom"]
+REJECTED: dict[str, tuple[str, dict[str, Any] | bytes]] = {
+    # name: (topic kind, document)
+    "NaN literal": ("odom", json.dumps(ODOM).replace("1.5", "NaN").encode()),
+    "Infinity literal": ("odom", json.dumps(ODOM).replace("1.5", "Infinity").encode()),
+    "overflow to inf": ("odom", json.dumps(ODOM).replace("1.5", "1e999").encode()),
+    "-inf stamp": ("cmd", json.dumps(SAMPLES["cmd"]).replace("1797081557.25", "-1e400").encode()),
+    "x out of range": ("odom", {**ODOM, "x": 2.0e6}),
+    "y out of range": ("reference", {**SAMPLES["reference"], "y": -1.5e6}),
+    "v out of range": ("odom", {**ODOM, "v": 101.0}),
+    "omega out of range": ("reference", {**SAMPLES["reference"], "omega": -250.0}),
+    "theta out of range": ("odom", {**ODOM, "theta": 13.0}),
+    "accel out of range": ("cmd", {**SAMPLES["cmd"], "linear_accel": 1e3}),
+    "negative seq": ("cmd", {**SAMPLES["cmd"], "seq": -1}),
+    "stamp out of range": ("reference", {**SAMPLES["reference"], "stamp": 2.0e12}),
+    "empty robot id": ("odom", {**ODOM, "robot_id": ""}),
+    "robot id with a slash": ("odom", {**ODOM, "robot_id": "a/b"}),
+    "robot id starting with @": ("cmd", {**SAMPLES["cmd"], "robot_id": "@alive"}),
+    "robot id too long": ("odom", {**ODOM, "robot_id": "r" * 65}),
+    "string for a number": ("odom", {**ODOM, "x": "1.5"}),
+    "bool for a number": ("cmd", {**SAMPLES["cmd"], "angular_accel": True}),
+    "null for a number": ("reference", {**SAMPLES["reference"], "theta": None}),
+    "float seq": ("odom", {**ODOM, "seq": 1.5}),
+    "unknown status state": ("status", {**SAMPLES["status"], "state": "dancing"}),
+    "not an object": ("odom", b"[1, 2, 3]"),
+    "not JSON": ("cmd", b"{robot_id: r1"),
+}
+for kind, sample in SAMPLES.items():
+    for field in TOPIC_BY_KIND[kind].schema.__struct_fields__:
+        if field in sample and field != "reason":  # reason is optional
+            REJECTED[f"{kind} without {field}"] = (kind, {k: v for k, v in sample.items() if k != field})
+
+
+@pytest.mark.parametrize("case", sorted(REJECTED))
+def test_decoding_rejects(case: str) -> None:
+    kind, document = REJECTED[case]
+    with pytest.raises((msgspec.ValidationError, msgspec.DecodeError)):
+        decode(TOPIC_BY_KIND[kind], document)
+
+
+def test_decoding_ignores_unknown_fields() -> None:
+    """A newer publisher may add fields: older subscribers decode the rest."""
+    for kind, sample in SAMPLES.items():
+        message = decode(TOPIC_BY_KIND[kind], {**sample, "covariance": [0.1, 0.2], "frame": "map"})
+        assert msgspec.to_builtins(message) == sample
+
+
+def test_decoding_accepts_the_edges_of_the_ranges() -> None:
+    edge = {**ODOM, "seq": 0, "x": 1.0e6, "y": -1.0e6, "v": -100.0, "omega": 100.0, "theta": -12.566}
+    assert msgspec.to_builtins(decode(TOPIC_BY_KIND["odom"], edge)) == edge
+    assert decode(TOPIC_BY_KIND["cmd"], {**SAMPLES["cmd"], "linear_accel": 0, "angular_accel": -100})
