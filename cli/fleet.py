@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import signal
+import time
 from enum import Enum
 from pathlib import Path
 from typing import Annotated
@@ -36,6 +37,7 @@ from zentrack.schemas.fleet import (
 )
 from zentrack.schemas.topics import health_all
 from zentrack.services.launcher import FleetRun, RunOptions, RunResult
+from zentrack.services.runtime import settle_services
 from zentrack.services.transport import open_session
 
 app = typer.Typer(help="Run fleets of robots as separate service processes over Zenoh.", no_args_is_help=True)
@@ -240,6 +242,9 @@ def status(
         options = zenoh_options(zenoh_mode, connect, listen, zenoh_config, multicast_scouting)
         replies: list[dict[str, object]] = []
         with open_session(options) as session:
+            # A new session learns its routes as declarations arrive; wait until
+            # the set of live services stops growing before asking them.
+            settle_services(session, fleet_name, deadline=time.monotonic() + timeout)
             for reply in session.get(
                 health_all(fleet_name),
                 target=zenoh.QueryTarget.ALL,

@@ -14,7 +14,14 @@ from typing import Any
 
 import msgspec
 
-from zentrack.schemas.messages import SCHEMA_VERSION
+from zentrack.schemas.messages import (
+    MAX_ABS_ANGLE,
+    MAX_ABS_POSITION_M,
+    MAX_ABS_SPEED,
+    MAX_ABS_STAMP,
+    ROBOT_STATES,
+    SCHEMA_VERSION,
+)
 from zentrack.schemas.topics import TOPICS, Topic
 
 FIELD_DOCS = {
@@ -31,6 +38,22 @@ FIELD_DOCS = {
     "state": "tracking | braking | stopped | waiting",
     "reason": "why the state changed, for people",
 }
+
+
+FIELD_BOUNDS: dict[str, dict[str, Any]] = {
+    "robot_id": {"pattern": "^[A-Za-z0-9_-]{1,64}$"},
+    "seq": {"minimum": 0},
+    "stamp": {"minimum": -MAX_ABS_STAMP, "maximum": MAX_ABS_STAMP},
+    "x": {"minimum": -MAX_ABS_POSITION_M, "maximum": MAX_ABS_POSITION_M},
+    "y": {"minimum": -MAX_ABS_POSITION_M, "maximum": MAX_ABS_POSITION_M},
+    "theta": {"minimum": -MAX_ABS_ANGLE, "maximum": MAX_ABS_ANGLE},
+    "v": {"minimum": -MAX_ABS_SPEED, "maximum": MAX_ABS_SPEED},
+    "omega": {"minimum": -MAX_ABS_SPEED, "maximum": MAX_ABS_SPEED},
+    "linear_accel": {"minimum": -MAX_ABS_SPEED, "maximum": MAX_ABS_SPEED},
+    "angular_accel": {"minimum": -MAX_ABS_SPEED, "maximum": MAX_ABS_SPEED},
+    "state": {"enum": list(ROBOT_STATES)},
+}
+"""The bounds the Structs' validation enforces, stated in the schemas too."""
 
 
 def message_schema(topic: Topic) -> dict[str, Any]:
@@ -51,6 +74,7 @@ def message_schema(topic: Topic) -> dict[str, Any]:
     for name_, field in body.get("properties", {}).items():
         if name_ in FIELD_DOCS:
             field["description"] = FIELD_DOCS[name_]
+        field.update(FIELD_BOUNDS.get(name_, {}))
     return body
 
 

@@ -140,6 +140,23 @@ def alive_names(session: zenoh.Session, fleet: str, role: str, *, timeout: float
     return names
 
 
+def settle_services(session: zenoh.Session, fleet: str, *, deadline: float, quiet: float = 0.3) -> set[str]:
+    """Live tokens of ``fleet`` ('*' for all), once none has appeared for ``quiet`` s (or at the deadline)."""
+    seen: set[str] = set()
+    last_change = time.monotonic()
+    while time.monotonic() < deadline:
+        now_seen = set()
+        for reply in session.liveliness().get(f"zentrack/{fleet}/@alive/**", timeout=0.2):
+            if reply.ok is not None:
+                now_seen.add(str(reply.ok.key_expr))
+        if now_seen != seen:
+            seen, last_change = now_seen, time.monotonic()
+        elif seen and time.monotonic() - last_change >= quiet:
+            break
+        time.sleep(0.05)
+    return seen
+
+
 def wait_for_roles(
     session: zenoh.Session, fleet: str, roles: list[str], *, deadline: float, stop: threading.Event
 ) -> bool:
