@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import typer
 
-from zentrack.cli import fleet, protocol
+from zentrack.cli import fleet, log, protocol
+from zentrack.cli.recorder import recorder
 from zentrack.cli.router import router
 from zentrack.cli.services import controller, planner, robot_sim
 from zentrack.cli.simulate import simulate
@@ -21,8 +22,10 @@ app.command()(planner)
 app.command()(controller)
 app.command("robot-sim")(robot_sim)
 app.command()(router)
+app.command()(recorder)
 app.add_typer(fleet.app, name="fleet")
 app.add_typer(protocol.app, name="protocol")
+app.add_typer(log.app, name="log")
 
 
 @app.callback()

@@ -72,19 +72,15 @@ def run_router(options: ZenohOptions, *, stop: threading.Event | None = None) ->
         previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         config = zenoh_config(options)  # the same as open_session's, for the log line
-        with open_session(options) as session:
-            links = session.info.declare_link_events_listener(_log_link, history=True)
-            try:
-                log.info(
-                    "router %s up: listening on %s; connecting to %s",
-                    session.info.zid(),
-                    configured(config, "listen/endpoints"),
-                    configured(config, "connect/endpoints"),
-                )
-                stop_requested.wait()
-                log.info("router %s stopping", session.info.zid())
-            finally:
-                links.undeclare()
+        with open_session(options) as session, session.info.declare_link_events_listener(_log_link, history=True):
+            log.info(
+                "router %s up: listening on %s; connecting to %s",
+                session.info.zid(),
+                configured(config, "listen/endpoints"),
+                configured(config, "connect/endpoints"),
+            )
+            stop_requested.wait()
+            log.info("router %s stopping", session.info.zid())
         return 0
     finally:
         for sig, handler in previous.items():

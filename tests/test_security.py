@@ -1,0 +1,338 @@
+"""Secured routers from deploy/: mutual TLS, user/password, access control.
+
+Each variant (deploy/mtls, deploy/usrpwd) runs as two real router processes
+(``python -m zentrack.cli router --zenoh-config deploy/<variant>/router-X.json5``)
+on free loopback ports, router B linked to router A as in deploy/README.md's
+two-host example: the files are used as they are, only the endpoints are
+given on the command line. Certificates come from deploy/make-certs.sh (run
+by the test, with openssl), passwords are drawn by the test. The sessions of
+the test are clients built from the deploy/ client files.
+
+What is proved, with the behaviour observed on zenoh 1.10:
+
+* mTLS: a session without a certificate, with a certificate from another CA
+  (even with CN=controller), or over plain TCP cannot open: ``zenoh.open``
+  raises ``ZError`` "Unable to connect"; the controller's certificate opens,
+  and router A logs the link with the certificate's CN.
+* user/password: a wrong password, an unknown user, or no credentials at all:
+  ``zenoh.open`` raises; the right password opens. (The router link of this
+  variant is mutual TLS: user/password authenticates only the side that
+  opens a link, so router B could not otherwise tell router A's traffic from
+  an intruder's.)
+* access control (both variants): a subscriber authenticated as robot-sim on
+  zentrack/f/r1/cmd receives the controller identity's commands and none of
+  the planner's or a guest's (an authenticated identity in no subject),
+  whether the intruder is connected to the robot's router or to the other
+  one; the planner's own reference still reaches the controller.
+* the deploy files are consistent: the same policy in every router, each
+  topic of schemas/topics.py put by exactly the identity it belongs to.
+"""
+
+from __future__ import annotations
+
+import json
+import secrets
+import shutil
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+from deploy_helpers import (
+    DEPLOY,
+    MAKE_CERTS,
+    Proc,
+    config_json,
+    deploy_config,
+    free_port,
+    make_certs,
+    start_router,
+    wait_router_up,
+)
+
+from zentrack.schemas.topics import TOPICS
+
+pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is needed for the certificates")
+
+SERVICES = ("planner", "controller", "robot-sim")
+ROUTER_B_PASSWORD = "CHANGE-ME-router-b"  # as written in deploy/usrpwd/router-b.json5
+FLEET = "f"
+
+
+@dataclass
+class SecuredPair:
+    """Routers A and B of one deploy/ variant, and how a test session joins them."""
+
+    variant: str  # "mtls" or "usrpwd"
+    workdir: Path  # the routers' working directory: certs/, users.txt
+    ports: dict[str, int]
+    passwords: dict[str, str] = field(default_factory=dict)
+    routers: dict[str, Proc] = field(default_factory=dict)
+
+    def endpoint(self, router: str) -> str:
+        scheme = "tls" if self.variant == "mtls" else "tcp"
+        return f"{scheme}/127.0.0.1:{self.ports[router]}"
+
+    def client(
+        self, identity: str, router: str = "a", *, password: str | None = None, certs: Path | None = None
+    ) -> zenoh.Config:
+        """The deploy/ client file of ``identity`` (the controller's for any other), pointed at ``router``."""
+        config = deploy_config(f"{self.variant}/{identity if identity in SERVICES else 'controller'}.json5")
+        config.insert_json5("connect/endpoints", json.dumps([self.endpoint(router)]))
+        if self.variant == "mtls":
+            certs = certs or self.workdir / "certs"
+            tls = "transport/link/tls/"
+            config.insert_json5(tls + "root_ca_certificate", json.dumps(str(self.workdir / "certs" / "ca.pem")))
+            config.insert_json5(tls + "connect_private_key", json.dumps(str(certs / f"{identity}.key")))
+            config.insert_json5(tls + "connect_certificate", json.dumps(str(certs / f"{identity}.pem")))
+        else:
+            config.insert_json5("transport/auth/usrpwd/user", json.dumps(identity))
+            secret = password if password is not None else self.passwords[identity]
+            config.insert_json5("transport/auth/usrpwd/password", json.dumps(secret))
+        return config
+
+
+@contextmanager
+def opened(config: zenoh.Config) -> Iterator[zenoh.Session]:
+    session = zenoh.open(config)
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+def free_ports(count: int) -> list[int]:
+    ports: list[int] = []
+    while len(ports) < count:
+        port = free_port()
+        if port not in ports:
+            ports.append(port)
+    return ports
+
+
+@contextmanager
+def secured_pair(variant: str, workdir: Path) -> Iterator[SecuredPair]:
+    """Routers A and B from deploy/<variant>/, B linked to A, in ``workdir``; stopped at the end."""
+    a, b, links = free_ports(3)
+    pair = SecuredPair(variant, workdir, {"a": a, "b": b})
+    if variant == "mtls":
+        make_certs(workdir / "certs")  # router-a, router-b, planner, controller, robot-sim
+        make_certs(workdir / "certs", "guest")  # same CA, in no subject of the policy
+        make_certs(workdir / "rogue", "controller")  # CN=controller from another CA
+        listen_a, link = [pair.endpoint("a")], pair.endpoint("a")
+    else:
+        make_certs(workdir / "certs", "router-a", "router-b")  # the router link is mutual TLS
+        pair.passwords = {name: secrets.token_urlsafe(16) for name in (*SERVICES, "guest")}
+        pair.passwords["router-b"] = ROUTER_B_PASSWORD
+        users = workdir / "users.txt"
+        users.write_text("".join(f"{user}:{password}\n" for user, password in pair.passwords.items()))
+        users.chmod(0o600)
+        listen_a, link = [pair.endpoint("a"), f"tls/127.0.0.1:{links}"], f"tls/127.0.0.1:{links}"
+    logs = workdir / "logs"
+    try:
+        pair.routers["a"] = start_router(
+            DEPLOY / variant / "router-a.json5", logs, "router-a", listen=listen_a, cwd=workdir
+        )
+        pair.routers["b"] = start_router(
+            DEPLOY / variant / "router-b.json5", logs, "router-b", listen=[pair.endpoint("b")], connect=[link],
+            cwd=workdir,
+        )  # fmt: skip
+        for router in pair.routers.values():
+            wait_router_up(router)
+        yield pair
+    finally:
+        codes = {name: router.stop() for name, router in pair.routers.items()}
+    # SIGINT closes the router's session and exits 0.
+    assert codes == {"a": 0, "b": 0}, "\n".join(r.report() for r in pair.routers.values())
+
+
+@pytest.fixture(scope="module")
+def mtls(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SecuredPair]:
+    with secured_pair("mtls", tmp_path_factory.mktemp("mtls")) as pair:
+        yield pair
+
+
+@pytest.fixture(scope="module")
+def usrpwd(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SecuredPair]:
+    with secured_pair("usrpwd", tmp_path_factory.mktemp("usrpwd")) as pair:
+        yield pair
+
+
+def refused(config: zenoh.Config) -> str:
+    """The error of a zenoh.open that must fail (closing the session if it opened after all)."""
+    try:
+        session = zenoh.open(config)
+    except zenoh.ZError as exc:
+        return str(exc)
+    session.close()
+    raise AssertionError("the session opened")
+
+
+# -- (a) mutual TLS -----------------------------------------------------------------
+
+
+@pytest.mark.timeout(60)
+def test_mtls_router_refuses_sessions_without_a_fleet_certificate(mtls: SecuredPair) -> None:
+    ca = str(mtls.workdir / "certs" / "ca.pem")
+
+    no_certificate = mtls.client("controller")
+    no_certificate.insert_json5("transport/link/tls", json.dumps({"root_ca_certificate": ca}))
+    assert "Unable to connect" in refused(no_certificate)
+
+    no_certificate_but_mtls_on = mtls.client("controller")
+    no_certificate_but_mtls_on.insert_json5(
+        "transport/link/tls", json.dumps({"root_ca_certificate": ca, "enable_mtls": True})
+    )
+    assert "Unable to connect" in refused(no_certificate_but_mtls_on)
+
+    other_ca = mtls.client("controller", certs=mtls.workdir / "rogue")  # CN=controller, not signed by ca.pem
+    assert "Unable to connect" in refused(other_ca)
+
+    plain_tcp = mtls.client("controller")
+    plain_tcp.insert_json5("transport/link/protocols", json.dumps(["tcp", "tls"]))
+    plain_tcp.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{mtls.ports['a']}"]))
+    assert "Unable to connect" in refused(plain_tcp)
+
+    # The same router takes the controller's own certificate, and knows it by its CN.
+    with opened(mtls.client("controller")) as session:
+        assert session.info.routers_zid(), "a client of router A sees router A"
+    mtls.routers["a"].wait_for_output(r"link up: .* as 'controller'", timeout=10)
+
+
+# -- (b) user/password --------------------------------------------------------------
+
+
+@pytest.mark.timeout(60)
+def test_usrpwd_router_refuses_a_wrong_password(usrpwd: SecuredPair) -> None:
+    assert "Unable to connect" in refused(usrpwd.client("controller", password="not-" + usrpwd.passwords["controller"]))
+    assert "Unable to connect" in refused(usrpwd.client("mallory", password="whatever"))
+    anonymous = usrpwd.client("controller")
+    anonymous.insert_json5("transport/auth/usrpwd", json.dumps({"user": None, "password": None}))
+    assert "Unable to connect" in refused(anonymous)
+    for router in ("a", "b"):
+        with opened(usrpwd.client("controller", router)) as session:
+            assert session.info.routers_zid()
+
+
+# -- (c) access control -------------------------------------------------------------
+
+
+class Inbox:
+    def __init__(self) -> None:
+        self.payloads: list[str] = []
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        self.payloads.append(sample.payload.to_string())
+
+    def has(self, payload: str) -> bool:
+        return payload in self.payloads
+
+
+def deliver(publisher: zenoh.Session, key: str, payload: str, inbox: Inbox, *, timeout: float) -> None:
+    """Put ``payload`` until ``inbox`` has it: the route (through both routers) is up."""
+    deadline = time.monotonic() + timeout
+    while not inbox.has(payload):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{payload!r} never arrived on {key}; got {inbox.payloads}")
+        publisher.put(key, payload)
+        time.sleep(0.1)
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("variant", ["mtls", "usrpwd"])
+def test_only_the_controller_identity_can_command_a_robot(variant: str, request: pytest.FixtureRequest) -> None:
+    pair: SecuredPair = request.getfixturevalue(variant)
+    cmd, reference = f"zentrack/{FLEET}/r1/cmd", f"zentrack/{FLEET}/r1/reference"
+    commands, references = Inbox(), Inbox()
+    with (
+        opened(pair.client("robot-sim", "b")) as robot,  # host B, with the robot
+        opened(pair.client("controller", "a")) as controller,  # host A
+        opened(pair.client("planner", "a")) as planner_a,
+        opened(pair.client("planner", "b")) as planner_b,
+        opened(pair.client("guest", "a")) as guest_a,
+        opened(pair.client("guest", "b")) as guest_b,
+    ):
+        intruders = {"planner@a": planner_a, "planner@b": planner_b, "guest@a": guest_a, "guest@b": guest_b}
+        for name, session in intruders.items():
+            assert session.info.routers_zid(), f"{name} is connected: only the policy stands in its way"
+        subscribers = [robot.declare_subscriber(cmd, commands), controller.declare_subscriber(reference, references)]
+        try:
+            deliver(controller, cmd, "controller-first", commands, timeout=20)
+            for k in range(10):
+                for name, session in intruders.items():
+                    session.put(cmd, f"{name}-{k}")
+                controller.put(cmd, f"controller-{k}")
+                time.sleep(0.02)
+            deliver(controller, cmd, "controller-last", commands, timeout=10)
+            # The planner is no intruder on its own key: its reference reaches the controller (across the
+            # router link, from B to A), a guest's does not.
+            guest_b.put(reference, "guest-reference")
+            deliver(planner_b, reference, "planner-reference", references, timeout=10)
+            time.sleep(0.5)  # anything still in flight arrives
+        finally:
+            for subscriber in subscribers:
+                subscriber.undeclare()
+
+    assert all(commands.has(f"controller-{k}") for k in range(10)), commands.payloads
+    intruding = [p for p in commands.payloads if not p.startswith("controller-")]
+    assert intruding == [], f"the robot received commands from other identities: {intruding}"
+    assert not references.has("guest-reference"), references.payloads
+    # The router link is mutual TLS in both variants: each router knows the other by its certificate.
+    pair.routers["a"].wait_for_output(r"link up: .* as 'router-b'", timeout=5)
+    pair.routers["b"].wait_for_output(r"link up: .* as 'router-a'", timeout=5)
+
+
+# -- the deploy files ---------------------------------------------------------------
+
+
+def acl(relative: str) -> dict[str, Any]:
+    value = config_json(deploy_config(relative), "access_control")
+    assert isinstance(value, dict)
+    return value
+
+
+def putters(policy: dict[str, Any], key: str) -> set[str]:
+    """The subjects whose policies allow an ingress put on ``key`` (a rule key_expr equal to it or **)."""
+    rules = {
+        r["id"]
+        for r in policy["rules"]
+        if r["permission"] == "allow"
+        and "put" in r["messages"]
+        and "ingress" in r["flows"]
+        and any(k in (key, "zentrack/**") for k in r["key_exprs"])
+    }
+    return {s for p in policy["policies"] if rules & set(p["rules"]) for s in p["subjects"]}
+
+
+@pytest.mark.timeout(30)
+def test_deploy_configs_are_consistent() -> None:
+    for path in sorted(DEPLOY.glob("*/*.json5")):
+        relative = str(path.relative_to(DEPLOY))
+        config = deploy_config(relative)
+        mode = config_json(config, "mode")
+        assert mode == ("router" if path.name.startswith("router") else "client"), relative
+        assert config_json(config, "scouting/multicast/enabled") is False, f"{relative}: multicast scouting on"
+        if mode == "client":
+            assert config_json(config, "connect/endpoints"), f"{relative}: a client needs its router"
+    owner = {"cmd": "controller", "odom": "robots", "status": "robots", "reference": "planner"}
+    for variant in ("mtls", "usrpwd"):
+        policy = acl(f"{variant}/router-a.json5")
+        assert policy == acl(f"{variant}/router-b.json5"), f"{variant}: the routers enforce different policies"
+        assert policy["enabled"] is True and policy["default_permission"] == "deny"
+        for topic in TOPICS:  # a new topic needs a rule: this fails until it has one
+            key = f"zentrack/*/*/{topic.kind}"
+            assert putters(policy, key) == {owner[topic.kind], "routers"}, (variant, key)
+        for service in SERVICES:
+            client = deploy_config(f"{variant}/{service}.json5")
+            if variant == "mtls":
+                assert config_json(client, "transport/link/tls/connect_certificate") == f"certs/{service}.pem"
+                assert config_json(client, "transport/link/tls/enable_mtls") is True
+            else:
+                assert config_json(client, "transport/auth/usrpwd/user") == service
+    users = (DEPLOY / "usrpwd" / "users.txt.example").read_text().split()
+    assert {line.split(":")[0] for line in users} == {*SERVICES, "router-b"}
+    assert MAKE_CERTS.stat().st_mode & 0o111, "deploy/make-certs.sh is executable"
