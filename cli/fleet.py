@@ -23,7 +23,6 @@ from zentrack.cli.options import (
     ListenOption,
     ModeOption,
     ScoutingOption,
-    ZenohModeChoice,
     zenoh_options,
 )
 from zentrack.cli.simulate import write_columns_csv
@@ -228,7 +227,7 @@ def status(
     fleet_name: Annotated[str, typer.Option("--fleet-name", help="Fleet to ask; '*' for every fleet.")] = "*",
     timeout: Annotated[float, typer.Option(help="How long to wait for answers, s.")] = 2.0,
     json_out: Annotated[bool, typer.Option("--json", help="Print the raw health answers as JSON.")] = False,
-    zenoh_mode: ModeOption = ZenohModeChoice.peer,
+    zenoh_mode: ModeOption = None,
     connect: ConnectOption = None,
     listen: ListenOption = None,
     zenoh_config: ConfigOption = None,

@@ -69,10 +69,14 @@ EpochOption = Annotated[
 
 
 def zenoh_options(
-    mode: ZenohModeChoice, connect: list[str] | None, listen: list[str] | None, config: Path | None, scouting: bool
+    mode: ZenohModeChoice | None,
+    connect: list[str] | None,
+    listen: list[str] | None,
+    config: Path | None,
+    scouting: bool,
 ) -> ZenohOptions:
     return ZenohOptions(
-        mode=mode.value,
+        mode=None if mode is None else mode.value,
         connect=tuple(connect or ()),
         listen=tuple(listen or ()),
         config_file=None if config is None else str(config),

@@ -12,7 +12,6 @@ import numpy as np
 import typer
 
 from zentrack.cli.errors import clear_errors, fail
-from zentrack.cli.figures import plot_tracking
 from zentrack.cli.tables import print_metrics
 from zentrack.schemas.config import ControllerParams, PathKind, RobotSpec
 from zentrack.services.core.metrics import TrackingMetrics
@@ -117,6 +116,8 @@ def simulate(
         if trace is not None:
             write_trace_csv(result, trace)
         if plot is not None:
+            from zentrack.cli.figures import plot_tracking  # matplotlib only when drawing: services start faster
+
             radius = "" if spec.angular_rate == 0 else f", radius {spec.v_ref / spec.angular_rate:.3g} m"
             plot_tracking(
                 trace_columns(result), a_max=a_max, beta_max=beta_max, out=plot,
@@ -139,6 +140,8 @@ def _run_paper(
         result = simulate_trace([spec], params, duration=duration)
         rows.append((spec.id, result.metrics()))
         if plot_dir is not None:
+            from zentrack.cli.figures import plot_tracking
+
             plot_tracking(
                 trace_columns(result), a_max=a_max, beta_max=beta_max,
                 out=plot_dir / f"paper-{path}-A{A:g}.png",

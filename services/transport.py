@@ -24,7 +24,7 @@ Clock = Literal["real-time", "lockstep"]
 class ZenohOptions(msgspec.Struct, frozen=True, kw_only=True):
     """How a process joins Zenoh. The default is a peer that finds others by scouting."""
 
-    mode: ZenohMode = "peer"
+    mode: ZenohMode | None = None  # None: the config file's mode, or peer without one
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     config_file: str | None = None
@@ -32,7 +32,7 @@ class ZenohOptions(msgspec.Struct, frozen=True, kw_only=True):
 
     def to_args(self) -> list[str]:
         """The same options as command-line flags, for starting a child process."""
-        args = ["--zenoh-mode", self.mode]
+        args = [] if self.mode is None else ["--zenoh-mode", self.mode]
         for endpoint in self.connect:
             args += ["--connect", endpoint]
         for endpoint in self.listen:
@@ -63,7 +63,11 @@ def zenoh_config(options: ZenohOptions) -> zenoh.Config:
     else:
         config = zenoh.Config()
     try:
-        config.insert_json5("mode", json.dumps(options.mode))
+        # An explicit --zenoh-mode wins; otherwise a config file keeps its own
+        # mode (a client config must not silently become a peer that bypasses
+        # the router's access control), and the default is peer.
+        if options.mode is not None or not options.config_file:
+            config.insert_json5("mode", json.dumps(options.mode or "peer"))
         if options.connect:
             config.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
         if options.listen:
