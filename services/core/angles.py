@@ -13,6 +13,27 @@ _SINC_AT_ZERO = float(np.finfo(np.float64).eps)
 """What np.sinc puts in place of 0 before sin(y)/y (sin(eps)/eps is exactly 1.0)."""
 
 
+def broadcast_shape(*values: FloatArray | float) -> tuple[int, ...]:
+    """``np.broadcast_shapes`` of the values' shapes (a Python number is shape ()).
+
+    The in-place implementations of the core allocate their outputs with this
+    shape; the usual case, arrays of one shape and scalars, costs about 1 µs
+    instead of broadcast_shapes' 5 µs, which matters for the services' small N.
+    """
+    shape: tuple[int, ...] | None = None
+    for value in values:
+        if isinstance(value, np.ndarray):
+            if shape is None:
+                shape = value.shape
+            elif value.shape != shape:
+                break
+        elif not isinstance(value, (int, float)):
+            break
+    else:
+        return () if shape is None else shape
+    return np.broadcast_shapes(*(np.shape(value) for value in values))
+
+
 def wrap_angle(angle: FloatArray | float) -> FloatArray:
     """Wrap angles to (−π, π]; π stays π and −π becomes π.
 

@@ -3,8 +3,8 @@
 Used by the robot's command watchdog (no valid command for too long) and by
 the controller when a robot's reference is stale. Each velocity is driven to
 zero at the largest deceleration the box allows (eq. 6), and never past zero:
-in the last period the deceleration is exactly v/dt (resp. ω/dt), so the robot
-stops instead of reversing.
+in the last period the deceleration is v/dt (resp. ω/dt), so the robot stops
+instead of reversing.
 """
 
 from __future__ import annotations
@@ -14,13 +14,25 @@ import numpy as np
 from zentrack.services.core.angles import FloatArray
 
 
+def _towards_rest(x: FloatArray, bound: float, dt: float) -> FloatArray:
+    """The rate that takes ``x`` towards 0 by at most ``bound`` dt per period, never past 0."""
+    rate = -np.sign(x) * np.minimum(bound, np.abs(x) / dt)
+    # In floating point, x + (−x/dt)·dt can land one rounding step past 0 (a
+    # reversal of ~1e-19); step such rates towards 0 until the change of the
+    # period, as eq. 9 computes it, is no larger than x itself.
+    for _ in range(8):
+        past = np.abs(rate * dt) > np.abs(x)
+        if not past.any():
+            break
+        rate = np.where(past, np.nextafter(rate, 0.0), rate)
+    return np.asarray(rate)
+
+
 def braking_command(
     v: FloatArray, omega: FloatArray, *, a_max: float, beta_max: float, dt: float
 ) -> tuple[FloatArray, FloatArray]:
     """(a, β) that decelerate (v, ω) towards 0 with |a| ≤ a_max, |β| ≤ β_max."""
-    a = -np.sign(v) * np.minimum(a_max, np.abs(v) / dt)
-    beta = -np.sign(omega) * np.minimum(beta_max, np.abs(omega) / dt)
-    return a, beta
+    return _towards_rest(v, a_max, dt), _towards_rest(omega, beta_max, dt)
 
 
 def stopping_time(v: FloatArray, omega: FloatArray, *, a_max: float, beta_max: float) -> FloatArray:

@@ -22,7 +22,7 @@ from typing import NamedTuple
 import numpy as np
 
 from zentrack.schemas.config import ControllerParams
-from zentrack.services.core.angles import FloatArray, wrap_angle
+from zentrack.services.core.angles import FloatArray, broadcast_shape, wrap_angle_inplace
 from zentrack.services.core.error_posture import ErrorPosture, error_dynamics, error_posture
 from zentrack.services.core.landing_curve import landing_curve
 from zentrack.services.core.shunting import shunting_step
@@ -81,12 +81,22 @@ def forward_only(linear_accel: FloatArray, v_c: FloatArray, *, a_max: float, dt:
     With it, such a robot stops, turns onto its landing curve and waits for the
     reference to come by.
     """
-    return np.maximum(linear_accel, np.minimum(a_max, -v_c / dt))
+    # max(a_c, min(a_max, (−v_c) / dt)), the operands in that order, with out=.
+    floor = np.negative(v_c, out=np.empty(broadcast_shape(linear_accel, v_c)))
+    floor /= dt
+    np.minimum(a_max, floor, out=floor)
+    return np.maximum(linear_accel, floor, out=floor)
 
 
 def linear_switching(e_x: FloatArray, e_x_rate: FloatArray, v_s1: FloatArray, *, a_max: float) -> FloatArray:
     """Eq. 15: v_s = ė_x + sqrt(2 a_max |e_x|) · v_s1."""
-    return e_x_rate + np.sqrt(2.0 * a_max * np.abs(e_x)) * v_s1
+    # ė_x + sqrt((2 a_max) |e_x|) v_s1, the same operations with out=.
+    v_s = np.abs(e_x, out=np.empty(broadcast_shape(e_x, e_x_rate, v_s1)))
+    v_s *= 2.0 * a_max
+    np.sqrt(v_s, out=v_s)
+    v_s *= v_s1
+    v_s += e_x_rate
+    return v_s
 
 
 def angular_switching(
@@ -101,7 +111,14 @@ def angular_switching(
 
     ω_s = (ω_p − ω_c) + sqrt(2 β_max |θ_p − θ_c|) · ω_s1, with θ_p − θ_c wrapped.
     """
-    return (omega_p - omega_c) + np.sqrt(2.0 * beta_max * np.abs(heading_error)) * omega_s1
+    # (ω_p − ω_c) + sqrt((2 β_max) |θ_p − θ_c|) ω_s1, the same operations with out=.
+    shape = broadcast_shape(heading_error, omega_p, omega_c, omega_s1)
+    omega_s = np.abs(heading_error, out=np.empty(shape))
+    omega_s *= 2.0 * beta_max
+    np.sqrt(omega_s, out=omega_s)
+    omega_s *= omega_s1
+    omega_s += np.subtract(omega_p, omega_c, out=np.empty(shape))
+    return omega_s
 
 
 def control_step(
@@ -133,7 +150,10 @@ def control_step_from_errors(
         omega_p_max=params.omega_p_max,
     )
     # θ_p − θ_c = (θ_t − θ_c) + (θ_p − θ_t), wrapped (ERRATA, Symbols).
-    heading_error = wrap_angle(errors.e_theta + landing.landing_angle)
+    heading_error = np.add(
+        errors.e_theta, landing.landing_angle, out=np.empty(broadcast_shape(errors.e_theta, landing.landing_angle))
+    )
+    wrap_angle_inplace(heading_error)  # no copy: the sum is a new array
 
     shunt = {"A": params.A, "B": params.B, "D": params.D, "dt": params.dt}
     v_s1 = shunting_step(activities.v_s1, errors.e_x, **shunt)

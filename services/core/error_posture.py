@@ -11,7 +11,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from zentrack.services.core.angles import FloatArray, wrap_angle
+from zentrack.services.core.angles import FloatArray, broadcast_shape, wrap_angle, wrap_angle_inplace
 
 
 class ErrorPosture(NamedTuple):
@@ -50,13 +50,20 @@ def error_posture_from_trig(
     be evaluated for many steps at once (see simulation.py); the values are the
     same, bit for bit, as ``error_posture`` computes.
     """
-    dx = x_t - x_c
-    dy = y_t - y_c
-    return ErrorPosture(
-        e_x=dx * cos_t + dy * sin_t,
-        e_y=-dx * sin_t + dy * cos_t,
-        e_theta=wrap_angle(theta_t - theta_c),
-    )
+    # e_x = dx cos θ_t + dy sin θ_t; e_y = −dx sin θ_t + dy cos θ_t, computed as
+    # dy cos θ_t − dx sin θ_t (the same number: (−p) + q is q − p exactly), with
+    # out= into arrays of the broadcast shape instead of one temporary per operation.
+    shape = broadcast_shape(x_t, y_t, cos_t, sin_t, x_c, y_c)
+    dx = np.subtract(x_t, x_c, out=np.empty(shape))
+    dy = np.subtract(y_t, y_c, out=np.empty(shape))
+    e_x = np.multiply(dx, cos_t, out=np.empty(shape))
+    scratch = np.multiply(dy, sin_t, out=np.empty(shape))
+    e_x += scratch
+    e_y = np.multiply(dy, cos_t, out=dy)
+    e_y -= np.multiply(dx, sin_t, out=scratch)
+    e_theta = np.subtract(theta_t, theta_c, out=np.empty(broadcast_shape(theta_t, theta_c)))
+    wrap_angle_inplace(e_theta)
+    return ErrorPosture(e_x=e_x, e_y=e_y, e_theta=e_theta)
 
 
 def error_dynamics(
@@ -67,11 +74,19 @@ def error_dynamics(
     omega_c: FloatArray,
 ) -> ErrorPosture:
     """Eq. 3: (ė_x, ė_y, ė_θ) for reference velocities (v_t, ω_t), current (v_c, ω_c)."""
-    return ErrorPosture(
-        e_x=v_t - v_c * np.cos(errors.e_theta) + omega_t * errors.e_y,
-        e_y=-omega_t * errors.e_x + v_c * np.sin(errors.e_theta),
-        e_theta=omega_t - omega_c,
-    )
+    # ė_x = (v_t − v_c cos e_θ) + ω_t e_y; ė_y = −ω_t e_x + v_c sin e_θ, computed as
+    # v_c sin e_θ − ω_t e_x (the same number), with out= into arrays of the
+    # broadcast shape instead of one temporary per operation.
+    shape = broadcast_shape(*errors, v_t, omega_t, v_c)
+    e_x_rate = np.cos(errors.e_theta, out=np.empty(shape))
+    e_x_rate *= v_c
+    np.subtract(v_t, e_x_rate, out=e_x_rate)
+    scratch = np.multiply(omega_t, errors.e_y, out=np.empty(shape))
+    e_x_rate += scratch
+    e_y_rate = np.sin(errors.e_theta, out=np.empty(shape))
+    e_y_rate *= v_c
+    e_y_rate -= np.multiply(omega_t, errors.e_x, out=scratch)
+    return ErrorPosture(e_x=e_x_rate, e_y=e_y_rate, e_theta=np.subtract(omega_t, omega_c))
 
 
 def posture_from_error(

@@ -24,7 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from zentrack.services.core.angles import FloatArray
+from zentrack.services.core.angles import FloatArray, broadcast_shape
 
 SINGULAR_FLOOR = 1e-12
 """Floor on |e_y / c_e| before the −1/3 power of eq. 17 (ERRATA note 3)."""
@@ -46,12 +46,25 @@ def landing_curve(
     omega_p_max: float,
 ) -> LandingCurve:
     """Eq. 17 as corrected: the landing angle θ_p − θ_t and the landing rate ω_p."""
-    ratio = np.abs(e_y) / c_e
-    root = np.cbrt(ratio)  # squared after the root: no underflow of ratio² for tiny e_y
-    slope = 3.0 * c_e * root * root  # tan(θ_p − θ_t) = 3 c_e |e_y/c_e|^(2/3)
-    landing_angle = np.sign(e_y) * np.arctan(slope)
+    # Each line does the operations of the expression in its comment, in the same
+    # order (so the same values, bit for bit), with out= into a few arrays of the
+    # broadcast shape instead of one temporary per operation.
+    shape = broadcast_shape(e_y, e_y_rate, omega_t)
+    ratio = np.abs(e_y, out=np.empty(shape))
+    ratio /= c_e  # |e_y| / c_e
+    root = np.cbrt(ratio, out=np.empty(shape))  # squared after the root: no underflow of ratio² for tiny e_y
+    slope = np.multiply(3.0 * c_e, root, out=np.empty(shape))
+    slope *= root  # 3 c_e · root · root = tan(θ_p − θ_t) = 3 c_e |e_y/c_e|^(2/3)
+    landing_angle = np.arctan(slope, out=root)
+    scratch = np.sign(e_y, out=np.empty(shape))
+    landing_angle *= scratch  # sign(e_y) · arctan(slope)
     # Only the singular −1/3 power is floored (ERRATA note 3); θ_p needs no floor.
-    floored_root = np.cbrt(np.maximum(ratio, SINGULAR_FLOOR))
-    feed_forward = 2.0 * e_y_rate / (floored_root * (1.0 + slope * slope))
-    omega_p = omega_t + np.clip(feed_forward, -omega_p_max, omega_p_max)
+    floored_root = np.cbrt(np.maximum(ratio, SINGULAR_FLOOR, out=ratio), out=ratio)
+    denominator = np.multiply(slope, slope, out=scratch)
+    denominator += 1.0
+    np.multiply(floored_root, denominator, out=denominator)  # floored_root · (1 + slope²)
+    feed_forward = np.multiply(2.0, e_y_rate, out=slope)
+    feed_forward /= denominator  # 2 ė_y / (floored_root · (1 + slope²))
+    np.clip(feed_forward, -omega_p_max, omega_p_max, out=feed_forward)
+    omega_p = np.add(omega_t, feed_forward, out=feed_forward)  # ω_t + clip(…, ±ω_p,max)
     return LandingCurve(landing_angle=landing_angle, omega_p=omega_p)

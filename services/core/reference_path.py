@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 
 from zentrack.schemas.config import RobotSpec
-from zentrack.services.core.angles import FloatArray, sinc, wrap_angle
+from zentrack.services.core.angles import FloatArray, broadcast_shape, sinc_inplace, wrap_angle_inplace
 
 
 class ReferencePosture(NamedTuple):
@@ -53,16 +53,32 @@ class ReferencePaths(NamedTuple):
 
 def posture_at(paths: ReferencePaths, t: FloatArray | float) -> ReferencePosture:
     """p_t, v_t, ω_t of every path at time ``t`` (s since the path's start)."""
-    turn = paths.omega * t
-    half_turn = 0.5 * turn
-    chord = paths.v * t * sinc(half_turn / np.pi)
-    mid_heading = paths.theta0 + half_turn
+    # turn = ω t, chord = v t sinc(turn/2), p_t = p0 + chord (cos, sin)(θ0 + turn/2),
+    # θ_t = wrap(θ0 + turn): the operations of the plain expressions, in the same
+    # order (so the same values, bit for bit), written with out= into a few
+    # arrays of the broadcast shape instead of one temporary per operation.
+    shape = broadcast_shape(*paths, t)
+    turn = np.multiply(paths.omega, t, out=np.empty(shape))
+    half_turn = np.multiply(0.5, turn, out=np.empty(shape))
+    chord = np.empty(shape)
+    scratch = np.divide(half_turn, np.pi, out=np.empty(shape))
+    sinc_inplace(scratch, chord)
+    np.multiply(np.multiply(paths.v, t, out=scratch), chord, out=chord)  # (v t) sinc
+    mid_heading = np.add(paths.theta0, half_turn, out=half_turn)
+    x = np.cos(mid_heading, out=np.empty(shape))
+    x *= chord
+    x += paths.x0
+    y = np.sin(mid_heading, out=scratch)
+    y *= chord
+    y += paths.y0
+    theta = np.add(paths.theta0, turn, out=turn)
+    wrap_angle_inplace(theta)
     return ReferencePosture(
-        x=paths.x0 + chord * np.cos(mid_heading),
-        y=paths.y0 + chord * np.sin(mid_heading),
-        theta=wrap_angle(paths.theta0 + turn),
-        v=np.broadcast_to(paths.v, np.shape(chord)).astype(np.float64),
-        omega=np.broadcast_to(paths.omega, np.shape(chord)).astype(np.float64),
+        x=x,
+        y=y,
+        theta=theta,
+        v=np.broadcast_to(paths.v, shape).astype(np.float64),
+        omega=np.broadcast_to(paths.omega, shape).astype(np.float64),
     )
 
 

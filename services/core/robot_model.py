@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 
 from zentrack.schemas.config import RobotLimits, WheelModel
-from zentrack.services.core.angles import FloatArray, sinc, wrap_angle
+from zentrack.services.core.angles import FloatArray, broadcast_shape, sinc_inplace, wrap_angle_inplace
 
 
 class RobotState(NamedTuple):
@@ -46,16 +46,29 @@ def arc_step(
     dt: float,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Eqs. 10-11: the posture after dt on the arc of constant (v, ω), θ wrapped."""
-    half_turn = 0.5 * omega * dt
+    # φ/2 = 0.5 ω dt, chord = v dt sinc(φ/2), heading θ + φ/2, θ' = wrap(θ + ω dt):
+    # the operations of the plain expressions in the same order (the same values,
+    # bit for bit), written with out= into arrays of the broadcast shape.
+    shape = broadcast_shape(x, y, theta, v, omega)
+    half_turn = np.multiply(0.5, omega, out=np.empty(shape))
+    half_turn *= dt
     # sinc(u) = sin(πu)/(πu) (np.sinc, bit for bit), so sinc(φ/2) in the usual
     # sense is sinc(φ/(2π)).
-    chord = v * dt * sinc(half_turn / np.pi)
-    mid_heading = theta + half_turn
-    return (
-        x + chord * np.cos(mid_heading),
-        y + chord * np.sin(mid_heading),
-        wrap_angle(theta + omega * dt),
-    )
+    chord = np.empty(shape)
+    scratch = np.divide(half_turn, np.pi, out=np.empty(shape))
+    sinc_inplace(scratch, chord)
+    np.multiply(np.multiply(v, dt, out=scratch), chord, out=chord)  # (v dt) sinc
+    mid_heading = np.add(theta, half_turn, out=half_turn)
+    x_next = np.cos(mid_heading, out=np.empty(shape))
+    x_next *= chord
+    x_next += x
+    y_next = np.sin(mid_heading, out=scratch)
+    y_next *= chord
+    y_next += y
+    theta_next = np.multiply(omega, dt, out=mid_heading)
+    theta_next += theta
+    wrap_angle_inplace(theta_next)
+    return x_next, y_next, theta_next
 
 
 def wheel_rates(v: FloatArray, omega: FloatArray, wheels: WheelModel) -> tuple[FloatArray, FloatArray]:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from zentrack.services.core.angles import FloatArray
+from zentrack.services.core.angles import FloatArray, broadcast_shape
 
 
 def shunting_equilibrium(excitation: FloatArray, *, A: float, B: float, D: float) -> FloatArray:
@@ -35,11 +35,23 @@ def shunting_step(
 ) -> FloatArray:
     """Advance the shunting activity ζ by one period dt of eq. 14 with input e held."""
     e = np.asarray(excitation, dtype=np.float64)
-    s_plus = np.maximum(e, 0.0)
-    s_minus = np.maximum(-e, 0.0)
-    rate = A + s_plus + s_minus
-    equilibrium = (B * s_plus - D * s_minus) / rate
-    relaxed = equilibrium + (activity - equilibrium) * np.exp(-rate * dt)
+    # One of S⁺ = max(e, 0), S⁻ = max(−e, 0) is zero, so, exactly in floating
+    # point too, A + S⁺ + S⁻ = A + |e| and B S⁺ − D S⁻ = B e (e > 0) or D e
+    # (e < 0); at e = 0 only the sign of a zero ζ∞ can differ, which no result
+    # sees. Fewer passes than the plain formula, with out= instead of temporaries.
+    shape = broadcast_shape(e, activity, A, B, D, dt)
+    rate = np.abs(e, out=np.empty(shape))
+    rate += A
+    same_bounds = np.ndim(B) == 0 and np.ndim(D) == 0 and B == D
+    if same_bounds and B == 1.0:  # the paper's B = D = 1: 1·e is e
+        equilibrium = np.divide(e, rate, out=np.empty(shape))
+    else:
+        drive = np.multiply(e, B if same_bounds else np.where(e > 0.0, B, D), out=np.empty(shape))
+        equilibrium = np.divide(drive, rate, out=drive)
+    decay = np.exp(np.multiply(rate, np.negative(dt), out=rate), out=rate)  # exp(−rate dt)
+    relaxed = np.subtract(activity, equilibrium, out=np.empty(shape))
+    relaxed *= decay
+    relaxed += equilibrium
     # The exact solution lies between ζ(t) and ζ∞, both in [−D, B]; the clip only
     # removes the last-ulp rounding of the formula (e.g. ζ = −D, dt = 0, D = 0.523).
-    return np.clip(relaxed, -D, B)
+    return np.clip(relaxed, -D, B, out=relaxed)

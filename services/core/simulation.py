@@ -14,13 +14,12 @@ from typing import NamedTuple
 import numpy as np
 
 from zentrack.schemas.config import ControllerParams, RobotLimits, RobotSpec
-from zentrack.services.core.angles import FloatArray, sinc_inplace, wrap_angle, wrap_angle_inplace
-from zentrack.services.core.error_posture import ErrorPosture, posture_from_error
-from zentrack.services.core.landing_curve import landing_curve
+from zentrack.services.core.angles import FloatArray, wrap_angle
+from zentrack.services.core.control import ControlInputs, ShuntingActivities, control_step_from_errors
+from zentrack.services.core.error_posture import ErrorPosture, error_posture_from_trig, posture_from_error
 from zentrack.services.core.metrics import TrackingMetrics, tracking_metrics
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
-from zentrack.services.core.robot_model import RobotState, saturate_command
-from zentrack.services.core.shunting import shunting_step
+from zentrack.services.core.robot_model import RobotState, robot_step
 
 TRACE_COLUMNS = (
     "t", "x", "y", "theta", "v", "omega", "a", "beta",
@@ -87,123 +86,87 @@ def step_count(duration: float, dt: float) -> int:
     return max(1, round(duration / dt))
 
 
-_REFERENCE_ELEMENTS = 1 << 15
-"""(robot, step) pairs of circle references computed at once (256 KiB per array)."""
+_REFERENCE_ELEMENTS = 1 << 16
+"""(step, robot) pairs of reference postures computed at once: 512 KiB arrays, the
+fastest of 2^13 … 2^18 at N = 10,000 on the benchmark machine (docs/performance.md)."""
 
 
 class _Fleet:
-    """One closed-loop run of N robots, kept in preallocated arrays.
+    """One closed-loop run of N robots: ``simulate``'s state between steps.
 
-    ``simulate`` used to call ``posture_at``, ``control_step`` and ``robot_step``
-    once per step; each allocates a dozen (N,) temporaries and evaluates
-    sin/cos that the step does not need (cos θ_t of a line never changes).
-    This class runs the same arithmetic, operation for operation, so the
-    results are bit for bit those of that loop (bench/bench_simulator.py
-    checks it on every run), but:
+    Each step is ``control_step`` and ``robot_step`` (through
+    ``control_step_from_errors``, so the control law has one implementation),
+    and the results are bit for bit those of the plain loop over
+    ``posture_at``/``control_step``/``robot_step`` (bench/bench_simulator.py
+    checks it on every run). What is arranged for speed:
 
-    * every intermediate lives in a buffer allocated once, written with
-      ``out=``; quantities that come in pairs (x, y; cos, sin; the linear and
-      angular laws) are stacked as (2, N) rows and go through one ufunc call;
-    * the robots are reordered, lines first, each group by start heading.
-      Every equation is elementwise, so no value changes, but neighbours with
-      close headings take the same branches in libm's sin and cos (the largest
-      cost of a step), which are then faster;
-    * the reference p_t and cos θ_t, sin θ_t do not depend on the robots, so
-      they are computed ahead: once for the lines (θ_t is constant) and for
-      blocks of steps for the circles, robot by robot, whose angles then change
-      slowly from one element to the next (same branch effect);
-    * the landing curve (eq. 17) and the shunting step (eq. 14) are the
-      public functions themselves, the shunting step called once on the
-      stacked (e_x, θ_p − θ_c) rows.
+    * The reference p_t and cos θ_t, sin θ_t of eq. 2 do not depend on the
+      robots, so they are computed ahead for a block of steps (one
+      ``posture_at`` call instead of one per step), and once for all for the
+      lines, whose θ_t is constant: two sin/cos fewer per robot-step.
+    * The robots are reordered, lines first, each group by start heading. The
+      maths is elementwise, so no value changes, but neighbours with close
+      headings take the same branches in libm's sin and cos, the largest cost
+      of a step, which are then faster (docs/performance.md).
+    * The trace is written into preallocated (K, N) columns.
     """
 
     def __init__(self, specs: Sequence[RobotSpec], params: ControllerParams, limits: RobotLimits) -> None:
         paths = ReferencePaths.from_specs(specs)
-        start = initial_state(specs)
-        n = len(specs)
         self.order = np.lexsort((paths.theta0, paths.omega != 0.0))
         self.paths = ReferencePaths(*(np.ascontiguousarray(c[self.order]) for c in paths))
+        self.state = RobotState(*(np.ascontiguousarray(c[self.order]) for c in initial_state(specs)))
+        self.activities = ShuntingActivities.zeros(len(specs))
         self.params = params
         self.limits = limits
-        # The controller's saturation (eqs. 16, 19) already keeps the command in
-        # [−a_max, a_max] × [−β_max, β_max]; the robot's own box (eq. 6) can only
-        # change it when it is tighter or has a wheel model.
-        self.robot_box = limits.wheels is not None or limits.a_max < params.a_max or limits.beta_max < params.beta_max
+        n = len(specs)
         self.lines = int(np.count_nonzero(paths.omega == 0.0))
-        # State (permuted order): position rows (x, y), heading, velocity rows (v, ω).
-        self.position = np.stack([start.x[self.order], start.y[self.order]])
-        self.theta = np.ascontiguousarray(start.theta[self.order])
-        self.velocity = np.stack([start.v[self.order], start.omega[self.order]])
-        self.activity = np.zeros((2, n))  # (v_s1, ω_s1) of eqs. 15 and 18
-        # Reference ahead: row r is step block_start + r.
         self.block = max(1, _REFERENCE_ELEMENTS // n)
         self.block_start = 0
         self.block_steps = 0
-        self.ref_position = np.empty((self.block, 2, n))  # (x_t, y_t)
-        self.ref_trig = np.empty((self.block, 2, n))  # (cos θ_t, sin θ_t)
-        self.ref_theta = np.empty((self.block, n))
-        self.scratch_ref = [np.empty((n - self.lines, self.block)) for _ in range(4)]
-        # Lines: ω_t = ±0, so turn = ω_t·t = ±0 for every t ≥ 0 (same sign), the
-        # chord heading θ0 + turn/2 and θ_t = wrap(θ0 + turn) are constants and
-        # sinc(0) = 1: p_t = (x0 + v t cos θ0', y0 + v t sin θ0'), as posture_at.
-        lines = slice(0, self.lines)
-        turn = self.paths.omega[lines] * 0.0
-        mid_heading = self.paths.theta0[lines] + 0.5 * turn
-        self.line_trig = np.stack([np.cos(mid_heading), np.sin(mid_heading)])
-        self.line_start = np.stack([self.paths.x0[lines], self.paths.y0[lines]])
-        line_theta = wrap_angle(self.paths.theta0[lines] + turn)
-        self.ref_theta[:, lines] = line_theta
-        self.ref_trig[:, 0, lines] = np.cos(line_theta)
-        self.ref_trig[:, 1, lines] = np.sin(line_theta)
-        # Per-step buffers.
-        self.delta = np.empty((2, n))  # (x_t − x_c, y_t − y_c)
-        self.by_cos = np.empty((2, n))
-        self.by_sin = np.empty((2, n))
-        self.switch_input = np.empty((2, n))  # (e_x, θ_p − θ_c): eqs. 14, 15, 18
-        self.e_y = np.empty(n)
-        self.e_theta = np.empty(n)
-        self.error_trig = np.empty((2, n))  # (cos e_θ, sin e_θ)
-        self.rates = np.empty((2, n))  # (ė_x, ω_p − ω_c)
-        self.e_y_rate = np.empty(n)
-        self.work = np.empty((2, n))
-        self.command = np.empty((2, n))  # (a, β)
-        self.magnitude = np.empty((2, n))
-        self.one = np.empty(n)
-        self.two = np.empty(n)
-        self.switch_gain = np.array([[2.0 * params.a_max], [2.0 * params.beta_max]])
-        self.bound = np.array([[params.a_max], [params.beta_max]])
+        self.x_t, self.y_t, self.theta_t, self.cos_t, self.sin_t = (np.empty((self.block, n)) for _ in range(5))
+        # A line has ω_t = ±0, so posture_at's turn ω_t·t is ±0 (one sign) for
+        # every t ≥ 0: θ_t and the chord heading θ0 + turn/2 are constants and
+        # sinc(0) = 1, which leaves p_t = (x0 + v t cos θ0', y0 + v t sin θ0').
+        line = ReferencePaths(*(c[: self.lines] for c in self.paths))
+        turn = line.omega * 0.0
+        mid_heading = line.theta0 + 0.5 * turn
+        self.line_cos, self.line_sin = np.cos(mid_heading), np.sin(mid_heading)
+        line_theta = wrap_angle(line.theta0 + turn)
+        if not self._lines_follow_posture_at(line, line_theta):
+            # posture_at has changed: use it for every robot.
+            self.lines = 0
+            self.line_cos, self.line_sin, line_theta = (a[:0] for a in (self.line_cos, self.line_sin, line_theta))
+        self.theta_t[:, : self.lines] = line_theta
+        self.cos_t[:, : self.lines] = np.cos(line_theta)
+        self.sin_t[:, : self.lines] = np.sin(line_theta)
+
+    def _lines_follow_posture_at(self, line: ReferencePaths, line_theta: FloatArray) -> bool:
+        """The shortcut for the lines is posture_at bit for bit (checked at a few times)."""
+        for t in (0.0, self.params.dt, 1.0, 1e4):
+            reference = posture_at(line, t)
+            chord = line.v * t
+            shortcut = (line.x0 + chord * self.line_cos, line.y0 + chord * self.line_sin, line_theta)
+            if not all(np.array_equal(a, b) for a, b in zip(reference[:3], shortcut, strict=True)):
+                return False
+        return True
 
     def _fill_reference(self, k0: int, steps: int) -> None:
-        """posture_at(paths, k·dt) and cos θ_t, sin θ_t for k = k0 … k0 + block − 1."""
+        """Rows 0 … count − 1: p_t, cos θ_t, sin θ_t of steps k0 … k0 + count − 1."""
         count = min(self.block, steps - k0)
         # k·dt as a float64 product: the same number as posture_at(paths, k * dt).
         t = np.arange(k0, k0 + count, dtype=np.float64) * self.params.dt
-        lines, circles = slice(0, self.lines), slice(self.lines, None)
+        rows, lines, circles = slice(0, count), slice(0, self.lines), slice(self.lines, None)
         chord = self.paths.v[lines] * t[:, None]
-        np.add(self.line_start, chord[:, None, :] * self.line_trig, out=self.ref_position[:count, :, lines])
-        if self.lines == self.theta.size:
-            self.block_start, self.block_steps = k0, count
-            return
-        # Circles: posture_at on (robot, step) arrays, written through transposed views.
-        p = self.paths
-        omega, v = p.omega[circles, None], p.v[circles, None]
-        turn, half, chord_c, trig = (s[:, :count] for s in self.scratch_ref)
-        np.multiply(omega, t, out=turn)
-        np.multiply(0.5, turn, out=half)
-        np.divide(half, np.pi, out=chord_c)
-        sinc_inplace(chord_c, trig)
-        np.multiply(v, t, out=chord_c)
-        np.multiply(chord_c, trig, out=chord_c)
-        np.add(p.theta0[circles, None], half, out=half)  # heading of the chord
-        for row, (function, start) in enumerate(((np.cos, p.x0), (np.sin, p.y0))):
-            function(half, out=trig)
-            np.multiply(chord_c, trig, out=trig)
-            np.add(start[circles, None], trig, out=self.ref_position[:count, row, circles].T)
-        np.add(p.theta0[circles, None], turn, out=turn)
-        wrap_angle_inplace(turn)
-        self.ref_theta[:count, circles].T[...] = turn
-        np.cos(turn, out=self.ref_trig[:count, 0, circles].T)
-        np.sin(turn, out=self.ref_trig[:count, 1, circles].T)
+        np.add(self.paths.x0[lines], chord * self.line_cos, out=self.x_t[rows, lines])
+        np.add(self.paths.y0[lines], chord * self.line_sin, out=self.y_t[rows, lines])
+        if self.lines < len(self.order):
+            reference = posture_at(ReferencePaths(*(c[circles] for c in self.paths)), t[:, None])
+            self.x_t[rows, circles] = reference.x
+            self.y_t[rows, circles] = reference.y
+            self.theta_t[rows, circles] = reference.theta
+            np.cos(reference.theta, out=self.cos_t[rows, circles])
+            np.sin(reference.theta, out=self.sin_t[rows, circles])
         self.block_start, self.block_steps = k0, count
 
     def step(self, k: int, steps: int, trace: list[FloatArray] | None) -> None:
@@ -212,98 +175,24 @@ class _Fleet:
         if row >= self.block_steps:
             self._fill_reference(k, steps)
             row = 0
-        params = self.params
-        dt = params.dt
-        ref_position, ref_theta = self.ref_position[row], self.ref_theta[row]
-        cos_t, sin_t = self.ref_trig[row]
-        v_t, omega_t = self.paths.v, self.paths.omega
-        position, theta, velocity = self.position, self.theta, self.velocity
-        v, omega = velocity
-        delta, by_cos, by_sin = self.delta, self.by_cos, self.by_sin
-        switch_input, e_y, e_theta = self.switch_input, self.e_y, self.e_theta
-        e_x, heading_error = switch_input
-        one, two, work, magnitude = self.one, self.two, self.work, self.magnitude
-        rates, e_y_rate, command = self.rates, self.e_y_rate, self.command
-
-        # Eq. 2 (error_posture): e_x = dx cos θ_t + dy sin θ_t,
-        # e_y = −dx sin θ_t + dy cos θ_t (= dy cos θ_t − dx sin θ_t exactly), e_θ wrapped.
-        np.subtract(ref_position, position, out=delta)
-        np.multiply(delta, cos_t, out=by_cos)
-        np.multiply(delta, sin_t, out=by_sin)
-        np.add(by_cos[0], by_sin[1], out=e_x)
-        np.subtract(by_cos[1], by_sin[0], out=e_y)
-        np.subtract(ref_theta, theta, out=e_theta)
-        wrap_angle_inplace(e_theta)
+        x_t, y_t, theta_t = self.x_t[row], self.y_t[row], self.theta_t[row]
+        state = self.state
+        errors = error_posture_from_trig(
+            x_t, y_t, theta_t, self.cos_t[row], self.sin_t[row], state.x, state.y, state.theta
+        )
+        inputs = ControlInputs(x_t, y_t, theta_t, self.paths.v, self.paths.omega, *state)
+        self.activities, output = control_step_from_errors(self.activities, inputs, errors, self.params)
         if trace is not None:
-            for column, value in zip(trace, (*position, theta, *velocity), strict=False):
+            values = (*state, output.linear_accel, output.angular_accel, *errors, x_t, y_t, theta_t)
+            for column, value in zip(trace, values, strict=True):
                 column[k] = value
-
-        # Eq. 3 (error_dynamics): ė_x = v_t − v_c cos e_θ + ω_t e_y,
-        # ė_y = −ω_t e_x + v_c sin e_θ (= v_c sin e_θ − ω_t e_x exactly).
-        np.cos(e_theta, out=self.error_trig[0])
-        np.sin(e_theta, out=self.error_trig[1])
-        np.multiply(v, self.error_trig, out=work)
-        np.subtract(v_t, work[0], out=one)
-        np.multiply(omega_t, e_y, out=two)
-        np.add(one, two, out=rates[0])
-        np.multiply(omega_t, e_x, out=two)
-        np.subtract(work[1], two, out=e_y_rate)
-
-        # Eq. 17 as corrected, then θ_p − θ_c = e_θ + (θ_p − θ_t), wrapped (control_step).
-        landing = landing_curve(e_y, e_y_rate, omega_t, c_e=params.c_e, omega_p_max=params.omega_p_max)
-        np.add(e_theta, landing.landing_angle, out=heading_error)
-        wrap_angle_inplace(heading_error)
-
-        # Eq. 14 advanced over the period for both activities in one call.
-        activity = shunting_step(self.activity, switch_input, A=params.A, B=params.B, D=params.D, dt=dt)
-        self.activity = activity
-
-        # Eqs. 15 and 18: (ė_x, ω_p − ω_c) + sqrt((2 a_max, 2 β_max) · |e|) · (v_s1, ω_s1),
-        # then eqs. 16 and 19: clip(· / dt) to the controller's box.
-        np.subtract(landing.omega_p, omega, out=rates[1])
-        np.abs(switch_input, out=magnitude)
-        np.multiply(self.switch_gain, magnitude, out=work)
-        np.sqrt(work, out=work)
-        np.multiply(work, activity, out=work)
-        np.add(rates, work, out=command)
-        np.divide(command, dt, out=command)
-        np.clip(command, -self.bound, self.bound, out=command)
-        if trace is not None:
-            values = (*command, e_x, e_y, e_theta, *ref_position, ref_theta)
-            for column, value in zip(trace[5:], values, strict=True):
-                column[k] = value
-
-        # robot_step: the robot's box (eq. 6), eq. 9, then eqs. 10-11 (arc_step).
-        if self.robot_box:
-            command[0], command[1] = saturate_command(command[0], command[1], self.limits)
-        np.multiply(command, dt, out=command)
-        np.add(velocity, command, out=velocity)
-        half_turn = one
-        np.multiply(0.5, omega, out=half_turn)
-        np.multiply(half_turn, dt, out=half_turn)
-        np.divide(half_turn, np.pi, out=two)
-        sinc_inplace(two, e_y_rate)
-        np.multiply(v, dt, out=two)
-        np.multiply(two, e_y_rate, out=two)  # the chord v dt sinc(φ/2)
-        np.add(theta, half_turn, out=half_turn)  # its heading θ + φ/2
-        np.cos(half_turn, out=work[0])
-        np.sin(half_turn, out=work[1])
-        np.multiply(two, work, out=work)
-        np.add(position, work, out=position)
-        np.multiply(omega, dt, out=two)
-        np.add(theta, two, out=theta)
-        wrap_angle_inplace(theta)
+        self.state = robot_step(state, output.linear_accel, output.angular_accel, self.limits, self.params.dt)
 
     def in_spec_order(self, values: FloatArray) -> FloatArray:
         """``values`` (robots along the last axis) back in the order of the specs."""
         inverse = np.empty_like(self.order)
         inverse[self.order] = np.arange(self.order.size)
         return np.ascontiguousarray(values[..., inverse])
-
-    def state(self) -> RobotState:
-        x, y = self.position
-        v, omega = self.velocity
-        return RobotState(*(self.in_spec_order(c) for c in (x, y, self.theta, v, omega)))
 
 
 def simulate(
@@ -333,7 +222,7 @@ def simulate(
         if progress is not None:
             progress(k)
     if trace is None:
-        return fleet.state()
+        return RobotState(*(fleet.in_spec_order(c) for c in fleet.state))
     t = np.arange(steps, dtype=np.float64) * params.dt
     return Trace(t, *(fleet.in_spec_order(c) for c in trace))
 
