@@ -25,7 +25,14 @@ class ClockChoice(str, Enum):
     lockstep = "lockstep"
 
 
-ModeOption = Annotated[ZenohModeChoice, typer.Option("--zenoh-mode", help="Zenoh session mode.", rich_help_panel=ZENOH)]
+ModeOption = Annotated[
+    ZenohModeChoice | None,
+    typer.Option(
+        "--zenoh-mode",
+        help="Zenoh session mode (default: the --zenoh-config file's mode, or peer).",
+        rich_help_panel=ZENOH,
+    ),
+]
 ConnectOption = Annotated[
     list[str] | None,
     typer.Option(
