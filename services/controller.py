@@ -120,7 +120,19 @@ class Controller(Service):
             if topic is REFERENCE:
                 assert isinstance(message, ReferencePosture)
                 track = self.tracks[message.robot_id]
-                if track.reference is None or message.seq >= track.reference.seq or self.clock == "lockstep":
+                if self.clock == "lockstep" or track.reference is None:
+                    track.reference = message
+                    continue
+                # Real time: the newest reference is the one with the latest stamp (a planner
+                # restarted with another epoch counts seq from 0 again), never one from the future.
+                ahead = message.stamp - time.time()
+                if ahead > self.reference_timeout:
+                    self.counters.reject("out_of_range", f"{message.robot_id}: reference stamped {ahead:.3f} s ahead")
+                elif message.stamp < track.reference.stamp:
+                    self.counters.reject(
+                        "out_of_order", f"{message.robot_id}: reference stamp {message.stamp} < {track.reference.stamp}"
+                    )
+                else:
                     track.reference = message
             else:
                 assert isinstance(message, Odometry)

@@ -64,14 +64,15 @@ class Counters:
 
 def classify_rejection(payload: bytes, error: Exception) -> str:
     """The reason a payload failed to decode, for counting."""
-    if isinstance(error, msgspec.DecodeError):
+    # ValidationError is a subclass of DecodeError: test it first, or every reason is not_json.
+    if not isinstance(error, msgspec.ValidationError):
         return "not_json"
     text = str(error)
     if "must be finite" in text:
         return "non_finite"
-    if "out of range" in text:
+    if "out of range" in text or "must be >= 0" in text:
         return "out_of_range"
-    if "robot_id" in text:
+    if "robot_id" in text and "missing required field" not in text:
         return "bad_robot_id"
     return "wrong_schema"
 

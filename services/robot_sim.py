@@ -143,6 +143,10 @@ class RobotSim(Service):
             if command.seq < latest.seq:
                 self.counters.reject("out_of_order", f"{command.robot_id}: command seq {command.seq} < {latest.seq}")
                 continue
+            if command.seq > self.k:
+                # It answers no odometry published yet: taking it would make every real command "older".
+                self.counters.reject("out_of_order", f"{command.robot_id}: command seq {command.seq} > step {self.k}")
+                continue
             latest.seq = command.seq
             latest.linear_accel = command.linear_accel
             latest.angular_accel = command.angular_accel
