@@ -83,6 +83,7 @@ class FleetRun:
         self.fleet_file = self.log_dir / "fleet.toml"
         self.epoch = 0.0
         self.monitor: FleetMonitor | None = None
+        self.noncritical_failures: dict[str, str] = {}
 
     def child_zenoh_args(self) -> list[str]:
         options = ZenohOptions(mode="peer", connect=(self.hub,), listen=("tcp/127.0.0.1:0",), multicast_scouting=False)
@@ -95,7 +96,8 @@ class FleetRun:
         epoch = [] if o.clock == "lockstep" else ["--epoch", repr(self.epoch)]
         table = []
         if o.record is not None:
-            table.append(ProcessSpec("recorder", ("recorder", "--out", str(o.record), *common)))
+            # A dead recorder must not stop robots that are tracking: it is told, and the run goes on.
+            table.append(ProcessSpec("recorder", ("recorder", "--out", str(o.record), *common), critical=False))
         table.append(ProcessSpec("planner", ("planner", "--name", "planner", *epoch, *common)))
         all_ids = [r.id for r in self.fleet.robots]
         for i, shard in enumerate(shards(all_ids, o.controllers)):
@@ -146,7 +148,7 @@ class FleetRun:
         metrics = {r.id: monitor.robot_metrics(r.id, time_origin=origin) for r in self.fleet.robots}
         for name, code in codes.items():
             if code not in (0, None) and not any(f.startswith(name) for f in failures) and not self.stop.is_set():
-                failures.append(f"{name} exited with code {code}")
+                failures.append(self.noncritical_failures.get(name, f"{name} exited with code {code}"))
         # A robot-sim that ran its duration and exited took its robots' tokens with it: not a loss.
         done = {p.spec.name for p in manager.processes if p.spec.exits_when_done and p.returncode == 0}
         done_robots = {r.id for r in self.fleet.simulated} if done else set()
@@ -204,6 +206,12 @@ class FleetRun:
                     if not (ending and self._lost_at_the_end(event)):
                         on_event(event)
                 told = len(events)
+            for process in manager.failed(critical=False):
+                if process.spec.name not in self.noncritical_failures:
+                    message = f"{process.spec.name} exited with code {process.returncode}; the run goes on without it"
+                    self.noncritical_failures[process.spec.name] = message
+                    if on_event is not None:
+                        on_event(message)
             failed = manager.failed()
             if failed:
                 return [f"{p.spec.name} exited with code {p.returncode}:\n{p.log_tail()}" for p in failed]

@@ -26,7 +26,8 @@ class ProcessSpec:
 
     name: str
     args: tuple[str, ...]
-    exits_when_done: bool = False  # a lockstep robot-sim ends the run by exiting
+    exits_when_done: bool = False  # a robot-sim ends the run by exiting after its duration
+    critical: bool = True  # when it fails, the run stops; otherwise it is reported and the run goes on
 
 
 @dataclass
@@ -79,10 +80,14 @@ class ProcessManager:
         self.processes.append(process)
         return process
 
-    def failed(self) -> list[ManagedProcess]:
-        """Processes that exited on their own with an error, or early."""
+    def failed(self, *, critical: bool = True) -> list[ManagedProcess]:
+        """Processes (critical ones, or the others) that exited on their own with an error, or early."""
         return [
-            p for p in self.processes if p.returncode is not None and (p.returncode != 0 or not p.spec.exits_when_done)
+            p
+            for p in self.processes
+            if p.spec.critical == critical
+            and p.returncode is not None
+            and (p.returncode != 0 or not p.spec.exits_when_done)
         ]
 
     def finished(self) -> bool:

@@ -227,6 +227,9 @@ class RobotSim(Service):
     def _run_real_time(self) -> None:
         if not sleep_until(self.epoch, self.stop):
             return
+        # Started after the epoch (a restart): begin at the current period rather
+        # than replaying every period since the epoch in a burst nobody can use.
+        self.k = max(0, int((time.time() - self.epoch) / self.dt))
         started = time.monotonic()
         for command in self.commands:
             command.received_at = started  # the watchdog's grace period starts with the run
