@@ -35,12 +35,11 @@ import json
 import math
 import os
 import struct
-import sys
 import zlib
 from array import array
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache
 from importlib import metadata as importlib_metadata
 from importlib import resources
 from pathlib import Path
@@ -93,7 +92,9 @@ SOURCE_REJECTED = "rejected"
 REJECTED_KEEP_BYTES = 4096
 """A rejected payload is kept up to this many bytes (its full size is recorded)."""
 
-DEFAULT_CHUNK_SIZE = 1 << 20
+DEFAULT_CHUNK_SIZE = 4 << 20
+MAX_CHANNELS = 0xFFFF
+"""Channel ids are uint16 in MCAP."""
 
 
 class LogError(ZentrackError):
@@ -143,13 +144,13 @@ def to_nanoseconds(seconds: float) -> int:
         return 0
     if seconds >= 1.8e10:
         return (1 << 64) - 1
-    return int(round(seconds * 1e9))
+    return round(seconds * 1e9)
 
 
 # -- schemas ---------------------------------------------------------------------
 
 
-@lru_cache(maxsize=None)
+@cache
 def topic_schema(topic: Topic) -> bytes:
     """The JSON Schema of a protocol topic, as shipped with the package."""
     try:
@@ -158,14 +159,14 @@ def topic_schema(topic: Topic) -> bytes:
         return schema_text(topic).encode()
 
 
-@lru_cache(maxsize=None)
+@cache
 def foxglove_schema(name: str) -> bytes:
     """Foxglove's published JSON Schema for ``foxglove.<Name>`` (vendored under schemas/foxglove/)."""
     file_name = name.removeprefix("foxglove.") + ".json"
     return (resources.files("zentrack.schemas") / "foxglove" / file_name).read_bytes()
 
 
-@lru_cache(maxsize=None)
+@cache
 def struct_schema(struct_type: type[msgspec.Struct], title: str) -> bytes:
     schema = msgspec.json.schema(struct_type)
     body: dict[str, Any] = dict(schema["$defs"][struct_type.__name__])
@@ -175,7 +176,7 @@ def struct_schema(struct_type: type[msgspec.Struct], title: str) -> bytes:
     return (json.dumps(body, indent=2, sort_keys=True) + "\n").encode()
 
 
-class TrackingErrors(msgspec.Struct, frozen=True, kw_only=True):
+class TrackingErrors(msgspec.Struct, frozen=True):
     """The error posture (eq. 2) of one control step, derived by the recorder for plotting."""
 
     robot_id: str
@@ -326,7 +327,7 @@ PALETTE = (
     (0.55, 0.34, 0.29), (0.89, 0.47, 0.76), (0.50, 0.50, 0.50), (0.74, 0.74, 0.13), (0.09, 0.75, 0.81),
 )  # fmt: skip
 
-PATH_HORIZON_S = 60.0
+PATH_HORIZON_S = 120.0
 """An open path (a line, or an arc slower than one turn in this time) is first drawn for this long."""
 CIRCLE_POINTS = 129
 
@@ -390,40 +391,54 @@ def scene_update(fleet: FleetConfig, horizons: Mapping[str, float], stamp_ns: in
 # -- the writer --------------------------------------------------------------------
 
 _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
-_MESSAGE_FIXED = 2 + 4 + 8 + 8
 _MESSAGE_INDEX = struct.Struct("<BQHI")  # opcode, record length, channel id, byte length of the entries
 _MAX_TIME = (1 << 64) - 1
-_LITTLE_ENDIAN = sys.byteorder == "little"
 
 
 def _chunk_index(
-    *, start: int, end: int, offset: int, length: int, index_offsets: list[int], index_length: int,
+    *, start: int, end: int, offset: int, length: int, index_offsets: bytes, index_length: int,
     compressed_size: int, uncompressed_size: int,
 ) -> bytes:  # fmt: skip
-    """A ChunkIndex record (the layout of ``mcap.records.ChunkIndex.write``), packed in one call.
+    """A ChunkIndex record, in the layout of ``mcap.records.ChunkIndex.write``.
 
-    ``index_offsets`` alternates channel id and the offset of its message index.
+    ``index_offsets`` is the packed map of channel id (uint16) to message index offset (uint64).
     """
-    pairs = len(index_offsets) // 2
-    body = struct.pack(f"<QQQQI{'HQ' * pairs}QI", start, end, offset, length, 10 * pairs, *index_offsets,
-                       index_length, 4) + b"zstd" + struct.pack("<QQ", compressed_size, uncompressed_size)  # fmt: skip
+    body = (
+        struct.pack("<QQQQI", start, end, offset, length, len(index_offsets))
+        + index_offsets
+        + struct.pack("<QI", index_length, 4)
+        + b"zstd"
+        + struct.pack("<QQ", compressed_size, uncompressed_size)
+    )
     return struct.pack("<BQ", Opcode.CHUNK_INDEX, len(body)) + body
 
 
 def _record(record: Any) -> bytes:
     builder = RecordBuilder()
     record.write(builder)
-    return bytes(builder.end())
+    return bytes(builder.end())  # type: ignore[no-untyped-call]
+
+
+_HEADER_DTYPE = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"), ("bytes", "<u4")])
+"""The fixed part of a MessageIndex record (15 bytes, unaligned: numpy packs it)."""
+_OFFSET_DTYPE = np.dtype([("channel", "<u2"), ("offset", "<u8")])
+"""One entry of a ChunkIndex's message index offsets (10 bytes)."""
 
 
 class LogWriter:
     """A chunked, zstd-compressed, indexed MCAP writer built for sustained rates.
 
     Messages go into an open chunk in memory; a chunk is closed (compressed,
-    written with its message indexes, and handed to the OS) when it reaches
-    ``chunk_size`` bytes or when ``flush`` is called. So after ``flush``
-    everything written so far survives a SIGKILL of the process, and
-    ``recover`` can rebuild the index of a file cut anywhere.
+    written with its message indexes, and handed to the OS at once) when it
+    reaches ``chunk_size`` bytes or when ``flush`` is called. So after
+    ``flush`` everything written so far survives a SIGKILL of the process,
+    and ``recover`` can rebuild the index of a file cut anywhere.
+
+    Per message, ``add_message`` only appends the packed record and one
+    (channel, log time, offset) entry; the message indexes of a chunk are
+    built from those entries with numpy when it closes, however many
+    channels the chunk has. (A writer thread for the compression was tried:
+    on two cores it lost more to the GIL than it won, see docs/performance.md.)
     """
 
     def __init__(
@@ -443,19 +458,14 @@ class LogWriter:
         self._channels: list[Channel] = []
         self._chunk_indexes: list[bytes] = []
         self._metadata_indexes: list[MetadataIndex] = []
-        self._counts: dict[int, int] = {}
+        self._counts = np.zeros(1 << 16, dtype=np.uint64)
         self._message_count = 0
         self._start_time = _MAX_TIME
         self._end_time = 0
         self._finished = False
-        self._reset_chunk()
-
-    def _reset_chunk(self) -> None:
         self._parts: list[bytes] = []
+        self._entries = array("Q")  # channel id, log time, offset in the chunk: three per message
         self._size = 0
-        self._index: dict[int, array[int]] = {}
-        self._chunk_start = _MAX_TIME
-        self._chunk_end = 0
 
     def _write(self, data: bytes) -> int:
         offset = self._position
@@ -463,9 +473,16 @@ class LogWriter:
         self._position += len(data)
         return offset
 
+    def _flush_stream(self) -> None:
+        self._stream.flush()
+        if self._fsync:
+            try:
+                os.fsync(self._stream.fileno())
+            except (OSError, io.UnsupportedOperation):
+                pass
+
     def start(self, *, profile: str = "", library: str | None = None) -> None:
-        self._write(MCAP0_MAGIC)
-        self._write(_record(Header(profile=profile, library=library or library_name())))
+        self._write(MCAP0_MAGIC + _record(Header(profile=profile, library=library or library_name())))
 
     def add_schema(self, name: str, encoding: str, data: bytes) -> int:
         schema = Schema(id=len(self._schemas) + 1, data=data, encoding=encoding, name=name)
@@ -481,8 +498,8 @@ class LogWriter:
             metadata=dict(metadata),
             schema_id=schema_id,
         )
-        if channel.id > 0xFFFF:
-            raise LogError("an MCAP file holds at most 65535 channels")
+        if channel.id > MAX_CHANNELS:
+            raise LogError(f"an MCAP file holds at most {MAX_CHANNELS} channels")
         self._channels.append(channel)
         self._write(_record(channel))
         return channel.id
@@ -494,21 +511,16 @@ class LogWriter:
 
     def add_message(self, channel_id: int, log_time: int, publish_time: int, data: bytes, sequence: int = 0) -> None:
         """Append one message to the open chunk (the hot path: keep it short)."""
-        index = self._index.get(channel_id)
-        if index is None:
-            index = self._index[channel_id] = array("Q")
-        index.append(log_time)
-        index.append(self._size)
-        self._parts.append(_MESSAGE.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence,
-                                         log_time, publish_time))  # fmt: skip
-        self._parts.append(data)
-        self._size += 9 + _MESSAGE_FIXED + len(data)
-        if log_time < self._chunk_start:
-            self._chunk_start = log_time
-        if log_time > self._chunk_end:
-            self._chunk_end = log_time
-        if self._size >= self._chunk_size:
+        size = self._size
+        self._entries.extend((channel_id, log_time, size))
+        self._parts += (_MESSAGE.pack(5, 22 + len(data), channel_id, sequence, log_time, publish_time), data)
+        self._size = size = size + 31 + len(data)
+        if size >= self._chunk_size:
             self.close_chunk()
+
+    @property
+    def channel_count(self) -> int:
+        return len(self._channels)
 
     @property
     def open_bytes(self) -> int:
@@ -517,76 +529,78 @@ class LogWriter:
 
     @property
     def message_count(self) -> int:
-        return self._message_count + sum(len(index) // 2 for index in self._index.values())
+        return self._message_count + len(self._entries) // 3
 
     def close_chunk(self) -> None:
-        """Compress the open chunk and write it with its message indexes."""
-        if not self._index:
+        """Close the open chunk: it is compressed and written, then its message indexes (one per channel in it)."""
+        if not self._entries:
             return
-        data = b"".join(self._parts)
+        parts, entries = self._parts, self._entries
+        self._parts, self._entries, self._size = [], array("Q"), 0
+        self._write_chunk(parts, entries)
+
+    def _write_chunk(self, parts: list[bytes], entry_array: array[int]) -> None:
+        entries = np.frombuffer(entry_array, dtype=np.uint64).reshape(-1, 3)
+        data = b"".join(parts)
+        log_times = entries[:, 1]
+        start, end = int(log_times.min()), int(log_times.max())
         compressed = self._compressor.compress(data)
         chunk = _record(
             Chunk(
                 compression="zstd",
                 data=compressed,
-                message_start_time=self._chunk_start,
-                message_end_time=self._chunk_end,
+                message_start_time=start,
+                message_end_time=end,
                 uncompressed_crc=zlib.crc32(data),
                 uncompressed_size=len(data),
             )
         )
         chunk_offset = self._write(chunk)
-        # The message indexes of the chunk, one per channel, and the chunk's index entry, packed
-        # at once: with thousands of channels a record-by-record write costs more than the chunk.
-        index_start = self._position
-        records = []
-        offsets = []
-        position = index_start
-        for channel_id in sorted(self._index):
-            entries = self._index[channel_id]
-            if not _LITTLE_ENDIAN:
-                entries.byteswap()
-            body = entries.tobytes()
-            records.append(_MESSAGE_INDEX.pack(Opcode.MESSAGE_INDEX, 6 + len(body), channel_id, len(body)))
-            records.append(body)
-            offsets.append(channel_id)
-            offsets.append(position)
-            position += 15 + len(body)
-            count = len(entries) // 2
-            self._counts[channel_id] = self._counts.get(channel_id, 0) + count
-            self._message_count += count
-        self._write(b"".join(records))
+        # Message indexes: the (log time, offset) entries grouped by channel (in order of arrival
+        # within a channel), each group behind a 15-byte record header, laid out with numpy.
+        order = np.argsort(entries[:, 0], kind="stable")
+        grouped = entries[order]
+        channels, first, counts = np.unique(grouped[:, 0], return_index=True, return_counts=True)
+        n_channels, n_entries = len(channels), len(grouped)
+        headers = np.zeros(n_channels, dtype=_HEADER_DTYPE)
+        headers["opcode"] = Opcode.MESSAGE_INDEX
+        headers["length"] = 6 + 16 * counts
+        headers["channel"] = channels
+        headers["bytes"] = 16 * counts
+        header_at = 15 * np.arange(n_channels) + 16 * first  # where each record starts in the index block
+        block = np.empty(15 * n_channels + 16 * n_entries, dtype=np.uint8)
+        block[header_at[:, None] + np.arange(15)] = headers.view(np.uint8).reshape(n_channels, 15)
+        group_of = np.repeat(np.arange(n_channels), counts)
+        entry_at = 15 * (group_of + 1) + 16 * np.arange(n_entries)
+        pairs = np.ascontiguousarray(grouped[:, 1:], dtype="<u8").view(np.uint8).reshape(n_entries, 16)
+        block[entry_at[:, None] + np.arange(16)] = pairs
+        index_start = self._write(block.tobytes())
+        offsets = np.zeros(n_channels, dtype=_OFFSET_DTYPE)
+        offsets["channel"] = channels
+        offsets["offset"] = index_start + header_at
         self._chunk_indexes.append(
             _chunk_index(
-                start=self._chunk_start,
-                end=self._chunk_end,
-                offset=chunk_offset,
-                length=len(chunk),
-                index_offsets=offsets,
-                index_length=self._position - index_start,
-                compressed_size=len(compressed),
-                uncompressed_size=len(data),
+                start=start, end=end, offset=chunk_offset, length=len(chunk), index_offsets=offsets.tobytes(),
+                index_length=len(block), compressed_size=len(compressed), uncompressed_size=len(data),
             )
-        )
-        self._start_time = min(self._start_time, self._chunk_start)
-        self._end_time = max(self._end_time, self._chunk_end)
-        self._reset_chunk()
+        )  # fmt: skip
+        self._counts[channels] += counts.astype(np.uint64)
+        self._message_count += n_entries
+        self._start_time = min(self._start_time, start)
+        self._end_time = max(self._end_time, end)
+        self._flush_stream()  # a closed chunk goes to the OS at once: a SIGKILL cannot take it back
 
     def flush(self) -> None:
         """Close the open chunk and hand everything to the OS (fsync too, if asked)."""
         self.close_chunk()
-        self._stream.flush()
-        if self._fsync:
-            try:
-                os.fsync(self._stream.fileno())
-            except (OSError, io.UnsupportedOperation):
-                pass
+        self._flush_stream()
 
     def finish(self) -> None:
         """Close the last chunk and write the summary section and footer (the file is then complete)."""
         if self._finished:
             return
         self.close_chunk()
+        self._finished = True
         self._write(_record(DataEnd(data_section_crc=0)))
         summary_start = self._position
         groups: list[tuple[Opcode, bytes]] = [
@@ -598,7 +612,7 @@ class LogWriter:
                     Statistics(
                         attachment_count=0,
                         channel_count=len(self._channels),
-                        channel_message_counts={c.id: self._counts.get(c.id, 0) for c in self._channels},
+                        channel_message_counts={c.id: int(self._counts[c.id]) for c in self._channels},
                         chunk_count=len(self._chunk_indexes),
                         message_count=self._message_count,
                         message_end_time=self._end_time if self._message_count else 0,
@@ -615,8 +629,10 @@ class LogWriter:
         offsets = []
         for opcode, body in groups:
             if body:
-                offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + len(summary),
-                                             group_length=len(body)))  # fmt: skip
+                offsets.append(
+                    SummaryOffset(group_opcode=opcode, group_start=summary_start + len(summary),
+                                  group_length=len(body))
+                )  # fmt: skip
                 summary += body
         summary_offset_start = summary_start + len(summary)
         for offset in offsets:
@@ -624,11 +640,9 @@ class LogWriter:
         crc = zlib.crc32(summary)
         crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc)
         self._write(bytes(summary))
-        self._write(_record(Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
-                                   summary_crc=crc)))  # fmt: skip
-        self._write(MCAP0_MAGIC)
-        self._stream.flush()
-        self._finished = True
+        footer = Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc)
+        self._write(_record(footer) + MCAP0_MAGIC)
+        self._flush_stream()
 
 
 # -- reading -----------------------------------------------------------------------
@@ -696,6 +710,12 @@ class McapLog:
     @property
     def clock(self) -> str:
         return self.run.get("clock", "real-time")
+
+    @property
+    def epoch(self) -> float | None:
+        """Real time: the fleet's epoch (Unix time at which the paths start), when the recorder was told it."""
+        text = self.run.get("epoch")
+        return None if text is None else float(text)
 
     def schema_of(self, channel: Channel) -> Schema | None:
         return self.schemas.get(channel.schema_id)

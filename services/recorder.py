@@ -27,7 +27,7 @@ import queue
 import socket
 import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import IO, Any
@@ -46,6 +46,7 @@ from zentrack.services.inbox import Counters, classify_rejection
 from zentrack.services.mcap_log import (
     DEFAULT_CHUNK_SIZE,
     FRAME_TRANSFORM,
+    MAX_CHANNELS,
     MESSAGE_ENCODING,
     METADATA_RECORDING,
     METADATA_RUN,
@@ -95,7 +96,7 @@ Item = tuple[int, str, bytes]
 """What the Zenoh callback queues: receive time (Unix ns), key, payload."""
 
 
-@dataclass
+@dataclass(eq=False, slots=True)
 class RobotLog:
     """What the recorder keeps of one robot between messages."""
 
@@ -106,23 +107,50 @@ class RobotLog:
     horizon: float
     closed: bool
     path_end: tuple[float, float]
-    tf_channel: int = 0
-    reference_tf_channel: int = 0
     errors_channel: int = 0
+    # Real time: the newest reference, the odometry waiting for a first one, the last step paired.
     reference: ReferencePosture | None = None
-    pending: tuple[Odometry, int] | None = None  # odometry waiting for its reference, and its receive time
+    pending: tuple[Odometry, int, int] | None = None  # odometry, its receive time and stamp (ns)
     last_paired_seq: int = -1
+    # Lockstep: step k pairs odometry k with reference k, which may arrive in either order, and
+    # messages of neighbouring steps can overtake each other on their way to the recorder.
+    references: dict[int, ReferencePosture] = field(default_factory=dict)
+    waiting: dict[int, tuple[Odometry, int, int]] = field(default_factory=dict)
+    paired: dict[int, None] = field(default_factory=dict)
 
 
-@dataclass
+WINDOW = 256
+"""Lockstep steps of a robot remembered for pairing (messages are never this far out of order)."""
+
+
+def _remember(window: dict[int, Any], seq: int, value: Any) -> None:
+    window[seq] = value
+    if len(window) > WINDOW:
+        del window[next(iter(window))]
+
+
+OTHER, ODOMETRY_KIND, REFERENCE_KIND = 0, 1, 2
+
+
+@dataclass(eq=False, slots=True)
 class Route:
-    """Where the payloads of one key go."""
+    """Where the payloads of one key go: its channel, and its derived transform's."""
 
     topic: Topic
     robot: RobotLog
     channel: int
     decoder: msgspec.json.Decoder[Any]
+    kind: int = OTHER
+    frame: str = ""
+    tf_channel: int = 0
     count: int = 0
+
+
+Pair = tuple[RobotLog, Odometry, ReferencePosture, int, int]
+"""An odometry and the reference it is tracked against, with the receive time and stamp (ns) to log them at."""
+
+_NS = 1_000_000_000
+_SEQ = 0xFFFFFFFF
 
 
 class FleetRecording:
@@ -143,9 +171,12 @@ class FleetRecording:
         name: str = "recorder",
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         fsync: bool = False,
+        derived: bool = True,
+        epoch: float | None = None,
     ) -> None:
         self.fleet = fleet
         self.clock = clock
+        self.with_derived = derived
         self.counters = counters or Counters()
         self.writer = LogWriter(stream, chunk_size=chunk_size, fsync=fsync)
         self.derived = 0
@@ -160,7 +191,7 @@ class FleetRecording:
             self._robots[spec.id] = RobotLog(
                 spec.id, i, spec.x0, spec.y0, PATH_HORIZON_S, closed, path_end(spec, duration)
             )
-        self._pairs: list[tuple[RobotLog, Odometry, ReferencePosture, int]] = []
+        self._pairs: list[Pair] = []
         self._rejected_channel = 0
         self._paths_channel = 0
         self._last_receive_ns = 0
@@ -180,6 +211,8 @@ class FleetRecording:
                 "host": socket.gethostname(),
                 "started_at": datetime.now(timezone.utc).isoformat(timespec="milliseconds"),
                 "layout": "docs/logs.md",
+                "derived": "yes" if derived else "no",
+                **({} if epoch is None else {"epoch": repr(epoch)}),
             },
         )
 
@@ -199,48 +232,75 @@ class FleetRecording:
             {"source": SOURCE_DERIVED, "fleet": self.fleet.name, "robot_id": robot.robot_id, "kind": name},
         )
 
-    def _route(self, key: str) -> Route | tuple[str, str]:
-        """The route of a key, made on first sight; or (reason, detail) when the key is not recorded."""
+    def _new_route(self, receive_ns: int, key: str, payload: bytes) -> Route | None:
+        """The route of a key seen for the first time; None (the payload counted and kept) if it has none."""
+        if key in self._ignored:
+            return None
         parsed = parse_key(key)
         if parsed is None or parsed[0] != self.fleet.name:
-            return "bad_key", "not a per-robot key of a known kind"
+            self._reject(receive_ns, key, payload, "bad_key", "not a per-robot key of a known kind")
+            return None
         _, robot_id, topic = parsed
         robot = self._robots.get(robot_id)
         if robot is None:
-            return "unknown_robot", f"robot {robot_id!r} is not in fleet {self.fleet.name!r}"
+            self._reject(
+                receive_ns, key, payload, "unknown_robot", f"robot {robot_id!r} is not in fleet {self.fleet.name!r}"
+            )
+            return None
         if not topic.recorded:
-            return "not_recorded", f"{topic.kind} is not a recorded topic"
-        if not self._paths_channel:
-            self._write_paths(self._last_receive_ns)
+            self._ignored.add(key)  # a fleet robot's key (so a bounded set): valid, just not recorded
+            return None
+        if self.writer.channel_count + 8 > MAX_CHANNELS:  # room kept for @rejected and the scene
+            self._ignored.add(key)
+            self._reject(receive_ns, key, payload, "too_many_channels", f"an MCAP file has {MAX_CHANNELS} at most")
+            return None
+        if self.with_derived and not self._paths_channel:
+            self._write_paths(receive_ns)
         channel = self.writer.add_channel(
             key,
             MESSAGE_ENCODING,
             self._schema(topic.schema_name, topic_schema(topic)),
             {"source": SOURCE_ZENOH, "fleet": self.fleet.name, "robot_id": robot_id, "kind": topic.kind},
         )
-        route = self._routes[key] = Route(topic, robot, channel, msgspec.json.Decoder(topic.schema))
+        route = Route(topic, robot, channel, msgspec.json.Decoder(topic.schema))
+        if self.with_derived and (topic is ODOMETRY or topic is REFERENCE):
+            transform = foxglove_schema(FRAME_TRANSFORM)
+            if topic is ODOMETRY:
+                route.kind, route.frame = ODOMETRY_KIND, robot_id
+                route.tf_channel = self._derived_channel(robot, "tf", FRAME_TRANSFORM, transform)
+                if not robot.errors_channel:
+                    robot.errors_channel = self._derived_channel(
+                        robot, "errors", TRACKING_ERRORS, struct_schema(TrackingErrors, TRACKING_ERRORS)
+                    )
+            else:
+                route.kind, route.frame = REFERENCE_KIND, reference_frame(robot_id)
+                route.tf_channel = self._derived_channel(robot, "reference_tf", FRAME_TRANSFORM, transform)
+        self._routes[key] = route
         return route
 
     # -- the write path -----------------------------------------------------------
 
     def write(self, items: list[Item]) -> None:
-        """Record a batch of received payloads, in order."""
+        """Record a batch of received payloads, in order.
+
+        This is the recorder's hot loop (150,000 messages a second for a
+        1,000-robot fleet at 50 Hz), so it is written out in one function.
+        """
+        if not items:
+            return
         routes = self._routes
         add = self.writer.add_message
+        encode = self._encoder.encode
+        pairs = self._pairs
+        lockstep = self.clock == "lockstep"
+        sin, cos = math.sin, math.cos
+        transforms = 0
         for receive_ns, key, payload in items:
-            self._last_receive_ns = receive_ns
             route = routes.get(key)
             if route is None:
-                if key in self._ignored:
+                route = self._new_route(receive_ns, key, payload)
+                if route is None:
                     continue
-                made = self._route(key)
-                if not isinstance(made, Route):
-                    if made[0] == "not_recorded":
-                        self._ignored.add(key)  # a fleet robot's key (bounded): valid, just not recorded
-                    else:
-                        self._reject(receive_ns, key, payload, *made)
-                    continue
-                route = made
             try:
                 message = route.decoder.decode(payload)
             except Exception as exc:  # ValidationError, DecodeError, or anything a payload could provoke
@@ -250,64 +310,63 @@ class FleetRecording:
             if message.robot_id != robot.robot_id:
                 self._reject(receive_ns, key, payload, "key_mismatch", f"robot_id {message.robot_id!r}")
                 continue
-            stamp_ns = to_nanoseconds(message.stamp)
-            add(route.channel, receive_ns, stamp_ns, payload, message.seq & 0xFFFFFFFF)
+            seq = message.seq
+            stamp = message.stamp
+            stamp_ns = round(stamp * 1e9) if 0.0 < stamp < 1.8e10 else to_nanoseconds(stamp)
+            add(route.channel, receive_ns, stamp_ns, payload, seq & _SEQ)
             route.count += 1
-            topic = route.topic
-            if topic is ODOMETRY:
-                self._odometry(robot, message, receive_ns, stamp_ns)
-            elif topic is REFERENCE:
-                self._reference(robot, message, receive_ns, stamp_ns)
-        if self._pairs:
+            kind = route.kind
+            if not kind:
+                continue
+            # world -> robot (odometry) or world -> robot/reference, for Foxglove's 3D panel.
+            half = 0.5 * message.theta
+            transform = FrameTransform(
+                Time(receive_ns // _NS, receive_ns % _NS), WORLD_FRAME, route.frame,
+                Vector3(message.x, message.y, 0.0), Quaternion(0.0, 0.0, sin(half), cos(half)),
+            )  # fmt: skip
+            add(route.tf_channel, receive_ns, stamp_ns, encode(transform), seq & _SEQ)
+            transforms += 1
+            # Pair each control step's odometry with its reference as the controller does.
+            if lockstep:
+                if kind == ODOMETRY_KIND:
+                    if seq in robot.paired:
+                        continue  # a resent step: its errors are written already
+                    reference = robot.references.get(seq)
+                    if reference is None:
+                        _remember(robot.waiting, seq, (message, receive_ns, stamp_ns))
+                    else:
+                        pairs.append((robot, message, reference, receive_ns, stamp_ns))
+                        _remember(robot.paired, seq, None)
+                else:
+                    robot.reference = message
+                    _remember(robot.references, seq, message)
+                    waiting = robot.waiting.pop(seq, None)
+                    if waiting is not None and seq not in robot.paired:
+                        pairs.append((robot, waiting[0], message, receive_ns, waiting[2]))
+                        _remember(robot.paired, seq, None)
+            elif kind == ODOMETRY_KIND:
+                if seq == robot.last_paired_seq:
+                    continue  # a resent step: its errors are written already
+                reference = robot.reference
+                if reference is not None and abs(stamp - reference.stamp) <= REFERENCE_TIMEOUT_S:
+                    pairs.append((robot, message, reference, receive_ns, stamp_ns))
+                    robot.last_paired_seq = seq
+                    robot.pending = None
+                else:
+                    robot.pending = (message, receive_ns, stamp_ns)
+            else:
+                reference = robot.reference
+                if reference is None or seq >= reference.seq:
+                    robot.reference = reference = message
+                pending = robot.pending
+                if pending is not None and abs(pending[0].stamp - reference.stamp) <= REFERENCE_TIMEOUT_S:
+                    pairs.append((robot, pending[0], reference, receive_ns, pending[2]))
+                    robot.last_paired_seq = pending[0].seq
+                    robot.pending = None
+        self.derived += transforms
+        self._last_receive_ns = items[-1][0]
+        if pairs:
             self._write_errors()
-
-    def _transform(self, channel: int, child: str, x: float, y: float, theta: float,
-                   receive_ns: int, stamp_ns: int, seq: int) -> None:  # fmt: skip
-        transform = FrameTransform(
-            Time(receive_ns // 1_000_000_000, receive_ns % 1_000_000_000),
-            WORLD_FRAME,
-            child,
-            Vector3(x, y, 0.0),
-            Quaternion(0.0, 0.0, math.sin(0.5 * theta), math.cos(0.5 * theta)),
-        )
-        self.writer.add_message(channel, receive_ns, stamp_ns, self._encoder.encode(transform), seq & 0xFFFFFFFF)
-        self.derived += 1
-
-    def _usable(self, odometry: Odometry, reference: ReferencePosture) -> bool:
-        if self.clock == "lockstep":
-            return reference.seq == odometry.seq
-        return abs(odometry.stamp - reference.stamp) <= REFERENCE_TIMEOUT_S
-
-    def _odometry(self, robot: RobotLog, odometry: Odometry, receive_ns: int, stamp_ns: int) -> None:
-        if not robot.tf_channel:
-            robot.tf_channel = self._derived_channel(robot, "tf", FRAME_TRANSFORM, foxglove_schema(FRAME_TRANSFORM))
-        self._transform(robot.tf_channel, robot.robot_id, odometry.x, odometry.y, odometry.theta,
-                        receive_ns, stamp_ns, odometry.seq)  # fmt: skip
-        if odometry.seq == robot.last_paired_seq:
-            return  # a resent step: its errors are written already
-        reference = robot.reference
-        if reference is not None and self._usable(odometry, reference):
-            self._pairs.append((robot, odometry, reference, receive_ns))
-            robot.last_paired_seq = odometry.seq
-            robot.pending = None
-        else:
-            robot.pending = (odometry, receive_ns)
-
-    def _reference(self, robot: RobotLog, reference: ReferencePosture, receive_ns: int, stamp_ns: int) -> None:
-        if not robot.reference_tf_channel:
-            robot.reference_tf_channel = self._derived_channel(
-                robot, "reference_tf", FRAME_TRANSFORM, foxglove_schema(FRAME_TRANSFORM)
-            )
-        self._transform(robot.reference_tf_channel, reference_frame(robot.robot_id), reference.x, reference.y,
-                        reference.theta, receive_ns, stamp_ns, reference.seq)  # fmt: skip
-        if self.clock == "lockstep" or robot.reference is None or reference.seq >= robot.reference.seq:
-            robot.reference = reference
-        if robot.pending is not None:
-            odometry, _ = robot.pending
-            if self._usable(odometry, robot.reference):
-                self._pairs.append((robot, odometry, robot.reference, receive_ns))
-                robot.last_paired_seq = odometry.seq
-                robot.pending = None
 
     def _write_errors(self) -> None:
         """The error posture of every step paired in this batch, computed at once with the core's eq. 2."""
@@ -319,7 +378,9 @@ class FleetRecording:
             column([r.x for r in refs]), column([r.y for r in refs]), column([r.theta for r in refs]),
             column([r.v for r in refs]), column([r.omega for r in refs]),
         )  # fmt: skip
-        reference = advance_reference(reference, column([o.stamp - r.stamp for o, r in zip(odoms, refs, strict=True)]))
+        elapsed = column([o.stamp for o in odoms]) - column([r.stamp for r in refs])
+        if elapsed.any():  # lockstep pairs the same step: nothing to advance
+            reference = advance_reference(reference, elapsed)
         errors = error_posture(
             reference.x, reference.y, reference.theta,
             column([o.x for o in odoms]), column([o.y for o in odoms]), column([o.theta for o in odoms]),
@@ -327,18 +388,11 @@ class FleetRecording:
         position = np.hypot(errors.e_x, errors.e_y)
         encode = self._encoder.encode
         add = self.writer.add_message
-        for (robot, odometry, _, receive_ns), e_x, e_y, e_theta, distance in zip(
+        for (robot, odometry, _, receive_ns, stamp_ns), e_x, e_y, e_theta, distance in zip(
             pairs, errors.e_x.tolist(), errors.e_y.tolist(), errors.e_theta.tolist(), position.tolist(), strict=True
         ):
-            if not robot.errors_channel:
-                robot.errors_channel = self._derived_channel(
-                    robot, "errors", TRACKING_ERRORS, struct_schema(TrackingErrors, TRACKING_ERRORS)
-                )
-            payload = encode(
-                TrackingErrors(robot_id=robot.robot_id, seq=odometry.seq, stamp=odometry.stamp,
-                               e_x=e_x, e_y=e_y, e_theta=e_theta, position_error=distance)
-            )  # fmt: skip
-            add(robot.errors_channel, receive_ns, to_nanoseconds(odometry.stamp), payload, odometry.seq & 0xFFFFFFFF)
+            payload = encode(TrackingErrors(robot.robot_id, odometry.seq, odometry.stamp, e_x, e_y, e_theta, distance))
+            add(robot.errors_channel, receive_ns, stamp_ns, payload, odometry.seq & _SEQ)
         self.derived += len(pairs)
 
     def _reject(self, receive_ns: int, key: str, payload: bytes, reason: str, detail: str) -> None:
@@ -409,7 +463,7 @@ class FleetRecording:
 
     def recorded_counts(self) -> Counter[str]:
         counts: Counter[str] = Counter()
-        for route in self._routes.values():
+        for route in list(self._routes.values()):  # also asked from Zenoh's threads (health)
             counts[route.topic.kind] += route.count
         return counts
 
@@ -446,6 +500,8 @@ class Recorder(Service):
         flush_interval: float = 0.5,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         fsync: bool = False,
+        derived: bool = True,
+        epoch: float | None = None,
     ) -> None:
         super().__init__(session, fleet, name=name, clock=clock)
         if not flush_interval > 0:
@@ -455,8 +511,9 @@ class Recorder(Service):
         out.parent.mkdir(parents=True, exist_ok=True)
         self._file = out.open("wb")
         self.recording = FleetRecording(
-            self._file, fleet, clock=clock, counters=self.counters, name=name, chunk_size=chunk_size, fsync=fsync
-        )
+            self._file, fleet, clock=clock, counters=self.counters, name=name, chunk_size=chunk_size, fsync=fsync,
+            derived=derived, epoch=epoch,
+        )  # fmt: skip
         self.recording.flush()  # header and metadata on disk before the first message
         self.queue: queue.SimpleQueue[Item] = queue.SimpleQueue()
         self._finished = False

@@ -1,0 +1,293 @@
+"""Sustained rate of the recorder's write path against the raw ``mcap`` writer, on the same messages.
+
+    python bench/bench_recorder.py [--robots 1000] [--rate 50] [--seconds 4] [--quick]
+
+The messages are those of a fleet of ``--robots`` robots at ``--rate`` Hz:
+per robot and period a reference, an odometry and a command, JSON-encoded by
+the services' own encoder, generated before any timing (real-time stamps,
+receive times spaced as they would arrive). Timed, in the same run, on the
+same payloads, each written to a file in a temporary folder:
+
+* **raw mcap Writer**: the library's ``mcap.writer.Writer`` (chunked, zstd),
+  one channel per key registered beforehand, ``add_message`` for each payload
+  with a precomputed publish time: no decoding, no validation, nothing derived;
+* **recorder**: ``services.recorder.FleetRecording.write``, what the recorder
+  service's loop runs on what its Zenoh callback queued: decode and validate
+  each payload, write it to its typed channel, derive the Foxglove transforms
+  (robot and reference), the tracking errors and the scene, with a chunk
+  boundary every 0.5 s of log time (the service's flush timer), then finish
+  the file (summary, indexes). Its first period, when every channel is
+  created, is timed apart and not in the sustained rate;
+* **recorder, raw channels only**: the same with ``derived=False``
+  (``zentrack recorder --no-derived``): validated messages, nothing derived.
+
+It also times the Zenoh callback of the recorder service (queueing receive
+time, key and payload) in one local session, and from it estimates the whole
+service's capacity (callback and write path share the GIL).
+
+Rates are wall-clock messages per second (best of ``--repeats``), and per CPU
+second of the process. The target: the recorder sustains the fleet's rate,
+robots × rate × 3 messages per second (150,000 for 1,000 robots at 50 Hz).
+Prints a table, then one line of JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import queue
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import msgspec
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from zentrack.schemas.fleet import FleetConfig, generated_fleet
+from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE
+from zentrack.services.core.reference_path import ReferencePaths, posture_at
+from zentrack.services.mcap_log import DEFAULT_CHUNK_SIZE, to_nanoseconds, topic_schema
+from zentrack.services.recorder import FleetRecording
+
+Item = tuple[int, str, bytes]
+
+
+@dataclass
+class Workload:
+    fleet: FleetConfig
+    periods: list[list[Item]]  # one list of (receive ns, key, payload) per control period
+    publish_ns: dict[int, int]  # id(payload) -> publish time, for the raw writer (it decodes nothing)
+    rate: float
+
+    @property
+    def messages(self) -> int:
+        return sum(len(p) for p in self.periods)
+
+    @property
+    def payload_bytes(self) -> int:
+        return sum(len(i[2]) for p in self.periods for i in p)
+
+
+def workload(robots: int, rate: float, seconds: float) -> Workload:
+    fleet = generated_fleet(robots=robots, path="mixed", name="bench")
+    dt = 1.0 / rate
+    paths = ReferencePaths.from_specs(fleet.robots)
+    encode = msgspec.json.Encoder().encode
+    epoch = time.time()
+    start_ns = time.time_ns()
+    rng = np.random.default_rng(7)
+    periods: list[list[Item]] = []
+    publish_ns: dict[int, int] = {}
+    ids = [r.id for r in fleet.robots]
+    for k in range(round(seconds * rate)):
+        t = k * dt
+        ref = posture_at(paths, t)
+        noise = rng.normal(0.0, 0.05, size=(3, robots)).tolist()
+        stamp = epoch + t
+        base = start_ns + int(t * 1e9)
+        period: list[Item] = []
+        for i, rid in enumerate(ids):
+            x, y, th = float(ref.x[i]), float(ref.y[i]), float(ref.theta[i])
+            messages = (
+                (REFERENCE.key("bench", rid), ReferencePosture(robot_id=rid, seq=k, stamp=stamp, x=x, y=y, theta=th,
+                                                               v=float(ref.v[i]), omega=float(ref.omega[i]))),
+                (ODOMETRY.key("bench", rid), Odometry(robot_id=rid, seq=k, stamp=stamp, x=x + noise[0][i],
+                                                      y=y + noise[1][i], theta=th + noise[2][i], v=1.0, omega=0.1)),
+                (COMMAND.key("bench", rid), AccelerationCommand(robot_id=rid, seq=k, stamp=stamp,
+                                                                linear_accel=0.3 * math.tanh(noise[0][i]),
+                                                                angular_accel=-1.2 * math.tanh(noise[1][i]))),
+            )  # fmt: skip
+            for j, (key, message) in enumerate(messages):
+                payload = encode(message)
+                publish_ns[id(payload)] = to_nanoseconds(stamp)
+                period.append((base + (3 * i + j) * 1000, key, payload))
+        periods.append(period)
+    return Workload(fleet, periods, publish_ns, rate)
+
+
+@dataclass
+class Timing:
+    wall: float
+    cpu: float
+    warmup: float = 0.0
+    records: int = 0
+    bytes: int = 0
+
+
+def best(repeats: int, run: Callable[[Path], Timing]) -> Timing:
+    results = []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory(prefix="zentrack-bench-") as folder:
+            results.append(run(Path(folder) / "out.mcap"))
+    return min(results, key=lambda r: r.wall)
+
+
+def raw_writer(work: Workload) -> Callable[[Path], Timing]:
+    def run(path: Path) -> Timing:
+        with path.open("wb") as handle:
+            writer = Writer(handle, chunk_size=DEFAULT_CHUNK_SIZE, compression=CompressionType.ZSTD)
+            writer.start()
+            schemas = {
+                t.kind: writer.register_schema(t.schema_name, "jsonschema", topic_schema(t))
+                for t in (ODOMETRY, REFERENCE, COMMAND)
+            }
+            channels = {
+                key: writer.register_channel(key, "json", schemas[key.rsplit("/", 1)[1]])
+                for _, key, _ in work.periods[0]
+            }
+            publish = work.publish_ns
+            add = writer.add_message
+            wall, cpu = time.perf_counter(), time.process_time()
+            for period in work.periods:
+                for receive_ns, key, payload in period:
+                    add(channels[key], receive_ns, payload, publish[id(payload)])
+            writer.finish()  # type: ignore[no-untyped-call]
+            timing = Timing(time.perf_counter() - wall, time.process_time() - cpu, records=work.messages)
+        timing.bytes = path.stat().st_size
+        return timing
+
+    return run
+
+
+def recorder(work: Workload, *, derived: bool) -> Callable[[Path], Timing]:
+    flush_every = max(1, round(0.5 * work.rate))
+
+    def run(path: Path) -> Timing:
+        with path.open("wb") as handle:
+            recording = FleetRecording(
+                handle, work.fleet, clock="real-time", chunk_size=DEFAULT_CHUNK_SIZE, derived=derived
+            )
+            warm = time.perf_counter()
+            recording.write(work.periods[0])  # every channel is created here
+            recording.flush()
+            warmup = time.perf_counter() - warm
+            wall, cpu = time.perf_counter(), time.process_time()
+            for k, period in enumerate(work.periods[1:], start=1):
+                recording.write(period)
+                if k % flush_every == 0:
+                    recording.flush()
+            recording.finish()
+            timing = Timing(time.perf_counter() - wall, time.process_time() - cpu, warmup=warmup,
+                            records=recording.writer.message_count)  # fmt: skip
+        timing.bytes = path.stat().st_size
+        return timing
+
+    return run
+
+
+def zenoh_callback_cost(samples: int = 50_000) -> float | None:
+    """Seconds of the recorder's Zenoh callback per sample, measured in one local session."""
+    try:
+        import zenoh
+    except ImportError:
+        return None
+    config = zenoh.Config()
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("listen/endpoints", "[]")
+    payload = msgspec.json.encode(Odometry(robot_id="r0001", seq=1, stamp=time.time(), x=1.2345678, y=-2.3456789,
+                                           theta=0.5, v=1.0, omega=0.1))  # fmt: skip
+    with zenoh.open(config) as session:
+        publisher = session.declare_publisher("zentrack/bench/r0001/odom")
+
+        def timed() -> float:
+            start = time.process_time()
+            for _ in range(samples):
+                publisher.put(payload)
+            return time.process_time() - start
+
+        alone = min(timed() for _ in range(2))
+        inbox: queue.SimpleQueue[Item] = queue.SimpleQueue()
+
+        def on_sample(sample: zenoh.Sample) -> None:  # what Recorder._on_sample does
+            inbox.put((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes()))
+
+        subscriber = session.declare_subscriber("zentrack/bench/*/*", on_sample)
+        time.sleep(0.3)
+        with_callback = min(timed() for _ in range(2))
+        subscriber.undeclare()  # type: ignore[no-untyped-call]
+        publisher.undeclare()  # type: ignore[no-untyped-call]
+    return max(0.0, with_callback - alone) / samples
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--robots", type=int, default=1000)
+    parser.add_argument("--rate", type=float, default=50.0, help="control rate, Hz")
+    parser.add_argument("--seconds", type=float, default=4.0, help="seconds of fleet traffic to write")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--quick", action="store_true", help="200 robots, 2 s, 2 repeats (for a smoke run)")
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.robots, args.seconds, args.repeats = 200, 2.0, 2
+    needed = args.robots * args.rate * 3
+    work = workload(args.robots, args.rate, args.seconds)
+    sustained = work.messages - len(work.periods[0])
+    raw = best(args.repeats, raw_writer(work))
+    rec = best(args.repeats, recorder(work, derived=True))
+    raw_only = best(args.repeats, recorder(work, derived=False))
+    callback = zenoh_callback_cost()
+
+    def rate(count: int, seconds: float) -> float:
+        return count / seconds if seconds > 0 else float("inf")
+
+    rows = [
+        ("raw mcap Writer (no decode, nothing derived)", rate(work.messages, raw.wall), rate(work.messages, raw.cpu),
+         raw.records, raw.bytes),
+        ("recorder write path", rate(sustained, rec.wall), rate(sustained, rec.cpu), rec.records, rec.bytes),
+        ("recorder write path, raw channels only", rate(sustained, raw_only.wall), rate(sustained, raw_only.cpu),
+         raw_only.records, raw_only.bytes),
+    ]  # fmt: skip
+    recorder_rate = rows[1][1]
+    service_rate = None if callback is None else 1.0 / (1.0 / recorder_rate + callback)
+    service_raw_only = None if callback is None else 1.0 / (1.0 / rows[2][1] + callback)
+    print(f"{args.robots} robots x {args.rate:g} Hz x 3 topics = {needed:,.0f} msg/s needed; "
+          f"{work.messages:,} messages ({work.payload_bytes / 1e6:.1f} MB of JSON) over {args.seconds:g} s "
+          f"of traffic; best of {args.repeats}")  # fmt: skip
+    print(f"{'':48s} {'msg/s':>11s} {'msg/CPU-s':>11s} {'x needed':>9s} {'records':>10s} {'file MB':>8s}")
+    for name, wall_rate, cpu_rate, records, size in rows:
+        print(f"{name:48s} {wall_rate:11,.0f} {cpu_rate:11,.0f} {wall_rate / needed:9.2f} {records:10,d} "
+              f"{size / 1e6:8.1f}")  # fmt: skip
+    print(f"recorder first period (creates {len(work.periods[0]) * 2:,} channels and the scene): {rec.warmup:.3f} s")
+    if callback is not None and service_rate is not None and service_raw_only is not None:
+        print(
+            f"Zenoh callback (queue receive time, key, payload): {callback * 1e6:.2f} us/sample; estimated "
+            f"recorder service capacity {service_rate:,.0f} msg/s ({service_rate / needed:.2f} x needed), "
+            f"{service_raw_only:,.0f} msg/s with --no-derived"
+        )
+    result = {
+        "bench": "recorder",
+        "robots": args.robots,
+        "rate_hz": args.rate,
+        "seconds": args.seconds,
+        "messages": work.messages,
+        "needed_msg_per_s": needed,
+        "raw_writer_msg_per_s": round(rows[0][1]),
+        "recorder_msg_per_s": round(recorder_rate),
+        "recorder_msg_per_cpu_s": round(rows[1][2]),
+        "recorder_raw_only_msg_per_s": round(rows[2][1]),
+        "recorder_records": rec.records,
+        "recorder_vs_raw": round(recorder_rate / rows[0][1], 3),
+        "raw_file_mb": round(raw.bytes / 1e6, 2),
+        "recorder_file_mb": round(rec.bytes / 1e6, 2),
+        "recorder_warmup_s": round(rec.warmup, 3),
+        "zenoh_callback_us": None if callback is None else round(callback * 1e6, 3),
+        "service_capacity_estimate_msg_per_s": None if service_rate is None else round(service_rate),
+        "service_capacity_no_derived_msg_per_s": None if service_raw_only is None else round(service_raw_only),
+        "python": platform.python_version(),
+        "cpus": os.cpu_count(),
+        "targets_met": recorder_rate >= needed,
+    }
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

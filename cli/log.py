@@ -1,0 +1,357 @@
+"""``zentrack log``: look into, replay, check, report on and recover MCAP recordings."""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+from pathlib import Path
+from typing import Annotated, Any
+
+import msgspec
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from zentrack.cli.errors import clear_errors, fail
+from zentrack.cli.figures import plot_fleet_paths, plot_tracking
+from zentrack.cli.options import (
+    ConfigOption,
+    ConnectOption,
+    ListenOption,
+    ModeOption,
+    ScoutingOption,
+    zenoh_options,
+)
+from zentrack.cli.tables import print_metrics
+from zentrack.schemas.config import ControllerParams
+from zentrack.schemas.errors import ConfigError
+from zentrack.schemas.fleet import decode_fleet
+from zentrack.services.core.metrics import METRIC_KEYS, METRIC_LABELS, TrackingMetrics
+from zentrack.services.core.run_record import run_metrics
+from zentrack.services.log_tools import (
+    DEFAULT_TOLERANCE,
+    process_replay,
+    read_streams,
+    replay,
+    run_columns,
+    select_topics,
+    time_origin,
+)
+from zentrack.services.mcap_log import METADATA_RECORDING, McapLog, recover
+from zentrack.services.transport import open_session
+
+app = typer.Typer(help="MCAP recordings: info, replay onto Zenoh, process replay, reports, recovery.",
+                  no_args_is_help=True)  # fmt: skip
+
+FileArgument = Annotated[Path, typer.Argument(help="An MCAP file written by `zentrack recorder`.")]
+
+
+def _wide() -> Console:
+    return Console(width=max(Console().width, 120))
+
+
+@app.command()
+def info(
+    file: FileArgument,
+    json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object instead of tables.")] = False,
+) -> None:
+    """Duration, robots, and every channel with its schema and message count."""
+    with clear_errors(), McapLog(file) as log:
+        run = log.run
+        recording = log.metadata.get(METADATA_RECORDING, {})
+        channels: list[dict[str, Any]] = [
+            {
+                "topic": c.topic,
+                "schema": (s.name if (s := log.schema_of(c)) is not None else ""),
+                "message_encoding": c.message_encoding,
+                "source": c.metadata.get("source", ""),
+                "messages": log.count(c),
+            }
+            for c in sorted(log.channels.values(), key=lambda c: c.topic)
+        ]
+        summary: dict[str, Any] = {
+            "file": str(file),
+            "bytes": file.stat().st_size,
+            "duration_s": log.duration_s,
+            "messages": log.statistics.message_count,
+            "chunks": log.statistics.chunk_count,
+            "fleet": run.get("fleet_name"),
+            "clock": run.get("clock"),
+            "software_version": run.get("software_version"),
+            "started_at": run.get("started_at"),
+            "robots": log.robots(),
+            "rejected": json.loads(recording["rejected"]) if "rejected" in recording else None,
+            "finished": bool(recording),
+            "channels": channels,
+        }
+        if json_out:
+            typer.echo(json.dumps(summary))
+            return
+        console = _wide()
+        console.print(
+            f"[bold]{file}[/]: fleet {summary['fleet']} ({summary['clock']}), {len(summary['robots'])} robots, "
+            f"{summary['duration_s']:.2f} s, {summary['messages']} messages in {summary['chunks']} chunks, "
+            f"{summary['bytes'] / 1e6:.2f} MB; zentrack {summary['software_version']}"
+        )
+        console.print(f"robots: {', '.join(summary['robots'])}")
+        if summary["rejected"]:
+            console.print(f"rejected while recording: {summary['rejected']}")
+        table = Table()
+        for column, justify in (("topic", "left"), ("schema", "left"), ("encoding", "left"), ("messages", "right")):
+            table.add_column(column, justify=justify, no_wrap=True)  # type: ignore[arg-type]
+        for c in channels:
+            table.add_row(c["topic"], c["schema"], c["message_encoding"], str(c["messages"]))
+        console.print(table)
+
+
+@app.command("replay")
+def replay_command(
+    file: FileArgument,
+    speed: Annotated[float, typer.Option(help="Play back this many times faster than recorded.")] = 1.0,
+    fast: Annotated[bool, typer.Option("--fast", help="As fast as possible, ignoring the recorded timing.")] = False,
+    topics: Annotated[
+        list[str] | None,
+        typer.Option(help="Only keys matching this Zenoh key expression, e.g. 'zentrack/demo/*/odom' (repeatable)."),
+    ] = None,
+    wait_for_subscribers: Annotated[
+        float, typer.Option(help="Wait up to this long for subscribers on the keys before publishing, s.")
+    ] = 2.0,
+    zenoh_mode: ModeOption = None,
+    connect: ConnectOption = None,
+    listen: ListenOption = None,
+    zenoh_config: ConfigOption = None,
+    multicast_scouting: ScoutingOption = True,
+) -> None:
+    """Republish the recorded messages on their original keys, in order, byte for byte.
+
+    The recorded timing (receive times) is kept, scaled by --speed; --fast
+    publishes back to back. Only messages received from Zenoh are replayed,
+    not the derived Foxglove channels.
+    """
+    with clear_errors(), McapLog(file) as log:
+        if not speed > 0:
+            raise fail(f"--speed must be > 0, got {speed}")
+        chosen = select_topics(log, topics)
+        if not chosen:
+            raise fail("no recorded key matches --topics" if topics else f"{file} holds no messages to replay")
+        total = sum(log.count(c) for c in log.raw_channels() if c.topic in set(chosen))
+        options = zenoh_options(zenoh_mode, connect, listen, zenoh_config, multicast_scouting)
+        stop = threading.Event()
+        previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            with open_session(options) as session, Progress(
+                TextColumn("[bold]replay[/]"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                console=Console(stderr=True), transient=True,
+            ) as bar:  # fmt: skip
+                task = bar.add_task("replay", total=total)
+                result = replay(
+                    log, session, chosen, speed=None if fast else speed, wait_for_subscribers=wait_for_subscribers,
+                    progress=lambda n: bar.update(task, completed=n), stop=stop,
+                )  # fmt: skip
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+        typer.echo(
+            f"replayed {result.messages} of {total} messages on {result.channels} keys in {result.seconds:.2f} s"
+            f" ({result.matched} of {result.channels} keys had a subscriber at the start)"
+        )
+        if stop.is_set():
+            typer.echo("Interrupted.", err=True)
+            raise typer.Exit(130)
+
+
+def _params_file(path: Path) -> ControllerParams:
+    """Controller parameters from a fleet file (its [controller] table, or the defaults), or a TOML of those keys."""
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"cannot read {path}: {exc.strerror}") from None
+    try:
+        raw = msgspec.toml.decode(text.encode())
+    except msgspec.DecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    if isinstance(raw, dict) and ({"robots", "controller", "name"} & set(raw)):
+        return decode_fleet(text, source=str(path)).controller
+    try:
+        return msgspec.convert(raw, ControllerParams)
+    except msgspec.ValidationError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+
+
+@app.command()
+def check(
+    file: FileArgument,
+    params: Annotated[
+        Path | None,
+        typer.Option(help="Controller parameters to check: a fleet file ([controller]) or a TOML of those keys."),
+    ] = None,
+    A: Annotated[float | None, typer.Option("--A", help="Override the shunting decay rate A.")] = None,
+    ce: Annotated[float | None, typer.Option("--ce", help="Override the landing-curve constant c_e.")] = None,
+    tolerance: Annotated[
+        float | None,
+        typer.Option(help="Largest acceptable |command difference|, m/s² and rad/s² (1e-9 lockstep, 1e-4 real time)."),
+    ] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the result as one JSON object.")] = False,
+) -> None:
+    """Process replay: feed the recorded references and odometry through a fresh controller.
+
+    Its commands are compared with the recorded ones, step by step; the exit
+    code is 1 when any differs by more than --tolerance (or nothing could be
+    checked). The controller parameters are the recorded fleet's unless
+    --params, --A or --ce change them: that is how a change to the controller
+    is checked against recorded runs.
+    """
+    with clear_errors(), McapLog(file) as log:
+        fleet = log.fleet()
+        chosen = _params_file(params) if params is not None else fleet.controller
+        overrides = {k: v for k, v in (("A", A), ("c_e", ce)) if v is not None}
+        if overrides:
+            chosen = msgspec.structs.replace(chosen, **overrides)
+        if tolerance is None:
+            tolerance = DEFAULT_TOLERANCE.get(log.clock, DEFAULT_TOLERANCE["lockstep"])
+        elif not tolerance >= 0:
+            raise fail(f"--tolerance must be >= 0, got {tolerance}")
+        result = process_replay(read_streams(log), chosen, clock=log.clock, tolerance=tolerance)
+        if json_out:
+            typer.echo(
+                json.dumps(
+                    {
+                        "file": str(file),
+                        "passed": result.passed,
+                        "max_difference": result.max_diff,
+                        "tolerance": tolerance,
+                        "steps": result.steps,
+                        "params": msgspec.to_builtins(chosen),
+                        "robots": {
+                            rid: {
+                                "steps": r.steps, "max_linear_diff": r.max_linear_diff,
+                                "max_angular_diff": r.max_angular_diff, "first_seq_over": r.first_seq_over,
+                                "unanswered": r.unanswered, "no_reference": r.no_reference, "braked": r.braked,
+                                "ambiguous": r.ambiguous, "resets": r.resets,
+                            }
+                            for rid, r in result.robots.items()
+                        },
+                    }
+                )
+            )  # fmt: skip
+        else:
+            table = Table(title=f"Process replay of {file} ({log.clock}, tolerance {tolerance:g})")
+            columns = ("robot", "steps", "max |Δa|", "max |Δβ|", "first seq over", "braked", "ambiguous", "unanswered")
+            for column in columns:
+                table.add_column(column, justify="left" if column == "robot" else "right", no_wrap=True)
+            for rid, r in result.robots.items():
+                table.add_row(
+                    rid, str(r.steps), f"{r.max_linear_diff:.3g}", f"{r.max_angular_diff:.3g}",
+                    "-" if r.first_seq_over is None else str(r.first_seq_over), str(r.braked), str(r.ambiguous),
+                    str(r.unanswered),
+                )  # fmt: skip
+            _wide().print(table)
+            verdict = "PASS" if result.passed else "FAIL"
+            typer.echo(
+                f"{verdict}: largest command difference {result.max_diff:.3g} over {result.steps} steps "
+                f"(tolerance {tolerance:g})"
+            )
+        if not result.passed:
+            if result.steps == 0:
+                typer.echo("Error: no control step could be checked (no command with its odometry and reference)",
+                           err=True)  # fmt: skip
+            raise typer.Exit(1)
+
+
+def _markdown(rows: list[tuple[str, TrackingMetrics | None]]) -> str:
+    header = ["robot", *(METRIC_LABELS[k] for k in METRIC_KEYS)]
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + ["---:"] * len(METRIC_KEYS)) + "|"]
+    for rid, metrics in rows:
+        if metrics is None:
+            lines.append("| " + " | ".join([rid, *(["-"] * (len(METRIC_KEYS) - 1)), "0"]) + " |")
+            continue
+        cells = [str(v) if isinstance(v, int) else f"{v:.4g}" for v in (metrics[k] for k in METRIC_KEYS)]  # type: ignore[literal-required]
+        lines.append("| " + " | ".join([rid, *cells]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+@app.command()
+def report(
+    file: FileArgument,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder to write the figures and tables to.")],
+    robots: Annotated[str | None, typer.Option(help="Only these robots' figures: comma-separated ids.")] = None,
+) -> None:
+    """Per robot a PNG of the paper's four panels; the fleet's paths; the metrics as Markdown and JSON.
+
+    The metrics are those of `zentrack simulate --json`, computed from the
+    recorded messages exactly as `zentrack fleet launch --json` computes them.
+    """
+    with clear_errors(), McapLog(file) as log:
+        fleet = log.fleet()
+        streams = read_streams(log)
+        origin = time_origin(streams, log.clock, epoch=log.epoch, dt=fleet.controller.dt)
+        wanted = None if robots is None else {r.strip() for r in robots.split(",") if r.strip()}
+        unknown = sorted((wanted or set()) - {r.id for r in fleet.robots})
+        if unknown:
+            raise fail(f"not in fleet {fleet.name!r}: {', '.join(unknown)}")
+        out.mkdir(parents=True, exist_ok=True)
+        params = fleet.controller
+        rows: list[tuple[str, TrackingMetrics | None]] = []
+        drawn = []
+        for spec in fleet.robots:
+            robot = streams.get(spec.id)
+            columns = run_columns(robot, origin=origin) if robot is not None else None
+            metrics = run_metrics(columns) if columns is not None else None
+            rows.append((spec.id, metrics))
+            if columns is None or metrics is None:
+                continue
+            drawn.append((spec.id, columns))
+            if wanted is None or spec.id in wanted:
+                plot_tracking(
+                    columns, a_max=params.a_max, beta_max=params.beta_max, out=out / f"{spec.id}.png",
+                    title=f"{fleet.name}/{spec.id} ({spec.path}), A = {params.A:g}, c_e = {params.c_e:g}, "
+                    f"dt = {params.dt:g} s ({log.clock})",
+                )  # fmt: skip
+        if drawn:
+            plot_fleet_paths(drawn, title=f"Fleet {fleet.name}: {len(drawn)} robots ({log.clock})",
+                             out=out / "fleet.png")  # fmt: skip
+        summary = {
+            "file": str(file),
+            "fleet": fleet.name,
+            "clock": log.clock,
+            "robots": {
+                rid: (m if m is not None else {"steps": 0, "status": "no complete control step received"})
+                for rid, m in rows
+            },
+        }
+        (out / "metrics.json").write_text(json.dumps(summary, indent=2) + "\n")
+        (out / "metrics.md").write_text(
+            f"# Fleet {fleet.name} ({log.clock})\n\nFrom `{file.name}`; metric definitions as `zentrack simulate"
+            f" --json`.\n\n" + _markdown(rows)
+        )
+        print_metrics([(rid, m) for rid, m in rows if m is not None], title=f"Fleet {fleet.name} from {file.name}")
+        typer.echo(f"wrote {len(drawn) if wanted is None else len(wanted & {r for r, _ in drawn})} robot figures, "
+                   f"fleet.png, metrics.md and metrics.json to {out}")  # fmt: skip
+
+
+@app.command("recover")
+def recover_command(
+    broken: Annotated[Path, typer.Argument(help="A recording cut short (e.g. its recorder was killed).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Where to write the complete, indexed file.")],
+    json_out: Annotated[bool, typer.Option("--json", help="Print the result as one JSON object.")] = False,
+) -> None:
+    """Turn a truncated recording into a valid, indexed MCAP file; says how many messages it recovered."""
+    with clear_errors():
+        if out.resolve() == broken.resolve():
+            raise fail("--out must be a new file, not the one being recovered")
+        result = recover(broken, out)
+        if json_out:
+            typer.echo(json.dumps(msgspec.to_builtins(result)))
+            return
+        if result.complete:
+            tail = "the file was complete"
+        elif result.dropped_bytes == 0:
+            tail = "it ended after its last complete record, without a summary"
+        else:
+            tail = f"dropped the last {result.dropped_bytes} bytes ({result.stopped_by})"
+        typer.echo(
+            f"recovered {result.messages} messages on {result.channels} channels from {result.chunks} chunks "
+            f"into {out}; {tail}"
+        )

@@ -1,0 +1,86 @@
+"""``zentrack recorder``: record every message of a fleet to an MCAP file (started by ``fleet launch --record``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from zentrack.cli.errors import clear_errors, fail
+from zentrack.cli.options import (
+    ClockChoice,
+    ClockOption,
+    ConfigOption,
+    ConnectOption,
+    EpochOption,
+    FleetOption,
+    ListenOption,
+    ModeOption,
+    NameOption,
+    ScoutingOption,
+    fleet_from,
+    zenoh_options,
+)
+from zentrack.services.mcap_log import DEFAULT_CHUNK_SIZE
+from zentrack.services.recorder import Recorder
+from zentrack.services.runtime import run_service
+
+
+def recorder(
+    out: Annotated[Path, typer.Option("--out", "-o", help="MCAP file to write (replaced if it exists).")],
+    fleet: FleetOption = None,
+    clock: ClockOption = ClockChoice.real_time,
+    name: NameOption = None,
+    epoch: EpochOption = None,
+    flush_interval: Annotated[
+        float,
+        typer.Option(help="Close a chunk and hand it to the OS at least this often, s: what a kill -9 can lose."),
+    ] = 0.5,
+    chunk_size: Annotated[
+        int, typer.Option(min=4096, help="Close a chunk once it holds this many (uncompressed) bytes.")
+    ] = DEFAULT_CHUNK_SIZE,
+    fsync: Annotated[
+        bool, typer.Option(help="Also fsync at every flush, to survive a power cut (costs disk time).")
+    ] = False,
+    derived: Annotated[
+        bool,
+        typer.Option(help="Also write the Foxglove transforms, tracking errors and scene (--no-derived: raw only)."),
+    ] = True,
+    zenoh_mode: ModeOption = None,
+    connect: ConnectOption = None,
+    listen: ListenOption = None,
+    zenoh_config: ConfigOption = None,
+    multicast_scouting: ScoutingOption = True,
+) -> None:
+    """Record every message of a fleet (zentrack/<fleet>/*/*) to an MCAP file that opens in Foxglove.
+
+    Valid messages are written byte for byte to one channel per key, with the
+    fleet file and the software version in the file's metadata; Foxglove
+    transforms, the tracking errors and the reference paths are derived
+    channels. Payloads that do not validate are counted and kept apart, in
+    zentrack/<fleet>/@rejected. Runs until SIGINT or SIGTERM, then finishes
+    the file; after a kill -9, `zentrack log recover` rebuilds it.
+    """
+    with clear_errors():
+        if not flush_interval > 0:
+            raise fail(f"--flush-interval must be > 0 s, got {flush_interval}")
+        config = fleet_from(fleet)
+        options = zenoh_options(zenoh_mode, connect, listen, zenoh_config, multicast_scouting)
+        raise typer.Exit(
+            run_service(
+                lambda s: Recorder(
+                    s,
+                    config,
+                    out,
+                    clock=clock.value,
+                    name=name or "recorder",
+                    flush_interval=flush_interval,
+                    chunk_size=chunk_size,
+                    fsync=fsync,
+                    derived=derived,
+                    epoch=epoch,
+                ),
+                options,
+            )
+        )

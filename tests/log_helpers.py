@@ -1,0 +1,66 @@
+"""Checks of MCAP files shared by the recorder and log-tool tests, made with the mcap library's records."""
+
+from __future__ import annotations
+
+import io
+import struct
+import zlib
+from pathlib import Path
+
+import zstandard
+from mcap.data_stream import ReadDataStream, RecordBuilder
+from mcap.reader import make_reader
+from mcap.records import Chunk, MessageIndex
+from mcap.stream_reader import StreamReader
+
+FOOTER_AND_MAGIC = 29 + 8
+
+
+def summary_start(raw: bytes) -> int:
+    """The Footer's summary_start (the footer record is the last 29 bytes before the magic)."""
+    return int(struct.unpack_from("<Q", raw[-FOOTER_AND_MAGIC:], 9)[0])
+
+
+def assert_message_indexes_point_at_messages(path: Path) -> None:
+    """Every chunk index is the library's own serialisation, and every message index entry is a message."""
+    raw = path.read_bytes()
+    with path.open("rb") as handle:
+        summary = make_reader(handle).get_summary()
+    assert summary is not None and summary.statistics is not None
+    indexed = 0
+    for chunk_index in summary.chunk_indexes:
+        builder = RecordBuilder()
+        chunk_index.write(builder)
+        assert builder.end() in raw[summary_start(raw) :]
+        start = chunk_index.chunk_start_offset
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(raw[start + 9 : start + chunk_index.chunk_length])))
+        data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
+        index_bytes = 0
+        for channel_id, offset in chunk_index.message_index_offsets.items():
+            opcode, length = struct.unpack_from("<BQ", raw, offset)
+            assert opcode == 0x07
+            index = MessageIndex.read(ReadDataStream(io.BytesIO(raw[offset + 9 : offset + 9 + length])))
+            assert index.channel_id == channel_id
+            index_bytes += 9 + length
+            for log_time, at in index.records:
+                op, _, channel, _, message_log_time, _ = struct.unpack_from("<BQHIQQ", data, at)
+                assert (op, channel, message_log_time) == (0x05, channel_id, log_time)
+                indexed += 1
+        assert index_bytes == chunk_index.message_index_length
+    assert indexed == summary.statistics.message_count
+
+
+def assert_summary_crc(raw: bytes) -> None:
+    """The Footer's summary CRC: over the summary section and the footer's fields before the CRC."""
+    footer = len(raw) - FOOTER_AND_MAGIC
+    start, _, crc = struct.unpack_from("<QQI", raw, footer + 9)
+    assert crc == zlib.crc32(raw[start : footer + 1 + 8 + 8 + 8])
+
+
+def assert_valid_mcap(path: Path) -> None:
+    """Complete (footer, summary CRC), every chunk CRC-clean, and indexed."""
+    with path.open("rb") as handle:
+        records = list(StreamReader(handle, validate_crcs=True).records)
+    assert type(records[0]).__name__ == "Header" and type(records[-1]).__name__ == "Footer"
+    assert_summary_crc(path.read_bytes())
+    assert_message_indexes_point_at_messages(path)

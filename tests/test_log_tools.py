@@ -1,0 +1,404 @@
+"""The log tools on real files and real processes: replay, process replay, kill -9 and recovery, garbage.
+
+* ``log replay`` into a subscriber of our own: the recorded payloads, byte
+  for byte, in the recorded order, with the recorded timing scaled;
+* ``log check`` fails on a run recorded with other controller parameters;
+* a ``zentrack recorder`` process killed with SIGKILL mid-run: ``log recover``
+  makes a valid, indexed file of everything up to at most a second before;
+* garbage published on the fleet's keys: counted, kept apart, never in a
+  typed channel; the recorder lives on and its file stays valid;
+* the writer and ``recover`` on every cut of a file.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import msgspec
+import pytest
+import zenoh
+from fleet_helpers import (
+    Started,
+    free_port,
+    robot_table,
+    run_cli,
+    start_cli,
+    wait_for_alive,
+    write_fleet,
+    zenoh_session,
+)
+from log_helpers import assert_valid_mcap
+from mcap.reader import make_reader
+
+from zentrack.schemas.fleet import FleetConfig, generated_fleet
+from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+from zentrack.schemas.topics import parse_key
+from zentrack.services.mcap_log import McapLog, recover
+from zentrack.services.recorder import FleetRecording
+
+ENCODE = msgspec.json.Encoder().encode
+
+
+def _fleet_toml(path: Path, name: str, robots: int) -> tuple[Path, FleetConfig]:
+    fleet = generated_fleet(robots=robots, path="mixed", name=name)
+    rows = [
+        robot_table(r.id, path=r.path, y0=r.y0, **({"omega_ref": r.omega_ref} if r.omega_ref is not None else {}))
+        for r in fleet.robots
+    ]
+    return write_fleet(path, name, rows), fleet
+
+
+def _synthetic_recording(path: Path, fleet: FleetConfig, *, steps: int, span_s: float, chunk_size: int) -> None:
+    """A recording made by the recorder's write path from messages of our own, spread over ``span_s``."""
+    start = time.time_ns()
+    items = []
+    for k in range(steps):
+        at = start + int(k * span_s / steps * 1e9)
+        for i, robot in enumerate(fleet.robots):
+            rid, t = robot.id, k * 0.02
+            items.append(
+                (
+                    at + i,
+                    f"zentrack/{fleet.name}/{rid}/odom",
+                    ENCODE(Odometry(robot_id=rid, seq=k, stamp=t, x=t, y=robot.y0 + 1, theta=0.1, v=1.0, omega=0.0)),
+                )
+            )
+            items.append(
+                (
+                    at + i + 1,
+                    f"zentrack/{fleet.name}/{rid}/reference",
+                    ENCODE(
+                        ReferencePosture(robot_id=rid, seq=k, stamp=t, x=t, y=robot.y0, theta=0.0, v=1.0, omega=0.0)
+                    ),
+                )
+            )
+            items.append(
+                (
+                    at + i + 2,
+                    f"zentrack/{fleet.name}/{rid}/cmd",
+                    ENCODE(AccelerationCommand(robot_id=rid, seq=k, stamp=t, linear_accel=0.1, angular_accel=-0.2)),
+                )
+            )
+        if k == steps // 2:
+            items.append((at + 5, f"zentrack/{fleet.name}/{fleet.robots[0].id}/odom", b"not json"))
+    with path.open("wb") as handle:
+        recording = FleetRecording(handle, fleet, clock="lockstep", chunk_size=chunk_size)
+        for j in range(0, len(items), 50):
+            recording.write(items[j : j + 50])
+            if j % 300 == 0:
+                recording.flush()
+        recording.finish()
+
+
+def _raw_messages(path: Path, kind: str | None = None) -> list[tuple[str, bytes]]:
+    with McapLog(path) as log:
+        topics = [c.topic for c in log.raw_channels() if kind is None or c.topic.endswith(f"/{kind}")]
+        return [(m.channel.topic, m.message.data) for m in log.messages(topics)]
+
+
+def _all_messages(path: Path) -> list[tuple[str, bytes, int]]:
+    with path.open("rb") as handle:
+        return [(c.topic, m.data, m.log_time) for _, c, m in make_reader(handle).iter_messages(log_time_order=False)]
+
+
+def _listening_subscriber(port: int, key: str) -> tuple[Any, list[tuple[str, bytes, float]], Any]:
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    session = zenoh.open(config)
+    received: list[tuple[str, bytes, float]] = []
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        with lock:
+            received.append((str(sample.key_expr), sample.payload.to_bytes(), time.monotonic()))
+
+    subscriber = session.declare_subscriber(key, on_sample)
+    return session, received, subscriber
+
+
+# -- replay ------------------------------------------------------------------------
+
+
+@pytest.mark.timeout(60)
+def test_replay_delivers_the_recorded_payloads_in_order(tmp_path: Path) -> None:
+    fleet = generated_fleet(robots=3, path="mixed", name="replay")
+    recording = tmp_path / "run.mcap"
+    _synthetic_recording(recording, fleet, steps=60, span_s=1.0, chunk_size=8192)
+    expected = _raw_messages(recording)
+    assert len(expected) == 60 * 3 * 3
+    port = free_port()
+    session, received, subscriber = _listening_subscriber(port, "zentrack/replay/**")
+    try:
+        flags = ["--connect", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting"]
+        result = run_cli("log", "replay", str(recording), "--speed", "4", *flags, timeout=40)
+        assert result.returncode == 0, result.stdout + result.stderr
+        assert f"replayed {len(expected)} of {len(expected)} messages" in result.stdout
+        deadline = time.monotonic() + 5
+        while len(received) < len(expected) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        got = list(received)
+        assert [(k, p) for k, p, _ in got] == expected  # byte for byte, in order; not the derived or rejected
+        spread = got[-1][2] - got[0][2]
+        assert 0.15 < spread < 2.0, spread  # 1 s recorded, played 4x faster
+        received.clear()
+        result = run_cli("log", "replay", str(recording), "--fast", "--topics", "zentrack/replay/*/odom", *flags,
+                         timeout=40)  # fmt: skip
+        assert result.returncode == 0, result.stdout + result.stderr
+        only_odometry = _raw_messages(recording, "odom")
+        deadline = time.monotonic() + 5
+        while len(received) < len(only_odometry) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.2)
+        assert [(k, p) for k, p, _ in received] == only_odometry
+    finally:
+        subscriber.undeclare()
+        session.close()
+
+
+# -- process replay ------------------------------------------------------------------
+
+
+@pytest.mark.timeout(90)
+def test_log_check_fails_on_a_run_recorded_with_other_controller_params(tmp_path: Path) -> None:
+    robots = [
+        robot_table("a", path="line", ey0=1.0, etheta0=0.523, v0=1.0),
+        robot_table("b", path="circle", y0=30.0, omega_ref=0.1, ey0=-0.7, etheta0=0.3, v0=0.6),
+    ]
+    tuned = write_fleet(tmp_path / "tuned.toml", "tuned", robots, "[controller]\nA = 5.0\nc_e = 0.8\n")
+    baseline = write_fleet(tmp_path / "baseline.toml", "tuned", robots)
+    recording = tmp_path / "tuned.mcap"
+    launch = run_cli("fleet", "launch", str(tuned), "--clock", "lockstep", "--duration", "3", "--record",
+                     str(recording), "--log-dir", str(tmp_path / "logs"), timeout=75)  # fmt: skip
+    assert launch.returncode == 0, launch.stdout + launch.stderr
+    own = run_cli("log", "check", str(recording), "--json", timeout=45)
+    assert own.returncode == 0, own.stdout + own.stderr
+    assert json.loads(own.stdout)["params"]["A"] == 5.0
+    other = run_cli("log", "check", str(recording), "--params", str(baseline), "--json", timeout=45)
+    assert other.returncode == 1, other.stdout + other.stderr
+    result = json.loads(other.stdout)
+    assert not result["passed"] and result["max_difference"] > 1e-3
+    assert result["params"]["A"] == 1.0 and result["steps"] == 2 * 150
+    assert all(r["first_seq_over"] is not None for r in result["robots"].values())
+
+
+@pytest.mark.timeout(90)
+def test_real_time_run_checks_and_reports_like_the_launcher(tmp_path: Path) -> None:
+    """Real time: the controller's reference races its odometry; the check still pins the controller down."""
+    fleet_file, _ = _fleet_toml(tmp_path / "fleet.toml", "live", robots=3)
+    recording, summary = tmp_path / "live.mcap", tmp_path / "live.json"
+    launch = run_cli(
+        "fleet", "launch", str(fleet_file), "--duration", "4", "--start-delay", "1.5", "--record", str(recording),
+        "--json", str(summary), "--log-dir", str(tmp_path / "logs"), timeout=75,
+    )  # fmt: skip
+    assert launch.returncode == 0, launch.stdout + launch.stderr
+    check = run_cli("log", "check", str(recording), "--json", timeout=45)
+    assert check.returncode == 0, check.stdout + check.stderr
+    result = json.loads(check.stdout)
+    assert result["tolerance"] == 1e-4 and result["max_difference"] < 1e-5
+    assert result["steps"] > 3 * 150
+    changed = run_cli("log", "check", str(recording), "--ce", "0.505", "--json", timeout=45)
+    assert changed.returncode == 1, changed.stdout + changed.stderr
+    assert json.loads(changed.stdout)["max_difference"] > 1e-3
+    out = tmp_path / "report"
+    report = run_cli("log", "report", str(recording), "--out", str(out), timeout=60)
+    assert report.returncode == 0, report.stdout + report.stderr
+    assert json.loads((out / "metrics.json").read_text())["robots"] == json.loads(summary.read_text())["robots"]
+
+
+# -- durability ----------------------------------------------------------------------
+
+
+def _start_recorder(tmp_path: Path, fleet_file: Path, out: Path, port: int, *extra: str) -> Started:
+    return start_cli(
+        "recorder", "--out", str(out), "--fleet", str(fleet_file), "--clock", "real-time",
+        "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting", *extra,
+        out_dir=tmp_path, name="recorder",
+    )  # fmt: skip
+
+
+@pytest.mark.timeout(90)
+def test_kill_9_of_the_recorder_loses_at_most_a_second_and_recover_fixes_the_file(tmp_path: Path) -> None:
+    fleet_file, fleet = _fleet_toml(tmp_path / "fleet.toml", "durable", robots=4)
+    out, fixed = tmp_path / "killed.mcap", tmp_path / "fixed.mcap"
+    port = free_port()
+    recorder = _start_recorder(tmp_path, fleet_file, out, port)
+    published: list[tuple[str, int, float]] = []  # robot, seq, wall time of the put
+    try:
+        with zenoh_session(f"tcp/127.0.0.1:{port}") as session:
+            wait_for_alive(session, "durable", "recorder", timeout=30, process=recorder)
+            publishers = {
+                r.id: session.declare_publisher(f"zentrack/durable/{r.id}/odom",
+                                                congestion_control=zenoh.CongestionControl.BLOCK)
+                for r in fleet.robots
+            }  # fmt: skip
+            period, k = 0.01, 0
+            started = time.time()
+            killed_at = None
+            while killed_at is None:
+                for robot in fleet.robots:
+                    message = Odometry(robot_id=robot.id, seq=k, stamp=time.time(), x=0.01 * k, y=robot.y0,
+                                       theta=0.0, v=1.0, omega=0.0)  # fmt: skip
+                    publishers[robot.id].put(ENCODE(message))
+                    published.append((robot.id, k, time.time()))
+                k += 1
+                if time.time() - started > 3.0:
+                    recorder.kill()  # SIGKILL to its process group, mid-run
+                    killed_at = time.time()
+                time.sleep(max(0.0, started + k * period - time.time()))
+            for publisher in publishers.values():
+                publisher.undeclare()
+        assert recorder.popen.returncode == -signal.SIGKILL
+    finally:
+        recorder.kill()
+    assert out.stat().st_size > 0
+    broken = run_cli("log", "info", str(out), timeout=30)
+    assert broken.returncode != 0 and "log recover" in broken.stderr
+    result = run_cli("log", "recover", str(out), "-o", str(fixed), timeout=30)
+    assert result.returncode == 0, result.stdout + result.stderr
+    messages = _all_messages(fixed)
+    recovered = [m for m in messages if m[0].endswith("/odom")]
+    assert f"recovered {len(messages)} messages" in result.stdout
+    assert_valid_mcap(fixed)  # summary, CRC-clean chunks, message indexes pointing at the messages
+    got = {(parse_key(t)[1], msgspec.json.decode(p, type=Odometry).seq) for t, p, _ in recovered}  # type: ignore[index]
+    assert len(got) == len(recovered), "no message twice"
+    newest = max(at for rid, seq, at in published if (rid, seq) in got)
+    assert killed_at - newest < 1.0, f"the newest message recovered was put {killed_at - newest:.2f} s before the kill"
+    lost = [(rid, seq) for rid, seq, at in published if at < killed_at - 1.0 and (rid, seq) not in got]
+    assert not lost, f"{len(lost)} messages published more than 1 s before the kill are missing: {lost[:5]}"
+    assert len(got) >= 4 * 100  # a good part of the three seconds is there
+    # And the recovered file is a recording like any other: the log tools read it.
+    info = run_cli("log", "info", str(fixed), "--json", timeout=30)
+    assert info.returncode == 0, info.stderr
+    assert json.loads(info.stdout)["fleet"] == "durable"
+
+
+# -- garbage ----------------------------------------------------------------------------
+
+GARBAGE: list[tuple[str, bytes]] = [
+    ("r0/odom", b""),
+    ("r0/odom", b"not json at all"),
+    ("r0/odom", b"\xff\xfe\x00\x01 binary"),
+    ("r0/odom", b"[]"),
+    ("r0/odom", b'{"robot_id": "r0"}'),
+    ("r0/odom", b'{"robot_id":"r0","seq":1,"stamp":1e999,"x":0,"y":0,"theta":0,"v":0,"omega":0}'),
+    ("r0/odom", b'{"robot_id":"r0","seq":1,"stamp":1.0,"x":1e7,"y":0,"theta":0,"v":0,"omega":0}'),
+    ("r0/odom", b'{"robot_id":"r0","seq":-4,"stamp":1.0,"x":0,"y":0,"theta":0,"v":0,"omega":0}'),
+    ("r0/odom", b'{"robot_id":"r1","seq":1,"stamp":1.0,"x":0,"y":0,"theta":0,"v":0,"omega":0}'),
+    ("r0/cmd", b'{"robot_id":"r0","seq":1,"stamp":1.0,"linear_accel":"fast","angular_accel":0}'),
+    ("r0/reference", b"[" * 5000 + b"]" * 5000),
+    ("r0/reference", b"x" * 1_000_000),
+    ("ghost/odom", b'{"robot_id":"ghost","seq":1,"stamp":1.0,"x":0,"y":0,"theta":0,"v":0,"omega":0}'),
+    ("r0/bogus", b"{}"),
+]
+
+
+@pytest.mark.timeout(90)
+def test_garbage_on_the_fleet_keys_is_counted_kept_apart_and_the_file_stays_valid(tmp_path: Path) -> None:
+    fleet_file, _ = _fleet_toml(tmp_path / "fleet.toml", "dirty", robots=2)
+    out = tmp_path / "dirty.mcap"
+    port = free_port()
+    recorder = _start_recorder(tmp_path, fleet_file, out, port)
+    valid = 0
+    try:
+        with zenoh_session(f"tcp/127.0.0.1:{port}") as session:
+            wait_for_alive(session, "dirty", "recorder", timeout=30, process=recorder)
+
+            def put(key: str, payload: bytes) -> None:
+                session.put(f"zentrack/dirty/{key}", payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
+            for round_ in range(3):  # valid messages before, between and after the garbage
+                for k in range(20):
+                    seq = round_ * 20 + k
+                    put("r0/odom", ENCODE(Odometry(robot_id="r0", seq=seq, stamp=float(seq), x=0.0, y=0.0,
+                                                   theta=0.0, v=1.0, omega=0.0)))  # fmt: skip
+                    valid += 1
+                if round_ < 2:
+                    for key, payload in GARBAGE:
+                        put(key, payload)
+                    # Valid, if odd: a seq beyond 64 bits (the schema sets no upper bound).
+                    put("r0/odom", ENCODE(Odometry(robot_id="r0", seq=2**70 + round_, stamp=-1.0, x=0.0, y=0.0,
+                                                   theta=0.0, v=0.0, omega=0.0)))  # fmt: skip
+                    valid += 1
+                time.sleep(0.2)
+            time.sleep(0.5)
+            replies = list(session.get("zentrack/dirty/@health/recorder/recorder", timeout=5.0))
+            assert replies and replies[0].ok is not None, "the recorder still answers"
+            health = json.loads(replies[0].ok.payload.to_bytes())
+        assert recorder.popen.poll() is None, recorder.report()
+        assert sum(health["rejected"].values()) == 2 * len(GARBAGE)
+        for reason in ("not_json", "wrong_schema", "out_of_range", "key_mismatch", "unknown_robot", "bad_key"):
+            assert health["rejected"].get(reason), (reason, health["rejected"])
+        assert recorder.stop(grace=10) == 0, recorder.report()
+    finally:
+        recorder.kill()
+    messages = _all_messages(out)
+    with out.open("rb") as handle:
+        reader = make_reader(handle)
+        summary = reader.get_summary()
+        assert summary is not None
+        schemas = {c.topic: summary.schemas.get(c.schema_id) for c in summary.channels.values()}
+    typed = [m for m in messages if parse_key(m[0]) is not None]
+    assert len(typed) == valid and {t for t, _, _ in typed} == {"zentrack/dirty/r0/odom"}
+    validator = jsonschema.Draft202012Validator(json.loads(schemas["zentrack/dirty/r0/odom"].data))  # type: ignore[union-attr]
+    for _, payload, _ in typed:
+        validator.validate(json.loads(payload))
+        assert msgspec.json.decode(payload, type=Odometry).robot_id == "r0"
+    rejected = [json.loads(p) for t, p, _ in messages if t == "zentrack/dirty/@rejected"]
+    assert len(rejected) == 2 * len(GARBAGE)
+    assert [(r["key"], r["size"]) for r in rejected[: len(GARBAGE)]] == [
+        (f"zentrack/dirty/{k}", len(p)) for k, p in GARBAGE
+    ]
+    assert all(len(r["payload"]) <= 4 * 4096 // 3 + 4 for r in rejected)  # base64 of at most 4 KiB
+    assert_valid_mcap(out)
+
+
+# -- the writer and recover on every cut ---------------------------------------------------
+
+
+@pytest.mark.timeout(60)
+def test_recover_makes_a_valid_file_from_any_cut(tmp_path: Path) -> None:
+    fleet = generated_fleet(robots=2, path="mixed", name="cut")
+    whole = tmp_path / "whole.mcap"
+    _synthetic_recording(whole, fleet, steps=40, span_s=0.5, chunk_size=4096)
+    assert_valid_mcap(whole)
+    original = _all_messages(whole)
+    data = whole.read_bytes()
+    previous = -1
+    for cut in sorted({*range(0, len(data), max(1, len(data) // 60)), len(data) - 1, len(data)}):
+        broken, fixed = tmp_path / "broken.mcap", tmp_path / "fixed.mcap"
+        broken.write_bytes(data[:cut])
+        if cut < 8:
+            with pytest.raises(Exception, match="not an MCAP file"):
+                recover(broken, fixed)
+            continue
+        result = recover(broken, fixed)
+        messages = _all_messages(fixed)
+        assert result.messages == len(messages)
+        assert messages == original[: len(messages)], f"cut at {cut}: not a prefix of the recording"
+        assert len(messages) >= previous
+        previous = len(messages)
+        if result.complete:
+            assert len(messages) == len(original) and result.dropped_bytes == 0
+    assert previous == len(original)
+    full = recover(whole, tmp_path / "again.mcap")
+    assert full.complete and full.dropped_bytes == 0 and full.messages == len(original)
+    with McapLog(tmp_path / "again.mcap") as log:
+        assert log.fleet() == fleet and log.run["clock"] == "lockstep"
+
+
+@pytest.mark.timeout(30)
+def test_recover_refuses_what_is_not_mcap(tmp_path: Path) -> None:
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"hello, this is not MCAP" * 10)
+    result = run_cli("log", "recover", str(junk), "-o", str(tmp_path / "out.mcap"), timeout=30)
+    assert result.returncode == 2 and "not an MCAP file" in result.stderr
+    missing = run_cli("log", "info", str(tmp_path / "nothing.mcap"), timeout=30)
+    assert missing.returncode == 2 and "cannot read" in missing.stderr
