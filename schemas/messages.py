@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import re
+from typing import ClassVar
 
 import msgspec
 
@@ -69,7 +70,7 @@ def _check_posture(message: str, x: float, y: float, theta: float, v: float, ome
         raise MessageError(f"{message}.theta {theta} is out of range (|theta| <= 4π)")
 
 
-def _posture_ok(message: Odometry | ReferencePosture) -> bool:
+def _posture_ok(message: _PostureMessage) -> bool:
     """One expression for the common case; a comparison with NaN is False, so
     ``abs(x) <= bound`` also rejects NaN and ±inf (the detailed checks then say which)."""
     return (
@@ -84,42 +85,38 @@ def _posture_ok(message: Odometry | ReferencePosture) -> bool:
     )
 
 
-class Odometry(msgspec.Struct, frozen=True, kw_only=True):
+class _PostureMessage(msgspec.Struct, frozen=True, kw_only=True):
+    """A robot's posture (x, y, θ) and velocities (v, ω) at ``stamp``: the fields of
+    ``Odometry`` and ``ReferencePosture``, which differ only in who sends them."""
+
+    robot_id: str
+    seq: int
+    stamp: float
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+
+    _kind: ClassVar[str] = "posture"
+
+    def __post_init__(self) -> None:
+        if _posture_ok(self):
+            return
+        _check_header(self._kind, self.robot_id, self.seq, self.stamp)
+        _check_posture(self._kind, self.x, self.y, self.theta, self.v, self.omega)
+
+
+class Odometry(_PostureMessage, frozen=True, kw_only=True):
     """A robot's posture and velocities, published by the robot every control period."""
 
-    robot_id: str
-    seq: int
-    stamp: float
-    x: float
-    y: float
-    theta: float
-    v: float
-    omega: float
-
-    def __post_init__(self) -> None:
-        if _posture_ok(self):
-            return
-        _check_header("odometry", self.robot_id, self.seq, self.stamp)
-        _check_posture("odometry", self.x, self.y, self.theta, self.v, self.omega)
+    _kind: ClassVar[str] = "odometry"
 
 
-class ReferencePosture(msgspec.Struct, frozen=True, kw_only=True):
+class ReferencePosture(_PostureMessage, frozen=True, kw_only=True):
     """The posture p_t and velocities (v_t, ω_t) a robot should have at ``stamp``."""
 
-    robot_id: str
-    seq: int
-    stamp: float
-    x: float
-    y: float
-    theta: float
-    v: float
-    omega: float
-
-    def __post_init__(self) -> None:
-        if _posture_ok(self):
-            return
-        _check_header("reference", self.robot_id, self.seq, self.stamp)
-        _check_posture("reference", self.x, self.y, self.theta, self.v, self.omega)
+    _kind: ClassVar[str] = "reference"
 
 
 class AccelerationCommand(msgspec.Struct, frozen=True, kw_only=True):
