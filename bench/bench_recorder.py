@@ -122,12 +122,14 @@ class Timing:
     bytes: int = 0
 
 
-def best(repeats: int, run: Callable[[Path], Timing]) -> Timing:
-    results = []
+def best_of(repeats: int, runs: dict[str, Callable[[Path], Timing]]) -> dict[str, Timing]:
+    """Each run's fastest of ``repeats``, the runs interleaved so that a busy moment hits them all alike."""
+    results: dict[str, list[Timing]] = {name: [] for name in runs}
     for _ in range(repeats):
-        with tempfile.TemporaryDirectory(prefix="zentrack-bench-") as folder:
-            results.append(run(Path(folder) / "out.mcap"))
-    return min(results, key=lambda r: r.wall)
+        for name, run in runs.items():
+            with tempfile.TemporaryDirectory(prefix="zentrack-bench-") as folder:
+                results[name].append(run(Path(folder) / "out.mcap"))
+    return {name: min(timings, key=lambda r: r.wall) for name, timings in results.items()}
 
 
 def raw_writer(work: Workload) -> Callable[[Path], Timing]:
@@ -203,7 +205,7 @@ def zenoh_callback_cost(samples: int = 50_000) -> float | None:
                 publisher.put(payload)
             return time.process_time() - start
 
-        alone = min(timed() for _ in range(2))
+        alone = min(timed() for _ in range(3))
         inbox: queue.SimpleQueue[Item] = queue.SimpleQueue()
 
         def on_sample(sample: zenoh.Sample) -> None:  # what Recorder._on_sample does
@@ -211,7 +213,7 @@ def zenoh_callback_cost(samples: int = 50_000) -> float | None:
 
         subscriber = session.declare_subscriber("zentrack/bench/*/*", on_sample)
         time.sleep(0.3)
-        with_callback = min(timed() for _ in range(2))
+        with_callback = min(timed() for _ in range(3))
         subscriber.undeclare()  # type: ignore[no-untyped-call]
         publisher.undeclare()  # type: ignore[no-untyped-call]
     return max(0.0, with_callback - alone) / samples
@@ -230,9 +232,11 @@ def main(argv: list[str] | None = None) -> int:
     needed = args.robots * args.rate * 3
     work = workload(args.robots, args.rate, args.seconds)
     sustained = work.messages - len(work.periods[0])
-    raw = best(args.repeats, raw_writer(work))
-    rec = best(args.repeats, recorder(work, derived=True))
-    raw_only = best(args.repeats, recorder(work, derived=False))
+    timed = best_of(
+        args.repeats,
+        {"raw": raw_writer(work), "recorder": recorder(work, derived=True), "raw_only": recorder(work, derived=False)},
+    )
+    raw, rec, raw_only = timed["raw"], timed["recorder"], timed["raw_only"]
     callback = zenoh_callback_cost()
 
     def rate(count: int, seconds: float) -> float:

@@ -10,19 +10,23 @@ passed), when a service fails, or on a stop request.
 
 from __future__ import annotations
 
+import json
 import logging
 import socket
 import tempfile
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from zentrack.schemas.fleet import FleetConfig, encode_fleet
 from zentrack.services.core.metrics import TrackingMetrics
 from zentrack.services.manager import ProcessManager, ProcessSpec
 from zentrack.services.monitor import FleetMonitor
+from zentrack.services.perf_stats import cpu_seconds
+from zentrack.services.runtime import FINAL_HEALTH
 from zentrack.services.transport import Clock, ZenohMode, ZenohOptions, open_session
 
 log = logging.getLogger("zentrack.launcher")
@@ -70,6 +74,25 @@ class RunResult:
     log_dir: Path
     simulated_time: float
     stepping_wall_s: float
+    services: dict[str, dict[str, Any]] = field(default_factory=dict)  # each service's final health
+    cpu_s: dict[str, float] = field(default_factory=dict)  # CPU seconds per process; "launcher": hub + monitor
+
+
+def final_health(log_path: Path) -> dict[str, Any] | None:
+    """The health a service logged as it ended (``runtime.log_final_health``), if it did."""
+    try:
+        lines = log_path.read_text(errors="replace").splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines):
+        _, found, text = line.partition(FINAL_HEALTH)
+        if found:
+            try:
+                answer = json.loads(text)
+            except ValueError:
+                return None
+            return answer if isinstance(answer, dict) else None
+    return None
 
 
 class FleetRun:
@@ -97,7 +120,7 @@ class FleetRun:
         table = []
         if o.record is not None:
             # A dead recorder must not stop robots that are tracking: it is told, and the run goes on.
-            table.append(ProcessSpec("recorder", ("recorder", "--out", str(o.record), *common), critical=False))
+            table.append(ProcessSpec("recorder", ("recorder", "--out", str(o.record), *epoch, *common), critical=False))
         table.append(ProcessSpec("planner", ("planner", "--name", "planner", *epoch, *common)))
         all_ids = [r.id for r in self.fleet.robots]
         for i, shard in enumerate(shards(all_ids, o.controllers)):
@@ -144,6 +167,10 @@ class FleetRun:
                 monitor.expecting_exits = True
                 codes = manager.stop_all()
                 monitor.close()
+        launcher_cpu = cpu_seconds()
+        services = {p.spec.name: h for p in manager.processes if (h := final_health(p.log_path)) is not None}
+        cpu = {name: float(h["cpu_s"]) for name, h in services.items() if "cpu_s" in h}
+        cpu["launcher"] = round(launcher_cpu, 3)
         origin = 0.0 if o.clock == "lockstep" else self.epoch
         metrics = {r.id: monitor.robot_metrics(r.id, time_origin=origin) for r in self.fleet.robots}
         for name, code in codes.items():
@@ -168,6 +195,8 @@ class FleetRun:
             log_dir=self.log_dir,
             simulated_time=self.simulated_time(),
             stepping_wall_s=monitor.stepping_wall_time(),
+            services=services,
+            cpu_s=cpu,
         )
 
     def _wait_for(self, condition: Callable[[], bool], *, timeout: float) -> bool:

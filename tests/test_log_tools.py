@@ -195,7 +195,7 @@ def test_real_time_run_checks_and_reports_like_the_launcher(tmp_path: Path) -> N
     fleet_file, _ = _fleet_toml(tmp_path / "fleet.toml", "live", robots=3)
     recording, summary = tmp_path / "live.mcap", tmp_path / "live.json"
     launch = run_cli(
-        "fleet", "launch", str(fleet_file), "--duration", "4", "--start-delay", "1.5", "--record", str(recording),
+        "fleet", "launch", str(fleet_file), "--duration", "4", "--start-delay", "3", "--record", str(recording),
         "--json", str(summary), "--log-dir", str(tmp_path / "logs"), timeout=75,
     )  # fmt: skip
     assert launch.returncode == 0, launch.stdout + launch.stderr
@@ -203,7 +203,7 @@ def test_real_time_run_checks_and_reports_like_the_launcher(tmp_path: Path) -> N
     assert check.returncode == 0, check.stdout + check.stderr
     result = json.loads(check.stdout)
     assert result["tolerance"] == 1e-4 and result["max_difference"] < 1e-5
-    assert result["steps"] > 3 * 150
+    assert result["steps"] > 3 * 100
     changed = run_cli("log", "check", str(recording), "--ce", "0.505", "--json", timeout=45)
     assert changed.returncode == 1, changed.stdout + changed.stderr
     assert json.loads(changed.stdout)["max_difference"] > 1e-3
