@@ -86,6 +86,8 @@ def _summary(fleet: FleetConfig, result: RunResult, clock: str) -> dict[str, obj
         "rejected": result.rejected,
         "throughput": _throughput(result),
         "exit_codes": result.exit_codes,
+        "services": result.services,
+        "cpu_s": result.cpu_s,
         "robots": {
             rid: (m if m is not None else {"steps": 0, "status": "no complete control step received"})
             for rid, m in result.metrics.items()

@@ -43,7 +43,7 @@ from zentrack.services.core.braking import braking_command
 from zentrack.services.core.control import ControlInputs, TrackingController
 from zentrack.services.core.reference_path import ReferencePosture as ReferenceArrays
 from zentrack.services.core.reference_path import advance_reference
-from zentrack.services.inbox import Inbox, drain
+from zentrack.services.inbox import LINGER_S, Inbox, drain
 from zentrack.services.runtime import PeerWatch, Service
 from zentrack.services.transport import Clock, declare_control_publisher
 
@@ -87,6 +87,8 @@ class Controller(Service):
         self.reference_timeout = reference_timeout
         self.law = TrackingController(self.params)
         self.tracks = {rid: RobotTrack() for rid in self.ids}
+        self._index = {rid: i for i, rid in enumerate(self.ids)}
+        self._pending: set[str] = set()  # robots with odometry not yet answered: the only candidates
         self._encoder = msgspec.json.Encoder()
         self.publishers = {
             rid: self.keep(declare_control_publisher(session, COMMAND, COMMAND.key(fleet.name, rid), clock=clock))
@@ -161,6 +163,7 @@ class Controller(Service):
             log.info("robot %s joined", odometry.robot_id)
         track.pending = odometry
         track.last_odometry_at = now
+        self._pending.add(odometry.robot_id)
 
     def _reference_state(self, track: RobotTrack, now: float) -> str:
         """'ready' (track it), 'brake' (reference stale or missing too long) or 'wait'."""
@@ -176,7 +179,9 @@ class Controller(Service):
     def compute(self) -> int:
         """Commands for every robot with new odometry; returns how many were sent."""
         now = time.monotonic()
-        states = {rid: self._reference_state(self.tracks[rid], now) for rid in self.ids}
+        # Only a robot with unanswered odometry can be ready or braking; in the fleet's order.
+        candidates = sorted(self._pending, key=self._index.__getitem__)
+        states = {rid: self._reference_state(self.tracks[rid], now) for rid in candidates}
         braking = [rid for rid, state in states.items() if state == "brake"]
         if braking:
             self._brake(braking)
@@ -224,6 +229,7 @@ class Controller(Service):
             track = self.tracks[rid]
             track.last_seq, track.last_command, track.pending = odometry.seq, payload, None
             track.commands += 1
+        self._pending.difference_update(ready)
         self.counters.count_sent(len(ready))
         return len(ready) + len(braking)
 
@@ -254,6 +260,7 @@ class Controller(Service):
             )
             self.publishers[rid].put(payload)
             track.last_seq, track.last_command, track.pending = odometry.seq, payload, None
+        self._pending.difference_update(robots)
         self.counters.count_sent(len(robots))
 
     def expire(self) -> None:
@@ -264,13 +271,14 @@ class Controller(Service):
         for rid, track in self.tracks.items():
             if track.active and now - track.last_odometry_at > self.odometry_timeout:
                 track.active, track.pending, track.last_seq, track.last_command = False, None, -1, None
+                self._pending.discard(rid)
                 self.law.remove(rid)
                 log.warning("robot %s left: no odometry for %.2f s", rid, self.odometry_timeout)
 
     def run(self) -> None:
         last_expiry = time.monotonic()
         while not self.stop.is_set():
-            items = drain(self.odometry.queue, timeout=0.05)
+            items = drain(self.odometry.queue, timeout=0.05, linger=LINGER_S)
             if items:
                 self.receive(items)  # type: ignore[arg-type]
                 self.compute()

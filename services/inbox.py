@@ -128,8 +128,20 @@ class Inbox(Generic[T]):
             self.queue.put((self.topic, message))
 
 
-def drain(inbox: queue.SimpleQueue[tuple[Topic, Any]], *, timeout: float) -> list[tuple[Topic, Any]]:
-    """Everything queued: waits up to ``timeout`` for the first item, then takes the rest."""
+LINGER_S = 0.001
+"""How long a loop keeps collecting after a message, while more keep coming: a fleet's burst of
+one message per robot then becomes one vectorised pass instead of hundreds of small ones, each
+with the fixed cost of its numpy calls (measured: docs/performance.md, "Fleet over Zenoh")."""
+
+
+def drain(
+    inbox: queue.SimpleQueue[tuple[Topic, Any]], *, timeout: float, linger: float = 0.0
+) -> list[tuple[Topic, Any]]:
+    """Everything queued: waits up to ``timeout`` for the first item, then takes the rest.
+
+    With ``linger`` > 0 it goes on taking items as long as each comes within
+    ``linger`` seconds of the previous one (the end of a burst).
+    """
     try:
         items = [inbox.get(timeout=timeout)] if timeout > 0 else [inbox.get_nowait()]
     except queue.Empty:
@@ -138,4 +150,9 @@ def drain(inbox: queue.SimpleQueue[tuple[Topic, Any]], *, timeout: float) -> lis
         try:
             items.append(inbox.get_nowait())
         except queue.Empty:
-            return items
+            if linger <= 0:
+                return items
+            try:
+                items.append(inbox.get(timeout=linger))
+            except queue.Empty:
+                return items

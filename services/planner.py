@@ -19,7 +19,7 @@ from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import Odometry, ReferencePosture
 from zentrack.schemas.topics import ODOMETRY, REFERENCE
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
-from zentrack.services.inbox import Inbox, drain
+from zentrack.services.inbox import LINGER_S, Inbox, drain
 from zentrack.services.runtime import Service, sleep_until
 from zentrack.services.transport import Clock, declare_control_publisher
 
@@ -99,7 +99,7 @@ class Planner(Service):
     def _run_lockstep(self) -> None:
         assert self.odometry is not None
         while not self.stop.is_set():
-            items = drain(self.odometry.queue, timeout=0.1)
+            items = drain(self.odometry.queue, timeout=0.1, linger=LINGER_S)
             if not items:
                 continue
             # One reference per (robot, step), whatever number of copies arrived.

@@ -33,7 +33,8 @@ from zentrack.schemas.topics import COMMAND, ODOMETRY, STATUS, alive_key
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.robot_model import RobotState, robot_step
 from zentrack.services.core.simulation import initial_state, step_count
-from zentrack.services.inbox import Inbox, drain
+from zentrack.services.inbox import LINGER_S, Inbox, drain
+from zentrack.services.perf_stats import LatencyStats, PeriodStats
 from zentrack.services.runtime import PeerWatch, Service, sleep_until, wait_for_roles
 from zentrack.services.transport import JSON, Clock, declare_control_publisher
 
@@ -87,6 +88,10 @@ class RobotSim(Service):
         self.state: RobotState = initial_state(self.specs)
         self.k = 0
         self.commands = [LatestCommand() for _ in self.ids]
+        self.command_seq = np.full(len(self.ids), -1, dtype=np.int64)  # = commands[i].seq, for vector tests
+        self.sent_at = np.zeros(len(self.ids), dtype=np.float64)  # monotonic time odometry seq k was published
+        self.latency = LatencyStats()  # odometry published -> its command received
+        self.periods = PeriodStats()
         self._encoder = msgspec.json.Encoder()
         self.publishers = [
             self.keep(declare_control_publisher(session, ODOMETRY, ODOMETRY.key(fleet.name, rid), clock=clock))
@@ -96,8 +101,22 @@ class RobotSim(Service):
             self.keep(session.declare_publisher(STATUS.key(fleet.name, rid), encoding=JSON)) for rid in self.ids
         ]
         self.inbox: Inbox[AccelerationCommand] = Inbox(COMMAND, self.counters, accept=self.row)
-        self.keep(session.declare_subscriber(COMMAND.all_robots(fleet.name), self.inbox.callback))
+        self.keep(session.declare_subscriber(COMMAND.all_robots(fleet.name), self._on_command))
         self.peers = PeerWatch(self, ("controller", "planner"))
+
+    def _on_command(self, sample: zenoh.Sample) -> None:
+        """The inbox's callback, with the receive time queued in place of the topic (for the latency)."""
+        received_at = time.monotonic()
+        self.counters.count_received()
+        command = self.inbox.decode(str(sample.key_expr), sample.payload.to_bytes())
+        if command is not None:
+            self.inbox.queue.put((received_at, command))  # type: ignore[arg-type]
+
+    def health(self) -> dict[str, object]:
+        return {**super().health(), "performance": self.performance()}
+
+    def performance(self) -> dict[str, object]:
+        return {"latency_ms": self.latency.summary_ms(), **self.periods.snapshot()}
 
     def start(self) -> None:
         super().start()
@@ -122,6 +141,10 @@ class RobotSim(Service):
     def publish(self, rows: list[int] | None = None) -> None:
         stamp = self.stamp(self.k)
         s = self.state
+        if rows is None:
+            self.sent_at[:] = time.monotonic()
+        else:
+            self.sent_at[rows] = time.monotonic()
         for i in range(len(self.ids)) if rows is None else rows:
             message = Odometry(
                 robot_id=self.ids[i],
@@ -136,10 +159,14 @@ class RobotSim(Service):
             self.publishers[i].put(self._encoder.encode(message))
         self.counters.count_sent(len(self.ids) if rows is None else len(rows))
 
-    def take_commands(self, timeout: float) -> None:
+    def take_commands(self, timeout: float, linger: float = 0.0) -> int:
+        """Take the commands queued (waiting up to ``timeout`` for the first); returns how many were new."""
+        taken = 0
         now = time.monotonic()
-        for _, command in drain(self.inbox.queue, timeout=timeout):
-            latest = self.commands[self.row[command.robot_id]]
+        for queued, command in drain(self.inbox.queue, timeout=timeout, linger=linger):
+            received_at: float = queued if isinstance(queued, float) else now  # (topic, message) from elsewhere
+            row = self.row[command.robot_id]
+            latest = self.commands[row]
             if command.seq < latest.seq:
                 self.counters.reject("out_of_order", f"{command.robot_id}: command seq {command.seq} < {latest.seq}")
                 continue
@@ -147,10 +174,16 @@ class RobotSim(Service):
                 # It answers no odometry published yet: taking it would make every real command "older".
                 self.counters.reject("out_of_order", f"{command.robot_id}: command seq {command.seq} > step {self.k}")
                 continue
+            if command.seq == self.k and latest.seq < self.k:  # the first answer to the newest odometry
+                self.latency.add(received_at - float(self.sent_at[row]))
+            if command.seq > latest.seq:
+                taken += 1
             latest.seq = command.seq
             latest.linear_accel = command.linear_accel
             latest.angular_accel = command.angular_accel
-            latest.received_at = now
+            latest.received_at = received_at
+            self.command_seq[row] = command.seq
+        return taken
 
     def fresh_commands(self) -> np.ndarray:
         """True for robots whose newest command is valid now (the watchdog's test).
@@ -238,8 +271,11 @@ class RobotSim(Service):
             if not sleep_until(self.stamp(self.k + 1), self.stop):
                 return
             self.take_commands(timeout=0)
+            self.periods.tick(self.command_seq, self.k)
             self.advance()
             self.publish()
+            if time.time() > self.stamp(self.k + 1):
+                self.periods.overrun()  # this tick's work ran into the next period
 
     def _run_lockstep(self) -> None:
         deadline = time.monotonic() + self.startup_timeout
@@ -253,14 +289,20 @@ class RobotSim(Service):
             self.publish()
             sent_at = time.monotonic()
             while not self.stop.is_set():
-                self.take_commands(timeout=0.05)
-                missing = [i for i, c in enumerate(self.commands) if c.seq < self.k]
-                if not missing:
+                if self.take_commands(timeout=0.05, linger=LINGER_S):
+                    # Progress: the answers are coming. Resend only what is still missing
+                    # ``resend_after`` after the last answer, not after the burst: a large
+                    # fleet's step can take longer than that, and resending a whole step
+                    # that is merely slow doubles the load and slows it further.
+                    sent_at = time.monotonic()
+                missing = np.flatnonzero(self.command_seq < self.k)
+                if len(missing) == 0:
                     break
                 if time.monotonic() - sent_at > self.resend_after:
-                    self.publish(missing)
+                    self.publish(missing.tolist())
                     sent_at = time.monotonic()
             else:
                 return
             self.advance()
         log.info("lockstep run complete: %d steps", self.k)
+        self.periods.ticks = self.k

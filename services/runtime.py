@@ -22,6 +22,7 @@ import zenoh
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.topics import alive_all, alive_key, health_key
 from zentrack.services.inbox import Counters
+from zentrack.services.perf_stats import cpu_seconds
 from zentrack.services.transport import JSON, Clock, ZenohOptions, open_session
 
 log = logging.getLogger("zentrack")
@@ -182,6 +183,21 @@ def sleep_until(wall_time: float, stop: threading.Event) -> bool:
     return False
 
 
+FINAL_HEALTH = "final health: "
+"""The prefix of the one log line a service writes as it ends: its health (without the per-robot
+part) and its CPU time, as JSON. The launcher reads it from each service's log (a robot-sim has
+exited before anyone could ask it)."""
+
+
+def log_final_health(service: Service) -> None:
+    try:
+        health = {k: v for k, v in service.health().items() if k != "robots"}
+        health["cpu_s"] = round(cpu_seconds(), 3)
+        log.info("%s%s", FINAL_HEALTH, json.dumps(health))
+    except Exception as exc:  # reporting must never mask the way the service ended
+        log.warning("final health failed: %s", exc)
+
+
 def run_service(build: Callable[[zenoh.Session], Service], options: ZenohOptions) -> int:
     """Open a session, build the service, run it until SIGINT/SIGTERM, close everything."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -200,6 +216,7 @@ def run_service(build: Callable[[zenoh.Session], Service], options: ZenohOptions
             try:
                 service.run()
             finally:
+                log_final_health(service)
                 service.close()
         return 0
     finally:

@@ -36,7 +36,7 @@ def test_mypy_strict_is_clean(tmp_path: Path) -> None:
     shutil.copy(REPO / "pyproject.toml", tmp_path / "pyproject.toml")
     result = subprocess.run(
         [*_tool("mypy"), "--config-file", "pyproject.toml", "--cache-dir", str(tmp_path / ".mypy_cache"),
-         "-p", "zentrack", *map(str, sorted((REPO / "bench").glob("*.py")))],
+         "zentrack", *map(str, sorted((REPO / "bench").glob("*.py")))],
         cwd=tmp_path, capture_output=True, text=True, check=False,
     )  # fmt: skip
     assert result.returncode == 0, result.stdout + result.stderr
