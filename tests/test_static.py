@@ -34,9 +34,14 @@ def test_mypy_strict_is_clean(tmp_path: Path) -> None:
     for folder in ("schemas", "services", "cli"):
         (package / folder).symlink_to(REPO / folder, target_is_directory=True)
     shutil.copy(REPO / "pyproject.toml", tmp_path / "pyproject.toml")
-    result = subprocess.run(
-        [*_tool("mypy"), "--config-file", "pyproject.toml", "--cache-dir", str(tmp_path / ".mypy_cache"),
-         "zentrack", *map(str, sorted((REPO / "bench").glob("*.py")))],
-        cwd=tmp_path, capture_output=True, text=True, check=False,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stdout + result.stderr
+    # The package, then the benchmarks (scripts that import it), in two runs:
+    # mypy takes either a package or files, not both.
+    for targets in (["-p", "zentrack"], [str(p) for p in sorted((REPO / "bench").glob("*.py"))]):
+        result = subprocess.run(
+            [*_tool("mypy"), "--config-file", "pyproject.toml", "--cache-dir", str(tmp_path / ".mypy_cache"), *targets],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        assert result.returncode == 0, result.stdout + result.stderr
