@@ -15,7 +15,6 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from zentrack.cli.errors import clear_errors, fail
-from zentrack.cli.figures import plot_fleet_paths, plot_tracking
 from zentrack.cli.options import (
     ConfigOption,
     ConnectOption,
@@ -283,6 +282,8 @@ def report(
     The metrics are those of `zentrack simulate --json`, computed from the
     recorded messages exactly as `zentrack fleet launch --json` computes them.
     """
+    from zentrack.cli.figures import plot_fleet_paths, plot_tracking  # matplotlib only when drawing
+
     with clear_errors(), McapLog(file) as log:
         fleet = log.fleet()
         streams = read_streams(log)
