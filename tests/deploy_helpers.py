@@ -9,70 +9,28 @@ fixed ones) and, for in-process sessions, the certificate paths changed.
 from __future__ import annotations
 
 import json
-import os
 import re
-import signal
-import socket
 import subprocess
-import sys
-import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import zenoh
+from fleet_helpers import Started, cli_command, wait_until
+from fleet_helpers import free_port as free_port  # re-exported for the deploy tests
 
 REPO = Path(__file__).resolve().parents[1]
 DEPLOY = REPO / "deploy"
 MAKE_CERTS = DEPLOY / "make-certs.sh"
 
 
-def free_port() -> int:
-    """A TCP port free on 127.0.0.1 right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
+cli = cli_command
 
 
-def child_env() -> dict[str, str]:
-    return dict(os.environ, PYTHONUNBUFFERED="1", COLUMNS="200", NO_COLOR="1")
-
-
-def cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "zentrack.cli", *args]
-
-
-def wait_until(condition: Callable[[], bool], *, timeout: float, what: str, interval: float = 0.05) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(interval)
-
-
-class Proc:
-    """A process started by a test: own process group, output in files, stopped by its group only."""
-
-    def __init__(self, command: Sequence[str], out_dir: Path, name: str, *, cwd: Path | None = None) -> None:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        self.name = name
-        self.stdout_path = out_dir / f"{name}.stdout"
-        self.stderr_path = out_dir / f"{name}.stderr"
-        with self.stdout_path.open("wb") as out, self.stderr_path.open("wb") as err:
-            self.popen = subprocess.Popen(
-                list(command),
-                stdin=subprocess.DEVNULL,
-                stdout=out,
-                stderr=err,
-                cwd=cwd,
-                env=child_env(),
-                start_new_session=True,
-            )
+class Proc(Started):
+    """A process started by a test (``Started``), read as one stream of output."""
 
     def output(self) -> str:
-        return self.stdout_path.read_text(errors="replace") + self.stderr_path.read_text(errors="replace")
-
-    def report(self) -> str:
-        return f"--- {self.name} (exit {self.popen.poll()}):\n{self.output()}"
+        return self.stdout() + self.stderr()
 
     def wait_for_output(self, pattern: str, *, timeout: float) -> re.Match[str]:
         """The first match of ``pattern`` in the output; fails early if the process exits."""
@@ -89,23 +47,6 @@ class Proc:
 
         wait_until(seen, timeout=timeout, what=f"{pattern!r} from {self.name}")
         return found[0]
-
-    def _signal(self, sig: int) -> None:
-        if self.popen.poll() is None:
-            try:
-                os.killpg(self.popen.pid, sig)  # its own group (start_new_session=True)
-            except ProcessLookupError:
-                pass
-
-    def stop(self, grace: float = 5.0) -> int | None:
-        """SIGINT to its group; SIGKILL after ``grace``. Its exit code."""
-        self._signal(signal.SIGINT)
-        try:
-            self.popen.wait(timeout=grace)
-        except subprocess.TimeoutExpired:
-            self._signal(signal.SIGKILL)
-            self.popen.wait(timeout=5.0)
-        return self.popen.returncode
 
 
 def start_router(

@@ -72,7 +72,7 @@ def run_cli(*args: str, timeout: float, cwd: Path | None = None) -> subprocess.C
 class Started:
     """A process started by a test, its output in files (no pipe can fill up and block it)."""
 
-    def __init__(self, command: Sequence[str], out_dir: Path, name: str) -> None:
+    def __init__(self, command: Sequence[str], out_dir: Path, name: str, *, cwd: Path | None = None) -> None:
         out_dir.mkdir(parents=True, exist_ok=True)
         self.name = name
         self.stdout_path = out_dir / f"{name}.stdout"
@@ -83,6 +83,7 @@ class Started:
                 stdin=subprocess.DEVNULL,
                 stdout=out,
                 stderr=err,
+                cwd=cwd,
                 env=child_env(),
                 start_new_session=True,
             )
