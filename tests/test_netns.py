@@ -55,6 +55,7 @@ import numpy as np
 import pytest
 import zenoh
 from deploy_helpers import DEPLOY, Proc, cli, deploy_config, free_port, wait_router_up, wait_until
+from fault_helpers import FLEET_TOML as FAULT_FLEET_TOML
 
 from zentrack.schemas.fleet import load_fleet
 from zentrack.schemas.messages import Odometry
@@ -69,38 +70,7 @@ CUT_S = 3.0
 CONVERGED_M = 0.05
 FELL_BEHIND_M = 0.3  # 3 s without commands at 0.3 m/s: the robots fall most of a metre behind
 
-FLEET_TOML = f"""\
-name = "{FLEET_NAME}"
-
-[controller]
-B = 2.0
-D = 2.0
-a_max = 0.5
-beta_max = 1.2
-dt = {DT}
-
-[[robots]]
-id = "line"
-path = "line"
-v_ref = 0.3
-ex0 = 0.0
-ey0 = 0.0
-etheta0 = 0.0
-v0 = 0.3
-omega0 = 0.0
-
-[[robots]]
-id = "circle"
-path = "circle"
-y0 = 20.0
-v_ref = 0.3
-omega_ref = 0.1
-ex0 = 0.0
-ey0 = 0.0
-etheta0 = 0.0
-v0 = 0.3
-omega0 = 0.1
-"""
+FLEET_TOML = FAULT_FLEET_TOML.format(name=FLEET_NAME, dt=DT)  # the fault tests' two slow robots
 ROBOTS = ("line", "circle")
 
 
