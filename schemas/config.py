@@ -8,6 +8,7 @@ from (Python, TOML, JSON, CLI) with a message that names the field.
 from __future__ import annotations
 
 import math
+import re
 from typing import Literal
 
 import msgspec
@@ -109,6 +110,8 @@ class RobotLimits(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_on
 
 PathKind = Literal["line", "circle"]
 
+_ROBOT_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
+
 
 class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
     """One robot of a fleet: its reference path and its initial tracking errors.
@@ -138,8 +141,9 @@ class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only
 
     def __post_init__(self) -> None:
         owner = f"robots[{self.id}]"
-        if not self.id or not all(c.isalnum() or c in "-_" for c in self.id):
-            raise ConfigError(f"robot id {self.id!r} must be non-empty and use only letters, digits, '-' or '_'")
+        if _ROBOT_ID.fullmatch(self.id) is None:
+            # The protocol's robot_id rule: an id the fleet file accepts is one every message can carry.
+            raise ConfigError(f"robot id {self.id!r} must be 1-64 ASCII letters, digits, '-' or '_'")
         _require_finite(
             owner,
             x0=self.x0,
