@@ -220,7 +220,7 @@ def test_spec_circle_non_finite_rate_rejected(omega: float) -> None:
         RobotSpec(id="c", path="circle", omega_ref=omega)
 
 
-@pytest.mark.parametrize("bad_id", ["", "a b", "a/b", "a.b", "robot*", "x$", "tab\t", "key/**"])
+@pytest.mark.parametrize("bad_id", ["", "a b", "a/b", "a.b", "robot*", "x$", "tab\t", "key/**", "ä", "x" * 65])
 def test_spec_bad_id_rejected(bad_id: str) -> None:
     with pytest.raises(ConfigError, match=r"robot id"):
         RobotSpec(id=bad_id)
