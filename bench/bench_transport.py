@@ -39,7 +39,7 @@ def payloads() -> dict[str, bytes]:
         "cmd": enc.encode(
             AccelerationCommand(
                 robot_id="r123", seq=123456, stamp=1765540000.02, linear_accel=0.123456789, angular_accel=-0.0123456789
-            )  # fmt: skip
+            )
         ),
     }
 
@@ -77,7 +77,7 @@ def subscriber(endpoint: str, expected: int, idle: float) -> None:
             time.sleep(0.02)
             if count and time.monotonic() - last > idle:
                 break
-        sub.undeclare()
+        sub.undeclare()  # type: ignore[no-untyped-call]
     print(json.dumps({"received": count, "first_to_last_s": last - first}), flush=True)
 
 

@@ -1,0 +1,159 @@
+"""Closed-loop fleet throughput over Zenoh: every service a separate process, as `fleet launch` runs them.
+
+* lockstep: robot-steps per second for N = 1, 10, 100, 1,000, recorder off and
+  on, and the transport efficiency (robot-steps/s × 3 messages per robot-step
+  ÷ the raw zenoh-python rate of bench_transport, measured in the same run);
+* ``--realtime``: the largest fleet sustained at 50 Hz with fewer than 0.1 %
+  missed control periods (doubling N), with command latency p50/p99 and CPU
+  seconds per service;
+* ``--sharded``: the same with two controllers and two robot-sims.
+
+    python bench/bench_fleet.py [--quick] [--realtime] [--sharded] [--no-lockstep]
+
+Each mode prints a table; one line of JSON at the end holds every figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_transport import print_table, raw_rate, transport_baseline
+
+MESSAGES_PER_ROBOT_STEP = 3  # odometry, reference, command
+
+
+def launch(
+    robots: int, *, clock: str, duration: float, record: bool, controllers: int = 1, robot_sims: int = 1
+) -> dict[str, Any]:
+    """One `fleet launch` run; its --json summary plus the wall time of the whole command."""
+    with tempfile.TemporaryDirectory(prefix="bench-fleet-") as tmp:
+        out = Path(tmp) / "run.json"
+        args = [
+            sys.executable, "-m", "zentrack.cli", "fleet", "launch", "--robots", str(robots), "--path", "mixed",
+            "--clock", clock, "--duration", str(duration), "--json", str(out), "--log-dir", str(Path(tmp) / "logs"),
+            "--controllers", str(controllers), "--robot-sims", str(robot_sims),
+            "--start-delay", "0" if clock == "lockstep" else "3",
+        ]  # fmt: skip
+        if record:
+            args += ["--record", str(Path(tmp) / "run.mcap")]
+        started = time.monotonic()
+        done = subprocess.run(args, capture_output=True, text=True, timeout=900)
+        wall = time.monotonic() - started
+        if not out.exists():
+            return {"error": done.stderr[-2000:], "command_wall_s": wall}
+        summary: dict[str, Any] = json.loads(out.read_text())
+    summary.pop("robots", None)  # per-robot metrics: not needed here
+    summary["command_wall_s"] = wall
+    return summary
+
+
+def _sims(summary: dict[str, Any]) -> list[dict[str, Any]]:
+    return [h for h in summary.get("services", {}).values() if h.get("service") == "robot-sim"]
+
+
+def realtime_figures(summary: dict[str, Any]) -> dict[str, Any]:
+    """Missed periods and latency over every robot-sim (latency: the worst shard's p50/p99)."""
+    perf = [s.get("performance", {}) for s in _sims(summary)]
+    periods = sum(p.get("periods", 0) for p in perf)
+    missed = sum(p.get("missed_periods", 0) for p in perf)
+    lat = [p.get("latency_ms", {}) for p in perf]
+    return {
+        "periods": periods,
+        "missed_periods": missed,
+        "missed_fraction": missed / periods if periods else 1.0,
+        "tick_overruns": sum(p.get("tick_overruns", 0) for p in perf),
+        "latency_p50_ms": max((x.get("p50", float("nan")) for x in lat), default=float("nan")),
+        "latency_p99_ms": max((x.get("p99", float("nan")) for x in lat), default=float("nan")),
+        "latency_max_ms": max((x.get("max", float("nan")) for x in lat), default=float("nan")),
+        "rejected": summary.get("rejected", {}),
+        "messages": summary.get("messages", {}),
+    }
+
+
+def lockstep_rows(sizes: list[int], duration: dict[int, float], raw: float) -> list[dict[str, Any]]:
+    rows = []
+    for n in sizes:
+        for record in (False, True):
+            s = launch(n, clock="lockstep", duration=duration[n], record=record)
+            tp = s.get("throughput", {})
+            rate = float(tp.get("robot_steps_per_s", 0.0))
+            rows.append({
+                "robots": n, "record": record, "robot_steps": tp.get("robot_steps"),
+                "stepping_wall_s": tp.get("stepping_wall_s"), "robot_steps_per_s": rate,
+                "efficiency": rate * MESSAGES_PER_ROBOT_STEP / raw, "cpu_s": s.get("cpu_s", {}),
+                "failures": len(s.get("failures", [])) if "error" not in s else s["error"],
+            })  # fmt: skip
+            r = rows[-1]
+            print(f"lockstep N={n:>5} record={record!s:<5} {rate:>10,.0f} robot-steps/s  "
+                  f"efficiency {r['efficiency']:.3f}  cpu {r['cpu_s']}", flush=True)  # fmt: skip
+    return rows
+
+
+def realtime_search(sizes: list[int], duration: float, *, controllers: int, robot_sims: int) -> list[dict[str, Any]]:
+    rows = []
+    for n in sizes:
+        s = launch(n, clock="real-time", duration=duration, record=True, controllers=controllers, robot_sims=robot_sims)
+        f = realtime_figures(s)
+        row = {"robots": n, "controllers": controllers, "robot_sims": robot_sims, **f, "cpu_s": s.get("cpu_s", {}),
+               "failures": len(s.get("failures", [])) if "error" not in s else s["error"]}  # fmt: skip
+        rows.append(row)
+        print(f"real time N={n:>5} ctl={controllers} sims={robot_sims} missed {f['missed_fraction'] * 100:.3f} % "
+              f"({f['missed_periods']}/{f['periods']}) p50 {f['latency_p50_ms']} ms p99 {f['latency_p99_ms']} ms "
+              f"overruns {f['tick_overruns']} cpu {row['cpu_s']}", flush=True)  # fmt: skip
+        if f["missed_fraction"] >= 0.001:
+            break  # the largest sustained is the previous N
+    return rows
+
+
+def largest_sustained(rows: list[dict[str, Any]]) -> int:
+    ok = [r["robots"] for r in rows if r["missed_fraction"] < 0.001 and not r["failures"]]
+    return max(ok, default=0)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="short runs, fewer sizes: a smoke run")
+    parser.add_argument("--realtime", action="store_true", help="also search the largest fleet at 50 Hz")
+    parser.add_argument("--sharded", action="store_true", help="also run with 2 controllers and 2 robot-sims")
+    parser.add_argument("--no-lockstep", action="store_true", help="skip the lockstep table")
+    parser.add_argument("--rt-sizes", default="50,100,200,400,800,1000")
+    parser.add_argument("--rt-duration", type=float, default=10.0)
+    args = parser.parse_args()
+
+    rows = transport_baseline(messages=60_000 if args.quick else 300_000)
+    raw = raw_rate(rows)
+    print_table(rows)
+    result: dict[str, Any] = {"benchmark": "fleet", "raw_msg_per_s": raw, "transport": rows}
+    if not args.no_lockstep:
+        sizes = [1, 10, 100] if args.quick else [1, 10, 100, 1000]
+        duration = {1: 4.0, 10: 4.0, 100: 4.0, 1000: 1.0} if args.quick else {1: 10.0, 10: 10.0, 100: 4.0, 1000: 1.0}
+        result["lockstep"] = lockstep_rows(sizes, duration, raw)
+        if args.sharded:
+            s = launch(1000 if not args.quick else 100, clock="lockstep", duration=duration[sizes[-1]], record=False,
+                       controllers=2, robot_sims=2)  # fmt: skip
+            rate = float(s.get("throughput", {}).get("robot_steps_per_s", 0.0))
+            result["lockstep_sharded"] = {"robots": sizes[-1], "robot_steps_per_s": rate, "cpu_s": s.get("cpu_s")}
+            print(f"lockstep sharded 2+2 N={sizes[-1]}: {rate:,.0f} robot-steps/s cpu {s.get('cpu_s')}", flush=True)
+    rt_sizes = [int(x) for x in args.rt_sizes.split(",")]
+    rt_duration = 4.0 if args.quick else args.rt_duration
+    if args.realtime:
+        rt = realtime_search(rt_sizes, rt_duration, controllers=1, robot_sims=1)
+        result["realtime"] = {"rows": rt, "largest_sustained": largest_sustained(rt)}
+        print(f"real time: largest fleet sustained at 50 Hz with the recorder: {largest_sustained(rt)}")
+    if args.sharded:
+        rt = realtime_search(rt_sizes, rt_duration, controllers=2, robot_sims=2)
+        result["realtime_sharded"] = {"rows": rt, "largest_sustained": largest_sustained(rt)}
+        print(f"real time, 2 controllers + 2 robot-sims: largest sustained {largest_sustained(rt)}")
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()
