@@ -89,6 +89,8 @@ class Controller(Service):
         self.tracks = {rid: RobotTrack() for rid in self.ids}
         self._index = {rid: i for i, rid in enumerate(self.ids)}
         self._pending: set[str] = set()  # robots with odometry not yet answered: the only candidates
+        self._touched: set[str] = set()  # robots whose odometry or reference arrived since the last pass
+        self._last_full_pass = 0.0
         self._encoder = msgspec.json.Encoder()
         self.publishers = {
             rid: self.keep(declare_control_publisher(session, COMMAND, COMMAND.key(fleet.name, rid), clock=clock))
@@ -118,7 +120,9 @@ class Controller(Service):
 
     def receive(self, items: list[tuple[object, msgspec.Struct]]) -> None:
         now = time.monotonic()
+        touched = self._touched
         for topic, message in items:
+            touched.add(message.robot_id)  # type: ignore[attr-defined]
             if topic is REFERENCE:
                 assert isinstance(message, ReferencePosture)
                 track = self.tracks[message.robot_id]
@@ -179,8 +183,17 @@ class Controller(Service):
     def compute(self) -> int:
         """Commands for every robot with new odometry; returns how many were sent."""
         now = time.monotonic()
-        # Only a robot with unanswered odometry can be ready or braking; in the fleet's order.
-        candidates = sorted(self._pending, key=self._index.__getitem__)
+        # Only a robot with unanswered odometry can be ready or braking, and its state changes
+        # only when its odometry or reference arrives, or (real time) as its reference ages:
+        # each pass looks at the robots just heard from, and every robot pending only every
+        # 50 ms. A lockstep step of N robots arrives in many small bursts; looking at all N on
+        # every burst made a step cost O(N²).
+        if self.clock != "lockstep" and now - self._last_full_pass > 0.05:
+            pool, self._last_full_pass = self._pending, now
+        else:
+            pool = self._pending & self._touched
+        self._touched = set()
+        candidates = sorted(pool, key=self._index.__getitem__)
         states = {rid: self._reference_state(self.tracks[rid], now) for rid in candidates}
         braking = [rid for rid, state in states.items() if state == "brake"]
         if braking:

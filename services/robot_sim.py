@@ -36,7 +36,7 @@ from zentrack.services.core.simulation import initial_state, step_count
 from zentrack.services.inbox import LINGER_S, Inbox, drain
 from zentrack.services.perf_stats import LatencyStats, PeriodStats
 from zentrack.services.runtime import PeerWatch, Service, sleep_until, wait_for_roles
-from zentrack.services.transport import JSON, Clock, declare_control_publisher
+from zentrack.services.transport import Clock, declare_control_publisher
 
 log = logging.getLogger("zentrack.robot_sim")
 
@@ -98,7 +98,7 @@ class RobotSim(Service):
             for rid in self.ids
         ]
         self.status_publishers = [
-            self.keep(session.declare_publisher(STATUS.key(fleet.name, rid), encoding=JSON)) for rid in self.ids
+            declare_control_publisher(session, STATUS, STATUS.key(fleet.name, rid), clock=clock) for rid in self.ids
         ]
         self.inbox: Inbox[AccelerationCommand] = Inbox(COMMAND, self.counters, accept=self.row)
         self.keep(session.declare_subscriber(COMMAND.all_robots(fleet.name), self._on_command))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import signal
 import threading
 import time
@@ -198,6 +199,21 @@ def log_final_health(service: Service) -> None:
         log.warning("final health failed: %s", exc)
 
 
+def _run_profiled(service: Service) -> None:
+    """``service.run()``, under cProfile when ZENTRACK_PROFILE_DIR names a folder (for performance work)."""
+    folder = os.environ.get("ZENTRACK_PROFILE_DIR")
+    if not folder:
+        service.run()
+        return
+    import cProfile
+
+    profiler = cProfile.Profile()
+    try:
+        profiler.runcall(service.run)
+    finally:
+        profiler.dump_stats(os.path.join(folder, f"{service.role}-{service.name}.prof"))
+
+
 def run_service(build: Callable[[zenoh.Session], Service], options: ZenohOptions) -> int:
     """Open a session, build the service, run it until SIGINT/SIGTERM, close everything."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -214,7 +230,7 @@ def run_service(build: Callable[[zenoh.Session], Service], options: ZenohOptions
             service.stop = stop_requested
             service.start()
             try:
-                service.run()
+                _run_profiled(service)
             finally:
                 log_final_health(service)
                 service.close()

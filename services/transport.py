@@ -97,9 +97,47 @@ def open_session(options: ZenohOptions) -> zenoh.Session:
 JSON = zenoh.Encoding.APPLICATION_JSON
 
 
-def declare_control_publisher(session: zenoh.Session, topic: Topic, key: str, *, clock: Clock) -> zenoh.Publisher:
-    """A publisher for control traffic (odometry, references, commands).
+class KeyPublisher:
+    """Puts on one key through ``session.put``, without declaring a publisher.
 
+    A session that receives must not declare one publisher (or key
+    expression) per robot: every declaration is a resource of the session's
+    routing table, and zenoh 1.10 then spends time in proportion to them on
+    every sample it receives. Measured (bench/bench_transport.py
+    ``--declared``): 4.7 µs of the subscriber's CPU per message with no local
+    declarations, 118 µs with 1,000 declared publishers and 116 µs with 1,000
+    declared key expressions. An undeclared put costs about 8 µs against 4 µs
+    for a declared publisher, far less than what the declarations cost the
+    receiving side of every service (each service both receives and sends).
+    """
+
+    __slots__ = ("_congestion", "_key", "_priority", "_session")
+
+    def __init__(
+        self, session: zenoh.Session, key: str, *, congestion: zenoh.CongestionControl, priority: zenoh.Priority
+    ) -> None:
+        self._session = session
+        self._key = key
+        self._congestion = congestion
+        self._priority = priority
+
+    @property
+    def key(self) -> str:
+        return self._key
+
+    def put(self, payload: bytes) -> None:
+        self._session.put(
+            self._key, payload, encoding=JSON, congestion_control=self._congestion, priority=self._priority
+        )
+
+    def undeclare(self) -> None:
+        """Nothing was declared; kept so that services can treat it like a publisher."""
+
+
+def declare_control_publisher(session: zenoh.Session, topic: Topic, key: str, *, clock: Clock) -> KeyPublisher:
+    """A publisher for control traffic (odometry, references, commands, status).
+
+    * no declared publisher per key: see ``KeyPublisher``.
     * not ``express``: Zenoh's automatic batching packs the burst of one
       message per robot per period into few network writes, and sends as soon
       as the link is free, so it adds no wait. Measured on this machine
@@ -119,6 +157,4 @@ def declare_control_publisher(session: zenoh.Session, topic: Topic, key: str, *,
         REFERENCE.kind: zenoh.Priority.INTERACTIVE_LOW,
     }.get(topic.kind, zenoh.Priority.DATA)
     congestion = zenoh.CongestionControl.BLOCK if clock == "lockstep" else zenoh.CongestionControl.DROP
-    return session.declare_publisher(
-        key, encoding=JSON, congestion_control=congestion, priority=priority, express=False
-    )
+    return KeyPublisher(session, key, congestion=congestion, priority=priority)
