@@ -3,6 +3,11 @@
 The launcher runs one in its own session to draw its progress bar, notice lost
 services and robots, and compute each robot's metrics from the messages of
 the run, outside robots included.
+
+The Zenoh callback only keeps each sample's key and bytes: the monitor shares
+two cores with the services it watches, and decoding every message as it
+arrives cost it as much CPU as a service. Messages are decoded and validated
+when the metrics are asked for, after the run (or as often as a caller asks).
 """
 
 from __future__ import annotations
@@ -35,16 +40,17 @@ class FleetMonitor:
         self.odometry: dict[str, list[Odometry]] = defaultdict(list)
         self.references: dict[str, list[ReferencePosture]] = defaultdict(list)
         self.commands: dict[str, list[AccelerationCommand]] = defaultdict(list)
-        self.latest_stamp = float("-inf")
         self.first_odometry_at: float | None = None  # monotonic receive times, for throughput
         self.last_odometry_at: float | None = None
-        self.latest_seq = -1
+        self._last_odometry: bytes | None = None
+        self._raw: list[tuple[str, bytes]] = []  # (key, payload) not yet decoded
         self.alive: set[str] = set()
         self.events: list[str] = []
         self.expecting_exits = False  # set once the launcher stops the services itself
         self._decoders: dict[str, msgspec.json.Decoder[Any]] = {
             t.kind: msgspec.json.Decoder(t.schema) for t in (ODOMETRY, REFERENCE, COMMAND)
         }
+        self._odometry_decoder: msgspec.json.Decoder[Odometry] = msgspec.json.Decoder(Odometry)
         self._store: dict[str, dict[str, list[Any]]] = {
             ODOMETRY.kind: self.odometry,
             REFERENCE.kind: self.references,
@@ -55,31 +61,57 @@ class FleetMonitor:
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
-        parsed = parse_key(key)
-        if parsed is None:
-            return
-        _, robot_id, topic = parsed
-        if topic.kind not in self._decoders:
-            return  # status and other kinds do not enter the metrics
         payload = sample.payload.to_bytes()
-        try:
-            message = self._decoders[topic.kind].decode(payload)
-        except (msgspec.ValidationError, msgspec.DecodeError) as exc:
-            self.counters.reject(classify_rejection(payload, exc), f"{key}: {exc}")
-            return
-        if message.robot_id != robot_id:
-            self.counters.reject("key_mismatch", key)
-            return
-        self.counters.count_received()
+        if key.endswith("/odom"):
+            now = time.monotonic()
+            if self.first_odometry_at is None:
+                self.first_odometry_at = now
+            self.last_odometry_at = now
+            self._last_odometry = payload
+        self._raw.append((key, payload))  # list.append is atomic: no lock on the hot path
+
+    def _ingest(self) -> None:
+        """Decode and validate what arrived since the last call, into the per-robot lists."""
         with self._lock:
-            self._store[topic.kind][robot_id].append(message)
-            if topic is ODOMETRY:
-                now = time.monotonic()
-                if self.first_odometry_at is None:
-                    self.first_odometry_at = now
-                self.last_odometry_at = now
-                self.latest_stamp = max(self.latest_stamp, message.stamp)
-                self.latest_seq = max(self.latest_seq, message.seq)
+            raw, self._raw = self._raw, []
+            for key, payload in raw:
+                parsed = parse_key(key)
+                if parsed is None:
+                    continue
+                _, robot_id, topic = parsed
+                decoder = self._decoders.get(topic.kind)
+                if decoder is None:
+                    continue  # status and other kinds do not enter the metrics
+                try:
+                    message = decoder.decode(payload)
+                except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+                    self.counters.reject(classify_rejection(payload, exc), f"{key}: {exc}")
+                    continue
+                if message.robot_id != robot_id:
+                    self.counters.reject("key_mismatch", key)
+                    continue
+                self.counters.count_received()
+                self._store[topic.kind][robot_id].append(message)
+
+    def _newest_odometry(self) -> Odometry | None:
+        payload = self._last_odometry
+        if payload is None:
+            return None
+        try:
+            return self._odometry_decoder.decode(payload)
+        except (msgspec.ValidationError, msgspec.DecodeError):
+            return None  # garbage on an odometry key: the progress bar waits for the next one
+
+    @property
+    def latest_seq(self) -> int:
+        """seq of the newest odometry received (−1 before any): the lockstep progress."""
+        newest = self._newest_odometry()
+        return -1 if newest is None else newest.seq
+
+    @property
+    def latest_stamp(self) -> float:
+        newest = self._newest_odometry()
+        return float("-inf") if newest is None else newest.stamp
 
     def _on_token(self, sample: zenoh.Sample) -> None:
         name = "/".join(str(sample.key_expr).split("/")[-2:])  # role/name
@@ -96,6 +128,7 @@ class FleetMonitor:
             return {n.split("/", 1)[1] for n in self.alive if n.split("/", 1)[0] == role}
 
     def robot_columns(self, robot_id: str, *, time_origin: float | None) -> RunColumns:
+        self._ingest()
         with self._lock:
             odometry = list(self.odometry.get(robot_id, ()))
             references = list(self.references.get(robot_id, ()))
@@ -106,6 +139,7 @@ class FleetMonitor:
         return run_metrics(self.robot_columns(robot_id, time_origin=time_origin))
 
     def message_counts(self) -> dict[str, int]:
+        self._ingest()
         with self._lock:
             return {kind: sum(len(v) for v in store.values()) for kind, store in self._store.items()}
 
