@@ -31,6 +31,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -90,6 +91,7 @@ class Controller(Service):
         self._index = {rid: i for i, rid in enumerate(self.ids)}
         self._pending: set[str] = set()  # robots with odometry not yet answered: the only candidates
         self._touched: set[str] = set()  # robots whose odometry or reference arrived since the last pass
+        self.superseded = 0  # odometry replaced by a newer one before it was answered
         self._last_full_pass = 0.0
         self._encoder = msgspec.json.Encoder()
         self.publishers = {
@@ -104,6 +106,9 @@ class Controller(Service):
         self.keep(session.declare_subscriber(REFERENCE.all_robots(fleet.name), self.references.callback))
         self.keep(session.declare_subscriber(ODOMETRY.all_robots(fleet.name), self.odometry.callback))
         self.peers = PeerWatch(self, ("planner",))
+
+    def health(self) -> dict[str, Any]:
+        return {**super().health(), "superseded_odometry": self.superseded}
 
     def robot_states(self) -> dict[str, object]:
         return {
@@ -165,6 +170,9 @@ class Controller(Service):
             track.active = True
             track.joined_at = now
             log.info("robot %s joined", odometry.robot_id)
+        if track.pending is not None:
+            # The previous odometry was never answered: its robot keeps its last command one period longer.
+            self.superseded += 1
         track.pending = odometry
         track.last_odometry_at = now
         self._pending.add(odometry.robot_id)
