@@ -85,7 +85,7 @@ def _posture_ok(message: _PostureMessage) -> bool:
     )
 
 
-class _PostureMessage(msgspec.Struct, frozen=True, kw_only=True):
+class _PostureMessage(msgspec.Struct, frozen=True, kw_only=True, gc=False):
     """A robot's posture (x, y, θ) and velocities (v, ω) at ``stamp``: the fields of
     ``Odometry`` and ``ReferencePosture``, which differ only in who sends them."""
 
@@ -107,19 +107,19 @@ class _PostureMessage(msgspec.Struct, frozen=True, kw_only=True):
         _check_posture(self._kind, self.x, self.y, self.theta, self.v, self.omega)
 
 
-class Odometry(_PostureMessage, frozen=True, kw_only=True):
+class Odometry(_PostureMessage, frozen=True, kw_only=True, gc=False):
     """A robot's posture and velocities, published by the robot every control period."""
 
     _kind: ClassVar[str] = "odometry"
 
 
-class ReferencePosture(_PostureMessage, frozen=True, kw_only=True):
+class ReferencePosture(_PostureMessage, frozen=True, kw_only=True, gc=False):
     """The posture p_t and velocities (v_t, ω_t) a robot should have at ``stamp``."""
 
     _kind: ClassVar[str] = "reference"
 
 
-class AccelerationCommand(msgspec.Struct, frozen=True, kw_only=True):
+class AccelerationCommand(msgspec.Struct, frozen=True, kw_only=True, gc=False):
     """Linear and angular accelerations (a_c, β_c) to apply for the next control period."""
 
     robot_id: str
@@ -148,7 +148,7 @@ ROBOT_STATES = ("tracking", "braking", "stopped", "waiting")
 the bounds; stopped: braked to rest, waiting for commands; waiting: no command yet since start."""
 
 
-class RobotStatus(msgspec.Struct, frozen=True, kw_only=True):
+class RobotStatus(msgspec.Struct, frozen=True, kw_only=True, gc=False):
     """A robot's safety state, published on every change and once a second."""
 
     robot_id: str
