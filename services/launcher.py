@@ -162,7 +162,9 @@ class FleetRun:
                     if spec.name == "recorder":
                         self._wait_for(lambda: "recorder" in monitor.alive_of("recorder"), timeout=20.0)
                 failures = self._watch(manager, progress, on_event)
-                time.sleep(0.3)  # the last commands and odometry still in flight
+                # The last commands and odometry may still be in flight: wait until the
+                # monitor has heard nothing for a moment (at most a few seconds).
+                monitor.wait_quiet(quiet=0.3, deadline=time.monotonic() + (3.0 if o.clock == "lockstep" else 1.0))
             finally:
                 monitor.expecting_exits = True
                 codes = manager.stop_all()

@@ -44,6 +44,7 @@ class FleetMonitor:
         self.last_odometry_at: float | None = None
         self._last_odometry: bytes | None = None
         self._raw: list[tuple[str, bytes]] = []  # (key, payload) not yet decoded
+        self.last_sample_at = time.monotonic()  # of the newest odometry or command
         self.alive: set[str] = set()
         self.events: list[str] = []
         self.expecting_exits = False  # set once the launcher stops the services itself
@@ -67,8 +68,22 @@ class FleetMonitor:
             if self.first_odometry_at is None:
                 self.first_odometry_at = now
             self.last_odometry_at = now
+            self.last_sample_at = now
             self._last_odometry = payload
+        elif key.endswith("/cmd"):
+            self.last_sample_at = time.monotonic()
         self._raw.append((key, payload))  # list.append is atomic: no lock on the hot path
+
+    def wait_quiet(self, *, quiet: float, deadline: float) -> bool:
+        """Wait until no odometry or command has arrived for ``quiet`` s (False at the monotonic ``deadline``).
+
+        References are left out: a real-time planner goes on publishing until it is stopped.
+        """
+        while time.monotonic() - self.last_sample_at < quiet:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.02)
+        return True
 
     def _ingest(self) -> None:
         """Decode and validate what arrived since the last call, into the per-robot lists."""
