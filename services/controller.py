@@ -235,23 +235,7 @@ class Controller(Service):
             column([o.omega for o in odoms]),  # type: ignore[union-attr]
         )
         output = self.law.step(inputs, rows=self.law.indices(ready))
-        for j, (rid, odometry) in enumerate(zip(ready, odoms, strict=True)):
-            assert odometry is not None
-            payload = self._encoder.encode(
-                AccelerationCommand(
-                    robot_id=rid,
-                    seq=odometry.seq,
-                    stamp=odometry.stamp,
-                    linear_accel=float(output.linear_accel[j]),
-                    angular_accel=float(output.angular_accel[j]),
-                )
-            )
-            self.publishers[rid].put(payload)
-            track = self.tracks[rid]
-            track.last_seq, track.last_command, track.pending = odometry.seq, payload, None
-            track.commands += 1
-        self._pending.difference_update(ready)
-        self.counters.count_sent(len(ready))
+        self._send(ready, output.linear_accel, output.angular_accel)
         return len(ready) + len(braking)
 
     def _brake(self, robots: list[str]) -> None:
@@ -264,23 +248,31 @@ class Controller(Service):
             beta_max=self.params.beta_max,
             dt=self.params.dt,
         )
-        for j, (rid, odometry) in enumerate(zip(robots, odoms, strict=True)):
-            assert odometry is not None
+        for rid in robots:
             track = self.tracks[rid]
             if not track.braking:
                 track.braking = True
                 log.warning("robot %s: reference stale or missing, braking", rid)
+        self._send(robots, a, beta)
+
+    def _send(self, robots: list[str], linear_accel: np.ndarray, angular_accel: np.ndarray) -> None:
+        """Answer each robot's pending odometry with its command (same seq and stamp), and remember it."""
+        for j, rid in enumerate(robots):
+            track = self.tracks[rid]
+            odometry = track.pending
+            assert odometry is not None
             payload = self._encoder.encode(
                 AccelerationCommand(
                     robot_id=rid,
                     seq=odometry.seq,
                     stamp=odometry.stamp,
-                    linear_accel=float(a[j]),
-                    angular_accel=float(beta[j]),
+                    linear_accel=float(linear_accel[j]),
+                    angular_accel=float(angular_accel[j]),
                 )
             )
             self.publishers[rid].put(payload)
             track.last_seq, track.last_command, track.pending = odometry.seq, payload, None
+            track.commands += 1
         self._pending.difference_update(robots)
         self.counters.count_sent(len(robots))
 
