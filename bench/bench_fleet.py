@@ -118,6 +118,30 @@ def largest_sustained(rows: list[dict[str, Any]]) -> int:
     return max(ok, default=0)
 
 
+def timer_jitter(*, period: float = 0.02, seconds: float = 8.0) -> dict[str, float]:
+    """The machine's own baseline for real time: how late a bare 50 Hz sleep loop wakes.
+
+    No fleet can miss fewer periods than this loop overruns, whatever the code.
+    """
+    start = time.perf_counter()
+    lateness = []
+    for k in range(1, int(seconds / period) + 1):
+        target = start + k * period
+        remaining = target - time.perf_counter()
+        if remaining > 0:
+            time.sleep(remaining)
+        lateness.append(time.perf_counter() - target)
+    lateness.sort()
+    n = len(lateness)
+    return {
+        "ticks": float(n),
+        "p50_ms": 1e3 * lateness[n // 2],
+        "p99_ms": 1e3 * lateness[min(n - 1, int(n * 0.99))],
+        "max_ms": 1e3 * lateness[-1],
+        "late_by_a_period_fraction": sum(1 for x in lateness if x > period) / n,
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short runs, fewer sizes: a smoke run")
@@ -144,6 +168,15 @@ def main() -> None:
             print(f"lockstep sharded 2+2 N={sizes[-1]}: {rate:,.0f} robot-steps/s cpu {s.get('cpu_s')}", flush=True)
     rt_sizes = [int(x) for x in args.rt_sizes.split(",")]
     rt_duration = 4.0 if args.quick else args.rt_duration
+    if args.realtime or args.sharded:
+        jitter = timer_jitter(seconds=4.0 if args.quick else 8.0)
+        result["timer_jitter"] = jitter
+        print(
+            f"timer baseline: a bare 50 Hz sleep loop wakes late by p50 {jitter['p50_ms']:.2f} ms, "
+            f"p99 {jitter['p99_ms']:.2f} ms, max {jitter['max_ms']:.2f} ms; "
+            f"{100 * jitter['late_by_a_period_fraction']:.2f} % of ticks more than a period late",
+            flush=True,
+        )
     if args.realtime:
         rt = realtime_search(rt_sizes, rt_duration, controllers=1, robot_sims=1)
         result["realtime"] = {"rows": rt, "largest_sustained": largest_sustained(rt)}
