@@ -135,12 +135,18 @@ with the fixed cost of its numpy calls (measured: docs/performance.md, "Fleet ov
 
 
 def drain(
-    inbox: queue.SimpleQueue[tuple[Topic, Any]], *, timeout: float, linger: float = 0.0
+    inbox: queue.SimpleQueue[tuple[Topic, Any]],
+    *,
+    timeout: float,
+    linger: float = 0.0,
+    expected: int | None = None,
 ) -> list[tuple[Topic, Any]]:
     """Everything queued: waits up to ``timeout`` for the first item, then takes the rest.
 
     With ``linger`` > 0 it goes on taking items as long as each comes within
-    ``linger`` seconds of the previous one (the end of a burst).
+    ``linger`` seconds of the previous one (the end of a burst), unless
+    ``expected`` items are already in: a caller that knows the size of the
+    burst does not wait for its end.
     """
     try:
         items = [inbox.get(timeout=timeout)] if timeout > 0 else [inbox.get_nowait()]
@@ -150,7 +156,7 @@ def drain(
         try:
             items.append(inbox.get_nowait())
         except queue.Empty:
-            if linger <= 0:
+            if linger <= 0 or (expected is not None and len(items) >= expected):
                 return items
             try:
                 items.append(inbox.get(timeout=linger))

@@ -51,6 +51,7 @@ class Planner(Service):
             self.keep(declare_control_publisher(session, REFERENCE, REFERENCE.key(fleet.name, rid), clock=clock))
             for rid in self.ids
         ]
+        self.simulated = len(fleet.simulated)
         self.odometry: Inbox[Odometry] | None = None
         if clock == "lockstep":
             self.odometry = Inbox(ODOMETRY, self.counters, accept=self.row)
@@ -99,7 +100,8 @@ class Planner(Service):
     def _run_lockstep(self) -> None:
         assert self.odometry is not None
         while not self.stop.is_set():
-            items = drain(self.odometry.queue, timeout=0.1, linger=LINGER_S)
+            # A step's burst is one odometry per simulated robot: stop gathering once it is in.
+            items = drain(self.odometry.queue, timeout=0.1, linger=LINGER_S, expected=self.simulated)
             if not items:
                 continue
             # One reference per (robot, step), whatever number of copies arrived.

@@ -159,11 +159,11 @@ class RobotSim(Service):
             self.publishers[i].put(self._encoder.encode(message))
         self.counters.count_sent(len(self.ids) if rows is None else len(rows))
 
-    def take_commands(self, timeout: float, linger: float = 0.0) -> int:
+    def take_commands(self, timeout: float, linger: float = 0.0, expected: int | None = None) -> int:
         """Take the commands queued (waiting up to ``timeout`` for the first); returns how many were new."""
         taken = 0
         now = time.monotonic()
-        for queued, command in drain(self.inbox.queue, timeout=timeout, linger=linger):
+        for queued, command in drain(self.inbox.queue, timeout=timeout, linger=linger, expected=expected):
             received_at: float = queued if isinstance(queued, float) else now  # (topic, message) from elsewhere
             row = self.row[command.robot_id]
             latest = self.commands[row]
@@ -289,7 +289,8 @@ class RobotSim(Service):
             self.publish()
             sent_at = time.monotonic()
             while not self.stop.is_set():
-                if self.take_commands(timeout=0.05, linger=LINGER_S):
+                waiting_for = int(np.count_nonzero(self.command_seq < self.k))
+                if self.take_commands(timeout=0.05, linger=LINGER_S, expected=waiting_for):
                     # Progress: the answers are coming. Resend only what is still missing
                     # ``resend_after`` after the last answer, not after the burst: a large
                     # fleet's step can take longer than that, and resending a whole step
