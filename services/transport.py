@@ -144,10 +144,10 @@ def declare_control_publisher(session: zenoh.Session, topic: Topic, key: str, *,
       (bench/bench_transport.py): express publishing of 120-byte messages
       reached 32k msg/s against 220k msg/s batched, and a single message's
       round trip was no faster with express (p50 0.73 ms against 0.45 ms).
-    * congestion control: in real time, ``DROP`` — a stale posture is worth
-      less than the next one, and a blocked publisher would stall the control
-      loop; in lockstep, ``BLOCK`` — every message is a step of the
-      simulation and must not be lost.
+    * congestion control ``DROP``: in real time a stale posture is worth less
+      than the next one, and a blocked publisher would stall the control loop;
+      in lockstep a dropped step is resent, while a blocked put could keep a
+      service from ever stopping.
     * priority: commands above odometry above references, so that under load
       the message closing the loop goes first.
     """
@@ -156,5 +156,9 @@ def declare_control_publisher(session: zenoh.Session, topic: Topic, key: str, *,
         ODOMETRY.kind: zenoh.Priority.INTERACTIVE_HIGH,
         REFERENCE.kind: zenoh.Priority.INTERACTIVE_LOW,
     }.get(topic.kind, zenoh.Priority.DATA)
-    congestion = zenoh.CongestionControl.BLOCK if clock == "lockstep" else zenoh.CongestionControl.DROP
+    # DROP in both clocks: a put never blocks, so a service can always stop (under BLOCK a put
+    # into the queue of a peer that is going away can wait for the link's lease). Lockstep
+    # loses nothing to it: a step whose message was dropped is resent (robot_sim.resend_after)
+    # and every resend is answered with the same message, so the run stays deterministic.
+    congestion = zenoh.CongestionControl.DROP
     return KeyPublisher(session, key, congestion=congestion, priority=priority)
