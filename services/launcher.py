@@ -178,14 +178,8 @@ class FleetRun:
         for name, code in codes.items():
             if code not in (0, None) and not any(f.startswith(name) for f in failures) and not self.stop.is_set():
                 failures.append(self.noncritical_failures.get(name, f"{name} exited with code {code}"))
-        # A robot-sim that ran its duration and exited took its robots' tokens with it: not a loss.
         done = {p.spec.name for p in manager.processes if p.spec.exits_when_done and p.returncode == 0}
-        done_robots = {r.id for r in self.fleet.simulated} if done else set()
-        events = [
-            e for e in monitor.events
-            if not (e.startswith("lost robot-sim/") and e.split("/", 1)[1] in done)
-            and not (e.startswith("lost robot/") and e.split("/", 1)[1] in done_robots)
-        ]  # fmt: skip
+        events = [e for e in monitor.events if not self._lost_at_the_end(e, done)]
         return RunResult(
             metrics=metrics,
             exit_codes=codes,
@@ -208,11 +202,14 @@ class FleetRun:
                 return False
         return True
 
-    def _lost_at_the_end(self, event: str) -> bool:
-        """A robot-sim, or a simulated robot, whose token goes as it ends the run: not a loss."""
-        simulated = {r.id for r in self.fleet.simulated}
-        return event.startswith("lost robot-sim/") or (
-            event.startswith("lost robot/") and event.split("/", 1)[1] in simulated
+    def _lost_at_the_end(self, event: str, finished: set[str]) -> bool:
+        """True for the loss of a robot-sim in ``finished`` (robot-sims that ran their duration and
+        exited), or of a simulated robot once any has: their tokens go with them, not a loss."""
+        role, _, name = event.removeprefix("lost ").partition("/")
+        if not finished or not event.startswith("lost "):
+            return False
+        return (role == "robot-sim" and name in finished) or (
+            role == "robot" and name in {r.id for r in self.fleet.simulated}
         )
 
     def _watch(
@@ -233,8 +230,9 @@ class FleetRun:
             events = self.monitor.events
             if on_event is not None and len(events) > told:
                 ending = has_sims and self.simulated_time() >= o.duration - 3 * self.fleet.controller.dt
+                finishing = {p.spec.name for p in manager.processes if p.spec.exits_when_done} if ending else set()
                 for event in events[told:]:
-                    if not (ending and self._lost_at_the_end(event)):
+                    if not self._lost_at_the_end(event, finishing):
                         on_event(event)
                 told = len(events)
             for process in manager.failed(critical=False):

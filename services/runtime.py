@@ -149,7 +149,7 @@ def settle_services(session: zenoh.Session, fleet: str, *, deadline: float, quie
     last_change = time.monotonic()
     while time.monotonic() < deadline:
         now_seen = set()
-        for reply in session.liveliness().get(f"zentrack/{fleet}/@alive/**", timeout=0.2):
+        for reply in session.liveliness().get(alive_all(fleet), timeout=0.2):
             if reply.ok is not None:
                 now_seen.add(str(reply.ok.key_expr))
         if now_seen != seen:
