@@ -82,6 +82,7 @@ def _summary(fleet: FleetConfig, result: RunResult, clock: str) -> dict[str, obj
         "interrupted": result.interrupted,
         "failures": result.failures,
         "events": result.events,
+        "warnings": result.warnings,
         "messages": result.message_counts,
         "rejected": result.rejected,
         "throughput": _throughput(result),
@@ -186,6 +187,8 @@ def launch(
         if json_out is not None:
             json_out.parent.mkdir(parents=True, exist_ok=True)
             json_out.write_text(json.dumps(_summary(fleet, result, clock.value), indent=2))
+        for warning in result.warnings:
+            typer.echo(f"Warning: {warning} (its log: {result.log_dir})", err=True)
         if result.interrupted:
             typer.echo("Interrupted: every service stopped.", err=True)
         if result.failures:

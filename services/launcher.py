@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+import signal
 import socket
 import tempfile
 import threading
@@ -69,6 +70,7 @@ class RunResult:
     failures: list[str]
     interrupted: bool
     events: list[str]
+    warnings: list[str]
     message_counts: dict[str, int]
     rejected: dict[str, int]
     log_dir: Path
@@ -175,9 +177,18 @@ class FleetRun:
         cpu["launcher"] = round(launcher_cpu, 3)
         origin = 0.0 if o.clock == "lockstep" else self.epoch
         metrics = {r.id: monitor.robot_metrics(r.id, time_origin=origin) for r in self.fleet.robots}
+        shutdown_warnings: list[str] = []
+        run_completed = not failures and not self.stop.is_set()
         for name, code in codes.items():
-            if code not in (0, None) and not any(f.startswith(name) for f in failures) and not self.stop.is_set():
-                failures.append(self.noncritical_failures.get(name, f"{name} exited with code {code}"))
+            if code in (0, None) or any(f.startswith(name) for f in failures) or self.stop.is_set():
+                continue
+            if run_completed and code in (-signal.SIGTERM, -signal.SIGKILL) and name not in self.noncritical_failures:
+                # The run finished and its messages are all in; only stopping this process took the
+                # escalation to SIGTERM/SIGKILL. Say so (its log holds every thread's stack from the
+                # SIGTERM), but the fleet's results stand.
+                shutdown_warnings.append(f"{name} did not stop on SIGINT within the grace period and was killed")
+                continue
+            failures.append(self.noncritical_failures.get(name, f"{name} exited with code {code}"))
         done = {p.spec.name for p in manager.processes if p.spec.exits_when_done and p.returncode == 0}
         events = [e for e in monitor.events if not self._lost_at_the_end(e, done)]
         return RunResult(
@@ -186,6 +197,7 @@ class FleetRun:
             failures=failures,
             interrupted=self.stop.is_set(),
             events=events,
+            warnings=shutdown_warnings,
             message_counts=monitor.message_counts(),
             rejected=dict(monitor.counters.rejected),
             log_dir=self.log_dir,

@@ -9,11 +9,13 @@ SIGINT or SIGTERM in a service process; ``close()`` undeclares everything.
 
 from __future__ import annotations
 
+import faulthandler
 import gc
 import json
 import logging
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -225,6 +227,9 @@ def run_service(build: Callable[[zenoh.Session], Service], options: ZenohOptions
         stop_requested.set()
 
     previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    # A manager sends SIGTERM only when SIGINT did not stop the service: then write every thread's
+    # stack to the log (from C, so even a thread stuck outside Python is shown), and stop as asked.
+    faulthandler.register(signal.SIGTERM, file=sys.stderr, all_threads=True, chain=True)
     try:
         with open_session(options) as session:
             service = build(session)
