@@ -10,7 +10,6 @@ SIGINT or SIGTERM in a service process; ``close()`` undeclares everything.
 from __future__ import annotations
 
 import faulthandler
-import gc
 import json
 import logging
 import os
@@ -235,11 +234,6 @@ def run_service(build: Callable[[zenoh.Session], Service], options: ZenohOptions
             service = build(session)
             service.stop = stop_requested
             service.start()
-            # Everything made so far (modules, the session, the service's tables) lives as long as
-            # the process: moving it out of the collector's view keeps a full collection, which
-            # stops the loop while it runs, from scanning it again and again.
-            gc.collect()
-            gc.freeze()
             try:
                 _run_profiled(service)
             finally:
