@@ -122,7 +122,14 @@ class FleetRun:
         table = []
         if o.record is not None:
             # A dead recorder must not stop robots that are tracking: it is told, and the run goes on.
-            table.append(ProcessSpec("recorder", ("recorder", "--out", str(o.record), *epoch, *common), critical=False))
+            table.append(
+                ProcessSpec(
+                    "recorder",
+                    ("recorder", "--out", str(o.record), *epoch, *common),
+                    critical=False,
+                    writes_output=True,
+                )
+            )
         table.append(ProcessSpec("planner", ("planner", "--name", "planner", *epoch, *common)))
         all_ids = [r.id for r in self.fleet.robots]
         for i, shard in enumerate(shards(all_ids, o.controllers)):
@@ -182,7 +189,13 @@ class FleetRun:
         for name, code in codes.items():
             if code in (0, None) or any(f.startswith(name) for f in failures) or self.stop.is_set():
                 continue
-            if run_completed and code in (-signal.SIGTERM, -signal.SIGKILL) and name not in self.noncritical_failures:
+            writes_output = any(p.spec.name == name and p.spec.writes_output for p in manager.processes)
+            if (
+                run_completed
+                and code in (-signal.SIGTERM, -signal.SIGKILL)
+                and name not in self.noncritical_failures
+                and not writes_output  # a recorder killed at stop leaves its file unfinished: a failure
+            ):
                 # The run finished and its messages are all in; only stopping this process took the
                 # escalation to SIGTERM/SIGKILL. Say so (its log holds every thread's stack from the
                 # SIGTERM), but the fleet's results stand.

@@ -28,6 +28,7 @@ class ProcessSpec:
     args: tuple[str, ...]
     exits_when_done: bool = False  # a robot-sim ends the run by exiting after its duration
     critical: bool = True  # when it fails, the run stops; otherwise it is reported and the run goes on
+    writes_output: bool = False  # killed at stop, its output (e.g. a recording) is left unfinished
 
 
 @dataclass
