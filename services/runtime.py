@@ -9,12 +9,9 @@ SIGINT or SIGTERM in a service process; ``close()`` undeclares everything.
 
 from __future__ import annotations
 
-import faulthandler
 import json
 import logging
 import os
-import signal
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -26,6 +23,7 @@ from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.topics import alive_all, alive_key, health_key
 from zentrack.services.inbox import Counters
 from zentrack.services.perf_stats import cpu_seconds
+from zentrack.services.stop_signals import StopSignals
 from zentrack.services.transport import JSON, Clock, ZenohOptions, open_session
 
 log = logging.getLogger("zentrack")
@@ -221,25 +219,14 @@ def run_service(build: Callable[[zenoh.Session], Service], options: ZenohOptions
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     zenoh.init_log_from_env_or("error")
     stop_requested = threading.Event()
-
-    def request_stop(signum: int, _frame: object) -> None:
-        stop_requested.set()
-
-    previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    # A manager sends SIGTERM only when SIGINT did not stop the service: then write every thread's
-    # stack to the log (from C, so even a thread stuck outside Python is shown), and stop as asked.
-    faulthandler.register(signal.SIGTERM, file=sys.stderr, all_threads=True, chain=True)
-    try:
-        with open_session(options) as session:
-            service = build(session)
-            service.stop = stop_requested
-            service.start()
-            try:
-                _run_profiled(service)
-            finally:
-                log_final_health(service)
-                service.close()
-        return 0
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    # Before the session opens: its threads must inherit the blocked signals (stop_signals.py says why).
+    with StopSignals(stop_requested), open_session(options) as session:
+        service = build(session)
+        service.stop = stop_requested
+        service.start()
+        try:
+            _run_profiled(service)
+        finally:
+            log_final_health(service)
+            service.close()
+    return 0

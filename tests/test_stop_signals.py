@@ -1,0 +1,132 @@
+"""A service's loop always wakes to stop: SIGINT/SIGTERM never cut its timed waits short.
+
+The hang this guards against (services/stop_signals.py): on CPython < 3.13 a
+signal handler that returns after the deadline of the ``SimpleQueue.get``
+it interrupted leaves that wait blocked for good. A busy machine makes the
+handler late; here a handler that sleeps past the deadline makes it late on
+purpose, so the hang is certain without the fix and absent with it.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.timeout(60)
+
+READY = "ready"
+
+LOOP = """
+import queue, sys, threading, time
+inbox = queue.SimpleQueue()
+print("ready", flush=True)
+while not stop.is_set():
+    try:
+        inbox.get(timeout=0.05)
+    except queue.Empty:
+        pass
+print("stopped", flush=True)
+"""
+
+PLAIN_HANDLER = (
+    """
+import signal, threading, time
+stop = threading.Event()
+def late(signum, frame):
+    time.sleep(0.1)  # returns after the 50 ms wait's deadline
+    stop.set()
+signal.signal(signal.SIGINT, late)
+"""
+    + LOOP
+)
+
+WITH_STOP_SIGNALS = (
+    """
+import threading, time
+import numpy  # starts OpenBLAS's thread before the mask is set: signals it takes use the fallback handler
+from zentrack.services.stop_signals import StopSignals
+
+class LateStopSignals(StopSignals):
+    def _deliver(self, signum):
+        time.sleep(0.1)  # as late as the plain handler
+        super()._deliver(signum)
+
+stop = threading.Event()
+with LateStopSignals(stop) as signals:
+"""
+    + textwrap.indent(LOOP, "    ")
+    + """
+    print("received", [s.name for s in signals.received], flush=True)
+"""
+)
+
+
+def _start(code: str, tmp_path: Path) -> subprocess.Popen[str]:
+    script = tmp_path / "loop.py"
+    script.write_text(code)
+    child = subprocess.Popen(
+        [sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True,
+    )  # fmt: skip
+    assert child.stdout is not None
+    assert child.stdout.readline().strip() == READY
+    time.sleep(0.2)  # well inside the loop's waits
+    return child
+
+
+def _stop(child: subprocess.Popen[str], sig: int, *, within: float) -> tuple[int | None, str, str]:
+    child.send_signal(sig)
+    try:
+        out, err = child.communicate(timeout=within)
+        return child.returncode, out, err
+    except subprocess.TimeoutExpired:
+        os.killpg(child.pid, signal.SIGKILL)  # only the group this test started
+        out, err = child.communicate()
+        return None, out, err
+
+
+@pytest.mark.skipif(sys.version_info >= (3, 13), reason="SimpleQueue.get was rewritten in 3.13")
+def test_a_late_plain_handler_leaves_the_timed_wait_blocked(tmp_path: Path) -> None:
+    child = _start(PLAIN_HANDLER, tmp_path)
+    returncode, out, _ = _stop(child, signal.SIGINT, within=2.0)
+    assert returncode is None, "the loop stopped: the condition the fix guards against was not reproduced"
+    assert "stopped" not in out
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("attempt", range(3))
+def test_stop_signals_always_wake_the_loop(tmp_path: Path, sig: signal.Signals, attempt: int) -> None:
+    child = _start(WITH_STOP_SIGNALS, tmp_path)
+    returncode, out, err = _stop(child, sig, within=5.0)
+    assert returncode == 0, f"did not stop on {sig.name}: {err[-2000:]}"
+    assert "stopped" in out
+    assert f"received ['{sig.name}']" in out
+    if sig == signal.SIGTERM:  # every thread's stack, for a service that had to be told twice
+        assert "most recent call first" in err
+    else:
+        assert "Traceback" not in err
+
+
+def test_stop_signals_restore_the_mask_and_handlers() -> None:
+    import threading
+
+    from zentrack.services.stop_signals import STOP_SIGNALS, StopSignals
+
+    before_mask = signal.pthread_sigmask(signal.SIG_BLOCK, set())
+    before_handlers = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+    stop = threading.Event()
+    with StopSignals(stop):
+        assert STOP_SIGNALS <= signal.pthread_sigmask(signal.SIG_BLOCK, set())
+        os.kill(os.getpid(), signal.SIGINT)
+        # Short waits: a signal that landed on a thread older than the mask is handled between them.
+        assert any(stop.wait(0.05) for _ in range(40)), "SIGINT did not set the stop event"
+    assert signal.pthread_sigmask(signal.SIG_BLOCK, set()) == before_mask
+    assert {sig: signal.getsignal(sig) for sig in STOP_SIGNALS} == before_handlers
+    assert not [t for t in threading.enumerate() if t.name == "zentrack-stop-signals"]
