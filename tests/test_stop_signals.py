@@ -4,7 +4,8 @@ The hang this guards against (services/stop_signals.py): on CPython < 3.13 a
 signal handler that returns after the deadline of the ``SimpleQueue.get``
 it interrupted leaves that wait blocked for good. A busy machine makes the
 handler late; here a handler that sleeps past the deadline makes it late on
-purpose, so the hang is certain without the fix and absent with it.
+purpose, so the hang comes with the first signal that lands inside a wait
+without the fix, and never with it.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -34,18 +36,6 @@ while not stop.is_set():
         pass
 print("stopped", flush=True)
 """
-
-PLAIN_HANDLER = (
-    """
-import signal, threading, time
-stop = threading.Event()
-def late(signum, frame):
-    time.sleep(0.1)  # returns after the 50 ms wait's deadline
-    stop.set()
-signal.signal(signal.SIGINT, late)
-"""
-    + LOOP
-)
 
 WITH_STOP_SIGNALS = (
     """
@@ -92,12 +82,47 @@ def _stop(child: subprocess.Popen[str], sig: int, *, within: float) -> tuple[int
         return None, out, err
 
 
+TICKING = """
+import queue, signal, sys, time
+def late(signum, frame):
+    time.sleep(0.1)  # returns after the 50 ms wait's deadline
+signal.signal(signal.SIGINT, late)
+inbox = queue.SimpleQueue()
+print("ready", flush=True)
+while True:
+    try:
+        inbox.get(timeout=0.05)
+    except queue.Empty:
+        print("tick", flush=True)
+"""
+
+
 @pytest.mark.skipif(sys.version_info >= (3, 13), reason="SimpleQueue.get was rewritten in 3.13")
 def test_a_late_plain_handler_leaves_the_timed_wait_blocked(tmp_path: Path) -> None:
-    child = _start(PLAIN_HANDLER, tmp_path)
-    returncode, out, _ = _stop(child, signal.SIGINT, within=2.0)
-    assert returncode is None, "the loop stopped: the condition the fix guards against was not reproduced"
-    assert "stopped" not in out
+    """The loop ticks every 50 ms until a SIGINT lands inside a wait; then it never ticks again.
+
+    A signal that lands between two waits (rare, on a busy machine) is handled harmlessly, so the
+    test sends another, up to ten.
+    """
+    child = _start(TICKING, tmp_path)
+    assert child.stdout is not None
+    ticks: list[float] = []
+    reader = threading.Thread(target=lambda: ticks.extend(time.monotonic() for _ in child.stdout), daemon=True)
+    reader.start()
+    try:
+        for _ in range(10):
+            child.send_signal(signal.SIGINT)
+            time.sleep(1.0)
+            if not ticks or time.monotonic() - ticks[-1] > 0.7:
+                break  # no tick for 0.7 s where one comes every 50 ms: the wait is blocked for good
+        else:
+            pytest.fail(
+                "ten SIGINTs, and the loop still ticked: the condition the fix guards against was not reproduced"
+            )
+        assert child.poll() is None
+    finally:
+        os.killpg(child.pid, signal.SIGKILL)  # only the group this test started
+        child.communicate()
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
@@ -115,8 +140,6 @@ def test_stop_signals_always_wake_the_loop(tmp_path: Path, sig: signal.Signals, 
 
 
 def test_stop_signals_restore_the_mask_and_handlers() -> None:
-    import threading
-
     from zentrack.services.stop_signals import STOP_SIGNALS, StopSignals
 
     before_mask = signal.pthread_sigmask(signal.SIG_BLOCK, set())
