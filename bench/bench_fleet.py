@@ -1,8 +1,13 @@
 """Closed-loop fleet throughput over Zenoh: every service a separate process, as `fleet launch` runs them.
 
 * lockstep: robot-steps per second for N = 1, 10, 100, 1,000, recorder off and
-  on, and the transport efficiency (robot-steps/s × 3 messages per robot-step
-  ÷ the raw zenoh-python rate of bench_transport, measured in the same run);
+  on, on both wires (``batch``: one message per step and kind, the default;
+  ``robot``: one per robot), and the transport efficiency: robot-steps/s × 3
+  per-robot messages per robot-step ÷ the raw zenoh-python rate of per-robot
+  messages (bench_transport, measured in the same run). On the batch wire the
+  three per-robot messages of a robot-step travel inside three batches, so
+  that figure can exceed 1; the wire efficiency, batches/s ÷ the raw rate of
+  1,000-robot batches, says how much of the link the batches use;
 * ``--realtime``: the largest fleet sustained at 50 Hz with fewer than 0.1 %
   missed control periods (doubling N), with command latency p50/p99 and CPU
   seconds per service;
@@ -25,13 +30,20 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_transport import print_table, raw_rate, transport_baseline
+from bench_transport import print_table, raw_batch_rate, raw_rate, transport_baseline
 
 MESSAGES_PER_ROBOT_STEP = 3  # odometry, reference, command
 
 
 def launch(
-    robots: int, *, clock: str, duration: float, record: bool, controllers: int = 1, robot_sims: int = 1
+    robots: int,
+    *,
+    clock: str,
+    duration: float,
+    record: bool,
+    controllers: int = 1,
+    robot_sims: int = 1,
+    wire: str = "batch",
 ) -> dict[str, Any]:
     """One `fleet launch` run; its --json summary plus the wall time of the whole command."""
     with tempfile.TemporaryDirectory(prefix="bench-fleet-") as tmp:
@@ -39,7 +51,7 @@ def launch(
         args = [
             sys.executable, "-m", "zentrack.cli", "fleet", "launch", "--robots", str(robots), "--path", "mixed",
             "--clock", clock, "--duration", str(duration), "--json", str(out), "--log-dir", str(Path(tmp) / "logs"),
-            "--controllers", str(controllers), "--robot-sims", str(robot_sims),
+            "--controllers", str(controllers), "--robot-sims", str(robot_sims), "--wire", wire,
             "--start-delay", "0" if clock == "lockstep" else "3",
         ]  # fmt: skip
         if record:
@@ -78,34 +90,50 @@ def realtime_figures(summary: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def lockstep_rows(sizes: list[int], duration: dict[int, float], raw: float) -> list[dict[str, Any]]:
+def lockstep_rows(
+    sizes: list[int], duration: dict[int, float], raw: float, raw_batch: float, wires: list[str]
+) -> list[dict[str, Any]]:
     rows = []
-    for n in sizes:
-        for record in (False, True):
-            s = launch(n, clock="lockstep", duration=duration[n], record=record)
-            tp = s.get("throughput", {})
-            rate = float(tp.get("robot_steps_per_s", 0.0))
-            rows.append({
-                "robots": n, "record": record, "robot_steps": tp.get("robot_steps"),
-                "stepping_wall_s": tp.get("stepping_wall_s"), "robot_steps_per_s": rate,
-                "efficiency": rate * MESSAGES_PER_ROBOT_STEP / raw, "cpu_s": s.get("cpu_s", {}),
-                "failures": len(s.get("failures", [])) if "error" not in s else s["error"],
-            })  # fmt: skip
-            r = rows[-1]
-            print(f"lockstep N={n:>5} record={record!s:<5} {rate:>10,.0f} robot-steps/s  "
-                  f"efficiency {r['efficiency']:.3f}  cpu {r['cpu_s']}", flush=True)  # fmt: skip
+    for wire in wires:
+        for n in sizes:
+            for record in (False, True):
+                s = launch(n, clock="lockstep", duration=duration[n], record=record, wire=wire)
+                tp = s.get("throughput", {})
+                rate = float(tp.get("robot_steps_per_s", 0.0))
+                steps_per_s = rate / n
+                wire_rate = steps_per_s * MESSAGES_PER_ROBOT_STEP * (1 if wire == "batch" else n)
+                rows.append({
+                    "wire": wire, "robots": n, "record": record, "robot_steps": tp.get("robot_steps"),
+                    "stepping_wall_s": tp.get("stepping_wall_s"), "robot_steps_per_s": rate,
+                    "efficiency": rate * MESSAGES_PER_ROBOT_STEP / raw,
+                    "wire_msg_per_s": wire_rate,
+                    "wire_efficiency": wire_rate / (raw_batch if wire == "batch" else raw) if raw_batch else None,
+                    "cpu_s": s.get("cpu_s", {}),
+                    "failures": len(s.get("failures", [])) if "error" not in s else s["error"],
+                })  # fmt: skip
+                r = rows[-1]
+                print(f"lockstep wire={wire:<5} N={n:>5} record={record!s:<5} {rate:>10,.0f} robot-steps/s  "
+                      f"efficiency {r['efficiency']:.3f}  wire {wire_rate:,.0f} msg/s  cpu {r['cpu_s']}",
+                      flush=True)  # fmt: skip
     return rows
 
 
-def realtime_search(sizes: list[int], duration: float, *, controllers: int, robot_sims: int) -> list[dict[str, Any]]:
+def realtime_search(
+    sizes: list[int], duration: float, *, controllers: int, robot_sims: int, wire: str = "batch"
+) -> list[dict[str, Any]]:
     rows = []
     for n in sizes:
-        s = launch(n, clock="real-time", duration=duration, record=True, controllers=controllers, robot_sims=robot_sims)
+        s = launch(
+            n, clock="real-time", duration=duration, record=True, controllers=controllers, robot_sims=robot_sims,
+            wire=wire,
+        )  # fmt: skip
         f = realtime_figures(s)
-        row = {"robots": n, "controllers": controllers, "robot_sims": robot_sims, **f, "cpu_s": s.get("cpu_s", {}),
+        row = {"wire": wire, "robots": n, "controllers": controllers, "robot_sims": robot_sims, **f,
+               "cpu_s": s.get("cpu_s", {}),
                "failures": len(s.get("failures", [])) if "error" not in s else s["error"]}  # fmt: skip
         rows.append(row)
-        print(f"real time N={n:>5} ctl={controllers} sims={robot_sims} missed {f['missed_fraction'] * 100:.3f} % "
+        print(f"real time wire={wire} N={n:>5} ctl={controllers} sims={robot_sims} "
+              f"missed {f['missed_fraction'] * 100:.3f} % "
               f"({f['missed_periods']}/{f['periods']}) p50 {f['latency_p50_ms']} ms p99 {f['latency_p99_ms']} ms "
               f"overruns {f['tick_overruns']} cpu {row['cpu_s']}", flush=True)  # fmt: skip
         if f["missed_fraction"] >= 0.001:
@@ -150,16 +178,22 @@ def main() -> None:
     parser.add_argument("--no-lockstep", action="store_true", help="skip the lockstep table")
     parser.add_argument("--rt-sizes", default="50,100,200,400,800,1000")
     parser.add_argument("--rt-duration", type=float, default=10.0)
+    parser.add_argument(
+        "--wires", default="batch,robot", help="lockstep: the wires to measure (batch, robot; default both)"
+    )
+    parser.add_argument("--rt-wire", default="batch", help="real time: the wire (default batch)")
     args = parser.parse_args()
 
     rows = transport_baseline(messages=60_000 if args.quick else 300_000)
-    raw = raw_rate(rows)
+    raw, raw_batch = raw_rate(rows), raw_batch_rate(rows)
     print_table(rows)
-    result: dict[str, Any] = {"benchmark": "fleet", "raw_msg_per_s": raw, "transport": rows}
+    result: dict[str, Any] = {
+        "benchmark": "fleet", "raw_msg_per_s": raw, "raw_batch_per_s": raw_batch, "transport": rows,
+    }  # fmt: skip
     if not args.no_lockstep:
         sizes = [1, 10, 100] if args.quick else [1, 10, 100, 1000]
         duration = {1: 4.0, 10: 4.0, 100: 4.0, 1000: 1.0} if args.quick else {1: 10.0, 10: 10.0, 100: 4.0, 1000: 1.0}
-        result["lockstep"] = lockstep_rows(sizes, duration, raw)
+        result["lockstep"] = lockstep_rows(sizes, duration, raw, raw_batch, args.wires.split(","))
         if args.sharded:
             s = launch(1000 if not args.quick else 100, clock="lockstep", duration=duration[sizes[-1]], record=False,
                        controllers=2, robot_sims=2)  # fmt: skip
@@ -178,11 +212,11 @@ def main() -> None:
             flush=True,
         )
     if args.realtime:
-        rt = realtime_search(rt_sizes, rt_duration, controllers=1, robot_sims=1)
+        rt = realtime_search(rt_sizes, rt_duration, controllers=1, robot_sims=1, wire=args.rt_wire)
         result["realtime"] = {"rows": rt, "largest_sustained": largest_sustained(rt)}
         print(f"real time: largest fleet sustained at 50 Hz with the recorder: {largest_sustained(rt)}")
     if args.sharded:
-        rt = realtime_search(rt_sizes, rt_duration, controllers=2, robot_sims=2)
+        rt = realtime_search(rt_sizes, rt_duration, controllers=2, robot_sims=2, wire=args.rt_wire)
         result["realtime_sharded"] = {"rows": rt, "largest_sustained": largest_sustained(rt)}
         print(f"real time, 2 controllers + 2 robot-sims: largest sustained {largest_sustained(rt)}")
     print(json.dumps(result))

@@ -25,7 +25,9 @@ import time
 import msgspec
 import zenoh
 
-from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+from zentrack.schemas.messages import AccelerationCommand, Odometry, OdometryBatch, ReferencePosture
+
+BATCH_ROBOTS = 1000
 
 
 def payloads() -> dict[str, bytes]:
@@ -42,6 +44,16 @@ def payloads() -> dict[str, bytes]:
             )
         ),
     }
+
+
+def batch_payload(robots: int = BATCH_ROBOTS) -> bytes:
+    """An odometry batch of ``robots`` items, as a robot-sim encodes one step of its fleet."""
+    items = [
+        Odometry(robot_id=f"r{i:03d}", seq=123456, stamp=1765540000.02, x=123.456789012 + i, y=-45.678901234,
+                 theta=1.2345678901, v=0.987654321, omega=0.0123456789)
+        for i in range(robots)
+    ]  # fmt: skip
+    return msgspec.json.encode(OdometryBatch(sender="robot-sim", items=items))
 
 
 def _config(*, listen: str | None = None, connect: str | None = None) -> zenoh.Config:
@@ -136,24 +148,33 @@ def measure(kind: str, payload: bytes, *, messages: int, express: bool, robots: 
     }
 
 
-def transport_baseline(*, messages: int = 300_000, express_too: bool = True) -> list[dict[str, float]]:
-    """Rows of the baseline: every control payload batched, and the odometry with express."""
+def transport_baseline(
+    *, messages: int = 300_000, express_too: bool = True, batch_too: bool = True
+) -> list[dict[str, float]]:
+    """Rows of the baseline: every per-robot control payload, the odometry with express, a 1,000-robot batch."""
     rows = [measure(kind, p, messages=messages, express=False) for kind, p in payloads().items()]
     if express_too:
         rows.append(measure("odom", payloads()["odom"], messages=messages // 3, express=True))
+    if batch_too:
+        rows.append(measure("odom-batch", batch_payload(), messages=max(1, messages // 100), express=False, robots=1))
     return rows
 
 
 def raw_rate(rows: list[dict[str, float]]) -> float:
-    """The batched rate of the control messages: the mean over the three kinds (one of each per robot-step)."""
-    batched = [r["msg_per_s"] for r in rows if not r["express"]]
+    """The rate of the per-robot control messages: the mean over the three kinds (one of each per robot-step)."""
+    batched = [r["msg_per_s"] for r in rows if not r["express"] and r["kind"] != "odom-batch"]
     return sum(batched) / len(batched)
 
 
+def raw_batch_rate(rows: list[dict[str, float]]) -> float:
+    """The rate of 1,000-robot batches (0 when not measured)."""
+    return next((r["msg_per_s"] for r in rows if r["kind"] == "odom-batch"), 0.0)
+
+
 def print_table(rows: list[dict[str, float]]) -> None:
-    print(f"{'payload':<10} {'bytes':>5} {'express':>7} {'sent':>8} {'received':>8} {'msg/s':>10} {'put µs':>7}")
+    print(f"{'payload':<10} {'bytes':>6} {'express':>7} {'sent':>8} {'received':>8} {'msg/s':>10} {'put µs':>7}")
     for r in rows:
-        print(f"{r['kind']!s:<10} {r['bytes']:>5} {r['express']!s:>7} {r['sent']:>8} {r['received']:>8} "
+        print(f"{r['kind']!s:<10} {r['bytes']:>6} {r['express']!s:>7} {r['sent']:>8} {r['received']:>8} "
               f"{r['msg_per_s']:>10,.0f} {r['put_us']:>7.2f}")  # fmt: skip
 
 
@@ -170,7 +191,8 @@ def main() -> None:
     messages = 60_000 if args.quick else args.messages
     rows = transport_baseline(messages=messages)
     print_table(rows)
-    print(json.dumps({"benchmark": "transport", "raw_msg_per_s": raw_rate(rows), "rows": rows}))
+    figures = {"raw_msg_per_s": raw_rate(rows), "raw_batch_per_s": raw_batch_rate(rows)}
+    print(json.dumps({"benchmark": "transport", **figures, "rows": rows}))
 
 
 if __name__ == "__main__":

@@ -23,6 +23,8 @@ from zentrack.cli.options import (
     ListenOption,
     ModeOption,
     ScoutingOption,
+    WireChoice,
+    WireOption,
     zenoh_options,
 )
 from zentrack.cli.simulate import write_columns_csv
@@ -120,6 +122,7 @@ def launch(
     ] = None,
     controllers: Annotated[int, typer.Option(min=1, help="Controller processes sharing the fleet.")] = 1,
     robot_sims: Annotated[int, typer.Option(min=1, help="Robot-simulator processes sharing the fleet.")] = 1,
+    wire: WireOption = WireChoice.batch,
     start_delay: Annotated[float, typer.Option(help="Real time: seconds between launch and the paths' start.")] = 3.0,
     skip_invalid_robots: Annotated[
         bool,
@@ -148,6 +151,7 @@ def launch(
                 listen=tuple(listen or ()),
                 controllers=controllers,
                 robot_sims=robot_sims,
+                wire=wire.value,
                 start_delay=start_delay,
                 log_dir=log_dir,
             ),

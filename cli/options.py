@@ -25,6 +25,11 @@ class ClockChoice(str, Enum):
     lockstep = "lockstep"
 
 
+class WireChoice(str, Enum):
+    batch = "batch"
+    robot = "robot"
+
+
 ModeOption = Annotated[
     ZenohModeChoice | None,
     typer.Option(
@@ -64,6 +69,14 @@ ClockOption = Annotated[
     ClockChoice,
     typer.Option(
         help="real-time: advance with the wall clock at 1/dt; lockstep: step k waits for every command of step k."
+    ),
+]
+WireOption = Annotated[
+    WireChoice,
+    typer.Option(
+        help="batch: one message per step on this service's @batch key (zentrack's own services); "
+        "robot: one message per robot on the robot's keys (docs/protocol.md). The controller answers each robot "
+        "on the wire its odometry came by."
     ),
 ]
 RobotsOption = Annotated[

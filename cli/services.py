@@ -22,6 +22,8 @@ from zentrack.cli.options import (
     NameOption,
     RobotsOption,
     ScoutingOption,
+    WireChoice,
+    WireOption,
     fleet_from,
     robot_list,
     zenoh_options,
@@ -37,6 +39,7 @@ def planner(
     clock: ClockOption = ClockChoice.real_time,
     epoch: EpochOption = None,
     name: NameOption = None,
+    wire: WireOption = WireChoice.batch,
     zenoh_mode: ModeOption = None,
     connect: ConnectOption = None,
     listen: ListenOption = None,
@@ -48,7 +51,10 @@ def planner(
         config = fleet_from(fleet)
         options = zenoh_options(zenoh_mode, connect, listen, zenoh_config, multicast_scouting)
         raise typer.Exit(
-            run_service(lambda s: Planner(s, config, clock=clock.value, epoch=epoch, name=name or "planner"), options)
+            run_service(
+                lambda s: Planner(s, config, clock=clock.value, epoch=epoch, name=name or "planner", wire=wire.value),
+                options,
+            )
         )
 
 
@@ -100,6 +106,7 @@ def robot_sim(
         float | None, typer.Option(help="Stop after this much simulated time, s (default: run until stopped).")
     ] = None,
     name: NameOption = None,
+    wire: WireOption = WireChoice.batch,
     zenoh_mode: ModeOption = None,
     connect: ConnectOption = None,
     listen: ListenOption = None,
@@ -122,6 +129,7 @@ def robot_sim(
                     duration=duration,
                     command_timeout=command_timeout,
                     name=name or "robot-sim",
+                    wire=wire.value,
                 ),
                 options,
             )

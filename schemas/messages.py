@@ -163,4 +163,75 @@ class RobotStatus(msgspec.Struct, frozen=True, kw_only=True, gc=False):
             raise MessageError(f"status.state must be one of {', '.join(ROBOT_STATES)}, got {self.state!r}")
 
 
-MESSAGE_TYPES: tuple[type[msgspec.Struct], ...] = (Odometry, ReferencePosture, AccelerationCommand, RobotStatus)
+MAX_BATCH_ITEMS = 100_000
+"""The most robots one batch may carry."""
+
+
+def _check_batch(kind: str, sender: str, items: int) -> None:
+    if _ROBOT_ID.fullmatch(sender) is None:  # the sender's name is a key chunk: the robot id rule
+        raise MessageError(f"{kind}.sender {sender!r} must be 1-64 letters, digits, '-' or '_'")
+    if items > MAX_BATCH_ITEMS:
+        raise MessageError(f"{kind} of {items} items is out of range (at most {MAX_BATCH_ITEMS})")
+
+
+class OdometryBatch(msgspec.Struct, frozen=True, kw_only=True, gc=False):
+    """The odometry of every robot a robot-sim simulates, at one step, in one payload.
+
+    Each item is a complete ``Odometry``, validated as if it came alone. A
+    batch carries a whole step of a robot-sim in one Zenoh put instead of one
+    per robot (docs/performance.md, "Batched wire", says what that saves).
+    """
+
+    sender: str
+    items: list[Odometry]
+
+    def __post_init__(self) -> None:
+        _check_batch("odometry batch", self.sender, len(self.items))
+
+
+class ReferenceBatch(msgspec.Struct, frozen=True, kw_only=True, gc=False):
+    """The references of many robots at one step, in one payload (items as ``ReferencePosture``)."""
+
+    sender: str
+    items: list[ReferencePosture]
+
+    def __post_init__(self) -> None:
+        _check_batch("reference batch", self.sender, len(self.items))
+
+
+class CommandBatch(msgspec.Struct, frozen=True, kw_only=True, gc=False):
+    """A controller's commands for the robots whose odometry came batched, in one payload."""
+
+    sender: str
+    items: list[AccelerationCommand]
+
+    def __post_init__(self) -> None:
+        _check_batch("command batch", self.sender, len(self.items))
+
+
+BATCH_TYPES: tuple[type[msgspec.Struct], ...] = (OdometryBatch, ReferenceBatch, CommandBatch)
+
+MESSAGE_TYPES: tuple[type[msgspec.Struct], ...] = (
+    Odometry,
+    ReferencePosture,
+    AccelerationCommand,
+    RobotStatus,
+    *BATCH_TYPES,
+)
+
+
+def unchecked(message_type: type[msgspec.Struct]) -> type[msgspec.Struct]:
+    """A twin of ``message_type`` that skips validation: the same fields, encoded to the same bytes.
+
+    For a sender whose values come from validated inputs through the model (the
+    controller's commands, the robot-sim's odometry, the planner's references):
+    building a checked message costs about a microsecond, a thousand robots a
+    millisecond of every control period, and every receiver validates anyway.
+    """
+    fields = [(f.name, f.type) for f in msgspec.structs.fields(message_type)]
+    return msgspec.defstruct(f"Unchecked{message_type.__name__}", fields, kw_only=True, frozen=True, gc=False)
+
+
+UncheckedOdometry = unchecked(Odometry)
+UncheckedReference = unchecked(ReferencePosture)
+UncheckedCommand = unchecked(AccelerationCommand)

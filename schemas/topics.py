@@ -13,7 +13,15 @@ from dataclasses import dataclass
 
 import msgspec
 
-from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture, RobotStatus
+from zentrack.schemas.messages import (
+    AccelerationCommand,
+    CommandBatch,
+    Odometry,
+    OdometryBatch,
+    ReferenceBatch,
+    ReferencePosture,
+    RobotStatus,
+)
 
 ROOT = "zentrack"
 
@@ -89,6 +97,80 @@ def parse_key(key: str) -> tuple[str, str, Topic] | None:
 def fleet_keys(fleet: str) -> str:
     """Every per-robot key of a fleet (not the @ keys)."""
     return f"{ROOT}/{fleet}/*/*"
+
+
+BATCH = "@batch"
+
+
+@dataclass(frozen=True)
+class BatchTopic:
+    """A key on which one sender puts the messages of many robots at once: ``zentrack/<fleet>/@batch/<kind>/<sender>``.
+
+    Zentrack's own services talk batched (one put per step and kind instead
+    of one per robot); a robot of another make keeps to the per-robot keys,
+    and the controller answers each robot on the wire it came by.
+    """
+
+    item: Topic
+    schema: type[msgspec.Struct]
+    publisher: str
+    subscribers: str
+    rate: str
+
+    @property
+    def kind(self) -> str:
+        return self.item.kind
+
+    def key(self, fleet: str, sender: str) -> str:
+        return f"{ROOT}/{fleet}/{BATCH}/{self.item.kind}/{sender}"
+
+    def all_senders(self, fleet: str) -> str:
+        return f"{ROOT}/{fleet}/{BATCH}/{self.item.kind}/*"
+
+    @property
+    def schema_name(self) -> str:
+        return f"zentrack.{self.schema.__name__}"
+
+
+ODOMETRY_BATCH = BatchTopic(
+    item=ODOMETRY,
+    schema=OdometryBatch,
+    publisher="robot-sim (every robot it simulates)",
+    subscribers="controller, planner (lockstep), recorder, launcher",
+    rate="1/dt",
+)
+REFERENCE_BATCH = BatchTopic(
+    item=REFERENCE,
+    schema=ReferenceBatch,
+    publisher="planner (every robot of the fleet)",
+    subscribers="controller, recorder, launcher",
+    rate="1/dt (real-time); one per odometry batch (lockstep)",
+)
+COMMAND_BATCH = BatchTopic(
+    item=COMMAND,
+    schema=CommandBatch,
+    publisher="controller (the robots whose odometry came batched)",
+    subscribers="robot-sim (its own robots), recorder, launcher",
+    rate="one per odometry batch",
+)
+BATCH_TOPICS: tuple[BatchTopic, ...] = (ODOMETRY_BATCH, REFERENCE_BATCH, COMMAND_BATCH)
+BATCH_TOPIC_BY_KIND = {topic.kind: topic for topic in BATCH_TOPICS}
+
+
+def parse_batch_key(key: str) -> tuple[str, str, BatchTopic] | None:
+    """(fleet, sender, batch topic) of a batch key, or None for any other key."""
+    parts = key.split("/")
+    if len(parts) != 5 or parts[0] != ROOT or parts[2] != BATCH:
+        return None
+    topic = BATCH_TOPIC_BY_KIND.get(parts[3])
+    if topic is None:
+        return None
+    return parts[1], parts[4], topic
+
+
+def batch_keys(fleet: str) -> str:
+    """Every batch key of a fleet."""
+    return f"{ROOT}/{fleet}/{BATCH}/*/*"
 
 
 def alive_key(fleet: str, role: str, name: str) -> str:

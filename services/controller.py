@@ -24,13 +24,17 @@ Robots join when their first odometry arrives and leave when none has arrived
 for ``odometry_timeout``; a robot that comes back starts with fresh shunting
 activities. A duplicate odometry (same seq) is answered with the same command,
 not recomputed, so the shunting state advances once per step.
+
+What the controller knows of its robots is held in columns (``RobotTable``),
+one entry per robot, and every pass works on them with numpy: a 1,000-robot
+step costs a few array operations, not a thousand rounds of Python
+bookkeeping (docs/performance.md, "Batched wire").
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import msgspec
@@ -38,32 +42,49 @@ import numpy as np
 import zenoh
 
 from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
-from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE
+from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture, UncheckedCommand
+from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.control import ControlInputs, TrackingController
 from zentrack.services.core.reference_path import ReferencePosture as ReferenceArrays
 from zentrack.services.core.reference_path import advance_reference
-from zentrack.services.inbox import LINGER_S, Inbox, drain
+from zentrack.services.inbox import LINGER_S, BatchInbox, Inbox, drain
+from zentrack.services.posture_columns import PostureColumns, generations
 from zentrack.services.runtime import PeerWatch, Service
 from zentrack.services.transport import Clock, declare_control_publisher
 
 log = logging.getLogger("zentrack.controller")
 
 
-@dataclass
-class RobotTrack:
-    """What the controller knows of one robot."""
+class RobotTable:
+    """What the controller knows of each robot it serves, one array entry per robot (row = fleet order)."""
 
-    reference: ReferencePosture | None = None
-    pending: Odometry | None = None
-    last_seq: int = -1
-    last_command: bytes | None = None
-    last_odometry_at: float = 0.0
-    joined_at: float = 0.0
-    active: bool = False
-    commands: int = 0
-    braking: bool = False
+    def __init__(self, n: int) -> None:
+        def zeros() -> np.ndarray:
+            return np.zeros(n, dtype=np.float64)
+
+        self.active = np.zeros(n, dtype=bool)
+        self.batched = np.zeros(n, dtype=bool)  # its odometry comes in batches: so do its commands
+        self.braking = np.zeros(n, dtype=bool)
+        self.joined_at, self.last_odometry_at = zeros(), zeros()  # monotonic
+        self.commands = np.zeros(n, dtype=np.int64)
+        # The odometry waiting for an answer.
+        self.pending = np.zeros(n, dtype=bool)
+        self.p_seq = np.full(n, -1, dtype=np.int64)
+        self.p_stamp, self.p_x, self.p_y, self.p_theta, self.p_v, self.p_omega = (zeros() for _ in range(6))
+        # The newest reference.
+        self.has_reference = np.zeros(n, dtype=bool)
+        self.r_seq = np.full(n, -1, dtype=np.int64)
+        self.r_stamp, self.r_x, self.r_y, self.r_theta, self.r_v, self.r_omega = (zeros() for _ in range(6))
+        # The last command sent, for answering a resent step alike.
+        self.answered = np.zeros(n, dtype=bool)
+        self.last_seq = np.full(n, -1, dtype=np.int64)
+        self.last_stamp, self.last_a, self.last_beta = zeros(), zeros(), zeros()
+
+    def forget(self, rows: np.ndarray) -> None:
+        """A robot that left: it starts afresh if it comes back."""
+        self.active[rows] = self.pending[rows] = self.answered[rows] = self.braking[rows] = False
+        self.last_seq[rows] = -1
 
 
 class Controller(Service):
@@ -87,10 +108,10 @@ class Controller(Service):
         self.odometry_timeout = odometry_timeout
         self.reference_timeout = reference_timeout
         self.law = TrackingController(self.params)
-        self.tracks = {rid: RobotTrack() for rid in self.ids}
-        self._index = {rid: i for i, rid in enumerate(self.ids)}
-        self._pending: set[str] = set()  # robots with odometry not yet answered: the only candidates
-        self._touched: set[str] = set()  # robots whose odometry or reference arrived since the last pass
+        self.row = {rid: i for i, rid in enumerate(self.ids)}
+        self.table = RobotTable(len(self.ids))
+        self._law_rows = np.full(len(self.ids), -1, dtype=np.intp)  # each robot's position in the law's arrays
+        self._touched = np.zeros(len(self.ids), dtype=bool)  # odometry or reference arrived since the last pass
         self.superseded = 0  # odometry replaced by a newer one before it was answered
         self._last_full_pass = 0.0
         self._encoder = msgspec.json.Encoder()
@@ -98,195 +119,258 @@ class Controller(Service):
             rid: self.keep(declare_control_publisher(session, COMMAND, COMMAND.key(fleet.name, rid), clock=clock))
             for rid in self.ids
         }
-        self.odometry: Inbox[Odometry] = Inbox(ODOMETRY, self.counters, accept=self.tracks)
+        self.odometry: Inbox[Odometry] = Inbox(ODOMETRY, self.counters, accept=self.row)
         self.references: Inbox[ReferencePosture] = Inbox(
-            REFERENCE, self.counters, accept=self.tracks, sink=self.odometry.queue
+            REFERENCE, self.counters, accept=self.row, sink=self.odometry.queue
         )
-        # Both inboxes feed one queue, so one wait wakes the loop for either.
+        fleet_robots = set(fleet_ids)
+        self.batched_odometry = BatchInbox(ODOMETRY_BATCH, self.odometry, fleet_robots=fleet_robots)
+        self.batched_references = BatchInbox(REFERENCE_BATCH, self.references, fleet_robots=fleet_robots)
+        self.batch_publisher = self.keep(
+            declare_control_publisher(session, COMMAND_BATCH, COMMAND_BATCH.key(fleet.name, name), clock=clock)
+        )
+        # Every inbox feeds one queue, so one wait wakes the loop for any of them. Both wires are
+        # heard: zentrack's robot-sims send batches, a robot of another make sends on its own keys.
         self.keep(session.declare_subscriber(REFERENCE.all_robots(fleet.name), self.references.callback))
         self.keep(session.declare_subscriber(ODOMETRY.all_robots(fleet.name), self.odometry.callback))
+        self.keep(session.declare_subscriber(REFERENCE_BATCH.all_senders(fleet.name), self.batched_references.callback))
+        self.keep(session.declare_subscriber(ODOMETRY_BATCH.all_senders(fleet.name), self.batched_odometry.callback))
         self.peers = PeerWatch(self, ("planner",))
 
     def health(self) -> dict[str, Any]:
         return {**super().health(), "superseded_odometry": self.superseded}
 
     def robot_states(self) -> dict[str, object]:
+        t = self.table
         return {
             rid: {
-                "active": t.active,
-                "state": "braking" if t.braking else ("tracking" if t.active else "idle"),
-                "last_seq": t.last_seq,
-                "commands": t.commands,
+                "active": bool(t.active[i]),
+                "state": "braking" if t.braking[i] else ("tracking" if t.active[i] else "idle"),
+                "last_seq": int(t.last_seq[i]),
+                "commands": int(t.commands[i]),
             }
-            for rid, t in self.tracks.items()
+            for i, rid in enumerate(self.ids)
         }
+
+    # -- what it knows of one robot (for tests and tools) ------------------------------
+
+    def reference_of(self, robot_id: str) -> ReferencePosture | None:
+        t, i = self.table, self.row[robot_id]
+        if not t.has_reference[i]:
+            return None
+        return ReferencePosture(
+            robot_id=robot_id, seq=int(t.r_seq[i]), stamp=float(t.r_stamp[i]), x=float(t.r_x[i]),
+            y=float(t.r_y[i]), theta=float(t.r_theta[i]), v=float(t.r_v[i]), omega=float(t.r_omega[i]),
+        )  # fmt: skip
+
+    def pending_of(self, robot_id: str) -> int | None:
+        """seq of the robot's odometry waiting for an answer."""
+        i = self.row[robot_id]
+        return int(self.table.p_seq[i]) if self.table.pending[i] else None
+
+    def last_command_of(self, robot_id: str) -> AccelerationCommand | None:
+        t, i = self.table, self.row[robot_id]
+        if not t.answered[i]:
+            return None
+        return AccelerationCommand(
+            robot_id=robot_id, seq=int(t.last_seq[i]), stamp=float(t.last_stamp[i]),
+            linear_accel=float(t.last_a[i]), angular_accel=float(t.last_beta[i]),
+        )  # fmt: skip
 
     # -- one pass of the loop -------------------------------------------------
 
     def receive(self, items: list[tuple[object, msgspec.Struct]]) -> None:
-        now = time.monotonic()
-        touched = self._touched
-        for topic, message in items:
-            touched.add(message.robot_id)  # type: ignore[attr-defined]
-            if topic is REFERENCE:
-                assert isinstance(message, ReferencePosture)
-                track = self.tracks[message.robot_id]
-                if self.clock == "lockstep" or track.reference is None:
-                    track.reference = message
-                    continue
-                # Real time: the newest reference is the one with the latest stamp (a planner
-                # restarted with another epoch counts seq from 0 again), never one from the future.
-                ahead = message.stamp - time.time()
-                if ahead > self.reference_timeout:
-                    self.counters.reject("out_of_range", f"{message.robot_id}: reference stamped {ahead:.3f} s ahead")
-                elif message.stamp < track.reference.stamp:
-                    self.counters.reject(
-                        "out_of_order", f"{message.robot_id}: reference stamp {message.stamp} < {track.reference.stamp}"
-                    )
-                else:
-                    track.reference = message
-            else:
-                assert isinstance(message, Odometry)
-                self._receive_odometry(self.tracks[message.robot_id], message, now)
+        """Take what the inboxes queued: references first (odometry does not depend on them), then odometry."""
+        references = [m for topic, m in items if topic is REFERENCE or topic is REFERENCE_BATCH]
+        if references:
+            self._receive_references(PostureColumns.of(references, self.row))
+        odometry = [(topic is ODOMETRY_BATCH, m) for topic, m in items if topic is ODOMETRY or topic is ODOMETRY_BATCH]
+        if odometry:
+            batched = np.fromiter((b for b, _ in odometry), dtype=bool, count=len(odometry))
+            self._receive_odometry(PostureColumns.of([m for _, m in odometry], self.row), batched)
 
-    def _receive_odometry(self, track: RobotTrack, odometry: Odometry, now: float) -> None:
-        if odometry.seq == track.last_seq and track.last_command is not None:
-            self.publishers[odometry.robot_id].put(track.last_command)  # a resent step: same answer
-            self.counters.count_sent()
-            return
-        if odometry.seq < track.last_seq and track.active:
-            self.counters.reject("out_of_order", f"{odometry.robot_id}: seq {odometry.seq} after {track.last_seq}")
-            return
-        if track.pending is not None and odometry.seq < track.pending.seq:
-            self.counters.reject("out_of_order", f"{odometry.robot_id}: seq {odometry.seq} after {track.pending.seq}")
-            return
-        if self.clock != "lockstep" and time.time() - odometry.stamp > self.odometry_timeout:
-            self.counters.reject(
-                "stale", f"{odometry.robot_id}: odometry stamped {time.time() - odometry.stamp:.3f} s ago"
-            )
-            return
-        if not track.active:
-            self.law.add(odometry.robot_id)
-            track.active = True
-            track.joined_at = now
-            log.info("robot %s joined", odometry.robot_id)
-        if track.pending is not None:
+    def _reject(self, reason: str, rows: np.ndarray, why: np.ndarray | None, detail: str) -> None:
+        """Count (and log, rate-limited) one rejection per message; ``why`` holds each message's number."""
+        for j, row in enumerate(rows.tolist()):
+            shown = "" if why is None else f" {why[j]}"
+            self.counters.reject(reason, f"{self.ids[row]}: {detail}{shown}")
+
+    def _receive_references(self, refs: PostureColumns) -> None:
+        t = self.table
+        wall = time.time()
+        for group in generations(refs.rows):
+            g = refs.take(group)
+            r = g.rows
+            take = np.ones(len(r), dtype=bool)
+            if self.clock != "lockstep":
+                # Real time: the newest reference is the one with the latest stamp (a planner restarted
+                # with another epoch counts seq from 0 again), never one from the future.
+                ahead = g.stamp - wall
+                future = ahead > self.reference_timeout
+                older = ~future & t.has_reference[r] & (g.stamp < t.r_stamp[r])
+                if future.any():
+                    self._reject("out_of_range", r[future], ahead[future], "reference stamped ahead by (s)")
+                if older.any():
+                    self._reject("out_of_order", r[older], g.stamp[older], "reference older than the newest, stamp")
+                take = ~future & ~older
+            r = r[take]
+            t.has_reference[r] = True
+            t.r_seq[r] = g.seq[take]
+            for name in ("stamp", "x", "y", "theta", "v", "omega"):
+                getattr(t, f"r_{name}")[r] = getattr(g, name)[take]
+            self._touched[r] = True
+
+    def _receive_odometry(self, odoms: PostureColumns, batched: np.ndarray) -> None:
+        t = self.table
+        now, wall = time.monotonic(), time.time()
+        joined = False
+        for group in generations(odoms.rows):
+            g = odoms.take(group)
+            r = g.rows
+            t.batched[r] = batched[group]
+            self._touched[r] = True
+            resent = t.answered[r] & (g.seq == t.last_seq[r])
+            if resent.any():
+                self._resend(r[resent])  # a resent step: the same answer
+            fresh = ~resent
+            behind = fresh & t.active[r] & (g.seq < t.last_seq[r])
+            behind |= fresh & ~behind & t.pending[r] & (g.seq < t.p_seq[r])
+            if behind.any():
+                self._reject("out_of_order", r[behind], g.seq[behind], "odometry older than the newest, seq")
+            take = fresh & ~behind
+            if self.clock != "lockstep":
+                age = wall - g.stamp
+                stale = take & (age > self.odometry_timeout)
+                if stale.any():
+                    self._reject("stale", r[stale], np.round(age[stale], 3), "odometry stamped this long ago (s)")
+                take &= ~stale
+            r = r[take]
+            newcomers = r[~t.active[r]]
+            for row in newcomers.tolist():
+                self.law.add(self.ids[row])
+                log.info("robot %s joined", self.ids[row])
+            if len(newcomers):
+                t.active[newcomers] = True
+                t.joined_at[newcomers] = now
+                joined = True
             # The previous odometry was never answered: its robot keeps its last command one period longer.
-            self.superseded += 1
-        track.pending = odometry
-        track.last_odometry_at = now
-        self._pending.add(odometry.robot_id)
+            self.superseded += int(np.count_nonzero(t.pending[r]))
+            t.pending[r] = True
+            t.p_seq[r] = g.seq[take]
+            for name in ("stamp", "x", "y", "theta", "v", "omega"):
+                getattr(t, f"p_{name}")[r] = getattr(g, name)[take]
+            t.last_odometry_at[r] = now
+        if joined:
+            self._refresh_law_rows()
 
-    def _reference_state(self, track: RobotTrack, now: float) -> str:
-        """'ready' (track it), 'brake' (reference stale or missing too long) or 'wait'."""
-        odometry, reference = track.pending, track.reference
-        if odometry is None:
-            return "wait"
-        if self.clock == "lockstep":
-            return "ready" if reference is not None and reference.seq == odometry.seq else "wait"
-        if reference is None:
-            return "brake" if now - track.joined_at > self.reference_timeout else "wait"
-        return "ready" if odometry.stamp - reference.stamp <= self.reference_timeout else "brake"
+    def _refresh_law_rows(self) -> None:
+        active = np.flatnonzero(self.table.active)
+        self._law_rows[:] = -1
+        self._law_rows[active] = self.law.indices([self.ids[i] for i in active.tolist()])
 
     def compute(self) -> int:
         """Commands for every robot with new odometry; returns how many were sent."""
+        t = self.table
         now = time.monotonic()
         # Only a robot with unanswered odometry can be ready or braking, and its state changes
         # only when its odometry or reference arrives, or (real time) as its reference ages:
-        # each pass looks at the robots just heard from, and every robot pending only every
-        # 50 ms. A lockstep step of N robots arrives in many small bursts; looking at all N on
-        # every burst made a step cost O(N²).
+        # each pass looks at the robots just heard from, and every robot pending only every 50 ms.
         if self.clock != "lockstep" and now - self._last_full_pass > 0.05:
-            pool, self._last_full_pass = self._pending, now
+            pool, self._last_full_pass = t.pending.copy(), now
         else:
-            pool = self._pending & self._touched
-        self._touched = set()
-        candidates = sorted(pool, key=self._index.__getitem__)
-        states = {rid: self._reference_state(self.tracks[rid], now) for rid in candidates}
-        braking = [rid for rid, state in states.items() if state == "brake"]
-        if braking:
+            pool = t.pending & self._touched
+        self._touched[:] = False
+        rows = np.flatnonzero(pool)
+        if len(rows) == 0:
+            return 0
+        has_reference = t.has_reference[rows]
+        if self.clock == "lockstep":
+            ready = has_reference & (t.r_seq[rows] == t.p_seq[rows])
+            brake = np.zeros(len(rows), dtype=bool)
+        else:
+            fresh = t.p_stamp[rows] - t.r_stamp[rows] <= self.reference_timeout
+            ready = has_reference & fresh
+            brake = (has_reference & ~fresh) | (~has_reference & (now - t.joined_at[rows] > self.reference_timeout))
+        braking, ready = rows[brake], rows[ready]
+        if len(braking):
             self._brake(braking)
-        ready = [rid for rid, state in states.items() if state == "ready"]
-        for rid in ready:
-            if self.tracks[rid].braking:
-                self.tracks[rid].braking = False
-                log.info("robot %s: reference fresh again, tracking", rid)
-        if not ready:
+        if len(ready) == 0:
             return len(braking)
-        odoms = [self.tracks[rid].pending for rid in ready]
-        refs = [self.tracks[rid].reference for rid in ready]
-        column = np.array
-        reference = ReferenceArrays(
-            column([r.x for r in refs]),  # type: ignore[union-attr]
-            column([r.y for r in refs]),  # type: ignore[union-attr]
-            column([r.theta for r in refs]),  # type: ignore[union-attr]
-            column([r.v for r in refs]),  # type: ignore[union-attr]
-            column([r.omega for r in refs]),  # type: ignore[union-attr]
-        )
+        for row in ready[t.braking[ready]].tolist():
+            log.info("robot %s: reference fresh again, tracking", self.ids[row])
+        t.braking[ready] = False
+        reference = ReferenceArrays(t.r_x[ready], t.r_y[ready], t.r_theta[ready], t.r_v[ready], t.r_omega[ready])
         if self.clock != "lockstep":
-            elapsed = column([o.stamp - r.stamp for o, r in zip(odoms, refs, strict=True)])  # type: ignore[union-attr]
-            reference = advance_reference(reference, elapsed)
-        inputs = ControlInputs(
-            *reference,
-            column([o.x for o in odoms]),  # type: ignore[union-attr]
-            column([o.y for o in odoms]),  # type: ignore[union-attr]
-            column([o.theta for o in odoms]),  # type: ignore[union-attr]
-            column([o.v for o in odoms]),  # type: ignore[union-attr]
-            column([o.omega for o in odoms]),  # type: ignore[union-attr]
-        )
-        output = self.law.step(inputs, rows=self.law.indices(ready))
+            reference = advance_reference(reference, t.p_stamp[ready] - t.r_stamp[ready])
+        inputs = ControlInputs(*reference, t.p_x[ready], t.p_y[ready], t.p_theta[ready], t.p_v[ready], t.p_omega[ready])
+        output = self.law.step(inputs, rows=self._law_rows[ready])
         self._send(ready, output.linear_accel, output.angular_accel)
         return len(ready) + len(braking)
 
-    def _brake(self, robots: list[str]) -> None:
+    def _brake(self, rows: np.ndarray) -> None:
         """Command a stop within the box to robots whose reference is stale."""
-        odoms = [self.tracks[rid].pending for rid in robots]
+        t = self.table
         a, beta = braking_command(
-            np.array([o.v for o in odoms]),  # type: ignore[union-attr]
-            np.array([o.omega for o in odoms]),  # type: ignore[union-attr]
-            a_max=self.params.a_max,
-            beta_max=self.params.beta_max,
-            dt=self.params.dt,
+            t.p_v[rows], t.p_omega[rows], a_max=self.params.a_max, beta_max=self.params.beta_max, dt=self.params.dt
         )
-        for rid in robots:
-            track = self.tracks[rid]
-            if not track.braking:
-                track.braking = True
-                log.warning("robot %s: reference stale or missing, braking", rid)
-        self._send(robots, a, beta)
+        for row in rows[~t.braking[rows]].tolist():
+            log.warning("robot %s: reference stale or missing, braking", self.ids[row])
+        t.braking[rows] = True
+        self._send(rows, a, beta)
 
-    def _send(self, robots: list[str], linear_accel: np.ndarray, angular_accel: np.ndarray) -> None:
+    def _send(self, rows: np.ndarray, linear_accel: np.ndarray, angular_accel: np.ndarray) -> None:
         """Answer each robot's pending odometry with its command (same seq and stamp), and remember it."""
-        for j, rid in enumerate(robots):
-            track = self.tracks[rid]
-            odometry = track.pending
-            assert odometry is not None
-            payload = self._encoder.encode(
-                AccelerationCommand(
-                    robot_id=rid,
-                    seq=odometry.seq,
-                    stamp=odometry.stamp,
-                    linear_accel=float(linear_accel[j]),
-                    angular_accel=float(angular_accel[j]),
-                )
+        t = self.table
+        t.last_seq[rows] = t.p_seq[rows]
+        t.last_stamp[rows] = t.p_stamp[rows]
+        t.last_a[rows] = linear_accel
+        t.last_beta[rows] = angular_accel
+        t.answered[rows] = True
+        t.pending[rows] = False
+        t.commands[rows] += 1
+        self._publish(rows)
+
+    def _resend(self, rows: np.ndarray) -> None:
+        self._publish(rows)
+
+    def _publish(self, rows: np.ndarray) -> None:
+        """The last command of each robot ``rows``, on the wire its odometry came by: one batch for the
+        batched, one put for each other."""
+        t = self.table
+        ids = self.ids
+        commands = [
+            UncheckedCommand(robot_id=ids[row], seq=seq, stamp=stamp, linear_accel=a, angular_accel=beta)
+            for row, seq, stamp, a, beta in zip(
+                rows.tolist(), t.last_seq[rows].tolist(), t.last_stamp[rows].tolist(), t.last_a[rows].tolist(),
+                t.last_beta[rows].tolist(), strict=True,
             )
-            self.publishers[rid].put(payload)
-            track.last_seq, track.last_command, track.pending = odometry.seq, payload, None
-            track.commands += 1
-        self._pending.difference_update(robots)
-        self.counters.count_sent(len(robots))
+        ]  # fmt: skip
+        batched = t.batched[rows]
+        encode = self._encoder.encode
+        if batched.all():
+            self.batch_publisher.put(encode({"sender": self.name, "items": commands}))
+        else:
+            if batched.any():
+                items = [c for c, b in zip(commands, batched.tolist(), strict=True) if b]
+                self.batch_publisher.put(encode({"sender": self.name, "items": items}))
+            for command, b in zip(commands, batched.tolist(), strict=True):
+                if not b:
+                    self.publishers[command.robot_id].put(encode(command))  # type: ignore[attr-defined]
+        self.counters.count_sent(len(commands))
 
     def expire(self) -> None:
         """Forget robots whose odometry stopped: they left, or their link is down."""
         if self.clock == "lockstep":
             return  # a lockstep fleet waits for its slowest member; nobody times out
-        now = time.monotonic()
-        for rid, track in self.tracks.items():
-            if track.active and now - track.last_odometry_at > self.odometry_timeout:
-                track.active, track.pending, track.last_seq, track.last_command = False, None, -1, None
-                self._pending.discard(rid)
-                self.law.remove(rid)
-                log.warning("robot %s left: no odometry for %.2f s", rid, self.odometry_timeout)
+        t = self.table
+        gone = np.flatnonzero(t.active & (time.monotonic() - t.last_odometry_at > self.odometry_timeout))
+        if len(gone) == 0:
+            return
+        t.forget(gone)
+        for row in gone.tolist():
+            self.law.remove(self.ids[row])
+            log.warning("robot %s left: no odometry for %.2f s", self.ids[row], self.odometry_timeout)
+        self._refresh_law_rows()
 
     def run(self) -> None:
         last_expiry = time.monotonic()

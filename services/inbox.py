@@ -17,7 +17,7 @@ from typing import Any, Generic, TypeVar
 import msgspec
 import zenoh
 
-from zentrack.schemas.topics import Topic, parse_key
+from zentrack.schemas.topics import BatchTopic, Topic, parse_batch_key, parse_key
 
 T = TypeVar("T", bound=msgspec.Struct)
 
@@ -86,13 +86,13 @@ class Inbox(Generic[T]):
         counters: Counters,
         *,
         accept: Collection[str] | Callable[[str], bool] | None = None,
-        sink: queue.SimpleQueue[tuple[Topic, Any]] | None = None,
+        sink: queue.SimpleQueue[tuple[Topic | BatchTopic, Any]] | None = None,
     ) -> None:
         self.topic = topic
         self.counters = counters
         self._decoder: msgspec.json.Decoder[T] = msgspec.json.Decoder(topic.schema)
         self._accept = accept
-        self.queue: queue.SimpleQueue[tuple[Topic, Any]] = sink if sink is not None else queue.SimpleQueue()
+        self.queue: queue.SimpleQueue[tuple[Topic | BatchTopic, Any]] = queue.SimpleQueue() if sink is None else sink
 
     def accepts(self, robot_id: str) -> bool:
         if self._accept is None:
@@ -128,6 +128,62 @@ class Inbox(Generic[T]):
             self.queue.put((self.topic, message))
 
 
+class BatchInbox:
+    """The batches of one kind from every sender of a fleet, queued item by item into an ``Inbox``'s queue.
+
+    A batch is refused whole (counted by reason, as a per-robot payload) when
+    it does not decode or its key's sender is not its ``sender``; once it
+    decodes, every item is valid. Items for robots that the fleet has but
+    this service does not serve (another shard's) are skipped silently;
+    items for robots outside the fleet are counted as ``unknown_robot``.
+    """
+
+    def __init__(self, topic: BatchTopic, items: Inbox[Any], *, fleet_robots: Collection[str]) -> None:
+        self.topic = topic
+        self.items = items
+        self.counters = items.counters
+        self._decoder: msgspec.json.Decoder[Any] = msgspec.json.Decoder(topic.schema)
+        self._fleet_robots = fleet_robots
+
+    def decode(self, key: str, payload: bytes) -> Any | None:
+        """The batch of ``payload`` on ``key``, or None after counting why not."""
+        parsed = parse_batch_key(key)
+        if parsed is None or parsed[2] is not self.topic:
+            self.counters.reject("bad_key", f"{key}")
+            return None
+        try:
+            batch = self._decoder.decode(payload)
+        except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+            self.counters.reject(classify_rejection(payload, exc), f"{key}: {exc}")
+            return None
+        if batch.sender != parsed[1]:
+            self.counters.reject("key_mismatch", f"{key}: sender {batch.sender!r}")
+            return None
+        return batch
+
+    def accepted(self, batch: Any) -> list[Any]:
+        """The items of ``batch`` for robots served here."""
+        accepts = self.items.accepts
+        taken = []
+        for item in batch.items:
+            if accepts(item.robot_id):
+                taken.append(item)
+            elif item.robot_id not in self._fleet_robots:
+                self.counters.reject("unknown_robot", f"{self.topic.key('*', batch.sender)}: robot {item.robot_id!r}")
+        return taken
+
+    def callback(self, sample: zenoh.Sample) -> None:
+        batch = self.decode(str(sample.key_expr), sample.payload.to_bytes())
+        if batch is None:
+            self.counters.count_received()  # one refused message
+            return
+        self.counters.count_received(len(batch.items))  # counted as per-robot messages, whatever the wire
+        put = self.items.queue.put
+        topic = self.topic  # queued with the batch topic: the loop answers each robot on the wire it came by
+        for item in self.accepted(batch):
+            put((topic, item))
+
+
 LINGER_S = 0.001
 """How long a loop keeps collecting after a message, while more keep coming: a fleet's burst of
 one message per robot then becomes one vectorised pass instead of hundreds of small ones, each
@@ -135,12 +191,12 @@ with the fixed cost of its numpy calls (measured: docs/performance.md, "Fleet ov
 
 
 def drain(
-    inbox: queue.SimpleQueue[tuple[Topic, Any]],
+    inbox: queue.SimpleQueue[tuple[Topic | BatchTopic, Any]],
     *,
     timeout: float,
     linger: float = 0.0,
     expected: int | None = None,
-) -> list[tuple[Topic, Any]]:
+) -> list[tuple[Topic | BatchTopic, Any]]:
     """Everything queued: waits up to ``timeout`` for the first item, then takes the rest.
 
     With ``linger`` > 0 it goes on taking items as long as each comes within

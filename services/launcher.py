@@ -28,7 +28,7 @@ from zentrack.services.manager import ProcessManager, ProcessSpec
 from zentrack.services.monitor import FleetMonitor
 from zentrack.services.perf_stats import cpu_seconds
 from zentrack.services.runtime import FINAL_HEALTH
-from zentrack.services.transport import Clock, ZenohMode, ZenohOptions, open_session
+from zentrack.services.transport import Clock, Wire, ZenohMode, ZenohOptions, open_session
 
 log = logging.getLogger("zentrack.launcher")
 
@@ -54,6 +54,7 @@ class RunOptions:
     listen: tuple[str, ...] = ()
     controllers: int = 1
     robot_sims: int = 1
+    wire: Wire = "batch"
     start_delay: float = 3.0
     # The hub is the launcher's own session, embedded in its process. As a
     # router it forwards between every session connected to it, so an outside
@@ -130,7 +131,8 @@ class FleetRun:
                     writes_output=True,
                 )
             )
-        table.append(ProcessSpec("planner", ("planner", "--name", "planner", *epoch, *common)))
+        wire = ["--wire", o.wire]
+        table.append(ProcessSpec("planner", ("planner", "--name", "planner", *wire, *epoch, *common)))
         all_ids = [r.id for r in self.fleet.robots]
         for i, shard in enumerate(shards(all_ids, o.controllers)):
             name = "controller" if o.controllers == 1 else f"controller-{i}"
@@ -141,7 +143,7 @@ class FleetRun:
             for i, shard in enumerate(shards(simulated, o.robot_sims)):
                 name = "robot-sim" if o.robot_sims == 1 else f"robot-sim-{i}"
                 robots = [] if o.robot_sims == 1 and len(simulated) == len(all_ids) else ["--robots", ",".join(shard)]
-                args = ("robot-sim", "--name", name, "--duration", repr(o.duration), *robots, *epoch, *common)
+                args = ("robot-sim", "--name", name, "--duration", repr(o.duration), *robots, *wire, *epoch, *common)
                 table.append(ProcessSpec(name, args, exits_when_done=True))
         return table
 

@@ -21,17 +21,33 @@ from typing import Any
 import msgspec
 import zenoh
 
-from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
-from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE, alive_all, fleet_keys, parse_key
+from zentrack.schemas.messages import AccelerationCommand, Odometry, OdometryBatch, ReferencePosture
+from zentrack.schemas.topics import (
+    BATCH,
+    COMMAND,
+    COMMAND_BATCH,
+    ODOMETRY,
+    ODOMETRY_BATCH,
+    REFERENCE,
+    REFERENCE_BATCH,
+    alive_all,
+    batch_keys,
+    fleet_keys,
+    parse_batch_key,
+    parse_key,
+)
 from zentrack.services.core.metrics import TrackingMetrics
 from zentrack.services.core.run_record import RunColumns, robot_run, run_metrics
 from zentrack.services.inbox import Counters, classify_rejection
 
 log = logging.getLogger("zentrack.monitor")
 
+BATCH_ODOMETRY_CHUNK = f"/{BATCH}/{ODOMETRY.kind}/"
+BATCH_COMMAND_CHUNK = f"/{BATCH}/{COMMAND.kind}/"
+
 
 class FleetMonitor:
-    """Subscribes to ``zentrack/<fleet>/*/*`` and to the fleet's liveliness tokens."""
+    """Subscribes to ``zentrack/<fleet>/*/*``, ``zentrack/<fleet>/@batch/*/*`` and the fleet's liveliness tokens."""
 
     def __init__(self, session: zenoh.Session, fleet: str) -> None:
         self.fleet = fleet
@@ -42,7 +58,7 @@ class FleetMonitor:
         self.commands: dict[str, list[AccelerationCommand]] = defaultdict(list)
         self.first_odometry_at: float | None = None  # monotonic receive times, for throughput
         self.last_odometry_at: float | None = None
-        self._last_odometry: bytes | None = None
+        self._last_odometry: tuple[bool, bytes] | None = None  # (batched, payload)
         self._raw: list[tuple[str, bytes]] = []  # (key, payload) not yet decoded
         self.last_sample_at = time.monotonic()  # of the newest odometry or command
         self.alive: set[str] = set()
@@ -51,26 +67,32 @@ class FleetMonitor:
         self._decoders: dict[str, msgspec.json.Decoder[Any]] = {
             t.kind: msgspec.json.Decoder(t.schema) for t in (ODOMETRY, REFERENCE, COMMAND)
         }
+        self._batch_decoders: dict[str, msgspec.json.Decoder[Any]] = {
+            t.kind: msgspec.json.Decoder(t.schema) for t in (ODOMETRY_BATCH, REFERENCE_BATCH, COMMAND_BATCH)
+        }
         self._odometry_decoder: msgspec.json.Decoder[Odometry] = msgspec.json.Decoder(Odometry)
+        self._odometry_batch_decoder: msgspec.json.Decoder[OdometryBatch] = msgspec.json.Decoder(OdometryBatch)
         self._store: dict[str, dict[str, list[Any]]] = {
             ODOMETRY.kind: self.odometry,
             REFERENCE.kind: self.references,
             COMMAND.kind: self.commands,
         }
         self._subscriber = session.declare_subscriber(fleet_keys(fleet), self._on_sample)
+        self._batch_subscriber = session.declare_subscriber(batch_keys(fleet), self._on_sample)
         self._liveliness = session.liveliness().declare_subscriber(alive_all(fleet, "*"), self._on_token, history=True)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         payload = sample.payload.to_bytes()
-        if key.endswith("/odom"):
+        batched = BATCH_ODOMETRY_CHUNK in key
+        if batched or key.endswith("/odom"):
             now = time.monotonic()
             if self.first_odometry_at is None:
                 self.first_odometry_at = now
             self.last_odometry_at = now
             self.last_sample_at = now
-            self._last_odometry = payload
-        elif key.endswith("/cmd"):
+            self._last_odometry = (batched, payload)
+        elif key.endswith("/cmd") or BATCH_COMMAND_CHUNK in key:
             self.last_sample_at = time.monotonic()
         self._raw.append((key, payload))  # list.append is atomic: no lock on the hot path
 
@@ -92,6 +114,7 @@ class FleetMonitor:
             for key, payload in raw:
                 parsed = parse_key(key)
                 if parsed is None:
+                    self._ingest_batch(key, payload)
                     continue
                 _, robot_id, topic = parsed
                 decoder = self._decoders.get(topic.kind)
@@ -108,12 +131,36 @@ class FleetMonitor:
                 self.counters.count_received()
                 self._store[topic.kind][robot_id].append(message)
 
-    def _newest_odometry(self) -> Odometry | None:
-        payload = self._last_odometry
-        if payload is None:
-            return None
+    def _ingest_batch(self, key: str, payload: bytes) -> None:
+        parsed = parse_batch_key(key)
+        if parsed is None:
+            return
+        decoder = self._batch_decoders.get(parsed[2].kind)
+        if decoder is None:
+            return
         try:
-            return self._odometry_decoder.decode(payload)
+            batch = decoder.decode(payload)
+        except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+            self.counters.reject(classify_rejection(payload, exc), f"{key}: {exc}")
+            return
+        if batch.sender != parsed[1]:
+            self.counters.reject("key_mismatch", key)
+            return
+        store = self._store[parsed[2].kind]
+        for message in batch.items:
+            store[message.robot_id].append(message)
+        self.counters.count_received(len(batch.items))
+
+    def _newest_odometry(self) -> Odometry | None:
+        newest = self._last_odometry
+        if newest is None:
+            return None
+        batched, payload = newest
+        try:
+            if not batched:
+                return self._odometry_decoder.decode(payload)
+            items = self._odometry_batch_decoder.decode(payload).items
+            return items[0] if items else None
         except (msgspec.ValidationError, msgspec.DecodeError):
             return None  # garbage on an odometry key: the progress bar waits for the next one
 
@@ -165,7 +212,7 @@ class FleetMonitor:
         return self.last_odometry_at - self.first_odometry_at
 
     def close(self) -> None:
-        for entity in (self._subscriber, self._liveliness):
+        for entity in (self._subscriber, self._batch_subscriber, self._liveliness):
             try:
                 entity.undeclare()  # type: ignore[no-untyped-call]
             except Exception as exc:  # the session may already be closing

@@ -16,12 +16,12 @@ import numpy as np
 import zenoh
 
 from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.messages import Odometry, ReferencePosture
-from zentrack.schemas.topics import ODOMETRY, REFERENCE
+from zentrack.schemas.messages import Odometry, ReferenceBatch, ReferencePosture
+from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
-from zentrack.services.inbox import LINGER_S, Inbox, drain
+from zentrack.services.inbox import LINGER_S, BatchInbox, Inbox, drain
 from zentrack.services.runtime import Service, sleep_until
-from zentrack.services.transport import Clock, declare_control_publisher
+from zentrack.services.transport import Clock, Wire, declare_control_publisher
 
 log = logging.getLogger("zentrack.planner")
 
@@ -37,8 +37,10 @@ class Planner(Service):
         clock: Clock,
         epoch: float | None = None,
         name: str = "planner",
+        wire: Wire = "batch",
     ) -> None:
         super().__init__(session, fleet, name=name, clock=clock)
+        self.wire = wire
         self.specs = list(fleet.robots)  # outside robots are planned for too
         self.ids = [s.id for s in self.specs]
         self.row = {rid: i for i, rid in enumerate(self.ids)}
@@ -51,33 +53,40 @@ class Planner(Service):
             self.keep(declare_control_publisher(session, REFERENCE, REFERENCE.key(fleet.name, rid), clock=clock))
             for rid in self.ids
         ]
+        self.batch_publisher = self.keep(
+            declare_control_publisher(session, REFERENCE_BATCH, REFERENCE_BATCH.key(fleet.name, name), clock=clock)
+        )
         self.simulated = len(fleet.simulated)
         self.odometry: Inbox[Odometry] | None = None
         if clock == "lockstep":
+            # Lockstep answers each odometry on the wire it came by (a batch with a batch).
             self.odometry = Inbox(ODOMETRY, self.counters, accept=self.row)
+            batches = BatchInbox(ODOMETRY_BATCH, self.odometry, fleet_robots=self.row)
             self.keep(session.declare_subscriber(ODOMETRY.all_robots(fleet.name), self.odometry.callback))
+            self.keep(session.declare_subscriber(ODOMETRY_BATCH.all_senders(fleet.name), batches.callback))
 
     def robot_states(self) -> dict[str, object]:
         return {
             rid: {"state": "planned", "references_published": int(self.published[i])} for i, rid in enumerate(self.ids)
         }
 
-    def publish(self, rows: np.ndarray, t: np.ndarray, seq: np.ndarray, stamps: np.ndarray) -> None:
-        """Publish the references of robots ``rows`` at path times ``t``."""
+    def publish(self, rows: np.ndarray, t: np.ndarray, seq: np.ndarray, stamps: np.ndarray, *, wire: Wire) -> None:
+        """Publish the references of robots ``rows`` at path times ``t``, in one batch or one put per robot."""
         subset = ReferencePaths(*(column[rows] for column in self.paths))
         ref = posture_at(subset, t)
-        for j, row in enumerate(rows.tolist()):
-            message = ReferencePosture(
-                robot_id=self.ids[row],
-                seq=int(seq[j]),
-                stamp=float(stamps[j]),
-                x=float(ref.x[j]),
-                y=float(ref.y[j]),
-                theta=float(ref.theta[j]),
-                v=float(ref.v[j]),
-                omega=float(ref.omega[j]),
+        ids = self.ids
+        messages = [
+            ReferencePosture(robot_id=ids[row], seq=k, stamp=stamp, x=x, y=y, theta=theta, v=v, omega=omega)
+            for row, k, stamp, x, y, theta, v, omega in zip(
+                rows.tolist(), seq.tolist(), stamps.tolist(), ref.x.tolist(), ref.y.tolist(), ref.theta.tolist(),
+                ref.v.tolist(), ref.omega.tolist(), strict=True,
             )
-            self.publishers[row].put(self._encoder.encode(message))
+        ]  # fmt: skip
+        if wire == "batch":
+            self.batch_publisher.put(self._encoder.encode(ReferenceBatch(sender=self.name, items=messages)))
+        else:
+            for row, message in zip(rows.tolist(), messages, strict=True):
+                self.publishers[row].put(self._encoder.encode(message))
         self.published[rows] += 1
         self.counters.count_sent(len(rows))
 
@@ -93,7 +102,7 @@ class Planner(Service):
         while sleep_until(self.epoch + k * self.dt, self.stop):
             stamp = self.epoch + k * self.dt
             n = len(all_rows)
-            self.publish(all_rows, np.full(n, k * self.dt), np.full(n, k), np.full(n, stamp))
+            self.publish(all_rows, np.full(n, k * self.dt), np.full(n, k), np.full(n, stamp), wire=self.wire)
             # Skip periods that are already over rather than bursting to catch up.
             k = max(k + 1, int((time.time() - self.epoch) / self.dt) + 1)
 
@@ -104,9 +113,12 @@ class Planner(Service):
             items = drain(self.odometry.queue, timeout=0.1, linger=LINGER_S, expected=self.simulated)
             if not items:
                 continue
-            # One reference per (robot, step), whatever number of copies arrived.
-            wanted = {(m.robot_id, m.seq) for _, m in items}
-            rows = np.array([self.row[rid] for rid, _ in wanted], dtype=np.intp)
-            seq = np.array([s for _, s in wanted], dtype=np.int64)
-            t = seq * self.dt
-            self.publish(rows, t, seq, t)
+            # One reference per (robot, step) and wire, whatever number of copies arrived.
+            for wire, topic in (("batch", ODOMETRY_BATCH), ("robot", ODOMETRY)):
+                wanted = {(m.robot_id, m.seq): None for kind, m in items if kind is topic}
+                if not wanted:
+                    continue
+                rows = np.array([self.row[rid] for rid, _ in wanted], dtype=np.intp)
+                seq = np.array([s for _, s in wanted], dtype=np.int64)
+                t = seq * self.dt
+                self.publish(rows, t, seq, t, wire=wire)  # type: ignore[arg-type]

@@ -22,21 +22,22 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import msgspec
 import numpy as np
 import zenoh
 
 from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.messages import AccelerationCommand, Odometry, RobotStatus
-from zentrack.schemas.topics import COMMAND, ODOMETRY, STATUS, alive_key
+from zentrack.schemas.messages import AccelerationCommand, Odometry, OdometryBatch, RobotStatus
+from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, STATUS, alive_key
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.robot_model import RobotState, robot_step
 from zentrack.services.core.simulation import initial_state, step_count
-from zentrack.services.inbox import LINGER_S, Inbox, drain
+from zentrack.services.inbox import LINGER_S, BatchInbox, Inbox, drain
 from zentrack.services.perf_stats import LatencyStats, PeriodStats
 from zentrack.services.runtime import PeerWatch, Service, sleep_until, wait_for_roles
-from zentrack.services.transport import Clock, declare_control_publisher
+from zentrack.services.transport import Clock, Wire, declare_control_publisher
 
 log = logging.getLogger("zentrack.robot_sim")
 
@@ -65,8 +66,10 @@ class RobotSim(Service):
         resend_after: float = 0.25,
         startup_timeout: float = 30.0,
         command_timeout: float = 0.5,
+        wire: Wire = "batch",
     ) -> None:
         super().__init__(session, fleet, name=name, clock=clock)
+        self.wire = wire
         wanted = None if robots is None else set(robots)
         self.specs = [s for s in fleet.simulated if wanted is None or s.id in wanted]
         if not self.specs:
@@ -100,8 +103,15 @@ class RobotSim(Service):
         self.status_publishers = [
             declare_control_publisher(session, STATUS, STATUS.key(fleet.name, rid), clock=clock) for rid in self.ids
         ]
+        self.batch_publisher = self.keep(
+            declare_control_publisher(session, ODOMETRY_BATCH, ODOMETRY_BATCH.key(fleet.name, name), clock=clock)
+        )
         self.inbox: Inbox[AccelerationCommand] = Inbox(COMMAND, self.counters, accept=self.row)
+        self.batches = BatchInbox(COMMAND_BATCH, self.inbox, fleet_robots={r.id for r in fleet.robots})
+        # Commands on both wires, whatever this robot-sim sends: a controller answers on the wire
+        # the odometry came by, and a robot-sim restarted with the other wire must still be served.
         self.keep(session.declare_subscriber(COMMAND.all_robots(fleet.name), self._on_command))
+        self.keep(session.declare_subscriber(COMMAND_BATCH.all_senders(fleet.name), self._on_command_batch))
         self.peers = PeerWatch(self, ("controller", "planner"))
 
     def _on_command(self, sample: zenoh.Sample) -> None:
@@ -112,8 +122,19 @@ class RobotSim(Service):
         if command is not None:
             self.inbox.queue.put((received_at, command))  # type: ignore[arg-type]
 
+    def _on_command_batch(self, sample: zenoh.Sample) -> None:
+        received_at = time.monotonic()
+        batch = self.batches.decode(str(sample.key_expr), sample.payload.to_bytes())
+        if batch is None:
+            self.counters.count_received()
+            return
+        self.counters.count_received(len(batch.items))
+        put = self.inbox.queue.put
+        for command in self.batches.accepted(batch):
+            put((received_at, command))  # type: ignore[arg-type]
+
     def health(self) -> dict[str, object]:
-        return {**super().health(), "performance": self.performance()}
+        return {**super().health(), "wire": self.wire, "performance": self.performance()}
 
     def performance(self) -> dict[str, object]:
         return {"latency_ms": self.latency.summary_ms(), **self.periods.snapshot()}
@@ -140,24 +161,39 @@ class RobotSim(Service):
 
     def publish(self, rows: list[int] | None = None) -> None:
         stamp = self.stamp(self.k)
-        s = self.state
         if rows is None:
             self.sent_at[:] = time.monotonic()
         else:
             self.sent_at[rows] = time.monotonic()
-        for i in range(len(self.ids)) if rows is None else rows:
-            message = Odometry(
+        messages = [
+            Odometry(
                 robot_id=self.ids[i],
                 seq=self.k,
                 stamp=stamp,
-                x=float(s.x[i]),
-                y=float(s.y[i]),
-                theta=float(s.theta[i]),
-                v=float(s.v[i]),
-                omega=float(s.omega[i]),
+                x=x,
+                y=y,
+                theta=theta,
+                v=v,
+                omega=omega,
             )
-            self.publishers[i].put(self._encoder.encode(message))
+            for i, x, y, theta, v, omega in self._columns(rows)
+        ]
+        if self.wire == "batch":
+            self.batch_publisher.put(self._encoder.encode(OdometryBatch(sender=self.name, items=messages)))
+        else:
+            for message in messages:
+                self.publishers[self.row[message.robot_id]].put(self._encoder.encode(message))
         self.counters.count_sent(len(self.ids) if rows is None else len(rows))
+
+    def _columns(self, rows: list[int] | None) -> zip[tuple[int, float, float, float, float, float]]:
+        """(row, x, y, θ, v, ω) of robots ``rows`` (all when None), as Python numbers."""
+        s = self.state
+        picked: Any = slice(None) if rows is None else np.asarray(rows, dtype=np.intp)
+        return zip(
+            range(len(self.ids)) if rows is None else rows,
+            s.x[picked].tolist(), s.y[picked].tolist(), s.theta[picked].tolist(), s.v[picked].tolist(),
+            s.omega[picked].tolist(), strict=True,
+        )  # fmt: skip
 
     def take_commands(self, timeout: float, linger: float = 0.0, expected: int | None = None) -> int:
         """Take the commands queued (waiting up to ``timeout`` for the first); returns how many were new."""

@@ -15,10 +15,13 @@ import msgspec
 import zenoh
 
 from zentrack.schemas.errors import ConfigError
-from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE, Topic
+from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE, BatchTopic, Topic
 
 ZenohMode = Literal["peer", "client", "router"]
 Clock = Literal["real-time", "lockstep"]
+Wire = Literal["batch", "robot"]
+"""How a zentrack service sends control traffic: one put per step and kind on its ``@batch`` key
+(the default between zentrack's own services), or one put per robot on the robot's keys."""
 
 
 class ZenohOptions(msgspec.Struct, frozen=True, kw_only=True):
@@ -134,7 +137,9 @@ class KeyPublisher:
         """Nothing was declared; kept so that services can treat it like a publisher."""
 
 
-def declare_control_publisher(session: zenoh.Session, topic: Topic, key: str, *, clock: Clock) -> KeyPublisher:
+def declare_control_publisher(
+    session: zenoh.Session, topic: Topic | BatchTopic, key: str, *, clock: Clock
+) -> KeyPublisher:
     """A publisher for control traffic (odometry, references, commands, status).
 
     * no declared publisher per key: see ``KeyPublisher``.

@@ -382,7 +382,7 @@ def test_controller_orders_references_by_stamp(session: zenoh.Session) -> None:
         def reference(seq: int, stamp: float) -> ReferencePosture | None:
             message = ReferencePosture(robot_id="r0", seq=seq, stamp=stamp, x=0.0, y=0.0, theta=0.0, v=1.0, omega=0.0)
             controller.receive([(REFERENCE, message)])
-            return controller.tracks["r0"].reference
+            return controller.reference_of("r0")
 
         assert reference(500, now) is not None
         assert reference(499, now - 0.02).seq == 500  # type: ignore[union-attr]
@@ -411,14 +411,14 @@ def test_controller_refuses_stale_and_out_of_order_odometry_and_answers_a_duplic
         reference = ReferencePosture(robot_id="r0", seq=1, stamp=now, x=0.0, y=0.0, theta=0.0, v=1.0, omega=0.0)
         controller.receive([(REFERENCE, reference), odometry(10, now)])
         assert controller.compute() == 1
-        answer = controller.tracks["r0"].last_command
+        answer = controller.last_command_of("r0")
         sent = controller.counters.snapshot()["sent"]
         controller.receive([odometry(10, now)])  # the same step again
         assert controller.counters.snapshot()["sent"] == sent + 1
-        assert controller.tracks["r0"].last_command == answer and controller.tracks["r0"].pending is None
+        assert controller.last_command_of("r0") == answer and controller.pending_of("r0") is None
         controller.receive([odometry(9, now - 0.02)])
         controller.receive([odometry(11, now - 2.0)])
-        assert controller.tracks["r0"].pending is None
+        assert controller.pending_of("r0") is None
         assert controller.counters.snapshot()["rejected"] == {"out_of_order": 1, "stale": 1}
     finally:
         controller.close()

@@ -97,7 +97,11 @@ def join_pose(spec: RobotSpec, t: float) -> tuple[float, float, float, float, fl
 
 
 class FleetTraffic:
-    """Counts the messages seen on zentrack/<fleet>/*/*, per robot and kind, and when the first came."""
+    """Counts the messages seen per robot and kind, on both wires, and when the first came.
+
+    Per-robot keys zentrack/<fleet>/*/* and batches zentrack/<fleet>/@batch/*/* (each item counts
+    for its robot): the outside robots use the first, zentrack's own services the second.
+    """
 
     def __init__(self, session: zenoh.Session, fleet: str) -> None:
         self._lock = threading.Lock()
@@ -105,15 +109,28 @@ class FleetTraffic:
         self.first: dict[tuple[str, str], float] = {}
         self.epoch: float | None = None  # the paths' start, Unix time: a reference's stamp - seq dt
         self.subscriber = session.declare_subscriber(f"zentrack/{fleet}/*/*", self._on_sample)
+        self.batch_subscriber = session.declare_subscriber(f"zentrack/{fleet}/@batch/*/*", self._on_batch)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         _, _, robot_id, kind = str(sample.key_expr).split("/")
+        self._count(robot_id, kind, sample.payload.to_bytes())
+
+    def _on_batch(self, sample: zenoh.Sample) -> None:
+        kind = str(sample.key_expr).split("/")[3]
+        for item in json.loads(sample.payload.to_bytes())["items"]:
+            self._count(item["robot_id"], kind, item)
+
+    def _count(self, robot_id: str, kind: str, message: bytes | dict[str, Any]) -> None:
         with self._lock:
             self.counts[robot_id, kind] += 1
             self.first.setdefault((robot_id, kind), time.time())
             if kind == "reference" and self.epoch is None:
-                message = json.loads(sample.payload.to_bytes())
-                self.epoch = message["stamp"] - message["seq"] * DT
+                found = json.loads(message) if isinstance(message, bytes) else message
+                self.epoch = found["stamp"] - found["seq"] * DT
+
+    def close(self) -> None:
+        self.subscriber.undeclare()
+        self.batch_subscriber.undeclare()
 
     def count(self, robot_id: str, kind: str) -> int:
         with self._lock:
@@ -180,7 +197,7 @@ def outside_run(tmp_path_factory: pytest.TempPathFactory) -> OutsideRun:
             wait_until(lambda: traffic.count("late", "cmd") >= 50, timeout=30, what="commands for late")
             # A robot leaving mid-run: gone without a goodbye.
             robots["quitter"].kill()
-            traffic.subscriber.undeclare()
+            traffic.close()
         returncode = launcher.wait(timeout=DURATION + 30)
     finally:
         for process in robots.values():

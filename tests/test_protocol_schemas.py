@@ -20,9 +20,15 @@ import msgspec
 import pytest
 from fleet_helpers import PROTOCOL_DOC, REPO, run_cli
 
-from zentrack.schemas.json_schema import message_schema, packaged_schema, schema_file_name, schema_text
-from zentrack.schemas.messages import MESSAGE_TYPES, SCHEMA_VERSION
-from zentrack.schemas.topics import TOPIC_BY_KIND, TOPICS, Topic
+from zentrack.schemas.json_schema import (
+    SCHEMA_TOPICS,
+    message_schema,
+    packaged_schema,
+    schema_file_name,
+    schema_text,
+)
+from zentrack.schemas.messages import MAX_BATCH_ITEMS, MESSAGE_TYPES, SCHEMA_VERSION
+from zentrack.schemas.topics import BATCH_TOPIC_BY_KIND, BATCH_TOPICS, TOPIC_BY_KIND, TOPICS, BatchTopic, Topic
 
 SCHEMA_DIR = REPO / "schemas" / "jsonschema"
 
@@ -33,21 +39,27 @@ SAMPLES: dict[str, dict[str, Any]] = {
     "cmd": {**HEADER, "linear_accel": 0.3, "angular_accel": -1.2},
     "status": {**HEADER, "state": "braking", "reason": "no valid command for 0.5 s"},
 }
+ODOM_SAMPLE = SAMPLES["odom"]
+
+
+def batch_sample(kind: str, robots: int = 3) -> dict[str, Any]:
+    return {"sender": "robot-sim-1", "items": [{**SAMPLES[kind], "robot_id": f"r{i}"} for i in range(robots)]}
 
 
 def test_every_topic_has_a_sample() -> None:
     assert set(SAMPLES) == set(TOPIC_BY_KIND)
-    assert {t.schema for t in TOPICS} == set(MESSAGE_TYPES)
+    assert {t.schema for t in SCHEMA_TOPICS} == set(MESSAGE_TYPES)
+    assert set(BATCH_TOPIC_BY_KIND) <= set(SAMPLES)
 
 
-def validator(topic: Topic) -> jsonschema.protocols.Validator:
+def validator(topic: Topic | BatchTopic) -> jsonschema.protocols.Validator:
     schema = json.loads((SCHEMA_DIR / schema_file_name(topic)).read_text())
     cls = jsonschema.validators.validator_for(schema)
     cls.check_schema(schema)
     return cls(schema)
 
 
-def decode(topic: Topic, document: dict[str, Any] | bytes) -> msgspec.Struct:
+def decode(topic: Topic | BatchTopic, document: dict[str, Any] | bytes) -> msgspec.Struct:
     payload = document if isinstance(document, bytes) else json.dumps(document).encode()
     return msgspec.json.decode(payload, type=topic.schema)
 
@@ -59,13 +71,15 @@ def decode(topic: Topic, document: dict[str, Any] | bytes) -> msgspec.Struct:
 def test_schema_files_are_up_to_date() -> None:
     result = run_cli("protocol", "schemas", "--check", "--out", str(SCHEMA_DIR), timeout=20)
     assert result.returncode == 0, result.stdout + result.stderr
-    assert {p.name for p in SCHEMA_DIR.glob("*.json")} == {schema_file_name(t) for t in TOPICS}
-    for topic in TOPICS:
+    assert {p.name for p in SCHEMA_DIR.glob("*.json")} == {schema_file_name(t) for t in SCHEMA_TOPICS}
+    for topic in SCHEMA_TOPICS:
         text = (SCHEMA_DIR / schema_file_name(topic)).read_text()
         assert text == schema_text(topic), f"{schema_file_name(topic)} is stale: run zentrack protocol schemas"
         assert packaged_schema(topic) == text
         schema = json.loads(text)
-        assert schema["x-zentrack-key"] == f"zentrack/<fleet>/<robot>/{topic.kind}"
+        chunk = f"@batch/{topic.kind}/<sender>" if isinstance(topic, BatchTopic) else f"<robot>/{topic.kind}"
+        assert schema["x-zentrack-key"] == f"zentrack/<fleet>/{chunk}"
+        assert "$ref" not in text, "a schema file must stand alone"
         assert schema["x-zentrack-version"] == SCHEMA_VERSION
         assert schema == message_schema(topic)
 
@@ -113,19 +127,72 @@ def protocol_doc_examples() -> dict[str, list[dict[str, Any]]]:
     sections = re.split(r"^### ", PROTOCOL_DOC.read_text(), flags=re.MULTILINE)[1:]
     for section in sections:
         heading = section.splitlines()[0]
-        found = re.fullmatch(r"`zentrack/<fleet>/<robot>/(\w+)`", heading.strip())
+        found = re.fullmatch(r"`zentrack/<fleet>/(?:<robot>/(\w+)|(@batch)/<kind>/<sender>)`", heading.strip())
         if found is None:
             continue
         blocks = re.findall(r"```json\n(.*?)```", section, flags=re.DOTALL)
-        examples[found.group(1)] = [json.loads(block) for block in blocks]
+        examples[found.group(1) or found.group(2)] = [json.loads(block) for block in blocks]
     return examples
+
+
+# -- batches -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", sorted(BATCH_TOPIC_BY_KIND))
+def test_batch_sample_validates_and_decodes(kind: str) -> None:
+    topic = BATCH_TOPIC_BY_KIND[kind]
+    sample = batch_sample(kind)
+    validator(topic).validate(sample)
+    batch = decode(topic, sample)
+    assert msgspec.to_builtins(batch) == sample
+    assert all(isinstance(item, topic.item.schema) for item in batch.items)  # type: ignore[attr-defined]
+    validator(topic).validate(json.loads(msgspec.json.encode(batch)))
+    validator(topic).validate({"sender": "planner", "items": []})  # a shard with no robot yet
+
+
+BATCH_REJECTED: dict[str, dict[str, Any] | bytes] = {
+    "one item with NaN": json.dumps(batch_sample("odom")).replace("1.5", "NaN", 1).encode(),
+    "one item out of range": {**batch_sample("odom"), "items": [{**ODOM_SAMPLE, "x": 2.0e6}]},
+    "one item without seq": {"sender": "s", "items": [{k: v for k, v in ODOM_SAMPLE.items() if k != "seq"}]},
+    "one item with a bad robot id": {"sender": "s", "items": [{**ODOM_SAMPLE, "robot_id": "a/b"}]},
+    "items not an array": {"sender": "s", "items": {"r0": ODOM_SAMPLE}},
+    "no sender": {"items": [ODOM_SAMPLE]},
+    "sender with a slash": {"sender": "a/b", "items": [ODOM_SAMPLE]},
+    "sender starting with @": {"sender": "@batch", "items": []},
+    "an item of another kind": {"sender": "s", "items": [SAMPLES["cmd"]]},
+}
+
+
+@pytest.mark.parametrize("case", sorted(BATCH_REJECTED))
+def test_batch_decoding_and_schema_reject(case: str) -> None:
+    topic = BATCH_TOPIC_BY_KIND["odom"]
+    document = BATCH_REJECTED[case]
+    with pytest.raises((msgspec.ValidationError, msgspec.DecodeError)):
+        decode(topic, document)
+    if isinstance(document, dict):
+        assert not validator(topic).is_valid(document)
+
+
+def test_batch_size_is_bounded() -> None:
+    topic = BATCH_TOPIC_BY_KIND["cmd"]
+    item = json.dumps(SAMPLES["cmd"])
+    payload = ('{"sender": "c", "items": [' + ", ".join([item] * (MAX_BATCH_ITEMS + 1)) + "]}").encode()
+    with pytest.raises(msgspec.ValidationError, match="out of range"):
+        decode(topic, payload)
 
 
 def test_protocol_doc_examples_validate_and_decode() -> None:
     examples = protocol_doc_examples()
-    assert set(examples) == set(TOPIC_BY_KIND), "docs/protocol.md needs a section per per-robot key"
+    assert set(examples) == {*TOPIC_BY_KIND, "@batch"}, "docs/protocol.md needs a section per per-robot key"
     for kind, documents in examples.items():
         assert documents, f"no JSON example for {kind}"
+        if kind == "@batch":
+            for document in documents:  # a batch of some kind (odometry and reference batches look alike)
+                fits = [t for t in BATCH_TOPICS if validator(t).is_valid(document)]
+                assert fits, document
+                for topic in fits:
+                    decode(topic, document)
+            continue
         topic = TOPIC_BY_KIND[kind]
         for document in documents:
             validator(topic).validate(document)
@@ -142,6 +209,12 @@ def test_protocol_doc_names_every_key_and_field() -> None:
             assert f"`{field}`" in text, f"{topic.schema.__name__}.{field}"
     for key in ("zentrack/<fleet>/@alive/<role>/<name>", "zentrack/<fleet>/@health/<role>/<name>"):
         assert key in text
+    for batch in BATCH_TOPICS:
+        assert f"`{batch.key('<fleet>', '<sender>')}`" in text
+        assert batch.schema.__name__ in text
+        assert batch.rate in text, f"rate of the {batch.kind} batch"
+        for field in batch.schema.__struct_fields__:
+            assert f"`{field}`" in text, f"{batch.schema.__name__}.{field}"
 
 
 # -- msgspec refuses what the maths must never see -------------------------------------

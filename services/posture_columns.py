@@ -1,0 +1,98 @@
+"""Messages of many robots as columns: what lets a service handle a fleet's step in numpy, not robot by robot.
+
+A service receives a step as a list of decoded messages (a batch's items, or
+per-robot messages). Its checks and its bookkeeping then run on columns —
+one array per field, one entry per message — so that their cost does not
+grow with a Python loop over the fleet. ``generations`` keeps the order of
+messages for the same robot within one pass, which a vectorised update
+would otherwise lose.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from operator import attrgetter
+from typing import Any
+
+import numpy as np
+
+from zentrack.services.core.angles import FloatArray
+
+_POSTURE = attrgetter("stamp", "x", "y", "theta", "v", "omega")
+_COMMAND = attrgetter("stamp", "linear_accel", "angular_accel")
+
+
+@dataclass(frozen=True)
+class PostureColumns:
+    """seq, stamp, x, y, θ, v, ω of messages, and the row of each message's robot."""
+
+    rows: np.ndarray
+    seq: np.ndarray
+    stamp: FloatArray
+    x: FloatArray
+    y: FloatArray
+    theta: FloatArray
+    v: FloatArray
+    omega: FloatArray
+
+    @classmethod
+    def of(cls, messages: Sequence[Any], row: Mapping[str, int]) -> PostureColumns:
+        """Columns of Odometry or ReferencePosture ``messages`` (validated already)."""
+        n = len(messages)
+        values = np.array([_POSTURE(m) for m in messages], dtype=np.float64).reshape(n, 6)
+        seq = np.fromiter((m.seq for m in messages), dtype=np.int64, count=n)  # apart: seq can pass 2**53
+        rows = np.fromiter((row[m.robot_id] for m in messages), dtype=np.intp, count=n)
+        return cls(rows, seq, *(values[:, j].copy() for j in range(6)))
+
+    def take(self, picked: np.ndarray) -> PostureColumns:
+        """The messages at positions (or where the mask) ``picked``."""
+        return PostureColumns(*(column[picked] for column in self.columns()))
+
+    def columns(self) -> tuple[np.ndarray, ...]:
+        return (self.rows, self.seq, self.stamp, self.x, self.y, self.theta, self.v, self.omega)
+
+
+@dataclass(frozen=True)
+class CommandColumns:
+    """seq, stamp, a_c, β_c of acceleration commands, and the row of each command's robot."""
+
+    rows: np.ndarray
+    seq: np.ndarray
+    stamp: FloatArray
+    linear_accel: FloatArray
+    angular_accel: FloatArray
+
+    @classmethod
+    def of(cls, messages: Sequence[Any], row: Mapping[str, int]) -> CommandColumns:
+        n = len(messages)
+        values = np.array([_COMMAND(m) for m in messages], dtype=np.float64).reshape(n, 3)
+        seq = np.fromiter((m.seq for m in messages), dtype=np.int64, count=n)
+        rows = np.fromiter((row[m.robot_id] for m in messages), dtype=np.intp, count=n)
+        return cls(rows, seq, values[:, 0].copy(), values[:, 1].copy(), values[:, 2].copy())
+
+    def take(self, picked: np.ndarray) -> CommandColumns:
+        return CommandColumns(
+            self.rows[picked], self.seq[picked], self.stamp[picked], self.linear_accel[picked],
+            self.angular_accel[picked],
+        )  # fmt: skip
+
+
+def generations(rows: np.ndarray) -> list[np.ndarray]:
+    """Positions of ``rows`` in groups where each row appears once, in order: the first message of
+    every robot, then the second of those that sent two, and so on.
+
+    A pass applies its groups one after the other, so two messages of one robot in the same pass
+    are taken in the order they came, as a loop over the messages would.
+    """
+    if len(rows) == 0:
+        return []
+    order = np.argsort(rows, kind="stable")
+    sorted_rows = rows[order]
+    starts = np.flatnonzero(np.r_[True, sorted_rows[1:] != sorted_rows[:-1]])
+    if len(starts) == len(rows):
+        return [np.arange(len(rows))]  # the usual case: one message per robot
+    rank = np.empty(len(rows), dtype=np.intp)
+    run_start = np.repeat(starts, np.diff(np.r_[starts, len(rows)]))
+    rank[order] = np.arange(len(rows)) - run_start
+    return [np.flatnonzero(rank == g) for g in range(int(rank.max()) + 1)]
