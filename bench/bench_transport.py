@@ -28,6 +28,7 @@ import zenoh
 from zentrack.schemas.messages import AccelerationCommand, Odometry, OdometryBatch, ReferencePosture
 
 BATCH_ROBOTS = 1000
+BATCH_KIND = "odom-batch"
 
 
 def payloads() -> dict[str, bytes]:
@@ -156,19 +157,19 @@ def transport_baseline(
     if express_too:
         rows.append(measure("odom", payloads()["odom"], messages=messages // 3, express=True))
     if batch_too:
-        rows.append(measure("odom-batch", batch_payload(), messages=max(1, messages // 100), express=False, robots=1))
+        rows.append(measure(BATCH_KIND, batch_payload(), messages=max(1, messages // 100), express=False, robots=1))
     return rows
 
 
 def raw_rate(rows: list[dict[str, float]]) -> float:
     """The rate of the per-robot control messages: the mean over the three kinds (one of each per robot-step)."""
-    batched = [r["msg_per_s"] for r in rows if not r["express"] and r["kind"] != "odom-batch"]
+    batched = [r["msg_per_s"] for r in rows if not r["express"] and str(r["kind"]) != BATCH_KIND]
     return sum(batched) / len(batched)
 
 
 def raw_batch_rate(rows: list[dict[str, float]]) -> float:
     """The rate of 1,000-robot batches (0 when not measured)."""
-    return next((r["msg_per_s"] for r in rows if r["kind"] == "odom-batch"), 0.0)
+    return next((r["msg_per_s"] for r in rows if str(r["kind"]) == BATCH_KIND), 0.0)
 
 
 def print_table(rows: list[dict[str, float]]) -> None:

@@ -380,7 +380,7 @@ class Controller(Service):
             linger = LINGER_S if self.clock == "lockstep" else 0.0
             items = drain(self.odometry.queue, timeout=0.05, linger=linger)
             if items:
-                self.receive(items)  # type: ignore[arg-type]
+                self.receive(items)
                 self.compute()
             if time.monotonic() - last_expiry > 0.05:
                 self.expire()

@@ -178,10 +178,9 @@ class BatchInbox:
             self.counters.count_received()  # one refused message
             return
         self.counters.count_received(len(batch.items))  # counted as per-robot messages, whatever the wire
-        put = self.items.queue.put
-        topic = self.topic  # queued with the batch topic: the loop answers each robot on the wire it came by
-        for item in self.accepted(batch):
-            put((topic, item))
+        # Queued whole, with the batch topic (the loop answers each robot on the wire it came by): a loop
+        # waking on a batch takes all of it, never the part queued so far.
+        self.items.queue.put((self.topic, self.accepted(batch)))
 
 
 LINGER_S = 0.001
@@ -190,31 +189,53 @@ one message per robot then becomes one vectorised pass instead of hundreds of sm
 with the fixed cost of its numpy calls (measured: docs/performance.md, "Fleet over Zenoh")."""
 
 
+def _size(entry: tuple[Any, Any]) -> int:
+    """Messages in a queued entry: a batch's accepted items are queued as one list."""
+    return len(entry[1]) if type(entry[1]) is list else 1
+
+
+def expand(entries: list[tuple[Any, Any]]) -> list[tuple[Any, Any]]:
+    """The entries of ``drain`` one message each: a batch's items each with the batch's first element."""
+    if all(type(entry[1]) is not list for entry in entries):
+        return entries
+    messages: list[tuple[Any, Any]] = []
+    for first, payload in entries:
+        if type(payload) is list:
+            messages.extend((first, item) for item in payload)
+        else:
+            messages.append((first, payload))
+    return messages
+
+
 def drain(
-    inbox: queue.SimpleQueue[tuple[Topic | BatchTopic, Any]],
+    inbox: queue.SimpleQueue[tuple[Any, Any]],
     *,
     timeout: float,
     linger: float = 0.0,
     expected: int | None = None,
-) -> list[tuple[Topic | BatchTopic, Any]]:
-    """Everything queued: waits up to ``timeout`` for the first item, then takes the rest.
+) -> list[tuple[Any, Any]]:
+    """Everything queued, one message per entry (``expand``): waits up to ``timeout`` for the first, then
+    takes the rest.
 
-    With ``linger`` > 0 it goes on taking items as long as each comes within
+    With ``linger`` > 0 it goes on taking entries as long as each comes within
     ``linger`` seconds of the previous one (the end of a burst), unless
-    ``expected`` items are already in: a caller that knows the size of the
+    ``expected`` messages are already in: a caller that knows the size of the
     burst does not wait for its end.
     """
     try:
-        items = [inbox.get(timeout=timeout)] if timeout > 0 else [inbox.get_nowait()]
+        entries = [inbox.get(timeout=timeout)] if timeout > 0 else [inbox.get_nowait()]
     except queue.Empty:
         return []
+    count = _size(entries[0])
     while True:
         try:
-            items.append(inbox.get_nowait())
+            entries.append(inbox.get_nowait())
+            count += _size(entries[-1])
         except queue.Empty:
-            if linger <= 0 or (expected is not None and len(items) >= expected):
-                return items
+            if linger <= 0 or (expected is not None and count >= expected):
+                return expand(entries)
             try:
-                items.append(inbox.get(timeout=linger))
+                entries.append(inbox.get(timeout=linger))
+                count += _size(entries[-1])
             except queue.Empty:
-                return items
+                return expand(entries)

@@ -26,6 +26,15 @@ class LatencyStats:
         if seconds > self.max:
             self.max = seconds
 
+    def add_many(self, seconds: np.ndarray) -> None:
+        n = len(seconds)
+        if n == 0:
+            return
+        positions = (self.count + np.arange(n)) % len(self._samples)
+        self._samples[positions] = seconds
+        self.count += n
+        self.max = max(self.max, float(seconds.max()))
+
     def summary_ms(self) -> dict[str, float | int]:
         n = min(self.count, len(self._samples))
         if n == 0:

@@ -1,8 +1,8 @@
 """The planner service: each robot's reference posture p_t, v_t, ω_t along its path.
 
-Real time: every control period it publishes every robot's reference at the
-current time, stamped with Unix time; the path's time origin is the fleet's
-``epoch``. Lockstep: it answers each odometry message with the reference at
+Real time: every control period it publishes every robot's reference for the
+coming step, stamped with Unix time (``LEAD_PERIODS`` ahead of it); the path's
+time origin is the fleet's ``epoch``. Lockstep: it answers each odometry message with the reference at
 that step (t = seq × dt), so the controller never waits on a clock.
 """
 
@@ -16,7 +16,7 @@ import numpy as np
 import zenoh
 
 from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.messages import Odometry, ReferenceBatch, ReferencePosture
+from zentrack.schemas.messages import Odometry, UncheckedReference
 from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
 from zentrack.services.inbox import LINGER_S, BatchInbox, Inbox, drain
@@ -24,6 +24,11 @@ from zentrack.services.runtime import Service, sleep_until
 from zentrack.services.transport import Clock, Wire, declare_control_publisher
 
 log = logging.getLogger("zentrack.planner")
+
+LEAD_PERIODS = 0.5
+"""Real time: the reference of step k (stamped epoch + k dt) goes out half a period early. It is then
+at the controller when the robots' odometry of step k arrives (the controller uses it at its own stamp,
+no extrapolation), and the planner's work does not compete with the odometry → command path at the tick."""
 
 
 class Planner(Service):
@@ -75,15 +80,16 @@ class Planner(Service):
         subset = ReferencePaths(*(column[rows] for column in self.paths))
         ref = posture_at(subset, t)
         ids = self.ids
+        # Unchecked: the values come from the paths, and every receiver validates them.
         messages = [
-            ReferencePosture(robot_id=ids[row], seq=k, stamp=stamp, x=x, y=y, theta=theta, v=v, omega=omega)
+            UncheckedReference(robot_id=ids[row], seq=k, stamp=stamp, x=x, y=y, theta=theta, v=v, omega=omega)
             for row, k, stamp, x, y, theta, v, omega in zip(
                 rows.tolist(), seq.tolist(), stamps.tolist(), ref.x.tolist(), ref.y.tolist(), ref.theta.tolist(),
                 ref.v.tolist(), ref.omega.tolist(), strict=True,
             )
         ]  # fmt: skip
         if wire == "batch":
-            self.batch_publisher.put(self._encoder.encode(ReferenceBatch(sender=self.name, items=messages)))
+            self.batch_publisher.put(self._encoder.encode({"sender": self.name, "items": messages}))
         else:
             for row, message in zip(rows.tolist(), messages, strict=True):
                 self.publishers[row].put(self._encoder.encode(message))
@@ -98,13 +104,14 @@ class Planner(Service):
 
     def _run_real_time(self) -> None:
         all_rows = np.arange(len(self.ids))
-        k = max(0, int(np.ceil((time.time() - self.epoch) / self.dt)))
-        while sleep_until(self.epoch + k * self.dt, self.stop):
+        lead = LEAD_PERIODS * self.dt
+        k = max(0, int(np.ceil((time.time() + lead - self.epoch) / self.dt)))
+        while sleep_until(self.epoch + k * self.dt - lead, self.stop):
             stamp = self.epoch + k * self.dt
             n = len(all_rows)
             self.publish(all_rows, np.full(n, k * self.dt), np.full(n, k), np.full(n, stamp), wire=self.wire)
             # Skip periods that are already over rather than bursting to catch up.
-            k = max(k + 1, int((time.time() - self.epoch) / self.dt) + 1)
+            k = max(k + 1, int((time.time() + lead - self.epoch) / self.dt) + 1)
 
     def _run_lockstep(self) -> None:
         assert self.odometry is not None

@@ -29,25 +29,34 @@ import numpy as np
 import zenoh
 
 from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.messages import AccelerationCommand, Odometry, OdometryBatch, RobotStatus
+from zentrack.schemas.messages import AccelerationCommand, RobotStatus, UncheckedOdometry
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, STATUS, alive_key
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.robot_model import RobotState, robot_step
 from zentrack.services.core.simulation import initial_state, step_count
 from zentrack.services.inbox import LINGER_S, BatchInbox, Inbox, drain
 from zentrack.services.perf_stats import LatencyStats, PeriodStats
+from zentrack.services.posture_columns import CommandColumns, generations
 from zentrack.services.runtime import PeerWatch, Service, sleep_until, wait_for_roles
 from zentrack.services.transport import Clock, Wire, declare_control_publisher
 
 log = logging.getLogger("zentrack.robot_sim")
 
 
+STATES = ("tracking", "braking", "stopped", "waiting")
+TRACKING, BRAKING, STOPPED, WAITING = range(4)
+SENT_RING = 256
+"""Publish times of this many recent steps are kept, to time a command that answers an older one."""
+
+
 @dataclass
 class LatestCommand:
-    seq: int = -1
-    linear_accel: float = 0.0
-    angular_accel: float = 0.0
-    received_at: float = 0.0
+    """A robot's newest valid command (as the health answer and the tests see it)."""
+
+    seq: int
+    linear_accel: float
+    angular_accel: float
+    received_at: float
 
 
 class RobotSim(Service):
@@ -85,14 +94,20 @@ class RobotSim(Service):
             raise ValueError(f"command_timeout must be > 0 s, got {command_timeout}")
         self.command_timeout = command_timeout
         self.max_command_age = max(1, int(np.ceil(command_timeout / self.dt)))  # in steps
-        self.states = ["tracking" if clock == "lockstep" else "waiting"] * len(self.ids)
-        self._status_sent_at = [0.0] * len(self.ids)
+        n = len(self.ids)
+        self.state_codes = np.full(n, TRACKING if clock == "lockstep" else WAITING, dtype=np.int8)
+        # Each robot's status once a second, spread over the second: not a thousand puts in one period.
+        self._status_due = (np.arange(n) % max(1, round(1.0 / self.dt))) * self.dt
         self.startup_timeout = startup_timeout
         self.state: RobotState = initial_state(self.specs)
         self.k = 0
-        self.commands = [LatestCommand() for _ in self.ids]
-        self.command_seq = np.full(len(self.ids), -1, dtype=np.int64)  # = commands[i].seq, for vector tests
-        self.sent_at = np.zeros(len(self.ids), dtype=np.float64)  # monotonic time odometry seq k was published
+        # Each robot's newest valid command.
+        self.command_seq = np.full(n, -1, dtype=np.int64)
+        self.command_a = np.zeros(n, dtype=np.float64)
+        self.command_beta = np.zeros(n, dtype=np.float64)
+        self.command_received_at = np.zeros(n, dtype=np.float64)  # monotonic
+        # Monotonic time each robot's odometry of step k was last published, for the last SENT_RING steps.
+        self.sent_at = np.full((SENT_RING, n), np.nan, dtype=np.float64)
         self.latency = LatencyStats()  # odometry published -> its command received
         self.periods = PeriodStats()
         self._encoder = msgspec.json.Encoder()
@@ -122,6 +137,17 @@ class RobotSim(Service):
         if command is not None:
             self.inbox.queue.put((received_at, command))  # type: ignore[arg-type]
 
+    @property
+    def states(self) -> list[str]:
+        return [STATES[c] for c in self.state_codes.tolist()]
+
+    def command_of(self, robot_id: str) -> LatestCommand:
+        i = self.row[robot_id]
+        return LatestCommand(
+            int(self.command_seq[i]), float(self.command_a[i]), float(self.command_beta[i]),
+            float(self.command_received_at[i]),
+        )  # fmt: skip
+
     def _on_command_batch(self, sample: zenoh.Sample) -> None:
         received_at = time.monotonic()
         batch = self.batches.decode(str(sample.key_expr), sample.payload.to_bytes())
@@ -129,9 +155,7 @@ class RobotSim(Service):
             self.counters.count_received()
             return
         self.counters.count_received(len(batch.items))
-        put = self.inbox.queue.put
-        for command in self.batches.accepted(batch):
-            put((received_at, command))  # type: ignore[arg-type]
+        self.inbox.queue.put((received_at, self.batches.accepted(batch)))  # type: ignore[arg-type]
 
     def health(self) -> dict[str, object]:
         return {**super().health(), "wire": self.wire, "performance": self.performance()}
@@ -147,9 +171,9 @@ class RobotSim(Service):
     def robot_states(self) -> dict[str, object]:
         return {
             rid: {
-                "state": self.states[i],
+                "state": STATES[self.state_codes[i]],
                 "step": self.k,
-                "last_command_seq": self.commands[i].seq,
+                "last_command_seq": int(self.command_seq[i]),
                 "v": float(self.state.v[i]),
                 "omega": float(self.state.omega[i]),
             }
@@ -161,29 +185,22 @@ class RobotSim(Service):
 
     def publish(self, rows: list[int] | None = None) -> None:
         stamp = self.stamp(self.k)
+        sent = self.sent_at[self.k % SENT_RING]
         if rows is None:
-            self.sent_at[:] = time.monotonic()
+            sent[:] = time.monotonic()
         else:
-            self.sent_at[rows] = time.monotonic()
+            sent[rows] = time.monotonic()
+        # Unchecked: the values come from the model, and every receiver validates them.
         messages = [
-            Odometry(
-                robot_id=self.ids[i],
-                seq=self.k,
-                stamp=stamp,
-                x=x,
-                y=y,
-                theta=theta,
-                v=v,
-                omega=omega,
-            )
+            UncheckedOdometry(robot_id=self.ids[i], seq=self.k, stamp=stamp, x=x, y=y, theta=theta, v=v, omega=omega)
             for i, x, y, theta, v, omega in self._columns(rows)
         ]
         if self.wire == "batch":
-            self.batch_publisher.put(self._encoder.encode(OdometryBatch(sender=self.name, items=messages)))
+            self.batch_publisher.put(self._encoder.encode({"sender": self.name, "items": messages}))
         else:
             for message in messages:
-                self.publishers[self.row[message.robot_id]].put(self._encoder.encode(message))
-        self.counters.count_sent(len(self.ids) if rows is None else len(rows))
+                self.publishers[self.row[message.robot_id]].put(self._encoder.encode(message))  # type: ignore[attr-defined]
+        self.counters.count_sent(len(messages))
 
     def _columns(self, rows: list[int] | None) -> zip[tuple[int, float, float, float, float, float]]:
         """(row, x, y, θ, v, ω) of robots ``rows`` (all when None), as Python numbers."""
@@ -197,28 +214,37 @@ class RobotSim(Service):
 
     def take_commands(self, timeout: float, linger: float = 0.0, expected: int | None = None) -> int:
         """Take the commands queued (waiting up to ``timeout`` for the first); returns how many were new."""
-        taken = 0
+        items = drain(self.inbox.queue, timeout=timeout, linger=linger, expected=expected)
+        if not items:
+            return 0
         now = time.monotonic()
-        for queued, command in drain(self.inbox.queue, timeout=timeout, linger=linger, expected=expected):
-            received_at: float = queued if isinstance(queued, float) else now  # (topic, message) from elsewhere
-            row = self.row[command.robot_id]
-            latest = self.commands[row]
-            if command.seq < latest.seq:
-                self.counters.reject("out_of_order", f"{command.robot_id}: command seq {command.seq} < {latest.seq}")
-                continue
-            if command.seq > self.k:
-                # It answers no odometry published yet: taking it would make every real command "older".
-                self.counters.reject("out_of_order", f"{command.robot_id}: command seq {command.seq} > step {self.k}")
-                continue
-            if command.seq == self.k and latest.seq < self.k:  # the first answer to the newest odometry
-                self.latency.add(received_at - float(self.sent_at[row]))
-            if command.seq > latest.seq:
-                taken += 1
-            latest.seq = command.seq
-            latest.linear_accel = command.linear_accel
-            latest.angular_accel = command.angular_accel
-            latest.received_at = received_at
-            self.command_seq[row] = command.seq
+        received_at = np.fromiter(
+            (q if isinstance(q, float) else now for q, _ in items), dtype=np.float64, count=len(items)
+        )  # (topic, message) from elsewhere than the callbacks: received now
+        commands = CommandColumns.of([c for _, c in items], self.row)
+        taken = 0
+        for group in generations(commands.rows):
+            c = commands.take(group)
+            r = c.rows
+            behind = c.seq < self.command_seq[r]
+            # A command answering no odometry published yet would make every real command "older".
+            ahead = c.seq > self.k
+            for j in np.flatnonzero(behind | ahead).tolist():
+                newest = f"< {self.command_seq[r[j]]}" if behind[j] else f"> step {self.k}"
+                self.counters.reject("out_of_order", f"{self.ids[r[j]]}: command seq {c.seq[j]} {newest}")
+            ok = ~behind & ~ahead
+            new = ok & (c.seq > self.command_seq[r])
+            # The first answer to each odometry: its latency, even when it comes after the next period.
+            timed = new & (self.k - c.seq < SENT_RING)
+            if timed.any():
+                sent = self.sent_at[c.seq[timed] % SENT_RING, r[timed]]
+                self.latency.add_many(received_at[group][timed] - sent)
+            taken += int(np.count_nonzero(new))
+            r = r[ok]
+            self.command_seq[r] = c.seq[ok]
+            self.command_a[r] = c.linear_accel[ok]
+            self.command_beta[r] = c.angular_accel[ok]
+            self.command_received_at[r] = received_at[group][ok]
         return taken
 
     def fresh_commands(self) -> np.ndarray:
@@ -230,18 +256,12 @@ class RobotSim(Service):
         """
         if self.clock == "lockstep":
             return np.ones(len(self.ids), dtype=bool)
-        now = time.monotonic()
-        return np.array(
-            [
-                now - c.received_at <= self.command_timeout and (c.seq < 0 or self.k - c.seq <= self.max_command_age)
-                for c in self.commands
-            ]
-        )
+        recent = time.monotonic() - self.command_received_at <= self.command_timeout
+        return recent & ((self.command_seq < 0) | (self.k - self.command_seq <= self.max_command_age))
 
     def advance(self) -> None:
         """One period of every robot under its newest command, or braking where it is stale."""
-        a = np.array([c.linear_accel for c in self.commands])
-        beta = np.array([c.angular_accel for c in self.commands])
+        a, beta = self.command_a, self.command_beta
         fresh = self.fresh_commands()
         if not fresh.all():
             brake_a, brake_beta = braking_command(
@@ -251,37 +271,44 @@ class RobotSim(Service):
             beta = np.where(fresh, beta, brake_beta)
         self.state = robot_step(self.state, a, beta, self.limits, self.dt)
         self.k += 1
+        # This slot of the ring now belongs to step k: times of its old step must not time a new command.
+        self.sent_at[self.k % SENT_RING] = np.nan
         self.update_states(fresh)
 
     def update_states(self, fresh: np.ndarray) -> None:
         """Track each robot's safety state; publish changes at once and every state once a second."""
         now = time.monotonic()
         at_rest = (self.state.v == 0.0) & (self.state.omega == 0.0)
-        for i, rid in enumerate(self.ids):
-            if fresh[i]:
-                state = "waiting" if self.commands[i].seq < 0 else "tracking"
-            else:
-                state = "stopped" if at_rest[i] else "braking"
-            changed = state != self.states[i]
-            if changed:
-                reason = (
-                    "commands resumed" if state == "tracking"
-                    else f"no valid command for {self.command_timeout:g} s" if state == "braking"
-                    else "braked to rest" if state == "stopped" else ""
-                )  # fmt: skip
-                level = logging.INFO if state == "tracking" else logging.WARNING
-                log.log(level, "robot %s: %s -> %s (%s)", rid, self.states[i], state, reason)
-                self.states[i] = state
-            else:
-                reason = ""
-            if changed or now - self._status_sent_at[i] >= 1.0:
-                self.publish_status(i, reason)
-                self._status_sent_at[i] = now
+        codes = np.where(
+            fresh,
+            np.where(self.command_seq < 0, WAITING, TRACKING),
+            np.where(at_rest, STOPPED, BRAKING),
+        ).astype(np.int8)
+        changed = np.flatnonzero(codes != self.state_codes)
+        reasons: dict[int, str] = {}
+        for i in changed.tolist():
+            old, state = STATES[self.state_codes[i]], STATES[codes[i]]
+            reason = (
+                "commands resumed" if state == "tracking"
+                else f"no valid command for {self.command_timeout:g} s" if state == "braking"
+                else "braked to rest" if state == "stopped" else ""
+            )  # fmt: skip
+            level = logging.INFO if state == "tracking" else logging.WARNING
+            log.log(level, "robot %s: %s -> %s (%s)", self.ids[i], old, state, reason)
+            reasons[i] = reason
+        self.state_codes = codes
+        elapsed = now - self._started
+        due = np.flatnonzero(elapsed >= self._status_due)
+        for i in sorted({*changed.tolist(), *due.tolist()}):
+            self.publish_status(i, reasons.get(i, ""))
+        self._status_due[due] = elapsed + 1.0
+        self._status_due[changed] = elapsed + 1.0
 
     def publish_status(self, i: int, reason: str) -> None:
         message = RobotStatus(
-            robot_id=self.ids[i], seq=self.k, stamp=self.stamp(self.k), state=self.states[i], reason=reason
-        )
+            robot_id=self.ids[i], seq=self.k, stamp=self.stamp(self.k), state=STATES[self.state_codes[i]],
+            reason=reason,
+        )  # fmt: skip
         self.status_publishers[i].put(self._encoder.encode(message))
 
     def finished(self) -> bool:
@@ -300,8 +327,7 @@ class RobotSim(Service):
         # than replaying every period since the epoch in a burst nobody can use.
         self.k = max(0, int((time.time() - self.epoch) / self.dt))
         started = time.monotonic()
-        for command in self.commands:
-            command.received_at = started  # the watchdog's grace period starts with the run
+        self.command_received_at[:] = started  # the watchdog's grace period starts with the run
         self.publish()
         while not self.stop.is_set() and not self.finished():
             if not sleep_until(self.stamp(self.k + 1), self.stop):

@@ -32,7 +32,15 @@ from fleet_helpers import Started, cli_command, free_port
 
 from zentrack.schemas.fleet import FleetConfig, load_fleet
 from zentrack.schemas.messages import Odometry
-from zentrack.schemas.topics import TOPIC_BY_KIND, alive_all, health_key, parse_key
+from zentrack.schemas.topics import (
+    BATCH_TOPICS,
+    TOPIC_BY_KIND,
+    alive_all,
+    batch_keys,
+    health_key,
+    parse_batch_key,
+    parse_key,
+)
 from zentrack.services.core.run_record import robot_run
 
 DT = 0.02
@@ -84,7 +92,12 @@ class Arrival:
 
 
 class Observer:
-    """Every message on zentrack/<fleet>/*/* as the hub sees it, and the fleet's liveliness tokens."""
+    """Every message of the fleet as the hub sees it, and the fleet's liveliness tokens.
+
+    Per-robot keys zentrack/<fleet>/*/* and batches zentrack/<fleet>/@batch/*/*: a batch's items are
+    kept per robot as if each had come alone (at the batch's arrival), so a test reads one robot's
+    messages whatever the wire.
+    """
 
     def __init__(self, session: zenoh.Session, fleet: str) -> None:
         self.fleet = fleet
@@ -95,8 +108,10 @@ class Observer:
         self.alive: set[str] = set()  # role/name
         self.token_events: list[tuple[float, str, str]] = []  # (at, "put"/"delete", role/name)
         self._decoders = {kind: msgspec.json.Decoder(topic.schema) for kind, topic in TOPIC_BY_KIND.items()}
+        self._batch_decoders = {t.kind: msgspec.json.Decoder(t.schema) for t in BATCH_TOPICS}
         self._entities = [
             session.declare_subscriber(f"zentrack/{fleet}/*/*", self._on_sample),
+            session.declare_subscriber(batch_keys(fleet), self._on_batch),
             session.liveliness().declare_subscriber(alive_all(fleet, "*"), self._on_token, history=True),
         ]
 
@@ -117,6 +132,25 @@ class Observer:
                 return
             self.valid[key] += 1
             self._messages[topic.kind, robot_id].append(Arrival(at, message))
+
+    def _on_batch(self, sample: zenoh.Sample) -> None:
+        at = time.monotonic()
+        key = str(sample.key_expr)
+        parsed = parse_batch_key(key)
+        if parsed is None:
+            return
+        _, sender, topic = parsed
+        try:
+            batch = self._batch_decoders[topic.kind].decode(sample.payload.to_bytes())
+        except msgspec.DecodeError:  # ValidationError included
+            batch = None
+        with self._lock:
+            if batch is None or batch.sender != sender:
+                self.invalid[key] += 1
+                return
+            self.valid[key] += 1
+            for item in batch.items:
+                self._messages[topic.kind, item.robot_id].append(Arrival(at, item))
 
     def _on_token(self, sample: zenoh.Sample) -> None:
         who = "/".join(str(sample.key_expr).split("/")[-2:])

@@ -350,7 +350,6 @@ def test_robot_sim_refuses_a_command_for_a_step_not_taken(session: zenoh.Session
     sim = RobotSim(session, fleet, clock="real-time", command_timeout=0.5)
     try:
         sim.k = 100
-        row = sim.row["r0"]
 
         def command(seq: int, a: float) -> None:
             message = AccelerationCommand(robot_id="r0", seq=seq, stamp=1.7e9, linear_accel=a, angular_accel=0.0)
@@ -358,13 +357,13 @@ def test_robot_sim_refuses_a_command_for_a_step_not_taken(session: zenoh.Session
             sim.take_commands(timeout=0)
 
         command(99, 0.1)
-        assert sim.commands[row].seq == 99
+        assert sim.command_of("r0").seq == 99
         command(10**15, 0.3)  # corrupted or forged: ahead of step 100
-        assert sim.commands[row].seq == 99 and sim.commands[row].linear_accel == 0.1
+        assert sim.command_of("r0").seq == 99 and sim.command_of("r0").linear_accel == 0.1
         command(100, 0.2)  # the real next command still counts
-        assert sim.commands[row].seq == 100 and sim.commands[row].linear_accel == 0.2
+        assert sim.command_of("r0").seq == 100 and sim.command_of("r0").linear_accel == 0.2
         command(98, 0.0)  # an old one does not
-        assert sim.commands[row].seq == 100
+        assert sim.command_of("r0").seq == 100
         assert sim.counters.snapshot()["rejected"] == {"out_of_order": 2}
     finally:
         sim.close()
