@@ -9,6 +9,12 @@ Layout (deploy/README.md's several-hosts layout, with namespaces for hosts)::
 Every service is a client (deploy/plain/client.json5, multicast scouting
 off) of the router's address on its own veth link, and so is the test's
 observer, on loopback in the root namespace: it sees what reaches the router.
+It understands both wires of the protocol: the batched one
+(``zentrack/<fleet>/@batch/{odom,cmd}/<sender>``, one message per step whose
+items are the robots' messages), the services' default and the test's first
+run, and the per-robot one (``zentrack/<fleet>/<robot>/{odom,cmd}``), the
+second run's, with ``--wire robot``; each run checks that the messages came
+on its wire only.
 
 The fleet: two robots (a line and a circle) that start on their paths, at
 0.3 m/s. Once commands flow, the robot-sim's link is cut from the router's
@@ -58,8 +64,8 @@ from deploy_helpers import DEPLOY, Proc, cli, deploy_config, free_port, wait_rou
 from fault_helpers import FLEET_TOML as FAULT_FLEET_TOML
 
 from zentrack.schemas.fleet import load_fleet
-from zentrack.schemas.messages import Odometry
-from zentrack.schemas.topics import ODOMETRY
+from zentrack.schemas.messages import AccelerationCommand, CommandBatch, Odometry, OdometryBatch
+from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
 
 FLEET_NAME = "netns"
@@ -163,27 +169,56 @@ def namespaces() -> Iterator[Namespaces]:
 
 
 class Observer:
-    """Odometry of the fleet as it reaches the router, with arrival times."""
+    """Odometry and commands of the fleet as they reach the router, on either wire, with arrival times."""
 
     def __init__(self, session: zenoh.Session) -> None:
         self.lock = threading.Lock()
         self.odometry: dict[str, list[tuple[float, Odometry]]] = {r: [] for r in ROBOTS}
         self.commands: dict[str, list[float]] = {r: [] for r in ROBOTS}
-        self._decode = msgspec.json.Decoder(Odometry).decode
+        self.wires: dict[tuple[str, str], int] = {}  # (kind, "batch" or "robot") -> messages (a batch counts 1)
+        self._odometry = msgspec.json.Decoder(Odometry).decode
+        self._odometry_batch = msgspec.json.Decoder(OdometryBatch).decode
+        self._command = msgspec.json.Decoder(AccelerationCommand).decode
+        self._command_batch = msgspec.json.Decoder(CommandBatch).decode
         self.subscribers = [
             session.declare_subscriber(ODOMETRY.all_robots(FLEET_NAME), self._on_odometry),
-            session.declare_subscriber(f"zentrack/{FLEET_NAME}/*/cmd", self._on_command),
+            session.declare_subscriber(ODOMETRY_BATCH.all_senders(FLEET_NAME), self._on_odometry_batch),
+            session.declare_subscriber(COMMAND.all_robots(FLEET_NAME), self._on_command),
+            session.declare_subscriber(COMMAND_BATCH.all_senders(FLEET_NAME), self._on_command_batch),
         ]
 
-    def _on_odometry(self, sample: zenoh.Sample) -> None:
-        message = self._decode(sample.payload.to_bytes())
+    def _odometry_in(self, wire: str, messages: list[Odometry]) -> None:
+        now = time.time()
         with self.lock:
-            self.odometry[message.robot_id].append((time.time(), message))
+            self._count(ODOMETRY.kind, wire)
+            for message in messages:
+                self.odometry[message.robot_id].append((now, message))
+
+    def _commands_in(self, wire: str, messages: list[AccelerationCommand]) -> None:
+        now = time.time()
+        with self.lock:
+            self._count(COMMAND.kind, wire)
+            for message in messages:
+                self.commands[message.robot_id].append(now)
+
+    def _count(self, kind: str, wire: str) -> None:
+        self.wires[kind, wire] = self.wires.get((kind, wire), 0) + 1
+
+    def _on_odometry(self, sample: zenoh.Sample) -> None:
+        self._odometry_in("robot", [self._odometry(sample.payload.to_bytes())])
+
+    def _on_odometry_batch(self, sample: zenoh.Sample) -> None:
+        self._odometry_in("batch", self._odometry_batch(sample.payload.to_bytes()).items)
 
     def _on_command(self, sample: zenoh.Sample) -> None:
-        robot = str(sample.key_expr).split("/")[2]
+        self._commands_in("robot", [self._command(sample.payload.to_bytes())])
+
+    def _on_command_batch(self, sample: zenoh.Sample) -> None:
+        self._commands_in("batch", self._command_batch(sample.payload.to_bytes()).items)
+
+    def wires_seen(self) -> dict[tuple[str, str], int]:
         with self.lock:
-            self.commands[robot].append(time.time())
+            return dict(self.wires)
 
     def commanded_since(self, since: float) -> bool:
         with self.lock:
@@ -229,7 +264,8 @@ def transitions(log: str) -> list[tuple[float, str, str]]:
 
 
 @pytest.mark.timeout(90)
-def test_robots_brake_when_their_link_is_cut_and_converge_when_it_is_back(tmp_path: Path) -> None:
+@pytest.mark.parametrize("wire", ["batch", "robot"])  # batch: the services' default, no --wire given
+def test_robots_brake_when_their_link_is_cut_and_converge_when_it_is_back(wire: str, tmp_path: Path) -> None:
     reason = netns_unavailable()
     if reason:
         pytest.skip(f"cannot create network namespaces here: {reason}")
@@ -239,10 +275,10 @@ def test_robots_brake_when_their_link_is_cut_and_converge_when_it_is_back(tmp_pa
     if "--command-timeout" not in helptext:
         pytest.skip("robot-sim has no --command-timeout (command watchdog) yet")
     with namespaces() as spaces:
-        run_fleet(spaces, tmp_path)
+        run_fleet(spaces, tmp_path, wire)
 
 
-def run_fleet(spaces: Namespaces, tmp_path: Path) -> None:
+def run_fleet(spaces: Namespaces, tmp_path: Path, wire: str) -> None:
     fleet_file = tmp_path / "fleet.toml"
     fleet_file.write_text(FLEET_TOML)
     limits = load_fleet(fleet_file).robot_limits
@@ -273,9 +309,10 @@ def run_fleet(spaces: Namespaces, tmp_path: Path) -> None:
             processes.append(proc)
             return proc
 
-        service("ctl", "planner", "--epoch", repr(epoch))
+        wire_flag = () if wire == "batch" else ("--wire", wire)  # the controller answers on the wire it hears
+        service("ctl", "planner", "--epoch", repr(epoch), *wire_flag)
         service("ctl", "controller")
-        sim = service("sim", "robot-sim", "--epoch", repr(epoch), "--command-timeout", str(COMMAND_TIMEOUT))
+        sim = service("sim", "robot-sim", "--epoch", repr(epoch), "--command-timeout", str(COMMAND_TIMEOUT), *wire_flag)
 
         observer_config = deploy_config("plain/client.json5")
         observer_config.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{port}"]')
@@ -284,6 +321,10 @@ def run_fleet(spaces: Namespaces, tmp_path: Path) -> None:
             observer = Observer(session)
             try:
                 check_cut_and_restore(spaces, sim, observer, Errors(fleet_file, epoch), limits.a_max, processes)
+                # Everything came on the wire of this run, none on the other.
+                seen = observer.wires_seen()
+                assert {w for _, w in seen} == {wire}, seen
+                assert {k for k, _ in seen} == {ODOMETRY.kind, COMMAND.kind}, seen
             finally:
                 observer.close()
         finally:

@@ -24,22 +24,36 @@ What is proved, with the behaviour observed on zenoh 1.10:
   the planner's or a guest's (an authenticated identity in no subject),
   whether the intruder is connected to the robot's router or to the other
   one; the planner's own reference still reaches the controller.
+* the same on the batched wire (zentrack/f/@batch/<kind>/<sender>, the
+  default of zentrack's services), for each kind: a real ``CommandBatch``,
+  ``OdometryBatch`` or ``ReferenceBatch`` put by its owner identity
+  (controller, robot-sim, planner) crosses the router link to the identity
+  that consumes it (robot-sim, controller) and to an observer subscribed to
+  every batch key (zentrack/f/@batch/*/*, the recorder's subscription); the
+  same batch put by any other identity -- the other two services, a guest,
+  the read-only observer -- on the owner's own key (a spoofed sender) or on
+  a key of its own name, from either router, reaches neither.
 * the deploy files are consistent: the same policy in every router, each
-  topic of schemas/topics.py put by exactly the identity it belongs to.
+  topic of schemas/topics.py, per-robot and batched, put by exactly the
+  identity it belongs to and received by the same identities on both wires,
+  with the key-expression semantics of the routers (a rule allows what its
+  key expression includes, and no wildcard matches an @ chunk).
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import secrets
 import shutil
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import pytest
 import zenoh
 from deploy_helpers import (
@@ -54,11 +68,21 @@ from deploy_helpers import (
     wait_router_up,
 )
 
-from zentrack.schemas.topics import TOPICS
+from zentrack.schemas.topics import (
+    BATCH_TOPIC_BY_KIND,
+    BATCH_TOPICS,
+    COMMAND_BATCH,
+    ODOMETRY_BATCH,
+    REFERENCE_BATCH,
+    TOPICS,
+    BatchTopic,
+    batch_keys,
+)
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is needed for the certificates")
 
 SERVICES = ("planner", "controller", "robot-sim")
+OBSERVER = "recorder"  # in the policy's read-only "observers" subject
 ROUTER_B_PASSWORD = "CHANGE-ME-router-b"  # as written in deploy/usrpwd/router-b.json5
 FLEET = "f"
 
@@ -121,12 +145,12 @@ def secured_pair(variant: str, workdir: Path) -> Iterator[SecuredPair]:
     pair = SecuredPair(variant, workdir, {"a": a, "b": b})
     if variant == "mtls":
         make_certs(workdir / "certs")  # router-a, router-b, planner, controller, robot-sim
-        make_certs(workdir / "certs", "guest")  # same CA, in no subject of the policy
+        make_certs(workdir / "certs", "guest", OBSERVER)  # same CA: in no subject, and a read-only observer
         make_certs(workdir / "rogue", "controller")  # CN=controller from another CA
         listen_a, link = [pair.endpoint("a")], pair.endpoint("a")
     else:
         make_certs(workdir / "certs", "router-a", "router-b")  # the router link is mutual TLS
-        pair.passwords = {name: secrets.token_urlsafe(16) for name in (*SERVICES, "guest")}
+        pair.passwords = {name: secrets.token_urlsafe(16) for name in (*SERVICES, "guest", OBSERVER)}
         pair.passwords["router-b"] = ROUTER_B_PASSWORD
         users = workdir / "users.txt"
         users.write_text("".join(f"{user}:{password}\n" for user, password in pair.passwords.items()))
@@ -286,6 +310,97 @@ def test_only_the_controller_identity_can_command_a_robot(variant: str, request:
     pair.routers["b"].wait_for_output(r"link up: .* as 'router-a'", timeout=5)
 
 
+# -- access control on the batched wire --------------------------------------------
+
+
+@dataclass(frozen=True)
+class BatchCase:
+    """Who may put a batch key (its ``--name`` is the identity's own), from where, and who consumes it."""
+
+    topic: BatchTopic
+    owner: str
+    owner_router: str
+    consumer: str  # on the other router: the batch must cross the router link
+
+
+BATCH_CASES = {
+    "cmd": BatchCase(COMMAND_BATCH, "controller", "a", "robot-sim"),
+    "odom": BatchCase(ODOMETRY_BATCH, "robot-sim", "b", "controller"),
+    "reference": BatchCase(REFERENCE_BATCH, "planner", "b", "controller"),
+}
+
+
+def batch_payload(topic: BatchTopic, sender: str, seq: int) -> bytes:
+    """A valid batch of ``topic`` (a ``CommandBatch``, ``OdometryBatch`` or ``ReferenceBatch``, as the services
+    put and accept it) from ``sender``: two robots at step ``seq``."""
+    if topic is COMMAND_BATCH:
+        fields: dict[str, float] = {"linear_accel": 0.1, "angular_accel": -0.1}
+    else:
+        fields = {"x": 1.0, "y": 2.0, "theta": 0.5, "v": 0.3, "omega": 0.0}
+    stamp = 1_800_000_000.0 + seq * 0.02
+    items = [topic.item.schema(robot_id=robot, seq=seq, stamp=stamp, **fields) for robot in ("r1", "r2")]
+    return msgspec.json.encode(topic.schema(sender=sender, items=items))
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("kind", sorted(BATCH_CASES))
+@pytest.mark.parametrize("variant", ["mtls", "usrpwd"])
+def test_only_the_owner_identity_can_put_a_batch(variant: str, kind: str, request: pytest.FixtureRequest) -> None:
+    pair: SecuredPair = request.getfixturevalue(variant)
+    case = BATCH_CASES[kind]
+    topic, far = case.topic, "a" if case.owner_router == "b" else "b"
+    owner_key = topic.key(FLEET, case.owner)
+    consumed, observed = Inbox(), Inbox()
+    labels: dict[str, str] = {}  # payload -> who put it
+    seqs = itertools.count()
+
+    def batch(label: str, sender: str) -> bytes:
+        payload = batch_payload(topic, sender, next(seqs))
+        labels[payload.decode()] = label
+        return payload
+
+    with ExitStack() as stack:
+        owner = stack.enter_context(opened(pair.client(case.owner, case.owner_router)))
+        consumer = stack.enter_context(opened(pair.client(case.consumer, far)))
+        observer = stack.enter_context(opened(pair.client(OBSERVER, far)))  # read-only: receives every batch
+        intruders = {
+            (identity, router): stack.enter_context(opened(pair.client(identity, router)))
+            for identity in (*SERVICES, "guest", OBSERVER)
+            if identity != case.owner
+            for router in ("a", "b")
+        }
+        for (identity, router), session in intruders.items():
+            assert session.info.routers_zid(), f"{identity}@{router} is connected: only the policy stands in its way"
+        subscribers = [
+            consumer.declare_subscriber(topic.all_senders(FLEET), consumed),  # as the services subscribe
+            observer.declare_subscriber(batch_keys(FLEET), observed),  # as the recorder subscribes
+        ]
+        try:
+            for inbox in (consumed, observed):
+                deliver(owner, owner_key, batch("owner-first", case.owner).decode(), inbox, timeout=20)
+            for k in range(10):
+                for (identity, router), session in intruders.items():
+                    # A spoofed sender on the owner's own key, and a batch under the intruder's own name.
+                    session.put(owner_key, batch(f"{identity}@{router} as {case.owner}", case.owner))
+                    session.put(topic.key(FLEET, identity), batch(f"{identity}@{router}", identity))
+                owner.put(owner_key, batch(f"owner-{k}", case.owner))
+                time.sleep(0.02)
+            for inbox in (consumed, observed):
+                deliver(owner, owner_key, batch("owner-last", case.owner).decode(), inbox, timeout=10)
+            time.sleep(0.5)  # anything still in flight arrives
+        finally:
+            for subscriber in subscribers:
+                subscriber.undeclare()
+
+    decode = msgspec.json.Decoder(topic.schema).decode
+    for who, inbox in ((case.consumer, consumed), (OBSERVER, observed)):
+        got = [labels.get(payload, payload) for payload in inbox.payloads]
+        assert all(f"owner-{k}" in got for k in range(10)), (who, got)
+        intruding = [label for label in got if not label.startswith("owner-")]
+        assert intruding == [], f"{who} received {topic.schema.__name__}s from other identities: {intruding}"
+        assert all(decode(payload).sender == case.owner for payload in inbox.payloads)
+
+
 # -- the deploy files ---------------------------------------------------------------
 
 
@@ -295,17 +410,30 @@ def acl(relative: str) -> dict[str, Any]:
     return value
 
 
-def putters(policy: dict[str, Any], key: str) -> set[str]:
-    """The subjects whose policies allow an ingress put on ``key`` (a rule key_expr equal to it or **)."""
+def allowed(policy: dict[str, Any], message: str, flow: str, key: str) -> set[str]:
+    """The subjects whose policies allow ``message`` in ``flow`` on ``key``, as a router decides.
+
+    A rule applies when one of its key expressions *includes* ``key`` (the routers' test), with Zenoh's
+    own semantics: ``zentrack/**`` includes ``zentrack/f/r1/cmd`` but not ``zentrack/f/@batch/cmd/c``.
+    """
     rules = {
         r["id"]
         for r in policy["rules"]
-        if r["permission"] == "allow"
-        and "put" in r["messages"]
-        and "ingress" in r["flows"]
-        and any(k in (key, "zentrack/**") for k in r["key_exprs"])
+        if message in r["messages"]
+        and flow in r["flows"]
+        and any(zenoh.KeyExpr(k).includes(zenoh.KeyExpr(key)) for k in r["key_exprs"])
     }
     return {s for p in policy["policies"] if rules & set(p["rules"]) for s in p["subjects"]}
+
+
+OWNER = {"cmd": "controller", "odom": "robots", "status": "robots", "reference": "planner"}
+READERS = {
+    "cmd": {"robots", "observers"},
+    "odom": {"planner", "controller", "observers"},
+    "reference": {"controller", "observers"},
+    "status": {"observers"},
+}
+SUBJECTS = {"planner", "controller", "robots", "observers", "routers"}
 
 
 @pytest.mark.timeout(30)
@@ -318,14 +446,38 @@ def test_deploy_configs_are_consistent() -> None:
         assert config_json(config, "scouting/multicast/enabled") is False, f"{relative}: multicast scouting on"
         if mode == "client":
             assert config_json(config, "connect/endpoints"), f"{relative}: a client needs its router"
-    owner = {"cmd": "controller", "odom": "robots", "status": "robots", "reference": "planner"}
     for variant in ("mtls", "usrpwd"):
         policy = acl(f"{variant}/router-a.json5")
         assert policy == acl(f"{variant}/router-b.json5"), f"{variant}: the routers enforce different policies"
         assert policy["enabled"] is True and policy["default_permission"] == "deny"
-        for topic in TOPICS:  # a new topic needs a rule: this fails until it has one
-            key = f"zentrack/*/*/{topic.kind}"
-            assert putters(policy, key) == {owner[topic.kind], "routers"}, (variant, key)
+        assert all(r["permission"] == "allow" for r in policy["rules"]), "a deny rule would need its own check"
+        # Every topic, per robot and batched (a new one needs a rule: this fails until it has one), has
+        # exactly one writer besides the relaying routers, and the same readers on both wires.
+        keys = [(topic.kind, topic.key(FLEET, "r1"), topic.all_robots(FLEET)) for topic in TOPICS]
+        keys += [
+            (topic.kind, topic.key(FLEET, sender), topic.all_senders(FLEET))
+            for topic in BATCH_TOPICS
+            for sender in ("planner", "controller", "robot-sim", "controller-1", "guest")
+        ]
+        for kind, key, subscription in keys:
+            assert allowed(policy, "put", "ingress", key) == {OWNER[kind], "routers"}, (variant, key)
+            assert allowed(policy, "put", "egress", key) == READERS[kind] | {"routers"}, (variant, key)
+            for flow in ("ingress", "egress"):
+                assert allowed(policy, "declare_subscriber", flow, subscription) == SUBJECTS, (variant, subscription)
+        for flow in ("ingress", "egress"):  # the recorder's and the monitor's subscriptions
+            assert allowed(policy, "declare_subscriber", flow, batch_keys(FLEET)) == SUBJECTS, variant
+        # No service may put anything else: a kind with no batch, a key of no topic, another root.
+        for key in (
+            f"zentrack/{FLEET}/@batch/status/robot-sim",
+            f"zentrack/{FLEET}/@batch/other/controller",
+            f"zentrack/{FLEET}/@batch/cmd",
+            f"zentrack/{FLEET}/@batch/cmd/controller/r1",
+            f"zentrack/{FLEET}/r1/other",
+            f"zentrack/{FLEET}/@alive/controller/controller",
+            f"elsewhere/{FLEET}/r1/cmd",
+        ):
+            assert allowed(policy, "put", "ingress", key) <= {"routers"}, (variant, key)
+        assert "status" not in BATCH_TOPIC_BY_KIND, "a status batch needs its rules (put-status, get-status)"
         for service in SERVICES:
             client = deploy_config(f"{variant}/{service}.json5")
             if variant == "mtls":
