@@ -21,7 +21,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from zentrack.schemas.config import ControllerParams, RobotSpec
-from zentrack.services.core.control import ControlInputs, TrackingController
+from zentrack.services.core.control import ControlInputs, TrackingController, forward_only
 from zentrack.services.core.simulation import Trace, simulate_trace
 
 PI = math.pi
@@ -127,6 +127,25 @@ def test_closed_loop_properties(
     assert_landed(trace, range(len(specs)), specs)
     # The controller never drives a robot backwards (control.forward_only).
     assert np.all(trace.v >= 0.0)
+
+
+@given(
+    v_c=st.floats(min_value=0.0, max_value=5.0, allow_subnormal=True),
+    a_c=st.floats(min_value=-0.3, max_value=0.3),
+    dt=st.floats(min_value=1e-3, max_value=0.1),
+)
+def test_forward_only_never_rounds_below_zero(v_c: float, a_c: float, dt: float) -> None:
+    """The robot model's v_c + a_c dt stays ≥ 0 under the bound, tiny speeds included: −v_c/dt times dt
+    can round to more than v_c (v_c = 2.78e-35, dt = 0.0208 did, in a closed-loop property run)."""
+    a = forward_only(np.array([a_c]), np.array([v_c]), a_max=0.3, dt=dt)
+    assert v_c + float(a[0]) * dt >= 0.0
+    assert float(a[0]) >= a_c  # the bound only ever raises a command
+
+
+def test_forward_only_at_the_speed_that_rounded_below_zero() -> None:
+    v_c, dt = np.array([2.780105078962284e-35, 5.9394873845440944e-154]), 0.020811276520282203
+    a = forward_only(np.full(2, -0.3), v_c, a_max=0.3, dt=dt)
+    assert np.all(v_c + a * dt >= 0.0)
 
 
 @pytest.mark.parametrize("allow_reverse", [False, True])

@@ -84,6 +84,15 @@ def forward_only(linear_accel: FloatArray, v_c: FloatArray, *, a_max: float, dt:
     # max(a_c, min(a_max, (−v_c) / dt)), the operands in that order, with out=.
     floor = np.negative(v_c, out=np.empty(broadcast_shape(linear_accel, v_c)))
     floor /= dt
+    # v_c + (−v_c/dt)·dt can round to just below zero (an ulp of v_c): raise such a floor an ulp at a
+    # time until the robot model's v_c + a_c·dt is ≥ 0 (found by hypothesis with v_c = 2.8e-35).
+    speed = np.multiply(floor, dt)
+    for _ in range(4):
+        speed += v_c
+        if not (speed < 0.0).any():
+            break
+        np.copyto(floor, np.nextafter(floor, np.inf), where=speed < 0.0)
+        np.multiply(floor, dt, out=speed)
     np.minimum(a_max, floor, out=floor)
     return np.maximum(linear_accel, floor, out=floor)
 
