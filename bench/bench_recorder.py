@@ -21,14 +21,20 @@ same payloads, each written to a file in a temporary folder:
 * **recorder, raw channels only**: the same with ``derived=False``
   (``zentrack recorder --no-derived``): validated messages, nothing derived.
 
+The same three are then timed on the **batched wire** (what ``fleet launch``
+sends by default): per period one reference batch, one odometry batch and
+one command batch of ``--robots`` items each, the same messages as above, so
+``robots × rate × 3`` items in ``rate × 3`` payloads a second. For those the
+table gives both payloads (msg/s) and items (robot messages) a second.
+
 It also times the Zenoh callback of the recorder service (queueing receive
 time, key and payload) in one local session, and from it estimates the whole
 service's capacity (callback and write path share the GIL).
 
 Rates are wall-clock messages per second (best of ``--repeats``), and per CPU
 second of the process. The target: the recorder sustains the fleet's rate,
-robots × rate × 3 messages per second (150,000 for 1,000 robots at 50 Hz).
-Prints a table, then one line of JSON.
+robots × rate × 3 messages (items) per second (150,000 for 1,000 robots at
+50 Hz). Prints a table, then one line of JSON.
 """
 
 from __future__ import annotations
@@ -51,8 +57,26 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from zentrack.schemas.fleet import FleetConfig, generated_fleet
-from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
-from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE
+from zentrack.schemas.messages import (
+    AccelerationCommand,
+    CommandBatch,
+    Odometry,
+    OdometryBatch,
+    ReferenceBatch,
+    ReferencePosture,
+)
+from zentrack.schemas.topics import (
+    COMMAND,
+    COMMAND_BATCH,
+    ODOMETRY,
+    ODOMETRY_BATCH,
+    REFERENCE,
+    REFERENCE_BATCH,
+    BatchTopic,
+    Topic,
+    parse_batch_key,
+    parse_key,
+)
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
 from zentrack.services.mcap_log import DEFAULT_CHUNK_SIZE, to_nanoseconds, topic_schema
 from zentrack.services.recorder import FleetRecording
@@ -66,10 +90,15 @@ class Workload:
     periods: list[list[Item]]  # one list of (receive ns, key, payload) per control period
     publish_ns: dict[int, int]  # id(payload) -> publish time, for the raw writer (it decodes nothing)
     rate: float
+    items_per_message: int = 1  # robot messages in a payload: the fleet's size on the batched wire
 
     @property
     def messages(self) -> int:
         return sum(len(p) for p in self.periods)
+
+    @property
+    def items(self) -> int:
+        return self.messages * self.items_per_message
 
     @property
     def payload_bytes(self) -> int:
@@ -113,6 +142,45 @@ def workload(robots: int, rate: float, seconds: float) -> Workload:
     return Workload(fleet, periods, publish_ns, rate)
 
 
+def batched(work: Workload) -> Workload:
+    """The same messages on the batched wire: per period one batch each of references, odometry and commands.
+
+    The batches arrive in the order their senders answer each other (planner,
+    robot-sim, controller), 1 ms apart, as the recorder receives them.
+    """
+    decoders = {t.kind: msgspec.json.Decoder(t.schema) for t in (ODOMETRY, REFERENCE, COMMAND)}
+    kinds = ((REFERENCE_BATCH, ReferenceBatch, "planner"), (ODOMETRY_BATCH, OdometryBatch, "robot-sim"),
+             (COMMAND_BATCH, CommandBatch, "controller"))  # fmt: skip
+    encode = msgspec.json.Encoder().encode
+    name = work.fleet.name
+    periods: list[list[Item]] = []
+    publish_ns: dict[int, int] = {}
+    for period in work.periods:
+        base = period[0][0]
+        by_kind: dict[str, list[msgspec.Struct]] = {}
+        for _, key, payload in period:
+            kind = key.rsplit("/", 1)[1]
+            by_kind.setdefault(kind, []).append(decoders[kind].decode(payload))
+        batches: list[Item] = []
+        for j, (topic, batch_type, sender) in enumerate(kinds):
+            items = by_kind[topic.kind]
+            payload = encode(batch_type(sender=sender, items=items))
+            publish_ns[id(payload)] = to_nanoseconds(items[0].stamp)  # type: ignore[attr-defined]
+            batches.append((base + j * 1_000_000, topic.key(name, sender), payload))
+        periods.append(batches)
+    robots = len(work.fleet.robots)
+    return Workload(work.fleet, periods, publish_ns, work.rate, items_per_message=robots)
+
+
+def _topic_of(key: str) -> Topic | BatchTopic:
+    parsed = parse_key(key)
+    if parsed is not None:
+        return parsed[2]
+    batch = parse_batch_key(key)
+    assert batch is not None, key
+    return batch[2]
+
+
 @dataclass
 class Timing:
     wall: float
@@ -137,14 +205,15 @@ def raw_writer(work: Workload) -> Callable[[Path], Timing]:
         with path.open("wb") as handle:
             writer = Writer(handle, chunk_size=DEFAULT_CHUNK_SIZE, compression=CompressionType.ZSTD)
             writer.start()
-            schemas = {
-                t.kind: writer.register_schema(t.schema_name, "jsonschema", topic_schema(t))
-                for t in (ODOMETRY, REFERENCE, COMMAND)
-            }
-            channels = {
-                key: writer.register_channel(key, "json", schemas[key.rsplit("/", 1)[1]])
-                for _, key, _ in work.periods[0]
-            }
+            schemas: dict[str, int] = {}
+            channels: dict[str, int] = {}
+            for _, key, _ in work.periods[0]:
+                topic = _topic_of(key)
+                if topic.schema_name not in schemas:
+                    schemas[topic.schema_name] = writer.register_schema(
+                        topic.schema_name, "jsonschema", topic_schema(topic)
+                    )
+                channels[key] = writer.register_channel(key, "json", schemas[topic.schema_name])
             publish = work.publish_ns
             add = writer.add_message
             wall, cpu = time.perf_counter(), time.process_time()
@@ -231,40 +300,58 @@ def main(argv: list[str] | None = None) -> int:
         args.robots, args.seconds, args.repeats = 200, 2.0, 2
     needed = args.robots * args.rate * 3
     work = workload(args.robots, args.rate, args.seconds)
-    sustained = work.messages - len(work.periods[0])
+    wire = batched(work)
     timed = best_of(
         args.repeats,
-        {"raw": raw_writer(work), "recorder": recorder(work, derived=True), "raw_only": recorder(work, derived=False)},
-    )
-    raw, rec, raw_only = timed["raw"], timed["recorder"], timed["raw_only"]
+        {
+            "raw": raw_writer(work), "recorder": recorder(work, derived=True),
+            "raw_only": recorder(work, derived=False), "batch_raw": raw_writer(wire),
+            "batch_recorder": recorder(wire, derived=True), "batch_raw_only": recorder(wire, derived=False),
+        },
+    )  # fmt: skip
     callback = zenoh_callback_cost()
 
     def rate(count: int, seconds: float) -> float:
         return count / seconds if seconds > 0 else float("inf")
 
-    rows = [
-        ("raw mcap Writer (no decode, nothing derived)", rate(work.messages, raw.wall), rate(work.messages, raw.cpu),
-         raw.records, raw.bytes),
-        ("recorder write path", rate(sustained, rec.wall), rate(sustained, rec.cpu), rec.records, rec.bytes),
-        ("recorder write path, raw channels only", rate(sustained, raw_only.wall), rate(sustained, raw_only.cpu),
-         raw_only.records, raw_only.bytes),
-    ]  # fmt: skip
-    recorder_rate = rows[1][1]
+    # (name, workload, timing, timed from the second period on)
+    runs = [
+        ("raw mcap Writer (no decode, nothing derived)", work, timed["raw"], False),
+        ("recorder write path", work, timed["recorder"], True),
+        ("recorder write path, raw channels only", work, timed["raw_only"], True),
+        ("batched: raw mcap Writer", wire, timed["batch_raw"], False),
+        ("batched: recorder write path", wire, timed["batch_recorder"], True),
+        ("batched: recorder, raw channels only", wire, timed["batch_raw_only"], True),
+    ]
+    rows = []
+    for name, load, timing, sustained in runs:
+        messages = load.messages - (len(load.periods[0]) if sustained else 0)
+        items = messages * load.items_per_message
+        rows.append((name, rate(messages, timing.wall), rate(items, timing.wall), rate(items, timing.cpu), timing))
+    by_name = {row[0]: row for row in rows}
+    recorder_rate = by_name["recorder write path"][1]
+    raw_only_rate = by_name["recorder write path, raw channels only"][1]
+    batch_items_rate = by_name["batched: recorder write path"][2]
     service_rate = None if callback is None else 1.0 / (1.0 / recorder_rate + callback)
-    service_raw_only = None if callback is None else 1.0 / (1.0 / rows[2][1] + callback)
+    service_raw_only = None if callback is None else 1.0 / (1.0 / raw_only_rate + callback)
     print(f"{args.robots} robots x {args.rate:g} Hz x 3 topics = {needed:,.0f} msg/s needed; "
           f"{work.messages:,} messages ({work.payload_bytes / 1e6:.1f} MB of JSON) over {args.seconds:g} s "
-          f"of traffic; best of {args.repeats}")  # fmt: skip
-    print(f"{'':48s} {'msg/s':>11s} {'msg/CPU-s':>11s} {'x needed':>9s} {'records':>10s} {'file MB':>8s}")
-    for name, wall_rate, cpu_rate, records, size in rows:
-        print(f"{name:48s} {wall_rate:11,.0f} {cpu_rate:11,.0f} {wall_rate / needed:9.2f} {records:10,d} "
-              f"{size / 1e6:8.1f}")  # fmt: skip
-    print(f"recorder first period (creates {len(work.periods[0]) * 2:,} channels and the scene): {rec.warmup:.3f} s")
+          f"of traffic, or {wire.messages:,} batches ({wire.payload_bytes / 1e6:.1f} MB); "
+          f"best of {args.repeats}")  # fmt: skip
+    print(f"{'':46s} {'msg/s':>11s} {'items/s':>11s} {'items/CPU-s':>11s} {'x needed':>9s} {'records':>10s} "
+          f"{'file MB':>8s}")  # fmt: skip
+    for name, messages_rate, items_rate, cpu_rate, timing in rows:
+        print(f"{name:46s} {messages_rate:11,.0f} {items_rate:11,.0f} {cpu_rate:11,.0f} {items_rate / needed:9.2f} "
+              f"{timing.records:10,d} {timing.bytes / 1e6:8.1f}")  # fmt: skip
+    rec = timed["recorder"]
+    print(f"recorder first period (creates {len(work.periods[0]) * 2:,} channels and the scene): {rec.warmup:.3f} s; "
+          f"batched: {timed['batch_recorder'].warmup:.3f} s")  # fmt: skip
     if callback is not None and service_rate is not None and service_raw_only is not None:
         print(
             f"Zenoh callback (queue receive time, key, payload): {callback * 1e6:.2f} us/sample; estimated "
             f"recorder service capacity {service_rate:,.0f} msg/s ({service_rate / needed:.2f} x needed), "
-            f"{service_raw_only:,.0f} msg/s with --no-derived"
+            f"{service_raw_only:,.0f} msg/s with --no-derived (per-robot wire; on the batched wire the callback "
+            f"runs {args.rate * 3:g} times a second)"
         )
     result = {
         "bench": "recorder",
@@ -273,21 +360,29 @@ def main(argv: list[str] | None = None) -> int:
         "seconds": args.seconds,
         "messages": work.messages,
         "needed_msg_per_s": needed,
-        "raw_writer_msg_per_s": round(rows[0][1]),
+        "raw_writer_msg_per_s": round(by_name["raw mcap Writer (no decode, nothing derived)"][1]),
         "recorder_msg_per_s": round(recorder_rate),
-        "recorder_msg_per_cpu_s": round(rows[1][2]),
-        "recorder_raw_only_msg_per_s": round(rows[2][1]),
+        "recorder_msg_per_cpu_s": round(by_name["recorder write path"][3]),
+        "recorder_raw_only_msg_per_s": round(raw_only_rate),
         "recorder_records": rec.records,
-        "recorder_vs_raw": round(recorder_rate / rows[0][1], 3),
-        "raw_file_mb": round(raw.bytes / 1e6, 2),
+        "recorder_vs_raw": round(recorder_rate / by_name["raw mcap Writer (no decode, nothing derived)"][1], 3),
+        "raw_file_mb": round(timed["raw"].bytes / 1e6, 2),
         "recorder_file_mb": round(rec.bytes / 1e6, 2),
         "recorder_warmup_s": round(rec.warmup, 3),
+        "batched_batches": wire.messages,
+        "batched_raw_writer_items_per_s": round(by_name["batched: raw mcap Writer"][2]),
+        "batched_recorder_msg_per_s": round(by_name["batched: recorder write path"][1]),
+        "batched_recorder_items_per_s": round(batch_items_rate),
+        "batched_recorder_items_per_cpu_s": round(by_name["batched: recorder write path"][3]),
+        "batched_recorder_raw_only_items_per_s": round(by_name["batched: recorder, raw channels only"][2]),
+        "batched_recorder_records": timed["batch_recorder"].records,
+        "batched_recorder_file_mb": round(timed["batch_recorder"].bytes / 1e6, 2),
         "zenoh_callback_us": None if callback is None else round(callback * 1e6, 3),
         "service_capacity_estimate_msg_per_s": None if service_rate is None else round(service_rate),
         "service_capacity_no_derived_msg_per_s": None if service_raw_only is None else round(service_raw_only),
         "python": platform.python_version(),
         "cpus": os.cpu_count(),
-        "targets_met": recorder_rate >= needed,
+        "targets_met": recorder_rate >= needed and batch_items_rate >= needed,
     }
     print(json.dumps(result))
     return 0

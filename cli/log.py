@@ -56,10 +56,12 @@ def info(
     file: FileArgument,
     json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object instead of tables.")] = False,
 ) -> None:
-    """Duration, robots, and every channel with its schema and message count."""
+    """Duration, robots, and every channel with its schema and message count (and a batch channel's items)."""
     with clear_errors(), McapLog(file) as log:
         run = log.run
         recording = log.metadata.get(METADATA_RECORDING, {})
+        batch_topics = {c.topic for c in log.batch_channels()}
+        batch_items = log.batch_items() or {}  # a recovered file does not say: items then unknown (None)
         channels: list[dict[str, Any]] = [
             {
                 "topic": c.topic,
@@ -67,6 +69,7 @@ def info(
                 "message_encoding": c.message_encoding,
                 "source": c.metadata.get("source", ""),
                 "messages": log.count(c),
+                **({"items": batch_items.get(c.topic)} if c.topic in batch_topics else {}),
             }
             for c in sorted(log.channels.values(), key=lambda c: c.topic)
         ]
@@ -98,10 +101,16 @@ def info(
         if summary["rejected"]:
             console.print(f"rejected while recording: {summary['rejected']}")
         table = Table()
-        for column, justify in (("topic", "left"), ("schema", "left"), ("encoding", "left"), ("messages", "right")):
+        columns = [("topic", "left"), ("schema", "left"), ("encoding", "left"), ("messages", "right")]
+        if batch_topics:
+            columns.append(("items", "right"))  # robot messages inside a batch channel's messages
+        for column, justify in columns:
             table.add_column(column, justify=justify, no_wrap=True)  # type: ignore[arg-type]
         for c in channels:
-            table.add_row(c["topic"], c["schema"], c["message_encoding"], str(c["messages"]))
+            row = [c["topic"], c["schema"], c["message_encoding"], str(c["messages"])]
+            if batch_topics:
+                row.append("" if "items" not in c else "?" if c["items"] is None else str(c["items"]))
+            table.add_row(*row)
         console.print(table)
 
 
@@ -112,7 +121,10 @@ def replay_command(
     fast: Annotated[bool, typer.Option("--fast", help="As fast as possible, ignoring the recorded timing.")] = False,
     topics: Annotated[
         list[str] | None,
-        typer.Option(help="Only keys matching this Zenoh key expression, e.g. 'zentrack/demo/*/odom' (repeatable)."),
+        typer.Option(
+            help="Only keys matching this Zenoh key expression, e.g. 'zentrack/demo/*/odom' (repeatable); a batch "
+            "key's @batch chunk must be spelt out, e.g. 'zentrack/demo/@batch/odom/*'."
+        ),
     ] = None,
     wait_for_subscribers: Annotated[
         float, typer.Option(help="Wait up to this long for subscribers on the keys before publishing, s.")
@@ -126,8 +138,9 @@ def replay_command(
     """Republish the recorded messages on their original keys, in order, byte for byte.
 
     The recorded timing (receive times) is kept, scaled by --speed; --fast
-    publishes back to back. Only messages received from Zenoh are replayed,
-    not the derived Foxglove channels.
+    publishes back to back. Only messages received from Zenoh are replayed
+    (per-robot messages and batches, each as it was received), not the
+    derived Foxglove channels.
     """
     with clear_errors(), McapLog(file) as log:
         if not speed > 0:

@@ -53,7 +53,7 @@ def recorder(
     zenoh_config: ConfigOption = None,
     multicast_scouting: ScoutingOption = True,
 ) -> None:
-    """Record every message of a fleet (zentrack/<fleet>/*/*) to an MCAP file that opens in Foxglove.
+    """Record every message of a fleet (zentrack/<fleet>/*/* and .../@batch/*/*) to an MCAP file for Foxglove.
 
     Valid messages are written byte for byte to one channel per key, with the
     fleet file and the software version in the file's metadata; Foxglove

@@ -1,7 +1,8 @@
 """What the ``zentrack log`` commands do with a recording: read its streams, replay, check, rebuild runs.
 
 * ``read_streams``: each robot's odometry, references and commands, decoded,
-  in the order the recorder received them.
+  in the order the recorder received them, from its own keys' channels and
+  from the batches alike (so nothing downstream knows the wire).
 * ``replay``: the recorded payloads republished on their original keys, byte
   for byte, in order, with the recorded timing scaled.
 * ``process_replay``: the recorded references and odometry fed through a fresh
@@ -27,7 +28,16 @@ import zenoh
 from zentrack.schemas.config import ControllerParams
 from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
-from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE, parse_key
+from zentrack.schemas.topics import (
+    COMMAND,
+    COMMAND_BATCH,
+    ODOMETRY,
+    ODOMETRY_BATCH,
+    REFERENCE,
+    REFERENCE_BATCH,
+    parse_batch_key,
+    parse_key,
+)
 from zentrack.services.core.angles import FloatArray
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.control import ControlInputs, ShuntingActivities, control_step
@@ -51,32 +61,54 @@ class RobotStreams:
 
 
 def read_streams(log: McapLog, robots: Iterable[str] | None = None) -> dict[str, RobotStreams]:
-    """Every robot's odometry, references and commands from the raw channels of ``log``."""
+    """Every robot's odometry, references and commands from the raw channels of ``log``.
+
+    A batch is expanded into its items, each with the batch's receive time,
+    at the batch's place in the receive order: a robot's lists are the same
+    whether its messages came on its own keys or in batches.
+    """
     wanted = None if robots is None else set(robots)
     decoders: dict[str, msgspec.json.Decoder[Any]] = {
         t.kind: msgspec.json.Decoder(t.schema) for t in (ODOMETRY, REFERENCE, COMMAND)
     }
-    topics = []
+    batch_decoders: dict[str, msgspec.json.Decoder[Any]] = {
+        t.kind: msgspec.json.Decoder(t.schema) for t in (ODOMETRY_BATCH, REFERENCE_BATCH, COMMAND_BATCH)
+    }
+    # topic -> (kind, robot id or None for a batch), for the channels to read
+    channels: dict[str, tuple[str, str | None]] = {}
     for channel in log.raw_channels():
         parsed = parse_key(channel.topic)
-        if parsed is not None and parsed[2].kind in decoders and (wanted is None or parsed[1] in wanted):
-            topics.append(channel.topic)
+        if parsed is not None:
+            if parsed[2].kind in decoders and (wanted is None or parsed[1] in wanted):
+                channels[channel.topic] = (parsed[2].kind, parsed[1])
+            continue
+        batch_key = parse_batch_key(channel.topic)
+        if batch_key is not None and batch_key[2].kind in batch_decoders:
+            channels[channel.topic] = (batch_key[2].kind, None)
     streams: dict[str, RobotStreams] = {}
-    for item in log.messages(topics):
-        parsed = parse_key(item.channel.topic)
-        assert parsed is not None
-        _, robot_id, topic = parsed
-        message = decoders[topic.kind].decode(item.message.data)  # the recorder wrote only valid messages
-        robot = streams.setdefault(robot_id, RobotStreams())
-        entry = (item.message.log_time, message)
-        if topic is ODOMETRY:
-            robot.odometry.append(entry)
-            robot.events.append(entry)
-        elif topic is REFERENCE:
-            robot.references.append(entry)
-            robot.events.append(entry)
+    for item in log.messages(channels):
+        kind, robot_id = channels[item.channel.topic]
+        log_time = item.message.log_time
+        # The recorder wrote only valid messages and batches, so these decode.
+        if robot_id is not None:
+            messages = [decoders[kind].decode(item.message.data)]
         else:
-            robot.commands.append(entry)
+            messages = batch_decoders[kind].decode(item.message.data).items
+            if wanted is not None:
+                messages = [m for m in messages if m.robot_id in wanted]
+        for message in messages:
+            robot = streams.get(message.robot_id)
+            if robot is None:
+                robot = streams[message.robot_id] = RobotStreams()
+            entry = (log_time, message)
+            if kind == ODOMETRY.kind:
+                robot.odometry.append(entry)
+                robot.events.append(entry)
+            elif kind == REFERENCE.kind:
+                robot.references.append(entry)
+                robot.events.append(entry)
+            else:
+                robot.commands.append(entry)
     return streams
 
 

@@ -3,22 +3,35 @@
 A recording of fleet ``<fleet>`` holds these channels (docs/logs.md); every
 message is JSON (message encoding ``json``) with a ``jsonschema`` schema:
 
-==================================  ========================  ==================================================
-topic                               schema                    messages
-==================================  ========================  ==================================================
-``zentrack/<fleet>/<robot>/<kind>``  ``zentrack.<Message>``    what was received on that Zenoh key, byte for byte
-``zentrack/<fleet>/@rejected``       ``zentrack.RejectedPayload``  every payload that failed validation
-``/derived/<fleet>/<robot>/tf``      ``foxglove.FrameTransform``   world → ``<robot>``, one per odometry
-``/derived/<fleet>/<robot>/reference_tf``  ``foxglove.FrameTransform``  world → ``<robot>/reference``
-``/derived/<fleet>/<robot>/errors``  ``zentrack.TrackingErrors``   (e_x, e_y, e_θ) of eq. 2, one per control step
-``/derived/<fleet>/paths``           ``foxglove.SceneUpdate``      reference paths as lines, robot markers
-==================================  ========================  ==================================================
+* ``zentrack/<fleet>/<robot>/<kind>`` (``zentrack.<Message>``): what was
+  received on that Zenoh key, byte for byte;
+* ``zentrack/<fleet>/@batch/<kind>/<sender>`` (``zentrack.<Kind>Batch``):
+  the batches received on that key, byte for byte;
+* ``zentrack/<fleet>/@rejected`` (``zentrack.RejectedPayload``): every
+  payload that failed validation;
+* ``/derived/<fleet>/<robot>/tf`` and ``.../reference_tf``
+  (``foxglove.FrameTransform``): world → ``<robot>`` per odometry, world →
+  ``<robot>/reference`` per reference received on the robot's keys;
+* ``/derived/<fleet>/<robot>/errors`` (``zentrack.TrackingErrors``): (e_x,
+  e_y, e_θ) of eq. 2, one per control step of odometry on the robot's key;
+* ``/derived/<fleet>/tf`` and ``/derived/<fleet>/reference_tf``
+  (``foxglove.FrameTransforms``): the same transforms, one message per
+  odometry or reference batch;
+* ``/derived/<fleet>/errors`` (``zentrack.TrackingErrorsBatch``): the errors
+  of batched odometry, one message per step (per message completing it);
+* ``/derived/<fleet>/paths`` (``foxglove.SceneUpdate``): reference paths as
+  lines, robot markers.
+
+The per-robot derived channels are those of robots that talk on per-robot
+keys; a batch gets one derived message per batch (not one per robot), on the
+fleet-level channels, so that a 1,000-robot fleet costs the recorder a few
+hundred MCAP messages a second rather than hundreds of thousands.
 
 Channel metadata says where a channel comes from (``source`` = ``zenoh``,
-``derived`` or ``rejected``), and names its ``fleet``, ``robot_id`` and
-``kind``. A metadata record ``zentrack`` holds the fleet file, the clock and
-the software version; ``zentrack.recording`` (written when the recorder
-stops) its counters.
+``derived`` or ``rejected``), and names its ``fleet``, ``robot_id`` (or, for
+a batch, ``sender``) and ``kind``. A metadata record ``zentrack`` holds the
+fleet file, the clock and the software version; ``zentrack.recording``
+(written when the recorder stops) its counters.
 
 ``LogWriter`` writes the file with the ``mcap`` library's record types; only
 the two records written once per message (Message, MessageIndex) are packed
@@ -72,15 +85,17 @@ from zentrack.schemas.config import RobotSpec
 from zentrack.schemas.errors import ZentrackError
 from zentrack.schemas.fleet import FleetConfig, decode_fleet
 from zentrack.schemas.json_schema import packaged_schema, schema_text
-from zentrack.schemas.topics import ROOT, Topic, parse_key
+from zentrack.schemas.topics import ROOT, BatchTopic, Topic, parse_batch_key, parse_key
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
 
 MESSAGE_ENCODING = "json"
 SCHEMA_ENCODING = "jsonschema"
 WORLD_FRAME = "world"
 FRAME_TRANSFORM = "foxglove.FrameTransform"
+FRAME_TRANSFORMS = "foxglove.FrameTransforms"
 SCENE_UPDATE = "foxglove.SceneUpdate"
 TRACKING_ERRORS = "zentrack.TrackingErrors"
+TRACKING_ERRORS_BATCH = "zentrack.TrackingErrorsBatch"
 REJECTED_PAYLOAD = "zentrack.RejectedPayload"
 METADATA_RUN = "zentrack"
 METADATA_RECORDING = "zentrack.recording"
@@ -126,8 +141,13 @@ def derived_topic(fleet: str, robot_id: str, name: str) -> str:
     return f"/derived/{fleet}/{robot_id}/{name}"
 
 
+def fleet_derived_topic(fleet: str, name: str) -> str:
+    """A derived channel of the whole fleet (one level above the robots', so no robot id can collide with it)."""
+    return f"/derived/{fleet}/{name}"
+
+
 def paths_topic(fleet: str) -> str:
-    return f"/derived/{fleet}/paths"
+    return fleet_derived_topic(fleet, "paths")
 
 
 def rejected_topic(fleet: str) -> str:
@@ -151,8 +171,8 @@ def to_nanoseconds(seconds: float) -> int:
 
 
 @cache
-def topic_schema(topic: Topic) -> bytes:
-    """The JSON Schema of a protocol topic, as shipped with the package."""
+def topic_schema(topic: Topic | BatchTopic) -> bytes:
+    """The JSON Schema of a protocol topic (per-robot or batch), as shipped with the package."""
     try:
         return packaged_schema(topic).encode()
     except FileNotFoundError:  # a topic newer than the shipped files: generate it
@@ -168,15 +188,19 @@ def foxglove_schema(name: str) -> bytes:
 
 @cache
 def struct_schema(struct_type: type[msgspec.Struct], title: str) -> bytes:
+    """The JSON Schema of one of the recorder's own Structs, with the Structs it nests kept under ``$defs``."""
     schema = msgspec.json.schema(struct_type)
-    body: dict[str, Any] = dict(schema["$defs"][struct_type.__name__])
+    defs: dict[str, Any] = dict(schema["$defs"])
+    body: dict[str, Any] = dict(defs.pop(struct_type.__name__))
     body["$schema"] = "https://json-schema.org/draft/2020-12/schema"
     body["title"] = title
     body["description"] = (struct_type.__doc__ or "").strip().splitlines()[0]
+    if defs:
+        body["$defs"] = defs
     return (json.dumps(body, indent=2, sort_keys=True) + "\n").encode()
 
 
-class TrackingErrors(msgspec.Struct, frozen=True):
+class TrackingErrors(msgspec.Struct, frozen=True, gc=False):
     """The error posture (eq. 2) of one control step, derived by the recorder for plotting."""
 
     robot_id: str
@@ -186,6 +210,12 @@ class TrackingErrors(msgspec.Struct, frozen=True):
     e_y: float
     e_theta: float
     position_error: float
+
+
+class TrackingErrorsBatch(msgspec.Struct, frozen=True, gc=False):
+    """The error postures (eq. 2) of the robots whose odometry came batched, at one control step."""
+
+    items: list[TrackingErrors]
 
 
 class RejectedPayload(msgspec.Struct, frozen=True, kw_only=True):
@@ -200,9 +230,14 @@ class RejectedPayload(msgspec.Struct, frozen=True, kw_only=True):
 
 
 # -- Foxglove messages (the fields of Foxglove's published schemas) -----------------
+#
+# The messages the recorder makes for every robot message are ``gc=False`` (as the protocol's are):
+# they hold only numbers, strings and each other, so they can never be in a reference cycle, and a
+# batch keeps thousands of them alive at once, which would otherwise cost ~10 % of the batched
+# write path in the cyclic garbage collector's passes over them.
 
 
-class Time(msgspec.Struct):
+class Time(msgspec.Struct, gc=False):
     sec: int
     nsec: int
 
@@ -211,13 +246,13 @@ class Time(msgspec.Struct):
         return cls(ns // 1_000_000_000, ns % 1_000_000_000)
 
 
-class Vector3(msgspec.Struct):
+class Vector3(msgspec.Struct, gc=False):
     x: float
     y: float
     z: float
 
 
-class Quaternion(msgspec.Struct):
+class Quaternion(msgspec.Struct, gc=False):
     x: float
     y: float
     z: float
@@ -228,12 +263,16 @@ class Quaternion(msgspec.Struct):
         return cls(0.0, 0.0, math.sin(0.5 * theta), math.cos(0.5 * theta))
 
 
-class FrameTransform(msgspec.Struct):
+class FrameTransform(msgspec.Struct, gc=False):
     timestamp: Time
     parent_frame_id: str
     child_frame_id: str
     translation: Vector3
     rotation: Quaternion
+
+
+class FrameTransforms(msgspec.Struct, gc=False):
+    transforms: list[FrameTransform]
 
 
 class Point3(msgspec.Struct):
@@ -724,15 +763,45 @@ class McapLog:
         return int(self.statistics.channel_message_counts.get(channel.id, 0))
 
     def raw_channels(self) -> list[Channel]:
-        """The channels of messages received on Zenoh keys (what replay republishes)."""
+        """The channels of messages received on Zenoh keys, per-robot and batch ones (what replay republishes)."""
         return [
             c
             for c in self.channels.values()
-            if c.metadata.get("source", SOURCE_ZENOH) == SOURCE_ZENOH and parse_key(c.topic) is not None
+            if c.metadata.get("source", SOURCE_ZENOH) == SOURCE_ZENOH
+            and (parse_key(c.topic) is not None or parse_batch_key(c.topic) is not None)
         ]
 
+    def batch_channels(self) -> list[Channel]:
+        """The channels of batches received on ``zentrack/<fleet>/@batch/<kind>/<sender>`` keys."""
+        return [c for c in self.raw_channels() if parse_batch_key(c.topic) is not None]
+
     def robots(self) -> list[str]:
-        return sorted({c.metadata["robot_id"] for c in self.channels.values() if c.metadata.get("robot_id")})
+        """Every robot with a message in the file: on its own keys, or inside a batch."""
+        robots = {c.metadata["robot_id"] for c in self.channels.values() if c.metadata.get("robot_id")}
+        if self.batch_channels():
+            robots.update(self.batched_robots())
+        return sorted(robots)
+
+    def batched_robots(self) -> list[str]:
+        """The robots recorded inside batches.
+
+        The recorder lists them when it finishes the file, so that this needs
+        no pass over the batches. A file without that record (recovered after
+        a kill) gets the fleet's robots instead: every robot in a recorded
+        batch is one of them (a batch with any other is rejected whole).
+        """
+        text = self.metadata.get(METADATA_RECORDING, {}).get("batched_robots")
+        if text is None:
+            text = self.run.get("robots", "")
+        return [r for r in text.split(",") if r]
+
+    def batch_items(self) -> dict[str, int] | None:
+        """Items recorded per batch channel (topic), as the recorder counted them; None if the file does not say."""
+        text = self.metadata.get(METADATA_RECORDING, {}).get("batch_items")
+        if text is None:
+            return None
+        counts: dict[str, int] = json.loads(text)
+        return counts
 
     @property
     def duration_s(self) -> float:

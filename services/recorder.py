@@ -11,6 +11,17 @@ typed one. From the valid messages it derives what Foxglove shows: a
 (world → robot/reference), the tracking errors of each control step, and a
 ``foxglove.SceneUpdate`` with every reference path as a line.
 
+Batches (``zentrack/<fleet>/@batch/<kind>/<sender>``, one payload for the
+robots of a whole step) are recorded the same way, as the bytes received, on
+a channel of their own key; a batch is valid only as a whole (it decodes, its
+sender is its key's, every robot is the fleet's). What is derived from a
+batch is one message per batch, not one per robot: a
+``foxglove.FrameTransforms`` with every robot's transform, and the tracking
+errors of every robot it completes a step for in one ``TrackingErrorsBatch``.
+At 1,000 robots and 50 Hz that is 300 MCAP messages a second instead of
+300,000, which is what lets one recorder keep up on a shared machine. The
+items are paired by the same code as per-robot messages.
+
 Durability: the open chunk is closed and handed to the OS at least every
 ``flush_interval`` seconds, so a SIGKILL loses at most that much (plus what
 was still queued); ``zentrack log recover`` rebuilds the index of the cut
@@ -27,6 +38,7 @@ import queue
 import socket
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -38,7 +50,19 @@ import zenoh
 
 from zentrack.schemas.fleet import FleetConfig, encode_fleet
 from zentrack.schemas.messages import SCHEMA_VERSION, Odometry, ReferencePosture
-from zentrack.schemas.topics import ODOMETRY, REFERENCE, Topic, fleet_keys, parse_key
+from zentrack.schemas.topics import (
+    BATCH_TOPICS,
+    ODOMETRY,
+    ODOMETRY_BATCH,
+    REFERENCE,
+    REFERENCE_BATCH,
+    BatchTopic,
+    Topic,
+    batch_keys,
+    fleet_keys,
+    parse_batch_key,
+    parse_key,
+)
 from zentrack.services.core.error_posture import error_posture
 from zentrack.services.core.reference_path import ReferencePosture as ReferenceArrays
 from zentrack.services.core.reference_path import advance_reference
@@ -46,6 +70,7 @@ from zentrack.services.inbox import Counters, classify_rejection
 from zentrack.services.mcap_log import (
     DEFAULT_CHUNK_SIZE,
     FRAME_TRANSFORM,
+    FRAME_TRANSFORMS,
     MAX_CHANNELS,
     MESSAGE_ENCODING,
     METADATA_RECORDING,
@@ -59,15 +84,19 @@ from zentrack.services.mcap_log import (
     SOURCE_REJECTED,
     SOURCE_ZENOH,
     TRACKING_ERRORS,
+    TRACKING_ERRORS_BATCH,
     WORLD_FRAME,
     FrameTransform,
+    FrameTransforms,
     LogWriter,
     Quaternion,
     RejectedPayload,
     Time,
     TrackingErrors,
+    TrackingErrorsBatch,
     Vector3,
     derived_topic,
+    fleet_derived_topic,
     foxglove_schema,
     mcap_version,
     path_duration,
@@ -96,6 +125,10 @@ Item = tuple[int, str, bytes]
 """What the Zenoh callback queues: receive time (Unix ns), key, payload."""
 
 
+Waiting = tuple[Odometry, int, int, bool]
+"""An odometry not paired yet: the message, its receive time and stamp (ns), and whether it came in a batch."""
+
+
 @dataclass(eq=False, slots=True)
 class RobotLog:
     """What the recorder keeps of one robot between messages."""
@@ -107,15 +140,16 @@ class RobotLog:
     horizon: float
     closed: bool
     path_end: tuple[float, float]
+    reference_frame: str = ""
     errors_channel: int = 0
     # Real time: the newest reference, the odometry waiting for a first one, the last step paired.
     reference: ReferencePosture | None = None
-    pending: tuple[Odometry, int, int] | None = None  # odometry, its receive time and stamp (ns)
+    pending: Waiting | None = None
     last_paired_seq: int = -1
     # Lockstep: step k pairs odometry k with reference k, which may arrive in either order, and
     # messages of neighbouring steps can overtake each other on their way to the recorder.
     references: dict[int, ReferencePosture] = field(default_factory=dict)
-    waiting: dict[int, tuple[Odometry, int, int]] = field(default_factory=dict)
+    waiting: dict[int, Waiting] = field(default_factory=dict)
     paired: dict[int, None] = field(default_factory=dict)
 
 
@@ -134,7 +168,7 @@ OTHER, ODOMETRY_KIND, REFERENCE_KIND = 0, 1, 2
 
 @dataclass(eq=False, slots=True)
 class Route:
-    """Where the payloads of one key go: its channel, and its derived transform's."""
+    """Where the payloads of one per-robot key go: its channel, and its derived transform's."""
 
     topic: Topic
     robot: RobotLog
@@ -146,11 +180,95 @@ class Route:
     count: int = 0
 
 
-Pair = tuple[RobotLog, Odometry, ReferencePosture, int, int]
-"""An odometry and the reference it is tracked against, with the receive time and stamp (ns) to log them at."""
+@dataclass(eq=False, slots=True)
+class BatchRoute:
+    """Where the batches of one batch key go; ``count`` counts their items (robot messages), not the batches."""
+
+    topic: BatchTopic
+    sender: str
+    decoder: msgspec.json.Decoder[Any]
+    channel: int = 0  # 0 until the key's first valid batch: garbage on a new key opens no channel
+    kind: int = OTHER
+    tf_channel: int = 0
+    count: int = 0
+
+
+Pair = tuple[RobotLog, Odometry, ReferencePosture, int, int, bool]
+"""An odometry and the reference it is tracked against, with the receive time and stamp (ns) to log the
+errors at, and whether the odometry came in a batch (its errors then go to the fleet's errors channel)."""
+
+
+# -- pairing: each control step's odometry with its reference, as the controller pairs them ----------
+#
+# One pair of functions per clock, shared by per-robot messages and batch items, so that the
+# errors of a step do not depend on the wire it came by. A completed step is appended to ``pairs``.
+
+
+def _pair_lockstep_odometry(
+    robot: RobotLog, odometry: Odometry, receive_ns: int, stamp_ns: int, batched: bool, pairs: list[Pair]
+) -> None:
+    """Lockstep: odometry k pairs with reference k, whichever of them arrives first."""
+    seq = odometry.seq
+    if seq in robot.paired:
+        return  # a resent step: its errors are written already
+    reference = robot.references.get(seq)
+    if reference is None:
+        _remember(robot.waiting, seq, (odometry, receive_ns, stamp_ns, batched))
+    else:
+        pairs.append((robot, odometry, reference, receive_ns, stamp_ns, batched))
+        _remember(robot.paired, seq, None)
+
+
+def _pair_lockstep_reference(robot: RobotLog, reference: ReferencePosture, receive_ns: int, pairs: list[Pair]) -> None:
+    seq = reference.seq
+    robot.reference = reference
+    _remember(robot.references, seq, reference)
+    waiting = robot.waiting.pop(seq, None)
+    if waiting is not None and seq not in robot.paired:
+        pairs.append((robot, waiting[0], reference, receive_ns, waiting[2], waiting[3]))
+        _remember(robot.paired, seq, None)
+
+
+def _pair_real_time_odometry(
+    robot: RobotLog, odometry: Odometry, receive_ns: int, stamp_ns: int, batched: bool, pairs: list[Pair]
+) -> None:
+    """Real time: odometry pairs with the newest reference, if within ``REFERENCE_TIMEOUT_S`` of it."""
+    if odometry.seq == robot.last_paired_seq:
+        return  # a resent step: its errors are written already
+    reference = robot.reference
+    if reference is not None and abs(odometry.stamp - reference.stamp) <= REFERENCE_TIMEOUT_S:
+        pairs.append((robot, odometry, reference, receive_ns, stamp_ns, batched))
+        robot.last_paired_seq = odometry.seq
+        robot.pending = None
+    else:
+        robot.pending = (odometry, receive_ns, stamp_ns, batched)
+
+
+def _pair_real_time_reference(robot: RobotLog, message: ReferencePosture, receive_ns: int, pairs: list[Pair]) -> None:
+    reference = robot.reference
+    if reference is None or message.seq >= reference.seq:
+        robot.reference = reference = message
+    pending = robot.pending
+    if pending is not None and abs(pending[0].stamp - reference.stamp) <= REFERENCE_TIMEOUT_S:
+        pairs.append((robot, pending[0], reference, receive_ns, pending[2], pending[3]))
+        robot.last_paired_seq = pending[0].seq
+        robot.pending = None
+
+
+PairOdometry = Callable[[RobotLog, Odometry, int, int, bool, list[Pair]], None]
+PairReference = Callable[[RobotLog, ReferencePosture, int, list[Pair]], None]
+PAIRING: dict[str, tuple[PairOdometry, PairReference]] = {
+    "lockstep": (_pair_lockstep_odometry, _pair_lockstep_reference),
+    "real-time": (_pair_real_time_odometry, _pair_real_time_reference),
+}
 
 _NS = 1_000_000_000
 _SEQ = 0xFFFFFFFF
+
+
+def _stamp_ns(stamp: float) -> int:
+    """A stamp as MCAP time: the common case without a call (``write``'s loop has this inline)."""
+    return round(stamp * 1e9) if 0.0 < stamp < 1.8e10 else to_nanoseconds(stamp)
 
 
 class FleetRecording:
@@ -184,14 +302,21 @@ class FleetRecording:
         self._encoder = msgspec.json.Encoder()
         self._schemas: dict[str, int] = {}
         self._routes: dict[str, Route] = {}
+        self._batch_routes: dict[str, BatchRoute] = {}
+        self._batch_decoders: dict[BatchTopic, msgspec.json.Decoder[Any]] = {
+            t: msgspec.json.Decoder(t.schema) for t in BATCH_TOPICS
+        }
         self._ignored: set[str] = set()
         self._robots: dict[str, RobotLog] = {}
         for i, spec in enumerate(fleet.robots):
             duration, closed = path_duration(spec, PATH_HORIZON_S)
             self._robots[spec.id] = RobotLog(
-                spec.id, i, spec.x0, spec.y0, PATH_HORIZON_S, closed, path_end(spec, duration)
+                spec.id, i, spec.x0, spec.y0, PATH_HORIZON_S, closed, path_end(spec, duration), reference_frame(spec.id)
             )
+        self._batched: set[RobotLog] = set()  # robots seen inside a batch (the file lists them when finished)
+        self._pairing = PAIRING["lockstep" if clock == "lockstep" else "real-time"]
         self._pairs: list[Pair] = []
+        self._fleet_channels: dict[str, int] = {}
         self._rejected_channel = 0
         self._paths_channel = 0
         self._last_receive_ns = 0
@@ -232,13 +357,33 @@ class FleetRecording:
             {"source": SOURCE_DERIVED, "fleet": self.fleet.name, "robot_id": robot.robot_id, "kind": name},
         )
 
+    def _fleet_channel(self, name: str, schema: str, data: bytes) -> int:
+        """A derived channel of the whole fleet (``/derived/<fleet>/<name>``), shared by every batch sender."""
+        channel = self._fleet_channels.get(name)
+        if channel is None:
+            channel = self._fleet_channels[name] = self.writer.add_channel(
+                fleet_derived_topic(self.fleet.name, name),
+                MESSAGE_ENCODING,
+                self._schema(schema, data),
+                {"source": SOURCE_DERIVED, "fleet": self.fleet.name, "kind": name},
+            )
+        return channel
+
     def _new_route(self, receive_ns: int, key: str, payload: bytes) -> Route | None:
-        """The route of a key seen for the first time; None (the payload counted and kept) if it has none."""
+        """The route of a key seen for the first time; None (the payload counted and kept) if it has none.
+
+        A batch key gets no ``Route``: its payload is written here (see ``_first_batch``), and None returned.
+        """
         if key in self._ignored:
             return None
         parsed = parse_key(key)
+        if parsed is None:
+            batch_key = parse_batch_key(key)
+            if batch_key is not None and batch_key[0] == self.fleet.name:
+                self._first_batch(receive_ns, key, payload, batch_key[1], batch_key[2])
+                return None
         if parsed is None or parsed[0] != self.fleet.name:
-            self._reject(receive_ns, key, payload, "bad_key", "not a per-robot key of a known kind")
+            self._reject(receive_ns, key, payload, "bad_key", "not a per-robot or batch key of a known kind")
             return None
         _, robot_id, topic = parsed
         robot = self._robots.get(robot_id)
@@ -250,9 +395,7 @@ class FleetRecording:
         if not topic.recorded:
             self._ignored.add(key)  # a fleet robot's key (so a bounded set): valid, just not recorded
             return None
-        if self.writer.channel_count + 8 > MAX_CHANNELS:  # room kept for @rejected and the scene
-            self._ignored.add(key)
-            self._reject(receive_ns, key, payload, "too_many_channels", f"an MCAP file has {MAX_CHANNELS} at most")
+        if not self._room_for_channels(receive_ns, key, payload):
             return None
         if self.with_derived and not self._paths_channel:
             self._write_paths(receive_ns)
@@ -273,10 +416,48 @@ class FleetRecording:
                         robot, "errors", TRACKING_ERRORS, struct_schema(TrackingErrors, TRACKING_ERRORS)
                     )
             else:
-                route.kind, route.frame = REFERENCE_KIND, reference_frame(robot_id)
+                route.kind, route.frame = REFERENCE_KIND, robot.reference_frame
                 route.tf_channel = self._derived_channel(robot, "reference_tf", FRAME_TRANSFORM, transform)
         self._routes[key] = route
         return route
+
+    def _room_for_channels(self, receive_ns: int, key: str, payload: bytes) -> bool:
+        if self.writer.channel_count + 8 <= MAX_CHANNELS:  # room kept for @rejected, the scene and the fleet's
+            return True
+        self._ignored.add(key)
+        self._reject(receive_ns, key, payload, "too_many_channels", f"an MCAP file holds {MAX_CHANNELS} at most")
+        return False
+
+    def _first_batch(self, receive_ns: int, key: str, payload: bytes, sender: str, topic: BatchTopic) -> None:
+        """A batch on a key not recorded yet: its route, and its channels once a batch on it is valid."""
+        route = BatchRoute(topic, sender, self._batch_decoders[topic])
+        if self._write_batch(route, receive_ns, key, payload, opening=True):
+            self._batch_routes[key] = route
+
+    def _open_batch_route(self, route: BatchRoute, receive_ns: int, key: str, payload: bytes) -> bool:
+        if not self._room_for_channels(receive_ns, key, payload):
+            return False
+        if self.with_derived and not self._paths_channel:
+            self._write_paths(receive_ns)
+        topic = route.topic
+        route.channel = self.writer.add_channel(
+            key,
+            MESSAGE_ENCODING,
+            self._schema(topic.schema_name, topic_schema(topic)),
+            {"source": SOURCE_ZENOH, "fleet": self.fleet.name, "sender": route.sender, "kind": topic.kind},
+        )
+        if self.with_derived and (topic is ODOMETRY_BATCH or topic is REFERENCE_BATCH):
+            transforms = foxglove_schema(FRAME_TRANSFORMS)
+            if topic is ODOMETRY_BATCH:
+                route.kind = ODOMETRY_KIND
+                route.tf_channel = self._fleet_channel("tf", FRAME_TRANSFORMS, transforms)
+                self._fleet_channel(
+                    "errors", TRACKING_ERRORS_BATCH, struct_schema(TrackingErrorsBatch, TRACKING_ERRORS_BATCH)
+                )
+            else:
+                route.kind = REFERENCE_KIND
+                route.tf_channel = self._fleet_channel("reference_tf", FRAME_TRANSFORMS, transforms)
+        return True
 
     # -- the write path -----------------------------------------------------------
 
@@ -284,20 +465,27 @@ class FleetRecording:
         """Record a batch of received payloads, in order.
 
         This is the recorder's hot loop (150,000 messages a second for a
-        1,000-robot fleet at 50 Hz), so it is written out in one function.
+        1,000-robot fleet at 50 Hz on per-robot keys), so it is written out in
+        one function; a batch key's payload goes to ``_write_batch``.
         """
         if not items:
             return
         routes = self._routes
+        batch_routes = self._batch_routes
+        write_batch = self._write_batch
         add = self.writer.add_message
         encode = self._encoder.encode
         pairs = self._pairs
-        lockstep = self.clock == "lockstep"
+        pair_odometry, pair_reference = self._pairing
         sin, cos = math.sin, math.cos
         transforms = 0
         for receive_ns, key, payload in items:
             route = routes.get(key)
             if route is None:
+                batch_route = batch_routes.get(key)
+                if batch_route is not None:
+                    write_batch(batch_route, receive_ns, key, payload)
+                    continue
                 route = self._new_route(receive_ns, key, payload)
                 if route is None:
                     continue
@@ -327,49 +515,87 @@ class FleetRecording:
             add(route.tf_channel, receive_ns, stamp_ns, encode(transform), seq & _SEQ)
             transforms += 1
             # Pair each control step's odometry with its reference as the controller does.
-            if lockstep:
-                if kind == ODOMETRY_KIND:
-                    if seq in robot.paired:
-                        continue  # a resent step: its errors are written already
-                    reference = robot.references.get(seq)
-                    if reference is None:
-                        _remember(robot.waiting, seq, (message, receive_ns, stamp_ns))
-                    else:
-                        pairs.append((robot, message, reference, receive_ns, stamp_ns))
-                        _remember(robot.paired, seq, None)
-                else:
-                    robot.reference = message
-                    _remember(robot.references, seq, message)
-                    waiting = robot.waiting.pop(seq, None)
-                    if waiting is not None and seq not in robot.paired:
-                        pairs.append((robot, waiting[0], message, receive_ns, waiting[2]))
-                        _remember(robot.paired, seq, None)
-            elif kind == ODOMETRY_KIND:
-                if seq == robot.last_paired_seq:
-                    continue  # a resent step: its errors are written already
-                reference = robot.reference
-                if reference is not None and abs(stamp - reference.stamp) <= REFERENCE_TIMEOUT_S:
-                    pairs.append((robot, message, reference, receive_ns, stamp_ns))
-                    robot.last_paired_seq = seq
-                    robot.pending = None
-                else:
-                    robot.pending = (message, receive_ns, stamp_ns)
+            if kind == ODOMETRY_KIND:
+                pair_odometry(robot, message, receive_ns, stamp_ns, False, pairs)
             else:
-                reference = robot.reference
-                if reference is None or seq >= reference.seq:
-                    robot.reference = reference = message
-                pending = robot.pending
-                if pending is not None and abs(pending[0].stamp - reference.stamp) <= REFERENCE_TIMEOUT_S:
-                    pairs.append((robot, pending[0], reference, receive_ns, pending[2]))
-                    robot.last_paired_seq = pending[0].seq
-                    robot.pending = None
+                pair_reference(robot, message, receive_ns, pairs)
         self.derived += transforms
         self._last_receive_ns = items[-1][0]
         if pairs:
             self._write_errors()
 
+    def _write_batch(self, route: BatchRoute, receive_ns: int, key: str, payload: bytes, opening: bool = False) -> bool:
+        """Record one batch whole, or reject it whole; True if it was recorded.
+
+        Its exact bytes go to the channel of its key (``publish_time`` and
+        ``sequence`` those of its first item); the transforms of all its
+        robots go in one ``foxglove.FrameTransforms``; its items are paired
+        one by one by the per-robot code. ``opening``: the key's channels are
+        made once its first batch is found valid.
+        """
+        try:
+            batch = route.decoder.decode(payload)
+        except Exception as exc:  # as for a per-robot payload: whatever it is, it is counted and kept
+            self._reject(receive_ns, key, payload, classify_rejection(payload, exc), str(exc))
+            return False
+        if batch.sender != route.sender:
+            self._reject(receive_ns, key, payload, "key_mismatch", f"sender {batch.sender!r}")
+            return False
+        messages = batch.items
+        robots = self._robots
+        try:
+            logs = [robots[m.robot_id] for m in messages]
+        except KeyError as exc:
+            self._reject(
+                receive_ns, key, payload, "unknown_robot",
+                f"robot {exc.args[0]!r} is not in fleet {self.fleet.name!r} (the batch is rejected whole)",
+            )  # fmt: skip
+            return False
+        if opening and not self._open_batch_route(route, receive_ns, key, payload):
+            return False
+        add = self.writer.add_message
+        if messages:
+            first = messages[0]
+            stamp_ns, seq = _stamp_ns(first.stamp), first.seq & _SEQ
+        else:
+            stamp_ns, seq = receive_ns, 0
+        add(route.channel, receive_ns, stamp_ns, payload, seq)
+        route.count += len(messages)
+        self._batched.update(logs)
+        kind = route.kind
+        if not kind or not messages:
+            return True
+        # One FrameTransforms for the whole batch: world -> each robot, or world -> each robot/reference.
+        sin, cos = math.sin, math.cos
+        at = Time(receive_ns // _NS, receive_ns % _NS)
+        odometry = kind == ODOMETRY_KIND
+        transforms = [
+            FrameTransform(
+                at, WORLD_FRAME, robot.robot_id if odometry else robot.reference_frame, Vector3(m.x, m.y, 0.0),
+                Quaternion(0.0, 0.0, sin(half := 0.5 * m.theta), cos(half)),
+            )
+            for robot, m in zip(logs, messages, strict=True)
+        ]  # fmt: skip
+        add(route.tf_channel, receive_ns, stamp_ns, self._encoder.encode(FrameTransforms(transforms)), seq)
+        self.derived += 1
+        pairs = self._pairs
+        if odometry:
+            pair_odometry = self._pairing[0]
+            for robot, m in zip(logs, messages, strict=True):
+                pair_odometry(robot, m, receive_ns, _stamp_ns(m.stamp), True, pairs)
+        else:
+            pair_reference = self._pairing[1]
+            for robot, m in zip(logs, messages, strict=True):
+                pair_reference(robot, m, receive_ns, pairs)
+        return True
+
     def _write_errors(self) -> None:
-        """The error posture of every step paired in this batch, computed at once with the core's eq. 2."""
+        """The error posture of every step paired in this pass, computed at once with the core's eq. 2.
+
+        A step whose odometry came on the robot's own key is written to the
+        robot's errors channel; the steps of batched odometry that one message
+        completed (same receive time) go together in one ``TrackingErrorsBatch``.
+        """
         pairs, self._pairs = self._pairs, []
         refs = [p[2] for p in pairs]
         odoms = [p[1] for p in pairs]
@@ -388,12 +614,28 @@ class FleetRecording:
         position = np.hypot(errors.e_x, errors.e_y)
         encode = self._encoder.encode
         add = self.writer.add_message
-        for (robot, odometry, _, receive_ns, stamp_ns), e_x, e_y, e_theta, distance in zip(
+        steps: dict[int, list[TrackingErrors]] = {}  # receive time of the completing message -> its batched steps
+        heads: dict[int, tuple[int, int]] = {}  # the same -> (stamp ns, seq) of its first step
+        single = 0
+        for (robot, odometry, _, receive_ns, stamp_ns, batched), e_x, e_y, e_theta, distance in zip(
             pairs, errors.e_x.tolist(), errors.e_y.tolist(), errors.e_theta.tolist(), position.tolist(), strict=True
         ):
-            payload = encode(TrackingErrors(robot.robot_id, odometry.seq, odometry.stamp, e_x, e_y, e_theta, distance))
-            add(robot.errors_channel, receive_ns, stamp_ns, payload, odometry.seq & _SEQ)
-        self.derived += len(pairs)
+            step = TrackingErrors(robot.robot_id, odometry.seq, odometry.stamp, e_x, e_y, e_theta, distance)
+            if batched:
+                group = steps.get(receive_ns)
+                if group is None:
+                    group = steps[receive_ns] = []
+                    heads[receive_ns] = (stamp_ns, odometry.seq)
+                group.append(step)
+            else:
+                add(robot.errors_channel, receive_ns, stamp_ns, encode(step), odometry.seq & _SEQ)
+                single += 1
+        if steps:
+            channel = self._fleet_channels["errors"]
+            for receive_ns, group in steps.items():
+                stamp_ns, seq = heads[receive_ns]
+                add(channel, receive_ns, stamp_ns, encode(TrackingErrorsBatch(group)), seq & _SEQ)
+        self.derived += single + len(steps)
 
     def _reject(self, receive_ns: int, key: str, payload: bytes, reason: str, detail: str) -> None:
         self.counters.reject(reason, f"{key}: {detail}")
@@ -462,9 +704,12 @@ class FleetRecording:
         }
 
     def recorded_counts(self) -> Counter[str]:
+        """Robot messages recorded, by kind: a batch counts its items, so both wires count alike."""
         counts: Counter[str] = Counter()
         for route in list(self._routes.values()):  # also asked from Zenoh's threads (health)
             counts[route.topic.kind] += route.count
+        for batch_route in list(self._batch_routes.values()):
+            counts[batch_route.topic.kind] += batch_route.count
         return counts
 
     def finish(self) -> None:
@@ -479,13 +724,16 @@ class FleetRecording:
                 "recorded": json.dumps(dict(self.recorded_counts()), sort_keys=True),
                 "derived": str(self.derived),
                 "rejected": json.dumps(snapshot["rejected"], sort_keys=True),
+                # What a reader cannot see without decoding every batch (McapLog.robots, log info):
+                "batched_robots": ",".join(r.robot_id for r in sorted(self._batched, key=lambda r: r.index)),
+                "batch_items": json.dumps({k: r.count for k, r in self._batch_routes.items()}, sort_keys=True),
             },
         )
         self.writer.finish()
 
 
 class Recorder(Service):
-    """Subscribes to ``zentrack/<fleet>/*/*`` and records it to an MCAP file."""
+    """Subscribes to ``zentrack/<fleet>/*/*`` and ``zentrack/<fleet>/@batch/*/*`` and records them to an MCAP file."""
 
     role = "recorder"
 
@@ -518,6 +766,8 @@ class Recorder(Service):
         self.queue: queue.SimpleQueue[Item] = queue.SimpleQueue()
         self._finished = False
         self.keep(session.declare_subscriber(fleet_keys(fleet.name), self._on_sample))
+        # A wildcard never matches the verbatim @batch chunk: the batches need a subscriber of their own.
+        self.keep(session.declare_subscriber(batch_keys(fleet.name), self._on_sample))
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         # Nothing but queueing here: a slow disk must never hold up Zenoh's threads.

@@ -1,4 +1,5 @@
-"""Checks of MCAP files shared by the recorder and log-tool tests, made with the mcap library's records."""
+"""Checks of MCAP files shared by the recorder and log-tool tests (made with the mcap library's records), and
+synthetic fleet traffic on either wire for them."""
 
 from __future__ import annotations
 
@@ -7,11 +8,22 @@ import struct
 import zlib
 from pathlib import Path
 
+import msgspec
 import zstandard
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.reader import make_reader
 from mcap.records import Chunk, MessageIndex
 from mcap.stream_reader import StreamReader
+
+from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.messages import (
+    AccelerationCommand,
+    CommandBatch,
+    Odometry,
+    OdometryBatch,
+    ReferenceBatch,
+    ReferencePosture,
+)
 
 FOOTER_AND_MAGIC = 29 + 8
 
@@ -64,3 +76,36 @@ def assert_valid_mcap(path: Path) -> None:
     assert type(records[0]).__name__ == "Header" and type(records[-1]).__name__ == "Footer"
     assert_summary_crc(path.read_bytes())
     assert_message_indexes_point_at_messages(path)
+
+
+# -- synthetic fleet traffic, on either wire ----------------------------------------
+
+Item = tuple[int, str, bytes]
+"""What the recorder's Zenoh callback queues: receive time (ns), key, payload."""
+
+KINDS = ("reference", "odom", "cmd")
+BATCH_TYPES: dict[str, type[msgspec.Struct]] = {"odom": OdometryBatch, "reference": ReferenceBatch, "cmd": CommandBatch}
+SENDERS = {"odom": "robot-sim", "reference": "planner", "cmd": "controller"}
+ENCODE = msgspec.json.Encoder().encode
+
+
+def step_messages(fleet: FleetConfig, k: int, *, stamp: float) -> dict[str, list[msgspec.Struct]]:
+    """Every robot's reference, odometry and command of step ``k``, values that differ by robot and step."""
+    out: dict[str, list[msgspec.Struct]] = {kind: [] for kind in KINDS}
+    for i, robot in enumerate(fleet.robots):
+        rid, t = robot.id, 0.02 * k
+        out["reference"].append(ReferencePosture(robot_id=rid, seq=k, stamp=stamp, x=t, y=robot.y0, theta=0.01 * i,
+                                                 v=1.0, omega=0.05 * i))  # fmt: skip
+        out["odom"].append(Odometry(robot_id=rid, seq=k, stamp=stamp, x=t - 0.1 * i, y=robot.y0 + 0.3,
+                                    theta=0.1 + 0.002 * k, v=0.9, omega=0.0))  # fmt: skip
+        out["cmd"].append(AccelerationCommand(robot_id=rid, seq=k, stamp=stamp, linear_accel=0.1 * i,
+                                              angular_accel=-0.2))  # fmt: skip
+    return out
+
+
+def wire_items(fleet: str, kind: str, messages: list[msgspec.Struct], at: int, *, batched: bool) -> list[Item]:
+    """``messages`` of one kind as the recorder receives them: one batch, or one payload per robot, from ``at`` ns."""
+    if batched:
+        batch = BATCH_TYPES[kind](sender=SENDERS[kind], items=messages)  # type: ignore[call-arg]
+        return [(at, f"zentrack/{fleet}/@batch/{kind}/{SENDERS[kind]}", ENCODE(batch))]
+    return [(at + i, f"zentrack/{fleet}/{m.robot_id}/{kind}", ENCODE(m)) for i, m in enumerate(messages)]  # type: ignore[attr-defined]

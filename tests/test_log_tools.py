@@ -1,8 +1,13 @@
 """The log tools on real files and real processes: replay, process replay, kill -9 and recovery, garbage.
 
-* ``log replay`` into a subscriber of our own: the recorded payloads, byte
-  for byte, in the recorded order, with the recorded timing scaled;
-* ``log check`` fails on a run recorded with other controller parameters;
+* ``log replay`` into a subscriber of our own: the recorded payloads, per
+  robot and batches alike, byte for byte, in the recorded order, with the
+  recorded timing scaled;
+* ``read_streams`` and process replay give the same per robot whether the
+  robots talked batched or on their own keys;
+* ``log check`` fails on a run recorded with other controller parameters
+  (batched wire), and a real-time run checks and reports like the launcher
+  on both wires;
 * a ``zentrack recorder`` process killed with SIGKILL mid-run: ``log recover``
   makes a valid, indexed file of everything up to at most a second before;
 * garbage published on the fleet's keys: counted, kept apart, never in a
@@ -21,6 +26,7 @@ from typing import Any
 
 import jsonschema
 import msgspec
+import numpy as np
 import pytest
 import zenoh
 from fleet_helpers import (
@@ -33,16 +39,16 @@ from fleet_helpers import (
     write_fleet,
     zenoh_session,
 )
-from log_helpers import assert_valid_mcap
+from log_helpers import ENCODE, Item, assert_valid_mcap, step_messages, wire_items
 from mcap.reader import make_reader
 
+from zentrack.schemas.config import ControllerParams
 from zentrack.schemas.fleet import FleetConfig, generated_fleet
-from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
-from zentrack.schemas.topics import parse_key
+from zentrack.schemas.messages import Odometry
+from zentrack.schemas.topics import parse_batch_key, parse_key
+from zentrack.services.log_tools import process_replay, read_streams, run_columns
 from zentrack.services.mcap_log import McapLog, recover
 from zentrack.services.recorder import FleetRecording
-
-ENCODE = msgspec.json.Encoder().encode
 
 
 def _fleet_toml(path: Path, name: str, robots: int) -> tuple[Path, FleetConfig]:
@@ -54,39 +60,30 @@ def _fleet_toml(path: Path, name: str, robots: int) -> tuple[Path, FleetConfig]:
     return write_fleet(path, name, rows), fleet
 
 
-def _synthetic_recording(path: Path, fleet: FleetConfig, *, steps: int, span_s: float, chunk_size: int) -> None:
-    """A recording made by the recorder's write path from messages of our own, spread over ``span_s``."""
+def _synthetic_items(fleet: FleetConfig, *, steps: int, span_s: float, wire: str) -> list[Item]:
+    """``steps`` lockstep steps spread over ``span_s``: per robot (``wire`` robot), or every robot but the last
+    batched and the last on its own keys, as an outside robot among zentrack's (``wire`` mixed)."""
     start = time.time_ns()
-    items = []
+    last = fleet.robots[-1].id
+    items: list[Item] = []
     for k in range(steps):
         at = start + int(k * span_s / steps * 1e9)
-        for i, robot in enumerate(fleet.robots):
-            rid, t = robot.id, k * 0.02
-            items.append(
-                (
-                    at + i,
-                    f"zentrack/{fleet.name}/{rid}/odom",
-                    ENCODE(Odometry(robot_id=rid, seq=k, stamp=t, x=t, y=robot.y0 + 1, theta=0.1, v=1.0, omega=0.0)),
-                )
-            )
-            items.append(
-                (
-                    at + i + 1,
-                    f"zentrack/{fleet.name}/{rid}/reference",
-                    ENCODE(
-                        ReferencePosture(robot_id=rid, seq=k, stamp=t, x=t, y=robot.y0, theta=0.0, v=1.0, omega=0.0)
-                    ),
-                )
-            )
-            items.append(
-                (
-                    at + i + 2,
-                    f"zentrack/{fleet.name}/{rid}/cmd",
-                    ENCODE(AccelerationCommand(robot_id=rid, seq=k, stamp=t, linear_accel=0.1, angular_accel=-0.2)),
-                )
-            )
+        for j, (kind, messages) in enumerate(step_messages(fleet, k, stamp=k * 0.02).items()):
+            batched = [m for m in messages if wire == "mixed" and m.robot_id != last]  # type: ignore[attr-defined]
+            single = [m for m in messages if m not in batched]
+            if batched:
+                items += wire_items(fleet.name, kind, batched, at + 100 * j, batched=True)
+            items += wire_items(fleet.name, kind, single, at + 100 * j + 10, batched=False)
         if k == steps // 2:
             items.append((at + 5, f"zentrack/{fleet.name}/{fleet.robots[0].id}/odom", b"not json"))
+    return items
+
+
+def _synthetic_recording(
+    path: Path, fleet: FleetConfig, *, steps: int, span_s: float, chunk_size: int, wire: str = "robot"
+) -> None:
+    """A recording made by the recorder's write path from messages of our own, spread over ``span_s``."""
+    items = _synthetic_items(fleet, steps=steps, span_s=span_s, wire=wire)
     with path.open("wb") as handle:
         recording = FleetRecording(handle, fleet, clock="lockstep", chunk_size=chunk_size)
         for j in range(0, len(items), 50):
@@ -96,9 +93,10 @@ def _synthetic_recording(path: Path, fleet: FleetConfig, *, steps: int, span_s: 
         recording.finish()
 
 
-def _raw_messages(path: Path, kind: str | None = None) -> list[tuple[str, bytes]]:
+def _raw_messages(path: Path, wanted: Any = None) -> list[tuple[str, bytes]]:
+    """The raw channels' messages in file order; ``wanted(topic)`` picks channels."""
     with McapLog(path) as log:
-        topics = [c.topic for c in log.raw_channels() if kind is None or c.topic.endswith(f"/{kind}")]
+        topics = [c.topic for c in log.raw_channels() if wanted is None or wanted(c.topic)]
         return [(m.channel.topic, m.message.data) for m in log.messages(topics)]
 
 
@@ -107,7 +105,8 @@ def _all_messages(path: Path) -> list[tuple[str, bytes, int]]:
         return [(c.topic, m.data, m.log_time) for _, c, m in make_reader(handle).iter_messages(log_time_order=False)]
 
 
-def _listening_subscriber(port: int, key: str) -> tuple[Any, list[tuple[str, bytes, float]], Any]:
+def _listening_subscriber(port: int, *keys: str) -> tuple[Any, list[tuple[str, bytes, float]], list[Any]]:
+    """A session listening on ``port`` with one subscriber per key expression, all into one list."""
     config = zenoh.Config()
     config.insert_json5("mode", '"peer"')
     config.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
@@ -120,8 +119,14 @@ def _listening_subscriber(port: int, key: str) -> tuple[Any, list[tuple[str, byt
         with lock:
             received.append((str(sample.key_expr), sample.payload.to_bytes(), time.monotonic()))
 
-    subscriber = session.declare_subscriber(key, on_sample)
-    return session, received, subscriber
+    return session, received, [session.declare_subscriber(key, on_sample) for key in keys]
+
+
+def _wait_for(received: list[Any], count: int, timeout: float = 5.0) -> None:
+    deadline = time.monotonic() + timeout
+    while len(received) < count and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.2)  # and nothing more comes
 
 
 # -- replay ------------------------------------------------------------------------
@@ -131,39 +136,82 @@ def _listening_subscriber(port: int, key: str) -> tuple[Any, list[tuple[str, byt
 def test_replay_delivers_the_recorded_payloads_in_order(tmp_path: Path) -> None:
     fleet = generated_fleet(robots=3, path="mixed", name="replay")
     recording = tmp_path / "run.mcap"
-    _synthetic_recording(recording, fleet, steps=60, span_s=1.0, chunk_size=8192)
+    _synthetic_recording(recording, fleet, steps=60, span_s=1.0, chunk_size=8192, wire="mixed")
     expected = _raw_messages(recording)
-    assert len(expected) == 60 * 3 * 3
+    assert len(expected) == 60 * 3 * 2  # per step and kind: a batch of two robots, and the third robot's own
+    assert sum(1 for topic, _ in expected if parse_batch_key(topic) is not None) == 60 * 3
     port = free_port()
-    session, received, subscriber = _listening_subscriber(port, "zentrack/replay/**")
+    # A wildcard never matches the verbatim @batch chunk: the batches need their own subscriber.
+    session, received, subscribers = _listening_subscriber(port, "zentrack/replay/**", "zentrack/replay/@batch/**")
     try:
         flags = ["--connect", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting"]
         result = run_cli("log", "replay", str(recording), "--speed", "4", *flags, timeout=40)
         assert result.returncode == 0, result.stdout + result.stderr
         assert f"replayed {len(expected)} of {len(expected)} messages" in result.stdout
-        deadline = time.monotonic() + 5
-        while len(received) < len(expected) and time.monotonic() < deadline:
-            time.sleep(0.05)
+        _wait_for(received, len(expected))
         got = list(received)
-        assert [(k, p) for k, p, _ in got] == expected  # byte for byte, in order; not the derived or rejected
+        # Byte for byte, in order, not the derived or rejected. Order is kept within each subscriber:
+        # zenoh-python calls each subscriber's callback from a thread of its own.
+        assert sorted((k, p) for k, p, _ in got) == sorted(expected)
+        for batch in (False, True):
+            assert [(k, p) for k, p, _ in got if (parse_batch_key(k) is not None) == batch] == [
+                (k, p) for k, p in expected if (parse_batch_key(k) is not None) == batch
+            ]
         spread = got[-1][2] - got[0][2]
         assert 0.15 < spread < 2.0, spread  # 1 s recorded, played 4x faster
-        received.clear()
-        result = run_cli("log", "replay", str(recording), "--fast", "--topics", "zentrack/replay/*/odom", *flags,
-                         timeout=40)  # fmt: skip
-        assert result.returncode == 0, result.stdout + result.stderr
-        only_odometry = _raw_messages(recording, "odom")
-        deadline = time.monotonic() + 5
-        while len(received) < len(only_odometry) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(0.2)
-        assert [(k, p) for k, p, _ in received] == only_odometry
+        for pattern, wanted in (
+            ("zentrack/replay/*/odom", lambda t: parse_key(t) is not None and t.endswith("/odom")),
+            ("zentrack/replay/@batch/odom/*", lambda t: parse_batch_key(t) is not None and "/odom/" in t),
+        ):
+            received.clear()
+            result = run_cli("log", "replay", str(recording), "--fast", "--topics", pattern, *flags, timeout=40)
+            assert result.returncode == 0, result.stdout + result.stderr
+            only = _raw_messages(recording, wanted)
+            assert len(only) == 60
+            _wait_for(received, len(only))
+            assert [(k, p) for k, p, _ in received] == only, pattern
     finally:
-        subscriber.undeclare()
+        for subscriber in subscribers:
+            subscriber.undeclare()
         session.close()
 
 
 # -- process replay ------------------------------------------------------------------
+
+
+@pytest.mark.timeout(60)
+def test_streams_and_process_replay_are_the_same_on_both_wires(tmp_path: Path) -> None:
+    """A batch expands into each robot's lists at its place in the receive order: nothing downstream sees the wire."""
+    fleet = generated_fleet(robots=3, path="mixed", name="wires")
+    results = {}
+    for wire in ("robot", "mixed"):
+        path = tmp_path / f"{wire}.mcap"
+        _synthetic_recording(path, fleet, steps=40, span_s=0.4, chunk_size=16384, wire=wire)
+        with McapLog(path) as log:
+            streams = read_streams(log)
+            only_r1 = read_streams(log, robots=["r1"])
+        assert set(streams) == {"r0", "r1", "r2"} and set(only_r1) == {"r1"}
+        for robot in streams.values():
+            times = [t for t, _ in robot.odometry + robot.references + robot.commands]
+            assert len(times) == 3 * 40
+            for entries in (robot.odometry, robot.references, robot.commands):
+                assert [m.seq for _, m in entries] == list(range(40))
+                assert [t for t, _ in entries] == sorted(t for t, _ in entries)
+        check = process_replay(streams, ControllerParams(), clock="lockstep")
+        results[wire] = (
+            {rid: (r.odometry, r.references, r.commands) for rid, r in streams.items()},
+            only_r1["r1"].odometry,
+            {rid: run_columns(r, origin=0.0) for rid, r in streams.items()},
+            check.robots,
+        )
+    robot, mixed = results["robot"], results["mixed"]
+    strip = {rid: tuple([m for _, m in entries] for entries in lists) for rid, lists in robot[0].items()}
+    assert strip == {rid: tuple([m for _, m in entries] for entries in lists) for rid, lists in mixed[0].items()}
+    assert [m for _, m in robot[1]] == [m for _, m in mixed[1]]
+    for rid in robot[2]:
+        for name, values in robot[2][rid].items():
+            np.testing.assert_array_equal(values, mixed[2][rid][name], err_msg=f"{rid} {name}")
+    assert robot[3] == mixed[3] and all(r.steps == 40 for r in robot[3].values())
 
 
 @pytest.mark.timeout(90)
@@ -178,6 +226,8 @@ def test_log_check_fails_on_a_run_recorded_with_other_controller_params(tmp_path
     launch = run_cli("fleet", "launch", str(tuned), "--clock", "lockstep", "--duration", "3", "--record",
                      str(recording), "--log-dir", str(tmp_path / "logs"), timeout=75)  # fmt: skip
     assert launch.returncode == 0, launch.stdout + launch.stderr
+    with McapLog(recording) as log:
+        assert log.batch_channels(), "fleet launch talks batched by default"
     own = run_cli("log", "check", str(recording), "--json", timeout=45)
     assert own.returncode == 0, own.stdout + own.stderr
     assert json.loads(own.stdout)["params"]["A"] == 5.0
@@ -190,15 +240,18 @@ def test_log_check_fails_on_a_run_recorded_with_other_controller_params(tmp_path
 
 
 @pytest.mark.timeout(90)
-def test_real_time_run_checks_and_reports_like_the_launcher(tmp_path: Path) -> None:
+@pytest.mark.parametrize("wire", ["batch", "robot"])
+def test_real_time_run_checks_and_reports_like_the_launcher(tmp_path: Path, wire: str) -> None:
     """Real time: the controller's reference races its odometry; the check still pins the controller down."""
     fleet_file, _ = _fleet_toml(tmp_path / "fleet.toml", "live", robots=3)
     recording, summary = tmp_path / "live.mcap", tmp_path / "live.json"
     launch = run_cli(
         "fleet", "launch", str(fleet_file), "--duration", "4", "--start-delay", "3", "--record", str(recording),
-        "--json", str(summary), "--log-dir", str(tmp_path / "logs"), timeout=75,
+        "--wire", wire, "--json", str(summary), "--log-dir", str(tmp_path / "logs"), timeout=75,
     )  # fmt: skip
     assert launch.returncode == 0, launch.stdout + launch.stderr
+    with McapLog(recording) as log:
+        assert bool(log.batch_channels()) == (wire == "batch")
     check = run_cli("log", "check", str(recording), "--json", timeout=45)
     assert check.returncode == 0, check.stdout + check.stderr
     result = json.loads(check.stdout)
@@ -300,6 +353,23 @@ GARBAGE: list[tuple[str, bytes]] = [
 ]
 
 
+def _odometry_batch(sender: str, *robots: str, x: float = 0.0) -> bytes:
+    items = [{"robot_id": r, "seq": 1, "stamp": 1.0, "x": x, "y": 0, "theta": 0, "v": 0, "omega": 0} for r in robots]
+    return json.dumps({"sender": sender, "items": items}).encode()
+
+
+BATCH_GARBAGE: list[tuple[str, bytes, str]] = [
+    ("@batch/odom/robot-sim", b"not json", "not_json"),
+    ("@batch/odom/robot-sim", b'{"sender":"robot-sim"}', "wrong_schema"),
+    ("@batch/odom/robot-sim", _odometry_batch("robot-sim", "r0", x=1e7), "out_of_range"),
+    ("@batch/odom/robot-sim", _odometry_batch("robot-sim-2", "r0"), "key_mismatch"),
+    ("@batch/odom/robot-sim", _odometry_batch("robot-sim", "r0", "ghost"), "unknown_robot"),
+    ("@batch/odom/other-sim", b"[]", "wrong_schema"),
+    ("@batch/status/robot-sim", b"{}", "bad_key"),
+]
+"""Batches that fail: each is rejected whole, with the reason given."""
+
+
 @pytest.mark.timeout(90)
 def test_garbage_on_the_fleet_keys_is_counted_kept_apart_and_the_file_stays_valid(tmp_path: Path) -> None:
     fleet_file, _ = _fleet_toml(tmp_path / "fleet.toml", "dirty", robots=2)
@@ -320,8 +390,12 @@ def test_garbage_on_the_fleet_keys_is_counted_kept_apart_and_the_file_stays_vali
                     put("r0/odom", ENCODE(Odometry(robot_id="r0", seq=seq, stamp=float(seq), x=0.0, y=0.0,
                                                    theta=0.0, v=1.0, omega=0.0)))  # fmt: skip
                     valid += 1
+                # A valid batch of both robots each round: the batches' channel must hold exactly these.
+                put("@batch/odom/robot-sim", _odometry_batch("robot-sim", "r0", "r1", x=float(round_)))
                 if round_ < 2:
                     for key, payload in GARBAGE:
+                        put(key, payload)
+                    for key, payload, _ in BATCH_GARBAGE:
                         put(key, payload)
                     # Valid, if odd: a seq beyond 64 bits (the schema sets no upper bound).
                     put("r0/odom", ENCODE(Odometry(robot_id="r0", seq=2**70 + round_, stamp=-1.0, x=0.0, y=0.0,
@@ -333,9 +407,11 @@ def test_garbage_on_the_fleet_keys_is_counted_kept_apart_and_the_file_stays_vali
             assert replies and replies[0].ok is not None, "the recorder still answers"
             health = json.loads(replies[0].ok.payload.to_bytes())
         assert recorder.popen.poll() is None, recorder.report()
-        assert sum(health["rejected"].values()) == 2 * len(GARBAGE)
+        assert sum(health["rejected"].values()) == 2 * (len(GARBAGE) + len(BATCH_GARBAGE))
         for reason in ("not_json", "wrong_schema", "out_of_range", "key_mismatch", "unknown_robot", "bad_key"):
             assert health["rejected"].get(reason), (reason, health["rejected"])
+        recorded = {kind: n for kind, n in health["recording"]["recorded"].items() if n}
+        assert recorded == {"odom": valid + 3 * 2}  # a batch counts its items
         assert recorder.stop(grace=10) == 0, recorder.report()
     finally:
         recorder.kill()
@@ -351,11 +427,18 @@ def test_garbage_on_the_fleet_keys_is_counted_kept_apart_and_the_file_stays_vali
     for _, payload, _ in typed:
         validator.validate(json.loads(payload))
         assert msgspec.json.decode(payload, type=Odometry).robot_id == "r0"
+    batches = [(t, p) for t, p, _ in messages if parse_batch_key(t) is not None]
+    assert batches == [("zentrack/dirty/@batch/odom/robot-sim", _odometry_batch("robot-sim", "r0", "r1", x=float(i)))
+                       for i in range(3)]  # fmt: skip
+    assert schemas["zentrack/dirty/@batch/odom/robot-sim"].name == "zentrack.OdometryBatch"  # type: ignore[union-attr]
     rejected = [json.loads(p) for t, p, _ in messages if t == "zentrack/dirty/@rejected"]
-    assert len(rejected) == 2 * len(GARBAGE)
-    assert [(r["key"], r["size"]) for r in rejected[: len(GARBAGE)]] == [
-        (f"zentrack/dirty/{k}", len(p)) for k, p in GARBAGE
-    ]
+    assert len(rejected) == 2 * (len(GARBAGE) + len(BATCH_GARBAGE))
+    # In order within each wire (the recorder's two subscribers are called from threads of their own).
+    on_robot_keys = [(r["key"], r["size"]) for r in rejected if "/@batch/" not in r["key"]]
+    assert on_robot_keys[: len(GARBAGE)] == [(f"zentrack/dirty/{k}", len(p)) for k, p in GARBAGE]
+    on_batch_keys = [(r["key"], r["size"], r["reason"]) for r in rejected if "/@batch/" in r["key"]]
+    assert on_batch_keys[: len(BATCH_GARBAGE)] == [(f"zentrack/dirty/{k}", len(p), why) for k, p, why in BATCH_GARBAGE]
+    assert not any(c.topic.endswith("/other-sim") for c in summary.channels.values())  # garbage opens no channel
     assert all(len(r["payload"]) <= 4 * 4096 // 3 + 4 for r in rejected)  # base64 of at most 4 KiB
     assert_valid_mcap(out)
 
@@ -365,9 +448,9 @@ def test_garbage_on_the_fleet_keys_is_counted_kept_apart_and_the_file_stays_vali
 
 @pytest.mark.timeout(60)
 def test_recover_makes_a_valid_file_from_any_cut(tmp_path: Path) -> None:
-    fleet = generated_fleet(robots=2, path="mixed", name="cut")
+    fleet = generated_fleet(robots=3, path="mixed", name="cut")
     whole = tmp_path / "whole.mcap"
-    _synthetic_recording(whole, fleet, steps=40, span_s=0.5, chunk_size=4096)
+    _synthetic_recording(whole, fleet, steps=40, span_s=0.5, chunk_size=4096, wire="mixed")
     assert_valid_mcap(whole)
     original = _all_messages(whole)
     data = whole.read_bytes()
@@ -387,6 +470,10 @@ def test_recover_makes_a_valid_file_from_any_cut(tmp_path: Path) -> None:
         previous = len(messages)
         if result.complete:
             assert len(messages) == len(original) and result.dropped_bytes == 0
+        elif any(parse_batch_key(m[0]) for m in messages):
+            # Without the recorder's closing metadata, the robots in batches are taken to be the fleet's.
+            with McapLog(fixed) as log:
+                assert log.robots() == ["r0", "r1", "r2"] and log.batch_items() is None
     assert previous == len(original)
     full = recover(whole, tmp_path / "again.mcap")
     assert full.complete and full.dropped_bytes == 0 and full.messages == len(original)

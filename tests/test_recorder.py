@@ -1,15 +1,22 @@
-"""A lockstep fleet recorded by ``fleet launch --record``, read back with the mcap library.
+"""Lockstep fleets recorded by ``fleet launch --record``, read back with the mcap library; the write path on its own.
 
-One recorded run (three robots, 4 s of simulated time, real processes over
-Zenoh on loopback) is shared by the tests of this module: every channel has
-its schema and the counts the fleet's monitor saw; the Foxglove channels
-validate against Foxglove's published JSON Schemas and say what the
-odometry and references say; the metadata holds the fleet file; the report's
-metrics equal the run summary's; process replay of the run passes.
+One recorded run per wire (three robots, 4 s of simulated time, real
+processes over Zenoh on loopback) is shared by the tests of this module: the
+default batched wire (``zentrack/<fleet>/@batch/<kind>/<sender>``) and
+``--wire robot`` (one key per robot and kind). On both, every channel has its
+schema and the counts (robot messages, a batch counting its items) the
+fleet's monitor saw; the Foxglove channels validate against Foxglove's
+published JSON Schemas and say what the odometry and references say; the
+tracking errors are the launcher's; the metadata holds the fleet file; the
+report's metrics equal the run summary's; process replay of the run passes.
+
+``FleetRecording`` is also fed batches of our own: a batch is recorded whole
+or rejected whole, and both wires derive the same errors for the same steps.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import math
 from collections import Counter, defaultdict
@@ -21,19 +28,23 @@ import msgspec
 import numpy as np
 import pytest
 from fleet_helpers import read_json, robot_table, run_cli, write_fleet
-from log_helpers import assert_valid_mcap
+from log_helpers import KINDS, SENDERS, Item, assert_valid_mcap, step_messages, wire_items
 from mcap.reader import NonSeekingReader, make_reader
 
-from zentrack.schemas.fleet import decode_fleet, load_fleet
+from zentrack.schemas.fleet import FleetConfig, decode_fleet, generated_fleet, load_fleet
 from zentrack.schemas.json_schema import packaged_schema
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
-from zentrack.schemas.topics import parse_key
+from zentrack.schemas.topics import BATCH_TOPIC_BY_KIND, TOPIC_BY_KIND, parse_batch_key, parse_key
 from zentrack.services.core.run_record import robot_run
-from zentrack.services.mcap_log import foxglove_schema
+from zentrack.services.mcap_log import McapLog, foxglove_schema
+from zentrack.services.recorder import FleetRecording
 
 FLEET = "rec"
 DURATION = 4.0
+STEPS = round(DURATION / 0.02)
+ROBOTS = ("line-a", "circle-b", "line-c")
 FOXGLOVE_SCHEMAS = Path(__file__).resolve().parents[1] / "schemas" / "foxglove"
+TYPES: dict[str, type[Any]] = {"odom": Odometry, "reference": ReferencePosture, "cmd": AccelerationCommand}
 
 
 def _fleet_file(path: Path, header: str = "") -> Path:
@@ -49,19 +60,20 @@ def _fleet_file(path: Path, header: str = "") -> Path:
     )
 
 
-@pytest.fixture(scope="module")
-def recorded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """``fleet launch --clock lockstep --record``: the file, the run summary, the fleet file."""
-    folder = tmp_path_factory.mktemp("recorded")
+@pytest.fixture(scope="module", params=["batch", "robot"])
+def recorded(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """``fleet launch --clock lockstep --record --wire W``: the file, the run summary, the fleet file, the wire."""
+    wire = request.param
+    folder = tmp_path_factory.mktemp(f"recorded-{wire}")
     fleet_file = _fleet_file(folder / "fleet.toml")
     mcap_file, summary = folder / "run.mcap", folder / "summary.json"
     result = run_cli(
-        "fleet", "launch", str(fleet_file), "--clock", "lockstep", "--duration", str(DURATION),
+        "fleet", "launch", str(fleet_file), "--clock", "lockstep", "--duration", str(DURATION), "--wire", wire,
         "--record", str(mcap_file), "--json", str(summary), "--log-dir", str(folder / "logs"),
         timeout=75,
     )  # fmt: skip
     assert result.returncode == 0, result.stdout + result.stderr
-    return {"folder": folder, "mcap": mcap_file, "summary": read_json(summary), "fleet": fleet_file}
+    return {"folder": folder, "mcap": mcap_file, "summary": read_json(summary), "fleet": fleet_file, "wire": wire}
 
 
 def _read_all(path: Path) -> tuple[Any, list[tuple[Any, Any, Any]]]:
@@ -73,9 +85,23 @@ def _read_all(path: Path) -> tuple[Any, list[tuple[Any, Any, Any]]]:
     return (summary, metadata), messages
 
 
-@pytest.mark.timeout(90)
+def _robot_messages(messages: list[tuple[Any, Any, Any]]) -> dict[str, dict[str, list[Any]]]:
+    """Each robot's odometry, references and commands in file order, from its own channels and from batches."""
+    streams: dict[str, dict[str, list[Any]]] = defaultdict(lambda: defaultdict(list))
+    for _, channel, message in messages:
+        parsed = parse_key(channel.topic)
+        if parsed is not None and parsed[2].kind in TYPES:
+            streams[parsed[1]][parsed[2].kind].append(msgspec.json.decode(message.data, type=TYPES[parsed[2].kind]))
+        batch = parse_batch_key(channel.topic)
+        if batch is not None:
+            for item in msgspec.json.decode(message.data, type=batch[2].schema).items:
+                streams[item.robot_id][batch[2].kind].append(item)
+    return streams
+
+
+@pytest.mark.timeout(120)
 def test_every_channel_has_its_schema_and_the_published_counts(recorded: dict[str, Any]) -> None:
-    (summary, _), messages = _read_all(recorded["mcap"])
+    (summary, metadata), messages = _read_all(recorded["mcap"])
     assert summary is not None and summary.statistics is not None
     assert summary.statistics.message_count == len(messages)
     assert summary.statistics.chunk_count >= 1 and summary.chunk_indexes
@@ -85,29 +111,51 @@ def test_every_channel_has_its_schema_and_the_published_counts(recorded: dict[st
         assert schema.encoding == "jsonschema" and schema.data and schema.name
     # Typed channels: one per key, schema = the packaged JSON Schema, payloads valid against it.
     counts: Counter[str] = Counter()
+    channels_by_wire: Counter[str] = Counter()
     validators: dict[int, jsonschema.protocols.Validator] = {}
     for schema, channel, message in messages:
-        parsed = parse_key(channel.topic)
-        if parsed is None:
+        parsed, batch = parse_key(channel.topic), parse_batch_key(channel.topic)
+        if parsed is None and batch is None:
             continue
-        fleet, robot_id, topic = parsed
-        assert fleet == FLEET and channel.metadata["robot_id"] == robot_id and channel.metadata["source"] == "zenoh"
+        topic = parsed[2] if parsed is not None else batch[2]  # type: ignore[index]
         assert schema.name == topic.schema_name
         assert schema.data.decode() == packaged_schema(topic)
+        assert channel.metadata["source"] == "zenoh" and channel.metadata["kind"] == topic.kind
         if schema.id not in validators:
             validators[schema.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
         validators[schema.id].validate(json.loads(message.data))
         decoded = msgspec.json.decode(message.data, type=topic.schema)
-        assert decoded.robot_id == robot_id
-        assert message.publish_time == round(decoded.stamp * 1e9)
-        assert message.sequence == decoded.seq
-        counts[topic.kind] += 1
+        if parsed is not None:
+            fleet, robot_id, _ = parsed
+            assert fleet == FLEET and channel.metadata["robot_id"] == robot_id
+            assert decoded.robot_id == robot_id
+            first = decoded
+            counts[topic.kind] += 1
+        else:
+            fleet, sender, _ = batch  # type: ignore[misc]
+            assert fleet == FLEET and channel.metadata["sender"] == sender == decoded.sender
+            assert decoded.items and {m.robot_id for m in decoded.items} <= set(ROBOTS)
+            first = decoded.items[0]
+            counts[topic.kind] += len(decoded.items)
+        # publish_time and sequence: the message's (a batch's first item's) stamp and seq
+        assert message.publish_time == round(first.stamp * 1e9)
+        assert message.sequence == first.seq
+        channels_by_wire["batch" if batch is not None else f"robot {topic.kind}"] += 1
+    # The wire asked for is the one recorded; status always goes per robot.
+    if recorded["wire"] == "batch":
+        assert set(channels_by_wire) == {"batch", "robot status"}
+        batch_topics = {c.topic for c in summary.channels.values() if parse_batch_key(c.topic) is not None}
+        assert batch_topics == {f"zentrack/{FLEET}/@batch/odom/robot-sim", f"zentrack/{FLEET}/@batch/reference/planner",
+                                f"zentrack/{FLEET}/@batch/cmd/controller"}  # fmt: skip
+    else:
+        assert "batch" not in channels_by_wire and channels_by_wire["robot odom"] >= 3 * STEPS
     # The launcher's monitor subscribed to the same keys: what it received is what was published.
     published = recorded["summary"]["messages"]
     for kind in ("odom", "reference", "cmd"):
         assert counts[kind] == published[kind], kind
-    steps = round(DURATION / 0.02)
-    assert counts["cmd"] >= 3 * steps
+    assert counts["cmd"] >= 3 * STEPS
+    recorded_counts = json.loads(metadata["zentrack.recording"]["recorded"])
+    assert {k: recorded_counts[k] for k in ("odom", "reference", "cmd")} == {k: counts[k] for k in published}
     assert not recorded["summary"]["rejected"]
     assert not any(c.topic.endswith("@rejected") for c in summary.channels.values())
 
@@ -137,22 +185,20 @@ def _frame_transform_ok(message: dict[str, Any], *, parent: str, child: str, x: 
     assert set(message["timestamp"]) == {"sec", "nsec"} and 0 <= message["timestamp"]["nsec"] < 10**9
 
 
+FOXGLOVE_NAMES = ("foxglove.FrameTransform", "foxglove.FrameTransforms", "foxglove.SceneUpdate")
+
+
 @pytest.mark.timeout(60)
 def test_foxglove_channels_validate_against_foxglove_published_schemas(recorded: dict[str, Any]) -> None:
-    (_, _), messages = _read_all(recorded["mcap"])
-    published = {
-        name: (FOXGLOVE_SCHEMAS / f"{name.split('.')[1]}.json").read_bytes()
-        for name in ("foxglove.FrameTransform", "foxglove.SceneUpdate")
-    }
+    (summary, _), messages = _read_all(recorded["mcap"])
+    published = {name: (FOXGLOVE_SCHEMAS / f"{name.split('.')[1]}.json").read_bytes() for name in FOXGLOVE_NAMES}
     for name, data in published.items():
         assert json.loads(data)["title"] == name  # Foxglove's own file for that name
         assert foxglove_schema(name) == data
     validators = {n: jsonschema.Draft202012Validator(json.loads(d)) for n, d in published.items()}
     fleet = load_fleet(recorded["fleet"])
-    ids = [r.id for r in fleet.robots]
-    latest_odometry: dict[str, Odometry] = {}
-    latest_reference: dict[str, ReferencePosture] = {}
-    transforms: Counter[str] = Counter()
+    latest: dict[str, dict[str, Any]] = {"odom": {}, "reference": {}}  # kind -> robot -> newest message
+    transforms: Counter[tuple[str, str]] = Counter()  # (robot, child frame kind)
     scenes = []
     for schema, channel, message in messages:
         if schema.name in validators:
@@ -160,31 +206,41 @@ def test_foxglove_channels_validate_against_foxglove_published_schemas(recorded:
             body = json.loads(message.data)
             validators[schema.name].validate(body)
         topic = channel.topic
-        parsed = parse_key(topic)
-        if parsed is not None and parsed[2].kind == "odom":
-            latest_odometry[parsed[1]] = msgspec.json.decode(message.data, type=Odometry)
-        elif parsed is not None and parsed[2].kind == "reference":
-            latest_reference[parsed[1]] = msgspec.json.decode(message.data, type=ReferencePosture)
-        elif topic.endswith("/tf") or topic.endswith("/reference_tf"):
-            assert schema.name == "foxglove.FrameTransform"
-            robot_id = channel.metadata["robot_id"]
-            if topic.endswith("/reference_tf"):
-                source: Odometry | ReferencePosture = latest_reference[robot_id]
-                child = f"{robot_id}/reference"
+        parsed, batch = parse_key(topic), parse_batch_key(topic)
+        if parsed is not None and parsed[2].kind in latest:
+            latest[parsed[2].kind][parsed[1]] = msgspec.json.decode(message.data, type=TYPES[parsed[2].kind])
+        elif batch is not None and batch[2].kind in latest:
+            for item in msgspec.json.decode(message.data, type=batch[2].schema).items:
+                latest[batch[2].kind][item.robot_id] = item
+        elif schema.name in ("foxglove.FrameTransform", "foxglove.FrameTransforms"):
+            # One transform per robot message: per robot (its own channel) or per batch (the fleet's).
+            if schema.name == "foxglove.FrameTransform":
+                assert topic.startswith(f"/derived/{FLEET}/{channel.metadata['robot_id']}/")
+                bodies = [body]
             else:
-                source, child = latest_odometry[robot_id], robot_id
-            _frame_transform_ok(body, parent="world", child=child, x=source.x, y=source.y, theta=source.theta)
-            assert body["timestamp"]["sec"] * 10**9 + body["timestamp"]["nsec"] == message.log_time
-            transforms[topic] += 1
+                assert topic in (f"/derived/{FLEET}/tf", f"/derived/{FLEET}/reference_tf")
+                assert channel.metadata == {"source": "derived", "fleet": FLEET, "kind": topic.rsplit("/", 1)[1]}
+                bodies = body["transforms"]
+                assert bodies, "no empty FrameTransforms"
+            kind = "reference" if topic.endswith("/reference_tf") else "odom"
+            for transform in bodies:
+                robot_id = transform["child_frame_id"].removesuffix("/reference")
+                source = latest[kind][robot_id]
+                child = f"{robot_id}/reference" if kind == "reference" else robot_id
+                _frame_transform_ok(transform, parent="world", child=child, x=source.x, y=source.y, theta=source.theta)
+                assert transform["timestamp"]["sec"] * 10**9 + transform["timestamp"]["nsec"] == message.log_time
+                transforms[(robot_id, kind)] += 1
         elif topic.endswith("/paths"):
             assert schema.name == "foxglove.SceneUpdate"
             scenes.append(body)
-    # One transform per odometry and per reference received.
-    counts = Counter(c.topic for _, c, _ in messages)
-    for robot_id in ids:
-        assert transforms[f"/derived/{FLEET}/{robot_id}/tf"] == counts[f"zentrack/{FLEET}/{robot_id}/odom"]
-        ref_tf = f"/derived/{FLEET}/{robot_id}/reference_tf"
-        assert transforms[ref_tf] == counts[f"zentrack/{FLEET}/{robot_id}/reference"]
+    # One transform per odometry and per reference received, whichever the wire.
+    streams = _robot_messages(messages)
+    for robot_id in ROBOTS:
+        for kind in ("odom", "reference"):
+            assert transforms[(robot_id, kind)] == len(streams[robot_id][kind]) >= STEPS
+    names = {summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    batched = recorded["wire"] == "batch"
+    assert ("foxglove.FrameTransforms" in names) == batched and ("foxglove.FrameTransform" in names) != batched
     # The scene: each robot's reference path as a line from its start, and markers that follow its frames.
     assert scenes
     entities = {e["id"]: e for e in scenes[-1]["entities"]}
@@ -201,27 +257,56 @@ def test_foxglove_channels_validate_against_foxglove_published_schemas(recorded:
     assert all(math.isclose(math.hypot(p["x"] - centre[0], p["y"] - centre[1]), radius, rel_tol=1e-9) for p in circle)
 
 
+def _errors(messages: list[tuple[Any, Any, Any]]) -> tuple[dict[str, dict[int, dict[str, Any]]], list[Any]]:
+    """Each robot's errors by seq (from its own channel or the fleet's), and the fleet channel's messages."""
+    errors: dict[str, dict[int, dict[str, Any]]] = defaultdict(dict)
+    fleet_messages = []
+    validators: dict[int, jsonschema.protocols.Validator] = {}
+    for schema, channel, message in messages:
+        if schema.name not in ("zentrack.TrackingErrors", "zentrack.TrackingErrorsBatch"):
+            continue
+        if schema.id not in validators:
+            validators[schema.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
+        body = json.loads(message.data)
+        validators[schema.id].validate(body)  # the schema embedded with the channel
+        if schema.name == "zentrack.TrackingErrors":
+            steps = [body]
+        else:
+            assert channel.topic.endswith("/errors") and "robot_id" not in channel.metadata
+            steps = body["items"]
+            fleet_messages.append(message)
+        for body in steps:
+            assert body["seq"] not in errors[body["robot_id"]], "one errors entry per robot and step"
+            errors[body["robot_id"]][body["seq"]] = body
+    return errors, fleet_messages
+
+
 @pytest.mark.timeout(60)
 def test_error_channels_equal_the_run_rebuilt_from_its_messages(recorded: dict[str, Any]) -> None:
     """The plotted errors are eq. 2 of each step, the same numbers the report and the launcher use."""
-    _, messages = _read_all(recorded["mcap"])
-    streams: dict[str, dict[str, list[Any]]] = defaultdict(lambda: defaultdict(list))
-    types = {"odom": Odometry, "reference": ReferencePosture, "cmd": AccelerationCommand}
-    errors: dict[str, dict[int, dict[str, Any]]] = defaultdict(dict)
-    for _, channel, message in messages:
-        parsed = parse_key(channel.topic)
-        if parsed is not None and parsed[2].kind in types:
-            streams[parsed[1]][parsed[2].kind].append(msgspec.json.decode(message.data, type=types[parsed[2].kind]))
-        elif channel.topic.endswith("/errors"):
-            body = json.loads(message.data)
-            assert body["seq"] not in errors[body["robot_id"]], "one errors message per step"
-            errors[body["robot_id"]][body["seq"]] = body
+    (summary, _), messages = _read_all(recorded["mcap"])
+    streams = _robot_messages(messages)
+    errors, fleet_messages = _errors(messages)
+    assert set(streams) == set(errors) == set(ROBOTS)
     for robot_id, stream in streams.items():
         columns = robot_run(stream["odom"], stream["reference"], stream["cmd"], time_origin=0.0)
         seqs = sorted(errors[robot_id])
-        assert len(seqs) == len(columns["t"])
+        assert len(seqs) == len(columns["t"]) >= STEPS
         for name in ("e_x", "e_y", "e_theta"):
             np.testing.assert_array_equal(np.array([errors[robot_id][s][name] for s in seqs]), columns[name])
+        position = np.array([errors[robot_id][s]["position_error"] for s in seqs])
+        np.testing.assert_array_equal(position, np.hypot(columns["e_x"], columns["e_y"]))
+    if recorded["wire"] == "batch":
+        # One message per lockstep step on the fleet's channel, holding every robot of it, none per robot.
+        assert not any(c.topic.endswith("/errors") and c.metadata.get("robot_id") for c in summary.channels.values())
+        assert len(fleet_messages) == len(errors["line-a"])
+        for message in fleet_messages:
+            items = json.loads(message.data)["items"]
+            assert sorted(e["robot_id"] for e in items) == sorted(ROBOTS)
+            assert {e["seq"] for e in items} == {message.sequence}
+            assert message.publish_time == round(items[0]["stamp"] * 1e9)
+    else:
+        assert not fleet_messages
 
 
 @pytest.mark.timeout(30)
@@ -235,6 +320,9 @@ def test_metadata_holds_the_fleet_file_and_the_software_version(recorded: dict[s
     finished = metadata["zentrack.recording"]
     assert json.loads(finished["rejected"]) == {}
     assert sum(json.loads(finished["recorded"]).values()) > 0
+    batched = recorded["wire"] == "batch"
+    assert finished["batched_robots"] == (",".join(ROBOTS) if batched else "")
+    assert bool(json.loads(finished["batch_items"])) == batched
 
 
 @pytest.mark.timeout(60)
@@ -242,16 +330,22 @@ def test_log_info_lists_robots_channels_and_counts(recorded: dict[str, Any]) -> 
     result = run_cli("log", "info", str(recorded["mcap"]), "--json", timeout=30)
     assert result.returncode == 0, result.stderr
     info = json.loads(result.stdout)
-    assert info["robots"] == sorted(["line-a", "circle-b", "line-c"]) and info["fleet"] == FLEET
+    assert info["robots"] == sorted(ROBOTS) and info["fleet"] == FLEET
     assert 0 < info["duration_s"] < 60
     by_topic = {c["topic"]: c for c in info["channels"]}
     for kind, count in recorded["summary"]["messages"].items():
-        recorded_count = sum(
-            c["messages"] for t, c in by_topic.items() if t.startswith("zentrack/") and t.endswith(f"/{kind}")
-        )
-        assert recorded_count == count
-    assert by_topic[f"zentrack/{FLEET}/line-a/odom"]["schema"] == "zentrack.Odometry"
-    assert by_topic[f"/derived/{FLEET}/line-a/tf"]["schema"] == "foxglove.FrameTransform"
+        on_own_keys = sum(c["messages"] for t, c in by_topic.items() if t.startswith("zentrack/") and t.endswith(kind))
+        in_batches = sum(c["items"] for t, c in by_topic.items() if t.startswith(f"zentrack/{FLEET}/@batch/{kind}/"))
+        assert on_own_keys + in_batches == count, kind
+    if recorded["wire"] == "batch":
+        assert by_topic[f"zentrack/{FLEET}/@batch/odom/robot-sim"]["schema"] == "zentrack.OdometryBatch"
+        assert by_topic[f"zentrack/{FLEET}/@batch/odom/robot-sim"]["messages"] >= STEPS
+        assert by_topic[f"/derived/{FLEET}/tf"]["schema"] == "foxglove.FrameTransforms"
+        assert by_topic[f"/derived/{FLEET}/errors"]["schema"] == "zentrack.TrackingErrorsBatch"
+    else:
+        assert by_topic[f"zentrack/{FLEET}/line-a/odom"]["schema"] == "zentrack.Odometry"
+        assert by_topic[f"/derived/{FLEET}/line-a/tf"]["schema"] == "foxglove.FrameTransform"
+        assert not any("items" in c for c in info["channels"])
     assert by_topic[f"/derived/{FLEET}/paths"]["schema"] == "foxglove.SceneUpdate"
     assert info["messages"] == sum(c["messages"] for c in info["channels"])
     text = run_cli("log", "info", str(recorded["mcap"]), timeout=30)
@@ -265,8 +359,8 @@ def test_report_metrics_equal_the_run_summary(recorded: dict[str, Any]) -> None:
     assert result.returncode == 0, result.stdout + result.stderr
     report = read_json(out / "metrics.json")
     assert report["robots"] == recorded["summary"]["robots"]
-    assert all(report["robots"][r]["steps"] == round(DURATION / 0.02) for r in report["robots"])
-    for name in ("line-a", "circle-b", "line-c", "fleet"):
+    assert all(report["robots"][r]["steps"] == STEPS for r in report["robots"])
+    for name in (*ROBOTS, "fleet"):
         png = (out / f"{name}.png").read_bytes()
         assert png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 20_000
     markdown = (out / "metrics.md").read_text()
@@ -279,10 +373,166 @@ def test_log_check_passes_on_the_recorded_run(recorded: dict[str, Any]) -> None:
     result = run_cli("log", "check", str(recorded["mcap"]), "--json", timeout=45)
     assert result.returncode == 0, result.stdout + result.stderr
     check = json.loads(result.stdout)
-    assert check["passed"] and check["max_difference"] <= 1e-9
-    assert check["steps"] == 3 * round(DURATION / 0.02)
+    assert check["passed"] and check["max_difference"] == 0.0
+    assert check["steps"] == 3 * STEPS
     assert all(r["unanswered"] == 0 and r["no_reference"] == 0 for r in check["robots"].values())
     # A changed controller is caught, at once.
     changed = run_cli("log", "check", str(recorded["mcap"]), "--ce", "0.7", timeout=45)
     assert changed.returncode == 1, changed.stdout + changed.stderr
     assert "FAIL" in changed.stdout
+
+
+# -- the write path fed directly -------------------------------------------------------
+
+
+def _record(fleet: FleetConfig, clock: str, items: list[Item], *, passes: int = 3) -> tuple[FleetRecording, bytes]:
+    """``items`` through a ``FleetRecording`` in a few ``write`` passes (as the service's loop takes them)."""
+    stream = io.BytesIO()
+    recording = FleetRecording(stream, fleet, clock=clock)  # type: ignore[arg-type]
+    size = -(-len(items) // passes)
+    for start in range(0, len(items), size):
+        recording.write(items[start : start + size])
+    recording.finish()
+    return recording, stream.getvalue()
+
+
+def _file_messages(data: bytes) -> list[tuple[Any, Any, Any]]:
+    return list(make_reader(io.BytesIO(data)).iter_messages(log_time_order=False))
+
+
+def _batch(sender: str, items: list[dict[str, Any]]) -> bytes:
+    return json.dumps({"sender": sender, "items": items}).encode()
+
+
+@pytest.mark.timeout(30)
+def test_a_batch_is_recorded_whole_or_rejected_whole(tmp_path: Path) -> None:
+    fleet = generated_fleet(robots=3, path="mixed", name="unit")
+    at = 1_700_000_000_000_000_000
+    valid = [wire_items("unit", kind, step_messages(fleet, 0, stamp=0.0)[kind], at + j, batched=True)[0]
+             for j, kind in enumerate(KINDS)]  # fmt: skip
+    later = [wire_items("unit", kind, step_messages(fleet, 1, stamp=0.02)[kind], at + 100 + j, batched=True)[0]
+             for j, kind in enumerate(KINDS)]  # fmt: skip
+    odometry = [msgspec.to_builtins(m) for m in step_messages(fleet, 0, stamp=0.0)["odom"]]
+    key = "zentrack/unit/@batch/odom/robot-sim"
+    garbage: list[tuple[str, bytes, str]] = [
+        (key, _batch("robot-sim", [*odometry[:2], {**odometry[0], "robot_id": "ghost"}]), "unknown_robot"),
+        (key, b"not json", "not_json"),
+        (key, b'{"sender": "robot-sim"}', "wrong_schema"),
+        (key, _batch("robot-sim", [odometry[0], {**odometry[1], "x": 1e7}]), "out_of_range"),
+        (key, _batch("robot-sim", [odometry[0], {**odometry[1], "stamp": float("nan")}]), "not_json"),
+        (key, _batch("robot-sim", [{**odometry[0], "robot_id": "bad id"}]), "bad_robot_id"),
+        (key, _batch("robot-sim-2", odometry), "key_mismatch"),  # the sender is the key's
+        ("zentrack/unit/@batch/odom/ghost-sim", b"[1, 2]", "wrong_schema"),  # a new key: no channel for it
+        ("zentrack/other/@batch/odom/robot-sim", _batch("robot-sim", odometry), "bad_key"),
+        ("zentrack/unit/@batch/status/robot-sim", b"{}", "bad_key"),
+    ]
+    empty = ("zentrack/unit/@batch/cmd/controller", _batch("controller", []))
+    items: list[Item] = [*valid]
+    items += [(at + 10 + i, k, p) for i, (k, p, _) in enumerate(garbage)]
+    items += [(at + 50, *empty), *later]
+    recording, data = _record(fleet, "lockstep", items, passes=2)
+    # Counted by reason, kept in @rejected; the recording counts robot messages (items), not payloads.
+    assert recording.counters.snapshot()["rejected"] == Counter(reason for _, _, reason in garbage)
+    assert recording.recorded_counts() == {"odom": 6, "reference": 6, "cmd": 6}
+    assert recording.rejected == len(garbage)
+    messages = _file_messages(data)
+    rejected = [json.loads(m.data) for _, c, m in messages if c.topic == "zentrack/unit/@rejected"]
+    assert [(r["key"], r["reason"], r["size"]) for r in rejected] == [(k, r, len(p)) for k, p, r in garbage]
+    # Typed channels hold exactly the valid batches, as received; no ghost anywhere.
+    raw = [(c.topic, m.data, m.log_time, m.publish_time, m.sequence) for _, c, m in messages if c.topic.startswith(
+        "zentrack/unit/@batch/")]  # fmt: skip
+    expected = [*valid, (at + 50, *empty), *later]
+    assert [(t, p, r) for t, p, r, _, _ in raw] == [(k, p, r) for r, k, p in expected]
+    assert [(pub, seq) for *_, pub, seq in raw] == [(0, 0)] * 3 + [(at + 50, 0)] + [(20_000_000, 1)] * 3
+    assert not any(b"ghost" in m.data for _, c, m in messages if not c.topic.endswith("@rejected"))
+    topics = Counter(c.topic for _, c, _ in messages)
+    assert topics["/derived/unit/tf"] == topics["/derived/unit/reference_tf"] == 2
+    assert topics["/derived/unit/errors"] == 2  # one per step, each holding every robot
+    errors = [json.loads(m.data)["items"] for _, c, m in messages if c.topic == "/derived/unit/errors"]
+    assert [[(e["robot_id"], e["seq"]) for e in step] for step in errors] == [
+        [(r.id, k) for r in fleet.robots] for k in (0, 1)
+    ]
+    assert not [c for _, c, _ in messages if "ghost-sim" in c.topic]
+    path = tmp_path / "unit.mcap"
+    path.write_bytes(data)
+    assert_valid_mcap(path)
+    with McapLog(path) as log:
+        assert log.robots() == ["r0", "r1", "r2"] and log.batched_robots() == ["r0", "r1", "r2"]
+        assert log.batch_items() == {
+            "zentrack/unit/@batch/odom/robot-sim": 6, "zentrack/unit/@batch/reference/planner": 6,
+            "zentrack/unit/@batch/cmd/controller": 6,
+        }  # fmt: skip
+        assert sorted(c.topic for c in log.raw_channels()) == sorted({k for _, k, _ in valid})
+
+
+def _traffic(fleet: FleetConfig, clock: str, wire: dict[str, bool], steps: int = 12) -> list[Item]:
+    """``steps`` control steps with the orders a network produces: reference or odometry first, a step overtaken
+    by the next one, a resent odometry; ``wire`` says which robots talk batched (the others, per robot)."""
+    start = 1_700_000_000_000_000_000
+    items: list[Item] = []
+    steps_messages = [
+        step_messages(fleet, k, stamp=0.02 * k if clock == "lockstep" else 1.7e9 + 0.02 * k) for k in range(steps)
+    ]
+    order: list[tuple[int, str]] = []
+    for k in range(steps):
+        kinds = ("odom", "reference", "cmd") if k % 3 == 0 else KINDS  # odometry first, or its reference
+        order += [(k, kind) for kind in kinds]
+    order[12:15], order[15:18] = order[15:18], order[12:15]  # step 5 arrives before step 4
+    order.insert(6, (1, "odom"))  # step 1's odometry resent after its step was paired (before step 2, as lockstep)
+    at = start
+    for k, kind in order:
+        messages = steps_messages[k][kind]
+        batched = [m for m in messages if wire[m.robot_id]]  # type: ignore[attr-defined]
+        single = [m for m in messages if not wire[m.robot_id]]  # type: ignore[attr-defined]
+        if batched:
+            items += wire_items(fleet.name, kind, batched, at, batched=True)
+        items += wire_items(fleet.name, kind, single, at + 1000, batched=False)
+        at += 1_000_000
+    return items
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("clock", ["lockstep", "real-time"])
+def test_both_wires_derive_the_same_errors_and_transforms(clock: str) -> None:
+    """The pairing is one piece of code for both wires: the same steps give the same errors, wherever they go."""
+    fleet = generated_fleet(robots=3, path="mixed", name="pairs")
+    ids = [r.id for r in fleet.robots]
+    results = {}
+    for name, wire in (("robot", dict.fromkeys(ids, False)), ("batch", dict.fromkeys(ids, True)),
+                       ("mixed", {"r0": True, "r1": True, "r2": False})):  # fmt: skip
+        recording, data = _record(fleet, clock, _traffic(fleet, clock, wire))
+        messages = _file_messages(data)
+        errors, fleet_messages = _errors(messages)
+        transforms: dict[str, list[dict[str, Any]]] = defaultdict(list)  # child frame -> translations
+        for schema, _, message in messages:
+            if schema.name in ("foxglove.FrameTransform", "foxglove.FrameTransforms"):
+                body = json.loads(message.data)
+                for transform in body.get("transforms", [body]):
+                    transforms[transform["child_frame_id"]].append(transform["translation"])
+        per_robot_errors = {c.metadata["robot_id"] for _, c, _ in messages if c.topic.endswith("/errors") and
+                            c.metadata.get("robot_id")}  # fmt: skip
+        assert per_robot_errors == {rid for rid in ids if not wire[rid]}, name
+        assert bool(fleet_messages) == any(wire.values()), name
+        assert recording.recorded_counts() == {"odom": 13 * 3, "reference": 12 * 3, "cmd": 12 * 3}, name
+        results[name] = (errors, transforms)
+    assert results["robot"] == results["batch"] == results["mixed"]
+    errors = results["robot"][0]
+    assert {rid: sorted(steps) for rid, steps in errors.items()} == {rid: list(range(12)) for rid in ids}
+
+
+@pytest.mark.timeout(30)
+def test_per_robot_keys_keep_their_channels_next_to_batches() -> None:
+    """An outside robot on its own keys among batched robots: its channels and derived channels are per robot."""
+    fleet = generated_fleet(robots=3, path="mixed", name="mix")
+    _, data = _record(fleet, "lockstep", _traffic(fleet, "lockstep", {"r0": True, "r1": True, "r2": False}))
+    summary = make_reader(io.BytesIO(data)).get_summary()
+    assert summary is not None
+    topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    for kind in KINDS:
+        assert topics[f"zentrack/mix/r2/{kind}"] == TOPIC_BY_KIND[kind].schema_name
+        assert topics[f"zentrack/mix/@batch/{kind}/{SENDERS[kind]}"] == BATCH_TOPIC_BY_KIND[kind].schema_name
+    assert topics["/derived/mix/r2/tf"] == topics["/derived/mix/r2/reference_tf"] == "foxglove.FrameTransform"
+    assert topics["/derived/mix/r2/errors"] == "zentrack.TrackingErrors"
+    assert topics["/derived/mix/tf"] == topics["/derived/mix/reference_tf"] == "foxglove.FrameTransforms"
+    assert topics["/derived/mix/errors"] == "zentrack.TrackingErrorsBatch"
+    assert not any(t.startswith(("zentrack/mix/r0/", "/derived/mix/r0/")) for t in topics)
