@@ -29,6 +29,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import zenoh
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_transport import print_table, raw_batch_rate, raw_rate, transport_baseline
 
@@ -136,8 +138,6 @@ def realtime_search(
               f"missed {f['missed_fraction'] * 100:.3f} % "
               f"({f['missed_periods']}/{f['periods']}) p50 {f['latency_p50_ms']} ms p99 {f['latency_p99_ms']} ms "
               f"overruns {f['tick_overruns']} cpu {row['cpu_s']}", flush=True)  # fmt: skip
-        if f["missed_fraction"] >= 0.001:
-            break  # the largest sustained is the previous N
     return rows
 
 
@@ -167,6 +167,69 @@ def timer_jitter(*, period: float = 0.02, seconds: float = 8.0) -> dict[str, flo
         "p99_ms": 1e3 * lateness[min(n - 1, int(n * 0.99))],
         "max_ms": 1e3 * lateness[-1],
         "late_by_a_period_fraction": sum(1 for x in lateness if x > period) / n,
+    }
+
+
+PONG = """
+import sys, zenoh
+sys.path.insert(0, {bench!r})
+from bench_transport import _config
+with zenoh.open(_config(listen={endpoint!r})) as session:
+    pong = session.declare_publisher("bench/pong")
+    sub = session.declare_subscriber("bench/ping", lambda s: pong.put(s.payload.to_bytes()))
+    print("ready", flush=True)
+    sys.stdin.read()
+    sub.undeclare()
+"""
+
+
+def pingpong_floor(*, period: float = 0.02, seconds: float = 8.0) -> dict[str, float]:
+    """The machine's floor for the control loop itself: a bare zenoh-python echo between two processes.
+
+    Every period this process puts a ping (an odometry-sized payload); a child answers each at once
+    from its callback. A reply that comes after the next period starts is what the fleet counts as
+    a missed period: no fleet, whatever its code, can miss fewer than this loop of two processes.
+    """
+    from bench_transport import _config, free_port
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    code = PONG.format(bench=str(Path(__file__).resolve().parent), endpoint=endpoint)
+    child = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    sent: dict[int, float] = {}
+    latency: dict[int, float] = {}
+    try:
+        assert child.stdout is not None and child.stdout.readline().strip() == "ready"
+
+        def on_pong(sample: Any) -> None:
+            k = int(sample.payload.to_bytes()[:8])
+            latency.setdefault(k, time.perf_counter() - sent[k])
+
+        with zenoh.open(_config(connect=endpoint)) as session:
+            sub = session.declare_subscriber("bench/pong", on_pong)
+            ping = session.declare_publisher("bench/ping")
+            time.sleep(0.5)
+            start = time.perf_counter()
+            ticks = int(seconds / period)
+            for k in range(ticks):
+                target = start + k * period
+                remaining = target - time.perf_counter()
+                if remaining > 0:
+                    time.sleep(remaining)
+                sent[k] = time.perf_counter()
+                ping.put(b"%08d" % k + b" " * 140)
+            time.sleep(0.5)
+            sub.undeclare()
+    finally:
+        if child.stdin is not None:
+            child.stdin.close()
+        child.wait(timeout=10)
+    values = sorted(latency.get(k, float("inf")) for k in range(ticks))
+    n = len(values)
+    return {
+        "ticks": float(n),
+        "p50_ms": 1e3 * values[n // 2],
+        "p99_ms": 1e3 * values[min(n - 1, int(n * 0.99))],
+        "missed_fraction": sum(1 for k in range(ticks) if sent[k] + latency.get(k, 1e9) > start + (k + 1) * period) / n,
     }
 
 
@@ -205,6 +268,14 @@ def main() -> None:
     if args.realtime or args.sharded:
         jitter = timer_jitter(seconds=4.0 if args.quick else 8.0)
         result["timer_jitter"] = jitter
+        echo = pingpong_floor(seconds=4.0 if args.quick else 8.0)
+        result["pingpong_floor"] = echo
+        print(
+            f"loop floor: a bare zenoh-python echo between two processes at 50 Hz answers in p50 "
+            f"{echo['p50_ms']:.2f} ms, p99 {echo['p99_ms']:.2f} ms; {100 * echo['missed_fraction']:.2f} % of "
+            "its answers come after the next period (a missed period, counted as the fleet counts them)",
+            flush=True,
+        )
         print(
             f"timer baseline: a bare 50 Hz sleep loop wakes late by p50 {jitter['p50_ms']:.2f} ms, "
             f"p99 {jitter['p99_ms']:.2f} ms, max {jitter['max_ms']:.2f} ms; "
