@@ -5,11 +5,12 @@ Each runs one service in this process until SIGINT or SIGTERM.
 
 from __future__ import annotations
 
+import re
 from typing import Annotated
 
 import typer
 
-from zentrack.cli.errors import clear_errors
+from zentrack.cli.errors import clear_errors, fail
 from zentrack.cli.options import (
     ClockChoice,
     ClockOption,
@@ -58,6 +59,9 @@ def planner(
         )
 
 
+_SENDER = re.compile(r"[A-Za-z0-9_-]{1,64}")
+
+
 def controller(
     fleet: FleetOption = None,
     clock: ClockOption = ClockChoice.real_time,
@@ -67,16 +71,28 @@ def controller(
         float, typer.Option(help="Stop commanding a robot after this long without odometry, s.")
     ] = 0.5,
     reference_timeout: Annotated[float, typer.Option(help="Largest age of a usable reference, s.")] = 0.5,
+    odometry_from: Annotated[
+        str | None,
+        typer.Option(
+            help="Hear batched odometry only from these robot-sims (comma-separated --name values), e.g. a "
+            "shard's own: its batches then never cross to this controller's host from other shards. "
+            "Default: every sender. Per-robot odometry is heard from anyone."
+        ),
+    ] = None,
     zenoh_mode: ModeOption = None,
     connect: ConnectOption = None,
     listen: ListenOption = None,
     zenoh_config: ConfigOption = None,
     multicast_scouting: ScoutingOption = True,
 ) -> None:
-    """Answer each robot's odometry with an acceleration command (zentrack/<fleet>/<robot>/cmd)."""
+    """Answer each robot's odometry with an acceleration command, on the wire the odometry came by."""
     with clear_errors():
         config = fleet_from(fleet)
         ids = robot_list(robots, config)
+        senders = None if odometry_from is None else [s.strip() for s in odometry_from.split(",")]
+        for sender in senders or ():
+            if _SENDER.fullmatch(sender) is None:
+                raise fail(f"--odometry-from: {sender!r} is not a service name (1-64 letters, digits, '-' or '_')")
         options = zenoh_options(zenoh_mode, connect, listen, zenoh_config, multicast_scouting)
         raise typer.Exit(
             run_service(
@@ -88,6 +104,7 @@ def controller(
                     name=name or "controller",
                     odometry_timeout=odometry_timeout,
                     reference_timeout=reference_timeout,
+                    odometry_from=senders,
                 ),
                 options,
             )

@@ -100,6 +100,7 @@ class Controller(Service):
         name: str = "controller",
         odometry_timeout: float = 0.5,
         reference_timeout: float = 0.5,
+        odometry_from: list[str] | None = None,
     ) -> None:
         super().__init__(session, fleet, name=name, clock=clock)
         fleet_ids = [r.id for r in fleet.robots]
@@ -134,7 +135,15 @@ class Controller(Service):
         self.keep(session.declare_subscriber(REFERENCE.all_robots(fleet.name), self.references.callback))
         self.keep(session.declare_subscriber(ODOMETRY.all_robots(fleet.name), self.odometry.callback))
         self.keep(session.declare_subscriber(REFERENCE_BATCH.all_senders(fleet.name), self.batched_references.callback))
-        self.keep(session.declare_subscriber(ODOMETRY_BATCH.all_senders(fleet.name), self.batched_odometry.callback))
+        # A shard's controller may hear only its own robot-sims' batches: then no other shard's crosses
+        # to its host (docs/scaling.md).
+        odometry_keys = (
+            [ODOMETRY_BATCH.all_senders(fleet.name)]
+            if odometry_from is None
+            else [ODOMETRY_BATCH.key(fleet.name, sender) for sender in odometry_from]
+        )
+        for key in odometry_keys:
+            self.keep(session.declare_subscriber(key, self.batched_odometry.callback))
         self.peers = PeerWatch(self, ("planner",))
 
     def health(self) -> dict[str, Any]:

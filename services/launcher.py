@@ -134,11 +134,15 @@ class FleetRun:
         wire = ["--wire", o.wire]
         table.append(ProcessSpec("planner", ("planner", "--name", "planner", *wire, *epoch, *common)))
         all_ids = [r.id for r in self.fleet.robots]
+        simulated = [r.id for r in self.fleet.simulated]
+        # Controller i and robot-sim i serve the same robots when the counts match and every robot is
+        # simulated: then controller i hears only robot-sim i's batches.
+        paired = o.controllers == o.robot_sims > 1 and len(simulated) == len(all_ids)
         for i, shard in enumerate(shards(all_ids, o.controllers)):
             name = "controller" if o.controllers == 1 else f"controller-{i}"
             robots = [] if o.controllers == 1 else ["--robots", ",".join(shard)]
-            table.append(ProcessSpec(name, ("controller", "--name", name, *robots, *common)))
-        simulated = [r.id for r in self.fleet.simulated]
+            senders = ["--odometry-from", f"robot-sim-{i}"] if paired else []
+            table.append(ProcessSpec(name, ("controller", "--name", name, *robots, *senders, *common)))
         if simulated:
             for i, shard in enumerate(shards(simulated, o.robot_sims)):
                 name = "robot-sim" if o.robot_sims == 1 else f"robot-sim-{i}"

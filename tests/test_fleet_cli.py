@@ -102,8 +102,18 @@ def test_bad_fleet_file_is_a_clear_error(tmp_path: Path, case: str) -> None:
         (["fleet", "launch", "--robots", "0", "--duration", "1"], ["--robots", ">= 1"]),
         (["fleet", "launch", "--path", "square", "--duration", "1"], ["--path", "square"]),
         (["controller", "--robots", "nosuch"], ["--robots", "nosuch"]),
+        (["controller", "--odometry-from", "robot-sim,a/b"], ["--odometry-from", "a/b"]),
+        (["fleet", "launch", "--wire", "carrier-pigeon", "--duration", "1"], ["--wire", "carrier-pigeon"]),
     ],
-    ids=["missing file", "duration 0", "robots 0", "path square", "controller unknown robot"],
+    ids=[
+        "missing file",
+        "duration 0",
+        "robots 0",
+        "path square",
+        "controller unknown robot",
+        "controller bad sender",
+        "unknown wire",
+    ],
 )
 def test_bad_option_is_a_clear_error(tmp_path: Path, args: list[str], words: list[str]) -> None:
     result = run_cli(*(arg.format(tmp=tmp_path) for arg in args), timeout=20)

@@ -31,7 +31,13 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
 
 
 @pytest.mark.timeout(90)
-def test_lockstep_fleet_equals_offline_simulator(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("wire", "shards"),
+    [("batch", 1), ("robot", 1), ("batch", 2)],
+    ids=["batched", "per-robot", "batched, 2 controllers + 2 robot-sims"],
+)
+def test_lockstep_fleet_equals_offline_simulator(tmp_path: Path, wire: str, shards: int) -> None:
+    """On either wire, and split over two controllers and two robot-sims, the same run to the last digit."""
     fleet_file = write_fleet(
         tmp_path / "fleet.toml",
         "lockstep3",
@@ -48,6 +54,7 @@ def test_lockstep_fleet_equals_offline_simulator(tmp_path: Path) -> None:
     result = run_cli(
         "fleet", "launch", str(fleet_file), "--clock", "lockstep", "--duration", str(DURATION),
         "--trace-dir", str(traces), "--json", str(out), "--log-dir", str(tmp_path / "logs"),
+        "--wire", wire, "--controllers", str(shards), "--robot-sims", str(shards),
         timeout=75,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
@@ -70,3 +77,10 @@ def test_lockstep_fleet_equals_offline_simulator(tmp_path: Path) -> None:
         assert metrics["steps"] == want_metrics["steps"] == steps
         for key, value in want_metrics.items():
             assert metrics[key] == pytest.approx(value, rel=0, abs=1e-9), f"{robot.id}.{key}"
+    if shards > 1:
+        # Controller i hears only robot-sim i's odometry batches (--odometry-from, paired by the launcher):
+        # what it received is its robots' odometry and every robot's reference, each step (plus resends).
+        for i in range(shards):
+            received = summary["services"][f"controller-{i}"]["received"]
+            own = steps * (len(fleet.robots[i::shards]) + len(fleet.robots))  # without the filter: 2 × 3 per step
+            assert 0.9 * own <= received <= 1.05 * own, (i, received, own)
