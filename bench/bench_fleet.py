@@ -218,7 +218,7 @@ def pingpong_floor(*, period: float = 0.02, seconds: float = 8.0) -> dict[str, f
                 sent[k] = time.perf_counter()
                 ping.put(b"%08d" % k + b" " * 140)
             time.sleep(0.5)
-            sub.undeclare()
+            sub.undeclare()  # type: ignore[no-untyped-call]
     finally:
         if child.stdin is not None:
             child.stdin.close()

@@ -1,0 +1,166 @@
+"""One pass of the controller and one tick of the robot-sim on real batches, without the network.
+
+The services are built on a Zenoh session that reaches nobody; each pass is
+fed the batches a fleet of N robots sends in a period (odometry and
+reference for the controller, commands for the robot-sim), timed by parts:
+
+* controller: decoding both batches (as its Zenoh callbacks do), taking them
+  into its columns (``receive``), the control law, encoding and the put
+  (``compute``);
+* robot-sim: decoding the command batch, taking it (``take_commands``),
+  stepping the robot model (``advance``), publishing the odometry batch;
+* planner: every robot's reference from its path, and their batch.
+
+    python bench/bench_service_pass.py [--robots 1000] [--passes 200]
+
+Prints a table (median and p99 per part, ms) and one line of JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from collections.abc import Callable
+from typing import Any
+
+import msgspec
+import numpy as np
+import zenoh
+
+from zentrack.schemas.fleet import generated_fleet
+from zentrack.schemas.messages import (
+    AccelerationCommand,
+    CommandBatch,
+    Odometry,
+    OdometryBatch,
+    ReferenceBatch,
+    ReferencePosture,
+)
+from zentrack.schemas.topics import COMMAND_BATCH, ODOMETRY_BATCH, REFERENCE_BATCH
+from zentrack.services.controller import Controller
+from zentrack.services.planner import Planner
+from zentrack.services.robot_sim import RobotSim
+
+
+def _session() -> zenoh.Session:
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+    config.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(config)
+
+
+def _timed(parts: dict[str, list[float]], name: str, work: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+    started = time.perf_counter()
+    result = work(*args, **kwargs)
+    parts.setdefault(name, []).append(time.perf_counter() - started)
+    return result
+
+
+def controller_pass(session: zenoh.Session, robots: int, passes: int) -> dict[str, list[float]]:
+    fleet = generated_fleet(robots=robots, path="mixed", name="bench")
+    controller = Controller(session, fleet, clock="real-time")
+    encode = msgspec.json.Encoder().encode
+    ids = [r.id for r in fleet.robots]
+    parts: dict[str, list[float]] = {}
+    odometry_key = ODOMETRY_BATCH.key(fleet.name, "robot-sim")
+    reference_key = REFERENCE_BATCH.key(fleet.name, "planner")
+    try:
+        for k in range(passes + 10):
+            now = time.time()
+            odometry = encode(OdometryBatch(sender="robot-sim", items=[
+                Odometry(robot_id=i, seq=k, stamp=now, x=1.0, y=2.0, theta=0.1, v=1.0, omega=0.0) for i in ids
+            ]))  # fmt: skip
+            references = encode(ReferenceBatch(sender="planner", items=[
+                ReferencePosture(robot_id=i, seq=k, stamp=now, x=1.1, y=2.0, theta=0.1, v=1.0, omega=0.0) for i in ids
+            ]))  # fmt: skip
+            step: dict[str, list[float]] = {}
+
+            def decode(odometry: bytes, references: bytes) -> list[tuple[Any, Any]]:
+                o = controller.batched_odometry.decode(odometry_key, odometry)
+                r = controller.batched_references.decode(reference_key, references)
+                return [(REFERENCE_BATCH, m) for m in controller.batched_references.accepted(r)] + [
+                    (ODOMETRY_BATCH, m) for m in controller.batched_odometry.accepted(o)
+                ]
+
+            items = _timed(step, "decode both batches", decode, odometry, references)
+            _timed(step, "receive", controller.receive, items)
+            _timed(step, "compute (law, encode, put)", controller.compute)
+            if k >= 10:  # the first passes add 1,000 robots to the law
+                for name, values in step.items():
+                    parts.setdefault(f"controller: {name}", []).extend(values)
+    finally:
+        controller.close()
+    return parts
+
+
+def robot_sim_tick(session: zenoh.Session, robots: int, passes: int) -> dict[str, list[float]]:
+    fleet = generated_fleet(robots=robots, path="mixed", name="bench")
+    sim = RobotSim(session, fleet, clock="real-time")
+    encode = msgspec.json.Encoder().encode
+    key = COMMAND_BATCH.key(fleet.name, "controller")
+    parts: dict[str, list[float]] = {}
+    sim.command_received_at[:] = time.monotonic()
+    try:
+        for k in range(passes + 5):
+            payload = encode(CommandBatch(sender="controller", items=[
+                AccelerationCommand(robot_id=i, seq=sim.k, stamp=1.0, linear_accel=0.1, angular_accel=0.0)
+                for i in sim.ids
+            ]))  # fmt: skip
+            step: dict[str, list[float]] = {}
+            batch = _timed(step, "decode the command batch", sim.batches.decode, key, payload)
+            sim.inbox.queue.put((time.monotonic(), sim.batches.accepted(batch)))  # type: ignore[arg-type]
+            _timed(step, "take_commands", sim.take_commands, 0)
+            _timed(step, "advance", sim.advance)
+            _timed(step, "publish odometry", sim.publish)
+            if k >= 5:
+                for name, values in step.items():
+                    parts.setdefault(f"robot-sim: {name}", []).extend(values)
+    finally:
+        sim.close()
+    return parts
+
+
+def planner_tick(session: zenoh.Session, robots: int, passes: int) -> dict[str, list[float]]:
+    fleet = generated_fleet(robots=robots, path="mixed", name="bench")
+    planner = Planner(session, fleet, clock="real-time", epoch=time.time())
+    rows = np.arange(robots)
+    parts: dict[str, list[float]] = {}
+    try:
+        for k in range(passes + 5):
+            t = np.full(robots, k * fleet.controller.dt)
+            step: dict[str, list[float]] = {}
+            _timed(step, "references and their batch", planner.publish, rows, t, np.full(robots, k), t, wire="batch")
+            if k >= 5:
+                for name, values in step.items():
+                    parts.setdefault(f"planner: {name}", []).extend(values)
+    finally:
+        planner.close()
+    return parts
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--robots", type=int, default=1000)
+    parser.add_argument("--passes", type=int, default=200)
+    args = parser.parse_args()
+    logging.disable(logging.INFO)  # 1,000 "joined" lines
+    with _session() as session:
+        parts = controller_pass(session, args.robots, args.passes)
+        parts.update(robot_sim_tick(session, args.robots, args.passes))
+        parts.update(planner_tick(session, args.robots, args.passes))
+    rows = {
+        name: {"median_ms": 1e3 * float(np.median(v)), "p99_ms": 1e3 * float(np.percentile(v, 99))}
+        for name, v in parts.items()
+    }
+    print(f"{args.robots} robots, {args.passes} passes")
+    print(f"{'part':<45} {'median ms':>10} {'p99 ms':>8}")
+    for name, row in rows.items():
+        print(f"{name:<45} {row['median_ms']:>10.3f} {row['p99_ms']:>8.3f}")
+    print(json.dumps({"benchmark": "service_pass", "robots": args.robots, "passes": args.passes, "parts": rows}))
+
+
+if __name__ == "__main__":
+    main()
