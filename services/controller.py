@@ -386,8 +386,10 @@ class Controller(Service):
         while not self.stop.is_set():
             # Lockstep gathers a whole burst into one pass (throughput); real time answers what has
             # come at once (latency: p50 of a 10-robot fleet 3.6-3.9 ms against 4.6-4.9 ms lingering).
-            linger = LINGER_S if self.clock == "lockstep" else 0.0
-            items = drain(self.odometry.queue, timeout=0.05, linger=linger)
+            items = drain(self.odometry.queue, timeout=0.05)
+            if self.clock == "lockstep" and any(topic is ODOMETRY or topic is REFERENCE for topic, _ in items):
+                # Per-robot messages come as a burst: gather the rest of it. A batch comes whole.
+                items += drain(self.odometry.queue, timeout=LINGER_S, linger=LINGER_S)
             if items:
                 self.receive(items)
                 self.compute()
