@@ -74,6 +74,8 @@ def classify_rejection(payload: bytes, error: Exception) -> str:
         return "out_of_range"
     if "robot_id" in text and "missing required field" not in text:
         return "bad_robot_id"
+    if ".sender" in text and "must be" in text:
+        return "bad_sender"  # a batch's sender is a key chunk, with a robot id's rule
     return "wrong_schema"
 
 

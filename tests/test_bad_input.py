@@ -1,7 +1,8 @@
 """Bad input at the unit level: payloads the inbox refuses, the rejection log's rate limit, the safe stop.
 
 * ``Inbox.decode`` gives every kind of bad payload its reason (``classify_rejection``) and counts it
-  once, and never raises, whatever the bytes (hypothesis).
+  once, and never raises, whatever the bytes (hypothesis); ``BatchInbox.decode`` refuses a batch
+  whole with the reason of its bad item, its sender's, or its JSON's, and never raises either.
 * ``Counters.reject`` counts every rejection but logs a burst of one reason in a line or two.
 * ``braking_command`` never leaves the acceleration box, never reverses a velocity, and brings the
   robot model to rest exactly (hypothesis).
@@ -29,12 +30,12 @@ from hypothesis import strategies as st
 from zentrack.schemas.config import RobotLimits
 from zentrack.schemas.fleet import generated_fleet
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
-from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE, STATUS, TOPICS, Topic
+from zentrack.schemas.topics import BATCH_TOPICS, COMMAND, ODOMETRY, REFERENCE, STATUS, TOPICS, BatchTopic, Topic
 from zentrack.services import inbox as inbox_module
 from zentrack.services.controller import Controller
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.robot_model import RobotState, robot_step
-from zentrack.services.inbox import Counters, Inbox, classify_rejection
+from zentrack.services.inbox import BatchInbox, Counters, Inbox, classify_rejection
 from zentrack.services.robot_sim import RobotSim
 
 pytestmark = pytest.mark.timeout(60)
@@ -105,6 +106,72 @@ def test_bad_payload_is_refused_with_its_reason(topic: Topic, case: str, build: 
     message, counters = decode(topic, build(topic))
     assert message is None, case
     assert counters.snapshot()["rejected"] == {reason: 1}, case
+
+
+# -- batches: the same bad items inside a batch refuse the batch whole, with the item's reason ------
+
+# Every bad item a batch's JSON can hold: not the bytes that are no JSON value at all (the batch's
+# own JSON cases below cover those), and not "another robot's message" (no robot in a batch's key).
+BATCH_CASES = [
+    c for c in BAD_PAYLOADS
+    if (c[2] != "not_json" and c[0] != "another robot's message") or c[0] in {"NaN literal", "Infinity literal"}
+]  # fmt: skip
+
+
+def batch_decode(topic: BatchTopic, payload: bytes, sender: str = "robot-sim") -> tuple[Any, Counters]:
+    counters = Counters()
+    inbox = BatchInbox(topic, Inbox(topic.item, counters, accept=ROBOTS), fleet_robots=ROBOTS | {"r2"})
+    return inbox.decode(topic.key(FLEET, sender), payload), counters
+
+
+def in_batch(topic: BatchTopic, item: bytes) -> bytes:
+    """``item`` as the second of three items of a batch from robot-sim (a valid one on either side)."""
+    valid = dumps({**VALID[topic.kind], "robot_id": "r1"})
+    return b'{"sender": "robot-sim", "items": [' + valid + b", " + item + b", " + valid + b"]}"
+
+
+@pytest.mark.parametrize("topic", BATCH_TOPICS, ids=[t.kind for t in BATCH_TOPICS])
+@pytest.mark.parametrize(("case", "build", "reason"), BATCH_CASES, ids=[c for c, _, _ in BATCH_CASES])
+def test_a_bad_item_refuses_its_batch_with_the_item_reason(
+    topic: BatchTopic, case: str, build: Any, reason: str
+) -> None:
+    item = build(topic.item)
+    batch, counters = batch_decode(topic, in_batch(topic, item))
+    assert batch is None, case
+    assert counters.snapshot()["rejected"] == {reason: 1}, case
+
+
+@pytest.mark.parametrize("topic", BATCH_TOPICS, ids=[t.kind for t in BATCH_TOPICS])
+@pytest.mark.parametrize(
+    ("case", "payload", "sender", "reason"),
+    [
+        ("not JSON", b"{sender: robot-sim", "robot-sim", "not_json"),
+        ("binary junk", bytes(range(256)), "robot-sim", "not_json"),
+        ("items not an array", b'{"sender": "robot-sim", "items": {}}', "robot-sim", "wrong_schema"),
+        ("no sender", b'{"items": []}', "robot-sim", "wrong_schema"),
+        ("sender with a slash", b'{"sender": "a/b", "items": []}', "robot-sim", "bad_sender"),
+        ("sender is not the key's", b'{"sender": "planner", "items": []}', "robot-sim", "key_mismatch"),
+    ],
+)
+def test_a_bad_batch_is_refused_whole_with_its_reason(
+    topic: BatchTopic, case: str, payload: bytes, sender: str, reason: str
+) -> None:
+    batch, counters = batch_decode(topic, payload, sender)
+    assert batch is None, case
+    assert counters.snapshot()["rejected"] == {reason: 1}, case
+
+
+def test_batch_items_of_a_ghost_robot_are_counted_and_another_shards_skipped() -> None:
+    """A valid batch: items for robots served here are taken; r2 is the fleet's but another shard's
+    (skipped silently); 'ghost' is no robot of the fleet (counted as unknown_robot)."""
+    topic = BATCH_TOPICS[0]
+    items = [{**ODOM, "robot_id": rid} for rid in ("r0", "r2", "ghost", "r1")]
+    counters = Counters()
+    inbox = BatchInbox(topic, Inbox(topic.item, counters, accept=ROBOTS), fleet_robots=ROBOTS | {"r2"})
+    batch = inbox.decode(topic.key(FLEET, "robot-sim"), dumps({"sender": "robot-sim", "items": items}))
+    assert batch is not None
+    assert [m.robot_id for m in inbox.accepted(batch)] == ["r0", "r1"]
+    assert counters.snapshot()["rejected"] == {"unknown_robot": 1}
 
 
 @pytest.mark.parametrize("topic", TOPICS, ids=[t.kind for t in TOPICS])
@@ -421,3 +488,10 @@ def test_controller_refuses_stale_and_out_of_order_odometry_and_answers_a_duplic
         assert controller.counters.snapshot()["rejected"] == {"out_of_order": 1, "stale": 1}
     finally:
         controller.close()
+
+
+@settings(max_examples=200, deadline=None)
+@given(topic=st.sampled_from(BATCH_TOPICS), payload=st.binary(max_size=300) | JSON_VALUES.map(lambda d: dumps(d)))
+def test_any_batch_payload_never_raises(topic: BatchTopic, payload: bytes) -> None:
+    batch, counters = batch_decode(topic, payload)
+    assert (batch is None) == (sum(counters.snapshot()["rejected"].values()) == 1)
