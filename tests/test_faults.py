@@ -288,6 +288,85 @@ def _mcap_counts(path: Path) -> Counter[str]:
     return counts
 
 
+def _bad_batches(fleet: str, robot_ids: list[str], seed: int) -> list[tuple[str, str, bytes, str | None]]:
+    """(key, served by, payload, reason or None for a batch that is valid but of ghost robots only)."""
+    import random
+
+    rng = random.Random(seed)
+    good = {
+        "odom": {"seq": 5, "stamp": time.time(), "x": 0.0, "y": 0.0, "theta": 0.0, "v": 0.0, "omega": 0.0},
+        "reference": {"seq": 5, "stamp": time.time(), "x": 0.0, "y": 0.0, "theta": 0.0, "v": 0.0, "omega": 0.0},
+        "cmd": {"seq": 5, "stamp": 1.0, "linear_accel": 0.0, "angular_accel": 0.0},
+    }
+    served = {"odom": "controller", "reference": "controller", "cmd": "robot-sim"}
+    made = []
+    for n in range(1500):
+        kind = rng.choice(sorted(good))
+        sender = rng.choice(["intruder", "robot-sim", "planner", "controller"])
+        real = [{**good[kind], "robot_id": rid} for rid in robot_ids]
+        choice = n % 6
+        if choice == 0:
+            junk = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 200)))
+            payload, reason = b"\xff" + junk, "not_json"  # never a JSON value, whatever follows
+        elif choice == 1:  # one NaN among the real robots' items: the batch is refused whole
+            field = '"linear_accel": 0.0' if kind == "cmd" else '"x": 0.0'
+            text = json.dumps({"sender": sender, "items": real}).replace(field, field.replace("0.0", "NaN"), 1)
+            assert "NaN" in text
+            payload, reason = text.encode(), "not_json"
+        elif choice == 2:
+            items = [*real, {**good[kind], "robot_id": "r0", "seq": -1}]
+            payload, reason = json.dumps({"sender": sender, "items": items}).encode(), "out_of_range"
+        elif choice == 3:  # the key says another sender: refused before any item is looked at
+            payload, reason = json.dumps({"sender": "someone-else", "items": real}).encode(), "key_mismatch"
+        elif choice == 4:
+            payload, reason = json.dumps({"sender": sender, "items": {"r0": 1}}).encode(), "wrong_schema"
+        else:  # valid, of robots that are not the fleet's: each item counted, nothing taken
+            items = [{**good[kind], "robot_id": f"ghost-{j}"} for j in range(3)]
+            payload, reason = json.dumps({"sender": sender, "items": items}).encode(), None
+        made.append((f"zentrack/{fleet}/@batch/{kind}/{sender}", served[kind], payload, reason))
+    return made
+
+
+@pytest.mark.timeout(90)
+def test_garbage_batches_are_counted_and_harmless(fault_fleet: FaultFleet) -> None:
+    """1,500 bad batches on the batch keys of a running (batched) fleet, from senders that exist and
+    that do not: random bytes, a NaN or a negative seq in one item among the real robots', a sender
+    that is not the key's, items that are no array, and valid batches of ghost robots. No service
+    crashes, no robot brakes or strays (errors < 5 cm), and each refused batch is counted once by
+    the service that hears its kind (a ghost batch once per item, as unknown_robot)."""
+    f = fault_fleet
+    services = f.start_fleet()
+    f.wait_tracking(steps=25)
+    before = {role: f.require_health(role) for role in ("controller", "robot-sim")}
+    started = time.monotonic()
+    expected: Counter[tuple[str, str]] = Counter()
+    for i, (key, service, payload, reason) in enumerate(_bad_batches(f.name, f.ids, seed=20261212)):
+        f.session.put(key, payload)
+        if reason is None:
+            expected[service, "unknown_robot"] += 3
+        else:
+            expected[service, reason] += 1
+        if i % 100 == 99:
+            time.sleep(0.05)  # about 1 s of garbage, over 50 control periods
+
+    def grown(service: str) -> Counter[str]:
+        health = f.health(service)
+        return Counter() if health is None else _rejected(health) - _rejected(before[service])
+
+    for service in ("controller", "robot-sim"):
+        want = {reason: n for (s, reason), n in expected.items() if s == service}
+        wait_for(
+            lambda service=service, want=want: all(grown(service)[r] >= n for r, n in want.items()),
+            timeout=10.0,
+            what=f"{service} to count {want} (counted {dict(grown(service))})",
+        )
+    f.assert_running(*services.values())
+    for rid in f.ids:
+        assert "braking" not in f.statuses(rid, started), f.statuses(rid, started)
+        errors = f.position_errors(rid, started)
+        assert errors.size > 40 and errors.max() < 0.05, (rid, errors.max())
+
+
 @pytest.mark.timeout(90)
 def test_garbage_on_every_key_is_counted_and_harmless(fault_fleet: FaultFleet, tmp_path: Path) -> None:
     """10,000 random and malformed payloads on every per-robot key of a running fleet (the odometry,
