@@ -233,6 +233,50 @@ def pingpong_floor(*, period: float = 0.02, seconds: float = 8.0) -> dict[str, f
     }
 
 
+def plot(result: dict[str, Any], path: Path) -> None:
+    """Two panels: lockstep robot-steps/s against N for each wire (recorder off and on), and the real-time
+    missed periods against N with the machine's two floors measured in the same run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, (left, right) = plt.subplots(1, 2, figsize=(12, 4.8))
+    for wire, colour in (("batch", "tab:blue"), ("robot", "tab:orange")):
+        for record, style in ((False, "-"), (True, "--")):
+            rows = [r for r in result.get("lockstep", []) if r["wire"] == wire and r["record"] == record]
+            if rows:
+                left.plot(
+                    [r["robots"] for r in rows], [r["robot_steps_per_s"] for r in rows], style, color=colour,
+                    marker="o", label=f"{wire} wire, recorder {'on' if record else 'off'}",
+                )  # fmt: skip
+    left.axhline(20_000, color="grey", linestyle=":", label="target at N = 1,000")
+    left.set(xscale="log", yscale="log", xlabel="robots", ylabel="robot-steps/s", title="Lockstep closed loop")
+    left.legend(fontsize=8)
+    for key, label, colour in (("realtime", "1 controller + 1 robot-sim", "tab:blue"),
+                               ("realtime_sharded", "2 + 2", "tab:green")):  # fmt: skip
+        rows = result.get(key, {}).get("rows", [])
+        if rows:
+            right.plot(
+                [r["robots"] for r in rows], [100 * r["missed_fraction"] for r in rows], marker="o", color=colour,
+                label=label,
+            )  # fmt: skip
+    floors = (
+        ("pingpong_floor", "missed_fraction", "bare Zenoh echo, 2 processes", "--"),
+        ("timer_jitter", "late_by_a_period_fraction", "bare 50 Hz sleep loop", "-."),
+    )
+    for key, field, label, style in floors:
+        if key in result:
+            right.axhline(100 * result[key][field], linestyle=style, color="grey", label=f"floor: {label}")
+    right.axhline(0.1, color="red", linestyle=":", label="target: 0.1 %")
+    right.set(xscale="log", yscale="log", xlabel="robots", ylabel="missed periods (%)",
+              title="Real time at 50 Hz, recorder on")  # fmt: skip
+    right.legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short runs, fewer sizes: a smoke run")
@@ -245,7 +289,14 @@ def main() -> None:
         "--wires", default="batch,robot", help="lockstep: the wires to measure (batch, robot; default both)"
     )
     parser.add_argument("--rt-wire", default="batch", help="real time: the wire (default batch)")
+    parser.add_argument("--plot", type=Path, help="also draw the figures of the run to this PNG file")
+    parser.add_argument(
+        "--replot", type=Path, help="only draw --plot from a JSON line this benchmark printed before (a file)"
+    )
     args = parser.parse_args()
+    if args.replot is not None:
+        plot(json.loads(args.replot.read_text().strip().splitlines()[-1]), args.plot or Path("fleet.png"))
+        return
 
     rows = transport_baseline(messages=60_000 if args.quick else 300_000)
     raw, raw_batch = raw_rate(rows), raw_batch_rate(rows)
@@ -290,6 +341,8 @@ def main() -> None:
         rt = realtime_search(rt_sizes, rt_duration, controllers=2, robot_sims=2, wire=args.rt_wire)
         result["realtime_sharded"] = {"rows": rt, "largest_sustained": largest_sustained(rt)}
         print(f"real time, 2 controllers + 2 robot-sims: largest sustained {largest_sustained(rt)}")
+    if args.plot is not None:
+        plot(result, args.plot)
     print(json.dumps(result))
 
 
