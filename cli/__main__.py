@@ -1,3 +1,3 @@
-from zentrack.cli.main import main
+from zentrack.cli.entry import main
 
 main()

@@ -34,7 +34,7 @@ def _root() -> None:
 
 
 def main() -> None:
-    app()
+    app()  # a KeyboardInterrupt before a command takes over its signals: cli/entry.py
 
 
 if __name__ == "__main__":

@@ -193,7 +193,10 @@ class FleetRun:
         shutdown_warnings: list[str] = []
         run_completed = not failures and not self.stop.is_set()
         for name, code in codes.items():
-            if code in (0, None) or any(f.startswith(name) for f in failures) or self.stop.is_set():
+            # 130, -SIGINT: our SIGINT reached the service while it was still starting (cli/entry.py) or
+            # already leaving: stopped as asked.
+            stopped = code in (0, None, 130, -signal.SIGINT)
+            if stopped or any(f.startswith(name) for f in failures) or self.stop.is_set():
                 continue
             writes_output = any(p.spec.name == name and p.spec.writes_output for p in manager.processes)
             if (

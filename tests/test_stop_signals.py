@@ -153,3 +153,18 @@ def test_stop_signals_restore_the_mask_and_handlers() -> None:
     assert signal.pthread_sigmask(signal.SIG_BLOCK, set()) == before_mask
     assert {sig: signal.getsignal(sig) for sig in STOP_SIGNALS} == before_handlers
     assert not [t for t in threading.enumerate() if t.name == "zentrack-stop-signals"]
+
+
+@pytest.mark.parametrize("delay", [0.05, 0.25, 0.6])
+def test_sigint_while_a_service_starts_is_a_quiet_stop(tmp_path: Path, delay: float) -> None:
+    """A launcher may stop a service it has just started: SIGINT during the imports, the command-line
+    parsing or the session's opening ends it with 130 (0 once the service runs; −SIGINT if it came
+    before the interpreter had installed any handler), never with a traceback."""
+    child = subprocess.Popen(
+        [sys.executable, "-m", "zentrack.cli", "robot-sim", "--duration", "1", "--no-multicast-scouting"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True, cwd=tmp_path,
+    )  # fmt: skip
+    time.sleep(delay)
+    returncode, _, err = _stop(child, signal.SIGINT, within=20.0)
+    assert returncode in (0, 130, -signal.SIGINT), (returncode, err[-2000:])
+    assert "Traceback" not in err, err[-2000:]
