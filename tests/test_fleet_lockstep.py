@@ -82,5 +82,9 @@ def test_lockstep_fleet_equals_offline_simulator(tmp_path: Path, wire: str, shar
         # what it received is its robots' odometry and every robot's reference, each step (plus resends).
         for i in range(shards):
             received = summary["services"][f"controller-{i}"]["received"]
-            own = steps * (len(fleet.robots[i::shards]) + len(fleet.robots))  # without the filter: 2 × 3 per step
-            assert 0.9 * own <= received <= 1.05 * own, (i, received, own)
+            own = len(fleet.robots[i::shards])
+            # At most its robots' odometry and every robot's reference, each step (a controller that came up
+            # after the other shard started misses some of that shard's references); without the filter the
+            # other shard's odometry would come on top. At least its own robots' odometry and references.
+            most = steps * (own + len(fleet.robots)) * 1.05
+            assert steps * 2 * own <= received <= most, (i, received, most)
