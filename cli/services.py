@@ -5,7 +5,6 @@ Each runs one service in this process until SIGINT or SIGTERM.
 
 from __future__ import annotations
 
-import re
 from typing import Annotated
 
 import typer
@@ -29,6 +28,7 @@ from zentrack.cli.options import (
     robot_list,
     zenoh_options,
 )
+from zentrack.schemas.messages import is_valid_name
 from zentrack.services.controller import Controller
 from zentrack.services.planner import Planner
 from zentrack.services.robot_sim import RobotSim
@@ -57,9 +57,6 @@ def planner(
                 options,
             )
         )
-
-
-_SENDER = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 
 def controller(
@@ -91,7 +88,7 @@ def controller(
         ids = robot_list(robots, config)
         senders = None if odometry_from is None else [s.strip() for s in odometry_from.split(",")]
         for sender in senders or ():
-            if _SENDER.fullmatch(sender) is None:
+            if not is_valid_name(sender):
                 raise fail(f"--odometry-from: {sender!r} is not a service name (1-64 letters, digits, '-' or '_')")
         options = zenoh_options(zenoh_mode, connect, listen, zenoh_config, multicast_scouting)
         raise typer.Exit(

@@ -40,6 +40,11 @@ class MessageError(ZentrackError, ValueError):
 _ROBOT_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 
+def is_valid_name(name: str) -> bool:
+    """A robot id or a service name: 1-64 letters, digits, '-' or '_' (a key chunk, never starting with @)."""
+    return _ROBOT_ID.fullmatch(name) is not None
+
+
 def _check_robot_id(robot_id: str) -> None:
     if _ROBOT_ID.fullmatch(robot_id) is None:
         raise MessageError(f"robot_id {robot_id!r} must be 1-64 letters, digits, '-' or '_'")

@@ -240,7 +240,7 @@ class Controller(Service):
             self._touched[r] = True
             resent = t.answered[r] & (g.seq == t.last_seq[r])
             if resent.any():
-                self._resend(r[resent])  # a resent step: the same answer
+                self._publish(r[resent])  # a resent step: the same answer
             fresh = ~resent
             behind = fresh & t.active[r] & (g.seq < t.last_seq[r])
             behind |= fresh & ~behind & t.pending[r] & (g.seq < t.p_seq[r])
@@ -337,9 +337,6 @@ class Controller(Service):
         t.answered[rows] = True
         t.pending[rows] = False
         t.commands[rows] += 1
-        self._publish(rows)
-
-    def _resend(self, rows: np.ndarray) -> None:
         self._publish(rows)
 
     def _publish(self, rows: np.ndarray) -> None:

@@ -174,15 +174,21 @@ class BatchInbox:
                 self.counters.reject("unknown_robot", f"{self.topic.key('*', batch.sender)}: robot {item.robot_id!r}")
         return taken
 
-    def callback(self, sample: zenoh.Sample) -> None:
+    def take(self, sample: zenoh.Sample) -> list[Any] | None:
+        """The items served here of the batch in ``sample``, counted; None (counted once) if it is refused."""
         batch = self.decode(str(sample.key_expr), sample.payload.to_bytes())
         if batch is None:
             self.counters.count_received()  # one refused message
-            return
+            return None
         self.counters.count_received(len(batch.items))  # counted as per-robot messages, whatever the wire
-        # Queued whole, with the batch topic (the loop answers each robot on the wire it came by): a loop
-        # waking on a batch takes all of it, never the part queued so far.
-        self.items.queue.put((self.topic, self.accepted(batch)))
+        return self.accepted(batch)
+
+    def callback(self, sample: zenoh.Sample) -> None:
+        items = self.take(sample)
+        if items is not None:
+            # Queued whole, with the batch topic (the loop answers each robot on the wire it came by): a
+            # loop waking on a batch takes all of it, never the part queued so far.
+            self.items.queue.put((self.topic, items))
 
 
 LINGER_S = 0.001

@@ -23,6 +23,17 @@ _POSTURE = attrgetter("stamp", "x", "y", "theta", "v", "omega")
 _COMMAND = attrgetter("stamp", "linear_accel", "angular_accel")
 
 
+def _split(
+    messages: Sequence[Any], row: Mapping[str, int], floats: attrgetter[Any], width: int
+) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+    """rows, seq and the float fields ``floats`` of ``messages``, one array each."""
+    n = len(messages)
+    values = np.array([floats(m) for m in messages], dtype=np.float64).reshape(n, width)
+    seq = np.fromiter((m.seq for m in messages), dtype=np.int64, count=n)  # apart: seq can pass 2**53
+    rows = np.fromiter((row[m.robot_id] for m in messages), dtype=np.intp, count=n)
+    return rows, seq, [values[:, j].copy() for j in range(width)]
+
+
 @dataclass(frozen=True)
 class PostureColumns:
     """seq, stamp, x, y, θ, v, ω of messages, and the row of each message's robot."""
@@ -39,11 +50,8 @@ class PostureColumns:
     @classmethod
     def of(cls, messages: Sequence[Any], row: Mapping[str, int]) -> PostureColumns:
         """Columns of Odometry or ReferencePosture ``messages`` (validated already)."""
-        n = len(messages)
-        values = np.array([_POSTURE(m) for m in messages], dtype=np.float64).reshape(n, 6)
-        seq = np.fromiter((m.seq for m in messages), dtype=np.int64, count=n)  # apart: seq can pass 2**53
-        rows = np.fromiter((row[m.robot_id] for m in messages), dtype=np.intp, count=n)
-        return cls(rows, seq, *(values[:, j].copy() for j in range(6)))
+        rows, seq, floats = _split(messages, row, _POSTURE, 6)
+        return cls(rows, seq, *floats)
 
     def take(self, picked: np.ndarray) -> PostureColumns:
         """The messages at positions (or where the mask) ``picked``."""
@@ -65,11 +73,8 @@ class CommandColumns:
 
     @classmethod
     def of(cls, messages: Sequence[Any], row: Mapping[str, int]) -> CommandColumns:
-        n = len(messages)
-        values = np.array([_COMMAND(m) for m in messages], dtype=np.float64).reshape(n, 3)
-        seq = np.fromiter((m.seq for m in messages), dtype=np.int64, count=n)
-        rows = np.fromiter((row[m.robot_id] for m in messages), dtype=np.intp, count=n)
-        return cls(rows, seq, values[:, 0].copy(), values[:, 1].copy(), values[:, 2].copy())
+        rows, seq, floats = _split(messages, row, _COMMAND, 3)
+        return cls(rows, seq, *floats)
 
     def take(self, picked: np.ndarray) -> CommandColumns:
         return CommandColumns(

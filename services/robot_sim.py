@@ -150,12 +150,9 @@ class RobotSim(Service):
 
     def _on_command_batch(self, sample: zenoh.Sample) -> None:
         received_at = time.monotonic()
-        batch = self.batches.decode(str(sample.key_expr), sample.payload.to_bytes())
-        if batch is None:
-            self.counters.count_received()
-            return
-        self.counters.count_received(len(batch.items))
-        self.inbox.queue.put((received_at, self.batches.accepted(batch)))  # type: ignore[arg-type]
+        commands = self.batches.take(sample)
+        if commands is not None:
+            self.inbox.queue.put((received_at, commands))  # type: ignore[arg-type]
 
     def health(self) -> dict[str, object]:
         return {**super().health(), "wire": self.wire, "performance": self.performance()}
