@@ -43,8 +43,11 @@ from mcap.reader import make_reader
 
 from zentrack.schemas.topics import parse_key
 
-MARGIN = 0.1 + 3 * DT
-"""Slack on a stopping time: scheduling of a loaded machine, and the period that detects it."""
+MARGIN = 0.2 + 3 * DT
+"""Slack on a stopping time: the periods that detect and apply the brake, and the machine's pauses. On
+this VM a bare 50 Hz loop wakes up to 57 ms late (bench_fleet.py's timer floor) and a brake crosses three
+processes (robot-sim → controller → robot-sim); 0.1 s was once exceeded by one period (1.28 s against
+1.26 s, planner killed)."""
 
 
 @pytest.fixture
