@@ -78,8 +78,8 @@ from zentrack.schemas.topics import (
     parse_key,
 )
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
-from zentrack.services.mcap_log import DEFAULT_CHUNK_SIZE, to_nanoseconds, topic_schema
-from zentrack.services.recorder import FleetRecording
+from zentrack.services.logs.mcap_log import DEFAULT_CHUNK_SIZE, to_nanoseconds, topic_schema
+from zentrack.services.recorder.node import FleetRecording
 
 Item = tuple[int, str, bytes]
 

@@ -39,9 +39,9 @@ from zentrack.schemas.messages import (
     ReferencePosture,
 )
 from zentrack.schemas.topics import COMMAND_BATCH, ODOMETRY_BATCH, REFERENCE_BATCH
-from zentrack.services.controller import Controller
-from zentrack.services.planner import Planner
-from zentrack.services.robot_sim import RobotSim
+from zentrack.services.controller.node import Controller
+from zentrack.services.planner.node import Planner
+from zentrack.services.robot_sim.node import RobotSim
 
 
 def _session() -> zenoh.Session:

@@ -37,9 +37,9 @@ from zentrack.schemas.fleet import (
     load_fleet_refusing_invalid_robots,
 )
 from zentrack.schemas.topics import health_all
-from zentrack.services.launcher import FleetRun, RunOptions, RunResult
-from zentrack.services.runtime import settle_services
-from zentrack.services.transport import open_session
+from zentrack.services.fleet.launcher import FleetRun, RunOptions, RunResult
+from zentrack.services.runtime.service import settle_services
+from zentrack.services.runtime.transport import open_session
 
 app = typer.Typer(help="Run fleets of robots as separate service processes over Zenoh.", no_args_is_help=True)
 

@@ -29,7 +29,7 @@ from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import decode_fleet
 from zentrack.services.core.metrics import METRIC_KEYS, METRIC_LABELS, TrackingMetrics
 from zentrack.services.core.run_record import run_metrics
-from zentrack.services.log_tools import (
+from zentrack.services.logs.log_tools import (
     DEFAULT_TOLERANCE,
     process_replay,
     read_streams,
@@ -38,8 +38,8 @@ from zentrack.services.log_tools import (
     select_topics,
     time_origin,
 )
-from zentrack.services.mcap_log import METADATA_RECORDING, McapLog, recover
-from zentrack.services.transport import open_session
+from zentrack.services.logs.mcap_log import METADATA_RECORDING, McapLog, recover
+from zentrack.services.runtime.transport import open_session
 
 app = typer.Typer(help="MCAP recordings: info, replay onto Zenoh, process replay, reports, recovery.",
                   no_args_is_help=True)  # fmt: skip

@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from zentrack.schemas.fleet import FleetConfig, default_fleet, load_fleet
-from zentrack.services.transport import ZenohOptions
+from zentrack.services.runtime.transport import ZenohOptions
 
 ZENOH = "Zenoh connection"
 

@@ -22,9 +22,9 @@ from zentrack.cli.options import (
     fleet_from,
     zenoh_options,
 )
-from zentrack.services.mcap_log import DEFAULT_CHUNK_SIZE
-from zentrack.services.recorder import Recorder
-from zentrack.services.runtime import run_service
+from zentrack.services.logs.mcap_log import DEFAULT_CHUNK_SIZE
+from zentrack.services.recorder.node import Recorder
+from zentrack.services.runtime.service import run_service
 
 
 def recorder(

@@ -6,7 +6,7 @@ import typer
 
 from zentrack.cli.errors import clear_errors
 from zentrack.cli.options import ConfigOption, ConnectOption, ListenOption, ScoutingOption
-from zentrack.services.router import router_options, run_router
+from zentrack.services.fleet.router import router_options, run_router
 
 
 def router(

@@ -29,10 +29,10 @@ from zentrack.cli.options import (
     zenoh_options,
 )
 from zentrack.schemas.messages import is_valid_name
-from zentrack.services.controller import Controller
-from zentrack.services.planner import Planner
-from zentrack.services.robot_sim import RobotSim
-from zentrack.services.runtime import run_service
+from zentrack.services.controller.node import Controller
+from zentrack.services.planner.node import Planner
+from zentrack.services.robot_sim.node import RobotSim
+from zentrack.services.runtime.service import run_service
 
 
 def planner(

@@ -381,7 +381,7 @@ def test_garbage_on_every_key_is_counted_and_harmless(fault_fleet: FaultFleet, t
     'braking' status, position errors < 5 cm), and every refused message is counted: the controller's
     rejections grow by at least the garbage sent on odometry and reference keys, the robot-sim's by
     at least that on command keys, reason by reason for the ones the key decides (key_mismatch,
-    unknown_robot, out_of_order). With the recorder (services/recorder.py), the MCAP file stays
+    unknown_robot, out_of_order). With the recorder (services/recorder/node.py), the MCAP file stays
     valid and holds exactly the valid messages the hub saw, channel by channel."""
     f = fault_fleet
     recording = tmp_path / "run.mcap" if _recorder_available(tmp_path) else None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from zentrack.services.perf_stats import LatencyStats, PeriodStats
+from zentrack.services.runtime.perf_stats import LatencyStats, PeriodStats
 
 
 def test_latency_percentiles_and_ring() -> None:

@@ -1,6 +1,6 @@
 """A service's loop always wakes to stop: SIGINT/SIGTERM never cut its timed waits short.
 
-The hang this guards against (services/stop_signals.py): on CPython < 3.13 a
+The hang this guards against (services/runtime/stop_signals.py): on CPython < 3.13 a
 signal handler that returns after the deadline of the ``SimpleQueue.get``
 it interrupted leaves that wait blocked for good. A busy machine makes the
 handler late; here a handler that sleeps past the deadline makes it late on
@@ -41,7 +41,7 @@ WITH_STOP_SIGNALS = (
     """
 import threading, time
 import numpy  # starts OpenBLAS's thread before the mask is set: signals it takes use the fallback handler
-from zentrack.services.stop_signals import StopSignals
+from zentrack.services.runtime.stop_signals import StopSignals
 
 class LateStopSignals(StopSignals):
     def _deliver(self, signum):
@@ -140,7 +140,7 @@ def test_stop_signals_always_wake_the_loop(tmp_path: Path, sig: signal.Signals, 
 
 
 def test_stop_signals_restore_the_mask_and_handlers() -> None:
-    from zentrack.services.stop_signals import STOP_SIGNALS, StopSignals
+    from zentrack.services.runtime.stop_signals import STOP_SIGNALS, StopSignals
 
     before_mask = signal.pthread_sigmask(signal.SIG_BLOCK, set())
     before_handlers = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}

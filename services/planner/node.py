@@ -19,9 +19,9 @@ from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import Odometry, UncheckedReference
 from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
-from zentrack.services.inbox import LINGER_S, BatchInbox, Inbox, drain
-from zentrack.services.runtime import Service, sleep_until
-from zentrack.services.transport import Clock, Wire, declare_control_publisher
+from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
+from zentrack.services.runtime.service import Service, sleep_until
+from zentrack.services.runtime.transport import Clock, Wire, declare_control_publisher
 
 log = logging.getLogger("zentrack.planner")
 

@@ -48,10 +48,10 @@ from zentrack.services.core.braking import braking_command
 from zentrack.services.core.control import ControlInputs, TrackingController
 from zentrack.services.core.reference_path import ReferencePosture as ReferenceArrays
 from zentrack.services.core.reference_path import advance_reference
-from zentrack.services.inbox import LINGER_S, BatchInbox, Inbox, drain
-from zentrack.services.posture_columns import PostureColumns, generations
-from zentrack.services.runtime import PeerWatch, Service
-from zentrack.services.transport import Clock, declare_control_publisher
+from zentrack.services.runtime.columns import PostureColumns, generations
+from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
+from zentrack.services.runtime.service import PeerWatch, Service
+from zentrack.services.runtime.transport import Clock, declare_control_publisher
 
 log = logging.getLogger("zentrack.controller")
 

@@ -66,8 +66,7 @@ from zentrack.schemas.topics import (
 from zentrack.services.core.error_posture import error_posture
 from zentrack.services.core.reference_path import ReferencePosture as ReferenceArrays
 from zentrack.services.core.reference_path import advance_reference
-from zentrack.services.inbox import Counters, classify_rejection
-from zentrack.services.mcap_log import (
+from zentrack.services.logs.mcap_log import (
     DEFAULT_CHUNK_SIZE,
     FRAME_TRANSFORM,
     FRAME_TRANSFORMS,
@@ -110,8 +109,9 @@ from zentrack.services.mcap_log import (
     to_nanoseconds,
     topic_schema,
 )
-from zentrack.services.runtime import Service
-from zentrack.services.transport import Clock
+from zentrack.services.runtime.inbox import Counters, classify_rejection
+from zentrack.services.runtime.service import Service
+from zentrack.services.runtime.transport import Clock
 
 log = logging.getLogger("zentrack.recorder")
 

@@ -24,11 +24,11 @@ from typing import Any
 
 from zentrack.schemas.fleet import FleetConfig, encode_fleet
 from zentrack.services.core.metrics import TrackingMetrics
-from zentrack.services.manager import ProcessManager, ProcessSpec
-from zentrack.services.monitor import FleetMonitor
-from zentrack.services.perf_stats import cpu_seconds
-from zentrack.services.runtime import FINAL_HEALTH
-from zentrack.services.transport import Clock, Wire, ZenohMode, ZenohOptions, open_session
+from zentrack.services.fleet.manager import ProcessManager, ProcessSpec
+from zentrack.services.fleet.monitor import FleetMonitor
+from zentrack.services.runtime.perf_stats import cpu_seconds
+from zentrack.services.runtime.service import FINAL_HEALTH
+from zentrack.services.runtime.transport import Clock, Wire, ZenohMode, ZenohOptions, open_session
 
 log = logging.getLogger("zentrack.launcher")
 

@@ -34,11 +34,11 @@ from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_B
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.robot_model import RobotState, robot_step
 from zentrack.services.core.simulation import initial_state, step_count
-from zentrack.services.inbox import LINGER_S, BatchInbox, Inbox, drain
-from zentrack.services.perf_stats import LatencyStats, PeriodStats
-from zentrack.services.posture_columns import CommandColumns, generations
-from zentrack.services.runtime import PeerWatch, Service, sleep_until, wait_for_roles
-from zentrack.services.transport import Clock, Wire, declare_control_publisher
+from zentrack.services.runtime.columns import CommandColumns, generations
+from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
+from zentrack.services.runtime.perf_stats import LatencyStats, PeriodStats
+from zentrack.services.runtime.service import PeerWatch, Service, sleep_until, wait_for_roles
+from zentrack.services.runtime.transport import Clock, Wire, declare_control_publisher
 
 log = logging.getLogger("zentrack.robot_sim")
 

@@ -44,8 +44,8 @@ from zentrack.services.core.control import ControlInputs, ShuntingActivities, co
 from zentrack.services.core.reference_path import ReferencePosture as ReferenceArrays
 from zentrack.services.core.reference_path import advance_reference
 from zentrack.services.core.run_record import RunColumns, robot_run
-from zentrack.services.mcap_log import McapLog
-from zentrack.services.transport import JSON
+from zentrack.services.logs.mcap_log import McapLog
+from zentrack.services.runtime.transport import JSON
 
 # -- the streams of a recording ------------------------------------------------------
 

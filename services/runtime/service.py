@@ -21,10 +21,10 @@ import zenoh
 
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.topics import alive_all, alive_key, health_key
-from zentrack.services.inbox import Counters
-from zentrack.services.perf_stats import cpu_seconds
-from zentrack.services.stop_signals import StopSignals
-from zentrack.services.transport import JSON, Clock, ZenohOptions, open_session
+from zentrack.services.runtime.inbox import Counters
+from zentrack.services.runtime.perf_stats import cpu_seconds
+from zentrack.services.runtime.stop_signals import StopSignals
+from zentrack.services.runtime.transport import JSON, Clock, ZenohOptions, open_session
 
 log = logging.getLogger("zentrack")
 

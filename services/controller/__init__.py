@@ -1,0 +1,1 @@
+"""The controller service: its logic (no Zenoh) and its node (session, subscriptions, loop)."""

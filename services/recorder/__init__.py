@@ -1,0 +1,1 @@
+"""The recorder service: its logic (no Zenoh) and its node (session, subscriptions, loop)."""

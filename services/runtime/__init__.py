@@ -1,0 +1,1 @@
+"""What every service node shares: the service base, Zenoh transport, inboxes, stop signals, performance counters."""
