@@ -30,8 +30,6 @@ from zentrack.schemas.fleet import decode_fleet
 from zentrack.services.core.metrics import METRIC_KEYS, METRIC_LABELS, TrackingMetrics
 from zentrack.services.core.run_record import run_metrics
 from zentrack.services.logs.log_tools import (
-    DEFAULT_TOLERANCE,
-    process_replay,
     read_streams,
     replay,
     run_columns,
@@ -39,6 +37,7 @@ from zentrack.services.logs.log_tools import (
     time_origin,
 )
 from zentrack.services.logs.mcap_log import METADATA_RECORDING, McapLog, recover
+from zentrack.services.logs.process_replay import DEFAULT_TOLERANCE, process_replay
 from zentrack.services.runtime.transport import open_session
 
 app = typer.Typer(help="MCAP recordings: info, replay onto Zenoh, process replay, reports, recovery.",

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from enum import Enum
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
+import msgspec
 import typer
 
 from zentrack.schemas.fleet import FleetConfig, default_fleet, load_fleet
+from zentrack.schemas.settings import SETTING_FLAGS, ServiceSettings
 from zentrack.services.runtime.transport import ZenohOptions
 
 ZENOH = "Zenoh connection"
@@ -104,8 +106,44 @@ def zenoh_options(
     )
 
 
-def fleet_from(path: Path | None) -> FleetConfig:
-    return default_fleet() if path is None else load_fleet(path)
+def fleet_from(path: Path | None, **settings: float | None) -> FleetConfig:
+    """The fleet of ``--fleet`` (or the demo fleet), with the setting flags given (not None) over its
+    ``[services]`` table."""
+    fleet = default_fleet() if path is None else load_fleet(path)
+    given = {name: value for name, value in settings.items() if value is not None}
+    if not given:
+        return fleet
+    merged = {**msgspec.structs.asdict(fleet.services), **given}
+    try:
+        services = msgspec.convert(merged, ServiceSettings)
+    except msgspec.ValidationError as exc:
+        field = str(exc).rpartition("$.")[2].rstrip("`")
+        raise typer.BadParameter(str(exc).partition(" - at")[0], param_hint=SETTING_FLAGS.get(field)) from None
+    return msgspec.structs.replace(fleet, services=services)
+
+
+def setting_option(name: str, what: str) -> Any:
+    """The flag that overrides the fleet file's ``[services]`` setting ``name``."""
+    default = ServiceSettings.__struct_defaults__[ServiceSettings.__struct_fields__.index(name)]
+    return typer.Option(
+        SETTING_FLAGS[name], help=f"{what}, s (default: the fleet file's [services] {name}, {default:g})."
+    )
+
+
+OdometryTimeoutOption = Annotated[
+    float | None,
+    setting_option("odometry_timeout", "Reject odometry older than this, and forget a robot silent this long"),
+]
+ReferenceTimeoutOption = Annotated[
+    float | None, setting_option("reference_timeout", "Brake a robot whose reference is older than this")
+]
+CommandTimeoutOption = Annotated[
+    float | None, setting_option("command_timeout", "Watchdog: brake a robot after this long without a valid command")
+]
+FlushIntervalOption = Annotated[
+    float | None,
+    setting_option("flush_interval", "Close a chunk and hand it to the OS at least this often (what a kill -9 loses)"),
+]
 
 
 def robot_list(robots: str | None, fleet: FleetConfig) -> list[str] | None:

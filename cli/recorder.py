@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from zentrack.cli.errors import clear_errors, fail
+from zentrack.cli.errors import clear_errors
 from zentrack.cli.options import (
     ClockChoice,
     ClockOption,
@@ -15,6 +15,7 @@ from zentrack.cli.options import (
     ConnectOption,
     EpochOption,
     FleetOption,
+    FlushIntervalOption,
     ListenOption,
     ModeOption,
     NameOption,
@@ -33,10 +34,7 @@ def recorder(
     clock: ClockOption = ClockChoice.real_time,
     name: NameOption = None,
     epoch: EpochOption = None,
-    flush_interval: Annotated[
-        float,
-        typer.Option(help="Close a chunk and hand it to the OS at least this often, s: what a kill -9 can lose."),
-    ] = 0.5,
+    flush_interval: FlushIntervalOption = None,
     chunk_size: Annotated[
         int, typer.Option(min=4096, help="Close a chunk once it holds this many (uncompressed) bytes.")
     ] = DEFAULT_CHUNK_SIZE,
@@ -63,9 +61,7 @@ def recorder(
     the file; after a kill -9, `zentrack log recover` rebuilds it.
     """
     with clear_errors():
-        if not flush_interval > 0:
-            raise fail(f"--flush-interval must be > 0 s, got {flush_interval}")
-        config = fleet_from(fleet)
+        config = fleet_from(fleet, flush_interval=flush_interval)
         options = zenoh_options(zenoh_mode, connect, listen, zenoh_config, multicast_scouting)
         raise typer.Exit(
             run_service(
@@ -75,7 +71,6 @@ def recorder(
                     out,
                     clock=clock.value,
                     name=name or "recorder",
-                    flush_interval=flush_interval,
                     chunk_size=chunk_size,
                     fsync=fsync,
                     derived=derived,

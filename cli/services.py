@@ -13,6 +13,7 @@ from zentrack.cli.errors import clear_errors, fail
 from zentrack.cli.options import (
     ClockChoice,
     ClockOption,
+    CommandTimeoutOption,
     ConfigOption,
     ConnectOption,
     EpochOption,
@@ -20,6 +21,8 @@ from zentrack.cli.options import (
     ListenOption,
     ModeOption,
     NameOption,
+    OdometryTimeoutOption,
+    ReferenceTimeoutOption,
     RobotsOption,
     ScoutingOption,
     WireChoice,
@@ -64,10 +67,8 @@ def controller(
     clock: ClockOption = ClockChoice.real_time,
     robots: RobotsOption = None,
     name: NameOption = None,
-    odometry_timeout: Annotated[
-        float, typer.Option(help="Stop commanding a robot after this long without odometry, s.")
-    ] = 0.5,
-    reference_timeout: Annotated[float, typer.Option(help="Largest age of a usable reference, s.")] = 0.5,
+    odometry_timeout: OdometryTimeoutOption = None,
+    reference_timeout: ReferenceTimeoutOption = None,
     odometry_from: Annotated[
         str | None,
         typer.Option(
@@ -84,7 +85,7 @@ def controller(
 ) -> None:
     """Answer each robot's odometry with an acceleration command, on the wire the odometry came by."""
     with clear_errors():
-        config = fleet_from(fleet)
+        config = fleet_from(fleet, odometry_timeout=odometry_timeout, reference_timeout=reference_timeout)
         ids = robot_list(robots, config)
         senders = None if odometry_from is None else [s.strip() for s in odometry_from.split(",")]
         for sender in senders or ():
@@ -99,8 +100,6 @@ def controller(
                     clock=clock.value,
                     robots=ids,
                     name=name or "controller",
-                    odometry_timeout=odometry_timeout,
-                    reference_timeout=reference_timeout,
                     odometry_from=senders,
                 ),
                 options,
@@ -113,9 +112,7 @@ def robot_sim(
     clock: ClockOption = ClockChoice.real_time,
     robots: RobotsOption = None,
     epoch: EpochOption = None,
-    command_timeout: Annotated[
-        float, typer.Option(help="Watchdog: brake a robot to a stop after this long without a valid command, s.")
-    ] = 0.5,
+    command_timeout: CommandTimeoutOption = None,
     duration: Annotated[
         float | None, typer.Option(help="Stop after this much simulated time, s (default: run until stopped).")
     ] = None,
@@ -129,7 +126,7 @@ def robot_sim(
 ) -> None:
     """Simulate the fleet's robots (not the external ones) and publish their odometry."""
     with clear_errors():
-        config = fleet_from(fleet)
+        config = fleet_from(fleet, command_timeout=command_timeout)
         ids = robot_list(robots, config)
         options = zenoh_options(zenoh_mode, connect, listen, zenoh_config, multicast_scouting)
         raise typer.Exit(
@@ -141,7 +138,6 @@ def robot_sim(
                     robots=ids,
                     epoch=epoch,
                     duration=duration,
-                    command_timeout=command_timeout,
                     name=name or "robot-sim",
                     wire=wire.value,
                 ),

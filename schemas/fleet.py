@@ -4,6 +4,7 @@
     [controller]          # ControllerParams; every field optional
     A = 1.0
     [limits]              # RobotLimits the simulated robots enforce (default: the controller's bounds)
+    [services]            # ServiceSettings: the services' timeouts and intervals; every field optional
     [[robots]]            # one table per robot: RobotSpec
     id = "r1"
     path = "circle"
@@ -22,8 +23,9 @@ import msgspec
 
 from zentrack.schemas.config import ControllerParams, RobotLimits, RobotSpec
 from zentrack.schemas.errors import ConfigError
+from zentrack.schemas.settings import ServiceSettings
 
-_FLEET_NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+_FLEET_NAME = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 
 class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
@@ -32,10 +34,11 @@ class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_on
     name: str = "fleet"
     controller: ControllerParams = msgspec.field(default_factory=ControllerParams)
     limits: RobotLimits | None = None
+    services: ServiceSettings = msgspec.field(default_factory=ServiceSettings)
     robots: list[RobotSpec] = msgspec.field(default_factory=list)
 
     def __post_init__(self) -> None:
-        if not _FLEET_NAME.match(self.name):
+        if not _FLEET_NAME.fullmatch(self.name):
             raise ConfigError(f"fleet name {self.name!r} must be 1-64 letters, digits, '-' or '_'")
         if not self.robots:
             raise ConfigError("a fleet needs at least one [[robots]] table")

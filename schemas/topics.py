@@ -35,6 +35,9 @@ class Topic:
     publisher: str
     subscribers: str
     rate: str
+    priority: str = "data"
+    """Zenoh priority of its puts (a name of ``zenoh.Priority``, lower case): under load the message
+    that closes the loop goes first, so commands over odometry over references."""
     recorded: bool = True
 
     def key(self, fleet: str, robot_id: str) -> str:
@@ -55,6 +58,7 @@ ODOMETRY = Topic(
     publisher="the robot (robot-sim, or an outside robot)",
     subscribers="controller, planner (lockstep), recorder, launcher",
     rate="1/dt (every control period)",
+    priority="interactive_high",
 )
 REFERENCE = Topic(
     kind="reference",
@@ -62,6 +66,7 @@ REFERENCE = Topic(
     publisher="planner",
     subscribers="controller, recorder, launcher",
     rate="1/dt (real-time); one per odometry (lockstep)",
+    priority="interactive_low",
 )
 COMMAND = Topic(
     kind="cmd",
@@ -69,6 +74,7 @@ COMMAND = Topic(
     publisher="controller",
     subscribers="the robot, recorder, launcher",
     rate="one per odometry",
+    priority="real_time",
 )
 
 STATUS = Topic(
@@ -120,6 +126,11 @@ class BatchTopic:
     @property
     def kind(self) -> str:
         return self.item.kind
+
+    @property
+    def priority(self) -> str:
+        """A batch travels at its items' priority."""
+        return self.item.priority
 
     def key(self, fleet: str, sender: str) -> str:
         return f"{ROOT}/{fleet}/{BATCH}/{self.item.kind}/{sender}"

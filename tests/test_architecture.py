@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -41,3 +43,24 @@ def test_layer_imports_nothing_above_it(folder: str, forbidden: tuple[str, ...])
 def test_services_never_import_the_cli() -> None:
     for path, names in imported_modules(REPO / "services").items():
         assert not any(n.startswith("zentrack.cli") for n in names), f"{path.relative_to(REPO)} imports the CLI"
+
+
+SERVICES = ("planner", "controller", "robot_sim", "recorder")
+
+
+@pytest.mark.parametrize("service", SERVICES)
+def test_a_service_is_a_logic_module_and_a_node(service: str) -> None:
+    """Each service folder holds its decisions (``logic.py``) apart from its Zenoh node (``node.py``)."""
+    folder = REPO / "services" / service
+    assert (folder / "logic.py").is_file() and (folder / "node.py").is_file()
+
+
+@pytest.mark.parametrize("service", SERVICES)
+def test_a_service_logic_runs_without_zenoh(service: str) -> None:
+    """Importing a service's logic, and everything it imports, loads no Zenoh: unit tests and benchmarks
+    drive it with no session. Checked in a fresh interpreter, so a transitive import counts too."""
+    module = f"zentrack.services.{service}.logic"
+    probe = f"import sys, {module}; print(sorted(m for m in sys.modules if m == 'zenoh' or m.startswith('zenoh.')))"
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=False, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]", f"{module} loads {result.stdout.strip()}"

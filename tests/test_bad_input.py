@@ -36,7 +36,8 @@ from zentrack.services.controller.node import Controller
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.robot_model import RobotState, robot_step
 from zentrack.services.robot_sim.node import RobotSim
-from zentrack.services.runtime.inbox import BatchInbox, Counters, Inbox, classify_rejection
+from zentrack.services.runtime.counters import Counters, classify_rejection
+from zentrack.services.runtime.inbox import BatchInbox, Inbox
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -414,7 +415,7 @@ def test_robot_sim_refuses_a_command_for_a_step_not_taken(session: zenoh.Session
     """A command with a seq ahead of the robot's step answers no odometry; taken, it made every real
     command after it 'out of order', so the robot braked and stayed stopped for good."""
     fleet = generated_fleet(robots=2, path="line", name=FLEET)
-    sim = RobotSim(session, fleet, clock="real-time", command_timeout=0.5)
+    sim = RobotSim(session, fleet, clock="real-time")
     try:
         sim.k = 100
 
@@ -441,7 +442,7 @@ def test_controller_orders_references_by_stamp(session: zenoh.Session) -> None:
     (it used to be dropped silently), one stamped in the future is refused, and one with a lower seq
     but a newer stamp (a planner restarted with another epoch) or a huge seq is taken."""
     fleet = generated_fleet(robots=2, path="line", name=FLEET)
-    controller = Controller(session, fleet, clock="real-time", reference_timeout=0.5)
+    controller = Controller(session, fleet, clock="real-time")
     try:
         now = time.time()
 
@@ -467,7 +468,7 @@ def test_controller_refuses_stale_and_out_of_order_odometry_and_answers_a_duplic
     answered is refused ('out_of_order'), and the same step again is answered with the same command,
     not recomputed (the shunting state advances once per step)."""
     fleet = generated_fleet(robots=2, path="line", name=FLEET)
-    controller = Controller(session, fleet, clock="real-time", odometry_timeout=0.5, reference_timeout=0.5)
+    controller = Controller(session, fleet, clock="real-time")
     try:
         now = time.time()
 

@@ -37,7 +37,7 @@ from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePo
 from zentrack.schemas.topics import BATCH_TOPIC_BY_KIND, TOPIC_BY_KIND, parse_batch_key, parse_key
 from zentrack.services.core.run_record import robot_run
 from zentrack.services.logs.mcap_log import McapLog, foxglove_schema
-from zentrack.services.recorder.node import FleetRecording
+from zentrack.services.recorder.logic import FleetRecording
 
 FLEET = "rec"
 DURATION = 4.0

@@ -43,15 +43,15 @@ import zenoh
 
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture, UncheckedCommand
+from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.control import ControlInputs, TrackingController
-from zentrack.services.core.reference_path import ReferencePosture as ReferenceArrays
-from zentrack.services.core.reference_path import advance_reference
+from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
 from zentrack.services.runtime.columns import PostureColumns, generations
 from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
 from zentrack.services.runtime.service import PeerWatch, Service
-from zentrack.services.runtime.transport import Clock, declare_control_publisher
+from zentrack.services.runtime.transport import declare_control_publisher
 
 log = logging.getLogger("zentrack.controller")
 
@@ -98,16 +98,14 @@ class Controller(Service):
         clock: Clock,
         robots: list[str] | None = None,
         name: str = "controller",
-        odometry_timeout: float = 0.5,
-        reference_timeout: float = 0.5,
         odometry_from: list[str] | None = None,
     ) -> None:
         super().__init__(session, fleet, name=name, clock=clock)
         fleet_ids = [r.id for r in fleet.robots]
         self.ids = fleet_ids if robots is None else [r for r in fleet_ids if r in set(robots)]
         self.params = fleet.controller
-        self.odometry_timeout = odometry_timeout
-        self.reference_timeout = reference_timeout
+        self.odometry_timeout = fleet.services.odometry_timeout
+        self.reference_timeout = fleet.services.reference_timeout
         self.law = TrackingController(self.params)
         self.row = {rid: i for i, rid in enumerate(self.ids)}
         self.table = RobotTable(len(self.ids))
@@ -117,7 +115,7 @@ class Controller(Service):
         self._last_full_pass = 0.0
         self._encoder = msgspec.json.Encoder()
         self.publishers = {
-            rid: self.keep(declare_control_publisher(session, COMMAND, COMMAND.key(fleet.name, rid), clock=clock))
+            rid: self.keep(declare_control_publisher(session, COMMAND, COMMAND.key(fleet.name, rid)))
             for rid in self.ids
         }
         self.odometry: Inbox[Odometry] = Inbox(ODOMETRY, self.counters, accept=self.row)
@@ -128,7 +126,7 @@ class Controller(Service):
         self.batched_odometry = BatchInbox(ODOMETRY_BATCH, self.odometry, fleet_robots=fleet_robots)
         self.batched_references = BatchInbox(REFERENCE_BATCH, self.references, fleet_robots=fleet_robots)
         self.batch_publisher = self.keep(
-            declare_control_publisher(session, COMMAND_BATCH, COMMAND_BATCH.key(fleet.name, name), clock=clock)
+            declare_control_publisher(session, COMMAND_BATCH, COMMAND_BATCH.key(fleet.name, name))
         )
         # Every inbox feeds one queue, so one wait wakes the loop for any of them. Both wires are
         # heard: zentrack's robot-sims send batches, a robot of another make sends on its own keys.

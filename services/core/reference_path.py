@@ -16,7 +16,7 @@ from zentrack.schemas.config import RobotSpec
 from zentrack.services.core.angles import FloatArray, broadcast_shape, sinc_inplace, wrap_angle_inplace
 
 
-class ReferencePosture(NamedTuple):
+class ReferenceArrays(NamedTuple):
     """p_t = (x_t, y_t, θ_t) and (v_t, ω_t) of N robots, each of shape (N,)."""
 
     x: FloatArray
@@ -51,7 +51,7 @@ class ReferencePaths(NamedTuple):
             return np.where(self.omega == 0.0, np.inf, self.v / np.where(self.omega == 0.0, 1.0, self.omega))
 
 
-def posture_at(paths: ReferencePaths, t: FloatArray | float) -> ReferencePosture:
+def posture_at(paths: ReferencePaths, t: FloatArray | float) -> ReferenceArrays:
     """p_t, v_t, ω_t of every path at time ``t`` (s since the path's start)."""
     # turn = ω t, chord = v t sinc(turn/2), p_t = p0 + chord (cos, sin)(θ0 + turn/2),
     # θ_t = wrap(θ0 + turn): the operations of the plain expressions, in the same
@@ -73,7 +73,7 @@ def posture_at(paths: ReferencePaths, t: FloatArray | float) -> ReferencePosture
     y += paths.y0
     theta = np.add(paths.theta0, turn, out=turn)
     wrap_angle_inplace(theta)
-    return ReferencePosture(
+    return ReferenceArrays(
         x=x,
         y=y,
         theta=theta,
@@ -82,7 +82,7 @@ def posture_at(paths: ReferencePaths, t: FloatArray | float) -> ReferencePosture
     )
 
 
-def advance_reference(reference: ReferencePosture, elapsed: FloatArray | float) -> ReferencePosture:
+def advance_reference(reference: ReferenceArrays, elapsed: FloatArray | float) -> ReferenceArrays:
     """Move reference postures ``elapsed`` seconds along their arcs.
 
     Lets a consumer bring a reference to the stamp of an odometry message; an

@@ -17,8 +17,7 @@ from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePo
 from zentrack.services.core.angles import FloatArray
 from zentrack.services.core.error_posture import error_posture
 from zentrack.services.core.metrics import TrackingMetrics, tracking_metrics
-from zentrack.services.core.reference_path import ReferencePosture as ReferenceArrays
-from zentrack.services.core.reference_path import advance_reference
+from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
 
 RunColumns = dict[str, FloatArray]
 

@@ -23,12 +23,13 @@ from pathlib import Path
 from typing import Any
 
 from zentrack.schemas.fleet import FleetConfig, encode_fleet
+from zentrack.schemas.settings import Clock, Wire
 from zentrack.services.core.metrics import TrackingMetrics
 from zentrack.services.fleet.manager import ProcessManager, ProcessSpec
 from zentrack.services.fleet.monitor import FleetMonitor
 from zentrack.services.runtime.perf_stats import cpu_seconds
 from zentrack.services.runtime.service import FINAL_HEALTH
-from zentrack.services.runtime.transport import Clock, Wire, ZenohMode, ZenohOptions, open_session
+from zentrack.services.runtime.transport import ZenohMode, ZenohOptions, open_session
 
 log = logging.getLogger("zentrack.launcher")
 

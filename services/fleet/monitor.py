@@ -38,7 +38,7 @@ from zentrack.schemas.topics import (
 )
 from zentrack.services.core.metrics import TrackingMetrics
 from zentrack.services.core.run_record import RunColumns, robot_run, run_metrics
-from zentrack.services.runtime.inbox import Counters, classify_rejection
+from zentrack.services.runtime.counters import Counters, classify_rejection
 
 log = logging.getLogger("zentrack.monitor")
 

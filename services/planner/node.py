@@ -17,11 +17,12 @@ import zenoh
 
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import Odometry, UncheckedReference
+from zentrack.schemas.settings import Clock, Wire
 from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
 from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
 from zentrack.services.runtime.service import Service, sleep_until
-from zentrack.services.runtime.transport import Clock, Wire, declare_control_publisher
+from zentrack.services.runtime.transport import declare_control_publisher
 
 log = logging.getLogger("zentrack.planner")
 
@@ -55,11 +56,10 @@ class Planner(Service):
         self.published = np.zeros(len(self.ids), dtype=np.int64)
         self._encoder = msgspec.json.Encoder()
         self.publishers = [
-            self.keep(declare_control_publisher(session, REFERENCE, REFERENCE.key(fleet.name, rid), clock=clock))
-            for rid in self.ids
+            self.keep(declare_control_publisher(session, REFERENCE, REFERENCE.key(fleet.name, rid))) for rid in self.ids
         ]
         self.batch_publisher = self.keep(
-            declare_control_publisher(session, REFERENCE_BATCH, REFERENCE_BATCH.key(fleet.name, name), clock=clock)
+            declare_control_publisher(session, REFERENCE_BATCH, REFERENCE_BATCH.key(fleet.name, name))
         )
         self.simulated = len(fleet.simulated)
         self.odometry: Inbox[Odometry] | None = None

@@ -30,6 +30,7 @@ import zenoh
 
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import AccelerationCommand, RobotStatus, UncheckedOdometry
+from zentrack.schemas.settings import Clock, Wire
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, STATUS, alive_key
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.robot_model import RobotState, robot_step
@@ -38,7 +39,7 @@ from zentrack.services.runtime.columns import CommandColumns, generations
 from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
 from zentrack.services.runtime.perf_stats import LatencyStats, PeriodStats
 from zentrack.services.runtime.service import PeerWatch, Service, sleep_until, wait_for_roles
-from zentrack.services.runtime.transport import Clock, Wire, declare_control_publisher
+from zentrack.services.runtime.transport import declare_control_publisher
 
 log = logging.getLogger("zentrack.robot_sim")
 
@@ -72,9 +73,6 @@ class RobotSim(Service):
         epoch: float | None = None,
         duration: float | None = None,
         name: str = "robot-sim",
-        resend_after: float = 0.25,
-        startup_timeout: float = 30.0,
-        command_timeout: float = 0.5,
         wire: Wire = "batch",
     ) -> None:
         super().__init__(session, fleet, name=name, clock=clock)
@@ -89,16 +87,15 @@ class RobotSim(Service):
         self.limits = fleet.robot_limits
         self.epoch = time.time() if epoch is None else epoch
         self.steps = None if duration is None else step_count(duration, self.dt)
-        self.resend_after = resend_after
-        if not command_timeout > 0:
-            raise ValueError(f"command_timeout must be > 0 s, got {command_timeout}")
-        self.command_timeout = command_timeout
+        settings = fleet.services
+        self.resend_after = settings.resend_after
+        self.command_timeout = command_timeout = settings.command_timeout
         self.max_command_age = max(1, int(np.ceil(command_timeout / self.dt)))  # in steps
         n = len(self.ids)
         self.state_codes = np.full(n, TRACKING if clock == "lockstep" else WAITING, dtype=np.int8)
         # Each robot's status once a second, spread over the second: not a thousand puts in one period.
         self._status_due = (np.arange(n) % max(1, round(1.0 / self.dt))) * self.dt
-        self.startup_timeout = startup_timeout
+        self.startup_timeout = settings.startup_timeout
         self.state: RobotState = initial_state(self.specs)
         self.k = 0
         # Each robot's newest valid command.
@@ -112,14 +109,13 @@ class RobotSim(Service):
         self.periods = PeriodStats()
         self._encoder = msgspec.json.Encoder()
         self.publishers = [
-            self.keep(declare_control_publisher(session, ODOMETRY, ODOMETRY.key(fleet.name, rid), clock=clock))
-            for rid in self.ids
+            self.keep(declare_control_publisher(session, ODOMETRY, ODOMETRY.key(fleet.name, rid))) for rid in self.ids
         ]
         self.status_publishers = [
-            declare_control_publisher(session, STATUS, STATUS.key(fleet.name, rid), clock=clock) for rid in self.ids
+            declare_control_publisher(session, STATUS, STATUS.key(fleet.name, rid)) for rid in self.ids
         ]
         self.batch_publisher = self.keep(
-            declare_control_publisher(session, ODOMETRY_BATCH, ODOMETRY_BATCH.key(fleet.name, name), clock=clock)
+            declare_control_publisher(session, ODOMETRY_BATCH, ODOMETRY_BATCH.key(fleet.name, name))
         )
         self.inbox: Inbox[AccelerationCommand] = Inbox(COMMAND, self.counters, accept=self.row)
         self.batches = BatchInbox(COMMAND_BATCH, self.inbox, fleet_robots={r.id for r in fleet.robots})

@@ -20,11 +20,12 @@ from typing import Any, ClassVar
 import zenoh
 
 from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import alive_all, alive_key, health_key
-from zentrack.services.runtime.inbox import Counters
+from zentrack.services.runtime.counters import Counters
 from zentrack.services.runtime.perf_stats import cpu_seconds
 from zentrack.services.runtime.stop_signals import StopSignals
-from zentrack.services.runtime.transport import JSON, Clock, ZenohOptions, open_session
+from zentrack.services.runtime.transport import JSON, ZenohOptions, open_session
 
 log = logging.getLogger("zentrack")
 

@@ -15,13 +15,9 @@ import msgspec
 import zenoh
 
 from zentrack.schemas.errors import ConfigError
-from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE, BatchTopic, Topic
+from zentrack.schemas.topics import BatchTopic, Topic
 
 ZenohMode = Literal["peer", "client", "router"]
-Clock = Literal["real-time", "lockstep"]
-Wire = Literal["batch", "robot"]
-"""How a zentrack service sends control traffic: one put per step and kind on its ``@batch`` key
-(the default between zentrack's own services), or one put per robot on the robot's keys."""
 
 
 class ZenohOptions(msgspec.Struct, frozen=True, kw_only=True):
@@ -137,9 +133,7 @@ class KeyPublisher:
         """Nothing was declared; kept so that services can treat it like a publisher."""
 
 
-def declare_control_publisher(
-    session: zenoh.Session, topic: Topic | BatchTopic, key: str, *, clock: Clock
-) -> KeyPublisher:
+def declare_control_publisher(session: zenoh.Session, topic: Topic | BatchTopic, key: str) -> KeyPublisher:
     """A publisher for control traffic (odometry, references, commands, status).
 
     * no declared publisher per key: see ``KeyPublisher``.
@@ -153,14 +147,10 @@ def declare_control_publisher(
       than the next one, and a blocked publisher would stall the control loop;
       in lockstep a dropped step is resent, while a blocked put could keep a
       service from ever stopping.
-    * priority: commands above odometry above references, so that under load
-      the message closing the loop goes first.
+    * priority: the topic's, from the registry (commands above odometry above
+      references, so that under load the message closing the loop goes first).
     """
-    priority = {
-        COMMAND.kind: zenoh.Priority.REAL_TIME,
-        ODOMETRY.kind: zenoh.Priority.INTERACTIVE_HIGH,
-        REFERENCE.kind: zenoh.Priority.INTERACTIVE_LOW,
-    }.get(topic.kind, zenoh.Priority.DATA)
+    priority = getattr(zenoh.Priority, topic.priority.upper())
     # DROP in both clocks: a put never blocks, so a service can always stop (under BLOCK a put
     # into the queue of a peer that is going away can wait for the link's lease). Lockstep
     # loses nothing to it: a step whose message was dropped is resent (robot_sim.resend_after)
