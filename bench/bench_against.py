@@ -37,8 +37,8 @@ def lockstep_rate(python: Path, robots: int, duration: float, wire: str) -> floa
         out = Path(tmp) / "run.json"
         args = [
             str(python), "-m", "zentrack.cli", "fleet", "launch", "--robots", str(robots), "--path", "mixed",
-            "--clock", "lockstep", "--duration", str(duration), "--json", str(out), "--log-dir", str(Path(tmp) / "logs"),
-            "--wire", wire, "--start-delay", "0",
+            "--clock", "lockstep", "--duration", str(duration), "--json", str(out),
+            "--log-dir", str(Path(tmp) / "logs"), "--wire", wire, "--start-delay", "0",
         ]  # fmt: skip
         done = subprocess.run(args, capture_output=True, text=True, timeout=900, check=False)
         if not out.exists():
@@ -69,7 +69,10 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--passes", type=int, default=200)
     args = parser.parse_args()
-    sides = {"baseline": (args.baseline / ".venv" / "bin" / "python", args.baseline), "this": (Path(sys.executable), HERE)}
+    sides = {
+        "baseline": (args.baseline / ".venv" / "bin" / "python", args.baseline),
+        "this": (Path(sys.executable), HERE),
+    }
     rates: dict[str, list[float]] = {side: [] for side in sides}
     passes: dict[str, dict[str, list[float]]] = {side: {} for side in sides}
     for _ in range(args.rounds):
