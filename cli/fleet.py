@@ -18,17 +18,12 @@ from rich.table import Table
 from zentrack.cli.errors import clear_errors, fail
 from zentrack.cli.options import (
     ClockChoice,
-    ConfigOption,
-    ConnectOption,
-    ListenOption,
-    ModeOption,
-    ScoutingOption,
     WireChoice,
     WireOption,
-    zenoh_options,
 )
 from zentrack.cli.simulate import write_columns_csv
 from zentrack.cli.tables import print_metrics
+from zentrack.cli.zenoh_options import zenoh_connection
 from zentrack.schemas.fleet import (
     FleetConfig,
     default_fleet,
@@ -39,7 +34,7 @@ from zentrack.schemas.fleet import (
 from zentrack.schemas.topics import health_all
 from zentrack.services.fleet.launcher import FleetRun, RunOptions, RunResult
 from zentrack.services.runtime.service import settle_services
-from zentrack.services.runtime.transport import open_session
+from zentrack.services.runtime.transport import ZenohOptions, open_session
 
 app = typer.Typer(help="Run fleets of robots as separate service processes over Zenoh.", no_args_is_help=True)
 
@@ -232,24 +227,21 @@ def _health_rows(replies: list[dict[str, object]]) -> Table:
 
 
 @app.command()
+@zenoh_connection()
 def status(
     fleet_name: Annotated[str, typer.Option("--fleet-name", help="Fleet to ask; '*' for every fleet.")] = "*",
     timeout: Annotated[float, typer.Option(help="How long to wait for answers, s.")] = 2.0,
     json_out: Annotated[bool, typer.Option("--json", help="Print the raw health answers as JSON.")] = False,
-    zenoh_mode: ModeOption = None,
-    connect: ConnectOption = None,
-    listen: ListenOption = None,
-    zenoh_config: ConfigOption = None,
-    multicast_scouting: ScoutingOption = True,
+    *,
+    connection: ZenohOptions,
 ) -> None:
     """Ask every service of a fleet for its health (uptime, messages, rejections, robots) and show a table.
 
     To reach a fleet started with ``fleet launch --listen ENDPOINT``, pass ``--connect ENDPOINT``.
     """
     with clear_errors():
-        options = zenoh_options(zenoh_mode, connect, listen, zenoh_config, multicast_scouting)
         replies: list[dict[str, object]] = []
-        with open_session(options) as session:
+        with open_session(connection) as session:
             # A new session learns its routes as declarations arrive; wait until
             # the set of live services stops growing before asking them.
             settle_services(session, fleet_name, deadline=time.monotonic() + timeout)

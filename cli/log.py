@@ -15,15 +15,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from zentrack.cli.errors import clear_errors, fail
-from zentrack.cli.options import (
-    ConfigOption,
-    ConnectOption,
-    ListenOption,
-    ModeOption,
-    ScoutingOption,
-    zenoh_options,
-)
 from zentrack.cli.tables import print_metrics
+from zentrack.cli.zenoh_options import zenoh_connection
 from zentrack.schemas.config import ControllerParams
 from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import decode_fleet
@@ -38,7 +31,7 @@ from zentrack.services.logs.log_tools import (
 )
 from zentrack.services.logs.mcap_log import METADATA_RECORDING, McapLog, recover
 from zentrack.services.logs.process_replay import DEFAULT_TOLERANCE, process_replay
-from zentrack.services.runtime.transport import open_session
+from zentrack.services.runtime.transport import ZenohOptions, open_session
 
 app = typer.Typer(help="MCAP recordings: info, replay onto Zenoh, process replay, reports, recovery.",
                   no_args_is_help=True)  # fmt: skip
@@ -114,6 +107,7 @@ def info(
 
 
 @app.command("replay")
+@zenoh_connection()
 def replay_command(
     file: FileArgument,
     speed: Annotated[float, typer.Option(help="Play back this many times faster than recorded.")] = 1.0,
@@ -128,11 +122,8 @@ def replay_command(
     wait_for_subscribers: Annotated[
         float, typer.Option(help="Wait up to this long for subscribers on the keys before publishing, s.")
     ] = 2.0,
-    zenoh_mode: ModeOption = None,
-    connect: ConnectOption = None,
-    listen: ListenOption = None,
-    zenoh_config: ConfigOption = None,
-    multicast_scouting: ScoutingOption = True,
+    *,
+    connection: ZenohOptions,
 ) -> None:
     """Republish the recorded messages on their original keys, in order, byte for byte.
 
@@ -148,11 +139,10 @@ def replay_command(
         if not chosen:
             raise fail("no recorded key matches --topics" if topics else f"{file} holds no messages to replay")
         total = sum(log.count(c) for c in log.raw_channels() if c.topic in set(chosen))
-        options = zenoh_options(zenoh_mode, connect, listen, zenoh_config, multicast_scouting)
         stop = threading.Event()
         previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
-            with open_session(options) as session, Progress(
+            with open_session(connection) as session, Progress(
                 TextColumn("[bold]replay[/]"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                 console=Console(stderr=True), transient=True,
             ) as bar:  # fmt: skip

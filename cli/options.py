@@ -1,4 +1,8 @@
-"""Options shared by every command that joins Zenoh, and by the fleet services."""
+"""Options shared by the fleet services' commands and ``fleet launch``.
+
+The Zenoh connection options are declared once, in ``cli/zenoh_options.py``,
+and added to each command that opens a session by ``@zenoh_connection()``.
+"""
 
 from __future__ import annotations
 
@@ -11,15 +15,6 @@ import typer
 
 from zentrack.schemas.fleet import FleetConfig, default_fleet, load_fleet
 from zentrack.schemas.settings import SETTING_FLAGS, ServiceSettings
-from zentrack.services.runtime.transport import ZenohOptions
-
-ZENOH = "Zenoh connection"
-
-
-class ZenohModeChoice(str, Enum):
-    peer = "peer"
-    client = "client"
-    router = "router"
 
 
 class ClockChoice(str, Enum):
@@ -32,38 +27,6 @@ class WireChoice(str, Enum):
     robot = "robot"
 
 
-ModeOption = Annotated[
-    ZenohModeChoice | None,
-    typer.Option(
-        "--zenoh-mode",
-        help="Zenoh session mode (default: the --zenoh-config file's mode, or peer).",
-        rich_help_panel=ZENOH,
-    ),
-]
-ConnectOption = Annotated[
-    list[str] | None,
-    typer.Option(
-        "--connect", help="Endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable).", rich_help_panel=ZENOH
-    ),
-]
-ListenOption = Annotated[
-    list[str] | None,
-    typer.Option("--listen", help="Endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).", rich_help_panel=ZENOH),
-]
-ConfigOption = Annotated[
-    Path | None,
-    typer.Option(
-        "--zenoh-config", help="Zenoh configuration file (JSON5); the flags above override it.", rich_help_panel=ZENOH
-    ),
-]
-ScoutingOption = Annotated[
-    bool,
-    typer.Option(
-        "--multicast-scouting/--no-multicast-scouting",
-        help="Find peers by UDP multicast on the local network.",
-        rich_help_panel=ZENOH,
-    ),
-]
 FleetOption = Annotated[
     Path | None, typer.Option("--fleet", help="Fleet file (TOML) (default: the built-in demo fleet).")
 ]
@@ -90,26 +53,17 @@ EpochOption = Annotated[
 ]
 
 
-def zenoh_options(
-    mode: ZenohModeChoice | None,
-    connect: list[str] | None,
-    listen: list[str] | None,
-    config: Path | None,
-    scouting: bool,
-) -> ZenohOptions:
-    return ZenohOptions(
-        mode=None if mode is None else mode.value,
-        connect=tuple(connect or ()),
-        listen=tuple(listen or ()),
-        config_file=None if config is None else str(config),
-        multicast_scouting=scouting,
-    )
-
-
 def fleet_from(path: Path | None, **settings: float | None) -> FleetConfig:
     """The fleet of ``--fleet`` (or the demo fleet), with the setting flags given (not None) over its
     ``[services]`` table."""
-    fleet = default_fleet() if path is None else load_fleet(path)
+    return with_settings(default_fleet() if path is None else load_fleet(path), **settings)
+
+
+def with_settings(fleet: FleetConfig, **settings: float | None) -> FleetConfig:
+    """``fleet`` with the setting flags given (not None) over its ``[services]`` table.
+
+    A bad value is a usage error naming the flag (e.g. ``--command-timeout``).
+    """
     given = {name: value for name, value in settings.items() if value is not None}
     if not given:
         return fleet

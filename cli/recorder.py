@@ -11,23 +11,20 @@ from zentrack.cli.errors import clear_errors
 from zentrack.cli.options import (
     ClockChoice,
     ClockOption,
-    ConfigOption,
-    ConnectOption,
     EpochOption,
     FleetOption,
     FlushIntervalOption,
-    ListenOption,
-    ModeOption,
     NameOption,
-    ScoutingOption,
     fleet_from,
-    zenoh_options,
 )
+from zentrack.cli.zenoh_options import zenoh_connection
 from zentrack.services.logs.mcap_log import DEFAULT_CHUNK_SIZE
 from zentrack.services.recorder.node import Recorder
 from zentrack.services.runtime.service import run_service
+from zentrack.services.runtime.transport import ZenohOptions
 
 
+@zenoh_connection()
 def recorder(
     out: Annotated[Path, typer.Option("--out", "-o", help="MCAP file to write (replaced if it exists).")],
     fleet: FleetOption = None,
@@ -45,11 +42,8 @@ def recorder(
         bool,
         typer.Option(help="Also write the Foxglove transforms, tracking errors and scene (--no-derived: raw only)."),
     ] = True,
-    zenoh_mode: ModeOption = None,
-    connect: ConnectOption = None,
-    listen: ListenOption = None,
-    zenoh_config: ConfigOption = None,
-    multicast_scouting: ScoutingOption = True,
+    *,
+    connection: ZenohOptions,
 ) -> None:
     """Record every message of a fleet (zentrack/<fleet>/*/* and .../@batch/*/*) to an MCAP file for Foxglove.
 
@@ -62,7 +56,6 @@ def recorder(
     """
     with clear_errors():
         config = fleet_from(fleet, flush_interval=flush_interval)
-        options = zenoh_options(zenoh_mode, connect, listen, zenoh_config, multicast_scouting)
         raise typer.Exit(
             run_service(
                 lambda s: Recorder(
@@ -76,6 +69,6 @@ def recorder(
                     derived=derived,
                     epoch=epoch,
                 ),
-                options,
+                connection,
             )
         )

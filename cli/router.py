@@ -5,16 +5,13 @@ from __future__ import annotations
 import typer
 
 from zentrack.cli.errors import clear_errors
-from zentrack.cli.options import ConfigOption, ConnectOption, ListenOption, ScoutingOption
+from zentrack.cli.zenoh_options import zenoh_connection
 from zentrack.services.fleet.router import router_options, run_router
+from zentrack.services.runtime.transport import ZenohOptions
 
 
-def router(
-    listen: ListenOption = None,
-    connect: ConnectOption = None,
-    zenoh_config: ConfigOption = None,
-    multicast_scouting: ScoutingOption = True,
-) -> None:
+@zenoh_connection(mode_help=None)  # a router, whatever the --zenoh-config file says
+def router(*, connection: ZenohOptions) -> None:
     """Run a Zenoh router until SIGINT or SIGTERM (one per host; see deploy/README.md).
 
     The services of a host connect to its router as clients (--zenoh-mode client
@@ -24,9 +21,9 @@ def router(
     """
     with clear_errors():
         options = router_options(
-            listen=tuple(listen or ()),
-            connect=tuple(connect or ()),
-            config_file=None if zenoh_config is None else str(zenoh_config),
-            multicast_scouting=multicast_scouting,
+            listen=connection.listen,
+            connect=connection.connect,
+            config_file=connection.config_file,
+            multicast_scouting=connection.multicast_scouting,
         )
         raise typer.Exit(run_router(options))

@@ -14,54 +14,48 @@ from zentrack.cli.options import (
     ClockChoice,
     ClockOption,
     CommandTimeoutOption,
-    ConfigOption,
-    ConnectOption,
     EpochOption,
     FleetOption,
-    ListenOption,
-    ModeOption,
     NameOption,
     OdometryTimeoutOption,
     ReferenceTimeoutOption,
     RobotsOption,
-    ScoutingOption,
     WireChoice,
     WireOption,
     fleet_from,
     robot_list,
-    zenoh_options,
 )
+from zentrack.cli.zenoh_options import zenoh_connection
 from zentrack.schemas.messages import is_valid_name
 from zentrack.services.controller.node import Controller
 from zentrack.services.planner.node import Planner
 from zentrack.services.robot_sim.node import RobotSim
 from zentrack.services.runtime.service import run_service
+from zentrack.services.runtime.transport import ZenohOptions
 
 
+@zenoh_connection()
 def planner(
     fleet: FleetOption = None,
     clock: ClockOption = ClockChoice.real_time,
     epoch: EpochOption = None,
     name: NameOption = None,
     wire: WireOption = WireChoice.batch,
-    zenoh_mode: ModeOption = None,
-    connect: ConnectOption = None,
-    listen: ListenOption = None,
-    zenoh_config: ConfigOption = None,
-    multicast_scouting: ScoutingOption = True,
+    *,
+    connection: ZenohOptions,
 ) -> None:
     """Publish every robot's reference posture along its path (zentrack/<fleet>/<robot>/reference)."""
     with clear_errors():
         config = fleet_from(fleet)
-        options = zenoh_options(zenoh_mode, connect, listen, zenoh_config, multicast_scouting)
         raise typer.Exit(
             run_service(
                 lambda s: Planner(s, config, clock=clock.value, epoch=epoch, name=name or "planner", wire=wire.value),
-                options,
+                connection,
             )
         )
 
 
+@zenoh_connection()
 def controller(
     fleet: FleetOption = None,
     clock: ClockOption = ClockChoice.real_time,
@@ -77,11 +71,8 @@ def controller(
             "Default: every sender. Per-robot odometry is heard from anyone."
         ),
     ] = None,
-    zenoh_mode: ModeOption = None,
-    connect: ConnectOption = None,
-    listen: ListenOption = None,
-    zenoh_config: ConfigOption = None,
-    multicast_scouting: ScoutingOption = True,
+    *,
+    connection: ZenohOptions,
 ) -> None:
     """Answer each robot's odometry with an acceleration command, on the wire the odometry came by."""
     with clear_errors():
@@ -91,7 +82,6 @@ def controller(
         for sender in senders or ():
             if not is_valid_name(sender):
                 raise fail(f"--odometry-from: {sender!r} is not a service name (1-64 letters, digits, '-' or '_')")
-        options = zenoh_options(zenoh_mode, connect, listen, zenoh_config, multicast_scouting)
         raise typer.Exit(
             run_service(
                 lambda s: Controller(
@@ -102,11 +92,12 @@ def controller(
                     name=name or "controller",
                     odometry_from=senders,
                 ),
-                options,
+                connection,
             )
         )
 
 
+@zenoh_connection()
 def robot_sim(
     fleet: FleetOption = None,
     clock: ClockOption = ClockChoice.real_time,
@@ -118,17 +109,13 @@ def robot_sim(
     ] = None,
     name: NameOption = None,
     wire: WireOption = WireChoice.batch,
-    zenoh_mode: ModeOption = None,
-    connect: ConnectOption = None,
-    listen: ListenOption = None,
-    zenoh_config: ConfigOption = None,
-    multicast_scouting: ScoutingOption = True,
+    *,
+    connection: ZenohOptions,
 ) -> None:
     """Simulate the fleet's robots (not the external ones) and publish their odometry."""
     with clear_errors():
         config = fleet_from(fleet, command_timeout=command_timeout)
         ids = robot_list(robots, config)
-        options = zenoh_options(zenoh_mode, connect, listen, zenoh_config, multicast_scouting)
         raise typer.Exit(
             run_service(
                 lambda s: RobotSim(
@@ -141,6 +128,6 @@ def robot_sim(
                     name=name or "robot-sim",
                     wire=wire.value,
                 ),
-                options,
+                connection,
             )
         )
