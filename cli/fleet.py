@@ -18,8 +18,13 @@ from rich.table import Table
 from zentrack.cli.errors import clear_errors, fail
 from zentrack.cli.options import (
     ClockChoice,
+    CommandTimeoutOption,
+    FlushIntervalOption,
+    OdometryTimeoutOption,
+    ReferenceTimeoutOption,
     WireChoice,
     WireOption,
+    with_settings,
 )
 from zentrack.cli.simulate import write_columns_csv
 from zentrack.cli.tables import print_metrics
@@ -94,6 +99,7 @@ def _summary(fleet: FleetConfig, result: RunResult, clock: str) -> dict[str, obj
 
 
 @app.command()
+@zenoh_connection(mode_help=None, scouting=False)  # the hub is a router, apart from the LAN
 def launch(
     fleet_file: Annotated[
         Path | None, typer.Argument(help="Fleet file (TOML). Default: a small mixed demo fleet.")
@@ -105,10 +111,6 @@ def launch(
         ClockChoice.real_time
     ),
     record: Annotated[Path | None, typer.Option(help="Record every message to this MCAP file.")] = None,
-    listen: Annotated[
-        list[str] | None,
-        typer.Option(help="Also listen here for outside sessions, e.g. tcp/0.0.0.0:7447 (repeatable)."),
-    ] = None,
     json_out: Annotated[
         Path | None, typer.Option("--json", help="Write the per-robot metrics to this JSON file.")
     ] = None,
@@ -126,24 +128,41 @@ def launch(
     log_dir: Annotated[
         Path | None, typer.Option(help="Where the services' logs go (default: a new temporary folder).")
     ] = None,
+    odometry_timeout: OdometryTimeoutOption = None,
+    reference_timeout: ReferenceTimeoutOption = None,
+    command_timeout: CommandTimeoutOption = None,
+    flush_interval: FlushIntervalOption = None,
+    *,
+    connection: ZenohOptions,
 ) -> None:
     """Start the planner, controller(s), robot simulator(s) (and recorder) as processes and run the fleet.
 
     Shows the simulated time as it runs, stops every process at the end or on
     Ctrl-C (SIGINT, a grace period, then SIGTERM and SIGKILL), and prints each
     robot's tracking metrics computed from the messages of the run.
+
+    The setting flags (--reference-timeout, ...) override the fleet file's
+    [services] table for every service. The Zenoh options are those of the
+    launcher's own session, a router the services join on loopback: --listen
+    (or --connect) lets outside sessions, e.g. `fleet status`, reach the fleet.
     """
     with clear_errors():
         if duration <= 0:
             raise fail(f"--duration must be > 0 s, got {duration}")
-        fleet = _fleet(fleet_file, robots, path, skip_invalid_robots)
+        fleet = with_settings(
+            _fleet(fleet_file, robots, path, skip_invalid_robots),
+            odometry_timeout=odometry_timeout,
+            reference_timeout=reference_timeout,
+            command_timeout=command_timeout,
+            flush_interval=flush_interval,
+        )
         run = FleetRun(
             fleet,
             RunOptions(
                 duration=duration,
                 clock=clock.value,
                 record=record,
-                listen=tuple(listen or ()),
+                connection=connection,
                 controllers=controllers,
                 robot_sims=robot_sims,
                 wire=wire.value,

@@ -1,8 +1,8 @@
 """A fleet run: the process table of a fleet, started, watched and stopped.
 
 ``FleetRun`` opens the launcher's own Zenoh session first (the hub every
-service connects to, on a free loopback port, and whatever ``listen``
-endpoints the user adds for outside sessions), subscribes its monitor, then
+service connects to, on a free loopback port, and whatever endpoints
+``RunOptions.connection`` adds for outside sessions), subscribes its monitor, then
 starts the services. The run ends when the robot simulators have run their
 duration and exited (or, with no simulated robots, when the duration has
 passed), when a service fails, or on a stop request.
@@ -22,11 +22,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import msgspec
+
 from zentrack.schemas.fleet import FleetConfig, encode_fleet
 from zentrack.schemas.settings import Clock, Wire
 from zentrack.services.core.metrics import TrackingMetrics
 from zentrack.services.fleet.manager import ProcessManager, ProcessSpec
 from zentrack.services.fleet.monitor import FleetMonitor
+from zentrack.services.fleet.service_args import (
+    ControllerArgs,
+    PlannerArgs,
+    RecorderArgs,
+    RobotSimArgs,
+    ServiceArgs,
+)
 from zentrack.services.runtime.perf_stats import cpu_seconds
 from zentrack.services.runtime.service import FINAL_HEALTH
 from zentrack.services.runtime.transport import ZenohMode, ZenohOptions, open_session
@@ -47,12 +56,19 @@ def shards(ids: list[str], count: int) -> list[list[str]]:
     return [ids[i::count] for i in range(count)]
 
 
+HUB_CONNECTION = ZenohOptions(multicast_scouting=False)
+"""The hub's own options by default: loopback only (see ``RunOptions.connection``)."""
+
+
 @dataclass
 class RunOptions:
     duration: float
     clock: Clock
     record: Path | None = None
-    listen: tuple[str, ...] = ()
+    # The user's options for the launcher's own session, the hub: endpoints to listen on (or connect to)
+    # for outside sessions, besides the loopback one the services join, and a Zenoh config file.
+    # Without multicast scouting by default: the hub must not gather other fleets' sessions on the LAN.
+    connection: ZenohOptions = HUB_CONNECTION
     controllers: int = 1
     robot_sims: int = 1
     wire: Wire = "batch"
@@ -112,28 +128,23 @@ class FleetRun:
         self.monitor: FleetMonitor | None = None
         self.noncritical_failures: dict[str, str] = {}
 
-    def child_zenoh_args(self) -> list[str]:
-        options = ZenohOptions(mode="peer", connect=(self.hub,), listen=("tcp/127.0.0.1:0",), multicast_scouting=False)
-        return options.to_args()
+    def child_connection(self) -> ZenohOptions:
+        """Every service joins the hub, and only it: a peer on loopback that does not scout."""
+        return ZenohOptions(mode="peer", connect=(self.hub,), listen=("tcp/127.0.0.1:0",), multicast_scouting=False)
 
     def process_table(self) -> list[ProcessSpec]:
         """Every service of the run, in start order (the recorder first, so it misses nothing)."""
         o = self.options
-        common = ["--fleet", str(self.fleet_file), "--clock", o.clock, *self.child_zenoh_args()]
-        epoch = [] if o.clock == "lockstep" else ["--epoch", repr(self.epoch)]
+        common = ServiceArgs(fleet=str(self.fleet_file), clock=o.clock, connection=self.child_connection())
+        shared = msgspec.structs.asdict(common)
+        epoch = None if o.clock == "lockstep" else self.epoch
         table = []
         if o.record is not None:
             # A dead recorder must not stop robots that are tracking: it is told, and the run goes on.
-            table.append(
-                ProcessSpec(
-                    "recorder",
-                    ("recorder", "--out", str(o.record), *epoch, *common),
-                    critical=False,
-                    writes_output=True,
-                )
-            )
-        wire = ["--wire", o.wire]
-        table.append(ProcessSpec("planner", ("planner", "--name", "planner", *wire, *epoch, *common)))
+            recorder = RecorderArgs(**shared, out=str(o.record), epoch=epoch)
+            table.append(ProcessSpec("recorder", recorder, critical=False, writes_output=True))
+        planner = PlannerArgs(**shared, name="planner", wire=o.wire, epoch=epoch)
+        table.append(ProcessSpec("planner", planner))
         all_ids = [r.id for r in self.fleet.robots]
         simulated = [r.id for r in self.fleet.simulated]
         # Controller i and robot-sim i serve the same robots when the counts match and every robot is
@@ -141,15 +152,26 @@ class FleetRun:
         paired = o.controllers == o.robot_sims > 1 and len(simulated) == len(all_ids)
         for i, shard in enumerate(shards(all_ids, o.controllers)):
             name = "controller" if o.controllers == 1 else f"controller-{i}"
-            robots = [] if o.controllers == 1 else ["--robots", ",".join(shard)]
-            senders = ["--odometry-from", f"robot-sim-{i}"] if paired else []
-            table.append(ProcessSpec(name, ("controller", "--name", name, *robots, *senders, *common)))
+            controller = ControllerArgs(
+                **shared,
+                name=name,
+                robots=None if o.controllers == 1 else tuple(shard),
+                odometry_from=(f"robot-sim-{i}",) if paired else None,
+            )
+            table.append(ProcessSpec(name, controller))
         if simulated:
             for i, shard in enumerate(shards(simulated, o.robot_sims)):
                 name = "robot-sim" if o.robot_sims == 1 else f"robot-sim-{i}"
-                robots = [] if o.robot_sims == 1 and len(simulated) == len(all_ids) else ["--robots", ",".join(shard)]
-                args = ("robot-sim", "--name", name, "--duration", repr(o.duration), *robots, *wire, *epoch, *common)
-                table.append(ProcessSpec(name, args, exits_when_done=True))
+                every = o.robot_sims == 1 and len(simulated) == len(all_ids)
+                sim = RobotSimArgs(
+                    **shared,
+                    name=name,
+                    robots=None if every else tuple(shard),
+                    epoch=epoch,
+                    duration=o.duration,
+                    wire=o.wire,
+                )
+                table.append(ProcessSpec(name, sim, exits_when_done=True))
         return table
 
     def simulated_time(self) -> float:
@@ -166,7 +188,7 @@ class FleetRun:
         o = self.options
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.fleet_file.write_text(encode_fleet(self.fleet))
-        hub_options = ZenohOptions(mode=o.hub_mode, listen=(self.hub, *o.listen), multicast_scouting=False)
+        hub_options = msgspec.structs.replace(o.connection, mode=o.hub_mode, listen=(self.hub, *o.connection.listen))
         manager = ProcessManager(self.log_dir)
         failures: list[str] = []
         with open_session(hub_options) as session:

@@ -17,18 +17,24 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+from zentrack.services.fleet.service_args import ServiceArgs
+
 log = logging.getLogger("zentrack.manager")
 
 
 @dataclass(frozen=True)
 class ProcessSpec:
-    """One service process: a name, and the ``zentrack`` arguments that start it."""
+    """One service process: a name, and the ``zentrack`` command line that starts it."""
 
     name: str
-    args: tuple[str, ...]
+    service: ServiceArgs
     exits_when_done: bool = False  # a robot-sim ends the run by exiting after its duration
     critical: bool = True  # when it fails, the run stops; otherwise it is reported and the run goes on
     writes_output: bool = False  # killed at stop, its output (e.g. a recording) is left unfinished
+
+    @property
+    def args(self) -> tuple[str, ...]:
+        return tuple(self.service.to_args())
 
 
 @dataclass

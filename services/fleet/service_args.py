@@ -1,0 +1,77 @@
+"""The command line of each service process the launcher starts, as a typed Struct.
+
+Each field is the parameter of the same name of the service's ``zentrack``
+command (``robots`` is ``--robots``, ``odometry_from`` is ``--odometry-from``);
+``to_args`` spells the Struct out as that command's argv, and
+``tests/test_service_args.py`` parses the argv back through the real CLI to the
+same values. A field left None is left to the command's default.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import msgspec
+
+from zentrack.schemas.settings import Clock, Wire
+from zentrack.services.runtime.transport import ZenohOptions
+
+
+def _flag_value(value: object) -> str:
+    if isinstance(value, tuple):
+        return ",".join(value)  # --robots a,b: the commands take comma-separated lists
+    if isinstance(value, float):
+        return repr(value)  # every digit: an epoch read back is the same float
+    return str(value)
+
+
+class ServiceArgs(msgspec.Struct, frozen=True, kw_only=True):
+    """What every service is told: its fleet file, clock, instance name and Zenoh connection."""
+
+    command: ClassVar[str]
+    """The ``zentrack`` sub-command that runs this service."""
+
+    fleet: str | None = None
+    clock: Clock = "real-time"
+    name: str | None = None
+    connection: ZenohOptions = ZenohOptions()
+
+    def to_args(self) -> list[str]:
+        """``zentrack`` arguments: the command, then ``--field value`` for each field that is set."""
+        args = [self.command]
+        for field in self.__struct_fields__:
+            value = getattr(self, field)
+            if field == "connection" or value is None:
+                continue
+            args += ["--" + field.replace("_", "-"), _flag_value(value)]
+        return [*args, *self.connection.to_args()]
+
+
+class PlannerArgs(ServiceArgs, frozen=True, kw_only=True):
+    command: ClassVar[str] = "planner"
+
+    epoch: float | None = None
+    wire: Wire = "batch"
+
+
+class ControllerArgs(ServiceArgs, frozen=True, kw_only=True):
+    command: ClassVar[str] = "controller"
+
+    robots: tuple[str, ...] | None = None
+    odometry_from: tuple[str, ...] | None = None
+
+
+class RobotSimArgs(ServiceArgs, frozen=True, kw_only=True):
+    command: ClassVar[str] = "robot-sim"
+
+    robots: tuple[str, ...] | None = None
+    epoch: float | None = None
+    duration: float | None = None
+    wire: Wire = "batch"
+
+
+class RecorderArgs(ServiceArgs, frozen=True, kw_only=True):
+    command: ClassVar[str] = "recorder"
+
+    out: str
+    epoch: float | None = None
