@@ -22,6 +22,10 @@ from fleet_helpers import (
     wait_until,
 )
 
+from zentrack.schemas.fleet import decode_fleet, load_fleet
+from zentrack.schemas.settings import ServiceSettings
+from zentrack.services.logs.mcap_log import METADATA_RUN, McapLog
+
 
 @pytest.mark.timeout(60)
 def test_sigint_stops_every_service_and_exits_0(tmp_path: Path) -> None:
@@ -118,3 +122,30 @@ def test_bad_fleet_file_is_a_clear_error(tmp_path: Path, case: str) -> None:
 def test_bad_option_is_a_clear_error(tmp_path: Path, args: list[str], words: list[str]) -> None:
     result = run_cli(*(arg.format(tmp=tmp_path) for arg in args), timeout=20)
     assert_usage_error(result, words)
+
+
+@pytest.mark.timeout(30)
+def test_bad_setting_flag_is_a_clear_error() -> None:
+    result = run_cli("fleet", "launch", "--command-timeout", "0", "--duration", "1", timeout=20)
+    assert_usage_error(result, ["--command-timeout", "> 0"])
+
+
+@pytest.mark.timeout(60)
+def test_launch_setting_flags_reach_every_service_in_the_fleet_file(tmp_path: Path) -> None:
+    log_dir = tmp_path / "logs"
+    result = run_cli(
+        "fleet", "launch", "--clock", "lockstep", "--duration", "0.5", "--log-dir", str(log_dir),
+        "--reference-timeout", "0.3", "--odometry-timeout", "0.7", "--command-timeout", "0.4",
+        "--flush-interval", "0.25", "--record", str(tmp_path / "run.mcap"), timeout=50,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    fleet = load_fleet(log_dir / "fleet.toml")
+    assert fleet.services == ServiceSettings(
+        reference_timeout=0.3, odometry_timeout=0.7, command_timeout=0.4, flush_interval=0.25
+    )
+    # Every service was started with that file: the settings are in it, not on their command lines.
+    for name in ("planner", "controller", "robot-sim", "recorder"):
+        assert "Traceback" not in (log_dir / f"{name}.log").read_text(), name
+    with McapLog(tmp_path / "run.mcap") as recording:
+        recorded = decode_fleet(recording.metadata[METADATA_RUN]["fleet_toml"])
+    assert recorded.services == fleet.services  # the recorder read them from that file

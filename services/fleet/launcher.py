@@ -34,7 +34,6 @@ from zentrack.services.fleet.service_args import (
     PlannerArgs,
     RecorderArgs,
     RobotSimArgs,
-    ServiceArgs,
 )
 from zentrack.services.runtime.perf_stats import cpu_seconds
 from zentrack.services.runtime.service import FINAL_HEALTH
@@ -135,8 +134,12 @@ class FleetRun:
     def process_table(self) -> list[ProcessSpec]:
         """Every service of the run, in start order (the recorder first, so it misses nothing)."""
         o = self.options
-        common = ServiceArgs(fleet=str(self.fleet_file), clock=o.clock, connection=self.child_connection())
-        shared = msgspec.structs.asdict(common)
+        # The fields of ServiceArgs, the same for every service (its name is its own).
+        shared: dict[str, Any] = {
+            "fleet": str(self.fleet_file),
+            "clock": o.clock,
+            "connection": self.child_connection(),
+        }
         epoch = None if o.clock == "lockstep" else self.epoch
         table = []
         if o.record is not None:

@@ -1,0 +1,160 @@
+"""The launcher's process table parses back through the real CLI, and the Zenoh options are declared once.
+
+* Each ``ServiceArgs`` Struct's ``to_args()`` is argv that the service's own
+  ``zentrack`` command (the Typer app, parsed by Click without running it)
+  reads back to the same values, field by field, the Zenoh connection too.
+* Every command that opens a Zenoh session shows the same connection options
+  in its ``--help`` panel, and reads them after its name.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+import pytest
+import typer.core
+import typer.main
+from typer.testing import CliRunner
+
+from zentrack.cli.main import app
+from zentrack.cli.zenoh_options import ZENOH, zenoh_options, zenoh_parameters
+from zentrack.schemas.fleet import generated_fleet
+from zentrack.services.fleet.launcher import FleetRun, RunOptions
+from zentrack.services.fleet.service_args import (
+    ControllerArgs,
+    PlannerArgs,
+    RecorderArgs,
+    RobotSimArgs,
+    ServiceArgs,
+)
+from zentrack.services.runtime.transport import ZenohOptions
+
+CLI = typer.main.get_command(app)  # the Click command tree that `zentrack` parses with
+
+ZENOH_FLAGS = ("--zenoh-mode", "--connect", "--listen", "--zenoh-config", "--multicast-scouting")
+SESSION_COMMANDS = (
+    ("planner",),
+    ("controller",),
+    ("robot-sim",),
+    ("recorder",),
+    ("router",),
+    ("fleet", "launch"),
+    ("fleet", "status"),
+    ("log", "replay"),
+)
+
+
+def command(path: tuple[str, ...]) -> Any:
+    found: Any = CLI
+    for name in path:
+        assert isinstance(found, typer.core.TyperGroup), path
+        found = found.commands[name]
+    return found
+
+
+def parsed(argv: list[str]) -> dict[str, Any]:
+    """The parameters the command ``argv[0]`` parses ``argv[1:]`` into (nothing is run)."""
+    name, *rest = argv
+    with command((name,)).make_context(name, rest) as context:
+        return dict(context.params)
+
+
+def read_back(args: ServiceArgs, params: dict[str, Any]) -> ServiceArgs:
+    """A Struct of ``args``' type from the parsed parameters: the values as the service receives them."""
+    values: dict[str, Any] = {}
+    for field in args.__struct_fields__:
+        if field == "connection":
+            values[field] = zenoh_options(**{p.name: params[p.name] for p in zenoh_parameters()})
+            continue
+        value = params[field]
+        if isinstance(value, Enum):
+            value = value.value
+        elif isinstance(value, Path):
+            value = str(value)
+        elif isinstance(value, str) and field in ("robots", "odometry_from"):
+            value = tuple(value.split(","))  # the commands split these lists on commas
+        values[field] = value
+    return type(args)(**values)
+
+
+OUTSIDE = ZenohOptions(
+    mode="client",
+    connect=("tcp/10.0.0.1:7447", "tls/router.example:7447"),
+    listen=("tcp/127.0.0.1:0",),
+    config_file="deploy/client.json5",
+    multicast_scouting=False,
+)
+
+EVERY_FIELD: list[ServiceArgs] = [
+    PlannerArgs(fleet="f.toml", clock="lockstep", name="planner-2", epoch=1.7e9 + 0.123456789, wire="robot"),
+    ControllerArgs(
+        fleet="f.toml", name="controller-1", robots=("r1", "r3"), odometry_from=("robot-sim-1",), connection=OUTSIDE
+    ),
+    RobotSimArgs(fleet="f.toml", robots=("a",), epoch=0.1 + 0.2, duration=12.5, wire="robot", connection=OUTSIDE),
+    RecorderArgs(fleet="dir with space/f.toml", name="rec", out="runs/a.mcap", epoch=3.0),
+    PlannerArgs(),  # every field left to the command's default
+]
+
+
+@pytest.mark.parametrize("args", EVERY_FIELD, ids=lambda a: type(a).__name__)
+def test_to_args_parses_back_to_the_same_values(args: ServiceArgs) -> None:
+    argv = args.to_args()
+    assert argv[0] == args.command
+    assert read_back(args, parsed(argv)) == args, argv
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        RunOptions(duration=5.0, clock="real-time"),
+        RunOptions(duration=2.0, clock="lockstep", controllers=2, robot_sims=2, wire="robot"),
+        RunOptions(duration=2.0, clock="real-time", controllers=3, robot_sims=2, record=Path("run.mcap")),
+    ],
+    ids=["one of each", "paired shards", "shards and recorder"],
+)
+def test_process_table_parses_back(tmp_path: Path, options: RunOptions) -> None:
+    fleet = generated_fleet(robots=5, path="mixed")
+    run = FleetRun(fleet, replace(options, log_dir=tmp_path))
+    run.epoch = 1.7e9 + 1.0 / 3.0  # as run() sets it: a float whose every digit must reach the services
+    table = run.process_table()
+    kinds = [type(spec.service) for spec in table]
+    assert kinds.count(ControllerArgs) == options.controllers
+    assert kinds.count(RobotSimArgs) == options.robot_sims
+    assert (RecorderArgs in kinds) == (options.record is not None)
+    served: list[str] = []
+    for spec in table:
+        assert spec.args == tuple(spec.service.to_args())
+        assert read_back(spec.service, parsed(list(spec.args))) == spec.service, spec.args
+        assert spec.service.name in (None, spec.name)
+        assert spec.service.connection == run.child_connection()
+        if isinstance(spec.service, ControllerArgs):
+            served += spec.service.robots or [r.id for r in fleet.robots]
+    assert sorted(served) == sorted(r.id for r in fleet.robots)  # the controllers' shards cover the fleet once
+
+
+@pytest.mark.parametrize("path", SESSION_COMMANDS, ids=" ".join)
+def test_every_session_command_shows_the_zenoh_panel(path: tuple[str, ...]) -> None:
+    flags = {opt for p in command(path).params for opt in (*p.opts, *p.secondary_opts)}
+    panels = {getattr(p, "rich_help_panel", None) for p in command(path).params if set(p.opts) & set(ZENOH_FLAGS)}
+    expected = set(ZENOH_FLAGS) - ({"--zenoh-mode"} if path in (("router",), ("fleet", "launch")) else set())
+    assert expected <= flags
+    assert panels == {ZENOH}
+    result = CliRunner().invoke(app, [*path, "--help"], env={"COLUMNS": "200", "NO_COLOR": "1"})
+    assert result.exit_code == 0, result.output
+    assert ZENOH in result.output
+    for flag in expected:
+        assert flag in result.output
+
+
+def test_connection_options_reach_the_command_as_one_struct() -> None:
+    params = parsed(["controller", *OUTSIDE.to_args()])
+    assert zenoh_options(**{p.name: params[p.name] for p in zenoh_parameters()}) == OUTSIDE
+
+
+def test_bad_zenoh_mode_is_a_usage_error() -> None:
+    result = CliRunner().invoke(app, ["controller", "--zenoh-mode", "bogus"], env={"COLUMNS": "200", "NO_COLOR": "1"})
+    assert result.exit_code == 2
+    assert "--zenoh-mode" in result.output and "bogus" in result.output
