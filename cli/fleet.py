@@ -18,17 +18,17 @@ from rich.table import Table
 from zentrack.cli.errors import clear_errors, fail
 from zentrack.cli.options import (
     ClockChoice,
-    ConfigOption,
-    ConnectOption,
-    ListenOption,
-    ModeOption,
-    ScoutingOption,
+    CommandTimeoutOption,
+    FlushIntervalOption,
+    OdometryTimeoutOption,
+    ReferenceTimeoutOption,
     WireChoice,
     WireOption,
-    zenoh_options,
+    with_settings,
 )
 from zentrack.cli.simulate import write_columns_csv
 from zentrack.cli.tables import print_metrics
+from zentrack.cli.zenoh_options import zenoh_connection
 from zentrack.schemas.fleet import (
     FleetConfig,
     default_fleet,
@@ -39,7 +39,7 @@ from zentrack.schemas.fleet import (
 from zentrack.schemas.topics import health_all
 from zentrack.services.fleet.launcher import FleetRun, RunOptions, RunResult
 from zentrack.services.runtime.service import settle_services
-from zentrack.services.runtime.transport import open_session
+from zentrack.services.runtime.transport import ZenohOptions, open_session
 
 app = typer.Typer(help="Run fleets of robots as separate service processes over Zenoh.", no_args_is_help=True)
 
@@ -99,6 +99,7 @@ def _summary(fleet: FleetConfig, result: RunResult, clock: str) -> dict[str, obj
 
 
 @app.command()
+@zenoh_connection(mode_help=None, scouting=False)  # the hub is a router, apart from the LAN
 def launch(
     fleet_file: Annotated[
         Path | None, typer.Argument(help="Fleet file (TOML). Default: a small mixed demo fleet.")
@@ -110,10 +111,6 @@ def launch(
         ClockChoice.real_time
     ),
     record: Annotated[Path | None, typer.Option(help="Record every message to this MCAP file.")] = None,
-    listen: Annotated[
-        list[str] | None,
-        typer.Option(help="Also listen here for outside sessions, e.g. tcp/0.0.0.0:7447 (repeatable)."),
-    ] = None,
     json_out: Annotated[
         Path | None, typer.Option("--json", help="Write the per-robot metrics to this JSON file.")
     ] = None,
@@ -131,24 +128,41 @@ def launch(
     log_dir: Annotated[
         Path | None, typer.Option(help="Where the services' logs go (default: a new temporary folder).")
     ] = None,
+    odometry_timeout: OdometryTimeoutOption = None,
+    reference_timeout: ReferenceTimeoutOption = None,
+    command_timeout: CommandTimeoutOption = None,
+    flush_interval: FlushIntervalOption = None,
+    *,
+    connection: ZenohOptions,
 ) -> None:
     """Start the planner, controller(s), robot simulator(s) (and recorder) as processes and run the fleet.
 
     Shows the simulated time as it runs, stops every process at the end or on
     Ctrl-C (SIGINT, a grace period, then SIGTERM and SIGKILL), and prints each
     robot's tracking metrics computed from the messages of the run.
+
+    The setting flags (--reference-timeout, ...) override the fleet file's
+    [services] table for every service. The Zenoh options are those of the
+    launcher's own session, a router the services join on loopback: --listen
+    (or --connect) lets outside sessions, e.g. `fleet status`, reach the fleet.
     """
     with clear_errors():
         if duration <= 0:
             raise fail(f"--duration must be > 0 s, got {duration}")
-        fleet = _fleet(fleet_file, robots, path, skip_invalid_robots)
+        fleet = with_settings(
+            _fleet(fleet_file, robots, path, skip_invalid_robots),
+            odometry_timeout=odometry_timeout,
+            reference_timeout=reference_timeout,
+            command_timeout=command_timeout,
+            flush_interval=flush_interval,
+        )
         run = FleetRun(
             fleet,
             RunOptions(
                 duration=duration,
                 clock=clock.value,
                 record=record,
-                listen=tuple(listen or ()),
+                connection=connection,
                 controllers=controllers,
                 robot_sims=robot_sims,
                 wire=wire.value,
@@ -232,24 +246,21 @@ def _health_rows(replies: list[dict[str, object]]) -> Table:
 
 
 @app.command()
+@zenoh_connection()
 def status(
     fleet_name: Annotated[str, typer.Option("--fleet-name", help="Fleet to ask; '*' for every fleet.")] = "*",
     timeout: Annotated[float, typer.Option(help="How long to wait for answers, s.")] = 2.0,
     json_out: Annotated[bool, typer.Option("--json", help="Print the raw health answers as JSON.")] = False,
-    zenoh_mode: ModeOption = None,
-    connect: ConnectOption = None,
-    listen: ListenOption = None,
-    zenoh_config: ConfigOption = None,
-    multicast_scouting: ScoutingOption = True,
+    *,
+    connection: ZenohOptions,
 ) -> None:
     """Ask every service of a fleet for its health (uptime, messages, rejections, robots) and show a table.
 
     To reach a fleet started with ``fleet launch --listen ENDPOINT``, pass ``--connect ENDPOINT``.
     """
     with clear_errors():
-        options = zenoh_options(zenoh_mode, connect, listen, zenoh_config, multicast_scouting)
         replies: list[dict[str, object]] = []
-        with open_session(options) as session:
+        with open_session(connection) as session:
             # A new session learns its routes as declarations arrive; wait until
             # the set of live services stops growing before asking them.
             settle_services(session, fleet_name, deadline=time.monotonic() + timeout)
