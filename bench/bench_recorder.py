@@ -78,7 +78,7 @@ from zentrack.schemas.topics import (
     parse_key,
 )
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
-from zentrack.services.logs.mcap_log import DEFAULT_CHUNK_SIZE, to_nanoseconds, topic_schema
+from zentrack.services.logs.layout import DEFAULT_CHUNK_SIZE, to_nanoseconds, topic_schema
 from zentrack.services.recorder.logic import FleetRecording
 
 Item = tuple[int, str, bytes]

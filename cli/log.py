@@ -29,15 +29,12 @@ from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import decode_fleet
 from zentrack.services.core.metrics import METRIC_KEYS, METRIC_LABELS, TrackingMetrics
 from zentrack.services.core.run_record import run_metrics
-from zentrack.services.logs.log_tools import (
-    read_streams,
-    replay,
-    run_columns,
-    select_topics,
-    time_origin,
-)
-from zentrack.services.logs.mcap_log import METADATA_RECORDING, McapLog, recover
+from zentrack.services.logs.layout import METADATA_RECORDING
 from zentrack.services.logs.process_replay import DEFAULT_TOLERANCE, process_replay
+from zentrack.services.logs.reader import McapLog
+from zentrack.services.logs.recover import recover
+from zentrack.services.logs.replay import replay, select_topics
+from zentrack.services.logs.streams import read_streams, run_columns, time_origin
 from zentrack.services.runtime.transport import open_session
 
 app = typer.Typer(help="MCAP recordings: info, replay onto Zenoh, process replay, reports, recovery.",

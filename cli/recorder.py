@@ -23,7 +23,7 @@ from zentrack.cli.options import (
     fleet_from,
     zenoh_options,
 )
-from zentrack.services.logs.mcap_log import DEFAULT_CHUNK_SIZE
+from zentrack.services.logs.layout import DEFAULT_CHUNK_SIZE
 from zentrack.services.recorder.node import Recorder
 from zentrack.services.runtime.service import run_service
 

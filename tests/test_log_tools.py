@@ -46,9 +46,10 @@ from zentrack.schemas.config import ControllerParams
 from zentrack.schemas.fleet import FleetConfig, generated_fleet
 from zentrack.schemas.messages import Odometry
 from zentrack.schemas.topics import parse_batch_key, parse_key
-from zentrack.services.logs.log_tools import read_streams, run_columns
-from zentrack.services.logs.mcap_log import McapLog, recover
 from zentrack.services.logs.process_replay import process_replay
+from zentrack.services.logs.reader import McapLog
+from zentrack.services.logs.recover import recover
+from zentrack.services.logs.streams import read_streams, run_columns
 from zentrack.services.recorder.logic import FleetRecording
 
 

@@ -36,7 +36,8 @@ from zentrack.schemas.json_schema import packaged_schema
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
 from zentrack.schemas.topics import BATCH_TOPIC_BY_KIND, TOPIC_BY_KIND, parse_batch_key, parse_key
 from zentrack.services.core.run_record import robot_run
-from zentrack.services.logs.mcap_log import McapLog, foxglove_schema
+from zentrack.services.logs.layout import foxglove_schema
+from zentrack.services.logs.reader import McapLog
 from zentrack.services.recorder.logic import FleetRecording
 
 FLEET = "rec"

@@ -15,7 +15,7 @@ from zentrack.services.core.angles import FloatArray
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.control import ControlInputs, ShuntingActivities, control_step
 from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
-from zentrack.services.logs.log_tools import RobotStreams
+from zentrack.services.logs.streams import RobotStreams
 
 
 @dataclass

@@ -60,7 +60,14 @@ from zentrack.schemas.topics import (
 )
 from zentrack.services.core.error_posture import error_posture
 from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
-from zentrack.services.logs.mcap_log import (
+from zentrack.services.logs.foxglove import (
+    FrameTransform,
+    FrameTransforms,
+    Quaternion,
+    Time,
+    Vector3,
+)
+from zentrack.services.logs.layout import (
     DEFAULT_CHUNK_SIZE,
     FRAME_TRANSFORM,
     FRAME_TRANSFORMS,
@@ -68,7 +75,6 @@ from zentrack.services.logs.mcap_log import (
     MESSAGE_ENCODING,
     METADATA_RECORDING,
     METADATA_RUN,
-    PATH_HORIZON_S,
     REJECTED_KEEP_BYTES,
     REJECTED_PAYLOAD,
     SCENE_UPDATE,
@@ -79,29 +85,31 @@ from zentrack.services.logs.mcap_log import (
     TRACKING_ERRORS,
     TRACKING_ERRORS_BATCH,
     WORLD_FRAME,
-    FrameTransform,
-    FrameTransforms,
-    LogWriter,
-    Quaternion,
-    RejectedPayload,
-    Time,
-    TrackingErrors,
-    TrackingErrorsBatch,
-    Vector3,
     derived_topic,
     fleet_derived_topic,
     foxglove_schema,
     mcap_version,
-    path_duration,
-    path_end,
     paths_topic,
     reference_frame,
     rejected_topic,
-    scene_update,
     software_version,
     struct_schema,
     to_nanoseconds,
     topic_schema,
+)
+from zentrack.services.logs.messages import (
+    RejectedPayload,
+    TrackingErrors,
+    TrackingErrorsBatch,
+)
+from zentrack.services.logs.scene import (
+    PATH_HORIZON_S,
+    path_duration,
+    path_end,
+    scene_update,
+)
+from zentrack.services.logs.writer import (
+    LogWriter,
 )
 from zentrack.services.runtime.counters import Counters, classify_rejection
 

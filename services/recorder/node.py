@@ -19,7 +19,7 @@ import zenoh
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import batch_keys, fleet_keys
-from zentrack.services.logs.mcap_log import DEFAULT_CHUNK_SIZE
+from zentrack.services.logs.layout import DEFAULT_CHUNK_SIZE
 from zentrack.services.recorder.logic import MAX_BATCH, FleetRecording, Item
 from zentrack.services.runtime.service import Service
 

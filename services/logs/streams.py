@@ -1,29 +1,21 @@
-"""What the ``zentrack log`` commands do with a recording: read its streams, replay, check, rebuild runs.
+"""The streams of a recording: each robot's odometry, references and commands, decoded, and its run rebuilt.
 
-* ``read_streams``: each robot's odometry, references and commands, decoded,
-  in the order the recorder received them, from its own keys' channels and
-  from the batches alike (so nothing downstream knows the wire).
-* ``replay``: the recorded payloads republished on their original keys, byte
-  for byte, in order, with the recorded timing scaled.
-* ``process_replay``: the recorded references and odometry fed through a fresh
-  ``TrackingController``, paired as the controller service pairs them, and
-  its commands compared with the recorded ones.
-* ``run_columns``: each robot's run rebuilt with ``core.run_record`` (so the
+* ``read_streams``: each robot's messages in the order the recorder received
+  them, from its own keys' channels and from the batches alike (so nothing
+  downstream knows the wire);
+* ``time_origin``: the run's t = 0 (simulated time 0, or the fleet's epoch);
+* ``run_columns``: a robot's run rebuilt with ``core.run_record`` (so the
   report's metrics are the launcher's).
 """
 
 from __future__ import annotations
 
-import threading
-import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
 import msgspec
-import zenoh
 
-from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
 from zentrack.schemas.topics import (
     COMMAND,
@@ -36,10 +28,7 @@ from zentrack.schemas.topics import (
     parse_key,
 )
 from zentrack.services.core.run_record import RunColumns, robot_run
-from zentrack.services.logs.mcap_log import McapLog
-from zentrack.services.runtime.transport import JSON
-
-# -- the streams of a recording ------------------------------------------------------
+from zentrack.services.logs.reader import McapLog
 
 
 @dataclass
@@ -129,76 +118,3 @@ def run_columns(streams: RobotStreams, *, origin: float) -> RunColumns:
         [m for _, m in streams.commands],
         time_origin=origin,
     )
-
-
-# -- replay onto Zenoh -----------------------------------------------------------------
-
-
-@dataclass
-class ReplayResult:
-    messages: int
-    channels: int
-    matched: int  # publishers that had a subscriber when the replay started
-    seconds: float
-
-
-def select_topics(log: McapLog, patterns: Sequence[str] | None) -> list[str]:
-    """The raw topics matching any of the Zenoh key expressions ``patterns`` (all when none)."""
-    topics = [c.topic for c in log.raw_channels()]
-    if not patterns:
-        return topics
-    try:
-        expressions = [zenoh.KeyExpr(p) for p in patterns]
-    except Exception as exc:  # zenoh raises its own error for a malformed key expression
-        raise ConfigError(f"--topics: not a Zenoh key expression: {exc}") from None
-    return [t for t in topics if any(e.intersects(zenoh.KeyExpr(t)) for e in expressions)]
-
-
-def replay(
-    log: McapLog,
-    session: zenoh.Session,
-    topics: list[str],
-    *,
-    speed: float | None,
-    wait_for_subscribers: float = 2.0,
-    progress: Callable[[int], None] | None = None,
-    stop: threading.Event | None = None,
-) -> ReplayResult:
-    """Republish the messages of ``topics`` on their keys in recorded order; ``speed`` None: as fast as possible.
-
-    Publishers block rather than drop (``CongestionControl.BLOCK``), so a
-    subscriber receives every payload, byte for byte, in order.
-    """
-    stop = stop or threading.Event()
-    publishers = {
-        t: session.declare_publisher(t, encoding=JSON, congestion_control=zenoh.CongestionControl.BLOCK) for t in topics
-    }
-    try:
-        deadline = time.monotonic() + wait_for_subscribers
-        while time.monotonic() < deadline and not all(p.matching_status for p in publishers.values()):
-            if stop.wait(0.02):
-                break
-        matched = sum(1 for p in publishers.values() if p.matching_status)
-        count = 0
-        started = time.monotonic()
-        first_log: int | None = None
-        for item in log.messages(topics):
-            if stop.is_set():
-                break
-            if speed is not None:
-                if first_log is None:
-                    first_log = item.message.log_time
-                due = started + (item.message.log_time - first_log) / 1e9 / speed
-                delay = due - time.monotonic()
-                if delay > 0 and stop.wait(delay):
-                    break
-            publishers[item.channel.topic].put(item.message.data)
-            count += 1
-            if progress is not None:
-                progress(count)
-        seconds = time.monotonic() - started
-        stop.wait(0.3)  # let the last messages leave before the publishers go
-    finally:
-        for publisher in publishers.values():
-            publisher.undeclare()  # type: ignore[no-untyped-call]
-    return ReplayResult(messages=count, channels=len(topics), matched=matched, seconds=seconds)

@@ -1,0 +1,152 @@
+"""Reading a recording: ``McapLog``, an indexed MCAP file read with the ``mcap`` library's seeking reader."""
+
+from __future__ import annotations
+
+import json
+import struct
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+from mcap.records import Channel, Message, Schema, Statistics
+
+from zentrack.schemas.fleet import FleetConfig, decode_fleet
+from zentrack.schemas.topics import parse_batch_key, parse_key
+from zentrack.services.logs.errors import LogError
+from zentrack.services.logs.layout import METADATA_RECORDING, METADATA_RUN, SOURCE_ZENOH
+
+
+@dataclass(frozen=True)
+class LogMessage:
+    """One message of a recording, with its channel and the channel's schema."""
+
+    channel: Channel
+    schema: Schema | None
+    message: Message
+
+
+class McapLog:
+    """An indexed MCAP recording, read with the ``mcap`` library's seeking reader."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        try:
+            self._file: IO[bytes] = path.open("rb")
+        except OSError as exc:
+            raise LogError(f"cannot read {path}: {exc.strerror}") from None
+        try:
+            self._reader = SeekingReader(self._file)
+            summary = self._reader.get_summary()
+        except (McapError, OSError, ValueError, struct.error) as exc:
+            self._file.close()
+            raise LogError(
+                f"{path} is not a complete MCAP file ({exc}); if a recording was cut short, "
+                f"run: zentrack log recover {path} -o FIXED.mcap"
+            ) from None
+        if summary is None or summary.statistics is None:
+            self._file.close()
+            raise LogError(f"{path} has no summary section; run: zentrack log recover {path} -o FIXED.mcap")
+        self.summary = summary
+        self.statistics: Statistics = summary.statistics
+        self.channels: dict[int, Channel] = dict(summary.channels)
+        self.schemas: dict[int, Schema] = dict(summary.schemas)
+        self._metadata: dict[str, dict[str, str]] | None = None
+
+    def __enter__(self) -> McapLog:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._file.close()
+
+    @property
+    def metadata(self) -> dict[str, dict[str, str]]:
+        if self._metadata is None:
+            self._metadata = {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}
+        return self._metadata
+
+    @property
+    def run(self) -> dict[str, str]:
+        return self.metadata.get(METADATA_RUN, {})
+
+    def fleet(self) -> FleetConfig:
+        text = self.run.get("fleet_toml")
+        if text is None:
+            raise LogError(f"{self.path} has no '{METADATA_RUN}' metadata with the fleet file")
+        return decode_fleet(text, source=f"{self.path} (metadata)")
+
+    @property
+    def clock(self) -> str:
+        return self.run.get("clock", "real-time")
+
+    @property
+    def epoch(self) -> float | None:
+        """Real time: the fleet's epoch (Unix time at which the paths start), when the recorder was told it."""
+        text = self.run.get("epoch")
+        return None if text is None else float(text)
+
+    def schema_of(self, channel: Channel) -> Schema | None:
+        return self.schemas.get(channel.schema_id)
+
+    def count(self, channel: Channel) -> int:
+        return int(self.statistics.channel_message_counts.get(channel.id, 0))
+
+    def raw_channels(self) -> list[Channel]:
+        """The channels of messages received on Zenoh keys, per-robot and batch ones (what replay republishes)."""
+        return [
+            c
+            for c in self.channels.values()
+            if c.metadata.get("source", SOURCE_ZENOH) == SOURCE_ZENOH
+            and (parse_key(c.topic) is not None or parse_batch_key(c.topic) is not None)
+        ]
+
+    def batch_channels(self) -> list[Channel]:
+        """The channels of batches received on ``zentrack/<fleet>/@batch/<kind>/<sender>`` keys."""
+        return [c for c in self.raw_channels() if parse_batch_key(c.topic) is not None]
+
+    def robots(self) -> list[str]:
+        """Every robot with a message in the file: on its own keys, or inside a batch."""
+        robots = {c.metadata["robot_id"] for c in self.channels.values() if c.metadata.get("robot_id")}
+        if self.batch_channels():
+            robots.update(self.batched_robots())
+        return sorted(robots)
+
+    def batched_robots(self) -> list[str]:
+        """The robots recorded inside batches.
+
+        The recorder lists them when it finishes the file, so that this needs
+        no pass over the batches. A file without that record (recovered after
+        a kill) gets the fleet's robots instead: every robot in a recorded
+        batch is one of them (a batch with any other is rejected whole).
+        """
+        text = self.metadata.get(METADATA_RECORDING, {}).get("batched_robots")
+        if text is None:
+            text = self.run.get("robots", "")
+        return [r for r in text.split(",") if r]
+
+    def batch_items(self) -> dict[str, int] | None:
+        """Items recorded per batch channel (topic), as the recorder counted them; None if the file does not say."""
+        text = self.metadata.get(METADATA_RECORDING, {}).get("batch_items")
+        if text is None:
+            return None
+        counts: dict[str, int] = json.loads(text)
+        return counts
+
+    @property
+    def duration_s(self) -> float:
+        if not self.statistics.message_count:
+            return 0.0
+        return (self.statistics.message_end_time - self.statistics.message_start_time) / 1e9
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[LogMessage]:
+        """Messages in the order they were written (the recorder's receive order)."""
+        wanted = None if topics is None else list(topics)
+        if wanted is not None and not wanted:
+            return
+        for schema, channel, message in self._reader.iter_messages(topics=wanted, log_time_order=False):
+            yield LogMessage(channel, schema, message)

@@ -1,0 +1,101 @@
+"""The ``/derived/<fleet>/paths`` scene: each robot's reference path drawn as a line, with markers on it.
+
+A path is the arc of constant (v_t, ω_t) from the robot's start posture,
+sampled with ``core.reference_path`` (the exact motion of eqs. 10-11); one
+that closes within ``PATH_HORIZON_S`` (a full turn) is drawn as the whole
+circle, any other for that long at first (the recorder draws it further as
+the run goes on).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import numpy as np
+
+from zentrack.schemas.config import RobotSpec
+from zentrack.schemas.fleet import FleetConfig
+from zentrack.services.core.reference_path import ReferencePaths, posture_at
+from zentrack.services.logs.foxglove import (
+    IDENTITY,
+    LINE_STRIP,
+    ArrowPrimitive,
+    Color,
+    CubePrimitive,
+    Duration,
+    KeyValuePair,
+    LinePrimitive,
+    Point3,
+    SceneEntity,
+    SceneUpdate,
+    SpherePrimitive,
+    Time,
+    Vector3,
+)
+from zentrack.services.logs.layout import WORLD_FRAME, reference_frame
+
+PALETTE = (
+    (0.12, 0.47, 0.71), (1.00, 0.50, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16), (0.58, 0.40, 0.74),
+    (0.55, 0.34, 0.29), (0.89, 0.47, 0.76), (0.50, 0.50, 0.50), (0.74, 0.74, 0.13), (0.09, 0.75, 0.81),
+)  # fmt: skip
+
+PATH_HORIZON_S = 120.0
+"""An open path (a line, or an arc slower than one turn in this time) is first drawn for this long."""
+CIRCLE_POINTS = 129
+
+
+def path_duration(spec: RobotSpec, horizon: float) -> tuple[float, bool]:
+    """How long a robot's reference path is drawn for, and whether that closes it (a full turn)."""
+    omega = spec.angular_rate
+    if omega != 0.0 and 2.0 * math.pi / abs(omega) <= horizon:
+        return 2.0 * math.pi / abs(omega), True
+    return horizon, False
+
+
+def path_end(spec: RobotSpec, duration: float) -> tuple[float, float]:
+    """Where a robot's reference is after ``duration`` seconds."""
+    end = posture_at(ReferencePaths.from_specs([spec]), duration)
+    return float(end.x[0]), float(end.y[0])
+
+
+def path_points(spec: RobotSpec, horizon: float) -> list[Point3]:
+    duration, _ = path_duration(spec, horizon)
+    count = 2 if spec.angular_rate == 0.0 else CIRCLE_POINTS
+    paths = ReferencePaths.from_specs([spec])
+    points = posture_at(paths, np.linspace(0.0, duration, count)[:, None])
+    return [Point3(float(x), float(y), 0.0) for x, y in zip(points.x[:, 0], points.y[:, 0], strict=True)]
+
+
+def scene_update(fleet: FleetConfig, horizons: Mapping[str, float], stamp_ns: int) -> SceneUpdate:
+    """Every robot's reference path as a line in the world frame, a box on the robot, a ball on its reference."""
+    stamp = Time.of(stamp_ns)
+    forever = Duration(0, 0)
+    entities = []
+    for i, spec in enumerate(fleet.robots):
+        r, g, b = PALETTE[i % len(PALETTE)]
+        color = Color(r, g, b, 1.0)
+        kind = "line" if spec.angular_rate == 0.0 else "circle"
+        entities.append(
+            SceneEntity(
+                timestamp=stamp, frame_id=WORLD_FRAME, id=f"{spec.id}/path", lifetime=forever, frame_locked=False,
+                metadata=[KeyValuePair("robot_id", spec.id), KeyValuePair("path", kind)],
+                lines=[LinePrimitive(LINE_STRIP, IDENTITY, 0.05, False, path_points(spec, horizons[spec.id]), color)],
+            )
+        )  # fmt: skip
+        entities.append(
+            SceneEntity(
+                timestamp=stamp, frame_id=spec.id, id=f"{spec.id}/body", lifetime=forever, frame_locked=True,
+                metadata=[KeyValuePair("robot_id", spec.id)],
+                cubes=[CubePrimitive(IDENTITY, Vector3(0.6, 0.4, 0.2), Color(r, g, b, 0.8))],
+                arrows=[ArrowPrimitive(IDENTITY, 0.6, 0.06, 0.2, 0.15, Color(r, g, b, 1.0))],
+            )
+        )  # fmt: skip
+        entities.append(
+            SceneEntity(
+                timestamp=stamp, frame_id=reference_frame(spec.id), id=f"{spec.id}/reference", lifetime=forever,
+                frame_locked=True, metadata=[KeyValuePair("robot_id", spec.id)],
+                spheres=[SpherePrimitive(IDENTITY, Vector3(0.25, 0.25, 0.25), Color(r, g, b, 0.5))],
+            )
+        )  # fmt: skip
+    return SceneUpdate(deletions=[], entities=entities)
