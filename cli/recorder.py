@@ -18,7 +18,7 @@ from zentrack.cli.options import (
     fleet_from,
 )
 from zentrack.cli.zenoh_options import zenoh_connection
-from zentrack.services.logs.mcap_log import DEFAULT_CHUNK_SIZE
+from zentrack.services.logs.layout import DEFAULT_CHUNK_SIZE
 from zentrack.services.recorder.node import Recorder
 from zentrack.services.runtime.service import run_service
 from zentrack.services.runtime.transport import ZenohOptions

@@ -24,7 +24,8 @@ from fleet_helpers import (
 
 from zentrack.schemas.fleet import decode_fleet, load_fleet
 from zentrack.schemas.settings import ServiceSettings
-from zentrack.services.logs.mcap_log import METADATA_RUN, McapLog
+from zentrack.services.logs.layout import METADATA_RUN
+from zentrack.services.logs.reader import McapLog
 
 
 @pytest.mark.timeout(60)
