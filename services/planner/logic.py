@@ -1,0 +1,115 @@
+"""The planner's decisions, with no Zenoh: which references to publish, for which robots and steps.
+
+Each robot's reference posture p_r = (x_r, y_r, θ_r) and velocities v_r, ω_r
+come from its path (``core.reference_path``, the reference robot of eq. 1
+driven along the path). The node (``node.py``) owns the session, the sleeping
+and the puts; this module is given the time (never reads a clock) and the
+decoded odometry, and returns the messages to publish.
+
+* Real time: step k is stamped epoch + k dt and goes out ``LEAD_PERIODS``
+  before that stamp; the path time of step k is k dt from the fleet's epoch.
+* Lockstep: a burst of odometry is answered with one reference per
+  (robot, step) and wire, at path time t = seq × dt, stamped t.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.messages import UncheckedReference
+from zentrack.schemas.settings import Wire
+from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH
+from zentrack.services.core.reference_path import ReferencePaths, posture_at
+
+LEAD_PERIODS = 0.5
+"""Real time: the reference of step k (stamped epoch + k dt) goes out half a period early. It is then
+at the controller when the robots' odometry of step k arrives (the controller uses it at its own stamp,
+no extrapolation), and the planner's work does not compete with the odometry → command path at the tick."""
+
+
+@dataclass(frozen=True)
+class References:
+    """References to publish on one wire: in one batch, or one put per robot (``rows[i]`` is ``messages[i]``'s)."""
+
+    wire: Wire
+    rows: np.ndarray
+    messages: list[UncheckedReference]
+
+
+class PlannerLogic:
+    """The references of every robot of a fleet (outside robots are planned for too)."""
+
+    def __init__(self, fleet: FleetConfig, *, epoch: float) -> None:
+        self.ids = [s.id for s in fleet.robots]
+        self.row = {rid: i for i, rid in enumerate(self.ids)}
+        self.paths = ReferencePaths.from_specs(list(fleet.robots))
+        self.dt = fleet.controller.dt
+        self.epoch = epoch
+        self.published = np.zeros(len(self.ids), dtype=np.int64)  # references per robot
+        self._all_rows = np.arange(len(self.ids))
+
+    def references(
+        self, rows: np.ndarray, t: np.ndarray, seq: np.ndarray, stamps: np.ndarray, *, wire: Wire
+    ) -> References:
+        """The references of robots ``rows`` at path times ``t``, numbered ``seq`` and stamped ``stamps``."""
+        subset = ReferencePaths(*(column[rows] for column in self.paths))
+        ref = posture_at(subset, t)
+        ids = self.ids
+        # Unchecked: the values come from the paths, and every receiver validates them.
+        messages = [
+            UncheckedReference(robot_id=ids[row], seq=k, stamp=stamp, x=x, y=y, theta=theta, v=v, omega=omega)
+            for row, k, stamp, x, y, theta, v, omega in zip(
+                rows.tolist(), seq.tolist(), stamps.tolist(), ref.x.tolist(), ref.y.tolist(), ref.theta.tolist(),
+                ref.v.tolist(), ref.omega.tolist(), strict=True,
+            )
+        ]  # fmt: skip
+        self.published[rows] += 1
+        return References(wire, rows, messages)
+
+    # Real time.
+
+    def first_step(self, now: float) -> int:
+        """The first step whose send time (``send_time``) is not over at wall time ``now``."""
+        return max(0, int(np.ceil((now + LEAD_PERIODS * self.dt - self.epoch) / self.dt)))
+
+    def send_time(self, k: int) -> float:
+        """The wall time step k's references go out: ``LEAD_PERIODS`` before their stamp."""
+        return self.epoch + k * self.dt - LEAD_PERIODS * self.dt
+
+    def next_step(self, k: int, now: float) -> int:
+        """The step after k at wall time ``now``: periods already over are skipped, not sent in a burst."""
+        return max(k + 1, int((now + LEAD_PERIODS * self.dt - self.epoch) / self.dt) + 1)
+
+    def step(self, k: int, *, wire: Wire) -> References:
+        """Every robot's reference of step k: path time k dt, stamped epoch + k dt."""
+        n = len(self.ids)
+        t = np.full(n, k * self.dt)
+        return self.references(self._all_rows, t, np.full(n, k), np.full(n, self.epoch + k * self.dt), wire=wire)
+
+    # Lockstep.
+
+    def answer(self, burst: Iterable[tuple[Any, Any]]) -> list[References]:
+        """The references answering a burst of (topic, Odometry): one per (robot, step) and wire, whatever
+        number of copies arrived, on the wire each came by (a batch with a batch), at t = seq × dt."""
+        items = list(burst)
+        answers = []
+        routes: tuple[tuple[Wire, Any], ...] = (("batch", ODOMETRY_BATCH), ("robot", ODOMETRY))
+        for wire, topic in routes:
+            wanted = {(m.robot_id, m.seq): None for kind, m in items if kind is topic}
+            if not wanted:
+                continue
+            rows = np.array([self.row[rid] for rid, _ in wanted], dtype=np.intp)
+            seq = np.array([s for _, s in wanted], dtype=np.int64)
+            t = seq * self.dt
+            answers.append(self.references(rows, t, seq, t, wire=wire))
+        return answers
+
+    def robot_states(self) -> dict[str, object]:
+        return {
+            rid: {"state": "planned", "references_published": int(self.published[i])} for i, rid in enumerate(self.ids)
+        }
