@@ -1,15 +1,17 @@
 """One pass of the controller and one tick of the robot-sim on real batches, without the network.
 
-The services are built on a Zenoh session that reaches nobody; each pass is
-fed the batches a fleet of N robots sends in a period (odometry and
+The controller is built on a Zenoh session that reaches nobody; the robot-sim
+and the planner are their logic (``logic.py``), driven with no session. Each
+pass is fed the batches a fleet of N robots sends in a period (odometry and
 reference for the controller, commands for the robot-sim), timed by parts:
 
 * controller: decoding both batches (as its Zenoh callbacks do), taking them
   into its columns (``receive``), the control law, encoding and the put
   (``compute``);
-* robot-sim: decoding the command batch, taking it (``take_commands``),
-  stepping the robot model (``advance``), publishing the odometry batch;
-* planner: every robot's reference from its path, and their batch.
+* robot-sim: decoding the command batch (as its callback does), taking it
+  (``take_commands``), stepping the robot model (``advance``), the odometry
+  of the step, and encoding their batch (the put is the node's);
+* planner: every robot's reference from its path, and encoding their batch.
 
     python bench/bench_service_pass.py [--robots 1000] [--passes 200]
 
@@ -38,10 +40,12 @@ from zentrack.schemas.messages import (
     ReferenceBatch,
     ReferencePosture,
 )
-from zentrack.schemas.topics import COMMAND_BATCH, ODOMETRY_BATCH, REFERENCE_BATCH
+from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY_BATCH, REFERENCE_BATCH
 from zentrack.services.controller.node import Controller
-from zentrack.services.planner.node import Planner
-from zentrack.services.robot_sim.node import RobotSim
+from zentrack.services.planner.logic import PlannerLogic
+from zentrack.services.robot_sim.logic import RobotSimLogic
+from zentrack.services.runtime.counters import Counters
+from zentrack.services.runtime.inbox import BatchInbox, Inbox
 
 
 def _session() -> zenoh.Session:
@@ -96,48 +100,47 @@ def controller_pass(session: zenoh.Session, robots: int, passes: int) -> dict[st
     return parts
 
 
-def robot_sim_tick(session: zenoh.Session, robots: int, passes: int) -> dict[str, list[float]]:
+def robot_sim_tick(robots: int, passes: int) -> dict[str, list[float]]:
+    """The robot-sim's logic with no session: the batch decoded as its callback does, then its tick."""
     fleet = generated_fleet(robots=robots, path="mixed", name="bench")
-    sim = RobotSim(session, fleet, clock="real-time")
+    counters = Counters()
+    sim = RobotSimLogic(fleet, clock="real-time", counters=counters, epoch=time.time(), started=time.monotonic())
+    batches = BatchInbox(COMMAND_BATCH, Inbox(COMMAND, counters, accept=sim.row), fleet_robots=sim.row)
     encode = msgspec.json.Encoder().encode
     key = COMMAND_BATCH.key(fleet.name, "controller")
     parts: dict[str, list[float]] = {}
-    sim.command_received_at[:] = time.monotonic()
-    try:
-        for k in range(passes + 5):
-            payload = encode(CommandBatch(sender="controller", items=[
-                AccelerationCommand(robot_id=i, seq=sim.k, stamp=1.0, linear_accel=0.1, angular_accel=0.0)
-                for i in sim.ids
-            ]))  # fmt: skip
-            step: dict[str, list[float]] = {}
-            batch = _timed(step, "decode the command batch", sim.batches.decode, key, payload)
-            sim.inbox.queue.put((time.monotonic(), sim.batches.accepted(batch)))  # type: ignore[arg-type]
-            _timed(step, "take_commands", sim.take_commands, 0)
-            _timed(step, "advance", sim.advance)
-            _timed(step, "publish odometry", sim.publish)
-            if k >= 5:
-                for name, values in step.items():
-                    parts.setdefault(f"robot-sim: {name}", []).extend(values)
-    finally:
-        sim.close()
+    sim.start_real_time(time.time(), time.monotonic())
+    for k in range(passes + 5):
+        payload = encode(CommandBatch(sender="controller", items=[
+            AccelerationCommand(robot_id=i, seq=sim.k, stamp=1.0, linear_accel=0.1, angular_accel=0.0)
+            for i in sim.ids
+        ]))  # fmt: skip
+        step: dict[str, list[float]] = {}
+        batch = _timed(step, "decode the command batch", batches.decode, key, payload)
+        commands = batches.accepted(batch)
+        _timed(step, "take_commands", sim.take_commands, commands, time.monotonic())
+        _timed(step, "advance", sim.advance, time.monotonic())
+        odometry = _timed(step, "odometry", sim.odometry, time.monotonic())
+        _timed(step, "encode the odometry batch", encode, {"sender": "robot-sim", "items": odometry})
+        if k >= 5:
+            for name, values in step.items():
+                parts.setdefault(f"robot-sim: {name}", []).extend(values)
     return parts
 
 
-def planner_tick(session: zenoh.Session, robots: int, passes: int) -> dict[str, list[float]]:
+def planner_tick(robots: int, passes: int) -> dict[str, list[float]]:
+    """The planner's logic with no session: every robot's reference of a step, and their batch encoded."""
     fleet = generated_fleet(robots=robots, path="mixed", name="bench")
-    planner = Planner(session, fleet, clock="real-time", epoch=time.time())
-    rows = np.arange(robots)
+    planner = PlannerLogic(fleet, epoch=time.time())
+    encode = msgspec.json.Encoder().encode
     parts: dict[str, list[float]] = {}
-    try:
-        for k in range(passes + 5):
-            t = np.full(robots, k * fleet.controller.dt)
-            step: dict[str, list[float]] = {}
-            _timed(step, "references and their batch", planner.publish, rows, t, np.full(robots, k), t, wire="batch")
-            if k >= 5:
-                for name, values in step.items():
-                    parts.setdefault(f"planner: {name}", []).extend(values)
-    finally:
-        planner.close()
+    for k in range(passes + 5):
+        step: dict[str, list[float]] = {}
+        references = _timed(step, "references", planner.step, k, wire="batch")
+        _timed(step, "encode their batch", encode, {"sender": "planner", "items": references.messages})
+        if k >= 5:
+            for name, values in step.items():
+                parts.setdefault(f"planner: {name}", []).extend(values)
     return parts
 
 
@@ -149,8 +152,8 @@ def main() -> None:
     logging.disable(logging.INFO)  # 1,000 "joined" lines
     with _session() as session:
         parts = controller_pass(session, args.robots, args.passes)
-        parts.update(robot_sim_tick(session, args.robots, args.passes))
-        parts.update(planner_tick(session, args.robots, args.passes))
+    parts.update(robot_sim_tick(args.robots, args.passes))
+    parts.update(planner_tick(args.robots, args.passes))
     rows = {
         name: {"median_ms": 1e3 * float(np.median(v)), "p99_ms": 1e3 * float(np.percentile(v, 99))}
         for name, v in parts.items()

@@ -417,7 +417,7 @@ def test_robot_sim_refuses_a_command_for_a_step_not_taken(session: zenoh.Session
     fleet = generated_fleet(robots=2, path="line", name=FLEET)
     sim = RobotSim(session, fleet, clock="real-time")
     try:
-        sim.k = 100
+        sim.logic.k = 100
 
         def command(seq: int, a: float) -> None:
             message = AccelerationCommand(robot_id="r0", seq=seq, stamp=1.7e9, linear_accel=a, angular_accel=0.0)
@@ -425,13 +425,13 @@ def test_robot_sim_refuses_a_command_for_a_step_not_taken(session: zenoh.Session
             sim.take_commands(timeout=0)
 
         command(99, 0.1)
-        assert sim.command_of("r0").seq == 99
+        assert sim.logic.command_of("r0").seq == 99
         command(10**15, 0.3)  # corrupted or forged: ahead of step 100
-        assert sim.command_of("r0").seq == 99 and sim.command_of("r0").linear_accel == 0.1
+        assert sim.logic.command_of("r0").seq == 99 and sim.logic.command_of("r0").linear_accel == 0.1
         command(100, 0.2)  # the real next command still counts
-        assert sim.command_of("r0").seq == 100 and sim.command_of("r0").linear_accel == 0.2
+        assert sim.logic.command_of("r0").seq == 100 and sim.logic.command_of("r0").linear_accel == 0.2
         command(98, 0.0)  # an old one does not
-        assert sim.command_of("r0").seq == 100
+        assert sim.logic.command_of("r0").seq == 100
         assert sim.counters.snapshot()["rejected"] == {"out_of_order": 2}
     finally:
         sim.close()

@@ -1,0 +1,294 @@
+"""The robot simulator's decisions, with no Zenoh: the robots' states, their commands, their safety.
+
+The node (``node.py``) owns the session, the sleeping, the waiting for the
+other roles, the encoding and the puts; this module is given the decoded
+commands and the time (a monotonic ``now``, never read here) and returns what
+to publish: the odometry of a period and the statuses that are due.
+
+* Each period every robot is advanced with the robot model (eqs. 9-11, the
+  acceleration box enforced: ``core.robot_model``) under its newest command.
+* Command watchdog (real time): a robot whose newest valid command arrived
+  more than ``command_timeout`` ago, or answers odometry older than that,
+  brakes to a stop within its acceleration box (``core.braking``) and reports
+  ``braking`` then ``stopped``; it resumes (``tracking``) as soon as fresh
+  commands return.
+* Lockstep: step k is taken only when every robot's command for step k has
+  arrived; odometry still unanswered ``resend_after`` after the last answer is
+  sent again (``resend_due``).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.messages import RobotStatus, UncheckedOdometry
+from zentrack.schemas.settings import Clock
+from zentrack.services.core.braking import braking_command
+from zentrack.services.core.robot_model import RobotState, robot_step
+from zentrack.services.core.simulation import initial_state, step_count
+from zentrack.services.runtime.columns import CommandColumns, generations
+from zentrack.services.runtime.counters import Counters
+from zentrack.services.runtime.perf_stats import LatencyStats, PeriodStats
+
+log = logging.getLogger("zentrack.robot_sim")
+
+STATES = ("tracking", "braking", "stopped", "waiting")
+TRACKING, BRAKING, STOPPED, WAITING = range(4)
+SENT_RING = 256
+"""Publish times of this many recent steps are kept, to time a command that answers an older one."""
+
+
+@dataclass
+class LatestCommand:
+    """A robot's newest valid command (as the health answer and the tests see it)."""
+
+    seq: int
+    linear_accel: float
+    angular_accel: float
+    received_at: float
+
+
+class RobotSimLogic:
+    """The simulated robots of a fleet (all of its simulated robots, or those named in ``robots``).
+
+    ``started`` is the monotonic time the service started: each robot's
+    periodic status is spread over the second from it.
+    """
+
+    def __init__(
+        self,
+        fleet: FleetConfig,
+        *,
+        clock: Clock,
+        counters: Counters,
+        epoch: float,
+        robots: list[str] | None = None,
+        duration: float | None = None,
+        started: float = 0.0,
+    ) -> None:
+        self.clock = clock
+        self.counters = counters
+        wanted = None if robots is None else set(robots)
+        self.specs = [s for s in fleet.simulated if wanted is None or s.id in wanted]
+        if not self.specs:
+            raise ValueError("robot-sim has no robots to simulate (all external, or none selected)")
+        self.ids = [s.id for s in self.specs]
+        self.row = {rid: i for i, rid in enumerate(self.ids)}
+        self.dt = fleet.controller.dt
+        self.limits = fleet.robot_limits
+        self.epoch = epoch
+        self.steps = None if duration is None else step_count(duration, self.dt)
+        settings = fleet.services
+        self.resend_after = settings.resend_after
+        self.command_timeout = command_timeout = settings.command_timeout
+        self.max_command_age = max(1, int(np.ceil(command_timeout / self.dt)))  # in steps
+        n = len(self.ids)
+        self.state_codes = np.full(n, TRACKING if clock == "lockstep" else WAITING, dtype=np.int8)
+        self.started = started
+        # Each robot's status once a second, spread over the second: not a thousand puts in one period.
+        self._status_due = (np.arange(n) % max(1, round(1.0 / self.dt))) * self.dt
+        self.state: RobotState = initial_state(self.specs)
+        self.k = 0
+        # Each robot's newest valid command.
+        self.command_seq = np.full(n, -1, dtype=np.int64)
+        self.command_a = np.zeros(n, dtype=np.float64)
+        self.command_beta = np.zeros(n, dtype=np.float64)
+        self.command_received_at = np.zeros(n, dtype=np.float64)  # monotonic
+        # Monotonic time each robot's odometry of step k was last published, for the last SENT_RING steps.
+        self.sent_at = np.full((SENT_RING, n), np.nan, dtype=np.float64)
+        self.latency = LatencyStats()  # odometry published -> its command received
+        self.periods = PeriodStats()
+        self._progress_at = 0.0  # lockstep: the last odometry sent or answer taken (monotonic)
+
+    @property
+    def states(self) -> list[str]:
+        return [STATES[c] for c in self.state_codes.tolist()]
+
+    def command_of(self, robot_id: str) -> LatestCommand:
+        i = self.row[robot_id]
+        return LatestCommand(
+            int(self.command_seq[i]), float(self.command_a[i]), float(self.command_beta[i]),
+            float(self.command_received_at[i]),
+        )  # fmt: skip
+
+    def robot_states(self) -> dict[str, object]:
+        return {
+            rid: {
+                "state": STATES[self.state_codes[i]],
+                "step": self.k,
+                "last_command_seq": int(self.command_seq[i]),
+                "v": float(self.state.v[i]),
+                "omega": float(self.state.omega[i]),
+            }
+            for i, rid in enumerate(self.ids)
+        }
+
+    def performance(self) -> dict[str, object]:
+        return {"latency_ms": self.latency.summary_ms(), **self.periods.snapshot()}
+
+    def stamp(self, k: int) -> float:
+        return k * self.dt if self.clock == "lockstep" else self.epoch + k * self.dt
+
+    def finished(self) -> bool:
+        return self.steps is not None and self.k >= self.steps
+
+    def start_real_time(self, wall_now: float, now: float) -> None:
+        """Begin the run at wall time ``wall_now`` (monotonic ``now``).
+
+        Started after the epoch (a restart), it begins at the current period
+        rather than replaying every period since the epoch in a burst nobody can use.
+        """
+        self.k = max(0, int((wall_now - self.epoch) / self.dt))
+        self.command_received_at[:] = now  # the watchdog's grace period starts with the run
+
+    def odometry(self, now: float, rows: list[int] | None = None) -> list[Any]:
+        """The odometry (``UncheckedOdometry``) of step k of robots ``rows`` (all when None), published at
+        monotonic ``now``."""
+        stamp = self.stamp(self.k)
+        sent = self.sent_at[self.k % SENT_RING]
+        if rows is None:
+            sent[:] = now
+        else:
+            sent[rows] = now
+        self._progress_at = now
+        s = self.state
+        picked: Any = slice(None) if rows is None else np.asarray(rows, dtype=np.intp)
+        ids = self.ids
+        # Unchecked: the values come from the model, and every receiver validates them.
+        return [
+            UncheckedOdometry(robot_id=ids[i], seq=self.k, stamp=stamp, x=x, y=y, theta=theta, v=v, omega=omega)
+            for i, x, y, theta, v, omega in zip(
+                range(len(ids)) if rows is None else rows,
+                s.x[picked].tolist(), s.y[picked].tolist(), s.theta[picked].tolist(), s.v[picked].tolist(),
+                s.omega[picked].tolist(), strict=True,
+            )
+        ]  # fmt: skip
+
+    def take_commands(self, commands: Sequence[Any], received_at: np.ndarray | float) -> int:
+        """Take ``commands`` (AccelerationCommand, validated, of robots simulated here), each received at
+        monotonic ``received_at`` (one time or one per command); returns how many were new.
+
+        A command older than the robot's newest, or answering a step not taken
+        yet, is refused (``out_of_order``); the first answer to each odometry is timed.
+        """
+        if not commands:
+            return 0
+        received = np.broadcast_to(np.asarray(received_at, dtype=np.float64), (len(commands),))
+        columns = CommandColumns.of(commands, self.row)
+        taken = 0
+        for group in generations(columns.rows):
+            c = columns.take(group)
+            r = c.rows
+            behind = c.seq < self.command_seq[r]
+            # A command answering no odometry published yet would make every real command "older".
+            ahead = c.seq > self.k
+            for j in np.flatnonzero(behind | ahead).tolist():
+                newest = f"< {self.command_seq[r[j]]}" if behind[j] else f"> step {self.k}"
+                self.counters.reject("out_of_order", f"{self.ids[r[j]]}: command seq {c.seq[j]} {newest}")
+            ok = ~behind & ~ahead
+            new = ok & (c.seq > self.command_seq[r])
+            # The first answer to each odometry: its latency, even when it comes after the next period.
+            timed = new & (self.k - c.seq < SENT_RING)
+            if timed.any():
+                sent = self.sent_at[c.seq[timed] % SENT_RING, r[timed]]
+                self.latency.add_many(received[group][timed] - sent)
+            taken += int(np.count_nonzero(new))
+            r = r[ok]
+            self.command_seq[r] = c.seq[ok]
+            self.command_a[r] = c.linear_accel[ok]
+            self.command_beta[r] = c.angular_accel[ok]
+            self.command_received_at[r] = received[group][ok]
+        return taken
+
+    def fresh_commands(self, now: float) -> np.ndarray:
+        """True for robots whose newest command is valid at monotonic ``now`` (the watchdog's test).
+
+        Valid: received within ``command_timeout`` and answering odometry at most
+        that old. Before its first command a robot keeps its velocity (zero
+        acceleration) for ``command_timeout`` from the start of the run, then brakes.
+        """
+        if self.clock == "lockstep":
+            return np.ones(len(self.ids), dtype=bool)
+        recent = now - self.command_received_at <= self.command_timeout
+        return recent & ((self.command_seq < 0) | (self.k - self.command_seq <= self.max_command_age))
+
+    def count_period(self) -> int:
+        """Real time: count this tick's period for each robot, missed where the answer to step k is not in."""
+        return self.periods.tick(self.command_seq, self.k)
+
+    def advance(self, now: float) -> list[tuple[int, RobotStatus]]:
+        """One period of every robot (eqs. 9-11) under its newest command, or braking where it is stale;
+        returns the statuses due (row, status) at monotonic ``now``."""
+        a, beta = self.command_a, self.command_beta
+        fresh = self.fresh_commands(now)
+        if not fresh.all():
+            brake_a, brake_beta = braking_command(
+                self.state.v, self.state.omega, a_max=self.limits.a_max, beta_max=self.limits.beta_max, dt=self.dt
+            )
+            a = np.where(fresh, a, brake_a)
+            beta = np.where(fresh, beta, brake_beta)
+        self.state = robot_step(self.state, a, beta, self.limits, self.dt)
+        self.k += 1
+        # This slot of the ring now belongs to step k: times of its old step must not time a new command.
+        self.sent_at[self.k % SENT_RING] = np.nan
+        return self.update_states(fresh, now)
+
+    def update_states(self, fresh: np.ndarray, now: float) -> list[tuple[int, RobotStatus]]:
+        """Track each robot's safety state; a status is due at once on a change and every second otherwise."""
+        at_rest = (self.state.v == 0.0) & (self.state.omega == 0.0)
+        codes = np.where(
+            fresh,
+            np.where(self.command_seq < 0, WAITING, TRACKING),
+            np.where(at_rest, STOPPED, BRAKING),
+        ).astype(np.int8)
+        changed = np.flatnonzero(codes != self.state_codes)
+        reasons: dict[int, str] = {}
+        for i in changed.tolist():
+            old, state = STATES[self.state_codes[i]], STATES[codes[i]]
+            reason = (
+                "commands resumed" if state == "tracking"
+                else f"no valid command for {self.command_timeout:g} s" if state == "braking"
+                else "braked to rest" if state == "stopped" else ""
+            )  # fmt: skip
+            level = logging.INFO if state == "tracking" else logging.WARNING
+            log.log(level, "robot %s: %s -> %s (%s)", self.ids[i], old, state, reason)
+            reasons[i] = reason
+        self.state_codes = codes
+        elapsed = now - self.started
+        due = np.flatnonzero(elapsed >= self._status_due)
+        statuses = [(i, self.status(i, reasons.get(i, ""))) for i in sorted({*changed.tolist(), *due.tolist()})]
+        self._status_due[due] = elapsed + 1.0
+        self._status_due[changed] = elapsed + 1.0
+        return statuses
+
+    def status(self, i: int, reason: str) -> RobotStatus:
+        return RobotStatus(
+            robot_id=self.ids[i], seq=self.k, stamp=self.stamp(self.k), state=STATES[self.state_codes[i]],
+            reason=reason,
+        )  # fmt: skip
+
+    # Lockstep: who is missing, and when to send their odometry again.
+
+    def missing(self) -> np.ndarray:
+        """Rows of the robots whose command for step k has not arrived."""
+        return np.flatnonzero(self.command_seq < self.k)
+
+    def waiting_for(self) -> int:
+        """How many commands step k still waits for."""
+        return int(np.count_nonzero(self.command_seq < self.k))
+
+    def answered(self, now: float) -> None:
+        """Answers came at monotonic ``now``: the resend timer restarts."""
+        self._progress_at = now
+
+    def resend_due(self, now: float) -> bool:
+        """True when the missing odometry should be sent again: ``resend_after`` has passed since the last
+        answer or send. Counted from the last answer, not from the burst: a large fleet's step can take
+        longer than that, and resending a whole step that is merely slow doubles the load and slows it further."""
+        return now - self._progress_at > self.resend_after
