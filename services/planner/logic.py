@@ -1,10 +1,11 @@
 """The planner's decisions, with no Zenoh: which references to publish, for which robots and steps.
 
-Each robot's reference posture p_r = (x_r, y_r, θ_r) and velocities v_r, ω_r
-come from its path (``core.reference_path``, the reference robot of eq. 1
-driven along the path). The node (``node.py``) owns the session, the sleeping
-and the puts; this module is given the time (never reads a clock) and the
-decoded odometry, and returns the messages to publish.
+Each robot's reference posture p_t = (x_t, y_t, θ_t) and velocities v_t, ω_t
+come from its path (``core.reference_path``: the start posture moved along an
+arc of constant v_t, ω_t by the robot model's exact formula, eqs. 10-11).
+The node (``node.py``) owns the session, the sleeping and the puts; this
+module is given the time (never reads a clock) and the decoded odometry, and
+returns the messages to publish.
 
 * Real time: step k is stamped epoch + k dt and goes out ``LEAD_PERIODS``
   before that stamp; the path time of step k is k dt from the fleet's epoch.
@@ -38,7 +39,7 @@ class References:
 
     wire: Wire
     rows: np.ndarray
-    messages: list[UncheckedReference]
+    messages: list[Any]  # UncheckedReference, a struct type made at import (not a static type)
 
 
 class PlannerLogic:

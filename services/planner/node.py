@@ -1,4 +1,4 @@
-"""The planner's node: publishes the references ``PlannerLogic`` computes (each robot's p_r, v_r, ω_r).
+"""The planner's node: publishes the references ``PlannerLogic`` computes (each robot's p_t, v_t, ω_t).
 
 Real time: every control period it publishes every robot's reference for the
 coming step, stamped with Unix time (``LEAD_PERIODS`` ahead of it); the path's
