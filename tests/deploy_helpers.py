@@ -15,8 +15,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import zenoh
-from fleet_helpers import Started, cli_command, wait_until
+from fleet_helpers import Started, cli_command
 from fleet_helpers import free_port as free_port  # re-exported for the deploy tests
+from support import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 DEPLOY = REPO / "deploy"
@@ -45,7 +46,7 @@ class Proc(Started):
                 raise AssertionError(f"{self.name} exited before printing {pattern!r}\n{self.report()}")
             return False
 
-        wait_until(seen, timeout=timeout, what=f"{pattern!r} from {self.name}")
+        wait_for(seen, timeout=timeout, what=f"{pattern!r} from {self.name}")
         return found[0]
 
 

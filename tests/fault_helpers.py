@@ -19,7 +19,7 @@ import signal
 import threading
 import time
 from collections import Counter, defaultdict
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import pairwise
 from pathlib import Path
@@ -29,6 +29,7 @@ import msgspec
 import numpy as np
 import zenoh
 from fleet_helpers import Started, cli_command, free_port
+from support import loopback_options, wait_for
 
 from zentrack.schemas.fleet import FleetConfig, load_fleet
 from zentrack.schemas.messages import Odometry
@@ -42,6 +43,7 @@ from zentrack.schemas.topics import (
     parse_key,
 )
 from zentrack.services.core.run_record import robot_run
+from zentrack.services.runtime.transport import zenoh_config
 
 DT = 0.02
 COMMAND_TIMEOUT = 0.5
@@ -189,17 +191,6 @@ class Observer:
                 pass
 
 
-def wait_for(condition: Callable[[], bool], *, timeout: float, what: str, interval: float = 0.02) -> float:
-    """Poll ``condition`` until it holds (returns the time.monotonic() it did), or fail after ``timeout``."""
-    deadline = time.monotonic() + timeout
-    while True:
-        if condition():
-            return time.monotonic()
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
-        time.sleep(interval)
-
-
 class FaultFleet:
     """A fleet run by a test: hub, observer, and the service processes it starts and kills."""
 
@@ -214,11 +205,7 @@ class FaultFleet:
         self.processes: list[Started] = []
         self.epoch = time.time() + START_DELAY
         self._started = 0
-        config = zenoh.Config()
-        config.insert_json5("mode", '"router"')
-        config.insert_json5("listen/endpoints", json.dumps([self.hub]))
-        config.insert_json5("scouting/multicast/enabled", "false")
-        self.session = zenoh.open(config)
+        self.session = zenoh.open(zenoh_config(loopback_options(mode="router", listen=[self.hub])))
         try:
             self.observer = Observer(self.session, name)
         except BaseException:

@@ -14,13 +14,13 @@ import signal
 import socket
 import subprocess
 import sys
-import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import zenoh
+from support import loopback_session, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLE = REPO / "docs" / "examples" / "outside_robot.py"
@@ -199,16 +199,8 @@ def listening(port: int) -> bool:
 @contextmanager
 def zenoh_session(endpoint: str) -> Iterator[zenoh.Session]:
     """A peer session connected to ``endpoint``, multicast scouting off; always closed."""
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    config.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    session = zenoh.open(config)
-    try:
+    with loopback_session(connect=[endpoint]) as session:
         yield session
-    finally:
-        session.close()
 
 
 def alive(session: zenoh.Session, fleet: str, role: str, *, timeout: float = 0.5) -> set[str]:
@@ -218,14 +210,6 @@ def alive(session: zenoh.Session, fleet: str, role: str, *, timeout: float = 0.5
         if reply.ok is not None:
             names.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
     return names
-
-
-def wait_until(condition: Callable[[], bool], *, timeout: float, what: str, interval: float = 0.05) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(interval)
 
 
 def wait_for_alive(
@@ -240,7 +224,7 @@ def wait_for_alive(
         found.update(alive(session, fleet, role))
         return bool(found)
 
-    wait_until(up, timeout=timeout, what=f"zentrack/{fleet}/@alive/{role}/*")
+    wait_for(up, timeout=timeout, what=f"zentrack/{fleet}/@alive/{role}/*")
     return found
 
 
@@ -253,7 +237,7 @@ def fleet_session(launcher: Started, port: int, fleet: str, *, timeout: float = 
             raise AssertionError(f"the launcher exited early: {launcher.report()}")
         return listening(port)
 
-    wait_until(hub_up, timeout=timeout, what=f"the launcher to listen on 127.0.0.1:{port}")
+    wait_for(hub_up, timeout=timeout, what=f"the launcher to listen on 127.0.0.1:{port}")
     with zenoh_session(f"tcp/127.0.0.1:{port}") as session:
         wait_for_alive(session, fleet, "controller", timeout=timeout, process=launcher)
         yield session

@@ -397,20 +397,6 @@ def test_braking_a_fleet_of_random_velocities_reaches_rest_exactly() -> None:
 # -- messages the services' loops refuse ------------------------------------------------
 
 
-@pytest.fixture
-def session() -> Iterator[zenoh.Session]:
-    """A Zenoh session that reaches nobody (loopback, no scouting)."""
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
-    config.insert_json5("scouting/multicast/enabled", "false")
-    opened = zenoh.open(config)
-    try:
-        yield opened
-    finally:
-        opened.close()
-
-
 def test_robot_sim_refuses_a_command_for_a_step_not_taken(session: zenoh.Session) -> None:
     """A command with a seq ahead of the robot's step answers no odometry; taken, it made every real
     command after it 'out of order', so the robot braked and stayed stopped for good."""

@@ -36,10 +36,10 @@ from fault_helpers import (
     Garbage,
     assert_acceleration_box,
     in_order,
-    wait_for,
 )
 from fleet_helpers import run_cli
 from mcap.reader import make_reader
+from support import wait_for
 
 from zentrack.schemas.topics import parse_key
 

@@ -19,8 +19,8 @@ from fleet_helpers import (
     pid_alive,
     run_cli,
     start_cli,
-    wait_until,
 )
+from support import wait_for
 
 
 @pytest.mark.timeout(60)
@@ -32,7 +32,7 @@ def test_sigint_stops_every_service_and_exits_0(tmp_path: Path) -> None:
     )  # fmt: skip
     try:
         services = ("planner", "controller", "robot-sim")
-        wait_until(lambda: len(children_of(launcher.pid)) >= len(services), timeout=30, what="the services' processes")
+        wait_for(lambda: len(children_of(launcher.pid)) >= len(services), timeout=30, what="the services' processes")
         children = children_of(launcher.pid)
         assert len(children) == len(services), children
         # Running, not just started: the services are up on Zenoh.

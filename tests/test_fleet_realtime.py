@@ -39,9 +39,9 @@ from fleet_helpers import (
     run_cli,
     start_cli,
     start_example,
-    wait_until,
     write_fleet,
 )
+from support import wait_for
 
 from zentrack.schemas.config import RobotSpec
 from zentrack.schemas.fleet import load_fleet
@@ -189,12 +189,12 @@ def outside_run(tmp_path_factory: pytest.TempPathFactory) -> OutsideRun:
             example("quitter", start_pose(fleet.robot("quitter")))
             # A robot joining a running fleet, 1 s into the paths, close to where its reference
             # will be once its process is up (a process takes about as long as quitter's did).
-            wait_until(lambda: traffic.count("late", "reference") >= 50, timeout=30, what="1 s of references")
+            wait_for(lambda: traffic.count("late", "reference") >= 50, timeout=30, what="1 s of references")
             assert traffic.epoch is not None
-            wait_until(lambda: traffic.count("quitter", "odom") > 0, timeout=10, what="quitter's odometry")
+            wait_for(lambda: traffic.count("quitter", "odom") > 0, timeout=10, what="quitter's odometry")
             latency = traffic.startup_latency("quitter", started["quitter"])
             example("late", join_pose(fleet.robot("late"), time.time() + latency - traffic.epoch))
-            wait_until(lambda: traffic.count("late", "cmd") >= 50, timeout=30, what="commands for late")
+            wait_for(lambda: traffic.count("late", "cmd") >= 50, timeout=30, what="commands for late")
             # A robot leaving mid-run: gone without a goodbye.
             robots["quitter"].kill()
             traffic.close()

@@ -41,6 +41,7 @@ from fleet_helpers import (
 )
 from log_helpers import ENCODE, Item, assert_valid_mcap, step_messages, wire_items
 from mcap.reader import make_reader
+from support import loopback_options, wait_for
 
 from zentrack.schemas.config import ControllerParams
 from zentrack.schemas.fleet import FleetConfig, generated_fleet
@@ -50,6 +51,7 @@ from zentrack.services.logs.log_tools import read_streams, run_columns
 from zentrack.services.logs.mcap_log import McapLog, recover
 from zentrack.services.logs.process_replay import process_replay
 from zentrack.services.recorder.logic import FleetRecording
+from zentrack.services.runtime.transport import zenoh_config
 
 
 def _fleet_toml(path: Path, name: str, robots: int) -> tuple[Path, FleetConfig]:
@@ -108,11 +110,7 @@ def _all_messages(path: Path) -> list[tuple[str, bytes, int]]:
 
 def _listening_subscriber(port: int, *keys: str) -> tuple[Any, list[tuple[str, bytes, float]], list[Any]]:
     """A session listening on ``port`` with one subscriber per key expression, all into one list."""
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    session = zenoh.open(config)
+    session = zenoh.open(zenoh_config(loopback_options(listen=[f"tcp/127.0.0.1:{port}"])))
     received: list[tuple[str, bytes, float]] = []
     lock = threading.Lock()
 
@@ -124,9 +122,7 @@ def _listening_subscriber(port: int, *keys: str) -> tuple[Any, list[tuple[str, b
 
 
 def _wait_for(received: list[Any], count: int, timeout: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout
-    while len(received) < count and time.monotonic() < deadline:
-        time.sleep(0.05)
+    wait_for(lambda: len(received) >= count, timeout=timeout, what=f"{count} messages (got {len(received)})")
     time.sleep(0.2)  # and nothing more comes
 
 

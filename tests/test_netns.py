@@ -60,8 +60,9 @@ import msgspec
 import numpy as np
 import pytest
 import zenoh
-from deploy_helpers import DEPLOY, Proc, cli, deploy_config, free_port, wait_router_up, wait_until
+from deploy_helpers import DEPLOY, Proc, cli, deploy_config, free_port, wait_router_up
 from fault_helpers import FLEET_TOML as FAULT_FLEET_TOML
+from support import wait_for
 
 from zentrack.schemas.fleet import load_fleet
 from zentrack.schemas.messages import AccelerationCommand, CommandBatch, Odometry, OdometryBatch
@@ -354,7 +355,7 @@ def check_cut_and_restore(
         recent = [error(o) for r in ROBOTS for _, o in observer.since(r, now - 1.0)]
         return len(recent) > 50 and max(recent) < CONVERGED_M
 
-    wait_until(tracking, timeout=START_DELAY + 25, what="both robots tracking under commands", interval=0.1)
+    wait_for(tracking, timeout=START_DELAY + 25, what="both robots tracking under commands", interval=0.1)
     speed = max(abs(o.v) for r in ROBOTS for _, o in observer.since(r, time.time() - 0.5))
 
     cut_before = time.time()
@@ -371,7 +372,7 @@ def check_cut_and_restore(
         recent = {r: [error(o) for _, o in observer.since(r, now - 1.0) if o.stamp > restored] for r in ROBOTS}
         return all(len(e) > 30 and max(e) < CONVERGED_M for e in recent.values())
 
-    wait_until(converged, timeout=20, what="the robots to converge again after the link came back", interval=0.1)
+    wait_for(converged, timeout=20, what="the robots to converge again after the link came back", interval=0.1)
     converged_at = time.time()
 
     # They had fallen behind: the cut stopped them while their references went on.

@@ -67,6 +67,7 @@ from deploy_helpers import (
     start_router,
     wait_router_up,
 )
+from support import wait_for
 
 from zentrack.schemas.topics import (
     BATCH_TOPIC_BY_KIND,
@@ -258,12 +259,17 @@ class Inbox:
 
 def deliver(publisher: zenoh.Session, key: str, payload: str, inbox: Inbox, *, timeout: float) -> None:
     """Put ``payload`` until ``inbox`` has it: the route (through both routers) is up."""
-    deadline = time.monotonic() + timeout
-    while not inbox.has(payload):
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{payload!r} never arrived on {key}; got {inbox.payloads}")
+
+    def arrived() -> bool:
+        if inbox.has(payload):
+            return True
         publisher.put(key, payload)
-        time.sleep(0.1)
+        return False
+
+    try:
+        wait_for(arrived, timeout=timeout, what=f"{payload!r} on {key}", interval=0.1)
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}; got {inbox.payloads}") from None
 
 
 @pytest.mark.timeout(60)

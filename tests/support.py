@@ -1,0 +1,60 @@
+"""What every test module shares: waiting for a condition, and Zenoh sessions that stay on loopback.
+
+Test sessions are configured by the services' own ``zenoh_config`` (the
+same queues and defaults as a service), never by hand: peers or routers on
+127.0.0.1 only, multicast scouting off (so that a test never reaches a fleet
+or another test running on the same host), listening on a port the system
+picks unless the test gives one. The ``session`` fixture of conftest.py is
+built here.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+
+import zenoh
+
+from zentrack.services.runtime.transport import ZenohMode, ZenohOptions, zenoh_config
+
+ANY_LOOPBACK_PORT = "tcp/127.0.0.1:0"
+
+
+def wait_for(condition: Callable[[], bool], *, timeout: float, what: str, interval: float = 0.02) -> float:
+    """Poll ``condition`` until it holds (returns the time.monotonic() it did), or fail after ``timeout``.
+
+    ``condition`` may raise to fail early (a process that exited, say); ``what`` names the awaited
+    thing in the failure.
+    """
+    deadline = time.monotonic() + timeout
+    while True:
+        if condition():
+            return time.monotonic()
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+        time.sleep(interval)
+
+
+def loopback_options(
+    *, mode: ZenohMode = "peer", connect: Sequence[str] = (), listen: Sequence[str] = (ANY_LOOPBACK_PORT,)
+) -> ZenohOptions:
+    """Options of a test session: loopback endpoints only and no multicast scouting.
+
+    ``listen`` is never empty by default: with no listen endpoint Zenoh listens on every interface.
+    """
+    for endpoint in (*connect, *listen):
+        assert endpoint.startswith(("tcp/127.0.0.1:", "tls/127.0.0.1:")), f"not a loopback endpoint: {endpoint}"
+    return ZenohOptions(mode=mode, connect=tuple(connect), listen=tuple(listen), multicast_scouting=False)
+
+
+@contextmanager
+def loopback_session(
+    *, mode: ZenohMode = "peer", connect: Sequence[str] = (), listen: Sequence[str] = (ANY_LOOPBACK_PORT,)
+) -> Iterator[zenoh.Session]:
+    """A session opened with ``loopback_options``; always closed."""
+    session = zenoh.open(zenoh_config(loopback_options(mode=mode, connect=connect, listen=listen)))
+    try:
+        yield session
+    finally:
+        session.close()
