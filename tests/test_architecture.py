@@ -55,6 +55,7 @@ def test_a_service_is_a_logic_module_and_a_node(service: str) -> None:
     assert (folder / "logic.py").is_file() and (folder / "node.py").is_file()
 
 
+@pytest.mark.system
 @pytest.mark.parametrize("service", SERVICES)
 def test_a_service_logic_runs_without_zenoh(service: str) -> None:
     """Importing a service's logic, and everything it imports, loads no Zenoh: unit tests and benchmarks

@@ -31,11 +31,11 @@ from zentrack.schemas.config import RobotLimits
 from zentrack.schemas.fleet import generated_fleet
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
 from zentrack.schemas.topics import BATCH_TOPICS, COMMAND, ODOMETRY, REFERENCE, STATUS, TOPICS, BatchTopic, Topic
-from zentrack.services import inbox as inbox_module
 from zentrack.services.controller.node import Controller
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.robot_model import RobotState, robot_step
 from zentrack.services.robot_sim.node import RobotSim
+from zentrack.services.runtime import inbox as inbox_module
 from zentrack.services.runtime.counters import Counters, classify_rejection
 from zentrack.services.runtime.inbox import BatchInbox, Inbox
 

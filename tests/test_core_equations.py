@@ -33,8 +33,8 @@ from zentrack.services.core.error_posture import (
 )
 from zentrack.services.core.landing_curve import landing_curve
 from zentrack.services.core.reference_path import (
+    ReferenceArrays,
     ReferencePaths,
-    ReferencePosture,
     advance_reference,
     posture_at,
 )
@@ -722,7 +722,7 @@ class TestReferencePaths:
         omega=st.floats(-2, 2),
     )
     def test_advance_by_zero_is_identity(self, x: float, y: float, theta: float, v: float, omega: float) -> None:
-        ref = ReferencePosture(arr(x), arr(y), arr(theta), arr(v), arr(omega))
+        ref = ReferenceArrays(arr(x), arr(y), arr(theta), arr(v), arr(omega))
         out = advance_reference(ref, 0.0)
         for got, want in zip(out, ref, strict=True):
             np.testing.assert_array_equal(got, want)

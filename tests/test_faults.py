@@ -69,6 +69,7 @@ def _stopping_bound(fleet: FaultFleet, robot_id: str, since: float, until: float
     return timeout + max(v / limits.a_max, omega / limits.beta_max) + MARGIN
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 def test_controller_killed_robots_brake_within_bounds_then_recover(fault_fleet: FaultFleet) -> None:
     """kill -9 of the controller: every robot's watchdog brakes it to rest inside its acceleration box.
@@ -117,6 +118,7 @@ def test_controller_killed_robots_brake_within_bounds_then_recover(fault_fleet: 
     f.assert_running(services["planner"], services["robot-sim"], controller)
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 def test_planner_killed_controller_brakes_then_recovers(fault_fleet: FaultFleet) -> None:
     """kill -9 of the planner: the controller and robot-sim stay up and answer health queries,
@@ -168,6 +170,7 @@ def test_planner_killed_controller_brakes_then_recovers(fault_fleet: FaultFleet)
     f.assert_running(services["controller"], services["robot-sim"], planner)
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 def test_robot_sim_killed_robots_leave_then_are_served_again(fault_fleet: FaultFleet) -> None:
     """kill -9 of the robot-sim: the planner and controller stay up and answer health queries,
@@ -202,6 +205,7 @@ def test_robot_sim_killed_robots_leave_then_are_served_again(fault_fleet: FaultF
     f.assert_running(services["planner"], services["controller"], sim)
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 def test_frozen_controller_slow_consumer_never_stalls_the_fleet(fault_fleet: FaultFleet) -> None:
     """The slowest consumer: the controller stopped (SIGSTOP) for 1.5 s, its sockets unread. The
@@ -233,6 +237,7 @@ def test_frozen_controller_slow_consumer_never_stalls_the_fleet(fault_fleet: Fau
     f.assert_running(*services.values())
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 def test_recorder_killed_fleet_keeps_tracking(fault_fleet: FaultFleet, tmp_path: Path) -> None:
     """kill -9 of the recorder: nothing of the control loop waits on it. The planner, controller and
@@ -330,6 +335,7 @@ def _bad_batches(fleet: str, robot_ids: list[str], seed: int) -> list[tuple[str,
     return made
 
 
+@pytest.mark.system
 @pytest.mark.timeout(90)
 def test_garbage_batches_are_counted_and_harmless(fault_fleet: FaultFleet) -> None:
     """1,500 bad batches on the batch keys of a running (batched) fleet, from senders that exist and
@@ -370,6 +376,7 @@ def test_garbage_batches_are_counted_and_harmless(fault_fleet: FaultFleet) -> No
         assert errors.size > 40 and errors.max() < 0.05, (rid, errors.max())
 
 
+@pytest.mark.system
 @pytest.mark.timeout(90)
 def test_garbage_on_every_key_is_counted_and_harmless(fault_fleet: FaultFleet, tmp_path: Path) -> None:
     """10,000 random and malformed payloads on every per-robot key of a running fleet (the odometry,
@@ -492,6 +499,7 @@ omega_ref = 0.1
 """
 
 
+@pytest.mark.system
 @pytest.mark.timeout(90)
 def test_invalid_robot_refused_at_start_rest_of_fleet_runs(tmp_path: Path) -> None:
     """A robot table that does not validate (a circle with both omega_ref and radius): with

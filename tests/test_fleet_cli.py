@@ -22,6 +22,8 @@ from fleet_helpers import (
 )
 from support import wait_for
 
+pytestmark = pytest.mark.system  # every test here runs the zentrack CLI as a process
+
 
 @pytest.mark.timeout(60)
 def test_sigint_stops_every_service_and_exits_0(tmp_path: Path) -> None:

@@ -19,6 +19,8 @@ from fleet_helpers import read_json, robot_table, run_cli, write_fleet
 from zentrack.schemas.fleet import load_fleet
 from zentrack.services.core.simulation import TRACE_COLUMNS, simulate_trace, step_count
 
+pytestmark = pytest.mark.system  # launches whole fleets of service processes
+
 DURATION = 6.0
 
 

@@ -51,6 +51,7 @@ from zentrack.services.core.simulation import initial_state
 CONVERGED_M = 0.05
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 def test_realtime_fleet_of_four_converges(tmp_path: Path) -> None:
     out = tmp_path / "out.json"
@@ -207,6 +208,7 @@ def outside_run(tmp_path_factory: pytest.TempPathFactory) -> OutsideRun:
     return OutsideRun(returncode, read_json(out), (logs / "controller.log").read_text(), launcher, robots)
 
 
+@pytest.mark.system
 @pytest.mark.timeout(90)
 def test_outside_robot_example_joins_and_converges(outside_run: OutsideRun) -> None:
     assert outside_run.returncode == 0, outside_run.launcher.report()
@@ -217,6 +219,7 @@ def test_outside_robot_example_joins_and_converges(outside_run: OutsideRun) -> N
     assert outside_run.summary["robots"]["sim"]["final_position_error_m"] < CONVERGED_M
 
 
+@pytest.mark.system
 @pytest.mark.timeout(90)
 def test_robot_joining_and_leaving_mid_run(outside_run: OutsideRun) -> None:
     run = outside_run

@@ -129,6 +129,7 @@ def _wait_for(received: list[Any], count: int, timeout: float = 5.0) -> None:
 # -- replay ------------------------------------------------------------------------
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 def test_replay_delivers_the_recorded_payloads_in_order(tmp_path: Path) -> None:
     fleet = generated_fleet(robots=3, path="mixed", name="replay")
@@ -211,6 +212,7 @@ def test_streams_and_process_replay_are_the_same_on_both_wires(tmp_path: Path) -
     assert robot[3] == mixed[3] and all(r.steps == 40 for r in robot[3].values())
 
 
+@pytest.mark.system
 @pytest.mark.timeout(90)
 def test_log_check_fails_on_a_run_recorded_with_other_controller_params(tmp_path: Path) -> None:
     robots = [
@@ -236,6 +238,7 @@ def test_log_check_fails_on_a_run_recorded_with_other_controller_params(tmp_path
     assert all(r["first_seq_over"] is not None for r in result["robots"].values())
 
 
+@pytest.mark.system
 @pytest.mark.timeout(90)
 @pytest.mark.parametrize("wire", ["batch", "robot"])
 def test_real_time_run_checks_and_reports_like_the_launcher(tmp_path: Path, wire: str) -> None:
@@ -274,6 +277,7 @@ def _start_recorder(tmp_path: Path, fleet_file: Path, out: Path, port: int, *ext
     )  # fmt: skip
 
 
+@pytest.mark.system
 @pytest.mark.timeout(90)
 def test_kill_9_of_the_recorder_loses_at_most_a_second_and_recover_fixes_the_file(tmp_path: Path) -> None:
     fleet_file, fleet = _fleet_toml(tmp_path / "fleet.toml", "durable", robots=4)
@@ -367,6 +371,7 @@ BATCH_GARBAGE: list[tuple[str, bytes, str]] = [
 """Batches that fail: each is rejected whole, with the reason given."""
 
 
+@pytest.mark.system
 @pytest.mark.timeout(90)
 def test_garbage_on_the_fleet_keys_is_counted_kept_apart_and_the_file_stays_valid(tmp_path: Path) -> None:
     fleet_file, _ = _fleet_toml(tmp_path / "fleet.toml", "dirty", robots=2)
@@ -478,6 +483,7 @@ def test_recover_makes_a_valid_file_from_any_cut(tmp_path: Path) -> None:
         assert log.fleet() == fleet and log.run["clock"] == "lockstep"
 
 
+@pytest.mark.system
 @pytest.mark.timeout(30)
 def test_recover_refuses_what_is_not_mcap(tmp_path: Path) -> None:
     junk = tmp_path / "junk.mcap"

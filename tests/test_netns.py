@@ -69,6 +69,8 @@ from zentrack.schemas.messages import AccelerationCommand, CommandBatch, Odometr
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
 
+pytestmark = pytest.mark.system  # network namespaces and service processes
+
 FLEET_NAME = "netns"
 COMMAND_TIMEOUT = 0.5
 DT = 0.02

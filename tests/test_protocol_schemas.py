@@ -67,6 +67,7 @@ def decode(topic: Topic | BatchTopic, document: dict[str, Any] | bytes) -> msgsp
 # -- the schema files are up to date ---------------------------------------------
 
 
+@pytest.mark.system
 @pytest.mark.timeout(30)
 def test_schema_files_are_up_to_date() -> None:
     result = run_cli("protocol", "schemas", "--check", "--out", str(SCHEMA_DIR), timeout=20)
@@ -84,6 +85,7 @@ def test_schema_files_are_up_to_date() -> None:
         assert schema == message_schema(topic)
 
 
+@pytest.mark.system
 @pytest.mark.timeout(30)
 def test_check_fails_on_a_stale_schema(tmp_path: Path) -> None:
     for topic in TOPICS:

@@ -99,6 +99,7 @@ def _robot_messages(messages: list[tuple[Any, Any, Any]]) -> dict[str, dict[str,
     return streams
 
 
+@pytest.mark.system
 @pytest.mark.timeout(120)
 def test_every_channel_has_its_schema_and_the_published_counts(recorded: dict[str, Any]) -> None:
     (summary, metadata), messages = _read_all(recorded["mcap"])
@@ -165,6 +166,7 @@ def _check_counts_per_channel(summary: Any, messages: list[tuple[Any, Any, Any]]
     assert dict(summary.statistics.channel_message_counts) == {c: by_channel.get(c, 0) for c in summary.channels}
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 def test_file_is_complete_indexed_and_crc_clean(recorded: dict[str, Any]) -> None:
     path: Path = recorded["mcap"]
@@ -188,6 +190,7 @@ def _frame_transform_ok(message: dict[str, Any], *, parent: str, child: str, x: 
 FOXGLOVE_NAMES = ("foxglove.FrameTransform", "foxglove.FrameTransforms", "foxglove.SceneUpdate")
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 def test_foxglove_channels_validate_against_foxglove_published_schemas(recorded: dict[str, Any]) -> None:
     (summary, _), messages = _read_all(recorded["mcap"])
@@ -281,6 +284,7 @@ def _errors(messages: list[tuple[Any, Any, Any]]) -> tuple[dict[str, dict[int, d
     return errors, fleet_messages
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 def test_error_channels_equal_the_run_rebuilt_from_its_messages(recorded: dict[str, Any]) -> None:
     """The plotted errors are eq. 2 of each step, the same numbers the report and the launcher use."""
@@ -309,6 +313,7 @@ def test_error_channels_equal_the_run_rebuilt_from_its_messages(recorded: dict[s
         assert not fleet_messages
 
 
+@pytest.mark.system
 @pytest.mark.timeout(30)
 def test_metadata_holds_the_fleet_file_and_the_software_version(recorded: dict[str, Any]) -> None:
     (_, metadata), _ = _read_all(recorded["mcap"])
@@ -325,6 +330,7 @@ def test_metadata_holds_the_fleet_file_and_the_software_version(recorded: dict[s
     assert bool(json.loads(finished["batch_items"])) == batched
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 def test_log_info_lists_robots_channels_and_counts(recorded: dict[str, Any]) -> None:
     result = run_cli("log", "info", str(recorded["mcap"]), "--json", timeout=30)
@@ -352,6 +358,7 @@ def test_log_info_lists_robots_channels_and_counts(recorded: dict[str, Any]) -> 
     assert text.returncode == 0 and "foxglove.FrameTransform" in text.stdout
 
 
+@pytest.mark.system
 @pytest.mark.timeout(90)
 def test_report_metrics_equal_the_run_summary(recorded: dict[str, Any]) -> None:
     out = recorded["folder"] / "report"
@@ -368,6 +375,7 @@ def test_report_metrics_equal_the_run_summary(recorded: dict[str, Any]) -> None:
     assert "| circle-b |" in markdown
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 def test_log_check_passes_on_the_recorded_run(recorded: dict[str, Any]) -> None:
     result = run_cli("log", "check", str(recorded["mcap"]), "--json", timeout=45)

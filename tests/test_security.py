@@ -200,6 +200,7 @@ def refused(config: zenoh.Config) -> str:
 # -- (a) mutual TLS -----------------------------------------------------------------
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 def test_mtls_router_refuses_sessions_without_a_fleet_certificate(mtls: SecuredPair) -> None:
     ca = str(mtls.workdir / "certs" / "ca.pem")
@@ -231,6 +232,7 @@ def test_mtls_router_refuses_sessions_without_a_fleet_certificate(mtls: SecuredP
 # -- (b) user/password --------------------------------------------------------------
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 def test_usrpwd_router_refuses_a_wrong_password(usrpwd: SecuredPair) -> None:
     assert "Unable to connect" in refused(usrpwd.client("controller", password="not-" + usrpwd.passwords["controller"]))
@@ -272,6 +274,7 @@ def deliver(publisher: zenoh.Session, key: str, payload: str, inbox: Inbox, *, t
         raise AssertionError(f"{exc}; got {inbox.payloads}") from None
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("variant", ["mtls", "usrpwd"])
 def test_only_the_controller_identity_can_command_a_robot(variant: str, request: pytest.FixtureRequest) -> None:
@@ -348,6 +351,7 @@ def batch_payload(topic: BatchTopic, sender: str, seq: int) -> bytes:
     return msgspec.json.encode(topic.schema(sender=sender, items=items))
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("kind", sorted(BATCH_CASES))
 @pytest.mark.parametrize("variant", ["mtls", "usrpwd"])

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.system  # runs ruff and mypy over the repository, tens of seconds
+
 REPO = Path(__file__).resolve().parents[1]
 
 

@@ -97,6 +97,7 @@ while True:
 """
 
 
+@pytest.mark.system
 @pytest.mark.skipif(sys.version_info >= (3, 13), reason="SimpleQueue.get was rewritten in 3.13")
 def test_a_late_plain_handler_leaves_the_timed_wait_blocked(tmp_path: Path) -> None:
     """The loop ticks every 50 ms until a SIGINT lands inside a wait; then it never ticks again.
@@ -125,6 +126,7 @@ def test_a_late_plain_handler_leaves_the_timed_wait_blocked(tmp_path: Path) -> N
         child.communicate()
 
 
+@pytest.mark.system
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 @pytest.mark.parametrize("attempt", range(3))
 def test_stop_signals_always_wake_the_loop(tmp_path: Path, sig: signal.Signals, attempt: int) -> None:
@@ -155,6 +157,7 @@ def test_stop_signals_restore_the_mask_and_handlers() -> None:
     assert not [t for t in threading.enumerate() if t.name == "zentrack-stop-signals"]
 
 
+@pytest.mark.system
 @pytest.mark.parametrize("delay", [0.05, 0.25, 0.6])
 def test_sigint_while_a_service_starts_is_a_quiet_stop(tmp_path: Path, delay: float) -> None:
     """A launcher may stop a service it has just started: SIGINT during the imports, the command-line
