@@ -35,7 +35,7 @@ from zentrack.services.controller.node import Controller
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.robot_model import RobotState, robot_step
 from zentrack.services.robot_sim.node import RobotSim
-from zentrack.services.runtime import inbox as inbox_module
+from zentrack.services.runtime import counters as counters_module
 from zentrack.services.runtime.counters import Counters, classify_rejection
 from zentrack.services.runtime.inbox import BatchInbox, Inbox
 
@@ -287,7 +287,7 @@ class FakeClock:
 @pytest.fixture
 def clock(monkeypatch: pytest.MonkeyPatch) -> Iterator[FakeClock]:
     fake = FakeClock()
-    monkeypatch.setattr(inbox_module, "time", fake)
+    monkeypatch.setattr(counters_module, "time", fake)  # Counters reads time.monotonic()
     yield fake
 
 
