@@ -245,8 +245,6 @@ def test_recorder_killed_fleet_keeps_tracking(fault_fleet: FaultFleet, tmp_path:
     kill), no robot brakes and every robot stays on its reference (< 5 cm). What the cut file keeps
     is tests/test_log_tools.py's matter (``zentrack log recover``)."""
     f = fault_fleet
-    if not _recorder_available(tmp_path):
-        pytest.skip("no recorder yet (zentrack recorder --help fails)")
     recorder = f.start("recorder", "recorder", "--out", str(tmp_path / "cut.mcap"))
     f.wait_alive("recorder", "recorder", process=recorder)
     services = f.start_fleet()
@@ -267,11 +265,6 @@ def test_recorder_killed_fleet_keeps_tracking(fault_fleet: FaultFleet, tmp_path:
 
 
 GARBAGE = 10_000
-
-
-def _recorder_available(tmp_path: Path) -> bool:
-    result = run_cli("recorder", "--help", timeout=30)
-    return result.returncode == 0
 
 
 def _rejected(health: dict[str, Any]) -> Counter[str]:
@@ -391,11 +384,9 @@ def test_garbage_on_every_key_is_counted_and_harmless(fault_fleet: FaultFleet, t
     unknown_robot, out_of_order). With the recorder (services/recorder/node.py), the MCAP file stays
     valid and holds exactly the valid messages the hub saw, channel by channel."""
     f = fault_fleet
-    recording = tmp_path / "run.mcap" if _recorder_available(tmp_path) else None
-    recorder = None
-    if recording is not None:
-        recorder = f.start("recorder", "recorder", "--out", str(recording))
-        f.wait_alive("recorder", "recorder", process=recorder)
+    recording = tmp_path / "run.mcap"
+    recorder = f.start("recorder", "recorder", "--out", str(recording))
+    f.wait_alive("recorder", "recorder", process=recorder)
     services = f.start_fleet()
     f.wait_tracking(steps=75)  # replays need messages older than 1 s
 
@@ -457,9 +448,6 @@ def test_garbage_on_every_key_is_counted_and_harmless(fault_fleet: FaultFleet, t
         errors = f.position_errors(rid, started)
         assert errors.size > 50 and errors.max() < 0.05, (rid, errors.max())
 
-    if recording is None:
-        pytest.skip("garbage counted and harmless; no recorder (zentrack recorder --help fails): MCAP part skipped")
-    assert recorder is not None
     for role in ("robot-sim", "controller", "planner"):
         assert services[role].stop() == 0, services[role].report()
 

@@ -165,7 +165,7 @@ def namespaces() -> Iterator[Namespaces]:
         try:
             spaces.create()
         except subprocess.CalledProcessError as exc:
-            pytest.skip(f"cannot set up veth links between namespaces: {' '.join(exc.cmd)}: {exc.stderr.strip()}")
+            pytest.skip(f"this machine cannot link namespaces by veth: {' '.join(exc.cmd)}: {exc.stderr.strip()}")
         yield spaces
     finally:
         spaces.delete()
@@ -271,12 +271,7 @@ def transitions(log: str) -> list[tuple[float, str, str]]:
 def test_robots_brake_when_their_link_is_cut_and_converge_when_it_is_back(wire: str, tmp_path: Path) -> None:
     reason = netns_unavailable()
     if reason:
-        pytest.skip(f"cannot create network namespaces here: {reason}")
-    helptext = subprocess.run(
-        cli("robot-sim", "--help"), capture_output=True, text=True, timeout=60, env=dict(os.environ, COLUMNS="200")
-    ).stdout
-    if "--command-timeout" not in helptext:
-        pytest.skip("robot-sim has no --command-timeout (command watchdog) yet")
+        pytest.skip(f"this machine cannot create network namespaces: {reason}")
     with namespaces() as spaces:
         run_fleet(spaces, tmp_path, wire)
 

@@ -80,8 +80,6 @@ from zentrack.schemas.topics import (
     batch_keys,
 )
 
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is needed for the certificates")
-
 SERVICES = ("planner", "controller", "robot-sim")
 OBSERVER = "recorder"  # in the policy's read-only "observers" subject
 ROUTER_B_PASSWORD = "CHANGE-ME-router-b"  # as written in deploy/usrpwd/router-b.json5
@@ -142,6 +140,8 @@ def free_ports(count: int) -> list[int]:
 @contextmanager
 def secured_pair(variant: str, workdir: Path) -> Iterator[SecuredPair]:
     """Routers A and B from deploy/<variant>/, B linked to A, in ``workdir``; stopped at the end."""
+    if shutil.which("openssl") is None:  # what the machine lacks, not the project: deploy/make-certs.sh needs it
+        pytest.skip("no openssl on this machine: both variants' certificates are made with it")
     a, b, links = free_ports(3)
     pair = SecuredPair(variant, workdir, {"a": a, "b": b})
     if variant == "mtls":
