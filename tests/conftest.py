@@ -4,16 +4,31 @@ Tiers: a test that starts processes, network namespaces or TLS routers, or
 takes seconds, is marked ``system`` (registered in pyproject.toml, where
 ``--strict-markers`` makes a misspelt marker an error). ``pytest -m "not
 system"`` runs the fast tier: unit tests and in-process Zenoh sessions only.
-The full suite (plain ``pytest``) runs both.
+The full suite (plain ``pytest``) runs both. A test without the marker that
+starts a process fails, so the fast tier cannot slowly fill with them.
 """
 
 from __future__ import annotations
 
+import subprocess
 from collections.abc import Iterator
+from typing import Any
 
 import pytest
 import zenoh
 from support import loopback_session
+
+
+class _ProcessInAFastTest(subprocess.Popen[Any]):
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        raise AssertionError("this test starts a process: mark it @pytest.mark.system")
+
+
+@pytest.fixture(autouse=True)
+def _fast_tests_start_no_process(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    # subprocess.run, check_output and Popen all go through subprocess.Popen.
+    if request.node.get_closest_marker("system") is None:
+        monkeypatch.setattr(subprocess, "Popen", _ProcessInAFastTest)
 
 
 @pytest.fixture

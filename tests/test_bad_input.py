@@ -348,6 +348,7 @@ def test_braking_stays_in_the_box_and_never_reverses(
     assert omega1 * omega >= 0.0 and abs(omega1) <= abs(omega), (omega, omega1)
 
 
+@pytest.mark.system
 @settings(max_examples=1000, deadline=None)
 @given(
     periods_v=st.floats(min_value=0.0, max_value=300.0),

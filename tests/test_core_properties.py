@@ -100,6 +100,7 @@ def assert_landed(trace: Trace, columns: range, specs: list[RobotSpec]) -> None:
             assert final[i] < initial, where
 
 
+@pytest.mark.system
 @pytest.mark.timeout(300)
 @PROPERTY_SETTINGS
 @given(
