@@ -20,8 +20,10 @@ from support import loopback_session
 
 
 class _ProcessInAFastTest(subprocess.Popen[Any]):
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        raise AssertionError("this test starts a process: mark it @pytest.mark.system")
+    def __new__(cls, *args: Any, **kwargs: Any) -> _ProcessInAFastTest:
+        # In __new__, not __init__: no half-made Popen is left for its __del__ and repr to trip over.
+        raise AssertionError(f"this test starts a process ({args[0] if args else kwargs.get('args')}): "
+                             "mark it @pytest.mark.system")  # fmt: skip
 
 
 @pytest.fixture(autouse=True)
