@@ -122,7 +122,7 @@ def _listening_subscriber(port: int, *keys: str) -> tuple[Any, list[tuple[str, b
 
 
 def _wait_for(received: list[Any], count: int, timeout: float = 5.0) -> None:
-    wait_for(lambda: len(received) >= count, timeout=timeout, what=f"{count} messages (got {len(received)})")
+    wait_for(lambda: len(received) >= count, timeout=timeout, what=f"{count} messages on the subscribers")
     time.sleep(0.2)  # and nothing more comes
 
 
