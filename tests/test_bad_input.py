@@ -287,7 +287,7 @@ class FakeClock:
 @pytest.fixture
 def clock(monkeypatch: pytest.MonkeyPatch) -> Iterator[FakeClock]:
     fake = FakeClock()
-    monkeypatch.setattr(counters_module, "time", fake)
+    monkeypatch.setattr(counters_module, "time", fake)  # Counters reads time.monotonic()
     yield fake
 
 
@@ -348,6 +348,7 @@ def test_braking_stays_in_the_box_and_never_reverses(
     assert omega1 * omega >= 0.0 and abs(omega1) <= abs(omega), (omega, omega1)
 
 
+@pytest.mark.system
 @settings(max_examples=1000, deadline=None)
 @given(
     periods_v=st.floats(min_value=0.0, max_value=300.0),
@@ -395,20 +396,6 @@ def test_braking_a_fleet_of_random_velocities_reaches_rest_exactly() -> None:
 
 
 # -- messages the services' loops refuse ------------------------------------------------
-
-
-@pytest.fixture
-def session() -> Iterator[zenoh.Session]:
-    """A Zenoh session that reaches nobody (loopback, no scouting)."""
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
-    config.insert_json5("scouting/multicast/enabled", "false")
-    opened = zenoh.open(config)
-    try:
-        yield opened
-    finally:
-        opened.close()
 
 
 def test_robot_sim_refuses_a_command_for_a_step_not_taken(session: zenoh.Session) -> None:

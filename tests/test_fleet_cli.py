@@ -19,13 +19,15 @@ from fleet_helpers import (
     pid_alive,
     run_cli,
     start_cli,
-    wait_until,
 )
+from support import wait_for
 
 from zentrack.schemas.fleet import decode_fleet, load_fleet
 from zentrack.schemas.settings import ServiceSettings
 from zentrack.services.logs.layout import METADATA_RUN
 from zentrack.services.logs.reader import McapLog
+
+pytestmark = pytest.mark.system  # every test here runs the zentrack CLI as a process
 
 
 @pytest.mark.timeout(60)
@@ -37,7 +39,7 @@ def test_sigint_stops_every_service_and_exits_0(tmp_path: Path) -> None:
     )  # fmt: skip
     try:
         services = ("planner", "controller", "robot-sim")
-        wait_until(lambda: len(children_of(launcher.pid)) >= len(services), timeout=30, what="the services' processes")
+        wait_for(lambda: len(children_of(launcher.pid)) >= len(services), timeout=30, what="the services' processes")
         children = children_of(launcher.pid)
         assert len(children) == len(services), children
         # Running, not just started: the services are up on Zenoh.

@@ -41,6 +41,7 @@ from fleet_helpers import (
 )
 from log_helpers import ENCODE, Item, assert_valid_mcap, step_messages, wire_items
 from mcap.reader import make_reader
+from support import loopback_options, wait_for
 
 from zentrack.schemas.config import ControllerParams
 from zentrack.schemas.fleet import FleetConfig, generated_fleet
@@ -51,6 +52,7 @@ from zentrack.services.logs.reader import McapLog
 from zentrack.services.logs.recover import recover
 from zentrack.services.logs.streams import read_streams, run_columns
 from zentrack.services.recorder.logic import FleetRecording
+from zentrack.services.runtime.transport import zenoh_config
 
 
 def _fleet_toml(path: Path, name: str, robots: int) -> tuple[Path, FleetConfig]:
@@ -109,11 +111,7 @@ def _all_messages(path: Path) -> list[tuple[str, bytes, int]]:
 
 def _listening_subscriber(port: int, *keys: str) -> tuple[Any, list[tuple[str, bytes, float]], list[Any]]:
     """A session listening on ``port`` with one subscriber per key expression, all into one list."""
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    session = zenoh.open(config)
+    session = zenoh.open(zenoh_config(loopback_options(listen=[f"tcp/127.0.0.1:{port}"])))
     received: list[tuple[str, bytes, float]] = []
     lock = threading.Lock()
 
@@ -125,15 +123,14 @@ def _listening_subscriber(port: int, *keys: str) -> tuple[Any, list[tuple[str, b
 
 
 def _wait_for(received: list[Any], count: int, timeout: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout
-    while len(received) < count and time.monotonic() < deadline:
-        time.sleep(0.05)
+    wait_for(lambda: len(received) >= count, timeout=timeout, what=f"{count} messages on the subscribers")
     time.sleep(0.2)  # and nothing more comes
 
 
 # -- replay ------------------------------------------------------------------------
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 def test_replay_delivers_the_recorded_payloads_in_order(tmp_path: Path) -> None:
     fleet = generated_fleet(robots=3, path="mixed", name="replay")
@@ -216,6 +213,7 @@ def test_streams_and_process_replay_are_the_same_on_both_wires(tmp_path: Path) -
     assert robot[3] == mixed[3] and all(r.steps == 40 for r in robot[3].values())
 
 
+@pytest.mark.system
 @pytest.mark.timeout(90)
 def test_log_check_fails_on_a_run_recorded_with_other_controller_params(tmp_path: Path) -> None:
     robots = [
@@ -241,6 +239,7 @@ def test_log_check_fails_on_a_run_recorded_with_other_controller_params(tmp_path
     assert all(r["first_seq_over"] is not None for r in result["robots"].values())
 
 
+@pytest.mark.system
 @pytest.mark.timeout(90)
 @pytest.mark.parametrize("wire", ["batch", "robot"])
 def test_real_time_run_checks_and_reports_like_the_launcher(tmp_path: Path, wire: str) -> None:
@@ -279,6 +278,7 @@ def _start_recorder(tmp_path: Path, fleet_file: Path, out: Path, port: int, *ext
     )  # fmt: skip
 
 
+@pytest.mark.system
 @pytest.mark.timeout(90)
 def test_kill_9_of_the_recorder_loses_at_most_a_second_and_recover_fixes_the_file(tmp_path: Path) -> None:
     fleet_file, fleet = _fleet_toml(tmp_path / "fleet.toml", "durable", robots=4)
@@ -372,6 +372,7 @@ BATCH_GARBAGE: list[tuple[str, bytes, str]] = [
 """Batches that fail: each is rejected whole, with the reason given."""
 
 
+@pytest.mark.system
 @pytest.mark.timeout(90)
 def test_garbage_on_the_fleet_keys_is_counted_kept_apart_and_the_file_stays_valid(tmp_path: Path) -> None:
     fleet_file, _ = _fleet_toml(tmp_path / "fleet.toml", "dirty", robots=2)
@@ -483,6 +484,7 @@ def test_recover_makes_a_valid_file_from_any_cut(tmp_path: Path) -> None:
         assert log.fleet() == fleet and log.run["clock"] == "lockstep"
 
 
+@pytest.mark.system
 @pytest.mark.timeout(30)
 def test_recover_refuses_what_is_not_mcap(tmp_path: Path) -> None:
     junk = tmp_path / "junk.mcap"

@@ -60,13 +60,16 @@ import msgspec
 import numpy as np
 import pytest
 import zenoh
-from deploy_helpers import DEPLOY, Proc, cli, deploy_config, free_port, wait_router_up, wait_until
+from deploy_helpers import DEPLOY, Proc, cli, deploy_config, free_port, wait_router_up
 from fault_helpers import FLEET_TOML as FAULT_FLEET_TOML
+from support import wait_for
 
 from zentrack.schemas.fleet import load_fleet
 from zentrack.schemas.messages import AccelerationCommand, CommandBatch, Odometry, OdometryBatch
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
+
+pytestmark = pytest.mark.system  # network namespaces and service processes
 
 FLEET_NAME = "netns"
 COMMAND_TIMEOUT = 0.5
@@ -162,7 +165,7 @@ def namespaces() -> Iterator[Namespaces]:
         try:
             spaces.create()
         except subprocess.CalledProcessError as exc:
-            pytest.skip(f"cannot set up veth links between namespaces: {' '.join(exc.cmd)}: {exc.stderr.strip()}")
+            pytest.skip(f"this machine cannot link namespaces by veth: {' '.join(exc.cmd)}: {exc.stderr.strip()}")
         yield spaces
     finally:
         spaces.delete()
@@ -268,12 +271,7 @@ def transitions(log: str) -> list[tuple[float, str, str]]:
 def test_robots_brake_when_their_link_is_cut_and_converge_when_it_is_back(wire: str, tmp_path: Path) -> None:
     reason = netns_unavailable()
     if reason:
-        pytest.skip(f"cannot create network namespaces here: {reason}")
-    helptext = subprocess.run(
-        cli("robot-sim", "--help"), capture_output=True, text=True, timeout=60, env=dict(os.environ, COLUMNS="200")
-    ).stdout
-    if "--command-timeout" not in helptext:
-        pytest.skip("robot-sim has no --command-timeout (command watchdog) yet")
+        pytest.skip(f"this machine cannot create network namespaces: {reason}")
     with namespaces() as spaces:
         run_fleet(spaces, tmp_path, wire)
 
@@ -354,7 +352,7 @@ def check_cut_and_restore(
         recent = [error(o) for r in ROBOTS for _, o in observer.since(r, now - 1.0)]
         return len(recent) > 50 and max(recent) < CONVERGED_M
 
-    wait_until(tracking, timeout=START_DELAY + 25, what="both robots tracking under commands", interval=0.1)
+    wait_for(tracking, timeout=START_DELAY + 25, what="both robots tracking under commands", interval=0.1)
     speed = max(abs(o.v) for r in ROBOTS for _, o in observer.since(r, time.time() - 0.5))
 
     cut_before = time.time()
@@ -371,7 +369,7 @@ def check_cut_and_restore(
         recent = {r: [error(o) for _, o in observer.since(r, now - 1.0) if o.stamp > restored] for r in ROBOTS}
         return all(len(e) > 30 and max(e) < CONVERGED_M for e in recent.values())
 
-    wait_until(converged, timeout=20, what="the robots to converge again after the link came back", interval=0.1)
+    wait_for(converged, timeout=20, what="the robots to converge again after the link came back", interval=0.1)
     converged_at = time.time()
 
     # They had fallen behind: the cut stopped them while their references went on.

@@ -67,6 +67,7 @@ from deploy_helpers import (
     start_router,
     wait_router_up,
 )
+from support import wait_for
 
 from zentrack.schemas.topics import (
     BATCH_TOPIC_BY_KIND,
@@ -78,8 +79,6 @@ from zentrack.schemas.topics import (
     BatchTopic,
     batch_keys,
 )
-
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is needed for the certificates")
 
 SERVICES = ("planner", "controller", "robot-sim")
 OBSERVER = "recorder"  # in the policy's read-only "observers" subject
@@ -141,6 +140,8 @@ def free_ports(count: int) -> list[int]:
 @contextmanager
 def secured_pair(variant: str, workdir: Path) -> Iterator[SecuredPair]:
     """Routers A and B from deploy/<variant>/, B linked to A, in ``workdir``; stopped at the end."""
+    if shutil.which("openssl") is None:  # what the machine lacks, not the project: deploy/make-certs.sh needs it
+        pytest.skip("no openssl on this machine: both variants' certificates are made with it")
     a, b, links = free_ports(3)
     pair = SecuredPair(variant, workdir, {"a": a, "b": b})
     if variant == "mtls":
@@ -199,6 +200,7 @@ def refused(config: zenoh.Config) -> str:
 # -- (a) mutual TLS -----------------------------------------------------------------
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 def test_mtls_router_refuses_sessions_without_a_fleet_certificate(mtls: SecuredPair) -> None:
     ca = str(mtls.workdir / "certs" / "ca.pem")
@@ -230,6 +232,7 @@ def test_mtls_router_refuses_sessions_without_a_fleet_certificate(mtls: SecuredP
 # -- (b) user/password --------------------------------------------------------------
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 def test_usrpwd_router_refuses_a_wrong_password(usrpwd: SecuredPair) -> None:
     assert "Unable to connect" in refused(usrpwd.client("controller", password="not-" + usrpwd.passwords["controller"]))
@@ -258,14 +261,20 @@ class Inbox:
 
 def deliver(publisher: zenoh.Session, key: str, payload: str, inbox: Inbox, *, timeout: float) -> None:
     """Put ``payload`` until ``inbox`` has it: the route (through both routers) is up."""
-    deadline = time.monotonic() + timeout
-    while not inbox.has(payload):
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{payload!r} never arrived on {key}; got {inbox.payloads}")
+
+    def arrived() -> bool:
+        if inbox.has(payload):
+            return True
         publisher.put(key, payload)
-        time.sleep(0.1)
+        return False
+
+    try:
+        wait_for(arrived, timeout=timeout, what=f"{payload!r} on {key}", interval=0.1)
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}; got {inbox.payloads}") from None
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("variant", ["mtls", "usrpwd"])
 def test_only_the_controller_identity_can_command_a_robot(variant: str, request: pytest.FixtureRequest) -> None:
@@ -342,6 +351,7 @@ def batch_payload(topic: BatchTopic, sender: str, seq: int) -> bytes:
     return msgspec.json.encode(topic.schema(sender=sender, items=items))
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("kind", sorted(BATCH_CASES))
 @pytest.mark.parametrize("variant", ["mtls", "usrpwd"])
