@@ -47,6 +47,7 @@ from zentrack.schemas.config import ControllerParams
 from zentrack.schemas.fleet import FleetConfig, generated_fleet
 from zentrack.schemas.messages import Odometry
 from zentrack.schemas.topics import parse_batch_key, parse_key
+from zentrack.services.logs.layout import METADATA_RECORDING
 from zentrack.services.logs.process_replay import process_replay
 from zentrack.services.logs.reader import McapLog
 from zentrack.services.logs.recover import recover
@@ -456,6 +457,9 @@ def test_recover_makes_a_valid_file_from_any_cut(tmp_path: Path) -> None:
     _synthetic_recording(whole, fleet, steps=40, span_s=0.5, chunk_size=4096, wire="mixed")
     assert_valid_mcap(whole)
     original = _all_messages(whole)
+    with McapLog(whole) as log:
+        whole_counts = log.batch_items()
+    assert whole_counts
     data = whole.read_bytes()
     previous = -1
     for cut in sorted({*range(0, len(data), max(1, len(data) // 60)), len(data) - 1, len(data)}):
@@ -474,9 +478,14 @@ def test_recover_makes_a_valid_file_from_any_cut(tmp_path: Path) -> None:
         if result.complete:
             assert len(messages) == len(original) and result.dropped_bytes == 0
         elif any(parse_batch_key(m[0]) for m in messages):
-            # Without the recorder's closing metadata, the robots in batches are taken to be the fleet's.
             with McapLog(fixed) as log:
-                assert log.robots() == ["r0", "r1", "r2"] and log.batch_items() is None
+                assert log.robots() == ["r0", "r1", "r2"]
+                if METADATA_RECORDING in log.metadata:
+                    # Cut after the recorder's closing metadata (in the summary): its counts survive whole.
+                    assert log.batch_items() == whole_counts
+                else:
+                    # Without it, the robots in batches are taken to be the fleet's, and the counts are unknown.
+                    assert log.batch_items() is None
     assert previous == len(original)
     full = recover(whole, tmp_path / "again.mcap")
     assert full.complete and full.dropped_bytes == 0 and full.messages == len(original)
