@@ -1,12 +1,13 @@
 """One pass of the controller and one tick of the robot-sim on real batches, without the network.
 
-The services are built on a Zenoh session that reaches nobody; each pass is
-fed the batches a fleet of N robots sends in a period (odometry and
-reference for the controller, commands for the robot-sim), timed by parts:
+The controller's logic runs with no session; the other services are built
+on a Zenoh session that reaches nobody. Each pass is fed the batches a fleet
+of N robots sends in a period (odometry and reference for the controller,
+commands for the robot-sim), timed by parts:
 
-* controller: decoding both batches (as its Zenoh callbacks do), taking them
-  into its columns (``receive``), the control law, encoding and the put
-  (``compute``);
+* controller: decoding both batches (as its node's Zenoh callbacks do),
+  taking them into its columns (``receive``), the control law
+  (``compute``), and encoding the command batch its node puts;
 * robot-sim: decoding the command batch, taking it (``take_commands``),
   stepping the robot model (``advance``), publishing the odometry batch;
 * planner: every robot's reference from its path, and their batch.
@@ -38,10 +39,11 @@ from zentrack.schemas.messages import (
     ReferenceBatch,
     ReferencePosture,
 )
-from zentrack.schemas.topics import COMMAND_BATCH, ODOMETRY_BATCH, REFERENCE_BATCH
-from zentrack.services.controller.node import Controller
+from zentrack.schemas.topics import COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
+from zentrack.services.controller.logic import Answers, ControllerLogic
 from zentrack.services.planner.node import Planner
 from zentrack.services.robot_sim.node import RobotSim
+from zentrack.services.runtime.inbox import BatchInbox, Inbox
 
 
 def _session() -> zenoh.Session:
@@ -59,40 +61,51 @@ def _timed(parts: dict[str, list[float]], name: str, work: Callable[..., Any], *
     return result
 
 
-def controller_pass(session: zenoh.Session, robots: int, passes: int) -> dict[str, list[float]]:
+def controller_pass(robots: int, passes: int) -> dict[str, list[float]]:
+    """The controller's logic, with no session: its inboxes' decoding, ``receive``, ``compute`` and the
+    encoding of the command batch its node puts."""
     fleet = generated_fleet(robots=robots, path="mixed", name="bench")
-    controller = Controller(session, fleet, clock="real-time")
+    logic = ControllerLogic(fleet, clock="real-time")
+    fleet_robots = set(logic.ids)
+    odometry_inbox: Inbox[Odometry] = Inbox(ODOMETRY, logic.counters, accept=logic.row)
+    reference_inbox: Inbox[ReferencePosture] = Inbox(REFERENCE, logic.counters, accept=logic.row)
+    batched_odometry = BatchInbox(ODOMETRY_BATCH, odometry_inbox, fleet_robots=fleet_robots)
+    batched_references = BatchInbox(REFERENCE_BATCH, reference_inbox, fleet_robots=fleet_robots)
     encode = msgspec.json.Encoder().encode
-    ids = [r.id for r in fleet.robots]
+    ids = logic.ids
     parts: dict[str, list[float]] = {}
     odometry_key = ODOMETRY_BATCH.key(fleet.name, "robot-sim")
     reference_key = REFERENCE_BATCH.key(fleet.name, "planner")
-    try:
-        for k in range(passes + 10):
-            now = time.time()
-            odometry = encode(OdometryBatch(sender="robot-sim", items=[
-                Odometry(robot_id=i, seq=k, stamp=now, x=1.0, y=2.0, theta=0.1, v=1.0, omega=0.0) for i in ids
-            ]))  # fmt: skip
-            references = encode(ReferenceBatch(sender="planner", items=[
-                ReferencePosture(robot_id=i, seq=k, stamp=now, x=1.1, y=2.0, theta=0.1, v=1.0, omega=0.0) for i in ids
-            ]))  # fmt: skip
-            step: dict[str, list[float]] = {}
 
-            def decode(odometry: bytes, references: bytes) -> list[tuple[Any, Any]]:
-                o = controller.batched_odometry.decode(odometry_key, odometry)
-                r = controller.batched_references.decode(reference_key, references)
-                return [(REFERENCE_BATCH, m) for m in controller.batched_references.accepted(r)] + [
-                    (ODOMETRY_BATCH, m) for m in controller.batched_odometry.accepted(o)
-                ]
+    def decode(odometry: bytes, references: bytes) -> list[tuple[Any, Any]]:
+        o = batched_odometry.decode(odometry_key, odometry)
+        r = batched_references.decode(reference_key, references)
+        return [(REFERENCE_BATCH, m) for m in batched_references.accepted(r)] + [
+            (ODOMETRY_BATCH, m) for m in batched_odometry.accepted(o)
+        ]
 
-            items = _timed(step, "decode both batches", decode, odometry, references)
-            _timed(step, "receive", controller.receive, items)
-            _timed(step, "compute (law, encode, put)", controller.compute)
-            if k >= 10:  # the first passes add 1,000 robots to the law
-                for name, values in step.items():
-                    parts.setdefault(f"controller: {name}", []).extend(values)
-    finally:
-        controller.close()
+    def receive(items: list[tuple[Any, Any]]) -> None:
+        logic.receive(items, wall=time.time(), now=time.monotonic())
+
+    def compute() -> Answers:
+        return logic.compute(now=time.monotonic())
+
+    for k in range(passes + 10):
+        now = time.time()
+        odometry = encode(OdometryBatch(sender="robot-sim", items=[
+            Odometry(robot_id=i, seq=k, stamp=now, x=1.0, y=2.0, theta=0.1, v=1.0, omega=0.0) for i in ids
+        ]))  # fmt: skip
+        references = encode(ReferenceBatch(sender="planner", items=[
+            ReferencePosture(robot_id=i, seq=k, stamp=now, x=1.1, y=2.0, theta=0.1, v=1.0, omega=0.0) for i in ids
+        ]))  # fmt: skip
+        step: dict[str, list[float]] = {}
+        items = _timed(step, "decode both batches", decode, odometry, references)
+        _timed(step, "receive", receive, items)
+        answers = _timed(step, "compute (law)", compute)
+        _timed(step, "encode the command batch", encode, {"sender": "controller", "items": answers.commands})
+        if k >= 10:  # the first passes add 1,000 robots to the law
+            for name, values in step.items():
+                parts.setdefault(f"controller: {name}", []).extend(values)
     return parts
 
 
@@ -148,7 +161,7 @@ def main() -> None:
     args = parser.parse_args()
     logging.disable(logging.INFO)  # 1,000 "joined" lines
     with _session() as session:
-        parts = controller_pass(session, args.robots, args.passes)
+        parts = controller_pass(args.robots, args.passes)
         parts.update(robot_sim_tick(session, args.robots, args.passes))
         parts.update(planner_tick(session, args.robots, args.passes))
     rows = {

@@ -1,0 +1,359 @@
+"""The controller's decisions, apart from Zenoh: which command answers each robot's odometry.
+
+It keeps each robot's newest reference and answers each odometry message with
+a command carrying the odometry's ``seq`` and ``stamp``. Everything that
+arrived since the last pass is computed in one vectorised call of the core
+control law (eqs. 2-19, ``core.control``), whatever the number of robots.
+
+* Real time: the reference is brought to the odometry's stamp along its arc
+  (``advance_reference``, eqs. 10-11), so a reference published a few
+  milliseconds earlier or later is exact; a reference older than
+  ``reference_timeout``, or odometry older than ``odometry_timeout``, is not
+  used.
+* Lockstep: the command for step k waits for the reference of step k, so the
+  run is deterministic and equals the offline simulator.
+
+Which reference goes with an odometry is ``core.pairing``'s rule (newest by
+stamp, one-sided freshness, lockstep same ``seq``), shared with the recorder
+and ``zentrack log check``.
+
+Safety (real time): a robot is never commanded from data older than a stated
+bound. Odometry stamped more than ``odometry_timeout`` before the wall clock
+is rejected as ``stale`` (robots' clocks must agree with the fleet's to within
+that bound: NTP does). When a robot's newest reference is more than
+``reference_timeout`` older than its odometry, or none has come since the
+robot joined ``reference_timeout`` ago, the robot is commanded to brake to a
+stop within its box (``core.braking``, eq. 6) instead of tracking.
+
+Robots join when their first odometry arrives and leave when none has arrived
+for ``odometry_timeout``; a robot that comes back starts with fresh shunting
+activities. A duplicate odometry (same seq) is answered with the same command,
+not recomputed, so the shunting state advances once per step.
+
+No clock is read here: every call is given ``wall`` (Unix time, for the
+stale and future checks against stamps) and ``now`` (a monotonic time, for
+joins, expiry and the periodic full pass). The node passes the machine's
+clocks; process replay passes the recorded receive times, so it runs this
+very logic on a recording. Nothing here imports Zenoh.
+
+What the controller knows of its robots is held in columns (``RobotTable``),
+one entry per robot, and every pass works on them with numpy: a 1,000-robot
+step costs a few array operations, not a thousand rounds of Python
+bookkeeping (docs/performance.md, "Batched wire").
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import msgspec
+import numpy as np
+
+from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture, UncheckedCommand
+from zentrack.schemas.settings import Clock
+from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
+from zentrack.services.controller.table import RobotTable
+from zentrack.services.core.braking import braking_command
+from zentrack.services.core.control import ControlInputs, TrackingController
+from zentrack.services.core.pairing import replaces, same_step, usable
+from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
+from zentrack.services.runtime.columns import PostureColumns, generations
+from zentrack.services.runtime.counters import Counters
+
+LOG = logging.getLogger("zentrack.controller")
+
+FULL_PASS_S = 0.05
+"""Real time: every pending robot is looked at least this often (its reference ages while nothing arrives)."""
+
+
+@dataclass(frozen=True)
+class Answers:
+    """Commands to publish, one per robot, and how: ``batched[i]`` where the odometry ``commands[i]``
+    answers came in a batch (its command goes back in one), ``braking[i]`` where it is the braking
+    command."""
+
+    commands: list[Any]  # UncheckedCommand: an AccelerationCommand built from checked values
+    batched: np.ndarray
+    braking: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.commands)
+
+    def __add__(self, other: Answers) -> Answers:
+        if not other.commands:
+            return self
+        if not self.commands:
+            return other
+        return Answers(
+            self.commands + other.commands,
+            np.concatenate([self.batched, other.batched]),
+            np.concatenate([self.braking, other.braking]),
+        )
+
+
+NO_ANSWERS = Answers([], np.zeros(0, dtype=bool), np.zeros(0, dtype=bool))
+
+
+class ControllerLogic:
+    """The controller of the robots ``robots`` (all of ``fleet``'s when None), without a session."""
+
+    def __init__(
+        self,
+        fleet: FleetConfig,
+        *,
+        clock: Clock,
+        robots: Sequence[str] | None = None,
+        name: str = "controller",
+        counters: Counters | None = None,
+        log: logging.Logger = LOG,
+    ) -> None:
+        fleet_ids = [r.id for r in fleet.robots]
+        chosen = None if robots is None else set(robots)
+        self.ids = fleet_ids if chosen is None else [r for r in fleet_ids if r in chosen]
+        self.name = name
+        self.clock = clock
+        self.counters = Counters() if counters is None else counters
+        self.log = log
+        self.params = fleet.controller
+        self.odometry_timeout = fleet.services.odometry_timeout
+        self.reference_timeout = fleet.services.reference_timeout
+        self.law = TrackingController(self.params)
+        self.row = {rid: i for i, rid in enumerate(self.ids)}
+        self.table = RobotTable(len(self.ids))
+        self._law_rows = np.full(len(self.ids), -1, dtype=np.intp)  # each robot's position in the law's arrays
+        self._touched = np.zeros(len(self.ids), dtype=bool)  # odometry or reference arrived since the last pass
+        self.superseded = 0  # odometry replaced by a newer one before it was answered
+        self._last_full_pass = -np.inf
+
+    # -- what it knows ---------------------------------------------------------
+
+    def robot_states(self) -> dict[str, object]:
+        t = self.table
+        return {
+            rid: {
+                "active": bool(t.active[i]),
+                "state": "braking" if t.braking[i] else ("tracking" if t.active[i] else "idle"),
+                "last_seq": int(t.last_seq[i]),
+                "commands": int(t.commands[i]),
+            }
+            for i, rid in enumerate(self.ids)
+        }
+
+    def reference_of(self, robot_id: str) -> ReferencePosture | None:
+        """The robot's newest reference, as it holds it."""
+        t, i = self.table, self.row[robot_id]
+        if not t.has_reference[i]:
+            return None
+        return ReferencePosture(
+            robot_id=robot_id, seq=int(t.r_seq[i]), stamp=float(t.r_stamp[i]), x=float(t.r_x[i]),
+            y=float(t.r_y[i]), theta=float(t.r_theta[i]), v=float(t.r_v[i]), omega=float(t.r_omega[i]),
+        )  # fmt: skip
+
+    def pending_of(self, robot_id: str) -> int | None:
+        """seq of the robot's odometry waiting for an answer."""
+        i = self.row[robot_id]
+        return int(self.table.p_seq[i]) if self.table.pending[i] else None
+
+    def last_command_of(self, robot_id: str) -> AccelerationCommand | None:
+        t, i = self.table, self.row[robot_id]
+        if not t.answered[i]:
+            return None
+        return AccelerationCommand(
+            robot_id=robot_id, seq=int(t.last_seq[i]), stamp=float(t.last_stamp[i]),
+            linear_accel=float(t.last_a[i]), angular_accel=float(t.last_beta[i]),
+        )  # fmt: skip
+
+    # -- input ---------------------------------------------------------------
+
+    def receive(self, items: Sequence[tuple[object, msgspec.Struct]], *, wall: float, now: float) -> Answers:
+        """Take a pass's messages as the inboxes queue them, (topic, message): references first
+        (odometry does not depend on them), then odometry. Returns the answers to resent steps."""
+        references = [m for topic, m in items if topic is REFERENCE or topic is REFERENCE_BATCH]
+        if references:
+            self.receive_references(references, wall=wall)  # type: ignore[arg-type]
+        odometry = [(topic is ODOMETRY_BATCH, m) for topic, m in items if topic is ODOMETRY or topic is ODOMETRY_BATCH]
+        if not odometry:
+            return NO_ANSWERS
+        batched = np.fromiter((b for b, _ in odometry), dtype=bool, count=len(odometry))
+        return self.receive_odometry([m for _, m in odometry], batched, wall=wall, now=now)  # type: ignore[misc]
+
+    def _reject(self, reason: str, rows: np.ndarray, why: np.ndarray | None, detail: str) -> None:
+        """Count (and log, rate-limited) one rejection per message; ``why`` holds each message's number."""
+        for j, row in enumerate(rows.tolist()):
+            shown = "" if why is None else f" {why[j]}"
+            self.counters.reject(reason, f"{self.ids[row]}: {detail}{shown}")
+
+    def receive_references(self, messages: Sequence[ReferencePosture], *, wall: float) -> None:
+        """Keep each robot's newest reference (real time: by stamp, ``pairing.replaces``; one stamped
+        more than ``reference_timeout`` ahead of ``wall`` is refused)."""
+        refs = PostureColumns.of(messages, self.row)
+        t = self.table
+        for group in generations(refs.rows):
+            g = refs.take(group)
+            r = g.rows
+            take = np.ones(len(r), dtype=bool)
+            if self.clock != "lockstep":
+                # A planner restarted with another epoch counts seq from 0 again: stamps order references.
+                ahead = g.stamp - wall
+                future = ahead > self.reference_timeout
+                older = ~future & ~replaces(g.stamp, t.r_stamp[r], t.has_reference[r])
+                if future.any():
+                    self._reject("out_of_range", r[future], ahead[future], "reference stamped ahead by (s)")
+                if older.any():
+                    self._reject("out_of_order", r[older], g.stamp[older], "reference older than the newest, stamp")
+                take = ~future & ~older
+            r = r[take]
+            t.has_reference[r] = True
+            t.r_seq[r] = g.seq[take]
+            for name in ("stamp", "x", "y", "theta", "v", "omega"):
+                getattr(t, f"r_{name}")[r] = getattr(g, name)[take]
+            self._touched[r] = True
+
+    def receive_odometry(
+        self, messages: Sequence[Odometry], batched: np.ndarray, *, wall: float, now: float
+    ) -> Answers:
+        """Take each robot's odometry to answer (``batched[i]``: message i came in a batch). A resent
+        step is answered at once with the command it had: those answers are returned."""
+        odoms = PostureColumns.of(messages, self.row)
+        t = self.table
+        joined = False
+        answers = NO_ANSWERS
+        for group in generations(odoms.rows):
+            g = odoms.take(group)
+            r = g.rows
+            t.batched[r] = batched[group]
+            self._touched[r] = True
+            resent = t.answered[r] & (g.seq == t.last_seq[r])
+            if resent.any():
+                answers = answers + self._answers(r[resent])  # a resent step: the same answer
+            fresh = ~resent
+            behind = fresh & t.active[r] & (g.seq < t.last_seq[r])
+            behind |= fresh & ~behind & t.pending[r] & (g.seq < t.p_seq[r])
+            if behind.any():
+                self._reject("out_of_order", r[behind], g.seq[behind], "odometry older than the newest, seq")
+            take = fresh & ~behind
+            if self.clock != "lockstep":
+                age = wall - g.stamp
+                stale = take & (age > self.odometry_timeout)
+                if stale.any():
+                    self._reject("stale", r[stale], np.round(age[stale], 3), "odometry stamped this long ago (s)")
+                take &= ~stale
+            r = r[take]
+            newcomers = r[~t.active[r]]
+            for row in newcomers.tolist():
+                self.law.add(self.ids[row])
+                self.log.info("robot %s joined", self.ids[row])
+            if len(newcomers):
+                t.active[newcomers] = True
+                t.joined_at[newcomers] = now
+                joined = True
+            # The previous odometry was never answered: its robot keeps its last command one period longer.
+            self.superseded += int(np.count_nonzero(t.pending[r]))
+            t.pending[r] = True
+            t.p_seq[r] = g.seq[take]
+            for name in ("stamp", "x", "y", "theta", "v", "omega"):
+                getattr(t, f"p_{name}")[r] = getattr(g, name)[take]
+            t.last_odometry_at[r] = now
+        if joined:
+            self._refresh_law_rows()
+        return answers
+
+    def _refresh_law_rows(self) -> None:
+        active = np.flatnonzero(self.table.active)
+        self._law_rows[:] = -1
+        self._law_rows[active] = self.law.indices([self.ids[i] for i in active.tolist()])
+
+    # -- output --------------------------------------------------------------
+
+    def compute(self, *, now: float) -> Answers:
+        """Commands for every robot whose odometry can be answered now: tracking (eqs. 2-19) where its
+        reference is usable, braking (eq. 6) where it is stale or missing too long."""
+        t = self.table
+        # Only a robot with unanswered odometry can be ready or braking, and its state changes
+        # only when its odometry or reference arrives, or (real time) as its reference ages:
+        # each pass looks at the robots just heard from, and every robot pending only every 50 ms.
+        if self.clock != "lockstep" and now - self._last_full_pass > FULL_PASS_S:
+            pool, self._last_full_pass = t.pending.copy(), now
+        else:
+            pool = t.pending & self._touched
+        self._touched[:] = False
+        rows = np.flatnonzero(pool)
+        if len(rows) == 0:
+            return NO_ANSWERS
+        has_reference = t.has_reference[rows]
+        if self.clock == "lockstep":
+            ready = has_reference & same_step(t.p_seq[rows], t.r_seq[rows])
+            brake = np.zeros(len(rows), dtype=bool)
+        else:
+            fresh = usable(t.p_stamp[rows], t.r_stamp[rows], self.reference_timeout)
+            ready = has_reference & fresh
+            brake = (has_reference & ~fresh) | (~has_reference & (now - t.joined_at[rows] > self.reference_timeout))
+        braking, ready = rows[brake], rows[ready]
+        answers = self._brake(braking) if len(braking) else NO_ANSWERS
+        if len(ready) == 0:
+            return answers
+        for row in ready[t.braking[ready]].tolist():
+            self.log.info("robot %s: reference fresh again, tracking", self.ids[row])
+        t.braking[ready] = False
+        reference = ReferenceArrays(t.r_x[ready], t.r_y[ready], t.r_theta[ready], t.r_v[ready], t.r_omega[ready])
+        if self.clock != "lockstep":
+            reference = advance_reference(reference, t.p_stamp[ready] - t.r_stamp[ready])
+        inputs = ControlInputs(*reference, t.p_x[ready], t.p_y[ready], t.p_theta[ready], t.p_v[ready], t.p_omega[ready])
+        output = self.law.step(inputs, rows=self._law_rows[ready])
+        return answers + self._answer(ready, output.linear_accel, output.angular_accel)
+
+    def _brake(self, rows: np.ndarray) -> Answers:
+        """Command a stop within the box (eq. 6) to robots whose reference is stale."""
+        t = self.table
+        a, beta = braking_command(
+            t.p_v[rows], t.p_omega[rows], a_max=self.params.a_max, beta_max=self.params.beta_max, dt=self.params.dt
+        )
+        for row in rows[~t.braking[rows]].tolist():
+            self.log.warning("robot %s: reference stale or missing, braking", self.ids[row])
+        t.braking[rows] = True
+        return self._answer(rows, a, beta)
+
+    def _answer(self, rows: np.ndarray, linear_accel: np.ndarray, angular_accel: np.ndarray) -> Answers:
+        """Answer each robot's pending odometry with its command (same seq and stamp), and remember it."""
+        t = self.table
+        t.last_seq[rows] = t.p_seq[rows]
+        t.last_stamp[rows] = t.p_stamp[rows]
+        t.last_a[rows] = linear_accel
+        t.last_beta[rows] = angular_accel
+        t.answered[rows] = True
+        t.pending[rows] = False
+        t.commands[rows] += 1
+        return self._answers(rows)
+
+    def _answers(self, rows: np.ndarray) -> Answers:
+        """The last command of each robot ``rows``."""
+        t = self.table
+        ids = self.ids
+        commands = [
+            UncheckedCommand(robot_id=ids[row], seq=seq, stamp=stamp, linear_accel=a, angular_accel=beta)
+            for row, seq, stamp, a, beta in zip(
+                rows.tolist(), t.last_seq[rows].tolist(), t.last_stamp[rows].tolist(), t.last_a[rows].tolist(),
+                t.last_beta[rows].tolist(), strict=True,
+            )
+        ]  # fmt: skip
+        return Answers(commands, t.batched[rows], t.braking[rows])
+
+    def expire(self, *, now: float) -> list[str]:
+        """Forget robots whose odometry stopped (they left, or their link is down); returns who left."""
+        if self.clock == "lockstep":
+            return []  # a lockstep fleet waits for its slowest member; nobody times out
+        t = self.table
+        gone = np.flatnonzero(t.active & (now - t.last_odometry_at > self.odometry_timeout))
+        if len(gone) == 0:
+            return []
+        t.forget(gone)
+        left = [self.ids[row] for row in gone.tolist()]
+        for rid in left:
+            self.law.remove(rid)
+            self.log.warning("robot %s left: no odometry for %.2f s", rid, self.odometry_timeout)
+        self._refresh_law_rows()
+        return left
