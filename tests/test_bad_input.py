@@ -31,11 +31,11 @@ from zentrack.schemas.config import RobotLimits
 from zentrack.schemas.fleet import generated_fleet
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
 from zentrack.schemas.topics import BATCH_TOPICS, COMMAND, ODOMETRY, REFERENCE, STATUS, TOPICS, BatchTopic, Topic
-from zentrack.services import inbox as inbox_module
-from zentrack.services.controller.node import Controller
+from zentrack.services.controller.logic import ControllerLogic
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.robot_model import RobotState, robot_step
 from zentrack.services.robot_sim.node import RobotSim
+from zentrack.services.runtime import counters as counters_module
 from zentrack.services.runtime.counters import Counters, classify_rejection
 from zentrack.services.runtime.inbox import BatchInbox, Inbox
 
@@ -287,7 +287,7 @@ class FakeClock:
 @pytest.fixture
 def clock(monkeypatch: pytest.MonkeyPatch) -> Iterator[FakeClock]:
     fake = FakeClock()
-    monkeypatch.setattr(inbox_module, "time", fake)
+    monkeypatch.setattr(counters_module, "time", fake)
     yield fake
 
 
@@ -437,58 +437,88 @@ def test_robot_sim_refuses_a_command_for_a_step_not_taken(session: zenoh.Session
         sim.close()
 
 
-def test_controller_orders_references_by_stamp(session: zenoh.Session) -> None:
+def test_controller_orders_references_by_stamp() -> None:
     """Real time: the newest reference is the latest stamped one. An older one is refused and counted
     (it used to be dropped silently), one stamped in the future is refused, and one with a lower seq
-    but a newer stamp (a planner restarted with another epoch) or a huge seq is taken."""
+    but a newer stamp (a planner restarted with another epoch) or a huge seq is taken. The logic
+    runs with no session, given the clocks."""
     fleet = generated_fleet(robots=2, path="line", name=FLEET)
-    controller = Controller(session, fleet, clock="real-time")
-    try:
-        now = time.time()
+    controller = ControllerLogic(fleet, clock="real-time")
+    now = time.time()
 
-        def reference(seq: int, stamp: float) -> ReferencePosture | None:
-            message = ReferencePosture(robot_id="r0", seq=seq, stamp=stamp, x=0.0, y=0.0, theta=0.0, v=1.0, omega=0.0)
-            controller.receive([(REFERENCE, message)])
-            return controller.reference_of("r0")
+    def reference(seq: int, stamp: float) -> ReferencePosture | None:
+        message = ReferencePosture(robot_id="r0", seq=seq, stamp=stamp, x=0.0, y=0.0, theta=0.0, v=1.0, omega=0.0)
+        controller.receive([(REFERENCE, message)], wall=now, now=time.monotonic())
+        return controller.reference_of("r0")
 
-        assert reference(500, now) is not None
-        assert reference(499, now - 0.02).seq == 500  # type: ignore[union-attr]
-        assert reference(10**15, now + 0.02).seq == 10**15  # type: ignore[union-attr]
-        assert reference(3, now + 0.04).seq == 3  # type: ignore[union-attr]
-        assert reference(4, now + 3600.0).seq == 3  # type: ignore[union-attr]
-        assert controller.counters.snapshot()["rejected"] == {"out_of_order": 1, "out_of_range": 1}
-    finally:
-        controller.close()
+    assert reference(500, now) is not None
+    assert reference(499, now - 0.02).seq == 500  # type: ignore[union-attr]
+    assert reference(10**15, now + 0.02).seq == 10**15  # type: ignore[union-attr]
+    assert reference(3, now + 0.04).seq == 3  # type: ignore[union-attr]
+    assert reference(4, now + 3600.0).seq == 3  # type: ignore[union-attr]
+    assert controller.counters.snapshot()["rejected"] == {"out_of_order": 1, "out_of_range": 1}
 
 
-def test_controller_refuses_stale_and_out_of_order_odometry_and_answers_a_duplicate_alike(
-    session: zenoh.Session,
-) -> None:
+def test_controller_refuses_stale_and_out_of_order_odometry_and_answers_a_duplicate_alike() -> None:
     """Odometry stamped more than odometry_timeout ago is refused ('stale'), one older than the step
     answered is refused ('out_of_order'), and the same step again is answered with the same command,
     not recomputed (the shunting state advances once per step)."""
     fleet = generated_fleet(robots=2, path="line", name=FLEET)
-    controller = Controller(session, fleet, clock="real-time")
-    try:
-        now = time.time()
+    controller = ControllerLogic(fleet, clock="real-time")
+    now = time.time()
+    clocks = {"wall": now, "now": 100.0}
 
-        def odometry(seq: int, stamp: float) -> tuple[Topic, Odometry]:
-            return ODOMETRY, Odometry(robot_id="r0", seq=seq, stamp=stamp, x=0.0, y=1.0, theta=0.0, v=1.0, omega=0.0)
+    def odometry(seq: int, stamp: float) -> tuple[Topic, Odometry]:
+        return ODOMETRY, Odometry(robot_id="r0", seq=seq, stamp=stamp, x=0.0, y=1.0, theta=0.0, v=1.0, omega=0.0)
 
-        reference = ReferencePosture(robot_id="r0", seq=1, stamp=now, x=0.0, y=0.0, theta=0.0, v=1.0, omega=0.0)
-        controller.receive([(REFERENCE, reference), odometry(10, now)])
-        assert controller.compute() == 1
-        answer = controller.last_command_of("r0")
-        sent = controller.counters.snapshot()["sent"]
-        controller.receive([odometry(10, now)])  # the same step again
-        assert controller.counters.snapshot()["sent"] == sent + 1
-        assert controller.last_command_of("r0") == answer and controller.pending_of("r0") is None
-        controller.receive([odometry(9, now - 0.02)])
-        controller.receive([odometry(11, now - 2.0)])
-        assert controller.pending_of("r0") is None
-        assert controller.counters.snapshot()["rejected"] == {"out_of_order": 1, "stale": 1}
-    finally:
-        controller.close()
+    reference = ReferencePosture(robot_id="r0", seq=1, stamp=now, x=0.0, y=0.0, theta=0.0, v=1.0, omega=0.0)
+    assert len(controller.receive([(REFERENCE, reference), odometry(10, now)], **clocks)) == 0
+    answers = controller.compute(now=100.0)
+    assert [c.seq for c in answers.commands] == [10] and not answers.braking.any()
+    answer = controller.last_command_of("r0")
+    assert answer is not None and answers.commands[0].linear_accel == answer.linear_accel
+    resent = controller.receive([odometry(10, now)], **clocks)  # the same step again
+    assert [(c.seq, c.linear_accel, c.angular_accel) for c in resent.commands] == [
+        (10, answer.linear_accel, answer.angular_accel)
+    ]
+    assert len(controller.compute(now=100.0)) == 0  # answered already: not recomputed
+    assert controller.last_command_of("r0") == answer and controller.pending_of("r0") is None
+    controller.receive([odometry(9, now - 0.02)], **clocks)
+    controller.receive([odometry(11, now - 2.0)], **clocks)
+    assert controller.pending_of("r0") is None
+    assert controller.counters.snapshot()["rejected"] == {"out_of_order": 1, "stale": 1}
+
+
+def test_controller_brakes_on_a_stale_reference_and_forgets_a_robot_that_left() -> None:
+    """Real time, with the clocks given: a reference more than reference_timeout older than the
+    odometry gives the braking command (eq. 6); without odometry for odometry_timeout the robot
+    leaves, and it starts afresh when it comes back."""
+    fleet = generated_fleet(robots=1, path="line", name=FLEET)
+    controller = ControllerLogic(fleet, clock="real-time")
+    wall = time.time()
+    reference = ReferencePosture(robot_id="r0", seq=1, stamp=wall, x=0.0, y=0.0, theta=0.0, v=1.0, omega=0.0)
+    controller.receive([(REFERENCE, reference)], wall=wall, now=0.0)
+    timeout = fleet.services.reference_timeout
+    for seq, age, braking in ((1, 0.0, False), (2, timeout + 0.01, True), (3, 0.0, False)):
+        message = Odometry(robot_id="r0", seq=seq, stamp=wall + age, x=0.0, y=0.0, theta=0.0, v=0.8, omega=0.1)
+        controller.receive([(ODOMETRY, message)], wall=wall + age, now=age)
+        answers = controller.compute(now=age)
+        assert [c.seq for c in answers.commands] == [seq] and answers.braking.tolist() == [braking]
+        if braking:
+            a, beta = braking_command(
+                np.array([0.8]), np.array([0.1]), a_max=fleet.controller.a_max,
+                beta_max=fleet.controller.beta_max, dt=fleet.controller.dt,
+            )  # fmt: skip
+            assert (answers.commands[0].linear_accel, answers.commands[0].angular_accel) == (a[0], beta[0])
+        if seq == 2:  # fresh again for the next step
+            fresh = msgspec.structs.replace(reference, seq=2, stamp=wall + 2 * timeout)
+            controller.receive([(REFERENCE, fresh)], wall=wall + age, now=age)
+            wall += 2 * timeout
+    assert controller.expire(now=0.1) == []
+    assert controller.expire(now=fleet.services.odometry_timeout + 0.1) == ["r0"]
+    assert controller.last_command_of("r0") is None and controller.robot_states()["r0"] == {
+        "active": False, "state": "idle", "last_seq": -1, "commands": 3,
+    }  # fmt: skip
 
 
 @settings(max_examples=200, deadline=None)
