@@ -206,11 +206,13 @@ def check(
     ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as one JSON object.")] = False,
 ) -> None:
-    """Process replay: feed the recorded references and odometry through a fresh controller.
+    """Process replay: feed the recorded references and odometry through the controller of this checkout.
 
-    Its commands are compared with the recorded ones, step by step; the exit
-    code is 1 when any differs by more than --tolerance (or nothing could be
-    checked). The controller parameters are the recorded fleet's unless
+    That is the controller service's own logic, with the recorded fleet's
+    timeouts ([services]), fed in the recorded receive order at the recorded
+    receive times. Its commands are compared with the recorded ones, step by
+    step; the exit code is 1 when any differs by more than --tolerance (or
+    nothing could be checked). The controller parameters are the recorded fleet's unless
     --params, --A or --ce change them: that is how a change to the controller
     is checked against recorded runs.
     """
@@ -224,7 +226,7 @@ def check(
             tolerance = DEFAULT_TOLERANCE.get(log.clock, DEFAULT_TOLERANCE["lockstep"])
         elif not tolerance >= 0:
             raise fail(f"--tolerance must be >= 0, got {tolerance}")
-        result = process_replay(read_streams(log), chosen, clock=log.clock, tolerance=tolerance)
+        result = process_replay(read_streams(log), fleet, params=chosen, clock=log.clock, tolerance=tolerance)
         if json_out:
             typer.echo(
                 json.dumps(

@@ -42,13 +42,15 @@ from fleet_helpers import (
 from log_helpers import ENCODE, Item, assert_valid_mcap, step_messages, wire_items
 from mcap.reader import make_reader
 
-from zentrack.schemas.config import ControllerParams
 from zentrack.schemas.fleet import FleetConfig, generated_fleet
-from zentrack.schemas.messages import Odometry
-from zentrack.schemas.topics import parse_batch_key, parse_key
+from zentrack.schemas.messages import Odometry, ReferencePosture
+from zentrack.schemas.settings import ServiceSettings
+from zentrack.schemas.topics import ODOMETRY, REFERENCE, parse_batch_key, parse_key
+from zentrack.services.controller.logic import ControllerLogic
+from zentrack.services.core.reference_path import ReferencePaths, posture_at
 from zentrack.services.logs.log_tools import read_streams, run_columns
 from zentrack.services.logs.mcap_log import McapLog, recover
-from zentrack.services.logs.process_replay import process_replay
+from zentrack.services.logs.process_replay import DEFAULT_TOLERANCE, process_replay
 from zentrack.services.recorder.logic import FleetRecording
 
 
@@ -198,7 +200,7 @@ def test_streams_and_process_replay_are_the_same_on_both_wires(tmp_path: Path) -
             for entries in (robot.odometry, robot.references, robot.commands):
                 assert [m.seq for _, m in entries] == list(range(40))
                 assert [t for t, _ in entries] == sorted(t for t, _ in entries)
-        check = process_replay(streams, ControllerParams(), clock="lockstep")
+        check = process_replay(streams, fleet, clock="lockstep")
         results[wire] = (
             {rid: (r.odometry, r.references, r.commands) for rid, r in streams.items()},
             only_r1["r1"].odometry,
@@ -265,6 +267,73 @@ def test_real_time_run_checks_and_reports_like_the_launcher(tmp_path: Path, wire
     report = run_cli("log", "report", str(recording), "--out", str(out), timeout=60)
     assert report.returncode == 0, report.stdout + report.stderr
     assert json.loads((out / "metrics.json").read_text())["robots"] == json.loads(summary.read_text())["robots"]
+
+
+def _gap_recording(path: Path, fleet: FleetConfig, *, steps: int, gap: range) -> None:
+    """A real-time run of ``fleet`` with no reference in the steps ``gap``, written by the recorder's
+    write path. Its commands are the controller logic's, with the fleet's ``[services]``, fed as a
+    controller receives: reference k, then odometry k, 1 ms after the period's tick. The recorder
+    gets them in the other order (odometry k at 2 ms, reference k at 3 ms, the command at 4 ms): a
+    reference racing its odometry, as in a live run."""
+    dt = fleet.controller.dt
+    epoch = time.time() - 60.0
+    paths = ReferencePaths.from_specs(fleet.robots)
+    controller = ControllerLogic(fleet, clock="real-time")
+    items: list[Item] = []
+    for k in range(steps):
+        tick = epoch + k * dt
+        at = int(tick * 1e9)
+        p = posture_at(paths, np.full(len(fleet.robots), k * dt))
+        references = [
+            ReferencePosture(robot_id=r.id, seq=k, stamp=tick, x=float(p.x[i]), y=float(p.y[i]),
+                             theta=float(p.theta[i]), v=float(p.v[i]), omega=float(p.omega[i]))
+            for i, r in enumerate(fleet.robots)
+        ] if k not in gap else []  # fmt: skip
+        odometry = [
+            Odometry(robot_id=r.id, seq=k, stamp=tick, x=float(p.x[i]) - 0.2, y=float(p.y[i]) + 0.3,
+                     theta=float(p.theta[i]) + 0.1, v=0.9 * float(p.v[i]), omega=float(p.omega[i]))
+            for i, r in enumerate(fleet.robots)
+        ]  # fmt: skip
+        received = tick + 0.001
+        controller.receive([(REFERENCE, m) for m in references], wall=received, now=received)
+        controller.receive([(ODOMETRY, m) for m in odometry], wall=received, now=received)
+        commands = controller.compute(now=received).commands
+        items += wire_items(fleet.name, "odom", odometry, at + 2_000_000, batched=False)
+        items += wire_items(fleet.name, "reference", references, at + 3_000_000, batched=False)
+        items += wire_items(fleet.name, "cmd", commands, at + 4_000_000, batched=False)
+    with path.open("wb") as handle:
+        recording = FleetRecording(handle, fleet, clock="real-time", epoch=epoch)
+        recording.write(items)
+        recording.finish()
+
+
+@pytest.mark.timeout(60)
+def test_log_check_judges_a_run_with_its_recorded_reference_timeout(tmp_path: Path) -> None:
+    """A run made with reference_timeout = 0.2 s ([services]) and a 0.3 s gap in the references: its
+    controller braked for the last periods of the gap. ``log check`` replays it with the recorded 0.2
+    and passes, though the recorder got every reference after its odometry (the end of the gap only
+    matches in the order the controller had); judged with the old fixed 0.5 s it would not match."""
+    base = generated_fleet(robots=2, path="mixed", name="gap")
+    fleet = msgspec.structs.replace(base, services=ServiceSettings(reference_timeout=0.2))
+    recording = tmp_path / "gap.mcap"
+    _gap_recording(recording, fleet, steps=120, gap=range(50, 65))  # 15 periods of 20 ms: 0.3 s
+    with McapLog(recording) as log:
+        recorded = log.fleet()
+        streams = read_streams(log)
+    assert recorded.services.reference_timeout == 0.2 and log.clock == "real-time"
+    result = process_replay(streams, recorded, clock="real-time", tolerance=DEFAULT_TOLERANCE["real-time"])
+    assert result.passed and result.steps == 2 * 120, result
+    # Steps 60-64 (and 59, 0.2 s after step 49 up to the rounding of the stamps): the newest
+    # reference, step 49's, more than 0.2 s older than the odometry.
+    assert all(5 <= r.braked <= 6 and r.no_reference == 0 for r in result.robots.values()), result.robots
+    old = msgspec.structs.replace(recorded, services=ServiceSettings(reference_timeout=0.5))
+    judged_old = process_replay(streams, old, clock="real-time", tolerance=DEFAULT_TOLERANCE["real-time"])
+    assert not judged_old.passed and judged_old.max_diff > 1e-3
+    assert all(r.braked == 0 for r in judged_old.robots.values())
+    check = run_cli("log", "check", str(recording), "--json", timeout=45)
+    assert check.returncode == 0, check.stdout + check.stderr
+    cli = json.loads(check.stdout)
+    assert cli["passed"] and cli["steps"] == 2 * 120 and all(r["braked"] >= 5 for r in cli["robots"].values())
 
 
 # -- durability ----------------------------------------------------------------------

@@ -44,6 +44,7 @@ bookkeeping (docs/performance.md, "Batched wire").
 
 from __future__ import annotations
 
+import copy
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -128,6 +129,16 @@ class ControllerLogic:
         self._touched = np.zeros(len(self.ids), dtype=bool)  # odometry or reference arrived since the last pass
         self.superseded = 0  # odometry replaced by a newer one before it was answered
         self._last_full_pass = -np.inf
+
+    def fork(self) -> ControllerLogic:
+        """An independent copy of every robot's state (sharing the counters and the log), to try an
+        alternative input on: process replay tries each order a recording leaves open."""
+        other = copy.copy(self)
+        other.table = self.table.copy()
+        other.law = copy.deepcopy(self.law, {id(self.params): self.params})  # the parameters are frozen
+        other._law_rows = self._law_rows.copy()
+        other._touched = self._touched.copy()
+        return other
 
     # -- what it knows ---------------------------------------------------------
 

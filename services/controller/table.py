@@ -31,6 +31,12 @@ class RobotTable:
         self.last_seq = np.full(n, -1, dtype=np.int64)
         self.last_stamp, self.last_a, self.last_beta = zeros(), zeros(), zeros()
 
+    def copy(self) -> RobotTable:
+        """An independent copy (every column copied)."""
+        other = RobotTable.__new__(RobotTable)
+        other.__dict__.update({name: column.copy() for name, column in self.__dict__.items()})
+        return other
+
     def forget(self, rows: np.ndarray) -> None:
         """A robot that left: it starts afresh if it comes back."""
         self.active[rows] = self.pending[rows] = self.answered[rows] = self.braking[rows] = False

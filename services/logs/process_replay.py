@@ -1,36 +1,83 @@
-"""Process replay: a recording's odometry and references fed through a fresh controller, and its commands
-compared with the recorded ones (``zentrack log check``)."""
+"""Process replay: a recording's odometry and references fed through the controller's own logic, and its
+commands compared with the recorded ones (``zentrack log check``).
+
+The controller here is ``ControllerLogic``, the code the controller service
+runs, built from the recording's fleet (its ``[controller]`` parameters,
+unless the caller changes them, and its ``[services]`` timeouts, as the
+recorder stored them). Each robot is replayed by a logic of its own: the
+controller's decisions for one robot never depend on another's. The inputs go
+in as the recorder received them, one message at a time, with its receive
+time (``log_time``) as both of the logic's clocks: the wall clock of the
+stale and future checks, and the monotonic one of joins and expiry. What the
+logic answers is compared with the recorded command of the same ``seq``.
+
+What the check sees, and what it cannot:
+
+* It steps only the odometry the recorded controller answered (a command with
+  its ``seq`` exists): an unanswered one was replaced by a newer one in the
+  same pass of the controller's loop, or refused, and stepping it would
+  advance the shunting state once more than the controller did.
+* Lockstep: step k pairs odometry k with reference k whatever their order,
+  so the order of arrival does not matter and the check is exact (default
+  tolerance 1e-9).
+* Real time: a reference and the odometry of the same period race to the
+  controller and to the recorder, and may reach them in different orders.
+  The recording bounds the controller's order: a reference the recorder had
+  ``REORDER_SLACK_S`` before an odometry was at the controller before it, and
+  one the recorder got after the odometry's command was not. Every order in
+  between (which of the racing references came before the odometry) is
+  tried on a ``fork`` of the logic, the recorded order first; the first
+  within the tolerance, else the closest, is kept and the replay goes on
+  from it. A reference brought to the odometry's stamp along its arc is one
+  posture up to the rounding of Unix-time stamps (2.4e-7 s), which moves a
+  command by about 1e-6, so the order mostly shows only where it decides
+  braking or tracking; a change of the controller moves every order's
+  command (default tolerance 1e-4). The check cannot see a pass of the loop
+  that took several messages at once other than as one of these orders, nor
+  the controller's 50 ms cadence of expiry (it expires at each message).
+* A recorded command the replay never answered (it had no reference for the
+  step) is counted (``no_reference``), not compared.
+"""
 
 from __future__ import annotations
 
 import bisect
-from collections.abc import Iterator
-from dataclasses import dataclass
+import logging
+from dataclasses import dataclass, field
 
-import numpy as np
+import msgspec
 
 from zentrack.schemas.config import ControllerParams
+from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
-from zentrack.services.core.angles import FloatArray
-from zentrack.services.core.braking import braking_command
-from zentrack.services.core.control import ControlInputs, ShuntingActivities, control_step
-from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
+from zentrack.schemas.settings import Clock
+from zentrack.schemas.topics import ODOMETRY, REFERENCE
+from zentrack.services.controller.logic import Answers, ControllerLogic
 from zentrack.services.logs.log_tools import RobotStreams
+
+DEFAULT_TOLERANCE = {"lockstep": 1e-9, "real-time": 1e-4}
+"""Largest command difference (m/s², rad/s²) that passes, by the recording's clock (see the module)."""
+
+REORDER_SLACK_S = 0.05
+"""Real time: how much earlier than the recorder the controller may have received a message."""
+
+_QUIET = logging.getLogger("zentrack.log_check.controller")
+_QUIET.setLevel(logging.ERROR)  # the replayed robots' joins and brakes are counted in the result, not logged
 
 
 @dataclass
 class RobotCheck:
-    """How a fresh controller's commands compare with one robot's recorded ones."""
+    """How the controller logic's commands compare with one robot's recorded ones."""
 
     steps: int = 0
     max_linear_diff: float = 0.0
     max_angular_diff: float = 0.0
     first_seq_over: int | None = None
     unanswered: int = 0  # odometry the recorded controller did not answer (not stepped here either)
-    no_reference: int = 0  # answered odometry without its reference (lockstep: not checked)
+    no_reference: int = 0  # recorded commands the replay did not answer: it had no reference for the step
     braked: int = 0  # steps answered with the braking command (no usable reference)
-    ambiguous: int = 0  # steps where the controller may have had one of several references
-    resets: int = 0  # odometry gaps after which the controller starts the robot afresh (real time)
+    ambiguous: int = 0  # real time: steps a reference raced (several orders tried)
+    resets: int = 0  # robots that left (no odometry for odometry_timeout) and start afresh
 
     @property
     def max_diff(self) -> float:
@@ -57,201 +104,168 @@ class CheckResult:
 
 
 @dataclass
-class _Step:
-    reset: bool
-    candidates: list[ReferencePosture | None]  # what the controller may have had; None: it had none (brake)
-    odometry: Odometry
-    command: AccelerationCommand
+class _Outcome:
+    """What feeding some messages to a logic gave: its answers, and how many robots left."""
+
+    answers: list[Answers] = field(default_factory=list)
+    left: int = 0
 
 
-DEFAULT_TOLERANCE = {"lockstep": 1e-9, "real-time": 1e-4}
-"""Largest command difference (m/s², rad/s²) that passes, by the recording's clock (see ``process_replay``)."""
+def _feed(logic: ControllerLogic, message: Odometry | ReferencePosture, log_time: int, outcome: _Outcome) -> None:
+    """One message as one pass of the controller's loop, at the recorded receive time."""
+    at = log_time / 1e9
+    outcome.left += len(logic.expire(now=at))
+    topic = ODOMETRY if isinstance(message, Odometry) else REFERENCE
+    outcome.answers.append(logic.receive([(topic, message)], wall=at, now=at))
+    outcome.answers.append(logic.compute(now=at))
 
-REORDER_SLACK_S = 0.05
-"""Real time: how much earlier than the recorder the controller may have received a message."""
+
+class _RobotReplay:
+    """One robot's recording through a logic of its own, compared as it goes."""
+
+    def __init__(self, robot_id: str, streams: RobotStreams, fleet: FleetConfig, clock: str, tolerance: float):
+        chosen: Clock = "lockstep" if clock == "lockstep" else "real-time"
+        self.logic = ControllerLogic(fleet, clock=chosen, robots=[robot_id], log=_QUIET)
+        self.tolerance = tolerance
+        self.recorded: dict[int, tuple[int, AccelerationCommand]] = {}
+        for log_time, command in streams.commands:
+            self.recorded.setdefault(command.seq, (log_time, command))
+        self.check = RobotCheck()
+        self.stepped: set[int] = set()  # seqs answered since the robot (re)joined
+        self.expected: set[int] = set()  # seqs fed that the recorded controller answered
+
+    def difference(self, outcome: _Outcome) -> float:
+        """The largest difference of ``outcome``'s answers from the recorded commands."""
+        worst = 0.0
+        for answers in outcome.answers:
+            for command in answers.commands:
+                recorded = self.recorded.get(command.seq)
+                if recorded is not None:
+                    c = recorded[1]
+                    worst = max(worst, abs(command.linear_accel - c.linear_accel))
+                    worst = max(worst, abs(command.angular_accel - c.angular_accel))
+        return worst
+
+    def commit(self, outcome: _Outcome) -> None:
+        """Count and compare what was answered."""
+        check = self.check
+        if outcome.left:
+            check.resets += outcome.left
+            self.stepped.clear()  # a robot that comes back starts afresh, its seq too
+        for answers in outcome.answers:
+            for command, braked in zip(answers.commands, answers.braking.tolist(), strict=True):
+                recorded = self.recorded.get(command.seq)
+                if recorded is None or command.seq in self.stepped:
+                    continue  # a resent step, answered alike
+                self.stepped.add(command.seq)
+                self.expected.discard(command.seq)
+                c = recorded[1]
+                linear = abs(command.linear_accel - c.linear_accel)
+                angular = abs(command.angular_accel - c.angular_accel)
+                check.steps += 1
+                check.braked += int(braked)
+                check.max_linear_diff = max(check.max_linear_diff, linear)
+                check.max_angular_diff = max(check.max_angular_diff, angular)
+                if check.first_seq_over is None and max(linear, angular) > self.tolerance:
+                    check.first_seq_over = command.seq
+
+    def feed(self, message: Odometry | ReferencePosture, log_time: int) -> None:
+        outcome = _Outcome()
+        _feed(self.logic, message, log_time, outcome)
+        self.commit(outcome)
+
+    def odometry(self, odometry: Odometry, log_time: int) -> bool:
+        """Whether to step it: the recorded controller answered it."""
+        if odometry.seq not in self.recorded:
+            self.check.unanswered += 1
+            return False
+        if odometry.seq not in self.stepped:
+            self.expected.add(odometry.seq)
+        return True
+
+    def racing(self, odometry: Odometry, log_time: int, racing: list[tuple[int, ReferencePosture]]) -> int:
+        """Real time: feed ``odometry`` after each prefix of the references ``racing`` it; keep the best
+        order (the recorded one first). Returns how many of them went before it."""
+        recorded_order = sum(1 for t, _ in racing if t <= log_time)
+        orders = [recorded_order, *(m for m in range(len(racing) + 1) if m != recorded_order)]
+        best: tuple[float, int, ControllerLogic, _Outcome] | None = None
+        for m in orders:
+            logic, outcome = self.logic.fork(), _Outcome()
+            for t, reference in racing[:m]:
+                _feed(logic, reference, t, outcome)
+            _feed(logic, odometry, log_time, outcome)
+            answered = any(c.seq == odometry.seq for a in outcome.answers for c in a.commands)
+            score = self.difference(outcome) if answered else float("inf")
+            if best is None or score < best[0]:
+                best = (score, m, logic, outcome)
+            if score <= self.tolerance:
+                break
+        assert best is not None
+        _, m, self.logic, outcome = best
+        self.commit(outcome)
+        return m
+
+    def finish(self) -> RobotCheck:
+        self.check.no_reference = len(self.expected)
+        return self.check
 
 
-def _robot_steps(
-    streams: RobotStreams, clock: str, check: RobotCheck, *, reference_timeout: float, odometry_timeout: float
-) -> list[_Step]:
-    """The control steps the recorded controller computed for a robot, with the inputs it may have had."""
-    commands: dict[int, tuple[int, AccelerationCommand]] = {}
-    for log_time, recorded in streams.commands:
-        commands.setdefault(recorded.seq, (log_time, recorded))
-    steps: list[_Step] = []
-    done: set[int] = set()
-    if clock == "lockstep":
-        # Step k waits for the reference of step k (same seq), whatever order they arrived in.
-        by_seq: dict[int, ReferencePosture] = {}
-        for _, published in streams.references:
-            by_seq.setdefault(published.seq, published)
-        for _, odometry in streams.odometry:
-            if odometry.seq in done:
-                continue  # a resent step is answered with the same command, not recomputed
-            done.add(odometry.seq)
-            answer = commands.get(odometry.seq)
-            if answer is None:
-                check.unanswered += 1
-                continue
-            reference = by_seq.get(odometry.seq)
-            if reference is None:
-                check.no_reference += 1
-                continue
-            steps.append(_Step(False, [reference], odometry, answer[1]))
-        return steps
-    # Real time: the controller answers with the newest reference (by stamp) it has when it
-    # computes. That is at the latest the newest one the recorder had when the command reached
-    # it, and at the earliest the newest one a little before the odometry reached the recorder:
-    # every reference that was the newest in between is a candidate.
-    times = [t for t, _ in streams.references]
-    newest_upto: list[ReferencePosture] = []
-    for _, reference in streams.references:
-        newest_upto.append(
-            reference if not newest_upto or reference.stamp >= newest_upto[-1].stamp else newest_upto[-1]
-        )
-    last_odometry_at: int | None = None
-    reset = False  # the robot left (no odometry for odometry_timeout) since the last step
+def _replay_lockstep(replay: _RobotReplay, streams: RobotStreams) -> None:
+    for log_time, message in streams.events:
+        if isinstance(message, Odometry) and not replay.odometry(message, log_time):
+            continue
+        replay.feed(message, log_time)
+
+
+def _replay_real_time(replay: _RobotReplay, streams: RobotStreams) -> None:
+    references = streams.references
+    times = [t for t, _ in references]
+    fed = 0  # references fed so far, in receive order
+    slack = int(REORDER_SLACK_S * 1e9)
     for log_time, odometry in streams.odometry:
-        if last_odometry_at is not None and (log_time - last_odometry_at) / 1e9 > odometry_timeout:
-            reset = bool(steps)
-            done.clear()  # a robot that comes back starts afresh, its seq too
-        last_odometry_at = log_time
-        if odometry.seq in done:
+        if not replay.odometry(odometry, log_time):
             continue
-        done.add(odometry.seq)
-        answer = commands.get(odometry.seq)
-        if answer is None:
-            check.unanswered += 1
+        # At the controller before this odometry for sure: what the recorder had well before it.
+        certain = bisect.bisect_left(times, log_time - slack, lo=fed)
+        for t, reference in references[fed:certain]:
+            replay.feed(reference, t)
+        fed = max(fed, certain)
+        # Racing it: what the recorder got from then until the odometry's command.
+        answered_at = replay.recorded[odometry.seq][0]
+        until = max(fed, bisect.bisect_left(times, max(answered_at, log_time + 1), lo=fed))
+        if until == fed:
+            replay.feed(odometry, log_time)
             continue
-        first = bisect.bisect_left(times, log_time - int(REORDER_SLACK_S * 1e9))
-        last = bisect.bisect_left(times, answer[0])
-        candidates: list[ReferencePosture | None] = [] if first else [None]
-        for i in range(max(first - 1, 0), last):
-            if not candidates or newest_upto[i] is not candidates[-1]:
-                candidates.append(newest_upto[i])
-        if not candidates:
-            candidates = [None]
-        # A reference too old for the odometry means braking, as having none does.
-        usable = [r if r is not None and odometry.stamp - r.stamp <= reference_timeout else None for r in candidates]
-        unique = list(dict.fromkeys(usable))
-        check.ambiguous += int(len(unique) > 1)
-        check.resets += int(reset)
-        steps.append(_Step(reset, unique, odometry, answer[1]))
-        reset = False
-    return steps
-
-
-def _candidate_commands(
-    plans: dict[str, list[_Step]],
-    j: int,
-    c: int,
-    braking: list[str],
-    ready: list[str],
-    v_s1: FloatArray,
-    omega_s1: FloatArray,
-    row: dict[str, int],
-    params: ControllerParams,
-    clock: str,
-) -> Iterator[tuple[str, float, float, float, float, bool]]:
-    """(robot, a, β, new v_s1, new ω_s1, braked) of candidate ``c`` of step ``j``, for the robots given."""
-    column = np.array
-    if braking:
-        odoms = [plans[r][j].odometry for r in braking]
-        a, beta = braking_command(
-            column([o.v for o in odoms]), column([o.omega for o in odoms]),
-            a_max=params.a_max, beta_max=params.beta_max, dt=params.dt,
-        )  # fmt: skip
-        for r, a_c, b_c in zip(braking, a.tolist(), beta.tolist(), strict=True):
-            yield r, a_c, b_c, float(v_s1[row[r]]), float(omega_s1[row[r]]), True
-    if not ready:
-        return
-    refs = [plans[r][j].candidates[c] for r in ready]
-    odoms = [plans[r][j].odometry for r in ready]
-    reference = ReferenceArrays(
-        column([x.x for x in refs]), column([x.y for x in refs]),  # type: ignore[union-attr]
-        column([x.theta for x in refs]), column([x.v for x in refs]),  # type: ignore[union-attr]
-        column([x.omega for x in refs]),  # type: ignore[union-attr]
-    )  # fmt: skip
-    if clock != "lockstep":
-        elapsed = column([o.stamp - x.stamp for o, x in zip(odoms, refs, strict=True)])  # type: ignore[union-attr]
-        reference = advance_reference(reference, elapsed)
-    inputs = ControlInputs(
-        *reference,
-        column([o.x for o in odoms]), column([o.y for o in odoms]), column([o.theta for o in odoms]),
-        column([o.v for o in odoms]), column([o.omega for o in odoms]),
-    )  # fmt: skip
-    rows = np.array([row[r] for r in ready], dtype=np.intp)
-    updated, output = control_step(ShuntingActivities(v_s1[rows], omega_s1[rows]), inputs, params)
-    yield from zip(
-        ready, output.linear_accel.tolist(), output.angular_accel.tolist(),
-        updated.v_s1.tolist(), updated.omega_s1.tolist(), [False] * len(ready), strict=True,
-    )  # fmt: skip
+        replay.check.ambiguous += 1
+        fed += replay.racing(odometry, log_time, references[fed:until])
+    for t, reference in references[fed:]:
+        replay.feed(reference, t)
 
 
 def process_replay(
     streams: dict[str, RobotStreams],
-    params: ControllerParams,
+    fleet: FleetConfig,
     *,
     clock: str,
     tolerance: float = 1e-9,
-    reference_timeout: float = 0.5,
-    odometry_timeout: float = 0.5,
+    params: ControllerParams | None = None,
 ) -> CheckResult:
-    """Feed each robot's recorded inputs through a fresh controller; compare with the recorded commands.
+    """Feed each robot's recorded inputs through ``ControllerLogic`` built from ``fleet`` (with the
+    controller parameters ``params`` when given); compare with the recorded commands (see the module).
 
-    This is ``TrackingController.step`` unrolled: each robot's shunting
-    activities (v_s1, ω_s1) start at zero and advance by ``control_step`` on
-    every step the recorded controller tracked (a braking step leaves them
-    as they are, as the controller does). All robots' j-th steps are computed
-    in one vectorised call, as the controller service computes whatever
-    robots are ready; a robot's state only depends on its own steps. Where
-    the recording leaves open which of several references the controller had
-    (real time: a reference and the odometry of the same period race to it),
-    each is tried and the closest command is taken. Brought to the
-    odometry's stamp they are one posture up to the rounding of Unix-time
-    stamps (2.4e-7 s), which moves a command by about 1e-6 at most, while a
-    change of the controller moves every candidate's command: hence the
-    looser default tolerance for real-time recordings (``DEFAULT_TOLERANCE``).
-    A lockstep recording has one candidate per step and checks exactly.
+    A robot of the recording that is not the fleet's is left out (the recorder keeps only the fleet's).
     """
-    checks = {rid: RobotCheck() for rid in streams}
-    plans = {
-        rid: _robot_steps(s, clock, checks[rid], reference_timeout=reference_timeout, odometry_timeout=odometry_timeout)
-        for rid, s in streams.items()
-    }
-    robots = list(plans)
-    row = {rid: i for i, rid in enumerate(robots)}
-    v_s1 = np.zeros(len(robots))
-    omega_s1 = np.zeros(len(robots))
-    longest = max((len(p) for p in plans.values()), default=0)
-    for j in range(longest):
-        present = [rid for rid in robots if j < len(plans[rid])]
-        for rid in present:
-            if plans[rid][j].reset:
-                v_s1[row[rid]] = omega_s1[row[rid]] = 0.0
-        # best[rid] = (difference, a, β, new v_s1, new ω_s1, braked) of the closest candidate so far
-        best: dict[str, tuple[float, float, float, float, float, bool]] = {}
-        for c in range(max(len(plans[rid][j].candidates) for rid in present)):
-            braking = [r for r in present if c < len(plans[r][j].candidates) and plans[r][j].candidates[c] is None]
-            ready = [r for r in present if c < len(plans[r][j].candidates) and plans[r][j].candidates[c] is not None]
-            for r, a_c, b_c, v, w, braked in _candidate_commands(
-                plans, j, c, braking, ready, v_s1, omega_s1, row, params, clock
-            ):  # fmt: skip
-                command = plans[r][j].command
-                difference = max(abs(a_c - command.linear_accel), abs(b_c - command.angular_accel))
-                if r not in best or difference < best[r][0]:
-                    best[r] = (difference, a_c, b_c, v, w, braked)
-        for rid in present:
-            step = plans[rid][j]
-            _, a_c, b_c, v, w, braked = best[rid]
-            v_s1[row[rid]], omega_s1[row[rid]] = v, w
-            check = checks[rid]
-            check.steps += 1
-            check.braked += int(braked)
-            linear = abs(a_c - step.command.linear_accel)
-            angular = abs(b_c - step.command.angular_accel)
-            check.max_linear_diff = max(check.max_linear_diff, linear)
-            check.max_angular_diff = max(check.max_angular_diff, angular)
-            if check.first_seq_over is None and max(linear, angular) > tolerance:
-                check.first_seq_over = step.odometry.seq
-    return CheckResult(robots=checks, tolerance=tolerance, params=params)
+    if params is not None:
+        fleet = msgspec.structs.replace(fleet, controller=params)
+    served = {r.id for r in fleet.robots}
+    checks: dict[str, RobotCheck] = {}
+    for robot_id, robot_streams in streams.items():
+        if robot_id not in served:
+            continue
+        replay = _RobotReplay(robot_id, robot_streams, fleet, clock, tolerance)
+        if clock == "lockstep":
+            _replay_lockstep(replay, robot_streams)
+        else:
+            _replay_real_time(replay, robot_streams)
+        checks[robot_id] = replay.finish()
+    return CheckResult(robots=checks, tolerance=tolerance, params=fleet.controller)
