@@ -5,9 +5,9 @@
   from the batches alike (so nothing downstream knows the wire).
 * ``replay``: the recorded payloads republished on their original keys, byte
   for byte, in order, with the recorded timing scaled.
-* ``process_replay``: the recorded references and odometry fed through a fresh
-  ``TrackingController``, paired as the controller service pairs them, and
-  its commands compared with the recorded ones.
+* ``process_replay`` (its own module): the recorded references and odometry
+  fed through the controller service's logic, and its commands compared with
+  the recorded ones.
 * ``run_columns``: each robot's run rebuilt with ``core.run_record`` (so the
   report's metrics are the launcher's).
 """

@@ -18,8 +18,11 @@ What the check sees, and what it cannot:
   same pass of the controller's loop, or refused, and stepping it would
   advance the shunting state once more than the controller did.
 * Lockstep: step k pairs odometry k with reference k whatever their order,
-  so the order of arrival does not matter and the check is exact (default
-  tolerance 1e-9).
+  and step k + 1 starts only once step k is answered, so the inputs go in
+  step by step (in receive order within a step: the recorder may get
+  neighbouring steps' messages overtaking each other) and the check is exact
+  (default tolerance 1e-9). A recording whose ``seq`` starts again (a
+  lockstep fleet restarted into the same file) is not checked correctly.
 * Real time: a reference and the odometry of the same period race to the
   controller and to the recorder, and may reach them in different orders.
   The recording bounds the controller's order: a reference the recorder had
@@ -211,7 +214,9 @@ class _RobotReplay:
 
 
 def _replay_lockstep(replay: _RobotReplay, streams: RobotStreams) -> None:
-    for log_time, message in streams.events:
+    # Step k + 1 starts only once step k is answered, so the controller got the steps in order;
+    # on their way to the recorder, neighbouring steps' messages can overtake each other.
+    for log_time, message in sorted(streams.events, key=lambda e: e[1].seq):
         if isinstance(message, Odometry) and not replay.odometry(message, log_time):
             continue
         replay.feed(message, log_time)
