@@ -177,7 +177,7 @@ class _RobotReplay:
         _feed(self.logic, message, log_time, outcome)
         self.commit(outcome)
 
-    def odometry(self, odometry: Odometry, log_time: int) -> bool:
+    def odometry(self, odometry: Odometry) -> bool:
         """Whether to step it: the recorded controller answered it."""
         if odometry.seq not in self.recorded:
             self.check.unanswered += 1
@@ -217,7 +217,7 @@ def _replay_lockstep(replay: _RobotReplay, streams: RobotStreams) -> None:
     # Step k + 1 starts only once step k is answered, so the controller got the steps in order;
     # on their way to the recorder, neighbouring steps' messages can overtake each other.
     for log_time, message in sorted(streams.events, key=lambda e: e[1].seq):
-        if isinstance(message, Odometry) and not replay.odometry(message, log_time):
+        if isinstance(message, Odometry) and not replay.odometry(message):
             continue
         replay.feed(message, log_time)
 
@@ -228,7 +228,7 @@ def _replay_real_time(replay: _RobotReplay, streams: RobotStreams) -> None:
     fed = 0  # references fed so far, in receive order
     slack = int(REORDER_SLACK_S * 1e9)
     for log_time, odometry in streams.odometry:
-        if not replay.odometry(odometry, log_time):
+        if not replay.odometry(odometry):
             continue
         # At the controller before this odometry for sure: what the recorder had well before it.
         certain = bisect.bisect_left(times, log_time - slack, lo=fed)
