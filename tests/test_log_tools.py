@@ -308,6 +308,7 @@ def _gap_recording(path: Path, fleet: FleetConfig, *, steps: int, gap: range) ->
         recording.finish()
 
 
+@pytest.mark.system
 @pytest.mark.timeout(60)
 def test_log_check_judges_a_run_with_its_recorded_reference_timeout(tmp_path: Path) -> None:
     """A run made with reference_timeout = 0.2 s ([services]) and a 0.3 s gap in the references: its
