@@ -34,6 +34,7 @@ from mcap.reader import NonSeekingReader, make_reader
 from zentrack.schemas.fleet import FleetConfig, decode_fleet, generated_fleet, load_fleet
 from zentrack.schemas.json_schema import packaged_schema
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+from zentrack.schemas.settings import ServiceSettings
 from zentrack.schemas.topics import BATCH_TOPIC_BY_KIND, TOPIC_BY_KIND, parse_batch_key, parse_key
 from zentrack.services.core.run_record import robot_run
 from zentrack.services.logs.mcap_log import McapLog, foxglove_schema
@@ -315,6 +316,7 @@ def test_metadata_holds_the_fleet_file_and_the_software_version(recorded: dict[s
     run = metadata["zentrack"]
     fleet = load_fleet(recorded["fleet"])
     assert decode_fleet(run["fleet_toml"]) == fleet
+    assert msgspec.json.decode(run["services"], type=ServiceSettings) == fleet.services  # the settings, explicitly
     assert run["clock"] == "lockstep" and run["fleet_name"] == FLEET
     assert run["software"] == "zentrack" and run["software_version"]
     finished = metadata["zentrack.recording"]
@@ -536,3 +538,84 @@ def test_per_robot_keys_keep_their_channels_next_to_batches() -> None:
     assert topics["/derived/mix/tf"] == topics["/derived/mix/reference_tf"] == "foxglove.FrameTransforms"
     assert topics["/derived/mix/errors"] == "zentrack.TrackingErrorsBatch"
     assert not any(t.startswith(("zentrack/mix/r0/", "/derived/mix/r0/")) for t in topics)
+
+
+# -- real time: the pairing rule of core.pairing -----------------------------------------
+
+
+T0 = 1.7e9
+"""Unix time of step 0 in the real-time tests below (step k is stamped T0 + 0.02 k)."""
+
+
+def _real_time_step(fleet: FleetConfig, k: int, reference: tuple[int, float] | None, *, batched: bool) -> list[Item]:
+    """Step ``k`` of every robot as the recorder receives it on one wire: the reference (seq, y offset from the
+    odometry's y), if any, then the odometry and the command. The robots drive along x at 1 m/s."""
+    stamp, at = T0 + 0.02 * k, round((T0 + 0.02 * k) * 1e9) + 1_000_000
+    ids = [r.id for r in fleet.robots]
+    items: list[Item] = []
+    if reference is not None:
+        seq, offset = reference
+        refs = [ReferencePosture(robot_id=r, seq=seq, stamp=stamp, x=0.02 * k, y=offset, theta=0.0, v=1.0, omega=0.0)
+                for r in ids]  # fmt: skip
+        items += wire_items(fleet.name, "reference", refs, at, batched=batched)
+    odometry = [Odometry(robot_id=r, seq=k, stamp=stamp, x=0.02 * k, y=0.0, theta=0.0, v=1.0, omega=0.0) for r in ids]
+    items += wire_items(fleet.name, "odom", odometry, at + 100_000, batched=batched)
+    commands = [AccelerationCommand(robot_id=r, seq=k, stamp=stamp, linear_accel=0.0, angular_accel=0.0) for r in ids]
+    return items + wire_items(fleet.name, "cmd", commands, at + 200_000, batched=batched)
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("batched", [False, True])
+def test_derived_errors_follow_a_restarted_planner(tmp_path: Path, batched: bool) -> None:
+    """A planner restarted with another epoch counts seq from 0 again, stamped later: the newest reference is the
+    latest by stamp, so the errors go on after the restart and are those against the new planner's references.
+
+    Steps 0-19: the old planner's references (seq 500..) 1 m to the robots' left; steps 20-24: none (the planner
+    restarting; the last old reference is still fresh); steps 25-59: the new planner's (seq 0..) 0.5 m to the left.
+    """
+    fleet = generated_fleet(robots=2, path="line", name="restart")
+    steps = 60
+    items: list[Item] = []
+    for k in range(steps):
+        reference = (500 + k, 1.0) if k < 20 else None if k < 25 else (k - 25, 0.5)
+        items += _real_time_step(fleet, k, reference, batched=batched)
+    recording, data = _record(fleet, "real-time", items, passes=4)
+    path = tmp_path / "restart.mcap"
+    path.write_bytes(data)
+    assert_valid_mcap(path)
+    messages = _file_messages(path.read_bytes())
+    errors, _ = _errors(messages)
+    for robot in fleet.robots:
+        steps_of = errors[robot.id]
+        assert sorted(steps_of) == list(range(steps)), "a control step without its errors"
+        e_y = np.array([steps_of[k]["e_y"] for k in range(steps)])
+        np.testing.assert_allclose(e_y, [1.0] * 25 + [0.5] * 35, atol=1e-6)  # eq. 2 with theta = 0: e_y = y_r - y
+        np.testing.assert_allclose([steps_of[k]["e_x"] for k in range(steps)], 0.0, atol=1e-6)
+    # The run rebuilt from the recorded messages pairs them alike.
+    for robot_id, stream in _robot_messages(messages).items():
+        columns = robot_run(stream["odom"], stream["reference"], stream["cmd"], time_origin=T0)
+        np.testing.assert_array_equal(columns["e_y"], [errors[robot_id][k]["e_y"] for k in range(steps)])
+    assert recording.counters.snapshot()["rejected"] == {}
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("reference_timeout", [0.25, 0.35])
+def test_derived_errors_stop_when_the_reference_is_older_than_the_fleets_timeout(reference_timeout: float) -> None:
+    """One-sided freshness with ``fleet.services.reference_timeout``: references at steps 0-4 only, so step k's
+    odometry is 0.02 (k - 4) s newer than the last; it is paired while that is within the fleet's timeout. The
+    recording's ``zentrack`` metadata holds the settings the run used."""
+    fleet = msgspec.structs.replace(
+        generated_fleet(robots=2, path="line", name="fresh"),
+        services=ServiceSettings(reference_timeout=reference_timeout),
+    )
+    items: list[Item] = []
+    for k in range(26):
+        items += _real_time_step(fleet, k, (k, 1.0) if k < 5 else None, batched=False)
+    _, data = _record(fleet, "real-time", items)
+    errors, _ = _errors(_file_messages(data))
+    last = 4 + math.floor(reference_timeout / 0.02)  # no step is exactly at the timeout (0.25: 16, 0.35: 21)
+    for robot in fleet.robots:
+        assert sorted(errors[robot.id]) == list(range(last + 1))
+    run = next(m for m in make_reader(io.BytesIO(data)).iter_metadata() if m.name == "zentrack").metadata
+    assert msgspec.json.decode(run["services"], type=ServiceSettings) == fleet.services
+    assert decode_fleet(run["fleet_toml"]).services == fleet.services

@@ -50,3 +50,27 @@ def replaces_one(stamp: float, held_stamp: float | None) -> bool:
 def usable_one(odometry_stamp: float, reference_stamp: float, reference_timeout: float) -> bool:
     """``usable`` for one pair."""
     return odometry_stamp - reference_stamp <= reference_timeout
+
+
+def held_at(reference_stamp: FloatArray, odometry_stamp: FloatArray) -> np.ndarray:
+    """Real time, references known by their stamps only: the index of each odometry's reference.
+
+    What a run rebuilt from its message streams uses (``core.run_record``),
+    which has no receive times: the reference a robot held for an odometry is
+    the newest (``replaces``) of those stamped at or before it, i.e. published
+    before it (a real-time planner stamps a reference as it publishes it), and
+    where there is none, the first to come (a robot's first odometry waits for
+    its first reference). ``reference_stamp`` is in the order received, so
+    among equal stamps the later message is the one held, as ``replaces`` says.
+    -1 for every odometry when there is no reference. Whether the reference
+    is fresh enough is ``usable``'s question, not this one's.
+    """
+    odometry = np.asarray(odometry_stamp, dtype=float)
+    stamps = np.asarray(reference_stamp, dtype=float)
+    if stamps.size == 0:
+        return np.full(odometry.shape, -1, dtype=np.intp)
+    order = np.argsort(stamps, kind="stable")  # stable: equal stamps stay in the order received
+    ordered = stamps[order]
+    before = np.searchsorted(ordered, odometry, side="right") - 1
+    first = np.searchsorted(ordered, ordered[0], side="right") - 1  # the newest of the earliest stamp
+    return np.asarray(order[np.where(before >= 0, before, first)])

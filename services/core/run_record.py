@@ -1,10 +1,12 @@
 """One robot's run rebuilt from its messages: odometry, references and commands.
 
 The fleet launcher and the log report both see a run as streams of messages,
-not as a simulator's trace. ``robot_run`` pairs them the way the controller
-does: each odometry message (one control step) with the reference brought to
-its stamp along the reference's arc, and with the command that answered it
-(same ``seq``). The columns and metrics are those of the offline simulator.
+not as a simulator's trace. ``robot_run`` pairs them by the pairing rule of
+``core.pairing``, as the controller and the recorder do: each odometry
+message (one control step) with its reference brought to its stamp along the
+reference's arc (``advance_reference``), and with the command that answered
+it (same ``seq``). The columns and metrics are those of the offline
+simulator; the errors are the error posture of eq. 2.
 """
 
 from __future__ import annotations
@@ -14,15 +16,37 @@ from collections.abc import Sequence
 import numpy as np
 
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+from zentrack.schemas.settings import Clock, ServiceSettings
 from zentrack.services.core.angles import FloatArray
 from zentrack.services.core.error_posture import error_posture
 from zentrack.services.core.metrics import TrackingMetrics, tracking_metrics
+from zentrack.services.core.pairing import held_at, usable
 from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
 
 RunColumns = dict[str, FloatArray]
 
 UNIX_TIME_FLOOR = 1.0e8
 """Stamps above this (1973) are Unix time, below it simulated time."""
+
+DEFAULT_REFERENCE_TIMEOUT = ServiceSettings().reference_timeout
+"""The controller's ``reference_timeout`` when the caller does not give the fleet's."""
+
+
+def _pairs(
+    odometry: list[Odometry], references: Sequence[ReferencePosture], clock: Clock, reference_timeout: float
+) -> list[tuple[Odometry, ReferencePosture]]:
+    """Each odometry with its reference by ``core.pairing``; an odometry without one is left out."""
+    if clock == "lockstep":
+        # same_step: the reference of the odometry's seq, looked up by seq.
+        by_seq = {r.seq: r for r in references}
+        return [(o, by_seq[o.seq]) for o in odometry if o.seq in by_seq]
+    o_stamp = np.array([o.stamp for o in odometry], dtype=float)
+    r_stamp = np.array([r.stamp for r in references], dtype=float)
+    held = held_at(r_stamp, o_stamp)
+    found = held >= 0
+    # A reference more than reference_timeout older than the odometry is not tracked: the controller braked.
+    found[found] = usable(o_stamp[found], r_stamp[held[found]], reference_timeout)
+    return [(odometry[i], references[held[i]]) for i in np.flatnonzero(found).tolist()]
 
 
 def robot_run(
@@ -31,31 +55,29 @@ def robot_run(
     commands: Sequence[AccelerationCommand],
     *,
     time_origin: float | None = None,
+    clock: Clock | None = None,
+    reference_timeout: float = DEFAULT_REFERENCE_TIMEOUT,
 ) -> RunColumns:
     """Columns t, x, y, theta, v, omega, a, beta, e_x, e_y, e_theta, x_ref, y_ref, theta_ref.
 
-    One row per distinct odometry ``seq`` that has a reference and a command.
-    A reference with the same seq is used when there is one (lockstep);
-    otherwise the newest reference stamped at or before the odometry (or the
-    first one after it), advanced to the odometry's stamp. ``t`` is the stamp
-    minus ``time_origin`` (default: the first odometry's stamp when it is not a
-    lockstep run, whose stamps are already simulated time).
+    One row per distinct odometry ``seq`` (the last received of a seq) that
+    has a command and a reference by ``core.pairing``: in lockstep the
+    reference of the same seq (``same_step``); in real time the newest by
+    stamp of those stamped at or before the odometry (``held_at``), if it is
+    ``usable`` (at most ``reference_timeout`` older than the odometry; a step
+    the controller braked on has no tracking error), advanced to the
+    odometry's stamp. ``references`` are in the order received. ``clock``
+    defaults to lockstep when the stamps are simulated time (below
+    ``UNIX_TIME_FLOOR``). ``t`` is the stamp minus ``time_origin`` (default:
+    the first odometry's stamp in real time, 0 in lockstep, whose stamps are
+    already simulated time).
     """
     odom_by_seq = {o.seq: o for o in odometry}
     cmd_by_seq = {c.seq: c for c in commands}
-    ref_by_seq = {r.seq: r for r in references}
-    refs = sorted(references, key=lambda r: r.stamp)
-    ref_stamps = np.array([r.stamp for r in refs])
-    rows = []
-    for seq in sorted(odom_by_seq):
-        o, c = odom_by_seq[seq], cmd_by_seq.get(seq)
-        if c is None or not refs:
-            continue
-        r = ref_by_seq.get(seq)
-        if r is None or r.stamp != o.stamp:
-            i = int(np.searchsorted(ref_stamps, o.stamp, side="right")) - 1
-            r = refs[max(i, 0)]
-        rows.append((o, r, c))
+    answered = [odom_by_seq[seq] for seq in sorted(odom_by_seq) if seq in cmd_by_seq]
+    if clock is None:
+        clock = "lockstep" if answered and answered[0].stamp <= UNIX_TIME_FLOOR else "real-time"
+    rows = [(o, r, cmd_by_seq[o.seq]) for o, r in _pairs(answered, references, clock, reference_timeout)]
     names = ("t", "x", "y", "theta", "v", "omega", "a", "beta", "e_x", "e_y", "e_theta", "x_ref", "y_ref", "theta_ref")
     if not rows:
         return {name: np.zeros(0) for name in names}
@@ -74,7 +96,7 @@ def robot_run(
     errors = error_posture(ref.x, ref.y, ref.theta, x, y, theta)
     if time_origin is None:
         # Lockstep stamps are simulated time from 0; real-time stamps are Unix time.
-        time_origin = float(o_stamp[0]) if o_stamp[0] > UNIX_TIME_FLOOR else 0.0
+        time_origin = 0.0 if clock == "lockstep" else float(o_stamp[0])
     origin = time_origin
     return {
         "t": o_stamp - origin,

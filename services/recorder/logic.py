@@ -36,7 +36,6 @@ import logging
 import math
 import socket
 from collections import Counter
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from typing import IO, Any
@@ -59,6 +58,7 @@ from zentrack.schemas.topics import (
     parse_key,
 )
 from zentrack.services.core.error_posture import error_posture
+from zentrack.services.core.pairing import replaces_one, usable_one
 from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
 from zentrack.services.logs.mcap_log import (
     DEFAULT_CHUNK_SIZE,
@@ -106,9 +106,6 @@ from zentrack.services.logs.mcap_log import (
 from zentrack.services.runtime.counters import Counters, classify_rejection
 
 log = logging.getLogger("zentrack.recorder")
-
-REFERENCE_TIMEOUT_S = 0.5
-"""Real time: a reference further than this from an odometry's stamp is not paired with it (as the controller)."""
 
 MAX_BATCH = 20_000
 """Items taken from the queue per pass, so that the flush timer is never starved."""
@@ -190,69 +187,81 @@ Pair = tuple[RobotLog, Odometry, ReferencePosture, int, int, bool]
 errors at, and whether the odometry came in a batch (its errors then go to the fleet's errors channel)."""
 
 
-# -- pairing: each control step's odometry with its reference, as the controller pairs them ----------
+# -- pairing: each control step's odometry with its reference, by the rule of core.pairing ----------
 #
-# One pair of functions per clock, shared by per-robot messages and batch items, so that the
-# errors of a step do not depend on the wire it came by. A completed step is appended to ``pairs``.
+# One pairing object per clock, shared by per-robot messages and batch items, so that the errors
+# of a step do not depend on the wire it came by. A completed step is appended to ``pairs``. They
+# call core.pairing's scalar functions once per message: the rule is stated there only.
 
 
-def _pair_lockstep_odometry(
-    robot: RobotLog, odometry: Odometry, receive_ns: int, stamp_ns: int, batched: bool, pairs: list[Pair]
-) -> None:
-    """Lockstep: odometry k pairs with reference k, whichever of them arrives first."""
-    seq = odometry.seq
-    if seq in robot.paired:
-        return  # a resent step: its errors are written already
-    reference = robot.references.get(seq)
-    if reference is None:
-        _remember(robot.waiting, seq, (odometry, receive_ns, stamp_ns, batched))
-    else:
-        pairs.append((robot, odometry, reference, receive_ns, stamp_ns, batched))
-        _remember(robot.paired, seq, None)
+class LockstepPairing:
+    """Lockstep: odometry k pairs with reference k (``same_step``), whichever of them arrives first.
+
+    Each robot's windows are keyed by ``seq``, so a lookup is ``same_step``.
+    """
+
+    __slots__ = ()
+
+    def odometry(
+        self, robot: RobotLog, odometry: Odometry, receive_ns: int, stamp_ns: int, batched: bool, pairs: list[Pair]
+    ) -> None:
+        seq = odometry.seq
+        if seq in robot.paired:
+            return  # a resent step: its errors are written already
+        reference = robot.references.get(seq)
+        if reference is None:
+            _remember(robot.waiting, seq, (odometry, receive_ns, stamp_ns, batched))
+        else:
+            pairs.append((robot, odometry, reference, receive_ns, stamp_ns, batched))
+            _remember(robot.paired, seq, None)
+
+    def reference(self, robot: RobotLog, reference: ReferencePosture, receive_ns: int, pairs: list[Pair]) -> None:
+        seq = reference.seq
+        robot.reference = reference
+        _remember(robot.references, seq, reference)
+        waiting = robot.waiting.pop(seq, None)
+        if waiting is not None and seq not in robot.paired:
+            pairs.append((robot, waiting[0], reference, receive_ns, waiting[2], waiting[3]))
+            _remember(robot.paired, seq, None)
 
 
-def _pair_lockstep_reference(robot: RobotLog, reference: ReferencePosture, receive_ns: int, pairs: list[Pair]) -> None:
-    seq = reference.seq
-    robot.reference = reference
-    _remember(robot.references, seq, reference)
-    waiting = robot.waiting.pop(seq, None)
-    if waiting is not None and seq not in robot.paired:
-        pairs.append((robot, waiting[0], reference, receive_ns, waiting[2], waiting[3]))
-        _remember(robot.paired, seq, None)
+class RealTimePairing:
+    """Real time: odometry pairs with the robot's newest reference by stamp (``replaces_one``), if
+    ``usable_one`` (at most the fleet's ``reference_timeout`` older); otherwise it waits for the next
+    reference, as the controller's pending odometry does (a later odometry takes its place)."""
+
+    __slots__ = ("reference_timeout",)
+
+    def __init__(self, reference_timeout: float) -> None:
+        self.reference_timeout = reference_timeout
+
+    def odometry(
+        self, robot: RobotLog, odometry: Odometry, receive_ns: int, stamp_ns: int, batched: bool, pairs: list[Pair]
+    ) -> None:
+        if odometry.seq == robot.last_paired_seq:
+            return  # a resent step: its errors are written already
+        reference = robot.reference
+        if reference is not None and usable_one(odometry.stamp, reference.stamp, self.reference_timeout):
+            pairs.append((robot, odometry, reference, receive_ns, stamp_ns, batched))
+            robot.last_paired_seq = odometry.seq
+            robot.pending = None
+        else:
+            robot.pending = (odometry, receive_ns, stamp_ns, batched)
+
+    def reference(self, robot: RobotLog, message: ReferencePosture, receive_ns: int, pairs: list[Pair]) -> None:
+        reference = robot.reference
+        if not replaces_one(message.stamp, None if reference is None else reference.stamp):
+            return  # older than the one held (seq says nothing across a planner's restart): nothing changes
+        robot.reference = message
+        pending = robot.pending
+        if pending is not None and usable_one(pending[0].stamp, message.stamp, self.reference_timeout):
+            pairs.append((robot, pending[0], message, receive_ns, pending[2], pending[3]))
+            robot.last_paired_seq = pending[0].seq
+            robot.pending = None
 
 
-def _pair_real_time_odometry(
-    robot: RobotLog, odometry: Odometry, receive_ns: int, stamp_ns: int, batched: bool, pairs: list[Pair]
-) -> None:
-    """Real time: odometry pairs with the newest reference, if within ``REFERENCE_TIMEOUT_S`` of it."""
-    if odometry.seq == robot.last_paired_seq:
-        return  # a resent step: its errors are written already
-    reference = robot.reference
-    if reference is not None and abs(odometry.stamp - reference.stamp) <= REFERENCE_TIMEOUT_S:
-        pairs.append((robot, odometry, reference, receive_ns, stamp_ns, batched))
-        robot.last_paired_seq = odometry.seq
-        robot.pending = None
-    else:
-        robot.pending = (odometry, receive_ns, stamp_ns, batched)
+Pairing = LockstepPairing | RealTimePairing
 
-
-def _pair_real_time_reference(robot: RobotLog, message: ReferencePosture, receive_ns: int, pairs: list[Pair]) -> None:
-    reference = robot.reference
-    if reference is None or message.seq >= reference.seq:
-        robot.reference = reference = message
-    pending = robot.pending
-    if pending is not None and abs(pending[0].stamp - reference.stamp) <= REFERENCE_TIMEOUT_S:
-        pairs.append((robot, pending[0], reference, receive_ns, pending[2], pending[3]))
-        robot.last_paired_seq = pending[0].seq
-        robot.pending = None
-
-
-PairOdometry = Callable[[RobotLog, Odometry, int, int, bool, list[Pair]], None]
-PairReference = Callable[[RobotLog, ReferencePosture, int, list[Pair]], None]
-PAIRING: dict[str, tuple[PairOdometry, PairReference]] = {
-    "lockstep": (_pair_lockstep_odometry, _pair_lockstep_reference),
-    "real-time": (_pair_real_time_odometry, _pair_real_time_reference),
-}
 
 _NS = 1_000_000_000
 _SEQ = 0xFFFFFFFF
@@ -306,7 +315,9 @@ class FleetRecording:
                 spec.id, i, spec.x0, spec.y0, PATH_HORIZON_S, closed, path_end(spec, duration), reference_frame(spec.id)
             )
         self._batched: set[RobotLog] = set()  # robots seen inside a batch (the file lists them when finished)
-        self._pairing = PAIRING["lockstep" if clock == "lockstep" else "real-time"]
+        self._pairing: Pairing = (
+            LockstepPairing() if clock == "lockstep" else RealTimePairing(fleet.services.reference_timeout)
+        )
         self._pairs: list[Pair] = []
         self._fleet_channels: dict[str, int] = {}
         self._rejected_channel = 0
@@ -318,6 +329,7 @@ class FleetRecording:
             {
                 "fleet_name": fleet.name,
                 "fleet_toml": encode_fleet(fleet),
+                "services": msgspec.json.encode(fleet.services).decode(),
                 "clock": clock,
                 "robots": ",".join(r.id for r in fleet.robots),
                 "software": "zentrack",
@@ -468,7 +480,7 @@ class FleetRecording:
         add = self.writer.add_message
         encode = self._encoder.encode
         pairs = self._pairs
-        pair_odometry, pair_reference = self._pairing
+        pair_odometry, pair_reference = self._pairing.odometry, self._pairing.reference
         sin, cos = math.sin, math.cos
         transforms = 0
         for receive_ns, key, payload in items:
@@ -572,11 +584,11 @@ class FleetRecording:
         self.derived += 1
         pairs = self._pairs
         if odometry:
-            pair_odometry = self._pairing[0]
+            pair_odometry = self._pairing.odometry
             for robot, m in zip(logs, messages, strict=True):
                 pair_odometry(robot, m, receive_ns, _stamp_ns(m.stamp), True, pairs)
         else:
-            pair_reference = self._pairing[1]
+            pair_reference = self._pairing.reference
             for robot, m in zip(logs, messages, strict=True):
                 pair_reference(robot, m, receive_ns, pairs)
         return True
