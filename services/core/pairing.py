@@ -57,10 +57,11 @@ def held_at(reference_stamp: FloatArray, odometry_stamp: FloatArray) -> np.ndarr
 
     What a run rebuilt from its message streams uses (``core.run_record``),
     which has no receive times: the reference a robot held for an odometry is
-    the newest (``replaces``) of those stamped at or before it, i.e. published
-    before it (a real-time planner stamps a reference as it publishes it), and
-    where there is none, the first to come (a robot's first odometry waits for
-    its first reference). ``reference_stamp`` is in the order received, so
+    the newest (``replaces``) of those stamped at or before it: a real-time
+    planner stamps the reference of step k with the step's time and sends it
+    half a period early, so those are the ones in before the odometry. Where
+    there is none, the earliest (a robot's first odometry waits for its first
+    reference). ``reference_stamp`` is in the order received, so
     among equal stamps the later message is the one held, as ``replaces`` says.
     -1 for every odometry when there is no reference. Whether the reference
     is fresh enough is ``usable``'s question, not this one's.
