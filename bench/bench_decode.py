@@ -19,6 +19,7 @@ import platform
 import sys
 import time
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import msgspec
@@ -73,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         decoder = msgspec.json.Decoder(schema)
         decoded = decoder.decode(payload)  # decodes (and validates) before it is timed
         robots = len(decoded.items) if isinstance(decoded, OdometryBatch) else 1
-        seconds = best_seconds_per_call(lambda d=decoder, p=payload: d.decode(p), args.seconds, args.repeats)
+        seconds = best_seconds_per_call(partial(decoder.decode, payload), args.seconds, args.repeats)
         results[case] = {"bytes": len(payload), "us_per_decode": seconds * 1e6, "ns_per_robot": seconds * 1e9 / robots}
         print(f"{case:<22} {len(payload):>8} {seconds * 1e6:>10.3f} {seconds * 1e9 / robots:>9.0f}")
     print(

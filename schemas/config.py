@@ -8,12 +8,12 @@ from (Python, TOML, JSON, CLI) with a message that names the field.
 from __future__ import annotations
 
 import math
-import re
 from typing import Literal
 
 import msgspec
 
 from zentrack.schemas.errors import ConfigError
+from zentrack.schemas.messages import is_valid_name
 
 
 def _require_finite(owner: str, **values: float) -> None:
@@ -110,8 +110,6 @@ class RobotLimits(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_on
 
 PathKind = Literal["line", "circle"]
 
-_ROBOT_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
-
 
 class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
     """One robot of a fleet: its reference path and its initial tracking errors.
@@ -141,8 +139,9 @@ class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only
 
     def __post_init__(self) -> None:
         owner = f"robots[{self.id}]"
-        if _ROBOT_ID.fullmatch(self.id) is None:
+        if not is_valid_name(self.id):
             # The protocol's robot_id rule: an id the fleet file accepts is one every message can carry.
+            # Checked here, not as a Meta pattern, because a fleet is also built in Python (generated_fleet).
             raise ConfigError(f"robot id {self.id!r} must be 1-64 ASCII letters, digits, '-' or '_'")
         _require_finite(
             owner,

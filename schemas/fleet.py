@@ -23,9 +23,8 @@ import msgspec
 
 from zentrack.schemas.config import ControllerParams, RobotLimits, RobotSpec
 from zentrack.schemas.errors import ConfigError
+from zentrack.schemas.messages import is_valid_name
 from zentrack.schemas.settings import ServiceSettings
-
-_FLEET_NAME = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 
 class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
@@ -38,7 +37,7 @@ class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_on
     robots: list[RobotSpec] = msgspec.field(default_factory=list)
 
     def __post_init__(self) -> None:
-        if not _FLEET_NAME.fullmatch(self.name):
+        if not is_valid_name(self.name):  # a key chunk, as a robot id is
             raise ConfigError(f"fleet name {self.name!r} must be 1-64 letters, digits, '-' or '_'")
         if not self.robots:
             raise ConfigError("a fleet needs at least one [[robots]] table")

@@ -1,6 +1,8 @@
 """JSON Schemas of the protocol messages, generated from the Structs.
 
-The files under ``schemas/jsonschema/`` are these, written by
+Everything a schema states comes from the Structs of ``schemas/messages.py``:
+types, required fields, bounds (their msgspec ``Meta`` constraints) and
+descriptions. The files under ``schemas/jsonschema/`` are these, written by
 ``zentrack protocol schemas``; a test fails when they are stale. The recorder
 embeds them in MCAP files as each channel's ``jsonschema``.
 """
@@ -14,60 +16,29 @@ from typing import Any
 
 import msgspec
 
-from zentrack.schemas.messages import (
-    MAX_ABS_ANGLE,
-    MAX_ABS_POSITION_M,
-    MAX_ABS_SPEED,
-    MAX_ABS_STAMP,
-    MAX_BATCH_ITEMS,
-    ROBOT_STATES,
-    SCHEMA_VERSION,
-)
+from zentrack.schemas.messages import SCHEMA_VERSION
 from zentrack.schemas.topics import BATCH_TOPICS, TOPICS, BatchTopic, Topic
 
 SCHEMA_TOPICS: tuple[Topic | BatchTopic, ...] = (*TOPICS, *BATCH_TOPICS)
 """Every topic with a schema file: the per-robot ones, then the batches."""
 
-FIELD_DOCS = {
-    "robot_id": "the robot's id: 1-64 letters, digits, '-' or '_'; equals the <robot> chunk of the key",
-    "seq": "control period counter of the publisher, >= 0; a command repeats the seq of the odometry it answers",
-    "stamp": "s; Unix time (real-time fleet) or seq * dt (lockstep fleet); finite",
-    "x": "m, world frame; finite, |x| <= 1e6",
-    "y": "m, world frame; finite, |y| <= 1e6",
-    "theta": "rad, heading counter-clockwise from the x axis; finite, |theta| <= 4 pi",
-    "v": "m/s, linear velocity; finite, |v| <= 100",
-    "omega": "rad/s, angular velocity, counter-clockwise positive; finite, |omega| <= 100",
-    "linear_accel": "m/s^2, a_c to apply for the next period; finite",
-    "angular_accel": "rad/s^2, beta_c to apply for the next period; finite",
-    "state": "tracking | braking | stopped | waiting",
-    "reason": "why the state changed, for people",
-    "sender": "the sending service's name: 1-64 letters, digits, '-' or '_'; equals the <sender> chunk of the key",
-}
 
-
-FIELD_BOUNDS: dict[str, dict[str, Any]] = {
-    "robot_id": {"pattern": "^[A-Za-z0-9_-]{1,64}$"},
-    "seq": {"minimum": 0},
-    "stamp": {"minimum": -MAX_ABS_STAMP, "maximum": MAX_ABS_STAMP},
-    "x": {"minimum": -MAX_ABS_POSITION_M, "maximum": MAX_ABS_POSITION_M},
-    "y": {"minimum": -MAX_ABS_POSITION_M, "maximum": MAX_ABS_POSITION_M},
-    "theta": {"minimum": -MAX_ABS_ANGLE, "maximum": MAX_ABS_ANGLE},
-    "v": {"minimum": -MAX_ABS_SPEED, "maximum": MAX_ABS_SPEED},
-    "omega": {"minimum": -MAX_ABS_SPEED, "maximum": MAX_ABS_SPEED},
-    "linear_accel": {"minimum": -MAX_ABS_SPEED, "maximum": MAX_ABS_SPEED},
-    "angular_accel": {"minimum": -MAX_ABS_SPEED, "maximum": MAX_ABS_SPEED},
-    "state": {"enum": list(ROBOT_STATES)},
-    "sender": {"pattern": "^[A-Za-z0-9_-]{1,64}$"},
-}
-"""The bounds the Structs' validation enforces, stated in the schemas too."""
-
-
-def _annotated(body: dict[str, Any]) -> dict[str, Any]:
-    for name, field in body.get("properties", {}).items():
-        if name in FIELD_DOCS:
-            field["description"] = FIELD_DOCS[name]
-        field.update(FIELD_BOUNDS.get(name, {}))
-    return body
+def _inline(node: Any, defs: dict[str, Any]) -> Any:
+    """``node`` with every ``$ref`` replaced by its definition, titled and described as in a file of its own."""
+    if isinstance(node, list):
+        return [_inline(item, defs) for item in node]
+    if not isinstance(node, dict):
+        return node
+    ref = node.get("$ref")
+    if isinstance(ref, str):
+        name = ref.removeprefix("#/$defs/")
+        return _inline(defs[name], defs)
+    inlined = {key: _inline(value, defs) for key, value in node.items()}
+    if inlined.get("type") == "object" and "title" in inlined:
+        # A Struct's definition: its docstring's first line, and the protocol's name for it.
+        inlined["title"] = f"zentrack.{inlined['title']}"
+        inlined["description"] = str(inlined.get("description", "")).strip().splitlines()[0]
+    return inlined
 
 
 def message_schema(topic: Topic | BatchTopic) -> dict[str, Any]:
@@ -77,27 +48,15 @@ def message_schema(topic: Topic | BatchTopic) -> dict[str, Any]:
     file read alone, or embedded in an MCAP channel, is complete.
     """
     schema = msgspec.json.schema(topic.schema)
-    name = topic.schema.__name__
-    body: dict[str, Any] = _annotated(dict(schema["$defs"][name]))
+    body: dict[str, Any] = _inline(schema, schema["$defs"])
     if isinstance(topic, BatchTopic):
-        item_name = topic.item.schema.__name__
-        item = _annotated(dict(schema["$defs"][item_name]))
-        item["title"] = topic.item.schema_name
-        body["properties"]["items"] = {
-            "type": "array",
-            "items": item,
-            "maxItems": MAX_BATCH_ITEMS,
-            "description": f"one {topic.item.schema_name} per robot",
-        }
         key = f"zentrack/<fleet>/@batch/{topic.kind}/<sender>"
     else:
         key = f"zentrack/<fleet>/<robot>/{topic.kind}"
     body.update(
         {
             "$schema": "https://json-schema.org/draft/2020-12/schema",
-            "$id": f"https://zentrack.dev/schemas/v{SCHEMA_VERSION}/{name}.json",
-            "title": topic.schema_name,
-            "description": (topic.schema.__doc__ or "").strip().splitlines()[0],
+            "$id": f"https://zentrack.dev/schemas/v{SCHEMA_VERSION}/{topic.schema.__name__}.json",
             "x-zentrack-key": key,
             "x-zentrack-version": SCHEMA_VERSION,
         }

@@ -29,13 +29,20 @@ from hypothesis import strategies as st
 
 from zentrack.schemas.config import RobotLimits
 from zentrack.schemas.fleet import generated_fleet
-from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+from zentrack.schemas.messages import (
+    MAX_BATCH_ITEMS,
+    AccelerationCommand,
+    CommandBatch,
+    Odometry,
+    OdometryBatch,
+    ReferencePosture,
+)
 from zentrack.schemas.topics import BATCH_TOPICS, COMMAND, ODOMETRY, REFERENCE, STATUS, TOPICS, BatchTopic, Topic
-from zentrack.services import inbox as inbox_module
 from zentrack.services.controller.node import Controller
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.robot_model import RobotState, robot_step
 from zentrack.services.robot_sim.node import RobotSim
+from zentrack.services.runtime import counters as counters_module
 from zentrack.services.runtime.counters import Counters, classify_rejection
 from zentrack.services.runtime.inbox import BatchInbox, Inbox
 
@@ -80,8 +87,8 @@ BAD_PAYLOADS: list[tuple[str, Any, str]] = [
     ("Infinity literal", lambda t: with_field(t, NUMBER[t.kind], math.inf), "not_json"),
     ("invalid UTF-8", lambda t: dumps(VALID[t.kind]).replace(b'"r0"', b'"r\xff"'), "not_json"),
     ("NaN as a string", lambda t: with_field(t, NUMBER[t.kind], "NaN"), "wrong_schema"),
-    ("1e400", lambda t: dumps(VALID[t.kind]).replace(b"1700000000.0", b"1e400"), "out_of_range"),
-    ("-1e400", lambda t: dumps(VALID[t.kind]).replace(b"1700000000.0", b"-1e400"), "out_of_range"),
+    ("1e400", lambda t: dumps(VALID[t.kind]).replace(b"1700000000.0", b"1e400"), "non_finite"),
+    ("-1e400", lambda t: dumps(VALID[t.kind]).replace(b"1700000000.0", b"-1e400"), "non_finite"),
     ("stamp beyond 1e12", lambda t: with_field(t, "stamp", 1e13), "out_of_range"),
     ("negative seq", lambda t: with_field(t, "seq", -1), "out_of_range"),
     ("seq a float", lambda t: with_field(t, "seq", 1.5), "wrong_schema"),
@@ -220,13 +227,56 @@ def test_classify_rejection_tells_a_decode_error_from_a_validation_error() -> No
     # ValidationError is a subclass of DecodeError: every reason used to come out as not_json.
     assert issubclass(msgspec.ValidationError, msgspec.DecodeError)
     assert classify_rejection(b"{", msgspec.DecodeError("JSON is malformed")) == "not_json"
-    assert classify_rejection(b"", msgspec.ValidationError("Expected `int`, got `str`")) == "wrong_schema"
-    assert classify_rejection(b"", msgspec.ValidationError("Number out of range - at `$.x`")) == "out_of_range"
-    assert classify_rejection(b"", msgspec.ValidationError("command.stamp must be finite")) == "non_finite"
-    assert classify_rejection(b"", msgspec.ValidationError("robot_id '' must be 1-64 letters")) == "bad_robot_id"
-    assert classify_rejection(b"", msgspec.ValidationError("Object missing required field `robot_id`")) == (
-        "wrong_schema"
-    )
+
+
+# msgspec's own error texts, as decoding the messages raises them: the reason follows the field
+# the error is at (the path) and the kind of error (type, bound, pattern, missing field, overflow).
+VALIDATION_ERRORS = [
+    ("Expected `int`, got `str` - at `$.seq`", "wrong_schema"),
+    ("Expected `float`, got `null` - at `$.items[2].theta`", "wrong_schema"),
+    ("Expected `object`, got `array`", "wrong_schema"),
+    ("Object missing required field `robot_id`", "wrong_schema"),
+    ("Object missing required field `robot_id` - at `$.items[3]`", "wrong_schema"),
+    ("Object missing required field `sender`", "wrong_schema"),
+    ("Expected `str` matching regex '^(tracking|braking|stopped|waiting)$(?!\\n)' - at `$.state`", "wrong_schema"),
+    ("Expected `float` <= 1000000.0 - at `$.x`", "out_of_range"),
+    ("Expected `float` >= -100.0 - at `$.items[0].angular_accel`", "out_of_range"),
+    ("Expected `int` >= 0 - at `$.seq`", "out_of_range"),
+    ("Expected `array` of length <= 100000 - at `$.items`", "out_of_range"),
+    ("Number out of range - at `$.stamp`", "non_finite"),
+    ("Number out of range - at `$.items[5].x`", "non_finite"),
+    ("Expected `str` matching regex '^[A-Za-z0-9_-]{1,64}$(?!\\n)' - at `$.robot_id`", "bad_robot_id"),
+    ("Expected `str`, got `int` - at `$.items[3].robot_id`", "bad_robot_id"),
+    ("Expected `str` matching regex '^[A-Za-z0-9_-]{1,64}$(?!\\n)' - at `$.sender`", "bad_sender"),
+]
+
+
+@pytest.mark.parametrize(("text", "reason"), VALIDATION_ERRORS, ids=[t for t, _ in VALIDATION_ERRORS])
+def test_classify_rejection_by_the_field_and_kind_of_error(text: str, reason: str) -> None:
+    assert classify_rejection(b"", msgspec.ValidationError(text)) == reason
+
+
+def _batch_of(topic: BatchTopic, item: dict[str, Any], count: int = 3) -> bytes:
+    return dumps({"sender": "robot-sim", "items": [{**VALID[topic.kind], "robot_id": "r1"}] * (count - 1) + [item]})
+
+
+BATCH_DECODES: list[tuple[str, bytes, str]] = [
+    ("item's robot_id", _batch_of(BATCH_TOPICS[0], {**ODOM, "robot_id": "a/b"}), "bad_robot_id"),
+    ("item's x beyond the float range", _batch_of(BATCH_TOPICS[0], ODOM).replace(b"1.0,", b"1e400,"), "non_finite"),
+    ("item's accel", _batch_of(BATCH_TOPICS[2], {**CMD, "angular_accel": -101.0}), "out_of_range"),
+    ("item missing robot_id", _batch_of(BATCH_TOPICS[1], {k: v for k, v in ODOM.items() if k != "robot_id"}),
+     "wrong_schema"),
+    ("too many items", _batch_of(BATCH_TOPICS[2], CMD, MAX_BATCH_ITEMS + 1), "out_of_range"),
+    ("sender", b'{"sender": "@batch", "items": []}', "bad_sender"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("case", "payload", "reason"), BATCH_DECODES, ids=[c for c, _, _ in BATCH_DECODES])
+def test_classify_rejection_of_a_real_batch_error(case: str, payload: bytes, reason: str) -> None:
+    """The errors a batch's decoding raises, at the paths of its items, get the item's reason."""
+    with pytest.raises(msgspec.ValidationError) as caught:
+        msgspec.json.decode(payload, type=OdometryBatch if b"angular_accel" not in payload else CommandBatch)
+    assert classify_rejection(payload, caught.value) == reason, str(caught.value)
 
 
 JSON_VALUES = st.recursive(
@@ -287,7 +337,7 @@ class FakeClock:
 @pytest.fixture
 def clock(monkeypatch: pytest.MonkeyPatch) -> Iterator[FakeClock]:
     fake = FakeClock()
-    monkeypatch.setattr(inbox_module, "time", fake)
+    monkeypatch.setattr(counters_module, "time", fake)
     yield fake
 
 

@@ -5,12 +5,15 @@
 * a sample message of each kind, and each example of docs/protocol.md,
   validates against its schema with ``jsonschema`` and decodes with msgspec;
 * msgspec decoding rejects what the maths must never see: NaN, infinities,
-  values out of range, missing fields, wrong types, bad robot ids.
+  values out of range, missing fields, wrong types, bad robot ids; the
+  schemas refuse the same documents (both come from the Structs' ``Meta``
+  constraints), and robot ids, senders and fleet names follow one rule.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import re
 from pathlib import Path
 from typing import Any
@@ -20,6 +23,9 @@ import msgspec
 import pytest
 from fleet_helpers import PROTOCOL_DOC, REPO, run_cli
 
+from zentrack.schemas.config import RobotSpec
+from zentrack.schemas.errors import ConfigError
+from zentrack.schemas.fleet import generated_fleet
 from zentrack.schemas.json_schema import (
     SCHEMA_TOPICS,
     message_schema,
@@ -27,7 +33,7 @@ from zentrack.schemas.json_schema import (
     schema_file_name,
     schema_text,
 )
-from zentrack.schemas.messages import MAX_BATCH_ITEMS, MESSAGE_TYPES, SCHEMA_VERSION
+from zentrack.schemas.messages import MAX_BATCH_ITEMS, MESSAGE_TYPES, SCHEMA_VERSION, Odometry, is_valid_name
 from zentrack.schemas.topics import BATCH_TOPIC_BY_KIND, BATCH_TOPICS, TOPIC_BY_KIND, TOPICS, BatchTopic, Topic
 
 SCHEMA_DIR = REPO / "schemas" / "jsonschema"
@@ -177,8 +183,10 @@ def test_batch_size_is_bounded() -> None:
     topic = BATCH_TOPIC_BY_KIND["cmd"]
     item = json.dumps(SAMPLES["cmd"])
     payload = ('{"sender": "c", "items": [' + ", ".join([item] * (MAX_BATCH_ITEMS + 1)) + "]}").encode()
-    with pytest.raises(msgspec.ValidationError, match="out of range"):
+    with pytest.raises(msgspec.ValidationError, match=rf"of length <= {MAX_BATCH_ITEMS} - at `\$\.items`"):
         decode(topic, payload)
+    at_most = ('{"sender": "c", "items": [' + ", ".join([item] * MAX_BATCH_ITEMS) + "]}").encode()
+    assert len(decode(topic, at_most).items) == MAX_BATCH_ITEMS  # type: ignore[attr-defined]
 
 
 def test_protocol_doc_examples_validate_and_decode() -> None:
@@ -238,6 +246,8 @@ REJECTED: dict[str, tuple[str, dict[str, Any] | bytes]] = {
     "robot id with a slash": ("odom", {**ODOM, "robot_id": "a/b"}),
     "robot id starting with @": ("cmd", {**SAMPLES["cmd"], "robot_id": "@alive"}),
     "robot id too long": ("odom", {**ODOM, "robot_id": "r" * 65}),
+    "robot id ending in a newline": ("odom", {**ODOM, "robot_id": "r1\n"}),
+    "status state ending in a newline": ("status", {**SAMPLES["status"], "state": "braking\n"}),
     "string for a number": ("odom", {**ODOM, "x": "1.5"}),
     "bool for a number": ("cmd", {**SAMPLES["cmd"], "angular_accel": True}),
     "null for a number": ("reference", {**SAMPLES["reference"], "theta": None}),
@@ -270,3 +280,52 @@ def test_decoding_accepts_the_edges_of_the_ranges() -> None:
     edge = {**ODOM, "seq": 0, "x": 1.0e6, "y": -1.0e6, "v": -100.0, "omega": 100.0, "theta": -12.566}
     assert msgspec.to_builtins(decode(TOPIC_BY_KIND["odom"], edge)) == edge
     assert decode(TOPIC_BY_KIND["cmd"], {**SAMPLES["cmd"], "linear_accel": 0, "angular_accel": -100})
+
+
+@pytest.mark.parametrize("case", sorted(c for c, (_, d) in REJECTED.items() if isinstance(d, dict)))
+def test_schema_rejects_what_decoding_rejects(case: str) -> None:
+    """The schema files state the Structs' own bounds: a document msgspec refuses, the schema refuses."""
+    kind, document = REJECTED[case]
+    assert isinstance(document, dict)
+    assert not validator(TOPIC_BY_KIND[kind]).is_valid(document)
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+@pytest.mark.parametrize("field", ["stamp", "x", "y", "theta", "v", "omega"])
+def test_a_bound_refuses_nan_and_infinities(field: str, value: float) -> None:
+    """JSON has no literal for them, but a decoder of Python values (``msgspec.convert``) could see
+    one: no bound holds for NaN or ±inf, so the Struct's own constraints refuse them."""
+    with pytest.raises(msgspec.ValidationError, match=rf"at `\$\.{field}`"):
+        msgspec.convert({**ODOM, field: value}, Odometry)
+
+
+def test_bounds_are_checked_on_decode_not_on_construction() -> None:
+    """A service builds its messages from values of its own without paying for checks; the
+    receiver's decoding refuses what is out of range, whoever built it."""
+    built = Odometry(**{**ODOM, "x": 2.0e6})  # type: ignore[arg-type]
+    with pytest.raises(msgspec.ValidationError, match=r"<= 1000000.0 - at `\$\.x`"):
+        decode(TOPIC_BY_KIND["odom"], msgspec.json.encode(built))
+
+
+@pytest.mark.parametrize("name", ["r1", "a-b_C9", "r" * 64, "", "r" * 65, "a/b", "@alive", "r 1", "r1\n", "\nr1"])
+def test_one_name_rule_for_ids_senders_and_fleets(name: str) -> None:
+    """The robot id, the batch sender and the fleet name share NAME_PATTERN, read alike everywhere."""
+    valid = re.fullmatch(r"[A-Za-z0-9_-]{1,64}", name) is not None
+    assert is_valid_name(name) == valid
+    odometry = validator(TOPIC_BY_KIND["odom"]).is_valid({**ODOM, "robot_id": name})
+    batch = validator(BATCH_TOPIC_BY_KIND["odom"]).is_valid({"sender": name, "items": []})
+    assert odometry == batch == valid
+    try:
+        decode(TOPIC_BY_KIND["odom"], {**ODOM, "robot_id": name})
+        decode(BATCH_TOPIC_BY_KIND["odom"], {"sender": name, "items": []})
+        decoded = True
+    except msgspec.ValidationError:
+        decoded = False
+    assert decoded == valid
+    try:
+        generated_fleet(robots=1, path="line", name=name)
+        RobotSpec(id=name)
+        configured = True
+    except ConfigError:
+        configured = False
+    assert configured == valid

@@ -42,7 +42,7 @@ import numpy as np
 import zenoh
 
 from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture, UncheckedCommand
+from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
 from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
 from zentrack.services.core.braking import braking_command
@@ -343,7 +343,7 @@ class Controller(Service):
         t = self.table
         ids = self.ids
         commands = [
-            UncheckedCommand(robot_id=ids[row], seq=seq, stamp=stamp, linear_accel=a, angular_accel=beta)
+            AccelerationCommand(robot_id=ids[row], seq=seq, stamp=stamp, linear_accel=a, angular_accel=beta)
             for row, seq, stamp, a, beta in zip(
                 rows.tolist(), t.last_seq[rows].tolist(), t.last_stamp[rows].tolist(), t.last_a[rows].tolist(),
                 t.last_beta[rows].tolist(), strict=True,
@@ -359,7 +359,7 @@ class Controller(Service):
                 self.batch_publisher.put(encode({"sender": self.name, "items": items}))
             for command, b in zip(commands, batched.tolist(), strict=True):
                 if not b:
-                    self.publishers[command.robot_id].put(encode(command))  # type: ignore[attr-defined]
+                    self.publishers[command.robot_id].put(encode(command))
         self.counters.count_sent(len(commands))
 
     def expire(self) -> None:

@@ -16,7 +16,7 @@ import numpy as np
 import zenoh
 
 from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.messages import Odometry, UncheckedReference
+from zentrack.schemas.messages import Odometry, ReferencePosture
 from zentrack.schemas.settings import Clock, Wire
 from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
@@ -80,9 +80,9 @@ class Planner(Service):
         subset = ReferencePaths(*(column[rows] for column in self.paths))
         ref = posture_at(subset, t)
         ids = self.ids
-        # Unchecked: the values come from the paths, and every receiver validates them.
+        # Built unchecked (bounds are checked on decode): the values come from the paths, and every receiver validates.
         messages = [
-            UncheckedReference(robot_id=ids[row], seq=k, stamp=stamp, x=x, y=y, theta=theta, v=v, omega=omega)
+            ReferencePosture(robot_id=ids[row], seq=k, stamp=stamp, x=x, y=y, theta=theta, v=v, omega=omega)
             for row, k, stamp, x, y, theta, v, omega in zip(
                 rows.tolist(), seq.tolist(), stamps.tolist(), ref.x.tolist(), ref.y.tolist(), ref.theta.tolist(),
                 ref.v.tolist(), ref.omega.tolist(), strict=True,

@@ -29,7 +29,7 @@ import numpy as np
 import zenoh
 
 from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.messages import AccelerationCommand, RobotStatus, UncheckedOdometry
+from zentrack.schemas.messages import AccelerationCommand, Odometry, RobotStatus
 from zentrack.schemas.settings import Clock, Wire
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, STATUS, alive_key
 from zentrack.services.core.braking import braking_command
@@ -183,16 +183,16 @@ class RobotSim(Service):
             sent[:] = time.monotonic()
         else:
             sent[rows] = time.monotonic()
-        # Unchecked: the values come from the model, and every receiver validates them.
+        # Built unchecked (bounds are checked on decode): the values come from the model, and every receiver validates.
         messages = [
-            UncheckedOdometry(robot_id=self.ids[i], seq=self.k, stamp=stamp, x=x, y=y, theta=theta, v=v, omega=omega)
+            Odometry(robot_id=self.ids[i], seq=self.k, stamp=stamp, x=x, y=y, theta=theta, v=v, omega=omega)
             for i, x, y, theta, v, omega in self._columns(rows)
         ]
         if self.wire == "batch":
             self.batch_publisher.put(self._encoder.encode({"sender": self.name, "items": messages}))
         else:
             for message in messages:
-                self.publishers[self.row[message.robot_id]].put(self._encoder.encode(message))  # type: ignore[attr-defined]
+                self.publishers[self.row[message.robot_id]].put(self._encoder.encode(message))
         self.counters.count_sent(len(messages))
 
     def _columns(self, rows: list[int] | None) -> zip[tuple[int, float, float, float, float, float]]:

@@ -6,6 +6,7 @@ No Zenoh here: a service's logic counts its rejections with the same ``Counters`
 from __future__ import annotations
 
 import logging
+import re
 import threading
 import time
 from collections import Counter
@@ -54,18 +55,31 @@ class Counters:
             return {"received": self.received, "sent": self.sent, "rejected": dict(self.rejected)}
 
 
+_VALIDATION_ERROR = re.compile(r"(?P<what>.*?)(?: - at `(?P<path>\$[^`]*)`)?", re.DOTALL)
+"""msgspec's ValidationError text: what is wrong, then where (``$.x``, ``$.items[3].robot_id``), if anywhere."""
+_BOUND = re.compile(r"Expected `\w+` (?:[<>]=?|of length [<>]=?) ")
+"""A ``Meta`` bound that failed: ``Expected `float` <= 1000000.0``, ``Expected `array` of length <= 100000``."""
+
+
 def classify_rejection(payload: bytes, error: Exception) -> str:
-    """The reason a payload failed to decode, for counting."""
+    """The reason a payload failed to decode, for counting: from the field the error is at and its kind.
+
+    The bounds are the messages' msgspec ``Meta`` constraints (schemas/messages.py), so the
+    error is msgspec's own: a type, a bound, a pattern or a missing field, at a path.
+    """
     # ValidationError is a subclass of DecodeError: test it first, or every reason is not_json.
     if not isinstance(error, msgspec.ValidationError):
-        return "not_json"
-    text = str(error)
-    if "must be finite" in text:
-        return "non_finite"
-    if "out of range" in text or "must be >= 0" in text:
-        return "out_of_range"
-    if "robot_id" in text and "missing required field" not in text:
-        return "bad_robot_id"
-    if ".sender" in text and "must be" in text:
+        return "not_json"  # NaN and Infinity literals too: they are not JSON
+    parsed = _VALIDATION_ERROR.fullmatch(str(error))
+    what, path = (parsed.group("what"), parsed.group("path") or "") if parsed else (str(error), "")
+    if what.startswith("Object missing required field"):
+        return "wrong_schema"  # at the path of the object, whichever field it lacks
+    if path.endswith(".robot_id"):
+        return "bad_robot_id"  # not a string, or not a name (NAME_PATTERN)
+    if path == "$.sender":
         return "bad_sender"  # a batch's sender is a key chunk, with a robot id's rule
+    if what == "Number out of range":
+        return "non_finite"  # beyond the float range (1e400): inf, were it read as a float
+    if _BOUND.match(what):
+        return "out_of_range"  # NaN and ±inf too, had a decoder let them through: no bound holds for them
     return "wrong_schema"
