@@ -8,7 +8,7 @@ the schemas installed in the interpreter that runs it.
 
     python bench/bench_decode.py [--seconds 0.5] [--repeats 5]
 
-Prints a table (best of ``--repeats`` runs, each about ``--seconds`` long) and one line of JSON.
+Prints a table (CPU time, best of ``--repeats`` runs, each about ``--seconds`` long) and one line of JSON.
 """
 
 from __future__ import annotations
@@ -47,26 +47,29 @@ def payloads() -> dict[str, tuple[type[msgspec.Struct], bytes]]:
 
 
 def best_seconds_per_call(call: Callable[[], object], seconds: float, repeats: int) -> float:
-    """The least mean time of one call over ``repeats`` runs of about ``seconds`` each (the least
-    disturbed run: the machine is shared, so the best run is the code's cost, the others add noise)."""
-    start, n = time.perf_counter(), 0
-    while time.perf_counter() - start < seconds / 10:
+    """The least mean CPU time of one call over ``repeats`` runs of about ``seconds`` each.
+
+    CPU time of this process (``time.process_time``), not wall time: on a shared machine the
+    time other processes hold the core is not this code's; the least disturbed run is its cost.
+    """
+    start, n = time.process_time(), 0
+    while time.process_time() - start < seconds / 10:
         call()
         n += 1
-    per_run = max(1, int(n * seconds / max(time.perf_counter() - start, 1e-9)))
+    per_run = max(1, int(n * seconds / max(time.process_time() - start, 1e-9)))
     best = float("inf")
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = time.process_time()
         for _ in range(per_run):
             call()
-        best = min(best, (time.perf_counter() - start) / per_run)
+        best = min(best, (time.process_time() - start) / per_run)
     return best
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
-    parser.add_argument("--seconds", type=float, default=0.5, help="length of one timed run per case")
-    parser.add_argument("--repeats", type=int, default=5, help="timed runs per case (the best is reported)")
+    parser.add_argument("--seconds", type=float, default=0.1, help="length of one timed run per case")
+    parser.add_argument("--repeats", type=int, default=20, help="timed runs per case (the best is reported)")
     args = parser.parse_args(argv)
     results: dict[str, dict[str, float]] = {}
     print(f"{'case':<22} {'bytes':>8} {'us/decode':>10} {'ns/robot':>9}")
