@@ -48,13 +48,12 @@ import copy
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import msgspec
 import numpy as np
 
 from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture, UncheckedCommand
+from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
 from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
 from zentrack.services.controller.table import RobotTable
@@ -77,7 +76,7 @@ class Answers:
     answers came in a batch (its command goes back in one), ``braking[i]`` where it is the braking
     command."""
 
-    commands: list[Any]  # UncheckedCommand: an AccelerationCommand built from checked values
+    commands: list[AccelerationCommand]
     batched: np.ndarray
     braking: np.ndarray
 
@@ -345,7 +344,7 @@ class ControllerLogic:
         t = self.table
         ids = self.ids
         commands = [
-            UncheckedCommand(robot_id=ids[row], seq=seq, stamp=stamp, linear_accel=a, angular_accel=beta)
+            AccelerationCommand(robot_id=ids[row], seq=seq, stamp=stamp, linear_accel=a, angular_accel=beta)
             for row, seq, stamp, a, beta in zip(
                 rows.tolist(), t.last_seq[rows].tolist(), t.last_stamp[rows].tolist(), t.last_a[rows].tolist(),
                 t.last_beta[rows].tolist(), strict=True,

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.messages import UncheckedReference
+from zentrack.schemas.messages import ReferencePosture
 from zentrack.schemas.settings import Wire
 from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
@@ -39,7 +39,7 @@ class References:
 
     wire: Wire
     rows: np.ndarray
-    messages: list[Any]  # UncheckedReference, a struct type made at import (not a static type)
+    messages: list[ReferencePosture]
 
 
 class PlannerLogic:
@@ -61,9 +61,9 @@ class PlannerLogic:
         subset = ReferencePaths(*(column[rows] for column in self.paths))
         ref = posture_at(subset, t)
         ids = self.ids
-        # Unchecked: the values come from the paths, and every receiver validates them.
+        # Bounds are checked on decode, not here: the values come from the paths, and every receiver validates.
         messages = [
-            UncheckedReference(robot_id=ids[row], seq=k, stamp=stamp, x=x, y=y, theta=theta, v=v, omega=omega)
+            ReferencePosture(robot_id=ids[row], seq=k, stamp=stamp, x=x, y=y, theta=theta, v=v, omega=omega)
             for row, k, stamp, x, y, theta, v, omega in zip(
                 rows.tolist(), seq.tolist(), stamps.tolist(), ref.x.tolist(), ref.y.tolist(), ref.theta.tolist(),
                 ref.v.tolist(), ref.omega.tolist(), strict=True,

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.messages import RobotStatus, UncheckedOdometry
+from zentrack.schemas.messages import Odometry, RobotStatus
 from zentrack.schemas.settings import Clock
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.robot_model import RobotState, robot_step
@@ -148,7 +148,7 @@ class RobotSimLogic:
         self.command_received_at[:] = now  # the watchdog's grace period starts with the run
 
     def odometry(self, now: float, rows: list[int] | None = None) -> list[Any]:
-        """The odometry (``UncheckedOdometry``) of step k of robots ``rows`` (all when None), published at
+        """The odometry (``Odometry``) of step k of robots ``rows`` (all when None), published at
         monotonic ``now``."""
         stamp = self.stamp(self.k)
         sent = self.sent_at[self.k % SENT_RING]
@@ -160,9 +160,9 @@ class RobotSimLogic:
         s = self.state
         picked: Any = slice(None) if rows is None else np.asarray(rows, dtype=np.intp)
         ids = self.ids
-        # Unchecked: the values come from the model, and every receiver validates them.
+        # Bounds are checked on decode, not here: the values come from the model, and every receiver validates.
         return [
-            UncheckedOdometry(robot_id=ids[i], seq=self.k, stamp=stamp, x=x, y=y, theta=theta, v=v, omega=omega)
+            Odometry(robot_id=ids[i], seq=self.k, stamp=stamp, x=x, y=y, theta=theta, v=v, omega=omega)
             for i, x, y, theta, v, omega in zip(
                 range(len(ids)) if rows is None else rows,
                 s.x[picked].tolist(), s.y[picked].tolist(), s.theta[picked].tolist(), s.v[picked].tolist(),
