@@ -299,7 +299,11 @@ def report(
         drawn = []
         for spec in fleet.robots:
             robot = streams.get(spec.id)
-            columns = run_columns(robot, origin=origin) if robot is not None else None
+            columns = (
+                run_columns(robot, origin=origin, reference_timeout=fleet.services.reference_timeout)
+                if robot is not None
+                else None
+            )
             metrics = run_metrics(columns) if columns is not None else None
             rows.append((spec.id, metrics))
             if columns is None or metrics is None:

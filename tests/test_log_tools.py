@@ -203,7 +203,10 @@ def test_streams_and_process_replay_are_the_same_on_both_wires(tmp_path: Path) -
         results[wire] = (
             {rid: (r.odometry, r.references, r.commands) for rid, r in streams.items()},
             only_r1["r1"].odometry,
-            {rid: run_columns(r, origin=0.0) for rid, r in streams.items()},
+            {
+                rid: run_columns(r, origin=0.0, reference_timeout=fleet.services.reference_timeout)
+                for rid, r in streams.items()
+            },
             check.robots,
         )
     robot, mixed = results["robot"], results["mixed"]

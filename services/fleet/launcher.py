@@ -195,7 +195,9 @@ class FleetRun:
         manager = ProcessManager(self.log_dir)
         failures: list[str] = []
         with open_session(hub_options) as session:
-            self.monitor = monitor = FleetMonitor(session, self.fleet.name)
+            self.monitor = monitor = FleetMonitor(
+                session, self.fleet.name, reference_timeout=self.fleet.services.reference_timeout
+            )
             try:
                 self.epoch = time.time() + o.start_delay
                 for spec in self.process_table():

@@ -49,8 +49,9 @@ BATCH_COMMAND_CHUNK = f"/{BATCH}/{COMMAND.kind}/"
 class FleetMonitor:
     """Subscribes to ``zentrack/<fleet>/*/*``, ``zentrack/<fleet>/@batch/*/*`` and the fleet's liveliness tokens."""
 
-    def __init__(self, session: zenoh.Session, fleet: str) -> None:
+    def __init__(self, session: zenoh.Session, fleet: str, *, reference_timeout: float) -> None:
         self.fleet = fleet
+        self.reference_timeout = reference_timeout  # the run's, so its rebuilt steps pair as its controller paired them
         self.counters = Counters()
         self._lock = threading.Lock()
         self.odometry: dict[str, list[Odometry]] = defaultdict(list)
@@ -195,7 +196,9 @@ class FleetMonitor:
             odometry = list(self.odometry.get(robot_id, ()))
             references = list(self.references.get(robot_id, ()))
             commands = list(self.commands.get(robot_id, ()))
-        return robot_run(odometry, references, commands, time_origin=time_origin)
+        return robot_run(
+            odometry, references, commands, time_origin=time_origin, reference_timeout=self.reference_timeout
+        )
 
     def robot_metrics(self, robot_id: str, *, time_origin: float | None) -> TrackingMetrics | None:
         return run_metrics(self.robot_columns(robot_id, time_origin=time_origin))

@@ -110,11 +110,13 @@ def time_origin(streams: dict[str, RobotStreams], clock: str, *, epoch: float | 
     return min(o.stamp if o.seq == 0 else o.stamp - o.seq * dt for o in firsts)
 
 
-def run_columns(streams: RobotStreams, *, origin: float) -> RunColumns:
-    """A robot's run rebuilt from its recorded messages, exactly as the fleet launcher rebuilds it."""
+def run_columns(streams: RobotStreams, *, origin: float, reference_timeout: float) -> RunColumns:
+    """A robot's run rebuilt from its recorded messages, exactly as the fleet launcher rebuilds it
+    (``reference_timeout``: the run's, from its recorded ``[services]``)."""
     return robot_run(
         [m for _, m in streams.odometry],
         [m for _, m in streams.references],
         [m for _, m in streams.commands],
         time_origin=origin,
+        reference_timeout=reference_timeout,
     )
