@@ -2,9 +2,9 @@
 
 Decodes real payloads (as the services encode them) with one ``msgspec.json.Decoder``
 per type, as the inboxes do: one per-robot ``Odometry``, ``ReferencePosture`` and
-``AccelerationCommand``, and an ``OdometryBatch`` of 1,000 robots. Imports nothing
-but ``zentrack.schemas`` (and msgspec), so the same file measures any version of
-the schemas installed in the interpreter that runs it.
+``AccelerationCommand``, and an ``OdometryBatch`` and a ``CommandBatch`` of 1,000
+robots. Imports nothing but ``zentrack.schemas`` (and msgspec), so the same file
+measures any version of the schemas installed in the interpreter that runs it.
 
     python bench/bench_decode.py [--seconds 0.5] [--repeats 5]
 
@@ -24,7 +24,7 @@ from typing import Any
 
 import msgspec
 
-from zentrack.schemas.messages import AccelerationCommand, Odometry, OdometryBatch, ReferencePosture
+from zentrack.schemas.messages import AccelerationCommand, CommandBatch, Odometry, OdometryBatch, ReferencePosture
 
 BATCH_ROBOTS = 1000
 
@@ -38,11 +38,13 @@ def payloads() -> dict[str, tuple[type[msgspec.Struct], bytes]]:
     """Each case's type and payload: the JSON the services put on the wire."""
     command = dict(robot_id="r123", seq=123456, stamp=1765540000.02, linear_accel=0.123456789, angular_accel=-0.01234)
     batch = {"sender": "robot-sim", "items": [_posture(i) for i in range(BATCH_ROBOTS)]}
+    commands = {"sender": "controller", "items": [{**command, "robot_id": f"r{i}"} for i in range(BATCH_ROBOTS)]}
     return {
         "odom": (Odometry, msgspec.json.encode(_posture())),
         "reference": (ReferencePosture, msgspec.json.encode(_posture())),
         "cmd": (AccelerationCommand, msgspec.json.encode(command)),
         f"odom batch of {BATCH_ROBOTS}": (OdometryBatch, msgspec.json.encode(batch)),
+        f"cmd batch of {BATCH_ROBOTS}": (CommandBatch, msgspec.json.encode(commands)),
     }
 
 
@@ -76,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     for case, (schema, payload) in payloads().items():
         decoder = msgspec.json.Decoder(schema)
         decoded = decoder.decode(payload)  # decodes (and validates) before it is timed
-        robots = len(decoded.items) if isinstance(decoded, OdometryBatch) else 1
+        robots = len(decoded.items) if isinstance(decoded, (OdometryBatch, CommandBatch)) else 1
         seconds = best_seconds_per_call(partial(decoder.decode, payload), args.seconds, args.repeats)
         results[case] = {"bytes": len(payload), "us_per_decode": seconds * 1e6, "ns_per_robot": seconds * 1e9 / robots}
         print(f"{case:<22} {len(payload):>8} {seconds * 1e6:>10.3f} {seconds * 1e9 / robots:>9.0f}")

@@ -13,7 +13,10 @@ type (``Position``, ``Speed``, ``Angle``, ``Acceleration``, ``Stamp``, ``Seq``,
 msgspec checks the constraints when it *decodes* (never when Python builds a
 message), so a message that decodes is safe to hand to the maths, and a
 service that builds one from values of its own pays nothing for checks every
-receiver makes anyway. A range refuses NaN and ±inf too (no comparison with
+receiver makes anyway. The one exception is the characters of a robot id,
+checked by the message itself (``_check_robot_id``, on decode and on
+construction alike): a remembered id costs less than msgspec's pattern
+check would on every decode. A range refuses NaN and ±inf too (no comparison with
 NaN holds); JSON has no literal for either, and a number beyond the float
 range (``1e400``) is refused as it is read. Unknown extra fields are ignored,
 so that a newer publisher can add fields without breaking older subscribers.
@@ -59,11 +62,37 @@ def is_valid_name(name: str) -> bool:
     return _NAME.search(name) is not None
 
 
+BAD_ROBOT_ID = f"robot_id is not a name ({_NAME_RULE})"
+"""The error a message with a malformed ``robot_id`` is refused with (``classify_rejection`` keys on it)."""
+
+_KNOWN_NAMES: set[str] = set()
+_KNOWN_NAMES_MAX = 65_536
+
+
+def _check_robot_id(robot_id: str) -> None:
+    """Raise ``BAD_ROBOT_ID`` unless ``robot_id`` follows ``NAME_PATTERN``.
+
+    Why not ``Meta(pattern=...)``: msgspec runs a pattern through a Python
+    ``re`` search on every decode, 0.3 µs an id, which made a command decode
+    slower than the checks it replaced. A fleet's ids are the same every
+    step, so an id seen valid once is remembered (a set lookup, ~0.03 µs)
+    and only a new id pays the search. Bounded, so garbage cannot grow it.
+    """
+    if robot_id in _KNOWN_NAMES:
+        return
+    if _NAME.search(robot_id) is None:
+        raise ValueError(BAD_ROBOT_ID)
+    if len(_KNOWN_NAMES) < _KNOWN_NAMES_MAX:
+        _KNOWN_NAMES.add(robot_id)
+
+
 def _bounded(bound: float) -> Meta:
     return Meta(ge=-bound, le=bound)
 
 
-RobotId = Annotated[str, Meta(pattern=NAME_PATTERN)]
+RobotId = Annotated[str, Meta(min_length=1, max_length=64, extra_json_schema={"pattern": NAME_PATTERN})]
+"""A robot id: its length checked by the decoder, its characters by ``_check_robot_id`` (the JSON Schema
+states the whole rule, ``NAME_PATTERN``)."""
 Seq = Annotated[int, Meta(ge=0)]
 Stamp = Annotated[float, _bounded(MAX_ABS_STAMP)]
 Position = Annotated[float, _bounded(MAX_ABS_POSITION_M)]
@@ -75,6 +104,9 @@ Acceleration = Annotated[float, _bounded(MAX_ABS_SPEED)]
 
 class _Header(msgspec.Struct, frozen=True, kw_only=True, gc=False):
     """The fields every per-robot message starts with."""
+
+    def __post_init__(self) -> None:
+        _check_robot_id(self.robot_id)
 
     robot_id: Annotated[RobotId, Meta(description=f"the robot's id: {_NAME_RULE}; equals the <robot> chunk of the key")]
     seq: Annotated[

@@ -23,6 +23,7 @@ import msgspec
 import pytest
 from fleet_helpers import PROTOCOL_DOC, REPO, run_cli
 
+from zentrack.schemas import messages
 from zentrack.schemas.config import RobotSpec
 from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import generated_fleet
@@ -33,8 +34,16 @@ from zentrack.schemas.json_schema import (
     schema_file_name,
     schema_text,
 )
-from zentrack.schemas.messages import MAX_BATCH_ITEMS, MESSAGE_TYPES, SCHEMA_VERSION, Odometry, is_valid_name
+from zentrack.schemas.messages import (
+    MAX_BATCH_ITEMS,
+    MESSAGE_TYPES,
+    SCHEMA_VERSION,
+    AccelerationCommand,
+    Odometry,
+    is_valid_name,
+)
 from zentrack.schemas.topics import BATCH_TOPIC_BY_KIND, BATCH_TOPICS, TOPIC_BY_KIND, TOPICS, BatchTopic, Topic
+from zentrack.services.runtime.counters import classify_rejection
 
 SCHEMA_DIR = REPO / "schemas" / "jsonschema"
 
@@ -307,6 +316,23 @@ def test_bounds_are_checked_on_decode_not_on_construction() -> None:
     built = Odometry(**{**ODOM, "x": 2.0e6})  # type: ignore[arg-type]
     with pytest.raises(msgspec.ValidationError, match=r"<= 1000000.0 - at `\$\.x`"):
         decode(TOPIC_BY_KIND["odom"], msgspec.json.encode(built))
+
+
+def test_a_robot_id_is_checked_even_after_many_valid_ones() -> None:
+    """Valid ids are remembered so that a fleet's ids cost a set lookup; the memory is bounded, and a
+    malformed id is refused (``bad_robot_id``) however many valid ones came before it."""
+    for i in range(messages._KNOWN_NAMES_MAX + 10):  # more distinct names than are remembered
+        AccelerationCommand(robot_id=f"n{i}", seq=0, stamp=0.0, linear_accel=0.0, angular_accel=0.0)
+    assert len(messages._KNOWN_NAMES) <= messages._KNOWN_NAMES_MAX
+    assert decode(TOPIC_BY_KIND["cmd"], {**SAMPLES["cmd"], "robot_id": f"n{messages._KNOWN_NAMES_MAX + 5}"}) is not None
+    for bad in ("r1\n", "a/b", "@alive", "r 1"):
+        payload = msgspec.json.encode({**SAMPLES["cmd"], "robot_id": bad})
+        with pytest.raises(msgspec.ValidationError, match=re.escape(messages.BAD_ROBOT_ID)) as raised:
+            msgspec.json.decode(payload, type=AccelerationCommand)
+        assert classify_rejection(payload, raised.value) == "bad_robot_id"
+        with pytest.raises(ValueError, match=re.escape(messages.BAD_ROBOT_ID)):
+            Odometry(**{**ODOM, "robot_id": bad})  # type: ignore[arg-type]
+        assert bad not in messages._KNOWN_NAMES
 
 
 @pytest.mark.parametrize("name", ["r1", "a-b_C9", "r" * 64, "", "r" * 65, "a/b", "@alive", "r 1", "r1\n", "\nr1"])

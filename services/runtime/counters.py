@@ -14,6 +14,8 @@ from typing import Any
 
 import msgspec
 
+from zentrack.schemas.messages import BAD_ROBOT_ID
+
 log = logging.getLogger("zentrack")
 
 
@@ -65,7 +67,8 @@ def classify_rejection(payload: bytes, error: Exception) -> str:
     """The reason a payload failed to decode, for counting: from the field the error is at and its kind.
 
     The bounds are the messages' msgspec ``Meta`` constraints (schemas/messages.py), so the
-    error is msgspec's own: a type, a bound, a pattern or a missing field, at a path.
+    error is msgspec's own: a type, a bound, a pattern or a missing field, at a path; or a
+    robot id's characters (``BAD_ROBOT_ID``, raised by the message itself, at the message's path).
     """
     # ValidationError is a subclass of DecodeError: test it first, or every reason is not_json.
     if not isinstance(error, msgspec.ValidationError):
@@ -74,8 +77,8 @@ def classify_rejection(payload: bytes, error: Exception) -> str:
     what, path = (parsed.group("what"), parsed.group("path") or "") if parsed else (str(error), "")
     if what.startswith("Object missing required field"):
         return "wrong_schema"  # at the path of the object, whichever field it lacks
-    if path.endswith(".robot_id"):
-        return "bad_robot_id"  # not a string, or not a name (NAME_PATTERN)
+    if path.endswith(".robot_id") or what == BAD_ROBOT_ID:
+        return "bad_robot_id"  # not a string, too long or short (at the field), or not a name (at its message)
     if path == "$.sender":
         return "bad_sender"  # a batch's sender is a key chunk, with a robot id's rule
     if what == "Number out of range":
