@@ -78,7 +78,7 @@ def with_settings(fleet: FleetConfig, **settings: float | None) -> FleetConfig:
 
 def setting_option(name: str, what: str) -> Any:
     """The flag that overrides the fleet file's ``[services]`` setting ``name``."""
-    default = ServiceSettings.__struct_defaults__[ServiceSettings.__struct_fields__.index(name)]
+    default = getattr(ServiceSettings(), name)
     # The backslash keeps Rich from reading "[services]" as a markup tag (it would drop it from --help).
     return typer.Option(
         SETTING_FLAGS[name], help=f"{what}, s (default: the fleet file's \\[services] {name}, {default:g})."

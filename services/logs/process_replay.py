@@ -137,17 +137,18 @@ class _RobotReplay:
         self.stepped: set[int] = set()  # seqs answered since the robot (re)joined
         self.expected: set[int] = set()  # seqs fed that the recorded controller answered
 
+    def gaps(self, command: AccelerationCommand) -> tuple[float, float] | None:
+        """|Δa|, |Δβ| of ``command`` from the recorded command of its step (None: none was recorded)."""
+        recorded = self.recorded.get(command.seq)
+        if recorded is None:
+            return None
+        c = recorded[1]
+        return abs(command.linear_accel - c.linear_accel), abs(command.angular_accel - c.angular_accel)
+
     def difference(self, outcome: _Outcome) -> float:
         """The largest difference of ``outcome``'s answers from the recorded commands."""
-        worst = 0.0
-        for answers in outcome.answers:
-            for command in answers.commands:
-                recorded = self.recorded.get(command.seq)
-                if recorded is not None:
-                    c = recorded[1]
-                    worst = max(worst, abs(command.linear_accel - c.linear_accel))
-                    worst = max(worst, abs(command.angular_accel - c.angular_accel))
-        return worst
+        gaps = [g for answers in outcome.answers for c in answers.commands if (g := self.gaps(c)) is not None]
+        return max((max(g) for g in gaps), default=0.0)
 
     def commit(self, outcome: _Outcome) -> None:
         """Count and compare what was answered."""
@@ -157,14 +158,12 @@ class _RobotReplay:
             self.stepped.clear()  # a robot that comes back starts afresh, its seq too
         for answers in outcome.answers:
             for command, braked in zip(answers.commands, answers.braking.tolist(), strict=True):
-                recorded = self.recorded.get(command.seq)
-                if recorded is None or command.seq in self.stepped:
+                gaps = self.gaps(command)
+                if gaps is None or command.seq in self.stepped:
                     continue  # a resent step, answered alike
                 self.stepped.add(command.seq)
                 self.expected.discard(command.seq)
-                c = recorded[1]
-                linear = abs(command.linear_accel - c.linear_accel)
-                angular = abs(command.angular_accel - c.angular_accel)
+                linear, angular = gaps
                 check.steps += 1
                 check.braked += int(braked)
                 check.max_linear_diff = max(check.max_linear_diff, linear)

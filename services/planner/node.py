@@ -20,12 +20,10 @@ from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import Odometry
 from zentrack.schemas.settings import Clock, Wire
 from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
-from zentrack.services.planner.logic import LEAD_PERIODS, PlannerLogic, References
+from zentrack.services.planner.logic import PlannerLogic, References
 from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
 from zentrack.services.runtime.service import Service, sleep_until
 from zentrack.services.runtime.transport import declare_control_publisher
-
-__all__ = ["LEAD_PERIODS", "Planner"]
 
 log = logging.getLogger("zentrack.planner")
 
