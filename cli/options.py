@@ -23,6 +23,7 @@ class ClockChoice(str, Enum):
 
 
 class WireChoice(str, Enum):
+    columns = "columns"
     batch = "batch"
     robot = "robot"
 
@@ -39,9 +40,9 @@ ClockOption = Annotated[
 WireOption = Annotated[
     WireChoice,
     typer.Option(
-        help="batch: one message per step on this service's @batch key (zentrack's own services); "
-        "robot: one message per robot on the robot's keys (docs/protocol.md). The controller answers each robot "
-        "on the wire its odometry came by."
+        help="columns: one binary (CDR) message of arrays per step on this service's @batch key (zentrack's own "
+        "services); batch: the same step as one JSON message; robot: one JSON message per robot on the robot's "
+        "keys (docs/protocol.md). The controller answers each robot on the wire its odometry came by."
     ),
 ]
 RobotsOption = Annotated[

@@ -1,5 +1,6 @@
-"""The columnar batch wire (schemas/columnar.py): its layout is CDR as an independent reader (rosbags)
-reads it, every value comes back bit for bit, and every malformed payload is refused with a reason."""
+"""The columnar batch wire (schemas/columnar.py, services/runtime/columnar.py): its layout is CDR as an
+independent reader (rosbags) reads it, every value comes back bit for bit, and every malformed payload is
+refused with a reason."""
 
 from __future__ import annotations
 
@@ -18,14 +19,11 @@ from zentrack.schemas.columnar import (
     REFERENCE_COLUMNS,
     ColumnarError,
     ColumnarKind,
-    decode,
-    encode,
     is_columnar,
     join_ids,
-    to_batch,
-    to_items,
 )
 from zentrack.schemas.messages import AccelerationCommand, Odometry, OdometryBatch
+from zentrack.services.runtime.columnar import decode, encode, to_batch, to_items
 
 KINDS = (ODOMETRY_COLUMNS, REFERENCE_COLUMNS, COMMAND_COLUMNS)
 
@@ -86,6 +84,7 @@ def test_items_and_batches_equal_the_json_wire() -> None:
 def test_json_and_cdr_are_told_apart_by_the_first_byte() -> None:
     assert is_columnar(sample(COMMAND_COLUMNS, 1)[0])
     assert not is_columnar(b'{"sender": "x", "items": []}') and not is_columnar(b"")
+    assert not is_columnar(bytes(range(8)))  # junk is read as JSON, and refused as not_json
 
 
 def test_every_topic_kind_has_a_columnar_kind() -> None:

@@ -35,11 +35,11 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
 @pytest.mark.timeout(90)
 @pytest.mark.parametrize(
     ("wire", "shards"),
-    [("batch", 1), ("robot", 1), ("batch", 2)],
-    ids=["batched", "per-robot", "batched, 2 controllers + 2 robot-sims"],
+    [("columns", 1), ("batch", 1), ("robot", 1), ("columns", 2)],
+    ids=["columnar", "JSON batches", "per-robot", "columnar, 2 controllers + 2 robot-sims"],
 )
 def test_lockstep_fleet_equals_offline_simulator(tmp_path: Path, wire: str, shards: int) -> None:
-    """On either wire, and split over two controllers and two robot-sims, the same run to the last digit."""
+    """On every wire, and split over two controllers and two robot-sims, the same run to the last digit."""
     fleet_file = write_fleet(
         tmp_path / "fleet.toml",
         "lockstep3",

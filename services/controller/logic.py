@@ -54,8 +54,8 @@ import copy
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
-import msgspec
 import numpy as np
 
 from zentrack.schemas.config import ControllerParams
@@ -63,15 +63,24 @@ from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
 from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
-from zentrack.services.controller.table import RobotTable
+from zentrack.services.controller.table import WIRE_CODES, RobotTable
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.control import ControlInputs, TrackingController
 from zentrack.services.core.pairing import replaces, same_step, usable
 from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
-from zentrack.services.runtime.columns import PostureColumns, generations
+from zentrack.services.runtime.columnar import Columns
+from zentrack.services.runtime.columns import PostureColumns, RowsOf, generations
 from zentrack.services.runtime.counters import Counters
 
 LOG = logging.getLogger("zentrack.controller")
+
+
+def _wire_code(topic: object, message: object) -> int:
+    """The wire a queued odometry came by (``WIRE_CODES``)."""
+    if topic is ODOMETRY:
+        return WIRE_CODES["robot"]
+    return WIRE_CODES["columns"] if type(message) is Columns else WIRE_CODES["batch"]
+
 
 FULL_PASS_S = 0.05
 """Real time: every pending robot is looked at least this often (its reference ages while nothing arrives)."""
@@ -79,30 +88,57 @@ FULL_PASS_S = 0.05
 
 @dataclass(frozen=True)
 class Answers:
-    """Commands to publish, one per robot, and how: ``batched[i]`` where the odometry ``commands[i]``
-    answers came in a batch (its command goes back in one), ``braking[i]`` where it is the braking
-    command."""
+    """Commands to publish, one per robot, as columns: robot ``rows`` (in ``ids``), the seq and stamp of
+    the odometry each answers, (a_c, β_c); ``wire[i]`` the wire that odometry came by (``WIRE_CODES``: its
+    command goes back on it), ``braking[i]`` where it is the braking command."""
 
-    commands: list[AccelerationCommand]
-    batched: np.ndarray
+    ids: Sequence[str]
+    rows: np.ndarray
+    seq: np.ndarray
+    stamp: np.ndarray
+    linear_accel: np.ndarray
+    angular_accel: np.ndarray
+    wire: np.ndarray
     braking: np.ndarray
 
     def __len__(self) -> int:
-        return len(self.commands)
+        return len(self.rows)
 
     def __add__(self, other: Answers) -> Answers:
-        if not other.commands:
+        if not len(other):
             return self
-        if not self.commands:
+        if not len(self):
             return other
         return Answers(
-            self.commands + other.commands,
-            np.concatenate([self.batched, other.batched]),
-            np.concatenate([self.braking, other.braking]),
+            self.ids, *(np.concatenate([a, b]) for a, b in zip(self.columns(), other.columns(), strict=True))
         )
 
+    def columns(self) -> tuple[np.ndarray, ...]:
+        return (self.rows, self.seq, self.stamp, self.linear_accel, self.angular_accel, self.wire, self.braking)
 
-NO_ANSWERS = Answers([], np.zeros(0, dtype=bool), np.zeros(0, dtype=bool))
+    def take(self, picked: np.ndarray) -> Answers:
+        return Answers(self.ids, *(column[picked] for column in self.columns()))
+
+    @property
+    def commands(self) -> list[AccelerationCommand]:
+        """The answers as messages, for the robots answered on their own keys (and for tools)."""
+        ids = self.ids
+        return [
+            AccelerationCommand(robot_id=ids[row], seq=seq, stamp=stamp, linear_accel=a, angular_accel=beta)
+            for row, seq, stamp, a, beta in zip(
+                self.rows.tolist(), self.seq.tolist(), self.stamp.tolist(), self.linear_accel.tolist(),
+                self.angular_accel.tolist(), strict=True,
+            )
+        ]  # fmt: skip
+
+
+def _no_answers(ids: Sequence[str]) -> Answers:
+    empty = np.zeros(0)
+    return Answers(ids, np.zeros(0, np.intp), np.zeros(0, np.int64), empty, empty, empty, np.zeros(0, np.int8),
+                   np.zeros(0, dtype=bool))  # fmt: skip
+
+
+NO_ANSWERS = _no_answers(())
 
 
 class ControllerLogic:
@@ -151,6 +187,7 @@ class ControllerLogic:
             self._a_max = np.array([self.group_params[g].a_max for g in self._group.tolist()])
             self._beta_max = np.array([self.group_params[g].beta_max for g in self._group.tolist()])
         self.row = {rid: i for i, rid in enumerate(self.ids)}
+        self.rows_of = RowsOf(self.row)
         self.table = RobotTable(len(self.ids))
         self._law_rows = np.full(len(self.ids), -1, dtype=np.intp)  # each robot's position in its law's arrays
         self._touched = np.zeros(len(self.ids), dtype=bool)  # odometry or reference arrived since the last pass
@@ -211,17 +248,20 @@ class ControllerLogic:
 
     # -- input ---------------------------------------------------------------
 
-    def receive(self, items: Sequence[tuple[object, msgspec.Struct]], *, wall: float, now: float) -> Answers:
-        """Take a pass's messages as the inboxes queue them, (topic, message): references first
-        (odometry does not depend on them), then odometry. Returns the answers to resent steps."""
+    def receive(self, items: Sequence[tuple[object, Any]], *, wall: float, now: float) -> Answers:
+        """Take a pass's messages as the inboxes queue them, (topic, message or columnar batch):
+        references first (odometry does not depend on them), then odometry. Returns the answers to
+        resent steps."""
         references = [m for topic, m in items if topic is REFERENCE or topic is REFERENCE_BATCH]
         if references:
-            self.receive_references(references, wall=wall)  # type: ignore[arg-type]
-        odometry = [(topic is ODOMETRY_BATCH, m) for topic, m in items if topic is ODOMETRY or topic is ODOMETRY_BATCH]
+            self.receive_references(references, wall=wall)
+        odometry = [(topic, m) for topic, m in items if topic is ODOMETRY or topic is ODOMETRY_BATCH]
         if not odometry:
             return NO_ANSWERS
-        batched = np.fromiter((b for b, _ in odometry), dtype=bool, count=len(odometry))
-        return self.receive_odometry([m for _, m in odometry], batched, wall=wall, now=now)  # type: ignore[misc]
+        codes = [_wire_code(topic, m) for topic, m in odometry]
+        sizes = [len(m) if type(m) is Columns else 1 for _, m in odometry]
+        wire = np.repeat(np.array(codes, dtype=np.int8), sizes)
+        return self.receive_odometry([m for _, m in odometry], wire, wall=wall, now=now)
 
     def _reject(self, reason: str, rows: np.ndarray, why: np.ndarray | None, detail: str) -> None:
         """Count (and log, rate-limited) one rejection per message; ``why`` holds each message's number."""
@@ -229,10 +269,10 @@ class ControllerLogic:
             shown = "" if why is None else f" {why[j]}"
             self.counters.reject(reason, f"{self.ids[row]}: {detail}{shown}")
 
-    def receive_references(self, messages: Sequence[ReferencePosture], *, wall: float) -> None:
+    def receive_references(self, messages: Sequence[ReferencePosture | Columns], *, wall: float) -> None:
         """Keep each robot's newest reference (real time: by stamp, ``pairing.replaces``; one stamped
-        more than ``reference_timeout`` ahead of ``wall`` is refused)."""
-        refs = PostureColumns.of(messages, self.row)
+        more than ``reference_timeout`` ahead of ``wall`` is refused). Columnar batches come whole."""
+        refs = PostureColumns.of_entries(messages, self.row, self.rows_of)
         t = self.table
         for group in generations(refs.rows):
             g = refs.take(group)
@@ -256,18 +296,21 @@ class ControllerLogic:
             self._touched[r] = True
 
     def receive_odometry(
-        self, messages: Sequence[Odometry], batched: np.ndarray, *, wall: float, now: float
+        self, messages: Sequence[Odometry | Columns], wire: np.ndarray | None = None, *, wall: float, now: float
     ) -> Answers:
-        """Take each robot's odometry to answer (``batched[i]``: message i came in a batch). A resent
-        step is answered at once with the command it had: those answers are returned."""
-        odoms = PostureColumns.of(messages, self.row)
+        """Take each robot's odometry to answer (``wire[i]``: the wire odometry i came by, ``WIRE_CODES``;
+        None: its own key). A resent step is answered at once with the command it had: those answers
+        are returned."""
+        odoms = PostureColumns.of_entries(messages, self.row, self.rows_of)
+        if wire is None:
+            wire = np.zeros(len(odoms.rows), dtype=np.int8)
         t = self.table
         joined = False
         answers = NO_ANSWERS
         for group in generations(odoms.rows):
             g = odoms.take(group)
             r = g.rows
-            t.batched[r] = batched[group]
+            t.wire[r] = wire[group]
             self._touched[r] = True
             resent = t.answered[r] & (g.seq == t.last_seq[r])
             if resent.any():
@@ -394,15 +437,10 @@ class ControllerLogic:
     def _answers(self, rows: np.ndarray) -> Answers:
         """The last command of each robot ``rows``."""
         t = self.table
-        ids = self.ids
-        commands = [
-            AccelerationCommand(robot_id=ids[row], seq=seq, stamp=stamp, linear_accel=a, angular_accel=beta)
-            for row, seq, stamp, a, beta in zip(
-                rows.tolist(), t.last_seq[rows].tolist(), t.last_stamp[rows].tolist(), t.last_a[rows].tolist(),
-                t.last_beta[rows].tolist(), strict=True,
-            )
-        ]  # fmt: skip
-        return Answers(commands, t.batched[rows], t.braking[rows])
+        return Answers(
+            self.ids, rows, t.last_seq[rows], t.last_stamp[rows], t.last_a[rows], t.last_beta[rows], t.wire[rows],
+            t.braking[rows],
+        )  # fmt: skip
 
     def expire(self, *, now: float) -> list[str]:
         """Forget robots whose odometry stopped (they left, or their link is down); returns who left."""

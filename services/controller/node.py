@@ -15,14 +15,20 @@ from typing import Any
 import msgspec
 import zenoh
 
+from zentrack.schemas.columnar import COMMAND_COLUMNS
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import Odometry, ReferencePosture
 from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
 from zentrack.services.controller.logic import Answers, ControllerLogic
+from zentrack.services.controller.table import WIRE_CODES
+from zentrack.services.runtime import columnar
+from zentrack.services.runtime.columns import IdsOf
 from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
 from zentrack.services.runtime.service import PeerWatch, Service
 from zentrack.services.runtime.transport import declare_control_publisher
+
+OWN_KEY, JSON_BATCH, COLUMNS = WIRE_CODES["robot"], WIRE_CODES["batch"], WIRE_CODES["columns"]
 
 EXPIRY_INTERVAL_S = 0.05
 """How often the loop looks for robots that left."""
@@ -44,6 +50,7 @@ class Controller(Service):
         super().__init__(session, fleet, name=name, clock=clock)
         self.logic = ControllerLogic(fleet, clock=clock, robots=robots, name=name, counters=self.counters)
         self.ids = self.logic.ids
+        self._ids_of = IdsOf(self.ids)
         self._encoder = msgspec.json.Encoder()
         self.publishers = {
             rid: self.keep(declare_control_publisher(session, COMMAND, COMMAND.key(fleet.name, rid)))
@@ -95,23 +102,30 @@ class Controller(Service):
         return len(answers)
 
     def publish(self, answers: Answers) -> None:
-        """Each command on the wire its robot's odometry came by: one batch for the batched, one put for
-        each other."""
-        commands = answers.commands
-        if not commands:
+        """Each command on the wire its robot's odometry came by: a columnar batch for those that came in
+        one, a JSON batch for those that came in one, one put for each other."""
+        if not len(answers):
             return
-        batched = answers.batched
-        encode = self._encoder.encode
-        if batched.all():
-            self.batch_publisher.put(encode({"sender": self.name, "items": commands}))
+        wire = answers.wire
+        columns = wire == COLUMNS
+        if columns.all():
+            self._put_columns(answers)
         else:
+            if columns.any():
+                self._put_columns(answers.take(columns))
+            batched = wire == JSON_BATCH
+            encode = self._encoder.encode
             if batched.any():
-                items = [c for c, b in zip(commands, batched.tolist(), strict=True) if b]
+                items = answers.take(batched).commands
                 self.batch_publisher.put(encode({"sender": self.name, "items": items}))
-            for command, b in zip(commands, batched.tolist(), strict=True):
-                if not b:
-                    self.publishers[command.robot_id].put(encode(command))
-        self.counters.count_sent(len(commands))
+            for command in answers.take(wire == OWN_KEY).commands:
+                self.publishers[command.robot_id].put(encode(command))
+        self.counters.count_sent(len(answers))
+
+    def _put_columns(self, answers: Answers) -> None:
+        _, ids_key = self._ids_of(answers.rows)
+        values = (answers.stamp, answers.linear_accel, answers.angular_accel)
+        self.batch_publisher.put(columnar.encode(COMMAND_COLUMNS, self.name, ids_key, answers.seq, values))
 
     def expire(self) -> None:
         """Forget robots whose odometry stopped: they left, or their link is down."""

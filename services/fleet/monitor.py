@@ -21,6 +21,7 @@ from typing import Any
 import msgspec
 import zenoh
 
+from zentrack.schemas.columnar import COLUMNAR_KINDS, ColumnarError, is_columnar
 from zentrack.schemas.messages import AccelerationCommand, Odometry, OdometryBatch, ReferencePosture
 from zentrack.schemas.topics import (
     BATCH,
@@ -38,6 +39,7 @@ from zentrack.schemas.topics import (
 )
 from zentrack.services.core.metrics import TrackingMetrics
 from zentrack.services.core.run_record import RunColumns, robot_run, run_metrics
+from zentrack.services.runtime import columnar
 from zentrack.services.runtime.counters import Counters, classify_rejection
 
 log = logging.getLogger("zentrack.monitor")
@@ -140,7 +142,13 @@ class FleetMonitor:
         if decoder is None:
             return
         try:
-            batch = decoder.decode(payload)
+            if is_columnar(payload):
+                batch: Any = columnar.to_batch(columnar.decode(COLUMNAR_KINDS[parsed[2].kind], payload))
+            else:
+                batch = decoder.decode(payload)
+        except ColumnarError as exc:
+            self.counters.reject(exc.reason, f"{key}: {exc}")
+            return
         except (msgspec.ValidationError, msgspec.DecodeError) as exc:
             self.counters.reject(classify_rejection(payload, exc), f"{key}: {exc}")
             return
@@ -160,9 +168,12 @@ class FleetMonitor:
         try:
             if not batched:
                 return self._odometry_decoder.decode(payload)
+            if is_columnar(payload):
+                first = columnar.first_item(columnar.decode(COLUMNAR_KINDS["odom"], payload))
+                return first if isinstance(first, Odometry) else None
             items = self._odometry_batch_decoder.decode(payload).items
             return items[0] if items else None
-        except (msgspec.ValidationError, msgspec.DecodeError):
+        except (msgspec.ValidationError, msgspec.DecodeError, ColumnarError):
             return None  # garbage on an odometry key: the progress bar waits for the next one
 
     @property

@@ -18,7 +18,7 @@ returns the messages to publish.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,9 +26,19 @@ import numpy as np
 
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import ReferencePosture
-from zentrack.schemas.settings import Wire
-from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH
+from zentrack.schemas.settings import BATCHED_WIRES, Wire
+from zentrack.schemas.topics import ODOMETRY_BATCH
 from zentrack.services.core.paths import RobotPaths
+from zentrack.services.runtime.columnar import Columns
+from zentrack.services.runtime.columns import PostureColumns, RowsOf
+
+
+def _wire_of(topic: object, message: object) -> Wire:
+    """The wire a queued odometry came by."""
+    if topic is ODOMETRY_BATCH:
+        return "columns" if type(message) is Columns else "batch"
+    return "robot"
+
 
 LEAD_PERIODS = 0.5
 """Real time: the reference of step k (stamped epoch + k dt) goes out half a period early. It is then
@@ -38,11 +48,32 @@ no extrapolation), and the planner's work does not compete with the odometry →
 
 @dataclass(frozen=True)
 class References:
-    """References to publish on one wire: in one batch, or one put per robot (``rows[i]`` is ``messages[i]``'s)."""
+    """References to publish on one wire, as columns: robot ``rows`` (in ``ids``), each one's seq, stamp
+    and reference posture and velocities (eqs. 10-11) in ``values`` (x, y, θ, v, ω)."""
 
     wire: Wire
+    ids: Sequence[str]
     rows: np.ndarray
-    messages: list[ReferencePosture]
+    seq: np.ndarray
+    stamp: np.ndarray
+    values: tuple[np.ndarray, ...]
+
+    def take(self, picked: np.ndarray, wire: Wire) -> References:
+        return References(wire, self.ids, self.rows[picked], self.seq[picked], self.stamp[picked],
+                          tuple(v[picked] for v in self.values))  # fmt: skip
+
+    @property
+    def messages(self) -> list[ReferencePosture]:
+        """The references as messages (``messages[i]`` is robot ``rows[i]``'s): the JSON wires'."""
+        ids = self.ids
+        # Bounds are checked on decode, not here: the values come from the paths, and every receiver validates.
+        return [
+            ReferencePosture(robot_id=ids[row], seq=k, stamp=stamp, x=x, y=y, theta=theta, v=v, omega=omega)
+            for row, k, stamp, x, y, theta, v, omega in zip(
+                self.rows.tolist(), self.seq.tolist(), self.stamp.tolist(), *(v.tolist() for v in self.values),
+                strict=True,
+            )
+        ]  # fmt: skip
 
 
 class PlannerLogic:
@@ -51,6 +82,7 @@ class PlannerLogic:
     def __init__(self, fleet: FleetConfig, *, epoch: float) -> None:
         self.ids = [s.id for s in fleet.robots]
         self.row = {rid: i for i, rid in enumerate(self.ids)}
+        self._rows_of = RowsOf(self.row)
         controllers = fleet.robot_controllers()  # a route's ramps follow its robot's dt, beta_max, a_max
         self.paths = RobotPaths(list(fleet.robots), [controllers[rid] for rid in self.ids])
         self.dt = fleet.controller.dt
@@ -65,17 +97,9 @@ class PlannerLogic:
     ) -> References:
         """The references of robots ``rows`` at path times ``t``, numbered ``seq`` and stamped ``stamps``."""
         ref = self.paths.at(t, rows)
-        ids = self.ids
-        # Bounds are checked on decode, not here: the values come from the paths, and every receiver validates.
-        messages = [
-            ReferencePosture(robot_id=ids[row], seq=k, stamp=stamp, x=x, y=y, theta=theta, v=v, omega=omega)
-            for row, k, stamp, x, y, theta, v, omega in zip(
-                rows.tolist(), seq.tolist(), stamps.tolist(), ref.x.tolist(), ref.y.tolist(), ref.theta.tolist(),
-                ref.v.tolist(), ref.omega.tolist(), strict=True,
-            )
-        ]  # fmt: skip
         self.published[rows] += 1
-        return References(wire, rows, messages)
+        seq = np.asarray(seq, dtype=np.int64)
+        return References(wire, self.ids, rows, seq, stamps, (ref.x, ref.y, ref.theta, ref.v, ref.omega))
 
     # Real time.
 
@@ -105,28 +129,31 @@ class PlannerLogic:
         services read the batch. The copies carry the same seq and stamp, so a receiver that hears both
         holds one reference (``pairing.replaces``: equal stamps replace).
         """
-        if references.wire != "batch" or len(self.outside_rows) == 0:
+        if references.wire not in BATCHED_WIRES or len(self.outside_rows) == 0:
             return None
         where = np.flatnonzero(np.isin(references.rows, self.outside_rows))
         if len(where) == 0:
             return None
-        messages = [references.messages[i] for i in where.tolist()]
-        return References("robot", references.rows[where], messages)
+        return references.take(where, "robot")
 
     # Lockstep.
 
     def answer(self, burst: Iterable[tuple[Any, Any]]) -> list[References]:
-        """The references answering a burst of (topic, Odometry): one per (robot, step) and wire, whatever
-        number of copies arrived, on the wire each came by (a batch with a batch), at t = seq × dt."""
+        """The references answering a burst of (topic, Odometry or columnar batch): one per (robot, step)
+        and wire, whatever number of copies arrived, on the wire each came by (a batch with a batch of
+        the same encoding), at t = seq × dt."""
         items = list(burst)
         answers = []
-        routes: tuple[tuple[Wire, Any], ...] = (("batch", ODOMETRY_BATCH), ("robot", ODOMETRY))
-        for wire, topic in routes:
-            wanted = {(m.robot_id, m.seq): None for kind, m in items if kind is topic}
-            if not wanted:
+        for wire in ("columns", "batch", "robot"):
+            entries = [m for kind, m in items if _wire_of(kind, m) == wire]
+            if not entries:
                 continue
-            rows = np.array([self.row[rid] for rid, _ in wanted], dtype=np.intp)
-            seq = np.array([s for _, s in wanted], dtype=np.int64)
+            got = PostureColumns.of_entries(entries, self.row, self._rows_of)
+            # One answer per (robot, step), in the order they first came.
+            pairs = np.stack([got.rows.astype(np.int64), got.seq])
+            _, first = np.unique(pairs, axis=1, return_index=True)
+            first.sort()
+            rows, seq = got.rows[first], got.seq[first]
             t = seq * self.dt
             answers.append(self.references(rows, t, seq, t, wire=wire))
         return answers

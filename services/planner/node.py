@@ -16,11 +16,14 @@ import time
 import msgspec
 import zenoh
 
+from zentrack.schemas.columnar import REFERENCE_COLUMNS
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import Odometry
 from zentrack.schemas.settings import Clock, Wire
 from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
 from zentrack.services.planner.logic import PlannerLogic, References
+from zentrack.services.runtime import columnar
+from zentrack.services.runtime.columns import IdsOf
 from zentrack.services.runtime.epoch import declare_epoch_queryable
 from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
 from zentrack.services.runtime.service import Service, sleep_until
@@ -47,6 +50,7 @@ class Planner(Service):
         self.logic = PlannerLogic(fleet, epoch=time.time() if epoch is None else epoch)
         self.ids = self.logic.ids
         self.row = self.logic.row
+        self._ids_of = IdsOf(self.ids)
         self.dt = self.logic.dt
         self.epoch = self.logic.epoch
         self._encoder = msgspec.json.Encoder()
@@ -75,6 +79,13 @@ class Planner(Service):
 
     def publish(self, references: References) -> None:
         """Put ``references`` on their wire: in one batch, or one put per robot."""
+        if references.wire == "columns":
+            _, ids_key = self._ids_of(references.rows)
+            values = (references.stamp, *references.values)
+            payload = columnar.encode(REFERENCE_COLUMNS, self.name, ids_key, references.seq, values)
+            self.batch_publisher.put(payload)
+            self.counters.count_sent(len(references.rows))
+            return
         messages = references.messages
         if references.wire == "batch":
             self.batch_publisher.put(self._encoder.encode({"sender": self.name, "items": messages}))

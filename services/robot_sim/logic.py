@@ -32,13 +32,15 @@ from typing import Any
 
 import numpy as np
 
+from zentrack.schemas.columnar import ODOMETRY_COLUMNS, join_ids
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import Odometry, RobotStatus
 from zentrack.schemas.settings import Clock
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.robot_model import LimitArrays, RobotState, robot_step
 from zentrack.services.core.simulation import initial_state, step_count
-from zentrack.services.runtime.columns import CommandColumns, generations
+from zentrack.services.runtime.columnar import Columns
+from zentrack.services.runtime.columns import CommandColumns, IdsOf, RowsOf, generations
 from zentrack.services.runtime.counters import Counters
 from zentrack.services.runtime.perf_stats import LatencyStats, PeriodStats
 
@@ -87,6 +89,9 @@ class RobotSimLogic:
             raise ValueError("robot-sim has no robots to simulate (all external, or none selected)")
         self.ids = [s.id for s in self.specs]
         self.row = {rid: i for i, rid in enumerate(self.ids)}
+        self._rows_of = RowsOf(self.row)
+        self._ids_of = IdsOf(self.ids)
+        self._all_ids = (tuple(self.ids), join_ids(self.ids))
         self.dt = fleet.controller.dt
         by_robot = fleet.robot_limits_by_id()
         # One RobotLimits when the robots share a box (every fleet without overrides): the same scalar step.
@@ -171,18 +176,37 @@ class RobotSimLogic:
         self.k = max(self.k, int((wall_now - self.epoch) / self.dt))  # self.k: a resumed run's next step
         self.command_received_at[:] = now  # the watchdog's grace period starts with the run
 
-    def odometry(self, now: float, rows: list[int] | None = None) -> list[Any]:
-        """The odometry (``Odometry``) of step k of robots ``rows`` (all when None), published at
-        monotonic ``now``."""
-        stamp = self.stamp(self.k)
+    def _sending(self, now: float, rows: list[int] | None) -> Any:
+        """Note that step k of robots ``rows`` (all when None) goes out at monotonic ``now``; returns the
+        index of those robots' entries."""
         sent = self.sent_at[self.k % SENT_RING]
         if rows is None:
             sent[:] = now
         else:
             sent[rows] = now
         self._progress_at = now
+        return slice(None) if rows is None else np.asarray(rows, dtype=np.intp)
+
+    def odometry_columns(self, now: float, sender: str, rows: list[int] | None = None) -> Columns:
+        """The odometry of step k of robots ``rows`` (all when None) as a columnar batch from ``sender``,
+        published at monotonic ``now``: arrays of the model's state, no per-robot object."""
+        picked = self._sending(now, rows)
         s = self.state
-        picked: Any = slice(None) if rows is None else np.asarray(rows, dtype=np.intp)
+        if rows is None:
+            ids, ids_key = self._all_ids
+        else:
+            ids, ids_key = self._ids_of(picked)
+        seq = np.full(len(ids), self.k, dtype=np.int64)
+        stamp = np.full(len(ids), self.stamp(self.k))
+        values = (stamp, s.x[picked], s.y[picked], s.theta[picked], s.v[picked], s.omega[picked])
+        return Columns(ODOMETRY_COLUMNS, sender, ids, ids_key, seq, values)
+
+    def odometry(self, now: float, rows: list[int] | None = None) -> list[Any]:
+        """The odometry (``Odometry``) of step k of robots ``rows`` (all when None), published at
+        monotonic ``now``."""
+        stamp = self.stamp(self.k)
+        picked = self._sending(now, rows)
+        s = self.state
         ids = self.ids
         # Bounds are checked on decode, not here: the values come from the model, and every receiver validates.
         return [
@@ -195,16 +219,20 @@ class RobotSimLogic:
         ]  # fmt: skip
 
     def take_commands(self, commands: Sequence[Any], received_at: np.ndarray | float) -> int:
-        """Take ``commands`` (AccelerationCommand, validated, of robots simulated here), each received at
-        monotonic ``received_at`` (one time or one per command); returns how many were new.
+        """Take ``commands`` (AccelerationCommand messages, or columnar batches of them, validated, of
+        robots simulated here), each received at monotonic ``received_at`` (one time, or one per entry);
+        returns how many were new.
 
         A command older than the robot's newest, or answering a step not taken
         yet, is refused (``out_of_order``); the first answer to each odometry is timed.
         """
         if not commands:
             return 0
-        received = np.broadcast_to(np.asarray(received_at, dtype=np.float64), (len(commands),))
-        columns = CommandColumns.of(commands, self.row)
+        columns = CommandColumns.of_entries(commands, self.row, self._rows_of)
+        received = np.asarray(received_at, dtype=np.float64)
+        if received.ndim:  # one time per entry: one per command
+            received = np.repeat(received, [len(c) if type(c) is Columns else 1 for c in commands])
+        received = np.broadcast_to(received, (len(columns.rows),))
         taken = 0
         for group in generations(columns.rows):
             c = columns.take(group)

@@ -36,6 +36,7 @@ from zentrack.schemas.messages import AccelerationCommand, Odometry, RobotStatus
 from zentrack.schemas.settings import Clock, Wire
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, STATUS, alive_key
 from zentrack.services.robot_sim.logic import RobotSimLogic
+from zentrack.services.runtime import columnar
 from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
 from zentrack.services.runtime.service import PeerWatch, Service, sleep_until, wait_for_roles
 from zentrack.services.runtime.transport import declare_control_publisher
@@ -113,6 +114,11 @@ class RobotSim(Service):
 
     def publish(self, rows: list[int] | None = None) -> None:
         """Put the odometry of step k of robots ``rows`` (all when None) on this robot-sim's wire."""
+        if self.wire == "columns":
+            batch = self.logic.odometry_columns(time.monotonic(), self.name, rows)
+            self.batch_publisher.put(columnar.encode_columns(batch))
+            self.counters.count_sent(len(batch))
+            return
         messages = self.logic.odometry(time.monotonic(), rows)
         if self.wire == "batch":
             self.batch_publisher.put(self._encoder.encode({"sender": self.name, "items": messages}))

@@ -9,12 +9,16 @@ from __future__ import annotations
 import logging
 import queue
 from collections.abc import Callable, Collection
+from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
 import msgspec
+import numpy as np
 import zenoh
 
+from zentrack.schemas.columnar import COLUMNAR_KINDS, ColumnarError, is_columnar, join_ids
 from zentrack.schemas.topics import BatchTopic, Topic, parse_batch_key, parse_key
+from zentrack.services.runtime import columnar
 from zentrack.services.runtime.counters import Counters, classify_rejection
 
 T = TypeVar("T", bound=msgspec.Struct)
@@ -74,7 +78,8 @@ class Inbox(Generic[T]):
 
 
 class BatchInbox:
-    """The batches of one kind from every sender of a fleet, queued item by item into an ``Inbox``'s queue.
+    """The batches of one kind from every sender of a fleet, queued into an ``Inbox``'s queue: a JSON
+    batch as the list of its items, a columnar one (schemas/columnar.py) as one ``Columns``.
 
     A batch is refused whole (counted by reason, as a per-robot payload) when
     it does not decode or its key's sender is not its ``sender``; once it
@@ -88,16 +93,25 @@ class BatchInbox:
         self.items = items
         self.counters = items.counters
         self._decoder: msgspec.json.Decoder[Any] = msgspec.json.Decoder(topic.schema)
+        self._columnar = COLUMNAR_KINDS[topic.kind]
         self._fleet_robots = fleet_robots
+        self._served: dict[bytes, _Served] = {}
 
     def decode(self, key: str, payload: bytes) -> Any | None:
-        """The batch of ``payload`` on ``key``, or None after counting why not."""
+        """The batch of ``payload`` on ``key`` (a JSON batch Struct or ``Columns``), or None after counting
+        why not."""
         parsed = parse_batch_key(key)
         if parsed is None or parsed[2] is not self.topic:
             self.counters.reject("bad_key", f"{key}")
             return None
         try:
-            batch = self._decoder.decode(payload)
+            if is_columnar(payload):
+                batch: Any = columnar.decode(self._columnar, payload)
+            else:
+                batch = self._decoder.decode(payload)
+        except ColumnarError as exc:
+            self.counters.reject(exc.reason, f"{key}: {exc}")
+            return None
         except (msgspec.ValidationError, msgspec.DecodeError) as exc:
             self.counters.reject(classify_rejection(payload, exc), f"{key}: {exc}")
             return None
@@ -106,8 +120,35 @@ class BatchInbox:
             return None
         return batch
 
-    def accepted(self, batch: Any) -> list[Any]:
-        """The items of ``batch`` for robots served here."""
+    def accepted_columns(self, batch: columnar.Columns) -> columnar.Columns | None:
+        """The entries of a columnar batch for robots served here (None: none of them)."""
+        served = self._served.get(batch.ids_key)
+        if served is None:
+            served = self._sort(batch.robot_ids)
+            if len(self._served) >= _SERVED_CACHE:
+                self._served.clear()  # a fleet has few senders: only garbage fills it
+            self._served[batch.ids_key] = served
+        for rid in served.unknown:
+            self.counters.reject("unknown_robot", f"{self.topic.key('*', batch.sender)}: robot {rid!r}")
+        if served.picked is None:
+            return batch
+        if len(served.ids) == 0:
+            return None
+        return batch.take(served.picked, served.ids, served.ids_key)
+
+    def _sort(self, ids: tuple[str, ...]) -> _Served:
+        accepts = self.items.accepts
+        mine = np.fromiter((accepts(rid) for rid in ids), dtype=bool, count=len(ids))
+        unknown = tuple(rid for rid in ids if rid not in self._fleet_robots and not accepts(rid))
+        if mine.all():
+            return _Served(None, ids, b"", unknown)
+        kept = tuple(rid for rid, m in zip(ids, mine.tolist(), strict=True) if m)
+        return _Served(np.flatnonzero(mine), kept, join_ids(kept), unknown)
+
+    def accepted(self, batch: Any) -> Any:
+        """The items of ``batch`` for robots served here: a list, or ``Columns`` (None: none of them)."""
+        if getattr(batch, "is_columns", False):
+            return self.accepted_columns(batch)
         accepts = self.items.accepts
         taken = []
         for item in batch.items:
@@ -117,13 +158,15 @@ class BatchInbox:
                 self.counters.reject("unknown_robot", f"{self.topic.key('*', batch.sender)}: robot {item.robot_id!r}")
         return taken
 
-    def take(self, sample: zenoh.Sample) -> list[Any] | None:
-        """The items served here of the batch in ``sample``, counted; None (counted once) if it is refused."""
+    def take(self, sample: zenoh.Sample) -> Any | None:
+        """The items served here of the batch in ``sample`` (a list, or ``Columns``), counted; None if it is
+        refused (counted once) or has none served here."""
         batch = self.decode(str(sample.key_expr), sample.payload.to_bytes())
         if batch is None:
             self.counters.count_received()  # one refused message
             return None
-        self.counters.count_received(len(batch.items))  # counted as per-robot messages, whatever the wire
+        columns = getattr(batch, "is_columns", False)
+        self.counters.count_received(len(batch) if columns else len(batch.items))  # per robot, whatever the wire
         return self.accepted(batch)
 
     def callback(self, sample: zenoh.Sample) -> None:
@@ -134,6 +177,20 @@ class BatchInbox:
             self.items.queue.put((self.topic, items))
 
 
+@dataclass(frozen=True)
+class _Served:
+    """Which entries of a columnar batch's robots a service takes: ``picked`` (None: all), their ids and
+    ``ids_key``, and the ids outside the fleet (each counted ``unknown_robot`` every time)."""
+
+    picked: np.ndarray | None
+    ids: tuple[str, ...]
+    ids_key: bytes
+    unknown: tuple[str, ...]
+
+
+_SERVED_CACHE = 64
+
+
 LINGER_S = 0.001
 """How long a loop keeps collecting after a message, while more keep coming: a fleet's burst of
 one message per robot then becomes one vectorised pass instead of hundreds of small ones, each
@@ -141,12 +198,13 @@ with the fixed cost of its numpy calls (measured: docs/performance.md, "Fleet ov
 
 
 def _size(entry: tuple[Any, Any]) -> int:
-    """Messages in a queued entry: a batch's accepted items are queued as one list."""
-    return len(entry[1]) if type(entry[1]) is list else 1
+    """Messages in a queued entry: a batch's accepted items are queued as one list, or one ``Columns``."""
+    return len(entry[1]) if type(entry[1]) is list or type(entry[1]) is columnar.Columns else 1
 
 
 def expand(entries: list[tuple[Any, Any]]) -> list[tuple[Any, Any]]:
-    """The entries of ``drain`` one message each: a batch's items each with the batch's first element."""
+    """The entries of ``drain`` one message each: a JSON batch's items each with the batch's first element.
+    A columnar batch stays one entry (its ``Columns``): its consumers take it whole, as arrays."""
     if all(type(entry[1]) is not list for entry in entries):
         return entries
     messages: list[tuple[Any, Any]] = []
