@@ -12,9 +12,12 @@ reference for the controller, commands for the robot-sim), timed by parts:
   of the step, and encoding their batch (the put is the node's);
 * planner: every robot's reference from its path, and encoding their batch.
 
-    python bench/bench_service_pass.py [--robots 1000] [--passes 200]
+    python bench/bench_service_pass.py [--robots 1000] [--passes 200] [--wires columns,batch]
 
-Prints a table (median and p99 per part, ms) and one line of JSON.
+Each part is timed on each wire in the same run: ``columns`` (the binary
+columnar batches, schemas/columnar.py) and ``batch`` (JSON batches), so the
+rows compare on the same machine state. Prints a table (median and p99 per
+part and wire, ms) and one line of JSON.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from typing import Any
 import msgspec
 import numpy as np
 
+from zentrack.schemas.columnar import COMMAND_COLUMNS, ODOMETRY_COLUMNS, REFERENCE_COLUMNS, join_ids
 from zentrack.schemas.fleet import generated_fleet
 from zentrack.schemas.messages import (
     AccelerationCommand,
@@ -40,8 +44,10 @@ from zentrack.schemas.messages import (
 )
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
 from zentrack.services.controller.logic import Answers, ControllerLogic
-from zentrack.services.planner.logic import PlannerLogic
+from zentrack.services.planner.logic import PlannerLogic, References
 from zentrack.services.robot_sim.logic import RobotSimLogic
+from zentrack.services.runtime import columnar
+from zentrack.services.runtime.columns import IdsOf
 from zentrack.services.runtime.counters import Counters
 from zentrack.services.runtime.inbox import BatchInbox, Inbox
 
@@ -53,7 +59,18 @@ def _timed(parts: dict[str, list[float]], name: str, work: Callable[..., Any], *
     return result
 
 
-def controller_pass(robots: int, passes: int) -> dict[str, list[float]]:
+def _posture_payload(wire: str, kind: Any, struct: Any, item: Any, sender: str, ids: list[str], k: int,
+                     now: float, x: float) -> bytes:  # fmt: skip
+    """A step of odometry or references of robots ``ids`` as a JSON or a columnar batch."""
+    if wire == "columns":
+        n = len(ids)
+        values = (np.full(n, now), np.full(n, x), np.full(n, 2.0), np.full(n, 0.1), np.ones(n), np.zeros(n))
+        return columnar.encode(kind, sender, join_ids(ids), np.full(n, k), values)
+    items = [item(robot_id=i, seq=k, stamp=now, x=x, y=2.0, theta=0.1, v=1.0, omega=0.0) for i in ids]
+    return msgspec.json.encode(struct(sender=sender, items=items))
+
+
+def controller_pass(robots: int, passes: int, wire: str) -> dict[str, list[float]]:
     """The controller's logic, with no session: its inboxes' decoding, ``receive``, ``compute`` and the
     encoding of the command batch its node puts."""
     fleet = generated_fleet(robots=robots, path="mixed", name="bench")
@@ -72,9 +89,19 @@ def controller_pass(robots: int, passes: int) -> dict[str, list[float]]:
     def decode(odometry: bytes, references: bytes) -> list[tuple[Any, Any]]:
         o = batched_odometry.decode(odometry_key, odometry)
         r = batched_references.decode(reference_key, references)
+        if wire == "columns":  # each batch stays one entry, as the inbox queues it
+            return [(REFERENCE_BATCH, batched_references.accepted(r)), (ODOMETRY_BATCH, batched_odometry.accepted(o))]
         return [(REFERENCE_BATCH, m) for m in batched_references.accepted(r)] + [
             (ODOMETRY_BATCH, m) for m in batched_odometry.accepted(o)
         ]
+
+    ids_of = IdsOf(ids)
+
+    def encode_commands(answers: Answers) -> bytes:
+        if wire == "columns":
+            values = (answers.stamp, answers.linear_accel, answers.angular_accel)
+            return columnar.encode(COMMAND_COLUMNS, "controller", ids_of(answers.rows)[1], answers.seq, values)
+        return encode({"sender": "controller", "items": answers.commands})
 
     def receive(items: list[tuple[Any, Any]]) -> None:
         logic.receive(items, wall=time.time(), now=time.monotonic())
@@ -84,24 +111,22 @@ def controller_pass(robots: int, passes: int) -> dict[str, list[float]]:
 
     for k in range(passes + 10):
         now = time.time()
-        odometry = encode(OdometryBatch(sender="robot-sim", items=[
-            Odometry(robot_id=i, seq=k, stamp=now, x=1.0, y=2.0, theta=0.1, v=1.0, omega=0.0) for i in ids
-        ]))  # fmt: skip
-        references = encode(ReferenceBatch(sender="planner", items=[
-            ReferencePosture(robot_id=i, seq=k, stamp=now, x=1.1, y=2.0, theta=0.1, v=1.0, omega=0.0) for i in ids
-        ]))  # fmt: skip
+        odometry = _posture_payload(wire, ODOMETRY_COLUMNS, OdometryBatch, Odometry, "robot-sim", ids, k, now, 1.0)
+        references = _posture_payload(
+            wire, REFERENCE_COLUMNS, ReferenceBatch, ReferencePosture, "planner", ids, k, now, 1.1
+        )
         step: dict[str, list[float]] = {}
         items = _timed(step, "decode both batches", decode, odometry, references)
         _timed(step, "receive", receive, items)
         answers = _timed(step, "compute (law)", compute)
-        _timed(step, "encode the command batch", encode, {"sender": "controller", "items": answers.commands})
+        _timed(step, "encode the command batch", encode_commands, answers)
         if k >= 10:  # the first passes add 1,000 robots to the law
             for name, values in step.items():
                 parts.setdefault(f"controller: {name}", []).extend(values)
     return parts
 
 
-def robot_sim_tick(robots: int, passes: int) -> dict[str, list[float]]:
+def robot_sim_tick(robots: int, passes: int, wire: str) -> dict[str, list[float]]:
     """The robot-sim's logic with no session: the batch decoded as its callback does, then its tick."""
     fleet = generated_fleet(robots=robots, path="mixed", name="bench")
     counters = Counters()
@@ -112,33 +137,53 @@ def robot_sim_tick(robots: int, passes: int) -> dict[str, list[float]]:
     parts: dict[str, list[float]] = {}
     sim.start_real_time(time.time(), time.monotonic())
     for k in range(passes + 5):
-        payload = encode(CommandBatch(sender="controller", items=[
-            AccelerationCommand(robot_id=i, seq=sim.k, stamp=1.0, linear_accel=0.1, angular_accel=0.0)
-            for i in sim.ids
-        ]))  # fmt: skip
+        n = len(sim.ids)
+        if wire == "columns":
+            values = (np.ones(n), np.full(n, 0.1), np.zeros(n))
+            payload = columnar.encode(COMMAND_COLUMNS, "controller", join_ids(sim.ids), np.full(n, sim.k), values)
+        else:
+            payload = encode(CommandBatch(sender="controller", items=[
+                AccelerationCommand(robot_id=i, seq=sim.k, stamp=1.0, linear_accel=0.1, angular_accel=0.0)
+                for i in sim.ids
+            ]))  # fmt: skip
         step: dict[str, list[float]] = {}
         batch = _timed(step, "decode the command batch", batches.decode, key, payload)
-        commands = batches.accepted(batch)
+        accepted = batches.accepted(batch)
+        commands = [accepted] if wire == "columns" else accepted
         _timed(step, "take_commands", sim.take_commands, commands, time.monotonic())
         _timed(step, "advance", sim.advance, time.monotonic())
-        odometry = _timed(step, "odometry", sim.odometry, time.monotonic())
-        _timed(step, "encode the odometry batch", encode, {"sender": "robot-sim", "items": odometry})
+        if wire == "columns":
+            odometry = _timed(step, "odometry", sim.odometry_columns, time.monotonic(), "robot-sim")
+            _timed(step, "encode the odometry batch", columnar.encode_columns, odometry)
+        else:
+            odometry = _timed(step, "odometry", sim.odometry, time.monotonic())
+            _timed(step, "encode the odometry batch", encode, {"sender": "robot-sim", "items": odometry})
         if k >= 5:
             for name, values in step.items():
                 parts.setdefault(f"robot-sim: {name}", []).extend(values)
     return parts
 
 
-def planner_tick(robots: int, passes: int) -> dict[str, list[float]]:
+def planner_tick(robots: int, passes: int, wire: str) -> dict[str, list[float]]:
     """The planner's logic with no session: every robot's reference of a step, and their batch encoded."""
     fleet = generated_fleet(robots=robots, path="mixed", name="bench")
     planner = PlannerLogic(fleet, epoch=time.time())
     encode = msgspec.json.Encoder().encode
+    ids_of = IdsOf(planner.ids)
+
+    def encode_references(references: References) -> bytes:
+        ids_key = ids_of(references.rows)[1]
+        return columnar.encode(REFERENCE_COLUMNS, "planner", ids_key, references.seq,
+                               (references.stamp, *references.values))  # fmt: skip
+
     parts: dict[str, list[float]] = {}
     for k in range(passes + 5):
         step: dict[str, list[float]] = {}
-        references = _timed(step, "references", planner.step, k, wire="batch")
-        _timed(step, "encode their batch", encode, {"sender": "planner", "items": references.messages})
+        references = _timed(step, "references", planner.step, k, wire=wire)
+        if wire == "columns":
+            _timed(step, "encode their batch", encode_references, references)
+        else:
+            _timed(step, "encode their batch", encode, {"sender": "planner", "items": references.messages})
         if k >= 5:
             for name, values in step.items():
                 parts.setdefault(f"planner: {name}", []).extend(values)
@@ -149,20 +194,29 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robots", type=int, default=1000)
     parser.add_argument("--passes", type=int, default=200)
+    parser.add_argument("--wires", default="columns,batch", help="the wires to time, in the same run")
     args = parser.parse_args()
     logging.disable(logging.INFO)  # 1,000 "joined" lines
-    parts = controller_pass(args.robots, args.passes)
-    parts.update(robot_sim_tick(args.robots, args.passes))
-    parts.update(planner_tick(args.robots, args.passes))
-    rows = {
-        name: {"median_ms": 1e3 * float(np.median(v)), "p99_ms": 1e3 * float(np.percentile(v, 99))}
-        for name, v in parts.items()
-    }
-    print(f"{args.robots} robots, {args.passes} passes")
-    print(f"{'part':<45} {'median ms':>10} {'p99 ms':>8}")
-    for name, row in rows.items():
-        print(f"{name:<45} {row['median_ms']:>10.3f} {row['p99_ms']:>8.3f}")
-    print(json.dumps({"benchmark": "service_pass", "robots": args.robots, "passes": args.passes, "parts": rows}))
+    wires = args.wires.split(",")
+    rows: dict[str, dict[str, dict[str, float]]] = {}
+    for wire in wires:
+        parts = controller_pass(args.robots, args.passes, wire)
+        parts.update(robot_sim_tick(args.robots, args.passes, wire))
+        parts.update(planner_tick(args.robots, args.passes, wire))
+        rows[wire] = {
+            name: {"median_ms": 1e3 * float(np.median(v)), "p99_ms": 1e3 * float(np.percentile(v, 99))}
+            for name, v in parts.items()
+        }
+    print(f"{args.robots} robots, {args.passes} passes; median (p99) ms per pass")
+    print(f"{'part':<45}" + "".join(f"{wire:>20}" for wire in wires))
+    for name in rows[wires[0]]:
+        cells = "".join(f"{rows[w][name]['median_ms']:>11.3f} ({rows[w][name]['p99_ms']:>6.3f})" for w in wires)
+        print(f"{name:<45}{cells}")
+    for wire in wires:
+        total = {s: sum(r["median_ms"] for n, r in rows[wire].items() if n.startswith(s)) for s in
+                 ("controller", "robot-sim", "planner")}  # fmt: skip
+        print(f"total per pass, {wire}: " + ", ".join(f"{s} {t:.3f} ms" for s, t in total.items()))
+    print(json.dumps({"benchmark": "service_pass", "robots": args.robots, "passes": args.passes, "wires": rows}))
 
 
 if __name__ == "__main__":
