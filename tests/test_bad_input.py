@@ -27,6 +27,7 @@ import zenoh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from zentrack.schemas.columnar import COLUMNAR_KINDS, ENCAPSULATION, join_ids
 from zentrack.schemas.config import RobotLimits
 from zentrack.schemas.fleet import generated_fleet
 from zentrack.schemas.messages import (
@@ -42,6 +43,7 @@ from zentrack.services.controller.logic import ControllerLogic
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.robot_model import RobotState, robot_step
 from zentrack.services.robot_sim.node import RobotSim
+from zentrack.services.runtime import columnar
 from zentrack.services.runtime import counters as counters_module
 from zentrack.services.runtime.counters import Counters, classify_rejection
 from zentrack.services.runtime.inbox import BatchInbox, Inbox
@@ -563,3 +565,70 @@ def test_controller_brakes_on_a_stale_reference_and_forgets_a_robot_that_left() 
 def test_any_batch_payload_never_raises(topic: BatchTopic, payload: bytes) -> None:
     batch, counters = batch_decode(topic, payload)
     assert (batch is None) == (sum(counters.snapshot()["rejected"].values()) == 1)
+
+
+# -- the columnar wire (schemas/columnar.py) ----------------------------------------------------------
+
+
+def columnar_batch(topic: BatchTopic, ids: list[str], sender: str = "robot-sim", **change: float) -> bytes:
+    """A valid columnar batch of ``ids`` (every value 0.5, seq 7), with ``change``'s field set in the
+    second robot's entry."""
+    kind = COLUMNAR_KINDS[topic.kind]
+    values = []
+    for name in kind.fields:
+        column = np.full(len(ids), 0.5)
+        if name in change:
+            column[1] = change[name]
+        values.append(column)
+    return columnar.encode(kind, sender, join_ids(ids), np.full(len(ids), 7), tuple(values))
+
+
+@pytest.mark.parametrize("topic", BATCH_TOPICS, ids=[t.kind for t in BATCH_TOPICS])
+@pytest.mark.parametrize(
+    ("case", "build", "reason"),
+    [
+        ("NaN in one robot's entry", lambda t: columnar_batch(t, ["r0", "r1"], stamp=math.nan), "non_finite"),
+        ("-inf", lambda t: columnar_batch(t, ["r0", "r1"], stamp=-math.inf), "non_finite"),
+        ("stamp beyond 1e12", lambda t: columnar_batch(t, ["r0", "r1"], stamp=1e13), "out_of_range"),
+        ("cut short", lambda t: columnar_batch(t, ["r0", "r1"])[:-3], "malformed"),
+        ("trailing bytes", lambda t: columnar_batch(t, ["r0", "r1"]) + b"\0" * 8, "malformed"),
+        ("version 2", lambda t: (b := columnar_batch(t, ["r0", "r1"]))[:4] + b"\x02\0\0\0" + b[8:],
+         "unsupported_version"),
+        ("a robot id with a slash", lambda t: columnar_batch(t, ["r0", "r/1"]), "bad_robot_id"),
+        ("sender is not the key's", lambda t: columnar_batch(t, ["r0", "r1"], sender="planner"), "key_mismatch"),
+        ("another kind's columns", lambda t: columnar_batch(
+            next(b for b in BATCH_TOPICS if len(COLUMNAR_KINDS[b.kind].fields) != len(COLUMNAR_KINDS[t.kind].fields)),
+            ["r0", "r1"]), "malformed"),
+    ],
+)  # fmt: skip
+def test_a_bad_columnar_batch_is_refused_whole_with_its_reason(
+    topic: BatchTopic, case: str, build: Any, reason: str
+) -> None:
+    batch, counters = batch_decode(topic, build(topic))
+    assert batch is None, case
+    assert counters.snapshot()["rejected"] == {reason: 1}, case
+
+
+def test_columnar_entries_of_a_ghost_robot_are_counted_every_time_and_another_shards_skipped() -> None:
+    """As for a JSON batch: r2 is the fleet's but another shard's (skipped), 'ghost' is no robot of the
+    fleet (unknown_robot) — counted on every batch, though the sorting of the ids is remembered."""
+    topic = BATCH_TOPICS[0]
+    counters = Counters()
+    inbox = BatchInbox(topic, Inbox(topic.item, counters, accept=ROBOTS), fleet_robots=ROBOTS | {"r2"})
+    for k in range(3):
+        batch = inbox.decode(topic.key(FLEET, "robot-sim"), columnar_batch(topic, ["r0", "r2", "ghost", "r1"]))
+        taken = inbox.accepted(batch)
+        assert taken.robot_ids == ("r0", "r1") and taken.ids_key == b"r0,r1"
+        assert taken.seq.tolist() == [7, 7] and len(taken.values) == len(COLUMNAR_KINDS[topic.kind].fields)
+        assert counters.snapshot()["rejected"] == {"unknown_robot": k + 1}
+    only_others = inbox.decode(topic.key(FLEET, "robot-sim"), columnar_batch(topic, ["r2", "r2"]))
+    assert inbox.accepted(only_others) is None  # nothing served here: nothing queued
+
+
+@settings(max_examples=200, deadline=None)
+@given(topic=st.sampled_from(BATCH_TOPICS), tail=st.binary(max_size=300), cut=st.integers(0, 200))
+def test_any_columnar_payload_never_raises(topic: BatchTopic, tail: bytes, cut: int) -> None:
+    good = columnar_batch(topic, ["r0", "r1", "r2"])
+    for payload in (ENCAPSULATION + tail, good[:cut] + tail, good[: len(good) - cut]):
+        batch, counters = batch_decode(topic, payload)
+        assert (batch is None) == (sum(counters.snapshot()["rejected"].values()) == 1)

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+import numpy as np
 import pytest
 import zenoh
 from fault_helpers import (
@@ -41,7 +42,9 @@ from fleet_helpers import run_cli
 from mcap.reader import make_reader
 from support import wait_for
 
+from zentrack.schemas.columnar import COLUMNAR_KINDS, join_ids
 from zentrack.schemas.topics import parse_key
+from zentrack.services.runtime import columnar
 
 MARGIN = 0.2 + 3 * DT
 """Slack on a stopping time: the periods that detect and apply the brake, and the machine's pauses. On
@@ -289,6 +292,27 @@ def _mcap_counts(path: Path) -> Counter[str]:
     return counts
 
 
+def _columnar_step(kind: str, sender: str, ids: list[str], fields: dict[str, float]) -> bytes:
+    columns = COLUMNAR_KINDS[kind]
+    values = tuple(np.full(len(ids), float(fields[name])) for name in columns.fields)
+    return columnar.encode(columns, sender, join_ids(ids), np.full(len(ids), int(fields["seq"])), values)
+
+
+def _broken_columns(columns: columnar.Columns, choice: int, rng: Any) -> tuple[bytes, str | None]:
+    """A columnar batch spoiled as ``choice`` says: a NaN in one robot's entry, cut short, of version 2,
+    or left valid (of ghost robots: each counted unknown_robot)."""
+    if choice == 6:
+        values = [v.copy() for v in columns.values]
+        values[rng.randrange(len(values))][rng.randrange(len(columns))] = float("nan")
+        return columnar.encode(columns.kind, columns.sender, columns.ids_key, columns.seq, tuple(values)), "non_finite"
+    payload = columnar.encode_columns(columns)
+    if choice == 7:
+        return payload[: rng.randrange(4, len(payload))], "malformed"
+    if choice == 8:
+        return payload[:4] + (2).to_bytes(4, "little") + payload[8:], "unsupported_version"
+    return payload, None
+
+
 def _bad_batches(fleet: str, robot_ids: list[str], seed: int) -> list[tuple[str, str, bytes, str | None]]:
     """(key, served by, payload, reason or None for a batch that is valid but of ghost robots only)."""
     import random
@@ -305,8 +329,12 @@ def _bad_batches(fleet: str, robot_ids: list[str], seed: int) -> list[tuple[str,
         kind = rng.choice(sorted(good))
         sender = rng.choice(["intruder", "robot-sim", "planner", "controller"])
         real = [{**good[kind], "robot_id": rid} for rid in robot_ids]
-        choice = n % 6
-        if choice == 0:
+        choice = n % 10
+        if choice >= 6:  # the columnar wire: the same step of the real robots, or of ghosts, as arrays
+            ids = robot_ids if choice < 9 else [f"ghost-{j}" for j in range(3)]
+            columns = columnar.decode(COLUMNAR_KINDS[kind], _columnar_step(kind, sender, ids, good[kind]))
+            payload, reason = _broken_columns(columns, choice, rng)
+        elif choice == 0:
             junk = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 200)))
             payload, reason = b"\xff" + junk, "not_json"  # never a JSON value, whatever follows
         elif choice == 1:  # one NaN among the real robots' items: the batch is refused whole
@@ -332,8 +360,9 @@ def _bad_batches(fleet: str, robot_ids: list[str], seed: int) -> list[tuple[str,
 @pytest.mark.timeout(90)
 def test_garbage_batches_are_counted_and_harmless(fault_fleet: FaultFleet) -> None:
     """1,500 bad batches on the batch keys of a running (batched) fleet, from senders that exist and
-    that do not: random bytes, a NaN or a negative seq in one item among the real robots', a sender
-    that is not the key's, items that are no array, and valid batches of ghost robots. No service
+    that do not, JSON and columnar: random bytes, a NaN or a negative seq in one item among the real
+    robots', a sender that is not the key's, items that are no array, a columnar batch cut short or of
+    another version, and valid batches of ghost robots. No service
     crashes, no robot brakes or strays (errors < 5 cm), and each refused batch is counted once by
     the service that hears its kind (a ghost batch once per item, as unknown_robot)."""
     f = fault_fleet
