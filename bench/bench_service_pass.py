@@ -139,8 +139,8 @@ def robot_sim_tick(robots: int, passes: int, wire: str) -> dict[str, list[float]
     for k in range(passes + 5):
         n = len(sim.ids)
         if wire == "columns":
-            values = (np.ones(n), np.full(n, 0.1), np.zeros(n))
-            payload = columnar.encode(COMMAND_COLUMNS, "controller", join_ids(sim.ids), np.full(n, sim.k), values)
+            columns = (np.ones(n), np.full(n, 0.1), np.zeros(n))
+            payload = columnar.encode(COMMAND_COLUMNS, "controller", join_ids(sim.ids), np.full(n, sim.k), columns)
         else:
             payload = encode(CommandBatch(sender="controller", items=[
                 AccelerationCommand(robot_id=i, seq=sim.k, stamp=1.0, linear_accel=0.1, angular_accel=0.0)

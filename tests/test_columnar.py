@@ -155,3 +155,15 @@ def test_any_corruption_is_refused_never_raised_otherwise(noise: bytes, cut: int
         except ColumnarError as error:
             assert error.reason in {"malformed", "unsupported_version", "bad_sender", "bad_robot_id",
                                     "out_of_range", "non_finite"}  # fmt: skip
+
+
+def test_the_protocol_page_states_the_definitions_and_its_example_bytes() -> None:
+    from pathlib import Path
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
+    assert ODOMETRY_COLUMNS.definition() in page and COMMAND_COLUMNS.definition() in page
+    dump = page.split("A two-robot command batch from `controller`")[1].split("```")[1]
+    shown = bytes.fromhex("".join(line.split("   ")[0] for line in dump.strip().splitlines()))
+    stamps = np.array([1797081561.34] * 2)
+    values = (stamps, np.array([0.5, -0.25]), np.array([0.0, 2.0]))
+    assert shown == encode(COMMAND_COLUMNS, "controller", b"r0,r1", np.array([217, 217]), values)

@@ -26,7 +26,7 @@ from zentrack.services.runtime import columnar
 from zentrack.services.runtime.columns import IdsOf
 from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
 from zentrack.services.runtime.service import PeerWatch, Service
-from zentrack.services.runtime.transport import declare_control_publisher
+from zentrack.services.runtime.transport import CDR, declare_control_publisher
 
 OWN_KEY, JSON_BATCH, COLUMNS = WIRE_CODES["robot"], WIRE_CODES["batch"], WIRE_CODES["columns"]
 
@@ -125,7 +125,9 @@ class Controller(Service):
     def _put_columns(self, answers: Answers) -> None:
         _, ids_key = self._ids_of(answers.rows)
         values = (answers.stamp, answers.linear_accel, answers.angular_accel)
-        self.batch_publisher.put(columnar.encode(COMMAND_COLUMNS, self.name, ids_key, answers.seq, values))
+        self.batch_publisher.put(
+            columnar.encode(COMMAND_COLUMNS, self.name, ids_key, answers.seq, values), encoding=CDR
+        )
 
     def expire(self) -> None:
         """Forget robots whose odometry stopped: they left, or their link is down."""

@@ -27,7 +27,7 @@ from zentrack.services.runtime.columns import IdsOf
 from zentrack.services.runtime.epoch import declare_epoch_queryable
 from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
 from zentrack.services.runtime.service import Service, sleep_until
-from zentrack.services.runtime.transport import declare_control_publisher
+from zentrack.services.runtime.transport import CDR, declare_control_publisher
 
 log = logging.getLogger("zentrack.planner")
 
@@ -83,7 +83,7 @@ class Planner(Service):
             _, ids_key = self._ids_of(references.rows)
             values = (references.stamp, *references.values)
             payload = columnar.encode(REFERENCE_COLUMNS, self.name, ids_key, references.seq, values)
-            self.batch_publisher.put(payload)
+            self.batch_publisher.put(payload, encoding=CDR)
             self.counters.count_sent(len(references.rows))
             return
         messages = references.messages

@@ -39,7 +39,7 @@ from zentrack.services.robot_sim.logic import RobotSimLogic
 from zentrack.services.runtime import columnar
 from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
 from zentrack.services.runtime.service import PeerWatch, Service, sleep_until, wait_for_roles
-from zentrack.services.runtime.transport import declare_control_publisher
+from zentrack.services.runtime.transport import CDR, declare_control_publisher
 
 log = logging.getLogger("zentrack.robot_sim")
 
@@ -116,7 +116,7 @@ class RobotSim(Service):
         """Put the odometry of step k of robots ``rows`` (all when None) on this robot-sim's wire."""
         if self.wire == "columns":
             batch = self.logic.odometry_columns(time.monotonic(), self.name, rows)
-            self.batch_publisher.put(columnar.encode_columns(batch))
+            self.batch_publisher.put(columnar.encode_columns(batch), encoding=CDR)
             self.counters.count_sent(len(batch))
             return
         messages = self.logic.odometry(time.monotonic(), rows)

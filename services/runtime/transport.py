@@ -94,6 +94,8 @@ def open_session(options: ZenohOptions) -> zenoh.Session:
 
 
 JSON = zenoh.Encoding.APPLICATION_JSON
+CDR = zenoh.Encoding.APPLICATION_CDR
+"""A columnar batch's encoding (schemas/columnar.py); receivers go by its first bytes, not by this."""
 
 
 class KeyPublisher:
@@ -124,9 +126,9 @@ class KeyPublisher:
     def key(self) -> str:
         return self._key
 
-    def put(self, payload: bytes) -> None:
+    def put(self, payload: bytes, *, encoding: zenoh.Encoding = JSON) -> None:
         self._session.put(
-            self._key, payload, encoding=JSON, congestion_control=self._congestion, priority=self._priority
+            self._key, payload, encoding=encoding, congestion_control=self._congestion, priority=self._priority
         )
 
     def undeclare(self) -> None:
