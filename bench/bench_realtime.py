@@ -1,0 +1,208 @@
+"""A real-time fleet at scale, recorder on, seen from outside: commands per robot per second, missed
+periods against the machine's own floor, and the CPU of every zentrack process (issue 14, target 1).
+
+    python bench/bench_realtime.py [--robots 1000] [--seconds 20] [--warmup 8] [--wires columns,batch]
+                                   [--no-record] [--derived-rate 10] [--floor-seconds 10]
+
+For each wire, in the same run: ``zentrack fleet launch --robots N --path
+mixed --record`` (dt = 0.02 s, 50 Hz), listening on a loopback port that this
+benchmark joins as a Zenoh client, the outside subscriber. After ``--warmup``
+seconds of commands it measures for ``--seconds``:
+
+* **commands per robot per second**: every command it receives, on the batch
+  keys and the per-robot keys, per robot (the least and the mean);
+* **missed periods**: the robot-sim's own count (a period whose command is not
+  in when the next one starts), from its health answer at the start and the
+  end of the window;
+* **cores**: CPU seconds of the launcher and every service (``/proc/<pid>/stat``,
+  the pids in the run's ``pids.json``) over the window's wall seconds.
+
+The baseline, measured first in the same run: a bare zenoh-python echo
+between two processes at 50 Hz (``bench_fleet.pingpong_floor``); no fleet can
+miss fewer periods than its answers come late. Prints a table, then one line
+of JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+import zenoh
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_fleet import pingpong_floor
+from bench_soak import service_pids
+from bench_transport import free_port
+
+from zentrack.schemas.columnar import COMMAND_COLUMNS, is_columnar
+from zentrack.schemas.fleet import generated_fleet
+from zentrack.schemas.messages import AccelerationCommand, CommandBatch
+from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, health_key
+from zentrack.services.runtime import columnar
+from zentrack.services.runtime.columns import RowsOf
+
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU seconds of process ``pid`` (None once it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS  # utime, stime: fields 14 and 15 of stat
+
+
+class CommandCounter:
+    """Commands per robot, as an outside subscriber receives them (validated as any receiver does)."""
+
+    def __init__(self, ids: list[str]) -> None:
+        self.row = {rid: i for i, rid in enumerate(ids)}
+        self.rows_of = RowsOf(self.row)
+        self.counts = np.zeros(len(ids), dtype=np.int64)
+        self.lock = threading.Lock()
+        self._batch = msgspec.json.Decoder(CommandBatch)
+        self._one = msgspec.json.Decoder(AccelerationCommand)
+
+    def on_batch(self, sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
+        if is_columnar(payload):
+            rows = self.rows_of(columnar.decode(COMMAND_COLUMNS, payload))
+        else:
+            rows = np.array([self.row[c.robot_id] for c in self._batch.decode(payload).items], dtype=np.intp)
+        with self.lock:
+            np.add.at(self.counts, rows, 1)
+
+    def on_command(self, sample: zenoh.Sample) -> None:
+        command = self._one.decode(sample.payload.to_bytes())
+        with self.lock:
+            self.counts[self.row[command.robot_id]] += 1
+
+    def snapshot(self) -> np.ndarray:
+        with self.lock:
+            return self.counts.copy()
+
+
+def robot_sim_periods(session: zenoh.Session, fleet: str) -> tuple[int, int]:
+    """(periods, missed periods) the robot-sim has counted so far, from its health answer."""
+    for reply in session.get(health_key(fleet, "robot-sim", "robot-sim"), timeout=5.0):
+        if reply.ok is not None:
+            performance = json.loads(reply.ok.payload.to_bytes())["performance"]
+            return int(performance["periods"]), int(performance["missed_periods"])
+    raise RuntimeError("the robot-sim did not answer its health query")
+
+
+def zentrack_cpu(launcher: int, log_dir: Path) -> dict[str, float | None]:
+    return {"launcher": cpu_seconds(launcher), **{n: cpu_seconds(p) for n, p in service_pids(log_dir).items()}}
+
+
+def measure(
+    robots: int, wire: str, *, seconds: float, warmup: float, record: bool, derived_rate: float
+) -> dict[str, Any]:
+    """One fleet run of ``robots`` on ``wire``: its figures over the measurement window."""
+    fleet = generated_fleet(robots=robots, path="mixed")
+    port = free_port()
+    with tempfile.TemporaryDirectory(prefix="bench-realtime-") as tmp:
+        log_dir = Path(tmp) / "logs"
+        args = [
+            sys.executable, "-m", "zentrack.cli", "fleet", "launch", "--robots", str(robots), "--path", "mixed",
+            "--duration", str(warmup + seconds + 12.0), "--wire", wire, "--start-delay", "3",
+            "--listen", f"tcp/127.0.0.1:{port}", "--log-dir", str(log_dir), "--json", str(Path(tmp) / "run.json"),
+        ]  # fmt: skip
+        if record:
+            args += ["--record", str(Path(tmp) / "run.mcap"), "--derived-rate", str(derived_rate)]
+        launcher = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                    start_new_session=True)  # fmt: skip
+        counter = CommandCounter([r.id for r in fleet.robots])
+        config = zenoh.Config()
+        config.insert_json5("mode", '"client"')
+        config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+        config.insert_json5("scouting/multicast/enabled", "false")
+        try:
+            time.sleep(1.0)  # the launcher's hub listens
+            with zenoh.open(config) as session:
+                subscribers = [
+                    session.declare_subscriber(COMMAND_BATCH.all_senders(fleet.name), counter.on_batch),
+                    session.declare_subscriber(COMMAND.all_robots(fleet.name), counter.on_command),
+                ]
+                deadline = time.monotonic() + 120
+                while counter.snapshot().sum() < robots * 10:  # commands flow
+                    if time.monotonic() > deadline or launcher.poll() is not None:
+                        raise RuntimeError(f"the fleet never commanded its robots: {launcher.stderr}")
+                    time.sleep(0.2)
+                time.sleep(warmup)
+                cpu0, periods0, counts0, t0 = (zentrack_cpu(launcher.pid, log_dir),
+                                               robot_sim_periods(session, fleet.name), counter.snapshot(),
+                                               time.monotonic())  # fmt: skip
+                time.sleep(seconds)
+                cpu1, periods1, counts1, t1 = (zentrack_cpu(launcher.pid, log_dir),
+                                               robot_sim_periods(session, fleet.name), counter.snapshot(),
+                                               time.monotonic())  # fmt: skip
+                for subscriber in subscribers:
+                    subscriber.undeclare()
+        finally:
+            if launcher.poll() is None:
+                os.killpg(launcher.pid, signal.SIGINT)  # the launcher stops its services and closes the file
+            try:
+                launcher.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                os.killpg(launcher.pid, signal.SIGKILL)
+                launcher.wait()
+    wall = t1 - t0
+    per_robot = (counts1 - counts0) / wall
+    cpu = {name: (cpu1[name] or 0.0) - (cpu0.get(name) or 0.0) for name in cpu1 if cpu1[name] is not None}
+    periods, missed = periods1[0] - periods0[0], periods1[1] - periods0[1]
+    return {
+        "wire": wire, "robots": robots, "record": record, "window_s": wall,
+        "commands_per_robot_per_s": {"min": float(per_robot.min()), "mean": float(per_robot.mean())},
+        "periods": periods, "missed_periods": missed, "missed_fraction": missed / periods if periods else 1.0,
+        "cores": {name: c / wall for name, c in cpu.items()}, "cores_total": sum(cpu.values()) / wall,
+    }  # fmt: skip
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--robots", type=int, default=1000)
+    parser.add_argument("--seconds", type=float, default=20.0, help="the measurement window")
+    parser.add_argument("--warmup", type=float, default=8.0, help="seconds of commands before the window")
+    parser.add_argument("--wires", default="columns,batch")
+    parser.add_argument("--no-record", action="store_true")
+    parser.add_argument("--derived-rate", type=float, default=10.0)
+    parser.add_argument("--floor-seconds", type=float, default=10.0)
+    args = parser.parse_args()
+    floor = pingpong_floor(seconds=args.floor_seconds)
+    print(f"floor: a bare zenoh-python echo between two processes at 50 Hz misses "
+          f"{100 * floor['missed_fraction']:.2f} % of periods (p50 {floor['p50_ms']:.2f} ms, "
+          f"p99 {floor['p99_ms']:.2f} ms)", flush=True)  # fmt: skip
+    rows = []
+    for wire in args.wires.split(","):
+        row = measure(args.robots, wire, seconds=args.seconds, warmup=args.warmup, record=not args.no_record,
+                      derived_rate=args.derived_rate)  # fmt: skip
+        row["missed_over_floor"] = (
+            row["missed_fraction"] / floor["missed_fraction"] if floor["missed_fraction"] else None
+        )
+        rows.append(row)
+        cores = ", ".join(f"{n} {c:.3f}" for n, c in sorted(row["cores"].items()))
+        print(f"wire={wire:<8} N={args.robots} recorder={'on' if row['record'] else 'off'}: commands/robot/s "
+              f"min {row['commands_per_robot_per_s']['min']:.2f} mean {row['commands_per_robot_per_s']['mean']:.2f}; "
+              f"missed {100 * row['missed_fraction']:.3f} % ({row['missed_periods']}/{row['periods']}); "
+              f"cores {row['cores_total']:.3f} ({cores})", flush=True)  # fmt: skip
+    machine = {"cpus": os.cpu_count(), "python": platform.python_version(), "machine": platform.machine()}
+    print(json.dumps({"benchmark": "realtime", "machine": machine, "floor": floor, "rows": rows}))
+
+
+if __name__ == "__main__":
+    main()
