@@ -152,7 +152,7 @@ def measure(
                                                robot_sim_periods(session, fleet.name), counter.snapshot(),
                                                time.monotonic())  # fmt: skip
                 for subscriber in subscribers:
-                    subscriber.undeclare()
+                    subscriber.undeclare()  # type: ignore[no-untyped-call]
         finally:
             if launcher.poll() is None:
                 os.killpg(launcher.pid, signal.SIGINT)  # the launcher stops its services and closes the file
