@@ -1,8 +1,9 @@
 """Closed-loop fleet throughput over Zenoh: every service a separate process, as `fleet launch` runs them.
 
-* lockstep: robot-steps per second for N = 1, 10, 100, 1,000, recorder off and
-  on, on both wires (``batch``: one message per step and kind, the default;
-  ``robot``: one per robot), and the transport efficiency: robot-steps/s × 3
+* lockstep: robot-steps per second for N = 1, 10, 100, 1,000, 10,000
+  (``--sizes``), recorder off and on, on each wire (``columns``: one binary
+  message of arrays per step and kind, the default; ``batch``: the same as
+  JSON; ``robot``: one JSON message per robot, up to N = 1,000), and the transport efficiency: robot-steps/s × 3
   per-robot messages per robot-step ÷ the raw zenoh-python rate of per-robot
   messages (bench_transport, measured in the same run). On the batch wire the
   three per-robot messages of a robot-step travel inside three batches, so
@@ -35,6 +36,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_transport import print_table, raw_batch_rate, raw_rate, transport_baseline
 
 MESSAGES_PER_ROBOT_STEP = 3  # odometry, reference, command
+BATCHED = ("columns", "batch")  # the wires of one message per step and kind
+ROBOT_WIRE_MAX = 1000  # the per-robot wire is not run beyond this: 30,000 puts a step at N = 10,000
 
 
 def launch(
@@ -98,18 +101,20 @@ def lockstep_rows(
     rows = []
     for wire in wires:
         for n in sizes:
+            if wire == "robot" and n > ROBOT_WIRE_MAX:
+                continue
             for record in (False, True):
                 s = launch(n, clock="lockstep", duration=duration[n], record=record, wire=wire)
                 tp = s.get("throughput", {})
                 rate = float(tp.get("robot_steps_per_s", 0.0))
                 steps_per_s = rate / n
-                wire_rate = steps_per_s * MESSAGES_PER_ROBOT_STEP * (1 if wire == "batch" else n)
+                wire_rate = steps_per_s * MESSAGES_PER_ROBOT_STEP * (1 if wire in BATCHED else n)
                 rows.append({
                     "wire": wire, "robots": n, "record": record, "robot_steps": tp.get("robot_steps"),
                     "stepping_wall_s": tp.get("stepping_wall_s"), "robot_steps_per_s": rate,
                     "efficiency": rate * MESSAGES_PER_ROBOT_STEP / raw,
                     "wire_msg_per_s": wire_rate,
-                    "wire_efficiency": wire_rate / (raw_batch if wire == "batch" else raw) if raw_batch else None,
+                    "wire_efficiency": wire_rate / (raw_batch if wire in BATCHED else raw) if raw_batch else None,
                     "cpu_s": s.get("cpu_s", {}),
                     "failures": len(s.get("failures", [])) if "error" not in s else s["error"],
                 })  # fmt: skip
@@ -242,7 +247,7 @@ def plot(result: dict[str, Any], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     figure, (left, right) = plt.subplots(1, 2, figsize=(12, 4.8))
-    for wire, colour in (("batch", "tab:blue"), ("robot", "tab:orange")):
+    for wire, colour in (("columns", "tab:green"), ("batch", "tab:blue"), ("robot", "tab:orange")):
         for record, style in ((False, "-"), (True, "--")):
             rows = [r for r in result.get("lockstep", []) if r["wire"] == wire and r["record"] == record]
             if rows:
@@ -250,7 +255,8 @@ def plot(result: dict[str, Any], path: Path) -> None:
                     [r["robots"] for r in rows], [r["robot_steps_per_s"] for r in rows], style, color=colour,
                     marker="o", label=f"{wire} wire, recorder {'on' if record else 'off'}",
                 )  # fmt: skip
-    left.axhline(20_000, color="grey", linestyle=":", label="target at N = 1,000")
+    left.plot([1000, 10_000], [100_000, 200_000], "x", color="red", markersize=9,
+              label="targets (N = 1,000 and 10,000)")  # fmt: skip
     left.set(xscale="log", yscale="log", xlabel="robots", ylabel="robot-steps/s", title="Lockstep closed loop")
     left.legend(fontsize=8)
     for key, label, colour in (("realtime", "1 controller + 1 robot-sim", "tab:blue"),
@@ -286,9 +292,10 @@ def main() -> None:
     parser.add_argument("--rt-sizes", default="50,100,200,400,800,1000")
     parser.add_argument("--rt-duration", type=float, default=10.0)
     parser.add_argument(
-        "--wires", default="batch,robot", help="lockstep: the wires to measure (batch, robot; default both)"
+        "--wires", default="columns,batch,robot", help="lockstep: the wires to measure (columns, batch, robot)"
     )
-    parser.add_argument("--rt-wire", default="batch", help="real time: the wire (default batch)")
+    parser.add_argument("--sizes", default="1,10,100,1000,10000", help="lockstep: the fleet sizes")
+    parser.add_argument("--rt-wire", default="columns", help="real time: the wire (default columns)")
     parser.add_argument("--plot", type=Path, help="also draw the figures of the run to this PNG file")
     parser.add_argument(
         "--replot", type=Path, help="only draw --plot from a JSON line this benchmark printed before (a file)"
@@ -305,8 +312,8 @@ def main() -> None:
         "benchmark": "fleet", "raw_msg_per_s": raw, "raw_batch_per_s": raw_batch, "transport": rows,
     }  # fmt: skip
     if not args.no_lockstep:
-        sizes = [1, 10, 100] if args.quick else [1, 10, 100, 1000]
-        duration = {1: 4.0, 10: 4.0, 100: 4.0, 1000: 1.0} if args.quick else {1: 10.0, 10: 10.0, 100: 4.0, 1000: 1.0}
+        sizes = [1, 10, 100] if args.quick else [int(n) for n in args.sizes.split(",")]
+        duration = {n: (4.0 if args.quick else 10.0) if n <= 10 else 4.0 if n <= 100 else 1.0 for n in sizes}
         result["lockstep"] = lockstep_rows(sizes, duration, raw, raw_batch, args.wires.split(","))
         if args.sharded:
             s = launch(1000 if not args.quick else 100, clock="lockstep", duration=duration[sizes[-1]], record=False,
