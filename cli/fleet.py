@@ -147,8 +147,26 @@ def launch(
     trace_dir: Annotated[
         Path | None, typer.Option(help="Write each robot's run as CSV (simulate --trace columns).")
     ] = None,
-    controllers: Annotated[int, typer.Option(min=1, help="Controller processes sharing the fleet.")] = 1,
-    robot_sims: Annotated[int, typer.Option(min=1, help="Robot-simulator processes sharing the fleet.")] = 1,
+    controllers: Annotated[
+        int | None,
+        typer.Option(
+            min=1, show_default="1", help="Controller processes sharing the fleet (robots dealt round-robin)."
+        ),
+    ] = None,
+    robot_sims: Annotated[
+        int | None, typer.Option(min=1, show_default="1", help="Robot-simulator processes sharing the fleet.")
+    ] = None,
+    shards: Annotated[
+        int | None,
+        typer.Option(
+            metavar="K",
+            help="Split the fleet into K shards (robots dealt round-robin; an outside robot goes with its shard): "
+            "per shard a planner, a controller and a robot-sim (planner-i, controller-i, robot-sim-i) of the same "
+            "robots. Planner i publishes only its shard's references and controller i hears only planner i's and "
+            "robot-sim i's batches, so no shard decodes another's traffic (docs/scaling.md). 1 <= K <= robots; "
+            "--controllers/--robot-sims, if given, must be K too.",
+        ),
+    ] = None,
     wire: WireOption = WireChoice.batch,
     start_delay: Annotated[float, typer.Option(help="Real time: seconds between launch and the paths' start.")] = 3.0,
     skip_invalid_robots: Annotated[
@@ -181,7 +199,9 @@ def launch(
     *,
     connection: ZenohOptions,
 ) -> None:
-    """Start the planner, controller(s), robot simulator(s) (and recorder) as processes and run the fleet.
+    """Start the planner(s), controller(s), robot simulator(s) (and recorder) as processes and run the fleet.
+
+    --shards K runs K planner/controller/robot-sim shards, each shard's loop on keys of its own.
 
     A fleet with ROS 2 robots ([robots.ros2]) also starts the ros2-adapter,
     which drives them over rmw_zenoh through their router (--ros2-connect, or
@@ -211,7 +231,12 @@ def launch(
             command_timeout=command_timeout,
             flush_interval=flush_interval,
         )
+        if shards is not None:
+            for flag, count in (("--controllers", controllers), ("--robot-sims", robot_sims)):
+                if count not in (None, shards):
+                    raise fail(f"--shards {shards} runs one controller and one robot-sim per shard: not {flag} {count}")
         viewer_address = _viewer_address(foxglove)
+        per_shard = shards if shards is not None else 1
         run = FleetRun(
             fleet,
             RunOptions(
@@ -220,8 +245,9 @@ def launch(
                 record=record,
                 derived_rate=derived_rate,
                 connection=connection,
-                controllers=controllers,
-                robot_sims=robot_sims,
+                controllers=per_shard if controllers is None else controllers,
+                robot_sims=per_shard if robot_sims is None else robot_sims,
+                shards=shards,
                 wire=wire.value,
                 start_delay=start_delay,
                 log_dir=log_dir,

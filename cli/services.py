@@ -65,6 +65,17 @@ def run_until_stopped(
         return 0
 
 
+def sender_list(flag: str, value: str | None) -> list[str] | None:
+    """The service names of a ``--...-from`` list, each checked (None: every sender)."""
+    if value is None:
+        return None
+    names = [name.strip() for name in value.split(",")]
+    for name in names:
+        if not is_valid_name(name):
+            raise fail(f"{flag}: {name!r} is not a service name (1-64 letters, digits, '-' or '_')")
+    return names
+
+
 @zenoh_connection()
 def planner(
     fleet: FleetOption = None,
@@ -73,22 +84,30 @@ def planner(
     name: NameOption = None,
     wire: WireOption = WireChoice.batch,
     start_delay: StartDelayOption = DEFAULT_START_DELAY_S,
+    robots: RobotsOption = None,
     *,
     connection: ZenohOptions,
 ) -> None:
     """Publish every robot's reference posture along its path (zentrack/<fleet>/<robot>/reference).
 
+    With --robots, a shard's planner: it plans and publishes only those robots (its batch holds no other),
+    and in lockstep answers only their odometry. Several planners of one fleet need distinct --name values.
+
     Real time: answers the fleet's epoch on zentrack/<fleet>/@epoch; without --epoch it takes the epoch another
-    planner answers, or now + --start-delay.
+    planner answers, or now + --start-delay. Planners of one fleet started at the same moment give them all
+    the same --epoch (fleet launch does).
     """
     with clear_errors():
         config = fleet_from(fleet)
+        ids = robot_list(robots, config)
 
         def build(session: zenoh.Session) -> Planner:
             chosen = epoch
             if clock is ClockChoice.real_time:
                 chosen = planner_epoch(session, config.name, given=epoch, start_delay=start_delay)
-            return Planner(session, config, clock=clock.value, epoch=chosen, name=name or "planner", wire=wire.value)
+            return Planner(
+                session, config, clock=clock.value, epoch=chosen, name=name or "planner", wire=wire.value, robots=ids
+            )
 
         raise typer.Exit(run_service(build, connection))
 
@@ -109,6 +128,14 @@ def controller(
             "Default: every sender. Per-robot odometry is heard from anyone."
         ),
     ] = None,
+    references_from: Annotated[
+        str | None,
+        typer.Option(
+            help="Hear batched references only from these planners (comma-separated --name values), e.g. a "
+            "shard's own planner (planner --robots): no other shard's reference batch is then decoded here or "
+            "crosses to this host. Default: every planner. Per-robot references are heard from anyone."
+        ),
+    ] = None,
     *,
     connection: ZenohOptions,
 ) -> None:
@@ -116,10 +143,8 @@ def controller(
     with clear_errors():
         config = fleet_from(fleet, odometry_timeout=odometry_timeout, reference_timeout=reference_timeout)
         ids = robot_list(robots, config)
-        senders = None if odometry_from is None else [s.strip() for s in odometry_from.split(",")]
-        for sender in senders or ():
-            if not is_valid_name(sender):
-                raise fail(f"--odometry-from: {sender!r} is not a service name (1-64 letters, digits, '-' or '_')")
+        senders = sender_list("--odometry-from", odometry_from)
+        planners = sender_list("--references-from", references_from)
         raise typer.Exit(
             run_service(
                 lambda s: Controller(
@@ -129,6 +154,7 @@ def controller(
                     robots=ids,
                     name=name or "controller",
                     odometry_from=senders,
+                    references_from=planners,
                 ),
                 connection,
             )

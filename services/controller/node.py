@@ -40,6 +40,7 @@ class Controller(Service):
         robots: list[str] | None = None,
         name: str = "controller",
         odometry_from: list[str] | None = None,
+        references_from: list[str] | None = None,
     ) -> None:
         super().__init__(session, fleet, name=name, clock=clock)
         self.logic = ControllerLogic(fleet, clock=clock, robots=robots, name=name, counters=self.counters)
@@ -64,16 +65,15 @@ class Controller(Service):
         # heard: zentrack's robot-sims send batches, a robot of another make sends on its own keys.
         self.keep(session.declare_subscriber(REFERENCE.all_robots(fleet.name), self.references.callback))
         self.keep(session.declare_subscriber(ODOMETRY.all_robots(fleet.name), self.odometry.callback))
-        self.keep(session.declare_subscriber(REFERENCE_BATCH.all_senders(fleet.name), self.batched_references.callback))
-        # A shard's controller may hear only its own robot-sims' batches: then no other shard's crosses
-        # to its host (docs/scaling.md).
-        odometry_keys = (
-            [ODOMETRY_BATCH.all_senders(fleet.name)]
-            if odometry_from is None
-            else [ODOMETRY_BATCH.key(fleet.name, sender) for sender in odometry_from]
-        )
-        for key in odometry_keys:
-            self.keep(session.declare_subscriber(key, self.batched_odometry.callback))
+        # A shard's controller may hear only its own robot-sims' and planner's batches: then no other
+        # shard's crosses to its host, nor is decoded here (docs/scaling.md).
+        for topic, inbox, senders in (
+            (REFERENCE_BATCH, self.batched_references, references_from),
+            (ODOMETRY_BATCH, self.batched_odometry, odometry_from),
+        ):
+            keys = [topic.all_senders(fleet.name)] if senders is None else [topic.key(fleet.name, s) for s in senders]
+            for key in keys:
+                self.keep(session.declare_subscriber(key, inbox.callback))
         self.peers = PeerWatch(self, ("planner",))
 
     def health(self) -> dict[str, Any]:

@@ -68,6 +68,22 @@ def shards(ids: list[str], count: int) -> list[list[str]]:
     return [ids[i::count] for i in range(count)]
 
 
+def check_shards(options: RunOptions, robots: int) -> None:
+    """Refuse a ``--shards`` that cannot be run as asked (a ConfigError that says why)."""
+    k = options.shards
+    if k is None:
+        return
+    if k < 1:
+        raise ConfigError(f"--shards {k}: a fleet needs at least one shard")
+    if k > robots:
+        raise ConfigError(f"--shards {k}: the fleet has {robots} robot(s), and every shard needs at least one")
+    if (options.controllers, options.robot_sims) != (k, k):
+        raise ConfigError(
+            f"--shards {k} runs {k} controllers and {k} robot-sims (one of each per shard): "
+            f"not --controllers {options.controllers} --robot-sims {options.robot_sims}"
+        )
+
+
 HUB_CONNECTION = ZenohOptions(multicast_scouting=False)
 """The hub's own options by default: loopback only (see ``RunOptions.connection``)."""
 
@@ -83,6 +99,10 @@ class RunOptions:
     connection: ZenohOptions = HUB_CONNECTION
     controllers: int = 1
     robot_sims: int = 1
+    # fleet launch --shards K: K planners too, shard i's planner, controller and robot-sim serving the same
+    # robots (dealt round-robin) and controller i hearing only planner i's and robot-sim i's batches.
+    # controllers and robot_sims must then be K as well (check_shards).
+    shards: int | None = None
     wire: Wire = "batch"
     start_delay: float = 3.0
     # The hub is the launcher's own session, embedded in its process. As a
@@ -143,6 +163,7 @@ class FleetRun:
                 f"ROS 2 robots ({', '.join(r.id for r in fleet.ros2_robots)}) run in real time: "
                 "a lockstep clock cannot hold a real robot at step k"
             )
+        check_shards(options, len(fleet.robots))
         self.fleet = fleet
         self.options = options
         self.stop = threading.Event()
@@ -178,13 +199,31 @@ class FleetRun:
             # A dead recorder must not stop robots that are tracking: it is told, and the run goes on.
             recorder = RecorderArgs(**shared, out=str(o.record), epoch=epoch, derived_rate=o.derived_rate)
             table.append(ProcessSpec("recorder", recorder, critical=False, writes_output=True))
-        planner = PlannerArgs(**shared, name="planner", wire=o.wire, epoch=epoch)
-        table.append(ProcessSpec("planner", planner))
         all_ids = [r.id for r in self.fleet.robots]
-        simulated = [r.id for r in self.fleet.simulated]
+        simulated = {r.id for r in self.fleet.simulated}
+        if o.shards is not None:
+            table += self._sharded(shared, epoch, shards(all_ids, o.shards), simulated)
+        else:
+            table += self._unsharded(shared, epoch, all_ids, simulated)
+        if self.fleet.ros2_robots:
+            adapter = Ros2AdapterArgs(**shared, name="ros2-adapter", ros2_connect=o.ros2_connect)
+            table.append(ProcessSpec("ros2-adapter", adapter))
+        if o.foxglove is not None:
+            # Only watched: a viewer that dies (its port taken, say) must not stop the fleet.
+            viewer = ViewerArgs(**shared, name="viewer", foxglove=o.foxglove)
+            table.append(ProcessSpec("viewer", viewer, critical=False))
+        return table
+
+    def _unsharded(
+        self, shared: dict[str, Any], epoch: float | None, all_ids: list[str], simulated: set[str]
+    ) -> list[ProcessSpec]:
+        """One planner of every robot; ``--controllers``/``--robot-sims`` processes, each dealt its robots."""
+        o = self.options
+        table = [ProcessSpec("planner", PlannerArgs(**shared, name="planner", wire=o.wire, epoch=epoch))]
+        sims = [rid for rid in all_ids if rid in simulated]
         # Controller i and robot-sim i serve the same robots when the counts match and every robot is
         # simulated: then controller i hears only robot-sim i's batches.
-        paired = o.controllers == o.robot_sims > 1 and len(simulated) == len(all_ids)
+        paired = o.controllers == o.robot_sims > 1 and len(sims) == len(all_ids)
         for i, shard in enumerate(shards(all_ids, o.controllers)):
             name = "controller" if o.controllers == 1 else f"controller-{i}"
             controller = ControllerArgs(
@@ -194,27 +233,50 @@ class FleetRun:
                 odometry_from=(f"robot-sim-{i}",) if paired else None,
             )
             table.append(ProcessSpec(name, controller))
-        if simulated:
-            for i, shard in enumerate(shards(simulated, o.robot_sims)):
+        if sims:
+            every = o.robot_sims == 1 and len(sims) == len(all_ids)
+            for i, shard in enumerate(shards(sims, o.robot_sims)):
                 name = "robot-sim" if o.robot_sims == 1 else f"robot-sim-{i}"
-                every = o.robot_sims == 1 and len(simulated) == len(all_ids)
-                sim = RobotSimArgs(
-                    **shared,
-                    name=name,
-                    robots=None if every else tuple(shard),
-                    epoch=epoch,
-                    duration=o.duration,
-                    wire=o.wire,
-                )
-                table.append(ProcessSpec(name, sim, exits_when_done=True))
-        if self.fleet.ros2_robots:
-            adapter = Ros2AdapterArgs(**shared, name="ros2-adapter", ros2_connect=o.ros2_connect)
-            table.append(ProcessSpec("ros2-adapter", adapter))
-        if o.foxglove is not None:
-            # Only watched: a viewer that dies (its port taken, say) must not stop the fleet.
-            viewer = ViewerArgs(**shared, name="viewer", foxglove=o.foxglove)
-            table.append(ProcessSpec("viewer", viewer, critical=False))
+                table.append(self._robot_sim(shared, epoch, name, None if every else shard))
         return table
+
+    def _sharded(
+        self, shared: dict[str, Any], epoch: float | None, dealt: list[list[str]], simulated: set[str]
+    ) -> list[ProcessSpec]:
+        """``--shards K``: per shard a planner, a controller and a robot-sim of the same robots (an outside
+        robot is served by the planner and controller of the shard it is dealt to; a shard with no simulated
+        robot has no robot-sim). Every planner gets the launcher's epoch, so they all answer the same one."""
+        planners, controllers, sims = [], [], []
+        for i, shard in enumerate(dealt):
+            robots = tuple(shard)
+            planner = PlannerArgs(**shared, name=f"planner-{i}", robots=robots, wire=self.options.wire, epoch=epoch)
+            planners.append(ProcessSpec(f"planner-{i}", planner))
+            controller = ControllerArgs(
+                **shared,
+                name=f"controller-{i}",
+                robots=robots,
+                odometry_from=(f"robot-sim-{i}",),
+                references_from=(f"planner-{i}",),
+            )
+            controllers.append(ProcessSpec(f"controller-{i}", controller))
+            mine = [rid for rid in shard if rid in simulated]
+            if mine:
+                sims.append(self._robot_sim(shared, epoch, f"robot-sim-{i}", mine))
+        return [*planners, *controllers, *sims]
+
+    def _robot_sim(
+        self, shared: dict[str, Any], epoch: float | None, name: str, robots: list[str] | None
+    ) -> ProcessSpec:
+        o = self.options
+        sim = RobotSimArgs(
+            **shared,
+            name=name,
+            robots=None if robots is None else tuple(robots),
+            epoch=epoch,
+            duration=o.duration,
+            wire=o.wire,
+        )
+        return ProcessSpec(name, sim, exits_when_done=True)
 
     def simulated_time(self) -> float:
         monitor = self.monitor

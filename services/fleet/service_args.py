@@ -54,6 +54,7 @@ class ServiceArgs(msgspec.Struct, frozen=True, kw_only=True):
 class PlannerArgs(ServiceArgs, frozen=True, kw_only=True):
     command: ClassVar[str] = "planner"
 
+    robots: tuple[str, ...] | None = None
     epoch: float | None = None
     start_delay: float = DEFAULT_START_DELAY_S
     wire: Wire = "batch"
@@ -64,6 +65,7 @@ class ControllerArgs(ServiceArgs, frozen=True, kw_only=True):
 
     robots: tuple[str, ...] | None = None
     odometry_from: tuple[str, ...] | None = None
+    references_from: tuple[str, ...] | None = None
 
 
 class RobotSimArgs(ServiceArgs, frozen=True, kw_only=True):

@@ -18,7 +18,7 @@ returns the messages to publish.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Collection, Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -46,9 +46,13 @@ class References:
 
 
 class PlannerLogic:
-    """The references of every robot of a fleet (outside robots are planned for too)."""
+    """The references of a fleet's robots (outside robots are planned for too), or of one shard's.
 
-    def __init__(self, fleet: FleetConfig, *, epoch: float) -> None:
+    ``robots`` (a shard, ``planner --robots``) selects the rows planned and answered; rows stay the
+    fleet's, so a shard's references are the very ones a planner of the whole fleet would send.
+    """
+
+    def __init__(self, fleet: FleetConfig, *, epoch: float, robots: Collection[str] | None = None) -> None:
         self.ids = [s.id for s in fleet.robots]
         self.row = {rid: i for i, rid in enumerate(self.ids)}
         controllers = fleet.robot_controllers()  # a route's ramps follow its robot's dt, beta_max, a_max
@@ -56,7 +60,10 @@ class PlannerLogic:
         self.dt = fleet.controller.dt
         self.epoch = epoch
         self.published = np.zeros(len(self.ids), dtype=np.int64)  # references per robot
-        self._all_rows = np.arange(len(self.ids))
+        served = set(self.ids if robots is None else robots)
+        self.served = [rid for rid in self.ids if rid in served]  # in the fleet's order
+        self._served = set(self.served)
+        self._served_rows = np.array([self.row[rid] for rid in self.served], dtype=np.intp)
         # Outside robots (``external = true``) read their reference on their own key whatever the wire.
         self.outside_rows = np.array([i for i, s in enumerate(fleet.robots) if s.external], dtype=np.intp)
 
@@ -92,10 +99,10 @@ class PlannerLogic:
         return max(k + 1, int((now + LEAD_PERIODS * self.dt - self.epoch) / self.dt) + 1)
 
     def step(self, k: int, *, wire: Wire) -> References:
-        """Every robot's reference of step k: path time k dt, stamped epoch + k dt."""
-        n = len(self.ids)
+        """Every served robot's reference of step k: path time k dt, stamped epoch + k dt."""
+        n = len(self._served_rows)
         t = np.full(n, k * self.dt)
-        return self.references(self._all_rows, t, np.full(n, k), np.full(n, self.epoch + k * self.dt), wire=wire)
+        return self.references(self._served_rows, t, np.full(n, k), np.full(n, self.epoch + k * self.dt), wire=wire)
 
     def on_own_keys(self, references: References) -> References | None:
         """The outside robots' share of a batch, to publish on their own keys as well (None: nothing to add).
@@ -117,8 +124,11 @@ class PlannerLogic:
 
     def answer(self, burst: Iterable[tuple[Any, Any]]) -> list[References]:
         """The references answering a burst of (topic, Odometry): one per (robot, step) and wire, whatever
-        number of copies arrived, on the wire each came by (a batch with a batch), at t = seq × dt."""
-        items = list(burst)
+        number of copies arrived, on the wire each came by (a batch with a batch), at t = seq × dt.
+
+        Odometry of robots this planner does not serve (another shard's) is not answered: the node's
+        inboxes already leave it out, this keeps the logic right on its own."""
+        items = [(kind, m) for kind, m in burst if m.robot_id in self._served]
         answers = []
         routes: tuple[tuple[Wire, Any], ...] = (("batch", ODOMETRY_BATCH), ("robot", ODOMETRY))
         for wire, topic in routes:
@@ -133,5 +143,5 @@ class PlannerLogic:
 
     def robot_states(self) -> dict[str, object]:
         return {
-            rid: {"state": "planned", "references_published": int(self.published[i])} for i, rid in enumerate(self.ids)
+            rid: {"state": "planned", "references_published": int(self.published[self.row[rid]])} for rid in self.served
         }

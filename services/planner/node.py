@@ -3,7 +3,8 @@
 Real time: every control period it publishes every robot's reference for the
 coming step, stamped with Unix time (``LEAD_PERIODS`` ahead of it); the path's
 time origin is the fleet's ``epoch``. Lockstep: it answers each odometry message with the reference at
-that step (t = seq × dt), so the controller never waits on a clock. The node
+that step (t = seq × dt), so the controller never waits on a clock. A shard's planner (``robots``)
+plans, publishes and answers only its robots: its batch holds no other shard's references. The node
 owns the session, the subscriptions, the sleeping, the encoding and the puts;
 the decisions are in ``logic.py``.
 """
@@ -41,27 +42,34 @@ class Planner(Service):
         epoch: float | None = None,
         name: str = "planner",
         wire: Wire = "batch",
+        robots: list[str] | None = None,
     ) -> None:
         super().__init__(session, fleet, name=name, clock=clock)
         self.wire = wire
-        self.logic = PlannerLogic(fleet, epoch=time.time() if epoch is None else epoch)
+        self.logic = PlannerLogic(fleet, epoch=time.time() if epoch is None else epoch, robots=robots)
         self.ids = self.logic.ids
         self.row = self.logic.row
         self.dt = self.logic.dt
         self.epoch = self.logic.epoch
         self._encoder = msgspec.json.Encoder()
-        self.publishers = [
-            self.keep(declare_control_publisher(session, REFERENCE, REFERENCE.key(fleet.name, rid))) for rid in self.ids
-        ]
+        self.publishers = {
+            self.row[rid]: self.keep(declare_control_publisher(session, REFERENCE, REFERENCE.key(fleet.name, rid)))
+            for rid in self.logic.served
+        }
         self.batch_publisher = self.keep(
             declare_control_publisher(session, REFERENCE_BATCH, REFERENCE_BATCH.key(fleet.name, name))
         )
-        self.simulated = len(fleet.simulated)
+        served = set(self.logic.served)
+        self.simulated = sum(1 for r in fleet.simulated if r.id in served)
         self.odometry: Inbox[Odometry] | None = None
         if clock == "lockstep":
-            # Lockstep answers each odometry on the wire it came by (a batch with a batch).
+            # Lockstep answers each odometry on the wire it came by (a batch with a batch). Per robot, any
+            # robot of the fleet is taken (another shard's is left out by the logic) and only a robot
+            # outside it is counted unknown_robot; in a batch, another shard's items are skipped at once
+            # (the served inbox, on the same queue), so a burst's count is this shard's.
             self.odometry = Inbox(ODOMETRY, self.counters, accept=self.row)
-            batches = BatchInbox(ODOMETRY_BATCH, self.odometry, fleet_robots=self.row)
+            shard = Inbox[Odometry](ODOMETRY, self.counters, accept=served, sink=self.odometry.queue)
+            batches = BatchInbox(ODOMETRY_BATCH, shard, fleet_robots=self.row)
             self.keep(session.declare_subscriber(ODOMETRY.all_robots(fleet.name), self.odometry.callback))
             self.keep(session.declare_subscriber(ODOMETRY_BATCH.all_senders(fleet.name), batches.callback))
 

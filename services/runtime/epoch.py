@@ -55,7 +55,16 @@ def choose_epoch(given: float | None, answered: list[float], *, now: float, star
 def ask_epoch(session: zenoh.Session, fleet: str, *, timeout: float = ASK_TIMEOUT_S) -> list[float]:
     """The epochs the planners of ``fleet`` answer now (empty: none is up, or none is reachable)."""
     found = []
-    for reply in session.get(epoch_key(fleet), timeout=timeout):
+    # Every planner's answer, none merged away: a sharded fleet has several planners on the one key, and
+    # the default (one best-matching queryable, replies consolidated by key) would hide all but one of
+    # them, so two planners with different epochs could not be noticed, nor the earliest chosen.
+    replies = session.get(
+        epoch_key(fleet),
+        target=zenoh.QueryTarget.ALL,
+        consolidation=zenoh.ConsolidationMode.NONE,
+        timeout=timeout,
+    )
+    for reply in replies:
         if reply.ok is None:
             continue
         try:
