@@ -79,7 +79,7 @@ def read_back(args: ServiceArgs, params: dict[str, Any]) -> ServiceArgs:
             value = value.value
         elif isinstance(value, Path):
             value = str(value)
-        elif isinstance(value, str) and field in ("robots", "odometry_from"):
+        elif isinstance(value, str) and field in ("robots", "odometry_from", "references_from"):
             value = tuple(value.split(","))  # the commands split these lists on commas
         elif isinstance(value, (list, tuple)):
             value = tuple(value) or None  # a repeated option (--ros2-connect): none given is the default
@@ -97,9 +97,11 @@ OUTSIDE = ZenohOptions(
 
 EVERY_FIELD: list[ServiceArgs] = [
     PlannerArgs(fleet="f.toml", clock="lockstep", name="planner-2", epoch=1.7e9 + 0.123456789, wire="robot"),
+    PlannerArgs(fleet="f.toml", name="planner-1", robots=("r1", "r3"), epoch=3.0),
     ControllerArgs(
         fleet="f.toml", name="controller-1", robots=("r1", "r3"), odometry_from=("robot-sim-1",), connection=OUTSIDE
     ),
+    ControllerArgs(fleet="f.toml", name="controller-1", references_from=("planner-1", "planner-x")),
     RobotSimArgs(fleet="f.toml", robots=("a",), epoch=0.1 + 0.2, duration=12.5, wire="robot", connection=OUTSIDE),
     RobotSimArgs(fleet="f.toml", name="robot-sim-1", epoch=3.0, resume="logs/robot-sim-1-resume-1.json"),
     RecorderArgs(fleet="dir with space/f.toml", name="rec", out="runs/a.mcap", epoch=3.0, derived_rate=2.5),
