@@ -1,7 +1,8 @@
 """A lockstep fleet run over Zenoh equals the offline simulator, step for step.
 
 Three robots (one on a line, two on circles turning either way, each with its
-own initial errors) run as planner, controller and robot-sim processes; each
+own initial errors) run as planner, controller and robot-sim processes (or two
+shards of them, ``--shards 2``); each
 robot's CSV trace from ``fleet launch --trace-dir`` must equal
 ``simulate_trace`` row for row to 1e-9, and the JSON metrics must equal
 ``Trace.metrics``.
@@ -36,10 +37,11 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
 @pytest.mark.parametrize(
     ("wire", "shards"),
     [("batch", 1), ("robot", 1), ("batch", 2)],
-    ids=["batched", "per-robot", "batched, 2 controllers + 2 robot-sims"],
+    ids=["batched", "per-robot", "batched, --shards 2"],
 )
 def test_lockstep_fleet_equals_offline_simulator(tmp_path: Path, wire: str, shards: int) -> None:
-    """On either wire, and split over two controllers and two robot-sims, the same run to the last digit."""
+    """On either wire, and split into two shards (a planner, a controller and a robot-sim each), the same
+    run to the last digit."""
     fleet_file = write_fleet(
         tmp_path / "fleet.toml",
         "lockstep3",
@@ -56,7 +58,7 @@ def test_lockstep_fleet_equals_offline_simulator(tmp_path: Path, wire: str, shar
     result = run_cli(
         "fleet", "launch", str(fleet_file), "--clock", "lockstep", "--duration", str(DURATION),
         "--trace-dir", str(traces), "--json", str(out), "--log-dir", str(tmp_path / "logs"),
-        "--wire", wire, "--controllers", str(shards), "--robot-sims", str(shards),
+        "--wire", wire, *(["--shards", str(shards)] if shards > 1 else []),
         timeout=75,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
@@ -80,13 +82,12 @@ def test_lockstep_fleet_equals_offline_simulator(tmp_path: Path, wire: str, shar
         for key, value in want_metrics.items():
             assert metrics[key] == pytest.approx(value, rel=0, abs=1e-9), f"{robot.id}.{key}"
     if shards > 1:
-        # Controller i hears only robot-sim i's odometry batches (--odometry-from, paired by the launcher):
-        # what it received is its robots' odometry and every robot's reference, each step (plus resends).
+        # Controller i hears only planner i's reference batches and robot-sim i's odometry batches
+        # (--references-from, --odometry-from), and planner i's batch holds only shard i's robots: what
+        # it received is its own robots' odometry and references, each step, plus a few resends. Another
+        # shard's reference or odometry would add a robot's step count at least.
         for i in range(shards):
             received = summary["services"][f"controller-{i}"]["received"]
             own = len(fleet.robots[i::shards])
-            # At most its robots' odometry and every robot's reference, each step (a controller that came up
-            # after the other shard started misses some of that shard's references); without the filter the
-            # other shard's odometry would come on top. At least its own robots' odometry and references.
-            most = steps * (own + len(fleet.robots)) * 1.05
-            assert steps * 2 * own <= received <= most, (i, received, most)
+            assert steps * 2 * own <= received <= steps * 2 * own * 1.05, (i, received, steps, own)
+            assert summary["services"][f"planner-{i}"]["sent"] <= steps * own * 1.05, summary["services"]
