@@ -162,8 +162,9 @@ def launch(
             metavar="K",
             help="Split the fleet into K shards (robots dealt round-robin; an outside robot goes with its shard): "
             "per shard a planner, a controller and a robot-sim (planner-i, controller-i, robot-sim-i) of the same "
-            "robots. Planner i publishes only its shard's references and controller i hears only planner i's and "
-            "robot-sim i's batches, so no shard decodes another's traffic (docs/scaling.md). 1 <= K <= robots; "
+            "robots. Planner i publishes only its shard's references, controller i hears only planner i's and "
+            "robot-sim i's batches and robot-sim i only controller i's, so no shard decodes another's traffic "
+            "(docs/scaling.md). 1 <= K <= robots; "
             "--controllers/--robot-sims, if given, must be K too.",
         ),
     ] = None,

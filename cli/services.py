@@ -173,6 +173,14 @@ def robot_sim(
     ] = None,
     name: NameOption = None,
     wire: WireOption = WireChoice.batch,
+    commands_from: Annotated[
+        str | None,
+        typer.Option(
+            help="Hear batched commands only from these controllers (comma-separated --name values), e.g. a "
+            "shard's own: no other shard's command batch then crosses to this host or is decoded here. "
+            "Default: every controller. Per-robot commands are heard from anyone."
+        ),
+    ] = None,
     resume: Annotated[
         Path | None,
         typer.Option(
@@ -188,6 +196,7 @@ def robot_sim(
     with clear_errors():
         config = fleet_from(fleet, command_timeout=command_timeout)
         ids = robot_list(robots, config)
+        controllers = sender_list("--commands-from", commands_from)
         try:
             last = read_resume(resume) if resume is not None else []
         except (OSError, msgspec.DecodeError, msgspec.ValidationError) as exc:
@@ -205,6 +214,7 @@ def robot_sim(
                 name=name or "robot-sim",
                 wire=wire.value,
                 resume=last,
+                commands_from=controllers,
             )
 
         raise typer.Exit(run_until_stopped(build, connection, stop))

@@ -91,3 +91,5 @@ def test_lockstep_fleet_equals_offline_simulator(tmp_path: Path, wire: str, shar
             own = len(fleet.robots[i::shards])
             assert steps * 2 * own <= received <= steps * 2 * own * 1.05, (i, received, steps, own)
             assert summary["services"][f"planner-{i}"]["sent"] <= steps * own * 1.05, summary["services"]
+            # And robot-sim i hears only controller i's command batches (--commands-from).
+            assert summary["services"][f"robot-sim-{i}"]["received"] <= steps * own * 1.05, summary["services"]

@@ -79,7 +79,7 @@ def read_back(args: ServiceArgs, params: dict[str, Any]) -> ServiceArgs:
             value = value.value
         elif isinstance(value, Path):
             value = str(value)
-        elif isinstance(value, str) and field in ("robots", "odometry_from", "references_from"):
+        elif isinstance(value, str) and field in ("robots", "odometry_from", "references_from", "commands_from"):
             value = tuple(value.split(","))  # the commands split these lists on commas
         elif isinstance(value, (list, tuple)):
             value = tuple(value) or None  # a repeated option (--ros2-connect): none given is the default
@@ -104,6 +104,7 @@ EVERY_FIELD: list[ServiceArgs] = [
     ControllerArgs(fleet="f.toml", name="controller-1", references_from=("planner-1", "planner-x")),
     RobotSimArgs(fleet="f.toml", robots=("a",), epoch=0.1 + 0.2, duration=12.5, wire="robot", connection=OUTSIDE),
     RobotSimArgs(fleet="f.toml", name="robot-sim-1", epoch=3.0, resume="logs/robot-sim-1-resume-1.json"),
+    RobotSimArgs(fleet="f.toml", name="robot-sim-1", robots=("r1",), commands_from=("controller-1",)),
     RecorderArgs(fleet="dir with space/f.toml", name="rec", out="runs/a.mcap", epoch=3.0, derived_rate=2.5),
     RecorderArgs(out="every-step.mcap", derived_rate=0.0),
     Ros2AdapterArgs(

@@ -129,6 +129,7 @@ def test_shards_are_a_planner_a_controller_and_a_robot_sim_of_the_same_robots(tm
         assert planner.robots == controller.robots and planner.robots is not None
         assert sim.robots == tuple(r for r in planner.robots if r != "v")  # the outside robot: not simulated
         assert controller.odometry_from == (f"robot-sim-{i}",) and controller.references_from == (f"planner-{i}",)
+        assert sim.commands_from == (f"controller-{i}",)
         assert planner.epoch == sim.epoch == EPOCH + 1.0 / 3.0  # one epoch: every planner answers the same
         dealt += planner.robots
         for args in (planner, controller, sim):

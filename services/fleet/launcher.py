@@ -100,7 +100,7 @@ class RunOptions:
     controllers: int = 1
     robot_sims: int = 1
     # fleet launch --shards K: K planners too, shard i's planner, controller and robot-sim serving the same
-    # robots (dealt round-robin) and controller i hearing only planner i's and robot-sim i's batches.
+    # robots (dealt round-robin), each hearing only its own shard's batches.
     # controllers and robot_sims must then be K as well (check_shards).
     shards: int | None = None
     wire: Wire = "batch"
@@ -243,7 +243,9 @@ class FleetRun:
     def _sharded(
         self, shared: dict[str, Any], epoch: float | None, dealt: list[list[str]], simulated: set[str]
     ) -> list[ProcessSpec]:
-        """``--shards K``: per shard a planner, a controller and a robot-sim of the same robots (an outside
+        """``--shards K``: per shard a planner, a controller and a robot-sim of the same robots, each hearing
+        only its own shard's batches (controller i: planner i's and robot-sim i's; robot-sim i: controller
+        i's). An outside
         robot is served by the planner and controller of the shard it is dealt to; a shard with no simulated
         robot has no robot-sim). Every planner gets the launcher's epoch, so they all answer the same one."""
         planners, controllers, sims = [], [], []
@@ -261,11 +263,17 @@ class FleetRun:
             controllers.append(ProcessSpec(f"controller-{i}", controller))
             mine = [rid for rid in shard if rid in simulated]
             if mine:
-                sims.append(self._robot_sim(shared, epoch, f"robot-sim-{i}", mine))
+                sims.append(self._robot_sim(shared, epoch, f"robot-sim-{i}", mine, commands_from=f"controller-{i}"))
         return [*planners, *controllers, *sims]
 
     def _robot_sim(
-        self, shared: dict[str, Any], epoch: float | None, name: str, robots: list[str] | None
+        self,
+        shared: dict[str, Any],
+        epoch: float | None,
+        name: str,
+        robots: list[str] | None,
+        *,
+        commands_from: str | None = None,
     ) -> ProcessSpec:
         o = self.options
         sim = RobotSimArgs(
@@ -275,6 +283,7 @@ class FleetRun:
             epoch=epoch,
             duration=o.duration,
             wire=o.wire,
+            commands_from=None if commands_from is None else (commands_from,),
         )
         return ProcessSpec(name, sim, exits_when_done=True)
 

@@ -76,6 +76,7 @@ class RobotSimArgs(ServiceArgs, frozen=True, kw_only=True):
     duration: float | None = None
     wire: Wire = "batch"
     resume: str | None = None  # a restart: the robots' last odometry (JSON), to go on from
+    commands_from: tuple[str, ...] | None = None
 
 
 class RecorderArgs(ServiceArgs, frozen=True, kw_only=True):

@@ -58,6 +58,7 @@ class RobotSim(Service):
         name: str = "robot-sim",
         wire: Wire = "batch",
         resume: Sequence[Odometry] = (),
+        commands_from: list[str] | None = None,
     ) -> None:
         super().__init__(session, fleet, name=name, clock=clock)
         self.wire = wire
@@ -83,7 +84,15 @@ class RobotSim(Service):
         # Commands on both wires, whatever this robot-sim sends: a controller answers on the wire
         # the odometry came by, and a robot-sim restarted with the other wire must still be served.
         self.keep(session.declare_subscriber(COMMAND.all_robots(fleet.name), self._on_command))
-        self.keep(session.declare_subscriber(COMMAND_BATCH.all_senders(fleet.name), self._on_command_batch))
+        # A shard's robot-sim may hear only its own controller's batches: then no other shard's command
+        # batch crosses to its host, nor is decoded here (docs/scaling.md).
+        command_keys = (
+            [COMMAND_BATCH.all_senders(fleet.name)]
+            if commands_from is None
+            else [COMMAND_BATCH.key(fleet.name, sender) for sender in commands_from]
+        )
+        for key in command_keys:
+            self.keep(session.declare_subscriber(key, self._on_command_batch))
         self.peers = PeerWatch(self, ("controller", "planner"))
 
     def _on_command(self, sample: zenoh.Sample) -> None:
