@@ -11,7 +11,8 @@
 * ``--realtime``: the largest fleet sustained at 50 Hz with fewer than 0.1 %
   missed control periods (doubling N), with command latency p50/p99 and CPU
   seconds per service;
-* ``--sharded``: the same with two controllers and two robot-sims.
+* ``--sharded``: the same with ``fleet launch --shards 2`` (a planner, a controller and a robot-sim per
+  shard, each hearing only its shard's batches), in the same run as the unsharded figures.
 
     python bench/bench_fleet.py [--quick] [--realtime] [--sharded] [--no-lockstep]
 
@@ -43,8 +44,7 @@ def launch(
     clock: str,
     duration: float,
     record: bool,
-    controllers: int = 1,
-    robot_sims: int = 1,
+    shards: int = 1,
     wire: str = "batch",
 ) -> dict[str, Any]:
     """One `fleet launch` run; its --json summary plus the wall time of the whole command."""
@@ -53,7 +53,7 @@ def launch(
         args = [
             sys.executable, "-m", "zentrack.cli", "fleet", "launch", "--robots", str(robots), "--path", "mixed",
             "--clock", clock, "--duration", str(duration), "--json", str(out), "--log-dir", str(Path(tmp) / "logs"),
-            "--controllers", str(controllers), "--robot-sims", str(robot_sims), "--wire", wire,
+            *(["--shards", str(shards)] if shards > 1 else []), "--wire", wire,
             "--start-delay", "0" if clock == "lockstep" else "3",
         ]  # fmt: skip
         if record:
@@ -120,21 +120,18 @@ def lockstep_rows(
     return rows
 
 
-def realtime_search(
-    sizes: list[int], duration: float, *, controllers: int, robot_sims: int, wire: str = "batch"
-) -> list[dict[str, Any]]:
+def realtime_search(sizes: list[int], duration: float, *, shards: int, wire: str = "batch") -> list[dict[str, Any]]:
     rows = []
     for n in sizes:
         s = launch(
-            n, clock="real-time", duration=duration, record=True, controllers=controllers, robot_sims=robot_sims,
-            wire=wire,
+            n, clock="real-time", duration=duration, record=True, shards=shards, wire=wire,
         )  # fmt: skip
         f = realtime_figures(s)
-        row = {"wire": wire, "robots": n, "controllers": controllers, "robot_sims": robot_sims, **f,
+        row = {"wire": wire, "robots": n, "shards": shards, **f,
                "cpu_s": s.get("cpu_s", {}),
                "failures": len(s.get("failures", [])) if "error" not in s else s["error"]}  # fmt: skip
         rows.append(row)
-        print(f"real time wire={wire} N={n:>5} ctl={controllers} sims={robot_sims} "
+        print(f"real time wire={wire} N={n:>5} shards={shards} "
               f"missed {f['missed_fraction'] * 100:.3f} % "
               f"({f['missed_periods']}/{f['periods']}) p50 {f['latency_p50_ms']} ms p99 {f['latency_p99_ms']} ms "
               f"overruns {f['tick_overruns']} cpu {row['cpu_s']}", flush=True)  # fmt: skip
@@ -254,7 +251,7 @@ def plot(result: dict[str, Any], path: Path) -> None:
     left.set(xscale="log", yscale="log", xlabel="robots", ylabel="robot-steps/s", title="Lockstep closed loop")
     left.legend(fontsize=8)
     for key, label, colour in (("realtime", "1 controller + 1 robot-sim", "tab:blue"),
-                               ("realtime_sharded", "2 + 2", "tab:green")):  # fmt: skip
+                               ("realtime_sharded", "--shards 2", "tab:green")):  # fmt: skip
         rows = result.get(key, {}).get("rows", [])
         if rows:
             right.plot(
@@ -281,7 +278,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short runs, fewer sizes: a smoke run")
     parser.add_argument("--realtime", action="store_true", help="also search the largest fleet at 50 Hz")
-    parser.add_argument("--sharded", action="store_true", help="also run with 2 controllers and 2 robot-sims")
+    parser.add_argument(
+        "--sharded", action="store_true", help="also run with --shards 2 (a planner, controller, robot-sim per shard)"
+    )
     parser.add_argument("--no-lockstep", action="store_true", help="skip the lockstep table")
     parser.add_argument("--rt-sizes", default="50,100,200,400,800,1000")
     parser.add_argument("--rt-duration", type=float, default=10.0)
@@ -310,10 +309,10 @@ def main() -> None:
         result["lockstep"] = lockstep_rows(sizes, duration, raw, raw_batch, args.wires.split(","))
         if args.sharded:
             s = launch(1000 if not args.quick else 100, clock="lockstep", duration=duration[sizes[-1]], record=False,
-                       controllers=2, robot_sims=2)  # fmt: skip
+                       shards=2)  # fmt: skip
             rate = float(s.get("throughput", {}).get("robot_steps_per_s", 0.0))
             result["lockstep_sharded"] = {"robots": sizes[-1], "robot_steps_per_s": rate, "cpu_s": s.get("cpu_s")}
-            print(f"lockstep sharded 2+2 N={sizes[-1]}: {rate:,.0f} robot-steps/s cpu {s.get('cpu_s')}", flush=True)
+            print(f"lockstep --shards 2 N={sizes[-1]}: {rate:,.0f} robot-steps/s cpu {s.get('cpu_s')}", flush=True)
     rt_sizes = [int(x) for x in args.rt_sizes.split(",")]
     rt_duration = 4.0 if args.quick else args.rt_duration
     if args.realtime or args.sharded:
@@ -334,13 +333,13 @@ def main() -> None:
             flush=True,
         )
     if args.realtime:
-        rt = realtime_search(rt_sizes, rt_duration, controllers=1, robot_sims=1, wire=args.rt_wire)
+        rt = realtime_search(rt_sizes, rt_duration, shards=1, wire=args.rt_wire)
         result["realtime"] = {"rows": rt, "largest_sustained": largest_sustained(rt)}
         print(f"real time: largest fleet sustained at 50 Hz with the recorder: {largest_sustained(rt)}")
     if args.sharded:
-        rt = realtime_search(rt_sizes, rt_duration, controllers=2, robot_sims=2, wire=args.rt_wire)
+        rt = realtime_search(rt_sizes, rt_duration, shards=2, wire=args.rt_wire)
         result["realtime_sharded"] = {"rows": rt, "largest_sustained": largest_sustained(rt)}
-        print(f"real time, 2 controllers + 2 robot-sims: largest sustained {largest_sustained(rt)}")
+        print(f"real time, --shards 2: largest sustained {largest_sustained(rt)}")
     if args.plot is not None:
         plot(result, args.plot)
     print(json.dumps(result))
