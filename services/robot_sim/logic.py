@@ -292,7 +292,8 @@ class RobotSimLogic:
         return self.update_states(fresh, now)
 
     def update_states(self, fresh: np.ndarray, now: float) -> list[tuple[int, RobotStatus]]:
-        """Track each robot's safety state; a status is due at once on a change and every second otherwise."""
+        """Track each robot's safety state; a status is due at once on a change, and once a second in
+        each robot's own phase of the second."""
         at_rest = (self.state.v == 0.0) & (self.state.omega == 0.0)
         codes = np.where(
             fresh,
@@ -315,8 +316,10 @@ class RobotSimLogic:
         elapsed = now - self.started
         due = np.flatnonzero(elapsed >= self._status_due)
         statuses = [(i, self.status(i, reasons.get(i, ""))) for i in sorted({*changed.tolist(), *due.tolist()})]
-        self._status_due[due] = elapsed + 1.0
-        self._status_due[changed] = elapsed + 1.0
+        # Each robot keeps its own phase in the second (staggered at the start): a change, which often
+        # comes to every robot at once (the fleet's first commands), must not bunch the periodic
+        # statuses of the whole fleet into one tick, whose puts would delay that tick's odometry.
+        self._status_due[due] = np.maximum(self._status_due[due] + 1.0, elapsed)
         return statuses
 
     def status(self, i: int, reason: str) -> RobotStatus:

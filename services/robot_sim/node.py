@@ -152,9 +152,10 @@ class RobotSim(Service):
         )  # (topic, message) from elsewhere than the callbacks: received now
         return self.logic.take_commands([c for _, c in items], received_at)
 
-    def advance(self) -> None:
-        """One period of every robot, and the statuses it makes due."""
-        self.publish_statuses(self.logic.advance(time.monotonic()))
+    def advance(self) -> list[tuple[int, RobotStatus]]:
+        """One period of every robot; returns the statuses it makes due, to put after the odometry (the
+        odometry closes the loop; a status can wait a millisecond)."""
+        return self.logic.advance(time.monotonic())
 
     def run(self) -> None:
         if self.clock == "lockstep":
@@ -173,8 +174,9 @@ class RobotSim(Service):
                 return
             self.take_commands(timeout=0)
             logic.count_period()
-            self.advance()
+            statuses = self.advance()
             self.publish()
+            self.publish_statuses(statuses)
             if time.time() > logic.stamp(logic.k + 1):
                 logic.periods.overrun()  # this tick's work ran into the next period
 
@@ -187,8 +189,10 @@ class RobotSim(Service):
             if not self.stop.is_set():
                 log.error("no planner or controller came up within %.0f s", self.startup_timeout)
             return
+        statuses: list[tuple[int, RobotStatus]] = []
         while not self.stop.is_set() and not logic.finished():
             self.publish()
+            self.publish_statuses(statuses)
             while not self.stop.is_set():
                 if self.take_commands(timeout=0.05, linger=LINGER_S, expected=logic.waiting_for()):
                     logic.answered(time.monotonic())  # progress: the answers are coming
@@ -199,6 +203,7 @@ class RobotSim(Service):
                     self.publish(missing.tolist())
             else:
                 return
-            self.advance()
+            statuses = self.advance()
+        self.publish_statuses(statuses)
         log.info("lockstep run complete: %d steps", logic.k)
         logic.periods.ticks = logic.k
