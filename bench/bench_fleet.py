@@ -294,7 +294,9 @@ def main() -> None:
         "--wires", default="columns,batch,robot", help="lockstep: the wires to measure (columns, batch, robot)"
     )
     parser.add_argument("--sizes", default="1,10,100,1000,10000", help="lockstep: the fleet sizes")
-    parser.add_argument("--rt-wire", default="columns", help="real time: the wire (default columns)")
+    parser.add_argument(
+        "--rt-wire", default="columns", help="real time: the wire, or wires in the same run (e.g. columns,batch)"
+    )
     parser.add_argument("--plot", type=Path, help="also draw the figures of the run to this PNG file")
     parser.add_argument(
         "--replot", type=Path, help="only draw --plot from a JSON line this benchmark printed before (a file)"
@@ -340,11 +342,13 @@ def main() -> None:
             flush=True,
         )
     if args.realtime:
-        rt = realtime_search(rt_sizes, rt_duration, shards=1, wire=args.rt_wire)
-        result["realtime"] = {"rows": rt, "largest_sustained": largest_sustained(rt)}
-        print(f"real time: largest fleet sustained at 50 Hz with the recorder: {largest_sustained(rt)}")
+        rt = [row for wire in args.rt_wire.split(",") for row in
+              realtime_search(rt_sizes, rt_duration, shards=1, wire=wire)]  # fmt: skip
+        largest = {wire: largest_sustained([r for r in rt if r["wire"] == wire]) for wire in args.rt_wire.split(",")}
+        result["realtime"] = {"rows": rt, "largest_sustained": largest}
+        print(f"real time: largest fleet sustained at 50 Hz with the recorder, by wire: {largest}")
     if args.sharded:
-        rt = realtime_search(rt_sizes, rt_duration, shards=2, wire=args.rt_wire)
+        rt = realtime_search(rt_sizes, rt_duration, shards=2, wire=args.rt_wire.split(",")[0])
         result["realtime_sharded"] = {"rows": rt, "largest_sustained": largest_sustained(rt)}
         print(f"real time, --shards 2: largest sustained {largest_sustained(rt)}")
     if args.plot is not None:

@@ -35,6 +35,8 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -105,6 +107,24 @@ def robot_sim_periods(session: zenoh.Session, fleet: str) -> tuple[int, int]:
     raise RuntimeError("the robot-sim did not answer its health query")
 
 
+@contextmanager
+def _joined(config: zenoh.Config, launcher: subprocess.Popen[str]) -> Iterator[zenoh.Session]:
+    """A session on the launcher's hub, once it listens (a large fleet takes a few seconds to generate)."""
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            session = zenoh.open(config)
+            break
+        except zenoh.ZError:
+            if time.monotonic() > deadline or launcher.poll() is not None:
+                raise
+            time.sleep(0.5)
+    try:
+        yield session
+    finally:
+        session.close()  # type: ignore[no-untyped-call]
+
+
 def zentrack_cpu(launcher: int, log_dir: Path) -> dict[str, float | None]:
     return {"launcher": cpu_seconds(launcher), **{n: cpu_seconds(p) for n, p in service_pids(log_dir).items()}}
 
@@ -132,8 +152,7 @@ def measure(
         config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
         config.insert_json5("scouting/multicast/enabled", "false")
         try:
-            time.sleep(1.0)  # the launcher's hub listens
-            with zenoh.open(config) as session:
+            with _joined(config, launcher) as session:
                 subscribers = [
                     session.declare_subscriber(COMMAND_BATCH.all_senders(fleet.name), counter.on_batch),
                     session.declare_subscriber(COMMAND.all_robots(fleet.name), counter.on_command),
