@@ -256,13 +256,14 @@ def plot(result: dict[str, Any], path: Path) -> None:
               label="targets (N = 1,000 and 10,000)")  # fmt: skip
     left.set(xscale="log", yscale="log", xlabel="robots", ylabel="robot-steps/s", title="Lockstep closed loop")
     left.legend(fontsize=8)
-    for key, label, colour in (("realtime", "1 controller + 1 robot-sim", "tab:blue"),
-                               ("realtime_sharded", "--shards 2", "tab:green")):  # fmt: skip
-        rows = result.get(key, {}).get("rows", [])
-        if rows:
+    colours = {"columns": "tab:green", "batch": "tab:blue", "robot": "tab:orange"}
+    for key, label, style in (("realtime", "", "-"), ("realtime_sharded", ", --shards 2", ":")):
+        every = result.get(key, {}).get("rows", [])
+        for wire in dict.fromkeys(r.get("wire", "batch") for r in every):
+            rows = [r for r in every if r.get("wire", "batch") == wire]
             right.plot(
-                [r["robots"] for r in rows], [100 * r["missed_fraction"] for r in rows], marker="o", color=colour,
-                label=label,
+                [r["robots"] for r in rows], [max(100 * r["missed_fraction"], 1e-3) for r in rows], style,
+                marker="o", color=colours.get(wire, "black"), label=f"{wire} wire{label}",
             )  # fmt: skip
     floors = (
         ("pingpong_floor", "missed_fraction", "bare Zenoh echo, 2 processes", "--"),
