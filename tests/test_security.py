@@ -54,6 +54,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+import numpy as np
 import pytest
 import zenoh
 from deploy_helpers import (
@@ -69,6 +70,7 @@ from deploy_helpers import (
 )
 from support import wait_for
 
+from zentrack.schemas.columnar import COLUMNAR_KINDS, is_columnar
 from zentrack.schemas.topics import (
     BATCH_TOPIC_BY_KIND,
     BATCH_TOPICS,
@@ -80,6 +82,7 @@ from zentrack.schemas.topics import (
     batch_keys,
     epoch_key,
 )
+from zentrack.services.runtime import columnar
 
 SERVICES = ("planner", "controller", "robot-sim")
 OBSERVER = "recorder"  # in the policy's read-only "observers" subject
@@ -250,17 +253,20 @@ def test_usrpwd_router_refuses_a_wrong_password(usrpwd: SecuredPair) -> None:
 
 
 class Inbox:
-    def __init__(self) -> None:
-        self.payloads: list[str] = []
+    """Payloads received, as text (or as bytes when ``binary``: columnar batches are not text)."""
+
+    def __init__(self, *, binary: bool = False) -> None:
+        self.binary = binary
+        self.payloads: list[Any] = []
 
     def __call__(self, sample: zenoh.Sample) -> None:
-        self.payloads.append(sample.payload.to_string())
+        self.payloads.append(sample.payload.to_bytes() if self.binary else sample.payload.to_string())
 
-    def has(self, payload: str) -> bool:
+    def has(self, payload: str | bytes) -> bool:
         return payload in self.payloads
 
 
-def deliver(publisher: zenoh.Session, key: str, payload: str, inbox: Inbox, *, timeout: float) -> None:
+def deliver(publisher: zenoh.Session, key: str, payload: str | bytes, inbox: Inbox, *, timeout: float) -> None:
     """Put ``payload`` until ``inbox`` has it: the route (through both routers) is up."""
 
     def arrived() -> bool:
@@ -342,14 +348,25 @@ BATCH_CASES = {
 
 def batch_payload(topic: BatchTopic, sender: str, seq: int) -> bytes:
     """A valid batch of ``topic`` (a ``CommandBatch``, ``OdometryBatch`` or ``ReferenceBatch``, as the services
-    put and accept it) from ``sender``: two robots at step ``seq``."""
+    put and accept it) from ``sender``: two robots at step ``seq``; JSON at an even step, columnar at an odd
+    one (the policy is by key, so both encodings must fare alike)."""
     if topic is COMMAND_BATCH:
         fields: dict[str, float] = {"linear_accel": 0.1, "angular_accel": -0.1}
     else:
         fields = {"x": 1.0, "y": 2.0, "theta": 0.5, "v": 0.3, "omega": 0.0}
     stamp = 1_800_000_000.0 + seq * 0.02
+    if seq % 2:
+        kind = COLUMNAR_KINDS[topic.kind]
+        values = tuple(np.full(2, stamp if name == "stamp" else fields[name]) for name in kind.fields)
+        return columnar.encode(kind, sender, b"r1,r2", np.full(2, seq), values)
     items = [topic.item.schema(robot_id=robot, seq=seq, stamp=stamp, **fields) for robot in ("r1", "r2")]
     return msgspec.json.encode(topic.schema(sender=sender, items=items))
+
+
+def batch_sender(topic: BatchTopic, payload: bytes) -> str:
+    if is_columnar(payload):
+        return columnar.decode(COLUMNAR_KINDS[topic.kind], payload).sender
+    return str(msgspec.json.decode(payload, type=topic.schema).sender)  # type: ignore[attr-defined]
 
 
 @pytest.mark.system
@@ -361,13 +378,13 @@ def test_only_the_owner_identity_can_put_a_batch(variant: str, kind: str, reques
     case = BATCH_CASES[kind]
     topic, far = case.topic, "a" if case.owner_router == "b" else "b"
     owner_key = topic.key(FLEET, case.owner)
-    consumed, observed = Inbox(), Inbox()
-    labels: dict[str, str] = {}  # payload -> who put it
+    consumed, observed = Inbox(binary=True), Inbox(binary=True)
+    labels: dict[bytes, str] = {}  # payload -> who put it
     seqs = itertools.count()
 
     def batch(label: str, sender: str) -> bytes:
         payload = batch_payload(topic, sender, next(seqs))
-        labels[payload.decode()] = label
+        labels[payload] = label
         return payload
 
     with ExitStack() as stack:
@@ -388,7 +405,7 @@ def test_only_the_owner_identity_can_put_a_batch(variant: str, kind: str, reques
         ]
         try:
             for inbox in (consumed, observed):
-                deliver(owner, owner_key, batch("owner-first", case.owner).decode(), inbox, timeout=20)
+                deliver(owner, owner_key, batch("owner-first", case.owner), inbox, timeout=20)
             for k in range(10):
                 for (identity, router), session in intruders.items():
                     # A spoofed sender on the owner's own key, and a batch under the intruder's own name.
@@ -397,19 +414,19 @@ def test_only_the_owner_identity_can_put_a_batch(variant: str, kind: str, reques
                 owner.put(owner_key, batch(f"owner-{k}", case.owner))
                 time.sleep(0.02)
             for inbox in (consumed, observed):
-                deliver(owner, owner_key, batch("owner-last", case.owner).decode(), inbox, timeout=10)
+                deliver(owner, owner_key, batch("owner-last", case.owner), inbox, timeout=10)
             time.sleep(0.5)  # anything still in flight arrives
         finally:
             for subscriber in subscribers:
                 subscriber.undeclare()
 
-    decode = msgspec.json.Decoder(topic.schema).decode
     for who, inbox in ((case.consumer, consumed), (OBSERVER, observed)):
         got = [labels.get(payload, payload) for payload in inbox.payloads]
         assert all(f"owner-{k}" in got for k in range(10)), (who, got)
         intruding = [label for label in got if not label.startswith("owner-")]
         assert intruding == [], f"{who} received {topic.schema.__name__}s from other identities: {intruding}"
-        assert all(decode(payload).sender == case.owner for payload in inbox.payloads)
+        assert all(batch_sender(topic, payload) == case.owner for payload in inbox.payloads)
+        assert any(is_columnar(payload) for payload in inbox.payloads), "both encodings went through"
 
 
 # -- the deploy files ---------------------------------------------------------------
