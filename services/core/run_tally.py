@@ -1,0 +1,505 @@
+"""Every robot's tracking metrics of a run, kept up to date as its messages come, in bounded memory.
+
+``run_record.robot_run`` followed by ``run_metrics`` rebuilds a run from all
+of its messages. ``RunTally`` gives the same figures (``metrics.tracking_metrics``:
+settle time, final errors, peaks of |a|, |β|, |ω|, RMS position error, steps)
+while holding, per robot, a fixed window of recent steps and references and a
+few running sums, whatever the length of the run.
+
+A robot's step (one odometry ``seq``) stays *open* while later messages may
+still change it: a repeated odometry or command of that seq (the last one
+received counts, as in ``robot_run``), or its reference arriving late. Once a
+step is ``LAG`` steps older than the newest step heard from its robot, it is
+*closed*: paired with a reference by the rule of ``core.pairing`` (the same
+functions as ``robot_run``: in lockstep the reference of the same seq, in
+real time the newest by stamp of those stamped at or before it, ``usable``
+if fresh enough), its error posture computed (eq. 2, after
+``advance_reference``), and folded into running sums: the count, Σ‖e‖², the
+peaks, the errors of the last step and the stamp of the last step outside
+the tolerance (the settle time, found online). The open steps are added on
+the fly whenever metrics are asked for, and stay open. Closing is vectorised
+over every robot due, a batch's step at a time.
+
+A robot's references are kept in a ring of its ``REFERENCES`` latest, plus
+two that are never evicted: the newest by stamp of those evicted (what an
+odometry stamped before every kept reference pairs with) and the earliest
+received (what an odometry stamped before every reference pairs with, as
+``held_at`` says). A reference is evicted only once it is older than every
+open step; when a robot goes silent (it left, its robot-sim died) while its
+references keep coming, its open steps are closed first.
+
+Where the figures can differ from ``robot_run``'s, by design: a message of a
+step already closed (``LAG`` or more steps behind its robot's newest; more
+than ``RING`` steps jumped at once) is dropped and counted in ``late``; an
+odometry stamped before a reference that has already been evicted from the
+ring (its stream delayed by more than ``REFERENCES`` reference periods).
+The clock of a robot (lockstep or real time, ``UNIX_TIME_FLOOR``) is taken
+from its first odometry, where ``robot_run`` takes its lowest answered seq.
+
+With ``trace_rows`` > 0, each robot's closed rows are also kept for
+``columns`` (``fleet launch --trace-dir``), decimated to at most
+``trace_rows`` rows: every row until then, then every second, every fourth...
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from operator import attrgetter
+from typing import Any, Literal, NamedTuple
+
+import numpy as np
+
+from zentrack.services.core.angles import FloatArray
+from zentrack.services.core.error_posture import error_posture
+from zentrack.services.core.metrics import HEADING_TOLERANCE_RAD, POSITION_TOLERANCE_M, TrackingMetrics
+from zentrack.services.core.pairing import usable
+from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
+from zentrack.services.core.run_record import UNIX_TIME_FLOOR, RunColumns
+
+Kind = Literal["odometry", "reference", "command"]
+KINDS: tuple[Kind, ...] = ("odometry", "reference", "command")
+
+RING = 128
+"""Odometry and command slots per robot, by seq modulo RING."""
+LAG = 64
+"""A step closes once its robot's newest step is LAG steps later: how late a message may come and count."""
+SLACK = 16
+"""Steps are closed in groups of at least SLACK per robot, so that closing is one numpy pass per few steps."""
+REFERENCES = 256
+"""References kept per robot in the ring, besides the held and the earliest one."""
+HELD, EARLIEST = REFERENCES, REFERENCES + 1  # the two slots after the ring
+PASS = 16
+"""At most PASS messages of a kind per robot are written between two closings (a long pass is split)."""
+
+_POSTURE = attrgetter("stamp", "x", "y", "theta", "v", "omega")
+_COMMAND = attrgetter("stamp", "linear_accel", "angular_accel")
+_WIDTH: dict[Kind, int] = {"odometry": 6, "reference": 6, "command": 3}
+TRACE_NAMES = ("x", "y", "theta", "v", "omega", "a", "beta", "e_x", "e_y", "e_theta", "x_ref", "y_ref", "theta_ref")
+_NO_SEQ = -1
+_LAST_SEQ = np.iinfo(np.int64).max
+
+
+@dataclass(frozen=True)
+class MessageColumns:
+    """Messages of one kind as columns: each message's robot, seq, and its float fields.
+
+    ``values`` is (n, 6) for odometry and references (stamp, x, y, θ, v, ω) and
+    (n, 3) for commands (stamp, a_c, β_c). A batch decoder fills one of these
+    directly; ``of`` makes one from decoded messages.
+    """
+
+    kind: Kind
+    robot_ids: Sequence[str]
+    seq: np.ndarray
+    values: FloatArray
+
+    @classmethod
+    def of(cls, kind: Kind, messages: Sequence[Any]) -> MessageColumns:
+        """Columns of Odometry, ReferencePosture or AccelerationCommand ``messages`` (validated already)."""
+        n = len(messages)
+        fields = _COMMAND if kind == "command" else _POSTURE
+        values = np.array([fields(m) for m in messages], dtype=np.float64).reshape(n, _WIDTH[kind])
+        seq = np.fromiter((m.seq for m in messages), dtype=np.int64, count=n)
+        return cls(kind, [m.robot_id for m in messages], seq, values)
+
+
+class Rows(NamedTuple):
+    """Complete steps (odometry, its command, its paired reference), sorted by robot slot then seq."""
+
+    slot: np.ndarray
+    seq: np.ndarray
+    stamp: FloatArray
+    values: FloatArray  # (n, 13), the columns TRACE_NAMES
+
+    def take(self, picked: np.ndarray) -> Rows:
+        return Rows(self.slot[picked], self.seq[picked], self.stamp[picked], self.values[picked])
+
+
+class _Trace:
+    """One robot's closed rows (stamp + TRACE_NAMES), at most ``limit``: decimated by 2 each time it fills."""
+
+    def __init__(self, limit: int) -> None:
+        self.limit = max(2, limit)
+        self.rows = np.zeros((min(self.limit, 256), 1 + len(TRACE_NAMES)))
+        self.n = 0
+        self.stride = 1
+        self.offered = 0  # rows offered so far: a row is kept when its index is a multiple of stride
+
+    def extend(self, block: FloatArray) -> None:
+        for row in block:  # a robot's rows of one closing: a few dozen
+            index, self.offered = self.offered, self.offered + 1
+            if index % self.stride:
+                continue
+            if self.n == self.limit:  # full: keep every second row, and from now on every 2·stride-th
+                kept = self.rows[: self.n : 2].copy()
+                self.n = len(kept)
+                self.rows[: self.n] = kept
+                self.stride *= 2
+                if index % self.stride:
+                    continue
+            if self.n == len(self.rows):
+                grown = np.zeros((min(self.limit, 2 * len(self.rows)), self.rows.shape[1]))
+                grown[: self.n] = self.rows
+                self.rows = grown
+            self.rows[self.n] = row
+            self.n += 1
+
+    def array(self) -> FloatArray:
+        return self.rows[: self.n]
+
+
+class RunTally:
+    """Each robot's tracking metrics, updated pass by pass (``add``); memory bounded by the number of robots."""
+
+    def __init__(self, *, reference_timeout: float, trace_rows: int = 0) -> None:
+        self.reference_timeout = reference_timeout
+        self.trace_rows = trace_rows
+        self.late: dict[Kind, int] = dict.fromkeys(KINDS, 0)
+        self.slots: dict[str, int] = {}
+        self.ids: list[str] = []
+        self._traces: list[_Trace] = []
+        self._arrivals = 0  # references received so far: their order, for ties between equal stamps
+        self._allocate(0)
+
+    # -- storage -------------------------------------------------------------------------------
+    def _allocate(self, robots: int) -> None:
+        """Every per-robot array, for ``robots`` robots (kept values copied over on growth)."""
+        old = dict(self.__dict__) if robots else {}
+        r = robots
+
+        def grown(name: str, shape: tuple[int, ...], fill: float, dtype: Any = np.float64) -> np.ndarray:
+            array = np.full((r, *shape), fill, dtype=dtype)
+            if name in old:
+                array[: len(old[name])] = old[name]
+            return array
+
+        self._odo = grown("_odo", (RING, 6), 0.0)  # stamp, x, y, θ, v, ω
+        self._odo_seq = grown("_odo_seq", (RING,), _NO_SEQ, np.int64)
+        self._cmd = grown("_cmd", (RING, 2), 0.0)  # a_c, β_c
+        self._cmd_seq = grown("_cmd_seq", (RING,), _NO_SEQ, np.int64)
+        self._ref = grown("_ref", (REFERENCES + 2, 6), 0.0)
+        self._ref_seq = grown("_ref_seq", (REFERENCES + 2,), _NO_SEQ, np.int64)
+        self._ref_arrival = grown("_ref_arrival", (REFERENCES + 2,), -1, np.int64)  # -1: empty
+        self._ref_count = grown("_ref_count", (), 0, np.int64)
+        self._newest = grown("_newest", (), _NO_SEQ, np.int64)  # newest odometry or command seq
+        self._closed = grown("_closed", (), _NO_SEQ, np.int64)  # every step up to this seq is closed
+        self._lockstep = grown("_lockstep", (), -1, np.int8)  # -1 until the robot's first odometry
+        self._latest = grown("_latest", (6,), 0.0)  # the odometry of the highest seq heard
+        self._latest_seq = grown("_latest_seq", (), _NO_SEQ, np.int64)
+        # The running sums of the closed steps.
+        self._steps = grown("_steps", (), 0, np.int64)
+        self._sum_pe2 = grown("_sum_pe2", (), 0.0)
+        self._peaks = grown("_peaks", (3,), 0.0)  # max |a|, |β|, |ω|
+        self._final = grown("_final", (2,), 0.0)  # position and heading error of the last closed step
+        self._settle_stamp = grown("_settle_stamp", (), np.nan)  # of the last closed step outside tolerance
+        self._first_stamp = grown("_first_stamp", (), np.nan)  # of the first closed step
+
+    def _slot_of(self, robot_ids: Sequence[str]) -> np.ndarray:
+        slots = self.slots
+        new = [rid for rid in dict.fromkeys(robot_ids) if rid not in slots]
+        if new:
+            for rid in new:
+                slots[rid] = len(self.ids)
+                self.ids.append(rid)
+                self._traces.append(_Trace(self.trace_rows))
+            if len(self.ids) > len(self._newest):
+                self._allocate(max(16, 2 * len(self.ids)))
+        return np.fromiter((slots[rid] for rid in robot_ids), dtype=np.intp, count=len(robot_ids))
+
+    def retained_bytes(self) -> int:
+        """Bytes held in the per-robot arrays and traces: what grows with the fleet, never with the run."""
+        arrays = sum(v.nbytes for v in self.__dict__.values() if isinstance(v, np.ndarray))
+        return int(arrays + sum(t.rows.nbytes for t in self._traces))
+
+    # -- intake --------------------------------------------------------------------------------
+    def add(self, chunks: Sequence[MessageColumns]) -> None:
+        """One pass of messages, each kind's chunks in the order received, into the tally."""
+        parts: dict[Kind, list[tuple[np.ndarray, np.ndarray, FloatArray]]] = {k: [] for k in KINDS}
+        for chunk in chunks:
+            if len(chunk.seq):
+                parts[chunk.kind].append((self._slot_of(chunk.robot_ids), chunk.seq, chunk.values))
+        merged = {
+            kind: (
+                np.concatenate([p[0] for p in ps]),
+                np.concatenate([p[1] for p in ps]),
+                np.concatenate([p[2] for p in ps]),
+            )
+            for kind, ps in parts.items()
+            if ps
+        }
+        if "odometry" in merged:
+            self._note_latest(*merged["odometry"])
+        ranks = {kind: _ranks(m[0]) // PASS for kind, m in merged.items()}
+        passes = max((int(r.max()) + 1 for r in ranks.values()), default=0)
+        for g in range(passes):
+            picked = {kind: ranks[kind] == g for kind in merged}
+            for kind in ("odometry", "command"):
+                if kind in merged:
+                    self._write_step_kind(kind, *(c[picked[kind]] for c in merged[kind]))
+            if "reference" in merged:
+                self._write_references(*(c[picked["reference"]] for c in merged["reference"]))
+            due = np.flatnonzero(self._newest - self._closed >= LAG + SLACK)
+            if due.size:
+                self._close(due, self._newest[due] - LAG)
+
+    def _note_latest(self, slots: np.ndarray, seq: np.ndarray, values: FloatArray) -> None:
+        """The highest-seq odometry of each robot (the first received of equal seqs), and its clock."""
+        order = np.lexsort((np.arange(len(seq)), -seq, slots))
+        first = order[np.r_[True, slots[order][1:] != slots[order][:-1]]]
+        newer = seq[first] > self._latest_seq[slots[first]]
+        self._latest_seq[slots[first[newer]]] = seq[first[newer]]
+        self._latest[slots[first[newer]]] = values[first[newer]]
+        arrival_first = np.unique(slots, return_index=True)[1]  # each robot's first odometry of the pass
+        unknown = arrival_first[self._lockstep[slots[arrival_first]] < 0]
+        self._lockstep[slots[unknown]] = values[unknown, 0] <= UNIX_TIME_FLOOR
+
+    def _write_step_kind(self, kind: Kind, slots: np.ndarray, seq: np.ndarray, values: FloatArray) -> None:
+        """Odometry or commands into the ring, by seq (the last received of a seq wins)."""
+        if not len(seq):
+            return
+        jumped = seq > self._closed[slots] + RING  # would wrap onto open steps: close what it leaves behind
+        if jumped.any():
+            far = np.full(len(self._closed), _NO_SEQ, dtype=np.int64)
+            np.maximum.at(far, slots[jumped], seq[jumped] - RING)
+            due = np.flatnonzero(far > self._closed)
+            self._close(due, far[due])
+        fresh = seq > self._closed[slots]
+        self.late[kind] += int(np.count_nonzero(~fresh))
+        slots, seq, values = slots[fresh], seq[fresh], values[fresh]
+        position = seq % RING
+        keep = _last_of_each(slots * RING + position)
+        slots, seq, position, values = slots[keep], seq[keep], position[keep], values[keep]
+        if kind == "odometry":
+            self._odo[slots, position] = values
+            self._odo_seq[slots, position] = seq
+        else:
+            self._cmd[slots, position] = values[:, 1:]
+            self._cmd_seq[slots, position] = seq
+        np.maximum.at(self._newest, slots, seq)
+
+    def _write_references(self, slots: np.ndarray, seq: np.ndarray, values: FloatArray) -> None:
+        """References into each robot's ring by arrival; the evicted fold into the held slot."""
+        if not len(seq):
+            return
+        order = np.argsort(slots, kind="stable")  # per robot, in the order received
+        slots, seq, values = slots[order], seq[order], values[order]
+        arrival = self._arrivals + order.astype(np.int64)  # arrival numbers follow the original order
+        self._arrivals += len(seq)
+        rank = _ranks(slots)
+        position = (self._ref_count[slots] + rank) % REFERENCES
+        evicted = self._ref_arrival[slots, position] >= 0
+        if evicted.any():
+            gone_slots, gone_position = slots[evicted], position[evicted]
+            gone_stamp = self._ref[gone_slots, gone_position, 0]
+            # An open step stamped at or after an evicted reference may need it: close those robots first.
+            newest_gone = np.full(len(self._closed), -np.inf)
+            np.maximum.at(newest_gone, gone_slots, gone_stamp)
+            robots = np.unique(gone_slots)
+            oldest_open = self._oldest_open_stamp(robots)
+            needs = robots[oldest_open <= newest_gone[robots]]
+            if needs.size:
+                self._close(needs, np.maximum(self._newest[needs], self._closed[needs]))
+            self._fold_held(gone_slots, gone_position)
+        self._ref[slots, position] = values
+        self._ref_seq[slots, position] = seq
+        self._ref_arrival[slots, position] = arrival
+        np.add.at(self._ref_count, slots, 1)
+        # The earliest reference: the smallest stamp, among equal ones the later received (held_at's fallback).
+        order = np.lexsort((-arrival, values[:, 0], slots))
+        first = order[np.r_[True, slots[order][1:] != slots[order][:-1]]]
+        s = slots[first]
+        empty = self._ref_arrival[s, EARLIEST] < 0
+        earlier = empty | (values[first, 0] <= self._ref[s, EARLIEST, 0])
+        s, first = s[earlier], first[earlier]
+        self._ref[s, EARLIEST] = values[first]
+        self._ref_seq[s, EARLIEST] = seq[first]
+        self._ref_arrival[s, EARLIEST] = arrival[first]
+
+    def _fold_held(self, slots: np.ndarray, position: np.ndarray) -> None:
+        """Keep, of the held reference and those evicted, the newest by stamp (later received on ties)."""
+        stamp, arrival = self._ref[slots, position, 0], self._ref_arrival[slots, position]
+        order = np.lexsort((-arrival, -stamp, slots))
+        best = order[np.r_[True, slots[order][1:] != slots[order][:-1]]]
+        s, p = slots[best], position[best]
+        held_stamp = self._ref[s, HELD, 0]
+        replace = (self._ref_arrival[s, HELD] < 0) | (stamp[best] >= held_stamp)
+        s, p = s[replace], p[replace]
+        self._ref[s, HELD] = self._ref[s, p]
+        self._ref_seq[s, HELD] = self._ref_seq[s, p]
+        self._ref_arrival[s, HELD] = self._ref_arrival[s, p]
+
+    def _oldest_open_stamp(self, slots: np.ndarray) -> FloatArray:
+        seqs = self._odo_seq[slots]
+        open_ = seqs > self._closed[slots, None]
+        return np.asarray(np.where(open_, self._odo[slots, :, 0], np.inf).min(axis=1))
+
+    # -- steps ---------------------------------------------------------------------------------
+    def _rows(self, slots: np.ndarray, upto: np.ndarray) -> Rows:
+        """The complete steps of ``slots`` with seq in (closed, upto], paired and with their errors."""
+        seqs = self._odo_seq[slots]
+        answered = (seqs > self._closed[slots, None]) & (seqs <= upto[:, None]) & (self._cmd_seq[slots] == seqs)
+        k, position = np.nonzero(answered)
+        slot, seq = slots[k], seqs[k, position]
+        order = np.lexsort((seq, slot))
+        slot, seq, position = slot[order], seq[order], position[order]
+        odo, cmd = self._odo[slot, position], self._cmd[slot, position]
+        stamp = odo[:, 0]
+        reference = self._pair(slot, seq, stamp)
+        found = reference >= 0
+        ref = self._ref[slot, np.maximum(reference, 0)]
+        lockstep = self._lockstep[slot] == 1
+        # A reference more than reference_timeout older than the odometry is not tracked (robot_run's rule).
+        found[~lockstep] &= usable(stamp[~lockstep], ref[~lockstep, 0], self.reference_timeout)
+        slot, seq, stamp, odo, cmd, ref = slot[found], seq[found], stamp[found], odo[found], cmd[found], ref[found]
+        moved = advance_reference(ReferenceArrays(*ref[:, 1:].T), stamp - ref[:, 0])
+        errors = error_posture(moved.x, moved.y, moved.theta, odo[:, 1], odo[:, 2], odo[:, 3])
+        values = np.column_stack(
+            [odo[:, 1:], cmd, errors.e_x, errors.e_y, errors.e_theta, moved.x, moved.y, moved.theta]
+        )
+        return Rows(slot, seq, stamp, values)
+
+    def _pair(self, slot: np.ndarray, seq: np.ndarray, stamp: FloatArray) -> np.ndarray:
+        """The reference slot of each step (-1: none), by ``core.pairing``'s rule.
+
+        Lockstep: the last received of the same seq. Real time: the newest by stamp of those stamped at
+        or before the odometry, the later received among equal stamps; with none, the earliest
+        (``pairing.held_at``).
+        """
+        stamps, arrival = self._ref[slot, :, 0], self._ref_arrival[slot]
+        valid = arrival >= 0
+        lockstep = (self._lockstep[slot] == 1)[:, None]
+        ok = valid & np.where(lockstep, self._ref_seq[slot] == seq[:, None], stamps <= stamp[:, None])
+        best = np.where(ok, stamps, -np.inf).max(axis=1, initial=-np.inf)
+        tie = ok & (lockstep | (stamps == best[:, None]))
+        chosen = np.argmax(np.where(tie, arrival, -1), axis=1)
+        fallback = np.where(~lockstep[:, 0] & valid[:, EARLIEST], EARLIEST, -1)
+        return np.where(tie.any(axis=1), chosen, fallback)
+
+    def _close(self, slots: np.ndarray, upto: np.ndarray) -> None:
+        """Fold the steps of ``slots`` up to ``upto`` into the running sums; they are closed from now on."""
+        rows = self._rows(slots, upto)
+        self._closed[slots] = np.maximum(self._closed[slots], upto)
+        if not len(rows.seq):
+            return
+        s = rows.slot
+        position_error, heading_error, outside = _errors(rows)
+        r = len(self._steps)
+        self._steps += np.bincount(s, minlength=r)
+        self._sum_pe2 += np.bincount(s, weights=position_error**2, minlength=r)
+        for j, column in enumerate((5, 6, 4)):  # a, β, ω
+            np.maximum.at(self._peaks[:, j], s, np.abs(rows.values[:, column]))
+        last = np.r_[s[1:] != s[:-1], True]
+        self._final[s[last], 0] = position_error[last]
+        self._final[s[last], 1] = heading_error[last]
+        out = np.flatnonzero(outside)
+        out_last = out[np.r_[s[out][1:] != s[out][:-1], True]] if out.size else out
+        self._settle_stamp[s[out_last]] = rows.stamp[out_last]
+        first = np.r_[True, s[1:] != s[:-1]]
+        unset = first & np.isnan(self._first_stamp[s])
+        self._first_stamp[s[unset]] = rows.stamp[unset]
+        if self.trace_rows:
+            starts = np.flatnonzero(first)
+            for begin, end in zip(starts.tolist(), [*starts[1:].tolist(), len(s)], strict=True):
+                block = np.column_stack([rows.stamp[begin:end], rows.values[begin:end]])
+                self._traces[int(s[begin])].extend(block)
+
+    def _open_rows(self, slot: int) -> Rows:
+        return self._rows(np.array([slot], dtype=np.intp), np.array([_LAST_SEQ], dtype=np.int64))
+
+    # -- answers -------------------------------------------------------------------------------
+    def metrics(self, robot_id: str, *, time_origin: float | None) -> TrackingMetrics | None:
+        """``run_metrics(robot_run(...))`` of the robot's messages so far: closed sums plus its open steps.
+
+        ``time_origin`` as in ``robot_run`` (None: 0 in lockstep, the first step's stamp in real time).
+        """
+        slot = self.slots.get(robot_id)
+        if slot is None:
+            return None
+        rows = self._open_rows(slot)
+        steps = int(self._steps[slot]) + len(rows.seq)
+        if steps == 0:
+            return None
+        position_error, heading_error, outside = _errors(rows)
+        sum_pe2 = float(self._sum_pe2[slot]) + float(np.sum(position_error**2))
+        peaks = [float(self._peaks[slot, j]) for j in range(3)]
+        if len(rows.seq):
+            peaks = [max(p, float(np.max(np.abs(rows.values[:, c])))) for p, c in zip(peaks, (5, 6, 4), strict=True)]
+            final = (float(position_error[-1]), float(heading_error[-1]))
+        else:
+            final = (float(self._final[slot, 0]), float(self._final[slot, 1]))
+        settle_stamp = float(rows.stamp[np.flatnonzero(outside)[-1]]) if outside.any() else self._settle_stamp[slot]
+        origin = self._origin(slot, rows, time_origin)
+        return TrackingMetrics(
+            settle_time_s=0.0 if np.isnan(settle_stamp) else float(settle_stamp - origin),
+            final_position_error_m=final[0],
+            final_heading_error_rad=final[1],
+            max_abs_linear_accel=peaks[0],
+            max_abs_angular_accel=peaks[1],
+            max_abs_angular_velocity=peaks[2],
+            rms_position_error_m=float(np.sqrt(sum_pe2 / steps)),
+            steps=steps,
+        )
+
+    def _origin(self, slot: int, rows: Rows, time_origin: float | None) -> float:
+        if time_origin is not None:
+            return time_origin
+        if self._lockstep[slot] == 1:
+            return 0.0
+        first = self._first_stamp[slot]
+        return float(rows.stamp[0]) if np.isnan(first) and len(rows.stamp) else float(first)
+
+    def columns(self, robot_id: str, *, time_origin: float | None) -> RunColumns:
+        """``robot_run``'s columns of the robot: its kept (decimated) closed rows, then its open steps.
+
+        Needs ``trace_rows`` > 0: without it no row is kept, and this raises ValueError.
+        """
+        if not self.trace_rows:
+            raise ValueError("this tally keeps no rows (trace_rows=0): only metrics")
+        names = ("t", *TRACE_NAMES)
+        slot = self.slots.get(robot_id)
+        if slot is None:
+            return {name: np.zeros(0) for name in names}
+        rows = self._open_rows(slot)
+        table = np.concatenate([self._traces[slot].array(), np.column_stack([rows.stamp, rows.values])])
+        if not len(table):
+            return {name: np.zeros(0) for name in names}
+        columns = {"t": table[:, 0] - self._origin(slot, rows, time_origin)}
+        columns.update({name: table[:, 1 + j].copy() for j, name in enumerate(TRACE_NAMES)})
+        return columns
+
+    def latest_odometry(self) -> dict[str, tuple[int, FloatArray]]:
+        """Each robot's highest odometry seq heard and its stamp, x, y, θ, v, ω."""
+        return {
+            rid: (int(self._latest_seq[i]), self._latest[i].copy())
+            for i, rid in enumerate(self.ids)
+            if self._latest_seq[i] >= 0
+        }
+
+
+def _errors(rows: Rows) -> tuple[FloatArray, FloatArray, np.ndarray]:
+    """‖(e_x, e_y)‖, |e_θ| and whether outside the tolerance, as ``tracking_metrics`` defines them."""
+    position_error = np.hypot(rows.values[:, 7], rows.values[:, 8])
+    heading_error = np.abs(rows.values[:, 9])
+    outside = (position_error > POSITION_TOLERANCE_M) | (heading_error > HEADING_TOLERANCE_RAD)
+    return position_error, heading_error, outside
+
+
+def _ranks(keys: np.ndarray) -> np.ndarray:
+    """Each element's count of earlier equal elements: the order of a robot's messages within a pass."""
+    if not len(keys):
+        return np.zeros(0, dtype=np.intp)
+    order = np.argsort(keys, kind="stable")
+    ordered = keys[order]
+    starts = np.flatnonzero(np.r_[True, ordered[1:] != ordered[:-1]])
+    rank = np.empty(len(keys), dtype=np.intp)
+    rank[order] = np.arange(len(keys)) - np.repeat(starts, np.diff(np.r_[starts, len(keys)]))
+    return rank
+
+
+def _last_of_each(keys: np.ndarray) -> np.ndarray:
+    """Positions of the last occurrence of each distinct key (numpy does not say which of repeated
+    fancy-index assignments wins)."""
+    reversed_keys = keys[::-1]
+    _, first_of_reversed = np.unique(reversed_keys, return_index=True)
+    return len(keys) - 1 - first_of_reversed

@@ -1,0 +1,225 @@
+"""The incremental tally of a run (``core.run_tally``) gives the figures of the batch rebuilding.
+
+``RunTally`` keeps each robot's metrics as its messages come, in bounded
+memory; ``run_record.robot_run`` + ``run_metrics`` rebuild them from every
+message of the run. On the same sequence, fed in passes of random sizes, both
+must agree to 1e-9, on an awkward sequence: messages out of order, repeated
+odometry and commands with other values (the last received counts),
+references missing for longer than the timeout, repeated and out of order, a
+planner restarted (its seq from 0 again), a robot whose odometry starts
+before its first reference, one that leaves while its references go on, one
+that never gets a command; in real time and in lockstep.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pytest
+
+from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+from zentrack.services.core.metrics import METRIC_KEYS
+from zentrack.services.core.run_record import robot_run, run_metrics
+from zentrack.services.core.run_tally import KINDS, LAG, Kind, MessageColumns, RunTally
+
+DT = 0.02
+TIMEOUT = 0.25
+EPOCH = 1.7e9
+STEPS = 700  # several times the rings: steps and references are closed and evicted many times over
+
+
+@dataclass
+class Arrival:
+    at: float  # receive time: the order of the sequence
+    kind: Kind
+    message: Any
+
+
+def _odometry(rid: str, seq: int, stamp: float, rng: random.Random, scale: float) -> Odometry:
+    t = seq * DT
+    error = scale * math.exp(-t / 3.0) + (0.2 if rng.random() < 0.01 else 0.0)  # landing, with rare spikes
+    return Odometry(
+        robot_id=rid, seq=seq, stamp=stamp, x=t + error * rng.uniform(-1, 1), y=error * rng.uniform(-1, 1),
+        theta=0.1 * error * rng.uniform(-1, 1), v=1.0 + rng.uniform(-0.1, 0.1), omega=rng.uniform(-0.5, 0.5),
+    )  # fmt: skip
+
+
+def _reference(rid: str, seq: int, stamp: float, t: float, rng: random.Random) -> ReferencePosture:
+    return ReferencePosture(
+        robot_id=rid, seq=seq, stamp=stamp, x=t + rng.uniform(-1e-3, 1e-3), y=0.0, theta=rng.uniform(-1e-3, 1e-3),
+        v=1.0, omega=rng.choice([0.0, 0.1]),
+    )  # fmt: skip
+
+
+def _command(rid: str, seq: int, stamp: float, rng: random.Random) -> AccelerationCommand:
+    return AccelerationCommand(
+        robot_id=rid, seq=seq, stamp=stamp, linear_accel=rng.uniform(-0.3, 0.3), angular_accel=rng.uniform(-1.2, 1.2)
+    )
+
+
+def awkward_run(clock: str, seed: int) -> list[Arrival]:
+    """Every message of five robots, in a receive order that is not the send order."""
+    rng = random.Random(seed)
+    arrivals: list[Arrival] = []
+
+    def stamp_of(seq: int) -> float:
+        return EPOCH + seq * DT if clock == "real-time" else seq * DT
+
+    def jitter() -> float:
+        return rng.expovariate(1 / 0.04) if rng.random() < 0.3 else rng.uniform(0.0, 0.01)  # up to ~20 steps late
+
+    for rid in ("steady", "gappy", "leaver", "early", "mute"):
+        scale = rng.uniform(0.05, 1.0)
+        last_step = 250 if rid == "leaver" else STEPS
+        first_reference = 15 if rid == "early" else 0
+        restart = 400  # the planner restarts: its seq from 0 again, stamps go on
+        for k in range(STEPS):
+            now = k * DT
+            if k >= first_reference and not (rid == "gappy" and 100 <= k < 140 or rid == "gappy" and 300 <= k < 306):
+                ref_seq = k if clock == "lockstep" or k < restart else k - restart
+                if clock == "lockstep" and rid == "gappy" and k % 17 == 0:
+                    continue  # lockstep: some steps without their reference
+                reference = _reference(rid, ref_seq, stamp_of(k), now, rng)
+                arrivals.append(Arrival(now - DT / 2 + jitter(), "reference", reference))
+                if rng.random() < 0.05:  # sent again (same stamp, other values): the later one is held
+                    again = _reference(rid, ref_seq, stamp_of(k), now, rng)
+                    arrivals.append(Arrival(now + jitter() + rng.uniform(0, 0.05), "reference", again))
+            if k >= last_step:
+                continue
+            odometry = _odometry(rid, k, stamp_of(k), rng, scale)
+            arrivals.append(Arrival(now + jitter(), "odometry", odometry))
+            if rng.random() < 0.03:  # a repeated step with other values: the last received counts
+                arrivals.append(Arrival(now + 0.2 + jitter(), "odometry", _odometry(rid, k, stamp_of(k), rng, scale)))
+            if rid == "mute" and k > 50:
+                continue  # its commands stop: its later steps are not complete
+            if rng.random() < 0.02:
+                continue  # a command lost
+            arrivals.append(Arrival(now + 0.004 + jitter(), "command", _command(rid, k, stamp_of(k), rng)))
+            if rng.random() < 0.03:
+                arrivals.append(Arrival(now + 0.1 + jitter(), "command", _command(rid, k, stamp_of(k), rng)))
+    arrivals.sort(key=lambda a: a.at)
+    return arrivals
+
+
+def passes_of(arrivals: list[Arrival], rng: random.Random) -> list[list[MessageColumns]]:
+    """The sequence cut into passes of random sizes, each pass's runs of one kind as one chunk."""
+    passes: list[list[MessageColumns]] = []
+    i = 0
+    while i < len(arrivals):
+        size = rng.choice([1, 3, 20, 150, 900])
+        chunk_of_pass: list[MessageColumns] = []
+        run: list[Any] = []
+        kind: Kind | None = None
+        for arrival in arrivals[i : i + size]:
+            if arrival.kind != kind and run:
+                assert kind is not None
+                chunk_of_pass.append(MessageColumns.of(kind, run))
+                run = []
+            kind = arrival.kind
+            run.append(arrival.message)
+        if run and kind is not None:
+            chunk_of_pass.append(MessageColumns.of(kind, run))
+        passes.append(chunk_of_pass)
+        i += size
+    return passes
+
+
+def batch_metrics(arrivals: list[Arrival], rid: str, origin: float | None) -> dict[str, Any] | None:
+    streams: dict[str, list[Any]] = {k: [a.message for a in arrivals if a.kind == k and a.message.robot_id == rid]
+                                     for k in KINDS}  # fmt: skip
+    columns = robot_run(
+        streams["odometry"], streams["reference"], streams["command"], time_origin=origin, reference_timeout=TIMEOUT
+    )
+    metrics = run_metrics(columns)
+    return None if metrics is None else dict(metrics)
+
+
+def assert_same(got: dict[str, Any] | None, want: dict[str, Any] | None, what: str) -> None:
+    assert (got is None) == (want is None), f"{what}: {got} vs {want}"
+    if got is None or want is None:
+        return
+    assert got["steps"] == want["steps"], what
+    for key in METRIC_KEYS:
+        assert got[key] == pytest.approx(want[key], abs=1e-9, rel=0), f"{what}.{key}: {got[key]} vs {want[key]}"
+
+
+@pytest.mark.parametrize("clock", ["real-time", "lockstep"])
+@pytest.mark.parametrize("seed", [1, 2])
+def test_incremental_metrics_equal_the_batch_computation(clock: str, seed: int) -> None:
+    """At every few passes and at the end, every robot's metrics, with and without a time origin."""
+    arrivals = awkward_run(clock, seed)
+    rng = random.Random(seed + 100)
+    tally = RunTally(reference_timeout=TIMEOUT, trace_rows=10_000)
+    robots = sorted({a.message.robot_id for a in arrivals})
+    origin = EPOCH if clock == "real-time" else 0.0
+    fed = 0
+    passes = passes_of(arrivals, rng)
+    for n, chunks in enumerate(passes):
+        tally.add(chunks)
+        fed += sum(len(c.seq) for c in chunks)
+        if n % 25 == 0 or n == len(passes) - 1:
+            for rid in robots:
+                for time_origin in (origin, None):
+                    want = batch_metrics(arrivals[:fed], rid, time_origin)
+                    assert_same(tally.metrics(rid, time_origin=time_origin), want, f"{rid} after {fed} messages")
+    assert tally.late == dict.fromkeys(KINDS, 0)
+    final = {rid: tally.metrics(rid, time_origin=origin) for rid in robots}
+    assert all(m is not None and m["steps"] > 0 for m in final.values())
+    assert final["leaver"] is not None and final["leaver"]["steps"] < final["steady"]["steps"]
+    # The rows too (the trace of fleet launch --trace-dir), every one while the trace is not full.
+    for rid in robots:
+        got = tally.columns(rid, time_origin=origin)
+        streams = {k: [a.message for a in arrivals if a.kind == k and a.message.robot_id == rid] for k in KINDS}
+        want = robot_run(
+            streams["odometry"], streams["reference"], streams["command"], time_origin=origin, reference_timeout=TIMEOUT
+        )
+        assert set(got) == set(want)
+        for name, column in want.items():
+            np.testing.assert_allclose(got[name], column, rtol=0, atol=1e-9, err_msg=f"{rid}.{name}")
+
+
+def test_a_message_later_than_the_window_is_counted_not_kept() -> None:
+    """A command for a step closed long ago does not change the figures; it is counted in ``late``."""
+    tally = RunTally(reference_timeout=TIMEOUT)
+    rng = random.Random(3)
+    for k in range(3 * LAG):
+        stamp = EPOCH + k * DT
+        tally.add([
+            MessageColumns.of("reference", [_reference("r", k, stamp, k * DT, rng)]),
+            MessageColumns.of("odometry", [_odometry("r", k, stamp, rng, 0.5)]),
+            MessageColumns.of("command", [_command("r", k, stamp, rng)]) if k != 3 else MessageColumns.of("command", []),
+        ])  # fmt: skip
+    before = tally.metrics("r", time_origin=EPOCH)
+    tally.add([MessageColumns.of("command", [_command("r", 3, EPOCH + 3 * DT, rng)])])
+    assert tally.late["command"] == 1
+    assert tally.metrics("r", time_origin=EPOCH) == before
+
+
+def test_a_full_trace_is_decimated_to_its_bound() -> None:
+    """With trace_rows=64 and 1000 steps: at most 64 rows, evenly spaced, the metrics unchanged."""
+    rng = random.Random(4)
+    full, small = (
+        RunTally(reference_timeout=TIMEOUT, trace_rows=10_000),
+        RunTally(reference_timeout=TIMEOUT, trace_rows=64),
+    )
+    for k in range(1000):
+        stamp = EPOCH + k * DT
+        chunks = [
+            MessageColumns.of("reference", [_reference("r", k, stamp, k * DT, rng)]),
+            MessageColumns.of("odometry", [_odometry("r", k, stamp, rng, 0.5)]),
+            MessageColumns.of("command", [_command("r", k, stamp, rng)]),
+        ]
+        full.add(chunks)
+        small.add(chunks)
+    assert full.metrics("r", time_origin=EPOCH) == small.metrics("r", time_origin=EPOCH)
+    t_full, t_small = full.columns("r", time_origin=EPOCH)["t"], small.columns("r", time_origin=EPOCH)["t"]
+    assert len(t_full) == 1000
+    closed = t_small[t_small < t_full[-LAG - 16]]  # the kept rows; the open steps follow them, every one
+    assert len(closed) <= 64 and np.all(np.isin(closed, t_full))
+    assert len(set(np.round(np.diff(closed) / DT).astype(int).tolist())) == 1  # one stride
+    with pytest.raises(ValueError, match="keeps no rows"):
+        RunTally(reference_timeout=TIMEOUT).columns("r", time_origin=EPOCH)
