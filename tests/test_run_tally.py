@@ -79,7 +79,8 @@ def awkward_run(clock: str, seed: int) -> list[Arrival]:
         restart = 400  # the planner restarts: its seq from 0 again, stamps go on
         for k in range(STEPS):
             now = k * DT
-            if k >= first_reference and not (rid == "gappy" and 100 <= k < 140 or rid == "gappy" and 300 <= k < 306):
+            gap = rid == "gappy" and (100 <= k < 140 or 300 <= k < 306)  # longer than the timeout, then shorter
+            if k >= first_reference and not gap:
                 ref_seq = k if clock == "lockstep" or k < restart else k - restart
                 if clock == "lockstep" and rid == "gappy" and k % 17 == 0:
                     continue  # lockstep: some steps without their reference
@@ -191,7 +192,7 @@ def test_a_message_later_than_the_window_is_counted_not_kept() -> None:
         tally.add([
             MessageColumns.of("reference", [_reference("r", k, stamp, k * DT, rng)]),
             MessageColumns.of("odometry", [_odometry("r", k, stamp, rng, 0.5)]),
-            MessageColumns.of("command", [_command("r", k, stamp, rng)]) if k != 3 else MessageColumns.of("command", []),
+            MessageColumns.of("command", [_command("r", k, stamp, rng)] if k != 3 else []),
         ])  # fmt: skip
     before = tally.metrics("r", time_origin=EPOCH)
     tally.add([MessageColumns.of("command", [_command("r", 3, EPOCH + 3 * DT, rng)])])
