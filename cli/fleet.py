@@ -44,6 +44,9 @@ from zentrack.services.runtime.service import settle_services
 from zentrack.services.runtime.transport import ZenohOptions, open_session
 from zentrack.services.viewer.address import parse_address, urls
 
+TRACE_ROWS = 30_000
+"""Rows per robot the launcher keeps for --trace-dir (10 min at 50 Hz); a longer run's trace is decimated."""
+
 app = typer.Typer(help="Run fleets of robots as separate service processes over Zenoh.", no_args_is_help=True)
 
 
@@ -145,7 +148,10 @@ def launch(
         Path | None, typer.Option("--json", help="Write the per-robot metrics to this JSON file.")
     ] = None,
     trace_dir: Annotated[
-        Path | None, typer.Option(help="Write each robot's run as CSV (simulate --trace columns).")
+        Path | None,
+        typer.Option(
+            help="Write each robot's run as CSV (simulate --trace columns); beyond 30000 steps, every 2nd, 4th... row."
+        ),
     ] = None,
     controllers: Annotated[int, typer.Option(min=1, help="Controller processes sharing the fleet.")] = 1,
     robot_sims: Annotated[int, typer.Option(min=1, help="Robot-simulator processes sharing the fleet.")] = 1,
@@ -228,6 +234,7 @@ def launch(
                 ros2_connect=tuple(ros2_connect) if ros2_connect else None,
                 restart=restart.value,
                 foxglove=viewer_address,
+                trace_rows=TRACE_ROWS if trace_dir is not None else 0,
             ),
         )
         if viewer_address is not None:

@@ -71,6 +71,9 @@ REFERENCES = 256
 HELD, EARLIEST = REFERENCES, REFERENCES + 1  # the two slots after the ring
 PASS = 16
 """At most PASS messages of a kind per robot are written between two closings (a long pass is split)."""
+PAIR_BLOCK = 1024
+"""Steps paired at once: a (PAIR_BLOCK, REFERENCES + 2) comparison, a few MB, whatever the fleet."""
+"""At most PASS messages of a kind per robot are written between two closings (a long pass is split)."""
 
 _POSTURE = attrgetter("stamp", "x", "y", "theta", "v", "omega")
 _COMMAND = attrgetter("stamp", "linear_accel", "angular_accel")
@@ -366,6 +369,10 @@ class RunTally:
         or before the odometry, the later received among equal stamps; with none, the earliest
         (``pairing.held_at``).
         """
+        if len(seq) > PAIR_BLOCK:  # every row meets every kept reference: in blocks, to bound the temporaries
+            parts = [self._pair(slot[i : i + PAIR_BLOCK], seq[i : i + PAIR_BLOCK], stamp[i : i + PAIR_BLOCK])
+                     for i in range(0, len(seq), PAIR_BLOCK)]  # fmt: skip
+            return np.concatenate(parts)
         stamps, arrival = self._ref[slot, :, 0], self._ref_arrival[slot]
         valid = arrival >= 0
         lockstep = (self._lockstep[slot] == 1)[:, None]

@@ -98,6 +98,9 @@ class RunOptions:
     foxglove: str | None = None
     # Hz of the recording's derived channels (fleet launch --derived-rate; 0: every step).
     derived_rate: float = DEFAULT_DERIVED_RATE
+    # Rows of each robot's run the monitor keeps for robot_columns (fleet launch --trace-dir; 0: none, only
+    # the metrics), decimated beyond that: the monitor's memory stays bounded however long the run.
+    trace_rows: int = 0
 
 
 @dataclass
@@ -235,7 +238,10 @@ class FleetRun:
         failures: list[str] = []
         with open_session(hub_options) as session:
             self.monitor = monitor = FleetMonitor(
-                session, self.fleet.name, reference_timeout=self.fleet.services.reference_timeout
+                session,
+                self.fleet.name,
+                reference_timeout=self.fleet.services.reference_timeout,
+                trace_rows=o.trace_rows,
             )
             try:
                 self.epoch = time.time() + o.start_delay
@@ -330,6 +336,7 @@ class FleetRun:
         has_sims = any(p.spec.exits_when_done for p in manager.processes)
         wall_deadline = self.epoch + o.duration
         while not self.stop.wait(0.05):
+            self.monitor.ingest()  # what came since the last pass, into the metrics: nothing piles up
             if progress is not None:
                 progress(min(self.simulated_time(), o.duration))
             events = self.monitor.events

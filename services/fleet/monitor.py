@@ -1,13 +1,17 @@
-"""The fleet monitor: every message of a fleet, kept per robot, and who is alive.
+"""The fleet monitor: each robot's tracking metrics as the run goes, and who is alive.
 
 The launcher runs one in its own session to draw its progress bar, notice lost
-services and robots, and compute each robot's metrics from the messages of
-the run, outside robots included.
+services and robots, and report each robot's metrics from the messages of the
+run, outside robots included.
 
 The Zenoh callback only keeps each sample's key and bytes: the monitor shares
 two cores with the services it watches, and decoding every message as it
-arrives cost it as much CPU as a service. Messages are decoded and validated
-when the metrics are asked for, after the run (or as often as a caller asks).
+arrives cost it as much CPU as a service. ``ingest`` (the launcher calls it
+on every pass of its watch loop) decodes and validates what came since, and
+folds it into a ``core.run_tally.RunTally``: the metrics are computed
+incrementally, in memory bounded by the number of robots, not by the length
+of the run (no message is kept). With ``trace_rows`` (``fleet launch
+--trace-dir``) each robot's rows are kept too, decimated to that bound.
 """
 
 from __future__ import annotations
@@ -15,13 +19,12 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import defaultdict
 from typing import Any
 
 import msgspec
 import zenoh
 
-from zentrack.schemas.messages import AccelerationCommand, Odometry, OdometryBatch, ReferencePosture
+from zentrack.schemas.messages import Odometry, OdometryBatch
 from zentrack.schemas.topics import (
     BATCH,
     COMMAND,
@@ -37,26 +40,28 @@ from zentrack.schemas.topics import (
     parse_key,
 )
 from zentrack.services.core.metrics import TrackingMetrics
-from zentrack.services.core.run_record import RunColumns, robot_run, run_metrics
+from zentrack.services.core.run_record import RunColumns
+from zentrack.services.core.run_tally import Kind, MessageColumns, RunTally
 from zentrack.services.runtime.counters import Counters, classify_rejection
 
 log = logging.getLogger("zentrack.monitor")
 
 BATCH_ODOMETRY_CHUNK = f"/{BATCH}/{ODOMETRY.kind}/"
 BATCH_COMMAND_CHUNK = f"/{BATCH}/{COMMAND.kind}/"
+TALLY_KINDS: dict[str, Kind] = {ODOMETRY.kind: "odometry", REFERENCE.kind: "reference", COMMAND.kind: "command"}
+"""The tally's name of each topic kind that enters the metrics."""
 
 
 class FleetMonitor:
     """Subscribes to ``zentrack/<fleet>/*/*``, ``zentrack/<fleet>/@batch/*/*`` and the fleet's liveliness tokens."""
 
-    def __init__(self, session: zenoh.Session, fleet: str, *, reference_timeout: float) -> None:
+    def __init__(self, session: zenoh.Session, fleet: str, *, reference_timeout: float, trace_rows: int = 0) -> None:
         self.fleet = fleet
-        self.reference_timeout = reference_timeout  # the run's, so its rebuilt steps pair as its controller paired them
+        self.reference_timeout = reference_timeout  # the run's, so its steps pair as its controller paired them
         self.counters = Counters()
         self._lock = threading.Lock()
-        self.odometry: dict[str, list[Odometry]] = defaultdict(list)
-        self.references: dict[str, list[ReferencePosture]] = defaultdict(list)
-        self.commands: dict[str, list[AccelerationCommand]] = defaultdict(list)
+        self.tally = RunTally(reference_timeout=reference_timeout, trace_rows=trace_rows)
+        self._counts: dict[str, int] = dict.fromkeys(TALLY_KINDS, 0)  # messages received and valid, per kind
         self.first_odometry_at: float | None = None  # monotonic receive times, for throughput
         self.last_odometry_at: float | None = None
         self._last_odometry: tuple[bool, bytes] | None = None  # (batched, payload)
@@ -73,18 +78,15 @@ class FleetMonitor:
         }
         self._odometry_decoder: msgspec.json.Decoder[Odometry] = msgspec.json.Decoder(Odometry)
         self._odometry_batch_decoder: msgspec.json.Decoder[OdometryBatch] = msgspec.json.Decoder(OdometryBatch)
-        self._store: dict[str, dict[str, list[Any]]] = {
-            ODOMETRY.kind: self.odometry,
-            REFERENCE.kind: self.references,
-            COMMAND.kind: self.commands,
-        }
         self._subscriber = session.declare_subscriber(fleet_keys(fleet), self._on_sample)
         self._batch_subscriber = session.declare_subscriber(batch_keys(fleet), self._on_sample)
         self._liveliness = session.liveliness().declare_subscriber(alive_all(fleet, "*"), self._on_token, history=True)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        payload = sample.payload.to_bytes()
+        self._received(str(sample.key_expr), sample.payload.to_bytes())
+
+    def _received(self, key: str, payload: bytes) -> None:
+        """A sample's key and bytes, kept for ``ingest``; the receive times of odometry and commands."""
         batched = BATCH_ODOMETRY_CHUNK in key
         if batched or key.endswith("/odom"):
             now = time.monotonic()
@@ -108,14 +110,30 @@ class FleetMonitor:
             time.sleep(0.02)
         return True
 
-    def _ingest(self) -> None:
-        """Decode and validate what arrived since the last call, into the per-robot lists."""
+    def ingest(self) -> None:
+        """Decode and validate what arrived since the last call, and fold it into the tally.
+
+        Per-robot messages of a kind are gathered into columns; each batch is one
+        chunk (``_ingest_batch``). Within a kind the order received is kept, which
+        decides between two messages of the same step.
+        """
         with self._lock:
             raw, self._raw = self._raw, []
+            chunks: list[MessageColumns] = []
+            singles: dict[str, list[Any]] = {kind: [] for kind in TALLY_KINDS}
+
+            def flush(kind: str) -> None:
+                if singles[kind]:
+                    chunks.append(MessageColumns.of(TALLY_KINDS[kind], singles[kind]))
+                    singles[kind] = []
+
             for key, payload in raw:
                 parsed = parse_key(key)
                 if parsed is None:
-                    self._ingest_batch(key, payload)
+                    batch = self._ingest_batch(key, payload)
+                    if batch is not None:
+                        flush(batch[0])  # the robot messages of its kind that came before it go first
+                        chunks.append(batch[1])
                     continue
                 _, robot_id, topic = parsed
                 decoder = self._decoders.get(topic.kind)
@@ -130,27 +148,37 @@ class FleetMonitor:
                     self.counters.reject("key_mismatch", key)
                     continue
                 self.counters.count_received()
-                self._store[topic.kind][robot_id].append(message)
+                self._counts[topic.kind] += 1
+                singles[topic.kind].append(message)
+            for kind in TALLY_KINDS:
+                flush(kind)
+            if chunks:
+                self.tally.add(chunks)
 
-    def _ingest_batch(self, key: str, payload: bytes) -> None:
+    def _ingest_batch(self, key: str, payload: bytes) -> tuple[str, MessageColumns] | None:
+        """A batch payload's kind and messages as columns; None if it is not one or is refused (counted).
+
+        The one place a batch's encoding is known: another encoding on the same keys is
+        one more decoder here that returns the same columns.
+        """
         parsed = parse_batch_key(key)
         if parsed is None:
-            return
-        decoder = self._batch_decoders.get(parsed[2].kind)
+            return None
+        kind = parsed[2].kind
+        decoder = self._batch_decoders.get(kind)
         if decoder is None:
-            return
+            return None
         try:
             batch = decoder.decode(payload)
         except (msgspec.ValidationError, msgspec.DecodeError) as exc:
             self.counters.reject(classify_rejection(payload, exc), f"{key}: {exc}")
-            return
+            return None
         if batch.sender != parsed[1]:
             self.counters.reject("key_mismatch", key)
-            return
-        store = self._store[parsed[2].kind]
-        for message in batch.items:
-            store[message.robot_id].append(message)
+            return None
         self.counters.count_received(len(batch.items))
+        self._counts[kind] += len(batch.items)
+        return kind, MessageColumns.of(TALLY_KINDS[kind], batch.items)
 
     def _newest_odometry(self) -> Odometry | None:
         newest = self._last_odometry
@@ -192,27 +220,32 @@ class FleetMonitor:
 
     def latest_odometry(self) -> dict[str, Odometry]:
         """Every robot's odometry of the highest seq heard so far (what a restarted robot-sim resumes from)."""
-        self._ingest()
+        self.ingest()
         with self._lock:
-            return {rid: max(messages, key=lambda m: m.seq) for rid, messages in self.odometry.items() if messages}
+            latest = self.tally.latest_odometry()
+        return {
+            rid: Odometry(robot_id=rid, seq=seq, stamp=v[0], x=v[1], y=v[2], theta=v[3], v=v[4], omega=v[5])
+            for rid, (seq, values) in latest.items()
+            for v in [values.tolist()]
+        }
 
     def robot_columns(self, robot_id: str, *, time_origin: float | None) -> RunColumns:
-        self._ingest()
+        """``run_record.robot_run``'s columns of the robot, decimated to ``trace_rows`` (needs it > 0)."""
+        self.ingest()
         with self._lock:
-            odometry = list(self.odometry.get(robot_id, ()))
-            references = list(self.references.get(robot_id, ()))
-            commands = list(self.commands.get(robot_id, ()))
-        return robot_run(
-            odometry, references, commands, time_origin=time_origin, reference_timeout=self.reference_timeout
-        )
+            return self.tally.columns(robot_id, time_origin=time_origin)
 
     def robot_metrics(self, robot_id: str, *, time_origin: float | None) -> TrackingMetrics | None:
-        return run_metrics(self.robot_columns(robot_id, time_origin=time_origin))
+        """``run_record.run_metrics`` of the robot's run so far, from the tally (None: no complete step)."""
+        self.ingest()
+        with self._lock:
+            return self.tally.metrics(robot_id, time_origin=time_origin)
 
     def message_counts(self) -> dict[str, int]:
-        self._ingest()
+        """Valid odometry, reference and command messages received, per kind (repeats included)."""
+        self.ingest()
         with self._lock:
-            return {kind: sum(len(v) for v in store.values()) for kind, store in self._store.items()}
+            return dict(self._counts)
 
     def stepping_wall_time(self) -> float:
         """Seconds from the first to the last odometry received: the run without start-up."""

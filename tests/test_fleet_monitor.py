@@ -1,0 +1,152 @@
+"""The launcher's fleet monitor holds what a run needs in memory that does not grow with the run.
+
+The monitor's intake (``_received``, what its Zenoh callback calls, then
+``ingest``) is fed a fleet's batches step by step, for one run and for a run
+ten times longer: the memory it keeps afterwards (its tally's arrays, and
+what tracemalloc sees allocated and not freed) is the same. Its figures are
+those of ``run_record`` on the same messages; its subscribers are undeclared
+and its session closed.
+"""
+
+from __future__ import annotations
+
+import gc
+import random
+import tracemalloc
+
+import msgspec
+import pytest
+from support import loopback_session
+
+from zentrack.schemas.messages import (
+    AccelerationCommand,
+    CommandBatch,
+    Odometry,
+    OdometryBatch,
+    ReferenceBatch,
+    ReferencePosture,
+)
+from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY_BATCH, REFERENCE_BATCH
+from zentrack.services.core.run_record import robot_run, run_metrics
+from zentrack.services.fleet.monitor import FleetMonitor
+
+FLEET = "mem"
+ROBOTS = 20
+DT = 0.02
+EPOCH = 1.7e9
+TIMEOUT = 0.5
+WARMUP = 300  # steps: every robot known, steps closed and references evicted, every path taken once
+
+
+def step_payloads(k: int, rng: random.Random) -> list[tuple[str, bytes]]:
+    """One step of a fleet on the batched wire: its references, odometry and commands, as keys and bytes."""
+    stamp, t = EPOCH + k * DT, k * DT
+    refs, odometry, commands = [], [], []
+    for i in range(ROBOTS):
+        rid, y = f"r{i}", 3.0 * i
+        refs.append(ReferencePosture(robot_id=rid, seq=k, stamp=stamp, x=t, y=y, theta=0.0, v=1.0, omega=0.0))
+        error = 0.5 / (1.0 + t)
+        odometry.append(Odometry(
+            robot_id=rid, seq=k, stamp=stamp, x=t - error * rng.random(), y=y + error * rng.uniform(-1, 1),
+            theta=0.1 * error, v=1.0, omega=rng.uniform(-0.2, 0.2),
+        ))  # fmt: skip
+        commands.append(AccelerationCommand(
+            robot_id=rid, seq=k, stamp=stamp, linear_accel=rng.uniform(-0.3, 0.3), angular_accel=rng.uniform(-1, 1)
+        ))  # fmt: skip
+    encode = msgspec.json.encode
+    return [
+        (REFERENCE_BATCH.key(FLEET, "planner"), encode(ReferenceBatch(sender="planner", items=refs))),
+        (ODOMETRY_BATCH.key(FLEET, "robot-sim"), encode(OdometryBatch(sender="robot-sim", items=odometry))),
+        (COMMAND_BATCH.key(FLEET, "controller"), encode(CommandBatch(sender="controller", items=commands))),
+    ]
+
+
+def feed(monitor: FleetMonitor, steps: range, *, every: int = 3) -> None:
+    """The ``steps`` into the monitor's intake, ingested every ``every`` steps as the launcher's loop does."""
+    rng = random.Random(steps.start)
+    for k in steps:
+        for key, payload in step_payloads(k, rng):
+            monitor._received(key, payload)
+        if k % every == every - 1:
+            monitor.ingest()
+    monitor.ingest()
+
+
+def retained_after(steps: int) -> tuple[int, int, int]:
+    """(tally bytes, bytes still allocated, peak bytes) of a monitor fed ``steps`` steps."""
+    with loopback_session() as session:
+        monitor = FleetMonitor(session, FLEET, reference_timeout=TIMEOUT)
+        try:
+            feed(monitor, range(WARMUP))
+            gc.collect()
+            tracemalloc.start()
+            try:
+                baseline = tracemalloc.get_traced_memory()[0]
+                feed(monitor, range(WARMUP, WARMUP + steps))
+                gc.collect()
+                current, peak = tracemalloc.get_traced_memory()
+            finally:
+                tracemalloc.stop()
+            assert monitor.message_counts()["odom"] == ROBOTS * (WARMUP + steps)
+            assert monitor.robot_metrics("r0", time_origin=EPOCH) is not None
+            return monitor.tally.retained_bytes(), current - baseline, peak - baseline
+        finally:
+            monitor.close()
+
+
+def test_the_monitor_memory_does_not_grow_with_the_run() -> None:
+    """100 steps and 1000 steps of 20 robots: the same arrays, the same memory kept, the same peak."""
+    short, long = retained_after(100), retained_after(1000)
+    assert long[0] == short[0]  # the tally's arrays: sized by the fleet, not by the run
+    assert long[1] < short[1] + 128 * 1024, (short, long)  # what is left allocated
+    assert long[2] < 1.25 * short[2] + 128 * 1024, (short, long)  # the peak: one pass, not the run
+    # What a run that kept every message would hold, for scale: 1000 steps x 20 robots x 3 messages.
+    assert long[1] < 1000 * ROBOTS * 3 * 50
+
+
+def test_the_monitor_reports_the_figures_of_run_record(tmp_path: object) -> None:
+    """Batched and per-robot messages, repeats and a garbled one: run_record's metrics and message counts."""
+    rng = random.Random(7)
+    sent: list[tuple[str, bytes]] = []
+    for k in range(400):
+        sent.extend(step_payloads(k, rng))
+        if k % 50 == 0:  # the same step again, per robot, for one robot: the last received counts
+            command = AccelerationCommand(robot_id="r1", seq=k, stamp=EPOCH + k * DT, linear_accel=0.3, angular_accel=0)
+            sent.append((COMMAND.key(FLEET, "r1"), msgspec.json.encode(command)))
+    sent.append((ODOMETRY_BATCH.key(FLEET, "robot-sim"), b"{not json"))
+    with loopback_session() as session:
+        monitor = FleetMonitor(session, FLEET, reference_timeout=TIMEOUT)
+        try:
+            for i, (key, payload) in enumerate(sent):
+                monitor._received(key, payload)
+                if i % 7 == 0:
+                    monitor.ingest()
+            decoded: dict[str, list[object]] = {"odom": [], "reference": [], "cmd": []}
+            for key, payload in sent:
+                kind = key.split("/")[-2] if "@batch" in key else key.split("/")[-1]
+                try:
+                    batch = msgspec.json.decode(payload)
+                except msgspec.DecodeError:
+                    continue
+                items = batch["items"] if "@batch" in key else [batch]
+                schema = {"odom": Odometry, "reference": ReferencePosture, "cmd": AccelerationCommand}[kind]
+                decoded[kind].extend(msgspec.convert(item, schema) for item in items)
+            for rid in ("r0", "r1", f"r{ROBOTS - 1}"):
+                streams = {k: [m for m in v if getattr(m, "robot_id", None) == rid] for k, v in decoded.items()}
+                want = run_metrics(
+                    robot_run(streams["odom"], streams["reference"], streams["cmd"], time_origin=EPOCH,
+                              reference_timeout=TIMEOUT)
+                )  # fmt: skip
+                got = monitor.robot_metrics(rid, time_origin=EPOCH)
+                assert want is not None and got is not None
+                assert got["steps"] == want["steps"] == 400
+                for key, value in want.items():
+                    assert got[key] == pytest.approx(value, abs=1e-9, rel=0), (rid, key)  # type: ignore[literal-required]
+            assert monitor.message_counts() == {k: len(v) for k, v in decoded.items()}
+            assert sum(monitor.counters.rejected.values()) == 1
+            latest = monitor.latest_odometry()
+            assert set(latest) == {f"r{i}" for i in range(ROBOTS)} and latest["r0"].seq == 399
+            with pytest.raises(ValueError, match="keeps no rows"):
+                monitor.robot_columns("r0", time_origin=EPOCH)  # no trace asked for: only the metrics
+        finally:
+            monitor.close()
