@@ -13,9 +13,9 @@ before the paths end, while they all still run.
 The figure is each process's growth from the first sample at or after
 ``--warmup`` seconds (allocators, caches and Zenoh's buffers settle in the
 first minute) to the last: (last − warm) / warm. The target (issue 14,
-target 4) is < 5 % for every service. The launcher is listed apart: its fleet
-monitor keeps every message of the run, by design, to compute each robot's
-metrics at the end (services/fleet/monitor.py), so it grows with the run.
+target 4) is < 5 % for every service, and for the launcher too: its fleet
+monitor computes each robot's metrics as the run goes (core/run_tally.py)
+and keeps no message, so its memory is bounded by the fleet, not the run.
 
 A service restarted during the run (a new pid) is reported, and its growth
 is not measured. Prints a table (MB per sample and process), then one line

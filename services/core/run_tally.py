@@ -71,8 +71,6 @@ REFERENCES = 256
 HELD, EARLIEST = REFERENCES, REFERENCES + 1  # the two slots after the ring
 PASS = 16
 """At most PASS messages of a kind per robot are written between two closings (a long pass is split)."""
-PAIR_BLOCK = 1024
-"""Steps paired at once: a (PAIR_BLOCK, REFERENCES + 2) comparison, a few MB, whatever the fleet."""
 """At most PASS messages of a kind per robot are written between two closings (a long pass is split)."""
 
 _POSTURE = attrgetter("stamp", "x", "y", "theta", "v", "omega")
@@ -367,21 +365,48 @@ class RunTally:
 
         Lockstep: the last received of the same seq. Real time: the newest by stamp of those stamped at
         or before the odometry, the later received among equal stamps; with none, the earliest
-        (``pairing.held_at``).
+        (``pairing.held_at``). One sort of the steps among their robots' references, not a
+        comparison of every step with every reference.
         """
-        if len(seq) > PAIR_BLOCK:  # every row meets every kept reference: in blocks, to bound the temporaries
-            parts = [self._pair(slot[i : i + PAIR_BLOCK], seq[i : i + PAIR_BLOCK], stamp[i : i + PAIR_BLOCK])
-                     for i in range(0, len(seq), PAIR_BLOCK)]  # fmt: skip
-            return np.concatenate(parts)
-        stamps, arrival = self._ref[slot, :, 0], self._ref_arrival[slot]
-        valid = arrival >= 0
-        lockstep = (self._lockstep[slot] == 1)[:, None]
-        ok = valid & np.where(lockstep, self._ref_seq[slot] == seq[:, None], stamps <= stamp[:, None])
-        best = np.where(ok, stamps, -np.inf).max(axis=1, initial=-np.inf)
-        tie = ok & (lockstep | (stamps == best[:, None]))
-        chosen = np.argmax(np.where(tie, arrival, -1), axis=1)
-        fallback = np.where(~lockstep[:, 0] & valid[:, EARLIEST], EARLIEST, -1)
-        return np.where(tie.any(axis=1), chosen, fallback)
+        chosen = np.full(len(seq), -1, dtype=np.intp)
+        lockstep = self._lockstep[slot] == 1
+        for mine, key_of_step, key_of_reference in (
+            (lockstep, seq, self._ref_seq),
+            (~lockstep, stamp, self._ref[:, :, 0]),
+        ):
+            if not mine.any():
+                continue
+            s, key = slot[mine], key_of_step[mine]
+            robots = np.unique(s)
+            arrival = self._ref_arrival[robots]
+            r, position = np.nonzero(arrival >= 0)
+            c_slot, c_key, c_arrival = robots[r], key_of_reference[robots[r], position], arrival[r, position]
+            n = len(c_slot)
+            # Sorted by robot, key, references before steps of an equal key, then arrival: the reference just
+            # before a step is its robot's newest at or below its key, the later received among equals.
+            order = np.lexsort((
+                np.r_[c_arrival, np.zeros(len(s), dtype=np.int64)],
+                np.r_[np.zeros(n, dtype=np.int8), np.ones(len(s), dtype=np.int8)],
+                np.r_[c_key, key],
+                np.r_[c_slot, s],
+            ))  # fmt: skip
+            is_reference = order < n
+            before = np.maximum.accumulate(np.where(is_reference, np.arange(len(order)), -1))
+            step_at = np.flatnonzero(~is_reference)
+            step = order[step_at] - n  # which step, in mine's order
+            at = before[step_at]
+            reference = np.where(at >= 0, order[np.maximum(at, 0)], 0)
+            found = (at >= 0) & (c_slot[reference] == s[step]) if n else np.zeros(len(step), dtype=bool)
+            if key_of_step is seq:
+                found &= c_key[reference] == key[step]  # lockstep: only the same seq
+            picked = np.where(found, position[reference] if n else -1, -1)
+            if key_of_step is stamp:  # real time with none at or before: the earliest (held_at's fallback)
+                earliest = self._ref_arrival[s[step], EARLIEST] >= 0
+                picked = np.where(~found & earliest, EARLIEST, picked)
+            result = np.full(len(s), -1, dtype=np.intp)
+            result[step] = picked
+            chosen[mine] = result
+        return chosen
 
     def _close(self, slots: np.ndarray, upto: np.ndarray) -> None:
         """Fold the steps of ``slots`` up to ``upto`` into the running sums; they are closed from now on."""
