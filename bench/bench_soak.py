@@ -200,7 +200,6 @@ def main(argv: list[str] | None = None) -> int:
           f"({'-' if per_step is None else f'{per_step:.1f}'} bytes per robot-step); CPU-s {result.cpu_s}")  # fmt: skip
     print_table(result)
     growth = result.growth()
-    services = {n: g for n, g in growth.items() if n != LAUNCHER}
     print(json.dumps({
         "bench": "soak",
         "robots": args.robots,
@@ -217,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
         "recording_bytes_per_robot_step": None if per_step is None else round(per_step, 1),
         "python": platform.python_version(),
         "cpus": os.cpu_count(),
-        "targets_met": result.exit_code == 0 and all(g is not None and g < 0.05 for g in services.values()),
+        "targets_met": result.exit_code == 0 and all(g is not None and g < 0.05 for g in growth.values()),
     }))  # fmt: skip
     return 0 if result.exit_code == 0 else 1
 

@@ -5,8 +5,8 @@ fleet with the recorder, a sample of each service's RSS every 5 s; from the
 sample at 20 s (allocators, caches and Zenoh's buffers settle before then)
 to the last one, every service grows by less than 5 %. A service that keeps
 something per message (a window that is never trimmed, a queue that is not
-drained) grows with the run and fails it. The launcher is not judged: its
-monitor keeps every message of the run for the metrics, by design.
+drained) grows with the run and fails it. The launcher is held to the same
+bound: its monitor computes the metrics as the run goes and keeps no message.
 """
 
 from __future__ import annotations
@@ -35,6 +35,6 @@ def test_no_service_grows_after_the_first_20_seconds(tmp_path: Path) -> None:
     assert result.times[-1] >= SECONDS - 5.0 and result.times[result.warm_index()] >= WARMUP
     growth = result.growth()
     assert set(SERVICES) <= set(growth) and LAUNCHER in growth
-    for service in SERVICES:
+    for service in (*SERVICES, LAUNCHER):
         assert growth[service] is not None, f"{service} was restarted"
         assert growth[service] < MAX_GROWTH, f"{service} grew {100 * growth[service]:.1f} %"
