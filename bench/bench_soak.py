@@ -13,9 +13,9 @@ before the paths end, while they all still run.
 The figure is each process's growth from the first sample at or after
 ``--warmup`` seconds (allocators, caches and Zenoh's buffers settle in the
 first minute) to the last: (last − warm) / warm. The target (issue 14,
-target 4) is < 5 % for every service. The launcher is listed apart: its fleet
-monitor keeps every message of the run, by design, to compute each robot's
-metrics at the end (services/fleet/monitor.py), so it grows with the run.
+target 4) is < 5 % for every service, and for the launcher too: its fleet
+monitor computes each robot's metrics as the run goes (core/run_tally.py)
+and keeps no message, so its memory is bounded by the fleet, not the run.
 
 A service restarted during the run (a new pid) is reported, and its growth
 is not measured. Prints a table (MB per sample and process), then one line
@@ -200,7 +200,6 @@ def main(argv: list[str] | None = None) -> int:
           f"({'-' if per_step is None else f'{per_step:.1f}'} bytes per robot-step); CPU-s {result.cpu_s}")  # fmt: skip
     print_table(result)
     growth = result.growth()
-    services = {n: g for n, g in growth.items() if n != LAUNCHER}
     print(json.dumps({
         "bench": "soak",
         "robots": args.robots,
@@ -217,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
         "recording_bytes_per_robot_step": None if per_step is None else round(per_step, 1),
         "python": platform.python_version(),
         "cpus": os.cpu_count(),
-        "targets_met": result.exit_code == 0 and all(g is not None and g < 0.05 for g in services.values()),
+        "targets_met": result.exit_code == 0 and all(g is not None and g < 0.05 for g in growth.values()),
     }))  # fmt: skip
     return 0 if result.exit_code == 0 else 1
 
