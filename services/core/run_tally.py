@@ -389,7 +389,17 @@ class RunTally:
             s, key = slot[mine], key_of_step[mine]
             robots = np.unique(s)
             arrival = self._ref_arrival[robots]
-            r, position = np.nonzero(arrival >= 0)
+            # Only the references that can be chosen enter the sort: per robot, from the newest at or
+            # below its earliest step (with every equal one) up to its latest step. The rest of the ring
+            # (most of it, as steps close a few at a time) would only make the sort long.
+            keys = np.asarray(key_of_reference[robots], dtype=np.float64)
+            at = np.searchsorted(robots, s)
+            lo, hi = np.full(len(robots), np.inf), np.full(len(robots), -np.inf)
+            np.minimum.at(lo, at, key)
+            np.maximum.at(hi, at, key)
+            valid = arrival >= 0
+            floor = np.where(valid & (keys <= lo[:, None]), keys, -np.inf).max(axis=1)
+            r, position = np.nonzero(valid & (keys >= floor[:, None]) & (keys <= hi[:, None]))
             c_slot, c_key, c_arrival = robots[r], key_of_reference[robots[r], position], arrival[r, position]
             n = len(c_slot)
             # Sorted by robot, key, references before steps of an equal key, then arrival: the reference just
