@@ -39,7 +39,8 @@ from zentrack.schemas.topics import BATCH_TOPIC_BY_KIND, TOPIC_BY_KIND, parse_ba
 from zentrack.services.core.run_record import robot_run
 from zentrack.services.logs.layout import foxglove_schema
 from zentrack.services.logs.reader import McapLog
-from zentrack.services.recorder.logic import FleetRecording, _fleet_checked
+from zentrack.services.recorder.batches import fleet_checked
+from zentrack.services.recorder.logic import FleetRecording
 
 FLEET = "rec"
 DURATION = 4.0
@@ -604,7 +605,7 @@ def test_the_recorders_batch_structs_have_the_protocols_fields_and_bounds() -> N
         return [bounds(v) for v in schema] if isinstance(schema, list) else schema
 
     for batch in BATCH_TYPES:
-        assert bounds(msgspec.json.schema(_fleet_checked(batch))) == bounds(msgspec.json.schema(batch)), batch
+        assert bounds(msgspec.json.schema(fleet_checked(batch))) == bounds(msgspec.json.schema(batch)), batch
 
 
 def test_derived_rate_is_a_finite_rate() -> None:

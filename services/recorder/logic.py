@@ -46,18 +46,18 @@ import json
 import logging
 import math
 import socket
-import types
-import typing
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from typing import IO, Any
 
 import msgspec
 import numpy as np
 
+from zentrack.schemas import columnar
+from zentrack.schemas.columnar import COLUMNAR_KINDS
 from zentrack.schemas.fleet import FleetConfig, encode_fleet
-from zentrack.schemas.messages import BAD_ROBOT_ID, SCHEMA_VERSION, Odometry, ReferencePosture, is_valid_name
+from zentrack.schemas.messages import SCHEMA_VERSION
 from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import (
     BATCH_TOPICS,
@@ -71,15 +71,9 @@ from zentrack.schemas.topics import (
     parse_key,
 )
 from zentrack.services.core.error_posture import error_posture
-from zentrack.services.core.pairing import replaces_one, usable_one
 from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
-from zentrack.services.logs.foxglove import (
-    FrameTransform,
-    FrameTransforms,
-    Quaternion,
-    Time,
-    Vector3,
-)
+from zentrack.services.logs.foxglove import FrameTransform, Quaternion, Time, Vector3
+from zentrack.services.logs.json_rows import frame_transforms, tracking_errors_batch
 from zentrack.services.logs.layout import (
     DEFAULT_CHUNK_SIZE,
     FRAME_TRANSFORM,
@@ -118,7 +112,7 @@ from zentrack.services.logs.messages import (
 )
 from zentrack.services.logs.scene import (
     PATH_HORIZON_S,
-    grow_paths,
+    grow_if_near_end,
     path_duration,
     path_end,
     scene_update,
@@ -126,6 +120,20 @@ from zentrack.services.logs.scene import (
 from zentrack.services.logs.writer import (
     LogWriter,
 )
+from zentrack.services.recorder.batches import (
+    _NO_WINDOW,
+    ODOMETRY_KIND,
+    OTHER,
+    REFERENCE_KIND,
+    BatchReader,
+    BatchRoute,
+    RefusedError,
+    Robots,
+    fleet_checked,
+    stamp_ns,
+    stamps_ns,
+)
+from zentrack.services.recorder.pairing import PairingTable
 from zentrack.services.runtime.counters import Counters, classify_rejection
 
 log = logging.getLogger("zentrack.recorder")
@@ -140,13 +148,9 @@ Item = tuple[int, str, bytes]
 """What the Zenoh callback queues: receive time (Unix ns), key, payload."""
 
 
-Waiting = tuple[Odometry, int, int, bool]
-"""An odometry not paired yet: the message, its receive time and stamp (ns), and whether it came in a batch."""
-
-
 @dataclass(eq=False, slots=True)
 class RobotLog:
-    """What the recorder keeps of one robot between messages."""
+    """What the recorder keeps of one robot besides its pairing state (``pairing.PairingTable``, by ``index``)."""
 
     robot_id: str
     index: int
@@ -157,70 +161,6 @@ class RobotLog:
     path_end: tuple[float, float]
     reference_frame: str = ""
     errors_channel: int = 0
-    # Real time: the newest reference, the odometry waiting for a first one, the last step paired.
-    reference: ReferencePosture | None = None
-    pending: Waiting | None = None
-    last_paired_seq: int = -1
-    # Lockstep: step k pairs odometry k with reference k, which may arrive in either order, and
-    # messages of neighbouring steps can overtake each other on their way to the recorder.
-    references: dict[int, ReferencePosture] = field(default_factory=dict)
-    waiting: dict[int, Waiting] = field(default_factory=dict)
-    paired: dict[int, None] = field(default_factory=dict)
-
-
-WINDOW = 256
-"""Lockstep steps of a robot remembered for pairing (messages are never this far out of order)."""
-
-
-def _fleet_checked(batch: type[msgspec.Struct]) -> Any:
-    """The Struct of ``batch`` for the recorder's decoder: the same fields and bounds, items without ``__post_init__``.
-
-    Built from the protocol's own Structs, so the two cannot drift apart. What
-    it leaves out is an item's robot-id check (``_check_robot_id``, a Python
-    call per item, the largest part of decoding a batch after msgspec's own
-    work): the recorder checks more than that anyway, every item's robot being
-    one of the fleet's, whose ids are names (``_write_batch`` tells a malformed
-    id from an unknown one, so a rejection keeps its reason).
-    """
-
-    def plain(struct: type[msgspec.Struct]) -> Any:
-        config = struct.__struct_config__
-        fields: list[Any] = []
-        for f in msgspec.structs.fields(struct):
-            if f.default is not msgspec.NODEFAULT:
-                fields.append((f.name, f.type, f.default))
-            elif f.default_factory is not msgspec.NODEFAULT:
-                fields.append((f.name, f.type, msgspec.field(default_factory=f.default_factory)))
-            else:
-                fields.append((f.name, f.type))
-        return msgspec.defstruct(
-            struct.__name__, fields, frozen=config.frozen, kw_only=True, gc=config.gc,
-            forbid_unknown_fields=config.forbid_unknown_fields,
-        )  # fmt: skip
-
-    fields: list[Any] = []
-    for f in msgspec.structs.fields(batch):
-        if f.name == "items":
-            items, *bounds = typing.get_args(f.type)  # Annotated[list[Item], Meta(...)]
-            (item,) = typing.get_args(items)
-            annotated: Any = typing.Annotated  # subscripted with types built at run time
-            fields.append((f.name, annotated[(types.GenericAlias(list, (plain(item),)), *bounds)]))
-        else:
-            fields.append((f.name, f.type))
-    config = batch.__struct_config__
-    return msgspec.defstruct(batch.__name__, fields, frozen=config.frozen, kw_only=True, gc=config.gc)
-
-
-def _remember(window: dict[int, Any], seq: int, value: Any) -> None:
-    window[seq] = value
-    if len(window) > WINDOW:
-        del window[next(iter(window))]
-
-
-OTHER, ODOMETRY_KIND, REFERENCE_KIND = 0, 1, 2
-
-_NO_WINDOW = -(1 << 62)
-"""The window of a key nothing was derived from yet: before any stamp."""
 
 
 def _derives(window: int, last: int) -> bool:
@@ -249,133 +189,8 @@ class Route:
     window: int = _NO_WINDOW  # the derived-rate window of the last message derived from this key
 
 
-@dataclass(eq=False, slots=True)
-class BatchRoute:
-    """Where the batches of one batch key go; ``count`` counts their items (robot messages), not the batches."""
-
-    topic: BatchTopic
-    sender: str
-    decoder: msgspec.json.Decoder[Any]
-    channel: int = 0  # 0 until the key's first valid batch: garbage on a new key opens no channel
-    kind: int = OTHER
-    tf_channel: int = 0
-    count: int = 0
-    window: int = _NO_WINDOW
-
-
-Pair = tuple[RobotLog, Odometry, ReferencePosture, int, int, bool]
-"""An odometry and the reference it is tracked against, with the receive time and stamp (ns) to log the
-errors at, and whether the odometry came in a batch (its errors then go to the fleet's errors channel)."""
-
-
-# -- pairing: each control step's odometry with its reference, by the rule of core.pairing ----------
-#
-# One pairing object per clock, shared by per-robot messages and batch items, so that the errors
-# of a step do not depend on the wire it came by. A completed step is appended to ``pairs``. They
-# call core.pairing's scalar functions once per message: the rule is stated there only.
-
-
-class LockstepPairing:
-    """Lockstep: odometry k pairs with reference k (``same_step``), whichever of them arrives first.
-
-    Each robot's windows are keyed by ``seq``, so a lookup is ``same_step``.
-    """
-
-    __slots__ = ()
-
-    def odometry(
-        self, robot: RobotLog, odometry: Odometry, receive_ns: int, stamp_ns: int, batched: bool, pairs: list[Pair]
-    ) -> None:
-        seq = odometry.seq
-        if seq in robot.paired:
-            return  # a resent step: its errors are written already
-        reference = robot.references.get(seq)
-        if reference is None:
-            _remember(robot.waiting, seq, (odometry, receive_ns, stamp_ns, batched))
-        else:
-            pairs.append((robot, odometry, reference, receive_ns, stamp_ns, batched))
-            _remember(robot.paired, seq, None)
-
-    def reference(self, robot: RobotLog, reference: ReferencePosture, receive_ns: int, pairs: list[Pair]) -> None:
-        seq = reference.seq
-        robot.reference = reference
-        _remember(robot.references, seq, reference)
-        waiting = robot.waiting.pop(seq, None)
-        if waiting is not None and seq not in robot.paired:
-            pairs.append((robot, waiting[0], reference, receive_ns, waiting[2], waiting[3]))
-            _remember(robot.paired, seq, None)
-
-    def references(
-        self, robots: list[RobotLog], references: list[ReferencePosture], receive_ns: int, pairs: list[Pair]
-    ) -> None:
-        """``reference`` for each item of a batch."""
-        reference = self.reference
-        for robot, message in zip(robots, references, strict=True):
-            reference(robot, message, receive_ns, pairs)
-
-
-class RealTimePairing:
-    """Real time: odometry pairs with the robot's newest reference by stamp (``replaces_one``), if
-    ``usable_one`` (at most the fleet's ``reference_timeout`` older); otherwise it waits for the next
-    reference, as the controller's pending odometry does (a later odometry takes its place)."""
-
-    __slots__ = ("reference_timeout",)
-
-    def __init__(self, reference_timeout: float) -> None:
-        self.reference_timeout = reference_timeout
-
-    def odometry(
-        self, robot: RobotLog, odometry: Odometry, receive_ns: int, stamp_ns: int, batched: bool, pairs: list[Pair]
-    ) -> None:
-        if odometry.seq == robot.last_paired_seq:
-            return  # a resent step: its errors are written already
-        reference = robot.reference
-        if reference is not None and usable_one(odometry.stamp, reference.stamp, self.reference_timeout):
-            pairs.append((robot, odometry, reference, receive_ns, stamp_ns, batched))
-            robot.last_paired_seq = odometry.seq
-            robot.pending = None
-        else:
-            robot.pending = (odometry, receive_ns, stamp_ns, batched)
-
-    def reference(self, robot: RobotLog, message: ReferencePosture, receive_ns: int, pairs: list[Pair]) -> None:
-        reference = robot.reference
-        if not replaces_one(message.stamp, None if reference is None else reference.stamp):
-            return  # older than the one held (seq says nothing across a planner's restart): nothing changes
-        robot.reference = message
-        pending = robot.pending
-        if pending is not None and usable_one(pending[0].stamp, message.stamp, self.reference_timeout):
-            pairs.append((robot, pending[0], message, receive_ns, pending[2], pending[3]))
-            robot.last_paired_seq = pending[0].seq
-            robot.pending = None
-
-    def references(
-        self, robots: list[RobotLog], references: list[ReferencePosture], receive_ns: int, pairs: list[Pair]
-    ) -> None:
-        """``reference`` for each item of a batch, the same steps inline: a batch of references arrives every
-        step, and at a derived rate below it this is most of what a batch costs beyond its decoding."""
-        timeout = self.reference_timeout
-        for robot, message in zip(robots, references, strict=True):
-            reference = robot.reference
-            if not replaces_one(message.stamp, None if reference is None else reference.stamp):
-                continue
-            robot.reference = message
-            pending = robot.pending
-            if pending is not None and usable_one(pending[0].stamp, message.stamp, timeout):
-                pairs.append((robot, pending[0], message, receive_ns, pending[2], pending[3]))
-                robot.last_paired_seq = pending[0].seq
-                robot.pending = None
-
-
-Pairing = LockstepPairing | RealTimePairing
-
-
 _NS = 1_000_000_000
 _SEQ = 0xFFFFFFFF
-
-
-def _stamp_ns(stamp: float) -> int:
-    """A stamp as MCAP time: the common case without a call (``write``'s loop has this inline)."""
-    return round(stamp * 1e9) if 0.0 < stamp < 1.8e10 else to_nanoseconds(stamp)
 
 
 class FleetRecording:
@@ -417,7 +232,7 @@ class FleetRecording:
         self._routes: dict[str, Route] = {}
         self._batch_routes: dict[str, BatchRoute] = {}
         self._batch_decoders: dict[BatchTopic, msgspec.json.Decoder[Any]] = {
-            t: msgspec.json.Decoder(_fleet_checked(t.schema)) for t in BATCH_TOPICS
+            t: msgspec.json.Decoder(fleet_checked(t.schema)) for t in BATCH_TOPICS
         }
         self._ignored: set[str] = set()
         self._robots: dict[str, RobotLog] = {}
@@ -426,11 +241,14 @@ class FleetRecording:
             self._robots[spec.id] = RobotLog(
                 spec.id, i, spec.x0, spec.y0, PATH_HORIZON_S, closed, path_end(spec, duration), reference_frame(spec.id)
             )
-        self._batched: set[RobotLog] = set()  # robots seen inside a batch (the file lists them when finished)
-        self._pairing: Pairing = (
-            LockstepPairing() if clock == "lockstep" else RealTimePairing(fleet.services.reference_timeout)
+        self._robot_list = list(self._robots.values())  # by index
+        self._ids_json = [msgspec.json.encode(r.robot_id) for r in self._robot_list]
+        self._batched = np.zeros(len(self._robot_list), dtype=bool)  # seen inside a batch (listed when finished)
+        self._batches = BatchReader(fleet.name, [r.robot_id for r in self._robot_list],
+                                    [r.reference_frame for r in self._robot_list])  # fmt: skip
+        self._pairing = PairingTable(
+            len(self._robot_list), lockstep=clock == "lockstep", reference_timeout=fleet.services.reference_timeout
         )
-        self._pairs: list[Pair] = []
         self._fleet_channels: dict[str, int] = {}
         self._rejected_channel = 0
         self._paths_channel = 0
@@ -465,10 +283,10 @@ class FleetRecording:
 
     # -- channels ---------------------------------------------------------------
 
-    def _schema(self, name: str, data: bytes) -> int:
+    def _schema(self, name: str, data: bytes, encoding: str = SCHEMA_ENCODING) -> int:
         schema_id = self._schemas.get(name)
         if schema_id is None:
-            schema_id = self._schemas[name] = self.writer.add_schema(name, SCHEMA_ENCODING, data)
+            schema_id = self._schemas[name] = self.writer.add_schema(name, encoding, data)
         return schema_id
 
     def _derived_channel(self, robot: RobotLog, name: str, schema: str, data: bytes) -> int:
@@ -551,23 +369,34 @@ class FleetRecording:
         return False
 
     def _first_batch(self, receive_ns: int, key: str, payload: bytes, sender: str, topic: BatchTopic) -> None:
-        """A batch on a key not recorded yet: its route, and its channels once a batch on it is valid."""
-        route = BatchRoute(topic, sender, self._batch_decoders[topic])
-        if self._write_batch(route, receive_ns, key, payload, opening=True):
+        """A batch on a key not recorded yet: its route, kept once a batch on it is valid."""
+        route = BatchRoute(topic, sender, self._batch_decoders[topic], COLUMNAR_KINDS[topic.kind])
+        if self._write_batch(route, receive_ns, key, payload):
             self._batch_routes[key] = route
 
-    def _open_batch_route(self, route: BatchRoute, receive_ns: int, key: str, payload: bytes) -> bool:
+    def _open_batch_channel(self, route: BatchRoute, receive_ns: int, key: str, payload: bytes, cdr: bool) -> bool:
+        """The key's channel for the wire of its first valid batch on that wire (and, the first time, the
+        fleet's derived channels it feeds); False if the file has no room for it."""
         if not self._room_for_channels(receive_ns, key, payload):
             return False
         if self.with_derived and not self._paths_channel:
             self._write_paths(receive_ns)
         topic = route.topic
-        route.channel = self.writer.add_channel(
-            key,
-            MESSAGE_ENCODING,
-            self._schema(topic.schema_name, topic_schema(topic)),
-            {"source": SOURCE_ZENOH, "fleet": self.fleet.name, "sender": route.sender, "kind": topic.kind},
-        )
+        metadata = {"source": SOURCE_ZENOH, "fleet": self.fleet.name, "sender": route.sender, "kind": topic.kind}
+        if cdr:
+            # The received CDR as it is, with its ros2msg definition: Foxglove and `mcap cat` decode it.
+            kind = route.columns
+            schema = self._schema(kind.name, kind.definition().encode(), columnar.SCHEMA_ENCODING)
+            route.cdr_channel = self.writer.add_channel(
+                key, columnar.MESSAGE_ENCODING, schema, {**metadata, "wire": "columns"}
+            )
+        else:
+            route.channel = self.writer.add_channel(
+                key, MESSAGE_ENCODING, self._schema(topic.schema_name, topic_schema(topic)), metadata
+            )
+        if route.derived_open:
+            return True
+        route.derived_open = True
         if self.with_derived and (topic is ODOMETRY_BATCH or topic is REFERENCE_BATCH):
             transforms = foxglove_schema(FRAME_TRANSFORMS)
             if topic is ODOMETRY_BATCH:
@@ -597,8 +426,7 @@ class FleetRecording:
         write_batch = self._write_batch
         add = self.writer.add_message
         encode = self._encoder.encode
-        pairs = self._pairs
-        pair_odometry, pair_reference = self._pairing.odometry, self._pairing.reference
+        pair_odometry, pair_reference = self._pairing.odometry_one, self._pairing.reference_one
         sin, cos = math.sin, math.cos
         window_ns = self._window_ns
         transforms = 0
@@ -629,11 +457,13 @@ class FleetRecording:
             kind = route.kind
             if not kind:
                 continue
+            if kind == REFERENCE_KIND:
+                row = (stamp, message.x, message.y, message.theta, message.v, message.omega)
             if window_ns:
                 window = stamp_ns // window_ns
                 if not (window > route.window or window < route.window - 1):  # _derives, inline
                     if kind == REFERENCE_KIND:  # every reference is paired: it may be the one a derived step uses
-                        pair_reference(robot, message, receive_ns, pairs)
+                        pair_reference(robot.index, seq, row, receive_ns)
                     continue
                 route.window = window
             # world -> robot (odometry) or world -> robot/reference, for Foxglove's 3D panel.
@@ -646,88 +476,71 @@ class FleetRecording:
             transforms += 1
             # Pair each control step's odometry with its reference as the controller does.
             if kind == ODOMETRY_KIND:
-                pair_odometry(robot, message, receive_ns, stamp_ns, False, pairs)
+                pair_odometry(robot.index, seq, (stamp, message.x, message.y, message.theta), receive_ns, stamp_ns,
+                              False)  # fmt: skip
             else:
-                pair_reference(robot, message, receive_ns, pairs)
+                pair_reference(robot.index, seq, row, receive_ns)
         self.derived += transforms
         self._last_receive_ns = items[-1][0]
-        if pairs:
+        if self._pairing.log:
             self._write_errors()
 
-    def _write_batch(self, route: BatchRoute, receive_ns: int, key: str, payload: bytes, opening: bool = False) -> bool:
+    def _write_batch(self, route: BatchRoute, receive_ns: int, key: str, payload: bytes) -> bool:
         """Record one batch whole, or reject it whole; True if it was recorded.
 
-        Its exact bytes go to the channel of its key (``publish_time`` and
-        ``sequence`` those of its first item); the transforms of all its
-        robots go in one ``foxglove.FrameTransforms``; its items are paired
-        one by one by the per-robot code. ``opening``: the key's channels are
-        made once its first batch is found valid.
+        Either wire (``batches.BatchReader``): its exact bytes go to the
+        key's channel of that wire (``publish_time`` and ``sequence`` those of
+        its first item); the transforms of all its robots go in one
+        ``foxglove.FrameTransforms``; its robots are paired at once
+        (``PairingTable``), from the same columns whichever wire it came by.
         """
         try:
-            batch = route.decoder.decode(payload)
-        except Exception as exc:  # as for a per-robot payload: whatever it is, it is counted and kept
-            self._reject(receive_ns, key, payload, classify_rejection(payload, exc), str(exc))
+            step = self._batches.read(route, payload, receive_ns)
+        except RefusedError as refused:  # as for a per-robot payload: whatever it is, it is counted and kept
+            self._reject(receive_ns, key, payload, refused.reason, refused.detail)
             return False
-        if batch.sender != route.sender:
-            self._reject(receive_ns, key, payload, "key_mismatch", f"sender {batch.sender!r}")
-            return False
-        messages = batch.items
-        robots = self._robots
-        try:
-            logs = [robots[m.robot_id] for m in messages]
-        except KeyError as exc:
-            if not is_valid_name(exc.args[0]):  # what the message's own check says (see _fleet_checked)
-                index = next(i for i, m in enumerate(messages) if m.robot_id == exc.args[0])
-                self._reject(receive_ns, key, payload, "bad_robot_id", f"{BAD_ROBOT_ID} - at `$.items[{index}]`")
+        channel = route.cdr_channel if step.columnar else route.channel
+        if not channel:
+            if not self._open_batch_channel(route, receive_ns, key, payload, step.columnar):
                 return False
-            self._reject(
-                receive_ns, key, payload, "unknown_robot",
-                f"robot {exc.args[0]!r} is not in fleet {self.fleet.name!r} (the batch is rejected whole)",
-            )  # fmt: skip
-            return False
-        if opening and not self._open_batch_route(route, receive_ns, key, payload):
-            return False
-        add = self.writer.add_message
-        if messages:
-            first = messages[0]
-            stamp_ns, seq = _stamp_ns(first.stamp), first.seq & _SEQ
-        else:
-            stamp_ns, seq = receive_ns, 0
-        add(route.channel, receive_ns, stamp_ns, payload, seq)
-        route.count += len(messages)
-        self._batched.update(logs)
+            channel = route.cdr_channel if step.columnar else route.channel
+        robots = step.robots
+        self.writer.add_message(channel, receive_ns, step.stamp_ns, payload, step.first_seq & _SEQ)
+        route.count += len(step)
+        self._batched[robots.idx] = True
         kind = route.kind
-        if not kind or not messages:
+        rows, seq = step.rows, step.seq
+        if not kind or rows is None or seq is None:
             return True
         odometry = kind == ODOMETRY_KIND
-        pairs = self._pairs
-        window_ns = self._window_ns
-        if window_ns:
-            window = stamp_ns // window_ns
+        pairing = self._pairing
+        if self._window_ns:
+            window = step.stamp_ns // self._window_ns
             if not _derives(window, route.window):
                 if not odometry:  # every reference is paired: it may be the one a derived step uses
-                    self._pairing.references(logs, messages, receive_ns, pairs)
+                    self._pair_references(robots, seq, rows, receive_ns)
                 return True
             route.window = window
         # One FrameTransforms for the whole batch: world -> each robot, or world -> each robot/reference.
-        sin, cos = math.sin, math.cos
-        at = Time(receive_ns // _NS, receive_ns % _NS)
-        transforms = [
-            FrameTransform(
-                at, WORLD_FRAME, robot.robot_id if odometry else robot.reference_frame, Vector3(m.x, m.y, 0.0),
-                Quaternion(0.0, 0.0, sin(half := 0.5 * m.theta), cos(half)),
-            )
-            for robot, m in zip(logs, messages, strict=True)
-        ]  # fmt: skip
-        add(route.tf_channel, receive_ns, stamp_ns, self._encoder.encode(FrameTransforms(transforms)), seq)
+        frames = robots.frames if odometry else robots.reference_frames
+        data = frame_transforms(receive_ns, frames, rows[:, 1], rows[:, 2], rows[:, 3])
+        self.writer.add_message(route.tf_channel, receive_ns, step.stamp_ns, data, step.first_seq & _SEQ)
         self.derived += 1
-        if odometry:
-            pair_odometry = self._pairing.odometry
-            for robot, m in zip(logs, messages, strict=True):
-                pair_odometry(robot, m, receive_ns, _stamp_ns(m.stamp), True, pairs)
-        else:
-            self._pairing.references(logs, messages, receive_ns, pairs)
+        if not odometry:
+            self._pair_references(robots, seq, rows, receive_ns)
+        elif robots.distinct:
+            pairing.odometry(robots.idx, seq, rows[:, :4], receive_ns, stamps_ns(rows[:, 0]))
+        else:  # a robot twice in one batch: item by item, as the rule reads
+            for i, k, row in zip(robots.idx.tolist(), seq.tolist(), rows[:, :4].tolist(), strict=True):
+                pairing.odometry_one(i, k, tuple(row), receive_ns, stamp_ns(row[0]), True)
         return True
+
+    def _pair_references(self, robots: Robots, seq: np.ndarray, rows: np.ndarray, receive_ns: int) -> None:
+        if robots.distinct:
+            self._pairing.references(robots.idx, seq, rows, receive_ns)
+            return
+        for i, k, row in zip(robots.idx.tolist(), seq.tolist(), rows.tolist(), strict=True):
+            self._pairing.reference_one(i, k, tuple(row), receive_ns)
 
     def _write_errors(self) -> None:
         """The error posture of every step paired in this pass, computed at once with the core's eq. 2.
@@ -736,46 +549,45 @@ class FleetRecording:
         robot's errors channel; the steps of batched odometry that one message
         completed (same receive time) go together in one ``TrackingErrorsBatch``.
         """
-        pairs, self._pairs = self._pairs, []
-        refs = [p[2] for p in pairs]
-        odoms = [p[1] for p in pairs]
-        column = np.array
-        reference = ReferenceArrays(
-            column([r.x for r in refs]), column([r.y for r in refs]), column([r.theta for r in refs]),
-            column([r.v for r in refs]), column([r.omega for r in refs]),
-        )  # fmt: skip
-        elapsed = column([o.stamp for o in odoms]) - column([r.stamp for r in refs])
+        pairs = self._pairing.log.take()
+        if pairs is None:
+            return
+        odometry, ref = pairs.odometry, pairs.reference
+        reference = ReferenceArrays(ref[:, 1], ref[:, 2], ref[:, 3], ref[:, 4], ref[:, 5])
+        elapsed = odometry[:, 0] - ref[:, 0]
         if elapsed.any():  # lockstep pairs the same step: nothing to advance
             reference = advance_reference(reference, elapsed)
-        errors = error_posture(
-            reference.x, reference.y, reference.theta,
-            column([o.x for o in odoms]), column([o.y for o in odoms]), column([o.theta for o in odoms]),
-        )  # fmt: skip
+        errors = error_posture(reference.x, reference.y, reference.theta, odometry[:, 1], odometry[:, 2],
+                               odometry[:, 3])  # fmt: skip
         position = np.hypot(errors.e_x, errors.e_y)
         encode = self._encoder.encode
         add = self.writer.add_message
-        steps: dict[int, list[TrackingErrors]] = {}  # receive time of the completing message -> its batched steps
-        heads: dict[int, tuple[int, int]] = {}  # the same -> (stamp ns, seq) of its first step
-        single = 0
-        for (robot, odometry, _, receive_ns, stamp_ns, batched), e_x, e_y, e_theta, distance in zip(
-            pairs, errors.e_x.tolist(), errors.e_y.tolist(), errors.e_theta.tolist(), position.tolist(), strict=True
-        ):
-            step = TrackingErrors(robot.robot_id, odometry.seq, odometry.stamp, e_x, e_y, e_theta, distance)
-            if batched:
-                group = steps.get(receive_ns)
-                if group is None:
-                    group = steps[receive_ns] = []
-                    heads[receive_ns] = (stamp_ns, odometry.seq)
-                group.append(step)
-            else:
-                add(robot.errors_channel, receive_ns, stamp_ns, encode(step), odometry.seq & _SEQ)
-                single += 1
-        if steps:
+        single = np.flatnonzero(~pairs.batched)
+        robots = self._robot_list
+        for j in single.tolist():
+            robot = robots[int(pairs.robot[j])]
+            seq = int(pairs.seq[j])
+            step = TrackingErrors(robot.robot_id, seq, float(odometry[j, 0]), float(errors.e_x[j]),
+                                  float(errors.e_y[j]), float(errors.e_theta[j]), float(position[j]))  # fmt: skip
+            add(robot.errors_channel, int(pairs.receive_ns[j]), int(pairs.stamp_ns[j]), encode(step), seq & _SEQ)
+        batched = np.flatnonzero(pairs.batched)
+        groups = 0
+        if len(batched):
+            # One message per receive time of the completing message, in the order first completed.
+            receive = pairs.receive_ns[batched]
+            times, first = np.unique(receive, return_index=True)
             channel = self._fleet_channels["errors"]
-            for receive_ns, group in steps.items():
-                stamp_ns, seq = heads[receive_ns]
-                add(channel, receive_ns, stamp_ns, encode(TrackingErrorsBatch(group)), seq & _SEQ)
-        self.derived += single + len(steps)
+            ids = self._ids_json
+            for at in times[np.argsort(first)].tolist():
+                rows = batched[receive == at]
+                head = int(rows[0])
+                data = tracking_errors_batch(
+                    [ids[i] for i in pairs.robot[rows].tolist()], pairs.seq[rows], odometry[rows, 0],
+                    errors.e_x[rows], errors.e_y[rows], errors.e_theta[rows], position[rows],
+                )  # fmt: skip
+                add(channel, at, int(pairs.stamp_ns[head]), data, int(pairs.seq[head]) & _SEQ)
+                groups += 1
+        self.derived += len(single) + groups
 
     def _reject(self, receive_ns: int, key: str, payload: bytes, reason: str, detail: str) -> None:
         self.counters.reject(reason, f"{key}: {detail}")
@@ -811,7 +623,12 @@ class FleetRecording:
 
     def _extend_paths(self) -> None:
         """Draw open paths (lines) further once a reference gets near the end of what is drawn."""
-        if grow_paths(self.fleet, self._robots.values()):
+        pairing, specs, robots = self._pairing, self.fleet.robots, self._robot_list
+        grown = False
+        for i in np.flatnonzero(pairing.has_reference).tolist():  # what scene.grow_paths does, from the columns
+            x, y = pairing.reference[i, 1:3].tolist()
+            grown |= grow_if_near_end(specs[i], robots[i], x, y)
+        if grown:
             self._write_paths(self._last_receive_ns)
 
     # -- timing -------------------------------------------------------------------
@@ -839,6 +656,9 @@ class FleetRecording:
             counts[batch_route.topic.kind] += batch_route.count
         return counts
 
+    def _ids_of(self, places: np.ndarray) -> list[str]:
+        return [self._robot_list[i].robot_id for i in places.tolist()]
+
     def finish(self) -> None:
         """Write the recording's counters and complete the file (summary, indexes, footer)."""
         snapshot = self.counters.snapshot()
@@ -852,7 +672,9 @@ class FleetRecording:
                 "derived": str(self.derived),
                 "rejected": json.dumps(snapshot["rejected"], sort_keys=True),
                 # What a reader cannot see without decoding every batch (McapLog.robots, log info):
-                "batched_robots": ",".join(r.robot_id for r in sorted(self._batched, key=lambda r: r.index)),
+                "batched_robots": ",".join(
+                    self._robot_list[i].robot_id for i in np.flatnonzero(self._batched).tolist()
+                ),
                 "batch_items": json.dumps({k: r.count for k, r in self._batch_routes.items()}, sort_keys=True),
             },
         )
