@@ -9,12 +9,15 @@ import zlib
 from pathlib import Path
 
 import msgspec
+import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.reader import make_reader
 from mcap.records import Chunk, MessageIndex
 from mcap.stream_reader import StreamReader
 
+from zentrack.schemas.columnar import COLUMNAR_KINDS, join_ids
+from zentrack.schemas.columnar import encode as encode_columns
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import (
     AccelerationCommand,
@@ -103,9 +106,52 @@ def step_messages(fleet: FleetConfig, k: int, *, stamp: float) -> dict[str, list
     return out
 
 
-def wire_items(fleet: str, kind: str, messages: list[msgspec.Struct], at: int, *, batched: bool) -> list[Item]:
-    """``messages`` of one kind as the recorder receives them: one batch, or one payload per robot, from ``at`` ns."""
+def columnar_batch(kind: str, messages: list[msgspec.Struct], sender: str | None = None) -> bytes:
+    """``messages`` of one kind as one columnar batch (schemas/columnar.py) from its usual sender."""
+    columns = COLUMNAR_KINDS[kind]
+    ids = [m.robot_id for m in messages]  # type: ignore[attr-defined]
+    seq = np.array([m.seq for m in messages], dtype=np.int64)  # type: ignore[attr-defined]
+    values = tuple(np.array([getattr(m, f) for m in messages], dtype=float) for f in columns.fields)
+    return encode_columns(columns, sender or SENDERS[kind], join_ids(ids), seq, values)
+
+
+def wire_items(
+    fleet: str, kind: str, messages: list[msgspec.Struct], at: int, *, batched: bool, columns: bool = False
+) -> list[Item]:
+    """``messages`` of one kind as the recorder receives them: one batch (JSON, or columnar with ``columns``), or
+    one payload per robot, from ``at`` ns."""
+    if batched and columns:
+        return [(at, f"zentrack/{fleet}/@batch/{kind}/{SENDERS[kind]}", columnar_batch(kind, messages))]
     if batched:
         batch = BATCH_TYPES[kind](sender=SENDERS[kind], items=messages)  # type: ignore[call-arg]
         return [(at, f"zentrack/{fleet}/@batch/{kind}/{SENDERS[kind]}", ENCODE(batch))]
     return [(at + i, f"zentrack/{fleet}/{m.robot_id}/{kind}", ENCODE(m)) for i, m in enumerate(messages)]  # type: ignore[attr-defined]
+
+
+def traffic(
+    fleet: FleetConfig, clock: str, wire: dict[str, bool], steps: int = 12, *, columns: bool = False
+) -> list[Item]:
+    """``steps`` control steps with the orders a network produces: reference or odometry first, a step overtaken
+    by the next one, a resent odometry; ``wire`` says which robots talk batched (the others, per robot), the
+    batches columnar with ``columns``."""
+    start = 1_700_000_000_000_000_000
+    items: list[Item] = []
+    steps_messages = [
+        step_messages(fleet, k, stamp=0.02 * k if clock == "lockstep" else 1.7e9 + 0.02 * k) for k in range(steps)
+    ]
+    order: list[tuple[int, str]] = []
+    for k in range(steps):
+        kinds = ("odom", "reference", "cmd") if k % 3 == 0 else KINDS  # odometry first, or its reference
+        order += [(k, kind) for kind in kinds]
+    order[12:15], order[15:18] = order[15:18], order[12:15]  # step 5 arrives before step 4
+    order.insert(6, (1, "odom"))  # step 1's odometry resent after its step was paired (before step 2, as lockstep)
+    at = start
+    for k, kind in order:
+        messages = steps_messages[k][kind]
+        batched = [m for m in messages if wire[m.robot_id]]  # type: ignore[attr-defined]
+        single = [m for m in messages if not wire[m.robot_id]]  # type: ignore[attr-defined]
+        if batched:
+            items += wire_items(fleet.name, kind, batched, at, batched=True, columns=columns)
+        items += wire_items(fleet.name, kind, single, at + 1000, batched=False)
+        at += 1_000_000
+    return items

@@ -28,7 +28,7 @@ import msgspec
 import numpy as np
 import pytest
 from fleet_helpers import read_json, robot_table, run_cli, write_fleet
-from log_helpers import KINDS, SENDERS, Item, assert_valid_mcap, step_messages, wire_items
+from log_helpers import KINDS, SENDERS, Item, assert_valid_mcap, step_messages, traffic, wire_items
 from mcap.reader import NonSeekingReader, make_reader
 
 from zentrack.schemas.fleet import FleetConfig, decode_fleet, generated_fleet, load_fleet
@@ -484,32 +484,6 @@ def test_a_batch_is_recorded_whole_or_rejected_whole(tmp_path: Path) -> None:
         assert sorted(c.topic for c in log.raw_channels()) == sorted({k for _, k, _ in valid})
 
 
-def _traffic(fleet: FleetConfig, clock: str, wire: dict[str, bool], steps: int = 12) -> list[Item]:
-    """``steps`` control steps with the orders a network produces: reference or odometry first, a step overtaken
-    by the next one, a resent odometry; ``wire`` says which robots talk batched (the others, per robot)."""
-    start = 1_700_000_000_000_000_000
-    items: list[Item] = []
-    steps_messages = [
-        step_messages(fleet, k, stamp=0.02 * k if clock == "lockstep" else 1.7e9 + 0.02 * k) for k in range(steps)
-    ]
-    order: list[tuple[int, str]] = []
-    for k in range(steps):
-        kinds = ("odom", "reference", "cmd") if k % 3 == 0 else KINDS  # odometry first, or its reference
-        order += [(k, kind) for kind in kinds]
-    order[12:15], order[15:18] = order[15:18], order[12:15]  # step 5 arrives before step 4
-    order.insert(6, (1, "odom"))  # step 1's odometry resent after its step was paired (before step 2, as lockstep)
-    at = start
-    for k, kind in order:
-        messages = steps_messages[k][kind]
-        batched = [m for m in messages if wire[m.robot_id]]  # type: ignore[attr-defined]
-        single = [m for m in messages if not wire[m.robot_id]]  # type: ignore[attr-defined]
-        if batched:
-            items += wire_items(fleet.name, kind, batched, at, batched=True)
-        items += wire_items(fleet.name, kind, single, at + 1000, batched=False)
-        at += 1_000_000
-    return items
-
-
 @pytest.mark.timeout(30)
 @pytest.mark.parametrize("clock", ["lockstep", "real-time"])
 def test_both_wires_derive_the_same_errors_and_transforms(clock: str) -> None:
@@ -519,7 +493,7 @@ def test_both_wires_derive_the_same_errors_and_transforms(clock: str) -> None:
     results = {}
     for name, wire in (("robot", dict.fromkeys(ids, False)), ("batch", dict.fromkeys(ids, True)),
                        ("mixed", {"r0": True, "r1": True, "r2": False})):  # fmt: skip
-        recording, data = _record(fleet, clock, _traffic(fleet, clock, wire))
+        recording, data = _record(fleet, clock, traffic(fleet, clock, wire))
         messages = _file_messages(data)
         errors, fleet_messages = _errors(messages)
         transforms: dict[str, list[dict[str, Any]]] = defaultdict(list)  # child frame -> translations
@@ -560,7 +534,7 @@ def test_derived_rate_keeps_every_raw_message_and_derives_each_window_once(clock
     assert len(derived) == 6  # 30 steps of 0.02 s
     for name, wire in (("robot", dict.fromkeys(ids, False)), ("batch", dict.fromkeys(ids, True)),
                        ("mixed", {"r0": True, "r1": True, "r2": False})):  # fmt: skip
-        items = _traffic(fleet, clock, wire, steps=steps)
+        items = traffic(fleet, clock, wire, steps=steps)
         every, every_data = _record(fleet, clock, items)
         decimated, data = _record(fleet, clock, items, derived_rate=10.0)
         assert decimated.recorded_counts() == every.recorded_counts(), name
@@ -618,7 +592,7 @@ def test_derived_rate_is_a_finite_rate() -> None:
 def test_per_robot_keys_keep_their_channels_next_to_batches() -> None:
     """An outside robot on its own keys among batched robots: its channels and derived channels are per robot."""
     fleet = generated_fleet(robots=3, path="mixed", name="mix")
-    _, data = _record(fleet, "lockstep", _traffic(fleet, "lockstep", {"r0": True, "r1": True, "r2": False}))
+    _, data = _record(fleet, "lockstep", traffic(fleet, "lockstep", {"r0": True, "r1": True, "r2": False}))
     summary = make_reader(io.BytesIO(data)).get_summary()
     assert summary is not None
     topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}

@@ -9,9 +9,12 @@ from dataclasses import dataclass
 
 import zenoh
 
+from zentrack.schemas import columnar
 from zentrack.schemas.errors import ConfigError
 from zentrack.services.logs.reader import McapLog
 from zentrack.services.runtime.transport import JSON
+
+CDR = zenoh.Encoding.APPLICATION_CDR
 
 
 @dataclass
@@ -24,7 +27,7 @@ class ReplayResult:
 
 def select_topics(log: McapLog, patterns: Sequence[str] | None) -> list[str]:
     """The raw topics matching any of the Zenoh key expressions ``patterns`` (all when none)."""
-    topics = [c.topic for c in log.raw_channels()]
+    topics = list(dict.fromkeys(c.topic for c in log.raw_channels()))  # a key that carried both wires: once
     if not patterns:
         return topics
     try:
@@ -47,7 +50,9 @@ def replay(
     """Republish the messages of ``topics`` on their keys in recorded order; ``speed`` None: as fast as possible.
 
     Publishers block rather than drop (``CongestionControl.BLOCK``), so a
-    subscriber receives every payload, byte for byte, in order.
+    subscriber receives every payload, byte for byte, in order. A columnar
+    batch goes out as the CDR it was (encoding ``application/cdr``), so a
+    columnar recording replays as columnar.
     """
     stop = stop or threading.Event()
     publishers = {
@@ -72,7 +77,8 @@ def replay(
                 delay = due - time.monotonic()
                 if delay > 0 and stop.wait(delay):
                     break
-            publishers[item.channel.topic].put(item.message.data)
+            cdr = item.channel.message_encoding == columnar.MESSAGE_ENCODING
+            publishers[item.channel.topic].put(item.message.data, encoding=CDR if cdr else JSON)
             count += 1
             if progress is not None:
                 progress(count)

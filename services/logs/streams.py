@@ -16,6 +16,8 @@ from typing import Any
 
 import msgspec
 
+from zentrack.schemas import columnar
+from zentrack.schemas.columnar import COLUMNAR_KINDS
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
 from zentrack.schemas.topics import (
     COMMAND,
@@ -44,9 +46,10 @@ class RobotStreams:
 def read_streams(log: McapLog, robots: Iterable[str] | None = None) -> dict[str, RobotStreams]:
     """Every robot's odometry, references and commands from the raw channels of ``log``.
 
-    A batch is expanded into its items, each with the batch's receive time,
-    at the batch's place in the receive order: a robot's lists are the same
-    whether its messages came on its own keys or in batches.
+    A batch (JSON, or columnar CDR: ``columnar.to_items``) is expanded into
+    its items, each with the batch's receive time, at the batch's place in
+    the receive order: a robot's lists are the same whether its messages came
+    on its own keys or in batches, on either batch wire.
     """
     wanted = None if robots is None else set(robots)
     decoders: dict[str, msgspec.json.Decoder[Any]] = {
@@ -71,10 +74,13 @@ def read_streams(log: McapLog, robots: Iterable[str] | None = None) -> dict[str,
         kind, robot_id = channels[item.channel.topic]
         log_time = item.message.log_time
         # The recorder wrote only valid messages and batches, so these decode.
+        data = item.message.data
         if robot_id is not None:
-            messages = [decoders[kind].decode(item.message.data)]
+            messages = [decoders[kind].decode(data)]
+        elif item.channel.message_encoding == columnar.MESSAGE_ENCODING:  # a columnar batch (CDR)
+            messages = columnar.to_items(columnar.decode(COLUMNAR_KINDS[kind], data))
         else:
-            messages = batch_decoders[kind].decode(item.message.data).items
+            messages = batch_decoders[kind].decode(data).items
             if wanted is not None:
                 messages = [m for m in messages if m.robot_id in wanted]
         for message in messages:

@@ -1,0 +1,231 @@
+"""The recorder and the log tools on the columnar batch wire (schemas/columnar.py).
+
+A columnar batch is recorded as received on a ``cdr`` channel of its key
+with its ``ros2msg`` schema; what is derived from it equals, record for
+record, what the same content on the JSON wire gives; a key that changes wire
+gets a second channel; malformed payloads are counted and kept apart; the log
+tools read such a recording as they read a JSON one.
+"""
+
+from __future__ import annotations
+
+import io
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+import pytest
+from log_helpers import KINDS, SENDERS, Item, assert_valid_mcap, columnar_batch, step_messages, traffic, wire_items
+from mcap.reader import make_reader
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+from zentrack.schemas import columnar
+from zentrack.schemas.columnar import COLUMNAR_KINDS, ODOMETRY_COLUMNS, join_ids
+from zentrack.schemas.fleet import FleetConfig, generated_fleet
+from zentrack.services.logs.foxglove import FrameTransform, FrameTransforms, Quaternion, Time, Vector3
+from zentrack.services.logs.json_rows import frame_transforms, tracking_errors_batch
+from zentrack.services.logs.messages import TrackingErrors, TrackingErrorsBatch
+from zentrack.services.logs.process_replay import process_replay
+from zentrack.services.logs.reader import McapLog
+from zentrack.services.logs.streams import read_streams
+from zentrack.services.recorder.logic import FleetRecording
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def _record(fleet: FleetConfig, clock: str, items: list[Item], *, derived_rate: float = 0.0) -> bytes:
+    stream = io.BytesIO()
+    recording = FleetRecording(stream, fleet, clock=clock, derived_rate=derived_rate)  # type: ignore[arg-type]
+    for start in range(0, len(items), 7):  # several passes, as the service's loop takes them
+        recording.write(items[start : start + 7])
+    recording.finish()
+    return stream.getvalue()
+
+
+def _records(data: bytes, source: str) -> list[tuple[str, int, int, int, bytes]]:
+    return [
+        (c.topic, m.log_time, m.publish_time, m.sequence, m.data)
+        for _, c, m in make_reader(io.BytesIO(data)).iter_messages(log_time_order=False)
+        if c.metadata["source"] == source
+    ]
+
+
+def test_derived_json_rows_are_what_msgspec_writes() -> None:
+    rng = np.random.default_rng(3)
+    n = 40
+    x, y, theta = rng.normal(size=(3, n)) * 100
+    x[:4] = [-0.0, 5e-324, 1e16, 0.1]
+    ids = [f"r{i}" for i in range(n)]
+    at = 1_700_000_000_123_456_789
+    structs = FrameTransforms([
+        FrameTransform(Time.of(at), "world", rid, Vector3(float(a), float(b), 0.0),
+                       Quaternion(0.0, 0.0, float(np.sin(0.5 * t)), float(np.cos(0.5 * t))))
+        for rid, a, b, t in zip(ids, x, y, theta, strict=True)
+    ])  # fmt: skip
+    frames = [msgspec.json.encode(rid) for rid in ids]
+    assert frame_transforms(at, frames, x, y, theta) == msgspec.json.encode(structs)
+    assert frame_transforms(at, [], x[:0], y[:0], theta[:0]) == msgspec.json.encode(FrameTransforms([]))
+    seq = rng.integers(0, 2**40, n)
+    errors = TrackingErrorsBatch([
+        TrackingErrors(rid, int(k), float(a), float(b), float(t), float(a), float(b))
+        for rid, k, a, b, t in zip(ids, seq, x, y, theta, strict=True)
+    ])  # fmt: skip
+    assert tracking_errors_batch(frames, seq, x, y, theta, x, y) == msgspec.json.encode(errors)
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "real-time"])
+@pytest.mark.parametrize("rate", [0.0, 10.0])
+@pytest.mark.parametrize("mixed", [False, True], ids=["all-batched", "one-robot-on-its-keys"])
+def test_columnar_batches_derive_what_json_batches_derive(clock: str, rate: float, mixed: bool) -> None:
+    """The same steps, in the same network orders, on the JSON and the columnar wire: the derived channels are
+    equal record for record; the raw ones hold each batch's bytes as received, on a cdr channel for CDR."""
+    fleet = generated_fleet(robots=3, path="mixed", name="cols")
+    wire = {r.id: not (mixed and r.id == "r2") for r in fleet.robots}
+    json_items = traffic(fleet, clock, wire, steps=30)
+    cdr_items = traffic(fleet, clock, wire, steps=30, columns=True)
+    json_data = _record(fleet, clock, json_items, derived_rate=rate)
+    cdr_data = _record(fleet, clock, cdr_items, derived_rate=rate)
+    derived = _records(cdr_data, "derived")
+    assert derived == _records(json_data, "derived")
+    assert sum(t.endswith("/errors") for t, *_ in derived) > 0
+    raw = _records(cdr_data, "zenoh")
+    assert [(t, r, p) for t, r, _, _, p in raw] == [(k, r, p) for r, k, p in cdr_items]
+    assert [(t, r, pub, seq) for t, r, pub, seq, _ in raw] == [
+        (t, r, pub, seq) for t, r, pub, seq, _ in _records(json_data, "zenoh")
+    ]
+    summary = make_reader(io.BytesIO(cdr_data)).get_summary()
+    assert summary is not None
+    for channel in summary.channels.values():
+        schema = summary.schemas[channel.schema_id]
+        if "@batch" in channel.topic:
+            kind = COLUMNAR_KINDS[channel.metadata["kind"]]
+            assert (channel.message_encoding, schema.encoding, schema.name) == ("cdr", "ros2msg", kind.name)
+            assert schema.data.decode() == kind.definition()
+        else:
+            assert channel.message_encoding == "json"
+
+
+def test_a_recorded_columnar_batch_decodes_with_its_schema_alone(tmp_path: Path) -> None:
+    """What Foxglove and the mcap CLI do: decode each message with the ros2msg text of its channel's schema."""
+    fleet = generated_fleet(robots=4, path="mixed", name="fox")
+    items = traffic(fleet, "lockstep", dict.fromkeys((r.id for r in fleet.robots), True), steps=3, columns=True)
+    path = tmp_path / "fox.mcap"
+    path.write_bytes(_record(fleet, "lockstep", items))
+    assert_valid_mcap(path)
+    decoded = 0
+    with path.open("rb") as handle:
+        for schema, channel, message in make_reader(handle).iter_messages():
+            if channel.message_encoding != "cdr":
+                continue
+            store = get_typestore(Stores.EMPTY)
+            store.register(get_types_from_msg(schema.data.decode(), schema.name))
+            body = store.deserialize_cdr(message.data, schema.name)
+            assert body.sender == SENDERS[channel.metadata["kind"]]
+            assert body.robot_ids == "r0,r1,r2,r3" and len(body.seq) == 4
+            decoded += 1
+    assert decoded == len(items)
+
+
+def test_a_key_that_changes_wire_gets_a_channel_per_encoding(tmp_path: Path) -> None:
+    """A sender restarted on the other wire: the same topic, a second channel with its own encoding."""
+    fleet = generated_fleet(robots=2, path="line", name="swap")
+    items: list[Item] = []
+    for k in range(6):
+        messages = step_messages(fleet, k, stamp=0.02 * k)
+        for j, kind in enumerate(KINDS):
+            items += wire_items("swap", kind, messages[kind], 1_000_000 * (3 * k + j), batched=True, columns=k >= 3)
+    path = tmp_path / "swap.mcap"
+    path.write_bytes(_record(fleet, "lockstep", items))
+    assert_valid_mcap(path)
+    with McapLog(path) as log:
+        by_topic: dict[str, list[str]] = {}
+        for channel in log.raw_channels():
+            by_topic.setdefault(channel.topic, []).append(channel.message_encoding)
+            assert log.count(channel) == 3
+        assert by_topic == {f"zentrack/swap/@batch/{kind}/{SENDERS[kind]}": ["json", "cdr"] for kind in KINDS}
+        assert log.batch_items() == {f"zentrack/swap/@batch/{kind}/{SENDERS[kind]}": 12 for kind in KINDS}
+        streams = read_streams(log)
+    assert [m.seq for _, m in streams["r1"].odometry] == list(range(6))
+    assert [m.seq for _, m in streams["r0"].commands] == list(range(6))
+
+
+def _payload(kind: str, fleet: FleetConfig, **change: Any) -> bytes:
+    """A columnar batch of step 0 of ``fleet``, with the values of ``change`` (field: robot 1's new value)."""
+    messages = step_messages(fleet, 0, stamp=0.0)[kind]
+    messages = [msgspec.structs.replace(m, **change) if i == 1 else m for i, m in enumerate(messages)]
+    return columnar_batch(kind, messages)
+
+
+def _bad_columnar(fleet: FleetConfig) -> list[tuple[str, bytes, str]]:
+    """Malformed columnar payloads on a batch key, each with the reason it is counted under."""
+    odom = "zentrack/bad/@batch/odom/robot-sim"
+    good = _payload("odom", fleet)
+    ids = join_ids([r.id for r in fleet.robots])
+    zeros = np.zeros(3)
+    wrong_version = bytearray(good)
+    wrong_version[4] = 2
+    return [
+        (odom, good[:-5], "malformed"),
+        (odom, good + b"\x00" * 8, "malformed"),
+        (odom, b"\x00\x01", "malformed"),
+        (odom, b"\x00\x00\x00\x00" + good[4:], "malformed"),  # big-endian CDR is not ours
+        (odom, bytes(wrong_version), "unsupported_version"),
+        (odom, columnar.encode(ODOMETRY_COLUMNS, "robot sim", ids, np.arange(3), (zeros,) * 6), "bad_sender"),
+        (odom, columnar.encode(ODOMETRY_COLUMNS, "robot-sim", b"r0,r 1,r2", np.arange(3), (zeros,) * 6),
+         "bad_robot_id"),
+        (odom, columnar.encode(ODOMETRY_COLUMNS, "robot-sim", b"r0,ghost,r2", np.arange(3), (zeros,) * 6),
+         "unknown_robot"),
+        (odom, columnar.encode(ODOMETRY_COLUMNS, "robot-sim-2", ids, np.arange(3), (zeros,) * 6), "key_mismatch"),
+        (odom, _payload("odom", fleet, x=float("nan")), "non_finite"),
+        (odom, _payload("odom", fleet, y=1e7), "out_of_range"),
+        (odom, columnar.encode(ODOMETRY_COLUMNS, "robot-sim", ids, np.array([0, -1, 2]), (zeros,) * 6),
+         "out_of_range"),
+        ("zentrack/bad/@batch/cmd/controller", _payload("cmd", fleet, linear_accel=float("inf")), "non_finite"),
+        ("zentrack/bad/@batch/reference/controller", _payload("cmd", fleet), "malformed"),  # 3 columns, not 6
+    ]  # fmt: skip
+
+
+def test_malformed_columnar_batches_are_counted_kept_apart_and_never_crash(tmp_path: Path) -> None:
+    fleet = generated_fleet(robots=3, path="mixed", name="bad")
+    bad = _bad_columnar(fleet)
+    at = 1_700_000_000_000_000_000
+    items: list[Item] = [(at + i, key, payload) for i, (key, payload, _) in enumerate(bad)]
+    good = [wire_items("bad", kind, step_messages(fleet, 1, stamp=0.02)[kind], at + 100 + j, batched=True,
+                       columns=True)[0] for j, kind in enumerate(KINDS)]  # fmt: skip
+    stream = io.BytesIO()
+    recording = FleetRecording(stream, fleet, clock="lockstep", derived_rate=0.0)
+    recording.write([*items[:5], *good[:1], *items[5:], *good[1:]])
+    recording.finish()
+    assert recording.counters.snapshot()["rejected"] == Counter(reason for _, _, reason in bad)
+    assert recording.recorded_counts() == {"odom": 3, "reference": 3, "cmd": 3}
+    path = tmp_path / "bad.mcap"
+    path.write_bytes(stream.getvalue())
+    assert_valid_mcap(path)
+    with McapLog(path) as log:
+        rejected = [m for m in log.messages(["zentrack/bad/@rejected"])]
+        assert [(r.message.data.count(b'"reason"'), r.message.log_time) for r in rejected] == [
+            (1, t) for t, _, _ in items
+        ]
+        raw = {c.topic: c.message_encoding for c in log.raw_channels()}
+        assert raw == {k: "cdr" for _, k, _ in good}  # garbage opened no channel, on no new key either
+        assert [m.message.data for m in log.messages(list(raw))] == [p for _, _, p in good]
+
+
+def test_the_log_tools_read_a_columnar_recording_as_a_json_one(tmp_path: Path) -> None:
+    """read_streams (what report and check read) and process replay give the same on both batch wires."""
+    fleet = generated_fleet(robots=3, path="mixed", name="tools")
+    wire = {"r0": True, "r1": True, "r2": False}
+    results = []
+    for columns in (False, True):
+        path = tmp_path / f"tools-{columns}.mcap"
+        path.write_bytes(_record(fleet, "lockstep", traffic(fleet, "lockstep", wire, steps=20, columns=columns)))
+        with McapLog(path) as log:
+            assert log.robots() == ["r0", "r1", "r2"]
+            streams = read_streams(log)
+        check = process_replay(streams, fleet, clock="lockstep")
+        results.append(({rid: (s.odometry, s.references, s.commands) for rid, s in streams.items()},
+                        {rid: (c.steps, c.unanswered) for rid, c in check.robots.items()}))  # fmt: skip
+    assert results[0] == results[1]
+    assert results[1][1]["r0"][0] > 0
