@@ -23,10 +23,12 @@ from typing import Any
 
 import jsonschema
 import msgspec
+import numpy as np
 import pytest
 from log_helpers import step_messages, wire_items
 from mcap.reader import make_reader
 
+from zentrack.schemas import columnar
 from zentrack.schemas.errors import ZentrackError
 from zentrack.schemas.fleet import FleetConfig, default_fleet, generated_fleet
 from zentrack.schemas.messages import Odometry, OdometryBatch, ReferencePosture, RobotStatus
@@ -34,6 +36,7 @@ from zentrack.services.logs.foxglove import LOG_INFO, LOG_WARNING
 from zentrack.services.logs.layout import foxglove_schema
 from zentrack.services.recorder.logic import FleetRecording
 from zentrack.services.runtime.counters import Counters
+from zentrack.services.runtime.inbox import BatchInbox
 from zentrack.services.viewer.address import parse_address, urls
 from zentrack.services.viewer.intake import Intake
 from zentrack.services.viewer.layout import layout_text
@@ -309,3 +312,39 @@ def test_a_taken_port_is_an_error_that_says_so() -> None:
             FoxgloveSink("view", host="127.0.0.1", port=first.port)
     finally:
         first.close()
+
+
+class _ColumnarBatchInbox(BatchInbox):
+    """A ``BatchInbox`` that hands a columnar payload on as the ``columnar.Columns`` it decodes to (as the
+    services' inbox does on the columnar wire), a JSON one as before."""
+
+    def decode(self, key: str, payload: bytes) -> Any | None:
+        if not columnar.is_columnar(payload):
+            return super().decode(key, payload)
+        try:
+            return columnar.decode(columnar.COLUMNAR_KINDS[self.topic.kind], payload)
+        except columnar.ColumnarError as exc:
+            self.counters.reject(exc.reason, f"{key}: {exc}")
+            return None
+
+
+def test_the_intake_takes_a_batch_that_decodes_to_columns() -> None:
+    """A batch entry that is a ``Columns`` (``is_columns``): the fleet's robots are taken, a stranger counted."""
+    config = fleet(2)
+    logic = ViewerLogic(config)
+    counters = Counters()
+    intake = Intake(logic, counters, [r.id for r in config.robots])
+    intake._batch_inboxes = {  # the inbox the viewer is given on the columnar wire
+        t: _ColumnarBatchInbox(t, inbox.items, fleet_robots={"r0", "r1"}) for t, inbox in intake._batch_inboxes.items()
+    }
+    ids = ("r0", "ghost", "r1")
+    payload = columnar.encode(
+        columnar.ODOMETRY_COLUMNS, "robot-sim", columnar.join_ids(ids), np.array([7, 7, 7]),
+        (np.full(3, 100.0), np.array([1.0, 2.0, 3.0]), np.zeros(3), np.full(3, 0.5), np.full(3, 0.3), np.zeros(3)),
+    )  # fmt: skip
+    intake.put("zentrack/view/@batch/odom/robot-sim", payload, NOW)
+    assert intake.drain() == 2
+    r0, r1 = logic.robots["r0"].odometry, logic.robots["r1"].odometry
+    assert r0 is not None and r1 is not None and (r0.x, r1.x, r1.seq) == (1.0, 3.0, 7)
+    assert counters.snapshot()["rejected"] == {"unknown_robot": 1}
+    assert counters.snapshot()["received"] == 3

@@ -17,6 +17,10 @@ import threading
 from collections.abc import Collection
 from typing import Any
 
+import numpy as np
+
+from zentrack.schemas import columnar
+from zentrack.schemas.columnar import Columns, join_ids
 from zentrack.schemas.topics import BATCH_TOPICS, STATUS, TOPICS, parse_batch_key, parse_key
 from zentrack.services.runtime.counters import Counters
 from zentrack.services.runtime.inbox import BatchInbox, Inbox
@@ -30,6 +34,8 @@ class Intake:
         self.logic = logic
         self.counters = counters
         fleet = frozenset(robots)  # a set: each item of a 1,000-robot batch is looked up in it
+        self._fleet = fleet
+        self._places: dict[bytes, np.ndarray] = {}
         self._inboxes = {t: Inbox[Any](t, counters, accept=fleet) for t in TOPICS}
         self._batch_inboxes = {t: BatchInbox(t, self._inboxes[t.item], fleet_robots=fleet) for t in BATCH_TOPICS}
         self._lock = threading.Lock()  # Zenoh calls put from several threads; drain swaps the dict under it
@@ -50,6 +56,36 @@ class Intake:
             if key in self._latest:
                 self.replaced += 1
             self._latest[key] = (receive_ns, payload)
+
+    def _items(self, inbox: BatchInbox, batch: Any) -> list[Any]:
+        """The messages of a decoded batch for the fleet's robots, counted: a JSON batch's items, a list of
+        items, or a columnar batch (``columnar.Columns``), whose robots are picked with numpy before any
+        per-robot message is made (the viewer's logic takes messages; only the fleet's become one)."""
+        if getattr(batch, "is_columns", False):
+            columns: Columns = batch
+            self.counters.count_received(len(columns))
+            known = self._known_places(columns)
+            if len(known) < len(columns):
+                strangers = sorted(set(columns.robot_ids) - self._fleet)
+                self.counters.reject("unknown_robot", f"batch from {columns.sender}: robots {strangers[:5]!r}")
+                ids = tuple(columns.robot_ids[i] for i in known.tolist())
+                columns = columns.take(known, ids, join_ids(ids))
+            return columnar.to_items(columns)
+        if isinstance(batch, list):
+            self.counters.count_received(len(batch))
+            return batch
+        self.counters.count_received(len(batch.items))
+        return inbox.accepted(batch)
+
+    def _known_places(self, columns: Columns) -> np.ndarray:
+        """The positions of ``columns``' robots that are the fleet's, remembered by id list (a sender repeats it)."""
+        known = self._places.get(columns.ids_key)
+        if known is None:
+            known = np.array([i for i, rid in enumerate(columns.robot_ids) if rid in self._fleet], dtype=np.intp)
+            if len(self._places) >= 64:
+                self._places.clear()
+            self._places[columns.ids_key] = known
+        return known
 
     def drain(self) -> int:
         """Decode the newest payload of each key into the logic; the robot messages taken."""
@@ -73,8 +109,7 @@ class Intake:
             if batch is None:
                 self.counters.count_received()
                 continue
-            self.counters.count_received(len(batch.items))
-            items = inbox.accepted(batch)
+            items = self._items(inbox, batch)
             self.logic.take(parsed_batch[2].kind, items, batched=True, receive_ns=receive_ns)
             taken += len(items)
         return taken
