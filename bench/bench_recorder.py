@@ -25,7 +25,8 @@ same payloads, each written to a file in a temporary folder:
   stamps; the "recorder write path" rows derive every step
   (``--derived-rate 0``).
 
-The same three are then timed on the **batched wire** (what ``fleet launch``
+The same three are timed on the **columnar wire** (``--wire columns``: the
+same batches as CDR columns, schemas/columnar.py) and on the **batched wire** (what ``fleet launch``
 sends by default): per period one reference batch, one odometry batch and
 one command batch of ``--robots`` items each, the same messages as above, so
 ``robots × rate × 3`` items in ``rate × 3`` payloads a second. For those the
@@ -59,11 +60,14 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from zentrack.schemas.columnar import COLUMNAR_KINDS, join_ids
+from zentrack.schemas.columnar import encode as encode_columns
 from zentrack.schemas.fleet import FleetConfig, generated_fleet
 from zentrack.schemas.messages import (
     AccelerationCommand,
@@ -178,6 +182,34 @@ def batched(work: Workload) -> Workload:
         periods.append(batches)
     robots = len(work.fleet.robots)
     return Workload(work.fleet, periods, publish_ns, work.rate, items_per_message=robots)
+
+
+def columnar_wire(work: Workload) -> Workload:
+    """The same messages on the columnar wire (schemas/columnar.py): per period the same three batches, as CDR
+    columns (what ``--wire columns`` sends), same keys, same receive times."""
+    decoders = {t.kind: msgspec.json.Decoder(t.schema) for t in (ODOMETRY, REFERENCE, COMMAND)}
+    senders = {"reference": "planner", "odom": "robot-sim", "cmd": "controller"}
+    name = work.fleet.name
+    ids = join_ids([r.id for r in work.fleet.robots])
+    periods: list[list[Item]] = []
+    publish_ns: dict[int, int] = {}
+    for period in work.periods:
+        base = period[0][0]
+        by_kind: dict[str, list[Any]] = {}
+        for _, key, payload in period:
+            kind = key.rsplit("/", 1)[1]
+            by_kind.setdefault(kind, []).append(decoders[kind].decode(payload))
+        batches: list[Item] = []
+        for j, topic in enumerate((REFERENCE_BATCH, ODOMETRY_BATCH, COMMAND_BATCH)):
+            items = by_kind[topic.kind]
+            kind = COLUMNAR_KINDS[topic.kind]
+            seq = np.array([m.seq for m in items], dtype=np.int64)
+            values = tuple(np.array([getattr(m, f) for m in items]) for f in kind.fields)
+            payload = encode_columns(kind, senders[topic.kind], ids, seq, values)
+            publish_ns[id(payload)] = to_nanoseconds(items[0].stamp)
+            batches.append((base + j * 1_000_000, topic.key(name, senders[topic.kind]), payload))
+        periods.append(batches)
+    return Workload(work.fleet, periods, publish_ns, work.rate, items_per_message=len(work.fleet.robots))
 
 
 def _topic_of(key: str) -> Topic | BatchTopic:
@@ -311,6 +343,7 @@ def main(argv: list[str] | None = None) -> int:
     needed = args.robots * args.rate * 3
     work = workload(args.robots, args.rate, args.seconds)
     wire = batched(work)
+    cols = columnar_wire(work)
     timed = best_of(
         args.repeats,
         {
@@ -320,6 +353,9 @@ def main(argv: list[str] | None = None) -> int:
             "batch_recorder": recorder(wire, derived=True),
             "batch_recorder_rate": recorder(wire, derived=True, derived_rate=args.derived_rate),
             "batch_raw_only": recorder(wire, derived=False),
+            "cols_recorder": recorder(cols, derived=True),
+            "cols_recorder_rate": recorder(cols, derived=True, derived_rate=args.derived_rate),
+            "cols_raw_only": recorder(cols, derived=False),
         },
     )  # fmt: skip
     callback = zenoh_callback_cost()
@@ -337,6 +373,9 @@ def main(argv: list[str] | None = None) -> int:
         ("batched: recorder write path", wire, timed["batch_recorder"], True),
         ("batched: recorder, raw channels only", wire, timed["batch_raw_only"], True),
         (f"batched: recorder, derived at {args.derived_rate:g} Hz", wire, timed["batch_recorder_rate"], True),
+        ("columnar: recorder write path", cols, timed["cols_recorder"], True),
+        ("columnar: recorder, raw channels only", cols, timed["cols_raw_only"], True),
+        (f"columnar: recorder, derived at {args.derived_rate:g} Hz", cols, timed["cols_recorder_rate"], True),
     ]
     rows = []
     for name, load, timing, sustained in runs:
@@ -351,7 +390,8 @@ def main(argv: list[str] | None = None) -> int:
     service_raw_only = None if callback is None else 1.0 / (1.0 / raw_only_rate + callback)
     print(f"{args.robots} robots x {args.rate:g} Hz x 3 topics = {needed:,.0f} msg/s needed; "
           f"{work.messages:,} messages ({work.payload_bytes / 1e6:.1f} MB of JSON) over {args.seconds:g} s "
-          f"of traffic, or {wire.messages:,} batches ({wire.payload_bytes / 1e6:.1f} MB); "
+          f"of traffic, or {wire.messages:,} batches ({wire.payload_bytes / 1e6:.1f} MB of JSON, "
+          f"{cols.payload_bytes / 1e6:.1f} MB columnar); "
           f"best of {args.repeats}")  # fmt: skip
     print(f"{'':46s} {'msg/s':>11s} {'items/s':>11s} {'items/CPU-s':>11s} {'x needed':>9s} {'records':>10s} "
           f"{'file MB':>8s}")  # fmt: skip
@@ -372,6 +412,9 @@ def main(argv: list[str] | None = None) -> int:
     robot_steps = args.robots * len(work.periods)
     rate_label = f"{args.derived_rate:g} Hz"
     headroom_rows = [
+        ("columnar", "every step", "columnar: recorder write path", "cols_recorder"),
+        ("columnar", rate_label, f"columnar: recorder, derived at {args.derived_rate:g} Hz", "cols_recorder_rate"),
+        ("columnar", "none (--no-derived)", "columnar: recorder, raw channels only", "cols_raw_only"),
         ("batched", "every step", "batched: recorder write path", "batch_recorder"),
         ("batched", rate_label, f"batched: recorder, derived at {args.derived_rate:g} Hz", "batch_recorder_rate"),
         ("batched", "none (--no-derived)", "batched: recorder, raw channels only", "batch_raw_only"),
@@ -392,6 +435,9 @@ def main(argv: list[str] | None = None) -> int:
     result = {
         "bench": "recorder",
         "derived_rate_hz": args.derived_rate,
+        "headroom_columnar_every_step": round(headroom["cols_recorder"], 2),
+        "headroom_columnar_derived_rate": round(headroom["cols_recorder_rate"], 2),
+        "headroom_columnar_raw_only": round(headroom["cols_raw_only"], 2),
         "headroom_batched_every_step": round(headroom["batch_recorder"], 2),
         "headroom_batched_derived_rate": round(headroom["batch_recorder_rate"], 2),
         "headroom_batched_raw_only": round(headroom["batch_raw_only"], 2),
@@ -427,7 +473,8 @@ def main(argv: list[str] | None = None) -> int:
         "python": platform.python_version(),
         "cpus": os.cpu_count(),
         # Issue 14, target 3: 5x headroom at the derived rate on fleet launch's (batched) wire.
-        "targets_met": headroom["batch_recorder_rate"] >= 5.0,
+        "columnar_payload_mb": round(cols.payload_bytes / 1e6, 2),
+        "targets_met": headroom["batch_recorder_rate"] >= 5.0 and headroom["cols_recorder_rate"] >= 5.0,
     }
     print(json.dumps(result))
     return 0
