@@ -22,12 +22,13 @@ from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import decode_fleet
 from zentrack.services.core.metrics import METRIC_KEYS, METRIC_LABELS, TrackingMetrics
 from zentrack.services.core.run_record import run_metrics
+from zentrack.services.logs.columns import read_columns, run_of, time_origin_of
 from zentrack.services.logs.layout import METADATA_RECORDING
 from zentrack.services.logs.process_replay import DEFAULT_TOLERANCE, process_replay
 from zentrack.services.logs.reader import McapLog
 from zentrack.services.logs.recover import recover
 from zentrack.services.logs.replay import replay, select_topics
-from zentrack.services.logs.streams import read_streams, run_columns, time_origin
+from zentrack.services.logs.streams import read_streams
 from zentrack.services.runtime.transport import ZenohOptions, open_session
 
 app = typer.Typer(help="MCAP recordings: info, replay onto Zenoh, process replay, reports, recovery.",
@@ -287,8 +288,8 @@ def report(
 
     with clear_errors(), McapLog(file) as log:
         fleet = log.fleet()
-        streams = read_streams(log)
-        origin = time_origin(streams, log.clock, epoch=log.epoch, dt=fleet.controller.dt)
+        streams = read_columns(log)  # columns, not a message object per item: a report reads every message
+        origin = time_origin_of(streams, log.clock, epoch=log.epoch, dt=fleet.controller.dt)
         wanted = None if robots is None else {r.strip() for r in robots.split(",") if r.strip()}
         unknown = sorted((wanted or set()) - {r.id for r in fleet.robots})
         if unknown:
@@ -300,7 +301,7 @@ def report(
         for spec in fleet.robots:
             robot = streams.get(spec.id)
             columns = (
-                run_columns(robot, origin=origin, reference_timeout=fleet.services.reference_timeout)
+                run_of(robot, origin=origin, reference_timeout=fleet.services.reference_timeout)
                 if robot is not None
                 else None
             )

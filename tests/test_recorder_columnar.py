@@ -24,12 +24,13 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from zentrack.schemas import columnar
 from zentrack.schemas.columnar import COLUMNAR_KINDS, ODOMETRY_COLUMNS, join_ids
 from zentrack.schemas.fleet import FleetConfig, generated_fleet
+from zentrack.services.logs.columns import read_columns, run_of, time_origin_of
 from zentrack.services.logs.foxglove import FrameTransform, FrameTransforms, Quaternion, Time, Vector3
 from zentrack.services.logs.json_rows import frame_transforms, tracking_errors_batch
 from zentrack.services.logs.messages import TrackingErrors, TrackingErrorsBatch
 from zentrack.services.logs.process_replay import process_replay
 from zentrack.services.logs.reader import McapLog
-from zentrack.services.logs.streams import read_streams
+from zentrack.services.logs.streams import read_streams, run_columns, time_origin
 from zentrack.services.recorder.logic import FleetRecording
 
 pytestmark = pytest.mark.timeout(60)
@@ -229,3 +230,24 @@ def test_the_log_tools_read_a_columnar_recording_as_a_json_one(tmp_path: Path) -
                         {rid: (c.steps, c.unanswered) for rid, c in check.robots.items()}))  # fmt: skip
     assert results[0] == results[1]
     assert results[1][1]["r0"][0] > 0
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "real-time"])
+@pytest.mark.parametrize("columns", [False, True], ids=["json", "columnar"])
+def test_report_columns_rebuild_the_runs_the_message_streams_rebuild(tmp_path: Path, clock: str, columns: bool) -> None:
+    """``log report`` reads columns (logs/columns.py); each robot's run equals the one rebuilt from its messages."""
+    fleet = generated_fleet(robots=3, path="mixed", name="cols")
+    path = tmp_path / "run.mcap"
+    wire = {"r0": True, "r1": True, "r2": False}
+    path.write_bytes(_record(fleet, clock, traffic(fleet, clock, wire, steps=25, columns=columns)))
+    with McapLog(path) as log:
+        streams, by_columns = read_streams(log), read_columns(log)
+    assert sorted(by_columns) == sorted(streams) == ["r0", "r1", "r2"]
+    origin = time_origin(streams, clock, epoch=None, dt=0.02)
+    assert time_origin_of(by_columns, clock, epoch=None, dt=0.02) == origin
+    for rid, robot in streams.items():
+        expected = run_columns(robot, origin=origin, reference_timeout=0.5)
+        got = run_of(by_columns[rid], origin=origin, reference_timeout=0.5)
+        assert expected.keys() == got.keys() and len(got["t"]) > 0
+        for name in expected:
+            np.testing.assert_array_equal(got[name], expected[name], err_msg=name)

@@ -118,18 +118,37 @@ class Robots:
 
 @dataclass(eq=False, slots=True)
 class BatchStep:
-    """A valid batch, read: its robots, its ``seq`` and posture rows (None for commands), and the stamp (ns)
-    and ``seq`` of its first item, the raw message's (an empty batch: its receive time and 0)."""
+    """A valid batch, read: its robots, the stamp (ns) and ``seq`` of its first item, the raw message's (an
+    empty batch: its receive time and 0), and (``posture``) its ``seq`` and posture rows.
+
+    A JSON batch's columns are made from its items only when asked for: at a
+    derived rate most odometry batches need none.
+    """
 
     robots: Robots
-    seq: np.ndarray | None
-    rows: np.ndarray | None
     stamp_ns: int
     first_seq: int
     columnar: bool
+    seq: np.ndarray | None = None
+    rows: np.ndarray | None = None
+    items: list[Any] | None = None
 
     def __len__(self) -> int:
         return len(self.robots.idx)
+
+    def posture(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``seq`` and the (stamp, x, y, theta, v, omega) rows; None for commands (or an empty batch)."""
+        if self.rows is None and self.items:
+            items = self.items
+            self.seq = np.array([m.seq for m in items], dtype=np.int64)
+            # One list per field: numpy reads a list of floats far faster than a list of rows.
+            self.rows = np.column_stack([np.array([getattr(m, f) for m in items], dtype=float) for f in _POSTURE])
+        if self.rows is None or self.seq is None:
+            return None
+        return self.seq, self.rows
+
+
+_POSTURE = ("stamp", "x", "y", "theta", "v", "omega")
 
 
 def stamp_ns(stamp: float) -> int:
@@ -200,13 +219,12 @@ class BatchReader:
         ids = tuple(m.robot_id for m in messages)
         robots = self._robots(ids, ids)
         if not messages:
-            return BatchStep(robots, None, None, receive_ns, 0, False)
+            return BatchStep(robots, receive_ns, 0, False)
         first = messages[0]
-        if route.topic is COMMAND_BATCH:
-            return BatchStep(robots, None, None, stamp_ns(first.stamp), first.seq, False)
-        seq = np.array([m.seq for m in messages], dtype=np.int64)
-        rows = np.array([(m.stamp, m.x, m.y, m.theta, m.v, m.omega) for m in messages], dtype=float)
-        return BatchStep(robots, seq, rows, stamp_ns(first.stamp), first.seq, False)
+        step = BatchStep(robots, stamp_ns(first.stamp), first.seq, False)
+        if route.topic is not COMMAND_BATCH:
+            step.items = messages
+        return step
 
     def _columnar(self, route: BatchRoute, payload: bytes, receive_ns: int) -> BatchStep:
         try:
@@ -217,9 +235,8 @@ class BatchReader:
             raise RefusedError("key_mismatch", f"sender {columns.sender!r}")
         robots = self._robots(columns.ids_key, columns.robot_ids)
         if not len(columns):
-            return BatchStep(robots, None, None, receive_ns, 0, True)
-        first_stamp = stamp_ns(float(columns.values[0][0]))
-        first_seq = int(columns.seq[0])
-        if route.topic is COMMAND_BATCH:
-            return BatchStep(robots, None, None, first_stamp, first_seq, True)
-        return BatchStep(robots, columns.seq, np.column_stack(columns.values), first_stamp, first_seq, True)
+            return BatchStep(robots, receive_ns, 0, True)
+        step = BatchStep(robots, stamp_ns(float(columns.values[0][0])), int(columns.seq[0]), True)
+        if route.topic is not COMMAND_BATCH:
+            step.seq, step.rows = columns.seq, np.column_stack(columns.values)
+        return step

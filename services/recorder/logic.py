@@ -509,8 +509,7 @@ class FleetRecording:
         route.count += len(step)
         self._batched[robots.idx] = True
         kind = route.kind
-        rows, seq = step.rows, step.seq
-        if not kind or rows is None or seq is None:
+        if not kind or not len(step):
             return True
         odometry = kind == ODOMETRY_KIND
         pairing = self._pairing
@@ -518,9 +517,13 @@ class FleetRecording:
             window = step.stamp_ns // self._window_ns
             if not _derives(window, route.window):
                 if not odometry:  # every reference is paired: it may be the one a derived step uses
-                    self._pair_references(robots, seq, rows, receive_ns)
+                    self._pair_references(robots, *step.posture() or (None, None), receive_ns)
                 return True
             route.window = window
+        posture = step.posture()
+        if posture is None:
+            return True
+        seq, rows = posture
         # One FrameTransforms for the whole batch: world -> each robot, or world -> each robot/reference.
         frames = robots.frames if odometry else robots.reference_frames
         data = frame_transforms(receive_ns, frames, rows[:, 1], rows[:, 2], rows[:, 3])
@@ -535,7 +538,11 @@ class FleetRecording:
                 pairing.odometry_one(i, k, tuple(row), receive_ns, stamp_ns(row[0]), True)
         return True
 
-    def _pair_references(self, robots: Robots, seq: np.ndarray, rows: np.ndarray, receive_ns: int) -> None:
+    def _pair_references(
+        self, robots: Robots, seq: np.ndarray | None, rows: np.ndarray | None, receive_ns: int
+    ) -> None:
+        if seq is None or rows is None:
+            return
         if robots.distinct:
             self._pairing.references(robots.idx, seq, rows, receive_ns)
             return

@@ -1,0 +1,144 @@
+"""A recording's streams as numpy columns per robot: what ``log report`` reads, without a Python object per item.
+
+``read_streams`` (streams.py) gives each robot's messages as Structs, which
+``log check`` needs (it feeds them to the controller's logic one by one). A
+report needs only columns, and a 10-minute recording of 1,000 robots holds 90
+million robot messages: here each columnar batch is decoded straight into
+arrays (``columnar.decode``: views of the payload), a JSON batch into arrays
+of its items, and the rows of every kind are grouped by robot with one stable
+sort, so the order received is kept within each robot.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgspec
+import numpy as np
+
+from zentrack.schemas import columnar
+from zentrack.schemas.columnar import COLUMNAR_KINDS
+from zentrack.schemas.topics import (
+    COMMAND,
+    COMMAND_BATCH,
+    ODOMETRY,
+    ODOMETRY_BATCH,
+    REFERENCE,
+    REFERENCE_BATCH,
+    parse_batch_key,
+    parse_key,
+)
+from zentrack.services.core.run_record import Columns, RunColumns, robot_run_columns
+from zentrack.services.logs.reader import McapLog
+
+FIELDS = {kind: COLUMNAR_KINDS[kind].fields for kind in ("odom", "reference", "cmd")}
+"""The float fields of each kind, in the order of the columnar wire (``seq`` and ``log_time`` besides)."""
+
+
+@dataclass
+class _Gathered:
+    """One kind's rows from every channel, in the order received: robot ids (by message), columns."""
+
+    robots: list[np.ndarray] = field(default_factory=list)
+    seq: list[np.ndarray] = field(default_factory=list)
+    log_time: list[np.ndarray] = field(default_factory=list)
+    values: list[list[np.ndarray]] = field(default_factory=list)
+
+
+@dataclass
+class RobotColumns:
+    """One robot's odometry, references and commands as columns (``seq``, ``log_time``, the fields)."""
+
+    odometry: Columns
+    references: Columns
+    commands: Columns
+
+
+def read_columns(log: McapLog, robots: Iterable[str] | None = None) -> dict[str, RobotColumns]:
+    """Every robot's streams of ``log`` as columns, per-robot keys and batches (either wire) alike."""
+    wanted = None if robots is None else set(robots)
+    names: dict[str, int] = {}  # robot id -> its number here
+
+    def number(ids: tuple[str, ...]) -> np.ndarray:
+        return np.array([names.setdefault(rid, len(names)) for rid in ids], dtype=np.int64)
+
+    topics, batch_topics = (ODOMETRY, REFERENCE, COMMAND), (ODOMETRY_BATCH, REFERENCE_BATCH, COMMAND_BATCH)
+    decoders: dict[str, msgspec.json.Decoder[Any]] = {t.kind: msgspec.json.Decoder(t.schema) for t in topics}
+    batch_decoders: dict[str, msgspec.json.Decoder[Any]] = {
+        t.kind: msgspec.json.Decoder(t.schema) for t in batch_topics
+    }
+    channels: dict[str, tuple[str, bool]] = {}  # topic -> kind, batch or not
+    for channel in log.raw_channels():
+        parsed = parse_key(channel.topic)
+        if parsed is not None:
+            if parsed[2].kind in decoders and (wanted is None or parsed[1] in wanted):
+                channels[channel.topic] = (parsed[2].kind, False)
+        elif (batch_key := parse_batch_key(channel.topic)) is not None and batch_key[2].kind in batch_decoders:
+            channels[channel.topic] = (batch_key[2].kind, True)
+    gathered = {kind: _Gathered() for kind in FIELDS}
+    ids_numbers: dict[bytes, np.ndarray] = {}
+    for item in log.messages(channels):
+        kind, batched = channels[item.channel.topic]
+        data, fields = item.message.data, FIELDS[kind]
+        if item.channel.message_encoding == columnar.MESSAGE_ENCODING:
+            decoded = columnar.decode(COLUMNAR_KINDS[kind], data)
+            places = ids_numbers.get(decoded.ids_key)
+            if places is None:
+                places = ids_numbers[decoded.ids_key] = number(decoded.robot_ids)
+            seq, values = decoded.seq, list(decoded.values)
+        else:
+            messages = batch_decoders[kind].decode(data).items if batched else [decoders[kind].decode(data)]
+            places = number(tuple(m.robot_id for m in messages))
+            seq = np.array([m.seq for m in messages], dtype=np.int64)
+            values = [np.array([getattr(m, f) for m in messages], dtype=float) for f in fields]
+        rows = gathered[kind]
+        rows.robots.append(places)
+        rows.seq.append(seq)
+        rows.log_time.append(np.full(len(seq), item.message.log_time, dtype=np.int64))
+        rows.values.append(values)
+    ids = list(names)
+    per_kind = {kind: _by_robot(rows, FIELDS[kind], len(ids)) for kind, rows in gathered.items()}
+    out: dict[str, RobotColumns] = {}
+    for number_of, rid in enumerate(ids):
+        if wanted is not None and rid not in wanted:
+            continue
+        out[rid] = RobotColumns(*(per_kind[kind][number_of] for kind in ("odom", "reference", "cmd")))
+    return out
+
+
+def _by_robot(rows: _Gathered, fields: tuple[str, ...], robots: int) -> list[Columns]:
+    """Each robot's columns of one kind, in the order received."""
+    if not rows.seq:
+        empty: Columns = {"seq": np.zeros(0, dtype=np.int64), "log_time": np.zeros(0, dtype=np.int64),
+                          **{f: np.zeros(0) for f in fields}}  # fmt: skip
+        return [empty] * robots
+    robot = np.concatenate(rows.robots)
+    order = np.argsort(robot, kind="stable")  # stable: each robot's rows stay in the order received
+    bounds = np.searchsorted(robot[order], np.arange(robots + 1))
+    columns: Columns = {"seq": np.concatenate(rows.seq)[order], "log_time": np.concatenate(rows.log_time)[order]}
+    for j, name in enumerate(fields):
+        columns[name] = np.concatenate([v[j] for v in rows.values])[order]
+    return [{k: c[bounds[i] : bounds[i + 1]] for k, c in columns.items()} for i in range(robots)]
+
+
+def run_of(robot: RobotColumns, *, origin: float, reference_timeout: float) -> RunColumns:
+    """A robot's run rebuilt from its columns, as ``streams.run_columns`` rebuilds it from its messages."""
+    return robot_run_columns(robot.odometry, robot.references, robot.commands, time_origin=origin,
+                             reference_timeout=reference_timeout)  # fmt: skip
+
+
+def time_origin_of(robots: dict[str, RobotColumns], clock: str, *, epoch: float | None, dt: float) -> float:
+    """``streams.time_origin`` from columns: 0 in lockstep, else the epoch, else inferred from the odometry."""
+    if clock == "lockstep":
+        return 0.0
+    if epoch is not None:
+        return epoch
+    firsts = []
+    for robot in robots.values():
+        odometry = robot.odometry
+        if len(odometry["seq"]):
+            i = int(np.argmin(odometry["seq"]))
+            firsts.append(float(odometry["stamp"][i]) - int(odometry["seq"][i]) * dt)
+    return min(firsts, default=0.0)
