@@ -202,10 +202,10 @@ def columnar_wire(work: Workload) -> Workload:
         batches: list[Item] = []
         for j, topic in enumerate((REFERENCE_BATCH, ODOMETRY_BATCH, COMMAND_BATCH)):
             items = by_kind[topic.kind]
-            kind = COLUMNAR_KINDS[topic.kind]
+            columns = COLUMNAR_KINDS[topic.kind]
             seq = np.array([m.seq for m in items], dtype=np.int64)
-            values = tuple(np.array([getattr(m, f) for m in items]) for f in kind.fields)
-            payload = encode_columns(kind, senders[topic.kind], ids, seq, values)
+            values = tuple(np.array([getattr(m, f) for m in items]) for f in columns.fields)
+            payload = encode_columns(columns, senders[topic.kind], ids, seq, values)
             publish_ns[id(payload)] = to_nanoseconds(items[0].stamp)
             batches.append((base + j * 1_000_000, topic.key(name, senders[topic.kind]), payload))
         periods.append(batches)

@@ -517,7 +517,8 @@ class FleetRecording:
             window = step.stamp_ns // self._window_ns
             if not _derives(window, route.window):
                 if not odometry:  # every reference is paired: it may be the one a derived step uses
-                    self._pair_references(robots, *step.posture() or (None, None), receive_ns)
+                    seq, rows = step.posture() or (None, None)
+                    self._pair_references(robots, seq, rows, receive_ns)
                 return True
             route.window = window
         posture = step.posture()
