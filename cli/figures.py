@@ -71,12 +71,29 @@ def plot_tracking(
     return out
 
 
+FLEET_POINTS = 2000
+"""Points per line of the fleet figure, at most."""
+
+
+def _thinned(values: Array) -> Array:
+    step = -(-len(values) // FLEET_POINTS)
+    if step <= 1:
+        return values
+    return np.append(values[::step], values[-1:])
+
+
 def plot_fleet_paths(robots: Sequence[tuple[str, Mapping[str, Array]]], *, title: str, out: Path) -> Path:
-    """Every robot's path against its reference, on one set of axes."""
+    """Every robot's path against its reference, on one set of axes.
+
+    Each line is drawn from at most ``FLEET_POINTS`` of its points (evenly
+    spaced, the last kept): on a figure 9 inches wide a thousand robots'
+    30,000 steps each would cost matplotlib most of a minute and look the same.
+    """
     fig, ax = plt.subplots(figsize=(9, 8), constrained_layout=True)
     for robot_id, c in robots:
-        (line,) = ax.plot(np.ravel(c["x"]), np.ravel(c["y"]), "-", lw=1.2, label=robot_id)
-        ax.plot(np.ravel(c["x_ref"]), np.ravel(c["y_ref"]), ":", color=line.get_color(), lw=0.8)
+        x, y, x_ref, y_ref = (_thinned(np.ravel(c[k])) for k in ("x", "y", "x_ref", "y_ref"))
+        (line,) = ax.plot(x, y, "-", lw=1.2, label=robot_id)
+        ax.plot(x_ref, y_ref, ":", color=line.get_color(), lw=0.8)
     ax.set(xlabel="x (m)", ylabel="y (m)", title=title)
     ax.set_aspect("equal", adjustable="datalim")
     if len(robots) <= 20:

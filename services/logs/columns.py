@@ -114,6 +114,19 @@ def _by_robot(rows: _Gathered, fields: tuple[str, ...], robots: int) -> list[Col
         empty: Columns = {"seq": np.zeros(0, dtype=np.int64), "log_time": np.zeros(0, dtype=np.int64),
                           **{f: np.zeros(0) for f in fields}}  # fmt: skip
         return [empty] * robots
+    first = rows.robots[0]
+    if all(places is first for places in rows.robots) and len(set(first.tolist())) == len(first):
+        # Every message of this kind had the same robots in the same order (one sender's batches, the usual
+        # case): each robot's rows are one column of a (messages, robots) table, no sort needed.
+        table: Columns = {"seq": np.stack(rows.seq), "log_time": np.stack(rows.log_time)}
+        for j, name in enumerate(fields):
+            table[name] = np.stack([v[j] for v in rows.values])
+        out: list[Columns] = [{} for _ in range(robots)]
+        for k, c in table.items():
+            for column, number in enumerate(first.tolist()):
+                out[number][k] = c[:, column]  # a strided view: a transposed copy costs more than its reads
+        empty = {k: c[:0, 0] if c.shape[1] else np.zeros(0, dtype=c.dtype) for k, c in table.items()}
+        return [o or dict(empty) for o in out]
     robot = np.concatenate(rows.robots)
     order = np.argsort(robot, kind="stable")  # stable: each robot's rows stay in the order received
     bounds = np.searchsorted(robot[order], np.arange(robots + 1))
