@@ -251,3 +251,23 @@ def test_report_columns_rebuild_the_runs_the_message_streams_rebuild(tmp_path: P
         assert expected.keys() == got.keys() and len(got["t"]) > 0
         for name in expected:
             np.testing.assert_array_equal(got[name], expected[name], err_msg=name)
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "real-time"])
+@pytest.mark.parametrize("batched", [False, True])
+def test_a_seq_beyond_64_bits_is_recorded_and_nothing_is_derived_from_it(clock: str, batched: bool) -> None:
+    """The protocol sets no upper bound on ``seq``; the pairing's columns are int64: such a step is recorded."""
+    fleet = generated_fleet(robots=2, path="line", name="big")
+    items: list[Item] = []
+    for k, seq in enumerate((0, 2**70, 1)):
+        messages = step_messages(fleet, k, stamp=0.02 * k if clock == "lockstep" else 1.7e9 + 0.02 * k)
+        for j, kind in enumerate(KINDS):
+            changed = [msgspec.structs.replace(m, seq=seq) for m in messages[kind]]  # type: ignore[type-var]
+            items += wire_items("big", kind, changed, 1_000_000 * (3 * k + j), batched=batched)
+    stream = io.BytesIO()
+    recording = FleetRecording(stream, fleet, clock=clock, derived_rate=0.0)  # type: ignore[arg-type]
+    recording.write(items)
+    recording.finish()
+    assert recording.recorded_counts() == {kind: 6 for kind in KINDS}
+    errors = [m for _, c, m in make_reader(io.BytesIO(stream.getvalue())).iter_messages() if c.topic.endswith("errors")]
+    assert len(errors) == (2 if batched else 4)  # steps 0 and 1: one message each batched, one per robot otherwise

@@ -23,6 +23,7 @@ from zentrack.schemas import columnar
 from zentrack.schemas.columnar import ColumnarError, ColumnarKind
 from zentrack.schemas.messages import BAD_ROBOT_ID, is_valid_name
 from zentrack.schemas.topics import COMMAND_BATCH, BatchTopic
+from zentrack.services.recorder.pairing import MAX_SEQ
 from zentrack.services.runtime.counters import classify_rejection
 
 _NO_WINDOW = -(1 << 62)
@@ -140,7 +141,11 @@ class BatchStep:
         """``seq`` and the (stamp, x, y, theta, v, omega) rows; None for commands (or an empty batch)."""
         if self.rows is None and self.items:
             items = self.items
-            self.seq = np.array([m.seq for m in items], dtype=np.int64)
+            seqs = [m.seq for m in items]
+            if max(seqs) > MAX_SEQ:
+                self.items = None  # a step numbered beyond int64: recorded, nothing derived (pairing.MAX_SEQ)
+                return None
+            self.seq = np.array(seqs, dtype=np.int64)
             # One list per field: numpy reads a list of floats far faster than a list of rows.
             self.rows = np.column_stack([np.array([getattr(m, f) for m in items], dtype=float) for f in _POSTURE])
         if self.rows is None or self.seq is None:

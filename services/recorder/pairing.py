@@ -33,6 +33,10 @@ ODOMETRY = 4
 
 Row = tuple[float, float, float, float, float, float]
 
+MAX_SEQ = (1 << 63) - 1
+"""The largest ``seq`` paired. The protocol bounds ``seq`` below only; a step numbered beyond int64 (no
+fleet counts that far) is recorded, but no errors are derived for it."""
+
 
 @dataclass(frozen=True, slots=True)
 class Pairs:
@@ -130,6 +134,8 @@ class PairingTable:
 
     def odometry_one(self, i: int, seq: int, odometry: tuple[float, float, float, float], receive_ns: int,
                      stamp_ns: int, batched: bool) -> None:  # fmt: skip
+        if seq > MAX_SEQ:
+            return
         if self.lockstep:
             s = seq % WINDOW
             if self.paired_seq[i, s] == seq:
@@ -155,6 +161,8 @@ class PairingTable:
         self.waiting_batched[at] = batched
 
     def reference_one(self, i: int, seq: int, row: Row, receive_ns: int) -> None:
+        if seq > MAX_SEQ:
+            return
         if self.lockstep:
             self.reference[i] = row
             self.has_reference[i] = True
