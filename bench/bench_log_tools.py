@@ -24,11 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
-from zentrack.schemas.columnar import COMMAND_COLUMNS, ODOMETRY_COLUMNS, REFERENCE_COLUMNS, encode, join_ids
+from zentrack.schemas.columnar import COMMAND_COLUMNS, ODOMETRY_COLUMNS, REFERENCE_COLUMNS, join_ids
 from zentrack.schemas.fleet import encode_fleet, generated_fleet
 from zentrack.schemas.topics import COMMAND_BATCH, ODOMETRY_BATCH, REFERENCE_BATCH
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
 from zentrack.services.recorder.logic import FleetRecording
+from zentrack.services.runtime.columnar import encode
 
 
 def record(path: Path, robots: int, seconds: float, rate: float) -> tuple[float, int, str]:

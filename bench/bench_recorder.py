@@ -67,7 +67,6 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from zentrack.schemas.columnar import COLUMNAR_KINDS, join_ids
-from zentrack.schemas.columnar import encode as encode_columns
 from zentrack.schemas.fleet import FleetConfig, generated_fleet
 from zentrack.schemas.messages import (
     AccelerationCommand,
@@ -92,6 +91,7 @@ from zentrack.schemas.topics import (
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
 from zentrack.services.logs.layout import DEFAULT_CHUNK_SIZE, to_nanoseconds, topic_schema
 from zentrack.services.recorder.logic import DEFAULT_DERIVED_RATE, FleetRecording
+from zentrack.services.runtime.columnar import encode as encode_columns
 
 Item = tuple[int, str, bytes]
 

@@ -17,7 +17,6 @@ from mcap.records import Chunk, MessageIndex
 from mcap.stream_reader import StreamReader
 
 from zentrack.schemas.columnar import COLUMNAR_KINDS, join_ids
-from zentrack.schemas.columnar import encode as encode_columns
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import (
     AccelerationCommand,
@@ -27,6 +26,7 @@ from zentrack.schemas.messages import (
     ReferenceBatch,
     ReferencePosture,
 )
+from zentrack.services.runtime.columnar import encode as encode_columns
 
 FOOTER_AND_MAGIC = 29 + 8
 

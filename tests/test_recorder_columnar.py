@@ -21,7 +21,6 @@ from log_helpers import KINDS, SENDERS, Item, assert_valid_mcap, columnar_batch,
 from mcap.reader import make_reader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from zentrack.schemas import columnar
 from zentrack.schemas.columnar import COLUMNAR_KINDS, ODOMETRY_COLUMNS, join_ids
 from zentrack.schemas.fleet import FleetConfig, generated_fleet
 from zentrack.services.logs.columns import read_columns, run_of, time_origin_of
@@ -32,6 +31,7 @@ from zentrack.services.logs.process_replay import process_replay
 from zentrack.services.logs.reader import McapLog
 from zentrack.services.logs.streams import read_streams, run_columns, time_origin
 from zentrack.services.recorder.logic import FleetRecording
+from zentrack.services.runtime import columnar
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -170,8 +170,8 @@ def _bad_columnar(fleet: FleetConfig) -> list[tuple[str, bytes, str]]:
     return [
         (odom, good[:-5], "malformed"),
         (odom, good + b"\x00" * 8, "malformed"),
-        (odom, b"\x00\x01", "malformed"),
-        (odom, b"\x00\x00\x00\x00" + good[4:], "malformed"),  # big-endian CDR is not ours
+        (odom, b"\x00\x01", "not_json"),  # not the encapsulation: read as JSON, which it is not either
+        (odom, b"\x00\x00\x00\x00" + good[4:], "not_json"),  # big-endian CDR is not ours
         (odom, bytes(wrong_version), "unsupported_version"),
         (odom, columnar.encode(ODOMETRY_COLUMNS, "robot sim", ids, np.arange(3), (zeros,) * 6), "bad_sender"),
         (odom, columnar.encode(ODOMETRY_COLUMNS, "robot-sim", b"r0,r 1,r2", np.arange(3), (zeros,) * 6),

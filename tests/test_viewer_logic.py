@@ -28,13 +28,13 @@ import pytest
 from log_helpers import step_messages, wire_items
 from mcap.reader import make_reader
 
-from zentrack.schemas import columnar
 from zentrack.schemas.errors import ZentrackError
 from zentrack.schemas.fleet import FleetConfig, default_fleet, generated_fleet
 from zentrack.schemas.messages import Odometry, OdometryBatch, ReferencePosture, RobotStatus
 from zentrack.services.logs.foxglove import LOG_INFO, LOG_WARNING
 from zentrack.services.logs.layout import foxglove_schema
 from zentrack.services.recorder.logic import FleetRecording
+from zentrack.services.runtime import columnar
 from zentrack.services.runtime.counters import Counters
 from zentrack.services.runtime.inbox import BatchInbox
 from zentrack.services.viewer.address import parse_address, urls

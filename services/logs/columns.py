@@ -18,7 +18,6 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from zentrack.schemas import columnar
 from zentrack.schemas.columnar import COLUMNAR_KINDS
 from zentrack.schemas.topics import (
     COMMAND,
@@ -32,6 +31,7 @@ from zentrack.schemas.topics import (
 )
 from zentrack.services.core.run_record import Columns, RunColumns, robot_run_columns
 from zentrack.services.logs.reader import McapLog
+from zentrack.services.runtime import columnar
 
 FIELDS = {kind: COLUMNAR_KINDS[kind].fields for kind in ("odom", "reference", "cmd")}
 """The float fields of each kind, in the order of the columnar wire (``seq`` and ``log_time`` besides)."""

@@ -9,9 +9,9 @@ from dataclasses import dataclass
 
 import zenoh
 
-from zentrack.schemas import columnar
 from zentrack.schemas.errors import ConfigError
 from zentrack.services.logs.reader import McapLog
+from zentrack.services.runtime import columnar
 from zentrack.services.runtime.transport import JSON
 
 CDR = zenoh.Encoding.APPLICATION_CDR

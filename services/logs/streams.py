@@ -16,7 +16,6 @@ from typing import Any
 
 import msgspec
 
-from zentrack.schemas import columnar
 from zentrack.schemas.columnar import COLUMNAR_KINDS
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
 from zentrack.schemas.topics import (
@@ -31,6 +30,7 @@ from zentrack.schemas.topics import (
 )
 from zentrack.services.core.run_record import RunColumns, robot_run
 from zentrack.services.logs.reader import McapLog
+from zentrack.services.runtime import columnar
 
 
 @dataclass

@@ -19,11 +19,11 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from zentrack.schemas import columnar
 from zentrack.schemas.columnar import ColumnarError, ColumnarKind
 from zentrack.schemas.messages import BAD_ROBOT_ID, is_valid_name
 from zentrack.schemas.topics import COMMAND_BATCH, BatchTopic
 from zentrack.services.recorder.pairing import MAX_SEQ
+from zentrack.services.runtime import columnar
 from zentrack.services.runtime.counters import classify_rejection
 
 _NO_WINDOW = -(1 << 62)

@@ -54,7 +54,6 @@ from typing import IO, Any
 import msgspec
 import numpy as np
 
-from zentrack.schemas import columnar
 from zentrack.schemas.columnar import COLUMNAR_KINDS
 from zentrack.schemas.fleet import FleetConfig, encode_fleet
 from zentrack.schemas.messages import SCHEMA_VERSION
@@ -134,6 +133,7 @@ from zentrack.services.recorder.batches import (
     stamps_ns,
 )
 from zentrack.services.recorder.pairing import PairingTable
+from zentrack.services.runtime import columnar
 from zentrack.services.runtime.counters import Counters, classify_rejection
 
 log = logging.getLogger("zentrack.recorder")

@@ -11,13 +11,18 @@ import msgspec
 import numpy as np
 
 from zentrack.schemas.columnar import (
+    COLUMNAR_KINDS,
     COMMAND_COLUMNS,
     ENCAPSULATION,
+    MESSAGE_ENCODING,
     ODOMETRY_COLUMNS,
     REFERENCE_COLUMNS,
+    SCHEMA_ENCODING,
     VERSION,
     ColumnarError,
     ColumnarKind,
+    is_columnar,
+    join_ids,
 )
 from zentrack.schemas.messages import (
     MAX_BATCH_ITEMS,
@@ -29,6 +34,12 @@ from zentrack.schemas.messages import (
     ReferencePosture,
     is_valid_name,
 )
+
+__all__ = [  # the format's names too, so that a reader needs one module
+    "COLUMNAR_KINDS", "COMMAND_COLUMNS", "MESSAGE_ENCODING", "ODOMETRY_COLUMNS", "REFERENCE_COLUMNS",
+    "SCHEMA_ENCODING", "VERSION", "ColumnarError", "ColumnarKind", "Columns", "decode", "encode",
+    "encode_columns", "first_item", "is_columnar", "join_ids", "to_batch", "to_items",
+]  # fmt: skip
 
 _U32 = struct.Struct("<I")
 _MAX_IDS_BYTES = MAX_BATCH_ITEMS * 65

@@ -19,9 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from zentrack.schemas import columnar
-from zentrack.schemas.columnar import Columns, join_ids
+from zentrack.schemas.columnar import join_ids
 from zentrack.schemas.topics import BATCH_TOPICS, STATUS, TOPICS, parse_batch_key, parse_key
+from zentrack.services.runtime import columnar
+from zentrack.services.runtime.columnar import Columns
 from zentrack.services.runtime.counters import Counters
 from zentrack.services.runtime.inbox import BatchInbox, Inbox
 from zentrack.services.viewer.logic import ViewerLogic
@@ -75,7 +76,8 @@ class Intake:
             self.counters.count_received(len(batch))
             return batch
         self.counters.count_received(len(batch.items))
-        return inbox.accepted(batch)
+        items: list[Any] = inbox.accepted(batch)  # a JSON batch's: a list
+        return items
 
     def _known_places(self, columns: Columns) -> np.ndarray:
         """The positions of ``columns``' robots that are the fleet's, remembered by id list (a sender repeats it)."""
