@@ -270,7 +270,15 @@ def test_real_time_run_checks_and_reports_like_the_launcher(tmp_path: Path, wire
     out = tmp_path / "report"
     report = run_cli("log", "report", str(recording), "--out", str(out), timeout=60)
     assert report.returncode == 0, report.stdout + report.stderr
-    assert json.loads((out / "metrics.json").read_text())["robots"] == json.loads(summary.read_text())["robots"]
+    reported, launched = (
+        json.loads((out / "metrics.json").read_text())["robots"],
+        json.loads(summary.read_text())["robots"],
+    )
+    assert set(reported) == set(launched)
+    for robot, figures in launched.items():
+        # The launcher sums each robot's squared errors as the run goes, the report all at once: the
+        # same figures to the last few ulps (the order of a float sum).
+        assert reported[robot] == pytest.approx(figures, rel=1e-12, abs=0), robot
 
 
 def _gap_recording(path: Path, fleet: FleetConfig, *, steps: int, gap: range) -> None:

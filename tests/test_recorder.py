@@ -372,7 +372,10 @@ def test_report_metrics_equal_the_run_summary(recorded: dict[str, Any]) -> None:
     result = run_cli("log", "report", str(recorded["mcap"]), "--out", str(out), timeout=60)
     assert result.returncode == 0, result.stdout + result.stderr
     report = read_json(out / "metrics.json")
-    assert report["robots"] == recorded["summary"]["robots"]
+    assert set(report["robots"]) == set(recorded["summary"]["robots"])
+    for robot, figures in recorded["summary"]["robots"].items():
+        # The launcher sums as the run goes, the report at once: equal to the last few ulps (float sums).
+        assert report["robots"][robot] == pytest.approx(figures, rel=1e-12, abs=0), robot
     assert all(report["robots"][r]["steps"] == STEPS for r in report["robots"])
     for name in (*ROBOTS, "fleet"):
         png = (out / f"{name}.png").read_bytes()
