@@ -174,7 +174,7 @@ def launch(
             "--controllers/--robot-sims, if given, must be K too.",
         ),
     ] = None,
-    wire: WireOption = WireChoice.batch,
+    wire: WireOption = WireChoice.columns,
     start_delay: Annotated[float, typer.Option(help="Real time: seconds between launch and the paths' start.")] = 3.0,
     skip_invalid_robots: Annotated[
         bool,

@@ -82,7 +82,7 @@ def planner(
     clock: ClockOption = ClockChoice.real_time,
     epoch: EpochOption = None,
     name: NameOption = None,
-    wire: WireOption = WireChoice.batch,
+    wire: WireOption = WireChoice.columns,
     start_delay: StartDelayOption = DEFAULT_START_DELAY_S,
     robots: RobotsOption = None,
     *,
@@ -172,7 +172,7 @@ def robot_sim(
         float | None, typer.Option(help="Stop after this much simulated time, s (default: run until stopped).")
     ] = None,
     name: NameOption = None,
-    wire: WireOption = WireChoice.batch,
+    wire: WireOption = WireChoice.columns,
     commands_from: Annotated[
         str | None,
         typer.Option(

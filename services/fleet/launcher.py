@@ -103,7 +103,7 @@ class RunOptions:
     # robots (dealt round-robin), each hearing only its own shard's batches.
     # controllers and robot_sims must then be K as well (check_shards).
     shards: int | None = None
-    wire: Wire = "batch"
+    wire: Wire = "columns"
     start_delay: float = 3.0
     # The hub is the launcher's own session, embedded in its process. As a
     # router it forwards between every session connected to it, so an outside

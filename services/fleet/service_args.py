@@ -57,7 +57,7 @@ class PlannerArgs(ServiceArgs, frozen=True, kw_only=True):
     robots: tuple[str, ...] | None = None
     epoch: float | None = None
     start_delay: float = DEFAULT_START_DELAY_S
-    wire: Wire = "batch"
+    wire: Wire = "columns"
 
 
 class ControllerArgs(ServiceArgs, frozen=True, kw_only=True):
@@ -74,7 +74,7 @@ class RobotSimArgs(ServiceArgs, frozen=True, kw_only=True):
     robots: tuple[str, ...] | None = None
     epoch: float | None = None
     duration: float | None = None
-    wire: Wire = "batch"
+    wire: Wire = "columns"
     resume: str | None = None  # a restart: the robots' last odometry (JSON), to go on from
     commands_from: tuple[str, ...] | None = None
 

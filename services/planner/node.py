@@ -44,7 +44,7 @@ class Planner(Service):
         clock: Clock,
         epoch: float | None = None,
         name: str = "planner",
-        wire: Wire = "batch",
+        wire: Wire = "columns",
         robots: list[str] | None = None,
     ) -> None:
         super().__init__(session, fleet, name=name, clock=clock)

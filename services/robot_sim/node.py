@@ -57,7 +57,7 @@ class RobotSim(Service):
         epoch: float | None = None,
         duration: float | None = None,
         name: str = "robot-sim",
-        wire: Wire = "batch",
+        wire: Wire = "columns",
         resume: Sequence[Odometry] = (),
         commands_from: list[str] | None = None,
     ) -> None:
