@@ -29,12 +29,11 @@ import msgspec
 import numpy as np
 import zenoh
 from fleet_helpers import Started, cli_command, free_port
-from support import loopback_options, wait_for
+from support import decode_batch, loopback_options, wait_for
 
 from zentrack.schemas.fleet import FleetConfig, load_fleet
 from zentrack.schemas.messages import Odometry
 from zentrack.schemas.topics import (
-    BATCH_TOPICS,
     TOPIC_BY_KIND,
     alive_all,
     batch_keys,
@@ -110,7 +109,6 @@ class Observer:
         self.alive: set[str] = set()  # role/name
         self.token_events: list[tuple[float, str, str]] = []  # (at, "put"/"delete", role/name)
         self._decoders = {kind: msgspec.json.Decoder(topic.schema) for kind, topic in TOPIC_BY_KIND.items()}
-        self._batch_decoders = {t.kind: msgspec.json.Decoder(t.schema) for t in BATCH_TOPICS}
         self._entities = [
             session.declare_subscriber(f"zentrack/{fleet}/*/*", self._on_sample),
             session.declare_subscriber(batch_keys(fleet), self._on_batch),
@@ -143,7 +141,7 @@ class Observer:
             return
         _, sender, topic = parsed
         try:
-            batch = self._batch_decoders[topic.kind].decode(sample.payload.to_bytes())
+            batch = decode_batch(topic, sample.payload.to_bytes())
         except msgspec.DecodeError:  # ValidationError included
             batch = None
         with self._lock:

@@ -62,10 +62,11 @@ import pytest
 import zenoh
 from deploy_helpers import DEPLOY, Proc, cli, deploy_config, free_port, wait_router_up
 from fault_helpers import FLEET_TOML as FAULT_FLEET_TOML
-from support import wait_for
+from support import decode_batch, wait_for
 
+from zentrack.schemas.columnar import is_columnar
 from zentrack.schemas.fleet import load_fleet
-from zentrack.schemas.messages import AccelerationCommand, CommandBatch, Odometry, OdometryBatch
+from zentrack.schemas.messages import AccelerationCommand, Odometry
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
 
@@ -99,6 +100,10 @@ def netns_unavailable() -> str | None:
         return f"`ip netns add` failed: {added.stderr.strip()}"
     ip("netns", "del", probe, check=False)
     return None
+
+
+def _batch_wire(payload: bytes) -> str:
+    return "columns" if is_columnar(payload) else "batch"
 
 
 @dataclass
@@ -178,11 +183,9 @@ class Observer:
         self.lock = threading.Lock()
         self.odometry: dict[str, list[tuple[float, Odometry]]] = {r: [] for r in ROBOTS}
         self.commands: dict[str, list[float]] = {r: [] for r in ROBOTS}
-        self.wires: dict[tuple[str, str], int] = {}  # (kind, "batch" or "robot") -> messages (a batch counts 1)
+        self.wires: dict[tuple[str, str], int] = {}  # (kind, wire) -> messages (a batch counts 1)
         self._odometry = msgspec.json.Decoder(Odometry).decode
-        self._odometry_batch = msgspec.json.Decoder(OdometryBatch).decode
         self._command = msgspec.json.Decoder(AccelerationCommand).decode
-        self._command_batch = msgspec.json.Decoder(CommandBatch).decode
         self.subscribers = [
             session.declare_subscriber(ODOMETRY.all_robots(FLEET_NAME), self._on_odometry),
             session.declare_subscriber(ODOMETRY_BATCH.all_senders(FLEET_NAME), self._on_odometry_batch),
@@ -211,13 +214,15 @@ class Observer:
         self._odometry_in("robot", [self._odometry(sample.payload.to_bytes())])
 
     def _on_odometry_batch(self, sample: zenoh.Sample) -> None:
-        self._odometry_in("batch", self._odometry_batch(sample.payload.to_bytes()).items)
+        payload = sample.payload.to_bytes()
+        self._odometry_in(_batch_wire(payload), decode_batch(ODOMETRY_BATCH, payload).items)
 
     def _on_command(self, sample: zenoh.Sample) -> None:
         self._commands_in("robot", [self._command(sample.payload.to_bytes())])
 
     def _on_command_batch(self, sample: zenoh.Sample) -> None:
-        self._commands_in("batch", self._command_batch(sample.payload.to_bytes()).items)
+        payload = sample.payload.to_bytes()
+        self._commands_in(_batch_wire(payload), decode_batch(COMMAND_BATCH, payload).items)
 
     def wires_seen(self) -> dict[tuple[str, str], int]:
         with self.lock:
@@ -267,7 +272,7 @@ def transitions(log: str) -> list[tuple[float, str, str]]:
 
 
 @pytest.mark.timeout(90)
-@pytest.mark.parametrize("wire", ["batch", "robot"])  # batch: the services' default, no --wire given
+@pytest.mark.parametrize("wire", ["columns", "robot"])  # columns: the services' default, no --wire given
 def test_robots_brake_when_their_link_is_cut_and_converge_when_it_is_back(wire: str, tmp_path: Path) -> None:
     reason = netns_unavailable()
     if reason:
@@ -307,7 +312,7 @@ def run_fleet(spaces: Namespaces, tmp_path: Path, wire: str) -> None:
             processes.append(proc)
             return proc
 
-        wire_flag = () if wire == "batch" else ("--wire", wire)  # the controller answers on the wire it hears
+        wire_flag = () if wire == "columns" else ("--wire", wire)  # the controller answers on the wire it hears
         service("ctl", "planner", "--epoch", repr(epoch), *wire_flag)
         service("ctl", "controller")
         sim = service("sim", "robot-sim", "--epoch", repr(epoch), "--command-timeout", str(COMMAND_TIMEOUT), *wire_flag)
