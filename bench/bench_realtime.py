@@ -17,9 +17,10 @@ seconds of commands it measures for ``--seconds``:
 * **cores**: CPU seconds of the launcher and every service (``/proc/<pid>/stat``,
   the pids in the run's ``pids.json``) over the window's wall seconds.
 
-The baseline, measured first in the same run: a bare zenoh-python echo
-between two processes at 50 Hz (``bench_fleet.pingpong_floor``); no fleet can
-miss fewer periods than its answers come late. Prints a table, then one line
+The baseline, measured first in the same run and as long as the window: a
+bare zenoh-python echo between two processes at 50 Hz
+(``bench_fleet.pingpong_floor``); no fleet can miss fewer periods than its
+answers come late. Prints a table, then one line
 of JSON.
 """
 
@@ -200,9 +201,11 @@ def main() -> None:
     parser.add_argument("--wires", default="columns,batch")
     parser.add_argument("--no-record", action="store_true")
     parser.add_argument("--derived-rate", type=float, default=10.0)
-    parser.add_argument("--floor-seconds", type=float, default=10.0)
+    parser.add_argument(
+        "--floor-seconds", type=float, default=None, help="the echo floor's run (default: as long as the window)"
+    )
     args = parser.parse_args()
-    floor = pingpong_floor(seconds=args.floor_seconds)
+    floor = pingpong_floor(seconds=args.floor_seconds or args.seconds)
     print(f"floor: a bare zenoh-python echo between two processes at 50 Hz misses "
           f"{100 * floor['missed_fraction']:.2f} % of periods (p50 {floor['p50_ms']:.2f} ms, "
           f"p99 {floor['p99_ms']:.2f} ms)", flush=True)  # fmt: skip
