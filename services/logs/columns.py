@@ -77,35 +77,72 @@ def read_columns(log: McapLog, robots: Iterable[str] | None = None) -> dict[str,
                 channels[channel.topic] = (parsed[2].kind, False)
         elif (batch_key := parse_batch_key(channel.topic)) is not None and batch_key[2].kind in batch_decoders:
             channels[channel.topic] = (batch_key[2].kind, True)
-    gathered = {kind: _Gathered() for kind in FIELDS}
-    ids_numbers: dict[bytes, np.ndarray] = {}
+    received: dict[str, list[tuple[str, str, bytes, int]]] = {kind: [] for kind in FIELDS}
     for item in log.messages(channels):
-        kind, batched = channels[item.channel.topic]
-        data, fields = item.message.data, FIELDS[kind]
-        if item.channel.message_encoding == columnar.MESSAGE_ENCODING:
-            decoded = columnar.decode(COLUMNAR_KINDS[kind], data)
-            places = ids_numbers.get(decoded.ids_key)
-            if places is None:
-                places = ids_numbers[decoded.ids_key] = number(decoded.robot_ids)
-            seq, values = decoded.seq, list(decoded.values)
-        else:
-            messages = batch_decoders[kind].decode(data).items if batched else [decoders[kind].decode(data)]
-            places = number(tuple(m.robot_id for m in messages))
-            seq = np.array([m.seq for m in messages], dtype=np.int64)
-            values = [np.array([getattr(m, f) for m in messages], dtype=float) for f in fields]
-        rows = gathered[kind]
-        rows.robots.append(places)
-        rows.seq.append(seq)
-        rows.log_time.append(np.full(len(seq), item.message.log_time, dtype=np.int64))
-        rows.values.append(values)
+        kind, _ = channels[item.channel.topic]
+        received[kind].append((item.channel.topic, item.channel.message_encoding, item.message.data,
+                               item.message.log_time))  # fmt: skip
+    gathered = {kind: _Gathered() for kind in FIELDS}
+    tables: dict[str, tuple[np.ndarray, np.ndarray, columnar.ColumnsTable]] = {}
+    ids_numbers: dict[bytes, np.ndarray] = {}
+    for kind, entries in received.items():
+        table = _one_table(kind, entries)
+        if table is not None and len(set(table.robot_ids)) == len(table.robot_ids):
+            # One sender's batches of the same robots, each robot once: read whole, no per-batch step.
+            tables[kind] = (number(table.robot_ids), np.array([e[3] for e in entries], dtype=np.int64), table)
+            continue
+        fields = FIELDS[kind]
+        for topic, encoding, data, log_time in entries:
+            batched = channels[topic][1]
+            if encoding == columnar.MESSAGE_ENCODING:
+                decoded = columnar.decode(COLUMNAR_KINDS[kind], data)
+                places = ids_numbers.get(decoded.ids_key)
+                if places is None:
+                    places = ids_numbers[decoded.ids_key] = number(decoded.robot_ids)
+                seq, values = decoded.seq, list(decoded.values)
+            else:
+                messages = batch_decoders[kind].decode(data).items if batched else [decoders[kind].decode(data)]
+                places = number(tuple(m.robot_id for m in messages))
+                seq = np.array([m.seq for m in messages], dtype=np.int64)
+                values = [np.array([getattr(m, f) for m in messages], dtype=float) for f in fields]
+            rows = gathered[kind]
+            rows.robots.append(places)
+            rows.seq.append(seq)
+            rows.log_time.append(np.full(len(seq), log_time, dtype=np.int64))
+            rows.values.append(values)
     ids = list(names)
-    per_kind = {kind: _by_robot(rows, FIELDS[kind], len(ids)) for kind, rows in gathered.items()}
+    per_kind = {
+        kind: _table_by_robot(*tables[kind], len(ids)) if kind in tables else _by_robot(rows, FIELDS[kind], len(ids))
+        for kind, rows in gathered.items()
+    }
     out: dict[str, RobotColumns] = {}
     for number_of, rid in enumerate(ids):
         if wanted is not None and rid not in wanted:
             continue
         out[rid] = RobotColumns(*(per_kind[kind][number_of] for kind in ("odom", "reference", "cmd")))
     return out
+
+
+def _one_table(kind: str, entries: list[tuple[str, str, bytes, int]]) -> columnar.ColumnsTable | None:
+    """The kind's messages as one table, when they are all columnar batches on one channel with one layout."""
+    if not entries or any(e[0] != entries[0][0] or e[1] != columnar.MESSAGE_ENCODING for e in entries):
+        return None
+    try:
+        return columnar.decode_table(COLUMNAR_KINDS[kind], [e[2] for e in entries])
+    except columnar.ColumnarError:
+        return None  # read one by one, where the bad batch is refused as the recorder refused it
+
+
+def _table_by_robot(
+    places: np.ndarray, log_time: np.ndarray, table: columnar.ColumnsTable, robots: int
+) -> list[Columns]:
+    """Each robot's columns of one kind from a table of batches: column j of the table is robot j's rows."""
+    out: list[Columns] = [{} for _ in range(robots)]
+    named = {"seq": table.seq, **dict(zip(table.kind.fields, table.values, strict=True))}
+    for column, number in enumerate(places.tolist()):
+        out[number] = {"log_time": log_time, **{k: c[:, column] for k, c in named.items()}}  # strided views
+    empty: Columns = {"log_time": log_time[:0], **{k: c[:0, 0] for k, c in named.items()}}
+    return [o or dict(empty) for o in out]
 
 
 def _by_robot(rows: _Gathered, fields: tuple[str, ...], robots: int) -> list[Columns]:

@@ -4,6 +4,7 @@ and out, every field validated on decode, no per-robot Python object on either s
 from __future__ import annotations
 
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -37,7 +38,8 @@ from zentrack.schemas.messages import (
 
 __all__ = [  # the format's names too, so that a reader needs one module
     "COLUMNAR_KINDS", "COMMAND_COLUMNS", "MESSAGE_ENCODING", "ODOMETRY_COLUMNS", "REFERENCE_COLUMNS",
-    "SCHEMA_ENCODING", "VERSION", "ColumnarError", "ColumnarKind", "Columns", "decode", "encode",
+    "SCHEMA_ENCODING", "VERSION", "ColumnarError", "ColumnarKind", "Columns", "ColumnsTable", "decode",
+    "decode_table", "encode",
     "encode_columns", "first_item", "is_columnar", "join_ids", "to_batch", "to_items",
 ]  # fmt: skip
 
@@ -242,3 +244,51 @@ _BATCH_TYPES: dict[str, type[msgspec.Struct]] = {
     REFERENCE_COLUMNS.name: ReferenceBatch,
     COMMAND_COLUMNS.name: CommandBatch,
 }
+
+
+@dataclass(frozen=True, eq=False)
+class ColumnsTable:
+    """Many columnar batches of one sender and the same robots, as (batches, robots) arrays: row i of
+    ``seq`` and of each of ``values`` is batch i. Strided views of the payloads joined, not copies."""
+
+    kind: ColumnarKind
+    sender: str
+    robot_ids: tuple[str, ...]
+    seq: np.ndarray
+    values: tuple[np.ndarray, ...]
+
+
+def _offset(view: np.ndarray, payload: bytes) -> int:
+    return int(view.__array_interface__["data"][0] - np.frombuffer(payload, np.uint8).__array_interface__["data"][0])
+
+
+def decode_table(kind: ColumnarKind, payloads: Sequence[bytes]) -> ColumnsTable | None:
+    """``payloads`` decoded at once, when every one has the first's layout: the same length and the same
+    bytes wherever the first holds no array value (its sender, robots and counts). A recording's raw
+    channel of one sender's batches is that. Validated as ``decode`` validates each, in whole-table
+    numpy passes; None when the layout differs or a value fails (then decode them one by one, which
+    says which and why). ``ColumnarError`` if the first is not a valid batch.
+    """
+    first = decode(kind, payloads[0])
+    size, m, n = len(payloads[0]), len(payloads), len(first)
+    if n == 0 or any(len(p) != size for p in payloads):
+        return None
+    joined = b"".join(payloads)
+    rows = np.frombuffer(joined, dtype=np.uint8).reshape(m, size)
+    starts = [_offset(first.seq, payloads[0]), *(_offset(v, payloads[0]) for v in first.values)]
+    fixed = np.ones(size, dtype=bool)
+    for start in starts:
+        fixed[start : start + 8 * n] = False  # the array values: everything else must equal the first's
+    if not bool((rows[:, fixed] == rows[0, fixed]).all()):
+        return None
+
+    def table(start: int, dtype: str) -> np.ndarray:
+        return np.ndarray((m, n), dtype=dtype, buffer=joined, offset=start, strides=(size, 8))
+
+    seq = table(starts[0], "<i8")
+    values = tuple(table(start, "<f8") for start in starts[1:])
+    if int(seq.min()) < 0:
+        return None
+    if not all(bool((np.abs(v) <= bound).all()) for v, bound in zip(values, kind.bounds, strict=True)):
+        return None  # NaN fails every comparison
+    return ColumnsTable(kind, first.sender, first.robot_ids, seq, values)
