@@ -23,7 +23,7 @@ from zentrack.schemas.columnar import (
     join_ids,
 )
 from zentrack.schemas.messages import AccelerationCommand, Odometry, OdometryBatch
-from zentrack.services.runtime.columnar import decode, encode, to_batch, to_items
+from zentrack.services.runtime.columnar import decode, decode_table, encode, to_batch, to_items
 
 KINDS = (ODOMETRY_COLUMNS, REFERENCE_COLUMNS, COMMAND_COLUMNS)
 
@@ -167,3 +167,30 @@ def test_the_protocol_page_states_the_definitions_and_its_example_bytes() -> Non
     stamps = np.array([1797081561.34] * 2)
     values = (stamps, np.array([0.5, -0.25]), np.array([0.0, 2.0]))
     assert shown == encode(COMMAND_COLUMNS, "controller", b"r0,r1", np.array([217, 217]), values)
+
+
+def test_a_table_of_batches_equals_the_batches_decoded_one_by_one() -> None:
+    payloads = [sample(ODOMETRY_COLUMNS, 5, seed=k)[0] for k in range(4)]
+    table = decode_table(ODOMETRY_COLUMNS, payloads)
+    assert table is not None and table.robot_ids == tuple(f"r{i}" for i in range(5)) and table.sender == "robot-sim-1"
+    for i, payload in enumerate(payloads):
+        one = decode(ODOMETRY_COLUMNS, payload)
+        assert table.seq[i].tolist() == one.seq.tolist()
+        assert all(t[i].tobytes() == v.tobytes() for t, v in zip(table.values, one.values, strict=True))
+
+
+def test_a_table_is_refused_where_one_batch_differs_and_the_batches_then_say_why() -> None:
+    payloads = [sample(COMMAND_COLUMNS, 3, seed=k)[0] for k in range(3)]
+    other_robots = encode(COMMAND_COLUMNS, "robot-sim-1", b"r0,r1,rX", np.arange(3), (np.zeros(3),) * 3)
+    other_sender = encode(COMMAND_COLUMNS, "robot-sim-2", b"r0,r1,r2", np.arange(3), (np.zeros(3),) * 3)
+    shorter = sample(COMMAND_COLUMNS, 2)[0]
+    for odd in (other_robots, other_sender, shorter):
+        assert decode_table(COMMAND_COLUMNS, [*payloads, odd]) is None
+    nan = encode(COMMAND_COLUMNS, "robot-sim-1", b"r0,r1,r2", np.arange(3), (np.zeros(3), np.full(3, np.nan),
+                                                                               np.zeros(3)))  # fmt: skip
+    assert decode_table(COMMAND_COLUMNS, [*payloads, nan]) is None
+    assert reason(COMMAND_COLUMNS, nan) == "non_finite"
+    negative = encode(COMMAND_COLUMNS, "robot-sim-1", b"r0,r1,r2", np.full(3, -1), (np.zeros(3),) * 3)
+    assert decode_table(COMMAND_COLUMNS, [*payloads, negative]) is None
+    with pytest.raises(ColumnarError):
+        decode_table(COMMAND_COLUMNS, [payloads[0][:-1], *payloads])
