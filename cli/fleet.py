@@ -88,8 +88,12 @@ def _viewer_address(foxglove: str | None) -> str | None:
 
 
 def _throughput(result: RunResult) -> dict[str, float]:
-    """Robot-steps per second of wall time between the first and the last odometry."""
-    robot_steps = float(result.message_counts.get("odom", 0))
+    """Robot-steps per second of wall time between the first and the last odometry.
+
+    A robot-step is one robot's step answered (the steps of its metrics), so a step's odometry sent again
+    (lockstep's resend, a duplicate) is not counted twice; without metrics, the odometry received."""
+    steps = [m["steps"] for m in result.metrics.values() if m is not None]
+    robot_steps = float(sum(steps)) if steps else float(result.message_counts.get("odom", 0))
     wall = result.stepping_wall_s
     return {
         "robot_steps": robot_steps,

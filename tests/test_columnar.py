@@ -23,7 +23,7 @@ from zentrack.schemas.columnar import (
     join_ids,
 )
 from zentrack.schemas.messages import AccelerationCommand, Odometry, OdometryBatch
-from zentrack.services.runtime.columnar import decode, decode_table, encode, to_batch, to_items
+from zentrack.services.runtime.columnar import RobotMajorStream, decode, encode, to_batch, to_items
 
 KINDS = (ODOMETRY_COLUMNS, REFERENCE_COLUMNS, COMMAND_COLUMNS)
 
@@ -169,28 +169,42 @@ def test_the_protocol_page_states_the_definitions_and_its_example_bytes() -> Non
     assert shown == encode(COMMAND_COLUMNS, "controller", b"r0,r1", np.array([217, 217]), values)
 
 
-def test_a_table_of_batches_equals_the_batches_decoded_one_by_one() -> None:
-    payloads = [sample(ODOMETRY_COLUMNS, 5, seed=k)[0] for k in range(4)]
-    table = decode_table(ODOMETRY_COLUMNS, payloads)
-    assert table is not None and table.robot_ids == tuple(f"r{i}" for i in range(5)) and table.sender == "robot-sim-1"
+def robot_major(kind: ColumnarKind, payloads: list[bytes], block: int) -> RobotMajorStream:
+    stream = RobotMajorStream(kind, len(payloads), block=block)
+    for payload in payloads:
+        stream.add(payload)
+    return stream
+
+
+@pytest.mark.parametrize("block", [1, 3, 512])  # full blocks, a part block at the end, one part block
+def test_robot_major_arrays_equal_the_batches_decoded_one_by_one(block: int) -> None:
+    payloads = [sample(ODOMETRY_COLUMNS, 5, seed=k)[0] for k in range(7)]
+    stream = robot_major(ODOMETRY_COLUMNS, payloads, block)
+    out = stream.robot_major()
+    assert not stream.broken and stream.first is not None and stream.first.robot_ids == tuple(f"r{i}" for i in range(5))
+    assert set(out) == {"seq", *ODOMETRY_COLUMNS.fields} and out["x"].shape == (5, 7)
     for i, payload in enumerate(payloads):
         one = decode(ODOMETRY_COLUMNS, payload)
-        assert table.seq[i].tolist() == one.seq.tolist()
-        assert all(t[i].tobytes() == v.tobytes() for t, v in zip(table.values, one.values, strict=True))
+        assert out["seq"][:, i].tolist() == one.seq.tolist()
+        for name, column in zip(ODOMETRY_COLUMNS.fields, one.values, strict=True):
+            assert out[name][:, i].tobytes() == column.tobytes()
 
 
-def test_a_table_is_refused_where_one_batch_differs_and_the_batches_then_say_why() -> None:
+def test_a_stream_breaks_where_one_batch_differs_so_that_the_batches_are_read_one_by_one() -> None:
     payloads = [sample(COMMAND_COLUMNS, 3, seed=k)[0] for k in range(3)]
-    other_robots = encode(COMMAND_COLUMNS, "robot-sim-1", b"r0,r1,rX", np.arange(3), (np.zeros(3),) * 3)
-    other_sender = encode(COMMAND_COLUMNS, "robot-sim-2", b"r0,r1,r2", np.arange(3), (np.zeros(3),) * 3)
-    shorter = sample(COMMAND_COLUMNS, 2)[0]
-    for odd in (other_robots, other_sender, shorter):
-        assert decode_table(COMMAND_COLUMNS, [*payloads, odd]) is None
-    nan = encode(COMMAND_COLUMNS, "robot-sim-1", b"r0,r1,r2", np.arange(3), (np.zeros(3), np.full(3, np.nan),
-                                                                               np.zeros(3)))  # fmt: skip
-    assert decode_table(COMMAND_COLUMNS, [*payloads, nan]) is None
-    assert reason(COMMAND_COLUMNS, nan) == "non_finite"
-    negative = encode(COMMAND_COLUMNS, "robot-sim-1", b"r0,r1,r2", np.full(3, -1), (np.zeros(3),) * 3)
-    assert decode_table(COMMAND_COLUMNS, [*payloads, negative]) is None
-    with pytest.raises(ColumnarError):
-        decode_table(COMMAND_COLUMNS, [payloads[0][:-1], *payloads])
+
+    def command(sender: str = "robot-sim-1", ids: bytes = b"r0,r1,r2", seq: int = 1, a: float = 0.0) -> bytes:
+        return encode(COMMAND_COLUMNS, sender, ids, np.full(3, seq), (np.zeros(3), np.full(3, a), np.zeros(3)))
+
+    odd = [command(ids=b"r0,r1,rX"), command(sender="robot-sim-2"), sample(COMMAND_COLUMNS, 2)[0],
+           command(a=float("nan")), command(seq=-1), command(a=1e3)]  # fmt: skip
+    for payload in odd:
+        stream = robot_major(COMMAND_COLUMNS, [*payloads, payload], block=2)
+        stream.robot_major()
+        assert stream.broken
+    assert robot_major(COMMAND_COLUMNS, [payloads[0][:-1], *payloads], block=2).broken  # the first is refused
+    assert robot_major(COMMAND_COLUMNS, [command(ids=b"r0,r0,r1")], block=2).broken  # a robot twice
+    one_too_many = RobotMajorStream(COMMAND_COLUMNS, 2, block=2)
+    for payload in payloads:
+        one_too_many.add(payload)
+    assert one_too_many.broken

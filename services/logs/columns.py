@@ -77,19 +77,38 @@ def read_columns(log: McapLog, robots: Iterable[str] | None = None) -> dict[str,
                 channels[channel.topic] = (parsed[2].kind, False)
         elif (batch_key := parse_batch_key(channel.topic)) is not None and batch_key[2].kind in batch_decoders:
             channels[channel.topic] = (batch_key[2].kind, True)
+    # A kind carried by one sender's columnar batches alone (a recording of one robot-sim, one planner,
+    # one controller) is read as it streams by, into robot-major arrays; any other, batch by batch.
+    raw = {c.topic: c for c in log.raw_channels()}
+    streams: dict[str, tuple[str, columnar.RobotMajorStream, list[int]]] = {}
+    for kind in FIELDS:
+        mine = [topic for topic, (k, _) in channels.items() if k == kind]
+        if len(mine) == 1 and channels[mine[0]][1] and raw[mine[0]].message_encoding == columnar.MESSAGE_ENCODING:
+            total = log.count(raw[mine[0]])  # 0 without a summary (a recovered file): then batch by batch
+            streams[kind] = (mine[0], columnar.RobotMajorStream(COLUMNAR_KINDS[kind], total), [])
     received: dict[str, list[tuple[str, str, bytes, int]]] = {kind: [] for kind in FIELDS}
     for item in log.messages(channels):
         kind, _ = channels[item.channel.topic]
+        if kind in streams:
+            streams[kind][1].add(item.message.data)
+            streams[kind][2].append(item.message.log_time)
+            continue
         received[kind].append((item.channel.topic, item.channel.message_encoding, item.message.data,
                                item.message.log_time))  # fmt: skip
     gathered = {kind: _Gathered() for kind in FIELDS}
-    tables: dict[str, tuple[np.ndarray, np.ndarray, columnar.ColumnsTable]] = {}
+    tables: dict[str, tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]] = {}
+    for kind, (topic, stream, log_times) in streams.items():
+        if stream.first is not None and not stream.broken and stream.total > 0:
+            by_robot = stream.robot_major()
+            if not stream.broken:
+                tables[kind] = (number(stream.first.robot_ids), np.array(log_times, dtype=np.int64), by_robot)
+                continue
+        # Not one layout throughout, or a batch the recorder should not have kept: read it batch by batch.
+        received[kind] = [(item.channel.topic, item.channel.message_encoding, item.message.data,
+                           item.message.log_time) for item in log.messages([topic])]  # fmt: skip
     ids_numbers: dict[bytes, np.ndarray] = {}
     for kind, entries in received.items():
-        table = _one_table(kind, entries)
-        if table is not None and len(set(table.robot_ids)) == len(table.robot_ids):
-            # One sender's batches of the same robots, each robot once: read whole, no per-batch step.
-            tables[kind] = (number(table.robot_ids), np.array([e[3] for e in entries], dtype=np.int64), table)
+        if kind in tables:
             continue
         fields = FIELDS[kind]
         for topic, encoding, data, log_time in entries:
@@ -123,25 +142,14 @@ def read_columns(log: McapLog, robots: Iterable[str] | None = None) -> dict[str,
     return out
 
 
-def _one_table(kind: str, entries: list[tuple[str, str, bytes, int]]) -> columnar.ColumnsTable | None:
-    """The kind's messages as one table, when they are all columnar batches on one channel with one layout."""
-    if not entries or any(e[0] != entries[0][0] or e[1] != columnar.MESSAGE_ENCODING for e in entries):
-        return None
-    try:
-        return columnar.decode_table(COLUMNAR_KINDS[kind], [e[2] for e in entries])
-    except columnar.ColumnarError:
-        return None  # read one by one, where the bad batch is refused as the recorder refused it
-
-
 def _table_by_robot(
-    places: np.ndarray, log_time: np.ndarray, table: columnar.ColumnsTable, robots: int
+    places: np.ndarray, log_time: np.ndarray, by_robot: dict[str, np.ndarray], robots: int
 ) -> list[Columns]:
-    """Each robot's columns of one kind from a table of batches: column j of the table is robot j's rows."""
+    """Each robot's columns of one kind from robot-major arrays (``RobotMajorStream``): row j is robot j's."""
     out: list[Columns] = [{} for _ in range(robots)]
-    named = {"seq": table.seq, **dict(zip(table.kind.fields, table.values, strict=True))}
     for column, number in enumerate(places.tolist()):
-        out[number] = {"log_time": log_time, **{k: c[:, column] for k, c in named.items()}}  # strided views
-    empty: Columns = {"log_time": log_time[:0], **{k: c[:0, 0] for k, c in named.items()}}
+        out[number] = {"log_time": log_time, **{k: c[column] for k, c in by_robot.items()}}
+    empty: Columns = {"log_time": log_time[:0], **{k: c[0, :0] for k, c in by_robot.items()}}
     return [o or dict(empty) for o in out]
 
 

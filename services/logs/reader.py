@@ -1,4 +1,4 @@
-"""Reading a recording: ``McapLog``, an indexed MCAP file read with the ``mcap`` library's seeking reader."""
+"""Reading a recording: ``McapLog``, an MCAP file with its summary, read front to back with the ``mcap`` library."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from typing import IO
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Message, Schema, Statistics
+from mcap.stream_reader import StreamReader
 
 from zentrack.schemas.fleet import FleetConfig, decode_fleet
 from zentrack.schemas.topics import parse_batch_key, parse_key
@@ -145,9 +146,24 @@ class McapLog:
         return (self.statistics.message_end_time - self.statistics.message_start_time) / 1e9
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[LogMessage]:
-        """Messages in the order they were written (the recorder's receive order)."""
-        wanted = None if topics is None else list(topics)
+        """Messages in the order they were written (the recorder's receive order).
+
+        Read front to back, one chunk at a time (the library's stream reader): the seeking reader's
+        ``iter_messages`` held gigabytes of a 10-minute 1,000-robot recording at once and took twice
+        as long to go through it.
+        """
+        wanted = None if topics is None else set(topics)
         if wanted is not None and not wanted:
             return
-        for schema, channel, message in self._reader.iter_messages(topics=wanted, log_time_order=False):
-            yield LogMessage(channel, schema, message)
+        self._file.seek(0)
+        channels = self.channels
+        try:
+            for record in StreamReader(self._file, skip_magic=False).records:
+                if type(record) is not Message:
+                    continue
+                channel = channels.get(record.channel_id)
+                if channel is None or (wanted is not None and channel.topic not in wanted):
+                    continue
+                yield LogMessage(channel, self.schemas.get(channel.schema_id), record)
+        except (McapError, struct.error, ValueError) as exc:
+            raise LogError(f"{self.path}: cannot read on ({exc})") from None
