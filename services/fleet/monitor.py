@@ -173,7 +173,7 @@ class FleetMonitor:
             return None
         try:
             if is_columnar(payload):
-                return self._ingest_columns(key, kind, columnar.decode(COLUMNAR_KINDS[kind], payload))
+                return self._ingest_columns(key, parsed[1], kind, columnar.decode(COLUMNAR_KINDS[kind], payload))
             batch = decoder.decode(payload)
         except ColumnarError as exc:
             self.counters.reject(exc.reason, f"{key}: {exc}")
@@ -188,9 +188,12 @@ class FleetMonitor:
         self._counts[kind] += len(batch.items)
         return kind, MessageColumns.of(TALLY_KINDS[kind], batch.items)
 
-    def _ingest_columns(self, key: str, kind: str, batch: columnar.Columns) -> tuple[str, MessageColumns] | None:
-        """A columnar batch: its arrays are the columns already (validated by its decoder)."""
-        if batch.sender != key.rsplit("/", 1)[-1]:
+    def _ingest_columns(
+        self, key: str, sender: str, kind: str, batch: columnar.Columns
+    ) -> tuple[str, MessageColumns] | None:
+        """A columnar batch from the key's ``sender``: its arrays are the columns already (validated by its
+        decoder)."""
+        if batch.sender != sender:
             self.counters.reject("key_mismatch", key)
             return None
         self.counters.count_received(len(batch))

@@ -22,6 +22,7 @@ import numpy as np
 from zentrack.schemas.columnar import ColumnarError, ColumnarKind
 from zentrack.schemas.messages import BAD_ROBOT_ID, is_valid_name
 from zentrack.schemas.topics import COMMAND_BATCH, BatchTopic
+from zentrack.services.logs.layout import to_nanoseconds
 from zentrack.services.recorder.pairing import MAX_SEQ
 from zentrack.services.runtime import columnar
 from zentrack.services.runtime.counters import classify_rejection
@@ -122,8 +123,9 @@ class BatchStep:
     """A valid batch, read: its robots, the stamp (ns) and ``seq`` of its first item, the raw message's (an
     empty batch: its receive time and 0), and (``posture``) its ``seq`` and posture rows.
 
-    A JSON batch's columns are made from its items only when asked for: at a
-    derived rate most odometry batches need none.
+    Its posture rows are made (from a JSON batch's items, or by stacking a
+    columnar batch's ``values``) only when asked for: at a derived rate most
+    odometry batches need none.
     """
 
     robots: Robots
@@ -133,12 +135,15 @@ class BatchStep:
     seq: np.ndarray | None = None
     rows: np.ndarray | None = None
     items: list[Any] | None = None
+    values: tuple[np.ndarray, ...] | None = None
 
     def __len__(self) -> int:
         return len(self.robots.idx)
 
     def posture(self) -> tuple[np.ndarray, np.ndarray] | None:
         """``seq`` and the (stamp, x, y, theta, v, omega) rows; None for commands (or an empty batch)."""
+        if self.rows is None and self.values is not None:
+            self.rows = np.column_stack(self.values)
         if self.rows is None and self.items:
             items = self.items
             seqs = [m.seq for m in items]
@@ -157,10 +162,8 @@ _POSTURE = ("stamp", "x", "y", "theta", "v", "omega")
 
 
 def stamp_ns(stamp: float) -> int:
-    """A stamp as MCAP time (uint64 ns): the common case without a call; clamped (``layout.to_nanoseconds``)."""
-    if 0.0 < stamp < 1.8e10:
-        return round(stamp * 1e9)
-    return 0 if not stamp > 0.0 else _MAX_TIME
+    """A stamp as MCAP time (uint64 ns): ``layout.to_nanoseconds``, the common case without its call."""
+    return round(stamp * 1e9) if 0.0 < stamp < 1.8e10 else to_nanoseconds(stamp)
 
 
 def stamps_ns(stamps: np.ndarray) -> np.ndarray:
@@ -243,5 +246,5 @@ class BatchReader:
             return BatchStep(robots, receive_ns, 0, True)
         step = BatchStep(robots, stamp_ns(float(columns.values[0][0])), int(columns.seq[0]), True)
         if route.topic is not COMMAND_BATCH:
-            step.seq, step.rows = columns.seq, np.column_stack(columns.values)
+            step.seq, step.values = columns.seq, columns.values
         return step

@@ -101,7 +101,6 @@ from zentrack.services.logs.layout import (
     rejected_topic,
     software_version,
     struct_schema,
-    to_nanoseconds,
     topic_schema,
 )
 from zentrack.services.logs.messages import (
@@ -451,8 +450,8 @@ class FleetRecording:
                 continue
             seq = message.seq
             stamp = message.stamp
-            stamp_ns = round(stamp * 1e9) if 0.0 < stamp < 1.8e10 else to_nanoseconds(stamp)
-            add(route.channel, receive_ns, stamp_ns, payload, seq & _SEQ)
+            message_ns = stamp_ns(stamp)
+            add(route.channel, receive_ns, message_ns, payload, seq & _SEQ)
             route.count += 1
             kind = route.kind
             if not kind:
@@ -460,7 +459,7 @@ class FleetRecording:
             if kind == REFERENCE_KIND:
                 row = (stamp, message.x, message.y, message.theta, message.v, message.omega)
             if window_ns:
-                window = stamp_ns // window_ns
+                window = message_ns // window_ns
                 if not (window > route.window or window < route.window - 1):  # _derives, inline
                     if kind == REFERENCE_KIND:  # every reference is paired: it may be the one a derived step uses
                         pair_reference(robot.index, seq, row, receive_ns)
@@ -472,11 +471,11 @@ class FleetRecording:
                 Time(receive_ns // _NS, receive_ns % _NS), WORLD_FRAME, route.frame,
                 Vector3(message.x, message.y, 0.0), Quaternion(0.0, 0.0, sin(half), cos(half)),
             )  # fmt: skip
-            add(route.tf_channel, receive_ns, stamp_ns, encode(transform), seq & _SEQ)
+            add(route.tf_channel, receive_ns, message_ns, encode(transform), seq & _SEQ)
             transforms += 1
             # Pair each control step's odometry with its reference as the controller does.
             if kind == ODOMETRY_KIND:
-                pair_odometry(robot.index, seq, (stamp, message.x, message.y, message.theta), receive_ns, stamp_ns,
+                pair_odometry(robot.index, seq, (stamp, message.x, message.y, message.theta), receive_ns, message_ns,
                               False)  # fmt: skip
             else:
                 pair_reference(robot.index, seq, row, receive_ns)
