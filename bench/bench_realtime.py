@@ -2,11 +2,17 @@
 periods against the machine's own floor, and the CPU of every zentrack process (issue 14, target 1).
 
     python bench/bench_realtime.py [--robots 1000] [--seconds 20] [--warmup 8] [--wires columns,batch]
-                                   [--no-record] [--derived-rate 10] [--floor-seconds 10]
+                                   [--schedulings idle,normal] [--viewer] [--no-record] [--derived-rate 10]
+                                   [--floor-seconds 10]
 
-For each wire, in the same run: ``zentrack fleet launch --robots N --path
-mixed --record`` (dt = 0.02 s, 50 Hz), listening on a loopback port that this
-benchmark joins as a Zenoh client, the outside subscriber. After ``--warmup``
+For each wire and each ``--scheduling`` of the observers (``idle``, the
+default in real time, against ``normal``, every thread in the normal class),
+in the same run: ``zentrack fleet launch --robots N --path mixed --record``
+(dt = 0.02 s, 50 Hz), listening on a loopback port that this benchmark joins
+as a Zenoh client, the outside subscriber. With ``--viewer`` the fleet also
+serves the live Foxglove view at its default rate (``--foxglove``), and a
+Foxglove client (a process of its own, not counted) subscribes to every
+channel and reads every frame. After ``--warmup``
 seconds of commands it measures for ``--seconds``:
 
 * **commands per robot per second**: every command it receives, on the batch
@@ -15,7 +21,9 @@ seconds of commands it measures for ``--seconds``:
   in when the next one starts), from its health answer at the start and the
   end of the window;
 * **cores**: CPU seconds of the launcher and every service (``/proc/<pid>/stat``,
-  the pids in the run's ``pids.json``) over the window's wall seconds.
+  the pids in the run's ``pids.json``) over the window's wall seconds;
+* **recorded**: whether the recording kept every odometry and command the
+  services sent (their final health, in the run's logs), whole run.
 
 The baseline, measured first in the same run and as long as the window: a
 bare zenoh-python echo between two processes at 50 Hz
@@ -49,11 +57,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_fleet import pingpong_floor
 from bench_soak import service_pids
 from bench_transport import free_port
+from bench_viewer import client_main
 
 from zentrack.schemas.columnar import COMMAND_COLUMNS, is_columnar
 from zentrack.schemas.fleet import generated_fleet
 from zentrack.schemas.messages import AccelerationCommand, CommandBatch
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, health_key
+from zentrack.services.fleet.launcher import final_health
 from zentrack.services.runtime import columnar
 from zentrack.services.runtime.columns import RowsOf
 
@@ -130,24 +140,48 @@ def zentrack_cpu(launcher: int, log_dir: Path) -> dict[str, float | None]:
     return {"launcher": cpu_seconds(launcher), **{n: cpu_seconds(p) for n, p in service_pids(log_dir).items()}}
 
 
+def recorded_all(log_dir: Path) -> dict[str, Any] | None:
+    """Odometry and commands the services sent, against what the recording kept (None: no recorder health)."""
+    health = {name: final_health(log_dir / f"{name}.log") for name in ("robot-sim", "controller", "recorder")}
+    recorder, robot_sim, controller = health["recorder"], health["robot-sim"], health["controller"]
+    if recorder is None or robot_sim is None or controller is None:
+        return None
+    kept = recorder["recording"]["recorded"]
+    sent = {"odom": int(robot_sim["sent"]), "cmd": int(controller["sent"])}
+    got = {kind: int(kept.get(kind, 0)) for kind in sent}
+    return {"sent": sent, "recorded": got, "every_message": got == sent}
+
+
 def measure(
-    robots: int, wire: str, *, seconds: float, warmup: float, record: bool, derived_rate: float
+    robots: int,
+    wire: str,
+    *,
+    seconds: float,
+    warmup: float,
+    record: bool,
+    derived_rate: float,
+    scheduling: str,
+    viewer: bool,
 ) -> dict[str, Any]:
     """One fleet run of ``robots`` on ``wire``: its figures over the measurement window."""
     fleet = generated_fleet(robots=robots, path="mixed")
-    port = free_port()
+    port, viewer_port = free_port(), free_port()
     with tempfile.TemporaryDirectory(prefix="bench-realtime-") as tmp:
         log_dir = Path(tmp) / "logs"
         args = [
             sys.executable, "-m", "zentrack.cli", "fleet", "launch", "--robots", str(robots), "--path", "mixed",
             "--duration", str(warmup + seconds + 12.0), "--wire", wire, "--start-delay", "3",
             "--listen", f"tcp/127.0.0.1:{port}", "--log-dir", str(log_dir), "--json", str(Path(tmp) / "run.json"),
+            "--scheduling", scheduling,
         ]  # fmt: skip
+        if viewer:
+            args += ["--foxglove", f"127.0.0.1:{viewer_port}"]
         if record:
             args += ["--record", str(Path(tmp) / "run.mcap"), "--derived-rate", str(derived_rate)]
         launcher = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                                     start_new_session=True)  # fmt: skip
         counter = CommandCounter([r.id for r in fleet.robots])
+        client: subprocess.Popen[str] | None = None
         config = zenoh.Config()
         config.insert_json5("mode", '"client"')
         config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
@@ -163,6 +197,10 @@ def measure(
                     if time.monotonic() > deadline or launcher.poll() is not None:
                         raise RuntimeError(f"the fleet never commanded its robots: {launcher.stderr}")
                     time.sleep(0.2)
+                if viewer:
+                    client = subprocess.Popen([sys.executable, __file__, "--client", f"ws://127.0.0.1:{viewer_port}"],
+                                              stdout=subprocess.PIPE, text=True)  # fmt: skip
+                    assert client.stdout is not None and client.stdout.readline().strip() == "subscribed"
                 time.sleep(warmup)
                 cpu0, periods0, counts0, t0 = (zentrack_cpu(launcher.pid, log_dir),
                                                robot_sim_periods(session, fleet.name), counter.snapshot(),
@@ -174,6 +212,9 @@ def measure(
                 for subscriber in subscribers:
                     subscriber.undeclare()  # type: ignore[no-untyped-call]
         finally:
+            if client is not None:
+                client.terminate()
+                client.wait(timeout=10)
             if launcher.poll() is None:
                 os.killpg(launcher.pid, signal.SIGINT)  # the launcher stops its services and closes the file
             try:
@@ -181,12 +222,14 @@ def measure(
             except subprocess.TimeoutExpired:
                 os.killpg(launcher.pid, signal.SIGKILL)
                 launcher.wait()
+        recording = recorded_all(log_dir) if record else None
     wall = t1 - t0
     per_robot = (counts1 - counts0) / wall
     cpu = {name: (cpu1[name] or 0.0) - (cpu0.get(name) or 0.0) for name in cpu1 if cpu1[name] is not None}
     periods, missed = periods1[0] - periods0[0], periods1[1] - periods0[1]
     return {
-        "wire": wire, "robots": robots, "record": record, "window_s": wall,
+        "wire": wire, "robots": robots, "record": record, "scheduling": scheduling, "viewer": viewer,
+        "window_s": wall, "recording": recording,
         "commands_per_robot_per_s": {"min": float(per_robot.min()), "mean": float(per_robot.mean())},
         "periods": periods, "missed_periods": missed, "missed_fraction": missed / periods if periods else 1.0,
         "cores": {name: c / wall for name, c in cpu.items()}, "cores_total": sum(cpu.values()) / wall,
@@ -199,29 +242,39 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=20.0, help="the measurement window")
     parser.add_argument("--warmup", type=float, default=8.0, help="seconds of commands before the window")
     parser.add_argument("--wires", default="columns,batch")
+    parser.add_argument("--schedulings", default="idle,normal", help="fleet launch --scheduling values to compare")
+    parser.add_argument("--viewer", action="store_true", help="also serve the live view, one client reading it")
     parser.add_argument("--no-record", action="store_true")
+    parser.add_argument("--client", help=argparse.SUPPRESS)
     parser.add_argument("--derived-rate", type=float, default=10.0)
     parser.add_argument(
         "--floor-seconds", type=float, default=None, help="the echo floor's run (default: as long as the window)"
     )
     args = parser.parse_args()
+    if args.client:
+        client_main(args.client)
+        return
     floor = pingpong_floor(seconds=args.floor_seconds or args.seconds)
     print(f"floor: a bare zenoh-python echo between two processes at 50 Hz misses "
           f"{100 * floor['missed_fraction']:.2f} % of periods (p50 {floor['p50_ms']:.2f} ms, "
           f"p99 {floor['p99_ms']:.2f} ms)", flush=True)  # fmt: skip
     rows = []
-    for wire in args.wires.split(","):
+    for wire, scheduling in [(w, s) for w in args.wires.split(",") for s in args.schedulings.split(",")]:
         row = measure(args.robots, wire, seconds=args.seconds, warmup=args.warmup, record=not args.no_record,
-                      derived_rate=args.derived_rate)  # fmt: skip
+                      derived_rate=args.derived_rate, scheduling=scheduling, viewer=args.viewer)  # fmt: skip
         row["missed_over_floor"] = (
             row["missed_fraction"] / floor["missed_fraction"] if floor["missed_fraction"] else None
         )
         rows.append(row)
         cores = ", ".join(f"{n} {c:.3f}" for n, c in sorted(row["cores"].items()))
-        print(f"wire={wire:<8} N={args.robots} recorder={'on' if row['record'] else 'off'}: commands/robot/s "
+        kept = row["recording"]
+        print(f"wire={wire:<8} scheduling={scheduling:<6} N={args.robots} recorder={'on' if row['record'] else 'off'}"
+              f"{' viewer=on' if args.viewer else ''}: commands/robot/s "
               f"min {row['commands_per_robot_per_s']['min']:.2f} mean {row['commands_per_robot_per_s']['mean']:.2f}; "
               f"missed {100 * row['missed_fraction']:.3f} % ({row['missed_periods']}/{row['periods']}); "
-              f"cores {row['cores_total']:.3f} ({cores})", flush=True)  # fmt: skip
+              f"cores {row['cores_total']:.3f} ({cores})"
+              + ("" if kept is None else f"; recorded every odometry and command: {kept['every_message']}"),
+              flush=True)  # fmt: skip
     machine = {"cpus": os.cpu_count(), "python": platform.python_version(), "machine": platform.machine()}
     print(json.dumps({"benchmark": "realtime", "machine": machine, "floor": floor, "rows": rows}))
 

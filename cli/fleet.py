@@ -23,6 +23,7 @@ from zentrack.cli.options import (
     OdometryTimeoutOption,
     ReferenceTimeoutOption,
     Ros2ConnectOption,
+    SchedulingChoice,
     WireChoice,
     WireOption,
     with_settings,
@@ -148,6 +149,14 @@ def launch(
             "(0: every step; the raw channels keep every message).",
         ),
     ] = DEFAULT_DERIVED_RATE,
+    scheduling: Annotated[
+        SchedulingChoice | None,
+        typer.Option(
+            help="Of the observers (the recorder, the viewer, the launcher's monitor): idle runs their loops in "
+            "Linux's SCHED_IDLE class, so they take only CPU time the controller and robot-sim leave and never "
+            "delay a command; normal: as every other thread. Default: idle in real time, normal in lockstep.",
+        ),
+    ] = None,
     json_out: Annotated[
         Path | None, typer.Option("--json", help="Write the per-robot metrics to this JSON file.")
     ] = None,
@@ -266,6 +275,7 @@ def launch(
                 restart=restart.value,
                 foxglove=viewer_address,
                 trace_rows=TRACE_ROWS if trace_dir is not None else 0,
+                scheduling=None if scheduling is None else scheduling.value,
             ),
         )
         if viewer_address is not None:

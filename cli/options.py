@@ -28,6 +28,20 @@ class WireChoice(str, Enum):
     robot = "robot"
 
 
+class SchedulingChoice(str, Enum):
+    idle = "idle"
+    normal = "normal"
+
+
+SchedulingOption = Annotated[
+    SchedulingChoice | None,
+    typer.Option(
+        help="idle: this observer's loop takes only CPU time the control loop leaves (Linux SCHED_IDLE), so it "
+        "never delays a command; normal: as every other thread. Default: idle in real time, normal in lockstep."
+    ),
+]
+
+
 FleetOption = Annotated[
     Path | None, typer.Option("--fleet", help="Fleet file (TOML) (default: the built-in demo fleet).")
 ]

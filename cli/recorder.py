@@ -15,6 +15,7 @@ from zentrack.cli.options import (
     FleetOption,
     FlushIntervalOption,
     NameOption,
+    SchedulingOption,
     fleet_from,
 )
 from zentrack.cli.zenoh_options import zenoh_connection
@@ -52,6 +53,7 @@ def recorder(
             "the raw channels keep every message.",
         ),
     ] = DEFAULT_DERIVED_RATE,
+    scheduling: SchedulingOption = None,
     *,
     connection: ZenohOptions,
 ) -> None:
@@ -82,6 +84,7 @@ def recorder(
                     derived_rate=derived_rate,
                     epoch=epoch,
                     ask_epoch=clock is ClockChoice.real_time,
+                    scheduling=None if scheduling is None else scheduling.value,
                 ),
                 connection,
             )

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from zentrack.cli.errors import clear_errors, fail
-from zentrack.cli.options import ClockChoice, ClockOption, FleetOption, NameOption, fleet_from
+from zentrack.cli.options import ClockChoice, ClockOption, FleetOption, NameOption, SchedulingOption, fleet_from
 from zentrack.cli.zenoh_options import zenoh_connection
 from zentrack.services.runtime.service import run_service
 from zentrack.services.runtime.transport import ZenohOptions
@@ -40,6 +40,7 @@ def viewer(
         Path | None,
         typer.Option(help="Write a Foxglove layout for this fleet's channels to this file and exit (serve nothing)."),
     ] = None,
+    scheduling: SchedulingOption = None,
     *,
     connection: ZenohOptions,
 ) -> None:
@@ -68,7 +69,14 @@ def viewer(
         raise typer.Exit(
             run_service(
                 lambda s: Viewer(
-                    s, config, clock=clock.value, name=name or "viewer", view_rate=view_rate, host=host, port=port
+                    s,
+                    config,
+                    clock=clock.value,
+                    name=name or "viewer",
+                    view_rate=view_rate,
+                    host=host,
+                    port=port,
+                    scheduling=None if scheduling is None else scheduling.value,
                 ),
                 connection,
             )

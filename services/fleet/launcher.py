@@ -49,6 +49,7 @@ from zentrack.services.fleet.supervision import Restart, RestartMode, RestartPol
 from zentrack.services.logs.errors import LogError
 from zentrack.services.recorder.logic import DEFAULT_DERIVED_RATE
 from zentrack.services.runtime.perf_stats import cpu_seconds
+from zentrack.services.runtime.scheduling import Scheduling, default_scheduling
 from zentrack.services.runtime.service import FINAL_HEALTH
 from zentrack.services.runtime.transport import ZenohMode, ZenohOptions, open_session
 
@@ -121,6 +122,9 @@ class RunOptions:
     # Rows of each robot's run the monitor keeps for robot_columns (fleet launch --trace-dir; 0: none, only
     # the metrics), decimated beyond that: the monitor's memory stays bounded however long the run.
     trace_rows: int = 0
+    # fleet launch --scheduling: of the observers (recorder, viewer, the monitor's tally); None: idle in
+    # real time, normal in lockstep (runtime/scheduling.py).
+    scheduling: Scheduling | None = None
 
 
 @dataclass
@@ -200,7 +204,9 @@ class FleetRun:
         table = []
         if o.record is not None:
             # A dead recorder must not stop robots that are tracking: it is told, and the run goes on.
-            recorder = RecorderArgs(**shared, out=str(o.record), epoch=epoch, derived_rate=o.derived_rate)
+            recorder = RecorderArgs(
+                **shared, out=str(o.record), epoch=epoch, derived_rate=o.derived_rate, scheduling=o.scheduling
+            )
             table.append(ProcessSpec("recorder", recorder, critical=False, writes_output=True))
         all_ids = [r.id for r in self.fleet.robots]
         simulated = {r.id for r in self.fleet.simulated}
@@ -213,7 +219,7 @@ class FleetRun:
             table.append(ProcessSpec("ros2-adapter", adapter))
         if o.foxglove is not None:
             # Only watched: a viewer that dies (its port taken, say) must not stop the fleet.
-            viewer = ViewerArgs(**shared, name="viewer", foxglove=o.foxglove)
+            viewer = ViewerArgs(**shared, name="viewer", foxglove=o.foxglove, scheduling=o.scheduling)
             table.append(ProcessSpec("viewer", viewer, critical=False))
         return table
 
@@ -314,6 +320,7 @@ class FleetRun:
                 reference_timeout=self.fleet.services.reference_timeout,
                 trace_rows=o.trace_rows,
             )
+            monitor.start_tally(o.scheduling or default_scheduling(o.clock))
             try:
                 self.epoch = time.time() + o.start_delay
                 self.table = {spec.name: spec for spec in self.process_table()}
@@ -407,7 +414,6 @@ class FleetRun:
         has_sims = any(p.spec.exits_when_done for p in manager.processes)
         wall_deadline = self.epoch + o.duration
         while not self.stop.wait(0.05):
-            self.monitor.ingest()  # what came since the last pass, into the metrics: nothing piles up
             if progress is not None:
                 progress(min(self.simulated_time(), o.duration))
             events = self.monitor.events

@@ -6,9 +6,12 @@ run, outside robots included.
 
 The Zenoh callback only keeps each sample's key and bytes: the monitor shares
 two cores with the services it watches, and decoding every message as it
-arrives cost it as much CPU as a service. ``ingest`` (the launcher calls it
-on every pass of its watch loop) decodes and validates what came since, and
-folds it into a ``core.run_tally.RunTally``: the metrics are computed
+arrives cost it as much CPU as a service. ``ingest`` decodes and validates
+what came since, and folds it into a ``core.run_tally.RunTally``; the
+launcher runs it on a thread of its own (``start_tally``), every
+``TALLY_INTERVAL_S``, in the idle class in real time (``runtime/scheduling.py``):
+the control loop has the CPU first. The tally and who is alive have locks of
+their own, so a Zenoh callback never waits for the tally thread. In the tally, the metrics are computed
 incrementally, in memory bounded by the number of robots, not by the length
 of the run (no message is kept). With ``trace_rows`` (``fleet launch
 --trace-dir``) each robot's rows are kept too, decimated to that bound.
@@ -46,6 +49,7 @@ from zentrack.services.core.run_record import RunColumns
 from zentrack.services.core.run_tally import Kind, MessageColumns, RunTally
 from zentrack.services.runtime import columnar
 from zentrack.services.runtime.counters import Counters, classify_rejection
+from zentrack.services.runtime.scheduling import Scheduling, yield_to_control_loop
 
 log = logging.getLogger("zentrack.monitor")
 
@@ -55,6 +59,11 @@ TALLY_KINDS: dict[str, Kind] = {ODOMETRY.kind: "odometry", REFERENCE.kind: "refe
 """The tally's name of each topic kind that enters the metrics."""
 
 
+TALLY_INTERVAL_S = 0.2
+"""How often the tally thread folds in what came: a few steps at once, each pass's fixed cost shared
+(1,000 robots at 50 Hz: 2.4 ms of CPU a step every 2 steps, 1.7 every 12)."""
+
+
 class FleetMonitor:
     """Subscribes to ``zentrack/<fleet>/*/*``, ``zentrack/<fleet>/@batch/*/*`` and the fleet's liveliness tokens."""
 
@@ -62,7 +71,10 @@ class FleetMonitor:
         self.fleet = fleet
         self.reference_timeout = reference_timeout  # the run's, so its steps pair as its controller paired them
         self.counters = Counters()
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # who is alive, and the events
+        self._tally_lock = threading.Lock()  # the tally and the counts
+        self._tally_stop = threading.Event()
+        self._tally_thread: threading.Thread | None = None
         self.tally = RunTally(reference_timeout=reference_timeout, trace_rows=trace_rows)
         self._counts: dict[str, int] = dict.fromkeys(TALLY_KINDS, 0)  # messages received and valid, per kind
         self.first_odometry_at: float | None = None  # monotonic receive times, for throughput
@@ -120,7 +132,7 @@ class FleetMonitor:
         chunk (``_ingest_batch``). Within a kind the order received is kept, which
         decides between two messages of the same step.
         """
-        with self._lock:
+        with self._tally_lock:
             raw, self._raw = self._raw, []
             chunks: list[MessageColumns] = []
             singles: dict[str, list[Any]] = {kind: [] for kind in TALLY_KINDS}
@@ -157,6 +169,21 @@ class FleetMonitor:
                 flush(kind)
             if chunks:
                 self.tally.add(chunks)
+
+    def start_tally(self, scheduling: Scheduling, *, interval: float = TALLY_INTERVAL_S) -> None:
+        """Fold what arrives into the tally every ``interval`` s, on a thread of its own in ``scheduling``."""
+        self._tally_thread = threading.Thread(
+            target=self._tally_loop, args=(scheduling, interval), name="monitor-tally", daemon=True
+        )
+        self._tally_thread.start()
+
+    def _tally_loop(self, scheduling: Scheduling, interval: float) -> None:
+        yield_to_control_loop(scheduling, "the launcher's monitor")
+        while not self._tally_stop.wait(interval):
+            try:
+                self.ingest()
+            except Exception:  # a bug in the tally must not stop the thread and leave payloads piling up
+                log.exception("the monitor's tally failed on a pass; the messages of that pass are not counted")
 
     def _ingest_batch(self, key: str, payload: bytes) -> tuple[str, MessageColumns] | None:
         """A batch payload's kind and messages as columns; None if it is not one or is refused (counted).
@@ -245,7 +272,7 @@ class FleetMonitor:
     def latest_odometry(self) -> dict[str, Odometry]:
         """Every robot's odometry of the highest seq heard so far (what a restarted robot-sim resumes from)."""
         self.ingest()
-        with self._lock:
+        with self._tally_lock:
             latest = self.tally.latest_odometry()
         return {
             rid: Odometry(robot_id=rid, seq=seq, stamp=v[0], x=v[1], y=v[2], theta=v[3], v=v[4], omega=v[5])
@@ -256,19 +283,19 @@ class FleetMonitor:
     def robot_columns(self, robot_id: str, *, time_origin: float | None) -> RunColumns:
         """``run_record.robot_run``'s columns of the robot, decimated to ``trace_rows`` (needs it > 0)."""
         self.ingest()
-        with self._lock:
+        with self._tally_lock:
             return self.tally.columns(robot_id, time_origin=time_origin)
 
     def robot_metrics(self, robot_id: str, *, time_origin: float | None) -> TrackingMetrics | None:
         """``run_record.run_metrics`` of the robot's run so far, from the tally (None: no complete step)."""
         self.ingest()
-        with self._lock:
+        with self._tally_lock:
             return self.tally.metrics(robot_id, time_origin=time_origin)
 
     def message_counts(self) -> dict[str, int]:
         """Valid odometry, reference and command messages received, per kind (repeats included)."""
         self.ingest()
-        with self._lock:
+        with self._tally_lock:
             return dict(self._counts)
 
     def stepping_wall_time(self) -> float:
@@ -278,6 +305,9 @@ class FleetMonitor:
         return self.last_odometry_at - self.first_odometry_at
 
     def close(self) -> None:
+        self._tally_stop.set()
+        if self._tally_thread is not None:
+            self._tally_thread.join(timeout=10.0)
         for entity in (self._subscriber, self._batch_subscriber, self._liveliness):
             try:
                 entity.undeclare()  # type: ignore[no-untyped-call]

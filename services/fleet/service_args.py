@@ -16,6 +16,7 @@ import msgspec
 from zentrack.schemas.settings import Clock, Wire
 from zentrack.services.recorder.logic import DEFAULT_DERIVED_RATE
 from zentrack.services.runtime.epoch import DEFAULT_START_DELAY_S
+from zentrack.services.runtime.scheduling import Scheduling
 from zentrack.services.runtime.transport import ZenohOptions
 from zentrack.services.viewer.address import DEFAULT_ADDRESS
 from zentrack.services.viewer.logic import DEFAULT_VIEW_RATE
@@ -85,6 +86,7 @@ class RecorderArgs(ServiceArgs, frozen=True, kw_only=True):
     out: str
     epoch: float | None = None
     derived_rate: float = DEFAULT_DERIVED_RATE
+    scheduling: Scheduling | None = None
 
 
 class Ros2AdapterArgs(ServiceArgs, frozen=True, kw_only=True):
@@ -104,3 +106,4 @@ class ViewerArgs(ServiceArgs, frozen=True, kw_only=True):
 
     view_rate: float = DEFAULT_VIEW_RATE
     foxglove: str = DEFAULT_ADDRESS
+    scheduling: Scheduling | None = None

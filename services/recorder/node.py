@@ -23,6 +23,7 @@ from zentrack.schemas.topics import batch_keys, fleet_keys
 from zentrack.services.logs.layout import DEFAULT_CHUNK_SIZE
 from zentrack.services.recorder.logic import DEFAULT_DERIVED_RATE, MAX_BATCH, FleetRecording, Item
 from zentrack.services.runtime.epoch import NoEpochError, StoppedWaiting, follower_epoch
+from zentrack.services.runtime.scheduling import Scheduling
 from zentrack.services.runtime.service import Service
 
 log = logging.getLogger("zentrack.recorder")
@@ -32,6 +33,7 @@ class Recorder(Service):
     """Subscribes to ``zentrack/<fleet>/*/*`` and ``zentrack/<fleet>/@batch/*/*`` and records them to an MCAP file."""
 
     role = "recorder"
+    observer = True
 
     def __init__(
         self,
@@ -47,8 +49,10 @@ class Recorder(Service):
         derived_rate: float = DEFAULT_DERIVED_RATE,
         epoch: float | None = None,
         ask_epoch: bool = False,
+        scheduling: Scheduling | None = None,
     ) -> None:
         super().__init__(session, fleet, name=name, clock=clock)
+        self.scheduling = scheduling
         self.ask_epoch = ask_epoch and epoch is None
         self._heard_epoch: queue.SimpleQueue[float] = queue.SimpleQueue()  # from the asking thread to the loop
         self.out = out

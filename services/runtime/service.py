@@ -24,6 +24,7 @@ from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import alive_all, alive_key, health_key
 from zentrack.services.runtime.counters import Counters
 from zentrack.services.runtime.perf_stats import cpu_seconds
+from zentrack.services.runtime.scheduling import Scheduling, default_scheduling, yield_to_control_loop
 from zentrack.services.runtime.stop_signals import StopSignals
 from zentrack.services.runtime.transport import JSON, ZenohOptions, open_session
 
@@ -34,6 +35,9 @@ class Service:
     """Base of the planner, controller, robot-sim and recorder."""
 
     role: ClassVar[str] = "service"
+    observer: ClassVar[bool] = False
+    """An observer (recorder, viewer) has no deadline: its loop yields the CPU to the control loop
+    (``scheduling.py``)."""
 
     def __init__(self, session: zenoh.Session, fleet: FleetConfig, *, name: str, clock: Clock) -> None:
         self.session = session
@@ -45,6 +49,8 @@ class Service:
         self._started = time.monotonic()
         self._entities: list[Any] = []
         self.peers: PeerWatch | None = None
+        self.scheduling: Scheduling | None = None  # an observer's, as asked (None: its clock's default)
+        self.scheduled: Scheduling = "normal"  # what its loop got
 
     def keep(self, entity: Any) -> Any:
         """Hold a declared subscriber/publisher/token so it lives until ``close``."""
@@ -61,6 +67,7 @@ class Service:
             "name": self.name,
             "fleet": self.fleet.name,
             "clock": self.clock,
+            "scheduling": self.scheduled,
             "uptime_s": round(time.monotonic() - self._started, 3),
             **self.counters.snapshot(),
             "robots": self.robot_states(),
@@ -230,6 +237,9 @@ def run_service(
         service = build(session)
         service.stop = stop_requested
         service.start()
+        if service.observer:
+            asked = service.scheduling or default_scheduling(service.clock)
+            service.scheduled = yield_to_control_loop(asked, f"the {service.role}'s loop")
         try:
             _run_profiled(service)
         finally:

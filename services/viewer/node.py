@@ -21,6 +21,7 @@ import zenoh
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import batch_keys, fleet_keys
+from zentrack.services.runtime.scheduling import Scheduling
 from zentrack.services.runtime.service import Service
 from zentrack.services.viewer.address import DEFAULT_HOST, DEFAULT_PORT, urls
 from zentrack.services.viewer.intake import Intake
@@ -34,6 +35,7 @@ class Viewer(Service):
     """Subscribes to ``zentrack/<fleet>/*/*`` and ``.../@batch/*/*`` and serves what they show to Foxglove."""
 
     role = "viewer"
+    observer = True
 
     def __init__(
         self,
@@ -45,8 +47,10 @@ class Viewer(Service):
         view_rate: float = DEFAULT_VIEW_RATE,
         host: str = DEFAULT_HOST,
         port: int = DEFAULT_PORT,
+        scheduling: Scheduling | None = None,
     ) -> None:
         super().__init__(session, fleet, name=name, clock=clock)
+        self.scheduling = scheduling
         self.logic = ViewerLogic(fleet, view_rate=view_rate)
         self.decimator = Decimator(view_rate, time.monotonic())
         self.sink = FoxgloveSink(fleet.name, host=host, port=port)
