@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 from pathlib import Path
 
@@ -24,8 +25,10 @@ from support import wait_for
 
 from zentrack.schemas.fleet import decode_fleet, load_fleet
 from zentrack.schemas.settings import ServiceSettings
+from zentrack.services.fleet.launcher import final_health
 from zentrack.services.logs.layout import METADATA_RUN
 from zentrack.services.logs.reader import McapLog
+from zentrack.services.runtime.service import FINAL_HEALTH
 
 pytestmark = pytest.mark.system  # every test here runs the zentrack CLI as a process
 
@@ -152,3 +155,41 @@ def test_launch_setting_flags_reach_every_service_in_the_fleet_file(tmp_path: Pa
     with McapLog(tmp_path / "run.mcap") as recording:
         recorded = decode_fleet(recording.metadata[METADATA_RUN]["fleet_toml"])
     assert recorded.services == fleet.services  # the recorder read them from that file
+
+
+@pytest.mark.timeout(90)
+@pytest.mark.parametrize(("flags", "observers"), [((), "idle"), (("--scheduling", "normal"), "normal")])
+def test_in_real_time_the_observers_loops_yield_to_the_control_loop(
+    tmp_path: Path, flags: tuple[str, ...], observers: str
+) -> None:
+    """The recorder's and the viewer's loops run in the idle class by default in real time (their final
+    health says what their loop got); the planner, controller and robot-sim never leave the normal one.
+    The observers are stopped after the others have exited: the recording holds every odometry and
+    command the services sent, the last ones included."""
+    log_dir = tmp_path / "logs"
+    result = run_cli(
+        "fleet", "launch", "--robots", "4", "--duration", "1.5", "--start-delay", "1", "--log-dir", str(log_dir),
+        "--record", str(tmp_path / "run.mcap"), "--foxglove", "127.0.0.1:0", *flags, timeout=75,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    got, healths = {}, {}
+    for name in ("planner", "controller", "robot-sim", "recorder", "viewer"):
+        health = final_health(log_dir / f"{name}.log")
+        assert health is not None, name
+        got[name], healths[name] = health["scheduling"], health
+    expected = "normal" if not hasattr(os, "SCHED_IDLE") else observers
+    assert got == {"planner": "normal", "controller": "normal", "robot-sim": "normal",
+                   "recorder": expected, "viewer": expected}  # fmt: skip
+    recorded = healths["recorder"]["recording"]["recorded"]
+    assert recorded["odom"] == healths["robot-sim"]["sent"]
+    assert recorded["cmd"] == healths["controller"]["sent"]
+    ended = {name: final_health_time(log_dir / f"{name}.log") for name in healths}
+    assert min(ended["recorder"], ended["viewer"]) >= max(ended["planner"], ended["controller"], ended["robot-sim"])
+    with McapLog(tmp_path / "run.mcap") as recording:
+        assert recording.statistics.message_count > 0  # the idle recorder finished its file
+
+
+def final_health_time(log_path: Path) -> str:
+    """The time stamp (``YYYY-MM-DD HH:MM:SS,mmm``) of the service's final health line: when it ended."""
+    line = next(line for line in log_path.read_text().splitlines() if FINAL_HEALTH in line)
+    return line[:23]

@@ -11,7 +11,10 @@ and its session closed.
 from __future__ import annotations
 
 import gc
+import os
 import random
+import threading
+import time
 import tracemalloc
 
 import msgspec
@@ -29,6 +32,7 @@ from zentrack.schemas.messages import (
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY_BATCH, REFERENCE_BATCH
 from zentrack.services.core.run_record import robot_run, run_metrics
 from zentrack.services.fleet.monitor import FleetMonitor
+from zentrack.services.runtime.scheduling import thread_policy
 
 FLEET = "mem"
 ROBOTS = 20
@@ -150,3 +154,36 @@ def test_the_monitor_reports_the_figures_of_run_record(tmp_path: object) -> None
                 monitor.robot_columns("r0", time_origin=EPOCH)  # no trace asked for: only the metrics
         finally:
             monitor.close()
+
+
+def test_the_tally_thread_folds_in_what_comes_in_the_idle_class_and_stops_with_the_monitor() -> None:
+    """``start_tally``: what the callbacks keep is ingested by the thread alone, which runs in the idle class;
+    a Zenoh callback's lock (who is alive) is not the tally's, so it never waits for that thread."""
+    with loopback_session() as session:
+        monitor = FleetMonitor(session, FLEET, reference_timeout=TIMEOUT)
+        try:
+            monitor.start_tally("idle", interval=0.02)
+            thread = monitor._tally_thread
+            assert thread is not None and thread.native_id is not None
+            rng = random.Random(3)
+            for k in range(50):
+                for key, payload in step_payloads(k, rng):
+                    monitor._received(key, payload)
+            deadline = time.monotonic() + 10
+            while monitor._raw and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert not monitor._raw  # taken by the thread: nothing here called ingest
+            with monitor._tally_lock:
+                assert monitor._counts["odom"] == ROBOTS * 50
+            if hasattr(os, "SCHED_IDLE"):
+                assert thread_policy(thread.native_id) == "idle"
+                assert thread_policy() == "normal"
+            with monitor._tally_lock:  # the tally thread busy: who is alive still answers at once
+                answered = threading.Event()
+                asking = threading.Thread(target=lambda: (monitor.alive_of("robot-sim"), answered.set()))
+                asking.start()
+                assert answered.wait(timeout=2.0)
+                asking.join()
+        finally:
+            monitor.close()
+        assert not thread.is_alive()

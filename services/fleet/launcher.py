@@ -207,7 +207,7 @@ class FleetRun:
             recorder = RecorderArgs(
                 **shared, out=str(o.record), epoch=epoch, derived_rate=o.derived_rate, scheduling=o.scheduling
             )
-            table.append(ProcessSpec("recorder", recorder, critical=False, writes_output=True))
+            table.append(ProcessSpec("recorder", recorder, critical=False, writes_output=True, stops_last=True))
         all_ids = [r.id for r in self.fleet.robots]
         simulated = {r.id for r in self.fleet.simulated}
         if o.shards is not None:
@@ -220,7 +220,7 @@ class FleetRun:
         if o.foxglove is not None:
             # Only watched: a viewer that dies (its port taken, say) must not stop the fleet.
             viewer = ViewerArgs(**shared, name="viewer", foxglove=o.foxglove, scheduling=o.scheduling)
-            table.append(ProcessSpec("viewer", viewer, critical=False))
+            table.append(ProcessSpec("viewer", viewer, critical=False, stops_last=True))
         return table
 
     def _unsharded(

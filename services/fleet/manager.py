@@ -32,6 +32,7 @@ class ProcessSpec:
     exits_when_done: bool = False  # a robot-sim ends the run by exiting after its duration
     critical: bool = True  # when it fails, the run stops; otherwise it is reported and the run goes on
     writes_output: bool = False  # killed at stop, its output (e.g. a recording) is left unfinished
+    stops_last: bool = False  # an observer (recorder, viewer): stopped once every other process has exited
 
     @property
     def args(self) -> tuple[str, ...]:
@@ -111,18 +112,13 @@ class ProcessManager:
         return bool(enders) and all(p.returncode == 0 for p in enders)
 
     def stop_all(self, *, grace: float = 5.0) -> dict[str, int]:
-        """SIGINT every running process, then SIGTERM after ``grace``, then SIGKILL. Returns exit codes."""
-        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
-            running = [p for p in self.processes if p.returncode is None]
-            if not running:
-                break
-            if sig != signal.SIGINT:
-                log.warning("%s still running; sending %s", ", ".join(p.spec.name for p in running), sig.name)
-            for process in running:
-                process.signal_group(sig)
-            deadline = time.monotonic() + wait
-            while time.monotonic() < deadline and any(p.returncode is None for p in running):
-                time.sleep(0.02)
+        """SIGINT every running process, then SIGTERM after ``grace``, then SIGKILL. Returns exit codes.
+
+        The observers (``stops_last``: the recorder, the viewer) are stopped once the others have exited:
+        a recording then holds everything the services sent, their last commands included.
+        """
+        for last in (False, True):
+            self._stop([p for p in self.processes if p.spec.stops_last is last], grace=grace)
         codes = {}
         for process in self.processes:
             try:
@@ -132,3 +128,16 @@ class ProcessManager:
             process.log_file.close()
             codes[process.spec.name] = process.popen.returncode
         return codes
+
+    def _stop(self, processes: list[ManagedProcess], *, grace: float) -> None:
+        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+            running = [p for p in processes if p.returncode is None]
+            if not running:
+                break
+            if sig != signal.SIGINT:
+                log.warning("%s still running; sending %s", ", ".join(p.spec.name for p in running), sig.name)
+            for process in running:
+                process.signal_group(sig)
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline and any(p.returncode is None for p in running):
+                time.sleep(0.02)
