@@ -31,7 +31,7 @@ from mcap.reader import make_reader
 from zentrack.schemas.errors import ZentrackError
 from zentrack.schemas.fleet import FleetConfig, default_fleet, generated_fleet
 from zentrack.schemas.messages import Odometry, OdometryBatch, ReferencePosture, RobotStatus
-from zentrack.services.logs.foxglove import LOG_INFO, LOG_WARNING
+from zentrack.services.logs.foxglove import IDENTITY, LINE_STRIP, LOG_INFO, LOG_WARNING, LinePrimitive
 from zentrack.services.logs.layout import foxglove_schema
 from zentrack.services.recorder.logic import FleetRecording
 from zentrack.services.runtime import columnar
@@ -42,7 +42,7 @@ from zentrack.services.viewer.intake import Intake
 from zentrack.services.viewer.layout import layout_text
 from zentrack.services.viewer.logic import Decimator, Publication, ViewerLogic, channel_schema, fleet_channels
 from zentrack.services.viewer.server import FoxgloveSink
-from zentrack.services.viewer.trail import Trail
+from zentrack.services.viewer.trail import TRAIL_THICKNESS, Trail, fade
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -187,9 +187,25 @@ def test_a_trail_holds_its_last_points() -> None:
     trail = Trail(3, (1.0, 0.0, 0.0))
     for x in range(5):
         trail.sample(float(x), 0.0)
-    line = trail.line(9.0, 0.0)
-    assert [p.x for p in line.points] == [2.0, 3.0, 4.0, 9.0]
-    assert [c.a for c in line.colors] == [0.25, 0.5, 0.75, 1.0]
+    line = msgspec.json.decode(msgspec.json.encode(trail.line(9.0, 0.0)))
+    assert [p["x"] for p in line["points"]] == [2.0, 3.0, 4.0, 9.0]
+    assert [c["a"] for c in line["colors"]] == [0.25, 0.5, 0.75, 1.0]
+    assert [p.x for p in trail.points(9.0, 0.0)] == [2.0, 3.0, 4.0, 9.0]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_a_trail_line_encodes_to_the_bytes_of_the_line_built_point_by_point(seed: int) -> None:
+    """The pre-encoded points and colours (``msgspec.Raw``) are exactly what encoding every point gives."""
+    rng = np.random.default_rng(seed)
+    trail = Trail(int(rng.integers(1, 30)), (0.2, 0.4, 0.6))
+    for _ in range(int(rng.integers(0, 60))):
+        x, y = rng.normal(scale=300.0, size=2)
+        head_x, head_y = rng.normal(scale=300.0, size=2)
+        points = trail.points(float(head_x), float(head_y))
+        colors = list(fade(len(points), trail.rgb))
+        whole = LinePrimitive(LINE_STRIP, IDENTITY, TRAIL_THICKNESS, False, points, colors[-1], colors=colors)
+        assert msgspec.json.encode(trail.line(float(head_x), float(head_y))) == msgspec.json.encode(whole)
+        trail.sample(float(x), float(y))
 
 
 def test_the_decimator_keeps_the_rate_and_drops_missed_frames() -> None:

@@ -207,6 +207,7 @@ class ViewerLogic:
         self._lock = threading.Lock()
         self._logs: list[Log] = []
         self._encode = msgspec.json.Encoder().encode
+        self._trail_labels: dict[str, tuple[str, list[KeyValuePair]]] = {}
         self.robots: dict[str, RobotView] = {}
         for i, spec in enumerate(fleet.robots):
             duration, closed = path_duration(spec, PATH_HORIZON_S)
@@ -353,19 +354,25 @@ class ViewerLogic:
         """The trails; with the recording's whole scene when ``full`` or when a path was drawn further."""
         stamp = Time.of(now_ns)
         forever = FoxgloveDuration(0, 0)
+        labels = self._trail_labels
         entities = [
             SceneEntity(
-                timestamp=stamp, frame_id=WORLD_FRAME, id=f"{robot.robot_id}/trail", lifetime=forever,
-                frame_locked=False, metadata=[KeyValuePair("robot_id", robot.robot_id)],
-                lines=[robot.trail.line(odometry.x, odometry.y)],
+                timestamp=stamp, frame_id=WORLD_FRAME, id=label[0], lifetime=forever, frame_locked=False,
+                metadata=label[1], lines=[robot.trail.line(odometry.x, odometry.y)],
             )
             for robot, odometry, *_ in held
             if odometry is not None
+            for label in [labels.get(robot.robot_id) or self._trail_label(robot.robot_id)]
         ]  # fmt: skip
         if self._extend_paths() or full:
             horizons = {robot.robot_id: robot.horizon for robot in self.robots.values()}
             entities = [*scene_update(self.fleet, horizons, now_ns).entities, *entities]
         return SceneUpdate(deletions=[], entities=entities)
+
+    def _trail_label(self, robot_id: str) -> tuple[str, list[KeyValuePair]]:
+        """A trail entity's id and metadata, the same every frame: made once per robot."""
+        label = self._trail_labels[robot_id] = (f"{robot_id}/trail", [KeyValuePair("robot_id", robot_id)])
+        return label
 
     def _extend_paths(self) -> bool:
         """Draw an open path further once its reference nears the end drawn (as the recorder does); True if any."""
