@@ -6,9 +6,10 @@ recorder, the live viewer and the launcher's monitor watch that traffic and
 have none: a frame or a chunk may come a few milliseconds later. On two
 cores their work, which wakes on the same messages as the controller,
 otherwise competes with it at the moment it has to answer. Measured at 1,000
-robots, 50 Hz, recorder on (docs/performance.md, "Missed periods and the
-scheduler"): 5 to 8 missed periods in 3,000 with every thread in the
-normal class, none with the observers' loops in ``SCHED_IDLE``.
+robots, 50 Hz, recorder on, 60 s windows (docs/performance.md, "Missed
+periods and the scheduler"): 3 and 4 missed periods in 3,000 with every
+thread in the normal class, 0 and 2 with the observers' loops in
+``SCHED_IDLE``.
 
 Only the thread that does the observer's work moves (the loop of the
 recorder or viewer, the monitor's tally thread): Zenoh's threads, which
