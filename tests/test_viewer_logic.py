@@ -31,8 +31,9 @@ from mcap.reader import make_reader
 from zentrack.schemas.errors import ZentrackError
 from zentrack.schemas.fleet import FleetConfig, default_fleet, generated_fleet
 from zentrack.schemas.messages import Odometry, OdometryBatch, ReferencePosture, RobotStatus
-from zentrack.services.logs.foxglove import IDENTITY, LINE_STRIP, LOG_INFO, LOG_WARNING, LinePrimitive
+from zentrack.services.logs.foxglove import LOG_INFO, LOG_WARNING, SceneUpdate, Time
 from zentrack.services.logs.layout import foxglove_schema
+from zentrack.services.logs.scene import scene_update
 from zentrack.services.recorder.logic import FleetRecording
 from zentrack.services.runtime import columnar
 from zentrack.services.runtime.counters import Counters
@@ -42,7 +43,7 @@ from zentrack.services.viewer.intake import Intake
 from zentrack.services.viewer.layout import layout_text
 from zentrack.services.viewer.logic import Decimator, Publication, ViewerLogic, channel_schema, fleet_channels
 from zentrack.services.viewer.server import FoxgloveSink
-from zentrack.services.viewer.trail import TRAIL_THICKNESS, Trail, fade
+from zentrack.services.viewer.trail import Trail, TrailEntity
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -195,17 +196,31 @@ def test_a_trail_holds_its_last_points() -> None:
 
 @pytest.mark.parametrize("seed", range(5))
 def test_a_trail_line_encodes_to_the_bytes_of_the_line_built_point_by_point(seed: int) -> None:
-    """The pre-encoded points and colours (``msgspec.Raw``) are exactly what encoding every point gives."""
+    """The line put together from its encoded parts is exactly the line struct encoded whole."""
     rng = np.random.default_rng(seed)
     trail = Trail(int(rng.integers(1, 30)), (0.2, 0.4, 0.6))
     for _ in range(int(rng.integers(0, 60))):
-        x, y = rng.normal(scale=300.0, size=2)
-        head_x, head_y = rng.normal(scale=300.0, size=2)
-        points = trail.points(float(head_x), float(head_y))
-        colors = list(fade(len(points), trail.rgb))
-        whole = LinePrimitive(LINE_STRIP, IDENTITY, TRAIL_THICKNESS, False, points, colors[-1], colors=colors)
-        assert msgspec.json.encode(trail.line(float(head_x), float(head_y))) == msgspec.json.encode(whole)
-        trail.sample(float(x), float(y))
+        x, y, head_x, head_y = rng.normal(scale=300.0, size=4).tolist()
+        assert trail.line_json(head_x, head_y) == msgspec.json.encode(trail.line(head_x, head_y))
+        trail.sample(x, y)
+
+
+def test_a_frames_scene_is_the_bytes_of_the_scene_update_built_entity_by_entity() -> None:
+    """The trails, and the recording's whole scene with them: the same bytes as ``SceneUpdate`` encoded."""
+    config = generated_fleet(robots=6, path="mixed")
+    logic = ViewerLogic(config, view_rate=10.0)
+    for k in range(12):
+        items = [odometry(r.id, seq=k, x=0.3 * k + i, y=-0.2 * k) for i, r in enumerate(config.robots)]
+        logic.take("odom", items, batched=True, receive_ns=NOW)
+        logic.frame(NOW + k)  # samples the trails
+    held = [(r, r.odometry, True, r.reference, True) for r in logic.robots.values()]
+    stamp = Time.of(NOW + 99)
+    trails = [TrailEntity(robot.robot_id).entity(stamp, [robot.trail.line(o.x, o.y)]) for robot, o, *_ in held]
+    assert logic.scene(NOW + 99, False, held) == msgspec.json.encode(SceneUpdate(deletions=[], entities=trails))
+    whole = logic.scene(NOW + 99, True, held)
+    horizons = {robot.robot_id: robot.horizon for robot in logic.robots.values()}
+    entities = [*scene_update(config, horizons, NOW + 99).entities, *trails]
+    assert whole == msgspec.json.encode(SceneUpdate(deletions=[], entities=entities))
 
 
 def test_the_decimator_keeps_the_rate_and_drops_missed_frames() -> None:

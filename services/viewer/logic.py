@@ -47,15 +47,11 @@ from zentrack.services.logs.foxglove import (
     LOG_WARNING,
     FrameTransform,
     FrameTransforms,
-    KeyValuePair,
     Log,
     Quaternion,
-    SceneEntity,
-    SceneUpdate,
     Time,
     Vector3,
 )
-from zentrack.services.logs.foxglove import Duration as FoxgloveDuration
 from zentrack.services.logs.layout import (
     FRAME_TRANSFORM,
     FRAME_TRANSFORMS,
@@ -81,7 +77,7 @@ from zentrack.services.logs.scene import (
     path_end,
     scene_update,
 )
-from zentrack.services.viewer.trail import Trail
+from zentrack.services.viewer.trail import Trail, TrailEntity
 
 DEFAULT_VIEW_RATE = 10.0
 """Hz: frames a second sent to Foxglove; the fleet's own rate (50 Hz) is never needed to watch it."""
@@ -207,7 +203,7 @@ class ViewerLogic:
         self._lock = threading.Lock()
         self._logs: list[Log] = []
         self._encode = msgspec.json.Encoder().encode
-        self._trail_labels: dict[str, tuple[str, list[KeyValuePair]]] = {}
+        self._trail_entities: dict[str, TrailEntity] = {}
         self.robots: dict[str, RobotView] = {}
         for i, spec in enumerate(fleet.robots):
             duration, closed = path_duration(spec, PATH_HORIZON_S)
@@ -274,7 +270,7 @@ class ViewerLogic:
         self._errors(out, held, wanted)
         scene = paths_topic(fleet)
         if wanted(scene, SCENE_UPDATE):
-            out.append(Publication(scene, SCENE_UPDATE, self._encode(self.scene(now_ns, full_scene, held))))
+            out.append(Publication(scene, SCENE_UPDATE, self.scene(now_ns, full_scene, held)))
         topic = log_topic(fleet)
         if logs and wanted(topic, LOG):
             out.extend(Publication(topic, LOG, self._encode(line)) for line in logs)
@@ -350,29 +346,28 @@ class ViewerLogic:
         if batched and wanted(batch_topic, TRACKING_ERRORS_BATCH):
             out.append(Publication(batch_topic, TRACKING_ERRORS_BATCH, self._encode(TrackingErrorsBatch(batched))))
 
-    def scene(self, now_ns: int, full: bool, held: list[Any]) -> SceneUpdate:
-        """The trails; with the recording's whole scene when ``full`` or when a path was drawn further."""
-        stamp = Time.of(now_ns)
-        forever = FoxgloveDuration(0, 0)
-        labels = self._trail_labels
-        entities = [
-            SceneEntity(
-                timestamp=stamp, frame_id=WORLD_FRAME, id=label[0], lifetime=forever, frame_locked=False,
-                metadata=label[1], lines=[robot.trail.line(odometry.x, odometry.y)],
+    def scene(self, now_ns: int, full: bool, held: list[Any]) -> bytes:
+        """The trails, encoded; with the recording's whole scene when ``full`` or when a path was drawn
+        further. A ``foxglove.SceneUpdate`` in JSON, put together from each trail's encoded parts
+        (``trail.py``): the same bytes as the update encoded whole."""
+        stamp = self._encode(Time.of(now_ns))
+        entities = self._trail_entities
+        trails = [
+            (entities.get(robot.robot_id) or self._trail_entity(robot.robot_id)).entity_json(
+                stamp, robot.trail.line_json(odometry.x, odometry.y)
             )
             for robot, odometry, *_ in held
             if odometry is not None
-            for label in [labels.get(robot.robot_id) or self._trail_label(robot.robot_id)]
-        ]  # fmt: skip
+        ]
         if self._extend_paths() or full:
             horizons = {robot.robot_id: robot.horizon for robot in self.robots.values()}
-            entities = [*scene_update(self.fleet, horizons, now_ns).entities, *entities]
-        return SceneUpdate(deletions=[], entities=entities)
+            trails = [*(self._encode(e) for e in scene_update(self.fleet, horizons, now_ns).entities), *trails]
+        return b'{"deletions":[],"entities":[' + b",".join(trails) + b"]}"
 
-    def _trail_label(self, robot_id: str) -> tuple[str, list[KeyValuePair]]:
-        """A trail entity's id and metadata, the same every frame: made once per robot."""
-        label = self._trail_labels[robot_id] = (f"{robot_id}/trail", [KeyValuePair("robot_id", robot_id)])
-        return label
+    def _trail_entity(self, robot_id: str) -> TrailEntity:
+        """A robot's trail entity, its encoded parts made once."""
+        entity = self._trail_entities[robot_id] = TrailEntity(robot_id)
+        return entity
 
     def _extend_paths(self) -> bool:
         """Draw an open path further once its reference nears the end drawn (as the recorder does); True if any."""

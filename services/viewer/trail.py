@@ -5,23 +5,35 @@ colour: the oldest point is transparent and each newer one more opaque, so the
 line fades out behind the robot. Its last vertex is the robot's current
 position, so the trail follows the robot smoothly between samples.
 
-A 1,000-robot frame holds 1,000 trails of about 20 points: made and encoded
-point by point every frame, they were the viewer's largest cost. The
-sampled points change only at a sample, and the colours only with the
-count, so both are kept encoded (``msgspec.Raw``, written verbatim by the
-encoder) and a frame encodes one point per robot: the same bytes as the
-line encoded whole (``tests/test_viewer_logic.py``).
+A 1,000-robot frame holds 1,000 trail entities of about 20 points: made and
+encoded point by point every frame, they were the viewer's largest cost.
+The sampled points change only at a sample, the colours only with the
+count, and the rest of an entity never: ``TrailEntity`` keeps all of it
+encoded, and a frame encodes one point per robot and puts the bytes
+together. ``Trail.line`` and ``TrailEntity.entity`` are the same trail
+as structs, the definition the bytes are checked against
+(``tests/test_viewer_logic.py``).
 """
 
 from __future__ import annotations
 
 from collections import deque
 from functools import cache
-from typing import cast
 
 import msgspec
 
-from zentrack.services.logs.foxglove import IDENTITY, LINE_STRIP, Color, LinePrimitive, Point3
+from zentrack.services.logs.foxglove import (
+    IDENTITY,
+    LINE_STRIP,
+    Color,
+    Duration,
+    KeyValuePair,
+    LinePrimitive,
+    Point3,
+    SceneEntity,
+    Time,
+)
+from zentrack.services.logs.layout import WORLD_FRAME
 
 _encode = msgspec.json.Encoder().encode
 
@@ -34,12 +46,6 @@ def fade(count: int, rgb: tuple[float, float, float]) -> tuple[Color, ...]:
     """``count`` colours of ``rgb`` from transparent (oldest) to opaque (newest); cached: the same every frame."""
     r, g, b = rgb
     return tuple(Color(r, g, b, round((i + 1) / count, 3)) for i in range(count))
-
-
-@cache
-def encoded_fade(count: int, rgb: tuple[float, float, float]) -> bytes:
-    """``fade(count, rgb)`` as JSON: the colours of a trail of ``count`` vertices, encoded once."""
-    return _encode(list(fade(count, rgb)))
 
 
 class Trail:
@@ -68,17 +74,79 @@ class Trail:
         return [*self._points, Point3(round(x, 3), round(y, 3), 0.0)]
 
     def line(self, x: float, y: float) -> LinePrimitive:
-        """The trail up to the current position ``(x, y)``, faded from its oldest point.
+        """The trail up to the current position ``(x, y)``, faded from its oldest point."""
+        points = self.points(x, y)
+        colors = list(fade(len(points), self.rgb))
+        return LinePrimitive(LINE_STRIP, IDENTITY, TRAIL_THICKNESS, False, points, colors[-1], colors=colors)
 
-        Its points and colours are pre-encoded JSON (``msgspec.Raw``, cast to the fields' types): the line is
-        for encoding, where msgspec writes them verbatim, not for reading back (``points`` is).
-        """
+    def line_json(self, x: float, y: float) -> bytes:
+        """``line(x, y)`` encoded, from the parts kept encoded: one point is encoded here."""
         count = len(self._points) + 1
         head = _encode(Point3(round(x, 3), round(y, 3), 0.0))
-        points = msgspec.Raw(b"[" + self._sampled + head + b"]")
-        colors = msgspec.Raw(encoded_fade(count, self.rgb))
-        newest = fade(count, self.rgb)[-1]
-        return LinePrimitive(
-            LINE_STRIP, IDENTITY, TRAIL_THICKNESS, False, cast(list[Point3], points), newest,
-            colors=cast(list[Color], colors),
+        newest, colors = _encoded_colors(count, self.rgb)
+        return b"".join((_LINE[0], self._sampled, head, _LINE[1], newest, _LINE[2], colors, _LINE[3]))
+
+
+def _split(encoded: bytes, *markers: bytes) -> tuple[bytes, ...]:
+    """``encoded`` cut at each marker in turn (each must be there, in order), the markers left out."""
+    parts = []
+    for marker in markers:
+        before, found, encoded = encoded.partition(marker)
+        if not found:
+            raise AssertionError(f"{marker!r} not in the encoding of a template")  # msgspec changed its layout
+        parts.append(before)
+    return (*parts, encoded)
+
+
+_NO_COLOR = Color(0.0, 0.0, 0.0, 0.0)
+
+
+def _line_parts() -> tuple[bytes, bytes, bytes, bytes]:
+    """A trail's line as JSON around its points, its newest colour and its colours: msgspec's own encoding
+    of a template with none of them, cut where they go."""
+    head, between, empty, tail = _split(
+        _encode(LinePrimitive(LINE_STRIP, IDENTITY, TRAIL_THICKNESS, False, [], _NO_COLOR, colors=[])),
+        b'"points":[', b'],"color":' + _encode(_NO_COLOR) + b',"colors":', b"[]",
+    )  # fmt: skip
+    if between or empty:
+        raise AssertionError("the line's fields are not where they were")  # msgspec changed its layout
+    return head + b'"points":[', b'],"color":', b',"colors":', tail
+
+
+_LINE = _line_parts()
+
+
+@cache
+def _encoded_colors(count: int, rgb: tuple[float, float, float]) -> tuple[bytes, bytes]:
+    """The newest colour and all the colours of a trail of ``count`` vertices, encoded once."""
+    colors = fade(count, rgb)
+    return _encode(colors[-1]), _encode(list(colors))
+
+
+class TrailEntity:
+    """A robot's trail as a ``foxglove.SceneEntity`` in the world frame (id ``<robot>/trail``)."""
+
+    __slots__ = ("_after_stamp", "_tail", "robot_id")
+
+    def __init__(self, robot_id: str) -> None:
+        self.robot_id = robot_id
+        start, after_stamp, tail = _split(
+            _encode(self.entity(Time(0, 0), [])), b'{"timestamp":' + _ZERO_TIME, b'"lines":[]'
+        )
+        if start:
+            raise AssertionError("an entity's timestamp is not its first field")  # msgspec changed its layout
+        self._after_stamp, self._tail = after_stamp + b'"lines":[', b"]" + tail
+
+    def entity(self, stamp: Time, lines: list[LinePrimitive]) -> SceneEntity:
+        """The entity as a struct, with its ``lines`` (one: the trail)."""
+        return SceneEntity(
+            timestamp=stamp, frame_id=WORLD_FRAME, id=f"{self.robot_id}/trail", lifetime=Duration(0, 0),
+            frame_locked=False, metadata=[KeyValuePair("robot_id", self.robot_id)], lines=lines,
         )  # fmt: skip
+
+    def entity_json(self, stamp_json: bytes, line_json: bytes) -> bytes:
+        """``entity`` encoded: its stamp and its one line given encoded."""
+        return b"".join((b'{"timestamp":', stamp_json, self._after_stamp, line_json, self._tail))
+
+
+_ZERO_TIME = _encode(Time(0, 0))
