@@ -81,6 +81,15 @@ def test_items_and_batches_equal_the_json_wire() -> None:
     assert all(isinstance(c, AccelerationCommand) for c in commands)
 
 
+@pytest.mark.parametrize("kind", [ODOMETRY_COLUMNS, REFERENCE_COLUMNS, COMMAND_COLUMNS], ids=lambda k: k.name)
+def test_every_item_carries_its_rows_values_field_by_field(kind: ColumnarKind) -> None:
+    columns = decode(kind, sample(kind, 5)[0])
+    for row, item in enumerate(to_items(columns)):
+        assert item.robot_id == columns.robot_ids[row] and item.seq == int(columns.seq[row])
+        for name in kind.fields:
+            assert getattr(item, name) == float(columns.column(name)[row]), name
+
+
 def test_json_and_cdr_are_told_apart_by_the_first_byte() -> None:
     assert is_columnar(sample(COMMAND_COLUMNS, 1)[0])
     assert not is_columnar(b'{"sender": "x", "items": []}') and not is_columnar(b"")

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import msgspec
 import numpy as np
@@ -229,10 +229,20 @@ def decode(kind: ColumnarKind, payload: bytes) -> Columns:
 def to_items(columns: Columns) -> list[msgspec.Struct]:
     """The batch's entries as per-robot messages (``Odometry``, ``ReferencePosture`` or
     ``AccelerationCommand``), for tools that read robot by robot; the values are already valid."""
-    message = _ITEM_TYPES[columns.kind.name]
-    fields = columns.kind.fields
-    rows = zip(columns.robot_ids, columns.seq.tolist(), *(v.tolist() for v in columns.values), strict=True)
-    return [message(robot_id=row[0], seq=row[1], **dict(zip(fields, row[2:], strict=True))) for row in rows]
+    message: Any = _ITEM_TYPES[columns.kind.name]
+    ids, seq = columns.robot_ids, columns.seq.tolist()
+    # Keywords written out: a viewer makes 3,000 of these a frame, and ``**dict(...)`` costs five times as much.
+    if columns.kind.fields == ODOMETRY_COLUMNS.fields:  # a reference has the same fields
+        stamp, x, y, theta, v, omega = (column.tolist() for column in columns.values)
+        return [
+            message(robot_id=r, seq=k, stamp=t, x=a, y=b, theta=c, v=d, omega=e)
+            for r, k, t, a, b, c, d, e in zip(ids, seq, stamp, x, y, theta, v, omega, strict=True)
+        ]
+    stamp, linear, angular = (column.tolist() for column in columns.values)
+    return [
+        message(robot_id=r, seq=k, stamp=t, linear_accel=a, angular_accel=b)
+        for r, k, t, a, b in zip(ids, seq, stamp, linear, angular, strict=True)
+    ]
 
 
 def first_item(columns: Columns) -> msgspec.Struct | None:
