@@ -5,7 +5,7 @@
   robot's transforms, its tracking errors by the pairing rule, the scene
   with its fading trail, and each change of its safety state.
 * The intake keeps the newest payload of each key and decodes it when a
-  frame is made; statuses are taken as they come.
+  frame is made; statuses are all kept, in order, and decoded then too.
 * ``Decimator`` keeps the viewing rate and drops, not bunches, the frames a
   slow pass missed; the trail is sampled at its spacing and fades from its
   oldest point.
@@ -325,13 +325,16 @@ def test_the_intake_keeps_the_newest_payload_of_each_key_and_decodes_it_at_the_f
         batch = OdometryBatch(sender="robot-sim", items=[odometry("r0", seq=k, x=k), odometry("r1", seq=k)])
         intake.put("zentrack/view/@batch/odom/robot-sim", encode(batch), NOW + k)
     intake.put("zentrack/view/r1/odom", b"{not json", NOW)
-    intake.put("zentrack/view/r1/status", encode(RobotStatus(robot_id="r1", seq=1, stamp=1.0, state="braking")), NOW)
+    for seq, state in ((1, "braking"), (2, "tracking")):  # statuses: every one is kept, not the newest
+        intake.put("zentrack/view/r1/status", encode(RobotStatus(robot_id="r1", seq=seq, stamp=1.0, state=state)), NOW)
     assert intake.replaced == 4
-    assert logic.states()["r1"] == "braking"  # a status is taken as it comes: every change is a Log line
-    assert logic.robots["r0"].odometry is None  # nothing decoded before the frame asks
+    assert logic.robots["r0"].odometry is None and logic.states()["r1"] == ""  # nothing decoded before the frame
     assert intake.drain() == 2
     odom = logic.robots["r0"].odometry
     assert odom is not None and odom.seq == 4 and odom.x == 4.0
+    assert logic.states()["r1"] == "tracking"
+    lines = [line["message"] for line in by_topic(logic.frame(NOW, full_scene=False))["/derived/view/log"]]
+    assert len(lines) == 2 and "braking" in lines[0] and "tracking" in lines[1]  # each change a Log line, in order
     assert counters.snapshot()["rejected"] == {"not_json": 1}
     assert intake.drain() == 0  # drained: nothing new
 

@@ -7,8 +7,11 @@ the services' decoders, rejections counted as theirs are) and hands the
 messages to ``ViewerLogic.take``. So the viewer decodes at the viewing rate,
 not the fleet's: a 1,000-robot fleet at 50 Hz sends 150 batches a second, of
 which a 10 Hz view decodes 30. Statuses are the exception: every change of a
-robot's safety state is a line of the Log panel, so they are taken as they
-come (a robot sends one on each change and once a second).
+robot's safety state is a line of the Log panel, so every status is kept, in
+the order received (a robot sends one on each change and once a second),
+and decoded at the frame too. Zenoh's threads keep the normal scheduling
+class while the viewer's loop yields the CPU (``runtime/scheduling.py``):
+the less they do, the less the viewer competes with the control loop.
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ class Intake:
         self._batch_inboxes = {t: BatchInbox(t, self._inboxes[t.item], fleet_robots=fleet) for t in BATCH_TOPICS}
         self._lock = threading.Lock()  # Zenoh calls put from several threads; drain swaps the dict under it
         self._latest: dict[str, tuple[int, bytes]] = {}
+        self._statuses: list[tuple[str, int, bytes]] = []  # every status payload since the last drain
         self.replaced = 0
         """Payloads that a newer one on the same key replaced before any frame looked at them."""
 
@@ -48,10 +52,8 @@ class Intake:
         """A per-robot or batch payload received (from a Zenoh callback's thread)."""
         parsed = parse_key(key)
         if parsed is not None and parsed[2] is STATUS:
-            self.counters.count_received()
-            message = self._inboxes[STATUS].decode(key, payload)
-            if message is not None:
-                self.logic.take(STATUS.kind, (message,), batched=False, receive_ns=receive_ns)
+            with self._lock:
+                self._statuses.append((key, receive_ns, payload))
             return
         with self._lock:
             if key in self._latest:
@@ -93,7 +95,13 @@ class Intake:
         """Decode the newest payload of each key into the logic; the robot messages taken."""
         with self._lock:
             latest, self._latest = self._latest, {}
+            statuses, self._statuses = self._statuses, []
         taken = 0
+        for key, receive_ns, payload in statuses:
+            self.counters.count_received()
+            message = self._inboxes[STATUS].decode(key, payload)
+            if message is not None:
+                self.logic.take(STATUS.kind, (message,), batched=False, receive_ns=receive_ns)
         for key, (receive_ns, payload) in latest.items():
             parsed = parse_key(key)
             if parsed is not None:
