@@ -1,6 +1,7 @@
 """Memory soak: each process's resident memory over a long real-time fleet run, recorder on.
 
     python bench/bench_soak.py [--robots 1000] [--seconds 600] [--interval 30] [--warmup 60] [--quick]
+                               [--scheduling idle|normal]
 
 Runs ``zentrack fleet launch --clock real-time --record`` of ``--robots``
 robots (mixed paths, the batched wire) for ``--seconds`` of paths, and every
@@ -107,6 +108,7 @@ def soak(
     warmup: float,
     folder: Path,
     start_delay: float = 3.0,
+    scheduling: str | None = None,
 ) -> Soak:
     """Run the fleet and sample every process's RSS; the fleet's own exit code and output are kept."""
     log_dir, mcap = folder / "logs", folder / "run.mcap"
@@ -114,6 +116,7 @@ def soak(
         sys.executable, "-m", "zentrack.cli", "fleet", "launch", "--robots", str(robots), "--path", "mixed",
         "--clock", "real-time", "--duration", str(seconds), "--start-delay", str(start_delay),
         "--record", str(mcap), "--log-dir", str(log_dir), "--json", str(folder / "run.json"),
+        *(["--scheduling", scheduling] if scheduling else []),
     ]  # fmt: skip
     result = Soak(robots, seconds, interval, warmup)
     output = folder / "launch.out"
@@ -189,11 +192,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--interval", type=float, default=30.0, help="seconds between samples")
     parser.add_argument("--warmup", type=float, default=60.0, help="growth is measured from this sample on")
     parser.add_argument("--quick", action="store_true", help="100 robots, 60 s, a sample every 10 s from 20 s")
+    parser.add_argument("--scheduling", choices=("idle", "normal"), help="fleet launch --scheduling (default: its own)")
     args = parser.parse_args(argv)
     if args.quick:
         args.robots, args.seconds, args.interval, args.warmup = 100, 60.0, 10.0, 20.0
     with tempfile.TemporaryDirectory(prefix="bench-soak-") as tmp:
-        result = soak(args.robots, args.seconds, interval=args.interval, warmup=args.warmup, folder=Path(tmp))
+        result = soak(args.robots, args.seconds, interval=args.interval, warmup=args.warmup, folder=Path(tmp),
+                      scheduling=args.scheduling)  # fmt: skip
     per_step = result.bytes_per_robot_step()
     print(f"{args.robots} robots, real time at 50 Hz, recorder on, {args.seconds:g} s of paths; fleet exit code "
           f"{result.exit_code}; messages {result.messages}; recording {result.recording_bytes / 1e6:.1f} MB "
