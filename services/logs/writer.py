@@ -13,6 +13,7 @@ from __future__ import annotations
 import io
 import os
 import struct
+import tempfile
 import zlib
 from array import array
 from collections.abc import Mapping
@@ -75,6 +76,10 @@ _OFFSET_DTYPE = np.dtype([("channel", "<u2"), ("offset", "<u8")])
 """One entry of a ChunkIndex's message index offsets (10 bytes)."""
 
 
+CHUNK_INDEXES_IN_MEMORY = 1 << 20
+"""Bytes of ChunkIndex records held in memory; beyond, they wait in a temporary file until ``finish``."""
+
+
 class LogWriter:
     """A chunked, zstd-compressed, indexed MCAP writer built for sustained rates.
 
@@ -111,7 +116,11 @@ class LogWriter:
         self._position = 0
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
-        self._chunk_indexes: list[bytes] = []
+        # The summary lists every chunk, with where each channel's index is in it: some 10 kB a chunk for a
+        # fleet of 1,000 robots (a status key each), about 1 MB a minute. It waits on disk, not in memory,
+        # past the first MiB: the recorder's memory stays flat however long it runs.
+        self._chunk_indexes = tempfile.SpooledTemporaryFile(max_size=CHUNK_INDEXES_IN_MEMORY)
+        self._chunk_count = 0
         self._metadata_indexes: list[MetadataIndex] = []
         self._counts = np.zeros(1 << 16, dtype=np.uint64)
         self._message_count = 0
@@ -228,12 +237,13 @@ class LogWriter:
         offsets = np.zeros(n_channels, dtype=_OFFSET_DTYPE)
         offsets["channel"] = channels
         offsets["offset"] = index_start + header_at
-        self._chunk_indexes.append(
+        self._chunk_indexes.write(
             _chunk_index(
                 start=start, end=end, offset=chunk_offset, length=len(chunk), index_offsets=offsets.tobytes(),
                 index_length=len(block), compressed_size=len(compressed), uncompressed_size=len(data),
             )
         )  # fmt: skip
+        self._chunk_count += 1
         self._counts[channels] += counts.astype(np.uint64)
         self._message_count += n_entries
         self._start_time = min(self._start_time, start)
@@ -244,6 +254,13 @@ class LogWriter:
         """Close the open chunk and hand everything to the OS (fsync too, if asked)."""
         self.close_chunk()
         self._flush_stream()
+
+    def _chunk_index_records(self) -> bytes:
+        """Every ChunkIndex record written so far, in order (read back once, at ``finish``)."""
+        self._chunk_indexes.seek(0)
+        records = self._chunk_indexes.read()
+        self._chunk_indexes.close()
+        return records
 
     def finish(self) -> None:
         """Close the last chunk and write the summary section and footer (the file is then complete)."""
@@ -263,7 +280,7 @@ class LogWriter:
                         attachment_count=0,
                         channel_count=len(self._channels),
                         channel_message_counts={c.id: int(self._counts[c.id]) for c in self._channels},
-                        chunk_count=len(self._chunk_indexes),
+                        chunk_count=self._chunk_count,
                         message_count=self._message_count,
                         message_end_time=self._end_time if self._message_count else 0,
                         message_start_time=self._start_time if self._message_count else 0,
@@ -272,7 +289,7 @@ class LogWriter:
                     )
                 ),
             ),
-            (Opcode.CHUNK_INDEX, b"".join(self._chunk_indexes)),
+            (Opcode.CHUNK_INDEX, self._chunk_index_records()),
             (Opcode.METADATA_INDEX, b"".join(_record(i) for i in self._metadata_indexes)),
         ]
         summary = bytearray()
