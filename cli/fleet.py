@@ -152,7 +152,7 @@ def launch(
     scheduling: Annotated[
         SchedulingChoice | None,
         typer.Option(
-            help="Of the observers (the recorder, the viewer, the launcher's monitor): idle runs their loops in "
+            help="Of the observers (the recorder, the viewer): idle runs their loops in "
             "Linux's SCHED_IDLE class, so they take only CPU time the controller and robot-sim leave and never "
             "delay a command; normal: as every other thread. Default: idle in real time, normal in lockstep.",
         ),

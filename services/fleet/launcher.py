@@ -49,7 +49,7 @@ from zentrack.services.fleet.supervision import Restart, RestartMode, RestartPol
 from zentrack.services.logs.errors import LogError
 from zentrack.services.recorder.logic import DEFAULT_DERIVED_RATE
 from zentrack.services.runtime.perf_stats import cpu_seconds
-from zentrack.services.runtime.scheduling import Scheduling, default_scheduling
+from zentrack.services.runtime.scheduling import Scheduling
 from zentrack.services.runtime.service import FINAL_HEALTH
 from zentrack.services.runtime.transport import ZenohMode, ZenohOptions, open_session
 
@@ -122,7 +122,7 @@ class RunOptions:
     # Rows of each robot's run the monitor keeps for robot_columns (fleet launch --trace-dir; 0: none, only
     # the metrics), decimated beyond that: the monitor's memory stays bounded however long the run.
     trace_rows: int = 0
-    # fleet launch --scheduling: of the observers (recorder, viewer, the monitor's tally); None: idle in
+    # fleet launch --scheduling: of the observers (recorder, viewer); None: idle in
     # real time, normal in lockstep (runtime/scheduling.py).
     scheduling: Scheduling | None = None
 
@@ -320,7 +320,10 @@ class FleetRun:
                 reference_timeout=self.fleet.services.reference_timeout,
                 trace_rows=o.trace_rows,
             )
-            monitor.start_tally(o.scheduling or default_scheduling(o.clock))
+            # The tally stays in the normal class: a thread of the launcher in the idle class, preempted while
+            # it holds the GIL, stalls every other thread of the process (start-up, supervision, the hub's
+            # callbacks) for as long as the machine is busy; measured in CI as services started 8 s late.
+            monitor.start_tally("normal")
             try:
                 self.epoch = time.time() + o.start_delay
                 self.table = {spec.name: spec for spec in self.process_table()}

@@ -2,7 +2,7 @@
 
 In real time a fleet has deadlines on one path only: odometry from the
 robot-sim to the controller and its command back, within one period. The
-recorder, the live viewer and the launcher's monitor watch that traffic and
+recorder and the live viewer watch that traffic and
 have none: a frame or a chunk may come a few milliseconds later. On two
 cores their work, which wakes on the same messages as the controller,
 otherwise competes with it at the moment it has to answer. Measured at 1,000
@@ -12,13 +12,19 @@ thread in the normal class, 0 and 2 with the observers' loops in
 ``SCHED_IDLE``.
 
 Only the thread that does the observer's work moves (the loop of the
-recorder or viewer, the monitor's tally thread): Zenoh's threads, which
+recorder or viewer): Zenoh's threads, which
 only queue what arrives, keep the normal class, so nothing is dropped while
 the loop waits for a free core. Policies are per thread on Linux and
 inherited by threads and processes started from it; an unprivileged thread
 cannot move back, so a thread that starts processes (the launcher's own)
 never moves. In lockstep there is no deadline, and every thread stays in
 the normal class: a starved recorder would only slow the fleet's steps.
+
+A thread in the idle class that is preempted while it holds the GIL holds
+up every thread of its process until a core is free. In an observer that
+costs only its own intake; in the launcher it stalled start-up and
+supervision on a busy machine, so the launcher's monitor stays in the
+normal class.
 """
 
 from __future__ import annotations
