@@ -23,6 +23,7 @@ from zentrack.schemas.topics import batch_keys, fleet_keys
 from zentrack.services.logs.layout import DEFAULT_CHUNK_SIZE
 from zentrack.services.recorder.logic import DEFAULT_DERIVED_RATE, MAX_BATCH, FleetRecording, Item
 from zentrack.services.runtime.epoch import NoEpochError, StoppedWaiting, follower_epoch
+from zentrack.services.runtime.memory import Backlog
 from zentrack.services.runtime.scheduling import Scheduling
 from zentrack.services.runtime.service import Service
 
@@ -65,6 +66,7 @@ class Recorder(Service):
         )  # fmt: skip
         self.recording.flush()  # header and metadata on disk before the first message
         self.queue: queue.SimpleQueue[Item] = queue.SimpleQueue()
+        self.backlog = Backlog()  # a backlog's freed payloads go back to the system once the queue is empty
         self._finished = False
         self.keep(session.declare_subscriber(fleet_keys(fleet.name), self._on_sample))
         # A wildcard never matches the verbatim @batch chunk: the batches need a subscriber of their own.
@@ -96,6 +98,7 @@ class Recorder(Service):
         answer["recording"] = {
             "file": str(self.out),
             "queued": self.queue.qsize(),
+            "backlog": {"peak_bytes": self.backlog.peak_bytes, "memory_releases": self.backlog.releases},
             **self.recording.summary(),
         }
         return answer
@@ -131,7 +134,10 @@ class Recorder(Service):
             items = self._take(timeout=0.05)
             self._note_epoch()
             if items:
+                taken = sum(len(payload) for _, _, payload in items)
                 self._record(items)
+                items = []  # the payloads are freed before any memory is handed back
+                self.backlog.taken(taken, self.queue.empty())
             if time.monotonic() - last_flush >= self.flush_interval:
                 self.recording.flush()
                 last_flush = time.monotonic()
