@@ -43,7 +43,7 @@ from zentrack.services.viewer.intake import Intake
 from zentrack.services.viewer.layout import layout_text
 from zentrack.services.viewer.logic import Decimator, Publication, ViewerLogic, channel_schema, fleet_channels
 from zentrack.services.viewer.server import FoxgloveSink
-from zentrack.services.viewer.trail import Trail, TrailEntity
+from zentrack.services.viewer.trail import Trails
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -185,24 +185,34 @@ def test_trails_are_sampled_at_their_spacing_and_fade_from_the_oldest_point() ->
 
 
 def test_a_trail_holds_its_last_points() -> None:
-    trail = Trail(3, (1.0, 0.0, 0.0))
+    trails = Trails(["a"], [(1.0, 0.0, 0.0)], 3)
     for x in range(5):
-        trail.sample(float(x), 0.0)
-    line = msgspec.json.decode(msgspec.json.encode(trail.line(9.0, 0.0)))
+        trails.sample(np.array([True]), np.array([float(x)]), np.zeros(1))
+    line = msgspec.json.decode(msgspec.json.encode(trails.line(0, 9.0, 0.0)))
     assert [p["x"] for p in line["points"]] == [2.0, 3.0, 4.0, 9.0]
     assert [c["a"] for c in line["colors"]] == [0.25, 0.5, 0.75, 1.0]
-    assert [p.x for p in trail.points(9.0, 0.0)] == [2.0, 3.0, 4.0, 9.0]
+    assert [p.x for p in trails.points(0, 9.0, 0.0)] == [2.0, 3.0, 4.0, 9.0]
+    assert trails.counts.tolist() == [3]
 
 
 @pytest.mark.parametrize("seed", range(5))
-def test_a_trail_line_encodes_to_the_bytes_of_the_line_built_point_by_point(seed: int) -> None:
-    """The line put together from its encoded parts is exactly the line struct encoded whole."""
+def test_the_trails_encode_to_the_bytes_of_the_entities_built_point_by_point(seed: int) -> None:
+    """All trails put together from their encoded parts are exactly each trail entity encoded whole: robots
+    with odometry from different samples on (so trails of different lengths), and any subset of them."""
     rng = np.random.default_rng(seed)
-    trail = Trail(int(rng.integers(1, 30)), (0.2, 0.4, 0.6))
-    for _ in range(int(rng.integers(0, 60))):
-        x, y, head_x, head_y = rng.normal(scale=300.0, size=4).tolist()
-        assert trail.line_json(head_x, head_y) == msgspec.json.encode(trail.line(head_x, head_y))
-        trail.sample(x, y)
+    count = int(rng.integers(1, 12))
+    ids = [f"r{i}" for i in range(count)]
+    trails = Trails(ids, [(0.2, 0.4, 0.6), (1.0, 0.5, 0.0)] * count, int(rng.integers(1, 30)))
+    held = np.zeros(count, dtype=bool)
+    stamp = Time(1_800_000_000, 123)
+    for _ in range(int(rng.integers(1, 60))):
+        held |= rng.random(count) < 0.3  # robots appear one by one, and stay
+        x, y = rng.normal(scale=300.0, size=(2, count))
+        at = np.flatnonzero(held & (rng.random(count) < 0.8))
+        expected = b",".join(msgspec.json.encode(trails.entity(i, stamp, x[i], y[i])) for i in at.tolist())
+        assert trails.entities_json(stamp, at, x, y) == expected
+        trails.sample(held, *rng.normal(scale=300.0, size=(2, count)))
+    assert trails.counts.tolist() == [len(trails.points(i, 0.0, 0.0)) - 1 for i in range(count)]
 
 
 def test_a_frames_scene_is_the_bytes_of_the_scene_update_built_entity_by_entity() -> None:
@@ -213,11 +223,13 @@ def test_a_frames_scene_is_the_bytes_of_the_scene_update_built_entity_by_entity(
         items = [odometry(r.id, seq=k, x=0.3 * k + i, y=-0.2 * k) for i, r in enumerate(config.robots)]
         logic.take("odom", items, batched=True, receive_ns=NOW)
         logic.frame(NOW + k)  # samples the trails
-    held = [(r, r.odometry, True, r.reference, True) for r in logic.robots.values()]
+    odometry_now, references = logic.odometry.copy(), logic.references.copy()
     stamp = Time.of(NOW + 99)
-    trails = [TrailEntity(robot.robot_id).entity(stamp, [robot.trail.line(o.x, o.y)]) for robot, o, *_ in held]
-    assert logic.scene(NOW + 99, False, held) == msgspec.json.encode(SceneUpdate(deletions=[], entities=trails))
-    whole = logic.scene(NOW + 99, True, held)
+    x, y = odometry_now.column("x"), odometry_now.column("y")
+    trails = [logic.trails.entity(i, stamp, x[i], y[i]) for i in range(len(config.robots))]
+    scene = logic.scene(NOW + 99, False, odometry_now, references)
+    assert scene == msgspec.json.encode(SceneUpdate(deletions=[], entities=trails))
+    whole = logic.scene(NOW + 99, True, odometry_now, references)
     horizons = {robot.robot_id: robot.horizon for robot in logic.robots.values()}
     entities = [*scene_update(config, horizons, NOW + 99).entities, *trails]
     assert whole == msgspec.json.encode(SceneUpdate(deletions=[], entities=entities))
@@ -328,9 +340,9 @@ def test_the_intake_keeps_the_newest_payload_of_each_key_and_decodes_it_at_the_f
     for seq, state in ((1, "braking"), (2, "tracking")):  # statuses: every one is kept, not the newest
         intake.put("zentrack/view/r1/status", encode(RobotStatus(robot_id="r1", seq=seq, stamp=1.0, state=state)), NOW)
     assert intake.replaced == 4
-    assert logic.robots["r0"].odometry is None and logic.states()["r1"] == ""  # nothing decoded before the frame
+    assert logic.odometry_of("r0") is None and logic.states()["r1"] == ""  # nothing decoded before the frame
     assert intake.drain() == 2
-    odom = logic.robots["r0"].odometry
+    odom = logic.odometry_of("r0")
     assert odom is not None and odom.seq == 4 and odom.x == 4.0
     assert logic.states()["r1"] == "tracking"
     lines = [line["message"] for line in by_topic(logic.frame(NOW, full_scene=False))["/derived/view/log"]]
@@ -378,7 +390,7 @@ def test_the_intake_takes_a_batch_that_decodes_to_columns() -> None:
     )  # fmt: skip
     intake.put("zentrack/view/@batch/odom/robot-sim", payload, NOW)
     assert intake.drain() == 2
-    r0, r1 = logic.robots["r0"].odometry, logic.robots["r1"].odometry
+    r0, r1 = logic.odometry_of("r0"), logic.odometry_of("r1")
     assert r0 is not None and r1 is not None and (r0.x, r1.x, r1.seq) == (1.0, 3.0, 7)
     assert counters.snapshot()["rejected"] == {"unknown_robot": 1}
     assert counters.snapshot()["received"] == 3

@@ -3,8 +3,11 @@
 A callback stores (receive time, payload) under its key and returns; a key's
 newer payload replaces the one not yet looked at. At each frame ``drain``
 decodes and validates the newest payload of each key (``runtime.inbox``,
-the services' decoders, rejections counted as theirs are) and hands the
-messages to ``ViewerLogic.take``. So the viewer decodes at the viewing rate,
+the services' decoders, rejections counted as theirs are) and hands it to
+the logic: a columnar batch as its columns (``ViewerLogic.take_columns``:
+numpy picks the fleet's robots, no message per robot is made), a JSON
+batch's items and a robot's own messages as messages
+(``ViewerLogic.take``). So the viewer decodes at the viewing rate,
 not the fleet's: a 1,000-robot fleet at 50 Hz sends 150 batches a second, of
 which a 10 Hz view decodes 30. Statuses are the exception: every change of a
 robot's safety state is a line of the Log panel, so every status is kept, in
@@ -24,7 +27,6 @@ import numpy as np
 
 from zentrack.schemas.columnar import join_ids
 from zentrack.schemas.topics import BATCH_TOPICS, STATUS, TOPICS, parse_batch_key, parse_key
-from zentrack.services.runtime import columnar
 from zentrack.services.runtime.columnar import Columns
 from zentrack.services.runtime.counters import Counters
 from zentrack.services.runtime.inbox import BatchInbox, Inbox
@@ -39,7 +41,9 @@ class Intake:
         self.counters = counters
         fleet = frozenset(robots)  # a set: each item of a 1,000-robot batch is looked up in it
         self._fleet = fleet
-        self._places: dict[bytes, np.ndarray] = {}
+        # A robot's row in the logic's columns.
+        self._index = {rid: view.index for rid, view in logic.robots.items() if rid in fleet}
+        self._places: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
         self._inboxes = {t: Inbox[Any](t, counters, accept=fleet) for t in TOPICS}
         self._batch_inboxes = {t: BatchInbox(t, self._inboxes[t.item], fleet_robots=fleet) for t in BATCH_TOPICS}
         self._lock = threading.Lock()  # Zenoh calls put from several threads; drain swaps the dict under it
@@ -60,36 +64,45 @@ class Intake:
                 self.replaced += 1
             self._latest[key] = (receive_ns, payload)
 
-    def _items(self, inbox: BatchInbox, batch: Any) -> list[Any]:
-        """The messages of a decoded batch for the fleet's robots, counted: a JSON batch's items, a list of
-        items, or a columnar batch (``columnar.Columns``), whose robots are picked with numpy before any
-        per-robot message is made (the viewer's logic takes messages; only the fleet's become one)."""
+    def _take_batch(self, kind: str, inbox: BatchInbox, batch: Any, receive_ns: int) -> int:
+        """Hand a decoded batch to the logic, counted; the robot messages taken. A columnar batch
+        (``columnar.Columns``) goes in as columns, its robots picked with numpy (no message per robot); a
+        JSON batch, or a list of items, as messages."""
         if getattr(batch, "is_columns", False):
             columns: Columns = batch
             self.counters.count_received(len(columns))
-            known = self._known_places(columns)
+            known, at = self._known_places(columns)
             if len(known) < len(columns):
                 strangers = sorted(set(columns.robot_ids) - self._fleet)
                 self.counters.reject("unknown_robot", f"batch from {columns.sender}: robots {strangers[:5]!r}")
                 ids = tuple(columns.robot_ids[i] for i in known.tolist())
                 columns = columns.take(known, ids, join_ids(ids))
-            return columnar.to_items(columns)
+            self.logic.take_columns(kind, at, columns)
+            return len(at)
         if isinstance(batch, list):
             self.counters.count_received(len(batch))
-            return batch
-        self.counters.count_received(len(batch.items))
-        items: list[Any] = inbox.accepted(batch)  # a JSON batch's: a list
-        return items
+            items: list[Any] = batch
+        else:
+            self.counters.count_received(len(batch.items))
+            items = inbox.accepted(batch)  # a JSON batch's: a list
+        self.logic.take(kind, items, batched=True, receive_ns=receive_ns)
+        return len(items)
 
-    def _known_places(self, columns: Columns) -> np.ndarray:
-        """The positions of ``columns``' robots that are the fleet's, remembered by id list (a sender repeats it)."""
-        known = self._places.get(columns.ids_key)
-        if known is None:
-            known = np.array([i for i, rid in enumerate(columns.robot_ids) if rid in self._fleet], dtype=np.intp)
+    def _known_places(self, columns: Columns) -> tuple[np.ndarray, np.ndarray]:
+        """The positions in ``columns`` of the fleet's robots, and those robots' indices in the fleet;
+        remembered by id list (a sender repeats it)."""
+        places = self._places.get(columns.ids_key)
+        if places is None:
+            index = self._index
+            known = [i for i, rid in enumerate(columns.robot_ids) if rid in index]
+            places = (
+                np.array(known, dtype=np.intp),
+                np.array([index[columns.robot_ids[i]] for i in known], dtype=np.intp),
+            )
             if len(self._places) >= 64:
                 self._places.clear()
-            self._places[columns.ids_key] = known
-        return known
+            self._places[columns.ids_key] = places
+        return places
 
     def drain(self) -> int:
         """Decode the newest payload of each key into the logic; the robot messages taken."""
@@ -119,7 +132,5 @@ class Intake:
             if batch is None:
                 self.counters.count_received()
                 continue
-            items = self._items(inbox, batch)
-            self.logic.take(parsed_batch[2].kind, items, batched=True, receive_ns=receive_ns)
-            taken += len(items)
+            taken += self._take_batch(parsed_batch[2].kind, inbox, batch, receive_ns)
         return taken

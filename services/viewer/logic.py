@@ -1,13 +1,16 @@
 """The viewer's decisions, without Zenoh or a server: the latest state of each robot in, Foxglove frames out.
 
-The node's Zenoh callbacks hand every decoded message to ``ViewerLogic.take``,
-which only keeps the newest odometry, reference, command and status of each
-robot (under a short lock); nothing is encoded there, so a burst of traffic
-costs the callbacks a dictionary update per robot. A separate loop calls
-``frame`` at the viewing rate (``Decimator`` says when): it encodes what the
-latest states show, on the channels the recorder writes derived messages to
-(``services/logs/layout.py``), with the recorder's builders, so a Foxglove
-layout made for a recording works live:
+The intake (``intake.py``) hands in what it decoded: a columnar batch's
+columns go into the fleet-wide columns of ``latest.py`` with a few numpy
+assignments, a message (a robot's own key, a JSON batch's item) into its
+robot's row; a status becomes a line of the Log panel when the robot's
+state changes. A separate loop calls ``frame`` at the viewing rate
+(``Decimator`` says when): it encodes what the latest states show, on the
+channels the recorder writes derived messages to
+(``services/logs/layout.py``), in the bytes of the recorder's structs, so a
+Foxglove layout made for a recording works live. A frame reads columns and
+writes JSON for the whole fleet at once (``fleet_frames.py``,
+``trail.py``): no message per robot is made.
 
 * ``/derived/<fleet>/tf`` and ``.../reference_tf`` (``foxglove.FrameTransforms``):
   world → each robot and each ``<robot>/reference`` whose messages came
@@ -24,6 +27,9 @@ layout made for a recording works live:
   subscribes, and when a path is drawn further;
 * ``/derived/<fleet>/log`` (``foxglove.Log``): each change of a robot's safety
   state (``zentrack/<fleet>/<robot>/status``), for the Log panel.
+
+Commands are decoded (and validated, counted) but not kept: nothing in the
+view draws them.
 """
 
 from __future__ import annotations
@@ -38,20 +44,11 @@ import msgspec
 import numpy as np
 
 from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture, RobotStatus
+from zentrack.schemas.messages import Odometry, ReferencePosture, RobotStatus
 from zentrack.services.core.error_posture import error_posture
-from zentrack.services.core.pairing import replaces_one, usable_one
+from zentrack.services.core.pairing import usable
 from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
-from zentrack.services.logs.foxglove import (
-    LOG_INFO,
-    LOG_WARNING,
-    FrameTransform,
-    FrameTransforms,
-    Log,
-    Quaternion,
-    Time,
-    Vector3,
-)
+from zentrack.services.logs.foxglove import LOG_INFO, LOG_WARNING, Log, Time
 from zentrack.services.logs.layout import (
     FRAME_TRANSFORM,
     FRAME_TRANSFORMS,
@@ -59,7 +56,6 @@ from zentrack.services.logs.layout import (
     SCENE_UPDATE,
     TRACKING_ERRORS,
     TRACKING_ERRORS_BATCH,
-    WORLD_FRAME,
     derived_topic,
     fleet_derived_topic,
     foxglove_schema,
@@ -70,14 +66,18 @@ from zentrack.services.logs.layout import (
 )
 from zentrack.services.logs.messages import TrackingErrors, TrackingErrorsBatch
 from zentrack.services.logs.scene import (
+    GROW_AT,
     PALETTE,
     PATH_HORIZON_S,
-    grow_paths,
+    grow_if_near_end,
     path_duration,
     path_end,
     scene_update,
 )
-from zentrack.services.viewer.trail import Trail, TrailEntity
+from zentrack.services.runtime.columnar import Columns
+from zentrack.services.viewer.fleet_frames import FleetErrors, FleetTransforms, rotation_z, transform
+from zentrack.services.viewer.latest import Latest
+from zentrack.services.viewer.trail import Trails
 
 DEFAULT_VIEW_RATE = 10.0
 """Hz: frames a second sent to Foxglove; the fleet's own rate (50 Hz) is never needed to watch it."""
@@ -152,27 +152,14 @@ class Decimator:
 
 @dataclass(eq=False, slots=True)
 class RobotView:
-    """What the viewer holds of one robot: its newest messages, where they came from, its trail."""
+    """What the viewer holds of one robot besides its columns: its place, its drawn path, its safety state."""
 
     robot_id: str
     index: int
-    trail: Trail
     horizon: float
     closed: bool
     path_end: tuple[float, float]
-    odometry: Odometry | None = None
-    odometry_batched: bool = True
-    reference: ReferencePosture | None = None
-    reference_batched: bool = True
-    command: AccelerationCommand | None = None
     state: str = ""
-
-
-def _transform(stamp: Time, child: str, x: float, y: float, theta: float) -> FrameTransform:
-    half = 0.5 * theta
-    return FrameTransform(
-        stamp, WORLD_FRAME, child, Vector3(x, y, 0.0), Quaternion(0.0, 0.0, math.sin(half), math.cos(half))
-    )
 
 
 Wanted = Callable[[str, str], bool]
@@ -181,6 +168,18 @@ Wanted = Callable[[str, str], bool]
 
 def _always(_topic: str, _schema: str) -> bool:
     return True
+
+
+class Errors(NamedTuple):
+    """Eq. 2 for the robots at ``at`` (fleet indices), from their latest odometry (its seq and stamp)."""
+
+    at: np.ndarray
+    seq: np.ndarray
+    stamp: np.ndarray
+    e_x: np.ndarray
+    e_y: np.ndarray
+    e_theta: np.ndarray
+    distance: np.ndarray
 
 
 class ViewerLogic:
@@ -203,35 +202,62 @@ class ViewerLogic:
         self._lock = threading.Lock()
         self._logs: list[Log] = []
         self._encode = msgspec.json.Encoder().encode
-        self._trail_entities: dict[str, TrailEntity] = {}
+        ids = [spec.id for spec in fleet.robots]
+        count = len(ids)
+        self.odometry = Latest(count, by_stamp=False)
+        self.references = Latest(count, by_stamp=True)
+        self.trails = Trails(ids, [PALETTE[i % len(PALETTE)] for i in range(count)], trail_points)
+        self._robot_transforms = FleetTransforms(ids)
+        self._reference_transforms = FleetTransforms([reference_frame(rid) for rid in ids])
+        self._fleet_errors = FleetErrors(ids)
         self.robots: dict[str, RobotView] = {}
         for i, spec in enumerate(fleet.robots):
             duration, closed = path_duration(spec, PATH_HORIZON_S)
-            self.robots[spec.id] = RobotView(
-                spec.id, i, Trail(trail_points, PALETTE[i % len(PALETTE)]), PATH_HORIZON_S, closed,
-                path_end(spec, duration),
-            )  # fmt: skip
+            self.robots[spec.id] = RobotView(spec.id, i, PATH_HORIZON_S, closed, path_end(spec, duration))
+        self._views = list(self.robots.values())
+        self._starts = np.array([(spec.x0, spec.y0) for spec in fleet.robots], dtype=float).reshape(count, 2)
+        self._reach = np.array([self._reach_of(robot) for robot in self._views], dtype=float)
 
-    # -- what the Zenoh callbacks hand in: kept, not encoded ---------------------------
+    # -- what the intake hands in: kept, not encoded -------------------------------------
 
     def take(self, kind: str, messages: Iterable[Any], *, batched: bool, receive_ns: int) -> None:
         """Keep the newest of ``messages`` (of ``kind``: odom, reference, cmd, status) for each robot."""
         robots = self.robots
+        latest = self._latest(kind)
         with self._lock:
             for message in messages:
                 robot = robots.get(message.robot_id)
                 if robot is None:
                     continue  # another fleet's robot: the inbox has counted it
-                if kind == "odom":
-                    robot.odometry, robot.odometry_batched = message, batched
-                elif kind == "reference":
-                    held = robot.reference
-                    if replaces_one(message.stamp, None if held is None else held.stamp):
-                        robot.reference, robot.reference_batched = message, batched
-                elif kind == "cmd":
-                    robot.command = message
+                if latest is not None:
+                    latest.put_message(robot.index, message, batched=batched)
                 elif kind == "status":
                     self._status(robot, message, receive_ns)
+
+    def take_columns(self, kind: str, at: np.ndarray, columns: Columns) -> None:
+        """Keep a columnar batch of ``kind`` whose entries are the fleet's robots at indices ``at``."""
+        latest = self._latest(kind)
+        if latest is None:
+            return  # commands: nothing in the view draws them
+        with self._lock:
+            latest.put(at, columns.seq, columns.values, batched=True)
+
+    def _latest(self, kind: str) -> Latest | None:
+        return self.odometry if kind == "odom" else self.references if kind == "reference" else None
+
+    def odometry_of(self, robot_id: str) -> Odometry | None:
+        """A robot's latest odometry as a message (None before one)."""
+        with self._lock:
+            odometry: Odometry | None = self.odometry.message(self.robots[robot_id].index, Odometry, robot_id)
+        return odometry
+
+    def reference_of(self, robot_id: str) -> ReferencePosture | None:
+        """A robot's newest reference (by stamp) as a message (None before one)."""
+        with self._lock:
+            reference: ReferencePosture | None = self.references.message(
+                self.robots[robot_id].index, ReferencePosture, robot_id
+            )
+        return reference
 
     def _status(self, robot: RobotView, status: RobotStatus, receive_ns: int) -> None:
         if status.state == robot.state:
@@ -254,124 +280,112 @@ class ViewerLogic:
         wanted, so a client that subscribes later sees them whole.
         """
         with self._lock:
-            held = [(r, r.odometry, r.odometry_batched, r.reference, r.reference_batched) for r in self.robots.values()]
+            odometry, references = self.odometry.copy(), self.references.copy()
             logs, self._logs = self._logs, []
             if full_scene:  # a client just subscribed: tell it where every robot stands
-                logs += [self._state_line(r, r.state, "", now_ns) for r in self.robots.values() if r.state]
+                logs += [self._state_line(r, r.state, "", now_ns) for r in self._views if r.state]
         self.frames += 1
-        sampling = self.frames % self.spacing == 0
-        for robot, odometry, *_ in held:
-            if sampling and odometry is not None:
-                robot.trail.sample(odometry.x, odometry.y)
+        if self.frames % self.spacing == 0 and odometry.held.any():
+            self.trails.sample(odometry.held, odometry.column("x"), odometry.column("y"))
         fleet = self.fleet.name
         stamp = Time.of(now_ns)
         out: list[Publication] = []
-        self._transforms(out, stamp, held, wanted)
-        self._errors(out, held, wanted)
+        self._transforms(out, stamp, odometry, references, wanted)
+        self._errors(out, odometry, references, wanted)
         scene = paths_topic(fleet)
         if wanted(scene, SCENE_UPDATE):
-            out.append(Publication(scene, SCENE_UPDATE, self.scene(now_ns, full_scene, held)))
+            out.append(Publication(scene, SCENE_UPDATE, self.scene(now_ns, full_scene, odometry, references)))
         topic = log_topic(fleet)
         if logs and wanted(topic, LOG):
             out.extend(Publication(topic, LOG, self._encode(line)) for line in logs)
         return out
 
-    def _transforms(self, out: list[Publication], stamp: Time, held: list[Any], wanted: Wanted) -> None:
+    def _transforms(self, out: list[Publication], stamp: Time, odometry: Latest, references: Latest,
+                    wanted: Wanted) -> None:  # fmt: skip
         """world → robot from each odometry, world → robot/reference from each reference."""
         fleet = self.fleet.name
-        encode = self._encode
-        odometry_tf = [(robot.robot_id, odometry, batched) for robot, odometry, batched, _, _ in held]
-        reference_tf = [(reference_frame(r.robot_id), reference, batched) for r, _, _, reference, batched in held]
-        for name, frames in (("tf", odometry_tf), ("reference_tf", reference_tf)):
+        for name, latest, fleet_transforms in (
+            ("tf", odometry, self._robot_transforms),
+            ("reference_tf", references, self._reference_transforms),
+        ):
+            x, y, theta = latest.column("x"), latest.column("y"), latest.column("theta")
             fleet_topic = fleet_derived_topic(fleet, name)
-            batch_wanted = wanted(fleet_topic, FRAME_TRANSFORMS)
-            in_batches: list[FrameTransform] = []
-            for (child, message, batched), (robot, *_) in zip(frames, held, strict=True):
-                if message is None:
-                    continue
-                if batched:
-                    if batch_wanted:
-                        in_batches.append(_transform(stamp, child, message.x, message.y, message.theta))
-                elif wanted(topic := derived_topic(fleet, robot.robot_id, name), FRAME_TRANSFORM):
-                    transform = _transform(stamp, child, message.x, message.y, message.theta)
-                    out.append(Publication(topic, FRAME_TRANSFORM, encode(transform)))
-            if in_batches:
-                out.append(Publication(fleet_topic, FRAME_TRANSFORMS, encode(FrameTransforms(in_batches))))
+            in_batches = np.flatnonzero(latest.held & latest.batched)
+            if len(in_batches) and wanted(fleet_topic, FRAME_TRANSFORMS):
+                payload = fleet_transforms.json(stamp, in_batches, x, y, theta)
+                out.append(Publication(fleet_topic, FRAME_TRANSFORMS, payload))
+            for i in np.flatnonzero(latest.held & ~latest.batched).tolist():
+                topic = derived_topic(fleet, self._views[i].robot_id, name)
+                if wanted(topic, FRAME_TRANSFORM):
+                    qz, qw = rotation_z(theta[i : i + 1])
+                    one = transform(stamp, fleet_transforms.children[i], float(x[i]), float(y[i]), float(qz[0]),
+                                    float(qw[0]))  # fmt: skip
+                    out.append(Publication(topic, FRAME_TRANSFORM, self._encode(one)))
 
-    def errors(self, held: list[Any]) -> list[tuple[RobotView, bool, TrackingErrors]]:
+    def errors(self, odometry: Latest, references: Latest) -> Errors:
         """Eq. 2 for each robot's latest odometry against its reference, where the pairing rule allows it."""
-        timeout = self.reference_timeout
-        pairs = [
-            (robot, odometry, reference, batched)
-            for robot, odometry, batched, reference, _ in held
-            if odometry is not None and reference is not None and usable_one(odometry.stamp, reference.stamp, timeout)
-        ]
-        if not pairs:
-            return []
-        column = np.array
-        refs = [p[2] for p in pairs]
-        odoms = [p[1] for p in pairs]
-        reference_arrays = advance_reference(
-            ReferenceArrays(
-                column([r.x for r in refs]), column([r.y for r in refs]), column([r.theta for r in refs]),
-                column([r.v for r in refs]), column([r.omega for r in refs]),
-            ),
-            column([o.stamp for o in odoms]) - column([r.stamp for r in refs]),
-        )  # fmt: skip
+        o_stamp, r_stamp = odometry.column("stamp"), references.column("stamp")
+        at = np.flatnonzero(odometry.held & references.held & usable(o_stamp, r_stamp, self.reference_timeout))
+        reference = advance_reference(
+            ReferenceArrays(*(references.column(name)[at] for name in ("x", "y", "theta", "v", "omega"))),
+            o_stamp[at] - r_stamp[at],
+        )
         e = error_posture(
-            reference_arrays.x, reference_arrays.y, reference_arrays.theta,
-            column([o.x for o in odoms]), column([o.y for o in odoms]), column([o.theta for o in odoms]),
+            reference.x, reference.y, reference.theta,
+            odometry.column("x")[at], odometry.column("y")[at], odometry.column("theta")[at],
         )  # fmt: skip
-        distance = np.hypot(e.e_x, e.e_y)
-        return [
-            (robot, batched, TrackingErrors(robot.robot_id, odometry.seq, odometry.stamp, e_x, e_y, e_theta, d))
-            for (robot, odometry, _, batched), e_x, e_y, e_theta, d in zip(
-                pairs, e.e_x.tolist(), e.e_y.tolist(), e.e_theta.tolist(), distance.tolist(), strict=True
-            )
-        ]
+        return Errors(at, odometry.seq[at], o_stamp[at], e.e_x, e.e_y, e.e_theta, np.hypot(e.e_x, e.e_y))
 
-    def _errors(self, out: list[Publication], held: list[Any], wanted: Wanted) -> None:
+    def _errors(self, out: list[Publication], odometry: Latest, references: Latest, wanted: Wanted) -> None:
         fleet = self.fleet.name
         batch_topic = fleet_derived_topic(fleet, "errors")
-        if not wanted(batch_topic, TRACKING_ERRORS_BATCH) and all(
-            odometry_batched for _, _, odometry_batched, _, _ in held
-        ):
+        batch_wanted = wanted(batch_topic, TRACKING_ERRORS_BATCH)
+        if not batch_wanted and odometry.batched.all():
             return  # nobody plots them: not even computed
-        batched: list[TrackingErrors] = []
-        for robot, in_batch, step in self.errors(held):
-            if in_batch:
-                batched.append(step)
-            elif wanted(topic := derived_topic(fleet, robot.robot_id, "errors"), TRACKING_ERRORS):
+        e = self.errors(odometry, references)
+        in_batch = odometry.batched[e.at]
+        if batch_wanted and in_batch.any():
+            picked = Errors(*(column[in_batch] for column in e))
+            out.append(Publication(batch_topic, TRACKING_ERRORS_BATCH, self._fleet_errors.json(*picked)))
+        for k in np.flatnonzero(~in_batch).tolist():
+            robot_id = self._views[int(e.at[k])].robot_id
+            if wanted(topic := derived_topic(fleet, robot_id, "errors"), TRACKING_ERRORS):
+                step = TrackingErrors(robot_id, int(e.seq[k]), float(e.stamp[k]), float(e.e_x[k]), float(e.e_y[k]),
+                                      float(e.e_theta[k]), float(e.distance[k]))  # fmt: skip
                 out.append(Publication(topic, TRACKING_ERRORS, self._encode(step)))
-        if batched and wanted(batch_topic, TRACKING_ERRORS_BATCH):
-            out.append(Publication(batch_topic, TRACKING_ERRORS_BATCH, self._encode(TrackingErrorsBatch(batched))))
 
-    def scene(self, now_ns: int, full: bool, held: list[Any]) -> bytes:
+    def scene(self, now_ns: int, full: bool, odometry: Latest, references: Latest) -> bytes:
         """The trails, encoded; with the recording's whole scene when ``full`` or when a path was drawn
-        further. A ``foxglove.SceneUpdate`` in JSON, put together from each trail's encoded parts
+        further. A ``foxglove.SceneUpdate`` in JSON, put together from the trails' encoded parts
         (``trail.py``): the same bytes as the update encoded whole."""
-        stamp = self._encode(Time.of(now_ns))
-        entities = self._trail_entities
-        trails = [
-            (entities.get(robot.robot_id) or self._trail_entity(robot.robot_id)).entity_json(
-                stamp, robot.trail.line_json(odometry.x, odometry.y)
-            )
-            for robot, odometry, *_ in held
-            if odometry is not None
-        ]
-        if self._extend_paths() or full:
-            horizons = {robot.robot_id: robot.horizon for robot in self.robots.values()}
-            trails = [*(self._encode(e) for e in scene_update(self.fleet, horizons, now_ns).entities), *trails]
-        return b'{"deletions":[],"entities":[' + b",".join(trails) + b"]}"
+        held = np.flatnonzero(odometry.held)
+        trails = self.trails.entities_json(Time.of(now_ns), held, odometry.column("x"), odometry.column("y"))
+        entities = [trails] if trails else []
+        if self._extend_paths(references) or full:
+            horizons = {robot.robot_id: robot.horizon for robot in self._views}
+            entities[:0] = [self._encode(e) for e in scene_update(self.fleet, horizons, now_ns).entities]
+        return b'{"deletions":[],"entities":[' + b",".join(entities) + b"]}"
 
-    def _trail_entity(self, robot_id: str) -> TrailEntity:
-        """A robot's trail entity, its encoded parts made once."""
-        entity = self._trail_entities[robot_id] = TrailEntity(robot_id)
-        return entity
+    def _reach_of(self, robot: RobotView) -> float:
+        """How far from its start a robot's open path is drawn (inf for a closed one: never drawn further)."""
+        spec = self.fleet.robots[robot.index]
+        return math.inf if robot.closed else math.hypot(robot.path_end[0] - spec.x0, robot.path_end[1] - spec.y0)
 
-    def _extend_paths(self) -> bool:
-        """Draw an open path further once its reference nears the end drawn (as the recorder does); True if any."""
-        return grow_paths(self.fleet, self.robots.values())
+    def _extend_paths(self, references: Latest) -> bool:
+        """Draw an open path further once its reference nears the end drawn (as the recorder does); True if any.
+
+        ``scene.grow_if_near_end`` decides for each robot; numpy first picks the few it could say yes to."""
+        x, y = references.column("x"), references.column("y")
+        away = np.hypot(x - self._starts[:, 0], y - self._starts[:, 1])
+        # A hair below the threshold: numpy's hypot may differ from math's in the last bit; the rule decides.
+        near = np.flatnonzero(references.held & (away > GROW_AT * self._reach * (1.0 - 1e-9)))
+        grown = False
+        for i in near.tolist():
+            robot = self._views[i]
+            if grow_if_near_end(self.fleet.robots[i], robot, float(x[i]), float(y[i])):
+                self._reach[i] = self._reach_of(robot)
+                grown = True
+        return grown
 
     def states(self) -> dict[str, str]:
         """Each robot's latest safety state ('' before its first status), for the health answer."""
