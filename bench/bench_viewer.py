@@ -1,10 +1,12 @@
 """CPU of the live viewer at 100 and 1,000 robots: synthetic fleet traffic in, a real Foxglove server out.
 
-    python bench/bench_viewer.py [--robots 100,1000] [--rate 50] [--view-rate 10] [--seconds 5] [--quick]
+    python bench/bench_viewer.py [--robots 100,1000] [--rate 50] [--view-rate 10] [--seconds 5]
+                                 [--wires columns,json] [--quick]
 
-The traffic is what ``fleet launch`` sends by default: per period of the
-fleet (``--rate`` Hz) one odometry, one reference and one command batch of
-every robot, JSON-encoded before any timing, handed to the viewer's intake
+The traffic is what ``fleet launch`` sends: per period of the fleet
+(``--rate`` Hz) one odometry, one reference and one command batch of every
+robot, encoded before any timing on each of ``--wires`` (``columns``, the
+fleet's default wire, and ``json``, JSON batches), handed to the viewer's intake
 (``services/viewer/intake.py``: what its Zenoh callbacks run) as they would
 arrive, paced in real time. Timed in the same run, each for ``--seconds``:
 
@@ -17,8 +19,9 @@ arrive, paced in real time. Timed in the same run, each for ``--seconds``:
   encoded and sent.
 
 Reported: CPU-seconds of this process (every thread, the server's too) per
-wall second, the frames made and dropped, and the mean time of a frame
-(decode, encode, send). Prints a table, then one line of JSON.
+wall second, the frames made and dropped, and the mean time of a frame,
+split into decoding the newest payloads, encoding the frame and handing it
+to the server. Prints a table, then one line of JSON.
 """
 
 from __future__ import annotations
@@ -34,7 +37,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import msgspec
+import numpy as np
 
+from zentrack.schemas.columnar import COMMAND_COLUMNS, ODOMETRY_COLUMNS, REFERENCE_COLUMNS, ColumnarKind, join_ids
 from zentrack.schemas.fleet import FleetConfig, generated_fleet
 from zentrack.schemas.messages import (
     AccelerationCommand,
@@ -45,6 +50,7 @@ from zentrack.schemas.messages import (
     ReferencePosture,
 )
 from zentrack.schemas.topics import COMMAND_BATCH, ODOMETRY_BATCH, REFERENCE_BATCH
+from zentrack.services.runtime import columnar
 from zentrack.services.runtime.counters import Counters
 from zentrack.services.viewer.intake import Intake
 from zentrack.services.viewer.logic import Decimator, ViewerLogic
@@ -61,11 +67,13 @@ def free_port() -> int:
         return int(probe.getsockname()[1])
 
 
-def traffic(fleet: FleetConfig, rate: float) -> list[list[tuple[str, bytes]]]:
-    """PERIODS periods of (key, payload): every robot's odometry, reference and command, batched."""
+def traffic(fleet: FleetConfig, rate: float, wire: str) -> list[list[tuple[str, bytes]]]:
+    """PERIODS periods of (key, payload): every robot's odometry, reference and command, batched on ``wire``
+    (``columns``, the fleet's default, or ``json``)."""
     encode = msgspec.json.Encoder().encode
     name = fleet.name
     periods = []
+    ids_key = join_ids([r.id for r in fleet.robots])
     for k in range(PERIODS):
         t = k / rate
         odometry, references, commands = [], [], []
@@ -74,6 +82,13 @@ def traffic(fleet: FleetConfig, rate: float) -> list[list[tuple[str, bytes]]]:
             odometry.append(Odometry(robot_id=spec.id, seq=k, stamp=t, x=x - 0.02, y=y, theta=0.01, v=0.3, omega=0.0))
             references.append(ReferencePosture(robot_id=spec.id, seq=k, stamp=t, x=x, y=y, theta=0.0, v=0.3, omega=0.0))
             commands.append(AccelerationCommand(robot_id=spec.id, seq=k, stamp=t, linear_accel=0.1, angular_accel=0.0))
+        if wire == "columns":
+            periods.append([
+                (REFERENCE_BATCH.key(name, "planner"), _columns(REFERENCE_COLUMNS, "planner", ids_key, references)),
+                (ODOMETRY_BATCH.key(name, "robot-sim"), _columns(ODOMETRY_COLUMNS, "robot-sim", ids_key, odometry)),
+                (COMMAND_BATCH.key(name, "controller"), _columns(COMMAND_COLUMNS, "controller", ids_key, commands)),
+            ])  # fmt: skip
+            continue
         periods.append([
             (REFERENCE_BATCH.key(name, "planner"), encode(ReferenceBatch(sender="planner", items=references))),
             (ODOMETRY_BATCH.key(name, "robot-sim"), encode(OdometryBatch(sender="robot-sim", items=odometry))),
@@ -82,12 +97,21 @@ def traffic(fleet: FleetConfig, rate: float) -> list[list[tuple[str, bytes]]]:
     return periods
 
 
+def _columns(kind: ColumnarKind, sender: str, ids_key: bytes, items: list[Any]) -> bytes:
+    """``items`` as one columnar batch (the wire's own encoder)."""
+    seq = np.array([item.seq for item in items], dtype=np.int64)
+    values = tuple(np.array([getattr(item, name) for item in items]) for name in kind.fields)
+    return columnar.encode(kind, sender, ids_key, seq, values)
+
+
 @dataclass
 class Run:
     cpu_per_s: float
     frames: int
     dropped: int
     frame_ms: float
+    decode_ms: float
+    encode_ms: float
     messages_sent: int
     bytes_sent: int
 
@@ -109,7 +133,7 @@ def run(fleet: FleetConfig, periods: list[list[tuple[str, bytes]]], *, rate: flo
         start = time.monotonic()
         decimator = Decimator(view_rate, start)
         cpu0 = time.process_time()
-        frame_s, sent, sent_bytes, step = 0.0, 0, 0, 0
+        frame_s, decode_s, encode_s, sent, sent_bytes, step = 0.0, 0.0, 0.0, 0, 0, 0
         period = 1.0 / rate
         while (now := time.monotonic()) - start < seconds:
             feed_due = start + step * period
@@ -117,10 +141,14 @@ def run(fleet: FleetConfig, periods: list[list[tuple[str, bytes]]], *, rate: flo
                 time.sleep(max(0.0, decimator.due - now))
                 began = time.perf_counter()
                 intake.drain()
+                decoded = time.perf_counter()
                 now_ns = time.time_ns()
                 publications = logic.frame(now_ns, full_scene=sink.scene_wanted(), wanted=sink.wanted)
+                encoded = time.perf_counter()
                 sink.send(publications, now_ns)
                 frame_s += time.perf_counter() - began
+                decode_s += decoded - began
+                encode_s += encoded - decoded
                 sent += len(publications)
                 sent_bytes += sum(len(p.payload) for p in publications)
                 decimator.done(time.monotonic())
@@ -133,7 +161,9 @@ def run(fleet: FleetConfig, periods: list[list[tuple[str, bytes]]], *, rate: flo
         wall = time.monotonic() - start
         cpu = time.process_time() - cpu0
         made = logic.frames
-        return Run(cpu / wall, made, decimator.dropped, 1e3 * frame_s / made if made else 0.0, sent, sent_bytes)
+        per_frame = 1e3 / made if made else 0.0
+        return Run(cpu / wall, made, decimator.dropped, frame_s * per_frame, decode_s * per_frame,
+                   encode_s * per_frame, sent, sent_bytes)  # fmt: skip
     finally:
         if reader is not None:
             reader.terminate()
@@ -171,6 +201,7 @@ def main() -> None:
     parser.add_argument("--rate", type=float, default=50.0, help="the fleet's rate, Hz")
     parser.add_argument("--view-rate", type=float, default=10.0)
     parser.add_argument("--seconds", type=float, default=5.0)
+    parser.add_argument("--wires", default="columns,json", help="batch encodings of the traffic: columns, json")
     parser.add_argument("--quick", action="store_true", help="1 s per case (a smoke run)")
     parser.add_argument("--client", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -181,22 +212,29 @@ def main() -> None:
     cases = (("baseline", False, False), ("no client", True, False), ("one client", True, True))
     results: dict[str, dict[str, Any]] = {}
     print(f"viewer at {args.view_rate:g} Hz on a fleet at {args.rate:g} Hz (batched), {seconds:g} s per case")
-    header = ("robots", "case", "CPU-s/s", "frames", "dropped", "ms/frame", "MB/s out")
-    print("{:>7s} {:12s} {:>8s} {:>7s} {:>8s} {:>9s} {:>9s}".format(*header))
-    for robots in (int(n) for n in args.robots.split(",")):
-        fleet = generated_fleet(robots=robots, path="mixed", name="bench")
-        periods = traffic(fleet, args.rate)
-        for case, frames, client in cases:
-            r = run(fleet, periods, rate=args.rate, view_rate=args.view_rate, seconds=seconds, frames=frames,
-                    client=client)  # fmt: skip
-            out = r.bytes_sent / seconds / 1e6
-            row = (robots, case, r.cpu_per_s, r.frames, r.dropped, r.frame_ms, out)
-            print("{:7d} {:12s} {:8.3f} {:7d} {:8d} {:9.2f} {:9.2f}".format(*row))
-            results[f"{robots}/{case}"] = {
-                "robots": robots, "case": case, "cpu_s_per_s": round(r.cpu_per_s, 4), "frames": r.frames,
-                "dropped_frames": r.dropped, "ms_per_frame": round(r.frame_ms, 3), "messages_sent": r.messages_sent,
-                "mb_per_s_out": round(out, 3),
-            }  # fmt: skip
+    header = ("wire", "robots", "case", "CPU-s/s", "frames", "dropped", "ms/frame", "decode", "encode", "send",
+              "MB/s out")  # fmt: skip
+    print("{:8s} {:>7s} {:12s} {:>8s} {:>7s} {:>8s} {:>9s} {:>7s} {:>7s} {:>7s} {:>9s}".format(*header))
+    for wire in args.wires.split(","):
+        if wire not in ("columns", "json"):
+            parser.error(f"--wires: {wire!r} is not columns or json")
+        for robots in (int(n) for n in args.robots.split(",")):
+            fleet = generated_fleet(robots=robots, path="mixed", name="bench")
+            periods = traffic(fleet, args.rate, wire)
+            for case, frames, client in cases:
+                r = run(fleet, periods, rate=args.rate, view_rate=args.view_rate, seconds=seconds, frames=frames,
+                        client=client)  # fmt: skip
+                out = r.bytes_sent / seconds / 1e6
+                send = r.frame_ms - r.decode_ms - r.encode_ms
+                row = (wire, robots, case, r.cpu_per_s, r.frames, r.dropped, r.frame_ms, r.decode_ms, r.encode_ms,
+                       send, out)  # fmt: skip
+                print("{:8s} {:7d} {:12s} {:8.3f} {:7d} {:8d} {:9.2f} {:7.2f} {:7.2f} {:7.2f} {:9.2f}".format(*row))
+                results[f"{wire}/{robots}/{case}"] = {
+                    "wire": wire, "robots": robots, "case": case, "cpu_s_per_s": round(r.cpu_per_s, 4),
+                    "frames": r.frames, "dropped_frames": r.dropped, "ms_per_frame": round(r.frame_ms, 3),
+                    "decode_ms": round(r.decode_ms, 3), "encode_ms": round(r.encode_ms, 3),
+                    "send_ms": round(send, 3), "messages_sent": r.messages_sent, "mb_per_s_out": round(out, 3),
+                }  # fmt: skip
     print(json.dumps({"bench": "viewer", "rate": args.rate, "view_rate": args.view_rate, "seconds": seconds,
                       "results": results}))  # fmt: skip
 
