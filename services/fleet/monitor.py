@@ -9,8 +9,10 @@ two cores with the services it watches, and decoding every message as it
 arrives cost it as much CPU as a service. ``ingest`` decodes and validates
 what came since, and folds it into a ``core.run_tally.RunTally``; the
 launcher runs it on a thread of its own (``start_tally``), every
-``TALLY_INTERVAL_S``, in the idle class in real time (``runtime/scheduling.py``):
-the control loop has the CPU first. The tally and who is alive have locks of
+``TALLY_INTERVAL_S``, in the normal class: a launcher thread in the idle
+class (``runtime/scheduling.py``) that is preempted while it holds the GIL
+stalls the whole launcher, start-up and supervision included, for as long
+as the machine is busy. The tally and who is alive have locks of
 their own, so a Zenoh callback never waits for the tally thread. In the tally, the metrics are computed
 incrementally, in memory bounded by the number of robots, not by the length
 of the run (no message is kept). With ``trace_rows`` (``fleet launch
