@@ -158,3 +158,23 @@ def test_columns_and_json_batches_give_the_same_frames() -> None:
         "/derived/wires/paths",
     }
     assert by_columns == by_json
+
+
+def test_a_robot_twice_in_one_batch_is_taken_in_order() -> None:
+    """A columnar batch that names a robot twice: its entries count as two messages, in order, so the
+    pairing rule still keeps the newest reference and odometry the later entry."""
+    config = generated_fleet(robots=2, path="line", name="twice")
+    ids = ("r0", "r1", "r0")
+    logic = ViewerLogic(config)
+    intake = Intake(logic, Counters(), [r.id for r in config.robots])
+    seq, zeros = np.array([3, 3, 4]), np.zeros(3)
+    for topic, kind, stamps in (
+        (REFERENCE_BATCH, REFERENCE_COLUMNS, [5.0, 5.0, 4.0]),
+        (ODOMETRY_BATCH, ODOMETRY_COLUMNS, [5.0, 5.0, 4.0]),
+    ):
+        values = (np.array(stamps), np.array([1.0, 2.0, 3.0]), zeros, zeros, zeros, zeros)
+        intake.put(topic.key("twice", "sender"), columnar.encode(kind, "sender", join_ids(ids), seq, values), NOW)
+    assert intake.drain() == 6
+    reference, odometry = logic.reference_of("r0"), logic.odometry_of("r0")
+    assert reference is not None and (reference.x, reference.stamp) == (1.0, 5.0)  # the later entry is older
+    assert odometry is not None and (odometry.x, odometry.seq) == (3.0, 4)  # the last received

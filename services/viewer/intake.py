@@ -43,7 +43,7 @@ class Intake:
         self._fleet = fleet
         # A robot's row in the logic's columns.
         self._index = {rid: view.index for rid, view in logic.robots.items() if rid in fleet}
-        self._places: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+        self._places: dict[bytes, tuple[np.ndarray, np.ndarray, bool]] = {}
         self._inboxes = {t: Inbox[Any](t, counters, accept=fleet) for t in TOPICS}
         self._batch_inboxes = {t: BatchInbox(t, self._inboxes[t.item], fleet_robots=fleet) for t in BATCH_TOPICS}
         self._lock = threading.Lock()  # Zenoh calls put from several threads; drain swaps the dict under it
@@ -71,13 +71,13 @@ class Intake:
         if getattr(batch, "is_columns", False):
             columns: Columns = batch
             self.counters.count_received(len(columns))
-            known, at = self._known_places(columns)
+            known, at, repeats = self._known_places(columns)
             if len(known) < len(columns):
                 strangers = sorted(set(columns.robot_ids) - self._fleet)
                 self.counters.reject("unknown_robot", f"batch from {columns.sender}: robots {strangers[:5]!r}")
                 ids = tuple(columns.robot_ids[i] for i in known.tolist())
                 columns = columns.take(known, ids, join_ids(ids))
-            self.logic.take_columns(kind, at, columns)
+            self.logic.take_columns(kind, at, columns, repeats=repeats)
             return len(at)
         if isinstance(batch, list):
             self.counters.count_received(len(batch))
@@ -88,17 +88,15 @@ class Intake:
         self.logic.take(kind, items, batched=True, receive_ns=receive_ns)
         return len(items)
 
-    def _known_places(self, columns: Columns) -> tuple[np.ndarray, np.ndarray]:
-        """The positions in ``columns`` of the fleet's robots, and those robots' indices in the fleet;
-        remembered by id list (a sender repeats it)."""
+    def _known_places(self, columns: Columns) -> tuple[np.ndarray, np.ndarray, bool]:
+        """The positions in ``columns`` of the fleet's robots, those robots' indices in the fleet, and whether
+        a robot is there more than once; remembered by id list (a sender repeats it)."""
         places = self._places.get(columns.ids_key)
         if places is None:
             index = self._index
             known = [i for i, rid in enumerate(columns.robot_ids) if rid in index]
-            places = (
-                np.array(known, dtype=np.intp),
-                np.array([index[columns.robot_ids[i]] for i in known], dtype=np.intp),
-            )
+            rows = [index[columns.robot_ids[i]] for i in known]
+            places = (np.array(known, dtype=np.intp), np.array(rows, dtype=np.intp), len(set(rows)) < len(rows))
             if len(self._places) >= 64:
                 self._places.clear()
             self._places[columns.ids_key] = places

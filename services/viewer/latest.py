@@ -42,8 +42,15 @@ class Latest:
         column: np.ndarray = self.values[POSTURE_FIELDS.index(name)]
         return column
 
-    def put(self, at: np.ndarray, seq: np.ndarray, values: Sequence[np.ndarray], *, batched: bool) -> None:
-        """The robots at indices ``at`` (no index twice) got ``seq`` and ``values`` (in ``POSTURE_FIELDS`` order)."""
+    def put(self, at: np.ndarray, seq: np.ndarray, values: Sequence[np.ndarray], *, batched: bool,
+            repeats: bool = False) -> None:  # fmt: skip
+        """The robots at indices ``at`` got ``seq`` and ``values`` (in ``POSTURE_FIELDS`` order). With
+        ``repeats`` (an index is there more than once), the entries are taken one by one, in order, as
+        separate messages would be."""
+        if repeats:
+            for k in range(len(at)):
+                self.put(at[k : k + 1], seq[k : k + 1], [v[k : k + 1] for v in values], batched=batched)
+            return
         if self.by_stamp:
             newer = replaces(values[0], self.values[0, at], self.held[at])
             if not newer.all():

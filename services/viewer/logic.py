@@ -234,13 +234,14 @@ class ViewerLogic:
                 elif kind == "status":
                     self._status(robot, message, receive_ns)
 
-    def take_columns(self, kind: str, at: np.ndarray, columns: Columns) -> None:
-        """Keep a columnar batch of ``kind`` whose entries are the fleet's robots at indices ``at``."""
+    def take_columns(self, kind: str, at: np.ndarray, columns: Columns, *, repeats: bool = False) -> None:
+        """Keep a columnar batch of ``kind`` whose entries are the fleet's robots at indices ``at`` (with
+        ``repeats``, some robot more than once: taken in order)."""
         latest = self._latest(kind)
         if latest is None:
             return  # commands: nothing in the view draws them
         with self._lock:
-            latest.put(at, columns.seq, columns.values, batched=True)
+            latest.put(at, columns.seq, columns.values, batched=True, repeats=repeats)
 
     def _latest(self, kind: str) -> Latest | None:
         return self.odometry if kind == "odom" else self.references if kind == "reference" else None
