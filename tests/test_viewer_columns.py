@@ -9,24 +9,28 @@
   odometry the last received, from a batch's columns or from one message.
 * A fleet fed through the real intake as columnar batches and as JSON batches
   (the same numbers) gives byte-identical frames on every channel.
+* The node's rings: real samples wait in them until the loop takes them.
 """
 
 from __future__ import annotations
 
 import math
+import time
 
 import msgspec
 import numpy as np
 import pytest
+import zenoh
 
 from zentrack.schemas.columnar import ODOMETRY_COLUMNS, REFERENCE_COLUMNS, join_ids
 from zentrack.schemas.fleet import generated_fleet
-from zentrack.schemas.messages import Odometry, OdometryBatch, ReferenceBatch, ReferencePosture
-from zentrack.schemas.topics import ODOMETRY_BATCH, REFERENCE_BATCH
+from zentrack.schemas.messages import Odometry, OdometryBatch, ReferenceBatch, ReferencePosture, RobotStatus
+from zentrack.schemas.topics import ODOMETRY_BATCH, REFERENCE_BATCH, STATUS
 from zentrack.services.logs.foxglove import FrameTransforms, Time
 from zentrack.services.logs.messages import TrackingErrors, TrackingErrorsBatch
 from zentrack.services.runtime import columnar
 from zentrack.services.runtime.counters import Counters
+from zentrack.services.viewer import node as viewer_node
 from zentrack.services.viewer.encoded import numbers_json, records_json
 from zentrack.services.viewer.fleet_frames import FleetErrors, FleetTransforms, rotation_z, transform
 from zentrack.services.viewer.intake import Intake
@@ -178,3 +182,35 @@ def test_a_robot_twice_in_one_batch_is_taken_in_order() -> None:
     reference, odometry = logic.reference_of("r0"), logic.odometry_of("r0")
     assert reference is not None and (reference.x, reference.stamp) == (1.0, 5.0)  # the later entry is older
     assert odometry is not None and (odometry.x, odometry.seq) == (3.0, 4)  # the last received
+
+
+@pytest.mark.timeout(30)
+def test_the_viewer_takes_what_its_rings_hold_at_the_frame(
+    session: zenoh.Session, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Real samples on a real session wait in the subscribers' rings (no Python runs on Zenoh's threads)
+    until the loop takes them; a ring that filled up is counted, its newest samples kept."""
+    monkeypatch.setattr(viewer_node, "RING_SAMPLES", 8)
+    config = generated_fleet(robots=2, path="line", name="rings")
+    viewer = viewer_node.Viewer(session, config, clock="real-time", host="127.0.0.1", port=0)
+    try:
+        ids = [r.id for r in config.robots]
+        values = (np.full(2, 1.0), np.array([3.0, 4.0]), *np.zeros((4, 2)))
+        batch = columnar.encode(ODOMETRY_COLUMNS, "robot-sim", join_ids(ids), np.array([1, 1]), values)
+        session.put(ODOMETRY_BATCH.key("rings", "robot-sim"), batch)
+        for seq in range(20):  # more statuses than a ring holds between two frames
+            state = "braking" if seq % 2 else "tracking"
+            status = RobotStatus(robot_id="r0", seq=seq, stamp=float(seq), state=state)
+            session.put(STATUS.key("rings", "r0"), encode(status))
+        deadline = time.monotonic() + 10
+        while viewer.logic.odometry_of("r0") is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+            viewer.receive()
+            viewer.intake.drain()
+        odometry = viewer.logic.odometry_of("r0")
+        assert odometry is not None and odometry.x == 3.0
+        assert viewer.ring_overflows == 1  # the per-robot ring held 8 of the 20
+        assert viewer.counters.snapshot()["received"] == 2 + 8
+        assert viewer.health()["viewer"]["ring_overflows"] == 1
+    finally:
+        viewer.close()

@@ -1,7 +1,9 @@
-"""What the viewer's Zenoh callbacks do: keep the newest payload of each key, decoded only when a frame needs it.
+"""What the viewer keeps of what arrived: the newest payload of each key, decoded only when a frame needs it.
 
-A callback stores (receive time, payload) under its key and returns; a key's
-newer payload replaces the one not yet looked at. At each frame ``drain``
+``put`` stores (receive time, payload) under its key; a key's newer payload
+replaces the one not yet looked at. The node puts what its subscribers'
+rings hold at each frame (``node.py``), and tests put payloads directly;
+``put`` may be called from any thread. At each frame ``drain``
 decodes and validates the newest payload of each key (``runtime.inbox``,
 the services' decoders, rejections counted as theirs are) and hands it to
 the logic: a columnar batch as its columns (``ViewerLogic.take_columns``:
@@ -12,9 +14,7 @@ not the fleet's: a 1,000-robot fleet at 50 Hz sends 150 batches a second, of
 which a 10 Hz view decodes 30. Statuses are the exception: every change of a
 robot's safety state is a line of the Log panel, so every status is kept, in
 the order received (a robot sends one on each change and once a second),
-and decoded at the frame too. Zenoh's threads keep the normal scheduling
-class while the viewer's loop yields the CPU (``runtime/scheduling.py``):
-the less they do, the less the viewer competes with the control loop.
+and decoded at the frame too.
 """
 
 from __future__ import annotations

@@ -1,12 +1,20 @@
 """The viewer's node: the fleet's Zenoh traffic in, a Foxglove WebSocket server out.
 
-The Zenoh callbacks only keep the newest payload of each key (``intake.py``):
-nothing waits there on decoding, encoding or a client. The loop of ``run``
-sends a frame at the viewing rate (``Decimator``): it decodes the newest
-payloads into ``ViewerLogic``, which keeps each robot's latest state, and
-encodes the frame only for the channels a client subscribes to. The server (``foxglove-sdk``) queues each
-client's messages apart and drops the oldest when a client does not read, so
-a slow or stuck client costs frames, never the fleet's control traffic: the
+Its subscribers hand what arrives to ring channels of zenoh's own
+(``RingChannel``): Zenoh's threads push a sample into the ring without
+running any Python, so they never wait for the GIL. That matters because
+the viewer's loop runs in the idle class (``runtime/scheduling.py``): a
+loop preempted while it holds the GIL would otherwise hold up the
+callbacks, Zenoh's receiving threads with them, and through them the links
+that the fleet's services send on. At each frame the loop takes everything
+the rings hold into the intake (``intake.py``: the newest payload of each
+key, every status), decodes it into ``ViewerLogic``, which keeps each
+robot's latest state, and encodes the frame only for the channels a client
+subscribes to. A ring holds ``RING_SAMPLES`` between two frames and drops
+its oldest when full (counted in ``ring_overflows``): the viewer only ever
+wants the newest. The server (``foxglove-sdk``) queues each client's
+messages apart and drops the oldest when a client does not read, so a slow
+or stuck client costs frames, never the fleet's control traffic: the
 viewer is its own process, and the control loop never waits on it.
 """
 
@@ -29,6 +37,10 @@ from zentrack.services.viewer.logic import DEFAULT_VIEW_RATE, Decimator, ViewerL
 from zentrack.services.viewer.server import FoxgloveSink
 
 log = logging.getLogger("zentrack.viewer")
+
+RING_SAMPLES = 65_536
+"""Samples a subscriber's ring holds between two frames: 0.1 s of a 1,000-robot fleet is 15 batches and
+about 100 statuses (at most 15,000 messages on the per-robot keys); the oldest go first when it is full."""
 
 
 class Viewer(Service):
@@ -56,18 +68,34 @@ class Viewer(Service):
         self.sink = FoxgloveSink(fleet.name, host=host, port=port)
         self.host, self.port = host, self.sink.port
         self.intake = Intake(self.logic, self.counters, [r.id for r in fleet.robots])
+        self.ring_overflows = 0
+        """Frames before which a ring was found full: its oldest samples may have been dropped."""
         try:
-            self.keep(session.declare_subscriber(fleet_keys(fleet.name), self._on_sample))
-            # A wildcard never matches the verbatim @batch chunk: the batches need a subscriber of their own.
-            self.keep(session.declare_subscriber(batch_keys(fleet.name), self._on_sample))
+            self._rings: list[zenoh.Subscriber[zenoh.Handler[zenoh.Sample]]] = [
+                self.keep(session.declare_subscriber(keys, zenoh.handlers.RingChannel(RING_SAMPLES)))
+                # A wildcard never matches the verbatim @batch chunk: the batches need a subscriber of their own.
+                for keys in (fleet_keys(fleet.name), batch_keys(fleet.name))
+            ]
         except BaseException:
             self.sink.close()
             raise
 
-    # -- Zenoh callbacks: keep the newest payload, return (intake.py) ---------------------
+    # -- what arrived since the last frame: from the rings into the intake ----------------
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        self.intake.put(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+    def receive(self) -> int:
+        """Take what the rings hold into the intake (at most a ring's worth each); the samples taken."""
+        now_ns = time.time_ns()  # when the loop took it: within a frame's period of its arrival
+        put = self.intake.put
+        taken = 0
+        for ring in self._rings:
+            took = 0
+            while took < RING_SAMPLES and (sample := ring.try_recv()) is not None:
+                put(str(sample.key_expr), sample.payload.to_bytes(), now_ns)
+                took += 1
+            if took >= RING_SAMPLES:
+                self.ring_overflows += 1
+            taken += took
+        return taken
 
     # -- the loop ----------------------------------------------------------------------
 
@@ -79,6 +107,7 @@ class Viewer(Service):
             "frames": self.logic.frames,
             "dropped_frames": self.decimator.dropped,
             "replaced_payloads": self.intake.replaced,
+            "ring_overflows": self.ring_overflows,
         }
         return answer
 
@@ -87,6 +116,7 @@ class Viewer(Service):
 
     def send_frame(self) -> int:
         """Encode and send one frame now; the messages sent."""
+        self.receive()
         self.intake.drain()
         now_ns = time.time_ns()
         sink = self.sink
