@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from typing import Protocol
 
 import numpy as np
 
 from zentrack.schemas.config import ControllerParams, RobotSpec
 from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.messages import ReferencePosture
 from zentrack.services.core.paths import RobotPaths
 from zentrack.services.logs.foxglove import (
     IDENTITY,
@@ -113,25 +112,6 @@ def grow_if_near_end(spec: RobotSpec, drawn: DrawnPath, x: float, y: float) -> b
     duration, drawn.closed = path_duration(spec, drawn.horizon)
     drawn.path_end = path_end(spec, duration)
     return True
-
-
-class DrawnRobot(DrawnPath, Protocol):
-    """A robot whose path is drawn: its place in the fleet and its newest reference (None before one)."""
-
-    index: int
-
-    @property
-    def reference(self) -> ReferencePosture | None: ...
-
-
-def grow_paths(fleet: FleetConfig, robots: Iterable[DrawnRobot]) -> bool:
-    """``grow_if_near_end`` for every robot with a reference; True if any path grew."""
-    grown = False
-    for robot in robots:
-        reference = robot.reference
-        if reference is not None:
-            grown |= grow_if_near_end(fleet.robots[robot.index], robot, reference.x, reference.y)
-    return grown
 
 
 def scene_update(fleet: FleetConfig, horizons: Mapping[str, float], stamp_ns: int) -> SceneUpdate:

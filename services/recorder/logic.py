@@ -632,7 +632,7 @@ class FleetRecording:
         """Draw open paths (lines) further once a reference gets near the end of what is drawn."""
         pairing, specs, robots = self._pairing, self.fleet.robots, self._robot_list
         grown = False
-        for i in np.flatnonzero(pairing.has_reference).tolist():  # what scene.grow_paths does, from the columns
+        for i in np.flatnonzero(pairing.has_reference).tolist():  # the rule of scene.grow_if_near_end, from the columns
             x, y = pairing.reference[i, 1:3].tolist()
             grown |= grow_if_near_end(specs[i], robots[i], x, y)
         if grown:
