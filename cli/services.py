@@ -85,6 +85,14 @@ def planner(
     wire: WireOption = WireChoice.columns,
     start_delay: StartDelayOption = DEFAULT_START_DELAY_S,
     robots: RobotsOption = None,
+    odometry_from: Annotated[
+        str | None,
+        typer.Option(
+            help="Lockstep: hear batched odometry only from these robot-sims (comma-separated --name values), "
+            "e.g. a shard's own: no other shard's odometry batch then crosses to this host or is decoded here. "
+            "Default: every sender. Per-robot odometry is heard from anyone. Real time: not used."
+        ),
+    ] = None,
     *,
     connection: ZenohOptions,
 ) -> None:
@@ -100,14 +108,16 @@ def planner(
     with clear_errors():
         config = fleet_from(fleet)
         ids = robot_list(robots, config)
+        senders = sender_list("--odometry-from", odometry_from)
 
         def build(session: zenoh.Session) -> Planner:
             chosen = epoch
             if clock is ClockChoice.real_time:
                 chosen = planner_epoch(session, config.name, given=epoch, start_delay=start_delay)
             return Planner(
-                session, config, clock=clock.value, epoch=chosen, name=name or "planner", wire=wire.value, robots=ids
-            )
+                session, config, clock=clock.value, epoch=chosen, name=name or "planner", wire=wire.value,
+                robots=ids, odometry_from=senders,
+            )  # fmt: skip
 
         raise typer.Exit(run_service(build, connection))
 

@@ -5,9 +5,11 @@
 * The planner node over an in-process Zenoh session: an odometry batch of every robot (and a ghost) is
   answered with a reference batch of its own robots only; the ghost is counted ``unknown_robot``, the
   other shard's robot is skipped silently.
-* ``--shards K``: K planners, controllers and robot-sims, shard i's three serving the same robots and
-  controller i hearing only planner i and robot-sim i; every argv parses back through the CLI; a
-  restarted planner-1 gets its own argv; bad combinations are refused with the reason.
+* The planner node with ``odometry_from``: another robot-sim's batch is never heard.
+* ``--shards K``: K planners, controllers and robot-sims, shard i's three serving the same robots,
+  controller i hearing only planner i and robot-sim i, planner i only robot-sim i; every argv parses
+  back through the CLI; a restarted planner-1 gets its own argv; bad combinations are refused with the
+  reason.
 * Several planners on ``@epoch``: every answer is heard, and a follower takes the earliest.
 """
 
@@ -102,6 +104,36 @@ def test_a_shards_planner_node_answers_a_batch_of_every_robot_with_its_own(sessi
         planner.close()
 
 
+@pytest.mark.timeout(30)
+def test_a_shards_planner_hears_only_its_own_robot_sims_batches(session: zenoh.Session) -> None:
+    """``odometry_from``: a batch on another robot-sim's key, though of this shard's robots, is never heard
+    (so it never crosses to this planner's host); its own robot-sim's batch is answered."""
+    fleet = generated_fleet(robots=4, path="line", name="shard")
+    planner = Planner(
+        session, fleet, clock="lockstep", name="planner-0", robots=["r0", "r2"], odometry_from=["robot-sim-0"]
+    )
+    got: list[tuple[str, list[int]]] = []
+    answers = session.declare_subscriber(
+        REFERENCE_BATCH.all_senders(fleet.name),
+        lambda s: got.append((str(s.key_expr), [i["seq"] for i in msgspec.json.decode(s.payload.to_bytes())["items"]])),
+    )
+    runner = threading.Thread(target=planner.run)
+    runner.start()
+    try:
+        for sender, seq in (("robot-sim-1", 0), ("robot-sim-0", 1)):  # in order: the first would be answered first
+            items = msgspec.to_builtins([odometry(rid, seq) for rid in ("r0", "r2")])
+            payload = msgspec.json.encode({"sender": sender, "items": items})
+            session.put(ODOMETRY_BATCH.key(fleet.name, sender), payload)
+        wait_for(lambda: bool(got), timeout=10, what="the planner's answer")
+        assert got == [(REFERENCE_BATCH.key(fleet.name, "planner-0"), [1, 1])]
+        assert planner.counters.snapshot()["received"] == 2  # robot-sim-1's batch never reached it
+    finally:
+        planner.stop.set()
+        runner.join(timeout=5)
+        answers.undeclare()
+        planner.close()
+
+
 # fleet launch --shards K.
 
 
@@ -129,6 +161,7 @@ def test_shards_are_a_planner_a_controller_and_a_robot_sim_of_the_same_robots(tm
         assert planner.robots == controller.robots and planner.robots is not None
         assert sim.robots == tuple(r for r in planner.robots if r != "v")  # the outside robot: not simulated
         assert controller.odometry_from == (f"robot-sim-{i}",) and controller.references_from == (f"planner-{i}",)
+        assert planner.odometry_from == (f"robot-sim-{i}",)  # lockstep: its own robot-sim's odometry only
         assert sim.commands_from == (f"controller-{i}",)
         assert planner.epoch == sim.epoch == EPOCH + 1.0 / 3.0  # one epoch: every planner answers the same
         dealt += planner.robots

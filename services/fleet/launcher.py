@@ -254,13 +254,16 @@ class FleetRun:
     ) -> list[ProcessSpec]:
         """``--shards K``: per shard a planner, a controller and a robot-sim of the same robots, each hearing
         only its own shard's batches (controller i: planner i's and robot-sim i's; robot-sim i: controller
-        i's). An outside
+        i's; in lockstep, planner i: robot-sim i's). An outside
         robot is served by the planner and controller of the shard it is dealt to; a shard with no simulated
         robot has no robot-sim). Every planner gets the launcher's epoch, so they all answer the same one."""
         planners, controllers, sims = [], [], []
         for i, shard in enumerate(dealt):
             robots = tuple(shard)
-            planner = PlannerArgs(**shared, name=f"planner-{i}", robots=robots, wire=self.options.wire, epoch=epoch)
+            planner = PlannerArgs(
+                **shared, name=f"planner-{i}", robots=robots, wire=self.options.wire, epoch=epoch,
+                odometry_from=(f"robot-sim-{i}",),
+            )  # fmt: skip
             planners.append(ProcessSpec(f"planner-{i}", planner))
             controller = ControllerArgs(
                 **shared,

@@ -59,6 +59,7 @@ class PlannerArgs(ServiceArgs, frozen=True, kw_only=True):
     epoch: float | None = None
     start_delay: float = DEFAULT_START_DELAY_S
     wire: Wire = "columns"
+    odometry_from: tuple[str, ...] | None = None
 
 
 class ControllerArgs(ServiceArgs, frozen=True, kw_only=True):

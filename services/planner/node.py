@@ -46,6 +46,7 @@ class Planner(Service):
         name: str = "planner",
         wire: Wire = "columns",
         robots: list[str] | None = None,
+        odometry_from: list[str] | None = None,
     ) -> None:
         super().__init__(session, fleet, name=name, clock=clock)
         self.wire = wire
@@ -75,7 +76,14 @@ class Planner(Service):
             shard = Inbox[Odometry](ODOMETRY, self.counters, accept=served, sink=self.odometry.queue)
             batches = BatchInbox(ODOMETRY_BATCH, shard, fleet_robots=self.row)
             self.keep(session.declare_subscriber(ODOMETRY.all_robots(fleet.name), self.odometry.callback))
-            self.keep(session.declare_subscriber(ODOMETRY_BATCH.all_senders(fleet.name), batches.callback))
+            # A shard's planner may hear only its own robot-sims' batches (``odometry_from``): then no other
+            # shard's odometry crosses to its host, nor is decoded here (docs/scaling.md).
+            senders = odometry_from
+            keys = [ODOMETRY_BATCH.all_senders(fleet.name)] if senders is None else [
+                ODOMETRY_BATCH.key(fleet.name, sender) for sender in senders
+            ]  # fmt: skip
+            for key in keys:
+                self.keep(session.declare_subscriber(key, batches.callback))
 
     def start(self) -> None:
         super().start()
