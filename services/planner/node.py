@@ -4,7 +4,8 @@ Real time: every control period it publishes every robot's reference for the
 coming step, stamped with Unix time (``LEAD_PERIODS`` ahead of it); the path's
 time origin is the fleet's ``epoch``. Lockstep: it answers each odometry message with the reference at
 that step (t = seq × dt), so the controller never waits on a clock. A shard's planner (``robots``)
-plans, publishes and answers only its robots: its batch holds no other shard's references. The node
+plans, publishes and answers only its robots: its batch holds no other shard's references; with
+``odometry_from`` (lockstep) it hears only its own robot-sims' odometry batches. The node
 owns the session, the subscriptions, the sleeping, the encoding and the puts;
 the decisions are in ``logic.py``.
 """
