@@ -9,6 +9,7 @@ by accident, and no robot id can collide with them (ids cannot start with @).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import msgspec
@@ -137,6 +138,11 @@ class BatchTopic:
 
     def all_senders(self, fleet: str) -> str:
         return f"{ROOT}/{fleet}/{BATCH}/{self.item.kind}/*"
+
+    def keys_from(self, fleet: str, senders: Sequence[str] | None) -> list[str]:
+        """The keys to subscribe to for the batches of ``senders`` (a shard's own: ``--...-from``); None: every
+        sender's, one wildcard."""
+        return [self.all_senders(fleet)] if senders is None else [self.key(fleet, s) for s in senders]
 
     @property
     def schema_name(self) -> str:

@@ -78,8 +78,7 @@ class Controller(Service):
             (REFERENCE_BATCH, self.batched_references, references_from),
             (ODOMETRY_BATCH, self.batched_odometry, odometry_from),
         ):
-            keys = [topic.all_senders(fleet.name)] if senders is None else [topic.key(fleet.name, s) for s in senders]
-            for key in keys:
+            for key in topic.keys_from(fleet.name, senders):
                 self.keep(session.declare_subscriber(key, inbox.callback))
         self.peers = PeerWatch(self, ("planner",))
 

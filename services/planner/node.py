@@ -79,11 +79,7 @@ class Planner(Service):
             self.keep(session.declare_subscriber(ODOMETRY.all_robots(fleet.name), self.odometry.callback))
             # A shard's planner may hear only its own robot-sims' batches (``odometry_from``): then no other
             # shard's odometry crosses to its host, nor is decoded here (docs/scaling.md).
-            senders = odometry_from
-            keys = [ODOMETRY_BATCH.all_senders(fleet.name)] if senders is None else [
-                ODOMETRY_BATCH.key(fleet.name, sender) for sender in senders
-            ]  # fmt: skip
-            for key in keys:
+            for key in ODOMETRY_BATCH.keys_from(fleet.name, odometry_from):
                 self.keep(session.declare_subscriber(key, batches.callback))
 
     def start(self) -> None:

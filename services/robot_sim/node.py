@@ -87,12 +87,7 @@ class RobotSim(Service):
         self.keep(session.declare_subscriber(COMMAND.all_robots(fleet.name), self._on_command))
         # A shard's robot-sim may hear only its own controller's batches: then no other shard's command
         # batch crosses to its host, nor is decoded here (docs/scaling.md).
-        command_keys = (
-            [COMMAND_BATCH.all_senders(fleet.name)]
-            if commands_from is None
-            else [COMMAND_BATCH.key(fleet.name, sender) for sender in commands_from]
-        )
-        for key in command_keys:
+        for key in COMMAND_BATCH.keys_from(fleet.name, commands_from):
             self.keep(session.declare_subscriber(key, self._on_command_batch))
         self.peers = PeerWatch(self, ("controller", "planner"))
 
