@@ -156,13 +156,14 @@ def test_the_monitor_reports_the_figures_of_run_record(tmp_path: object) -> None
             monitor.close()
 
 
-def test_the_tally_thread_folds_in_what_comes_in_the_idle_class_and_stops_with_the_monitor() -> None:
-    """``start_tally``: what the callbacks keep is ingested by the thread alone, which runs in the idle class;
-    a Zenoh callback's lock (who is alive) is not the tally's, so it never waits for that thread."""
+def test_the_tally_thread_folds_in_what_comes_in_the_normal_class_and_stops_with_the_monitor() -> None:
+    """``start_tally``: what the callbacks keep is ingested by the thread alone, which stays in the normal
+    class (an idle launcher thread holding the GIL would stall the launcher); a Zenoh callback's lock (who
+    is alive) is not the tally's, so it never waits for that thread."""
     with loopback_session() as session:
         monitor = FleetMonitor(session, FLEET, reference_timeout=TIMEOUT)
         try:
-            monitor.start_tally("idle", interval=0.02)
+            monitor.start_tally(interval=0.02)
             thread = monitor._tally_thread
             assert thread is not None and thread.native_id is not None
             rng = random.Random(3)
@@ -176,7 +177,7 @@ def test_the_tally_thread_folds_in_what_comes_in_the_idle_class_and_stops_with_t
             with monitor._tally_lock:
                 assert monitor._counts["odom"] == ROBOTS * 50
             if hasattr(os, "SCHED_IDLE"):
-                assert thread_policy(thread.native_id) == "idle"
+                assert thread_policy(thread.native_id) == "normal"
                 assert thread_policy() == "normal"
             with monitor._tally_lock:  # the tally thread busy: who is alive still answers at once
                 answered = threading.Event()

@@ -326,7 +326,7 @@ class FleetRun:
             # The tally stays in the normal class: a thread of the launcher in the idle class, preempted while
             # it holds the GIL, stalls every other thread of the process (start-up, supervision, the hub's
             # callbacks) for as long as the machine is busy; measured in CI as services started 8 s late.
-            monitor.start_tally("normal")
+            monitor.start_tally()
             try:
                 self.epoch = time.time() + o.start_delay
                 self.table = {spec.name: spec for spec in self.process_table()}

@@ -51,7 +51,6 @@ from zentrack.services.core.run_record import RunColumns
 from zentrack.services.core.run_tally import Kind, MessageColumns, RunTally
 from zentrack.services.runtime import columnar
 from zentrack.services.runtime.counters import Counters, classify_rejection
-from zentrack.services.runtime.scheduling import Scheduling, yield_to_control_loop
 
 log = logging.getLogger("zentrack.monitor")
 
@@ -172,15 +171,14 @@ class FleetMonitor:
             if chunks:
                 self.tally.add(chunks)
 
-    def start_tally(self, scheduling: Scheduling, *, interval: float = TALLY_INTERVAL_S) -> None:
-        """Fold what arrives into the tally every ``interval`` s, on a thread of its own in ``scheduling``."""
+    def start_tally(self, *, interval: float = TALLY_INTERVAL_S) -> None:
+        """Fold what arrives into the tally every ``interval`` s, on a thread of its own (normal class)."""
         self._tally_thread = threading.Thread(
-            target=self._tally_loop, args=(scheduling, interval), name="monitor-tally", daemon=True
+            target=self._tally_loop, args=(interval,), name="monitor-tally", daemon=True
         )
         self._tally_thread.start()
 
-    def _tally_loop(self, scheduling: Scheduling, interval: float) -> None:
-        yield_to_control_loop(scheduling, "the launcher's monitor")
+    def _tally_loop(self, interval: float) -> None:
         while not self._tally_stop.wait(interval):
             try:
                 self.ingest()
