@@ -231,7 +231,8 @@ def to_items(columns: Columns) -> list[msgspec.Struct]:
     ``AccelerationCommand``), for tools that read robot by robot; the values are already valid."""
     message: Any = _ITEM_TYPES[columns.kind.name]
     ids, seq = columns.robot_ids, columns.seq.tolist()
-    # Keywords written out: a viewer makes 3,000 of these a frame, and ``**dict(...)`` costs five times as much.
+    # Keywords written out: the log tools expand every batch of a recording, and ``**dict(...)`` costs five times
+    # as much.
     if columns.kind.fields == ODOMETRY_COLUMNS.fields:  # a reference has the same fields
         stamp, x, y, theta, v, omega = (column.tolist() for column in columns.values)
         return [

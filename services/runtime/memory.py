@@ -18,6 +18,7 @@ import ctypes
 import ctypes.util
 import logging
 from collections.abc import Callable
+from typing import Any
 
 log = logging.getLogger("zentrack.memory")
 
@@ -25,16 +26,15 @@ BACKLOG_BYTES = 4 << 20
 """Payload bytes taken in one pass that count as a backlog: about half a second of a 1,000-robot fleet."""
 
 
-def _malloc_trim() -> Callable[[], bool] | None:
-    name = ctypes.util.find_library("c")
+def _malloc_trim() -> Any:
+    """glibc's ``malloc_trim``, or None for a C library without it."""
     try:
-        libc = ctypes.CDLL(name)
-        trim = libc.malloc_trim
+        trim = ctypes.CDLL(ctypes.util.find_library("c")).malloc_trim
     except (OSError, AttributeError, TypeError):
         return None
     trim.argtypes = [ctypes.c_size_t]
     trim.restype = ctypes.c_int
-    return lambda: bool(trim(0))
+    return trim
 
 
 _TRIM = _malloc_trim()
@@ -44,7 +44,7 @@ def release_freed_memory() -> bool:
     """Return the allocator's free pages to the system; False where the C library cannot (not glibc)."""
     if _TRIM is None:
         return False
-    _TRIM()
+    _TRIM(0)
     return True
 
 

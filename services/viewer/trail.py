@@ -117,10 +117,10 @@ class Trails:
         self.robot_ids = list(robot_ids)
         self.colors = list(colors)
         self.capacity = points
-        self._samples: deque[list[bytes]] = deque(maxlen=points)  # oldest first: each robot's point, or b""
-        self._positions: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=points)  # (held, x, y)
-        self.counts = np.zeros(count, dtype=np.intp)
-        """The samples each robot's trail holds."""
+        # Oldest first, each sample: every robot's point encoded (b"" where it had no odometry yet), whether it
+        # had, and the rounded positions (the struct form's).
+        self._samples: deque[tuple[list[bytes], np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=points)
+        self._none = np.zeros(count, dtype=np.intp)
         # Around the stamp, the points and the colours, per robot: the line's head goes after the stamp's part.
         parts = [_entity_parts(rid) for rid in robot_ids]
         self._after_stamp = [after + _LINE[0] for after, _ in parts]
@@ -128,6 +128,12 @@ class Trails:
 
     def __len__(self) -> int:
         return len(self.robot_ids)
+
+    @property
+    def counts(self) -> np.ndarray:
+        """The samples each robot's trail holds."""
+        held = [h for _, h, _, _ in self._samples]
+        return np.asarray(np.sum(held, axis=0, dtype=np.intp)) if held else self._none
 
     def sample(self, held: np.ndarray, x: np.ndarray, y: np.ndarray) -> None:
         """Keep each robot's position (fleet-wide columns; only where ``held``); the oldest goes once full."""
@@ -137,15 +143,11 @@ class Trails:
             open_ + px + between + py + close + b"," if h else b""
             for h, px, py in zip(held.tolist(), numbers_json(xs), numbers_json(ys), strict=True)
         ]
-        if len(self._samples) == self.capacity:
-            self.counts -= self._positions[0][0]  # the oldest sample leaves
-        self._samples.append(encoded)
-        self._positions.append((held.copy(), xs, ys))
-        self.counts += held
+        self._samples.append((encoded, held.copy(), xs, ys))  # the oldest goes once full (maxlen)
 
     def points(self, index: int, x: float, y: float) -> list[Point3]:
         """Robot ``index``'s trail vertices up to its current position ``(x, y)``, oldest first."""
-        kept = [Point3(float(xs[index]), float(ys[index]), 0.0) for held, xs, ys in self._positions if held[index]]
+        kept = [Point3(float(xs[index]), float(ys[index]), 0.0) for _, held, xs, ys in self._samples if held[index]]
         return [*kept, Point3(float(np.round(x, DECIMALS)), float(np.round(y, DECIMALS)), 0.0)]
 
     def line(self, index: int, x: float, y: float) -> LinePrimitive:
@@ -172,7 +174,7 @@ class Trails:
         ]
         open_, between, close = _POINT
         return records_json(len(picks), (
-            b'{"timestamp":' + encode(stamp), pick(self._after_stamp), *(pick(s) for s in self._samples),
+            b'{"timestamp":' + encode(stamp), pick(self._after_stamp), *(pick(sample[0]) for sample in self._samples),
             open_, numbers_json(np.round(x[at], DECIMALS)), between, numbers_json(np.round(y[at], DECIMALS)),
             close + _LINE[1], [newest for newest, _ in colors], _LINE[2], [every for _, every in colors],
             pick(self._after_colors),
