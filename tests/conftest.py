@@ -26,6 +26,14 @@ class _ProcessInAFastTest(subprocess.Popen[Any]):
                              "mark it @pytest.mark.system")  # fmt: skip
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    # matplotlib builds its font cache on the first import of its font manager, and the
+    # build runs `fc-list`: on a machine whose cache is empty (a fresh CI machine, a new
+    # matplotlib release) the first fast test to draw a figure would trip the guard below.
+    # Building it here, before any test, keeps that test's verdict independent of the order.
+    import matplotlib.font_manager  # imported for its side effect: the cache
+
+
 @pytest.fixture(autouse=True)
 def _fast_tests_start_no_process(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
     # subprocess.run, check_output and Popen all go through subprocess.Popen.

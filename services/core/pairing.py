@@ -28,7 +28,7 @@ def replaces(stamp: FloatArray, held_stamp: FloatArray, held: np.ndarray) -> np.
     """Real time: True where a reference stamped ``stamp`` becomes the newest, over one stamped
     ``held_stamp`` (ignored where ``held`` is False: no reference yet). Equal stamps replace: a
     planner resending a step, or a restart at the same instant, gives the later message."""
-    return ~held | (stamp >= held_stamp)
+    return np.asarray(~held | (stamp >= held_stamp), dtype=bool)
 
 
 def usable(odometry_stamp: FloatArray, reference_stamp: FloatArray, reference_timeout: float) -> np.ndarray:
