@@ -31,7 +31,9 @@ def pytest_configure(config: pytest.Config) -> None:
     # build runs `fc-list`: on a machine whose cache is empty (a fresh CI machine, a new
     # matplotlib release) the first fast test to draw a figure would trip the guard below.
     # Building it here, before any test, keeps that test's verdict independent of the order.
-    import matplotlib.font_manager  # imported for its side effect: the cache
+    from matplotlib.font_manager import findfont
+
+    findfont("DejaVu Sans")
 
 
 @pytest.fixture(autouse=True)
