@@ -1,0 +1,278 @@
+"""Every shell command and Python snippet of README.md, docs/ and deploy/README.md runs as written.
+
+The commands are listed, with how each is run, in ``doc_commands.HOW``. The
+fast tests here check that the table and the pages agree, that the fleet
+files the pages show are files of the repository, and that every command
+not run names its reason; the ``system`` tests run each block, in a
+working folder with a copy of docs/ and deploy/, against the installed CLI.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from doc_commands import HOW, REPO, DocBlock, DocCommand, DocSnippet, How, doc_blocks, doc_snippets
+from fleet_helpers import child_env, free_port, kill_group, signal_group
+from support import loopback_session, wait_for
+
+from zentrack.schemas.topics import alive_all
+from zentrack.services.logs.reader import McapLog
+
+BLOCKS = doc_blocks()
+COMMANDS = [command for block in BLOCKS for command in block.commands]
+
+
+def how(command: DocCommand) -> How:
+    return HOW[(command.page, command.text)]
+
+
+def runnable(block: DocBlock) -> bool:
+    # A command HOW does not know is reported by the first test below, not at collection.
+    return any(HOW.get((c.page, c.text), How(not_run="unknown")).not_run is None for c in block.commands)
+
+
+# -- the table and the pages agree ---------------------------------------------------------------------------
+
+
+def test_every_documented_command_has_its_way_of_running() -> None:
+    documented = {(c.page, c.text) for c in COMMANDS}
+    unknown = sorted(documented - set(HOW))
+    stale = sorted(set(HOW) - documented)
+    assert not unknown, f"documented commands tests/doc_commands.py's HOW does not know: {unknown}"
+    assert not stale, f"HOW names commands no page has (changed or removed): {stale}"
+
+
+def test_a_command_not_run_says_why_and_runs_nothing_else() -> None:
+    for command in COMMANDS:
+        entry = how(command)
+        if entry.not_run is not None:
+            assert len(entry.not_run) > 20, (command, entry.not_run)
+            assert entry.run is None and not entry.expect and not entry.files, command
+
+
+def test_most_documented_commands_run() -> None:
+    run = [c for c in COMMANDS if how(c).not_run is None]
+    # The exceptions are the set-up of the suite itself, a robot, and another host: a few, never most.
+    assert len(run) >= 3 * (len(COMMANDS) - len(run)) // 2, [c.text for c in COMMANDS if how(c).not_run]
+
+
+def test_a_fleet_file_the_pages_show_whole_is_a_file_of_the_repository() -> None:
+    examples = {path.read_text(encoding="utf-8"): path for path in (REPO / "docs" / "examples").glob("*.toml")}
+    for page in (REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))):
+        text = page.read_text(encoding="utf-8")
+        for match in re.finditer(r"^```toml\n(.*?)^```$", text, flags=re.S | re.M):
+            body = match.group(1)
+            if body.startswith("name = ") and "[[robots]]" in body:  # a whole fleet file, not one table of it
+                line = text[: match.start()].count("\n") + 1
+                assert body in examples, f"{page.name}:{line} shows a fleet file that is not in docs/examples/"
+                mentioned = examples[body].relative_to(REPO).as_posix()
+                assert mentioned in text, f"{page.name}:{line} does not say it shows {mentioned}"
+
+
+def test_every_file_a_command_names_in_docs_examples_exists() -> None:
+    for command in COMMANDS:
+        for name in re.findall(r"docs/examples/[\w.-]+", command.text):
+            assert (REPO / name).is_file(), f"{command.page}:{command.line} names {name}, which does not exist"
+
+
+# -- running them ---------------------------------------------------------------------------------------------
+
+
+class _Ports(dict[str, str]):
+    """``{port}``, ``{port2}``, ...: a free loopback port each, chosen on first use, the same within a block."""
+
+    def __missing__(self, key: str) -> str:
+        self[key] = str(free_port())
+        return self[key]
+
+
+class _BlockRun:
+    """One block's commands, in order, in one working folder; every process stopped by its group."""
+
+    def __init__(self, block: DocBlock, folder: Path) -> None:
+        self.block, self.folder = block, folder
+        self.ports = _Ports()
+        self.background: list[tuple[str, subprocess.Popen[bytes], Path]] = []
+        self.until_stopped: list[tuple[str, subprocess.Popen[bytes], Path]] = []
+        self.env = dict(child_env())
+        # `. .venv/bin/activate`: the venv's bin (this interpreter's) comes first on PATH.
+        self.env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{self.env.get('PATH', '')}"
+        self.count = 0
+
+    def text(self, template: str) -> str:
+        return re.sub(r"\{(port\d*)\}", lambda m: self.ports[m.group(1)], template)
+
+    def start(self, shell: str, *, cwd: Path) -> tuple[subprocess.Popen[bytes], Path]:
+        self.count += 1
+        log = self.folder / f".command-{self.count}.log"
+        with log.open("wb") as out:
+            popen = subprocess.Popen(["bash", "-c", shell], cwd=cwd, stdin=subprocess.DEVNULL, stdout=out,
+                                     stderr=subprocess.STDOUT, env=self.env, start_new_session=True)  # fmt: skip
+        return popen, log
+
+    def wait_fleet(self, fleet: str, port: str) -> None:
+        endpoint = f"tcp/127.0.0.1:{self.text(port)}"
+        roles = ("planner", "controller", "robot-sim")
+
+        def up() -> bool:
+            for name, popen, log in self.background:
+                assert popen.poll() is None, f"{name} ended before its fleet was up:\n{log.read_text()}"
+            replies = session.liveliness().get(alive_all(fleet), timeout=1.0)
+            alive = {str(r.ok.key_expr).split("/")[3] for r in replies if r.ok}
+            return all(role in alive for role in roles)
+
+        with loopback_session(connect=[endpoint]) as session:
+            wait_for(up, timeout=60.0, what=f"fleet {fleet}'s services on {endpoint}", interval=0.2)
+
+    def run(self, command: DocCommand) -> None:
+        entry = how(command)
+        shell = self.text(entry.run or command.text)
+        where = f"{command.page}:{command.line}: {shell}"
+        cwd = REPO if entry.in_repo else self.folder
+        if entry.before is not None:
+            self.background.append((self.text(entry.before), *self.start(self.text(entry.before), cwd=cwd)))
+        if entry.after_fleet is not None:
+            self.wait_fleet(entry.after_fleet[0], entry.after_fleet[1])
+        if entry.background or shell.endswith("&"):
+            self.background.append((where, *self.start(shell.rstrip("& "), cwd=cwd)))
+            return
+        popen, log = self.start(shell, cwd=cwd)
+        if entry.until_stopped:
+            self.until_stopped.append((where, popen, log))
+            return
+        try:
+            code = popen.wait(timeout=entry.timeout)
+        except subprocess.TimeoutExpired:
+            kill_group(popen)
+            raise AssertionError(f"{where} did not finish in {entry.timeout} s:\n{log.read_text()}") from None
+        self.check(where, entry, code, log, stopped=False)
+
+    def check(self, where: str, entry: How, code: int, log: Path, *, stopped: bool) -> None:
+        output = log.read_text(errors="replace")
+        # Stopped by SIGINT, a program may exit 0 or by the signal (130, -2, or 1 from a Python script's traceback).
+        allowed = {entry.exit_code, 130, -signal.SIGINT, 1} if stopped else {entry.exit_code}
+        assert code in allowed, f"{where} exited {code}, expected {entry.exit_code}:\n{output}"
+        for pattern in entry.expect:
+            assert re.search(pattern, output), f"{where}: no {pattern!r} in its output:\n{output}"
+        for name in entry.files:
+            path = self.folder / name
+            assert path.exists() and path.stat().st_size > 0, f"{where} did not write {name}:\n{output}"
+            if path.suffix == ".mcap":
+                with McapLog(path) as recording:  # complete: summary, indexes, footer
+                    assert recording.statistics.message_count > 0, f"{where}: {name} holds no message"
+
+    def finish(self) -> None:
+        """Wait for the background commands to end, then stop the ones that run until stopped."""
+        try:
+            for where, popen, log in self.background:
+                try:
+                    code = popen.wait(timeout=120.0)
+                except subprocess.TimeoutExpired:
+                    raise AssertionError(f"{where} still running after 120 s:\n{log.read_text()}") from None
+                assert code == 0, f"{where} exited {code}:\n{log.read_text()}"
+            for where, popen, log in self.until_stopped:
+                assert popen.poll() is None, f"{where} ended before it was stopped:\n{log.read_text()}"
+                signal_group(popen, signal.SIGINT)
+                try:
+                    code = popen.wait(timeout=20.0)
+                except subprocess.TimeoutExpired:
+                    raise AssertionError(f"{where} did not stop within 20 s of SIGINT:\n{log.read_text()}") from None
+                entry = next(h for c in self.block.commands if (h := how(c)).until_stopped and self.text(
+                    h.run or c.text) == where.split(": ", 1)[1])  # fmt: skip
+                self.check(where, entry, code, log, stopped=True)
+        finally:
+            for _, popen, _ in (*self.background, *self.until_stopped):
+                kill_group(popen)
+
+
+def working_folder(tmp_path: Path) -> Path:
+    folder = tmp_path / "work"
+    folder.mkdir()
+    shutil.copytree(REPO / "docs", folder / "docs")
+    shutil.copytree(REPO / "deploy", folder / "deploy", symlinks=True)
+    return folder
+
+
+@pytest.mark.system
+@pytest.mark.timeout(600)
+@pytest.mark.parametrize("block", [b for b in BLOCKS if runnable(b)], ids=lambda b: b.name)
+def test_a_documented_block_runs(block: DocBlock, tmp_path: Path) -> None:
+    folder = working_folder(tmp_path)
+    run = _BlockRun(block, folder)
+    try:
+        for command in block.commands:
+            if how(command).not_run is None:
+                run.run(command)
+    finally:
+        run.finish()
+    if block.page == "docs/protocol.md":
+        visitor = json.loads((folder / "visitor.json").read_text())["robots"]["visitor"]
+        assert visitor["final_position_error_m"] < 0.05, visitor  # the outside robot converged onto its path
+    if block.page == "docs/comparison.md":
+        _compare_rows_equal_the_documented_ones(folder / "docs" / "comparison.json")
+
+
+def _compare_rows_equal_the_documented_ones(generated: Path) -> None:
+    """docs/comparison.md's tables are drawn from docs/comparison.json: the command gives that file again."""
+    documented = json.loads((REPO / "docs" / "comparison.json").read_text())
+    fresh = json.loads(generated.read_text())
+    assert _without_times(fresh) == _without_times(documented)
+
+
+WALL_CLOCK: set[str] = set()
+
+
+def _without_times(rows: object) -> object:
+    """The rows without the wall-clock figures, which differ from run to run."""
+    if isinstance(rows, dict):
+        return {k: _without_times(v) for k, v in rows.items() if k not in WALL_CLOCK}
+    if isinstance(rows, list):
+        return [_without_times(v) for v in rows]
+    return rows
+
+
+# -- the Python snippets --------------------------------------------------------------------------------------
+
+SNIPPETS = doc_snippets()
+OUTSIDE_ROBOT = "docs/protocol.md"  # the outside robot: docs/examples/outside_robot.py, run by its page's command
+
+
+@pytest.fixture(scope="module")
+def yard_recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """run.mcap as docs/logs.md's first command records it (lockstep, so the same every time)."""
+    folder = tmp_path_factory.mktemp("snippets")
+    shutil.copytree(REPO / "docs", folder / "docs")
+    result = subprocess.run(
+        [sys.executable, "-m", "zentrack.cli", "fleet", "launch", "docs/examples/fleet.toml", "--clock", "lockstep",
+         "--record", "run.mcap", "--duration", "5"],
+        cwd=folder, capture_output=True, text=True, timeout=120, env=child_env(), check=False,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stdout + result.stderr
+    return folder
+
+
+def test_every_snippet_is_run() -> None:
+    pages = {snippet.page for snippet in SNIPPETS}
+    assert pages <= {"docs/logs.md", OUTSIDE_ROBOT}, f"a Python snippet on a page no test runs: {pages}"
+
+
+@pytest.mark.system
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("snippet", [s for s in SNIPPETS if s.page != OUTSIDE_ROBOT], ids=lambda s: s.name)
+def test_a_documented_snippet_runs(snippet: DocSnippet, yard_recording: Path) -> None:
+    started = time.monotonic()
+    result = subprocess.run([sys.executable, "-c", snippet.source], cwd=yard_recording, capture_output=True,
+                            text=True, timeout=60, env=child_env(), check=False)  # fmt: skip
+    assert result.returncode == 0, f"{snippet.name} failed:\n{result.stderr}"
+    # Each snippet prints what it read: a snippet that silently reads nothing fails here.
+    assert re.search(r"r1\W+\d", result.stdout), f"{snippet.name} printed {result.stdout!r}"
+    assert time.monotonic() - started < 60
