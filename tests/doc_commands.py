@@ -160,7 +160,7 @@ HOW: dict[tuple[str, str], How] = {
     ("README.md", "zentrack simulate --scenario paper --plot-dir figures"): How(
         expect=(r"line-A1", r"circle-A5"), files=("figures/paper-line-A1.png",)),
     ("README.md", "zentrack compare --json rows.json --plot-dir figures"): How(
-        run="zentrack compare --json rows.json --plot-dir figures --robots 3 --duration 5",  # 200 robots: 47 s
+        run="zentrack compare --json rows.json --plot-dir figures --robots 3 --duration 6 --hold 1",  # 200 robots: 47 s
         files=("rows.json",)),
     ("README.md", "zentrack fleet launch --robots 10 --path mixed --duration 30 --json run.json"): How(
         run="zentrack fleet launch --robots 10 --path mixed --duration 3 --json run.json", files=("run.json",)),
@@ -171,7 +171,8 @@ HOW: dict[tuple[str, str], How] = {
         run=f"zentrack fleet launch --foxglove 127.0.0.1:{{port}} {SHORT}"),
     ("README.md", "zentrack simulate --fleet docs/examples/fleet.toml --robot r3"): How(expect=(r"r3",)),
     ("README.md", "zentrack fleet launch --restart never"): How(run=f"zentrack fleet launch --restart never {SHORT}"),
-    ("README.md", "zentrack log report run.mcap --out report/"): How(files=("report/metrics.md", "report/metrics.json")),
+    ("README.md", "zentrack log report run.mcap --out report/"): How(
+        files=("report/metrics.md", "report/metrics.json")),
     ("README.md", "zentrack log check run.mcap"): AS_WRITTEN,
     ("README.md", "zentrack fleet launch --listen tcp/0.0.0.0:7447"): How(
         run="zentrack fleet launch --listen tcp/127.0.0.1:{port} --duration 8", background=True),
@@ -193,7 +194,8 @@ HOW: dict[tuple[str, str], How] = {
     ("docs/foxglove.md", "zentrack viewer --fleet docs/examples/fleet.toml --connect tcp/10.0.0.1:7447"): How(
         before="zentrack fleet launch docs/examples/fleet.toml --listen tcp/127.0.0.1:{port2} --duration 6",
         after_fleet=("yard", "{port2}"), until_stopped=True,
-        run="zentrack viewer --fleet docs/examples/fleet.toml --connect tcp/127.0.0.1:{port2} --foxglove 127.0.0.1:{port3}"),
+        run="zentrack viewer --fleet docs/examples/fleet.toml --connect tcp/127.0.0.1:{port2} "
+            "--foxglove 127.0.0.1:{port3}"),
     ("docs/foxglove.md", "zentrack viewer --fleet docs/examples/fleet.toml --layout my-layout.json"): How(
         files=("my-layout.json",)),
     # -- docs/logs.md ---------------------------------------------------------------------------------------

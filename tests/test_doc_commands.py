@@ -23,9 +23,13 @@ import pytest
 from doc_commands import HOW, REPO, DocBlock, DocCommand, DocSnippet, How, doc_blocks, doc_snippets
 from fleet_helpers import child_env, free_port, kill_group, signal_group
 from support import loopback_session, wait_for
+from typer.main import get_command
 
+from zentrack.cli.main import app
+from zentrack.schemas.columnar import COLUMNAR_KINDS
 from zentrack.schemas.topics import alive_all
 from zentrack.services.logs.reader import McapLog
+from zentrack.services.runtime import columnar
 
 BLOCKS = doc_blocks()
 COMMANDS = [command for block in BLOCKS for command in block.commands]
@@ -276,3 +280,60 @@ def test_a_documented_snippet_runs(snippet: DocSnippet, yard_recording: Path) ->
     # Each snippet prints what it read: a snippet that silently reads nothing fails here.
     assert re.search(r"r1\W+\d", result.stdout), f"{snippet.name} printed {result.stdout!r}"
     assert time.monotonic() - started < 60
+
+
+# -- the Foxglove plot paths of docs/logs.md ------------------------------------------------------------------
+
+JSON_PATH = re.compile(r'`(?P<topic>/derived/yard/errors)\.items\[:\]\{robot_id=="(?P<robot>\w+)"\}\.(?P<field>\w+)`')
+COLUMN_PATH = re.compile(r'`"(?P<topic>zentrack/yard/@batch/[\w/-]+)"\.(?P<field>\w+)\[(?P<index>\d+)\]`')
+
+
+def plot_paths() -> tuple[list[re.Match[str]], list[re.Match[str]]]:
+    text = (REPO / "docs" / "logs.md").read_text(encoding="utf-8")
+    return list(JSON_PATH.finditer(text)), list(COLUMN_PATH.finditer(text))
+
+
+def test_logs_md_gives_plot_paths_for_both_kinds_of_channel() -> None:
+    json_paths, column_paths = plot_paths()
+    assert json_paths and len(column_paths) >= 2, (json_paths, column_paths)
+
+
+@pytest.mark.system
+@pytest.mark.timeout(120)
+def test_logs_md_plot_paths_address_the_recorded_channels(yard_recording: Path) -> None:
+    json_paths, column_paths = plot_paths()
+    with McapLog(yard_recording / "run.mcap") as log:
+        topics = {channel.topic: channel for channel in log.channels.values()}
+        for path in json_paths:
+            channel = topics[path["topic"]]
+            assert channel.message_encoding == "json", path.group(0)
+            message = next(log.messages([path["topic"]])).message
+            items = [i for i in json.loads(message.data)["items"] if i["robot_id"] == path["robot"]]
+            assert len(items) == 1 and isinstance(items[0][path["field"]], float), (path.group(0), items)
+        for path in column_paths:
+            channel = topics[path["topic"]]
+            kind = COLUMNAR_KINDS[channel.metadata["kind"]]
+            assert f"float64[] {path['field']}" in log.schemas[channel.schema_id].data.decode(), path.group(0)
+            columns = columnar.decode(kind, next(log.messages([path["topic"]])).message.data)
+            # The doc's index is r1's, the robot its paths are for.
+            assert columns.robot_ids[int(path["index"])] == "r1", (path.group(0), columns.robot_ids)
+            assert len(columns.column(path["field"])) == len(columns.robot_ids)
+
+
+NAMED_COMMAND = re.compile(r"(?:^|`)zentrack ([a-z][a-z0-9-]*)(?: ([a-z][a-z0-9-]*))?", flags=re.M)
+
+
+def test_every_zentrack_command_the_pages_name_exists() -> None:
+    """`zentrack <group> <command>` in code, in the prose as in the blocks: a renamed command leaves no stale name."""
+    root = get_command(app)
+    assert hasattr(root, "commands")
+    for page in (REPO / "README.md", *sorted((REPO / "docs").glob("*.md")), REPO / "deploy" / "README.md"):
+        for match in NAMED_COMMAND.finditer(page.read_text(encoding="utf-8")):
+            group, sub = match.group(1), match.group(2)
+            if group not in root.commands:
+                continue  # a key (`zentrack/...`), a package (`zentrack.services`) or prose, not a command
+            command = root.commands[group]
+            subcommands = getattr(command, "commands", None)
+            if subcommands is not None and sub is not None:
+                where = page.relative_to(REPO)
+                assert sub in subcommands, f"{where} names `zentrack {group} {sub}`, which does not exist"
