@@ -24,6 +24,7 @@ from doc_commands import HOW, REPO, DocBlock, DocCommand, DocSnippet, How, doc_b
 from fleet_helpers import child_env, free_port, kill_group, signal_group
 from support import loopback_session, wait_for
 from typer.main import get_command
+from typer.testing import CliRunner
 
 from zentrack.cli.main import app
 from zentrack.schemas.columnar import COLUMNAR_KINDS
@@ -337,3 +338,33 @@ def test_every_zentrack_command_the_pages_name_exists() -> None:
             if subcommands is not None and sub is not None:
                 where = page.relative_to(REPO)
                 assert sub in subcommands, f"{where} names `zentrack {group} {sub}`, which does not exist"
+
+
+# -- output the pages quote -----------------------------------------------------------------------------------
+
+PAPER_CASES = {"line, A = 1": "line-A1", "circle, A = 1": "circle-A1", "line, A = 5": "line-A5",
+               "circle, A = 5": "circle-A5"}  # fmt: skip
+
+
+def quoted_paper_rows(page: Path) -> dict[str, tuple[str, str]]:
+    """The (settle, final position error) cells of a page's table of the paper's cases."""
+    rows = {}
+    for line in page.read_text(encoding="utf-8").splitlines():
+        cells = [c.strip() for c in re.split(r"(?<!\\)\|", line)[1:-1]]
+        if cells:
+            case = re.sub(r" \(.*?\)", "", cells[0])  # "circle (ω_t = ..., radius 10 m), A = 1"
+            if case in PAPER_CASES:
+                rows[PAPER_CASES[case]] = (cells[1], cells[2])
+    return rows
+
+
+@pytest.mark.parametrize("page", ["README.md", "docs/controller.md"])
+def test_the_paper_table_is_what_simulate_prints(page: str) -> None:
+    result = CliRunner().invoke(app, ["simulate", "--scenario", "paper", "--json"], env={"COLUMNS": "200"})
+    assert result.exit_code == 0, result.output
+    cases = json.loads(result.stdout)["cases"]
+    quoted = quoted_paper_rows(REPO / page)
+    assert set(quoted) == set(PAPER_CASES.values()), quoted
+    for case, (settle, error) in quoted.items():
+        assert settle == f"{cases[case]['settle_time_s']:.2f}", (page, case, settle, cases[case])
+        assert error == f"{cases[case]['final_position_error_m']:.4f}", (page, case, error, cases[case])
