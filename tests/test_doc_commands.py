@@ -368,3 +368,20 @@ def test_the_paper_table_is_what_simulate_prints(page: str) -> None:
     for case, (settle, error) in quoted.items():
         assert settle == f"{cases[case]['settle_time_s']:.2f}", (page, case, settle, cases[case])
         assert error == f"{cases[case]['final_position_error_m']:.4f}", (page, case, error, cases[case])
+
+
+def test_every_markdown_table_of_the_pages_has_as_many_cells_a_row_as_its_header() -> None:
+    """GFM splits a row at every unescaped `|`, inside code spans too: `|a|` in a cell must be written `\\|a\\|`."""
+    for page in (REPO / "README.md", *sorted((REPO / "docs").glob("*.md")), REPO / "deploy" / "README.md"):
+        # Code blocks are blanked, their lines kept, so that the numbers below are the page's.
+        text = re.sub(r"^```.*?^```$", lambda m: "\n" * m.group(0).count("\n"), page.read_text(encoding="utf-8"),
+                      flags=re.S | re.M)  # fmt: skip
+        header: int | None = None
+        for number, line in enumerate(text.splitlines(), 1):
+            if not line.startswith("|"):
+                header = None
+                continue
+            cells = len(re.split(r"(?<!\\)\|", line.strip())) - 2
+            if header is None:
+                header = cells
+            assert cells == header, f"{page.relative_to(REPO)}:{number}: {cells} cells, the table's header {header}"
