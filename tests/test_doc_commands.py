@@ -112,6 +112,10 @@ class _BlockRun:
         # `. .venv/bin/activate`: the venv's bin (this interpreter's) comes first on PATH.
         self.env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{self.env.get('PATH', '')}"
         self.count = 0
+        if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+            # A suite started in a shell's background ignores SIGINT, and every child would inherit that and
+            # never stop on the SIGINT the block ends with (a handler, unlike SIG_IGN, is reset at exec).
+            signal.signal(signal.SIGINT, signal.default_int_handler)
 
     def text(self, template: str) -> str:
         return re.sub(r"\{(port\d*)\}", lambda m: self.ports[m.group(1)], template)
@@ -227,22 +231,20 @@ def test_a_documented_block_runs(block: DocBlock, tmp_path: Path) -> None:
 
 
 def _compare_rows_equal_the_documented_ones(generated: Path) -> None:
-    """docs/comparison.md's tables are drawn from docs/comparison.json: the command gives that file again."""
+    """docs/comparison.md's numbers are docs/comparison.json's: the documented command gives that file again.
+
+    Equal to 6 significant digits: the last bits of a sum over thousands of steps may differ between CPUs.
+    """
     documented = json.loads((REPO / "docs" / "comparison.json").read_text())
     fresh = json.loads(generated.read_text())
-    assert _without_times(fresh) == _without_times(documented)
-
-
-WALL_CLOCK: set[str] = set()
-
-
-def _without_times(rows: object) -> object:
-    """The rows without the wall-clock figures, which differ from run to run."""
-    if isinstance(rows, dict):
-        return {k: _without_times(v) for k, v in rows.items() if k not in WALL_CLOCK}
-    if isinstance(rows, list):
-        return [_without_times(v) for v in rows]
-    return rows
+    assert len(fresh) == len(documented)
+    for new, old in zip(fresh, documented, strict=True):
+        assert new.keys() == old.keys(), (new, old)
+        for key, value in old.items():
+            if isinstance(value, float):
+                assert new[key] == pytest.approx(value, rel=1e-6, abs=1e-9), (new["controller"], new["scenario"], key)
+            else:
+                assert new[key] == value, (new["controller"], new["scenario"], key)
 
 
 # -- the Python snippets --------------------------------------------------------------------------------------
