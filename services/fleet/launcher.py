@@ -173,6 +173,8 @@ class FleetRun:
         check_shards(options, len(fleet.robots))
         self.fleet = fleet
         self.options = options
+        # Once, as a set: looked up per event, a list made each event O(N) and 10,000 robots' events O(N²).
+        self.simulated_ids = {r.id for r in fleet.simulated}
         self.stop = threading.Event()
         self.port = free_tcp_port()
         self.hub = f"tcp/127.0.0.1:{self.port}"
@@ -371,7 +373,7 @@ class FleetRun:
                 continue
             failures.append(self.noncritical_failures.get(name, f"{name} exited with code {code}"))
         done = {p.spec.name for p in manager.processes if p.spec.exits_when_done and p.returncode == 0}
-        events = [e for e in monitor.events if not self._lost_at_the_end(e, done)]
+        events = [e for e in monitor.events if not self._lost_at_the_end(e, done, self.simulated_ids)]
         return RunResult(
             metrics=metrics,
             exit_codes=codes,
@@ -397,15 +399,14 @@ class FleetRun:
                 return False
         return True
 
-    def _lost_at_the_end(self, event: str, finished: set[str]) -> bool:
+    @staticmethod
+    def _lost_at_the_end(event: str, finished: set[str], simulated: set[str]) -> bool:
         """True for the loss of a robot-sim in ``finished`` (robot-sims that ran their duration and
-        exited), or of a simulated robot once any has: their tokens go with them, not a loss."""
+        exited), or of a ``simulated`` robot once any has: their tokens go with them, not a loss."""
         role, _, name = event.removeprefix("lost ").partition("/")
         if not finished or not event.startswith("lost "):
             return False
-        return (role == "robot-sim" and name in finished) or (
-            role == "robot" and name in {r.id for r in self.fleet.simulated}
-        )
+        return (role == "robot-sim" and name in finished) or (role == "robot" and name in simulated)
 
     def _watch(
         self,
@@ -427,7 +428,7 @@ class FleetRun:
                 ending = has_sims and self.simulated_time() >= o.duration - 3 * self.fleet.controller.dt
                 finishing = {p.spec.name for p in manager.processes if p.spec.exits_when_done} if ending else set()
                 for event in events[told:]:
-                    if not self._lost_at_the_end(event, finishing):
+                    if not self._lost_at_the_end(event, finishing, self.simulated_ids):
                         on_event(event)
                 told = len(events)
             failures = self._supervise(manager, on_event)
