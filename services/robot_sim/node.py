@@ -34,7 +34,7 @@ import zenoh
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import AccelerationCommand, Odometry, RobotStatus
 from zentrack.schemas.settings import Clock, Wire
-from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, STATUS, alive_key
+from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, STATUS
 from zentrack.services.robot_sim.logic import RobotSimLogic
 from zentrack.services.runtime import columnar
 from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
@@ -108,10 +108,9 @@ class RobotSim(Service):
     def health(self) -> dict[str, object]:
         return {**super().health(), "wire": self.wire, "performance": self.logic.performance()}
 
-    def start(self) -> None:
-        super().start()
-        for rid in self.ids:
-            self.keep(self.session.liveliness().declare_token(alive_key(self.fleet.name, "robot", rid)))
+    # No token per simulated robot: this robot-sim's own (``@alive/robot-sim/<name>``) stands for every robot
+    # it simulates, alive while it is. Zenoh's cost of a token grows with the tokens already declared: 10,000
+    # robots' tokens took 93 s to declare, most of a large fleet's start-up (docs/protocol.md).
 
     def robot_states(self) -> dict[str, object]:
         return self.logic.robot_states()
