@@ -21,6 +21,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from zentrack.cli.errors import clear_errors, fail
+from zentrack.cli.tables import NOT_SETTLED, plural
 from zentrack.schemas.config import ControllerParams
 from zentrack.schemas.fleet import load_fleet
 from zentrack.services.core.baselines.comparison import SetRun, compare, total_steps
@@ -41,6 +42,7 @@ from zentrack.services.core.simulation import step_count
 COLUMNS: tuple[tuple[str, str], ...] = (
     ("robots", "N"),
     ("converged", "conv"),
+    ("settled", "settled"),
     ("settle_time_median_s", "settle med s"),
     ("settle_time_worst_s", "settle max s"),
     ("final_position_error_worst_m", "pos err max"),
@@ -54,12 +56,21 @@ COLUMNS: tuple[tuple[str, str], ...] = (
 )
 
 
+SETTLE_CAPTION = (
+    f"settled: inside 5 cm / 0.05 rad at the end; settle med s: the median over the settled robots; "
+    f"settle max s: {NOT_SETTLED!r} when any robot did not settle"
+)
+
+
 def _cell(value: object) -> str:
+    """A number to 3 digits; a settle time that is None (no robot, or not every robot, settled) as NOT_SETTLED."""
+    if value is None:
+        return NOT_SETTLED
     return f"{value:.3g}" if isinstance(value, float) else str(value)
 
 
 def comparison_table(rows: list[ComparisonRow], *, title: str) -> Table:
-    table = Table(title=title)
+    table = Table(title=title, caption=SETTLE_CAPTION)
     table.add_column("scenario", no_wrap=True)
     table.add_column("controller", no_wrap=True)
     for _, label in COLUMNS:
@@ -223,7 +234,11 @@ def _tune(params: ControllerParams, *, duration: float, hold: float, candidates:
             for baseline in SEARCH_SPACES
         }
     for baseline, ranked in results.items():
-        table = Table(title=f"{baseline}: the best 5 of {candidates} on {len(training.specs)} training robots")
+        table = Table(
+            title=f"{baseline}: the best 5 of {plural(candidates, 'candidate')} "
+            f"on {plural(len(training.specs), 'training robot')}",
+            caption="settle median and mean: a robot that did not settle counted at the run's end",
+        )
         for heading in ("gains", "not converged", "settle median s", "settle mean s"):
             table.add_column(heading)
         for candidate in ranked[:5]:

@@ -12,8 +12,9 @@ matplotlib.use("Agg")  # no screen on robots or CI machines
 import matplotlib.pyplot as plt
 import numpy as np
 
+from zentrack.cli.tables import plural
 from zentrack.services.core.baselines.comparison import SetRun
-from zentrack.services.core.baselines.summary import converged
+from zentrack.services.core.baselines.summary import converged, settle_or_end
 
 COLOURS = {"xu-yang": "tab:blue", "kanayama": "tab:orange", "pure-pursuit": "tab:green", "backstepping": "tab:red"}
 
@@ -73,12 +74,13 @@ def plot_settle_scatter(sets: Sequence[Sequence[SetRun]], *, hold_s: float, out:
             ok = converged(results, hold_s)
             colour = COLOURS[set_run.controller]
             label = f"{set_run.controller} ({np.count_nonzero(ok)}/{ok.size})"
-            ax.scatter(initial[ok], results.settle_time_s[ok], s=9, color=colour, alpha=0.6, label=label)
-            ax.scatter(initial[~ok], results.settle_time_s[~ok], s=18, color=colour, marker="x")
+            settle = settle_or_end(results)  # a robot that never settled: a cross at the run's end
+            ax.scatter(initial[ok], settle[ok], s=9, color=colour, alpha=0.6, label=label)
+            ax.scatter(initial[~ok], settle[~ok], s=18, color=colour, marker="x")
         ax.set(
             xlabel="initial position error hypot(e_x, e_y) (m)",
-            ylabel="settle time (s); × not converged",
-            title=f"{runs[0].scenario.name}: {len(specs)} robots",
+            ylabel="settle time (s); × not converged (at the run's end: not settled)",
+            title=f"{runs[0].scenario.name}: {plural(len(specs), 'robot')}",
         )
         ax.legend(loc="upper left", fontsize="small")
     out.parent.mkdir(parents=True, exist_ok=True)

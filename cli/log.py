@@ -15,7 +15,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from zentrack.cli.errors import clear_errors, fail
-from zentrack.cli.tables import print_metrics
+from zentrack.cli.tables import metric_cell, print_metrics
 from zentrack.cli.zenoh_options import zenoh_connection
 from zentrack.schemas.config import ControllerParams
 from zentrack.schemas.errors import ConfigError
@@ -268,7 +268,7 @@ def _markdown(rows: list[tuple[str, TrackingMetrics | None]]) -> str:
         if metrics is None:
             lines.append("| " + " | ".join([rid, *(["-"] * (len(METRIC_KEYS) - 1)), "0"]) + " |")
             continue
-        cells = [str(v) if isinstance(v, int) else f"{v:.4g}" for v in (metrics[k] for k in METRIC_KEYS)]  # type: ignore[literal-required]
+        cells = [metric_cell(k, metrics[k], digits=4) for k in METRIC_KEYS]  # type: ignore[literal-required]
         lines.append("| " + " | ".join([rid, *cells]) + " |")
     return "\n".join(lines) + "\n"
 

@@ -12,7 +12,7 @@ import numpy as np
 import typer
 
 from zentrack.cli.errors import clear_errors, fail
-from zentrack.cli.tables import print_metrics
+from zentrack.cli.tables import NOT_SETTLED, print_metrics
 from zentrack.schemas.config import ControllerParams, PathKind, RobotSpec
 from zentrack.services.core.metrics import TrackingMetrics
 from zentrack.services.core.simulation import TRACE_COLUMNS, Trace, simulate_trace
@@ -226,10 +226,16 @@ def _run_paper(
         print_metrics(rows, title="The paper's cases", first="case")
 
 
+def _settle_text(metrics: TrackingMetrics) -> str:
+    settle = metrics["settle_time_s"]
+    return NOT_SETTLED if settle is None else f"{settle:.2f}"
+
+
 def sensitivity_markdown(*, duration: float, ce: float, dt: float, A: float, a_max: float, beta_max: float) -> str:
     """Settle time and RMS position error of the paper's line and circle over c_e, dt and A.
 
-    Each sweep varies one parameter and holds the others at the given values.
+    Each sweep varies one parameter and holds the others at the given values; a case still outside
+    5 cm / 0.05 rad at the end of the run is "not settled" (``core.metrics``' rule).
     """
     sweeps: list[tuple[str, tuple[float, ...]]] = [
         ("c_e", SENSITIVITY_CE),
@@ -254,7 +260,7 @@ def sensitivity_markdown(*, duration: float, ce: float, dt: float, A: float, a_m
             trace = simulate_trace(specs, params, duration=duration)
             line, circle = trace.metrics(0), trace.metrics(1)
             lines.append(
-                f"| {name} | {value:g} | {line['settle_time_s']:.2f} | {line['rms_position_error_m']:.3f} "
-                f"| {circle['settle_time_s']:.2f} | {circle['rms_position_error_m']:.3f} |"
+                f"| {name} | {value:g} | {_settle_text(line)} | {line['rms_position_error_m']:.3f} "
+                f"| {_settle_text(circle)} | {circle['rms_position_error_m']:.3f} |"
             )
     return "\n".join(lines)

@@ -1,4 +1,4 @@
-"""Tables of tracking metrics for the terminal."""
+"""Tables of tracking metrics for the terminal, and the words around them."""
 
 from __future__ import annotations
 
@@ -9,9 +9,31 @@ from rich.table import Table
 
 from zentrack.services.core.metrics import METRIC_KEYS, METRIC_LABELS, TrackingMetrics
 
+NOT_SETTLED = "not settled"
+"""The settle cell of a robot outside 5 cm / 0.05 rad at its last step (``core.metrics``' rule): it has no
+settle time, and a number there (the run's length, its last time outside) would read as one."""
 
-def _cell(value: float | int) -> str:
-    return str(value) if isinstance(value, int) else f"{value:.3g}"
+
+def plural(count: int, noun: str, many: str | None = None) -> str:
+    """``count`` and ``noun``, pluralised: 1 robot, 2 robots (``many``: a plural other than noun + "s")."""
+    return f"{count} {noun if count == 1 else many or noun + 's'}"
+
+
+def fleet_title(name: str, *, shown: int, robots: int) -> str:
+    """The title of a fleet's table: ``fleet 'demo': 4 robots``, or ``3 of 4 robots`` when only ``shown``
+    of the fleet's ``robots`` have a row. The name is quoted: a fleet called "fleet" reads right too."""
+    count = plural(robots, "robot") if shown == robots else f"{shown} of {plural(robots, 'robot')}"
+    return f"fleet {name!r}: {count}"
+
+
+def metric_cell(key: str, value: float | int | None, *, digits: int = 3) -> str:
+    """One cell of a metrics table: ``digits`` significant digits; an unsettled robot's settle time
+    (None) as ``NOT_SETTLED``."""
+    if value is None:
+        if key != "settle_time_s":
+            raise ValueError(f"metric {key!r} has no value")
+        return NOT_SETTLED
+    return str(value) if isinstance(value, int) else f"{value:.{digits}g}"
 
 
 def metrics_table(
@@ -22,7 +44,7 @@ def metrics_table(
     for key in METRIC_KEYS:
         table.add_column(METRIC_LABELS[key], justify="right", no_wrap=True)
     for name, metrics in rows:
-        table.add_row(name, *(_cell(metrics[k]) for k in METRIC_KEYS))  # type: ignore[literal-required]
+        table.add_row(name, *(metric_cell(k, metrics[k]) for k in METRIC_KEYS))  # type: ignore[literal-required]
     return table
 
 

@@ -11,11 +11,12 @@ built here.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any
 
 import msgspec
+import pytest
 import zenoh
 
 from zentrack.schemas.columnar import COLUMNAR_KINDS, is_columnar
@@ -24,6 +25,15 @@ from zentrack.services.runtime import columnar
 from zentrack.services.runtime.transport import ZenohMode, ZenohOptions, zenoh_config
 
 ANY_LOOPBACK_PORT = "tcp/127.0.0.1:0"
+
+
+def approx_metrics(metrics: Mapping[str, Any], *, rel: float | None = None, abs: float | None = None) -> dict[str, Any]:
+    """``metrics`` to compare with ``==``: each number as ``pytest.approx(rel, abs)``; ``settled`` and the
+    settle time of a robot that has not settled (None) exactly, which ``pytest.approx`` does not take."""
+    return {
+        key: value if value is None or isinstance(value, bool) else pytest.approx(value, rel=rel, abs=abs)
+        for key, value in metrics.items()
+    }
 
 
 def wait_for(condition: Callable[[], bool], *, timeout: float, what: str, interval: float = 0.02) -> float:

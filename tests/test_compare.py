@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from zentrack.cli.main import app
-from zentrack.schemas.config import ControllerParams
+from zentrack.schemas.config import ControllerParams, RobotSpec
 from zentrack.schemas.fleet import default_fleet, encode_fleet
 from zentrack.services.core.baselines.backstepping import BacksteppingGains, backstepping_accel
 from zentrack.services.core.baselines.closed_loop import run_law
@@ -24,12 +24,12 @@ from zentrack.services.core.baselines.pure_pursuit import (
     velocity_smoother,
 )
 from zentrack.services.core.baselines.scenarios import evaluation_sets, paper_sets, random_set, training_set
-from zentrack.services.core.baselines.summary import EXTRA_KEYS, JSON_KEYS
+from zentrack.services.core.baselines.summary import EXTRA_KEYS, JSON_KEYS, summarise
 from zentrack.services.core.baselines.tuning import tune
 from zentrack.services.core.baselines.xu_yang import XuYang
 from zentrack.services.core.reference_path import ReferenceArrays, ReferencePaths, posture_at
 from zentrack.services.core.robot_model import RobotState
-from zentrack.services.core.simulation import initial_state, simulate_trace
+from zentrack.services.core.simulation import initial_state, simulate_trace, step_count
 
 BOX = AccelBox(0.3, 1.2)
 DT = 0.02
@@ -233,3 +233,28 @@ def test_the_routes_set_runs_every_controller_on_ramped_routes() -> None:
     assert set(by_controller) == set(CONTROLLERS)
     xu_yang = by_controller["xu-yang"]
     assert xu_yang["box_exceeded_steps"] == 0 and xu_yang["converged"] == 3
+
+
+def test_a_robot_that_did_not_settle_has_no_settle_time_in_the_row() -> None:
+    """The paper's line (settled at 3.58 s) and a robot still landing at 6 s: the settle median is the
+    settled robot's alone, the worst is None ("not settled"), and ``settled`` counts one robot."""
+    specs = [RobotSpec(id="line", path="line"), RobotSpec(id="far", path="line", y0=20.0, ey0=6.0, etheta0=2.5, v0=0.0)]
+    paths, start = ReferencePaths.from_specs(specs), initial_state(specs)
+    for seconds, want in ((6.0, (1, 1, 3.58, None)), (2.0, (0, 0, None, None))):
+        run = run_law(XuYang(ControllerParams()), paths, start, BOX, dt=DT, steps=step_count(seconds, DT))
+        row = summarise("xu-yang", "two", run.results, hold_s=1.0)
+        got = (row["settled"], row["converged"], row["settle_time_median_s"], row["settle_time_worst_s"])
+        assert got == want, seconds
+
+
+def test_compare_shows_not_settled(tmp_path: Path) -> None:
+    """2 s runs of the paper's cases: no controller has landed, so no settle time is a number."""
+    out = tmp_path / "rows.json"
+    result = CliRunner().invoke(
+        app, ["compare", "--sets", "paper", "--duration", "2", "--hold", "1", "--json", str(out)],
+        env={"COLUMNS": "200", "NO_COLOR": "1"},
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    rows = json.loads(out.read_text())
+    assert all(r["settled"] == 0 and r["settle_time_median_s"] is None is r["settle_time_worst_s"] for r in rows)
+    assert result.output.count("not settled") >= 2 * len(rows)  # median and max of every row

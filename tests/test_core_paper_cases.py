@@ -63,6 +63,7 @@ def test_lands_within_10_s_and_stays(path: str) -> None:
     assert np.all(position_error[after] < 0.05), position_error[after].max()
     assert np.all(heading_error[after] < 0.05), heading_error[after].max()
     metrics = trace.metrics()
+    assert metrics["settled"] and metrics["settle_time_s"] is not None
     assert metrics["settle_time_s"] < 10.0
     assert metrics["final_position_error_m"] < 0.01
     # It starts outside the tolerance (1 m lateral error), so it really lands.
@@ -98,6 +99,7 @@ def test_larger_decay_rate_settles_later(path: str) -> None:
     # Section 5: with A = 5 the robot still tracks, but the errors take longer.
     fast = paper_run(path, 1.0).metrics()
     slow = paper_run(path, 5.0).metrics()
+    assert slow["settle_time_s"] is not None and fast["settle_time_s"] is not None  # both settled
     assert slow["settle_time_s"] > fast["settle_time_s"]
     assert slow["settle_time_s"] < DURATION - 5.0  # it does settle within the run
     assert slow["final_position_error_m"] < 0.05

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fleet_helpers import read_json, robot_table, run_cli, write_fleet
+from support import approx_metrics
 
 from zentrack.schemas.fleet import load_fleet
 from zentrack.services.core.simulation import TRACE_COLUMNS, simulate_trace, step_count
@@ -79,8 +80,7 @@ def test_lockstep_fleet_equals_offline_simulator(tmp_path: Path, wire: str, shar
         metrics, want_metrics = summary["robots"][robot.id], expected.metrics(i)
         assert set(metrics) == set(want_metrics)
         assert metrics["steps"] == want_metrics["steps"] == steps
-        for key, value in want_metrics.items():
-            assert metrics[key] == pytest.approx(value, rel=0, abs=1e-9), f"{robot.id}.{key}"
+        assert metrics == approx_metrics(want_metrics, rel=0, abs=1e-9), robot.id
     if shards > 1:
         # Controller i hears only planner i's reference batches and robot-sim i's odometry batches
         # (--references-from, --odometry-from), and planner i's batch holds only shard i's robots: what

@@ -19,7 +19,7 @@ import tracemalloc
 
 import msgspec
 import pytest
-from support import loopback_session
+from support import approx_metrics, loopback_session
 
 from zentrack.schemas.messages import (
     AccelerationCommand,
@@ -144,8 +144,7 @@ def test_the_monitor_reports_the_figures_of_run_record(tmp_path: object) -> None
                 got = monitor.robot_metrics(rid, time_origin=EPOCH)
                 assert want is not None and got is not None
                 assert got["steps"] == want["steps"] == 400
-                for key, value in want.items():
-                    assert got[key] == pytest.approx(value, abs=1e-9, rel=0), (rid, key)  # type: ignore[literal-required]
+                assert got == approx_metrics(want, abs=1e-9, rel=0), rid
             assert monitor.message_counts() == {k: len(v) for k, v in decoded.items()}
             assert sum(monitor.counters.rejected.values()) == 1
             latest = monitor.latest_odometry()

@@ -41,7 +41,7 @@ from fleet_helpers import (
 )
 from log_helpers import ENCODE, Item, assert_valid_mcap, step_messages, wire_items
 from mcap.reader import make_reader
-from support import loopback_options, wait_for
+from support import approx_metrics, loopback_options, wait_for
 
 from zentrack.schemas.fleet import FleetConfig, generated_fleet
 from zentrack.schemas.messages import Odometry, ReferencePosture
@@ -278,7 +278,7 @@ def test_real_time_run_checks_and_reports_like_the_launcher(tmp_path: Path, wire
     for robot, figures in launched.items():
         # The launcher sums each robot's squared errors as the run goes, the report all at once: the
         # same figures to the last few ulps (the order of a float sum).
-        assert reported[robot] == pytest.approx(figures, rel=1e-12, abs=0), robot
+        assert reported[robot] == approx_metrics(figures, rel=1e-12, abs=0), robot
 
 
 def _gap_recording(path: Path, fleet: FleetConfig, *, steps: int, gap: range) -> None:

@@ -30,6 +30,7 @@ import pytest
 from fleet_helpers import read_json, robot_table, run_cli, write_fleet
 from log_helpers import KINDS, SENDERS, Item, assert_valid_mcap, step_messages, traffic, wire_items
 from mcap.reader import NonSeekingReader, make_reader
+from support import approx_metrics
 
 from zentrack.schemas.fleet import FleetConfig, decode_fleet, generated_fleet, load_fleet
 from zentrack.schemas.json_schema import packaged_schema
@@ -375,7 +376,7 @@ def test_report_metrics_equal_the_run_summary(recorded: dict[str, Any]) -> None:
     assert set(report["robots"]) == set(recorded["summary"]["robots"])
     for robot, figures in recorded["summary"]["robots"].items():
         # The launcher sums as the run goes, the report at once: equal to the last few ulps (float sums).
-        assert report["robots"][robot] == pytest.approx(figures, rel=1e-12, abs=0), robot
+        assert report["robots"][robot] == approx_metrics(figures, rel=1e-12, abs=0), robot
     assert all(report["robots"][r]["steps"] == STEPS for r in report["robots"])
     for name in (*ROBOTS, "fleet"):
         png = (out / f"{name}.png").read_bytes()

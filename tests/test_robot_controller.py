@@ -16,6 +16,7 @@ import msgspec
 import numpy as np
 import pytest
 from fleet_helpers import read_json, robot_table, run_cli, write_fleet
+from support import approx_metrics
 from typer.testing import CliRunner
 
 from zentrack.cli.main import app
@@ -400,7 +401,7 @@ def test_simulate_runs_a_fleet_robot_with_its_own_parameters(tmp_path: Path) -> 
     metrics = json.loads(result.output)
     fleet = load_fleet(fleet_file)
     want = simulate_trace([fleet.robot("tb3")], fleet.controller_for("tb3"), duration=5.0).metrics(0)
-    assert metrics == pytest.approx(want) and metrics["max_abs_linear_accel"] == pytest.approx(0.6)
+    assert metrics == approx_metrics(want) and metrics["max_abs_linear_accel"] == pytest.approx(0.6)
     for argv, words in (
         (["--robot", "nope"], "not in"),
         (["--robot", "tb3", "--A", "3"], "--A: with --fleet"),

@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 import pytest
+from support import approx_metrics
 
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
-from zentrack.services.core.metrics import METRIC_KEYS
 from zentrack.services.core.run_record import robot_run, run_metrics
 from zentrack.services.core.run_tally import KINDS, LAG, Kind, MessageColumns, RunTally
 
@@ -144,8 +144,7 @@ def assert_same(got: dict[str, Any] | None, want: dict[str, Any] | None, what: s
     if got is None or want is None:
         return
     assert got["steps"] == want["steps"], what
-    for key in METRIC_KEYS:
-        assert got[key] == pytest.approx(want[key], abs=1e-9, rel=0), f"{what}.{key}: {got[key]} vs {want[key]}"
+    assert got == approx_metrics(want, abs=1e-9, rel=0), f"{what}: {got} vs {want}"  # settled and None exactly
 
 
 @pytest.mark.parametrize("clock", ["real-time", "lockstep"])

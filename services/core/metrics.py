@@ -1,7 +1,18 @@
 """Tracking metrics of a run, the same definitions everywhere.
 
 ``zentrack simulate --json``, the fleet launcher's table and the log report
-all call ``tracking_metrics`` on arrays of one robot's run.
+all call ``tracking_metrics`` on arrays of one robot's run; the launcher's
+online tally (``run_tally``) and the comparison's closed loop
+(``baselines.closed_loop``) keep running sums instead, and take the
+settle rule from here (``outside_band``, ``settle_times``).
+
+The settle rule. A control step is *outside the band* when its position error
+hypot(e_x, e_y) > 5 cm or its heading error |e_θ| > 0.05 rad. A robot has
+*settled* when its last step of the run is inside the band; its settle time is
+then the time of its last step outside (0 if none was), the time after which
+it stays inside. A robot whose last step is outside has not settled, however
+short its last excursion: it has no settle time (None in ``TrackingMetrics``,
+null in JSON, NaN in the arrays of ``settle_times``).
 """
 
 from __future__ import annotations
@@ -14,8 +25,12 @@ from zentrack.services.core.angles import FloatArray
 
 POSITION_TOLERANCE_M = 0.05
 HEADING_TOLERANCE_RAD = 0.05
+TIME_DIGITS = 6
+"""Settle times are rounded to the microsecond. In real time a step's time is its stamp (Unix time, about
+1.7e9 s, held to 2^-22 s ≈ 0.24 µs) minus the fleet's epoch: the difference carries that rounding in its last
+digits (3.5799999237060547 for the stamp 3.58 s after the epoch), which a time of whole control periods has not."""
 
-METRIC_KEYS = (
+METRIC_KEYS = (  # the columns of a table of metrics; ``settled`` shows in the settle column
     "settle_time_s",
     "final_position_error_m",
     "final_heading_error_rad",
@@ -40,7 +55,8 @@ METRIC_LABELS = {
 
 
 class TrackingMetrics(TypedDict):
-    settle_time_s: float
+    settle_time_s: float | None  # None: not settled (the module's rule)
+    settled: bool
     final_position_error_m: float
     final_heading_error_rad: float
     max_abs_linear_accel: float
@@ -48,6 +64,26 @@ class TrackingMetrics(TypedDict):
     max_abs_angular_velocity: float
     rms_position_error_m: float
     steps: int
+
+
+def outside_band(position_error: FloatArray, heading_error: FloatArray) -> np.ndarray:
+    """Per step: hypot(e_x, e_y) > 5 cm or |e_θ| > 0.05 rad, given those two errors (bool array)."""
+    return np.asarray((position_error > POSITION_TOLERANCE_M) | (heading_error > HEADING_TOLERANCE_RAD))
+
+
+def settle_times(last_outside_s: FloatArray | float, outside_at_end: np.ndarray | bool) -> FloatArray:
+    """Per robot, its settle time by the module's rule, from the time of its last step outside the band
+    (NaN: none was) and whether its last step is outside: NaN where it has not settled, else that time
+    rounded to the microsecond (``TIME_DIGITS``), 0 if it never was outside."""
+    last = np.asarray(last_outside_s, dtype=np.float64)
+    settled_at = np.where(np.isnan(last), 0.0, np.round(last, TIME_DIGITS))
+    return np.where(np.asarray(outside_at_end, dtype=bool), np.nan, settled_at)
+
+
+def settle_time(last_outside_s: float | None, *, outside_at_end: bool) -> float | None:
+    """``settle_times`` of one robot: None where it has not settled."""
+    value = float(settle_times(np.nan if last_outside_s is None else last_outside_s, outside_at_end))
+    return None if np.isnan(value) else value
 
 
 def tracking_metrics(
@@ -62,16 +98,18 @@ def tracking_metrics(
 ) -> TrackingMetrics:
     """Metrics of one robot's run, one array element per control step.
 
-    ``settle_time_s`` is the last time at which hypot(e_x, e_y) > 5 cm or
-    |e_θ| > 0.05 rad (0 if never).
+    ``settle_time_s`` and ``settled`` by the module's rule: settled when the
+    last step is inside 5 cm / 0.05 rad, and then the last time at which
+    hypot(e_x, e_y) > 5 cm or |e_θ| > 0.05 rad (0 if never); None when not.
     """
     t = np.asarray(t, dtype=np.float64)
     if t.size == 0:
         raise ValueError("a run with no control steps has no metrics")
     position_error = np.hypot(e_x, e_y)
     heading_error = np.abs(e_theta)
-    outside = (position_error > POSITION_TOLERANCE_M) | (heading_error > HEADING_TOLERANCE_RAD)
-    settle = float(t[np.flatnonzero(outside)[-1]]) if outside.any() else 0.0
+    outside = outside_band(position_error, heading_error)
+    last_outside = float(t[np.flatnonzero(outside)[-1]]) if outside.any() else None
+    settle = settle_time(last_outside, outside_at_end=bool(outside[-1]))
 
     def peak(values: FloatArray) -> float:
         values = np.asarray(values, dtype=np.float64)
@@ -79,6 +117,7 @@ def tracking_metrics(
 
     return TrackingMetrics(
         settle_time_s=settle,
+        settled=settle is not None,
         final_position_error_m=float(position_error[-1]),
         final_heading_error_rad=float(heading_error[-1]),
         max_abs_linear_accel=peak(linear_accel),

@@ -52,7 +52,7 @@ import numpy as np
 
 from zentrack.services.core.angles import FloatArray
 from zentrack.services.core.error_posture import error_posture
-from zentrack.services.core.metrics import HEADING_TOLERANCE_RAD, POSITION_TOLERANCE_M, TrackingMetrics
+from zentrack.services.core.metrics import TrackingMetrics, outside_band, settle_time
 from zentrack.services.core.pairing import usable
 from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
 from zentrack.services.core.run_record import UNIX_TIME_FLOOR, RunColumns
@@ -482,8 +482,11 @@ class RunTally:
             final = (float(self._final[slot, 0]), float(self._final[slot, 1]))
         settle_stamp = float(rows.stamp[np.flatnonzero(outside)[-1]]) if outside.any() else self._settle_stamp[slot]
         origin = self._origin(slot, rows, time_origin)
+        at_end = bool(outside_band(np.asarray(final[0]), np.asarray(final[1])))  # final: the run's last step
+        settle = settle_time(None if np.isnan(settle_stamp) else float(settle_stamp - origin), outside_at_end=at_end)
         return TrackingMetrics(
-            settle_time_s=0.0 if np.isnan(settle_stamp) else float(settle_stamp - origin),
+            settle_time_s=settle,
+            settled=settle is not None,
             final_position_error_m=final[0],
             final_heading_error_rad=final[1],
             max_abs_linear_accel=peaks[0],
@@ -533,8 +536,7 @@ def _errors(rows: Rows) -> tuple[FloatArray, FloatArray, np.ndarray]:
     """‖(e_x, e_y)‖, |e_θ| and whether outside the tolerance, as ``tracking_metrics`` defines them."""
     position_error = np.hypot(rows.values[:, 7], rows.values[:, 8])
     heading_error = np.abs(rows.values[:, 9])
-    outside = (position_error > POSITION_TOLERANCE_M) | (heading_error > HEADING_TOLERANCE_RAD)
-    return position_error, heading_error, outside
+    return position_error, heading_error, outside_band(position_error, heading_error)
 
 
 def _ranks(keys: np.ndarray) -> np.ndarray:

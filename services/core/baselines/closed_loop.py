@@ -18,7 +18,7 @@ from zentrack.schemas.config import RobotLimits
 from zentrack.services.core.angles import FloatArray
 from zentrack.services.core.baselines.law import AccelBox, LawInputs, TrackingLaw
 from zentrack.services.core.error_posture import error_posture
-from zentrack.services.core.metrics import HEADING_TOLERANCE_RAD, POSITION_TOLERANCE_M
+from zentrack.services.core.metrics import outside_band, settle_times
 from zentrack.services.core.paths import RobotPaths
 from zentrack.services.core.reference_path import ReferenceArrays, ReferencePaths, posture_at
 from zentrack.services.core.robot_model import RobotState, robot_step
@@ -46,7 +46,7 @@ RECORDED = (
 class RobotResults(NamedTuple):
     """Per-robot results of one run, each of shape (N,)."""
 
-    settle_time_s: FloatArray  # the last time outside the tolerance (0 if never)
+    settle_time_s: FloatArray  # metrics.settle_times: NaN where outside the band at the last step
     final_position_error_m: FloatArray
     final_heading_error_rad: FloatArray
     max_abs_linear_accel: FloatArray  # of the commands before any limiter
@@ -102,10 +102,7 @@ def run_law(
         reference_length += np.abs(reference.v) * dt
         errors = error_posture(reference.x, reference.y, reference.theta, state.x, state.y, state.theta)
         memory, out = law.step(memory, LawInputs(t, reference, state, errors, trajectory), box, dt)
-        outside = (np.hypot(errors.e_x, errors.e_y) > POSITION_TOLERANCE_M) | (
-            np.abs(errors.e_theta) > HEADING_TOLERANCE_RAD
-        )
-        last_outside[outside] = k
+        last_outside[outside_band(np.hypot(errors.e_x, errors.e_y), np.abs(errors.e_theta))] = k
         abs_a, abs_beta = np.abs(out.commanded_linear_accel), np.abs(out.commanded_angular_accel)
         np.maximum(peak_a, abs_a, out=peak_a)
         np.maximum(peak_beta, abs_beta, out=peak_beta)
@@ -129,10 +126,13 @@ def run_law(
         if progress is not None:
             progress(k)
     assert errors is not None  # steps ≥ 1
+    final_position, final_heading = np.hypot(errors.e_x, errors.e_y), np.abs(errors.e_theta)
     results = RobotResults(
-        settle_time_s=np.where(last_outside < 0, 0.0, last_outside * dt),
-        final_position_error_m=np.hypot(errors.e_x, errors.e_y),
-        final_heading_error_rad=np.abs(errors.e_theta),
+        settle_time_s=settle_times(
+            np.where(last_outside < 0, np.nan, last_outside * dt), outside_band(final_position, final_heading)
+        ),
+        final_position_error_m=final_position,
+        final_heading_error_rad=final_heading,
         max_abs_linear_accel=peak_a,
         max_abs_angular_accel=peak_beta,
         box_exceeded_steps=exceeded,

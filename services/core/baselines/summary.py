@@ -2,12 +2,14 @@
 
 Definitions (docs/comparison.md):
 
-* converged: position error < 5 cm and heading error < 0.05 rad (the tolerances
-  of ``core.metrics``) from the settle time on, for at least ``hold_s`` before
-  the end of the run;
-* settle time: the last time outside the tolerance (``core.metrics``); median
-  and worst over *every* robot of the set, so a robot that never converges
-  counts with a settle time near the run's length;
+* settled, settle time: ``core.metrics``' rule: a robot has settled when its
+  last step is inside 5 cm / 0.05 rad, and its settle time is then the last
+  time it was outside (0 if never); a robot outside at the end has none;
+* converged: settled, and inside from the settle time on for at least
+  ``hold_s`` before the end of the run;
+* settled: how many robots of the set settled; the settle median is over
+  those robots alone (None if none settled), the settle worst is None when
+  any robot did not settle (the worst is then unbounded, not a time);
 * max |a|, |β|: of the commands *before* any limiter (what the law asks for);
 * box-exceeded steps: robot-steps whose commanded |a| > a_max or |β| > β_max;
 * RMS jerk: of the executed accelerations' change per period, pooled over
@@ -21,6 +23,7 @@ from typing import TypedDict
 
 import numpy as np
 
+from zentrack.services.core.angles import FloatArray
 from zentrack.services.core.baselines.closed_loop import RobotResults
 
 JSON_KEYS = (
@@ -37,7 +40,7 @@ JSON_KEYS = (
     "rms_jerk_linear",
     "rms_jerk_angular",
 )
-EXTRA_KEYS = ("final_heading_error_worst_rad", "path_length_ratio_median")
+EXTRA_KEYS = ("final_heading_error_worst_rad", "path_length_ratio_median", "settled")
 """Keys of a row beyond the issue's list (documented in docs/comparison.md)."""
 
 
@@ -46,8 +49,8 @@ class ComparisonRow(TypedDict):
     scenario: str
     robots: int
     converged: int
-    settle_time_median_s: float
-    settle_time_worst_s: float
+    settle_time_median_s: float | None  # over the settled robots; None: none settled
+    settle_time_worst_s: float | None  # None: some robot did not settle
     final_position_error_worst_m: float
     max_abs_linear_accel: float
     max_abs_angular_accel: float
@@ -56,25 +59,43 @@ class ComparisonRow(TypedDict):
     rms_jerk_angular: float
     final_heading_error_worst_rad: float
     path_length_ratio_median: float
+    settled: int
+
+
+def run_end(results: RobotResults) -> float:
+    """The time of the run's last step, s."""
+    return (results.steps - 1) * results.dt
+
+
+def settled(results: RobotResults) -> np.ndarray:
+    """Per robot: inside the tolerance at the run's last step (``core.metrics``' rule)."""
+    return ~np.isnan(results.settle_time_s)
+
+
+def settle_or_end(results: RobotResults) -> FloatArray:
+    """Per robot its settle time, the run's end for a robot that did not settle: a cost for ranking and a
+    place on a plot, not a settle time (an unsettled robot would have settled later, if ever)."""
+    return np.where(settled(results), results.settle_time_s, run_end(results))
 
 
 def converged(results: RobotResults, hold_s: float) -> np.ndarray:
-    """Per robot: inside the tolerance for the last ``hold_s`` of the run at least."""
-    end = (results.steps - 1) * results.dt
-    return results.settle_time_s + hold_s <= end + 1e-9
+    """Per robot: settled, and inside the tolerance for the last ``hold_s`` of the run at least."""
+    return np.asarray(settled(results) & (settle_or_end(results) + hold_s <= run_end(results) + 1e-9))
 
 
 def summarise(controller: str, scenario: str, results: RobotResults, *, hold_s: float) -> ComparisonRow:
     """The row of ``controller`` on ``scenario``."""
     n = results.settle_time_s.size
     jerk_samples = n * max(results.steps - 1, 1)
+    done = settled(results)
+    settle = results.settle_time_s[done]
     return ComparisonRow(
         controller=controller,
         scenario=scenario,
         robots=n,
         converged=int(np.count_nonzero(converged(results, hold_s))),
-        settle_time_median_s=float(np.median(results.settle_time_s)),
-        settle_time_worst_s=float(np.max(results.settle_time_s)),
+        settle_time_median_s=float(np.median(settle)) if settle.size else None,
+        settle_time_worst_s=float(np.max(settle)) if done.all() else None,
         final_position_error_worst_m=float(np.max(results.final_position_error_m)),
         max_abs_linear_accel=float(np.max(results.max_abs_linear_accel)),
         max_abs_angular_accel=float(np.max(results.max_abs_angular_accel)),
@@ -85,4 +106,5 @@ def summarise(controller: str, scenario: str, results: RobotResults, *, hold_s: 
         path_length_ratio_median=float(
             np.median(results.path_length_m / np.maximum(results.reference_length_m, 1e-12))
         ),
+        settled=int(np.count_nonzero(done)),
     )

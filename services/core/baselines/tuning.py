@@ -7,8 +7,10 @@ on ``scenarios.training_set`` (seed ``TRAINING_SEED``, never an evaluation
 seed). The cost, smaller is better, is lexicographic:
 
 1. the number of training robots that do *not* converge (``summary.converged``);
-2. the median settle time over the training robots;
-3. the mean settle time (a tie-break).
+2. the median settle time over the training robots, a robot that has not
+   settled counted at the run's end (``summary.settle_or_end``: the cost
+   still orders candidates that all leave a robot unsettled);
+3. the mean settle time, counted the same way (a tie-break).
 
 The winners are stored in ``gains.py``; ``zentrack compare --tune`` reruns the
 search and prints them.
@@ -27,7 +29,7 @@ from zentrack.services.core.baselines.kanayama import Kanayama, KanayamaGains
 from zentrack.services.core.baselines.law import AccelBox, TrackingLaw
 from zentrack.services.core.baselines.pure_pursuit import PurePursuit, PurePursuitGains
 from zentrack.services.core.baselines.scenarios import ScenarioSet
-from zentrack.services.core.baselines.summary import converged
+from zentrack.services.core.baselines.summary import converged, settle_or_end
 from zentrack.services.core.reference_path import ReferencePaths
 from zentrack.services.core.robot_model import RobotState
 from zentrack.services.core.simulation import initial_state, step_count
@@ -91,7 +93,7 @@ def tune(
     start = RobotState(*(np.tile(c, candidates) for c in initial_state(training.specs)))
     law = _LAWS[baseline]({name: np.repeat(values, n) for name, values in (drawn | choices).items()})
     run = run_law(law, paths, start, box, dt=dt, steps=step_count(duration, dt), progress=progress)
-    settle = run.results.settle_time_s.reshape(candidates, n)
+    settle = settle_or_end(run.results).reshape(candidates, n)
     missed = (~converged(run.results, hold_s)).reshape(candidates, n).sum(axis=1)
     ranked = [
         Candidate(
