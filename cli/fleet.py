@@ -29,7 +29,7 @@ from zentrack.cli.options import (
     with_settings,
 )
 from zentrack.cli.simulate import write_columns_csv
-from zentrack.cli.tables import print_metrics
+from zentrack.cli.tables import fleet_title, print_metrics
 from zentrack.cli.zenoh_options import zenoh_connection
 from zentrack.schemas.fleet import (
     FleetConfig,
@@ -39,6 +39,7 @@ from zentrack.schemas.fleet import (
     load_fleet_refusing_invalid_robots,
 )
 from zentrack.schemas.topics import health_all
+from zentrack.services.core.metrics import TrackingMetrics
 from zentrack.services.fleet.launcher import FleetRun, RunOptions, RunResult, free_tcp_port
 from zentrack.services.recorder.logic import DEFAULT_DERIVED_RATE
 from zentrack.services.runtime.service import settle_services
@@ -125,6 +126,22 @@ def _summary(fleet: FleetConfig, result: RunResult, clock: str) -> dict[str, obj
             for rid, m in result.metrics.items()
         },
     }
+
+
+def print_run_metrics(fleet: FleetConfig, result: RunResult, clock: str) -> list[tuple[str, TrackingMetrics]]:
+    """The table of the robots that have metrics (returned), titled with how many of the fleet's those are;
+    the others named on stderr."""
+    rows = [(rid, m) for rid, m in result.metrics.items() if m is not None]
+    restarted = ", ".join(f"{name} {n}" for name, n in result.restarts.items() if n)
+    print_metrics(
+        rows,
+        title=f"{fleet_title(fleet.name, shown=len(rows), robots=len(fleet.robots))}, {clock}",
+        caption=f"restarts: {restarted}" if restarted else None,
+    )
+    missing = [rid for rid, m in result.metrics.items() if m is None]
+    if missing:
+        typer.echo(f"No complete control step from: {', '.join(missing)}", err=True)
+    return rows
 
 
 @app.command()
@@ -304,16 +321,7 @@ def launch(
             for s, handler in previous.items():
                 signal.signal(s, handler)
 
-        rows = [(rid, m) for rid, m in result.metrics.items() if m is not None]
-        restarted = ", ".join(f"{name} {n}" for name, n in result.restarts.items() if n)
-        print_metrics(
-            rows,
-            title=f"Fleet {fleet.name}: {len(fleet.robots)} robots, {clock.value}",
-            caption=f"restarts: {restarted}" if restarted else None,
-        )
-        missing = [rid for rid, m in result.metrics.items() if m is None]
-        if missing:
-            typer.echo(f"No complete control step from: {', '.join(missing)}", err=True)
+        rows = print_run_metrics(fleet, result, clock.value)
         if trace_dir is not None:
             origin = 0.0 if clock is ClockChoice.lockstep else run.epoch
             assert run.monitor is not None

@@ -15,13 +15,13 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from zentrack.cli.errors import clear_errors, fail
-from zentrack.cli.tables import metric_cell, print_metrics
+from zentrack.cli.tables import NOT_SETTLED, fleet_title, metric_cell, plural, print_metrics
 from zentrack.cli.zenoh_options import zenoh_connection
-from zentrack.schemas.config import ControllerParams
+from zentrack.schemas.config import ControllerParams, RobotSpec
 from zentrack.schemas.errors import ConfigError
-from zentrack.schemas.fleet import decode_fleet
+from zentrack.schemas.fleet import FleetConfig, decode_fleet
 from zentrack.services.core.metrics import METRIC_KEYS, METRIC_LABELS, TrackingMetrics
-from zentrack.services.core.run_record import run_metrics
+from zentrack.services.core.run_record import RunColumns, run_metrics
 from zentrack.services.logs.columns import read_columns, run_of, time_origin_of
 from zentrack.services.logs.layout import METADATA_RECORDING
 from zentrack.services.logs.process_replay import DEFAULT_TOLERANCE, process_replay
@@ -83,8 +83,9 @@ def info(
             return
         console = _wide()
         console.print(
-            f"[bold]{file}[/]: fleet {summary['fleet']} ({summary['clock']}), {len(summary['robots'])} robots, "
-            f"{summary['duration_s']:.2f} s, {summary['messages']} messages in {summary['chunks']} chunks, "
+            f"[bold]{file}[/]: fleet {summary['fleet']!r} ({summary['clock']}), "
+            f"{plural(len(summary['robots']), 'robot')}, {summary['duration_s']:.2f} s, "
+            f"{plural(summary['messages'], 'message')} in {plural(summary['chunks'], 'chunk')}, "
             f"{summary['bytes'] / 1e6:.2f} MB; zentrack {summary['software_version']}"
         )
         console.print(f"robots: {', '.join(summary['robots'])}")
@@ -153,8 +154,9 @@ def replay_command(
             for s, handler in previous.items():
                 signal.signal(s, handler)
         typer.echo(
-            f"replayed {result.messages} of {total} messages on {result.channels} keys in {result.seconds:.2f} s"
-            f" ({result.matched} of {result.channels} keys had a subscriber at the start)"
+            f"replayed {result.messages} of {plural(total, 'message')} on {plural(result.channels, 'key')} in "
+            f"{result.seconds:.2f} s ({result.matched} of {plural(result.channels, 'key')} had a subscriber at the "
+            "start)"
         )
         if stop.is_set():
             typer.echo("Interrupted.", err=True)
@@ -251,7 +253,7 @@ def check(
             _wide().print(table)
             verdict = "PASS" if result.passed else "FAIL"
             typer.echo(
-                f"{verdict}: largest command difference {result.max_diff:.3g} over {result.steps} steps "
+                f"{verdict}: largest command difference {result.max_diff:.3g} over {plural(result.steps, 'step')} "
                 f"(tolerance {tolerance:g})"
             )
         if not result.passed:
@@ -261,23 +263,62 @@ def check(
             raise typer.Exit(1)
 
 
+def _md_cell(text: str) -> str:
+    """``text`` as one cell of a GFM table: a pipe in it (the headings max|a|, ...) would end the cell."""
+    return text.replace("|", "\\|")
+
+
+def _md_row(cells: list[str]) -> str:
+    return "| " + " | ".join(_md_cell(c) for c in cells) + " |"
+
+
 def _markdown(rows: list[tuple[str, TrackingMetrics | None]]) -> str:
-    header = ["robot", *(METRIC_LABELS[k] for k in METRIC_KEYS)]
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + ["---:"] * len(METRIC_KEYS)) + "|"]
+    """The metrics as a GFM table, a row per robot; a robot with no complete control step has 0 steps."""
+    lines = [
+        _md_row(["robot", *(METRIC_LABELS[k] for k in METRIC_KEYS)]),
+        "|" + "|".join(["---"] + ["---:"] * len(METRIC_KEYS)) + "|",
+    ]
     for rid, metrics in rows:
         if metrics is None:
-            lines.append("| " + " | ".join([rid, *(["-"] * (len(METRIC_KEYS) - 1)), "0"]) + " |")
+            lines.append(_md_row([rid, *(["-"] * (len(METRIC_KEYS) - 1)), "0"]))
             continue
-        cells = [metric_cell(k, metrics[k], digits=4) for k in METRIC_KEYS]  # type: ignore[literal-required]
-        lines.append("| " + " | ".join([rid, *cells]) + " |")
+        lines.append(_md_row([rid, *(metric_cell(k, metrics[k], digits=4) for k in METRIC_KEYS)]))  # type: ignore[literal-required]
     return "\n".join(lines) + "\n"
+
+
+def _chosen_robots(fleet: FleetConfig, robots: str | None) -> list[RobotSpec]:
+    """The robots ``--robots`` names (every one without it), in the fleet's order."""
+    if robots is None:
+        return list(fleet.robots)
+    wanted = {r.strip() for r in robots.split(",") if r.strip()}
+    if not wanted:
+        raise fail(f"--robots takes comma-separated robot ids of fleet {fleet.name!r}, got {robots!r}")
+    unknown = sorted(wanted - {r.id for r in fleet.robots})
+    if unknown:
+        raise fail(f"not in fleet {fleet.name!r}: {', '.join(unknown)}")
+    return [r for r in fleet.robots if r.id in wanted]
+
+
+def _report_runs(log: McapLog, fleet: FleetConfig, chosen: list[RobotSpec]) -> list[tuple[str, RunColumns | None]]:
+    """Each chosen robot's run rebuilt from the recording (None: it has no message)."""
+    streams = read_columns(log)  # columns, not a message object per item: a report reads every message
+    origin = time_origin_of(streams, log.clock, epoch=log.epoch, dt=fleet.controller.dt)
+    runs: list[tuple[str, RunColumns | None]] = []
+    for spec in chosen:
+        robot = streams.get(spec.id)
+        timeout = fleet.services.reference_timeout
+        runs.append((spec.id, None if robot is None else run_of(robot, origin=origin, reference_timeout=timeout)))
+    return runs
 
 
 @app.command()
 def report(
     file: FileArgument,
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder to write the figures and tables to.")],
-    robots: Annotated[str | None, typer.Option(help="Only these robots' figures: comma-separated ids.")] = None,
+    robots: Annotated[
+        str | None,
+        typer.Option(help="Only these robots (comma-separated ids): their figures, paths, table and metrics files."),
+    ] = None,
 ) -> None:
     """Per robot a PNG of the paper's four panels; the fleet's paths; the metrics as Markdown and JSON.
 
@@ -288,55 +329,58 @@ def report(
 
     with clear_errors(), McapLog(file) as log:
         fleet = log.fleet()
-        streams = read_columns(log)  # columns, not a message object per item: a report reads every message
-        origin = time_origin_of(streams, log.clock, epoch=log.epoch, dt=fleet.controller.dt)
-        wanted = None if robots is None else {r.strip() for r in robots.split(",") if r.strip()}
-        unknown = sorted((wanted or set()) - {r.id for r in fleet.robots})
-        if unknown:
-            raise fail(f"not in fleet {fleet.name!r}: {', '.join(unknown)}")
+        chosen = _chosen_robots(fleet, robots)
         out.mkdir(parents=True, exist_ok=True)
         by_robot = fleet.robot_controllers()  # each robot's bounds and parameters, its overrides included
+        paths = {spec.id: spec.path for spec in chosen}
         rows: list[tuple[str, TrackingMetrics | None]] = []
-        drawn = []
-        for spec in fleet.robots:
-            robot = streams.get(spec.id)
-            columns = (
-                run_of(robot, origin=origin, reference_timeout=fleet.services.reference_timeout)
-                if robot is not None
-                else None
-            )
+        drawn: list[tuple[str, RunColumns]] = []
+        for rid, columns in _report_runs(log, fleet, chosen):
             metrics = run_metrics(columns) if columns is not None else None
-            rows.append((spec.id, metrics))
+            rows.append((rid, metrics))
             if columns is None or metrics is None:
                 continue
-            drawn.append((spec.id, columns))
-            if wanted is None or spec.id in wanted:
-                params = by_robot[spec.id]
-                plot_tracking(
-                    columns, a_max=params.a_max, beta_max=params.beta_max, out=out / f"{spec.id}.png",
-                    title=f"{fleet.name}/{spec.id} ({spec.path}), A = {params.A:g}, c_e = {params.c_e:g}, "
-                    f"dt = {params.dt:g} s ({log.clock})",
-                )  # fmt: skip
+            drawn.append((rid, columns))
+            params = by_robot[rid]
+            plot_tracking(
+                columns, a_max=params.a_max, beta_max=params.beta_max, out=out / f"{rid}.png",
+                title=f"{fleet.name}/{rid} ({paths[rid]}), A = {params.A:g}, c_e = {params.c_e:g}, "
+                f"dt = {params.dt:g} s ({log.clock})",
+            )  # fmt: skip
+        written = [plural(len(drawn), "robot figure")]
         if drawn:
-            plot_fleet_paths(drawn, title=f"Fleet {fleet.name}: {len(drawn)} robots ({log.clock})",
-                             out=out / "fleet.png")  # fmt: skip
-        summary = {
-            "file": str(file),
-            "fleet": fleet.name,
-            "clock": log.clock,
-            "robots": {
-                rid: (m if m is not None else {"steps": 0, "status": "no complete control step received"})
-                for rid, m in rows
-            },
-        }
-        (out / "metrics.json").write_text(json.dumps(summary, indent=2) + "\n")
-        (out / "metrics.md").write_text(
-            f"# Fleet {fleet.name} ({log.clock})\n\nFrom `{file.name}`; metric definitions as `zentrack simulate"
-            f" --json`.\n\n" + _markdown(rows)
-        )
-        print_metrics([(rid, m) for rid, m in rows if m is not None], title=f"Fleet {fleet.name} from {file.name}")
-        typer.echo(f"wrote {len(drawn) if wanted is None else len(wanted & {r for r, _ in drawn})} robot figures, "
-                   f"fleet.png, metrics.md and metrics.json to {out}")  # fmt: skip
+            title = fleet_title(fleet.name, shown=len(drawn), robots=len(fleet.robots))
+            plot_fleet_paths(drawn, title=f"{title} ({log.clock})", out=out / "fleet.png")
+            written.append("fleet.png")
+        _write_metrics(out, file, fleet, log.clock, rows)
+        shown = [(rid, m) for rid, m in rows if m is not None]
+        print_metrics(shown, title=f"{fleet_title(fleet.name, shown=len(shown), robots=len(fleet.robots))}, "
+                      f"from {file.name}")  # fmt: skip
+        missing = [rid for rid, m in rows if m is None]
+        if missing:
+            typer.echo(f"No complete control step from: {', '.join(missing)}", err=True)
+        typer.echo(f"wrote {', '.join(written)}, metrics.md and metrics.json to {out}")
+
+
+def _write_metrics(
+    out: Path, file: Path, fleet: FleetConfig, clock: str, rows: list[tuple[str, TrackingMetrics | None]]
+) -> None:
+    """metrics.json and metrics.md of the reported robots."""
+    summary = {
+        "file": str(file),
+        "fleet": fleet.name,
+        "clock": clock,
+        "robots": {
+            rid: (m if m is not None else {"steps": 0, "status": "no complete control step received"})
+            for rid, m in rows
+        },
+    }
+    (out / "metrics.json").write_text(json.dumps(summary, indent=2) + "\n")
+    title = fleet_title(fleet.name, shown=len(rows), robots=len(fleet.robots))
+    (out / "metrics.md").write_text(
+        f"# {title} ({clock})\n\nFrom `{file.name}`; metric definitions as `zentrack simulate --json`; "
+        f"{NOT_SETTLED!r}: outside 5 cm / 0.05 rad at the last step.\n\n" + _markdown(rows)
+    )
 
 
 @app.command("recover")
@@ -358,8 +402,9 @@ def recover_command(
         elif result.dropped_bytes == 0:
             tail = "it ended after its last complete record, without a summary"
         else:
-            tail = f"dropped the last {result.dropped_bytes} bytes ({result.stopped_by})"
+            tail = f"dropped the last {plural(result.dropped_bytes, 'byte')} ({result.stopped_by})"
         typer.echo(
-            f"recovered {result.messages} messages on {result.channels} channels from {result.chunks} chunks "
+            f"recovered {plural(result.messages, 'message')} on {plural(result.channels, 'channel')} from "
+            f"{plural(result.chunks, 'chunk')} "
             f"into {out}; {tail}"
         )

@@ -10,6 +10,7 @@ from rich.console import Console
 from rich.table import Table
 
 from zentrack.cli.errors import fail
+from zentrack.cli.tables import plural
 from zentrack.schemas.json_schema import SCHEMA_TOPICS, schema_file_name, schema_text, write_schemas
 from zentrack.schemas.topics import BATCH_TOPICS, TOPICS
 
@@ -45,7 +46,7 @@ def schemas(
         ]
         if stale:
             raise fail(f"stale JSON Schemas in {out}: {', '.join(stale)}; run zentrack protocol schemas", code=1)
-        typer.echo(f"{len(SCHEMA_TOPICS)} schemas up to date in {out}")
+        typer.echo(f"{plural(len(SCHEMA_TOPICS), 'schema')} up to date in {out}")
         return
     for path in write_schemas(out):
         typer.echo(f"wrote {path}")
