@@ -303,10 +303,10 @@ def _report_runs(log: McapLog, fleet: FleetConfig, chosen: list[RobotSpec]) -> l
     """Each chosen robot's run rebuilt from the recording (None: it has no message)."""
     streams = read_columns(log)  # columns, not a message object per item: a report reads every message
     origin = time_origin_of(streams, log.clock, epoch=log.epoch, dt=fleet.controller.dt)
+    timeout = fleet.services.reference_timeout
     runs: list[tuple[str, RunColumns | None]] = []
     for spec in chosen:
         robot = streams.get(spec.id)
-        timeout = fleet.services.reference_timeout
         runs.append((spec.id, None if robot is None else run_of(robot, origin=origin, reference_timeout=timeout)))
     return runs
 

@@ -7,9 +7,10 @@ Definitions (docs/comparison.md):
   time it was outside (0 if never); a robot outside at the end has none;
 * converged: settled, and inside from the settle time on for at least
   ``hold_s`` before the end of the run;
-* settled: how many robots of the set settled; the settle median is over
-  those robots alone (None if none settled), the settle worst is None when
-  any robot did not settle (the worst is then unbounded, not a time);
+* the row's ``settled`` counts the robots of the set that settled; the settle
+  median is over those robots alone (None if none settled), the settle worst
+  is None when any robot did not settle (the worst is then unbounded, not a
+  time);
 * max |a|, |β|: of the commands *before* any limiter (what the law asks for);
 * box-exceeded steps: robot-steps whose commanded |a| > a_max or |β| > β_max;
 * RMS jerk: of the executed accelerations' change per period, pooled over
