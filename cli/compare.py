@@ -173,7 +173,7 @@ def compare_command(
                 record=lambda s: s.name.startswith("paper-"), progress=progress,
             )  # fmt: skip
         elapsed = time.perf_counter() - started
-        console = Console(width=max(Console().width, 170))
+        console = Console(width=max(Console().width, 180))  # every column unwrapped, even piped (170 at 200 robots)
         console.print(
             comparison_table(
                 rows,
