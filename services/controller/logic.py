@@ -71,6 +71,7 @@ from zentrack.services.core.reference_path import ReferenceArrays, advance_refer
 from zentrack.services.runtime.columnar import Columns
 from zentrack.services.runtime.columns import PostureColumns, RowsOf, generations
 from zentrack.services.runtime.counters import Counters
+from zentrack.services.runtime.robot_events import RobotEvents
 
 LOG = logging.getLogger("zentrack.controller")
 
@@ -169,6 +170,7 @@ class ControllerLogic:
         self.clock = clock
         self.counters = Counters() if counters is None else counters
         self.log = log
+        self.events = RobotEvents(log)  # a pass's robots told in one line (10,000 joining at once, say)
         self.params = fleet.controller
         self.odometry_timeout = fleet.services.odometry_timeout
         self.reference_timeout = fleet.services.reference_timeout
@@ -331,7 +333,7 @@ class ControllerLogic:
             newcomers = r[~t.active[r]]
             for row in newcomers.tolist():
                 self.laws[self._group[row]].add(self.ids[row])
-                self.log.info("robot %s joined", self.ids[row])
+            self.events.tell(logging.INFO, "joined", [self.ids[row] for row in newcomers.tolist()])
             if len(newcomers):
                 t.active[newcomers] = True
                 t.joined_at[newcomers] = now
@@ -386,8 +388,9 @@ class ControllerLogic:
         answers = self._brake(braking) if len(braking) else NO_ANSWERS
         if len(ready) == 0:
             return answers
-        for row in ready[t.braking[ready]].tolist():
-            self.log.info("robot %s: reference fresh again, tracking", self.ids[row])
+        again = ready[t.braking[ready]]
+        if len(again):
+            self.events.tell(logging.INFO, ": reference fresh again, tracking", [self.ids[r] for r in again.tolist()])
         t.braking[ready] = False
         reference = ReferenceArrays(t.r_x[ready], t.r_y[ready], t.r_theta[ready], t.r_v[ready], t.r_omega[ready])
         if self.clock != "lockstep":
@@ -417,8 +420,10 @@ class ControllerLogic:
         a_max = self._a_max[rows] if isinstance(self._a_max, np.ndarray) else self._a_max
         beta_max = self._beta_max[rows] if isinstance(self._beta_max, np.ndarray) else self._beta_max
         a, beta = braking_command(t.p_v[rows], t.p_omega[rows], a_max=a_max, beta_max=beta_max, dt=self.params.dt)
-        for row in rows[~t.braking[rows]].tolist():
-            self.log.warning("robot %s: reference stale or missing, braking", self.ids[row])
+        newly = rows[~t.braking[rows]]
+        if len(newly):
+            ids = [self.ids[r] for r in newly.tolist()]
+            self.events.tell(logging.WARNING, ": reference stale or missing, braking", ids)
         t.braking[rows] = True
         return self._answer(rows, a, beta)
 
@@ -444,6 +449,7 @@ class ControllerLogic:
 
     def expire(self, *, now: float) -> list[str]:
         """Forget robots whose odometry stopped (they left, or their link is down); returns who left."""
+        self.events.flush(due_only=True)  # what waited for its kind's next line
         if self.clock == "lockstep":
             return []  # a lockstep fleet waits for its slowest member; nobody times out
         t = self.table
@@ -454,6 +460,6 @@ class ControllerLogic:
         left = [self.ids[row] for row in gone.tolist()]
         for rid in left:
             self.laws[self._group[self.row[rid]]].remove(rid)
-            self.log.warning("robot %s left: no odometry for %.2f s", rid, self.odometry_timeout)
+        self.events.tell(logging.WARNING, f"left: no odometry for {self.odometry_timeout:.2f} s", left)
         self._refresh_law_rows()
         return left

@@ -133,6 +133,12 @@ class Controller(Service):
         self.logic.expire(now=time.monotonic())
 
     def run(self) -> None:
+        try:
+            self._run()
+        finally:
+            self.logic.events.flush()  # what waited for its kind's next line is in the log before it ends
+
+    def _run(self) -> None:
         last_expiry = time.monotonic()
         while not self.stop.is_set():
             # Lockstep gathers a whole burst into one pass (throughput); real time answers what has

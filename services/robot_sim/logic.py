@@ -43,6 +43,7 @@ from zentrack.services.runtime.columnar import Columns
 from zentrack.services.runtime.columns import CommandColumns, IdsOf, RowsOf, generations
 from zentrack.services.runtime.counters import Counters
 from zentrack.services.runtime.perf_stats import LatencyStats, PeriodStats
+from zentrack.services.runtime.robot_events import RobotEvents
 
 log = logging.getLogger("zentrack.robot_sim")
 
@@ -83,6 +84,7 @@ class RobotSimLogic:
     ) -> None:
         self.clock = clock
         self.counters = counters
+        self.events = RobotEvents(log)  # a change that comes to every robot at once is one line
         wanted = None if robots is None else set(robots)
         self.specs = [s for s in fleet.simulated if wanted is None or s.id in wanted]
         if not self.specs:
@@ -302,6 +304,7 @@ class RobotSimLogic:
         ).astype(np.int8)
         changed = np.flatnonzero(codes != self.state_codes)
         reasons: dict[int, str] = {}
+        told: dict[tuple[str, str, str], list[str]] = {}  # one line per change of state, however many robots
         for i in changed.tolist():
             old, state = STATES[self.state_codes[i]], STATES[codes[i]]
             reason = (
@@ -309,9 +312,12 @@ class RobotSimLogic:
                 else f"no valid command for {self.command_timeout:g} s" if state == "braking"
                 else "braked to rest" if state == "stopped" else ""
             )  # fmt: skip
-            level = logging.INFO if state == "tracking" else logging.WARNING
-            log.log(level, "robot %s: %s -> %s (%s)", self.ids[i], old, state, reason)
+            told.setdefault((old, state, reason), []).append(self.ids[i])
             reasons[i] = reason
+        for (old, state, reason), ids in told.items():
+            level = logging.INFO if state == "tracking" else logging.WARNING
+            self.events.tell(level, f": {old} -> {state} ({reason})", ids)
+        self.events.flush(due_only=True)  # what waited for its kind's next line, once its interval is over
         self.state_codes = codes
         elapsed = now - self.started
         due = np.flatnonzero(elapsed >= self._status_due)

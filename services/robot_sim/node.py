@@ -152,10 +152,13 @@ class RobotSim(Service):
         return self.logic.advance(time.monotonic())
 
     def run(self) -> None:
-        if self.clock == "lockstep":
-            self._run_lockstep()
-        else:
-            self._run_real_time()
+        try:
+            if self.clock == "lockstep":
+                self._run_lockstep()
+            else:
+                self._run_real_time()
+        finally:
+            self.logic.events.flush()  # what waited for its kind's next line is in the log before it ends
 
     def _run_real_time(self) -> None:
         logic = self.logic
