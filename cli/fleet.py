@@ -24,12 +24,14 @@ from zentrack.cli.options import (
     ReferenceTimeoutOption,
     Ros2ConnectOption,
     SchedulingChoice,
+    TableChoice,
+    TableOption,
     WireChoice,
     WireOption,
     with_settings,
 )
 from zentrack.cli.simulate import write_columns_csv
-from zentrack.cli.tables import fleet_title, print_metrics
+from zentrack.cli.tables import fleet_title, print_fleet_metrics
 from zentrack.cli.zenoh_options import zenoh_connection
 from zentrack.schemas.fleet import (
     FleetConfig,
@@ -128,19 +130,23 @@ def _summary(fleet: FleetConfig, result: RunResult, clock: str) -> dict[str, obj
     }
 
 
-def print_run_metrics(fleet: FleetConfig, result: RunResult, clock: str) -> list[tuple[str, TrackingMetrics]]:
-    """The table of the robots that have metrics (returned), titled with how many of the fleet's those are;
-    the others named on stderr."""
+def print_run_metrics(
+    fleet: FleetConfig, result: RunResult, clock: str, *, table: str = "auto"
+) -> list[tuple[str, TrackingMetrics]]:
+    """The table of the robots that have metrics (returned), titled with how many of the fleet's those are
+    (a summary of a large fleet: ``tables.print_fleet_metrics``); the others named on stderr."""
     rows = [(rid, m) for rid, m in result.metrics.items() if m is not None]
     restarted = ", ".join(f"{name} {n}" for name, n in result.restarts.items() if n)
-    print_metrics(
+    print_fleet_metrics(
         rows,
         title=f"{fleet_title(fleet.name, shown=len(rows), robots=len(fleet.robots))}, {clock}",
         caption=f"restarts: {restarted}" if restarted else None,
+        table=table,
     )
     missing = [rid for rid, m in result.metrics.items() if m is None]
     if missing:
-        typer.echo(f"No complete control step from: {', '.join(missing)}", err=True)
+        shown = ", ".join(missing[:10]) + (f" and {len(missing) - 10:,} more" if len(missing) > 10 else "")
+        typer.echo(f"No complete control step from: {shown}", err=True)
     return rows
 
 
@@ -177,6 +183,7 @@ def launch(
     json_out: Annotated[
         Path | None, typer.Option("--json", help="Write the per-robot metrics to this JSON file.")
     ] = None,
+    table: TableOption = TableChoice.auto,
     trace_dir: Annotated[
         Path | None,
         typer.Option(
@@ -321,7 +328,7 @@ def launch(
             for s, handler in previous.items():
                 signal.signal(s, handler)
 
-        rows = print_run_metrics(fleet, result, clock.value)
+        rows = print_run_metrics(fleet, result, clock.value, table=table.value)
         if trace_dir is not None:
             origin = 0.0 if clock is ClockChoice.lockstep else run.epoch
             assert run.monitor is not None

@@ -15,7 +15,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from zentrack.cli.errors import clear_errors, fail
-from zentrack.cli.tables import NOT_SETTLED, fleet_title, metric_cell, plural, print_metrics
+from zentrack.cli.options import TableChoice, TableOption
+from zentrack.cli.tables import NOT_SETTLED, fleet_title, metric_cell, plural, print_fleet_metrics
 from zentrack.cli.zenoh_options import zenoh_connection
 from zentrack.schemas.config import ControllerParams, RobotSpec
 from zentrack.schemas.errors import ConfigError
@@ -319,6 +320,7 @@ def report(
         str | None,
         typer.Option(help="Only these robots (comma-separated ids): their figures, paths, table and metrics files."),
     ] = None,
+    table: TableOption = TableChoice.auto,
 ) -> None:
     """Per robot a PNG of the paper's four panels; the fleet's paths; the metrics as Markdown and JSON.
 
@@ -354,8 +356,8 @@ def report(
             written.append("fleet.png")
         _write_metrics(out, file, fleet, log.clock, rows)
         shown = [(rid, m) for rid, m in rows if m is not None]
-        print_metrics(shown, title=f"{fleet_title(fleet.name, shown=len(shown), robots=len(fleet.robots))}, "
-                      f"from {file.name}")  # fmt: skip
+        print_fleet_metrics(shown, title=f"{fleet_title(fleet.name, shown=len(shown), robots=len(fleet.robots))}, "
+                            f"from {file.name}", table=table.value)  # fmt: skip
         missing = [rid for rid, m in rows if m is None]
         if missing:
             typer.echo(f"No complete control step from: {', '.join(missing)}", err=True)

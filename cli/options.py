@@ -28,6 +28,22 @@ class WireChoice(str, Enum):
     robot = "robot"
 
 
+class TableChoice(str, Enum):
+    auto = "auto"
+    all = "all"
+    summary = "summary"
+
+
+TableOption = Annotated[
+    TableChoice,
+    typer.Option(
+        "--table",
+        help="auto: every robot's row up to 50 robots, beyond them a summary (median, 95th percentile and worst of "
+        "each column, and the 10 worst robots); all: every row; summary: the summary. The JSON is the same.",
+    ),
+]
+
+
 class SchedulingChoice(str, Enum):
     idle = "idle"
     normal = "normal"

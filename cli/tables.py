@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 from rich.console import Console
 from rich.table import Table
 
@@ -54,3 +55,59 @@ def print_metrics(
     """Print the table, wide enough for every column even when piped; ``caption`` goes under it."""
     console = Console(width=max(Console().width, 120))
     console.print(metrics_table(rows, title=title, first=first, caption=caption))
+
+
+SUMMARY_ABOVE = 50
+"""A table of more robots than this prints as a summary (``summary_tables``) unless every row is asked for."""
+WORST_SHOWN = 10
+
+_FEWER_IS_WORSE = {"steps"}  # every other column: more is worse (errors, accelerations, a later settle)
+
+
+def _worst_first(key: str, values: list[float | int | None]) -> np.ndarray:
+    """The column as numbers ordered so that larger is worse: an unsettled robot is +inf, steps negated."""
+    column = np.array([np.inf if v is None else float(v) for v in values], dtype=np.float64)
+    return -column if key in _FEWER_IS_WORSE else column
+
+
+def _cell(key: str, value: float) -> str:
+    if key in _FEWER_IS_WORSE:
+        return str(round(-value))
+    if np.isinf(value):
+        return NOT_SETTLED
+    return metric_cell(key, value)
+
+
+def summary_tables(
+    rows: Sequence[tuple[str, TrackingMetrics]], *, title: str, caption: str | None = None
+) -> list[Table]:
+    """A fleet's metrics at a glance: per column its median, 95th percentile and worst (the worse end: the
+    largest error, the latest settle, "not settled" where robots did not, the fewest steps), then the
+    ``WORST_SHOWN`` worst robots, ranked unsettled first and then by final position error."""
+    columns = {key: _worst_first(key, [m[key] for _, m in rows]) for key in METRIC_KEYS}  # type: ignore[literal-required]
+    unsettled = sum(1 for _, m in rows if m["settle_time_s"] is None)
+    stats = Table(title=f"{title}: summary", caption=caption)
+    stats.add_column("of the robots", no_wrap=True)
+    for key in METRIC_KEYS:
+        stats.add_column(METRIC_LABELS[key], justify="right", no_wrap=True)
+    # "higher" interpolation: a percentile is a value some robot has (an unsettled one's +inf included).
+    for label, q in (("median", 50.0), ("95th percentile", 95.0), ("worst", 100.0)):
+        stats.add_row(label, *(_cell(k, float(np.percentile(columns[k], q, method="higher"))) for k in METRIC_KEYS))
+    order = np.lexsort((-columns["final_position_error_m"], ~np.isinf(columns["settle_time_s"])))
+    worst = [rows[i] for i in order[:WORST_SHOWN].tolist()]
+    settled_note = f"{plural(unsettled, 'robot')} not settled" if unsettled else "every robot settled"
+    ranked = metrics_table(worst, title=f"the {len(worst)} worst ({settled_note}; --table all: every robot)")
+    return [stats, ranked]
+
+
+def print_fleet_metrics(
+    rows: Sequence[tuple[str, TrackingMetrics]], *, title: str, caption: str | None = None, table: str = "auto"
+) -> None:
+    """``print_metrics`` (``table`` "all"), or the summary of ``summary_tables`` ("summary", and "auto" for more
+    than ``SUMMARY_ABOVE`` robots): a 10,000-row table is unreadable, and took 25 s to print."""
+    if table == "all" or (table == "auto" and len(rows) <= SUMMARY_ABOVE) or not rows:
+        print_metrics(rows, title=title, caption=caption)
+        return
+    console = Console(width=max(Console().width, 120))
+    for part in summary_tables(rows, title=title, caption=caption):
+        console.print(part)
