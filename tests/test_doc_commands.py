@@ -390,7 +390,7 @@ def test_every_markdown_table_of_the_pages_has_as_many_cells_a_row_as_its_header
 
 
 HEADLINE_COLUMNS = {
-    "settle median (s)": "settle_time_median_s", "settle worst (s)": "settle_time_worst_s",
+    "settle median of the settled (s)": "settle_time_median_s", "settle worst (s)": "settle_time_worst_s",
     "final pos. error worst (m)": "final_position_error_worst_m", "max \\|a\\| commanded": "max_abs_linear_accel",
     "max \\|β\\| commanded": "max_abs_angular_accel", "steps over the box": "box_exceeded_steps",
     "RMS jerk v (m/s³)": "rms_jerk_linear", "RMS jerk ω (rad/s³)": "rms_jerk_angular",
@@ -412,7 +412,8 @@ def _agrees(shown: str, value: object) -> bool:
 
 def test_comparison_md_headline_table_is_comparison_json() -> None:
     text = (REPO / "docs" / "comparison.md").read_text(encoding="utf-8")
-    table = text.split("## Headline table\n", 1)[1].split("\n\n")[0].strip().splitlines()
+    section = text.split("## Headline table\n", 1)[1].split("\n## ", 1)[0]
+    table = [line for line in section.splitlines() if line.startswith("|")]
     header = [c.strip() for c in re.split(r"(?<!\\)\|", table[0])[1:-1]]
     rows = {(r["scenario"], r["controller"]): r for r in json.loads((REPO / "docs" / "comparison.json").read_text())}
     assert len(table) - 2 == len(rows), "the headline table has a row for every row of comparison.json"
@@ -420,6 +421,7 @@ def test_comparison_md_headline_table_is_comparison_json() -> None:
         cells = dict(zip(header, (c.strip() for c in re.split(r"(?<!\\)\|", line)[1:-1]), strict=True))
         row = rows[(cells["scenario"], cells["controller"])]
         assert cells["converged"] == f"{row['converged']}/{row['robots']}", (cells, row)
+        assert cells["settled"] == f"{row['settled']}/{row['robots']}", (cells, row)
         for column, key in HEADLINE_COLUMNS.items():
             assert _agrees(cells[column], row[key]), f"{cells['scenario']} {cells['controller']} {column}: " \
                 f"the page shows {cells[column]}, comparison.json has {row[key]}"  # fmt: skip
