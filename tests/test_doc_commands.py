@@ -230,21 +230,25 @@ def test_a_documented_block_runs(block: DocBlock, tmp_path: Path) -> None:
         _compare_rows_equal_the_documented_ones(folder / "docs" / "comparison.json")
 
 
-def _compare_rows_equal_the_documented_ones(generated: Path) -> None:
-    """docs/comparison.md's numbers are docs/comparison.json's: the documented command gives that file again.
+CHATTER = {"rms_jerk_angular": 0.05, "final_heading_error_worst_rad": 0.2}
+"""Figures of the Xu–Yang law that its bang-bang chatter makes hang on the last bits of floating point (a CPU's
+vector unit, numpy's summation order): relative tolerances. Every other figure agrees to 6 digits."""
 
-    Equal to 6 significant digits: the last bits of a sum over thousands of steps may differ between CPUs.
-    """
+
+def _compare_rows_equal_the_documented_ones(generated: Path) -> None:
+    """docs/comparison.md's numbers are docs/comparison.json's: the documented command gives that file again."""
     documented = json.loads((REPO / "docs" / "comparison.json").read_text())
     fresh = json.loads(generated.read_text())
     assert len(fresh) == len(documented)
     for new, old in zip(fresh, documented, strict=True):
         assert new.keys() == old.keys(), (new, old)
         for key, value in old.items():
+            where = (new["controller"], new["scenario"], key)
             if isinstance(value, float):
-                assert new[key] == pytest.approx(value, rel=1e-6, abs=1e-9), (new["controller"], new["scenario"], key)
+                chatter = CHATTER.get(key, 0.0) if new["controller"].startswith("xu-yang") else 0.0
+                assert new[key] == pytest.approx(value, rel=max(chatter, 1e-6), abs=1e-9), where
             else:
-                assert new[key] == value, (new["controller"], new["scenario"], key)
+                assert new[key] == value, where
 
 
 # -- the Python snippets --------------------------------------------------------------------------------------
