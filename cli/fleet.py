@@ -247,7 +247,7 @@ def launch(
 
     --shards K runs K planner/controller/robot-sim shards, each shard's loop on keys of its own.
 
-    A fleet with ROS 2 robots ([robots.ros2]) also starts the ros2-adapter,
+    A fleet with ROS 2 robots (\\[robots.ros2]) also starts the ros2-adapter,
     which drives them over rmw_zenoh through their router (--ros2-connect, or
     the fleet file's \\[ros2] connect); they run in real time only (docs/ros2.md).
 
@@ -261,7 +261,7 @@ def launch(
     robot's tracking metrics computed from the messages of the run.
 
     The setting flags (--reference-timeout, ...) override the fleet file's
-    [services] table for every service. The Zenoh options are those of the
+    \\[services] table for every service. The Zenoh options are those of the
     launcher's own session, a router the services join on loopback: --listen
     (or --connect) lets outside sessions, e.g. `fleet status`, reach the fleet.
     """

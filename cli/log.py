@@ -187,7 +187,7 @@ def check(
     file: FileArgument,
     params: Annotated[
         Path | None,
-        typer.Option(help="Controller parameters to check: a fleet file ([controller]) or a TOML of those keys."),
+        typer.Option(help="Controller parameters to check: a fleet file (\\[controller]) or a TOML of those keys."),
     ] = None,
     A: Annotated[float | None, typer.Option("--A", help="Override the shunting decay rate A.")] = None,
     ce: Annotated[float | None, typer.Option("--ce", help="Override the landing-curve constant c_e.")] = None,
@@ -200,7 +200,7 @@ def check(
     """Process replay: feed the recorded references and odometry through the controller of this checkout.
 
     That is the controller service's own logic, with the recorded fleet's
-    timeouts ([services]), fed in the recorded receive order at the recorded
+    timeouts (\\[services]), fed in the recorded receive order at the recorded
     receive times. Its commands are compared with the recorded ones, step by
     step; the exit code is 1 when any differs by more than --tolerance (or
     nothing could be checked). The controller parameters are the recorded fleet's unless
