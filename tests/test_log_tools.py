@@ -42,13 +42,16 @@ from fleet_helpers import (
 from log_helpers import ENCODE, Item, assert_valid_mcap, step_messages, wire_items
 from mcap.reader import make_reader
 from support import loopback_options, wait_for
+from typer.testing import CliRunner
 
+from zentrack.cli.main import app
 from zentrack.schemas.fleet import FleetConfig, generated_fleet
 from zentrack.schemas.messages import Odometry, ReferencePosture
 from zentrack.schemas.settings import ServiceSettings
 from zentrack.schemas.topics import ODOMETRY, REFERENCE, parse_batch_key, parse_key
 from zentrack.services.controller.logic import ControllerLogic
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
+from zentrack.services.logs.errors import LogError
 from zentrack.services.logs.layout import METADATA_RECORDING
 from zentrack.services.logs.process_replay import DEFAULT_TOLERANCE, process_replay
 from zentrack.services.logs.reader import McapLog
@@ -547,7 +550,7 @@ def test_recover_makes_a_valid_file_from_any_cut(tmp_path: Path) -> None:
         broken, fixed = tmp_path / "broken.mcap", tmp_path / "fixed.mcap"
         broken.write_bytes(data[:cut])
         if cut < 8:
-            with pytest.raises(Exception, match="not an MCAP file"):
+            with pytest.raises(LogError, match="is empty" if cut == 0 else "the start of MCAP's magic"):
                 recover(broken, fixed)
             continue
         result = recover(broken, fixed)
@@ -583,3 +586,40 @@ def test_recover_refuses_what_is_not_mcap(tmp_path: Path) -> None:
     assert result.returncode == 2 and "not an MCAP file" in result.stderr
     missing = run_cli("log", "info", str(tmp_path / "nothing.mcap"), timeout=30)
     assert missing.returncode == 2 and "cannot read" in missing.stderr
+
+
+def _log_command(command: str, file: Path, *options: str) -> tuple[int, str]:
+    result = CliRunner().invoke(app, ["log", command, str(file), *options], env={"COLUMNS": "200", "NO_COLOR": "1"})
+    assert result.exception is None or isinstance(result.exception, SystemExit), result.exception
+    return result.exit_code, " ".join(result.stderr.split())  # joined, in case a long line is wrapped
+
+
+@pytest.mark.timeout(60)
+def test_a_file_that_is_not_a_whole_recording_is_named_for_what_it_is(tmp_path: Path) -> None:
+    """Empty, not MCAP, or an MCAP file cut short: each said so, and only the last sent to ``log recover``."""
+    whole = tmp_path / "whole.mcap"
+    _synthetic_recording(whole, generated_fleet(robots=2, path="line", name="cut"), steps=10, span_s=0.1,
+                         chunk_size=4096)  # fmt: skip
+    files = {"empty": tmp_path / "empty.mcap", "toml": tmp_path / "fleet.toml", "cut": tmp_path / "cut.mcap"}
+    files["empty"].write_bytes(b"")
+    files["toml"].write_text('name = "demo"\n[[robots]]\nid = "r0"\n')
+    files["cut"].write_bytes(whole.read_bytes()[: whole.stat().st_size // 2])
+    expected = {
+        "empty": f"{files['empty']} is empty (0 bytes), not an MCAP recording",
+        "toml": f"{files['toml']} is not an MCAP file: it starts with b'name = \"demo\"\\n[[', not MCAP's magic",
+        "cut": f"{files['cut']} is an MCAP file cut short: MCAP's magic at its start, but no footer and summary",
+    }
+    readers = {"info": [], "check": [], "report": ["-o", str(tmp_path / "report")], "replay": []}
+    for name, file in files.items():
+        for command, options in readers.items():
+            code, stderr = _log_command(command, file, *options)
+            assert code == 2 and expected[name] in stderr, (name, command, stderr)
+            assert ("zentrack log recover" in stderr) == (name == "cut"), (name, command, stderr)
+            assert "()" not in stderr and "invalid magic" not in stderr
+    for name in ("empty", "toml"):
+        result = CliRunner().invoke(app, ["log", "recover", str(files[name]), "-o", str(tmp_path / "fixed.mcap")])
+        assert result.exit_code == 2 and expected[name] in " ".join(result.stderr.split()), result.stderr
+        assert not (tmp_path / "fixed.mcap").exists()
+    recovered = CliRunner().invoke(app, ["log", "recover", str(files["cut"]), "-o", str(tmp_path / "fixed.mcap")])
+    assert recovered.exit_code == 0, recovered.output
+    assert _log_command("info", tmp_path / "fixed.mcap")[0] == 0

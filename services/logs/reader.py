@@ -13,11 +13,13 @@ from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Message, Schema, Statistics
 from mcap.stream_reader import StreamReader
+from mcap.summary import Summary
 
 from zentrack.schemas.fleet import FleetConfig, decode_fleet
 from zentrack.schemas.topics import parse_batch_key, parse_key
 from zentrack.services.logs.errors import LogError
 from zentrack.services.logs.layout import METADATA_EPOCH, METADATA_RECORDING, METADATA_RUN, SOURCE_ZENOH
+from zentrack.services.logs.magic import ends_with_magic, read_head, recover_hint, refuse_unless_mcap
 
 
 @dataclass(frozen=True)
@@ -39,22 +41,36 @@ class McapLog:
         except OSError as exc:
             raise LogError(f"cannot read {path}: {exc.strerror}") from None
         try:
-            self._reader = SeekingReader(self._file)
-            summary = self._reader.get_summary()
-        except (McapError, OSError, ValueError, struct.error) as exc:
+            summary, statistics = self._open_summary()
+        except BaseException:
             self._file.close()
-            raise LogError(
-                f"{path} is not a complete MCAP file ({exc}); if a recording was cut short, "
-                f"run: zentrack log recover {path} -o FIXED.mcap"
-            ) from None
-        if summary is None or summary.statistics is None:
-            self._file.close()
-            raise LogError(f"{path} has no summary section; run: zentrack log recover {path} -o FIXED.mcap")
+            raise
         self.summary = summary
-        self.statistics: Statistics = summary.statistics
+        self.statistics: Statistics = statistics
         self.channels: dict[int, Channel] = dict(summary.channels)
         self.schemas: dict[int, Schema] = dict(summary.schemas)
         self._metadata: dict[str, dict[str, str]] | None = None
+
+    def _open_summary(self) -> tuple[Summary, Statistics]:
+        """The file's summary, or a ``LogError`` that says what the file is: only a file with MCAP's magic at its
+        start but no footer or summary (a recording cut short) is worth ``zentrack log recover``."""
+        path = self.path
+        refuse_unless_mcap(path, read_head(self._file))
+        if not ends_with_magic(self._file):
+            raise LogError(
+                f"{path} is an MCAP file cut short: MCAP's magic at its start, but no footer and summary at its end; "
+                f"{recover_hint(path)}"
+            )
+        try:
+            self._reader = SeekingReader(self._file)
+            summary = self._reader.get_summary()
+        except (McapError, OSError, ValueError, struct.error) as exc:
+            reason = str(exc) or type(exc).__name__
+            hint = recover_hint(path)
+            raise LogError(f"{path} is an MCAP file with an unreadable summary ({reason}); {hint}") from None
+        if summary is None or summary.statistics is None:
+            raise LogError(f"{path} has no summary section; {recover_hint(path)}")
+        return summary, summary.statistics
 
     def __enter__(self) -> McapLog:
         return self

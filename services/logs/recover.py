@@ -16,6 +16,7 @@ from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from zentrack.services.logs.errors import LogError
 from zentrack.services.logs.layout import DEFAULT_CHUNK_SIZE, library_name
+from zentrack.services.logs.magic import read_head, refuse_unless_mcap
 
 
 @dataclass
@@ -65,8 +66,8 @@ def recover(source: Path, target: Path, *, chunk_size: int = DEFAULT_CHUNK_SIZE)
     except OSError as exc:
         raise LogError(f"cannot read {source}: {exc.strerror}") from None
     with handle:
-        if handle.read(len(MCAP0_MAGIC)) != MCAP0_MAGIC:
-            raise LogError(f"{source} is not an MCAP file (no MCAP magic at its start)")
+        refuse_unless_mcap(source, read_head(handle))
+        handle.seek(len(MCAP0_MAGIC))
         header = Header(profile="", library=library_name())
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
