@@ -8,7 +8,15 @@ from typing import Annotated
 import typer
 
 from zentrack.cli.errors import clear_errors, fail
-from zentrack.cli.options import ClockChoice, ClockOption, FleetOption, NameOption, SchedulingOption, fleet_from
+from zentrack.cli.options import (
+    ClockChoice,
+    ClockOption,
+    FleetOption,
+    NameOption,
+    SchedulingOption,
+    WireChoice,
+    fleet_from,
+)
 from zentrack.cli.zenoh_options import zenoh_connection
 from zentrack.services.runtime.service import run_service
 from zentrack.services.runtime.transport import ZenohOptions
@@ -40,6 +48,14 @@ def viewer(
         Path | None,
         typer.Option(help="Write a Foxglove layout for this fleet's channels to this file and exit (serve nothing)."),
     ] = None,
+    layout_wire: Annotated[
+        WireChoice,
+        typer.Option(
+            "--wire",
+            help="With --layout: the wire the fleet runs on (fleet launch --wire), which says where the simulated "
+            "robots' errors arrive (batched: /derived/<fleet>/errors; robot: each robot's own channel).",
+        ),
+    ] = WireChoice.columns,
     scheduling: SchedulingOption = None,
     *,
     connection: ZenohOptions,
@@ -49,7 +65,7 @@ def viewer(
     Subscribes to the fleet's keys (zentrack/<fleet>/*/* and .../@batch/*/*),
     keeps each robot's latest state and sends, at --view-rate, the channels a
     recording's derived ones are: the transforms (/derived/<fleet>/tf), the
-    tracking errors (/derived/<fleet>/errors), the scene with paths, robots
+    tracking errors (/derived/<fleet>/errors; /derived/<fleet>/<robot>/errors for a robot on its own keys), the scene with paths, robots
     and their fading trails (/derived/<fleet>/paths), and each change of a
     robot's safety state (/derived/<fleet>/log). A layout for them:
     docs/foxglove-layout.json (--layout writes one for
@@ -59,7 +75,7 @@ def viewer(
     with clear_errors():
         config = fleet_from(fleet)
         if layout is not None:
-            layout.write_text(layout_text(config))
+            layout.write_text(layout_text(config, layout_wire.value))
             typer.echo(f"wrote {layout}: import it in Foxglove (Layouts, Import from file)")
             return
         try:

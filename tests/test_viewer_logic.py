@@ -29,8 +29,9 @@ from log_helpers import step_messages, wire_items
 from mcap.reader import make_reader
 
 from zentrack.schemas.errors import ZentrackError
-from zentrack.schemas.fleet import FleetConfig, default_fleet, generated_fleet
+from zentrack.schemas.fleet import FleetConfig, decode_fleet, default_fleet, generated_fleet
 from zentrack.schemas.messages import Odometry, OdometryBatch, ReferencePosture, RobotStatus
+from zentrack.schemas.settings import Wire
 from zentrack.services.logs.foxglove import LOG_INFO, LOG_WARNING, SceneUpdate, Time
 from zentrack.services.logs.layout import foxglove_schema
 from zentrack.services.logs.scene import scene_update
@@ -40,7 +41,7 @@ from zentrack.services.runtime.counters import Counters
 from zentrack.services.runtime.inbox import BatchInbox
 from zentrack.services.viewer.address import parse_address, urls
 from zentrack.services.viewer.intake import Intake
-from zentrack.services.viewer.layout import layout_text
+from zentrack.services.viewer.layout import error_series, layout_text
 from zentrack.services.viewer.logic import Decimator, Publication, ViewerLogic, channel_schema, fleet_channels
 from zentrack.services.viewer.server import FoxgloveSink
 from zentrack.services.viewer.trail import Trails
@@ -294,6 +295,79 @@ def test_the_shipped_layout_is_the_demo_fleets_and_names_served_channels() -> No
     values = [series["value"] for series in panels["Plot"]["paths"]]
     for robot in default_fleet().robots:
         assert f'/derived/demo/errors.items[:]{{robot_id=="{robot.id}"}}.position_error' in values
+
+
+MIXED_FLEET = """
+name = "mix"
+[[robots]]
+id = "r0"
+path = "line"
+[[robots]]
+id = "r1"
+path = "circle"
+y0 = 5.0
+[[robots]]
+id = "visitor"
+path = "line"
+y0 = 30.0
+external = true
+[[robots]]
+id = "tb3"
+path = "line"
+y0 = -5.0
+[robots.ros2]
+namespace = "/tb3"
+"""
+"""Two simulated robots, an outside one and a ROS 2 one: the last two talk on their own keys."""
+
+
+def _recorded_errors(config: FleetConfig, own_keys: set[str]) -> dict[str, list[Any]]:
+    """The errors channels of a recording, made by the recorder's write path, of a run where the robots in
+    ``own_keys`` talk on their own keys and the others come batched, as the services send them."""
+    stream = io.BytesIO()
+    recording = FleetRecording(stream, config, clock="real-time")
+    messages = step_messages(config, 1, stamp=100.0)
+    for kind in ("reference", "odom"):
+        batched = [m for m in messages[kind] if m.robot_id not in own_keys]  # type: ignore[attr-defined]
+        single = [m for m in messages[kind] if m.robot_id in own_keys]  # type: ignore[attr-defined]
+        recording.write(wire_items(config.name, kind, batched, NOW, batched=True) if batched else [])
+        recording.write(wire_items(config.name, kind, single, NOW + 100, batched=False))
+    recording.finish()
+    stream.seek(0)
+    recorded: dict[str, list[Any]] = {}
+    for _, channel, message in make_reader(stream).iter_messages():
+        if channel.topic.endswith("errors"):
+            recorded.setdefault(channel.topic, []).append(json.loads(message.data))
+    return recorded
+
+
+def _value_at(recorded: dict[str, list[Any]], path: str) -> list[float]:
+    """What a Plot series reads from a recording: the field of its channel's messages, or of their items whose
+    ``robot_id`` the path's filter names."""
+    topic, _, rest = path.partition(".")
+    if topic not in recorded:
+        return []
+    if rest.startswith("items[:]"):
+        robot = rest.split('"')[1]
+        field = rest.rsplit(".", 1)[1]
+        return [i[field] for m in recorded[topic] for i in m["items"] if i["robot_id"] == robot]
+    return [m[rest] for m in recorded[topic]]
+
+
+@pytest.mark.parametrize("wire", ["columns", "robot"])
+def test_every_plotted_series_reads_a_recorded_channel(wire: Wire) -> None:
+    """Each robot's Plot series (position error, heading error) finds its values in a recording of the fleet:
+    the outside and the ROS 2 robot's on their own channels, the simulated robots' on the wire's."""
+    config = decode_fleet(MIXED_FLEET, source="mixed fleet")
+    own_keys = {r.id for r in config.robots if not r.simulated or wire == "robot"}
+    recorded = _recorded_errors(config, own_keys)
+    series = error_series(config, wire)
+    assert len(series) == 2 * len(config.robots)
+    for path in series:
+        assert len(_value_at(recorded, path)) == 1, f"{path} reads nothing in channels {sorted(recorded)}"
+    assert "/derived/mix/visitor/errors.position_error" in series
+    layout = layout_text(config, wire)
+    assert all(json.dumps(path)[1:-1] in layout for path in series)
 
 
 @pytest.mark.parametrize(
