@@ -65,9 +65,10 @@ def viewer(
     Subscribes to the fleet's keys (zentrack/<fleet>/*/* and .../@batch/*/*),
     keeps each robot's latest state and sends, at --view-rate, the channels a
     recording's derived ones are: the transforms (/derived/<fleet>/tf), the
-    tracking errors (/derived/<fleet>/errors; /derived/<fleet>/<robot>/errors for a robot on its own keys), the scene with paths, robots
-    and their fading trails (/derived/<fleet>/paths), and each change of a
-    robot's safety state (/derived/<fleet>/log). A layout for them:
+    tracking errors (/derived/<fleet>/errors; /derived/<fleet>/<robot>/errors
+    for a robot on its own keys), the scene with paths, robots and their
+    fading trails (/derived/<fleet>/paths), and each change of a robot's
+    safety state (/derived/<fleet>/log). A layout for them:
     docs/foxglove-layout.json (--layout writes one for
     another fleet). A client that cannot keep up loses frames; the
     fleet never waits on the viewer. Runs until SIGINT or SIGTERM.
