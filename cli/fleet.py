@@ -39,6 +39,7 @@ from zentrack.schemas.fleet import (
     load_fleet_refusing_invalid_robots,
 )
 from zentrack.schemas.topics import health_all
+from zentrack.services.core.metrics import TrackingMetrics
 from zentrack.services.fleet.launcher import FleetRun, RunOptions, RunResult, free_tcp_port
 from zentrack.services.recorder.logic import DEFAULT_DERIVED_RATE
 from zentrack.services.runtime.service import settle_services
@@ -305,15 +306,10 @@ def launch(
                 signal.signal(s, handler)
 
         rows = [(rid, m) for rid, m in result.metrics.items() if m is not None]
-        restarted = ", ".join(f"{name} {n}" for name, n in result.restarts.items() if n)
-        print_metrics(
-            rows,
-            title=f"Fleet {fleet.name}: {len(fleet.robots)} robots, {clock.value}",
-            caption=f"restarts: {restarted}" if restarted else None,
-        )
-        missing = [rid for rid, m in result.metrics.items() if m is None]
-        if missing:
-            typer.echo(f"No complete control step from: {', '.join(missing)}", err=True)
+        if rows or not result.failures:
+            # A run that a failure ended before any control step (e.g. a ros2-adapter that could not reach the
+            # robots' router) has no metrics: an empty table would only hide the error printed below.
+            _print_run_metrics(fleet, result, clock.value, rows)
         if trace_dir is not None:
             origin = 0.0 if clock is ClockChoice.lockstep else run.epoch
             assert run.monitor is not None
@@ -331,6 +327,21 @@ def launch(
                 typer.echo(f"Error: {failure}", err=True)
             typer.echo(f"Service logs: {result.log_dir}", err=True)
             raise typer.Exit(1)
+
+
+def _print_run_metrics(
+    fleet: FleetConfig, result: RunResult, clock: str, rows: list[tuple[str, TrackingMetrics]]
+) -> None:
+    """The metrics table of the robots with a complete control step, and which robots had none."""
+    restarted = ", ".join(f"{name} {n}" for name, n in result.restarts.items() if n)
+    print_metrics(
+        rows,
+        title=f"Fleet {fleet.name}: {len(fleet.robots)} robots, {clock}",
+        caption=f"restarts: {restarted}" if restarted else None,
+    )
+    missing = [rid for rid, m in result.metrics.items() if m is None]
+    if missing:
+        typer.echo(f"No complete control step from: {', '.join(missing)}", err=True)
 
 
 def _health_rows(replies: list[dict[str, object]]) -> Table:

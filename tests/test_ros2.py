@@ -276,3 +276,18 @@ def test_the_adapter_refuses_a_fleet_without_ros2_robots(tmp_path: Path) -> None
         "--listen", "tcp/127.0.0.1:0", "--no-multicast-scouting", timeout=30.0,
     )  # fmt: skip
     assert unreachable.returncode == 2 and "cannot reach the robots' router" in unreachable.stderr, unreachable.stderr
+    assert f"port {nobody.rsplit(':', 1)[1]} open?" in unreachable.stderr, unreachable.stderr
+
+
+def test_a_launch_whose_ros2_router_is_unreachable_ends_on_that_error_not_a_metrics_table(tmp_path: Path) -> None:
+    port = free_port()  # nothing listens there
+    result = run_cli(
+        "fleet", "launch", str(REPO / "docs" / "examples" / "ros2_fleet.toml"), "--ros2-connect",
+        f"tcp/127.0.0.1:{port}", "--listen", f"tcp/127.0.0.1:{free_port()}", "--duration", "3",
+        "--log-dir", str(tmp_path / "logs"), timeout=60.0,
+    )  # fmt: skip
+    assert result.returncode == 1, result.stdout + result.stderr
+    assert f"cannot reach the robots' router at tcp/127.0.0.1:{port}" in result.stderr, result.stderr
+    assert f"port {port} open?" in result.stderr and "7447" not in result.stderr, result.stderr
+    assert "settle s" not in result.stdout and "1 robots" not in result.stdout, result.stdout  # no empty table
+    assert "No complete control step" not in result.stderr, result.stderr

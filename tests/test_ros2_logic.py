@@ -11,7 +11,16 @@ from hypothesis import strategies as st
 from zentrack.schemas.fleet import decode_fleet
 from zentrack.schemas.messages import AccelerationCommand
 from zentrack.services.ros2.cdr import OdometrySample
-from zentrack.services.ros2.logic import BRAKING, STOPPED, TRACKING, WAITING, CmdVel, Ros2AdapterLogic
+from zentrack.services.ros2.logic import (
+    BRAKING,
+    STOPPED,
+    TRACKING,
+    WAITING,
+    CmdVel,
+    Ros2AdapterLogic,
+    endpoint_port,
+    router_unreachable,
+)
 from zentrack.services.ros2.velocity import integrate, ramp_to_zero, seed
 from zentrack.services.runtime.counters import Counters
 
@@ -263,3 +272,15 @@ def test_velocity_functions() -> None:
     v, w = ramp_to_zero(np.array([0.01, -1.0]), np.array([0.0, 0.05]), dt=0.1, a_max=0.3, beta_max=1.0)
     assert v.tolist() == [0.0, -0.97] and w.tolist() == [0.0, 0.0]
     assert seed(np.array([1.0, 1.0]), np.array([0.0, 0.0]), np.array([True, False]), step=0.1).tolist() == [0.1, 1.0]
+
+
+def test_the_unreachable_router_error_names_the_ports_given() -> None:
+    assert endpoint_port("tcp/127.0.0.1:7448") == "7448"
+    assert endpoint_port("tcp/[::1]:9000#iface=eth0") == "9000"
+    assert endpoint_port("udp/10.0.0.2:7450?prio=1") == "7450"
+    assert endpoint_port("unixsock-stream/tmp/zenoh.sock") is None
+    one = router_unreachable(("tcp/127.0.0.1:7448",), "refused")
+    assert "at tcp/127.0.0.1:7448 " in one and "port 7448 open? (refused)" in one and "7447" not in one
+    two = router_unreachable(("tcp/10.0.0.2:7450", "tcp/10.0.0.1:7448"), "refused")
+    assert "ports 7448, 7450 open?" in two
+    assert "and its port open?" in router_unreachable(("unixsock-stream/tmp/z.sock",), "refused")

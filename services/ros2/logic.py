@@ -57,6 +57,24 @@ STATUS_EVERY_S = 1.0
 """A robot's status is published on every change and at least this often, as a robot-sim does."""
 
 
+def endpoint_port(endpoint: str) -> str | None:
+    """The port of a Zenoh endpoint (``tcp/192.168.1.20:7447``, ``tcp/[::1]:7447#iface=eth0``), if it names one."""
+    address = endpoint.split("/", 1)[-1].split("?", 1)[0].split("#", 1)[0]
+    _, colon, port = address.rpartition(":")
+    return port if colon and port.isdigit() else None
+
+
+def router_unreachable(connect: Sequence[str], reason: str) -> str:
+    """Why the adapter stops when no session to the robots' router opens, naming the endpoints and ports it tried
+    (the user's --ros2-connect or the fleet file's, not rmw_zenohd's default port)."""
+    ports = sorted({p for p in map(endpoint_port, connect) if p is not None}, key=int)
+    where = f"port {ports[0]}" if len(ports) == 1 else f"ports {', '.join(ports)}" if ports else "its port"
+    return (
+        f"cannot reach the robots' router at {', '.join(connect)} ([ros2] connect, --ros2-connect): "
+        f"is rmw_zenohd running there, and {where} open? ({reason})"
+    )
+
+
 @dataclass(frozen=True)
 class CmdVel:
     """A velocity command for robot ``row``: forward speed ``v`` (m/s) and turn rate ``omega`` (rad/s)."""

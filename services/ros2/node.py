@@ -40,7 +40,7 @@ from zentrack.schemas.ros2 import Ros2Robot
 from zentrack.schemas.topics import COMMAND, ODOMETRY, STATUS, alive_key
 from zentrack.services.ros2.cdr import CMD_VEL_TYPES, TYPE_HASHES, CdrError, decode_odometry, encode_cmd_vel
 from zentrack.services.ros2.cdr import ODOMETRY as ODOMETRY_TYPE
-from zentrack.services.ros2.logic import CmdVel, Ros2AdapterLogic
+from zentrack.services.ros2.logic import CmdVel, Ros2AdapterLogic, router_unreachable
 from zentrack.services.ros2.wire import (
     BRIDGE_GRAPH_KEY,
     HUMBLE_HASH,
@@ -117,10 +117,7 @@ class Ros2Adapter(Service):
         try:
             self.ros: Any = open_session(options)
         except ConfigError as exc:
-            raise ConfigError(
-                f"cannot reach the robots' router at {', '.join(self.connect)} ([ros2] connect, --ros2-connect): "
-                f"is rmw_zenohd running there, and port 7447 open? ({exc})"
-            ) from None
+            raise ConfigError(router_unreachable(self.connect, str(exc))) from None
         self.zid = str(self.ros.info.zid())
         self._ros_entities: list[Any] = []
         self.cmd_vel: list[CmdVelPublisher | None] = [None] * len(self.specs)
