@@ -19,13 +19,19 @@ app = typer.Typer(help="The pub/sub protocol: keys, messages, JSON Schemas.", no
 @app.command()
 def keys(fleet: Annotated[str, typer.Option(help="Fleet name to show the keys for.")] = "<fleet>") -> None:
     """List every per-robot and batch key, its message, publisher and subscribers."""
+    rows = [
+        *((t.key(fleet, "<robot>"), t.schema_name, t.publisher, t.subscribers, t.rate) for t in TOPICS),
+        *((b.key(fleet, "<sender>"), b.schema_name, b.publisher, b.subscribers, b.rate) for b in BATCH_TOPICS),
+    ]
     table = Table(title="zentrack keys")
-    for column in ("key", "message", "published by", "subscribed by", "rate"):
-        table.add_column(column)
-    for topic in TOPICS:
-        table.add_row(topic.key(fleet, "<robot>"), topic.schema_name, topic.publisher, topic.subscribers, topic.rate)
-    for batch in BATCH_TOPICS:
-        table.add_row(batch.key(fleet, "<sender>"), batch.schema_name, batch.publisher, batch.subscribers, batch.rate)
+    # A key or a message name is copied from here: each is kept whole on one line (folded, never cut, only if
+    # the terminal is narrower than it); the prose columns wrap in the width left.
+    for i, column in enumerate(("key", "message")):
+        table.add_column(column, no_wrap=True, overflow="fold", min_width=max(len(row[i]) for row in rows))
+    for column in ("published by", "subscribed by", "rate"):
+        table.add_column(column, ratio=1)
+    for row in rows:
+        table.add_row(*row)
     Console(width=max(Console().width, 140)).print(table)
 
 
@@ -38,14 +44,29 @@ def schemas(
 ) -> None:
     """Write (or check) the JSON Schemas generated from the message Structs."""
     if check:
-        stale = [
-            schema_file_name(t)
-            for t in SCHEMA_TOPICS
-            if not (out / schema_file_name(t)).is_file() or (out / schema_file_name(t)).read_text() != schema_text(t)
-        ]
-        if stale:
-            raise fail(f"stale JSON Schemas in {out}: {', '.join(stale)}; run zentrack protocol schemas", code=1)
-        typer.echo(f"{len(SCHEMA_TOPICS)} schemas up to date in {out}")
+        _check_schemas(out)
         return
     for path in write_schemas(out):
         typer.echo(f"wrote {path}")
+
+
+def _check_schemas(out: Path) -> None:
+    """Exit 1 unless every schema file is in ``out`` with the generated text; missing files and stale ones are
+    told apart, with the folder looked in (a relative --out is the current folder's)."""
+    where = out.resolve()
+    names = [schema_file_name(t) for t in SCHEMA_TOPICS]
+    missing = [n for n in names if not (out / n).is_file()]
+    stale = [schema_file_name(t) for t in SCHEMA_TOPICS if (out / schema_file_name(t)).is_file()
+             and (out / schema_file_name(t)).read_text() != schema_text(t)]  # fmt: skip
+    problems = []
+    if len(missing) == len(names):
+        folder = "the folder holds none of them" if where.is_dir() else "no such folder"
+        problems.append(f"the JSON Schemas are missing from {where} ({folder}): {', '.join(missing)}; give --out "
+                        "the folder that holds them")  # fmt: skip
+    elif missing:
+        problems.append(f"JSON Schemas missing from {where}: {', '.join(missing)}")
+    if stale:
+        problems.append(f"stale JSON Schemas in {where}: {', '.join(stale)}")
+    if problems:
+        raise fail("; ".join(problems) + f"; `zentrack protocol schemas --out {out}` writes them", code=1)
+    typer.echo(f"{len(names)} schemas up to date in {out}")

@@ -22,7 +22,9 @@ import jsonschema
 import msgspec
 import pytest
 from fleet_helpers import PROTOCOL_DOC, REPO, run_cli
+from typer.testing import CliRunner
 
+from zentrack.cli.main import app
 from zentrack.schemas import messages
 from zentrack.schemas.config import RobotSpec
 from zentrack.schemas.errors import ConfigError
@@ -111,6 +113,37 @@ def test_check_fails_on_a_stale_schema(tmp_path: Path) -> None:
     assert result.returncode == 1, result.stdout + result.stderr
     assert schema_file_name(TOPICS[0]) in result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_check_outside_the_repository_calls_the_files_missing_and_says_where_it_looked(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)  # a folder with no schemas/jsonschema in it
+    result = CliRunner().invoke(app, ["protocol", "schemas", "--check"], env={"COLUMNS": "200"})
+    assert result.exit_code == 1, result.output
+    error = " ".join(result.stderr.split())
+    assert f"the JSON Schemas are missing from {tmp_path / 'schemas' / 'jsonschema'} (no such folder)" in error
+    assert "stale" not in error and all(schema_file_name(t) in error for t in SCHEMA_TOPICS)
+    (tmp_path / "some").mkdir()
+    (tmp_path / "some" / schema_file_name(TOPICS[0])).write_text(schema_text(TOPICS[0]).replace("finite", "what"))
+    (tmp_path / "some" / schema_file_name(TOPICS[1])).write_text(schema_text(TOPICS[1]))
+    partial = CliRunner().invoke(app, ["protocol", "schemas", "--check", "--out", "some"], env={"COLUMNS": "200"})
+    error = " ".join(partial.stderr.split())
+    assert partial.exit_code == 1 and f"JSON Schemas missing from {tmp_path / 'some'}: " in error, error
+    assert f"stale JSON Schemas in {tmp_path / 'some'}: {schema_file_name(TOPICS[0])};" in error
+    assert schema_file_name(TOPICS[1]) not in error
+
+
+@pytest.mark.parametrize("columns", ["80", "120"])
+@pytest.mark.parametrize("fleet", ["<fleet>", "a-rather-long-fleet-name"])
+def test_protocol_keys_shows_every_key_and_message_whole(columns: str, fleet: str) -> None:
+    result = CliRunner().invoke(app, ["protocol", "keys", "--fleet", fleet], env={"COLUMNS": columns})
+    assert result.exit_code == 0, result.output
+    assert "…" not in result.output
+    for topic in TOPICS:
+        assert topic.key(fleet, "<robot>") in result.output and topic.schema_name in result.output
+    for batch in BATCH_TOPICS:
+        assert batch.key(fleet, "<sender>") in result.output and batch.schema_name in result.output
 
 
 # -- samples validate --------------------------------------------------------------
