@@ -27,6 +27,7 @@ from typing import TypeVar
 
 import msgspec
 
+from zentrack.schemas.choices import with_choices
 from zentrack.schemas.config import ControllerOverrides, ControllerParams, RobotLimits, RobotSpec
 from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.messages import is_valid_name
@@ -208,7 +209,7 @@ def decode_toml(
         if line is None and line_of_message is not None:
             line = line_of_message(message)
         where = f"{source}:{line}" if line else source
-        raise ConfigError(f"{where}: {message}") from None
+        raise ConfigError(f"{where}: {with_choices(exc, kind)}") from None
     except msgspec.DecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
 
@@ -295,7 +296,7 @@ def load_fleet_refusing_invalid_robots(path: Path) -> tuple[FleetConfig, list[st
         except msgspec.ValidationError as exc:
             line = _line_of(text, f"$.robots[{index}]")
             robot_id = table.get("id", f"#{index + 1}") if isinstance(table, dict) else f"#{index + 1}"
-            refused.append(f"{path}:{line}: robot {robot_id!r} refused: {exc}")
+            refused.append(f"{path}:{line}: robot {robot_id!r} refused: {with_choices(exc, RobotSpec)}")
             continue
         kept.append(table)
     if not kept:

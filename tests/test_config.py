@@ -8,14 +8,17 @@ the offending field.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import msgspec
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from zentrack.schemas.choices import choices_at
 from zentrack.schemas.config import ControllerParams, RobotLimits, RobotSpec, WheelModel
 from zentrack.schemas.errors import ConfigError, ZentrackError
+from zentrack.schemas.fleet import FleetConfig, decode_fleet, load_fleet_refusing_invalid_robots
 
 CONTROLLER_FIELDS = ["A", "B", "D", "c_e", "a_max", "beta_max", "dt", "omega_p_max"]
 WHEEL_FIELDS = ["radius", "wheel_base", "wheel_accel_max"]
@@ -261,3 +264,25 @@ def test_spec_round_trip() -> None:
     # TOML has no null: the unset optional fields are left out.
     fields = {k: v for k, v in msgspec.structs.asdict(spec).items() if v is not None}
     assert msgspec.toml.decode(msgspec.toml.encode(fields), type=RobotSpec) == spec
+
+
+def test_an_enum_like_field_of_a_fleet_file_lists_its_values_where_it_is(tmp_path: Path) -> None:
+    """Every Literal field, however deep (a robot's path, [ros2] mode, a robot's ROS 2 command type), wherever
+    msgspec refuses it: the whole file, or one robot table (--skip-invalid-robots)."""
+    assert choices_at(FleetConfig, "$.robots[3].path") == ["circle", "line", "route", "trajectory"]
+    assert choices_at(FleetConfig, "$.ros2.mode") == ["client", "peer"]
+    assert choices_at(FleetConfig, "$.robots[0].ros2.cmd_vel_type") == ["Twist", "TwistStamped", "auto"]
+    assert choices_at(FleetConfig, "$.robots[0].x0") == [] and choices_at(FleetConfig, "$.nosuch") == []
+    text = 'name = "demo"\n\n[ros2]\nmode = "router"\n\n[[robots]]\nid = "r0"\npath = "cirlce"\n'
+    with pytest.raises(ConfigError) as caught:
+        decode_fleet(text, source="fleet.toml")
+    assert str(caught.value) == (
+        "fleet.toml:4: Invalid enum value 'router' - at `$.ros2.mode`: expected one of 'client', 'peer'"
+    )
+    file = tmp_path / "fleet.toml"
+    file.write_text(text.replace("router", "peer") + '\n[[robots]]\nid = "r1"\n')
+    _, refused = load_fleet_refusing_invalid_robots(file)
+    assert refused == [
+        f"{file}:6: robot 'r0' refused: Invalid enum value 'cirlce' - at `$.path`: "
+        "expected one of 'circle', 'line', 'route', 'trajectory'"
+    ]

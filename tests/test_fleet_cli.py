@@ -77,6 +77,14 @@ FLEET_ERRORS = {
         'name = "bad"\n\n[controller]\nA = 1.0\ndt = -0.02\n\n' + GOOD_ROBOT,
         ["fleet.toml:5", "dt", "-0.02"],
     ),
+    "misspelt path kind": (
+        'name = "bad"\n' + GOOD_ROBOT.replace('"line"', '"cirlce"'),
+        ["fleet.toml:4", "'cirlce'", "robots[0].path", "expected one of 'circle', 'line', 'route', 'trajectory'"],
+    ),
+    "misspelt ros2 command type": (
+        'name = "bad"\n' + GOOD_ROBOT + '[robots.ros2]\ncmd_vel_type = "twist"\n',
+        ["fleet.toml:6", "'twist'", "expected one of 'Twist', 'TwistStamped', 'auto'"],
+    ),
     "duplicate robot ids": (
         'name = "bad"\n' + GOOD_ROBOT + '\n[[robots]]\nid = "b"\n\n[[robots]]\nid = "a"\n',
         ["fleet.toml:10", "'a'", "twice"],
