@@ -224,13 +224,14 @@ def check(
                         "max_difference": result.max_diff,
                         "tolerance": tolerance,
                         "steps": result.steps,
+                        "ambiguous": result.ambiguous,
                         "params": msgspec.to_builtins(chosen),
                         "robots": {
                             rid: {
                                 "steps": r.steps, "max_linear_diff": r.max_linear_diff,
                                 "max_angular_diff": r.max_angular_diff, "first_seq_over": r.first_seq_over,
                                 "unanswered": r.unanswered, "no_reference": r.no_reference, "braked": r.braked,
-                                "ambiguous": r.ambiguous, "resets": r.resets,
+                                "raced": r.raced, "ambiguous": r.ambiguous, "resets": r.resets,
                             }
                             for rid, r in result.robots.items()
                         },
@@ -254,6 +255,12 @@ def check(
                 f"{verdict}: largest command difference {result.max_diff:.3g} over {result.steps} steps "
                 f"(tolerance {tolerance:g})"
             )
+            if result.ambiguous:
+                typer.echo(
+                    f"{result.ambiguous} of {result.steps} steps ambiguous: a reference raced the odometry to the "
+                    "controller, and the orders it could have come in give commands within and over the tolerance "
+                    "(the recording cannot say which the controller took); each was judged by the closest"
+                )
         if not result.passed:
             if result.steps == 0:
                 typer.echo("Error: no control step could be checked (no command with its odometry and reference)",

@@ -267,6 +267,11 @@ def test_real_time_run_checks_and_reports_like_the_launcher(tmp_path: Path, wire
     result = json.loads(check.stdout)
     assert result["tolerance"] == 1e-4 and result["max_difference"] < 1e-5
     assert result["steps"] > 3 * 100
+    # The planner sends each step's reference half a period before its odometry: nearly every step is raced,
+    # and checked all the same; ambiguous only where the possible orders disagree (none, or a few, in a run).
+    robots = result["robots"].values()
+    assert sum(r["raced"] for r in robots) > result["steps"] // 2, result["robots"]
+    assert result["ambiguous"] == sum(r["ambiguous"] for r in robots) <= result["steps"] // 100, result["robots"]
     changed = run_cli("log", "check", str(recording), "--ce", "0.505", "--json", timeout=45)
     assert changed.returncode == 1, changed.stdout + changed.stderr
     assert json.loads(changed.stdout)["max_difference"] > 1e-3
@@ -342,6 +347,9 @@ def test_log_check_judges_a_run_with_its_recorded_reference_timeout(tmp_path: Pa
     # Steps 60-64 (and 59, 0.2 s after step 49 up to the rounding of the stamps): the newest
     # reference, step 49's, more than 0.2 s older than the odometry.
     assert all(5 <= r.braked <= 6 and r.no_reference == 0 for r in result.robots.values()), result.robots
+    # Step 65, the gap's end, is the one the recording cannot settle: braking (the recorded order) and
+    # tracking (the controller's) are both possible, and they differ.
+    assert all(r.ambiguous == 1 for r in result.robots.values()), result.robots
     old = msgspec.structs.replace(recorded, services=ServiceSettings(reference_timeout=0.5))
     judged_old = process_replay(streams, old, clock="real-time", tolerance=DEFAULT_TOLERANCE["real-time"])
     assert not judged_old.passed and judged_old.max_diff > 1e-3
@@ -351,6 +359,24 @@ def test_log_check_judges_a_run_with_its_recorded_reference_timeout(tmp_path: Pa
     cli = json.loads(check.stdout)
     assert cli["passed"] and cli["steps"] == 2 * 120 and all(r["braked"] >= 5 for r in cli["robots"].values())
 
+
+
+@pytest.mark.timeout(60)
+def test_a_raced_step_is_ambiguous_only_where_its_possible_orders_disagree(tmp_path: Path) -> None:
+    """The recorder gets every reference 1 ms after its odometry (the controller had it before): each step is
+    raced. With no gap every order gives the recorded command (within the tolerance): no step is ambiguous.
+    Only the end of a gap, braking in one order and tracking in the other, is."""
+    fleet = msgspec.structs.replace(generated_fleet(robots=2, path="mixed", name="race"),
+                                    services=ServiceSettings(reference_timeout=0.2))  # fmt: skip
+    for gap, ambiguous in ((range(0), 0), (range(50, 65), 1)):
+        recording = tmp_path / f"race-{len(gap)}.mcap"
+        _gap_recording(recording, fleet, steps=120, gap=gap)
+        with McapLog(recording) as log:
+            streams = read_streams(log)
+        result = process_replay(streams, fleet, clock="real-time", tolerance=DEFAULT_TOLERANCE["real-time"])
+        assert result.passed and result.steps == 2 * 120, result.robots
+        assert all(r.raced >= 120 - len(gap) for r in result.robots.values()), result.robots  # all but the gap
+        assert result.ambiguous == 2 * ambiguous and all(r.ambiguous == ambiguous for r in result.robots.values())
 
 # -- durability ----------------------------------------------------------------------
 

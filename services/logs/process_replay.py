@@ -29,9 +29,12 @@ What the check sees, and what it cannot:
   ``REORDER_SLACK_S`` before an odometry was at the controller before it, and
   one the recorder got after the odometry's command was not. Every order in
   between (which of the racing references came before the odometry) is
-  tried on a ``fork`` of the logic, the recorded order first; the first
-  within the tolerance, else the closest, is kept and the replay goes on
-  from it. A reference brought to the odometry's stamp along its arc is one
+  tried on a ``fork`` of the logic; one within the tolerance (the recorded
+  order first), else the closest, is kept and the replay goes on from it.
+  The planner sends a step's reference half a period before its odometry,
+  well within the slack, so nearly every step is raced; only a step whose
+  orders disagree (one within the tolerance, one not) is *ambiguous*: the
+  recording cannot say which the controller took. A reference brought to the odometry's stamp along its arc is one
   posture up to the rounding of Unix-time stamps (2.4e-7 s), which moves a
   command by about 1e-6, so the order mostly shows only where it decides
   braking or tracking; a change of the controller moves every order's
@@ -79,7 +82,8 @@ class RobotCheck:
     unanswered: int = 0  # odometry the recorded controller did not answer (not stepped here either)
     no_reference: int = 0  # recorded commands the replay did not answer: it had no reference for the step
     braked: int = 0  # steps answered with the braking command (no usable reference)
-    ambiguous: int = 0  # real time: steps a reference raced (several orders tried)
+    raced: int = 0  # real time: steps a reference raced (every order it could have reached the controller in tried)
+    ambiguous: int = 0  # raced steps whose orders disagree: some within the tolerance, some not
     resets: int = 0  # robots that left (no odometry for odometry_timeout) and start afresh
 
     @property
@@ -100,6 +104,10 @@ class CheckResult:
     @property
     def max_diff(self) -> float:
         return max((r.max_diff for r in self.robots.values()), default=0.0)
+
+    @property
+    def ambiguous(self) -> int:
+        return sum(r.ambiguous for r in self.robots.values())
 
     @property
     def passed(self) -> bool:
@@ -186,24 +194,28 @@ class _RobotReplay:
         return True
 
     def racing(self, odometry: Odometry, log_time: int, racing: list[tuple[int, ReferencePosture]]) -> int:
-        """Real time: feed ``odometry`` after each prefix of the references ``racing`` it; keep the best
-        order (the recorded one first). Returns how many of them went before it."""
+        """Real time: feed ``odometry`` after each prefix of the references ``racing`` it, and keep an order within
+        the tolerance (the recorded one first), else the closest. Returns how many of them went before it.
+
+        Every order is tried: the step is *ambiguous* only when the orders that answer the odometry, as the
+        recorded controller did, disagree (one within the tolerance and one not), the recording then not saying
+        which the controller took. A step that every order passes (the
+        usual case: the racing reference is brought to the odometry's stamp along its arc) is checked as well
+        as one that no reference raced."""
         recorded_order = sum(1 for t, _ in racing if t <= log_time)
-        orders = [recorded_order, *(m for m in range(len(racing) + 1) if m != recorded_order)]
-        best: tuple[float, int, ControllerLogic, _Outcome] | None = None
-        for m in orders:
+        tried: list[tuple[float, int, ControllerLogic, _Outcome]] = []
+        for m in [recorded_order, *(m for m in range(len(racing) + 1) if m != recorded_order)]:
             logic, outcome = self.logic.fork(), _Outcome()
             for t, reference in racing[:m]:
                 _feed(logic, reference, t, outcome)
             _feed(logic, odometry, log_time, outcome)
             answered = any(c.seq == odometry.seq for a in outcome.answers for c in a.commands)
-            score = self.difference(outcome) if answered else float("inf")
-            if best is None or score < best[0]:
-                best = (score, m, logic, outcome)
-            if score <= self.tolerance:
-                break
-        assert best is not None
-        _, m, self.logic, outcome = best
+            tried.append((self.difference(outcome) if answered else float("inf"), m, logic, outcome))
+        within = [t for t in tried if t[0] <= self.tolerance]
+        possible = [t for t in tried if t[0] != float("inf")]  # an order left unanswered is not what happened
+        self.check.raced += 1
+        self.check.ambiguous += int(0 < len(within) < len(possible))
+        _, m, self.logic, outcome = within[0] if within else min(tried, key=lambda t: t[0])
         self.commit(outcome)
         return m
 
@@ -240,7 +252,6 @@ def _replay_real_time(replay: _RobotReplay, streams: RobotStreams) -> None:
         if until == fed:
             replay.feed(odometry, log_time)
             continue
-        replay.check.ambiguous += 1
         fed += replay.racing(odometry, log_time, references[fed:until])
     for t, reference in references[fed:]:
         replay.feed(reference, t)
