@@ -199,6 +199,23 @@ def alive_all(fleet: str, role: str = "*") -> str:
     return f"{ROOT}/{fleet}/@alive/{role}/*"
 
 
+LEAVING = "leaving"
+"""The chunk that makes a service's ``@alive`` key its *leaving* token's (``leaving_key``)."""
+
+
+def leaving_key(fleet: str, role: str, name: str) -> str:
+    """Liveliness token a service declares as it stops normally, before its ``@alive`` one goes: its peers then
+    tell a clean leave from a loss (a killed process, a cut link), which no token deletion says by itself.
+    Under the ``@alive`` key, one chunk deeper: ``alive_all`` does not match it, and a peer's one subscriber on
+    ``alive_tree`` hears both in the order they were declared."""
+    return f"{alive_key(fleet, role, name)}/{LEAVING}"
+
+
+def alive_tree(fleet: str) -> str:
+    """Every liveliness token of a fleet, the leaving ones too."""
+    return f"{ROOT}/{fleet}/@alive/**"
+
+
 def health_key(fleet: str, role: str, name: str) -> str:
     """Queryable answering a service's health as JSON."""
     return f"{ROOT}/{fleet}/@health/{role}/{name}"

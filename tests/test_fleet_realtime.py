@@ -63,6 +63,12 @@ def test_realtime_fleet_of_four_converges(tmp_path: Path) -> None:
     assert set(summary["exit_codes"].values()) == {0}, summary["exit_codes"]
     # The robot simulator ending the run at its duration is not "lost".
     assert "lost" not in result.stderr, result.stderr
+    # Nor, in the services' final health, is a peer the launcher stopped at the end: the controller sees the
+    # planner leave (or is stopping itself by then), the robot-sim ends before either.
+    for service in ("controller", "robot-sim"):
+        peers = summary["services"][service]["peers"]
+        assert peers["lost"] == [], (service, peers)
+    assert set(summary["services"]["controller"]["peers"]["left"]) <= {"planner/planner"}
     assert len(summary["robots"]) == 4
     for robot_id, metrics in summary["robots"].items():
         # 10 s at 50 Hz: allow for a few periods lost in start-up and shutdown.

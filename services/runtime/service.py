@@ -21,7 +21,7 @@ import zenoh
 
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.settings import Clock
-from zentrack.schemas.topics import alive_all, alive_key, health_key
+from zentrack.schemas.topics import LEAVING, alive_all, alive_key, alive_tree, health_key, leaving_key
 from zentrack.services.runtime.counters import Counters
 from zentrack.services.runtime.perf_stats import cpu_seconds
 from zentrack.services.runtime.scheduling import Scheduling, default_scheduling, yield_to_control_loop
@@ -87,6 +87,11 @@ class Service:
         )
         self.keep(self.session.liveliness().declare_token(alive_key(self.fleet.name, self.role, self.name)))
 
+    def leave(self) -> None:
+        """Say that this service stops normally: its leaving token, declared before ``close`` removes the
+        ``@alive`` one, so that the peers watching it count it as left, not lost."""
+        self.keep(self.session.liveliness().declare_token(leaving_key(self.fleet.name, self.role, self.name)))
+
     def run(self) -> None:
         raise NotImplementedError
 
@@ -104,7 +109,10 @@ class PeerWatch:
 
     A service declares one for the roles it depends on (the controller watches
     the planner, the robot-sim the controllers), so a lost peer is said in its
-    log the moment Zenoh notices, not when the data it sent runs stale.
+    log the moment Zenoh notices, not when the data it sent runs stale. A peer
+    that stopped normally (its leaving token, ``topics.leaving_key``, came
+    before its ``@alive`` one went: ``Service.leave``) has *left*, not been
+    lost: the planner the launcher stops at the end of a run is not a fault.
     """
 
     def __init__(self, service: Service, roles: tuple[str, ...]) -> None:
@@ -112,33 +120,53 @@ class PeerWatch:
         self._lock = threading.Lock()
         self.alive: set[str] = set()
         self.lost: list[str] = []
+        self.left: list[str] = []
+        self._leaving: set[str] = set()
         self._service = service
-        service.keep(
-            service.session.liveliness().declare_subscriber(
-                alive_all(service.fleet.name, "*"), self._on_token, history=True
-            )
-        )
+        # One subscriber for both tokens: its samples come in the order the peer declared them (two
+        # subscribers' callbacks may run in either order), so a leaving token is always in before the loss.
+        service.keep(service.session.liveliness().declare_subscriber(
+            alive_tree(service.fleet.name), self._on_token, history=True
+        ))  # fmt: skip
 
     def _on_token(self, sample: zenoh.Sample) -> None:
-        role, name = str(sample.key_expr).split("/")[-2:]
+        chunks = str(sample.key_expr).split("/")
+        leaving = chunks[-1] == LEAVING
+        role, name = chunks[-3:-1] if leaving else chunks[-2:]
         if role not in self.roles:
             return
         who = f"{role}/{name}"
         with self._lock:
-            if sample.kind == zenoh.SampleKind.PUT:
-                if who in self.lost:
-                    self.lost.remove(who)
-                    log.warning("%s is back", who)
-                self.alive.add(who)
+            if leaving:
+                if sample.kind == zenoh.SampleKind.PUT:
+                    self._leaving.add(who)
+            elif sample.kind == zenoh.SampleKind.PUT:
+                self._back(who)
             else:
-                self.alive.discard(who)
-                if not self._service.stop.is_set():
-                    self.lost.append(who)
-                    log.warning("lost %s", who)
+                self._gone(who)
+
+    def _back(self, who: str) -> None:
+        if who in self.lost:
+            self.lost.remove(who)
+            log.warning("%s is back", who)
+        if who in self.left:
+            self.left.remove(who)
+        self._leaving.discard(who)
+        self.alive.add(who)
+
+    def _gone(self, who: str) -> None:
+        self.alive.discard(who)
+        if who in self._leaving:
+            self._leaving.discard(who)
+            self.left.append(who)
+            log.info("%s left", who)
+        elif not self._service.stop.is_set():
+            self.lost.append(who)
+            log.warning("lost %s", who)
 
     def snapshot(self) -> dict[str, list[str]]:
         with self._lock:
-            return {"alive": sorted(self.alive), "lost": list(self.lost)}
+            return {"alive": sorted(self.alive), "lost": list(self.lost), "left": list(self.left)}
 
 
 def alive_names(session: zenoh.Session, fleet: str, role: str, *, timeout: float = 1.0) -> set[str]:
@@ -242,6 +270,7 @@ def run_service(
             service.scheduled = yield_to_control_loop(asked, f"the {service.role}'s loop")
         try:
             _run_profiled(service)
+            service.leave()  # a normal stop (not an exception): its peers count it as left, not lost
         finally:
             log_final_health(service)
             service.close()
