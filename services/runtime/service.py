@@ -130,11 +130,11 @@ class PeerWatch:
         ))  # fmt: skip
 
     def _on_token(self, sample: zenoh.Sample) -> None:
-        chunks = str(sample.key_expr).split("/")
-        leaving = chunks[-1] == LEAVING
-        role, name = chunks[-3:-1] if leaving else chunks[-2:]
-        if role not in self.roles:
+        chunks = str(sample.key_expr).split("/")[3:]  # zentrack/<fleet>/@alive/<role>/<name>[/leaving]
+        leaving = chunks[2:] == [LEAVING]
+        if len(chunks) != 2 + leaving or chunks[0] not in self.roles:
             return
+        role, name = chunks[:2]
         who = f"{role}/{name}"
         with self._lock:
             if leaving:
