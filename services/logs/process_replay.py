@@ -34,8 +34,8 @@ What the check sees, and what it cannot:
   The planner sends a step's reference half a period before its odometry,
   well within the slack, so nearly every step is raced; only a step whose
   orders disagree (one within the tolerance, one not) is *ambiguous*: the
-  recording cannot say which the controller took. A reference brought to the odometry's stamp along its arc is one
-  posture up to the rounding of Unix-time stamps (2.4e-7 s), which moves a
+  recording cannot say which the controller took. A reference brought to
+  the odometry's stamp along its arc is one posture up to the rounding of Unix-time stamps (2.4e-7 s), which moves a
   command by about 1e-6, so the order mostly shows only where it decides
   braking or tracking; a change of the controller moves every order's
   command (default tolerance 1e-4). The check cannot see a pass of the loop
@@ -199,9 +199,9 @@ class _RobotReplay:
 
         Every order is tried: the step is *ambiguous* only when the orders that answer the odometry, as the
         recorded controller did, disagree (one within the tolerance and one not), the recording then not saying
-        which the controller took. A step that every order passes (the
-        usual case: the racing reference is brought to the odometry's stamp along its arc) is checked as well
-        as one that no reference raced."""
+        which the controller took. A step that every order passes (the usual case: the racing reference is
+        brought to the odometry's stamp along its arc), or that every order fails, is checked as well as one
+        that no reference raced."""
         recorded_order = sum(1 for t, _ in racing if t <= log_time)
         tried: list[tuple[float, int, ControllerLogic, _Outcome]] = []
         for m in [recorded_order, *(m for m in range(len(racing) + 1) if m != recorded_order)]:
