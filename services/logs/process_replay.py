@@ -35,9 +35,9 @@ What the check sees, and what it cannot:
   well within the slack, so nearly every step is raced; only a step whose
   orders disagree (one within the tolerance, one not) is *ambiguous*: the
   recording cannot say which the controller took. A reference brought to
-  the odometry's stamp along its arc is one posture up to the rounding of Unix-time stamps (2.4e-7 s), which moves a
-  command by about 1e-6, so the order mostly shows only where it decides
-  braking or tracking; a change of the controller moves every order's
+  the odometry's stamp along its arc is one posture up to the rounding of
+  Unix-time stamps (2.4e-7 s), which moves a command by about 1e-6, so the
+  order mostly shows only where it decides braking or tracking; a change of the controller moves every order's
   command (default tolerance 1e-4). The check cannot see a pass of the loop
   that took several messages at once other than as one of these orders, nor
   the controller's 50 ms cadence of expiry (it expires at each message).
