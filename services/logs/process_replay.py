@@ -26,21 +26,22 @@ What the check sees, and what it cannot:
 * Real time: a reference and the odometry of the same period race to the
   controller and to the recorder, and may reach them in different orders.
   The recording bounds the controller's order: a reference the recorder had
-  ``REORDER_SLACK_S`` before an odometry was at the controller before it, and
-  one the recorder got after the odometry's command was not. Every order in
-  between (which of the racing references came before the odometry) is
+  ``REORDER_SLACK_S`` before an odometry was at the controller before it,
+  and one the recorder got after the odometry's command was not. Every order
+  in between (which of the racing references came before the odometry) is
   tried on a ``fork`` of the logic; one within the tolerance (the recorded
   order first), else the closest, is kept and the replay goes on from it.
   The planner sends a step's reference half a period before its odometry,
   well within the slack, so nearly every step is raced; only a step whose
   orders disagree (one within the tolerance, one not) is *ambiguous*: the
-  recording cannot say which the controller took. A reference brought to
-  the odometry's stamp along its arc is one posture up to the rounding of
+  recording cannot say which the controller took. A reference brought to the
+  odometry's stamp along its arc is one posture up to the rounding of
   Unix-time stamps (2.4e-7 s), which moves a command by about 1e-6, so the
-  order mostly shows only where it decides braking or tracking; a change of the controller moves every order's
-  command (default tolerance 1e-4). The check cannot see a pass of the loop
-  that took several messages at once other than as one of these orders, nor
-  the controller's 50 ms cadence of expiry (it expires at each message).
+  order mostly shows only where it decides braking or tracking; a change of
+  the controller moves every order's command (default tolerance 1e-4). The
+  check cannot see a pass of the loop that took several messages at once
+  other than as one of these orders, nor the controller's 50 ms cadence of
+  expiry (it expires at each message).
 * A recorded command the replay never answered (it had no reference for the
   step) is counted (``no_reference``), not compared.
 """
