@@ -321,14 +321,16 @@ namespace = "/tb3"
 """Two simulated robots, an outside one and a ROS 2 one: the last two talk on their own keys."""
 
 
-def _recorded_errors(config: FleetConfig, own_keys: set[str]) -> dict[str, list[Any]]:
+def _recorded_errors(config: FleetConfig, own_keys: set[str], wire: Wire) -> dict[str, list[Any]]:
     """The errors channels of a recording, made by the recorder's write path, of a run where the robots in
-    ``own_keys`` talk on their own keys and the others come batched, as the services send them."""
+    ``own_keys`` send odometry on their own keys and the others batched, as the services send them: on a batched
+    wire the planner's batch holds every robot's reference, and those of ``own_keys`` go on their own keys too."""
     stream = io.BytesIO()
     recording = FleetRecording(stream, config, clock="real-time")
     messages = step_messages(config, 1, stamp=100.0)
     for kind in ("reference", "odom"):
-        batched = [m for m in messages[kind] if m.robot_id not in own_keys]  # type: ignore[attr-defined]
+        apart = own_keys if kind == "odom" or wire == "robot" else set()  # not in the batch
+        batched = [m for m in messages[kind] if m.robot_id not in apart]  # type: ignore[attr-defined]
         single = [m for m in messages[kind] if m.robot_id in own_keys]  # type: ignore[attr-defined]
         recording.write(wire_items(config.name, kind, batched, NOW, batched=True) if batched else [])
         recording.write(wire_items(config.name, kind, single, NOW + 100, batched=False))
@@ -360,7 +362,7 @@ def test_every_plotted_series_reads_a_recorded_channel(wire: Wire) -> None:
     the outside and the ROS 2 robot's on their own channels, the simulated robots' on the wire's."""
     config = decode_fleet(MIXED_FLEET, source="mixed fleet")
     own_keys = {r.id for r in config.robots if not r.simulated or wire == "robot"}
-    recorded = _recorded_errors(config, own_keys)
+    recorded = _recorded_errors(config, own_keys, wire)
     series = error_series(config, wire)
     assert len(series) == 2 * len(config.robots)
     for path in series:
