@@ -90,7 +90,10 @@ class Service:
     def leave(self) -> None:
         """Say that this service stops normally: its leaving token, declared before ``close`` removes the
         ``@alive`` one, so that the peers watching it count it as left, not lost."""
-        self.keep(self.session.liveliness().declare_token(leaving_key(self.fleet.name, self.role, self.name)))
+        try:
+            self.keep(self.session.liveliness().declare_token(leaving_key(self.fleet.name, self.role, self.name)))
+        except Exception as exc:  # a session already gone: its peers see a loss, as they would have anyway
+            log.debug("leaving token failed: %s", exc)
 
     def run(self) -> None:
         raise NotImplementedError
@@ -268,10 +271,13 @@ def run_service(
         if service.observer:
             asked = service.scheduling or default_scheduling(service.clock)
             service.scheduled = yield_to_control_loop(asked, f"the {service.role}'s loop")
+        stopped_normally = False
         try:
             _run_profiled(service)
-            service.leave()  # a normal stop (not an exception): its peers count it as left, not lost
+            stopped_normally = True
         finally:
-            log_final_health(service)
+            log_final_health(service)  # first: whatever happens next, the launcher reads it
+            if stopped_normally:
+                service.leave()
             service.close()
     return 0
