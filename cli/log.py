@@ -259,7 +259,8 @@ def check(
                 typer.echo(
                     f"{result.ambiguous} of {result.steps} steps ambiguous: a reference raced the odometry to the "
                     "controller, and the orders it could have come in give commands within and over the tolerance "
-                    "(the recording cannot say which the controller took); each was judged by the closest"
+                    "(the recording cannot say which the controller took); each was judged by one within it, "
+                    "the recorded order if it was"
                 )
         if not result.passed:
             if result.steps == 0:
