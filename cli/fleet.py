@@ -328,7 +328,11 @@ def launch(
             for s, handler in previous.items():
                 signal.signal(s, handler)
 
-        rows = print_run_metrics(fleet, result, clock.value, table=table.value)
+        rows = [(rid, m) for rid, m in result.metrics.items() if m is not None]
+        if rows or not result.failures:
+            # A run that a failure ended before any control step (e.g. a ros2-adapter that could not reach the
+            # robots' router) has no metrics: an empty table would only hide the error printed below.
+            print_run_metrics(fleet, result, clock.value, table=table.value)
         if trace_dir is not None:
             origin = 0.0 if clock is ClockChoice.lockstep else run.epoch
             assert run.monitor is not None

@@ -42,13 +42,16 @@ from fleet_helpers import (
 from log_helpers import ENCODE, Item, assert_valid_mcap, step_messages, wire_items
 from mcap.reader import make_reader
 from support import approx_metrics, loopback_options, wait_for
+from typer.testing import CliRunner
 
+from zentrack.cli.main import app
 from zentrack.schemas.fleet import FleetConfig, generated_fleet
 from zentrack.schemas.messages import Odometry, ReferencePosture
 from zentrack.schemas.settings import ServiceSettings
 from zentrack.schemas.topics import ODOMETRY, REFERENCE, parse_batch_key, parse_key
 from zentrack.services.controller.logic import ControllerLogic
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
+from zentrack.services.logs.errors import LogError
 from zentrack.services.logs.layout import METADATA_RECORDING
 from zentrack.services.logs.process_replay import DEFAULT_TOLERANCE, process_replay
 from zentrack.services.logs.reader import McapLog
@@ -264,6 +267,11 @@ def test_real_time_run_checks_and_reports_like_the_launcher(tmp_path: Path, wire
     result = json.loads(check.stdout)
     assert result["tolerance"] == 1e-4 and result["max_difference"] < 1e-5
     assert result["steps"] > 3 * 100
+    # The planner sends each step's reference half a period before its odometry: nearly every step is raced,
+    # and checked all the same; ambiguous only where the possible orders disagree (none, or a few, in a run).
+    robots = result["robots"].values()
+    assert sum(r["raced"] for r in robots) > result["steps"] // 2, result["robots"]
+    assert result["ambiguous"] == sum(r["ambiguous"] for r in robots) <= result["steps"] // 100, result["robots"]
     changed = run_cli("log", "check", str(recording), "--ce", "0.505", "--json", timeout=45)
     assert changed.returncode == 1, changed.stdout + changed.stderr
     assert json.loads(changed.stdout)["max_difference"] > 1e-3
@@ -339,6 +347,9 @@ def test_log_check_judges_a_run_with_its_recorded_reference_timeout(tmp_path: Pa
     # Steps 60-64 (and 59, 0.2 s after step 49 up to the rounding of the stamps): the newest
     # reference, step 49's, more than 0.2 s older than the odometry.
     assert all(5 <= r.braked <= 6 and r.no_reference == 0 for r in result.robots.values()), result.robots
+    # Step 65, the gap's end, is the one the recording cannot settle: braking (the recorded order) and
+    # tracking (the controller's) are both possible, and they differ.
+    assert all(r.ambiguous == 1 for r in result.robots.values()), result.robots
     old = msgspec.structs.replace(recorded, services=ServiceSettings(reference_timeout=0.5))
     judged_old = process_replay(streams, old, clock="real-time", tolerance=DEFAULT_TOLERANCE["real-time"])
     assert not judged_old.passed and judged_old.max_diff > 1e-3
@@ -348,6 +359,24 @@ def test_log_check_judges_a_run_with_its_recorded_reference_timeout(tmp_path: Pa
     cli = json.loads(check.stdout)
     assert cli["passed"] and cli["steps"] == 2 * 120 and all(r["braked"] >= 5 for r in cli["robots"].values())
 
+
+
+@pytest.mark.timeout(60)
+def test_a_raced_step_is_ambiguous_only_where_its_possible_orders_disagree(tmp_path: Path) -> None:
+    """The recorder gets every reference 1 ms after its odometry (the controller had it before): each step is
+    raced. With no gap every order gives the recorded command (within the tolerance): no step is ambiguous.
+    Only the end of a gap, braking in one order and tracking in the other, is."""
+    fleet = msgspec.structs.replace(generated_fleet(robots=2, path="mixed", name="race"),
+                                    services=ServiceSettings(reference_timeout=0.2))  # fmt: skip
+    for gap, ambiguous in ((range(0), 0), (range(50, 65), 1)):
+        recording = tmp_path / f"race-{len(gap)}.mcap"
+        _gap_recording(recording, fleet, steps=120, gap=gap)
+        with McapLog(recording) as log:
+            streams = read_streams(log)
+        result = process_replay(streams, fleet, clock="real-time", tolerance=DEFAULT_TOLERANCE["real-time"])
+        assert result.passed and result.steps == 2 * 120, result.robots
+        assert all(r.raced >= 120 - len(gap) for r in result.robots.values()), result.robots  # all but the gap
+        assert result.ambiguous == 2 * ambiguous and all(r.ambiguous == ambiguous for r in result.robots.values())
 
 # -- durability ----------------------------------------------------------------------
 
@@ -547,7 +576,7 @@ def test_recover_makes_a_valid_file_from_any_cut(tmp_path: Path) -> None:
         broken, fixed = tmp_path / "broken.mcap", tmp_path / "fixed.mcap"
         broken.write_bytes(data[:cut])
         if cut < 8:
-            with pytest.raises(Exception, match="not an MCAP file"):
+            with pytest.raises(LogError, match="is empty" if cut == 0 else "the start of MCAP's magic"):
                 recover(broken, fixed)
             continue
         result = recover(broken, fixed)
@@ -583,3 +612,40 @@ def test_recover_refuses_what_is_not_mcap(tmp_path: Path) -> None:
     assert result.returncode == 2 and "not an MCAP file" in result.stderr
     missing = run_cli("log", "info", str(tmp_path / "nothing.mcap"), timeout=30)
     assert missing.returncode == 2 and "cannot read" in missing.stderr
+
+
+def _log_command(command: str, file: Path, *options: str) -> tuple[int, str]:
+    result = CliRunner().invoke(app, ["log", command, str(file), *options], env={"COLUMNS": "200", "NO_COLOR": "1"})
+    assert result.exception is None or isinstance(result.exception, SystemExit), result.exception
+    return result.exit_code, " ".join(result.stderr.split())  # joined, in case a long line is wrapped
+
+
+@pytest.mark.timeout(60)
+def test_a_file_that_is_not_a_whole_recording_is_named_for_what_it_is(tmp_path: Path) -> None:
+    """Empty, not MCAP, or an MCAP file cut short: each said so, and only the last sent to ``log recover``."""
+    whole = tmp_path / "whole.mcap"
+    _synthetic_recording(whole, generated_fleet(robots=2, path="line", name="cut"), steps=10, span_s=0.1,
+                         chunk_size=4096)  # fmt: skip
+    files = {"empty": tmp_path / "empty.mcap", "toml": tmp_path / "fleet.toml", "cut": tmp_path / "cut.mcap"}
+    files["empty"].write_bytes(b"")
+    files["toml"].write_text('name = "demo"\n[[robots]]\nid = "r0"\n')
+    files["cut"].write_bytes(whole.read_bytes()[: whole.stat().st_size // 2])
+    expected = {
+        "empty": f"{files['empty']} is empty (0 bytes), not an MCAP recording",
+        "toml": f"{files['toml']} is not an MCAP file: it starts with b'name = \"demo\"\\n[[', not MCAP's magic",
+        "cut": f"{files['cut']} is an MCAP file cut short: MCAP's magic at its start, but no footer and summary",
+    }
+    readers = {"info": [], "check": [], "report": ["-o", str(tmp_path / "report")], "replay": []}
+    for name, file in files.items():
+        for command, options in readers.items():
+            code, stderr = _log_command(command, file, *options)
+            assert code == 2 and expected[name] in stderr, (name, command, stderr)
+            assert ("zentrack log recover" in stderr) == (name == "cut"), (name, command, stderr)
+            assert "()" not in stderr and "invalid magic" not in stderr
+    for name in ("empty", "toml"):
+        result = CliRunner().invoke(app, ["log", "recover", str(files[name]), "-o", str(tmp_path / "fixed.mcap")])
+        assert result.exit_code == 2 and expected[name] in " ".join(result.stderr.split()), result.stderr
+        assert not (tmp_path / "fixed.mcap").exists()
+    recovered = CliRunner().invoke(app, ["log", "recover", str(files["cut"]), "-o", str(tmp_path / "fixed.mcap")])
+    assert recovered.exit_code == 0, recovered.output
+    assert _log_command("info", tmp_path / "fixed.mcap")[0] == 0
