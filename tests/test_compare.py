@@ -172,6 +172,7 @@ def test_gain_search_ranks_its_candidates() -> None:
     assert set(ranked[0].gains) == {"k_x", "k_y", "k_theta"}
 
 
+@pytest.mark.system  # takes seconds: the fast tier stays under a minute
 def test_compare_command_writes_json_and_figures(tmp_path: Path) -> None:
     out, plots = tmp_path / "rows.json", tmp_path / "plots"
     result = CliRunner().invoke(
@@ -224,6 +225,7 @@ def test_bad_options_exit_2_with_a_message(args: list[str], message: str) -> Non
     assert message in result.output
 
 
+@pytest.mark.system  # takes seconds: the fast tier stays under a minute
 def test_the_routes_set_runs_every_controller_on_ramped_routes() -> None:
     """The routes set (core.route): the Xu-Yang law keeps the box and lands on every route; all four run."""
     (routes,) = evaluation_sets(["routes"], robots=1, seed=2026)

@@ -149,6 +149,7 @@ def test_forward_only_at_the_speed_that_rounded_below_zero() -> None:
     assert np.all(v_c + a * dt >= 0.0)
 
 
+@pytest.mark.system  # takes seconds: the fast tier stays under a minute
 @pytest.mark.parametrize("allow_reverse", [False, True])
 def test_far_ahead_inside_a_circle_lands_only_without_reversing(allow_reverse: bool) -> None:
     """A robot 5 m ahead of and 5 m inside a circle (ω_t = 0.1), facing backwards from rest.
@@ -197,6 +198,7 @@ def random_fleet(seed: int, n: int) -> list[RobotSpec]:
     return specs
 
 
+@pytest.mark.system  # takes seconds: the fast tier stays under a minute
 @pytest.mark.parametrize(("seed", "dt"), [(0, 0.02), (1, 0.05), (2, 0.013)])
 def test_vectorised_run_equals_single_runs(seed: int, dt: float) -> None:
     specs = random_fleet(seed, 9)

@@ -364,11 +364,17 @@ def quoted_paper_rows(page: Path) -> dict[str, tuple[str, str]]:
     return rows
 
 
-@pytest.mark.parametrize("page", ["README.md", "docs/controller.md"])
-def test_the_paper_table_is_what_simulate_prints(page: str) -> None:
+@pytest.fixture(scope="module")
+def paper_cases() -> dict[str, dict[str, float]]:
     result = CliRunner().invoke(app, ["simulate", "--scenario", "paper", "--json"], env={"COLUMNS": "200"})
     assert result.exit_code == 0, result.output
-    cases = json.loads(result.stdout)["cases"]
+    cases: dict[str, dict[str, float]] = json.loads(result.stdout)["cases"]
+    return cases
+
+
+@pytest.mark.parametrize("page", ["README.md", "docs/controller.md"])
+def test_the_paper_table_is_what_simulate_prints(page: str, paper_cases: dict[str, dict[str, float]]) -> None:
+    cases = paper_cases
     quoted = quoted_paper_rows(REPO / page)
     assert set(quoted) == set(PAPER_CASES.values()), quoted
     for case, (settle, error) in quoted.items():

@@ -98,6 +98,7 @@ def retained_after(steps: int) -> tuple[int, int, int]:
             monitor.close()
 
 
+@pytest.mark.system  # takes seconds: the fast tier stays under a minute
 def test_the_monitor_memory_does_not_grow_with_the_run() -> None:
     """100 steps and 1000 steps of 20 robots: the same arrays, the same memory kept, the same peak."""
     short, long = retained_after(100), retained_after(1000)

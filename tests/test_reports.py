@@ -91,6 +91,7 @@ def _gfm_tables(markdown: str) -> list[list[int]]:
     return tables
 
 
+@pytest.mark.system  # takes seconds: the fast tier stays under a minute
 def test_log_report_says_not_settled_and_rounds_the_settle_time(recording: Path, tmp_path: Path) -> None:
     result = _report(recording, tmp_path)
     assert "3.58" in _row(result.stdout, "r0") and "not settled" not in _row(result.stdout, "r0")
@@ -103,6 +104,7 @@ def test_log_report_says_not_settled_and_rounds_the_settle_time(recording: Path,
     assert "| r1 | not settled |" in (tmp_path / "metrics.md").read_text()
 
 
+@pytest.mark.system  # takes seconds: the fast tier stays under a minute
 def test_log_report_metrics_md_is_a_gfm_table(recording: Path, tmp_path: Path) -> None:
     """The headings max|a|, max|β|, max|ω| have their pipes escaped: one cell each, every row as wide."""
     _report(recording, tmp_path)
@@ -112,6 +114,7 @@ def test_log_report_metrics_md_is_a_gfm_table(recording: Path, tmp_path: Path) -
     assert r"max\|a\|" in markdown
 
 
+@pytest.mark.system  # takes seconds: the fast tier stays under a minute
 def test_log_report_titles_count_what_they_show(recording: Path, tmp_path: Path) -> None:
     result = _report(recording, tmp_path)
     assert "fleet 'fleet': 2 of 3 robots, from run.mcap" in result.stdout  # r2 has no row

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -233,6 +234,7 @@ def test_slow_odometry_is_sent_every_period_with_a_new_seq() -> None:
     assert stamps == [WALL0] * 5 + [WALL0 + 5 * DT] * 5
 
 
+@pytest.mark.system  # takes seconds: the fast tier stays under a minute
 @settings(max_examples=100, deadline=None)
 @given(
     st.lists(st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.booleans(), st.booleans()), min_size=1, max_size=150),

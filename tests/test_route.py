@@ -135,6 +135,7 @@ def track(segments: Segments, duration: float) -> tuple[np.ndarray, np.ndarray]:
     return t, errors
 
 
+@pytest.mark.system  # takes seconds: the fast tier stays under a minute
 def test_ramped_joins_are_what_keeps_a_route_tracked() -> None:
     """The figures of core.route and docs/controller.md: the same route with its steps and with its ramps."""
     spec = route_fleet().robots[0]
