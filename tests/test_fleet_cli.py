@@ -175,8 +175,10 @@ def test_in_real_time_the_observers_loops_yield_to_the_control_loop(
     The observers are stopped after the others have exited: the recording holds every odometry and
     command the services sent, the last ones included."""
     log_dir = tmp_path / "logs"
+    # The default start delay (3 s): six Python services starting at once on 2 cores can take more than 1 s,
+    # and a robot-sim that starts past the epoch plus the run's 1.5 s has no step left to run.
     result = run_cli(
-        "fleet", "launch", "--robots", "4", "--duration", "1.5", "--start-delay", "1", "--log-dir", str(log_dir),
+        "fleet", "launch", "--robots", "4", "--duration", "1.5", "--log-dir", str(log_dir),
         "--record", str(tmp_path / "run.mcap"), "--foxglove", "127.0.0.1:0", *flags, timeout=75,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
