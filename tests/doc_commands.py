@@ -202,7 +202,7 @@ HOW: dict[tuple[str, str], How] = {
     ("docs/logs.md", "zentrack fleet launch docs/examples/fleet.toml --clock lockstep --record run.mcap"): How(
         run="zentrack fleet launch docs/examples/fleet.toml --clock lockstep --record run.mcap --duration 5",
         files=("run.mcap",)),
-    ("docs/logs.md", "zentrack log info run.mcap"): How(expect=(r"fleet yard \(lockstep\)", r"OdometryColumns")),
+    ("docs/logs.md", "zentrack log info run.mcap"): How(expect=(r"fleet 'yard' \(lockstep\)", r"OdometryColumns")),
     ("docs/logs.md", "zentrack log report run.mcap --out report/"): How(
         files=("report/metrics.md", "report/metrics.json")),
     ("docs/logs.md", "zentrack log check run.mcap --A 5"): How(exit_code=1),
