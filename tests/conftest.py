@@ -10,6 +10,7 @@ starts a process fails, so the fast tier cannot slowly fill with them.
 
 from __future__ import annotations
 
+import signal
 import subprocess
 from collections.abc import Iterator
 from typing import Any
@@ -27,6 +28,12 @@ class _ProcessInAFastTest(subprocess.Popen[Any]):
 
 
 def pytest_configure(config: pytest.Config) -> None:
+    # A suite started in a shell's background (`pytest &`, a script's `( ... ) &`) ignores SIGINT, and every
+    # process it starts inherits that: a service, a launcher or a start.sh that a test stops with SIGINT would
+    # never stop (bash cannot even trap a signal ignored at its start). A handler, unlike SIG_IGN, is reset to
+    # the default at exec, so the processes the tests start get SIGINT as a terminal would give it.
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     # matplotlib builds its font cache on the first import of its font manager, and the
     # build runs `fc-list`: on a machine whose cache is empty (a fresh CI machine, a new
     # matplotlib release) the first fast test to draw a figure would trip the guard below.

@@ -209,8 +209,9 @@ HOW: dict[tuple[str, str], How] = {
     ("docs/logs.md", "zentrack log replay run.mcap --speed 2 --connect tcp/127.0.0.1:7447"): How(
         run="zentrack log replay run.mcap --speed 2 --connect tcp/127.0.0.1:{port}", expect=(r"replayed \d+ of \d+",)),
     ("docs/logs.md", "zentrack log recover cut.mcap -o fixed.mcap"): How(
-        # A recording cut short: the first 60 kB of the one above, as a kill -9 leaves it.
-        run="head -c 60000 run.mcap > cut.mcap && zentrack log recover cut.mcap -o fixed.mcap",
+        # A recording cut short, as a kill -9 leaves it: the one above without its last 200 bytes (its footer
+        # and the end of its summary), so that every chunk is whole however the recorder cut them.
+        run="head -c -200 run.mcap > cut.mcap && zentrack log recover cut.mcap -o fixed.mcap",
         files=("fixed.mcap",)),
     ("docs/logs.md", "zentrack recorder --out yard.mcap --fleet docs/examples/fleet.toml --clock real-time --connect "
                      "tcp/10.0.0.1:7447"): How(

@@ -112,6 +112,13 @@ def started_pids(start_sh: Proc) -> dict[str, int]:
     return {name: int(pid) for name, pid in re.findall(r"^started (\S+) \(pid (\d+)\)$", start_sh.stdout(), re.M)}
 
 
+def _cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")
+    except OSError:
+        return b""
+
+
 def alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -203,6 +210,12 @@ def run_hosts(in_a: list[str], in_b: list[str], out: Path, logs: Path, security:
     finally:
         for proc in [*([intruder] if intruder else []), *hosts.values()]:
             proc.stop(grace=20)
+        # A start.sh that had to be killed cannot stop its services (they are not of its process group):
+        # stop each one it said it started, by its pid, so that a failed run leaves nothing running.
+        for proc in hosts.values():
+            for name, pid in started_pids(proc).items():
+                if alive(pid) and f"zentrack {name}".encode() in _cmdline(pid):  # still that service, not a reused pid
+                    os.kill(pid, signal.SIGKILL)
 
 
 def wait_log(path: Path, text: str, epoch: float) -> None:

@@ -112,10 +112,6 @@ class _BlockRun:
         # `. .venv/bin/activate`: the venv's bin (this interpreter's) comes first on PATH.
         self.env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{self.env.get('PATH', '')}"
         self.count = 0
-        if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
-            # A suite started in a shell's background ignores SIGINT, and every child would inherit that and
-            # never stop on the SIGINT the block ends with (a handler, unlike SIG_IGN, is reset at exec).
-            signal.signal(signal.SIGINT, signal.default_int_handler)
 
     def text(self, template: str) -> str:
         return re.sub(r"\{(port\d*)\}", lambda m: self.ports[m.group(1)], template)
