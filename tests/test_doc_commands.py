@@ -107,7 +107,7 @@ class _BlockRun:
         self.block, self.folder = block, folder
         self.ports = _Ports()
         self.background: list[tuple[str, subprocess.Popen[bytes], Path]] = []
-        self.until_stopped: list[tuple[str, subprocess.Popen[bytes], Path]] = []
+        self.until_stopped: list[tuple[str, subprocess.Popen[bytes], Path, How]] = []
         self.env = dict(child_env())
         # `. .venv/bin/activate`: the venv's bin (this interpreter's) comes first on PATH.
         self.env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{self.env.get('PATH', '')}"
@@ -152,7 +152,7 @@ class _BlockRun:
             return
         popen, log = self.start(shell, cwd=cwd)
         if entry.until_stopped:
-            self.until_stopped.append((where, popen, log))
+            self.until_stopped.append((where, popen, log, entry))
             return
         try:
             code = popen.wait(timeout=entry.timeout)
@@ -184,18 +184,16 @@ class _BlockRun:
                 except subprocess.TimeoutExpired:
                     raise AssertionError(f"{where} still running after 120 s:\n{log.read_text()}") from None
                 assert code == 0, f"{where} exited {code}:\n{log.read_text()}"
-            for where, popen, log in self.until_stopped:
+            for where, popen, log, entry in self.until_stopped:
                 assert popen.poll() is None, f"{where} ended before it was stopped:\n{log.read_text()}"
                 signal_group(popen, signal.SIGINT)
                 try:
                     code = popen.wait(timeout=20.0)
                 except subprocess.TimeoutExpired:
                     raise AssertionError(f"{where} did not stop within 20 s of SIGINT:\n{log.read_text()}") from None
-                entry = next(h for c in self.block.commands if (h := how(c)).until_stopped and self.text(
-                    h.run or c.text) == where.split(": ", 1)[1])  # fmt: skip
                 self.check(where, entry, code, log, stopped=True)
         finally:
-            for _, popen, _ in (*self.background, *self.until_stopped):
+            for popen in [p for _, p, _ in self.background] + [p for _, p, _, _ in self.until_stopped]:
                 kill_group(popen)
 
 
