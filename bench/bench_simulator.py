@@ -50,8 +50,9 @@ import numpy as np  # noqa: E402
 
 from zentrack.schemas.config import ControllerParams, RobotLimits, RobotSpec  # noqa: E402
 from zentrack.schemas.fleet import generated_fleet  # noqa: E402
-from zentrack.services.core.control import ControlInputs, TrackingController  # noqa: E402
+from zentrack.services.core.control import ControlInputs  # noqa: E402
 from zentrack.services.core.landing_curve import SINGULAR_FLOOR  # noqa: E402
+from zentrack.services.core.laws.xu_yang import TrackingController  # noqa: E402
 from zentrack.services.core.reference_path import ReferencePaths, posture_at  # noqa: E402
 from zentrack.services.core.robot_model import robot_step  # noqa: E402
 from zentrack.services.core.simulation import (  # noqa: E402

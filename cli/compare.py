@@ -25,7 +25,6 @@ from zentrack.cli.tables import NOT_SETTLED, plural
 from zentrack.schemas.config import ControllerParams
 from zentrack.schemas.fleet import load_fleet
 from zentrack.services.core.baselines.comparison import SetRun, compare, total_steps
-from zentrack.services.core.baselines.law import AccelBox
 from zentrack.services.core.baselines.scenarios import (
     EVALUATION_SEED,
     SET_NAMES,
@@ -37,6 +36,7 @@ from zentrack.services.core.baselines.scenarios import (
 )
 from zentrack.services.core.baselines.summary import ComparisonRow
 from zentrack.services.core.baselines.tuning import SEARCH_SPACES, tune
+from zentrack.services.core.laws.law import AccelBox
 from zentrack.services.core.simulation import step_count
 
 COLUMNS: tuple[tuple[str, str], ...] = (

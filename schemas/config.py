@@ -32,8 +32,19 @@ def _require_positive(owner: str, **values: float) -> None:
             raise ConfigError(f"{owner}.{name} must be > 0, got {value!r}")
 
 
+LawName = Literal["xu-yang", "kanayama", "pure-pursuit", "backstepping"]
+"""The tracking laws the controller runs (``core.laws``, docs/controller.md): Xu & Yang's, and the three
+baselines of ``zentrack compare`` with the gains of ``core.laws.gains``."""
+LAW_NAMES: tuple[LawName, ...] = ("xu-yang", "kanayama", "pure-pursuit", "backstepping")
+
+
 class ControllerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
-    """Parameters of the Xu-Yang tracking controller.
+    """Parameters of the tracking controller: the law it runs and the Xu-Yang law's own.
+
+    ``law`` (default ``"xu-yang"``) picks the tracking law (``core.laws``); the
+    baselines take their gains from ``core.laws.gains`` and the box (a_max,
+    β_max) and period dt from here; A, B, D, c_e, omega_p_max and
+    allow_reverse are the Xu-Yang law's alone.
 
     A, B, D are the shunting model's passive decay rate, upper bound and lower
     bound (eq. 14; the paper uses A = 1, B = D = 1). D here is *not* the wheel
@@ -59,6 +70,7 @@ class ControllerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True, 
     dt: float = 0.02
     omega_p_max: float = 1.0
     allow_reverse: bool = False
+    law: LawName = "xu-yang"
 
     def __post_init__(self) -> None:
         _check_controller("controller", msgspec.structs.asdict(self))
@@ -68,8 +80,12 @@ def _check_controller(owner: str, values: dict[str, object]) -> None:
     """The rules of ``ControllerParams`` for the fields in ``values`` (all of them, or a robot's overrides)."""
     if "allow_reverse" in values and not isinstance(values["allow_reverse"], bool):
         raise ConfigError(f"{owner}.allow_reverse must be true or false, got {values['allow_reverse']!r}")
+    if "law" in values and values["law"] not in LAW_NAMES:  # decoding checks the Literal; Python does not
+        raise ConfigError(f"{owner}.law must be one of {', '.join(LAW_NAMES)}, got {values['law']!r}")
     # _require_finite checks each value's type before any comparison: the cast only names what it checks.
-    numbers = cast(dict[str, float], {name: value for name, value in values.items() if name != "allow_reverse"})
+    numbers = cast(
+        dict[str, float], {name: value for name, value in values.items() if name not in ("allow_reverse", "law")}
+    )
     _require_positive(owner, **numbers)
     dt = numbers.get("dt")
     if dt is not None and dt > 1.0:
@@ -93,6 +109,7 @@ class ControllerOverrides(msgspec.Struct, frozen=True, forbid_unknown_fields=Tru
     dt: float | None = None
     omega_p_max: float | None = None
     allow_reverse: bool | None = None
+    law: LawName | None = None
 
     def __post_init__(self) -> None:
         if self.dt is not None:

@@ -12,21 +12,22 @@ from typer.testing import CliRunner
 from zentrack.cli.main import app
 from zentrack.schemas.config import ControllerParams, RobotSpec
 from zentrack.schemas.fleet import default_fleet, encode_fleet
-from zentrack.services.core.baselines.backstepping import BacksteppingGains, backstepping_accel
-from zentrack.services.core.baselines.closed_loop import run_law
 from zentrack.services.core.baselines.comparison import CONTROLLERS, compare
-from zentrack.services.core.baselines.kanayama import KanayamaGains, kanayama_velocity
-from zentrack.services.core.baselines.law import AccelBox, rate_limit, robot_frame_error
-from zentrack.services.core.baselines.pure_pursuit import (
+from zentrack.services.core.baselines.results import run_law
+from zentrack.services.core.baselines.scenarios import evaluation_sets, paper_sets, random_set, training_set
+from zentrack.services.core.baselines.summary import EXTRA_KEYS, JSON_KEYS, summarise
+from zentrack.services.core.baselines.tuning import tune
+from zentrack.services.core.laws.backstepping import BacksteppingGains, backstepping_accel
+from zentrack.services.core.laws.kanayama import KanayamaGains, kanayama_velocity
+from zentrack.services.core.laws.law import AccelBox, rate_limit, robot_frame_error
+from zentrack.services.core.laws.pure_pursuit import (
     PurePursuitGains,
     closest_time,
     pure_pursuit_velocity,
     velocity_smoother,
 )
-from zentrack.services.core.baselines.scenarios import evaluation_sets, paper_sets, random_set, training_set
-from zentrack.services.core.baselines.summary import EXTRA_KEYS, JSON_KEYS, summarise
-from zentrack.services.core.baselines.tuning import tune
-from zentrack.services.core.baselines.xu_yang import XuYang
+from zentrack.services.core.laws.xu_yang import XuYang
+from zentrack.services.core.paths import RobotPaths
 from zentrack.services.core.reference_path import ReferenceArrays, ReferencePaths, posture_at
 from zentrack.services.core.robot_model import RobotState
 from zentrack.services.core.simulation import initial_state, simulate_trace, step_count
@@ -155,9 +156,7 @@ def test_the_xu_yang_run_is_the_simulator() -> None:
     specs = list(random_set("random", 6, 3, tight=False).specs)
     params = ControllerParams()
     steps = 300
-    run = run_law(
-        XuYang(params), ReferencePaths.from_specs(specs), initial_state(specs), BOX, dt=DT, steps=steps, record=True
-    )
+    run = run_law(XuYang(params), RobotPaths(specs), initial_state(specs), BOX, dt=DT, steps=steps, record=True)
     trace = simulate_trace(specs, params, duration=steps * DT)
     assert run.recorded is not None
     for ours, theirs in (("x", trace.x), ("e_y", trace.e_y), ("a", trace.a), ("beta", trace.beta)):
@@ -241,7 +240,7 @@ def test_a_robot_that_did_not_settle_has_no_settle_time_in_the_row() -> None:
     """The paper's line (settled at 3.58 s) and a robot still landing at 6 s: the settle median is the
     settled robot's alone, the worst is None ("not settled"), and ``settled`` counts one robot."""
     specs = [RobotSpec(id="line", path="line"), RobotSpec(id="far", path="line", y0=20.0, ey0=6.0, etheta0=2.5, v0=0.0)]
-    paths, start = ReferencePaths.from_specs(specs), initial_state(specs)
+    paths, start = RobotPaths(specs), initial_state(specs)
     for seconds, want in ((6.0, (1, 1, 3.58, None)), (2.0, (0, 0, None, None))):
         run = run_law(XuYang(ControllerParams()), paths, start, BOX, dt=DT, steps=step_count(seconds, DT))
         row = summarise("xu-yang", "two", run.results, hold_s=1.0)

@@ -21,7 +21,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from zentrack.schemas.config import ControllerParams, RobotSpec
-from zentrack.services.core.control import ControlInputs, TrackingController, forward_only
+from zentrack.services.core.control import ControlInputs, forward_only
+from zentrack.services.core.laws.xu_yang import TrackingController
 from zentrack.services.core.simulation import Trace, simulate_trace
 
 PI = math.pi

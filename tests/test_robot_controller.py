@@ -89,7 +89,7 @@ def test_overrides_every_field_of_controller_params_but_dt() -> None:
     fields = set(ControllerParams.__struct_fields__)
     assert set(ControllerOverrides.__struct_fields__) == fields
     values: dict[str, object] = {"A": 2.0, "B": 0.5, "D": 0.7, "c_e": 0.3, "a_max": 0.6, "beta_max": 1.5}
-    values |= {"omega_p_max": 0.4, "allow_reverse": True}
+    values |= {"omega_p_max": 0.4, "allow_reverse": True, "law": "kanayama"}
     assert set(values) == fields - {"dt"}
     merged = ControllerOverrides(**values).apply(ControllerParams())  # type: ignore[arg-type]
     assert msgspec.structs.asdict(merged) == {**values, "dt": ControllerParams().dt}
@@ -241,7 +241,8 @@ def test_grouped_controller_equals_one_controller_per_robot_over_steps_joins_and
             if k == 5:
                 assert forked[s.id] == want, s.id  # the fork had the same state
     assert fork is not None and fork.laws[1] is not logic.laws[1]
-    assert fork.laws[1].params is logic.laws[1].params  # frozen parameters are shared, activities are not
+    assert fork.laws[1].law is logic.laws[1].law  # the law (frozen parameters) is shared, its state is not
+    assert not any(np.shares_memory(a, b) for a, b in zip(fork.laws[1].memory, logic.laws[1].memory, strict=True))
 
 
 def test_process_replay_params_replace_the_fleet_controller_under_the_overrides() -> None:

@@ -14,7 +14,8 @@ from zentrack.cli.main import app
 from zentrack.schemas.config import ControllerParams, RobotLimits, RobotSpec
 from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import FleetConfig, decode_fleet, encode_fleet, load_fleet
-from zentrack.services.core.control import ControlInputs, TrackingController
+from zentrack.services.core.control import ControlInputs
+from zentrack.services.core.laws.xu_yang import TrackingController
 from zentrack.services.core.paths import RobotPaths
 from zentrack.services.core.robot_model import robot_step
 from zentrack.services.core.route import RAMP_FRACTION, Segments, route_segments

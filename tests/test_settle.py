@@ -12,12 +12,11 @@ import numpy as np
 import pytest
 
 from zentrack.schemas.config import ControllerParams, RobotSpec
-from zentrack.services.core.baselines.closed_loop import run_law
-from zentrack.services.core.baselines.law import AccelBox
-from zentrack.services.core.baselines.xu_yang import XuYang
+from zentrack.services.core.baselines.results import run_law
+from zentrack.services.core.laws.law import AccelBox
+from zentrack.services.core.laws.xu_yang import XuYang
 from zentrack.services.core.metrics import TrackingMetrics, settle_time, settle_times, tracking_metrics
 from zentrack.services.core.paths import RobotPaths
-from zentrack.services.core.reference_path import ReferencePaths
 from zentrack.services.core.run_tally import MessageColumns, RunTally
 from zentrack.services.core.simulation import Trace, initial_state, simulate_trace
 
@@ -110,7 +109,7 @@ def test_the_tally_settles_as_the_offline_metrics(trace: Trace, epoch: float) ->
 def test_the_comparisons_closed_loop_settles_as_the_offline_metrics(trace: Trace) -> None:
     steps = trace.t.size
     run = run_law(
-        XuYang(ControllerParams()), ReferencePaths.from_specs(SPECS), initial_state(SPECS), AccelBox(0.3, 1.2),
+        XuYang(ControllerParams()), RobotPaths(SPECS), initial_state(SPECS), AccelBox(0.3, 1.2),
         dt=DT, steps=steps,
     )  # fmt: skip
     for i, spec in enumerate(SPECS):

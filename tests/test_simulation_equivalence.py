@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from zentrack.schemas.config import ControllerParams, RobotLimits, RobotSpec, WheelModel
-from zentrack.services.core.control import ControlInputs, TrackingController
+from zentrack.services.core.control import ControlInputs
+from zentrack.services.core.laws.xu_yang import TrackingController
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
 from zentrack.services.core.robot_model import robot_step
 from zentrack.services.core.simulation import initial_state, simulate_trace

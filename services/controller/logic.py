@@ -3,7 +3,7 @@
 It keeps each robot's newest reference and answers each odometry message with
 a command carrying the odometry's ``seq`` and ``stamp``. Everything that
 arrived since the last pass is computed in one vectorised call of the core
-control law (eqs. 2-19, ``core.control``), whatever the number of robots.
+tracking law (``core.laws``; by default Xu–Yang's, eqs. 2-19), whatever the number of robots.
 
 * Real time: the reference is brought to the odometry's stamp along its arc
   (``advance_reference``, eqs. 10-11), so a reference published a few
@@ -27,8 +27,9 @@ stop within its box (``core.braking``, eq. 6) instead of tracking.
 
 Per-robot parameters: a robot's ``[robots.controller]`` overrides fields of the
 fleet's ``[controller]`` (``FleetConfig.controller_for``). Robots are grouped
-by their effective parameters, one ``TrackingController`` per group, and each
-pass steps every group on its own rows; a fleet without overrides is one group,
+by their effective parameters, one ``FleetLaw`` per group (the tracking law
+``[controller] law`` names, ``core.laws``, and its state for the group's
+robots), and each pass steps every group on its own rows; a fleet without overrides is one group,
 stepped in one call as before. Braking uses each robot's own a_max and β_max.
 
 Robots join when their first odometry arrives and leave when none has arrived
@@ -65,9 +66,11 @@ from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
 from zentrack.services.controller.table import WIRE_CODES, RobotTable
 from zentrack.services.core.braking import braking_command
-from zentrack.services.core.control import ControlInputs, TrackingController
+from zentrack.services.core.laws.fleet_law import FleetLaw
+from zentrack.services.core.laws.named import box_of, tracking_law
 from zentrack.services.core.pairing import replaces, same_step, usable
 from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
+from zentrack.services.core.robot_model import RobotState
 from zentrack.services.runtime.columnar import Columns
 from zentrack.services.runtime.columns import PostureColumns, RowsOf, generations
 from zentrack.services.runtime.counters import Counters
@@ -181,7 +184,7 @@ class ControllerLogic:
             (group_of.setdefault(by_robot[rid], len(group_of)) for rid in self.ids), dtype=np.intp, count=len(self.ids)
         )
         self.group_params: list[ControllerParams] = list(group_of) or [self.params]
-        self.laws = [TrackingController(params) for params in self.group_params]
+        self.laws = [FleetLaw(tracking_law(p), box_of(p), p.dt) for p in self.group_params]
         # Each robot's own box for braking (eq. 6); scalars when all robots share one, the common case.
         self._a_max: float | np.ndarray = self.group_params[0].a_max
         self._beta_max: float | np.ndarray = self.group_params[0].beta_max
@@ -201,7 +204,7 @@ class ControllerLogic:
         alternative input on: process replay tries each order a recording leaves open."""
         other = copy.copy(self)
         other.table = self.table.copy()
-        other.laws = [copy.deepcopy(law, {id(law.params): law.params}) for law in self.laws]  # params are frozen
+        other.laws = [law.fork() for law in self.laws]
         other._law_rows = self._law_rows.copy()
         other._touched = self._touched.copy()
         return other
@@ -362,8 +365,8 @@ class ControllerLogic:
     # -- output --------------------------------------------------------------
 
     def compute(self, *, now: float) -> Answers:
-        """Commands for every robot whose odometry can be answered now: tracking (eqs. 2-19) where its
-        reference is usable, braking (eq. 6) where it is stale or missing too long."""
+        """Commands for every robot whose odometry can be answered now: tracking (eq. 2 and its law, in
+        the box of eq. 6: ``laws.law.step_law``) where its reference is usable, braking (eq. 6) where it is stale or missing too long."""
         t = self.table
         # Only a robot with unanswered odometry can be ready or braking, and its state changes
         # only when its odometry or reference arrives, or (real time) as its reference ages:
@@ -395,20 +398,24 @@ class ControllerLogic:
         reference = ReferenceArrays(t.r_x[ready], t.r_y[ready], t.r_theta[ready], t.r_v[ready], t.r_omega[ready])
         if self.clock != "lockstep":
             reference = advance_reference(reference, t.p_stamp[ready] - t.r_stamp[ready])
-        inputs = ControlInputs(*reference, t.p_x[ready], t.p_y[ready], t.p_theta[ready], t.p_v[ready], t.p_omega[ready])
+        state = RobotState(t.p_x[ready], t.p_y[ready], t.p_theta[ready], t.p_v[ready], t.p_omega[ready])
         if len(self.laws) == 1:
-            output = self.laws[0].step(inputs, rows=self._law_rows[ready])
+            output = self.laws[0].command(reference, state, rows=self._law_rows[ready])
             return answers + self._answer(ready, output.linear_accel, output.angular_accel)
-        return answers + self._answer(ready, *self._step_groups(ready, inputs))
+        return answers + self._answer(ready, *self._step_groups(ready, reference, state))
 
-    def _step_groups(self, ready: np.ndarray, inputs: ControlInputs) -> tuple[np.ndarray, np.ndarray]:
-        """(a_c, β_c) of the robots ``ready`` (eqs. 2-19), each group stepped with its own parameters."""
+    def _step_groups(
+        self, ready: np.ndarray, reference: ReferenceArrays, state: RobotState
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(a_c, β_c) of the robots ``ready`` (eq. 2 and the law), each group stepped with its own parameters."""
         linear, angular = np.empty(len(ready)), np.empty(len(ready))
         groups = self._group[ready]
         for group in np.unique(groups).tolist():
             mine = np.flatnonzero(groups == group)
-            output = self.laws[group].step(
-                ControlInputs(*(column[mine] for column in inputs)), rows=self._law_rows[ready[mine]]
+            output = self.laws[group].command(
+                ReferenceArrays(*(column[mine] for column in reference)),
+                RobotState(*(column[mine] for column in state)),
+                rows=self._law_rows[ready[mine]],
             )
             linear[mine] = output.linear_accel
             angular[mine] = output.angular_accel

@@ -3,8 +3,8 @@
 The controller keeps one piece of state per robot: the two shunting
 activities v_s1 (linear) and ω_s1 (steering) of eq. 14. Everything else is a
 function of the current error posture and velocities, so one step is a pure
-function ``control_step`` of (activities, inputs, parameters); the
-``TrackingController`` class only holds the activities of the robots it serves.
+function ``control_step`` of (activities, inputs, parameters); the robots'
+activities are held by their caller (``laws.fleet_law``, ``core.simulation``).
 
 Order of one control step k (a decision the paper leaves open):
 1. errors e(k) (eq. 2) and their rates ė(k) (eq. 3) from the postures and
@@ -181,61 +181,3 @@ def control_step_from_errors(
         omega_p=landing.omega_p,
     )
     return ShuntingActivities(v_s1, omega_s1), output
-
-
-class TrackingController:
-    """The controller of a set of robots: their activities, indexed by robot id.
-
-    Robots can be added and removed between steps; ``step`` takes the inputs in
-    the order of ``robot_ids``.
-    """
-
-    def __init__(self, params: ControllerParams, robot_ids: list[str] | None = None) -> None:
-        self.params = params
-        self._index: dict[str, int] = {}
-        self._activities = ShuntingActivities.zeros(0)
-        for robot_id in robot_ids or []:
-            self.add(robot_id)
-
-    @property
-    def robot_ids(self) -> list[str]:
-        return list(self._index)
-
-    def add(self, robot_id: str) -> None:
-        """Serve a new robot, starting from zero activity (the model at rest)."""
-        if robot_id in self._index:
-            return
-        self._index[robot_id] = len(self._index)
-        self._activities = ShuntingActivities(
-            np.append(self._activities.v_s1, 0.0), np.append(self._activities.omega_s1, 0.0)
-        )
-
-    def remove(self, robot_id: str) -> None:
-        """Stop serving a robot and forget its activities."""
-        position = self._index.pop(robot_id, None)
-        if position is None:
-            return
-        self._index = {rid: i for i, rid in enumerate(self._index)}
-        self._activities = ShuntingActivities(
-            np.delete(self._activities.v_s1, position),
-            np.delete(self._activities.omega_s1, position),
-        )
-
-    def reset(self) -> None:
-        """Return every robot's activities to zero."""
-        self._activities = ShuntingActivities.zeros(len(self._index))
-
-    def indices(self, robot_ids: list[str]) -> np.ndarray:
-        """Positions of ``robot_ids`` in the controller's arrays."""
-        return np.fromiter((self._index[r] for r in robot_ids), dtype=np.intp, count=len(robot_ids))
-
-    def step(self, inputs: ControlInputs, rows: np.ndarray | None = None) -> ControlOutput:
-        """One control step for all robots, or for the subset at positions ``rows``."""
-        if rows is None:
-            self._activities, output = control_step(self._activities, inputs, self.params)
-            return output
-        subset = ShuntingActivities(self._activities.v_s1[rows], self._activities.omega_s1[rows])
-        updated, output = control_step(subset, inputs, self.params)
-        self._activities.v_s1[rows] = updated.v_s1
-        self._activities.omega_s1[rows] = updated.omega_s1
-        return output

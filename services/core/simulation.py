@@ -1,26 +1,46 @@
-"""The offline closed-loop simulator: controller and robot model in one process.
+"""The closed-loop simulator: a tracking law and the robot model in one process.
 
 Step k of N robots (the order the fleet services follow over Zenoh too):
-reference p_t(k dt) → errors and commands from the controller → the robot
-model advances to k+1. The trace holds, per step, the state at k, the
-reference at k and the commands computed at k.
+reference p_t(k dt) → errors (eq. 2) and commands from the law (any
+``laws.law.TrackingLaw``, its commands in the box: ``step_law``) → the robot
+model advances to k+1 (eq. 9, eqs. 10-11). ``ClosedLoop`` is that loop, for
+``zentrack simulate`` (``simulate``: the trace holds, per step, the state at
+k, the reference at k and the commands computed at k) and for ``zentrack
+compare`` (``baselines.results.run_law``: metrics accumulated as it goes).
+
+What a look-ahead law (pure pursuit) reads ahead is ``lookahead``:
+``"reference"``, each robot's reference at k carried along its arc, what the
+fleet's controller knows (``laws.law.newest_reference_inputs``), so that a
+lockstep fleet equals ``simulate`` with any law; or ``"path"``, the planned
+path itself, which ``compare`` gives the baselines (Nav2's controller follows
+a plan).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import numpy as np
 
 from zentrack.schemas.config import ControllerParams, RobotLimits, RobotSpec
 from zentrack.services.core.angles import FloatArray, wrap_angle
-from zentrack.services.core.control import ControlInputs, ShuntingActivities, control_step_from_errors
 from zentrack.services.core.error_posture import ErrorPosture, error_posture_from_trig, posture_from_error
+from zentrack.services.core.laws.law import (
+    AccelBox,
+    LawInputs,
+    LawOutput,
+    TrackingLaw,
+    newest_reference_inputs,
+    step_law,
+)
+from zentrack.services.core.laws.named import box_of, tracking_law
 from zentrack.services.core.metrics import TrackingMetrics, tracking_metrics
 from zentrack.services.core.paths import RobotPaths
-from zentrack.services.core.reference_path import ReferencePaths, posture_at
+from zentrack.services.core.reference_path import ReferenceArrays, ReferencePaths, posture_at
 from zentrack.services.core.robot_model import RobotState, robot_step
+
+Lookahead = Literal["reference", "path"]
 
 TRACE_COLUMNS = (
     "t", "x", "y", "theta", "v", "omega", "a", "beta",
@@ -92,12 +112,22 @@ _REFERENCE_ELEMENTS = 1 << 16
 fastest of 2^13 … 2^18 at N = 10,000 on the benchmark machine (docs/performance.md)."""
 
 
-class _Fleet:
-    """One closed-loop run of N robots: ``simulate``'s state between steps.
+class LoopStep(NamedTuple):
+    """Step k of every robot (in the loop's order): the state at k, the reference at k, the error posture
+    (eq. 2), the law's commands, and the state at k + 1."""
 
-    Each step is ``control_step`` and ``robot_step`` (through
-    ``control_step_from_errors``, so the control law has one implementation),
-    and the results are bit for bit those of the plain loop over
+    state: RobotState
+    reference: ReferenceArrays
+    errors: ErrorPosture
+    output: LawOutput
+    following: RobotState
+
+
+class ClosedLoop:
+    """One closed-loop run of N robots with ``law``: the state between steps.
+
+    Each step is the law (``step_law``) and ``robot_step``, and with the
+    Xu–Yang law the results are bit for bit those of the plain loop over
     ``posture_at``/``control_step``/``robot_step`` (bench/bench_simulator.py
     checks it on every run). What is arranged for speed:
 
@@ -108,24 +138,33 @@ class _Fleet:
     * The robots are reordered, lines first, each group by start heading. The
       maths is elementwise, so no value changes, but neighbours with close
       headings take the same branches in libm's sin and cos, the largest cost
-      of a step, which are then faster (docs/performance.md).
-    * The trace is written into preallocated (K, N) columns.
+      of a step, which are then faster (docs/performance.md). A law given one
+      gain per robot (the gain search) gives them in this order (``order_of``).
+    * ``simulate`` writes the trace into preallocated (K, N) columns.
     """
 
-    def __init__(self, specs: Sequence[RobotSpec], params: ControllerParams, limits: RobotLimits) -> None:
-        robot_paths = RobotPaths(specs, params)
+    def __init__(
+        self,
+        robot_paths: RobotPaths,
+        start: RobotState,
+        law: TrackingLaw,
+        box: AccelBox,
+        limits: RobotLimits,
+        dt: float,
+        *,
+        lookahead: Lookahead = "reference",
+    ) -> None:
         paths = robot_paths.arcs
-        # Lines, then circles, then routes and trajectories (piecewise arcs, evaluated by RobotPaths).
-        group = np.where(robot_paths.is_arc, (paths.omega != 0.0).astype(np.int64), 2)
-        self.order = np.lexsort((paths.theta0, group))
+        group = self._groups(robot_paths)
+        n = len(group)
+        self.order = self.order_of(robot_paths)
         self.paths = ReferencePaths(*(np.ascontiguousarray(c[self.order]) for c in paths))
         self.robot_paths = robot_paths
         self.circles = int(np.count_nonzero(group == 1))
-        self.state = RobotState(*(np.ascontiguousarray(c[self.order]) for c in initial_state(specs)))
-        self.activities = ShuntingActivities.zeros(len(specs))
-        self.params = params
+        self.state = RobotState(*(np.ascontiguousarray(c[self.order]) for c in start))
+        self.law, self.box, self.dt, self.lookahead = law, box, dt, lookahead
+        self.memory = law.start(n)
         self.limits = limits
-        n = len(specs)
         self.lines = int(np.count_nonzero(group == 0))
         self.block = max(1, _REFERENCE_ELEMENTS // n)
         self.block_start = 0
@@ -151,9 +190,19 @@ class _Fleet:
         self.cos_t[:, : self.lines] = np.cos(line_theta)
         self.sin_t[:, : self.lines] = np.sin(line_theta)
 
+    @staticmethod
+    def _groups(robot_paths: RobotPaths) -> np.ndarray:
+        """Lines (0), then circles (1), then routes and trajectories (2: piecewise arcs, by RobotPaths)."""
+        return np.where(robot_paths.is_arc, (robot_paths.arcs.omega != 0.0).astype(np.int64), 2)
+
+    @classmethod
+    def order_of(cls, robot_paths: RobotPaths) -> np.ndarray:
+        """The robots' order in the loop: by group, each group by start heading."""
+        return np.lexsort((robot_paths.arcs.theta0, cls._groups(robot_paths)))
+
     def _lines_follow_posture_at(self, line: ReferencePaths, line_theta: FloatArray) -> bool:
         """The shortcut for the lines is posture_at bit for bit (checked at a few times)."""
-        for t in (0.0, self.params.dt, 1.0, 1e4):
+        for t in (0.0, self.dt, 1.0, 1e4):
             reference = posture_at(line, t)
             chord = line.v * t
             shortcut = (line.x0 + chord * self.line_cos, line.y0 + chord * self.line_sin, line_theta)
@@ -165,7 +214,7 @@ class _Fleet:
         """Rows 0 … count − 1: p_t, cos θ_t, sin θ_t of steps k0 … k0 + count − 1."""
         count = min(self.block, steps - k0)
         # k·dt as a float64 product: the same number as posture_at(paths, k * dt).
-        t = np.arange(k0, k0 + count, dtype=np.float64) * self.params.dt
+        t = np.arange(k0, k0 + count, dtype=np.float64) * self.dt
         rows, lines = slice(0, count), slice(0, self.lines)
         circles, piecewise = slice(self.lines, self.lines + self.circles), slice(self.lines + self.circles, None)
         chord = self.paths.v[lines] * t[:, None]
@@ -186,8 +235,12 @@ class _Fleet:
             np.sin(reference.theta, out=self.sin_t[rows, piecewise])
         self.block_start, self.block_steps = k0, count
 
-    def step(self, k: int, steps: int, trace: list[FloatArray] | None) -> None:
-        """Step k → k + 1 of every robot; with ``trace``, also row k of its columns."""
+    def _path_ahead(self, tau: FloatArray) -> ReferenceArrays:
+        """The planned path of every robot (in the loop's order) at its own time ``tau``."""
+        return self.robot_paths.at(tau, self.order)
+
+    def step(self, k: int, steps: int) -> LoopStep:
+        """Step k → k + 1 of every robot."""
         row = k - self.block_start
         if row >= self.block_steps:
             self._fill_reference(k, steps)
@@ -197,13 +250,14 @@ class _Fleet:
         errors = error_posture_from_trig(
             x_t, y_t, theta_t, self.cos_t[row], self.sin_t[row], state.x, state.y, state.theta
         )
-        inputs = ControlInputs(x_t, y_t, theta_t, self.v_t[row], self.omega_t[row], *state)
-        self.activities, output = control_step_from_errors(self.activities, inputs, errors, self.params)
-        if trace is not None:
-            values = (*state, output.linear_accel, output.angular_accel, *errors, x_t, y_t, theta_t)
-            for column, value in zip(trace, values, strict=True):
-                column[k] = value
-        self.state = robot_step(state, output.linear_accel, output.angular_accel, self.limits, self.params.dt)
+        reference = ReferenceArrays(x_t, y_t, theta_t, self.v_t[row], self.omega_t[row])
+        if self.lookahead == "path":
+            inputs = LawInputs(k * self.dt, reference, state, errors, self._path_ahead)
+        else:
+            inputs = newest_reference_inputs(reference, state, errors)
+        self.memory, output = step_law(self.law, self.memory, inputs, self.box, self.dt)
+        self.state = robot_step(state, output.linear_accel, output.angular_accel, self.limits, self.dt)
+        return LoopStep(state, reference, errors, output, self.state)
 
     def in_spec_order(self, values: FloatArray) -> FloatArray:
         """``values`` (robots along the last axis) back in the order of the specs."""
@@ -221,7 +275,7 @@ def simulate(
     record: bool = True,
     progress: Callable[[int], None] | None = None,
 ) -> Trace | RobotState:
-    """Run N robots in closed loop for ``duration`` seconds.
+    """Run N robots in closed loop for ``duration`` seconds with the law ``params.law``.
 
     Returns the full Trace, or with ``record=False`` only the final state (for
     benchmarks and long runs where K × N columns would not fit). The robots'
@@ -231,11 +285,18 @@ def simulate(
         raise ValueError("simulate needs at least one robot")
     limits = limits or RobotLimits(a_max=params.a_max, beta_max=params.beta_max)
     steps = step_count(duration, params.dt)
-    fleet = _Fleet(specs, params, limits)
+    fleet = ClosedLoop(
+        RobotPaths(specs, params), initial_state(specs), tracking_law(params), box_of(params), limits, params.dt
+    )
     # Preallocated (K, N) columns, filled row by row, in the fleet's order.
     trace = [np.empty((steps, len(specs))) for _ in TRACE_COLUMNS[1:]] if record else None
     for k in range(steps):
-        fleet.step(k, steps, trace)
+        step = fleet.step(k, steps)
+        if trace is not None:
+            output = step.output
+            values = (*step.state, output.linear_accel, output.angular_accel, *step.errors, *step.reference[:3])
+            for column, value in zip(trace, values, strict=True):
+                column[k] = value
         if progress is not None:
             progress(k)
     if trace is None:

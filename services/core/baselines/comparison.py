@@ -13,15 +13,15 @@ from typing import NamedTuple
 import msgspec
 
 from zentrack.schemas.config import ControllerParams
-from zentrack.services.core.baselines import gains
-from zentrack.services.core.baselines.backstepping import Backstepping
-from zentrack.services.core.baselines.closed_loop import Run, run_law
-from zentrack.services.core.baselines.kanayama import Kanayama
-from zentrack.services.core.baselines.law import AccelBox, TrackingLaw
-from zentrack.services.core.baselines.pure_pursuit import PurePursuit
+from zentrack.services.core.baselines.results import Run, run_law
 from zentrack.services.core.baselines.scenarios import ScenarioSet
 from zentrack.services.core.baselines.summary import ComparisonRow, summarise
-from zentrack.services.core.baselines.xu_yang import XuYang
+from zentrack.services.core.laws import gains
+from zentrack.services.core.laws.backstepping import Backstepping
+from zentrack.services.core.laws.kanayama import Kanayama
+from zentrack.services.core.laws.law import AccelBox, TrackingLaw
+from zentrack.services.core.laws.pure_pursuit import PurePursuit
+from zentrack.services.core.laws.xu_yang import XuYang
 from zentrack.services.core.paths import RobotPaths
 from zentrack.services.core.simulation import initial_state, step_count
 

@@ -25,7 +25,7 @@ from typing import TypedDict
 import numpy as np
 
 from zentrack.services.core.angles import FloatArray
-from zentrack.services.core.baselines.closed_loop import RobotResults
+from zentrack.services.core.baselines.results import RobotResults
 
 JSON_KEYS = (
     "controller",

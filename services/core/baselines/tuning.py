@@ -23,16 +23,16 @@ from typing import NamedTuple
 
 import numpy as np
 
-from zentrack.services.core.baselines.backstepping import Backstepping, BacksteppingGains
-from zentrack.services.core.baselines.closed_loop import run_law
-from zentrack.services.core.baselines.kanayama import Kanayama, KanayamaGains
-from zentrack.services.core.baselines.law import AccelBox, TrackingLaw
-from zentrack.services.core.baselines.pure_pursuit import PurePursuit, PurePursuitGains
+from zentrack.services.core.baselines.results import run_law
 from zentrack.services.core.baselines.scenarios import ScenarioSet
 from zentrack.services.core.baselines.summary import converged, settle_or_end
-from zentrack.services.core.reference_path import ReferencePaths
+from zentrack.services.core.laws.backstepping import Backstepping, BacksteppingGains
+from zentrack.services.core.laws.kanayama import Kanayama, KanayamaGains
+from zentrack.services.core.laws.law import AccelBox, TrackingLaw
+from zentrack.services.core.laws.pure_pursuit import PurePursuit, PurePursuitGains
+from zentrack.services.core.paths import RobotPaths
 from zentrack.services.core.robot_model import RobotState
-from zentrack.services.core.simulation import initial_state, step_count
+from zentrack.services.core.simulation import ClosedLoop, initial_state, step_count
 
 TUNING_SEED = 7
 
@@ -89,9 +89,10 @@ def tune(
     if "max_lookahead" in drawn:  # Nav2 needs min ≤ max
         drawn["max_lookahead"] = np.maximum(drawn["max_lookahead"], drawn["min_lookahead"])
     n = len(training.specs)
-    paths = ReferencePaths(*(np.tile(c, candidates) for c in ReferencePaths.from_specs(training.specs)))
+    paths = RobotPaths(training.specs * candidates)  # lines and circles: no ramps to parameterise
     start = RobotState(*(np.tile(c, candidates) for c in initial_state(training.specs)))
-    law = _LAWS[baseline]({name: np.repeat(values, n) for name, values in (drawn | choices).items()})
+    order = ClosedLoop.order_of(paths)  # the law's gains in the loop's order of the robots
+    law = _LAWS[baseline]({name: np.repeat(values, n)[order] for name, values in (drawn | choices).items()})
     run = run_law(law, paths, start, box, dt=dt, steps=step_count(duration, dt), progress=progress)
     settle = settle_or_end(run.results).reshape(candidates, n)
     missed = (~converged(run.results, hold_s)).reshape(candidates, n).sum(axis=1)

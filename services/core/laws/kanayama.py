@@ -20,8 +20,8 @@ from typing import NamedTuple
 import numpy as np
 
 from zentrack.services.core.angles import FloatArray
-from zentrack.services.core.baselines.law import AccelBox, LawInputs, LawOutput, Memory, rate_limit, robot_frame_error
 from zentrack.services.core.error_posture import ErrorPosture
+from zentrack.services.core.laws.law import AccelBox, LawInputs, LawOutput, Memory, rate_limit, robot_frame_error
 from zentrack.services.core.reference_path import ReferenceArrays
 
 Gain = float | FloatArray  # one per robot when a gain search runs many candidates at once

@@ -30,9 +30,9 @@ from typing import NamedTuple
 import numpy as np
 
 from zentrack.services.core.angles import FloatArray
-from zentrack.services.core.baselines.kanayama import Gain, KanayamaGains, kanayama_velocity
-from zentrack.services.core.baselines.law import AccelBox, LawInputs, LawOutput, Memory, robot_frame_error
 from zentrack.services.core.error_posture import ErrorPosture
+from zentrack.services.core.laws.kanayama import Gain, KanayamaGains, kanayama_velocity
+from zentrack.services.core.laws.law import AccelBox, LawInputs, LawOutput, Memory, robot_frame_error
 from zentrack.services.core.reference_path import ReferenceArrays
 from zentrack.services.core.robot_model import RobotState
 

@@ -47,8 +47,8 @@ from typing import NamedTuple
 import numpy as np
 
 from zentrack.services.core.angles import FloatArray
-from zentrack.services.core.baselines.kanayama import Gain
-from zentrack.services.core.baselines.law import (
+from zentrack.services.core.laws.kanayama import Gain
+from zentrack.services.core.laws.law import (
     AccelBox,
     LawInputs,
     LawOutput,

@@ -1,4 +1,4 @@
-"""The interface every tracking law of ``zentrack compare`` follows.
+"""The interface every tracking law follows: the fleet's controller, ``zentrack simulate`` and ``compare``.
 
 A law turns, for N robots at step k, the reference, the robot's state and the
 error posture (eq. 2 of Xu & Yang) into acceleration commands for the robot
@@ -10,10 +10,22 @@ model (eq. 9). It reports two commands:
   Xu–Yang) it is the law's output. This is what the paper's claim is about:
   Xu–Yang's commands lie in the box by construction (eqs. 16, 19).
 * ``linear_accel``/``angular_accel``: what is sent to the robot, after the
-  law's own limiter, rate limiter or smoother; always inside the box.
+  law's own limiter, rate limiter or smoother; always inside the box, and
+  ``step_law`` clamps them to it once more (``in_box``) for any law, so the
+  box of eq. 6 holds whatever law runs: the controller and the closed loop
+  both step a law through it.
 
 A law may keep state between steps (Xu–Yang's shunting activities); it is a
-tuple of (N,) arrays, and ``()`` for a stateless law.
+tuple of (N,) arrays, one entry per robot, and ``()`` for a stateless law. The
+law itself is pure: its robots' state is held by the caller (``FleetLaw`` for
+the controller, the closed loop for a simulation), which can therefore start
+it (``start``), select robots' rows of it, copy it and append to it without
+the law knowing.
+
+What a law may read ahead (``LawInputs.trajectory``) is the caller's choice:
+the controller knows only each robot's newest reference, so it looks ahead
+along that reference's arc (``newest_reference_inputs``, eqs. 10-11), and so
+does ``zentrack simulate``; ``compare`` gives the planned path itself.
 """
 
 from __future__ import annotations
@@ -25,7 +37,7 @@ import numpy as np
 
 from zentrack.services.core.angles import FloatArray, wrap_angle
 from zentrack.services.core.error_posture import ErrorPosture
-from zentrack.services.core.reference_path import ReferenceArrays
+from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
 from zentrack.services.core.robot_model import RobotState
 
 Trajectory = Callable[[FloatArray], ReferenceArrays]
@@ -61,7 +73,7 @@ class LawOutput(NamedTuple):
 
 
 class TrackingLaw(Protocol):
-    """A tracking law run by ``closed_loop.run_law``."""
+    """A tracking law: the controller's (``FleetLaw``) and the closed loop's (``core.simulation``)."""
 
     @property
     def name(self) -> str: ...
@@ -73,6 +85,35 @@ class TrackingLaw(Protocol):
     def step(self, memory: Memory, inputs: LawInputs, box: AccelBox, dt: float) -> tuple[Memory, LawOutput]:
         """One control step: the next state and the commands."""
         ...
+
+
+def in_box(output: LawOutput, box: AccelBox) -> LawOutput:
+    """The commands sent, clamped to the box of eq. 6 (eqs. 16 and 19 for Xu–Yang, whose are already in it).
+
+    Every law's own limiter already keeps them there, so this changes no value
+    (a clip of a value inside its bounds is that value, bit for bit); it is
+    the one place that makes the box a property of the controller, not of
+    each law."""
+    return output._replace(
+        linear_accel=np.clip(output.linear_accel, -box.a_max, box.a_max),
+        angular_accel=np.clip(output.angular_accel, -box.beta_max, box.beta_max),
+    )
+
+
+def step_law(law: TrackingLaw, memory: Memory, inputs: LawInputs, box: AccelBox, dt: float) -> tuple[Memory, LawOutput]:
+    """One step of ``law``, its commands in the box (``in_box``)."""
+    memory, output = law.step(memory, inputs, box, dt)
+    return memory, in_box(output, box)
+
+
+def newest_reference_inputs(reference: ReferenceArrays, state: RobotState, errors: ErrorPosture) -> LawInputs:
+    """What a law sees from each robot's newest reference alone (the controller's view): time 0 is now,
+    and the path ahead is that reference carried along its arc (``advance_reference``, eqs. 10-11)."""
+
+    def along_the_arc(tau: FloatArray) -> ReferenceArrays:
+        return advance_reference(reference, tau)
+
+    return LawInputs(0.0, reference, state, errors, along_the_arc)
 
 
 def robot_frame_error(reference: ReferenceArrays, state: RobotState) -> ErrorPosture:

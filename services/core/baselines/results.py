@@ -1,10 +1,9 @@
-"""Any tracking law in closed loop with the robot model, and the comparison's metrics.
+"""The comparison's metrics of any tracking law in closed loop with the robot model.
 
-Step k of N robots, the order of ``core.simulation``: the reference p_t(k dt)
-(``posture_at``), the error posture (eq. 2), the law's commands, then
-``robot_step`` (the robot's box, eq. 9, eqs. 10-11). The metrics are
-accumulated as the run goes, so 1,000 robots over minutes need no (K, N)
-trace; a small run can record one (``record=True``) for figures.
+The loop is ``core.simulation.ClosedLoop``, the one ``zentrack simulate``
+runs, with the planned path to look ahead on (``lookahead="path"``). The
+metrics are accumulated as the run goes, so 1,000 robots over minutes need no
+(K, N) trace; a small run can record one (``record=True``) for figures.
 """
 
 from __future__ import annotations
@@ -16,12 +15,11 @@ import numpy as np
 
 from zentrack.schemas.config import RobotLimits
 from zentrack.services.core.angles import FloatArray
-from zentrack.services.core.baselines.law import AccelBox, LawInputs, TrackingLaw
-from zentrack.services.core.error_posture import error_posture
+from zentrack.services.core.laws.law import AccelBox, TrackingLaw
 from zentrack.services.core.metrics import outside_band, settle_times
 from zentrack.services.core.paths import RobotPaths
-from zentrack.services.core.reference_path import ReferenceArrays, ReferencePaths, posture_at
-from zentrack.services.core.robot_model import RobotState, robot_step
+from zentrack.services.core.robot_model import RobotState
+from zentrack.services.core.simulation import ClosedLoop
 
 BOX_TOLERANCE = 1e-9
 """Relative slack before a command counts as outside the box (rounding of v_s/dt and the like)."""
@@ -68,7 +66,7 @@ class Run(NamedTuple):
 
 def run_law(
     law: TrackingLaw,
-    paths: ReferencePaths | RobotPaths,
+    paths: RobotPaths,
     start: RobotState,
     box: AccelBox,
     *,
@@ -77,15 +75,12 @@ def run_law(
     record: bool = False,
     progress: Callable[[int], None] | None = None,
 ) -> Run:
-    """``steps`` control periods of N robots on ``paths`` from ``start``; ``progress(k)`` after each."""
+    """``steps`` control periods of N robots on ``paths`` from ``start``; ``progress(k)`` after each.
+
+    A law with one gain per robot gives them in the loop's order (``ClosedLoop.order_of``); the results
+    are in the robots' own order."""
     n = start.x.size
-    limits = RobotLimits(a_max=box.a_max, beta_max=box.beta_max)
-
-    def trajectory(tau: FloatArray | float) -> ReferenceArrays:
-        """The robots' references at times ``tau`` (lines and circles, routes and trajectories alike)."""
-        return paths.at(tau) if isinstance(paths, RobotPaths) else posture_at(paths, tau)
-
-    state, memory = start, law.start(n)
+    loop = ClosedLoop(paths, start, law, box, RobotLimits(a_max=box.a_max, beta_max=box.beta_max), dt, lookahead="path")
     last_outside = np.full(n, -1, dtype=np.int64)
     peak_a, peak_beta = np.zeros(n), np.zeros(n)
     exceeded = np.zeros(n, dtype=np.int64)
@@ -97,17 +92,13 @@ def run_law(
     a_bound, beta_bound = box.a_max * (1 + BOX_TOLERANCE), box.beta_max * (1 + BOX_TOLERANCE)
     errors = None
     for k in range(steps):
-        t = k * dt
-        reference = trajectory(t)
+        state, reference, errors, out, following = loop.step(k, steps)
         reference_length += np.abs(reference.v) * dt
-        errors = error_posture(reference.x, reference.y, reference.theta, state.x, state.y, state.theta)
-        memory, out = law.step(memory, LawInputs(t, reference, state, errors, trajectory), box, dt)
         last_outside[outside_band(np.hypot(errors.e_x, errors.e_y), np.abs(errors.e_theta))] = k
         abs_a, abs_beta = np.abs(out.commanded_linear_accel), np.abs(out.commanded_angular_accel)
         np.maximum(peak_a, abs_a, out=peak_a)
         np.maximum(peak_beta, abs_beta, out=peak_beta)
         exceeded += (abs_a > a_bound) | (abs_beta > beta_bound)
-        following = robot_step(state, out.linear_accel, out.angular_accel, limits, dt)
         # What the robot executed (after its own box), so the jerk is of the motion, not of the commands.
         executed_a, executed_beta = (following.v - state.v) / dt, (following.omega - state.omega) / dt
         if previous_a is not None and previous_beta is not None:
@@ -122,25 +113,28 @@ def run_law(
             )  # fmt: skip
             for name, column in zip(RECORDED, columns, strict=True):
                 recorded[name][k] = column
-        state = following
         if progress is not None:
             progress(k)
     assert errors is not None  # steps ≥ 1
     final_position, final_heading = np.hypot(errors.e_x, errors.e_y), np.abs(errors.e_theta)
+    ours = loop.in_spec_order
     results = RobotResults(
-        settle_time_s=settle_times(
-            np.where(last_outside < 0, np.nan, last_outside * dt), outside_band(final_position, final_heading)
+        settle_time_s=ours(
+            settle_times(
+                np.where(last_outside < 0, np.nan, last_outside * dt), outside_band(final_position, final_heading)
+            )
         ),
-        final_position_error_m=final_position,
-        final_heading_error_rad=final_heading,
-        max_abs_linear_accel=peak_a,
-        max_abs_angular_accel=peak_beta,
-        box_exceeded_steps=exceeded,
-        jerk_sq_linear=jerk_a,
-        jerk_sq_angular=jerk_beta,
-        path_length_m=length,
-        reference_length_m=reference_length,
+        final_position_error_m=ours(final_position),
+        final_heading_error_rad=ours(final_heading),
+        max_abs_linear_accel=ours(peak_a),
+        max_abs_angular_accel=ours(peak_beta),
+        box_exceeded_steps=ours(exceeded),
+        jerk_sq_linear=ours(jerk_a),
+        jerk_sq_angular=ours(jerk_beta),
+        path_length_m=ours(length),
+        reference_length_m=ours(reference_length),
         steps=steps,
         dt=dt,
     )
+    recorded = None if recorded is None else {name: ours(column) for name, column in recorded.items()}
     return Run(results, np.arange(steps, dtype=np.float64) * dt, recorded)

@@ -1,0 +1,32 @@
+"""The law a ``[controller]`` names (``law = "xu-yang" | "kanayama" | "pure-pursuit" | "backstepping"``).
+
+The baselines run with the gains ``zentrack compare`` uses (``gains``: the
+winners of its gain search) and the box and period of the ``[controller]``;
+the Xu–Yang law with all of its parameters.
+"""
+
+from __future__ import annotations
+
+from zentrack.schemas.config import ControllerParams
+from zentrack.services.core.laws import gains
+from zentrack.services.core.laws.backstepping import Backstepping
+from zentrack.services.core.laws.kanayama import Kanayama
+from zentrack.services.core.laws.law import AccelBox, TrackingLaw
+from zentrack.services.core.laws.pure_pursuit import PurePursuit
+from zentrack.services.core.laws.xu_yang import XuYang
+
+
+def tracking_law(params: ControllerParams) -> TrackingLaw:
+    """The law ``params.law``."""
+    if params.law == "kanayama":
+        return Kanayama(gains.KANAYAMA)
+    if params.law == "pure-pursuit":
+        return PurePursuit(gains.PURE_PURSUIT)
+    if params.law == "backstepping":
+        return Backstepping(gains.BACKSTEPPING)
+    return XuYang(params)
+
+
+def box_of(params: ControllerParams) -> AccelBox:
+    """The box of eq. 6 the law runs in: (a_max, β_max) of ``params``."""
+    return AccelBox(params.a_max, params.beta_max)
