@@ -366,7 +366,8 @@ class ControllerLogic:
 
     def compute(self, *, now: float) -> Answers:
         """Commands for every robot whose odometry can be answered now: tracking (eq. 2 and its law, in
-        the box of eq. 6: ``laws.law.step_law``) where its reference is usable, braking (eq. 6) where it is stale or missing too long."""
+        the box of eq. 6: ``laws.law.step_law``) where its reference is usable, braking (eq. 6) where it
+        is stale or missing too long."""
         t = self.table
         # Only a robot with unanswered odometry can be ready or braking, and its state changes
         # only when its odometry or reference arrives, or (real time) as its reference ages:

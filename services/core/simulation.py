@@ -19,7 +19,7 @@ a plan).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Literal, NamedTuple
+from typing import Literal, NamedTuple, TypeVar, cast
 
 import numpy as np
 
@@ -41,6 +41,7 @@ from zentrack.services.core.reference_path import ReferenceArrays, ReferencePath
 from zentrack.services.core.robot_model import RobotState, robot_step
 
 Lookahead = Literal["reference", "path"]
+Column = TypeVar("Column", bound=np.ndarray)
 
 TRACE_COLUMNS = (
     "t", "x", "y", "theta", "v", "omega", "a", "beta",
@@ -259,11 +260,11 @@ class ClosedLoop:
         self.state = robot_step(state, output.linear_accel, output.angular_accel, self.limits, self.dt)
         return LoopStep(state, reference, errors, output, self.state)
 
-    def in_spec_order(self, values: FloatArray) -> FloatArray:
+    def in_spec_order(self, values: Column) -> Column:
         """``values`` (robots along the last axis) back in the order of the specs."""
         inverse = np.empty_like(self.order)
         inverse[self.order] = np.arange(self.order.size)
-        return np.ascontiguousarray(values[..., inverse])
+        return cast(Column, np.ascontiguousarray(values[..., inverse]))  # a permutation keeps the dtype
 
 
 def simulate(
