@@ -1,0 +1,234 @@
+"""The tracking laws behind one interface: ``[controller] law`` picks one, the controller and the
+closed loop step any of them the same way.
+
+* The fleet file decodes ``law`` strictly (file:line, the values listed), for the fleet and per robot.
+* ``FleetLaw`` gives every law what the controller needs: robots added and removed keep the others'
+  state, a step of some rows equals those rows of a full step, a fork is independent, reset is rest.
+* Every law's commands stay in the box, whatever the inputs (``laws.law.in_box``).
+* The controller in lockstep equals ``zentrack simulate`` bit for bit with every law: the same loop,
+  the same look-ahead (each robot's newest reference carried along its arc).
+* ``compare``'s run of a law is ``simulate``'s run of it where the look-ahead does not matter.
+"""
+
+from __future__ import annotations
+
+import msgspec
+import numpy as np
+import pytest
+
+from zentrack.schemas.config import LAW_NAMES, ControllerParams, RobotSpec, RouteSegment
+from zentrack.schemas.errors import ConfigError
+from zentrack.schemas.fleet import FleetConfig, decode_fleet
+from zentrack.schemas.messages import Odometry, ReferencePosture
+from zentrack.schemas.topics import ODOMETRY, REFERENCE
+from zentrack.services.controller.logic import ControllerLogic
+from zentrack.services.core.baselines.results import run_law
+from zentrack.services.core.laws.fleet_law import FleetLaw
+from zentrack.services.core.laws.kanayama import Kanayama
+from zentrack.services.core.laws.named import box_of, tracking_law
+from zentrack.services.core.laws.pure_pursuit import PurePursuit
+from zentrack.services.core.laws.xu_yang import XuYang
+from zentrack.services.core.paths import RobotPaths
+from zentrack.services.core.reference_path import ReferenceArrays
+from zentrack.services.core.robot_model import RobotState, robot_step
+from zentrack.services.core.simulation import initial_state, simulate_trace, step_count
+
+FLEET = 'name = "t"\n[controller]\nlaw = "kanayama"\n[[robots]]\nid = "a"\n[[robots]]\nid = "b"\ny0 = 30.0\n'
+SPECS = [
+    RobotSpec(id="line", path="line", ey0=1.0, etheta0=0.523, v0=1.0),
+    RobotSpec(id="circle", path="circle", y0=30.0, omega_ref=0.1, ex0=0.4, ey0=-0.7, etheta0=0.3, v0=0.6),
+    RobotSpec(id="turn", path="circle", y0=60.0, theta0=0.5, omega_ref=-0.2, ex0=-2.0, ey0=2.5, etheta0=-2.0),
+    RobotSpec(
+        id="route", path="route", y0=90.0,
+        route=(RouteSegment(line=4.0), RouteSegment(arc=90.0, radius=3.0), RouteSegment(line=4.0)),
+    ),
+]  # fmt: skip
+
+
+# --------------------------------------------------------------------------- the fleet file
+
+
+def test_the_fleet_file_names_the_law_of_the_fleet_and_of_a_robot() -> None:
+    fleet = decode_fleet(FLEET + '[robots.controller]\nlaw = "pure-pursuit"\n')
+    assert ControllerParams().law == "xu-yang"
+    assert fleet.controller_for("a").law == "kanayama" and fleet.controller_for("b").law == "pure-pursuit"
+    assert [type(tracking_law(fleet.controller_for(r))) for r in ("a", "b")] == [Kanayama, PurePursuit]
+    assert {tracking_law(ControllerParams(law=name)).name for name in LAW_NAMES} == set(LAW_NAMES)
+
+
+@pytest.mark.parametrize(
+    ("text", "pattern"),
+    [
+        (
+            FLEET.replace('"kanayama"', '"kanayma"'),
+            r"^fleet\.toml:3: Invalid enum value 'kanayma' - at `\$\.controller\.law`",
+        ),
+        (FLEET.replace('"kanayama"', "1"), r"^fleet\.toml:3: Expected `str`, got `int` - at `\$\.controller\.law`"),
+        (FLEET + '[robots.controller]\nlaw = "x"\n', r"^fleet\.toml:10: Invalid enum value 'x' - at `\$\.robots\[1\]"),
+    ],
+    ids=["misspelt", "not a string", "a robot's"],
+)
+def test_a_bad_law_names_the_file_the_line_and_the_laws(text: str, pattern: str) -> None:
+    with pytest.raises(ConfigError, match=pattern) as raised:
+        decode_fleet(text, source="fleet.toml")
+    if "enum" in pattern:
+        assert all(f"'{name}'" in str(raised.value) for name in LAW_NAMES), raised.value
+
+
+def test_a_bad_law_is_refused_in_python_too() -> None:
+    with pytest.raises(
+        ConfigError, match=r"controller\.law must be one of xu-yang, kanayama, pure-pursuit, backstepping"
+    ):
+        ControllerParams(law="pid")  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------------- FleetLaw
+
+
+def random_step(rng: np.random.Generator, n: int, *, wild: bool = False) -> tuple[ReferenceArrays, RobotState]:
+    """References and robots near them (or anywhere, ``wild``); any values will do for the laws."""
+    spread = 20.0 if wild else 0.3
+    x, y, theta = rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), rng.uniform(-np.pi, np.pi, n)
+    reference = ReferenceArrays(x, y, theta, rng.uniform(0.0, 1.5, n), rng.uniform(-0.3, 0.3, n))
+    state = RobotState(
+        x + rng.uniform(-spread, spread, n), y + rng.uniform(-spread, spread, n),
+        theta + rng.uniform(-np.pi, np.pi, n) * (1.0 if wild else 0.1),
+        rng.uniform(-3.0, 3.0, n) if wild else reference.v + rng.uniform(-0.1, 0.1, n),
+        rng.uniform(-3.0, 3.0, n) if wild else reference.omega + rng.uniform(-0.1, 0.1, n),
+    )  # fmt: skip
+    return reference, state
+
+
+def sub(step: tuple[ReferenceArrays, RobotState], rows: list[int]) -> tuple[ReferenceArrays, RobotState]:
+    reference, state = step
+    return ReferenceArrays(*(c[rows] for c in reference)), RobotState(*(c[rows] for c in state))
+
+
+def commands(law: FleetLaw, step: tuple[ReferenceArrays, RobotState], rows: list[int] | None = None) -> np.ndarray:
+    """(a, β) of ``law`` on ``step`` (on its ``rows`` alone, stepping only those)."""
+    reference, state = step if rows is None else sub(step, rows)
+    output = law.command(reference, state, rows=None if rows is None else np.array(rows, dtype=np.intp))
+    return np.stack([output.linear_accel, output.angular_accel])
+
+
+def fleet_law(name: str, ids: list[str]) -> FleetLaw:
+    params = ControllerParams(law=name, dt=1.0 if name == "xu-yang" else 0.02)  # Xu–Yang unsaturated: see its state
+    return FleetLaw(tracking_law(params), box_of(params), params.dt, ids)
+
+
+@pytest.mark.parametrize("name", LAW_NAMES)
+def test_rows_joins_leaves_forks_and_reset_of_every_law(name: str) -> None:
+    rng = np.random.default_rng(11)
+    full, partial, pair = (
+        fleet_law(name, ["r0", "r1", "r2", "r3"]),
+        fleet_law(name, ["r0", "r1", "r2", "r3"]),
+        fleet_law(name, ["r0", "r2"]),
+    )
+    for _ in range(20):  # pair has the history of r0 and r2
+        step = random_step(rng, 4)
+        np.testing.assert_array_equal(commands(full, step)[:, [0, 2]], commands(pair, sub(step, [0, 2])))
+        commands(partial, step)
+    step, rows = random_step(rng, 4), [3, 1]
+    np.testing.assert_array_equal(commands(partial, step, rows), commands(full, step)[:, rows])
+    commands(pair, sub(step, [0, 2]))
+    # A fork has the same state, and its own: full's step of rows 3 and 1 (written in place) leaves it be.
+    fork, step = full.fork(), random_step(rng, 4)
+    np.testing.assert_array_equal(commands(fork, step, rows), commands(full, step, rows))
+    full.remove("r1")
+    full.add("r4")
+    full.add("r0")  # served already: keeps its state
+    full.remove("zz")  # never served: nothing to do
+    assert full.robot_ids == ["r0", "r2", "r3", "r4"]
+    np.testing.assert_array_equal(full.indices(["r4", "r0"]), [3, 0])
+    step = random_step(rng, 4)
+    got = commands(full, step)
+    np.testing.assert_array_equal(got[:, [0, 1]], commands(pair, sub(step, [0, 1])))  # r0 and r2 kept their state
+    np.testing.assert_array_equal(got[:, [3]], commands(fleet_law(name, ["r4"]), sub(step, [3])))  # r4 from rest
+    full.reset()
+    step = random_step(rng, 4)
+    np.testing.assert_array_equal(commands(full, step), commands(fleet_law(name, full.robot_ids), step))
+
+
+def test_the_xu_yang_state_is_what_the_rows_test_checks() -> None:
+    """Xu–Yang keeps the shunting activities (eq. 14): with history its commands differ from a fresh law's."""
+    rng = np.random.default_rng(12)
+    old = fleet_law("xu-yang", ["a"])
+    for _ in range(20):
+        commands(old, random_step(rng, 1))
+    step = random_step(rng, 1)
+    assert not np.array_equal(commands(old, step), commands(fleet_law("xu-yang", ["a"]), step))
+
+
+@pytest.mark.parametrize("name", LAW_NAMES)
+def test_every_laws_commands_stay_in_the_box(name: str) -> None:
+    """Large errors and velocities outside anything the box allows: the commands sent are in the box of
+    eq. 6, and a velocity law does ask for more (its limiter, and ``in_box``, make it up)."""
+    rng = np.random.default_rng(13)
+    params = ControllerParams(law=name, a_max=0.25, beta_max=0.9, allow_reverse=True)
+    law = FleetLaw(tracking_law(params), box_of(params), params.dt, [f"r{i}" for i in range(500)])
+    asked = 0.0
+    for _ in range(20):
+        reference, state = random_step(rng, 500, wild=True)
+        output = law.command(reference, state)
+        assert np.all(np.abs(output.linear_accel) <= params.a_max), name
+        assert np.all(np.abs(output.angular_accel) <= params.beta_max), name
+        asked = max(asked, float(np.max(np.abs(output.commanded_linear_accel))))
+    assert (asked > params.a_max) == (name != "xu-yang"), asked  # Xu–Yang's by construction (eqs. 16, 19)
+
+
+# --------------------------------------------------------------------------- lockstep equals simulate
+
+
+def lockstep(fleet: FleetConfig, duration: float) -> dict[str, np.ndarray]:
+    """The controller's logic in lockstep with the robot model (eq. 9, eqs. 10-11) and the planner's
+    references (``RobotPaths``): each robot's (x, y, θ, v, ω, a, β) per step."""
+    params = fleet.controller
+    logic = ControllerLogic(fleet, clock="lockstep")
+    paths = RobotPaths(fleet.robots, params)
+    state = initial_state(fleet.robots)
+    limits = fleet.robot_limits
+    rows = []
+    for k in range(step_count(duration, params.dt)):
+        stamp = k * params.dt
+        reference = paths.at(stamp)
+        items: list[tuple[object, msgspec.Struct]] = []
+        for i, robot in enumerate(fleet.robots):
+            ref = {name: float(getattr(reference, name)[i]) for name in ReferenceArrays._fields}
+            odom = {name: float(getattr(state, name)[i]) for name in RobotState._fields}
+            items.append((REFERENCE, ReferencePosture(robot_id=robot.id, seq=k, stamp=stamp, **ref)))
+            items.append((ODOMETRY, Odometry(robot_id=robot.id, seq=k, stamp=stamp, **odom)))
+        logic.receive(items, wall=0.0, now=stamp)
+        answered = {c.robot_id: c for c in logic.compute(now=stamp).commands}
+        a = np.array([answered[r.id].linear_accel for r in fleet.robots])
+        beta = np.array([answered[r.id].angular_accel for r in fleet.robots])
+        rows.append(np.stack([*state, a, beta]))
+        state = robot_step(state, a, beta, limits, params.dt)
+    return dict(zip(("x", "y", "theta", "v", "omega", "a", "beta"), np.stack(rows, axis=1), strict=True))
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("name", LAW_NAMES)
+def test_the_controller_in_lockstep_equals_simulate_with_every_law(name: str) -> None:
+    fleet = FleetConfig(name="laws", controller=ControllerParams(law=name), robots=SPECS)
+    got = lockstep(fleet, 4.0)
+    want = simulate_trace(fleet.robots, fleet.controller, duration=4.0, limits=fleet.robot_limits)
+    for column, values in got.items():
+        np.testing.assert_array_equal(values, getattr(want, column), err_msg=f"{name} {column}")
+
+
+def test_compare_runs_a_law_as_simulate_does_where_it_does_not_look_ahead() -> None:
+    """``compare`` (``run_law``, the planned path to look ahead on) and ``simulate`` (the newest
+    reference) step the same loop: for a law that reads no further than the reference at k, the same
+    run."""
+    params = ControllerParams(law="kanayama")
+    steps = step_count(5.0, params.dt)
+    run = run_law(tracking_law(params), RobotPaths(SPECS, params), initial_state(SPECS), box_of(params),
+                  dt=params.dt, steps=steps, record=True)  # fmt: skip
+    trace = simulate_trace(SPECS, params, duration=5.0)
+    assert run.recorded is not None
+    for mine, theirs in (("x", "x"), ("y", "y"), ("e_x", "e_x"), ("e_y", "e_y"), ("a", "a"), ("beta", "beta")):
+        np.testing.assert_array_equal(run.recorded[mine], getattr(trace, theirs), err_msg=mine)
+    xu_yang = run_law(XuYang(ControllerParams()), RobotPaths(SPECS), initial_state(SPECS), box_of(ControllerParams()),
+                      dt=0.02, steps=steps, record=True)  # fmt: skip
+    assert xu_yang.recorded is not None
+    np.testing.assert_array_equal(xu_yang.recorded["a"], simulate_trace(SPECS, ControllerParams(), duration=5.0).a)
