@@ -25,6 +25,15 @@ class PathChoice(str, Enum):
     trajectory = "trajectory"
 
 
+class LawChoice(str, Enum):
+    """The tracking laws of ``[controller] law`` (``schemas.config.LAW_NAMES``)."""
+
+    xu_yang = "xu-yang"
+    kanayama = "kanayama"
+    pure_pursuit = "pure-pursuit"
+    backstepping = "backstepping"
+
+
 class Scenario(str, Enum):
     paper = "paper"
     sensitivity = "sensitivity"
@@ -57,7 +66,7 @@ def trace_columns(trace: Trace, robot: int = 0) -> dict[str, np.ndarray]:
 
 
 FLEET_ROBOT_OPTIONS = ("dt", "A", "ce", "a_max", "beta_max", "v_ref", "omega_ref", "ex0", "ey0", "etheta0",
-                       "v0", "omega0", "scenario")  # fmt: skip
+                       "v0", "omega0", "scenario", "law")  # fmt: skip
 """What a fleet file's robot table and controller settings say, so not given with --fleet (``--path`` may be,
 if it names the robot's own path kind)."""
 
@@ -72,6 +81,10 @@ def simulate(
         ),
     ] = PathChoice.line,
     duration: Annotated[float, typer.Option(help="Simulated time, s.")] = 30.0,
+    law: Annotated[
+        LawChoice,
+        typer.Option(help="Tracking law: Xu-Yang's, or a baseline of `zentrack compare` (docs/controller.md)."),
+    ] = LawChoice.xu_yang,
     dt: Annotated[float, typer.Option(help="Control period, s (eqs. 9, 16, 19).")] = ControllerParams().dt,
     A: Annotated[float, typer.Option("--A", help="Shunting decay rate A (eq. 14); the paper uses 1 and 5.")] = 1.0,
     ce: Annotated[float, typer.Option("--ce", help="Landing-curve constant c_e (eq. 13).")] = ControllerParams().c_e,
@@ -111,7 +124,8 @@ def simulate(
     """Simulate the tracking controller and robot model offline, in one process.
 
     The robot starts at the given errors (eq. 2) to its path and is driven by
-    the Xu-Yang controller (eqs. 14-19) through the robot model (eqs. 9-11).
+    the Xu-Yang controller (eqs. 14-19), or the law --law names, through the
+    robot model (eqs. 9-11).
     With --fleet and --robot it is that robot of a fleet file, as a lockstep
     fleet runs it (the same numbers, bit for bit).
     """
@@ -121,6 +135,8 @@ def simulate(
             return
         if path in (PathChoice.route, PathChoice.trajectory):
             raise fail(f"--path {path.value}: its pieces or samples come from a fleet file: --fleet FILE --robot ID")
+        if scenario is not None and law is not LawChoice.xu_yang:
+            raise fail(f"--law {law.value}: --scenario runs the paper's cases, with the Xu-Yang law")
         if scenario is Scenario.sensitivity:
             typer.echo(sensitivity_markdown(duration=duration, ce=ce, dt=dt, A=A, a_max=a_max, beta_max=beta_max))
             return
@@ -134,7 +150,7 @@ def simulate(
             raise fail("--plot-dir goes with --scenario paper; use --plot FILE.png for one run")
         if path is PathChoice.line and omega_ref not in (None, 0.0):
             raise fail("--omega-ref must be 0 on a line; use --path circle to turn")
-        params = ControllerParams(A=A, c_e=ce, a_max=a_max, beta_max=beta_max, dt=dt)
+        params = ControllerParams(A=A, c_e=ce, a_max=a_max, beta_max=beta_max, dt=dt, law=law.value)
         spec = RobotSpec(
             id="robot",
             path=path.value,
@@ -152,7 +168,7 @@ def simulate(
             radius = "" if spec.angular_rate == 0 else f", radius {spec.v_ref / spec.angular_rate:.3g} m"
             plot_tracking(
                 trace_columns(result), a_max=a_max, beta_max=beta_max, out=plot,
-                title=f"{path.value}{radius}: A = {A:g}, c_e = {ce:g}, dt = {dt:g} s",
+                title=f"{path.value}{radius}: {_law_text(params)}, dt = {dt:g} s",
             )  # fmt: skip
         if json_out:
             typer.echo(json.dumps(metrics))
@@ -193,13 +209,17 @@ def _run_fleet_robot(
 
         plot_tracking(
             trace_columns(result), a_max=limits.a_max, beta_max=limits.beta_max, out=plot,
-            title=f"{config.name}/{robot_id}: {spec.path}, A = {params.A:g}, c_e = {params.c_e:g}, "
-            f"dt = {params.dt:g} s",
+            title=f"{config.name}/{robot_id}: {spec.path}, {_law_text(params)}, dt = {params.dt:g} s",
         )  # fmt: skip
     if json_out:
         typer.echo(json.dumps(metrics))
     else:
         print_metrics([(robot_id, metrics)], title=f"Tracking metrics: {config.name}/{robot_id}", first="robot")
+
+
+def _law_text(params: ControllerParams) -> str:
+    """A figure's words for the law: Xu-Yang's parameters, or a baseline's name."""
+    return f"A = {params.A:g}, c_e = {params.c_e:g}" if params.law == "xu-yang" else params.law
 
 
 def _run_paper(

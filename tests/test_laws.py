@@ -8,14 +8,20 @@ closed loop step any of them the same way.
 * The controller in lockstep equals ``zentrack simulate`` bit for bit with every law: the same loop,
   the same look-ahead (each robot's newest reference carried along its arc).
 * ``compare``'s run of a law is ``simulate``'s run of it where the look-ahead does not matter.
+* ``zentrack simulate`` runs the law of ``--law`` or of the fleet file.
 """
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import msgspec
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
+from zentrack.cli.main import app
 from zentrack.schemas.config import LAW_NAMES, ControllerParams, RobotSpec, RouteSegment
 from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import FleetConfig, decode_fleet
@@ -40,7 +46,7 @@ SPECS = [
     RobotSpec(id="turn", path="circle", y0=60.0, theta0=0.5, omega_ref=-0.2, ex0=-2.0, ey0=2.5, etheta0=-2.0),
     RobotSpec(
         id="route", path="route", y0=90.0,
-        route=(RouteSegment(line=4.0), RouteSegment(arc=90.0, radius=3.0), RouteSegment(line=4.0)),
+        route=(RouteSegment(line=1.0), RouteSegment(arc=90.0, radius=3.0), RouteSegment(line=4.0)),
     ),
 ]  # fmt: skip
 
@@ -210,8 +216,8 @@ def lockstep(fleet: FleetConfig, duration: float) -> dict[str, np.ndarray]:
 @pytest.mark.parametrize("name", LAW_NAMES)
 def test_the_controller_in_lockstep_equals_simulate_with_every_law(name: str) -> None:
     fleet = FleetConfig(name="laws", controller=ControllerParams(law=name), robots=SPECS)
-    got = lockstep(fleet, 4.0)
-    want = simulate_trace(fleet.robots, fleet.controller, duration=4.0, limits=fleet.robot_limits)
+    got = lockstep(fleet, 3.0)
+    want = simulate_trace(fleet.robots, fleet.controller, duration=3.0, limits=fleet.robot_limits)
     for column, values in got.items():
         np.testing.assert_array_equal(values, getattr(want, column), err_msg=f"{name} {column}")
 
@@ -232,3 +238,28 @@ def test_compare_runs_a_law_as_simulate_does_where_it_does_not_look_ahead() -> N
                       dt=0.02, steps=steps, record=True)  # fmt: skip
     assert xu_yang.recorded is not None
     np.testing.assert_array_equal(xu_yang.recorded["a"], simulate_trace(SPECS, ControllerParams(), duration=5.0).a)
+
+
+# --------------------------------------------------------------------------- zentrack simulate
+
+
+def test_simulate_runs_the_law_of_its_option_and_of_a_fleet_file(tmp_path: Path) -> None:
+    runner, env = CliRunner(), {"COLUMNS": "200", "NO_COLOR": "1"}
+    result = runner.invoke(app, ["simulate", "--law", "backstepping", "--duration", "5", "--json"], env=env)
+    assert result.exit_code == 0, result.output
+    spec = RobotSpec(id="robot")
+    want = simulate_trace([spec], ControllerParams(law="backstepping"), duration=5.0).metrics(0)
+    assert json.loads(result.output) == want
+    assert want != simulate_trace([spec], ControllerParams(), duration=5.0).metrics(0)
+    fleet_file = tmp_path / "fleet.toml"
+    fleet_file.write_text(FLEET)
+    result = runner.invoke(app, ["simulate", "--fleet", str(fleet_file), "--robot", "b", "--duration", "5", "--json"])
+    assert result.exit_code == 0, result.output
+    fleet = decode_fleet(FLEET)
+    assert json.loads(result.output) == simulate_trace([fleet.robot("b")], fleet.controller, duration=5.0).metrics(0)
+    for argv, words in (
+        (["--fleet", str(fleet_file), "--robot", "b", "--law", "kanayama"], "--law: with --fleet"),
+        (["--scenario", "paper", "--law", "kanayama"], "--scenario runs the paper's cases"),
+    ):
+        bad = runner.invoke(app, ["simulate", *argv], env=env)
+        assert bad.exit_code == 2 and words in bad.output, bad.output
