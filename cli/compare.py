@@ -249,7 +249,7 @@ def _tune(params: ControllerParams, *, duration: float, hold: float, candidates:
                 f"{candidate.settle_mean_s:.2f}",
             )
         console.print(table)
-    typer.echo("# the winners, for services/core/baselines/gains.py")
+    typer.echo("# the winners, for services/core/laws/gains.py")
     for baseline, ranked in results.items():
         typer.echo(f"{baseline}: {_gains_text(ranked[0].gains)}")
 

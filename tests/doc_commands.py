@@ -155,6 +155,7 @@ HOW: dict[tuple[str, str], How] = {
     # -- README.md: quick start -----------------------------------------------------------------------------
     ("README.md", ". .venv/bin/activate"): How(not_run="sets PATH; every command here runs with the venv's bin first"),
     ("README.md", "zentrack simulate --json"): How(expect=(r'"settle_time_s"',)),
+    ("README.md", "zentrack simulate --law kanayama --json"): How(expect=(r'"settled": true',)),
     ("README.md", "zentrack simulate --path circle --plot circle.png --trace circle.csv"): How(
         files=("circle.png", "circle.csv")),
     ("README.md", "zentrack simulate --scenario paper --plot-dir figures"): How(
