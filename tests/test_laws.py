@@ -30,9 +30,7 @@ from zentrack.schemas.topics import ODOMETRY, REFERENCE
 from zentrack.services.controller.logic import ControllerLogic
 from zentrack.services.core.baselines.results import run_law
 from zentrack.services.core.laws.fleet_law import FleetLaw
-from zentrack.services.core.laws.kanayama import Kanayama
 from zentrack.services.core.laws.named import box_of, tracking_law
-from zentrack.services.core.laws.pure_pursuit import PurePursuit
 from zentrack.services.core.laws.xu_yang import XuYang
 from zentrack.services.core.paths import RobotPaths
 from zentrack.services.core.reference_path import ReferenceArrays
@@ -58,7 +56,7 @@ def test_the_fleet_file_names_the_law_of_the_fleet_and_of_a_robot() -> None:
     fleet = decode_fleet(FLEET + '[robots.controller]\nlaw = "pure-pursuit"\n')
     assert ControllerParams().law == "xu-yang"
     assert fleet.controller_for("a").law == "kanayama" and fleet.controller_for("b").law == "pure-pursuit"
-    assert [type(tracking_law(fleet.controller_for(r))) for r in ("a", "b")] == [Kanayama, PurePursuit]
+    assert [tracking_law(fleet.controller_for(r)).name for r in ("a", "b")] == ["kanayama", "pure-pursuit"]
     assert {tracking_law(ControllerParams(law=name)).name for name in LAW_NAMES} == set(LAW_NAMES)
 
 

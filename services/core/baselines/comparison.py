@@ -17,10 +17,10 @@ from zentrack.services.core.baselines.results import Run, run_law
 from zentrack.services.core.baselines.scenarios import ScenarioSet
 from zentrack.services.core.baselines.summary import ComparisonRow, summarise
 from zentrack.services.core.laws import gains
-from zentrack.services.core.laws.backstepping import Backstepping
-from zentrack.services.core.laws.kanayama import Kanayama
+from zentrack.services.core.laws.backstepping import backstepping_law
+from zentrack.services.core.laws.kanayama import kanayama_law
 from zentrack.services.core.laws.law import AccelBox, TrackingLaw
-from zentrack.services.core.laws.pure_pursuit import PurePursuit
+from zentrack.services.core.laws.pure_pursuit import pure_pursuit_law
 from zentrack.services.core.laws.xu_yang import XuYang
 from zentrack.services.core.paths import RobotPaths
 from zentrack.services.core.simulation import initial_state, step_count
@@ -32,9 +32,9 @@ def controllers(params: ControllerParams) -> list[TrackingLaw]:
     """The four controllers, the baselines with their tuned gains (``gains.py``)."""
     return [
         XuYang(params),
-        Kanayama(gains.KANAYAMA),
-        PurePursuit(gains.PURE_PURSUIT),
-        Backstepping(gains.BACKSTEPPING),
+        kanayama_law(gains.KANAYAMA),
+        pure_pursuit_law(gains.PURE_PURSUIT),
+        backstepping_law(gains.BACKSTEPPING),
     ]
 
 

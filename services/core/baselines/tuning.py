@@ -26,10 +26,10 @@ import numpy as np
 from zentrack.services.core.baselines.results import run_law
 from zentrack.services.core.baselines.scenarios import ScenarioSet
 from zentrack.services.core.baselines.summary import converged, settle_or_end
-from zentrack.services.core.laws.backstepping import Backstepping, BacksteppingGains
-from zentrack.services.core.laws.kanayama import Kanayama, KanayamaGains
+from zentrack.services.core.laws.backstepping import BacksteppingGains, backstepping_law
+from zentrack.services.core.laws.kanayama import KanayamaGains, kanayama_law
 from zentrack.services.core.laws.law import AccelBox, TrackingLaw
-from zentrack.services.core.laws.pure_pursuit import PurePursuit, PurePursuitGains
+from zentrack.services.core.laws.pure_pursuit import PurePursuitGains, pure_pursuit_law
 from zentrack.services.core.paths import RobotPaths
 from zentrack.services.core.robot_model import RobotState
 from zentrack.services.core.simulation import ClosedLoop, initial_state, step_count
@@ -53,9 +53,9 @@ SEARCH_CHOICES: dict[str, dict[str, tuple[bool, ...]]] = {"pure-pursuit": {"scal
 """Options drawn uniformly from their values."""
 
 _LAWS: dict[str, Callable[[dict[str, np.ndarray]], TrackingLaw]] = {
-    "kanayama": lambda g: Kanayama(KanayamaGains(**g)),
-    "backstepping": lambda g: Backstepping(BacksteppingGains(**g)),
-    "pure-pursuit": lambda g: PurePursuit(PurePursuitGains(**g)),  # type: ignore[arg-type]  # arrays broadcast as floats
+    "kanayama": lambda g: kanayama_law(KanayamaGains(**g)),
+    "backstepping": lambda g: backstepping_law(BacksteppingGains(**g)),
+    "pure-pursuit": lambda g: pure_pursuit_law(PurePursuitGains(**g)),  # type: ignore[arg-type]  # arrays broadcast as floats
 }
 
 

@@ -25,6 +25,7 @@ law's design, as the rate limiter is for Kanayama's.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -32,7 +33,7 @@ import numpy as np
 from zentrack.services.core.angles import FloatArray
 from zentrack.services.core.error_posture import ErrorPosture
 from zentrack.services.core.laws.kanayama import Gain, KanayamaGains, kanayama_velocity
-from zentrack.services.core.laws.law import AccelBox, LawInputs, LawOutput, Memory, robot_frame_error
+from zentrack.services.core.laws.law import AccelBox, LawInputs, LawOutput, StatelessLaw, robot_frame_error
 from zentrack.services.core.reference_path import ReferenceArrays
 from zentrack.services.core.robot_model import RobotState
 
@@ -59,17 +60,12 @@ def backstepping_accel(
     return v_c_rate + gains.k_4 * (v_c - v), omega_c_rate + gains.k_4 * (omega_c - omega)
 
 
-class Backstepping(NamedTuple):
+def backstepping_commands(gains: BacksteppingGains, inputs: LawInputs, box: AccelBox, dt: float) -> LawOutput:
     """Fierro & Lewis's law, its output saturated to the box."""
+    errors = robot_frame_error(inputs.reference, inputs.state)
+    a, beta = backstepping_accel(errors, inputs.reference, inputs.state, gains)
+    return LawOutput(a, beta, np.clip(a, -box.a_max, box.a_max), np.clip(beta, -box.beta_max, box.beta_max))
 
-    gains: BacksteppingGains
-    name: str = "backstepping"
 
-    def start(self, n: int) -> Memory:
-        return ()
-
-    def step(self, memory: Memory, inputs: LawInputs, box: AccelBox, dt: float) -> tuple[Memory, LawOutput]:
-        a, beta = backstepping_accel(
-            robot_frame_error(inputs.reference, inputs.state), inputs.reference, inputs.state, self.gains
-        )
-        return memory, LawOutput(a, beta, np.clip(a, -box.a_max, box.a_max), np.clip(beta, -box.beta_max, box.beta_max))
+def backstepping_law(gains: BacksteppingGains) -> StatelessLaw:
+    return StatelessLaw("backstepping", functools.partial(backstepping_commands, gains))

@@ -15,13 +15,21 @@ Lyapunov argument stops holding: the limiter is outside the law's design.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
 
 from zentrack.services.core.angles import FloatArray
 from zentrack.services.core.error_posture import ErrorPosture
-from zentrack.services.core.laws.law import AccelBox, LawInputs, LawOutput, Memory, rate_limit, robot_frame_error
+from zentrack.services.core.laws.law import (
+    AccelBox,
+    LawInputs,
+    LawOutput,
+    StatelessLaw,
+    rate_limit,
+    robot_frame_error,
+)
 from zentrack.services.core.reference_path import ReferenceArrays
 
 Gain = float | FloatArray  # one per robot when a gain search runs many candidates at once
@@ -43,17 +51,11 @@ def kanayama_velocity(
     return v, omega
 
 
-class Kanayama(NamedTuple):
+def kanayama_commands(gains: KanayamaGains, inputs: LawInputs, box: AccelBox, dt: float) -> LawOutput:
     """The Kanayama law followed by the rate limiter of the box."""
+    v_des, omega_des = kanayama_velocity(robot_frame_error(inputs.reference, inputs.state), inputs.reference, gains)
+    return rate_limit(v_des, omega_des, inputs.state, box, dt)
 
-    gains: KanayamaGains
-    name: str = "kanayama"
 
-    def start(self, n: int) -> Memory:
-        return ()
-
-    def step(self, memory: Memory, inputs: LawInputs, box: AccelBox, dt: float) -> tuple[Memory, LawOutput]:
-        v_des, omega_des = kanayama_velocity(
-            robot_frame_error(inputs.reference, inputs.state), inputs.reference, self.gains
-        )
-        return memory, rate_limit(v_des, omega_des, inputs.state, box, dt)
+def kanayama_law(gains: KanayamaGains) -> StatelessLaw:
+    return StatelessLaw("kanayama", functools.partial(kanayama_commands, gains))

@@ -72,6 +72,20 @@ class LawOutput(NamedTuple):
     angular_accel: FloatArray
 
 
+class StatelessLaw(NamedTuple):
+    """A law that keeps nothing between steps (its memory is ``()``): ``commands`` of each step's inputs,
+    the box and dt. Kanayama's, pure pursuit's and backstepping's, each with its gains bound in."""
+
+    name: str
+    commands: Callable[[LawInputs, AccelBox, float], LawOutput]
+
+    def start(self, n: int) -> Memory:
+        return ()
+
+    def step(self, memory: Memory, inputs: LawInputs, box: AccelBox, dt: float) -> tuple[Memory, LawOutput]:
+        return memory, self.commands(inputs, box, dt)
+
+
 class TrackingLaw(Protocol):
     """A tracking law: the controller's (``FleetLaw``) and the closed loop's (``core.simulation``)."""
 

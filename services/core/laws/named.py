@@ -9,21 +9,21 @@ from __future__ import annotations
 
 from zentrack.schemas.config import ControllerParams
 from zentrack.services.core.laws import gains
-from zentrack.services.core.laws.backstepping import Backstepping
-from zentrack.services.core.laws.kanayama import Kanayama
+from zentrack.services.core.laws.backstepping import backstepping_law
+from zentrack.services.core.laws.kanayama import kanayama_law
 from zentrack.services.core.laws.law import AccelBox, TrackingLaw
-from zentrack.services.core.laws.pure_pursuit import PurePursuit
+from zentrack.services.core.laws.pure_pursuit import pure_pursuit_law
 from zentrack.services.core.laws.xu_yang import XuYang
 
 
 def tracking_law(params: ControllerParams) -> TrackingLaw:
     """The law ``params.law``."""
     if params.law == "kanayama":
-        return Kanayama(gains.KANAYAMA)
+        return kanayama_law(gains.KANAYAMA)
     if params.law == "pure-pursuit":
-        return PurePursuit(gains.PURE_PURSUIT)
+        return pure_pursuit_law(gains.PURE_PURSUIT)
     if params.law == "backstepping":
-        return Backstepping(gains.BACKSTEPPING)
+        return backstepping_law(gains.BACKSTEPPING)
     return XuYang(params)
 
 

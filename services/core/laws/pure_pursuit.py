@@ -42,6 +42,7 @@ while its speed ramps up (``velocity_smoother``).
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -52,7 +53,7 @@ from zentrack.services.core.laws.law import (
     AccelBox,
     LawInputs,
     LawOutput,
-    Memory,
+    StatelessLaw,
     Trajectory,
     rate_limit,
     robot_frame_error,
@@ -161,17 +162,11 @@ def velocity_smoother(
     )
 
 
-class PurePursuit(NamedTuple):
+def pure_pursuit_commands(gains: PurePursuitGains, inputs: LawInputs, box: AccelBox, dt: float) -> LawOutput:
     """Regulated Pure Pursuit and the velocity smoother."""
+    v_des, omega_des = pure_pursuit_velocity(inputs.trajectory, inputs.t, inputs.state, gains, box.beta_max)
+    return velocity_smoother(v_des, omega_des, inputs.state, box, dt, scale_velocities=gains.scale_velocities)
 
-    gains: PurePursuitGains
-    name: str = "pure-pursuit"
 
-    def start(self, n: int) -> Memory:
-        return ()
-
-    def step(self, memory: Memory, inputs: LawInputs, box: AccelBox, dt: float) -> tuple[Memory, LawOutput]:
-        v_des, omega_des = pure_pursuit_velocity(inputs.trajectory, inputs.t, inputs.state, self.gains, box.beta_max)
-        return memory, velocity_smoother(
-            v_des, omega_des, inputs.state, box, dt, scale_velocities=self.gains.scale_velocities
-        )
+def pure_pursuit_law(gains: PurePursuitGains) -> StatelessLaw:
+    return StatelessLaw("pure-pursuit", functools.partial(pure_pursuit_commands, gains))
