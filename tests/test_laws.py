@@ -22,7 +22,7 @@ import pytest
 from typer.testing import CliRunner
 
 from zentrack.cli.main import app
-from zentrack.schemas.config import LAW_NAMES, ControllerParams, RobotSpec, RouteSegment
+from zentrack.schemas.config import LAW_NAMES, ControllerOverrides, ControllerParams, RobotSpec, RouteSegment
 from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import FleetConfig, decode_fleet
 from zentrack.schemas.messages import Odometry, ReferencePosture
@@ -218,6 +218,19 @@ def test_the_controller_in_lockstep_equals_simulate_with_every_law(name: str) ->
     want = simulate_trace(fleet.robots, fleet.controller, duration=3.0, limits=fleet.robot_limits)
     for column, values in got.items():
         np.testing.assert_array_equal(values, getattr(want, column), err_msg=f"{name} {column}")
+
+
+def test_a_robot_runs_its_own_law_in_the_controller_as_simulate_runs_it_alone() -> None:
+    """``law`` in ``[robots.controller]``: the controller groups robots by their law, and each robot's run
+    in lockstep is ``simulate --fleet F --robot ID``'s, bit for bit."""
+    robots = [SPECS[0], msgspec.structs.replace(SPECS[1], controller=ControllerOverrides(law="pure-pursuit"))]
+    fleet = FleetConfig(name="mixed", controller=ControllerParams(law="backstepping"), robots=robots)
+    assert [law.law.name for law in ControllerLogic(fleet, clock="lockstep").laws] == ["backstepping", "pure-pursuit"]
+    got = lockstep(fleet, 3.0)
+    for i, robot in enumerate(robots):
+        want = simulate_trace([robot], fleet.controller_for(robot.id), duration=3.0, limits=fleet.limits_for(robot.id))
+        for column, values in got.items():
+            np.testing.assert_array_equal(values[:, i], getattr(want, column)[:, 0], err_msg=f"{robot.id} {column}")
 
 
 def test_compare_runs_a_law_as_simulate_does_where_it_does_not_look_ahead() -> None:
