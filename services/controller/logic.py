@@ -2,8 +2,9 @@
 
 It keeps each robot's newest reference and answers each odometry message with
 a command carrying the odometry's ``seq`` and ``stamp``. Everything that
-arrived since the last pass is computed in one vectorised call of the core
-tracking law (``core.laws``; by default Xu–Yang's, eqs. 2-19), whatever the number of robots.
+arrived since the last pass is computed in one vectorised call of the
+tracking law (``core.laws``; by default Xu–Yang's, eqs. 2-19), whatever the
+number of robots.
 
 * Real time: the reference is brought to the odometry's stamp along its arc
   (``advance_reference``, eqs. 10-11), so a reference published a few
@@ -29,8 +30,8 @@ Per-robot parameters: a robot's ``[robots.controller]`` overrides fields of the
 fleet's ``[controller]`` (``FleetConfig.controller_for``). Robots are grouped
 by their effective parameters, one ``FleetLaw`` per group (the tracking law
 ``[controller] law`` names, ``core.laws``, and its state for the group's
-robots), and each pass steps every group on its own rows; a fleet without overrides is one group,
-stepped in one call as before. Braking uses each robot's own a_max and β_max.
+robots), and each pass steps every group on its own rows; a fleet without
+overrides is one group, stepped in one call as before. Braking uses each robot's own a_max and β_max.
 
 Robots join when their first odometry arrives and leave when none has arrived
 for ``odometry_timeout``; a robot that comes back starts with fresh shunting
