@@ -15,7 +15,7 @@ The figure is each process's growth from the first sample at or after
 ``--warmup`` seconds (allocators, caches and Zenoh's buffers settle in the
 first minute) to the last: (last − warm) / warm. The target (issue 14,
 target 4) is < 5 % for every service, and for the launcher too: its fleet
-monitor computes each robot's metrics as the run goes (core/run_tally.py)
+monitor computes each robot's metrics as the run goes (services/fleet/run_tally.py)
 and keeps no message, so its memory is bounded by the fleet, not the run.
 
 A service restarted during the run (a new pid) is reported, and its growth

@@ -1,4 +1,4 @@
-"""The incremental tally of a run (``core.run_tally``) gives the figures of the batch rebuilding.
+"""The incremental tally of a run (``fleet.run_tally``) gives the figures of the batch rebuilding.
 
 ``RunTally`` keeps each robot's metrics as its messages come, in bounded
 memory; ``run_record.robot_run`` + ``run_metrics`` rebuild them from every
@@ -24,7 +24,7 @@ from support import approx_metrics
 
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
 from zentrack.services.core.run_record import robot_run, run_metrics
-from zentrack.services.core.run_tally import KINDS, LAG, Kind, MessageColumns, RunTally
+from zentrack.services.fleet.run_tally import KINDS, LAG, Kind, MessageColumns, RunTally
 
 DT = 0.02
 TIMEOUT = 0.25

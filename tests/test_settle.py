@@ -18,7 +18,7 @@ from zentrack.services.core.baselines.xu_yang import XuYang
 from zentrack.services.core.metrics import TrackingMetrics, settle_time, settle_times, tracking_metrics
 from zentrack.services.core.paths import RobotPaths
 from zentrack.services.core.reference_path import ReferencePaths
-from zentrack.services.core.run_tally import MessageColumns, RunTally
+from zentrack.services.fleet.run_tally import MessageColumns, RunTally
 from zentrack.services.core.simulation import Trace, initial_state, simulate_trace
 
 DT = 0.02

@@ -7,7 +7,7 @@ run, outside robots included.
 The Zenoh callback only keeps each sample's key and bytes: the monitor shares
 two cores with the services it watches, and decoding every message as it
 arrives cost it as much CPU as a service. ``ingest`` decodes and validates
-what came since, and folds it into a ``core.run_tally.RunTally``; the
+what came since, and folds it into a ``fleet.run_tally.RunTally``; the
 launcher runs it on a thread of its own (``start_tally``), every
 ``TALLY_INTERVAL_S``, in the normal class: a launcher thread in the idle
 class (``runtime/scheduling.py``) that is preempted while it holds the GIL
@@ -48,7 +48,7 @@ from zentrack.schemas.topics import (
 )
 from zentrack.services.core.metrics import TrackingMetrics
 from zentrack.services.core.run_record import RunColumns
-from zentrack.services.core.run_tally import Kind, MessageColumns, RunTally
+from zentrack.services.fleet.run_tally import Kind, MessageColumns, RunTally
 from zentrack.services.runtime import columnar
 from zentrack.services.runtime.counters import Counters, classify_rejection
 

@@ -53,7 +53,7 @@ import numpy as np
 from zentrack.services.core.angles import FloatArray
 from zentrack.services.core.error_posture import error_posture
 from zentrack.services.core.metrics import TrackingMetrics, outside_band, settle_time
-from zentrack.services.core.pairing import usable
+from zentrack.services.core.pairer import Pairer, ranks
 from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
 from zentrack.services.core.run_record import UNIX_TIME_FLOOR, RunColumns
 
@@ -67,10 +67,8 @@ LAG = 64
 SLACK = 16
 """Steps are closed in groups of at least SLACK per robot, so that closing is one numpy pass per few steps."""
 REFERENCES = 256
-"""References kept per robot in the ring, besides the held and the earliest one."""
-HELD, EARLIEST = REFERENCES, REFERENCES + 1  # the two slots after the ring
+"""References kept per robot (the pairer's window), besides the newest evicted and the earliest one."""
 PASS = 16
-"""At most PASS messages of a kind per robot are written between two closings (a long pass is split)."""
 """At most PASS messages of a kind per robot are written between two closings (a long pass is split)."""
 
 _POSTURE = attrgetter("stamp", "x", "y", "theta", "v", "omega")
@@ -161,7 +159,7 @@ class RunTally:
         self._known_slots: dict[tuple[str, ...], np.ndarray] = {}  # slots of the robot sets of columnar batches
         self.ids: list[str] = []
         self._traces: list[_Trace] = []
-        self._arrivals = 0  # references received so far: their order, for ties between equal stamps
+        self.pairer = Pairer(window=REFERENCES)  # the references, and the pairing of closed steps
         self._allocate(0)
 
     # -- storage -------------------------------------------------------------------------------
@@ -180,10 +178,7 @@ class RunTally:
         self._odo_seq = grown("_odo_seq", (RING,), _NO_SEQ, np.int64)
         self._cmd = grown("_cmd", (RING, 2), 0.0)  # a_c, β_c
         self._cmd_seq = grown("_cmd_seq", (RING,), _NO_SEQ, np.int64)
-        self._ref = grown("_ref", (REFERENCES + 2, 6), 0.0)
-        self._ref_seq = grown("_ref_seq", (REFERENCES + 2,), _NO_SEQ, np.int64)
-        self._ref_arrival = grown("_ref_arrival", (REFERENCES + 2,), -1, np.int64)  # -1: empty
-        self._ref_count = grown("_ref_count", (), 0, np.int64)
+        self.pairer.grow(r)
         self._newest = grown("_newest", (), _NO_SEQ, np.int64)  # newest odometry or command seq
         self._closed = grown("_closed", (), _NO_SEQ, np.int64)  # every step up to this seq is closed
         self._lockstep = grown("_lockstep", (), -1, np.int8)  # -1 until the robot's first odometry
@@ -221,7 +216,7 @@ class RunTally:
     def retained_bytes(self) -> int:
         """Bytes held in the per-robot arrays and traces: what grows with the fleet, never with the run."""
         arrays = sum(v.nbytes for v in self.__dict__.values() if isinstance(v, np.ndarray))
-        return int(arrays + sum(t.rows.nbytes for t in self._traces))
+        return int(arrays + self.pairer.retained_bytes() + sum(t.rows.nbytes for t in self._traces))
 
     # -- intake --------------------------------------------------------------------------------
     def add(self, chunks: Sequence[MessageColumns]) -> None:
@@ -241,10 +236,10 @@ class RunTally:
         }
         if "odometry" in merged:
             self._note_latest(*merged["odometry"])
-        ranks = {kind: _ranks(m[0]) // PASS for kind, m in merged.items()}
-        passes = max((int(r.max()) + 1 for r in ranks.values()), default=0)
+        passes_of = {kind: ranks(m[0]) // PASS for kind, m in merged.items()}
+        passes = max((int(r.max()) + 1 for r in passes_of.values()), default=0)
         for g in range(passes):
-            picked = {kind: ranks[kind] == g for kind in merged}
+            picked = {kind: passes_of[kind] == g for kind in merged}
             for kind in ("odometry", "command"):
                 if kind in merged:
                     self._write_step_kind(kind, *(c[picked[kind]] for c in merged[kind]))
@@ -290,55 +285,15 @@ class RunTally:
         np.maximum.at(self._newest, slots, seq)
 
     def _write_references(self, slots: np.ndarray, seq: np.ndarray, values: FloatArray) -> None:
-        """References into each robot's ring by arrival; the evicted fold into the held slot."""
-        if not len(seq):
-            return
-        order = np.argsort(slots, kind="stable")  # per robot, in the order received
-        slots, seq, values = slots[order], seq[order], values[order]
-        arrival = self._arrivals + order.astype(np.int64)  # arrival numbers follow the original order
-        self._arrivals += len(seq)
-        rank = _ranks(slots)
-        position = (self._ref_count[slots] + rank) % REFERENCES
-        evicted = self._ref_arrival[slots, position] >= 0
-        if evicted.any():
-            gone_slots, gone_position = slots[evicted], position[evicted]
-            gone_stamp = self._ref[gone_slots, gone_position, 0]
-            # An open step stamped at or after an evicted reference may need it: close those robots first.
-            newest_gone = np.full(len(self._closed), -np.inf)
-            np.maximum.at(newest_gone, gone_slots, gone_stamp)
-            robots = np.unique(gone_slots)
-            oldest_open = self._oldest_open_stamp(robots)
-            needs = robots[oldest_open <= newest_gone[robots]]
-            if needs.size:
-                self._close(needs, np.maximum(self._newest[needs], self._closed[needs]))
-            self._fold_held(gone_slots, gone_position)
-        self._ref[slots, position] = values
-        self._ref_seq[slots, position] = seq
-        self._ref_arrival[slots, position] = arrival
-        np.add.at(self._ref_count, slots, 1)
-        # The earliest reference: the smallest stamp, among equal ones the later received (held_at's fallback).
-        order = np.lexsort((-arrival, values[:, 0], slots))
-        first = order[np.r_[True, slots[order][1:] != slots[order][:-1]]]
-        s = slots[first]
-        empty = self._ref_arrival[s, EARLIEST] < 0
-        earlier = empty | (values[first, 0] <= self._ref[s, EARLIEST, 0])
-        s, first = s[earlier], first[earlier]
-        self._ref[s, EARLIEST] = values[first]
-        self._ref_seq[s, EARLIEST] = seq[first]
-        self._ref_arrival[s, EARLIEST] = arrival[first]
+        """References into the pairer; an open step that may need one it evicts is closed first."""
+        if len(seq):
+            self.pairer.references(slots, seq, values, evicting=self._evicting)
 
-    def _fold_held(self, slots: np.ndarray, position: np.ndarray) -> None:
-        """Keep, of the held reference and those evicted, the newest by stamp (later received on ties)."""
-        stamp, arrival = self._ref[slots, position, 0], self._ref_arrival[slots, position]
-        order = np.lexsort((-arrival, -stamp, slots))
-        best = order[np.r_[True, slots[order][1:] != slots[order][:-1]]]
-        s, p = slots[best], position[best]
-        held_stamp = self._ref[s, HELD, 0]
-        replace = (self._ref_arrival[s, HELD] < 0) | (stamp[best] >= held_stamp)
-        s, p = s[replace], p[replace]
-        self._ref[s, HELD] = self._ref[s, p]
-        self._ref_seq[s, HELD] = self._ref_seq[s, p]
-        self._ref_arrival[s, HELD] = self._ref_arrival[s, p]
+    def _evicting(self, robots: np.ndarray, newest_gone: FloatArray) -> None:
+        # An open step stamped at or after an evicted reference may need it: close those robots first.
+        needs = robots[self._oldest_open_stamp(robots) <= newest_gone]
+        if needs.size:
+            self._close(needs, np.maximum(self._newest[needs], self._closed[needs]))
 
     def _oldest_open_stamp(self, slots: np.ndarray) -> FloatArray:
         seqs = self._odo_seq[slots]
@@ -356,12 +311,10 @@ class RunTally:
         slot, seq, position = slot[order], seq[order], position[order]
         odo, cmd = self._odo[slot, position], self._cmd[slot, position]
         stamp = odo[:, 0]
-        reference = self._pair(slot, seq, stamp)
-        found = reference >= 0
-        ref = self._ref[slot, np.maximum(reference, 0)]
-        lockstep = self._lockstep[slot] == 1
-        # A reference more than reference_timeout older than the odometry is not tracked (robot_run's rule).
-        found[~lockstep] &= usable(stamp[~lockstep], ref[~lockstep, 0], self.reference_timeout)
+        # robot_run's pairing; a reference more than reference_timeout older than the odometry is not tracked.
+        found, ref = self.pairer.pair_by_stamp(
+            slot, seq, stamp, lockstep=self._lockstep[slot] == 1, reference_timeout=self.reference_timeout
+        )
         slot, seq, stamp, odo, cmd, ref = slot[found], seq[found], stamp[found], odo[found], cmd[found], ref[found]
         moved = advance_reference(ReferenceArrays(*ref[:, 1:].T), stamp - ref[:, 0])
         errors = error_posture(moved.x, moved.y, moved.theta, odo[:, 1], odo[:, 2], odo[:, 3])
@@ -369,64 +322,6 @@ class RunTally:
             [odo[:, 1:], cmd, errors.e_x, errors.e_y, errors.e_theta, moved.x, moved.y, moved.theta]
         )
         return Rows(slot, seq, stamp, values)
-
-    def _pair(self, slot: np.ndarray, seq: np.ndarray, stamp: FloatArray) -> np.ndarray:
-        """The reference slot of each step (-1: none), by ``core.pairing``'s rule.
-
-        Lockstep: the last received of the same seq. Real time: the newest by stamp of those stamped at
-        or before the odometry, the later received among equal stamps; with none, the earliest
-        (``pairing.held_at``). One sort of the steps among their robots' references, not a
-        comparison of every step with every reference.
-        """
-        chosen = np.full(len(seq), -1, dtype=np.intp)
-        lockstep = self._lockstep[slot] == 1
-        for mine, key_of_step, key_of_reference in (
-            (lockstep, seq, self._ref_seq),
-            (~lockstep, stamp, self._ref[:, :, 0]),
-        ):
-            if not mine.any():
-                continue
-            s, key = slot[mine], key_of_step[mine]
-            robots = np.unique(s)
-            arrival = self._ref_arrival[robots]
-            # Only the references that can be chosen enter the sort: per robot, from the newest at or
-            # below its earliest step (with every equal one) up to its latest step. The rest of the ring
-            # (most of it, as steps close a few at a time) would only make the sort long.
-            keys = np.asarray(key_of_reference[robots], dtype=np.float64)
-            at = np.searchsorted(robots, s)
-            lo, hi = np.full(len(robots), np.inf), np.full(len(robots), -np.inf)
-            np.minimum.at(lo, at, key)
-            np.maximum.at(hi, at, key)
-            valid = arrival >= 0
-            floor = np.where(valid & (keys <= lo[:, None]), keys, -np.inf).max(axis=1)
-            r, position = np.nonzero(valid & (keys >= floor[:, None]) & (keys <= hi[:, None]))
-            c_slot, c_key, c_arrival = robots[r], key_of_reference[robots[r], position], arrival[r, position]
-            n = len(c_slot)
-            # Sorted by robot, key, references before steps of an equal key, then arrival: the reference just
-            # before a step is its robot's newest at or below its key, the later received among equals.
-            order = np.lexsort((
-                np.r_[c_arrival, np.zeros(len(s), dtype=np.int64)],
-                np.r_[np.zeros(n, dtype=np.int8), np.ones(len(s), dtype=np.int8)],
-                np.r_[c_key, key],
-                np.r_[c_slot, s],
-            ))  # fmt: skip
-            is_reference = order < n
-            before = np.maximum.accumulate(np.where(is_reference, np.arange(len(order)), -1))
-            step_at = np.flatnonzero(~is_reference)
-            step = order[step_at] - n  # which step, in mine's order
-            at = before[step_at]
-            reference = np.where(at >= 0, order[np.maximum(at, 0)], 0)
-            found = (at >= 0) & (c_slot[reference] == s[step]) if n else np.zeros(len(step), dtype=bool)
-            if key_of_step is seq:
-                found &= c_key[reference] == key[step]  # lockstep: only the same seq
-            picked = np.where(found, position[reference] if n else -1, -1)
-            if key_of_step is stamp:  # real time with none at or before: the earliest (held_at's fallback)
-                earliest = self._ref_arrival[s[step], EARLIEST] >= 0
-                picked = np.where(~found & earliest, EARLIEST, picked)
-            result = np.full(len(s), -1, dtype=np.intp)
-            result[step] = picked
-            chosen[mine] = result
-        return chosen
 
     def _close(self, slots: np.ndarray, upto: np.ndarray) -> None:
         """Fold the steps of ``slots`` up to ``upto`` into the running sums; they are closed from now on."""
@@ -537,18 +432,6 @@ def _errors(rows: Rows) -> tuple[FloatArray, FloatArray, np.ndarray]:
     position_error = np.hypot(rows.values[:, 7], rows.values[:, 8])
     heading_error = np.abs(rows.values[:, 9])
     return position_error, heading_error, outside_band(position_error, heading_error)
-
-
-def _ranks(keys: np.ndarray) -> np.ndarray:
-    """Each element's count of earlier equal elements: the order of a robot's messages within a pass."""
-    if not len(keys):
-        return np.zeros(0, dtype=np.intp)
-    order = np.argsort(keys, kind="stable")
-    ordered = keys[order]
-    starts = np.flatnonzero(np.r_[True, ordered[1:] != ordered[:-1]])
-    rank = np.empty(len(keys), dtype=np.intp)
-    rank[order] = np.arange(len(keys)) - np.repeat(starts, np.diff(np.r_[starts, len(keys)]))
-    return rank
 
 
 def _last_of_each(keys: np.ndarray) -> np.ndarray:
