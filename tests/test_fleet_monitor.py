@@ -136,13 +136,15 @@ def test_the_monitor_reports_the_figures_of_run_record(tmp_path: object) -> None
                 items = batch["items"] if "@batch" in key else [batch]
                 schema = {"odom": Odometry, "reference": ReferencePosture, "cmd": AccelerationCommand}[kind]
                 decoded[kind].extend(msgspec.convert(item, schema) for item in items)
+            fleet = monitor.fleet_metrics(time_origin=EPOCH)  # what the launcher's table takes: one pass
+            assert fleet == {f"r{i}": monitor.robot_metrics(f"r{i}", time_origin=EPOCH) for i in range(ROBOTS)}
             for rid in ("r0", "r1", f"r{ROBOTS - 1}"):
                 streams = {k: [m for m in v if getattr(m, "robot_id", None) == rid] for k, v in decoded.items()}
                 want = run_metrics(
                     robot_run(streams["odom"], streams["reference"], streams["cmd"], time_origin=EPOCH,
                               reference_timeout=TIMEOUT)
                 )  # fmt: skip
-                got = monitor.robot_metrics(rid, time_origin=EPOCH)
+                got = fleet[rid]
                 assert want is not None and got is not None
                 assert got["steps"] == want["steps"] == 400
                 assert got == approx_metrics(want, abs=1e-9, rel=0), rid

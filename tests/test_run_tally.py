@@ -166,6 +166,10 @@ def test_incremental_metrics_equal_the_batch_computation(clock: str, seed: int) 
                 for time_origin in (origin, None):
                     want = batch_metrics(arrivals[:fed], rid, time_origin)
                     assert_same(tally.metrics(rid, time_origin=time_origin), want, f"{rid} after {fed} messages")
+            for time_origin in (origin, None):  # the fleet-wide pass: the per-robot figures, exactly
+                assert tally.metrics_all(time_origin=time_origin) == {
+                    rid: tally.metrics(rid, time_origin=time_origin) for rid in tally.ids
+                }
     assert tally.late == dict.fromkeys(KINDS, 0)
     final = {rid: tally.metrics(rid, time_origin=origin) for rid in robots}
     assert all(m is not None and m["steps"] > 0 for m in final.values())

@@ -18,8 +18,8 @@ from zentrack.services.core.baselines.xu_yang import XuYang
 from zentrack.services.core.metrics import TrackingMetrics, settle_time, settle_times, tracking_metrics
 from zentrack.services.core.paths import RobotPaths
 from zentrack.services.core.reference_path import ReferencePaths
-from zentrack.services.fleet.run_tally import MessageColumns, RunTally
 from zentrack.services.core.simulation import Trace, initial_state, simulate_trace
+from zentrack.services.fleet.run_tally import MessageColumns, RunTally
 
 DT = 0.02
 EPOCH = 1_754_000_000.123  # a Unix time: its float holds 2^-22 s, the rounding a settle time must not show

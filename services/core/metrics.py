@@ -2,9 +2,10 @@
 
 ``zentrack simulate --json``, the fleet launcher's table and the log report
 all call ``tracking_metrics`` on arrays of one robot's run; the launcher's
-online tally (``run_tally``) and the comparison's closed loop
-(``baselines.closed_loop``) keep running sums instead, and take the
-settle rule from here (``outside_band``, ``settle_times``).
+online tally (``fleet.run_tally``) and the comparison's closed loop
+(``baselines.closed_loop``) keep running sums instead. All three take the
+settle rule from here: ``outside_band`` per step, ``last_outside`` folded
+over the steps, ``settle_times`` at the end.
 
 The settle rule. A control step is *outside the band* when its position error
 hypot(e_x, e_y) > 5 cm or its heading error |e_θ| > 0.05 rad. A robot has
@@ -71,6 +72,27 @@ def outside_band(position_error: FloatArray, heading_error: FloatArray) -> np.nd
     return np.asarray((position_error > POSITION_TOLERANCE_M) | (heading_error > HEADING_TOLERANCE_RAD))
 
 
+def last_outside(
+    previous_s: FloatArray, t: FloatArray | float, outside: np.ndarray, *, robot: np.ndarray | None = None
+) -> FloatArray:
+    """The running half of the settle rule: per robot, the time of its last step outside the band.
+
+    ``previous_s`` is each robot's so far (NaN: none was); then steps at times ``t`` with ``outside``
+    (``outside_band``), of robots ``robot`` (indices into ``previous_s``, each robot's steps in their
+    order), or one step of every robot when ``robot`` is None. A copy is returned; ``settle_times``
+    turns it into settle times at the end of the run."""
+    last = np.array(previous_s, dtype=np.float64, copy=True)
+    times = np.broadcast_to(np.asarray(t, dtype=np.float64), np.shape(outside))
+    picked = np.flatnonzero(outside)
+    if robot is None:
+        last[picked] = times[picked]
+    elif picked.size:
+        from_end = picked[::-1]
+        robots, first_from_end = np.unique(robot[from_end], return_index=True)  # each robot's last outside
+        last[robots] = times[from_end[first_from_end]]
+    return last
+
+
 def settle_times(last_outside_s: FloatArray | float, outside_at_end: np.ndarray | bool) -> FloatArray:
     """Per robot, its settle time by the module's rule, from the time of its last step outside the band
     (NaN: none was) and whether its last step is outside: NaN where it has not settled, else that time
@@ -108,8 +130,8 @@ def tracking_metrics(
     position_error = np.hypot(e_x, e_y)
     heading_error = np.abs(e_theta)
     outside = outside_band(position_error, heading_error)
-    last_outside = float(t[np.flatnonzero(outside)[-1]]) if outside.any() else None
-    settle = settle_time(last_outside, outside_at_end=bool(outside[-1]))
+    last = last_outside(np.array([np.nan]), t, outside, robot=np.zeros(t.size, dtype=np.intp))
+    settle = settle_time(None if np.isnan(last[0]) else float(last[0]), outside_at_end=bool(outside[-1]))
 
     def peak(values: FloatArray) -> float:
         values = np.asarray(values, dtype=np.float64)

@@ -187,9 +187,7 @@ class Pairer:
         found[~step] &= usable(stamp[~step], reference[~step, 0], reference_timeout)
         return Paired(found, reference)
 
-    def _index_by_stamp(
-        self, rows: np.ndarray, seq: np.ndarray, stamp: FloatArray, lockstep: np.ndarray
-    ) -> np.ndarray:
+    def _index_by_stamp(self, rows: np.ndarray, seq: np.ndarray, stamp: FloatArray, lockstep: np.ndarray) -> np.ndarray:
         """The kept slot of each odometry's reference (-1: none), by ``pair_by_stamp``'s rule.
 
         One sort of the odometry among their robots' references, not a comparison of every odometry with
@@ -232,7 +230,7 @@ class Pairer:
             at = before[step_at]
             reference = np.where(at >= 0, order[np.maximum(at, 0)], 0)
             found = (at >= 0) & (c_row[reference] == s[step]) if n else np.zeros(len(step), dtype=bool)
-            if key_of_step is seq:
+            if key_of_step is seq and n:
                 found &= c_key[reference] == key[step]  # lockstep: only the same seq
             picked = np.where(found, position[reference] if n else -1, -1)
             if key_of_step is stamp:  # real time with none at or before: the earliest (held_at's fallback)

@@ -350,7 +350,8 @@ class FleetRun:
         cpu = {name: float(h["cpu_s"]) for name, h in services.items() if "cpu_s" in h}
         cpu["launcher"] = round(launcher_cpu, 3)
         origin = 0.0 if o.clock == "lockstep" else self.epoch
-        metrics = {r.id: monitor.robot_metrics(r.id, time_origin=origin) for r in self.fleet.robots}
+        heard = monitor.fleet_metrics(time_origin=origin)  # one pass over the fleet, not one per robot
+        metrics = {r.id: heard.get(r.id) for r in self.fleet.robots}
         shutdown_warnings: list[str] = []
         run_completed = not failures and not self.stop.is_set()
         for name, code in codes.items():

@@ -292,6 +292,12 @@ class FleetMonitor:
         with self._tally_lock:
             return self.tally.metrics(robot_id, time_origin=time_origin)
 
+    def fleet_metrics(self, *, time_origin: float | None) -> dict[str, TrackingMetrics | None]:
+        """``robot_metrics`` of every robot heard, in one vectorised pass (the end of a run)."""
+        self.ingest()
+        with self._tally_lock:
+            return self.tally.metrics_all(time_origin=time_origin)
+
     def message_counts(self) -> dict[str, int]:
         """Valid odometry, reference and command messages received, per kind (repeats included)."""
         self.ingest()

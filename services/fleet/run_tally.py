@@ -52,7 +52,7 @@ import numpy as np
 
 from zentrack.services.core.angles import FloatArray
 from zentrack.services.core.error_posture import error_posture
-from zentrack.services.core.metrics import TrackingMetrics, outside_band, settle_time
+from zentrack.services.core.metrics import TrackingMetrics, last_outside, outside_band, settle_times
 from zentrack.services.core.pairer import Pairer, ranks
 from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
 from zentrack.services.core.run_record import UNIX_TIME_FLOOR, RunColumns
@@ -339,9 +339,7 @@ class RunTally:
         last = np.r_[s[1:] != s[:-1], True]
         self._final[s[last], 0] = position_error[last]
         self._final[s[last], 1] = heading_error[last]
-        out = np.flatnonzero(outside)
-        out_last = out[np.r_[s[out][1:] != s[out][:-1], True]] if out.size else out
-        self._settle_stamp[s[out_last]] = rows.stamp[out_last]
+        self._settle_stamp = last_outside(self._settle_stamp, rows.stamp, outside, robot=s)
         first = np.r_[True, s[1:] != s[:-1]]
         unset = first & np.isnan(self._first_stamp[s])
         self._first_stamp[s[unset]] = rows.stamp[unset]
@@ -363,33 +361,60 @@ class RunTally:
         slot = self.slots.get(robot_id)
         if slot is None:
             return None
-        rows = self._open_rows(slot)
-        steps = int(self._steps[slot]) + len(rows.seq)
-        if steps == 0:
-            return None
+        return self._metrics_of(np.array([slot], dtype=np.intp), time_origin)[0]
+
+    def metrics_all(self, *, time_origin: float | None) -> dict[str, TrackingMetrics | None]:
+        """``metrics`` of every robot heard, in one pass over the fleet (the launcher's final table)."""
+        found = self._metrics_of(np.arange(len(self.ids), dtype=np.intp), time_origin)
+        return dict(zip(self.ids, found, strict=True))
+
+    def _metrics_of(self, slots: np.ndarray, time_origin: float | None) -> list[TrackingMetrics | None]:
+        """The metrics of robots ``slots`` (distinct, ascending): closed sums and open steps, vectorised."""
+        rows = self._rows(slots, np.full(len(slots), _LAST_SEQ, dtype=np.int64))
+        at = np.searchsorted(slots, rows.slot)  # each open row's robot, in slots' order
+        n = len(slots)
         position_error, heading_error, outside = _errors(rows)
-        sum_pe2 = float(self._sum_pe2[slot]) + float(np.sum(position_error**2))
-        peaks = [float(self._peaks[slot, j]) for j in range(3)]
-        if len(rows.seq):
-            peaks = [max(p, float(np.max(np.abs(rows.values[:, c])))) for p, c in zip(peaks, (5, 6, 4), strict=True)]
-            final = (float(position_error[-1]), float(heading_error[-1]))
+        opened = np.bincount(at, minlength=n)
+        steps = self._steps[slots] + opened
+        sum_pe2 = self._sum_pe2[slots] + np.bincount(at, weights=position_error**2, minlength=n)
+        peaks = self._peaks[slots].copy()
+        for j, column in enumerate((5, 6, 4)):  # a, β, ω
+            np.maximum.at(peaks[:, j], at, np.abs(rows.values[:, column]))
+        final = self._final[slots].copy()
+        last = np.r_[at[1:] != at[:-1], True] if len(at) else np.zeros(0, dtype=bool)  # rows: by robot, then seq
+        final[at[last], 0] = position_error[last]
+        final[at[last], 1] = heading_error[last]
+        settle_stamp = last_outside(self._settle_stamp[slots], rows.stamp, outside, robot=at)
+        if time_origin is not None:
+            origin = np.full(n, time_origin)
         else:
-            final = (float(self._final[slot, 0]), float(self._final[slot, 1]))
-        settle_stamp = float(rows.stamp[np.flatnonzero(outside)[-1]]) if outside.any() else self._settle_stamp[slot]
-        origin = self._origin(slot, rows, time_origin)
-        at_end = bool(outside_band(np.asarray(final[0]), np.asarray(final[1])))  # final: the run's last step
-        settle = settle_time(None if np.isnan(settle_stamp) else float(settle_stamp - origin), outside_at_end=at_end)
-        return TrackingMetrics(
-            settle_time_s=settle,
-            settled=settle is not None,
-            final_position_error_m=final[0],
-            final_heading_error_rad=final[1],
-            max_abs_linear_accel=peaks[0],
-            max_abs_angular_accel=peaks[1],
-            max_abs_angular_velocity=peaks[2],
-            rms_position_error_m=float(np.sqrt(sum_pe2 / steps)),
-            steps=steps,
-        )
+            first = np.r_[True, at[1:] != at[:-1]] if len(at) else np.zeros(0, dtype=bool)
+            first_open = np.full(n, np.nan)
+            first_open[at[first]] = rows.stamp[first]
+            first_stamp = self._first_stamp[slots]
+            origin = np.where(np.isnan(first_stamp), first_open, first_stamp)
+            origin = np.where(self._lockstep[slots] == 1, 0.0, origin)
+        at_end = outside_band(final[:, 0], final[:, 1])  # final: the run's last step
+        settle = settle_times(settle_stamp - origin, at_end)
+        rms = np.sqrt(sum_pe2 / np.maximum(steps, 1))
+        return [
+            None
+            if count == 0
+            else TrackingMetrics(
+                settle_time_s=None if np.isnan(s) else s,
+                settled=not np.isnan(s),
+                final_position_error_m=f[0],
+                final_heading_error_rad=f[1],
+                max_abs_linear_accel=p[0],
+                max_abs_angular_accel=p[1],
+                max_abs_angular_velocity=p[2],
+                rms_position_error_m=r,
+                steps=count,
+            )
+            for count, s, f, p, r in zip(
+                steps.tolist(), settle.tolist(), final.tolist(), peaks.tolist(), rms.tolist(), strict=True
+            )
+        ]
 
     def _origin(self, slot: int, rows: Rows, time_origin: float | None) -> float:
         if time_origin is not None:

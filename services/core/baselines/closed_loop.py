@@ -18,7 +18,7 @@ from zentrack.schemas.config import RobotLimits
 from zentrack.services.core.angles import FloatArray
 from zentrack.services.core.baselines.law import AccelBox, LawInputs, TrackingLaw
 from zentrack.services.core.error_posture import error_posture
-from zentrack.services.core.metrics import outside_band, settle_times
+from zentrack.services.core.metrics import last_outside, outside_band, settle_times
 from zentrack.services.core.paths import RobotPaths
 from zentrack.services.core.reference_path import ReferenceArrays, ReferencePaths, posture_at
 from zentrack.services.core.robot_model import RobotState, robot_step
@@ -86,7 +86,7 @@ def run_law(
         return paths.at(tau) if isinstance(paths, RobotPaths) else posture_at(paths, tau)
 
     state, memory = start, law.start(n)
-    last_outside = np.full(n, -1, dtype=np.int64)
+    outside_s = np.full(n, np.nan)  # each robot's last time outside the band (metrics.last_outside)
     peak_a, peak_beta = np.zeros(n), np.zeros(n)
     exceeded = np.zeros(n, dtype=np.int64)
     jerk_a, jerk_beta = np.zeros(n), np.zeros(n)
@@ -102,7 +102,7 @@ def run_law(
         reference_length += np.abs(reference.v) * dt
         errors = error_posture(reference.x, reference.y, reference.theta, state.x, state.y, state.theta)
         memory, out = law.step(memory, LawInputs(t, reference, state, errors, trajectory), box, dt)
-        last_outside[outside_band(np.hypot(errors.e_x, errors.e_y), np.abs(errors.e_theta))] = k
+        outside_s = last_outside(outside_s, t, outside_band(np.hypot(errors.e_x, errors.e_y), np.abs(errors.e_theta)))
         abs_a, abs_beta = np.abs(out.commanded_linear_accel), np.abs(out.commanded_angular_accel)
         np.maximum(peak_a, abs_a, out=peak_a)
         np.maximum(peak_beta, abs_beta, out=peak_beta)
@@ -128,9 +128,7 @@ def run_law(
     assert errors is not None  # steps ≥ 1
     final_position, final_heading = np.hypot(errors.e_x, errors.e_y), np.abs(errors.e_theta)
     results = RobotResults(
-        settle_time_s=settle_times(
-            np.where(last_outside < 0, np.nan, last_outside * dt), outside_band(final_position, final_heading)
-        ),
+        settle_time_s=settle_times(outside_s, outside_band(final_position, final_heading)),
         final_position_error_m=final_position,
         final_heading_error_rad=final_heading,
         max_abs_linear_accel=peak_a,
