@@ -115,13 +115,13 @@ def _got(pairer: Pairer, rows: np.ndarray, seq: np.ndarray, stamp: np.ndarray, f
 
 
 @PROPERTY
-@given(st.integers(0, 2**32 - 1), st.sampled_from(["real-time", "lockstep"]), st.sampled_from([64, 8]))
+@given(st.integers(0, 2**32 - 1), st.sampled_from(["real-time", "lockstep"]), st.sampled_from([128, 8]))
 def test_pairing_by_stamp_equals_run_record_on_random_interleavings(seed: int, clock: str, window: int) -> None:
     """All of the references fed in a random interleaving, then every odometry asked in random batches."""
     references, odometry = _streams(seed, clock)
     rng = np.random.default_rng(seed + 1)
     pairer = Pairer(ROBOTS, window=window)
-    if window < 64:
+    if window < 128:
         # A small window evicts. The pairing is exact for an odometry stamped after every evicted reference
         # (the newest of them is kept), which a tally makes sure of by pairing its steps before: here each
         # robot's references come in stamp order, and only the odometry after the evicted ones is asked.

@@ -27,13 +27,13 @@ from its stamps needs.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from zentrack.services.core.angles import FloatArray
-from zentrack.services.core.pairing import replaces, same_step, usable
+from zentrack.services.core.pairing import replaces, replaces_one, same_step, usable, usable_one
 
 POSTURE = 6
 """Columns of a reference's row: stamp, x, y, theta, v, omega."""
@@ -87,17 +87,29 @@ class Pairer:
 
     # -- references ----------------------------------------------------------------------------
     def references(
-        self, rows: np.ndarray, seq: np.ndarray, values: FloatArray, *, evicting: Evicting | None = None
+        self,
+        rows: np.ndarray,
+        seq: np.ndarray,
+        values: FloatArray,
+        *,
+        distinct: bool = False,
+        evicting: Evicting | None = None,
     ) -> np.ndarray:
         """References of robots ``rows``, with their ``seq`` and (n, 6) ``values``, in the order received.
 
         Returns, per reference, whether it replaces the one its robot held before the call (``replaces``);
-        False marks one older than that. ``evicting`` is told before kept references are evicted."""
+        False marks one older than that. ``distinct``: no robot is there twice (the caller knows; a batch
+        of the wire), which spares a sort. ``evicting`` is told before kept references are evicted."""
         rows = np.asarray(rows, dtype=np.intp)
         newer = replaces(values[:, 0], self.held_values[rows, 0], self.has[rows])
-        if newer.any():
+        if newer.all() and distinct:
+            self.held_values[rows] = values
+            self.held_seq[rows] = seq
+            self.has[rows] = True
+        elif newer.any():
             r, s, v = rows[newer], seq[newer], values[newer]
-            best = _first_of_each(np.lexsort((-np.arange(len(r)), -v[:, 0], r)), r)  # newest, the later on ties
+            # Per robot the newest, the later received on ties (distinct robots: each its own).
+            best = np.arange(len(r)) if distinct else _first_of_each(np.lexsort((-np.arange(len(r)), -v[:, 0], r)), r)
             self.held_values[r[best]] = v[best]
             self.held_seq[r[best]] = s[best]
             self.has[r[best]] = True
@@ -149,6 +161,17 @@ class Pairer:
         self.kept_seq[r, e] = self.kept_seq[r, p]
         self.kept_arrival[r, e] = self.kept_arrival[r, p]
 
+    def reference_one(self, row: int, seq: int, values: Sequence[float]) -> bool:
+        """``references`` of one reference (a message on its robot's own key), without arrays."""
+        if self.window:
+            return bool(self.references(np.array([row]), np.array([seq]), np.array([values], dtype=float))[0])
+        if not replaces_one(values[0], float(self.held_values[row, 0]) if self.has[row] else None):
+            return False
+        self.held_values[row] = values
+        self.held_seq[row] = seq
+        self.has[row] = True
+        return True
+
     def held(self, rows: np.ndarray) -> tuple[np.ndarray, FloatArray, np.ndarray]:
         """Each robot's held reference: whether it has one, its row (stamp, x, y, θ, v, ω) and its seq."""
         return self.has[rows], self.held_values[rows], self.held_seq[rows]
@@ -165,6 +188,14 @@ class Pairer:
         else:
             found = has & usable(stamp, reference[:, 0], reference_timeout)
         return Paired(np.asarray(found, dtype=bool), reference)
+
+    def pair_held_one(self, row: int, seq: int, stamp: float, *, lockstep: bool, reference_timeout: float) -> bool:
+        """``pair_held`` of one odometry: whether its robot's held reference goes with it."""
+        if not self.has[row]:
+            return False
+        if lockstep:
+            return int(self.held_seq[row]) == seq
+        return usable_one(stamp, float(self.held_values[row, 0]), reference_timeout)
 
     def pair_by_stamp(
         self,

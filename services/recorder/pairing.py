@@ -3,7 +3,11 @@
 The rule is ``core.pairing``'s (the controller's): in lockstep odometry k
 pairs with reference k, whichever arrives first; in real time with the
 robot's newest reference by stamp, when it is at most ``reference_timeout``
-older. One ``PairingTable`` holds every robot's state as arrays indexed by
+older. The reference each robot holds is kept by the fleet's streaming pairer
+(``core.pairer.Pairer``, as the controller's); ``PairingTable`` adds what a
+recorder needs besides: the odometry waiting for its reference, and in
+lockstep the recent steps of each robot, as its reference of step k may come
+after the one of step k + 1. It holds every robot's state as arrays indexed by
 its place in the fleet, so that a batch of a thousand robots is paired with a
 few array operations (``odometry``, ``references``) while a message on a
 robot's own key goes through the same state one robot at a time
@@ -20,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from zentrack.services.core.pairing import replaces, usable
+from zentrack.services.core.pairer import Pairer
 
 WINDOW = 256
 """Lockstep steps of a robot remembered for pairing (messages are never this far out of order)."""
@@ -111,9 +115,7 @@ class PairingTable:
         self.lockstep = lockstep
         self.reference_timeout = reference_timeout
         self.log = PairLog()
-        # The newest reference of each robot (real time: by stamp; lockstep: the last received).
-        self.reference = np.zeros((robots, POSTURE))
-        self.has_reference = np.zeros(robots, dtype=bool)
+        self.held = Pairer(robots)  # the newest reference of each robot, by stamp
         if lockstep:
             # Step k of robot i in slot k % WINDOW; a slot's seq says whose it is (-1: nobody's).
             self.ring = np.zeros((robots, WINDOW, POSTURE))
@@ -129,6 +131,15 @@ class PairingTable:
         self.waiting_receive = np.zeros(shape, dtype=np.uint64)
         self.waiting_stamp_ns = np.zeros(shape, dtype=np.uint64)
         self.waiting_batched = np.zeros(shape, dtype=bool)
+
+    @property
+    def reference(self) -> np.ndarray:
+        """Each robot's held reference, (robots, 6): stamp, x, y, theta, v, omega."""
+        return self.held.held_values
+
+    @property
+    def has_reference(self) -> np.ndarray:
+        return self.held.has
 
     # -- one robot (a message on its own key) ------------------------------------------------
 
@@ -148,7 +159,7 @@ class PairingTable:
         else:
             if seq == self.last_paired[i]:
                 return
-            if self.has_reference[i] and odometry[0] - self.reference[i, 0] <= self.reference_timeout:
+            if self.held.pair_held_one(i, seq, odometry[0], lockstep=False, reference_timeout=self.reference_timeout):
                 self.log.one(i, seq, odometry, tuple(self.reference[i].tolist()), receive_ns, stamp_ns, batched)
                 self.last_paired[i] = seq
                 self.waiting_seq[i] = -1
@@ -163,9 +174,8 @@ class PairingTable:
     def reference_one(self, i: int, seq: int, row: Row, receive_ns: int) -> None:
         if seq > MAX_SEQ:
             return
+        newest = self.held.reference_one(i, seq, row)
         if self.lockstep:
-            self.reference[i] = row
-            self.has_reference[i] = True
             s = seq % WINDOW
             self.ring[i, s] = row
             self.ring_seq[i, s] = seq
@@ -178,10 +188,8 @@ class PairingTable:
             at: tuple[int, ...] = (i, s)
             paired = seq
         else:
-            if self.has_reference[i] and row[0] < self.reference[i, 0]:
+            if not newest:
                 return  # older than the one held (seq says nothing across a planner's restart): nothing changes
-            self.reference[i] = row
-            self.has_reference[i] = True
             waiting = int(self.waiting_seq[i])
             if waiting < 0 or not self.waiting[i, 0] - row[0] <= self.reference_timeout:
                 return
@@ -209,9 +217,10 @@ class PairingTable:
             at: tuple[np.ndarray, ...] = (idx[wait], s[wait])
         else:
             fresh = seq != self.last_paired[idx]
-            held = self.reference[idx]
-            found = fresh & self.has_reference[idx] & usable(odometry[:, 0], held[:, 0], self.reference_timeout)
-            references = held[found]
+            paired = self.held.pair_held(idx, seq, odometry[:, 0], lockstep=False,
+                                         reference_timeout=self.reference_timeout)  # fmt: skip
+            found = fresh & paired.found
+            references = paired.reference[found]
             self.last_paired[idx[found]] = seq[found]
             self.waiting_seq[idx[found]] = -1
             wait = fresh & ~found
@@ -229,9 +238,8 @@ class PairingTable:
 
     def references(self, idx: np.ndarray, seq: np.ndarray, rows: np.ndarray, receive_ns: int) -> None:
         """A batch's references: robots ``idx`` (distinct), their ``seq`` and posture rows."""
+        replacing = self.held.references(idx, seq, rows, distinct=True)
         if self.lockstep:
-            self.reference[idx] = rows
-            self.has_reference[idx] = True
             s = seq % WINDOW
             self.ring[idx, s] = rows
             self.ring_seq[idx, s] = seq
@@ -243,11 +251,10 @@ class PairingTable:
             completing = rows[done]
             paired_seq = seq[done]
         else:
-            replacing = replaces(rows[:, 0], self.reference[idx, 0], self.has_reference[idx])
             chosen, new = idx[replacing], rows[replacing]
-            self.reference[chosen] = new
-            self.has_reference[chosen] = True
-            done = (self.waiting_seq[chosen] >= 0) & usable(self.waiting[chosen, 0], new[:, 0], self.reference_timeout)
+            waiting = self.waiting_seq[chosen] >= 0
+            done = waiting & self.held.pair_held(chosen, seq[replacing], self.waiting[chosen, 0], lockstep=False,
+                                                 reference_timeout=self.reference_timeout).found  # fmt: skip
             at = (chosen[done],)
             paired_seq = self.waiting_seq[at]
             self.last_paired[at] = paired_seq
