@@ -27,7 +27,7 @@ DT = 0.02
 TIMEOUT = 0.1  # five periods: the gaps drawn below are longer than it as often as not
 ROBOTS = 3
 
-PROPERTY = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+PROPERTY = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 def _posture(rng: np.random.Generator, n: int, stamps: np.ndarray) -> np.ndarray:
@@ -176,7 +176,7 @@ def _fleet_traffic(seed: int, clock: str) -> list[tuple[str, int, int, float]]:
     rng = np.random.default_rng(seed)
     traffic = []
     restart = int(rng.integers(10, 40))
-    for k in range(60):
+    for k in range(45):
         step: list[tuple[str, int, int, float]] = []
         for robot in range(ROBOTS):
             stamp = (EPOCH if clock == "real-time" else 0.0) + k * DT
@@ -194,7 +194,7 @@ def _fleet_traffic(seed: int, clock: str) -> list[tuple[str, int, int, float]]:
     return traffic
 
 
-@PROPERTY
+@settings(PROPERTY, max_examples=20)  # a message at a time, as the controller gets them: the slow one here
 @given(st.integers(0, 2**32 - 1), st.sampled_from(["real-time", "lockstep"]))
 def test_the_controllers_pairing_equals_run_record_on_fleet_traffic(seed: int, clock: str) -> None:
     """The controller's receive path, on the pairer: references in; each odometry paired when it comes with

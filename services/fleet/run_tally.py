@@ -43,10 +43,11 @@ With ``trace_rows`` > 0, each robot's closed rows are also kept for
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from operator import attrgetter
-from typing import Any, Literal, NamedTuple
+from typing import Any, Literal, NamedTuple, cast
 
 import numpy as np
 
@@ -75,6 +76,8 @@ _POSTURE = attrgetter("stamp", "x", "y", "theta", "v", "omega")
 _COMMAND = attrgetter("stamp", "linear_accel", "angular_accel")
 _WIDTH: dict[Kind, int] = {"odometry": 6, "reference": 6, "command": 3}
 TRACE_NAMES = ("x", "y", "theta", "v", "omega", "a", "beta", "e_x", "e_y", "e_theta", "x_ref", "y_ref", "theta_ref")
+_METRIC_FIELDS = tuple(TrackingMetrics.__annotations__)
+"""settle_time_s, settled, the final errors, the three peaks, the RMS, steps: built as plain dicts, 10,000 at once."""
 _NO_SEQ = -1
 _LAST_SEQ = np.iinfo(np.int64).max
 
@@ -376,7 +379,13 @@ class RunTally:
         position_error, heading_error, outside = _errors(rows)
         opened = np.bincount(at, minlength=n)
         steps = self._steps[slots] + opened
-        sum_pe2 = self._sum_pe2[slots] + np.bincount(at, weights=position_error**2, minlength=n)
+        starts = np.flatnonzero(np.r_[True, at[1:] != at[:-1]]) if len(at) else np.zeros(0, dtype=np.intp)
+        open_pe2 = np.zeros(n)
+        # Each robot's own np.sum (pairwise, where bincount adds in order): the figures of a robot asked alone
+        # before, to the last digit; a few microseconds a robot.
+        pe2, bounds, add = position_error**2, [*starts.tolist(), len(at)], np.add.reduce  # np.sum's own sum
+        open_pe2[at[starts]] = [add(pe2[a:b]) for a, b in itertools.pairwise(bounds)]
+        sum_pe2 = self._sum_pe2[slots] + open_pe2
         peaks = self._peaks[slots].copy()
         for j, column in enumerate((5, 6, 4)):  # a, β, ω
             np.maximum.at(peaks[:, j], at, np.abs(rows.values[:, column]))
@@ -388,9 +397,8 @@ class RunTally:
         if time_origin is not None:
             origin = np.full(n, time_origin)
         else:
-            first = np.r_[True, at[1:] != at[:-1]] if len(at) else np.zeros(0, dtype=bool)
             first_open = np.full(n, np.nan)
-            first_open[at[first]] = rows.stamp[first]
+            first_open[at[starts]] = rows.stamp[starts]
             first_stamp = self._first_stamp[slots]
             origin = np.where(np.isnan(first_stamp), first_open, first_stamp)
             origin = np.where(self._lockstep[slots] == 1, 0.0, origin)
@@ -398,23 +406,12 @@ class RunTally:
         settle = settle_times(settle_stamp - origin, at_end)
         rms = np.sqrt(sum_pe2 / np.maximum(steps, 1))
         return [
-            None
-            if count == 0
-            else TrackingMetrics(
-                settle_time_s=None if np.isnan(s) else s,
-                settled=not np.isnan(s),
-                final_position_error_m=f[0],
-                final_heading_error_rad=f[1],
-                max_abs_linear_accel=p[0],
-                max_abs_angular_accel=p[1],
-                max_abs_angular_velocity=p[2],
-                rms_position_error_m=r,
-                steps=count,
-            )
+            None if count == 0 else cast(TrackingMetrics, dict(zip(_METRIC_FIELDS, (
+                None if np.isnan(s) else s, not np.isnan(s), *f, *p, r, count), strict=True)))
             for count, s, f, p, r in zip(
                 steps.tolist(), settle.tolist(), final.tolist(), peaks.tolist(), rms.tolist(), strict=True
             )
-        ]
+        ]  # fmt: skip
 
     def _origin(self, slot: int, rows: Rows, time_origin: float | None) -> float:
         if time_origin is not None:
