@@ -82,6 +82,12 @@ class Pairer:
         self.kept_arrival = grown("kept_arrival", (w,), -1, np.int64)  # -1: empty
         self.kept_count = grown("kept_count", (), 0, np.int64)
 
+    def copy(self) -> Pairer:
+        """A snapshot: every array copied (what a viewer's frame reads while the intake goes on)."""
+        out = Pairer.__new__(Pairer)
+        out.__dict__.update({k: v.copy() if isinstance(v, np.ndarray) else v for k, v in self.__dict__.items()})
+        return out
+
     def retained_bytes(self) -> int:
         return int(sum(v.nbytes for v in self.__dict__.values() if isinstance(v, np.ndarray)))
 

@@ -79,13 +79,13 @@ class Latest:
         """A snapshot: what a frame reads while the intake goes on writing."""
         out = Latest.__new__(Latest)
         out.by_stamp = self.by_stamp
-        out.pairer = None  # a snapshot is read, never written
-        out.values, out.seq, out.held, out.batched = (
-            self.values.copy(),
-            self.seq.copy(),
-            self.held.copy(),
-            self.batched.copy(),
-        )
+        out.batched = self.batched.copy()
+        if self.pairer is not None:
+            out.pairer = self.pairer.copy()
+            out.values, out.seq, out.held = out.pairer.held_values.T, out.pairer.held_seq, out.pairer.has
+        else:
+            out.pairer = None
+            out.values, out.seq, out.held = self.values.copy(), self.seq.copy(), self.held.copy()
         return out
 
     def message(self, index: int, kind: type[Any], robot_id: str) -> Any:

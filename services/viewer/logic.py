@@ -46,7 +46,6 @@ import numpy as np
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import Odometry, ReferencePosture, RobotStatus
 from zentrack.services.core.error_posture import error_posture
-from zentrack.services.core.pairing import usable
 from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
 from zentrack.services.logs.foxglove import LOG_INFO, LOG_WARNING, Log, Time
 from zentrack.services.logs.layout import (
@@ -324,13 +323,16 @@ class ViewerLogic:
                     out.append(Publication(topic, FRAME_TRANSFORM, self._encode(one)))
 
     def errors(self, odometry: Latest, references: Latest) -> Errors:
-        """Eq. 2 for each robot's latest odometry against its reference, where the pairing rule allows it."""
-        o_stamp, r_stamp = odometry.column("stamp"), references.column("stamp")
-        at = np.flatnonzero(odometry.held & references.held & usable(o_stamp, r_stamp, self.reference_timeout))
-        reference = advance_reference(
-            ReferenceArrays(*(references.column(name)[at] for name in ("x", "y", "theta", "v", "omega"))),
-            o_stamp[at] - r_stamp[at],
-        )
+        """Eq. 2 for each robot's latest odometry against its reference, where the pairing rule allows it: the
+        controller's pairing by the streaming pairer that holds the references (``Pairer.pair_held``)."""
+        if references.pairer is None:
+            raise ValueError("the references are to be held by stamp (Latest(by_stamp=True))")
+        o_stamp, held = odometry.column("stamp"), np.flatnonzero(odometry.held)
+        paired = references.pairer.pair_held(
+            held, odometry.seq[held], o_stamp[held], lockstep=False, reference_timeout=self.reference_timeout
+        )  # either clock: the latest odometry with the newest reference, brought to its stamp (as before)
+        at, row = held[paired.found], paired.reference[paired.found]
+        reference = advance_reference(ReferenceArrays(*row[:, 1:].T), o_stamp[at] - row[:, 0])
         e = error_posture(
             reference.x, reference.y, reference.theta,
             odometry.column("x")[at], odometry.column("y")[at], odometry.column("theta")[at],
