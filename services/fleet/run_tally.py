@@ -10,18 +10,19 @@ A robot's step (one odometry ``seq``) stays *open* while later messages may
 still change it: a repeated odometry or command of that seq (the last one
 received counts, as in ``robot_run``), or its reference arriving late. Once a
 step is ``LAG`` steps older than the newest step heard from its robot, it is
-*closed*: paired with a reference by the rule of ``core.pairing`` (the same
-functions as ``robot_run``: in lockstep the reference of the same seq, in
-real time the newest by stamp of those stamped at or before it, ``usable``
-if fresh enough), its error posture computed (eq. 2, after
+*closed*: paired with a reference by the fleet's streaming pairer
+(``core.pairer.Pairer.pair_by_stamp``, ``robot_run``'s rule: in lockstep the
+reference of the same seq, in real time the newest by stamp of those stamped
+at or before it, ``usable`` if fresh enough), its error posture computed (eq. 2, after
 ``advance_reference``), and folded into running sums: the count, Σ‖e‖², the
 peaks, the errors of the last step and the stamp of the last step outside
 the tolerance (the settle time, found online). The open steps are added on
 the fly whenever metrics are asked for, and stay open. Closing is vectorised
-over every robot due, a batch's step at a time.
+over every robot due, a batch's step at a time; ``metrics_all`` answers for
+the whole fleet in one pass (the launcher's table at the end of a run).
 
-A robot's references are kept in a ring of its ``REFERENCES`` latest, plus
-two that are never evicted: the newest by stamp of those evicted (what an
+A robot's references are kept by the pairer, in a ring of its ``REFERENCES``
+latest, plus two that are never evicted: the newest by stamp of those evicted (what an
 odometry stamped before every kept reference pairs with) and the earliest
 received (what an odometry stamped before every reference pairs with, as
 ``held_at`` says). A reference is evicted only once it is older than every
