@@ -171,7 +171,7 @@ class Pairer:
         """``references`` of one reference (a message on its robot's own key), without arrays."""
         if self.window:
             return bool(self.references(np.array([row]), np.array([seq]), np.array([values], dtype=float))[0])
-        if not replaces_one(values[0], float(self.held_values[row, 0]) if self.has[row] else None):
+        if not replaces_one(values[0], self.held_values[row, 0] if self.has[row] else None):
             return False
         self.held_values[row] = values
         self.held_seq[row] = seq
@@ -200,8 +200,8 @@ class Pairer:
         if not self.has[row]:
             return False
         if lockstep:
-            return int(self.held_seq[row]) == seq
-        return usable_one(stamp, float(self.held_values[row, 0]), reference_timeout)
+            return bool(self.held_seq[row] == seq)
+        return usable_one(stamp, self.held_values[row, 0], reference_timeout)
 
     def pair_by_stamp(
         self,

@@ -191,7 +191,9 @@ class PairingTable:
             if not newest:
                 return  # older than the one held (seq says nothing across a planner's restart): nothing changes
             waiting = int(self.waiting_seq[i])
-            if waiting < 0 or not self.waiting[i, 0] - row[0] <= self.reference_timeout:
+            if waiting < 0 or not self.held.pair_held_one(
+                i, waiting, float(self.waiting[i, 0]), lockstep=False, reference_timeout=self.reference_timeout
+            ):
                 return
             self.last_paired[i] = waiting
             self.waiting_seq[i] = -1
@@ -251,15 +253,15 @@ class PairingTable:
             completing = rows[done]
             paired_seq = seq[done]
         else:
-            chosen, new = idx[replacing], rows[replacing]
-            waiting = self.waiting_seq[chosen] >= 0
-            done = waiting & self.held.pair_held(chosen, seq[replacing], self.waiting[chosen, 0], lockstep=False,
-                                                 reference_timeout=self.reference_timeout).found  # fmt: skip
-            at = (chosen[done],)
+            waiting = replacing & (self.waiting_seq[idx] >= 0)  # few robots wait: only those are paired again
+            w = np.flatnonzero(waiting)
+            done = w[self.held.pair_held(idx[w], seq[w], self.waiting[idx[w], 0], lockstep=False,
+                                         reference_timeout=self.reference_timeout).found]  # fmt: skip
+            at = (idx[done],)
             paired_seq = self.waiting_seq[at]
             self.last_paired[at] = paired_seq
             self.waiting_seq[at] = -1
-            completing = new[done]
+            completing = rows[done]
         count = len(paired_seq)
         if count:
             self.log.block(
