@@ -89,6 +89,7 @@ class Pairer:
         return out
 
     def retained_bytes(self) -> int:
+        """Bytes of every robot's arrays: sized by the fleet and the window, never by the run."""
         return int(sum(v.nbytes for v in self.__dict__.values() if isinstance(v, np.ndarray)))
 
     # -- references ----------------------------------------------------------------------------
