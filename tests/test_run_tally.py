@@ -1,4 +1,4 @@
-"""The incremental tally of a run (``core.run_tally``) gives the figures of the batch rebuilding.
+"""The incremental tally of a run (``fleet.run_tally``) gives the figures of the batch rebuilding.
 
 ``RunTally`` keeps each robot's metrics as its messages come, in bounded
 memory; ``run_record.robot_run`` + ``run_metrics`` rebuild them from every
@@ -24,7 +24,7 @@ from support import approx_metrics
 
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
 from zentrack.services.core.run_record import robot_run, run_metrics
-from zentrack.services.core.run_tally import KINDS, LAG, Kind, MessageColumns, RunTally
+from zentrack.services.fleet.run_tally import KINDS, LAG, Kind, MessageColumns, RunTally
 
 DT = 0.02
 TIMEOUT = 0.25
@@ -166,6 +166,10 @@ def test_incremental_metrics_equal_the_batch_computation(clock: str, seed: int) 
                 for time_origin in (origin, None):
                     want = batch_metrics(arrivals[:fed], rid, time_origin)
                     assert_same(tally.metrics(rid, time_origin=time_origin), want, f"{rid} after {fed} messages")
+            for time_origin in (origin, None):  # the fleet-wide pass: the per-robot figures, exactly
+                assert tally.metrics_all(time_origin=time_origin) == {
+                    rid: tally.metrics(rid, time_origin=time_origin) for rid in tally.ids
+                }
     assert tally.late == dict.fromkeys(KINDS, 0)
     final = {rid: tally.metrics(rid, time_origin=origin) for rid in robots}
     assert all(m is not None and m["steps"] > 0 for m in final.values())

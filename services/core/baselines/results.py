@@ -16,7 +16,7 @@ import numpy as np
 from zentrack.schemas.config import RobotLimits
 from zentrack.services.core.angles import FloatArray
 from zentrack.services.core.laws.law import AccelBox, TrackingLaw
-from zentrack.services.core.metrics import outside_band, settle_times
+from zentrack.services.core.metrics import last_outside, outside_band, settle_times
 from zentrack.services.core.paths import RobotPaths
 from zentrack.services.core.robot_model import RobotState
 from zentrack.services.core.simulation import ClosedLoop
@@ -81,7 +81,7 @@ def run_law(
     are in the robots' own order."""
     n = start.x.size
     loop = ClosedLoop(paths, start, law, box, RobotLimits(a_max=box.a_max, beta_max=box.beta_max), dt, lookahead="path")
-    last_outside = np.full(n, -1, dtype=np.int64)
+    outside_s = np.full(n, np.nan)  # each robot's last time outside the band (metrics.last_outside)
     peak_a, peak_beta = np.zeros(n), np.zeros(n)
     exceeded = np.zeros(n, dtype=np.int64)
     jerk_a, jerk_beta = np.zeros(n), np.zeros(n)
@@ -94,7 +94,8 @@ def run_law(
     for k in range(steps):
         state, reference, errors, out, following = loop.step(k, steps)
         reference_length += np.abs(reference.v) * dt
-        last_outside[outside_band(np.hypot(errors.e_x, errors.e_y), np.abs(errors.e_theta))] = k
+        outside = outside_band(np.hypot(errors.e_x, errors.e_y), np.abs(errors.e_theta))
+        outside_s = last_outside(outside_s, k * dt, outside)
         abs_a, abs_beta = np.abs(out.commanded_linear_accel), np.abs(out.commanded_angular_accel)
         np.maximum(peak_a, abs_a, out=peak_a)
         np.maximum(peak_beta, abs_beta, out=peak_beta)
@@ -119,11 +120,7 @@ def run_law(
     final_position, final_heading = np.hypot(errors.e_x, errors.e_y), np.abs(errors.e_theta)
     ours = loop.in_spec_order
     results = RobotResults(
-        settle_time_s=ours(
-            settle_times(
-                np.where(last_outside < 0, np.nan, last_outside * dt), outside_band(final_position, final_heading)
-            )
-        ),
+        settle_time_s=ours(settle_times(outside_s, outside_band(final_position, final_heading))),
         final_position_error_m=ours(final_position),
         final_heading_error_rad=ours(final_heading),
         max_abs_linear_accel=ours(peak_a),

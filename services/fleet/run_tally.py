@@ -10,18 +10,19 @@ A robot's step (one odometry ``seq``) stays *open* while later messages may
 still change it: a repeated odometry or command of that seq (the last one
 received counts, as in ``robot_run``), or its reference arriving late. Once a
 step is ``LAG`` steps older than the newest step heard from its robot, it is
-*closed*: paired with a reference by the rule of ``core.pairing`` (the same
-functions as ``robot_run``: in lockstep the reference of the same seq, in
-real time the newest by stamp of those stamped at or before it, ``usable``
-if fresh enough), its error posture computed (eq. 2, after
+*closed*: paired with a reference by the fleet's streaming pairer
+(``core.pairer.Pairer.pair_by_stamp``, ``robot_run``'s rule: in lockstep the
+reference of the same seq, in real time the newest by stamp of those stamped
+at or before it, ``usable`` if fresh enough), its error posture computed (eq. 2, after
 ``advance_reference``), and folded into running sums: the count, Σ‖e‖², the
 peaks, the errors of the last step and the stamp of the last step outside
 the tolerance (the settle time, found online). The open steps are added on
 the fly whenever metrics are asked for, and stay open. Closing is vectorised
-over every robot due, a batch's step at a time.
+over every robot due, a batch's step at a time; ``metrics_all`` answers for
+the whole fleet in one pass (the launcher's table at the end of a run).
 
-A robot's references are kept in a ring of its ``REFERENCES`` latest, plus
-two that are never evicted: the newest by stamp of those evicted (what an
+A robot's references are kept by the pairer, in a ring of its ``REFERENCES``
+latest, plus two that are never evicted: the newest by stamp of those evicted (what an
 odometry stamped before every kept reference pairs with) and the earliest
 received (what an odometry stamped before every reference pairs with, as
 ``held_at`` says). A reference is evicted only once it is older than every
@@ -43,17 +44,18 @@ With ``trace_rows`` > 0, each robot's closed rows are also kept for
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from operator import attrgetter
-from typing import Any, Literal, NamedTuple
+from typing import Any, Literal, NamedTuple, cast
 
 import numpy as np
 
 from zentrack.services.core.angles import FloatArray
 from zentrack.services.core.error_posture import error_posture
-from zentrack.services.core.metrics import TrackingMetrics, outside_band, settle_time
-from zentrack.services.core.pairing import usable
+from zentrack.services.core.metrics import TrackingMetrics, last_outside, outside_band, settle_times
+from zentrack.services.core.pairer import Pairer, ranks
 from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
 from zentrack.services.core.run_record import UNIX_TIME_FLOOR, RunColumns
 
@@ -67,16 +69,16 @@ LAG = 64
 SLACK = 16
 """Steps are closed in groups of at least SLACK per robot, so that closing is one numpy pass per few steps."""
 REFERENCES = 256
-"""References kept per robot in the ring, besides the held and the earliest one."""
-HELD, EARLIEST = REFERENCES, REFERENCES + 1  # the two slots after the ring
+"""References kept per robot (the pairer's window), besides the newest evicted and the earliest one."""
 PASS = 16
-"""At most PASS messages of a kind per robot are written between two closings (a long pass is split)."""
 """At most PASS messages of a kind per robot are written between two closings (a long pass is split)."""
 
 _POSTURE = attrgetter("stamp", "x", "y", "theta", "v", "omega")
 _COMMAND = attrgetter("stamp", "linear_accel", "angular_accel")
 _WIDTH: dict[Kind, int] = {"odometry": 6, "reference": 6, "command": 3}
 TRACE_NAMES = ("x", "y", "theta", "v", "omega", "a", "beta", "e_x", "e_y", "e_theta", "x_ref", "y_ref", "theta_ref")
+_METRIC_FIELDS = tuple(TrackingMetrics.__annotations__)
+"""settle_time_s, settled, the final errors, the three peaks, the RMS, steps: built as plain dicts, 10,000 at once."""
 _NO_SEQ = -1
 _LAST_SEQ = np.iinfo(np.int64).max
 
@@ -161,7 +163,7 @@ class RunTally:
         self._known_slots: dict[tuple[str, ...], np.ndarray] = {}  # slots of the robot sets of columnar batches
         self.ids: list[str] = []
         self._traces: list[_Trace] = []
-        self._arrivals = 0  # references received so far: their order, for ties between equal stamps
+        self.pairer = Pairer(window=REFERENCES)  # the references, and the pairing of closed steps
         self._allocate(0)
 
     # -- storage -------------------------------------------------------------------------------
@@ -180,10 +182,7 @@ class RunTally:
         self._odo_seq = grown("_odo_seq", (RING,), _NO_SEQ, np.int64)
         self._cmd = grown("_cmd", (RING, 2), 0.0)  # a_c, β_c
         self._cmd_seq = grown("_cmd_seq", (RING,), _NO_SEQ, np.int64)
-        self._ref = grown("_ref", (REFERENCES + 2, 6), 0.0)
-        self._ref_seq = grown("_ref_seq", (REFERENCES + 2,), _NO_SEQ, np.int64)
-        self._ref_arrival = grown("_ref_arrival", (REFERENCES + 2,), -1, np.int64)  # -1: empty
-        self._ref_count = grown("_ref_count", (), 0, np.int64)
+        self.pairer.grow(r)
         self._newest = grown("_newest", (), _NO_SEQ, np.int64)  # newest odometry or command seq
         self._closed = grown("_closed", (), _NO_SEQ, np.int64)  # every step up to this seq is closed
         self._lockstep = grown("_lockstep", (), -1, np.int8)  # -1 until the robot's first odometry
@@ -221,7 +220,7 @@ class RunTally:
     def retained_bytes(self) -> int:
         """Bytes held in the per-robot arrays and traces: what grows with the fleet, never with the run."""
         arrays = sum(v.nbytes for v in self.__dict__.values() if isinstance(v, np.ndarray))
-        return int(arrays + sum(t.rows.nbytes for t in self._traces))
+        return int(arrays + self.pairer.retained_bytes() + sum(t.rows.nbytes for t in self._traces))
 
     # -- intake --------------------------------------------------------------------------------
     def add(self, chunks: Sequence[MessageColumns]) -> None:
@@ -241,10 +240,10 @@ class RunTally:
         }
         if "odometry" in merged:
             self._note_latest(*merged["odometry"])
-        ranks = {kind: _ranks(m[0]) // PASS for kind, m in merged.items()}
-        passes = max((int(r.max()) + 1 for r in ranks.values()), default=0)
+        passes_of = {kind: ranks(m[0]) // PASS for kind, m in merged.items()}
+        passes = max((int(r.max()) + 1 for r in passes_of.values()), default=0)
         for g in range(passes):
-            picked = {kind: ranks[kind] == g for kind in merged}
+            picked = {kind: passes_of[kind] == g for kind in merged}
             for kind in ("odometry", "command"):
                 if kind in merged:
                     self._write_step_kind(kind, *(c[picked[kind]] for c in merged[kind]))
@@ -290,55 +289,15 @@ class RunTally:
         np.maximum.at(self._newest, slots, seq)
 
     def _write_references(self, slots: np.ndarray, seq: np.ndarray, values: FloatArray) -> None:
-        """References into each robot's ring by arrival; the evicted fold into the held slot."""
-        if not len(seq):
-            return
-        order = np.argsort(slots, kind="stable")  # per robot, in the order received
-        slots, seq, values = slots[order], seq[order], values[order]
-        arrival = self._arrivals + order.astype(np.int64)  # arrival numbers follow the original order
-        self._arrivals += len(seq)
-        rank = _ranks(slots)
-        position = (self._ref_count[slots] + rank) % REFERENCES
-        evicted = self._ref_arrival[slots, position] >= 0
-        if evicted.any():
-            gone_slots, gone_position = slots[evicted], position[evicted]
-            gone_stamp = self._ref[gone_slots, gone_position, 0]
-            # An open step stamped at or after an evicted reference may need it: close those robots first.
-            newest_gone = np.full(len(self._closed), -np.inf)
-            np.maximum.at(newest_gone, gone_slots, gone_stamp)
-            robots = np.unique(gone_slots)
-            oldest_open = self._oldest_open_stamp(robots)
-            needs = robots[oldest_open <= newest_gone[robots]]
-            if needs.size:
-                self._close(needs, np.maximum(self._newest[needs], self._closed[needs]))
-            self._fold_held(gone_slots, gone_position)
-        self._ref[slots, position] = values
-        self._ref_seq[slots, position] = seq
-        self._ref_arrival[slots, position] = arrival
-        np.add.at(self._ref_count, slots, 1)
-        # The earliest reference: the smallest stamp, among equal ones the later received (held_at's fallback).
-        order = np.lexsort((-arrival, values[:, 0], slots))
-        first = order[np.r_[True, slots[order][1:] != slots[order][:-1]]]
-        s = slots[first]
-        empty = self._ref_arrival[s, EARLIEST] < 0
-        earlier = empty | (values[first, 0] <= self._ref[s, EARLIEST, 0])
-        s, first = s[earlier], first[earlier]
-        self._ref[s, EARLIEST] = values[first]
-        self._ref_seq[s, EARLIEST] = seq[first]
-        self._ref_arrival[s, EARLIEST] = arrival[first]
+        """References into the pairer; an open step that may need one it evicts is closed first."""
+        if len(seq):
+            self.pairer.references(slots, seq, values, evicting=self._evicting)
 
-    def _fold_held(self, slots: np.ndarray, position: np.ndarray) -> None:
-        """Keep, of the held reference and those evicted, the newest by stamp (later received on ties)."""
-        stamp, arrival = self._ref[slots, position, 0], self._ref_arrival[slots, position]
-        order = np.lexsort((-arrival, -stamp, slots))
-        best = order[np.r_[True, slots[order][1:] != slots[order][:-1]]]
-        s, p = slots[best], position[best]
-        held_stamp = self._ref[s, HELD, 0]
-        replace = (self._ref_arrival[s, HELD] < 0) | (stamp[best] >= held_stamp)
-        s, p = s[replace], p[replace]
-        self._ref[s, HELD] = self._ref[s, p]
-        self._ref_seq[s, HELD] = self._ref_seq[s, p]
-        self._ref_arrival[s, HELD] = self._ref_arrival[s, p]
+    def _evicting(self, robots: np.ndarray, newest_gone: FloatArray) -> None:
+        # An open step stamped at or after an evicted reference may need it: close those robots first.
+        needs = robots[self._oldest_open_stamp(robots) <= newest_gone]
+        if needs.size:
+            self._close(needs, np.maximum(self._newest[needs], self._closed[needs]))
 
     def _oldest_open_stamp(self, slots: np.ndarray) -> FloatArray:
         seqs = self._odo_seq[slots]
@@ -356,12 +315,10 @@ class RunTally:
         slot, seq, position = slot[order], seq[order], position[order]
         odo, cmd = self._odo[slot, position], self._cmd[slot, position]
         stamp = odo[:, 0]
-        reference = self._pair(slot, seq, stamp)
-        found = reference >= 0
-        ref = self._ref[slot, np.maximum(reference, 0)]
-        lockstep = self._lockstep[slot] == 1
-        # A reference more than reference_timeout older than the odometry is not tracked (robot_run's rule).
-        found[~lockstep] &= usable(stamp[~lockstep], ref[~lockstep, 0], self.reference_timeout)
+        # robot_run's pairing; a reference more than reference_timeout older than the odometry is not tracked.
+        found, ref = self.pairer.pair_by_stamp(
+            slot, seq, stamp, lockstep=self._lockstep[slot] == 1, reference_timeout=self.reference_timeout
+        )
         slot, seq, stamp, odo, cmd, ref = slot[found], seq[found], stamp[found], odo[found], cmd[found], ref[found]
         moved = advance_reference(ReferenceArrays(*ref[:, 1:].T), stamp - ref[:, 0])
         errors = error_posture(moved.x, moved.y, moved.theta, odo[:, 1], odo[:, 2], odo[:, 3])
@@ -369,64 +326,6 @@ class RunTally:
             [odo[:, 1:], cmd, errors.e_x, errors.e_y, errors.e_theta, moved.x, moved.y, moved.theta]
         )
         return Rows(slot, seq, stamp, values)
-
-    def _pair(self, slot: np.ndarray, seq: np.ndarray, stamp: FloatArray) -> np.ndarray:
-        """The reference slot of each step (-1: none), by ``core.pairing``'s rule.
-
-        Lockstep: the last received of the same seq. Real time: the newest by stamp of those stamped at
-        or before the odometry, the later received among equal stamps; with none, the earliest
-        (``pairing.held_at``). One sort of the steps among their robots' references, not a
-        comparison of every step with every reference.
-        """
-        chosen = np.full(len(seq), -1, dtype=np.intp)
-        lockstep = self._lockstep[slot] == 1
-        for mine, key_of_step, key_of_reference in (
-            (lockstep, seq, self._ref_seq),
-            (~lockstep, stamp, self._ref[:, :, 0]),
-        ):
-            if not mine.any():
-                continue
-            s, key = slot[mine], key_of_step[mine]
-            robots = np.unique(s)
-            arrival = self._ref_arrival[robots]
-            # Only the references that can be chosen enter the sort: per robot, from the newest at or
-            # below its earliest step (with every equal one) up to its latest step. The rest of the ring
-            # (most of it, as steps close a few at a time) would only make the sort long.
-            keys = np.asarray(key_of_reference[robots], dtype=np.float64)
-            at = np.searchsorted(robots, s)
-            lo, hi = np.full(len(robots), np.inf), np.full(len(robots), -np.inf)
-            np.minimum.at(lo, at, key)
-            np.maximum.at(hi, at, key)
-            valid = arrival >= 0
-            floor = np.where(valid & (keys <= lo[:, None]), keys, -np.inf).max(axis=1)
-            r, position = np.nonzero(valid & (keys >= floor[:, None]) & (keys <= hi[:, None]))
-            c_slot, c_key, c_arrival = robots[r], key_of_reference[robots[r], position], arrival[r, position]
-            n = len(c_slot)
-            # Sorted by robot, key, references before steps of an equal key, then arrival: the reference just
-            # before a step is its robot's newest at or below its key, the later received among equals.
-            order = np.lexsort((
-                np.r_[c_arrival, np.zeros(len(s), dtype=np.int64)],
-                np.r_[np.zeros(n, dtype=np.int8), np.ones(len(s), dtype=np.int8)],
-                np.r_[c_key, key],
-                np.r_[c_slot, s],
-            ))  # fmt: skip
-            is_reference = order < n
-            before = np.maximum.accumulate(np.where(is_reference, np.arange(len(order)), -1))
-            step_at = np.flatnonzero(~is_reference)
-            step = order[step_at] - n  # which step, in mine's order
-            at = before[step_at]
-            reference = np.where(at >= 0, order[np.maximum(at, 0)], 0)
-            found = (at >= 0) & (c_slot[reference] == s[step]) if n else np.zeros(len(step), dtype=bool)
-            if key_of_step is seq:
-                found &= c_key[reference] == key[step]  # lockstep: only the same seq
-            picked = np.where(found, position[reference] if n else -1, -1)
-            if key_of_step is stamp:  # real time with none at or before: the earliest (held_at's fallback)
-                earliest = self._ref_arrival[s[step], EARLIEST] >= 0
-                picked = np.where(~found & earliest, EARLIEST, picked)
-            result = np.full(len(s), -1, dtype=np.intp)
-            result[step] = picked
-            chosen[mine] = result
-        return chosen
 
     def _close(self, slots: np.ndarray, upto: np.ndarray) -> None:
         """Fold the steps of ``slots`` up to ``upto`` into the running sums; they are closed from now on."""
@@ -444,9 +343,7 @@ class RunTally:
         last = np.r_[s[1:] != s[:-1], True]
         self._final[s[last], 0] = position_error[last]
         self._final[s[last], 1] = heading_error[last]
-        out = np.flatnonzero(outside)
-        out_last = out[np.r_[s[out][1:] != s[out][:-1], True]] if out.size else out
-        self._settle_stamp[s[out_last]] = rows.stamp[out_last]
+        self._settle_stamp = last_outside(self._settle_stamp, rows.stamp, outside, robot=s)
         first = np.r_[True, s[1:] != s[:-1]]
         unset = first & np.isnan(self._first_stamp[s])
         self._first_stamp[s[unset]] = rows.stamp[unset]
@@ -468,33 +365,54 @@ class RunTally:
         slot = self.slots.get(robot_id)
         if slot is None:
             return None
-        rows = self._open_rows(slot)
-        steps = int(self._steps[slot]) + len(rows.seq)
-        if steps == 0:
-            return None
+        return self._metrics_of(np.array([slot], dtype=np.intp), time_origin)[0]
+
+    def metrics_all(self, *, time_origin: float | None) -> dict[str, TrackingMetrics | None]:
+        """``metrics`` of every robot heard, in one pass over the fleet (the launcher's final table)."""
+        found = self._metrics_of(np.arange(len(self.ids), dtype=np.intp), time_origin)
+        return dict(zip(self.ids, found, strict=True))
+
+    def _metrics_of(self, slots: np.ndarray, time_origin: float | None) -> list[TrackingMetrics | None]:
+        """The metrics of robots ``slots`` (distinct, ascending): closed sums and open steps, vectorised."""
+        rows = self._rows(slots, np.full(len(slots), _LAST_SEQ, dtype=np.int64))
+        at = np.searchsorted(slots, rows.slot)  # each open row's robot, in slots' order
+        n = len(slots)
         position_error, heading_error, outside = _errors(rows)
-        sum_pe2 = float(self._sum_pe2[slot]) + float(np.sum(position_error**2))
-        peaks = [float(self._peaks[slot, j]) for j in range(3)]
-        if len(rows.seq):
-            peaks = [max(p, float(np.max(np.abs(rows.values[:, c])))) for p, c in zip(peaks, (5, 6, 4), strict=True)]
-            final = (float(position_error[-1]), float(heading_error[-1]))
+        opened = np.bincount(at, minlength=n)
+        steps = self._steps[slots] + opened
+        starts = np.flatnonzero(np.r_[True, at[1:] != at[:-1]]) if len(at) else np.zeros(0, dtype=np.intp)
+        open_pe2 = np.zeros(n)
+        # Each robot's own np.sum (pairwise, where bincount adds in order): the figures of a robot asked alone
+        # before, to the last digit; a few microseconds a robot.
+        pe2, bounds, add = position_error**2, [*starts.tolist(), len(at)], np.add.reduce  # np.sum's own sum
+        open_pe2[at[starts]] = [add(pe2[a:b]) for a, b in itertools.pairwise(bounds)]
+        sum_pe2 = self._sum_pe2[slots] + open_pe2
+        peaks = self._peaks[slots].copy()
+        for j, column in enumerate((5, 6, 4)):  # a, β, ω
+            np.maximum.at(peaks[:, j], at, np.abs(rows.values[:, column]))
+        final = self._final[slots].copy()
+        last = np.r_[at[1:] != at[:-1], True] if len(at) else np.zeros(0, dtype=bool)  # rows: by robot, then seq
+        final[at[last], 0] = position_error[last]
+        final[at[last], 1] = heading_error[last]
+        settle_stamp = last_outside(self._settle_stamp[slots], rows.stamp, outside, robot=at)
+        if time_origin is not None:
+            origin = np.full(n, time_origin)
         else:
-            final = (float(self._final[slot, 0]), float(self._final[slot, 1]))
-        settle_stamp = float(rows.stamp[np.flatnonzero(outside)[-1]]) if outside.any() else self._settle_stamp[slot]
-        origin = self._origin(slot, rows, time_origin)
-        at_end = bool(outside_band(np.asarray(final[0]), np.asarray(final[1])))  # final: the run's last step
-        settle = settle_time(None if np.isnan(settle_stamp) else float(settle_stamp - origin), outside_at_end=at_end)
-        return TrackingMetrics(
-            settle_time_s=settle,
-            settled=settle is not None,
-            final_position_error_m=final[0],
-            final_heading_error_rad=final[1],
-            max_abs_linear_accel=peaks[0],
-            max_abs_angular_accel=peaks[1],
-            max_abs_angular_velocity=peaks[2],
-            rms_position_error_m=float(np.sqrt(sum_pe2 / steps)),
-            steps=steps,
-        )
+            first_open = np.full(n, np.nan)
+            first_open[at[starts]] = rows.stamp[starts]
+            first_stamp = self._first_stamp[slots]
+            origin = np.where(np.isnan(first_stamp), first_open, first_stamp)
+            origin = np.where(self._lockstep[slots] == 1, 0.0, origin)
+        at_end = outside_band(final[:, 0], final[:, 1])  # final: the run's last step
+        settle = settle_times(settle_stamp - origin, at_end)
+        rms = np.sqrt(sum_pe2 / np.maximum(steps, 1))
+        return [
+            None if count == 0 else cast(TrackingMetrics, dict(zip(_METRIC_FIELDS, (
+                None if np.isnan(s) else s, not np.isnan(s), *f, *p, r, count), strict=True)))
+            for count, s, f, p, r in zip(
+                steps.tolist(), settle.tolist(), final.tolist(), peaks.tolist(), rms.tolist(), strict=True
+            )
+        ]  # fmt: skip
 
     def _origin(self, slot: int, rows: Rows, time_origin: float | None) -> float:
         if time_origin is not None:
@@ -537,18 +455,6 @@ def _errors(rows: Rows) -> tuple[FloatArray, FloatArray, np.ndarray]:
     position_error = np.hypot(rows.values[:, 7], rows.values[:, 8])
     heading_error = np.abs(rows.values[:, 9])
     return position_error, heading_error, outside_band(position_error, heading_error)
-
-
-def _ranks(keys: np.ndarray) -> np.ndarray:
-    """Each element's count of earlier equal elements: the order of a robot's messages within a pass."""
-    if not len(keys):
-        return np.zeros(0, dtype=np.intp)
-    order = np.argsort(keys, kind="stable")
-    ordered = keys[order]
-    starts = np.flatnonzero(np.r_[True, ordered[1:] != ordered[:-1]])
-    rank = np.empty(len(keys), dtype=np.intp)
-    rank[order] = np.arange(len(keys)) - np.repeat(starts, np.diff(np.r_[starts, len(keys)]))
-    return rank
 
 
 def _last_of_each(keys: np.ndarray) -> np.ndarray:
