@@ -54,7 +54,7 @@ def render(
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder to write one folder per host into.")],
 ) -> None:
     """Write one self-contained folder per host: Zenoh configs, certificates, fleet file, systemd units, start.sh."""
-    from zentrack.services.fleet.render import render as render_plan  # zenoh and the launcher only here
+    from zentrack.services.deploy.render import render as render_plan  # zenoh and the launcher only here
 
     plan = _checked(plan_file)
     with clear_errors():

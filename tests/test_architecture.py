@@ -46,6 +46,19 @@ def test_services_never_import_the_cli() -> None:
 
 
 SERVICES = ("planner", "controller", "robot_sim", "recorder", "ros2", "viewer")
+SUPPORT = ("core", "runtime", "fleet", "deploy", "logs")
+"""The folders of ``services/`` that are no service: the maths, what the nodes share, running a fleet,
+deploying it over hosts, the recordings. docs/architecture.md's map holds each."""
+
+
+def test_every_folder_of_services_is_a_service_or_a_support_package() -> None:
+    """A new folder is held to a rule: a service's (logic.py + node.py, no Zenoh in the logic) or named here."""
+    folders = {p.parent.name for p in (REPO / "services").glob("*/__init__.py")}
+    assert folders == set(SERVICES) | set(SUPPORT), folders ^ (set(SERVICES) | set(SUPPORT))
+    assert not set(SERVICES) & set(SUPPORT)
+    architecture = (REPO / "docs" / "architecture.md").read_text()
+    for folder in sorted(folders):
+        assert f"  {folder}/ " in architecture, f"docs/architecture.md's map has no services/{folder}/"
 
 
 @pytest.mark.parametrize("service", SERVICES)

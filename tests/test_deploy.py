@@ -1,4 +1,4 @@
-"""The deployment plan, ``zentrack deploy check`` and ``deploy render`` (schemas/deploy.py, services/fleet/render.py).
+"""The deployment plan, ``zentrack deploy check`` and ``deploy render`` (schemas/deploy.py, services/deploy/render.py).
 
 * A plan decodes strictly, its errors with file:line (the fleet file's decoder);
 * ``check`` refuses the plans of issue 15 with one clear line per problem and exit 1 (exit 2: unreadable);
@@ -25,7 +25,7 @@ from typer.testing import CliRunner
 from zentrack.cli.main import app
 from zentrack.schemas.deploy import decode_plan, is_address
 from zentrack.schemas.errors import ConfigError
-from zentrack.services.fleet.zenoh_files import access_control
+from zentrack.services.deploy.zenoh_files import access_control
 
 FLEET_TOML = """
 name = "dep"

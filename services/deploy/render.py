@@ -27,10 +27,10 @@ from typing import Any
 from zentrack.schemas.deploy import SERVICE_ORDER, DeployPlan, Host, plan_problems
 from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import load_fleet
-from zentrack.services.fleet.host_units import HostProcess, start_script, unit_file
+from zentrack.services.deploy.host_units import HostProcess, start_script, unit_file
 from zentrack.services.fleet.launcher import shards
 from zentrack.services.fleet.service_args import ControllerArgs, PlannerArgs, RecorderArgs, RobotSimArgs
-from zentrack.services.fleet.zenoh_files import (
+from zentrack.services.deploy.zenoh_files import (
     CLIENT_IDENTITY,
     client_config,
     router_config,
