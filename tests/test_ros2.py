@@ -1,6 +1,6 @@
 """ROS 2 robots over rmw_zenoh, end to end: real processes, real Zenoh, a stand-in robot that speaks rmw_zenoh.
 
-The robot side is ``tests/ros2_standin.py`` (zenoh-python and rosbags only,
+The robot side is ``tests/fakes/ros2_standin.py`` (zenoh-python and rosbags only,
 nothing of zentrack): it subscribes its cmd_vel on the exact key with the type
 hash, drops samples without a valid attachment, publishes Odometry with
 attachments from its own odom frame, and is a velocity-controlled base with a
@@ -25,7 +25,7 @@ import pytest
 import zenoh
 from fault_helpers import FaultFleet
 from fleet_helpers import REPO, Started, free_port, run_cli
-from ros2_standin import TYPE_HASHES, encode_odometry, make_attachment
+from fakes.ros2_standin import TYPE_HASHES, encode_odometry, make_attachment
 from support import loopback_options, wait_for
 
 from zentrack.schemas.fleet import FleetConfig, decode_fleet
@@ -34,7 +34,7 @@ from zentrack.services.runtime.transport import zenoh_config
 
 pytestmark = pytest.mark.system
 
-STANDIN = REPO / "tests" / "ros2_standin.py"
+STANDIN = REPO / "tests" / "fakes" / "ros2_standin.py"
 DT = 0.02
 A_MAX, BETA_MAX = 0.3, 1.2
 ODOMETRY_TYPE = "nav_msgs/msg/Odometry"

@@ -14,7 +14,7 @@ It behaves on the wire like a ROS 2 node using rmw_zenoh (Jazzy >= 0.2.4, Kilted
 The base is a unicycle whose velocity follows the last command through a first-order lag (time constant ``--lag``)
 and the base's own acceleration limits, with a command timeout like diff_drive_controller's ``cmd_vel_timeout``.
 
-Run: ``python tests/ros2_standin.py --connect tcp/127.0.0.1:7447 --duration 3 --out /tmp/robot.json``.
+Run: ``python tests/fakes/ros2_standin.py --connect tcp/127.0.0.1:7447 --duration 3 --out /tmp/robot.json``.
 It prints ``READY <zid>`` once its tokens, publisher and subscriber are declared, and writes ``--out`` at exit
 (also on SIGINT/SIGTERM), atomically.
 
