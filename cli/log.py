@@ -313,10 +313,11 @@ def _report_runs(log: McapLog, fleet: FleetConfig, chosen: list[RobotSpec]) -> l
     streams = read_columns(log)  # columns, not a message object per item: a report reads every message
     origin = time_origin_of(streams, log.clock, epoch=log.epoch, dt=fleet.controller.dt)
     timeout = fleet.services.reference_timeout
+    clock = log.recorded_clock  # the run's, from its metadata (None: a recording without it, told by its stamps)
     runs: list[tuple[str, RunColumns | None]] = []
     for spec in chosen:
         robot = streams.get(spec.id)
-        runs.append((spec.id, None if robot is None else run_of(robot, origin=origin, reference_timeout=timeout)))
+        runs.append((spec.id, None if robot is None else run_of(robot, origin=origin, reference_timeout=timeout, clock=clock)))
     return runs
 
 

@@ -19,6 +19,7 @@ import msgspec
 import numpy as np
 
 from zentrack.schemas.columnar import COLUMNAR_KINDS
+from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import (
     COMMAND,
     COMMAND_BATCH,
@@ -181,9 +182,10 @@ def _by_robot(rows: _Gathered, fields: tuple[str, ...], robots: int) -> list[Col
     return [{k: c[bounds[i] : bounds[i + 1]] for k, c in columns.items()} for i in range(robots)]
 
 
-def run_of(robot: RobotColumns, *, origin: float, reference_timeout: float) -> RunColumns:
-    """A robot's run rebuilt from its columns, as ``streams.run_columns`` rebuilds it from its messages."""
-    return robot_run_columns(robot.odometry, robot.references, robot.commands, time_origin=origin,
+def run_of(robot: RobotColumns, *, origin: float, reference_timeout: float, clock: Clock | None = None) -> RunColumns:
+    """A robot's run rebuilt from its columns, as ``streams.run_columns`` rebuilds it from its messages
+    (``clock``: the recording's, ``McapLog.recorded_clock``)."""
+    return robot_run_columns(robot.odometry, robot.references, robot.commands, time_origin=origin, clock=clock,
                              reference_timeout=reference_timeout)  # fmt: skip
 
 

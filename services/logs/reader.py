@@ -7,7 +7,7 @@ import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
+from typing import IO, get_args
 
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
@@ -16,10 +16,13 @@ from mcap.stream_reader import StreamReader
 from mcap.summary import Summary
 
 from zentrack.schemas.fleet import FleetConfig, decode_fleet
+from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import parse_batch_key, parse_key
 from zentrack.services.logs.errors import LogError
 from zentrack.services.logs.layout import METADATA_EPOCH, METADATA_RECORDING, METADATA_RUN, SOURCE_ZENOH
 from zentrack.services.logs.magic import ends_with_magic, read_head, recover_hint, refuse_unless_mcap
+
+CLOCKS: tuple[str, ...] = get_args(Clock)
 
 
 @dataclass(frozen=True)
@@ -98,8 +101,20 @@ class McapLog:
         return decode_fleet(text, source=f"{self.path} (metadata)")
 
     @property
-    def clock(self) -> str:
-        return self.run.get("clock", "real-time")
+    def recorded_clock(self) -> Clock | None:
+        """The run's clock, as the recorder wrote it in the ``zentrack`` metadata; None for a recording
+        without it, whose readers keep their rules of before: a run is rebuilt as lockstep when its stamps
+        are simulated time (``core.run_record``), and ``clock`` is real time."""
+        text = self.run.get("clock")
+        if text is None:
+            return None
+        if text not in CLOCKS:
+            raise LogError(f"{self.path}: the recorded clock is {text!r}, neither {' nor '.join(map(repr, CLOCKS))}")
+        return "lockstep" if text == "lockstep" else "real-time"
+
+    @property
+    def clock(self) -> Clock:
+        return self.recorded_clock or "real-time"
 
     @property
     def epoch(self) -> float | None:

@@ -18,6 +18,7 @@ import msgspec
 
 from zentrack.schemas.columnar import COLUMNAR_KINDS
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import (
     COMMAND,
     COMMAND_BATCH,
@@ -116,13 +117,17 @@ def time_origin(streams: dict[str, RobotStreams], clock: str, *, epoch: float | 
     return min(o.stamp if o.seq == 0 else o.stamp - o.seq * dt for o in firsts)
 
 
-def run_columns(streams: RobotStreams, *, origin: float, reference_timeout: float) -> RunColumns:
+def run_columns(
+    streams: RobotStreams, *, origin: float, reference_timeout: float, clock: Clock | None = None
+) -> RunColumns:
     """A robot's run rebuilt from its recorded messages, exactly as the fleet launcher rebuilds it
-    (``reference_timeout``: the run's, from its recorded ``[services]``)."""
+    (``reference_timeout``: the run's, from its recorded ``[services]``; ``clock``: the recording's,
+    ``McapLog.recorded_clock``, None for a recording without it: lockstep if its stamps are simulated time)."""
     return robot_run(
         [m for _, m in streams.odometry],
         [m for _, m in streams.references],
         [m for _, m in streams.commands],
         time_origin=origin,
+        clock=clock,
         reference_timeout=reference_timeout,
     )
