@@ -317,7 +317,8 @@ def _report_runs(log: McapLog, fleet: FleetConfig, chosen: list[RobotSpec]) -> l
     runs: list[tuple[str, RunColumns | None]] = []
     for spec in chosen:
         robot = streams.get(spec.id)
-        runs.append((spec.id, None if robot is None else run_of(robot, origin=origin, reference_timeout=timeout, clock=clock)))
+        run = None if robot is None else run_of(robot, origin=origin, reference_timeout=timeout, clock=clock)
+        runs.append((spec.id, run))
     return runs
 
 

@@ -360,7 +360,6 @@ def test_log_check_judges_a_run_with_its_recorded_reference_timeout(tmp_path: Pa
     assert cli["passed"] and cli["steps"] == 2 * 120 and all(r["braked"] >= 5 for r in cli["robots"].values())
 
 
-
 @pytest.mark.timeout(60)
 def test_a_raced_step_is_ambiguous_only_where_its_possible_orders_disagree(tmp_path: Path) -> None:
     """The recorder gets every reference 1 ms after its odometry (the controller had it before): each step is
@@ -377,6 +376,7 @@ def test_a_raced_step_is_ambiguous_only_where_its_possible_orders_disagree(tmp_p
         assert result.passed and result.steps == 2 * 120, result.robots
         assert all(r.raced >= 120 - len(gap) for r in result.robots.values()), result.robots  # all but the gap
         assert result.ambiguous == 2 * ambiguous and all(r.ambiguous == ambiguous for r in result.robots.values())
+
 
 # -- durability ----------------------------------------------------------------------
 

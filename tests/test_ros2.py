@@ -23,9 +23,9 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
+from fakes.ros2_standin import TYPE_HASHES, encode_odometry, make_attachment
 from fault_helpers import FaultFleet
 from fleet_helpers import REPO, Started, free_port, run_cli
-from fakes.ros2_standin import TYPE_HASHES, encode_odometry, make_attachment
 from support import loopback_options, wait_for
 
 from zentrack.schemas.fleet import FleetConfig, decode_fleet

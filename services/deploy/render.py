@@ -28,8 +28,6 @@ from zentrack.schemas.deploy import SERVICE_ORDER, DeployPlan, Host, plan_proble
 from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import load_fleet
 from zentrack.services.deploy.host_units import HostProcess, start_script, unit_file
-from zentrack.services.fleet.launcher import shards
-from zentrack.services.fleet.service_args import ControllerArgs, PlannerArgs, RecorderArgs, RobotSimArgs
 from zentrack.services.deploy.zenoh_files import (
     CLIENT_IDENTITY,
     client_config,
@@ -37,6 +35,8 @@ from zentrack.services.deploy.zenoh_files import (
     router_identity,
     users_file,
 )
+from zentrack.services.fleet.launcher import shards
+from zentrack.services.fleet.service_args import ControllerArgs, PlannerArgs, RecorderArgs, RobotSimArgs
 from zentrack.services.runtime.transport import ZenohOptions
 
 MAKE_CERTS = Path(__file__).with_name("make-certs.sh")
