@@ -61,6 +61,7 @@ from bench_viewer import client_main
 
 from zentrack.schemas.columnar import COMMAND_COLUMNS, is_columnar
 from zentrack.schemas.fleet import generated_fleet
+from zentrack.schemas.health import RecorderHealth, RobotSimHealth, decode_health, role_of
 from zentrack.schemas.messages import AccelerationCommand, CommandBatch
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, health_key
 from zentrack.services.fleet.launcher import final_health
@@ -113,8 +114,10 @@ def robot_sim_periods(session: zenoh.Session, fleet: str) -> tuple[int, int]:
     """(periods, missed periods) the robot-sim has counted so far, from its health answer."""
     for reply in session.get(health_key(fleet, "robot-sim", "robot-sim"), timeout=5.0):
         if reply.ok is not None:
-            performance = json.loads(reply.ok.payload.to_bytes())["performance"]
-            return int(performance["periods"]), int(performance["missed_periods"])
+            health = decode_health(reply.ok.payload.to_bytes())
+            if not isinstance(health, RobotSimHealth):
+                raise RuntimeError(f"a {role_of(health)} answered the robot-sim's health query")
+            return health.performance.periods, health.performance.missed_periods
     raise RuntimeError("the robot-sim did not answer its health query")
 
 
@@ -144,10 +147,10 @@ def recorded_all(log_dir: Path) -> dict[str, Any] | None:
     """Odometry and commands the services sent, against what the recording kept (None: no recorder health)."""
     health = {name: final_health(log_dir / f"{name}.log") for name in ("robot-sim", "controller", "recorder")}
     recorder, robot_sim, controller = health["recorder"], health["robot-sim"], health["controller"]
-    if recorder is None or robot_sim is None or controller is None:
+    if not isinstance(recorder, RecorderHealth) or robot_sim is None or controller is None:
         return None
-    kept = recorder["recording"]["recorded"]
-    sent = {"odom": int(robot_sim["sent"]), "cmd": int(controller["sent"])}
+    kept = recorder.recording.recorded
+    sent = {"odom": robot_sim.sent, "cmd": controller.sent}
     got = {kind: int(kept.get(kind, 0)) for kind in sent}
     return {"sent": sent, "recorded": got, "every_message": got == sent}
 

@@ -5,10 +5,12 @@ from __future__ import annotations
 import json
 import signal
 import time
+from collections import Counter
 from enum import Enum
 from pathlib import Path
 from typing import Annotated
 
+import msgspec
 import typer
 import zenoh
 from rich.console import Console
@@ -31,7 +33,7 @@ from zentrack.cli.options import (
     with_settings,
 )
 from zentrack.cli.simulate import write_columns_csv
-from zentrack.cli.tables import fleet_title, print_fleet_metrics
+from zentrack.cli.tables import fleet_title, plural, print_fleet_metrics
 from zentrack.cli.zenoh_options import zenoh_connection
 from zentrack.schemas.fleet import (
     FleetConfig,
@@ -40,6 +42,7 @@ from zentrack.schemas.fleet import (
     load_fleet,
     load_fleet_refusing_invalid_robots,
 )
+from zentrack.schemas.health import HealthAnswer, Ros2AdapterHealth, decode_health, role_of
 from zentrack.schemas.topics import health_all
 from zentrack.services.core.metrics import TrackingMetrics
 from zentrack.services.fleet.launcher import FleetRun, RunOptions, RunResult, free_tcp_port
@@ -119,7 +122,7 @@ def _summary(fleet: FleetConfig, result: RunResult, clock: str) -> dict[str, obj
         "rejected": result.rejected,
         "throughput": _throughput(result),
         "exit_codes": result.exit_codes,
-        "services": result.services,
+        "services": msgspec.to_builtins(result.services),
         "cpu_s": result.cpu_s,
         "restarts": result.restarts,
         "recording": [str(part) for part in result.recording],
@@ -352,57 +355,65 @@ def launch(
             raise typer.Exit(1)
 
 
-def _health_rows(replies: list[dict[str, object]]) -> Table:
+def _health_rows(answers: list[HealthAnswer]) -> Table:
     table = Table(title="Fleet health")
     for column in ("fleet", "service", "name", "uptime s", "received", "sent", "rejected", "robots", "peers lost"):
         table.add_column(column, no_wrap=True)
-    for h in sorted(replies, key=lambda r: (str(r.get("fleet")), str(r.get("service")), str(r.get("name")))):
-        rejected = h.get("rejected") or {}
-        assert isinstance(rejected, dict)
-        robots = h.get("robots") or {}
-        assert isinstance(robots, dict)
-        states: dict[str, int] = {}
-        for info in robots.values():
-            state = str(info.get("state", "?")) if isinstance(info, dict) else "?"
-            states[state] = states.get(state, 0) + 1
-        peers = h.get("peers") or {}
-        lost = ", ".join(peers.get("lost", [])) if isinstance(peers, dict) else ""
+    for h in sorted(answers, key=lambda h: (h.fleet, role_of(h), h.name)):
+        states = Counter(str(getattr(robot, "state", "?")) for robot in (h.robots or {}).values())
+        lost = ", ".join(h.peers.lost) if h.peers is not None else ""
         table.add_row(
-            str(h.get("fleet")),
-            str(h.get("service")),
-            str(h.get("name")),
-            f"{float(h.get('uptime_s', 0.0)):.1f}",  # type: ignore[arg-type]
-            str(h.get("received")),
-            str(h.get("sent")),
-            ", ".join(f"{k}: {v}" for k, v in rejected.items()) or "0",
+            h.fleet,
+            role_of(h),
+            h.name,
+            f"{h.uptime_s:.1f}",
+            str(h.received),
+            str(h.sent),
+            ", ".join(f"{k}: {v}" for k, v in h.rejected.items()) or "0",
             ", ".join(f"{n} {s}" for s, n in sorted(states.items())) or "-",
             lost or "-",
         )
     return table
 
 
-def _ros2_rows(replies: list[dict[str, object]]) -> Table | None:
+def _ros2_rows(answers: list[HealthAnswer]) -> Table | None:
     """One row per ROS 2 robot of the ros2-adapters that answered: its state and the cmd_vel type matched."""
     table = Table(title="ROS 2 robots")
     for column in ("robot", "adapter", "state", "why", "cmd_vel type", "odometry in", "commands out", "held"):
         table.add_column(column, no_wrap=True)
     rows = 0
-    for h in sorted(replies, key=lambda r: str(r.get("name"))):
-        robots = h.get("robots") if h.get("service") == "ros2-adapter" else None
-        if not isinstance(robots, dict):
-            continue
-        for rid, info in sorted(robots.items()):
-            if not isinstance(info, dict):
-                continue
-            state = str(info.get("state", "?"))
-            if state == "waiting" and not info.get("odometry"):
-                state = "waiting for odometry"
+    for h in sorted((h for h in answers if isinstance(h, Ros2AdapterHealth)), key=lambda h: h.name):
+        for rid, robot in sorted((h.robots or {}).items()):
+            state = "waiting for odometry" if robot.state == "waiting" and not robot.odometry else robot.state
             table.add_row(
-                rid, str(h.get("name")), state, str(info.get("reason", "")), str(info.get("cmd_vel_type", "?")),
-                str(info.get("odometry", 0)), str(info.get("commands", 0)), str(info.get("held", 0)),
+                rid, h.name, state, robot.reason, robot.cmd_vel_type, str(robot.odometry), str(robot.commands),
+                str(robot.held),
             )  # fmt: skip
             rows += 1
     return table if rows else None
+
+
+def _ask_health(session: zenoh.Session, fleet_name: str, timeout: float) -> tuple[list[HealthAnswer], list[str]]:
+    """Every service's health answer, decoded into its role's Struct; and, for each reply that is no health
+    answer (not JSON, another shape, a role this zentrack does not know, an error reply), where it came from
+    and why it was refused."""
+    answers: list[HealthAnswer] = []
+    refused: list[str] = []
+    for reply in session.get(
+        health_all(fleet_name),
+        target=zenoh.QueryTarget.ALL,
+        consolidation=zenoh.ConsolidationMode.NONE,
+        timeout=timeout,
+    ):
+        if reply.ok is None:
+            error = reply.err.payload.to_string() if reply.err is not None else "no sample"
+            refused.append(f"an error reply: {error[:200]}")
+            continue
+        try:
+            answers.append(decode_health(reply.ok.payload.to_bytes()))
+        except msgspec.DecodeError as exc:
+            refused.append(f"{reply.ok.key_expr}: {str(exc)[:200]}")
+    return answers, refused
 
 
 @app.command()
@@ -422,32 +433,21 @@ def status(
     To reach a fleet started with ``fleet launch --listen ENDPOINT``, pass ``--connect ENDPOINT``.
     """
     with clear_errors():
-        replies: list[dict[str, object]] = []
         with open_session(connection) as session:
             # A new session learns its routes as declarations arrive; wait until
             # the set of live services stops growing before asking them.
             settle_services(session, fleet_name, deadline=time.monotonic() + timeout)
-            for reply in session.get(
-                health_all(fleet_name),
-                target=zenoh.QueryTarget.ALL,
-                consolidation=zenoh.ConsolidationMode.NONE,
-                timeout=timeout,
-            ):
-                if reply.ok is None:
-                    continue
-                try:
-                    answer = json.loads(reply.ok.payload.to_bytes())
-                except ValueError:
-                    continue
-                if isinstance(answer, dict):
-                    replies.append(answer)
+            answers, refused = _ask_health(session, fleet_name, timeout)
+        for why in refused:  # a reply that is no health answer is told, and the others are shown all the same
+            typer.echo(f"Warning: refused a reply that is no health answer: {why}", err=True)
         if json_out:
-            typer.echo(json.dumps(replies, indent=2))
+            typer.echo(json.dumps(msgspec.to_builtins(answers), indent=2))
             return
-        if not replies:
-            raise fail(f"no service of fleet {fleet_name!r} answered within {timeout:g} s", code=1)
+        if not answers:
+            refused_too = f" ({plural(len(refused), 'reply', 'replies')} refused)" if refused else ""
+            raise fail(f"no service of fleet {fleet_name!r} answered within {timeout:g} s{refused_too}", code=1)
         console = Console(width=max(Console().width, 140))
-        console.print(_health_rows(replies))
-        ros2 = _ros2_rows(replies)
+        console.print(_health_rows(answers))
+        ros2 = _ros2_rows(answers)
         if ros2 is not None:
             console.print(ros2)

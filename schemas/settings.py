@@ -22,6 +22,10 @@ Wire = Literal["columns", "batch", "robot"]
 binary columns (``columns``, schemas/columnar.py: the default between zentrack's own services) or as a
 JSON batch (``batch``); or one JSON put per robot on the robot's keys (``robot``)."""
 
+Scheduling = Literal["idle", "normal"]
+"""``idle``: an observer's loop runs in ``SCHED_IDLE`` (only CPU time nothing else wants); ``normal``: as
+every other thread (services/runtime/scheduling.py)."""
+
 BATCHED_WIRES = ("columns", "batch")
 """The wires that put a whole step on one ``@batch`` key."""
 

@@ -32,6 +32,7 @@ from fleet_helpers import Started, cli_command, free_port
 from support import decode_batch, loopback_options, wait_for
 
 from zentrack.schemas.fleet import FleetConfig, load_fleet
+from zentrack.schemas.health import HealthAnswer, decode_health, role_of
 from zentrack.schemas.messages import Odometry
 from zentrack.schemas.topics import (
     TOPIC_BY_KIND,
@@ -265,16 +266,17 @@ class FaultFleet:
 
     # -- health ------------------------------------------------------------------
 
-    def health(self, role: str, name: str | None = None, *, timeout: float = 2.0) -> dict[str, Any] | None:
-        """The health answer of ``role``/``name``, or None when none came within ``timeout``."""
+    def health(self, role: str, name: str | None = None, *, timeout: float = 2.0) -> HealthAnswer | None:
+        """The health answer of ``role``/``name``, decoded into its role's Struct, or None when none came within
+        ``timeout``."""
         for reply in self.session.get(health_key(self.name, role, name or role), timeout=timeout):
             if reply.ok is not None:
-                answer = json.loads(reply.ok.payload.to_bytes())
-                assert isinstance(answer, dict)
+                answer = decode_health(reply.ok.payload.to_bytes())
+                assert role_of(answer) == role, answer
                 return answer
         return None
 
-    def require_health(self, role: str, name: str | None = None) -> dict[str, Any]:
+    def require_health(self, role: str, name: str | None = None) -> HealthAnswer:
         answer = self.health(role, name)
         assert answer is not None, f"{role}/{name or role} did not answer its health query"
         return answer

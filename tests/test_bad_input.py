@@ -30,6 +30,7 @@ from hypothesis import strategies as st
 from zentrack.schemas.columnar import COLUMNAR_KINDS, ENCAPSULATION, join_ids
 from zentrack.schemas.config import RobotLimits
 from zentrack.schemas.fleet import generated_fleet
+from zentrack.schemas.health import ControllerRobot
 from zentrack.schemas.messages import (
     MAX_BATCH_ITEMS,
     AccelerationCommand,
@@ -555,9 +556,9 @@ def test_controller_brakes_on_a_stale_reference_and_forgets_a_robot_that_left() 
             wall += 2 * timeout
     assert controller.expire(now=0.1) == []
     assert controller.expire(now=fleet.services.odometry_timeout + 0.1) == ["r0"]
-    assert controller.last_command_of("r0") is None and controller.robot_states()["r0"] == {
-        "active": False, "state": "idle", "last_seq": -1, "commands": 3,
-    }  # fmt: skip
+    assert controller.last_command_of("r0") is None and controller.robot_states()["r0"] == ControllerRobot(
+        active=False, state="idle", last_seq=-1, commands=3
+    )
 
 
 @settings(max_examples=200, deadline=None)

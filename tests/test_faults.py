@@ -43,6 +43,7 @@ from mcap.reader import make_reader
 from support import wait_for
 
 from zentrack.schemas.columnar import COLUMNAR_KINDS, join_ids
+from zentrack.schemas.health import Health
 from zentrack.schemas.topics import parse_key
 from zentrack.services.runtime import columnar
 
@@ -135,7 +136,7 @@ def test_planner_killed_controller_brakes_then_recovers(fault_fleet: FaultFleet)
 
     def controller_lost_planner() -> bool:
         health = f.health("controller")
-        return health is not None and "planner/planner" in health["peers"]["lost"]
+        return health is not None and health.peers is not None and "planner/planner" in health.peers.lost
 
     wait_for(controller_lost_planner, timeout=5.0, what="controller health peers.lost to name planner/planner")
     for rid in f.ids:
@@ -145,9 +146,9 @@ def test_planner_killed_controller_brakes_then_recovers(fault_fleet: FaultFleet)
         took = rest.stamp - last_reference.stamp
         assert took <= bound, f"{rid}: at rest {took:.3f} s after its last reference, bound {bound:.3f} s"
     controller_health = f.require_health("controller")
-    assert {r["state"] for r in controller_health["robots"].values()} == {"braking"}, controller_health
+    assert {r.state for r in (controller_health.robots or {}).values()} == {"braking"}, controller_health
     sim_health = f.require_health("robot-sim")
-    assert "planner/planner" in sim_health["peers"]["lost"], sim_health
+    assert sim_health.peers is not None and "planner/planner" in sim_health.peers.lost, sim_health
     f.assert_running(services["controller"], services["robot-sim"])
     log = services["controller"].stderr()
     assert "lost planner/planner" in log, log
@@ -160,7 +161,7 @@ def test_planner_killed_controller_brakes_then_recovers(fault_fleet: FaultFleet)
     wait_for(
         lambda: (
             f.health("controller") is not None
-            and {r["state"] for r in f.require_health("controller")["robots"].values()} == {"tracking"}
+            and {r.state for r in (f.require_health("controller").robots or {}).values()} == {"tracking"}
         ),
         timeout=10.0,
         what="the controller tracking every robot again",
@@ -191,9 +192,9 @@ def test_robot_sim_killed_robots_leave_then_are_served_again(fault_fleet: FaultF
             what=f"the controller to log robot {rid} left",
         )
     f.assert_running(services["planner"], services["controller"])
-    assert f.require_health("planner")["robots"], "planner health has no robots"
-    robots = f.require_health("controller")["robots"]
-    assert not any(r["active"] for r in robots.values()), robots
+    assert f.require_health("planner").robots, "planner health has no robots"
+    robots = f.require_health("controller").robots or {}
+    assert not any(r.active for r in robots.values()), robots
 
     restarted_at = time.monotonic()
     sim = f.start("robot-sim")
@@ -203,8 +204,8 @@ def test_robot_sim_killed_robots_leave_then_are_served_again(fault_fleet: FaultF
     for rid in f.ids:
         latest = f.observer.messages("cmd", rid)[-1]
         assert now - latest.stamp < 1.0, f"{rid}: newest command answers odometry {now - latest.stamp:.2f} s old"
-    robots = f.require_health("controller")["robots"]
-    assert all(r["active"] and r["state"] == "tracking" for r in robots.values()), robots
+    robots = f.require_health("controller").robots or {}
+    assert all(r.active and r.state == "tracking" for r in robots.values()), robots
     f.assert_running(services["planner"], services["controller"], sim)
 
 
@@ -219,7 +220,7 @@ def test_frozen_controller_slow_consumer_never_stalls_the_fleet(fault_fleet: Fau
     f = fault_fleet
     services = f.start_fleet()
     f.wait_tracking(steps=50)
-    stale_before = f.require_health("controller")["rejected"].get("stale", 0)
+    stale_before = f.require_health("controller").rejected.get("stale", 0)
     frozen_at = f.freeze(services["controller"])
     wait_for(
         lambda: all("braking" in f.statuses(rid, frozen_at) for rid in f.ids),
@@ -236,7 +237,7 @@ def test_frozen_controller_slow_consumer_never_stalls_the_fleet(fault_fleet: Fau
     f.wait_tracking(since=thawed_at)
     f.wait_converged(since=thawed_at, timeout=15.0)
     health = f.require_health("controller")
-    assert health["rejected"].get("stale", 0) > stale_before, health["rejected"]
+    assert health.rejected.get("stale", 0) > stale_before, health.rejected
     f.assert_running(*services.values())
 
 
@@ -270,8 +271,8 @@ def test_recorder_killed_fleet_keeps_tracking(fault_fleet: FaultFleet, tmp_path:
 GARBAGE = 10_000
 
 
-def _rejected(health: dict[str, Any]) -> Counter[str]:
-    return Counter(health["rejected"])
+def _rejected(health: Health) -> Counter[str]:
+    return Counter(health.rejected)
 
 
 def _mcap_counts(path: Path) -> Counter[str]:
@@ -464,7 +465,7 @@ def test_garbage_on_every_key_is_counted_and_harmless(fault_fleet: FaultFleet, t
     after = {role: f.require_health(role) for role in ("planner", "controller", "robot-sim")}
     for service in ("controller", "robot-sim"):
         grown = _rejected(after[service]) - _rejected(before[service])
-        received = after[service]["received"] - before[service]["received"]
+        received = after[service].received - before[service].received
         assert received >= expected[service], (service, received, expected[service])
         for label, reason in (("key_mismatch", "key_mismatch"), ("unknown_robot", "unknown_robot")):
             assert grown[reason] >= sent[service, label], (service, reason, grown, sent)
@@ -483,7 +484,7 @@ def test_garbage_on_every_key_is_counted_and_harmless(fault_fleet: FaultFleet, t
     def recorder_caught_up() -> bool:
         health = f.health("recorder")
         total = sum(f.observer.valid.values()) + sum(f.observer.invalid.values())
-        return health is not None and health["received"] >= total and health["recording"]["queued"] == 0
+        return health is not None and health.received >= total and health.recording.queued == 0
 
     wait_for(recorder_caught_up, timeout=10.0, what="the recorder to receive every message the hub saw")
     assert recorder.stop() == 0, recorder.report()

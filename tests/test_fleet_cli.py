@@ -24,6 +24,7 @@ from fleet_helpers import (
 from support import wait_for
 
 from zentrack.schemas.fleet import decode_fleet, load_fleet
+from zentrack.schemas.health import RecorderHealth
 from zentrack.schemas.settings import ServiceSettings
 from zentrack.services.fleet.launcher import final_health
 from zentrack.services.logs.layout import METADATA_RUN
@@ -186,13 +187,14 @@ def test_in_real_time_the_observers_loops_yield_to_the_control_loop(
     for name in ("planner", "controller", "robot-sim", "recorder", "viewer"):
         health = final_health(log_dir / f"{name}.log")
         assert health is not None, name
-        got[name], healths[name] = health["scheduling"], health
+        got[name], healths[name] = health.scheduling, health
     expected = "normal" if not hasattr(os, "SCHED_IDLE") else observers
     assert got == {"planner": "normal", "controller": "normal", "robot-sim": "normal",
                    "recorder": expected, "viewer": expected}  # fmt: skip
-    recorded = healths["recorder"]["recording"]["recorded"]
-    assert recorded["odom"] == healths["robot-sim"]["sent"]
-    assert recorded["cmd"] == healths["controller"]["sent"]
+    recorder = healths["recorder"]
+    assert isinstance(recorder, RecorderHealth), recorder
+    assert recorder.recording.recorded["odom"] == healths["robot-sim"].sent
+    assert recorder.recording.recorded["cmd"] == healths["controller"].sent
     ended = {name: final_health_time(log_dir / f"{name}.log") for name in healths}
     assert min(ended["recorder"], ended["viewer"]) >= max(ended["planner"], ended["controller"], ended["robot-sim"])
     with McapLog(tmp_path / "run.mcap") as recording:

@@ -46,6 +46,7 @@ from typer.testing import CliRunner
 
 from zentrack.cli.main import app
 from zentrack.schemas.fleet import FleetConfig, generated_fleet
+from zentrack.schemas.health import RecorderHealth, decode_health
 from zentrack.schemas.messages import Odometry, ReferencePosture
 from zentrack.schemas.settings import ServiceSettings
 from zentrack.schemas.topics import ODOMETRY, REFERENCE, parse_batch_key, parse_key
@@ -519,12 +520,13 @@ def test_garbage_on_the_fleet_keys_is_counted_kept_apart_and_the_file_stays_vali
             time.sleep(0.5)
             replies = list(session.get("zentrack/dirty/@health/recorder/recorder", timeout=5.0))
             assert replies and replies[0].ok is not None, "the recorder still answers"
-            health = json.loads(replies[0].ok.payload.to_bytes())
+            health = decode_health(replies[0].ok.payload.to_bytes())
         assert recorder.popen.poll() is None, recorder.report()
-        assert sum(health["rejected"].values()) == 2 * (len(GARBAGE) + len(BATCH_GARBAGE))
+        assert isinstance(health, RecorderHealth), health
+        assert sum(health.rejected.values()) == 2 * (len(GARBAGE) + len(BATCH_GARBAGE))
         for reason in ("not_json", "wrong_schema", "out_of_range", "key_mismatch", "unknown_robot", "bad_key"):
-            assert health["rejected"].get(reason), (reason, health["rejected"])
-        recorded = {kind: n for kind, n in health["recording"]["recorded"].items() if n}
+            assert health.rejected.get(reason), (reason, health.rejected)
+        recorded = {kind: n for kind, n in health.recording.recorded.items() if n}
         assert recorded == {"odom": valid + 3 * 2}  # a batch counts its items
         assert recorder.stop(grace=10) == 0, recorder.report()
     finally:

@@ -123,9 +123,9 @@ def test_the_recorder_hands_a_backlog_back(session: zenoh.Session, tmp_path: Pat
     loop = threading.Thread(target=recorder.run)
     loop.start()
     try:
-        while time.monotonic() < deadline and recorder.health()["recording"]["backlog"]["memory_releases"] < 1:
+        while time.monotonic() < deadline and recorder.health().recording.backlog.memory_releases < 1:
             time.sleep(0.01)
-        backlog = recorder.health()["recording"]["backlog"]
+        backlog = recorder.health().recording.backlog
     finally:
         recorder.stop.set()
         loop.join(timeout=10)

@@ -36,6 +36,8 @@ from fleet_helpers import free_port, robot_table, write_fleet
 from test_deploy_netns import two_hosts
 from test_netns import ip, netns_unavailable
 
+from zentrack.schemas.health import decode_health
+
 pytestmark = pytest.mark.system
 
 FLEET = "shards2"
@@ -78,8 +80,8 @@ def final_counts(proc: Proc) -> dict[str, int]:
     """The messages a service received and sent, from the final health it logs on SIGINT."""
     found = re.findall(r"final health: (\{.*\})$", proc.stderr(), re.M)
     assert found, proc.report()
-    health = json.loads(found[-1])
-    return {"received": int(health["received"]), "sent": int(health["sent"])}
+    health = decode_health(found[-1])
+    return {"received": health.received, "sent": health.sent}
 
 
 def epoch_of(proc: Proc) -> float:

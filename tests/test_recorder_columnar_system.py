@@ -13,6 +13,7 @@ from fleet_helpers import free_port, robot_table, run_cli, start_cli, wait_for_a
 from log_helpers import KINDS, SENDERS, assert_valid_mcap, columnar_batch, step_messages
 
 from zentrack.schemas.fleet import generated_fleet
+from zentrack.schemas.health import RecorderHealth, decode_health
 from zentrack.services.logs.reader import McapLog
 
 STEPS = 40
@@ -47,9 +48,10 @@ def test_a_recorder_process_records_columnar_batches_the_log_tools_read(tmp_path
             time.sleep(0.5)
             replies = list(session.get("zentrack/colsys/@health/recorder/recorder", timeout=5.0))
             assert replies and replies[0].ok is not None
-            health = json.loads(replies[0].ok.payload.to_bytes())
-        assert health["recording"]["recorded"] == {kind: 3 * STEPS for kind in KINDS}
-        assert health["rejected"] == {"malformed": 1, "key_mismatch": 1}
+            health = decode_health(replies[0].ok.payload.to_bytes())
+        assert isinstance(health, RecorderHealth), health
+        assert health.recording.recorded == {kind: 3 * STEPS for kind in KINDS}
+        assert health.rejected == {"malformed": 1, "key_mismatch": 1}
         assert recorder.stop(grace=10) == 0, recorder.report()
     finally:
         recorder.kill()

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from zentrack.schemas.fleet import decode_fleet, generated_fleet
+from zentrack.schemas.health import PlannerRobot
 from zentrack.schemas.messages import AccelerationCommand, Odometry
 from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH
@@ -45,7 +46,7 @@ def test_planner_step_is_every_robot_on_its_path_at_k_dt_stamped_from_the_epoch(
     assert [m.x for m in references.messages] == expected.x.tolist()
     assert [m.theta for m in references.messages] == expected.theta.tolist()
     assert [m.omega for m in references.messages] == expected.omega.tolist()
-    assert planner.robot_states()["r1"] == {"state": "planned", "references_published": 1}
+    assert planner.robot_states()["r1"] == PlannerRobot(state="planned", references_published=1)
 
 
 def test_planner_puts_outside_robots_references_on_their_own_keys_on_the_batch_wire() -> None:

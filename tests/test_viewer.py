@@ -132,7 +132,7 @@ def test_a_client_that_never_reads_does_not_slow_the_fleet(tmp_path: Path) -> No
         assert len(late) < sent, (len(late), sent)
         fleet.assert_running(viewer)
         health = fleet.require_health("viewer")
-        assert health["viewer"]["frames"] > 0
+        assert health.viewer.frames > 0
     finally:
         for client in (stuck, reader):
             if client is not None:

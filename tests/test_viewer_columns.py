@@ -211,6 +211,6 @@ def test_the_viewer_takes_what_its_rings_hold_at_the_frame(
         assert odometry is not None and odometry.x == 3.0
         assert viewer.ring_overflows == 1  # the per-robot ring held 8 of the 20
         assert viewer.counters.snapshot()["received"] == 2 + 8
-        assert viewer.health()["viewer"]["ring_overflows"] == 1
+        assert viewer.health().viewer.ring_overflows == 1
     finally:
         viewer.close()

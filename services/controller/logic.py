@@ -60,6 +60,7 @@ import numpy as np
 
 from zentrack.schemas.config import ControllerParams
 from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.health import ControllerRobot
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
 from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
@@ -212,15 +213,15 @@ class ControllerLogic:
         """The parameters robot ``robot_id`` is controlled with: ``params`` with its overrides."""
         return self.group_params[int(self._group[self.row[robot_id]])]
 
-    def robot_states(self) -> dict[str, object]:
+    def robot_states(self) -> dict[str, ControllerRobot]:
         t = self.table
         return {
-            rid: {
-                "active": bool(t.active[i]),
-                "state": "braking" if t.braking[i] else ("tracking" if t.active[i] else "idle"),
-                "last_seq": int(t.last_seq[i]),
-                "commands": int(t.commands[i]),
-            }
+            rid: ControllerRobot(
+                active=bool(t.active[i]),
+                state="braking" if t.braking[i] else ("tracking" if t.active[i] else "idle"),
+                last_seq=int(t.last_seq[i]),
+                commands=int(t.commands[i]),
+            )
             for i, rid in enumerate(self.ids)
         }
 

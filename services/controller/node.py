@@ -10,13 +10,13 @@ its own key for each other robot.
 from __future__ import annotations
 
 import time
-from typing import Any
 
 import msgspec
 import zenoh
 
 from zentrack.schemas.columnar import COMMAND_COLUMNS
 from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.health import ControllerHealth
 from zentrack.schemas.messages import Odometry, ReferencePosture
 from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
@@ -82,11 +82,10 @@ class Controller(Service):
                 self.keep(session.declare_subscriber(key, inbox.callback))
         self.peers = PeerWatch(self, ("planner",))
 
-    def health(self) -> dict[str, Any]:
-        return {**super().health(), "superseded_odometry": self.logic.superseded}
-
-    def robot_states(self) -> dict[str, object]:
-        return self.logic.robot_states()
+    def health(self) -> ControllerHealth:
+        return ControllerHealth(
+            **self.health_common(), robots=self.logic.robot_states(), superseded_odometry=self.logic.superseded
+        )
 
     # -- one pass of the loop -------------------------------------------------
 

@@ -16,7 +16,6 @@ without it).
 
 from __future__ import annotations
 
-import json
 import logging
 import signal
 import socket
@@ -32,6 +31,7 @@ import msgspec
 
 from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import FleetConfig, encode_fleet
+from zentrack.schemas.health import HealthAnswer, decode_health
 from zentrack.schemas.settings import Clock, Wire
 from zentrack.services.core.metrics import TrackingMetrics
 from zentrack.services.fleet.manager import ManagedProcess, ProcessManager, ProcessSpec
@@ -140,14 +140,15 @@ class RunResult:
     log_dir: Path
     simulated_time: float
     stepping_wall_s: float
-    services: dict[str, dict[str, Any]] = field(default_factory=dict)  # each service's final health
+    services: dict[str, HealthAnswer] = field(default_factory=dict)  # each service's final health
     cpu_s: dict[str, float] = field(default_factory=dict)  # CPU seconds per process; "launcher": hub + monitor
     restarts: dict[str, int] = field(default_factory=dict)  # per service of the run, 0 for none
     recording: list[Path] = field(default_factory=list)  # the recording's parts, in order
 
 
-def final_health(log_path: Path) -> dict[str, Any] | None:
-    """The health a service logged as it ended (``runtime.log_final_health``), if it did."""
+def final_health(log_path: Path) -> HealthAnswer | None:
+    """The health a service logged as it ended (``runtime.log_final_health``), decoded: None when its log
+    has none (a killed service) or one that is no health answer (logged as a warning, never raised)."""
     try:
         lines = log_path.read_text(errors="replace").splitlines()
     except OSError:
@@ -156,10 +157,10 @@ def final_health(log_path: Path) -> dict[str, Any] | None:
         _, found, text = line.partition(FINAL_HEALTH)
         if found:
             try:
-                answer = json.loads(text)
-            except ValueError:
+                return decode_health(text)
+            except msgspec.DecodeError as exc:
+                log.warning("%s: its final health is not a health answer: %s", log_path, exc)
                 return None
-            return answer if isinstance(answer, dict) else None
     return None
 
 
@@ -347,7 +348,7 @@ class FleetRun:
                 self._repair_dead_recorder(manager)
         launcher_cpu = cpu_seconds()
         services = {p.spec.name: h for p in manager.processes if (h := final_health(p.log_path)) is not None}
-        cpu = {name: float(h["cpu_s"]) for name, h in services.items() if "cpu_s" in h}
+        cpu = {name: h.cpu_s for name, h in services.items() if h.cpu_s is not None}
         cpu["launcher"] = round(launcher_cpu, 3)
         origin = 0.0 if o.clock == "lockstep" else self.epoch
         metrics = {r.id: monitor.robot_metrics(r.id, time_origin=origin) for r in self.fleet.robots}

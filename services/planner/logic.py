@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.health import PlannerRobot
 from zentrack.schemas.messages import ReferencePosture
 from zentrack.schemas.settings import BATCHED_WIRES, Wire
 from zentrack.schemas.topics import ODOMETRY_BATCH
@@ -174,7 +175,8 @@ class PlannerLogic:
             answers.append(self.references(rows, t, seq, t, wire=wire))
         return answers
 
-    def robot_states(self) -> dict[str, object]:
+    def robot_states(self) -> dict[str, PlannerRobot]:
         return {
-            rid: {"state": "planned", "references_published": int(self.published[self.row[rid]])} for rid in self.served
+            rid: PlannerRobot(state="planned", references_published=int(self.published[self.row[rid]]))
+            for rid in self.served
         }

@@ -20,6 +20,7 @@ import zenoh
 
 from zentrack.schemas.columnar import REFERENCE_COLUMNS
 from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.health import PlannerHealth
 from zentrack.schemas.messages import Odometry
 from zentrack.schemas.settings import Clock, Wire
 from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
@@ -87,8 +88,8 @@ class Planner(Service):
         if self.clock == "real-time":  # the others ask it instead of being told (runtime/epoch.py)
             self.keep(declare_epoch_queryable(self.session, self.fleet.name, self.epoch, self.name))
 
-    def robot_states(self) -> dict[str, object]:
-        return self.logic.robot_states()
+    def health(self) -> PlannerHealth:
+        return PlannerHealth(**self.health_common(), robots=self.logic.robot_states())
 
     def publish(self, references: References) -> None:
         """Put ``references`` on their wire: in one batch, or one put per robot."""

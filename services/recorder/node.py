@@ -13,11 +13,11 @@ import queue
 import threading
 import time
 from pathlib import Path
-from typing import Any
 
 import zenoh
 
 from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.health import RecorderHealth, Recording, RecordingBacklog
 from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import batch_keys, fleet_keys
 from zentrack.services.logs.layout import DEFAULT_CHUNK_SIZE
@@ -93,15 +93,14 @@ class Recorder(Service):
         self.counters.count_received(len(items))
         self.recording.write(items)
 
-    def health(self) -> dict[str, Any]:
-        answer = super().health()
-        answer["recording"] = {
-            "file": str(self.out),
-            "queued": self.queue.qsize(),
-            "backlog": {"peak_bytes": self.backlog.peak_bytes, "memory_releases": self.backlog.releases},
+    def health(self) -> RecorderHealth:
+        recording = Recording(
+            file=str(self.out),
+            queued=self.queue.qsize(),
+            backlog=RecordingBacklog(peak_bytes=self.backlog.peak_bytes, memory_releases=self.backlog.releases),
             **self.recording.summary(),
-        }
-        return answer
+        )
+        return RecorderHealth(**self.health_common(), robots={}, recording=recording)
 
     def start(self) -> None:
         super().start()

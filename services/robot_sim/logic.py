@@ -30,10 +30,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import msgspec
 import numpy as np
 
 from zentrack.schemas.columnar import ODOMETRY_COLUMNS, join_ids
 from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.health import RobotSimPerformance, RobotSimRobot
 from zentrack.schemas.messages import Odometry, RobotStatus
 from zentrack.schemas.settings import Clock
 from zentrack.services.core.braking import braking_command
@@ -148,20 +150,21 @@ class RobotSimLogic:
             float(self.command_received_at[i]),
         )  # fmt: skip
 
-    def robot_states(self) -> dict[str, object]:
+    def robot_states(self) -> dict[str, RobotSimRobot]:
         return {
-            rid: {
-                "state": STATES[self.state_codes[i]],
-                "step": self.k,
-                "last_command_seq": int(self.command_seq[i]),
-                "v": float(self.state.v[i]),
-                "omega": float(self.state.omega[i]),
-            }
+            rid: RobotSimRobot(
+                state=STATES[self.state_codes[i]],
+                step=self.k,
+                last_command_seq=int(self.command_seq[i]),
+                v=float(self.state.v[i]),
+                omega=float(self.state.omega[i]),
+            )
             for i, rid in enumerate(self.ids)
         }
 
-    def performance(self) -> dict[str, object]:
-        return {"latency_ms": self.latency.summary_ms(), **self.periods.snapshot()}
+    def performance(self) -> RobotSimPerformance:
+        stats = {"latency_ms": self.latency.summary_ms(), **self.periods.snapshot()}
+        return msgspec.convert(stats, RobotSimPerformance)
 
     def stamp(self, k: int) -> float:
         return k * self.dt if self.clock == "lockstep" else self.epoch + k * self.dt

@@ -32,6 +32,7 @@ import numpy as np
 import zenoh
 
 from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.health import RobotSimHealth
 from zentrack.schemas.messages import AccelerationCommand, Odometry, RobotStatus
 from zentrack.schemas.settings import Clock, Wire
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, STATUS
@@ -105,15 +106,17 @@ class RobotSim(Service):
         if commands is not None:
             self.inbox.queue.put((received_at, commands))  # type: ignore[arg-type]
 
-    def health(self) -> dict[str, object]:
-        return {**super().health(), "wire": self.wire, "performance": self.logic.performance()}
+    def health(self) -> RobotSimHealth:
+        return RobotSimHealth(
+            **self.health_common(),
+            robots=self.logic.robot_states(),
+            wire=self.wire,
+            performance=self.logic.performance(),
+        )
 
     # No token per simulated robot: this robot-sim's own (``@alive/robot-sim/<name>``) stands for every robot
     # it simulates, alive while it is. Zenoh's cost of a token grows with the tokens already declared: 10,000
     # robots' tokens took 93 s to declare, most of a large fleet's start-up (docs/protocol.md).
-
-    def robot_states(self) -> dict[str, object]:
-        return self.logic.robot_states()
 
     def publish(self, rows: list[int] | None = None) -> None:
         """Put the odometry of step k of robots ``rows`` (all when None) on this robot-sim's wire."""

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.health import Ros2Robot
 from zentrack.schemas.messages import AccelerationCommand, Odometry, RobotStatus
 from zentrack.services.core.angles import wrap_angle
 from zentrack.services.ros2.cdr import OdometrySample
@@ -152,18 +153,18 @@ class Ros2AdapterLogic:
 
     # -- what it knows ---------------------------------------------------------
 
-    def robot_states(self) -> dict[str, object]:
+    def robot_states(self) -> dict[str, Ros2Robot]:
         return {
-            rid: {
-                "state": self.state[i],
-                "reason": self.reason[i],
-                "cmd_vel_type": self.cmd_vel_type[i] or "unmatched",
-                "odometry": int(self.odometry_count[i]),
-                "commands": int(self.steps[i]),
-                "held": int(self.held[i]),
-                "v_cmd": float(self.v_cmd[i]),
-                "omega_cmd": float(self.omega_cmd[i]),
-            }
+            rid: Ros2Robot(
+                state=self.state[i],
+                reason=self.reason[i],
+                cmd_vel_type=self.cmd_vel_type[i] or "unmatched",
+                odometry=int(self.odometry_count[i]),
+                commands=int(self.steps[i]),
+                held=int(self.held[i]),
+                v_cmd=float(self.v_cmd[i]),
+                omega_cmd=float(self.omega_cmd[i]),
+            )
             for i, rid in enumerate(self.ids)
         }
 

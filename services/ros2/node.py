@@ -35,6 +35,7 @@ import zenoh
 from zentrack.schemas.config import RobotSpec
 from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.health import Ros2AdapterHealth, Ros2Link
 from zentrack.schemas.messages import AccelerationCommand, RobotStatus
 from zentrack.schemas.ros2 import Ros2Robot
 from zentrack.schemas.topics import COMMAND, ODOMETRY, STATUS, alive_key
@@ -269,14 +270,9 @@ class Ros2Adapter(Service):
 
     # -- the service -------------------------------------------------------------------
 
-    def health(self) -> dict[str, object]:
-        return {
-            **super().health(),
-            "ros2": {"connect": list(self.connect), "domain_id": self.network.domain_id, "zid": self.zid},
-        }
-
-    def robot_states(self) -> dict[str, object]:
-        return self.logic.robot_states()
+    def health(self) -> Ros2AdapterHealth:
+        ros2 = Ros2Link(connect=list(self.connect), domain_id=self.network.domain_id, zid=self.zid)
+        return Ros2AdapterHealth(**self.health_common(), robots=self.logic.robot_states(), ros2=ros2)
 
     def start(self) -> None:
         super().start()

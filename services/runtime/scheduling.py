@@ -32,15 +32,11 @@ from __future__ import annotations
 import logging
 import os
 import threading
-from typing import Literal
 
 from zentrack.schemas.settings import Clock
+from zentrack.schemas.settings import Scheduling as Scheduling  # stated with the other settings' choices
 
 log = logging.getLogger("zentrack.scheduling")
-
-Scheduling = Literal["idle", "normal"]
-"""``idle``: the observer's loop runs in ``SCHED_IDLE`` (only CPU time nothing else wants); ``normal``: as
-every other thread."""
 
 SCHEDULINGS: tuple[Scheduling, ...] = ("idle", "normal")
 

@@ -9,17 +9,18 @@ SIGINT or SIGTERM in a service process; ``close()`` undeclares everything.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import threading
 import time
 from collections.abc import Callable
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypedDict
 
+import msgspec
 import zenoh
 
 from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.health import Health, Peers
 from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import LEAVING, alive_all, alive_key, alive_tree, health_key, leaving_key
 from zentrack.services.runtime.counters import Counters
@@ -29,6 +30,20 @@ from zentrack.services.runtime.stop_signals import StopSignals
 from zentrack.services.runtime.transport import JSON, ZenohOptions, open_session
 
 log = logging.getLogger("zentrack")
+
+
+class HealthCommon(TypedDict):
+    """``schemas.health.Health``'s fields that every service fills alike (``Service.health_common``)."""
+
+    name: str
+    fleet: str
+    clock: Clock
+    scheduling: Scheduling
+    uptime_s: float
+    received: int
+    sent: int
+    rejected: dict[str, int]
+    peers: Peers | None
 
 
 class Service:
@@ -57,26 +72,28 @@ class Service:
         self._entities.append(entity)
         return entity
 
-    def robot_states(self) -> dict[str, Any]:
-        """Per-robot state for the health answer; services override it."""
-        return {}
+    def health_common(self) -> HealthCommon:
+        """The part of the health answer every service has (``schemas.health.Health``)."""
+        counts = self.counters.snapshot()
+        return HealthCommon(
+            name=self.name,
+            fleet=self.fleet.name,
+            clock=self.clock,
+            scheduling=self.scheduled,
+            uptime_s=round(time.monotonic() - self._started, 3),
+            received=counts["received"],
+            sent=counts["sent"],
+            rejected=counts["rejected"],
+            peers=None if self.peers is None else Peers(**self.peers.snapshot()),
+        )
 
-    def health(self) -> dict[str, Any]:
-        return {
-            "service": self.role,
-            "name": self.name,
-            "fleet": self.fleet.name,
-            "clock": self.clock,
-            "scheduling": self.scheduled,
-            "uptime_s": round(time.monotonic() - self._started, 3),
-            **self.counters.snapshot(),
-            "robots": self.robot_states(),
-            **({"peers": self.peers.snapshot()} if self.peers is not None else {}),
-        }
+    def health(self) -> Health:
+        """The health answer: each service returns its role's Struct of ``schemas.health``, with its robots."""
+        return Health(**self.health_common(), robots={})
 
     def _answer_health(self, query: zenoh.Query) -> None:
         try:
-            query.reply(query.key_expr, json.dumps(self.health()), encoding=JSON)
+            query.reply(query.key_expr, msgspec.json.encode(self.health()), encoding=JSON)
         except Exception as exc:  # a health query must never take the service down
             log.warning("health query failed: %s", exc)
 
@@ -231,11 +248,12 @@ exited before anyone could ask it)."""
 
 def log_final_health(service: Service) -> None:
     try:
-        health = {k: v for k, v in service.health().items() if k != "robots"}
-        health["cpu_s"] = round(cpu_seconds(), 3)
-        log.info("%s%s", FINAL_HEALTH, json.dumps(health))
+        health = msgspec.structs.replace(service.health(), robots=None, cpu_s=round(cpu_seconds(), 3))
+        log.info("%s%s", FINAL_HEALTH, msgspec.json.encode(health).decode())
     except Exception as exc:  # reporting must never mask the way the service ended
         log.warning("final health failed: %s", exc)
+
+    return None
 
 
 def _run_profiled(service: Service) -> None:

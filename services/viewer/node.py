@@ -22,11 +22,11 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Any
 
 import zenoh
 
 from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.health import ViewerHealth, ViewerRobot, ViewerStats
 from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import batch_keys, fleet_keys
 from zentrack.services.runtime.scheduling import Scheduling
@@ -99,20 +99,17 @@ class Viewer(Service):
 
     # -- the loop ----------------------------------------------------------------------
 
-    def health(self) -> dict[str, Any]:
-        answer = super().health()
-        answer["viewer"] = {
-            "address": urls(self.host, self.port)[0],
-            "view_rate": self.logic.view_rate,
-            "frames": self.logic.frames,
-            "dropped_frames": self.decimator.dropped,
-            "replaced_payloads": self.intake.replaced,
-            "ring_overflows": self.ring_overflows,
-        }
-        return answer
-
-    def robot_states(self) -> dict[str, Any]:
-        return {rid: {"state": state} for rid, state in self.logic.states().items()}
+    def health(self) -> ViewerHealth:
+        viewer = ViewerStats(
+            address=urls(self.host, self.port)[0],
+            view_rate=self.logic.view_rate,
+            frames=self.logic.frames,
+            dropped_frames=self.decimator.dropped,
+            replaced_payloads=self.intake.replaced,
+            ring_overflows=self.ring_overflows,
+        )
+        robots = {rid: ViewerRobot(state=state) for rid, state in self.logic.states().items()}
+        return ViewerHealth(**self.health_common(), robots=robots, viewer=viewer)
 
     def send_frame(self) -> int:
         """Encode and send one frame now; the messages sent."""
