@@ -130,8 +130,8 @@ def test_the_recorder_hands_a_backlog_back(session: zenoh.Session, tmp_path: Pat
         recorder.stop.set()
         loop.join(timeout=10)
         recorder.close()
-    assert backlog["memory_releases"] == 1, backlog
-    assert backlog["peak_bytes"] >= BACKLOG_BYTES
+    assert backlog.memory_releases == 1, backlog
+    assert backlog.peak_bytes >= BACKLOG_BYTES
     with out.open("rb") as stream:
         summary = make_reader(stream).get_summary()
     assert summary is not None and summary.statistics is not None
