@@ -11,7 +11,7 @@ from rich.table import Table
 
 from zentrack.cli.errors import fail
 from zentrack.cli.tables import plural
-from zentrack.schemas.json_schema import SCHEMA_TOPICS, schema_file_name, schema_text, write_schemas
+from zentrack.schemas.json_schema import schema_texts, write_schemas
 from zentrack.schemas.topics import BATCH_TOPICS, TOPICS
 
 app = typer.Typer(help="The pub/sub protocol: keys, messages, JSON Schemas.", no_args_is_help=True)
@@ -55,10 +55,10 @@ def _check_schemas(out: Path) -> None:
     """Exit 1 unless every schema file is in ``out`` with the generated text; missing files and stale ones are
     told apart, with the folder looked in (a relative --out is the current folder's)."""
     where = out.resolve()
-    names = [schema_file_name(t) for t in SCHEMA_TOPICS]
+    texts = schema_texts()
+    names = list(texts)
     missing = [n for n in names if not (out / n).is_file()]
-    stale = [schema_file_name(t) for t in SCHEMA_TOPICS if (out / schema_file_name(t)).is_file()
-             and (out / schema_file_name(t)).read_text() != schema_text(t)]  # fmt: skip
+    stale = [n for n, text in texts.items() if (out / n).is_file() and (out / n).read_text() != text]
     problems = []
     if len(missing) == len(names):
         folder = "the folder holds none of them" if where.is_dir() else "no such folder"

@@ -48,6 +48,8 @@ class Health(msgspec.Struct, kw_only=True, omit_defaults=True, tag_field="servic
 
 
 class PlannerRobot(msgspec.Struct):
+    """A robot as its planner sees it: the references it published."""
+
     state: str
     references_published: int
 
@@ -59,6 +61,8 @@ class PlannerHealth(Health, kw_only=True, tag="planner"):
 
 
 class ControllerRobot(msgspec.Struct):
+    """A robot as its controller sees it: tracking, braking or idle, and the commands it answered."""
+
     active: bool
     state: str
     """``tracking``, ``braking`` or ``idle``."""
@@ -74,6 +78,8 @@ class ControllerHealth(Health, kw_only=True, tag="controller"):
 
 
 class RobotSimRobot(msgspec.Struct):
+    """A simulated robot: its safety state, the step, the last command it applied, its velocity."""
+
     state: str
     step: int
     last_command_seq: int
@@ -91,6 +97,8 @@ class Latency(msgspec.Struct, omit_defaults=True):
 
 
 class RobotSimPerformance(msgspec.Struct):
+    """A robot-sim's control periods: those its robots had, those whose command came late."""
+
     latency_ms: Latency
     ticks: int
     periods: int
@@ -109,6 +117,8 @@ class RobotSimHealth(Health, kw_only=True, tag="robot-sim"):
 
 
 class RecordingBacklog(msgspec.Struct):
+    """The recorder's backlog: its largest size, and how often memory was handed back."""
+
     peak_bytes: int
     memory_releases: int
 
@@ -133,11 +143,14 @@ class RecorderHealth(Health, kw_only=True, tag="recorder"):
 
 
 class ViewerRobot(msgspec.Struct):
+    """A robot as the viewer sees it: its newest safety state, '' before its first status."""
+
     state: str
-    """The robot's newest safety state, '' before its first status."""
 
 
 class ViewerStats(msgspec.Struct):
+    """The viewer's Foxglove side: its address, its rate, the frames it sent and dropped."""
+
     address: str
     view_rate: float
     frames: int
@@ -154,6 +167,8 @@ class ViewerHealth(Health, kw_only=True, tag="viewer"):
 
 
 class Ros2Robot(msgspec.Struct):
+    """A ROS 2 robot as its ros2-adapter sees it: its state and why, the cmd_vel type, the messages."""
+
     state: str
     reason: str
     cmd_vel_type: str
@@ -165,6 +180,8 @@ class Ros2Robot(msgspec.Struct):
 
 
 class Ros2Link(msgspec.Struct):
+    """The ros2-adapter's ROS 2 side: the router it connects to, the domain, its Zenoh id."""
+
     connect: list[str]
     domain_id: int
     zid: str

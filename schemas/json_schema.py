@@ -1,10 +1,11 @@
 """JSON Schemas of the protocol messages, generated from the Structs.
 
-Everything a schema states comes from the Structs of ``schemas/messages.py``:
-types, required fields, bounds (their msgspec ``Meta`` constraints) and
-descriptions. The files under ``schemas/jsonschema/`` are these, written by
-``zentrack protocol schemas``; a test fails when they are stale. The recorder
-embeds them in MCAP files as each channel's ``jsonschema``.
+Everything a schema states comes from the Structs of ``schemas/messages.py``
+(and the health answer's, ``schemas/health.py``): types, required fields,
+bounds (their msgspec ``Meta`` constraints) and descriptions. The files under
+``schemas/jsonschema/`` are these, written by ``zentrack protocol schemas``; a
+test fails when they are stale. The recorder embeds the messages' in MCAP
+files as each channel's ``jsonschema``.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from typing import Any
 
 import msgspec
 
+from zentrack.schemas.health import HealthAnswer
 from zentrack.schemas.messages import SCHEMA_VERSION
 from zentrack.schemas.topics import BATCH_TOPICS, TOPICS, BatchTopic, Topic
 
@@ -72,12 +74,41 @@ def schema_file_name(topic: Topic | BatchTopic) -> str:
     return f"{topic.schema.__name__}.json"
 
 
+HEALTH_FILE = "HealthAnswer.json"
+
+
+def health_schema() -> dict[str, Any]:
+    """A self-contained JSON Schema of any service's health answer: one branch per role, told apart by
+    ``service`` (each branch's one allowed value)."""
+    schema = msgspec.json.schema(HealthAnswer)
+    schema.pop("discriminator", None)  # OpenAPI's keyword, pointing into $defs: each branch's enum says the same
+    body: dict[str, Any] = _inline({k: v for k, v in schema.items() if k != "$defs"}, schema["$defs"])
+    body.update(
+        {
+            "$schema": "https://json-schema.org/draft/2020-12/schema",
+            "$id": f"https://zentrack.dev/schemas/v{SCHEMA_VERSION}/HealthAnswer.json",
+            "title": "zentrack.HealthAnswer",
+            "description": "A service's answer to a get on its health key, by its role (service).",
+            "x-zentrack-key": "zentrack/<fleet>/@health/<role>/<name>",
+            "x-zentrack-version": SCHEMA_VERSION,
+        }
+    )
+    return body
+
+
+def schema_texts() -> dict[str, str]:
+    """Every schema file ``zentrack protocol schemas`` writes, by name: the messages', then the health answer's."""
+    texts = {schema_file_name(topic): schema_text(topic) for topic in SCHEMA_TOPICS}
+    texts[HEALTH_FILE] = json.dumps(health_schema(), indent=2, sort_keys=True) + "\n"
+    return texts
+
+
 def write_schemas(directory: Path) -> list[Path]:
     directory.mkdir(parents=True, exist_ok=True)
     written = []
-    for topic in SCHEMA_TOPICS:
-        path = directory / schema_file_name(topic)
-        path.write_text(schema_text(topic))
+    for name, text in schema_texts().items():
+        path = directory / name
+        path.write_text(text)
         written.append(path)
     return written
 

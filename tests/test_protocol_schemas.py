@@ -30,6 +30,7 @@ from zentrack.schemas.config import RobotSpec
 from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import generated_fleet
 from zentrack.schemas.json_schema import (
+    HEALTH_FILE,
     SCHEMA_TOPICS,
     message_schema,
     packaged_schema,
@@ -89,7 +90,7 @@ def decode(topic: Topic | BatchTopic, document: dict[str, Any] | bytes) -> msgsp
 def test_schema_files_are_up_to_date() -> None:
     result = run_cli("protocol", "schemas", "--check", "--out", str(SCHEMA_DIR), timeout=20)
     assert result.returncode == 0, result.stdout + result.stderr
-    assert {p.name for p in SCHEMA_DIR.glob("*.json")} == {schema_file_name(t) for t in SCHEMA_TOPICS}
+    assert {p.name for p in SCHEMA_DIR.glob("*.json")} == {schema_file_name(t) for t in SCHEMA_TOPICS} | {HEALTH_FILE}
     for topic in SCHEMA_TOPICS:
         text = (SCHEMA_DIR / schema_file_name(topic)).read_text()
         assert text == schema_text(topic), f"{schema_file_name(topic)} is stale: run zentrack protocol schemas"

@@ -66,6 +66,7 @@ class Service:
         self.peers: PeerWatch | None = None
         self.scheduling: Scheduling | None = None  # an observer's, as asked (None: its clock's default)
         self.scheduled: Scheduling = "normal"  # what its loop got
+        self._health_key = health_key(fleet.name, self.role, name)
 
     def keep(self, entity: Any) -> Any:
         """Hold a declared subscriber/publisher/token so it lives until ``close``."""
@@ -93,15 +94,14 @@ class Service:
 
     def _answer_health(self, query: zenoh.Query) -> None:
         try:
-            query.reply(query.key_expr, msgspec.json.encode(self.health()), encoding=JSON)
+            # On its own key, not the query's (a wildcard): the answer says where it came from.
+            query.reply(self._health_key, msgspec.json.encode(self.health()), encoding=JSON)
         except Exception as exc:  # a health query must never take the service down
             log.warning("health query failed: %s", exc)
 
     def start(self) -> None:
         """Announce the service: health queryable, then liveliness token."""
-        self.keep(
-            self.session.declare_queryable(health_key(self.fleet.name, self.role, self.name), self._answer_health)
-        )
+        self.keep(self.session.declare_queryable(self._health_key, self._answer_health))
         self.keep(self.session.liveliness().declare_token(alive_key(self.fleet.name, self.role, self.name)))
 
     def leave(self) -> None:
