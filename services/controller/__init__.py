@@ -1,1 +1,2 @@
-"""The controller service: its logic (no Zenoh) and its node (session, subscriptions, loop)."""
+"""The controller service: its logic (gating, braking, the law; no Zenoh), its per-robot columns (``table``)
+and its node (session, subscriptions, loop)."""

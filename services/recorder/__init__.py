@@ -1,1 +1,3 @@
-"""The recorder service: its logic (no Zenoh) and its node (session, subscriptions, loop)."""
+"""The recorder service: its logic (``FleetRecording``, the MCAP write path; no Zenoh), the batches it reads
+from either wire (``batches``), its pairing of odometry with references for the derived errors (``pairing``)
+and its node (session, subscriptions, loop)."""

@@ -1,1 +1,2 @@
-"""The robot_sim service: its logic (no Zenoh) and its node (session, subscriptions, loop)."""
+"""The robot-sim service: its logic (the robot model, the command watchdog; no Zenoh) and its node (session,
+subscriptions, loop)."""
