@@ -83,8 +83,8 @@ class Controller(Service):
         self.peers = PeerWatch(self, ("planner",))
 
     def health(self) -> ControllerHealth:
-        return ControllerHealth(
-            **self.health_common(), robots=self.logic.robot_states(), superseded_odometry=self.logic.superseded
+        return self.answer(
+            ControllerHealth, robots=self.logic.robot_states(), superseded_odometry=self.logic.superseded
         )
 
     # -- one pass of the loop -------------------------------------------------

@@ -89,7 +89,7 @@ class Planner(Service):
             self.keep(declare_epoch_queryable(self.session, self.fleet.name, self.epoch, self.name))
 
     def health(self) -> PlannerHealth:
-        return PlannerHealth(**self.health_common(), robots=self.logic.robot_states())
+        return self.answer(PlannerHealth, robots=self.logic.robot_states())
 
     def publish(self, references: References) -> None:
         """Put ``references`` on their wire: in one batch, or one put per robot."""

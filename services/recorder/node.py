@@ -100,7 +100,7 @@ class Recorder(Service):
             backlog=RecordingBacklog(peak_bytes=self.backlog.peak_bytes, memory_releases=self.backlog.releases),
             **self.recording.summary(),
         )
-        return RecorderHealth(**self.health_common(), robots={}, recording=recording)
+        return self.answer(RecorderHealth, robots={}, recording=recording)
 
     def start(self) -> None:
         super().start()

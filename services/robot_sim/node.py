@@ -107,8 +107,8 @@ class RobotSim(Service):
             self.inbox.queue.put((received_at, commands))  # type: ignore[arg-type]
 
     def health(self) -> RobotSimHealth:
-        return RobotSimHealth(
-            **self.health_common(),
+        return self.answer(
+            RobotSimHealth,
             robots=self.logic.robot_states(),
             wire=self.wire,
             performance=self.logic.performance(),

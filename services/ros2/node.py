@@ -272,7 +272,7 @@ class Ros2Adapter(Service):
 
     def health(self) -> Ros2AdapterHealth:
         ros2 = Ros2Link(connect=list(self.connect), domain_id=self.network.domain_id, zid=self.zid)
-        return Ros2AdapterHealth(**self.health_common(), robots=self.logic.robot_states(), ros2=ros2)
+        return self.answer(Ros2AdapterHealth, robots=self.logic.robot_states(), ros2=ros2)
 
     def start(self) -> None:
         super().start()

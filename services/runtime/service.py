@@ -14,7 +14,7 @@ import os
 import threading
 import time
 from collections.abc import Callable
-from typing import Any, ClassVar, TypedDict
+from typing import Any, ClassVar, TypeVar
 
 import msgspec
 import zenoh
@@ -32,18 +32,7 @@ from zentrack.services.runtime.transport import JSON, ZenohOptions, open_session
 log = logging.getLogger("zentrack")
 
 
-class HealthCommon(TypedDict):
-    """``schemas.health.Health``'s fields that every service fills alike (``Service.health_common``)."""
-
-    name: str
-    fleet: str
-    clock: Clock
-    scheduling: Scheduling
-    uptime_s: float
-    received: int
-    sent: int
-    rejected: dict[str, int]
-    peers: Peers | None
+AnswerT = TypeVar("AnswerT", bound=Health)
 
 
 class Service:
@@ -73,10 +62,12 @@ class Service:
         self._entities.append(entity)
         return entity
 
-    def health_common(self) -> HealthCommon:
-        """The part of the health answer every service has (``schemas.health.Health``)."""
+    def answer(self, kind: type[AnswerT], **part: Any) -> AnswerT:
+        """A health answer of ``kind`` (its role's Struct of ``schemas.health``): the common part, filled alike
+        for every service, and ``part``, the role's own (its robots too). A Struct checks its types on decode,
+        not here: the tests decode every service's answer."""
         counts = self.counters.snapshot()
-        return HealthCommon(
+        return kind(
             name=self.name,
             fleet=self.fleet.name,
             clock=self.clock,
@@ -86,11 +77,12 @@ class Service:
             sent=counts["sent"],
             rejected=counts["rejected"],
             peers=None if self.peers is None else Peers(**self.peers.snapshot()),
+            **part,
         )
 
     def health(self) -> Health:
         """The health answer: each service returns its role's Struct of ``schemas.health``, with its robots."""
-        return Health(**self.health_common(), robots={})
+        return self.answer(Health, robots={})
 
     def _answer_health(self, query: zenoh.Query) -> None:
         try:

@@ -109,7 +109,7 @@ class Viewer(Service):
             ring_overflows=self.ring_overflows,
         )
         robots = {rid: ViewerRobot(state=state) for rid, state in self.logic.states().items()}
-        return ViewerHealth(**self.health_common(), robots=robots, viewer=viewer)
+        return self.answer(ViewerHealth, robots=robots, viewer=viewer)
 
     def send_frame(self) -> int:
         """Encode and send one frame now; the messages sent."""
