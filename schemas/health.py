@@ -9,9 +9,10 @@ final health a service logs as it ends: ``runtime.service.log_final_health``).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
 import msgspec
+from msgspec import Meta
 
 from zentrack.schemas.settings import Clock, Scheduling, Wire
 
@@ -27,21 +28,19 @@ class Peers(msgspec.Struct):
 class Health(msgspec.Struct, kw_only=True, omit_defaults=True, tag_field="service", tag="service"):
     """What every service answers: who it is, since when, the messages it received, sent and refused."""
 
-    name: str
+    name: Annotated[str, Meta(description="the service's --name")]
     fleet: str
     clock: Clock
-    scheduling: Scheduling
-    uptime_s: float
-    received: int
-    """Per-robot messages received (a batch counts its items)."""
-    sent: int
-    rejected: dict[str, int]
-    """Refused messages by reason (docs/protocol.md)."""
-    robots: dict[str, Any] | None = None
-    """Each robot's state as the service sees it (None: the final health, which leaves it out)."""
+    scheduling: Annotated[Scheduling, Meta(description="the class its loop runs in (idle: an observer's)")]
+    uptime_s: Annotated[float, Meta(ge=0.0, description="s since the service started")]
+    received: Annotated[int, Meta(ge=0, description="per-robot messages received (a batch counts its items)")]
+    sent: Annotated[int, Meta(ge=0, description="per-robot messages sent (a batch counts its items)")]
+    rejected: Annotated[dict[str, int], Meta(description="refused messages by reason (docs/protocol.md)")]
+    robots: Annotated[
+        dict[str, Any] | None, Meta(description="each robot's state as the service sees it (not in a final health)")
+    ] = None
     peers: Peers | None = None
-    cpu_s: float | None = None
-    """The final health only: the process's CPU seconds."""
+    cpu_s: Annotated[float | None, Meta(description="a final health only: the process's CPU seconds")] = None
 
 
 # -- each role's part -------------------------------------------------------------------------------------------
@@ -50,8 +49,8 @@ class Health(msgspec.Struct, kw_only=True, omit_defaults=True, tag_field="servic
 class PlannerRobot(msgspec.Struct):
     """A robot as its planner sees it: the references it published."""
 
-    state: str
-    references_published: int
+    state: Annotated[str, Meta(description="planned")]
+    references_published: Annotated[int, Meta(ge=0, description="references published for the robot")]
 
 
 class PlannerHealth(Health, kw_only=True, tag="planner"):
@@ -63,34 +62,35 @@ class PlannerHealth(Health, kw_only=True, tag="planner"):
 class ControllerRobot(msgspec.Struct):
     """A robot as its controller sees it: tracking, braking or idle, and the commands it answered."""
 
-    active: bool
-    state: str
-    """``tracking``, ``braking`` or ``idle``."""
-    last_seq: int
-    commands: int
+    active: Annotated[bool, Meta(description="its odometry is fresh")]
+    state: Annotated[str, Meta(description="tracking, braking or idle")]
+    last_seq: Annotated[int, Meta(ge=-1, description="seq of the newest odometry answered, -1 before any")]
+    commands: Annotated[int, Meta(ge=0, description="commands sent to the robot")]
 
 
 class ControllerHealth(Health, kw_only=True, tag="controller"):
     """A controller's health: and the odometry it replaced with a newer one before answering it."""
 
     robots: dict[str, ControllerRobot] | None = None
-    superseded_odometry: int
+    superseded_odometry: Annotated[
+        int, Meta(ge=0, description="odometry replaced by a newer one of its robot before it was answered")
+    ]
 
 
 class RobotSimRobot(msgspec.Struct):
     """A simulated robot: its safety state, the step, the last command it applied, its velocity."""
 
-    state: str
-    step: int
-    last_command_seq: int
-    v: float
-    omega: float
+    state: Annotated[str, Meta(description="tracking, braking, stopped or waiting")]
+    step: Annotated[int, Meta(ge=0, description="the step k it is at")]
+    last_command_seq: Annotated[int, Meta(ge=-1, description="seq of the last command applied, -1 before any")]
+    v: Annotated[float, Meta(description="m/s")]
+    omega: Annotated[float, Meta(description="rad/s")]
 
 
 class Latency(msgspec.Struct, omit_defaults=True):
     """ms from an odometry's put to its command's arrival: the count, and once there is one its p50, p99, max."""
 
-    count: int
+    count: Annotated[int, Meta(ge=0, description="commands timed")]
     p50: float | None = None
     p99: float | None = None
     max: float | None = None
@@ -100,12 +100,12 @@ class RobotSimPerformance(msgspec.Struct):
     """A robot-sim's control periods: those its robots had, those whose command came late."""
 
     latency_ms: Latency
-    ticks: int
-    periods: int
-    missed_periods: int
-    missed_fraction: float
-    waiting_periods: int
-    tick_overruns: int
+    ticks: Annotated[int, Meta(ge=0, description="ticks of the loop")]
+    periods: Annotated[int, Meta(ge=0, description="robot periods that had a command to wait for")]
+    missed_periods: Annotated[int, Meta(ge=0, description="periods whose command came late")]
+    missed_fraction: Annotated[float, Meta(ge=0.0, le=1.0)]
+    waiting_periods: Annotated[int, Meta(ge=0, description="periods of robots that never had a command yet")]
+    tick_overruns: Annotated[int, Meta(ge=0, description="ticks that began late")]
 
 
 class RobotSimHealth(Health, kw_only=True, tag="robot-sim"):
@@ -119,26 +119,25 @@ class RobotSimHealth(Health, kw_only=True, tag="robot-sim"):
 class RecordingBacklog(msgspec.Struct):
     """The recorder's backlog: its largest size, and how often memory was handed back."""
 
-    peak_bytes: int
-    memory_releases: int
+    peak_bytes: Annotated[int, Meta(ge=0, description="the largest backlog, bytes")]
+    memory_releases: Annotated[int, Meta(ge=0, description="times memory was handed back to the system")]
 
 
 class Recording(msgspec.Struct):
     """The recorder's file: its queue, its backlog's peak, what it recorded (robot messages by kind)."""
 
-    file: str
-    queued: int
+    file: Annotated[str, Meta(description="the recording's path")]
+    queued: Annotated[int, Meta(ge=0, description="payloads waiting in the queue")]
     backlog: RecordingBacklog
-    recorded: dict[str, int]
-    derived: int
-    rejected: int
-    messages: int
+    recorded: Annotated[dict[str, int], Meta(description="robot messages recorded, by kind")]
+    derived: Annotated[int, Meta(ge=0, description="derived messages written")]
+    rejected: Annotated[int, Meta(ge=0, description="payloads kept apart as rejected")]
+    messages: Annotated[int, Meta(ge=0, description="messages in the file")]
 
 
 class RecorderHealth(Health, kw_only=True, tag="recorder"):
     """A recorder's health: and its recording."""
 
-    robots: dict[str, dict[str, Any]] | None = None
     recording: Recording
 
 
@@ -151,12 +150,14 @@ class ViewerRobot(msgspec.Struct):
 class ViewerStats(msgspec.Struct):
     """The viewer's Foxglove side: its address, its rate, the frames it sent and dropped."""
 
-    address: str
-    view_rate: float
-    frames: int
-    dropped_frames: int
-    replaced_payloads: int
-    ring_overflows: int
+    address: Annotated[str, Meta(description="where Foxglove connects")]
+    view_rate: Annotated[float, Meta(gt=0.0, description="frames per second, Hz")]
+    frames: Annotated[int, Meta(ge=0, description="frames sent")]
+    dropped_frames: Annotated[int, Meta(ge=0, description="frames skipped to keep the rate")]
+    replaced_payloads: Annotated[
+        int, Meta(ge=0, description="payloads replaced by a newer one of their key before a frame read them")
+    ]
+    ring_overflows: Annotated[int, Meta(ge=0, description="samples a full subscriber ring let go")]
 
 
 class ViewerHealth(Health, kw_only=True, tag="viewer"):
@@ -169,21 +170,21 @@ class ViewerHealth(Health, kw_only=True, tag="viewer"):
 class Ros2Robot(msgspec.Struct):
     """A ROS 2 robot as its ros2-adapter sees it: its state and why, the cmd_vel type, the messages."""
 
-    state: str
-    reason: str
-    cmd_vel_type: str
-    odometry: int
-    commands: int
-    held: int
-    v_cmd: float
-    omega_cmd: float
+    state: Annotated[str, Meta(description="waiting, tracking, braking or stopped")]
+    reason: Annotated[str, Meta(description="why, in words")]
+    cmd_vel_type: Annotated[str, Meta(description="Twist, TwistStamped, or unmatched")]
+    odometry: Annotated[int, Meta(ge=0, description="odometry samples taken")]
+    commands: Annotated[int, Meta(ge=0, description="velocity commands sent")]
+    held: Annotated[int, Meta(ge=0, description="periods that repeated the held velocity (no answer in time)")]
+    v_cmd: Annotated[float, Meta(description="the last linear velocity sent, m/s")]
+    omega_cmd: Annotated[float, Meta(description="the last angular velocity sent, rad/s")]
 
 
 class Ros2Link(msgspec.Struct):
     """The ros2-adapter's ROS 2 side: the router it connects to, the domain, its Zenoh id."""
 
     connect: list[str]
-    domain_id: int
+    domain_id: Annotated[int, Meta(ge=0)]
     zid: str
 
 
