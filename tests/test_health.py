@@ -29,6 +29,7 @@ from zentrack.schemas.health import ControllerHealth, Health, decode_health, rol
 from zentrack.schemas.json_schema import HEALTH_FILE, health_schema
 from zentrack.schemas.topics import health_key
 from zentrack.services.controller.node import Controller
+from zentrack.services.fleet.launcher import final_health
 from zentrack.services.planner.node import Planner
 from zentrack.services.recorder.node import Recorder
 from zentrack.services.robot_sim.node import RobotSim
@@ -186,3 +187,20 @@ def test_fleet_status_refuses_a_reply_that_is_no_health_answer_and_shows_the_oth
     assert "Invalid value 'toaster' - at `$.service`" in result.stderr
     assert as_json.exit_code == 0, as_json.output
     assert [a["service"] for a in json.loads(as_json.stdout)] == ["planner"]
+
+
+def test_the_launcher_reads_a_final_health_and_tells_one_that_is_none(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A service's log is read as untrusted as any answer: the last final health line decodes into its role's
+    Struct; one that is no health answer is told in a warning and read as none, never raised."""
+    good = json.loads(documented_answer())
+    good = {k: v for k, v in good.items() if k != "robots"} | {"cpu_s": 1.5}
+    log = tmp_path / "controller.log"
+    log.write_text(f"2026 zentrack INFO started\n2026 zentrack INFO {FINAL_HEALTH}{json.dumps(good)}\n")
+    answer = final_health(log)
+    assert isinstance(answer, ControllerHealth) and answer.cpu_s == 1.5 and answer.robots is None
+    log.write_text(f"2026 zentrack INFO {FINAL_HEALTH}{json.dumps({**good, 'received': -3})}\n")
+    assert final_health(log) is None
+    assert "its final health is not a health answer: Expected `int` >= 0 - at `$.received`" in caplog.text
+    assert final_health(tmp_path / "never-written.log") is None
