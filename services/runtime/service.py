@@ -9,17 +9,18 @@ SIGINT or SIGTERM in a service process; ``close()`` undeclares everything.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import threading
 import time
 from collections.abc import Callable
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
+import msgspec
 import zenoh
 
 from zentrack.schemas.fleet import FleetConfig
+from zentrack.schemas.health import Health, Peers
 from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import LEAVING, alive_all, alive_key, alive_tree, health_key, leaving_key
 from zentrack.services.runtime.counters import Counters
@@ -29,6 +30,9 @@ from zentrack.services.runtime.stop_signals import StopSignals
 from zentrack.services.runtime.transport import JSON, ZenohOptions, open_session
 
 log = logging.getLogger("zentrack")
+
+
+AnswerT = TypeVar("AnswerT", bound=Health)
 
 
 class Service:
@@ -51,40 +55,45 @@ class Service:
         self.peers: PeerWatch | None = None
         self.scheduling: Scheduling | None = None  # an observer's, as asked (None: its clock's default)
         self.scheduled: Scheduling = "normal"  # what its loop got
+        self._health_key = health_key(fleet.name, self.role, name)
 
     def keep(self, entity: Any) -> Any:
         """Hold a declared subscriber/publisher/token so it lives until ``close``."""
         self._entities.append(entity)
         return entity
 
-    def robot_states(self) -> dict[str, Any]:
-        """Per-robot state for the health answer; services override it."""
-        return {}
+    def answer(self, kind: type[AnswerT], **part: Any) -> AnswerT:
+        """A health answer of ``kind`` (its role's Struct of ``schemas.health``): the common part, filled alike
+        for every service, and ``part``, the role's own (its robots too). A Struct checks its types on decode,
+        not here: the tests decode every service's answer."""
+        counts = self.counters.snapshot()
+        return kind(
+            name=self.name,
+            fleet=self.fleet.name,
+            clock=self.clock,
+            scheduling=self.scheduled,
+            uptime_s=round(time.monotonic() - self._started, 3),
+            received=counts["received"],
+            sent=counts["sent"],
+            rejected=counts["rejected"],
+            peers=None if self.peers is None else Peers(**self.peers.snapshot()),
+            **part,
+        )
 
-    def health(self) -> dict[str, Any]:
-        return {
-            "service": self.role,
-            "name": self.name,
-            "fleet": self.fleet.name,
-            "clock": self.clock,
-            "scheduling": self.scheduled,
-            "uptime_s": round(time.monotonic() - self._started, 3),
-            **self.counters.snapshot(),
-            "robots": self.robot_states(),
-            **({"peers": self.peers.snapshot()} if self.peers is not None else {}),
-        }
+    def health(self) -> Health:
+        """The health answer: each service returns its role's Struct of ``schemas.health``, with its robots."""
+        return self.answer(Health, robots={})
 
     def _answer_health(self, query: zenoh.Query) -> None:
         try:
-            query.reply(query.key_expr, json.dumps(self.health()), encoding=JSON)
+            # On its own key, not the query's (a wildcard): the answer says where it came from.
+            query.reply(self._health_key, msgspec.json.encode(self.health()), encoding=JSON)
         except Exception as exc:  # a health query must never take the service down
             log.warning("health query failed: %s", exc)
 
     def start(self) -> None:
         """Announce the service: health queryable, then liveliness token."""
-        self.keep(
-            self.session.declare_queryable(health_key(self.fleet.name, self.role, self.name), self._answer_health)
-        )
+        self.keep(self.session.declare_queryable(self._health_key, self._answer_health))
         self.keep(self.session.liveliness().declare_token(alive_key(self.fleet.name, self.role, self.name)))
 
     def leave(self) -> None:
@@ -231,11 +240,12 @@ exited before anyone could ask it)."""
 
 def log_final_health(service: Service) -> None:
     try:
-        health = {k: v for k, v in service.health().items() if k != "robots"}
-        health["cpu_s"] = round(cpu_seconds(), 3)
-        log.info("%s%s", FINAL_HEALTH, json.dumps(health))
+        health = msgspec.structs.replace(service.health(), robots=None, cpu_s=round(cpu_seconds(), 3))
+        log.info("%s%s", FINAL_HEALTH, msgspec.json.encode(health).decode())
     except Exception as exc:  # reporting must never mask the way the service ended
         log.warning("final health failed: %s", exc)
+
+    return None
 
 
 def _run_profiled(service: Service) -> None:
