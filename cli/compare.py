@@ -108,36 +108,50 @@ def _sets(names: str | None, fleet: ScenarioSet | None, robots: int, seed: int) 
 def compare_command(
     sets: Annotated[
         str | None,
-        typer.Option(help=f"Scenario sets, comma-separated: {', '.join(SET_NAMES)} (default: all)."),
+        typer.Option(metavar="SETS", help=f"Scenario sets, comma-separated: {', '.join(SET_NAMES)} (default: all)."),
     ] = None,
     fleet: Annotated[
-        Path | None, typer.Option("--fleet", help="Compare on this fleet file's robots instead of --sets.")
+        Path | None,
+        typer.Option("--fleet", metavar="FILE", help="Compare on this fleet file's robots instead of --sets."),
     ] = None,
-    robots: Annotated[int, typer.Option(help="Robots per random set (random, tight).")] = 200,
+    robots: Annotated[
+        int, typer.Option("--robot-count", metavar="N", help="Robots per random set (random, tight).")
+    ] = 200,
     seed: Annotated[
-        int, typer.Option(help=f"Seed of the random sets (not the gain search's training seed {TRAINING_SEED}).")
+        int,
+        typer.Option(
+            metavar="N", help=f"Seed of the random sets (not the gain search's training seed {TRAINING_SEED})."
+        ),
     ] = EVALUATION_SEED,
-    duration: Annotated[float, typer.Option(help="Simulated time per run, s.")] = 60.0,
+    duration: Annotated[float, typer.Option(metavar="SECONDS", help="Simulated time per run, s.")] = 60.0,
     hold: Annotated[
-        float, typer.Option(help="Converged: inside 5 cm / 0.05 rad for at least this long at the end, s.")
+        float,
+        typer.Option(metavar="SECONDS", help="Converged: inside 5 cm / 0.05 rad for at least this long at the end, s."),
     ] = 5.0,
-    dt: Annotated[float | None, typer.Option(help="Control period, s (default: the fleet's, or 0.02).")] = None,
+    dt: Annotated[
+        float | None, typer.Option(metavar="SECONDS", help="Control period, s (default: the fleet's, or 0.02).")
+    ] = None,
     a_max: Annotated[
-        float | None, typer.Option(help="Linear acceleration bound, m/s² (default: the fleet's, or 0.3).")
+        float | None,
+        typer.Option(metavar="M/S²", help="Linear acceleration bound, m/s² (default: the fleet's, or 0.3)."),
     ] = None,
     beta_max: Annotated[
-        float | None, typer.Option(help="Angular acceleration bound, rad/s² (default: the fleet's, or 1.2).")
+        float | None,
+        typer.Option(metavar="RAD/S²", help="Angular acceleration bound, rad/s² (default: the fleet's, or 1.2)."),
     ] = None,
-    json_out: Annotated[Path | None, typer.Option("--json", help="Write the rows as a JSON list to this file.")] = None,
+    json_out: Annotated[
+        Path | None, typer.Option("--json-out", metavar="FILE", help="Write the rows as a JSON list to this file.")
+    ] = None,
     plot_dir: Annotated[
-        Path | None, typer.Option(help="Write the figures (paper cases side by side, settle-time scatter) here.")
+        Path | None,
+        typer.Option(metavar="DIR", help="Write the figures (paper cases side by side, settle-time scatter) here."),
     ] = None,
     tune_gains: Annotated[
         bool,
         typer.Option("--tune", help="Run the baselines' gain search on the training scenarios; print the winners."),
     ] = False,
-    candidates: Annotated[int, typer.Option(help="With --tune: candidate gain sets per baseline.")] = 128,
-    training_robots: Annotated[int, typer.Option(help="With --tune: training robots (seed 1).")] = 128,
+    candidates: Annotated[int, typer.Option(metavar="N", help="With --tune: candidate gain sets per baseline.")] = 128,
+    training_robots: Annotated[int, typer.Option(metavar="N", help="With --tune: training robots (seed 1).")] = 128,
 ) -> None:
     """Compare the Xu–Yang law with Kanayama (1990), Regulated Pure Pursuit and Fierro–Lewis backstepping.
 
@@ -145,7 +159,7 @@ def compare_command(
     """
     with clear_errors():
         if robots < 1:
-            raise fail(f"--robots must be >= 1, got {robots}")
+            raise fail(f"--robot-count must be >= 1, got {robots}")
         if hold < 0:
             raise fail(f"--hold must be >= 0 s, got {hold:g}")
         if not duration > hold:

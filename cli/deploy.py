@@ -20,7 +20,7 @@ app = typer.Typer(help="Deploy a fleet over several hosts from one plan file.", 
 
 PROBLEMS = 1
 
-PlanArgument = Annotated[Path, typer.Argument(help="The deployment plan (TOML; deploy/README.md).")]
+PlanArgument = Annotated[Path, typer.Argument(metavar="PLAN", help="The deployment plan (TOML; deploy/README.md).")]
 
 
 def _checked(plan_file: Path) -> DeployPlan:
@@ -51,7 +51,7 @@ def check(plan_file: PlanArgument) -> None:
 @app.command()
 def render(
     plan_file: PlanArgument,
-    out: Annotated[Path, typer.Option("--out", "-o", help="Folder to write one folder per host into.")],
+    out: Annotated[Path, typer.Option("--out", "-o", metavar="DIR", help="Folder to write one folder per host into.")],
 ) -> None:
     """Write one self-contained folder per host: Zenoh configs, certificates, fleet file, systemd units, start.sh."""
     from zentrack.services.fleet.render import render as render_plan  # zenoh and the launcher only here

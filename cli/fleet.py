@@ -28,6 +28,7 @@ from zentrack.cli.options import (
     TableOption,
     WireChoice,
     WireOption,
+    in_panel,
     with_settings,
 )
 from zentrack.cli.simulate import write_columns_csv
@@ -51,6 +52,12 @@ from zentrack.services.viewer.address import parse_address, urls
 TRACE_ROWS = 30_000
 """Rows per robot the launcher keeps for --trace-dir (10 min at 50 Hz); a longer run's trace is decimated."""
 
+FLEET, CLOCK, RECORDING, LIVE_VIEW, ROS2, SUPERVISION = (
+    "Fleet", "Clock", "Recording", "Live view", "ROS 2", "Supervision"
+)  # fmt: skip
+"""The panels of ``fleet launch --help``, in the order shown (the Zenoh connection panel last): the options most
+runs use first."""
+
 app = typer.Typer(help="Run fleets of robots as separate service processes over Zenoh.", no_args_is_help=True)
 
 
@@ -68,7 +75,7 @@ class FleetPath(str, Enum):
 def _fleet(fleet_file: Path | None, robots: int | None, path: FleetPath | None, skip_invalid: bool) -> FleetConfig:
     if fleet_file is not None:
         if robots is not None or path is not None:
-            raise fail("give a fleet file or --robots/--path, not both")
+            raise fail("give a fleet file or --robot-count/--path, not both")
         if not skip_invalid:
             return load_fleet(fleet_file)
         fleet, refused = load_fleet_refusing_invalid_robots(fleet_file)
@@ -154,98 +161,141 @@ def print_run_metrics(
 @zenoh_connection(mode_help=None, scouting=False)  # the hub is a router, apart from the LAN
 def launch(
     fleet_file: Annotated[
-        Path | None, typer.Argument(help="Fleet file (TOML). Default: a small mixed demo fleet.")
+        Path | None, typer.Argument(metavar="FILE", help="Fleet file (TOML). Default: a small mixed demo fleet.")
     ] = None,
-    robots: Annotated[int | None, typer.Option(help="Generate a fleet of N robots instead of reading a file.")] = None,
-    path: Annotated[FleetPath | None, typer.Option(help="Paths of a generated fleet.")] = None,
-    duration: Annotated[float, typer.Option(help="Simulated time of the run, s.")] = 20.0,
-    clock: Annotated[ClockChoice, typer.Option(help="real-time (wall clock at 1/dt) or lockstep (deterministic).")] = (
-        ClockChoice.real_time
-    ),
-    record: Annotated[Path | None, typer.Option(help="Record every message to this MCAP file.")] = None,
-    derived_rate: Annotated[
-        float,
+    robot_count: Annotated[
+        int | None,
         typer.Option(
-            min=0.0,
-            metavar="HZ",
-            help="With --record: the rate of the recording's derived Foxglove channels, by the messages' stamps "
-            "(0: every step; the raw channels keep every message).",
-        ),
-    ] = DEFAULT_DERIVED_RATE,
-    scheduling: Annotated[
-        SchedulingChoice | None,
-        typer.Option(
-            help="Of the observers (the recorder, the viewer): idle runs their loops in "
-            "Linux's SCHED_IDLE class, so they take only CPU time the controller and robot-sim leave and never "
-            "delay a command; normal: as every other thread. Default: idle in real time, normal in lockstep.",
+            min=1,
+            metavar="N",
+            help="Generate a fleet of N robots (4 if only --path is given) instead of reading a file.",
+            rich_help_panel=FLEET,
         ),
     ] = None,
+    path: Annotated[
+        FleetPath | None, typer.Option(help="Paths of a generated fleet (default: mixed).", rich_help_panel=FLEET)
+    ] = None,
+    duration: Annotated[
+        float, typer.Option(metavar="SECONDS", help="Simulated time of the run, s.", rich_help_panel=FLEET)
+    ] = 20.0,
     json_out: Annotated[
-        Path | None, typer.Option("--json", help="Write the per-robot metrics to this JSON file.")
+        Path | None,
+        typer.Option(
+            "--json-out",
+            metavar="FILE",
+            help="Write the run's summary and each robot's metrics to this JSON file.",
+            rich_help_panel=FLEET,
+        ),
     ] = None,
-    table: TableOption = TableChoice.auto,
+    table: Annotated[TableChoice, in_panel(TableOption, FLEET)] = TableChoice.auto,
     trace_dir: Annotated[
         Path | None,
         typer.Option(
-            help="Write each robot's run as CSV (simulate --trace columns); beyond 30000 steps, every 2nd, 4th... row."
+            metavar="DIR",
+            help="Write each robot's run as CSV (simulate --trace columns); beyond 30000 steps, every 2nd, 4th... row.",
+            rich_help_panel=FLEET,
+        ),
+    ] = None,
+    log_dir: Annotated[
+        Path | None,
+        typer.Option(
+            metavar="DIR", help="Where the services' logs go (default: a new temporary folder).", rich_help_panel=FLEET
+        ),
+    ] = None,
+    skip_invalid_robots: Annotated[
+        bool,
+        typer.Option(
+            "--skip-invalid-robots",
+            help="Refuse only the robots whose tables are invalid (each with an error) and run the rest.",
+            rich_help_panel=FLEET,
+        ),
+    ] = False,
+    shards: Annotated[
+        int | None,
+        typer.Option(
+            metavar="K",
+            help="Split the fleet into K shards (robots dealt round-robin), each its own planner, controller and "
+            "robot-sim on keys of its own (docs/scaling.md); 1 <= K <= robots.",
+            rich_help_panel=FLEET,
         ),
     ] = None,
     controllers: Annotated[
         int | None,
         typer.Option(
-            min=1, show_default="1", help="Controller processes sharing the fleet (robots dealt round-robin)."
+            min=1,
+            metavar="N",
+            help="Controller processes sharing the fleet, robots dealt round-robin (default: 1; K with --shards).",
+            rich_help_panel=FLEET,
         ),
     ] = None,
     robot_sims: Annotated[
-        int | None, typer.Option(min=1, show_default="1", help="Robot-simulator processes sharing the fleet.")
-    ] = None,
-    shards: Annotated[
         int | None,
         typer.Option(
-            metavar="K",
-            help="Split the fleet into K shards (robots dealt round-robin; an outside robot goes with its shard): "
-            "per shard a planner, a controller and a robot-sim (planner-i, controller-i, robot-sim-i) of the same "
-            "robots. Planner i publishes only its shard's references, controller i hears only planner i's and "
-            "robot-sim i's batches and robot-sim i only controller i's, so no shard decodes another's traffic "
-            "(docs/scaling.md). 1 <= K <= robots; "
-            "--controllers/--robot-sims, if given, must be K too.",
+            min=1,
+            metavar="N",
+            help="Robot-simulator processes sharing the fleet (default: 1; K with --shards).",
+            rich_help_panel=FLEET,
         ),
     ] = None,
-    wire: WireOption = WireChoice.columns,
-    start_delay: Annotated[float, typer.Option(help="Real time: seconds between launch and the paths' start.")] = 3.0,
-    skip_invalid_robots: Annotated[
-        bool,
-        typer.Option(help="Refuse only the robots whose tables are invalid (each with an error) and run the rest."),
-    ] = False,
-    log_dir: Annotated[
-        Path | None, typer.Option(help="Where the services' logs go (default: a new temporary folder).")
-    ] = None,
-    odometry_timeout: OdometryTimeoutOption = None,
-    reference_timeout: ReferenceTimeoutOption = None,
-    command_timeout: CommandTimeoutOption = None,
-    flush_interval: FlushIntervalOption = None,
-    ros2_connect: Ros2ConnectOption = None,
-    restart: Annotated[
-        RestartChoice,
+    wire: Annotated[WireChoice, in_panel(WireOption, FLEET)] = WireChoice.columns,
+    clock: Annotated[
+        ClockChoice,
+        typer.Option(help="real-time (wall clock at 1/dt) or lockstep (deterministic).", rich_help_panel=CLOCK),
+    ] = ClockChoice.real_time,
+    start_delay: Annotated[
+        float,
         typer.Option(
-            help="on-failure: restart a service that dies (a signal or a non-zero exit) before the end, backing "
-            "off 0.5 s doubling to 5 s, at most 5 times in 60 s; never: its death ends the run."
+            metavar="SECONDS", help="Real time: seconds between launch and the paths' start.", rich_help_panel=CLOCK
         ),
-    ] = RestartChoice.on_failure,
+    ] = 3.0,
+    record: Annotated[
+        Path | None,
+        typer.Option(metavar="FILE", help="Record every message to this MCAP file.", rich_help_panel=RECORDING),
+    ] = None,
+    derived_rate: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            metavar="HZ",
+            help="The rate of the recording's derived Foxglove channels, by the messages' stamps (0: every step; "
+            "the raw channels keep every message).",
+            rich_help_panel=RECORDING,
+        ),
+    ] = DEFAULT_DERIVED_RATE,
+    flush_interval: Annotated[float | None, in_panel(FlushIntervalOption, RECORDING)] = None,
     foxglove: Annotated[
         str | None,
         typer.Option(
             metavar="[HOST:]PORT",
-            help="Also serve the run live to Foxglove (the viewer service) on this address; the value is required: "
-            "--foxglove 8765 (on 127.0.0.1, Foxglove's default port) or --foxglove 0.0.0.0:8765. Default: off.",
+            help="Serve the run live to Foxglove (the viewer service) on this address: --foxglove 8765 (on "
+            "127.0.0.1) or --foxglove 0.0.0.0:8765. Default: off.",
+            rich_help_panel=LIVE_VIEW,
         ),
     ] = None,
+    scheduling: Annotated[
+        SchedulingChoice | None,
+        typer.Option(
+            help="Of the recorder and the viewer: idle runs their loops in Linux's SCHED_IDLE class, so they never "
+            "delay a command; normal: as every other thread. Default: idle in real time, normal in lockstep.",
+            rich_help_panel=LIVE_VIEW,
+        ),
+    ] = None,
+    ros2_connect: Annotated[list[str] | None, in_panel(Ros2ConnectOption, ROS2)] = None,
+    restart: Annotated[
+        RestartChoice,
+        typer.Option(
+            help="on-failure: restart a service that dies (a signal or a non-zero exit) before the end, backing "
+            "off 0.5 s doubling to 5 s, at most 5 times in 60 s; never: its death ends the run.",
+            rich_help_panel=SUPERVISION,
+        ),
+    ] = RestartChoice.on_failure,
+    odometry_timeout: Annotated[float | None, in_panel(OdometryTimeoutOption, SUPERVISION)] = None,
+    reference_timeout: Annotated[float | None, in_panel(ReferenceTimeoutOption, SUPERVISION)] = None,
+    command_timeout: Annotated[float | None, in_panel(CommandTimeoutOption, SUPERVISION)] = None,
     *,
     connection: ZenohOptions,
 ) -> None:
     """Start the planner(s), controller(s), robot simulator(s) (and recorder) as processes and run the fleet.
-
-    --shards K runs K planner/controller/robot-sim shards, each shard's loop on keys of its own.
 
     A fleet with ROS 2 robots (\\[robots.ros2]) also starts the ros2-adapter,
     which drives them over rmw_zenoh through their router (--ros2-connect, or
@@ -269,7 +319,7 @@ def launch(
         if duration <= 0:
             raise fail(f"--duration must be > 0 s, got {duration}")
         fleet = with_settings(
-            _fleet(fleet_file, robots, path, skip_invalid_robots),
+            _fleet(fleet_file, robot_count, path, skip_invalid_robots),
             odometry_timeout=odometry_timeout,
             reference_timeout=reference_timeout,
             command_timeout=command_timeout,
@@ -408,8 +458,10 @@ def _ros2_rows(replies: list[dict[str, object]]) -> Table | None:
 @app.command()
 @zenoh_connection()
 def status(
-    fleet_name: Annotated[str, typer.Option("--fleet-name", help="Fleet to ask; '*' for every fleet.")] = "*",
-    timeout: Annotated[float, typer.Option(help="How long to wait for answers, s.")] = 2.0,
+    fleet_name: Annotated[
+        str, typer.Option("--fleet-name", metavar="NAME", help="Fleet to ask; '*' for every fleet.")
+    ] = "*",
+    timeout: Annotated[float, typer.Option(metavar="SECONDS", help="How long to wait for answers, s.")] = 2.0,
     json_out: Annotated[bool, typer.Option("--json", help="Print the raw health answers as JSON.")] = False,
     *,
     connection: ZenohOptions,

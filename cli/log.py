@@ -35,7 +35,7 @@ from zentrack.services.runtime.transport import ZenohOptions, open_session
 app = typer.Typer(help="MCAP recordings: info, replay onto Zenoh, process replay, reports, recovery.",
                   no_args_is_help=True)  # fmt: skip
 
-FileArgument = Annotated[Path, typer.Argument(help="An MCAP file written by `zentrack recorder`.")]
+FileArgument = Annotated[Path, typer.Argument(metavar="FILE", help="An MCAP file written by `zentrack recorder`.")]
 
 
 def _wide() -> Console:
@@ -110,17 +110,21 @@ def info(
 @zenoh_connection()
 def replay_command(
     file: FileArgument,
-    speed: Annotated[float, typer.Option(help="Play back this many times faster than recorded.")] = 1.0,
+    speed: Annotated[
+        float, typer.Option(metavar="FACTOR", help="Play back this many times faster than recorded.")
+    ] = 1.0,
     fast: Annotated[bool, typer.Option("--fast", help="As fast as possible, ignoring the recorded timing.")] = False,
     topics: Annotated[
         list[str] | None,
         typer.Option(
+            metavar="KEYEXPR",
             help="Only keys matching this Zenoh key expression, e.g. 'zentrack/demo/*/odom' (repeatable); a batch "
-            "key's @batch chunk must be spelt out, e.g. 'zentrack/demo/@batch/odom/*'."
+            "key's @batch chunk must be spelt out, e.g. 'zentrack/demo/@batch/odom/*'.",
         ),
     ] = None,
     wait_for_subscribers: Annotated[
-        float, typer.Option(help="Wait up to this long for subscribers on the keys before publishing, s.")
+        float,
+        typer.Option(metavar="SECONDS", help="Wait up to this long for subscribers on the keys before publishing, s."),
     ] = 2.0,
     *,
     connection: ZenohOptions,
@@ -187,13 +191,21 @@ def check(
     file: FileArgument,
     params: Annotated[
         Path | None,
-        typer.Option(help="Controller parameters to check: a fleet file (\\[controller]) or a TOML of those keys."),
+        typer.Option(
+            metavar="FILE",
+            help="Controller parameters to check: a fleet file (\\[controller]) or a TOML of those keys.",
+        ),
     ] = None,
-    A: Annotated[float | None, typer.Option("--A", help="Override the shunting decay rate A.")] = None,
-    ce: Annotated[float | None, typer.Option("--ce", help="Override the landing-curve constant c_e.")] = None,
+    A: Annotated[float | None, typer.Option("--A", metavar="VALUE", help="Override the shunting decay rate A.")] = None,
+    ce: Annotated[
+        float | None, typer.Option("--ce", metavar="VALUE", help="Override the landing-curve constant c_e.")
+    ] = None,
     tolerance: Annotated[
         float | None,
-        typer.Option(help="Largest acceptable |command difference|, m/s² and rad/s² (1e-9 lockstep, 1e-4 real time)."),
+        typer.Option(
+            metavar="VALUE",
+            help="Largest acceptable |command difference|, m/s² and rad/s² (1e-9 lockstep, 1e-4 real time).",
+        ),
     ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as one JSON object.")] = False,
 ) -> None:
@@ -323,17 +335,20 @@ def _report_runs(log: McapLog, fleet: FleetConfig, chosen: list[RobotSpec]) -> l
 @app.command()
 def report(
     file: FileArgument,
-    out: Annotated[Path, typer.Option("--out", "-o", help="Folder to write the figures and tables to.")],
+    out: Annotated[Path, typer.Option("--out", "-o", metavar="DIR", help="Folder to write the figures and tables to.")],
     robots: Annotated[
         str | None,
-        typer.Option(help="Only these robots (comma-separated ids): their figures, paths, table and metrics files."),
+        typer.Option(
+            metavar="IDS",
+            help="Only these robots (comma-separated ids): their figures, paths, table and metrics files.",
+        ),
     ] = None,
     table: TableOption = TableChoice.auto,
 ) -> None:
     """Per robot a PNG of the paper's four panels; the fleet's paths; the metrics as Markdown and JSON.
 
     The metrics are those of `zentrack simulate --json`, computed from the
-    recorded messages exactly as `zentrack fleet launch --json` computes them.
+    recorded messages exactly as `zentrack fleet launch --json-out` computes them.
     """
     from zentrack.cli.figures import plot_fleet_paths, plot_tracking  # matplotlib only when drawing
 
@@ -395,8 +410,12 @@ def _write_metrics(
 
 @app.command("recover")
 def recover_command(
-    broken: Annotated[Path, typer.Argument(help="A recording cut short (e.g. its recorder was killed).")],
-    out: Annotated[Path, typer.Option("--out", "-o", help="Where to write the complete, indexed file.")],
+    broken: Annotated[
+        Path, typer.Argument(metavar="FILE", help="A recording cut short (e.g. its recorder was killed).")
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", "-o", metavar="FILE", help="Where to write the complete, indexed file.")
+    ],
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as one JSON object.")] = False,
 ) -> None:
     """Turn a truncated recording into a valid, indexed MCAP file; says how many messages it recovered."""

@@ -6,6 +6,7 @@ import typer
 
 from zentrack.cli import deploy, fleet, log, protocol
 from zentrack.cli.compare import compare_command
+from zentrack.cli.help_format import readable_help
 from zentrack.cli.recorder import recorder
 from zentrack.cli.router import router
 from zentrack.cli.services import controller, planner, robot_sim, ros2_adapter
@@ -32,6 +33,7 @@ app.add_typer(fleet.app, name="fleet")
 app.add_typer(protocol.app, name="protocol")
 app.add_typer(log.app, name="log")
 app.add_typer(deploy.app, name="deploy")
+readable_help(app)
 
 
 @app.callback()

@@ -6,15 +6,27 @@ and added to each command that opens a session by ``@zenoh_connection()``.
 
 from __future__ import annotations
 
+import copy
 from enum import Enum
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, get_args
 
 import msgspec
 import typer
 
 from zentrack.schemas.fleet import FleetConfig, default_fleet, load_fleet
 from zentrack.schemas.settings import SETTING_FLAGS, ServiceSettings
+
+
+def in_panel(option: Any, panel: str) -> Any:
+    """The ``typer.Option`` of the ``Annotated`` alias ``option`` (e.g. ``WireOption``), shown in ``panel``.
+
+    A shared option keeps one declaration; a command that groups its options into panels
+    (``fleet launch``) puts it in one of them: ``Annotated[WireChoice, in_panel(WireOption, FLEET)]``.
+    """
+    info = copy.copy(get_args(option)[1])
+    info.rich_help_panel = panel
+    return info
 
 
 class ClockChoice(str, Enum):
@@ -59,7 +71,7 @@ SchedulingOption = Annotated[
 
 
 FleetOption = Annotated[
-    Path | None, typer.Option("--fleet", help="Fleet file (TOML) (default: the built-in demo fleet).")
+    Path | None, typer.Option("--fleet", metavar="FILE", help="Fleet file (TOML) (default: the built-in demo fleet).")
 ]
 ClockOption = Annotated[
     ClockChoice,
@@ -70,19 +82,23 @@ ClockOption = Annotated[
 WireOption = Annotated[
     WireChoice,
     typer.Option(
-        help="columns: one binary (CDR) message of arrays per step on this service's @batch key (zentrack's own "
-        "services); batch: the same step as one JSON message; robot: one JSON message per robot on the robot's "
-        "keys (docs/protocol.md). The controller answers each robot on the wire its odometry came by."
+        help="columns: one binary (CDR) message of arrays per step on the sender's @batch key (between zentrack's "
+        "services); batch: the same step as one JSON message; robot: one JSON message per robot on its own keys "
+        "(docs/protocol.md)."
     ),
 ]
 RobotsOption = Annotated[
-    str | None, typer.Option("--robots", help="Serve only these robots: comma-separated ids (default: all).")
+    str | None,
+    typer.Option("--robots", metavar="IDS", help="Serve only these robots: comma-separated ids (default: all)."),
 ]
-NameOption = Annotated[str | None, typer.Option("--name", help="Instance name, unique per role in a fleet.")]
+NameOption = Annotated[
+    str | None, typer.Option("--name", metavar="NAME", help="Instance name, unique per role in a fleet.")
+]
 EpochOption = Annotated[
     float | None,
     typer.Option(
         "--epoch",
+        metavar="UNIX_TIME",
         help="Real time: Unix time at which the paths start (default: the planner's, asked on "
         "zentrack/<fleet>/@epoch; docs/protocol.md).",
     ),
@@ -92,6 +108,7 @@ StartDelayOption = Annotated[
     typer.Option(
         min=0.0,
         max=3600.0,
+        metavar="SECONDS",
         help="Real time, no --epoch and no other planner answering its epoch: the paths start this long after "
         "the planner, s.",
     ),
@@ -136,7 +153,9 @@ def setting_option(name: str, what: str) -> Any:
     default = getattr(ServiceSettings(), name)
     # The backslash keeps Rich from reading "[services]" as a markup tag (it would drop it from --help).
     return typer.Option(
-        SETTING_FLAGS[name], help=f"{what}, s (default: the fleet file's \\[services] {name}, {default:g})."
+        SETTING_FLAGS[name],
+        metavar="SECONDS",
+        help=f"{what}, s (default: the fleet file's \\[services] {name}, {default:g}).",
     )
 
 

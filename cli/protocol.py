@@ -18,7 +18,11 @@ app = typer.Typer(help="The pub/sub protocol: keys, messages, JSON Schemas.", no
 
 
 @app.command()
-def keys(fleet: Annotated[str, typer.Option(help="Fleet name to show the keys for.")] = "<fleet>") -> None:
+def keys(
+    fleet: Annotated[
+        str, typer.Option("--fleet-name", metavar="NAME", help="Fleet name to show the keys for.")
+    ] = "<fleet>",
+) -> None:
     """List every per-robot and batch key, its message, publisher and subscribers."""
     rows = [
         *((t.key(fleet, "<robot>"), t.schema_name, t.publisher, t.subscribers, t.rate) for t in TOPICS),
@@ -38,9 +42,11 @@ def keys(fleet: Annotated[str, typer.Option(help="Fleet name to show the keys fo
 
 @app.command()
 def schemas(
-    out: Annotated[Path, typer.Option(help="Folder to write the JSON Schemas to.")] = Path("schemas/jsonschema"),
+    out: Annotated[Path, typer.Option(metavar="DIR", help="Folder to write the JSON Schemas to.")] = Path(
+        "schemas/jsonschema"
+    ),
     check: Annotated[
-        bool, typer.Option(help="Only check that the files in --out are up to date (exit 1 if not).")
+        bool, typer.Option("--check", help="Only check that the files in --out are up to date (exit 1 if not).")
     ] = False,
 ) -> None:
     """Write (or check) the JSON Schemas generated from the message Structs."""

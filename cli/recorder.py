@@ -28,17 +28,20 @@ from zentrack.services.runtime.transport import ZenohOptions
 
 @zenoh_connection()
 def recorder(
-    out: Annotated[Path, typer.Option("--out", "-o", help="MCAP file to write (replaced if it exists).")],
+    out: Annotated[
+        Path, typer.Option("--out", "-o", metavar="FILE", help="MCAP file to write (replaced if it exists).")
+    ],
     fleet: FleetOption = None,
     clock: ClockOption = ClockChoice.real_time,
     name: NameOption = None,
     epoch: EpochOption = None,
     flush_interval: FlushIntervalOption = None,
     chunk_size: Annotated[
-        int, typer.Option(min=4096, help="Close a chunk once it holds this many (uncompressed) bytes.")
+        int,
+        typer.Option(min=4096, metavar="BYTES", help="Close a chunk once it holds this many (uncompressed) bytes."),
     ] = DEFAULT_CHUNK_SIZE,
     fsync: Annotated[
-        bool, typer.Option(help="Also fsync at every flush, to survive a power cut (costs disk time).")
+        bool, typer.Option("--fsync", help="Also fsync at every flush, to survive a power cut (costs disk time).")
     ] = False,
     derived: Annotated[
         bool,

@@ -88,15 +88,21 @@ def planner(
     odometry_from: Annotated[
         str | None,
         typer.Option(
+            metavar="NAMES",
             help="Lockstep: hear batched odometry only from these robot-sims (comma-separated --name values), "
             "e.g. a shard's own: no other shard's odometry batch then crosses to this host or is decoded here. "
-            "Default: every sender. Per-robot odometry is heard from anyone. Real time: not used."
+            "Default: every sender. Per-robot odometry is heard from anyone. Real time: not used.",
         ),
     ] = None,
     *,
     connection: ZenohOptions,
 ) -> None:
-    """Publish every robot's reference posture along its path (zentrack/<fleet>/<robot>/reference).
+    """Publish every robot's reference posture along its path, one batch per step.
+
+    The batch goes on zentrack/<fleet>/@batch/reference/<name> (--wire columns,
+    the default, or batch); an outside robot's reference also goes on its own
+    key, zentrack/<fleet>/<robot>/reference, where it reads it (docs/protocol.md).
+    --wire robot puts every robot's reference on its own key instead.
 
     With --robots, a shard's planner: it plans and publishes only those robots (its batch holds no other),
     and in lockstep answers only their odometry. Several planners of one fleet need distinct --name values.
@@ -133,17 +139,19 @@ def controller(
     odometry_from: Annotated[
         str | None,
         typer.Option(
+            metavar="NAMES",
             help="Hear batched odometry only from these robot-sims (comma-separated --name values), e.g. a "
             "shard's own: its batches then never cross to this controller's host from other shards. "
-            "Default: every sender. Per-robot odometry is heard from anyone."
+            "Default: every sender. Per-robot odometry is heard from anyone.",
         ),
     ] = None,
     references_from: Annotated[
         str | None,
         typer.Option(
+            metavar="NAMES",
             help="Hear batched references only from these planners (comma-separated --name values), e.g. a "
             "shard's own planner (planner --robots): no other shard's reference batch is then decoded here or "
-            "crosses to this host. Default: every planner. Per-robot references are heard from anyone."
+            "crosses to this host. Default: every planner. Per-robot references are heard from anyone.",
         ),
     ] = None,
     *,
@@ -179,24 +187,27 @@ def robot_sim(
     epoch: EpochOption = None,
     command_timeout: CommandTimeoutOption = None,
     duration: Annotated[
-        float | None, typer.Option(help="Stop after this much simulated time, s (default: run until stopped).")
+        float | None,
+        typer.Option(metavar="SECONDS", help="Stop after this much simulated time, s (default: run until stopped)."),
     ] = None,
     name: NameOption = None,
     wire: WireOption = WireChoice.columns,
     commands_from: Annotated[
         str | None,
         typer.Option(
+            metavar="NAMES",
             help="Hear batched commands only from these controllers (comma-separated --name values), e.g. a "
             "shard's own: no other shard's command batch then crosses to this host or is decoded here. "
-            "Default: every controller. Per-robot commands are heard from anyone."
+            "Default: every controller. Per-robot commands are heard from anyone.",
         ),
     ] = None,
     resume: Annotated[
         Path | None,
         typer.Option(
+            metavar="FILE",
             help="Start each robot listed in this JSON file (a list of Odometry messages: the last each "
             "published) from that posture and velocity, at the step after its seq; the others start as usual. "
-            "The launcher writes it when it restarts a robot-sim."
+            "The launcher writes it when it restarts a robot-sim.",
         ),
     ] = None,
     *,

@@ -71,25 +71,35 @@ def simulate(
             "(--fleet FILE --robot ID, the robot's table says which)."
         ),
     ] = PathChoice.line,
-    duration: Annotated[float, typer.Option(help="Simulated time, s.")] = 30.0,
-    dt: Annotated[float, typer.Option(help="Control period, s (eqs. 9, 16, 19).")] = ControllerParams().dt,
-    A: Annotated[float, typer.Option("--A", help="Shunting decay rate A (eq. 14); the paper uses 1 and 5.")] = 1.0,
-    ce: Annotated[float, typer.Option("--ce", help="Landing-curve constant c_e (eq. 13).")] = ControllerParams().c_e,
-    a_max: Annotated[float, typer.Option(help="Linear acceleration bound, m/s².")] = 0.3,
-    beta_max: Annotated[float, typer.Option(help="Angular acceleration bound, rad/s².")] = 1.2,
-    v_ref: Annotated[float, typer.Option(help="Reference speed v_t, m/s.")] = 1.0,
+    duration: Annotated[float, typer.Option(metavar="SECONDS", help="Simulated time, s.")] = 30.0,
+    dt: Annotated[
+        float, typer.Option(metavar="SECONDS", help="Control period, s (eqs. 9, 16, 19).")
+    ] = ControllerParams().dt,
+    A: Annotated[
+        float, typer.Option("--A", metavar="VALUE", help="Shunting decay rate A (eq. 14); the paper uses 1 and 5.")
+    ] = 1.0,
+    ce: Annotated[
+        float, typer.Option("--ce", metavar="VALUE", help="Landing-curve constant c_e (eq. 13).")
+    ] = ControllerParams().c_e,
+    a_max: Annotated[float, typer.Option(metavar="M/S²", help="Linear acceleration bound, m/s².")] = 0.3,
+    beta_max: Annotated[float, typer.Option(metavar="RAD/S²", help="Angular acceleration bound, rad/s².")] = 1.2,
+    v_ref: Annotated[float, typer.Option(metavar="M/S", help="Reference speed v_t, m/s.")] = 1.0,
     omega_ref: Annotated[
         float | None,
-        typer.Option(help="Reference angular rate ω_t, rad/s (default: 0 for line, 0.1 for circle)."),
+        typer.Option(metavar="RAD/S", help="Reference angular rate ω_t, rad/s (default: 0 for line, 0.1 for circle)."),
     ] = None,
-    ex0: Annotated[float, typer.Option(help="Initial tangential error e_x, m.")] = 0.0,
-    ey0: Annotated[float, typer.Option(help="Initial lateral error e_y, m.")] = 1.0,
-    etheta0: Annotated[float, typer.Option(help="Initial heading error e_θ, rad.")] = 0.523,
-    v0: Annotated[float, typer.Option(help="Initial linear velocity, m/s.")] = 1.0,
-    omega0: Annotated[float, typer.Option(help="Initial angular velocity, rad/s.")] = 0.0,
+    ex0: Annotated[float, typer.Option(metavar="M", help="Initial tangential error e_x, m.")] = 0.0,
+    ey0: Annotated[float, typer.Option(metavar="M", help="Initial lateral error e_y, m.")] = 1.0,
+    etheta0: Annotated[float, typer.Option(metavar="RAD", help="Initial heading error e_θ, rad.")] = 0.523,
+    v0: Annotated[float, typer.Option(metavar="M/S", help="Initial linear velocity, m/s.")] = 1.0,
+    omega0: Annotated[float, typer.Option(metavar="RAD/S", help="Initial angular velocity, rad/s.")] = 0.0,
     json_out: Annotated[bool, typer.Option("--json", help="Print the metrics as one JSON object.")] = False,
-    trace: Annotated[Path | None, typer.Option(help="Write every control step to this CSV file.")] = None,
-    plot: Annotated[Path | None, typer.Option(help="Draw the paper's Figure 3 (four panels) to this PNG.")] = None,
+    trace: Annotated[
+        Path | None, typer.Option(metavar="FILE", help="Write every control step to this CSV file.")
+    ] = None,
+    plot: Annotated[
+        Path | None, typer.Option(metavar="FILE", help="Draw the paper's Figure 3 (four panels) to this PNG.")
+    ] = None,
     scenario: Annotated[
         Scenario | None,
         typer.Option(
@@ -97,16 +107,21 @@ def simulate(
             "'sensitivity': a Markdown table over c_e, dt and A."
         ),
     ] = None,
-    plot_dir: Annotated[Path | None, typer.Option(help="With --scenario: write each case's figure here.")] = None,
+    plot_dir: Annotated[
+        Path | None, typer.Option(metavar="DIR", help="With --scenario: write each case's figure here.")
+    ] = None,
     fleet: Annotated[
         Path | None,
         typer.Option(
             "--fleet",
+            metavar="FILE",
             help="Simulate a robot of this fleet file (--robot): its path, initial errors, the fleet's "
             "\\[controller] with the robot's \\[robots.controller] and its box, instead of the options above.",
         ),
     ] = None,
-    robot: Annotated[str | None, typer.Option(help="With --fleet: the id of the robot to simulate.")] = None,
+    robot: Annotated[
+        str | None, typer.Option(metavar="ID", help="With --fleet: the id of the robot to simulate.")
+    ] = None,
 ) -> None:
     """Simulate the tracking controller and robot model offline, in one process.
 

@@ -41,12 +41,18 @@ def viewer(
     clock: ClockOption = ClockChoice.real_time,
     name: NameOption = None,
     view_rate: Annotated[
-        float, typer.Option(min=0.1, max=100.0, help="Frames a second sent to Foxglove (the fleet runs at 1/dt).")
+        float,
+        typer.Option(
+            min=0.1, max=100.0, metavar="HZ", help="Frames a second sent to Foxglove (the fleet runs at 1/dt)."
+        ),
     ] = DEFAULT_VIEW_RATE,
     foxglove: FoxgloveAddress = DEFAULT_ADDRESS,
     layout: Annotated[
         Path | None,
-        typer.Option(help="Write a Foxglove layout for this fleet's channels to this file and exit (serve nothing)."),
+        typer.Option(
+            metavar="FILE",
+            help="Write a Foxglove layout for this fleet's channels to this file and exit (serve nothing).",
+        ),
     ] = None,
     layout_wire: Annotated[
         WireChoice,

@@ -1,7 +1,8 @@
 """The Zenoh connection options, declared once for every command that opens a session.
 
 ``@zenoh_connection()`` adds ``--zenoh-mode``, ``--connect``, ``--listen``,
-``--zenoh-config`` and ``--multicast-scouting/--no-multicast-scouting`` to a
+``--zenoh-config`` and the one scouting flag that changes the command's default
+(``--no-multicast-scouting``, or ``--multicast-scouting`` where it is off) to a
 command's signature, so that Typer parses them after the command's name and
 shows them in its ``--help`` ("Zenoh connection" panel), and hands the command
 one ``ZenohOptions`` built from them, as its keyword parameter ``connection``.
@@ -43,6 +44,7 @@ def zenoh_options(
     listen: list[str] | None = None,
     zenoh_config: Path | None = None,
     multicast_scouting: bool = True,
+    no_multicast_scouting: bool = False,
 ) -> ZenohOptions:
     """The ``ZenohOptions`` of the parsed flags (keyword names: the command parameters' names)."""
     return ZenohOptions(
@@ -50,7 +52,7 @@ def zenoh_options(
         connect=tuple(connect or ()),
         listen=tuple(listen or ()),
         config_file=None if zenoh_config is None else str(zenoh_config),
-        multicast_scouting=multicast_scouting,
+        multicast_scouting=multicast_scouting and not no_multicast_scouting,
     )
 
 
@@ -62,7 +64,9 @@ def zenoh_parameters(*, mode_help: str | None = MODE_HELP, scouting: bool = True
     """The options as signature parameters, named as ``zenoh_options`` takes them.
 
     ``mode_help=None`` leaves out ``--zenoh-mode`` (a command whose session has a fixed mode);
-    ``scouting`` is the default of ``--multicast-scouting``.
+    ``scouting`` is whether the session scouts by multicast unless told: the command then takes
+    ``--no-multicast-scouting``, else ``--multicast-scouting`` (one flag, not a pair: the help shows only the one
+    that changes something, and a pair's two long names do not fit 80 columns beside the others).
     """
     mode = _option(
         "zenoh_mode",
@@ -75,6 +79,7 @@ def zenoh_parameters(*, mode_help: str | None = MODE_HELP, scouting: bool = True
             list[str] | None,
             typer.Option(
                 "--connect",
+                metavar="ENDPOINT",
                 help="Endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable).",
                 rich_help_panel=ZENOH,
             ),
@@ -86,7 +91,10 @@ def zenoh_parameters(*, mode_help: str | None = MODE_HELP, scouting: bool = True
         Annotated[
             list[str] | None,
             typer.Option(
-                "--listen", help="Endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).", rich_help_panel=ZENOH
+                "--listen",
+                metavar="ENDPOINT",
+                help="Endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).",
+                rich_help_panel=ZENOH,
             ),
         ],
         None,
@@ -97,23 +105,21 @@ def zenoh_parameters(*, mode_help: str | None = MODE_HELP, scouting: bool = True
             Path | None,
             typer.Option(
                 "--zenoh-config",
+                metavar="FILE",
                 help="Zenoh configuration file (JSON5); the flags above override it.",
                 rich_help_panel=ZENOH,
             ),
         ],
         None,
     )
+    flag, says = ("--no-multicast-scouting", "Do not find") if scouting else ("--multicast-scouting", "Find")
     multicast = _option(
-        "multicast_scouting",
+        flag.removeprefix("--").replace("-", "_"),
         Annotated[
             bool,
-            typer.Option(
-                "--multicast-scouting/--no-multicast-scouting",
-                help="Find peers by UDP multicast on the local network.",
-                rich_help_panel=ZENOH,
-            ),
+            typer.Option(flag, help=f"{says} peers by UDP multicast on the local network.", rich_help_panel=ZENOH),
         ],
-        scouting,
+        False,
     )
     return [*([] if mode_help is None else [mode]), connect, listen, config, multicast]
 
