@@ -5,8 +5,8 @@ installed, e.g. a ``git worktree`` of the previous commit) and this one are
 run alternately, ``--rounds`` times each, so that both see the same machine
 load; the table gives each side's median and the ratio.
 
-* lockstep: ``zentrack fleet launch --clock lockstep --robots N`` (as
-  ``bench_fleet.py`` runs it), robot-steps per second from its ``--json``;
+* lockstep: ``zentrack fleet launch --clock lockstep --robot-count N`` (as
+  ``bench_fleet.py`` runs it), robot-steps per second from its ``--json-out`` file;
 * service pass: each side's own ``bench/bench_service_pass.py`` (its
   medians per part, ms).
 
@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -31,13 +32,24 @@ from typing import Any
 HERE = Path(__file__).resolve().parents[1]
 
 
+def launch_flags(python: Path) -> tuple[str, str]:
+    """The count and JSON-file flags of ``python``'s ``fleet launch``: a baseline from before they were named
+    ``--robot-count`` and ``--json-out`` takes ``--robots N`` and ``--json FILE``."""
+    done = subprocess.run(
+        [str(python), "-m", "zentrack.cli", "fleet", "launch", "--help"],
+        capture_output=True, text=True, timeout=60, check=False, env={**os.environ, "COLUMNS": "200"},
+    )  # fmt: skip
+    return ("--robot-count", "--json-out") if "--robot-count" in done.stdout else ("--robots", "--json")
+
+
 def lockstep_rate(python: Path, robots: int, duration: float, wire: str) -> float:
     """robot-steps/s of one lockstep fleet run by ``python``'s zentrack."""
+    count, json_out = launch_flags(python)
     with tempfile.TemporaryDirectory(prefix="bench-against-") as tmp:
         out = Path(tmp) / "run.json"
         args = [
-            str(python), "-m", "zentrack.cli", "fleet", "launch", "--robots", str(robots), "--path", "mixed",
-            "--clock", "lockstep", "--duration", str(duration), "--json", str(out),
+            str(python), "-m", "zentrack.cli", "fleet", "launch", count, str(robots), "--path", "mixed",
+            "--clock", "lockstep", "--duration", str(duration), json_out, str(out),
             "--log-dir", str(Path(tmp) / "logs"), "--wire", wire, "--start-delay", "0",
         ]  # fmt: skip
         done = subprocess.run(args, capture_output=True, text=True, timeout=900, check=False)

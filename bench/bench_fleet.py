@@ -50,12 +50,12 @@ def launch(
     shards: int = 1,
     wire: str = "batch",
 ) -> dict[str, Any]:
-    """One `fleet launch` run; its --json summary plus the wall time of the whole command."""
+    """One `fleet launch` run; its --json-out summary plus the wall time of the whole command."""
     with tempfile.TemporaryDirectory(prefix="bench-fleet-") as tmp:
         out = Path(tmp) / "run.json"
         args = [
-            sys.executable, "-m", "zentrack.cli", "fleet", "launch", "--robots", str(robots), "--path", "mixed",
-            "--clock", clock, "--duration", str(duration), "--json", str(out), "--log-dir", str(Path(tmp) / "logs"),
+            sys.executable, "-m", "zentrack.cli", "fleet", "launch", "--robot-count", str(robots), "--path", "mixed",
+            "--clock", clock, "--duration", str(duration), "--json-out", str(out), "--log-dir", str(Path(tmp) / "logs"),
             *(["--shards", str(shards)] if shards > 1 else []), "--wire", wire,
             "--start-delay", "0" if clock == "lockstep" else "3",
         ]  # fmt: skip

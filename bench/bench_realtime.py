@@ -7,7 +7,7 @@ periods against the machine's own floor, and the CPU of every zentrack process (
 
 For each wire and each ``--scheduling`` of the observers (``idle``, the
 default in real time, against ``normal``, every thread in the normal class),
-in the same run: ``zentrack fleet launch --robots N --path mixed --record``
+in the same run: ``zentrack fleet launch --robot-count N --path mixed --record``
 (dt = 0.02 s, 50 Hz), listening on a loopback port that this benchmark joins
 as a Zenoh client, the outside subscriber. With ``--viewer`` the fleet also
 serves the live Foxglove view at its default rate (``--foxglove``), and a
@@ -169,9 +169,9 @@ def measure(
     with tempfile.TemporaryDirectory(prefix="bench-realtime-") as tmp:
         log_dir = Path(tmp) / "logs"
         args = [
-            sys.executable, "-m", "zentrack.cli", "fleet", "launch", "--robots", str(robots), "--path", "mixed",
+            sys.executable, "-m", "zentrack.cli", "fleet", "launch", "--robot-count", str(robots), "--path", "mixed",
             "--duration", str(warmup + seconds + 12.0), "--wire", wire, "--start-delay", "3",
-            "--listen", f"tcp/127.0.0.1:{port}", "--log-dir", str(log_dir), "--json", str(Path(tmp) / "run.json"),
+            "--listen", f"tcp/127.0.0.1:{port}", "--log-dir", str(log_dir), "--json-out", str(Path(tmp) / "run.json"),
             "--scheduling", scheduling,
         ]  # fmt: skip
         if viewer:

@@ -11,7 +11,7 @@ the forward-only bound, the robot's box and eqs. 9-11). The loop's cost does
 not depend on N, so it is timed on a few robots and expressed per robot-step.
 
 Two fleets: ``standard`` is the project's own ``generated_fleet(path="mixed")``
-(what ``zentrack fleet launch --robots N`` runs: lines and circles, the paper's
+(what ``zentrack fleet launch --robot-count N`` runs: lines and circles, the paper's
 initial errors); ``diverse`` has random headings, speeds, turn rates and initial
 errors (seeded), so neighbouring robots share nothing, which is harder on the
 branchy libm sin/cos that dominate a step. The targets are read on ``standard``

@@ -113,9 +113,9 @@ def soak(
     """Run the fleet and sample every process's RSS; the fleet's own exit code and output are kept."""
     log_dir, mcap = folder / "logs", folder / "run.mcap"
     command = [
-        sys.executable, "-m", "zentrack.cli", "fleet", "launch", "--robots", str(robots), "--path", "mixed",
+        sys.executable, "-m", "zentrack.cli", "fleet", "launch", "--robot-count", str(robots), "--path", "mixed",
         "--clock", "real-time", "--duration", str(seconds), "--start-delay", str(start_delay),
-        "--record", str(mcap), "--log-dir", str(log_dir), "--json", str(folder / "run.json"),
+        "--record", str(mcap), "--log-dir", str(log_dir), "--json-out", str(folder / "run.json"),
         *(["--scheduling", scheduling] if scheduling else []),
     ]  # fmt: skip
     result = Soak(robots, seconds, interval, warmup)

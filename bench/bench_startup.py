@@ -1,7 +1,7 @@
 """Start-up and shut-down of a large fleet, as a user meets them: from the command line to the first step, and
 from the last step to the launcher's exit.
 
-Each size runs ``zentrack fleet launch --robots N --clock lockstep --duration D --json FILE`` as a process,
+Each size runs ``zentrack fleet launch --robot-count N --clock lockstep --duration D --json-out FILE`` as a process,
 with ``--listen`` on a free loopback port; a Zenoh session of this script, connected there, hears the
 robot-sims' odometry batches and notes when the first and the last arrive. So:
 
@@ -54,8 +54,8 @@ def measure(robots: int, duration: float) -> dict[str, float]:
             times.append(time.monotonic())
 
     with tempfile.TemporaryDirectory() as folder:
-        command = [sys.executable, "-m", "zentrack.cli", "fleet", "launch", "--robots", str(robots), "--clock",
-                   "lockstep", "--duration", str(duration), "--json", str(Path(folder) / "run.json"), "--listen",
+        command = [sys.executable, "-m", "zentrack.cli", "fleet", "launch", "--robot-count", str(robots), "--clock",
+                   "lockstep", "--duration", str(duration), "--json-out", str(Path(folder) / "run.json"), "--listen",
                    endpoint]  # fmt: skip
         started = time.monotonic()
         launcher = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

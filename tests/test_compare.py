@@ -177,8 +177,8 @@ def test_compare_command_writes_json_and_figures(tmp_path: Path) -> None:
     out, plots = tmp_path / "rows.json", tmp_path / "plots"
     result = CliRunner().invoke(
         app,
-        ["compare", "--sets", "paper,random", "--robots", "3", "--duration", "5", "--hold", "1",
-         "--json", str(out), "--plot-dir", str(plots)],
+        ["compare", "--sets", "paper,random", "--robot-count", "3", "--duration", "5", "--hold", "1",
+         "--json-out", str(out), "--plot-dir", str(plots)],
         env={"COLUMNS": "200", "NO_COLOR": "1"},
     )  # fmt: skip
     assert result.exit_code == 0, result.output
@@ -197,7 +197,7 @@ def test_compare_runs_a_fleet_file(tmp_path: Path) -> None:
     fleet.write_text(encode_fleet(default_fleet()))
     out = tmp_path / "rows.json"
     result = CliRunner().invoke(
-        app, ["compare", "--fleet", str(fleet), "--duration", "4", "--hold", "1", "--json", str(out)]
+        app, ["compare", "--fleet", str(fleet), "--duration", "4", "--hold", "1", "--json-out", str(out)]
     )
     assert result.exit_code == 0, result.output
     rows = json.loads(out.read_text())
@@ -208,7 +208,7 @@ def test_compare_runs_a_fleet_file(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--robots", "0"], "--robots must be >= 1"),
+        (["--robot-count", "0"], "--robot-count must be >= 1"),
         (["--sets", "paper,corridors"], "--sets takes"),
         (["--duration", "4", "--hold", "5"], "must be longer than --hold"),
         (["--hold", "-1"], "--hold must be >= 0"),
@@ -253,7 +253,7 @@ def test_compare_shows_not_settled(tmp_path: Path) -> None:
     """2 s runs of the paper's cases: no controller has landed, so no settle time is a number."""
     out = tmp_path / "rows.json"
     result = CliRunner().invoke(
-        app, ["compare", "--sets", "paper", "--duration", "2", "--hold", "1", "--json", str(out)],
+        app, ["compare", "--sets", "paper", "--duration", "2", "--hold", "1", "--json-out", str(out)],
         env={"COLUMNS": "200", "NO_COLOR": "1"},
     )  # fmt: skip
     assert result.exit_code == 0, result.output

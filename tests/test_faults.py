@@ -531,7 +531,7 @@ def test_invalid_robot_refused_at_start_rest_of_fleet_runs(tmp_path: Path) -> No
     out = tmp_path / "out.json"
     result = run_cli(
         "fleet", "launch", str(fleet_file), "--skip-invalid-robots", "--clock", "lockstep", "--duration", "3",
-        "--json", str(out), "--log-dir", str(tmp_path / "logs"),
+        "--json-out", str(out), "--log-dir", str(tmp_path / "logs"),
         timeout=75,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
@@ -546,7 +546,7 @@ def test_invalid_robot_refused_at_start_rest_of_fleet_runs(tmp_path: Path) -> No
 
     strict = run_cli(
         "fleet", "launch", str(fleet_file), "--clock", "lockstep", "--duration", "3",
-        "--json", str(tmp_path / "strict.json"), "--log-dir", str(tmp_path / "strict-logs"),
+        "--json-out", str(tmp_path / "strict.json"), "--log-dir", str(tmp_path / "strict-logs"),
         timeout=60,
     )  # fmt: skip
     assert strict.returncode == 2, strict.stderr

@@ -117,7 +117,7 @@ def test_bad_fleet_file_is_a_clear_error(tmp_path: Path, case: str) -> None:
     [
         (["fleet", "launch", "{tmp}/no-such-fleet.toml"], ["no-such-fleet.toml", "No such file"]),
         (["fleet", "launch", "--duration", "0"], ["--duration", "> 0"]),
-        (["fleet", "launch", "--robots", "0", "--duration", "1"], ["--robots", ">= 1"]),
+        (["fleet", "launch", "--robot-count", "0", "--duration", "1"], ["--robot-count", "x>=1"]),
         (["fleet", "launch", "--path", "square", "--duration", "1"], ["--path", "square"]),
         (["controller", "--robots", "nosuch"], ["--robots", "nosuch"]),
         (["controller", "--odometry-from", "robot-sim,a/b"], ["--odometry-from", "a/b"]),
@@ -178,7 +178,7 @@ def test_in_real_time_the_observers_loops_yield_to_the_control_loop(
     # The default start delay (3 s): six Python services starting at once on 2 cores can take more than 1 s,
     # and a robot-sim that starts past the epoch plus the run's 1.5 s has no step left to run.
     result = run_cli(
-        "fleet", "launch", "--robots", "4", "--duration", "1.5", "--log-dir", str(log_dir),
+        "fleet", "launch", "--robot-count", "4", "--duration", "1.5", "--log-dir", str(log_dir),
         "--record", str(tmp_path / "run.mcap"), "--foxglove", "127.0.0.1:0", *flags, timeout=75,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr

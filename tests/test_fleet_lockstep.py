@@ -58,7 +58,7 @@ def test_lockstep_fleet_equals_offline_simulator(tmp_path: Path, wire: str, shar
     out, traces = tmp_path / "out.json", tmp_path / "traces"
     result = run_cli(
         "fleet", "launch", str(fleet_file), "--clock", "lockstep", "--duration", str(DURATION),
-        "--trace-dir", str(traces), "--json", str(out), "--log-dir", str(tmp_path / "logs"),
+        "--trace-dir", str(traces), "--json-out", str(out), "--log-dir", str(tmp_path / "logs"),
         "--wire", wire, *(["--shards", str(shards)] if shards > 1 else []),
         timeout=75,
     )  # fmt: skip

@@ -52,7 +52,7 @@ CONVERGED_M = 0.05
 def test_realtime_fleet_of_four_converges(tmp_path: Path) -> None:
     out = tmp_path / "out.json"
     result = run_cli(
-        "fleet", "launch", "--robots", "4", "--path", "mixed", "--duration", "10", "--json", str(out),
+        "fleet", "launch", "--robot-count", "4", "--path", "mixed", "--duration", "10", "--json-out", str(out),
         "--log-dir", str(tmp_path / "logs"),
         timeout=50,
     )  # fmt: skip
@@ -166,7 +166,7 @@ def outside_run(tmp_path_factory: pytest.TempPathFactory) -> OutsideRun:
     out, logs = tmp / "out.json", tmp / "logs"
     launcher = start_cli(
         "fleet", "launch", str(fleet_file), "--duration", str(DURATION), "--listen", endpoint,
-        "--json", str(out), "--log-dir", str(logs), "--trace-dir", str(tmp / "traces"),
+        "--json-out", str(out), "--log-dir", str(logs), "--trace-dir", str(tmp / "traces"),
         out_dir=tmp, name="launcher",
     )  # fmt: skip
     robots: dict[str, Started] = {}

@@ -42,7 +42,7 @@ def test_a_lockstep_fleet_of_every_path_kind_equals_the_offline_simulator(tmp_pa
     traces, out = tmp_path / "traces", tmp_path / "out.json"
     result = run_cli(
         "fleet", "launch", str(file), "--clock", "lockstep", "--duration", str(duration), "--trace-dir", str(traces),
-        "--json", str(out), "--log-dir", str(tmp_path / "logs"), timeout=130,
+        "--json-out", str(out), "--log-dir", str(tmp_path / "logs"), timeout=130,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     expected = simulate_trace(fleet.robots, fleet.controller, duration=duration, limits=fleet.robot_limits)
@@ -60,7 +60,7 @@ def test_a_real_time_fleet_tracks_routes_and_trajectories(tmp_path: Path) -> Non
     file = fleet_file(tmp_path, "routes-rt")
     out, record = tmp_path / "out.json", tmp_path / "run.mcap"
     result = run_cli(
-        "fleet", "launch", str(file), "--duration", "24", "--json", str(out), "--record", str(record),
+        "fleet", "launch", str(file), "--duration", "24", "--json-out", str(out), "--record", str(record),
         "--log-dir", str(tmp_path / "logs"), timeout=100,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr

@@ -112,7 +112,7 @@ def test_each_service_killed_in_turn_is_restarted_and_the_fleet_heals(tmp_path: 
     endpoint = loopback_endpoint()
     launcher = start_cli(
         "fleet", "launch", str(fleet_file(tmp_path)), "--duration", "50", "--record", str(record),
-        "--json", str(summary), "--log-dir", str(logs), "--listen", endpoint, "--start-delay", "4",
+        "--json-out", str(summary), "--log-dir", str(logs), "--listen", endpoint, "--start-delay", "4",
         out_dir=tmp_path, name="launcher",
     )  # fmt: skip
     downtime: dict[str, tuple[float, float]] = {}  # service -> (killed at, back at), monotonic

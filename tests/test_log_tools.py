@@ -257,7 +257,7 @@ def test_real_time_run_checks_and_reports_like_the_launcher(tmp_path: Path, wire
     recording, summary = tmp_path / "live.mcap", tmp_path / "live.json"
     launch = run_cli(
         "fleet", "launch", str(fleet_file), "--duration", "4", "--start-delay", "3", "--record", str(recording),
-        "--wire", wire, "--json", str(summary), "--log-dir", str(tmp_path / "logs"), timeout=75,
+        "--wire", wire, "--json-out", str(summary), "--log-dir", str(tmp_path / "logs"), timeout=75,
     )  # fmt: skip
     assert launch.returncode == 0, launch.stdout + launch.stderr
     with McapLog(recording) as log:
@@ -360,7 +360,6 @@ def test_log_check_judges_a_run_with_its_recorded_reference_timeout(tmp_path: Pa
     assert cli["passed"] and cli["steps"] == 2 * 120 and all(r["braked"] >= 5 for r in cli["robots"].values())
 
 
-
 @pytest.mark.timeout(60)
 def test_a_raced_step_is_ambiguous_only_where_its_possible_orders_disagree(tmp_path: Path) -> None:
     """The recorder gets every reference 1 ms after its odometry (the controller had it before): each step is
@@ -377,6 +376,7 @@ def test_a_raced_step_is_ambiguous_only_where_its_possible_orders_disagree(tmp_p
         assert result.passed and result.steps == 2 * 120, result.robots
         assert all(r.raced >= 120 - len(gap) for r in result.robots.values()), result.robots  # all but the gap
         assert result.ambiguous == 2 * ambiguous and all(r.ambiguous == ambiguous for r in result.robots.values())
+
 
 # -- durability ----------------------------------------------------------------------
 

@@ -137,7 +137,7 @@ def test_check_outside_the_repository_calls_the_files_missing_and_says_where_it_
 @pytest.mark.parametrize("columns", ["80", "120"])
 @pytest.mark.parametrize("fleet", ["<fleet>", "a-rather-long-fleet-name"])
 def test_protocol_keys_shows_every_key_and_message_whole(columns: str, fleet: str) -> None:
-    result = CliRunner().invoke(app, ["protocol", "keys", "--fleet", fleet], env={"COLUMNS": columns})
+    result = CliRunner().invoke(app, ["protocol", "keys", "--fleet-name", fleet], env={"COLUMNS": columns})
     assert result.exit_code == 0, result.output
     assert "…" not in result.output
     for topic in TOPICS:

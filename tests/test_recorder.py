@@ -76,7 +76,8 @@ def recorded(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFa
     mcap_file, summary = folder / "run.mcap", folder / "summary.json"
     result = run_cli(
         "fleet", "launch", str(fleet_file), "--clock", "lockstep", "--duration", str(DURATION), "--wire", wire,
-        "--record", str(mcap_file), "--derived-rate", "0", "--json", str(summary), "--log-dir", str(folder / "logs"),
+        "--record", str(mcap_file), "--derived-rate", "0", "--json-out", str(summary),
+        "--log-dir", str(folder / "logs"),
         timeout=75,
     )  # fmt: skip
     assert result.returncode == 0, result.stdout + result.stderr

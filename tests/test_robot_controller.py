@@ -363,7 +363,7 @@ def test_lockstep_fleet_runs_a_robot_above_the_fleet_a_max(tmp_path: Path) -> No
     out, traces = tmp_path / "out.json", tmp_path / "traces"
     result = run_cli(
         "fleet", "launch", str(fleet_file), "--clock", "lockstep", "--duration", "3",
-        "--json", str(out), "--log-dir", str(tmp_path / "logs"), "--trace-dir", str(traces),
+        "--json-out", str(out), "--log-dir", str(tmp_path / "logs"), "--trace-dir", str(traces),
         timeout=100,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr

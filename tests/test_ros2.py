@@ -161,7 +161,7 @@ def test_ros2_robots_track_a_line_and_a_circle(tmp_path: Path) -> None:
         summary = tmp_path / "run.json"
         launch = Started(
             [sys.executable, "-m", "zentrack.cli", "fleet", "launch", str(fleet_file), "--duration", "26",
-             "--ros2-connect", router, "--json", str(summary), "--log-dir", str(tmp_path / "services")],
+             "--ros2-connect", router, "--json-out", str(summary), "--log-dir", str(tmp_path / "services")],
             tmp_path / "logs", "launch",
         )  # fmt: skip
         try:

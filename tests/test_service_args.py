@@ -37,7 +37,7 @@ from zentrack.services.runtime.transport import ZenohOptions
 
 CLI = typer.main.get_command(app)  # the Click command tree that `zentrack` parses with
 
-ZENOH_FLAGS = ("--zenoh-mode", "--connect", "--listen", "--zenoh-config", "--multicast-scouting")
+ZENOH_FLAGS = ("--zenoh-mode", "--connect", "--listen", "--zenoh-config", "--no-multicast-scouting")
 SESSION_COMMANDS = (
     ("planner",),
     ("controller",),
@@ -179,8 +179,10 @@ def test_a_fleet_with_ros2_robots_starts_the_adapter(tmp_path: Path) -> None:
 @pytest.mark.parametrize("path", SESSION_COMMANDS, ids=" ".join)
 def test_every_session_command_shows_the_zenoh_panel(path: tuple[str, ...]) -> None:
     flags = {opt for p in command(path).params for opt in (*p.opts, *p.secondary_opts)}
-    panels = {getattr(p, "rich_help_panel", None) for p in command(path).params if set(p.opts) & set(ZENOH_FLAGS)}
     expected = set(ZENOH_FLAGS) - ({"--zenoh-mode"} if path in (("router",), ("fleet", "launch")) else set())
+    if path == ("fleet", "launch"):  # the hub does not scout unless told: the flag is the one that turns it on
+        expected = expected - {"--no-multicast-scouting"} | {"--multicast-scouting"}
+    panels = {getattr(p, "rich_help_panel", None) for p in command(path).params if set(p.opts) & expected}
     assert expected <= flags
     assert panels == {ZENOH}
     result = CliRunner().invoke(app, [*path, "--help"], env={"COLUMNS": "200", "NO_COLOR": "1"})

@@ -207,7 +207,7 @@ def test_a_bad_shard_count_is_refused(options: RunOptions, words: str) -> None:
     ],
 )
 def test_fleet_launch_refuses_bad_shards_before_starting_anything(args: list[str], words: str) -> None:
-    result = CliRunner().invoke(app, ["fleet", "launch", "--robots", "4", *args], env={"COLUMNS": "200"})
+    result = CliRunner().invoke(app, ["fleet", "launch", "--robot-count", "4", *args], env={"COLUMNS": "200"})
     assert result.exit_code == 2, result.output
     assert words in result.output
 

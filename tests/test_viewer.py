@@ -48,7 +48,8 @@ def rate(received: list[Received], topic: str) -> float:
 def test_fleet_launch_serves_every_robot_to_a_foxglove_client(tmp_path: Path) -> None:
     port = free_port()
     launch = start_cli(
-        "fleet", "launch", "--duration", "12", "--foxglove", f"127.0.0.1:{port}", "--json", str(tmp_path / "run.json"),
+        "fleet", "launch", "--duration", "12", "--foxglove", f"127.0.0.1:{port}",
+        "--json-out", str(tmp_path / "run.json"),
         "--log-dir", str(tmp_path / "logs"), out_dir=tmp_path, name="launch",
     )  # fmt: skip
     client = None
