@@ -159,11 +159,11 @@ HOW: dict[tuple[str, str], How] = {
         files=("circle.png", "circle.csv")),
     ("README.md", "zentrack simulate --scenario paper --plot-dir figures"): How(
         expect=(r"line-A1", r"circle-A5"), files=("figures/paper-line-A1.png",)),
-    ("README.md", "zentrack compare --json rows.json --plot-dir figures"): How(
-        run="zentrack compare --json rows.json --plot-dir figures --robots 3 --duration 6 --hold 1",  # 200 robots: 47 s
+    ("README.md", "zentrack compare --json-out rows.json --plot-dir figures"): How(
+        run="zentrack compare --json-out rows.json --plot-dir figures --robot-count 3 --duration 6 --hold 1",  # 200 robots: 47 s
         files=("rows.json",)),
-    ("README.md", "zentrack fleet launch --robots 10 --path mixed --duration 30 --json run.json"): How(
-        run="zentrack fleet launch --robots 10 --path mixed --duration 3 --json run.json", files=("run.json",)),
+    ("README.md", "zentrack fleet launch --robot-count 10 --path mixed --duration 30 --json-out run.json"): How(
+        run="zentrack fleet launch --robot-count 10 --path mixed --duration 3 --json-out run.json", files=("run.json",)),
     ("README.md", "zentrack fleet launch docs/examples/fleet.toml --clock lockstep --record run.mcap"): How(
         run="zentrack fleet launch docs/examples/fleet.toml --clock lockstep --record run.mcap --duration 5",
         expect=(r"r1", r"r3"), files=("run.mcap",)),
@@ -183,7 +183,7 @@ HOW: dict[tuple[str, str], How] = {
         not_run=ROBOT),
     ("README.md", "zentrack --help"): How(expect=(r"fleet", r"simulate", r"log")),
     # -- docs/comparison.md ---------------------------------------------------------------------------------
-    ("docs/comparison.md", "zentrack compare --json docs/comparison.json --plot-dir docs/img"): How(
+    ("docs/comparison.md", "zentrack compare --json-out docs/comparison.json --plot-dir docs/img"): How(
         files=("docs/comparison.json",), timeout=240.0),  # the page's tables are checked against this JSON
     # -- docs/foxglove.md -----------------------------------------------------------------------------------
     ("docs/foxglove.md", "zentrack fleet launch --foxglove 8765"): How(
@@ -223,7 +223,7 @@ HOW: dict[tuple[str, str], How] = {
     ("docs/protocol.md", "zentrack fleet launch docs/examples/visitor.toml --listen tcp/127.0.0.1:7447 --duration 20 "
                          "&"): How(
         run="zentrack fleet launch docs/examples/visitor.toml --listen tcp/127.0.0.1:{port} --duration 12 "
-            "--json visitor.json",
+            "--json-out visitor.json",
         background=True, files=("visitor.json",)),
     ("docs/protocol.md", "python docs/examples/outside_robot.py tcp/127.0.0.1:7447 demo visitor"): How(
         run="python docs/examples/outside_robot.py tcp/127.0.0.1:{port} demo visitor", until_stopped=True),
