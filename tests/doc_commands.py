@@ -160,10 +160,12 @@ HOW: dict[tuple[str, str], How] = {
     ("README.md", "zentrack simulate --scenario paper --plot-dir figures"): How(
         expect=(r"line-A1", r"circle-A5"), files=("figures/paper-line-A1.png",)),
     ("README.md", "zentrack compare --json-out rows.json --plot-dir figures"): How(
-        run="zentrack compare --json-out rows.json --plot-dir figures --robot-count 3 --duration 6 --hold 1",  # 200 robots: 47 s
+        # 200 robots: 47 s
+        run="zentrack compare --json-out rows.json --plot-dir figures --robot-count 3 --duration 6 --hold 1",
         files=("rows.json",)),
     ("README.md", "zentrack fleet launch --robot-count 10 --path mixed --duration 30 --json-out run.json"): How(
-        run="zentrack fleet launch --robot-count 10 --path mixed --duration 3 --json-out run.json", files=("run.json",)),
+        run="zentrack fleet launch --robot-count 10 --path mixed --duration 3 --json-out run.json",
+        files=("run.json",)),
     ("README.md", "zentrack fleet launch docs/examples/fleet.toml --clock lockstep --record run.mcap"): How(
         run="zentrack fleet launch docs/examples/fleet.toml --clock lockstep --record run.mcap --duration 5",
         expect=(r"r1", r"r3"), files=("run.mcap",)),
