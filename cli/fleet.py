@@ -214,8 +214,8 @@ def launch(
         int | None,
         typer.Option(
             metavar="K",
-            help="Split the fleet into K shards (robots dealt round-robin), each its own planner, controller and "
-            "robot-sim on keys of its own (docs/scaling.md); 1 <= K <= robots.",
+            help="Split the fleet into K shards (robots dealt round-robin), each its own planner-i, controller-i "
+            "and robot-sim-i on keys of its own (docs/scaling.md); 1 <= K <= robots.",
             rich_help_panel=FLEET,
         ),
     ] = None,

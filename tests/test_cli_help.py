@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import functools
 import re
 from typing import Any
 
@@ -37,6 +38,7 @@ COMMANDS = commands()
 IDS = [" ".join(path) or "zentrack" for path, _ in COMMANDS]
 
 
+@functools.cache
 def help_of(path: tuple[str, ...]) -> str:
     result = CliRunner().invoke(app, [*path, "--help"], env=ENV)
     assert result.exit_code == 0, result.output
