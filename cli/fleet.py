@@ -468,10 +468,12 @@ def status(
 ) -> None:
     """Ask every service of a fleet for its health (uptime, messages, rejections, robots) and show a table.
 
-    A fleet with ROS 2 robots gets a second table: each robot's state as its ros2-adapter sees it
-    (waiting for odometry, tracking, braking, stopped, and why) and the cmd_vel type it was matched with.
+    A fleet with ROS 2 robots gets a second table: each robot's state as its
+    ros2-adapter sees it (waiting for odometry, tracking, braking, stopped,
+    and why) and the cmd_vel type it was matched with.
 
-    To reach a fleet started with ``fleet launch --listen ENDPOINT``, pass ``--connect ENDPOINT``.
+    To reach a fleet started with `fleet launch --listen ENDPOINT`, pass
+    `--connect ENDPOINT`.
     """
     with clear_errors():
         replies: list[dict[str, object]] = []

@@ -215,9 +215,9 @@ def check(
     timeouts (\\[services]), fed in the recorded receive order at the recorded
     receive times. Its commands are compared with the recorded ones, step by
     step; the exit code is 1 when any differs by more than --tolerance (or
-    nothing could be checked). The controller parameters are the recorded fleet's unless
-    --params, --A or --ce change them: that is how a change to the controller
-    is checked against recorded runs.
+    nothing could be checked). The controller parameters are the recorded
+    fleet's unless --params, --A or --ce change them: that is how a change to
+    the controller is checked against recorded runs.
     """
     with clear_errors(), McapLog(file) as log:
         fleet = log.fleet()

@@ -68,8 +68,10 @@ def recorder(
     channels, written at --derived-rate (10 Hz by the messages' stamps; 0 for
     every step). Payloads that do not validate are counted and kept apart, in
     zentrack/<fleet>/@rejected. Runs until SIGINT or SIGTERM, then finishes
-    the file; after a kill -9, `zentrack log recover` rebuilds it. Real time without --epoch: it records at
-    once and keeps the epoch the planner answers (zentrack/<fleet>/@epoch) in the file when it comes.
+    the file; after a kill -9, `zentrack log recover` rebuilds it.
+
+    Real time without --epoch: it records at once and keeps the epoch the
+    planner answers (zentrack/<fleet>/@epoch) in the file when it comes.
     """
     with clear_errors():
         config = fleet_from(fleet, flush_interval=flush_interval)

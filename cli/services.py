@@ -104,12 +104,14 @@ def planner(
     key, zentrack/<fleet>/<robot>/reference, where it reads it (docs/protocol.md).
     --wire robot puts every robot's reference on its own key instead.
 
-    With --robots, a shard's planner: it plans and publishes only those robots (its batch holds no other),
-    and in lockstep answers only their odometry. Several planners of one fleet need distinct --name values.
+    With --robots, a shard's planner: it plans and publishes only those robots
+    (its batch holds no other), and in lockstep answers only their odometry.
+    Several planners of one fleet need distinct --name values.
 
-    Real time: answers the fleet's epoch on zentrack/<fleet>/@epoch; without --epoch it takes the epoch another
-    planner answers, or now + --start-delay. Planners of one fleet started at the same moment give them all
-    the same --epoch (fleet launch does).
+    Real time: answers the fleet's epoch on zentrack/<fleet>/@epoch; without
+    --epoch it takes the epoch another planner answers, or now + --start-delay.
+    Planners of one fleet started at the same moment give them all the same
+    --epoch (fleet launch does).
     """
     with clear_errors():
         config = fleet_from(fleet)

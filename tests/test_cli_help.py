@@ -1,6 +1,7 @@
 """Every command's --help reads right at 80 columns.
 
-* nothing the help text says is swallowed as Rich markup (a ``[table]`` name, a bracket);
+* nothing the help text says is swallowed as Rich markup (a ``[table]`` name, a bracket), and no line of it
+  breaks in two;
 * every option shows a metavar a person reads (FILE, ENDPOINT, SECONDS, ``line|circle``), a flag none:
   never Typer's made-up ``<bool>``, ``<path>``, ``<list[str]>`` nor Click's ``TEXT``, ``INTEGER``;
 * ``--json`` means one thing in every command: print JSON to stdout (a flag); ``--json-out FILE`` writes
@@ -11,6 +12,7 @@
 from __future__ import annotations
 
 import functools
+import inspect
 import re
 from typing import Any
 
@@ -81,6 +83,16 @@ def test_help_shows_every_word_it_is_written_with(path: tuple[str, ...], command
         plain = Text.from_markup(text).plain
         assert plain.split() == text.replace("\\[", "[").split(), f"{' '.join(path)}: markup swallowed in {text!r}"
         assert "  " not in plain.replace("\n", " ").replace(".  ", ". "), f"{' '.join(path)}: a gap in {plain!r}"
+
+
+@pytest.mark.parametrize(("path", "command"), COMMANDS, ids=IDS)
+def test_help_text_lines_fit_80_columns(path: tuple[str, ...], command: Any) -> None:
+    """Rich keeps a docstring's line breaks: a paragraph of several lines reads right only if each fits the
+    page (78 columns inside its margins), else every long line breaks in two. A one-line paragraph wraps."""
+    for paragraph in inspect.cleandoc(command.help or "").split("\n\n"):
+        lines = paragraph.splitlines()
+        long = [line for line in lines if len(line) > 78] if len(lines) > 1 else []
+        assert not long, f"zentrack {' '.join(path)}: help lines over 78 columns: {long}"
 
 
 @pytest.mark.parametrize(("path", "command"), COMMANDS, ids=IDS)
