@@ -117,7 +117,7 @@ def test_bad_fleet_file_is_a_clear_error(tmp_path: Path, case: str) -> None:
     [
         (["fleet", "launch", "{tmp}/no-such-fleet.toml"], ["no-such-fleet.toml", "No such file"]),
         (["fleet", "launch", "--duration", "0"], ["--duration", "> 0"]),
-        (["fleet", "launch", "--robot-count", "0", "--duration", "1"], ["--robot-count", "x>=1"]),
+        (["fleet", "launch", "--robot-count", "0", "--duration", "1"], ["--robot-count", "greater than or equal to 1"]),
         (["fleet", "launch", "--path", "square", "--duration", "1"], ["--path", "square"]),
         (["controller", "--robots", "nosuch"], ["--robots", "nosuch"]),
         (["controller", "--odometry-from", "robot-sim,a/b"], ["--odometry-from", "a/b"]),
