@@ -7,7 +7,7 @@ import signal
 import time
 from enum import Enum
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 import zenoh
@@ -57,6 +57,12 @@ FLEET, CLOCK, RECORDING, LIVE_VIEW, ROS2, SUPERVISION = (
 )  # fmt: skip
 """The panels of ``fleet launch --help``, in the order shown (the Zenoh connection panel last): the options most
 runs use first."""
+
+
+def _option(panel: str, *names: str, **settings: Any) -> Any:
+    """A ``typer.Option`` shown in ``panel`` of ``fleet launch --help``."""
+    return typer.Option(*names, rich_help_panel=panel, **settings)
+
 
 app = typer.Typer(help="Run fleets of robots as separate service processes over Zenoh.", no_args_is_help=True)
 
@@ -165,128 +171,115 @@ def launch(
     ] = None,
     robot_count: Annotated[
         int | None,
-        typer.Option(
+        _option(
+            FLEET,
             min=1,
             metavar="N",
             help="Generate a fleet of N robots (4 if only --path is given) instead of reading a file.",
-            rich_help_panel=FLEET,
         ),
     ] = None,
-    path: Annotated[
-        FleetPath | None, typer.Option(help="Paths of a generated fleet (default: mixed).", rich_help_panel=FLEET)
-    ] = None,
-    duration: Annotated[
-        float, typer.Option(metavar="SECONDS", help="Simulated time of the run, s.", rich_help_panel=FLEET)
-    ] = 20.0,
+    path: Annotated[FleetPath | None, _option(FLEET, help="Paths of a generated fleet (default: mixed).")] = None,
+    duration: Annotated[float, _option(FLEET, metavar="SECONDS", help="Simulated time of the run, s.")] = 20.0,
     json_out: Annotated[
         Path | None,
-        typer.Option(
+        _option(
+            FLEET,
             "--json-out",
             metavar="FILE",
             help="Write the run's summary and each robot's metrics to this JSON file.",
-            rich_help_panel=FLEET,
         ),
     ] = None,
     table: Annotated[TableChoice, in_panel(TableOption, FLEET)] = TableChoice.auto,
     trace_dir: Annotated[
         Path | None,
-        typer.Option(
+        _option(
+            FLEET,
             metavar="DIR",
             help="Write each robot's run as CSV (simulate --trace columns); beyond 30000 steps, every 2nd, 4th... row.",
-            rich_help_panel=FLEET,
         ),
     ] = None,
     log_dir: Annotated[
         Path | None,
-        typer.Option(
-            metavar="DIR", help="Where the services' logs go (default: a new temporary folder).", rich_help_panel=FLEET
-        ),
+        _option(FLEET, metavar="DIR", help="Where the services' logs go (default: a new temporary folder)."),
     ] = None,
     skip_invalid_robots: Annotated[
         bool,
-        typer.Option(
+        _option(
+            FLEET,
             "--skip-invalid-robots",
             help="Refuse only the robots whose tables are invalid (each with an error) and run the rest.",
-            rich_help_panel=FLEET,
         ),
     ] = False,
     shards: Annotated[
         int | None,
-        typer.Option(
+        _option(
+            FLEET,
             metavar="K",
             help="Split the fleet into K shards (robots dealt round-robin), each its own planner-i, controller-i "
             "and robot-sim-i on keys of its own (docs/scaling.md); 1 <= K <= robots.",
-            rich_help_panel=FLEET,
         ),
     ] = None,
     controllers: Annotated[
         int | None,
-        typer.Option(
+        _option(
+            FLEET,
             min=1,
             metavar="N",
             help="Controller processes sharing the fleet, robots dealt round-robin (default: 1; K with --shards).",
-            rich_help_panel=FLEET,
         ),
     ] = None,
     robot_sims: Annotated[
         int | None,
-        typer.Option(
-            min=1,
-            metavar="N",
-            help="Robot-simulator processes sharing the fleet (default: 1; K with --shards).",
-            rich_help_panel=FLEET,
+        _option(
+            FLEET, min=1, metavar="N", help="Robot-simulator processes sharing the fleet (default: 1; K with --shards)."
         ),
     ] = None,
     wire: Annotated[WireChoice, in_panel(WireOption, FLEET)] = WireChoice.columns,
     clock: Annotated[
-        ClockChoice,
-        typer.Option(help="real-time (wall clock at 1/dt) or lockstep (deterministic).", rich_help_panel=CLOCK),
+        ClockChoice, _option(CLOCK, help="real-time (wall clock at 1/dt) or lockstep (deterministic).")
     ] = ClockChoice.real_time,
     start_delay: Annotated[
         float,
-        typer.Option(
-            metavar="SECONDS", help="Real time: seconds between launch and the paths' start.", rich_help_panel=CLOCK
-        ),
+        _option(CLOCK, metavar="SECONDS", help="Real time: seconds between launch and the paths' start."),
     ] = 3.0,
     record: Annotated[
-        Path | None,
-        typer.Option(metavar="FILE", help="Record every message to this MCAP file.", rich_help_panel=RECORDING),
+        Path | None, _option(RECORDING, metavar="FILE", help="Record every message to this MCAP file.")
     ] = None,
     derived_rate: Annotated[
         float,
-        typer.Option(
+        _option(
+            RECORDING,
             min=0.0,
             metavar="HZ",
             help="The rate of the recording's derived Foxglove channels, by the messages' stamps (0: every step; "
             "the raw channels keep every message).",
-            rich_help_panel=RECORDING,
         ),
     ] = DEFAULT_DERIVED_RATE,
     flush_interval: Annotated[float | None, in_panel(FlushIntervalOption, RECORDING)] = None,
     foxglove: Annotated[
         str | None,
-        typer.Option(
+        _option(
+            LIVE_VIEW,
             metavar="[HOST:]PORT",
             help="Serve the run live to Foxglove (the viewer service) on this address: --foxglove 8765 (on "
             "127.0.0.1) or --foxglove 0.0.0.0:8765. Default: off.",
-            rich_help_panel=LIVE_VIEW,
         ),
     ] = None,
     scheduling: Annotated[
         SchedulingChoice | None,
-        typer.Option(
+        _option(
+            LIVE_VIEW,
             help="Of the recorder and the viewer: idle runs their loops in Linux's SCHED_IDLE class, so they never "
             "delay a command; normal: as every other thread. Default: idle in real time, normal in lockstep.",
-            rich_help_panel=LIVE_VIEW,
         ),
     ] = None,
     ros2_connect: Annotated[list[str] | None, in_panel(Ros2ConnectOption, ROS2)] = None,
     restart: Annotated[
         RestartChoice,
-        typer.Option(
+        _option(
+            SUPERVISION,
             help="on-failure: restart a service that dies (a signal or a non-zero exit) before the end, backing "
             "off 0.5 s doubling to 5 s, at most 5 times in 60 s; never: its death ends the run.",
-            rich_help_panel=SUPERVISION,
         ),
     ] = RestartChoice.on_failure,
     odometry_timeout: Annotated[float | None, in_panel(OdometryTimeoutOption, SUPERVISION)] = None,
