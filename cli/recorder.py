@@ -43,10 +43,12 @@ def recorder(
     fsync: Annotated[
         bool, typer.Option("--fsync", help="Also fsync at every flush, to survive a power cut (costs disk time).")
     ] = False,
-    derived: Annotated[
+    no_derived: Annotated[
         bool,
-        typer.Option(help="Also write the Foxglove transforms, tracking errors and scene (--no-derived: raw only)."),
-    ] = True,
+        typer.Option(
+            "--no-derived", help="Write only the messages received: no Foxglove transforms, tracking errors, scene."
+        ),
+    ] = False,
     derived_rate: Annotated[
         float,
         typer.Option(
@@ -85,7 +87,7 @@ def recorder(
                     name=name or "recorder",
                     chunk_size=chunk_size,
                     fsync=fsync,
-                    derived=derived,
+                    derived=not no_derived,
                     derived_rate=derived_rate,
                     epoch=epoch,
                     ask_epoch=clock is ClockChoice.real_time,

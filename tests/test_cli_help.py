@@ -1,7 +1,7 @@
 """Every command's --help reads right at 80 columns.
 
-* nothing the help text says is swallowed as Rich markup (a ``[table]`` name, a bracket), and no line of it
-  breaks in two;
+* nothing the help text says is swallowed as Rich markup (a ``[table]`` name, a bracket) or cut short
+  (``…``), and no line of it breaks in two;
 * every option shows a metavar a person reads (FILE, ENDPOINT, SECONDS, ``line|circle``), a flag none:
   never Typer's made-up ``<bool>``, ``<path>``, ``<list[str]>`` nor Click's ``TEXT``, ``INTEGER``;
 * ``--json`` means one thing in every command: print JSON to stdout (a flag); ``--json-out FILE`` writes
@@ -78,6 +78,7 @@ def test_help_shows_every_word_it_is_written_with(path: tuple[str, ...], command
     for name in written:
         assert name in shown, f"zentrack {' '.join(path)} --help swallows {name} (escape it: \\{name})"
     assert "()" not in shown, f"zentrack {' '.join(path)} --help shows '()', a bracket swallowed:\n{shown}"
+    assert "…" not in shown, f"zentrack {' '.join(path)} --help cuts a word or a flag short (…):\n{shown}"
     for text in raw_texts(command):
         # Rich reads [word] as markup and drops it: the words shown must be the words written, no gap left.
         plain = Text.from_markup(text).plain
