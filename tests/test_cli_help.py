@@ -14,6 +14,7 @@ from __future__ import annotations
 import functools
 import inspect
 import re
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -26,6 +27,7 @@ from typer.testing import CliRunner
 from zentrack.cli.main import app
 
 ROOT = get_command(app)
+ROOT_DIR = Path(__file__).resolve().parents[1]
 ENV = {"COLUMNS": "80", "NO_COLOR": "1"}
 
 
@@ -136,6 +138,8 @@ def test_json_prints_and_json_out_writes_in_every_command() -> None:
     for name, option in writes:
         assert not option.is_flag and option.metavar == "FILE", f"{name} --json-out"
         assert option.help.startswith("Write") and "file" in option.help, f"{name} --json-out: {option.help!r}"
+    readme = " ".join((ROOT_DIR / "README.md").read_text().split())
+    assert "`--json` prints JSON to stdout" in readme and "`--json-out FILE` writes it to a file" in readme
 
 
 def test_robots_is_a_list_of_ids_in_every_command_and_a_count_is_robot_count() -> None:
