@@ -85,7 +85,8 @@ def test_help_shows_every_word_it_is_written_with(path: tuple[str, ...], command
         # Rich reads [word] as markup and drops it: the words shown must be the words written, no gap left.
         plain = Text.from_markup(text).plain
         assert plain.split() == text.replace("\\[", "[").split(), f"{' '.join(path)}: markup swallowed in {text!r}"
-        assert "  " not in plain.replace("\n", " ").replace(".  ", ". "), f"{' '.join(path)}: a gap in {plain!r}"
+        gaps = [line for line in plain.splitlines() if "  " in line.strip()]
+        assert not gaps, f"{' '.join(path)}: a doubled space, where markup was swallowed: {gaps}"
 
 
 @pytest.mark.parametrize(("path", "command"), COMMANDS, ids=IDS)
