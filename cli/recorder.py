@@ -28,22 +28,27 @@ from zentrack.services.runtime.transport import ZenohOptions
 
 @zenoh_connection()
 def recorder(
-    out: Annotated[Path, typer.Option("--out", "-o", help="MCAP file to write (replaced if it exists).")],
+    out: Annotated[
+        Path, typer.Option("--out", "-o", metavar="FILE", help="MCAP file to write (replaced if it exists).")
+    ],
     fleet: FleetOption = None,
     clock: ClockOption = ClockChoice.real_time,
     name: NameOption = None,
     epoch: EpochOption = None,
     flush_interval: FlushIntervalOption = None,
     chunk_size: Annotated[
-        int, typer.Option(min=4096, help="Close a chunk once it holds this many (uncompressed) bytes.")
+        int,
+        typer.Option(min=4096, metavar="BYTES", help="Close a chunk once it holds this many (uncompressed) bytes."),
     ] = DEFAULT_CHUNK_SIZE,
     fsync: Annotated[
-        bool, typer.Option(help="Also fsync at every flush, to survive a power cut (costs disk time).")
+        bool, typer.Option("--fsync", help="Also fsync at every flush, to survive a power cut (costs disk time).")
     ] = False,
-    derived: Annotated[
+    no_derived: Annotated[
         bool,
-        typer.Option(help="Also write the Foxglove transforms, tracking errors and scene (--no-derived: raw only)."),
-    ] = True,
+        typer.Option(
+            "--no-derived", help="Write only the messages received: no Foxglove transforms, tracking errors, scene."
+        ),
+    ] = False,
     derived_rate: Annotated[
         float,
         typer.Option(
@@ -65,8 +70,10 @@ def recorder(
     channels, written at --derived-rate (10 Hz by the messages' stamps; 0 for
     every step). Payloads that do not validate are counted and kept apart, in
     zentrack/<fleet>/@rejected. Runs until SIGINT or SIGTERM, then finishes
-    the file; after a kill -9, `zentrack log recover` rebuilds it. Real time without --epoch: it records at
-    once and keeps the epoch the planner answers (zentrack/<fleet>/@epoch) in the file when it comes.
+    the file; after a kill -9, `zentrack log recover` rebuilds it.
+
+    Real time without --epoch: it records at once and keeps the epoch the
+    planner answers (zentrack/<fleet>/@epoch) in the file when it comes.
     """
     with clear_errors():
         config = fleet_from(fleet, flush_interval=flush_interval)
@@ -80,7 +87,7 @@ def recorder(
                     name=name or "recorder",
                     chunk_size=chunk_size,
                     fsync=fsync,
-                    derived=derived,
+                    derived=not no_derived,
                     derived_rate=derived_rate,
                     epoch=epoch,
                     ask_epoch=clock is ClockChoice.real_time,

@@ -258,7 +258,7 @@ def test_real_time_run_checks_and_reports_like_the_launcher(tmp_path: Path, wire
     recording, summary = tmp_path / "live.mcap", tmp_path / "live.json"
     launch = run_cli(
         "fleet", "launch", str(fleet_file), "--duration", "4", "--start-delay", "3", "--record", str(recording),
-        "--wire", wire, "--json", str(summary), "--log-dir", str(tmp_path / "logs"), timeout=75,
+        "--wire", wire, "--json-out", str(summary), "--log-dir", str(tmp_path / "logs"), timeout=75,
     )  # fmt: skip
     assert launch.returncode == 0, launch.stdout + launch.stderr
     with McapLog(recording) as log:
