@@ -39,7 +39,7 @@ def test_a_lockstep_fleet_runs_its_law_as_simulate_and_replays_with_it(tmp_path:
     out, traces, recording = tmp_path / "out.json", tmp_path / "traces", tmp_path / "run.mcap"
     result = run_cli(
         "fleet", "launch", str(fleet_file), "--clock", "lockstep", "--duration", str(DURATION),
-        "--trace-dir", str(traces), "--json", str(out), "--record", str(recording),
+        "--trace-dir", str(traces), "--json-out", str(out), "--record", str(recording),
         "--log-dir", str(tmp_path / "logs"), timeout=90,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
