@@ -1,8 +1,9 @@
 """The columnar batch wire, version 1: one step of many robots as arrays, in little-endian CDR.
 
-A columnar batch carries what a JSON batch (``OdometryBatch``,
-``ReferenceBatch``, ``CommandBatch``) carries, on the same ``@batch`` keys,
-as one array per field instead of one object per robot. It is the CDR
+A columnar batch is the wire between zentrack's services: on the ``@batch``
+keys, the messages of many robots as one array per field instead of one
+object per robot (recordings made before it was the only one may also hold
+JSON batches, ``OdometryBatch``, ..., which the log readers still read). It is the CDR
 serialisation (XCDR1, little endian, as ROS 2 and DDS write it) of the
 message definitions below (``definition``), so a receiver reads each column
 with one ``numpy.frombuffer`` and no per-robot Python object
@@ -21,8 +22,8 @@ multiple of 4 and each 8-byte value at a multiple of 8:
 * ``int64[] seq`` and one ``float64[]`` per field: u32 count, then the values
   (not padded when the count is 0).
 
-A receiver tells it from JSON by its first four bytes (the encapsulation;
-JSON starts with ``{``). Its decoder validates all of it and raises ``ColumnarError`` (with a
+A receiver tells it from a JSON batch of an old recording by its first four
+bytes (the encapsulation; JSON starts with ``{``). Its decoder validates all of it and raises ``ColumnarError`` (with a
 rejection reason) for anything else: a wrong version or length, a count
 that is not the number of ids, a malformed id or sender, a negative seq, a
 value that is not finite or beyond the bounds of schemas/messages.py.
@@ -33,6 +34,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from zentrack.schemas.messages import MAX_ABS_ANGLE, MAX_ABS_POSITION_M, MAX_ABS_SPEED, MAX_ABS_STAMP
+from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE
 
 VERSION = 1
 """The columnar wire's version: the first field of every batch; a receiver refuses any other."""
@@ -57,8 +59,10 @@ class ColumnarError(ValueError):
 
 @dataclass(frozen=True)
 class ColumnarKind:
-    """One kind of columnar batch: its message name and float fields, each with its bound."""
+    """One kind of columnar batch: its topic's ``kind`` (schemas/topics.py: the one spelling of the kind),
+    its message name and float fields, each with its bound."""
 
+    kind: str
     name: str
     fields: tuple[str, ...]
     bounds: tuple[float, ...]
@@ -89,16 +93,17 @@ _POSTURE_UNITS = (
 _POSTURE_FIELDS = ("stamp", "x", "y", "theta", "v", "omega")
 _POSTURE_BOUNDS = (MAX_ABS_STAMP, MAX_ABS_POSITION_M, MAX_ABS_POSITION_M, MAX_ABS_ANGLE, MAX_ABS_SPEED, MAX_ABS_SPEED)
 
-ODOMETRY_COLUMNS = ColumnarKind("zentrack_msgs/msg/OdometryColumns", _POSTURE_FIELDS, _POSTURE_BOUNDS, _POSTURE_UNITS)
-REFERENCE_COLUMNS = ColumnarKind("zentrack_msgs/msg/ReferenceColumns", _POSTURE_FIELDS, _POSTURE_BOUNDS, _POSTURE_UNITS)
+ODOMETRY_COLUMNS = ColumnarKind(ODOMETRY.kind, "zentrack_msgs/msg/OdometryColumns", _POSTURE_FIELDS, _POSTURE_BOUNDS, _POSTURE_UNITS)
+REFERENCE_COLUMNS = ColumnarKind(REFERENCE.kind, "zentrack_msgs/msg/ReferenceColumns", _POSTURE_FIELDS, _POSTURE_BOUNDS, _POSTURE_UNITS)
 COMMAND_COLUMNS = ColumnarKind(
+    COMMAND.kind,
     "zentrack_msgs/msg/CommandColumns",
     ("stamp", "linear_accel", "angular_accel"),
     (MAX_ABS_STAMP, MAX_ABS_SPEED, MAX_ABS_SPEED),
     ("s, the stamp of the odometry answered", "m/s^2, a_c for the next period (eq. 9)",
      "rad/s^2, beta_c for the next period (eq. 9)"),
 )  # fmt: skip
-COLUMNAR_KINDS = {"odom": ODOMETRY_COLUMNS, "reference": REFERENCE_COLUMNS, "cmd": COMMAND_COLUMNS}
+COLUMNAR_KINDS = {k.kind: k for k in (ODOMETRY_COLUMNS, REFERENCE_COLUMNS, COMMAND_COLUMNS)}
 """The columnar kind of each batch topic's ``kind``."""
 
 
@@ -108,5 +113,6 @@ def join_ids(ids: tuple[str, ...] | list[str]) -> bytes:
 
 
 def is_columnar(payload: bytes) -> bool:
-    """Whether ``payload`` starts as a columnar batch does (its encapsulation); anything else is read as JSON."""
+    """Whether ``payload`` starts as a columnar batch does (its encapsulation); a recording's other batches
+    are JSON."""
     return payload[:4] == ENCAPSULATION

@@ -62,25 +62,17 @@ from zentrack.schemas.config import ControllerParams
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
 from zentrack.schemas.settings import Clock
-from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
-from zentrack.services.controller.table import WIRE_CODES, RobotTable
+from zentrack.services.controller.table import RobotTable
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.control import ControlInputs, TrackingController
 from zentrack.services.core.pairing import replaces, same_step, usable
 from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
-from zentrack.services.runtime.columnar import Columns
-from zentrack.services.runtime.columns import PostureColumns, RowsOf, generations
+from zentrack.services.runtime.columnar import ODOMETRY_COLUMNS, REFERENCE_COLUMNS
+from zentrack.services.runtime.fleet_step import FleetStep, RowsOf, as_steps, generations
 from zentrack.services.runtime.counters import Counters
 from zentrack.services.runtime.robot_events import RobotEvents
 
 LOG = logging.getLogger("zentrack.controller")
-
-
-def _wire_code(topic: object, message: object) -> int:
-    """The wire a queued odometry came by (``WIRE_CODES``)."""
-    if topic is ODOMETRY:
-        return WIRE_CODES["robot"]
-    return WIRE_CODES["columns"] if type(message) is Columns else WIRE_CODES["batch"]
 
 
 FULL_PASS_S = 0.05
@@ -90,7 +82,7 @@ FULL_PASS_S = 0.05
 @dataclass(frozen=True)
 class Answers:
     """Commands to publish, one per robot, as columns: robot ``rows`` (in ``ids``), the seq and stamp of
-    the odometry each answers, (a_c, β_c); ``wire[i]`` the wire that odometry came by (``WIRE_CODES``: its
+    the odometry each answers, (a_c, β_c); ``via[i]`` the wire that odometry came by (``FleetStep.via``: its
     command goes back on it), ``braking[i]`` where it is the braking command."""
 
     ids: Sequence[str]
@@ -99,7 +91,7 @@ class Answers:
     stamp: np.ndarray
     linear_accel: np.ndarray
     angular_accel: np.ndarray
-    wire: np.ndarray
+    via: np.ndarray
     braking: np.ndarray
 
     def __len__(self) -> int:
@@ -115,7 +107,7 @@ class Answers:
         )
 
     def columns(self) -> tuple[np.ndarray, ...]:
-        return (self.rows, self.seq, self.stamp, self.linear_accel, self.angular_accel, self.wire, self.braking)
+        return (self.rows, self.seq, self.stamp, self.linear_accel, self.angular_accel, self.via, self.braking)
 
     def take(self, picked: np.ndarray) -> Answers:
         return Answers(self.ids, *(column[picked] for column in self.columns()))
@@ -250,20 +242,16 @@ class ControllerLogic:
 
     # -- input ---------------------------------------------------------------
 
-    def receive(self, items: Sequence[tuple[object, Any]], *, wall: float, now: float) -> Answers:
-        """Take a pass's messages as the inboxes queue them, (topic, message or columnar batch):
-        references first (odometry does not depend on them), then odometry. Returns the answers to
-        resent steps."""
-        references = [m for topic, m in items if topic is REFERENCE or topic is REFERENCE_BATCH]
+    def receive(self, steps: Sequence[FleetStep], *, wall: float, now: float) -> Answers:
+        """Take a pass's steps as the inboxes hand them (``runtime.inbox.drain``): references first
+        (odometry does not depend on them), then odometry. Returns the answers to resent steps."""
+        references = [s for s in steps if s.kind is REFERENCE_COLUMNS]
         if references:
             self.receive_references(references, wall=wall)
-        odometry = [(topic, m) for topic, m in items if topic is ODOMETRY or topic is ODOMETRY_BATCH]
+        odometry = [s for s in steps if s.kind is ODOMETRY_COLUMNS]
         if not odometry:
             return NO_ANSWERS
-        codes = [_wire_code(topic, m) for topic, m in odometry]
-        sizes = [len(m) if type(m) is Columns else 1 for _, m in odometry]
-        wire = np.repeat(np.array(codes, dtype=np.int8), sizes)
-        return self.receive_odometry([m for _, m in odometry], wire, wall=wall, now=now)
+        return self.receive_odometry(odometry, wall=wall, now=now)
 
     def _reject(self, reason: str, rows: np.ndarray, why: np.ndarray | None, detail: str) -> None:
         """Count (and log, rate-limited) one rejection per message; ``why`` holds each message's number."""
@@ -271,60 +259,55 @@ class ControllerLogic:
             shown = "" if why is None else f" {why[j]}"
             self.counters.reject(reason, f"{self.ids[row]}: {detail}{shown}")
 
-    def receive_references(self, messages: Sequence[ReferencePosture | Columns], *, wall: float) -> None:
+    def receive_references(self, steps: Sequence[FleetStep | ReferencePosture], *, wall: float) -> None:
         """Keep each robot's newest reference (real time: by stamp, ``pairing.replaces``; one stamped
-        more than ``reference_timeout`` ahead of ``wall`` is refused). Columnar batches come whole."""
-        refs = PostureColumns.of_entries(messages, self.row, self.rows_of)
+        more than ``reference_timeout`` ahead of ``wall`` is refused)."""
+        rows, refs = self.rows_of.of(as_steps(REFERENCE_COLUMNS, steps))
         t = self.table
-        for group in generations(refs.rows):
-            g = refs.take(group)
-            r = g.rows
+        for group in generations(rows):
+            r = rows[group]
+            stamp, seq = refs.stamp[group], refs.seq[group]
             take = np.ones(len(r), dtype=bool)
             if self.clock != "lockstep":
                 # A planner restarted with another epoch counts seq from 0 again: stamps order references.
-                ahead = g.stamp - wall
+                ahead = stamp - wall
                 future = ahead > self.reference_timeout
-                older = ~future & ~replaces(g.stamp, t.r_stamp[r], t.has_reference[r])
+                older = ~future & ~replaces(stamp, t.r_stamp[r], t.has_reference[r])
                 if future.any():
                     self._reject("out_of_range", r[future], ahead[future], "reference stamped ahead by (s)")
                 if older.any():
-                    self._reject("out_of_order", r[older], g.stamp[older], "reference older than the newest, stamp")
+                    self._reject("out_of_order", r[older], stamp[older], "reference older than the newest, stamp")
                 take = ~future & ~older
             r = r[take]
             t.has_reference[r] = True
-            t.r_seq[r] = g.seq[take]
-            for name in ("stamp", "x", "y", "theta", "v", "omega"):
-                getattr(t, f"r_{name}")[r] = getattr(g, name)[take]
+            t.r_seq[r] = seq[take]
+            for name, column in zip(refs.kind.fields, refs.values, strict=True):
+                getattr(t, f"r_{name}")[r] = column[group][take]
             self._touched[r] = True
 
-    def receive_odometry(
-        self, messages: Sequence[Odometry | Columns], wire: np.ndarray | None = None, *, wall: float, now: float
-    ) -> Answers:
-        """Take each robot's odometry to answer (``wire[i]``: the wire odometry i came by, ``WIRE_CODES``;
-        None: its own key). A resent step is answered at once with the command it had: those answers
-        are returned."""
-        odoms = PostureColumns.of_entries(messages, self.row, self.rows_of)
-        if wire is None:
-            wire = np.zeros(len(odoms.rows), dtype=np.int8)
+    def receive_odometry(self, steps: Sequence[FleetStep | Odometry], *, wall: float, now: float) -> Answers:
+        """Take each robot's odometry to answer (its command goes back by the wire it came by, ``via``). A
+        resent step is answered at once with the command it had: those answers are returned."""
+        rows, odoms = self.rows_of.of(as_steps(ODOMETRY_COLUMNS, steps))
         t = self.table
         joined = False
         answers = NO_ANSWERS
-        for group in generations(odoms.rows):
-            g = odoms.take(group)
-            r = g.rows
-            t.wire[r] = wire[group]
+        for group in generations(rows):
+            r = rows[group]
+            seq, stamp = odoms.seq[group], odoms.stamp[group]
+            t.via[r] = odoms.via[group]
             self._touched[r] = True
-            resent = t.answered[r] & (g.seq == t.last_seq[r])
+            resent = t.answered[r] & (seq == t.last_seq[r])
             if resent.any():
                 answers = answers + self._answers(r[resent])  # a resent step: the same answer
             fresh = ~resent
-            behind = fresh & t.active[r] & (g.seq < t.last_seq[r])
-            behind |= fresh & ~behind & t.pending[r] & (g.seq < t.p_seq[r])
+            behind = fresh & t.active[r] & (seq < t.last_seq[r])
+            behind |= fresh & ~behind & t.pending[r] & (seq < t.p_seq[r])
             if behind.any():
-                self._reject("out_of_order", r[behind], g.seq[behind], "odometry older than the newest, seq")
+                self._reject("out_of_order", r[behind], seq[behind], "odometry older than the newest, seq")
             take = fresh & ~behind
             if self.clock != "lockstep":
-                age = wall - g.stamp
+                age = wall - stamp
                 stale = take & (age > self.odometry_timeout)
                 if stale.any():
                     self._reject("stale", r[stale], np.round(age[stale], 3), "odometry stamped this long ago (s)")
@@ -341,9 +324,9 @@ class ControllerLogic:
             # The previous odometry was never answered: its robot keeps its last command one period longer.
             self.superseded += int(np.count_nonzero(t.pending[r]))
             t.pending[r] = True
-            t.p_seq[r] = g.seq[take]
-            for name in ("stamp", "x", "y", "theta", "v", "omega"):
-                getattr(t, f"p_{name}")[r] = getattr(g, name)[take]
+            t.p_seq[r] = seq[take]
+            for name, column in zip(odoms.kind.fields, odoms.values, strict=True):
+                getattr(t, f"p_{name}")[r] = column[group][take]
             t.last_odometry_at[r] = now
         if joined:
             self._refresh_law_rows()
@@ -443,7 +426,7 @@ class ControllerLogic:
         """The last command of each robot ``rows``."""
         t = self.table
         return Answers(
-            self.ids, rows, t.last_seq[rows], t.last_stamp[rows], t.last_a[rows], t.last_beta[rows], t.wire[rows],
+            self.ids, rows, t.last_seq[rows], t.last_stamp[rows], t.last_a[rows], t.last_beta[rows], t.via[rows],
             t.braking[rows],
         )  # fmt: skip
 

@@ -3,8 +3,8 @@
 What it decides, which command answers each robot's odometry, is
 ``ControllerLogic`` (``logic.py``, no Zenoh); this node feeds it what its
 inboxes queued, with the machine's clocks, and publishes what it returns on
-the wire each robot's odometry came by: one batch for the batched, one put on
-its own key for each other robot.
+the wire each robot's odometry came by: one columnar batch for the batched,
+one put on its own key for each other robot.
 """
 
 from __future__ import annotations
@@ -21,14 +21,11 @@ from zentrack.schemas.messages import Odometry, ReferencePosture
 from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
 from zentrack.services.controller.logic import Answers, ControllerLogic
-from zentrack.services.controller.table import WIRE_CODES
 from zentrack.services.runtime import columnar
-from zentrack.services.runtime.columns import IdsOf
+from zentrack.services.runtime.fleet_step import COLUMNS, ROBOT, FleetStep, IdsOf
 from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
 from zentrack.services.runtime.service import PeerWatch, Service
 from zentrack.services.runtime.transport import CDR, declare_control_publisher
-
-OWN_KEY, JSON_BATCH, COLUMNS = WIRE_CODES["robot"], WIRE_CODES["batch"], WIRE_CODES["columns"]
 
 EXPIRY_INTERVAL_S = 0.05
 """How often the loop looks for robots that left."""
@@ -90,9 +87,9 @@ class Controller(Service):
 
     # -- one pass of the loop -------------------------------------------------
 
-    def receive(self, items: list[tuple[object, msgspec.Struct]]) -> None:
+    def receive(self, steps: list[FleetStep]) -> None:
         """Take what the inboxes queued; a resent step is answered at once."""
-        self.publish(self.logic.receive(items, wall=time.time(), now=time.monotonic()))
+        self.publish(self.logic.receive(steps, wall=time.time(), now=time.monotonic()))
 
     def compute(self) -> int:
         """Commands for every robot with new odometry; returns how many were sent."""
@@ -102,22 +99,17 @@ class Controller(Service):
 
     def publish(self, answers: Answers) -> None:
         """Each command on the wire its robot's odometry came by: a columnar batch for those that came in
-        one, a JSON batch for those that came in one, one put for each other."""
+        one, one put for each other."""
         if not len(answers):
             return
-        wire = answers.wire
-        columns = wire == COLUMNS
+        columns = answers.via == COLUMNS
         if columns.all():
             self._put_columns(answers)
         else:
             if columns.any():
                 self._put_columns(answers.take(columns))
-            batched = wire == JSON_BATCH
             encode = self._encoder.encode
-            if batched.any():
-                items = answers.take(batched).commands
-                self.batch_publisher.put(encode({"sender": self.name, "items": items}))
-            for command in answers.take(wire == OWN_KEY).commands:
+            for command in answers.take(answers.via == ROBOT).commands:
                 self.publishers[command.robot_id].put(encode(command))
         self.counters.count_sent(len(answers))
 
@@ -143,12 +135,12 @@ class Controller(Service):
         while not self.stop.is_set():
             # Lockstep gathers a whole burst into one pass (throughput); real time answers what has
             # come at once (latency: p50 of a 10-robot fleet 3.6-3.9 ms against 4.6-4.9 ms lingering).
-            items = drain(self.odometry.queue, timeout=0.05)
-            if self.clock == "lockstep" and any(topic is ODOMETRY or topic is REFERENCE for topic, _ in items):
+            steps = drain(self.odometry.queue, timeout=0.05)
+            if self.clock == "lockstep" and any(not step.sender for step in steps):
                 # Per-robot messages come as a burst: gather the rest of it. A batch comes whole.
-                items += drain(self.odometry.queue, timeout=LINGER_S, linger=LINGER_S)
-            if items:
-                self.receive(items)
+                steps += drain(self.odometry.queue, timeout=LINGER_S, linger=LINGER_S)
+            if steps:
+                self.receive(steps)
                 self.compute()
             if time.monotonic() - last_expiry > EXPIRY_INTERVAL_S:
                 self.expire()

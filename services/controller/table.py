@@ -4,10 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-WIRE_CODES = {"robot": 0, "batch": 1, "columns": 2}
-"""How a robot's odometry came, as ``RobotTable.wire`` holds it: its own key, a JSON batch, a columnar batch."""
-
-
 class RobotTable:
     """Per robot (row = the served robots' fleet order): its state, pending odometry, newest reference
     and last command."""
@@ -17,7 +13,7 @@ class RobotTable:
             return np.zeros(n, dtype=np.float64)
 
         self.active = np.zeros(n, dtype=bool)
-        self.wire = np.zeros(n, dtype=np.int8)  # the wire its odometry comes by (WIRE_CODES): so do its commands
+        self.via = np.zeros(n, dtype=np.int8)  # the wire its odometry comes by (FleetStep.via): so do its commands
         self.braking = np.zeros(n, dtype=bool)
         self.joined_at, self.last_odometry_at = zeros(), zeros()  # the logic's ``now``
         self.commands = np.zeros(n, dtype=np.int64)

@@ -10,7 +10,7 @@ returns the messages to publish.
 
 * Real time: step k is stamped epoch + k dt and goes out ``LEAD_PERIODS``
   before that stamp; the path time of step k is k dt from the fleet's epoch.
-  On the batch wire, each outside robot's reference also goes on its own key
+  On the columnar wire, each outside robot's reference also goes on its own key
   (``on_own_keys``), so that the protocol's per-robot keys hold on both wires.
 * Lockstep: a burst of odometry is answered with one reference per
   (robot, step) and wire, at path time t = seq × dt, stamped t.
@@ -20,24 +20,15 @@ from __future__ import annotations
 
 from collections.abc import Collection, Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import ReferencePosture
-from zentrack.schemas.settings import BATCHED_WIRES, Wire
-from zentrack.schemas.topics import ODOMETRY_BATCH
+from zentrack.schemas.settings import Wire
 from zentrack.services.core.paths import RobotPaths
-from zentrack.services.runtime.columnar import Columns
-from zentrack.services.runtime.columns import PostureColumns, RowsOf
-
-
-def _wire_of(topic: object, message: object) -> Wire:
-    """The wire a queued odometry came by."""
-    if topic is ODOMETRY_BATCH:
-        return "columns" if type(message) is Columns else "batch"
-    return "robot"
+from zentrack.services.runtime.columnar import ODOMETRY_COLUMNS
+from zentrack.services.runtime.fleet_step import VIA_NAMES, FleetStep, RowsOf
 
 
 LEAD_PERIODS = 0.5
@@ -64,7 +55,7 @@ class References:
 
     @property
     def messages(self) -> list[ReferencePosture]:
-        """The references as messages (``messages[i]`` is robot ``rows[i]``'s): the JSON wires'."""
+        """The references as messages (``messages[i]`` is robot ``rows[i]``'s): the per-robot wire's."""
         ids = self.ids
         # Bounds are checked on decode, not here: the values come from the paths, and every receiver validates.
         return [
@@ -138,7 +129,7 @@ class PlannerLogic:
         services read the batch. The copies carry the same seq and stamp, so a receiver that hears both
         holds one reference (``pairing.replaces``: equal stamps replace).
         """
-        if references.wire not in BATCHED_WIRES or len(self.outside_rows) == 0:
+        if references.wire != "columns" or len(self.outside_rows) == 0:
             return None
         where = np.flatnonzero(np.isin(references.rows, self.outside_rows))
         if len(where) == 0:
@@ -147,29 +138,33 @@ class PlannerLogic:
 
     # Lockstep.
 
-    def answer(self, burst: Iterable[tuple[Any, Any]]) -> list[References]:
-        """The references answering a burst of (topic, Odometry or columnar batch): one per (robot, step)
-        and wire, whatever number of copies arrived, on the wire each came by (a batch with a batch of
-        the same encoding), at t = seq × dt.
+    def answer(self, burst: Iterable[FleetStep]) -> list[References]:
+        """The references answering a burst of odometry steps: one per (robot, step) and wire, whatever
+        number of copies arrived, on the wire each came by (a batch with a batch), at t = seq × dt.
 
         Odometry of robots this planner does not serve (another shard's) is not answered: the node's
         inboxes already leave it out, this keeps the logic right on its own."""
-        items = list(burst)
+        steps = [step for step in burst if step.kind is ODOMETRY_COLUMNS]
+        if not steps:
+            return []
+        all_rows, odometry = self._rows_of.of(steps)
+        all_seq = odometry.seq
         answers = []
-        for wire in ("columns", "batch", "robot"):
-            entries = [m for kind, m in items if _wire_of(kind, m) == wire]
-            if not entries:
+        for via, wire in VIA_NAMES.items():
+            mine = odometry.via == via
+            if not mine.any():
                 continue
-            got = PostureColumns.of_entries(entries, self.row, self._rows_of)
+            rows, seq = all_rows[mine], all_seq[mine]
             if len(self._served_rows) < len(self.ids):
-                got = got.take(self._serves[got.rows])
-                if len(got.rows) == 0:
+                served = self._serves[rows]
+                rows, seq = rows[served], seq[served]
+                if len(rows) == 0:
                     continue
             # One answer per (robot, step), in the order they first came.
-            pairs = np.stack([got.rows.astype(np.int64), got.seq])
+            pairs = np.stack([rows.astype(np.int64), seq])
             _, first = np.unique(pairs, axis=1, return_index=True)
             first.sort()
-            rows, seq = got.rows[first], got.seq[first]
+            rows, seq = rows[first], seq[first]
             t = seq * self.dt
             answers.append(self.references(rows, t, seq, t, wire=wire))
         return answers

@@ -25,7 +25,7 @@ from zentrack.schemas.settings import Clock, Wire
 from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
 from zentrack.services.planner.logic import PlannerLogic, References
 from zentrack.services.runtime import columnar
-from zentrack.services.runtime.columns import IdsOf
+from zentrack.services.runtime.fleet_step import IdsOf
 from zentrack.services.runtime.epoch import declare_epoch_queryable
 from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
 from zentrack.services.runtime.service import Service, sleep_until
@@ -91,7 +91,7 @@ class Planner(Service):
         return self.logic.robot_states()
 
     def publish(self, references: References) -> None:
-        """Put ``references`` on their wire: in one batch, or one put per robot."""
+        """Put ``references`` on their wire: in one columnar batch, or one put per robot."""
         if references.wire == "columns":
             _, ids_key = self._ids_of(references.rows)
             values = (references.stamp, *references.values)
@@ -100,11 +100,8 @@ class Planner(Service):
             self.counters.count_sent(len(references.rows))
             return
         messages = references.messages
-        if references.wire == "batch":
-            self.batch_publisher.put(self._encoder.encode({"sender": self.name, "items": messages}))
-        else:
-            for row, message in zip(references.rows.tolist(), messages, strict=True):
-                self.publishers[row].put(self._encoder.encode(message))
+        for row, message in zip(references.rows.tolist(), messages, strict=True):
+            self.publishers[row].put(self._encoder.encode(message))
         self.counters.count_sent(len(messages))
 
     def run(self) -> None:

@@ -32,15 +32,14 @@ from typing import Any
 
 import numpy as np
 
-from zentrack.schemas.columnar import ODOMETRY_COLUMNS, join_ids
+from zentrack.schemas.columnar import COMMAND_COLUMNS, ODOMETRY_COLUMNS, join_ids
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import Odometry, RobotStatus
 from zentrack.schemas.settings import Clock
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.robot_model import LimitArrays, RobotState, robot_step
 from zentrack.services.core.simulation import initial_state, step_count
-from zentrack.services.runtime.columnar import Columns
-from zentrack.services.runtime.columns import CommandColumns, IdsOf, RowsOf, generations
+from zentrack.services.runtime.fleet_step import COLUMNS, FleetStep, IdsOf, RowsOf, as_steps, generations, vias
 from zentrack.services.runtime.counters import Counters
 from zentrack.services.runtime.perf_stats import LatencyStats, PeriodStats
 from zentrack.services.runtime.robot_events import RobotEvents
@@ -189,7 +188,7 @@ class RobotSimLogic:
         self._progress_at = now
         return slice(None) if rows is None else np.asarray(rows, dtype=np.intp)
 
-    def odometry_columns(self, now: float, sender: str, rows: list[int] | None = None) -> Columns:
+    def odometry_columns(self, now: float, sender: str, rows: list[int] | None = None) -> FleetStep:
         """The odometry of step k of robots ``rows`` (all when None) as a columnar batch from ``sender``,
         published at monotonic ``now``: arrays of the model's state, no per-robot object."""
         picked = self._sending(now, rows)
@@ -201,7 +200,7 @@ class RobotSimLogic:
         seq = np.full(len(ids), self.k, dtype=np.int64)
         stamp = np.full(len(ids), self.stamp(self.k))
         values = (stamp, s.x[picked], s.y[picked], s.theta[picked], s.v[picked], s.omega[picked])
-        return Columns(ODOMETRY_COLUMNS, sender, ids, ids_key, seq, values)
+        return FleetStep(ODOMETRY_COLUMNS, sender, ids, ids_key, seq, values, vias(COLUMNS, len(ids)))
 
     def odometry(self, now: float, rows: list[int] | None = None) -> list[Any]:
         """The odometry (``Odometry``) of step k of robots ``rows`` (all when None), published at
@@ -220,43 +219,40 @@ class RobotSimLogic:
             )
         ]  # fmt: skip
 
-    def take_commands(self, commands: Sequence[Any], received_at: np.ndarray | float) -> int:
-        """Take ``commands`` (AccelerationCommand messages, or columnar batches of them, validated, of
-        robots simulated here), each received at monotonic ``received_at`` (one time, or one per entry);
-        returns how many were new.
+    def take_commands(self, steps: Sequence[FleetStep | Any], received_at: np.ndarray | float) -> int:
+        """Take the commands of ``steps`` (validated, of robots simulated here; per-robot
+        ``AccelerationCommand`` messages are taken too, as one step), each received at monotonic
+        ``received_at`` (one time, or one per command); returns how many were new.
 
         A command older than the robot's newest, or answering a step not taken
         yet, is refused (``out_of_order``); the first answer to each odometry is timed.
         """
-        if not commands:
+        if not steps:
             return 0
-        columns = CommandColumns.of_entries(commands, self.row, self._rows_of)
-        received = np.asarray(received_at, dtype=np.float64)
-        if received.ndim:  # one time per entry: one per command
-            received = np.repeat(received, [len(c) if type(c) is Columns else 1 for c in commands])
-        received = np.broadcast_to(received, (len(columns.rows),))
+        all_rows, commands = self._rows_of.of(as_steps(COMMAND_COLUMNS, steps))
+        received = np.broadcast_to(np.asarray(received_at, dtype=np.float64), (len(all_rows),))
         taken = 0
-        for group in generations(columns.rows):
-            c = columns.take(group)
-            r = c.rows
-            behind = c.seq < self.command_seq[r]
+        linear, angular = commands.values[1], commands.values[2]
+        for group in generations(all_rows):
+            r, seq = all_rows[group], commands.seq[group]
+            behind = seq < self.command_seq[r]
             # A command answering no odometry published yet would make every real command "older".
-            ahead = c.seq > self.k
+            ahead = seq > self.k
             for j in np.flatnonzero(behind | ahead).tolist():
                 newest = f"< {self.command_seq[r[j]]}" if behind[j] else f"> step {self.k}"
-                self.counters.reject("out_of_order", f"{self.ids[r[j]]}: command seq {c.seq[j]} {newest}")
+                self.counters.reject("out_of_order", f"{self.ids[r[j]]}: command seq {seq[j]} {newest}")
             ok = ~behind & ~ahead
-            new = ok & (c.seq > self.command_seq[r])
+            new = ok & (seq > self.command_seq[r])
             # The first answer to each odometry: its latency, even when it comes after the next period.
-            timed = new & (self.k - c.seq < SENT_RING)
+            timed = new & (self.k - seq < SENT_RING)
             if timed.any():
-                sent = self.sent_at[c.seq[timed] % SENT_RING, r[timed]]
+                sent = self.sent_at[seq[timed] % SENT_RING, r[timed]]
                 self.latency.add_many(received[group][timed] - sent)
             taken += int(np.count_nonzero(new))
             r = r[ok]
-            self.command_seq[r] = c.seq[ok]
-            self.command_a[r] = c.linear_accel[ok]
-            self.command_beta[r] = c.angular_accel[ok]
+            self.command_seq[r] = seq[ok]
+            self.command_a[r] = linear[group][ok]
+            self.command_beta[r] = angular[group][ok]
             self.command_received_at[r] = received[group][ok]
         return taken
 

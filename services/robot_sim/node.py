@@ -37,7 +37,7 @@ from zentrack.schemas.settings import Clock, Wire
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, STATUS
 from zentrack.services.robot_sim.logic import RobotSimLogic
 from zentrack.services.runtime import columnar
-from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
+from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, entry_sizes, gather, steps_of
 from zentrack.services.runtime.service import PeerWatch, Service, sleep_until, wait_for_roles
 from zentrack.services.runtime.transport import CDR, declare_control_publisher
 
@@ -119,16 +119,13 @@ class RobotSim(Service):
         """Put the odometry of step k of robots ``rows`` (all when None) on this robot-sim's wire."""
         if self.wire == "columns":
             batch = self.logic.odometry_columns(time.monotonic(), self.name, rows)
-            self.batch_publisher.put(columnar.encode_columns(batch), encoding=CDR)
+            self.batch_publisher.put(columnar.encode_step(batch), encoding=CDR)
             self.counters.count_sent(len(batch))
             return
         messages = self.logic.odometry(time.monotonic(), rows)
-        if self.wire == "batch":
-            self.batch_publisher.put(self._encoder.encode({"sender": self.name, "items": messages}))
-        else:
-            row = self.row
-            for message in messages:
-                self.publishers[row[message.robot_id]].put(self._encoder.encode(message))
+        row = self.row
+        for message in messages:
+            self.publishers[row[message.robot_id]].put(self._encoder.encode(message))
         self.counters.count_sent(len(messages))
 
     def publish_statuses(self, statuses: list[tuple[int, RobotStatus]]) -> None:
@@ -137,14 +134,15 @@ class RobotSim(Service):
 
     def take_commands(self, timeout: float, linger: float = 0.0, expected: int | None = None) -> int:
         """Take the commands queued (waiting up to ``timeout`` for the first); returns how many were new."""
-        items = drain(self.inbox.queue, timeout=timeout, linger=linger, expected=expected)
-        if not items:
+        entries = gather(self.inbox.queue, timeout=timeout, linger=linger, expected=expected)
+        if not entries:
             return 0
         now = time.monotonic()
         received_at = np.fromiter(
-            (q if isinstance(q, float) else now for q, _ in items), dtype=np.float64, count=len(items)
+            (q if isinstance(q, float) else now for q, _ in entries), dtype=np.float64, count=len(entries)
         )  # (topic, message) from elsewhere than the callbacks: received now
-        return self.logic.take_commands([c for _, c in items], received_at)
+        received = np.repeat(received_at, entry_sizes(entries))  # one time per command, as the steps hold them
+        return self.logic.take_commands(steps_of(entries), received)
 
     def advance(self) -> list[tuple[int, RobotStatus]]:
         """One period of every robot; returns the statuses it makes due, to put after the odometry (the

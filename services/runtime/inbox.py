@@ -1,7 +1,13 @@
-"""Receiving messages: decode and validate in the Zenoh callback, queue for the loop.
+"""Receiving messages: decode and validate in the Zenoh callback, queue for the loop, hand it ``FleetStep``s.
 
-A service's loop never sees a payload that failed to decode: the callback
-rejects it, counts it by reason and logs it without flooding the log.
+The two edges of the wire are here, and only here: ``Inbox`` decodes a
+robot's own JSON message (what a robot of another make speaks,
+docs/protocol.md), ``BatchInbox`` a columnar batch (schemas/columnar.py).
+``drain`` hands the loop what came as ``FleetStep``s (runtime/fleet_step.py),
+one per batch and one per run of per-robot messages of a kind, so that no
+service's logic knows the wire. A service's loop never sees a payload that
+failed to decode: the callback rejects it, counts it by reason and logs it
+without flooding the log.
 """
 
 from __future__ import annotations
@@ -10,16 +16,18 @@ import logging
 import queue
 from collections.abc import Callable, Collection
 from dataclasses import dataclass
+from itertools import groupby
 from typing import Any, Generic, TypeVar
 
 import msgspec
 import numpy as np
 import zenoh
 
-from zentrack.schemas.columnar import COLUMNAR_KINDS, ColumnarError, is_columnar, join_ids
-from zentrack.schemas.topics import BatchTopic, Topic, parse_batch_key, parse_key
+from zentrack.schemas.columnar import COLUMNAR_KINDS, ColumnarError, join_ids
+from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE, BatchTopic, Topic, parse_batch_key, parse_key
 from zentrack.services.runtime import columnar
 from zentrack.services.runtime.counters import Counters, classify_rejection
+from zentrack.services.runtime.fleet_step import FleetStep, of_messages
 
 T = TypeVar("T", bound=msgspec.Struct)
 
@@ -78,50 +86,38 @@ class Inbox(Generic[T]):
 
 
 class BatchInbox:
-    """The batches of one kind from every sender of a fleet, queued into an ``Inbox``'s queue: a JSON
-    batch as the list of its items, a columnar one (schemas/columnar.py) as one ``Columns``.
+    """The columnar batches of one kind from every sender of a fleet, queued into an ``Inbox``'s queue as
+    ``FleetStep``s.
 
     A batch is refused whole (counted by reason, as a per-robot payload) when
     it does not decode or its key's sender is not its ``sender``; once it
-    decodes, every item is valid. Items for robots that the fleet has but
+    decodes, every entry is valid. Entries for robots that the fleet has but
     this service does not serve (another shard's) are skipped silently;
-    items for robots outside the fleet are counted as ``unknown_robot``.
+    entries for robots outside the fleet are counted as ``unknown_robot``.
     """
 
     def __init__(self, topic: BatchTopic, items: Inbox[Any], *, fleet_robots: Collection[str]) -> None:
         self.topic = topic
         self.items = items
         self.counters = items.counters
-        self._decoder: msgspec.json.Decoder[Any] = msgspec.json.Decoder(topic.schema)
         self._columnar = COLUMNAR_KINDS[topic.kind]
         self._fleet_robots = fleet_robots
         self._served: dict[bytes, _Served] = {}
 
-    def decode(self, key: str, payload: bytes) -> Any | None:
-        """The batch of ``payload`` on ``key`` (a JSON batch Struct or ``Columns``), or None after counting
-        why not."""
+    def decode(self, key: str, payload: bytes) -> FleetStep | None:
+        """The batch of ``payload`` on ``key``, or None after counting why not."""
         parsed = parse_batch_key(key)
         if parsed is None or parsed[2] is not self.topic:
             self.counters.reject("bad_key", f"{key}")
             return None
         try:
-            if is_columnar(payload):
-                batch: Any = columnar.decode(self._columnar, payload)
-            else:
-                batch = self._decoder.decode(payload)
+            return columnar.decode_from(self._columnar, parsed[1], payload)
         except ColumnarError as exc:
             self.counters.reject(exc.reason, f"{key}: {exc}")
             return None
-        except (msgspec.ValidationError, msgspec.DecodeError) as exc:
-            self.counters.reject(classify_rejection(payload, exc), f"{key}: {exc}")
-            return None
-        if batch.sender != parsed[1]:
-            self.counters.reject("key_mismatch", f"{key}: sender {batch.sender!r}")
-            return None
-        return batch
 
-    def accepted_columns(self, batch: columnar.Columns) -> columnar.Columns | None:
-        """The entries of a columnar batch for robots served here (None: none of them)."""
+    def accepted(self, batch: FleetStep) -> FleetStep | None:
+        """The entries of a batch for robots served here (None: none of them)."""
         served = self._served.get(batch.ids_key)
         if served is None:
             served = self._sort(batch.robot_ids)
@@ -145,36 +141,21 @@ class BatchInbox:
         kept = tuple(rid for rid, m in zip(ids, mine.tolist(), strict=True) if m)
         return _Served(np.flatnonzero(mine), kept, join_ids(kept), unknown)
 
-    def accepted(self, batch: Any) -> Any:
-        """The items of ``batch`` for robots served here: a list, or ``Columns`` (None: none of them)."""
-        if getattr(batch, "is_columns", False):
-            return self.accepted_columns(batch)
-        accepts = self.items.accepts
-        taken = []
-        for item in batch.items:
-            if accepts(item.robot_id):
-                taken.append(item)
-            elif item.robot_id not in self._fleet_robots:
-                self.counters.reject("unknown_robot", f"{self.topic.key('*', batch.sender)}: robot {item.robot_id!r}")
-        return taken
-
-    def take(self, sample: zenoh.Sample) -> Any | None:
-        """The items served here of the batch in ``sample`` (a list, or ``Columns``), counted; None if it is
-        refused (counted once) or has none served here."""
+    def take(self, sample: zenoh.Sample) -> FleetStep | None:
+        """The entries served here of the batch in ``sample``, counted; None if it is refused (counted once)
+        or has none served here."""
         batch = self.decode(str(sample.key_expr), sample.payload.to_bytes())
         if batch is None:
             self.counters.count_received()  # one refused message
             return None
-        columns = getattr(batch, "is_columns", False)
-        self.counters.count_received(len(batch) if columns else len(batch.items))  # per robot, whatever the wire
+        self.counters.count_received(len(batch))  # per robot, whatever the wire
         return self.accepted(batch)
 
     def callback(self, sample: zenoh.Sample) -> None:
-        items = self.take(sample)
-        if items is not None:
-            # Queued whole, with the batch topic (the loop answers each robot on the wire it came by): a
-            # loop waking on a batch takes all of it, never the part queued so far.
-            self.items.queue.put((self.topic, items))
+        step = self.take(sample)
+        if step is not None:
+            # Queued whole: a loop waking on a batch takes all of it, never the part queued so far.
+            self.items.queue.put((self.topic, step))
 
 
 @dataclass(frozen=True)
@@ -198,22 +179,30 @@ with the fixed cost of its numpy calls (measured: docs/performance.md, "Fleet ov
 
 
 def _size(entry: tuple[Any, Any]) -> int:
-    """Messages in a queued entry: a batch's accepted items are queued as one list, or one ``Columns``."""
-    return len(entry[1]) if type(entry[1]) is list or type(entry[1]) is columnar.Columns else 1
+    """Messages in a queued entry: a batch's accepted entries are queued as one ``FleetStep``."""
+    return len(entry[1]) if type(entry[1]) is FleetStep else 1
 
 
-def expand(entries: list[tuple[Any, Any]]) -> list[tuple[Any, Any]]:
-    """The entries of ``drain`` one message each: a JSON batch's items each with the batch's first element.
-    A columnar batch stays one entry (its ``Columns``): its consumers take it whole, as arrays."""
-    if all(type(entry[1]) is not list for entry in entries):
-        return entries
-    messages: list[tuple[Any, Any]] = []
-    for first, payload in entries:
-        if type(payload) is list:
-            messages.extend((first, item) for item in payload)
+def steps_of(entries: list[tuple[Any, Any]]) -> list[FleetStep]:
+    """The queued entries as steps, in order: a batch's ``FleetStep`` as it is, each run of per-robot messages
+    of one kind as one (``fleet_step.of_messages``). A queued entry's first element is its topic, or anything
+    else a node queues beside its message (the robot-sim's receive time); the steps' entries are in the order
+    of the queued messages, so ``entry_sizes`` spreads those over them."""
+    steps: list[FleetStep] = []
+    for kind, run in groupby((message for _, message in entries), key=_kind_of):
+        if kind:
+            steps.append(of_messages(COLUMNAR_KINDS[kind], list(run)))
         else:
-            messages.append((first, payload))
-    return messages
+            steps.extend(run)
+    return steps
+
+
+_KINDS: dict[type, str] = {topic.schema: topic.kind for topic in (ODOMETRY, REFERENCE, COMMAND)}
+
+
+def _kind_of(message: Any) -> str:
+    """A per-robot message's kind; "" for a step (a batch's), which stays one."""
+    return "" if type(message) is FleetStep else _KINDS[type(message)]
 
 
 def drain(
@@ -222,9 +211,20 @@ def drain(
     timeout: float,
     linger: float = 0.0,
     expected: int | None = None,
+) -> list[FleetStep]:
+    """Everything queued, as steps (``steps_of``): waits up to ``timeout`` for the first entry, then takes the
+    rest (``gather``)."""
+    return steps_of(gather(inbox, timeout=timeout, linger=linger, expected=expected))
+
+
+def gather(
+    inbox: queue.SimpleQueue[tuple[Any, Any]],
+    *,
+    timeout: float,
+    linger: float = 0.0,
+    expected: int | None = None,
 ) -> list[tuple[Any, Any]]:
-    """Everything queued, one message per entry (``expand``): waits up to ``timeout`` for the first, then
-    takes the rest.
+    """Every entry queued, as queued: waits up to ``timeout`` for the first, then takes the rest.
 
     With ``linger`` > 0 it goes on taking entries as long as each comes within
     ``linger`` seconds of the previous one (the end of a burst), unless
@@ -242,9 +242,14 @@ def drain(
             count += _size(entries[-1])
         except queue.Empty:
             if linger <= 0 or (expected is not None and count >= expected):
-                return expand(entries)
+                return entries
             try:
                 entries.append(inbox.get(timeout=linger))
                 count += _size(entries[-1])
             except queue.Empty:
-                return expand(entries)
+                return entries
+
+
+def entry_sizes(entries: list[tuple[Any, Any]]) -> list[int]:
+    """The messages in each entry: what spreads a value queued with each entry over its step's entries."""
+    return [_size(entry) for entry in entries]
