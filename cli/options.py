@@ -24,7 +24,6 @@ class ClockChoice(str, Enum):
 
 class WireChoice(str, Enum):
     columns = "columns"
-    batch = "batch"
     robot = "robot"
 
 
@@ -71,8 +70,8 @@ WireOption = Annotated[
     WireChoice,
     typer.Option(
         help="columns: one binary (CDR) message of arrays per step on this service's @batch key (zentrack's own "
-        "services); batch: the same step as one JSON message; robot: one JSON message per robot on the robot's "
-        "keys (docs/protocol.md). The controller answers each robot on the wire its odometry came by."
+        "services); robot: one JSON message per robot on the robot's keys (docs/protocol.md). The controller "
+        "answers each robot on the wire its odometry came by."
     ),
 ]
 RobotsOption = Annotated[

@@ -93,8 +93,12 @@ _POSTURE_UNITS = (
 _POSTURE_FIELDS = ("stamp", "x", "y", "theta", "v", "omega")
 _POSTURE_BOUNDS = (MAX_ABS_STAMP, MAX_ABS_POSITION_M, MAX_ABS_POSITION_M, MAX_ABS_ANGLE, MAX_ABS_SPEED, MAX_ABS_SPEED)
 
-ODOMETRY_COLUMNS = ColumnarKind(ODOMETRY.kind, "zentrack_msgs/msg/OdometryColumns", _POSTURE_FIELDS, _POSTURE_BOUNDS, _POSTURE_UNITS)
-REFERENCE_COLUMNS = ColumnarKind(REFERENCE.kind, "zentrack_msgs/msg/ReferenceColumns", _POSTURE_FIELDS, _POSTURE_BOUNDS, _POSTURE_UNITS)
+ODOMETRY_COLUMNS = ColumnarKind(
+    ODOMETRY.kind, "zentrack_msgs/msg/OdometryColumns", _POSTURE_FIELDS, _POSTURE_BOUNDS, _POSTURE_UNITS
+)
+REFERENCE_COLUMNS = ColumnarKind(
+    REFERENCE.kind, "zentrack_msgs/msg/ReferenceColumns", _POSTURE_FIELDS, _POSTURE_BOUNDS, _POSTURE_UNITS
+)
 COMMAND_COLUMNS = ColumnarKind(
     COMMAND.kind,
     "zentrack_msgs/msg/CommandColumns",

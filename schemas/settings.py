@@ -17,13 +17,10 @@ import msgspec
 
 Clock = Literal["real-time", "lockstep"]
 """real-time: services advance with the wall clock at 1/dt; lockstep: step k waits for every command of step k."""
-Wire = Literal["columns", "batch", "robot"]
+Wire = Literal["columns", "robot"]
 """How a zentrack service sends control traffic: one put per step and kind on its ``@batch`` key, as
-binary columns (``columns``, schemas/columnar.py: the default between zentrack's own services) or as a
-JSON batch (``batch``); or one JSON put per robot on the robot's keys (``robot``)."""
-
-BATCHED_WIRES = ("columns", "batch")
-"""The wires that put a whole step on one ``@batch`` key."""
+binary columns (``columns``, schemas/columnar.py: the wire between zentrack's own services); or one
+JSON put per robot on the robot's keys (``robot``, what a robot of another make speaks)."""
 
 Seconds = Annotated[float, msgspec.Meta(gt=0.0, le=3600.0, description="seconds, > 0")]
 

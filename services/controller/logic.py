@@ -54,7 +54,6 @@ import copy
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -68,8 +67,8 @@ from zentrack.services.core.control import ControlInputs, TrackingController
 from zentrack.services.core.pairing import replaces, same_step, usable
 from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
 from zentrack.services.runtime.columnar import ODOMETRY_COLUMNS, REFERENCE_COLUMNS
-from zentrack.services.runtime.fleet_step import FleetStep, RowsOf, as_steps, generations
 from zentrack.services.runtime.counters import Counters
+from zentrack.services.runtime.fleet_step import FleetStep, RowsOf, as_steps, generations
 from zentrack.services.runtime.robot_events import RobotEvents
 
 LOG = logging.getLogger("zentrack.controller")

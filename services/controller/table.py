@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+
 class RobotTable:
     """Per robot (row = the served robots' fleet order): its state, pending odometry, newest reference
     and last command."""

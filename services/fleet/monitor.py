@@ -30,16 +30,13 @@ import msgspec
 import numpy as np
 import zenoh
 
-from zentrack.schemas.columnar import COLUMNAR_KINDS, ColumnarError, is_columnar
-from zentrack.schemas.messages import Odometry, OdometryBatch
+from zentrack.schemas.columnar import COLUMNAR_KINDS, ODOMETRY_COLUMNS, ColumnarError
+from zentrack.schemas.messages import Odometry
 from zentrack.schemas.topics import (
     BATCH,
     COMMAND,
-    COMMAND_BATCH,
     ODOMETRY,
-    ODOMETRY_BATCH,
     REFERENCE,
-    REFERENCE_BATCH,
     alive_all,
     batch_keys,
     fleet_keys,
@@ -50,7 +47,9 @@ from zentrack.services.core.metrics import TrackingMetrics
 from zentrack.services.core.run_record import RunColumns
 from zentrack.services.core.run_tally import Kind, MessageColumns, RunTally
 from zentrack.services.runtime import columnar
-from zentrack.services.runtime.counters import Counters, classify_rejection
+from zentrack.services.runtime.counters import Counters
+from zentrack.services.runtime.fleet_step import FleetStep, of_messages
+from zentrack.services.runtime.inbox import Inbox
 
 log = logging.getLogger("zentrack.monitor")
 
@@ -86,14 +85,8 @@ class FleetMonitor:
         self.alive: set[str] = set()
         self.events: list[str] = []
         self.expecting_exits = False  # set once the launcher stops the services itself
-        self._decoders: dict[str, msgspec.json.Decoder[Any]] = {
-            t.kind: msgspec.json.Decoder(t.schema) for t in (ODOMETRY, REFERENCE, COMMAND)
-        }
-        self._batch_decoders: dict[str, msgspec.json.Decoder[Any]] = {
-            t.kind: msgspec.json.Decoder(t.schema) for t in (ODOMETRY_BATCH, REFERENCE_BATCH, COMMAND_BATCH)
-        }
+        self._inboxes: dict[str, Inbox[Any]] = {t.kind: Inbox(t, self.counters) for t in (ODOMETRY, REFERENCE, COMMAND)}
         self._odometry_decoder: msgspec.json.Decoder[Odometry] = msgspec.json.Decoder(Odometry)
-        self._odometry_batch_decoder: msgspec.json.Decoder[OdometryBatch] = msgspec.json.Decoder(OdometryBatch)
         self._subscriber = session.declare_subscriber(fleet_keys(fleet), self._on_sample)
         self._batch_subscriber = session.declare_subscriber(batch_keys(fleet), self._on_sample)
         self._liveliness = session.liveliness().declare_subscriber(alive_all(fleet, "*"), self._on_token, history=True)
@@ -140,7 +133,7 @@ class FleetMonitor:
 
             def flush(kind: str) -> None:
                 if singles[kind]:
-                    chunks.append(MessageColumns.of(TALLY_KINDS[kind], singles[kind]))
+                    chunks.append(_tally_columns(of_messages(COLUMNAR_KINDS[kind], singles[kind])))
                     singles[kind] = []
 
             for key, payload in raw:
@@ -151,17 +144,12 @@ class FleetMonitor:
                         flush(batch[0])  # the robot messages of its kind that came before it go first
                         chunks.append(batch[1])
                     continue
-                _, robot_id, topic = parsed
-                decoder = self._decoders.get(topic.kind)
-                if decoder is None:
+                topic = parsed[2]
+                inbox = self._inboxes.get(topic.kind)
+                if inbox is None:
                     continue  # status and other kinds do not enter the metrics
-                try:
-                    message = decoder.decode(payload)
-                except (msgspec.ValidationError, msgspec.DecodeError) as exc:
-                    self.counters.reject(classify_rejection(payload, exc), f"{key}: {exc}")
-                    continue
-                if message.robot_id != robot_id:
-                    self.counters.reject("key_mismatch", key)
+                message = inbox.decode(key, payload)  # a robot's own message, decoded as every service does
+                if message is None:
                     continue
                 self.counters.count_received()
                 self._counts[topic.kind] += 1
@@ -188,45 +176,22 @@ class FleetMonitor:
     def _ingest_batch(self, key: str, payload: bytes) -> tuple[str, MessageColumns] | None:
         """A batch payload's kind and messages as columns; None if it is not one or is refused (counted).
 
-        The one place a batch's encoding is known: another encoding on the same keys is
-        one more decoder here that returns the same columns.
-        """
+        Decoded as every service decodes it (``runtime.columnar.decode_from``): its arrays are the columns
+        already, validated."""
         parsed = parse_batch_key(key)
         if parsed is None:
             return None
         kind = parsed[2].kind
-        decoder = self._batch_decoders.get(kind)
-        if decoder is None:
+        if kind not in TALLY_KINDS:
             return None
         try:
-            if is_columnar(payload):
-                return self._ingest_columns(key, parsed[1], kind, columnar.decode(COLUMNAR_KINDS[kind], payload))
-            batch = decoder.decode(payload)
+            step = columnar.decode_from(COLUMNAR_KINDS[kind], parsed[1], payload)
         except ColumnarError as exc:
             self.counters.reject(exc.reason, f"{key}: {exc}")
             return None
-        except (msgspec.ValidationError, msgspec.DecodeError) as exc:
-            self.counters.reject(classify_rejection(payload, exc), f"{key}: {exc}")
-            return None
-        if batch.sender != parsed[1]:
-            self.counters.reject("key_mismatch", key)
-            return None
-        self.counters.count_received(len(batch.items))
-        self._counts[kind] += len(batch.items)
-        return kind, MessageColumns.of(TALLY_KINDS[kind], batch.items)
-
-    def _ingest_columns(
-        self, key: str, sender: str, kind: str, batch: columnar.Columns
-    ) -> tuple[str, MessageColumns] | None:
-        """A columnar batch from the key's ``sender``: its arrays are the columns already (validated by its
-        decoder)."""
-        if batch.sender != sender:
-            self.counters.reject("key_mismatch", key)
-            return None
-        self.counters.count_received(len(batch))
-        self._counts[kind] += len(batch)
-        values = np.column_stack(batch.values) if len(batch) else np.zeros((0, len(batch.values)))
-        return kind, MessageColumns(TALLY_KINDS[kind], batch.robot_ids, batch.seq, values)
+        self.counters.count_received(len(step))
+        self._counts[kind] += len(step)
+        return kind, _tally_columns(step)
 
     def _newest_odometry(self) -> Odometry | None:
         newest = self._last_odometry
@@ -236,11 +201,8 @@ class FleetMonitor:
         try:
             if not batched:
                 return self._odometry_decoder.decode(payload)
-            if is_columnar(payload):
-                first = columnar.first_item(columnar.decode(COLUMNAR_KINDS["odom"], payload))
-                return first if isinstance(first, Odometry) else None
-            items = self._odometry_batch_decoder.decode(payload).items
-            return items[0] if items else None
+            first = columnar.decode(ODOMETRY_COLUMNS, payload).first()
+            return first if isinstance(first, Odometry) else None
         except (msgspec.ValidationError, msgspec.DecodeError, ColumnarError):
             return None  # garbage on an odometry key: the progress bar waits for the next one
 
@@ -313,3 +275,9 @@ class FleetMonitor:
                 entity.undeclare()  # type: ignore[no-untyped-call]
             except Exception as exc:  # the session may already be closing
                 log.debug("undeclare failed: %s", exc)
+
+
+def _tally_columns(step: FleetStep) -> MessageColumns:
+    """A step as the tally takes it: (messages, fields) values."""
+    values = np.column_stack(step.values) if len(step) else np.zeros((0, len(step.values)))
+    return MessageColumns(TALLY_KINDS[step.kind.kind], step.robot_ids, step.seq, values)

@@ -3,9 +3,9 @@
 ``read_streams`` (streams.py) gives each robot's messages as Structs, which
 ``log check`` needs (it feeds them to the controller's logic one by one). A
 report needs only columns, and a 10-minute recording of 1,000 robots holds 90
-million robot messages: here each columnar batch is decoded straight into
-arrays (``columnar.decode``: views of the payload), a JSON batch into arrays
-of its items, and the rows of every kind are grouped by robot with one stable
+million robot messages: here every recorded message is read as a step
+(``recorded.RecordedSteps``: a columnar batch's arrays are views of the
+payload), and the rows of every kind are grouped by robot with one stable
 sort, so the order received is kept within each robot.
 """
 
@@ -13,27 +13,17 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Any
 
-import msgspec
 import numpy as np
 
 from zentrack.schemas.columnar import COLUMNAR_KINDS
-from zentrack.schemas.topics import (
-    COMMAND,
-    COMMAND_BATCH,
-    ODOMETRY,
-    ODOMETRY_BATCH,
-    REFERENCE,
-    REFERENCE_BATCH,
-    parse_batch_key,
-    parse_key,
-)
 from zentrack.services.core.run_record import Columns, RunColumns, robot_run_columns
 from zentrack.services.logs.reader import McapLog
+from zentrack.services.logs.recorded import STEP_KINDS, RecordedSteps, channel_kind
+from zentrack.services.logs.robot_major import RobotMajorStream
 from zentrack.services.runtime import columnar
 
-FIELDS = {kind: COLUMNAR_KINDS[kind].fields for kind in ("odom", "reference", "cmd")}
+FIELDS = {kind: COLUMNAR_KINDS[kind].fields for kind in STEP_KINDS}
 """The float fields of each kind, in the order of the columnar wire (``seq`` and ``log_time`` besides)."""
 
 
@@ -57,35 +47,28 @@ class RobotColumns:
 
 
 def read_columns(log: McapLog, robots: Iterable[str] | None = None) -> dict[str, RobotColumns]:
-    """Every robot's streams of ``log`` as columns, per-robot keys and batches (either wire) alike."""
+    """Every robot's streams of ``log`` as columns, per-robot keys and batches (of any wire) alike."""
     wanted = None if robots is None else set(robots)
     names: dict[str, int] = {}  # robot id -> its number here
 
     def number(ids: tuple[str, ...]) -> np.ndarray:
         return np.array([names.setdefault(rid, len(names)) for rid in ids], dtype=np.int64)
 
-    topics, batch_topics = (ODOMETRY, REFERENCE, COMMAND), (ODOMETRY_BATCH, REFERENCE_BATCH, COMMAND_BATCH)
-    decoders: dict[str, msgspec.json.Decoder[Any]] = {t.kind: msgspec.json.Decoder(t.schema) for t in topics}
-    batch_decoders: dict[str, msgspec.json.Decoder[Any]] = {
-        t.kind: msgspec.json.Decoder(t.schema) for t in batch_topics
-    }
+    recorded = RecordedSteps()
     channels: dict[str, tuple[str, bool]] = {}  # topic -> kind, batch or not
     for channel in log.raw_channels():
-        parsed = parse_key(channel.topic)
-        if parsed is not None:
-            if parsed[2].kind in decoders and (wanted is None or parsed[1] in wanted):
-                channels[channel.topic] = (parsed[2].kind, False)
-        elif (batch_key := parse_batch_key(channel.topic)) is not None and batch_key[2].kind in batch_decoders:
-            channels[channel.topic] = (batch_key[2].kind, True)
+        known = channel_kind(channel.topic)
+        if known is not None and (known[1] is None or wanted is None or known[1] in wanted):
+            channels[channel.topic] = (known[0], known[1] is None)
     # A kind carried by one sender's columnar batches alone (a recording of one robot-sim, one planner,
     # one controller) is read as it streams by, into robot-major arrays; any other, batch by batch.
     raw = {c.topic: c for c in log.raw_channels()}
-    streams: dict[str, tuple[str, columnar.RobotMajorStream, list[int]]] = {}
+    streams: dict[str, tuple[str, RobotMajorStream, list[int]]] = {}
     for kind in FIELDS:
         mine = [topic for topic, (k, _) in channels.items() if k == kind]
         if len(mine) == 1 and channels[mine[0]][1] and raw[mine[0]].message_encoding == columnar.MESSAGE_ENCODING:
             total = log.count(raw[mine[0]])  # 0 without a summary (a recovered file): then batch by batch
-            streams[kind] = (mine[0], columnar.RobotMajorStream(COLUMNAR_KINDS[kind], total), [])
+            streams[kind] = (mine[0], RobotMajorStream(COLUMNAR_KINDS[kind], total), [])
     received: dict[str, list[tuple[str, str, bytes, int]]] = {kind: [] for kind in FIELDS}
     for item in log.messages(channels):
         kind, _ = channels[item.channel.topic]
@@ -110,20 +93,15 @@ def read_columns(log: McapLog, robots: Iterable[str] | None = None) -> dict[str,
     for kind, entries in received.items():
         if kind in tables:
             continue
-        fields = FIELDS[kind]
         for topic, encoding, data, log_time in entries:
-            batched = channels[topic][1]
-            if encoding == columnar.MESSAGE_ENCODING:
-                decoded = columnar.decode(COLUMNAR_KINDS[kind], data)
-                places = ids_numbers.get(decoded.ids_key)
+            step = recorded.step(kind, channels[topic][1], encoding, data)
+            if encoding == columnar.MESSAGE_ENCODING:  # a sender repeats its robots: their numbers are kept
+                places = ids_numbers.get(step.ids_key)
                 if places is None:
-                    places = ids_numbers[decoded.ids_key] = number(decoded.robot_ids)
-                seq, values = decoded.seq, list(decoded.values)
+                    places = ids_numbers[step.ids_key] = number(step.robot_ids)
             else:
-                messages = batch_decoders[kind].decode(data).items if batched else [decoders[kind].decode(data)]
-                places = number(tuple(m.robot_id for m in messages))
-                seq = np.array([m.seq for m in messages], dtype=np.int64)
-                values = [np.array([getattr(m, f) for m in messages], dtype=float) for f in fields]
+                places = number(step.robot_ids)
+            seq, values = step.seq, list(step.values)
             rows = gathered[kind]
             rows.robots.append(places)
             rows.seq.append(seq)
@@ -138,7 +116,7 @@ def read_columns(log: McapLog, robots: Iterable[str] | None = None) -> dict[str,
     for number_of, rid in enumerate(ids):
         if wanted is not None and rid not in wanted:
             continue
-        out[rid] = RobotColumns(*(per_kind[kind][number_of] for kind in ("odom", "reference", "cmd")))
+        out[rid] = RobotColumns(*(per_kind[kind][number_of] for kind in STEP_KINDS))
     return out
 
 

@@ -54,13 +54,14 @@ from dataclasses import dataclass, field
 
 import msgspec
 
+from zentrack.schemas.columnar import ODOMETRY_COLUMNS, REFERENCE_COLUMNS
 from zentrack.schemas.config import ControllerParams
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
 from zentrack.schemas.settings import Clock
-from zentrack.schemas.topics import ODOMETRY, REFERENCE
 from zentrack.services.controller.logic import Answers, ControllerLogic
 from zentrack.services.logs.streams import RobotStreams
+from zentrack.services.runtime.fleet_step import of_messages
 
 DEFAULT_TOLERANCE = {"lockstep": 1e-9, "real-time": 1e-4}
 """Largest command difference (m/s², rad/s²) that passes, by the recording's clock (see the module)."""
@@ -127,8 +128,8 @@ def _feed(logic: ControllerLogic, message: Odometry | ReferencePosture, log_time
     """One message as one pass of the controller's loop, at the recorded receive time."""
     at = log_time / 1e9
     outcome.left += len(logic.expire(now=at))
-    topic = ODOMETRY if isinstance(message, Odometry) else REFERENCE
-    outcome.answers.append(logic.receive([(topic, message)], wall=at, now=at))
+    kind = ODOMETRY_COLUMNS if isinstance(message, Odometry) else REFERENCE_COLUMNS
+    outcome.answers.append(logic.receive([of_messages(kind, [message])], wall=at, now=at))
     outcome.answers.append(logic.compute(now=at))
 
 

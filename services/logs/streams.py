@@ -12,25 +12,12 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Any
 
-import msgspec
-
-from zentrack.schemas.columnar import COLUMNAR_KINDS
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
-from zentrack.schemas.topics import (
-    COMMAND,
-    COMMAND_BATCH,
-    ODOMETRY,
-    ODOMETRY_BATCH,
-    REFERENCE,
-    REFERENCE_BATCH,
-    parse_batch_key,
-    parse_key,
-)
+from zentrack.schemas.topics import ODOMETRY, REFERENCE
 from zentrack.services.core.run_record import RunColumns, robot_run
 from zentrack.services.logs.reader import McapLog
-from zentrack.services.runtime import columnar
+from zentrack.services.logs.recorded import RecordedSteps, channel_kind
 
 
 @dataclass
@@ -46,43 +33,26 @@ class RobotStreams:
 def read_streams(log: McapLog, robots: Iterable[str] | None = None) -> dict[str, RobotStreams]:
     """Every robot's odometry, references and commands from the raw channels of ``log``.
 
-    A batch (JSON, or columnar CDR: ``columnar.to_items``) is expanded into
-    its items, each with the batch's receive time, at the batch's place in
+    A batch (columnar, or an old recording's JSON batch: ``recorded.RecordedSteps``) is expanded into
+    its entries, each with the batch's receive time, at the batch's place in
     the receive order: a robot's lists are the same whether its messages came
-    on its own keys or in batches, on either batch wire.
+    on its own keys or in batches.
     """
     wanted = None if robots is None else set(robots)
-    decoders: dict[str, msgspec.json.Decoder[Any]] = {
-        t.kind: msgspec.json.Decoder(t.schema) for t in (ODOMETRY, REFERENCE, COMMAND)
-    }
-    batch_decoders: dict[str, msgspec.json.Decoder[Any]] = {
-        t.kind: msgspec.json.Decoder(t.schema) for t in (ODOMETRY_BATCH, REFERENCE_BATCH, COMMAND_BATCH)
-    }
+    recorded = RecordedSteps()
     # topic -> (kind, robot id or None for a batch), for the channels to read
     channels: dict[str, tuple[str, str | None]] = {}
     for channel in log.raw_channels():
-        parsed = parse_key(channel.topic)
-        if parsed is not None:
-            if parsed[2].kind in decoders and (wanted is None or parsed[1] in wanted):
-                channels[channel.topic] = (parsed[2].kind, parsed[1])
-            continue
-        batch_key = parse_batch_key(channel.topic)
-        if batch_key is not None and batch_key[2].kind in batch_decoders:
-            channels[channel.topic] = (batch_key[2].kind, None)
+        known = channel_kind(channel.topic)
+        if known is not None and (known[1] is None or wanted is None or known[1] in wanted):
+            channels[channel.topic] = known
     streams: dict[str, RobotStreams] = {}
     for item in log.messages(channels):
         kind, robot_id = channels[item.channel.topic]
         log_time = item.message.log_time
-        # The recorder wrote only valid messages and batches, so these decode.
-        data = item.message.data
-        if robot_id is not None:
-            messages = [decoders[kind].decode(data)]
-        elif item.channel.message_encoding == columnar.MESSAGE_ENCODING:  # a columnar batch (CDR)
-            messages = columnar.to_items(columnar.decode(COLUMNAR_KINDS[kind], data))
-        else:
-            messages = batch_decoders[kind].decode(data).items
-            if wanted is not None:
-                messages = [m for m in messages if m.robot_id in wanted]
+        messages = recorded.messages(kind, robot_id is None, item.channel.message_encoding, item.message.data)
+        if robot_id is None and wanted is not None:
+            messages = [m for m in messages if m.robot_id in wanted]
         for message in messages:
             robot = streams.get(message.robot_id)
             if robot is None:

@@ -30,7 +30,6 @@ from zentrack.services.core.paths import RobotPaths
 from zentrack.services.runtime.columnar import ODOMETRY_COLUMNS
 from zentrack.services.runtime.fleet_step import VIA_NAMES, FleetStep, RowsOf
 
-
 LEAD_PERIODS = 0.5
 """Real time: the reference of step k (stamped epoch + k dt) goes out half a period early. It is then
 at the controller when the robots' odometry of step k arrives (the controller uses it at its own stamp,

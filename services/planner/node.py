@@ -25,8 +25,8 @@ from zentrack.schemas.settings import Clock, Wire
 from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
 from zentrack.services.planner.logic import PlannerLogic, References
 from zentrack.services.runtime import columnar
-from zentrack.services.runtime.fleet_step import IdsOf
 from zentrack.services.runtime.epoch import declare_epoch_queryable
+from zentrack.services.runtime.fleet_step import IdsOf
 from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
 from zentrack.services.runtime.service import Service, sleep_until
 from zentrack.services.runtime.transport import CDR, declare_control_publisher

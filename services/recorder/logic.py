@@ -59,7 +59,6 @@ from zentrack.schemas.fleet import FleetConfig, encode_fleet
 from zentrack.schemas.messages import SCHEMA_VERSION
 from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import (
-    BATCH_TOPICS,
     ODOMETRY,
     ODOMETRY_BATCH,
     REFERENCE,
@@ -120,14 +119,10 @@ from zentrack.services.logs.writer import (
 )
 from zentrack.services.recorder.batches import (
     _NO_WINDOW,
-    ODOMETRY_KIND,
-    OTHER,
-    REFERENCE_KIND,
     BatchReader,
     BatchRoute,
     RefusedError,
     Robots,
-    fleet_checked,
     stamp_ns,
     stamps_ns,
 )
@@ -136,6 +131,8 @@ from zentrack.services.runtime import columnar
 from zentrack.services.runtime.counters import Counters, classify_rejection
 
 log = logging.getLogger("zentrack.recorder")
+
+_ODOMETRY, _REFERENCE = ODOMETRY.kind, REFERENCE.kind
 
 DEFAULT_DERIVED_RATE = 10.0
 """Hz of the derived channels by default (``zentrack recorder --derived-rate``; 0 derives every step)."""
@@ -181,7 +178,7 @@ class Route:
     robot: RobotLog
     channel: int
     decoder: msgspec.json.Decoder[Any]
-    kind: int = OTHER
+    kind: str = ""  # the topic's kind when something is derived from its messages (odometry, references)
     frame: str = ""
     tf_channel: int = 0
     count: int = 0
@@ -230,9 +227,6 @@ class FleetRecording:
         self._schemas: dict[str, int] = {}
         self._routes: dict[str, Route] = {}
         self._batch_routes: dict[str, BatchRoute] = {}
-        self._batch_decoders: dict[BatchTopic, msgspec.json.Decoder[Any]] = {
-            t: msgspec.json.Decoder(fleet_checked(t.schema)) for t in BATCH_TOPICS
-        }
         self._ignored: set[str] = set()
         self._robots: dict[str, RobotLog] = {}
         for i, spec in enumerate(fleet.robots):
@@ -348,14 +342,14 @@ class FleetRecording:
         if self.with_derived and (topic is ODOMETRY or topic is REFERENCE):
             transform = foxglove_schema(FRAME_TRANSFORM)
             if topic is ODOMETRY:
-                route.kind, route.frame = ODOMETRY_KIND, robot_id
+                route.kind, route.frame = ODOMETRY.kind, robot_id
                 route.tf_channel = self._derived_channel(robot, "tf", FRAME_TRANSFORM, transform)
                 if not robot.errors_channel:
                     robot.errors_channel = self._derived_channel(
                         robot, "errors", TRACKING_ERRORS, struct_schema(TrackingErrors, TRACKING_ERRORS)
                     )
             else:
-                route.kind, route.frame = REFERENCE_KIND, robot.reference_frame
+                route.kind, route.frame = REFERENCE.kind, robot.reference_frame
                 route.tf_channel = self._derived_channel(robot, "reference_tf", FRAME_TRANSFORM, transform)
         self._routes[key] = route
         return route
@@ -369,43 +363,33 @@ class FleetRecording:
 
     def _first_batch(self, receive_ns: int, key: str, payload: bytes, sender: str, topic: BatchTopic) -> None:
         """A batch on a key not recorded yet: its route, kept once a batch on it is valid."""
-        route = BatchRoute(topic, sender, self._batch_decoders[topic], COLUMNAR_KINDS[topic.kind])
+        route = BatchRoute(topic, sender, COLUMNAR_KINDS[topic.kind])
         if self._write_batch(route, receive_ns, key, payload):
             self._batch_routes[key] = route
 
-    def _open_batch_channel(self, route: BatchRoute, receive_ns: int, key: str, payload: bytes, cdr: bool) -> bool:
-        """The key's channel for the wire of its first valid batch on that wire (and, the first time, the
-        fleet's derived channels it feeds); False if the file has no room for it."""
+    def _open_batch_channel(self, route: BatchRoute, receive_ns: int, key: str, payload: bytes) -> bool:
+        """The key's channel, for its first valid batch, and the fleet's derived channels it feeds; False if
+        the file has no room for it."""
         if not self._room_for_channels(receive_ns, key, payload):
             return False
         if self.with_derived and not self._paths_channel:
             self._write_paths(receive_ns)
         topic = route.topic
         metadata = {"source": SOURCE_ZENOH, "fleet": self.fleet.name, "sender": route.sender, "kind": topic.kind}
-        if cdr:
-            # The received CDR as it is, with its ros2msg definition: Foxglove and `mcap cat` decode it.
-            kind = route.columns
-            schema = self._schema(kind.name, kind.definition().encode(), columnar.SCHEMA_ENCODING)
-            route.cdr_channel = self.writer.add_channel(
-                key, columnar.MESSAGE_ENCODING, schema, {**metadata, "wire": "columns"}
-            )
-        else:
-            route.channel = self.writer.add_channel(
-                key, MESSAGE_ENCODING, self._schema(topic.schema_name, topic_schema(topic)), metadata
-            )
-        if route.derived_open:
-            return True
-        route.derived_open = True
+        # The received CDR as it is, with its ros2msg definition: Foxglove and `mcap cat` decode it.
+        kind = route.columns
+        schema = self._schema(kind.name, kind.definition().encode(), columnar.SCHEMA_ENCODING)
+        route.channel = self.writer.add_channel(key, columnar.MESSAGE_ENCODING, schema, {**metadata, "wire": "columns"})
         if self.with_derived and (topic is ODOMETRY_BATCH or topic is REFERENCE_BATCH):
             transforms = foxglove_schema(FRAME_TRANSFORMS)
             if topic is ODOMETRY_BATCH:
-                route.kind = ODOMETRY_KIND
+                route.kind = ODOMETRY.kind
                 route.tf_channel = self._fleet_channel("tf", FRAME_TRANSFORMS, transforms)
                 self._fleet_channel(
                     "errors", TRACKING_ERRORS_BATCH, struct_schema(TrackingErrorsBatch, TRACKING_ERRORS_BATCH)
                 )
             else:
-                route.kind = REFERENCE_KIND
+                route.kind = REFERENCE.kind
                 route.tf_channel = self._fleet_channel("reference_tf", FRAME_TRANSFORMS, transforms)
         return True
 
@@ -456,12 +440,12 @@ class FleetRecording:
             kind = route.kind
             if not kind:
                 continue
-            if kind == REFERENCE_KIND:
+            if kind == _REFERENCE:
                 row = (stamp, message.x, message.y, message.theta, message.v, message.omega)
             if window_ns:
                 window = message_ns // window_ns
                 if not (window > route.window or window < route.window - 1):  # _derives, inline
-                    if kind == REFERENCE_KIND:  # every reference is paired: it may be the one a derived step uses
+                    if kind == _REFERENCE:  # every reference is paired: it may be the one a derived step uses
                         pair_reference(robot.index, seq, row, receive_ns)
                     continue
                 route.window = window
@@ -474,7 +458,7 @@ class FleetRecording:
             add(route.tf_channel, receive_ns, message_ns, encode(transform), seq & _SEQ)
             transforms += 1
             # Pair each control step's odometry with its reference as the controller does.
-            if kind == ODOMETRY_KIND:
+            if kind == _ODOMETRY:
                 pair_odometry(robot.index, seq, (stamp, message.x, message.y, message.theta), receive_ns, message_ns,
                               False)  # fmt: skip
             else:
@@ -487,30 +471,27 @@ class FleetRecording:
     def _write_batch(self, route: BatchRoute, receive_ns: int, key: str, payload: bytes) -> bool:
         """Record one batch whole, or reject it whole; True if it was recorded.
 
-        Either wire (``batches.BatchReader``): its exact bytes go to the
-        key's channel of that wire (``publish_time`` and ``sequence`` those of
-        its first item); the transforms of all its robots go in one
+        Read as every service reads it (``batches.BatchReader``): its exact
+        bytes go to the key's channel (``publish_time`` and ``sequence`` those
+        of its first entry); the transforms of all its robots go in one
         ``foxglove.FrameTransforms``; its robots are paired at once
-        (``PairingTable``), from the same columns whichever wire it came by.
+        (``PairingTable``), from the step's columns.
         """
         try:
             step = self._batches.read(route, payload, receive_ns)
         except RefusedError as refused:  # as for a per-robot payload: whatever it is, it is counted and kept
             self._reject(receive_ns, key, payload, refused.reason, refused.detail)
             return False
-        channel = route.cdr_channel if step.columnar else route.channel
-        if not channel:
-            if not self._open_batch_channel(route, receive_ns, key, payload, step.columnar):
-                return False
-            channel = route.cdr_channel if step.columnar else route.channel
+        if not route.channel and not self._open_batch_channel(route, receive_ns, key, payload):
+            return False
         robots = step.robots
-        self.writer.add_message(channel, receive_ns, step.stamp_ns, payload, step.first_seq & _SEQ)
+        self.writer.add_message(route.channel, receive_ns, step.stamp_ns, payload, step.first_seq & _SEQ)
         route.count += len(step)
         self._batched[robots.idx] = True
         kind = route.kind
         if not kind or not len(step):
             return True
-        odometry = kind == ODOMETRY_KIND
+        odometry = kind == _ODOMETRY
         pairing = self._pairing
         if self._window_ns:
             window = step.stamp_ns // self._window_ns

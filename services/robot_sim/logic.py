@@ -39,8 +39,8 @@ from zentrack.schemas.settings import Clock
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.robot_model import LimitArrays, RobotState, robot_step
 from zentrack.services.core.simulation import initial_state, step_count
-from zentrack.services.runtime.fleet_step import COLUMNS, FleetStep, IdsOf, RowsOf, as_steps, generations, vias
 from zentrack.services.runtime.counters import Counters
+from zentrack.services.runtime.fleet_step import COLUMNS, FleetStep, IdsOf, RowsOf, as_steps, generations, vias
 from zentrack.services.runtime.perf_stats import LatencyStats, PeriodStats
 from zentrack.services.runtime.robot_events import RobotEvents
 

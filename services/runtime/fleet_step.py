@@ -33,11 +33,12 @@ import numpy as np
 
 from zentrack.schemas.columnar import COMMAND_COLUMNS, ODOMETRY_COLUMNS, REFERENCE_COLUMNS, ColumnarKind, join_ids
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+from zentrack.schemas.settings import Wire
 
 ROBOT, COLUMNS = 0, 1
 """``FleetStep.via`` codes: a message on its robot's own key, an entry of a columnar batch."""
 
-VIA_NAMES = {COLUMNS: "columns", ROBOT: "robot"}
+VIA_NAMES: dict[int, Wire] = {COLUMNS: "columns", ROBOT: "robot"}
 """The ``--wire`` name of each ``via`` code."""
 
 _CACHE = 64

@@ -6,10 +6,9 @@ rings hold at each frame (``node.py``), and tests put payloads directly;
 ``put`` may be called from any thread. At each frame ``drain``
 decodes and validates the newest payload of each key (``runtime.inbox``,
 the services' decoders, rejections counted as theirs are) and hands it to
-the logic: a columnar batch as its columns (``ViewerLogic.take_columns``:
-numpy picks the fleet's robots, no message per robot is made), a JSON
-batch's items and a robot's own messages as messages
-(``ViewerLogic.take``). So the viewer decodes at the viewing rate,
+the logic: a columnar batch as its step (``ViewerLogic.take_columns``:
+numpy picks the fleet's robots, no message per robot is made), a robot's
+own message as a message (``ViewerLogic.take``). So the viewer decodes at the viewing rate,
 not the fleet's: a 1,000-robot fleet at 50 Hz sends 150 batches a second, of
 which a 10 Hz view decodes 30. Statuses are the exception: every change of a
 robot's safety state is a line of the Log panel, so every status is kept, in
@@ -27,8 +26,8 @@ import numpy as np
 
 from zentrack.schemas.columnar import join_ids
 from zentrack.schemas.topics import BATCH_TOPICS, STATUS, TOPICS, parse_batch_key, parse_key
-from zentrack.services.runtime.columnar import Columns
 from zentrack.services.runtime.counters import Counters
+from zentrack.services.runtime.fleet_step import FleetStep
 from zentrack.services.runtime.inbox import BatchInbox, Inbox
 from zentrack.services.viewer.logic import ViewerLogic
 
@@ -64,31 +63,20 @@ class Intake:
                 self.replaced += 1
             self._latest[key] = (receive_ns, payload)
 
-    def _take_batch(self, kind: str, inbox: BatchInbox, batch: Any, receive_ns: int) -> int:
-        """Hand a decoded batch to the logic, counted; the robot messages taken. A columnar batch
-        (``columnar.Columns``) goes in as columns, its robots picked with numpy (no message per robot); a
-        JSON batch, or a list of items, as messages."""
-        if getattr(batch, "is_columns", False):
-            columns: Columns = batch
-            self.counters.count_received(len(columns))
-            known, at, repeats = self._known_places(columns)
-            if len(known) < len(columns):
-                strangers = sorted(set(columns.robot_ids) - self._fleet)
-                self.counters.reject("unknown_robot", f"batch from {columns.sender}: robots {strangers[:5]!r}")
-                ids = tuple(columns.robot_ids[i] for i in known.tolist())
-                columns = columns.take(known, ids, join_ids(ids))
-            self.logic.take_columns(kind, at, columns, repeats=repeats)
-            return len(at)
-        if isinstance(batch, list):
-            self.counters.count_received(len(batch))
-            items: list[Any] = batch
-        else:
-            self.counters.count_received(len(batch.items))
-            items = inbox.accepted(batch)  # a JSON batch's: a list
-        self.logic.take(kind, items, batched=True, receive_ns=receive_ns)
-        return len(items)
+    def _take_batch(self, kind: str, step: FleetStep) -> int:
+        """Hand a decoded batch to the logic, counted; the robot messages taken. Its robots are picked with
+        numpy (no message per robot)."""
+        self.counters.count_received(len(step))
+        known, at, repeats = self._known_places(step)
+        if len(known) < len(step):
+            strangers = sorted(set(step.robot_ids) - self._fleet)
+            self.counters.reject("unknown_robot", f"batch from {step.sender}: robots {strangers[:5]!r}")
+            ids = tuple(step.robot_ids[i] for i in known.tolist())
+            step = step.take(known, ids, join_ids(ids))
+        self.logic.take_columns(kind, at, step, repeats=repeats)
+        return len(at)
 
-    def _known_places(self, columns: Columns) -> tuple[np.ndarray, np.ndarray, bool]:
+    def _known_places(self, columns: FleetStep) -> tuple[np.ndarray, np.ndarray, bool]:
         """The positions in ``columns`` of the fleet's robots, those robots' indices in the fleet, and whether
         a robot is there more than once; remembered by id list (a sender repeats it)."""
         places = self._places.get(columns.ids_key)
@@ -125,10 +113,9 @@ class Intake:
             parsed_batch = parse_batch_key(key)
             if parsed_batch is None:
                 continue  # not a key of the fleet's kinds: the recorder keeps those, there is nothing to show
-            inbox = self._batch_inboxes[parsed_batch[2]]
-            batch = inbox.decode(key, payload)
+            batch = self._batch_inboxes[parsed_batch[2]].decode(key, payload)
             if batch is None:
                 self.counters.count_received()
                 continue
-            taken += self._take_batch(parsed_batch[2].kind, inbox, batch, receive_ns)
+            taken += self._take_batch(parsed_batch[2].kind, batch)
         return taken

@@ -21,7 +21,7 @@ import foxglove.layouts as fl
 
 from zentrack.schemas.config import RobotSpec
 from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.settings import BATCHED_WIRES, Wire
+from zentrack.schemas.settings import Wire
 from zentrack.services.logs.layout import WORLD_FRAME, derived_topic, fleet_derived_topic, log_topic, paths_topic
 
 PLOTTED_ROBOTS = 8
@@ -31,7 +31,7 @@ PLOTTED_ROBOTS = 8
 def on_own_keys(spec: RobotSpec, wire: Wire) -> bool:
     """Whether a robot's odometry, and so the errors derived from it, comes on its own keys: an outside robot and
     the ROS 2 adapter publish each robot's own, the robot-sim batches its robots unless its wire is ``robot``."""
-    return not spec.simulated or wire not in BATCHED_WIRES
+    return not spec.simulated or wire == "robot"
 
 
 def errors_path(fleet: FleetConfig, spec: RobotSpec, wire: Wire) -> str:

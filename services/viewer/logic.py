@@ -2,7 +2,7 @@
 
 The intake (``intake.py``) hands in what it decoded: a columnar batch's
 columns go into the fleet-wide columns of ``latest.py`` with a few numpy
-assignments, a message (a robot's own key, a JSON batch's item) into its
+assignments, a message (from a robot's own key) into its
 robot's row; a status becomes a line of the Log panel when the robot's
 state changes. A separate loop calls ``frame`` at the viewing rate
 (``Decimator`` says when): it encodes what the latest states show, on the
@@ -74,7 +74,7 @@ from zentrack.services.logs.scene import (
     path_end,
     scene_update,
 )
-from zentrack.services.runtime.columnar import Columns
+from zentrack.services.runtime.fleet_step import FleetStep
 from zentrack.services.viewer.fleet_frames import FleetErrors, FleetTransforms, rotation_z, transform
 from zentrack.services.viewer.latest import Latest
 from zentrack.services.viewer.trail import Trails
@@ -234,7 +234,7 @@ class ViewerLogic:
                 elif kind == "status":
                     self._status(robot, message, receive_ns)
 
-    def take_columns(self, kind: str, at: np.ndarray, columns: Columns, *, repeats: bool = False) -> None:
+    def take_columns(self, kind: str, at: np.ndarray, columns: FleetStep, *, repeats: bool = False) -> None:
         """Keep a columnar batch of ``kind`` whose entries are the fleet's robots at indices ``at`` (with
         ``repeats``, some robot more than once: taken in order)."""
         latest = self._latest(kind)
