@@ -65,7 +65,7 @@ def main() -> None:
     parser.add_argument("--baseline", type=Path, required=True, help="checkout with its own .venv")
     parser.add_argument("--robots", type=int, default=1000)
     parser.add_argument("--duration", type=float, default=1.0, help="lockstep simulated time, s")
-    parser.add_argument("--wire", default="batch")
+    parser.add_argument("--wire", default="columns")
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--passes", type=int, default=200)
     args = parser.parse_args()

@@ -2,10 +2,11 @@
 
 * lockstep: robot-steps per second for N = 1, 10, 100, 1,000, 10,000
   (``--sizes``), recorder off and on, on each wire (``columns``: one binary
-  message of arrays per step and kind, the default; ``batch``: the same as
-  JSON; ``robot``: one JSON message per robot, up to N = 1,000), and the transport efficiency: robot-steps/s × 3
+  message of arrays per step and kind, the default; ``robot``: one JSON
+  message per robot, up to N = 1,000; a ``--replot`` of an older run also
+  draws its ``batch`` rows, JSON batches), and the transport efficiency: robot-steps/s × 3
   per-robot messages per robot-step ÷ the raw zenoh-python rate of per-robot
-  messages (bench_transport, measured in the same run). On the batch wire the
+  messages (bench_transport, measured in the same run). On the columnar wire the
   three per-robot messages of a robot-step travel inside three batches, so
   that figure can exceed 1; the wire efficiency, batches/s ÷ the raw rate of
   1,000-robot batches, says how much of the link the batches use;
@@ -37,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_transport import print_table, raw_batch_rate, raw_rate, transport_baseline
 
 MESSAGES_PER_ROBOT_STEP = 3  # odometry, reference, command
-BATCHED = ("columns", "batch")  # the wires of one message per step and kind
+BATCHED = ("columns",)  # the wires of one message per step and kind
 ROBOT_WIRE_MAX = 1000  # the per-robot wire is not run beyond this: 30,000 puts a step at N = 10,000
 
 
@@ -48,7 +49,7 @@ def launch(
     duration: float,
     record: bool,
     shards: int = 1,
-    wire: str = "batch",
+    wire: str = "columns",
 ) -> dict[str, Any]:
     """One `fleet launch` run; its --json summary plus the wall time of the whole command."""
     with tempfile.TemporaryDirectory(prefix="bench-fleet-") as tmp:
@@ -125,7 +126,7 @@ def lockstep_rows(
     return rows
 
 
-def realtime_search(sizes: list[int], duration: float, *, shards: int, wire: str = "batch") -> list[dict[str, Any]]:
+def realtime_search(sizes: list[int], duration: float, *, shards: int, wire: str = "columns") -> list[dict[str, Any]]:
     rows = []
     for n in sizes:
         s = launch(
@@ -291,12 +292,10 @@ def main() -> None:
     parser.add_argument("--no-lockstep", action="store_true", help="skip the lockstep table")
     parser.add_argument("--rt-sizes", default="50,100,200,400,800,1000")
     parser.add_argument("--rt-duration", type=float, default=10.0)
-    parser.add_argument(
-        "--wires", default="columns,batch,robot", help="lockstep: the wires to measure (columns, batch, robot)"
-    )
+    parser.add_argument("--wires", default="columns,robot", help="lockstep: the wires to measure (columns, robot)")
     parser.add_argument("--sizes", default="1,10,100,1000,10000", help="lockstep: the fleet sizes")
     parser.add_argument(
-        "--rt-wire", default="columns", help="real time: the wire, or wires in the same run (e.g. columns,batch)"
+        "--rt-wire", default="columns", help="real time: the wire, or wires in the same run (e.g. columns,robot)"
     )
     parser.add_argument("--plot", type=Path, help="also draw the figures of the run to this PNG file")
     parser.add_argument(

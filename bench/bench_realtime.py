@@ -1,7 +1,7 @@
 """A real-time fleet at scale, recorder on, seen from outside: commands per robot per second, missed
 periods against the machine's own floor, and the CPU of every zentrack process (issue 14, target 1).
 
-    python bench/bench_realtime.py [--robots 1000] [--seconds 20] [--warmup 8] [--wires columns,batch]
+    python bench/bench_realtime.py [--robots 1000] [--seconds 20] [--warmup 8] [--wires columns,robot]
                                    [--schedulings idle,normal] [--viewer] [--no-record] [--derived-rate 10]
                                    [--floor-seconds 10]
 
@@ -59,13 +59,13 @@ from bench_soak import service_pids
 from bench_transport import free_port
 from bench_viewer import client_main
 
-from zentrack.schemas.columnar import COMMAND_COLUMNS, is_columnar
+from zentrack.schemas.columnar import COMMAND_COLUMNS
 from zentrack.schemas.fleet import generated_fleet
-from zentrack.schemas.messages import AccelerationCommand, CommandBatch
+from zentrack.schemas.messages import AccelerationCommand
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, health_key
 from zentrack.services.fleet.launcher import final_health
 from zentrack.services.runtime import columnar
-from zentrack.services.runtime.columns import RowsOf
+from zentrack.services.runtime.fleet_step import RowsOf
 
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 
@@ -87,15 +87,10 @@ class CommandCounter:
         self.rows_of = RowsOf(self.row)
         self.counts = np.zeros(len(ids), dtype=np.int64)
         self.lock = threading.Lock()
-        self._batch = msgspec.json.Decoder(CommandBatch)
         self._one = msgspec.json.Decoder(AccelerationCommand)
 
     def on_batch(self, sample: zenoh.Sample) -> None:
-        payload = sample.payload.to_bytes()
-        if is_columnar(payload):
-            rows = self.rows_of(columnar.decode(COMMAND_COLUMNS, payload))
-        else:
-            rows = np.array([self.row[c.robot_id] for c in self._batch.decode(payload).items], dtype=np.intp)
+        rows = self.rows_of(columnar.decode(COMMAND_COLUMNS, sample.payload.to_bytes()))
         with self.lock:
             np.add.at(self.counts, rows, 1)
 
@@ -241,7 +236,7 @@ def main() -> None:
     parser.add_argument("--robots", type=int, default=1000)
     parser.add_argument("--seconds", type=float, default=20.0, help="the measurement window")
     parser.add_argument("--warmup", type=float, default=8.0, help="seconds of commands before the window")
-    parser.add_argument("--wires", default="columns,batch")
+    parser.add_argument("--wires", default="columns,robot")
     parser.add_argument("--schedulings", default="idle,normal", help="fleet launch --scheduling values to compare")
     parser.add_argument("--viewer", action="store_true", help="also serve the live view, one client reading it")
     parser.add_argument("--no-record", action="store_true")

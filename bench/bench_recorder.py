@@ -25,12 +25,12 @@ same payloads, each written to a file in a temporary folder:
   stamps; the "recorder write path" rows derive every step
   (``--derived-rate 0``).
 
-The same three are timed on the **columnar wire** (``--wire columns``: the
-same batches as CDR columns, schemas/columnar.py) and on the **batched wire** (what ``fleet launch``
-sends by default): per period one reference batch, one odometry batch and
-one command batch of ``--robots`` items each, the same messages as above, so
-``robots × rate × 3`` items in ``rate × 3`` payloads a second. For those the
-table gives both payloads (msg/s) and items (robot messages) a second.
+The same three are timed on the **columnar wire** (``--wire columns``, what
+``fleet launch`` sends: schemas/columnar.py): per period one reference batch,
+one odometry batch and one command batch of ``--robots`` items each, the same
+messages as above, so ``robots × rate × 3`` items in ``rate × 3`` payloads a
+second. For those the table gives both payloads (msg/s) and items (robot
+messages) a second.
 
 It also times the Zenoh callback of the recorder service (queueing receive
 time, key and payload) in one local session, and from it estimates the whole
@@ -40,7 +40,7 @@ Rates are wall-clock messages per second (best of ``--repeats``), and per CPU
 second of the process. The **headroom** of a write path is the robot messages
 it takes per second over those that arrive per second, robots × rate × 3
 (150,000 for 1,000 robots at 50 Hz); the target is 5× at the derived rate on
-the batched wire. The headroom table also gives each recording's size in
+the columnar wire. The headroom table also gives each recording's size in
 bytes per robot-step (one robot's reference, odometry and command of one
 period, with whatever is derived from them). Prints the tables, then one
 line of JSON.
@@ -70,10 +70,7 @@ from zentrack.schemas.columnar import COLUMNAR_KINDS, join_ids
 from zentrack.schemas.fleet import FleetConfig, generated_fleet
 from zentrack.schemas.messages import (
     AccelerationCommand,
-    CommandBatch,
     Odometry,
-    OdometryBatch,
-    ReferenceBatch,
     ReferencePosture,
 )
 from zentrack.schemas.topics import (
@@ -152,36 +149,6 @@ def workload(robots: int, rate: float, seconds: float) -> Workload:
                 period.append((base + (3 * i + j) * 1000, key, payload))
         periods.append(period)
     return Workload(fleet, periods, publish_ns, rate)
-
-
-def batched(work: Workload) -> Workload:
-    """The same messages on the batched wire: per period one batch each of references, odometry and commands.
-
-    The batches arrive in the order their senders answer each other (planner,
-    robot-sim, controller), 1 ms apart, as the recorder receives them.
-    """
-    decoders = {t.kind: msgspec.json.Decoder(t.schema) for t in (ODOMETRY, REFERENCE, COMMAND)}
-    kinds = ((REFERENCE_BATCH, ReferenceBatch, "planner"), (ODOMETRY_BATCH, OdometryBatch, "robot-sim"),
-             (COMMAND_BATCH, CommandBatch, "controller"))  # fmt: skip
-    encode = msgspec.json.Encoder().encode
-    name = work.fleet.name
-    periods: list[list[Item]] = []
-    publish_ns: dict[int, int] = {}
-    for period in work.periods:
-        base = period[0][0]
-        by_kind: dict[str, list[msgspec.Struct]] = {}
-        for _, key, payload in period:
-            kind = key.rsplit("/", 1)[1]
-            by_kind.setdefault(kind, []).append(decoders[kind].decode(payload))
-        batches: list[Item] = []
-        for j, (topic, batch_type, sender) in enumerate(kinds):
-            items = by_kind[topic.kind]
-            payload = encode(batch_type(sender=sender, items=items))
-            publish_ns[id(payload)] = to_nanoseconds(items[0].stamp)  # type: ignore[attr-defined]
-            batches.append((base + j * 1_000_000, topic.key(name, sender), payload))
-        periods.append(batches)
-    robots = len(work.fleet.robots)
-    return Workload(work.fleet, periods, publish_ns, work.rate, items_per_message=robots)
 
 
 def columnar_wire(work: Workload) -> Workload:
@@ -342,17 +309,13 @@ def main(argv: list[str] | None = None) -> int:
         args.robots, args.seconds, args.repeats = 200, 2.0, 2
     needed = args.robots * args.rate * 3
     work = workload(args.robots, args.rate, args.seconds)
-    wire = batched(work)
     cols = columnar_wire(work)
     timed = best_of(
         args.repeats,
         {
             "raw": raw_writer(work), "recorder": recorder(work, derived=True),
             "recorder_rate": recorder(work, derived=True, derived_rate=args.derived_rate),
-            "raw_only": recorder(work, derived=False), "batch_raw": raw_writer(wire),
-            "batch_recorder": recorder(wire, derived=True),
-            "batch_recorder_rate": recorder(wire, derived=True, derived_rate=args.derived_rate),
-            "batch_raw_only": recorder(wire, derived=False),
+            "raw_only": recorder(work, derived=False), "cols_raw": raw_writer(cols),
             "cols_recorder": recorder(cols, derived=True),
             "cols_recorder_rate": recorder(cols, derived=True, derived_rate=args.derived_rate),
             "cols_raw_only": recorder(cols, derived=False),
@@ -369,10 +332,7 @@ def main(argv: list[str] | None = None) -> int:
         ("recorder write path", work, timed["recorder"], True),
         ("recorder write path, raw channels only", work, timed["raw_only"], True),
         (f"recorder write path, derived at {args.derived_rate:g} Hz", work, timed["recorder_rate"], True),
-        ("batched: raw mcap Writer", wire, timed["batch_raw"], False),
-        ("batched: recorder write path", wire, timed["batch_recorder"], True),
-        ("batched: recorder, raw channels only", wire, timed["batch_raw_only"], True),
-        (f"batched: recorder, derived at {args.derived_rate:g} Hz", wire, timed["batch_recorder_rate"], True),
+        ("columnar: raw mcap Writer", cols, timed["cols_raw"], False),
         ("columnar: recorder write path", cols, timed["cols_recorder"], True),
         ("columnar: recorder, raw channels only", cols, timed["cols_raw_only"], True),
         (f"columnar: recorder, derived at {args.derived_rate:g} Hz", cols, timed["cols_recorder_rate"], True),
@@ -385,13 +345,12 @@ def main(argv: list[str] | None = None) -> int:
     by_name = {row[0]: row for row in rows}
     recorder_rate = by_name["recorder write path"][1]
     raw_only_rate = by_name["recorder write path, raw channels only"][1]
-    batch_items_rate = by_name["batched: recorder write path"][2]
+    cols_items_rate = by_name["columnar: recorder write path"][2]
     service_rate = None if callback is None else 1.0 / (1.0 / recorder_rate + callback)
     service_raw_only = None if callback is None else 1.0 / (1.0 / raw_only_rate + callback)
     print(f"{args.robots} robots x {args.rate:g} Hz x 3 topics = {needed:,.0f} msg/s needed; "
           f"{work.messages:,} messages ({work.payload_bytes / 1e6:.1f} MB of JSON) over {args.seconds:g} s "
-          f"of traffic, or {wire.messages:,} batches ({wire.payload_bytes / 1e6:.1f} MB of JSON, "
-          f"{cols.payload_bytes / 1e6:.1f} MB columnar); "
+          f"of traffic, or {cols.messages:,} batches ({cols.payload_bytes / 1e6:.1f} MB columnar); "
           f"best of {args.repeats}")  # fmt: skip
     print(f"{'':46s} {'msg/s':>11s} {'items/s':>11s} {'items/CPU-s':>11s} {'x needed':>9s} {'records':>10s} "
           f"{'file MB':>8s}")  # fmt: skip
@@ -400,12 +359,12 @@ def main(argv: list[str] | None = None) -> int:
               f"{timing.records:10,d} {timing.bytes / 1e6:8.1f}")  # fmt: skip
     rec = timed["recorder"]
     print(f"recorder first period (creates {len(work.periods[0]) * 2:,} channels and the scene): {rec.warmup:.3f} s; "
-          f"batched: {timed['batch_recorder'].warmup:.3f} s")  # fmt: skip
+          f"columnar: {timed['cols_recorder'].warmup:.3f} s")  # fmt: skip
     if callback is not None and service_rate is not None and service_raw_only is not None:
         print(
             f"Zenoh callback (queue receive time, key, payload): {callback * 1e6:.2f} us/sample; estimated "
             f"recorder service capacity {service_rate:,.0f} msg/s ({service_rate / needed:.2f} x needed), "
-            f"{service_raw_only:,.0f} msg/s with --no-derived (per-robot wire; on the batched wire the callback "
+            f"{service_raw_only:,.0f} msg/s with --no-derived (per-robot wire; on the columnar wire the callback "
             f"runs {args.rate * 3:g} times a second)"
         )
     # Headroom: robot messages the write path takes a second / those arriving a second; size per robot-step.
@@ -415,9 +374,6 @@ def main(argv: list[str] | None = None) -> int:
         ("columnar", "every step", "columnar: recorder write path", "cols_recorder"),
         ("columnar", rate_label, f"columnar: recorder, derived at {args.derived_rate:g} Hz", "cols_recorder_rate"),
         ("columnar", "none (--no-derived)", "columnar: recorder, raw channels only", "cols_raw_only"),
-        ("batched", "every step", "batched: recorder write path", "batch_recorder"),
-        ("batched", rate_label, f"batched: recorder, derived at {args.derived_rate:g} Hz", "batch_recorder_rate"),
-        ("batched", "none (--no-derived)", "batched: recorder, raw channels only", "batch_raw_only"),
         ("per robot", "every step", "recorder write path", "recorder"),
         ("per robot", rate_label, f"recorder write path, derived at {args.derived_rate:g} Hz", "recorder_rate"),
         ("per robot", "none (--no-derived)", "recorder write path, raw channels only", "raw_only"),
@@ -438,9 +394,6 @@ def main(argv: list[str] | None = None) -> int:
         "headroom_columnar_every_step": round(headroom["cols_recorder"], 2),
         "headroom_columnar_derived_rate": round(headroom["cols_recorder_rate"], 2),
         "headroom_columnar_raw_only": round(headroom["cols_raw_only"], 2),
-        "headroom_batched_every_step": round(headroom["batch_recorder"], 2),
-        "headroom_batched_derived_rate": round(headroom["batch_recorder_rate"], 2),
-        "headroom_batched_raw_only": round(headroom["batch_raw_only"], 2),
         "headroom_robot_every_step": round(headroom["recorder"], 2),
         "headroom_robot_derived_rate": round(headroom["recorder_rate"], 2),
         "headroom_robot_raw_only": round(headroom["raw_only"], 2),
@@ -459,22 +412,22 @@ def main(argv: list[str] | None = None) -> int:
         "raw_file_mb": round(timed["raw"].bytes / 1e6, 2),
         "recorder_file_mb": round(rec.bytes / 1e6, 2),
         "recorder_warmup_s": round(rec.warmup, 3),
-        "batched_batches": wire.messages,
-        "batched_raw_writer_items_per_s": round(by_name["batched: raw mcap Writer"][2]),
-        "batched_recorder_msg_per_s": round(by_name["batched: recorder write path"][1]),
-        "batched_recorder_items_per_s": round(batch_items_rate),
-        "batched_recorder_items_per_cpu_s": round(by_name["batched: recorder write path"][3]),
-        "batched_recorder_raw_only_items_per_s": round(by_name["batched: recorder, raw channels only"][2]),
-        "batched_recorder_records": timed["batch_recorder"].records,
-        "batched_recorder_file_mb": round(timed["batch_recorder"].bytes / 1e6, 2),
+        "columnar_batches": cols.messages,
+        "columnar_raw_writer_items_per_s": round(by_name["columnar: raw mcap Writer"][2]),
+        "columnar_recorder_msg_per_s": round(by_name["columnar: recorder write path"][1]),
+        "columnar_recorder_items_per_s": round(cols_items_rate),
+        "columnar_recorder_items_per_cpu_s": round(by_name["columnar: recorder write path"][3]),
+        "columnar_recorder_raw_only_items_per_s": round(by_name["columnar: recorder, raw channels only"][2]),
+        "columnar_recorder_records": timed["cols_recorder"].records,
+        "columnar_recorder_file_mb": round(timed["cols_recorder"].bytes / 1e6, 2),
         "zenoh_callback_us": None if callback is None else round(callback * 1e6, 3),
         "service_capacity_estimate_msg_per_s": None if service_rate is None else round(service_rate),
         "service_capacity_no_derived_msg_per_s": None if service_raw_only is None else round(service_raw_only),
         "python": platform.python_version(),
         "cpus": os.cpu_count(),
-        # Issue 14, target 3: 5x headroom at the derived rate on fleet launch's (batched) wire.
+        # Issue 14, target 3: 5x headroom at the derived rate on fleet launch's (columnar) wire.
         "columnar_payload_mb": round(cols.payload_bytes / 1e6, 2),
-        "targets_met": headroom["batch_recorder_rate"] >= 5.0 and headroom["cols_recorder_rate"] >= 5.0,
+        "targets_met": headroom["cols_recorder_rate"] >= 5.0,
     }
     print(json.dumps(result))
     return 0

@@ -4,19 +4,21 @@ Every service is its logic (``logic.py``), driven with no session. Each pass
 is fed the batches a fleet of N robots sends in a period (odometry and
 reference for the controller, commands for the robot-sim), timed by parts:
 
-* controller: decoding both batches (as its node's Zenoh callbacks do),
+* controller: decoding the odometry and references (as its node's Zenoh callbacks do),
   taking them into its columns (``receive``), the control law
   (``compute``), and encoding the command batch its node puts;
-* robot-sim: decoding the command batch (as its callback does), taking it
+* robot-sim: decoding the commands (as its callback does), taking them
   (``take_commands``), stepping the robot model (``advance``), the odometry
   of the step, and encoding their batch (the put is the node's);
-* planner: every robot's reference from its path, and encoding their batch.
+* planner: every robot's reference from its path, and encoding them.
 
-    python bench/bench_service_pass.py [--robots 1000] [--passes 200] [--wires columns,batch]
+    python bench/bench_service_pass.py [--robots 1000] [--passes 200] [--wires columns,robot]
 
 Each part is timed on each wire in the same run: ``columns`` (the binary
-columnar batches, schemas/columnar.py) and ``batch`` (JSON batches), so the
-rows compare on the same machine state. Prints a table (median and p99 per
+columnar batches, schemas/columnar.py) and ``robot`` (one JSON message per
+robot on its own key, decoded one by one as a robot of another make's are,
+and gathered into one ``FleetStep`` as ``runtime.inbox.drain`` gathers them),
+so the rows compare on the same machine state. Prints a table (median and p99 per
 part and wire, ms) and one line of JSON.
 """
 
@@ -34,22 +36,15 @@ import numpy as np
 
 from zentrack.schemas.columnar import COMMAND_COLUMNS, ODOMETRY_COLUMNS, REFERENCE_COLUMNS, join_ids
 from zentrack.schemas.fleet import generated_fleet
-from zentrack.schemas.messages import (
-    AccelerationCommand,
-    CommandBatch,
-    Odometry,
-    OdometryBatch,
-    ReferenceBatch,
-    ReferencePosture,
-)
+from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
 from zentrack.services.controller.logic import Answers, ControllerLogic
 from zentrack.services.planner.logic import PlannerLogic, References
 from zentrack.services.robot_sim.logic import RobotSimLogic
 from zentrack.services.runtime import columnar
-from zentrack.services.runtime.columns import IdsOf
 from zentrack.services.runtime.counters import Counters
-from zentrack.services.runtime.inbox import BatchInbox, Inbox
+from zentrack.services.runtime.fleet_step import FleetStep, IdsOf
+from zentrack.services.runtime.inbox import BatchInbox, Inbox, steps_of
 
 
 def _timed(parts: dict[str, list[float]], name: str, work: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
@@ -59,15 +54,15 @@ def _timed(parts: dict[str, list[float]], name: str, work: Callable[..., Any], *
     return result
 
 
-def _posture_payload(wire: str, kind: Any, struct: Any, item: Any, sender: str, ids: list[str], k: int,
-                     now: float, x: float) -> bytes:  # fmt: skip
-    """A step of odometry or references of robots ``ids`` as a JSON or a columnar batch."""
+def _posture_payloads(wire: str, kind: Any, item: Any, sender: str, ids: list[str], k: int,
+                      now: float, x: float) -> list[bytes]:  # fmt: skip
+    """A step of odometry or references of robots ``ids``: one columnar batch, or one JSON message per robot."""
     if wire == "columns":
         n = len(ids)
         values = (np.full(n, now), np.full(n, x), np.full(n, 2.0), np.full(n, 0.1), np.ones(n), np.zeros(n))
-        return columnar.encode(kind, sender, join_ids(ids), np.full(n, k), values)
-    items = [item(robot_id=i, seq=k, stamp=now, x=x, y=2.0, theta=0.1, v=1.0, omega=0.0) for i in ids]
-    return msgspec.json.encode(struct(sender=sender, items=items))
+        return [columnar.encode(kind, sender, join_ids(ids), np.full(n, k), values)]
+    encode = msgspec.json.encode
+    return [encode(item(robot_id=i, seq=k, stamp=now, x=x, y=2.0, theta=0.1, v=1.0, omega=0.0)) for i in ids]
 
 
 def controller_pass(robots: int, passes: int, wire: str) -> dict[str, list[float]]:
@@ -85,25 +80,32 @@ def controller_pass(robots: int, passes: int, wire: str) -> dict[str, list[float
     parts: dict[str, list[float]] = {}
     odometry_key = ODOMETRY_BATCH.key(fleet.name, "robot-sim")
     reference_key = REFERENCE_BATCH.key(fleet.name, "planner")
+    odometry_keys = [ODOMETRY.key(fleet.name, rid) for rid in logic.ids]
+    reference_keys = [REFERENCE.key(fleet.name, rid) for rid in logic.ids]
 
-    def decode(odometry: bytes, references: bytes) -> list[tuple[Any, Any]]:
-        o = batched_odometry.decode(odometry_key, odometry)
-        r = batched_references.decode(reference_key, references)
-        if wire == "columns":  # each batch stays one entry, as the inbox queues it
-            return [(REFERENCE_BATCH, batched_references.accepted(r)), (ODOMETRY_BATCH, batched_odometry.accepted(o))]
-        return [(REFERENCE_BATCH, m) for m in batched_references.accepted(r)] + [
-            (ODOMETRY_BATCH, m) for m in batched_odometry.accepted(o)
-        ]
+    def decode(odometry: list[bytes], references: list[bytes]) -> list[FleetStep]:
+        entries: list[tuple[Any, Any]] = []
+        if wire == "columns":  # each batch is one step, as the inbox queues it
+            for inbox, key, payload in ((batched_references, reference_key, references[0]),
+                                        (batched_odometry, odometry_key, odometry[0])):  # fmt: skip
+                batch = inbox.decode(key, payload)
+                assert batch is not None
+                entries.append((inbox.topic, inbox.accepted(batch)))
+        else:  # as the per-robot callbacks queue them, then gathered into steps as the loop drains them
+            for inbox, keys, payloads in ((reference_inbox, reference_keys, references),
+                                          (odometry_inbox, odometry_keys, odometry)):  # fmt: skip
+                entries += [(inbox.topic, inbox.decode(key, p)) for key, p in zip(keys, payloads, strict=True)]
+        return steps_of(entries)
 
     ids_of = IdsOf(ids)
 
-    def encode_commands(answers: Answers) -> bytes:
+    def encode_commands(answers: Answers) -> list[bytes]:
         if wire == "columns":
             values = (answers.stamp, answers.linear_accel, answers.angular_accel)
-            return columnar.encode(COMMAND_COLUMNS, "controller", ids_of(answers.rows)[1], answers.seq, values)
-        return encode({"sender": "controller", "items": answers.commands})
+            return [columnar.encode(COMMAND_COLUMNS, "controller", ids_of(answers.rows)[1], answers.seq, values)]
+        return [encode(command) for command in answers.commands]
 
-    def receive(items: list[tuple[Any, Any]]) -> None:
+    def receive(items: list[FleetStep]) -> None:
         logic.receive(items, wall=time.time(), now=time.monotonic())
 
     def compute() -> Answers:
@@ -111,15 +113,13 @@ def controller_pass(robots: int, passes: int, wire: str) -> dict[str, list[float
 
     for k in range(passes + 10):
         now = time.time()
-        odometry = _posture_payload(wire, ODOMETRY_COLUMNS, OdometryBatch, Odometry, "robot-sim", ids, k, now, 1.0)
-        references = _posture_payload(
-            wire, REFERENCE_COLUMNS, ReferenceBatch, ReferencePosture, "planner", ids, k, now, 1.1
-        )
+        odometry = _posture_payloads(wire, ODOMETRY_COLUMNS, Odometry, "robot-sim", ids, k, now, 1.0)
+        references = _posture_payloads(wire, REFERENCE_COLUMNS, ReferencePosture, "planner", ids, k, now, 1.1)
         step: dict[str, list[float]] = {}
-        items = _timed(step, "decode both batches", decode, odometry, references)
+        items = _timed(step, "decode odometry and references", decode, odometry, references)
         _timed(step, "receive", receive, items)
         answers = _timed(step, "compute (law)", compute)
-        _timed(step, "encode the command batch", encode_commands, answers)
+        _timed(step, "encode the commands", encode_commands, answers)
         if k >= 10:  # the first passes add 1,000 robots to the law
             for name, values in step.items():
                 parts.setdefault(f"controller: {name}", []).extend(values)
@@ -131,33 +131,42 @@ def robot_sim_tick(robots: int, passes: int, wire: str) -> dict[str, list[float]
     fleet = generated_fleet(robots=robots, path="mixed", name="bench")
     counters = Counters()
     sim = RobotSimLogic(fleet, clock="real-time", counters=counters, epoch=time.time(), started=time.monotonic())
-    batches = BatchInbox(COMMAND_BATCH, Inbox(COMMAND, counters, accept=sim.row), fleet_robots=sim.row)
+    inbox = Inbox[AccelerationCommand](COMMAND, counters, accept=sim.row)
+    batches = BatchInbox(COMMAND_BATCH, inbox, fleet_robots=sim.row)
     encode = msgspec.json.Encoder().encode
     key = COMMAND_BATCH.key(fleet.name, "controller")
+    keys = [COMMAND.key(fleet.name, rid) for rid in sim.ids]
+
+    def decode(payloads: list[bytes]) -> list[FleetStep]:
+        if wire == "columns":
+            batch = batches.decode(key, payloads[0])
+            assert batch is not None
+            accepted = batches.accepted(batch)
+            return [] if accepted is None else [accepted]
+        return steps_of([(COMMAND, inbox.decode(k, p)) for k, p in zip(keys, payloads, strict=True)])
+
     parts: dict[str, list[float]] = {}
     sim.start_real_time(time.time(), time.monotonic())
     for k in range(passes + 5):
         n = len(sim.ids)
         if wire == "columns":
             columns = (np.ones(n), np.full(n, 0.1), np.zeros(n))
-            payload = columnar.encode(COMMAND_COLUMNS, "controller", join_ids(sim.ids), np.full(n, sim.k), columns)
+            payloads = [columnar.encode(COMMAND_COLUMNS, "controller", join_ids(sim.ids), np.full(n, sim.k), columns)]
         else:
-            payload = encode(CommandBatch(sender="controller", items=[
-                AccelerationCommand(robot_id=i, seq=sim.k, stamp=1.0, linear_accel=0.1, angular_accel=0.0)
+            payloads = [
+                encode(AccelerationCommand(robot_id=i, seq=sim.k, stamp=1.0, linear_accel=0.1, angular_accel=0.0))
                 for i in sim.ids
-            ]))  # fmt: skip
+            ]
         step: dict[str, list[float]] = {}
-        batch = _timed(step, "decode the command batch", batches.decode, key, payload)
-        accepted = batches.accepted(batch)
-        commands = [accepted] if wire == "columns" else accepted
+        commands = _timed(step, "decode the commands", decode, payloads)
         _timed(step, "take_commands", sim.take_commands, commands, time.monotonic())
         _timed(step, "advance", sim.advance, time.monotonic())
         if wire == "columns":
             odometry = _timed(step, "odometry", sim.odometry_columns, time.monotonic(), "robot-sim")
-            _timed(step, "encode the odometry batch", columnar.encode_columns, odometry)
+            _timed(step, "encode the odometry", columnar.encode_step, odometry)
         else:
-            odometry = _timed(step, "odometry", sim.odometry, time.monotonic())
-            _timed(step, "encode the odometry batch", encode, {"sender": "robot-sim", "items": odometry})
+            messages = _timed(step, "odometry", sim.odometry, time.monotonic())
+            _timed(step, "encode the odometry", lambda ms: [encode(m) for m in ms], messages)
         if k >= 5:
             for name, values in step.items():
                 parts.setdefault(f"robot-sim: {name}", []).extend(values)
@@ -181,9 +190,9 @@ def planner_tick(robots: int, passes: int, wire: str) -> dict[str, list[float]]:
         step: dict[str, list[float]] = {}
         references = _timed(step, "references", planner.step, k, wire=wire)
         if wire == "columns":
-            _timed(step, "encode their batch", encode_references, references)
+            _timed(step, "encode them", encode_references, references)
         else:
-            _timed(step, "encode their batch", encode, {"sender": "planner", "items": references.messages})
+            _timed(step, "encode them", lambda r: [encode(m) for m in r.messages], references)
         if k >= 5:
             for name, values in step.items():
                 parts.setdefault(f"planner: {name}", []).extend(values)
@@ -194,7 +203,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robots", type=int, default=1000)
     parser.add_argument("--passes", type=int, default=200)
-    parser.add_argument("--wires", default="columns,batch", help="the wires to time, in the same run")
+    parser.add_argument("--wires", default="columns,robot", help="the wires to time, in the same run")
     args = parser.parse_args()
     logging.disable(logging.INFO)  # 1,000 "joined" lines
     wires = args.wires.split(",")

@@ -1,12 +1,11 @@
 """CPU of the live viewer at 100 and 1,000 robots: synthetic fleet traffic in, a real Foxglove server out.
 
     python bench/bench_viewer.py [--robots 100,1000] [--rate 50] [--view-rate 10] [--seconds 5]
-                                 [--wires columns,json] [--quick]
+                                 [--quick]
 
 The traffic is what ``fleet launch`` sends: per period of the fleet
 (``--rate`` Hz) one odometry, one reference and one command batch of every
-robot, encoded before any timing on each of ``--wires`` (``columns``, the
-fleet's default wire, and ``json``, JSON batches), handed to the viewer's intake
+robot, columnar batches encoded before any timing, handed to the viewer's intake
 (``services/viewer/intake.py``: what its Zenoh callbacks run) as they would
 arrive, paced in real time. Timed in the same run, each for ``--seconds``:
 
@@ -36,17 +35,13 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-import msgspec
 import numpy as np
 
 from zentrack.schemas.columnar import COMMAND_COLUMNS, ODOMETRY_COLUMNS, REFERENCE_COLUMNS, ColumnarKind, join_ids
 from zentrack.schemas.fleet import FleetConfig, generated_fleet
 from zentrack.schemas.messages import (
     AccelerationCommand,
-    CommandBatch,
     Odometry,
-    OdometryBatch,
-    ReferenceBatch,
     ReferencePosture,
 )
 from zentrack.schemas.topics import COMMAND_BATCH, ODOMETRY_BATCH, REFERENCE_BATCH
@@ -67,10 +62,8 @@ def free_port() -> int:
         return int(probe.getsockname()[1])
 
 
-def traffic(fleet: FleetConfig, rate: float, wire: str) -> list[list[tuple[str, bytes]]]:
-    """PERIODS periods of (key, payload): every robot's odometry, reference and command, batched on ``wire``
-    (``columns``, the fleet's default, or ``json``)."""
-    encode = msgspec.json.Encoder().encode
+def traffic(fleet: FleetConfig, rate: float) -> list[list[tuple[str, bytes]]]:
+    """PERIODS periods of (key, payload): every robot's odometry, reference and command, in columnar batches."""
     name = fleet.name
     periods = []
     ids_key = join_ids([r.id for r in fleet.robots])
@@ -82,17 +75,10 @@ def traffic(fleet: FleetConfig, rate: float, wire: str) -> list[list[tuple[str, 
             odometry.append(Odometry(robot_id=spec.id, seq=k, stamp=t, x=x - 0.02, y=y, theta=0.01, v=0.3, omega=0.0))
             references.append(ReferencePosture(robot_id=spec.id, seq=k, stamp=t, x=x, y=y, theta=0.0, v=0.3, omega=0.0))
             commands.append(AccelerationCommand(robot_id=spec.id, seq=k, stamp=t, linear_accel=0.1, angular_accel=0.0))
-        if wire == "columns":
-            periods.append([
-                (REFERENCE_BATCH.key(name, "planner"), _columns(REFERENCE_COLUMNS, "planner", ids_key, references)),
-                (ODOMETRY_BATCH.key(name, "robot-sim"), _columns(ODOMETRY_COLUMNS, "robot-sim", ids_key, odometry)),
-                (COMMAND_BATCH.key(name, "controller"), _columns(COMMAND_COLUMNS, "controller", ids_key, commands)),
-            ])  # fmt: skip
-            continue
         periods.append([
-            (REFERENCE_BATCH.key(name, "planner"), encode(ReferenceBatch(sender="planner", items=references))),
-            (ODOMETRY_BATCH.key(name, "robot-sim"), encode(OdometryBatch(sender="robot-sim", items=odometry))),
-            (COMMAND_BATCH.key(name, "controller"), encode(CommandBatch(sender="controller", items=commands))),
+            (REFERENCE_BATCH.key(name, "planner"), _columns(REFERENCE_COLUMNS, "planner", ids_key, references)),
+            (ODOMETRY_BATCH.key(name, "robot-sim"), _columns(ODOMETRY_COLUMNS, "robot-sim", ids_key, odometry)),
+            (COMMAND_BATCH.key(name, "controller"), _columns(COMMAND_COLUMNS, "controller", ids_key, commands)),
         ])  # fmt: skip
     return periods
 
@@ -201,7 +187,6 @@ def main() -> None:
     parser.add_argument("--rate", type=float, default=50.0, help="the fleet's rate, Hz")
     parser.add_argument("--view-rate", type=float, default=10.0)
     parser.add_argument("--seconds", type=float, default=5.0)
-    parser.add_argument("--wires", default="columns,json", help="batch encodings of the traffic: columns, json")
     parser.add_argument("--quick", action="store_true", help="1 s per case (a smoke run)")
     parser.add_argument("--client", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -215,12 +200,10 @@ def main() -> None:
     header = ("wire", "robots", "case", "CPU-s/s", "frames", "dropped", "ms/frame", "decode", "encode", "send",
               "MB/s out")  # fmt: skip
     print("{:8s} {:>7s} {:12s} {:>8s} {:>7s} {:>8s} {:>9s} {:>7s} {:>7s} {:>7s} {:>9s}".format(*header))
-    for wire in args.wires.split(","):
-        if wire not in ("columns", "json"):
-            parser.error(f"--wires: {wire!r} is not columns or json")
+    for wire in ("columns",):
         for robots in (int(n) for n in args.robots.split(",")):
             fleet = generated_fleet(robots=robots, path="mixed", name="bench")
-            periods = traffic(fleet, args.rate, wire)
+            periods = traffic(fleet, args.rate)
             for case, frames, client in cases:
                 r = run(fleet, periods, rate=args.rate, view_rate=args.view_rate, seconds=seconds, frames=frames,
                         client=client)  # fmt: skip
