@@ -149,7 +149,7 @@ class Observer:
                 self.invalid[key] += 1
                 return
             self.valid[key] += 1
-            for item in batch.items:
+            for item in batch.messages():
                 self._messages[topic.kind, item.robot_id].append(Arrival(at, item))
 
     def _on_token(self, sample: zenoh.Sample) -> None:

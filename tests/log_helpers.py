@@ -115,25 +115,24 @@ def columnar_batch(kind: str, messages: list[msgspec.Struct], sender: str | None
     return encode_columns(columns, sender or SENDERS[kind], join_ids(ids), seq, values)
 
 
-def wire_items(
-    fleet: str, kind: str, messages: list[msgspec.Struct], at: int, *, batched: bool, columns: bool = False
-) -> list[Item]:
-    """``messages`` of one kind as the recorder receives them: one batch (JSON, or columnar with ``columns``), or
-    one payload per robot, from ``at`` ns."""
-    if batched and columns:
-        return [(at, f"zentrack/{fleet}/@batch/{kind}/{SENDERS[kind]}", columnar_batch(kind, messages))]
+def json_batch(kind: str, messages: list[msgspec.Struct], sender: str | None = None) -> bytes:
+    """``messages`` of one kind as one JSON batch: what recordings made before the columnar batch was the only
+    batch wire hold (the log readers still read them)."""
+    return ENCODE(BATCH_TYPES[kind](sender=sender or SENDERS[kind], items=messages))  # type: ignore[call-arg]
+
+
+def wire_items(fleet: str, kind: str, messages: list[msgspec.Struct], at: int, *, batched: bool) -> list[Item]:
+    """``messages`` of one kind as the recorder receives them: one columnar batch, or one payload per robot, from
+    ``at`` ns."""
     if batched:
-        batch = BATCH_TYPES[kind](sender=SENDERS[kind], items=messages)  # type: ignore[call-arg]
-        return [(at, f"zentrack/{fleet}/@batch/{kind}/{SENDERS[kind]}", ENCODE(batch))]
+        return [(at, f"zentrack/{fleet}/@batch/{kind}/{SENDERS[kind]}", columnar_batch(kind, messages))]
     return [(at + i, f"zentrack/{fleet}/{m.robot_id}/{kind}", ENCODE(m)) for i, m in enumerate(messages)]  # type: ignore[attr-defined]
 
 
-def traffic(
-    fleet: FleetConfig, clock: str, wire: dict[str, bool], steps: int = 12, *, columns: bool = False
-) -> list[Item]:
+def traffic(fleet: FleetConfig, clock: str, wire: dict[str, bool], steps: int = 12) -> list[Item]:
     """``steps`` control steps with the orders a network produces: reference or odometry first, a step overtaken
-    by the next one, a resent odometry; ``wire`` says which robots talk batched (the others, per robot), the
-    batches columnar with ``columns``."""
+    by the next one, a resent odometry; ``wire`` says which robots talk in columnar batches (the others, per
+    robot)."""
     start = 1_700_000_000_000_000_000
     items: list[Item] = []
     steps_messages = [
@@ -151,7 +150,64 @@ def traffic(
         batched = [m for m in messages if wire[m.robot_id]]  # type: ignore[attr-defined]
         single = [m for m in messages if not wire[m.robot_id]]  # type: ignore[attr-defined]
         if batched:
-            items += wire_items(fleet.name, kind, batched, at, batched=True, columns=columns)
+            items += wire_items(fleet.name, kind, batched, at, batched=True)
         items += wire_items(fleet.name, kind, single, at + 1000, batched=False)
         at += 1_000_000
     return items
+
+
+def as_json_batch_recording(
+    data: bytes, *, kind_spelling: dict[str, str] | None = None, before: int | None = None
+) -> bytes:
+    """A recording as one made before the columnar batch was zentrack's only batch wire: ``data`` rewritten with
+    the mcap library, every columnar batch channel a JSON one (``zentrack.OdometryBatch``, ... with their JSON
+    Schemas) holding the JSON batch of the same content, every other record as it is (with ``before``, only the
+    batches received before that time: a sender restarted from JSON onto columnar batches, a channel of each on
+    its key). ``kind_spelling`` renames the channels' ``kind`` metadata (older versions spelled some kinds
+    otherwise), which no reader may go by."""
+    from mcap.writer import CompressionType, Writer
+
+    from zentrack.schemas.topics import BATCH_TOPIC_BY_KIND
+    from zentrack.services.logs.layout import topic_schema
+    from zentrack.services.runtime import columnar
+
+    spelling = kind_spelling or {}
+    out = io.BytesIO()
+    writer = Writer(out, compression=CompressionType.ZSTD)
+    writer.start()
+    reader = make_reader(io.BytesIO(data))
+    schemas: dict[tuple[str, str, bytes], int] = {}
+    channels: dict[tuple[int, bool], int] = {}
+
+    def schema_id(name: str, encoding: str, body: bytes) -> int:
+        if (name, encoding, body) not in schemas:
+            schemas[name, encoding, body] = writer.register_schema(name, encoding, body)
+        return schemas[name, encoding, body]
+
+    for schema, channel, message in reader.iter_messages(log_time_order=False):
+        metadata = dict(channel.metadata)
+        kind = metadata.get("kind", "")
+        cdr = channel.message_encoding == columnar.MESSAGE_ENCODING and (before is None or message.log_time < before)
+        if (channel.id, cdr) not in channels:
+            if "kind" in metadata:
+                metadata["kind"] = spelling.get(kind, kind)
+            if cdr:
+                metadata.pop("wire", None)
+                topic = BATCH_TOPIC_BY_KIND[kind]
+                sid = schema_id(topic.schema_name, "jsonschema", topic_schema(topic))
+                channels[channel.id, cdr] = writer.register_channel(channel.topic, "json", sid, metadata)
+            else:
+                assert schema is not None
+                sid = schema_id(schema.name, schema.encoding, schema.data)
+                channels[channel.id, cdr] = writer.register_channel(
+                    channel.topic, channel.message_encoding, sid, metadata
+                )
+        body = message.data
+        if cdr:
+            step = columnar.decode(COLUMNAR_KINDS[kind], body)
+            body = json_batch(kind, step.messages(), step.sender)
+        writer.add_message(channels[channel.id, cdr], message.log_time, body, message.publish_time, message.sequence)
+    for record in make_reader(io.BytesIO(data)).iter_metadata():
+        writer.add_metadata(record.name, dict(record.metadata))
+    writer.finish()  # type: ignore[no-untyped-call]
+    return out.getvalue()

@@ -19,9 +19,10 @@ import msgspec
 import pytest
 import zenoh
 
-from zentrack.schemas.columnar import COLUMNAR_KINDS, is_columnar
+from zentrack.schemas.columnar import COLUMNAR_KINDS
 from zentrack.schemas.topics import BatchTopic
 from zentrack.services.runtime import columnar
+from zentrack.services.runtime.fleet_step import FleetStep
 from zentrack.services.runtime.transport import ZenohMode, ZenohOptions, zenoh_config
 
 ANY_LOOPBACK_PORT = "tcp/127.0.0.1:0"
@@ -75,13 +76,11 @@ def loopback_session(
         session.close()
 
 
-def decode_batch(topic: BatchTopic, payload: bytes) -> Any:
-    """A batch payload of either encoding as its JSON batch Struct (``sender``, ``items``): what a test that
-    watches a fleet reads, whichever wire the services speak. Raises ``msgspec.DecodeError`` (a
-    ``ColumnarError`` is turned into one) for a payload that is neither."""
-    if is_columnar(payload):
-        try:
-            return columnar.to_batch(columnar.decode(COLUMNAR_KINDS[topic.kind], payload))
-        except columnar.ColumnarError as error:
-            raise msgspec.DecodeError(str(error)) from None
-    return msgspec.json.decode(payload, type=topic.schema)
+def decode_batch(topic: BatchTopic, payload: bytes) -> FleetStep:
+    """A batch payload as the services decode it (``sender``, ``messages()``): what a test that watches a fleet
+    reads. Raises ``msgspec.DecodeError`` (a ``ColumnarError`` is turned into one) for a payload that is not a
+    valid columnar batch."""
+    try:
+        return columnar.decode(COLUMNAR_KINDS[topic.kind], payload)
+    except columnar.ColumnarError as error:
+        raise msgspec.DecodeError(str(error)) from None

@@ -22,8 +22,10 @@ from zentrack.schemas.columnar import (
     is_columnar,
     join_ids,
 )
-from zentrack.schemas.messages import AccelerationCommand, Odometry, OdometryBatch
-from zentrack.services.runtime.columnar import RobotMajorStream, decode, encode, to_batch, to_items
+from zentrack.schemas.messages import AccelerationCommand, Odometry
+from zentrack.services.logs.robot_major import RobotMajorStream
+from zentrack.services.runtime.columnar import decode, decode_from, encode
+from zentrack.services.runtime.fleet_step import COLUMNS, ROBOT, as_steps, joined, of_messages
 
 KINDS = (ODOMETRY_COLUMNS, REFERENCE_COLUMNS, COMMAND_COLUMNS)
 
@@ -68,23 +70,48 @@ def test_values_come_back_bit_for_bit() -> None:
     assert all(column.tobytes() == awkward.tobytes() for column in back.values[1:])
 
 
-def test_items_and_batches_equal_the_json_wire() -> None:
+def test_a_step_as_messages_equals_the_per_robot_wire() -> None:
     payload, ids = sample(ODOMETRY_COLUMNS, 4)
     columns = decode(ODOMETRY_COLUMNS, payload)
-    items = to_items(columns)
+    assert columns.via.tolist() == [COLUMNS] * 4
+    items = columns.messages()
     assert all(isinstance(m, Odometry) for m in items)
     assert [m.robot_id for m in items] == list(ids)  # type: ignore[attr-defined]
     assert items[2].x == float(columns.column("x")[2])  # type: ignore[attr-defined]
-    batch = to_batch(columns)
-    assert isinstance(batch, OdometryBatch) and batch.sender == "robot-sim-1" and batch.items == items
-    commands = to_items(decode(COMMAND_COLUMNS, sample(COMMAND_COLUMNS, 2)[0]))
+    assert columns.first() == items[0]
+    # The per-robot edge: the same messages gathered into a step are the same columns, bit for bit.
+    again = of_messages(ODOMETRY_COLUMNS, items)
+    assert again.robot_ids == columns.robot_ids and again.ids_key == columns.ids_key and again.sender == ""
+    assert again.seq.tolist() == columns.seq.tolist() and again.via.tolist() == [ROBOT] * 4
+    assert all(a.tobytes() == b.tobytes() for a, b in zip(again.values, columns.values, strict=True))
+    commands = decode(COMMAND_COLUMNS, sample(COMMAND_COLUMNS, 2)[0]).messages()
     assert all(isinstance(c, AccelerationCommand) for c in commands)
+
+
+def test_steps_join_in_order_and_messages_among_them_become_steps() -> None:
+    batch = decode(ODOMETRY_COLUMNS, sample(ODOMETRY_COLUMNS, 3)[0])
+    one = Odometry(robot_id="x", seq=5, stamp=1.0, x=0.0, y=0.0, theta=0.0, v=0.0, omega=0.0)
+    steps = as_steps(ODOMETRY_COLUMNS, [one, one, batch, one])
+    assert [len(s) for s in steps] == [2, 3, 1] and steps[1] is batch
+    both = joined(steps)
+    assert both.robot_ids == ("x", "x", "r0", "r1", "r2", "x")
+    assert both.via.tolist() == [ROBOT, ROBOT, COLUMNS, COLUMNS, COLUMNS, ROBOT]
+    assert both.seq.tolist()[:2] == [5, 5] and both.seq.tolist()[2:5] == batch.seq.tolist()
+
+
+def test_a_json_batch_is_refused_with_a_reason_that_says_so() -> None:
+    with pytest.raises(ColumnarError, match="JSON batches are read in old recordings only") as caught:
+        decode(ODOMETRY_COLUMNS, b'{"sender": "robot-sim", "items": []}')
+    assert caught.value.reason == "malformed"
+    with pytest.raises(ColumnarError) as mismatch:
+        decode_from(ODOMETRY_COLUMNS, "planner", sample(ODOMETRY_COLUMNS, 1)[0])
+    assert mismatch.value.reason == "key_mismatch"
 
 
 @pytest.mark.parametrize("kind", [ODOMETRY_COLUMNS, REFERENCE_COLUMNS, COMMAND_COLUMNS], ids=lambda k: k.name)
 def test_every_item_carries_its_rows_values_field_by_field(kind: ColumnarKind) -> None:
     columns = decode(kind, sample(kind, 5)[0])
-    for row, item in enumerate(to_items(columns)):
+    for row, item in enumerate(columns.messages()):
         assert item.robot_id == columns.robot_ids[row] and item.seq == int(columns.seq[row])
         for name in kind.fields:
             assert getattr(item, name) == float(columns.column(name)[row]), name
@@ -93,7 +120,7 @@ def test_every_item_carries_its_rows_values_field_by_field(kind: ColumnarKind) -
 def test_json_and_cdr_are_told_apart_by_the_first_byte() -> None:
     assert is_columnar(sample(COMMAND_COLUMNS, 1)[0])
     assert not is_columnar(b'{"sender": "x", "items": []}') and not is_columnar(b"")
-    assert not is_columnar(bytes(range(8)))  # junk is read as JSON, and refused as not_json
+    assert not is_columnar(bytes(range(8)))  # junk is not a columnar batch either
 
 
 def test_every_topic_kind_has_a_columnar_kind() -> None:

@@ -215,14 +215,14 @@ class Observer:
 
     def _on_odometry_batch(self, sample: zenoh.Sample) -> None:
         payload = sample.payload.to_bytes()
-        self._odometry_in(_batch_wire(payload), decode_batch(ODOMETRY_BATCH, payload).items)
+        self._odometry_in(_batch_wire(payload), decode_batch(ODOMETRY_BATCH, payload).messages())
 
     def _on_command(self, sample: zenoh.Sample) -> None:
         self._commands_in("robot", [self._command(sample.payload.to_bytes())])
 
     def _on_command_batch(self, sample: zenoh.Sample) -> None:
         payload = sample.payload.to_bytes()
-        self._commands_in(_batch_wire(payload), decode_batch(COMMAND_BATCH, payload).items)
+        self._commands_in(_batch_wire(payload), decode_batch(COMMAND_BATCH, payload).messages())
 
     def wires_seen(self) -> dict[tuple[str, str], int]:
         with self.lock:

@@ -1,10 +1,10 @@
 """The recorder and the log tools on the columnar batch wire (schemas/columnar.py).
 
 A columnar batch is recorded as received on a ``cdr`` channel of its key
-with its ``ros2msg`` schema; what is derived from it equals, record for
-record, what the same content on the JSON wire gives; a key that changes wire
-gets a second channel; malformed payloads are counted and kept apart; the log
-tools read such a recording as they read a JSON one.
+with its ``ros2msg`` schema; malformed payloads, and JSON batches (the
+retired wire), are counted and kept apart; the log tools read a recording
+of it as they read one made with JSON batches (``as_json_batch_recording``
+writes those with the mcap library), a key that carried both included.
 """
 
 from __future__ import annotations
@@ -17,7 +17,18 @@ from typing import Any
 import msgspec
 import numpy as np
 import pytest
-from log_helpers import KINDS, SENDERS, Item, assert_valid_mcap, columnar_batch, step_messages, traffic, wire_items
+from log_helpers import (
+    KINDS,
+    SENDERS,
+    Item,
+    as_json_batch_recording,
+    assert_valid_mcap,
+    columnar_batch,
+    json_batch,
+    step_messages,
+    traffic,
+    wire_items,
+)
 from mcap.reader import make_reader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
@@ -79,23 +90,22 @@ def test_derived_json_rows_are_what_msgspec_writes() -> None:
 @pytest.mark.parametrize("clock", ["lockstep", "real-time"])
 @pytest.mark.parametrize("rate", [0.0, 10.0])
 @pytest.mark.parametrize("mixed", [False, True], ids=["all-batched", "one-robot-on-its-keys"])
-def test_columnar_batches_derive_what_json_batches_derive(clock: str, rate: float, mixed: bool) -> None:
-    """The same steps, in the same network orders, on the JSON and the columnar wire: the derived channels are
-    equal record for record; the raw ones hold each batch's bytes as received, on a cdr channel for CDR."""
+def test_columnar_batches_are_recorded_as_received_with_their_schema(clock: str, rate: float, mixed: bool) -> None:
+    """The raw channels hold each batch's bytes as received, on a cdr channel with its ros2msg schema, stamped
+    with its first entry's stamp and seq; something is derived from them (what is derived equals what the same
+    steps on the robots' own keys derive: test_recorder's ``test_both_wires_derive_the_same_errors_and_transforms``)."""
     fleet = generated_fleet(robots=3, path="mixed", name="cols")
     wire = {r.id: not (mixed and r.id == "r2") for r in fleet.robots}
-    json_items = traffic(fleet, clock, wire, steps=30)
-    cdr_items = traffic(fleet, clock, wire, steps=30, columns=True)
-    json_data = _record(fleet, clock, json_items, derived_rate=rate)
+    cdr_items = traffic(fleet, clock, wire, steps=30)
     cdr_data = _record(fleet, clock, cdr_items, derived_rate=rate)
     derived = _records(cdr_data, "derived")
-    assert derived == _records(json_data, "derived")
     assert sum(t.endswith("/errors") for t, *_ in derived) > 0
     raw = _records(cdr_data, "zenoh")
     assert [(t, r, p) for t, r, _, _, p in raw] == [(k, r, p) for r, k, p in cdr_items]
-    assert [(t, r, pub, seq) for t, r, pub, seq, _ in raw] == [
-        (t, r, pub, seq) for t, r, pub, seq, _ in _records(json_data, "zenoh")
-    ]
+    for topic, _, publish, sequence, payload in raw:
+        if "@batch" in topic:
+            step = columnar.decode(COLUMNAR_KINDS[topic.split("/")[3]], payload)
+            assert (publish, sequence) == (round(float(step.stamp[0]) * 1e9), int(step.seq[0]))
     summary = make_reader(io.BytesIO(cdr_data)).get_summary()
     assert summary is not None
     for channel in summary.channels.values():
@@ -111,7 +121,7 @@ def test_columnar_batches_derive_what_json_batches_derive(clock: str, rate: floa
 def test_a_recorded_columnar_batch_decodes_with_its_schema_alone(tmp_path: Path) -> None:
     """What Foxglove and the mcap CLI do: decode each message with the ros2msg text of its channel's schema."""
     fleet = generated_fleet(robots=4, path="mixed", name="fox")
-    items = traffic(fleet, "lockstep", dict.fromkeys((r.id for r in fleet.robots), True), steps=3, columns=True)
+    items = traffic(fleet, "lockstep", dict.fromkeys((r.id for r in fleet.robots), True), steps=3)
     path = tmp_path / "fox.mcap"
     path.write_bytes(_record(fleet, "lockstep", items))
     assert_valid_mcap(path)
@@ -129,27 +139,50 @@ def test_a_recorded_columnar_batch_decodes_with_its_schema_alone(tmp_path: Path)
     assert decoded == len(items)
 
 
-def test_a_key_that_changes_wire_gets_a_channel_per_encoding(tmp_path: Path) -> None:
-    """A sender restarted on the other wire: the same topic, a second channel with its own encoding."""
+def test_a_json_batch_is_refused_and_opens_no_channel() -> None:
+    """The JSON batch wire is retired: a JSON batch on a batch key is counted as malformed and kept in @rejected,
+    and the columnar batches on the same key are recorded."""
+    fleet = generated_fleet(robots=2, path="line", name="old")
+    messages = step_messages(fleet, 0, stamp=0.0)
+    key = f"zentrack/old/@batch/odom/{SENDERS['odom']}"
+    stream = io.BytesIO()
+    recording = FleetRecording(stream, fleet, clock="lockstep", derived_rate=0.0)
+    recording.write([(1, key, json_batch("odom", messages["odom"])), *wire_items("old", "odom", messages["odom"], 2,
+                                                                               batched=True)])  # fmt: skip
+    recording.finish()
+    assert recording.counters.snapshot()["rejected"] == {"malformed": 1}
+    assert recording.recorded_counts() == {"odom": 2}
+    topics = {c.topic: c.message_encoding for _, c, _ in make_reader(io.BytesIO(stream.getvalue())).iter_messages()}
+    assert topics[key] == "cdr" and "zentrack/old/@rejected" in topics
+
+
+def test_an_old_recordings_key_with_both_encodings_reads_as_one_stream(tmp_path: Path) -> None:
+    """A recording made when a sender restarted from JSON batches onto columnar ones (its key has a channel of
+    each, the kinds' metadata spelled as older versions did): the log readers read every step once, in order."""
     fleet = generated_fleet(robots=2, path="line", name="swap")
     items: list[Item] = []
     for k in range(6):
         messages = step_messages(fleet, k, stamp=0.02 * k)
         for j, kind in enumerate(KINDS):
-            items += wire_items("swap", kind, messages[kind], 1_000_000 * (3 * k + j), batched=True, columns=k >= 3)
+            items += wire_items("swap", kind, messages[kind], 1_000_000 * (3 * k + j), batched=True)
     path = tmp_path / "swap.mcap"
-    path.write_bytes(_record(fleet, "lockstep", items))
+    old = {"odom": "odometry", "cmd": "command", "reference": "references"}
+    path.write_bytes(as_json_batch_recording(_record(fleet, "lockstep", items), kind_spelling=old, before=9_000_000))
     assert_valid_mcap(path)
     with McapLog(path) as log:
         by_topic: dict[str, list[str]] = {}
         for channel in log.raw_channels():
             by_topic.setdefault(channel.topic, []).append(channel.message_encoding)
             assert log.count(channel) == 3
-        assert by_topic == {f"zentrack/swap/@batch/{kind}/{SENDERS[kind]}": ["json", "cdr"] for kind in KINDS}
-        assert log.batch_items() == {f"zentrack/swap/@batch/{kind}/{SENDERS[kind]}": 12 for kind in KINDS}
+        assert {t: sorted(e) for t, e in by_topic.items()} == {
+            f"zentrack/swap/@batch/{kind}/{SENDERS[kind]}": ["cdr", "json"] for kind in KINDS
+        }
         streams = read_streams(log)
+        by_columns = read_columns(log)
     assert [m.seq for _, m in streams["r1"].odometry] == list(range(6))
     assert [m.seq for _, m in streams["r0"].commands] == list(range(6))
+    assert by_columns["r1"].odometry["seq"].tolist() == list(range(6))
+    assert by_columns["r0"].references["x"].tolist() == [m.x for _, m in streams["r0"].references]
 
 
 def _payload(kind: str, fleet: FleetConfig, **change: Any) -> bytes:
@@ -170,8 +203,9 @@ def _bad_columnar(fleet: FleetConfig) -> list[tuple[str, bytes, str]]:
     return [
         (odom, good[:-5], "malformed"),
         (odom, good + b"\x00" * 8, "malformed"),
-        (odom, b"\x00\x01", "not_json"),  # not the encapsulation: read as JSON, which it is not either
-        (odom, b"\x00\x00\x00\x00" + good[4:], "not_json"),  # big-endian CDR is not ours
+        (odom, b"\x00\x01", "malformed"),  # not the encapsulation
+        (odom, b"\x00\x00\x00\x00" + good[4:], "malformed"),  # big-endian CDR is not ours
+        (odom, b'{"sender": "robot-sim", "items": []}', "malformed"),  # a JSON batch: the retired wire
         (odom, bytes(wrong_version), "unsupported_version"),
         (odom, columnar.encode(ODOMETRY_COLUMNS, "robot sim", ids, np.arange(3), (zeros,) * 6), "bad_sender"),
         (odom, columnar.encode(ODOMETRY_COLUMNS, "robot-sim", b"r0,r 1,r2", np.arange(3), (zeros,) * 6),
@@ -193,8 +227,8 @@ def test_malformed_columnar_batches_are_counted_kept_apart_and_never_crash(tmp_p
     bad = _bad_columnar(fleet)
     at = 1_700_000_000_000_000_000
     items: list[Item] = [(at + i, key, payload) for i, (key, payload, _) in enumerate(bad)]
-    good = [wire_items("bad", kind, step_messages(fleet, 1, stamp=0.02)[kind], at + 100 + j, batched=True,
-                       columns=True)[0] for j, kind in enumerate(KINDS)]  # fmt: skip
+    good = [wire_items("bad", kind, step_messages(fleet, 1, stamp=0.02)[kind], at + 100 + j, batched=True)[0]
+            for j, kind in enumerate(KINDS)]  # fmt: skip
     stream = io.BytesIO()
     recording = FleetRecording(stream, fleet, clock="lockstep", derived_rate=0.0)
     recording.write([*items[:5], *good[:1], *items[5:], *good[1:]])
@@ -214,14 +248,17 @@ def test_malformed_columnar_batches_are_counted_kept_apart_and_never_crash(tmp_p
         assert [m.message.data for m in log.messages(list(raw))] == [p for _, _, p in good]
 
 
-def test_the_log_tools_read_a_columnar_recording_as_a_json_one(tmp_path: Path) -> None:
-    """read_streams (what report and check read) and process replay give the same on both batch wires."""
+def test_the_log_tools_read_a_columnar_recording_as_one_made_with_json_batches(tmp_path: Path) -> None:
+    """read_streams (what report and check read) and process replay give the same on a recording of columnar
+    batches and on the same recording made with JSON batches, the kinds' metadata spelled as older versions did."""
     fleet = generated_fleet(robots=3, path="mixed", name="tools")
     wire = {"r0": True, "r1": True, "r2": False}
     results = []
-    for columns in (False, True):
-        path = tmp_path / f"tools-{columns}.mcap"
-        path.write_bytes(_record(fleet, "lockstep", traffic(fleet, "lockstep", wire, steps=20, columns=columns)))
+    recorded = _record(fleet, "lockstep", traffic(fleet, "lockstep", wire, steps=20))
+    old = as_json_batch_recording(recorded, kind_spelling={"odom": "odometry", "cmd": "command"})
+    for name, data in (("json", old), ("columnar", recorded)):
+        path = tmp_path / f"tools-{name}.mcap"
+        path.write_bytes(data)
         with McapLog(path) as log:
             assert log.robots() == ["r0", "r1", "r2"]
             streams = read_streams(log)
@@ -239,7 +276,8 @@ def test_report_columns_rebuild_the_runs_the_message_streams_rebuild(tmp_path: P
     fleet = generated_fleet(robots=3, path="mixed", name="cols")
     path = tmp_path / "run.mcap"
     wire = {"r0": True, "r1": True, "r2": False}
-    path.write_bytes(_record(fleet, clock, traffic(fleet, clock, wire, steps=25, columns=columns)))
+    recorded = _record(fleet, clock, traffic(fleet, clock, wire, steps=25))
+    path.write_bytes(recorded if columns else as_json_batch_recording(recorded))
     with McapLog(path) as log:
         streams, by_columns = read_streams(log), read_columns(log)
     assert sorted(by_columns) == sorted(streams) == ["r0", "r1", "r2"]
@@ -254,7 +292,7 @@ def test_report_columns_rebuild_the_runs_the_message_streams_rebuild(tmp_path: P
 
 
 @pytest.mark.parametrize("clock", ["lockstep", "real-time"])
-@pytest.mark.parametrize("batched", [False, True])
+@pytest.mark.parametrize("batched", [False])  # a columnar batch's seq is an int64: only a robot's own key holds more
 def test_a_seq_beyond_64_bits_is_recorded_and_nothing_is_derived_from_it(clock: str, batched: bool) -> None:
     """The protocol sets no upper bound on ``seq``; the pairing's columns are int64: such a step is recorded."""
     fleet = generated_fleet(robots=2, path="line", name="big")
