@@ -16,11 +16,12 @@ from contextlib import contextmanager
 from typing import Any
 
 import msgspec
+import numpy as np
 import pytest
 import zenoh
 
-from zentrack.schemas.columnar import COLUMNAR_KINDS
-from zentrack.schemas.topics import BatchTopic
+from zentrack.schemas.columnar import COLUMNAR_KINDS, join_ids
+from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE, BatchTopic
 from zentrack.services.runtime import columnar
 from zentrack.services.runtime.fleet_step import FleetStep
 from zentrack.services.runtime.transport import ZenohMode, ZenohOptions, zenoh_config
@@ -84,3 +85,19 @@ def decode_batch(topic: BatchTopic, payload: bytes) -> FleetStep:
         return columnar.decode(COLUMNAR_KINDS[topic.kind], payload)
     except columnar.ColumnarError as error:
         raise msgspec.DecodeError(str(error)) from None
+
+
+TOPIC_KIND_OF = {topic.schema: topic.kind for topic in (ODOMETRY, REFERENCE, COMMAND)}
+
+
+def batch_payload(messages: Sequence[Any], sender: str = "robot-sim") -> bytes:
+    """Per-robot messages of one kind as one columnar batch from ``sender``, as zentrack's services send it."""
+    kind = COLUMNAR_KINDS[TOPIC_KIND_OF[type(messages[0])]]
+    values = tuple(np.array([getattr(m, f) for m in messages], dtype=float) for f in kind.fields)
+    ids = join_ids([m.robot_id for m in messages])
+    return columnar.encode(kind, sender, ids, np.array([m.seq for m in messages]), values)
+
+
+def batch_step(messages: Sequence[Any], sender: str = "robot-sim") -> FleetStep:
+    """Per-robot messages of one kind as the step a columnar batch of them decodes to (``via``: COLUMNS)."""
+    return columnar.decode(COLUMNAR_KINDS[TOPIC_KIND_OF[type(messages[0])]], batch_payload(messages, sender))

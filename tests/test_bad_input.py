@@ -46,7 +46,7 @@ from zentrack.services.robot_sim.node import RobotSim
 from zentrack.services.runtime import columnar
 from zentrack.services.runtime import counters as counters_module
 from zentrack.services.runtime.counters import Counters, classify_rejection
-from zentrack.services.runtime.inbox import BatchInbox, Inbox
+from zentrack.services.runtime.inbox import BatchInbox, Inbox, steps_of
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -118,14 +118,7 @@ def test_bad_payload_is_refused_with_its_reason(topic: Topic, case: str, build: 
     assert counters.snapshot()["rejected"] == {reason: 1}, case
 
 
-# -- batches: the same bad items inside a batch refuse the batch whole, with the item's reason ------
-
-# Every bad item a batch's JSON can hold: not the bytes that are no JSON value at all (the batch's
-# own JSON cases below cover those), and not "another robot's message" (no robot in a batch's key).
-BATCH_CASES = [
-    c for c in BAD_PAYLOADS
-    if (c[2] != "not_json" and c[0] != "another robot's message") or c[0] in {"NaN literal", "Infinity literal"}
-]  # fmt: skip
+# -- batches: a JSON batch (the retired wire) is refused whole; columnar ones are below -------------
 
 
 def batch_decode(topic: BatchTopic, payload: bytes, sender: str = "robot-sim") -> tuple[Any, Counters]:
@@ -134,54 +127,21 @@ def batch_decode(topic: BatchTopic, payload: bytes, sender: str = "robot-sim") -
     return inbox.decode(topic.key(FLEET, sender), payload), counters
 
 
-def in_batch(topic: BatchTopic, item: bytes) -> bytes:
-    """``item`` as the second of three items of a batch from robot-sim (a valid one on either side)."""
-    valid = dumps({**VALID[topic.kind], "robot_id": "r1"})
-    return b'{"sender": "robot-sim", "items": [' + valid + b", " + item + b", " + valid + b"]}"
-
-
-@pytest.mark.parametrize("topic", BATCH_TOPICS, ids=[t.kind for t in BATCH_TOPICS])
-@pytest.mark.parametrize(("case", "build", "reason"), BATCH_CASES, ids=[c for c, _, _ in BATCH_CASES])
-def test_a_bad_item_refuses_its_batch_with_the_item_reason(
-    topic: BatchTopic, case: str, build: Any, reason: str
-) -> None:
-    item = build(topic.item)
-    batch, counters = batch_decode(topic, in_batch(topic, item))
-    assert batch is None, case
-    assert counters.snapshot()["rejected"] == {reason: 1}, case
-
-
 @pytest.mark.parametrize("topic", BATCH_TOPICS, ids=[t.kind for t in BATCH_TOPICS])
 @pytest.mark.parametrize(
-    ("case", "payload", "sender", "reason"),
+    ("case", "payload"),
     [
-        ("not JSON", b"{sender: robot-sim", "robot-sim", "not_json"),
-        ("binary junk", bytes(range(256)), "robot-sim", "not_json"),
-        ("items not an array", b'{"sender": "robot-sim", "items": {}}', "robot-sim", "wrong_schema"),
-        ("no sender", b'{"items": []}', "robot-sim", "wrong_schema"),
-        ("sender with a slash", b'{"sender": "a/b", "items": []}', "robot-sim", "bad_sender"),
-        ("sender is not the key's", b'{"sender": "planner", "items": []}', "robot-sim", "key_mismatch"),
+        ("a valid JSON batch", b'{"sender": "robot-sim", "items": [' + dumps({**ODOM, "robot_id": "r1"}) + b"]}"),
+        ("an empty one", b'{"sender": "robot-sim", "items": []}'),
+        ("not JSON", b"{sender: robot-sim"),
+        ("binary junk", bytes(range(256))),
     ],
 )
-def test_a_bad_batch_is_refused_whole_with_its_reason(
-    topic: BatchTopic, case: str, payload: bytes, sender: str, reason: str
-) -> None:
-    batch, counters = batch_decode(topic, payload, sender)
+def test_a_json_batch_or_junk_is_refused_whole_as_malformed(topic: BatchTopic, case: str, payload: bytes) -> None:
+    """Zentrack's services send columnar batches only: JSON on a batch key is refused with a clear reason."""
+    batch, counters = batch_decode(topic, payload)
     assert batch is None, case
-    assert counters.snapshot()["rejected"] == {reason: 1}, case
-
-
-def test_batch_items_of_a_ghost_robot_are_counted_and_another_shards_skipped() -> None:
-    """A valid batch: items for robots served here are taken; r2 is the fleet's but another shard's
-    (skipped silently); 'ghost' is no robot of the fleet (counted as unknown_robot)."""
-    topic = BATCH_TOPICS[0]
-    items = [{**ODOM, "robot_id": rid} for rid in ("r0", "r2", "ghost", "r1")]
-    counters = Counters()
-    inbox = BatchInbox(topic, Inbox(topic.item, counters, accept=ROBOTS), fleet_robots=ROBOTS | {"r2"})
-    batch = inbox.decode(topic.key(FLEET, "robot-sim"), dumps({"sender": "robot-sim", "items": items}))
-    assert batch is not None
-    assert [m.robot_id for m in inbox.accepted(batch)] == ["r0", "r1"]
-    assert counters.snapshot()["rejected"] == {"unknown_robot": 1}
+    assert counters.snapshot()["rejected"] == {"malformed": 1}, case
 
 
 @pytest.mark.parametrize("topic", TOPICS, ids=[t.kind for t in TOPICS])
@@ -487,7 +447,7 @@ def test_controller_orders_references_by_stamp() -> None:
 
     def reference(seq: int, stamp: float) -> ReferencePosture | None:
         message = ReferencePosture(robot_id="r0", seq=seq, stamp=stamp, x=0.0, y=0.0, theta=0.0, v=1.0, omega=0.0)
-        controller.receive([(REFERENCE, message)], wall=now, now=time.monotonic())
+        controller.receive(steps_of([(REFERENCE, message)]), wall=now, now=time.monotonic())
         return controller.reference_of("r0")
 
     assert reference(500, now) is not None
@@ -511,19 +471,19 @@ def test_controller_refuses_stale_and_out_of_order_odometry_and_answers_a_duplic
         return ODOMETRY, Odometry(robot_id="r0", seq=seq, stamp=stamp, x=0.0, y=1.0, theta=0.0, v=1.0, omega=0.0)
 
     reference = ReferencePosture(robot_id="r0", seq=1, stamp=now, x=0.0, y=0.0, theta=0.0, v=1.0, omega=0.0)
-    assert len(controller.receive([(REFERENCE, reference), odometry(10, now)], **clocks)) == 0
+    assert len(controller.receive(steps_of([(REFERENCE, reference), odometry(10, now)]), **clocks)) == 0
     answers = controller.compute(now=100.0)
     assert [c.seq for c in answers.commands] == [10] and not answers.braking.any()
     answer = controller.last_command_of("r0")
     assert answer is not None and answers.commands[0].linear_accel == answer.linear_accel
-    resent = controller.receive([odometry(10, now)], **clocks)  # the same step again
+    resent = controller.receive(steps_of([odometry(10, now)]), **clocks)  # the same step again
     assert [(c.seq, c.linear_accel, c.angular_accel) for c in resent.commands] == [
         (10, answer.linear_accel, answer.angular_accel)
     ]
     assert len(controller.compute(now=100.0)) == 0  # answered already: not recomputed
     assert controller.last_command_of("r0") == answer and controller.pending_of("r0") is None
-    controller.receive([odometry(9, now - 0.02)], **clocks)
-    controller.receive([odometry(11, now - 2.0)], **clocks)
+    controller.receive(steps_of([odometry(9, now - 0.02)]), **clocks)
+    controller.receive(steps_of([odometry(11, now - 2.0)]), **clocks)
     assert controller.pending_of("r0") is None
     assert controller.counters.snapshot()["rejected"] == {"out_of_order": 1, "stale": 1}
 
@@ -536,11 +496,11 @@ def test_controller_brakes_on_a_stale_reference_and_forgets_a_robot_that_left() 
     controller = ControllerLogic(fleet, clock="real-time")
     wall = time.time()
     reference = ReferencePosture(robot_id="r0", seq=1, stamp=wall, x=0.0, y=0.0, theta=0.0, v=1.0, omega=0.0)
-    controller.receive([(REFERENCE, reference)], wall=wall, now=0.0)
+    controller.receive(steps_of([(REFERENCE, reference)]), wall=wall, now=0.0)
     timeout = fleet.services.reference_timeout
     for seq, age, braking in ((1, 0.0, False), (2, timeout + 0.01, True), (3, 0.0, False)):
         message = Odometry(robot_id="r0", seq=seq, stamp=wall + age, x=0.0, y=0.0, theta=0.0, v=0.8, omega=0.1)
-        controller.receive([(ODOMETRY, message)], wall=wall + age, now=age)
+        controller.receive(steps_of([(ODOMETRY, message)]), wall=wall + age, now=age)
         answers = controller.compute(now=age)
         assert [c.seq for c in answers.commands] == [seq] and answers.braking.tolist() == [braking]
         if braking:
@@ -551,7 +511,7 @@ def test_controller_brakes_on_a_stale_reference_and_forgets_a_robot_that_left() 
             assert (answers.commands[0].linear_accel, answers.commands[0].angular_accel) == (a[0], beta[0])
         if seq == 2:  # fresh again for the next step
             fresh = msgspec.structs.replace(reference, seq=2, stamp=wall + 2 * timeout)
-            controller.receive([(REFERENCE, fresh)], wall=wall + age, now=age)
+            controller.receive(steps_of([(REFERENCE, fresh)]), wall=wall + age, now=age)
             wall += 2 * timeout
     assert controller.expire(now=0.1) == []
     assert controller.expire(now=fleet.services.odometry_timeout + 0.1) == ["r0"]
@@ -610,8 +570,8 @@ def test_a_bad_columnar_batch_is_refused_whole_with_its_reason(
 
 
 def test_columnar_entries_of_a_ghost_robot_are_counted_every_time_and_another_shards_skipped() -> None:
-    """As for a JSON batch: r2 is the fleet's but another shard's (skipped), 'ghost' is no robot of the
-    fleet (unknown_robot) — counted on every batch, though the sorting of the ids is remembered."""
+    """r2 is the fleet's but another shard's (skipped), 'ghost' is no robot of the fleet (unknown_robot) —
+    counted on every batch, though the sorting of the ids is remembered."""
     topic = BATCH_TOPICS[0]
     counters = Counters()
     inbox = BatchInbox(topic, Inbox(topic.item, counters, accept=ROBOTS), fleet_robots=ROBOTS | {"r2"})

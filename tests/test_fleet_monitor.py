@@ -19,17 +19,10 @@ import tracemalloc
 
 import msgspec
 import pytest
-from support import approx_metrics, loopback_session
+from support import approx_metrics, batch_payload, decode_batch, loopback_session
 
-from zentrack.schemas.messages import (
-    AccelerationCommand,
-    CommandBatch,
-    Odometry,
-    OdometryBatch,
-    ReferenceBatch,
-    ReferencePosture,
-)
-from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY_BATCH, REFERENCE_BATCH
+from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+from zentrack.schemas.topics import BATCH_TOPIC_BY_KIND, COMMAND, COMMAND_BATCH, ODOMETRY_BATCH, REFERENCE_BATCH
 from zentrack.services.core.run_record import robot_run, run_metrics
 from zentrack.services.fleet.monitor import FleetMonitor
 from zentrack.services.runtime.scheduling import thread_policy
@@ -43,7 +36,7 @@ WARMUP = 300  # steps: every robot known, steps closed and references evicted, e
 
 
 def step_payloads(k: int, rng: random.Random) -> list[tuple[str, bytes]]:
-    """One step of a fleet on the batched wire: its references, odometry and commands, as keys and bytes."""
+    """One step of a fleet on the columnar wire: its references, odometry and commands, as keys and bytes."""
     stamp, t = EPOCH + k * DT, k * DT
     refs, odometry, commands = [], [], []
     for i in range(ROBOTS):
@@ -57,11 +50,10 @@ def step_payloads(k: int, rng: random.Random) -> list[tuple[str, bytes]]:
         commands.append(AccelerationCommand(
             robot_id=rid, seq=k, stamp=stamp, linear_accel=rng.uniform(-0.3, 0.3), angular_accel=rng.uniform(-1, 1)
         ))  # fmt: skip
-    encode = msgspec.json.encode
     return [
-        (REFERENCE_BATCH.key(FLEET, "planner"), encode(ReferenceBatch(sender="planner", items=refs))),
-        (ODOMETRY_BATCH.key(FLEET, "robot-sim"), encode(OdometryBatch(sender="robot-sim", items=odometry))),
-        (COMMAND_BATCH.key(FLEET, "controller"), encode(CommandBatch(sender="controller", items=commands))),
+        (REFERENCE_BATCH.key(FLEET, "planner"), batch_payload(refs, "planner")),
+        (ODOMETRY_BATCH.key(FLEET, "robot-sim"), batch_payload(odometry, "robot-sim")),
+        (COMMAND_BATCH.key(FLEET, "controller"), batch_payload(commands, "controller")),
     ]
 
 
@@ -119,6 +111,7 @@ def test_the_monitor_reports_the_figures_of_run_record(tmp_path: object) -> None
             command = AccelerationCommand(robot_id="r1", seq=k, stamp=EPOCH + k * DT, linear_accel=0.3, angular_accel=0)
             sent.append((COMMAND.key(FLEET, "r1"), msgspec.json.encode(command)))
     sent.append((ODOMETRY_BATCH.key(FLEET, "robot-sim"), b"{not json"))
+    sent.append((ODOMETRY_BATCH.key(FLEET, "robot-sim"), b'{"sender": "robot-sim", "items": []}'))  # retired
     with loopback_session() as session:
         monitor = FleetMonitor(session, FLEET, reference_timeout=TIMEOUT)
         try:
@@ -129,13 +122,16 @@ def test_the_monitor_reports_the_figures_of_run_record(tmp_path: object) -> None
             decoded: dict[str, list[object]] = {"odom": [], "reference": [], "cmd": []}
             for key, payload in sent:
                 kind = key.split("/")[-2] if "@batch" in key else key.split("/")[-1]
+                schema = {"odom": Odometry, "reference": ReferencePosture, "cmd": AccelerationCommand}[kind]
                 try:
-                    batch = msgspec.json.decode(payload)
+                    items = (
+                        decode_batch(BATCH_TOPIC_BY_KIND[kind], payload).messages()
+                        if "@batch" in key
+                        else [msgspec.json.decode(payload, type=schema)]
+                    )
                 except msgspec.DecodeError:
                     continue
-                items = batch["items"] if "@batch" in key else [batch]
-                schema = {"odom": Odometry, "reference": ReferencePosture, "cmd": AccelerationCommand}[kind]
-                decoded[kind].extend(msgspec.convert(item, schema) for item in items)
+                decoded[kind].extend(items)
             for rid in ("r0", "r1", f"r{ROBOTS - 1}"):
                 streams = {k: [m for m in v if getattr(m, "robot_id", None) == rid] for k, v in decoded.items()}
                 want = run_metrics(
@@ -147,7 +143,7 @@ def test_the_monitor_reports_the_figures_of_run_record(tmp_path: object) -> None
                 assert got["steps"] == want["steps"] == 400
                 assert got == approx_metrics(want, abs=1e-9, rel=0), rid
             assert monitor.message_counts() == {k: len(v) for k, v in decoded.items()}
-            assert sum(monitor.counters.rejected.values()) == 1
+            assert sum(monitor.counters.rejected.values()) == 2
             latest = monitor.latest_odometry()
             assert set(latest) == {f"r{i}" for i in range(ROBOTS)} and latest["r0"].seq == 399
             with pytest.raises(ValueError, match="keeps no rows"):

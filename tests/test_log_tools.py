@@ -58,6 +58,7 @@ from zentrack.services.logs.reader import McapLog
 from zentrack.services.logs.recover import recover
 from zentrack.services.logs.streams import read_streams, run_columns
 from zentrack.services.recorder.logic import FleetRecording
+from zentrack.services.runtime.inbox import steps_of
 from zentrack.services.runtime.transport import zenoh_config
 
 
@@ -315,8 +316,8 @@ def _gap_recording(path: Path, fleet: FleetConfig, *, steps: int, gap: range) ->
             for i, r in enumerate(fleet.robots)
         ]  # fmt: skip
         received = tick + 0.001
-        controller.receive([(REFERENCE, m) for m in references], wall=received, now=received)
-        controller.receive([(ODOMETRY, m) for m in odometry], wall=received, now=received)
+        controller.receive(steps_of([(REFERENCE, m) for m in references]), wall=received, now=received)
+        controller.receive(steps_of([(ODOMETRY, m) for m in odometry]), wall=received, now=received)
         commands = controller.compute(now=received).commands
         items += wire_items(fleet.name, "odom", odometry, at + 2_000_000, batched=False)
         items += wire_items(fleet.name, "reference", references, at + 3_000_000, batched=False)
@@ -360,7 +361,6 @@ def test_log_check_judges_a_run_with_its_recorded_reference_timeout(tmp_path: Pa
     assert cli["passed"] and cli["steps"] == 2 * 120 and all(r["braked"] >= 5 for r in cli["robots"].values())
 
 
-
 @pytest.mark.timeout(60)
 def test_a_raced_step_is_ambiguous_only_where_its_possible_orders_disagree(tmp_path: Path) -> None:
     """The recorder gets every reference 1 ms after its odometry (the controller had it before): each step is
@@ -377,6 +377,7 @@ def test_a_raced_step_is_ambiguous_only_where_its_possible_orders_disagree(tmp_p
         assert result.passed and result.steps == 2 * 120, result.robots
         assert all(r.raced >= 120 - len(gap) for r in result.robots.values()), result.robots  # all but the gap
         assert result.ambiguous == 2 * ambiguous and all(r.ambiguous == ambiguous for r in result.robots.values())
+
 
 # -- durability ----------------------------------------------------------------------
 

@@ -28,20 +28,21 @@ import msgspec
 import numpy as np
 import pytest
 from fleet_helpers import read_json, robot_table, run_cli, write_fleet
-from log_helpers import KINDS, SENDERS, Item, assert_valid_mcap, step_messages, traffic, wire_items
+from log_helpers import KINDS, SENDERS, Item, assert_valid_mcap, columnar_batch, step_messages, traffic, wire_items
 from mcap.reader import NonSeekingReader, make_reader
 from support import approx_metrics
 
+from zentrack.schemas.columnar import COLUMNAR_KINDS, ODOMETRY_COLUMNS
 from zentrack.schemas.fleet import FleetConfig, decode_fleet, generated_fleet, load_fleet
 from zentrack.schemas.json_schema import packaged_schema
-from zentrack.schemas.messages import BATCH_TYPES, AccelerationCommand, Odometry, ReferencePosture
+from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
 from zentrack.schemas.settings import ServiceSettings
-from zentrack.schemas.topics import BATCH_TOPIC_BY_KIND, TOPIC_BY_KIND, parse_batch_key, parse_key
+from zentrack.schemas.topics import TOPIC_BY_KIND, parse_batch_key, parse_key
 from zentrack.services.core.run_record import robot_run
 from zentrack.services.logs.layout import foxglove_schema
 from zentrack.services.logs.reader import McapLog
-from zentrack.services.recorder.batches import fleet_checked
 from zentrack.services.recorder.logic import FleetRecording
+from zentrack.services.runtime import columnar
 
 FLEET = "rec"
 DURATION = 4.0
@@ -64,7 +65,7 @@ def _fleet_file(path: Path, header: str = "") -> Path:
     )
 
 
-@pytest.fixture(scope="module", params=["batch", "robot"])
+@pytest.fixture(scope="module", params=["columns", "robot"])
 def recorded(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """``fleet launch --clock lockstep --record --wire W``: the file, the run summary, the fleet file, the wire.
 
@@ -101,8 +102,8 @@ def _robot_messages(messages: list[tuple[Any, Any, Any]]) -> dict[str, dict[str,
             streams[parsed[1]][parsed[2].kind].append(msgspec.json.decode(message.data, type=TYPES[parsed[2].kind]))
         batch = parse_batch_key(channel.topic)
         if batch is not None:
-            for item in msgspec.json.decode(message.data, type=batch[2].schema).items:
-                streams[item.robot_id][batch[2].kind].append(item)
+            for item in columnar.decode(COLUMNAR_KINDS[batch[2].kind], message.data).messages():
+                streams[item.robot_id][batch[2].kind].append(item)  # type: ignore[attr-defined]
     return streams
 
 
@@ -114,8 +115,12 @@ def test_every_channel_has_its_schema_and_the_published_counts(recorded: dict[st
     assert summary.statistics.message_count == len(messages)
     assert summary.statistics.chunk_count >= 1 and summary.chunk_indexes
     for channel in summary.channels.values():
-        assert channel.message_encoding == "json"
         schema = summary.schemas[channel.schema_id]
+        if parse_batch_key(channel.topic) is not None:  # a columnar batch, with its message definition
+            assert channel.message_encoding == "cdr" and schema.encoding == "ros2msg"
+            assert schema.data.decode() == COLUMNAR_KINDS[channel.metadata["kind"]].definition()
+            continue
+        assert channel.message_encoding == "json"
         assert schema.encoding == "jsonschema" and schema.data and schema.name
     # Typed channels: one per key, schema = the packaged JSON Schema, payloads valid against it.
     counts: Counter[str] = Counter()
@@ -126,13 +131,17 @@ def test_every_channel_has_its_schema_and_the_published_counts(recorded: dict[st
         if parsed is None and batch is None:
             continue
         topic = parsed[2] if parsed is not None else batch[2]  # type: ignore[index]
-        assert schema.name == topic.schema_name
-        assert schema.data.decode() == packaged_schema(topic)
         assert channel.metadata["source"] == "zenoh" and channel.metadata["kind"] == topic.kind
-        if schema.id not in validators:
-            validators[schema.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
-        validators[schema.id].validate(json.loads(message.data))
-        decoded = msgspec.json.decode(message.data, type=topic.schema)
+        if parsed is not None:
+            assert schema.name == topic.schema_name
+            assert schema.data.decode() == packaged_schema(topic)
+            if schema.id not in validators:
+                validators[schema.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
+            validators[schema.id].validate(json.loads(message.data))
+            decoded = msgspec.json.decode(message.data, type=topic.schema)
+        else:
+            assert schema.name == COLUMNAR_KINDS[topic.kind].name
+            step = columnar.decode(COLUMNAR_KINDS[topic.kind], message.data)
         if parsed is not None:
             fleet, robot_id, _ = parsed
             assert fleet == FLEET and channel.metadata["robot_id"] == robot_id
@@ -141,16 +150,16 @@ def test_every_channel_has_its_schema_and_the_published_counts(recorded: dict[st
             counts[topic.kind] += 1
         else:
             fleet, sender, _ = batch  # type: ignore[misc]
-            assert fleet == FLEET and channel.metadata["sender"] == sender == decoded.sender
-            assert decoded.items and {m.robot_id for m in decoded.items} <= set(ROBOTS)
-            first = decoded.items[0]
-            counts[topic.kind] += len(decoded.items)
+            assert fleet == FLEET and channel.metadata["sender"] == sender == step.sender
+            assert len(step) and set(step.robot_ids) <= set(ROBOTS)
+            first = step.first()
+            counts[topic.kind] += len(step)
         # publish_time and sequence: the message's (a batch's first item's) stamp and seq
         assert message.publish_time == round(first.stamp * 1e9)
         assert message.sequence == first.seq
         channels_by_wire["batch" if batch is not None else f"robot {topic.kind}"] += 1
     # The wire asked for is the one recorded; status always goes per robot.
-    if recorded["wire"] == "batch":
+    if recorded["wire"] == "columns":
         assert set(channels_by_wire) == {"batch", "robot status"}
         batch_topics = {c.topic for c in summary.channels.values() if parse_batch_key(c.topic) is not None}
         assert batch_topics == {f"zentrack/{FLEET}/@batch/odom/robot-sim", f"zentrack/{FLEET}/@batch/reference/planner",
@@ -307,7 +316,7 @@ def test_error_channels_equal_the_run_rebuilt_from_its_messages(recorded: dict[s
             np.testing.assert_array_equal(np.array([errors[robot_id][s][name] for s in seqs]), columns[name])
         position = np.array([errors[robot_id][s]["position_error"] for s in seqs])
         np.testing.assert_array_equal(position, np.hypot(columns["e_x"], columns["e_y"]))
-    if recorded["wire"] == "batch":
+    if recorded["wire"] == "columns":
         # One message per lockstep step on the fleet's channel, holding every robot of it, none per robot.
         assert not any(c.topic.endswith("/errors") and c.metadata.get("robot_id") for c in summary.channels.values())
         assert len(fleet_messages) == len(errors["line-a"])
@@ -351,8 +360,8 @@ def test_log_info_lists_robots_channels_and_counts(recorded: dict[str, Any]) -> 
         on_own_keys = sum(c["messages"] for t, c in by_topic.items() if t.startswith("zentrack/") and t.endswith(kind))
         in_batches = sum(c["items"] for t, c in by_topic.items() if t.startswith(f"zentrack/{FLEET}/@batch/{kind}/"))
         assert on_own_keys + in_batches == count, kind
-    if recorded["wire"] == "batch":
-        assert by_topic[f"zentrack/{FLEET}/@batch/odom/robot-sim"]["schema"] == "zentrack.OdometryBatch"
+    if recorded["wire"] == "columns":
+        assert by_topic[f"zentrack/{FLEET}/@batch/odom/robot-sim"]["schema"] == "zentrack_msgs/msg/OdometryColumns"
         assert by_topic[f"zentrack/{FLEET}/@batch/odom/robot-sim"]["messages"] >= STEPS
         assert by_topic[f"/derived/{FLEET}/tf"]["schema"] == "foxglove.FrameTransforms"
         assert by_topic[f"/derived/{FLEET}/errors"]["schema"] == "zentrack.TrackingErrorsBatch"
@@ -423,8 +432,12 @@ def _file_messages(data: bytes) -> list[tuple[Any, Any, Any]]:
     return list(make_reader(io.BytesIO(data)).iter_messages(log_time_order=False))
 
 
-def _batch(sender: str, items: list[dict[str, Any]]) -> bytes:
-    return json.dumps({"sender": sender, "items": items}).encode()
+def _batch(sender: str, items: list[Any], ids: bytes | None = None) -> bytes:
+    """A columnar odometry batch of ``items`` (``ids``: its robot_ids field as sent, if not theirs)."""
+    if ids is None:
+        return columnar_batch("odom", items, sender)
+    values = tuple(np.array([getattr(m, f) for m in items], dtype=float) for f in ODOMETRY_COLUMNS.fields)
+    return columnar.encode(ODOMETRY_COLUMNS, sender, ids, np.array([m.seq for m in items]), values)
 
 
 @pytest.mark.timeout(30)
@@ -435,21 +448,22 @@ def test_a_batch_is_recorded_whole_or_rejected_whole(tmp_path: Path) -> None:
              for j, kind in enumerate(KINDS)]  # fmt: skip
     later = [wire_items("unit", kind, step_messages(fleet, 1, stamp=0.02)[kind], at + 100 + j, batched=True)[0]
              for j, kind in enumerate(KINDS)]  # fmt: skip
-    odometry = [msgspec.to_builtins(m) for m in step_messages(fleet, 0, stamp=0.0)["odom"]]
+    odometry: list[Any] = step_messages(fleet, 0, stamp=0.0)["odom"]
+    replace = msgspec.structs.replace
     key = "zentrack/unit/@batch/odom/robot-sim"
     garbage: list[tuple[str, bytes, str]] = [
-        (key, _batch("robot-sim", [*odometry[:2], {**odometry[0], "robot_id": "ghost"}]), "unknown_robot"),
-        (key, b"not json", "not_json"),
-        (key, b'{"sender": "robot-sim"}', "wrong_schema"),
-        (key, _batch("robot-sim", [odometry[0], {**odometry[1], "x": 1e7}]), "out_of_range"),
-        (key, _batch("robot-sim", [odometry[0], {**odometry[1], "stamp": float("nan")}]), "not_json"),
-        (key, _batch("robot-sim", [{**odometry[0], "robot_id": "bad id"}]), "bad_robot_id"),
+        (key, _batch("robot-sim", [*odometry[:2], replace(odometry[0], robot_id="ghost")]), "unknown_robot"),
+        (key, b"not cdr", "malformed"),
+        (key, b'{"sender": "robot-sim", "items": []}', "malformed"),  # a JSON batch: the retired wire
+        (key, _batch("robot-sim", [odometry[0], replace(odometry[1], x=1e7)]), "out_of_range"),
+        (key, _batch("robot-sim", [odometry[0], replace(odometry[1], stamp=float("nan"))]), "non_finite"),
+        (key, _batch("robot-sim", odometry[:1], b"bad id"), "bad_robot_id"),
         (key, _batch("robot-sim-2", odometry), "key_mismatch"),  # the sender is the key's
-        ("zentrack/unit/@batch/odom/ghost-sim", b"[1, 2]", "wrong_schema"),  # a new key: no channel for it
+        ("zentrack/unit/@batch/odom/ghost-sim", b"[1, 2]", "malformed"),  # a new key: no channel for it
         ("zentrack/other/@batch/odom/robot-sim", _batch("robot-sim", odometry), "bad_key"),
         ("zentrack/unit/@batch/status/robot-sim", b"{}", "bad_key"),
     ]
-    empty = ("zentrack/unit/@batch/cmd/controller", _batch("controller", []))
+    empty = ("zentrack/unit/@batch/cmd/controller", columnar_batch("cmd", [], "controller"))
     items: list[Item] = [*valid]
     items += [(at + 10 + i, k, p) for i, (k, p, _) in enumerate(garbage)]
     items += [(at + 50, *empty), *later]
@@ -573,19 +587,6 @@ def test_derived_rate_keeps_every_raw_message_and_derives_each_window_once(clock
         assert every_meta["zentrack"].metadata["derived_rate"] == "0.0"
 
 
-def test_the_recorders_batch_structs_have_the_protocols_fields_and_bounds() -> None:
-    """The recorder decodes batches with Structs built from the protocol's, without the items' robot-id check (the
-    fleet's ids stand in for it): their JSON Schemas are the protocol's, descriptions aside."""
-
-    def bounds(schema: Any) -> Any:
-        if isinstance(schema, dict):
-            return {k: bounds(v) for k, v in schema.items() if k not in ("description", "title")}
-        return [bounds(v) for v in schema] if isinstance(schema, list) else schema
-
-    for batch in BATCH_TYPES:
-        assert bounds(msgspec.json.schema(fleet_checked(batch))) == bounds(msgspec.json.schema(batch)), batch
-
-
 def test_derived_rate_is_a_finite_rate() -> None:
     for bad in (-1.0, math.nan, math.inf):
         with pytest.raises(ValueError, match="derived_rate"):
@@ -602,7 +603,7 @@ def test_per_robot_keys_keep_their_channels_next_to_batches() -> None:
     topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
     for kind in KINDS:
         assert topics[f"zentrack/mix/r2/{kind}"] == TOPIC_BY_KIND[kind].schema_name
-        assert topics[f"zentrack/mix/@batch/{kind}/{SENDERS[kind]}"] == BATCH_TOPIC_BY_KIND[kind].schema_name
+        assert topics[f"zentrack/mix/@batch/{kind}/{SENDERS[kind]}"] == COLUMNAR_KINDS[kind].name
     assert topics["/derived/mix/r2/tf"] == topics["/derived/mix/r2/reference_tf"] == "foxglove.FrameTransform"
     assert topics["/derived/mix/r2/errors"] == "zentrack.TrackingErrors"
     assert topics["/derived/mix/tf"] == topics["/derived/mix/reference_tf"] == "foxglove.FrameTransforms"

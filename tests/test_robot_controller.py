@@ -39,6 +39,7 @@ from zentrack.services.core.robot_model import LimitArrays, RobotState, robot_st
 from zentrack.services.core.simulation import TRACE_COLUMNS, initial_state, simulate_trace
 from zentrack.services.robot_sim.logic import RobotSimLogic
 from zentrack.services.runtime.counters import Counters
+from zentrack.services.runtime.inbox import steps_of
 
 FLEET = """name = "t"
 [controller]
@@ -185,7 +186,7 @@ def test_controller_commands_each_robot_with_its_own_params() -> None:
     postures = {"plain": (0.0, 0.0), "tb3": (0.0, 30.0)}
     items = [(REFERENCE, reference(rid, 0, x + 3.0, y + 0.4)) for rid, (x, y) in postures.items()]
     items += [(ODOMETRY, odometry(rid, 0, x, y)) for rid, (x, y) in postures.items()]
-    logic.receive(items, wall=0.0, now=0.0)
+    logic.receive(steps_of(items), wall=0.0, now=0.0)
     commands = by_robot(logic.compute(now=0.0).commands)
     assert commands["plain"].linear_accel == pytest.approx(0.3)
     assert commands["tb3"].linear_accel == pytest.approx(0.8)
@@ -229,13 +230,15 @@ def test_grouped_controller_equals_one_controller_per_robot_over_steps_joins_and
             items += [(REFERENCE, reference(s.id, k, k * 0.02 + 1.0, s.y0)), (ODOMETRY, odometry(s.id, k, x, y, v))]
         if k == 5:
             fork = logic.fork()
-            forked = by_robot(fork.receive(items, wall=0.0, now=0.0).commands + fork.compute(now=0.0).commands)
-        logic.receive(items, wall=0.0, now=0.0)
+            forked = by_robot(
+                fork.receive(steps_of(items), wall=0.0, now=0.0).commands + fork.compute(now=0.0).commands
+            )
+        logic.receive(steps_of(items), wall=0.0, now=0.0)
         got = by_robot(logic.compute(now=0.0).commands)
         assert set(got) == {s.id for s in here}
         for s in here:
             one = alone[s.id]
-            one.receive([item for item in items if item[1].robot_id == s.id], wall=0.0, now=0.0)  # type: ignore[attr-defined]
+            one.receive(steps_of([item for item in items if item[1].robot_id == s.id]), wall=0.0, now=0.0)  # type: ignore[attr-defined]
             (want,) = one.compute(now=0.0).commands
             assert got[s.id] == want, (k, s.id)
             if k == 5:
@@ -264,7 +267,7 @@ def test_controller_brakes_each_robot_within_its_own_box() -> None:
     for rid in ("plain", "tb3"):
         items.append((REFERENCE, msgspec.structs.replace(reference(rid, 1, 0.0, 0.0), stamp=stale)))
         items.append((ODOMETRY, Odometry(robot_id=rid, seq=1, stamp=wall, x=0.0, y=0.0, theta=0.0, v=0.9, omega=-1.0)))
-    logic.receive(items, wall=wall, now=0.0)
+    logic.receive(steps_of(items), wall=wall, now=0.0)
     answers = logic.compute(now=0.0)
     assert answers.braking.tolist() == [True, True]
     commands = by_robot(answers.commands)

@@ -7,11 +7,12 @@ import logging
 
 import numpy as np
 import pytest
+from support import batch_step
 
 from zentrack.schemas.fleet import decode_fleet, generated_fleet
 from zentrack.schemas.messages import AccelerationCommand, Odometry
 from zentrack.schemas.settings import Clock
-from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH
+from zentrack.schemas.topics import ODOMETRY
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.reference_path import ReferencePaths, posture_at
 from zentrack.services.core.robot_model import robot_step
@@ -19,6 +20,7 @@ from zentrack.services.core.simulation import initial_state
 from zentrack.services.planner.logic import LEAD_PERIODS, PlannerLogic
 from zentrack.services.robot_sim.logic import RobotSimLogic
 from zentrack.services.runtime.counters import Counters
+from zentrack.services.runtime.inbox import steps_of
 
 EPOCH = 1.7e9
 
@@ -37,9 +39,9 @@ def command(robot_id: str, seq: int, a: float = 0.1, beta: float = 0.0) -> Accel
 def test_planner_step_is_every_robot_on_its_path_at_k_dt_stamped_from_the_epoch() -> None:
     fleet = generated_fleet(robots=3, path="mixed", name="t")
     planner = PlannerLogic(fleet, epoch=EPOCH)
-    references = planner.step(7, wire="batch")
+    references = planner.step(7, wire="columns")
     expected = posture_at(ReferencePaths.from_specs(list(fleet.robots)), np.full(3, 7 * 0.02))
-    assert references.wire == "batch" and references.rows.tolist() == [0, 1, 2]
+    assert references.wire == "columns" and references.rows.tolist() == [0, 1, 2]
     assert [m.robot_id for m in references.messages] == ["r0", "r1", "r2"]
     assert all(m.seq == 7 and m.stamp == EPOCH + 7 * 0.02 for m in references.messages)
     assert [m.x for m in references.messages] == expected.x.tolist()
@@ -48,12 +50,12 @@ def test_planner_step_is_every_robot_on_its_path_at_k_dt_stamped_from_the_epoch(
     assert planner.robot_states()["r1"] == {"state": "planned", "references_published": 1}
 
 
-def test_planner_puts_outside_robots_references_on_their_own_keys_on_the_batch_wire() -> None:
+def test_planner_puts_outside_robots_references_on_their_own_keys_on_the_columnar_wire() -> None:
     fleet = decode_fleet(
         '[[robots]]\nid = "sim"\n[[robots]]\nid = "visitor"\nexternal = true\n[[robots]]\nid = "tb3"\n[robots.ros2]\n'
     )
     planner = PlannerLogic(fleet, epoch=EPOCH)
-    batch = planner.step(3, wire="batch")
+    batch = planner.step(3, wire="columns")
     own = planner.on_own_keys(batch)
     assert own is not None and own.wire == "robot" and own.rows.tolist() == [1]
     assert own.messages == [batch.messages[1]]  # the same reference: seq, stamp and posture
@@ -76,14 +78,11 @@ def test_planner_lockstep_answers_each_robot_and_step_once_on_the_wire_it_came_b
     fleet = generated_fleet(robots=3, path="mixed", name="t")
     planner = PlannerLogic(fleet, epoch=EPOCH)
     burst = [
-        (ODOMETRY_BATCH, odometry("r2", 5)),
-        (ODOMETRY_BATCH, odometry("r0", 5)),
-        (ODOMETRY_BATCH, odometry("r2", 5)),  # a resent copy
-        (ODOMETRY, odometry("r1", 4)),
-        (ODOMETRY, odometry("r1", 4)),
+        batch_step([odometry("r2", 5), odometry("r0", 5), odometry("r2", 5)]),  # with a resent copy
+        *steps_of([(ODOMETRY, odometry("r1", 4)), (ODOMETRY, odometry("r1", 4))]),
     ]
     batch, robot = planner.answer(burst)
-    assert batch.wire == "batch" and batch.rows.tolist() == [2, 0]
+    assert batch.wire == "columns" and batch.rows.tolist() == [2, 0]
     assert [(m.robot_id, m.seq, m.stamp) for m in batch.messages] == [("r2", 5, 5 * 0.02), ("r0", 5, 5 * 0.02)]
     assert robot.wire == "robot" and robot.rows.tolist() == [1]
     expected = posture_at(ReferencePaths.from_specs(list(fleet.robots)), np.full(3, 4 * 0.02))

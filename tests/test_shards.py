@@ -18,10 +18,9 @@ from __future__ import annotations
 import threading
 from pathlib import Path
 
-import msgspec
 import pytest
 import zenoh
-from support import wait_for
+from support import batch_payload, batch_step, decode_batch, wait_for
 from test_epoch import two_sessions
 from test_service_args import parsed, read_back
 from typer.testing import CliRunner
@@ -38,6 +37,7 @@ from zentrack.services.fleet.service_args import ControllerArgs, PlannerArgs, Ro
 from zentrack.services.planner.logic import PlannerLogic
 from zentrack.services.planner.node import Planner
 from zentrack.services.runtime.epoch import ask_epoch, declare_epoch_queryable, follower_epoch
+from zentrack.services.runtime.inbox import steps_of
 
 EPOCH = 1.7e9
 
@@ -51,9 +51,9 @@ def odometry(robot_id: str, seq: int) -> Odometry:
 
 def test_a_shards_planner_sends_its_robots_rows_of_the_whole_fleets_references() -> None:
     fleet = generated_fleet(robots=5, path="mixed", name="t")
-    whole = PlannerLogic(fleet, epoch=EPOCH).step(9, wire="batch")
+    whole = PlannerLogic(fleet, epoch=EPOCH).step(9, wire="columns")
     shard = PlannerLogic(fleet, epoch=EPOCH, robots=["r3", "r1"])
-    mine = shard.step(9, wire="batch")
+    mine = shard.step(9, wire="columns")
     assert mine.rows.tolist() == [1, 3]  # the fleet's rows, in the fleet's order
     assert mine.messages == [whole.messages[1], whole.messages[3]]  # the same references, to the last digit
     assert shard.published.tolist() == [0, 1, 0, 1, 0]
@@ -62,16 +62,16 @@ def test_a_shards_planner_sends_its_robots_rows_of_the_whole_fleets_references()
 
 def test_a_shards_planner_answers_only_its_robots_odometry() -> None:
     planner = PlannerLogic(generated_fleet(robots=4, path="line", name="t"), epoch=EPOCH, robots=["r0", "r2"])
-    burst = [(ODOMETRY_BATCH, odometry(rid, 3)) for rid in ("r0", "r1", "r2", "r3")]
-    (batch,) = planner.answer([*burst, (ODOMETRY, odometry("r1", 3))])
-    assert batch.wire == "batch" and [m.robot_id for m in batch.messages] == ["r0", "r2"]
-    assert planner.answer([(ODOMETRY, odometry("r3", 4))]) == []  # another shard's, on its own key
+    burst = batch_step([odometry(rid, 3) for rid in ("r0", "r1", "r2", "r3")])
+    (batch,) = planner.answer([burst, *steps_of([(ODOMETRY, odometry("r1", 3))])])
+    assert batch.wire == "columns" and [m.robot_id for m in batch.messages] == ["r0", "r2"]
+    assert planner.answer(steps_of([(ODOMETRY, odometry("r3", 4))])) == []  # another shard's, on its own key
 
 
 def test_a_shards_planner_puts_only_its_own_outside_robots_on_their_keys() -> None:
     fleet = decode_fleet('[[robots]]\nid = "a"\nexternal = true\n[[robots]]\nid = "b"\nexternal = true\n')
     planner = PlannerLogic(fleet, epoch=EPOCH, robots=["b"])
-    own = planner.on_own_keys(planner.step(2, wire="batch"))
+    own = planner.on_own_keys(planner.step(2, wire="columns"))
     assert own is not None and [m.robot_id for m in own.messages] == ["b"]
 
 
@@ -82,17 +82,13 @@ def test_a_shards_planner_node_answers_a_batch_of_every_robot_with_its_own(sessi
     got: list[tuple[str, list[str]]] = []
     answers = session.declare_subscriber(
         REFERENCE_BATCH.all_senders(fleet.name),
-        lambda s: got.append(
-            (str(s.key_expr), [i["robot_id"] for i in msgspec.json.decode(s.payload.to_bytes())["items"]])
-        ),
+        lambda s: got.append((str(s.key_expr), list(decode_batch(REFERENCE_BATCH, s.payload.to_bytes()).robot_ids))),
     )
     runner = threading.Thread(target=planner.run)
     runner.start()
     try:
-        items = [odometry(rid, 0) for rid in ("r0", "r1", "r2", "r3")]
-        ghost = {**msgspec.to_builtins(odometry("r0", 0)), "robot_id": "ghost"}
-        payload = {"sender": "robot-sim", "items": [*msgspec.to_builtins(items), ghost]}
-        session.put(ODOMETRY_BATCH.key(fleet.name, "robot-sim"), msgspec.json.encode(payload))
+        items = [odometry(rid, 0) for rid in ("r0", "r1", "r2", "r3", "ghost")]
+        session.put(ODOMETRY_BATCH.key(fleet.name, "robot-sim"), batch_payload(items))
         wait_for(lambda: bool(got), timeout=10, what="the planner's answer")
         assert got == [(REFERENCE_BATCH.key(fleet.name, "planner-0"), ["r0", "r2"])]
         # Only the ghost is counted: r1 and r3 are the fleet's, another shard's, and skipped silently.
@@ -115,14 +111,13 @@ def test_a_shards_planner_hears_only_its_own_robot_sims_batches(session: zenoh.S
     got: list[tuple[str, list[int]]] = []
     answers = session.declare_subscriber(
         REFERENCE_BATCH.all_senders(fleet.name),
-        lambda s: got.append((str(s.key_expr), [i["seq"] for i in msgspec.json.decode(s.payload.to_bytes())["items"]])),
+        lambda s: got.append((str(s.key_expr), decode_batch(REFERENCE_BATCH, s.payload.to_bytes()).seq.tolist())),
     )
     runner = threading.Thread(target=planner.run)
     runner.start()
     try:
         for sender, seq in (("robot-sim-1", 0), ("robot-sim-0", 1)):  # in order: the first would be answered first
-            items = msgspec.to_builtins([odometry(rid, seq) for rid in ("r0", "r2")])
-            payload = msgspec.json.encode({"sender": sender, "items": items})
+            payload = batch_payload([odometry(rid, seq) for rid in ("r0", "r2")], sender)
             session.put(ODOMETRY_BATCH.key(fleet.name, sender), payload)
         wait_for(lambda: bool(got), timeout=10, what="the planner's answer")
         assert got == [(REFERENCE_BATCH.key(fleet.name, "planner-0"), [1, 1])]

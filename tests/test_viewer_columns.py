@@ -153,15 +153,16 @@ def _fed(wire: str, steps: int, count: int) -> list[list[tuple[str, bytes]]]:
     return frames
 
 
-def test_columns_and_json_batches_give_the_same_frames() -> None:
-    by_columns, by_json = _fed("columns", 60, 25), _fed("json", 60, 25)
+def test_columnar_batches_give_the_fleets_frames_and_json_ones_are_refused() -> None:
+    by_columns = _fed("columns", 60, 25)
     assert len(by_columns) == 12
     assert {topic for topic, _ in by_columns[0]} >= {
         "/derived/wires/tf",
         "/derived/wires/errors",
         "/derived/wires/paths",
     }
-    assert by_columns == by_json
+    assert by_columns == _fed("columns", 60, 25)  # the same numbers, the same frames
+    assert all(not [t for t, _ in frame if t.endswith("/tf")] for frame in _fed("json", 60, 25))  # nothing taken
 
 
 def test_a_robot_twice_in_one_batch_is_taken_in_order() -> None:

@@ -27,10 +27,11 @@ import numpy as np
 import pytest
 from log_helpers import step_messages, wire_items
 from mcap.reader import make_reader
+from support import batch_payload
 
 from zentrack.schemas.errors import ZentrackError
 from zentrack.schemas.fleet import FleetConfig, decode_fleet, default_fleet, generated_fleet
-from zentrack.schemas.messages import Odometry, OdometryBatch, ReferencePosture, RobotStatus
+from zentrack.schemas.messages import Odometry, ReferencePosture, RobotStatus
 from zentrack.schemas.settings import Wire
 from zentrack.services.logs.foxglove import LOG_INFO, LOG_WARNING, SceneUpdate, Time
 from zentrack.services.logs.layout import foxglove_schema
@@ -38,7 +39,6 @@ from zentrack.services.logs.scene import scene_update
 from zentrack.services.recorder.logic import FleetRecording
 from zentrack.services.runtime import columnar
 from zentrack.services.runtime.counters import Counters
-from zentrack.services.runtime.inbox import BatchInbox
 from zentrack.services.viewer.address import parse_address, urls
 from zentrack.services.viewer.intake import Intake
 from zentrack.services.viewer.layout import error_series, layout_text
@@ -410,8 +410,8 @@ def test_the_intake_keeps_the_newest_payload_of_each_key_and_decodes_it_at_the_f
     intake = Intake(logic, counters, [r.id for r in config.robots])
     encode = msgspec.json.encode
     for k in range(5):  # five steps between two frames: only the last is decoded
-        batch = OdometryBatch(sender="robot-sim", items=[odometry("r0", seq=k, x=k), odometry("r1", seq=k)])
-        intake.put("zentrack/view/@batch/odom/robot-sim", encode(batch), NOW + k)
+        batch = batch_payload([odometry("r0", seq=k, x=k), odometry("r1", seq=k)])
+        intake.put("zentrack/view/@batch/odom/robot-sim", batch, NOW + k)
     intake.put("zentrack/view/r1/odom", b"{not json", NOW)
     for seq, state in ((1, "braking"), (2, "tracking")):  # statuses: every one is kept, not the newest
         intake.put("zentrack/view/r1/status", encode(RobotStatus(robot_id="r1", seq=seq, stamp=1.0, state=state)), NOW)
@@ -436,29 +436,13 @@ def test_a_taken_port_is_an_error_that_says_so() -> None:
         first.close()
 
 
-class _ColumnarBatchInbox(BatchInbox):
-    """A ``BatchInbox`` that hands a columnar payload on as the ``columnar.Columns`` it decodes to (as the
-    services' inbox does on the columnar wire), a JSON one as before."""
-
-    def decode(self, key: str, payload: bytes) -> Any | None:
-        if not columnar.is_columnar(payload):
-            return super().decode(key, payload)
-        try:
-            return columnar.decode(columnar.COLUMNAR_KINDS[self.topic.kind], payload)
-        except columnar.ColumnarError as exc:
-            self.counters.reject(exc.reason, f"{key}: {exc}")
-            return None
-
-
-def test_the_intake_takes_a_batch_that_decodes_to_columns() -> None:
-    """A batch entry that is a ``Columns`` (``is_columns``): the fleet's robots are taken, a stranger counted."""
+def test_the_intake_takes_a_batch_as_its_step() -> None:
+    """A columnar batch: the fleet's robots are taken with numpy, a stranger counted; a JSON batch (the retired
+    wire) is refused."""
     config = fleet(2)
     logic = ViewerLogic(config)
     counters = Counters()
     intake = Intake(logic, counters, [r.id for r in config.robots])
-    intake._batch_inboxes = {  # the inbox the viewer is given on the columnar wire
-        t: _ColumnarBatchInbox(t, inbox.items, fleet_robots={"r0", "r1"}) for t, inbox in intake._batch_inboxes.items()
-    }
     ids = ("r0", "ghost", "r1")
     payload = columnar.encode(
         columnar.ODOMETRY_COLUMNS, "robot-sim", columnar.join_ids(ids), np.array([7, 7, 7]),
@@ -470,3 +454,5 @@ def test_the_intake_takes_a_batch_that_decodes_to_columns() -> None:
     assert r0 is not None and r1 is not None and (r0.x, r1.x, r1.seq) == (1.0, 3.0, 7)
     assert counters.snapshot()["rejected"] == {"unknown_robot": 1}
     assert counters.snapshot()["received"] == 3
+    intake.put("zentrack/view/@batch/odom/robot-sim", msgspec.json.encode({"sender": "robot-sim", "items": []}), NOW)
+    assert intake.drain() == 0 and counters.snapshot()["rejected"] == {"unknown_robot": 1, "malformed": 1}
