@@ -11,6 +11,7 @@ from rich.table import Table
 
 from zentrack.cli.errors import fail
 from zentrack.cli.tables import plural
+from zentrack.schemas.columnar import COLUMNAR_KINDS
 from zentrack.schemas.json_schema import SCHEMA_TOPICS, schema_file_name, schema_text, write_schemas
 from zentrack.schemas.topics import BATCH_TOPICS, TOPICS
 
@@ -22,7 +23,11 @@ def keys(fleet: Annotated[str, typer.Option(help="Fleet name to show the keys fo
     """List every per-robot and batch key, its message, publisher and subscribers."""
     rows = [
         *((t.key(fleet, "<robot>"), t.schema_name, t.publisher, t.subscribers, t.rate) for t in TOPICS),
-        *((b.key(fleet, "<sender>"), b.schema_name, b.publisher, b.subscribers, b.rate) for b in BATCH_TOPICS),
+        # A batch key carries a columnar batch (schemas/columnar.py); its JSON Struct is that of old recordings.
+        *(
+            (b.key(fleet, "<sender>"), COLUMNAR_KINDS[b.kind].name, b.publisher, b.subscribers, b.rate)
+            for b in BATCH_TOPICS
+        ),  # fmt: skip
     ]
     table = Table(title="zentrack keys")
     # A key or a message name is copied from here: each is kept whole on one line (folded, never cut, only if

@@ -45,6 +45,7 @@ from support import wait_for
 from zentrack.schemas.columnar import COLUMNAR_KINDS, join_ids
 from zentrack.schemas.topics import parse_key
 from zentrack.services.runtime import columnar
+from zentrack.services.runtime.fleet_step import FleetStep
 
 MARGIN = 0.2 + 3 * DT
 """Slack on a stopping time: the periods that detect and apply the brake, and the machine's pauses. On
@@ -298,14 +299,14 @@ def _columnar_step(kind: str, sender: str, ids: list[str], fields: dict[str, flo
     return columnar.encode(columns, sender, join_ids(ids), np.full(len(ids), int(fields["seq"])), values)
 
 
-def _broken_columns(columns: columnar.Columns, choice: int, rng: Any) -> tuple[bytes, str | None]:
+def _broken_columns(columns: FleetStep, choice: int, rng: Any) -> tuple[bytes, str | None]:
     """A columnar batch spoiled as ``choice`` says: a NaN in one robot's entry, cut short, of version 2,
     or left valid (of ghost robots: each counted unknown_robot)."""
     if choice == 6:
         values = [v.copy() for v in columns.values]
         values[rng.randrange(len(values))][rng.randrange(len(columns))] = float("nan")
         return columnar.encode(columns.kind, columns.sender, columns.ids_key, columns.seq, tuple(values)), "non_finite"
-    payload = columnar.encode_columns(columns)
+    payload = columnar.encode_step(columns)
     if choice == 7:
         return payload[: rng.randrange(4, len(payload))], "malformed"
     if choice == 8:
@@ -352,6 +353,8 @@ def _bad_batches(fleet: str, robot_ids: list[str], seed: int) -> list[tuple[str,
         else:  # valid, of robots that are not the fleet's: each item counted, nothing taken
             items = [{**good[kind], "robot_id": f"ghost-{j}"} for j in range(3)]
             payload, reason = json.dumps({"sender": sender, "items": items}).encode(), None
+        if choice < 6:
+            reason = "malformed"  # JSON on a batch key, however good or bad: the retired wire, refused whole
         made.append((f"zentrack/{fleet}/@batch/{kind}/{sender}", served[kind], payload, reason))
     return made
 
@@ -364,7 +367,8 @@ def test_garbage_batches_are_counted_and_harmless(fault_fleet: FaultFleet) -> No
     robots', a sender that is not the key's, items that are no array, a columnar batch cut short or of
     another version, and valid batches of ghost robots. No service
     crashes, no robot brakes or strays (errors < 5 cm), and each refused batch is counted once by
-    the service that hears its kind (a ghost batch once per item, as unknown_robot)."""
+    the service that hears its kind (every JSON one as malformed, the JSON batch wire being retired;
+    a columnar ghost batch once per item, as unknown_robot)."""
     f = fault_fleet
     services = f.start_fleet()
     f.wait_tracking(steps=25)

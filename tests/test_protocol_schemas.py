@@ -26,6 +26,7 @@ from typer.testing import CliRunner
 
 from zentrack.cli.main import app
 from zentrack.schemas import messages
+from zentrack.schemas.columnar import COLUMNAR_KINDS
 from zentrack.schemas.config import RobotSpec
 from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import generated_fleet
@@ -143,7 +144,7 @@ def test_protocol_keys_shows_every_key_and_message_whole(columns: str, fleet: st
     for topic in TOPICS:
         assert topic.key(fleet, "<robot>") in result.output and topic.schema_name in result.output
     for batch in BATCH_TOPICS:
-        assert batch.key(fleet, "<sender>") in result.output and batch.schema_name in result.output
+        assert batch.key(fleet, "<sender>") in result.output and COLUMNAR_KINDS[batch.kind].name in result.output
 
 
 # -- samples validate --------------------------------------------------------------
