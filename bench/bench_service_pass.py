@@ -92,9 +92,9 @@ def controller_pass(robots: int, passes: int, wire: str) -> dict[str, list[float
                 assert batch is not None
                 entries.append((inbox.topic, inbox.accepted(batch)))
         else:  # as the per-robot callbacks queue them, then gathered into steps as the loop drains them
-            for inbox, keys, payloads in ((reference_inbox, reference_keys, references),
-                                          (odometry_inbox, odometry_keys, odometry)):  # fmt: skip
-                entries += [(inbox.topic, inbox.decode(key, p)) for key, p in zip(keys, payloads, strict=True)]
+            for one, keys, payloads in ((reference_inbox, reference_keys, references),
+                                        (odometry_inbox, odometry_keys, odometry)):  # fmt: skip
+                entries += [(one.topic, one.decode(key, p)) for key, p in zip(keys, payloads, strict=True)]
         return steps_of(entries)
 
     ids_of = IdsOf(ids)

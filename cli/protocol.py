@@ -27,7 +27,7 @@ def keys(fleet: Annotated[str, typer.Option(help="Fleet name to show the keys fo
         *(
             (b.key(fleet, "<sender>"), COLUMNAR_KINDS[b.kind].name, b.publisher, b.subscribers, b.rate)
             for b in BATCH_TOPICS
-        ),  # fmt: skip
+        ),
     ]
     table = Table(title="zentrack keys")
     # A key or a message name is copied from here: each is kept whole on one line (folded, never cut, only if
@@ -38,7 +38,7 @@ def keys(fleet: Annotated[str, typer.Option(help="Fleet name to show the keys fo
         table.add_column(column, ratio=1)
     for row in rows:
         table.add_row(*row)
-    Console(width=max(Console().width, 140)).print(table)
+    Console(width=max(Console().width, 150)).print(table)
 
 
 @app.command()

@@ -37,8 +37,8 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
 @pytest.mark.timeout(90)
 @pytest.mark.parametrize(
     ("wire", "shards"),
-    [("columns", 1), ("batch", 1), ("robot", 1), ("columns", 2)],
-    ids=["columnar", "JSON batches", "per-robot", "columnar, --shards 2"],
+    [("columns", 1), ("robot", 1), ("columns", 2)],
+    ids=["columnar", "per-robot", "columnar, --shards 2"],
 )
 def test_lockstep_fleet_equals_offline_simulator(tmp_path: Path, wire: str, shards: int) -> None:
     """On every wire, and split into two shards (a planner, a controller and a robot-sim each), the same

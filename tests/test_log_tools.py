@@ -41,7 +41,7 @@ from fleet_helpers import (
 )
 from log_helpers import ENCODE, Item, assert_valid_mcap, step_messages, wire_items
 from mcap.reader import make_reader
-from support import approx_metrics, loopback_options, wait_for
+from support import approx_metrics, batch_payload, loopback_options, wait_for
 from typer.testing import CliRunner
 
 from zentrack.cli.main import app
@@ -251,7 +251,7 @@ def test_log_check_fails_on_a_run_recorded_with_other_controller_params(tmp_path
 
 @pytest.mark.system
 @pytest.mark.timeout(90)
-@pytest.mark.parametrize("wire", ["batch", "robot"])
+@pytest.mark.parametrize("wire", ["columns", "robot"])
 def test_real_time_run_checks_and_reports_like_the_launcher(tmp_path: Path, wire: str) -> None:
     """Real time: the controller's reference races its odometry; the check still pins the controller down."""
     fleet_file, _ = _fleet_toml(tmp_path / "fleet.toml", "live", robots=3)
@@ -262,7 +262,7 @@ def test_real_time_run_checks_and_reports_like_the_launcher(tmp_path: Path, wire
     )  # fmt: skip
     assert launch.returncode == 0, launch.stdout + launch.stderr
     with McapLog(recording) as log:
-        assert bool(log.batch_channels()) == (wire == "batch")
+        assert bool(log.batch_channels()) == (wire == "columns")
     check = run_cli("log", "check", str(recording), "--json", timeout=45)
     assert check.returncode == 0, check.stdout + check.stderr
     result = json.loads(check.stdout)
@@ -468,17 +468,18 @@ GARBAGE: list[tuple[str, bytes]] = [
 
 
 def _odometry_batch(sender: str, *robots: str, x: float = 0.0) -> bytes:
-    items = [{"robot_id": r, "seq": 1, "stamp": 1.0, "x": x, "y": 0, "theta": 0, "v": 0, "omega": 0} for r in robots]
-    return json.dumps({"sender": sender, "items": items}).encode()
+    """A columnar odometry batch (values unchecked: a bad one is the receiver's to refuse)."""
+    odometry = [Odometry(robot_id=r, seq=1, stamp=1.0, x=x, y=0.0, theta=0.0, v=0.0, omega=0.0) for r in robots]
+    return batch_payload(odometry, sender)
 
 
 BATCH_GARBAGE: list[tuple[str, bytes, str]] = [
-    ("@batch/odom/robot-sim", b"not json", "not_json"),
-    ("@batch/odom/robot-sim", b'{"sender":"robot-sim"}', "wrong_schema"),
+    ("@batch/odom/robot-sim", b"not cdr", "malformed"),
+    ("@batch/odom/robot-sim", b'{"sender":"robot-sim","items":[]}', "malformed"),  # a JSON batch: the retired wire
     ("@batch/odom/robot-sim", _odometry_batch("robot-sim", "r0", x=1e7), "out_of_range"),
     ("@batch/odom/robot-sim", _odometry_batch("robot-sim-2", "r0"), "key_mismatch"),
     ("@batch/odom/robot-sim", _odometry_batch("robot-sim", "r0", "ghost"), "unknown_robot"),
-    ("@batch/odom/other-sim", b"[]", "wrong_schema"),
+    ("@batch/odom/other-sim", b"[]", "malformed"),
     ("@batch/status/robot-sim", b"{}", "bad_key"),
 ]
 """Batches that fail: each is rejected whole, with the reason given."""
@@ -523,7 +524,8 @@ def test_garbage_on_the_fleet_keys_is_counted_kept_apart_and_the_file_stays_vali
             health = json.loads(replies[0].ok.payload.to_bytes())
         assert recorder.popen.poll() is None, recorder.report()
         assert sum(health["rejected"].values()) == 2 * (len(GARBAGE) + len(BATCH_GARBAGE))
-        for reason in ("not_json", "wrong_schema", "out_of_range", "key_mismatch", "unknown_robot", "bad_key"):
+        for reason in ("not_json", "wrong_schema", "malformed", "out_of_range", "key_mismatch", "unknown_robot",
+                       "bad_key"):  # fmt: skip
             assert health["rejected"].get(reason), (reason, health["rejected"])
         recorded = {kind: n for kind, n in health["recording"]["recorded"].items() if n}
         assert recorded == {"odom": valid + 3 * 2}  # a batch counts its items
@@ -545,7 +547,7 @@ def test_garbage_on_the_fleet_keys_is_counted_kept_apart_and_the_file_stays_vali
     batches = [(t, p) for t, p, _ in messages if parse_batch_key(t) is not None]
     assert batches == [("zentrack/dirty/@batch/odom/robot-sim", _odometry_batch("robot-sim", "r0", "r1", x=float(i)))
                        for i in range(3)]  # fmt: skip
-    assert schemas["zentrack/dirty/@batch/odom/robot-sim"].name == "zentrack.OdometryBatch"  # type: ignore[union-attr]
+    assert schemas["zentrack/dirty/@batch/odom/robot-sim"].name == "zentrack_msgs/msg/OdometryColumns"  # type: ignore[union-attr]
     rejected = [json.loads(p) for t, p, _ in messages if t == "zentrack/dirty/@rejected"]
     assert len(rejected) == 2 * (len(GARBAGE) + len(BATCH_GARBAGE))
     # In order within each wire (the recorder's two subscribers are called from threads of their own).

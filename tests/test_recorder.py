@@ -258,7 +258,7 @@ def test_foxglove_channels_validate_against_foxglove_published_schemas(recorded:
         for kind in ("odom", "reference"):
             assert transforms[(robot_id, kind)] == len(streams[robot_id][kind]) >= STEPS
     names = {summary.schemas[c.schema_id].name for c in summary.channels.values()}
-    batched = recorded["wire"] == "batch"
+    batched = recorded["wire"] == "columns"
     assert ("foxglove.FrameTransforms" in names) == batched and ("foxglove.FrameTransform" in names) != batched
     # The scene: each robot's reference path as a line from its start, and markers that follow its frames.
     assert scenes
@@ -342,7 +342,7 @@ def test_metadata_holds_the_fleet_file_and_the_software_version(recorded: dict[s
     finished = metadata["zentrack.recording"]
     assert json.loads(finished["rejected"]) == {}
     assert sum(json.loads(finished["recorded"]).values()) > 0
-    batched = recorded["wire"] == "batch"
+    batched = recorded["wire"] == "columns"
     assert finished["batched_robots"] == (",".join(ROBOTS) if batched else "")
     assert bool(json.loads(finished["batch_items"])) == batched
 

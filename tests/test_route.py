@@ -214,7 +214,7 @@ def test_the_planner_publishes_the_route_the_simulator_tracks() -> None:
     planner = PlannerLogic(fleet, epoch=1000.0)
     paths = RobotPaths(fleet.robots, [fleet.controller_for(r.id) for r in fleet.robots])
     for k in (0, 500, 1234, 2500):
-        references = planner.step(k, wire="batch")
+        references = planner.step(k, wire="columns")
         want = paths.at(np.full(2, k * DT))
         assert [m.x for m in references.messages] == want.x.tolist()
         assert [m.omega for m in references.messages] == want.omega.tolist()

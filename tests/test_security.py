@@ -25,8 +25,8 @@ What is proved, with the behaviour observed on zenoh 1.10:
   whether the intruder is connected to the robot's router or to the other
   one; the planner's own reference still reaches the controller.
 * the same on the batched wire (zentrack/f/@batch/<kind>/<sender>, the
-  default of zentrack's services), for each kind: a real ``CommandBatch``,
-  ``OdometryBatch`` or ``ReferenceBatch`` put by its owner identity
+  default of zentrack's services), for each kind: a real columnar batch
+  (``CommandColumns``, ``OdometryColumns``, ``ReferenceColumns``) put by its owner identity
   (controller, robot-sim, planner) crosses the router link to the identity
   that consumes it (robot-sim, controller) and to an observer subscribed to
   every batch key (zentrack/f/@batch/*/*, the recorder's subscription); the
@@ -53,7 +53,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import msgspec
 import numpy as np
 import pytest
 import zenoh
@@ -347,26 +346,20 @@ BATCH_CASES = {
 
 
 def batch_payload(topic: BatchTopic, sender: str, seq: int) -> bytes:
-    """A valid batch of ``topic`` (a ``CommandBatch``, ``OdometryBatch`` or ``ReferenceBatch``, as the services
-    put and accept it) from ``sender``: two robots at step ``seq``; JSON at an even step, columnar at an odd
-    one (the policy is by key, so both encodings must fare alike)."""
+    """A valid columnar batch of ``topic``, as the services put and accept it, from ``sender``: two robots at
+    step ``seq``."""
     if topic is COMMAND_BATCH:
         fields: dict[str, float] = {"linear_accel": 0.1, "angular_accel": -0.1}
     else:
         fields = {"x": 1.0, "y": 2.0, "theta": 0.5, "v": 0.3, "omega": 0.0}
     stamp = 1_800_000_000.0 + seq * 0.02
-    if seq % 2:
-        kind = COLUMNAR_KINDS[topic.kind]
-        values = tuple(np.full(2, stamp if name == "stamp" else fields[name]) for name in kind.fields)
-        return columnar.encode(kind, sender, b"r1,r2", np.full(2, seq), values)
-    items = [topic.item.schema(robot_id=robot, seq=seq, stamp=stamp, **fields) for robot in ("r1", "r2")]
-    return msgspec.json.encode(topic.schema(sender=sender, items=items))
+    kind = COLUMNAR_KINDS[topic.kind]
+    values = tuple(np.full(2, stamp if name == "stamp" else fields[name]) for name in kind.fields)
+    return columnar.encode(kind, sender, b"r1,r2", np.full(2, seq), values)
 
 
 def batch_sender(topic: BatchTopic, payload: bytes) -> str:
-    if is_columnar(payload):
-        return columnar.decode(COLUMNAR_KINDS[topic.kind], payload).sender
-    return str(msgspec.json.decode(payload, type=topic.schema).sender)  # type: ignore[attr-defined]
+    return columnar.decode(COLUMNAR_KINDS[topic.kind], payload).sender
 
 
 @pytest.mark.system
