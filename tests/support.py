@@ -93,7 +93,7 @@ TOPIC_KIND_OF = {topic.schema: topic.kind for topic in (ODOMETRY, REFERENCE, COM
 def batch_payload(messages: Sequence[Any], sender: str = "robot-sim") -> bytes:
     """Per-robot messages of one kind as one columnar batch from ``sender``, as zentrack's services send it."""
     kind = COLUMNAR_KINDS[TOPIC_KIND_OF[type(messages[0])]]
-    values = tuple(np.array([getattr(m, f) for m in messages], dtype=float) for f in kind.fields)
+    values = tuple([np.array([getattr(m, f) for m in messages], dtype=float) for f in kind.fields])
     ids = join_ids([m.robot_id for m in messages])
     return columnar.encode(kind, sender, ids, np.array([m.seq for m in messages]), values)
 

@@ -229,8 +229,8 @@ def test_foxglove_channels_validate_against_foxglove_published_schemas(recorded:
         if parsed is not None and parsed[2].kind in latest:
             latest[parsed[2].kind][parsed[1]] = msgspec.json.decode(message.data, type=TYPES[parsed[2].kind])
         elif batch is not None and batch[2].kind in latest:
-            for item in msgspec.json.decode(message.data, type=batch[2].schema).items:
-                latest[batch[2].kind][item.robot_id] = item
+            for item in columnar.decode(COLUMNAR_KINDS[batch[2].kind], message.data).messages():
+                latest[batch[2].kind][item.robot_id] = item  # type: ignore[attr-defined]
         elif schema.name in ("foxglove.FrameTransform", "foxglove.FrameTransforms"):
             # One transform per robot message: per robot (its own channel) or per batch (the fleet's).
             if schema.name == "foxglove.FrameTransform":

@@ -278,6 +278,8 @@ class FleetMonitor:
 
 
 def _tally_columns(step: FleetStep) -> MessageColumns:
-    """A step as the tally takes it: (messages, fields) values."""
+    """A step as the tally takes it: (messages, fields) values; a batch's robots as their tuple (the tally
+    remembers the slots of a sender's robot set), per-robot messages' as a list (a set never seen again)."""
     values = np.column_stack(step.values) if len(step) else np.zeros((0, len(step.values)))
-    return MessageColumns(TALLY_KINDS[step.kind.kind], step.robot_ids, step.seq, values)
+    robot_ids = step.robot_ids if step.sender else list(step.robot_ids)
+    return MessageColumns(TALLY_KINDS[step.kind.kind], robot_ids, step.seq, values)

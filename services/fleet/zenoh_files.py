@@ -12,6 +12,7 @@ import ipaddress
 from typing import Any
 
 from zentrack.schemas.deploy import DeployPlan, Host, Security
+from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE, STATUS
 
 TX_QUEUE = {
     "size": {
@@ -36,7 +37,9 @@ def _kind_keys(kind: str) -> list[str]:
     return [f"zentrack/*/*/{kind}", *([] if kind == "status" else [f"zentrack/*/@batch/{kind}/*"])]
 
 
-KINDS = {"references": "reference", "commands": "cmd", "odometry": "odom", "status": "status"}
+KINDS = {"references": REFERENCE.kind, "commands": COMMAND.kind, "odometry": ODOMETRY.kind, "status": STATUS.kind}
+"""The policy's name of each kind's rules (the rule ids deployed routers hold), and the topic's kind: its one
+spelling (schemas/topics.py)."""
 
 COORDINATION = [
     "declare_subscriber", "declare_queryable", "query", "reply",

@@ -95,7 +95,7 @@ def read_columns(log: McapLog, robots: Iterable[str] | None = None) -> dict[str,
             continue
         for topic, encoding, data, log_time in entries:
             step = recorded.step(kind, channels[topic][1], encoding, data)
-            if encoding == columnar.MESSAGE_ENCODING:  # a sender repeats its robots: their numbers are kept
+            if step.sender:  # a batch: its sender repeats its robots, so their numbers are kept
                 places = ids_numbers.get(step.ids_key)
                 if places is None:
                     places = ids_numbers[step.ids_key] = number(step.robot_ids)
