@@ -188,6 +188,8 @@ def steps_of(entries: list[tuple[Any, Any]]) -> list[FleetStep]:
     of one kind as one (``fleet_step.of_messages``). A queued entry's first element is its topic, or anything
     else a node queues beside its message (the robot-sim's receive time); the steps' entries are in the order
     of the queued messages, so ``entry_sizes`` spreads those over them."""
+    if all(type(message) is FleetStep for _, message in entries):  # batches only: the wire between services
+        return [message for _, message in entries]
     steps: list[FleetStep] = []
     for kind, run in groupby((message for _, message in entries), key=_kind_of):
         if kind:
