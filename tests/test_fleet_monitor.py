@@ -26,10 +26,9 @@ from zentrack.schemas.topics import (
     BATCH_TOPIC_BY_KIND,
     COMMAND,
     COMMAND_BATCH,
-    ODOMETRY,
     ODOMETRY_BATCH,
-    REFERENCE,
     REFERENCE_BATCH,
+    TOPIC_BY_KIND,
 )
 from zentrack.services.core.run_record import robot_run, run_metrics
 from zentrack.services.fleet.monitor import FleetMonitor
@@ -60,8 +59,9 @@ def step_payloads(k: int, rng: random.Random, wire: str = "columns") -> list[tup
             robot_id=rid, seq=k, stamp=stamp, linear_accel=rng.uniform(-0.3, 0.3), angular_accel=rng.uniform(-1, 1)
         ))  # fmt: skip
     if wire == "robot":
-        return [(topic.key(FLEET, m.robot_id), msgspec.json.encode(m)) for topic, messages in
-                ((REFERENCE, refs), (ODOMETRY, odometry), (COMMAND, commands)) for m in messages]  # fmt: skip
+        by_kind = {"reference": refs, "odom": odometry, "cmd": commands}
+        return [(TOPIC_BY_KIND[kind].key(FLEET, m.robot_id), msgspec.json.encode(m)) for kind, messages in
+                by_kind.items() for m in messages]  # fmt: skip
     return [
         (REFERENCE_BATCH.key(FLEET, "planner"), batch_payload(refs, "planner")),
         (ODOMETRY_BATCH.key(FLEET, "robot-sim"), batch_payload(odometry, "robot-sim")),
