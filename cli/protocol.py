@@ -11,6 +11,7 @@ from rich.table import Table
 
 from zentrack.cli.errors import fail
 from zentrack.cli.tables import plural
+from zentrack.schemas.columnar import COLUMNAR_KINDS
 from zentrack.schemas.json_schema import schema_texts, write_schemas
 from zentrack.schemas.topics import BATCH_TOPICS, TOPICS
 
@@ -26,7 +27,11 @@ def keys(
     """List every per-robot and batch key, its message, publisher and subscribers."""
     rows = [
         *((t.key(fleet, "<robot>"), t.schema_name, t.publisher, t.subscribers, t.rate) for t in TOPICS),
-        *((b.key(fleet, "<sender>"), b.schema_name, b.publisher, b.subscribers, b.rate) for b in BATCH_TOPICS),
+        # A batch key carries a columnar batch (schemas/columnar.py); its JSON Struct is that of old recordings.
+        *(
+            (b.key(fleet, "<sender>"), COLUMNAR_KINDS[b.kind].name, b.publisher, b.subscribers, b.rate)
+            for b in BATCH_TOPICS
+        ),
     ]
     table = Table(title="zentrack keys")
     # A key or a message name is copied from here: each is kept whole on one line (folded, never cut, only if
@@ -37,7 +42,7 @@ def keys(
         table.add_column(column, ratio=1)
     for row in rows:
         table.add_row(*row)
-    Console(width=max(Console().width, 140)).print(table)
+    Console(width=max(Console().width, 150)).print(table)
 
 
 @app.command()
