@@ -26,7 +26,6 @@ from zentrack.schemas.config import LAW_NAMES, ControllerOverrides, ControllerPa
 from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import FleetConfig, decode_fleet
 from zentrack.schemas.messages import Odometry, ReferencePosture
-from zentrack.schemas.topics import ODOMETRY, REFERENCE
 from zentrack.services.controller.logic import ControllerLogic
 from zentrack.services.core.baselines.results import run_law
 from zentrack.services.core.laws.fleet_law import FleetLaw
@@ -36,6 +35,8 @@ from zentrack.services.core.paths import RobotPaths
 from zentrack.services.core.reference_path import ReferenceArrays
 from zentrack.services.core.robot_model import RobotState, robot_step
 from zentrack.services.core.simulation import initial_state, simulate_trace, step_count
+from zentrack.services.runtime.columnar import ODOMETRY_COLUMNS, REFERENCE_COLUMNS
+from zentrack.services.runtime.fleet_step import of_messages
 
 FLEET = 'name = "t"\n[controller]\nlaw = "kanayama"\n[[robots]]\nid = "a"\n[[robots]]\nid = "b"\ny0 = 30.0\n'
 SPECS = [
@@ -195,13 +196,14 @@ def lockstep(fleet: FleetConfig, duration: float) -> dict[str, np.ndarray]:
     for k in range(step_count(duration, params.dt)):
         stamp = k * params.dt
         reference = paths.at(stamp)
-        items: list[tuple[object, msgspec.Struct]] = []
+        references, odometry = [], []
         for i, robot in enumerate(fleet.robots):
             ref = {name: float(getattr(reference, name)[i]) for name in ReferenceArrays._fields}
             odom = {name: float(getattr(state, name)[i]) for name in RobotState._fields}
-            items.append((REFERENCE, ReferencePosture(robot_id=robot.id, seq=k, stamp=stamp, **ref)))
-            items.append((ODOMETRY, Odometry(robot_id=robot.id, seq=k, stamp=stamp, **odom)))
-        logic.receive(items, wall=0.0, now=stamp)
+            references.append(ReferencePosture(robot_id=robot.id, seq=k, stamp=stamp, **ref))
+            odometry.append(Odometry(robot_id=robot.id, seq=k, stamp=stamp, **odom))
+        steps = [of_messages(REFERENCE_COLUMNS, references), of_messages(ODOMETRY_COLUMNS, odometry)]
+        logic.receive(steps, wall=0.0, now=stamp)
         answered = {c.robot_id: c for c in logic.compute(now=stamp).commands}
         a = np.array([answered[r.id].linear_accel for r in fleet.robots])
         beta = np.array([answered[r.id].angular_accel for r in fleet.robots])
