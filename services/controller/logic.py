@@ -15,8 +15,10 @@ number of robots.
   run is deterministic and equals the offline simulator.
 
 Which reference goes with an odometry is ``core.pairing``'s rule (newest by
-stamp, one-sided freshness, lockstep same ``seq``), shared with the recorder
-and ``zentrack log check``.
+stamp, one-sided freshness, lockstep same ``seq``), kept by the one streaming
+pairer (``core.pairer.Pairer``, the table's ``references``) that the recorder,
+the run tally and the viewer pair with too; ``zentrack log check`` compares
+with ``core.run_record``, the rule's slow reference.
 
 Safety (real time): a robot is never commanded from data older than a stated
 bound. Odometry stamped more than ``odometry_timeout`` before the wall clock
@@ -68,7 +70,6 @@ from zentrack.services.controller.table import RobotTable
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.laws.fleet_law import FleetLaw
 from zentrack.services.core.laws.named import box_of, tracking_law
-from zentrack.services.core.pairing import replaces, same_step, usable
 from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
 from zentrack.services.core.robot_model import RobotState
 from zentrack.services.runtime.columnar import ODOMETRY_COLUMNS, REFERENCE_COLUMNS
@@ -222,13 +223,13 @@ class ControllerLogic:
 
     def reference_of(self, robot_id: str) -> ReferencePosture | None:
         """The robot's newest reference, as it holds it."""
-        t, i = self.table, self.row[robot_id]
-        if not t.has_reference[i]:
+        pairer, i = self.table.references, self.row[robot_id]
+        if not pairer.has[i]:
             return None
+        stamp, x, y, theta, v, omega = pairer.held_values[i].tolist()
         return ReferencePosture(
-            robot_id=robot_id, seq=int(t.r_seq[i]), stamp=float(t.r_stamp[i]), x=float(t.r_x[i]),
-            y=float(t.r_y[i]), theta=float(t.r_theta[i]), v=float(t.r_v[i]), omega=float(t.r_omega[i]),
-        )  # fmt: skip
+            robot_id=robot_id, seq=int(pairer.held_seq[i]), stamp=stamp, x=x, y=y, theta=theta, v=v, omega=omega
+        )
 
     def pending_of(self, robot_id: str) -> int | None:
         """seq of the robot's odometry waiting for an answer."""
@@ -264,29 +265,27 @@ class ControllerLogic:
             self.counters.reject(reason, f"{self.ids[row]}: {detail}{shown}")
 
     def receive_references(self, steps: Sequence[FleetStep | ReferencePosture], *, wall: float) -> None:
-        """Keep each robot's newest reference (real time: by stamp, ``pairing.replaces``; one stamped
-        more than ``reference_timeout`` ahead of ``wall`` is refused)."""
+        """Hand each robot's references to the pairer, which holds the newest (real time: by stamp,
+        ``pairing.replaces``, an older one refused; lockstep: the last received). One stamped more than
+        ``reference_timeout`` ahead of ``wall`` is refused before."""
         rows, refs = self.rows_of.of(as_steps(REFERENCE_COLUMNS, steps))
-        t = self.table
-        for group in generations(rows):
-            r = rows[group]
-            stamp, seq = refs.stamp[group], refs.seq[group]
-            take = np.ones(len(r), dtype=bool)
-            if self.clock != "lockstep":
-                # A planner restarted with another epoch counts seq from 0 again: stamps order references.
-                ahead = stamp - wall
+        pairer = self.table.references
+        lockstep = self.clock == "lockstep"
+        values = np.column_stack(refs.values)  # stamp, x, y, θ, v, ω: the kind's fields, the pairer's row
+        for group in generations(rows):  # a robot's second reference of a pass is held against its first
+            r, seq, v = rows[group], refs.seq[group], values[group]
+            if not lockstep:
+                ahead = v[:, 0] - wall
                 future = ahead > self.reference_timeout
-                older = ~future & ~replaces(stamp, t.r_stamp[r], t.has_reference[r])
                 if future.any():
                     self._reject("out_of_range", r[future], ahead[future], "reference stamped ahead by (s)")
-                if older.any():
-                    self._reject("out_of_order", r[older], stamp[older], "reference older than the newest, stamp")
-                take = ~future & ~older
-            r = r[take]
-            t.has_reference[r] = True
-            t.r_seq[r] = seq[take]
-            for name, column in zip(refs.kind.fields, refs.values, strict=True):
-                getattr(t, f"r_{name}")[r] = column[group][take]
+                    r, seq, v = r[~future], seq[~future], v[~future]
+            # A planner restarted with another epoch counts seq from 0 again: stamps order references.
+            newer = pairer.references(r, seq, v, distinct=True, by_stamp=not lockstep)
+            if not newer.all():
+                older = ~newer
+                self._reject("out_of_order", r[older], v[older, 0], "reference older than the newest, stamp")
+                r = r[newer]
             self._touched[r] = True
 
     def receive_odometry(self, steps: Sequence[FleetStep | Odometry], *, wall: float, now: float) -> Answers:
@@ -364,15 +363,16 @@ class ControllerLogic:
         rows = np.flatnonzero(pool)
         if len(rows) == 0:
             return NO_ANSWERS
-        has_reference = t.has_reference[rows]
-        if self.clock == "lockstep":
-            ready = has_reference & same_step(t.p_seq[rows], t.r_seq[rows])
+        lockstep = self.clock == "lockstep"
+        found, held = t.references.pair_held(
+            rows, t.p_seq[rows], t.p_stamp[rows], lockstep=lockstep, reference_timeout=self.reference_timeout
+        )
+        if lockstep:
             brake = np.zeros(len(rows), dtype=bool)
         else:
-            fresh = usable(t.p_stamp[rows], t.r_stamp[rows], self.reference_timeout)
-            ready = has_reference & fresh
-            brake = (has_reference & ~fresh) | (~has_reference & (now - t.joined_at[rows] > self.reference_timeout))
-        braking, ready = rows[brake], rows[ready]
+            has_reference = t.references.has[rows]
+            brake = (has_reference & ~found) | (~has_reference & (now - t.joined_at[rows] > self.reference_timeout))
+        braking, ready, held = rows[brake], rows[found], held[found]
         answers = self._brake(braking) if len(braking) else NO_ANSWERS
         if len(ready) == 0:
             return answers
@@ -380,9 +380,10 @@ class ControllerLogic:
         if len(again):
             self.events.tell(logging.INFO, ": reference fresh again, tracking", [self.ids[r] for r in again.tolist()])
         t.braking[ready] = False
-        reference = ReferenceArrays(t.r_x[ready], t.r_y[ready], t.r_theta[ready], t.r_v[ready], t.r_omega[ready])
-        if self.clock != "lockstep":
-            reference = advance_reference(reference, t.p_stamp[ready] - t.r_stamp[ready])
+        # x, y, θ, v, ω (column 0 is the stamp), each contiguous as the law's columns have always been.
+        reference = ReferenceArrays(*np.ascontiguousarray(held[:, 1:].T))
+        if not lockstep:
+            reference = advance_reference(reference, t.p_stamp[ready] - held[:, 0])
         state = RobotState(t.p_x[ready], t.p_y[ready], t.p_theta[ready], t.p_v[ready], t.p_omega[ready])
         if len(self.laws) == 1:
             output = self.laws[0].command(reference, state, rows=self._law_rows[ready])

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from zentrack.services.core.pairer import Pairer
+
 
 class RobotTable:
-    """Per robot (row = the served robots' fleet order): its state, pending odometry, newest reference
-    and last command."""
+    """Per robot (row = the served robots' fleet order): its state, pending odometry, held reference
+    (``references``, a ``Pairer`` with the same rows) and last command."""
 
     def __init__(self, n: int) -> None:
         def zeros() -> np.ndarray:
@@ -22,22 +24,21 @@ class RobotTable:
         self.pending = np.zeros(n, dtype=bool)
         self.p_seq = np.full(n, -1, dtype=np.int64)
         self.p_stamp, self.p_x, self.p_y, self.p_theta, self.p_v, self.p_omega = (zeros() for _ in range(6))
-        # The newest reference.
-        self.has_reference = np.zeros(n, dtype=bool)
-        self.r_seq = np.full(n, -1, dtype=np.int64)
-        self.r_stamp, self.r_x, self.r_y, self.r_theta, self.r_v, self.r_omega = (zeros() for _ in range(6))
+        # The reference each robot holds, and the pairing of its odometry with it: the one streaming pairer.
+        self.references = Pairer(n)
         # The last command sent, for answering a resent step alike.
         self.answered = np.zeros(n, dtype=bool)
         self.last_seq = np.full(n, -1, dtype=np.int64)
         self.last_stamp, self.last_a, self.last_beta = zeros(), zeros(), zeros()
 
     def copy(self) -> RobotTable:
-        """An independent copy (every column copied)."""
+        """An independent copy (every column, and the pairer, copied)."""
         other = RobotTable.__new__(RobotTable)
         other.__dict__.update({name: column.copy() for name, column in self.__dict__.items()})
         return other
 
     def forget(self, rows: np.ndarray) -> None:
-        """A robot that left: it starts afresh if it comes back."""
+        """A robot that left: it starts afresh if it comes back (its held reference stays: a newer one
+        replaces it, and a stale one is not tracked)."""
         self.active[rows] = self.pending[rows] = self.answered[rows] = self.braking[rows] = False
         self.last_seq[rows] = -1

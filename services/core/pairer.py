@@ -5,7 +5,8 @@ whole fleet in arrays indexed by a robot's row, fed columns of messages
 (robot rows, seq, stamp and values) in the order received:
 
 * ``references`` takes references. Each robot *holds* the newest by stamp
-  (``pairing.replaces``: equal stamps replace), what ``held`` answers; with
+  (``pairing.replaces``: equal stamps replace; in the controller's lockstep,
+  ``by_stamp`` False, the last received), what ``held`` answers; with
   ``window`` > 0 it also keeps its ``window`` latest received, plus the
   newest by stamp of those evicted and the earliest, so that odometry
   that comes late still finds the reference it had.
@@ -101,22 +102,31 @@ class Pairer:
         *,
         distinct: bool = False,
         evicting: Evicting | None = None,
+        by_stamp: bool = True,
     ) -> np.ndarray:
         """References of robots ``rows``, with their ``seq`` and (n, 6) ``values``, in the order received.
 
         Returns, per reference, whether it replaces the one its robot held before the call (``replaces``);
         False marks one older than that. ``distinct``: no robot is there twice (the caller knows; a batch
-        of the wire), which spares a sort. ``evicting`` is told before kept references are evicted."""
+        of the wire), which spares a sort. ``evicting`` is told before kept references are evicted.
+        ``by_stamp`` False: every reference replaces, the last received held (the controller in lockstep,
+        where a step's reference is the one of its ``seq`` whatever its stamp)."""
         rows = np.asarray(rows, dtype=np.intp)
-        newer = replaces(values[:, 0], self.held_values[rows, 0], self.has[rows])
+        if by_stamp:
+            newer = replaces(values[:, 0], self.held_values[rows, 0], self.has[rows])
+        else:
+            newer = np.ones(len(rows), dtype=bool)
         if newer.all() and distinct:
             self.held_values[rows] = values
             self.held_seq[rows] = seq
             self.has[rows] = True
         elif newer.any():
             r, s, v = rows[newer], seq[newer], values[newer]
-            # Per robot the newest, the later received on ties (distinct robots: each its own).
-            best = np.arange(len(r)) if distinct else _first_of_each(np.lexsort((-np.arange(len(r)), -v[:, 0], r)), r)
+            # Per robot the newest (by stamp, or the last received), the later received on ties (distinct
+            # robots: each its own).
+            later = -np.arange(len(r))
+            keys = (later, -v[:, 0], r) if by_stamp else (later, r)
+            best = np.arange(len(r)) if distinct else _first_of_each(np.lexsort(keys), r)
             self.held_values[r[best]] = v[best]
             self.held_seq[r[best]] = s[best]
             self.has[r[best]] = True
