@@ -364,7 +364,7 @@ class ControllerLogic:
         if len(rows) == 0:
             return NO_ANSWERS
         lockstep = self.clock == "lockstep"
-        found, held = t.references.pair_held(
+        found = t.references.held_found(
             rows, t.p_seq[rows], t.p_stamp[rows], lockstep=lockstep, reference_timeout=self.reference_timeout
         )
         if lockstep:
@@ -372,7 +372,7 @@ class ControllerLogic:
         else:
             has_reference = t.references.has[rows]
             brake = (has_reference & ~found) | (~has_reference & (now - t.joined_at[rows] > self.reference_timeout))
-        braking, ready, held = rows[brake], rows[found], held[found]
+        braking, ready = rows[brake], rows[found]
         answers = self._brake(braking) if len(braking) else NO_ANSWERS
         if len(ready) == 0:
             return answers
@@ -380,10 +380,10 @@ class ControllerLogic:
         if len(again):
             self.events.tell(logging.INFO, ": reference fresh again, tracking", [self.ids[r] for r in again.tolist()])
         t.braking[ready] = False
-        # x, y, θ, v, ω (column 0 is the stamp), each contiguous as the law's columns have always been.
-        reference = ReferenceArrays(*np.ascontiguousarray(held[:, 1:].T))
+        held_stamp, *posture = t.references.held_columns(ready)  # stamp, then x, y, θ, v, ω
+        reference = ReferenceArrays(*posture)
         if not lockstep:
-            reference = advance_reference(reference, t.p_stamp[ready] - held[:, 0])
+            reference = advance_reference(reference, t.p_stamp[ready] - held_stamp)
         state = RobotState(t.p_x[ready], t.p_y[ready], t.p_theta[ready], t.p_v[ready], t.p_omega[ready])
         if len(self.laws) == 1:
             output = self.laws[0].command(reference, state, rows=self._law_rows[ready])

@@ -199,12 +199,24 @@ class Pairer:
     ) -> Paired:
         """The controller's pairing, at the odometry's arrival: the held reference, of the same step in
         lockstep (``same_step``), fresh enough at the odometry's ``stamp`` in real time (``usable``)."""
-        has, reference, reference_seq = self.held(rows)
+        found = self.held_found(rows, seq, stamp, lockstep=lockstep, reference_timeout=reference_timeout)
+        return Paired(found, np.take(self.held_values, rows, axis=0))
+
+    def held_found(
+        self, rows: np.ndarray, seq: np.ndarray, stamp: FloatArray, *, lockstep: bool, reference_timeout: float
+    ) -> np.ndarray:
+        """``pair_held``'s ``found`` alone: whether each odometry goes with its robot's held reference."""
+        has = self.has[rows]
         if lockstep:
-            found = has & same_step(seq, reference_seq)
+            found = has & same_step(seq, self.held_seq[rows])
         else:
-            found = has & usable(stamp, reference[:, 0], reference_timeout)
-        return Paired(np.asarray(found, dtype=bool), reference)
+            found = has & usable(stamp, np.take(self.held_values[:, 0], rows), reference_timeout)
+        return np.asarray(found, dtype=bool)
+
+    def held_columns(self, rows: np.ndarray) -> FloatArray:
+        """The held references of robots ``rows`` as (6, len(rows)) columns, each contiguous: stamp, x, y,
+        θ, v, ω (what a law vectorised over robots takes, without a copy per column)."""
+        return np.take(self.held_values.T, rows, axis=1)
 
     def pair_held_one(self, row: int, seq: int, stamp: float, *, lockstep: bool, reference_timeout: float) -> bool:
         """``pair_held`` of one odometry: whether its robot's held reference goes with it."""
