@@ -364,13 +364,12 @@ class ControllerLogic:
         if len(rows) == 0:
             return NO_ANSWERS
         lockstep = self.clock == "lockstep"
-        found = t.references.held_found(
-            rows, t.p_seq[rows], t.p_stamp[rows], lockstep=lockstep, reference_timeout=self.reference_timeout
+        has_reference, found, held = t.references.pair_held_columns(
+            rows, (t.p_seq if lockstep else t.p_stamp)[rows], lockstep=lockstep, reference_timeout=self.reference_timeout
         )
         if lockstep:
             brake = np.zeros(len(rows), dtype=bool)
         else:
-            has_reference = t.references.has[rows]
             brake = (has_reference & ~found) | (~has_reference & (now - t.joined_at[rows] > self.reference_timeout))
         braking, ready = rows[brake], rows[found]
         answers = self._brake(braking) if len(braking) else NO_ANSWERS
@@ -380,7 +379,7 @@ class ControllerLogic:
         if len(again):
             self.events.tell(logging.INFO, ": reference fresh again, tracking", [self.ids[r] for r in again.tolist()])
         t.braking[ready] = False
-        held_stamp, *posture = t.references.held_columns(ready)  # stamp, then x, y, θ, v, ω
+        held_stamp, *posture = held  # stamp, then x, y, θ, v, ω
         reference = ReferenceArrays(*posture)
         if not lockstep:
             reference = advance_reference(reference, t.p_stamp[ready] - held_stamp)

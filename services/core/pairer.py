@@ -206,17 +206,27 @@ class Pairer:
         self, rows: np.ndarray, seq: np.ndarray, stamp: FloatArray, *, lockstep: bool, reference_timeout: float
     ) -> np.ndarray:
         """``pair_held``'s ``found`` alone: whether each odometry goes with its robot's held reference."""
+        return self._found(rows, seq if lockstep else stamp, lockstep, reference_timeout)[1]
+
+    def pair_held_columns(
+        self, rows: np.ndarray, at: np.ndarray, *, lockstep: bool, reference_timeout: float
+    ) -> tuple[np.ndarray, np.ndarray, FloatArray]:
+        """``pair_held`` for a law vectorised over robots, given ``at``, the odometry's seq (lockstep) or
+        stamp (real time): per odometry whether its robot holds a reference and whether that one goes with
+        it (``found``), and the found ones' references as (6, found) contiguous columns: stamp, x, y, θ, v, ω."""
+        has, found = self._found(rows, at, lockstep, reference_timeout)
+        # Rows gathered whole, then turned: quicker than a gather per column.
+        return has, found, np.take(self.held_values, rows[found], axis=0).T.copy()
+
+    def _found(
+        self, rows: np.ndarray, at: np.ndarray, lockstep: bool, reference_timeout: float
+    ) -> tuple[np.ndarray, np.ndarray]:
         has = self.has[rows]
         if lockstep:
-            found = has & same_step(seq, self.held_seq[rows])
+            found = has & same_step(at, self.held_seq[rows])
         else:
-            found = has & usable(stamp, np.take(self.held_values[:, 0], rows), reference_timeout)
-        return np.asarray(found, dtype=bool)
-
-    def held_columns(self, rows: np.ndarray) -> FloatArray:
-        """The held references of robots ``rows`` as (6, len(rows)) columns, each contiguous: stamp, x, y,
-        θ, v, ω (what a law vectorised over robots takes, without a copy per column)."""
-        return np.take(self.held_values.T, rows, axis=1)
+            found = has & usable(at, np.take(self.held_values[:, 0], rows), reference_timeout)
+        return has, np.asarray(found, dtype=bool)
 
     def pair_held_one(self, row: int, seq: int, stamp: float, *, lockstep: bool, reference_timeout: float) -> bool:
         """``pair_held`` of one odometry: whether its robot's held reference goes with it."""
