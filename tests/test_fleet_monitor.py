@@ -2,8 +2,9 @@
 
 The monitor's intake (``_received``, what its Zenoh callback calls, then
 ``ingest``) is fed a fleet's batches step by step, for one run and for a run
-ten times longer: the memory it keeps afterwards (its tally's arrays, and
-what tracemalloc sees allocated and not freed) is the same. Its figures are
+ten times longer, on either wire: the memory it keeps afterwards (its tally's
+arrays, and what tracemalloc sees allocated and not freed), its peak, and what
+it holds before a collection (garbage, CPython's free lists) are the same. Its figures are
 those of ``run_record`` on the same messages; its subscribers are undeclared
 and its session closed.
 """
@@ -80,44 +81,47 @@ def feed(monitor: FleetMonitor, steps: range, *, every: int = 3, wire: str = "co
     monitor.ingest()
 
 
-def retained_after(steps: int, wire: str) -> tuple[int, int, int]:
-    """(tally bytes, bytes still allocated, peak bytes) of a monitor fed ``steps`` steps on ``wire``."""
+def retained_after(steps: int, wire: str) -> tuple[int, int, int, int]:
+    """(tally bytes, bytes still allocated, peak bytes, bytes allocated before a collection) of a monitor fed
+    ``steps`` steps on ``wire``, as tracemalloc counts them (CPython's free lists included)."""
     with loopback_session() as session:
         monitor = FleetMonitor(session, FLEET, reference_timeout=TIMEOUT)
         try:
             feed(monitor, range(WARMUP), wire=wire)
+            # A full collection empties CPython's free lists too: both runs start from the same state. The
+            # collector is off while fed, so that what the intake leaves (garbage, free lists grown) is all
+            # seen, not freed at a point that depends on allocation counts.
             gc.collect()
+            gc.disable()
             tracemalloc.start()
             try:
                 baseline = tracemalloc.get_traced_memory()[0]
                 feed(monitor, range(WARMUP, WARMUP + steps), wire=wire)
+                held, peak = tracemalloc.get_traced_memory()
                 gc.collect()
-                current, peak = tracemalloc.get_traced_memory()
+                current = tracemalloc.get_traced_memory()[0]
             finally:
                 tracemalloc.stop()
+                gc.enable()
             assert monitor.message_counts()["odom"] == ROBOTS * (WARMUP + steps)
             assert monitor.robot_metrics("r0", time_origin=EPOCH) is not None
-            return monitor.tally.retained_bytes(), current - baseline, peak - baseline
+            return monitor.tally.retained_bytes(), current - baseline, peak - baseline, held - baseline
         finally:
             monitor.close()
 
 
 @pytest.mark.system  # takes seconds: the fast tier stays under a minute
-@pytest.mark.parametrize(
-    "wire",
-    [
-        "robot",
-        pytest.param("columns", marks=pytest.mark.xfail(
-            reason="the tally's columnar path: its peak grows with the run (d9b750d's monitor fed columnar batches "
-            "alike: 0.30 MB after 100 steps, 0.53 MB after 1000), though nothing is kept", strict=False)),
-    ],
-)  # fmt: skip
+@pytest.mark.parametrize("wire", ["robot", "columns"])
 def test_the_monitor_memory_does_not_grow_with_the_run(wire: str) -> None:
-    """100 steps and 1000 steps of 20 robots: the same arrays, the same memory kept, the same peak."""
+    """100 steps and 1000 steps of 20 robots: the same arrays, the same memory kept, the same peak.
+
+    The margins are a few kB: a tuple of six fed to CPython's free list per batch (``tuple`` of a generator,
+    as the columnar decoder once built its columns) grows it by 176 kB over 1000 steps."""
     short, long = retained_after(100, wire), retained_after(1000, wire)
     assert long[0] == short[0]  # the tally's arrays: sized by the fleet, not by the run
-    assert long[1] < short[1] + 128 * 1024, (short, long)  # what is left allocated
-    assert long[2] < 1.25 * short[2] + 128 * 1024, (short, long)  # the peak: one pass, not the run
+    assert long[1] < short[1] + 32 * 1024, (short, long)  # what is left allocated
+    assert long[2] < short[2] + 32 * 1024, (short, long)  # the peak: one pass, not the run
+    assert long[3] < short[3] + 32 * 1024, (short, long)  # before a collection: no garbage, no free list grown
     # What a run that kept every message would hold, for scale: 1000 steps x 20 robots x 3 messages.
     assert long[1] < 1000 * ROBOTS * 3 * 50
 

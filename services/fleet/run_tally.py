@@ -246,9 +246,9 @@ class RunTally:
             picked = {kind: passes_of[kind] == g for kind in merged}
             for kind in ("odometry", "command"):
                 if kind in merged:
-                    self._write_step_kind(kind, *(c[picked[kind]] for c in merged[kind]))
+                    self._write_step_kind(kind, *_pass_of(merged[kind], picked[kind]))
             if "reference" in merged:
-                self._write_references(*(c[picked["reference"]] for c in merged["reference"]))
+                self._write_references(*_pass_of(merged["reference"], picked["reference"]))
             due = np.flatnonzero(self._newest - self._closed >= LAG + SLACK)
             if due.size:
                 self._close(due, self._newest[due] - LAG)
@@ -455,6 +455,13 @@ def _errors(rows: Rows) -> tuple[FloatArray, FloatArray, np.ndarray]:
     position_error = np.hypot(rows.values[:, 7], rows.values[:, 8])
     heading_error = np.abs(rows.values[:, 9])
     return position_error, heading_error, outside_band(position_error, heading_error)
+
+
+def _pass_of(columns: tuple[np.ndarray, ...], picked: np.ndarray) -> list[np.ndarray]:
+    """The rows ``picked`` of each of ``columns``, as a list: a call's ``*`` of a generator builds its tuple
+    by growing and shrinking one, past CPython's free list of small tuples, whose tuples then went back to
+    that free list on every pass, so that it grew with the run (to 2,000 tuples of each size)."""
+    return [column[picked] for column in columns]
 
 
 def _last_of_each(keys: np.ndarray) -> np.ndarray:

@@ -175,7 +175,10 @@ def decode(kind: ColumnarKind, payload: bytes) -> FleetStep:
     seq = reader.array("seq", n, "<i8")
     if n and int(seq.min()) < 0:
         raise ColumnarError("out_of_range", "columnar batch: a negative seq")
-    values = tuple(reader.array(name, n, "<f8") for name in kind.fields)
+    # A list into tuple, not a generator: tuple(<generator>) makes a larger tuple and shrinks it, which
+    # bypasses CPython's free list of small tuples on the way in but feeds it on the way out, so that
+    # free list grew by a tuple a batch (to 2,000: 176 kB held by a receiver after as many batches).
+    values = tuple([reader.array(name, n, "<f8") for name in kind.fields])
     if reader.at != len(payload):
         raise ColumnarError("malformed", f"columnar batch: {len(payload) - reader.at} bytes after its last field")
     for name, bound, column in zip(kind.fields, kind.bounds, values, strict=True):

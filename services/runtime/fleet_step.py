@@ -132,7 +132,7 @@ def of_messages(kind: ColumnarKind, messages: Sequence[Any]) -> FleetStep:
     values = np.array([_fields(kind)(m) for m in messages], dtype=np.float64).reshape(n, width)
     seq = np.fromiter((m.seq for m in messages), dtype=np.int64, count=n)  # apart: seq can pass 2**53
     ids = tuple(m.robot_id for m in messages)
-    columns = tuple(values[:, j].copy() for j in range(width))
+    columns = tuple([values[:, j].copy() for j in range(width)])  # a list: as in columnar.decode
     return FleetStep(kind, "", ids, join_ids(ids), seq, columns, vias(ROBOT, n))
 
 
