@@ -23,6 +23,7 @@ import pytest
 from support import approx_metrics
 
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+from zentrack.schemas.settings import Clock
 from zentrack.services.core.run_record import robot_run, run_metrics
 from zentrack.services.fleet.run_tally import KINDS, LAG, Kind, MessageColumns, RunTally
 
@@ -61,13 +62,14 @@ def _command(rid: str, seq: int, stamp: float, rng: random.Random) -> Accelerati
     )
 
 
-def awkward_run(clock: str, seed: int) -> list[Arrival]:
-    """Every message of five robots, in a receive order that is not the send order."""
+def awkward_run(clock: str, seed: int, *, epoch: float = EPOCH) -> list[Arrival]:
+    """Every message of five robots, in a receive order that is not the send order (real-time stamps from
+    ``epoch``)."""
     rng = random.Random(seed)
     arrivals: list[Arrival] = []
 
     def stamp_of(seq: int) -> float:
-        return EPOCH + seq * DT if clock == "real-time" else seq * DT
+        return epoch + seq * DT if clock == "real-time" else seq * DT
 
     def jitter() -> float:
         return rng.expovariate(1 / 0.04) if rng.random() < 0.3 else rng.uniform(0.0, 0.01)  # up to ~20 steps late
@@ -129,12 +131,15 @@ def passes_of(arrivals: list[Arrival], rng: random.Random) -> list[list[MessageC
     return passes
 
 
-def batch_metrics(arrivals: list[Arrival], rid: str, origin: float | None) -> dict[str, Any] | None:
+def batch_metrics(
+    arrivals: list[Arrival], rid: str, origin: float | None, clock: Clock | None = None
+) -> dict[str, Any] | None:
     streams: dict[str, list[Any]] = {k: [a.message for a in arrivals if a.kind == k and a.message.robot_id == rid]
                                      for k in KINDS}  # fmt: skip
     columns = robot_run(
-        streams["odometry"], streams["reference"], streams["command"], time_origin=origin, reference_timeout=TIMEOUT
-    )
+        streams["odometry"], streams["reference"], streams["command"], time_origin=origin, clock=clock,
+        reference_timeout=TIMEOUT,
+    )  # fmt: skip
     metrics = run_metrics(columns)
     return None if metrics is None else dict(metrics)
 
@@ -184,6 +189,29 @@ def test_incremental_metrics_equal_the_batch_computation(clock: str, seed: int) 
         assert set(got) == set(want)
         for name, column in want.items():
             np.testing.assert_allclose(got[name], column, rtol=0, atol=1e-9, err_msg=f"{rid}.{name}")
+
+
+@pytest.mark.parametrize("told", ["real-time", "lockstep"])
+def test_the_clock_told_is_every_robots_clock_whatever_its_stamps(told: Clock) -> None:
+    """A real-time run stamped from 0 (an outside robot's own clock), and a lockstep one: told its clock, the
+    tally gives ``robot_run``'s figures with that clock (real time: references paired by stamp, the restarted
+    planner's seqs from 0 again included); left to guess from the stamps, real time from 0 is taken for
+    lockstep (paired by seq), and only that guess is wrong."""
+    arrivals = awkward_run(told, 1, epoch=0.0)
+    rng = random.Random(7)
+    told_tally, guessing = RunTally(reference_timeout=TIMEOUT, clock=told), RunTally(reference_timeout=TIMEOUT)
+    for chunks in passes_of(arrivals, rng):
+        told_tally.add(chunks)
+        guessing.add(chunks)
+    robots = sorted({a.message.robot_id for a in arrivals})
+    for time_origin in (0.0, None):
+        for rid in robots:
+            want = batch_metrics(arrivals, rid, time_origin, clock=told)
+            assert_same(told_tally.metrics(rid, time_origin=time_origin), want, f"{rid}, told {told}")
+    differs = [
+        rid for rid in robots if told_tally.metrics(rid, time_origin=0.0) != guessing.metrics(rid, time_origin=0.0)
+    ]
+    assert bool(differs) == (told == "real-time"), differs  # the guess is wrong for real time from 0 only
 
 
 def test_a_message_later_than_the_window_is_counted_not_kept() -> None:

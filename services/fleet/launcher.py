@@ -325,6 +325,7 @@ class FleetRun:
                 self.fleet.name,
                 reference_timeout=self.fleet.services.reference_timeout,
                 trace_rows=o.trace_rows,
+                clock=o.clock,  # the services' own: an outside robot stamping from 0 is still real time
             )
             # The tally stays in the normal class: a thread of the launcher in the idle class, preempted while
             # it holds the GIL, stalls every other thread of the process (start-up, supervision, the hub's

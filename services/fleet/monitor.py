@@ -32,6 +32,7 @@ import zenoh
 
 from zentrack.schemas.columnar import COLUMNAR_KINDS, ODOMETRY_COLUMNS, ColumnarError
 from zentrack.schemas.messages import Odometry
+from zentrack.schemas.settings import Clock
 from zentrack.schemas.topics import (
     BATCH,
     COMMAND,
@@ -67,7 +68,17 @@ TALLY_INTERVAL_S = 0.2
 class FleetMonitor:
     """Subscribes to ``zentrack/<fleet>/*/*``, ``zentrack/<fleet>/@batch/*/*`` and the fleet's liveliness tokens."""
 
-    def __init__(self, session: zenoh.Session, fleet: str, *, reference_timeout: float, trace_rows: int = 0) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        fleet: str,
+        *,
+        reference_timeout: float,
+        trace_rows: int = 0,
+        clock: Clock | None = None,
+    ) -> None:
+        """``clock``: the fleet's, as its services were started with it (None: each robot's guessed from
+        its first odometry's stamp, which takes a real-time robot stamping from 0 for lockstep)."""
         self.fleet = fleet
         self.reference_timeout = reference_timeout  # the run's, so its steps pair as its controller paired them
         self.counters = Counters()
@@ -75,7 +86,7 @@ class FleetMonitor:
         self._tally_lock = threading.Lock()  # the tally and the counts
         self._tally_stop = threading.Event()
         self._tally_thread: threading.Thread | None = None
-        self.tally = RunTally(reference_timeout=reference_timeout, trace_rows=trace_rows)
+        self.tally = RunTally(reference_timeout=reference_timeout, trace_rows=trace_rows, clock=clock)
         self._counts: dict[str, int] = dict.fromkeys(TALLY_KINDS, 0)  # messages received and valid, per kind
         self.first_odometry_at: float | None = None  # monotonic receive times, for throughput
         self.last_odometry_at: float | None = None

@@ -34,8 +34,11 @@ step already closed (``LAG`` or more steps behind its robot's newest; more
 than ``RING`` steps jumped at once) is dropped and counted in ``late``; an
 odometry stamped before a reference that has already been evicted from the
 ring (its stream delayed by more than ``REFERENCES`` reference periods).
-The clock of a robot (lockstep or real time, ``UNIX_TIME_FLOOR``) is taken
-from its first odometry, where ``robot_run`` takes its lowest answered seq.
+The clock of the fleet (lockstep or real time) is the one given (``clock``, as
+the launcher knows it and ``log report`` reads it from the recording); without
+one, each robot's is guessed from its first odometry's stamp (``UNIX_TIME_FLOOR``),
+where ``robot_run`` guesses from its lowest answered seq: a real-time robot that
+stamps from 0 (an outside robot with a clock of its own) is told only by ``clock``.
 
 With ``trace_rows`` > 0, each robot's closed rows are also kept for
 ``columns`` (``fleet launch --trace-dir``), decimated to at most
@@ -52,6 +55,7 @@ from typing import Any, Literal, NamedTuple, cast
 
 import numpy as np
 
+from zentrack.schemas.settings import Clock
 from zentrack.services.core.angles import FloatArray
 from zentrack.services.core.error_posture import error_posture
 from zentrack.services.core.metrics import TrackingMetrics, last_outside, outside_band, settle_times
@@ -155,8 +159,9 @@ class _Trace:
 class RunTally:
     """Each robot's tracking metrics, updated pass by pass (``add``); memory bounded by the number of robots."""
 
-    def __init__(self, *, reference_timeout: float, trace_rows: int = 0) -> None:
+    def __init__(self, *, reference_timeout: float, trace_rows: int = 0, clock: Clock | None = None) -> None:
         self.reference_timeout = reference_timeout
+        self.clock = clock  # None: each robot's guessed from its first odometry
         self.trace_rows = trace_rows
         self.late: dict[Kind, int] = dict.fromkeys(KINDS, 0)
         self.slots: dict[str, int] = {}
@@ -185,7 +190,8 @@ class RunTally:
         self.pairer.grow(r)
         self._newest = grown("_newest", (), _NO_SEQ, np.int64)  # newest odometry or command seq
         self._closed = grown("_closed", (), _NO_SEQ, np.int64)  # every step up to this seq is closed
-        self._lockstep = grown("_lockstep", (), -1, np.int8)  # -1 until the robot's first odometry
+        told = -1 if self.clock is None else int(self.clock == "lockstep")
+        self._lockstep = grown("_lockstep", (), told, np.int8)  # -1: guessed at the robot's first odometry
         self._latest = grown("_latest", (6,), 0.0)  # the odometry of the highest seq heard
         self._latest_seq = grown("_latest_seq", (), _NO_SEQ, np.int64)
         # The running sums of the closed steps.
