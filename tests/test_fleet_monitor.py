@@ -211,3 +211,39 @@ def test_the_tally_thread_folds_in_what_comes_in_the_normal_class_and_stops_with
         finally:
             monitor.close()
         assert not thread.is_alive()
+
+
+def test_the_clock_the_launcher_knows_pairs_an_outside_robot_stamping_from_0_by_stamp() -> None:
+    """A real-time fleet and an outside robot whose clock starts at 0, its planner's seqs 5 ahead of its own:
+    told ``clock="real-time"``, the monitor pairs it by stamp, as ``robot_run`` with that clock (``log report``
+    from the recording's metadata); left to guess, its stamps say lockstep and it pairs by seq."""
+    rng = random.Random(11)
+    sent: list[tuple[str, bytes]] = []
+    outside: dict[str, list[object]] = {"odom": [], "reference": [], "cmd": []}
+    for k in range(200):
+        sent.extend(step_payloads(k, rng))
+        t = k * DT
+        messages = {
+            "reference": ReferencePosture(robot_id="outside", seq=k + 5, stamp=t, x=t, y=0, theta=0, v=1, omega=0),
+            "odom": Odometry(robot_id="outside", seq=k, stamp=t, x=t - 0.01, y=0.02, theta=0.0, v=1.0, omega=0.0),
+            "cmd": AccelerationCommand(robot_id="outside", seq=k, stamp=t, linear_accel=0.1, angular_accel=0.0),
+        }
+        for kind, message in messages.items():
+            outside[kind].append(message)
+            sent.append((TOPIC_BY_KIND[kind].key(FLEET, "outside"), msgspec.json.encode(message)))
+    got: dict[str, object] = {}
+    with loopback_session() as session:
+        for clock in ("real-time", None):
+            monitor = FleetMonitor(session, FLEET, reference_timeout=TIMEOUT, clock=clock)
+            try:
+                for key, payload in sent:
+                    monitor._received(key, payload)
+                got[str(clock)] = monitor.robot_metrics("outside", time_origin=0.0)
+                assert monitor.robot_metrics("r0", time_origin=EPOCH) is not None
+            finally:
+                monitor.close()
+    for clock in ("real-time", None):
+        want = run_metrics(robot_run(outside["odom"], outside["reference"], outside["cmd"], time_origin=0.0,
+                                     clock=clock, reference_timeout=TIMEOUT))  # fmt: skip
+        assert want is not None and got[str(clock)] == approx_metrics(want, abs=1e-9, rel=0), clock
+    assert got["real-time"] != got["None"]  # the guess pairs it by seq: other errors
