@@ -34,8 +34,11 @@ step already closed (``LAG`` or more steps behind its robot's newest; more
 than ``RING`` steps jumped at once) is dropped and counted in ``late``; an
 odometry stamped before a reference that has already been evicted from the
 ring (its stream delayed by more than ``REFERENCES`` reference periods).
-The clock of a robot (lockstep or real time, ``UNIX_TIME_FLOOR``) is taken
-from its first odometry, where ``robot_run`` takes its lowest answered seq.
+The clock of the fleet (lockstep or real time) is the one given (``clock``, as
+the launcher knows it and ``log report`` reads it from the recording); without
+one, each robot's is guessed from its first odometry's stamp (``UNIX_TIME_FLOOR``),
+where ``robot_run`` guesses from its lowest answered seq: a real-time robot that
+stamps from 0 (an outside robot with a clock of its own) is told only by ``clock``.
 
 With ``trace_rows`` > 0, each robot's closed rows are also kept for
 ``columns`` (``fleet launch --trace-dir``), decimated to at most
@@ -52,6 +55,7 @@ from typing import Any, Literal, NamedTuple, cast
 
 import numpy as np
 
+from zentrack.schemas.settings import Clock
 from zentrack.services.core.angles import FloatArray
 from zentrack.services.core.error_posture import error_posture
 from zentrack.services.core.metrics import TrackingMetrics, last_outside, outside_band, settle_times
@@ -155,8 +159,9 @@ class _Trace:
 class RunTally:
     """Each robot's tracking metrics, updated pass by pass (``add``); memory bounded by the number of robots."""
 
-    def __init__(self, *, reference_timeout: float, trace_rows: int = 0) -> None:
+    def __init__(self, *, reference_timeout: float, trace_rows: int = 0, clock: Clock | None = None) -> None:
         self.reference_timeout = reference_timeout
+        self.clock = clock  # None: each robot's guessed from its first odometry
         self.trace_rows = trace_rows
         self.late: dict[Kind, int] = dict.fromkeys(KINDS, 0)
         self.slots: dict[str, int] = {}
@@ -185,7 +190,8 @@ class RunTally:
         self.pairer.grow(r)
         self._newest = grown("_newest", (), _NO_SEQ, np.int64)  # newest odometry or command seq
         self._closed = grown("_closed", (), _NO_SEQ, np.int64)  # every step up to this seq is closed
-        self._lockstep = grown("_lockstep", (), -1, np.int8)  # -1 until the robot's first odometry
+        told = -1 if self.clock is None else int(self.clock == "lockstep")
+        self._lockstep = grown("_lockstep", (), told, np.int8)  # -1: guessed at the robot's first odometry
         self._latest = grown("_latest", (6,), 0.0)  # the odometry of the highest seq heard
         self._latest_seq = grown("_latest_seq", (), _NO_SEQ, np.int64)
         # The running sums of the closed steps.
@@ -246,9 +252,9 @@ class RunTally:
             picked = {kind: passes_of[kind] == g for kind in merged}
             for kind in ("odometry", "command"):
                 if kind in merged:
-                    self._write_step_kind(kind, *(c[picked[kind]] for c in merged[kind]))
+                    self._write_step_kind(kind, *_pass_of(merged[kind], picked[kind]))
             if "reference" in merged:
-                self._write_references(*(c[picked["reference"]] for c in merged["reference"]))
+                self._write_references(*_pass_of(merged["reference"], picked["reference"]))
             due = np.flatnonzero(self._newest - self._closed >= LAG + SLACK)
             if due.size:
                 self._close(due, self._newest[due] - LAG)
@@ -455,6 +461,13 @@ def _errors(rows: Rows) -> tuple[FloatArray, FloatArray, np.ndarray]:
     position_error = np.hypot(rows.values[:, 7], rows.values[:, 8])
     heading_error = np.abs(rows.values[:, 9])
     return position_error, heading_error, outside_band(position_error, heading_error)
+
+
+def _pass_of(columns: tuple[np.ndarray, ...], picked: np.ndarray) -> list[np.ndarray]:
+    """The rows ``picked`` of each of ``columns``, as a list: a call's ``*`` of a generator builds its tuple
+    by growing and shrinking one, past CPython's free list of small tuples, whose tuples then went back to
+    that free list on every pass, so that it grew with the run (to 2,000 tuples of each size)."""
+    return [column[picked] for column in columns]
 
 
 def _last_of_each(keys: np.ndarray) -> np.ndarray:
