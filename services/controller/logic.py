@@ -364,8 +364,9 @@ class ControllerLogic:
         if len(rows) == 0:
             return NO_ANSWERS
         lockstep = self.clock == "lockstep"
+        at = (t.p_seq if lockstep else t.p_stamp)[rows]  # lockstep pairs by step, real time by stamp
         has_reference, found, held = t.references.pair_held_columns(
-            rows, (t.p_seq if lockstep else t.p_stamp)[rows], lockstep=lockstep, reference_timeout=self.reference_timeout
+            rows, at, lockstep=lockstep, reference_timeout=self.reference_timeout
         )
         if lockstep:
             brake = np.zeros(len(rows), dtype=bool)
