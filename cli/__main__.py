@@ -1,3 +1,3 @@
-from zentrack.cli.entry import main
+from .entry import main
 
 main()

@@ -20,12 +20,10 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from zentrack.cli.errors import clear_errors, fail
-from zentrack.cli.tables import NOT_SETTLED, plural
-from zentrack.schemas.config import ControllerParams
-from zentrack.schemas.fleet import load_fleet
-from zentrack.services.core.baselines.comparison import SetRun, compare, total_steps
-from zentrack.services.core.baselines.scenarios import (
+from ..schemas.config import ControllerParams
+from ..schemas.fleet import load_fleet
+from ..services.core.baselines.comparison import SetRun, compare, total_steps
+from ..services.core.baselines.scenarios import (
     EVALUATION_SEED,
     SET_NAMES,
     TRAINING_SEED,
@@ -34,10 +32,12 @@ from zentrack.services.core.baselines.scenarios import (
     fleet_set,
     training_set,
 )
-from zentrack.services.core.baselines.summary import ComparisonRow
-from zentrack.services.core.baselines.tuning import SEARCH_SPACES, tune
-from zentrack.services.core.laws.law import AccelBox
-from zentrack.services.core.simulation import step_count
+from ..services.core.baselines.summary import ComparisonRow
+from ..services.core.baselines.tuning import SEARCH_SPACES, tune
+from ..services.core.laws.law import AccelBox
+from ..services.core.simulation import step_count
+from .errors import clear_errors, fail
+from .tables import NOT_SETTLED, plural
 
 COLUMNS: tuple[tuple[str, str], ...] = (
     ("robots", "N"),
@@ -204,7 +204,7 @@ def compare_command(
 
 
 def _plot(runs: list[SetRun], params: ControllerParams, *, hold: float, plot_dir: Path) -> list[Path]:
-    from zentrack.cli.compare_figures import plot_paper_case, plot_settle_scatter  # matplotlib only when drawing
+    from .compare_figures import plot_paper_case, plot_settle_scatter  # matplotlib only when drawing
 
     written: list[Path] = []
     by_set: dict[str, list[SetRun]] = {}

@@ -12,9 +12,9 @@ matplotlib.use("Agg")  # no screen on robots or CI machines
 import matplotlib.pyplot as plt
 import numpy as np
 
-from zentrack.cli.tables import plural
-from zentrack.services.core.baselines.comparison import SetRun
-from zentrack.services.core.baselines.summary import converged, settle_or_end
+from ..services.core.baselines.comparison import SetRun
+from ..services.core.baselines.summary import converged, settle_or_end
+from .tables import plural
 
 COLOURS = {"xu-yang": "tab:blue", "kanayama": "tab:orange", "pure-pursuit": "tab:green", "backstepping": "tab:red"}
 

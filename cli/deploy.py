@@ -11,10 +11,10 @@ from typing import Annotated
 
 import typer
 
-from zentrack.cli.errors import clear_errors, fail
-from zentrack.schemas.deploy import DeployPlan, load_plan, plan_problems
-from zentrack.schemas.errors import ConfigError
-from zentrack.schemas.fleet import load_fleet
+from ..schemas.deploy import DeployPlan, load_plan, plan_problems
+from ..schemas.errors import ConfigError
+from ..schemas.fleet import load_fleet
+from .errors import clear_errors, fail
 
 app = typer.Typer(help="Deploy a fleet over several hosts from one plan file.", no_args_is_help=True)
 
@@ -54,7 +54,7 @@ def render(
     out: Annotated[Path, typer.Option("--out", "-o", metavar="DIR", help="Folder to write one folder per host into.")],
 ) -> None:
     """Write one self-contained folder per host: Zenoh configs, certificates, fleet file, systemd units, start.sh."""
-    from zentrack.services.deploy.render import render as render_plan  # zenoh and the launcher only here
+    from ..services.deploy.render import render as render_plan  # zenoh and the launcher only here
 
     plan = _checked(plan_file)
     with clear_errors():

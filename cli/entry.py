@@ -16,7 +16,7 @@ INTERRUPTED = 130
 
 def main() -> None:
     try:
-        from zentrack.cli.main import main as run
+        from .main import main as run
 
         run()
     except KeyboardInterrupt:

@@ -9,7 +9,7 @@ from contextlib import contextmanager
 import msgspec
 import typer
 
-from zentrack.schemas.errors import ZentrackError
+from ..schemas.errors import ZentrackError
 
 USAGE_ERROR = 2
 

@@ -17,8 +17,23 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from zentrack.cli.errors import clear_errors, fail
-from zentrack.cli.options import (
+from ..schemas.fleet import (
+    FleetConfig,
+    default_fleet,
+    generated_fleet,
+    load_fleet,
+    load_fleet_refusing_invalid_robots,
+)
+from ..schemas.health import HealthAnswer, Ros2AdapterHealth, decode_health, role_of
+from ..schemas.topics import health_all
+from ..services.core.metrics import TrackingMetrics
+from ..services.fleet.launcher import FleetRun, RunOptions, RunResult, free_tcp_port
+from ..services.recorder.logic import DEFAULT_DERIVED_RATE
+from ..services.runtime.service import settle_services
+from ..services.runtime.transport import ZenohOptions, open_session
+from ..services.viewer.address import parse_address, urls
+from .errors import clear_errors, fail
+from .options import (
     ClockChoice,
     CommandTimeoutOption,
     FlushIntervalOption,
@@ -33,24 +48,9 @@ from zentrack.cli.options import (
     in_panel,
     with_settings,
 )
-from zentrack.cli.simulate import write_columns_csv
-from zentrack.cli.tables import fleet_title, plural, print_fleet_metrics
-from zentrack.cli.zenoh_options import zenoh_connection
-from zentrack.schemas.fleet import (
-    FleetConfig,
-    default_fleet,
-    generated_fleet,
-    load_fleet,
-    load_fleet_refusing_invalid_robots,
-)
-from zentrack.schemas.health import HealthAnswer, Ros2AdapterHealth, decode_health, role_of
-from zentrack.schemas.topics import health_all
-from zentrack.services.core.metrics import TrackingMetrics
-from zentrack.services.fleet.launcher import FleetRun, RunOptions, RunResult, free_tcp_port
-from zentrack.services.recorder.logic import DEFAULT_DERIVED_RATE
-from zentrack.services.runtime.service import settle_services
-from zentrack.services.runtime.transport import ZenohOptions, open_session
-from zentrack.services.viewer.address import parse_address, urls
+from .simulate import write_columns_csv
+from .tables import fleet_title, plural, print_fleet_metrics
+from .zenoh_options import zenoh_connection
 
 TRACE_ROWS = 30_000
 """Rows per robot the launcher keeps for --trace-dir (10 min at 50 Hz); a longer run's trace is decimated."""

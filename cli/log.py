@@ -14,23 +14,23 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from zentrack.cli.errors import clear_errors, fail
-from zentrack.cli.options import TableChoice, TableOption
-from zentrack.cli.tables import NOT_SETTLED, fleet_title, metric_cell, plural, print_fleet_metrics
-from zentrack.cli.zenoh_options import zenoh_connection
-from zentrack.schemas.config import ControllerParams, RobotSpec
-from zentrack.schemas.errors import ConfigError
-from zentrack.schemas.fleet import FleetConfig, decode_fleet
-from zentrack.services.core.metrics import METRIC_KEYS, METRIC_LABELS, TrackingMetrics
-from zentrack.services.core.run_record import RunColumns, run_metrics
-from zentrack.services.logs.columns import read_columns, run_of, time_origin_of
-from zentrack.services.logs.layout import METADATA_RECORDING
-from zentrack.services.logs.process_replay import DEFAULT_TOLERANCE, process_replay
-from zentrack.services.logs.reader import McapLog
-from zentrack.services.logs.recover import recover
-from zentrack.services.logs.replay import replay, select_topics
-from zentrack.services.logs.streams import read_streams
-from zentrack.services.runtime.transport import ZenohOptions, open_session
+from ..schemas.config import ControllerParams, RobotSpec
+from ..schemas.errors import ConfigError
+from ..schemas.fleet import FleetConfig, decode_fleet
+from ..services.core.metrics import METRIC_KEYS, METRIC_LABELS, TrackingMetrics
+from ..services.core.run_record import RunColumns, run_metrics
+from ..services.logs.columns import read_columns, run_of, time_origin_of
+from ..services.logs.layout import METADATA_RECORDING
+from ..services.logs.process_replay import DEFAULT_TOLERANCE, process_replay
+from ..services.logs.reader import McapLog
+from ..services.logs.recover import recover
+from ..services.logs.replay import replay, select_topics
+from ..services.logs.streams import read_streams
+from ..services.runtime.transport import ZenohOptions, open_session
+from .errors import clear_errors, fail
+from .options import TableChoice, TableOption
+from .tables import NOT_SETTLED, fleet_title, metric_cell, plural, print_fleet_metrics
+from .zenoh_options import zenoh_connection
 
 app = typer.Typer(help="MCAP recordings: info, replay onto Zenoh, process replay, reports, recovery.",
                   no_args_is_help=True)  # fmt: skip
@@ -352,7 +352,7 @@ def report(
     The metrics are those of `zentrack simulate --json`, computed from the
     recorded messages exactly as `zentrack fleet launch --json-out` computes them.
     """
-    from zentrack.cli.figures import plot_fleet_paths, plot_tracking  # matplotlib only when drawing
+    from .figures import plot_fleet_paths, plot_tracking  # matplotlib only when drawing
 
     with clear_errors(), McapLog(file) as log:
         fleet = log.fleet()

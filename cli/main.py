@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import typer
 
-from zentrack.cli import deploy, fleet, log, protocol
-from zentrack.cli.compare import compare_command
-from zentrack.cli.help_format import readable_help
-from zentrack.cli.recorder import recorder
-from zentrack.cli.router import router
-from zentrack.cli.services import controller, planner, robot_sim, ros2_adapter
-from zentrack.cli.simulate import simulate
-from zentrack.cli.viewer import viewer
+from . import deploy, fleet, log, protocol
+from .compare import compare_command
+from .help_format import readable_help
+from .recorder import recorder
+from .router import router
+from .services import controller, planner, robot_sim, ros2_adapter
+from .simulate import simulate
+from .viewer import viewer
 
 app = typer.Typer(
     name="zentrack",

@@ -14,8 +14,8 @@ from typing import Annotated, Any, get_args
 import msgspec
 import typer
 
-from zentrack.schemas.fleet import FleetConfig, default_fleet, load_fleet
-from zentrack.schemas.settings import SETTING_FLAGS, ServiceSettings
+from ..schemas.fleet import FleetConfig, default_fleet, load_fleet
+from ..schemas.settings import SETTING_FLAGS, ServiceSettings
 
 
 def in_panel(option: Any, panel: str) -> Any:

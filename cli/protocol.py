@@ -9,11 +9,11 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from zentrack.cli.errors import fail
-from zentrack.cli.tables import plural
-from zentrack.schemas.columnar import COLUMNAR_KINDS
-from zentrack.schemas.json_schema import schema_texts, write_schemas
-from zentrack.schemas.topics import BATCH_TOPICS, TOPICS
+from ..schemas.columnar import COLUMNAR_KINDS
+from ..schemas.json_schema import schema_texts, write_schemas
+from ..schemas.topics import BATCH_TOPICS, TOPICS
+from .errors import fail
+from .tables import plural
 
 app = typer.Typer(help="The pub/sub protocol: keys, messages, JSON Schemas.", no_args_is_help=True)
 

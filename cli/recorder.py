@@ -7,8 +7,13 @@ from typing import Annotated
 
 import typer
 
-from zentrack.cli.errors import clear_errors
-from zentrack.cli.options import (
+from ..services.logs.layout import DEFAULT_CHUNK_SIZE
+from ..services.recorder.logic import DEFAULT_DERIVED_RATE
+from ..services.recorder.node import Recorder
+from ..services.runtime.service import run_service
+from ..services.runtime.transport import ZenohOptions
+from .errors import clear_errors
+from .options import (
     ClockChoice,
     ClockOption,
     EpochOption,
@@ -18,12 +23,7 @@ from zentrack.cli.options import (
     SchedulingOption,
     fleet_from,
 )
-from zentrack.cli.zenoh_options import zenoh_connection
-from zentrack.services.logs.layout import DEFAULT_CHUNK_SIZE
-from zentrack.services.recorder.logic import DEFAULT_DERIVED_RATE
-from zentrack.services.recorder.node import Recorder
-from zentrack.services.runtime.service import run_service
-from zentrack.services.runtime.transport import ZenohOptions
+from .zenoh_options import zenoh_connection
 
 
 @zenoh_connection()

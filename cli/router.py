@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import typer
 
-from zentrack.cli.errors import clear_errors
-from zentrack.cli.zenoh_options import zenoh_connection
-from zentrack.services.fleet.router import router_options, run_router
-from zentrack.services.runtime.transport import ZenohOptions
+from ..services.fleet.router import router_options, run_router
+from ..services.runtime.transport import ZenohOptions
+from .errors import clear_errors
+from .zenoh_options import zenoh_connection
 
 
 @zenoh_connection(mode_help=None)  # a router, whatever the --zenoh-config file says

@@ -14,8 +14,18 @@ import msgspec
 import typer
 import zenoh
 
-from zentrack.cli.errors import clear_errors, fail
-from zentrack.cli.options import (
+from ..schemas.fleet import FleetConfig
+from ..schemas.messages import is_valid_name
+from ..services.controller.node import Controller
+from ..services.fleet.respawn import read_resume
+from ..services.planner.node import Planner
+from ..services.robot_sim.node import RobotSim
+from ..services.ros2.node import Ros2Adapter
+from ..services.runtime.epoch import DEFAULT_START_DELAY_S, StoppedWaiting, follower_epoch, planner_epoch
+from ..services.runtime.service import Service, run_service
+from ..services.runtime.transport import ZenohOptions
+from .errors import clear_errors, fail
+from .options import (
     ClockChoice,
     ClockOption,
     CommandTimeoutOption,
@@ -32,17 +42,7 @@ from zentrack.cli.options import (
     fleet_from,
     robot_list,
 )
-from zentrack.cli.zenoh_options import zenoh_connection
-from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.messages import is_valid_name
-from zentrack.services.controller.node import Controller
-from zentrack.services.fleet.respawn import read_resume
-from zentrack.services.planner.node import Planner
-from zentrack.services.robot_sim.node import RobotSim
-from zentrack.services.ros2.node import Ros2Adapter
-from zentrack.services.runtime.epoch import DEFAULT_START_DELAY_S, StoppedWaiting, follower_epoch, planner_epoch
-from zentrack.services.runtime.service import Service, run_service
-from zentrack.services.runtime.transport import ZenohOptions
+from .zenoh_options import zenoh_connection
 
 
 def the_epoch(

@@ -11,11 +11,11 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from zentrack.cli.errors import clear_errors, fail
-from zentrack.cli.tables import NOT_SETTLED, print_metrics
-from zentrack.schemas.config import ControllerParams, PathKind, RobotSpec
-from zentrack.services.core.metrics import TrackingMetrics
-from zentrack.services.core.simulation import TRACE_COLUMNS, Trace, simulate_trace
+from ..schemas.config import ControllerParams, PathKind, RobotSpec
+from ..services.core.metrics import TrackingMetrics
+from ..services.core.simulation import TRACE_COLUMNS, Trace, simulate_trace
+from .errors import clear_errors, fail
+from .tables import NOT_SETTLED, print_metrics
 
 
 class PathChoice(str, Enum):
@@ -178,7 +178,7 @@ def simulate(
         if trace is not None:
             write_trace_csv(result, trace)
         if plot is not None:
-            from zentrack.cli.figures import plot_tracking  # matplotlib only when drawing: services start faster
+            from .figures import plot_tracking  # matplotlib only when drawing: services start faster
 
             radius = "" if spec.angular_rate == 0 else f", radius {spec.v_ref / spec.angular_rate:.3g} m"
             plot_tracking(
@@ -196,7 +196,7 @@ def _run_fleet_robot(
     json_out: bool, trace: Path | None, plot: Path | None,
 ) -> None:  # fmt: skip
     """``simulate --fleet FILE --robot ID``: the robot's own table, parameters and box."""
-    from zentrack.schemas.fleet import load_fleet
+    from ..schemas.fleet import load_fleet
 
     if fleet_file is None or robot_id is None:
         raise fail("--fleet and --robot go together: the fleet file and the id of one of its robots")
@@ -220,7 +220,7 @@ def _run_fleet_robot(
     if trace is not None:
         write_trace_csv(result, trace)
     if plot is not None:
-        from zentrack.cli.figures import plot_tracking
+        from .figures import plot_tracking
 
         plot_tracking(
             trace_columns(result), a_max=limits.a_max, beta_max=limits.beta_max, out=plot,
@@ -248,7 +248,7 @@ def _run_paper(
         result = simulate_trace([spec], params, duration=duration)
         rows.append((spec.id, result.metrics()))
         if plot_dir is not None:
-            from zentrack.cli.figures import plot_tracking
+            from .figures import plot_tracking
 
             plot_tracking(
                 trace_columns(result), a_max=a_max, beta_max=beta_max,

@@ -8,7 +8,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from zentrack.services.core.metrics import METRIC_KEYS, METRIC_LABELS, TrackingMetrics
+from ..services.core.metrics import METRIC_KEYS, METRIC_LABELS, TrackingMetrics
 
 NOT_SETTLED = "not settled"
 """The settle cell of a robot outside 5 cm / 0.05 rad at its last step (``core.metrics``' rule): it has no

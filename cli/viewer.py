@@ -7,8 +7,14 @@ from typing import Annotated
 
 import typer
 
-from zentrack.cli.errors import clear_errors, fail
-from zentrack.cli.options import (
+from ..services.runtime.service import run_service
+from ..services.runtime.transport import ZenohOptions
+from ..services.viewer.address import DEFAULT_ADDRESS, parse_address
+from ..services.viewer.layout import layout_text
+from ..services.viewer.logic import DEFAULT_VIEW_RATE
+from ..services.viewer.node import Viewer
+from .errors import clear_errors, fail
+from .options import (
     ClockChoice,
     ClockOption,
     FleetOption,
@@ -17,13 +23,7 @@ from zentrack.cli.options import (
     WireChoice,
     fleet_from,
 )
-from zentrack.cli.zenoh_options import zenoh_connection
-from zentrack.services.runtime.service import run_service
-from zentrack.services.runtime.transport import ZenohOptions
-from zentrack.services.viewer.address import DEFAULT_ADDRESS, parse_address
-from zentrack.services.viewer.layout import layout_text
-from zentrack.services.viewer.logic import DEFAULT_VIEW_RATE
-from zentrack.services.viewer.node import Viewer
+from .zenoh_options import zenoh_connection
 
 FoxgloveAddress = Annotated[
     str,

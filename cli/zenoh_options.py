@@ -19,7 +19,7 @@ from typing import Annotated, Any, TypeVar
 
 import typer
 
-from zentrack.services.runtime.transport import ZenohOptions
+from ..services.runtime.transport import ZenohOptions
 
 ZENOH = "Zenoh connection"
 

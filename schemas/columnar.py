@@ -33,8 +33,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from zentrack.schemas.messages import MAX_ABS_ANGLE, MAX_ABS_POSITION_M, MAX_ABS_SPEED, MAX_ABS_STAMP
-from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE
+from .messages import MAX_ABS_ANGLE, MAX_ABS_POSITION_M, MAX_ABS_SPEED, MAX_ABS_STAMP
+from .topics import COMMAND, ODOMETRY, REFERENCE
 
 VERSION = 1
 """The columnar wire's version: the first field of every batch; a receiver refuses any other."""

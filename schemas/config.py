@@ -12,9 +12,9 @@ from typing import Literal, cast
 
 import msgspec
 
-from zentrack.schemas.errors import ConfigError
-from zentrack.schemas.messages import is_valid_name
-from zentrack.schemas.ros2 import Ros2Robot
+from .errors import ConfigError
+from .messages import is_valid_name
+from .ros2 import Ros2Robot
 
 
 def _require_finite(owner: str, **values: float) -> None:

@@ -25,9 +25,9 @@ from typing import Annotated, Literal
 
 import msgspec
 
-from zentrack.schemas.errors import ConfigError
-from zentrack.schemas.fleet import decode_toml
-from zentrack.schemas.messages import is_valid_name
+from .errors import ConfigError
+from .fleet import decode_toml
+from .messages import is_valid_name
 
 Security = Literal["plain", "mtls", "usrpwd"]
 RouterLayout = Literal["star", "mesh"]

@@ -27,13 +27,13 @@ from typing import TypeVar
 
 import msgspec
 
-from zentrack.schemas.choices import with_choices
-from zentrack.schemas.config import ControllerOverrides, ControllerParams, RobotLimits, RobotSpec
-from zentrack.schemas.errors import ConfigError
-from zentrack.schemas.messages import is_valid_name
-from zentrack.schemas.ros2 import Ros2Network
-from zentrack.schemas.settings import ServiceSettings
-from zentrack.schemas.trajectory import read_trajectory
+from .choices import with_choices
+from .config import ControllerOverrides, ControllerParams, RobotLimits, RobotSpec
+from .errors import ConfigError
+from .messages import is_valid_name
+from .ros2 import Ros2Network
+from .settings import ServiceSettings
+from .trajectory import read_trajectory
 
 
 class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):

@@ -14,7 +14,7 @@ from typing import Annotated, Any
 import msgspec
 from msgspec import Meta
 
-from zentrack.schemas.settings import Clock, Scheduling, Wire
+from .settings import Clock, Scheduling, Wire
 
 
 class Peers(msgspec.Struct):

@@ -17,9 +17,9 @@ from typing import Any
 
 import msgspec
 
-from zentrack.schemas.health import HealthAnswer
-from zentrack.schemas.messages import SCHEMA_VERSION
-from zentrack.schemas.topics import BATCH_TOPICS, TOPICS, BatchTopic, Topic
+from .health import HealthAnswer
+from .messages import SCHEMA_VERSION
+from .topics import BATCH_TOPICS, TOPICS, BatchTopic, Topic
 
 SCHEMA_TOPICS: tuple[Topic | BatchTopic, ...] = (*TOPICS, *BATCH_TOPICS)
 """Every topic with a schema file: the per-robot ones, then the batches."""

@@ -23,7 +23,7 @@ from typing import Annotated, Literal
 
 import msgspec
 
-from zentrack.schemas.errors import ConfigError
+from .errors import ConfigError
 
 CmdVelType = Literal["Twist", "TwistStamped", "auto"]
 """The message a robot's base takes on its cmd_vel topic; ``auto`` reads it from the robot's subscription."""

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import msgspec
 
-from zentrack.schemas.messages import (
+from .messages import (
     AccelerationCommand,
     CommandBatch,
     Odometry,

@@ -19,7 +19,7 @@ import csv
 import math
 from pathlib import Path
 
-from zentrack.schemas.errors import ConfigError
+from .errors import ConfigError
 
 COLUMNS = ("t", "x", "y", "theta", "v", "omega")
 POSITION_TOLERANCE_M = 0.01

@@ -12,17 +12,82 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 
+FOLDERS = ("schemas", "services", "cli")
+"""The repository's folders that are installed as ``zentrack.<folder>`` (pyproject.toml's package-dir)."""
+
+
+def package_of(path: Path) -> list[str]:
+    """The dotted package a source file belongs to, as the installed name: services/core/x.py is in
+    zentrack.services.core, services/core/__init__.py is that package itself."""
+    return ["zentrack", *path.relative_to(REPO).parent.parts]
+
+
+def absolute(path: Path, node: ast.ImportFrom) -> str:
+    """The module an ``from ... import`` names, relative ones resolved against the file's package."""
+    if not node.level:
+        return node.module or ""
+    package = package_of(path)
+    assert node.level <= len(package), f"{path.relative_to(REPO)}: an import climbs above zentrack"
+    base = package[: len(package) - node.level + 1]
+    return ".".join([*base, *([node.module] if node.module else [])])
+
+
 def imported_modules(folder: Path) -> dict[Path, set[str]]:
+    """Every module each file imports, by its installed name (relative imports resolved)."""
     found: dict[Path, set[str]] = {}
     for path in folder.rglob("*.py"):
         names: set[str] = set()
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.Import):
                 names.update(alias.name for alias in node.names)
-            elif isinstance(node, ast.ImportFrom) and node.module:
-                names.add(node.module)
+            elif isinstance(node, ast.ImportFrom):
+                module = absolute(path, node)
+                names.add(module)
+                if not node.module:  # from . import x: x is a module of the package
+                    names.update(f"{module}.{alias.name}" for alias in node.names)
         found[path] = names
     return found
+
+
+def source_of(module: str) -> Path | None:
+    """The file or folder an installed module name is read from, or None when it is none of the repository's."""
+    parts = module.split(".")
+    if parts[0] != "zentrack" or len(parts) < 2 or parts[1] not in FOLDERS:
+        return None
+    base = REPO.joinpath(*parts[1:])
+    for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return base
+
+
+@pytest.mark.parametrize("folder", FOLDERS)
+def test_the_package_imports_itself_relatively(folder: str) -> None:
+    """Inside the package an import names its folder by dots (``from ..core.pairer import Pairer``), so the
+    import graph reads from the files: ``zentrack.services`` is a package-dir mapping a text search cannot follow."""
+    for path in (REPO / folder).rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and not node.level:
+                assert not (node.module or "").startswith("zentrack"), (
+                    f"{path.relative_to(REPO)}:{node.lineno} imports {node.module} absolutely"
+                )
+            if isinstance(node, ast.Import):
+                for alias in node.names:
+                    assert not alias.name.startswith("zentrack"), f"{path.relative_to(REPO)}:{node.lineno}"
+
+
+@pytest.mark.parametrize("folder", FOLDERS)
+def test_relative_imports_resolve_to_the_folders(folder: str) -> None:
+    """Every relative import names a file or package of the repository: the dots count right."""
+    for path, names in imported_modules(REPO / folder).items():
+        for name in names:
+            source = source_of(name)
+            if source is None:
+                continue
+            if not source.exists():  # from . import name: name may be a function of the package
+                parent = source_of(name.rsplit(".", 1)[0])
+                assert parent is not None and parent.is_file(), f"{path.relative_to(REPO)}: {name} is nowhere"
+                assert name.rsplit(".", 1)[1] in parent.read_text(), f"{path.relative_to(REPO)}: {name} is nowhere"
 
 
 @pytest.mark.parametrize(

@@ -61,21 +61,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from zentrack.schemas.config import ControllerParams
-from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.health import ControllerRobot
-from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
-from zentrack.schemas.settings import Clock
-from zentrack.services.controller.table import RobotTable
-from zentrack.services.core.braking import braking_command
-from zentrack.services.core.laws.fleet_law import FleetLaw
-from zentrack.services.core.laws.named import box_of, tracking_law
-from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
-from zentrack.services.core.robot_model import RobotState
-from zentrack.services.runtime.columnar import ODOMETRY_COLUMNS, REFERENCE_COLUMNS
-from zentrack.services.runtime.counters import Counters
-from zentrack.services.runtime.fleet_step import FleetStep, RowsOf, as_steps, generations
-from zentrack.services.runtime.robot_events import RobotEvents
+from ...schemas.config import ControllerParams
+from ...schemas.fleet import FleetConfig
+from ...schemas.health import ControllerRobot
+from ...schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+from ...schemas.settings import Clock
+from ..core.braking import braking_command
+from ..core.laws.fleet_law import FleetLaw
+from ..core.laws.named import box_of, tracking_law
+from ..core.reference_path import ReferenceArrays, advance_reference
+from ..core.robot_model import RobotState
+from ..runtime.columnar import ODOMETRY_COLUMNS, REFERENCE_COLUMNS
+from ..runtime.counters import Counters
+from ..runtime.fleet_step import FleetStep, RowsOf, as_steps, generations
+from ..runtime.robot_events import RobotEvents
+from .table import RobotTable
 
 LOG = logging.getLogger("zentrack.controller")
 

@@ -14,18 +14,18 @@ import time
 import msgspec
 import zenoh
 
-from zentrack.schemas.columnar import COMMAND_COLUMNS
-from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.health import ControllerHealth
-from zentrack.schemas.messages import Odometry, ReferencePosture
-from zentrack.schemas.settings import Clock
-from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
-from zentrack.services.controller.logic import Answers, ControllerLogic
-from zentrack.services.runtime import columnar
-from zentrack.services.runtime.fleet_step import COLUMNS, ROBOT, FleetStep, IdsOf
-from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
-from zentrack.services.runtime.service import PeerWatch, Service
-from zentrack.services.runtime.transport import CDR, declare_control_publisher
+from ...schemas.columnar import COMMAND_COLUMNS
+from ...schemas.fleet import FleetConfig
+from ...schemas.health import ControllerHealth
+from ...schemas.messages import Odometry, ReferencePosture
+from ...schemas.settings import Clock
+from ...schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
+from ..runtime import columnar
+from ..runtime.fleet_step import COLUMNS, ROBOT, FleetStep, IdsOf
+from ..runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
+from ..runtime.service import PeerWatch, Service
+from ..runtime.transport import CDR, declare_control_publisher
+from .logic import Answers, ControllerLogic
 
 EXPIRY_INTERVAL_S = 0.05
 """How often the loop looks for robots that left."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from zentrack.services.core.pairer import Pairer
+from ..core.pairer import Pairer
 
 
 class RobotTable:

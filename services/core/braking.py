@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from zentrack.services.core.angles import FloatArray
+from .angles import FloatArray
 
 
 def _towards_rest(x: FloatArray, bound: float | FloatArray, dt: float) -> FloatArray:

@@ -21,11 +21,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from zentrack.schemas.config import ControllerParams
-from zentrack.services.core.angles import FloatArray, broadcast_shape, wrap_angle_inplace
-from zentrack.services.core.error_posture import ErrorPosture, error_dynamics, error_posture
-from zentrack.services.core.landing_curve import landing_curve
-from zentrack.services.core.shunting import shunting_step
+from ...schemas.config import ControllerParams
+from .angles import FloatArray, broadcast_shape, wrap_angle_inplace
+from .error_posture import ErrorPosture, error_dynamics, error_posture
+from .landing_curve import landing_curve
+from .shunting import shunting_step
 
 
 class ShuntingActivities(NamedTuple):

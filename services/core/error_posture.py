@@ -11,7 +11,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from zentrack.services.core.angles import FloatArray, broadcast_shape, wrap_angle, wrap_angle_inplace
+from .angles import FloatArray, broadcast_shape, wrap_angle, wrap_angle_inplace
 
 
 class ErrorPosture(NamedTuple):

@@ -24,7 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from zentrack.services.core.angles import FloatArray, broadcast_shape
+from .angles import FloatArray, broadcast_shape
 
 SINGULAR_FLOOR = 1e-12
 """Floor on |e_y / c_e| before the −1/3 power of eq. 17 (ERRATA note 3)."""

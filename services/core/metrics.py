@@ -22,7 +22,7 @@ from typing import TypedDict
 
 import numpy as np
 
-from zentrack.services.core.angles import FloatArray
+from .angles import FloatArray
 
 POSITION_TOLERANCE_M = 0.05
 HEADING_TOLERANCE_RAD = 0.05

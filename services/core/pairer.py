@@ -33,8 +33,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from zentrack.services.core.angles import FloatArray
-from zentrack.services.core.pairing import replaces, replaces_one, same_step, usable, usable_one
+from .angles import FloatArray
+from .pairing import replaces, replaces_one, same_step, usable, usable_one
 
 POSTURE = 6
 """Columns of a reference's row: stamp, x, y, theta, v, omega."""

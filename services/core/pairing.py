@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from zentrack.services.core.angles import FloatArray
+from .angles import FloatArray
 
 
 def replaces(stamp: FloatArray, held_stamp: FloatArray, held: np.ndarray) -> np.ndarray:

@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from zentrack.schemas.config import ControllerParams, RobotSpec
-from zentrack.schemas.trajectory import read_trajectory
-from zentrack.services.core.angles import FloatArray
-from zentrack.services.core.reference_path import ReferenceArrays, ReferencePaths, posture_at
-from zentrack.services.core.route import Segments, route_segments, trajectory_segments
+from ...schemas.config import ControllerParams, RobotSpec
+from ...schemas.trajectory import read_trajectory
+from .angles import FloatArray
+from .reference_path import ReferenceArrays, ReferencePaths, posture_at
+from .route import Segments, route_segments, trajectory_segments
 
 
 def segments_of(spec: RobotSpec, params: ControllerParams) -> Segments | None:

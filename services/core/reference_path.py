@@ -12,8 +12,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from zentrack.schemas.config import RobotSpec
-from zentrack.services.core.angles import FloatArray, broadcast_shape, sinc_inplace, wrap_angle_inplace
+from ...schemas.config import RobotSpec
+from .angles import FloatArray, broadcast_shape, sinc_inplace, wrap_angle_inplace
 
 
 class ReferenceArrays(NamedTuple):

@@ -28,8 +28,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from zentrack.schemas.config import RobotLimits, WheelModel
-from zentrack.services.core.angles import FloatArray, broadcast_shape, sinc_inplace, wrap_angle_inplace
+from ...schemas.config import RobotLimits, WheelModel
+from .angles import FloatArray, broadcast_shape, sinc_inplace, wrap_angle_inplace
 
 
 class RobotState(NamedTuple):

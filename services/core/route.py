@@ -36,11 +36,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from zentrack.schemas.config import ControllerParams, RobotSpec
-from zentrack.schemas.errors import ConfigError
-from zentrack.schemas.trajectory import Sample
-from zentrack.services.core.angles import FloatArray
-from zentrack.services.core.reference_path import ReferenceArrays, ReferencePaths, posture_at
+from ...schemas.config import ControllerParams, RobotSpec
+from ...schemas.errors import ConfigError
+from ...schemas.trajectory import Sample
+from .angles import FloatArray
+from .reference_path import ReferenceArrays, ReferencePaths, posture_at
 
 RAMP_FRACTION = 0.5
 """Share of β_max (at joins) and a_max (to stop) the reference itself may use."""

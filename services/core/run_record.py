@@ -16,13 +16,13 @@ from collections.abc import Sequence
 import msgspec
 import numpy as np
 
-from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
-from zentrack.schemas.settings import Clock, ServiceSettings
-from zentrack.services.core.angles import FloatArray
-from zentrack.services.core.error_posture import error_posture
-from zentrack.services.core.metrics import TrackingMetrics, tracking_metrics
-from zentrack.services.core.pairing import held_at, usable
-from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
+from ...schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+from ...schemas.settings import Clock, ServiceSettings
+from .angles import FloatArray
+from .error_posture import error_posture
+from .metrics import TrackingMetrics, tracking_metrics
+from .pairing import held_at, usable
+from .reference_path import ReferenceArrays, advance_reference
 
 RunColumns = dict[str, FloatArray]
 

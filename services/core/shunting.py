@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from zentrack.services.core.angles import FloatArray, broadcast_shape
+from .angles import FloatArray, broadcast_shape
 
 
 def shunting_equilibrium(excitation: FloatArray, *, A: float, B: float, D: float) -> FloatArray:

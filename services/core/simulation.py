@@ -23,10 +23,10 @@ from typing import Literal, NamedTuple, TypeVar, cast
 
 import numpy as np
 
-from zentrack.schemas.config import ControllerParams, RobotLimits, RobotSpec
-from zentrack.services.core.angles import FloatArray, wrap_angle
-from zentrack.services.core.error_posture import ErrorPosture, error_posture_from_trig, posture_from_error
-from zentrack.services.core.laws.law import (
+from ...schemas.config import ControllerParams, RobotLimits, RobotSpec
+from .angles import FloatArray, wrap_angle
+from .error_posture import ErrorPosture, error_posture_from_trig, posture_from_error
+from .laws.law import (
     AccelBox,
     LawInputs,
     LawOutput,
@@ -34,11 +34,11 @@ from zentrack.services.core.laws.law import (
     newest_reference_inputs,
     step_law,
 )
-from zentrack.services.core.laws.named import box_of, tracking_law
-from zentrack.services.core.metrics import TrackingMetrics, tracking_metrics
-from zentrack.services.core.paths import RobotPaths
-from zentrack.services.core.reference_path import ReferenceArrays, ReferencePaths, posture_at
-from zentrack.services.core.robot_model import RobotState, robot_step
+from .laws.named import box_of, tracking_law
+from .metrics import TrackingMetrics, tracking_metrics
+from .paths import RobotPaths
+from .reference_path import ReferenceArrays, ReferencePaths, posture_at
+from .robot_model import RobotState, robot_step
 
 Lookahead = Literal["reference", "path"]
 Column = TypeVar("Column", bound=np.ndarray)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import shlex
 from dataclasses import dataclass
 
-from zentrack.schemas.deploy import DeployPlan, Host
+from ...schemas.deploy import DeployPlan, Host
 
 STOP_GRACE_S = 15
 """SIGINT, then this long before SIGKILL (the recorder finishes its file in that time)."""

@@ -24,20 +24,20 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
-from zentrack.schemas.deploy import SERVICE_ORDER, DeployPlan, Host, plan_problems
-from zentrack.schemas.errors import ConfigError
-from zentrack.schemas.fleet import load_fleet
-from zentrack.services.deploy.host_units import HostProcess, start_script, unit_file
-from zentrack.services.deploy.zenoh_files import (
+from ...schemas.deploy import SERVICE_ORDER, DeployPlan, Host, plan_problems
+from ...schemas.errors import ConfigError
+from ...schemas.fleet import load_fleet
+from ..fleet.launcher import shards
+from ..fleet.service_args import ControllerArgs, PlannerArgs, RecorderArgs, RobotSimArgs
+from ..runtime.transport import ZenohOptions
+from .host_units import HostProcess, start_script, unit_file
+from .zenoh_files import (
     CLIENT_IDENTITY,
     client_config,
     router_config,
     router_identity,
     users_file,
 )
-from zentrack.services.fleet.launcher import shards
-from zentrack.services.fleet.service_args import ControllerArgs, PlannerArgs, RecorderArgs, RobotSimArgs
-from zentrack.services.runtime.transport import ZenohOptions
 
 MAKE_CERTS = Path(__file__).with_name("make-certs.sh")
 """deploy/make-certs.sh: this package holds a link to it, installed as a copy (package data)."""

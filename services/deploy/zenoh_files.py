@@ -11,8 +11,8 @@ from __future__ import annotations
 import ipaddress
 from typing import Any
 
-from zentrack.schemas.deploy import DeployPlan, Host, Security
-from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE, STATUS
+from ...schemas.deploy import DeployPlan, Host, Security
+from ...schemas.topics import COMMAND, ODOMETRY, REFERENCE, STATUS
 
 TX_QUEUE = {
     "size": {

@@ -29,15 +29,21 @@ from typing import Any
 
 import msgspec
 
-from zentrack.schemas.errors import ConfigError
-from zentrack.schemas.fleet import FleetConfig, encode_fleet
-from zentrack.schemas.health import HealthAnswer, decode_health
-from zentrack.schemas.settings import Clock, Wire
-from zentrack.services.core.metrics import TrackingMetrics
-from zentrack.services.fleet.manager import ManagedProcess, ProcessManager, ProcessSpec
-from zentrack.services.fleet.monitor import FleetMonitor
-from zentrack.services.fleet.respawn import recording_part, repair_part, respawn_spec
-from zentrack.services.fleet.service_args import (
+from ...schemas.errors import ConfigError
+from ...schemas.fleet import FleetConfig, encode_fleet
+from ...schemas.health import HealthAnswer, decode_health
+from ...schemas.settings import Clock, Wire
+from ..core.metrics import TrackingMetrics
+from ..logs.errors import LogError
+from ..recorder.logic import DEFAULT_DERIVED_RATE
+from ..runtime.perf_stats import cpu_seconds
+from ..runtime.scheduling import Scheduling
+from ..runtime.service import FINAL_HEALTH
+from ..runtime.transport import ZenohMode, ZenohOptions, open_session
+from .manager import ManagedProcess, ProcessManager, ProcessSpec
+from .monitor import FleetMonitor
+from .respawn import recording_part, repair_part, respawn_spec
+from .service_args import (
     ControllerArgs,
     PlannerArgs,
     RecorderArgs,
@@ -45,13 +51,7 @@ from zentrack.services.fleet.service_args import (
     Ros2AdapterArgs,
     ViewerArgs,
 )
-from zentrack.services.fleet.supervision import Restart, RestartMode, RestartPolicy
-from zentrack.services.logs.errors import LogError
-from zentrack.services.recorder.logic import DEFAULT_DERIVED_RATE
-from zentrack.services.runtime.perf_stats import cpu_seconds
-from zentrack.services.runtime.scheduling import Scheduling
-from zentrack.services.runtime.service import FINAL_HEALTH
-from zentrack.services.runtime.transport import ZenohMode, ZenohOptions, open_session
+from .supervision import Restart, RestartMode, RestartPolicy
 
 log = logging.getLogger("zentrack.launcher")
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
-from zentrack.services.fleet.service_args import ServiceArgs
+from .service_args import ServiceArgs
 
 log = logging.getLogger("zentrack.manager")
 

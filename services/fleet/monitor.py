@@ -30,10 +30,10 @@ import msgspec
 import numpy as np
 import zenoh
 
-from zentrack.schemas.columnar import COLUMNAR_KINDS, ODOMETRY_COLUMNS, ColumnarError
-from zentrack.schemas.messages import Odometry
-from zentrack.schemas.settings import Clock
-from zentrack.schemas.topics import (
+from ...schemas.columnar import COLUMNAR_KINDS, ODOMETRY_COLUMNS, ColumnarError
+from ...schemas.messages import Odometry
+from ...schemas.settings import Clock
+from ...schemas.topics import (
     BATCH,
     COMMAND,
     ODOMETRY,
@@ -44,13 +44,13 @@ from zentrack.schemas.topics import (
     parse_batch_key,
     parse_key,
 )
-from zentrack.services.core.metrics import TrackingMetrics
-from zentrack.services.core.run_record import RunColumns
-from zentrack.services.fleet.run_tally import Kind, MessageColumns, RunTally
-from zentrack.services.runtime import columnar
-from zentrack.services.runtime.counters import Counters
-from zentrack.services.runtime.fleet_step import FleetStep, of_messages
-from zentrack.services.runtime.inbox import Inbox
+from ..core.metrics import TrackingMetrics
+from ..core.run_record import RunColumns
+from ..runtime import columnar
+from ..runtime.counters import Counters
+from ..runtime.fleet_step import FleetStep, of_messages
+from ..runtime.inbox import Inbox
+from .run_tally import Kind, MessageColumns, RunTally
 
 log = logging.getLogger("zentrack.monitor")
 

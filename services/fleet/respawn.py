@@ -20,10 +20,10 @@ from pathlib import Path
 
 import msgspec
 
-from zentrack.schemas.messages import Odometry
-from zentrack.services.fleet.manager import ProcessSpec
-from zentrack.services.fleet.service_args import RecorderArgs, RobotSimArgs
-from zentrack.services.logs.recover import Recovery, recover
+from ...schemas.messages import Odometry
+from ..logs.recover import Recovery, recover
+from .manager import ProcessSpec
+from .service_args import RecorderArgs, RobotSimArgs
 
 
 def recording_part(first: Path, part: int) -> Path:

@@ -19,7 +19,7 @@ import threading
 
 import zenoh
 
-from zentrack.services.runtime.transport import ZenohOptions, open_session, zenoh_config
+from ..runtime.transport import ZenohOptions, open_session, zenoh_config
 
 log = logging.getLogger("zentrack.router")
 

@@ -55,13 +55,13 @@ from typing import Any, Literal, NamedTuple, cast
 
 import numpy as np
 
-from zentrack.schemas.settings import Clock
-from zentrack.services.core.angles import FloatArray
-from zentrack.services.core.error_posture import error_posture
-from zentrack.services.core.metrics import TrackingMetrics, last_outside, outside_band, settle_times
-from zentrack.services.core.pairer import Pairer, ranks
-from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
-from zentrack.services.core.run_record import UNIX_TIME_FLOOR, RunColumns
+from ...schemas.settings import Clock
+from ..core.angles import FloatArray
+from ..core.error_posture import error_posture
+from ..core.metrics import TrackingMetrics, last_outside, outside_band, settle_times
+from ..core.pairer import Pairer, ranks
+from ..core.reference_path import ReferenceArrays, advance_reference
+from ..core.run_record import UNIX_TIME_FLOOR, RunColumns
 
 Kind = Literal["odometry", "reference", "command"]
 KINDS: tuple[Kind, ...] = ("odometry", "reference", "command")

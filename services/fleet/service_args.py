@@ -13,13 +13,13 @@ from typing import ClassVar
 
 import msgspec
 
-from zentrack.schemas.settings import Clock, Wire
-from zentrack.services.recorder.logic import DEFAULT_DERIVED_RATE
-from zentrack.services.runtime.epoch import DEFAULT_START_DELAY_S
-from zentrack.services.runtime.scheduling import Scheduling
-from zentrack.services.runtime.transport import ZenohOptions
-from zentrack.services.viewer.address import DEFAULT_ADDRESS
-from zentrack.services.viewer.logic import DEFAULT_VIEW_RATE
+from ...schemas.settings import Clock, Wire
+from ..recorder.logic import DEFAULT_DERIVED_RATE
+from ..runtime.epoch import DEFAULT_START_DELAY_S
+from ..runtime.scheduling import Scheduling
+from ..runtime.transport import ZenohOptions
+from ..viewer.address import DEFAULT_ADDRESS
+from ..viewer.logic import DEFAULT_VIEW_RATE
 
 
 def _flag_value(value: object) -> str:

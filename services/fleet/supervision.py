@@ -12,7 +12,7 @@ from collections import defaultdict, deque
 from dataclasses import dataclass
 from typing import Literal
 
-from zentrack.schemas.settings import Clock
+from ...schemas.settings import Clock
 
 RestartMode = Literal["on-failure", "never"]
 

@@ -16,13 +16,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from zentrack.schemas.columnar import COLUMNAR_KINDS
-from zentrack.schemas.settings import Clock
-from zentrack.services.core.run_record import Columns, RunColumns, robot_run_columns
-from zentrack.services.logs.reader import McapLog
-from zentrack.services.logs.recorded import STEP_KINDS, RecordedSteps, channel_kind
-from zentrack.services.logs.robot_major import RobotMajorStream
-from zentrack.services.runtime import columnar
+from ...schemas.columnar import COLUMNAR_KINDS
+from ...schemas.settings import Clock
+from ..core.run_record import Columns, RunColumns, robot_run_columns
+from ..runtime import columnar
+from .reader import McapLog
+from .recorded import STEP_KINDS, RecordedSteps, channel_kind
+from .robot_major import RobotMajorStream
 
 FIELDS = {kind: COLUMNAR_KINDS[kind].fields for kind in STEP_KINDS}
 """The float fields of each kind, in the order of the columnar wire (``seq`` and ``log_time`` besides)."""

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from zentrack.schemas.errors import ZentrackError
+from ...schemas.errors import ZentrackError
 
 
 class LogError(ZentrackError):

@@ -17,8 +17,8 @@ from collections.abc import Sequence
 import msgspec
 import numpy as np
 
-from zentrack.services.logs.foxglove import FrameTransform, Quaternion, Time, Vector3
-from zentrack.services.logs.messages import TrackingErrors
+from .foxglove import FrameTransform, Quaternion, Time, Vector3
+from .messages import TrackingErrors
 
 Piece = bytes | list[bytes]
 """Text of an object: the same in every row (bytes), or one per row (a list)."""

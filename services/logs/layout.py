@@ -49,8 +49,8 @@ from typing import Any
 import msgspec
 from mcap.well_known import MessageEncoding, SchemaEncoding
 
-from zentrack.schemas.json_schema import packaged_schema, schema_text
-from zentrack.schemas.topics import ROOT, BatchTopic, Topic
+from ...schemas.json_schema import packaged_schema, schema_text
+from ...schemas.topics import ROOT, BatchTopic, Topic
 
 MESSAGE_ENCODING = MessageEncoding.JSON
 SCHEMA_ENCODING = SchemaEncoding.JSONSchema

@@ -11,7 +11,7 @@ from typing import IO
 
 from mcap.writer import MCAP0_MAGIC
 
-from zentrack.services.logs.errors import LogError
+from .errors import LogError
 
 SHOWN_BYTES = 16
 """How many of a file's first bytes an error shows: enough to recognise a text file or another format."""

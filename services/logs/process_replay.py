@@ -54,14 +54,14 @@ from dataclasses import dataclass, field
 
 import msgspec
 
-from zentrack.schemas.columnar import ODOMETRY_COLUMNS, REFERENCE_COLUMNS
-from zentrack.schemas.config import ControllerParams
-from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
-from zentrack.schemas.settings import Clock
-from zentrack.services.controller.logic import Answers, ControllerLogic
-from zentrack.services.logs.streams import RobotStreams
-from zentrack.services.runtime.fleet_step import of_messages
+from ...schemas.columnar import ODOMETRY_COLUMNS, REFERENCE_COLUMNS
+from ...schemas.config import ControllerParams
+from ...schemas.fleet import FleetConfig
+from ...schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+from ...schemas.settings import Clock
+from ..controller.logic import Answers, ControllerLogic
+from ..runtime.fleet_step import of_messages
+from .streams import RobotStreams
 
 DEFAULT_TOLERANCE = {"lockstep": 1e-9, "real-time": 1e-4}
 """Largest command difference (m/s², rad/s²) that passes, by the recording's clock (see the module)."""

@@ -15,12 +15,12 @@ from mcap.records import Channel, Message, Schema, Statistics
 from mcap.stream_reader import StreamReader
 from mcap.summary import Summary
 
-from zentrack.schemas.fleet import FleetConfig, decode_fleet
-from zentrack.schemas.settings import Clock
-from zentrack.schemas.topics import parse_batch_key, parse_key
-from zentrack.services.logs.errors import LogError
-from zentrack.services.logs.layout import METADATA_EPOCH, METADATA_RECORDING, METADATA_RUN, SOURCE_ZENOH
-from zentrack.services.logs.magic import ends_with_magic, read_head, recover_hint, refuse_unless_mcap
+from ...schemas.fleet import FleetConfig, decode_fleet
+from ...schemas.settings import Clock
+from ...schemas.topics import parse_batch_key, parse_key
+from .errors import LogError
+from .layout import METADATA_EPOCH, METADATA_RECORDING, METADATA_RUN, SOURCE_ZENOH
+from .magic import ends_with_magic, read_head, recover_hint, refuse_unless_mcap
 
 CLOCKS: tuple[str, ...] = get_args(Clock)
 

@@ -16,11 +16,11 @@ from typing import Any
 
 import msgspec
 
-from zentrack.schemas.columnar import COLUMNAR_KINDS
-from zentrack.schemas.messages import CommandBatch, OdometryBatch, ReferenceBatch
-from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE, parse_batch_key, parse_key
-from zentrack.services.runtime import columnar
-from zentrack.services.runtime.fleet_step import FleetStep, of_messages
+from ...schemas.columnar import COLUMNAR_KINDS
+from ...schemas.messages import CommandBatch, OdometryBatch, ReferenceBatch
+from ...schemas.topics import COMMAND, ODOMETRY, REFERENCE, parse_batch_key, parse_key
+from ..runtime import columnar
+from ..runtime.fleet_step import FleetStep, of_messages
 
 STEP_KINDS = (ODOMETRY.kind, REFERENCE.kind, COMMAND.kind)
 """The kinds read as steps: odometry, references and commands."""

@@ -14,9 +14,9 @@ from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metad
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
-from zentrack.services.logs.errors import LogError
-from zentrack.services.logs.layout import DEFAULT_CHUNK_SIZE, library_name
-from zentrack.services.logs.magic import read_head, refuse_unless_mcap
+from .errors import LogError
+from .layout import DEFAULT_CHUNK_SIZE, library_name
+from .magic import read_head, refuse_unless_mcap
 
 
 @dataclass

@@ -9,10 +9,10 @@ from dataclasses import dataclass
 
 import zenoh
 
-from zentrack.schemas.errors import ConfigError
-from zentrack.services.logs.reader import McapLog
-from zentrack.services.runtime import columnar
-from zentrack.services.runtime.transport import JSON
+from ...schemas.errors import ConfigError
+from ..runtime import columnar
+from ..runtime.transport import JSON
+from .reader import McapLog
 
 CDR = zenoh.Encoding.APPLICATION_CDR
 

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from zentrack.services.runtime.columnar import ColumnarError, ColumnarKind, decode
-from zentrack.services.runtime.fleet_step import FleetStep
+from ..runtime.columnar import ColumnarError, ColumnarKind, decode
+from ..runtime.fleet_step import FleetStep
 
 
 def _offset(view: np.ndarray, payload: bytes) -> int:

@@ -17,10 +17,10 @@ from typing import Protocol
 
 import numpy as np
 
-from zentrack.schemas.config import ControllerParams, RobotSpec
-from zentrack.schemas.fleet import FleetConfig
-from zentrack.services.core.paths import RobotPaths
-from zentrack.services.logs.foxglove import (
+from ...schemas.config import ControllerParams, RobotSpec
+from ...schemas.fleet import FleetConfig
+from ..core.paths import RobotPaths
+from .foxglove import (
     IDENTITY,
     LINE_STRIP,
     ArrowPrimitive,
@@ -36,7 +36,7 @@ from zentrack.services.logs.foxglove import (
     Time,
     Vector3,
 )
-from zentrack.services.logs.layout import WORLD_FRAME, reference_frame
+from .layout import WORLD_FRAME, reference_frame
 
 PALETTE = (
     (0.12, 0.47, 0.71), (1.00, 0.50, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16), (0.58, 0.40, 0.74),

@@ -13,12 +13,12 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
-from zentrack.schemas.settings import Clock
-from zentrack.schemas.topics import ODOMETRY, REFERENCE
-from zentrack.services.core.run_record import RunColumns, robot_run
-from zentrack.services.logs.reader import McapLog
-from zentrack.services.logs.recorded import RecordedSteps, channel_kind
+from ...schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+from ...schemas.settings import Clock
+from ...schemas.topics import ODOMETRY, REFERENCE
+from ..core.run_record import RunColumns, robot_run
+from .reader import McapLog
+from .recorded import RecordedSteps, channel_kind
 
 
 @dataclass

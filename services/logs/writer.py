@@ -37,8 +37,8 @@ from mcap.records import (
 )
 from mcap.writer import MCAP0_MAGIC
 
-from zentrack.services.logs.errors import LogError
-from zentrack.services.logs.layout import DEFAULT_CHUNK_SIZE, MAX_CHANNELS, library_name
+from .errors import LogError
+from .layout import DEFAULT_CHUNK_SIZE, MAX_CHANNELS, library_name
 
 _COMPRESSION = "zstd"  # the chunks' compression, by its name in the MCAP specification
 _COMPRESSION_NAME = _COMPRESSION.encode()

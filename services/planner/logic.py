@@ -23,13 +23,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.health import PlannerRobot
-from zentrack.schemas.messages import ReferencePosture
-from zentrack.schemas.settings import Wire
-from zentrack.services.core.paths import RobotPaths
-from zentrack.services.runtime.columnar import ODOMETRY_COLUMNS
-from zentrack.services.runtime.fleet_step import VIA_NAMES, FleetStep, RowsOf
+from ...schemas.fleet import FleetConfig
+from ...schemas.health import PlannerRobot
+from ...schemas.messages import ReferencePosture
+from ...schemas.settings import Wire
+from ..core.paths import RobotPaths
+from ..runtime.columnar import ODOMETRY_COLUMNS
+from ..runtime.fleet_step import VIA_NAMES, FleetStep, RowsOf
 
 LEAD_PERIODS = 0.5
 """Real time: the reference of step k (stamped epoch + k dt) goes out half a period early. It is then

@@ -18,19 +18,19 @@ import time
 import msgspec
 import zenoh
 
-from zentrack.schemas.columnar import REFERENCE_COLUMNS
-from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.health import PlannerHealth
-from zentrack.schemas.messages import Odometry
-from zentrack.schemas.settings import Clock, Wire
-from zentrack.schemas.topics import ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
-from zentrack.services.planner.logic import PlannerLogic, References
-from zentrack.services.runtime import columnar
-from zentrack.services.runtime.epoch import declare_epoch_queryable
-from zentrack.services.runtime.fleet_step import IdsOf
-from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
-from zentrack.services.runtime.service import Service, sleep_until
-from zentrack.services.runtime.transport import CDR, declare_control_publisher
+from ...schemas.columnar import REFERENCE_COLUMNS
+from ...schemas.fleet import FleetConfig
+from ...schemas.health import PlannerHealth
+from ...schemas.messages import Odometry
+from ...schemas.settings import Clock, Wire
+from ...schemas.topics import ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
+from ..runtime import columnar
+from ..runtime.epoch import declare_epoch_queryable
+from ..runtime.fleet_step import IdsOf
+from ..runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
+from ..runtime.service import Service, sleep_until
+from ..runtime.transport import CDR, declare_control_publisher
+from .logic import PlannerLogic, References
 
 log = logging.getLogger("zentrack.planner")
 

@@ -15,11 +15,11 @@ from dataclasses import dataclass
 import msgspec
 import numpy as np
 
-from zentrack.schemas.columnar import ColumnarError, ColumnarKind
-from zentrack.schemas.topics import COMMAND_BATCH, BatchTopic
-from zentrack.services.logs.layout import to_nanoseconds
-from zentrack.services.runtime import columnar
-from zentrack.services.runtime.fleet_step import FleetStep
+from ...schemas.columnar import ColumnarError, ColumnarKind
+from ...schemas.topics import COMMAND_BATCH, BatchTopic
+from ..logs.layout import to_nanoseconds
+from ..runtime import columnar
+from ..runtime.fleet_step import FleetStep
 
 _NO_WINDOW = -(1 << 62)
 """The derived-rate window of a key nothing was derived from yet: before any stamp."""

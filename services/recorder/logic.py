@@ -54,11 +54,11 @@ from typing import IO, Any
 import msgspec
 import numpy as np
 
-from zentrack.schemas.columnar import COLUMNAR_KINDS
-from zentrack.schemas.fleet import FleetConfig, encode_fleet
-from zentrack.schemas.messages import SCHEMA_VERSION
-from zentrack.schemas.settings import Clock
-from zentrack.schemas.topics import (
+from ...schemas.columnar import COLUMNAR_KINDS
+from ...schemas.fleet import FleetConfig, encode_fleet
+from ...schemas.messages import SCHEMA_VERSION
+from ...schemas.settings import Clock
+from ...schemas.topics import (
     ODOMETRY,
     ODOMETRY_BATCH,
     REFERENCE,
@@ -68,11 +68,11 @@ from zentrack.schemas.topics import (
     parse_batch_key,
     parse_key,
 )
-from zentrack.services.core.error_posture import error_posture
-from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
-from zentrack.services.logs.foxglove import FrameTransform, Quaternion, Time, Vector3
-from zentrack.services.logs.json_rows import frame_transforms, tracking_errors_batch
-from zentrack.services.logs.layout import (
+from ..core.error_posture import error_posture
+from ..core.reference_path import ReferenceArrays, advance_reference
+from ..logs.foxglove import FrameTransform, Quaternion, Time, Vector3
+from ..logs.json_rows import frame_transforms, tracking_errors_batch
+from ..logs.layout import (
     DEFAULT_CHUNK_SIZE,
     FRAME_TRANSFORM,
     FRAME_TRANSFORMS,
@@ -102,22 +102,24 @@ from zentrack.services.logs.layout import (
     struct_schema,
     topic_schema,
 )
-from zentrack.services.logs.messages import (
+from ..logs.messages import (
     RejectedPayload,
     TrackingErrors,
     TrackingErrorsBatch,
 )
-from zentrack.services.logs.scene import (
+from ..logs.scene import (
     PATH_HORIZON_S,
     grow_if_near_end,
     path_duration,
     path_end,
     scene_update,
 )
-from zentrack.services.logs.writer import (
+from ..logs.writer import (
     LogWriter,
 )
-from zentrack.services.recorder.batches import (
+from ..runtime import columnar
+from ..runtime.counters import Counters, classify_rejection
+from .batches import (
     _NO_WINDOW,
     BatchReader,
     BatchRoute,
@@ -126,9 +128,7 @@ from zentrack.services.recorder.batches import (
     stamp_ns,
     stamps_ns,
 )
-from zentrack.services.recorder.pairing import PairingTable
-from zentrack.services.runtime import columnar
-from zentrack.services.runtime.counters import Counters, classify_rejection
+from .pairing import PairingTable
 
 log = logging.getLogger("zentrack.recorder")
 

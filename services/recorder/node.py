@@ -16,16 +16,16 @@ from pathlib import Path
 
 import zenoh
 
-from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.health import RecorderHealth, Recording, RecordingBacklog
-from zentrack.schemas.settings import Clock
-from zentrack.schemas.topics import batch_keys, fleet_keys
-from zentrack.services.logs.layout import DEFAULT_CHUNK_SIZE
-from zentrack.services.recorder.logic import DEFAULT_DERIVED_RATE, MAX_BATCH, FleetRecording, Item
-from zentrack.services.runtime.epoch import NoEpochError, StoppedWaiting, follower_epoch
-from zentrack.services.runtime.memory import Backlog
-from zentrack.services.runtime.scheduling import Scheduling
-from zentrack.services.runtime.service import Service
+from ...schemas.fleet import FleetConfig
+from ...schemas.health import RecorderHealth, Recording, RecordingBacklog
+from ...schemas.settings import Clock
+from ...schemas.topics import batch_keys, fleet_keys
+from ..logs.layout import DEFAULT_CHUNK_SIZE
+from ..runtime.epoch import NoEpochError, StoppedWaiting, follower_epoch
+from ..runtime.memory import Backlog
+from ..runtime.scheduling import Scheduling
+from ..runtime.service import Service
+from .logic import DEFAULT_DERIVED_RATE, MAX_BATCH, FleetRecording, Item
 
 log = logging.getLogger("zentrack.recorder")
 

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from zentrack.services.core.pairer import Pairer
+from ..core.pairer import Pairer
 
 WINDOW = 256
 """Lockstep steps of a robot remembered for pairing (messages are never this far out of order)."""

@@ -33,18 +33,18 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from zentrack.schemas.columnar import COMMAND_COLUMNS, ODOMETRY_COLUMNS, join_ids
-from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.health import RobotSimPerformance, RobotSimRobot
-from zentrack.schemas.messages import Odometry, RobotStatus
-from zentrack.schemas.settings import Clock
-from zentrack.services.core.braking import braking_command
-from zentrack.services.core.robot_model import LimitArrays, RobotState, robot_step
-from zentrack.services.core.simulation import initial_state, step_count
-from zentrack.services.runtime.counters import Counters
-from zentrack.services.runtime.fleet_step import COLUMNS, FleetStep, IdsOf, RowsOf, as_steps, generations, vias
-from zentrack.services.runtime.perf_stats import LatencyStats, PeriodStats
-from zentrack.services.runtime.robot_events import RobotEvents
+from ...schemas.columnar import COMMAND_COLUMNS, ODOMETRY_COLUMNS, join_ids
+from ...schemas.fleet import FleetConfig
+from ...schemas.health import RobotSimPerformance, RobotSimRobot
+from ...schemas.messages import Odometry, RobotStatus
+from ...schemas.settings import Clock
+from ..core.braking import braking_command
+from ..core.robot_model import LimitArrays, RobotState, robot_step
+from ..core.simulation import initial_state, step_count
+from ..runtime.counters import Counters
+from ..runtime.fleet_step import COLUMNS, FleetStep, IdsOf, RowsOf, as_steps, generations, vias
+from ..runtime.perf_stats import LatencyStats, PeriodStats
+from ..runtime.robot_events import RobotEvents
 
 log = logging.getLogger("zentrack.robot_sim")
 

@@ -31,16 +31,16 @@ import msgspec
 import numpy as np
 import zenoh
 
-from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.health import RobotSimHealth
-from zentrack.schemas.messages import AccelerationCommand, Odometry, RobotStatus
-from zentrack.schemas.settings import Clock, Wire
-from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, STATUS
-from zentrack.services.robot_sim.logic import RobotSimLogic
-from zentrack.services.runtime import columnar
-from zentrack.services.runtime.inbox import LINGER_S, BatchInbox, Inbox, entry_sizes, gather, steps_of
-from zentrack.services.runtime.service import PeerWatch, Service, sleep_until, wait_for_roles
-from zentrack.services.runtime.transport import CDR, declare_control_publisher
+from ...schemas.fleet import FleetConfig
+from ...schemas.health import RobotSimHealth
+from ...schemas.messages import AccelerationCommand, Odometry, RobotStatus
+from ...schemas.settings import Clock, Wire
+from ...schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, STATUS
+from ..runtime import columnar
+from ..runtime.inbox import LINGER_S, BatchInbox, Inbox, entry_sizes, gather, steps_of
+from ..runtime.service import PeerWatch, Service, sleep_until, wait_for_roles
+from ..runtime.transport import CDR, declare_control_publisher
+from .logic import RobotSimLogic
 
 log = logging.getLogger("zentrack.robot_sim")
 

@@ -43,13 +43,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.health import Ros2Robot
-from zentrack.schemas.messages import AccelerationCommand, Odometry, RobotStatus
-from zentrack.services.core.angles import wrap_angle
-from zentrack.services.ros2.cdr import OdometrySample
-from zentrack.services.ros2.velocity import integrate, ramp_to_zero, seed
-from zentrack.services.runtime.counters import Counters
+from ...schemas.fleet import FleetConfig
+from ...schemas.health import Ros2Robot
+from ...schemas.messages import AccelerationCommand, Odometry, RobotStatus
+from ..core.angles import wrap_angle
+from ..runtime.counters import Counters
+from .cdr import OdometrySample
+from .velocity import integrate, ramp_to_zero, seed
 
 LOG = logging.getLogger("zentrack.ros2_adapter")
 

@@ -32,17 +32,20 @@ from typing import Any
 import msgspec
 import zenoh
 
-from zentrack.schemas.config import RobotSpec
-from zentrack.schemas.errors import ConfigError
-from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.health import Ros2AdapterHealth, Ros2Link
-from zentrack.schemas.messages import AccelerationCommand, RobotStatus
-from zentrack.schemas.ros2 import Ros2Robot
-from zentrack.schemas.topics import COMMAND, ODOMETRY, STATUS, alive_key
-from zentrack.services.ros2.cdr import CMD_VEL_TYPES, TYPE_HASHES, CdrError, decode_odometry, encode_cmd_vel
-from zentrack.services.ros2.cdr import ODOMETRY as ODOMETRY_TYPE
-from zentrack.services.ros2.logic import CmdVel, Ros2AdapterLogic, router_unreachable
-from zentrack.services.ros2.wire import (
+from ...schemas.config import RobotSpec
+from ...schemas.errors import ConfigError
+from ...schemas.fleet import FleetConfig
+from ...schemas.health import Ros2AdapterHealth, Ros2Link
+from ...schemas.messages import AccelerationCommand, RobotStatus
+from ...schemas.ros2 import Ros2Robot
+from ...schemas.topics import COMMAND, ODOMETRY, STATUS, alive_key
+from ..runtime.inbox import Inbox
+from ..runtime.service import Service
+from ..runtime.transport import ZenohOptions, declare_control_publisher, open_session
+from .cdr import CMD_VEL_TYPES, TYPE_HASHES, CdrError, decode_odometry, encode_cmd_vel
+from .cdr import ODOMETRY as ODOMETRY_TYPE
+from .logic import CmdVel, Ros2AdapterLogic, router_unreachable
+from .wire import (
     BRIDGE_GRAPH_KEY,
     HUMBLE_HASH,
     PUBLISHER,
@@ -58,9 +61,6 @@ from zentrack.services.ros2.wire import (
     parse_entity_token,
     type_hash_of,
 )
-from zentrack.services.runtime.inbox import Inbox
-from zentrack.services.runtime.service import Service
-from zentrack.services.runtime.transport import ZenohOptions, declare_control_publisher, open_session
 
 log = logging.getLogger("zentrack.ros2_adapter")
 

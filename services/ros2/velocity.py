@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from zentrack.services.core.angles import FloatArray
-from zentrack.services.core.braking import braking_command
+from ..core.angles import FloatArray
+from ..core.braking import braking_command
 
 
 def integrate(

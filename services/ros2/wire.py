@@ -26,8 +26,8 @@ import hashlib
 import struct
 from dataclasses import dataclass
 
-from zentrack.schemas.ros2 import KeyFormat
-from zentrack.services.ros2.cdr import ODOMETRY, TWIST, TWIST_STAMPED, TYPE_HASHES
+from ...schemas.ros2 import KeyFormat
+from .cdr import ODOMETRY, TWIST, TWIST_STAMPED, TYPE_HASHES
 
 ADMIN_SPACE = "@ros2_lv"
 NODE, PUBLISHER, SUBSCRIPTION = "NN", "MP", "MS"

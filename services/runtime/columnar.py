@@ -7,7 +7,7 @@ import struct
 
 import numpy as np
 
-from zentrack.schemas.columnar import (
+from ...schemas.columnar import (
     COLUMNAR_KINDS,
     COMMAND_COLUMNS,
     ENCAPSULATION,
@@ -21,8 +21,8 @@ from zentrack.schemas.columnar import (
     is_columnar,
     join_ids,
 )
-from zentrack.schemas.messages import MAX_BATCH_ITEMS, is_valid_name
-from zentrack.services.runtime.fleet_step import COLUMNS, FleetStep, vias
+from ...schemas.messages import MAX_BATCH_ITEMS, is_valid_name
+from .fleet_step import COLUMNS, FleetStep, vias
 
 __all__ = [  # the format's names too, so that a reader needs one module
     "COLUMNAR_KINDS",

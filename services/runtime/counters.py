@@ -14,7 +14,7 @@ from typing import Any
 
 import msgspec
 
-from zentrack.schemas.messages import BAD_ROBOT_ID
+from ...schemas.messages import BAD_ROBOT_ID
 
 log = logging.getLogger("zentrack")
 

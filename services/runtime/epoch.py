@@ -18,10 +18,10 @@ import time
 import msgspec
 import zenoh
 
-from zentrack.schemas.errors import ZentrackError
-from zentrack.schemas.messages import EpochAnswer
-from zentrack.schemas.topics import epoch_key
-from zentrack.services.runtime.transport import JSON
+from ...schemas.errors import ZentrackError
+from ...schemas.messages import EpochAnswer
+from ...schemas.topics import epoch_key
+from .transport import JSON
 
 log = logging.getLogger("zentrack.epoch")
 

@@ -31,9 +31,9 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from zentrack.schemas.columnar import COMMAND_COLUMNS, ODOMETRY_COLUMNS, REFERENCE_COLUMNS, ColumnarKind, join_ids
-from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
-from zentrack.schemas.settings import Wire
+from ...schemas.columnar import COMMAND_COLUMNS, ODOMETRY_COLUMNS, REFERENCE_COLUMNS, ColumnarKind, join_ids
+from ...schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+from ...schemas.settings import Wire
 
 ROBOT, COLUMNS = 0, 1
 """``FleetStep.via`` codes: a message on its robot's own key, an entry of a columnar batch."""

@@ -23,11 +23,11 @@ import msgspec
 import numpy as np
 import zenoh
 
-from zentrack.schemas.columnar import COLUMNAR_KINDS, ColumnarError, join_ids
-from zentrack.schemas.topics import COMMAND, ODOMETRY, REFERENCE, BatchTopic, Topic, parse_batch_key, parse_key
-from zentrack.services.runtime import columnar
-from zentrack.services.runtime.counters import Counters, classify_rejection
-from zentrack.services.runtime.fleet_step import FleetStep, of_messages
+from ...schemas.columnar import COLUMNAR_KINDS, ColumnarError, join_ids
+from ...schemas.topics import COMMAND, ODOMETRY, REFERENCE, BatchTopic, Topic, parse_batch_key, parse_key
+from . import columnar
+from .counters import Counters, classify_rejection
+from .fleet_step import FleetStep, of_messages
 
 T = TypeVar("T", bound=msgspec.Struct)
 

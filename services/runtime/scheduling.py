@@ -33,8 +33,8 @@ import logging
 import os
 import threading
 
-from zentrack.schemas.settings import Clock
-from zentrack.schemas.settings import Scheduling as Scheduling  # stated with the other settings' choices
+from ...schemas.settings import Clock
+from ...schemas.settings import Scheduling as Scheduling  # stated with the other settings' choices
 
 log = logging.getLogger("zentrack.scheduling")
 

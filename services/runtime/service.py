@@ -19,15 +19,15 @@ from typing import Any, ClassVar, TypeVar
 import msgspec
 import zenoh
 
-from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.health import Health, Peers
-from zentrack.schemas.settings import Clock
-from zentrack.schemas.topics import LEAVING, alive_all, alive_key, alive_tree, health_key, leaving_key
-from zentrack.services.runtime.counters import Counters
-from zentrack.services.runtime.perf_stats import cpu_seconds
-from zentrack.services.runtime.scheduling import Scheduling, default_scheduling, yield_to_control_loop
-from zentrack.services.runtime.stop_signals import StopSignals
-from zentrack.services.runtime.transport import JSON, ZenohOptions, open_session
+from ...schemas.fleet import FleetConfig
+from ...schemas.health import Health, Peers
+from ...schemas.settings import Clock
+from ...schemas.topics import LEAVING, alive_all, alive_key, alive_tree, health_key, leaving_key
+from .counters import Counters
+from .perf_stats import cpu_seconds
+from .scheduling import Scheduling, default_scheduling, yield_to_control_loop
+from .stop_signals import StopSignals
+from .transport import JSON, ZenohOptions, open_session
 
 log = logging.getLogger("zentrack")
 

@@ -14,8 +14,8 @@ from typing import Literal
 import msgspec
 import zenoh
 
-from zentrack.schemas.errors import ConfigError
-from zentrack.schemas.topics import BatchTopic, Topic
+from ...schemas.errors import ConfigError
+from ...schemas.topics import BatchTopic, Topic
 
 ZenohMode = Literal["peer", "client", "router"]
 

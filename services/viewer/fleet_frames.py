@@ -16,10 +16,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from zentrack.services.logs.foxglove import FrameTransform, FrameTransforms, Quaternion, Time, Vector3
-from zentrack.services.logs.layout import WORLD_FRAME
-from zentrack.services.logs.messages import TrackingErrors, TrackingErrorsBatch
-from zentrack.services.viewer.encoded import encode, numbers_json, records_json, split_template
+from ..logs.foxglove import FrameTransform, FrameTransforms, Quaternion, Time, Vector3
+from ..logs.layout import WORLD_FRAME
+from ..logs.messages import TrackingErrors, TrackingErrorsBatch
+from .encoded import encode, numbers_json, records_json, split_template
 
 _ZERO_TIME = encode(Time(0, 0))
 

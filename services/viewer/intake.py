@@ -24,12 +24,12 @@ from typing import Any
 
 import numpy as np
 
-from zentrack.schemas.columnar import join_ids
-from zentrack.schemas.topics import BATCH_TOPICS, STATUS, TOPICS, parse_batch_key, parse_key
-from zentrack.services.runtime.counters import Counters
-from zentrack.services.runtime.fleet_step import FleetStep
-from zentrack.services.runtime.inbox import BatchInbox, Inbox
-from zentrack.services.viewer.logic import ViewerLogic
+from ...schemas.columnar import join_ids
+from ...schemas.topics import BATCH_TOPICS, STATUS, TOPICS, parse_batch_key, parse_key
+from ..runtime.counters import Counters
+from ..runtime.fleet_step import FleetStep
+from ..runtime.inbox import BatchInbox, Inbox
+from .logic import ViewerLogic
 
 
 class Intake:

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from zentrack.services.core.pairer import Pairer
+from ..core.pairer import Pairer
 
 POSTURE_FIELDS = ("stamp", "x", "y", "theta", "v", "omega")
 """The columns kept: an odometry's and a reference's fields, in the order of their columnar wire."""

@@ -19,10 +19,10 @@ import json
 
 import foxglove.layouts as fl
 
-from zentrack.schemas.config import RobotSpec
-from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.settings import Wire
-from zentrack.services.logs.layout import WORLD_FRAME, derived_topic, fleet_derived_topic, log_topic, paths_topic
+from ...schemas.config import RobotSpec
+from ...schemas.fleet import FleetConfig
+from ...schemas.settings import Wire
+from ..logs.layout import WORLD_FRAME, derived_topic, fleet_derived_topic, log_topic, paths_topic
 
 PLOTTED_ROBOTS = 8
 """Robots given a series of their own in the Plot (a larger fleet: the first ones; add more in the app)."""

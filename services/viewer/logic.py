@@ -43,12 +43,12 @@ from typing import Any, NamedTuple
 import msgspec
 import numpy as np
 
-from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.messages import Odometry, ReferencePosture, RobotStatus
-from zentrack.services.core.error_posture import error_posture
-from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
-from zentrack.services.logs.foxglove import LOG_INFO, LOG_WARNING, Log, Time
-from zentrack.services.logs.layout import (
+from ...schemas.fleet import FleetConfig
+from ...schemas.messages import Odometry, ReferencePosture, RobotStatus
+from ..core.error_posture import error_posture
+from ..core.reference_path import ReferenceArrays, advance_reference
+from ..logs.foxglove import LOG_INFO, LOG_WARNING, Log, Time
+from ..logs.layout import (
     FRAME_TRANSFORM,
     FRAME_TRANSFORMS,
     LOG,
@@ -63,8 +63,8 @@ from zentrack.services.logs.layout import (
     reference_frame,
     struct_schema,
 )
-from zentrack.services.logs.messages import TrackingErrors, TrackingErrorsBatch
-from zentrack.services.logs.scene import (
+from ..logs.messages import TrackingErrors, TrackingErrorsBatch
+from ..logs.scene import (
     GROW_AT,
     PALETTE,
     PATH_HORIZON_S,
@@ -73,10 +73,10 @@ from zentrack.services.logs.scene import (
     path_end,
     scene_update,
 )
-from zentrack.services.runtime.fleet_step import FleetStep
-from zentrack.services.viewer.fleet_frames import FleetErrors, FleetTransforms, rotation_z, transform
-from zentrack.services.viewer.latest import Latest
-from zentrack.services.viewer.trail import Trails
+from ..runtime.fleet_step import FleetStep
+from .fleet_frames import FleetErrors, FleetTransforms, rotation_z, transform
+from .latest import Latest
+from .trail import Trails
 
 DEFAULT_VIEW_RATE = 10.0
 """Hz: frames a second sent to Foxglove; the fleet's own rate (50 Hz) is never needed to watch it."""

@@ -25,16 +25,16 @@ import time
 
 import zenoh
 
-from zentrack.schemas.fleet import FleetConfig
-from zentrack.schemas.health import ViewerHealth, ViewerRobot, ViewerStats
-from zentrack.schemas.settings import Clock
-from zentrack.schemas.topics import batch_keys, fleet_keys
-from zentrack.services.runtime.scheduling import Scheduling
-from zentrack.services.runtime.service import Service
-from zentrack.services.viewer.address import DEFAULT_HOST, DEFAULT_PORT, urls
-from zentrack.services.viewer.intake import Intake
-from zentrack.services.viewer.logic import DEFAULT_VIEW_RATE, Decimator, ViewerLogic
-from zentrack.services.viewer.server import FoxgloveSink
+from ...schemas.fleet import FleetConfig
+from ...schemas.health import ViewerHealth, ViewerRobot, ViewerStats
+from ...schemas.settings import Clock
+from ...schemas.topics import batch_keys, fleet_keys
+from ..runtime.scheduling import Scheduling
+from ..runtime.service import Service
+from .address import DEFAULT_HOST, DEFAULT_PORT, urls
+from .intake import Intake
+from .logic import DEFAULT_VIEW_RATE, Decimator, ViewerLogic
+from .server import FoxgloveSink
 
 log = logging.getLogger("zentrack.viewer")
 

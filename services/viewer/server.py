@@ -15,9 +15,9 @@ import threading
 import foxglove
 from foxglove.websocket import ChannelView, Client, ServerListener
 
-from zentrack.schemas.errors import ZentrackError
-from zentrack.services.logs.layout import MESSAGE_ENCODING, SCHEMA_ENCODING, SOURCE_DERIVED
-from zentrack.services.viewer.logic import Publication, channel_schema, fleet_channels
+from ...schemas.errors import ZentrackError
+from ..logs.layout import MESSAGE_ENCODING, SCHEMA_ENCODING, SOURCE_DERIVED
+from .logic import Publication, channel_schema, fleet_channels
 
 
 class _Subscriptions(ServerListener):

@@ -26,7 +26,7 @@ from functools import cache
 
 import numpy as np
 
-from zentrack.services.logs.foxglove import (
+from ..logs.foxglove import (
     IDENTITY,
     LINE_STRIP,
     Color,
@@ -37,8 +37,8 @@ from zentrack.services.logs.foxglove import (
     SceneEntity,
     Time,
 )
-from zentrack.services.logs.layout import WORLD_FRAME
-from zentrack.services.viewer.encoded import encode, numbers_json, records_json, split_template
+from ..logs.layout import WORLD_FRAME
+from .encoded import encode, numbers_json, records_json, split_template
 
 TRAIL_THICKNESS = 0.04
 """m: thinner than the reference path's 0.05, so both stay visible where they overlap."""

@@ -12,18 +12,18 @@ from typing import NamedTuple
 
 import msgspec
 
-from zentrack.schemas.config import ControllerParams
-from zentrack.services.core.baselines.results import Run, run_law
-from zentrack.services.core.baselines.scenarios import ScenarioSet
-from zentrack.services.core.baselines.summary import ComparisonRow, summarise
-from zentrack.services.core.laws import gains
-from zentrack.services.core.laws.backstepping import backstepping_law
-from zentrack.services.core.laws.kanayama import kanayama_law
-from zentrack.services.core.laws.law import AccelBox, TrackingLaw
-from zentrack.services.core.laws.pure_pursuit import pure_pursuit_law
-from zentrack.services.core.laws.xu_yang import XuYang
-from zentrack.services.core.paths import RobotPaths
-from zentrack.services.core.simulation import initial_state, step_count
+from ....schemas.config import ControllerParams
+from ..laws import gains
+from ..laws.backstepping import backstepping_law
+from ..laws.kanayama import kanayama_law
+from ..laws.law import AccelBox, TrackingLaw
+from ..laws.pure_pursuit import pure_pursuit_law
+from ..laws.xu_yang import XuYang
+from ..paths import RobotPaths
+from ..simulation import initial_state, step_count
+from .results import Run, run_law
+from .scenarios import ScenarioSet
+from .summary import ComparisonRow, summarise
 
 CONTROLLERS = ("xu-yang", "kanayama", "pure-pursuit", "backstepping")
 

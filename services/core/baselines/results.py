@@ -13,13 +13,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from zentrack.schemas.config import RobotLimits
-from zentrack.services.core.angles import FloatArray
-from zentrack.services.core.laws.law import AccelBox, TrackingLaw
-from zentrack.services.core.metrics import last_outside, outside_band, settle_times
-from zentrack.services.core.paths import RobotPaths
-from zentrack.services.core.robot_model import RobotState
-from zentrack.services.core.simulation import ClosedLoop
+from ....schemas.config import RobotLimits
+from ..angles import FloatArray
+from ..laws.law import AccelBox, TrackingLaw
+from ..metrics import last_outside, outside_band, settle_times
+from ..paths import RobotPaths
+from ..robot_model import RobotState
+from ..simulation import ClosedLoop
 
 BOX_TOLERANCE = 1e-9
 """Relative slack before a command counts as outside the box (rounding of v_s/dt and the like)."""

@@ -27,8 +27,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from zentrack.schemas.config import PathKind, RobotSpec, RouteSegment
-from zentrack.schemas.fleet import FleetConfig
+from ....schemas.config import PathKind, RobotSpec, RouteSegment
+from ....schemas.fleet import FleetConfig
 
 TRAINING_SEED = 1
 EVALUATION_SEED = 2026

@@ -24,8 +24,8 @@ from typing import TypedDict
 
 import numpy as np
 
-from zentrack.services.core.angles import FloatArray
-from zentrack.services.core.baselines.results import RobotResults
+from ..angles import FloatArray
+from .results import RobotResults
 
 JSON_KEYS = (
     "controller",

@@ -23,16 +23,16 @@ from typing import NamedTuple
 
 import numpy as np
 
-from zentrack.services.core.baselines.results import run_law
-from zentrack.services.core.baselines.scenarios import ScenarioSet
-from zentrack.services.core.baselines.summary import converged, settle_or_end
-from zentrack.services.core.laws.backstepping import BacksteppingGains, backstepping_law
-from zentrack.services.core.laws.kanayama import KanayamaGains, kanayama_law
-from zentrack.services.core.laws.law import AccelBox, TrackingLaw
-from zentrack.services.core.laws.pure_pursuit import PurePursuitGains, pure_pursuit_law
-from zentrack.services.core.paths import RobotPaths
-from zentrack.services.core.robot_model import RobotState
-from zentrack.services.core.simulation import ClosedLoop, initial_state, step_count
+from ..laws.backstepping import BacksteppingGains, backstepping_law
+from ..laws.kanayama import KanayamaGains, kanayama_law
+from ..laws.law import AccelBox, TrackingLaw
+from ..laws.pure_pursuit import PurePursuitGains, pure_pursuit_law
+from ..paths import RobotPaths
+from ..robot_model import RobotState
+from ..simulation import ClosedLoop, initial_state, step_count
+from .results import run_law
+from .scenarios import ScenarioSet
+from .summary import converged, settle_or_end
 
 TUNING_SEED = 7
 

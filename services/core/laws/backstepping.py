@@ -30,12 +30,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from zentrack.services.core.angles import FloatArray
-from zentrack.services.core.error_posture import ErrorPosture
-from zentrack.services.core.laws.kanayama import Gain, KanayamaGains, kanayama_velocity
-from zentrack.services.core.laws.law import AccelBox, LawInputs, LawOutput, StatelessLaw, robot_frame_error
-from zentrack.services.core.reference_path import ReferenceArrays
-from zentrack.services.core.robot_model import RobotState
+from ..angles import FloatArray
+from ..error_posture import ErrorPosture
+from ..reference_path import ReferenceArrays
+from ..robot_model import RobotState
+from .kanayama import Gain, KanayamaGains, kanayama_velocity
+from .law import AccelBox, LawInputs, LawOutput, StatelessLaw, robot_frame_error
 
 
 class BacksteppingGains(NamedTuple):

@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from zentrack.services.core.error_posture import error_posture
-from zentrack.services.core.laws.law import AccelBox, LawOutput, Memory, TrackingLaw, newest_reference_inputs, step_law
-from zentrack.services.core.reference_path import ReferenceArrays
-from zentrack.services.core.robot_model import RobotState
+from ..error_posture import error_posture
+from ..reference_path import ReferenceArrays
+from ..robot_model import RobotState
+from .law import AccelBox, LawOutput, Memory, TrackingLaw, newest_reference_inputs, step_law
 
 
 class FleetLaw:

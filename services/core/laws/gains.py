@@ -11,9 +11,9 @@ docs/comparison.md lists the runners-up.
 
 from __future__ import annotations
 
-from zentrack.services.core.laws.backstepping import BacksteppingGains
-from zentrack.services.core.laws.kanayama import KanayamaGains
-from zentrack.services.core.laws.pure_pursuit import PurePursuitGains
+from .backstepping import BacksteppingGains
+from .kanayama import KanayamaGains
+from .pure_pursuit import PurePursuitGains
 
 KANAYAMA = KanayamaGains(k_x=0.5657, k_y=0.3276, k_theta=0.8129)
 BACKSTEPPING = BacksteppingGains(k_1=4.572, k_2=1.764, k_3=2.767, k_4=0.6362)

@@ -20,9 +20,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from zentrack.services.core.angles import FloatArray
-from zentrack.services.core.error_posture import ErrorPosture
-from zentrack.services.core.laws.law import (
+from ..angles import FloatArray
+from ..error_posture import ErrorPosture
+from ..reference_path import ReferenceArrays
+from .law import (
     AccelBox,
     LawInputs,
     LawOutput,
@@ -30,7 +31,6 @@ from zentrack.services.core.laws.law import (
     rate_limit,
     robot_frame_error,
 )
-from zentrack.services.core.reference_path import ReferenceArrays
 
 Gain = float | FloatArray  # one per robot when a gain search runs many candidates at once
 

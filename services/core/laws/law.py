@@ -35,10 +35,10 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from zentrack.services.core.angles import FloatArray, wrap_angle
-from zentrack.services.core.error_posture import ErrorPosture
-from zentrack.services.core.reference_path import ReferenceArrays, advance_reference
-from zentrack.services.core.robot_model import RobotState
+from ..angles import FloatArray, wrap_angle
+from ..error_posture import ErrorPosture
+from ..reference_path import ReferenceArrays, advance_reference
+from ..robot_model import RobotState
 
 Trajectory = Callable[[FloatArray], ReferenceArrays]
 """The reference of each robot at its own time τ (shape (N,)): what a look-ahead law reads ahead on."""

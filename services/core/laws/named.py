@@ -7,13 +7,13 @@ the Xu–Yang law with all of its parameters.
 
 from __future__ import annotations
 
-from zentrack.schemas.config import ControllerParams
-from zentrack.services.core.laws import gains
-from zentrack.services.core.laws.backstepping import backstepping_law
-from zentrack.services.core.laws.kanayama import kanayama_law
-from zentrack.services.core.laws.law import AccelBox, TrackingLaw
-from zentrack.services.core.laws.pure_pursuit import pure_pursuit_law
-from zentrack.services.core.laws.xu_yang import XuYang
+from ....schemas.config import ControllerParams
+from . import gains
+from .backstepping import backstepping_law
+from .kanayama import kanayama_law
+from .law import AccelBox, TrackingLaw
+from .pure_pursuit import pure_pursuit_law
+from .xu_yang import XuYang
 
 
 def tracking_law(params: ControllerParams) -> TrackingLaw:

@@ -47,9 +47,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from zentrack.services.core.angles import FloatArray
-from zentrack.services.core.laws.kanayama import Gain
-from zentrack.services.core.laws.law import (
+from ..angles import FloatArray
+from ..robot_model import RobotState
+from .kanayama import Gain
+from .law import (
     AccelBox,
     LawInputs,
     LawOutput,
@@ -58,7 +59,6 @@ from zentrack.services.core.laws.law import (
     rate_limit,
     robot_frame_error,
 )
-from zentrack.services.core.robot_model import RobotState
 
 _PROJECTION_ITERATIONS = 4
 

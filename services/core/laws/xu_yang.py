@@ -16,16 +16,16 @@ from typing import NamedTuple
 
 import numpy as np
 
-from zentrack.schemas.config import ControllerParams
-from zentrack.services.core.control import (
+from ....schemas.config import ControllerParams
+from ..control import (
     ControlInputs,
     ControlOutput,
     ShuntingActivities,
     control_step,
     control_step_from_errors,
 )
-from zentrack.services.core.laws.fleet_law import FleetLaw
-from zentrack.services.core.laws.law import AccelBox, LawInputs, LawOutput, Memory
+from .fleet_law import FleetLaw
+from .law import AccelBox, LawInputs, LawOutput, Memory
 
 
 class XuYang(NamedTuple):
