@@ -39,7 +39,7 @@ import threading
 import time
 from collections.abc import Sequence
 from types import FrameType
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import zenoh
@@ -125,23 +125,21 @@ def _namespace_part(namespace: str) -> str:
     return mangle("/" + namespace.strip("/")) if namespace.strip("/") else "%"
 
 
+def _entity_prefix(
+    domain: int, zid: str, node_id: int, entity_id: int, kind: str, enclave: str, namespace: str, node_name: str
+) -> list[str]:
+    """The parts every liveliness token of a node starts with: admin space, domain, session, node, entity, kind,
+    then the node's enclave, namespace and name (mangled)."""
+    ids = [ADMIN_SPACE, str(domain), zid, str(node_id), str(entity_id), kind]
+    return [*ids, mangle(enclave), _namespace_part(namespace), mangle(node_name)]
+
+
 def node_token(
     domain: int, zid: str, node_id: int, namespace: str, node_name: str, enclave: str = DEFAULT_ENCLAVE
 ) -> str:
-    """``@ros2_lv/<domain>/<zid>/<nid>/<nid>/NN/<enclave>/<namespace>/<node name>`` (all mangled)."""
-    return "/".join(
-        [
-            ADMIN_SPACE,
-            str(domain),
-            zid,
-            str(node_id),
-            str(node_id),
-            NODE_KIND,
-            mangle(enclave),
-            _namespace_part(namespace),
-            mangle(node_name),
-        ]
-    )
+    """``@ros2_lv/<domain>/<zid>/<nid>/<nid>/NN/<enclave>/<namespace>/<node name>`` (all mangled): a node is
+    its own entity."""
+    return "/".join(_entity_prefix(domain, zid, node_id, node_id, NODE_KIND, enclave, namespace, node_name))
 
 
 def entity_token(
@@ -157,24 +155,11 @@ def entity_token(
     qos: str = QOS_RELIABLE_VOLATILE_KEEP_LAST_10,
     enclave: str = DEFAULT_ENCLAVE,
 ) -> str:
-    """Publisher (``kind="MP"``) or subscription (``"MS"``) token; ``topic`` is fully qualified (``/tb3/odom``)."""
-    return "/".join(
-        [
-            ADMIN_SPACE,
-            str(domain),
-            zid,
-            str(node_id),
-            str(entity_id),
-            kind,
-            mangle(enclave),
-            _namespace_part(namespace),
-            mangle(node_name),
-            mangle(topic),
-            mangle(dds_type_name(ros_type)),
-            mangle(TYPE_HASHES[ros_type]),
-            qos,
-        ]
-    )
+    """Publisher (``kind="MP"``) or subscription (``"MS"``) token; ``topic`` is fully qualified (``/tb3/odom``):
+    the node's prefix, then the topic, its DDS type, the type hash and the QoS."""
+    prefix = _entity_prefix(domain, zid, node_id, entity_id, kind, enclave, namespace, node_name)
+    typed = [mangle(topic), mangle(dds_type_name(ros_type)), mangle(TYPE_HASHES[ros_type])]
+    return "/".join([*prefix, *typed, qos])
 
 
 def gid_for(token: str) -> bytes:
@@ -341,28 +326,34 @@ def session_config(connect: Sequence[str], listen: Sequence[str] = ("tcp/localho
 
 @dataclasses.dataclass
 class StandInConfig:
+    """What the stand-in robot is and how its base moves; the CLI's flags are these fields' names."""
+
     connect: list[str] = dataclasses.field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
     listen: list[str] = dataclasses.field(default_factory=lambda: ["tcp/localhost:0"])
+    """Zenoh endpoints: the router it connects to; its own listener (rmw_zenoh's default)."""
     domain: int = 0
     namespace: str = "/tb3"
     node_name: str = "turtlebot3_node"
+    """The ROS 2 domain, and the node's namespace and name as its liveliness tokens carry them."""
     odom_topic: str = "odom"
     cmd_vel_topic: str = "cmd_vel"
-    cmd_vel_type: str = "Twist"
+    cmd_vel_type: Literal["Twist", "TwistStamped"] = "Twist"
     rate: float = 50.0
-    x: float = 0.0
-    y: float = 0.0
-    theta: float = 0.0
-    v0: float = 0.0
-    omega0: float = 0.0
+    """Its topics (relative to the namespace unless absolute), cmd_vel's type, and the odometry rate (Hz)."""
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    start_velocity: tuple[float, float] = (0.0, 0.0)
+    """The posture x, y, θ (m, m, rad) and the velocities v, ω (m/s, rad/s) it starts from."""
     lag: float = 0.1
     a_limit: float = 2.0
     beta_limit: float = 6.0
     cmd_timeout: float = 0.5
+    """The base: first-order lag (s, 0: none), acceleration limits (m/s², rad/s², <= 0: none), and the time
+    without a valid command after which it targets rest (s, <= 0: never)."""
     duration: float | None = None
     out: str | None = None
     substep: float = 0.001
-    key_format: str = "rmw_zenoh"
+    """Exit after this many seconds (None: at a signal), the JSON results file, the integration substep (s)."""
+    key_format: Literal["rmw_zenoh", "ros2dds"] = "rmw_zenoh"
     """``rmw_zenoh``, or ``ros2dds``: the robot as zenoh-bridge-ros2dds shows it (key = topic name, no attachment,
     the bridge's own liveliness token for the cmd_vel subscription)."""
 
@@ -422,9 +413,9 @@ class StandInRobot:
 
         # Base state (monotonic time of the state, pose, velocity, target, time of the last valid command).
         self._t = 0.0
-        self._x, self._y, self._theta = config.x, config.y, config.theta
-        self._v, self._omega = config.v0, config.omega0
-        self._target = (config.v0, config.omega0)
+        self._x, self._y, self._theta = config.start
+        self._v, self._omega = config.start_velocity
+        self._target = config.start_velocity
         self._last_cmd = 0.0
 
         self.commands: list[list[float]] = []
@@ -693,55 +684,35 @@ def write_json_atomic(path: str, data: Any) -> None:
 
 
 def parse_args(argv: Sequence[str] | None = None) -> StandInConfig:
+    """The flags are StandInConfig's fields, their defaults its defaults."""
+    d = StandInConfig()
     p = argparse.ArgumentParser(description="Stand-in ROS 2 robot speaking rmw_zenoh's wire protocol.")
-    p.add_argument("--connect", action="append", help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    p.add_argument("--listen", action="append", help="own listen endpoint (default tcp/localhost:0, as rmw_zenoh)")
-    p.add_argument("--domain", type=int, default=0)
-    p.add_argument("--namespace", default="/tb3")
-    p.add_argument("--node-name", default="turtlebot3_node")
-    p.add_argument("--odom-topic", default="odom")
-    p.add_argument("--cmd-vel-topic", default="cmd_vel")
-    p.add_argument("--cmd-vel-type", choices=sorted(CMD_VEL_TYPES), default="Twist")
-    p.add_argument("--rate", type=float, default=50.0, help="odometry rate, Hz")
-    p.add_argument("--x", type=float, default=0.0)
-    p.add_argument("--y", type=float, default=0.0)
-    p.add_argument("--theta", type=float, default=0.0)
-    p.add_argument("--v0", type=float, default=0.0)
-    p.add_argument("--omega0", type=float, default=0.0)
-    p.add_argument("--lag", type=float, default=0.1, help="first-order lag time constant, s (0: none)")
-    p.add_argument("--a-limit", type=float, default=2.0, help="linear acceleration limit, m/s^2 (<=0: none)")
-    p.add_argument("--beta-limit", type=float, default=6.0, help="angular acceleration limit, rad/s^2 (<=0: none)")
-    p.add_argument("--cmd-timeout", type=float, default=0.5, help="s without a valid command -> target 0 (<=0: off)")
-    p.add_argument("--duration", type=float, default=None, help="exit after S seconds (default: until signal)")
-    p.add_argument("--out", default=None, help="JSON results, written atomically at exit")
-    p.add_argument("--key-format", choices=["rmw_zenoh", "ros2dds"], default="rmw_zenoh",
+    p.add_argument("--connect", action="append", help=f"router endpoint (repeatable; default {d.connect[0]})")
+    p.add_argument("--listen", action="append", help=f"own listen endpoint (default {d.listen[0]}, as rmw_zenoh)")
+    p.add_argument("--domain", type=int, default=d.domain)
+    for name in ("namespace", "node_name", "odom_topic", "cmd_vel_topic"):
+        p.add_argument(f"--{name.replace('_', '-')}", default=getattr(d, name))
+    p.add_argument("--cmd-vel-type", choices=sorted(CMD_VEL_TYPES), default=d.cmd_vel_type)
+    p.add_argument("--rate", type=float, default=d.rate, help="odometry rate, Hz")
+    for name, value in zip(("x", "y", "theta", "v0", "omega0"), (*d.start, *d.start_velocity), strict=True):
+        p.add_argument(f"--{name}", type=float, default=value)
+    p.add_argument("--lag", type=float, default=d.lag, help="first-order lag time constant, s (0: none)")
+    p.add_argument("--a-limit", type=float, default=d.a_limit, help="linear acceleration limit, m/s^2 (<=0: none)")
+    p.add_argument("--beta-limit", type=float, default=d.beta_limit,
+                   help="angular acceleration limit, rad/s^2 (<=0: none)")  # fmt: skip
+    p.add_argument("--cmd-timeout", type=float, default=d.cmd_timeout,
+                   help="s without a valid command -> target 0 (<=0: off)")  # fmt: skip
+    p.add_argument("--duration", type=float, default=d.duration, help="exit after S seconds (default: until signal)")
+    p.add_argument("--out", default=d.out, help="JSON results, written atomically at exit")
+    p.add_argument("--key-format", choices=["rmw_zenoh", "ros2dds"], default=d.key_format,
                    help="rmw_zenoh's wire, or the robot behind zenoh-bridge-ros2dds")  # fmt: skip
     a = p.parse_args(argv)
     if a.rate <= 0:
         p.error("--rate must be > 0")
-    return StandInConfig(
-        connect=a.connect or ["tcp/127.0.0.1:7447"],
-        listen=a.listen or ["tcp/localhost:0"],
-        domain=a.domain,
-        namespace=a.namespace,
-        node_name=a.node_name,
-        odom_topic=a.odom_topic,
-        cmd_vel_topic=a.cmd_vel_topic,
-        cmd_vel_type=a.cmd_vel_type,
-        rate=a.rate,
-        x=a.x,
-        y=a.y,
-        theta=a.theta,
-        v0=a.v0,
-        omega0=a.omega0,
-        lag=a.lag,
-        a_limit=a.a_limit,
-        beta_limit=a.beta_limit,
-        cmd_timeout=a.cmd_timeout,
-        duration=a.duration,
-        out=a.out,
-        key_format=a.key_format,
-    )
+    given = {k: v for k, v in vars(a).items() if v is not None or k in ("duration", "out")}
+    given["start"] = (given.pop("x"), given.pop("y"), given.pop("theta"))
+    given["start_velocity"] = (given.pop("v0"), given.pop("omega0"))
+    return dataclasses.replace(d, **given)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
