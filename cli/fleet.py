@@ -466,7 +466,10 @@ def status(
         str, typer.Option("--fleet-name", metavar="NAME", help="Fleet to ask; '*' for every fleet.")
     ] = "*",
     timeout: Annotated[float, typer.Option(metavar="SECONDS", help="How long to wait for answers, s.")] = 2.0,
-    json_out: Annotated[bool, typer.Option("--json", help="Print the raw health answers as JSON.")] = False,
+    json_out: Annotated[
+        bool,
+        typer.Option("--json", help="Print the answers as JSON instead: a list of HealthAnswer (schemas/jsonschema)."),
+    ] = False,
     *,
     connection: ZenohOptions,
 ) -> None:

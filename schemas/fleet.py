@@ -332,7 +332,7 @@ def generated_fleet(
     circles turn at 0.1 rad/s (radius 10 m), as in the paper's section 4.2.
     """
     if robots < 1:
-        raise ConfigError(f"--robots must be >= 1, got {robots}")
+        raise ConfigError(f"a generated fleet needs at least one robot (--robot-count), got {robots}")
     if path not in ("line", "circle", "mixed"):
         raise ConfigError(f"--path must be line, circle or mixed, got {path!r}")
     specs = []
