@@ -1,4 +1,5 @@
-"""``zentrack simulate``: the offline closed loop of one robot, or the paper's four cases."""
+"""``zentrack simulate``: the offline closed loop of one robot, of a whole fleet file, or the paper's four
+cases."""
 
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from ..schemas.config import ControllerParams, PathKind, RobotSpec
+from ..schemas.config import ControllerParams, PathKind, RobotLimits, RobotSpec
+from ..schemas.fleet import FleetConfig
 from ..services.core.metrics import TrackingMetrics
 from ..services.core.simulation import TRACE_COLUMNS, Trace, simulate_trace
 from .errors import clear_errors, fail
@@ -23,6 +25,7 @@ class PathChoice(str, Enum):
     circle = "circle"
     route = "route"
     trajectory = "trajectory"
+    idle = "idle"
 
 
 class LawChoice(str, Enum):
@@ -128,12 +131,13 @@ def simulate(
         typer.Option(
             "--fleet",
             metavar="FILE",
-            help="Simulate a robot of this fleet file (--robot): its path, initial errors, the fleet's "
-            "\\[controller] with the robot's \\[robots.controller] and its box, instead of the options above.",
+            help="Simulate this fleet file: every robot, or the one --robot names, with its path, initial "
+            "errors, the fleet's \\[controller] with the robot's \\[robots.controller], its box and its "
+            "\\[\\[missions]], instead of the options above.",
         ),
     ] = None,
     robot: Annotated[
-        str | None, typer.Option(metavar="ID", help="With --fleet: the id of the robot to simulate.")
+        str | None, typer.Option(metavar="ID", help="With --fleet: simulate this robot alone (default: all).")
     ] = None,
 ) -> None:
     """Simulate the tracking controller and robot model offline, in one process.
@@ -141,15 +145,16 @@ def simulate(
     The robot starts at the given errors (eq. 2) to its path and is driven by
     the Xu-Yang controller (eqs. 14-19), or the law --law names, through the
     robot model (eqs. 9-11).
-    With --fleet and --robot it is that robot of a fleet file, as a lockstep
-    fleet runs it (the same numbers, bit for bit).
+    With --fleet it is every robot of a fleet file (or the one --robot names),
+    missions included, as a lockstep fleet runs them: the same numbers, bit for
+    bit. --trace is then a folder, one CSV per robot.
     """
     with clear_errors():
         if fleet is not None or robot is not None:
             _run_fleet_robot(ctx, fleet, robot, path=path, duration=duration, json_out=json_out, trace=trace, plot=plot)
             return
-        if path in (PathChoice.route, PathChoice.trajectory):
-            raise fail(f"--path {path.value}: its pieces or samples come from a fleet file: --fleet FILE --robot ID")
+        if path in (PathChoice.route, PathChoice.trajectory, PathChoice.idle):
+            raise fail(f"--path {path.value}: its pieces, samples or missions come from a fleet file: --fleet FILE")
         if scenario is not None and law is not LawChoice.xu_yang:
             raise fail(f"--law {law.value}: --scenario runs the paper's cases, with the Xu-Yang law")
         if scenario is Scenario.sensitivity:
@@ -195,17 +200,22 @@ def _run_fleet_robot(
     ctx: typer.Context, fleet_file: Path | None, robot_id: str | None, *, path: PathChoice, duration: float,
     json_out: bool, trace: Path | None, plot: Path | None,
 ) -> None:  # fmt: skip
-    """``simulate --fleet FILE --robot ID``: the robot's own table, parameters and box."""
+    """``simulate --fleet FILE [--robot ID]``: each robot's own table, parameters, box and missions."""
     from ..schemas.fleet import load_fleet
 
-    if fleet_file is None or robot_id is None:
-        raise fail("--fleet and --robot go together: the fleet file and the id of one of its robots")
+    if fleet_file is None:
+        raise fail("--robot goes with --fleet: the fleet file the robot is in")
     sources = {name: ctx.get_parameter_source(name) for name in FLEET_ROBOT_OPTIONS}
     given = [name for name, source in sources.items() if source is not None and source.name == "COMMANDLINE"]
     if given:
         flags = ", ".join("--" + name.replace("_", "-") for name in given)
         raise fail(f"{flags}: with --fleet the robot's table and the fleet's [controller] say that; edit the file")
     config = load_fleet(fleet_file)
+    if robot_id is None:
+        if plot is not None:
+            raise fail("--plot draws one robot: give --robot ID with it")
+        _run_fleet(config, duration=duration, json_out=json_out, trace_dir=trace)
+        return
     try:
         spec = config.robot(robot_id)
     except KeyError:
@@ -215,7 +225,8 @@ def _run_fleet_robot(
     if given_path is not None and given_path.name == "COMMANDLINE" and path.value != spec.path:
         raise fail(f"--path {path.value}: robot {robot_id!r} of {fleet_file} is on a {spec.path}")
     params, limits = config.controller_for(robot_id), config.limits_for(robot_id)
-    result = simulate_trace([spec], params, duration=duration, limits=limits)
+    missions = [m for m in config.missions if m.robot == robot_id]
+    result = simulate_trace([spec], params, duration=duration, limits=limits, missions=missions)
     metrics = result.metrics()
     if trace is not None:
         write_trace_csv(result, trace)
@@ -230,6 +241,28 @@ def _run_fleet_robot(
         typer.echo(json.dumps(metrics))
     else:
         print_metrics([(robot_id, metrics)], title=f"Tracking metrics: {config.name}/{robot_id}", first="robot")
+
+
+def _run_fleet(config: FleetConfig, *, duration: float, json_out: bool, trace_dir: Path | None) -> None:
+    """Every robot of a fleet file: one closed loop per set of robots that share parameters and box (the
+    maths is elementwise, so each robot's numbers are those of a fleet run of them all)."""
+    groups: dict[tuple[ControllerParams, RobotLimits], list[RobotSpec]] = {}
+    for spec in config.robots:
+        groups.setdefault((config.controller_for(spec.id), config.limits_for(spec.id)), []).append(spec)
+    metrics: dict[str, TrackingMetrics] = {}
+    for (params, limits), specs in groups.items():
+        ids = {spec.id for spec in specs}
+        missions = [m for m in config.missions if m.robot in ids]
+        result = simulate_trace(specs, params, duration=duration, limits=limits, missions=missions)
+        for i, spec in enumerate(specs):
+            metrics[spec.id] = result.metrics(i)
+            if trace_dir is not None:
+                write_trace_csv(result, trace_dir / f"{spec.id}.csv", i)
+    ordered = [(spec.id, metrics[spec.id]) for spec in config.robots]
+    if json_out:
+        typer.echo(json.dumps({"robots": dict(ordered)}))
+    else:
+        print_metrics(ordered, title=f"Tracking metrics: {config.name}", first="robot")
 
 
 def _law_text(params: ControllerParams) -> str:

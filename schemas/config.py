@@ -159,7 +159,7 @@ class RobotLimits(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_on
         _require_positive("limits", a_max=self.a_max, beta_max=self.beta_max)
 
 
-PathKind = Literal["line", "circle", "route", "trajectory"]
+PathKind = Literal["line", "circle", "route", "trajectory", "idle"]
 
 
 class RouteSegment(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
@@ -196,7 +196,10 @@ class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only
     ``radius`` is given instead, at v_ref / radius. A ``route`` is its pieces
     (``route``: lines and arcs) joined end to end from there, again at v_ref
     (``loop``: a closed route starts again at its end); a ``trajectory`` is
-    the time-stamped samples of a CSV file (``core.route`` builds both). The robot starts at the
+    the time-stamped samples of a CSV file (``core.route`` builds both). An ``idle`` robot holds at
+    (x0, y0, theta0) until it is given a mission (schemas/missions.py), which it drives at v_ref unless the
+    mission says; a simulated idle robot starts there, at rest (its initial errors and velocities are
+    not used). Any robot's path can be replaced by a mission while the fleet runs. The robot starts at the
     posture whose error (eq. 2) to the reference at t = 0 is (ex0, ey0,
     etheta0), with velocities (v0, omega0). An ``external`` robot is not
     simulated by zentrack: it joins over the protocol. A robot with a ``ros2``
@@ -261,9 +264,9 @@ class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only
         elif self.path == "trajectory":
             if not self.trajectory:
                 raise ConfigError(f'{owner}: a trajectory needs trajectory = "FILE.csv"')
-        elif self.path == "line":
+        elif self.path in ("line", "idle"):
             if self.omega_ref not in (None, 0.0) or self.radius is not None:
-                raise ConfigError(f"{owner}: a line has no omega_ref or radius")
+                raise ConfigError(f"{owner}: a {self.path} has no omega_ref or radius")
         else:
             if self.omega_ref is not None and self.radius is not None:
                 raise ConfigError(f"{owner}: give a circle omega_ref or radius, not both")
@@ -283,7 +286,7 @@ class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only
     def angular_rate(self) -> float:
         """ω_t of a line (0) or a circle (omega_ref, or v_ref / radius); 0 for a route or a trajectory,
         whose ω_t changes along it (``core.route``)."""
-        if self.path in ("line", "route", "trajectory"):
+        if self.path in ("line", "route", "trajectory", "idle"):
             return 0.0
         if self.radius is not None:
             return self.v_ref / self.radius

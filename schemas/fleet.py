@@ -12,6 +12,10 @@
     omega_ref = 0.1
     [robots.controller]   # ControllerOverrides: this robot's own values of [controller] fields (not dt)
     a_max = 0.5
+    [[missions]]          # ScriptedMission: at `at` s, robot `robot` is given a mission (schemas/missions.py)
+    at = 5.0
+    robot = "r1"
+    goto = { x = 10.0, y = 5.0, theta = 1.5708 }
 
 Decoding is strict: an unknown field, a wrong type or an invalid value is an
 error that names the field and the line of the file it is on.
@@ -31,6 +35,7 @@ from .choices import with_choices
 from .config import ControllerOverrides, ControllerParams, RobotLimits, RobotSpec
 from .errors import ConfigError
 from .messages import is_valid_name
+from .missions import ScriptedMission
 from .ros2 import Ros2Network
 from .settings import ServiceSettings
 from .trajectory import read_trajectory
@@ -45,6 +50,7 @@ class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_on
     services: ServiceSettings = msgspec.field(default_factory=ServiceSettings)
     ros2: Ros2Network = msgspec.field(default_factory=Ros2Network)
     robots: list[RobotSpec] = msgspec.field(default_factory=list)
+    missions: list[ScriptedMission] = msgspec.field(default_factory=list)
 
     def __post_init__(self) -> None:
         if not is_valid_name(self.name):  # a key chunk, as a robot id is
@@ -61,6 +67,9 @@ class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_on
                     _merged(self.controller, robot.controller)
                 except ConfigError as exc:
                     raise ConfigError(f"robots[{robot.id}].controller: {exc}") from None
+        for scripted in self.missions:
+            if scripted.robot not in seen:
+                raise ConfigError(f"missions: robot {scripted.robot!r} (at {scripted.at:g} s) is not in [[robots]]")
 
     @property
     def robot_limits(self) -> RobotLimits:

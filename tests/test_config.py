@@ -269,7 +269,7 @@ def test_spec_round_trip() -> None:
 def test_an_enum_like_field_of_a_fleet_file_lists_its_values_where_it_is(tmp_path: Path) -> None:
     """Every Literal field, however deep (a robot's path, [ros2] mode, a robot's ROS 2 command type), wherever
     msgspec refuses it: the whole file, or one robot table (--skip-invalid-robots)."""
-    assert choices_at(FleetConfig, "$.robots[3].path") == ["circle", "line", "route", "trajectory"]
+    assert choices_at(FleetConfig, "$.robots[3].path") == ["circle", "idle", "line", "route", "trajectory"]
     assert choices_at(FleetConfig, "$.ros2.mode") == ["client", "peer"]
     assert choices_at(FleetConfig, "$.robots[0].ros2.cmd_vel_type") == ["Twist", "TwistStamped", "auto"]
     assert choices_at(FleetConfig, "$.robots[0].x0") == [] and choices_at(FleetConfig, "$.nosuch") == []
@@ -284,5 +284,5 @@ def test_an_enum_like_field_of_a_fleet_file_lists_its_values_where_it_is(tmp_pat
     _, refused = load_fleet_refusing_invalid_robots(file)
     assert refused == [
         f"{file}:6: robot 'r0' refused: Invalid enum value 'cirlce' - at `$.path`: "
-        "expected one of 'circle', 'line', 'route', 'trajectory'"
+        "expected one of 'circle', 'idle', 'line', 'route', 'trajectory'"
     ]

@@ -80,7 +80,12 @@ FLEET_ERRORS = {
     ),
     "misspelt path kind": (
         'name = "bad"\n' + GOOD_ROBOT.replace('"line"', '"cirlce"'),
-        ["fleet.toml:4", "'cirlce'", "robots[0].path", "expected one of 'circle', 'line', 'route', 'trajectory'"],
+        [
+            "fleet.toml:4",
+            "'cirlce'",
+            "robots[0].path",
+            "expected one of 'circle', 'idle', 'line', 'route', 'trajectory'",
+        ],
     ),
     "misspelt ros2 command type": (
         'name = "bad"\n' + GOOD_ROBOT + '[robots.ros2]\ncmd_vel_type = "twist"\n',

@@ -409,7 +409,14 @@ def test_simulate_runs_a_fleet_robot_with_its_own_parameters(tmp_path: Path) -> 
     for argv, words in (
         (["--robot", "nope"], "not in"),
         (["--robot", "tb3", "--A", "3"], "--A: with --fleet"),
-        ([], "go together"),
+        (["--plot", str(fleet_file.with_suffix(".png"))], "--plot draws one robot"),
     ):
         bad = runner.invoke(app, ["simulate", "--fleet", str(fleet_file), *argv], env=env)
         assert bad.exit_code == 2 and words in bad.output, bad.output
+    alone = runner.invoke(app, ["simulate", "--robot", "tb3"], env=env)
+    assert alone.exit_code == 2 and "--robot goes with --fleet" in alone.output, alone.output
+    # --fleet alone: every robot, each with its own parameters, the numbers of one robot's run.
+    whole = runner.invoke(app, ["simulate", "--fleet", str(fleet_file), "--duration", "5", "--json"], env=env)
+    assert whole.exit_code == 0, whole.output
+    every = json.loads(whole.output)["robots"]
+    assert list(every) == [r.id for r in fleet.robots] and every["tb3"] == metrics

@@ -1,5 +1,6 @@
-"""Every robot's reference path, whatever its kind: lines and circles (one arc) and routes and trajectories
-(``core.route``: arcs joined end to end), evaluated together.
+"""Every robot's reference path, whatever its kind: lines and circles (one arc), routes and trajectories
+(``core.route``: arcs joined end to end), an idle robot's rest, and the missions given to a robot since
+(``core.mission_plan``: each takes over from the instant it takes effect), evaluated together.
 
 The planner, the offline simulator, the recorder's scene and the robot's
 start posture all ask this one object, so a path of any kind is the same
@@ -17,7 +18,16 @@ from ...schemas.config import ControllerParams, RobotSpec
 from ...schemas.trajectory import read_trajectory
 from .angles import FloatArray
 from .reference_path import ReferenceArrays, ReferencePaths, posture_at
-from .route import Segments, route_segments, trajectory_segments
+from .route import BOUNDARY_S, Segments, route_segments, trajectory_segments
+
+
+def rest_segments(x: float, y: float, theta: float, t: float = 0.0) -> Segments:
+    """A reference at rest at (x, y, θ) from time ``t`` on: an idle robot's, until it is given a mission."""
+
+    def one(value: float) -> np.ndarray:
+        return np.array([value], dtype=np.float64)
+
+    return Segments(one(t), one(x), one(y), one(theta), one(0.0), one(0.0), period=float("inf"))
 
 
 def segments_of(spec: RobotSpec, params: ControllerParams) -> Segments | None:
@@ -27,6 +37,8 @@ def segments_of(spec: RobotSpec, params: ControllerParams) -> Segments | None:
     if spec.path == "trajectory":
         assert spec.trajectory is not None  # RobotSpec's own check
         return trajectory_segments(read_trajectory(Path(spec.trajectory)), params)
+    if spec.path == "idle":
+        return rest_segments(spec.x0, spec.y0, spec.theta0)
     return None
 
 
@@ -46,6 +58,24 @@ class RobotPaths:
                 self.piecewise[i] = segments
         self.is_arc = np.ones(len(specs), dtype=bool)
         self.is_arc[list(self.piecewise)] = False
+        self.missions: dict[int, list[Segments]] = {}
+        """Per robot, the missions' references in the order they took effect (each from its ``t0[0]``)."""
+
+    def assign(self, row: int, segments: Segments) -> None:
+        """Robot ``row`` follows ``segments`` from their first instant on; what it had planned from then on
+        (a mission that would have started later) is dropped."""
+        start = float(segments.t0[0])
+        kept = [own for own in self.missions.get(row, []) if float(own.t0[0]) < start - BOUNDARY_S]
+        self.missions[row] = [*kept, segments]
+        self.is_arc[row] = False
+
+    def forget_before(self, t: float) -> None:
+        """Drop the missions' references that no time from ``t`` on reaches (one later took effect by t):
+        a planner that is given missions for hours keeps only what it still publishes."""
+        for row, own in self.missions.items():
+            current = [i for i, segments in enumerate(own) if float(segments.t0[0]) <= t + BOUNDARY_S]
+            if len(current) > 1:
+                self.missions[row] = own[current[-1] :]
 
     def __len__(self) -> int:
         return len(self.is_arc)
@@ -55,19 +85,42 @@ class RobotPaths:
         grid (T, len(rows))."""
         rows = np.arange(len(self)) if rows is None else rows
         reference = posture_at(ReferencePaths(*(column[rows] for column in self.arcs)), t)
-        if not self.piecewise:
+        if not self.piecewise and not self.missions:
             return reference
         times = np.broadcast_to(np.asarray(t, dtype=np.float64), reference.x.shape)
         for column, row in enumerate(rows.tolist()):
             segments = self.piecewise.get(row)
-            if segments is None:
-                continue
-            own = segments.at(times[..., column])
-            for name in ReferenceArrays._fields:
-                getattr(reference, name)[..., column] = getattr(own, name)
+            if segments is not None:
+                _overlay(reference, column, segments, times[..., column])
+            for own in self.missions.get(row, ()):
+                when = times[..., column]
+                taken = when >= float(own.t0[0]) - BOUNDARY_S  # the instant a mission takes effect is its own
+                if np.all(taken):
+                    _overlay(reference, column, own, when)
+                elif np.any(taken):
+                    _overlay(reference, column, own, when, taken)
         return reference
+
+    def state(self, row: int, t: float) -> tuple[float, float, float, float, float]:
+        """Robot ``row``'s reference (x, y, θ, v, ω) at path time ``t``: where a new mission starts from."""
+        reference = self.at(np.array([t]), np.array([row], dtype=np.intp))
+        return tuple(float(getattr(reference, name)[0]) for name in ReferenceArrays._fields)  # type: ignore[return-value]
 
     def duration(self, row: int, horizon: float) -> float:
         """How long robot ``row``'s path runs before it repeats or rests (at most ``horizon``)."""
-        segments = self.piecewise.get(row)
+        missions = self.missions.get(row)
+        segments = missions[-1] if missions else self.piecewise.get(row)
         return horizon if segments is None else min(horizon, segments.duration)
+
+
+def _overlay(
+    reference: ReferenceArrays, column: int, segments: Segments, times: FloatArray, where: np.ndarray | None = None
+) -> None:
+    """Column ``column`` of ``reference`` from ``segments`` at ``times`` (only where ``where``, when given)."""
+    own = segments.at(times)
+    for name in ReferenceArrays._fields:
+        target = getattr(reference, name)[..., column]
+        if where is None:
+            target[...] = getattr(own, name)
+        else:
+            target[where] = getattr(own, name)[where]

@@ -95,7 +95,9 @@ def pieces(spec: RobotSpec) -> list[Step]:
     return out
 
 
-def _ramp(omega_from: float, omega_to: float, v: float, *, dt: float, beta: float, even: bool = False) -> list[Step]:
+def omega_ramp(
+    omega_from: float, omega_to: float, v: float, *, dt: float, beta: float, even: bool = False
+) -> list[Step]:
     """ω from one value to another in dt steps of at most β dt (the first and last half steps); ``even``: an
     even number of steps, so that the ramp splits in two halves at its join."""
     n = max(0, math.ceil(abs(omega_to - omega_from) / (beta * dt) - 1e-12))
@@ -103,7 +105,7 @@ def _ramp(omega_from: float, omega_to: float, v: float, *, dt: float, beta: floa
     return [(dt, v, omega_from + (i + 0.5) / n * (omega_to - omega_from)) for i in range(n)]
 
 
-def _stop(v: float, omega: float, *, dt: float, a: float) -> list[Step]:
+def braking(v: float, omega: float, *, dt: float, a: float) -> list[Step]:
     """From (v, ω) to rest in dt steps of at most a dt, on the same curvature; then at rest for ever."""
     n = max(1, math.ceil(abs(v) / (a * dt) - 1e-12))
     curvature = omega / v if v else 0.0
@@ -129,18 +131,18 @@ def route_steps(
     count = len(parts)
     joins: list[list[Step]] = [[] for _ in range(count + 1)]  # joins[j]: the ramp into piece j
     for j in range(1, count):
-        joins[j] = _ramp(parts[j - 1][2], parts[j][2], spec.v_ref, dt=dt, beta=beta)
+        joins[j] = omega_ramp(parts[j - 1][2], parts[j][2], spec.v_ref, dt=dt, beta=beta)
     closing: list[Step] = []
     if spec.loop:
         # Half of the closing ramp ends the lap, half starts the next.
-        closing = _ramp(parts[-1][2], parts[0][2], spec.v_ref, dt=dt, beta=beta, even=True)
+        closing = omega_ramp(parts[-1][2], parts[0][2], spec.v_ref, dt=dt, beta=beta, even=True)
     into = [len(joins[j]) * dt / 2 for j in range(count)]
     out_of = [len(joins[j + 1]) * dt / 2 for j in range(count)]
     if spec.loop:
         into[0] = out_of[-1] = len(closing) * dt / 2
     stop: list[Step] = []
     if not spec.loop:
-        stop = _stop(spec.v_ref, parts[-1][2], dt=dt, a=ramp_fraction * params.a_max)
+        stop = braking(spec.v_ref, parts[-1][2], dt=dt, a=ramp_fraction * params.a_max)
         out_of[-1] += sum(d for d, *_ in stop[:-1]) / 2  # the stop covers about half its time's length at v_ref
     steps: list[Step] = closing[len(closing) // 2 :]
     for j, (duration, v, omega) in enumerate(parts):
@@ -195,7 +197,7 @@ def trajectory_segments(samples: Sequence[Sample], params: ControllerParams) -> 
     t0, x0, y0, theta0 = (np.array([s[i] for s in samples], dtype=np.float64) for i in range(4))
     v, omega = (np.array([s[i] for s in samples], dtype=np.float64) for i in (4, 5))
     last = samples[-1]
-    stop = chain(last[1], last[2], last[3], _stop(last[4], last[5], dt=params.dt, a=RAMP_FRACTION * params.a_max),
+    stop = chain(last[1], last[2], last[3], braking(last[4], last[5], dt=params.dt, a=RAMP_FRACTION * params.a_max),
                  t_start=last[0])  # fmt: skip
     return Segments(
         np.concatenate([t0[:-1], stop.t0]), np.concatenate([x0[:-1], stop.x0]),

@@ -24,6 +24,7 @@ from typing import Literal, NamedTuple, TypeVar, cast
 import numpy as np
 
 from ...schemas.config import ControllerParams, RobotLimits, RobotSpec
+from ...schemas.missions import ScriptedMission
 from .angles import FloatArray, wrap_angle
 from .error_posture import ErrorPosture, error_posture_from_trig, posture_from_error
 from .laws.law import (
@@ -36,6 +37,7 @@ from .laws.law import (
 )
 from .laws.named import box_of, tracking_law
 from .metrics import TrackingMetrics, tracking_metrics
+from .missions import scripted_book
 from .paths import RobotPaths
 from .reference_path import ReferenceArrays, ReferencePaths, posture_at
 from .robot_model import RobotState, robot_step
@@ -84,21 +86,17 @@ class Trace(NamedTuple):
 
 
 def initial_state(specs: Sequence[RobotSpec]) -> RobotState:
-    """Robots placed at their initial errors (ex0, ey0, etheta0) to the path at t = 0."""
+    """Robots placed at their initial errors (ex0, ey0, etheta0) to the path at t = 0; an idle robot on its
+    pose (x0, y0, theta0), at rest."""
     start = RobotPaths(specs).at(0.0)  # a route's ramps do not move its start: default parameters do
-    errors = ErrorPosture(
-        np.array([s.ex0 for s in specs], dtype=np.float64),
-        np.array([s.ey0 for s in specs], dtype=np.float64),
-        np.array([s.etheta0 for s in specs], dtype=np.float64),
-    )
+    moving = np.array([s.path != "idle" for s in specs])  # an idle robot starts on its pose, at rest
+
+    def column(name: str) -> FloatArray:
+        return np.where(moving, np.array([getattr(s, name) for s in specs], dtype=np.float64), 0.0)
+
+    errors = ErrorPosture(column("ex0"), column("ey0"), column("etheta0"))
     x, y, theta = posture_from_error(start.x, start.y, start.theta, errors)
-    return RobotState(
-        x,
-        y,
-        theta,
-        np.array([s.v0 for s in specs], dtype=np.float64),
-        np.array([s.omega0 for s in specs], dtype=np.float64),
-    )
+    return RobotState(x, y, theta, column("v0"), column("omega0"))
 
 
 def step_count(duration: float, dt: float) -> int:
@@ -275,20 +273,22 @@ def simulate(
     limits: RobotLimits | None = None,
     record: bool = True,
     progress: Callable[[int], None] | None = None,
+    missions: Sequence[ScriptedMission] = (),
 ) -> Trace | RobotState:
     """Run N robots in closed loop for ``duration`` seconds with the law ``params.law``.
 
     Returns the full Trace, or with ``record=False`` only the final state (for
     benchmarks and long runs where K × N columns would not fit). The robots'
-    own box defaults to the controller's bounds.
+    own box defaults to the controller's bounds. ``missions`` (a fleet file's
+    ``[[missions]]`` for these robots) are given as the planner gives them.
     """
     if not specs:
         raise ValueError("simulate needs at least one robot")
     limits = limits or RobotLimits(a_max=params.a_max, beta_max=params.beta_max)
     steps = step_count(duration, params.dt)
-    fleet = ClosedLoop(
-        RobotPaths(specs, params), initial_state(specs), tracking_law(params), box_of(params), limits, params.dt
-    )
+    paths = RobotPaths(specs, params)
+    scripted_book(paths, [s.id for s in specs], [params] * len(specs), [s.v_ref for s in specs], missions)
+    fleet = ClosedLoop(paths, initial_state(specs), tracking_law(params), box_of(params), limits, params.dt)
     # Preallocated (K, N) columns, filled row by row, in the fleet's order.
     trace = [np.empty((steps, len(specs))) for _ in TRACE_COLUMNS[1:]] if record else None
     for k in range(steps):
@@ -313,8 +313,9 @@ def simulate_trace(
     duration: float,
     limits: RobotLimits | None = None,
     progress: Callable[[int], None] | None = None,
+    missions: Sequence[ScriptedMission] = (),
 ) -> Trace:
     """``simulate`` with the trace recorded (typed for callers that need it)."""
-    trace = simulate(specs, params, duration=duration, limits=limits, progress=progress)
+    trace = simulate(specs, params, duration=duration, limits=limits, progress=progress, missions=missions)
     assert isinstance(trace, Trace)
     return trace

@@ -62,7 +62,7 @@ def _paths(spec: RobotSpec, params: ControllerParams | None) -> RobotPaths:
 def path_duration(spec: RobotSpec, horizon: float, params: ControllerParams | None = None) -> tuple[float, bool]:
     """How long a robot's reference path is drawn for, and whether that is all of it (a full turn of a
     circle, a lap of a loop, a route or a trajectory up to its rest)."""
-    if spec.path in ("route", "trajectory"):
+    if spec.path in ("route", "trajectory", "idle"):
         return _paths(spec, params).duration(0, math.inf), True
     omega = spec.angular_rate
     if omega != 0.0 and 2.0 * math.pi / abs(omega) <= horizon:
@@ -78,7 +78,7 @@ def path_end(spec: RobotSpec, duration: float, params: ControllerParams | None =
 
 def path_points(spec: RobotSpec, horizon: float, params: ControllerParams | None = None) -> list[Point3]:
     duration, _ = path_duration(spec, horizon, params)
-    if spec.path in ("route", "trajectory"):
+    if spec.path in ("route", "trajectory", "idle"):
         count = int(min(MAX_POINTS, max(2, math.ceil(duration / PIECEWISE_POINT_S) + 1)))
     else:
         count = 2 if spec.angular_rate == 0.0 else CIRCLE_POINTS

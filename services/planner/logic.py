@@ -27,6 +27,7 @@ from ...schemas.fleet import FleetConfig
 from ...schemas.health import PlannerRobot
 from ...schemas.messages import ReferencePosture
 from ...schemas.settings import Wire
+from ..core.missions import scripted_book
 from ..core.paths import RobotPaths
 from ..runtime.columnar import ODOMETRY_COLUMNS
 from ..runtime.fleet_step import VIA_NAMES, FleetStep, RowsOf
@@ -79,7 +80,10 @@ class PlannerLogic:
         self.row = {rid: i for i, rid in enumerate(self.ids)}
         self._rows_of = RowsOf(self.row)
         controllers = fleet.robot_controllers()  # a route's ramps follow its robot's dt, beta_max, a_max
-        self.paths = RobotPaths(list(fleet.robots), [controllers[rid] for rid in self.ids])
+        params = [controllers[rid] for rid in self.ids]
+        self.paths = RobotPaths(list(fleet.robots), params)
+        # The fleet file's [[missions]], given up front: each takes effect at its step, as in the simulator.
+        self.missions = scripted_book(self.paths, self.ids, params, [s.v_ref for s in fleet.robots], fleet.missions)
         self.dt = fleet.controller.dt
         self.epoch = epoch
         self.published = np.zeros(len(self.ids), dtype=np.int64)  # references per robot

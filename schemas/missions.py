@@ -1,0 +1,130 @@
+"""Missions: work given to a robot while its fleet runs, one msgspec Struct per kind.
+
+A mission is JSON tagged by ``kind``::
+
+    {"kind": "goto", "x": 5.0, "y": 2.0, "theta": 1.57}
+    {"kind": "waypoints", "points": [[2.0, 0.0], [4.0, 2.0]], "speed": 0.5}
+    {"kind": "route", "pieces": [{"line": 5.0}, {"arc": 90.0, "radius": 3.0}]}
+    {"kind": "stop"}
+
+Every kind takes ``speed`` (m/s, the cruise speed; default the robot's
+``v_ref``) and ``append`` (true: queued after the robot's current mission;
+false, the default: it replaces it). Postures are in the fleet's frame,
+angles in radians. ``core.mission_plan`` turns a mission into the reference
+the planner publishes (docs/controller.md, *Missions*).
+
+Decoding is strict: an unknown field, a missing one, a number out of its
+range (NaN and ±inf included) or a list too long or empty is refused, with a
+message that names the field.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import msgspec
+from msgspec import Meta
+
+from .config import RouteSegment
+from .errors import ConfigError
+from .messages import MAX_ABS_ANGLE, MAX_ABS_POSITION_M, MAX_ABS_SPEED
+
+MAX_WAYPOINTS = 1_000
+MAX_ROUTE_PIECES = 1_000
+
+_Position = Annotated[float, Meta(ge=-MAX_ABS_POSITION_M, le=MAX_ABS_POSITION_M)]
+_Angle = Annotated[float, Meta(ge=-MAX_ABS_ANGLE, le=MAX_ABS_ANGLE)]
+Point = tuple[_Position, _Position]
+"""(x m, y m) in the fleet's frame."""
+
+
+class _Mission(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True, tag_field="kind"):
+    """The fields every mission has."""
+
+    speed: Annotated[float, Meta(gt=0.0, le=MAX_ABS_SPEED, description="m/s, cruise speed; default v_ref")] | None = (
+        None
+    )
+    append: Annotated[bool, Meta(description="queue after the current mission instead of replacing it")] = False
+
+
+class Goto(_Mission, frozen=True, forbid_unknown_fields=True, kw_only=True, tag="goto"):
+    """Drive to the pose (x, y, θ) and come to rest at it, heading θ."""
+
+    x: _Position
+    y: _Position
+    theta: _Angle
+
+
+class Waypoints(_Mission, frozen=True, forbid_unknown_fields=True, kw_only=True, tag="waypoints"):
+    """Pass through each point in turn and come to rest at the last (heading: the last leg's)."""
+
+    points: Annotated[list[Point], Meta(min_length=1, max_length=MAX_WAYPOINTS)]
+
+
+class Route(_Mission, frozen=True, forbid_unknown_fields=True, kw_only=True, tag="route"):
+    """The fleet file's route pieces (lines and arcs), driven from where the robot's reference is, then a
+    stop at the route's end."""
+
+    pieces: Annotated[list[RouteSegment], Meta(min_length=1, max_length=MAX_ROUTE_PIECES)]
+
+
+class Stop(_Mission, frozen=True, forbid_unknown_fields=True, kw_only=True, tag="stop"):
+    """Brake to rest on the current path (at half a_max, its curvature kept) and hold there."""
+
+
+Mission = Goto | Waypoints | Route | Stop
+"""Any mission, told apart by its ``kind``."""
+
+MISSION_KINDS = ("goto", "waypoints", "route", "stop")
+
+_decoder = msgspec.json.Decoder(Mission)
+
+
+def decode_mission(payload: bytes | str) -> Mission:
+    """A mission from its JSON; ``msgspec.ValidationError`` (or ``DecodeError``) names what is wrong."""
+    return _decoder.decode(payload)
+
+
+def mission_kind(mission: Mission) -> str:
+    """The mission's ``kind`` tag (``goto``, ``waypoints``, ...)."""
+    return str(mission.__struct_config__.tag)
+
+
+MAX_SCRIPT_AT_S = 1.0e7
+"""s: the latest a ``[[missions]]`` table may give its mission (about 116 days)."""
+
+
+class ScriptedMission(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """A fleet file's ``[[missions]]`` table: at ``at`` s of the run, robot ``robot`` is given one mission,
+    written as a table named for its kind::
+
+        [[missions]]
+        at = 5.0
+        robot = "r1"
+        goto = { x = 10.0, y = 5.0, theta = 1.5708 }
+
+    In lockstep it takes effect at step ceil(at / dt), in real time at the first step from then on.
+    """
+
+    at: Annotated[float, Meta(ge=0.0, le=MAX_SCRIPT_AT_S)]
+    robot: str
+    goto: Goto | None = None
+    waypoints: Waypoints | None = None
+    route: Route | None = None
+    stop: Stop | None = None
+
+    def __post_init__(self) -> None:
+        given = [kind for kind in MISSION_KINDS if getattr(self, kind) is not None]
+        if len(given) != 1:
+            told = ", ".join(given) if given else "none"
+            raise ConfigError(
+                f"missions (robot {self.robot!r}, at {self.at:g} s): give one of {', '.join(MISSION_KINDS)} "
+                f"(a table: goto = {{ x = 1.0, y = 2.0, theta = 0.0 }}), got {told}"
+            )
+
+    @property
+    def mission(self) -> Mission:
+        """The mission this table gives."""
+        found = self.goto or self.waypoints or self.route or self.stop
+        assert found is not None  # __post_init__'s check
+        return found

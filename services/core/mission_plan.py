@@ -1,0 +1,309 @@
+"""A mission as a reference: the arcs a robot's reference runs from the instant the mission takes effect.
+
+The rule (docs/controller.md, *Missions*). A mission starts from the robot's
+current reference state (x, y, θ, v, ω) at a control instant t_m, so the
+reference is continuous there, and every change of its own velocities from
+one control period to the next stays within ``RAMP_FRACTION`` a_max dt and
+``RAMP_FRACTION`` β_max dt (half the box: the other half is the law's):
+
+1. **straighten**: ω ramps to 0 at v held (``route.omega_ramp``);
+2. **speed**: v ramps to the cruise speed V on a straight line (ω = 0);
+3. **cruise**: the mission's geometry, straight lines and arcs (a Dubins path
+   for ``goto``, Dubins legs through the points for ``waypoints``, the
+   mission's pieces for ``route``), run at V. Where two pieces meet the
+   curvature steps, so κ(s) is averaged over a window of length
+   W = V² (κ_max − κ_min) / (RAMP_FRACTION β_max) of path: |dω/dt| = V² |dκ_W/ds| is
+   then at most RAMP_FRACTION β_max, and the heading turned is exactly the
+   geometry's (the average keeps ∫κ ds). A straight lead of W/2 before and
+   after the geometry keeps the averaging off the speed ramps;
+4. **stop**: v ramps to 0 at RAMP_FRACTION a_max on a straight line that ends
+   at the goal with the goal's heading (``route.braking``), then rest.
+
+The averaging moves the path off its geometry by about κ W²/24 at each turn
+(millimetres at the default turn rate), so the goal a ``goto`` or the last
+point of ``waypoints`` arrives at would be off by a few of those: the plan is
+driven forward, the goal aimed at moved by the miss, and planned again until
+it arrives within ``ARRIVAL_M`` (a few iterations). Points passed on the way
+keep their few millimetres. A goal closer than the speed ramps and the turns
+allow at V would be reached by a detour, so every goto and waypoints mission
+is planned at V, V/2, ... V/32 too, and the one that arrives first is kept.
+
+The turning radius is R = max(V / TURN_RATE, MIN_RADIUS): the reference
+never turns faster than ``TURN_RATE`` at cruise.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...schemas.config import ControllerParams, RouteSegment
+from ...schemas.missions import Goto, Mission, Route, Stop, Waypoints
+from .dubins import Piece, Pose, shortest_path
+from .route import RAMP_FRACTION, Segments, Step, braking, omega_ramp
+
+TURN_RATE = 0.25
+"""rad/s: the fastest the reference turns at cruise speed (R = V / TURN_RATE)."""
+MIN_RADIUS = 0.5
+"""m: the tightest turn a mission's reference takes, whatever its speed."""
+ARRIVAL_M = 1e-6
+"""m: how closely the planned reference ends at a goto's goal (or the last waypoint)."""
+AIM_ITERATIONS = 12
+SPEED_HALVINGS = 5
+"""A plan is tried at V, V/2, ... V/2⁵; the one that arrives first is kept."""
+AT_REST = 1e-9
+"""m/s, rad/s: a reference this slow is at rest (a goal it is at needs no motion)."""
+AT_GOAL_M, AT_GOAL_RAD = 1e-3, 1e-3
+"""A robot at rest this close to a goto's goal pose stays where it is."""
+
+
+@dataclass(frozen=True)
+class State:
+    """A reference state: posture (x, y, θ) and velocities (v, ω)."""
+
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+
+    @property
+    def pose(self) -> Pose:
+        return Pose(self.x, self.y, self.theta)
+
+    @property
+    def at_rest(self) -> bool:
+        return abs(self.v) <= AT_REST and abs(self.omega) <= AT_REST
+
+
+@dataclass(frozen=True)
+class MissionPlan:
+    """A mission's reference from ``segments.t0[0]`` on: it comes to rest at ``done_at`` (s, path time)
+    at ``end``, after ``length`` m of path."""
+
+    segments: Segments
+    done_at: float
+    end: Pose
+    length: float
+
+    def distance_to_go(self, t: float) -> float:
+        """Path length left at time ``t`` (m): the whole length before the start, 0 once at rest."""
+        s = self.segments
+        durations = np.diff(np.append(s.t0, max(t, float(s.t0[-1]))))
+        covered = np.clip(t - s.t0, 0.0, durations)
+        return max(0.0, self.length - float(np.sum(np.abs(s.v) * covered)))
+
+
+def plan_mission(mission: Mission, start: State, t_start: float, params: ControllerParams, v_ref: float) -> MissionPlan:
+    """The reference that carries out ``mission`` from ``start`` at path time ``t_start`` (see the module).
+    ``v_ref`` is the cruise speed when the mission gives none."""
+    speed = mission.speed if mission.speed is not None else v_ref
+    if not speed > 0.0:
+        raise ValueError(f"a mission needs a cruise speed > 0 m/s, got {speed!r}")
+    if isinstance(mission, Stop):
+        return _finish(start, _stop_steps(start, params), t_start)
+    if isinstance(mission, Goto):
+        goal = Pose(mission.x, mission.y, mission.theta)
+        if start.at_rest and _at(start.pose, goal):
+            return _finish(start, [(math.inf, 0.0, 0.0)], t_start)
+        plans = [_aimed(start, params, speed / 2**h, [], goal) for h in range(SPEED_HALVINGS + 1)]
+        return _finish(start, min(plans, key=_duration), t_start)  # the first of equals: the fastest speed
+    if isinstance(mission, Waypoints):
+        return _waypoints(mission.points, start, t_start, params, speed)
+    assert isinstance(mission, Route)
+    pieces = [_route_piece(piece) for piece in mission.pieces]
+    curvatures = [0.0, *(k for _, k in pieces)]
+    window = _window(speed, max(curvatures) - min(curvatures), params)
+    return _finish(start, _steps(start, params, speed, lambda _pose: pieces, window), t_start)
+
+
+def _at(pose: Pose, goal: Pose) -> bool:
+    gap = math.hypot(pose.x - goal.x, pose.y - goal.y)
+    return gap <= AT_GOAL_M and abs(math.remainder(pose.theta - goal.theta, math.tau)) <= AT_GOAL_RAD
+
+
+def _route_piece(piece: RouteSegment) -> Piece:
+    if piece.line is not None:
+        return (piece.line, 0.0)
+    assert piece.arc is not None and piece.radius is not None  # RouteSegment's own check
+    turn = math.radians(piece.arc)
+    return (abs(turn) * piece.radius, math.copysign(1.0 / piece.radius, turn))
+
+
+def _stop_steps(start: State, params: ControllerParams) -> list[Step]:
+    """Brake to rest on the current curvature; a reference turning on the spot first stops turning."""
+    dt = params.dt
+    if abs(start.v) <= AT_REST:
+        return [*omega_ramp(start.omega, 0.0, 0.0, dt=dt, beta=RAMP_FRACTION * params.beta_max), (math.inf, 0.0, 0.0)]
+    return braking(start.v, start.omega, dt=dt, a=RAMP_FRACTION * params.a_max)
+
+
+def speed_ramp(v_from: float, v_to: float, *, dt: float, a: float) -> list[Step]:
+    """v from one value to another on a straight line in dt steps of at most a dt (half steps at each end)."""
+    n = max(0, math.ceil(abs(v_to - v_from) / (a * dt) - 1e-12))
+    return [(dt, v_from + (i + 0.5) / n * (v_to - v_from), 0.0) for i in range(n)]
+
+
+def radius_for(speed: float) -> float:
+    """The turning radius of a mission at cruise speed ``speed``: R = max(V / TURN_RATE, MIN_RADIUS)."""
+    return max(speed / TURN_RATE, MIN_RADIUS)
+
+
+def _window(speed: float, curvature_range: float, params: ControllerParams) -> float:
+    """W = V² (κ_max − κ_min) / (RAMP_FRACTION β_max): the averaging that keeps |dω/dt| within the ramps'."""
+    return speed * speed * curvature_range / (RAMP_FRACTION * params.beta_max)
+
+
+def _steps(
+    start: State, params: ControllerParams, speed: float, geometry: Callable[[Pose], list[Piece]], window: float
+) -> list[Step]:
+    """Straighten, speed ramp, a lead of W/2, ``geometry`` (its pieces from the pose where the lead ends), a
+    lead of W/2 and the stop: the module's rule, as arcs."""
+    dt, a, b = params.dt, RAMP_FRACTION * params.a_max, RAMP_FRACTION * params.beta_max
+    straighten = omega_ramp(start.omega, 0.0, start.v, dt=dt, beta=b)
+    accelerate = speed_ramp(start.v, speed, dt=dt, a=a)
+    head = _ahead(_drive_steps(start.pose, [*straighten, *accelerate]), window / 2)
+    cruise = [(window / 2, 0.0), *geometry(head), (window / 2, 0.0)]
+    return [*straighten, *accelerate, *_cruise_steps(cruise, speed, window, dt), *braking(speed, 0.0, dt=dt, a=a)]
+
+
+def _waypoints(points: Sequence[tuple[float, float]], start: State, t_start: float, params: ControllerParams,
+               speed: float) -> MissionPlan:  # fmt: skip
+    """Dubins legs through each point, heading at a point along the line from the point before to the point
+    after; the last point is the goal, heading its leg's."""
+    kept: list[tuple[float, float]] = []
+    for point in points:
+        before = kept[-1] if kept else (start.x, start.y)
+        if math.hypot(point[0] - before[0], point[1] - before[1]) > AT_GOAL_M:
+            kept.append((float(point[0]), float(point[1])))
+    if not kept:  # every point is where the reference is: come to rest there
+        return _finish(start, _stop_steps(start, params), t_start)
+    line = [(start.x, start.y), *kept]
+    poses = []
+    for i in range(1, len(line)):
+        before, after = line[i - 1], line[min(i + 1, len(line) - 1)]
+        poses.append(Pose(line[i][0], line[i][1], math.atan2(after[1] - before[1], after[0] - before[0])))
+    plans = [_aimed(start, params, speed / 2**h, poses[:-1], poses[-1]) for h in range(SPEED_HALVINGS + 1)]
+    return _finish(start, min(plans, key=_duration), t_start)
+
+
+def _aimed(start: State, params: ControllerParams, speed: float, through: Sequence[Pose], goal: Pose) -> list[Step]:
+    """Dubins legs through the poses ``through`` and on to a pose short of ``goal`` by the stop and a lead,
+    planned again with that pose moved by the miss until the reference ends at ``goal``. The window is the
+    turning radius's worst case (a left turn onto a right one), so the end moves smoothly with the aim."""
+    radius = radius_for(speed)
+    window = _window(speed, 2.0 / radius, params)
+    stop = braking(speed, 0.0, dt=params.dt, a=RAMP_FRACTION * params.a_max)
+    short_by = sum(d * v for d, v, _ in stop[:-1]) + window / 2
+    aim = goal
+    steps: list[Step] = []
+    words: list[str | None] = [None] * (len(through) + 1)  # each leg's word, kept from the first plan
+    for _ in range(AIM_ITERATIONS):
+        short = Pose(aim.x - short_by * math.cos(goal.theta), aim.y - short_by * math.sin(goal.theta), goal.theta)
+
+        def geometry(here: Pose, short: Pose = short) -> list[Piece]:
+            pieces: list[Piece] = []
+            for leg, pose in enumerate([*through, short]):
+                words[leg], leg_pieces = shortest_path(here, pose, radius, words[leg])
+                pieces += leg_pieces
+                here = pose
+            return pieces
+
+        steps = _steps(start, params, speed, geometry, window)
+        end = _drive_steps(start.pose, steps)
+        miss = (goal.x - end.x, goal.y - end.y)
+        if math.hypot(*miss) <= ARRIVAL_M:
+            break
+        aim = Pose(aim.x + miss[0], aim.y + miss[1], goal.theta)
+    return steps
+
+
+def _duration(steps: Sequence[Step]) -> float:
+    return sum(d for d, _, _ in steps if math.isfinite(d))
+
+
+def _ahead(pose: Pose, distance: float) -> Pose:
+    return Pose(pose.x + distance * math.cos(pose.theta), pose.y + distance * math.sin(pose.theta), pose.theta)
+
+
+def _cruise_steps(pieces: Sequence[Piece], speed: float, window: float, dt: float) -> list[Step]:
+    """The pieces at ``speed`` in steps of dt (the last one shorter), each step's ω the speed times the mean
+    over its stretch of path of κ averaged over ``window``: exact, from κ's second integral K₂(s)."""
+    pieces = [(length, k) for length, k in pieces if length > 0.0]
+    if not pieces:
+        return []
+    lengths = np.array([length for length, _ in pieces])
+    kappa = np.array([k for _, k in pieces])
+    starts = np.concatenate([[0.0], np.cumsum(lengths)[:-1]])
+    turned = np.concatenate([[0.0], np.cumsum(kappa * lengths)[:-1]])  # K₁ at each piece's start
+    second = np.concatenate([[0.0], np.cumsum(turned * lengths + 0.5 * kappa * lengths**2)[:-1]])  # K₂ there
+    total = float(starts[-1] + lengths[-1])
+
+    def k2(at: np.ndarray) -> np.ndarray:
+        """K₂(s) = ∫₀ˢ K₁, K₁(s) = ∫₀ˢ κ: quadratic inside a piece; 0 before the path, linear after it."""
+        j = np.clip(np.searchsorted(starts, at, side="right") - 1, 0, len(starts) - 1)
+        u = np.clip(at, 0.0, None) - starts[j]
+        inside = np.minimum(u, lengths[j])
+        value = second[j] + turned[j] * inside + 0.5 * kappa[j] * inside**2
+        return np.asarray(value + (turned[j] + kappa[j] * lengths[j]) * np.maximum(u - lengths[j], 0.0))
+
+    count = max(1, math.ceil(total / (speed * dt) - 1e-9))
+    s = np.minimum(np.arange(count + 1) * (speed * dt), total)
+    s[-1] = total
+    if window > 0.0:
+        heading = (k2(s + window / 2) - k2(s - window / 2)) / window
+    else:
+        j = np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(starts) - 1)
+        heading = turned[j] + kappa[j] * np.minimum(s - starts[j], lengths[j])
+    spans = np.diff(s)
+    keep = spans > 0.0
+    omega = speed * np.diff(heading)[keep] / spans[keep]
+    return _merged([(float(d), speed, float(w)) for d, w in zip(spans[keep] / speed, omega, strict=True)])
+
+
+def _merged(steps: Sequence[Step]) -> list[Step]:
+    """Consecutive steps of the same (v, ω) as one (a line is one arc, not one per period)."""
+    out: list[Step] = []
+    for d, v, w in steps:
+        if out and out[-1][1] == v and out[-1][2] == w and math.isfinite(out[-1][0]):
+            out[-1] = (out[-1][0] + d, v, w)
+        else:
+            out.append((d, v, w))
+    return out
+
+
+def _arcs(pose: Pose, steps: Sequence[Step]) -> tuple[np.ndarray, ...]:
+    """The start posture of each step and the end of the last: (x, y, θ) columns of len(steps) + 1, each arc
+    exact (the chord v d sinc(turn/2) along the mid heading, eqs. 10-11), a step of infinite duration cut."""
+    finite = [step for step in steps if math.isfinite(step[0])]
+    d, v, w = (np.array([step[i] for step in finite], dtype=np.float64) for i in range(3))
+    turn = w * d
+    theta = pose.theta + np.concatenate([[0.0], np.cumsum(turn)])
+    chord = v * d * np.sinc(turn / (2 * np.pi))
+    mid = theta[:-1] + turn / 2
+    x = pose.x + np.concatenate([[0.0], np.cumsum(chord * np.cos(mid))])
+    y = pose.y + np.concatenate([[0.0], np.cumsum(chord * np.sin(mid))])
+    return x, y, theta
+
+
+def _drive_steps(pose: Pose, steps: Sequence[Step]) -> Pose:
+    """The pose at the end of ``steps`` (a step of infinite duration is the final rest)."""
+    x, y, theta = _arcs(pose, steps)
+    return Pose(float(x[-1]), float(y[-1]), float(theta[-1]))
+
+
+def _finish(start: State, steps: list[Step], t_start: float) -> MissionPlan:
+    """The plan of ``steps`` from ``start`` at ``t_start``: its arcs as ``Segments``, ending at rest."""
+    steps = [step for step in steps if step[0] > 0.0 and math.isfinite(step[0])]
+    x, y, theta = _arcs(start.pose, steps)
+    d = np.array([step[0] for step in steps], dtype=np.float64)
+    t0 = t_start + np.concatenate([[0.0], np.cumsum(d)])
+    v = np.array([*(step[1] for step in steps), 0.0])
+    omega = np.array([*(step[2] for step in steps), 0.0])
+    segments = Segments(t0, x, y, np.remainder(theta + np.pi, 2 * np.pi) - np.pi, v, omega, period=math.inf)
+    length = float(np.sum(np.abs(v[:-1]) * d))
+    end = Pose(float(x[-1]), float(y[-1]), float(segments.theta0[-1]))
+    return MissionPlan(segments, float(t0[-1]), end, length)

@@ -1,0 +1,132 @@
+"""Every robot's missions: which one drives its reference, which wait, which are over.
+
+A mission given at step k takes effect at path time t = k dt: it is planned
+(``core.mission_plan``) from the robot's reference state at t, which is where
+the reference is whatever it was doing, and from t on the robot's path is the
+plan (``RobotPaths.assign``). A mission with ``append`` starts when the last
+mission of its robot comes to rest instead (at the first step from then), so
+missions queue. One without replaces the robot's current and queued ones,
+which end ``cancelled``.
+
+The same missions at the same steps give the same references bit for bit, so
+a lockstep fleet's planner and ``zentrack simulate --fleet`` (both apply a
+fleet file's ``[[missions]]`` through this class) agree to the last digit.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from ...schemas.config import ControllerParams
+from ...schemas.missions import Mission, ScriptedMission, mission_kind
+from .mission_plan import MissionPlan, State, plan_mission
+from .paths import RobotPaths
+
+MISSION_STATES = ("queued", "active", "done", "cancelled")
+"""queued: given, not yet in effect (appended behind another); active: driving the reference; done: the
+reference came to rest at its end; cancelled: replaced by a later mission before it was done."""
+
+
+@dataclass
+class MissionRecord:
+    """One mission given to one robot, and what became of it."""
+
+    id: str
+    robot: str
+    mission: Mission
+    given_step: int
+    start_step: int
+    plan: MissionPlan
+    cancelled_at: float = math.inf
+    """Path time a later mission took over (inf: never)."""
+
+    @property
+    def kind(self) -> str:
+        return mission_kind(self.mission)
+
+    def state(self, t: float) -> str:
+        """The mission's state at path time ``t`` (one of ``MISSION_STATES``)."""
+        if t >= self.cancelled_at:
+            return "cancelled"
+        if t < float(self.plan.segments.t0[0]):
+            return "queued"
+        return "done" if t >= self.plan.done_at else "active"
+
+    def progress(self, t: float) -> float:
+        """Share of the mission's path covered at ``t``, 0 to 1 (1 once done; a mission of no path is done)."""
+        length = self.plan.length
+        if length <= 0.0:
+            return 1.0 if self.state(t) == "done" else 0.0
+        return min(1.0, max(0.0, 1.0 - self.plan.distance_to_go(t) / length))
+
+
+@dataclass
+class MissionBook:
+    """The missions of a fleet's robots, applied to their ``RobotPaths``."""
+
+    paths: RobotPaths
+    ids: Sequence[str]
+    params: Sequence[ControllerParams]
+    """Each robot's controller parameters (dt and the box that the mission's ramps keep within)."""
+    speeds: Sequence[float]
+    """Each robot's cruise speed when a mission gives none (its ``v_ref``)."""
+    records: dict[int, list[MissionRecord]] = field(default_factory=dict)
+    count: int = 0
+
+    def give(self, row: int, mission: Mission, step: int) -> MissionRecord:
+        """Robot ``row`` is given ``mission`` at step ``step`` (see the module); its record."""
+        params = self.params[row]
+        dt = params.dt
+        own = self.records.setdefault(row, [])
+        start_step = step
+        if mission.append and own:
+            last = own[-1]
+            if last.cancelled_at == math.inf:
+                start_step = max(step, math.ceil(last.plan.done_at / dt - 1e-9))
+        t = start_step * dt
+        if not mission.append:
+            for record in own:
+                if record.cancelled_at == math.inf and record.plan.done_at > t:
+                    record.cancelled_at = max(t, float(record.plan.segments.t0[0]))
+        x, y, theta, v, omega = self.paths.state(row, t)
+        plan = plan_mission(mission, State(x, y, theta, v, omega), t, params, self.speeds[row])
+        self.paths.assign(row, plan.segments)
+        self.count += 1
+        record = MissionRecord(f"m{self.count}", self.ids[row], mission, step, start_step, plan)
+        own.append(record)
+        return record
+
+    def script(self, scripted: Sequence[ScriptedMission], row_of: dict[str, int]) -> list[MissionRecord]:
+        """A fleet file's ``[[missions]]``, each at step ceil(at / dt), in the order of their steps (the file's
+        among equals)."""
+        timed = sorted(
+            enumerate(scripted),
+            key=lambda item: (self._step_of(item[1].at, row_of[item[1].robot]), item[0]),
+        )
+        return [self.give(row_of[s.robot], s.mission, self._step_of(s.at, row_of[s.robot])) for _, s in timed]
+
+    def _step_of(self, at: float, row: int) -> int:
+        return max(0, math.ceil(at / self.params[row].dt - 1e-9))
+
+    def current(self, row: int, t: float) -> MissionRecord | None:
+        """Robot ``row``'s mission that matters at ``t``: the active one, else the next queued one, else the
+        last one given (done or cancelled); None for a robot never given one."""
+        own = self.records.get(row, [])
+        for wanted in ("active", "queued"):
+            for record in own:
+                if record.state(t) == wanted:
+                    return record
+        return own[-1] if own else None
+
+
+def scripted_book(
+    paths: RobotPaths, ids: Sequence[str], params: Sequence[ControllerParams], speeds: Sequence[float],
+    scripted: Sequence[ScriptedMission],
+) -> MissionBook:  # fmt: skip
+    """A book with a fleet file's ``[[missions]]`` given (what the planner and the simulator start from)."""
+    book = MissionBook(paths, ids, params, speeds)
+    if scripted:
+        book.script(scripted, {rid: i for i, rid in enumerate(ids)})
+    return book
