@@ -117,6 +117,8 @@ def shortest_path(start: Pose, goal: Pose, radius: float, word: str | None = Non
         raise ValueError(f"a Dubins path needs a positive, finite radius, got {radius!r}")
     dx, dy = goal.x - start.x, goal.y - start.y
     d = math.hypot(dx, dy) / radius
+    if _arrives(start, goal, radius):  # the formulas' atan2(0, 0) would make it a full turn
+        return "LSL", []
     phi = math.atan2(dy, dx) if d > 0.0 else 0.0
     alpha, beta = _mod(start.theta - phi), _mod(goal.theta - phi)
     best: tuple[str, list[Piece]] | None = None

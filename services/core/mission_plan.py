@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -92,9 +93,34 @@ class MissionPlan:
     def distance_to_go(self, t: float) -> float:
         """Path length left at time ``t`` (m): the whole length before the start, 0 once at rest."""
         s = self.segments
+        if t >= self.done_at:
+            return 0.0
         durations = np.diff(np.append(s.t0, max(t, float(s.t0[-1]))))
         covered = np.clip(t - s.t0, 0.0, durations)
         return max(0.0, self.length - float(np.sum(np.abs(s.v) * covered)))
+
+
+class Arcs(NamedTuple):
+    """Arcs of constant (v, ω) driven one after another: each one's duration d (s), v (m/s) and ω (rad/s)."""
+
+    d: np.ndarray
+    v: np.ndarray
+    omega: np.ndarray
+
+    @classmethod
+    def of(cls, steps: Sequence[Step]) -> Arcs:
+        """The finite steps of a list of ``route.Step`` (a final rest of infinite duration left out)."""
+        kept = [step for step in steps if math.isfinite(step[0])]
+        return cls(*(np.array([step[i] for step in kept], dtype=np.float64) for i in range(3)))
+
+    @property
+    def duration(self) -> float:
+        return float(np.sum(self.d))
+
+
+def join(*parts: Arcs) -> Arcs:
+    """The arcs of ``parts``, one after another."""
+    return Arcs(*(np.concatenate([getattr(part, name) for part in parts]) for name in Arcs._fields))
 
 
 def plan_mission(mission: Mission, start: State, t_start: float, params: ControllerParams, v_ref: float) -> MissionPlan:
@@ -108,9 +134,9 @@ def plan_mission(mission: Mission, start: State, t_start: float, params: Control
     if isinstance(mission, Goto):
         goal = Pose(mission.x, mission.y, mission.theta)
         if start.at_rest and _at(start.pose, goal):
-            return _finish(start, [(math.inf, 0.0, 0.0)], t_start)
+            return _finish(start, Arcs.of([]), t_start)
         plans = [_aimed(start, params, speed / 2**h, [], goal) for h in range(SPEED_HALVINGS + 1)]
-        return _finish(start, min(plans, key=_duration), t_start)  # the first of equals: the fastest speed
+        return _finish(start, min(plans, key=lambda arcs: arcs.duration), t_start)  # of equals, the fastest
     if isinstance(mission, Waypoints):
         return _waypoints(mission.points, start, t_start, params, speed)
     assert isinstance(mission, Route)
@@ -133,18 +159,18 @@ def _route_piece(piece: RouteSegment) -> Piece:
     return (abs(turn) * piece.radius, math.copysign(1.0 / piece.radius, turn))
 
 
-def _stop_steps(start: State, params: ControllerParams) -> list[Step]:
+def _stop_steps(start: State, params: ControllerParams) -> Arcs:
     """Brake to rest on the current curvature; a reference turning on the spot first stops turning."""
     dt = params.dt
     if abs(start.v) <= AT_REST:
-        return [*omega_ramp(start.omega, 0.0, 0.0, dt=dt, beta=RAMP_FRACTION * params.beta_max), (math.inf, 0.0, 0.0)]
-    return braking(start.v, start.omega, dt=dt, a=RAMP_FRACTION * params.a_max)
+        return Arcs.of(omega_ramp(start.omega, 0.0, 0.0, dt=dt, beta=RAMP_FRACTION * params.beta_max))
+    return Arcs.of(braking(start.v, start.omega, dt=dt, a=RAMP_FRACTION * params.a_max))
 
 
-def speed_ramp(v_from: float, v_to: float, *, dt: float, a: float) -> list[Step]:
+def speed_ramp(v_from: float, v_to: float, *, dt: float, a: float) -> Arcs:
     """v from one value to another on a straight line in dt steps of at most a dt (half steps at each end)."""
     n = max(0, math.ceil(abs(v_to - v_from) / (a * dt) - 1e-12))
-    return [(dt, v_from + (i + 0.5) / n * (v_to - v_from), 0.0) for i in range(n)]
+    return Arcs(np.full(n, dt), v_from + (np.arange(n) + 0.5) / max(n, 1) * (v_to - v_from), np.zeros(n))
 
 
 def radius_for(speed: float) -> float:
@@ -154,20 +180,20 @@ def radius_for(speed: float) -> float:
 
 def _window(speed: float, curvature_range: float, params: ControllerParams) -> float:
     """W = V² (κ_max − κ_min) / (RAMP_FRACTION β_max): the averaging that keeps |dω/dt| within the ramps'."""
-    return speed * speed * curvature_range / (RAMP_FRACTION * params.beta_max)
+    # A hair wider than the bound needs: the window's differences of K₂ round, and the bound must hold.
+    return (1.0 + 1e-6) * speed * speed * curvature_range / (RAMP_FRACTION * params.beta_max)
 
 
 def _steps(
     start: State, params: ControllerParams, speed: float, geometry: Callable[[Pose], list[Piece]], window: float
-) -> list[Step]:
+) -> Arcs:
     """Straighten, speed ramp, a lead of W/2, ``geometry`` (its pieces from the pose where the lead ends), a
     lead of W/2 and the stop: the module's rule, as arcs."""
     dt, a, b = params.dt, RAMP_FRACTION * params.a_max, RAMP_FRACTION * params.beta_max
-    straighten = omega_ramp(start.omega, 0.0, start.v, dt=dt, beta=b)
-    accelerate = speed_ramp(start.v, speed, dt=dt, a=a)
-    head = _ahead(_drive_steps(start.pose, [*straighten, *accelerate]), window / 2)
-    cruise = [(window / 2, 0.0), *geometry(head), (window / 2, 0.0)]
-    return [*straighten, *accelerate, *_cruise_steps(cruise, speed, window, dt), *braking(speed, 0.0, dt=dt, a=a)]
+    head = join(Arcs.of(omega_ramp(start.omega, 0.0, start.v, dt=dt, beta=b)), speed_ramp(start.v, speed, dt=dt, a=a))
+    lead = _ahead(_drive_steps(start.pose, head), window / 2)
+    cruise = [(window / 2, 0.0), *geometry(lead), (window / 2, 0.0)]
+    return join(head, _cruise_steps(cruise, speed, window, dt), Arcs.of(braking(speed, 0.0, dt=dt, a=a)))
 
 
 def _waypoints(points: Sequence[tuple[float, float]], start: State, t_start: float, params: ControllerParams,
@@ -176,21 +202,27 @@ def _waypoints(points: Sequence[tuple[float, float]], start: State, t_start: flo
     after; the last point is the goal, heading its leg's."""
     kept: list[tuple[float, float]] = []
     for point in points:
-        before = kept[-1] if kept else (start.x, start.y)
-        if math.hypot(point[0] - before[0], point[1] - before[1]) > AT_GOAL_M:
+        # A point where the reference already is counts as passed only for a reference at rest: a moving
+        # one has to come back to it.
+        before = kept[-1] if kept else ((start.x, start.y) if start.at_rest else None)
+        if before is None or math.hypot(point[0] - before[0], point[1] - before[1]) > AT_GOAL_M:
             kept.append((float(point[0]), float(point[1])))
-    if not kept:  # every point is where the reference is: come to rest there
-        return _finish(start, _stop_steps(start, params), t_start)
+    if not kept:  # every point is where the reference is, at rest: it stays there
+        return _finish(start, Arcs.of([]), t_start)
     line = [(start.x, start.y), *kept]
-    poses = []
+    poses: list[Pose] = []
     for i in range(1, len(line)):
         before, after = line[i - 1], line[min(i + 1, len(line) - 1)]
-        poses.append(Pose(line[i][0], line[i][1], math.atan2(after[1] - before[1], after[0] - before[0])))
+        dx, dy = after[0] - before[0], after[1] - before[1]
+        direction = (
+            math.atan2(dy, dx) if math.hypot(dx, dy) > AT_GOAL_M else (poses[-1].theta if poses else start.theta)
+        )
+        poses.append(Pose(line[i][0], line[i][1], direction))
     plans = [_aimed(start, params, speed / 2**h, poses[:-1], poses[-1]) for h in range(SPEED_HALVINGS + 1)]
-    return _finish(start, min(plans, key=_duration), t_start)
+    return _finish(start, min(plans, key=lambda arcs: arcs.duration), t_start)
 
 
-def _aimed(start: State, params: ControllerParams, speed: float, through: Sequence[Pose], goal: Pose) -> list[Step]:
+def _aimed(start: State, params: ControllerParams, speed: float, through: Sequence[Pose], goal: Pose) -> Arcs:
     """Dubins legs through the poses ``through`` and on to a pose short of ``goal`` by the stop and a lead,
     planned again with that pose moved by the miss until the reference ends at ``goal``. The window is the
     turning radius's worst case (a left turn onto a right one), so the end moves smoothly with the aim."""
@@ -199,7 +231,7 @@ def _aimed(start: State, params: ControllerParams, speed: float, through: Sequen
     stop = braking(speed, 0.0, dt=params.dt, a=RAMP_FRACTION * params.a_max)
     short_by = sum(d * v for d, v, _ in stop[:-1]) + window / 2
     aim = goal
-    steps: list[Step] = []
+    steps = Arcs.of([])
     words: list[str | None] = [None] * (len(through) + 1)  # each leg's word, kept from the first plan
     for _ in range(AIM_ITERATIONS):
         short = Pose(aim.x - short_by * math.cos(goal.theta), aim.y - short_by * math.sin(goal.theta), goal.theta)
@@ -221,20 +253,16 @@ def _aimed(start: State, params: ControllerParams, speed: float, through: Sequen
     return steps
 
 
-def _duration(steps: Sequence[Step]) -> float:
-    return sum(d for d, _, _ in steps if math.isfinite(d))
-
-
 def _ahead(pose: Pose, distance: float) -> Pose:
     return Pose(pose.x + distance * math.cos(pose.theta), pose.y + distance * math.sin(pose.theta), pose.theta)
 
 
-def _cruise_steps(pieces: Sequence[Piece], speed: float, window: float, dt: float) -> list[Step]:
+def _cruise_steps(pieces: Sequence[Piece], speed: float, window: float, dt: float) -> Arcs:
     """The pieces at ``speed`` in steps of dt (the last one shorter), each step's ω the speed times the mean
     over its stretch of path of κ averaged over ``window``: exact, from κ's second integral K₂(s)."""
     pieces = [(length, k) for length, k in pieces if length > 0.0]
     if not pieces:
-        return []
+        return Arcs.of([])
     lengths = np.array([length for length, _ in pieces])
     kappa = np.array([k for _, k in pieces])
     starts = np.concatenate([[0.0], np.cumsum(lengths)[:-1]])
@@ -261,25 +289,16 @@ def _cruise_steps(pieces: Sequence[Piece], speed: float, window: float, dt: floa
     spans = np.diff(s)
     keep = spans > 0.0
     omega = speed * np.diff(heading)[keep] / spans[keep]
-    return _merged([(float(d), speed, float(w)) for d, w in zip(spans[keep] / speed, omega, strict=True)])
+    d = spans[keep] / speed
+    # Consecutive steps of one ω as one arc (a line is one arc, not one per period).
+    first = np.flatnonzero(np.concatenate([[True], omega[1:] != omega[:-1]]))
+    return Arcs(np.add.reduceat(d, first), np.full(len(first), speed), omega[first])
 
 
-def _merged(steps: Sequence[Step]) -> list[Step]:
-    """Consecutive steps of the same (v, ω) as one (a line is one arc, not one per period)."""
-    out: list[Step] = []
-    for d, v, w in steps:
-        if out and out[-1][1] == v and out[-1][2] == w and math.isfinite(out[-1][0]):
-            out[-1] = (out[-1][0] + d, v, w)
-        else:
-            out.append((d, v, w))
-    return out
-
-
-def _arcs(pose: Pose, steps: Sequence[Step]) -> tuple[np.ndarray, ...]:
-    """The start posture of each step and the end of the last: (x, y, θ) columns of len(steps) + 1, each arc
-    exact (the chord v d sinc(turn/2) along the mid heading, eqs. 10-11), a step of infinite duration cut."""
-    finite = [step for step in steps if math.isfinite(step[0])]
-    d, v, w = (np.array([step[i] for step in finite], dtype=np.float64) for i in range(3))
+def _arcs(pose: Pose, arcs: Arcs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The start posture of each arc and the end of the last: (x, y, θ) columns of len(arcs) + 1, each arc
+    exact (the chord v d sinc(turn/2) along the mid heading, eqs. 10-11)."""
+    d, v, w = arcs
     turn = w * d
     theta = pose.theta + np.concatenate([[0.0], np.cumsum(turn)])
     chord = v * d * np.sinc(turn / (2 * np.pi))
@@ -289,21 +308,19 @@ def _arcs(pose: Pose, steps: Sequence[Step]) -> tuple[np.ndarray, ...]:
     return x, y, theta
 
 
-def _drive_steps(pose: Pose, steps: Sequence[Step]) -> Pose:
-    """The pose at the end of ``steps`` (a step of infinite duration is the final rest)."""
-    x, y, theta = _arcs(pose, steps)
+def _drive_steps(pose: Pose, arcs: Arcs) -> Pose:
+    """The pose at the end of ``arcs``."""
+    x, y, theta = _arcs(pose, arcs)
     return Pose(float(x[-1]), float(y[-1]), float(theta[-1]))
 
 
-def _finish(start: State, steps: list[Step], t_start: float) -> MissionPlan:
-    """The plan of ``steps`` from ``start`` at ``t_start``: its arcs as ``Segments``, ending at rest."""
-    steps = [step for step in steps if step[0] > 0.0 and math.isfinite(step[0])]
-    x, y, theta = _arcs(start.pose, steps)
-    d = np.array([step[0] for step in steps], dtype=np.float64)
-    t0 = t_start + np.concatenate([[0.0], np.cumsum(d)])
-    v = np.array([*(step[1] for step in steps), 0.0])
-    omega = np.array([*(step[2] for step in steps), 0.0])
+def _finish(start: State, arcs: Arcs, t_start: float) -> MissionPlan:
+    """The plan of ``arcs`` from ``start`` at ``t_start``, then at rest for ever, as ``Segments``."""
+    arcs = Arcs(*(column[arcs.d > 0.0] for column in arcs))
+    x, y, theta = _arcs(start.pose, arcs)
+    t0 = t_start + np.concatenate([[0.0], np.cumsum(arcs.d)])
+    v, omega = np.append(arcs.v, 0.0), np.append(arcs.omega, 0.0)
     segments = Segments(t0, x, y, np.remainder(theta + np.pi, 2 * np.pi) - np.pi, v, omega, period=math.inf)
-    length = float(np.sum(np.abs(v[:-1]) * d))
+    length = float(np.sum(np.abs(arcs.v) * arcs.d))
     end = Pose(float(x[-1]), float(y[-1]), float(segments.theta0[-1]))
     return MissionPlan(segments, float(t0[-1]), end, length)

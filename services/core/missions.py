@@ -89,7 +89,7 @@ class MissionBook:
         if not mission.append:
             for record in own:
                 if record.cancelled_at == math.inf and record.plan.done_at > t:
-                    record.cancelled_at = max(t, float(record.plan.segments.t0[0]))
+                    record.cancelled_at = t
         x, y, theta, v, omega = self.paths.state(row, t)
         plan = plan_mission(mission, State(x, y, theta, v, omega), t, params, self.speeds[row])
         self.paths.assign(row, plan.segments)

@@ -38,6 +38,10 @@ at the controller when the robots' odometry of step k arrives (the controller us
 no extrapolation), and the planner's work does not compete with the odometry → command path at the tick."""
 
 
+FORGET_EVERY = 500
+"""Real time: every this many steps the missions no later step reaches are dropped from memory."""
+
+
 @dataclass(frozen=True)
 class References:
     """References to publish on one wire, as columns: robot ``rows`` (in ``ids``), each one's seq, stamp
@@ -121,6 +125,8 @@ class PlannerLogic:
 
     def step(self, k: int, *, wire: Wire) -> References:
         """Every served robot's reference of step k: path time k dt, stamped epoch + k dt."""
+        if k % FORGET_EVERY == 0:
+            self.paths.forget_before(k * self.dt)  # real time only asks forward: older missions can go
         n = len(self._served_rows)
         t = np.full(n, k * self.dt)
         return self.references(self._served_rows, t, np.full(n, k), np.full(n, self.epoch + k * self.dt), wire=wire)
