@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from . import deploy, fleet, log, protocol
+from . import deploy, fleet, log, mission, protocol
 from .compare import compare_command
 from .help_format import readable_help
 from .recorder import recorder
@@ -30,6 +30,7 @@ app.command()(router)
 app.command()(recorder)
 app.command()(viewer)
 app.add_typer(fleet.app, name="fleet")
+app.add_typer(mission.app, name="mission")
 app.add_typer(protocol.app, name="protocol")
 app.add_typer(log.app, name="log")
 app.add_typer(deploy.app, name="deploy")

@@ -199,7 +199,8 @@ class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only
     the time-stamped samples of a CSV file (``core.route`` builds both). An ``idle`` robot holds at
     (x0, y0, theta0) until it is given a mission (schemas/missions.py), which it drives at v_ref unless the
     mission says; a simulated idle robot starts there, at rest (its initial errors and velocities are
-    not used). Any robot's path can be replaced by a mission while the fleet runs. The robot starts at the
+    not used). Any robot's path can be replaced by a mission while the fleet runs; ``max_speed`` (m/s) is
+    the fastest cruise speed a mission may ask of the robot. The robot starts at the
     posture whose error (eq. 2) to the reference at t = 0 is (ex0, ey0,
     etheta0), with velocities (v0, omega0). An ``external`` robot is not
     simulated by zentrack: it joins over the protocol. A robot with a ``ros2``
@@ -225,6 +226,7 @@ class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only
     route: tuple[RouteSegment, ...] = ()
     loop: bool = False
     trajectory: str | None = None
+    max_speed: float = 2.0
     external: bool = False
     ros2: Ros2Robot | None = None
     controller: ControllerOverrides | None = None
@@ -249,6 +251,7 @@ class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only
             v0=self.v0,
             omega0=self.omega0,
         )
+        _require_positive(owner, max_speed=self.max_speed)
         if self.path != "route" and (self.route or self.loop):
             raise ConfigError(f'{owner}: route and loop go with path = "route"')
         if self.path != "trajectory" and self.trajectory is not None:

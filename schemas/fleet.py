@@ -67,9 +67,16 @@ class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_on
                     _merged(self.controller, robot.controller)
                 except ConfigError as exc:
                     raise ConfigError(f"robots[{robot.id}].controller: {exc}") from None
+        speeds = {robot.id: robot.max_speed for robot in self.robots}
         for scripted in self.missions:
             if scripted.robot not in seen:
                 raise ConfigError(f"missions: robot {scripted.robot!r} (at {scripted.at:g} s) is not in [[robots]]")
+            speed = scripted.mission.speed
+            if speed is not None and speed > speeds[scripted.robot]:
+                raise ConfigError(
+                    f"missions (robot {scripted.robot!r}, at {scripted.at:g} s): speed {speed:g} m/s is above "
+                    f"the robot's max_speed {speeds[scripted.robot]:g} m/s"
+                )
 
     @property
     def robot_limits(self) -> RobotLimits:

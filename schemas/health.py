@@ -46,17 +46,31 @@ class Health(msgspec.Struct, kw_only=True, omit_defaults=True, tag_field="servic
 # -- each role's part -------------------------------------------------------------------------------------------
 
 
-class PlannerRobot(msgspec.Struct):
-    """A robot as its planner sees it: the references it published."""
+class PlannerRobot(msgspec.Struct, kw_only=True, omit_defaults=True):
+    """A robot as its planner sees it: the references it published, and its mission (a robot never given
+    one has none of the mission fields)."""
 
     state: Annotated[str, Meta(description="planned")]
     references_published: Annotated[int, Meta(ge=0, description="references published for the robot")]
+    mission: Annotated[str, Meta(description="its mission's id (m1, ...): the active, next or last one")] = ""
+    mission_kind: Annotated[str, Meta(description="goto, waypoints, route or stop")] = ""
+    mission_state: Annotated[str, Meta(description="queued, active, done or cancelled")] = ""
+    progress: Annotated[float, Meta(ge=0.0, le=1.0, description="share of the mission's path covered")] = 0.0
+    distance_to_go_m: Annotated[float, Meta(ge=0.0, description="m of the mission's path left")] = 0.0
+
+
+class PlannerMissionCounts(msgspec.Struct):
+    """The missions a planner was sent: accepted, and refused by reason (``planner/missions.py``)."""
+
+    accepted: Annotated[int, Meta(ge=0)]
+    refused: dict[str, int]
 
 
 class PlannerHealth(Health, kw_only=True, tag="planner"):
     """A planner's health."""
 
     robots: dict[str, PlannerRobot] | None = None
+    missions: PlannerMissionCounts | None = None
 
 
 class ControllerRobot(msgspec.Struct):

@@ -19,6 +19,7 @@ import msgspec
 
 from .health import HealthAnswer
 from .messages import SCHEMA_VERSION
+from .missions import Mission, MissionReply
 from .topics import BATCH_TOPICS, TOPICS, BatchTopic, Topic
 
 SCHEMA_TOPICS: tuple[Topic | BatchTopic, ...] = (*TOPICS, *BATCH_TOPICS)
@@ -96,10 +97,44 @@ def health_schema() -> dict[str, Any]:
     return body
 
 
+MISSION_FILE, MISSION_REPLY_FILE = "Mission.json", "MissionReply.json"
+
+
+def query_schema(kind: Any, title: str, description: str, key: str) -> dict[str, Any]:
+    """A self-contained JSON Schema of what a queryable takes or answers (a union's branches each with its
+    one allowed tag value)."""
+    schema = msgspec.json.schema(kind)
+    schema.pop("discriminator", None)  # OpenAPI's keyword, pointing into $defs: each branch's enum says the same
+    body: dict[str, Any] = _inline({k: v for k, v in schema.items() if k != "$defs"}, schema.get("$defs", {}))
+    body.update(
+        {
+            "$schema": "https://json-schema.org/draft/2020-12/schema",
+            "$id": f"https://zentrack.dev/schemas/v{SCHEMA_VERSION}/{title}.json",
+            "title": f"zentrack.{title}",
+            "description": description,
+            "x-zentrack-key": key,
+            "x-zentrack-version": SCHEMA_VERSION,
+        }
+    )
+    return body
+
+
 def schema_texts() -> dict[str, str]:
-    """Every schema file ``zentrack protocol schemas`` writes, by name: the messages', then the health answer's."""
+    """Every schema file ``zentrack protocol schemas`` writes, by name: the messages', the health answer's,
+    and a mission's and its reply's."""
     texts = {schema_file_name(topic): schema_text(topic) for topic in SCHEMA_TOPICS}
     texts[HEALTH_FILE] = json.dumps(health_schema(), indent=2, sort_keys=True) + "\n"
+    key = "zentrack/<fleet>/<robot>/mission"
+    queries = {
+        MISSION_FILE: query_schema(
+            Mission, "Mission", "A mission: the payload of a get on a robot's mission key.", key
+        ),
+        MISSION_REPLY_FILE: query_schema(
+            MissionReply, "MissionReply", "A planner's answer to a mission sent to one of its robots.", key
+        ),
+    }
+    for name, schema in queries.items():
+        texts[name] = json.dumps(schema, indent=2, sort_keys=True) + "\n"
     return texts
 
 

@@ -27,7 +27,7 @@ from msgspec import Meta
 
 from .config import RouteSegment
 from .errors import ConfigError
-from .messages import MAX_ABS_ANGLE, MAX_ABS_POSITION_M, MAX_ABS_SPEED
+from .messages import MAX_ABS_ANGLE, MAX_ABS_POSITION_M, MAX_ABS_SPEED, RobotId, _Header
 
 MAX_WAYPOINTS = 1_000
 MAX_ROUTE_PIECES = 1_000
@@ -128,3 +128,38 @@ class ScriptedMission(msgspec.Struct, frozen=True, forbid_unknown_fields=True, k
         found = self.goto or self.waypoints or self.route or self.stop
         assert found is not None  # __post_init__'s check
         return found
+
+
+MISSION_STATES = ("none", "queued", "active", "done", "cancelled", "failed")
+"""none: never given a mission (holding at its path's rest, or on its path); queued: given, waiting behind
+another (append); active: driving the reference; done: came to rest at its end (the robot then holds);
+cancelled: replaced by a later mission; failed: accepted, then found impossible to carry out."""
+
+_MISSION_STATE_PATTERN = "^(" + "|".join(MISSION_STATES) + r")$(?!\n)"
+MAX_REASON = 500
+
+
+class MissionReply(msgspec.Struct, frozen=True, kw_only=True):
+    """A planner's answer to a mission sent on ``zentrack/<fleet>/<robot>/mission``."""
+
+    robot: Annotated[RobotId, Meta(description="the robot the mission was for")]
+    accepted: Annotated[bool, Meta(description="true: it takes effect at `step`; false: `reason` says why not")]
+    mission: Annotated[str, Meta(max_length=64, description="the mission's id (m1, m2, ...); empty when refused")] = ""
+    kind: Annotated[str, Meta(max_length=32, description="goto, waypoints, route or stop; empty when unknown")] = ""
+    step: Annotated[int, Meta(ge=-1, description="the control step it takes effect at; -1 when refused")] = -1
+    reason: Annotated[str, Meta(max_length=MAX_REASON, description="why it was refused, for people")] = ""
+
+
+class MissionStatus(_Header, frozen=True, kw_only=True, gc=False):
+    """A robot's mission as its planner has it, on ``zentrack/<fleet>/<robot>/mission_state``: published
+    when it changes (given, done, cancelled) and answered to a get on that key. ``seq`` is the planner's
+    step, ``stamp`` its time."""
+
+    mission: Annotated[str, Meta(max_length=64, description="the mission's id; empty for none")] = ""
+    kind: Annotated[str, Meta(max_length=32, description="its kind; empty for none")] = ""
+    state: Annotated[str, Meta(pattern=_MISSION_STATE_PATTERN, description=" | ".join(MISSION_STATES))] = "none"
+    progress: Annotated[float, Meta(ge=0.0, le=1.0, description="share of its path covered")] = 0.0
+    distance_to_go_m: Annotated[float, Meta(ge=0.0, le=1e9, description="m of path left")] = 0.0
+    given_step: Annotated[int, Meta(ge=-1, description="the step it was given at; -1 for none")] = -1
+    start_step: Annotated[int, Meta(ge=-1, description="the step it took (or takes) effect at; -1 for none")] = -1
+    spec: Annotated[Mission | None, Meta(description="the mission as it was given (what a replay needs)")] = None

@@ -23,6 +23,7 @@ from .messages import (
     ReferencePosture,
     RobotStatus,
 )
+from .missions import MissionStatus
 
 ROOT = "zentrack"
 
@@ -86,7 +87,15 @@ STATUS = Topic(
     rate="on every change of state, and 1 Hz",
 )
 
-TOPICS: tuple[Topic, ...] = (ODOMETRY, REFERENCE, COMMAND, STATUS)
+MISSION_STATE = Topic(
+    kind="mission_state",
+    schema=MissionStatus,
+    publisher="planner (the robot's shard)",
+    subscribers="recorder, launcher, `zentrack mission status`",
+    rate="on every change of a robot's mission (given, done, cancelled); a get on the key answers it",
+)
+
+TOPICS: tuple[Topic, ...] = (ODOMETRY, REFERENCE, COMMAND, STATUS, MISSION_STATE)
 TOPIC_BY_KIND = {topic.kind: topic for topic in TOPICS}
 
 
@@ -232,3 +241,18 @@ EPOCH = "@epoch"
 def epoch_key(fleet: str) -> str:
     """The key a planner answers its epoch on (an ``EpochAnswer``), and the others ask at start."""
     return f"{ROOT}/{fleet}/{EPOCH}"
+
+
+MISSION = "mission"
+"""The chunk of a robot's mission key: a get with a mission as its payload gives the robot that mission."""
+
+
+def mission_key(fleet: str, robot_id: str) -> str:
+    """Queryable of the planner that serves ``robot_id``: a get with a Mission (JSON) is answered with a
+    MissionReply (docs/protocol.md, *Missions*)."""
+    return f"{ROOT}/{fleet}/{robot_id}/{MISSION}"
+
+
+def mission_all(fleet: str) -> str:
+    """The key expression of every robot's mission key: what a planner declares its queryable on."""
+    return f"{ROOT}/{fleet}/*/{MISSION}"

@@ -178,13 +178,22 @@ HOW: dict[tuple[str, str], How] = {
         files=("report/metrics.md", "report/metrics.json")),
     ("README.md", "zentrack log check run.mcap"): AS_WRITTEN,
     ("README.md", "zentrack fleet launch --listen tcp/0.0.0.0:7447"): How(
-        run="zentrack fleet launch --listen tcp/127.0.0.1:{port} --duration 8", background=True),
+        run="zentrack fleet launch --listen tcp/127.0.0.1:{port} --duration 12", background=True),
     ("README.md", "zentrack fleet status --connect tcp/127.0.0.1:7447"): How(
         run="zentrack fleet status --connect tcp/127.0.0.1:{port}", after_fleet=("demo", "{port}"),
         expect=(r"controller", r"planner", r"robot-sim")),
+    ("README.md", "zentrack mission send r0 --goto 40,10,90 --connect tcp/127.0.0.1:7447"): How(
+        run="zentrack mission send r0 --goto 40,10,90 --connect tcp/127.0.0.1:{port}", after_fleet=("demo", "{port}"),
+        expect=(r"r0: goto accepted as m1",)),
+    ("README.md", "zentrack mission status --connect tcp/127.0.0.1:7447"): How(
+        run="zentrack mission status --connect tcp/127.0.0.1:{port}", after_fleet=("demo", "{port}"),
+        expect=(r"r0", r"goto", r"active")),
     ("README.md", "zentrack fleet launch docs/examples/ros2_fleet.toml --ros2-connect tcp/ROBOT:7447"): How(
         not_run=ROBOT),
     ("README.md", "zentrack --help"): How(expect=(r"fleet", r"simulate", r"log")),
+    # -- docs/controller.md ---------------------------------------------------------------------------------
+    ("docs/controller.md", "zentrack simulate --fleet docs/examples/missions.toml --duration 60"): How(
+        expect=(r"r1", r"r2", r"r3")),
     # -- docs/comparison.md ---------------------------------------------------------------------------------
     ("docs/comparison.md", "zentrack compare --json-out docs/comparison.json --plot-dir docs/img"): How(
         files=("docs/comparison.json",), timeout=240.0),  # the page's tables are checked against this JSON

@@ -39,7 +39,17 @@ from zentrack.schemas.messages import (
     OdometryBatch,
     ReferencePosture,
 )
-from zentrack.schemas.topics import BATCH_TOPICS, COMMAND, ODOMETRY, REFERENCE, STATUS, TOPICS, BatchTopic, Topic
+from zentrack.schemas.topics import (
+    BATCH_TOPICS,
+    COMMAND,
+    MISSION_STATE,
+    ODOMETRY,
+    REFERENCE,
+    STATUS,
+    TOPICS,
+    BatchTopic,
+    Topic,
+)
 from zentrack.services.controller.logic import ControllerLogic
 from zentrack.services.core.braking import braking_command
 from zentrack.services.core.robot_model import RobotState, robot_step
@@ -57,8 +67,13 @@ ROBOTS = {"r0", "r1"}
 ODOM = {"robot_id": "r0", "seq": 7, "stamp": 1.7e9, "x": 1.0, "y": 2.0, "theta": 0.5, "v": 0.3, "omega": 0.1}
 CMD = {"robot_id": "r0", "seq": 7, "stamp": 1.7e9, "linear_accel": 0.1, "angular_accel": -0.2}
 STATUS_MESSAGE = {"robot_id": "r0", "seq": 7, "stamp": 1.7e9, "state": "tracking", "reason": ""}
-VALID = {ODOMETRY.kind: ODOM, REFERENCE.kind: ODOM, COMMAND.kind: CMD, STATUS.kind: STATUS_MESSAGE}
-NUMBER = {ODOMETRY.kind: "x", REFERENCE.kind: "y", COMMAND.kind: "linear_accel", STATUS.kind: "stamp"}
+MISSION_STATE_MESSAGE = {"robot_id": "r0", "seq": 7, "stamp": 1.7e9, "mission": "m1", "kind": "goto",
+                         "state": "active", "progress": 0.5, "distance_to_go_m": 3.0, "given_step": 7,
+                         "start_step": 7, "spec": None}  # fmt: skip
+VALID = {ODOMETRY.kind: ODOM, REFERENCE.kind: ODOM, COMMAND.kind: CMD, STATUS.kind: STATUS_MESSAGE,
+         MISSION_STATE.kind: MISSION_STATE_MESSAGE}  # fmt: skip
+NUMBER = {ODOMETRY.kind: "x", REFERENCE.kind: "y", COMMAND.kind: "linear_accel", STATUS.kind: "stamp",
+          MISSION_STATE.kind: "progress"}  # fmt: skip
 
 
 def key(topic: Topic, robot_id: str = "r0") -> str:

@@ -8,14 +8,30 @@ every column of every robot's trace from ``fleet launch --trace-dir`` equals, to
 
 from __future__ import annotations
 
+import json
+import subprocess
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
-from fleet_helpers import read_json, robot_table, run_cli, write_fleet
+from fleet_helpers import (
+    fleet_session,
+    free_port,
+    read_json,
+    robot_table,
+    run_cli,
+    start_cli,
+    wait_for_alive,
+    write_fleet,
+    zenoh_session,
+)
+from support import wait_for
 from test_fleet_lockstep import read_csv
 
 from zentrack.schemas.fleet import load_fleet
+from zentrack.schemas.missions import MissionReply
+from zentrack.schemas.topics import mission_key
 from zentrack.services.core.simulation import TRACE_COLUMNS, step_count
 
 pytestmark = pytest.mark.system  # launches a fleet of service processes
@@ -79,3 +95,77 @@ def test_a_lockstep_fleet_with_missions_equals_simulate_fleet(tmp_path: Path) ->
     idle, circle = read_csv(traces / "idle-a.csv"), read_csv(traces / "circle-c.csv")
     assert np.hypot(idle["x_ref"][-1] - 1.0, idle["y_ref"][-1] + 1.0) > 1.0
     assert np.all(np.abs(np.diff(circle["x_ref"][-50:])) < 1e-12)
+
+
+# -- over Zenoh, in real time -------------------------------------------------------------------------------------
+
+
+def mission_cli(port: int, *args: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:
+    return run_cli("mission", *args, "--connect", f"tcp/127.0.0.1:{port}", timeout=timeout)
+
+
+@pytest.mark.timeout(150)
+def test_missions_sent_over_zenoh_drive_a_real_time_fleet_and_bad_ones_change_nothing(tmp_path: Path) -> None:
+    """An idle robot sent to a goal over Zenoh comes to rest within 5 cm and 3° of it; `mission status`
+    follows it to done; every bad mission is refused with its reason and exit 1, and a fleet that is not
+    there is exit 2. The run's commands stay inside the box."""
+    fleet_file = write_fleet(
+        tmp_path / "fleet.toml",
+        "live-missions",
+        [
+            robot_table("idle-a", path="idle", x0=0.0, y0=0.0, theta0=0.0),
+            robot_table("line-b", path="line", y0=30.0, max_speed=1.2),
+        ],
+    )
+    port = free_port()
+    launcher = start_cli(
+        "fleet", "launch", str(fleet_file), "--duration", "40", "--listen", f"tcp/127.0.0.1:{port}",
+        "--trace-dir", str(tmp_path / "traces"), "--json-out", str(tmp_path / "out.json"),
+        "--log-dir", str(tmp_path / "logs"), out_dir=tmp_path, name="launcher",
+    )  # fmt: skip
+    try:
+        with fleet_session(launcher, port, "live-missions") as session:
+            wait_for_alive(session, "live-missions", "planner", timeout=30, process=launcher)
+        sent = mission_cli(port, "send", "idle-a", "--goto", "3,2,45", "--speed", "0.6", "--json")
+        assert sent.returncode == 0, sent.stderr
+        reply = json.loads(sent.stdout)
+        assert reply["robot"] == "idle-a" and reply["accepted"] and reply["mission"] and reply["kind"] == "goto"
+        refusals = {
+            ("line-b", "--goto", "1,2,3", "--speed", "5"): "too_fast",
+            ("nobody", "--stop"): "unknown_robot",
+            ("line-b", "--route", str(tmp_path / "nothing.toml")): "nothing.toml",
+        }
+        for args, words in refusals.items():
+            refused = mission_cli(port, "send", *args)
+            assert refused.returncode in (1, 2) and words in refused.stderr, (args, refused.stderr)
+        # A payload the CLI would not build, sent as it is: refused by the planner, counted.
+        with zenoh_session(f"tcp/127.0.0.1:{port}") as session:
+            for payload in (b"{not json", b'{"kind": "waypoints", "points": []}', b'{"kind": "goto", "x": 1}'):
+                replies = list(session.get(mission_key("live-missions", "line-b"), payload=payload, timeout=5.0))
+                answers = [msgspec.json.decode(r.ok.payload.to_bytes(), type=MissionReply) for r in replies if r.ok]
+                assert answers and not answers[0].accepted and answers[0].reason.startswith("malformed"), answers
+
+        def done() -> bool:
+            status = mission_cli(port, "status", "idle-a", "--json")
+            assert status.returncode == 0, status.stderr
+            (row,) = json.loads(status.stdout)
+            return bool(row["state"] == "done")
+
+        wait_for(done, timeout=60, what="the goto to be done", interval=1.0)
+        assert launcher.wait(timeout=60) == 0, launcher.report()
+    finally:
+        launcher.stop()
+    trace = read_csv(tmp_path / "traces" / "idle-a.csv")
+    assert np.hypot(trace["x"][-1] - 3.0, trace["y"][-1] - 2.0) < 0.05
+    assert abs(np.degrees(np.remainder(trace["theta"][-1] - np.radians(45) + np.pi, 2 * np.pi) - np.pi)) < 3.0
+    assert np.abs(trace["a"]).max() <= 0.3 + 1e-9 and np.abs(trace["beta"]).max() <= 1.2 + 1e-9
+    # The other robot's tracking was left alone: it followed its line as if nothing had been sent.
+    line = read_csv(tmp_path / "traces" / "line-b.csv")
+    assert np.hypot(line["x"][-1] - line["x_ref"][-1], line["y"][-1] - line["y_ref"][-1]) < 0.05
+    planner = read_json(tmp_path / "out.json")["services"]["planner"]
+    assert planner["missions"]["accepted"] == 1, planner
+    assert planner["missions"]["refused"] == {"too_fast": 1, "unknown_robot": 1, "malformed": 3}, planner
+    # No planner at all: exit 2.
+    nobody = run_cli("mission", "send", "idle-a", "--stop", "--connect", f"tcp/127.0.0.1:{free_port()}",
+                     "--timeout", "1", timeout=30)  # fmt: skip
+    assert nobody.returncode == 2 and "no planner answered" in nobody.stderr, nobody.stderr

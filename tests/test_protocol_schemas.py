@@ -46,6 +46,7 @@ from zentrack.schemas.messages import (
     Odometry,
     is_valid_name,
 )
+from zentrack.schemas.missions import MissionStatus
 from zentrack.schemas.topics import BATCH_TOPIC_BY_KIND, BATCH_TOPICS, TOPIC_BY_KIND, TOPICS, BatchTopic, Topic
 from zentrack.services.runtime.counters import classify_rejection
 
@@ -57,6 +58,17 @@ SAMPLES: dict[str, dict[str, Any]] = {
     "reference": {**HEADER, "x": 1.4, "y": -2.1, "theta": 0.2, "v": 1.0, "omega": 0.0},
     "cmd": {**HEADER, "linear_accel": 0.3, "angular_accel": -1.2},
     "status": {**HEADER, "state": "braking", "reason": "no valid command for 0.5 s"},
+    "mission_state": {
+        **HEADER,
+        "mission": "m2",
+        "kind": "goto",
+        "state": "active",
+        "progress": 0.25,
+        "distance_to_go_m": 7.5,
+        "given_step": 12,
+        "start_step": 12,
+        "spec": {"kind": "goto", "speed": 0.5, "append": False, "x": 3.0, "y": 2.0, "theta": 0.5},
+    },
 }
 ODOM_SAMPLE = SAMPLES["odom"]
 
@@ -67,7 +79,7 @@ def batch_sample(kind: str, robots: int = 3) -> dict[str, Any]:
 
 def test_every_topic_has_a_sample() -> None:
     assert set(SAMPLES) == set(TOPIC_BY_KIND)
-    assert {t.schema for t in SCHEMA_TOPICS} == set(MESSAGE_TYPES)
+    assert {t.schema for t in SCHEMA_TOPICS} == {*MESSAGE_TYPES, MissionStatus}
     assert set(BATCH_TOPIC_BY_KIND) <= set(SAMPLES)
 
 
@@ -303,8 +315,10 @@ REJECTED: dict[str, tuple[str, dict[str, Any] | bytes]] = {
     "not JSON": ("cmd", b"{robot_id: r1"),
 }
 for kind, sample in SAMPLES.items():
+    schema = TOPIC_BY_KIND[kind].schema
+    required = set(schema.__struct_fields__[: len(schema.__struct_fields__) - len(schema.__struct_defaults__)])
     for field in TOPIC_BY_KIND[kind].schema.__struct_fields__:
-        if field in sample and field != "reason":  # reason is optional
+        if field in sample and field in required:  # a field with a default may be left out
             REJECTED[f"{kind} without {field}"] = (kind, {k: v for k, v in sample.items() if k != field})
 
 

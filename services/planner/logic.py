@@ -31,6 +31,7 @@ from ..core.missions import scripted_book
 from ..core.paths import RobotPaths
 from ..runtime.columnar import ODOMETRY_COLUMNS
 from ..runtime.fleet_step import VIA_NAMES, FleetStep, RowsOf
+from .missions import PlannerMissions
 
 LEAD_PERIODS = 0.5
 """Real time: the reference of step k (stamped epoch + k dt) goes out half a period early. It is then
@@ -87,7 +88,7 @@ class PlannerLogic:
         params = [controllers[rid] for rid in self.ids]
         self.paths = RobotPaths(list(fleet.robots), params)
         # The fleet file's [[missions]], given up front: each takes effect at its step, as in the simulator.
-        self.missions = scripted_book(self.paths, self.ids, params, [s.v_ref for s in fleet.robots], fleet.missions)
+        book = scripted_book(self.paths, self.ids, params, [s.v_ref for s in fleet.robots], fleet.missions)
         self.dt = fleet.controller.dt
         self.epoch = epoch
         self.published = np.zeros(len(self.ids), dtype=np.int64)  # references per robot
@@ -97,6 +98,9 @@ class PlannerLogic:
         self._served_rows = np.array([self.row[rid] for rid in self.served], dtype=np.intp)
         self._serves = np.zeros(len(self.ids), dtype=bool)
         self._serves[self._served_rows] = True
+        self.missions = PlannerMissions.of(book, fleet, self._served_rows.tolist())
+        self.last_step = 0
+        """The latest step planned: real time's step k, lockstep's newest odometry seq answered."""
         # Outside robots (``external = true``) read their reference on their own key whatever the wire.
         self.outside_rows = np.array([i for i, s in enumerate(fleet.robots) if s.external], dtype=np.intp)
 
@@ -125,6 +129,7 @@ class PlannerLogic:
 
     def step(self, k: int, *, wire: Wire) -> References:
         """Every served robot's reference of step k: path time k dt, stamped epoch + k dt."""
+        self.last_step = k
         if k % FORGET_EVERY == 0:
             self.paths.forget_before(k * self.dt)  # real time only asks forward: older missions can go
         n = len(self._served_rows)
@@ -159,6 +164,8 @@ class PlannerLogic:
             return []
         all_rows, odometry = self._rows_of.of(steps)
         all_seq = odometry.seq
+        if len(all_seq):
+            self.last_step = max(self.last_step, int(all_seq.max()))
         answers = []
         for via, wire in VIA_NAMES.items():
             mine = odometry.via == via
@@ -180,7 +187,21 @@ class PlannerLogic:
         return answers
 
     def robot_states(self) -> dict[str, PlannerRobot]:
-        return {
-            rid: PlannerRobot(state="planned", references_published=int(self.published[self.row[rid]]))
-            for rid in self.served
-        }
+        """Each served robot as the health answer shows it: references published, its mission now (at the
+        latest step planned)."""
+        step = self.last_step
+        out = {}
+        missions = self.missions
+        for rid in self.served:
+            row = self.row[rid]
+            published = int(self.published[row])
+            if row not in missions.book.records:
+                out[rid] = PlannerRobot(state="planned", references_published=published)
+                continue
+            status = missions.status(row, step)
+            out[rid] = PlannerRobot(
+                state="planned", references_published=published, mission=status.mission,
+                mission_kind=status.kind, mission_state=status.state, progress=status.progress,
+                distance_to_go_m=status.distance_to_go_m,
+            )  # fmt: skip
+        return out

@@ -8,11 +8,17 @@ plans, publishes and answers only its robots: its batch holds no other shard's r
 ``odometry_from`` (lockstep) it hears only its own robot-sims' odometry batches. The node
 owns the session, the subscriptions, the sleeping, the encoding and the puts;
 the decisions are in ``logic.py``.
+
+Missions (``missions.py``): a get on ``zentrack/<fleet>/<robot>/mission`` is checked in Zenoh's callback
+and, if it passes, held until the loop computes its next step, where it is given and answered (the
+reply says the step); each change of a robot's mission is put on its ``mission_state`` key, which a get
+also answers.
 """
 
 from __future__ import annotations
 
 import logging
+import queue
 import time
 
 import msgspec
@@ -22,15 +28,17 @@ from ...schemas.columnar import REFERENCE_COLUMNS
 from ...schemas.fleet import FleetConfig
 from ...schemas.health import PlannerHealth
 from ...schemas.messages import Odometry
+from ...schemas.missions import MissionReply, MissionStatus
 from ...schemas.settings import Clock, Wire
-from ...schemas.topics import ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
+from ...schemas.topics import MISSION_STATE, ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH, mission_all
 from ..runtime import columnar
 from ..runtime.epoch import declare_epoch_queryable
 from ..runtime.fleet_step import IdsOf
 from ..runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
 from ..runtime.service import Service, sleep_until
-from ..runtime.transport import CDR, declare_control_publisher
+from ..runtime.transport import CDR, JSON, declare_control_publisher
 from .logic import PlannerLogic, References
+from .missions import Pending
 
 log = logging.getLogger("zentrack.planner")
 
@@ -83,13 +91,80 @@ class Planner(Service):
             for key in ODOMETRY_BATCH.keys_from(fleet.name, odometry_from):
                 self.keep(session.declare_subscriber(key, batches.callback))
 
+        self._pending: queue.SimpleQueue[Pending] = queue.SimpleQueue()
+
     def start(self) -> None:
+        # Missions are taken once the service is announced, so a sender that sees it alive can send.
         super().start()
         if self.clock == "real-time":  # the others ask it instead of being told (runtime/epoch.py)
             self.keep(declare_epoch_queryable(self.session, self.fleet.name, self.epoch, self.name))
+        self.keep(self.session.declare_queryable(mission_all(self.fleet.name), self._mission_query))
+        self.keep(self.session.declare_queryable(MISSION_STATE.all_robots(self.fleet.name), self._status_query))
 
     def health(self) -> PlannerHealth:
-        return self.answer(PlannerHealth, robots=self.logic.robot_states())
+        counts = self.logic.missions.health()
+        return self.answer(PlannerHealth, robots=self.logic.robot_states(), missions=counts)
+
+    # Missions.
+
+    def _mission_query(self, query: zenoh.Query) -> None:
+        """A mission sent to a robot: refused here (the reply at once) or held for the next step."""
+        try:
+            robot_id = str(query.key_expr).split("/")[2]
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            pending, refusal = self.logic.missions.check(robot_id, payload)
+            if pending is not None:
+                pending.handle = query
+                self._pending.put(pending)
+                return  # answered by the loop, at the step the mission takes effect
+            if refusal is not None:
+                log.warning("mission for %s refused: %s", robot_id, refusal.reason)
+                self._reply(query, refusal)
+            query.drop()  # another shard's robot: its planner answers
+        except Exception as exc:  # a mission query must never take the planner down
+            log.warning("mission query failed: %s", exc)
+
+    def _reply(self, query: zenoh.Query, reply: MissionReply) -> None:
+        query.reply(query.key_expr, msgspec.json.encode(reply), encoding=JSON)
+
+    def _take_missions(self, step: int) -> None:
+        """Give the missions waiting at ``step``, answer their senders, publish the changes; and publish the
+        missions that came to rest by then."""
+        missions = self.logic.missions
+        statuses: list[MissionStatus] = []
+        while True:
+            try:
+                pending = self._pending.get_nowait()
+            except queue.Empty:
+                break
+            reply, changed = missions.take(pending, step)
+            statuses += changed
+            query = pending.handle
+            assert isinstance(query, zenoh.Query)
+            try:
+                self._reply(query, reply)
+                query.drop()
+            except Exception as exc:  # the sender may have gone: the mission stands
+                log.warning("mission reply to %s failed: %s", reply.robot, exc)
+            log.info("mission %s for %s (%s) %s at step %d", reply.mission, reply.robot, reply.kind,
+                     "accepted" if reply.accepted else f"refused: {reply.reason}", step)  # fmt: skip
+        statuses += missions.finished(step)
+        for status in statuses:
+            self.session.put(MISSION_STATE.key(self.fleet.name, status.robot_id), msgspec.json.encode(status),
+                             encoding=JSON)  # fmt: skip
+
+    def _status_query(self, query: zenoh.Query) -> None:
+        """A get on one robot's mission_state key (or on every robot's): each served robot's status."""
+        try:
+            robot_id = str(query.key_expr).split("/")[2]
+            missions, step = self.logic.missions, self.logic.last_step
+            rows = missions.served if robot_id == "*" else [missions.row[robot_id]] if missions.serves(robot_id) else []
+            for row in sorted(rows):
+                status = missions.status(row, step)
+                key = MISSION_STATE.key(self.fleet.name, status.robot_id)
+                query.reply(key, msgspec.json.encode(status), encoding=JSON)
+        except Exception as exc:  # a status query must never take the planner down
+            log.warning("mission status query failed: %s", exc)
 
     def publish(self, references: References) -> None:
         """Put ``references`` on their wire: in one columnar batch, or one put per robot."""
@@ -115,6 +190,7 @@ class Planner(Service):
         logic = self.logic
         k = logic.first_step(time.time())
         while sleep_until(logic.send_time(k), self.stop):
+            self._take_missions(k)
             references = logic.step(k, wire=self.wire)
             self.publish(references)
             outside = logic.on_own_keys(references)
@@ -127,5 +203,9 @@ class Planner(Service):
         while not self.stop.is_set():
             # A step's burst is one odometry per simulated robot: stop gathering once it is in.
             items = drain(self.odometry.queue, timeout=0.1, linger=LINGER_S, expected=self.simulated)
+            if items:
+                # The burst's step: a mission held till now takes effect there (its plan starts from the
+                # reference of that step, the one answered, so the reference stays continuous).
+                self._take_missions(int(min(int(item.seq.min()) for item in items if len(item.seq))))
             for references in self.logic.answer(items):
                 self.publish(references)

@@ -1,0 +1,130 @@
+"""The planner's missions, with no Zenoh: which missions it takes, when they take effect, what it says.
+
+A mission arrives as a get on ``zentrack/<fleet>/<robot>/mission`` (the node's queryable) and is checked
+at once (``check``: the robot is the fleet's and this planner's, the mission decodes, its speed is within
+the robot's ``max_speed``); one that passes waits for the next step the planner computes, and is given
+there (``take``): from that step on the robot's reference is the mission's plan. The reply says the
+step. Each change of a robot's mission (given, done, cancelled by a later one) is a ``MissionStatus`` to
+publish; refusals are counted by reason, as the health answer shows them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import msgspec
+
+from ...schemas.fleet import FleetConfig
+from ...schemas.missions import Mission, MissionReply, MissionStatus, decode_mission, mission_kind
+from ..core.missions import MissionBook, MissionRecord
+
+REFUSALS = ("unknown_robot", "malformed", "too_fast", "unplannable")
+"""Why a mission is refused: a robot not in the fleet; a payload that is no mission (bad JSON, a field
+missing or out of range, an empty or over-long list); a speed above the robot's max_speed; a mission no
+reference can carry out (the planner's own check)."""
+
+
+@dataclass
+class Pending:
+    """A mission that passed the checks, waiting for the step it takes effect at."""
+
+    row: int
+    mission: Mission
+    handle: object = None
+    """What the node answers through (its Zenoh query); the logic never looks at it."""
+
+
+@dataclass
+class PlannerMissions:
+    """A planner's side of the mission protocol, for the robots it serves."""
+
+    book: MissionBook
+    row: dict[str, int]
+    served: frozenset[int]
+    max_speed: Sequence[float]
+    accepted: int = 0
+    refused: Counter[str] = field(default_factory=Counter)
+    _watch: dict[int, MissionRecord] = field(default_factory=dict)
+    """Per robot, its latest mission until it is done (then published as done)."""
+
+    @classmethod
+    def of(cls, book: MissionBook, fleet: FleetConfig, served: Sequence[int]) -> PlannerMissions:
+        missions = cls(book, {s.id: i for i, s in enumerate(fleet.robots)}, frozenset(served),
+                       [s.max_speed for s in fleet.robots])  # fmt: skip
+        for row, records in book.records.items():  # the fleet file's [[missions]] are watched like live ones
+            missions._watch[row] = records[-1]
+        return missions
+
+    def serves(self, robot_id: str) -> bool:
+        row = self.row.get(robot_id)
+        return row is not None and row in self.served
+
+    def check(self, robot_id: str, payload: bytes) -> tuple[Pending | None, MissionReply | None]:
+        """A mission for ``robot_id`` (its JSON ``payload``): a ``Pending`` to give at the next step, or the
+        refusal to reply (counted). A robot of the fleet served by another shard is neither: (None, None)."""
+        row = self.row.get(robot_id)
+        if row is None:
+            return None, self.refuse(robot_id, "unknown_robot", f"robot {robot_id!r} is not in the fleet")
+        if row not in self.served:
+            return None, None
+        try:
+            mission = decode_mission(payload)
+        except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+            return None, self.refuse(robot_id, "malformed", f"not a mission: {exc}")
+        if mission.speed is not None and mission.speed > self.max_speed[row]:
+            return None, self.refuse(
+                robot_id,
+                "too_fast",
+                f"speed {mission.speed:g} m/s is above the robot's max_speed {self.max_speed[row]:g}",
+            )
+        return Pending(row, mission), None
+
+    def refuse(self, robot_id: str, reason: str, detail: str, kind: str = "") -> MissionReply:
+        self.refused[reason] += 1
+        return MissionReply(robot=robot_id, accepted=False, kind=kind, reason=f"{reason}: {detail}"[:500])
+
+    def take(self, pending: Pending, step: int) -> tuple[MissionReply, list[MissionStatus]]:
+        """Give ``pending`` its robot at ``step``: the reply, and the statuses to publish (the new mission's,
+        and those of the missions it cancelled; none if it is refused)."""
+        robot_id = self.book.ids[pending.row]
+        kind = mission_kind(pending.mission)
+        before = [r for r in self.book.records.get(pending.row, []) if r.cancelled_at == math.inf]
+        try:
+            record = self.book.give(pending.row, pending.mission, step)
+        except ValueError as exc:  # a route piece shorter than its turn, say: the plan says what
+            return self.refuse(robot_id, "unplannable", str(exc), kind), []
+        self.accepted += 1
+        self._watch[pending.row] = record
+        reply = MissionReply(robot=robot_id, accepted=True, mission=record.id, kind=kind, step=record.start_step)
+        cancelled = [self.status_of(r, step) for r in before if r.cancelled_at != math.inf]
+        return reply, [*cancelled, self.status_of(record, step)]
+
+    def finished(self, step: int) -> list[MissionStatus]:
+        """The statuses of the robots whose mission came to rest by ``step`` (each once)."""
+        params = self.book.params
+        done = [row for row, record in self._watch.items() if record.state(step * params[row].dt) == "done"]
+        out = [self.status_of(self._watch.pop(row), step) for row in done]
+        return out
+
+    def status(self, row: int, step: int) -> MissionStatus:
+        """Robot ``row``'s mission at ``step``: the active one, else the next queued, else the last given."""
+        record = self.book.current(row, step * self.book.params[row].dt)
+        if record is None:
+            return MissionStatus(robot_id=self.book.ids[row], seq=max(step, 0), stamp=step * self.book.params[row].dt)
+        return self.status_of(record, step)
+
+    def status_of(self, record: MissionRecord, step: int) -> MissionStatus:
+        row = self.row[record.robot]
+        t = step * self.book.params[row].dt
+        return MissionStatus(
+            robot_id=record.robot, seq=max(step, 0), stamp=t, mission=record.id, kind=record.kind,
+            state=record.state(t), progress=record.progress(t), distance_to_go_m=record.plan.distance_to_go(t),
+            given_step=record.given_step, start_step=record.start_step, spec=record.mission,
+        )  # fmt: skip
+
+    def health(self) -> dict[str, object]:
+        """What the planner's health answer says of missions: accepted, and refused by reason."""
+        return {"accepted": self.accepted, "refused": dict(self.refused)}
