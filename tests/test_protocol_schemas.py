@@ -32,6 +32,8 @@ from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import generated_fleet
 from zentrack.schemas.json_schema import (
     HEALTH_FILE,
+    MISSION_FILE,
+    MISSION_REPLY_FILE,
     SCHEMA_TOPICS,
     message_schema,
     packaged_schema,
@@ -46,7 +48,7 @@ from zentrack.schemas.messages import (
     Odometry,
     is_valid_name,
 )
-from zentrack.schemas.missions import MissionStatus
+from zentrack.schemas.missions import MissionReply, MissionStatus, decode_mission
 from zentrack.schemas.topics import BATCH_TOPIC_BY_KIND, BATCH_TOPICS, TOPIC_BY_KIND, TOPICS, BatchTopic, Topic
 from zentrack.services.runtime.counters import classify_rejection
 
@@ -103,7 +105,11 @@ def decode(topic: Topic | BatchTopic, document: dict[str, Any] | bytes) -> msgsp
 def test_schema_files_are_up_to_date() -> None:
     result = run_cli("protocol", "schemas", "--check", "--out", str(SCHEMA_DIR), timeout=20)
     assert result.returncode == 0, result.stdout + result.stderr
-    assert {p.name for p in SCHEMA_DIR.glob("*.json")} == {schema_file_name(t) for t in SCHEMA_TOPICS} | {HEALTH_FILE}
+    assert {p.name for p in SCHEMA_DIR.glob("*.json")} == {schema_file_name(t) for t in SCHEMA_TOPICS} | {
+        HEALTH_FILE,
+        MISSION_FILE,
+        MISSION_REPLY_FILE,
+    }
     for topic in SCHEMA_TOPICS:
         text = (SCHEMA_DIR / schema_file_name(topic)).read_text()
         assert text == schema_text(topic), f"{schema_file_name(topic)} is stale: run zentrack protocol schemas"
@@ -406,3 +412,27 @@ def test_one_name_rule_for_ids_senders_and_fleets(name: str) -> None:
     except ConfigError:
         configured = False
     assert configured == valid
+
+
+def test_the_mission_examples_of_the_protocol_doc_validate_and_decode() -> None:
+    """docs/protocol.md, *Missions*: each mission example decodes and fits Mission.json, the reply
+    MissionReply.json; a mission the schema refuses is one the planner refuses too."""
+    text = PROTOCOL_DOC.read_text()
+    section = text[text.index("## Missions") : text.index("### `zentrack/<fleet>/<robot>/mission_state`")]
+    documents = [json.loads(block) for block in re.findall(r"```json\n(.*?)```", section, flags=re.DOTALL)]
+    missions = [d for d in documents if "kind" in d and "accepted" not in d]
+    replies = [d for d in documents if "accepted" in d]
+    assert {d["kind"] for d in missions} == {"goto", "waypoints", "route", "stop"} and len(replies) == 1
+    check_mission = jsonschema.Draft202012Validator(json.loads((SCHEMA_DIR / MISSION_FILE).read_text()))
+    check_reply = jsonschema.Draft202012Validator(json.loads((SCHEMA_DIR / MISSION_REPLY_FILE).read_text()))
+    for document in missions:
+        check_mission.validate(document)
+        decode_mission(json.dumps(document).encode())
+    for document in replies:
+        check_reply.validate(document)
+        msgspec.json.decode(json.dumps(document).encode(), type=MissionReply)
+    for bad in ({"kind": "goto", "x": 1.0, "y": 2.0}, {"kind": "waypoints", "points": []}, {"kind": "fly"},
+                {"kind": "stop", "speed": -1.0}):  # fmt: skip
+        assert not check_mission.is_valid(bad), bad
+        with pytest.raises(msgspec.ValidationError):
+            decode_mission(json.dumps(bad).encode())

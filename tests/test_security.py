@@ -74,17 +74,22 @@ from zentrack.schemas.topics import (
     BATCH_TOPIC_BY_KIND,
     BATCH_TOPICS,
     COMMAND_BATCH,
+    MISSION_STATE,
     ODOMETRY_BATCH,
     REFERENCE_BATCH,
     TOPICS,
     BatchTopic,
     batch_keys,
     epoch_key,
+    health_key,
+    mission_all,
+    mission_key,
 )
 from zentrack.services.runtime import columnar
 
 SERVICES = ("planner", "controller", "robot-sim")
 OBSERVER = "recorder"  # in the policy's read-only "observers" subject
+OPERATOR = "operator"  # an observer that may also send missions (the "operators" subject)
 ROUTER_B_PASSWORD = "CHANGE-ME-router-b"  # as written in deploy/usrpwd/router-b.json5
 FLEET = "f"
 
@@ -149,12 +154,12 @@ def secured_pair(variant: str, workdir: Path) -> Iterator[SecuredPair]:
     pair = SecuredPair(variant, workdir, {"a": a, "b": b})
     if variant == "mtls":
         make_certs(workdir / "certs")  # router-a, router-b, planner, controller, robot-sim
-        make_certs(workdir / "certs", "guest", OBSERVER)  # same CA: in no subject, and a read-only observer
+        make_certs(workdir / "certs", "guest", OBSERVER, OPERATOR)  # same CA: no subject, an observer, an operator
         make_certs(workdir / "rogue", "controller")  # CN=controller from another CA
         listen_a, link = [pair.endpoint("a")], pair.endpoint("a")
     else:
         make_certs(workdir / "certs", "router-a", "router-b")  # the router link is mutual TLS
-        pair.passwords = {name: secrets.token_urlsafe(16) for name in (*SERVICES, "guest", OBSERVER)}
+        pair.passwords = {name: secrets.token_urlsafe(16) for name in (*SERVICES, "guest", OBSERVER, OPERATOR)}
         pair.passwords["router-b"] = ROUTER_B_PASSWORD
         users = workdir / "users.txt"
         users.write_text("".join(f"{user}:{password}\n" for user, password in pair.passwords.items()))
@@ -325,6 +330,45 @@ def test_only_the_controller_identity_can_command_a_robot(variant: str, request:
     pair.routers["b"].wait_for_output(r"link up: .* as 'router-a'", timeout=5)
 
 
+@pytest.mark.system
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("variant", ["mtls", "usrpwd"])
+def test_only_an_operator_identity_can_send_a_mission(variant: str, request: pytest.FixtureRequest) -> None:
+    """The planner's mission queryable hears the operator's mission (across the router link) and the
+    operator hears its reply; the controller, robot-sim and recorder identities' gets reach nothing."""
+    pair: SecuredPair = request.getfixturevalue(variant)
+    heard: list[str] = []
+
+    def answer(query: zenoh.Query) -> None:
+        payload = query.payload.to_bytes().decode() if query.payload is not None else ""
+        heard.append(payload)
+        query.reply(query.key_expr, f"taken: {payload}")
+
+    key = mission_key(FLEET, "r1")
+    with (
+        opened(pair.client("planner", "a")) as planner,
+        opened(pair.client(OPERATOR, "b")) as operator,
+        opened(pair.client("controller", "a")) as controller,
+        opened(pair.client("robot-sim", "b")) as robot,
+        opened(pair.client(OBSERVER, "a")) as recorder,
+    ):
+        queryable = planner.declare_queryable(mission_all(FLEET), answer)
+        try:
+
+            def operator_heard() -> bool:
+                replies = [r for r in operator.get(key, payload=f"{OPERATOR}-mission", timeout=2.0) if r.ok]
+                return any(r.ok.payload.to_bytes() == f"taken: {OPERATOR}-mission".encode() for r in replies)
+
+            wait_for(operator_heard, timeout=20, what="the operator's mission to be answered", interval=0.2)
+            for name, session in (("controller", controller), ("robot-sim", robot), (OBSERVER, recorder)):
+                replies = [r for r in session.get(key, payload=f"{name}-mission", timeout=2.0) if r.ok]
+                assert replies == [], f"{name} got a reply to a mission"
+        finally:
+            queryable.undeclare()
+    assert f"{OPERATOR}-mission" in heard
+    assert not [h for h in heard if not h.startswith(OPERATOR)], f"the planner heard missions from others: {heard}"
+
+
 # -- access control on the batched wire --------------------------------------------
 
 
@@ -447,12 +491,13 @@ def allowed(policy: dict[str, Any], message: str, flow: str, key: str) -> set[st
     return {s for p in policy["policies"] if rules & set(p["rules"]) for s in p["subjects"]}
 
 
-OWNER = {"cmd": "controller", "odom": "robots", "status": "robots", "reference": "planner"}
+OWNER = {"cmd": "controller", "odom": "robots", "status": "robots", "reference": "planner", "mission_state": "planner"}
 READERS = {
     "cmd": {"robots", "observers"},
     "odom": {"planner", "controller", "observers"},
     "reference": {"controller", "observers"},
     "status": {"observers"},
+    "mission_state": {"observers"},
 }
 SUBJECTS = {"planner", "controller", "robots", "observers", "routers"}
 
@@ -507,6 +552,21 @@ def test_deploy_configs_are_consistent() -> None:
         askers = {"planner", "robots", "observers", "routers"}
         assert allowed(policy, "query", "ingress", epoch) == askers, variant
         assert allowed(policy, "reply", "egress", epoch) == askers, variant
+        # Missions: only an operator sends them (the controller, robot-sim and recorder identities cannot);
+        # only the planner answers; observers (the operator among them) ask each robot's mission state.
+        for mission in (mission_key(FLEET, "r1"), mission_key(FLEET, "*"), mission_key("*", "r1")):
+            assert allowed(policy, "query", "ingress", mission) == {"operators", "routers"}, (variant, mission)
+            assert allowed(policy, "reply", "egress", mission) == {"operators", "routers"}, (variant, mission)
+            assert allowed(policy, "declare_queryable", "ingress", mission) == {"planner", "routers"}, variant
+            assert allowed(policy, "reply", "ingress", mission) == {"planner", "routers"}, variant
+            assert allowed(policy, "query", "egress", mission) == {"planner", "routers"}, variant
+        state = MISSION_STATE.key(FLEET, "r1")
+        assert allowed(policy, "query", "ingress", state) == {"observers", "routers"}, variant
+        assert allowed(policy, "declare_queryable", "ingress", state) == {"planner", "routers"}, variant
+        # The health of every service stays everyone's to ask and answer.
+        health = health_key(FLEET, "controller", "controller")
+        assert allowed(policy, "query", "ingress", health) == SUBJECTS, variant
+        assert allowed(policy, "declare_queryable", "ingress", health) == SUBJECTS, variant
         for service in SERVICES:
             client = deploy_config(f"{variant}/{service}.json5")
             if variant == "mtls":

@@ -12,7 +12,7 @@ import ipaddress
 from typing import Any
 
 from ...schemas.deploy import DeployPlan, Host, Security
-from ...schemas.topics import COMMAND, ODOMETRY, REFERENCE, STATUS
+from ...schemas.topics import COMMAND, MISSION, MISSION_STATE, ODOMETRY, REFERENCE, STATUS
 
 TX_QUEUE = {
     "size": {
@@ -23,6 +23,9 @@ TX_QUEUE = {
 """Room for a fleet's bursts (one message per robot per period) in every priority, as deploy/ has."""
 
 EPOCH_KEY = "zentrack/*/@epoch"
+MISSION_KEY = f"zentrack/*/*/{MISSION}"
+MISSION_STATE_KEY = f"zentrack/*/*/{MISSION_STATE.kind}"
+"""A robot's mission queryable and its mission state (schemas/topics.py): only an operator sends missions."""
 """The planner's epoch queryable (schemas/topics.py ``epoch_key``), written out: no wildcard matches @epoch."""
 
 CLIENT_IDENTITY = {"planner": "planner", "controller": "controller", "robot-sim": "robot-sim", "recorder": "recorder"}
@@ -41,18 +44,14 @@ KINDS = {"references": REFERENCE.kind, "commands": COMMAND.kind, "odometry": ODO
 """The policy's name of each kind's rules (the rule ids deployed routers hold), and the topic's kind: its one
 spelling (schemas/topics.py)."""
 
-COORDINATION = [
-    "declare_subscriber", "declare_queryable", "query", "reply",
-    "liveliness_token", "liveliness_query", "declare_liveliness_subscriber",
-]  # fmt: skip
+COORDINATION = ["declare_subscriber", "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"]
+QUERIES = ["declare_queryable", "query", "reply"]
+BOTH = ["ingress", "egress"]
 
 RULES: list[dict[str, Any]] = [
-    _rule(
-        "coordination",
-        COORDINATION,
-        ["ingress", "egress"],
-        ["zentrack/**", "zentrack/*/@alive/**", "zentrack/*/@health/**"],
-    ),
+    _rule("coordination", COORDINATION, BOTH, ["zentrack/**", "zentrack/*/@alive/**", "zentrack/*/@health/**"]),
+    # Queries are allowed key by key: a robot's mission key is an operator's alone.
+    _rule("health", QUERIES, BOTH, ["zentrack/*/@health/**"]),
     _rule("subscribe-batches", ["declare_subscriber"], ["ingress", "egress"], ["zentrack/*/@batch/**"]),
     *(_rule(f"put-{name}", ["put"], ["ingress"], _kind_keys(kind)) for name, kind in KINDS.items()),
     *(_rule(f"get-{name}", ["put"], ["egress"], _kind_keys(kind)) for name, kind in KINDS.items()),
@@ -62,20 +61,33 @@ RULES: list[dict[str, Any]] = [
     _rule("ask-epoch", ["query"], ["ingress"], [EPOCH_KEY]),
     _rule("epoch-answers", ["reply"], ["egress"], [EPOCH_KEY]),
     _rule("relay", ["put", "delete"], ["ingress", "egress"], ["zentrack/**", "zentrack/*/@batch/**"]),
-    _rule("relay-epoch", ["declare_queryable", "query", "reply"], ["ingress", "egress"], [EPOCH_KEY]),
+    _rule("relay-epoch", QUERIES, BOTH, [EPOCH_KEY]),
+    # Missions (docs/protocol.md): the planner answers; an operator sends them; observers ask their state.
+    _rule("put-mission-state", ["put"], ["ingress"], [MISSION_STATE_KEY]),
+    _rule("get-mission-state", ["put"], ["egress"], [MISSION_STATE_KEY]),
+    _rule("answer-missions", ["declare_queryable", "reply"], ["ingress"], [MISSION_KEY, MISSION_STATE_KEY]),
+    _rule("hear-mission-queries", ["query"], ["egress"], [MISSION_KEY, MISSION_STATE_KEY]),
+    _rule("send-missions", ["query"], ["ingress"], [MISSION_KEY]),
+    _rule("mission-replies", ["reply"], ["egress"], [MISSION_KEY]),
+    _rule("ask-mission-state", ["query"], ["ingress"], [MISSION_STATE_KEY]),
+    _rule("mission-state-answers", ["reply"], ["egress"], [MISSION_STATE_KEY]),
+    _rule("relay-missions", QUERIES, BOTH, [MISSION_KEY, MISSION_STATE_KEY]),
 ]
 
 POLICIES: list[dict[str, Any]] = [
-    {"id": "planner", "subjects": ["planner"], "rules": ["coordination", "subscribe-batches", "put-references",
-     "get-odometry", "answer-epoch", "hear-epoch-queries", "ask-epoch", "epoch-answers"]},
-    {"id": "controller", "subjects": ["controller"], "rules": ["coordination", "subscribe-batches", "put-commands",
-     "get-odometry", "get-references"]},
-    {"id": "robots", "subjects": ["robots"], "rules": ["coordination", "subscribe-batches", "put-odometry",
-     "put-status", "get-commands", "ask-epoch", "epoch-answers"]},
-    {"id": "observers", "subjects": ["observers"], "rules": ["coordination", "subscribe-batches", "get-odometry",
-     "get-references", "get-commands", "get-status", "ask-epoch", "epoch-answers"]},
-    {"id": "routers", "subjects": ["routers"], "rules": ["coordination", "subscribe-batches", "relay",
-     "relay-epoch"]},
+    {"id": "planner", "subjects": ["planner"], "rules": ["coordination", "health", "subscribe-batches",
+     "put-references", "get-odometry", "answer-epoch", "hear-epoch-queries", "ask-epoch", "epoch-answers",
+     "put-mission-state", "answer-missions", "hear-mission-queries"]},
+    {"id": "controller", "subjects": ["controller"], "rules": ["coordination", "health", "subscribe-batches",
+     "put-commands", "get-odometry", "get-references"]},
+    {"id": "robots", "subjects": ["robots"], "rules": ["coordination", "health", "subscribe-batches",
+     "put-odometry", "put-status", "get-commands", "ask-epoch", "epoch-answers"]},
+    {"id": "observers", "subjects": ["observers"], "rules": ["coordination", "health", "subscribe-batches",
+     "get-odometry", "get-references", "get-commands", "get-status", "ask-epoch", "epoch-answers",
+     "get-mission-state", "ask-mission-state", "mission-state-answers"]},
+    {"id": "operators", "subjects": ["operators"], "rules": ["send-missions", "mission-replies"]},
+    {"id": "routers", "subjects": ["routers"], "rules": ["coordination", "health", "subscribe-batches", "relay",
+     "relay-epoch", "relay-missions"]},
 ]  # fmt: skip
 
 
@@ -88,6 +100,7 @@ def access_control(security: Security, routers: list[str]) -> dict[str, Any]:
         {"id": "controller", by: ["controller"]},
         {"id": "robots", by: ["robot-sim"]},
         {"id": "observers", by: ["recorder", "operator"]},
+        {"id": "operators", by: ["operator"]},
         {"id": "routers", "cert_common_names": routers},
     ]
     return {"enabled": True, "default_permission": "deny", "rules": RULES, "subjects": subjects, "policies": POLICIES}
