@@ -204,7 +204,7 @@ def cancel(
 @app.command()
 @zenoh_connection()
 def status(
-    robot: Annotated[str | None, typer.Argument(metavar="[ROBOT]", help="One robot (default: every robot).")] = None,
+    robot: Annotated[str | None, typer.Argument(metavar="ROBOT", help="One robot (default: every robot).")] = None,
     fleet_name: FleetOption = "*",
     timeout: TimeoutOption = 2.0,
     json_out: Annotated[

@@ -167,6 +167,7 @@ def test_out_of_range_values_are_refused(topic: Topic) -> None:
         REFERENCE.kind: [("x", 1e300), ("v", 1e9)],
         COMMAND.kind: [("linear_accel", 1e3), ("angular_accel", -101.0)],
         STATUS.kind: [("stamp", -1e15)],
+        MISSION_STATE.kind: [("progress", 1.5), ("distance_to_go_m", -1.0), ("stamp", 1e13)],
     }[topic.kind]
     for name, value in out_of_range:
         message, counters = decode(topic, with_field(topic, name, value))

@@ -28,7 +28,8 @@ def test_the_path_ends_at_the_goal_with_its_heading(
     assert len(word) == 3 and set(word) <= {"L", "R", "S"}
     # No turn is tighter than the radius, and no path is shorter than the straight line.
     assert all(k == 0.0 or abs(abs(k) - 1.0 / r) < 1e-12 for _, k in pieces)
-    assert sum(length for length, _ in pieces) >= math.hypot(x1 - x0, y1 - y0) - 1e-9
+    # (A goal within the closure tolerance, 1e-6 R, is the start itself: no path.)
+    assert sum(length for length, _ in pieces) >= math.hypot(x1 - x0, y1 - y0) - 1e-6 * r
 
 
 @settings(max_examples=200, deadline=None)

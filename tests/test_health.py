@@ -41,7 +41,7 @@ FLEET = generated_fleet(robots=2, path="line", name="health")
 
 COMMON = ["service", "name", "fleet", "clock", "scheduling", "uptime_s", "received", "sent", "rejected", "robots"]
 FIELDS = {
-    "planner": COMMON,
+    "planner": [*COMMON, "missions"],
     "controller": [*COMMON, "peers", "superseded_odometry"],
     "robot-sim": [*COMMON, "peers", "wire", "performance"],
     "recorder": [*COMMON, "recording"],
