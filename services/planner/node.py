@@ -43,6 +43,12 @@ from .missions import Pending
 log = logging.getLogger("zentrack.planner")
 
 
+def _finish(query: zenoh.Query) -> None:
+    """End a query: its final response goes when it is dropped (a query kept past its callback, to be
+    answered at the next step, is dropped by hand; zenoh-python's stub leaves drop untyped)."""
+    query.drop()  # type: ignore[no-untyped-call]
+
+
 class Planner(Service):
     role = "planner"
 
@@ -120,7 +126,7 @@ class Planner(Service):
             if refusal is not None:
                 log.warning("mission for %s refused: %s", robot_id, refusal.reason)
                 self._reply(query, refusal)
-            query.drop()  # another shard's robot: its planner answers
+            _finish(query)  # another shard's robot: its planner answers
         except Exception as exc:  # a mission query must never take the planner down
             log.warning("mission query failed: %s", exc)
 
@@ -143,7 +149,7 @@ class Planner(Service):
             assert isinstance(query, zenoh.Query)
             try:
                 self._reply(query, reply)
-                query.drop()
+                _finish(query)
             except Exception as exc:  # the sender may have gone: the mission stands
                 log.warning("mission reply to %s failed: %s", reply.robot, exc)
             log.info("mission %s for %s (%s) %s at step %d", reply.mission, reply.robot, reply.kind,
