@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import msgspec
 
 from ...schemas.fleet import FleetConfig
+from ...schemas.health import PlannerMissionCounts
 from ...schemas.missions import Mission, MissionReply, MissionStatus, decode_mission, mission_kind
 from ..core.missions import MissionBook, MissionRecord
 
@@ -125,6 +126,6 @@ class PlannerMissions:
             given_step=record.given_step, start_step=record.start_step, spec=record.mission,
         )  # fmt: skip
 
-    def health(self) -> dict[str, object]:
+    def health(self) -> PlannerMissionCounts:
         """What the planner's health answer says of missions: accepted, and refused by reason."""
-        return {"accepted": self.accepted, "refused": dict(self.refused)}
+        return PlannerMissionCounts(accepted=self.accepted, refused=dict(self.refused))
