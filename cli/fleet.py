@@ -24,7 +24,7 @@ from ..schemas.fleet import (
     load_fleet,
     load_fleet_refusing_invalid_robots,
 )
-from ..schemas.health import HealthAnswer, Ros2AdapterHealth, decode_health, role_of
+from ..schemas.health import HealthAnswer, PlannerHealth, Ros2AdapterHealth, decode_health, role_of
 from ..schemas.topics import health_all
 from ..services.core.metrics import TrackingMetrics
 from ..services.fleet.launcher import FleetRun, RunOptions, RunResult, free_tcp_port
@@ -192,6 +192,10 @@ def launch(
             help="Write the run's summary and each robot's metrics to this JSON file.",
         ),
     ] = None,
+    until_done: Annotated[
+        bool,
+        _option(FLEET, "--until-done", help="End the run once every robot's missions are done (or at --duration)."),
+    ] = False,
     table: Annotated[TableChoice, in_panel(TableOption, FLEET)] = TableChoice.auto,
     trace_dir: Annotated[
         Path | None,
@@ -331,6 +335,7 @@ def launch(
             fleet,
             RunOptions(
                 duration=duration,
+                until_done=until_done,
                 clock=clock.value,
                 record=record,
                 derived_rate=derived_rate,
@@ -436,6 +441,22 @@ def _ros2_rows(answers: list[HealthAnswer]) -> Table | None:
     return table if rows else None
 
 
+def _mission_rows(answers: list[HealthAnswer]) -> Table | None:
+    """One row per robot a planner that answered has given a mission: the mission, its state, how far."""
+    table = Table(title="Missions")
+    for column in ("robot", "planner", "mission", "kind", "state", "progress", "to go m"):
+        table.add_column(column, no_wrap=True, justify="right" if column in ("progress", "to go m") else "left")
+    rows = 0
+    for h in sorted((h for h in answers if isinstance(h, PlannerHealth)), key=lambda h: h.name):
+        for rid, robot in sorted((h.robots or {}).items()):
+            if not robot.mission:
+                continue
+            table.add_row(rid, h.name, robot.mission, robot.mission_kind, robot.mission_state,
+                          f"{100 * robot.progress:.0f} %", f"{robot.distance_to_go_m:.2f}")  # fmt: skip
+            rows += 1
+    return table if rows else None
+
+
 def _ask_health(session: zenoh.Session, fleet_name: str, timeout: float) -> tuple[list[HealthAnswer], list[str]]:
     """Every service's health answer, decoded into its role's Struct; and, for each reply that is no health
     answer (not JSON, another shape, a role this zentrack does not know, an error reply), where it came from
@@ -477,7 +498,8 @@ def status(
 
     A fleet with ROS 2 robots gets a second table: each robot's state as its
     ros2-adapter sees it (waiting for odometry, tracking, braking, stopped,
-    and why) and the cmd_vel type it was matched with.
+    and why) and the cmd_vel type it was matched with. Robots given missions
+    get a table of their missions (zentrack mission status has more).
 
     To reach a fleet started with `fleet launch --listen ENDPOINT`, pass
     `--connect ENDPOINT`.
@@ -501,3 +523,6 @@ def status(
         ros2 = _ros2_rows(answers)
         if ros2 is not None:
             console.print(ros2)
+        missions = _mission_rows(answers)
+        if missions is not None:
+            console.print(missions)

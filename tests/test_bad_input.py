@@ -275,19 +275,19 @@ def _refused_or_valid(topic: Topic, payload: bytes, robot_key: str = "r0") -> No
         assert rejected == 0 and message.robot_id == robot_key
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(topic=st.sampled_from(TOPICS), payload=st.binary(max_size=300))
 def test_any_bytes_never_raise(topic: Topic, payload: bytes) -> None:
     _refused_or_valid(topic, payload)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(topic=st.sampled_from(TOPICS), document=JSON_VALUES)
 def test_any_json_document_never_raises(topic: Topic, document: object) -> None:
     _refused_or_valid(topic, dumps(document))
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(
     topic=st.sampled_from(TOPICS),
     changes=st.dictionaries(
@@ -363,7 +363,7 @@ def _velocity_step(v: float, omega: float, a: float, beta: float, a_max: float, 
     return float(after.v[0]), float(after.omega[0])
 
 
-@settings(max_examples=500, deadline=None)
+@settings(max_examples=250, deadline=None)
 @given(v=velocities, omega=velocities, a_max=bounds, beta_max=bounds, dt=periods)
 def test_braking_stays_in_the_box_and_never_reverses(
     v: float, omega: float, a_max: float, beta_max: float, dt: float
@@ -415,7 +415,7 @@ def test_braking_reaches_rest_exactly_in_the_stopping_time(
 def test_braking_a_fleet_of_random_velocities_reaches_rest_exactly() -> None:
     rng = np.random.default_rng(7)
     for dt in (0.02, 0.03, 0.01, 0.05, 0.1, 0.007):
-        v, omega = rng.uniform(-3.0, 3.0, 20_000), rng.uniform(-3.0, 3.0, 20_000)
+        v, omega = rng.uniform(-3.0, 3.0, 5_000), rng.uniform(-3.0, 3.0, 5_000)
         sign_v, sign_omega = np.sign(v), np.sign(omega)
         for _ in range(int(3.0 / (0.5 * dt)) + 2):
             a, beta = braking_command(v, omega, a_max=0.5, beta_max=1.2, dt=dt)

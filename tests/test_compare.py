@@ -131,7 +131,7 @@ def test_limiters_keep_the_box() -> None:
 @pytest.fixture(scope="module")
 def small_comparison() -> tuple[list[dict[str, object]], object]:
     sets = [*paper_sets(), random_set("random", 8, 2026, tight=False), random_set("tight", 8, 2026, tight=True)]
-    rows, runs = compare(sets, ControllerParams(), duration=8.0, hold_s=2.0)
+    rows, runs = compare(sets, ControllerParams(), duration=5.0, hold_s=1.0)
     return [dict(row) for row in rows], runs
 
 

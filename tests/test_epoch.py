@@ -94,8 +94,8 @@ def test_followers_and_a_second_planner_join_the_first_planners_epoch() -> None:
 @pytest.mark.timeout(30)
 def test_a_follower_without_a_planner_fails_clearly_or_stops_on_a_signal() -> None:
     with two_sessions() as (_, other):
-        with pytest.raises(NoEpochError, match=r"no planner answered zentrack/epoch/@epoch within 1.5 s.*--epoch"):
-            follower_epoch(other, FLEET, given=None, timeout=1.5)
+        with pytest.raises(NoEpochError, match=r"no planner answered zentrack/epoch/@epoch within 0.5 s.*--epoch"):
+            follower_epoch(other, FLEET, given=None, timeout=0.5)
         stop = threading.Event()
         stop.set()
         with pytest.raises(StoppedWaiting):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import time
 from pathlib import Path
 
 import msgspec
@@ -33,6 +34,7 @@ from zentrack.schemas.fleet import load_fleet
 from zentrack.schemas.missions import MissionReply
 from zentrack.schemas.topics import mission_key
 from zentrack.services.core.simulation import TRACE_COLUMNS, step_count
+from zentrack.services.runtime.service import settle_services
 
 pytestmark = pytest.mark.system  # launches a fleet of service processes
 
@@ -140,10 +142,16 @@ def test_missions_sent_over_zenoh_drive_a_real_time_fleet_and_bad_ones_change_no
             assert refused.returncode in (1, 2) and words in refused.stderr, (args, refused.stderr)
         # A payload the CLI would not build, sent as it is: refused by the planner, counted.
         with zenoh_session(f"tcp/127.0.0.1:{port}") as session:
+            # A fresh session learns of the planner's queryable a moment after it opens: wait for it,
+            # as the CLI does, so a get does not go out to nobody.
+            settle_services(session, "live-missions", deadline=time.monotonic() + 10)
             for payload in (b"{not json", b'{"kind": "waypoints", "points": []}', b'{"kind": "goto", "x": 1}'):
                 replies = list(session.get(mission_key("live-missions", "line-b"), payload=payload, timeout=5.0))
                 answers = [msgspec.json.decode(r.ok.payload.to_bytes(), type=MissionReply) for r in replies if r.ok]
                 assert answers and not answers[0].accepted and answers[0].reason.startswith("malformed"), answers
+
+        status = run_cli("fleet", "status", "--connect", f"tcp/127.0.0.1:{port}", timeout=30)
+        assert status.returncode == 0 and "Missions" in status.stdout and "idle-a" in status.stdout, status.stdout
 
         def done() -> bool:
             status = mission_cli(port, "status", "idle-a", "--json")
@@ -169,3 +177,26 @@ def test_missions_sent_over_zenoh_drive_a_real_time_fleet_and_bad_ones_change_no
     nobody = run_cli("mission", "send", "idle-a", "--stop", "--connect", f"tcp/127.0.0.1:{free_port()}",
                      "--timeout", "1", timeout=30)  # fmt: skip
     assert nobody.returncode == 2 and "no planner answered" in nobody.stderr, nobody.stderr
+
+
+@pytest.mark.timeout(120)
+def test_until_done_ends_a_lockstep_run_when_its_missions_are_done(tmp_path: Path) -> None:
+    """`fleet launch --until-done`: a 100 s lockstep run whose one mission is done after a few seconds ends
+    there, with the robot at its goal."""
+    fleet_file = write_fleet(
+        tmp_path / "fleet.toml",
+        "until-done",
+        [
+            robot_table("idle-a", path="idle"),
+            '[[missions]]\nat = 0.5\nrobot = "idle-a"\ngoto = { x = 2.0, y = 0.0, theta = 0.0, speed = 0.5 }\n',
+        ],
+    )
+    result = run_cli(
+        "fleet", "launch", str(fleet_file), "--clock", "lockstep", "--duration", "100", "--until-done",
+        "--trace-dir", str(tmp_path / "traces"), "--json-out", str(tmp_path / "out.json"),
+        "--log-dir", str(tmp_path / "logs"), timeout=100,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    trace = read_csv(tmp_path / "traces" / "idle-a.csv")
+    assert trace["t"][-1] < 60.0, f"ran {trace['t'][-1]} s of 100: --until-done did not end it"
+    assert np.hypot(trace["x"][-1] - 2.0, trace["y"][-1]) < 0.05

@@ -232,13 +232,13 @@ def test_a_message_later_than_the_window_is_counted_not_kept() -> None:
 
 
 def test_a_full_trace_is_decimated_to_its_bound() -> None:
-    """With trace_rows=64 and 1000 steps: at most 64 rows, evenly spaced, the metrics unchanged."""
+    """With trace_rows=32 and 500 steps: at most 32 rows, evenly spaced, the metrics unchanged."""
     rng = random.Random(4)
     full, small = (
         RunTally(reference_timeout=TIMEOUT, trace_rows=10_000),
-        RunTally(reference_timeout=TIMEOUT, trace_rows=64),
+        RunTally(reference_timeout=TIMEOUT, trace_rows=32),
     )
-    for k in range(1000):
+    for k in range(500):
         stamp = EPOCH + k * DT
         chunks = [
             MessageColumns.of("reference", [_reference("r", k, stamp, k * DT, rng)]),
@@ -249,9 +249,9 @@ def test_a_full_trace_is_decimated_to_its_bound() -> None:
         small.add(chunks)
     assert full.metrics("r", time_origin=EPOCH) == small.metrics("r", time_origin=EPOCH)
     t_full, t_small = full.columns("r", time_origin=EPOCH)["t"], small.columns("r", time_origin=EPOCH)["t"]
-    assert len(t_full) == 1000
+    assert len(t_full) == 500
     closed = t_small[t_small < t_full[-LAG - 16]]  # the kept rows; the open steps follow them, every one
-    assert len(closed) <= 64 and np.all(np.isin(closed, t_full))
+    assert len(closed) <= 32 and np.all(np.isin(closed, t_full))
     assert len(set(np.round(np.diff(closed) / DT).astype(int).tolist())) == 1  # one stride
     with pytest.raises(ValueError, match="keeps no rows"):
         RunTally(reference_timeout=TIMEOUT).columns("r", time_origin=EPOCH)

@@ -32,6 +32,7 @@ import msgspec
 from ...schemas.errors import ConfigError
 from ...schemas.fleet import FleetConfig, encode_fleet
 from ...schemas.health import HealthAnswer, decode_health
+from ...schemas.missions import MissionStatus
 from ...schemas.settings import Clock, Wire
 from ..core.metrics import TrackingMetrics
 from ..logs.errors import LogError
@@ -89,6 +90,15 @@ HUB_CONNECTION = ZenohOptions(multicast_scouting=False)
 """The hub's own options by default: loopback only (see ``RunOptions.connection``)."""
 
 
+MISSION_CHECK_S = 1.0
+"""``--until-done``: how often the launcher asks the planners for every robot's mission."""
+
+
+def missions_done(statuses: list[MissionStatus]) -> bool:
+    """Whether a fleet's missions are all done: some robot was given one, and none is queued or active."""
+    return any(s.mission for s in statuses) and all(s.state not in ("queued", "active") for s in statuses)
+
+
 @dataclass
 class RunOptions:
     duration: float
@@ -125,6 +135,8 @@ class RunOptions:
     # fleet launch --scheduling: of the observers (recorder, viewer); None: idle in
     # real time, normal in lockstep (runtime/scheduling.py).
     scheduling: Scheduling | None = None
+    # fleet launch --until-done: end the run once every robot's missions are done (at the latest at duration).
+    until_done: bool = False
 
 
 @dataclass
@@ -423,7 +435,13 @@ class FleetRun:
         told = 0
         has_sims = any(p.spec.exits_when_done for p in manager.processes)
         wall_deadline = self.epoch + o.duration
+        next_mission_check = time.monotonic() + MISSION_CHECK_S
         while not self.stop.wait(0.05):
+            if o.until_done and time.monotonic() >= next_mission_check:
+                next_mission_check = time.monotonic() + MISSION_CHECK_S
+                if missions_done(self.monitor.mission_states()):
+                    log.info("every robot's missions are done: the run ends (--until-done)")
+                    return []
             if progress is not None:
                 progress(min(self.simulated_time(), o.duration))
             events = self.monitor.events

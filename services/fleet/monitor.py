@@ -32,10 +32,12 @@ import zenoh
 
 from ...schemas.columnar import COLUMNAR_KINDS, ODOMETRY_COLUMNS, ColumnarError
 from ...schemas.messages import Odometry
+from ...schemas.missions import MissionStatus
 from ...schemas.settings import Clock
 from ...schemas.topics import (
     BATCH,
     COMMAND,
+    MISSION_STATE,
     ODOMETRY,
     REFERENCE,
     alive_all,
@@ -80,6 +82,7 @@ class FleetMonitor:
         """``clock``: the fleet's, as its services were started with it (None: each robot's guessed from
         its first odometry's stamp, which takes a real-time robot stamping from 0 for lockstep)."""
         self.fleet = fleet
+        self.session = session
         self.reference_timeout = reference_timeout  # the run's, so its steps pair as its controller paired them
         self.counters = Counters()
         self._lock = threading.Lock()  # who is alive, and the events
@@ -98,6 +101,7 @@ class FleetMonitor:
         self.expecting_exits = False  # set once the launcher stops the services itself
         self._inboxes: dict[str, Inbox[Any]] = {t.kind: Inbox(t, self.counters) for t in (ODOMETRY, REFERENCE, COMMAND)}
         self._odometry_decoder: msgspec.json.Decoder[Odometry] = msgspec.json.Decoder(Odometry)
+        self._mission_decoder: msgspec.json.Decoder[MissionStatus] = msgspec.json.Decoder(MissionStatus)
         self._subscriber = session.declare_subscriber(fleet_keys(fleet), self._on_sample)
         self._batch_subscriber = session.declare_subscriber(batch_keys(fleet), self._on_sample)
         self._liveliness = session.liveliness().declare_subscriber(alive_all(fleet, "*"), self._on_token, history=True)
@@ -118,6 +122,22 @@ class FleetMonitor:
         elif key.endswith("/cmd") or BATCH_COMMAND_CHUNK in key:
             self.last_sample_at = time.monotonic()
         self._raw.append((key, payload))  # list.append is atomic: no lock on the hot path
+
+    def mission_states(self, *, timeout: float = 1.0) -> list[MissionStatus]:
+        """Every served robot's mission as its planner has it now (a get on each robot's mission_state key):
+        what ``fleet launch --until-done`` ends the run on."""
+        found: dict[str, MissionStatus] = {}
+        for reply in self.session.get(MISSION_STATE.key(self.fleet, "*"), target=zenoh.QueryTarget.ALL,
+                                      timeout=timeout):  # fmt: skip
+            if reply.ok is None:
+                continue
+            try:
+                status = self._mission_decoder.decode(reply.ok.payload.to_bytes())
+            except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+                self.counters.reject("wrong_schema", f"{reply.ok.key_expr}: {exc}")
+                continue
+            found[status.robot_id] = status
+        return list(found.values())
 
     def wait_quiet(self, *, quiet: float, deadline: float) -> bool:
         """Wait until no odometry or command has arrived for ``quiet`` s (False at the monotonic ``deadline``).
