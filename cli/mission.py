@@ -16,14 +16,13 @@ from typing import Annotated
 
 import msgspec
 import typer
-import zenoh
 from rich.console import Console
 from rich.table import Table
 
 from ..schemas.config import RouteSegment
 from ..schemas.errors import ConfigError
 from ..schemas.missions import Goto, Mission, MissionReply, MissionStatus, Route, Stop, Waypoints
-from ..schemas.topics import MISSION_STATE, mission_key
+from ..services.runtime.mission_client import ask_mission, mission_states
 from ..services.runtime.service import settle_services
 from ..services.runtime.transport import ZenohOptions, open_session
 from .errors import clear_errors, fail
@@ -94,19 +93,10 @@ def read_route(path: Path) -> list[RouteSegment]:
 def _ask(
     connection: ZenohOptions, fleet_name: str, robot: str, mission: Mission, timeout: float
 ) -> MissionReply | None:
-    payload = msgspec.json.encode(mission)
     deadline = time.monotonic() + timeout
     with open_session(connection) as session:
         settle_services(session, fleet_name, deadline=min(deadline, time.monotonic() + timeout / 2))
-        left = max(0.1, deadline - time.monotonic())
-        for reply in session.get(mission_key(fleet_name, robot), payload=payload, timeout=left):
-            if reply.ok is None:
-                continue
-            try:
-                return msgspec.json.decode(reply.ok.payload.to_bytes(), type=MissionReply)
-            except (msgspec.ValidationError, msgspec.DecodeError):
-                continue
-    return None
+        return ask_mission(session, fleet_name, robot, mission, timeout=deadline - time.monotonic())
 
 
 def _answer(reply: MissionReply | None, robot: str, json_out: bool) -> None:
@@ -248,17 +238,6 @@ def status(
 
 def _statuses(connection: ZenohOptions, fleet_name: str, robot: str | None, timeout: float) -> list[MissionStatus]:
     deadline = time.monotonic() + timeout
-    found: dict[str, MissionStatus] = {}
     with open_session(connection) as session:
         settle_services(session, fleet_name, deadline=min(deadline, time.monotonic() + timeout / 2))
-        left = max(0.1, deadline - time.monotonic())
-        key = MISSION_STATE.key(fleet_name, robot or "*")
-        for reply in session.get(key, timeout=left, target=zenoh.QueryTarget.ALL):
-            if reply.ok is None:
-                continue
-            try:
-                status = msgspec.json.decode(reply.ok.payload.to_bytes(), type=MissionStatus)
-            except (msgspec.ValidationError, msgspec.DecodeError):
-                continue
-            found[status.robot_id] = status
-    return sorted(found.values(), key=lambda s: s.robot_id)
+        return mission_states(session, fleet_name, robot, timeout=deadline - time.monotonic())

@@ -37,7 +37,6 @@ from ...schemas.settings import Clock
 from ...schemas.topics import (
     BATCH,
     COMMAND,
-    MISSION_STATE,
     ODOMETRY,
     REFERENCE,
     alive_all,
@@ -52,6 +51,7 @@ from ..runtime import columnar
 from ..runtime.counters import Counters
 from ..runtime.fleet_step import FleetStep, of_messages
 from ..runtime.inbox import Inbox
+from ..runtime.mission_client import mission_states
 from .run_tally import Kind, MessageColumns, RunTally
 
 log = logging.getLogger("zentrack.monitor")
@@ -101,7 +101,6 @@ class FleetMonitor:
         self.expecting_exits = False  # set once the launcher stops the services itself
         self._inboxes: dict[str, Inbox[Any]] = {t.kind: Inbox(t, self.counters) for t in (ODOMETRY, REFERENCE, COMMAND)}
         self._odometry_decoder: msgspec.json.Decoder[Odometry] = msgspec.json.Decoder(Odometry)
-        self._mission_decoder: msgspec.json.Decoder[MissionStatus] = msgspec.json.Decoder(MissionStatus)
         self._subscriber = session.declare_subscriber(fleet_keys(fleet), self._on_sample)
         self._batch_subscriber = session.declare_subscriber(batch_keys(fleet), self._on_sample)
         self._liveliness = session.liveliness().declare_subscriber(alive_all(fleet, "*"), self._on_token, history=True)
@@ -126,18 +125,7 @@ class FleetMonitor:
     def mission_states(self, *, timeout: float = 1.0) -> list[MissionStatus]:
         """Every served robot's mission as its planner has it now (a get on each robot's mission_state key):
         what ``fleet launch --until-done`` ends the run on."""
-        found: dict[str, MissionStatus] = {}
-        for reply in self.session.get(MISSION_STATE.key(self.fleet, "*"), target=zenoh.QueryTarget.ALL,
-                                      timeout=timeout):  # fmt: skip
-            if reply.ok is None:
-                continue
-            try:
-                status = self._mission_decoder.decode(reply.ok.payload.to_bytes())
-            except (msgspec.ValidationError, msgspec.DecodeError) as exc:
-                self.counters.reject("wrong_schema", f"{reply.ok.key_expr}: {exc}")
-                continue
-            found[status.robot_id] = status
-        return list(found.values())
+        return mission_states(self.session, self.fleet, timeout=timeout, counters=self.counters)
 
     def wait_quiet(self, *, quiet: float, deadline: float) -> bool:
         """Wait until no odometry or command has arrived for ``quiet`` s (False at the monotonic ``deadline``).
