@@ -94,6 +94,15 @@ def planner(
             "Default: every sender. Per-robot odometry is heard from anyone. Real time: not used.",
         ),
     ] = None,
+    mission_journal: Annotated[
+        Path | None,
+        typer.Option(
+            metavar="FILE",
+            help="Keep every accepted mission in this file (JSON lines, on disk before the reply) and, when "
+            "started again with it, give them again: a restarted planner keeps its missions. It must be this "
+            "planner's, of this run (fleet, --name, --clock, epoch). fleet launch gives one in its --log-dir.",
+        ),
+    ] = None,
     *,
     connection: ZenohOptions,
 ) -> None:
@@ -124,7 +133,7 @@ def planner(
                 chosen = planner_epoch(session, config.name, given=epoch, start_delay=start_delay)
             return Planner(
                 session, config, clock=clock.value, epoch=chosen, name=name or "planner", wire=wire.value,
-                robots=ids, odometry_from=senders,
+                robots=ids, odometry_from=senders, journal=mission_journal,
             )  # fmt: skip
 
         raise typer.Exit(run_service(build, connection))

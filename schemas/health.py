@@ -64,6 +64,11 @@ class PlannerMissionCounts(msgspec.Struct):
 
     accepted: Annotated[int, Meta(ge=0)]
     refused: dict[str, int]
+    restored: Annotated[int, Meta(ge=0)] = 0
+    """Missions read back from the planner's journal when it started (a restart's)."""
+    journal_failures: Annotated[int, Meta(ge=0)] = 0
+    """Steps whose accepted missions could not be written to the journal (they were replied to and hold,
+    but a restart would not know them)."""
 
 
 class PlannerHealth(Health, kw_only=True, tag="planner"):

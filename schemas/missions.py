@@ -163,3 +163,32 @@ class MissionStatus(_Header, frozen=True, kw_only=True, gc=False):
     given_step: Annotated[int, Meta(ge=-1, description="the step it was given at; -1 for none")] = -1
     start_step: Annotated[int, Meta(ge=-1, description="the step it took (or takes) effect at; -1 for none")] = -1
     spec: Annotated[Mission | None, Meta(description="the mission as it was given (what a replay needs)")] = None
+
+
+class JournalHeader(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True, tag="header"):
+    """The first line of a planner's mission journal (``planner --mission-journal FILE``): whose it is. A
+    planner refuses a journal of another fleet, clock or epoch: its steps would mean other times."""
+
+    fleet: str
+    planner: str
+    clock: str
+    epoch: float
+
+
+class JournalEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True, tag="mission"):
+    """One accepted mission, as a line of the journal, written (and flushed to disk) before the reply.
+
+    ``state`` is the reference state (x, y, θ, v, ω) its plan started from at ``start_step``: a restarted
+    planner plans it again from there (the same inputs, so the same references to the last bit) without
+    replaying the missions before it.
+    """
+
+    robot: RobotId
+    id: Annotated[str, Meta(max_length=64)]
+    given_step: Annotated[int, Meta(ge=0)]
+    start_step: Annotated[int, Meta(ge=0)]
+    state: tuple[float, float, float, float, float]
+    mission: Mission
+
+
+JournalLine = JournalHeader | JournalEntry

@@ -9,6 +9,8 @@ every column of every robot's trace from ``fleet launch --trace-dir`` equals, to
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import time
 from pathlib import Path
@@ -29,6 +31,7 @@ from fleet_helpers import (
 )
 from support import wait_for
 from test_fleet_lockstep import read_csv
+from test_fleet_supervision import pids
 
 from zentrack.schemas.fleet import load_fleet
 from zentrack.schemas.missions import MissionReply
@@ -200,3 +203,38 @@ def test_until_done_ends_a_lockstep_run_when_its_missions_are_done(tmp_path: Pat
     trace = read_csv(tmp_path / "traces" / "idle-a.csv")
     assert trace["t"][-1] < 60.0, f"ran {trace['t'][-1]} s of 100: --until-done did not end it"
     assert np.hypot(trace["x"][-1] - 2.0, trace["y"][-1]) < 0.05
+
+
+@pytest.mark.timeout(150)
+def test_a_mission_survives_its_planner_killed_right_after_it_said_yes(tmp_path: Path) -> None:
+    """The planner is SIGKILLed the moment it has accepted a goto: the launcher starts it again, it gives
+    the mission again from its journal, and the robot still comes to rest at the goal."""
+    fleet_file = write_fleet(tmp_path / "fleet.toml", "durable", [robot_table("idle-a", path="idle")])
+    port, logs = free_port(), tmp_path / "logs"
+    launcher = start_cli(
+        "fleet", "launch", str(fleet_file), "--duration", "45", "--listen", f"tcp/127.0.0.1:{port}",
+        "--trace-dir", str(tmp_path / "traces"), "--json-out", str(tmp_path / "out.json"),
+        "--log-dir", str(logs), "--until-done", out_dir=tmp_path, name="launcher",
+    )  # fmt: skip
+    try:
+        with fleet_session(launcher, port, "durable") as session:
+            wait_for_alive(session, "durable", "planner", timeout=30, process=launcher)
+        sent = mission_cli(port, "send", "idle-a", "--goto", "4,1,30", "--speed", "0.6", "--json")
+        assert sent.returncode == 0, sent.stderr
+        old = pids(logs)["planner"]
+        os.kill(old, signal.SIGKILL)  # the planner's own pid, from the launcher's list
+        wait_for(lambda: pids(logs).get("planner", old) != old, timeout=15, what="the planner restarted")
+        mission = json.loads(sent.stdout)["mission"]
+        # --until-done: the run ends once the restarted planner says the mission is done.
+        assert launcher.wait(timeout=60) == 0, launcher.report()
+    finally:
+        launcher.stop()
+    trace = read_csv(tmp_path / "traces" / "idle-a.csv")
+    assert np.hypot(trace["x"][-1] - 4.0, trace["y"][-1] - 1.0) < 0.05, (trace["x"][-1], trace["y"][-1])
+    assert abs(np.degrees(np.remainder(trace["theta"][-1] - np.radians(30) + np.pi, 2 * np.pi) - np.pi)) < 3.0
+    assert np.abs(trace["a"]).max() <= 0.3 + 1e-9 and np.abs(trace["beta"]).max() <= 1.2 + 1e-9
+    summary = read_json(tmp_path / "out.json")
+    assert summary["restarts"]["planner"] == 1, summary["restarts"]
+    assert summary["services"]["planner"]["missions"]["restored"] == 1, summary["services"]["planner"]
+    journal = (logs / "planner.missions.jsonl").read_text().splitlines()
+    assert len(journal) == 2 and json.loads(journal[1])["id"] == mission

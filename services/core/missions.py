@@ -39,6 +39,8 @@ class MissionRecord:
     given_step: int
     start_step: int
     plan: MissionPlan
+    start_state: State
+    """The reference state (x, y, θ, v, ω) its plan starts from (what a journal keeps of it)."""
     cancelled_at: float = math.inf
     """Path time a later mission took over (inf: never)."""
 
@@ -77,24 +79,38 @@ class MissionBook:
 
     def give(self, row: int, mission: Mission, step: int) -> MissionRecord:
         """Robot ``row`` is given ``mission`` at step ``step`` (see the module); its record."""
-        params = self.params[row]
-        dt = params.dt
+        dt = self.params[row].dt
         own = self.records.setdefault(row, [])
         start_step = step
         if mission.append and own:
             last = own[-1]
             if last.cancelled_at == math.inf:
                 start_step = max(step, math.ceil(last.plan.done_at / dt - 1e-9))
-        t = start_step * dt
+        state = State(*self.paths.state(row, start_step * dt))
+        self.count += 1
+        return self._apply(row, mission, f"m{self.count}", step, start_step, state)
+
+    def restore(self, row: int, mission: Mission, mission_id: str, given_step: int, start_step: int,
+                state: State) -> MissionRecord:  # fmt: skip
+        """Give a mission again as it was given once (a planner's journal): planned from the reference
+        ``state`` it was planned from then, so its references are those it had, bit for bit."""
+        number = mission_id[1:]
+        if mission_id.startswith("m") and number.isdigit():
+            self.count = max(self.count, int(number))  # later missions get new ids
+        return self._apply(row, mission, mission_id, given_step, start_step, state)
+
+    def _apply(self, row: int, mission: Mission, mission_id: str, given_step: int, start_step: int,
+               state: State) -> MissionRecord:  # fmt: skip
+        params = self.params[row]
+        own = self.records.setdefault(row, [])
+        t = start_step * params.dt
         if not mission.append:
             for record in own:
                 if record.cancelled_at == math.inf and record.plan.done_at > t:
                     record.cancelled_at = t
-        x, y, theta, v, omega = self.paths.state(row, t)
-        plan = plan_mission(mission, State(x, y, theta, v, omega), t, params, self.speeds[row])
+        plan = plan_mission(mission, state, t, params, self.speeds[row])
         self.paths.assign(row, plan.segments)
-        self.count += 1
-        record = MissionRecord(f"m{self.count}", self.ids[row], mission, step, start_step, plan)
+        record = MissionRecord(mission_id, self.ids[row], mission, given_step, start_step, plan, state)
         own.append(record)
         return record
 

@@ -238,12 +238,19 @@ class FleetRun:
             table.append(ProcessSpec("viewer", viewer, critical=False, stops_last=True))
         return table
 
+    def _journal(self, planner: str) -> str:
+        """Where planner ``planner`` keeps its accepted missions, so that a restart of it keeps them."""
+        return str(self.log_dir / f"{planner}.missions.jsonl")
+
     def _unsharded(
         self, shared: dict[str, Any], epoch: float | None, all_ids: list[str], simulated: set[str]
     ) -> list[ProcessSpec]:
         """One planner of every robot; ``--controllers``/``--robot-sims`` processes, each dealt its robots."""
         o = self.options
-        table = [ProcessSpec("planner", PlannerArgs(**shared, name="planner", wire=o.wire, epoch=epoch))]
+        planner = PlannerArgs(
+            **shared, name="planner", wire=o.wire, epoch=epoch, mission_journal=self._journal("planner")
+        )
+        table = [ProcessSpec("planner", planner)]
         sims = [rid for rid in all_ids if rid in simulated]
         # Controller i and robot-sim i serve the same robots when the counts match and every robot is
         # simulated: then controller i hears only robot-sim i's batches.
@@ -277,7 +284,7 @@ class FleetRun:
             robots = tuple(shard)
             planner = PlannerArgs(
                 **shared, name=f"planner-{i}", robots=robots, wire=self.options.wire, epoch=epoch,
-                odometry_from=(f"robot-sim-{i}",),
+                odometry_from=(f"robot-sim-{i}",), mission_journal=self._journal(f"planner-{i}"),
             )  # fmt: skip
             planners.append(ProcessSpec(f"planner-{i}", planner))
             controller = ControllerArgs(
@@ -328,6 +335,8 @@ class FleetRun:
         o = self.options
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.fleet_file.write_text(encode_fleet(self.fleet))
+        for journal in self.log_dir.glob("*.missions.jsonl"):  # an earlier run's in this folder: not ours
+            journal.unlink()
         hub_options = msgspec.structs.replace(o.connection, mode=o.hub_mode, listen=(self.hub, *o.connection.listen))
         manager = ProcessManager(self.log_dir)
         failures: list[str] = []

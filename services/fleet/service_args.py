@@ -60,6 +60,7 @@ class PlannerArgs(ServiceArgs, frozen=True, kw_only=True):
     start_delay: float = DEFAULT_START_DELAY_S
     wire: Wire = "columns"
     odometry_from: tuple[str, ...] | None = None
+    mission_journal: str | None = None  # the accepted missions, kept for a restart (planner/journal.py)
 
 
 class ControllerArgs(ServiceArgs, frozen=True, kw_only=True):

@@ -19,7 +19,8 @@ import msgspec
 
 from ...schemas.fleet import FleetConfig
 from ...schemas.health import PlannerMissionCounts
-from ...schemas.missions import Mission, MissionReply, MissionStatus, decode_mission, mission_kind
+from ...schemas.missions import JournalEntry, Mission, MissionReply, MissionStatus, decode_mission, mission_kind
+from ..core.mission_plan import State
 from ..core.missions import MissionBook, MissionRecord
 
 REFUSALS = ("unknown_robot", "malformed", "too_fast", "unplannable")
@@ -48,6 +49,8 @@ class PlannerMissions:
     max_speed: Sequence[float]
     accepted: int = 0
     refused: Counter[str] = field(default_factory=Counter)
+    restored: int = 0
+    journal_failures: int = 0
     _watch: dict[int, MissionRecord] = field(default_factory=dict)
     """Per robot, its latest mission until it is done (then published as done)."""
 
@@ -103,6 +106,41 @@ class PlannerMissions:
         cancelled = [self.status_of(r, step) for r in before if r.cancelled_at != math.inf]
         return reply, [*cancelled, self.status_of(record, step)]
 
+    def entry_of(self, reply: MissionReply) -> JournalEntry:
+        """The journal line of the mission ``reply`` accepted (``take``'s, for the record it just made)."""
+        record = self._watch[self.row[reply.robot]]
+        assert record.id == reply.mission
+        state = record.start_state
+        return JournalEntry(robot=record.robot, id=record.id, given_step=record.given_step,
+                            start_step=record.start_step, mission=record.mission,
+                            state=(state.x, state.y, state.theta, state.v, state.omega))  # fmt: skip
+
+    def restore(self, entries: Sequence[JournalEntry], from_step: int | None) -> list[MissionRecord]:
+        """Give again the journal's missions of the robots served here, as they were given.
+
+        ``from_step`` (real time: the first step the restarted planner publishes): of each robot's
+        missions only the last one in effect by then and those after it are planned again, each from its
+        journaled state, so the references from ``from_step`` on are the ones the lost planner had
+        planned, however long the journal. None (lockstep): every mission, in order.
+        """
+        by_row: dict[int, list[JournalEntry]] = {}
+        for entry in entries:
+            row = self.row.get(entry.robot)
+            if row is not None and row in self.served:
+                by_row.setdefault(row, []).append(entry)
+        restored: list[MissionRecord] = []
+        for row, own in sorted(by_row.items()):
+            first = 0
+            if from_step is not None:
+                started = [i for i, e in enumerate(own) if e.start_step <= from_step]
+                first = started[-1] if started else 0
+            for e in own[first:]:
+                record = self.book.restore(row, e.mission, e.id, e.given_step, e.start_step, State(*e.state))
+                self._watch[row] = record
+                restored.append(record)
+        self.restored += len(restored)
+        return restored
+
     def finished(self, step: int) -> list[MissionStatus]:
         """The statuses of the robots whose mission came to rest by ``step`` (each once)."""
         params = self.book.params
@@ -128,4 +166,5 @@ class PlannerMissions:
 
     def health(self) -> PlannerMissionCounts:
         """What the planner's health answer says of missions: accepted, and refused by reason."""
-        return PlannerMissionCounts(accepted=self.accepted, refused=dict(self.refused))
+        return PlannerMissionCounts(accepted=self.accepted, refused=dict(self.refused), restored=self.restored,
+                                    journal_failures=self.journal_failures)  # fmt: skip

@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 import queue
 import time
+from pathlib import Path
 
 import msgspec
 import zenoh
@@ -28,7 +29,7 @@ from ...schemas.columnar import REFERENCE_COLUMNS
 from ...schemas.fleet import FleetConfig
 from ...schemas.health import PlannerHealth
 from ...schemas.messages import Odometry
-from ...schemas.missions import MissionReply, MissionStatus
+from ...schemas.missions import JournalHeader, MissionReply, MissionStatus
 from ...schemas.settings import Clock, Wire
 from ...schemas.topics import MISSION_STATE, ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH, mission_all
 from ..runtime import columnar
@@ -37,6 +38,7 @@ from ..runtime.fleet_step import IdsOf
 from ..runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
 from ..runtime.service import Service, sleep_until
 from ..runtime.transport import CDR, JSON, declare_control_publisher
+from .journal import Journal
 from .logic import PlannerLogic, References
 from .missions import Pending
 
@@ -63,6 +65,7 @@ class Planner(Service):
         wire: Wire = "columns",
         robots: list[str] | None = None,
         odometry_from: list[str] | None = None,
+        journal: Path | None = None,
     ) -> None:
         super().__init__(session, fleet, name=name, clock=clock)
         self.wire = wire
@@ -98,6 +101,25 @@ class Planner(Service):
                 self.keep(session.declare_subscriber(key, batches.callback))
 
         self._pending: queue.SimpleQueue[Pending] = queue.SimpleQueue()
+        self.journal: Journal | None = None
+        self._restored: list[MissionStatus] = []
+        if journal is not None:
+            self._open_journal(journal)
+
+    def _open_journal(self, path: Path) -> None:
+        """Open the mission journal and give again what it holds (a restart: journal.py)."""
+        # Lockstep steps are seq × dt whatever the wall clock: its journal is of epoch 0.
+        epoch = self.epoch if self.clock == "real-time" else 0.0
+        header = JournalHeader(fleet=self.fleet.name, planner=self.name, clock=self.clock, epoch=epoch)
+        self.journal = Journal.open(path, header)
+        from_step = self.logic.first_step(time.time()) if self.clock == "real-time" else None
+        missions = self.logic.missions
+        restored = missions.restore(self.journal.entries, from_step)
+        if restored:
+            step = max(0, from_step or 0)
+            self._restored = [missions.status_of(record, step) for record in restored]
+            log.info("mission journal %s: %d missions given again (of %d it holds)", path, len(restored),
+                     len(self.journal.entries))  # fmt: skip
 
     def start(self) -> None:
         # Missions are taken once the service is announced, so a sender that sees it alive can send.
@@ -106,6 +128,12 @@ class Planner(Service):
             self.keep(declare_epoch_queryable(self.session, self.fleet.name, self.epoch, self.name))
         self.keep(self.session.declare_queryable(mission_all(self.fleet.name), self._mission_query))
         self.keep(self.session.declare_queryable(MISSION_STATE.all_robots(self.fleet.name), self._status_query))
+        self._put_statuses(self._restored)  # what a restart took back from its journal, said again
+
+    def close(self) -> None:
+        super().close()
+        if self.journal is not None:
+            self.journal.close()
 
     def health(self) -> PlannerHealth:
         counts = self.logic.missions.health()
@@ -134,10 +162,11 @@ class Planner(Service):
         query.reply(query.key_expr, msgspec.json.encode(reply), encoding=JSON)
 
     def _take_missions(self, step: int) -> None:
-        """Give the missions waiting at ``step``, answer their senders, publish the changes; and publish the
-        missions that came to rest by then."""
+        """Give the missions waiting at ``step``, keep the accepted ones in the journal, then answer their
+        senders and publish the changes; and publish the missions that came to rest by then."""
         missions = self.logic.missions
         statuses: list[MissionStatus] = []
+        answers: list[tuple[zenoh.Query, MissionReply]] = []
         while True:
             try:
                 pending = self._pending.get_nowait()
@@ -145,8 +174,18 @@ class Planner(Service):
                 break
             reply, changed = missions.take(pending, step)
             statuses += changed
-            query = pending.handle
-            assert isinstance(query, zenoh.Query)
+            if reply.accepted and self.journal is not None:
+                self.journal.add(missions.entry_of(reply))
+            assert isinstance(pending.handle, zenoh.Query)
+            answers.append((pending.handle, reply))
+        if answers and self.journal is not None:
+            try:
+                self.journal.sync()  # on disk before anyone hears "accepted"
+            except OSError as exc:
+                missions.journal_failures += 1
+                log.error("mission journal %s: %s: this step's missions hold but a restart would lose them",
+                          self.journal.path, exc)  # fmt: skip
+        for query, reply in answers:
             try:
                 self._reply(query, reply)
                 _finish(query)
@@ -154,7 +193,9 @@ class Planner(Service):
                 log.warning("mission reply to %s failed: %s", reply.robot, exc)
             log.info("mission %s for %s (%s) %s at step %d", reply.mission, reply.robot, reply.kind,
                      "accepted" if reply.accepted else f"refused: {reply.reason}", step)  # fmt: skip
-        statuses += missions.finished(step)
+        self._put_statuses([*statuses, *missions.finished(step)])
+
+    def _put_statuses(self, statuses: list[MissionStatus]) -> None:
         for status in statuses:
             self.session.put(MISSION_STATE.key(self.fleet.name, status.robot_id), msgspec.json.encode(status),
                              encoding=JSON)  # fmt: skip
