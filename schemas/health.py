@@ -202,11 +202,21 @@ class Ros2Link(msgspec.Struct):
     zid: str
 
 
+class Ros2GoalCounts(msgspec.Struct):
+    """The ROS 2 goals (``goal_pose``, ``plan``) a ros2-adapter relayed as missions: those the planner
+    accepted, and those that became no mission, by reason (the adapter's own, or the planner's reply's)."""
+
+    accepted: Annotated[int, Meta(ge=0)]
+    refused: dict[str, int]
+
+
 class Ros2AdapterHealth(Health, kw_only=True, tag="ros2-adapter"):
-    """A ros2-adapter's health: and its ROS 2 side (the router it connects to, the domain, its Zenoh id)."""
+    """A ros2-adapter's health: and its ROS 2 side (the router it connects to, the domain, its Zenoh id),
+    and the goals it was given in ROS 2."""
 
     robots: dict[str, Ros2Robot] | None = None
     ros2: Ros2Link
+    goals: Ros2GoalCounts | None = None
 
 
 HealthAnswer = PlannerHealth | ControllerHealth | RobotSimHealth | RecorderHealth | ViewerHealth | Ros2AdapterHealth

@@ -92,6 +92,11 @@ class Ros2Robot(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only
     key_format: KeyFormat = "rmw_zenoh"
     odom_origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Pose (x m, y m, θ rad) of the robot's odom frame in the fleet's frame."""
+    goal_pose_topic: str = "goal_pose"
+    """``geometry_msgs/msg/PoseStamped`` goals taken as ``goto`` missions ("" : none taken)."""
+    plan_topic: str = "plan"
+    """``nav_msgs/msg/Path`` goals taken as ``waypoints`` missions ("": none taken; a robot running Nav2
+    publishes its own planner's path on ``plan``, so set another name or "" there)."""
     velocity_feedback: VelocityFeedback = "commanded"
     """The velocity (v, ω) the controller is told while the robot tracks: ``commanded`` (the law's own state,
     eq. 9; a base's lag stays out of the loop) or ``measured`` (the odometry's twist)."""
@@ -101,8 +106,17 @@ class Ros2Robot(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only
         _check_namespace(owner, self.namespace)
         _check_topic(owner, "odom_topic", self.odom_topic)
         _check_topic(owner, "cmd_vel_topic", self.cmd_vel_topic)
-        if self.odom_topic == self.cmd_vel_topic:
-            raise ConfigError(f"{owner}: odom_topic and cmd_vel_topic are both {self.odom_topic!r}")
+        named = {"odom_topic": self.odom_topic, "cmd_vel_topic": self.cmd_vel_topic}
+        for field in ("goal_pose_topic", "plan_topic"):
+            topic = getattr(self, field)
+            if topic:
+                _check_topic(owner, field, topic)
+                named[field] = topic
+        seen: dict[str, str] = {}
+        for field, topic in named.items():
+            if topic in seen:
+                raise ConfigError(f"{owner}: {seen[topic]} and {field} are both {topic!r}")
+            seen[topic] = field
         if not all(math.isfinite(v) for v in self.odom_origin):
             raise ConfigError(f"{owner}.odom_origin must be three finite numbers (x, y, theta), got {self.odom_origin}")
 
@@ -119,3 +133,11 @@ class Ros2Robot(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only
     @property
     def cmd_vel(self) -> str:
         return self.topic(self.cmd_vel_topic)
+
+    @property
+    def goal_pose(self) -> str | None:
+        return self.topic(self.goal_pose_topic) if self.goal_pose_topic else None
+
+    @property
+    def plan(self) -> str | None:
+        return self.topic(self.plan_topic) if self.plan_topic else None

@@ -138,7 +138,7 @@ def plan_mission(mission: Mission, start: State, t_start: float, params: Control
         plans = [_aimed(start, params, speed / 2**h, [], goal) for h in range(SPEED_HALVINGS + 1)]
         return _finish(start, min(plans, key=lambda arcs: arcs.duration), t_start)  # of equals, the fastest
     if isinstance(mission, Waypoints):
-        return _waypoints(mission.points, start, t_start, params, speed)
+        return _waypoints(mission.points, start, t_start, params, speed, mission.theta)
     assert isinstance(mission, Route)
     pieces = [_route_piece(piece) for piece in mission.pieces]
     curvatures = [0.0, *(k for _, k in pieces)]
@@ -197,9 +197,9 @@ def _steps(
 
 
 def _waypoints(points: Sequence[tuple[float, float]], start: State, t_start: float, params: ControllerParams,
-               speed: float) -> MissionPlan:  # fmt: skip
+               speed: float, theta: float | None = None) -> MissionPlan:  # fmt: skip
     """Dubins legs through each point, heading at a point along the line from the point before to the point
-    after; the last point is the goal, heading its leg's."""
+    after; the last point is the goal, heading ``theta`` if given, else its leg's."""
     kept: list[tuple[float, float]] = []
     for point in points:
         # A point where the reference already is counts as passed only for a reference at rest: a moving
@@ -218,6 +218,8 @@ def _waypoints(points: Sequence[tuple[float, float]], start: State, t_start: flo
             math.atan2(dy, dx) if math.hypot(dx, dy) > AT_GOAL_M else (poses[-1].theta if poses else start.theta)
         )
         poses.append(Pose(line[i][0], line[i][1], direction))
+    if theta is not None:
+        poses[-1] = Pose(poses[-1].x, poses[-1].y, theta)
     plans = [_aimed(start, params, speed / 2**h, poses[:-1], poses[-1]) for h in range(SPEED_HALVINGS + 1)]
     return _finish(start, min(plans, key=lambda arcs: arcs.duration), t_start)
 

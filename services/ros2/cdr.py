@@ -7,10 +7,11 @@ serialises and deserialises it from the message definitions of a ROS 2
 distribution, and computes their RIHS01 type hashes (REP-2011) from the same
 definitions, so nothing of the wire format is written by hand here.
 
-Only three messages are used: ``nav_msgs/msg/Odometry`` in, and
-``geometry_msgs/msg/Twist`` or ``geometry_msgs/msg/TwistStamped`` out.
-Their definitions are the same from Jazzy to Rolling, and so are their hashes
-(``tests/test_ros2_codec.py`` checks them against rmw_zenoh's keys).
+Five messages are used: ``nav_msgs/msg/Odometry`` in, ``geometry_msgs/msg/Twist``
+or ``geometry_msgs/msg/TwistStamped`` out, and the goals a robot is given in
+ROS 2 (``geometry_msgs/msg/PoseStamped``, ``nav_msgs/msg/Path``), which
+become missions. Their definitions are the same from Jazzy to Rolling, and so
+are their hashes (``tests/test_ros2_codec.py`` checks them against rmw_zenoh's keys).
 """
 
 from __future__ import annotations
@@ -27,11 +28,13 @@ STORE = get_typestore(Stores.ROS2_JAZZY)
 ODOMETRY = "nav_msgs/msg/Odometry"
 TWIST = "geometry_msgs/msg/Twist"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
+POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+PATH = "nav_msgs/msg/Path"
 
 CMD_VEL_TYPES = {"Twist": TWIST, "TwistStamped": TWIST_STAMPED}
 """The fleet file's ``cmd_vel_type`` names and the ROS 2 types they stand for."""
 
-TYPE_HASHES = {name: STORE.hash_rihs01(name) for name in (ODOMETRY, TWIST, TWIST_STAMPED)}
+TYPE_HASHES = {name: STORE.hash_rihs01(name) for name in (ODOMETRY, TWIST, TWIST_STAMPED, POSE_STAMPED, PATH)}
 """RIHS01 hash of each type, as rmw_zenoh puts it in keys and liveliness tokens."""
 
 ENCAPSULATION = b"\x00\x01\x00\x00"
@@ -81,14 +84,19 @@ def yaw(qx: float, qy: float, qz: float, qw: float) -> float:
     return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
 
 
-def decode_odometry(payload: bytes | memoryview) -> OdometrySample:
-    """The ``OdometrySample`` of a CDR ``nav_msgs/msg/Odometry``; ``CdrError`` for anything that is not one."""
+def _deserialize(payload: bytes | memoryview, type_name: str) -> Any:
+    """The message of a little-endian CDR payload of ``type_name``; ``CdrError`` (``bad_cdr``) for anything else."""
     if bytes(payload[:4]) != ENCAPSULATION:
         raise CdrError("bad_cdr", f"not little-endian CDR (header {bytes(payload[:4]).hex() or 'missing'})")
     try:
-        message: Any = STORE.deserialize_cdr(payload, ODOMETRY)
-    except (SerdeError, ValueError, IndexError, UnicodeDecodeError) as exc:
-        raise CdrError("bad_cdr", f"not a {ODOMETRY}: {exc}") from None
+        return STORE.deserialize_cdr(payload, type_name)
+    except (SerdeError, ValueError, IndexError, UnicodeDecodeError, OverflowError, MemoryError) as exc:
+        raise CdrError("bad_cdr", f"not a {type_name}: {exc}") from None
+
+
+def decode_odometry(payload: bytes | memoryview) -> OdometrySample:
+    """The ``OdometrySample`` of a CDR ``nav_msgs/msg/Odometry``; ``CdrError`` for anything that is not one."""
+    message: Any = _deserialize(payload, ODOMETRY)
     pose, twist = message.pose.pose, message.twist.twist
     q = pose.orientation
     values = (pose.position.x, pose.position.y, q.x, q.y, q.z, q.w, twist.linear.x, twist.angular.z)
@@ -105,6 +113,70 @@ def decode_odometry(payload: bytes | memoryview) -> OdometrySample:
         v=twist.linear.x,
         omega=twist.angular.z,
     )
+
+
+UNIT_QUATERNION_TOLERANCE = 1e-3
+"""How far from 1 a goal's quaternion norm may be: float32 round trips are ~1e-7; anything further is not a
+rotation someone meant, and is refused rather than guessed at."""
+
+
+@dataclass(frozen=True, slots=True)
+class GoalPose:
+    """A ``geometry_msgs/msg/PoseStamped`` goal: the pose (x m, y m, θ rad) in the frame ``frame_id``."""
+
+    frame_id: str
+    x: float
+    y: float
+    theta: float
+
+
+@dataclass(frozen=True, slots=True)
+class GoalPath:
+    """A ``nav_msgs/msg/Path``: each pose's position, the last pose's heading, in the path's ``frame_id``."""
+
+    frame_id: str
+    points: list[tuple[float, float]]
+    theta: float
+
+
+def _goal_pose(type_name: str, pose: Any) -> tuple[float, float, float]:
+    """(x, y, yaw) of a ``geometry_msgs/msg/Pose`` given as a goal: finite, its quaternion a unit one."""
+    p, q = pose.position, pose.orientation
+    if not all(math.isfinite(v) for v in (p.x, p.y, q.x, q.y, q.z, q.w)):
+        raise CdrError("non_finite", f"{type_name} with a NaN or infinite pose")
+    norm = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
+    if abs(norm - 1.0) > UNIT_QUATERNION_TOLERANCE:
+        what = "a zero" if norm < 1e-6 else f"a non-unit (norm {norm:.6g})"
+        raise CdrError("bad_quaternion", f"{type_name} with {what} orientation quaternion")
+    return p.x, p.y, yaw(q.x, q.y, q.z, q.w)
+
+
+def decode_pose_stamped(payload: bytes | memoryview) -> GoalPose:
+    """The ``GoalPose`` of a CDR ``geometry_msgs/msg/PoseStamped``; ``CdrError`` (``bad_cdr``, ``non_finite``,
+    ``bad_quaternion``) for anything that is not a goal."""
+    message: Any = _deserialize(payload, POSE_STAMPED)
+    x, y, theta = _goal_pose(POSE_STAMPED, message.pose)
+    return GoalPose(frame_id=str(message.header.frame_id), x=x, y=y, theta=theta)
+
+
+def decode_path(payload: bytes | memoryview, *, max_poses: int) -> GoalPath:
+    """The ``GoalPath`` of a CDR ``nav_msgs/msg/Path``; ``CdrError`` as for a pose, and ``empty_path``,
+    ``too_long`` (more than ``max_poses``) or ``mixed_frames`` (a pose stamped in a frame not the path's)."""
+    message: Any = _deserialize(payload, PATH)
+    frame_id = str(message.header.frame_id)
+    if not message.poses:
+        raise CdrError("empty_path", f"{PATH} without poses")
+    if len(message.poses) > max_poses:
+        raise CdrError("too_long", f"{PATH} of {len(message.poses)} poses, more than {max_poses}")
+    points: list[tuple[float, float]] = []
+    theta = 0.0
+    for stamped in message.poses:
+        own = str(stamped.header.frame_id)
+        if own and own != frame_id:
+            raise CdrError("mixed_frames", f"{PATH} in {frame_id!r} with a pose in {own!r}")
+        x, y, theta = _goal_pose(PATH, stamped.pose)
+        points.append((x, y))
+    return GoalPath(frame_id=frame_id, points=points, theta=theta)
 
 
 def _time(stamp: float) -> Any:
@@ -130,10 +202,7 @@ def encode_cmd_vel(type_name: str, *, v: float, omega: float, stamp: float, fram
 
 def decode_cmd_vel(type_name: str, payload: bytes | memoryview) -> tuple[float, float, float | None]:
     """(v, ω, stamp or None) of a CDR ``Twist``/``TwistStamped``: what a robot does with a command."""
-    try:
-        message: Any = STORE.deserialize_cdr(payload, type_name)
-    except (SerdeError, ValueError, IndexError, UnicodeDecodeError) as exc:
-        raise CdrError("bad_cdr", f"not a {type_name}: {exc}") from None
+    message: Any = _deserialize(payload, type_name)
     if type_name == TWIST_STAMPED:
         stamp = message.header.stamp.sec + message.header.stamp.nanosec * 1e-9
         return message.twist.linear.x, message.twist.angular.z, stamp

@@ -42,9 +42,13 @@ from ...schemas.topics import COMMAND, ODOMETRY, STATUS, alive_key
 from ..runtime.inbox import Inbox
 from ..runtime.service import Service
 from ..runtime.transport import ZenohOptions, declare_control_publisher, open_session
-from .cdr import CMD_VEL_TYPES, TYPE_HASHES, CdrError, decode_odometry, encode_cmd_vel
+from ...schemas.missions import MAX_WAYPOINTS, Mission
+from .cdr import CMD_VEL_TYPES, PATH, POSE_STAMPED, TYPE_HASHES, CdrError, decode_odometry, decode_path
 from .cdr import ODOMETRY as ODOMETRY_TYPE
+from .cdr import decode_pose_stamped, encode_cmd_vel
+from .goals import GoalFrames
 from .logic import CmdVel, Ros2AdapterLogic, router_unreachable
+from .mission_relay import MissionRelay
 from .wire import (
     BRIDGE_GRAPH_KEY,
     HUMBLE_HASH,
@@ -127,9 +131,12 @@ class Ros2Adapter(Service):
             NodeName(self.network.domain_id, self.zid, next(self._ids), self._ros2(i).namespace, NODE_NAME)
             for i in range(len(self.specs))
         ]
-        self._entity_ids = [(next(self._ids), next(self._ids)) for _ in self.specs]  # (odom sub, cmd_vel pub)
+        # (odom sub, cmd_vel pub, goal_pose sub, plan sub)
+        self._entity_ids = [(next(self._ids), next(self._ids), next(self._ids), next(self._ids)) for _ in self.specs]
         self._warned: set[tuple[int, str]] = set()
         # The fleet side: commands in, odometry and status out, on each robot's own keys.
+        self.relay = MissionRelay(session, fleet.name, self.counters)
+        self.frames = [GoalFrames(self._ros2(i).namespace, self._ros2(i).odom_origin) for i in range(len(self.specs))]
         self.inbox: Inbox[AccelerationCommand] = Inbox(COMMAND, self.counters, accept=self.logic.row)
         self.keep(session.declare_subscriber(COMMAND.all_robots(fleet.name), self._on_command))
         ids = self.logic.ids
@@ -143,11 +150,21 @@ class Ros2Adapter(Service):
             log.info("robot %s: odometry from %s", spec.id, key)
             if ros2.cmd_vel_type != "auto":
                 self._declare_cmd_vel(row, CMD_VEL_TYPES[ros2.cmd_vel_type])
+            for topic, ros_type in self._goal_topics(row):
+                key = data_key(ros2.key_format, self.network.domain_id, topic, ros_type, "*")
+                self._keep_ros(self.ros.declare_subscriber(key, self._goal_callback(row, ros2, ros_type)))
+                log.info("robot %s: %s goals from %s", spec.id, ros_type, key)
         watch = graph_key(self.network.domain_id)
         if any(self._ros2(i).key_format == "ros2dds" for i in range(len(self.specs))):
             bridge = self.ros.liveliness().declare_subscriber(BRIDGE_GRAPH_KEY, self._on_bridge_token, history=True)
             self._keep_ros(bridge)
         self._keep_ros(self.ros.liveliness().declare_subscriber(watch, self._on_graph_token, history=True))
+
+    def _goal_topics(self, row: int) -> list[tuple[str, str]]:
+        """(topic, type) of robot ``row``'s goal topics: its ``goal_pose`` and ``plan``, those not turned off."""
+        ros2 = self._ros2(row)
+        found = [(ros2.goal_pose, POSE_STAMPED), (ros2.plan, PATH)]
+        return [(topic, ros_type) for topic, ros_type in found if topic is not None]
 
     def _ros2(self, row: int) -> Ros2Robot:
         ros2 = self.specs[row].ros2
@@ -175,18 +192,8 @@ class Ros2Adapter(Service):
             received_at = time.monotonic()
             self.counters.count_received()
             key = str(sample.key_expr)
-            if rmw:
-                found = type_hash_of(key)
-                if found != expected_hash:
-                    why = "a Humble robot: its types carry no hash" if found == HUMBLE_HASH else "another definition"
-                    self.counters.reject("type_hash", f"{rid}: {key}: type hash {found} ({why}), not {expected_hash}")
-                    return
-                attachment = sample.attachment
-                try:
-                    parse_attachment(None if attachment is None else attachment.to_bytes())
-                except AttachmentError as exc:
-                    self.counters.reject(exc.reason, f"{rid}: {key}: {exc}")
-                    return
+            if rmw and self._check_rmw(sample, rid, key, expected_hash) is not None:
+                return
             try:
                 odometry = decode_odometry(sample.payload.to_bytes())
             except CdrError as exc:
@@ -195,6 +202,56 @@ class Ros2Adapter(Service):
             self.events.put(("odometry", (row, odometry, received_at)))
 
         return on_odometry
+
+    def _check_rmw(self, sample: zenoh.Sample, rid: str, key: str, expected_hash: str) -> str | None:
+        """Why an rmw_zenoh sample is refused (its reason, counted and logged), or None: the key's type hash,
+        then the attachment, as an rmw_zenoh subscriber checks them."""
+        found = type_hash_of(key)
+        if found != expected_hash:
+            why = "a Humble robot: its types carry no hash" if found == HUMBLE_HASH else "another definition"
+            self.counters.reject("type_hash", f"{rid}: {key}: type hash {found} ({why}), not {expected_hash}")
+            return "type_hash"
+        attachment = sample.attachment
+        try:
+            parse_attachment(None if attachment is None else attachment.to_bytes())
+        except AttachmentError as exc:
+            self.counters.reject(exc.reason, f"{rid}: {key}: {exc}")
+            return exc.reason
+        return None
+
+    def _goal_callback(self, row: int, ros2: Ros2Robot, ros_type: str) -> Any:
+        """A robot's goal_pose (PoseStamped → goto) or plan (Path → waypoints): checked, decoded, placed in the
+        fleet's frame and handed to the relay; any refusal counted by reason, and nothing sent."""
+        rid = self.specs[row].id
+        rmw = ros2.key_format == "rmw_zenoh"
+        expected_hash = TYPE_HASHES[ros_type]
+        frames = self.frames[row]
+
+        def on_goal(sample: zenoh.Sample) -> None:
+            self.counters.count_received()
+            key = str(sample.key_expr)
+            try:
+                if rmw:
+                    reason = self._check_rmw(sample, rid, key, expected_hash)
+                    if reason is not None:
+                        self.relay.tally(reason)
+                        return
+                payload = sample.payload.to_bytes()
+                mission: Mission
+                if ros_type == POSE_STAMPED:
+                    mission = frames.goto(decode_pose_stamped(payload))
+                else:
+                    mission = frames.waypoints(decode_path(payload, max_poses=MAX_WAYPOINTS))
+            except CdrError as exc:
+                self.relay.refuse(rid, key, exc.reason, str(exc))
+                return
+            except Exception as exc:  # never into Zenoh's thread: whatever it was, the goal is refused
+                self.relay.refuse(rid, key, "bad_cdr", f"{type(exc).__name__}: {exc}")
+                return
+            log.info("robot %s: %s from %s", rid, mission, key)
+            self.relay.submit(rid, key, mission)
+
+        return on_goal
 
     def _on_graph_token(self, sample: zenoh.Sample) -> None:
         entity = parse_entity_token(str(sample.key_expr))
@@ -272,10 +329,11 @@ class Ros2Adapter(Service):
 
     def health(self) -> Ros2AdapterHealth:
         ros2 = Ros2Link(connect=list(self.connect), domain_id=self.network.domain_id, zid=self.zid)
-        return self.answer(Ros2AdapterHealth, robots=self.logic.robot_states(), ros2=ros2)
+        return self.answer(Ros2AdapterHealth, robots=self.logic.robot_states(), ros2=ros2, goals=self.relay.health())
 
     def start(self) -> None:
         super().start()
+        self.relay.start()
         for row, rid in enumerate(self.logic.ids):
             self.keep(self.session.liveliness().declare_token(alive_key(self.fleet.name, "robot", rid)))
             ros2 = self._ros2(row)
@@ -284,6 +342,9 @@ class Ros2Adapter(Service):
                 self._keep_ros(self.ros.liveliness().declare_token(node.token()))
                 odom = node.entity_token(self._entity_ids[row][0], SUBSCRIPTION, ros2.odom, ODOMETRY_TYPE)
                 self._keep_ros(self.ros.liveliness().declare_token(odom))
+                for entity_id, (topic, ros_type) in zip(self._entity_ids[row][2:], self._goal_topics(row)):
+                    goal = node.entity_token(entity_id, SUBSCRIPTION, topic, ros_type)
+                    self._keep_ros(self.ros.liveliness().declare_token(goal))
 
     def _take(self, until: float) -> None:
         """Handle what arrives until the monotonic time ``until``; commands are answered as they come."""
@@ -355,6 +416,7 @@ class Ros2Adapter(Service):
         self._publish_statuses(self.logic.statuses(time.monotonic(), time.time()))
 
     def close(self) -> None:
+        self.relay.close()
         for entity in reversed(self._ros_entities):
             try:
                 entity.undeclare()

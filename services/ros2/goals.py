@@ -1,0 +1,66 @@
+"""ROS 2 goals as fleet missions, apart from Zenoh: which frame a goal is in, and the mission it becomes.
+
+A robot is given work in ROS 2 by a ``geometry_msgs/msg/PoseStamped`` on
+``<namespace>/goal_pose`` (RViz's "2D Goal Pose", Foxglove's "Publish pose")
+or a ``nav_msgs/msg/Path`` on ``<namespace>/plan``. The fleet's missions are
+in the fleet's frame, so each goal is placed there by its ``header.frame_id``:
+
+* ``map``, ``world`` or empty: the fleet's frame, taken as it is;
+* ``odom`` or ``<namespace>/odom`` (the namespace without its leading ``/``,
+  as tf frames are written, or with it): the robot's odom frame, moved into
+  the fleet's by the robot's ``odom_origin`` as its odometry is;
+* anything else: refused (``unknown_frame``), since no transform to it is known.
+
+A pose becomes a ``goto``; a path ``waypoints`` through its poses' positions,
+coming to rest at the last heading the last pose's.
+"""
+
+from __future__ import annotations
+
+import math
+
+from ...schemas.missions import Goto, Waypoints
+from ..core.angles import wrap_angle
+from .cdr import CdrError, GoalPath, GoalPose
+
+FLEET_FRAMES = frozenset({"map", "world", ""})
+"""Frame ids taken as the fleet's frame."""
+
+
+def odom_frames(namespace: str) -> frozenset[str]:
+    """The frame ids taken as robot ``namespace``'s odom frame: ``odom``, ``tb3/odom`` and ``/tb3/odom``."""
+    inner = namespace.strip("/")
+    return frozenset({"odom", f"{inner}/odom", f"/{inner}/odom"} if inner else {"odom", "/odom"})
+
+
+class GoalFrames:
+    """One robot's frames: the fleet's, its odom frame (at ``odom_origin`` in the fleet's), nothing else."""
+
+    def __init__(self, namespace: str, odom_origin: tuple[float, float, float]) -> None:
+        self.odom = odom_frames(namespace)
+        self.x0, self.y0, self.theta0 = odom_origin
+        self._c, self._s = math.cos(self.theta0), math.sin(self.theta0)
+
+    def to_fleet(self, frame_id: str, x: float, y: float, theta: float) -> tuple[float, float, float]:
+        """(x, y, θ) in ``frame_id`` as the fleet's frame has it; ``CdrError`` (``unknown_frame``) otherwise."""
+        if frame_id in FLEET_FRAMES:
+            return x, y, float(wrap_angle(theta))
+        if frame_id in self.odom:
+            return (
+                self.x0 + self._c * x - self._s * y,
+                self.y0 + self._s * x + self._c * y,
+                float(wrap_angle(theta + self.theta0)),
+            )
+        known = ", ".join(repr(f) for f in sorted(FLEET_FRAMES | self.odom))
+        raise CdrError("unknown_frame", f"frame_id {frame_id!r} is none of {known}")
+
+    def goto(self, goal: GoalPose) -> Goto:
+        """The ``goto`` a pose goal is: come to rest at it, in the fleet's frame."""
+        x, y, theta = self.to_fleet(goal.frame_id, goal.x, goal.y, goal.theta)
+        return Goto(x=x, y=y, theta=theta)
+
+    def waypoints(self, path: GoalPath) -> Waypoints:
+        """The ``waypoints`` a path is: through its positions, at rest at the last with the last pose's heading."""
+        placed = [self.to_fleet(path.frame_id, x, y, 0.0) for x, y in path.points]
+        _, _, theta = self.to_fleet(path.frame_id, 0.0, 0.0, path.theta)
+        return Waypoints(points=[(x, y) for x, y, _ in placed], theta=theta)
