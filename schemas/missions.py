@@ -59,8 +59,17 @@ class Waypoints(_Mission, frozen=True, forbid_unknown_fields=True, kw_only=True,
     """Pass through each point in turn and come to rest at the last, heading ``theta`` (default: the last leg's)."""
 
     points: Annotated[list[Point], Meta(min_length=1, max_length=MAX_WAYPOINTS)]
-    theta: Annotated[float, Meta(ge=-MAX_ABS_ANGLE, le=MAX_ABS_ANGLE, description="rad, heading at the last point; "
-                                 "default the last leg's")] | None = None
+    theta: (
+        Annotated[
+            float,
+            Meta(
+                ge=-MAX_ABS_ANGLE,
+                le=MAX_ABS_ANGLE,
+                description="rad, heading at the last point; default the last leg's",
+            ),
+        ]
+        | None
+    ) = None
 
 
 class Route(_Mission, frozen=True, forbid_unknown_fields=True, kw_only=True, tag="route"):

@@ -37,15 +37,24 @@ from ...schemas.errors import ConfigError
 from ...schemas.fleet import FleetConfig
 from ...schemas.health import Ros2AdapterHealth, Ros2Link
 from ...schemas.messages import AccelerationCommand, RobotStatus
+from ...schemas.missions import MAX_WAYPOINTS, Mission
 from ...schemas.ros2 import Ros2Robot
 from ...schemas.topics import COMMAND, ODOMETRY, STATUS, alive_key
 from ..runtime.inbox import Inbox
 from ..runtime.service import Service
 from ..runtime.transport import ZenohOptions, declare_control_publisher, open_session
-from ...schemas.missions import MAX_WAYPOINTS, Mission
-from .cdr import CMD_VEL_TYPES, PATH, POSE_STAMPED, TYPE_HASHES, CdrError, decode_odometry, decode_path
+from .cdr import (
+    CMD_VEL_TYPES,
+    PATH,
+    POSE_STAMPED,
+    TYPE_HASHES,
+    CdrError,
+    decode_odometry,
+    decode_path,
+    decode_pose_stamped,
+    encode_cmd_vel,
+)
 from .cdr import ODOMETRY as ODOMETRY_TYPE
-from .cdr import decode_pose_stamped, encode_cmd_vel
 from .goals import GoalFrames
 from .logic import CmdVel, Ros2AdapterLogic, router_unreachable
 from .mission_relay import MissionRelay
@@ -342,7 +351,9 @@ class Ros2Adapter(Service):
                 self._keep_ros(self.ros.liveliness().declare_token(node.token()))
                 odom = node.entity_token(self._entity_ids[row][0], SUBSCRIPTION, ros2.odom, ODOMETRY_TYPE)
                 self._keep_ros(self.ros.liveliness().declare_token(odom))
-                for entity_id, (topic, ros_type) in zip(self._entity_ids[row][2:], self._goal_topics(row)):
+                for entity_id, (topic, ros_type) in zip(
+                    self._entity_ids[row][2:], self._goal_topics(row), strict=False
+                ):
                     goal = node.entity_token(entity_id, SUBSCRIPTION, topic, ros_type)
                     self._keep_ros(self.ros.liveliness().declare_token(goal))
 
