@@ -18,10 +18,14 @@ coming to rest at the last heading the last pose's.
 from __future__ import annotations
 
 import math
+import threading
+from collections import Counter
 
-from ...schemas.missions import Goto, Waypoints
+from ...schemas.health import Ros2GoalCounts
+from ...schemas.missions import MAX_WAYPOINTS, Goto, Mission, Waypoints
 from ..core.angles import wrap_angle
-from .cdr import CdrError, GoalPath, GoalPose
+from ..runtime.counters import Counters
+from .cdr import POSE_STAMPED, CdrError, GoalPath, GoalPose, decode_path, decode_pose_stamped
 
 FLEET_FRAMES = frozenset({"map", "world", ""})
 """Frame ids taken as the fleet's frame."""
@@ -64,3 +68,40 @@ class GoalFrames:
         placed = [self.to_fleet(path.frame_id, x, y, 0.0) for x, y in path.points]
         _, _, theta = self.to_fleet(path.frame_id, 0.0, 0.0, path.theta)
         return Waypoints(points=[(x, y) for x, y, _ in placed], theta=theta)
+
+
+def goal_mission(frames: GoalFrames, ros_type: str, payload: bytes | memoryview) -> Mission:
+    """The mission a CDR goal of ``ros_type`` (PoseStamped or Path) is, in the fleet's frame; ``CdrError``
+    with the refusal's reason for anything that is not a goal this robot can be given."""
+    if ros_type == POSE_STAMPED:
+        return frames.goto(decode_pose_stamped(payload))
+    return frames.waypoints(decode_path(payload, max_poses=MAX_WAYPOINTS))
+
+
+class GoalCounts:
+    """Goals relayed as missions: accepted by the planner, and refused by reason (safe from any thread)."""
+
+    def __init__(self, counters: Counters) -> None:
+        self.counters = counters
+        self._lock = threading.Lock()
+        self.accepted = 0
+        self.refused: Counter[str] = Counter()
+
+    def accept(self) -> None:
+        with self._lock:
+            self.accepted += 1
+
+    def tally(self, reason: str) -> None:
+        """Count a goal refused for ``reason`` (its message already counted and logged as rejected)."""
+        with self._lock:
+            self.refused[reason] += 1
+
+    def refuse(self, robot: str, source: str, reason: str, detail: str) -> None:
+        """A goal that became no mission here (bad CDR, unknown frame, ...): counted as a goal refused and as
+        a rejected message, logged; nothing is sent."""
+        self.tally(reason)
+        self.counters.reject(reason, f"{robot}: goal on {source} refused: {detail}")
+
+    def health(self) -> Ros2GoalCounts:
+        with self._lock:
+            return Ros2GoalCounts(accepted=self.accepted, refused=dict(self.refused))

@@ -14,15 +14,12 @@ import logging
 import queue
 import re
 import threading
-from collections import Counter
-from typing import Any
 
 import zenoh
 
-from ...schemas.health import Ros2GoalCounts
 from ...schemas.missions import Mission, mission_kind
-from ..runtime.counters import Counters
 from ..runtime.mission_client import ask_mission
+from .goals import GoalCounts
 
 log = logging.getLogger("zentrack.ros2_adapter")
 
@@ -37,42 +34,25 @@ QUEUE_SIZE = 32
 class MissionRelay:
     """Sends goals as missions on ``session`` for fleet ``fleet``; counts accepted and refused by reason."""
 
-    def __init__(self, session: zenoh.Session, fleet: str, counters: Counters, *,
+    def __init__(self, session: zenoh.Session, fleet: str, counts: GoalCounts, *,
                  timeout: float = MISSION_TIMEOUT_S) -> None:  # fmt: skip
         self.session = session
         self.fleet = fleet
-        self.counters = counters
         self.timeout = timeout
         self._queue: queue.Queue[tuple[str, str, Mission] | None] = queue.Queue(QUEUE_SIZE)
-        self._lock = threading.Lock()
-        self.accepted = 0
-        self.refused: Counter[str] = Counter()
+        self.counts = counts
         self._thread: threading.Thread | None = None
 
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="ros2-goals", daemon=True)
         self._thread.start()
 
-    def tally(self, reason: str) -> None:
-        """Count a goal refused for ``reason`` (its message already counted and logged as rejected)."""
-        with self._lock:
-            self.refused[reason] += 1
-
-    def refuse(self, robot: str, source: str, reason: str, detail: str) -> None:
-        """A goal that became no mission here (bad CDR, unknown frame, ...): counted, logged, nothing sent."""
-        self.tally(reason)
-        self.counters.reject(reason, f"{robot}: goal on {source} refused: {detail}")
-
     def submit(self, robot: str, source: str, mission: Mission) -> None:
         """Queue ``mission`` for ``robot`` (from the ROS 2 key ``source``); never blocks."""
         try:
             self._queue.put_nowait((robot, source, mission))
         except queue.Full:
-            self.refuse(robot, source, "busy", f"{QUEUE_SIZE} goals already waiting for the planner")
-
-    def health(self) -> Ros2GoalCounts:
-        with self._lock:
-            return Ros2GoalCounts(accepted=self.accepted, refused=dict(self.refused))
+            self.counts.refuse(robot, source, "busy", f"{QUEUE_SIZE} goals already waiting for the planner")
 
     def _run(self) -> None:
         while True:
@@ -83,21 +63,20 @@ class MissionRelay:
             try:
                 self._send(robot, source, mission)
             except Exception as exc:  # a closed session on the way out, or any other: never the thread's end
-                self.refuse(robot, source, "send_failed", f"{type(exc).__name__}: {exc}")
+                self.counts.refuse(robot, source, "send_failed", f"{type(exc).__name__}: {exc}")
 
     def _send(self, robot: str, source: str, mission: Mission) -> None:
         kind = mission_kind(mission)
-        reply: Any = ask_mission(self.session, self.fleet, robot, mission, timeout=self.timeout)
+        reply = ask_mission(self.session, self.fleet, robot, mission, timeout=self.timeout)
         if reply is None:
-            self.refuse(robot, source, "no_planner", f"{kind}: no planner answered in {self.timeout:g} s")
+            self.counts.refuse(robot, source, "no_planner", f"{kind}: no planner answered in {self.timeout:g} s")
             return
         if not reply.accepted:
             named = _REASON.match(reply.reason)
-            self.tally(named.group(1) if named else "refused")
+            self.counts.tally(named.group(1) if named else "refused")
             log.warning("robot %s: %s from %s refused by the planner: %s", robot, kind, source, reply.reason)
             return
-        with self._lock:
-            self.accepted += 1
+        self.counts.accept()
         log.info("robot %s: %s from %s accepted as mission %s (step %d)", robot, kind, source, reply.mission,
                  reply.step)  # fmt: skip
 

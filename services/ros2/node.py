@@ -37,7 +37,6 @@ from ...schemas.errors import ConfigError
 from ...schemas.fleet import FleetConfig
 from ...schemas.health import Ros2AdapterHealth, Ros2Link
 from ...schemas.messages import AccelerationCommand, RobotStatus
-from ...schemas.missions import MAX_WAYPOINTS, Mission
 from ...schemas.ros2 import Ros2Robot
 from ...schemas.topics import COMMAND, ODOMETRY, STATUS, alive_key
 from ..runtime.inbox import Inbox
@@ -50,12 +49,10 @@ from .cdr import (
     TYPE_HASHES,
     CdrError,
     decode_odometry,
-    decode_path,
-    decode_pose_stamped,
     encode_cmd_vel,
 )
 from .cdr import ODOMETRY as ODOMETRY_TYPE
-from .goals import GoalFrames
+from .goals import GoalCounts, GoalFrames, goal_mission
 from .logic import CmdVel, Ros2AdapterLogic, router_unreachable
 from .mission_relay import MissionRelay
 from .wire import (
@@ -144,7 +141,8 @@ class Ros2Adapter(Service):
         self._entity_ids = [(next(self._ids), next(self._ids), next(self._ids), next(self._ids)) for _ in self.specs]
         self._warned: set[tuple[int, str]] = set()
         # The fleet side: commands in, odometry and status out, on each robot's own keys.
-        self.relay = MissionRelay(session, fleet.name, self.counters)
+        self.goals = GoalCounts(self.counters)
+        self.relay = MissionRelay(session, fleet.name, self.goals)
         self.frames = [GoalFrames(self._ros2(i).namespace, self._ros2(i).odom_origin) for i in range(len(self.specs))]
         self.inbox: Inbox[AccelerationCommand] = Inbox(COMMAND, self.counters, accept=self.logic.row)
         self.keep(session.declare_subscriber(COMMAND.all_robots(fleet.name), self._on_command))
@@ -243,19 +241,14 @@ class Ros2Adapter(Service):
                 if rmw:
                     reason = self._check_rmw(sample, rid, key, expected_hash)
                     if reason is not None:
-                        self.relay.tally(reason)
+                        self.goals.tally(reason)
                         return
-                payload = sample.payload.to_bytes()
-                mission: Mission
-                if ros_type == POSE_STAMPED:
-                    mission = frames.goto(decode_pose_stamped(payload))
-                else:
-                    mission = frames.waypoints(decode_path(payload, max_poses=MAX_WAYPOINTS))
+                mission = goal_mission(frames, ros_type, sample.payload.to_bytes())
             except CdrError as exc:
-                self.relay.refuse(rid, key, exc.reason, str(exc))
+                self.goals.refuse(rid, key, exc.reason, str(exc))
                 return
             except Exception as exc:  # never into Zenoh's thread: whatever it was, the goal is refused
-                self.relay.refuse(rid, key, "bad_cdr", f"{type(exc).__name__}: {exc}")
+                self.goals.refuse(rid, key, "bad_cdr", f"{type(exc).__name__}: {exc}")
                 return
             log.info("robot %s: %s from %s", rid, mission, key)
             self.relay.submit(rid, key, mission)
@@ -338,7 +331,7 @@ class Ros2Adapter(Service):
 
     def health(self) -> Ros2AdapterHealth:
         ros2 = Ros2Link(connect=list(self.connect), domain_id=self.network.domain_id, zid=self.zid)
-        return self.answer(Ros2AdapterHealth, robots=self.logic.robot_states(), ros2=ros2, goals=self.relay.health())
+        return self.answer(Ros2AdapterHealth, robots=self.logic.robot_states(), ros2=ros2, goals=self.goals.health())
 
     def start(self) -> None:
         super().start()
