@@ -98,6 +98,15 @@ def test_waypoints_are_passed_in_turn_and_the_last_is_where_it_rests(
         reached += int(near[0])
 
 
+def test_waypoints_with_a_heading_rest_at_it() -> None:
+    """A path's last pose (ROS 2 ``plan``) gives the heading at the last point, not its leg's."""
+    start = State(0.0, 0.0, 0.0, 0.0, 0.0)
+    plan = plan_mission(Waypoints(points=[(4.0, 0.0), (6.0, 3.0)], theta=-1.0), start, 0.0, PARAMS, 1.0)
+    assert_trackable(plan, start)
+    assert math.hypot(plan.end.x - 6.0, plan.end.y - 3.0) <= 1e-5
+    assert abs(math.remainder(plan.end.theta + 1.0, math.tau)) <= 1e-9
+
+
 def test_a_route_mission_turns_as_its_pieces_do_and_stops_at_its_end() -> None:
     start = State(0.0, 0.0, 0.0, 1.0, 0.0)
     pieces = [RouteSegment(line=5.0), RouteSegment(arc=90.0, radius=3.0), RouteSegment(line=4.0)]
