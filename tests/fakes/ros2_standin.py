@@ -20,7 +20,8 @@ It prints ``READY <zid>`` once its tokens, publisher and subscriber are declared
 
 Importable pieces: the type/hash constants, :func:`mangle`, :func:`data_key`, :func:`node_token`,
 :func:`entity_token`, :func:`make_attachment`, :func:`parse_attachment`, :func:`encode_twist`,
-:func:`decode_twist`, :func:`encode_odometry`, :func:`decode_odometry`, :func:`session_config`,
+:func:`decode_twist`, :func:`encode_odometry`, :func:`decode_odometry`, :func:`encode_pose_stamped`,
+:func:`encode_path`, :func:`session_config`,
 :class:`StandInConfig` and :class:`StandInRobot`.
 """
 
@@ -55,13 +56,20 @@ TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 TWIST = "geometry_msgs/msg/Twist"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
 ODOMETRY = "nav_msgs/msg/Odometry"
+POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+PATH = "nav_msgs/msg/Path"
 
 # RIHS01 hashes as rmw_zenoh (rosidl) computes them for Jazzy/Kilted/Rolling; checked against rosbags below.
 TWIST_HASH = "RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a"
 TWIST_STAMPED_HASH = "RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64"
 ODOMETRY_HASH = "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0"
+POSE_STAMPED_HASH = "RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8"
+PATH_HASH = "RIHS01_1957a5bb3cee5da65c4e52e52b65a93df227efce4c20f8458b36e73066ca334b"
 
-TYPE_HASHES: dict[str, str] = {TWIST: TWIST_HASH, TWIST_STAMPED: TWIST_STAMPED_HASH, ODOMETRY: ODOMETRY_HASH}
+TYPE_HASHES: dict[str, str] = {
+    TWIST: TWIST_HASH, TWIST_STAMPED: TWIST_STAMPED_HASH, ODOMETRY: ODOMETRY_HASH,
+    POSE_STAMPED: POSE_STAMPED_HASH, PATH: PATH_HASH,
+}  # fmt: skip
 for _name, _hash in TYPE_HASHES.items():
     if TYPESTORE.hash_rihs01(_name) != _hash:  # pragma: no cover - only if rosbags' definitions drift
         raise RuntimeError(f"rosbags computes {TYPESTORE.hash_rihs01(_name)} for {_name}, expected {_hash}")
@@ -285,6 +293,28 @@ def encode_odometry(
         ),
     )
     return bytes(TYPESTORE.serialize_cdr(msg, ODOMETRY))
+
+
+def _pose_stamped(stamp_ns: int, frame_id: str, x: float, y: float, theta: float) -> Any:
+    t = TYPESTORE.types
+    qx, qy, qz, qw = yaw_to_quaternion(theta)
+    pose = t["geometry_msgs/msg/Pose"](
+        position=t["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
+        orientation=t["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
+    )
+    return t[POSE_STAMPED](header=_header(stamp_ns, frame_id), pose=pose)
+
+
+def encode_pose_stamped(stamp_ns: int, frame_id: str, x: float, y: float, theta: float) -> bytes:
+    """CDR of geometry_msgs/msg/PoseStamped as RViz's "2D Goal Pose" sends it on ``goal_pose``."""
+    return bytes(TYPESTORE.serialize_cdr(_pose_stamped(stamp_ns, frame_id, x, y, theta), POSE_STAMPED))
+
+
+def encode_path(stamp_ns: int, frame_id: str, poses: Sequence[tuple[float, float, float]]) -> bytes:
+    """CDR of nav_msgs/msg/Path: each pose stamped in the path's frame, as Nav2's planners publish it."""
+    stamped = [_pose_stamped(stamp_ns, frame_id, x, y, theta) for x, y, theta in poses]
+    message = TYPESTORE.types[PATH](header=_header(stamp_ns, frame_id), poses=stamped)
+    return bytes(TYPESTORE.serialize_cdr(message, PATH))
 
 
 def decode_odometry(payload: bytes) -> dict[str, Any]:
