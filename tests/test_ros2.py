@@ -23,13 +23,22 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
-from fakes.ros2_standin import TYPE_HASHES, encode_odometry, make_attachment
+from fakes.ros2_standin import (
+    PATH,
+    POSE_STAMPED,
+    TYPE_HASHES,
+    encode_odometry,
+    encode_path,
+    encode_pose_stamped,
+    make_attachment,
+)
 from fault_helpers import FaultFleet
 from fleet_helpers import REPO, Started, free_port, run_cli
 from support import loopback_options, wait_for
 
 from zentrack.schemas.fleet import FleetConfig, decode_fleet
 from zentrack.services.core.simulation import initial_state
+from zentrack.services.runtime.mission_client import mission_states
 from zentrack.services.runtime.transport import zenoh_config
 
 pytestmark = pytest.mark.system
@@ -291,3 +300,115 @@ def test_a_launch_whose_ros2_router_is_unreachable_ends_on_that_error_not_a_metr
     assert f"port {port} open?" in result.stderr and "7447" not in result.stderr, result.stderr
     assert "settle s" not in result.stdout and "1 robots" not in result.stdout, result.stdout  # no empty table
     assert "No complete control step" not in result.stderr, result.stderr
+
+
+GOAL_FLEET = """\
+name = "{{name}}"
+[controller]
+dt = {{dt}}
+[ros2]
+connect = ["{router}"]
+[[robots]]
+id = "tb3"
+path = "line"
+v_ref = 0.4
+[robots.ros2]
+namespace = "/tb3"
+odom_origin = [1.0, -2.0, 0.5]
+"""
+
+
+def _put_goal(ros: zenoh.Session, key: str, payload: bytes, seq: int) -> None:
+    """A goal as a ROS 2 node on rmw_zenoh publishes it: the exact key with the type hash, the attachment."""
+    gid = bytes(range(16, 32))
+    ros.put(key, payload, attachment=make_attachment(seq, time.time_ns(), gid),
+            congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
+
+
+def _wait_done(fleet: FaultFleet, mission: str | None) -> str:
+    """The robot's mission id once a new mission (not ``mission``) is done."""
+    found: list[str] = []
+
+    def done() -> bool:
+        states = mission_states(fleet.session, fleet.name, "tb3", timeout=1.0)
+        if states and states[0].mission != mission and states[0].state == "done":
+            found.append(states[0].mission)
+            return True
+        return False
+
+    wait_for(done, timeout=60.0, what="the goal's mission to be done", interval=0.5)
+    return found[0]
+
+
+def _arrive(fleet: FaultFleet, x: float, y: float, theta: float) -> tuple[float, float]:
+    """(position, heading) error of the robot, in the fleet's frame, once it is within 5 cm and 3° of the goal."""
+    errors: list[tuple[float, float]] = []
+
+    def there() -> bool:
+        odometry = fleet.observer.latest("odom", "tb3")
+        if odometry is None:
+            return False
+        errors.append((math.hypot(odometry.x - x, odometry.y - y), abs(math.remainder(odometry.theta - theta,
+                                                                                      math.tau))))  # fmt: skip
+        return errors[-1][0] <= 0.05 and errors[-1][1] <= math.radians(3.0)
+
+    try:
+        wait_for(there, timeout=20.0, what="the robot at rest at its goal", interval=0.2)
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}: last errors {errors[-3:]}") from None
+    return errors[-1]
+
+
+@pytest.mark.timeout(180)
+def test_a_goal_pose_and_a_plan_sent_in_ros2_are_driven_to(tmp_path: Path) -> None:
+    """RViz's "2D Goal Pose" (a PoseStamped on goal_pose, map frame) and a Path on plan (odom frame) become a goto
+    and waypoints; the robot comes to rest within 5 cm and 3° of each; bad goals are refused by reason."""
+    with ros2_router() as (router, ros):
+        fleet = FaultFleet(tmp_path, "rosgoal", fleet_toml=GOAL_FLEET.format(router=router))
+        robot = StandIn(tmp_path, router, fleet.fleet, "tb3", "--cmd-vel-type", "TwistStamped")
+        origin = (1.0, -2.0, 0.5)
+        goal_key = f"0/tb3/goal_pose/geometry_msgs::msg::dds_::PoseStamped_/{TYPE_HASHES[POSE_STAMPED]}"
+        plan_key = f"0/tb3/plan/nav_msgs::msg::dds_::Path_/{TYPE_HASHES[PATH]}"
+        try:
+            services = {role: fleet.start(role) for role in ("planner", "controller", "ros2-adapter")}
+            for role, process in services.items():
+                fleet.wait_alive(role, role, process=process, timeout=20.0)
+            fleet.wait_tracking(steps=100, timeout=30.0)
+            here = fleet.observer.latest("odom", "tb3")
+            assert here is not None
+            # A goal pose in the map (fleet) frame.
+            goal = (here.x + 2.0, here.y + 1.5, 1.2)
+            _put_goal(ros, goal_key, encode_pose_stamped(time.time_ns(), "map", *goal), 1)
+            first = _wait_done(fleet, None)
+            pose_error = _arrive(fleet, *goal)
+            # A path in the robot's odom frame: waypoints through its positions, at rest heading the last pose's.
+            ox, oy, oth = origin
+            c, s = math.cos(oth), math.sin(oth)
+            now = fleet.observer.latest("odom", "tb3")
+            assert now is not None
+            hx, hy = c * (now.x - ox) + s * (now.y - oy), -s * (now.x - ox) + c * (now.y - oy)  # in odom
+            path = [(hx + 1.5, hy, 0.0), (hx + 2.5, hy - 1.5, -1.0)]
+            _put_goal(ros, plan_key, encode_path(time.time_ns(), "tb3/odom", path), 2)
+            _wait_done(fleet, first)
+            lx, ly, lth = path[-1]
+            path_error = _arrive(fleet, ox + c * lx - s * ly, oy + s * lx + c * ly, lth + oth)
+            # Bad goals: refused by reason, counted, and the robot stays where it is.
+            _put_goal(ros, goal_key, b"\x00\x01\x00\x00not cdr", 3)
+            _put_goal(ros, goal_key, encode_pose_stamped(time.time_ns(), "base_link", 0.0, 0.0, 0.0), 4)
+            _put_goal(ros, plan_key, encode_path(time.time_ns(), "map", []), 5)
+
+            def goals() -> Any:
+                health = fleet.health("ros2-adapter")
+                return getattr(health, "goals", None)
+
+            wait_for(lambda: goals() is not None and sum(goals().refused.values()) >= 3, timeout=10.0,
+                     what="three goals refused")  # fmt: skip
+            counts = goals()
+            assert counts.accepted == 2, counts
+            assert counts.refused == {"bad_cdr": 1, "unknown_frame": 1, "empty_path": 1}, counts
+            assert services["ros2-adapter"].popen.poll() is None
+            _arrive(fleet, ox + c * lx - s * ly, oy + s * lx + c * ly, lth + oth)  # nothing changed
+            print(f"arrival errors: goal_pose {pose_error}, plan {path_error}")
+        finally:
+            fleet.close()
+            robot.stop()
