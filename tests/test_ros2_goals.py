@@ -6,7 +6,9 @@ import math
 
 import pytest
 
+from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.missions import Goto, Waypoints
+from zentrack.schemas.ros2 import Ros2Robot
 from zentrack.services.ros2.cdr import PATH, POSE_STAMPED, STORE, TYPE_HASHES, CdrError
 from zentrack.services.ros2.goals import GoalCounts, GoalFrames, goal_mission, odom_frames
 from zentrack.services.ros2.wire import data_key
@@ -145,3 +147,14 @@ def test_refusals_are_counted_by_reason_as_goals_and_as_rejected_messages() -> N
 def test_odom_frames_of_the_root_namespace() -> None:
     assert odom_frames("/") == {"odom", "/odom"}
     assert odom_frames("/fleet/tb3") == {"odom", "fleet/tb3/odom", "/fleet/tb3/odom"}
+
+
+def test_goal_topics_are_named_in_the_robots_table_and_can_be_turned_off() -> None:
+    robot = Ros2Robot(namespace="/tb3")
+    assert (robot.goal_pose, robot.plan) == ("/tb3/goal_pose", "/tb3/plan")
+    off = Ros2Robot(namespace="/tb3", plan_topic="", goal_pose_topic="/rviz/goal")
+    assert (off.goal_pose, off.plan) == ("/rviz/goal", None)
+    with pytest.raises(ConfigError, match="odom_topic and plan_topic are both 'odom'"):
+        Ros2Robot(plan_topic="odom")
+    with pytest.raises(ConfigError, match="plan_topic"):
+        Ros2Robot(plan_topic="a//b")
