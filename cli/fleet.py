@@ -31,7 +31,7 @@ from ..services.fleet.launcher import FleetRun, RunOptions, RunResult, free_tcp_
 from ..services.recorder.logic import DEFAULT_DERIVED_RATE
 from ..services.runtime.service import settle_services
 from ..services.runtime.transport import ZenohOptions, open_session
-from ..services.viewer.address import parse_address, urls
+from ..services.viewer.address import check_publishing, parse_address, urls
 from .errors import clear_errors, fail
 from .options import (
     ClockChoice,
@@ -50,6 +50,7 @@ from .options import (
 )
 from .simulate import write_columns_csv
 from .tables import fleet_title, plural, print_fleet_metrics
+from .viewer import PUBLISH_HELP, PUBLISH_REMOTE_HELP
 from .zenoh_options import zenoh_connection
 
 TRACE_ROWS = 30_000
@@ -272,6 +273,10 @@ def launch(
             "127.0.0.1) or --foxglove 0.0.0.0:8765. Default: off.",
         ),
     ] = None,
+    foxglove_publish: Annotated[bool, _option(LIVE_VIEW, "--foxglove-publish", help=PUBLISH_HELP)] = False,
+    foxglove_publish_remote: Annotated[
+        bool, _option(LIVE_VIEW, "--foxglove-publish-remote", help=PUBLISH_REMOTE_HELP)
+    ] = False,
     scheduling: Annotated[
         SchedulingChoice | None,
         _option(
@@ -330,6 +335,14 @@ def launch(
                 if count not in (None, shards):
                     raise fail(f"--shards {shards} runs one controller and one robot-sim per shard: not {flag} {count}")
         viewer_address = _viewer_address(foxglove)
+        if foxglove_publish and viewer_address is None:
+            raise fail("--foxglove-publish needs --foxglove [HOST:]PORT: the viewer it asks for")
+        if viewer_address is not None:
+            try:
+                check_publishing(parse_address(viewer_address)[0], publish=foxglove_publish,
+                                 remote=foxglove_publish_remote)  # fmt: skip
+            except ValueError as exc:
+                raise fail(str(exc)) from None
         per_shard = shards if shards is not None else 1
         run = FleetRun(
             fleet,
@@ -349,6 +362,8 @@ def launch(
                 ros2_connect=tuple(ros2_connect) if ros2_connect else None,
                 restart=restart.value,
                 foxglove=viewer_address,
+                foxglove_publish=foxglove_publish,
+                foxglove_publish_remote=foxglove_publish_remote,
                 trace_rows=TRACE_ROWS if trace_dir is not None else 0,
                 scheduling=None if scheduling is None else scheduling.value,
             ),

@@ -9,7 +9,7 @@ import typer
 
 from ..services.runtime.service import run_service
 from ..services.runtime.transport import ZenohOptions
-from ..services.viewer.address import DEFAULT_ADDRESS, parse_address
+from ..services.viewer.address import DEFAULT_ADDRESS, check_publishing, parse_address
 from ..services.viewer.layout import layout_text
 from ..services.viewer.logic import DEFAULT_VIEW_RATE
 from ..services.viewer.node import Viewer
@@ -33,6 +33,20 @@ FoxgloveAddress = Annotated[
         help="Where the Foxglove WebSocket server listens (a bare PORT: on 127.0.0.1; 0: any free port).",
     ),
 ]
+
+
+PUBLISH_HELP = (
+    "Let Foxglove clients publish goals: a pose on /<robot>/goal_pose (geometry_msgs/msg/PoseStamped or "
+    "foxglove.PoseInFrame, JSON; frame map, world or empty) becomes a goto for that robot (docs/foxglove.md). "
+    "The WebSocket has no authentication: on loopback only, unless --foxglove-publish-remote."
+)
+PUBLISH_REMOTE_HELP = (
+    "With --foxglove-publish: allow it on an address other machines reach (0.0.0.0, ...), where anyone who "
+    "connects can steer the robots."
+)
+
+PublishOption = Annotated[bool, typer.Option("--foxglove-publish", help=PUBLISH_HELP)]
+PublishRemoteOption = Annotated[bool, typer.Option("--foxglove-publish-remote", help=PUBLISH_REMOTE_HELP)]
 
 
 @zenoh_connection()
@@ -63,6 +77,8 @@ def viewer(
         ),
     ] = WireChoice.columns,
     scheduling: SchedulingOption = None,
+    foxglove_publish: PublishOption = False,
+    foxglove_publish_remote: PublishRemoteOption = False,
     *,
     connection: ZenohOptions,
 ) -> None:
@@ -77,7 +93,10 @@ def viewer(
     safety state (/derived/<fleet>/log). A layout for them:
     docs/foxglove-layout.json (--layout writes one for
     another fleet). A client that cannot keep up loses frames; the
-    fleet never waits on the viewer. Runs until SIGINT or SIGTERM.
+    fleet never waits on the viewer. With --foxglove-publish, a goal pose a
+    client publishes on /<robot>/goal_pose is sent to the robot as a goto,
+    logged with the client's address and shown on the log channel. Runs
+    until SIGINT or SIGTERM.
     """
     with clear_errors():
         config = fleet_from(fleet)
@@ -87,6 +106,7 @@ def viewer(
             return
         try:
             host, port = parse_address(foxglove)
+            check_publishing(host, publish=foxglove_publish, remote=foxglove_publish_remote)
         except ValueError as exc:
             raise fail(str(exc)) from None
         raise typer.Exit(
@@ -100,6 +120,8 @@ def viewer(
                     host=host,
                     port=port,
                     scheduling=None if scheduling is None else scheduling.value,
+                    publish=foxglove_publish,
+                    publish_remote=foxglove_publish_remote,
                 ),
                 connection,
             )

@@ -174,11 +174,20 @@ class ViewerStats(msgspec.Struct):
     ring_overflows: Annotated[int, Meta(ge=0, description="samples a full subscriber ring let go")]
 
 
+class ViewerGoals(msgspec.Struct):
+    """The goals Foxglove clients published (``viewer --foxglove-publish``): sent to a planner and accepted,
+    and refused by reason (``services/viewer/goals.py``: REFUSALS)."""
+
+    accepted: Annotated[int, Meta(ge=0)]
+    refused: dict[str, int]
+
+
 class ViewerHealth(Health, kw_only=True, tag="viewer"):
-    """A viewer's health: and the frames it sent to Foxglove, and those it dropped."""
+    """A viewer's health: and the frames it sent to Foxglove, and those it dropped; with publishing, the goals."""
 
     robots: dict[str, ViewerRobot] | None = None
     viewer: ViewerStats
+    goals: Annotated[ViewerGoals | None, Meta(description="only with --foxglove-publish")] = None
 
 
 class Ros2Robot(msgspec.Struct):

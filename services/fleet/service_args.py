@@ -46,7 +46,10 @@ class ServiceArgs(msgspec.Struct, frozen=True, kw_only=True):
         args = [self.command]
         for field in self.__struct_fields__:
             value = getattr(self, field)
-            if field == "connection" or value is None:
+            if field == "connection" or value is None or value is False:
+                continue
+            if value is True:
+                args.append("--" + field.replace("_", "-"))  # a switch: given, or left out
                 continue
             args += ["--" + field.replace("_", "-"), _flag_value(value)]
         return [*args, *self.connection.to_args()]
@@ -108,3 +111,5 @@ class ViewerArgs(ServiceArgs, frozen=True, kw_only=True):
     view_rate: float = DEFAULT_VIEW_RATE
     foxglove: str = DEFAULT_ADDRESS
     scheduling: Scheduling | None = None
+    foxglove_publish: bool = False
+    foxglove_publish_remote: bool = False

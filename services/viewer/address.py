@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import ipaddress
+
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
 """Foxglove's own default WebSocket port: the app's "Open connection" dialog proposes it."""
@@ -32,3 +34,23 @@ def urls(host: str, port: int) -> list[str]:
 
 
 DEFAULT_ADDRESS = f"{DEFAULT_HOST}:{DEFAULT_PORT}"
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` is this machine only (127.0.0.0/8, ::1, localhost): no other machine reaches it."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False  # a host name: it may resolve to any address
+
+
+def check_publishing(host: str, *, publish: bool, remote: bool) -> None:
+    """Refuse client publishing on an address other machines reach unless ``remote`` says so: the WebSocket
+    has no authentication, so whoever reaches the port could steer the robots."""
+    if publish and not remote and not is_loopback(host):
+        raise ValueError(
+            f"--foxglove-publish on {host}, which other machines may reach: anyone who connects could steer the "
+            "robots (the WebSocket has no authentication). Serve on 127.0.0.1, or add --foxglove-publish-remote"
+        )

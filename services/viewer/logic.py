@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -258,6 +259,12 @@ class ViewerLogic:
                 self.robots[robot_id].index, ReferencePosture, robot_id
             )
         return reference
+
+    def note_goal(self, robot_id: str, line: str, taken: bool) -> None:
+        """A goal a Foxglove client published, taken or refused: a line of the Log panel (any thread)."""
+        level = LOG_INFO if taken else LOG_WARNING
+        with self._lock:
+            self._logs.append(Log(Time.of(time.time_ns()), level, line, robot_id or "viewer"))
 
     def _status(self, robot: RobotView, status: RobotStatus, receive_ns: int) -> None:
         if status.state == robot.state:

@@ -16,6 +16,12 @@ wants the newest. The server (``foxglove-sdk``) queues each client's
 messages apart and drops the oldest when a client does not read, so a slow
 or stuck client costs frames, never the fleet's control traffic: the
 viewer is its own process, and the control loop never waits on it.
+
+With ``publish`` (``--foxglove-publish``) a client may publish goal poses
+(``goals.py``): the server hands them to a ``GoalDesk`` (``publishing.py``),
+whose worker sends each as a ``goto`` to the robot's planner over this
+session, so neither the SDK's thread nor the frame loop waits on a query.
+Refused only on loopback unless ``publish_remote`` (``address.check_publishing``).
 """
 
 from __future__ import annotations
@@ -25,19 +31,25 @@ import time
 
 import zenoh
 
+from ...schemas.errors import ZentrackError
 from ...schemas.fleet import FleetConfig
 from ...schemas.health import ViewerHealth, ViewerRobot, ViewerStats
+from ...schemas.missions import Goto, MissionReply
 from ...schemas.settings import Clock
 from ...schemas.topics import batch_keys, fleet_keys
+from ..runtime.mission_client import ask_mission
 from ..runtime.scheduling import Scheduling
 from ..runtime.service import Service
-from .address import DEFAULT_HOST, DEFAULT_PORT, urls
+from .address import DEFAULT_HOST, DEFAULT_PORT, check_publishing, urls
 from .intake import Intake
 from .logic import DEFAULT_VIEW_RATE, Decimator, ViewerLogic
+from .publishing import GoalDesk
 from .server import FoxgloveSink
 
 log = logging.getLogger("zentrack.viewer")
 
+MISSION_TIMEOUT_S = 5.0
+"""s a goal's mission waits for its planner's reply (it holds the query to its next step)."""
 RING_SAMPLES = 65_536
 """Samples a subscriber's ring holds between two frames: 0.1 s of a 1,000-robot fleet is 15 batches and
 about 100 statuses (at most 15,000 messages on the per-robot keys); the oldest go first when it is full."""
@@ -60,12 +72,28 @@ class Viewer(Service):
         host: str = DEFAULT_HOST,
         port: int = DEFAULT_PORT,
         scheduling: Scheduling | None = None,
+        publish: bool = False,
+        publish_remote: bool = False,
     ) -> None:
+        try:
+            check_publishing(host, publish=publish, remote=publish_remote)
+        except ValueError as exc:
+            raise ZentrackError(str(exc)) from None
         super().__init__(session, fleet, name=name, clock=clock)
         self.scheduling = scheduling
         self.logic = ViewerLogic(fleet, view_rate=view_rate)
         self.decimator = Decimator(view_rate, time.monotonic())
-        self.sink = FoxgloveSink(fleet.name, host=host, port=port)
+        self.goals: GoalDesk | None = None
+        if publish:
+            self.goals = GoalDesk(frozenset(r.id for r in fleet.robots), self._ask, self.logic.note_goal)
+            self.goals.start()
+        try:
+            self.sink = FoxgloveSink(fleet.name, host=host, port=port,
+                                     on_publish=None if self.goals is None else self.goals.put)  # fmt: skip
+        except BaseException:
+            if self.goals is not None:
+                self.goals.close()
+            raise
         self.host, self.port = host, self.sink.port
         self.intake = Intake(self.logic, self.counters, [r.id for r in fleet.robots])
         self.ring_overflows = 0
@@ -78,7 +106,13 @@ class Viewer(Service):
             ]
         except BaseException:
             self.sink.close()
+            if self.goals is not None:
+                self.goals.close()
             raise
+
+    def _ask(self, robot: str, goto: Goto) -> MissionReply | None:
+        """A goal's mission to its robot's planner (the goal desk's worker thread)."""
+        return ask_mission(self.session, self.fleet.name, robot, goto, timeout=MISSION_TIMEOUT_S)
 
     # -- what arrived since the last frame: from the rings into the intake ----------------
 
@@ -109,7 +143,8 @@ class Viewer(Service):
             ring_overflows=self.ring_overflows,
         )
         robots = {rid: ViewerRobot(state=state) for rid, state in self.logic.states().items()}
-        return self.answer(ViewerHealth, robots=robots, viewer=viewer)
+        goals = None if self.goals is None else self.goals.counts()
+        return self.answer(ViewerHealth, robots=robots, viewer=viewer, goals=goals)
 
     def send_frame(self) -> int:
         """Encode and send one frame now; the messages sent."""
@@ -130,4 +165,6 @@ class Viewer(Service):
 
     def close(self) -> None:
         super().close()  # the subscribers go first: nothing more arrives
-        self.sink.close()
+        self.sink.close()  # no more goals come in
+        if self.goals is not None:
+            self.goals.close()
