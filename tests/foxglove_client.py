@@ -22,6 +22,8 @@ from websockets.sync.client import ClientConnection, connect
 SUBPROTOCOL = "foxglove.sdk.v1"
 """What foxglove-sdk 0.30's server accepts (the Foxglove app offers it and the older foxglove.websocket.v1)."""
 MESSAGE_DATA = 1
+CLIENT_MESSAGE_DATA = 1
+"""The opcode of a client's binary frame carrying a message on a channel it advertised."""
 
 
 @dataclass(frozen=True)
@@ -95,6 +97,15 @@ class FoxgloveClient:
             self.subscribed[subscription] = topic
             subscriptions.append({"id": subscription, "channelId": self.channels[topic]["id"]})
         self.connection.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
+
+    def advertise(self, channel_id: int, topic: str, schema_name: str, *, encoding: str = "json") -> None:
+        """Advertise a client channel (the clientPublish capability), as the 3D panel's publish tool does."""
+        channel = {"id": channel_id, "topic": topic, "encoding": encoding, "schemaName": schema_name}
+        self.connection.send(json.dumps({"op": "advertise", "channels": [channel]}))
+
+    def publish(self, channel_id: int, payload: bytes) -> None:
+        """A message on an advertised client channel: opcode 1, the channel id (uint32 LE), the payload."""
+        self.connection.send(struct.pack("<BI", CLIENT_MESSAGE_DATA, channel_id) + payload)
 
     def receive(self, seconds: float) -> list[Received]:
         """Every message of the subscribed channels read within ``seconds``."""
