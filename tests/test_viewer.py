@@ -7,11 +7,16 @@
 * A client that connects, subscribes and never reads does not slow the
   fleet: measured at the hub, every robot still gets a command every period,
   while another client keeps receiving frames.
+* ``fleet launch --foxglove ... --foxglove-publish``: a client advertises a
+  JSON channel on ``/<robot>/goal_pose`` and publishes a PoseStamped; the
+  idle robot comes to rest within 5 cm and 3° of it, the goal is on the log
+  channel and in the viewer's log with the client's address, and counted.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 
@@ -19,11 +24,14 @@ import msgspec
 import numpy as np
 import pytest
 from fault_helpers import FLEET_TOML, FaultFleet
-from fleet_helpers import free_port, read_json, start_cli
+from fleet_helpers import fleet_session, free_port, read_json, robot_table, start_cli, wait_for_alive, write_fleet
 from foxglove_client import FoxgloveClient, Received
+from support import wait_for
+from test_fleet_lockstep import read_csv
 
 from zentrack.schemas.fleet import default_fleet
 from zentrack.services.logs.foxglove import FrameTransforms, SceneUpdate
+from zentrack.services.runtime.mission_client import mission_states
 
 VIEW_RATE = 10.0
 
@@ -139,3 +147,75 @@ def test_a_client_that_never_reads_does_not_slow_the_fleet(tmp_path: Path) -> No
             if client is not None:
                 client.close()
         fleet.close()
+
+
+GOAL = (3.0, 2.0, math.radians(45.0))
+
+
+def goal_pose(x: float, y: float, theta: float) -> bytes:
+    """A ``geometry_msgs/msg/PoseStamped`` in JSON, as the 3D panel's publish tool sends it."""
+    return json.dumps({
+        "header": {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": "map"},
+        "pose": {"position": {"x": x, "y": y, "z": 0.0},
+                 "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(theta / 2), "w": math.cos(theta / 2)}},
+    }).encode()  # fmt: skip
+
+
+@pytest.mark.system
+@pytest.mark.timeout(150)
+def test_a_foxglove_client_publishing_a_goal_pose_moves_the_robot(tmp_path: Path) -> None:
+    fleet_file = write_fleet(
+        tmp_path / "fleet.toml", "goals",
+        [robot_table("idle-a", path="idle", x0=0.0, y0=0.0, theta0=0.0, v_ref=0.6)],
+    )  # fmt: skip
+    port, zenoh_port = free_port(), free_port()
+    launcher = start_cli(
+        "fleet", "launch", str(fleet_file), "--duration", "30", "--foxglove", f"127.0.0.1:{port}",
+        "--foxglove-publish", "--listen", f"tcp/127.0.0.1:{zenoh_port}", "--trace-dir", str(tmp_path / "traces"),
+        "--json-out", str(tmp_path / "run.json"), "--log-dir", str(tmp_path / "logs"), out_dir=tmp_path,
+        name="launcher",
+    )  # fmt: skip
+    client = None
+    try:
+        with fleet_session(launcher, zenoh_port, "goals") as session:
+            wait_for_alive(session, "goals", "planner", timeout=30, process=launcher)
+            wait_for_alive(session, "goals", "viewer", timeout=30, process=launcher)
+            client = FoxgloveClient.open(f"ws://127.0.0.1:{port}", timeout=30.0)
+            assert "clientPublish" in client.server_info["capabilities"]
+            log = "/derived/goals/log"
+            client.read_advertised({log})
+            client.subscribe([log])
+            client.advertise(1, "/idle-a/goal_pose", "geometry_msgs/msg/PoseStamped")
+
+            def taken() -> bool:
+                (status,) = mission_states(session, "goals", "idle-a", timeout=2.0) or [None]
+                if status is not None and status.kind == "goto":
+                    return True
+                # Not yet: the viewer may not know of the planner yet. A goal again replaces the first, if any.
+                client.publish(1, goal_pose(*GOAL))
+                return False
+
+            wait_for(taken, timeout=30, what="the goal to become idle-a's mission", interval=1.0)
+            lines = [json.loads(r.payload)["message"] for r in client.receive(1.0) if r.topic == log]
+            assert any("idle-a: goto x=3.000 y=2.000" in line and "accepted" in line for line in lines), lines
+
+            def done() -> bool:
+                (status,) = mission_states(session, "goals", "idle-a", timeout=2.0) or [None]
+                return status is not None and status.state == "done"
+
+            wait_for(done, timeout=60, what="the goto to be done", interval=1.0)
+        code = launcher.wait(timeout=60)
+    finally:
+        if client is not None:
+            client.close()
+        launcher.stop()
+    assert code == 0, launcher.report()
+    trace = read_csv(tmp_path / "traces" / "idle-a.csv")
+    error = math.hypot(trace["x"][-1] - GOAL[0], trace["y"][-1] - GOAL[1])
+    heading = abs(math.degrees(np.remainder(trace["theta"][-1] - GOAL[2] + np.pi, 2 * np.pi) - np.pi))
+    print(f"arrival error: {100 * error:.2f} cm, {heading:.3f} deg")
+    assert error < 0.05 and heading < 3.0, (error, heading)
+    goals = read_json(tmp_path / "run.json")["services"]["viewer"]["goals"]
+    assert goals["accepted"] >= 1 and set(goals["refused"]) <= {"no_planner"}, goals
+    logged = "\n".join(p.read_text() for p in (tmp_path / "logs").rglob("*viewer*"))
+    assert "from Foxglove client" in logged and "(127.0.0.1:" in logged and "accepted as mission" in logged, logged
