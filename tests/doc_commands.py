@@ -208,6 +208,15 @@ HOW: dict[tuple[str, str], How] = {
         after_fleet=("yard", "{port2}"), until_stopped=True,
         run="zentrack viewer --fleet docs/examples/fleet.toml --connect tcp/127.0.0.1:{port2} "
             "--foxglove 127.0.0.1:{port3}"),
+    ("docs/foxglove.md", "zentrack fleet launch docs/examples/fleet.toml --foxglove 8765 --foxglove-publish"): How(
+        run=f"zentrack fleet launch docs/examples/fleet.toml --foxglove 127.0.0.1:{{port}} --foxglove-publish "
+            f"{SHORT}"),
+    ("docs/foxglove.md",
+     "zentrack viewer --fleet docs/examples/fleet.toml --foxglove 8765 --foxglove-publish --connect tcp/10.0.0.1:7447"):
+        How(before="zentrack fleet launch docs/examples/fleet.toml --listen tcp/127.0.0.1:{port2} --duration 6",
+            after_fleet=("yard", "{port2}"), until_stopped=True,
+            run="zentrack viewer --fleet docs/examples/fleet.toml --connect tcp/127.0.0.1:{port2} "
+                "--foxglove 127.0.0.1:{port3} --foxglove-publish"),
     ("docs/foxglove.md", "zentrack viewer --fleet docs/examples/fleet.toml --layout my-layout.json"): How(
         files=("my-layout.json",)),
     # -- docs/logs.md ---------------------------------------------------------------------------------------
