@@ -131,11 +131,15 @@ def decode_goal(data: bytes, *, schema_name: str = "", encoding: str = "json") -
         raise GoalRefusedError("malformed", f"not JSON: {exc}") from None
     stamped = schema_name in POSE_STAMPED or (not schema_name and isinstance(document, dict) and "header" in document)
     try:
-        message = msgspec.convert(document, _PoseStamped if stamped else _PoseInFrame)
+        if stamped:
+            stamped_pose = msgspec.convert(document, _PoseStamped)
+            frame, pose = stamped_pose.header.frame_id, stamped_pose.pose
+        else:
+            in_frame = msgspec.convert(document, _PoseInFrame)
+            frame, pose = in_frame.frame_id, in_frame.pose
     except msgspec.ValidationError as exc:
         raise GoalRefusedError("malformed", f"not a {'PoseStamped' if stamped else POSE_IN_FRAME}: {exc}") from None
-    frame = message.header.frame_id if isinstance(message, _PoseStamped) else message.frame_id
-    position, orientation = message.pose.position, message.pose.orientation
+    position, orientation = pose.position, pose.orientation
     numbers = (position.x, position.y, position.z, orientation.x, orientation.y, orientation.z, orientation.w)
     if not all(math.isfinite(n) for n in numbers):
         raise GoalRefusedError("not_finite", f"pose {numbers} holds NaN or an infinity")
