@@ -274,8 +274,8 @@ def launch(
         ),
     ] = None,
     foxglove_publish: Annotated[bool, _option(LIVE_VIEW, "--foxglove-publish", help=PUBLISH_HELP)] = False,
-    foxglove_publish_remote: Annotated[
-        bool, _option(LIVE_VIEW, "--foxglove-publish-remote", help=PUBLISH_REMOTE_HELP)
+    foxglove_publish_any: Annotated[
+        bool, _option(LIVE_VIEW, "--foxglove-publish-any", help=PUBLISH_REMOTE_HELP)
     ] = False,
     scheduling: Annotated[
         SchedulingChoice | None,
@@ -340,7 +340,7 @@ def launch(
         if viewer_address is not None:
             try:
                 check_publishing(parse_address(viewer_address)[0], publish=foxglove_publish,
-                                 remote=foxglove_publish_remote)  # fmt: skip
+                                 remote=foxglove_publish_any)  # fmt: skip
             except ValueError as exc:
                 raise fail(str(exc)) from None
         per_shard = shards if shards is not None else 1
@@ -363,7 +363,7 @@ def launch(
                 restart=restart.value,
                 foxglove=viewer_address,
                 foxglove_publish=foxglove_publish,
-                foxglove_publish_remote=foxglove_publish_remote,
+                foxglove_publish_any=foxglove_publish_any,
                 trace_rows=TRACE_ROWS if trace_dir is not None else 0,
                 scheduling=None if scheduling is None else scheduling.value,
             ),

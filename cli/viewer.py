@@ -36,9 +36,9 @@ FoxgloveAddress = Annotated[
 
 
 PUBLISH_HELP = (
-    "Let Foxglove clients publish goals: a pose on /<robot>/goal_pose (geometry_msgs/msg/PoseStamped or "
+    "Let Foxglove clients publish goals: a pose on /<robot>/goal_pose (a PoseStamped or a "
     "foxglove.PoseInFrame, JSON; frame map, world or empty) becomes a goto for that robot (docs/foxglove.md). "
-    "The WebSocket has no authentication: on loopback only, unless --foxglove-publish-remote."
+    "The WebSocket has no authentication: loopback only, unless with the -any flag."
 )
 PUBLISH_REMOTE_HELP = (
     "With --foxglove-publish: allow it on an address other machines reach (0.0.0.0, ...), where anyone who "
@@ -46,7 +46,7 @@ PUBLISH_REMOTE_HELP = (
 )
 
 PublishOption = Annotated[bool, typer.Option("--foxglove-publish", help=PUBLISH_HELP)]
-PublishRemoteOption = Annotated[bool, typer.Option("--foxglove-publish-remote", help=PUBLISH_REMOTE_HELP)]
+PublishRemoteOption = Annotated[bool, typer.Option("--foxglove-publish-any", help=PUBLISH_REMOTE_HELP)]
 
 
 @zenoh_connection()
@@ -78,7 +78,7 @@ def viewer(
     ] = WireChoice.columns,
     scheduling: SchedulingOption = None,
     foxglove_publish: PublishOption = False,
-    foxglove_publish_remote: PublishRemoteOption = False,
+    foxglove_publish_any: PublishRemoteOption = False,
     *,
     connection: ZenohOptions,
 ) -> None:
@@ -106,7 +106,7 @@ def viewer(
             return
         try:
             host, port = parse_address(foxglove)
-            check_publishing(host, publish=foxglove_publish, remote=foxglove_publish_remote)
+            check_publishing(host, publish=foxglove_publish, remote=foxglove_publish_any)
         except ValueError as exc:
             raise fail(str(exc)) from None
         raise typer.Exit(
@@ -121,7 +121,7 @@ def viewer(
                     port=port,
                     scheduling=None if scheduling is None else scheduling.value,
                     publish=foxglove_publish,
-                    publish_remote=foxglove_publish_remote,
+                    publish_remote=foxglove_publish_any,
                 ),
                 connection,
             )

@@ -197,7 +197,7 @@ def test_publishing_is_for_loopback_unless_the_second_flag_says_so() -> None:
         check_publishing(host, publish=True, remote=False)
     for host in ("0.0.0.0", "::", "192.168.1.5", "example.org"):
         assert not is_loopback(host), host
-        with pytest.raises(ValueError, match="--foxglove-publish-remote"):
+        with pytest.raises(ValueError, match="--foxglove-publish-any"):
             check_publishing(host, publish=True, remote=False)
         check_publishing(host, publish=True, remote=True)
         check_publishing(host, publish=False, remote=False)
@@ -213,7 +213,7 @@ def test_publishing_is_for_loopback_unless_the_second_flag_says_so() -> None:
 def test_publishing_on_a_non_loopback_address_without_the_second_flag_is_a_clear_error(argv: list[str]) -> None:
     result = CliRunner().invoke(app, argv)
     assert result.exit_code == 2, result.output
-    assert "--foxglove-publish-remote" in result.output and "no authentication" in result.output, result.output
+    assert "--foxglove-publish-any" in result.output and "no authentication" in result.output, result.output
     assert "serving" not in result.output and "Foxglove: open connection" not in result.output
 
 

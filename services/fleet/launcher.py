@@ -127,9 +127,9 @@ class RunOptions:
     restart: RestartMode = "on-failure"  # fleet launch --restart
     # HOST:PORT of a live Foxglove view of the run (fleet launch --foxglove): the viewer service serves it.
     foxglove: str | None = None
-    # fleet launch --foxglove-publish (and --foxglove-publish-remote): the viewer takes goals from its clients.
+    # fleet launch --foxglove-publish (and --foxglove-publish-any): the viewer takes goals from its clients.
     foxglove_publish: bool = False
-    foxglove_publish_remote: bool = False
+    foxglove_publish_any: bool = False
     # Hz of the recording's derived channels (fleet launch --derived-rate; 0: every step).
     derived_rate: float = DEFAULT_DERIVED_RATE
     # Rows of each robot's run the monitor keeps for robot_columns (fleet launch --trace-dir; 0: none, only
@@ -239,7 +239,7 @@ class FleetRun:
             # Only watched: a viewer that dies (its port taken, say) must not stop the fleet.
             viewer = ViewerArgs(
                 **shared, name="viewer", foxglove=o.foxglove, scheduling=o.scheduling,
-                foxglove_publish=o.foxglove_publish, foxglove_publish_remote=o.foxglove_publish_remote,
+                foxglove_publish=o.foxglove_publish, foxglove_publish_any=o.foxglove_publish_any,
             )  # fmt: skip
             table.append(ProcessSpec("viewer", viewer, critical=False, stops_last=True))
         return table

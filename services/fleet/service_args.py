@@ -112,4 +112,4 @@ class ViewerArgs(ServiceArgs, frozen=True, kw_only=True):
     foxglove: str = DEFAULT_ADDRESS
     scheduling: Scheduling | None = None
     foxglove_publish: bool = False
-    foxglove_publish_remote: bool = False
+    foxglove_publish_any: bool = False

@@ -52,5 +52,5 @@ def check_publishing(host: str, *, publish: bool, remote: bool) -> None:
     if publish and not remote and not is_loopback(host):
         raise ValueError(
             f"--foxglove-publish on {host}, which other machines may reach: anyone who connects could steer the "
-            "robots (the WebSocket has no authentication). Serve on 127.0.0.1, or add --foxglove-publish-remote"
+            "robots (the WebSocket has no authentication). Serve on 127.0.0.1, or add --foxglove-publish-any"
         )
