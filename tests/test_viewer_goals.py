@@ -25,7 +25,7 @@ from support import wait_for
 from typer.testing import CliRunner
 
 from zentrack.cli.main import app
-from zentrack.schemas.missions import Goto, MissionReply
+from zentrack.schemas.missions import Goto, MissionReply, MissionStatus
 from zentrack.services.viewer.address import check_publishing, is_loopback
 from zentrack.services.viewer.goals import REFUSALS, decode_goal, yaw_of
 from zentrack.services.viewer.publishing import GoalDesk, Published
@@ -220,3 +220,27 @@ def test_publishing_on_a_non_loopback_address_without_the_second_flag_is_a_clear
 def test_fleet_launch_publishing_needs_a_viewer() -> None:
     result = CliRunner().invoke(app, ["fleet", "launch", "--foxglove-publish", "--duration", "1"])
     assert result.exit_code == 2 and "needs --foxglove" in result.output, result.output
+
+
+def test_the_scene_draws_each_robots_active_mission_and_deletes_it_when_done() -> None:
+    from zentrack.schemas.fleet import default_fleet
+    from zentrack.schemas.missions import Waypoints
+    from zentrack.services.logs.foxglove import SceneUpdate
+    from zentrack.services.viewer.logic import ViewerLogic
+
+    fleet = default_fleet()
+    rid = fleet.robots[0].id
+    logic = ViewerLogic(fleet)
+    spec = Waypoints(points=[(1.0, 0.0), (2.0, 1.0)])
+    status = MissionStatus(robot_id=rid, seq=1, stamp=1.0, mission="m1", kind="waypoints", state="active", spec=spec)
+    logic.take("mission_state", [status], batched=False, receive_ns=0)
+    (scene,) = [p for p in logic.frame(1) if p.topic.endswith("/paths")]
+    update = msgspec.json.decode(scene.payload, type=SceneUpdate)
+    (drawn,) = [e for e in update.entities if e.id == f"{rid}/mission"]
+    assert [(p.x, p.y) for p in drawn.lines[0].points] == [(1.0, 0.0), (2.0, 1.0)]
+    assert (drawn.arrows[0].pose.position.x, drawn.arrows[0].pose.position.y) == (2.0, 1.0)
+    done = msgspec.structs.replace(status, state="done")
+    logic.take("mission_state", [done], batched=False, receive_ns=0)
+    (scene,) = [p for p in logic.frame(2) if p.topic.endswith("/paths")]
+    update = msgspec.json.decode(scene.payload, type=SceneUpdate)
+    assert update.deletions[0]["id"] == f"{rid}/mission" and not any(e.id == f"{rid}/mission" for e in update.entities)

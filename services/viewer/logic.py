@@ -46,6 +46,7 @@ import numpy as np
 
 from ...schemas.fleet import FleetConfig
 from ...schemas.messages import Odometry, ReferencePosture, RobotStatus
+from ...schemas.missions import MissionStatus
 from ..core.error_posture import error_posture
 from ..core.reference_path import ReferenceArrays, advance_reference
 from ..logs.foxglove import LOG_INFO, LOG_WARNING, Log, Time
@@ -77,6 +78,7 @@ from ..logs.scene import (
 from ..runtime.fleet_step import FleetStep
 from .fleet_frames import FleetErrors, FleetTransforms, rotation_z, transform
 from .latest import Latest
+from .mission_scene import mission_deletion, mission_entity
 from .trail import Trails
 
 DEFAULT_VIEW_RATE = 10.0
@@ -201,6 +203,8 @@ class ViewerLogic:
         self.frames = 0
         self._lock = threading.Lock()
         self._logs: list[Log] = []
+        self._missions: dict[str, MissionStatus] = {}  # each robot's newest mission status
+        self._missions_changed: set[str] = set()
         self._encode = msgspec.json.Encoder().encode
         ids = [spec.id for spec in fleet.robots]
         count = len(ids)
@@ -233,6 +237,9 @@ class ViewerLogic:
                     latest.put_message(robot.index, message, batched=batched)
                 elif kind == "status":
                     self._status(robot, message, receive_ns)
+                elif kind == "mission_state":
+                    self._missions[robot.robot_id] = message
+                    self._missions_changed.add(robot.robot_id)
 
     def take_columns(self, kind: str, at: np.ndarray, columns: FleetStep, *, repeats: bool = False) -> None:
         """Keep a columnar batch of ``kind`` whose entries are the fleet's robots at indices ``at`` (with
@@ -289,6 +296,8 @@ class ViewerLogic:
         with self._lock:
             odometry, references = self.odometry.copy(), self.references.copy()
             logs, self._logs = self._logs, []
+            changed, self._missions_changed = self._missions_changed, set()
+            missions = {rid: self._missions[rid] for rid in (self._missions if full_scene else changed)}
             if full_scene:  # a client just subscribed: tell it where every robot stands
                 logs += [self._state_line(r, r.state, "", now_ns) for r in self._views if r.state]
         self.frames += 1
@@ -301,7 +310,7 @@ class ViewerLogic:
         self._errors(out, odometry, references, wanted)
         scene = paths_topic(fleet)
         if wanted(scene, SCENE_UPDATE):
-            out.append(Publication(scene, SCENE_UPDATE, self.scene(now_ns, full_scene, odometry, references)))
+            out.append(Publication(scene, SCENE_UPDATE, self.scene(now_ns, full_scene, odometry, references, missions)))
         topic = log_topic(fleet)
         if logs and wanted(topic, LOG):
             out.extend(Publication(topic, LOG, self._encode(line)) for line in logs)
@@ -364,7 +373,8 @@ class ViewerLogic:
                                       float(e.e_theta[k]), float(e.distance[k]))  # fmt: skip
                 out.append(Publication(topic, TRACKING_ERRORS, self._encode(step)))
 
-    def scene(self, now_ns: int, full: bool, odometry: Latest, references: Latest) -> bytes:
+    def scene(self, now_ns: int, full: bool, odometry: Latest, references: Latest,
+              missions: dict[str, MissionStatus] | None = None) -> bytes:  # fmt: skip
         """The trails, encoded; with the recording's whole scene when ``full`` or when a path was drawn
         further. A ``foxglove.SceneUpdate`` in JSON, put together from the trails' encoded parts
         (``trail.py``): the same bytes as the update encoded whole."""
@@ -374,7 +384,14 @@ class ViewerLogic:
         if self._extend_paths(references) or full:
             horizons = {robot.robot_id: robot.horizon for robot in self._views}
             entities[:0] = [self._encode(e) for e in scene_update(self.fleet, horizons, now_ns).entities]
-        return b'{"deletions":[],"entities":[' + b",".join(entities) + b"]}"
+        deletions: list[bytes] = []
+        for rid, status in (missions or {}).items():  # each robot's active mission, drawn again when it changes
+            entity = mission_entity(rid, PALETTE[self.robots[rid].index % len(PALETTE)], status, Time.of(now_ns))
+            if entity is None:
+                deletions.append(self._encode(mission_deletion(rid, Time.of(now_ns))))
+            else:
+                entities.append(self._encode(entity))
+        return b'{"deletions":[' + b",".join(deletions) + b'],"entities":[' + b",".join(entities) + b"]}"
 
     def _reach_of(self, robot: RobotView) -> float:
         """How far from its start a robot's open path is drawn (inf for a closed one: never drawn further)."""
