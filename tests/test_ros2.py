@@ -178,7 +178,16 @@ def test_ros2_robots_track_a_line_and_a_circle(tmp_path: Path) -> None:
             def adapter_tokens() -> list[str]:
                 return [t for t in graph_tokens(ros) if t.split("/")[2] not in standin_zids]
 
-            wait_for(lambda: len(adapter_tokens()) >= 6, timeout=30.0, what="the adapter's graph tokens")
+            def every_token() -> bool:  # each robot's node, its odom subscription and its cmd_vel publisher
+                tokens = adapter_tokens()
+                return all(
+                    any(f"/{kind}/%/%{ns}/zentrack_adapter{topic}" in t for t in tokens)
+                    for ns in ("tb3", "tb4")
+                    for kind, topic in (("NN", ""), ("MS", f"/%{ns}%odom/"), ("MP", f"/%{ns}%cmd_vel/"))
+                )
+
+            # The tokens come one by one: wait for all of them, not for a count that fewer of another kind meet.
+            wait_for(every_token, timeout=30.0, what="the adapter's graph tokens")
             tokens = adapter_tokens()
             for ns in ("tb3", "tb4"):
                 assert any(t.endswith(f"/NN/%/%{ns}/zentrack_adapter") for t in tokens), tokens
