@@ -36,10 +36,11 @@ from zentrack.schemas.columnar import COLUMNAR_KINDS, ODOMETRY_COLUMNS
 from zentrack.schemas.fleet import FleetConfig, decode_fleet, generated_fleet, load_fleet
 from zentrack.schemas.json_schema import packaged_schema
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
+from zentrack.schemas.missions import Goto, MissionStatus
 from zentrack.schemas.settings import ServiceSettings
-from zentrack.schemas.topics import TOPIC_BY_KIND, parse_batch_key, parse_key
+from zentrack.schemas.topics import MISSION_STATE, TOPIC_BY_KIND, parse_batch_key, parse_key
 from zentrack.services.core.run_record import robot_run
-from zentrack.services.logs.layout import foxglove_schema
+from zentrack.services.logs.layout import foxglove_schema, paths_topic
 from zentrack.services.logs.reader import McapLog
 from zentrack.services.recorder.logic import FleetRecording
 from zentrack.services.runtime import columnar
@@ -691,3 +692,26 @@ def test_derived_errors_stop_when_the_reference_is_older_than_the_fleets_timeout
     run = next(m for m in make_reader(io.BytesIO(data)).iter_metadata() if m.name == "zentrack").metadata
     assert msgspec.json.decode(run["services"], type=ServiceSettings) == fleet.services
     assert decode_fleet(run["fleet_toml"]).services == fleet.services
+
+
+def test_a_mission_is_drawn_on_the_paths_scene_while_it_runs_and_deleted_when_done() -> None:
+    """A robot's mission_state, recorded: its goal is an entity of the paths scene while the mission is
+    active, as the live view draws it, and is deleted once the status says done."""
+    fleet = generated_fleet(robots=2, path="line", name="drawn")
+    goto = Goto(x=3.0, y=2.0, theta=0.5)
+    at = 1_700_000_000_000_000_000
+    statuses = [
+        MissionStatus(robot_id="r1", seq=10, stamp=0.2, mission="m1", kind="goto", state="active",
+                      given_step=10, start_step=10, spec=goto),
+        MissionStatus(robot_id="r1", seq=900, stamp=18.0, mission="m1", kind="goto", state="done", progress=1.0,
+                      given_step=10, start_step=10, spec=goto),
+    ]  # fmt: skip
+    items = [(at + i, MISSION_STATE.key("drawn", "r1"), msgspec.json.encode(s)) for i, s in enumerate(statuses)]
+    _, data = _record(fleet, "lockstep", items, passes=1)
+    scene = [json.loads(m.data) for _, c, m in _file_messages(data) if c.topic == paths_topic("drawn")]
+    drawn = [e for update in scene for e in update["entities"] if e["id"] == "r1/mission"]
+    assert len(drawn) == 1 and drawn[0]["arrows"][0]["pose"]["position"]["x"] == 3.0
+    deleted = [d for update in scene for d in update["deletions"] if d["id"] == "r1/mission"]
+    assert len(deleted) == 1
+    recorded = [m for _, c, m in _file_messages(data) if c.topic == MISSION_STATE.key("drawn", "r1")]
+    assert [msgspec.json.decode(m.data, type=MissionStatus).start_step for m in recorded] == [10, 10]

@@ -20,14 +20,18 @@ import threading
 
 import msgspec
 import pytest
+import zenoh
 from foxglove_client import FoxgloveClient
 from support import wait_for
 from typer.testing import CliRunner
 
 from zentrack.cli.main import app
+from zentrack.schemas.fleet import generated_fleet
 from zentrack.schemas.missions import Goto, MissionReply, MissionStatus
+from zentrack.schemas.topics import MISSION_STATE
 from zentrack.services.viewer.address import check_publishing, is_loopback
 from zentrack.services.viewer.goals import REFUSALS, decode_goal, yaw_of
+from zentrack.services.viewer.node import Viewer
 from zentrack.services.viewer.publishing import GoalDesk, Published
 from zentrack.services.viewer.server import FoxgloveSink
 
@@ -244,3 +248,24 @@ def test_the_scene_draws_each_robots_active_mission_and_deletes_it_when_done() -
     (scene,) = [p for p in logic.frame(2) if p.topic.endswith("/paths")]
     update = msgspec.json.decode(scene.payload, type=SceneUpdate)
     assert update.deletions[0]["id"] == f"{rid}/mission" and not any(e.id == f"{rid}/mission" for e in update.entities)
+
+
+@pytest.mark.timeout(30)
+def test_a_viewer_started_late_asks_for_the_missions_already_given(session: zenoh.Session) -> None:
+    """Missions are put only when they change: a viewer asks the planners for them as it starts (a real
+    get, answered here on a real queryable as a planner answers it)."""
+    fleet = generated_fleet(robots=2, path="line", name="late")
+    status = MissionStatus(robot_id="r1", seq=5, stamp=0.1, mission="m1", kind="goto", state="active",
+                           given_step=5, start_step=5, spec=Goto(x=1.0, y=2.0, theta=0.0))  # fmt: skip
+
+    def answer(query: zenoh.Query) -> None:
+        query.reply(MISSION_STATE.key("late", "r1"), msgspec.json.encode(status))
+
+    planner = session.declare_queryable(MISSION_STATE.all_robots("late"), answer)
+    viewer = Viewer(session, fleet, clock="real-time", host="127.0.0.1", port=0)
+    try:
+        viewer.start()
+        assert viewer.logic.mission_of("r1") == status and viewer.logic.mission_of("r0") is None
+    finally:
+        viewer.close()
+        planner.undeclare()

@@ -141,6 +141,11 @@ class PlannerMissions:
         self.restored += len(restored)
         return restored
 
+    def watched(self, step: int) -> list[MissionStatus]:
+        """The status of each robot's latest mission not yet done (the fleet file's, a journal's), at ``step``:
+        what a planner says as it starts, so that a recorder or viewer hears of them before they change."""
+        return [self.status_of(record, step) for _, record in sorted(self._watch.items())]
+
     def finished(self, step: int) -> list[MissionStatus]:
         """The statuses of the robots whose mission came to rest by ``step`` (each once)."""
         params = self.book.params

@@ -102,7 +102,7 @@ class Planner(Service):
 
         self._pending: queue.SimpleQueue[Pending] = queue.SimpleQueue()
         self.journal: Journal | None = None
-        self._restored: list[MissionStatus] = []
+        self._start_step = 0
         if journal is not None:
             self._open_journal(journal)
 
@@ -115,9 +115,8 @@ class Planner(Service):
         from_step = self.logic.first_step(time.time()) if self.clock == "real-time" else None
         missions = self.logic.missions
         restored = missions.restore(self.journal.entries, from_step)
+        self._start_step = from_step or 0
         if restored:
-            step = max(0, from_step or 0)
-            self._restored = [missions.status_of(record, step) for record in restored]
             log.info("mission journal %s: %d missions given again (of %d it holds)", path, len(restored),
                      len(self.journal.entries))  # fmt: skip
 
@@ -128,7 +127,8 @@ class Planner(Service):
             self.keep(declare_epoch_queryable(self.session, self.fleet.name, self.epoch, self.name))
         self.keep(self.session.declare_queryable(mission_all(self.fleet.name), self._mission_query))
         self.keep(self.session.declare_queryable(MISSION_STATE.all_robots(self.fleet.name), self._status_query))
-        self._put_statuses(self._restored)  # what a restart took back from its journal, said again
+        # The fleet file's missions, and those a restart took back from its journal, said once at the start.
+        self._put_statuses(self.logic.missions.watched(self._start_step))
 
     def close(self) -> None:
         super().close()

@@ -57,8 +57,10 @@ import numpy as np
 from ...schemas.columnar import COLUMNAR_KINDS
 from ...schemas.fleet import FleetConfig, encode_fleet
 from ...schemas.messages import SCHEMA_VERSION
+from ...schemas.missions import MissionStatus
 from ...schemas.settings import Clock
 from ...schemas.topics import (
+    MISSION_STATE,
     ODOMETRY,
     ODOMETRY_BATCH,
     REFERENCE,
@@ -70,7 +72,7 @@ from ...schemas.topics import (
 )
 from ..core.error_posture import error_posture
 from ..core.reference_path import ReferenceArrays, advance_reference
-from ..logs.foxglove import FrameTransform, Quaternion, Time, Vector3
+from ..logs.foxglove import FrameTransform, Quaternion, SceneUpdate, Time, Vector3
 from ..logs.json_rows import frame_transforms, tracking_errors_batch
 from ..logs.layout import (
     DEFAULT_CHUNK_SIZE,
@@ -107,7 +109,9 @@ from ..logs.messages import (
     TrackingErrors,
     TrackingErrorsBatch,
 )
+from ..logs.mission_scene import mission_deletion, mission_entity
 from ..logs.scene import (
+    PALETTE,
     PATH_HORIZON_S,
     grow_if_near_end,
     path_duration,
@@ -132,7 +136,7 @@ from .pairing import PairingTable
 
 log = logging.getLogger("zentrack.recorder")
 
-_ODOMETRY, _REFERENCE = ODOMETRY.kind, REFERENCE.kind
+_ODOMETRY, _REFERENCE, _MISSION = ODOMETRY.kind, REFERENCE.kind, MISSION_STATE.kind
 
 DEFAULT_DERIVED_RATE = 10.0
 """Hz of the derived channels by default (``zentrack recorder --derived-rate``; 0 derives every step)."""
@@ -339,6 +343,8 @@ class FleetRecording:
             {"source": SOURCE_ZENOH, "fleet": self.fleet.name, "robot_id": robot_id, "kind": topic.kind},
         )
         route = Route(topic, robot, channel, msgspec.json.Decoder(topic.schema))
+        if self.with_derived and topic is MISSION_STATE:
+            route.kind = MISSION_STATE.kind  # drawn in the scene (logs/mission_scene.py)
         if self.with_derived and (topic is ODOMETRY or topic is REFERENCE):
             transform = foxglove_schema(FRAME_TRANSFORM)
             if topic is ODOMETRY:
@@ -439,6 +445,9 @@ class FleetRecording:
             route.count += 1
             kind = route.kind
             if not kind:
+                continue
+            if kind == _MISSION:  # a mission given, done or cancelled: a few a robot, drawn as they come
+                self._draw_mission(robot.robot_id, message, receive_ns)
                 continue
             if kind == _REFERENCE:
                 row = (stamp, message.x, message.y, message.theta, message.v, message.omega)
@@ -607,6 +616,18 @@ class FleetRecording:
         horizons = {rid: robot.horizon for rid, robot in self._robots.items()}
         update = scene_update(self.fleet, horizons, stamp_ns)
         self.writer.add_message(self._paths_channel, stamp_ns, stamp_ns, self._encoder.encode(update))
+        self.derived += 1
+
+    def _draw_mission(self, robot_id: str, status: MissionStatus, receive_ns: int) -> None:
+        """The robot's mission on the paths scene, as the live view draws it: its goal (and its points) while
+        it is queued or active, deleted when it is done or cancelled."""
+        if not self._paths_channel:
+            self._write_paths(receive_ns)
+        stamp = Time(receive_ns // _NS, receive_ns % _NS)
+        rgb = PALETTE[self._robots[robot_id].index % len(PALETTE)]
+        entity = mission_entity(robot_id, rgb, status, stamp)
+        update = SceneUpdate([mission_deletion(robot_id, stamp)], []) if entity is None else SceneUpdate([], [entity])
+        self.writer.add_message(self._paths_channel, receive_ns, receive_ns, self._encoder.encode(update))
         self.derived += 1
 
     def _extend_paths(self) -> None:

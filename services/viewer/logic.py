@@ -66,6 +66,7 @@ from ..logs.layout import (
     struct_schema,
 )
 from ..logs.messages import TrackingErrors, TrackingErrorsBatch
+from ..logs.mission_scene import mission_deletion, mission_entity
 from ..logs.scene import (
     GROW_AT,
     PALETTE,
@@ -78,7 +79,6 @@ from ..logs.scene import (
 from ..runtime.fleet_step import FleetStep
 from .fleet_frames import FleetErrors, FleetTransforms, rotation_z, transform
 from .latest import Latest
-from .mission_scene import mission_deletion, mission_entity
 from .trail import Trails
 
 DEFAULT_VIEW_RATE = 10.0
@@ -223,6 +223,11 @@ class ViewerLogic:
         self._reach = np.array([self._reach_of(robot) for robot in self._views], dtype=float)
 
     # -- what the intake hands in: kept, not encoded -------------------------------------
+
+    def mission_of(self, robot_id: str) -> MissionStatus | None:
+        """The newest mission status heard for ``robot_id`` (None: none yet)."""
+        with self._lock:
+            return self._missions.get(robot_id)
 
     def take(self, kind: str, messages: Iterable[Any], *, batched: bool, receive_ns: int) -> None:
         """Keep the newest of ``messages`` (of ``kind``: odom, reference, cmd, status) for each robot."""

@@ -37,7 +37,7 @@ from ...schemas.health import ViewerHealth, ViewerRobot, ViewerStats
 from ...schemas.missions import Goto, MissionReply
 from ...schemas.settings import Clock
 from ...schemas.topics import batch_keys, fleet_keys
-from ..runtime.mission_client import ask_mission
+from ..runtime.mission_client import ask_mission, mission_states
 from ..runtime.scheduling import Scheduling
 from ..runtime.service import Service
 from .address import DEFAULT_HOST, DEFAULT_PORT, check_publishing, urls
@@ -53,6 +53,10 @@ MISSION_TIMEOUT_S = 5.0
 RING_SAMPLES = 65_536
 """Samples a subscriber's ring holds between two frames: 0.1 s of a 1,000-robot fleet is 15 batches and
 about 100 statuses (at most 15,000 messages on the per-robot keys); the oldest go first when it is full."""
+
+
+MISSION_STATE_WAIT_S = 0.5
+"""s the viewer waits, as it starts, for the planners' answers on the missions already given."""
 
 
 class Viewer(Service):
@@ -109,6 +113,17 @@ class Viewer(Service):
             if self.goals is not None:
                 self.goals.close()
             raise
+
+    def start(self) -> None:
+        super().start()
+        # Missions are put only when they change: ask for those already given, so a viewer started late
+        # draws them too.
+        try:
+            statuses = mission_states(self.session, self.fleet.name, timeout=MISSION_STATE_WAIT_S)
+        except Exception as exc:  # no planner yet, a session closing: nothing to draw until the next change
+            log.debug("mission states not asked: %s", exc)
+            return
+        self.logic.take("mission_state", statuses, batched=False, receive_ns=time.time_ns())
 
     def _ask(self, robot: str, goto: Goto) -> MissionReply | None:
         """A goal's mission to its robot's planner (the goal desk's worker thread)."""

@@ -8,7 +8,7 @@ import math
 from typing import Any
 
 from ...schemas.missions import Goto, MissionStatus, Waypoints
-from ..logs.foxglove import (
+from .foxglove import (
     IDENTITY,
     LINE_STRIP,
     ArrowPrimitive,
@@ -23,7 +23,7 @@ from ..logs.foxglove import (
     Time,
     Vector3,
 )
-from ..logs.layout import WORLD_FRAME
+from .layout import WORLD_FRAME
 
 DRAWN_STATES = ("active", "queued")
 
