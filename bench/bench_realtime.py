@@ -3,7 +3,7 @@ periods against the machine's own floor, and the CPU of every zentrack process (
 
     python bench/bench_realtime.py [--robots 1000] [--seconds 20] [--warmup 8] [--wires columns,robot]
                                    [--schedulings idle,normal] [--viewer] [--no-record] [--derived-rate 10]
-                                   [--floor-seconds 10]
+                                   [--floor-seconds 10] [--missions 0,100]
 
 For each wire and each ``--scheduling`` of the observers (``idle``, the
 default in real time, against ``normal``, every thread in the normal class),
@@ -23,7 +23,11 @@ seconds of commands it measures for ``--seconds``:
 * **cores**: CPU seconds of the launcher and every service (``/proc/<pid>/stat``,
   the pids in the run's ``pids.json``) over the window's wall seconds;
 * **recorded**: whether the recording kept every odometry and command the
-  services sent (their final health, in the run's logs), whole run.
+  services sent (their final health, in the run's logs), whole run;
+* with ``--missions R``: R gotos a second round the fleet (``MissionLoad``),
+  and each reply's latency (p50, p99, max) over the window; each rate of the
+  list is a run of its own, so ``--missions 0,100`` compares the fleet
+  without and with them in the same sitting.
 
 The baseline, measured first in the same run and as long as the window: a
 bare zenoh-python echo between two processes at 50 Hz
@@ -60,10 +64,11 @@ from bench_transport import free_port
 from bench_viewer import client_main
 
 from zentrack.schemas.columnar import COMMAND_COLUMNS
-from zentrack.schemas.fleet import generated_fleet
+from zentrack.schemas.fleet import FleetConfig, generated_fleet
 from zentrack.schemas.health import RecorderHealth, RobotSimHealth, decode_health, role_of
 from zentrack.schemas.messages import AccelerationCommand
-from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, health_key
+from zentrack.schemas.missions import Goto, MissionReply
+from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, health_key, mission_key
 from zentrack.services.fleet.launcher import final_health
 from zentrack.services.runtime import columnar
 from zentrack.services.runtime.fleet_step import RowsOf
@@ -103,6 +108,65 @@ class CommandCounter:
     def snapshot(self) -> np.ndarray:
         with self.lock:
             return self.counts.copy()
+
+
+class MissionLoad:
+    """Sends ``rate`` gotos a second round the fleet's robots (each robot one every N / rate s), as an
+    operator would, and times each reply: the planner holds a mission to its next step, so a reply's
+    latency is the wait for that step plus the planning. Goals lie within 3 m of each robot's start."""
+
+    def __init__(self, session: zenoh.Session, fleet: FleetConfig, rate: float, seed: int = 7) -> None:
+        self.session, self.fleet, self.rate = session, fleet, rate
+        self.rng = np.random.default_rng(seed)
+        self.latencies_ms: list[float] = []
+        self.accepted = self.refused = self.sent = 0
+        self.lock = threading.Lock()
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, name="missions", daemon=True)
+
+    def __enter__(self) -> MissionLoad:
+        if self.rate > 0:
+            self.thread.start()
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self.stop.set()
+        if self.thread.is_alive():
+            self.thread.join(timeout=10)
+
+    def window(self) -> tuple[int, int]:
+        """(replies so far, accepted so far): a window's latencies are those after its start's count."""
+        with self.lock:
+            return len(self.latencies_ms), self.accepted
+
+    def _run(self) -> None:
+        robots, period = self.fleet.robots, 1.0 / self.rate
+        next_at, i = time.monotonic(), 0
+        while not self.stop.is_set():
+            spec = robots[i % len(robots)]
+            i += 1
+            x, y = spec.x0 + self.rng.uniform(-3, 3), spec.y0 + self.rng.uniform(-3, 3)
+            goto = Goto(x=float(x), y=float(y), theta=float(self.rng.uniform(-3, 3)))
+            sent_at = time.monotonic()
+            self.session.get(mission_key(self.fleet.name, spec.id), self._replied(sent_at),
+                             payload=msgspec.json.encode(goto), timeout=5.0)  # fmt: skip
+            self.sent += 1
+            next_at += period
+            self.stop.wait(max(0.0, next_at - time.monotonic()))
+
+    def _replied(self, sent_at: float) -> Any:
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is None:
+                return
+            answer = msgspec.json.decode(reply.ok.payload.to_bytes(), type=MissionReply)
+            with self.lock:
+                self.latencies_ms.append(1e3 * (time.monotonic() - sent_at))
+                if answer.accepted:
+                    self.accepted += 1
+                else:
+                    self.refused += 1
+
+        return on_reply
 
 
 def robot_sim_periods(session: zenoh.Session, fleet: str) -> tuple[int, int]:
@@ -160,6 +224,7 @@ def measure(
     derived_rate: float,
     scheduling: str,
     viewer: bool,
+    missions: float = 0.0,
 ) -> dict[str, Any]:
     """One fleet run of ``robots`` on ``wire``: its figures over the measurement window."""
     fleet = generated_fleet(robots=robots, path="mixed")
@@ -199,14 +264,18 @@ def measure(
                     client = subprocess.Popen([sys.executable, __file__, "--client", f"ws://127.0.0.1:{viewer_port}"],
                                               stdout=subprocess.PIPE, text=True)  # fmt: skip
                     assert client.stdout is not None and client.stdout.readline().strip() == "subscribed"
-                time.sleep(warmup)
-                cpu0, periods0, counts0, t0 = (zentrack_cpu(launcher.pid, log_dir),
-                                               robot_sim_periods(session, fleet.name), counter.snapshot(),
-                                               time.monotonic())  # fmt: skip
-                time.sleep(seconds)
-                cpu1, periods1, counts1, t1 = (zentrack_cpu(launcher.pid, log_dir),
-                                               robot_sim_periods(session, fleet.name), counter.snapshot(),
-                                               time.monotonic())  # fmt: skip
+                with MissionLoad(session, fleet, missions) as load:
+                    time.sleep(warmup)
+                    cpu0, periods0, counts0, t0 = (zentrack_cpu(launcher.pid, log_dir),
+                                                   robot_sim_periods(session, fleet.name), counter.snapshot(),
+                                                   time.monotonic())  # fmt: skip
+                    replies0, accepted0 = load.window()
+                    time.sleep(seconds)
+                    cpu1, periods1, counts1, t1 = (zentrack_cpu(launcher.pid, log_dir),
+                                                   robot_sim_periods(session, fleet.name), counter.snapshot(),
+                                                   time.monotonic())  # fmt: skip
+                    replies1, accepted1 = load.window()
+                    latencies = np.array(load.latencies_ms[replies0:replies1])
                 for subscriber in subscribers:
                     subscriber.undeclare()  # type: ignore[no-untyped-call]
         finally:
@@ -231,7 +300,24 @@ def measure(
         "commands_per_robot_per_s": {"min": float(per_robot.min()), "mean": float(per_robot.mean())},
         "periods": periods, "missed_periods": missed, "missed_fraction": missed / periods if periods else 1.0,
         "cores": {name: c / wall for name, c in cpu.items()}, "cores_total": sum(cpu.values()) / wall,
+        "missions_per_s": missions,
+        "missions": None if not missions else {
+            "replies_per_s": len(latencies) / wall, "accepted_per_s": (accepted1 - accepted0) / wall,
+            "reply_p50_ms": float(np.percentile(latencies, 50)) if len(latencies) else None,
+            "reply_p99_ms": float(np.percentile(latencies, 99)) if len(latencies) else None,
+            "reply_max_ms": float(latencies.max()) if len(latencies) else None,
+        },
     }  # fmt: skip
+
+
+def _missions_text(row: dict[str, Any]) -> str:
+    m = row["missions"]
+    if m is None:
+        return ""
+    return (
+        f"; missions {row['missions_per_s']:g}/s: {m['replies_per_s']:.1f} replies/s, "
+        f"reply p50 {m['reply_p50_ms']:.1f} ms p99 {m['reply_p99_ms']:.1f} ms max {m['reply_max_ms']:.1f} ms"
+    )
 
 
 def main() -> None:
@@ -246,6 +332,10 @@ def main() -> None:
     parser.add_argument("--client", help=argparse.SUPPRESS)
     parser.add_argument("--derived-rate", type=float, default=10.0)
     parser.add_argument(
+        "--missions", default="0",
+        help="gotos a second sent round the fleet, comma-separated rates to compare (0: none), e.g. 0,100",
+    )  # fmt: skip
+    parser.add_argument(
         "--floor-seconds", type=float, default=None, help="the echo floor's run (default: as long as the window)"
     )
     args = parser.parse_args()
@@ -257,9 +347,12 @@ def main() -> None:
           f"{100 * floor['missed_fraction']:.2f} % of periods (p50 {floor['p50_ms']:.2f} ms, "
           f"p99 {floor['p99_ms']:.2f} ms)", flush=True)  # fmt: skip
     rows = []
-    for wire, scheduling in [(w, s) for w in args.wires.split(",") for s in args.schedulings.split(",")]:
+    runs = [(w, s, float(m)) for w in args.wires.split(",") for s in args.schedulings.split(",")
+            for m in args.missions.split(",")]  # fmt: skip
+    for wire, scheduling, missions in runs:
         row = measure(args.robots, wire, seconds=args.seconds, warmup=args.warmup, record=not args.no_record,
-                      derived_rate=args.derived_rate, scheduling=scheduling, viewer=args.viewer)  # fmt: skip
+                      derived_rate=args.derived_rate, scheduling=scheduling, viewer=args.viewer,
+                      missions=missions)  # fmt: skip
         row["missed_over_floor"] = (
             row["missed_fraction"] / floor["missed_fraction"] if floor["missed_fraction"] else None
         )
@@ -271,8 +364,8 @@ def main() -> None:
               f"min {row['commands_per_robot_per_s']['min']:.2f} mean {row['commands_per_robot_per_s']['mean']:.2f}; "
               f"missed {100 * row['missed_fraction']:.3f} % ({row['missed_periods']}/{row['periods']}); "
               f"cores {row['cores_total']:.3f} ({cores})"
-              + ("" if kept is None else f"; recorded every odometry and command: {kept['every_message']}"),
-              flush=True)  # fmt: skip
+              + ("" if kept is None else f"; recorded every odometry and command: {kept['every_message']}")
+              + _missions_text(row), flush=True)  # fmt: skip
     machine = {"cpus": os.cpu_count(), "python": platform.python_version(), "machine": platform.machine()}
     print(json.dumps({"benchmark": "realtime", "machine": machine, "floor": floor, "rows": rows}))
 

@@ -34,6 +34,7 @@ never turns faster than ``TURN_RATE`` at cruise.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -135,8 +136,7 @@ def plan_mission(mission: Mission, start: State, t_start: float, params: Control
         goal = Pose(mission.x, mission.y, mission.theta)
         if start.at_rest and _at(start.pose, goal):
             return _finish(start, Arcs.of([]), t_start)
-        plans = [_aimed(start, params, speed / 2**h, [], goal) for h in range(SPEED_HALVINGS + 1)]
-        return _finish(start, min(plans, key=lambda arcs: arcs.duration), t_start)  # of equals, the fastest
+        return _finish(start, _fastest(start, params, speed, [], goal), t_start)
     if isinstance(mission, Waypoints):
         return _waypoints(mission.points, start, t_start, params, speed, mission.theta)
     assert isinstance(mission, Route)
@@ -189,8 +189,8 @@ def _steps(
 ) -> Arcs:
     """Straighten, speed ramp, a lead of W/2, ``geometry`` (its pieces from the pose where the lead ends), a
     lead of W/2 and the stop: the module's rule, as arcs."""
-    dt, a, b = params.dt, RAMP_FRACTION * params.a_max, RAMP_FRACTION * params.beta_max
-    head = join(Arcs.of(omega_ramp(start.omega, 0.0, start.v, dt=dt, beta=b)), speed_ramp(start.v, speed, dt=dt, a=a))
+    dt, a = params.dt, RAMP_FRACTION * params.a_max
+    head = _head(start, params, speed)
     lead = _ahead(_drive_steps(start.pose, head), window / 2)
     cruise = [(window / 2, 0.0), *geometry(lead), (window / 2, 0.0)]
     return join(head, _cruise_steps(cruise, speed, window, dt), Arcs.of(braking(speed, 0.0, dt=dt, a=a)))
@@ -220,8 +220,39 @@ def _waypoints(points: Sequence[tuple[float, float]], start: State, t_start: flo
         poses.append(Pose(line[i][0], line[i][1], direction))
     if theta is not None:
         poses[-1] = Pose(poses[-1].x, poses[-1].y, theta)
-    plans = [_aimed(start, params, speed / 2**h, poses[:-1], poses[-1]) for h in range(SPEED_HALVINGS + 1)]
-    return _finish(start, min(plans, key=lambda arcs: arcs.duration), t_start)
+    return _finish(start, _fastest(start, params, speed, poses[:-1], poses[-1]), t_start)
+
+
+def _fastest(start: State, params: ControllerParams, speed: float, through: Sequence[Pose], goal: Pose) -> Arcs:
+    """Of the plans at V, V/2, ... V/2^SPEED_HALVINGS, the one that arrives first (of equals, the fastest V).
+
+    A plan at V' is not made when it cannot arrive first. It begins with its head (straighten, then the
+    speed ramp to V': ``_head``, known exactly before any planning), and from where the head ends its path
+    is at least the straight line through its points, at V' or slower: it takes at least the head's time
+    plus that length over V'. The plans are made fastest V first, and once that bound reaches the best
+    plan's time the search ends (a slower V' only takes longer to cover the same line).
+    """
+    best: Arcs | None = None
+    for h in range(SPEED_HALVINGS + 1):
+        cruise = speed / 2**h
+        if best is not None:
+            head = _head(start, params, cruise)
+            x, y = _drive_steps(start.pose, head)[:2]
+            line = [(x, y), *((p.x, p.y) for p in through), (goal.x, goal.y)]
+            rest = sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(line))
+            if head.duration + rest / cruise >= best.duration:
+                break
+        plan = _aimed(start, params, cruise, through, goal)
+        if best is None or plan.duration < best.duration:
+            best = plan
+    assert best is not None
+    return best
+
+
+def _head(start: State, params: ControllerParams, speed: float) -> Arcs:
+    """The plan's start: ω ramps to 0 at v held, then v ramps to ``speed`` on a straight line."""
+    dt, a, b = params.dt, RAMP_FRACTION * params.a_max, RAMP_FRACTION * params.beta_max
+    return join(Arcs.of(omega_ramp(start.omega, 0.0, start.v, dt=dt, beta=b)), speed_ramp(start.v, speed, dt=dt, a=a))
 
 
 def _aimed(start: State, params: ControllerParams, speed: float, through: Sequence[Pose], goal: Pose) -> Arcs:

@@ -19,6 +19,7 @@ from ...schemas.trajectory import read_trajectory
 from .angles import FloatArray
 from .reference_path import ReferenceArrays, ReferencePaths, posture_at
 from .route import BOUNDARY_S, Segments, route_segments, trajectory_segments
+from .segment_table import SegmentTable
 
 
 def rest_segments(x: float, y: float, theta: float, t: float = 0.0) -> Segments:
@@ -42,6 +43,10 @@ def segments_of(spec: RobotSpec, params: ControllerParams) -> Segments | None:
     return None
 
 
+FEW_ROWS = 8
+"""A lookup of at most this many robots while the table is out of date goes robot by robot (``_overlaid``)."""
+
+
 class RobotPaths:
     """The reference paths of N robots. ``params`` (one for all, or one per robot) sets the ramps of routes
     (dt, β_max, a_max); the default is ``ControllerParams()``, which is enough for a posture at t = 0."""
@@ -60,6 +65,11 @@ class RobotPaths:
         self.is_arc[list(self.piecewise)] = False
         self.missions: dict[int, list[Segments]] = {}
         """Per robot, the missions' references in the order they took effect (each from its ``t0[0]``)."""
+        self.table = SegmentTable(len(specs))
+        """Every robot's segments, for the fleet-wide lookup (``at``)."""
+        for row, segments in self.piecewise.items():
+            self.table.set_row(row, segments, [])
+        self._changed: set[int] = set()  # robots whose missions changed since the table last heard
 
     def assign(self, row: int, segments: Segments) -> None:
         """Robot ``row`` follows ``segments`` from their first instant on; what it had planned from then on
@@ -68,6 +78,7 @@ class RobotPaths:
         kept = [own for own in self.missions.get(row, []) if float(own.t0[0]) < start - BOUNDARY_S]
         self.missions[row] = [*kept, segments]
         self.is_arc[row] = False
+        self._changed.add(row)
 
     def forget_before(self, t: float) -> None:
         """Drop the missions' references that no time from ``t`` on reaches (one later took effect by t):
@@ -76,6 +87,7 @@ class RobotPaths:
             current = [i for i, segments in enumerate(own) if float(segments.t0[0]) <= t + BOUNDARY_S]
             if len(current) > 1:
                 self.missions[row] = own[current[-1] :]
+                self._changed.add(row)
 
     def __len__(self) -> int:
         return len(self.is_arc)
@@ -87,6 +99,30 @@ class RobotPaths:
         reference = posture_at(ReferencePaths(*(column[rows] for column in self.arcs)), t)
         if not self.piecewise and not self.missions:
             return reference
+        if self._changed and len(rows) <= FEW_ROWS:
+            return self._overlaid(reference, t, rows)  # a mission's start state, between two changes
+        table = self._segment_table()
+        columns = np.flatnonzero(table.covers(rows))
+        if not len(columns):
+            return reference
+        times = np.broadcast_to(np.asarray(t, dtype=np.float64), reference.x.shape)[..., columns]
+        arc, since = table.arcs_at(np.broadcast_to(rows[columns], times.shape).ravel(), times.ravel())
+        found = arc >= 0
+        if not np.any(found):
+            return reference
+        j, flat = arc[found], table.columns
+        own = posture_at(ReferencePaths(flat["x0"][j], flat["y0"][j], flat["theta0"][j], flat["v"][j],
+                                        flat["omega"][j]), since[found])  # fmt: skip
+        for name in ReferenceArrays._fields:
+            target = getattr(reference, name)
+            block = target[..., columns].reshape(-1)
+            block[found] = getattr(own, name)
+            target[..., columns] = block.reshape(times.shape)
+        return reference
+
+    def _overlaid(self, reference: ReferenceArrays, t: FloatArray | float, rows: np.ndarray) -> ReferenceArrays:
+        """``at`` robot by robot, each layer's ``Segments.at`` in turn (what ``SegmentTable`` does for all at
+        once, with the same numbers): for a few robots, cheaper than making the table again."""
         times = np.broadcast_to(np.asarray(t, dtype=np.float64), reference.x.shape)
         for column, row in enumerate(rows.tolist()):
             segments = self.piecewise.get(row)
@@ -95,11 +131,15 @@ class RobotPaths:
             for own in self.missions.get(row, ()):
                 when = times[..., column]
                 taken = when >= float(own.t0[0]) - BOUNDARY_S  # the instant a mission takes effect is its own
-                if np.all(taken):
-                    _overlay(reference, column, own, when)
-                elif np.any(taken):
+                if np.any(taken):
                     _overlay(reference, column, own, when, taken)
         return reference
+
+    def _segment_table(self) -> SegmentTable:
+        for row in self._changed:
+            self.table.set_row(row, self.piecewise.get(row), self.missions.get(row, []))
+        self._changed.clear()
+        return self.table
 
     def state(self, row: int, t: float) -> tuple[float, float, float, float, float]:
         """Robot ``row``'s reference (x, y, θ, v, ω) at path time ``t``: where a new mission starts from."""
