@@ -5,6 +5,7 @@ A mission is JSON tagged by ``kind``::
     {"kind": "goto", "x": 5.0, "y": 2.0, "theta": 1.57}
     {"kind": "waypoints", "points": [[2.0, 0.0], [4.0, 2.0]], "speed": 0.5}
     {"kind": "route", "pieces": [{"line": 5.0}, {"arc": 90.0, "radius": 3.0}]}
+    {"kind": "trajectory", "samples": [[0.0, 0.0, 0.0, 0.0, 0.0, 0.0], [0.1, 0.0, 0.0, 0.0, 0.01, 0.0]]}
     {"kind": "stop"}
 
 Every kind takes ``speed`` (m/s, the cruise speed; default the robot's
@@ -28,9 +29,13 @@ from msgspec import Meta
 from .config import RouteSegment
 from .errors import ConfigError
 from .messages import MAX_ABS_ANGLE, MAX_ABS_POSITION_M, MAX_ABS_SPEED, RobotId, _Header
+from .trajectory import step_problem
 
 MAX_WAYPOINTS = 1_000
 MAX_ROUTE_PIECES = 1_000
+MAX_TRAJECTORY_SAMPLES = 10_000
+MAX_SAMPLE_TIME_S = 1.0e7
+"""s: the largest |t| of a trajectory mission's sample."""
 
 _Position = Annotated[float, Meta(ge=-MAX_ABS_POSITION_M, le=MAX_ABS_POSITION_M)]
 _Angle = Annotated[float, Meta(ge=-MAX_ABS_ANGLE, le=MAX_ABS_ANGLE)]
@@ -79,14 +84,42 @@ class Route(_Mission, frozen=True, forbid_unknown_fields=True, kw_only=True, tag
     pieces: Annotated[list[RouteSegment], Meta(min_length=1, max_length=MAX_ROUTE_PIECES)]
 
 
+_Time = Annotated[float, Meta(ge=-MAX_SAMPLE_TIME_S, le=MAX_SAMPLE_TIME_S)]
+_Rate = Annotated[float, Meta(ge=-MAX_ABS_SPEED, le=MAX_ABS_SPEED)]
+TrajectorySample = tuple[_Time, _Position, _Position, _Angle, _Rate, _Rate]
+"""(t s, x m, y m, θ rad, v m/s, ω rad/s): one row of the fleet file's trajectory CSV."""
+
+
+class Trajectory(_Mission, frozen=True, forbid_unknown_fields=True, kw_only=True, tag="trajectory"):
+    """Time-stamped samples (t, x, y, θ, v, ω), the rows of the fleet file's trajectory CSV
+    (``schemas.trajectory``): t strictly increasing (relative: the first sample's t is where the trajectory
+    starts), each row reached by the arc of the row before, and the first at rest (v = ω = 0). The
+    reference drives to the first sample as a ``goto`` (at ``speed``), follows the samples in time, and
+    after the last brakes to rest (docs/controller.md, *Missions*)."""
+
+    samples: Annotated[list[TrajectorySample], Meta(min_length=2, max_length=MAX_TRAJECTORY_SAMPLES)]
+
+    def __post_init__(self) -> None:
+        first = self.samples[0]
+        if first[4] != 0.0 or first[5] != 0.0:
+            raise ValueError(
+                f"samples[0]: a trajectory mission starts at rest (v = omega = 0 at its first sample), "
+                f"got v = {first[4]:g}, omega = {first[5]:g}"
+            )
+        for i in range(1, len(self.samples)):
+            problem = step_problem(self.samples[i - 1], self.samples[i])
+            if problem is not None:
+                raise ValueError(f"samples[{i}] (t = {self.samples[i][0]:g}): {problem}")
+
+
 class Stop(_Mission, frozen=True, forbid_unknown_fields=True, kw_only=True, tag="stop"):
     """Brake to rest on the current path (at half a_max, its curvature kept) and hold there."""
 
 
-Mission = Goto | Waypoints | Route | Stop
+Mission = Goto | Waypoints | Route | Trajectory | Stop
 """Any mission, told apart by its ``kind``."""
 
-MISSION_KINDS = ("goto", "waypoints", "route", "stop")
+MISSION_KINDS = ("goto", "waypoints", "route", "trajectory", "stop")
 
 _decoder = msgspec.json.Decoder(Mission)
 
@@ -122,6 +155,7 @@ class ScriptedMission(msgspec.Struct, frozen=True, forbid_unknown_fields=True, k
     goto: Goto | None = None
     waypoints: Waypoints | None = None
     route: Route | None = None
+    trajectory: Trajectory | None = None
     stop: Stop | None = None
 
     def __post_init__(self) -> None:
@@ -136,7 +170,7 @@ class ScriptedMission(msgspec.Struct, frozen=True, forbid_unknown_fields=True, k
     @property
     def mission(self) -> Mission:
         """The mission this table gives."""
-        found = self.goto or self.waypoints or self.route or self.stop
+        found = self.goto or self.waypoints or self.route or self.trajectory or self.stop
         assert found is not None  # __post_init__'s check
         return found
 
@@ -156,7 +190,9 @@ class MissionReply(msgspec.Struct, frozen=True, kw_only=True):
     robot: Annotated[RobotId, Meta(description="the robot the mission was for")]
     accepted: Annotated[bool, Meta(description="true: it takes effect at `step`; false: `reason` says why not")]
     mission: Annotated[str, Meta(max_length=64, description="the mission's id (m1, m2, ...); empty when refused")] = ""
-    kind: Annotated[str, Meta(max_length=32, description="goto, waypoints, route or stop; empty when unknown")] = ""
+    kind: Annotated[
+        str, Meta(max_length=32, description="goto, waypoints, route, trajectory or stop; empty when unknown")
+    ] = ""
     step: Annotated[int, Meta(ge=-1, description="the control step it takes effect at; -1 when refused")] = -1
     reason: Annotated[str, Meta(max_length=MAX_REASON, description="why it was refused, for people")] = ""
 

@@ -10,7 +10,8 @@ one's (v, ω) (``core.route``), so the rows must agree with that: the arc from
 row i over its time step must land on row i + 1 to within ``POSITION_TOLERANCE_M``
 plus ``RELATIVE_TOLERANCE`` of the step's length, and turn to its heading to
 within ``HEADING_TOLERANCE_RAD``; otherwise the row is refused as
-kinematically inconsistent. Every error names the file and the line.
+kinematically inconsistent. Every error names the file and the line. A ``trajectory``
+mission (``schemas.missions``) carries the same rows and is checked the same way.
 """
 
 from __future__ import annotations
@@ -73,17 +74,26 @@ def read_trajectory(path: Path) -> list[Sample]:
 
 
 def _check_step(path: Path, line: int, previous: Sample, sample: Sample) -> None:
+    problem = step_problem(previous, sample)
+    if problem is not None:
+        raise ConfigError(f"{path}:{line}: {problem}")
+
+
+def step_problem(previous: Sample, sample: Sample) -> str | None:
+    """What is wrong with ``sample`` after ``previous`` (t not increasing, or a posture the previous row's
+    arc does not reach, see the module); None if nothing. Shared by the file and the trajectory mission."""
     t0, x0, y0, theta0, v0, omega0 = previous
     t, x, y, theta = sample[:4]
     if not t > t0:
-        raise ConfigError(f"{path}:{line}: t = {t:g} is not after the previous row's {t0:g} (t must increase)")
+        return f"t = {t:g} is not after the previous row's {t0:g} (t must increase)"
     ax, ay, atheta = _arc(x0, y0, theta0, v0, omega0, t - t0)
     miss = math.hypot(x - ax, y - ay)
     allowed = POSITION_TOLERANCE_M + RELATIVE_TOLERANCE * abs(v0) * (t - t0)
     turn = math.remainder(theta - atheta, math.tau)
     if miss > allowed or abs(turn) > HEADING_TOLERANCE_RAD:
-        raise ConfigError(
-            f"{path}:{line}: kinematically inconsistent with the row before: its (v, omega) = ({v0:g}, {omega0:g}) "
+        return (
+            f"kinematically inconsistent with the row before: its (v, omega) = ({v0:g}, {omega0:g}) "
             f"for {t - t0:g} s reaches ({ax:.4f}, {ay:.4f}, {atheta:.4f}), {miss:.4f} m and {abs(turn):.4f} rad "
             f"from this row (allowed {allowed:.4f} m, {HEADING_TOLERANCE_RAD} rad)"
         )
+    return None

@@ -28,6 +28,14 @@ keep their few millimetres. A goal closer than the speed ramps and the turns
 allow at V would be reached by a detour, so every goto and waypoints mission
 is planned at V, V/2, ... V/32 too, and the one that arrives first is kept.
 
+A ``trajectory`` is a goto to its first sample's pose (its first sample is at
+rest, so the goto's stop meets it), then the samples in time, each sample's
+arc from its own posture as the fleet file's trajectory path runs them
+(``route.trajectory_segments``), then a stop on the last one's curvature. Its
+own velocity steps are the samples': a trajectory whose (v, ω) change faster
+than RAMP_FRACTION a_max and RAMP_FRACTION β_max, or by more than those times
+dt from one control period to the next, is refused (``ValueError``).
+
 The turning radius is R = max(V / TURN_RATE, MIN_RADIUS): the reference
 never turns faster than ``TURN_RATE`` at cruise.
 """
@@ -42,7 +50,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ...schemas.config import ControllerParams, RouteSegment
-from ...schemas.missions import Goto, Mission, Route, Stop, Waypoints
+from ...schemas.missions import Goto, Mission, Route, Stop, Trajectory, Waypoints
 from .dubins import Piece, Pose, shortest_path
 from .route import RAMP_FRACTION, Segments, Step, braking, omega_ramp
 
@@ -57,6 +65,8 @@ SPEED_HALVINGS = 5
 """A plan is tried at V, V/2, ... V/2⁵; the one that arrives first is kept."""
 AT_REST = 1e-9
 """m/s, rad/s: a reference this slow is at rest (a goal it is at needs no motion)."""
+RATE_TOLERANCE = 1e-6
+"""A trajectory's velocity steps may exceed half the box by this share (rounding)."""
 AT_GOAL_M, AT_GOAL_RAD = 1e-3, 1e-3
 """A robot at rest this close to a goto's goal pose stays where it is."""
 
@@ -139,11 +149,80 @@ def plan_mission(mission: Mission, start: State, t_start: float, params: Control
         return _finish(start, min(plans, key=lambda arcs: arcs.duration), t_start)  # of equals, the fastest
     if isinstance(mission, Waypoints):
         return _waypoints(mission.points, start, t_start, params, speed, mission.theta)
+    if isinstance(mission, Trajectory):
+        return _trajectory(mission, start, t_start, params, speed)
     assert isinstance(mission, Route)
     pieces = [_route_piece(piece) for piece in mission.pieces]
     curvatures = [0.0, *(k for _, k in pieces)]
     window = _window(speed, max(curvatures) - min(curvatures), params)
     return _finish(start, _steps(start, params, speed, lambda _pose: pieces, window), t_start)
+
+
+def _trajectory(mission: Trajectory, start: State, t_start: float, params: ControllerParams,
+                speed: float) -> MissionPlan:  # fmt: skip
+    """The join (a goto to the first sample, at ``speed``), the samples from when it ends, the stop."""
+    samples = mission.samples
+    _check_rates(samples, params)
+    first, last = samples[0], samples[-1]
+    approach = plan_mission(Goto(x=first[1], y=first[2], theta=first[3]), start, t_start, params, speed).segments
+    shift = float(approach.t0[-1]) - first[0]
+    rows = np.array(samples, dtype=np.float64)
+    # The last sample's own arc for a period, then the stop from it: its (v, ω) is met, not stepped over.
+    held = Arcs(np.array([params.dt]), np.array([last[4]]), np.array([last[5]]))
+    resting = State(*last[1:])
+    tail = _stop_steps(resting, params) if resting.at_rest else join(held, _stop_steps(resting, params))
+    x, y, theta = _arcs(Pose(*last[1:4]), tail)
+    columns = (
+        np.concatenate(
+            [approach.t0[:-1], rows[:-1, 0] + shift, last[0] + shift + np.concatenate([[0.0], np.cumsum(tail.d)])]
+        ),
+        np.concatenate([approach.x0[:-1], rows[:-1, 1], x]),
+        np.concatenate([approach.y0[:-1], rows[:-1, 2], y]),
+        np.concatenate([approach.theta0[:-1], rows[:-1, 3], np.remainder(theta + np.pi, 2 * np.pi) - np.pi]),
+        np.concatenate([approach.v[:-1], rows[:-1, 4], tail.v, [0.0]]),
+        np.concatenate([approach.omega[:-1], rows[:-1, 5], tail.omega, [0.0]]),
+    )
+    segments = Segments(*columns, period=math.inf)
+    _check_steps(segments, float(approach.t0[-1]), t_start, params, samples)
+    length = float(np.sum(np.abs(segments.v[:-1]) * np.diff(segments.t0)))
+    end = Pose(float(x[-1]), float(y[-1]), float(segments.theta0[-1]))
+    return MissionPlan(segments, float(segments.t0[-1]), end, length)
+
+
+def _check_rates(samples: Sequence[Sequence[float]], params: ControllerParams) -> None:
+    """Refuse samples whose own accelerations Δv/Δt, Δω/Δt exceed RAMP_FRACTION a_max, RAMP_FRACTION β_max."""
+    rows = np.array(samples, dtype=np.float64)
+    dt = np.diff(rows[:, 0])
+    for column, name, bound, unit in ((4, "v", params.a_max, "m/s²"), (5, "omega", params.beta_max, "rad/s²")):
+        rate = np.abs(np.diff(rows[:, column])) / dt
+        worst = int(np.argmax(rate))
+        if rate[worst] > RAMP_FRACTION * bound * (1.0 + RATE_TOLERANCE):
+            raise ValueError(
+                f"trajectory samples[{worst + 1}] (t = {rows[worst + 1, 0]:g}): {name} changes at "
+                f"{rate[worst]:.4g} {unit}, above half the box ({RAMP_FRACTION * bound:g} {unit})"
+            )
+
+
+def _check_steps(segments: Segments, t_from: float, t_start: float, params: ControllerParams,
+                 samples: Sequence[Sequence[float]]) -> None:  # fmt: skip
+    """Refuse a plan whose (v, ω) step by more than RAMP_FRACTION a_max dt, RAMP_FRACTION β_max dt between
+    two control instants t_start + k dt from the one before ``t_from`` (the samples' start) on: samples
+    further apart than dt step at one instant by all they change."""
+    dt = params.dt
+    k0 = max(0, math.floor((t_from - t_start) / dt) - 1)
+    k1 = math.ceil((float(segments.t0[-1]) - t_start) / dt) + 1
+    at = segments.at(t_start + np.arange(k0, k1 + 1) * dt)
+    for values, name, bound, unit in ((at.v, "v", params.a_max, "m/s"), (at.omega, "omega", params.beta_max, "rad/s")):
+        step = np.abs(np.diff(values))
+        worst = int(np.argmax(step))
+        if step[worst] > RAMP_FRACTION * bound * dt * (1.0 + RATE_TOLERANCE):
+            t = t_start + (k0 + worst + 1) * dt
+            index = int(np.searchsorted([s[0] for s in samples], t - t_from + samples[0][0], side="right")) - 1
+            raise ValueError(
+                f"trajectory samples[{max(index, 0)}] (t = {samples[max(index, 0)][0]:g}): {name} steps by "
+                f"{step[worst]:.4g} {unit} in one control period, above half the box times dt "
+                f"({RAMP_FRACTION * bound * dt:g} {unit}): sample the trajectory every dt = {dt:g} s or finer"
+            )
 
 
 def _at(pose: Pose, goal: Pose) -> bool:
