@@ -21,7 +21,18 @@ from rich.table import Table
 
 from ..schemas.config import RouteSegment
 from ..schemas.errors import ConfigError
-from ..schemas.missions import Goto, Mission, MissionReply, MissionStatus, Route, Stop, Waypoints
+from ..schemas.missions import (
+    MAX_TRAJECTORY_SAMPLES,
+    Goto,
+    Mission,
+    MissionReply,
+    MissionStatus,
+    Route,
+    Stop,
+    Trajectory,
+    Waypoints,
+)
+from ..schemas.trajectory import read_trajectory
 from ..services.runtime.mission_client import ask_mission, mission_states
 from ..services.runtime.service import settle_services
 from ..services.runtime.transport import ZenohOptions, open_session
@@ -29,7 +40,7 @@ from .errors import clear_errors, fail
 from .zenoh_options import zenoh_connection
 
 app = typer.Typer(
-    help="Give a running fleet's robots missions (goals, waypoints, routes, stops) and follow them.",
+    help="Give a running fleet's robots missions (goals, waypoints, routes, trajectories, stops) and follow them.",
     no_args_is_help=True,
 )
 
@@ -90,6 +101,20 @@ def read_route(path: Path) -> list[RouteSegment]:
         raise ConfigError(f"--route {path}: {exc}") from None
 
 
+def read_trajectory_mission(path: Path, speed: float | None, append: bool) -> Trajectory:
+    """A trajectory CSV (``t,x,y,theta,v,omega``, the fleet file's trajectory) as a mission: its rows
+    checked as the fleet file's are (errors name ``file:line``), then as a mission's (first at rest)."""
+    samples = read_trajectory(path)  # ConfigError with path:line
+    if len(samples) > MAX_TRAJECTORY_SAMPLES:
+        raise ConfigError(
+            f"--trajectory {path}: {len(samples)} samples, a mission takes at most {MAX_TRAJECTORY_SAMPLES}"
+        )
+    try:
+        return Trajectory(samples=samples, speed=speed, append=append)
+    except ValueError as exc:
+        raise ConfigError(f"--trajectory {path}: {exc}") from None
+
+
 def _ask(
     connection: ZenohOptions, fleet_name: str, robot: str, mission: Mission, timeout: float
 ) -> MissionReply | None:
@@ -129,9 +154,21 @@ def send(
         Path | None,
         typer.Option(metavar="FILE", help="Drive this route (TOML: route = [ { line = 5.0 }, ... ]) from here."),
     ] = None,
+    trajectory: Annotated[
+        Path | None,
+        typer.Option(
+            metavar="FILE.csv",
+            help="Follow these time-stamped samples (CSV t,x,y,theta,v,omega; the first at rest), "
+            "after driving to the first.",
+        ),
+    ] = None,
     stop: Annotated[bool, typer.Option("--stop", help="Brake to rest on the current path and hold.")] = False,
     speed: Annotated[
-        float | None, typer.Option(metavar="M/S", help="Cruise speed (default: the robot's v_ref).")
+        float | None,
+        typer.Option(
+            metavar="M/S",
+            help="Cruise speed (default: the robot's v_ref; for --trajectory, of the drive to its first sample).",
+        ),
     ] = None,
     append: Annotated[
         bool, typer.Option("--append", help="Queue it after the robot's current mission instead of replacing it.")
@@ -144,7 +181,7 @@ def send(
     *,
     connection: ZenohOptions,
 ) -> None:
-    """Send a robot one mission: --goto, --waypoints, --route or --stop.
+    """Send a robot one mission: --goto, --waypoints, --route, --trajectory or --stop.
 
     The planner that serves the robot plans it from where the robot's
     reference is, within half the acceleration box, and says at which step it
@@ -152,10 +189,13 @@ def send(
     planner answered.
     """
     with clear_errors():
-        given = [name for name, value in (("--goto", goto), ("--waypoints", waypoints), ("--route", route)) if value]
+        options = (("--goto", goto), ("--waypoints", waypoints), ("--route", route), ("--trajectory", trajectory))
+        given = [name for name, value in options if value]
         given += ["--stop"] if stop else []
         if len(given) != 1:
-            raise fail(f"give one of --goto, --waypoints, --route, --stop (got {', '.join(given) or 'none'})")
+            raise fail(
+                f"give one of --goto, --waypoints, --route, --trajectory, --stop (got {', '.join(given) or 'none'})"
+            )
         mission: Mission
         if goto is not None:
             target = parse_goto(goto)
@@ -164,6 +204,8 @@ def send(
             mission = Waypoints(points=parse_waypoints(waypoints), speed=speed, append=append)
         elif route is not None:
             mission = Route(pieces=read_route(route), speed=speed, append=append)
+        elif trajectory is not None:
+            mission = read_trajectory_mission(trajectory, speed, append)
         else:
             mission = Stop(speed=speed, append=append)
         # Checked as the planner will: a mission that cannot decode there is refused here, with its field.

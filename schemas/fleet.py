@@ -35,7 +35,7 @@ from .choices import with_choices
 from .config import ControllerOverrides, ControllerParams, RobotLimits, RobotSpec
 from .errors import ConfigError
 from .messages import is_valid_name
-from .missions import ScriptedMission
+from .missions import ScriptedMission, speed_problem
 from .ros2 import Ros2Network
 from .settings import ServiceSettings
 from .trajectory import read_trajectory
@@ -71,12 +71,9 @@ class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_on
         for scripted in self.missions:
             if scripted.robot not in seen:
                 raise ConfigError(f"missions: robot {scripted.robot!r} (at {scripted.at:g} s) is not in [[robots]]")
-            speed = scripted.mission.speed
-            if speed is not None and speed > speeds[scripted.robot]:
-                raise ConfigError(
-                    f"missions (robot {scripted.robot!r}, at {scripted.at:g} s): speed {speed:g} m/s is above "
-                    f"the robot's max_speed {speeds[scripted.robot]:g} m/s"
-                )
+            too_fast = speed_problem(scripted.mission, speeds[scripted.robot])
+            if too_fast is not None:
+                raise ConfigError(f"missions (robot {scripted.robot!r}, at {scripted.at:g} s): {too_fast} m/s")
 
     @property
     def robot_limits(self) -> RobotLimits:

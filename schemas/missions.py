@@ -134,6 +134,21 @@ def mission_kind(mission: Mission) -> str:
     return str(mission.__struct_config__.tag)
 
 
+def speed_problem(mission: Mission, max_speed: float) -> str | None:
+    """Why ``mission`` is too fast for a robot of ``max_speed`` (its speed, or a trajectory sample's |v|,
+    above it); None if it is not."""
+    if mission.speed is not None and mission.speed > max_speed:
+        return f"speed {mission.speed:g} m/s is above the robot's max_speed {max_speed:g}"
+    if isinstance(mission, Trajectory):
+        for i, sample in enumerate(mission.samples):
+            if abs(sample[4]) > max_speed:
+                return (
+                    f"samples[{i}] (t = {sample[0]:g}): |v| = {abs(sample[4]):g} m/s is above the robot's "
+                    f"max_speed {max_speed:g}"
+                )
+    return None
+
+
 MAX_SCRIPT_AT_S = 1.0e7
 """s: the latest a ``[[missions]]`` table may give its mission (about 116 days)."""
 

@@ -19,14 +19,22 @@ import msgspec
 
 from ...schemas.fleet import FleetConfig
 from ...schemas.health import PlannerMissionCounts
-from ...schemas.missions import JournalEntry, Mission, MissionReply, MissionStatus, decode_mission, mission_kind
+from ...schemas.missions import (
+    JournalEntry,
+    Mission,
+    MissionReply,
+    MissionStatus,
+    decode_mission,
+    mission_kind,
+    speed_problem,
+)
 from ..core.mission_plan import State
 from ..core.missions import MissionBook, MissionRecord
 
 REFUSALS = ("unknown_robot", "malformed", "too_fast", "unplannable")
 """Why a mission is refused: a robot not in the fleet; a payload that is no mission (bad JSON, a field
-missing or out of range, an empty or over-long list); a speed above the robot's max_speed; a mission no
-reference can carry out (the planner's own check)."""
+missing or out of range, an empty or over-long list); a speed (or a trajectory sample's |v|) above the
+robot's max_speed; a mission no reference can carry out (the planner's own check)."""
 
 
 @dataclass
@@ -78,12 +86,9 @@ class PlannerMissions:
             mission = decode_mission(payload)
         except (msgspec.ValidationError, msgspec.DecodeError) as exc:
             return None, self.refuse(robot_id, "malformed", f"not a mission: {exc}")
-        if mission.speed is not None and mission.speed > self.max_speed[row]:
-            return None, self.refuse(
-                robot_id,
-                "too_fast",
-                f"speed {mission.speed:g} m/s is above the robot's max_speed {self.max_speed[row]:g}",
-            )
+        too_fast = speed_problem(mission, self.max_speed[row])
+        if too_fast is not None:
+            return None, self.refuse(robot_id, "too_fast", too_fast)
         return Pending(row, mission), None
 
     def refuse(self, robot_id: str, reason: str, detail: str, kind: str = "") -> MissionReply:
