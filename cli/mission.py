@@ -157,7 +157,7 @@ def send(
     trajectory: Annotated[
         Path | None,
         typer.Option(
-            metavar="FILE.csv",
+            metavar="FILE",
             help="Follow these time-stamped samples (CSV t,x,y,theta,v,omega; the first at rest), "
             "after driving to the first.",
         ),

@@ -422,7 +422,8 @@ def test_the_mission_examples_of_the_protocol_doc_validate_and_decode() -> None:
     documents = [json.loads(block) for block in re.findall(r"```json\n(.*?)```", section, flags=re.DOTALL)]
     missions = [d for d in documents if "kind" in d and "accepted" not in d]
     replies = [d for d in documents if "accepted" in d]
-    assert {d["kind"] for d in missions} == {"goto", "waypoints", "route", "stop"} and len(replies) == 1
+    assert {d["kind"] for d in missions} == {"goto", "waypoints", "route", "trajectory", "stop"}
+    assert len(replies) == 1
     check_mission = jsonschema.Draft202012Validator(json.loads((SCHEMA_DIR / MISSION_FILE).read_text()))
     check_reply = jsonschema.Draft202012Validator(json.loads((SCHEMA_DIR / MISSION_REPLY_FILE).read_text()))
     for document in missions:
@@ -432,7 +433,8 @@ def test_the_mission_examples_of_the_protocol_doc_validate_and_decode() -> None:
         check_reply.validate(document)
         msgspec.json.decode(json.dumps(document).encode(), type=MissionReply)
     for bad in ({"kind": "goto", "x": 1.0, "y": 2.0}, {"kind": "waypoints", "points": []}, {"kind": "fly"},
-                {"kind": "stop", "speed": -1.0}):  # fmt: skip
+                {"kind": "stop", "speed": -1.0}, {"kind": "trajectory", "samples": [[0, 0, 0, 0, 0, 0]]},
+                {"kind": "trajectory", "samples": [[0, 0, 0, 0, 0, 0], [1, 0, 0, 0]]}):  # fmt: skip
         assert not check_mission.is_valid(bad), bad
         with pytest.raises(msgspec.ValidationError):
             decode_mission(json.dumps(bad).encode())
