@@ -170,3 +170,46 @@ def test_the_fleet_file_gives_a_trajectory_mission_with_the_line_of_a_mistake(tm
     fleet.write_text(head + "trajectory = { samples = [[0, 0, 0, 0, 0, 0], [1, 0, 0, 0, 5, 0], [2, 5, 0, 0, 5, 0]] }\n")
     with pytest.raises(ConfigError, match=r"samples\[1\] .*max_speed 2"):
         load_fleet(fleet)
+
+
+@pytest.mark.system
+@pytest.mark.timeout(120)
+def test_a_trajectory_sent_from_the_cli_drives_a_real_time_fleet_robot_to_its_end(tmp_path: Path) -> None:
+    """``zentrack mission send ROBOT --trajectory FILE.csv`` to a running real-time fleet: accepted, done,
+    and the robot rests within 5 cm of the last sample, inside the box."""
+    import json
+
+    from fleet_helpers import fleet_session, free_port, robot_table, run_cli, start_cli, wait_for_alive, write_fleet
+    from support import wait_for
+    from test_fleet_lockstep import read_csv
+
+    rows = sampled((0.5, 0.2, 0.2), 300, cruise=0.4, accel=0.14)
+    csv = tmp_path / "t.csv"
+    csv.write_text("t,x,y,theta,v,omega\n" + "".join(",".join(repr(c) for c in r) + "\n" for r in rows))
+    fleet_file = write_fleet(tmp_path / "fleet.toml", "live-trajectory", [robot_table("r", path="idle")])
+    port = free_port()
+    connect = ("--connect", f"tcp/127.0.0.1:{port}")
+    launcher = start_cli(
+        "fleet", "launch", str(fleet_file), "--duration", "30", "--listen", f"tcp/127.0.0.1:{port}",
+        "--trace-dir", str(tmp_path / "traces"), "--log-dir", str(tmp_path / "logs"), out_dir=tmp_path,
+        name="launcher",
+    )  # fmt: skip
+    try:
+        with fleet_session(launcher, port, "live-trajectory") as session:
+            wait_for_alive(session, "live-trajectory", "planner", timeout=30, process=launcher)
+        sent = run_cli("mission", "send", "r", "--trajectory", str(csv), "--json", *connect, timeout=30)
+        assert sent.returncode == 0, sent.stderr
+        assert json.loads(sent.stdout)["kind"] == "trajectory"
+
+        def done() -> bool:
+            status = run_cli("mission", "status", "r", "--json", *connect, timeout=30)
+            assert status.returncode == 0, status.stderr
+            return bool(json.loads(status.stdout)[0]["state"] == "done")
+
+        wait_for(done, timeout=40, what="the trajectory to be done", interval=1.0)
+        assert launcher.wait(timeout=60) == 0, launcher.report()
+    finally:
+        launcher.stop()
+    trace = read_csv(tmp_path / "traces" / "r.csv")
+    assert np.hypot(trace["x"][-1] - rows[-1][1], trace["y"][-1] - rows[-1][2]) < 0.05
+    assert np.abs(trace["a"]).max() <= 0.3 + 1e-9 and np.abs(trace["beta"]).max() <= 1.2 + 1e-9
