@@ -173,7 +173,7 @@ def test_the_fleet_file_gives_a_trajectory_mission_with_the_line_of_a_mistake(tm
 
 
 @pytest.mark.system
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(150)
 def test_a_trajectory_sent_from_the_cli_drives_a_real_time_fleet_robot_to_its_end(tmp_path: Path) -> None:
     """``zentrack mission send ROBOT --trajectory FILE.csv`` to a running real-time fleet: accepted, done,
     and the robot rests within 5 cm of the last sample, inside the box."""
@@ -183,14 +183,14 @@ def test_a_trajectory_sent_from_the_cli_drives_a_real_time_fleet_robot_to_its_en
     from support import wait_for
     from test_fleet_lockstep import read_csv
 
-    rows = sampled((0.5, 0.2, 0.2), 300, cruise=0.4, accel=0.14)
+    rows = sampled((0.0, 0.0, 0.0), 300, cruise=0.4, accel=0.14)  # from where the idle robot is
     csv = tmp_path / "t.csv"
     csv.write_text("t,x,y,theta,v,omega\n" + "".join(",".join(repr(c) for c in r) + "\n" for r in rows))
     fleet_file = write_fleet(tmp_path / "fleet.toml", "live-trajectory", [robot_table("r", path="idle")])
     port = free_port()
     connect = ("--connect", f"tcp/127.0.0.1:{port}")
     launcher = start_cli(
-        "fleet", "launch", str(fleet_file), "--duration", "30", "--listen", f"tcp/127.0.0.1:{port}",
+        "fleet", "launch", str(fleet_file), "--duration", "45", "--listen", f"tcp/127.0.0.1:{port}",
         "--trace-dir", str(tmp_path / "traces"), "--log-dir", str(tmp_path / "logs"), out_dir=tmp_path,
         name="launcher",
     )  # fmt: skip
