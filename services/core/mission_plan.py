@@ -264,15 +264,23 @@ def _window(speed: float, curvature_range: float, params: ControllerParams) -> f
 
 
 def _steps(
-    start: State, params: ControllerParams, speed: float, geometry: Callable[[Pose], list[Piece]], window: float
-) -> Arcs:
+    start: State, params: ControllerParams, speed: float, geometry: Callable[[Pose], list[Piece]], window: float,
+    ends: tuple[Arcs, Pose, Arcs] | None = None,
+) -> Arcs:  # fmt: skip
     """Straighten, speed ramp, a lead of W/2, ``geometry`` (its pieces from the pose where the lead ends), a
-    lead of W/2 and the stop: the module's rule, as arcs."""
-    dt, a = params.dt, RAMP_FRACTION * params.a_max
+    lead of W/2 and the stop: the module's rule, as arcs. ``ends``: the head, the pose where its lead ends
+    and the stop, when already known (``_ends``: the same for every aim of one speed)."""
+    head, lead, stop = ends if ends is not None else _ends(start, params, speed, window)
+    cruise = [(window / 2, 0.0), *geometry(lead), (window / 2, 0.0)]
+    return join(head, _cruise_steps(cruise, speed, window, params.dt), stop)
+
+
+def _ends(start: State, params: ControllerParams, speed: float, window: float) -> tuple[Arcs, Pose, Arcs]:
+    """What a plan at ``speed`` begins and ends with whatever its geometry: its head, the pose its lead of
+    W/2 ends at, its stop."""
     head = _head(start, params, speed)
     lead = _ahead(_drive_steps(start.pose, head), window / 2)
-    cruise = [(window / 2, 0.0), *geometry(lead), (window / 2, 0.0)]
-    return join(head, _cruise_steps(cruise, speed, window, dt), Arcs.of(braking(speed, 0.0, dt=dt, a=a)))
+    return head, lead, Arcs.of(braking(speed, 0.0, dt=params.dt, a=RAMP_FRACTION * params.a_max))
 
 
 def _waypoints(points: Sequence[tuple[float, float]], start: State, t_start: float, params: ControllerParams,
@@ -345,6 +353,7 @@ def _aimed(start: State, params: ControllerParams, speed: float, through: Sequen
     aim = goal
     steps = Arcs.of([])
     words: list[str | None] = [None] * (len(through) + 1)  # each leg's word, kept from the first plan
+    ends = _ends(start, params, speed, window)
     for _ in range(AIM_ITERATIONS):
         short = Pose(aim.x - short_by * math.cos(goal.theta), aim.y - short_by * math.sin(goal.theta), goal.theta)
 
@@ -356,7 +365,7 @@ def _aimed(start: State, params: ControllerParams, speed: float, through: Sequen
                 here = pose
             return pieces
 
-        steps = _steps(start, params, speed, geometry, window)
+        steps = _steps(start, params, speed, geometry, window, ends)
         end = _drive_steps(start.pose, steps)
         miss = (goal.x - end.x, goal.y - end.y)
         if math.hypot(*miss) <= ARRIVAL_M:

@@ -39,69 +39,73 @@ class SegmentTable:
         self.size = 0
         self._layers: list[tuple[Segments, int, int]] = []  # (segments, first arc, end arc)
         self._layer_of: dict[int, int] = {}  # id(segments) -> its layer
-        self.layer_t = np.zeros(0)
-        self.layer_period = np.zeros(0)
-        self.layer_start = np.zeros(0, dtype=np.intp)
-        self.layer_end = np.zeros(0, dtype=np.intp)
+        self.layer_t = np.zeros(64)  # per layer: its start, period, first arc and end arc
+        self.layer_period = np.zeros(64)
+        self.layer_start = np.zeros(64, dtype=np.intp)
+        self.layer_end = np.zeros(64, dtype=np.intp)
         self.rows: list[list[int]] = [[] for _ in range(robots)]
+        self._live = np.zeros(robots, dtype=np.int64)  # arcs of each robot's layers
         self.has_base = np.zeros(robots, dtype=bool)
         self.count = np.zeros(robots, dtype=np.intp)
         self.matrix = np.zeros((robots, 1), dtype=np.intp)  # row -> its layers, in order
-        self._stale = True  # the layer arrays and the matrix are behind ``rows``
+        self._changed: set[int] = set()  # rows whose layers the matrix does not show yet
 
     def set_row(self, row: int, base: Segments | None, missions: Sequence[Segments]) -> None:
         """Robot ``row``'s layers are now ``base`` (None: its plain arc) and then ``missions``."""
         own = [base] if base is not None else []
         self.rows[row] = [self._layer(segments) for segments in [*own, *missions]]
+        self._live[row] = sum(self._layers[k][2] - self._layers[k][1] for k in self.rows[row])
         self.has_base[row] = base is not None
-        self._stale = True
+        self._changed.add(row)
+        if self.size - int(self._live.sum()) >= max(COMPACT_AT, int(self._live.sum())):
+            self._compact()
 
     def _layer(self, segments: Segments) -> int:
         known = self._layer_of.get(id(segments))
         if known is not None and self._layers[known][0] is segments:
             return known
-        n = len(segments.t0)
+        n, k = len(segments.t0), len(self._layers)
         if self.size + n > len(self.columns["t0"]):
             capacity = max(2 * len(self.columns["t0"]), self.size + n)
-            for name in FIELDS:
-                grown = np.zeros(capacity)
-                grown[: self.size] = self.columns[name][: self.size]
-                self.columns[name] = grown
+            self.columns = {name: _grown(column, capacity) for name, column in self.columns.items()}
         for name in FIELDS:
             self.columns[name][self.size : self.size + n] = getattr(segments, name)
+        if k >= len(self.layer_t):
+            capacity = 2 * len(self.layer_t)
+            self.layer_t, self.layer_period = _grown(self.layer_t, capacity), _grown(self.layer_period, capacity)
+            self.layer_start, self.layer_end = _grown(self.layer_start, capacity), _grown(self.layer_end, capacity)
+        self.layer_t[k], self.layer_period[k] = float(segments.t0[0]), segments.period
+        self.layer_start[k], self.layer_end[k] = self.size, self.size + n
         self._layers.append((segments, self.size, self.size + n))
-        self._layer_of[id(segments)] = len(self._layers) - 1
+        self._layer_of[id(segments)] = k
         self.size += n
-        return len(self._layers) - 1
+        return k
 
     def _refresh(self) -> None:
-        """The arrays of the layers and of each robot's layers, from ``rows`` (dropping unused arcs first)."""
-        used = {layer for own in self.rows for layer in own}
-        live = sum(self._layers[i][2] - self._layers[i][1] for i in used)
-        if self.size - live >= max(COMPACT_AT, live):
-            self._compact(sorted(used))
-        width = max([1, *(len(own) for own in self.rows)])
-        self.matrix = np.zeros((len(self.rows), width), dtype=np.intp)
-        for row, own in enumerate(self.rows):
+        """The matrix rows of the robots whose layers changed."""
+        width = max([self.matrix.shape[1], *(len(self.rows[row]) for row in self._changed)])
+        if width > self.matrix.shape[1]:
+            self.matrix = np.concatenate(
+                [self.matrix, np.zeros((len(self.rows), width - self.matrix.shape[1]), dtype=np.intp)], axis=1
+            )
+        for row in self._changed:
+            own = self.rows[row]
             self.matrix[row, : len(own)] = own
             self.count[row] = len(own)
-        self.layer_start = np.array([start for _, start, _ in self._layers], dtype=np.intp)
-        self.layer_end = np.array([end for _, _, end in self._layers], dtype=np.intp)
-        self.layer_t = np.array([float(s.t0[0]) for s, _, _ in self._layers], dtype=np.float64)
-        self.layer_period = np.array([s.period for s, _, _ in self._layers], dtype=np.float64)
-        self._stale = False
+        self._changed.clear()
 
-    def _compact(self, used: list[int]) -> None:
-        kept = [self._layers[i][0] for i in used]
-        renumber = {old: new for new, old in enumerate(used)}
+    def _compact(self) -> None:
+        """Drop the arcs no robot's layer uses: every used layer copied again, in order."""
+        kept = sorted({layer for own in self.rows for layer in own})
+        segments = [self._layers[k][0] for k in kept]
         self._layers, self._layer_of, self.size = [], {}, 0
-        for segments in kept:
-            self._layer(segments)
+        renumber = {old: self._layer(s) for old, s in zip(kept, segments, strict=True)}
         self.rows = [[renumber[layer] for layer in own] for own in self.rows]
+        self._changed.update(range(len(self.rows)))
 
     def covers(self, rows: np.ndarray) -> np.ndarray:
         """Which of ``rows`` follow a layer at some time (the others are plain arcs)."""
-        if self._stale:
+        if self._changed:
             self._refresh()
         return np.asarray(self.count[rows] > 0)
 
@@ -112,7 +116,7 @@ class SegmentTable:
         A mission holds from BOUNDARY_S before its t0[0] (the instant it takes effect is its own); within a
         layer the arc is ``Segments.at``'s: the last whose t0 is at most t + BOUNDARY_S, or the first.
         """
-        if self._stale:
+        if self._changed:
             self._refresh()
         count, base = self.count[rows], self.has_base[rows]
         # The missions begun by t: a binary search over each robot's mission layers (their starts ascend).
@@ -138,6 +142,12 @@ class SegmentTable:
         arc[found] = j
         since[found] = when - t0[j]
         return arc, since
+
+
+def _grown(column: np.ndarray, capacity: int) -> np.ndarray:
+    grown = np.zeros(capacity, dtype=column.dtype)
+    grown[: len(column)] = column
+    return grown
 
 
 def _first_above(
