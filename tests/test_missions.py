@@ -4,6 +4,7 @@ closed loop that carries them out inside the box."""
 from __future__ import annotations
 
 import math
+from collections import Counter
 from pathlib import Path
 
 import msgspec
@@ -12,11 +13,12 @@ import pytest
 
 from zentrack.schemas.config import ControllerParams, RobotSpec
 from zentrack.schemas.errors import ConfigError
-from zentrack.schemas.fleet import load_fleet
+from zentrack.schemas.fleet import FleetConfig, load_fleet
 from zentrack.schemas.missions import Goto, ScriptedMission, Stop, Waypoints, decode_mission, mission_kind
 from zentrack.services.core.missions import MissionBook, scripted_book
 from zentrack.services.core.paths import RobotPaths
 from zentrack.services.core.simulation import initial_state, simulate_trace
+from zentrack.services.planner.logic import PlannerLogic
 
 PARAMS = ControllerParams()
 
@@ -158,3 +160,46 @@ def test_a_moving_robot_rerouted_through_waypoints_passes_each_and_stops_at_the_
         assert np.hypot(trace.x[:, 0] - px, trace.y[:, 0] - py).min() < 0.10
     assert math.hypot(trace.x[-1, 0] - 25.0, trace.y[-1, 0]) < 0.05 and abs(trace.v[-1, 0]) < 1e-3
     assert np.abs(trace.a).max() <= PARAMS.a_max + 1e-12 and np.abs(trace.beta).max() <= PARAMS.beta_max + 1e-12
+
+
+def test_bad_missions_are_refused_by_reason_and_change_no_reference() -> None:
+    """Every kind of bad mission, sent to a planner between its steps: each refused with its reason and
+    counted, another shard's robot left to its planner, and every robot's references (the sending one's
+    too) the same, bit for bit, as a planner that was sent nothing."""
+    fleet = FleetConfig(
+        name="bad",
+        robots=[
+            RobotSpec(id="a", path="idle"),
+            RobotSpec(id="b", path="line", y0=5.0, max_speed=1.2),
+            RobotSpec(id="c", path="circle", y0=-5.0),
+        ],
+    )
+    sent, quiet = PlannerLogic(fleet, epoch=0.0, robots=["a", "b"]), PlannerLogic(fleet, epoch=0.0, robots=["a", "b"])
+    bad = [
+        ("nobody", b'{"kind": "stop"}', "unknown_robot"),
+        ("a", b"{not json", "malformed"),
+        ("a", b'{"kind": "goto", "x": NaN, "y": 0, "theta": 0}', "malformed"),
+        ("a", b'{"kind": "goto", "x": 1e12, "y": 0, "theta": 0}', "malformed"),
+        ("b", b'{"kind": "waypoints", "points": []}', "malformed"),
+        ("b", msgspec.json.encode({"kind": "waypoints", "points": [[0, i] for i in range(1001)]}), "malformed"),
+        ("b", b'{"kind": "goto", "x": 1, "y": 2, "theta": 0, "speed": 1.5}', "too_fast"),
+        # v from 0 to 0.5 m/s in 1 s: above half the box's a_max.
+        (
+            "a",
+            b'{"kind": "trajectory", "samples": [[0, 0, 0, 0, 0, 0], [1, 0, 0, 0, 0.5, 0], [2, 0.5, 0, 0, 0.5, 0]]}',
+            "unplannable",
+        ),
+    ]
+    refused: Counter[str] = Counter()
+    for k in range(0, 400):
+        if k % 40 == 0:
+            robot, payload, reason = bad[(k // 40) % len(bad)]
+            pending, refusal = sent.missions.check(robot, payload)
+            if pending is not None:  # passes the first checks: refused where it is planned
+                refusal, _ = sent.missions.take(pending, k)
+            assert refusal is not None and not refusal.accepted and refusal.reason.startswith(reason), refusal
+            refused[reason] += 1
+            assert sent.missions.check("c", b'{"kind": "stop"}') == (None, None)  # c is another shard's
+        got, want = sent.step(k, wire="columns"), quiet.step(k, wire="columns")
+        np.testing.assert_array_equal(np.stack(got.values), np.stack(want.values))
+    assert sent.missions.health().refused == dict(refused) and sent.missions.health().accepted == 0
