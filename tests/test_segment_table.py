@@ -9,13 +9,14 @@ for bit, at scalar times, one time per robot, grids of times, and any subset of 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from zentrack.schemas.config import ControllerParams, RobotSpec, RouteSegment
 from zentrack.schemas.missions import Goto, Stop, Waypoints
+from zentrack.services.core import segment_table
 from zentrack.services.core.mission_plan import State, plan_mission
 from zentrack.services.core.paths import RobotPaths
 from zentrack.services.core.reference_path import ReferenceArrays, ReferencePaths, posture_at
-from zentrack.services.core.segment_table import COMPACT_AT
 
 PARAMS = ControllerParams()
 LOOP = [RouteSegment(line=8.0), *[RouteSegment(arc=90.0, radius=4.0), RouteSegment(line=8.0)] * 3,
@@ -68,11 +69,13 @@ def test_the_table_gives_what_each_robot_gives_alone_as_missions_come_and_go() -
     assert_same(paths, rng)
 
 
-def test_arcs_no_robot_uses_any_more_are_dropped() -> None:
-    """A robot given a mission over and over: the table keeps about what its current mission needs."""
+def test_arcs_no_robot_uses_any_more_are_dropped(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A robot given a mission over and over: the table keeps about what its current mission needs (the
+    threshold lowered, so that a few dozen missions cross it)."""
+    monkeypatch.setattr(segment_table, "COMPACT_AT", 5_000)
     paths = RobotPaths([RobotSpec(id=f"r{i}", path="idle") for i in range(10)], PARAMS)
     given = 0
-    for k in range(120):
+    for k in range(60):
         t0 = 2.0 * k
         plan = plan_mission(Goto(x=float(k % 5), y=1.0, theta=0.0), State(*paths.state(0, t0)), t0, PARAMS, 0.6)
         paths.assign(0, plan.segments)
@@ -80,4 +83,4 @@ def test_arcs_no_robot_uses_any_more_are_dropped() -> None:
         paths.forget_before(t0)
         paths.at(t0)  # every robot: the table's lookup, not the few-robot one
     live = sum(len(s.t0) for s in paths.missions[0])
-    assert given > COMPACT_AT and paths.table.size <= max(2 * live, COMPACT_AT) + live
+    assert given > 4 * 5_000 and paths.table.size <= max(2 * live, 5_000) + live

@@ -408,8 +408,16 @@ def _cruise_steps(pieces: Sequence[Piece], speed: float, window: float, dt: floa
         j = np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(starts) - 1)
         heading = turned[j] + kappa[j] * np.minimum(s - starts[j], lengths[j])
     spans = np.diff(s)
+    omega = speed * np.diff(heading) / np.where(spans > 0.0, spans, 1.0)
+    if window > 0.0:
+        # A step whose window lies inside one piece averages that piece's κ alone: its ω is V κ exactly,
+        # not the rounding of a difference of K₂, so the steps of a line or an arc join into one arc.
+        lo = np.searchsorted(starts, s[:-1] - window / 2, side="right") - 1
+        hi = np.searchsorted(starts, s[1:] + window / 2, side="left") - 1
+        one = (lo == hi) & (s[:-1] - window / 2 >= 0.0) & (s[1:] + window / 2 <= total)
+        omega[one] = speed * kappa[lo[one]]
     keep = spans > 0.0
-    omega = speed * np.diff(heading)[keep] / spans[keep]
+    omega = omega[keep]
     d = spans[keep] / speed
     # Consecutive steps of one ω as one arc (a line is one arc, not one per period).
     first = np.flatnonzero(np.concatenate([[True], omega[1:] != omega[:-1]]))
