@@ -41,6 +41,7 @@ from ..runtime.transport import CDR, JSON, declare_control_publisher
 from .journal import Journal
 from .logic import PlannerLogic, References
 from .missions import Pending
+from .replies import Answers, Replier
 
 log = logging.getLogger("zentrack.planner")
 
@@ -105,6 +106,7 @@ class Planner(Service):
         self._start_step = 0
         if journal is not None:
             self._open_journal(journal)
+        self.replier = Replier(self.journal, self._answer, self._put_statuses, self._journal_failed)
 
     def _open_journal(self, path: Path) -> None:
         """Open the mission journal and give again what it holds (a restart: journal.py)."""
@@ -131,6 +133,7 @@ class Planner(Service):
         self._put_statuses(self.logic.missions.watched(self._start_step))
 
     def close(self) -> None:
+        self.replier.close()  # what was taken is answered (and journaled) before the session goes
         super().close()
         if self.journal is not None:
             self.journal.close()
@@ -162,38 +165,31 @@ class Planner(Service):
         query.reply(query.key_expr, msgspec.json.encode(reply), encoding=JSON)
 
     def _take_missions(self, step: int) -> None:
-        """Give the missions waiting at ``step``, keep the accepted ones in the journal, then answer their
-        senders and publish the changes; and publish the missions that came to rest by then."""
+        """Give the missions waiting at ``step`` and hand the rest to the replier (``replies.py``): their
+        journal lines, their senders' replies, the changes to publish, and the missions that came to rest
+        by then. The loop never waits on the disk."""
         missions = self.logic.missions
-        statuses: list[MissionStatus] = []
-        answers: list[tuple[zenoh.Query, MissionReply]] = []
+        answers = Answers(step)
         while True:
             try:
                 pending = self._pending.get_nowait()
             except queue.Empty:
                 break
             reply, changed = missions.take(pending, step)
-            statuses += changed
+            answers.statuses += changed
             if reply.accepted and self.journal is not None:
-                self.journal.add(missions.entry_of(reply))
+                answers.entries.append(missions.entry_of(reply))
             assert isinstance(pending.handle, zenoh.Query)
-            answers.append((pending.handle, reply))
-        if answers and self.journal is not None:
-            try:
-                self.journal.sync()  # on disk before anyone hears "accepted"
-            except OSError as exc:
-                missions.journal_failures += 1
-                log.error("mission journal %s: %s: this step's missions hold but a restart would lose them",
-                          self.journal.path, exc)  # fmt: skip
-        for query, reply in answers:
-            try:
-                self._reply(query, reply)
-                _finish(query)
-            except Exception as exc:  # the sender may have gone: the mission stands
-                log.warning("mission reply to %s failed: %s", reply.robot, exc)
-            log.info("mission %s for %s (%s) %s at step %d", reply.mission, reply.robot, reply.kind,
-                     "accepted" if reply.accepted else f"refused: {reply.reason}", step)  # fmt: skip
-        self._put_statuses([*statuses, *missions.finished(step)])
+            answers.replies.append((pending.handle, reply))
+        answers.statuses += missions.finished(step)
+        self.replier.put(answers)
+
+    def _answer(self, query: zenoh.Query, reply: MissionReply) -> None:
+        self._reply(query, reply)
+        _finish(query)
+
+    def _journal_failed(self) -> None:
+        self.logic.missions.journal_failures += 1
 
     def _put_statuses(self, statuses: list[MissionStatus]) -> None:
         for status in statuses:
