@@ -29,14 +29,15 @@ from fleet_helpers import (
     write_fleet,
     zenoh_session,
 )
-from support import wait_for
+from support import approx_metrics, wait_for
 from test_fleet_lockstep import read_csv
 from test_fleet_supervision import pids
 
 from zentrack.schemas.fleet import load_fleet
-from zentrack.schemas.missions import MissionReply
-from zentrack.schemas.topics import mission_key
+from zentrack.schemas.missions import MissionReply, MissionStatus
+from zentrack.schemas.topics import MISSION_STATE, mission_key
 from zentrack.services.core.simulation import TRACE_COLUMNS, step_count
+from zentrack.services.logs.reader import McapLog
 from zentrack.services.runtime.service import settle_services
 
 pytestmark = pytest.mark.system  # launches a fleet of service processes
@@ -214,7 +215,8 @@ def test_a_mission_survives_its_planner_killed_right_after_it_said_yes(tmp_path:
     launcher = start_cli(
         "fleet", "launch", str(fleet_file), "--duration", "45", "--listen", f"tcp/127.0.0.1:{port}",
         "--trace-dir", str(tmp_path / "traces"), "--json-out", str(tmp_path / "out.json"),
-        "--log-dir", str(logs), "--until-done", out_dir=tmp_path, name="launcher",
+        "--log-dir", str(logs), "--until-done", "--record", str(tmp_path / "run.mcap"),
+        out_dir=tmp_path, name="launcher",
     )  # fmt: skip
     try:
         with fleet_session(launcher, port, "durable") as session:
@@ -238,3 +240,18 @@ def test_a_mission_survives_its_planner_killed_right_after_it_said_yes(tmp_path:
     assert summary["services"]["planner"]["missions"]["restored"] == 1, summary["services"]["planner"]
     journal = (logs / "planner.missions.jsonl").read_text().splitlines()
     assert len(journal) == 2 and json.loads(journal[1])["id"] == mission
+    # The recording replays the run, live mission and restart included: the controller of this checkout
+    # gives the recorded commands, the report the launcher's figures, and the mission is there with the
+    # step it took effect at (the lost planner's word, and the restarted one's).
+    check = run_cli("log", "check", str(tmp_path / "run.mcap"), "--json", timeout=60)
+    assert check.returncode == 0 and json.loads(check.stdout)["max_difference"] < 1e-5, check.stdout + check.stderr
+    report = run_cli("log", "report", str(tmp_path / "run.mcap"), "--out", str(tmp_path / "report"), timeout=60)
+    assert report.returncode == 0, report.stderr
+    reported = json.loads((tmp_path / "report" / "metrics.json").read_text())["robots"]["idle-a"]
+    assert reported == approx_metrics(summary["robots"]["idle-a"], rel=1e-12, abs=0)
+    with McapLog(tmp_path / "run.mcap") as recorded:
+        key = MISSION_STATE.key("durable", "idle-a")
+        states = [msgspec.json.decode(m.message.data, type=MissionStatus) for m in recorded.messages([key])]
+    given = json.loads(journal[1])["start_step"]
+    assert {s.mission for s in states} == {mission} and {s.start_step for s in states} == {given}
+    assert [s.state for s in states][-1] == "done"
