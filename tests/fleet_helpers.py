@@ -268,3 +268,22 @@ def read_json(path: Path) -> dict[str, Any]:
     data = json.loads(path.read_text())
     assert isinstance(data, dict)
     return data
+
+
+def start_mission_fleet(tmp_path: Path, fleet_file: Path, fleet: str, port: int, *extra: str,
+                        duration: float = 40.0) -> Started:  # fmt: skip
+    """``fleet launch`` of ``fleet_file`` in real time, listening on loopback ``port``, its traces in
+    ``tmp_path``/traces and its logs in ``tmp_path``/logs, returned once its planner is alive (missions can
+    be sent then). ``extra``: more ``fleet launch`` options."""
+    launcher = start_cli(
+        "fleet", "launch", str(fleet_file), "--duration", str(duration), "--listen", f"tcp/127.0.0.1:{port}",
+        "--trace-dir", str(tmp_path / "traces"), "--log-dir", str(tmp_path / "logs"), *extra,
+        out_dir=tmp_path, name="launcher",
+    )  # fmt: skip
+    try:
+        with fleet_session(launcher, port, fleet) as session:
+            wait_for_alive(session, fleet, "planner", timeout=30, process=launcher)
+    except BaseException:
+        launcher.stop()
+        raise
+    return launcher

@@ -19,13 +19,11 @@ import msgspec
 import numpy as np
 import pytest
 from fleet_helpers import (
-    fleet_session,
     free_port,
     read_json,
     robot_table,
     run_cli,
-    start_cli,
-    wait_for_alive,
+    start_mission_fleet,
     write_fleet,
     zenoh_session,
 )
@@ -124,14 +122,9 @@ def test_missions_sent_over_zenoh_drive_a_real_time_fleet_and_bad_ones_change_no
         ],
     )
     port = free_port()
-    launcher = start_cli(
-        "fleet", "launch", str(fleet_file), "--duration", "40", "--listen", f"tcp/127.0.0.1:{port}",
-        "--trace-dir", str(tmp_path / "traces"), "--json-out", str(tmp_path / "out.json"),
-        "--log-dir", str(tmp_path / "logs"), out_dir=tmp_path, name="launcher",
-    )  # fmt: skip
+    summary = ("--json-out", str(tmp_path / "out.json"))
+    launcher = start_mission_fleet(tmp_path, fleet_file, "live-missions", port, *summary)
     try:
-        with fleet_session(launcher, port, "live-missions") as session:
-            wait_for_alive(session, "live-missions", "planner", timeout=30, process=launcher)
         sent = mission_cli(port, "send", "idle-a", "--goto", "3,2,45", "--speed", "0.6", "--json")
         assert sent.returncode == 0, sent.stderr
         reply = json.loads(sent.stdout)
@@ -212,15 +205,9 @@ def test_a_mission_survives_its_planner_killed_right_after_it_said_yes(tmp_path:
     the mission again from its journal, and the robot still comes to rest at the goal."""
     fleet_file = write_fleet(tmp_path / "fleet.toml", "durable", [robot_table("idle-a", path="idle")])
     port, logs = free_port(), tmp_path / "logs"
-    launcher = start_cli(
-        "fleet", "launch", str(fleet_file), "--duration", "45", "--listen", f"tcp/127.0.0.1:{port}",
-        "--trace-dir", str(tmp_path / "traces"), "--json-out", str(tmp_path / "out.json"),
-        "--log-dir", str(logs), "--until-done", "--record", str(tmp_path / "run.mcap"),
-        out_dir=tmp_path, name="launcher",
-    )  # fmt: skip
+    launcher = start_mission_fleet(tmp_path, fleet_file, "durable", port, "--json-out", str(tmp_path / "out.json"),
+                                   "--until-done", "--record", str(tmp_path / "run.mcap"), duration=45)  # fmt: skip
     try:
-        with fleet_session(launcher, port, "durable") as session:
-            wait_for_alive(session, "durable", "planner", timeout=30, process=launcher)
         sent = mission_cli(port, "send", "idle-a", "--goto", "4,1,30", "--speed", "0.6", "--json")
         assert sent.returncode == 0, sent.stderr
         old = pids(logs)["planner"]

@@ -311,20 +311,8 @@ def test_a_launch_whose_ros2_router_is_unreachable_ends_on_that_error_not_a_metr
     assert "No complete control step" not in result.stderr, result.stderr
 
 
-GOAL_FLEET = """\
-name = "{{name}}"
-[controller]
-dt = {{dt}}
-[ros2]
-connect = ["{router}"]
-[[robots]]
-id = "tb3"
-path = "line"
-v_ref = 0.4
-[robots.ros2]
-namespace = "/tb3"
-odom_origin = [1.0, -2.0, 0.5]
-"""
+# FAULT_FLEET's robot, slower, with its odom frame away from the fleet's (a goal in odom is turned by it).
+GOAL_FLEET = FAULT_FLEET.replace('path = "line"\n', 'path = "line"\nv_ref = 0.4\n') + "odom_origin = [1.0, -2.0, 0.5]\n"
 
 
 def _put_goal(ros: zenoh.Session, key: str, payload: bytes, seq: int) -> None:

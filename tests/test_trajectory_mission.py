@@ -3,12 +3,16 @@ samples, ended at rest; and every bad one refused with what is wrong."""
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
 import msgspec
 import numpy as np
 import pytest
+from fleet_helpers import free_port, robot_table, run_cli, start_mission_fleet, write_fleet
+from support import wait_for
+from test_fleet_lockstep import read_csv
 
 from zentrack.cli.mission import read_trajectory_mission
 from zentrack.schemas.config import ControllerParams, RobotSpec
@@ -177,26 +181,14 @@ def test_the_fleet_file_gives_a_trajectory_mission_with_the_line_of_a_mistake(tm
 def test_a_trajectory_sent_from_the_cli_drives_a_real_time_fleet_robot_to_its_end(tmp_path: Path) -> None:
     """``zentrack mission send ROBOT --trajectory FILE.csv`` to a running real-time fleet: accepted, done,
     and the robot rests within 5 cm of the last sample, inside the box."""
-    import json
-
-    from fleet_helpers import fleet_session, free_port, robot_table, run_cli, start_cli, wait_for_alive, write_fleet
-    from support import wait_for
-    from test_fleet_lockstep import read_csv
-
     rows = sampled((0.0, 0.0, 0.0), 300, cruise=0.4, accel=0.14)  # from where the idle robot is
     csv = tmp_path / "t.csv"
     csv.write_text("t,x,y,theta,v,omega\n" + "".join(",".join(repr(c) for c in r) + "\n" for r in rows))
     fleet_file = write_fleet(tmp_path / "fleet.toml", "live-trajectory", [robot_table("r", path="idle")])
     port = free_port()
     connect = ("--connect", f"tcp/127.0.0.1:{port}")
-    launcher = start_cli(
-        "fleet", "launch", str(fleet_file), "--duration", "45", "--listen", f"tcp/127.0.0.1:{port}",
-        "--trace-dir", str(tmp_path / "traces"), "--log-dir", str(tmp_path / "logs"), out_dir=tmp_path,
-        name="launcher",
-    )  # fmt: skip
+    launcher = start_mission_fleet(tmp_path, fleet_file, "live-trajectory", port, duration=45)
     try:
-        with fleet_session(launcher, port, "live-trajectory") as session:
-            wait_for_alive(session, "live-trajectory", "planner", timeout=30, process=launcher)
         sent = run_cli("mission", "send", "r", "--trajectory", str(csv), "--json", *connect, timeout=30)
         assert sent.returncode == 0, sent.stderr
         assert json.loads(sent.stdout)["kind"] == "trajectory"
