@@ -7,12 +7,12 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from zentrack.schemas.config import ControllerParams, RouteSegment
 from zentrack.schemas.missions import Goto, Mission, Route, Stop, Waypoints
-from zentrack.services.core.mission_plan import RAMP_FRACTION, MissionPlan, State, plan_mission
+from zentrack.services.core.mission_plan import AT_GOAL_M, RAMP_FRACTION, MissionPlan, State, plan_mission
 
 PARAMS = ControllerParams()
 DT = PARAMS.dt
@@ -80,6 +80,7 @@ def test_a_near_goal_is_reached_slower_not_by_a_detour() -> None:
 
 @settings(max_examples=15, deadline=None)
 @given(st.lists(st.tuples(place, place), min_size=1, max_size=5), speed)
+@example(points=[(0.0, 0.001)], v0=0.0)  # a point where the robot rests: it stays
 def test_waypoints_are_passed_in_turn_and_the_last_is_where_it_rests(
     points: list[tuple[float, float]], v0: float
 ) -> None:
@@ -88,6 +89,9 @@ def test_waypoints_are_passed_in_turn_and_the_last_is_where_it_rests(
     assert_trackable(plan, start)
     x, y, *_ = sampled(plan)
     last = points[-1]
+    if v0 == 0.0 and all(math.hypot(px, py) <= AT_GOAL_M for px, py in points):
+        assert plan.length == 0.0  # every point is where the robot rests (within AT_GOAL_M): it stays
+        return
     assert math.hypot(plan.end.x - last[0], plan.end.y - last[1]) <= 1e-5
     # Each point is passed, in order: the reference comes within a few centimetres of it (the averaged
     # turns move the path by millimetres; the tightest corners of a random list by more).

@@ -59,8 +59,9 @@ TURN_RATE = 0.25
 """rad/s: the fastest the reference turns at cruise speed (R = V / TURN_RATE)."""
 MIN_RADIUS = 0.5
 """m: the tightest turn a mission's reference takes, whatever its speed."""
-ARRIVAL_M = 1e-6
-"""m: how closely the planned reference ends at a goto's goal (or the last waypoint)."""
+ARRIVAL_M = 8e-6
+"""m: how closely the planned reference ends at a goto's goal (or the last waypoint): within the 1e-5 m
+the module promises, with room for the rounding of the plan's final drive."""
 AIM_ITERATIONS = 12
 SPEED_HALVINGS = 5
 """A plan is tried at V, V/2, ... V/2⁵; the one that arrives first is kept."""
@@ -348,12 +349,12 @@ def _aimed(start: State, params: ControllerParams, speed: float, through: Sequen
     turning radius's worst case (a left turn onto a right one), so the end moves smoothly with the aim."""
     radius = radius_for(speed)
     window = _window(speed, 2.0 / radius, params)
-    stop = braking(speed, 0.0, dt=params.dt, a=RAMP_FRACTION * params.a_max)
-    short_by = sum(d * v for d, v, _ in stop[:-1]) + window / 2
+    ends = _ends(start, params, speed, window)
+    stop = ends[2]
+    short_by = float(np.sum(stop.d[:-1] * stop.v[:-1])) + window / 2
     aim = goal
     steps = Arcs.of([])
     words: list[str | None] = [None] * (len(through) + 1)  # each leg's word, kept from the first plan
-    ends = _ends(start, params, speed, window)
     for _ in range(AIM_ITERATIONS):
         short = Pose(aim.x - short_by * math.cos(goal.theta), aim.y - short_by * math.sin(goal.theta), goal.theta)
 
