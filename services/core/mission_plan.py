@@ -400,23 +400,34 @@ def _cruise_steps(pieces: Sequence[Piece], speed: float, window: float, dt: floa
         value = second[j] + turned[j] * inside + 0.5 * kappa[j] * inside**2
         return np.asarray(value + (turned[j] + kappa[j] * lengths[j]) * np.maximum(u - lengths[j], 0.0))
 
-    count = max(1, math.ceil(total / (speed * dt) - 1e-9))
-    s = np.minimum(np.arange(count + 1) * (speed * dt), total)
+    step = speed * dt
+    count = max(1, math.ceil(total / step - 1e-9))
+    s = np.minimum(np.arange(count + 1) * step, total)
     s[-1] = total
+    spans = np.diff(s)
     if window > 0.0:
-        heading = (k2(s + window / 2) - k2(s - window / 2)) / window
+        # A step whose window lies inside one piece averages that piece's κ alone: its ω is V κ exactly (not
+        # the rounding of a difference of K₂), so the steps of a line or an arc join into one arc. Only the
+        # steps whose window reaches a piece's end, the path's start or its end need K₂: those near a
+        # boundary (with two steps to spare; the exact test below decides).
+        omega = speed * kappa[np.clip(np.searchsorted(starts, s[:-1], side="right") - 1, 0, len(starts) - 1)]
+        bounds = np.append(starts, total)
+        half = window / 2
+        near = [np.arange(max(0, math.floor((b - half) / step) - 2), min(count, math.ceil((b + half) / step) + 3))
+                for b in bounds.tolist()]  # fmt: skip
+        i = np.unique(np.concatenate(near))
+        a, b = s[i], s[i + 1]
+        lo = np.searchsorted(starts, a - window / 2, side="right") - 1
+        hi = np.searchsorted(starts, b + window / 2, side="left") - 1
+        one = (lo == hi) & (a - window / 2 >= 0.0) & (b + window / 2 <= total)
+        averaged = ~one
+        i, a, b = i[averaged], a[averaged], b[averaged]
+        turn = (k2(b + window / 2) - k2(b - window / 2)) / window - (k2(a + window / 2) - k2(a - window / 2)) / window
+        omega[i] = speed * turn / np.where(spans[i] > 0.0, spans[i], 1.0)
     else:
         j = np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(starts) - 1)
         heading = turned[j] + kappa[j] * np.minimum(s - starts[j], lengths[j])
-    spans = np.diff(s)
-    omega = speed * np.diff(heading) / np.where(spans > 0.0, spans, 1.0)
-    if window > 0.0:
-        # A step whose window lies inside one piece averages that piece's κ alone: its ω is V κ exactly,
-        # not the rounding of a difference of K₂, so the steps of a line or an arc join into one arc.
-        lo = np.searchsorted(starts, s[:-1] - window / 2, side="right") - 1
-        hi = np.searchsorted(starts, s[1:] + window / 2, side="left") - 1
-        one = (lo == hi) & (s[:-1] - window / 2 >= 0.0) & (s[1:] + window / 2 <= total)
-        omega[one] = speed * kappa[lo[one]]
+        omega = speed * np.diff(heading) / np.where(spans > 0.0, spans, 1.0)
     keep = spans > 0.0
     omega = omega[keep]
     d = spans[keep] / speed
