@@ -125,6 +125,9 @@ class RobotSimPerformance(msgspec.Struct):
     missed_fraction: Annotated[float, Meta(ge=0.0, le=1.0)]
     waiting_periods: Annotated[int, Meta(ge=0, description="periods of robots that never had a command yet")]
     tick_overruns: Annotated[int, Meta(ge=0, description="ticks that began late")]
+    braking_periods: Annotated[
+        int, Meta(ge=0, description="robot periods run under the braking command (no valid command)")
+    ] = 0
 
 
 class RobotSimHealth(Health, kw_only=True, tag="robot-sim"):

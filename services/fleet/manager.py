@@ -71,6 +71,9 @@ class ProcessManager:
     def __init__(self, log_dir: Path) -> None:
         self.log_dir = log_dir
         self.processes: list[ManagedProcess] = []
+        # The services that did not stop on SIGINT within the grace period at stop_all, with the last signal
+        # they were sent (SIGTERM or SIGKILL): what the launcher's verdict calls killed at shutdown.
+        self.killed_at_stop: dict[str, str] = {}
 
     def start(self, spec: ProcessSpec, *, append: bool = False) -> ManagedProcess:
         """Start ``spec``'s process, its output to ``<name>.log`` (after the old one's, with ``append``)."""
@@ -136,6 +139,7 @@ class ProcessManager:
                 break
             if sig != signal.SIGINT:
                 log.warning("%s still running; sending %s", ", ".join(p.spec.name for p in running), sig.name)
+                self.killed_at_stop.update(dict.fromkeys((p.spec.name for p in running), sig.name))
             for process in running:
                 process.signal_group(sig)
             deadline = time.monotonic() + wait

@@ -281,6 +281,7 @@ class RobotSimLogic:
         a, beta = self.command_a, self.command_beta
         fresh = self.fresh_commands(now)
         if not fresh.all():
+            self.periods.braked(len(fresh) - int(np.count_nonzero(fresh)))
             brake_a, brake_beta = braking_command(  # each robot within its own box
                 self.state.v, self.state.omega, a_max=self.limits.a_max, beta_max=self.limits.beta_max, dt=self.dt
             )

@@ -55,6 +55,9 @@ class PeriodStats:
     have the command answering the odometry of the previous tick; if not, its
     period is missed (it runs on an older command, or brakes). Robots that
     never had a command yet (start-up) are counted apart, as ``waiting``.
+    A robot that runs a period under the braking command (no valid command:
+    braking, or stopped after it) is counted in ``braking``, whatever it had
+    before: the launcher's verdict holds that share against the run.
     """
 
     def __init__(self) -> None:
@@ -63,6 +66,7 @@ class PeriodStats:
         self.waiting = 0
         self.ticks = 0
         self.overruns = 0
+        self.braking = 0
 
     def tick(self, command_seq: np.ndarray, expected_seq: int) -> int:
         """Count one tick; ``command_seq`` is each robot's newest command seq. Returns the misses."""
@@ -75,6 +79,10 @@ class PeriodStats:
         self.missed += missed
         return missed
 
+    def braked(self, robots: int) -> None:
+        """Count ``robots`` robot periods run under the braking command."""
+        self.braking += robots
+
     def overrun(self) -> None:
         self.overruns += 1
 
@@ -86,6 +94,7 @@ class PeriodStats:
             "missed_fraction": (self.missed / self.periods) if self.periods else 0.0,
             "waiting_periods": self.waiting,
             "tick_overruns": self.overruns,
+            "braking_periods": self.braking,
         }
 
 
