@@ -28,6 +28,7 @@ from ..schemas.health import HealthAnswer, PlannerHealth, Ros2AdapterHealth, dec
 from ..schemas.topics import health_all
 from ..services.core.metrics import TrackingMetrics
 from ..services.fleet.launcher import FleetRun, RunOptions, RunResult, free_tcp_port
+from ..services.fleet.verdict import Thresholds, Verdict, verdict
 from ..services.recorder.logic import DEFAULT_DERIVED_RATE
 from ..services.runtime.service import settle_services
 from ..services.runtime.transport import ZenohOptions, open_session
@@ -50,6 +51,7 @@ from .options import (
 )
 from .simulate import write_columns_csv
 from .tables import fleet_title, plural, print_fleet_metrics
+from .verdict import UNHEALTHY, AllowKilled, MaxBraking, MaxDropped, MaxMissed, MaxNeverCommanded, report, thresholds
 from .viewer import PUBLISH_HELP, PUBLISH_REMOTE_HELP
 from .zenoh_options import zenoh_connection
 
@@ -123,7 +125,7 @@ def _throughput(result: RunResult) -> dict[str, float]:
     }
 
 
-def _summary(fleet: FleetConfig, result: RunResult, clock: str) -> dict[str, object]:
+def _summary(fleet: FleetConfig, result: RunResult, clock: str, judged: Verdict) -> dict[str, object]:
     return {
         "fleet": fleet.name,
         "clock": clock,
@@ -144,6 +146,7 @@ def _summary(fleet: FleetConfig, result: RunResult, clock: str) -> dict[str, obj
             rid: (m if m is not None else {"steps": 0, "status": "no complete control step received"})
             for rid, m in result.metrics.items()
         },
+        "verdict": judged.to_json(),
     }
 
 
@@ -297,6 +300,11 @@ def launch(
     odometry_timeout: Annotated[float | None, in_panel(OdometryTimeoutOption, SUPERVISION)] = None,
     reference_timeout: Annotated[float | None, in_panel(ReferenceTimeoutOption, SUPERVISION)] = None,
     command_timeout: Annotated[float | None, in_panel(CommandTimeoutOption, SUPERVISION)] = None,
+    max_braking: MaxBraking = Thresholds.max_braking_pct,
+    max_missed: MaxMissed = Thresholds.max_missed_pct,
+    max_dropped: MaxDropped = Thresholds.max_dropped_pct,
+    max_never_commanded: MaxNeverCommanded = Thresholds.max_never_commanded,
+    allow_kill_at_shutdown: AllowKilled = Thresholds.allow_killed_at_shutdown,
     *,
     connection: ZenohOptions,
 ) -> None:
@@ -314,6 +322,12 @@ def launch(
     Shows the simulated time as it runs, stops every process at the end or on
     Ctrl-C (SIGINT, a grace period, then SIGTERM and SIGKILL), and prints each
     robot's tracking metrics computed from the messages of the run.
+
+    Exit 0: the run was healthy. Exit 1: a service failed. Exit 3: the run
+    ended but did not do its job, each reason on stderr and in --json-out's
+    verdict: robots braking or periods missed beyond a share, control steps
+    lost, robots that never received a command, a service killed at shutdown
+    (the Verdict panel's thresholds; docs/reliability.md, "The verdict").
 
     The setting flags (--reference-timeout, ...) override the fleet file's
     \\[services] table for every service. The Zenoh options are those of the
@@ -404,9 +418,12 @@ def launch(
             assert run.monitor is not None
             for rid, _ in rows:
                 write_columns_csv(run.monitor.robot_columns(rid, time_origin=origin), trace_dir / f"{rid}.csv")
+        limits = thresholds(braking=max_braking, missed=max_missed, dropped=max_dropped,
+                            never_commanded=max_never_commanded, allow_killed=allow_kill_at_shutdown)  # fmt: skip
+        judged = verdict(result.figures, limits) if result.figures is not None else Verdict([], {}, limits)
         if json_out is not None:
             json_out.parent.mkdir(parents=True, exist_ok=True)
-            json_out.write_text(json.dumps(_summary(fleet, result, clock.value), indent=2))
+            json_out.write_text(json.dumps(_summary(fleet, result, clock.value, judged), indent=2))
         for warning in result.warnings:
             typer.echo(f"Warning: {warning} (its log: {result.log_dir})", err=True)
         if result.interrupted:
@@ -416,6 +433,10 @@ def launch(
                 typer.echo(f"Error: {failure}", err=True)
             typer.echo(f"Service logs: {result.log_dir}", err=True)
             raise typer.Exit(1)
+        report(judged)
+        if not judged.healthy:
+            typer.echo(f"Service logs: {result.log_dir}", err=True)
+            raise typer.Exit(UNHEALTHY)
 
 
 def _health_rows(answers: list[HealthAnswer]) -> Table:

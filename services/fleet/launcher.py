@@ -31,7 +31,7 @@ import msgspec
 
 from ...schemas.errors import ConfigError
 from ...schemas.fleet import FleetConfig, encode_fleet
-from ...schemas.health import HealthAnswer, decode_health
+from ...schemas.health import HealthAnswer, RobotSimHealth, decode_health
 from ...schemas.missions import MissionStatus
 from ...schemas.settings import Clock, Wire
 from ..core.metrics import TrackingMetrics
@@ -53,6 +53,7 @@ from .service_args import (
     ViewerArgs,
 )
 from .supervision import Restart, RestartMode, RestartPolicy
+from .verdict import VerdictFigures, run_figures
 
 log = logging.getLogger("zentrack.launcher")
 
@@ -159,6 +160,7 @@ class RunResult:
     cpu_s: dict[str, float] = field(default_factory=dict)  # CPU seconds per process; "launcher": hub + monitor
     restarts: dict[str, int] = field(default_factory=dict)  # per service of the run, 0 for none
     recording: list[Path] = field(default_factory=list)  # the recording's parts, in order
+    figures: VerdictFigures | None = None  # what the verdict is made of (verdict.verdict)
 
 
 def final_health(log_path: Path) -> HealthAnswer | None:
@@ -404,6 +406,7 @@ class FleetRun:
             failures.append(self.noncritical_failures.get(name, f"{name} exited with code {code}"))
         done = {p.spec.name for p in manager.processes if p.spec.exits_when_done and p.returncode == 0}
         events = [e for e in monitor.events if not self._lost_at_the_end(e, done, self.simulated_ids)]
+        restarts = {name: self.policy.counts.get(name, 0) for name in self.table}
         return RunResult(
             metrics=metrics,
             exit_codes=codes,
@@ -418,8 +421,32 @@ class FleetRun:
             stepping_wall_s=monitor.stepping_wall_time(),
             services=services,
             cpu_s=cpu,
-            restarts={name: self.policy.counts.get(name, 0) for name in self.table},
+            restarts=restarts,
             recording=self.recording,
+            figures=self._figures(manager, services, metrics, restarts),
+        )
+
+    def _figures(
+        self,
+        manager: ProcessManager,
+        services: dict[str, HealthAnswer],
+        metrics: dict[str, TrackingMetrics | None],
+        restarts: dict[str, int],
+    ) -> VerdictFigures:
+        """The verdict's figures of the run that just ended (``verdict.run_figures``)."""
+        assert self.monitor is not None
+        sims = [p.spec.name for p in manager.processes if isinstance(p.spec.service, RobotSimArgs)]
+        answers = {name: h if isinstance(h := services.get(name), RobotSimHealth) else None for name in sims}
+        return run_figures(
+            robots=[r.id for r in self.fleet.robots],
+            simulated=[r.id for r in self.fleet.simulated],
+            commanded=self.monitor.commanded(),
+            steps={rid: m["steps"] for rid, m in metrics.items() if m is not None},
+            sims=answers,
+            lockstep=self.options.clock == "lockstep",
+            simulated_steps=round(self.simulated_time() / self.fleet.controller.dt),
+            killed_at_shutdown=dict(manager.killed_at_stop),
+            restarts=restarts,
         )
 
     def _wait_for(self, condition: Callable[[], bool], *, timeout: float) -> bool:

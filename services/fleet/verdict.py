@@ -16,6 +16,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
+from ...schemas.health import RobotSimHealth
+
 CHECKS = ("never_commanded", "braking", "missed_periods", "dropped_steps", "killed_at_shutdown")
 """The checks, in the order their reasons are given."""
 
@@ -57,6 +59,7 @@ class Verdict:
     reasons: list[str]
     skipped: dict[str, str]  # check -> why it was not made
     thresholds: Thresholds
+    measured: dict[str, object] = field(default_factory=dict)  # check -> the run's figure (shares in %)
 
     @property
     def healthy(self) -> bool:
@@ -65,7 +68,7 @@ class Verdict:
     def to_json(self) -> dict[str, object]:
         """The ``verdict`` object of ``fleet launch --json-out``."""
         return {"healthy": self.healthy, "reasons": self.reasons, "skipped": self.skipped,
-                "thresholds": asdict(self.thresholds)}  # fmt: skip
+                "thresholds": asdict(self.thresholds), "measured": self.measured}  # fmt: skip
 
 
 def _pct(part: int, whole: int) -> float:
@@ -98,6 +101,7 @@ def verdict(figures: VerdictFigures, thresholds: Thresholds) -> Verdict:
     found: dict[str, str | None] = {}
     skipped: dict[str, str] = {}
     never = [rid for rid in figures.robots if rid not in figures.commanded]
+    measured: dict[str, object] = {"never_commanded": len(never)}
     if not figures.robots:
         skipped["never_commanded"] = "no robot"
     elif len(never) > t.max_never_commanded:
@@ -116,6 +120,8 @@ def verdict(figures: VerdictFigures, thresholds: Thresholds) -> Verdict:
                           "no complete control step was heard for {share} of the simulated robots' steps"),
     }  # fmt: skip
     for name, (part, whole, limit, sentence) in shares.items():
+        if part is not None and whole:
+            measured[name] = round(_pct(part, whole), 3)
         reason, why = _share_check(name, part, whole, limit, sentence, figures)
         found[name] = reason
         if why is not None:
@@ -126,5 +132,65 @@ def verdict(figures: VerdictFigures, thresholds: Thresholds) -> Verdict:
             f"{name} had to be killed at shutdown (did not stop on SIGINT within the grace period; sent {sig})"
             for name, sig in sorted(killed.items())
         )
+    measured["killed_at_shutdown"] = sorted(killed)
     reasons = [reason for name in CHECKS if (reason := found.get(name)) is not None]
-    return Verdict(reasons, {name: skipped[name] for name in CHECKS if name in skipped}, thresholds)
+    return Verdict(reasons, {name: skipped[name] for name in CHECKS if name in skipped}, thresholds, measured)
+
+
+LOOP_ROLES = ("planner", "controller", "robot-sim")
+"""The services a robot's control loop runs through: a restart of one leaves a gap in every period figure."""
+
+
+def run_figures(
+    *,
+    robots: list[str],
+    simulated: list[str],
+    commanded: set[str],
+    steps: dict[str, int],
+    sims: dict[str, RobotSimHealth | None],
+    lockstep: bool,
+    simulated_steps: int,
+    killed_at_shutdown: dict[str, str],
+    restarts: dict[str, int],
+) -> VerdictFigures:
+    """The verdict's figures of a run: ``steps``, each robot's complete control steps heard (the monitor's
+    metrics); ``sims``, each robot-sim of the run's final health (None: it logged none); ``simulated_steps``,
+    the control periods of the time simulated; ``restarts``, per service.
+
+    A restart of a service of the loop (``LOOP_ROLES``) leaves the robots braking, their periods missed and
+    their steps lost for as long as it takes (seconds); and a restarted robot-sim's final health holds only
+    its last process's periods. The period checks are then skipped, saying so: the restarts are in the
+    summary, and whether the fleet healed is in the robots' metrics and the other checks."""
+    why: dict[str, str] = {}
+    restarted = {name: n for name, n in restarts.items() if n and name.startswith(LOOP_ROLES)}
+    answers = [h for h in sims.values() if h is not None]
+    silent = sorted(name for name, h in sims.items() if h is None)
+    if restarted:
+        told = ", ".join(f"{name} {n}" for name, n in sorted(restarted.items()))
+        gap = f"restarted ({told}): a restart's gap is not held against the run"
+        why = dict.fromkeys(("braking", "missed_periods", "dropped_steps"), gap)
+    if not sims:
+        why.setdefault("braking", "no robot-sim (outside robots only)")
+        why.setdefault("missed_periods", "no robot-sim (outside robots only)")
+    elif silent:
+        for check in ("braking", "missed_periods"):
+            why.setdefault(check, f"{', '.join(silent)} logged no final health")
+    if lockstep:
+        why.setdefault("braking", "lockstep: a robot waits for its command, it never brakes for want of one")
+        why.setdefault("missed_periods", "lockstep: a step waits for its commands, there is no deadline to miss")
+    if not simulated:
+        why.setdefault("dropped_steps", "no simulated robot (outside robots keep their own clock)")
+    period_figures = "braking" not in why
+    performance = [h.performance for h in answers]
+    return VerdictFigures(
+        robots=robots,
+        commanded=commanded,
+        robot_periods=sum(p.periods + p.waiting_periods for p in performance) if period_figures else None,
+        braking_periods=sum(p.braking_periods for p in performance) if period_figures else None,
+        periods=sum(p.periods for p in performance) if "missed_periods" not in why else None,
+        missed_periods=sum(p.missed_periods for p in performance) if "missed_periods" not in why else None,
+        expected_steps=len(simulated) * simulated_steps if "dropped_steps" not in why else None,
+        steps=sum(steps.get(rid, 0) for rid in simulated) if "dropped_steps" not in why else None,
+        killed_at_shutdown=killed_at_shutdown,
+        why_missing=why,
+    )
