@@ -166,6 +166,7 @@ def test_robot_sim_watchdog_brakes_a_robot_without_fresh_commands_and_resumes_it
     assert by_robot["r1"].state == "braking" and by_robot["r1"].reason == "no valid command for 0.5 s"
     assert by_robot["r1"].seq == 1 and by_robot["r1"].stamp == EPOCH + 0.02
     assert "robot r1: waiting -> braking" in caplog.text
+    assert logic.performance().braking_periods == 1  # r1's period under the braking command (the verdict's)
     # An answer to odometry more than command_timeout old is stale too: r0 brakes as well.
     logic.k = 40
     logic.take_commands([command("r0", 1, a=0.0)], 0.7)
@@ -177,10 +178,13 @@ def test_robot_sim_watchdog_brakes_a_robot_without_fresh_commands_and_resumes_it
         logic.advance(now)
         assert now < 5.0
     assert logic.state.v.tolist() == [0.0, 0.0]
+    braked = logic.periods.braking
+    assert braked > 2 * 100  # both robots, every period until at rest and after: stopped is braking too
     logic.take_commands([command("r1", logic.k)], now)
     statuses = logic.advance(now + 0.02)
     assert logic.states == ["stopped", "tracking"]
     assert [(i, s.state, s.reason) for i, s in statuses if s.robot_id == "r1"] == [(1, "tracking", "commands resumed")]
+    assert logic.periods.braking == braked + 1  # r0 only
 
 
 def test_robot_sim_status_of_each_robot_once_a_second_spread_over_the_second() -> None:
