@@ -433,8 +433,8 @@ def launch(
                 typer.echo(f"Error: {failure}", err=True)
             typer.echo(f"Service logs: {result.log_dir}", err=True)
             raise typer.Exit(1)
-        report(judged)
-        if not judged.healthy:
+        report(judged, interrupted=result.interrupted)
+        if not judged.healthy and not result.interrupted:  # Ctrl-C: stopped as asked, the reasons told all the same
             typer.echo(f"Service logs: {result.log_dir}", err=True)
             raise typer.Exit(UNHEALTHY)
 

@@ -88,9 +88,10 @@ def thresholds(
     )
 
 
-def report(verdict: Verdict) -> None:
-    """The verdict's reasons on stderr, one line each (nothing for a healthy run)."""
+def report(verdict: Verdict, *, interrupted: bool) -> None:
+    """The verdict's reasons on stderr, one line each (nothing for a healthy run). An interrupted run (Ctrl-C)
+    exits as it did: the reasons are told, they do not set the exit code."""
     for reason in verdict.reasons:
         typer.echo(f"Unhealthy: {reason}", err=True)
-    if verdict.reasons:
+    if verdict.reasons and not interrupted:
         typer.echo(f"The run did not do its job: exit {UNHEALTHY} (thresholds: fleet launch --help, Verdict)", err=True)
