@@ -134,8 +134,16 @@ def test_run_figures_add_up_the_robot_sims_and_the_simulated_robots_steps() -> N
     f = run(sims={"robot-sim-0": sim_health(periods=90, missed=1, waiting=10, braking=2),
                   "robot-sim-1": sim_health(periods=90, missed=2, waiting=10, braking=3)})  # fmt: skip
     assert (f.robot_periods, f.braking_periods, f.periods, f.missed_periods) == (200, 5, 180, 3)
-    assert (f.expected_steps, f.steps) == (200, 198)  # the outside robot's steps are not the simulated ones'
+    # The steps the robot-sims ran (one per robot and tick); the outside robot's are not counted.
+    assert (f.expected_steps, f.steps) == (200, 198)
     assert f.why_missing == {}
+    late = run(sims={"robot-sim": sim_health(periods=150, missed=0, waiting=10, braking=0)})
+    assert late.expected_steps == 160  # a robot-sim that started late: only the steps it ran are expected
+
+
+def test_lockstep_expects_every_step_of_the_time_simulated() -> None:
+    f = run(lockstep=True, steps={"r0": 100, "r1": 90})
+    assert (f.expected_steps, f.steps) == (200, 190)
 
 
 def test_lockstep_skips_the_period_checks_and_says_why() -> None:
@@ -170,6 +178,6 @@ def test_a_restart_of_a_loop_service_skips_the_period_checks_and_the_recorders_d
 def test_a_robot_sim_without_a_final_health_skips_the_robot_sim_checks() -> None:
     f = run(sims={"robot-sim-0": sim_health(periods=90, missed=1, waiting=10, braking=2), "robot-sim-1": None})
     judged = verdict(f, Thresholds())
-    assert judged.skipped == {"braking": "robot-sim-1 logged no final health",
-                              "missed_periods": "robot-sim-1 logged no final health"}  # fmt: skip
-    assert judged.reasons == []  # 198 of 200 steps heard: within 5 %
+    assert judged.skipped == dict.fromkeys(("braking", "missed_periods", "dropped_steps"),
+                                           "robot-sim-1 logged no final health")  # fmt: skip
+    assert judged.reasons == []

@@ -48,7 +48,7 @@ class VerdictFigures:
     braking_periods: int | None = None  # of those, run under the braking command
     periods: int | None = None  # the robot periods that had a command to wait for
     missed_periods: int | None = None  # of those, whose command came late
-    expected_steps: int | None = None  # the simulated robots' control steps in the time simulated
+    expected_steps: int | None = None  # the simulated robots' control steps the robot-sims ran
     steps: int | None = None  # of those, complete steps (odometry, command, reference) the monitor heard
     killed_at_shutdown: dict[str, str] = field(default_factory=dict)  # service -> the signal it needed
     why_missing: dict[str, str] = field(default_factory=dict)  # check -> why its figure is missing
@@ -155,7 +155,7 @@ def run_figures(
 ) -> VerdictFigures:
     """The verdict's figures of a run: ``steps``, each robot's complete control steps heard (the monitor's
     metrics); ``sims``, each robot-sim of the run's final health (None: it logged none); ``simulated_steps``,
-    the control periods of the time simulated; ``restarts``, per service.
+    the control periods of the time simulated (lockstep's steps to expect of each robot); ``restarts``, per service.
 
     A restart of a service of the loop (``LOOP_ROLES``) leaves the robots braking, their periods missed and
     their steps lost for as long as it takes (seconds); and a restarted robot-sim's final health holds only
@@ -180,16 +180,21 @@ def run_figures(
         why.setdefault("missed_periods", "lockstep: a step waits for its commands, there is no deadline to miss")
     if not simulated:
         why.setdefault("dropped_steps", "no simulated robot (outside robots keep their own clock)")
-    period_figures = "braking" not in why
+    elif silent and not lockstep:
+        why.setdefault("dropped_steps", f"{', '.join(silent)} logged no final health")
     performance = [h.performance for h in answers]
+    robot_periods = sum(p.periods + p.waiting_periods for p in performance)
+    # Real time: the steps the robot-sims ran, one per robot and tick (a robot-sim that started late ran
+    # fewer: its robots' paths started late, which their errors show). Lockstep: every step of the time.
+    expected = len(simulated) * simulated_steps if lockstep else robot_periods
     return VerdictFigures(
         robots=robots,
         commanded=commanded,
-        robot_periods=sum(p.periods + p.waiting_periods for p in performance) if period_figures else None,
-        braking_periods=sum(p.braking_periods for p in performance) if period_figures else None,
+        robot_periods=robot_periods if "braking" not in why else None,
+        braking_periods=sum(p.braking_periods for p in performance) if "braking" not in why else None,
         periods=sum(p.periods for p in performance) if "missed_periods" not in why else None,
         missed_periods=sum(p.missed_periods for p in performance) if "missed_periods" not in why else None,
-        expected_steps=len(simulated) * simulated_steps if "dropped_steps" not in why else None,
+        expected_steps=expected if "dropped_steps" not in why else None,
         steps=sum(steps.get(rid, 0) for rid in simulated) if "dropped_steps" not in why else None,
         killed_at_shutdown=killed_at_shutdown,
         why_missing=why,
