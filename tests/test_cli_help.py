@@ -153,7 +153,9 @@ def test_robots_is_a_list_of_ids_in_every_command_and_a_count_is_robot_count() -
         assert option.metavar == "N" and option.type_descriptor.annotation is int, f"{name} --robot-count"
 
 
-LAUNCH_PANELS = ["Arguments", "Fleet", "Clock", "Recording", "Live view", "ROS 2", "Supervision", "Zenoh connection"]
+LAUNCH_PANELS = [
+    "Arguments", "Fleet", "Clock", "Recording", "Live view", "ROS 2", "Supervision", "Verdict", "Zenoh connection"
+]  # fmt: skip
 
 
 def test_fleet_launch_groups_its_options_into_panels_the_common_ones_first() -> None:

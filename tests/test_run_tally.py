@@ -255,3 +255,12 @@ def test_a_full_trace_is_decimated_to_its_bound() -> None:
     assert len(set(np.round(np.diff(closed) / DT).astype(int).tolist())) == 1  # one stride
     with pytest.raises(ValueError, match="keeps no rows"):
         RunTally(reference_timeout=TIMEOUT).columns("r", time_origin=EPOCH)
+
+
+def test_commanded_names_the_robots_a_command_was_heard_for() -> None:
+    tally = RunTally(reference_timeout=TIMEOUT)
+    odometry = [Odometry(robot_id=rid, seq=0, stamp=EPOCH, x=0.0, y=0.0, theta=0.0, v=0.0, omega=0.0)
+                for rid in ("r0", "r1")]  # fmt: skip
+    command = AccelerationCommand(robot_id="r0", seq=0, stamp=EPOCH, linear_accel=0.0, angular_accel=0.0)
+    tally.add([MessageColumns.of("odometry", odometry), MessageColumns.of("command", [command])])
+    assert tally.commanded() == {"r0"}  # r1's odometry came, no command for it: the verdict's never commanded

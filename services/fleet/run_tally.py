@@ -450,8 +450,8 @@ class RunTally:
     def commanded(self) -> set[str]:
         """The robots a command of was ever written (a step slot holds one): read off the rings, nothing
         counted on the way. A command of a step already closed when it came (``late``) is not one."""
-        heard = (self._cmd_seq[: len(self.ids)] >= 0).any(axis=1)
-        return {rid for rid, yes in zip(self.ids, heard.tolist(), strict=True) if yes}
+        heard = np.flatnonzero((self._cmd_seq[: len(self.ids)] >= 0).any(axis=1))
+        return {self.ids[i] for i in heard.tolist()}
 
     def latest_odometry(self) -> dict[str, tuple[int, FloatArray]]:
         """Each robot's highest odometry seq heard and its stamp, x, y, θ, v, ω."""
