@@ -33,8 +33,8 @@ def test_a_healthy_run_has_no_reason_and_skips_nothing() -> None:
         "max_braking_pct": 2.0, "max_missed_pct": 2.0, "max_dropped_pct": 5.0, "max_never_commanded": 0,
         "allow_killed_at_shutdown": False,
     }  # fmt: skip
-    assert out["measured"] == {"never_commanded": 0, "braking": 0.0, "missed_periods": 0.0, "dropped_steps": 0.0,
-                               "killed_at_shutdown": []}  # fmt: skip
+    assert out["measured"] == {"never_commanded": 0, "outside_robots_never_heard": 0, "braking": 0.0,
+                               "missed_periods": 0.0, "dropped_steps": 0.0, "killed_at_shutdown": []}  # fmt: skip
 
 
 def test_robots_that_never_received_a_command_are_counted_and_named() -> None:
@@ -121,9 +121,10 @@ def sim_health(*, periods: int, missed: int, waiting: int, braking: int) -> Robo
 def run(**changes: object) -> VerdictFigures:
     """``run_figures`` of a real-time run of r0, r1 (simulated) and o1 (outside), with ``changes``."""
     given: dict[str, object] = {
-        "robots": ["r0", "r1", "o1"], "simulated": ["r0", "r1"], "commanded": {"r0", "r1", "o1"},
+        "robots": ["r0", "r1", "o1"], "simulated": ["r0", "r1"], "reporting": {"r0", "r1", "o1"},
+        "commanded": {"r0", "r1", "o1"},
         "steps": {"r0": 100, "r1": 98, "o1": 40},
-        "sims": {"robot-sim": sim_health(periods=180, missed=3, waiting=20, braking=5)},
+        "sims": {"robot-sim": sim_health(periods=180, missed=3, waiting=20, braking=2)},
         "lockstep": False, "simulated_steps": 100, "killed_at_shutdown": {},
         "restarts": {"planner": 0, "controller": 0, "robot-sim": 0, "recorder": 0},
     }  # fmt: skip
@@ -153,8 +154,20 @@ def test_lockstep_skips_the_period_checks_and_says_why() -> None:
     assert all(why.startswith("lockstep: ") for why in judged.skipped.values())
 
 
+def test_an_outside_robot_is_held_to_a_command_once_it_showed_up() -> None:
+    never_came = verdict(run(reporting={"r0", "r1"}, commanded={"r0", "r1"}), Thresholds())
+    assert never_came.healthy and never_came.measured["outside_robots_never_heard"] == 1
+    came = verdict(run(commanded={"r0", "r1"}), Thresholds())
+    assert came.reasons == ["1 of 3 robots never received a command (o1)"]
+    # A simulated robot is held to one whether or not its odometry was heard.
+    silent = verdict(run(reporting={"o1"}, commanded={"r0", "o1"}), Thresholds())
+    assert silent.reasons[0] == "1 of 3 robots never received a command (r1)"
+
+
 def test_a_fleet_of_outside_robots_only_skips_every_robot_sim_check() -> None:
-    f = run(robots=["o1"], simulated=[], commanded=set(), sims={})
+    nobody = verdict(run(robots=["o1"], simulated=[], reporting=set(), commanded=set(), sims={}), Thresholds())
+    assert nobody.healthy and nobody.skipped["never_commanded"] == "no simulated robot, and no outside robot showed up"
+    f = run(robots=["o1"], simulated=[], reporting={"o1"}, commanded=set(), sims={})
     judged = verdict(f, Thresholds())
     assert judged.reasons == ["1 of 1 robots never received a command (o1)"]
     assert judged.skipped == {

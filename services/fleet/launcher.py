@@ -437,10 +437,12 @@ class FleetRun:
         assert self.monitor is not None
         sims = [p.spec.name for p in manager.processes if isinstance(p.spec.service, RobotSimArgs)]
         answers = {name: h if isinstance(h := services.get(name), RobotSimHealth) else None for name in sims}
+        reporting, commanded = self.monitor.commanded()
         return run_figures(
             robots=[r.id for r in self.fleet.robots],
             simulated=[r.id for r in self.fleet.simulated],
-            commanded=self.monitor.commanded(),
+            reporting=reporting,
+            commanded=commanded,
             steps={rid: m["steps"] for rid, m in metrics.items() if m is not None},
             sims=answers,
             lockstep=self.options.clock == "lockstep",

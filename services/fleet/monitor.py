@@ -279,11 +279,12 @@ class FleetMonitor:
         with self._tally_lock:
             return self.tally.metrics_all(time_origin=time_origin)
 
-    def commanded(self) -> set[str]:
-        """The robots a valid command was heard for (``RunTally.commanded``): the verdict's robots without."""
+    def commanded(self) -> tuple[set[str], set[str]]:
+        """The robots a valid odometry was heard from, and those a valid command was heard for
+        (``RunTally.reporting``, ``commanded``): the verdict's robots that never received a command."""
         self.ingest()
         with self._tally_lock:
-            return self.tally.commanded()
+            return self.tally.reporting(), self.tally.commanded()
 
     def message_counts(self) -> dict[str, int]:
         """Valid odometry, reference and command messages received, per kind (repeats included)."""

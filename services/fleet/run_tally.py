@@ -453,6 +453,10 @@ class RunTally:
         heard = np.flatnonzero((self._cmd_seq[: len(self.ids)] >= 0).any(axis=1))
         return {self.ids[i] for i in heard.tolist()}
 
+    def reporting(self) -> set[str]:
+        """The robots an odometry of was heard (a reference alone does not make a robot present)."""
+        return {self.ids[i] for i in np.flatnonzero(self._latest_seq[: len(self.ids)] >= 0).tolist()}
+
     def latest_odometry(self) -> dict[str, tuple[int, FloatArray]]:
         """Each robot's highest odometry seq heard and its stamp, x, y, θ, v, ω."""
         return {

@@ -42,7 +42,7 @@ class VerdictFigures:
     """What the launcher knows at the end of a run. ``None``: the run has no such figure (the check is
     skipped, with ``why_missing``'s word for it)."""
 
-    robots: list[str]  # every robot of the fleet, in the fleet's order
+    robots: list[str]  # the robots held to a command: the simulated ones, and the outside ones that showed up
     commanded: set[str]  # those a valid command was heard for
     robot_periods: int | None = None  # the robot-sims' robot periods (ticks × robots), real time
     braking_periods: int | None = None  # of those, run under the braking command
@@ -51,6 +51,7 @@ class VerdictFigures:
     expected_steps: int | None = None  # the simulated robots' control steps the robot-sims ran
     steps: int | None = None  # of those, complete steps (odometry, command, reference) the monitor heard
     killed_at_shutdown: dict[str, str] = field(default_factory=dict)  # service -> the signal it needed
+    absent: list[str] = field(default_factory=list)  # outside robots never heard from: not held to a command
     why_missing: dict[str, str] = field(default_factory=dict)  # check -> why its figure is missing
 
 
@@ -101,9 +102,9 @@ def verdict(figures: VerdictFigures, thresholds: Thresholds) -> Verdict:
     found: dict[str, str | None] = {}
     skipped: dict[str, str] = {}
     never = [rid for rid in figures.robots if rid not in figures.commanded]
-    measured: dict[str, object] = {"never_commanded": len(never)}
+    measured: dict[str, object] = {"never_commanded": len(never), "outside_robots_never_heard": len(figures.absent)}
     if not figures.robots:
-        skipped["never_commanded"] = "no robot"
+        skipped["never_commanded"] = "no simulated robot, and no outside robot showed up"
     elif len(never) > t.max_never_commanded:
         allowed = f"; threshold {t.max_never_commanded}" if t.max_never_commanded else ""
         found["never_commanded"] = (
@@ -145,6 +146,7 @@ def run_figures(
     *,
     robots: list[str],
     simulated: list[str],
+    reporting: set[str],
     commanded: set[str],
     steps: dict[str, int],
     sims: dict[str, RobotSimHealth | None],
@@ -153,9 +155,11 @@ def run_figures(
     killed_at_shutdown: dict[str, str],
     restarts: dict[str, int],
 ) -> VerdictFigures:
-    """The verdict's figures of a run: ``steps``, each robot's complete control steps heard (the monitor's
-    metrics); ``sims``, each robot-sim of the run's final health (None: it logged none); ``simulated_steps``,
-    the control periods of the time simulated (lockstep's steps to expect of each robot); ``restarts``, per service.
+    """The verdict's figures of a run: ``reporting``, the robots an odometry was heard from (an outside
+    robot that never showed up was never there to command: it is counted apart, in ``absent``);
+    ``steps``, each robot's complete control steps heard (the monitor's metrics); ``sims``, each robot-sim
+    of the run's final health (None: it logged none); ``simulated_steps``, the control periods of the time
+    simulated (lockstep's steps to expect of each robot); ``restarts``, per service.
 
     A restart of a service of the loop (``LOOP_ROLES``) leaves the robots braking, their periods missed and
     their steps lost for as long as it takes (seconds); and a restarted robot-sim's final health holds only
@@ -187,9 +191,12 @@ def run_figures(
     # Real time: the steps the robot-sims ran, one per robot and tick (a robot-sim that started late ran
     # fewer: its robots' paths started late, which their errors show). Lockstep: every step of the time.
     expected = len(simulated) * simulated_steps if lockstep else robot_periods
+    own = set(simulated)
+    outside = [rid for rid in robots if rid not in own]
     return VerdictFigures(
-        robots=robots,
+        robots=[rid for rid in robots if rid in own or rid in reporting],
         commanded=commanded,
+        absent=[rid for rid in outside if rid not in reporting],
         robot_periods=robot_periods if "braking" not in why else None,
         braking_periods=sum(p.braking_periods for p in performance) if "braking" not in why else None,
         periods=sum(p.periods for p in performance) if "missed_periods" not in why else None,
