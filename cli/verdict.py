@@ -63,7 +63,7 @@ MaxNeverCommanded = Annotated[
         min=0,
         metavar="N",
         rich_help_panel=VERDICT,
-        help="Exit 3 when more than N robots of the fleet (outside ones included) never received a command.",
+        help="Exit 3 when more than N robots (simulated, or outside ones that showed up) never received a command.",
     ),
 ]
 AllowKilled = Annotated[
