@@ -52,8 +52,8 @@ MaxDropped = Annotated[
         max=100.0,
         metavar="PCT",
         rich_help_panel=VERDICT,
-        help="Exit 3 when more than this % of the simulated robots' control steps of the time simulated were "
-        "never heard complete (odometry, command, reference).",
+        help="Exit 3 when more than this % of the control steps the robot-sims ran were "
+        "never heard complete (odometry, its command, its reference).",
     ),
 ]
 MaxNeverCommanded = Annotated[
