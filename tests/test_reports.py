@@ -24,6 +24,7 @@ from zentrack.schemas.fleet import FleetConfig, generated_fleet
 from zentrack.schemas.messages import AccelerationCommand, Odometry, ReferencePosture
 from zentrack.services.core.metrics import TrackingMetrics
 from zentrack.services.fleet.launcher import RunResult
+from zentrack.services.fleet.verdict import Thresholds, Verdict
 from zentrack.services.recorder.logic import FleetRecording
 
 DT = 0.02
@@ -176,7 +177,7 @@ def test_the_launchers_table_and_json(tmp_path: Path, capsys: pytest.CaptureFixt
     assert "fleet 'fleet': 3 of 4 robots, lockstep" in printed.out
     assert "not settled" in _row(printed.out, "r1") and "3.58" in _row(printed.out, "r0")
     assert "No complete control step from: r3" in printed.err
-    robots = json.loads(json.dumps(_summary(fleet, result, "lockstep")))["robots"]
+    robots = json.loads(json.dumps(_summary(fleet, result, "lockstep", Verdict([], {}, Thresholds()))))["robots"]
     assert (robots["r1"]["settle_time_s"], robots["r1"]["settled"]) == (None, False)
     assert (robots["r2"]["settle_time_s"], robots["r2"]["settled"]) == (0.0, True)
 
