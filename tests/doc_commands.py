@@ -148,9 +148,10 @@ HOW: dict[tuple[str, str], How] = {
     ("README.md", "python3 -m venv .venv && .venv/bin/pip install -c constraints.txt '.[test]' && "
                   ".venv/bin/python -m pytest"): How(
         not_run="is the suite itself: .ci/run runs exactly this command"),
-    ("README.md", '.venv/bin/python -m pytest -m "not system"'): How(
-        # The full suite holds the fast tier; collecting it shows the marker expression selects the unit tests.
-        run='python -m pytest -m "not system" --collect-only -q -p no:cacheprovider', in_repo=True,
+    ("README.md", '.venv/bin/python -m pytest -m "not system" -n 2'): How(
+        # The full suite holds the fast tier; collecting it shows the marker expression selects the unit tests
+        # (and that -n, pytest-xdist's, is an option the installed suite knows).
+        run='python -m pytest -m "not system" -n 0 --collect-only -q -p no:cacheprovider', in_repo=True,
         expect=(r"\d{3,}/\d+ tests collected \(\d+ deselected\)",)),
     # -- README.md: quick start -----------------------------------------------------------------------------
     ("README.md", ". .venv/bin/activate"): How(not_run="sets PATH; every command here runs with the venv's bin first"),

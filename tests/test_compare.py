@@ -135,6 +135,7 @@ def small_comparison() -> tuple[list[dict[str, object]], object]:
     return [dict(row) for row in rows], runs
 
 
+@pytest.mark.system  # takes a second or more: the fast tier stays under a minute
 def test_xu_yang_never_commands_outside_the_box(small_comparison: tuple[list[dict[str, object]], object]) -> None:
     rows, _ = small_comparison
     xu_yang = [row for row in rows if str(row["controller"]).startswith("xu-yang")]
@@ -145,6 +146,7 @@ def test_xu_yang_never_commands_outside_the_box(small_comparison: tuple[list[dic
     assert all(int(row["box_exceeded_steps"]) > 0 for row in rows if row["controller"] == "kanayama")  # type: ignore[call-overload]
 
 
+@pytest.mark.system  # takes a second or more: the fast tier stays under a minute
 def test_rows_have_the_documented_keys(small_comparison: tuple[list[dict[str, object]], object]) -> None:
     rows, _ = small_comparison
     assert {row["controller"] for row in rows} == {*CONTROLLERS, "xu-yang-A5"}

@@ -366,6 +366,7 @@ def paper_cases() -> dict[str, dict[str, float]]:
     return cases
 
 
+@pytest.mark.system  # the paper's cases simulated: a second or more, the fast tier stays under a minute
 @pytest.mark.parametrize("page", ["README.md", "docs/controller.md"])
 def test_the_paper_table_is_what_simulate_prints(page: str, paper_cases: dict[str, dict[str, float]]) -> None:
     cases = paper_cases

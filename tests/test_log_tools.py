@@ -362,6 +362,7 @@ def test_log_check_judges_a_run_with_its_recorded_reference_timeout(tmp_path: Pa
     assert cli["passed"] and cli["steps"] == 2 * 120 and all(r["braked"] >= 5 for r in cli["robots"].values())
 
 
+@pytest.mark.system  # takes a second or more: the fast tier stays under a minute
 @pytest.mark.timeout(60)
 def test_a_raced_step_is_ambiguous_only_where_its_possible_orders_disagree(tmp_path: Path) -> None:
     """The recorder gets every reference 1 ms after its odometry (the controller had it before): each step is
@@ -625,6 +626,7 @@ def _log_command(command: str, file: Path, *options: str) -> tuple[int, str]:
     return result.exit_code, " ".join(result.stderr.split())  # joined, in case a long line is wrapped
 
 
+@pytest.mark.system  # takes a second or more: the fast tier stays under a minute
 @pytest.mark.timeout(60)
 def test_a_file_that_is_not_a_whole_recording_is_named_for_what_it_is(tmp_path: Path) -> None:
     """Empty, not MCAP, or an MCAP file cut short: each said so, and only the last sent to ``log recover``."""

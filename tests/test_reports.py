@@ -124,6 +124,7 @@ def test_log_report_titles_count_what_they_show(recording: Path, tmp_path: Path)
     assert (tmp_path / "metrics.md").read_text().startswith("# fleet 'fleet': 3 robots (real-time)\n")
 
 
+@pytest.mark.system  # takes a second or more: the fast tier stays under a minute
 def test_log_report_robots_limits_the_table_and_the_files(recording: Path, tmp_path: Path) -> None:
     result = _report(recording, tmp_path, "--robots", "r0, r2")
     assert "│ r0 " in result.stdout and "│ r1 " not in result.stdout
@@ -182,6 +183,7 @@ def test_the_launchers_table_and_json(tmp_path: Path, capsys: pytest.CaptureFixt
     assert (robots["r2"]["settle_time_s"], robots["r2"]["settled"]) == (0.0, True)
 
 
+@pytest.mark.system  # takes a second or more: the fast tier stays under a minute
 def test_simulate_says_not_settled_in_its_table_and_json() -> None:
     """The paper's line lands at 3.58 s: after 2 s it has not."""
     runner = CliRunner()

@@ -238,6 +238,7 @@ def test_the_scene_draws_every_path_kind() -> None:
         assert len(entity.lines[0].points) > 100
 
 
+@pytest.mark.system  # takes a second or more: the fast tier stays under a minute
 def test_simulate_a_route_robot_of_a_fleet_file(tmp_path: Path) -> None:
     fleet_file = tmp_path / "fleet.toml"
     fleet_file.write_text(f'[[robots]]\nid = "r1"\npath = "route"\nroute = {ROUTE}\n')
