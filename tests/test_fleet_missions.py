@@ -123,7 +123,7 @@ def test_missions_sent_over_zenoh_drive_a_real_time_fleet_and_bad_ones_change_no
     )
     port = free_port()
     summary = ("--json-out", str(tmp_path / "out.json"))
-    launcher = start_mission_fleet(tmp_path, fleet_file, "live-missions", port, *summary)
+    launcher = start_mission_fleet(tmp_path, fleet_file, "live-missions", port, *summary, duration=30)
     try:
         sent = mission_cli(port, "send", "idle-a", "--goto", "3,2,45", "--speed", "0.6", "--json")
         assert sent.returncode == 0, sent.stderr

@@ -187,7 +187,7 @@ def test_a_trajectory_sent_from_the_cli_drives_a_real_time_fleet_robot_to_its_en
     fleet_file = write_fleet(tmp_path / "fleet.toml", "live-trajectory", [robot_table("r", path="idle")])
     port = free_port()
     connect = ("--connect", f"tcp/127.0.0.1:{port}")
-    launcher = start_mission_fleet(tmp_path, fleet_file, "live-trajectory", port, duration=45)
+    launcher = start_mission_fleet(tmp_path, fleet_file, "live-trajectory", port, duration=20)
     try:
         sent = run_cli("mission", "send", "r", "--trajectory", str(csv), "--json", *connect, timeout=30)
         assert sent.returncode == 0, sent.stderr
