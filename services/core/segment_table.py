@@ -57,7 +57,8 @@ class SegmentTable:
         self._live[row] = sum(self._layers[k][2] - self._layers[k][1] for k in self.rows[row])
         self.has_base[row] = base is not None
         self._changed.add(row)
-        if self.size - int(self._live.sum()) >= max(COMPACT_AT, int(self._live.sum())):
+        live = int(self._live.sum())
+        if self.size - live >= max(COMPACT_AT, live):
             self._compact()
 
     def _layer(self, segments: Segments) -> int:

@@ -9,8 +9,6 @@
 
 from __future__ import annotations
 
-import time
-
 import msgspec
 import zenoh
 
@@ -48,9 +46,8 @@ def mission_states(
     ``fleet``, which may be '*'). An answer that does not decode is counted as ``wrong_schema`` when
     ``counters`` is given, and skipped."""
     found: dict[str, MissionStatus] = {}
-    deadline = time.monotonic() + timeout
     key = MISSION_STATE.key(fleet, robot or "*")
-    for reply in session.get(key, timeout=max(0.1, deadline - time.monotonic()), target=zenoh.QueryTarget.ALL):
+    for reply in session.get(key, timeout=max(0.1, timeout), target=zenoh.QueryTarget.ALL):
         if reply.ok is None:
             continue
         try:
