@@ -18,6 +18,11 @@ from dataclasses import asdict, dataclass, field
 
 from ...schemas.health import RobotSimHealth
 
+EDGE_STEPS = 10
+"""Real time: per simulated robot, the steps a run's edges leave incomplete and are not dropped: the
+robot-sim's first ticks, before the controller has the robot's first reference, and its last, whose
+commands the stopping controller no longer sends (a 1.5 s run of 4 robots showed 5 a robot)."""
+
 CHECKS = ("never_commanded", "braking", "missed_periods", "dropped_steps", "killed_at_shutdown")
 """The checks, in the order their reasons are given."""
 
@@ -50,6 +55,7 @@ class VerdictFigures:
     missed_periods: int | None = None  # of those, whose command came late
     expected_steps: int | None = None  # the simulated robots' control steps the robot-sims ran
     steps: int | None = None  # of those, complete steps (odometry, command, reference) the monitor heard
+    edge_steps: int = 0  # of the missing ones, those a run's start and end leave incomplete by design
     killed_at_shutdown: dict[str, str] = field(default_factory=dict)  # service -> the signal it needed
     absent: list[str] = field(default_factory=list)  # outside robots never heard from: not held to a command
     why_missing: dict[str, str] = field(default_factory=dict)  # check -> why its figure is missing
@@ -111,7 +117,7 @@ def verdict(figures: VerdictFigures, thresholds: Thresholds) -> Verdict:
             f"{len(never):,} of {len(figures.robots):,} robots never received a command ({_names(never)}{allowed})"
         )
     steps, expected = figures.steps, figures.expected_steps
-    dropped = None if steps is None or expected is None else max(0, expected - steps)
+    dropped = None if steps is None or expected is None else max(0, expected - steps - figures.edge_steps)
     shares = {
         "braking": (figures.braking_periods, figures.robot_periods, t.max_braking_pct,
                     "robots braked for missing commands {share} of robot-periods"),
@@ -203,6 +209,7 @@ def run_figures(
         missed_periods=sum(p.missed_periods for p in performance) if "missed_periods" not in why else None,
         expected_steps=expected if "dropped_steps" not in why else None,
         steps=sum(steps.get(rid, 0) for rid in simulated) if "dropped_steps" not in why else None,
+        edge_steps=0 if lockstep else EDGE_STEPS * len(simulated),
         killed_at_shutdown=killed_at_shutdown,
         why_missing=why,
     )
