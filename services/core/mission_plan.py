@@ -42,6 +42,7 @@ never turns faster than ``TURN_RATE`` at cruise.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from collections.abc import Callable, Sequence
@@ -108,7 +109,7 @@ class MissionPlan:
         if t >= self.done_at:
             return 0.0
         durations = np.diff(np.append(s.t0, max(t, float(s.t0[-1]))))
-        covered = np.clip(t - s.t0, 0.0, durations)
+        covered = np.minimum(np.maximum(t - s.t0, 0.0), durations)
         return max(0.0, self.length - float(np.sum(np.abs(s.v) * covered)))
 
 
@@ -281,7 +282,17 @@ def _ends(start: State, params: ControllerParams, speed: float, window: float) -
     W/2 ends at, its stop."""
     head = _head(start, params, speed)
     lead = _ahead(_drive_steps(start.pose, head), window / 2)
-    return head, lead, Arcs.of(braking(speed, 0.0, dt=params.dt, a=RAMP_FRACTION * params.a_max))
+    return head, lead, _cruise_stop(speed, params.dt, RAMP_FRACTION * params.a_max)
+
+
+@functools.lru_cache(maxsize=256)
+def _cruise_stop(speed: float, dt: float, a: float) -> Arcs:
+    """The stop from cruise at ``speed`` on a straight line: the same for every plan at that speed, so made
+    once (a planner gives many missions at its robots' few cruise speeds). Its arrays are never written."""
+    stop = Arcs.of(braking(speed, 0.0, dt=dt, a=a))
+    for column in stop:
+        column.flags.writeable = False
+    return stop
 
 
 def _waypoints(points: Sequence[tuple[float, float]], start: State, t_start: float, params: ControllerParams,
@@ -350,7 +361,9 @@ def _aimed(start: State, params: ControllerParams, speed: float, through: Sequen
     radius = radius_for(speed)
     window = _window(speed, 2.0 / radius, params)
     ends = _ends(start, params, speed, window)
-    stop = ends[2]
+    head, stop = ends[0], ends[2]
+    # The head is the same for every aim: the miss is driven from where it ends.
+    head_end = _drive_steps(start.pose, head)
     short_by = float(np.sum(stop.d[:-1] * stop.v[:-1])) + window / 2
     aim = goal
     steps = Arcs.of([])
@@ -367,7 +380,7 @@ def _aimed(start: State, params: ControllerParams, speed: float, through: Sequen
             return pieces
 
         steps = _steps(start, params, speed, geometry, window, ends)
-        end = _drive_steps(start.pose, steps)
+        end = _drive_steps(head_end, Arcs(*(column[len(head.d) :] for column in steps)))
         miss = (goal.x - end.x, goal.y - end.y)
         if math.hypot(*miss) <= ARRIVAL_M:
             break
@@ -394,8 +407,8 @@ def _cruise_steps(pieces: Sequence[Piece], speed: float, window: float, dt: floa
 
     def k2(at: np.ndarray) -> np.ndarray:
         """K₂(s) = ∫₀ˢ K₁, K₁(s) = ∫₀ˢ κ: quadratic inside a piece; 0 before the path, linear after it."""
-        j = np.clip(np.searchsorted(starts, at, side="right") - 1, 0, len(starts) - 1)
-        u = np.clip(at, 0.0, None) - starts[j]
+        j = _piece_at(starts, at)
+        u = np.maximum(at, 0.0) - starts[j]
         inside = np.minimum(u, lengths[j])
         value = second[j] + turned[j] * inside + 0.5 * kappa[j] * inside**2
         return np.asarray(value + (turned[j] + kappa[j] * lengths[j]) * np.maximum(u - lengths[j], 0.0))
@@ -410,7 +423,7 @@ def _cruise_steps(pieces: Sequence[Piece], speed: float, window: float, dt: floa
         # the rounding of a difference of K₂), so the steps of a line or an arc join into one arc. Only the
         # steps whose window reaches a piece's end, the path's start or its end need K₂: those near a
         # boundary (with two steps to spare; the exact test below decides).
-        omega = speed * kappa[np.clip(np.searchsorted(starts, s[:-1], side="right") - 1, 0, len(starts) - 1)]
+        omega = speed * kappa[_piece_at(starts, s[:-1])]
         bounds = np.append(starts, total)
         half = window / 2
         near = [np.arange(max(0, math.floor((b - half) / step) - 2), min(count, math.ceil((b + half) / step) + 3))
@@ -422,10 +435,12 @@ def _cruise_steps(pieces: Sequence[Piece], speed: float, window: float, dt: floa
         one = (lo == hi) & (a - window / 2 >= 0.0) & (b + window / 2 <= total)
         averaged = ~one
         i, a, b = i[averaged], a[averaged], b[averaged]
-        turn = (k2(b + window / 2) - k2(b - window / 2)) / window - (k2(a + window / 2) - k2(a - window / 2)) / window
+        # K₂ at the four window ends of every such step, in one call (the same numbers as four).
+        k2b_hi, k2b_lo, k2a_hi, k2a_lo = np.split(k2(np.concatenate([b + half, b - half, a + half, a - half])), 4)
+        turn = (k2b_hi - k2b_lo) / window - (k2a_hi - k2a_lo) / window
         omega[i] = speed * turn / np.where(spans[i] > 0.0, spans[i], 1.0)
     else:
-        j = np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(starts) - 1)
+        j = _piece_at(starts, s)
         heading = turned[j] + kappa[j] * np.minimum(s - starts[j], lengths[j])
         omega = speed * np.diff(heading) / np.where(spans > 0.0, spans, 1.0)
     keep = spans > 0.0
@@ -434,6 +449,13 @@ def _cruise_steps(pieces: Sequence[Piece], speed: float, window: float, dt: floa
     # Consecutive steps of one ω as one arc (a line is one arc, not one per period).
     first = np.flatnonzero(np.concatenate([[True], omega[1:] != omega[:-1]]))
     return Arcs(np.add.reduceat(d, first), np.full(len(first), speed), omega[first])
+
+
+def _piece_at(starts: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """The piece each path length ``at`` lies on (the first before the path, the last after it)."""
+    # np.minimum/np.maximum rather than np.clip: the same numbers, without clip's Python wrapper, which
+    # cost more than the search on these short arrays.
+    return np.minimum(np.maximum(np.searchsorted(starts, at, side="right") - 1, 0), len(starts) - 1)
 
 
 def _arcs(pose: Pose, arcs: Arcs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

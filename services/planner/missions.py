@@ -10,6 +10,7 @@ publish; refusals are counted by reason, as the health answer shows them.
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections import Counter
 from collections.abc import Sequence
@@ -61,14 +62,22 @@ class PlannerMissions:
     journal_failures: int = 0
     _watch: dict[int, MissionRecord] = field(default_factory=dict)
     """Per robot, its latest mission until it is done (then published as done)."""
+    _due: list[tuple[float, int, str]] = field(default_factory=list)
+    """A heap of the watched missions by the step they come to rest at (done_at / dt), each with its row and
+    id: ``finished`` looks only at those due, not at every watched robot each step. An entry whose robot
+    has since been given another mission is stale and is dropped when it comes up."""
 
     @classmethod
     def of(cls, book: MissionBook, fleet: FleetConfig, served: Sequence[int]) -> PlannerMissions:
         missions = cls(book, {s.id: i for i, s in enumerate(fleet.robots)}, frozenset(served),
                        [s.max_speed for s in fleet.robots])  # fmt: skip
         for row, records in book.records.items():  # the fleet file's [[missions]] are watched like live ones
-            missions._watch[row] = records[-1]
+            missions._watch_record(row, records[-1])
         return missions
+
+    def _watch_record(self, row: int, record: MissionRecord) -> None:
+        self._watch[row] = record
+        heapq.heappush(self._due, (record.plan.done_at / self.book.params[row].dt, row, record.id))
 
     def serves(self, robot_id: str) -> bool:
         row = self.row.get(robot_id)
@@ -106,7 +115,7 @@ class PlannerMissions:
         except ValueError as exc:  # a route piece shorter than its turn, say: the plan says what
             return self.refuse(robot_id, "unplannable", str(exc), kind), []
         self.accepted += 1
-        self._watch[pending.row] = record
+        self._watch_record(pending.row, record)
         reply = MissionReply(robot=robot_id, accepted=True, mission=record.id, kind=kind, step=record.start_step)
         cancelled = [self.status_of(r, step) for r in before if r.cancelled_at != math.inf]
         return reply, [*cancelled, self.status_of(record, step)]
@@ -141,7 +150,7 @@ class PlannerMissions:
                 first = started[-1] if started else 0
             for e in own[first:]:
                 record = self.book.restore(row, e.mission, e.id, e.given_step, e.start_step, State(*e.state))
-                self._watch[row] = record
+                self._watch_record(row, record)
                 restored.append(record)
         self.restored += len(restored)
         return restored
@@ -153,9 +162,22 @@ class PlannerMissions:
 
     def finished(self, step: int) -> list[MissionStatus]:
         """The statuses of the robots whose mission came to rest by ``step`` (each once)."""
-        params = self.book.params
-        done = [row for row, record in self._watch.items() if record.state(step * params[row].dt) == "done"]
-        out = [self.status_of(self._watch.pop(row), step) for row in done]
+        params, due, out = self.book.params, self._due, []
+        later: list[tuple[float, int, str]] = []
+        # A step's due entries are those at most a step on (the division by dt rounds): each is checked on
+        # the mission's own rule, and one not yet done waits for the next step.
+        while due and due[0][0] <= step + 1:
+            entry = heapq.heappop(due)
+            _, row, mission_id = entry
+            record = self._watch.get(row)
+            if record is None or record.id != mission_id:
+                continue  # its robot has another mission now (or it was said done already)
+            if record.state(step * params[row].dt) == "done":
+                out.append(self.status_of(self._watch.pop(row), step))
+            elif record.state(step * params[row].dt) != "cancelled":
+                later.append(entry)
+        for entry in later:
+            heapq.heappush(due, entry)
         return out
 
     def status(self, row: int, step: int) -> MissionStatus:
