@@ -69,6 +69,9 @@ class PlannerMissionCounts(msgspec.Struct):
     journal_failures: Annotated[int, Meta(ge=0)] = 0
     """Steps whose accepted missions could not be written to the journal (they were replied to and hold,
     but a restart would not know them)."""
+    replanned: Annotated[int, Meta(ge=0)] = 0
+    """Real time: plans made again from a later step because the loop reached the step a mission was
+    planned from before its planning ended (``planner/planning.py``)."""
 
 
 class PlannerHealth(Health, kw_only=True, tag="planner"):

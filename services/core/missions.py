@@ -78,17 +78,30 @@ class MissionBook:
     count: int = 0
 
     def give(self, row: int, mission: Mission, step: int) -> MissionRecord:
-        """Robot ``row`` is given ``mission`` at step ``step`` (see the module); its record."""
+        """Robot ``row`` is given ``mission`` at step ``step`` (see the module); its record. A mission no
+        reference can carry out raises ``ValueError`` and changes nothing."""
+        start_step, state = self.start_of(row, mission, step)
+        self.count += 1
+        plan = self.plan_for(row, mission, start_step, state)
+        return self.install(row, mission, f"m{self.count}", step, start_step, state, plan)
+
+    def start_of(self, row: int, mission: Mission, step: int) -> tuple[int, State]:
+        """The step ``mission`` given at ``step`` takes effect at (``step``, or with ``append`` the first step
+        after the robot's last mission comes to rest) and the reference state it starts from there."""
         dt = self.params[row].dt
-        own = self.records.setdefault(row, [])
+        own = self.records.get(row, [])
         start_step = step
         if mission.append and own:
             last = own[-1]
             if last.cancelled_at == math.inf:
                 start_step = max(step, math.ceil(last.plan.done_at / dt - 1e-9))
-        state = State(*self.paths.state(row, start_step * dt))
-        self.count += 1
-        return self._apply(row, mission, f"m{self.count}", step, start_step, state)
+        return start_step, State(*self.paths.state(row, start_step * dt))
+
+    def plan_for(self, row: int, mission: Mission, start_step: int, state: State) -> MissionPlan:
+        """The plan of ``mission`` from ``state`` at ``start_step`` (pure: the book is not changed, so a
+        planner may make it away from its loop)."""
+        params = self.params[row]
+        return plan_mission(mission, state, start_step * params.dt, params, self.speeds[row])
 
     def restore(self, row: int, mission: Mission, mission_id: str, given_step: int, start_step: int,
                 state: State) -> MissionRecord:  # fmt: skip
@@ -97,18 +110,19 @@ class MissionBook:
         number = mission_id[1:]
         if mission_id.startswith("m") and number.isdigit():
             self.count = max(self.count, int(number))  # later missions get new ids
-        return self._apply(row, mission, mission_id, given_step, start_step, state)
+        plan = self.plan_for(row, mission, start_step, state)
+        return self.install(row, mission, mission_id, given_step, start_step, state, plan)
 
-    def _apply(self, row: int, mission: Mission, mission_id: str, given_step: int, start_step: int,
-               state: State) -> MissionRecord:  # fmt: skip
-        params = self.params[row]
+    def install(self, row: int, mission: Mission, mission_id: str, given_step: int, start_step: int,
+                state: State, plan: MissionPlan) -> MissionRecord:  # fmt: skip
+        """From ``start_step`` on robot ``row`` follows ``plan``; a mission without ``append`` cancels those
+        of the robot not done by then."""
         own = self.records.setdefault(row, [])
-        t = start_step * params.dt
+        t = start_step * self.params[row].dt
         if not mission.append:
             for record in own:
                 if record.cancelled_at == math.inf and record.plan.done_at > t:
                     record.cancelled_at = t
-        plan = plan_mission(mission, state, t, params, self.speeds[row])
         self.paths.assign(row, plan.segments)
         record = MissionRecord(mission_id, self.ids[row], mission, given_step, start_step, plan, state)
         own.append(record)

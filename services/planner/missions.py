@@ -29,7 +29,7 @@ from ...schemas.missions import (
     mission_kind,
     speed_problem,
 )
-from ..core.mission_plan import State
+from ..core.mission_plan import MissionPlan, State
 from ..core.missions import MissionBook, MissionRecord
 
 REFUSALS = ("unknown_robot", "malformed", "too_fast", "unplannable")
@@ -106,17 +106,39 @@ class PlannerMissions:
 
     def take(self, pending: Pending, step: int) -> tuple[MissionReply, list[MissionStatus]]:
         """Give ``pending`` its robot at ``step``: the reply, and the statuses to publish (the new mission's,
-        and those of the missions it cancelled; none if it is refused)."""
-        robot_id = self.book.ids[pending.row]
-        kind = mission_kind(pending.mission)
-        before = [r for r in self.book.records.get(pending.row, []) if r.cancelled_at == math.inf]
+        and those of the missions it cancelled; none if it is refused). ``start``, ``plan`` and ``install``
+        in one: what a planner does at a step of its loop (lockstep)."""
+        start_step, state = self.start(pending, step)
+        plan = self.plan(pending, start_step, state)
+        if isinstance(plan, MissionReply):
+            return plan, []
+        return self.install(pending, step, start_step, state, plan)
+
+    def start(self, pending: Pending, step: int) -> tuple[int, State]:
+        """The step ``pending`` given at ``step`` takes effect at, and the reference state it starts from."""
+        return self.book.start_of(pending.row, pending.mission, step)
+
+    def plan(self, pending: Pending, start_step: int, state: State) -> MissionPlan | MissionReply:
+        """``pending``'s plan from ``state`` at ``start_step``, or the refusal (counted) of a mission no
+        reference can carry out. Reads nothing the loop changes: a planner may make it in a thread."""
         try:
-            record = self.book.give(pending.row, pending.mission, step)
+            return self.book.plan_for(pending.row, pending.mission, start_step, state)
         except ValueError as exc:  # a route piece shorter than its turn, say: the plan says what
-            return self.refuse(robot_id, "unplannable", str(exc), kind), []
+            robot_id = self.book.ids[pending.row]
+            return self.refuse(robot_id, "unplannable", str(exc), mission_kind(pending.mission))
+
+    def install(self, pending: Pending, step: int, start_step: int, state: State,
+                plan: MissionPlan) -> tuple[MissionReply, list[MissionStatus]]:  # fmt: skip
+        """``pending``, given at ``step``, drives its robot's reference by ``plan`` from ``start_step``: the
+        reply and the statuses to publish (the new mission's, and those of the missions it cancelled)."""
+        row = pending.row
+        before = [r for r in self.book.records.get(row, []) if r.cancelled_at == math.inf]
+        self.book.count += 1
+        record = self.book.install(row, pending.mission, f"m{self.book.count}", step, start_step, state, plan)
         self.accepted += 1
-        self._watch_record(pending.row, record)
-        reply = MissionReply(robot=robot_id, accepted=True, mission=record.id, kind=kind, step=record.start_step)
+        self._watch_record(row, record)
+        reply = MissionReply(robot=record.robot, accepted=True, mission=record.id, kind=record.kind,
+                             step=record.start_step)  # fmt: skip
         cancelled = [self.status_of(r, step) for r in before if r.cancelled_at != math.inf]
         return reply, [*cancelled, self.status_of(record, step)]
 

@@ -10,15 +10,17 @@ owns the session, the subscriptions, the sleeping, the encoding and the puts;
 the decisions are in ``logic.py``.
 
 Missions (``missions.py``): a get on ``zentrack/<fleet>/<robot>/mission`` is checked in Zenoh's callback
-and, if it passes, held until the loop computes its next step, where it is given and answered (the
-reply says the step); each change of a robot's mission is put on its ``mission_state`` key, which a get
-also answers.
+and, if it passes, planned: in real time at once, in a thread of its own, from a step a few periods
+ahead of the loop (``planning.py``); in lockstep at the step of the next odometry burst. It is answered
+once journaled (the reply says the step it takes effect at); each change of a robot's mission is put on
+its ``mission_state`` key, which a get also answers.
 """
 
 from __future__ import annotations
 
 import logging
 import queue
+import threading
 import time
 from pathlib import Path
 
@@ -41,6 +43,7 @@ from ..runtime.transport import CDR, JSON, declare_control_publisher
 from .journal import Journal
 from .logic import PlannerLogic, References
 from .missions import Pending
+from .planning import MissionPlanner
 from .replies import Answers, Replier
 
 log = logging.getLogger("zentrack.planner")
@@ -107,6 +110,13 @@ class Planner(Service):
         if journal is not None:
             self._open_journal(journal)
         self.replier = Replier(self.journal, self._answer, self._put_statuses, self._journal_failed)
+        # Real time: the loop computes each step under this lock; missions are planned away from it and
+        # installed under it (planning.py). Lockstep takes its missions in the loop itself.
+        self._lock = threading.Lock()
+        self.planning: MissionPlanner | None = None
+        if clock == "real-time":
+            self.planning = MissionPlanner(self.logic.missions, self._lock, self._computed, self.dt, self.replier,
+                                           journaled=self.journal is not None)  # fmt: skip
 
     def _open_journal(self, path: Path) -> None:
         """Open the mission journal and give again what it holds (a restart: journal.py)."""
@@ -122,6 +132,11 @@ class Planner(Service):
             log.info("mission journal %s: %d missions given again (of %d it holds)", path, len(restored),
                      len(self.journal.entries))  # fmt: skip
 
+    def _computed(self) -> int:
+        """Real time: a step the loop may have computed already (at or after the latest it has: before its
+        first step, the step before the one the clock is at)."""
+        return max(self.logic.last_step, self.logic.first_step(time.time()) - 1)
+
     def start(self) -> None:
         # Missions are taken once the service is announced, so a sender that sees it alive can send.
         super().start()
@@ -133,13 +148,17 @@ class Planner(Service):
         self._put_statuses(self.logic.missions.watched(self._start_step))
 
     def close(self) -> None:
-        self.replier.close()  # what was taken is answered (and journaled) before the session goes
+        if self.planning is not None:
+            self.planning.close()  # what was sent is planned, then answered (and journaled) by the replier,
+        self.replier.close()  # before the session goes
         super().close()
         if self.journal is not None:
             self.journal.close()
 
     def health(self) -> PlannerHealth:
         counts = self.logic.missions.health()
+        if self.planning is not None:
+            counts.replanned = self.planning.replanned
         return self.answer(PlannerHealth, robots=self.logic.robot_states(), missions=counts)
 
     # Missions.
@@ -152,8 +171,11 @@ class Planner(Service):
             pending, refusal = self.logic.missions.check(robot_id, payload)
             if pending is not None:
                 pending.handle = query
-                self._pending.put(pending)
-                return  # answered by the loop, at the step the mission takes effect
+                if self.planning is not None:
+                    self.planning.put(pending)
+                else:
+                    self._pending.put(pending)
+                return  # answered once planned and journaled
             if refusal is not None:
                 log.warning("mission for %s refused: %s", robot_id, refusal.reason)
                 self._reply(query, refusal)
@@ -165,9 +187,9 @@ class Planner(Service):
         query.reply(query.key_expr, msgspec.json.encode(reply), encoding=JSON)
 
     def _take_missions(self, step: int) -> None:
-        """Give the missions waiting at ``step`` and hand the rest to the replier (``replies.py``): their
-        journal lines, their senders' replies, the changes to publish, and the missions that came to rest
-        by then. The loop never waits on the disk."""
+        """Lockstep: give the missions waiting at ``step`` and hand the rest to the replier (``replies.py``):
+        their journal lines, their senders' replies, the changes to publish, and the missions that came to
+        rest by then. The loop never waits on the disk."""
         missions = self.logic.missions
         answers = Answers(step)
         while True:
@@ -202,8 +224,9 @@ class Planner(Service):
             robot_id = str(query.key_expr).split("/")[2]
             missions, step = self.logic.missions, self.logic.last_step
             rows = missions.served if robot_id == "*" else [missions.row[robot_id]] if missions.serves(robot_id) else []
-            for row in sorted(rows):
-                status = missions.status(row, step)
+            with self._lock:  # not while the planning thread installs a mission
+                statuses = [missions.status(row, step) for row in sorted(rows)]
+            for status in statuses:
                 key = MISSION_STATE.key(self.fleet.name, status.robot_id)
                 query.reply(key, msgspec.json.encode(status), encoding=JSON)
         except Exception as exc:  # a status query must never take the planner down
@@ -233,8 +256,10 @@ class Planner(Service):
         logic = self.logic
         k = logic.first_step(time.time())
         while sleep_until(logic.send_time(k), self.stop):
-            self._take_missions(k)
-            references = logic.step(k, wire=self.wire)
+            with self._lock:  # the planning thread installs missions between two steps, never within one
+                references = logic.step(k, wire=self.wire)
+                finished = logic.missions.finished(k)
+            self.replier.put(Answers(k, statuses=finished))
             self.publish(references)
             outside = logic.on_own_keys(references)
             if outside is not None:
