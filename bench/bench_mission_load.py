@@ -80,7 +80,7 @@ def run(robots: int, steps: int, rate: float, start_step: int, seed: int = 7) ->
         t4 = time.perf_counter()
         for part, (a, b) in zip(PARTS, ((t0, t1), (t1, t2), (t2, t3), (t3, t4)), strict=True):
             times[part][i] = 1e3 * (b - a)
-    total = sum(times.values())
+    total = np.sum(np.stack([times[part] for part in PARTS]), axis=0)
     return {
         "gotos_per_s": rate, "gotos": sent, "refused": refused,
         "parts_ms": {part: _stats(times[part]) for part in PARTS},

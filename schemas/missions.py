@@ -35,6 +35,8 @@ MAX_WAYPOINTS = 1_000
 MAX_ROUTE_PIECES = 1_000
 MAX_TRAJECTORY_SAMPLES = 10_000
 MAX_SAMPLE_TIME_S = 1.0e7
+MAX_PATH_POINTS = 100
+"""A ``MissionStatus``'s drawing of the mission's path has at most this many points."""
 """s: the largest |t| of a trajectory mission's sample."""
 
 _Position = Annotated[float, Meta(ge=-MAX_ABS_POSITION_M, le=MAX_ABS_POSITION_M)]
@@ -225,6 +227,12 @@ class MissionStatus(_Header, frozen=True, kw_only=True, gc=False):
     given_step: Annotated[int, Meta(ge=-1, description="the step it was given at; -1 for none")] = -1
     start_step: Annotated[int, Meta(ge=-1, description="the step it took (or takes) effect at; -1 for none")] = -1
     spec: Annotated[Mission | None, Meta(description="the mission as it was given (what a replay needs)")] = None
+    path: Annotated[
+        list[Point],
+        Meta(max_length=MAX_PATH_POINTS, description="m: points (x, y) along its planned path, to draw it"),
+    ] = msgspec.field(default_factory=list)
+    """Its planned path, start to end, evenly spaced (at most ``MAX_PATH_POINTS``): on a put that says a
+    mission is queued or active, and in an answer to a get with ``?path``; else empty."""
 
 
 class JournalHeader(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True, tag="header"):

@@ -70,6 +70,7 @@ SAMPLES: dict[str, dict[str, Any]] = {
         "given_step": 12,
         "start_step": 12,
         "spec": {"kind": "goto", "speed": 0.5, "append": False, "x": 3.0, "y": 2.0, "theta": 0.5},
+        "path": [[1.0, 1.0], [2.0, 1.5], [3.0, 2.0]],
     },
 }
 ODOM_SAMPLE = SAMPLES["odom"]
@@ -175,7 +176,7 @@ def test_sample_validates_and_decodes(kind: str) -> None:
     sample = SAMPLES[kind]
     validator(topic).validate(sample)
     message = decode(topic, sample)
-    assert msgspec.to_builtins(message) == sample
+    assert json.loads(msgspec.json.encode(message)) == sample  # as JSON: a tuple field is an array there
     # What a zentrack service encodes validates too.
     validator(topic).validate(json.loads(msgspec.json.encode(message)))
 
@@ -339,7 +340,7 @@ def test_decoding_ignores_unknown_fields() -> None:
     """A newer publisher may add fields: older subscribers decode the rest."""
     for kind, sample in SAMPLES.items():
         message = decode(TOPIC_BY_KIND[kind], {**sample, "covariance": [0.1, 0.2], "frame": "map"})
-        assert msgspec.to_builtins(message) == sample
+        assert json.loads(msgspec.json.encode(message)) == sample
 
 
 def test_decoding_accepts_the_edges_of_the_ranges() -> None:

@@ -258,7 +258,10 @@ def test_a_viewer_started_late_asks_for_the_missions_already_given(session: zeno
     status = MissionStatus(robot_id="r1", seq=5, stamp=0.1, mission="m1", kind="goto", state="active",
                            given_step=5, start_step=5, spec=Goto(x=1.0, y=2.0, theta=0.0))  # fmt: skip
 
+    asked_with_path: list[bool] = []
+
     def answer(query: zenoh.Query) -> None:
+        asked_with_path.append("path" in query.parameters)  # the drawing of each path, to draw it
         query.reply(MISSION_STATE.key("late", "r1"), msgspec.json.encode(status))
 
     planner = session.declare_queryable(MISSION_STATE.all_robots("late"), answer)
@@ -266,6 +269,7 @@ def test_a_viewer_started_late_asks_for_the_missions_already_given(session: zeno
     try:
         viewer.start()
         assert viewer.logic.mission_of("r1") == status and viewer.logic.mission_of("r0") is None
+        assert asked_with_path == [True]
     finally:
         viewer.close()
         planner.undeclare()

@@ -70,6 +70,8 @@ AT_REST = 1e-9
 """m/s, rad/s: a reference this slow is at rest (a goal it is at needs no motion)."""
 RATE_TOLERANCE = 1e-6
 """A trajectory's velocity steps may exceed half the box by this share (rounding)."""
+DRAWING_SPACING_M = 0.05
+"""m: the closest two points of a plan's drawing are (``MissionPlan.drawing``)."""
 AT_GOAL_M, AT_GOAL_RAD = 1e-3, 1e-3
 """A robot at rest this close to a goto's goal pose stays where it is."""
 
@@ -111,6 +113,20 @@ class MissionPlan:
         durations = np.diff(np.append(s.t0, max(t, float(s.t0[-1]))))
         covered = np.minimum(np.maximum(t - s.t0, 0.0), durations)
         return max(0.0, self.length - float(np.sum(np.abs(s.v) * covered)))
+
+    def drawing(self, count: int, spacing: float = DRAWING_SPACING_M) -> list[tuple[float, float]]:
+        """Points (x, y) along the plan's path, evenly spaced in path length from its start to its end, at most
+        ``count`` and at least ``spacing`` m apart: a picture of the path, exact on its arcs (each point is
+        the reference where it has covered that length). Empty for a plan that does not move."""
+        s = self.segments
+        if self.length <= 0.0 or count < 2:
+            return []
+        covered = np.concatenate([[0.0], np.cumsum(np.abs(s.v[:-1]) * np.diff(s.t0))])
+        n = int(min(count, max(2, math.ceil(self.length / spacing) + 1)))
+        # Path length is linear in time on each arc (v is constant there): the time each length is reached.
+        t = np.interp(np.linspace(0.0, float(covered[-1]), n), covered, s.t0)
+        at = s.at(t)
+        return [(round(x, 3), round(y, 3)) for x, y in zip(at.x.tolist(), at.y.tolist(), strict=True)]
 
 
 class Arcs(NamedTuple):

@@ -21,6 +21,7 @@ import msgspec
 from ...schemas.fleet import FleetConfig
 from ...schemas.health import PlannerMissionCounts
 from ...schemas.missions import (
+    MAX_PATH_POINTS,
     JournalEntry,
     Mission,
     MissionReply,
@@ -202,20 +203,25 @@ class PlannerMissions:
             heapq.heappush(due, entry)
         return out
 
-    def status(self, row: int, step: int) -> MissionStatus:
-        """Robot ``row``'s mission at ``step``: the active one, else the next queued, else the last given."""
+    def status(self, row: int, step: int, *, path: bool = False) -> MissionStatus:
+        """Robot ``row``'s mission at ``step``: the active one, else the next queued, else the last given
+        (``path``: with its drawing)."""
         record = self.book.current(row, step * self.book.params[row].dt)
         if record is None:
             return MissionStatus(robot_id=self.book.ids[row], seq=max(step, 0), stamp=step * self.book.params[row].dt)
-        return self.status_of(record, step)
+        return self.status_of(record, step, path=path)
 
-    def status_of(self, record: MissionRecord, step: int) -> MissionStatus:
+    def status_of(self, record: MissionRecord, step: int, *, path: bool = True) -> MissionStatus:
+        """``record`` at ``step``; ``path``: with the drawing of its path while it is queued or active (what
+        a put of a change says; an answer to a get says it only when asked)."""
         row = self.row[record.robot]
         t = step * self.book.params[row].dt
+        state = record.state(t)
+        drawing = record.plan.drawing(MAX_PATH_POINTS) if path and state in ("queued", "active") else []
         return MissionStatus(
             robot_id=record.robot, seq=max(step, 0), stamp=t, mission=record.id, kind=record.kind,
-            state=record.state(t), progress=record.progress(t), distance_to_go_m=record.plan.distance_to_go(t),
-            given_step=record.given_step, start_step=record.start_step, spec=record.mission,
+            state=state, progress=record.progress(t), distance_to_go_m=record.plan.distance_to_go(t),
+            given_step=record.given_step, start_step=record.start_step, spec=record.mission, path=drawing,
         )  # fmt: skip
 
     def health(self) -> PlannerMissionCounts:

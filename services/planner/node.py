@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import queue
+import sys
 import threading
 import time
 from pathlib import Path
@@ -43,7 +44,7 @@ from ..runtime.transport import CDR, JSON, declare_control_publisher
 from .journal import Journal
 from .logic import PlannerLogic, References
 from .missions import Pending
-from .planning import MissionPlanner
+from .planning import SWITCH_INTERVAL_S, MissionPlanner
 from .replies import Answers, Replier
 
 log = logging.getLogger("zentrack.planner")
@@ -115,6 +116,7 @@ class Planner(Service):
         self._lock = threading.Lock()
         self.planning: MissionPlanner | None = None
         if clock == "real-time":
+            sys.setswitchinterval(SWITCH_INTERVAL_S)  # the loop is not held up by a plan (planning.py)
             self.planning = MissionPlanner(self.logic.missions, self._lock, self._computed, self.dt, self.replier,
                                            journaled=self.journal is not None)  # fmt: skip
 
@@ -219,13 +221,15 @@ class Planner(Service):
                              encoding=JSON)  # fmt: skip
 
     def _status_query(self, query: zenoh.Query) -> None:
-        """A get on one robot's mission_state key (or on every robot's): each served robot's status."""
+        """A get on one robot's mission_state key (or on every robot's): each served robot's status (with the
+        drawing of its path for a get with the ``path`` parameter)."""
         try:
             robot_id = str(query.key_expr).split("/")[2]
             missions, step = self.logic.missions, self.logic.last_step
             rows = missions.served if robot_id == "*" else [missions.row[robot_id]] if missions.serves(robot_id) else []
+            path = "path" in query.parameters  # ``…/mission_state?path``: with each mission's drawing
             with self._lock:  # not while the planning thread installs a mission
-                statuses = [missions.status(row, step) for row in sorted(rows)]
+                statuses = [missions.status(row, step, path=path) for row in sorted(rows)]
             for status in statuses:
                 key = MISSION_STATE.key(self.fleet.name, status.robot_id)
                 query.reply(key, msgspec.json.encode(status), encoding=JSON)

@@ -12,8 +12,11 @@ that step is the one it had (its path is a function of time), so the plan
 starts where the reference will be, and the reference stays continuous. The
 plan is made with no lock held; it is installed under the loop's lock, and
 only if the loop has still not reached its first step. A plan that took
-longer (a busy machine) is made again from a later step, ``ahead`` doubled,
-so that the loop never computes a step whose mission is half in effect.
+longer (a busy machine) is made again from a later step, so that the loop
+never computes a step whose mission is half in effect; and the steps ahead
+follow the time plans take (``ahead_for``: twice the slowest of the last
+few), so that a busy machine makes each plan once, a little later, rather
+than each plan many times.
 Installed missions go to the replier (``replies.py``), which makes them
 durable before it answers.
 
@@ -27,7 +30,9 @@ import logging
 import math
 import queue
 import threading
-from collections.abc import Callable
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
 
 import zenoh
 
@@ -43,11 +48,23 @@ for its planning, a few milliseconds, with room for a busy machine."""
 MIN_AHEAD = 2
 ATTEMPTS = 6
 """Plans of one mission made from ever later steps before it is refused (each doubles the steps ahead)."""
+SWITCH_INTERVAL_S = 0.001
+"""s: how long a thread holding the interpreter keeps it while another waits (Python's default is 5 ms): a
+planner planning in its thread hands it to its reference loop and to Zenoh's callbacks within 1 ms."""
+RECENT = 8
+"""Plans whose time sets the steps ahead of the next."""
 
 
 def steps_ahead(dt: float) -> int:
     """How many steps after the latest computed one a mission takes effect at, at control period ``dt``."""
     return max(MIN_AHEAD, math.ceil(AHEAD_S / dt - 1e-9))
+
+
+def ahead_for(recent_s: Sequence[float], dt: float) -> int:
+    """Steps ahead for the next plan: ``steps_ahead``, or more when recent plans took longer than half of
+    that (twice the slowest of them, in steps, plus one: the loop may be computing a step as it starts)."""
+    slowest = max(recent_s, default=0.0)
+    return max(steps_ahead(dt), math.ceil(2.0 * slowest / dt) + 1)
 
 
 class MissionPlanner:
@@ -62,8 +79,9 @@ class MissionPlanner:
         replier: Replier,
         journaled: bool,
     ) -> None:
-        self.missions, self.lock, self.last_step = missions, lock, last_step
-        self.ahead = steps_ahead(dt)
+        self.missions, self.lock, self.last_step, self.dt = missions, lock, last_step, dt
+        self.recent_s: deque[float] = deque(maxlen=RECENT)
+        """How long (wall time) the last plans took, start of planning to install."""
         self.replier, self.journaled = replier, journaled
         self.replanned = 0
         """Plans made again from a later step because the loop reached the first one meanwhile."""
@@ -93,8 +111,9 @@ class MissionPlanner:
         """Plan and install ``pending`` (or refuse it): what the replier journals, answers and publishes."""
         missions = self.missions
         assert isinstance(pending.handle, zenoh.Query)
-        ahead = self.ahead
+        ahead = ahead_for(self.recent_s, self.dt)
         for _ in range(ATTEMPTS):
+            began = time.monotonic()
             with self.lock:  # the paths' lookup tables are the loop's: read under its lock
                 given = self.last_step() + ahead
                 start_step, state = missions.start(pending, given)
@@ -104,6 +123,7 @@ class MissionPlanner:
                 answers.replies.append((pending.handle, plan))
                 return answers
             with self.lock:
+                self.recent_s.append(time.monotonic() - began)
                 if self.last_step() < start_step:
                     reply, changed = missions.install(pending, given, start_step, state, plan)
                     answers.statuses += changed
@@ -112,7 +132,7 @@ class MissionPlanner:
                     answers.replies.append((pending.handle, reply))
                     return answers
             self.replanned += 1
-            ahead *= 2
+            ahead = max(2 * ahead, ahead_for(self.recent_s, self.dt))
         robot_id = missions.book.ids[pending.row]
         answers = Answers(self.last_step())
         refusal = missions.refuse(robot_id, "unplannable", f"planning fell behind the loop {ATTEMPTS} times")

@@ -40,14 +40,16 @@ def ask_mission(
 
 
 def mission_states(
-    session: zenoh.Session, fleet: str, robot: str | None = None, *, timeout: float, counters: Counters | None = None
-) -> list[MissionStatus]:
+    session: zenoh.Session, fleet: str, robot: str | None = None, *, timeout: float, counters: Counters | None = None,
+    path: bool = False,
+) -> list[MissionStatus]:  # fmt: skip
     """Each robot's mission as its planner has it now, by robot id (``robot`` None: every robot of
-    ``fleet``, which may be '*'). An answer that does not decode is counted as ``wrong_schema`` when
-    ``counters`` is given, and skipped."""
+    ``fleet``, which may be '*'); ``path``: with the drawing of each queued or active mission's path. An
+    answer that does not decode is counted as ``wrong_schema`` when ``counters`` is given, and skipped."""
     found: dict[str, MissionStatus] = {}
     key = MISSION_STATE.key(fleet, robot or "*")
-    for reply in session.get(key, timeout=max(0.1, timeout), target=zenoh.QueryTarget.ALL):
+    selector = zenoh.Selector(key, "path") if path else key
+    for reply in session.get(selector, timeout=max(0.1, timeout), target=zenoh.QueryTarget.ALL):
         if reply.ok is None:
             continue
         try:

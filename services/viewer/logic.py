@@ -66,7 +66,7 @@ from ..logs.layout import (
     struct_schema,
 )
 from ..logs.messages import TrackingErrors, TrackingErrorsBatch
-from ..logs.mission_scene import mission_deletion, mission_entity
+from ..logs.mission_scene import mission_deletion, mission_entity, reached
 from ..logs.scene import (
     GROW_AT,
     PALETTE,
@@ -88,6 +88,9 @@ TRAIL_S = 5.0
 TRAIL_POINTS = 20
 """Samples a trail holds: one every TRAIL_S / TRAIL_POINTS s (0.25 s), so a 1,000-robot frame stays small."""
 
+CUT_POINTS = 3
+"""An active mission's path is drawn again once its robot's reference has passed this many more of its
+points (of at most 100: a drawing every few percent of the way, not every frame)."""
 LEVELS = {"tracking": LOG_INFO, "waiting": LOG_INFO, "braking": LOG_WARNING, "stopped": LOG_WARNING}
 """The Log panel's level of each safety state: braking and stopped are what an operator must notice."""
 
@@ -205,6 +208,7 @@ class ViewerLogic:
         self._logs: list[Log] = []
         self._missions: dict[str, MissionStatus] = {}  # each robot's newest mission status
         self._missions_changed: set[str] = set()
+        self._mission_cut: dict[str, int] = {}  # the point of each mission's path its reference has reached
         self._encode = msgspec.json.Encoder().encode
         ids = [spec.id for spec in fleet.robots]
         count = len(ids)
@@ -245,6 +249,7 @@ class ViewerLogic:
                 elif kind == "mission_state":
                     self._missions[robot.robot_id] = message
                     self._missions_changed.add(robot.robot_id)
+                    self._mission_cut[robot.robot_id] = 0
 
     def take_columns(self, kind: str, at: np.ndarray, columns: FleetStep, *, repeats: bool = False) -> None:
         """Keep a columnar batch of ``kind`` whose entries are the fleet's robots at indices ``at`` (with
@@ -301,6 +306,8 @@ class ViewerLogic:
         with self._lock:
             odometry, references = self.odometry.copy(), self.references.copy()
             logs, self._logs = self._logs, []
+            if self.frames % self.spacing == 0:
+                self._cut_missions()
             changed, self._missions_changed = self._missions_changed, set()
             missions = {rid: self._missions[rid] for rid in (self._missions if full_scene else changed)}
             if full_scene:  # a client just subscribed: tell it where every robot stands
@@ -320,6 +327,20 @@ class ViewerLogic:
         if logs and wanted(topic, LOG):
             out.extend(Publication(topic, LOG, self._encode(line)) for line in logs)
         return out
+
+    def _cut_missions(self) -> None:
+        """Each active mission's path drawn from where its robot's reference is: a robot whose reference has
+        passed ``CUT_POINTS`` more of its points is drawn again (the caller holds the lock)."""
+        x, y, held = self.references.column("x"), self.references.column("y"), self.references.held
+        for rid, status in self._missions.items():
+            i = self.robots[rid].index
+            if status.state != "active" or len(status.path) < 2 or not held[i]:
+                continue
+            cut = self._mission_cut.get(rid, 0)
+            now = reached(status.path, cut, float(x[i]), float(y[i]))
+            if now >= cut + CUT_POINTS:
+                self._mission_cut[rid] = now
+                self._missions_changed.add(rid)
 
     def _transforms(self, out: list[Publication], stamp: Time, odometry: Latest, references: Latest,
                     wanted: Wanted) -> None:  # fmt: skip
@@ -391,7 +412,8 @@ class ViewerLogic:
             entities[:0] = [self._encode(e) for e in scene_update(self.fleet, horizons, now_ns).entities]
         deletions: list[bytes] = []
         for rid, status in (missions or {}).items():  # each robot's active mission, drawn again when it changes
-            entity = mission_entity(rid, PALETTE[self.robots[rid].index % len(PALETTE)], status, Time.of(now_ns))
+            rgb, cut = PALETTE[self.robots[rid].index % len(PALETTE)], self._mission_cut.get(rid, 0)
+            entity = mission_entity(rid, rgb, status, Time.of(now_ns), cut)
             if entity is None:
                 deletions.append(self._encode(mission_deletion(rid, Time.of(now_ns))))
             else:

@@ -119,7 +119,7 @@ class Viewer(Service):
         # Missions are put only when they change: ask for those already given, so a viewer started late
         # draws them too.
         try:
-            statuses = mission_states(self.session, self.fleet.name, timeout=MISSION_STATE_WAIT_S)
+            statuses = mission_states(self.session, self.fleet.name, timeout=MISSION_STATE_WAIT_S, path=True)
         except Exception as exc:  # no planner yet, a session closing: nothing to draw until the next change
             log.debug("mission states not asked: %s", exc)
             return
