@@ -14,6 +14,7 @@ import msgspec
 
 from .errors import ConfigError
 from .messages import is_valid_name
+from .robot_model import RobotModel
 from .ros2 import Ros2Robot
 
 
@@ -207,7 +208,9 @@ class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only
     table is a ROS 2 robot, not simulated either: the ros2-adapter drives it
     over rmw_zenoh (docs/ros2.md), from wherever it is. ``controller`` (the
     robot's ``[robots.controller]`` table) overrides fields of the fleet's
-    ``[controller]`` for this robot alone (``FleetConfig.controller_for``).
+    ``[controller]`` for this robot alone (``FleetConfig.controller_for``); ``model`` (its
+    ``[robots.model]``) overrides fields of the fleet's ``[model]``, the simulated robot's lag, delays,
+    noise, slip and wheel limit (``FleetConfig.model_for``, schemas/robot_model.py).
     """
 
     id: str
@@ -230,6 +233,7 @@ class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only
     external: bool = False
     ros2: Ros2Robot | None = None
     controller: ControllerOverrides | None = None
+    model: RobotModel | None = None
 
     def __post_init__(self) -> None:
         owner = f"robots[{self.id}]"

@@ -6,12 +6,15 @@
     [limits]              # RobotLimits the simulated robots enforce (default: the controller's bounds)
     [services]            # ServiceSettings: the services' timeouts and intervals; every field optional
     [ros2]                # Ros2Network: the ROS 2 robots' router(s) and domain (schemas/ros2.py)
+    [model]               # RobotModel: the simulated robots' lag, delays, noise, slip, wheel limit
     [[robots]]            # one table per robot: RobotSpec
     id = "r1"
     path = "circle"
     omega_ref = 0.1
     [robots.controller]   # ControllerOverrides: this robot's own values of [controller] fields (not dt)
     a_max = 0.5
+    [robots.model]        # RobotModel: this robot's own values of [model] fields (schemas/robot_model.py)
+    lag = 0.2
     [[missions]]          # ScriptedMission: at `at` s, robot `robot` is given a mission (schemas/missions.py)
     at = 5.0
     robot = "r1"
@@ -36,6 +39,7 @@ from .config import ControllerOverrides, ControllerParams, RobotLimits, RobotSpe
 from .errors import ConfigError
 from .messages import is_valid_name
 from .missions import ScriptedMission, speed_problem
+from .robot_model import RobotModel
 from .ros2 import Ros2Network
 from .settings import ServiceSettings
 from .trajectory import read_trajectory
@@ -49,6 +53,7 @@ class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_on
     limits: RobotLimits | None = None
     services: ServiceSettings = msgspec.field(default_factory=ServiceSettings)
     ros2: Ros2Network = msgspec.field(default_factory=Ros2Network)
+    model: RobotModel | None = None
     robots: list[RobotSpec] = msgspec.field(default_factory=list)
     missions: list[ScriptedMission] = msgspec.field(default_factory=list)
 
@@ -67,6 +72,7 @@ class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_on
                     _merged(self.controller, robot.controller)
                 except ConfigError as exc:
                     raise ConfigError(f"robots[{robot.id}].controller: {exc}") from None
+        self._check_models()
         speeds = {robot.id: robot.max_speed for robot in self.robots}
         for scripted in self.missions:
             if scripted.robot not in seen:
@@ -74,6 +80,32 @@ class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_on
             too_fast = speed_problem(scripted.mission, speeds[scripted.robot])
             if too_fast is not None:
                 raise ConfigError(f"missions (robot {scripted.robot!r}, at {scripted.at:g} s): {too_fast} m/s")
+
+    def _check_models(self) -> None:
+        """Each simulated robot's whole model (``[model]`` under its ``[robots.model]``): the wheel geometry
+        given whole, the delays below the services' timeouts. The error names the table the field is in."""
+        settings = self.services
+        for robot in self.simulated:
+            model = self.model_for(robot.id)
+            if model is None:
+                continue
+            problem = model.wheel_problem() or model.delay_problem(
+                command_timeout=settings.command_timeout, odometry_timeout=settings.odometry_timeout
+            )
+            if problem is None:
+                continue
+            field = problem.partition(" ")[0].removeprefix("model.").rstrip(":")
+            own = robot.model is not None and getattr(robot.model, field) is not None
+            raise ConfigError(f"robots[{robot.id}].{problem}" if own else problem)
+
+    def model_for(self, robot_id: str) -> RobotModel | None:
+        """The model of simulated robot ``robot_id``: ``[model]`` with its ``[robots.model]``, None if neither."""
+        own = self.robot(robot_id).model
+        return self.model if own is None else own.over(self.model)
+
+    def robot_models(self) -> dict[str, RobotModel | None]:
+        """``model_for`` of every robot, by id, in one pass over the robots."""
+        return {r.id: self.model if r.model is None else r.model.over(self.model) for r in self.robots}
 
     @property
     def robot_limits(self) -> RobotLimits:
@@ -231,8 +263,11 @@ def decode_fleet(text: str, *, source: str = "<fleet>") -> FleetConfig:
     """Decode and validate a fleet file's text; errors name the field and line."""
 
     def robot_line(message: str) -> int | None:
-        # FleetConfig's own errors carry no path; find the robot they name (for a duplicate id, its
-        # second table).
+        # FleetConfig's own errors carry no path; find the model field they name, else the robot they
+        # name (for a duplicate id, its second table).
+        model_field = re.match(r"^(?:robots\[([^\]]+)\]\.)?model\.(\w+)", message)
+        if model_field is not None:
+            return _model_line(text, model_field.group(1), model_field.group(2))
         robot = re.search(r"robots\[([^\]]+)\]", message)
         duplicate = re.search(r"robot id '([^']+)' appears twice", message)
         robot_id = duplicate.group(1) if duplicate else robot.group(1) if robot else None
@@ -248,6 +283,19 @@ def decode_fleet(text: str, *, source: str = "<fleet>") -> FleetConfig:
         return rows[1] if duplicate and len(rows) > 1 else rows[0]
 
     return decode_toml(text, FleetConfig, source=source, line_of_message=robot_line)
+
+
+def _model_line(text: str, robot_id: str | None, field: str) -> int | None:
+    """The line of model field ``field`` in robot ``robot_id``'s ``[robots.model]`` (the fleet's ``[model]``
+    when None), else of the robot's table."""
+    if robot_id is None:
+        return _line_of(text, f"$.model.{field}")
+    try:
+        raw = msgspec.toml.decode(text.encode())
+        index = next(i for i, table in enumerate(raw["robots"]) if table.get("id") == robot_id)
+    except (msgspec.DecodeError, KeyError, StopIteration, AttributeError, TypeError):
+        return None
+    return _line_of(text, f"$.robots[{index}].model.{field}")
 
 
 def load_fleet(path: Path) -> FleetConfig:
