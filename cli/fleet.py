@@ -24,7 +24,9 @@ from ..schemas.fleet import (
     load_fleet,
     load_fleet_refusing_invalid_robots,
 )
+from ..schemas.errors import ConfigError
 from ..schemas.health import HealthAnswer, PlannerHealth, Ros2AdapterHealth, decode_health, role_of
+from ..schemas.robot_model import parse_model
 from ..schemas.topics import health_all
 from ..services.core.metrics import TrackingMetrics
 from ..services.fleet.launcher import FleetRun, RunOptions, RunResult, free_tcp_port
@@ -97,6 +99,15 @@ def _fleet(fleet_file: Path | None, robots: int | None, path: FleetPath | None, 
     if robots is None and path is None:
         return default_fleet()
     return generated_fleet(robots=4 if robots is None else robots, path=(path or FleetPath.mixed).value, name="fleet")
+
+
+def with_model(fleet: FleetConfig, text: str) -> FleetConfig:
+    """``fleet`` with ``--model``'s fields over its ``[model]`` (a robot's own ``[robots.model]`` still wins);
+    a bad field or value, or a delay its timeouts do not allow, is a usage error naming the flag."""
+    try:
+        return msgspec.structs.replace(fleet, model=parse_model(text).over(fleet.model))
+    except (ConfigError, msgspec.ValidationError) as exc:
+        raise fail(f"--model {text!r}: {exc}") from None
 
 
 def _viewer_address(foxglove: str | None) -> str | None:
@@ -186,6 +197,15 @@ def launch(
         ),
     ] = None,
     path: Annotated[FleetPath | None, _option(FLEET, help="Paths of a generated fleet (default: mixed).")] = None,
+    model: Annotated[
+        str | None,
+        _option(
+            FLEET,
+            metavar="FIELD=VALUE,...",
+            help="The simulated robots' model, over the fleet file's \\[model]: e.g. lag=0.2,latency=0.04 "
+            "(slip=LOW:HIGH a range; fields and equations: docs/controller.md, Robot models).",
+        ),
+    ] = None,
     duration: Annotated[float, _option(FLEET, metavar="SECONDS", help="Simulated time of the run, s.")] = 20.0,
     json_out: Annotated[
         Path | None,
@@ -344,6 +364,8 @@ def launch(
             command_timeout=command_timeout,
             flush_interval=flush_interval,
         )
+        if model is not None:
+            fleet = with_model(fleet, model)
         if shards is not None:
             for flag, count in (("--controllers", controllers), ("--robot-sims", robot_sims)):
                 if count not in (None, shards):

@@ -226,7 +226,9 @@ def _run_fleet_robot(
         raise fail(f"--path {path.value}: robot {robot_id!r} of {fleet_file} is on a {spec.path}")
     params, limits = config.controller_for(robot_id), config.limits_for(robot_id)
     missions = [m for m in config.missions if m.robot == robot_id]
-    result = simulate_trace([spec], params, duration=duration, limits=limits, missions=missions)
+    result = simulate_trace(
+        [spec], params, duration=duration, limits=limits, missions=missions, models=[config.model_for(robot_id)]
+    )
     metrics = result.metrics()
     if trace is not None:
         write_trace_csv(result, trace)
@@ -250,10 +252,13 @@ def _run_fleet(config: FleetConfig, *, duration: float, json_out: bool, trace_di
     for spec in config.robots:
         groups.setdefault((config.controller_for(spec.id), config.limits_for(spec.id)), []).append(spec)
     metrics: dict[str, TrackingMetrics] = {}
+    models = config.robot_models()
     for (params, limits), specs in groups.items():
         ids = {spec.id for spec in specs}
         missions = [m for m in config.missions if m.robot in ids]
-        result = simulate_trace(specs, params, duration=duration, limits=limits, missions=missions)
+        result = simulate_trace(
+            specs, params, duration=duration, limits=limits, missions=missions, models=[models[s.id] for s in specs]
+        )
         for i, spec in enumerate(specs):
             metrics[spec.id] = result.metrics(i)
             if trace_dir is not None:

@@ -25,6 +25,7 @@ import numpy as np
 
 from ...schemas.config import ControllerParams, RobotLimits, RobotSpec
 from ...schemas.missions import ScriptedMission
+from ...schemas.robot_model import RobotModel
 from .angles import FloatArray, wrap_angle
 from .error_posture import ErrorPosture, error_posture_from_trig, posture_from_error
 from .laws.law import (
@@ -40,6 +41,7 @@ from .metrics import TrackingMetrics, tracking_metrics
 from .missions import scripted_book
 from .paths import RobotPaths
 from .reference_path import ReferenceArrays, ReferencePaths, posture_at
+from .robot_effects import RobotEffects
 from .robot_model import RobotState, robot_step
 
 Lookahead = Literal["reference", "path"]
@@ -113,7 +115,8 @@ fastest of 2^13 … 2^18 at N = 10,000 on the benchmark machine (docs/performanc
 
 class LoopStep(NamedTuple):
     """Step k of every robot (in the loop's order): the state at k, the reference at k, the error posture
-    (eq. 2), the law's commands, and the state at k + 1."""
+    (eq. 2), the law's commands, and the state at k + 1. With robot models, ``state`` is the odometry the
+    law was given (what the fleet's controller and recorder see) and ``following`` the true state."""
 
     state: RobotState
     reference: ReferenceArrays
@@ -140,6 +143,10 @@ class ClosedLoop:
       of a step, which are then faster (docs/performance.md). A law given one
       gain per robot (the gain search) gives them in this order (``order_of``).
     * ``simulate`` writes the trace into preallocated (K, N) columns.
+
+    ``effects`` (robots in the order of the specs) are the robots' models
+    (``robot_effects``): the law is then given their odometry, and they
+    execute its commands late, lagged, slipping or saturated at the wheels.
     """
 
     def __init__(
@@ -152,6 +159,7 @@ class ClosedLoop:
         dt: float,
         *,
         lookahead: Lookahead = "reference",
+        effects: RobotEffects | None = None,
     ) -> None:
         paths = robot_paths.arcs
         group = self._groups(robot_paths)
@@ -164,6 +172,8 @@ class ClosedLoop:
         self.law, self.box, self.dt, self.lookahead = law, box, dt, lookahead
         self.memory = law.start(n)
         self.limits = limits
+        self.effects = None if effects is None else effects.take(self.order)
+        self.effect_memory = None if self.effects is None else self.effects.start(self.state)
         self.lines = int(np.count_nonzero(group == 0))
         self.block = max(1, _REFERENCE_ELEMENTS // n)
         self.block_start = 0
@@ -245,7 +255,8 @@ class ClosedLoop:
             self._fill_reference(k, steps)
             row = 0
         x_t, y_t, theta_t = self.x_t[row], self.y_t[row], self.theta_t[row]
-        state = self.state
+        true_state = self.state
+        state = true_state if self.effect_memory is None else self.effect_memory.reported
         errors = error_posture_from_trig(
             x_t, y_t, theta_t, self.cos_t[row], self.sin_t[row], state.x, state.y, state.theta
         )
@@ -255,7 +266,14 @@ class ClosedLoop:
         else:
             inputs = newest_reference_inputs(reference, state, errors)
         self.memory, output = step_law(self.law, self.memory, inputs, self.box, self.dt)
-        self.state = robot_step(state, output.linear_accel, output.angular_accel, self.limits, self.dt)
+        if self.effects is None or self.effect_memory is None:
+            self.state = robot_step(state, output.linear_accel, output.angular_accel, self.limits, self.dt)
+        else:
+            effects, memory = self.effects, self.effect_memory
+            sent = np.full(len(self.order), k, dtype=np.int64)
+            a, beta = effects.command(memory, k, output.linear_accel, output.angular_accel, sent)
+            self.state = effects.move(memory, k, true_state, a, beta, self.limits)
+            effects.observe(memory, k + 1, self.state)
         return LoopStep(state, reference, errors, output, self.state)
 
     def in_spec_order(self, values: Column) -> Column:
@@ -274,6 +292,7 @@ def simulate(
     record: bool = True,
     progress: Callable[[int], None] | None = None,
     missions: Sequence[ScriptedMission] = (),
+    models: Sequence[RobotModel | None] = (),
 ) -> Trace | RobotState:
     """Run N robots in closed loop for ``duration`` seconds with the law ``params.law``.
 
@@ -281,6 +300,8 @@ def simulate(
     benchmarks and long runs where K × N columns would not fit). The robots'
     own box defaults to the controller's bounds. ``missions`` (a fleet file's
     ``[[missions]]`` for these robots) are given as the planner gives them.
+    ``models`` (one per spec, or none) are the robots' models (``robot_effects``); the trace's postures
+    and velocities are then the odometry the law was given, as a fleet's recording holds.
     """
     if not specs:
         raise ValueError("simulate needs at least one robot")
@@ -288,7 +309,10 @@ def simulate(
     steps = step_count(duration, params.dt)
     paths = RobotPaths(specs, params)
     scripted_book(paths, [s.id for s in specs], [params] * len(specs), [s.v_ref for s in specs], missions)
-    fleet = ClosedLoop(paths, initial_state(specs), tracking_law(params), box_of(params), limits, params.dt)
+    effects = RobotEffects.of(models, [s.id for s in specs], params.dt) if models else None
+    fleet = ClosedLoop(
+        paths, initial_state(specs), tracking_law(params), box_of(params), limits, params.dt, effects=effects
+    )
     # Preallocated (K, N) columns, filled row by row, in the fleet's order.
     trace = [np.empty((steps, len(specs))) for _ in TRACE_COLUMNS[1:]] if record else None
     for k in range(steps):
@@ -301,7 +325,8 @@ def simulate(
         if progress is not None:
             progress(k)
     if trace is None:
-        return RobotState(*(fleet.in_spec_order(c) for c in fleet.state))
+        final = fleet.state if fleet.effect_memory is None else fleet.effect_memory.reported
+        return RobotState(*(fleet.in_spec_order(c) for c in final))
     t = np.arange(steps, dtype=np.float64) * params.dt
     return Trace(t, *(fleet.in_spec_order(c) for c in trace))
 
@@ -314,8 +339,11 @@ def simulate_trace(
     limits: RobotLimits | None = None,
     progress: Callable[[int], None] | None = None,
     missions: Sequence[ScriptedMission] = (),
+    models: Sequence[RobotModel | None] = (),
 ) -> Trace:
     """``simulate`` with the trace recorded (typed for callers that need it)."""
-    trace = simulate(specs, params, duration=duration, limits=limits, progress=progress, missions=missions)
+    trace = simulate(
+        specs, params, duration=duration, limits=limits, progress=progress, missions=missions, models=models
+    )
     assert isinstance(trace, Trace)
     return trace

@@ -9,6 +9,10 @@ to publish: the odometry of a period and the statuses that are due.
   acceleration box enforced: ``core.robot_model``) under its newest command.
   Each robot enforces its own box (``FleetConfig.limits_for``): ``[limits]``,
   or its controller's a_max and β_max, its ``[robots.controller]`` ones if set.
+  A robot with a model (``[model]``, ``[robots.model]``: ``core.robot_effects``)
+  executes its commands late, lagged, slipping or saturated at the wheels, and
+  its odometry is what its model reports (drifting, noisy, late); the
+  watchdog's braking is the robot's own, applied at once.
 * Command watchdog (real time): a robot whose newest valid command arrived
   more than ``command_timeout`` ago, or answers odometry older than that,
   brakes to a stop within its acceleration box (``core.braking``) and reports
@@ -39,6 +43,7 @@ from ...schemas.health import RobotSimPerformance, RobotSimRobot
 from ...schemas.messages import Odometry, RobotStatus
 from ...schemas.settings import Clock
 from ..core.braking import braking_command
+from ..core.robot_effects import EffectsMemory, RobotEffects
 from ..core.robot_model import LimitArrays, RobotState, robot_step
 from ..core.simulation import initial_state, step_count
 from ..runtime.counters import Counters
@@ -112,6 +117,10 @@ class RobotSimLogic:
         self._status_due = (np.arange(n) % max(1, round(1.0 / self.dt))) * self.dt
         self.state: RobotState = initial_state(self.specs)
         self.k = 0
+        models = fleet.robot_models()
+        self.effects = RobotEffects.of([models[rid] for rid in self.ids], self.ids, self.dt)
+        self.effect_memory: EffectsMemory | None = None
+        self._start_effects()
         self.resume(resume)
         # Each robot's newest valid command.
         self.command_seq = np.full(n, -1, dtype=np.int64)
@@ -136,7 +145,18 @@ class RobotSimLogic:
             x[i], y[i], theta[i], v[i], omega[i] = m.x, m.y, m.theta, m.v, m.omega
         self.state = RobotState(x, y, theta, v, omega)
         self.k = max(m.seq for m in mine) + 1
+        self._start_effects()  # from the odometry resumed: nothing in transit, the set-points at rest
         log.info("resumed %d robots from their last odometry, at step %d", len(mine), self.k)
+
+    def _start_effects(self) -> None:
+        """The robots' models from the present state and step (none when no robot has a model)."""
+        if self.effects is not None:
+            self.effect_memory = self.effects.start(self.state, self.k)
+
+    @property
+    def reported(self) -> RobotState:
+        """The odometry of step k: the state, or with robot models what they report."""
+        return self.state if self.effect_memory is None else self.effect_memory.reported
 
     @property
     def states(self) -> list[str]:
@@ -177,7 +197,10 @@ class RobotSimLogic:
         Started after the epoch (a restart), it begins at the current period
         rather than replaying every period since the epoch in a burst nobody can use.
         """
-        self.k = max(self.k, int((wall_now - self.epoch) / self.dt))  # self.k: a resumed run's next step
+        k = max(self.k, int((wall_now - self.epoch) / self.dt))  # self.k: a resumed run's next step
+        if k != self.k:
+            self.k = k
+            self._start_effects()  # the odometry's drift counts from the step the run starts at
         self.command_received_at[:] = now  # the watchdog's grace period starts with the run
 
     def _sending(self, now: float, rows: list[int] | None) -> Any:
@@ -195,7 +218,7 @@ class RobotSimLogic:
         """The odometry of step k of robots ``rows`` (all when None) as a columnar batch from ``sender``,
         published at monotonic ``now``: arrays of the model's state, no per-robot object."""
         picked = self._sending(now, rows)
-        s = self.state
+        s = self.reported
         if rows is None:
             ids, ids_key = self._all_ids
         else:
@@ -210,7 +233,7 @@ class RobotSimLogic:
         monotonic ``now``."""
         stamp = self.stamp(self.k)
         picked = self._sending(now, rows)
-        s = self.state
+        s = self.reported
         ids = self.ids
         # Bounds are checked on decode, not here: the values come from the model, and every receiver validates.
         return [
@@ -279,6 +302,9 @@ class RobotSimLogic:
         """One period of every robot (eqs. 9-11) under its newest command, or braking where it is stale;
         returns the statuses due (row, status) at monotonic ``now``."""
         a, beta = self.command_a, self.command_beta
+        effects, memory = self.effects, self.effect_memory
+        if effects is not None and memory is not None:
+            a, beta = effects.command(memory, self.k, a, beta, self.command_seq)
         fresh = self.fresh_commands(now)
         if not fresh.all():
             self.periods.braked(len(fresh) - int(np.count_nonzero(fresh)))
@@ -287,8 +313,13 @@ class RobotSimLogic:
             )
             a = np.where(fresh, a, brake_a)
             beta = np.where(fresh, beta, brake_beta)
-        self.state = robot_step(self.state, a, beta, self.limits, self.dt)
-        self.k += 1
+        if effects is None or memory is None:
+            self.state = robot_step(self.state, a, beta, self.limits, self.dt)
+            self.k += 1
+        else:
+            self.state = effects.move(memory, self.k, self.state, a, beta, self.limits)
+            self.k += 1
+            effects.observe(memory, self.k, self.state)
         # This slot of the ring now belongs to step k: times of its old step must not time a new command.
         self.sent_at[self.k % SENT_RING] = np.nan
         return self.update_states(fresh, now)
