@@ -85,6 +85,10 @@ class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_on
         """Each simulated robot's whole model (``[model]`` under its ``[robots.model]``): the wheel geometry
         given whole, the delays below the services' timeouts. The error names the table the field is in."""
         settings = self.services
+        for robot in self.robots:
+            if robot.model is not None and not robot.simulated:
+                kind = "external" if robot.external else "a ROS 2 robot"
+                raise ConfigError(f"robots[{robot.id}].model: only a simulated robot has a model; this one is {kind}")
         for robot in self.simulated:
             model = self.model_for(robot.id)
             if model is None:
