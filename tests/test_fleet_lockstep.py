@@ -5,7 +5,9 @@ own initial errors) run as planner, controller and robot-sim processes (or two
 shards of them, ``--shards 2``); each
 robot's CSV trace from ``fleet launch --trace-dir`` must equal
 ``simulate_trace`` row for row to 1e-9, and the JSON metrics must equal
-``Trace.metrics``.
+``Trace.metrics``; with robot models too, every field set (``[model]`` and a
+``[robots.model]``), split into two shards: each robot's random draws are its
+own, whichever process simulates it.
 """
 
 from __future__ import annotations
@@ -24,6 +26,20 @@ from zentrack.services.core.simulation import TRACE_COLUMNS, simulate_trace, ste
 pytestmark = pytest.mark.system  # launches whole fleets of service processes
 
 DURATION = 6.0
+EVERY_MODEL_FIELD = """[model]
+lag = 0.2
+latency = 0.04
+odometry_latency = 0.02
+jitter = 0.03
+position_noise = 0.01
+heading_noise = 0.01
+drift = 0.002
+slip = [0.0, 0.05]
+wheel_base = 0.5
+wheel_radius = 0.1
+max_wheel_speed = 12.0
+seed = 7
+"""
 
 
 def read_csv(path: Path) -> dict[str, np.ndarray]:
@@ -36,23 +52,26 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
 
 @pytest.mark.timeout(90)
 @pytest.mark.parametrize(
-    ("wire", "shards"),
-    [("columns", 1), ("robot", 1), ("columns", 2)],
-    ids=["columnar", "per-robot", "columnar, --shards 2"],
+    ("wire", "shards", "models"),
+    [("columns", 1, False), ("robot", 1, False), ("columns", 2, False), ("columns", 2, True)],
+    ids=["columnar", "per-robot", "columnar, --shards 2", "robot models, --shards 2"],
 )
-def test_lockstep_fleet_equals_offline_simulator(tmp_path: Path, wire: str, shards: int) -> None:
+def test_lockstep_fleet_equals_offline_simulator(tmp_path: Path, wire: str, shards: int, models: bool) -> None:
     """On every wire, and split into two shards (a planner, a controller and a robot-sim each), the same
-    run to the last digit."""
+    run to the last digit; with robot models as well."""
+    own_model = "[robots.model]\nlag = 0.3\nseed = 2\n" if models else ""
     fleet_file = write_fleet(
         tmp_path / "fleet.toml",
         "lockstep3",
         [
             robot_table("line-a", path="line", ex0=0.0, ey0=1.0, etheta0=0.523, v0=1.0),
-            robot_table("circle-b", path="circle", y0=30.0, omega_ref=0.1, ex0=0.3, ey0=0.8, etheta0=0.2, v0=0.8),
+            robot_table("circle-b", path="circle", y0=30.0, omega_ref=0.1, ex0=0.3, ey0=0.8, etheta0=0.2, v0=0.8)
+            + own_model,
             robot_table(
                 "circle-c", path="circle", y0=60.0, theta0=0.5, radius=-8.0, ex0=-0.4, ey0=-0.6, etheta0=-0.3, v0=0.5
             ),
         ],
+        header=EVERY_MODEL_FIELD if models else "",
     )
     fleet = load_fleet(fleet_file)
     out, traces = tmp_path / "out.json", tmp_path / "traces"
@@ -67,7 +86,12 @@ def test_lockstep_fleet_equals_offline_simulator(tmp_path: Path, wire: str, shar
     summary = read_json(out)
     assert summary["failures"] == [] and summary["events"] == [], summary
 
-    expected = simulate_trace(fleet.robots, fleet.controller, duration=DURATION, limits=fleet.robot_limits)
+    robot_models = fleet.robot_models()
+    expected = simulate_trace(
+        fleet.robots, fleet.controller, duration=DURATION, limits=fleet.robot_limits,
+        models=[robot_models[r.id] for r in fleet.robots],
+    )  # fmt: skip
+    assert any(robot_models.values()) == models
     steps = step_count(DURATION, fleet.controller.dt)
     assert expected.t.shape == (steps,)
     for i, robot in enumerate(fleet.robots):
