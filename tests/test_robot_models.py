@@ -22,7 +22,7 @@ from zentrack.schemas.config import ControllerParams, RobotLimits, RobotSpec
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.messages import AccelerationCommand
 from zentrack.schemas.robot_model import RobotModel
-from zentrack.services.core.robot_effects import RobotEffects
+from zentrack.services.core.robot_effects import DelayLine, RobotEffects
 from zentrack.services.core.robot_model import RobotState, robot_step
 from zentrack.services.core.seeded_noise import normal_pair, robot_keys, uniform
 from zentrack.services.core.simulation import simulate_trace
@@ -242,3 +242,16 @@ def test_robot_sim_with_every_model_field_equals_simulate() -> None:
         ]
         assert logic.take_commands(commands, 0.0) == len(robots)
         logic.advance(0.0)
+
+
+def test_the_delay_lines_gather_equals_its_slot_by_slot_search() -> None:
+    """Without jitter the line reads one slot per robot; the general search over the slots agrees."""
+    rng = np.random.default_rng(3)
+    delays = rng.integers(0, 5, size=40)
+    start = np.zeros((2, 40))
+    lines = [DelayLine(start, np.full(40, -1, dtype=np.int64), 5, constant=constant) for constant in (True, False)]
+    for k in range(60):
+        values = rng.normal(size=(2, 40))
+        seq = np.full(40, k, dtype=np.int64)
+        fast, general = (line.pass_through(k, values, seq, delays).copy() for line in lines)
+        assert np.array_equal(fast, general), k

@@ -40,8 +40,8 @@ from .angles import FloatArray, wrap_angle
 from .robot_model import LimitArrays, RobotState, arc_step, saturate_command
 from .seeded_noise import Keys, normal_pair, robot_keys, uniform
 
-COMMAND_JITTER, ODOMETRY_JITTER, POSITION_NOISE, HEADING_NOISE, SLIP = 0, 1, 2, 4, 6
-"""The channels of ``seeded_noise`` each random part draws from (a normal pair takes two)."""
+COMMAND_JITTER, ODOMETRY_JITTER, POSITION_NOISE, HEADING_NOISE, SLIP = range(5)
+"""The channels of ``seeded_noise`` each random part draws from."""
 IntArray = NDArray[np.int64]
 
 
@@ -54,25 +54,37 @@ class DelayLine:
     values per robot: a value is read or overtaken within ``depth`` − 1 steps.
     """
 
-    def __init__(self, held: FloatArray, held_seq: IntArray, depth: int) -> None:
-        n, channels = held.shape
-        self.values = np.zeros((depth, n, channels))
+    def __init__(self, held: FloatArray, held_seq: IntArray, depth: int, *, constant: bool) -> None:
+        channels, n = held.shape
+        self.values = np.zeros((depth, channels, n))
         self.seq = np.full((depth, n), -1, dtype=np.int64)
         self.due = np.zeros((depth, n), dtype=np.int64)
         self.held, self.held_seq = held.copy(), held_seq.copy()
+        self.constant = constant
         self._robots = np.arange(n)
+        self._channel_rows = np.arange(channels)[:, None] * n + self._robots  # flat index of (channel, robot)
 
     def pass_through(self, k: int, values: FloatArray, seq: IntArray, delay: IntArray) -> FloatArray:
-        """Send ``values`` (N, channels) of sequence numbers ``seq`` at step k, to arrive after ``delay`` steps;
-        returns the newest values arrived by step k (N, channels)."""
-        slot = k % len(self.seq)
+        """Send ``values`` (channels, N) of sequence numbers ``seq`` at step k, to arrive after ``delay``
+        steps; returns the newest values arrived by step k (channels, N), kept until the next call."""
+        depth, n = self.seq.shape
+        slot = k % depth
         self.values[slot], self.seq[slot], self.due[slot] = values, seq, k + delay
-        arrived = np.where(self.due <= k, self.seq, -1)
-        newest = arrived.argmax(axis=0)
-        newest_seq = arrived[newest, self._robots]
-        newer = np.flatnonzero(newest_seq > self.held_seq)
-        self.held[newer] = self.values[newest[newer], newer]
-        self.held_seq[newer] = newest_seq[newer]
+        if self.constant:
+            # Each robot's delay never changes (no jitter), and sequence numbers only grow: what arrives
+            # at k is what was sent at k − d, one gather from its slot.
+            arriving = (k - delay) % depth
+            sent = self.seq.reshape(-1).take(arriving * n + self._robots)
+            newer = sent > self.held_seq
+            np.copyto(self.held_seq, sent, where=newer)
+            np.copyto(self.held, self.values.reshape(-1).take(arriving * (n * len(self.held)) + self._channel_rows),
+                      where=newer)  # fmt: skip
+            return self.held
+        # Slot by slot (a few): an argmax over slots and a gather cost twice as much at N = 1,000.
+        for due, sent, held in zip(self.due, self.seq, self.values, strict=True):
+            newer = (due <= k) & (sent > self.held_seq)
+            np.copyto(self.held_seq, sent, where=newer)
+            np.copyto(self.held, held, where=newer)
         return self.held
 
 
@@ -139,7 +151,7 @@ class RobotEffects:
 
     def _delay_line(self, latency: FloatArray, held: FloatArray, held_seq: IntArray) -> DelayLine | None:
         depth = int(np.floor((latency + self.jitter).max() / self.dt + 0.5)) + 1
-        return None if depth == 1 else DelayLine(held, held_seq, depth)
+        return None if depth == 1 else DelayLine(held, held_seq, depth, constant=not self.jitter.any())
 
     def start(self, state: RobotState, k: int = 0) -> EffectsMemory:
         """The models of robots in ``state`` at step k: at rest in their set-points, nothing in transit, the
@@ -147,11 +159,11 @@ class RobotEffects:
         n = len(state.x)
         memory = EffectsMemory(
             set_v=state.v.copy(), set_omega=state.omega.copy(),
-            commands=self._delay_line(self.latency, np.zeros((n, 2)), np.full(n, -1, dtype=np.int64)),
+            commands=self._delay_line(self.latency, np.zeros((2, n)), np.full(n, -1, dtype=np.int64)),
             odometry=None, dead_reckoning=(state.x, state.y, state.x, state.y), start_step=k, reported=state,
         )  # fmt: skip
         memory.reported = self._measure(memory, k, state)
-        held = np.stack(memory.reported, axis=1)
+        held = np.stack(memory.reported)
         memory.odometry = self._delay_line(self.odometry_latency, held, np.full(n, k, dtype=np.int64))
         return memory
 
@@ -163,8 +175,8 @@ class RobotEffects:
         if memory.commands is None:
             return a, beta
         delays = self._delays(self.latency, k, COMMAND_JITTER)
-        held = memory.commands.pass_through(k, np.stack((a, beta), axis=1), seq, delays)
-        return held[:, 0].copy(), held[:, 1].copy()
+        held = memory.commands.pass_through(k, np.stack((a, beta)), seq, delays)
+        return held[0].copy(), held[1].copy()
 
     # Motion
 
@@ -238,7 +250,7 @@ class RobotEffects:
         if memory.odometry is not None:
             n = len(state.x)
             delays = self._delays(self.odometry_latency, j, ODOMETRY_JITTER)
-            held = memory.odometry.pass_through(j, np.stack(measured, axis=1), np.full(n, j, dtype=np.int64), delays)
-            measured = RobotState(*(held[:, c].copy() for c in range(5)))
+            held = memory.odometry.pass_through(j, np.stack(measured), np.full(n, j, dtype=np.int64), delays)
+            measured = RobotState(*(column.copy() for column in held))
         memory.reported = measured
         return measured
