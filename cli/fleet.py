@@ -17,6 +17,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from ..schemas.errors import ConfigError
 from ..schemas.fleet import (
     FleetConfig,
     default_fleet,
@@ -24,7 +25,6 @@ from ..schemas.fleet import (
     load_fleet,
     load_fleet_refusing_invalid_robots,
 )
-from ..schemas.errors import ConfigError
 from ..schemas.health import HealthAnswer, PlannerHealth, Ros2AdapterHealth, decode_health, role_of
 from ..schemas.robot_model import parse_model
 from ..schemas.topics import health_all

@@ -75,7 +75,8 @@ def test_bad_model_fields_are_refused_at_their_line(fleet_model: str, robot_mode
 
 
 def test_a_longer_timeout_allows_a_longer_latency() -> None:
-    text = fleet_text("", "latency = 0.5").replace('name = "models"', 'name = "models"\n[services]\ncommand_timeout = 1.0')
+    longer = 'name = "models"\n[services]\ncommand_timeout = 1.0'
+    text = fleet_text("", "latency = 0.5").replace('name = "models"', longer)
     assert decode_fleet(text).model_for("r1") == RobotModel(lag=0.2, latency=0.5)
 
 
@@ -130,8 +131,10 @@ def test_the_recording_keeps_the_model_settings(tmp_path: Path) -> None:
     path.write_bytes(stream.getvalue())
     with McapLog(path) as log:
         recorded = log.fleet()
-    assert recorded.model_for("r1") == fleet.model_for("r1") == RobotModel(
-        lag=0.2, latency=0.04, drift=-0.002, slip=(0.0, 0.1), seed=9
+    assert (
+        recorded.model_for("r1")
+        == fleet.model_for("r1")
+        == RobotModel(lag=0.2, latency=0.04, drift=-0.002, slip=(0.0, 0.1), seed=9)
     )
 
 

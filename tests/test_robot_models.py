@@ -186,7 +186,7 @@ def test_odometry_latency_reports_the_state_of_earlier_steps() -> None:
         state = effects.move(memory, k, state, np.zeros(1), np.zeros(1), RobotLimits())
         truth.append(float(state.x[0]))
         reported.append(float(effects.observe(memory, k + 1, state).x[0]))
-    assert reported == [0.0, 0.0, 0.0] + truth[:-3]
+    assert reported == [0.0, 0.0, 0.0, *truth[:-3]]
 
 
 def test_a_model_without_effects_on_some_robots_leaves_them_bit_for_bit() -> None:
@@ -233,11 +233,9 @@ def test_robot_sim_with_every_model_field_equals_simulate() -> None:
         for i, message in enumerate(sent):
             for name in ("x", "y", "theta", "v", "omega"):
                 assert getattr(message, name) == getattr(trace, name)[k, i], (k, message.robot_id, name)
+        a, beta = trace.a[k].tolist(), trace.beta[k].tolist()
         commands = [
-            AccelerationCommand(
-                robot_id=r.id, seq=k, stamp=k * DT, linear_accel=float(trace.a[k, i]),
-                angular_accel=float(trace.beta[k, i]),
-            )  # fmt: skip
+            AccelerationCommand(robot_id=r.id, seq=k, stamp=k * DT, linear_accel=a[i], angular_accel=beta[i])
             for i, r in enumerate(robots)
         ]
         assert logic.take_commands(commands, 0.0) == len(robots)
