@@ -197,15 +197,6 @@ def launch(
         ),
     ] = None,
     path: Annotated[FleetPath | None, _option(FLEET, help="Paths of a generated fleet (default: mixed).")] = None,
-    model: Annotated[
-        str | None,
-        _option(
-            FLEET,
-            metavar="FIELD=VALUE,...",
-            help="The simulated robots' model, over the fleet file's \\[model]: e.g. lag=0.2,latency=0.04 "
-            "(slip=LOW:HIGH a range; fields and equations: docs/controller.md, Robot models).",
-        ),
-    ] = None,
     duration: Annotated[float, _option(FLEET, metavar="SECONDS", help="Simulated time of the run, s.")] = 20.0,
     json_out: Annotated[
         Path | None,
@@ -232,6 +223,15 @@ def launch(
     log_dir: Annotated[
         Path | None,
         _option(FLEET, metavar="DIR", help="Where the services' logs go (default: a new temporary folder)."),
+    ] = None,
+    model: Annotated[
+        str | None,
+        _option(
+            FLEET,
+            metavar="FIELD=VALUE,...",
+            help="The simulated robots' model, over the fleet file's \\[model]: e.g. lag=0.2,latency=0.04 "
+            "(slip=LOW:HIGH a range; fields and equations: docs/controller.md, Robot models).",
+        ),
     ] = None,
     skip_invalid_robots: Annotated[
         bool,
