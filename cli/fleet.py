@@ -17,6 +17,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from ..schemas.errors import ConfigError
 from ..schemas.fleet import (
     FleetConfig,
     default_fleet,
@@ -25,6 +26,7 @@ from ..schemas.fleet import (
     load_fleet_refusing_invalid_robots,
 )
 from ..schemas.health import HealthAnswer, PlannerHealth, Ros2AdapterHealth, decode_health, role_of
+from ..schemas.robot_model import parse_model
 from ..schemas.topics import health_all
 from ..services.core.metrics import TrackingMetrics
 from ..services.fleet.launcher import FleetRun, RunOptions, RunResult, free_tcp_port
@@ -97,6 +99,15 @@ def _fleet(fleet_file: Path | None, robots: int | None, path: FleetPath | None, 
     if robots is None and path is None:
         return default_fleet()
     return generated_fleet(robots=4 if robots is None else robots, path=(path or FleetPath.mixed).value, name="fleet")
+
+
+def with_model(fleet: FleetConfig, text: str) -> FleetConfig:
+    """``fleet`` with ``--model``'s fields over its ``[model]`` (a robot's own ``[robots.model]`` still wins);
+    a bad field or value, or a delay its timeouts do not allow, is a usage error naming the flag."""
+    try:
+        return msgspec.structs.replace(fleet, model=parse_model(text).over(fleet.model))
+    except (ConfigError, msgspec.ValidationError) as exc:
+        raise fail(f"--model {text!r}: {exc}") from None
 
 
 def _viewer_address(foxglove: str | None) -> str | None:
@@ -212,6 +223,15 @@ def launch(
     log_dir: Annotated[
         Path | None,
         _option(FLEET, metavar="DIR", help="Where the services' logs go (default: a new temporary folder)."),
+    ] = None,
+    model: Annotated[
+        str | None,
+        _option(
+            FLEET,
+            metavar="FIELD=VALUE,...",
+            help="The simulated robots' model, over the fleet file's \\[model]: e.g. lag=0.2,latency=0.04 "
+            "(slip=LOW:HIGH a range; fields and equations: docs/controller.md, Robot models).",
+        ),
     ] = None,
     skip_invalid_robots: Annotated[
         bool,
@@ -344,6 +364,8 @@ def launch(
             command_timeout=command_timeout,
             flush_interval=flush_interval,
         )
+        if model is not None:
+            fleet = with_model(fleet, model)
         if shards is not None:
             for flag, count in (("--controllers", controllers), ("--robot-sims", robot_sims)):
                 if count not in (None, shards):
