@@ -421,13 +421,16 @@ def _cruise_steps(pieces: Sequence[Piece], speed: float, window: float, dt: floa
     second = np.concatenate([[0.0], np.cumsum(turned * lengths + 0.5 * kappa * lengths**2)[:-1]])  # K₂ there
     total = float(starts[-1] + lengths[-1])
 
+    # Each piece's start, length, K₂ and K₁ at its start, κ: gathered for many lengths in one take.
+    table = np.stack([starts, lengths, second, turned, kappa])
+
     def k2(at: np.ndarray) -> np.ndarray:
         """K₂(s) = ∫₀ˢ K₁, K₁(s) = ∫₀ˢ κ: quadratic inside a piece; 0 before the path, linear after it."""
-        j = _piece_at(starts, at)
-        u = np.maximum(at, 0.0) - starts[j]
-        inside = np.minimum(u, lengths[j])
-        value = second[j] + turned[j] * inside + 0.5 * kappa[j] * inside**2
-        return np.asarray(value + (turned[j] + kappa[j] * lengths[j]) * np.maximum(u - lengths[j], 0.0))
+        start_j, length_j, second_j, turned_j, kappa_j = table[:, _piece_at(starts, at)]
+        u = np.maximum(at, 0.0) - start_j
+        inside = np.minimum(u, length_j)
+        value = second_j + turned_j * inside + 0.5 * kappa_j * inside**2
+        return np.asarray(value + (turned_j + kappa_j * length_j) * np.maximum(u - length_j, 0.0))
 
     step = speed * dt
     count = max(1, math.ceil(total / step - 1e-9))
@@ -442,9 +445,14 @@ def _cruise_steps(pieces: Sequence[Piece], speed: float, window: float, dt: floa
         omega = speed * kappa[_piece_at(starts, s[:-1])]
         bounds = np.append(starts, total)
         half = window / 2
-        near = [np.arange(max(0, math.floor((b - half) / step) - 2), min(count, math.ceil((b + half) / step) + 3))
-                for b in bounds.tolist()]  # fmt: skip
-        i = np.unique(np.concatenate(near))
+        first_near = np.maximum(np.floor((bounds - half) / step).astype(np.intp) - 2, 0)
+        last_near = np.minimum(np.ceil((bounds + half) / step).astype(np.intp) + 3, count)
+        # The steps from first_near to last_near of every boundary, in order, each once (the ranges are
+        # sorted by their starts; a range that overlaps the one before is merged into it).
+        marks = np.zeros(count + 1, dtype=np.intp)
+        np.add.at(marks, first_near, 1)
+        np.add.at(marks, last_near, -1)
+        i = np.flatnonzero(np.cumsum(marks)[:-1] > 0)
         a, b = s[i], s[i + 1]
         lo = np.searchsorted(starts, a - window / 2, side="right") - 1
         hi = np.searchsorted(starts, b + window / 2, side="left") - 1
