@@ -8,9 +8,11 @@ never by the clock."""
 from __future__ import annotations
 
 import itertools
+import logging
 import math
 import threading
 from collections.abc import Callable
+from typing import cast
 
 import msgspec
 import numpy as np
@@ -27,7 +29,7 @@ from zentrack.services.logs.foxglove import SceneUpdate, Time
 from zentrack.services.logs.mission_scene import mission_entity, reached
 from zentrack.services.planner.logic import PlannerLogic
 from zentrack.services.planner.planning import ATTEMPTS, MissionPlanner, ahead_for, steps_ahead
-from zentrack.services.planner.replies import Replier
+from zentrack.services.planner.replies import Answers, Replier
 from zentrack.services.viewer.logic import CUT_POINTS, ViewerLogic
 
 KEY = "test/planning/r0/mission"
@@ -165,3 +167,26 @@ def test_the_live_view_draws_what_is_left_of_an_active_missions_path() -> None:
     assert 40 - CUT_POINTS < cut <= 40 and drawn[-1] == path[cut:]
     assert all(len(a) > len(b) for a, b in itertools.pairwise(drawn))
     assert reached(path, 0, x, y) == 19 and reached(path, 30, x, y) == 40 and reached(path, 45, x, y) == 45
+
+
+def test_mission_answers_are_logged_a_few_robots_at_a_time_then_counted(caplog: pytest.LogCaptureFixture) -> None:
+    """100 missions a second would be 100 log lines a second: the first few of a kind are told robot by
+    robot, the rest of the interval in one line with the count (the journal and mission states keep all)."""
+    answered: list[str] = []
+    replier = Replier(None, lambda _query, reply: answered.append(reply.robot), lambda _statuses: None, lambda: None)
+    answers = Answers(7)
+    for i in range(40):
+        reply = MissionReply(robot=f"r{i}", accepted=True, mission=f"m{i}", kind="goto", step=7)
+        answers.replies.append((cast(zenoh.Query, None), reply))
+    refused = MissionReply(robot="r99", accepted=False, kind="goto", reason="unplannable: too short")
+    answers.replies.append((cast(zenoh.Query, None), refused))
+    with caplog.at_level(logging.INFO, logger="zentrack.planner"):
+        replier.put(answers)
+        replier.close()
+    lines = [r.getMessage() for r in caplog.records]
+    assert len(answered) == 41
+    assert [line for line in lines if "accepted" in line] == [
+        *(f"robot r{i}: goto mission accepted" for i in range(5)),
+        "35 robots: goto mission accepted (r5, r6, r7, r8, r9 and 30 more)",
+    ]
+    assert [line for line in lines if "refused" in line] == ["robot r99: mission refused (unplannable)"]

@@ -39,13 +39,14 @@ from ..runtime import columnar
 from ..runtime.epoch import declare_epoch_queryable
 from ..runtime.fleet_step import IdsOf
 from ..runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
+from ..runtime.robot_events import RobotEvents
 from ..runtime.service import Service, sleep_until
 from ..runtime.transport import CDR, JSON, declare_control_publisher
 from .journal import Journal
 from .logic import PlannerLogic, References
 from .missions import Pending
 from .planning import SWITCH_INTERVAL_S, MissionPlanner
-from .replies import Answers, Replier
+from .replies import TOLD_EVERY_S, Answers, Replier
 
 log = logging.getLogger("zentrack.planner")
 
@@ -111,6 +112,8 @@ class Planner(Service):
         if journal is not None:
             self._open_journal(journal)
         self.replier = Replier(self.journal, self._answer, self._put_statuses, self._journal_failed)
+        # Refusals of bad payloads are told like the replier's answers: a few a kind, then counted.
+        self._refusals, self._refusals_lock = RobotEvents(log, interval=TOLD_EVERY_S), threading.Lock()
         # Real time: the loop computes each step under this lock; missions are planned away from it and
         # installed under it (planning.py). Lockstep takes its missions in the loop itself.
         self._lock = threading.Lock()
@@ -150,6 +153,8 @@ class Planner(Service):
         self._put_statuses(self.logic.missions.watched(self._start_step))
 
     def close(self) -> None:
+        with self._refusals_lock:
+            self._refusals.flush()
         if self.planning is not None:
             self.planning.close()  # what was sent is planned, then answered (and journaled) by the replier,
         self.replier.close()  # before the session goes
@@ -179,7 +184,10 @@ class Planner(Service):
                     self._pending.put(pending)
                 return  # answered once planned and journaled
             if refusal is not None:
-                log.warning("mission for %s refused: %s", robot_id, refusal.reason)
+                with self._refusals_lock:  # Zenoh's callbacks run on several threads
+                    self._refusals.tell(logging.WARNING, f": mission refused ({refusal.reason.split(':')[0]})",
+                                        [robot_id])  # fmt: skip
+                    self._refusals.flush(due_only=True)
                 self._reply(query, refusal)
             _finish(query)  # another shard's robot: its planner answers
         except Exception as exc:  # a mission query must never take the planner down

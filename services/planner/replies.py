@@ -21,9 +21,15 @@ from dataclasses import dataclass, field
 import zenoh
 
 from ...schemas.missions import JournalEntry, MissionReply, MissionStatus
+from ..runtime.robot_events import RobotEvents
 from .journal import Journal
 
 log = logging.getLogger("zentrack.planner")
+
+TOLD_EVERY_S = 10.0
+"""s: each kind of mission answer is logged robot by robot for the first few in this long, then as one line
+with the count (an operator sending 100 missions a second would bury the log; the journal, the mission
+states and the recording keep every one)."""
 
 
 @dataclass
@@ -48,6 +54,7 @@ class Replier:
     ) -> None:
         self.journal = journal
         self._reply, self._publish, self._failed = reply, publish, on_journal_failure
+        self.events = RobotEvents(log, interval=TOLD_EVERY_S)
         self._queue: queue.SimpleQueue[Answers | None] = queue.SimpleQueue()
         self._thread = threading.Thread(target=self._run, name="mission-replies", daemon=True)
         self._thread.start()
@@ -60,6 +67,7 @@ class Replier:
         """Answer what is queued, then stop (the journal stays open: its owner closes it)."""
         self._queue.put(None)
         self._thread.join(timeout)
+        self.events.flush()
 
     def _run(self) -> None:
         stopping = False
@@ -94,6 +102,10 @@ class Replier:
                     self._reply(query, reply)
                 except Exception as exc:  # the sender may have gone: the mission stands
                     log.warning("mission reply to %s failed: %s", reply.robot, exc)
-                log.info("mission %s for %s (%s) %s at step %d", reply.mission, reply.robot, reply.kind,
-                         "accepted" if reply.accepted else f"refused: {reply.reason}", answers.step)  # fmt: skip
+                if reply.accepted:
+                    self.events.tell(logging.INFO, f": {reply.kind} mission accepted", [reply.robot])
+                else:
+                    self.events.tell(logging.WARNING, f": mission refused ({reply.reason.split(':')[0]})",
+                                     [reply.robot])  # fmt: skip
             self._publish(answers.statuses)
+        self.events.flush(due_only=True)
