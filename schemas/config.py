@@ -227,6 +227,8 @@ class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only
     loop: bool = False
     trajectory: str | None = None
     max_speed: float = 2.0
+    robot_radius: float = 0.3
+    """m: the robot is a disc of this radius (``[traffic]`` keeps two discs its margin apart)."""
     external: bool = False
     ros2: Ros2Robot | None = None
     controller: ControllerOverrides | None = None
@@ -251,7 +253,7 @@ class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only
             v0=self.v0,
             omega0=self.omega0,
         )
-        _require_positive(owner, max_speed=self.max_speed)
+        _require_positive(owner, max_speed=self.max_speed, robot_radius=self.robot_radius)
         if self.path != "route" and (self.route or self.loop):
             raise ConfigError(f'{owner}: route and loop go with path = "route"')
         if self.path != "trajectory" and self.trajectory is not None:

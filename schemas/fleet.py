@@ -6,6 +6,7 @@
     [limits]              # RobotLimits the simulated robots enforce (default: the controller's bounds)
     [services]            # ServiceSettings: the services' timeouts and intervals; every field optional
     [ros2]                # Ros2Network: the ROS 2 robots' router(s) and domain (schemas/ros2.py)
+    [traffic]             # TrafficConfig: shared space (schemas/traffic.py, docs/traffic.md)
     [[robots]]            # one table per robot: RobotSpec
     id = "r1"
     path = "circle"
@@ -39,6 +40,7 @@ from .missions import ScriptedMission, speed_problem
 from .ros2 import Ros2Network
 from .settings import ServiceSettings
 from .trajectory import read_trajectory
+from .traffic import TrafficConfig
 
 
 class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
@@ -49,6 +51,7 @@ class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_on
     limits: RobotLimits | None = None
     services: ServiceSettings = msgspec.field(default_factory=ServiceSettings)
     ros2: Ros2Network = msgspec.field(default_factory=Ros2Network)
+    traffic: TrafficConfig = msgspec.field(default_factory=TrafficConfig)
     robots: list[RobotSpec] = msgspec.field(default_factory=list)
     missions: list[ScriptedMission] = msgspec.field(default_factory=list)
 

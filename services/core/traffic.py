@@ -1,0 +1,349 @@
+"""Shared space: every robot keeps its path and is slowed along it, so that no two discs meet.
+
+Path–velocity decomposition (Kant & Zucker, 1986): robot i's reference is its path q_i(s) at a path
+time s_i that advances at a rate r_i ∈ [0, 1] per period,
+
+    s_i(k+1) = s_i(k) + r_i(k) dt,   p_ref = q_i(s_i),   v_ref = v_i(s_i) r_i,   ω_ref = ω_i(s_i) r_i.   (T1)
+
+With r ≡ 1 this is the path itself, bit for bit (s_i(k) = k dt − lag_i, and lag_i stays 0.0). Every
+period's step of the reference's velocities stays within half the box, the path's own steps included:
+
+    |v_i(s') r' − v_ref(k)| ≤ ½ a_max dt,   |ω_i(s') r' − ω_ref(k)| ≤ ½ β_max dt,                (T2)
+
+an interval of r' for each (``rate_interval``); since the path itself steps by at most that much
+(docs/controller.md), r' = r is always in it. Braking from r to rest at the largest step the box
+leaves, ρ = min(½ a_max dt / max|v|, ½ β_max dt / max|ω|) per period, covers the path time
+
+    covered(r) = dt · r (r + ρ) / (2ρ)                                                               (T3)
+
+so a robot that must stop by path time s_stop runs at most the r with covered(r) = s_stop − s_i.
+
+Shared sections (critical sections, Pecora et al., coordination_oru): each robot's path is sampled
+ahead over ``horizon`` s of path time; two robots' samples closer than the sum of their reaches (radius
++ margin/2 + half the sample spacing) are a shared section, found through a grid of cells
+(``shared_sections``). Who goes first (``precedence``): a robot that cannot stop before the section any
+more (it is inside, or its braking covers the way to it) goes first; of two free robots, the one nearer
+the section (in path time); a tie, the lower id. The other stops before its first sample in the
+section and goes on when the section is gone from its samples. Two robots neither of which can yield
+(head-on on one line), and every cycle of waits, are deadlocks: held at rest, reported.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...schemas.traffic import TrafficConfig
+from .paths import RobotPaths
+from .reference_path import ReferenceArrays
+
+SAMPLE_S = 0.2
+"""s of path time between two samples of a robot's path ahead (20 cm at 1 m/s)."""
+STEP_TOLERANCE = 1e-9
+"""Relative slack of the half-box interval (T2), for the rounding of its division."""
+_CELL_KEY = np.int64(1 << 31)
+_NEIGHBOURS = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.int64)
+
+
+def sample_times(path_time: np.ndarray, *, horizon: float) -> tuple[np.ndarray, np.ndarray]:
+    """(J, N) path times of every robot's samples ahead, on a grid of SAMPLE_S from the one at or before
+    its path time; and each robot's first grid index."""
+    count = max(2, math.ceil(horizon / SAMPLE_S) + 1)
+    first = np.floor(path_time / SAMPLE_S)
+    return (first[None, :] + np.arange(count, dtype=np.float64)[:, None]) * SAMPLE_S, first
+
+
+@dataclass(frozen=True)
+class Sections:
+    """The robot pairs (first < second) whose samples come within reach, and each one's first sample
+    index in the shared section."""
+
+    first: np.ndarray
+    second: np.ndarray
+    entry_first: np.ndarray
+    entry_second: np.ndarray
+
+
+def shared_sections(x: np.ndarray, y: np.ndarray, reach: np.ndarray) -> Sections:
+    """The shared sections of robots whose samples are (J, N) ``x``, ``y``: sample j of robot i and sample
+    l of robot k are in one when |p_ij − p_kl| < reach_i + reach_k.
+
+    Spatially indexed, no loop over robots: the samples go into square cells of side 2 max(reach); each
+    robot's samples in a cell are one record (its first and last index there); records of two robots in
+    neighbouring cells are the candidates, and only their samples are measured.
+    """
+    samples, robots = x.shape
+    empty = np.zeros(0, dtype=np.intp)
+    if robots < 2:
+        return Sections(empty, empty, empty, empty)
+    cell = 2.0 * float(np.max(reach))
+    cx, cy = np.floor(x / cell).astype(np.int64).ravel(), np.floor(y / cell).astype(np.int64).ravel()
+    key = cx * _CELL_KEY + cy
+    robot = np.tile(np.arange(robots, dtype=np.int64), samples)
+    index = np.repeat(np.arange(samples, dtype=np.int64), robots)
+    order = np.lexsort((index, robot, key))
+    key, robot, index = key[order], robot[order], index[order]
+    starts = np.flatnonzero(np.r_[True, (key[1:] != key[:-1]) | (robot[1:] != robot[:-1])])
+    ends = np.r_[starts[1:], len(key)] - 1
+    rec_key, rec_robot, rec_lo, rec_hi = key[starts], robot[starts], index[starts], index[ends]
+    cell_starts = np.flatnonzero(np.r_[True, rec_key[1:] != rec_key[:-1]])
+    cell_key = rec_key[cell_starts]
+    cell_count = np.diff(np.r_[cell_starts, len(rec_key)])
+    a_parts, b_parts = [], []
+    for dx, dy in _NEIGHBOURS:
+        wanted = rec_key + dx * _CELL_KEY + dy
+        at = np.minimum(np.searchsorted(cell_key, wanted), len(cell_key) - 1)
+        hit = np.flatnonzero(cell_key[at] == wanted)
+        count = cell_count[at[hit]]
+        a = np.repeat(hit, count)
+        b = np.repeat(cell_starts[at[hit]], count) + _ranks(count)
+        keep = rec_robot[a] < rec_robot[b]
+        a_parts.append(a[keep])
+        b_parts.append(b[keep])
+    a, b = np.concatenate(a_parts), np.concatenate(b_parts)
+    if len(a) == 0:
+        return Sections(empty, empty, empty, empty)
+    width_a, width_b = rec_hi[a] - rec_lo[a] + 1, rec_hi[b] - rec_lo[b] + 1
+    count = width_a * width_b
+    pair = np.repeat(np.arange(len(a)), count)
+    local = _ranks(count)
+    ja = rec_lo[a][pair] + local // width_b[pair]
+    jb = rec_lo[b][pair] + local % width_b[pair]
+    ia, ib = rec_robot[a][pair], rec_robot[b][pair]
+    reach_sum = reach[ia] + reach[ib]
+    close = (x[ja, ia] - x[jb, ib]) ** 2 + (y[ja, ia] - y[jb, ib]) ** 2 < reach_sum * reach_sum
+    if not np.any(close):
+        return Sections(empty, empty, empty, empty)
+    ia, ib, ja, jb = ia[close], ib[close], ja[close], jb[close]
+    pair_key = ia * robots + ib
+    unique, inverse = np.unique(pair_key, return_inverse=True)
+    entry_a = np.full(len(unique), samples, dtype=np.int64)
+    entry_b = np.full(len(unique), samples, dtype=np.int64)
+    np.minimum.at(entry_a, inverse, ja)
+    np.minimum.at(entry_b, inverse, jb)
+    return Sections(unique // robots, unique % robots, entry_a, entry_b)
+
+
+def _ranks(count: np.ndarray) -> np.ndarray:
+    """0 … count[i] − 1 for each i, concatenated."""
+    total = int(count.sum())
+    if total == 0:
+        return np.zeros(0, dtype=np.int64)
+    offsets = np.repeat(np.cumsum(count) - count, count)
+    return np.arange(total, dtype=np.int64) - offsets
+
+
+def covered(rate: np.ndarray, brake: np.ndarray, dt: float) -> np.ndarray:
+    """Path time run from rate r to rest at ρ = ``brake`` per period, this period included (T3)."""
+    return dt * rate * (rate + brake) / (2.0 * brake)
+
+
+def allowed_rate(room: np.ndarray, brake: np.ndarray, dt: float) -> np.ndarray:
+    """The largest rate r ≤ 1 whose braking (T3) covers at most ``room`` s of path time: the positive
+    root of r² + ρ r − 2ρ room/dt = 0 (0 when there is no room)."""
+    room = np.maximum(room, 0.0)
+    root = 0.5 * (-brake + np.sqrt(brake * brake + 8.0 * brake * room / dt))
+    return np.minimum(root, 1.0)
+
+
+def rate_interval(
+    v_path: np.ndarray, omega_path: np.ndarray, v_ref: np.ndarray, omega_ref: np.ndarray,
+    accel_step: np.ndarray, turn_step: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The rates r' ∈ [0, 1] that keep the reference's velocity steps within half the box (T2)."""
+    lo, hi = np.zeros_like(v_path), np.ones_like(v_path)
+    for path, ref, step in ((v_path, v_ref, accel_step), (omega_path, omega_ref, turn_step)):
+        slack = step * (1.0 + STEP_TOLERANCE)
+        moving = path != 0.0
+        safe = np.where(moving, path, 1.0)
+        a, b = (ref - slack) / safe, (ref + slack) / safe
+        lo = np.where(moving, np.maximum(lo, np.minimum(a, b)), lo)
+        hi = np.where(moving, np.minimum(hi, np.maximum(a, b)), hi)
+    return lo, hi
+
+
+@dataclass(frozen=True)
+class Yields:
+    """Per robot: the path time it must stop by (inf: free), the robot it waits for (−1: none), and
+    whether it is in a deadlock; the fleet's deadlocks (each a list of rows)."""
+
+    stop_at: np.ndarray
+    waits_for: np.ndarray
+    deadlocked: np.ndarray
+    deadlocks: list[list[int]]
+
+
+def precedence(
+    sections: Sections, *, first_index: np.ndarray, path_time: np.ndarray, rate: np.ndarray,
+    brake: np.ndarray, rank: np.ndarray, dt: float,
+) -> Yields:  # fmt: skip
+    """Who goes first through each shared section, and where the other stops (the module's rule)."""
+    n = len(path_time)
+    stop_at = np.full(n, np.inf)
+    waits_for = np.full(n, -1, dtype=np.intp)
+    deadlocked = np.zeros(n, dtype=bool)
+    if len(sections.first) == 0:
+        return Yields(stop_at, waits_for, deadlocked, [])
+    i, k = sections.first, sections.second
+
+    def stop_of(rows: np.ndarray, entry: np.ndarray) -> np.ndarray:
+        return (first_index[rows] + entry - 1) * SAMPLE_S  # the last sample before the section
+
+    stop_i, stop_k = stop_of(i, sections.entry_first), stop_of(k, sections.entry_second)
+    room_i, room_k = stop_i - path_time[i], stop_k - path_time[k]
+    # Held: inside, or its braking runs past the section's first sample (a robot braking for its stop
+    # point runs up to it, one sample short of the section: not held).
+    held_i = (sections.entry_first == 0) | (covered(rate[i], brake[i], dt) > room_i + SAMPLE_S)
+    held_k = (sections.entry_second == 0) | (covered(rate[k], brake[k], dt) > room_k + SAMPLE_S)
+    both = held_i & held_k
+    i_first = np.where(held_i != held_k, held_i, (room_i < room_k) | ((room_i == room_k) & (rank[i] < rank[k])))
+    # Each pair's waits: the second waits for the first; a deadlocked pair waits both ways, held at once.
+    first_waiter, first_leader = np.where(i_first, k, i), np.where(i_first, i, k)
+    waiter = np.concatenate([first_waiter, first_leader[both]])
+    leader = np.concatenate([first_leader, first_waiter[both]])
+    stop = np.where(both, -np.inf, np.where(i_first, stop_k, stop_i))
+    stop = np.concatenate([stop, np.full(int(both.sum()), -np.inf)])
+    order = np.lexsort((leader, stop, waiter))
+    waiter, leader, stop = waiter[order], leader[order], stop[order]
+    firsts = np.flatnonzero(np.r_[True, waiter[1:] != waiter[:-1]])
+    stop_at[waiter[firsts]] = stop[firsts]
+    waits_for[waiter[firsts]] = leader[firsts]
+    cycles = waiting_cycles(waiter, leader, n)
+    for members in cycles:
+        deadlocked[members] = True
+        stop_at[members] = -np.inf
+    return Yields(stop_at, waits_for, deadlocked, cycles)
+
+
+def waiting_cycles(waiter: np.ndarray, leader: np.ndarray, n: int) -> list[list[int]]:
+    """The deadlocks of a wait-for graph (edges waiter → leader): robots no wait can end for, found by
+    peeling, vectorised, every robot that waits for none (it will move) and every robot none waits for
+    (nothing ahead of it stops); what is left lies on cycles. Returned as groups of rows, each sorted."""
+    if len(waiter) == 0:
+        return []
+    alive = np.ones(n, dtype=bool)
+    while True:
+        live = alive[waiter] & alive[leader]
+        out_degree = np.bincount(waiter[live], minlength=n)
+        in_degree = np.bincount(leader[live], minlength=n)
+        gone = alive & ((out_degree == 0) | (in_degree == 0))
+        if not gone.any():
+            break
+        alive &= ~gone
+    if not alive.any():
+        return []
+    # Group what is left by the edges among it (few robots: a small union-find).
+    parent = {int(r): int(r) for r in np.flatnonzero(alive)}
+
+    def root(r: int) -> int:
+        while parent[r] != r:
+            parent[r] = parent[parent[r]]
+            r = parent[r]
+        return r
+
+    live = alive[waiter] & alive[leader]
+    for a, b in zip(waiter[live].tolist(), leader[live].tolist(), strict=True):
+        parent[root(a)] = root(b)
+    groups: dict[int, list[int]] = {}
+    for r in sorted(parent):
+        groups.setdefault(root(r), []).append(r)
+    return sorted(groups.values())
+
+
+HISTORY = 4096
+"""Steps of path times and rates kept: a lockstep answer for an older step replays from step 0."""
+
+
+class TrafficClock:
+    """Every robot's path time and rate (T1), step by step: a function of the paths alone (not of the
+    odometry), so the planner, a shard of it and ``zentrack simulate --fleet`` compute the same numbers."""
+
+    def __init__(
+        self, paths: RobotPaths, *, radius: Sequence[float], a_max: Sequence[float], beta_max: Sequence[float],
+        dt: float, rank: Sequence[int], config: TrafficConfig,
+    ) -> None:  # fmt: skip
+        self.paths, self.dt, self.config = paths, dt, config
+        n = len(paths)
+        self.radius = np.asarray(radius, dtype=np.float64)
+        self.accel_step = 0.5 * np.asarray(a_max, dtype=np.float64) * dt
+        self.turn_step = 0.5 * np.asarray(beta_max, dtype=np.float64) * dt
+        self.rank = np.asarray(rank, dtype=np.int64)
+        self._history_s = np.zeros((HISTORY, n))
+        self._history_r = np.ones((HISTORY, n))
+        self.reset()
+
+    def reset(self) -> None:
+        n = len(self.radius)
+        self.k = -1
+        self.lag = np.zeros(n)
+        self.rate = np.ones(n)
+        self.v_ref, self.omega_ref = np.zeros(n), np.zeros(n)
+        self.brake = np.ones(n)
+        self.yields = Yields(np.full(n, np.inf), np.full(n, -1, dtype=np.intp), np.zeros(n, dtype=bool), [])
+        self.waited_steps = np.zeros(n, dtype=np.int64)
+
+    def path_time(self, k: int) -> np.ndarray:
+        return k * self.dt - self.lag
+
+    def advance(self) -> None:
+        """Step k → k + 1: its path times (T1), its search for shared sections when due, its rates."""
+        self.k += 1
+        k = self.k
+        s = self.path_time(k)
+        ref = self.paths.at(s)
+        if k % self.config.check_every == 0:
+            self.yields = self._search(s)
+        if k == 0:
+            rate = np.ones_like(s)
+        else:
+            wanted = allowed_rate(self.yields.stop_at - s, self.brake, self.dt)
+            lo, hi = rate_interval(ref.v, ref.omega, self.v_ref, self.omega_ref, self.accel_step, self.turn_step)
+            rate = np.where(lo <= hi, np.clip(wanted, lo, hi), self.rate)
+            rate = np.where(wanted >= self.rate, np.where(self.rate == 1.0, 1.0, rate), rate)
+        self.rate = rate
+        self.v_ref, self.omega_ref = ref.v * rate, ref.omega * rate
+        self.waited_steps += rate < 1.0
+        slot = k % HISTORY
+        self._history_s[slot], self._history_r[slot] = s, rate
+        self.lag = np.where(rate == 1.0, self.lag, self.lag + (1.0 - rate) * self.dt)
+
+    def _search(self, s: np.ndarray) -> Yields:
+        times, first = sample_times(s, horizon=self.config.horizon)
+        ahead = self.paths.at(times)
+        top_v = np.max(np.abs(ahead.v), axis=0)
+        top_omega = np.max(np.abs(ahead.omega), axis=0)
+        with np.errstate(divide="ignore"):
+            brake = np.minimum(self.accel_step / top_v, self.turn_step / top_omega)
+        self.brake = np.clip(brake, 1e-6, 1.0)
+        reach = self.radius + 0.5 * self.config.margin + 0.5 * top_v * SAMPLE_S
+        sections = shared_sections(ahead.x, ahead.y, reach)
+        return precedence(sections, first_index=first.astype(np.int64), path_time=s, rate=self.rate,
+                          brake=self.brake, rank=self.rank, dt=self.dt)  # fmt: skip
+
+    def scale_at(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Every robot's (path time, rate) of step k, advancing (or replaying) the clock to it."""
+        if k > self.k + HISTORY or k <= self.k - HISTORY:
+            self.reset()
+        while self.k < k:
+            self.advance()
+        slot = k % HISTORY
+        return self._history_s[slot], self._history_r[slot]
+
+    def references(self, steps: np.ndarray, rows: np.ndarray) -> ReferenceArrays:
+        """The references of robots ``rows`` at steps ``steps`` (equal lengths): their paths at their path
+        times, with v and ω scaled by their rates (T1)."""
+        steps = np.asarray(steps, dtype=np.int64)
+        s, r = np.empty(len(rows)), np.empty(len(rows))
+        for step in np.unique(steps).tolist():
+            here = steps == step
+            path_time, rate = self.scale_at(int(step))
+            s[here], r[here] = path_time[rows[here]], rate[rows[here]]
+        ref = self.paths.at(s, rows)
+        return ReferenceArrays(ref.x, ref.y, ref.theta, ref.v * r, ref.omega * r)
+
+    def earliest_path_time(self) -> float:
+        """The earliest path time any robot may still be asked for (what missions must be kept for)."""
+        return float(np.min(self.path_time(max(self.k, 0)))) if len(self.lag) else 0.0
