@@ -12,7 +12,7 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from ..schemas.config import ControllerParams, PathKind, RobotLimits, RobotSpec
+from ..schemas.config import ControllerParams, PathKind, RobotSpec
 from ..schemas.fleet import FleetConfig
 from ..services.core.metrics import TrackingMetrics
 from ..services.core.simulation import TRACE_COLUMNS, Trace, simulate_trace
@@ -226,7 +226,12 @@ def _run_fleet_robot(
         raise fail(f"--path {path.value}: robot {robot_id!r} of {fleet_file} is on a {spec.path}")
     params, limits = config.controller_for(robot_id), config.limits_for(robot_id)
     missions = [m for m in config.missions if m.robot == robot_id]
-    result = simulate_trace([spec], params, duration=duration, limits=limits, missions=missions)
+    if config.traffic.on and len(config.robots) > 1:
+        from ..services.core.traffic_simulation import shared_robot_trace
+
+        result = shared_robot_trace(config, robot_id, duration=duration)  # the others slow it down
+    else:
+        result = simulate_trace([spec], params, duration=duration, limits=limits, missions=missions)
     metrics = result.metrics()
     if trace is not None:
         write_trace_csv(result, trace)
@@ -246,14 +251,11 @@ def _run_fleet_robot(
 def _run_fleet(config: FleetConfig, *, duration: float, json_out: bool, trace_dir: Path | None) -> None:
     """Every robot of a fleet file: one closed loop per set of robots that share parameters and box (the
     maths is elementwise, so each robot's numbers are those of a fleet run of them all)."""
-    groups: dict[tuple[ControllerParams, RobotLimits], list[RobotSpec]] = {}
-    for spec in config.robots:
-        groups.setdefault((config.controller_for(spec.id), config.limits_for(spec.id)), []).append(spec)
+    from ..services.core.traffic_simulation import simulate_shared
+
     metrics: dict[str, TrackingMetrics] = {}
-    for (params, limits), specs in groups.items():
-        ids = {spec.id for spec in specs}
-        missions = [m for m in config.missions if m.robot in ids]
-        result = simulate_trace(specs, params, duration=duration, limits=limits, missions=missions)
+    # With [traffic] on, the sets share one traffic clock: a robot's reference depends on the others'.
+    for specs, result in simulate_shared(config, duration=duration):
         for i, spec in enumerate(specs):
             metrics[spec.id] = result.metrics(i)
             if trace_dir is not None:

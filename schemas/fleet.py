@@ -39,8 +39,8 @@ from .messages import is_valid_name
 from .missions import ScriptedMission, speed_problem
 from .ros2 import Ros2Network
 from .settings import ServiceSettings
-from .trajectory import read_trajectory
 from .traffic import TrafficConfig
+from .trajectory import read_trajectory
 
 
 class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):

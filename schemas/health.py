@@ -57,6 +57,7 @@ class PlannerRobot(msgspec.Struct, kw_only=True, omit_defaults=True):
     mission_state: Annotated[str, Meta(description="queued, active, done or cancelled")] = ""
     progress: Annotated[float, Meta(ge=0.0, le=1.0, description="share of the mission's path covered")] = 0.0
     distance_to_go_m: Annotated[float, Meta(ge=0.0, description="m of the mission's path left")] = 0.0
+    traffic: Annotated[str, Meta(description="why shared space holds it back: 'waiting for r7', 'deadlock: …'")] = ""
 
 
 class PlannerMissionCounts(msgspec.Struct):
@@ -76,6 +77,8 @@ class PlannerHealth(Health, kw_only=True, tag="planner"):
 
     robots: dict[str, PlannerRobot] | None = None
     missions: PlannerMissionCounts | None = None
+    deadlocks: list[list[str]] | None = None
+    """Shared space: the robots of each deadlock (a cycle of waits, docs/traffic.md)."""
 
 
 class ControllerRobot(msgspec.Struct):

@@ -1,10 +1,10 @@
 """The fleet's ``[traffic]`` table: how the planner keeps its robots' discs apart (docs/traffic.md).
 
-    [traffic]
-    mode = "reserve"     # "off": every robot follows its path as if alone
-    margin = 0.1         # m kept between two robots' discs (each robot's robot_radius)
-    horizon = 8.0        # s of each robot's path looked ahead for shared sections
-    check_every = 5      # control periods between two searches for shared sections
+[traffic]
+mode = "reserve"     # "off": every robot follows its path as if alone
+margin = 0.1         # m kept between two robots' discs (each robot's robot_radius)
+horizon = 8.0        # s of each robot's path looked ahead for shared sections
+check_every = 5      # control periods between two searches for shared sections
 """
 
 from __future__ import annotations

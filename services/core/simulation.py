@@ -274,20 +274,23 @@ def simulate(
     record: bool = True,
     progress: Callable[[int], None] | None = None,
     missions: Sequence[ScriptedMission] = (),
+    paths: RobotPaths | None = None,
 ) -> Trace | RobotState:
     """Run N robots in closed loop for ``duration`` seconds with the law ``params.law``.
 
     Returns the full Trace, or with ``record=False`` only the final state (for
     benchmarks and long runs where K × N columns would not fit). The robots'
     own box defaults to the controller's bounds. ``missions`` (a fleet file's
-    ``[[missions]]`` for these robots) are given as the planner gives them.
+    ``[[missions]]`` for these robots) are given as the planner gives them; ``paths`` (the specs' paths,
+    missions given) replaces them: a fleet in shared space passes its robots' paths as slowed by traffic.
     """
     if not specs:
         raise ValueError("simulate needs at least one robot")
     limits = limits or RobotLimits(a_max=params.a_max, beta_max=params.beta_max)
     steps = step_count(duration, params.dt)
-    paths = RobotPaths(specs, params)
-    scripted_book(paths, [s.id for s in specs], [params] * len(specs), [s.v_ref for s in specs], missions)
+    if paths is None:
+        paths = RobotPaths(specs, params)
+        scripted_book(paths, [s.id for s in specs], [params] * len(specs), [s.v_ref for s in specs], missions)
     fleet = ClosedLoop(paths, initial_state(specs), tracking_law(params), box_of(params), limits, params.dt)
     # Preallocated (K, N) columns, filled row by row, in the fleet's order.
     trace = [np.empty((steps, len(specs))) for _ in TRACE_COLUMNS[1:]] if record else None
@@ -314,8 +317,9 @@ def simulate_trace(
     limits: RobotLimits | None = None,
     progress: Callable[[int], None] | None = None,
     missions: Sequence[ScriptedMission] = (),
+    paths: RobotPaths | None = None,
 ) -> Trace:
     """``simulate`` with the trace recorded (typed for callers that need it)."""
-    trace = simulate(specs, params, duration=duration, limits=limits, progress=progress, missions=missions)
+    trace = simulate(specs, params, duration=duration, limits=limits, progress=progress, missions=missions, paths=paths)
     assert isinstance(trace, Trace)
     return trace

@@ -36,9 +36,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...schemas.config import ControllerParams
+from ...schemas.errors import ConfigError
+from ...schemas.fleet import FleetConfig
 from ...schemas.traffic import TrafficConfig
 from .paths import RobotPaths
 from .reference_path import ReferenceArrays
+from .simulation import initial_state
 
 SAMPLE_S = 0.2
 """s of path time between two samples of a robot's path ahead (20 cm at 1 m/s)."""
@@ -325,8 +329,8 @@ class TrafficClock:
 
     def scale_at(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Every robot's (path time, rate) of step k, advancing (or replaying) the clock to it."""
-        if k > self.k + HISTORY or k <= self.k - HISTORY:
-            self.reset()
+        if k <= self.k - HISTORY:
+            self.reset()  # older than the history: the same numbers again from step 0
         while self.k < k:
             self.advance()
         slot = k % HISTORY
@@ -347,3 +351,35 @@ class TrafficClock:
     def earliest_path_time(self) -> float:
         """The earliest path time any robot may still be asked for (what missions must be kept for)."""
         return float(np.min(self.path_time(max(self.k, 0)))) if len(self.lag) else 0.0
+
+
+def fleet_clock(fleet: FleetConfig, paths: RobotPaths, params: Sequence[ControllerParams]) -> TrafficClock | None:
+    """The traffic clock of ``fleet``'s robots (``paths``, ``params`` in its order), None when its
+    ``[traffic]`` is off or it has one robot (its references are then the paths' own, bit for bit)."""
+    if not fleet.traffic.on or len(fleet.robots) < 2:
+        return None
+    ids = [s.id for s in fleet.robots]
+    rank = np.argsort(np.argsort(np.array(ids, dtype=object)))  # ties go to the lower id
+    return TrafficClock(
+        paths, radius=[s.robot_radius for s in fleet.robots], a_max=[p.a_max for p in params],
+        beta_max=[p.beta_max for p in params], dt=fleet.controller.dt, rank=rank.tolist(), config=fleet.traffic,
+    )  # fmt: skip
+
+
+def refuse_overlapping_starts(fleet: FleetConfig) -> None:
+    """A ``ConfigError`` naming two robots whose discs overlap where they start (simulated robots at
+    their initial errors, the others at their path's start), when ``[traffic]`` is on."""
+    if not fleet.traffic.on or len(fleet.robots) < 2:
+        return
+    start = initial_state(fleet.robots)
+    radius = np.array([s.robot_radius for s in fleet.robots])
+    found = shared_sections(start.x[None, :], start.y[None, :], radius)
+    if len(found.first):
+        a, b = int(found.first[0]), int(found.second[0])
+        gap = math.hypot(float(start.x[a] - start.x[b]), float(start.y[a] - start.y[b]))
+        first, second = fleet.robots[a], fleet.robots[b]
+        raise ConfigError(
+            f"robots {first.id!r} and {second.id!r} start overlapping: centres {gap:.3g} m apart, closer than "
+            f"their radii {first.robot_radius:g} + {second.robot_radius:g} m; move one, or set [traffic] "
+            'mode = "off"'
+        )

@@ -18,6 +18,7 @@ returns the messages to publish.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Collection, Iterable, Sequence
 from dataclasses import dataclass
 
@@ -29,6 +30,7 @@ from ...schemas.messages import ReferencePosture
 from ...schemas.settings import Wire
 from ..core.missions import scripted_book
 from ..core.paths import RobotPaths
+from ..core.traffic import fleet_clock, refuse_overlapping_starts
 from ..runtime.columnar import ODOMETRY_COLUMNS
 from ..runtime.fleet_step import VIA_NAMES, FleetStep, RowsOf
 from .missions import PlannerMissions
@@ -87,6 +89,9 @@ class PlannerLogic:
         controllers = fleet.robot_controllers()  # a route's ramps follow its robot's dt, beta_max, a_max
         params = [controllers[rid] for rid in self.ids]
         self.paths = RobotPaths(list(fleet.robots), params)
+        refuse_overlapping_starts(fleet)
+        self.traffic = fleet_clock(fleet, self.paths, params)
+        """Shared space (docs/traffic.md): each robot's progress along its path; None with [traffic] off."""
         # The fleet file's [[missions]], given up front: each takes effect at its step, as in the simulator.
         book = scripted_book(self.paths, self.ids, params, [s.v_ref for s in fleet.robots], fleet.missions)
         self.dt = fleet.controller.dt
@@ -108,9 +113,9 @@ class PlannerLogic:
         self, rows: np.ndarray, t: np.ndarray, seq: np.ndarray, stamps: np.ndarray, *, wire: Wire
     ) -> References:
         """The references of robots ``rows`` at path times ``t``, numbered ``seq`` and stamped ``stamps``."""
-        ref = self.paths.at(t, rows)
-        self.published[rows] += 1
         seq = np.asarray(seq, dtype=np.int64)
+        ref = self.paths.at(t, rows) if self.traffic is None else self.traffic.references(seq, rows)
+        self.published[rows] += 1
         return References(wire, self.ids, rows, seq, stamps, (ref.x, ref.y, ref.theta, ref.v, ref.omega))
 
     # Real time.
@@ -131,7 +136,9 @@ class PlannerLogic:
         """Every served robot's reference of step k: path time k dt, stamped epoch + k dt."""
         self.last_step = k
         if k % FORGET_EVERY == 0:
-            self.paths.forget_before(k * self.dt)  # real time only asks forward: older missions can go
+            # Real time only asks forward: older missions can go (a robot held back still asks its own time).
+            behind = self.traffic.earliest_path_time() if self.traffic is not None else math.inf
+            self.paths.forget_before(min(k * self.dt, behind))
         n = len(self._served_rows)
         t = np.full(n, k * self.dt)
         return self.references(self._served_rows, t, np.full(n, k), np.full(n, self.epoch + k * self.dt), wire=wire)
@@ -195,13 +202,30 @@ class PlannerLogic:
         for rid in self.served:
             row = self.row[rid]
             published = int(self.published[row])
+            traffic = self.traffic_reason(row)
             if row not in missions.book.records:
-                out[rid] = PlannerRobot(state="planned", references_published=published)
+                out[rid] = PlannerRobot(state="planned", references_published=published, traffic=traffic)
                 continue
             status = missions.status(row, step)
             out[rid] = PlannerRobot(
                 state="planned", references_published=published, mission=status.mission,
                 mission_kind=status.kind, mission_state=status.state, progress=status.progress,
-                distance_to_go_m=status.distance_to_go_m,
+                distance_to_go_m=status.distance_to_go_m, traffic=traffic,
             )  # fmt: skip
         return out
+
+    def traffic_reason(self, row: int) -> str:
+        """Why robot ``row`` is held back, as its status says it (``waiting for r7``; "" when it is not)."""
+        if self.traffic is None:
+            return ""
+        leader = int(self.traffic.yields.waits_for[row])
+        if leader < 0:
+            return ""
+        reason = f"waiting for {self.ids[leader]}"
+        return f"deadlock: {reason}" if self.traffic.yields.deadlocked[row] else reason
+
+    def deadlocks(self) -> list[list[str]]:
+        """The robots of each deadlock (a cycle of waits; head-on on one line is one of two), by id."""
+        if self.traffic is None:
+            return []
+        return [[self.ids[row] for row in group] for group in self.traffic.yields.deadlocks]

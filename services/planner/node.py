@@ -140,7 +140,8 @@ class Planner(Service):
 
     def health(self) -> PlannerHealth:
         counts = self.logic.missions.health()
-        return self.answer(PlannerHealth, robots=self.logic.robot_states(), missions=counts)
+        deadlocks = self.logic.deadlocks() or None
+        return self.answer(PlannerHealth, robots=self.logic.robot_states(), missions=counts, deadlocks=deadlocks)
 
     # Missions.
 
