@@ -4,7 +4,7 @@
 mode = "reserve"     # "off": every robot follows its path as if alone
 margin = 0.1         # m kept between two robots' discs (each robot's robot_radius)
 horizon = 8.0        # s of each robot's path looked ahead for shared sections
-check_every = 5      # control periods between two searches for shared sections
+check_every = 10     # control periods between two searches for shared sections
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ class TrafficConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_
     mode: TrafficMode = "reserve"
     margin: float = 0.1
     horizon: float = 8.0
-    check_every: int = 5
+    check_every: int = 10
 
     def __post_init__(self) -> None:
         if self.mode not in ("reserve", "off"):

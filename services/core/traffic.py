@@ -44,12 +44,11 @@ from .paths import RobotPaths
 from .reference_path import ReferenceArrays
 from .simulation import initial_state
 
-SAMPLE_S = 0.2
-"""s of path time between two samples of a robot's path ahead (20 cm at 1 m/s)."""
+SAMPLE_S = 0.25
+"""s of path time between two samples of a robot's path ahead (25 cm at 1 m/s)."""
 STEP_TOLERANCE = 1e-9
 """Relative slack of the half-box interval (T2), for the rounding of its division."""
-_CELL_KEY = np.int64(1 << 31)
-_NEIGHBOURS = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.int64)
+_HALF_NEIGHBOURS = ((0, 0), (1, -1), (1, 0), (1, 1), (0, 1))
 
 
 def sample_times(path_time: np.ndarray, *, horizon: float) -> tuple[np.ndarray, np.ndarray]:
@@ -84,29 +83,36 @@ def shared_sections(x: np.ndarray, y: np.ndarray, reach: np.ndarray) -> Sections
     if robots < 2:
         return Sections(empty, empty, empty, empty)
     cell = 2.0 * float(np.max(reach))
-    cx, cy = np.floor(x / cell).astype(np.int64).ravel(), np.floor(y / cell).astype(np.int64).ravel()
-    key = cx * _CELL_KEY + cy
-    robot = np.tile(np.arange(robots, dtype=np.int64), samples)
-    index = np.repeat(np.arange(samples, dtype=np.int64), robots)
-    order = np.lexsort((index, robot, key))
-    key, robot, index = key[order], robot[order], index[order]
-    starts = np.flatnonzero(np.r_[True, (key[1:] != key[:-1]) | (robot[1:] != robot[:-1])])
+    # Points in robot-major order, keyed by (cell, robot, index) in one integer: one sort groups them.
+    cx, cy = np.floor(x.T / cell).astype(np.int64).ravel(), np.floor(y.T / cell).astype(np.int64).ravel()
+    cx -= cx.min() - 1  # a border of empty cells: the neighbours of every cell have keys ≥ 0
+    cy -= cy.min() - 1
+    rows = int(cy.max()) + 2
+    key = (cx * rows + cy) * (robots * samples) + np.arange(robots * samples, dtype=np.int64)
+    key.sort()
+    point = key % (robots * samples)
+    cell_of, robot, index = key // (robots * samples), point // samples, point % samples
+    starts = np.flatnonzero(np.r_[True, (cell_of[1:] != cell_of[:-1]) | (robot[1:] != robot[:-1])])
     ends = np.r_[starts[1:], len(key)] - 1
-    rec_key, rec_robot, rec_lo, rec_hi = key[starts], robot[starts], index[starts], index[ends]
+    rec_key, rec_robot, rec_lo, rec_hi = cell_of[starts], robot[starts], index[starts], index[ends]
     cell_starts = np.flatnonzero(np.r_[True, rec_key[1:] != rec_key[:-1]])
     cell_key = rec_key[cell_starts]
     cell_count = np.diff(np.r_[cell_starts, len(rec_key)])
     a_parts, b_parts = [], []
-    for dx, dy in _NEIGHBOURS:
-        wanted = rec_key + dx * _CELL_KEY + dy
+    # Half the neighbourhood (the cell itself and four of its eight neighbours) meets every pair of
+    # neighbouring cells once; within a cell, each pair of records once.
+    for dx, dy in _HALF_NEIGHBOURS:
+        wanted = rec_key + dx * rows + dy
         at = np.minimum(np.searchsorted(cell_key, wanted), len(cell_key) - 1)
         hit = np.flatnonzero(cell_key[at] == wanted)
         count = cell_count[at[hit]]
         a = np.repeat(hit, count)
         b = np.repeat(cell_starts[at[hit]], count) + _ranks(count)
-        keep = rec_robot[a] < rec_robot[b]
-        a_parts.append(a[keep])
-        b_parts.append(b[keep])
+        keep = rec_robot[a] < rec_robot[b] if dx == dy == 0 else rec_robot[a] != rec_robot[b]
+        a, b = a[keep], b[keep]
+        swap = rec_robot[a] > rec_robot[b]  # each pair as (lower robot, higher robot)
+        a_parts.append(np.where(swap, b, a))
+        b_parts.append(np.where(swap, a, b))
     a, b = np.concatenate(a_parts), np.concatenate(b_parts)
     if len(a) == 0:
         return Sections(empty, empty, empty, empty)
@@ -257,8 +263,9 @@ def waiting_cycles(waiter: np.ndarray, leader: np.ndarray, n: int) -> list[list[
     return sorted(groups.values())
 
 
-HISTORY = 4096
-"""Steps of path times and rates kept: a lockstep answer for an older step replays from step 0."""
+HISTORY_ELEMENTS = 1 << 18
+"""(step, robot) references kept (14 MiB of columns): a lockstep answer for a step older than they reach
+replays the clock from step 0 (the same numbers again)."""
 
 
 class TrafficClock:
@@ -275,8 +282,8 @@ class TrafficClock:
         self.accel_step = 0.5 * np.asarray(a_max, dtype=np.float64) * dt
         self.turn_step = 0.5 * np.asarray(beta_max, dtype=np.float64) * dt
         self.rank = np.asarray(rank, dtype=np.int64)
-        self._history_s = np.zeros((HISTORY, n))
-        self._history_r = np.ones((HISTORY, n))
+        self.history = int(np.clip(HISTORY_ELEMENTS // max(n, 1), 64, 1024))
+        self._kept = np.zeros((7, self.history, n))  # per step: x, y, θ, v, ω (scaled, T1), path time, rate
         self.reset()
 
     def reset(self) -> None:
@@ -310,8 +317,10 @@ class TrafficClock:
         self.rate = rate
         self.v_ref, self.omega_ref = ref.v * rate, ref.omega * rate
         self.waited_steps += rate < 1.0
-        slot = k % HISTORY
-        self._history_s[slot], self._history_r[slot] = s, rate
+        kept = self._kept[:, k % self.history]
+        kept[0], kept[1], kept[2], kept[3], kept[4], kept[5], kept[6] = (
+            ref.x, ref.y, ref.theta, self.v_ref, self.omega_ref, s, rate
+        )  # fmt: skip
         self.lag = np.where(rate == 1.0, self.lag, self.lag + (1.0 - rate) * self.dt)
 
     def _search(self, s: np.ndarray) -> Yields:
@@ -327,26 +336,29 @@ class TrafficClock:
         return precedence(sections, first_index=first.astype(np.int64), path_time=s, rate=self.rate,
                           brake=self.brake, rank=self.rank, dt=self.dt)  # fmt: skip
 
-    def scale_at(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """Every robot's (path time, rate) of step k, advancing (or replaying) the clock to it."""
-        if k <= self.k - HISTORY:
+    def _kept_at(self, k: int) -> np.ndarray:
+        """Step k's kept columns (x, y, θ, v, ω, path time, rate of every robot), advancing (or replaying)
+        the clock to it."""
+        if k <= self.k - self.history:
             self.reset()  # older than the history: the same numbers again from step 0
         while self.k < k:
             self.advance()
-        slot = k % HISTORY
-        return self._history_s[slot], self._history_r[slot]
+        return self._kept[:, k % self.history]
+
+    def scale_at(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Every robot's (path time, rate) of step k."""
+        kept = self._kept_at(k)
+        return kept[5].copy(), kept[6].copy()
 
     def references(self, steps: np.ndarray, rows: np.ndarray) -> ReferenceArrays:
         """The references of robots ``rows`` at steps ``steps`` (equal lengths): their paths at their path
-        times, with v and ω scaled by their rates (T1)."""
+        times, with v and ω scaled by their rates (T1). Each step's are computed once, for every robot."""
         steps = np.asarray(steps, dtype=np.int64)
-        s, r = np.empty(len(rows)), np.empty(len(rows))
+        out = np.empty((5, len(rows)))
         for step in np.unique(steps).tolist():
             here = steps == step
-            path_time, rate = self.scale_at(int(step))
-            s[here], r[here] = path_time[rows[here]], rate[rows[here]]
-        ref = self.paths.at(s, rows)
-        return ReferenceArrays(ref.x, ref.y, ref.theta, ref.v * r, ref.omega * r)
+            out[:, here] = self._kept_at(int(step))[:5, rows[here]]
+        return ReferenceArrays(*out)
 
     def earliest_path_time(self) -> float:
         """The earliest path time any robot may still be asked for (what missions must be kept for)."""
