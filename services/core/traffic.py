@@ -14,7 +14,7 @@ an interval of r' for each (``rate_interval``); since the path itself steps by a
 (docs/controller.md), r' = r is always in it. Braking from r to rest at the largest step the box
 leaves, ρ = min(½ a_max dt / max|v|, ½ β_max dt / max|ω|) per period, covers the path time
 
-    covered(r) = dt · r (r + ρ) / (2ρ)                                                               (T3)
+    covered(r) ≤ dt · (r (r + ρ) / (2ρ) + ρ/8)                                                    (T3)
 
 so a robot that must stop by path time s_stop runs at most the r with covered(r) = s_stop − s_i.
 
@@ -147,15 +147,16 @@ def _ranks(count: np.ndarray) -> np.ndarray:
 
 
 def covered(rate: np.ndarray, brake: np.ndarray, dt: float) -> np.ndarray:
-    """Path time run from rate r to rest at ρ = ``brake`` per period, this period included (T3)."""
-    return dt * rate * (rate + brake) / (2.0 * brake)
+    """Path time run from rate r to rest at ρ = ``brake`` per period, this period included (T3): the
+    periods' sum dt Σ_j (r − jρ)⁺ is at most dt (r (r + ρ) / (2ρ) + ρ/8)."""
+    return dt * (rate * (rate + brake) / (2.0 * brake) + 0.125 * brake)
 
 
 def allowed_rate(room: np.ndarray, brake: np.ndarray, dt: float) -> np.ndarray:
     """The largest rate r ≤ 1 whose braking (T3) covers at most ``room`` s of path time: the positive
-    root of r² + ρ r − 2ρ room/dt = 0 (0 when there is no room)."""
-    room = np.maximum(room, 0.0)
-    root = 0.5 * (-brake + np.sqrt(brake * brake + 8.0 * brake * room / dt))
+    root of r² + ρ r − 2ρ (room/dt − ρ/8) = 0 (0 when there is no room)."""
+    room = np.maximum(room / dt - 0.125 * brake, 0.0)
+    root = 0.5 * (-brake + np.sqrt(brake * brake + 8.0 * brake * room))
     return np.minimum(root, 1.0)
 
 
