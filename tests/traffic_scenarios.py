@@ -31,12 +31,13 @@ def crossing() -> list[RobotSpec]:
 
 
 def four_way() -> list[RobotSpec]:
-    """Four robots into one crossing from the four sides, one with its own a_max."""
+    """Four robots into one crossing from the four sides, keeping right (lanes 2 m apart: each crosses
+    two others' paths; with traffic off e meets n and w meets s), one with its own a_max."""
     return [
-        on_path("e", -10.0, 0.0, 0.0),
-        on_path("n", 0.0, -10.5, math.pi / 2, controller=ControllerOverrides(a_max=0.4)),
-        on_path("w", 11.0, 0.0, math.pi),
-        on_path("s", 0.0, 11.5, -math.pi / 2),
+        on_path("e", -10.0, -1.0, 0.0),
+        on_path("n", 1.0, -12.0, math.pi / 2, controller=ControllerOverrides(a_max=0.4)),
+        on_path("w", 10.0, 1.0, math.pi),
+        on_path("s", -1.0, 12.0, -math.pi / 2),
     ]
 
 
@@ -56,9 +57,9 @@ def lanes(per_axis: int = 5, per_lane: int = 3) -> list[RobotSpec]:
     for lane in range(per_axis):
         across = (lane - (per_axis - 1) / 2) * 6.0
         for place in range(per_lane):
-            along = -14.0 - 9.0 * place - 1.3 * lane
+            along = -20.0 - 9.0 * place - 1.3 * lane
             robots.append(on_path(f"x{lane}-{place}", along, across, 0.0))
-            robots.append(on_path(f"y{lane}-{place}", across, along - 2.1, math.pi / 2))
+            robots.append(on_path(f"y{lane}-{place}", across, along - 0.3, math.pi / 2))
     return robots
 
 

@@ -206,11 +206,15 @@ def precedence(
     stop_i, stop_k = stop_of(i, sections.entry_first), stop_of(k, sections.entry_second)
     room_i, room_k = stop_i - path_time[i], stop_k - path_time[k]
     # Held: inside, or its braking runs past the section's first sample (a robot braking for its stop
-    # point runs up to it, one sample short of the section: not held).
-    held_i = (sections.entry_first == 0) | (covered(rate[i], brake[i], dt) > room_i + SAMPLE_S)
-    held_k = (sections.entry_second == 0) | (covered(rate[k], brake[k], dt) > room_k + SAMPLE_S)
-    both = held_i & held_k
-    i_first = np.where(held_i != held_k, held_i, (room_i < room_k) | ((room_i == room_k) & (rank[i] < rank[k])))
+    # point runs up to it, one sample short of the section: not held). Two robots inside each other's
+    # section can neither go first: a deadlock. Two held but not both inside: the nearer goes, the
+    # other brakes as hard as its box allows.
+    inside_i, inside_k = sections.entry_first == 0, sections.entry_second == 0
+    held_i = inside_i | (covered(rate[i], brake[i], dt) > room_i + SAMPLE_S)
+    held_k = inside_k | (covered(rate[k], brake[k], dt) > room_k + SAMPLE_S)
+    both = inside_i & inside_k
+    nearer = (room_i < room_k) | ((room_i == room_k) & (rank[i] < rank[k]))
+    i_first = np.where(held_i != held_k, held_i, np.where(inside_i != inside_k, inside_i, nearer))
     # Each pair's waits: the second waits for the first; a deadlocked pair waits both ways, held at once.
     first_waiter, first_leader = np.where(i_first, k, i), np.where(i_first, i, k)
     waiter = np.concatenate([first_waiter, first_leader[both]])

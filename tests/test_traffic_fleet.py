@@ -1,0 +1,128 @@
+"""Shared space in closed loop (docs/traffic.md): crossing, four-way, following, head-on and a grid of
+crossing lanes, judged from the simulated robots' positions (not the planner's belief); the same fleets
+with traffic off touch; a lockstep fleet over Zenoh equals ``zentrack simulate --fleet``."""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fleet_helpers import read_json, run_cli
+from traffic_scenarios import (
+    Run,
+    closest,
+    contact_sums,
+    crossing,
+    fleet_of,
+    following,
+    four_way,
+    head_on,
+    lanes,
+    run,
+)
+
+from zentrack.schemas.config import RobotSpec
+from zentrack.schemas.fleet import encode_fleet
+from zentrack.services.core.simulation import TRACE_COLUMNS
+from zentrack.services.core.traffic_simulation import simulate_shared
+from zentrack.services.planner.logic import PlannerLogic
+
+pytestmark = pytest.mark.system  # closed loops of seconds each, and a launched fleet
+
+DT = 0.02
+
+
+def travelled(fleet_robots: list[RobotSpec], result: Run) -> np.ndarray:
+    """How far along its own line each robot ended, from its start."""
+    heading = np.array([s.theta0 for s in fleet_robots])
+    start = np.array([[s.x0, s.y0] for s in fleet_robots])
+    return (result.x[-1] - start[:, 0]) * np.cos(heading) + (result.y[-1] - start[:, 1]) * np.sin(heading)
+
+
+def reference_steps(fleet_robots: list[RobotSpec], steps: int) -> tuple[np.ndarray, PlannerLogic]:
+    """(K − 1, 2, N): every period's change of the planner's v_ref and ω_ref, and the planner after."""
+    planner = PlannerLogic(fleet_of(fleet_robots), epoch=0.0)
+    velocities = np.stack([np.stack(planner.step(k, wire="columns").values[3:]) for k in range(steps)])
+    return np.abs(np.diff(velocities, axis=0)), planner
+
+
+SCENARIOS: dict[str, tuple[Callable[[], list[RobotSpec]], float, float]] = {
+    # name: (robots, duration s, the distance every robot must have driven by then, m)
+    "crossing": (crossing, 40.0, 20.0),
+    "four-way": (four_way, 70.0, 20.0),
+    "following": (following, 40.0, 14.0),
+    "lanes": (lanes, 90.0, 50.0),
+}
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("name", list(SCENARIOS))
+def test_robots_in_shared_space_never_touch_and_all_pass(name: str) -> None:
+    make, duration, distance = SCENARIOS[name]
+    robots = make()
+    fleet = fleet_of(robots)
+    result = run(fleet, duration)
+    sums = contact_sums(fleet)
+    gaps = closest(result)
+    assert np.all(gaps >= sums), f"{name}: closest {gaps.min():.3f} m, contact below {sums.min():.3f} m"
+    assert np.all(travelled(robots, result) >= distance), travelled(robots, result)
+    # Every command inside the box, every reference step inside half of it.
+    params = [fleet.controller_for(s.id) for s in robots]
+    assert np.all(np.abs(result.a) <= np.array([p.a_max for p in params]) * (1 + 1e-9))
+    assert np.all(np.abs(result.beta) <= np.array([p.beta_max for p in params]) * (1 + 1e-9))
+    steps, planner = reference_steps(robots, round(duration / DT))
+    assert np.all(steps[:, 0] <= 0.5 * np.array([p.a_max for p in params]) * DT * (1 + 1e-8))
+    assert np.all(steps[:, 1] <= 0.5 * np.array([p.beta_max for p in params]) * DT * (1 + 1e-8))
+    assert planner.deadlocks() == []
+    # Traffic off: the same fleet touches (so the checks above can fail).
+    off = closest(run(fleet_of(robots, "off"), duration))
+    assert np.any(off < sums), f"{name}: with traffic off the closest is {off.min():.3f} m"
+
+
+@pytest.mark.timeout(120)
+def test_head_on_rests_apart_as_a_deadlock() -> None:
+    robots = head_on()
+    fleet = fleet_of(robots)
+    result = run(fleet, 40.0)
+    gap = float(closest(result)[0, 1])
+    assert gap >= 0.6 + 0.1, gap
+    final = np.hypot(result.x[-1, 0] - result.x[-1, 1], result.y[-1, 0] - result.y[-1, 1])
+    assert final >= 0.7, final
+    steps, planner = reference_steps(robots, 2000)
+    assert planner.deadlocks() == [["a", "b"]]
+    assert planner.robot_states()["a"].traffic == "deadlock: waiting for b"
+    assert float(closest(run(fleet_of(robots, "off"), 40.0))[0, 1]) < 0.6
+
+
+def read_csv(path: Path) -> dict[str, np.ndarray]:
+    with path.open(newline="") as handle:
+        rows = list(csv.reader(handle))
+    return {name: np.array([float(row[j]) for row in rows[1:]]) for j, name in enumerate(rows[0])}
+
+
+@pytest.mark.timeout(120)
+def test_a_lockstep_fleet_in_shared_space_equals_simulate_fleet(tmp_path: Path) -> None:
+    """Four robots into one crossing (one with its own a_max: two sets of parameters share one traffic
+    clock), as planner, controller and robot-sim processes: every robot's trace equals the offline run."""
+    fleet = fleet_of(four_way())
+    fleet_file = tmp_path / "four-way.toml"
+    fleet_file.write_text(encode_fleet(fleet))
+    duration = 30.0
+    out, traces = tmp_path / "out.json", tmp_path / "traces"
+    result = run_cli(
+        "fleet", "launch", str(fleet_file), "--clock", "lockstep", "--duration", str(duration),
+        "--trace-dir", str(traces), "--json-out", str(out), "--log-dir", str(tmp_path / "logs"),
+        timeout=100,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    summary = read_json(out)
+    assert summary["failures"] == [] and summary["events"] == [], summary
+    for specs, expected in simulate_shared(fleet, duration=duration):
+        for i, spec in enumerate(specs):
+            got = read_csv(traces / f"{spec.id}.csv")
+            for name in TRACE_COLUMNS:
+                want = expected.t if name == "t" else getattr(expected, name)[:, i]
+                np.testing.assert_allclose(got[name], want, rtol=0, atol=1e-9, err_msg=f"{spec.id}.{name}")
