@@ -85,6 +85,14 @@ class FleetPath(str, Enum):
 
 
 def _fleet(fleet_file: Path | None, robots: int | None, path: FleetPath | None, skip_invalid: bool) -> FleetConfig:
+    from ..services.core.traffic import refuse_overlapping_starts
+
+    fleet = _fleet_of(fleet_file, robots, path, skip_invalid)
+    refuse_overlapping_starts(fleet)  # before any process starts: a planner would refuse it alone
+    return fleet
+
+
+def _fleet_of(fleet_file: Path | None, robots: int | None, path: FleetPath | None, skip_invalid: bool) -> FleetConfig:
     if fleet_file is not None:
         if robots is not None or path is not None:
             raise fail("give a fleet file or --robot-count/--path, not both")

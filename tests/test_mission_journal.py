@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from zentrack.schemas.config import RobotSpec
+from zentrack.schemas.traffic import TrafficConfig
 from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.missions import Goto, JournalHeader, Waypoints
@@ -25,6 +26,7 @@ HEADER = JournalHeader(fleet="j", planner="planner", clock="real-time", epoch=10
 FLEET = FleetConfig(
     name="j",
     robots=[RobotSpec(id="a", path="idle"), RobotSpec(id="b", path="line", y0=5.0), RobotSpec(id="c", path="idle")],
+    traffic=TrafficConfig(mode="off"),  # a and c rest on one spot: the journal is tested, not shared space
 )
 
 

@@ -393,7 +393,7 @@ def test_lockstep_fleet_runs_a_robot_above_the_fleet_a_max(tmp_path: Path) -> No
 def test_simulate_runs_a_fleet_robot_with_its_own_parameters(tmp_path: Path) -> None:
     fleet_file = tmp_path / "fleet.toml"
     fleet_file.write_text(
-        'name = "f"\n[controller]\na_max = 0.3\n[[robots]]\nid = "plain"\nex0 = -2.0\n'
+        'name = "f"\n[traffic]\nmode = "off"\n[controller]\na_max = 0.3\n[[robots]]\nid = "plain"\nex0 = -2.0\n'
         '[[robots]]\nid = "tb3"\npath = "circle"\nomega_ref = 0.1\nex0 = -2.0\n[robots.controller]\na_max = 0.6\n'
     )
     runner = CliRunner()

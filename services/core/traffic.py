@@ -384,16 +384,20 @@ def fleet_clock(fleet: FleetConfig, paths: RobotPaths, params: Sequence[Controll
 
 
 def refuse_overlapping_starts(fleet: FleetConfig) -> None:
-    """A ``ConfigError`` naming two robots whose discs overlap where they start (simulated robots at
-    their initial errors, the others at their path's start), when ``[traffic]`` is on."""
+    """A ``ConfigError`` naming two simulated robots whose discs overlap where they start (at their
+    initial errors to their paths), when ``[traffic]`` is on. External and ROS 2 robots start wherever
+    they are: not known here."""
     if not fleet.traffic.on or len(fleet.robots) < 2:
         return
-    start = initial_state(fleet.robots)
-    radius = np.array([s.robot_radius for s in fleet.robots])
+    rows = np.array([i for i, s in enumerate(fleet.robots) if s.simulated], dtype=np.intp)
+    if len(rows) < 2:
+        return
+    start = initial_state([fleet.robots[i] for i in rows])
+    radius = np.array([fleet.robots[i].robot_radius for i in rows])
     found = shared_sections(start.x[None, :], start.y[None, :], radius)
     if len(found.first):
-        a, b = int(found.first[0]), int(found.second[0])
-        gap = math.hypot(float(start.x[a] - start.x[b]), float(start.y[a] - start.y[b]))
+        a, b = int(rows[found.first[0]]), int(rows[found.second[0]])
+        gap = math.hypot(*(float(c[found.first[0]] - c[found.second[0]]) for c in (start.x, start.y)))
         first, second = fleet.robots[a], fleet.robots[b]
         raise ConfigError(
             f"robots {first.id!r} and {second.id!r} start overlapping: centres {gap:.3g} m apart, closer than "
