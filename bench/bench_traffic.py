@@ -77,7 +77,8 @@ def main() -> None:
     rows = {"planner_off": _row(_timed_steps(off, args.warmup, args.steps))}
     rows["planner_reserve"] = _row(_timed_steps(on, args.warmup, args.steps))
     # The clock alone, on further steps (planner_reserve above advanced it to its last step).
-    passes, searches = [], []
+    passes: list[float] = []
+    searches: list[float] = []
     for _ in range(args.steps):
         started = time.perf_counter()
         clock.advance()

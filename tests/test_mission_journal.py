@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 from zentrack.schemas.config import RobotSpec
-from zentrack.schemas.traffic import TrafficConfig
 from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.missions import Goto, JournalHeader, Waypoints
+from zentrack.schemas.traffic import TrafficConfig
 from zentrack.services.planner.journal import Journal, read_journal
 from zentrack.services.planner.logic import PlannerLogic
 

@@ -57,7 +57,7 @@ def test_bad_traffic_input_names_the_field_and_line(text: str, where: str, words
 def test_robots_that_start_overlapping_are_refused_with_both_ids() -> None:
     text = '[[robots]]\nid = "r1"\nex0 = 0.0\ney0 = 0.0\n[[robots]]\nid = "r2"\nx0 = 0.5\nex0 = 0.0\ney0 = 0.0\n'
     fleet = decode_fleet(text)
-    with pytest.raises(ConfigError, match="robots 'r1' and 'r2' start overlapping: centres 0.5 m apart"):
+    with pytest.raises(ConfigError, match=r"robots 'r1' and 'r2' start overlapping: centres 0\.5 m apart"):
         PlannerLogic(fleet, epoch=0.0)
     refuse_overlapping_starts(decode_fleet('[traffic]\nmode = "off"\n' + text))  # off: no footprints to keep
 

@@ -91,7 +91,7 @@ def test_head_on_rests_apart_as_a_deadlock() -> None:
     assert gap >= 0.6 + 0.1, gap
     final = np.hypot(result.x[-1, 0] - result.x[-1, 1], result.y[-1, 0] - result.y[-1, 1])
     assert final >= 0.7, final
-    steps, planner = reference_steps(robots, 2000)
+    _, planner = reference_steps(robots, 2000)
     assert planner.deadlocks() == [["a", "b"]]
     assert planner.robot_states()["a"].traffic == "deadlock: waiting for b"
     assert float(closest(run(fleet_of(robots, "off"), 40.0))[0, 1]) < 0.6

@@ -143,13 +143,13 @@ def _ranks(count: np.ndarray) -> np.ndarray:
     if total == 0:
         return np.zeros(0, dtype=np.int64)
     offsets = np.repeat(np.cumsum(count) - count, count)
-    return np.arange(total, dtype=np.int64) - offsets
+    return np.asarray(np.arange(total, dtype=np.int64) - offsets)
 
 
 def covered(rate: np.ndarray, brake: np.ndarray, dt: float) -> np.ndarray:
     """Path time run from rate r to rest at ρ = ``brake`` per period, this period included (T3): the
     periods' sum dt Σ_j (r − jρ)⁺ is at most dt (r (r + ρ) / (2ρ) + ρ/8)."""
-    return dt * (rate * (rate + brake) / (2.0 * brake) + 0.125 * brake)
+    return np.asarray(dt * (rate * (rate + brake) / (2.0 * brake) + 0.125 * brake))
 
 
 def allowed_rate(room: np.ndarray, brake: np.ndarray, dt: float) -> np.ndarray:
@@ -157,7 +157,7 @@ def allowed_rate(room: np.ndarray, brake: np.ndarray, dt: float) -> np.ndarray:
     root of r² + ρ r − 2ρ (room/dt − ρ/8) = 0 (0 when there is no room)."""
     room = np.maximum(room / dt - 0.125 * brake, 0.0)
     root = 0.5 * (-brake + np.sqrt(brake * brake + 8.0 * brake * room))
-    return np.minimum(root, 1.0)
+    return np.asarray(np.minimum(root, 1.0))
 
 
 def rate_interval(
@@ -201,7 +201,7 @@ def precedence(
     i, k = sections.first, sections.second
 
     def stop_of(rows: np.ndarray, entry: np.ndarray) -> np.ndarray:
-        return (first_index[rows] + entry - 1) * SAMPLE_S  # the last sample before the section
+        return np.asarray((first_index[rows] + entry - 1) * SAMPLE_S)  # the last sample before the section
 
     stop_i, stop_k = stop_of(i, sections.entry_first), stop_of(k, sections.entry_second)
     room_i, room_k = stop_i - path_time[i], stop_k - path_time[k]
