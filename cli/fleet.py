@@ -6,6 +6,7 @@ import json
 import signal
 import time
 from collections import Counter
+from collections.abc import Iterable
 from enum import Enum
 from pathlib import Path
 from typing import Annotated, Any
@@ -134,6 +135,11 @@ def _throughput(result: RunResult) -> dict[str, float]:
 
 
 def _summary(fleet: FleetConfig, result: RunResult, clock: str, judged: Verdict) -> dict[str, object]:
+    waits = {  # shared space (docs/traffic.md): the robots it slowed, as their planners last said
+        rid: wait
+        for h in result.services.values() if isinstance(h, PlannerHealth)
+        for rid, wait in (h.traffic_waits or {}).items()
+    }  # fmt: skip
     return {
         "fleet": fleet.name,
         "clock": clock,
@@ -151,9 +157,13 @@ def _summary(fleet: FleetConfig, result: RunResult, clock: str, judged: Verdict)
         "restarts": result.restarts,
         "recording": [str(part) for part in result.recording],
         "robots": {
-            rid: (m if m is not None else {"steps": 0, "status": "no complete control step received"})
+            rid: {
+                **(m if m is not None else {"steps": 0, "status": "no complete control step received"}),
+                **({"traffic_wait_s": waits[rid]} if rid in waits else {}),
+            }
             for rid, m in result.metrics.items()
         },
+        "deadlocks": deadlocks_of(result.services.values()),
         "verdict": judged.to_json(),
     }
 
@@ -501,6 +511,29 @@ def _mission_rows(answers: list[HealthAnswer]) -> Table | None:
     return table if rows else None
 
 
+def deadlocks_of(answers: Iterable[HealthAnswer]) -> list[list[str]]:
+    """The deadlocks the planners report (each planner sees the whole fleet's: one list, each once)."""
+    seen = {tuple(group) for h in answers if isinstance(h, PlannerHealth) for group in h.deadlocks or []}
+    return [list(group) for group in sorted(seen)]
+
+
+def _traffic_rows(answers: list[HealthAnswer]) -> Table | None:
+    """One row per robot shared space holds back (docs/traffic.md): why, and the fleet's deadlocks."""
+    table = Table(title="Traffic")
+    for column in ("robot", "planner", "held back"):
+        table.add_column(column, no_wrap=True)
+    rows = 0
+    for h in sorted((h for h in answers if isinstance(h, PlannerHealth)), key=lambda h: h.name):
+        for rid, robot in sorted((h.robots or {}).items()):
+            if robot.traffic:
+                table.add_row(rid, h.name, robot.traffic)
+                rows += 1
+    deadlocks = deadlocks_of(answers)
+    if deadlocks:
+        table.caption = "deadlocks: " + "; ".join(", ".join(group) for group in deadlocks)
+    return table if rows else None
+
+
 def _ask_health(session: zenoh.Session, fleet_name: str, timeout: float) -> tuple[list[HealthAnswer], list[str]]:
     """Every service's health answer, decoded into its role's Struct; and, for each reply that is no health
     answer (not JSON, another shape, a role this zentrack does not know, an error reply), where it came from
@@ -570,3 +603,6 @@ def status(
         missions = _mission_rows(answers)
         if missions is not None:
             console.print(missions)
+        traffic = _traffic_rows(answers)
+        if traffic is not None:
+            console.print(traffic)

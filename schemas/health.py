@@ -58,6 +58,7 @@ class PlannerRobot(msgspec.Struct, kw_only=True, omit_defaults=True):
     progress: Annotated[float, Meta(ge=0.0, le=1.0, description="share of the mission's path covered")] = 0.0
     distance_to_go_m: Annotated[float, Meta(ge=0.0, description="m of the mission's path left")] = 0.0
     traffic: Annotated[str, Meta(description="why shared space holds it back: 'waiting for r7', 'deadlock: …'")] = ""
+    traffic_wait_s: Annotated[float, Meta(ge=0.0, description="s it was slowed by shared space so far")] = 0.0
 
 
 class PlannerMissionCounts(msgspec.Struct):
@@ -79,6 +80,9 @@ class PlannerHealth(Health, kw_only=True, tag="planner"):
     missions: PlannerMissionCounts | None = None
     deadlocks: list[list[str]] | None = None
     """Shared space: the robots of each deadlock (a cycle of waits, docs/traffic.md)."""
+    traffic_waits: dict[str, float] | None = None
+    """Shared space: each robot it has slowed so far, and for how long (s; kept in the final health, which
+    leaves ``robots`` out)."""
 
 
 class ControllerRobot(msgspec.Struct):

@@ -120,9 +120,28 @@ def test_a_lockstep_fleet_in_shared_space_equals_simulate_fleet(tmp_path: Path) 
     assert result.returncode == 0, result.stderr
     summary = read_json(out)
     assert summary["failures"] == [] and summary["events"] == [], summary
+    assert summary["deadlocks"] == []
+    slowed = {rid for rid, row in summary["robots"].items() if row.get("traffic_wait_s", 0.0) > 0}
+    assert slowed and slowed < {s.id for s in fleet.robots}, summary["robots"]  # some wait, one goes first
     for specs, expected in simulate_shared(fleet, duration=duration):
         for i, spec in enumerate(specs):
             got = read_csv(traces / f"{spec.id}.csv")
             for name in TRACE_COLUMNS:
                 want = expected.t if name == "t" else getattr(expected, name)[:, i]
                 np.testing.assert_allclose(got[name], want, rtol=0, atol=1e-9, err_msg=f"{spec.id}.{name}")
+
+
+@pytest.mark.timeout(90)
+def test_a_launched_head_on_pair_is_reported_as_a_deadlock(tmp_path: Path) -> None:
+    fleet_file = tmp_path / "head-on.toml"
+    fleet_file.write_text(encode_fleet(fleet_of(head_on())))
+    out = tmp_path / "out.json"
+    result = run_cli(
+        "fleet", "launch", str(fleet_file), "--clock", "lockstep", "--duration", "12", "--json-out", str(out),
+        "--log-dir", str(tmp_path / "logs"), timeout=75,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    summary = read_json(out)
+    assert summary["deadlocks"] == [["a", "b"]], summary["deadlocks"]
+    assert summary["services"]["planner"]["deadlocks"] == [["a", "b"]]  # its final health
+    assert summary["robots"]["a"]["traffic_wait_s"] > 5.0 and summary["robots"]["b"]["traffic_wait_s"] > 5.0

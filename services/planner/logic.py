@@ -202,15 +202,16 @@ class PlannerLogic:
         for rid in self.served:
             row = self.row[rid]
             published = int(self.published[row])
-            traffic = self.traffic_reason(row)
+            traffic, wait = self.traffic_reason(row), self.traffic_wait(row)
             if row not in missions.book.records:
-                out[rid] = PlannerRobot(state="planned", references_published=published, traffic=traffic)
+                out[rid] = PlannerRobot(state="planned", references_published=published, traffic=traffic,
+                                        traffic_wait_s=wait)  # fmt: skip
                 continue
             status = missions.status(row, step)
             out[rid] = PlannerRobot(
                 state="planned", references_published=published, mission=status.mission,
                 mission_kind=status.kind, mission_state=status.state, progress=status.progress,
-                distance_to_go_m=status.distance_to_go_m, traffic=traffic,
+                distance_to_go_m=status.distance_to_go_m, traffic=traffic, traffic_wait_s=wait,
             )  # fmt: skip
         return out
 
@@ -223,6 +224,18 @@ class PlannerLogic:
             return ""
         reason = f"waiting for {self.ids[leader]}"
         return f"deadlock: {reason}" if self.traffic.yields.deadlocked[row] else reason
+
+    def traffic_wait(self, row: int) -> float:
+        """The time robot ``row`` has run slowed by shared space (periods at a rate below 1), s."""
+        return 0.0 if self.traffic is None else float(self.traffic.waited_steps[row]) * self.dt
+
+    def traffic_waits(self) -> dict[str, float]:
+        """``traffic_wait`` of each served robot shared space has slowed (none: {})."""
+        if self.traffic is None:
+            return {}
+        return {
+            rid: self.traffic_wait(self.row[rid]) for rid in self.served if self.traffic.waited_steps[self.row[rid]]
+        }
 
     def deadlocks(self) -> list[list[str]]:
         """The robots of each deadlock (a cycle of waits; head-on on one line is one of two), by id."""

@@ -140,8 +140,9 @@ class Planner(Service):
 
     def health(self) -> PlannerHealth:
         counts = self.logic.missions.health()
-        deadlocks = self.logic.deadlocks() or None
-        return self.answer(PlannerHealth, robots=self.logic.robot_states(), missions=counts, deadlocks=deadlocks)
+        deadlocks, waits = self.logic.deadlocks() or None, self.logic.traffic_waits() or None
+        return self.answer(PlannerHealth, robots=self.logic.robot_states(), missions=counts, deadlocks=deadlocks,
+                           traffic_waits=waits)  # fmt: skip
 
     # Missions.
 
