@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 from traffic_scenarios import crossing, fleet_of, generated_spread, head_on
 
+from zentrack.cli.fleet import _traffic_rows, deadlocks_of
 from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import decode_fleet
+from zentrack.schemas.health import HealthAnswer, PlannerHealth
 from zentrack.services.core.paths import RobotPaths
 from zentrack.services.core.traffic import (
     allowed_rate,
@@ -168,3 +170,20 @@ def test_head_on_is_a_deadlock_at_rest_apart_and_reported() -> None:
     assert np.all(ref[-50:, 3] == 0.0) and np.all(ref[-50:, 4] == 0.0)  # at rest, not creeping
     gap = np.hypot(*(ref[-1, :2, 0] - ref[-1, :2, 1]))
     assert gap > 0.3 + 0.3 + 0.1, gap
+
+
+def planner_health(name: str, planner: PlannerLogic) -> PlannerHealth:
+    return PlannerHealth(
+        name=name, fleet="shared", clock="lockstep", scheduling="normal", uptime_s=1.0, received=0, sent=0,
+        rejected={}, robots=planner.robot_states(), deadlocks=planner.deadlocks() or None,
+    )  # fmt: skip
+
+
+def test_fleet_status_shows_who_waits_and_the_deadlocks_once() -> None:
+    planner, _ = planned(head_on(), "reserve", 900)
+    answers: list[HealthAnswer] = [planner_health("planner-0", planner), planner_health("planner-1", planner)]
+    assert deadlocks_of(answers) == [["a", "b"]]  # every shard's planner sees the whole fleet's: said once
+    table = _traffic_rows(answers)
+    assert table is not None and table.row_count == 4 and table.caption == "deadlocks: a, b"
+    crossed, _ = planned(crossing(), "reserve", 10)
+    assert _traffic_rows([planner_health("planner", crossed)]) is None  # no one held back yet
