@@ -25,7 +25,8 @@ def fleet_file(tmp_path: Path, name: str) -> Path:
         '[[robots]]\nid = "plan"\npath = "trajectory"\ntrajectory = "plan.csv"\nex0 = 0.4\n',
         '[[robots]]\nid = "circle"\npath = "circle"\ny0 = 90.0\nomega_ref = 0.1\n',
     ]
-    return write_fleet(tmp_path / "fleet.toml", name, robots)
+    # route and plan drive one route, on purpose: shared space would hold one behind the other.
+    return write_fleet(tmp_path / "fleet.toml", name, robots, header='[traffic]\nmode = "off"\n')
 
 
 def read_trace(path: Path) -> dict[str, np.ndarray]:

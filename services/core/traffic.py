@@ -22,10 +22,11 @@ Shared sections (critical sections, Pecora et al., coordination_oru): each robot
 ahead over ``horizon`` s of path time; two robots' samples closer than the sum of their reaches (radius
 + margin/2 + half the sample spacing) are a shared section, found through a grid of cells
 (``shared_sections``). Who goes first (``precedence``): a robot that cannot stop before the section any
-more (it is inside, or its braking covers the way to it) goes first; of two free robots, the one nearer
-the section (in path time); a tie, the lower id. The other stops before its first sample in the
-section and goes on when the section is gone from its samples. Two robots neither of which can yield
-(head-on on one line), and every cycle of waits, are deadlocks: held at rest, reported.
+more (it is inside, or its braking covers the way to it) goes first; of two such robots, or of two
+free ones, the one inside, else the one nearer the section (in path time); a tie, the lower id. The
+other stops before its first sample in the section and goes on when the section is gone from its
+samples. Two robots each inside the other's section (head-on on one line), and every cycle of waits,
+are deadlocks: held at rest, reported.
 """
 
 from __future__ import annotations
