@@ -23,7 +23,9 @@ from traffic_scenarios import (
     lanes,
     run,
 )
+from typer.testing import CliRunner
 
+from zentrack.cli.main import app
 from zentrack.schemas.config import RobotSpec
 from zentrack.schemas.fleet import encode_fleet
 from zentrack.services.core.simulation import TRACE_COLUMNS
@@ -145,3 +147,22 @@ def test_a_launched_head_on_pair_is_reported_as_a_deadlock(tmp_path: Path) -> No
     assert summary["deadlocks"] == [["a", "b"]], summary["deadlocks"]
     assert summary["services"]["planner"]["deadlocks"] == [["a", "b"]]  # its final health
     assert summary["robots"]["a"]["traffic_wait_s"] > 5.0 and summary["robots"]["b"]["traffic_wait_s"] > 5.0
+
+
+@pytest.mark.timeout(120)
+def test_simulate_one_robot_of_a_shared_fleet_runs_the_whole_fleet(tmp_path: Path) -> None:
+    """``simulate --fleet F --robot b``: b's reference depends on a's, so it is b's row of the whole run."""
+    fleet_file = tmp_path / "crossing.toml"
+    fleet_file.write_text(encode_fleet(fleet_of(crossing())))
+    runner = CliRunner()
+    alone, whole = tmp_path / "b.csv", tmp_path / "whole"
+    for args in (["--robot", "b", "--trace", str(alone)], ["--trace", str(whole)]):
+        result = runner.invoke(app, ["simulate", "--fleet", str(fleet_file), "--duration", "20", "--json", *args])
+        assert result.exit_code == 0, result.output
+    assert alone.read_text() == (whole / "b.csv").read_text()
+    off = tmp_path / "off.toml"
+    off.write_text(encode_fleet(fleet_of(crossing(), "off")))
+    result = runner.invoke(app, ["simulate", "--fleet", str(off), "--robot", "b", "--duration", "20", "--trace",
+                                 str(tmp_path / "b-off.csv")])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "b-off.csv").read_text() != alone.read_text()  # a held b back
