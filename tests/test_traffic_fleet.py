@@ -106,9 +106,11 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
 
 
 @pytest.mark.timeout(120)
-def test_a_lockstep_fleet_in_shared_space_equals_simulate_fleet(tmp_path: Path) -> None:
+@pytest.mark.parametrize("shards", [1, 2], ids=["one planner", "--shards 2"])
+def test_a_lockstep_fleet_in_shared_space_equals_simulate_fleet(tmp_path: Path, shards: int) -> None:
     """Four robots into one crossing (one with its own a_max: two sets of parameters share one traffic
-    clock), as planner, controller and robot-sim processes: every robot's trace equals the offline run."""
+    clock), as planner, controller and robot-sim processes, or two shards of them (each planner runs
+    the whole fleet's clock): every robot's trace equals the offline run."""
     fleet = fleet_of(four_way())
     fleet_file = tmp_path / "four-way.toml"
     fleet_file.write_text(encode_fleet(fleet))
@@ -117,7 +119,7 @@ def test_a_lockstep_fleet_in_shared_space_equals_simulate_fleet(tmp_path: Path) 
     result = run_cli(
         "fleet", "launch", str(fleet_file), "--clock", "lockstep", "--duration", str(duration),
         "--trace-dir", str(traces), "--json-out", str(out), "--log-dir", str(tmp_path / "logs"),
-        timeout=100,
+        *(["--shards", str(shards)] if shards > 1 else []), timeout=100,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     summary = read_json(out)
