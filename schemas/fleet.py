@@ -7,6 +7,7 @@
     [services]            # ServiceSettings: the services' timeouts and intervals; every field optional
     [ros2]                # Ros2Network: the ROS 2 robots' router(s) and domain (schemas/ros2.py)
     [model]               # RobotModel: the simulated robots' lag, delays, noise, slip, wheel limit
+    [traffic]             # TrafficConfig: shared space (schemas/traffic.py, docs/traffic.md)
     [[robots]]            # one table per robot: RobotSpec
     id = "r1"
     path = "circle"
@@ -42,6 +43,7 @@ from .missions import ScriptedMission, speed_problem
 from .robot_model import RobotModel
 from .ros2 import Ros2Network
 from .settings import ServiceSettings
+from .traffic import TrafficConfig
 from .trajectory import read_trajectory
 
 
@@ -54,6 +56,7 @@ class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_on
     services: ServiceSettings = msgspec.field(default_factory=ServiceSettings)
     ros2: Ros2Network = msgspec.field(default_factory=Ros2Network)
     model: RobotModel | None = None
+    traffic: TrafficConfig = msgspec.field(default_factory=TrafficConfig)
     robots: list[RobotSpec] = msgspec.field(default_factory=list)
     missions: list[ScriptedMission] = msgspec.field(default_factory=list)
 

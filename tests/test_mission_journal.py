@@ -18,6 +18,7 @@ from zentrack.schemas.config import RobotSpec
 from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.missions import Goto, JournalHeader, Waypoints
+from zentrack.schemas.traffic import TrafficConfig
 from zentrack.services.planner.journal import Journal, read_journal
 from zentrack.services.planner.logic import PlannerLogic
 
@@ -25,6 +26,7 @@ HEADER = JournalHeader(fleet="j", planner="planner", clock="real-time", epoch=10
 FLEET = FleetConfig(
     name="j",
     robots=[RobotSpec(id="a", path="idle"), RobotSpec(id="b", path="line", y0=5.0), RobotSpec(id="c", path="idle")],
+    traffic=TrafficConfig(mode="off"),  # a and c rest on one spot: the journal is tested, not shared space
 )
 
 

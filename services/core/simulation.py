@@ -293,13 +293,15 @@ def simulate(
     progress: Callable[[int], None] | None = None,
     missions: Sequence[ScriptedMission] = (),
     models: Sequence[RobotModel | None] = (),
+    paths: RobotPaths | None = None,
 ) -> Trace | RobotState:
     """Run N robots in closed loop for ``duration`` seconds with the law ``params.law``.
 
     Returns the full Trace, or with ``record=False`` only the final state (for
     benchmarks and long runs where K × N columns would not fit). The robots'
     own box defaults to the controller's bounds. ``missions`` (a fleet file's
-    ``[[missions]]`` for these robots) are given as the planner gives them.
+    ``[[missions]]`` for these robots) are given as the planner gives them; ``paths`` (the specs' paths,
+    missions given) replaces them: a fleet in shared space passes its robots' paths as slowed by traffic.
     ``models`` (one per spec, or none) are the robots' models (``robot_effects``); the trace's postures
     and velocities are then the odometry the law was given, as a fleet's recording holds.
     """
@@ -307,8 +309,9 @@ def simulate(
         raise ValueError("simulate needs at least one robot")
     limits = limits or RobotLimits(a_max=params.a_max, beta_max=params.beta_max)
     steps = step_count(duration, params.dt)
-    paths = RobotPaths(specs, params)
-    scripted_book(paths, [s.id for s in specs], [params] * len(specs), [s.v_ref for s in specs], missions)
+    if paths is None:
+        paths = RobotPaths(specs, params)
+        scripted_book(paths, [s.id for s in specs], [params] * len(specs), [s.v_ref for s in specs], missions)
     effects = RobotEffects.of(models, [s.id for s in specs], params.dt) if models else None
     fleet = ClosedLoop(
         paths, initial_state(specs), tracking_law(params), box_of(params), limits, params.dt, effects=effects
@@ -340,10 +343,10 @@ def simulate_trace(
     progress: Callable[[int], None] | None = None,
     missions: Sequence[ScriptedMission] = (),
     models: Sequence[RobotModel | None] = (),
+    paths: RobotPaths | None = None,
 ) -> Trace:
     """``simulate`` with the trace recorded (typed for callers that need it)."""
-    trace = simulate(
-        specs, params, duration=duration, limits=limits, progress=progress, missions=missions, models=models
-    )
+    trace = simulate(specs, params, duration=duration, limits=limits, progress=progress, missions=missions,
+                     models=models, paths=paths)  # fmt: skip
     assert isinstance(trace, Trace)
     return trace

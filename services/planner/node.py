@@ -166,7 +166,9 @@ class Planner(Service):
         counts = self.logic.missions.health()
         if self.planning is not None:
             counts.replanned = self.planning.replanned
-        return self.answer(PlannerHealth, robots=self.logic.robot_states(), missions=counts)
+        deadlocks, waits = self.logic.deadlocks() or None, self.logic.traffic_waits() or None
+        return self.answer(PlannerHealth, robots=self.logic.robot_states(), missions=counts, deadlocks=deadlocks,
+                           traffic_waits=waits)  # fmt: skip
 
     # Missions.
 
