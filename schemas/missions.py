@@ -259,6 +259,9 @@ class JournalEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_o
     start_step: Annotated[int, Meta(ge=0)]
     state: tuple[float, float, float, float, float]
     mission: Mission
+    path_time: float | None = None
+    """Where its plan starts in its robot's path time, when that is not ``start_step`` × dt (a robot that
+    shared space held back: docs/traffic.md)."""
 
 
 JournalLine = JournalHeader | JournalEntry

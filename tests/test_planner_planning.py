@@ -20,10 +20,11 @@ import pytest
 import zenoh
 from support import loopback_session
 
-from zentrack.schemas.config import ControllerParams, RouteSegment
-from zentrack.schemas.fleet import generated_fleet
+from zentrack.schemas.config import ControllerParams, RobotSpec, RouteSegment
+from zentrack.schemas.fleet import FleetConfig, generated_fleet
 from zentrack.schemas.messages import ReferencePosture
 from zentrack.schemas.missions import MAX_PATH_POINTS, Goto, MissionReply, MissionStatus, Route
+from zentrack.schemas.traffic import TrafficConfig
 from zentrack.services.core.mission_plan import DRAWING_SPACING_M, State, plan_mission
 from zentrack.services.logs.foxglove import SceneUpdate, Time
 from zentrack.services.logs.mission_scene import mission_entity, reached
@@ -100,13 +101,18 @@ def test_a_mission_is_planned_from_a_step_the_loop_has_not_reached_and_the_refer
 
 @pytest.mark.timeout(30)
 def test_a_plan_the_loop_overtook_is_made_again_later_and_refused_after_its_attempts() -> None:
-    fleet = generated_fleet(robots=2, path="line", name="planning")
+    # Idle robots: a plan from any step is the same short goto (the loop's steps do not lengthen it).
+    fleet = FleetConfig(
+        name="planning",
+        robots=[RobotSpec(id=f"r{i}", path="idle", y0=5.0 * i) for i in range(2)],
+        traffic=TrafficConfig(mode="off"),
+    )  # no traffic clock to run to the millionth step
     logic = PlannerLogic(fleet, epoch=0.0)
     asked: list[int] = []
 
-    def racing() -> int:  # a loop a thousand steps further each time it is looked at
+    def racing() -> int:  # a loop a million steps further each time it is looked at: never caught up
         asked.append(len(asked))
-        return 1000 * len(asked)
+        return 1_000_000 * len(asked)
 
     reply, published, planner = _planned(logic, racing, Goto(x=3.0, y=4.0, theta=1.0))
     assert not reply.accepted and reply.reason.startswith("unplannable: planning fell behind")

@@ -187,3 +187,33 @@ def test_fleet_status_shows_who_waits_and_the_deadlocks_once() -> None:
     assert table is not None and table.row_count == 4 and table.caption == "deadlocks: a, b"
     crossed, _ = planned(crossing(), "reserve", 10)
     assert _traffic_rows([planner_health("planner", crossed)]) is None  # no one held back yet
+
+
+def test_a_new_mission_for_a_robot_in_a_deadlock_takes_effect_at_once_and_ends_it() -> None:
+    """A mission starts where its robot's reference is in its own path time (held back by traffic), so a
+    robot at rest in a deadlock given a way out goes at once; both then pass, inside half the box."""
+    import msgspec
+
+    from zentrack.schemas.missions import Waypoints
+
+    planner = PlannerLogic(fleet_of(head_on(), "reserve"), epoch=0.0)
+    refs = [np.stack(planner.step(k, wire="columns").values) for k in range(900)]
+    assert planner.deadlocks() == [["a", "b"]]
+    held = refs[-1][:3, 1].copy()  # b, at rest where the deadlock holds it
+    assert refs[-1][3, 1] == 0.0
+    # b steps aside, slowly (a tight turn, radius 0.8 m, clear of a), off the line and back past its start.
+    aside = Waypoints(points=[(float(held[0]) + 1.0, 2.0), (float(held[0]) + 3.0, 2.0)], speed=0.2)
+    pending, refusal = planner.missions.check("b", msgspec.json.encode(aside))
+    assert pending is not None, refusal
+    reply, _ = planner.missions.take(pending, 900)
+    assert reply.accepted and reply.step == 900
+    refs += [np.stack(planner.step(k, wire="columns").values) for k in range(900, 3000)]
+    ref = np.stack(refs)
+    assert np.allclose(ref[900, :3, 1], held, atol=1e-9)  # continuous where it rested
+    steps = np.abs(np.diff(ref, axis=0))
+    assert steps[:, 3].max() <= 0.5 * A_MAX * DT * (1 + 1e-8) and steps[:, 4].max() <= 0.5 * BETA_MAX * DT * (1 + 1e-8)
+    assert planner.deadlocks() == []
+    assert ref[-1, 3, 1] == 0.0 and np.hypot(ref[-1, 0, 1] - held[0] - 3.0, ref[-1, 1, 1] - 2.0) < 1e-3  # b arrived
+    gap = np.hypot(ref[:, 0, 0] - ref[:, 0, 1], ref[:, 1, 0] - ref[:, 1, 1])
+    assert gap.min() >= 0.3 + 0.3 + 0.1, gap.min()
+    assert planner.missions.status(1, 2999).state == "done"

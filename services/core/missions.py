@@ -11,12 +11,20 @@ which end ``cancelled``.
 The same missions at the same steps give the same references bit for bit, so
 a lockstep fleet's planner and ``zentrack simulate --fleet`` (both apply a
 fleet file's ``[[missions]]`` through this class) agree to the last digit.
+
+In shared space (docs/traffic.md) a robot's reference at step k is its path
+at its own path time s(k) ≤ k dt, its velocities scaled by its rate (traffic
+holds it back): a mission given to it then (``reference_at``) starts from
+that reference, the one published, at path time s(k), and so takes effect at
+once even for a robot that waits (a robot in a deadlock given another way
+out goes). A fleet file's ``[[missions]]``, given before any step, take
+effect at path time k dt.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from ...schemas.config import ControllerParams
@@ -64,6 +72,16 @@ class MissionRecord:
         return min(1.0, max(0.0, 1.0 - self.plan.distance_to_go(t) / length))
 
 
+@dataclass(frozen=True)
+class Start:
+    """Where a mission starts: the step it takes effect at, its robot's path time then, the reference
+    state (x, y, θ, v, ω) there."""
+
+    step: int
+    path_time: float
+    state: State
+
+
 @dataclass
 class MissionBook:
     """The missions of a fleet's robots, applied to their ``RobotPaths``."""
@@ -76,55 +94,65 @@ class MissionBook:
     """Each robot's cruise speed when a mission gives none (its ``v_ref``)."""
     records: dict[int, list[MissionRecord]] = field(default_factory=dict)
     count: int = 0
+    reference_at: Callable[[int, int], tuple[float, State]] | None = None
+    """Robot ``row``'s path time and published reference at step ``k`` (shared space: its traffic
+    clock's); None: k dt and its path there."""
+
+    def time_at(self, row: int, step: int) -> float:
+        """The path time of robot ``row``'s reference at ``step`` (see the module)."""
+        return step * self.params[row].dt if self.reference_at is None else self.reference_at(row, step)[0]
 
     def give(self, row: int, mission: Mission, step: int) -> MissionRecord:
         """Robot ``row`` is given ``mission`` at step ``step`` (see the module); its record. A mission no
         reference can carry out raises ``ValueError`` and changes nothing."""
-        start_step, state = self.start_of(row, mission, step)
+        start = self.start_of(row, mission, step)
         self.count += 1
-        plan = self.plan_for(row, mission, start_step, state)
-        return self.install(row, mission, f"m{self.count}", step, start_step, state, plan)
+        plan = self.plan_for(row, mission, start)
+        return self.install(row, mission, f"m{self.count}", step, start, plan)
 
-    def start_of(self, row: int, mission: Mission, step: int) -> tuple[int, State]:
-        """The step ``mission`` given at ``step`` takes effect at (``step``, or with ``append`` the first step
-        after the robot's last mission comes to rest) and the reference state it starts from there."""
+    def start_of(self, row: int, mission: Mission, step: int) -> Start:
+        """Where ``mission`` given at ``step`` starts: at ``step``, or with ``append`` when the robot's last
+        mission comes to rest (the first step after, in path time); the reference state there."""
         dt = self.params[row].dt
         own = self.records.get(row, [])
-        start_step = step
-        if mission.append and own:
-            last = own[-1]
-            if last.cancelled_at == math.inf:
-                start_step = max(step, math.ceil(last.plan.done_at / dt - 1e-9))
-        return start_step, State(*self.paths.state(row, start_step * dt))
+        if self.reference_at is None:
+            start_step = step
+            if mission.append and own and own[-1].cancelled_at == math.inf:
+                start_step = max(step, math.ceil(own[-1].plan.done_at / dt - 1e-9))
+            return Start(start_step, start_step * dt, State(*self.paths.state(row, start_step * dt)))
+        t, reference = self.reference_at(row, step)
+        if mission.append and own and own[-1].cancelled_at == math.inf and own[-1].plan.done_at > t:
+            # After the last mission's rest, the steps to it at full pace (traffic may make it later).
+            later = math.ceil((own[-1].plan.done_at - t) / dt - 1e-9)
+            return Start(step + later, t + later * dt, State(*self.paths.state(row, t + later * dt)))
+        return Start(step, t, reference)
 
-    def plan_for(self, row: int, mission: Mission, start_step: int, state: State) -> MissionPlan:
-        """The plan of ``mission`` from ``state`` at ``start_step`` (pure: the book is not changed, so a
-        planner may make it away from its loop)."""
-        params = self.params[row]
-        return plan_mission(mission, state, start_step * params.dt, params, self.speeds[row])
+    def plan_for(self, row: int, mission: Mission, start: Start) -> MissionPlan:
+        """The plan of ``mission`` from ``start`` (pure: the book is not changed, so a planner may make it away
+        from its loop)."""
+        return plan_mission(mission, start.state, start.path_time, self.params[row], self.speeds[row])
 
-    def restore(self, row: int, mission: Mission, mission_id: str, given_step: int, start_step: int,
-                state: State) -> MissionRecord:  # fmt: skip
+    def restore(self, row: int, mission: Mission, mission_id: str, given_step: int, start: Start) -> MissionRecord:
         """Give a mission again as it was given once (a planner's journal): planned from the reference
-        ``state`` it was planned from then, so its references are those it had, bit for bit."""
+        state it was planned from then, so its references are those it had, bit for bit."""
         number = mission_id[1:]
         if mission_id.startswith("m") and number.isdigit():
             self.count = max(self.count, int(number))  # later missions get new ids
-        plan = self.plan_for(row, mission, start_step, state)
-        return self.install(row, mission, mission_id, given_step, start_step, state, plan)
+        plan = self.plan_for(row, mission, start)
+        return self.install(row, mission, mission_id, given_step, start, plan)
 
-    def install(self, row: int, mission: Mission, mission_id: str, given_step: int, start_step: int,
-                state: State, plan: MissionPlan) -> MissionRecord:  # fmt: skip
-        """From ``start_step`` on robot ``row`` follows ``plan``; a mission without ``append`` cancels those
-        of the robot not done by then."""
+    def install(self, row: int, mission: Mission, mission_id: str, given_step: int, start: Start,
+                plan: MissionPlan) -> MissionRecord:  # fmt: skip
+        """From ``start`` on robot ``row`` follows ``plan``; a mission without ``append`` cancels those of the
+        robot not done by then."""
         own = self.records.setdefault(row, [])
-        t = start_step * self.params[row].dt
+        t = start.path_time
         if not mission.append:
             for record in own:
                 if record.cancelled_at == math.inf and record.plan.done_at > t:
                     record.cancelled_at = t
         self.paths.assign(row, plan.segments)
-        record = MissionRecord(mission_id, self.ids[row], mission, given_step, start_step, plan, state)
+        record = MissionRecord(mission_id, self.ids[row], mission, given_step, start.step, plan, start.state)
         own.append(record)
         return record
 

@@ -356,6 +356,11 @@ class TrafficClock:
         kept = self._kept_at(k)
         return kept[5].copy(), kept[6].copy()
 
+    def reference_of(self, row: int, k: int) -> tuple[float, tuple[float, float, float, float, float]]:
+        """Robot ``row``'s path time at step k and its reference then (x, y, θ, v, ω, as published)."""
+        kept = self._kept_at(k)[:, row].tolist()
+        return kept[5], (kept[0], kept[1], kept[2], kept[3], kept[4])
+
     def references(self, steps: np.ndarray, rows: np.ndarray) -> ReferenceArrays:
         """The references of robots ``rows`` at steps ``steps`` (equal lengths): their paths at their path
         times, with v and ω scaled by their rates (T1). Each step's are computed once, for every robot."""

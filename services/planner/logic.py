@@ -28,6 +28,7 @@ from ...schemas.fleet import FleetConfig
 from ...schemas.health import PlannerRobot
 from ...schemas.messages import ReferencePosture
 from ...schemas.settings import Wire
+from ..core.mission_plan import State
 from ..core.missions import scripted_book
 from ..core.paths import RobotPaths
 from ..core.traffic import fleet_clock, refuse_overlapping_starts
@@ -94,6 +95,8 @@ class PlannerLogic:
         """Shared space (docs/traffic.md): each robot's progress along its path; None with [traffic] off."""
         # The fleet file's [[missions]], given up front: each takes effect at its step, as in the simulator.
         book = scripted_book(self.paths, self.ids, params, [s.v_ref for s in fleet.robots], fleet.missions)
+        if self.traffic is not None:  # a mission given now starts where the robot's reference is (missions.py)
+            book.reference_at = self._reference_at
         self.dt = fleet.controller.dt
         self.epoch = epoch
         self.published = np.zeros(len(self.ids), dtype=np.int64)  # references per robot
@@ -214,6 +217,13 @@ class PlannerLogic:
                 distance_to_go_m=status.distance_to_go_m, traffic=traffic, traffic_wait_s=wait,
             )  # fmt: skip
         return out
+
+    def _reference_at(self, row: int, step: int) -> tuple[float, State]:
+        """Robot ``row``'s path time and reference at ``step`` on the traffic clock (advanced to that step
+        if need be): where a mission given then starts."""
+        assert self.traffic is not None
+        t, reference = self.traffic.reference_of(row, step)
+        return t, State(*reference)
 
     def traffic_reason(self, row: int) -> str:
         """Why robot ``row`` is held back, as its status says it (``waiting for r7``; "" when it is not)."""

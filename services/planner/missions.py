@@ -31,7 +31,7 @@ from ...schemas.missions import (
     speed_problem,
 )
 from ..core.mission_plan import MissionPlan, State
-from ..core.missions import MissionBook, MissionRecord
+from ..core.missions import MissionBook, MissionRecord, Start
 
 REFUSALS = ("unknown_robot", "malformed", "too_fast", "unplannable")
 """Why a mission is refused: a robot not in the fleet; a payload that is no mission (bad JSON, a field
@@ -109,33 +109,33 @@ class PlannerMissions:
         """Give ``pending`` its robot at ``step``: the reply, and the statuses to publish (the new mission's,
         and those of the missions it cancelled; none if it is refused). ``start``, ``plan`` and ``install``
         in one: what a planner does at a step of its loop (lockstep)."""
-        start_step, state = self.start(pending, step)
-        plan = self.plan(pending, start_step, state)
+        start = self.start(pending, step)
+        plan = self.plan(pending, start)
         if isinstance(plan, MissionReply):
             return plan, []
-        return self.install(pending, step, start_step, state, plan)
+        return self.install(pending, step, start, plan)
 
-    def start(self, pending: Pending, step: int) -> tuple[int, State]:
-        """The step ``pending`` given at ``step`` takes effect at, and the reference state it starts from."""
+    def start(self, pending: Pending, step: int) -> Start:
+        """Where ``pending`` given at ``step`` takes effect: its step, path time and reference state."""
         return self.book.start_of(pending.row, pending.mission, step)
 
-    def plan(self, pending: Pending, start_step: int, state: State) -> MissionPlan | MissionReply:
-        """``pending``'s plan from ``state`` at ``start_step``, or the refusal (counted) of a mission no
-        reference can carry out. Reads nothing the loop changes: a planner may make it in a thread."""
+    def plan(self, pending: Pending, start: Start) -> MissionPlan | MissionReply:
+        """``pending``'s plan from ``start``, or the refusal (counted) of a mission no reference can carry
+        out. Reads nothing the loop changes: a planner may make it in a thread."""
         try:
-            return self.book.plan_for(pending.row, pending.mission, start_step, state)
+            return self.book.plan_for(pending.row, pending.mission, start)
         except ValueError as exc:  # a route piece shorter than its turn, say: the plan says what
             robot_id = self.book.ids[pending.row]
             return self.refuse(robot_id, "unplannable", str(exc), mission_kind(pending.mission))
 
-    def install(self, pending: Pending, step: int, start_step: int, state: State,
+    def install(self, pending: Pending, step: int, start: Start,
                 plan: MissionPlan) -> tuple[MissionReply, list[MissionStatus]]:  # fmt: skip
-        """``pending``, given at ``step``, drives its robot's reference by ``plan`` from ``start_step``: the
-        reply and the statuses to publish (the new mission's, and those of the missions it cancelled)."""
+        """``pending``, given at ``step``, drives its robot's reference by ``plan`` from ``start``: the reply
+        and the statuses to publish (the new mission's, and those of the missions it cancelled)."""
         row = pending.row
         before = [r for r in self.book.records.get(row, []) if r.cancelled_at == math.inf]
         self.book.count += 1
-        record = self.book.install(row, pending.mission, f"m{self.book.count}", step, start_step, state, plan)
+        record = self.book.install(row, pending.mission, f"m{self.book.count}", step, start, plan)
         self.accepted += 1
         self._watch_record(row, record)
         reply = MissionReply(robot=record.robot, accepted=True, mission=record.id, kind=record.kind,
@@ -147,10 +147,13 @@ class PlannerMissions:
         """The journal line of the mission ``reply`` accepted (``take``'s, for the record it just made)."""
         record = self._watch[self.row[reply.robot]]
         assert record.id == reply.mission
-        state = record.start_state
+        state, row = record.start_state, self.row[record.robot]
+        path_time = float(record.plan.segments.t0[0])  # where its plan starts, in its robot's path time
         return JournalEntry(robot=record.robot, id=record.id, given_step=record.given_step,
                             start_step=record.start_step, mission=record.mission,
-                            state=(state.x, state.y, state.theta, state.v, state.omega))  # fmt: skip
+                            state=(state.x, state.y, state.theta, state.v, state.omega),
+                            path_time=None if path_time == record.start_step * self.book.params[row].dt
+                            else path_time)  # fmt: skip
 
     def restore(self, entries: Sequence[JournalEntry], from_step: int | None) -> list[MissionRecord]:
         """Give again the journal's missions of the robots served here, as they were given.
@@ -172,7 +175,9 @@ class PlannerMissions:
                 started = [i for i, e in enumerate(own) if e.start_step <= from_step]
                 first = started[-1] if started else 0
             for e in own[first:]:
-                record = self.book.restore(row, e.mission, e.id, e.given_step, e.start_step, State(*e.state))
+                t = e.path_time if e.path_time is not None else e.start_step * self.book.params[row].dt
+                start = Start(e.start_step, t, State(*e.state))
+                record = self.book.restore(row, e.mission, e.id, e.given_step, start)
                 self._watch_record(row, record)
                 restored.append(record)
         self.restored += len(restored)
@@ -185,7 +190,7 @@ class PlannerMissions:
 
     def finished(self, step: int) -> list[MissionStatus]:
         """The statuses of the robots whose mission came to rest by ``step`` (each once)."""
-        params, due, out = self.book.params, self._due, []
+        due, out = self._due, []
         later: list[tuple[float, int, str]] = []
         # A step's due entries are those at most a step on (the division by dt rounds): each is checked on
         # the mission's own rule, and one not yet done waits for the next step.
@@ -195,9 +200,10 @@ class PlannerMissions:
             record = self._watch.get(row)
             if record is None or record.id != mission_id:
                 continue  # its robot has another mission now (or it was said done already)
-            if record.state(step * params[row].dt) == "done":
+            state = record.state(self.book.time_at(row, step))
+            if state == "done":
                 out.append(self.status_of(self._watch.pop(row), step))
-            elif record.state(step * params[row].dt) != "cancelled":
+            elif state != "cancelled":
                 later.append(entry)
         for entry in later:
             heapq.heappush(due, entry)
@@ -206,7 +212,7 @@ class PlannerMissions:
     def status(self, row: int, step: int, *, path: bool = False) -> MissionStatus:
         """Robot ``row``'s mission at ``step``: the active one, else the next queued, else the last given
         (``path``: with its drawing)."""
-        record = self.book.current(row, step * self.book.params[row].dt)
+        record = self.book.current(row, self.book.time_at(row, step))
         if record is None:
             return MissionStatus(robot_id=self.book.ids[row], seq=max(step, 0), stamp=step * self.book.params[row].dt)
         return self.status_of(record, step, path=path)
@@ -215,7 +221,7 @@ class PlannerMissions:
         """``record`` at ``step``; ``path``: with the drawing of its path while it is queued or active (what
         a put of a change says; an answer to a get says it only when asked)."""
         row = self.row[record.robot]
-        t = step * self.book.params[row].dt
+        t = self.book.time_at(row, step)  # its robot's path time (shared space holds a robot back)
         state = record.state(t)
         drawing = record.plan.drawing(MAX_PATH_POINTS) if path and state in ("queued", "active") else []
         return MissionStatus(

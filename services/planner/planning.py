@@ -114,18 +114,18 @@ class MissionPlanner:
         ahead = ahead_for(self.recent_s, self.dt)
         for _ in range(ATTEMPTS):
             began = time.monotonic()
-            with self.lock:  # the paths' lookup tables are the loop's: read under its lock
+            with self.lock:  # the paths' lookup tables (and the traffic clock) are the loop's: under its lock
                 given = self.last_step() + ahead
-                start_step, state = missions.start(pending, given)
-            plan = missions.plan(pending, start_step, state)
+                start = missions.start(pending, given)
+            plan = missions.plan(pending, start)
             answers = Answers(given)
             if isinstance(plan, MissionReply):  # refused (counted): nothing to install
                 answers.replies.append((pending.handle, plan))
                 return answers
             with self.lock:
                 self.recent_s.append(time.monotonic() - began)
-                if self.last_step() < start_step:
-                    reply, changed = missions.install(pending, given, start_step, state, plan)
+                if self.last_step() < start.step:
+                    reply, changed = missions.install(pending, given, start, plan)
                     answers.statuses += changed
                     if self.journaled:
                         answers.entries.append(missions.entry_of(reply))
