@@ -25,6 +25,18 @@ class Peers(msgspec.Struct):
     left: list[str]
 
 
+class Pacing(msgspec.Struct):
+    """A real-time loop's pace (docs/reliability.md, *Overload*): the rate it kept over the last
+    ``window_s`` against its period's, and the periods (steps) it dropped as stale to keep up."""
+
+    rate_hz: Annotated[float, Meta(gt=0.0, description="the rate it is meant to run at, 1/dt, Hz")]
+    effective_hz: Annotated[float, Meta(ge=0.0, description="passes a second it ran over the last window, Hz")]
+    window_s: Annotated[float, Meta(gt=0.0, description="the window of effective_hz and dropped_recent, s")]
+    dropped: Annotated[int, Meta(ge=0, description="periods (steps) dropped as stale since the start")]
+    dropped_recent: Annotated[int, Meta(ge=0, description="periods (steps) dropped within the last window")]
+    overloaded: Annotated[bool, Meta(description="it dropped a period within the last window")]
+
+
 class Health(msgspec.Struct, kw_only=True, omit_defaults=True, tag_field="service", tag="service"):
     """What every service answers: who it is, since when, the messages it received, sent and refused."""
 
@@ -41,6 +53,9 @@ class Health(msgspec.Struct, kw_only=True, omit_defaults=True, tag_field="servic
     ] = None
     peers: Peers | None = None
     cpu_s: Annotated[float | None, Meta(description="a final health only: the process's CPU seconds")] = None
+    pacing: Annotated[
+        Pacing | None, Meta(description="real time, a planner, controller or robot-sim: its loop's pace")
+    ] = None
 
 
 # -- each role's part -------------------------------------------------------------------------------------------
@@ -127,6 +142,9 @@ class RobotSimPerformance(msgspec.Struct):
     tick_overruns: Annotated[int, Meta(ge=0, description="ticks that began late")]
     braking_periods: Annotated[
         int, Meta(ge=0, description="robot periods run under the braking command (no valid command)")
+    ] = 0
+    dropped_periods: Annotated[
+        int, Meta(ge=0, description="ticks skipped because the loop ran late (no odometry went out for them)")
     ] = 0
 
 

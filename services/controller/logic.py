@@ -74,6 +74,7 @@ from ..core.robot_model import RobotState
 from ..runtime.columnar import ODOMETRY_COLUMNS, REFERENCE_COLUMNS
 from ..runtime.counters import Counters
 from ..runtime.fleet_step import FleetStep, RowsOf, as_steps, generations
+from ..runtime.pacing import Pace
 from ..runtime.robot_events import RobotEvents
 from .table import RobotTable
 
@@ -191,6 +192,7 @@ class ControllerLogic:
         self._law_rows = np.full(len(self.ids), -1, dtype=np.intp)  # each robot's position in its law's arrays
         self._touched = np.zeros(len(self.ids), dtype=bool)  # odometry or reference arrived since the last pass
         self.superseded = 0  # odometry replaced by a newer one before it was answered
+        self.pace = Pace(1.0 / self.params.dt)  # real time: the passes that took odometry, the steps dropped
         self._last_full_pass = -np.inf
 
     def fork(self) -> ControllerLogic:
@@ -201,6 +203,7 @@ class ControllerLogic:
         other.laws = [law.fork() for law in self.laws]
         other._law_rows = self._law_rows.copy()
         other._touched = self._touched.copy()
+        other.pace = Pace(self.pace.rate_hz)  # a trial's passes are not the service's
         return other
 
     # -- what it knows ---------------------------------------------------------
@@ -247,22 +250,36 @@ class ControllerLogic:
 
     # -- input ---------------------------------------------------------------
 
-    def receive(self, steps: Sequence[FleetStep], *, wall: float, now: float) -> Answers:
+    def receive(
+        self, steps: Sequence[FleetStep], *, wall: float, now: float, dropped: Sequence[FleetStep] = ()
+    ) -> Answers:
         """Take a pass's steps as the inboxes hand them (``runtime.inbox.drain``): references first
-        (odometry does not depend on them), then odometry. Returns the answers to resent steps."""
+        (odometry does not depend on them), then odometry. Returns the answers to resent steps.
+
+        ``dropped``: the batches a real-time pass left out as superseded by a newer one of their sender
+        (``runtime.pacing.newest_batches``): their odometry was never answered (``superseded``), and the
+        pass counts them as its dropped steps (``pace``)."""
         references = [s for s in steps if s.kind is REFERENCE_COLUMNS]
         if references:
             self.receive_references(references, wall=wall)
         odometry = [s for s in steps if s.kind is ODOMETRY_COLUMNS]
+        stale = [s for s in dropped if s.kind is ODOMETRY_COLUMNS]
+        self.superseded += sum(len(s) for s in stale)
+        if odometry or stale:
+            self.pace.ran(now, dropped=len(stale))
         if not odometry:
             return NO_ANSWERS
         return self.receive_odometry(odometry, wall=wall, now=now)
 
     def _reject(self, reason: str, rows: np.ndarray, why: np.ndarray | None, detail: str) -> None:
-        """Count (and log, rate-limited) one rejection per message; ``why`` holds each message's number."""
-        for j, row in enumerate(rows.tolist()):
-            shown = "" if why is None else f" {why[j]}"
-            self.counters.reject(reason, f"{self.ids[row]}: {detail}{shown}")
+        """Count (and log, rate-limited) one rejection per message; ``why`` holds each message's number. The
+        messages of one call are counted at once and told by the first: a whole batch refused (stale, say)
+        costs one call, not one per robot."""
+        if len(rows) == 0:
+            return
+        shown = "" if why is None else f" {why[0]}"
+        others = f" (and {len(rows) - 1} more robots of the pass)" if len(rows) > 1 else ""
+        self.counters.reject(reason, f"{self.ids[int(rows[0])]}: {detail}{shown}{others}", count=len(rows))
 
     def receive_references(self, steps: Sequence[FleetStep | ReferencePosture], *, wall: float) -> None:
         """Hand each robot's references to the pairer, which holds the newest (real time: by stamp,

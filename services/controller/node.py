@@ -22,7 +22,8 @@ from ...schemas.settings import Clock
 from ...schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH
 from ..runtime import columnar
 from ..runtime.fleet_step import COLUMNS, ROBOT, FleetStep, IdsOf
-from ..runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
+from ..runtime.inbox import LINGER_S, BatchInbox, Inbox, drain, gather, steps_of
+from ..runtime.pacing import newest_batches
 from ..runtime.service import PeerWatch, Service
 from ..runtime.transport import CDR, declare_control_publisher
 from .logic import Answers, ControllerLogic
@@ -50,10 +51,9 @@ class Controller(Service):
         self.ids = self.logic.ids
         self._ids_of = IdsOf(self.ids)
         self._encoder = msgspec.json.Encoder()
-        self.publishers = {
-            rid: self.keep(declare_control_publisher(session, COMMAND, COMMAND.key(fleet.name, rid)))
-            for rid in self.ids
-        }
+        # A robot's own command key is declared when it is first answered there: most robots come in
+        # batches, and 10,000 declared publishers took 3.9 s to declare and 0.7 s to undeclare at the stop.
+        self.publishers: dict[str, zenoh.Publisher] = {}
         accept = self.logic.row
         self.odometry: Inbox[Odometry] = Inbox(ODOMETRY, self.counters, accept=accept)
         self.references: Inbox[ReferencePosture] = Inbox(
@@ -81,14 +81,18 @@ class Controller(Service):
 
     def health(self) -> ControllerHealth:
         return self.answer(
-            ControllerHealth, robots=self.logic.robot_states(), superseded_odometry=self.logic.superseded
+            ControllerHealth,
+            robots=self.logic.robot_states(),
+            superseded_odometry=self.logic.superseded,
+            pacing=self.logic.pace.pacing(time.monotonic()) if self.clock == "real-time" else None,
         )
 
     # -- one pass of the loop -------------------------------------------------
 
-    def receive(self, steps: list[FleetStep]) -> None:
-        """Take what the inboxes queued; a resent step is answered at once."""
-        self.publish(self.logic.receive(steps, wall=time.time(), now=time.monotonic()))
+    def receive(self, steps: list[FleetStep], dropped: list[FleetStep] | None = None) -> None:
+        """Take what the inboxes queued (``dropped``: the superseded batches left out); a resent step is
+        answered at once."""
+        self.publish(self.logic.receive(steps, wall=time.time(), now=time.monotonic(), dropped=dropped or ()))
 
     def compute(self) -> int:
         """Commands for every robot with new odometry; returns how many were sent."""
@@ -109,8 +113,15 @@ class Controller(Service):
                 self._put_columns(answers.take(columns))
             encode = self._encoder.encode
             for command in answers.take(answers.via == ROBOT).commands:
-                self.publishers[command.robot_id].put(encode(command))
+                self._publisher(command.robot_id).put(encode(command))
         self.counters.count_sent(len(answers))
+
+    def _publisher(self, robot_id: str) -> zenoh.Publisher:
+        publisher = self.publishers.get(robot_id)
+        if publisher is None:
+            key = COMMAND.key(self.fleet.name, robot_id)
+            publisher = self.publishers[robot_id] = self.keep(declare_control_publisher(self.session, COMMAND, key))
+        return publisher
 
     def _put_columns(self, answers: Answers) -> None:
         _, ids_key = self._ids_of(answers.rows)
@@ -134,12 +145,19 @@ class Controller(Service):
         while not self.stop.is_set():
             # Lockstep gathers a whole burst into one pass (throughput); real time answers what has
             # come at once (latency: p50 of a 10-robot fleet 3.6-3.9 ms against 4.6-4.9 ms lingering).
-            steps = drain(self.odometry.queue, timeout=0.05)
-            if self.clock == "lockstep" and any(not step.sender for step in steps):
-                # Per-robot messages come as a burst: gather the rest of it. A batch comes whole.
-                steps += drain(self.odometry.queue, timeout=LINGER_S, linger=LINGER_S)
-            if steps:
-                self.receive(steps)
+            if self.clock == "lockstep":
+                steps = drain(self.odometry.queue, timeout=0.05)
+                if any(not step.sender for step in steps):
+                    # Per-robot messages come as a burst: gather the rest of it. A batch comes whole.
+                    steps += drain(self.odometry.queue, timeout=LINGER_S, linger=LINGER_S)
+                dropped: list[FleetStep] = []
+            else:
+                # What queued while the last pass ran: each sender's newest batch is answered, the older
+                # ones are stale (docs/reliability.md, *Overload*), so a pass never grows with a backlog.
+                entries, dropped = newest_batches(gather(self.odometry.queue, timeout=0.05))
+                steps = steps_of(entries)
+            if steps or dropped:
+                self.receive(steps, dropped)
                 self.compute()
             if time.monotonic() - last_expiry > EXPIRY_INTERVAL_S:
                 self.expire()

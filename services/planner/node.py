@@ -36,6 +36,7 @@ from ..runtime import columnar
 from ..runtime.epoch import declare_epoch_queryable
 from ..runtime.fleet_step import IdsOf
 from ..runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
+from ..runtime.pacing import Pace
 from ..runtime.service import Service, sleep_until
 from ..runtime.transport import CDR, JSON, declare_control_publisher
 from .journal import Journal
@@ -76,6 +77,7 @@ class Planner(Service):
         self._ids_of = IdsOf(self.ids)
         self.dt = self.logic.dt
         self.epoch = self.logic.epoch
+        self.pace = Pace(1.0 / self.dt)  # real time: the steps published, those skipped
         self._encoder = msgspec.json.Encoder()
         self.publishers = {
             self.row[rid]: self.keep(declare_control_publisher(session, REFERENCE, REFERENCE.key(fleet.name, rid)))
@@ -140,7 +142,8 @@ class Planner(Service):
 
     def health(self) -> PlannerHealth:
         counts = self.logic.missions.health()
-        return self.answer(PlannerHealth, robots=self.logic.robot_states(), missions=counts)
+        pacing = self.pace.pacing(time.monotonic()) if self.clock == "real-time" else None
+        return self.answer(PlannerHealth, robots=self.logic.robot_states(), missions=counts, pacing=pacing)
 
     # Missions.
 
@@ -239,7 +242,9 @@ class Planner(Service):
             outside = logic.on_own_keys(references)
             if outside is not None:
                 self.publish(outside)
-            k = logic.next_step(k, time.time())
+            after = logic.next_step(k, time.time())  # a late step skips the periods already over
+            self.pace.ran(time.monotonic(), dropped=after - k - 1)
+            k = after
 
     def _run_lockstep(self) -> None:
         assert self.odometry is not None

@@ -43,6 +43,7 @@ from ..core.robot_model import LimitArrays, RobotState, robot_step
 from ..core.simulation import initial_state, step_count
 from ..runtime.counters import Counters
 from ..runtime.fleet_step import COLUMNS, FleetStep, IdsOf, RowsOf, as_steps, generations, vias
+from ..runtime.pacing import Pace, periods_behind
 from ..runtime.perf_stats import LatencyStats, PeriodStats
 from ..runtime.robot_events import RobotEvents
 
@@ -52,6 +53,11 @@ STATES = ("tracking", "braking", "stopped", "waiting")
 TRACKING, BRAKING, STOPPED, WAITING = range(4)
 SENT_RING = 256
 """Publish times of this many recent steps are kept, to time a command that answers an older one."""
+CATCH_UP_S = 5.0
+"""Real time: a tick this late or less advances the robots through every period it skipped, as the robots
+would have moved (watchdog included: a robot whose command goes stale brakes within its box); beyond it
+(a process stopped or starved for seconds) the rest of the gap is skipped without motion, as a restart
+at the present period would, so that one catch-up costs at most this many seconds' model steps."""
 
 
 @dataclass
@@ -122,6 +128,8 @@ class RobotSimLogic:
         self.sent_at = np.full((SENT_RING, n), np.nan, dtype=np.float64)
         self.latency = LatencyStats()  # odometry published -> its command received
         self.periods = PeriodStats()
+        self.pace = Pace(1.0 / self.dt)  # real time: the ticks run, the periods skipped
+        self.max_catch_up = max(1, round(CATCH_UP_S / self.dt))  # in periods
         self._progress_at = 0.0  # lockstep: the last odometry sent or answer taken (monotonic)
 
     def resume(self, odometry: Sequence[Odometry]) -> None:
@@ -278,6 +286,32 @@ class RobotSimLogic:
     def advance(self, now: float) -> list[tuple[int, RobotStatus]]:
         """One period of every robot (eqs. 9-11) under its newest command, or braking where it is stale;
         returns the statuses due (row, status) at monotonic ``now``."""
+        return self.update_states(self._step(now), now)
+
+    def catch_up(self, wall_now: float, now: float) -> int:
+        """Real time, a tick that woke at Unix time ``wall_now`` (monotonic ``now``), before its ``advance``:
+        skip the periods already over (``pacing.periods_behind``), so that the odometry it publishes is of
+        the present period, not of one further behind with every late tick (which the controller, judging
+        stamps by its clock, would refuse as stale once 0.5 s behind: every robot would leave and brake).
+
+        The robots are advanced through the skipped periods under their commands (a robot moves whatever
+        its simulator's loop does; the watchdog brakes within the box as in any period), up to
+        ``CATCH_UP_S`` of them; no odometry goes out for them, and each counts as a missed period of every
+        commanded robot (``PeriodStats.skipped``). Returns the periods skipped."""
+        behind = periods_behind(self.stamp(self.k + 1), wall_now, self.dt)
+        if behind:
+            self.periods.skipped(behind, self.command_seq)
+            moved = min(behind, self.max_catch_up)
+            for j in range(moved):
+                self._step(now - (behind - j) * self.dt)  # each skipped period at its own time
+            if behind > moved:  # the rest of a long gap: time goes on, the robots stay where they are
+                self.k += behind - moved
+                self.sent_at[:] = np.nan
+        self.pace.ran(now, dropped=behind)
+        return behind
+
+    def _step(self, now: float) -> np.ndarray:
+        """Advance every robot one period at monotonic ``now``; returns which had a fresh command."""
         a, beta = self.command_a, self.command_beta
         fresh = self.fresh_commands(now)
         if not fresh.all():
@@ -291,7 +325,7 @@ class RobotSimLogic:
         self.k += 1
         # This slot of the ring now belongs to step k: times of its old step must not time a new command.
         self.sent_at[self.k % SENT_RING] = np.nan
-        return self.update_states(fresh, now)
+        return fresh
 
     def update_states(self, fresh: np.ndarray, now: float) -> list[tuple[int, RobotStatus]]:
         """Track each robot's safety state; a status is due at once on a change, and once a second in

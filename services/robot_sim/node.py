@@ -38,6 +38,7 @@ from ...schemas.settings import Clock, Wire
 from ...schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, STATUS
 from ..runtime import columnar
 from ..runtime.inbox import LINGER_S, BatchInbox, Inbox, entry_sizes, gather, steps_of
+from ..runtime.pacing import newest_batches
 from ..runtime.service import PeerWatch, Service, sleep_until, wait_for_roles
 from ..runtime.transport import CDR, declare_control_publisher
 from .logic import RobotSimLogic
@@ -112,6 +113,7 @@ class RobotSim(Service):
             robots=self.logic.robot_states(),
             wire=self.wire,
             performance=self.logic.performance(),
+            pacing=self.logic.pace.pacing(time.monotonic()) if self.clock == "real-time" else None,
         )
 
     # No token per simulated robot: this robot-sim's own (``@alive/robot-sim/<name>``) stands for every robot
@@ -138,6 +140,10 @@ class RobotSim(Service):
     def take_commands(self, timeout: float, linger: float = 0.0, expected: int | None = None) -> int:
         """Take the commands queued (waiting up to ``timeout`` for the first); returns how many were new."""
         entries = gather(self.inbox.queue, timeout=timeout, linger=linger, expected=expected)
+        if self.clock == "real-time":
+            # Of a controller's batches queued since the last tick only its newest counts: it holds a newer
+            # command of every robot of the older ones (runtime/pacing.py).
+            entries, _ = newest_batches(entries)
         if not entries:
             return 0
         now = time.monotonic()
@@ -172,6 +178,7 @@ class RobotSim(Service):
                 return
             self.take_commands(timeout=0)
             logic.count_period()
+            logic.catch_up(time.time(), time.monotonic())  # a late tick skips the periods already over
             statuses = self.advance()
             self.publish()
             self.publish_statuses(statuses)

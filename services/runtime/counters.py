@@ -38,17 +38,19 @@ class Counters:
         with self._lock:
             self.sent += n
 
-    def reject(self, reason: str, detail: str, *, log_every: float = 5.0) -> None:
-        """Count a rejection; log the first of each reason, then at most one line per ``log_every`` s."""
+    def reject(self, reason: str, detail: str, *, log_every: float = 5.0, count: int = 1) -> None:
+        """Count ``count`` rejections of one reason (``detail`` tells the first); log the first of each reason,
+        then at most one line per ``log_every`` s. A pass that refuses a whole batch's robots counts them in
+        one call: 10,000 calls, each formatting its detail, were most of an overloaded controller's pass."""
         now = time.monotonic()
         with self._lock:
-            self.rejected[reason] += 1
+            self.rejected[reason] += count
             last = self._last_log.get(reason)
             if last is not None and now - last < log_every:
-                self._unlogged[reason] += 1
+                self._unlogged[reason] += count
                 return
             self._last_log[reason] = now
-            suppressed = self._unlogged.pop(reason, 0)
+            suppressed = self._unlogged.pop(reason, 0) + count - 1
         more = f" (and {suppressed} more since the last report)" if suppressed else ""
         log.warning("rejected (%s): %s%s", reason, detail[:300], more)
 

@@ -67,6 +67,7 @@ class PeriodStats:
         self.ticks = 0
         self.overruns = 0
         self.braking = 0
+        self.dropped = 0
 
     def tick(self, command_seq: np.ndarray, expected_seq: int) -> int:
         """Count one tick; ``command_seq`` is each robot's newest command seq. Returns the misses."""
@@ -78,6 +79,15 @@ class PeriodStats:
         self.waiting += len(command_seq) - n_started
         self.missed += missed
         return missed
+
+    def skipped(self, ticks: int, command_seq: np.ndarray) -> None:
+        """Count ``ticks`` periods skipped by a late loop (no odometry went out for them): each is a missed
+        period of every robot that has had a command (none could answer it), a waiting one of the others."""
+        started = int(np.count_nonzero(command_seq >= 0))
+        self.dropped += ticks
+        self.periods += ticks * started
+        self.missed += ticks * started
+        self.waiting += ticks * (len(command_seq) - started)
 
     def braked(self, robots: int) -> None:
         """Count ``robots`` robot periods run under the braking command."""
@@ -95,6 +105,7 @@ class PeriodStats:
             "waiting_periods": self.waiting,
             "tick_overruns": self.overruns,
             "braking_periods": self.braking,
+            "dropped_periods": self.dropped,
         }
 
 

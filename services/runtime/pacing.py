@@ -1,0 +1,113 @@
+"""A real-time loop under overload: answer the newest step, drop what is stale, and say so.
+
+When a pass takes longer than a period (a large fleet on few cores, a busy
+machine), a loop that answered everything queued, or ran every period in
+turn, would fall further behind with each pass: its answers would answer ever
+older steps until the timeouts refused them all (docs/reliability.md,
+*Overload*). Instead every real-time loop keeps the present:
+
+* ``newest_batches``: of the batches queued since the last pass, each
+  sender's newest of a kind is kept and the older ones are dropped (a batch
+  holds every robot of its sender, so a newer one supersedes it whole);
+* ``periods_behind``: a periodic loop that wakes late skips the periods that
+  are over instead of running them back to back (the robot-sim advances its
+  robots through them, the planner publishes the present step);
+* ``Pace``: what the health answer says about it, the rate the loop kept over
+  a window against its period's, and the periods dropped.
+
+No Zenoh and no clock here: the times are passed in.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from typing import Any
+
+from ...schemas.health import Pacing
+from .fleet_step import FleetStep
+
+PACE_WINDOW_S = 2.0
+"""The window of the effective rate and of the recent drops (``Pace``): long enough to average a few
+slow passes, short enough that a fleet that recovers says so within seconds."""
+
+_PACE_CAPACITY = 4096
+"""Passes remembered (a ring): a loop that passes faster than 2,048 a second has its rate taken over them."""
+
+Entry = tuple[Any, Any]
+"""A queued entry, as ``runtime.inbox.gather`` returns it: (its topic or receive time, its message)."""
+
+
+def newest_batches(entries: Sequence[Entry]) -> tuple[list[Entry], list[FleetStep]]:
+    """The queued ``entries`` to answer, in their order, and the batches dropped as superseded.
+
+    Of the columnar batches (a ``FleetStep`` with a sender) of one kind from
+    one sender with one robot set, only the last queued is
+    kept: Zenoh delivers a publisher's puts in order, so it is the newest, and
+    it holds a newer message of every robot of the older ones. Anything else
+    (a robot's own messages, each robot's newest kept by the logic) is kept.
+    """
+    last: dict[tuple[str, str, bytes], int] = {}
+    batches = 0
+    for i, (_, step) in enumerate(entries):
+        if type(step) is FleetStep and step.sender:
+            last[(step.kind.kind, step.sender, step.ids_key)] = i
+            batches += 1
+    if batches == len(last):
+        return list(entries), []
+    kept: list[Entry] = []
+    dropped: list[FleetStep] = []
+    for i, entry in enumerate(entries):
+        step = entry[1]
+        if type(step) is FleetStep and step.sender and last[(step.kind.kind, step.sender, step.ids_key)] != i:
+            dropped.append(step)
+        else:
+            kept.append(entry)
+    return kept, dropped
+
+
+def periods_behind(next_due: float, now: float, period: float) -> int:
+    """Periods entirely over at ``now`` after the one due at ``next_due`` (0 when on time): those a late
+    periodic loop skips. A wake-up a little late (within its period) skips nothing."""
+    if now <= next_due:
+        return 0
+    return int(math.floor((now - next_due) / period))
+
+
+class Pace:
+    """The passes of a real-time loop of ``rate_hz``: the rate it kept over the last ``window_s``, and the
+    periods it dropped (``ran(now, dropped=n)``: a pass at monotonic ``now`` that dropped ``n`` before it)."""
+
+    def __init__(self, rate_hz: float, *, window_s: float = PACE_WINDOW_S, capacity: int = _PACE_CAPACITY) -> None:
+        self.rate_hz = rate_hz
+        self.window_s = window_s
+        self.dropped = 0
+        self._passes: deque[tuple[float, int]] = deque(maxlen=capacity)
+        self._first: float | None = None
+
+    def ran(self, now: float, *, dropped: int = 0) -> None:
+        if self._first is None:
+            self._first = now
+        self.dropped += dropped
+        self._passes.append((now, dropped))
+
+    def pacing(self, now: float) -> Pacing:
+        """The pace at monotonic ``now`` (a loop that stopped passing has its rate fall to 0 over a window)."""
+        since = now - self.window_s
+        recent = [(t, d) for t, d in self._passes if t > since]
+        span = self.window_s
+        if self._first is not None:
+            span = min(span, now - self._first)  # a loop younger than the window
+        if len(recent) == self._passes.maxlen:
+            span = min(span, now - recent[0][0])  # the ring holds less than the window
+        effective = len(recent) / span if span > 0 else 0.0
+        dropped_recent = sum(d for _, d in recent)
+        return Pacing(
+            rate_hz=self.rate_hz,
+            effective_hz=round(effective, 2),
+            window_s=self.window_s,
+            dropped=self.dropped,
+            dropped_recent=dropped_recent,
+            overloaded=dropped_recent > 0,
+        )
