@@ -98,7 +98,7 @@ class Pace:
         recent = [(t, d) for t, d in self._passes if t > since]
         span = self.window_s
         if self._first is not None:
-            span = min(span, now - self._first)  # a loop younger than the window
+            span = min(span, now - self._first + 1.0 / self.rate_hz)  # a young loop: its first pass, a period
         if len(recent) == self._passes.maxlen:
             span = min(span, now - recent[0][0])  # the ring holds less than the window
         effective = len(recent) / span if span > 0 else 0.0
