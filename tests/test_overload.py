@@ -15,6 +15,7 @@ No wall-clock timing: the clocks are the test's numbers; the assertions are coun
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from itertools import pairwise
 
 import numpy as np
 import pytest
@@ -44,8 +45,9 @@ def odometry_batch(seq: int, robots: int = 3, sender: str = "robot-sim") -> Flee
 
 def reference_batch(seq: int, robots: int = 3, sender: str = "planner") -> FleetStep:
     messages = [
-        ReferencePosture(robot_id=f"r{i}", seq=seq, stamp=EPOCH + seq * DT, x=0.0, y=5.0 * i, theta=0.0, v=0.0,
-                         omega=0.0)  # fmt: skip
+        ReferencePosture(
+            robot_id=f"r{i}", seq=seq, stamp=EPOCH + seq * DT, x=0.0, y=5.0 * i, theta=0.0, v=0.0, omega=0.0
+        )
         for i in range(robots)
     ]
     return batch_step(messages, sender)
@@ -66,10 +68,8 @@ def test_newest_batches_keeps_each_senders_newest_of_a_kind_in_order_and_counts_
         (ODOMETRY, odometry_batch(3)),
     ]
     kept, dropped = newest_batches(entries)
-    assert [(type(m).__name__, getattr(m, "sender", ""), int(m.seq[0]) if isinstance(m, FleetStep) else m.seq)
-            for _, m in kept] == [
-        ("FleetStep", "robot-sim-1", 1), ("Odometry", "", 3), ("FleetStep", "planner", 3), ("FleetStep", "robot-sim", 3),
-    ]  # fmt: skip
+    shown = [(getattr(m, "sender", "own key"), int(m.seq[0]) if isinstance(m, FleetStep) else m.seq) for _, m in kept]
+    assert shown == [("robot-sim-1", 1), ("own key", 3), ("planner", 3), ("robot-sim", 3)]
     assert [(s.kind.kind, s.sender, int(s.seq[0])) for s in dropped] == [
         ("odom", "robot-sim", 1), ("reference", "planner", 2), ("odom", "robot-sim", 2),
     ]  # fmt: skip
@@ -220,7 +220,8 @@ def test_overloaded_loop_keeps_tracking_the_newest_step_within_the_box_and_recov
     assert max(loop.errors[start:end]) < 0.05
     assert loop.errors[-1] < 0.01
     # Within the box: between two published steps the speed changes by at most a_max per second.
-    for (seq0, _, _), (seq1, _, _), v0, v1 in zip(loop.published, loop.published[1:], loop.speeds, loop.speeds[1:]):
+    seqs_and_speeds = list(zip(seqs, loop.speeds, strict=True))
+    for (seq0, v0), (seq1, v1) in pairwise(seqs_and_speeds):
         assert np.all(np.abs(v1 - v0) <= loop.a_max * (seq1 - seq0) * DT + 1e-9)
     pace = loop.sim.pace.pacing(loop.wall)
     assert not pace.overloaded and pace.dropped == loop.sim.periods.dropped

@@ -72,7 +72,7 @@ def periods_behind(next_due: float, now: float, period: float) -> int:
     periodic loop skips. A wake-up a little late (within its period) skips nothing."""
     if now <= next_due:
         return 0
-    return int(math.floor((now - next_due) / period))
+    return math.floor((now - next_due) / period)
 
 
 class Pace:
