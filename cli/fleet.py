@@ -24,7 +24,7 @@ from ..schemas.fleet import (
     load_fleet,
     load_fleet_refusing_invalid_robots,
 )
-from ..schemas.health import HealthAnswer, PlannerHealth, Ros2AdapterHealth, decode_health, role_of
+from ..schemas.health import HealthAnswer, Pacing, PlannerHealth, Ros2AdapterHealth, decode_health, role_of
 from ..schemas.topics import health_all
 from ..services.core.metrics import TrackingMetrics
 from ..services.fleet.launcher import FleetRun, RunOptions, RunResult, free_tcp_port
@@ -397,11 +397,12 @@ def launch(
                 BarColumn(),
                 TextColumn("{task.completed:.1f}/{task.total:.0f} s simulated"),
                 TimeRemainingColumn(),
+                TextColumn("{task.fields[pace]}"),  # real time: the rate commands come at, and an overload
                 transient=True,
             ) as bar:
-                task = bar.add_task("run", total=duration)
+                task = bar.add_task("run", total=duration, pace="")
                 result = run.run(
-                    progress=lambda t: bar.update(task, completed=t),
+                    progress=lambda t: bar.update(task, completed=t, pace=run.pace_line()),
                     on_event=lambda event: bar.console.print(f"[yellow]{event}[/]"),
                 )
         finally:
@@ -441,7 +442,9 @@ def launch(
 
 def _health_rows(answers: list[HealthAnswer]) -> Table:
     table = Table(title="Fleet health")
-    for column in ("fleet", "service", "name", "uptime s", "received", "sent", "rejected", "robots", "peers lost"):
+    columns = ("fleet", "service", "name", "uptime s", "received", "sent", "rejected", "robots", "peers lost", "pace Hz",
+               "dropped")  # fmt: skip
+    for column in columns:
         table.add_column(column, no_wrap=True)
     for h in sorted(answers, key=lambda h: (h.fleet, role_of(h), h.name)):
         states = Counter(str(getattr(robot, "state", "?")) for robot in (h.robots or {}).values())
@@ -456,8 +459,21 @@ def _health_rows(answers: list[HealthAnswer]) -> Table:
             ", ".join(f"{k}: {v}" for k, v in h.rejected.items()) or "0",
             ", ".join(f"{n} {s}" for s, n in sorted(states.items())) or "-",
             lost or "-",
+            *_pace_cells(h.pacing),
         )
     return table
+
+
+def _pace_cells(pacing: Pacing | None) -> tuple[str, str]:
+    """A real-time loop's pace as ``fleet status`` shows it: its rate of its period's, and the periods it
+    dropped (those of the last window, and ``overloaded`` while it drops)."""
+    if pacing is None:
+        return "-", "-"
+    rate = f"{pacing.effective_hz:.1f} of {pacing.rate_hz:g}"
+    if not pacing.dropped:
+        return rate, "0"
+    recent = f"{pacing.dropped_recent:,} in the last {pacing.window_s:g} s, overloaded" if pacing.overloaded else ""
+    return rate, f"{pacing.dropped:,}" + (f" ({recent})" if recent else "")
 
 
 def _ros2_rows(answers: list[HealthAnswer]) -> Table | None:

@@ -157,8 +157,10 @@ class Controller(Service):
                 entries, dropped = newest_batches(gather(self.odometry.queue, timeout=0.05))
                 steps = steps_of(entries)
             if steps or dropped:
+                began = time.monotonic()
                 self.receive(steps, dropped)
                 self.compute()
+                self.slow_pass.pad(began)
             if time.monotonic() - last_expiry > EXPIRY_INTERVAL_S:
                 self.expire()
                 last_expiry = time.monotonic()

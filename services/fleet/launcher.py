@@ -95,6 +95,16 @@ MISSION_CHECK_S = 1.0
 """``--until-done``: how often the launcher asks the planners for every robot's mission."""
 
 
+OVERLOADED_SHARE = 0.9
+"""The live line says ``overloaded`` when the robots are commanded at less than this share of the rate."""
+
+
+def pace_words(rate_hz: float, nominal_hz: float) -> str:
+    """How the live line tells the rate commands come at (``FleetRun.pace_line``)."""
+    words = f"commands {rate_hz:.1f} Hz of {nominal_hz:g}"
+    return f"{words}, overloaded" if rate_hz < OVERLOADED_SHARE * nominal_hz else words
+
+
 def missions_done(statuses: list[MissionStatus]) -> bool:
     """Whether a fleet's missions are all done: some robot was given one, and none is queued or active."""
     return any(s.mission for s in statuses) and all(s.state not in ("queued", "active") for s in statuses)
@@ -337,6 +347,13 @@ class FleetRun:
             return monitor.latest_seq * self.fleet.controller.dt
         return max(0.0, monitor.latest_stamp - self.epoch)
 
+    def pace_line(self) -> str:
+        """The live line's word on the pace (``fleet launch``): real time, once commands come, the rate the
+        slowest controller's robots are commanded at, and ``overloaded`` below 90 % of the control rate."""
+        monitor = self.monitor
+        rate = None if monitor is None or self.options.clock == "lockstep" else monitor.command_rate()
+        return "" if rate is None else pace_words(rate, 1.0 / self.fleet.controller.dt)
+
     def run(
         self, progress: Callable[[float], None] | None = None, on_event: Callable[[str], None] | None = None
     ) -> RunResult:
@@ -355,6 +372,7 @@ class FleetRun:
                 reference_timeout=self.fleet.services.reference_timeout,
                 trace_rows=o.trace_rows,
                 clock=o.clock,  # the services' own: an outside robot stamping from 0 is still real time
+                rate_hz=1.0 / self.fleet.controller.dt,
             )
             # The tally stays in the normal class: a thread of the launcher in the idle class, preempted while
             # it holds the GIL, stalls every other thread of the process (start-up, supervision, the hub's

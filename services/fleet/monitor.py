@@ -52,6 +52,7 @@ from ..runtime.counters import Counters
 from ..runtime.fleet_step import FleetStep, of_messages
 from ..runtime.inbox import Inbox
 from ..runtime.mission_client import mission_states
+from ..runtime.pacing import Pace
 from .run_tally import Kind, MessageColumns, RunTally
 
 log = logging.getLogger("zentrack.monitor")
@@ -78,9 +79,11 @@ class FleetMonitor:
         reference_timeout: float,
         trace_rows: int = 0,
         clock: Clock | None = None,
+        rate_hz: float = 50.0,
     ) -> None:
         """``clock``: the fleet's, as its services were started with it (None: each robot's guessed from
-        its first odometry's stamp, which takes a real-time robot stamping from 0 for lockstep)."""
+        its first odometry's stamp, which takes a real-time robot stamping from 0 for lockstep); ``rate_hz``
+        its control rate, 1/dt (what ``command_rate`` is held against)."""
         self.fleet = fleet
         self.session = session
         self.reference_timeout = reference_timeout  # the run's, so its steps pair as its controller paired them
@@ -96,6 +99,8 @@ class FleetMonitor:
         self._last_odometry: tuple[bool, bytes] | None = None  # (batched, payload)
         self._raw: list[tuple[str, bytes]] = []  # (key, payload) not yet decoded
         self.last_sample_at = time.monotonic()  # of the newest odometry or command
+        self.rate_hz = rate_hz
+        self._command_paces: dict[str, Pace] = {}  # each controller's command batches, as they come
         self.alive: set[str] = set()
         self.events: list[str] = []
         self.expecting_exits = False  # set once the launcher stops the services itself
@@ -118,9 +123,25 @@ class FleetMonitor:
             self.last_odometry_at = now
             self.last_sample_at = now
             self._last_odometry = (batched, payload)
-        elif key.endswith("/cmd") or BATCH_COMMAND_CHUNK in key:
+        elif BATCH_COMMAND_CHUNK in key:
+            self.last_sample_at = now = time.monotonic()
+            pace = self._command_paces.get(key)
+            if pace is None:
+                pace = self._command_paces.setdefault(key, Pace(self.rate_hz))
+            pace.ran(now)
+        elif key.endswith("/cmd"):
             self.last_sample_at = time.monotonic()
         self._raw.append((key, payload))  # list.append is atomic: no lock on the hot path
+
+    def command_rate(self) -> float | None:
+        """Command batches a second over the last window (``pacing.PACE_WINDOW_S``) of the slowest controller
+        heard: the rate its robots are commanded at, seen from outside (None before any batch; a robot's own
+        commands are not counted). Below the control rate, the fleet is overloaded (the launcher's live line)."""
+        paces = list(self._command_paces.values())
+        if not paces:
+            return None
+        now = time.monotonic()
+        return min(pace.pacing(now).effective_hz for pace in paces)
 
     def mission_states(self, *, timeout: float = 1.0) -> list[MissionStatus]:
         """Every served robot's mission as its planner has it now (a get on each robot's mission_state key):

@@ -176,12 +176,14 @@ class RobotSim(Service):
         while not self.stop.is_set() and not logic.finished():
             if not sleep_until(logic.stamp(logic.k + 1), self.stop):
                 return
+            began = time.monotonic()
             self.take_commands(timeout=0)
             logic.count_period()
             logic.catch_up(time.time(), time.monotonic())  # a late tick skips the periods already over
             statuses = self.advance()
             self.publish()
             self.publish_statuses(statuses)
+            self.slow_pass.pad(began)
             if time.time() > logic.stamp(logic.k + 1):
                 logic.periods.overrun()  # this tick's work ran into the next period
 

@@ -95,14 +95,20 @@ class Pace:
     def pacing(self, now: float) -> Pacing:
         """The pace at monotonic ``now`` (a loop that stopped passing has its rate fall to 0 over a window)."""
         since = now - self.window_s
-        recent = [(t, d) for t, d in self._passes if t > since]
+        count = dropped_recent = 0
+        oldest = now
+        for t, d in reversed(self._passes):  # the newest first: a live line asks often, the window is short
+            if t <= since:
+                break
+            count += 1
+            dropped_recent += d
+            oldest = t
         span = self.window_s
         if self._first is not None:
             span = min(span, now - self._first + 1.0 / self.rate_hz)  # a young loop: its first pass, a period
-        if len(recent) == self._passes.maxlen:
-            span = min(span, now - recent[0][0])  # the ring holds less than the window
-        effective = len(recent) / span if span > 0 else 0.0
-        dropped_recent = sum(d for _, d in recent)
+        if count == self._passes.maxlen:
+            span = min(span, now - oldest)  # the ring holds less than the window
+        effective = count / span if span > 0 else 0.0
         return Pacing(
             rate_hz=self.rate_hz,
             effective_hz=round(effective, 2),

@@ -26,6 +26,7 @@ from ...schemas.topics import LEAVING, alive_all, alive_key, alive_tree, health_
 from .counters import Counters
 from .perf_stats import cpu_seconds
 from .scheduling import Scheduling, default_scheduling, yield_to_control_loop
+from .slow_pass import SlowPass
 from .stop_signals import StopSignals
 from .transport import JSON, ZenohOptions, open_session
 
@@ -56,6 +57,7 @@ class Service:
         self.scheduling: Scheduling | None = None  # an observer's, as asked (None: its clock's default)
         self.scheduled: Scheduling = "normal"  # what its loop got
         self._health_key = health_key(fleet.name, self.role, name)
+        self.slow_pass = SlowPass(self.role, started=self._started)  # tests only: an overload on purpose
 
     def keep(self, entity: Any) -> Any:
         """Hold a declared subscriber/publisher/token so it lives until ``close``."""

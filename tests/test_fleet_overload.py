@@ -1,0 +1,125 @@
+"""Overload with real processes (docs/reliability.md, *Overload*): a fleet degrades, says so, recovers, stops.
+
+The overload is made on purpose (``ZENTRACK_SLOW_PASS``, ``runtime/slow_pass.py``): the robot-sim's and
+the controller's passes spin for 2.5 periods within a window of their uptime, which a 2-core CI machine
+can afford where 10,000 robots could not.
+
+* Through an overload window, then the load gone: the robot-sim's health says it is overloaded (its
+  effective rate under its period's, periods dropped) while it lasts and not after, on its own; no
+  odometry is refused as stale, no robot leaves or brakes, every robot ends on its reference; the
+  launcher's verdict holds the dropped periods against the run (exit 3, the missed share said).
+* Overloaded to the end and stopped with SIGINT: every service stops on SIGINT within the grace period
+  (none killed), and the launcher exits as interrupted.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+from pathlib import Path
+
+import msgspec
+import pytest
+import zenoh
+from fleet_helpers import fleet_session, free_port, read_json, start_cli
+from support import wait_for
+
+from zentrack.schemas.health import RobotSimHealth, decode_health
+from zentrack.schemas.topics import health_key
+from zentrack.services.runtime.slow_pass import SLOW_PASS_ENV
+
+pytestmark = pytest.mark.system  # fleet launch as a process
+
+FLEET = "fleet"  # the name of a generated fleet (--robot-count)
+
+
+def robot_sim_health(session: zenoh.Session) -> RobotSimHealth | None:
+    for reply in session.get(health_key(FLEET, "robot-sim", "robot-sim"), timeout=2.0):
+        if reply.ok is not None:
+            answer = decode_health(reply.ok.payload.to_bytes())
+            assert isinstance(answer, RobotSimHealth)
+            return answer
+    return None
+
+
+def launch(tmp_path: Path, robots: int, duration: float, port: int) -> tuple[object, Path]:
+    out = tmp_path / "run.json"
+    launcher = start_cli(
+        "fleet", "launch", "--robot-count", str(robots), "--path", "line",
+        "--duration", str(duration), "--start-delay", "2", "--listen", f"tcp/127.0.0.1:{port}",
+        "--json-out", str(out), "--log-dir", str(tmp_path / "logs"), out_dir=tmp_path, name="launcher",
+    )  # fmt: skip
+    return launcher, out
+
+
+@pytest.mark.timeout(150)
+def test_an_overloaded_fleet_keeps_tracking_says_so_and_recovers_on_its_own(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv(SLOW_PASS_ENV, "robot-sim=5-10:0.05,controller=5-10:0.05")
+    port = free_port()
+    launcher, out = launch(tmp_path, robots=200, duration=22.0, port=port)
+    try:
+        with fleet_session(launcher, port, FLEET, timeout=60) as session:  # type: ignore[arg-type]
+
+            def overloaded() -> bool:
+                health = robot_sim_health(session)
+                return health is not None and health.pacing is not None and health.pacing.dropped_recent > 30
+
+            wait_for(overloaded, timeout=40, interval=0.3, what="the robot-sim to say it is overloaded")
+            during = robot_sim_health(session)
+            assert during is not None and during.pacing is not None
+            assert during.pacing.effective_hz < 0.8 * during.pacing.rate_hz, during.pacing
+
+            def recovered() -> bool:
+                health = robot_sim_health(session)
+                return health is not None and health.pacing is not None and not health.pacing.overloaded
+
+            wait_for(recovered, timeout=40, interval=0.3, what="the robot-sim to recover on its own")
+        assert launcher.wait(timeout=90) == 3, launcher.report()  # type: ignore[attr-defined]
+    finally:
+        launcher.stop()  # type: ignore[attr-defined]
+    summary = read_json(out)
+    sim = msgspec.convert(summary["services"]["robot-sim"], RobotSimHealth)
+    performance = sim.performance
+    assert sim.pacing is not None and sim.pacing.dropped == performance.dropped_periods > 20, sim
+    assert not sim.pacing.overloaded  # the load went 12 s before the end
+    assert performance.braking_periods == 0, performance  # commands kept coming in time: nobody braked
+    controller = summary["services"]["controller"]
+    assert "stale" not in controller["rejected"], controller  # the collapse's cause: never a stale odometry
+    log = (tmp_path / "logs" / "controller.log").read_text()
+    assert " left: no odometry" not in log, log[-2000:]
+    # Tracked at a lower rate, and back on the reference: every robot under 5 cm at the end.
+    finals = {rid: m["final_position_error_m"] for rid, m in summary["robots"].items()}
+    assert len(finals) == 200 and max(finals.values()) < 0.05, sorted(finals.items(), key=lambda kv: -kv[1])[:5]
+    # The verdict holds the dropped periods against the run: missed, the share said.
+    verdict = summary["verdict"]
+    assert not verdict["healthy"] and any(r.startswith("robot-sim missed") for r in verdict["reasons"]), verdict
+    assert "Unhealthy: robot-sim missed" in launcher.stderr()  # type: ignore[attr-defined]
+
+
+@pytest.mark.timeout(150)
+def test_every_service_stops_on_sigint_within_the_grace_period_while_overloaded(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv(SLOW_PASS_ENV, "robot-sim=3-1000:0.05,controller=3-1000:0.05,planner=3-1000:0.05")
+    port = free_port()
+    launcher, out = launch(tmp_path, robots=1000, duration=60.0, port=port)
+    try:
+        with fleet_session(launcher, port, FLEET, timeout=60) as session:  # type: ignore[arg-type]
+
+            def overloaded() -> bool:
+                health = robot_sim_health(session)
+                return health is not None and health.pacing is not None and health.pacing.dropped_recent > 20
+
+            wait_for(overloaded, timeout=40, interval=0.3, what="the robot-sim to be overloaded")
+        os.kill(launcher.pid, signal.SIGINT)  # type: ignore[attr-defined]  # Ctrl-C: the launcher alone
+        assert launcher.wait(timeout=60) == 0, launcher.report()  # type: ignore[attr-defined]
+    finally:
+        launcher.stop()  # type: ignore[attr-defined]
+    summary = read_json(out)
+    assert summary["interrupted"] is True
+    assert summary["verdict"]["measured"]["killed_at_shutdown"] == [], summary["verdict"]
+    assert not [w for w in summary["warnings"] if "did not stop" in w], summary["warnings"]
+    assert set(summary["exit_codes"]) == {"planner", "controller", "robot-sim"}
+    assert all(code in (0, 130, -signal.SIGINT) for code in summary["exit_codes"].values()), summary["exit_codes"]
