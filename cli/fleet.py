@@ -442,9 +442,8 @@ def launch(
 
 def _health_rows(answers: list[HealthAnswer]) -> Table:
     table = Table(title="Fleet health")
-    columns = ("fleet", "service", "name", "uptime s", "received", "sent", "rejected", "robots", "peers lost", "pace Hz",
-               "dropped")  # fmt: skip
-    for column in columns:
+    columns = ("fleet", "service", "name", "uptime s", "received", "sent", "rejected", "robots", "peers lost")
+    for column in (*columns, "pace Hz", "dropped"):
         table.add_column(column, no_wrap=True)
     for h in sorted(answers, key=lambda h: (h.fleet, role_of(h), h.name)):
         states = Counter(str(getattr(robot, "state", "?")) for robot in (h.robots or {}).values())
