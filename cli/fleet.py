@@ -458,12 +458,12 @@ def _health_rows(answers: list[HealthAnswer]) -> Table:
             ", ".join(f"{k}: {v}" for k, v in h.rejected.items()) or "0",
             ", ".join(f"{n} {s}" for s, n in sorted(states.items())) or "-",
             lost or "-",
-            *_pace_cells(h.pacing),
+            *pace_cells(h.pacing),
         )
     return table
 
 
-def _pace_cells(pacing: Pacing | None) -> tuple[str, str]:
+def pace_cells(pacing: Pacing | None) -> tuple[str, str]:
     """A real-time loop's pace as ``fleet status`` shows it: its rate of its period's, and the periods it
     dropped (those of the last window, and ``overloaded`` while it drops)."""
     if pacing is None:

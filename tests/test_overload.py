@@ -17,14 +17,18 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from itertools import pairwise
 
+import msgspec
 import numpy as np
 import pytest
 from support import batch_step
 
+from zentrack.cli.fleet import pace_cells
 from zentrack.schemas.fleet import generated_fleet
+from zentrack.schemas.health import Pacing
 from zentrack.schemas.messages import Odometry, ReferencePosture
 from zentrack.schemas.topics import ODOMETRY, REFERENCE
 from zentrack.services.controller.logic import ControllerLogic
+from zentrack.services.fleet.launcher import pace_words
 from zentrack.services.planner.logic import PlannerLogic
 from zentrack.services.robot_sim.logic import CATCH_UP_S, RobotSimLogic
 from zentrack.services.runtime.counters import Counters
@@ -251,3 +255,17 @@ def test_a_tick_later_than_the_catch_up_bound_moves_the_robots_through_that_boun
     assert sim.k == behind + 1 and sim.stamp(sim.k) <= wake < sim.stamp(sim.k + 1)
     assert sim.periods.dropped == behind and sim.periods.waiting == 2 * behind  # no command ever came
     assert sim.pace.pacing(wake).dropped_recent == behind
+
+
+# -- what the fleet says -----------------------------------------------------------------------------------------
+
+
+def test_the_live_line_and_fleet_status_say_the_overload() -> None:
+    assert pace_words(49.8, 50.0) == "commands 49.8 Hz of 50"
+    assert pace_words(21.4, 50.0) == "commands 21.4 Hz of 50, overloaded"  # below 90 % of the rate
+    on_time = Pacing(rate_hz=20.0, effective_hz=20.0, window_s=2.0, dropped=0, dropped_recent=0, overloaded=False)
+    assert pace_cells(on_time) == ("20.0 of 20", "0")
+    busy = msgspec.structs.replace(on_time, effective_hz=12.5, dropped=1204, dropped_recent=38, overloaded=True)
+    assert pace_cells(busy) == ("12.5 of 20", "1,204 (38 in the last 2 s, overloaded)")
+    assert pace_cells(msgspec.structs.replace(busy, dropped_recent=0, overloaded=False)) == ("12.5 of 20", "1,204")
+    assert pace_cells(None) == ("-", "-")  # lockstep, or an observer
