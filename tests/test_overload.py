@@ -7,19 +7,24 @@
   passes take 2.5 periods for a while: every robot keeps being commanded and tracked, within the box,
   the periods skipped are counted, and it all recovers once the passes are short again; without the
   robot-sim's skipping, the same overload is the collapse the issue measured (stale odometry, every robot
-  gone).
+  gone);
+* a recorder stopped with a backlog records it for at most its drain time, then finishes its file.
 
 No wall-clock timing: the clocks are the test's numbers; the assertions are counts and order.
 """
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from itertools import pairwise
+from pathlib import Path
 
 import msgspec
 import numpy as np
 import pytest
+import zenoh
+from log_helpers import assert_valid_mcap, traffic
 from support import batch_step
 
 from zentrack.cli.fleet import pace_cells
@@ -30,6 +35,7 @@ from zentrack.schemas.topics import ODOMETRY, REFERENCE
 from zentrack.services.controller.logic import ControllerLogic
 from zentrack.services.fleet.launcher import pace_words
 from zentrack.services.planner.logic import PlannerLogic
+from zentrack.services.recorder.node import CLOSE_DRAIN_S, Recorder
 from zentrack.services.robot_sim.logic import CATCH_UP_S, RobotSimLogic
 from zentrack.services.runtime.counters import Counters
 from zentrack.services.runtime.fleet_step import FleetStep
@@ -269,3 +275,30 @@ def test_the_live_line_and_fleet_status_say_the_overload() -> None:
     assert pace_cells(busy) == ("12.5 of 20", "1,204 (38 in the last 2 s, overloaded)")
     assert pace_cells(msgspec.structs.replace(busy, dropped_recent=0, overloaded=False)) == ("12.5 of 20", "1,204")
     assert pace_cells(None) == ("-", "-")  # lockstep, or an observer
+
+
+# -- stopping at any load ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("drain_s", [CLOSE_DRAIN_S, 0.0])
+def test_a_recorder_stopping_with_a_backlog_finishes_its_file_within_its_drain_time(
+    session: zenoh.Session, tmp_path: Path, caplog: pytest.LogCaptureFixture, drain_s: float
+) -> None:
+    fleet = generated_fleet(robots=3, path="line", name="t")
+    out = tmp_path / "backlog.mcap"
+    recorder = Recorder(session, fleet, out, clock="real-time", epoch=EPOCH)
+    items = traffic(fleet, "real-time", dict.fromkeys((r.id for r in fleet.robots), True))
+    for item in items:  # what a starved recorder's callbacks queued and its loop never took
+        recorder.queue.put(item)
+    recorder.close_drain_s = drain_s
+    with caplog.at_level(logging.WARNING, logger="zentrack.recorder"):
+        recorder.close()
+    assert_valid_mcap(out)  # finished: summary, indexes, footer, whatever was left out
+    left_out = [r.getMessage() for r in caplog.records if "left out of the recording" in r.getMessage()]
+    recorded = sum(recorder.recording.summary()["recorded"].values())
+    if drain_s:
+        assert left_out == [] and recorded == 3 * len(items)  # a batch holds every robot
+    else:
+        assert left_out == [f"stopping: {len(items)} payloads still queued after 0 s were left out of the recording "
+                            "(a backlog the machine gave no time for)"] and recorded == 0  # fmt: skip

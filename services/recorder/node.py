@@ -29,6 +29,12 @@ from .logic import DEFAULT_DERIVED_RATE, MAX_BATCH, FleetRecording, Item
 
 log = logging.getLogger("zentrack.recorder")
 
+CLOSE_DRAIN_S = 3.0
+"""At the stop, how long the payloads still queued are recorded before the file is finished: all of them
+on a recorder that kept up (a few ms); on one starved for a long time (an overloaded machine, the idle
+class) the backlog could take longer than the launcher's grace period (5 s), and a recorder killed there
+leaves its file without a summary. The rest is left out and counted in the log."""
+
 
 class Recorder(Service):
     """Subscribes to ``zentrack/<fleet>/*/*`` and ``zentrack/<fleet>/@batch/*/*`` and records them to an MCAP file."""
@@ -68,6 +74,7 @@ class Recorder(Service):
         self.queue: queue.SimpleQueue[Item] = queue.SimpleQueue()
         self.backlog = Backlog()  # a backlog's freed payloads go back to the system once the queue is empty
         self._finished = False
+        self.close_drain_s = CLOSE_DRAIN_S
         self.keep(session.declare_subscriber(fleet_keys(fleet.name), self._on_sample))
         # A wildcard never matches the verbatim @batch chunk: the batches need a subscriber of their own.
         self.keep(session.declare_subscriber(batch_keys(fleet.name), self._on_sample))
@@ -147,11 +154,15 @@ class Recorder(Service):
             return
         self._finished = True
         try:
-            while True:
+            deadline = time.monotonic() + self.close_drain_s
+            while time.monotonic() < deadline:
                 items = self._take(timeout=0)
                 if not items:
                     break
                 self._record(items)
+            if left := self.queue.qsize():
+                log.warning("stopping: %d payloads still queued after %g s were left out of the recording "
+                            "(a backlog the machine gave no time for)", left, self.close_drain_s)  # fmt: skip
             self._note_epoch()
             self.recording.finish()
         finally:
