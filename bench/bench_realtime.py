@@ -3,12 +3,12 @@ periods against the machine's own floor, and the CPU of every zentrack process (
 
     python bench/bench_realtime.py [--robots 1000] [--seconds 20] [--warmup 8] [--wires columns,robot]
                                    [--schedulings idle,normal] [--viewer] [--no-record] [--derived-rate 10]
-                                   [--floor-seconds 10] [--missions 0,100]
+                                   [--floor-seconds 10] [--missions 0,100] [--rate 50] [--path mixed]
 
 For each wire and each ``--scheduling`` of the observers (``idle``, the
 default in real time, against ``normal``, every thread in the normal class),
-in the same run: ``zentrack fleet launch --robot-count N --path mixed --record``
-(dt = 0.02 s, 50 Hz), listening on a loopback port that this benchmark joins
+in the same run: ``zentrack fleet launch FLEET --record`` of the fleet ``--robot-count N
+--path mixed`` generates (dt = 0.02 s, 50 Hz; with ``--rate R``, dt = 1/R), written to a file, listening on a loopback port that this benchmark joins
 as a Zenoh client, the outside subscriber. With ``--viewer`` the fleet also
 serves the live Foxglove view at its default rate (``--foxglove``), and a
 Foxglove client (a process of its own, not counted) subscribes to every
@@ -20,6 +20,8 @@ seconds of commands it measures for ``--seconds``:
 * **missed periods**: the robot-sim's own count (a period whose command is not
   in when the next one starts), from its health answer at the start and the
   end of the window;
+* **first command**: seconds from the command line to the first command heard
+  (polled every 0.2 s);
 * **cores**: CPU seconds of the launcher and every service (``/proc/<pid>/stat``,
   the pids in the run's ``pids.json``) over the window's wall seconds;
 * **recorded**: whether the recording kept every odometry and command the
@@ -64,7 +66,7 @@ from bench_transport import free_port
 from bench_viewer import client_main
 
 from zentrack.schemas.columnar import COMMAND_COLUMNS
-from zentrack.schemas.fleet import FleetConfig, generated_fleet
+from zentrack.schemas.fleet import FleetConfig, encode_fleet, generated_fleet
 from zentrack.schemas.health import RecorderHealth, RobotSimHealth, decode_health, role_of
 from zentrack.schemas.messages import AccelerationCommand
 from zentrack.schemas.missions import Goto, MissionReply
@@ -225,14 +227,20 @@ def measure(
     scheduling: str,
     viewer: bool,
     missions: float = 0.0,
+    rate: float = 50.0,
+    path: str = "mixed",
 ) -> dict[str, Any]:
-    """One fleet run of ``robots`` on ``wire``: its figures over the measurement window."""
-    fleet = generated_fleet(robots=robots, path="mixed")
+    """One fleet run of ``robots`` on ``wire`` at ``rate`` Hz: its figures over the measurement window."""
+    fleet = generated_fleet(robots=robots, path=path)
+    if rate != 1.0 / fleet.controller.dt:
+        fleet = msgspec.structs.replace(fleet, controller=msgspec.structs.replace(fleet.controller, dt=1.0 / rate))
     port, viewer_port = free_port(), free_port()
     with tempfile.TemporaryDirectory(prefix="bench-realtime-") as tmp:
         log_dir = Path(tmp) / "logs"
+        fleet_file = Path(tmp) / "fleet.toml"
+        fleet_file.write_text(encode_fleet(fleet))
         args = [
-            sys.executable, "-m", "zentrack.cli", "fleet", "launch", "--robot-count", str(robots), "--path", "mixed",
+            sys.executable, "-m", "zentrack.cli", "fleet", "launch", str(fleet_file),
             "--duration", str(warmup + seconds + 12.0), "--wire", wire, "--start-delay", "3",
             "--listen", f"tcp/127.0.0.1:{port}", "--log-dir", str(log_dir), "--json-out", str(Path(tmp) / "run.json"),
             "--scheduling", scheduling,
@@ -241,8 +249,10 @@ def measure(
             args += ["--foxglove", f"127.0.0.1:{viewer_port}"]
         if record:
             args += ["--record", str(Path(tmp) / "run.mcap"), "--derived-rate", str(derived_rate)]
+        started = time.monotonic()
         launcher = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                                     start_new_session=True)  # fmt: skip
+        first_command_s: float | None = None
         counter = CommandCounter([r.id for r in fleet.robots])
         client: subprocess.Popen[str] | None = None
         config = zenoh.Config()
@@ -256,10 +266,14 @@ def measure(
                     session.declare_subscriber(COMMAND.all_robots(fleet.name), counter.on_command),
                 ]
                 deadline = time.monotonic() + 120
-                while counter.snapshot().sum() < robots * 10:  # commands flow
+                while (heard := counter.snapshot().sum()) < robots * 10:  # commands flow
+                    if heard and first_command_s is None:
+                        first_command_s = time.monotonic() - started
                     if time.monotonic() > deadline or launcher.poll() is not None:
                         raise RuntimeError(f"the fleet never commanded its robots: {launcher.stderr}")
                     time.sleep(0.2)
+                if first_command_s is None:
+                    first_command_s = time.monotonic() - started
                 if viewer:
                     client = subprocess.Popen([sys.executable, __file__, "--client", f"ws://127.0.0.1:{viewer_port}"],
                                               stdout=subprocess.PIPE, text=True)  # fmt: skip
@@ -295,7 +309,8 @@ def measure(
     cpu = {name: (cpu1[name] or 0.0) - (cpu0.get(name) or 0.0) for name in cpu1 if cpu1[name] is not None}
     periods, missed = periods1[0] - periods0[0], periods1[1] - periods0[1]
     return {
-        "wire": wire, "robots": robots, "record": record, "scheduling": scheduling, "viewer": viewer,
+        "wire": wire, "robots": robots, "rate_hz": rate, "first_command_s": first_command_s, "record": record,
+        "scheduling": scheduling, "viewer": viewer,
         "window_s": wall, "recording": recording,
         "commands_per_robot_per_s": {"min": float(per_robot.min()), "mean": float(per_robot.mean())},
         "periods": periods, "missed_periods": missed, "missed_fraction": missed / periods if periods else 1.0,
@@ -323,6 +338,8 @@ def _missions_text(row: dict[str, Any]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robots", type=int, default=1000)
+    parser.add_argument("--rate", type=float, default=50.0, help="the control rate, Hz (dt = 1/rate)")
+    parser.add_argument("--path", default="mixed", choices=("line", "circle", "mixed"))
     parser.add_argument("--seconds", type=float, default=20.0, help="the measurement window")
     parser.add_argument("--warmup", type=float, default=8.0, help="seconds of commands before the window")
     parser.add_argument("--wires", default="columns,robot")
@@ -352,18 +369,19 @@ def main() -> None:
     for wire, scheduling, missions in runs:
         row = measure(args.robots, wire, seconds=args.seconds, warmup=args.warmup, record=not args.no_record,
                       derived_rate=args.derived_rate, scheduling=scheduling, viewer=args.viewer,
-                      missions=missions)  # fmt: skip
+                      missions=missions, rate=args.rate, path=args.path)  # fmt: skip
         row["missed_over_floor"] = (
             row["missed_fraction"] / floor["missed_fraction"] if floor["missed_fraction"] else None
         )
         rows.append(row)
         cores = ", ".join(f"{n} {c:.3f}" for n, c in sorted(row["cores"].items()))
         kept = row["recording"]
-        print(f"wire={wire:<8} scheduling={scheduling:<6} N={args.robots} recorder={'on' if row['record'] else 'off'}"
+        print(f"wire={wire:<8} scheduling={scheduling:<6} N={args.robots} {args.rate:g} Hz "
+              f"recorder={'on' if row['record'] else 'off'}"
               f"{' viewer=on' if args.viewer else ''}: commands/robot/s "
               f"min {row['commands_per_robot_per_s']['min']:.2f} mean {row['commands_per_robot_per_s']['mean']:.2f}; "
               f"missed {100 * row['missed_fraction']:.3f} % ({row['missed_periods']}/{row['periods']}); "
-              f"cores {row['cores_total']:.3f} ({cores})"
+              f"cores {row['cores_total']:.3f} ({cores}); first command {row['first_command_s']:.1f} s"
               + ("" if kept is None else f"; recorded every odometry and command: {kept['every_message']}")
               + _missions_text(row), flush=True)  # fmt: skip
     machine = {"cpus": os.cpu_count(), "python": platform.python_version(), "machine": platform.machine()}
