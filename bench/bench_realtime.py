@@ -270,7 +270,8 @@ def measure(
                     if heard and first_command_s is None:
                         first_command_s = time.monotonic() - started
                     if time.monotonic() > deadline or launcher.poll() is not None:
-                        raise RuntimeError(f"the fleet never commanded its robots: {launcher.stderr}")
+                        why = launcher.stderr.read() if launcher.poll() is not None and launcher.stderr else ""
+                        raise RuntimeError(f"the fleet never commanded its robots (heard {heard}): {why}")
                     time.sleep(0.2)
                 if first_command_s is None:
                     first_command_s = time.monotonic() - started
