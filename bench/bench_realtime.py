@@ -7,9 +7,10 @@ periods against the machine's own floor, and the CPU of every zentrack process (
 
 For each wire and each ``--scheduling`` of the observers (``idle``, the
 default in real time, against ``normal``, every thread in the normal class),
-in the same run: ``zentrack fleet launch FLEET --record`` of the fleet ``--robot-count N
---path mixed`` generates (dt = 0.02 s, 50 Hz; with ``--rate R``, dt = 1/R), written to a file, listening on a loopback port that this benchmark joins
-as a Zenoh client, the outside subscriber. With ``--viewer`` the fleet also
+in the same run: ``zentrack fleet launch FLEET --record`` of the fleet
+``--robot-count N --path mixed`` generates (dt = 0.02 s, 50 Hz; with
+``--rate R``, dt = 1/R), written to a file, listening on a loopback port
+that this benchmark joins as a Zenoh client, the outside subscriber. With ``--viewer`` the fleet also
 serves the live Foxglove view at its default rate (``--foxglove``), and a
 Foxglove client (a process of its own, not counted) subscribes to every
 channel and reads every frame. After ``--warmup``

@@ -16,15 +16,16 @@ from __future__ import annotations
 
 import os
 import signal
+from collections.abc import Callable
 from pathlib import Path
 
 import msgspec
 import pytest
 import zenoh
-from fleet_helpers import fleet_session, free_port, read_json, start_cli
+from fleet_helpers import Started, fleet_session, free_port, read_json, start_cli
 from support import wait_for
 
-from zentrack.schemas.health import RobotSimHealth, decode_health
+from zentrack.schemas.health import Pacing, RobotSimHealth, decode_health
 from zentrack.schemas.topics import health_key
 from zentrack.services.runtime.slow_pass import SLOW_PASS_ENV
 
@@ -42,43 +43,50 @@ def robot_sim_health(session: zenoh.Session) -> RobotSimHealth | None:
     return None
 
 
-def launch(tmp_path: Path, robots: int, duration: float, port: int) -> tuple[object, Path]:
-    out = tmp_path / "run.json"
+def wait_for_pace(session: zenoh.Session, holds: Callable[[Pacing], bool], *, what: str) -> Pacing:
+    """The robot-sim's pacing once ``holds`` it (asked about every 0.3 s, for at most 40 s)."""
+    seen: list[Pacing] = []
+
+    def asked() -> bool:
+        health = robot_sim_health(session)
+        if health is None or health.pacing is None:
+            return False
+        seen.append(health.pacing)
+        return holds(health.pacing)
+
+    wait_for(asked, timeout=40, interval=0.3, what=what)
+    return seen[-1]
+
+
+def launch(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, slow: str, *, robots: int, duration: float
+) -> tuple[Started, Path, int]:
+    """``fleet launch`` of ``robots`` line robots whose passes ``slow`` slows (``ZENTRACK_SLOW_PASS``),
+    listening on a free loopback port: the launcher, its ``--json-out`` file and the port."""
+    monkeypatch.setenv(SLOW_PASS_ENV, slow)  # the launcher's environment, and so every service's
+    out, port = tmp_path / "run.json", free_port()
     launcher = start_cli(
         "fleet", "launch", "--robot-count", str(robots), "--path", "line",
         "--duration", str(duration), "--start-delay", "2", "--listen", f"tcp/127.0.0.1:{port}",
         "--json-out", str(out), "--log-dir", str(tmp_path / "logs"), out_dir=tmp_path, name="launcher",
     )  # fmt: skip
-    return launcher, out
+    return launcher, out, port
 
 
 @pytest.mark.timeout(150)
 def test_an_overloaded_fleet_keeps_tracking_says_so_and_recovers_on_its_own(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setenv(SLOW_PASS_ENV, "robot-sim=5-10:0.05,controller=5-10:0.05")
-    port = free_port()
-    launcher, out = launch(tmp_path, robots=200, duration=22.0, port=port)
+    slow = "robot-sim=5-10:0.05,controller=5-10:0.05"
+    launcher, out, port = launch(tmp_path, monkeypatch, slow, robots=200, duration=22.0)
     try:
-        with fleet_session(launcher, port, FLEET, timeout=60) as session:  # type: ignore[arg-type]
-
-            def overloaded() -> bool:
-                health = robot_sim_health(session)
-                return health is not None and health.pacing is not None and health.pacing.dropped_recent > 30
-
-            wait_for(overloaded, timeout=40, interval=0.3, what="the robot-sim to say it is overloaded")
-            during = robot_sim_health(session)
-            assert during is not None and during.pacing is not None
-            assert during.pacing.effective_hz < 0.8 * during.pacing.rate_hz, during.pacing
-
-            def recovered() -> bool:
-                health = robot_sim_health(session)
-                return health is not None and health.pacing is not None and not health.pacing.overloaded
-
-            wait_for(recovered, timeout=40, interval=0.3, what="the robot-sim to recover on its own")
-        assert launcher.wait(timeout=90) == 3, launcher.report()  # type: ignore[attr-defined]
+        with fleet_session(launcher, port, FLEET, timeout=60) as session:
+            during = wait_for_pace(session, lambda p: p.dropped_recent > 30, what="the robot-sim to be overloaded")
+            assert during.overloaded and during.effective_hz < 0.8 * during.rate_hz, during
+            wait_for_pace(session, lambda p: not p.overloaded, what="the robot-sim to recover on its own")
+        assert launcher.wait(timeout=90) == 3, launcher.report()
     finally:
-        launcher.stop()  # type: ignore[attr-defined]
+        launcher.stop()
     summary = read_json(out)
     sim = msgspec.convert(summary["services"]["robot-sim"], RobotSimHealth)
     performance = sim.performance
@@ -95,28 +103,22 @@ def test_an_overloaded_fleet_keeps_tracking_says_so_and_recovers_on_its_own(
     # The verdict holds the dropped periods against the run: missed, the share said.
     verdict = summary["verdict"]
     assert not verdict["healthy"] and any(r.startswith("robot-sim missed") for r in verdict["reasons"]), verdict
-    assert "Unhealthy: robot-sim missed" in launcher.stderr()  # type: ignore[attr-defined]
+    assert "Unhealthy: robot-sim missed" in launcher.stderr()
 
 
 @pytest.mark.timeout(150)
 def test_every_service_stops_on_sigint_within_the_grace_period_while_overloaded(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setenv(SLOW_PASS_ENV, "robot-sim=3-1000:0.05,controller=3-1000:0.05,planner=3-1000:0.05")
-    port = free_port()
-    launcher, out = launch(tmp_path, robots=1000, duration=60.0, port=port)
+    slow = "robot-sim=3-1000:0.05,controller=3-1000:0.05,planner=3-1000:0.05"
+    launcher, out, port = launch(tmp_path, monkeypatch, slow, robots=1000, duration=60.0)
     try:
-        with fleet_session(launcher, port, FLEET, timeout=60) as session:  # type: ignore[arg-type]
-
-            def overloaded() -> bool:
-                health = robot_sim_health(session)
-                return health is not None and health.pacing is not None and health.pacing.dropped_recent > 20
-
-            wait_for(overloaded, timeout=40, interval=0.3, what="the robot-sim to be overloaded")
-        os.kill(launcher.pid, signal.SIGINT)  # type: ignore[attr-defined]  # Ctrl-C: the launcher alone
-        assert launcher.wait(timeout=60) == 0, launcher.report()  # type: ignore[attr-defined]
+        with fleet_session(launcher, port, FLEET, timeout=60) as session:
+            wait_for_pace(session, lambda p: p.dropped_recent > 20, what="the robot-sim to be overloaded")
+        os.kill(launcher.pid, signal.SIGINT)  # Ctrl-C: the launcher alone, which stops its services
+        assert launcher.wait(timeout=60) == 0, launcher.report()
     finally:
-        launcher.stop()  # type: ignore[attr-defined]
+        launcher.stop()
     summary = read_json(out)
     assert summary["interrupted"] is True
     assert summary["verdict"]["measured"]["killed_at_shutdown"] == [], summary["verdict"]
