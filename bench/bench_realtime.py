@@ -77,6 +77,10 @@ from zentrack.services.runtime import columnar
 from zentrack.services.runtime.fleet_step import RowsOf
 
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+RUN_MARGIN_S = 60.0
+"""The fleet's --duration beyond warm-up and window: a large fleet's robot-sim starts its run tens of
+seconds after the epoch the duration counts from (10,000 robots: 20 s), and the benchmark stops the run
+itself (SIGINT) once its window is over."""
 
 
 def cpu_seconds(pid: int) -> float | None:
@@ -242,7 +246,7 @@ def measure(
         fleet_file.write_text(encode_fleet(fleet))
         args = [
             sys.executable, "-m", "zentrack.cli", "fleet", "launch", str(fleet_file),
-            "--duration", str(warmup + seconds + 12.0), "--wire", wire, "--start-delay", "3",
+            "--duration", str(warmup + seconds + RUN_MARGIN_S), "--wire", wire, "--start-delay", "3",
             "--listen", f"tcp/127.0.0.1:{port}", "--log-dir", str(log_dir), "--json-out", str(Path(tmp) / "run.json"),
             "--scheduling", scheduling,
         ]  # fmt: skip
