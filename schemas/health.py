@@ -173,6 +173,9 @@ class Recording(msgspec.Struct):
     derived: Annotated[int, Meta(ge=0, description="derived messages written")]
     rejected: Annotated[int, Meta(ge=0, description="payloads kept apart as rejected")]
     messages: Annotated[int, Meta(ge=0, description="messages in the file")]
+    dropped: Annotated[
+        int, Meta(ge=0, description="payloads dropped, the oldest first, when the queue held its bound")
+    ] = 0
 
 
 class RecorderHealth(Health, kw_only=True, tag="recorder"):

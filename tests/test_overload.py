@@ -8,7 +8,8 @@
   the periods skipped are counted, and it all recovers once the passes are short again; without the
   robot-sim's skipping, the same overload is the collapse the issue measured (stale odometry, every robot
   gone);
-* a recorder stopped with a backlog records it for at most its drain time, then finishes its file.
+* a recorder stopped with a backlog records it for at most its drain time, then finishes its file; one
+  starved of CPU keeps the newest payloads up to its bound and counts the oldest it dropped.
 
 No wall-clock timing: the clocks are the test's numbers; the assertions are counts and order.
 """
@@ -39,7 +40,7 @@ from zentrack.services.recorder.node import CLOSE_DRAIN_S, Recorder
 from zentrack.services.robot_sim.logic import CATCH_UP_S, RobotSimLogic
 from zentrack.services.runtime.counters import Counters
 from zentrack.services.runtime.fleet_step import FleetStep
-from zentrack.services.runtime.pacing import Pace, newest_batches, periods_behind
+from zentrack.services.runtime.pacing import BoundedQueue, Pace, newest_batches, periods_behind
 
 EPOCH = 1.7e9
 DT = 0.02
@@ -302,3 +303,33 @@ def test_a_recorder_stopping_with_a_backlog_finishes_its_file_within_its_drain_t
     else:
         assert left_out == [f"stopping: {len(items)} payloads still queued after 0 s were left out of the recording "
                             "(a backlog the machine gave no time for)"] and recorded == 0  # fmt: skip
+
+
+def test_a_bounded_queue_keeps_the_newest_bytes_and_counts_the_oldest_dropped() -> None:
+    queue = BoundedQueue(10, size_of=len)
+    for payload in (b"aaaa", b"bbbb", b"cc"):
+        queue.put(payload)
+    assert (queue.qsize(), queue.queued_bytes, queue.dropped) == (3, 10, 0)
+    queue.put(b"ddd")  # 13 bytes: the oldest goes
+    assert queue.take(timeout=0, most=2) == [b"bbbb", b"cc"] and queue.dropped == 1
+    queue.put(b"e" * 12)  # larger than the bound alone: everything older goes, it is kept
+    assert queue.take(timeout=0, most=10) == [b"e" * 12] and queue.dropped == 2
+    assert queue.empty() and queue.queued_bytes == 0 and queue.take(timeout=0, most=1) == []
+
+
+@pytest.mark.timeout(30)
+def test_a_starved_recorder_keeps_the_newest_payloads_and_says_how_many_it_dropped(
+    session: zenoh.Session, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    fleet = generated_fleet(robots=3, path="line", name="t")
+    recorder = Recorder(session, fleet, tmp_path / "starved.mcap", clock="real-time", epoch=EPOCH)
+    items = traffic(fleet, "real-time", dict.fromkeys((r.id for r in fleet.robots), True))
+    recorder.queue.bound = sum(len(payload) for _, _, payload in items[-10:])  # room for the last 10 only
+    for item in items:
+        recorder.queue.put(item)
+    with caplog.at_level(logging.WARNING, logger="zentrack.recorder"):
+        taken = recorder._take(timeout=0)
+    assert taken == items[-10:]  # the newest, in order
+    assert recorder.health().recording.dropped == len(items) - 10
+    assert f"{len(items) - 10} payloads dropped, the oldest first" in caplog.text
+    recorder.close()

@@ -23,6 +23,7 @@ from ...schemas.topics import batch_keys, fleet_keys
 from ..logs.layout import DEFAULT_CHUNK_SIZE
 from ..runtime.epoch import NoEpochError, StoppedWaiting, follower_epoch
 from ..runtime.memory import Backlog
+from ..runtime.pacing import BoundedQueue
 from ..runtime.scheduling import Scheduling
 from ..runtime.service import Service
 from .logic import DEFAULT_DERIVED_RATE, MAX_BATCH, FleetRecording, Item
@@ -34,6 +35,18 @@ CLOSE_DRAIN_S = 3.0
 on a recorder that kept up (a few ms); on one starved for a long time (an overloaded machine, the idle
 class) the backlog could take longer than the launcher's grace period (5 s), and a recorder killed there
 leaves its file without a summary. The rest is left out and counted in the log."""
+
+QUEUE_BYTES = 512 << 20
+"""The most payload bytes the recorder holds queued: about 6 s of 10,000 robots at 20 Hz (some 80 MB/s of
+batches), 25 s of 1,000 at 50 Hz. Beyond it the oldest are dropped, counted in its health
+(``recording.dropped``) and its log."""
+
+DROP_LOG_INTERVAL_S = 5.0
+"""At most one log line about dropped payloads this often."""
+
+
+def _payload_bytes(item: Item) -> int:
+    return len(item[2])
 
 
 class Recorder(Service):
@@ -71,10 +84,13 @@ class Recorder(Service):
             derived=derived, derived_rate=derived_rate, epoch=epoch,
         )  # fmt: skip
         self.recording.flush()  # header and metadata on disk before the first message
-        self.queue: queue.SimpleQueue[Item] = queue.SimpleQueue()
+        # Bounded: a recorder starved of CPU for long (an overloaded machine, the idle class) keeps the newest
+        # QUEUE_BYTES of payloads, not a backlog that grows until memory runs out (docs/reliability.md).
+        self.queue = BoundedQueue(QUEUE_BYTES, _payload_bytes)
         self.backlog = Backlog()  # a backlog's freed payloads go back to the system once the queue is empty
         self._finished = False
         self.close_drain_s = CLOSE_DRAIN_S
+        self._told_dropped, self._tell_dropped_at = 0, 0.0  # the drops said in the log, and when next
         self.keep(session.declare_subscriber(fleet_keys(fleet.name), self._on_sample))
         # A wildcard never matches the verbatim @batch chunk: the batches need a subscriber of their own.
         self.keep(session.declare_subscriber(batch_keys(fleet.name), self._on_sample))
@@ -84,16 +100,12 @@ class Recorder(Service):
         self.queue.put((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes()))
 
     def _take(self, timeout: float) -> list[Item]:
-        try:
-            items = [self.queue.get(timeout=timeout) if timeout > 0 else self.queue.get_nowait()]
-        except queue.Empty:
-            return []
-        get = self.queue.get_nowait
-        try:
-            while len(items) < MAX_BATCH:
-                items.append(get())
-        except queue.Empty:
-            pass
+        items: list[Item] = self.queue.take(timeout=timeout, most=MAX_BATCH)
+        dropped = self.queue.dropped
+        if dropped > self._told_dropped and time.monotonic() >= self._tell_dropped_at:
+            log.warning("%d payloads dropped, the oldest first: the recorder fell %d MB behind (a machine too busy "
+                        "to give it time)", dropped - self._told_dropped, QUEUE_BYTES >> 20)  # fmt: skip
+            self._told_dropped, self._tell_dropped_at = dropped, time.monotonic() + DROP_LOG_INTERVAL_S
         return items
 
     def _record(self, items: list[Item]) -> None:
@@ -104,6 +116,7 @@ class Recorder(Service):
         recording = Recording(
             file=str(self.out),
             queued=self.queue.qsize(),
+            dropped=self.queue.dropped,
             backlog=RecordingBacklog(peak_bytes=self.backlog.peak_bytes, memory_releases=self.backlog.releases),
             **self.recording.summary(),
         )

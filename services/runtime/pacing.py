@@ -13,7 +13,9 @@ older steps until the timeouts refused them all (docs/reliability.md,
   are over instead of running them back to back (the robot-sim advances its
   robots through them, the planner publishes the present step);
 * ``Pace``: what the health answer says about it, the rate the loop kept over
-  a window against its period's, and the periods dropped.
+  a window against its period's, and the periods dropped;
+* ``BoundedQueue``: an observer that must keep every message it can (the
+  recorder) queues at most a bound of bytes, the oldest dropped beyond it.
 
 No Zenoh and no clock here: the times are passed in.
 """
@@ -21,8 +23,9 @@ No Zenoh and no clock here: the times are passed in.
 from __future__ import annotations
 
 import math
+import threading
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from ...schemas.health import Pacing
@@ -117,3 +120,49 @@ class Pace:
             dropped_recent=dropped_recent,
             overloaded=dropped_recent > 0,
         )
+
+
+class BoundedQueue:
+    """A queue of payloads that holds at most ``bound`` bytes: putting one that would pass the bound drops the
+    oldest first (counted in ``dropped``), so a consumer starved of CPU falls behind by at most ``bound`` bytes
+    and, when it runs again, goes on from the recent past rather than from ever further back.
+
+    Safe to put from any thread (Zenoh's callbacks) and to take from another (the loop). ``size_of`` tells an
+    item's bytes.
+    """
+
+    def __init__(self, bound: int, size_of: Callable[[Any], int]) -> None:
+        if bound <= 0:
+            raise ValueError(f"a queue bound must be > 0 bytes, got {bound}")
+        self.bound = bound
+        self._size_of = size_of
+        self._items: deque[Any] = deque()
+        self._lock = threading.Lock()
+        self._ready = threading.Condition(self._lock)
+        self.queued_bytes = 0
+        self.dropped = 0
+
+    def put(self, item: Any) -> None:
+        size = self._size_of(item)
+        with self._lock:
+            while self._items and self.queued_bytes + size > self.bound:
+                self.queued_bytes -= self._size_of(self._items.popleft())
+                self.dropped += 1
+            self._items.append(item)
+            self.queued_bytes += size
+            self._ready.notify()
+
+    def take(self, *, timeout: float, most: int) -> list[Any]:
+        """Up to ``most`` items, oldest first, waiting up to ``timeout`` s for the first (0: not at all)."""
+        with self._lock:
+            if not self._items and timeout > 0:
+                self._ready.wait(timeout)
+            taken = [self._items.popleft() for _ in range(min(most, len(self._items)))]
+            self.queued_bytes -= sum(self._size_of(item) for item in taken)
+            return taken
+
+    def qsize(self) -> int:
+        return len(self._items)
+
+    def empty(self) -> bool:
+        return not self._items
