@@ -43,7 +43,7 @@ from mcap.reader import make_reader
 from support import wait_for
 
 from zentrack.schemas.columnar import COLUMNAR_KINDS, join_ids
-from zentrack.schemas.health import Health
+from zentrack.schemas.health import ControllerHealth, Health
 from zentrack.schemas.topics import parse_key
 from zentrack.services.runtime import columnar
 from zentrack.services.runtime.fleet_step import FleetStep
@@ -216,12 +216,14 @@ def test_frozen_controller_slow_consumer_never_stalls_the_fleet(fault_fleet: Fau
     """The slowest consumer: the controller stopped (SIGSTOP) for 1.5 s, its sockets unread. The
     robot-sim and planner are never held up (real-time publishers drop rather than block: odometry and
     references keep their 50 Hz), the robots' watchdog brakes them ('braking'), and when the controller
-    runs again (SIGCONT) it refuses the backlog of odometry older than its timeout ('stale', counted),
-    answers the newest, and every robot is back to 'tracking' and on its reference (< 5 cm)."""
+    runs again (SIGCONT) it drops the backlog of batches its robot-sim's newest one supersedes (counted:
+    ``pacing.dropped``, ``superseded_odometry``; docs/reliability.md, *Overload*), refuses any odometry
+    older than its timeout ('stale', counted), answers the newest, and every robot is back to 'tracking'
+    and on its reference (< 5 cm)."""
     f = fault_fleet
     services = f.start_fleet()
     f.wait_tracking(steps=50)
-    stale_before = f.require_health("controller").rejected.get("stale", 0)
+    before = f.require_health("controller")
     frozen_at = f.freeze(services["controller"])
     wait_for(
         lambda: all("braking" in f.statuses(rid, frozen_at) for rid in f.ids),
@@ -238,7 +240,11 @@ def test_frozen_controller_slow_consumer_never_stalls_the_fleet(fault_fleet: Fau
     f.wait_tracking(since=thawed_at)
     f.wait_converged(since=thawed_at, timeout=15.0)
     health = f.require_health("controller")
-    assert health.rejected.get("stale", 0) > stale_before, health.rejected
+    assert isinstance(health, ControllerHealth) and isinstance(before, ControllerHealth)
+    assert health.pacing is not None and before.pacing is not None
+    stale = health.rejected.get("stale", 0) - before.rejected.get("stale", 0)
+    dropped = health.pacing.dropped - before.pacing.dropped  # steps, each superseding every robot's odometry
+    assert dropped + stale > 0 and health.superseded_odometry >= before.superseded_odometry, health
     f.assert_running(*services.values())
 
 
