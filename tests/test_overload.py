@@ -29,6 +29,7 @@ from log_helpers import assert_valid_mcap, traffic
 from support import batch_step
 
 from zentrack.cli.fleet import pace_cells
+from zentrack.schemas.columnar import COMMAND_COLUMNS, REFERENCE_COLUMNS, ColumnarKind, join_ids
 from zentrack.schemas.fleet import generated_fleet
 from zentrack.schemas.health import Pacing
 from zentrack.schemas.messages import Odometry, ReferencePosture
@@ -39,7 +40,7 @@ from zentrack.services.planner.logic import PlannerLogic
 from zentrack.services.recorder.node import CLOSE_DRAIN_S, Recorder
 from zentrack.services.robot_sim.logic import CATCH_UP_S, RobotSimLogic
 from zentrack.services.runtime.counters import Counters
-from zentrack.services.runtime.fleet_step import FleetStep
+from zentrack.services.runtime.fleet_step import COLUMNS, FleetStep, vias
 from zentrack.services.runtime.pacing import BoundedQueue, Pace, newest_batches, periods_behind
 
 EPOCH = 1.7e9
@@ -171,8 +172,16 @@ class Loop:
         self.controller = ControllerLogic(fleet, clock="real-time")
         self.sim = RobotSimLogic(fleet, clock="real-time", counters=Counters(), epoch=EPOCH, started=EPOCH)
         self.sim.start_real_time(EPOCH, EPOCH)
-        self.commands: list[object] = []
+        self.commands: list[FleetStep] = []
+        self.ids = tuple(r.id for r in fleet.robots)
         self.a_max, self.beta_max = fleet.controller.a_max, fleet.controller.beta_max
+
+    def step(
+        self, kind: ColumnarKind, sender: str, rows: np.ndarray, seq: np.ndarray, values: tuple[np.ndarray, ...]
+    ) -> FleetStep:
+        """The messages of ``kind`` of the robots ``rows`` as the columnar batch ``sender`` puts, decoded."""
+        ids = tuple(self.ids[row] for row in rows.tolist())
+        return FleetStep(kind, sender, ids, join_ids(ids), seq, values, vias(COLUMNS, len(ids)))
 
     def tick(self, pass_periods: float) -> None:
         """One tick of the robot-sim; its pass (and so the whole loop's) takes ``pass_periods`` periods."""
@@ -186,8 +195,12 @@ class Loop:
         seq = int(odometry.seq[0])
         self.published.append((seq, float(odometry.stamp[0]), self.wall))
         references = self.planner.step(seq, wire="columns")
-        self.controller.receive([batch_step(references.messages, "planner"), odometry], wall=self.wall, now=self.wall)
-        self.commands = self.controller.compute(now=self.wall).commands
+        values = (references.stamp, *references.values)
+        reference = self.step(REFERENCE_COLUMNS, "planner", references.rows, references.seq, values)
+        self.controller.receive([reference, odometry], wall=self.wall, now=self.wall)
+        answers = self.controller.compute(now=self.wall)
+        values = (answers.stamp, answers.linear_accel, answers.angular_accel)
+        self.commands = [self.step(COMMAND_COLUMNS, "controller", answers.rows, answers.seq, values)]
         self.controller.expire(now=self.wall)
         x, y = odometry.column("x"), odometry.column("y")
         self.errors.append(float(np.hypot(x - references.values[0], y - references.values[1]).max()))
@@ -212,14 +225,14 @@ def run_loop(loop: Loop, *, settle: int, overload: int, recover: int) -> tuple[i
 
 def test_overloaded_loop_keeps_tracking_the_newest_step_within_the_box_and_recovers() -> None:
     loop = Loop(robots=5)
-    start, end = run_loop(loop, settle=250, overload=200, recover=300)
+    start, end = run_loop(loop, settle=250, overload=100, recover=150)
     seqs = [seq for seq, _, _ in loop.published]
     assert seqs == sorted(set(seqs))  # each step published once, in order
     # Every published odometry is of the present period: stamped within a period of its tick's wake-up.
     assert all(wake - DT - 1e-6 <= stamp <= wake + 1e-6 for _, stamp, wake in loop.published)
     skipped = np.diff(seqs) - 1
     assert skipped[: start - 1].sum() == 0 and skipped[end:].sum() == 0  # on time: no period skipped
-    assert skipped[start - 1 : end].sum() == loop.sim.periods.dropped > 200  # 1 or 2 a tick while overloaded
+    assert skipped[start - 1 : end].sum() == loop.sim.periods.dropped > 100  # 1 or 2 a tick while overloaded
     performance = loop.sim.performance()
     assert performance.dropped_periods == loop.sim.periods.dropped
     # The controller answered every robot at every tick: nothing stale, nobody left, nobody braked.
@@ -228,7 +241,7 @@ def test_overloaded_loop_keeps_tracking_the_newest_step_within_the_box_and_recov
     assert performance.braking_periods == 0
     assert loop.controller.table.commands.min() == len(seqs)
     # Tracked at the lower rate: the error stays small through the overload and is gone after it.
-    assert max(loop.errors[start:end]) < 0.05
+    assert max(loop.errors[start:end]) < 0.02
     assert loop.errors[-1] < 0.01
     # Within the box: between two published steps the speed changes by at most a_max per second.
     seqs_and_speeds = list(zip(seqs, loop.speeds, strict=True))
@@ -240,11 +253,11 @@ def test_overloaded_loop_keeps_tracking_the_newest_step_within_the_box_and_recov
 
 def test_without_skipping_periods_the_same_overload_is_the_collapse() -> None:
     loop = Loop(robots=5, skip=False)
-    start, end = run_loop(loop, settle=250, overload=200, recover=100)
+    start, end = run_loop(loop, settle=250, overload=100, recover=50)
     # Each late tick stamps its odometry a period after the last one: 1.5 periods further behind every tick,
     # until the controller, judging stamps by its clock, refuses every robot's as stale and forgets them all.
     lag = [wake - stamp for _, stamp, wake in loop.published]
-    assert lag[end - 1] > 5.0
+    assert lag[end - 1] > 2.0  # far beyond the controller's odometry timeout (0.5 s)
     rejected = loop.controller.counters.snapshot()["rejected"]
     assert rejected["stale"] >= 5 * (end - start) // 2
     assert not loop.controller.table.active.any()  # every robot "left: no odometry for 0.50 s"

@@ -50,7 +50,7 @@ class Counters:
                 self._unlogged[reason] += count
                 return
             self._last_log[reason] = now
-            suppressed = self._unlogged.pop(reason, 0) + count - 1
+            suppressed = self._unlogged.pop(reason, 0)  # a call's own others are in its detail
         more = f" (and {suppressed} more since the last report)" if suppressed else ""
         log.warning("rejected (%s): %s%s", reason, detail[:300], more)
 
