@@ -270,7 +270,11 @@ def test_a_tick_later_than_the_catch_up_bound_moves_the_robots_through_that_boun
     sim.start_real_time(EPOCH, EPOCH)
     behind = round((CATCH_UP_S + 3.0) / DT)
     wake = EPOCH + (behind + 1) * DT + 0.001
-    assert sim.catch_up(wake, wake) == behind
+    changes = sim.catch_up(wake, wake)
+    # Uncommanded for longer than the watchdog allows, every robot braked to rest in the skipped periods:
+    # each change is said, in order (the once-a-second statuses of those periods are not).
+    said = [(i, status.state) for i, status in changes]
+    assert said == [(0, "braking"), (1, "braking"), (0, "stopped"), (1, "stopped")]
     sim.advance(wake)
     assert sim.k == behind + 1 and sim.stamp(sim.k) <= wake < sim.stamp(sim.k + 1)
     assert sim.periods.dropped == behind and sim.periods.waiting == 2 * behind  # no command ever came

@@ -286,32 +286,6 @@ class RobotSimLogic:
     def advance(self, now: float) -> list[tuple[int, RobotStatus]]:
         """One period of every robot (eqs. 9-11) under its newest command, or braking where it is stale;
         returns the statuses due (row, status) at monotonic ``now``."""
-        return self.update_states(self._step(now), now)
-
-    def catch_up(self, wall_now: float, now: float) -> int:
-        """Real time, a tick that woke at Unix time ``wall_now`` (monotonic ``now``), before its ``advance``:
-        skip the periods already over (``pacing.periods_behind``), so that the odometry it publishes is of
-        the present period, not of one further behind with every late tick (which the controller, judging
-        stamps by its clock, would refuse as stale once 0.5 s behind: every robot would leave and brake).
-
-        The robots are advanced through the skipped periods under their commands (a robot moves whatever
-        its simulator's loop does; the watchdog brakes within the box as in any period), up to
-        ``CATCH_UP_S`` of them; no odometry goes out for them, and each counts as a missed period of every
-        commanded robot (``PeriodStats.skipped``). Returns the periods skipped."""
-        behind = periods_behind(self.stamp(self.k + 1), wall_now, self.dt)
-        if behind:
-            self.periods.skipped(behind, self.command_seq)
-            moved = min(behind, self.max_catch_up)
-            for j in range(moved):
-                self._step(now - (behind - j) * self.dt)  # each skipped period at its own time
-            if behind > moved:  # the rest of a long gap: time goes on, the robots stay where they are
-                self.k += behind - moved
-                self.sent_at[:] = np.nan
-        self.pace.ran(now, dropped=behind)
-        return behind
-
-    def _step(self, now: float) -> np.ndarray:
-        """Advance every robot one period at monotonic ``now``; returns which had a fresh command."""
         a, beta = self.command_a, self.command_beta
         fresh = self.fresh_commands(now)
         if not fresh.all():
@@ -325,7 +299,33 @@ class RobotSimLogic:
         self.k += 1
         # This slot of the ring now belongs to step k: times of its old step must not time a new command.
         self.sent_at[self.k % SENT_RING] = np.nan
-        return fresh
+        return self.update_states(fresh, now)
+
+    def catch_up(self, wall_now: float, now: float) -> list[tuple[int, RobotStatus]]:
+        """Real time, a tick that woke at Unix time ``wall_now`` (monotonic ``now``), before its ``advance``:
+        skip the periods already over (``pacing.periods_behind``), so that the odometry it publishes is of
+        the present period, not of one further behind with every late tick (which the controller, judging
+        stamps by its clock, would refuse as stale once 0.5 s behind: every robot would leave and brake).
+
+        The robots are advanced through the skipped periods under their commands (a robot moves whatever
+        its simulator's loop does; the watchdog brakes within the box as in any period), up to
+        ``CATCH_UP_S`` of them; no odometry goes out for them, and each counts as a missed period of every
+        commanded robot (``PeriodStats.skipped``). Returns the changes of state the skipped periods made (a
+        robot that began braking in one), to put with the tick's statuses."""
+        behind = periods_behind(self.stamp(self.k + 1), wall_now, self.dt)
+        statuses: list[tuple[int, RobotStatus]] = []
+        if behind:
+            self.periods.skipped(behind, self.command_seq)
+            moved = min(behind, self.max_catch_up)
+            for j in range(moved):
+                due = self.advance(now - (behind - j) * self.dt)  # each skipped period at its own time
+                # Its changes are told; its once-a-second statuses are as stale as its odometry: dropped.
+                statuses += [(i, status) for i, status in due if status.reason]
+            if behind > moved:  # the rest of a long gap: time goes on, the robots stay where they are
+                self.k += behind - moved
+                self.sent_at[:] = np.nan
+        self.pace.ran(now, dropped=behind)
+        return statuses
 
     def update_states(self, fresh: np.ndarray, now: float) -> list[tuple[int, RobotStatus]]:
         """Track each robot's safety state; a status is due at once on a change, and once a second in

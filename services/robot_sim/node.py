@@ -179,8 +179,8 @@ class RobotSim(Service):
             began = time.monotonic()
             self.take_commands(timeout=0)
             logic.count_period()
-            logic.catch_up(time.time(), time.monotonic())  # a late tick skips the periods already over
-            statuses = self.advance()
+            statuses = logic.catch_up(time.time(), time.monotonic())  # a late tick skips the periods over
+            statuses += self.advance()
             self.publish()
             self.publish_statuses(statuses)
             self.slow_pass.pad(began)
