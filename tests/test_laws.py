@@ -154,6 +154,28 @@ def test_rows_joins_leaves_forks_and_reset_of_every_law(name: str) -> None:
     np.testing.assert_array_equal(commands(full, step), commands(fleet_law(name, full.robot_ids), step))
 
 
+@pytest.mark.parametrize("name", LAW_NAMES)
+def test_many_joining_or_leaving_at_once_is_each_one_in_turn(name: str) -> None:
+    """A fleet's robots join and leave in one call (``add_many``, ``remove_many``: the controller's mass
+    join and expiry): the same robots, positions and state as one call per robot."""
+    rng = np.random.default_rng(14)
+    one, many = fleet_law(name, ["r0", "r1"]), fleet_law(name, ["r0", "r1"])
+    for _ in range(5):
+        step = random_step(rng, 2)
+        commands(one, step), commands(many, step)
+    for rid in ("r2", "r3", "r1", "r4"):  # r1 is served already
+        one.add(rid)
+    many.add_many(["r2", "r3", "r1", "r4", "r2"])
+    assert many.robot_ids == one.robot_ids == ["r0", "r1", "r2", "r3", "r4"]
+    for rid in ("r3", "r0", "zz"):
+        one.remove(rid)
+    many.remove_many(["r3", "r0", "zz"])
+    assert many.robot_ids == one.robot_ids == ["r1", "r2", "r4"]
+    np.testing.assert_array_equal(many.indices(["r4", "r1"]), one.indices(["r4", "r1"]))
+    step = random_step(rng, 3)
+    np.testing.assert_array_equal(commands(many, step), commands(one, step))
+
+
 def test_the_xu_yang_state_is_what_the_rows_test_checks() -> None:
     """Xu–Yang keeps the shunting activities (eq. 14): with history its commands differ from a fresh law's."""
     rng = np.random.default_rng(12)

@@ -334,8 +334,8 @@ class ControllerLogic:
                 take &= ~stale
             r = r[take]
             newcomers = r[~t.active[r]]
-            for row in newcomers.tolist():
-                self.laws[self._group[row]].add(self.ids[row])
+            for law, ids in self._by_law(newcomers):
+                law.add_many(ids)
             self.events.tell(logging.INFO, "joined", [self.ids[row] for row in newcomers.tolist()])
             if len(newcomers):
                 t.active[newcomers] = True
@@ -351,6 +351,17 @@ class ControllerLogic:
         if joined:
             self._refresh_law_rows()
         return answers
+
+    def _by_law(self, rows: np.ndarray) -> list[tuple[FleetLaw, list[str]]]:
+        """The robots ``rows`` by the law of their group, in order: a fleet's joins and leaves in one call
+        of each law, not one per robot."""
+        if len(self.laws) == 1:
+            return [(self.laws[0], [self.ids[row] for row in rows.tolist()])] if len(rows) else []
+        groups = self._group[rows]
+        return [
+            (self.laws[group], [self.ids[row] for row in rows[groups == group].tolist()])
+            for group in np.unique(groups).tolist()
+        ]
 
     def _refresh_law_rows(self) -> None:
         active = np.flatnonzero(self.table.active)
@@ -468,8 +479,8 @@ class ControllerLogic:
             return []
         t.forget(gone)
         left = [self.ids[row] for row in gone.tolist()]
-        for rid in left:
-            self.laws[self._group[self.row[rid]]].remove(rid)
+        for law, ids in self._by_law(gone):
+            law.remove_many(ids)
         self.events.tell(logging.WARNING, f"left: no odometry for {self.odometry_timeout:.2f} s", left)
         self._refresh_law_rows()
         return left

@@ -12,6 +12,8 @@ operations here, the same for every law.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from ..error_posture import error_posture
@@ -36,20 +38,32 @@ class FleetLaw:
 
     def add(self, robot_id: str) -> None:
         """Serve a new robot, from the law's initial state (for Xu–Yang, the shunting model at rest)."""
-        if robot_id in self._index:
+        self.add_many([robot_id])
+
+    def add_many(self, robot_ids: Sequence[str]) -> None:
+        """Serve new robots, in order, each from the law's initial state: one copy of the state for all of
+        them (10,000 robots joining one by one copied it 10,000 times)."""
+        new = [rid for rid in dict.fromkeys(robot_ids) if rid not in self._index]
+        if not new:
             return
-        self._index[robot_id] = len(self._index)
-        self.memory = tuple(
-            np.append(column, start) for column, start in zip(self.memory, self.law.start(1), strict=True)
-        )
+        for rid in new:
+            self._index[rid] = len(self._index)
+        start = self.law.start(len(new))
+        self.memory = tuple(np.concatenate([column, more]) for column, more in zip(self.memory, start, strict=True))
 
     def remove(self, robot_id: str) -> None:
         """Stop serving a robot and forget its state."""
-        position = self._index.pop(robot_id, None)
-        if position is None:
+        self.remove_many([robot_id])
+
+    def remove_many(self, robot_ids: Sequence[str]) -> None:
+        """Stop serving robots and forget their state, the others keeping their order: one pass for all of
+        them (10,000 robots leaving one by one took the controller tens of seconds, past its stop's grace)."""
+        gone = {rid for rid in robot_ids if rid in self._index}
+        if not gone:
             return
-        self._index = {rid: i for i, rid in enumerate(self._index)}
-        self.memory = tuple(np.delete(column, position) for column in self.memory)
+        positions = [self._index[rid] for rid in gone]
+        self._index = {rid: i for i, rid in enumerate(rid for rid in self._index if rid not in gone)}
+        self.memory = tuple(np.delete(column, positions) for column in self.memory)
 
     def reset(self) -> None:
         """Every robot back to the law's initial state."""
