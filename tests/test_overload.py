@@ -32,13 +32,14 @@ from zentrack.cli.fleet import pace_cells
 from zentrack.schemas.columnar import COMMAND_COLUMNS, REFERENCE_COLUMNS, ColumnarKind, join_ids
 from zentrack.schemas.fleet import generated_fleet
 from zentrack.schemas.health import Pacing
-from zentrack.schemas.messages import Odometry, ReferencePosture
+from zentrack.schemas.messages import Odometry, ReferencePosture, RobotStatus
 from zentrack.schemas.topics import ODOMETRY, REFERENCE
 from zentrack.services.controller.logic import ControllerLogic
 from zentrack.services.fleet.launcher import pace_words
 from zentrack.services.planner.logic import PlannerLogic
 from zentrack.services.recorder.node import CLOSE_DRAIN_S, Recorder
 from zentrack.services.robot_sim.logic import CATCH_UP_S, RobotSimLogic
+from zentrack.services.robot_sim.statuses import StatusOutbox, statuses_per_tick
 from zentrack.services.runtime.counters import Counters
 from zentrack.services.runtime.fleet_step import COLUMNS, FleetStep, vias
 from zentrack.services.runtime.pacing import BoundedQueue, Pace, newest_batches, periods_behind
@@ -350,3 +351,17 @@ def test_a_starved_recorder_keeps_the_newest_payloads_and_says_how_many_it_dropp
     assert recorder.health().recording.dropped == len(items) - 10
     assert f"{len(items) - 10} payloads dropped, the oldest first" in caplog.text
     recorder.close()
+
+
+def test_a_change_of_the_whole_fleet_goes_out_over_ticks_each_robots_newest_in_its_place() -> None:
+    def status(robot: int, state: str) -> tuple[int, RobotStatus]:
+        return robot, RobotStatus(robot_id=f"r{robot}", seq=1, stamp=EPOCH, state=state, reason="")
+
+    assert statuses_per_tick(10, 0.02) == 100 and statuses_per_tick(10_000, 0.02) == 400
+    outbox = StatusOutbox(per_tick=3)
+    outbox.add([status(i, "braking") for i in range(7)])
+    assert [(i, s.state) for i, s in outbox.due()] == [(0, "braking"), (1, "braking"), (2, "braking")]
+    outbox.add([status(5, "stopped"), status(1, "tracking")])  # r5's newer status waits in r5's place
+    assert [(i, s.state) for i, s in outbox.due()] == [(3, "braking"), (4, "braking"), (5, "stopped")]
+    assert [(i, s.state) for i, s in outbox.due()] == [(6, "braking"), (1, "tracking")]
+    assert outbox.due() == [] and len(outbox) == 0

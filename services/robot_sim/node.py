@@ -42,6 +42,7 @@ from ..runtime.pacing import newest_batches
 from ..runtime.service import PeerWatch, Service, sleep_until, wait_for_roles
 from ..runtime.transport import CDR, declare_control_publisher
 from .logic import RobotSimLogic
+from .statuses import StatusOutbox, statuses_per_tick
 
 log = logging.getLogger("zentrack.robot_sim")
 
@@ -92,6 +93,8 @@ class RobotSim(Service):
         for key in COMMAND_BATCH.keys_from(fleet.name, commands_from):
             self.keep(session.declare_subscriber(key, self._on_command_batch))
         self.peers = PeerWatch(self, ("controller", "planner"))
+        # Real time: a change of the whole fleet's state goes out over a few ticks (statuses.py).
+        self.outbox = StatusOutbox(statuses_per_tick(len(self.ids), self.logic.dt))
 
     def _on_command(self, sample: zenoh.Sample) -> None:
         """The inbox's callback, with the receive time queued in place of the topic (for the latency)."""
@@ -179,10 +182,10 @@ class RobotSim(Service):
             began = time.monotonic()
             self.take_commands(timeout=0)
             logic.count_period()
-            statuses = logic.catch_up(time.time(), time.monotonic())  # a late tick skips the periods over
-            statuses += self.advance()
+            self.outbox.add(logic.catch_up(time.time(), time.monotonic()))  # a late tick skips the periods over
+            self.outbox.add(self.advance())
             self.publish()
-            self.publish_statuses(statuses)
+            self.publish_statuses(self.outbox.due())
             self.slow_pass.pad(began)
             if time.time() > logic.stamp(logic.k + 1):
                 logic.periods.overrun()  # this tick's work ran into the next period
