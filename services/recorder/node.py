@@ -41,6 +41,10 @@ QUEUE_BYTES = 512 << 20
 batches), 25 s of 1,000 at 50 Hz. Beyond it the oldest are dropped, counted in its health
 (``recording.dropped``) and its log."""
 
+CLOSE_TAKE = 16
+"""At the stop, payloads recorded between two looks at the drain's deadline: a 10,000-robot batch with its
+derived channels takes tens of ms, and one take of the loop's size (20,000) ran past the grace period."""
+
 DROP_LOG_INTERVAL_S = 5.0
 """At most one log line about dropped payloads this often."""
 
@@ -99,8 +103,8 @@ class Recorder(Service):
         # Nothing but queueing here: a slow disk must never hold up Zenoh's threads.
         self.queue.put((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes()))
 
-    def _take(self, timeout: float) -> list[Item]:
-        items: list[Item] = self.queue.take(timeout=timeout, most=MAX_BATCH)
+    def _take(self, timeout: float, most: int = MAX_BATCH) -> list[Item]:
+        items: list[Item] = self.queue.take(timeout=timeout, most=most)
         dropped = self.queue.dropped
         if dropped > self._told_dropped and time.monotonic() >= self._tell_dropped_at:
             log.warning("%d payloads dropped, the oldest first: the recorder fell %d MB behind (a machine too busy "
@@ -169,7 +173,7 @@ class Recorder(Service):
         try:
             deadline = time.monotonic() + self.close_drain_s
             while time.monotonic() < deadline:
-                items = self._take(timeout=0)
+                items = self._take(timeout=0, most=CLOSE_TAKE)
                 if not items:
                     break
                 self._record(items)
