@@ -333,6 +333,10 @@ def test_a_bounded_queue_keeps_the_newest_bytes_and_counts_the_oldest_dropped() 
     queue.put(b"e" * 12)  # larger than the bound alone: everything older goes, it is kept
     assert queue.take(timeout=0, most=10) == [b"e" * 12] and queue.dropped == 2
     assert queue.empty() and queue.queued_bytes == 0 and queue.take(timeout=0, most=1) == []
+    for payload in (b"aaaa", b"bbb", b"cc"):
+        queue.put(payload)
+    assert queue.take(timeout=0, most=10, most_bytes=2) == [b"aaaa"]  # the first whatever its size
+    assert queue.take(timeout=0, most=10, most_bytes=4) == [b"bbb", b"cc"] and queue.queued_bytes == 0
 
 
 @pytest.mark.timeout(30)

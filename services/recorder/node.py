@@ -41,9 +41,11 @@ QUEUE_BYTES = 512 << 20
 batches), 25 s of 1,000 at 50 Hz. Beyond it the oldest are dropped, counted in its health
 (``recording.dropped``) and its log."""
 
-CLOSE_TAKE = 16
-"""At the stop, payloads recorded between two looks at the drain's deadline: a 10,000-robot batch with its
-derived channels takes tens of ms, and one take of the loop's size (20,000) ran past the grace period."""
+PASS_BYTES = 4 << 20
+"""Payload bytes a pass of the loop (and of the drain at the stop) takes at most, so that it looks at its stop
+and its deadline often: a 10,000-robot batch with its derived channels takes tens of ms to record, and one
+pass of a backlog (20,000 payloads, ``MAX_BATCH``) ran past the grace period. A pass of a fleet that keeps
+up takes far less (1,000 robots at 50 Hz: some 0.5 MB a pass)."""
 
 DROP_LOG_INTERVAL_S = 5.0
 """At most one log line about dropped payloads this often."""
@@ -103,8 +105,8 @@ class Recorder(Service):
         # Nothing but queueing here: a slow disk must never hold up Zenoh's threads.
         self.queue.put((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes()))
 
-    def _take(self, timeout: float, most: int = MAX_BATCH) -> list[Item]:
-        items: list[Item] = self.queue.take(timeout=timeout, most=most)
+    def _take(self, timeout: float) -> list[Item]:
+        items: list[Item] = self.queue.take(timeout=timeout, most=MAX_BATCH, most_bytes=PASS_BYTES)
         dropped = self.queue.dropped
         if dropped > self._told_dropped and time.monotonic() >= self._tell_dropped_at:
             log.warning("%d payloads dropped, the oldest first: the recorder fell %d MB behind (a machine too busy "
@@ -173,7 +175,7 @@ class Recorder(Service):
         try:
             deadline = time.monotonic() + self.close_drain_s
             while time.monotonic() < deadline:
-                items = self._take(timeout=0, most=CLOSE_TAKE)
+                items = self._take(timeout=0)
                 if not items:
                     break
                 self._record(items)

@@ -152,13 +152,19 @@ class BoundedQueue:
             self.queued_bytes += size
             self._ready.notify()
 
-    def take(self, *, timeout: float, most: int) -> list[Any]:
-        """Up to ``most`` items, oldest first, waiting up to ``timeout`` s for the first (0: not at all)."""
+    def take(self, *, timeout: float, most: int, most_bytes: int | None = None) -> list[Any]:
+        """Up to ``most`` items, oldest first, and none more once ``most_bytes`` are taken (so the last may
+        pass it), waiting up to ``timeout`` s for the first (0: not at all)."""
         with self._lock:
             if not self._items and timeout > 0:
                 self._ready.wait(timeout)
-            taken = [self._items.popleft() for _ in range(min(most, len(self._items)))]
-            self.queued_bytes -= sum(self._size_of(item) for item in taken)
+            taken: list[Any] = []
+            size = 0
+            while self._items and len(taken) < most and (most_bytes is None or not taken or size < most_bytes):
+                item = self._items.popleft()
+                taken.append(item)
+                size += self._size_of(item)
+            self.queued_bytes -= size
             return taken
 
     def qsize(self) -> int:
