@@ -38,9 +38,11 @@ from ...schemas.settings import Clock, Wire
 from ...schemas.topics import COMMAND, COMMAND_BATCH, ODOMETRY, ODOMETRY_BATCH, STATUS
 from ..runtime import columnar
 from ..runtime.inbox import LINGER_S, BatchInbox, Inbox, entry_sizes, gather, steps_of
+from ..runtime.pacing import newest_batches
 from ..runtime.service import PeerWatch, Service, sleep_until, wait_for_roles
 from ..runtime.transport import CDR, declare_control_publisher
 from .logic import RobotSimLogic
+from .statuses import StatusOutbox, statuses_per_tick
 
 log = logging.getLogger("zentrack.robot_sim")
 
@@ -91,6 +93,8 @@ class RobotSim(Service):
         for key in COMMAND_BATCH.keys_from(fleet.name, commands_from):
             self.keep(session.declare_subscriber(key, self._on_command_batch))
         self.peers = PeerWatch(self, ("controller", "planner"))
+        # Real time: a change of the whole fleet's state goes out over a few ticks (statuses.py).
+        self.outbox = StatusOutbox(statuses_per_tick(len(self.ids), self.logic.dt))
 
     def _on_command(self, sample: zenoh.Sample) -> None:
         """The inbox's callback, with the receive time queued in place of the topic (for the latency)."""
@@ -112,6 +116,7 @@ class RobotSim(Service):
             robots=self.logic.robot_states(),
             wire=self.wire,
             performance=self.logic.performance(),
+            pacing=self.logic.pace.pacing(time.monotonic()) if self.clock == "real-time" else None,
         )
 
     # No token per simulated robot: this robot-sim's own (``@alive/robot-sim/<name>``) stands for every robot
@@ -138,6 +143,10 @@ class RobotSim(Service):
     def take_commands(self, timeout: float, linger: float = 0.0, expected: int | None = None) -> int:
         """Take the commands queued (waiting up to ``timeout`` for the first); returns how many were new."""
         entries = gather(self.inbox.queue, timeout=timeout, linger=linger, expected=expected)
+        if self.clock == "real-time":
+            # Of a controller's batches queued since the last tick only its newest counts: it holds a newer
+            # command of every robot of the older ones (runtime/pacing.py).
+            entries, _ = newest_batches(entries)
         if not entries:
             return 0
         now = time.monotonic()
@@ -170,11 +179,14 @@ class RobotSim(Service):
         while not self.stop.is_set() and not logic.finished():
             if not sleep_until(logic.stamp(logic.k + 1), self.stop):
                 return
+            began = time.monotonic()
             self.take_commands(timeout=0)
             logic.count_period()
-            statuses = self.advance()
+            self.outbox.add(logic.catch_up(time.time(), time.monotonic()))  # a late tick skips the periods over
+            self.outbox.add(self.advance())
             self.publish()
-            self.publish_statuses(statuses)
+            self.publish_statuses(self.outbox.due())
+            self.slow_pass.pad(began)
             if time.time() > logic.stamp(logic.k + 1):
                 logic.periods.overrun()  # this tick's work ran into the next period
 
