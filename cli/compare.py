@@ -22,6 +22,8 @@ from rich.table import Table
 
 from ..schemas.config import ControllerParams
 from ..schemas.fleet import load_fleet
+from ..schemas.robot_model import RobotModel
+from ..schemas.settings import ServiceSettings
 from ..services.core.baselines.comparison import SetRun, compare, total_steps
 from ..services.core.baselines.scenarios import (
     EVALUATION_SEED,
@@ -37,6 +39,7 @@ from ..services.core.baselines.tuning import SEARCH_SPACES, tune
 from ..services.core.laws.law import AccelBox
 from ..services.core.simulation import step_count
 from .errors import clear_errors, fail
+from .robustness import Sweep, base_model, checked, parse_sweep, robustness, robustness_table, swept_models
 from .tables import NOT_SETTLED, plural
 
 COLUMNS: tuple[tuple[str, str], ...] = (
@@ -152,6 +155,21 @@ def compare_command(
     ] = False,
     candidates: Annotated[int, typer.Option(metavar="N", help="With --tune: candidate gain sets per baseline.")] = 128,
     training_robots: Annotated[int, typer.Option(metavar="N", help="With --tune: training robots (seed 1).")] = 128,
+    model: Annotated[
+        str | None,
+        typer.Option(
+            metavar="FIELD=VALUE,...",
+            help="Robot model of every robot, over the fleet file's [model] (e.g. lag=0.2,latency=0.04; "
+            "docs/robustness.md).",
+        ),
+    ] = None,
+    sweep: Annotated[
+        list[str] | None,
+        typer.Option(
+            metavar="FIELD=START:STOP:STEP",
+            help="Compare once per value of this model field (e.g. lag=0:0.4:0.1); repeatable.",
+        ),
+    ] = None,
 ) -> None:
     """Compare the Xu–Yang law with Kanayama (1990), Regulated Pure Pursuit and Fierro–Lewis backstepping.
 
@@ -180,6 +198,14 @@ def compare_command(
             _tune(params, duration=duration, hold=hold, candidates=candidates, robots=training_robots)
             return
         scenario_sets = _sets(sets, fleet_set(loaded) if loaded is not None else None, robots, seed)
+        settings = loaded.services if loaded is not None else ServiceSettings()
+        sweeps = [parse_sweep(text) for text in sweep or ()]
+        modelled = base_model(model, loaded.model if loaded is not None else None)
+        if sweeps or modelled is not None or (loaded is not None and any(scenario_sets[0].models)):
+            if tune_gains:
+                raise fail("--tune runs the ideal robot: give it without --model/--sweep")
+            _compare_modelled(scenario_sets, params, modelled, sweeps, settings, duration, hold, json_out, plot_dir)
+            return
         started = time.perf_counter()
         with _progress_bar(total_steps(scenario_sets, params, duration), "compare") as progress:
             rows, runs = compare(
@@ -201,6 +227,49 @@ def compare_command(
         if plot_dir is not None:
             for path in _plot(runs, params, hold=hold, plot_dir=plot_dir):
                 typer.echo(f"wrote {path}")
+
+
+def _compare_modelled(
+    scenario_sets: list[ScenarioSet],
+    params: ControllerParams,
+    model: RobotModel | None,
+    sweeps: list[Sweep],
+    settings: ServiceSettings,
+    duration: float,
+    hold: float,
+    json_out: Path | None,
+    plot_dir: Path | None,
+) -> None:
+    """``compare --model``/``--sweep``: the robustness rows, their table, JSON and figures."""
+    runs: list[tuple[Sweep | None, float | None, RobotModel]] = []
+    for swept in sweeps:
+        models = swept_models(model, swept, settings)
+        runs.extend((swept, value, m) for value, m in zip(swept.values, models, strict=True))
+    if not sweeps:
+        runs.append((None, None, checked(model or RobotModel(), "--model", settings)))
+    steps = sum(total_steps(scenario_sets, params, duration, modelled=True) for _ in runs)
+    started = time.perf_counter()
+    with _progress_bar(steps, "compare") as progress:
+        rows, _ = robustness(scenario_sets, params, runs, duration=duration, hold_s=hold, progress=progress)
+    elapsed = time.perf_counter() - started
+    console = Console(width=max(Console().width, 180))
+    shown = "" if model is None else f", model {', '.join(f'{k}={v}' for k, v in model.fields().items())}"
+    console.print(
+        robustness_table(
+            rows,
+            title=f"zentrack compare{shown}: a_max = {params.a_max:g} m/s², β_max = {params.beta_max:g} rad/s², "
+            f"dt = {params.dt:g} s, {duration:g} s runs ({elapsed:.1f} s)",
+        )
+    )
+    if json_out is not None:
+        json_out.parent.mkdir(parents=True, exist_ok=True)
+        json_out.write_text(json.dumps(rows, indent=1) + "\n")
+    if plot_dir is not None and sweeps:
+        from .compare_figures import plot_robustness  # matplotlib only when drawing
+
+        for swept in sweeps:
+            out = plot_dir / f"robustness-{swept.field}.png"
+            typer.echo(f"wrote {plot_robustness([r for r in rows if r['sweep'] == swept.field], out=out)}")
 
 
 def _plot(runs: list[SetRun], params: ControllerParams, *, hold: float, plot_dir: Path) -> list[Path]:

@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from ..services.core.baselines.comparison import SetRun
-from ..services.core.baselines.summary import converged, settle_or_end
+from ..services.core.baselines.summary import RobustnessRow, converged, settle_or_end
 from .tables import plural
 
 COLOURS = {"xu-yang": "tab:blue", "kanayama": "tab:orange", "pure-pursuit": "tab:green", "backstepping": "tab:red"}
@@ -85,5 +85,33 @@ def plot_settle_scatter(sets: Sequence[Sequence[SetRun]], *, hold_s: float, out:
         ax.legend(loc="upper left", fontsize="small")
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def plot_robustness(rows: Sequence[RobustnessRow], *, out: Path) -> Path:
+    """One effect swept: the worst rms position error after settling and the worst heading peak-to-peak
+    over the last 10 s against the effect's size, one line per law (the worst over the scenario sets)."""
+    field = rows[0]["sweep"]
+    laws = list(dict.fromkeys(row["controller"] for row in rows))
+    values = sorted({row["value"] for row in rows if row["value"] is not None})
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    for key, label, ax in (
+        ("rms_position_error_m", "rms position error after settling (m)", axes[0]),
+        ("heading_peak_to_peak_rad", "heading error peak-to-peak, last 10 s (rad)", axes[1]),
+    ):
+        for law in laws:
+            worst = []
+            for value in values:
+                cells = [row[key] for row in rows if row["controller"] == law and row["value"] == value]  # type: ignore[literal-required]
+                worst.append(np.nan if any(c is None for c in cells) else max(cells))
+            style = "--" if law not in COLOURS else "-"
+            ax.plot(values, worst, style, marker="o", color=COLOURS.get(law, "k"), label=law)
+        ax.set(xlabel=field, ylabel=label, yscale="log")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(loc="best", fontsize="small")
+    fig.suptitle(f"compare --sweep {field}: the worst robot of the scenario sets; not settled: no point")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
     plt.close(fig)
     return out

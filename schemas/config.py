@@ -39,6 +39,36 @@ baselines of ``zentrack compare`` with the gains of ``core.laws.gains``."""
 LAW_NAMES: tuple[LawName, ...] = ("xu-yang", "kanayama", "pure-pursuit", "backstepping")
 
 
+class Predictor(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """``[controller] predictor``: the base the Xu-Yang law predicts its state through (``core.laws.predictor``).
+
+    ``lag`` (s): the base's velocity time constant τ; ``latency`` (s): how
+    late its commands take effect; ``odometry_latency`` (s): how old its
+    odometry is (both rounded to whole periods, as the robot models do);
+    ``gain``: the observer's correction per period, in (0, 1] (1: the
+    measured state rolled forward as it is, Smith's predictor; below 1 the
+    odometry's noise is also filtered). docs/controller.md, "Bases that lag".
+    """
+
+    lag: float = 0.0
+    latency: float = 0.0
+    odometry_latency: float = 0.0
+    gain: float = 0.05
+
+    def __post_init__(self) -> None:
+        values = msgspec.structs.asdict(self)
+        _require_finite("controller.predictor", **values)
+        for name, value in values.items():
+            if value < 0:
+                raise ConfigError(f"controller.predictor.{name} must be >= 0, got {value!r}")
+        if not 0.0 < self.gain <= 1.0:
+            raise ConfigError(f"controller.predictor.gain must be in (0, 1], got {self.gain!r}")
+
+    def periods(self, seconds: float, dt: float) -> int:
+        """A latency in whole control periods, rounded to the nearest (as ``robot_effects`` applies it)."""
+        return math.floor(seconds / dt + 0.5)
+
+
 class ControllerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
     """Parameters of the tracking controller: the law it runs and the Xu-Yang law's own.
 
@@ -60,6 +90,10 @@ class ControllerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True, 
 
     ``allow_reverse`` (default false) lets the linear control drive v_c below
     0; by default the robot never reverses (``control.forward_only``, ERRATA 8).
+
+    ``predictor`` (default none: the paper's law) gives the Xu-Yang law the
+    state predicted at the step its command takes effect on a base that lags
+    and is late (``Predictor``, ``core.laws.predictor``).
     """
 
     A: float = 1.0
@@ -72,6 +106,7 @@ class ControllerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True, 
     omega_p_max: float = 1.0
     allow_reverse: bool = False
     law: LawName = "xu-yang"
+    predictor: Predictor | None = None
 
     def __post_init__(self) -> None:
         _check_controller("controller", msgspec.structs.asdict(self))
@@ -85,7 +120,8 @@ def _check_controller(owner: str, values: dict[str, object]) -> None:
         raise ConfigError(f"{owner}.law must be one of {', '.join(LAW_NAMES)}, got {values['law']!r}")
     # _require_finite checks each value's type before any comparison: the cast only names what it checks.
     numbers = cast(
-        dict[str, float], {name: value for name, value in values.items() if name not in ("allow_reverse", "law")}
+        dict[str, float],
+        {name: value for name, value in values.items() if name not in ("allow_reverse", "law", "predictor")},
     )
     _require_positive(owner, **numbers)
     dt = numbers.get("dt")
@@ -111,6 +147,7 @@ class ControllerOverrides(msgspec.Struct, frozen=True, forbid_unknown_fields=Tru
     omega_p_max: float | None = None
     allow_reverse: bool | None = None
     law: LawName | None = None
+    predictor: Predictor | None = None
 
     def __post_init__(self) -> None:
         if self.dt is not None:

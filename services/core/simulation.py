@@ -116,13 +116,15 @@ fastest of 2^13 … 2^18 at N = 10,000 on the benchmark machine (docs/performanc
 class LoopStep(NamedTuple):
     """Step k of every robot (in the loop's order): the state at k, the reference at k, the error posture
     (eq. 2), the law's commands, and the state at k + 1. With robot models, ``state`` is the odometry the
-    law was given (what the fleet's controller and recorder see) and ``following`` the true state."""
+    law was given (what the fleet's controller and recorder see), ``following`` the true state at k + 1 and
+    ``true_state`` the true state at k (``state`` itself without models)."""
 
     state: RobotState
     reference: ReferenceArrays
     errors: ErrorPosture
     output: LawOutput
     following: RobotState
+    true_state: RobotState
 
 
 class ClosedLoop:
@@ -274,7 +276,7 @@ class ClosedLoop:
             a, beta = effects.command(memory, k, output.linear_accel, output.angular_accel, sent)
             self.state = effects.move(memory, k, true_state, a, beta, self.limits)
             effects.observe(memory, k + 1, self.state)
-        return LoopStep(state, reference, errors, output, self.state)
+        return LoopStep(state, reference, errors, output, self.state, true_state)
 
     def in_spec_order(self, values: Column) -> Column:
         """``values`` (robots along the last axis) back in the order of the specs."""

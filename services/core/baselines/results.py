@@ -4,6 +4,10 @@ The loop is ``core.simulation.ClosedLoop``, the one ``zentrack simulate``
 runs, with the planned path to look ahead on (``lookahead="path"``). The
 metrics are accumulated as the run goes, so 1,000 robots over minutes need no
 (K, N) trace; a small run can record one (``record=True``) for figures.
+
+With robot models (``effects``) the law is given the odometry, and every
+metric is of the *true* pose: the errors the robot really has, not the noise
+it reports (docs/robustness.md). Without, the two are the same arrays.
 """
 
 from __future__ import annotations
@@ -15,12 +19,16 @@ import numpy as np
 
 from ....schemas.config import RobotLimits
 from ..angles import FloatArray
+from ..error_posture import error_posture
 from ..laws.law import AccelBox, TrackingLaw
 from ..metrics import last_outside, outside_band, settle_times
 from ..paths import RobotPaths
+from ..robot_effects import RobotEffects
 from ..robot_model import RobotState
 from ..simulation import ClosedLoop
 
+LIMIT_CYCLE_WINDOW_S = 10.0
+"""The heading error's peak-to-peak is taken over the run's last this many seconds (the limit-cycle measure)."""
 BOX_TOLERANCE = 1e-9
 """Relative slack before a command counts as outside the box (rounding of v_s/dt and the like)."""
 
@@ -54,6 +62,9 @@ class RobotResults(NamedTuple):
     jerk_sq_angular: FloatArray
     path_length_m: FloatArray
     reference_length_m: FloatArray
+    rms_position_error_m: FloatArray  # after the settle time; NaN where not settled
+    rms_heading_error_rad: FloatArray
+    heading_peak_to_peak_rad: FloatArray  # max − min of e_θ over the last LIMIT_CYCLE_WINDOW_S
     steps: int
     dt: float
 
@@ -74,13 +85,15 @@ def run_law(
     steps: int,
     record: bool = False,
     progress: Callable[[int], None] | None = None,
+    effects: RobotEffects | None = None,
 ) -> Run:
     """``steps`` control periods of N robots on ``paths`` from ``start``; ``progress(k)`` after each.
 
     A law with one gain per robot gives them in the loop's order (``ClosedLoop.order_of``); the results
-    are in the robots' own order."""
+    are in the robots' own order. ``effects`` are the robots' models (in the robots' order)."""
     n = start.x.size
-    loop = ClosedLoop(paths, start, law, box, RobotLimits(a_max=box.a_max, beta_max=box.beta_max), dt, lookahead="path")
+    limits = RobotLimits(a_max=box.a_max, beta_max=box.beta_max)
+    loop = ClosedLoop(paths, start, law, box, limits, dt, lookahead="path", effects=effects)
     outside_s = np.full(n, np.nan)  # each robot's last time outside the band (metrics.last_outside)
     peak_a, peak_beta = np.zeros(n), np.zeros(n)
     exceeded = np.zeros(n, dtype=np.int64)
@@ -91,11 +104,28 @@ def run_law(
     recorded = {name: np.empty((steps, n)) for name in RECORDED} if record else None
     a_bound, beta_bound = box.a_max * (1 + BOX_TOLERANCE), box.beta_max * (1 + BOX_TOLERANCE)
     errors = None
+    # Sums of squared errors, in all and up to each robot's last step outside the band: their difference is
+    # the sum after the settle time, whatever it turns out to be.
+    sq_position, sq_heading = np.zeros(n), np.zeros(n)
+    sq_position_out, sq_heading_out, steps_out = np.zeros(n), np.zeros(n), np.zeros(n)
+    window_from = steps - min(steps, round(LIMIT_CYCLE_WINDOW_S / dt))
+    heading_high, heading_low = np.full(n, -np.inf), np.full(n, np.inf)
     for k in range(steps):
-        state, reference, errors, out, following = loop.step(k, steps)
+        _, reference, reported, out, following, state = loop.step(k, steps)
+        errors = reported
+        if loop.effects is not None:
+            errors = error_posture(reference.x, reference.y, reference.theta, state.x, state.y, state.theta)
         reference_length += np.abs(reference.v) * dt
         outside = outside_band(np.hypot(errors.e_x, errors.e_y), np.abs(errors.e_theta))
         outside_s = last_outside(outside_s, k * dt, outside)
+        sq_position += errors.e_x**2 + errors.e_y**2
+        sq_heading += errors.e_theta**2
+        np.copyto(sq_position_out, sq_position, where=outside)
+        np.copyto(sq_heading_out, sq_heading, where=outside)
+        np.copyto(steps_out, k + 1.0, where=outside)
+        if k >= window_from:
+            np.maximum(heading_high, errors.e_theta, out=heading_high)
+            np.minimum(heading_low, errors.e_theta, out=heading_low)
         abs_a, abs_beta = np.abs(out.commanded_linear_accel), np.abs(out.commanded_angular_accel)
         np.maximum(peak_a, abs_a, out=peak_a)
         np.maximum(peak_beta, abs_beta, out=peak_beta)
@@ -119,8 +149,10 @@ def run_law(
     assert errors is not None  # steps ≥ 1
     final_position, final_heading = np.hypot(errors.e_x, errors.e_y), np.abs(errors.e_theta)
     ours = loop.in_spec_order
+    settle = settle_times(outside_s, outside_band(final_position, final_heading))
+    after = np.where(np.isnan(settle), np.nan, steps - steps_out)
     results = RobotResults(
-        settle_time_s=ours(settle_times(outside_s, outside_band(final_position, final_heading))),
+        settle_time_s=ours(settle),
         final_position_error_m=ours(final_position),
         final_heading_error_rad=ours(final_heading),
         max_abs_linear_accel=ours(peak_a),
@@ -130,6 +162,9 @@ def run_law(
         jerk_sq_angular=ours(jerk_beta),
         path_length_m=ours(length),
         reference_length_m=ours(reference_length),
+        rms_position_error_m=ours(np.sqrt((sq_position - sq_position_out) / after)),
+        rms_heading_error_rad=ours(np.sqrt((sq_heading - sq_heading_out) / after)),
+        heading_peak_to_peak_rad=ours(heading_high - heading_low),
         steps=steps,
         dt=dt,
     )

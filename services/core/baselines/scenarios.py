@@ -29,6 +29,7 @@ import numpy as np
 
 from ....schemas.config import PathKind, RobotSpec, RouteSegment
 from ....schemas.fleet import FleetConfig
+from ....schemas.robot_model import RobotModel
 
 TRAINING_SEED = 1
 EVALUATION_SEED = 2026
@@ -41,6 +42,11 @@ PAPER_A = (1.0, 5.0)
 class ScenarioSet(NamedTuple):
     name: str
     specs: tuple[RobotSpec, ...]
+    models: tuple[RobotModel | None, ...] = ()  # a fleet file's [robots.model], one per robot (or none)
+
+    def robot_models(self) -> list[RobotModel | None]:
+        """Each robot's own model (None: the comparison's, if any)."""
+        return list(self.models) if self.models else [None] * len(self.specs)
 
 
 def paper_sets() -> list[ScenarioSet]:
@@ -125,5 +131,6 @@ def training_set(robots: int) -> ScenarioSet:
 
 
 def fleet_set(fleet: FleetConfig) -> ScenarioSet:
-    """Every robot of a fleet file (external and ROS 2 robots too: here they are all simulated)."""
-    return ScenarioSet(fleet.name, tuple(fleet.robots))
+    """Every robot of a fleet file (external and ROS 2 robots too: here they are all simulated), with its
+    own ``[robots.model]`` (the file's ``[model]`` is the comparison's, ``compare``'s ``model``)."""
+    return ScenarioSet(fleet.name, tuple(fleet.robots), tuple(r.model for r in fleet.robots))

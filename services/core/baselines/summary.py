@@ -109,3 +109,35 @@ def summarise(controller: str, scenario: str, results: RobotResults, *, hold_s: 
         ),
         settled=int(np.count_nonzero(done)),
     )
+
+
+class RobustnessRow(ComparisonRow):
+    """A row of ``compare --model``/``--sweep``: the comparison's, with the model it ran under and the
+    errors that a base's effects leave (of the true pose, docs/robustness.md)."""
+
+    sweep: str | None  # the model field varied, None without --sweep
+    value: float | None  # its value in this row
+    model: dict[str, object]  # every model field set
+    rms_position_error_m: float | None  # after each robot's settle time, the worst robot; None: none settled
+    rms_heading_error_rad: float | None
+    heading_peak_to_peak_rad: float  # over the last 10 s, the worst robot: the limit-cycle measure
+
+
+def robustness_row(
+    row: ComparisonRow, results: RobotResults, *, model: dict[str, object], sweep: str | None, value: float | None
+) -> RobustnessRow:
+    """``row`` (``summarise``) with the robustness columns of ``results``."""
+    done = settled(results)
+
+    def worst(values: FloatArray) -> float | None:
+        return float(np.max(values[done])) if done.any() else None
+
+    return RobustnessRow(
+        **row,
+        sweep=sweep,
+        value=value,
+        model=model,
+        rms_position_error_m=worst(results.rms_position_error_m),
+        rms_heading_error_rad=worst(results.rms_heading_error_rad),
+        heading_peak_to_peak_rad=float(np.max(results.heading_peak_to_peak_rad)),
+    )

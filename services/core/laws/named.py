@@ -2,7 +2,8 @@
 
 The baselines run with the gains ``zentrack compare`` uses (``gains``: the
 winners of its gain search) and the box and period of the ``[controller]``;
-the Xu–Yang law with all of its parameters.
+the Xu–Yang law with all of its parameters, behind its state predictor when
+``[controller] predictor`` is given (``predictor``).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from . import gains
 from .backstepping import backstepping_law
 from .kanayama import kanayama_law
 from .law import AccelBox, TrackingLaw
+from .predictor import Predicted, PredictorSettings
 from .pure_pursuit import pure_pursuit_law
 from .xu_yang import XuYang
 
@@ -24,6 +26,8 @@ def tracking_law(params: ControllerParams) -> TrackingLaw:
         return pure_pursuit_law(gains.PURE_PURSUIT)
     if params.law == "backstepping":
         return backstepping_law(gains.BACKSTEPPING)
+    if params.predictor is not None:  # off by default: the paper's law, bit for bit
+        return Predicted(XuYang(params), PredictorSettings.of(params.predictor, params.dt))
     return XuYang(params)
 
 
