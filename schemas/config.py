@@ -40,8 +40,9 @@ LAW_NAMES: tuple[LawName, ...] = ("xu-yang", "kanayama", "pure-pursuit", "backst
 
 
 class Predictor(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
-    """``[controller] predictor``: the base the Xu-Yang law predicts its state through (``core.laws.predictor``).
+    """``[controller.predictor]``: the base the Xu-Yang law predicts its state through (``core.laws.predictor``).
 
+    ``enabled`` (default false: the paper's law, bit for bit) turns it on;
     ``lag`` (s): the base's velocity time constant τ; ``latency`` (s): how
     late its commands take effect; ``odometry_latency`` (s): how old its
     odometry is (both rounded to whole periods, as the robot models do);
@@ -50,13 +51,16 @@ class Predictor(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only
     odometry's noise is also filtered). docs/controller.md, "Bases that lag".
     """
 
+    enabled: bool = False
     lag: float = 0.0
     latency: float = 0.0
     odometry_latency: float = 0.0
     gain: float = 0.05
 
     def __post_init__(self) -> None:
-        values = msgspec.structs.asdict(self)
+        if not isinstance(self.enabled, bool):
+            raise ConfigError(f"controller.predictor.enabled must be true or false, got {self.enabled!r}")
+        values = {name: value for name, value in msgspec.structs.asdict(self).items() if name != "enabled"}
         _require_finite("controller.predictor", **values)
         for name, value in values.items():
             if value < 0:
@@ -91,7 +95,7 @@ class ControllerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True, 
     ``allow_reverse`` (default false) lets the linear control drive v_c below
     0; by default the robot never reverses (``control.forward_only``, ERRATA 8).
 
-    ``predictor`` (default none: the paper's law) gives the Xu-Yang law the
+    ``predictor`` (default off: the paper's law) gives the Xu-Yang law the
     state predicted at the step its command takes effect on a base that lags
     and is late (``Predictor``, ``core.laws.predictor``).
     """
@@ -106,7 +110,7 @@ class ControllerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True, 
     omega_p_max: float = 1.0
     allow_reverse: bool = False
     law: LawName = "xu-yang"
-    predictor: Predictor | None = None
+    predictor: Predictor = msgspec.field(default_factory=Predictor)
 
     def __post_init__(self) -> None:
         _check_controller("controller", msgspec.structs.asdict(self))

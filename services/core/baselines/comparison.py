@@ -88,7 +88,7 @@ def compare(
 
 def predicted_law(params: ControllerParams, model: RobotModel) -> TrackingLaw:
     """The Xu–Yang law behind its predictor, told the base's lag and latencies (``model``'s)."""
-    predictor = Predictor(lag=model.lag or 0.0, latency=model.latency or 0.0,
+    predictor = Predictor(enabled=True, lag=model.lag or 0.0, latency=model.latency or 0.0,
                           odometry_latency=model.odometry_latency or 0.0)  # fmt: skip
     return Predicted(XuYang(params), PredictorSettings.of(predictor, params.dt))
 

@@ -3,7 +3,7 @@
 The baselines run with the gains ``zentrack compare`` uses (``gains``: the
 winners of its gain search) and the box and period of the ``[controller]``;
 the Xu–Yang law with all of its parameters, behind its state predictor when
-``[controller] predictor`` is given (``predictor``).
+``[controller.predictor]`` is enabled (``predictor``).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ def tracking_law(params: ControllerParams) -> TrackingLaw:
         return pure_pursuit_law(gains.PURE_PURSUIT)
     if params.law == "backstepping":
         return backstepping_law(gains.BACKSTEPPING)
-    if params.predictor is not None:  # off by default: the paper's law, bit for bit
+    if params.predictor.enabled:  # off by default: the paper's law, bit for bit
         return Predicted(XuYang(params), PredictorSettings.of(params.predictor, params.dt))
     return XuYang(params)
 
