@@ -194,6 +194,8 @@ def compare_command(
         base = loaded.controller if loaded is not None else ControllerParams()
         given = {"dt": dt, "a_max": a_max, "beta_max": beta_max}
         params = msgspec.structs.replace(base, **{k: v for k, v in given.items() if v is not None})
+        if tune_gains and (model is not None or sweep):
+            raise fail("--tune runs the ideal robot: give it without --model/--sweep")
         if tune_gains:
             _tune(params, duration=duration, hold=hold, candidates=candidates, robots=training_robots)
             return
@@ -202,8 +204,6 @@ def compare_command(
         sweeps = [parse_sweep(text) for text in sweep or ()]
         modelled = base_model(model, loaded.model if loaded is not None else None)
         if sweeps or modelled is not None or (loaded is not None and any(scenario_sets[0].models)):
-            if tune_gains:
-                raise fail("--tune runs the ideal robot: give it without --model/--sweep")
             _compare_modelled(scenario_sets, params, modelled, sweeps, settings, duration, hold, json_out, plot_dir)
             return
         started = time.perf_counter()

@@ -20,7 +20,7 @@ from support import approx_metrics
 from typer.testing import CliRunner
 
 from zentrack.cli.main import app
-from zentrack.schemas.config import ControllerOverrides, ControllerParams, RobotLimits, RobotSpec
+from zentrack.schemas.config import ControllerOverrides, ControllerParams, Predictor, RobotLimits, RobotSpec
 from zentrack.schemas.errors import ConfigError
 from zentrack.schemas.fleet import (
     FleetConfig,
@@ -91,6 +91,7 @@ def test_overrides_every_field_of_controller_params_but_dt() -> None:
     assert set(ControllerOverrides.__struct_fields__) == fields
     values: dict[str, object] = {"A": 2.0, "B": 0.5, "D": 0.7, "c_e": 0.3, "a_max": 0.6, "beta_max": 1.5}
     values |= {"omega_p_max": 0.4, "allow_reverse": True, "law": "kanayama"}
+    values |= {"predictor": Predictor(enabled=True, lag=0.3, latency=0.04)}
     assert set(values) == fields - {"dt"}
     merged = ControllerOverrides(**values).apply(ControllerParams())  # type: ignore[arg-type]
     assert msgspec.structs.asdict(merged) == {**values, "dt": ControllerParams().dt}

@@ -92,6 +92,16 @@ class Predicted(NamedTuple):
         law = self.law.start(n)
         return (*law, *(np.zeros(n) for _ in range(POSE * self.held + 2)), np.zeros(n))
 
+    def _model_step(self, now: FloatArray, set_v: FloatArray, set_omega: FloatArray, dt: float) -> FloatArray:
+        """The model one period on from ``now`` (x, y, θ, v, ω) under the set-point (``robot_effects`` M4,
+        then eqs. 10-11)."""
+        lag = self.settings.lag
+        alpha = -np.expm1(-dt / lag) if lag > 0 else 1.0
+        v = now[3] + alpha * (set_v - now[3])
+        omega = now[4] + alpha * (set_omega - now[4])
+        x, y, theta = arc_step(now[0], now[1], now[2], v, omega, dt)
+        return np.stack((x, y, theta, v, omega))
+
     def step(self, memory: Memory, inputs: LawInputs, box: AccelBox, dt: float) -> tuple[Memory, LawOutput]:
         settings = self.settings
         law_size = len(memory) - POSE * self.held - 3
@@ -100,9 +110,14 @@ class Predicted(NamedTuple):
         set_v, set_omega, started = model[-3], model[-2], model[-1]
         odometry = np.stack(inputs.state)
         new = started == 0.0
-        if new.any():  # a robot's first odometry: its model starts there, at rest in its set-point
-            held[:, :, new] = odometry[:, new]
+        if new.any():
+            # A robot's first odometry starts its model, at rest in its set-point; until its first command
+            # arrives the base executes no acceleration (robot_effects M1), so the model runs on without.
             set_v, set_omega = np.where(new, inputs.state.v, set_v), np.where(new, inputs.state.omega, set_omega)
+            held[0] = np.where(new, odometry, held[0])
+            for j in range(1, self.held):
+                rolled = self._model_step(held[j - 1], set_v, set_omega, dt)
+                held[j] = np.where(new, rolled, held[j])
         # (2) the correction at the odometry's step, z_{k−d}, applied to every held step.
         error = odometry - held[0]
         error[2] = wrap_angle(error[2])
@@ -116,14 +131,11 @@ class Predicted(NamedTuple):
         errors = error_posture(reference.x, reference.y, reference.theta, predicted.x, predicted.y, predicted.theta)
         predicted_inputs = inputs._replace(reference=reference, state=predicted, errors=errors)
         law_memory, output = self.law.step(law_memory, predicted_inputs, box, dt)
-        # (1) the model moves with the command sent, as the base will execute it.
+        # (1) the model moves with the command sent, as the base will execute it (eq. 9, the lag, eqs. 10-11).
         a = np.clip(output.linear_accel, -box.a_max, box.a_max)
         beta = np.clip(output.angular_accel, -box.beta_max, box.beta_max)
         set_v, set_omega = set_v + a * dt, set_omega + beta * dt
-        alpha = -np.expm1(-dt / settings.lag) if settings.lag > 0 else 1.0
-        v = now[3] + alpha * (set_v - now[3])
-        omega = now[4] + alpha * (set_omega - now[4])
-        x, y, theta = arc_step(now[0], now[1], now[2], v, omega, dt)
-        held = np.concatenate((held[1:], np.stack((x, y, theta, v, omega))[None]))
+        following = self._model_step(now, set_v, set_omega, dt)
+        held = np.concatenate((held[1:], following[None]))
         model_memory = (*held.reshape(POSE * self.held, -1), set_v, set_omega, np.ones_like(set_v))
         return (*law_memory, *model_memory), output
