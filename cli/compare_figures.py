@@ -89,6 +89,10 @@ def plot_settle_scatter(sets: Sequence[Sequence[SetRun]], *, hold_s: float, out:
     return out
 
 
+FLOOR = 1e-5
+"""The robustness figures' log scale starts here (an ideal robot's error can be 0)."""
+
+
 def plot_robustness(rows: Sequence[RobustnessRow], *, out: Path) -> Path:
     """One effect swept: the worst rms position error after settling and the worst heading peak-to-peak
     over the last 10 s against the effect's size, one line per law (the worst over the scenario sets)."""
@@ -104,7 +108,7 @@ def plot_robustness(rows: Sequence[RobustnessRow], *, out: Path) -> Path:
             worst = []
             for value in values:
                 cells = [row[key] for row in rows if row["controller"] == law and row["value"] == value]  # type: ignore[literal-required]
-                worst.append(np.nan if any(c is None for c in cells) else max(cells))
+                worst.append(np.nan if any(c is None for c in cells) else max(max(cells), FLOOR))
             style = "--" if law not in COLOURS else "-"
             ax.plot(values, worst, style, marker="o", color=COLOURS.get(law, "k"), label=law)
         ax.set(xlabel=field, ylabel=label, yscale="log")

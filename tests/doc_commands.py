@@ -139,6 +139,13 @@ SHORT = "--duration 3"
 ROBOT = "needs a ROS 2 robot on the network (CI has none); tests/test_ros2.py runs such a fleet against a stand-in"
 SECOND_HOST = "acts on another host of a deployment; tests/test_deploy_netns.py runs a rendered deployment's hosts"
 
+ROBUSTNESS_SWEEPS = (
+    "zentrack compare --sets paper --duration 40 --sweep lag=0:0.4:0.1 --sweep latency=0:0.08:0.02 "
+    "--sweep odometry_latency=0:0.08:0.04 --sweep jitter=0:0.04:0.02 --sweep position_noise=0:0.02:0.01 "
+    "--sweep heading_noise=0:0.02:0.01 --sweep drift=0:0.02:0.01 --sweep slip=0:0.1:0.05 "
+    "--json-out docs/robustness.json --plot-dir docs/img"
+)
+
 HOW: dict[tuple[str, str], How] = {
     # -- README.md: set up --------------------------------------------------------------------------------
     ("README.md", "python3 -m venv .venv && .venv/bin/pip install -c constraints.txt . && .venv/bin/zentrack fleet "
@@ -198,6 +205,18 @@ HOW: dict[tuple[str, str], How] = {
     # -- docs/comparison.md ---------------------------------------------------------------------------------
     ("docs/comparison.md", "zentrack compare --json-out docs/comparison.json --plot-dir docs/img"): How(
         files=("docs/comparison.json",), timeout=240.0),  # the page's tables are checked against this JSON
+    # -- docs/robustness.md ---------------------------------------------------------------------------------
+    ("docs/robustness.md", "zentrack compare --sets paper,random --model lag=0.2,latency=0.04,position_noise=0.01,"
+                           "heading_noise=0.01 --json-out docs/robustness-base.json"): How(
+        # 60 s of 200 robots and the paper's cases, six laws: 45 s; the page's table is checked against the JSON
+        run="zentrack compare --sets paper,random --model lag=0.2,latency=0.04,position_noise=0.01,heading_noise=0.01"
+            " --robot-count 3 --duration 11 --hold 1 --json-out docs/robustness-base.json",
+        expect=(r"xu-yang-predicted",), files=("docs/robustness-base.json",)),
+    ("docs/robustness.md", ROBUSTNESS_SWEEPS): How(
+        # 28 values of 8 effects, 40 s each: 15 min; one effect at two values shows the command and its figure
+        run="zentrack compare --sets paper --duration 11 --hold 1 --sweep lag=0:0.2:0.2 "
+            "--json-out docs/robustness.json --plot-dir docs/img",
+        files=("docs/robustness.json", "docs/img/robustness-lag.png")),
     # -- docs/foxglove.md -----------------------------------------------------------------------------------
     ("docs/foxglove.md", "zentrack fleet launch --foxglove 8765"): How(
         run=f"zentrack fleet launch --foxglove 127.0.0.1:{{port}} {SHORT}"),

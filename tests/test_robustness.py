@@ -173,3 +173,58 @@ def test_a_sweep_gives_a_row_per_value_law_and_case_and_a_figure(tmp_path: Path)
     keys = {"rms_position_error_m", "rms_heading_error_rad", "heading_peak_to_peak_rad", "box_exceeded_steps"}
     assert all(keys <= set(r) and r["sweep"] == "lag" for r in rows)
     assert (plots / "robustness-lag.png").stat().st_size > 10_000
+
+
+# -- docs/robustness.md's tables are the JSON its commands write ------------------------------------------------
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+
+
+def _size(value: float | None, scale: float = 1.0, unit: str = "") -> str:
+    return "—" if value is None else f"{value * scale:.2g}{unit}"
+
+
+def base_table(rows: list[dict[str, object]]) -> str:
+    """The table of the base (lag, latency and noise together): a row per scenario and law."""
+    lines = [
+        "| scenario | law | converged | settle median s | rms position | rms heading | heading p-p, last 10 s "
+        "| over box |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['scenario']} | {r['controller']} | {r['converged']}/{r['robots']} "
+            f"| {_size(r['settle_time_median_s'])} | {_size(r['rms_position_error_m'], 100, ' cm')} "  # type: ignore[arg-type]
+            f"| {_size(r['rms_heading_error_rad'], 1, ' rad')} | {_size(r['heading_peak_to_peak_rad'], 1, ' rad')} "  # type: ignore[arg-type]
+            f"| {r['box_exceeded_steps']} |"
+        )
+    return "\n".join(lines)
+
+
+def sweep_tables(rows: list[dict[str, object]]) -> list[str]:
+    """One table per effect: a row per value, a column per law; each cell the heading p-p over the last
+    10 s and the rms position error after settling, the worse of the paper's line and circle."""
+    laws = list(dict.fromkeys(str(r["controller"]) for r in rows))
+    tables = []
+    for effect in dict.fromkeys(r["sweep"] for r in rows):
+        mine = [r for r in rows if r["sweep"] == effect]
+        lines = [f"| {effect} | " + " | ".join(laws) + " |", "| ---: |" + " --- |" * len(laws)]
+        for value in dict.fromkeys(r["value"] for r in mine):
+            cells = []
+            for law in laws:
+                group = [r for r in mine if r["value"] == value and r["controller"] == law]
+                peak = max(float(r["heading_peak_to_peak_rad"]) for r in group)  # type: ignore[arg-type]
+                rms = [r["rms_position_error_m"] for r in group]
+                text = f"{peak:.2g} rad, " + ("—" if None in rms else f"{100 * max(rms):.2g} cm")  # type: ignore[type-var]
+                converged, robots = sum(int(r["converged"]) for r in group), sum(int(r["robots"]) for r in group)  # type: ignore[call-overload]
+                cells.append(text if converged == robots else f"{text} ({converged}/{robots})")
+            lines.append(f"| {value:g} | " + " | ".join(cells) + " |")
+        tables.append("\n".join(lines))
+    return tables
+
+
+def test_robustness_md_tables_are_its_json() -> None:
+    page = (DOCS / "robustness.md").read_text(encoding="utf-8")
+    assert base_table(json.loads((DOCS / "robustness-base.json").read_text())) in page
+    for table in sweep_tables(json.loads((DOCS / "robustness.json").read_text())):
+        assert table in page, table.splitlines()[0]

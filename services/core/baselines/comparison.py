@@ -87,9 +87,15 @@ def compare(
 
 
 def predicted_law(params: ControllerParams, model: RobotModel) -> TrackingLaw:
-    """The Xu–Yang law behind its predictor, told the base's lag and latencies (``model``'s)."""
-    predictor = Predictor(enabled=True, lag=model.lag or 0.0, latency=model.latency or 0.0,
-                          odometry_latency=model.odometry_latency or 0.0)  # fmt: skip
+    """The Xu–Yang law behind its predictor, told the base's lag and mean delays (``model``'s: a jitter
+    adds half of itself on average to each latency)."""
+    half_jitter = 0.5 * (model.jitter or 0.0)
+    predictor = Predictor(
+        enabled=True,
+        lag=model.lag or 0.0,
+        latency=(model.latency or 0.0) + half_jitter,
+        odometry_latency=(model.odometry_latency or 0.0) + half_jitter,
+    )
     return Predicted(XuYang(params), PredictorSettings.of(predictor, params.dt))
 
 

@@ -25,7 +25,8 @@ that step:
 2. the odometry of step k is the robot at k − d_o (d_o: the odometry's
    latency), i.e. z at k − d with d = d_c + d_o; the model is corrected by
    its error there, z ← z + L (odometry − z_{k−d}), every held step of z
-   alike (a fixed-gain observer, Luenberger 1964). With L = 1 this is the
+   alike, and the set-point by the velocity's error (a fixed-gain observer,
+   Luenberger 1964). With L = 1 this is the
    prediction of Smith (1957) and of Artstein (1982) for delayed inputs: the
    measured state rolled forward through the commands already sent; L < 1
    also low-passes the odometry's noise (the state between measurements is
@@ -123,6 +124,10 @@ class Predicted(NamedTuple):
         error[2] = wrap_angle(error[2])
         held += settings.gain * error
         held[:, 2] = wrap_angle(held[:, 2])
+        # The set-point too, by the velocity's error: a command the base dropped or executed twice (a jitter
+        # that lets a newer command overtake one) leaves its set-point off the model's, which the velocity,
+        # settling on its set-point, shows.
+        set_v, set_omega = set_v + settings.gain * error[3], set_omega + settings.gain * error[4]
         now = held[-1]
         predicted = RobotState(now[0], now[1], now[2], set_v, set_omega)
         # (3) the reference when the command takes effect, and the error posture to it (eq. 2).
