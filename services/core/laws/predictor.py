@@ -48,7 +48,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ....schemas.config import Predictor
-from ..angles import wrap_angle
+from ..angles import FloatArray, wrap_angle
 from ..error_posture import error_posture
 from ..robot_model import RobotState, arc_step
 from .law import AccelBox, LawInputs, LawOutput, Memory, TrackingLaw
