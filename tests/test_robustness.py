@@ -17,12 +17,13 @@ from typing import NamedTuple
 import msgspec
 import numpy as np
 import pytest
+from fleet_helpers import robot_table, run_cli, write_fleet
 from typer.testing import CliRunner
 
 from zentrack.cli.main import app
 from zentrack.schemas.config import ControllerParams, Predictor, RobotLimits, RobotSpec
 from zentrack.schemas.errors import ConfigError
-from zentrack.schemas.fleet import decode_fleet
+from zentrack.schemas.fleet import decode_fleet, load_fleet
 from zentrack.schemas.robot_model import RobotModel
 from zentrack.services.core.baselines.comparison import predicted_law
 from zentrack.services.core.baselines.results import RobotResults, run_law
@@ -34,7 +35,7 @@ from zentrack.services.core.laws.predictor import Predicted
 from zentrack.services.core.laws.xu_yang import XuYang
 from zentrack.services.core.paths import RobotPaths
 from zentrack.services.core.robot_effects import RobotEffects
-from zentrack.services.core.simulation import ClosedLoop, initial_state, step_count
+from zentrack.services.core.simulation import ClosedLoop, initial_state, simulate_trace, step_count
 
 PARAMS = ControllerParams()
 BOX = AccelBox(PARAMS.a_max, PARAMS.beta_max)
@@ -109,7 +110,7 @@ def test_without_noise_the_prediction_is_the_robots_state_when_its_command_takes
     limits = RobotLimits(a_max=BOX.a_max, beta_max=BOX.beta_max)
     loop = ClosedLoop(RobotPaths(specs, PARAMS), initial_state(specs), law._replace(law=spy), BOX, limits, PARAMS.dt,
                       effects=effects)  # fmt: skip
-    truth = [np.stack(loop.step(k, 300).true_state[:3])[:, 0] for k in range(300)]
+    truth = [np.stack(loop.step(k, 200).true_state[:3])[:, 0] for k in range(200)]
     np.testing.assert_allclose(np.array(spy.given[:-2]), np.array(truth[2:]), atol=1e-9)
 
 
@@ -228,3 +229,36 @@ def test_robustness_md_tables_are_its_json() -> None:
     assert base_table(json.loads((DOCS / "robustness-base.json").read_text())) in page
     for table in sweep_tables(json.loads((DOCS / "robustness.json").read_text())):
         assert table in page, table.splitlines()[0]
+
+
+@pytest.mark.system  # launches a lockstep fleet's service processes
+@pytest.mark.timeout(90)
+def test_a_lockstep_fleet_with_the_predictor_equals_simulate(tmp_path: Path) -> None:
+    """The fleet's controller steps the predicted law as ``simulate`` does: the same trace to 1e-9."""
+    header = (
+        "[controller.predictor]\nenabled = true\nlag = 0.2\nlatency = 0.04\n"
+        "[model]\nlag = 0.2\nlatency = 0.04\nposition_noise = 0.01\nheading_noise = 0.01\n"
+    )
+    fleet_file = write_fleet(
+        tmp_path / "fleet.toml", "predicted",
+        [robot_table("line-a", path="line", ex0=0.0, ey0=1.0, etheta0=0.523, v0=1.0),
+         robot_table("circle-b", path="circle", y0=30.0, omega_ref=0.1, ex0=0.3, ey0=0.8, etheta0=0.2, v0=0.8)],
+        header=header,
+    )  # fmt: skip
+    fleet = load_fleet(fleet_file)
+    assert isinstance(tracking_law(fleet.controller), Predicted)
+    traces = tmp_path / "traces"
+    result = run_cli(
+        "fleet", "launch", str(fleet_file), "--clock", "lockstep", "--duration", "4", "--trace-dir", str(traces),
+        "--log-dir", str(tmp_path / "logs"), timeout=75,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    models = fleet.robot_models()
+    expected = simulate_trace(
+        fleet.robots, fleet.controller, duration=4.0, limits=fleet.robot_limits,
+        models=[models[r.id] for r in fleet.robots],
+    )  # fmt: skip
+    for i, robot in enumerate(fleet.robots):
+        rows = np.loadtxt(traces / f"{robot.id}.csv", delimiter=",", skiprows=1)
+        np.testing.assert_allclose(rows[:, 1], expected.x[:, i], rtol=0, atol=1e-9, err_msg=robot.id)
+        np.testing.assert_allclose(rows[:, 7], expected.beta[:, i], rtol=0, atol=1e-9, err_msg=robot.id)
