@@ -91,6 +91,8 @@ def plot_settle_scatter(sets: Sequence[Sequence[SetRun]], *, hold_s: float, out:
 
 FLOOR = 1e-5
 """The robustness figures' log scale starts here (an ideal robot's error can be 0)."""
+ROBUSTNESS_STYLES = {"xu-yang-predicted": ("tab:purple", "-"), "xu-yang-A5": ("tab:blue", ":")}
+"""The Xu–Yang law's other rows in the robustness figures: behind its predictor, and with A = 5."""
 
 
 def plot_robustness(rows: Sequence[RobustnessRow], *, out: Path) -> Path:
@@ -109,12 +111,15 @@ def plot_robustness(rows: Sequence[RobustnessRow], *, out: Path) -> Path:
             for value in values:
                 cells = [row[key] for row in rows if row["controller"] == law and row["value"] == value]  # type: ignore[literal-required]
                 worst.append(np.nan if any(c is None for c in cells) else max(max(cells), FLOOR))
-            style = "--" if law not in COLOURS else "-"
-            ax.plot(values, worst, style, marker="o", color=COLOURS.get(law, "k"), label=law)
+            colour, style = ROBUSTNESS_STYLES.get(law, (COLOURS.get(law, "k"), "-"))
+            ax.plot(values, worst, style, marker="o", color=colour, label=law)
         ax.set(xlabel=field, ylabel=label, yscale="log")
         ax.grid(True, which="both", alpha=0.3)
     axes[0].legend(loc="best", fontsize="small")
-    fig.suptitle(f"compare --sweep {field}: the worst robot of the scenario sets; not settled: no point")
+    fig.suptitle(
+        f"compare --sweep {field}: the worst robot of the scenario sets; not settled: no point; "
+        f"below {FLOOR:g}: at {FLOOR:g}"
+    )
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)
