@@ -159,7 +159,7 @@ def compare_command(
         str | None,
         typer.Option(
             metavar="FIELD=VALUE,...",
-            help="Robot model of every robot, over the fleet file's [model] (e.g. lag=0.2,latency=0.04; "
+            help="Robot model of every robot, over the fleet file's \\[model] (e.g. lag=0.2,latency=0.04; "
             "docs/robustness.md).",
         ),
     ] = None,
