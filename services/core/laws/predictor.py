@@ -26,11 +26,11 @@ that step:
    latency), i.e. z at k − d with d = d_c + d_o; the model is corrected by
    its error there, z ← z + L (odometry − z_{k−d}), every held step of z
    alike, and the set-point by the velocity's error (a fixed-gain observer,
-   Luenberger 1964). With L = 1 this is the
-   prediction of Smith (1957) and of Artstein (1982) for delayed inputs: the
-   measured state rolled forward through the commands already sent; L < 1
-   also low-passes the odometry's noise (the state between measurements is
-   the model's, which the commands drive exactly);
+   Luenberger 1964). With L = 1 this is the prediction of Smith (1957) and
+   of Artstein (1982) for delayed inputs: the measured state rolled forward
+   through the commands already sent; L < 1 also low-passes the odometry's
+   noise (the state between measurements is the model's, which the commands
+   drive exactly);
 3. the law is given the predicted state z_k, with (v_c, ω_c) the set-point u
    (what its command moves in one period, as eq. 9 assumes), and the
    reference at t + d_c dt (read ahead along the path, ``LawInputs.trajectory``),
@@ -68,7 +68,7 @@ class PredictorSettings(NamedTuple):
 
     @classmethod
     def of(cls, predictor: Predictor, dt: float) -> PredictorSettings:
-        """``[controller] predictor`` at the period dt."""
+        """``[controller.predictor]`` at the period dt."""
         return cls(
             predictor.lag,
             predictor.periods(predictor.latency, dt),
