@@ -48,6 +48,8 @@ def run(robots: int, steps: int, rate: float, start_step: int, seed: int = 7) ->
     per_step = rate * dt
     owed, sent, refused = 0.0, 0, 0
     times = {part: np.zeros(steps) for part in PARTS}
+    for k in range(start_step):  # the steps before, as the real-time planner computes them (its traffic clock)
+        logic.step(k, wire="columns")
     for i in range(steps):
         k = start_step + i
         t0 = time.perf_counter()

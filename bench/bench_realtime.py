@@ -68,7 +68,7 @@ from bench_viewer import client_main
 
 from zentrack.schemas.columnar import COMMAND_COLUMNS
 from zentrack.schemas.fleet import FleetConfig, encode_fleet, generated_fleet
-from zentrack.schemas.health import RecorderHealth, RobotSimHealth, decode_health, role_of
+from zentrack.schemas.health import PlannerHealth, RecorderHealth, RobotSimHealth, decode_health, role_of
 from zentrack.schemas.messages import AccelerationCommand
 from zentrack.schemas.missions import Goto, MissionReply
 from zentrack.schemas.topics import COMMAND, COMMAND_BATCH, health_key, mission_key
@@ -310,6 +310,8 @@ def measure(
                 os.killpg(launcher.pid, signal.SIGKILL)
                 launcher.wait()
         recording = recorded_all(log_dir) if record else None
+        planner = final_health(log_dir / "planner.log")
+        planner_missions = msgspec.to_builtins(planner.missions) if isinstance(planner, PlannerHealth) else None
     wall = t1 - t0
     per_robot = (counts1 - counts0) / wall
     cpu = {name: (cpu1[name] or 0.0) - (cpu0.get(name) or 0.0) for name in cpu1 if cpu1[name] is not None}
@@ -323,6 +325,7 @@ def measure(
         "cores": {name: c / wall for name, c in cpu.items()}, "cores_total": sum(cpu.values()) / wall,
         "missions_per_s": missions,
         "missions": None if not missions else {
+            "planner": planner_missions,
             "replies_per_s": len(latencies) / wall, "accepted_per_s": (accepted1 - accepted0) / wall,
             "reply_p50_ms": float(np.percentile(latencies, 50)) if len(latencies) else None,
             "reply_p99_ms": float(np.percentile(latencies, 99)) if len(latencies) else None,
@@ -338,6 +341,7 @@ def _missions_text(row: dict[str, Any]) -> str:
     return (
         f"; missions {row['missions_per_s']:g}/s: {m['replies_per_s']:.1f} replies/s, "
         f"reply p50 {m['reply_p50_ms']:.1f} ms p99 {m['reply_p99_ms']:.1f} ms max {m['reply_max_ms']:.1f} ms"
+        + (f", planned again {m['planner']['replanned']}" if m.get("planner") else "")
     )
 
 

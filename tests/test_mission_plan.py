@@ -57,7 +57,7 @@ def test_a_goto_ends_at_its_goal_at_rest_from_any_reference_state(
     start = State(1.0, -2.0, 0.4, v0, w0)
     plan = plan_mission(Goto(x=gx, y=gy, theta=gtheta), start, 3.0, PARAMS, 1.0)
     assert_trackable(plan, start)
-    assert math.hypot(plan.end.x - gx, plan.end.y - gy) <= 1e-5
+    assert math.hypot(plan.end.x - gx, plan.end.y - gy) <= 1e-4
     assert abs(math.remainder(plan.end.theta - gtheta, math.tau)) <= 1e-9
     assert plan.distance_to_go(3.0) == pytest.approx(plan.length) and plan.distance_to_go(plan.done_at) == 0.0
 
@@ -74,7 +74,7 @@ def test_a_near_goal_is_reached_slower_not_by_a_detour() -> None:
     """Half a metre ahead: at 1 m/s the speed ramps alone need 6.7 m; a slower plan goes straight there."""
     start = State(0.0, 0.0, 0.0, 0.0, 0.0)
     plan = plan_mission(Goto(x=0.5, y=0.0, theta=0.0), start, 0.0, PARAMS, 1.0)
-    assert plan.length == pytest.approx(0.5, abs=1e-6)
+    assert plan.length == pytest.approx(0.5, abs=1e-4)
     assert_trackable(plan, start)
 
 
@@ -92,7 +92,7 @@ def test_waypoints_are_passed_in_turn_and_the_last_is_where_it_rests(
     if v0 == 0.0 and all(math.hypot(px, py) <= AT_GOAL_M for px, py in points):
         assert plan.length == 0.0  # every point is where the robot rests (within AT_GOAL_M): it stays
         return
-    assert math.hypot(plan.end.x - last[0], plan.end.y - last[1]) <= 1e-5
+    assert math.hypot(plan.end.x - last[0], plan.end.y - last[1]) <= 1e-4
     # Each point is passed, in order: the reference comes within a few centimetres of it (the averaged
     # turns move the path by millimetres; the tightest corners of a random list by more).
     reached = 0
@@ -107,7 +107,7 @@ def test_waypoints_with_a_heading_rest_at_it() -> None:
     start = State(0.0, 0.0, 0.0, 0.0, 0.0)
     plan = plan_mission(Waypoints(points=[(4.0, 0.0), (6.0, 3.0)], theta=-1.0), start, 0.0, PARAMS, 1.0)
     assert_trackable(plan, start)
-    assert math.hypot(plan.end.x - 6.0, plan.end.y - 3.0) <= 1e-5
+    assert math.hypot(plan.end.x - 6.0, plan.end.y - 3.0) <= 1e-4
     assert abs(math.remainder(plan.end.theta + 1.0, math.tau)) <= 1e-9
 
 

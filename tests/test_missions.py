@@ -97,7 +97,7 @@ def test_an_idle_robot_holds_its_pose_until_given_a_mission() -> None:
     assert book.paths.state(0, 1.0) == (3.0, -1.0, 0.7, 0.0, 0.0)  # before the mission: as it was
     assert record.state(record.plan.done_at) == "done" and record.progress(record.plan.done_at) == 1.0
     x, y, _, v, omega = book.paths.state(0, record.plan.done_at + 5.0)
-    assert (x, y) == pytest.approx((6.0, 2.0), abs=1e-5) and v == omega == 0.0
+    assert (x, y) == pytest.approx((6.0, 2.0), abs=1e-4) and v == omega == 0.0
 
 
 def test_append_queues_a_mission_and_a_new_one_replaces_the_queue() -> None:

@@ -60,9 +60,10 @@ TURN_RATE = 0.25
 """rad/s: the fastest the reference turns at cruise speed (R = V / TURN_RATE)."""
 MIN_RADIUS = 0.5
 """m: the tightest turn a mission's reference takes, whatever its speed."""
-ARRIVAL_M = 8e-6
-"""m: how closely the planned reference ends at a goto's goal (or the last waypoint): within the 1e-5 m
-the module promises, with room for the rounding of the plan's final drive."""
+ARRIVAL_M = 8e-5
+"""m: how closely the planned reference ends at a goto's goal (or the last waypoint): within the 1e-4 m
+the module promises, with room for the rounding of the plan's final drive. The aiming's second plan
+misses by some 1e-5 m as a rule, so two plans do (a tighter bound costs a third, a quarter of a goto)."""
 AIM_ITERATIONS = 12
 SPEED_HALVINGS = 5
 """A plan is tried at V, V/2, ... V/2⁵; the one that arrives first is kept."""
@@ -126,7 +127,7 @@ class MissionPlan:
         # Path length is linear in time on each arc (v is constant there): the time each length is reached.
         t = np.interp(np.linspace(0.0, float(covered[-1]), n), covered, s.t0)
         at = s.at(t)
-        return [(round(x, 3), round(y, 3)) for x, y in zip(at.x.tolist(), at.y.tolist(), strict=True)]
+        return list(zip(np.round(at.x, 3).tolist(), np.round(at.y, 3).tolist(), strict=True))
 
 
 class Arcs(NamedTuple):
