@@ -53,7 +53,7 @@ from .options import (
     with_settings,
 )
 from .simulate import write_columns_csv
-from .tables import fleet_title, plural, print_fleet_metrics
+from .tables import fleet_title, plural, print_fleet_metrics, shared_space_table
 from .verdict import UNHEALTHY, AllowKilled, MaxBraking, MaxDropped, MaxMissed, MaxNeverCommanded, report, thresholds
 from .viewer import PUBLISH_HELP, PUBLISH_REMOTE_HELP
 from .zenoh_options import zenoh_connection
@@ -146,11 +146,7 @@ def _throughput(result: RunResult) -> dict[str, float]:
 
 
 def _summary(fleet: FleetConfig, result: RunResult, clock: str, judged: Verdict) -> dict[str, object]:
-    waits = {  # shared space (docs/traffic.md): the robots it slowed, as their planners last said
-        rid: wait
-        for h in result.services.values() if isinstance(h, PlannerHealth)
-        for rid, wait in (h.traffic_waits or {}).items()
-    }  # fmt: skip
+    waits = _traffic_waits(result)  # shared space (docs/traffic.md): the robots it slowed
     return {
         "fleet": fleet.name,
         "clock": clock,
@@ -171,6 +167,7 @@ def _summary(fleet: FleetConfig, result: RunResult, clock: str, judged: Verdict)
             rid: {
                 **(m if m is not None else {"steps": 0, "status": "no complete control step received"}),
                 **({"traffic_wait_s": waits[rid]} if rid in waits else {}),
+                **({"min_separation_m": result.separations[rid]} if rid in result.separations else {}),
             }
             for rid, m in result.metrics.items()
         },
@@ -197,6 +194,20 @@ def print_run_metrics(
         shown = ", ".join(missing[:10]) + (f" and {len(missing) - 10:,} more" if len(missing) > 10 else "")
         typer.echo(f"No complete control step from: {shown}", err=True)
     return rows
+
+
+def _traffic_waits(result: RunResult) -> dict[str, float]:
+    """Each robot shared space slowed, and for how long (s), as its planner last said (docs/traffic.md)."""
+    return {
+        rid: wait
+        for h in result.services.values() if isinstance(h, PlannerHealth)
+        for rid, wait in (h.traffic_waits or {}).items()
+    }  # fmt: skip
+
+
+def print_shared_space(result: RunResult) -> None:
+    """``shared_space_table`` of a launched run."""
+    shared_space_table(result.separations, _traffic_waits(result))
 
 
 @app.command()
@@ -454,6 +465,7 @@ def launch(
             # A run that a failure ended before any control step (e.g. a ros2-adapter that could not reach the
             # robots' router) has no metrics: an empty table would only hide the error printed below.
             print_run_metrics(fleet, result, clock.value, table=table.value)
+            print_shared_space(result)
         if trace_dir is not None:
             origin = 0.0 if clock is ClockChoice.lockstep else run.epoch
             assert run.monitor is not None

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import msgspec
+import numpy as np
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -19,6 +20,7 @@ from ..schemas.errors import ConfigError
 from ..schemas.fleet import FleetConfig, decode_fleet
 from ..services.core.metrics import METRIC_KEYS, METRIC_LABELS, TrackingMetrics
 from ..services.core.run_record import RunColumns, run_metrics
+from ..services.core.separation import closest_approaches
 from ..services.logs.columns import read_columns, run_of, time_origin_of
 from ..services.logs.layout import METADATA_RECORDING
 from ..services.logs.process_replay import DEFAULT_TOLERANCE, process_replay
@@ -29,7 +31,7 @@ from ..services.logs.streams import read_streams
 from ..services.runtime.transport import ZenohOptions, open_session
 from .errors import clear_errors, fail
 from .options import TableChoice, TableOption
-from .tables import NOT_SETTLED, fleet_title, metric_cell, plural, print_fleet_metrics
+from .tables import NOT_SETTLED, fleet_title, metric_cell, plural, print_fleet_metrics, shared_space_table
 from .zenoh_options import zenoh_connection
 
 app = typer.Typer(help="MCAP recordings: info, replay onto Zenoh, process replay, reports, recovery.",
@@ -379,26 +381,42 @@ def report(
             title = fleet_title(fleet.name, shown=len(drawn), robots=len(fleet.robots))
             plot_fleet_paths(drawn, title=f"{title} ({log.clock})", out=out / "fleet.png")
             written.append("fleet.png")
-        _write_metrics(out, file, fleet, log.clock, rows)
+        separations = _separations(drawn, fleet.controller.dt)
+        _write_metrics(out, file, fleet, log.clock, rows, separations)
         shown = [(rid, m) for rid, m in rows if m is not None]
         print_fleet_metrics(shown, title=f"{fleet_title(fleet.name, shown=len(shown), robots=len(fleet.robots))}, "
                             f"from {file.name}", table=table.value)  # fmt: skip
+        shared_space_table(separations, {})
         missing = [rid for rid, m in rows if m is None]
         if missing:
             typer.echo(f"No complete control step from: {', '.join(missing)}", err=True)
         typer.echo(f"wrote {', '.join(written)}, metrics.md and metrics.json to {out}")
 
 
+def _separations(runs: list[tuple[str, RunColumns]], dt: float) -> dict[str, float]:
+    """Each reported robot's closest approach to another reported robot, compared step by step (a run's
+    time is its steps' times from the run's origin), where within 10 m (``core.separation``)."""
+    steps = [np.rint(columns["t"] / dt).astype(np.int64) for _, columns in runs]
+    closest = closest_approaches(steps, [columns["x"] for _, columns in runs], [columns["y"] for _, columns in runs])
+    return {rid: float(gap) for (rid, _), gap in zip(runs, closest.tolist(), strict=True) if np.isfinite(gap)}
+
+
 def _write_metrics(
-    out: Path, file: Path, fleet: FleetConfig, clock: str, rows: list[tuple[str, TrackingMetrics | None]]
-) -> None:
-    """metrics.json and metrics.md of the reported robots."""
+    out: Path, file: Path, fleet: FleetConfig, clock: str, rows: list[tuple[str, TrackingMetrics | None]],
+    separations: dict[str, float] | None = None,
+) -> None:  # fmt: skip
+    """metrics.json and metrics.md of the reported robots (with each one's ``min_separation_m`` when it
+    came within 10 m of another)."""
+    closest = separations or {}
     summary = {
         "file": str(file),
         "fleet": fleet.name,
         "clock": clock,
         "robots": {
-            rid: (m if m is not None else {"steps": 0, "status": "no complete control step received"})
+            rid: {
+                **(m if m is not None else {"steps": 0, "status": "no complete control step received"}),
+                **({"min_separation_m": closest[rid]} if rid in closest else {}),
+            }
             for rid, m in rows
         },
     }

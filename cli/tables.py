@@ -111,3 +111,27 @@ def print_fleet_metrics(
     console = Console(width=max(Console().width, 120))
     for part in summary_tables(rows, title=title, caption=caption):
         console.print(part)
+
+
+SHARED_SPACE_ROWS = 10
+"""The shared-space table shows the robots that came closest to another, at most this many."""
+
+
+def shared_space_table(separations: dict[str, float], waits: dict[str, float]) -> None:
+    """The robots that came closest to another (``min_separation_m``, from their odometry) and the time
+    shared space slowed each (``traffic_wait_s``): nothing when no two robots came within 10 m."""
+    closest = sorted(separations.items(), key=lambda item: (item[1], item[0]))
+    if not closest and not waits:
+        return
+    shown = closest[:SHARED_SPACE_ROWS]
+    table = Table(title="Shared space: the closest robots")
+    for column in ("robot", "min separation m", "traffic wait s"):
+        table.add_column(column, justify="left" if column == "robot" else "right", no_wrap=True)
+    for rid, gap in shown:
+        table.add_row(rid, f"{gap:.3g}", f"{waits.get(rid, 0.0):.3g}")
+    left = len(closest) - len(shown)
+    slowed = sum(1 for wait in waits.values() if wait > 0)
+    table.caption = (f"{left:,} more robots came within 10 m of another; " if left > 0 else "") + (
+        f"{slowed:,} robots were slowed by shared space" if slowed else "no robot was slowed by shared space"
+    )
+    Console(width=max(Console().width, 80)).print(table)

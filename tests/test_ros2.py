@@ -409,3 +409,57 @@ def test_a_goal_pose_and_a_plan_sent_in_ros2_are_driven_to(tmp_path: Path) -> No
         finally:
             fleet.close()
             robot.stop()
+
+
+LAGGING_FLEET = """\
+name = "lagging"
+[controller.predictor]
+enabled = true
+lag = 0.3
+[ros2]
+connect = ["tcp/127.0.0.1:1"]
+[[robots]]
+id = "measured"
+path = "line"
+[robots.ros2]
+namespace = "/measured"
+velocity_feedback = "measured"
+[[robots]]
+id = "commanded"
+path = "line"
+y0 = 30.0
+[robots.ros2]
+namespace = "/commanded"
+velocity_feedback = "commanded"
+"""
+
+
+@pytest.mark.timeout(150)
+def test_a_lagging_noisy_base_is_tracked_with_either_velocity_feedback(tmp_path: Path) -> None:
+    """A base that follows its commands with τ = 0.3 s and reports its pose with 1 cm and 0.01 rad of noise:
+    with the law's state predictor told the lag (docs/controller.md, "Bases that lag"), the measured twist
+    and the commanded velocity both bring the robot within 5 cm of its reference, inside the box."""
+    with ros2_router() as (router, _ros):
+        fleet_file = tmp_path / "fleet.toml"
+        fleet_file.write_text(LAGGING_FLEET)
+        fleet = decode_fleet(LAGGING_FLEET)
+        noisy = ("--lag", "0.3", "--position-noise", "0.01", "--heading-noise", "0.01")
+        robots = {rid: StandIn(tmp_path, router, fleet, rid, *noisy, "--noise-seed", str(i))
+                  for i, rid in enumerate(("measured", "commanded"))}  # fmt: skip
+        summary = tmp_path / "run.json"
+        launch = Started(
+            [sys.executable, "-m", "zentrack.cli", "fleet", "launch", str(fleet_file), "--duration", "34",
+             "--ros2-connect", router, "--json-out", str(summary), "--log-dir", str(tmp_path / "services")],
+            tmp_path / "logs", "launch",
+        )  # fmt: skip
+        try:
+            assert launch.wait(timeout=110.0) == 0, launch.report()
+        finally:
+            launch.stop()
+            results = {rid: robot.stop() for rid, robot in robots.items()}
+    run = json.loads(summary.read_text())
+    for rid, metrics in run["robots"].items():
+        assert metrics["final_position_error_m"] < 0.05, (rid, metrics)
+    for rid, result in results.items():
+        assert_within_box(result)
+        assert result["commands"][-1][1:] == [0.0, 0.0], rid

@@ -264,3 +264,30 @@ def test_commanded_names_the_robots_a_command_was_heard_for() -> None:
     command = AccelerationCommand(robot_id="r0", seq=0, stamp=EPOCH, linear_accel=0.0, angular_accel=0.0)
     tally.add([MessageColumns.of("odometry", odometry), MessageColumns.of("command", [command])])
     assert tally.commanded() == {"r0"}  # r1's odometry came, no command for it: the verdict's never commanded
+
+
+def test_each_robots_closest_approach_to_another_is_kept_from_the_odometry() -> None:
+    """``min_separation_m``: the closest any other robot's centre came, step by step from the latest
+    odometry of each; a robot never within 10 m of another has none."""
+    tally = RunTally(reference_timeout=0.5)
+
+    def at(seq: int, places: dict[str, tuple[float, float]]) -> None:
+        messages = [Odometry(robot_id=rid, seq=seq, stamp=seq * DT, x=x, y=y, theta=0.0, v=0.0, omega=0.0)
+                    for rid, (x, y) in places.items()]  # fmt: skip
+        tally.add([MessageColumns.of("odometry", messages)])
+
+    at(1, {"a": (0.0, 0.0), "b": (3.0, 4.0), "far": (100.0, 0.0)})
+    at(2, {"a": (0.0, 0.0), "b": (0.6, 0.8), "far": (100.0, 0.0)})  # b comes to 1 m of a
+    at(3, {"a": (0.0, 0.0), "b": (6.0, 8.0), "far": (100.0, 0.0)})  # and leaves again
+    assert tally.separations() == pytest.approx({"a": 1.0, "b": 1.0})
+
+
+def test_closest_approaches_compare_robots_at_the_steps_they_share() -> None:
+    from zentrack.services.core.separation import closest_approaches
+
+    steps = [np.arange(5), np.arange(2, 7), np.arange(5)]
+    x = [np.zeros(5), np.array([5.0, 3.0, 0.5, 4.0, 9.0]), np.full(5, 50.0)]
+    y = [np.zeros(5), np.zeros(5), np.zeros(5)]
+    # Robot 1's step 4 (x 0.5) meets robot 0's step 4 (x 0): 0.5 m; robot 2 is never within 10 m.
+    closest = closest_approaches(steps, x, y)
+    assert closest[:2].tolist() == [0.5, 0.5] and closest[2] == np.inf

@@ -140,15 +140,27 @@ def test_a_launched_head_on_pair_is_reported_as_a_deadlock(tmp_path: Path) -> No
     fleet_file = tmp_path / "head-on.toml"
     fleet_file.write_text(encode_fleet(fleet_of(head_on())))
     out = tmp_path / "out.json"
+    recording = tmp_path / "head-on.mcap"
     result = run_cli(
         "fleet", "launch", str(fleet_file), "--clock", "lockstep", "--duration", "12", "--json-out", str(out),
-        "--log-dir", str(tmp_path / "logs"), timeout=75,
+        "--log-dir", str(tmp_path / "logs"), "--record", str(recording), timeout=75,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     summary = read_json(out)
     assert summary["deadlocks"] == [["a", "b"]], summary["deadlocks"]
     assert summary["services"]["planner"]["deadlocks"] == [["a", "b"]]  # its final health
     assert summary["robots"]["a"]["traffic_wait_s"] > 5.0 and summary["robots"]["b"]["traffic_wait_s"] > 5.0
+    # The closest the two came, from their odometry: apart (more than the sum of their radii), and the same
+    # for both; in the table of the shared space too.
+    gap = summary["robots"]["a"]["min_separation_m"]
+    assert gap == summary["robots"]["b"]["min_separation_m"] and 0.6 < gap < 20.0, gap
+    assert "Shared space: the closest robots" in result.stdout and "min separation m" in result.stdout
+    # log report finds the same from the recording, step by step.
+    report = run_cli("log", "report", str(recording), "--out", str(tmp_path / "report"), timeout=60)
+    assert report.returncode == 0, report.stderr
+    reported = read_json(tmp_path / "report" / "metrics.json")["robots"]
+    assert reported["a"]["min_separation_m"] == pytest.approx(gap, abs=0.05)
+    assert "Shared space: the closest robots" in report.stdout
 
 
 @pytest.mark.timeout(120)

@@ -171,6 +171,7 @@ class RunResult:
     restarts: dict[str, int] = field(default_factory=dict)  # per service of the run, 0 for none
     recording: list[Path] = field(default_factory=list)  # the recording's parts, in order
     figures: VerdictFigures | None = None  # what the verdict is made of (verdict.verdict)
+    separations: dict[str, float] = field(default_factory=dict)  # each robot's closest approach to another, m
 
 
 def final_health(log_path: Path) -> HealthAnswer | None:
@@ -442,6 +443,7 @@ class FleetRun:
             restarts=restarts,
             recording=self.recording,
             figures=self._figures(manager, services, metrics, restarts),
+            separations=monitor.separations(),
         )
 
     def _figures(

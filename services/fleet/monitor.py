@@ -300,6 +300,12 @@ class FleetMonitor:
         with self._tally_lock:
             return self.tally.metrics_all(time_origin=time_origin)
 
+    def separations(self) -> dict[str, float]:
+        """Each robot's closest approach to another robot so far, m (``RunTally.separations``)."""
+        self.ingest()
+        with self._tally_lock:
+            return self.tally.separations()
+
     def commanded(self) -> tuple[set[str], set[str]]:
         """The robots a valid odometry was heard from, and those a valid command was heard for
         (``RunTally.reporting``, ``commanded``): the verdict's robots that never received a command."""

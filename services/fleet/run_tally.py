@@ -62,6 +62,7 @@ from ..core.metrics import TrackingMetrics, last_outside, outside_band, settle_t
 from ..core.pairer import Pairer, ranks
 from ..core.reference_path import ReferenceArrays, advance_reference
 from ..core.run_record import UNIX_TIME_FLOOR, RunColumns
+from ..core.separation import note_closest
 
 Kind = Literal["odometry", "reference", "command"]
 KINDS: tuple[Kind, ...] = ("odometry", "reference", "command")
@@ -194,6 +195,7 @@ class RunTally:
         self._lockstep = grown("_lockstep", (), told, np.int8)  # -1: guessed at the robot's first odometry
         self._latest = grown("_latest", (6,), 0.0)  # the odometry of the highest seq heard
         self._latest_seq = grown("_latest_seq", (), _NO_SEQ, np.int64)
+        self._closest = grown("_closest", (), np.inf)  # the closest another robot's centre came (m)
         # The running sums of the closed steps.
         self._steps = grown("_steps", (), 0, np.int64)
         self._sum_pe2 = grown("_sum_pe2", (), 0.0)
@@ -246,6 +248,7 @@ class RunTally:
         }
         if "odometry" in merged:
             self._note_latest(*merged["odometry"])
+            self._note_separations()
         passes_of = {kind: ranks(m[0]) // PASS for kind, m in merged.items()}
         passes = max((int(r.max()) + 1 for r in passes_of.values()), default=0)
         for g in range(passes):
@@ -269,6 +272,17 @@ class RunTally:
         arrival_first = np.unique(slots, return_index=True)[1]  # each robot's first odometry of the pass
         unknown = arrival_first[self._lockstep[slots[arrival_first]] < 0]
         self._lockstep[slots[unknown]] = values[unknown, 0] <= UNIX_TIME_FLOOR
+
+    def _note_separations(self) -> None:
+        """Each robot's closest approach to any other, from every robot's latest odometry (a pass's: the
+        robots' steps may differ by one; ``core.separation``)."""
+        heard = np.flatnonzero(self._latest_seq[: len(self.ids)] >= 0)
+        note_closest(self._closest, heard, self._latest[heard, 1], self._latest[heard, 2])
+
+    def separations(self) -> dict[str, float]:
+        """``min_separation_m`` of each robot that came within 10 m of another (``core.separation``)."""
+        closest = self._closest[: len(self.ids)]
+        return {self.ids[i]: float(closest[i]) for i in np.flatnonzero(np.isfinite(closest)).tolist()}
 
     def _write_step_kind(self, kind: Kind, slots: np.ndarray, seq: np.ndarray, values: FloatArray) -> None:
         """Odometry or commands into the ring, by seq (the last received of a seq wins)."""

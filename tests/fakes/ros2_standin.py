@@ -386,6 +386,11 @@ class StandInConfig:
     key_format: Literal["rmw_zenoh", "ros2dds"] = "rmw_zenoh"
     """``rmw_zenoh``, or ``ros2dds``: the robot as zenoh-bridge-ros2dds shows it (key = topic name, no attachment,
     the bridge's own liveliness token for the cmd_vel subscription)."""
+    position_noise: float = 0.0
+    heading_noise: float = 0.0
+    noise_seed: int = 0
+    """Gaussian noise on the odometry's reported x, y (σ, m) and heading (σ, rad), seeded: a wheel-odometry
+    base's, the true pose kept in the results."""
 
 
 def _approach(current: float, target: float, dt: float, tau: float, limit: float) -> float:
@@ -418,6 +423,7 @@ class StandInRobot:
         if config.cmd_vel_type not in CMD_VEL_TYPES:
             raise ValueError(f"--cmd-vel-type must be one of {sorted(CMD_VEL_TYPES)}")
         self.config = config
+        self._noise = np.random.default_rng(config.noise_seed)
         self.cmd_vel_ros_type = CMD_VEL_TYPES[config.cmd_vel_type]
         self.odom_topic = fully_qualified(config.namespace, config.odom_topic)
         self.cmd_vel_topic = fully_qualified(config.namespace, config.cmd_vel_topic)
@@ -610,7 +616,12 @@ class StandInRobot:
             x, y, theta, v, w = self._x, self._y, _wrap(self._theta), self._v, self._omega
             self._seq += 1
             seq = self._seq
-        payload = encode_odometry(stamp_ns, x, y, theta, v, w)
+        c = self.config
+        if c.position_noise > 0 or c.heading_noise > 0:  # reported, not true: the results keep the true pose
+            dx, dy, dtheta = self._noise.normal(0.0, 1.0, 3) * (c.position_noise, c.position_noise, c.heading_noise)
+            payload = encode_odometry(stamp_ns, x + dx, y + dy, _wrap(theta + dtheta), v, w)
+        else:
+            payload = encode_odometry(stamp_ns, x, y, theta, v, w)
         try:
             attachment = None if self.bridge else make_attachment(seq, time.time_ns(), self.gid)
             self._publisher.put(payload, attachment=attachment)
@@ -736,6 +747,9 @@ def parse_args(argv: Sequence[str] | None = None) -> StandInConfig:
     p.add_argument("--out", default=d.out, help="JSON results, written atomically at exit")
     p.add_argument("--key-format", choices=["rmw_zenoh", "ros2dds"], default=d.key_format,
                    help="rmw_zenoh's wire, or the robot behind zenoh-bridge-ros2dds")  # fmt: skip
+    p.add_argument("--position-noise", type=float, default=d.position_noise, help="odometry x, y noise σ, m")
+    p.add_argument("--heading-noise", type=float, default=d.heading_noise, help="odometry heading noise σ, rad")
+    p.add_argument("--noise-seed", type=int, default=d.noise_seed)
     a = p.parse_args(argv)
     if a.rate <= 0:
         p.error("--rate must be > 0")
