@@ -87,6 +87,12 @@ def test_newest_batches_keeps_each_senders_newest_of_a_kind_in_order_and_counts_
         ("odom", "robot-sim", 1), ("reference", "planner", 2), ("odom", "robot-sim", 2),
     ]  # fmt: skip
     assert newest_batches(kept) == (kept, [])  # nothing superseded: the entries as they are
+    # The controller's: odometry only. Every reference batch stays (a dropped one would pair a later
+    # odometry with an older reference, and log check, which replays them all, could not follow).
+    kept, dropped = newest_batches(entries, kinds=("odom",))
+    shown = [(getattr(m, "sender", "own key"), int(m.seq[0]) if isinstance(m, FleetStep) else m.seq) for _, m in kept]
+    assert shown == [("planner", 2), ("robot-sim-1", 1), ("own key", 3), ("planner", 3), ("robot-sim", 3)]
+    assert [(s.kind.kind, int(s.seq[0])) for s in dropped] == [("odom", 1), ("odom", 2)]
 
 
 def test_a_late_periodic_loop_skips_only_the_periods_that_are_over() -> None:
@@ -104,9 +110,9 @@ def test_the_pace_says_the_rate_kept_the_periods_dropped_and_that_it_recovered()
         pace.ran(t)
     assert pace.pacing(t).effective_hz == pytest.approx(50.0, abs=1.0)
     assert not pace.pacing(t).overloaded
-    for _ in range(20):  # one second of passes 2.5 periods long, each skipping 1 or 2 periods
+    for i in range(20):  # one second of passes 2.5 periods long, each skipping 1 or 2 periods
         t += 2.5 * DT
-        pace.ran(t, dropped=2 if len(pace._passes) % 2 else 1)
+        pace.ran(t, dropped=1 if i % 2 else 2)
     overloaded = pace.pacing(t)
     assert overloaded.overloaded and overloaded.dropped == overloaded.dropped_recent == 30
     assert overloaded.effective_hz == pytest.approx(20.0, abs=1.0)

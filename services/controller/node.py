@@ -14,7 +14,7 @@ import time
 import msgspec
 import zenoh
 
-from ...schemas.columnar import COMMAND_COLUMNS
+from ...schemas.columnar import COMMAND_COLUMNS, ODOMETRY_COLUMNS
 from ...schemas.fleet import FleetConfig
 from ...schemas.health import ControllerHealth
 from ...schemas.messages import Odometry, ReferencePosture
@@ -152,9 +152,11 @@ class Controller(Service):
                     steps += drain(self.odometry.queue, timeout=LINGER_S, linger=LINGER_S)
                 dropped: list[FleetStep] = []
             else:
-                # What queued while the last pass ran: each sender's newest batch is answered, the older
-                # ones are stale (docs/reliability.md, *Overload*), so a pass never grows with a backlog.
-                entries, dropped = newest_batches(gather(self.odometry.queue, timeout=0.05))
+                # What queued while the last pass ran: each sender's newest odometry batch is answered, the
+                # older ones are stale (docs/reliability.md, *Overload*), so a pass never grows with a backlog;
+                # every reference batch is taken (what pairs the odometry; ``log check`` replays them all).
+                entries, dropped = newest_batches(gather(self.odometry.queue, timeout=0.05),
+                                                  kinds=(ODOMETRY_COLUMNS.kind,))  # fmt: skip
                 steps = steps_of(entries)
             if steps or dropped:
                 began = time.monotonic()

@@ -25,8 +25,10 @@ from __future__ import annotations
 import math
 import threading
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from typing import Any
+
+import numpy as np
 
 from ...schemas.health import Pacing
 from .fleet_step import FleetStep
@@ -42,7 +44,9 @@ Entry = tuple[Any, Any]
 """A queued entry, as ``runtime.inbox.gather`` returns it: (its topic or receive time, its message)."""
 
 
-def newest_batches(entries: Sequence[Entry]) -> tuple[list[Entry], list[FleetStep]]:
+def newest_batches(
+    entries: Sequence[Entry], *, kinds: Collection[str] | None = None
+) -> tuple[list[Entry], list[FleetStep]]:
     """The queued ``entries`` to answer, in their order, and the batches dropped as superseded.
 
     Of the columnar batches (a ``FleetStep`` with a sender) of one kind from
@@ -50,11 +54,15 @@ def newest_batches(entries: Sequence[Entry]) -> tuple[list[Entry], list[FleetSte
     kept: Zenoh delivers a publisher's puts in order, so it is the newest, and
     it holds a newer message of every robot of the older ones. Anything else
     (a robot's own messages, each robot's newest kept by the logic) is kept.
+    ``kinds``: only batches of these kinds are superseded (None: any). The
+    controller supersedes odometry only: a reference batch is what pairs a
+    later odometry (one-sided, by stamp), so dropping one changes the command
+    of a step it does answer, and taking one costs a look-up, not a law.
     """
     last: dict[tuple[str, str, bytes], int] = {}
     batches = 0
     for i, (_, step) in enumerate(entries):
-        if type(step) is FleetStep and step.sender:
+        if type(step) is FleetStep and step.sender and (kinds is None or step.kind.kind in kinds):
             last[(step.kind.kind, step.sender, step.ids_key)] = i
             batches += 1
     if batches == len(last):
@@ -63,7 +71,8 @@ def newest_batches(entries: Sequence[Entry]) -> tuple[list[Entry], list[FleetSte
     dropped: list[FleetStep] = []
     for i, entry in enumerate(entries):
         step = entry[1]
-        if type(step) is FleetStep and step.sender and last[(step.kind.kind, step.sender, step.ids_key)] != i:
+        key = (step.kind.kind, step.sender, step.ids_key) if type(step) is FleetStep and step.sender else None
+        if key is not None and key in last and last[key] != i:
             dropped.append(step)
         else:
             kept.append(entry)
@@ -86,30 +95,33 @@ class Pace:
         self.rate_hz = rate_hz
         self.window_s = window_s
         self.dropped = 0
-        self._passes: deque[tuple[float, int]] = deque(maxlen=capacity)
+        # The last ``capacity`` passes, in rings allocated once: a pace's memory is the same from its first
+        # pass to its millionth (a deque of tuples grew by a tuple a pass until full, and looked like a leak).
+        self._at = np.zeros(capacity)
+        self._dropped_at = np.zeros(capacity, dtype=np.int64)
+        self._count = 0
         self._first: float | None = None
 
     def ran(self, now: float, *, dropped: int = 0) -> None:
         if self._first is None:
             self._first = now
         self.dropped += dropped
-        self._passes.append((now, dropped))
+        i = self._count % len(self._at)
+        self._at[i], self._dropped_at[i] = now, dropped
+        self._count += 1
 
     def pacing(self, now: float) -> Pacing:
         """The pace at monotonic ``now`` (a loop that stopped passing has its rate fall to 0 over a window)."""
-        since = now - self.window_s
-        count = dropped_recent = 0
-        oldest = now
-        for t, d in reversed(self._passes):  # the newest first: a live line asks often, the window is short
-            if t <= since:
-                break
-            count += 1
-            dropped_recent += d
-            oldest = t
+        held = min(self._count, len(self._at))
+        at, dropped = self._at[:held], self._dropped_at[:held]
+        recent = at > now - self.window_s
+        count = int(np.count_nonzero(recent))
+        dropped_recent = int(dropped[recent].sum())
+        oldest = float(at[recent].min()) if count else now
         span = self.window_s
         if self._first is not None:
             span = min(span, now - self._first + 1.0 / self.rate_hz)  # a young loop: its first pass, a period
-        if count == self._passes.maxlen:
+        if count == len(self._at):
             span = min(span, now - oldest)  # the ring holds less than the window
         effective = count / span if span > 0 else 0.0
         return Pacing(
