@@ -443,7 +443,16 @@ def test_a_lagging_noisy_base_is_tracked_with_either_velocity_feedback(tmp_path:
         fleet_file = tmp_path / "fleet.toml"
         fleet_file.write_text(LAGGING_FLEET)
         fleet = decode_fleet(LAGGING_FLEET)
-        noisy = ("--lag", "0.3", "--position-noise", "0.01", "--heading-noise", "0.01")
+        noisy = (
+            "--cmd-vel-type",
+            "TwistStamped",
+            "--lag",
+            "0.3",
+            "--position-noise",
+            "0.01",
+            "--heading-noise",
+            "0.01",
+        )
         robots = {rid: StandIn(tmp_path, router, fleet, rid, *noisy, "--noise-seed", str(i))
                   for i, rid in enumerate(("measured", "commanded"))}  # fmt: skip
         summary = tmp_path / "run.json"
