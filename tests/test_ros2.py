@@ -96,6 +96,16 @@ class StandIn:
         return results
 
 
+def launch_ros2_fleet(tmp_path: Path, fleet_file: Path, router: str, summary: Path, *, duration: float) -> Started:
+    """``fleet launch FILE`` for ``duration`` s with its ROS 2 robots behind ``router``, its summary to
+    ``summary`` and its services' logs under ``tmp_path``."""
+    return Started(
+        [sys.executable, "-m", "zentrack.cli", "fleet", "launch", str(fleet_file), "--duration", f"{duration:g}",
+         "--ros2-connect", router, "--json-out", str(summary), "--log-dir", str(tmp_path / "services")],
+        tmp_path / "logs", "launch",
+    )  # fmt: skip
+
+
 def command_steps(results: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     """|Δv|, |Δω| between commands the robot received one after the other (consecutive attachment seqs)."""
     commands = np.array(results["commands"], dtype=np.float64).reshape(-1, 3)
@@ -168,11 +178,7 @@ def test_ros2_robots_track_a_line_and_a_circle(tmp_path: Path) -> None:
         }
         standin_zids = {r.zid for r in robots.values()}
         summary = tmp_path / "run.json"
-        launch = Started(
-            [sys.executable, "-m", "zentrack.cli", "fleet", "launch", str(fleet_file), "--duration", "26",
-             "--ros2-connect", router, "--json-out", str(summary), "--log-dir", str(tmp_path / "services")],
-            tmp_path / "logs", "launch",
-        )  # fmt: skip
+        launch = launch_ros2_fleet(tmp_path, fleet_file, router, summary, duration=26)
         try:
             # The adapter in the robots' graph: a node per robot, its subscriptions and publishers typed and hashed.
             def adapter_tokens() -> list[str]:
@@ -456,11 +462,7 @@ def test_a_lagging_noisy_base_is_tracked_with_either_velocity_feedback(tmp_path:
         robots = {rid: StandIn(tmp_path, router, fleet, rid, *noisy, "--noise-seed", str(i))
                   for i, rid in enumerate(("measured", "commanded"))}  # fmt: skip
         summary = tmp_path / "run.json"
-        launch = Started(
-            [sys.executable, "-m", "zentrack.cli", "fleet", "launch", str(fleet_file), "--duration", "34",
-             "--ros2-connect", router, "--json-out", str(summary), "--log-dir", str(tmp_path / "services")],
-            tmp_path / "logs", "launch",
-        )  # fmt: skip
+        launch = launch_ros2_fleet(tmp_path, fleet_file, router, summary, duration=34)
         try:
             assert launch.wait(timeout=110.0) == 0, launch.report()
         finally:
