@@ -260,8 +260,8 @@ class JournalEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_o
     state: tuple[float, float, float, float, float]
     mission: Mission
     path_time: float | None = None
-    """Where its plan starts in its robot's path time, when that is not ``start_step`` × dt (a robot that
-    shared space held back: docs/traffic.md)."""
+    """Where its plan starts in its robot's path time (``start_step`` × dt unless shared space held the robot
+    back: docs/traffic.md); None in a journal written before it was kept, read as ``start_step`` × dt."""
 
 
 JournalLine = JournalHeader | JournalEntry

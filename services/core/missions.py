@@ -106,9 +106,14 @@ class MissionBook:
         """Robot ``row`` is given ``mission`` at step ``step`` (see the module); its record. A mission no
         reference can carry out raises ``ValueError`` and changes nothing."""
         start = self.start_of(row, mission, step)
-        self.count += 1
+        mission_id = self.next_id()
         plan = self.plan_for(row, mission, start)
-        return self.install(row, mission, f"m{self.count}", step, start, plan)
+        return self.install(row, mission, mission_id, step, start, plan)
+
+    def next_id(self) -> str:
+        """The id of the next mission given (``m1``, ``m2``, … in the order given)."""
+        self.count += 1
+        return f"m{self.count}"
 
     def start_of(self, row: int, mission: Mission, step: int) -> Start:
         """Where ``mission`` given at ``step`` starts: at ``step``, or with ``append`` when the robot's last

@@ -134,8 +134,7 @@ class PlannerMissions:
         and the statuses to publish (the new mission's, and those of the missions it cancelled)."""
         row = pending.row
         before = [r for r in self.book.records.get(row, []) if r.cancelled_at == math.inf]
-        self.book.count += 1
-        record = self.book.install(row, pending.mission, f"m{self.book.count}", step, start, plan)
+        record = self.book.install(row, pending.mission, self.book.next_id(), step, start, plan)
         self.accepted += 1
         self._watch_record(row, record)
         reply = MissionReply(robot=record.robot, accepted=True, mission=record.id, kind=record.kind,
@@ -147,13 +146,11 @@ class PlannerMissions:
         """The journal line of the mission ``reply`` accepted (``take``'s, for the record it just made)."""
         record = self._watch[self.row[reply.robot]]
         assert record.id == reply.mission
-        state, row = record.start_state, self.row[record.robot]
-        path_time = float(record.plan.segments.t0[0])  # where its plan starts, in its robot's path time
+        state = record.start_state
         return JournalEntry(robot=record.robot, id=record.id, given_step=record.given_step,
                             start_step=record.start_step, mission=record.mission,
                             state=(state.x, state.y, state.theta, state.v, state.omega),
-                            path_time=None if path_time == record.start_step * self.book.params[row].dt
-                            else path_time)  # fmt: skip
+                            path_time=float(record.plan.segments.t0[0]))  # fmt: skip
 
     def restore(self, entries: Sequence[JournalEntry], from_step: int | None) -> list[MissionRecord]:
         """Give again the journal's missions of the robots served here, as they were given.
