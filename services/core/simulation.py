@@ -309,31 +309,52 @@ def simulate(
     """
     if not specs:
         raise ValueError("simulate needs at least one robot")
-    limits = limits or RobotLimits(a_max=params.a_max, beta_max=params.beta_max)
     steps = step_count(duration, params.dt)
     if paths is None:
         paths = RobotPaths(specs, params)
         scripted_book(paths, [s.id for s in specs], [params] * len(specs), [s.v_ref for s in specs], missions)
-    effects = RobotEffects.of(models, [s.id for s in specs], params.dt) if models else None
-    fleet = ClosedLoop(
-        paths, initial_state(specs), tracking_law(params), box_of(params), limits, params.dt, effects=effects
-    )
-    # Preallocated (K, N) columns, filled row by row, in the fleet's order.
-    trace = [np.empty((steps, len(specs))) for _ in TRACE_COLUMNS[1:]] if record else None
+    fleet = start_loop(specs, params, paths, limits=limits, models=models)
+    trace = TraceColumns(steps, len(specs)) if record else None
     for k in range(steps):
         step = fleet.step(k, steps)
         if trace is not None:
-            output = step.output
-            values = (*step.state, output.linear_accel, output.angular_accel, *step.errors, *step.reference[:3])
-            for column, value in zip(trace, values, strict=True):
-                column[k] = value
+            trace.write(k, step)
         if progress is not None:
             progress(k)
     if trace is None:
         final = fleet.state if fleet.effect_memory is None else fleet.effect_memory.reported
         return RobotState(*(fleet.in_spec_order(c) for c in final))
-    t = np.arange(steps, dtype=np.float64) * params.dt
-    return Trace(t, *(fleet.in_spec_order(c) for c in trace))
+    return trace.trace(fleet, params.dt)
+
+
+def start_loop(
+    specs: Sequence[RobotSpec], params: ControllerParams, paths: RobotPaths, *, limits: RobotLimits | None = None,
+    models: Sequence[RobotModel | None] = (),
+) -> ClosedLoop:  # fmt: skip
+    """The closed loop ``simulate`` runs: the specs' robots at their initial errors on ``paths``, with the law
+    ``params.law``, their own box (default: the controller's bounds) and models."""
+    limits = limits or RobotLimits(a_max=params.a_max, beta_max=params.beta_max)
+    effects = RobotEffects.of(models, [s.id for s in specs], params.dt) if models else None
+    return ClosedLoop(
+        paths, initial_state(specs), tracking_law(params), box_of(params), limits, params.dt, effects=effects
+    )
+
+
+class TraceColumns:
+    """A trace's preallocated (K, N) columns, filled step by step in a loop's order."""
+
+    def __init__(self, steps: int, n: int) -> None:
+        self.columns = [np.empty((steps, n)) for _ in TRACE_COLUMNS[1:]]
+
+    def write(self, k: int, step: LoopStep) -> None:
+        output = step.output
+        values = (*step.state, output.linear_accel, output.angular_accel, *step.errors, *step.reference[:3])
+        for column, value in zip(self.columns, values, strict=True):
+            column[k] = value
+
+    def trace(self, loop: ClosedLoop, dt: float) -> Trace:
+        t = np.arange(len(self.columns[0]), dtype=np.float64) * dt
+        return Trace(t, *(loop.in_spec_order(c) for c in self.columns))
 
 
 def simulate_trace(

@@ -44,6 +44,7 @@ from ...schemas.traffic import TrafficConfig
 from .paths import RobotPaths
 from .reference_path import ReferenceArrays
 from .simulation import initial_state
+from .traffic_guard import Measured, give_way, grown_reach
 
 SAMPLE_S = 0.25
 """s of path time between two samples of a robot's path ahead (25 cm at 1 m/s)."""
@@ -269,6 +270,11 @@ def waiting_cycles(waiter: np.ndarray, leader: np.ndarray, n: int) -> list[list[
     return sorted(groups.values())
 
 
+GUARD_LOG_ELEMENTS = 1 << 20
+"""(waiter, leader) holds of measured conflicts kept by search step (16 MiB at most): a replay of the clock
+takes them again instead of the odometry of then, which is gone; a replay older than they reach holds none."""
+
+
 HISTORY_ELEMENTS = 1 << 18
 """(step, robot) references kept (14 MiB of columns): a lockstep answer for a step older than they reach
 replays the clock from step 0 (the same numbers again)."""
@@ -285,11 +291,16 @@ class TrafficClock:
         self.paths, self.dt, self.config = paths, dt, config
         n = len(paths)
         self.radius = np.asarray(radius, dtype=np.float64)
-        self.accel_step = 0.5 * np.asarray(a_max, dtype=np.float64) * dt
+        self.a_max = np.asarray(a_max, dtype=np.float64)
+        self.accel_step = 0.5 * self.a_max * dt
         self.turn_step = 0.5 * np.asarray(beta_max, dtype=np.float64) * dt
         self.rank = np.asarray(rank, dtype=np.int64)
         self.history = int(np.clip(HISTORY_ELEMENTS // max(n, 1), 64, 1024))
         self._kept = np.zeros((7, self.history, n))  # per step: x, y, θ, v, ω (scaled, T1), path time, rate
+        self.measured = Measured.empty(n)
+        self._guard_log: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._guard_logged = 0
+        self._guard_to = -1  # the latest step whose measured conflicts were computed (not replayed)
         self.reset()
 
     def reset(self) -> None:
@@ -301,6 +312,24 @@ class TrafficClock:
         self.brake = np.ones(n)
         self.yields = Yields(np.full(n, np.inf), np.full(n, -1, dtype=np.intp), np.zeros(n, dtype=bool), [])
         self.waited_steps = np.zeros(n, dtype=np.int64)
+        self.guard_waits_for = np.full(n, -1, dtype=np.intp)  # T5: the robot each one gives way to
+        self.guard_leads = np.full(n, -1, dtype=np.intp)  # … and one robot giving way to each
+        self._guard_keys = np.zeros(0, dtype=np.int64)
+
+    def observe(self, rows: np.ndarray, seq: np.ndarray, x: np.ndarray, y: np.ndarray, theta: np.ndarray,
+                v: np.ndarray, t: np.ndarray) -> None:  # fmt: skip
+        """Odometry of robots ``rows`` (numbered ``seq``, measured at ``t`` s on the clock's axis: seq × dt
+        in lockstep) for the measured discs (T4)."""
+        values = np.stack([np.asarray(c, dtype=np.float64) for c in (x, y, theta, v, t)])
+        self.measured.observe(np.asarray(rows, dtype=np.intp), seq, values, self.config.check_every)
+
+    def measured_complete(self, k: int, rows: np.ndarray) -> bool:
+        """Whether the search of step k would take the odometry of step k − 1 for every robot of ``rows``
+        (true at once for a step without a search, or one not yet due)."""
+        ce = self.config.check_every
+        if k % ce or k < 1 or k <= self._guard_to:
+            return True
+        return self.measured.complete(k, ce, rows)
 
     def path_time(self, k: int) -> np.ndarray:
         return k * self.dt - self.lag
@@ -312,7 +341,7 @@ class TrafficClock:
         s = self.path_time(k)
         ref = self.paths.at(s)
         if k % self.config.check_every == 0:
-            self.yields = self._search(s)
+            self.yields = self._guarded(k, self._search(s))
         if k == 0:
             rate = np.ones_like(s)
         else:
@@ -341,6 +370,66 @@ class TrafficClock:
         sections = shared_sections(ahead.x, ahead.y, reach)
         return precedence(sections, first_index=first.astype(np.int64), path_time=s, rate=self.rate,
                           brake=self.brake, rank=self.rank, dt=self.dt)  # fmt: skip
+
+    def _guarded(self, k: int, yields: Yields) -> Yields:
+        """``yields`` with the holds of measured conflicts (T4, T5) added: each robot that gives way stops
+        now; a cycle of waits through them is a deadlock."""
+        n = len(self.radius)
+        if k in self._guard_log:
+            waiter, leader = self._guard_log[k]
+        elif k <= self._guard_to:
+            waiter = leader = np.zeros(0, dtype=np.intp)  # a replay older than the log: no odometry of then
+        else:
+            waiter, leader = self._conflicts(k, yields)
+            self._guard_to = k
+            if len(waiter):
+                self._log(k, waiter, leader)
+        self._guard_keys = np.sort(waiter.astype(np.int64) * n + leader)
+        self.guard_waits_for = np.full(n, -1, dtype=np.intp)
+        self.guard_leads = np.full(n, -1, dtype=np.intp)
+        if len(waiter) == 0:
+            return yields
+        self.guard_waits_for[waiter] = leader  # of several leaders, one is named
+        self.guard_leads[leader] = waiter
+        stop_at, waits_for = yields.stop_at.copy(), yields.waits_for.copy()
+        stop_at[waiter] = -np.inf
+        waits_for[waiter] = leader
+        before = np.flatnonzero(yields.waits_for >= 0)
+        cycles = waiting_cycles(np.concatenate([before, waiter]), np.concatenate([yields.waits_for[before], leader]), n)
+        deadlocked = yields.deadlocked.copy()
+        groups = {tuple(g) for g in yields.deadlocks}
+        for members in cycles:
+            deadlocked[members] = True
+            stop_at[members] = -np.inf
+            groups.add(tuple(members))
+        return Yields(stop_at, waits_for, deadlocked, [list(g) for g in sorted(groups)])
+
+    def _conflicts(self, k: int, yields: Yields) -> tuple[np.ndarray, np.ndarray]:
+        """(waiter, leader) of each measured conflict at the search of step k (T4, T5)."""
+        empty = np.zeros(0, dtype=np.intp)
+        ce, dt = self.config.check_every, self.dt
+        values, _, known = self.measured.at_search(k, ce)
+        rows = np.flatnonzero(known)
+        if len(rows) < 2:
+            return empty, empty
+        x, y, theta, v, t = values
+        speed = np.maximum(np.abs(v[rows]), np.abs(self.v_ref[rows]))
+        lead = np.maximum(k * dt - t[rows], 0.0) + ce * dt
+        reach = grown_reach(self.radius[rows], self.config.margin, speed, self.a_max[rows], lead)
+        pairs = shared_sections(x[rows][None, :], y[rows][None, :], reach)
+        if len(pairs.first) == 0:
+            return empty, empty
+        i, j = rows[pairs.first], rows[pairs.second]
+        i_gives = give_way(i, j, x=x, y=y, theta=theta, v=v, waiting=yields.waits_for >= 0, rank=self.rank,
+                           before=self._guard_keys)  # fmt: skip
+        return np.where(i_gives, i, j), np.where(i_gives, j, i)
+
+    def _log(self, k: int, waiter: np.ndarray, leader: np.ndarray) -> None:
+        self._guard_log[k] = (waiter, leader)
+        self._guard_logged += len(waiter)
+        while self._guard_logged > GUARD_LOG_ELEMENTS:  # the oldest go first (a dict keeps its order)
+            oldest = next(iter(self._guard_log))
+            self._guard_logged -= len(self._guard_log.pop(oldest)[0])
 
     def _kept_at(self, k: int) -> np.ndarray:
         """Step k's kept columns (x, y, θ, v, ω, path time, rate of every robot), advancing (or replaying)

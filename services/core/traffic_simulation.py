@@ -1,8 +1,10 @@
 """A fleet in shared space, offline: every robot's closed loop fed the references the planner publishes.
 
-The traffic clock (``core.traffic``) is a function of the paths alone, so one clock of the whole fleet
-serves every set of robots that share parameters and box (each its own ``ClosedLoop``, as
-``zentrack simulate --fleet`` runs them), and a lockstep fleet equals this run bit for bit.
+One traffic clock (``core.traffic``) of the whole fleet serves every set of robots that share parameters
+and box (each its own ``ClosedLoop``, as ``zentrack simulate --fleet`` runs them). Its measured discs
+(T4, T5) take each robot's odometry of the period before a search, so the sets run step by step together,
+each step's states handed to the clock as the planner is handed the robot-sims' odometry in lockstep:
+a lockstep fleet equals this run bit for bit.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from .angles import FloatArray
 from .missions import scripted_book
 from .paths import RobotPaths
 from .reference_path import ReferenceArrays, ReferencePaths
-from .simulation import Trace, simulate_trace
+from .simulation import ClosedLoop, Trace, TraceColumns, start_loop, step_count
 from .traffic import TrafficClock, fleet_clock, refuse_overlapping_starts
 
 
@@ -59,15 +61,30 @@ def simulate_shared(fleet: FleetConfig, *, duration: float) -> list[tuple[list[R
     groups: dict[tuple[ControllerParams, RobotLimits], list[int]] = {}
     for row, rid in enumerate(ids):
         groups.setdefault((controllers[rid], limits[rid]), []).append(row)
-    out = []
+    runs: list[tuple[list[RobotSpec], ClosedLoop, TraceColumns, np.ndarray]] = []
+    steps = step_count(duration, fleet.controller.dt)
     for (own, box), rows in groups.items():
         specs: Sequence[RobotSpec] = [fleet.robots[row] for row in rows]
-        slowed = None if clock is None else SlowedPaths(paths, clock, np.array(rows, dtype=np.intp), own.dt)
-        missions = [m for m in fleet.missions if m.robot in {s.id for s in specs}]
-        trace = simulate_trace(specs, own, duration=duration, limits=box, missions=missions, paths=slowed,
-                               models=[models[s.id] for s in specs])  # fmt: skip
-        out.append((list(specs), trace))
-    return out
+        if clock is None:
+            fleet_paths: RobotPaths = RobotPaths(specs, own)
+            scripted_book(fleet_paths, [s.id for s in specs], [own] * len(specs), [s.v_ref for s in specs],
+                          [m for m in fleet.missions if m.robot in {s.id for s in specs}])  # fmt: skip
+        else:
+            fleet_paths = SlowedPaths(paths, clock, np.array(rows, dtype=np.intp), own.dt)
+        loop = start_loop(specs, own, fleet_paths, limits=box, models=[models[s.id] for s in specs])
+        if clock is not None:
+            loop.block = 1  # each step's reference once the odometry before it is in (T4)
+        runs.append((list(specs), loop, TraceColumns(steps, len(specs)), np.array(rows, dtype=np.intp)))
+    for k in range(steps):
+        for _, loop, columns, fleet_rows in runs:
+            step = loop.step(k, steps)
+            columns.write(k, step)
+            if clock is not None and (k + 1) % clock.config.check_every == 0:  # the period before a search
+                state = step.state
+                n = len(fleet_rows)
+                clock.observe(fleet_rows[loop.order], np.full(n, k), state.x, state.y, state.theta, state.v,
+                              np.full(n, k * loop.dt))  # fmt: skip
+    return [(specs, columns.trace(loop, loop.dt)) for specs, loop, columns, _ in runs]
 
 
 def shared_robot_trace(fleet: FleetConfig, robot_id: str, *, duration: float) -> Trace:

@@ -111,6 +111,7 @@ class PlannerLogic:
         """The latest step planned: real time's step k, lockstep's newest odometry seq answered."""
         # Outside robots (``external = true``) read their reference on their own key whatever the wire.
         self.outside_rows = np.array([i for i, s in enumerate(fleet.robots) if s.external], dtype=np.intp)
+        self.simulated_rows = np.array([i for i, s in enumerate(fleet.robots) if s.simulated], dtype=np.intp)
 
     def references(
         self, rows: np.ndarray, t: np.ndarray, seq: np.ndarray, stamps: np.ndarray, *, wire: Wire
@@ -174,6 +175,7 @@ class PlannerLogic:
             return []
         all_rows, odometry = self._rows_of.of(steps)
         all_seq = odometry.seq
+        self.observe(all_rows, odometry, lockstep=True)  # before the references: a search may take them
         if len(all_seq):
             self.last_step = max(self.last_step, int(all_seq.max()))
         answers = []
@@ -195,6 +197,48 @@ class PlannerLogic:
             t = seq * self.dt
             answers.append(self.references(rows, t, seq, t, wire=wire))
         return answers
+
+    def observe(self, rows: np.ndarray, odometry: FleetStep, *, lockstep: bool) -> None:
+        """Hand odometry (rows ``rows``) to the traffic clock's measured discs (docs/traffic.md, T4): every
+        robot's, served or not. Lockstep: measured at seq × dt, and only the periods before a search are
+        kept (the search takes those); real time: at its stamp, from the fleet's epoch."""
+        clock = self.traffic
+        if clock is None or len(rows) == 0:
+            return
+        seq, columns = odometry.seq, [odometry.column(name) for name in ("x", "y", "theta", "v")]
+        if lockstep:
+            ce = clock.config.check_every
+            due = seq % ce == ce - 1
+            if not due.any():
+                return
+            rows, seq, columns = rows[due], seq[due], [c[due] for c in columns]
+            t = seq * self.dt
+        else:
+            t = odometry.stamp - self.epoch
+        x, y, theta, v = columns
+        clock.observe(rows, seq, x, y, theta, v, t)
+
+    def search_due(self, k: int) -> bool:
+        """Whether step k runs a search for shared sections (and the measured discs' check, T4)."""
+        return self.traffic is not None and k % self.traffic.config.check_every == 0
+
+    def observe_lockstep(self, burst: Iterable[FleetStep]) -> None:
+        """``observe`` a lockstep burst's odometry (what a wait for a search's odometry gathers)."""
+        steps = [step for step in burst if step.kind is ODOMETRY_COLUMNS]
+        if steps and self.traffic is not None:
+            rows, odometry = self._rows_of.of(steps)
+            self.observe(rows, odometry, lockstep=True)
+
+    def search_missing(self, burst: Iterable[FleetStep]) -> bool:
+        """Lockstep: whether answering ``burst`` runs a search that still lacks a simulated robot's odometry of
+        the period before it (the robot-sims of other shards, or of this planner, need not be in step)."""
+        clock = self.traffic
+        seqs = [int(step.seq.max()) for step in burst if step.kind is ODOMETRY_COLUMNS and len(step.seq)]
+        if clock is None or not seqs:
+            return False
+        ce = clock.config.check_every
+        search = (clock.k // ce + 1) * ce  # the next search the clock runs
+        return search <= max(seqs) and not clock.measured_complete(search, self.simulated_rows)
 
     def robot_states(self) -> dict[str, PlannerRobot]:
         """Each served robot as the health answer shows it: references published, its mission now (at the
@@ -231,7 +275,8 @@ class PlannerLogic:
             return ""
         leader = int(self.traffic.yields.waits_for[row])
         if leader < 0:
-            return ""
+            waiter = int(self.traffic.guard_leads[row])  # T5: it goes first, another robot gives way to it
+            return f"going first: {self.ids[waiter]} waits" if waiter >= 0 else ""
         reason = f"waiting for {self.ids[leader]}"
         return f"deadlock: {reason}" if self.traffic.yields.deadlocked[row] else reason
 

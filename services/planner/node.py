@@ -37,7 +37,7 @@ from ...schemas.settings import Clock, Wire
 from ...schemas.topics import MISSION_STATE, ODOMETRY, ODOMETRY_BATCH, REFERENCE, REFERENCE_BATCH, mission_all
 from ..runtime import columnar
 from ..runtime.epoch import declare_epoch_queryable
-from ..runtime.fleet_step import IdsOf
+from ..runtime.fleet_step import FleetStep, IdsOf
 from ..runtime.inbox import LINGER_S, BatchInbox, Inbox, drain
 from ..runtime.pacing import Pace
 from ..runtime.robot_events import RobotEvents
@@ -45,11 +45,16 @@ from ..runtime.service import Service, sleep_until
 from ..runtime.transport import CDR, JSON, declare_control_publisher
 from .journal import Journal
 from .logic import PlannerLogic, References
+from .measured import MeasuredFeed
 from .missions import Pending
 from .planning import SWITCH_INTERVAL_S, MissionPlanner
 from .replies import TOLD_EVERY_S, Answers, Replier
 
 log = logging.getLogger("zentrack.planner")
+
+SEARCH_WAIT_S = 2.0
+"""Lockstep: how long a search waits for the odometry of the period before it (T4) before it goes on
+with each missing robot's newest (told once; the run is then no longer bit for bit ``simulate --fleet``)."""
 
 
 def _finish(query: zenoh.Query) -> None:
@@ -107,6 +112,16 @@ class Planner(Service):
             # shard's odometry crosses to its host, nor is decoded here (docs/scaling.md).
             for key in ODOMETRY_BATCH.keys_from(fleet.name, odometry_from):
                 self.keep(session.declare_subscriber(key, batches.callback))
+
+        # Measured discs (docs/traffic.md, T4): the odometry the answering path does not bring.
+        self.measured: MeasuredFeed | None = None
+        if self.logic.traffic is not None and (clock == "real-time" or robots is not None):
+            per_robot = [s.id for s in fleet.robots if wire == "robot" or not s.simulated]
+            self.measured = MeasuredFeed(session, self.logic, fleet.name, lockstep=clock == "lockstep",
+                                         per_robot=per_robot)  # fmt: skip
+            for subscriber in self.measured.subscribers:
+                self.keep(subscriber)
+        self._told_late = False
 
         self._pending: queue.SimpleQueue[Pending] = queue.SimpleQueue()
         self.journal: Journal | None = None
@@ -274,6 +289,8 @@ class Planner(Service):
         k = logic.first_step(time.time())
         while sleep_until(logic.send_time(k), self.stop):
             with self._lock:  # the planning thread installs missions between two steps, never within one
+                if self.measured is not None and logic.search_due(k):
+                    self.measured.take()  # the newest odometry, for this step's search (T4)
                 references = logic.step(k, wire=self.wire)
                 finished = logic.missions.finished(k)
             self.replier.put(Answers(k, statuses=finished))
@@ -285,11 +302,36 @@ class Planner(Service):
             self.pace.ran(time.monotonic(), dropped=after - k - 1)
             k = after
 
+    def _with_search_odometry(self, items: list[FleetStep]) -> list[FleetStep]:
+        """Lockstep: ``items``, and what comes until a search they run has the odometry of the period before
+        it (T4; the same numbers as ``simulate --fleet``), for at most ``SEARCH_WAIT_S``."""
+        assert self.odometry is not None
+        deadline = time.monotonic() + SEARCH_WAIT_S
+        while True:
+            if self.measured is not None:
+                self.measured.take()
+            if not self.logic.search_missing(items) or self.stop.is_set():
+                return items
+            if time.monotonic() > deadline:
+                if not self._told_late:
+                    log.warning(
+                        "a search went on without the odometry of every robot of the period before it "
+                        "(after %.0f s): the run is no longer simulate --fleet's",
+                        SEARCH_WAIT_S,
+                    )
+                    self._told_late = True
+                return items
+            more = drain(self.odometry.queue, timeout=0.01, linger=LINGER_S)
+            self.logic.observe_lockstep(more)
+            items = items + more
+
     def _run_lockstep(self) -> None:
         assert self.odometry is not None
         while not self.stop.is_set():
             # A step's burst is one odometry per simulated robot: stop gathering once it is in.
             items = drain(self.odometry.queue, timeout=0.1, linger=LINGER_S, expected=self.simulated)
+            if items and self.logic.traffic is not None:
+                items = self._with_search_odometry(items)
             if items:
                 # The burst's step: a mission held till now takes effect there (its plan starts from the
                 # reference of that step, the one answered, so the reference stays continuous).
