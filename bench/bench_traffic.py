@@ -7,7 +7,10 @@ after the robots reach the crossings:
 * ``planner_off``: ``PlannerLogic.step`` with ``[traffic] mode = "off"`` (every reference from its path);
 * ``planner_reserve``: the same with shared space (references at each robot's path time);
 * ``traffic_pass``: the traffic clock's step alone (its search for shared sections every
-  ``check_every`` steps included: ``search`` is the cost of such a step).
+  ``check_every`` steps included: ``search`` is the cost of such a step);
+* ``measured_discs``: of a search step, the check of the measured discs (T4, T5) alone, and ``observe``:
+  handing the clock every robot's odometry once a search (the robots are fed their references as odometry,
+  so the discs meet where the references do).
 
     python bench/bench_traffic.py [--robots 1000] [--steps 500]
 
@@ -26,6 +29,7 @@ import numpy as np
 from zentrack.schemas.config import RobotSpec
 from zentrack.schemas.fleet import FleetConfig
 from zentrack.schemas.traffic import TrafficConfig
+from zentrack.services.core.traffic import TrafficClock
 from zentrack.services.planner.logic import PlannerLogic
 
 LANE_SPACING_M = 8.0
@@ -47,11 +51,26 @@ def crossing_lanes(robots: int, mode: str) -> FleetConfig:
     return FleetConfig(name="lanes", robots=specs, traffic=TrafficConfig(mode=mode))  # type: ignore[arg-type]
 
 
-def _timed_steps(planner: PlannerLogic, first: int, steps: int) -> np.ndarray:
+def _feed(clock: TrafficClock, k: int) -> float:
+    """Every robot's reference of step k as its odometry, in the period before a search; the time it took."""
+    if (k + 1) % clock.config.check_every:
+        return math.nan
+    kept = clock._kept[:, k % clock.history]  # x, y, θ, v of step k
+    n = kept.shape[1]
+    started = time.perf_counter()
+    clock.observe(np.arange(n), np.full(n, k), kept[0], kept[1], kept[2], kept[3], np.full(n, k * clock.dt))
+    return time.perf_counter() - started
+
+
+def _timed_steps(planner: PlannerLogic, first: int, steps: int, observed: list[float] | None = None) -> np.ndarray:
     times = np.empty(steps)
     for j in range(steps):
         started = time.perf_counter()
         planner.step(first + j, wire="columns")
+        if planner.traffic is not None:
+            took = _feed(planner.traffic, first + j)
+            if observed is not None and not math.isnan(took):
+                observed.append(took)
         times[j] = time.perf_counter() - started
     return times
 
@@ -74,25 +93,41 @@ def main() -> None:
     for k in range(args.warmup):
         off.step(k, wire="columns")
         on.step(k, wire="columns")
+        _feed(clock, k)
     rows = {"planner_off": _row(_timed_steps(off, args.warmup, args.steps))}
-    rows["planner_reserve"] = _row(_timed_steps(on, args.warmup, args.steps))
+    observed: list[float] = []
+    rows["planner_reserve"] = _row(_timed_steps(on, args.warmup, args.steps, observed))
     # The clock alone, on further steps (planner_reserve above advanced it to its last step).
     passes: list[float] = []
     searches: list[float] = []
+    discs: list[float] = []
+    held = 0
     for _ in range(args.steps):
         started = time.perf_counter()
         clock.advance()
         elapsed = time.perf_counter() - started
-        (searches if clock.k % clock.config.check_every == 0 else passes).append(elapsed)
+        k = clock.k
+        if k % clock.config.check_every == 0:
+            searches.append(elapsed)
+            started = time.perf_counter()
+            waiter, _ = clock._conflicts(k + clock.config.check_every, clock.yields)  # the next search's check
+            discs.append(time.perf_counter() - started)
+            held = max(held, len(np.unique(waiter)))
+        else:
+            passes.append(elapsed)
+        _feed(clock, k)
     rows["traffic_pass"] = _row(np.array(passes + searches))
     rows["search"] = _row(np.array(searches))
+    rows["measured_discs"] = _row(np.array(discs))
+    rows["observe"] = _row(np.array(observed))
     waiting = int(np.count_nonzero(clock.yields.waits_for >= 0))
-    print(f"traffic at {args.robots} robots on crossing lanes, {args.steps} steps ({waiting} robots waiting)")
+    print(f"traffic at {args.robots} robots on crossing lanes, {args.steps} steps ({waiting} robots waiting, "
+          f"at most {held} held for a measured disc)")  # fmt: skip
     print(f"{'part':<16} {'mean ms':>9} {'median ms':>10} {'p99 ms':>8}")
     for name, row in rows.items():
         print(f"{name:<16} {row['mean_ms']:>9.3f} {row['median_ms']:>10.3f} {row['p99_ms']:>8.3f}")
     print(json.dumps({"benchmark": "traffic", "robots": args.robots, "steps": args.steps, "waiting": waiting,
-                      "parts": rows}))  # fmt: skip
+                      "measured_held": held, "parts": rows}))  # fmt: skip
 
 
 if __name__ == "__main__":

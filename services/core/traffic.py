@@ -26,7 +26,8 @@ more (it is inside, or its braking covers the way to it) goes first; of two such
 free ones, the one inside, else the one nearer the section (in path time); a tie, the lower id. The
 other stops before its first sample in the section and goes on when the section is gone from its
 samples. Two robots each inside the other's section (head-on on one line), and every cycle of waits,
-are deadlocks: held at rest, reported.
+are deadlocks: held at rest, reported. Every search also checks the robots' measured discs
+(``core.traffic_guard``, T4, T5): the robot that gives way to another's is held at once.
 """
 
 from __future__ import annotations
@@ -281,8 +282,9 @@ replays the clock from step 0 (the same numbers again)."""
 
 
 class TrafficClock:
-    """Every robot's path time and rate (T1), step by step: a function of the paths alone (not of the
-    odometry), so the planner, a shard of it and ``zentrack simulate --fleet`` compute the same numbers."""
+    """Every robot's path time and rate (T1), step by step: a function of the paths and of the odometry of
+    the period before each search (``observe``, the measured discs T4, T5), so the planner, a shard of it
+    and ``zentrack simulate --fleet`` compute the same numbers."""
 
     def __init__(
         self, paths: RobotPaths, *, radius: Sequence[float], a_max: Sequence[float], beta_max: Sequence[float],
