@@ -37,6 +37,7 @@ def pair_order(x: list[float], y: list[float], theta: list[float], v: list[float
     """Whether robot 0 gives way to robot 1 (T5)."""
     return bool(give_way(
         np.array([0]), np.array([1]), x=np.array(x), y=np.array(y), theta=np.array(theta), v=np.array(v),
+        robot=np.array([0, 1]),
         waiting=np.array(waiting or [False, False]), rank=np.array([0, 1]),
         before=np.zeros(0, dtype=np.int64) if before is None else before,
     )[0])  # fmt: skip
@@ -97,13 +98,14 @@ class Crossed(NamedTuple):
     reasons: set[tuple[str, str]]
 
 
-def cross_external(*, guard: bool) -> Crossed:
-    """Robot ``a`` on the x axis from (−10, 0) at 1 m/s; ``ext`` (external) has its path 40 m away, but drives
-    across a's line at x = 2 at 0.25 m/s, ignoring its reference (at y = 0 when a would be there)."""
-    robots = [
-        on_path("a", -10.0, 0.0, 0.0),
-        on_path("ext", -10.0, 40.0, 0.0, external=True),
-    ]
+def cross_external(*, guard: bool, ext_speed: float = 0.25, behind: float = 0.0) -> Crossed:
+    """Robot ``a`` on the x axis from (−10, 0) at 1 m/s (``behind`` m behind its reference, at rest then);
+    ``ext`` (external) has its path 40 m away, but drives across a's line at x = 2 at ``ext_speed``, ignoring
+    its reference (at y = 0 when a would be there; standing there at speed 0)."""
+    a = on_path("a", -10.0, 0.0, 0.0)
+    if behind:
+        a = RobotSpec(id="a", x0=-10.0, y0=0.0, theta0=0.0, v_ref=1.0, ex0=behind, ey0=0.0, etheta0=0.0, v0=0.0)
+    robots = [a, on_path("ext", -10.0, 40.0, 0.0, external=True)]
     fleet = fleet_of(robots)
     planner = PlannerLogic(fleet, epoch=0.0)
     clock = planner.traffic
@@ -116,14 +118,14 @@ def cross_external(*, guard: bool) -> Crossed:
     reasons = set()
     for k in range(steps):
         t = k * DT
-        ext_x, ext_y = 2.0, -3.0 + 0.25 * t
+        ext_x, ext_y = 2.0, ext_speed * (t - 12.0)
         step = loop.step(k, steps)
         state = step.state
         gap[k] = math.hypot(float(state.x[0]) - ext_x, float(state.y[0]) - ext_y)
         xs[k], accel[k], v_ref[k] = state.x[0], step.output.linear_accel[0], step.reference.v[0]
         if guard and (k + 1) % CE == 0:
             observe(planner, k, np.array([state.x[0], ext_x]), np.array([state.y[0], ext_y]),
-                    np.array([state.theta[0], math.pi / 2]), np.array([state.v[0], 0.25]))  # fmt: skip
+                    np.array([state.theta[0], math.pi / 2]), np.array([state.v[0], ext_speed]))  # fmt: skip
         if k % CE == 1:
             reasons.add((planner.traffic_reason(0), planner.traffic_reason(1)))
     return Crossed(gap, xs, accel, v_ref, reasons)
@@ -156,3 +158,13 @@ def test_a_robot_that_starts_off_its_path_is_kept_clear_of() -> None:
     assert np.all(np.abs(result.a) <= 0.3 * (1 + 1e-9)) and np.all(np.abs(result.beta) <= 1.2 * (1 + 1e-9))
     # a was held for b (it lost time against its path), and then went on.
     assert result.x[-1, 0] < -3.0 + 20.0 - 0.5 and result.x[-1, 0] > 5.0
+
+
+def test_a_robot_behind_its_reference_is_held_by_its_reference_disc() -> None:
+    """``a`` starts 3 m behind its reference, at rest, and ``ext`` stands on a's line: the reference's own disc
+    meets ext's measured one first (T4), so the reference is held before it, and a, driven on to it, too."""
+    run_ = cross_external(guard=True, ext_speed=0.0, behind=3.0)
+    assert run_.gap.min() >= 0.3 + 0.3 + 0.1, run_.gap.min()
+    assert run_.v_ref[-1] == 0.0 and run_.x[-1] < 2.0
+    assert np.all(np.abs(run_.a) <= 0.3 * (1 + 1e-9))
+    assert cross_external(guard=False, ext_speed=0.0, behind=3.0).gap.min() < 0.6

@@ -343,7 +343,7 @@ class TrafficClock:
         s = self.path_time(k)
         ref = self.paths.at(s)
         if k % self.config.check_every == 0:
-            self.yields = self._guarded(k, self._search(s))
+            self.yields = self._guarded(k, self._search(s), ref)
         if k == 0:
             rate = np.ones_like(s)
         else:
@@ -373,7 +373,7 @@ class TrafficClock:
         return precedence(sections, first_index=first.astype(np.int64), path_time=s, rate=self.rate,
                           brake=self.brake, rank=self.rank, dt=self.dt)  # fmt: skip
 
-    def _guarded(self, k: int, yields: Yields) -> Yields:
+    def _guarded(self, k: int, yields: Yields, ref: ReferenceArrays) -> Yields:
         """``yields`` with the holds of measured conflicts (T4, T5) added: each robot that gives way stops
         now; a cycle of waits through them is a deadlock."""
         n = len(self.radius)
@@ -382,7 +382,7 @@ class TrafficClock:
         elif k <= self._guard_to:
             waiter = leader = np.zeros(0, dtype=np.intp)  # a replay older than the log: no odometry of then
         else:
-            waiter, leader = self._conflicts(k, yields)
+            waiter, leader = self._conflicts(k, yields, ref)
             self._guard_to = k
             if len(waiter):
                 self._log(k, waiter, leader)
@@ -406,25 +406,38 @@ class TrafficClock:
             groups.add(tuple(members))
         return Yields(stop_at, waits_for, deadlocked, [list(g) for g in sorted(groups)])
 
-    def _conflicts(self, k: int, yields: Yields) -> tuple[np.ndarray, np.ndarray]:
-        """(waiter, leader) of each measured conflict at the search of step k (T4, T5)."""
+    def _conflicts(self, k: int, yields: Yields, ref: ReferenceArrays) -> tuple[np.ndarray, np.ndarray]:
+        """(waiter, leader) of each measured conflict at the search of step k (T4, T5): between two robots'
+        measured discs, or one's reference disc (``ref``, step k's) and the other's measured disc."""
         empty = np.zeros(0, dtype=np.intp)
-        ce, dt = self.config.check_every, self.dt
+        ce, dt, n = self.config.check_every, self.dt, len(self.radius)
         values, _, known = self.measured.at_search(k, ce)
         rows = np.flatnonzero(known)
-        if len(rows) < 2:
+        if len(rows) == 0 or n < 2:
             return empty, empty
-        x, y, theta, v, t = values
-        speed = np.maximum(np.abs(v[rows]), np.abs(self.v_ref[rows]))
-        lead = np.maximum(k * dt - t[rows], 0.0) + ce * dt
-        reach = grown_reach(self.radius[rows], self.config.margin, speed, self.a_max[rows], lead)
-        pairs = shared_sections(x[rows][None, :], y[rows][None, :], reach)
-        if len(pairs.first) == 0:
+        x, y, theta, v, t = (column[rows] for column in values)
+        # Points: the measured robots, then every robot's reference (moving at the rate's v_ref).
+        robot = np.concatenate([rows, np.arange(n)])
+        is_ref = np.r_[np.zeros(len(rows), dtype=bool), np.ones(n, dtype=bool)]
+        speed = np.r_[np.maximum(np.abs(v), np.abs(self.v_ref[rows])), np.abs(self.v_ref)]
+        lead = np.r_[np.maximum(k * dt - t, 0.0), np.zeros(n)] + ce * dt
+        reach = grown_reach(self.radius[robot], self.config.margin, speed, self.a_max[robot], lead)
+        px, py = np.r_[x, ref.x], np.r_[y, ref.y]
+        pairs = shared_sections(px[None, :], py[None, :], reach)
+        p, q = pairs.first, pairs.second
+        keep = (robot[p] != robot[q]) & ~(is_ref[p] & is_ref[q])
+        if not keep.any():
             return empty, empty
-        i, j = rows[pairs.first], rows[pairs.second]
-        i_gives = give_way(i, j, x=x, y=y, theta=theta, v=v, waiting=yields.waits_for >= 0, rank=self.rank,
-                           before=self._guard_keys)  # fmt: skip
-        return np.where(i_gives, i, j), np.where(i_gives, j, i)
+        p, q = p[keep], q[keep]
+        p_gives = give_way(p, q, x=px, y=py, theta=np.r_[theta, ref.theta], v=np.r_[v, self.v_ref], robot=robot,
+                           waiting=yields.waits_for >= 0, rank=self.rank, before=self._guard_keys)  # fmt: skip
+        waiter, leader = np.where(p_gives, robot[p], robot[q]), np.where(p_gives, robot[q], robot[p])
+        # One order per pair of robots: that of its measured discs if they meet, else of its first pair.
+        low, high = np.minimum(waiter, leader), np.maximum(waiter, leader)
+        order = np.lexsort((is_ref[p] | is_ref[q], low * n + high))
+        pair_key = (low * n + high)[order]
+        first = order[np.r_[True, pair_key[1:] != pair_key[:-1]]]
+        return waiter[first], leader[first]
 
     def _log(self, k: int, waiter: np.ndarray, leader: np.ndarray) -> None:
         self._guard_log[k] = (waiter, leader)

@@ -3,7 +3,8 @@
 The clock's shared sections (``core.traffic``) keep the references apart; a robot off its reference (large
 initial errors, an external or ROS 2 robot that ignores it, a fault) is not where its reference is. So at
 every search the clock also takes each robot's latest measured posture (its odometry) and grows its disc by
-the way it may still cover before it can be at rest:
+the way it may still cover before it can be at rest (and each reference's disc likewise, with u = |v_ref|
+and no age: a robot behind its reference is driven on to it):
 
     reach_i = radius_i + margin/2 + u_i² / a_max,i + u_i · (age_i + check_every · dt),
     u_i = max(|v_measured,i|, |v_ref,i|)                                                          (T4)
@@ -11,7 +12,8 @@ the way it may still cover before it can be at rest:
 u²/a_max is the braking distance at half the box (a hold brakes the reference at the bound of T2, and the
 robot follows it), twice the robot's own u²/(2 a_max); the last term covers the age of the measurement and
 the periods until the next search. Two robots whose grown discs overlap, |p_i − p_k| < reach_i + reach_k,
-are a *measured conflict*, and one of them gives way (``give_way``, T5):
+are a *measured conflict* (so are a robot's reference disc and another robot's measured disc; two
+references are the shared sections' concern), and one of them gives way (``give_way``, T5):
 
 1. a pair already in conflict at the previous search keeps its order;
 2. else a robot the shared sections already hold back (it waits for someone) gives way to one they do not;
@@ -44,21 +46,23 @@ def grown_reach(
 
 def give_way(
     i: np.ndarray, k: np.ndarray, *, x: np.ndarray, y: np.ndarray, theta: np.ndarray, v: np.ndarray,
-    waiting: np.ndarray, rank: np.ndarray, before: np.ndarray,
+    robot: np.ndarray, waiting: np.ndarray, rank: np.ndarray, before: np.ndarray,
 ) -> np.ndarray:  # fmt: skip
-    """For each conflicting pair (i, k): True where i gives way to k (T5). ``before`` holds the previous
-    search's (waiter · n + leader) keys, sorted; ``waiting`` is True for robots the shared sections hold."""
-    n = len(x)
+    """For each conflicting pair of points (i, k), of robots ``robot[i]`` and ``robot[k]``: True where i's robot
+    gives way to k's (T5). ``waiting`` (True for robots the shared sections hold) and ``rank`` are per robot;
+    ``before`` holds the previous search's (waiter · n + leader) keys of robots, sorted."""
+    n = len(rank)
+    ri, rk = robot[i], robot[k]
     dx, dy = x[k] - x[i], y[k] - y[i]
     gap = np.hypot(dx, dy)
     safe = np.where(gap > 0.0, gap, 1.0)  # two centres at one point: any direction will do
     ux, uy = np.where(gap > 0.0, dx / safe, 1.0), np.where(gap > 0.0, dy / safe, 0.0)
     closing_i = v[i] * (np.cos(theta[i]) * ux + np.sin(theta[i]) * uy)
     closing_k = -v[k] * (np.cos(theta[k]) * ux + np.sin(theta[k]) * uy)
-    by_motion = np.where(np.abs(closing_i - closing_k) <= CLOSING_TIE, rank[i] > rank[k], closing_i > closing_k)
-    by_wait = np.where(waiting[i] != waiting[k], waiting[i], by_motion)
-    i_before = _member(before, i * n + k)
-    k_before = _member(before, k * n + i)
+    by_motion = np.where(np.abs(closing_i - closing_k) <= CLOSING_TIE, rank[ri] > rank[rk], closing_i > closing_k)
+    by_wait = np.where(waiting[ri] != waiting[rk], waiting[ri], by_motion)
+    i_before = _member(before, ri * n + rk)
+    k_before = _member(before, rk * n + ri)
     return np.asarray(np.where(i_before, True, np.where(k_before, False, by_wait)))
 
 
