@@ -109,8 +109,9 @@ def main() -> None:
         k = clock.k
         if k % clock.config.check_every == 0:
             searches.append(elapsed)
+            ref = clock.paths.at(clock.path_time(k))
             started = time.perf_counter()
-            waiter, _ = clock._conflicts(k + clock.config.check_every, clock.yields)  # the next search's check
+            waiter, _ = clock._conflicts(k + clock.config.check_every, clock.yields, ref)  # the next search's
             discs.append(time.perf_counter() - started)
             held = max(held, len(np.unique(waiter)))
         else:
