@@ -45,7 +45,7 @@ from ...schemas.traffic import TrafficConfig
 from .paths import RobotPaths
 from .reference_path import ReferenceArrays
 from .simulation import initial_state
-from .traffic_guard import Measured, give_way, grown_reach
+from .traffic_guard import STALE_S, Measured, give_way, grown_reach
 
 SAMPLE_S = 0.25
 """s of path time between two samples of a robot's path ahead (25 cm at 1 m/s)."""
@@ -420,7 +420,7 @@ class TrafficClock:
         robot = np.concatenate([rows, np.arange(n)])
         is_ref = np.r_[np.zeros(len(rows), dtype=bool), np.ones(n, dtype=bool)]
         speed = np.r_[np.maximum(np.abs(v), np.abs(self.v_ref[rows])), np.abs(self.v_ref)]
-        lead = np.r_[np.maximum(k * dt - t, 0.0), np.zeros(n)] + ce * dt
+        lead = np.r_[np.clip(k * dt - t, 0.0, STALE_S), np.zeros(n)] + ce * dt
         reach = grown_reach(self.radius[robot], self.config.margin, speed, self.a_max[robot], lead)
         px, py = np.r_[x, ref.x], np.r_[y, ref.y]
         pairs = shared_sections(px[None, :], py[None, :], reach)

@@ -10,8 +10,8 @@ and no age: a robot behind its reference is driven on to it):
     u_i = max(|v_measured,i|, |v_ref,i|)                                                          (T4)
 
 u²/a_max is the braking distance at half the box (a hold brakes the reference at the bound of T2, and the
-robot follows it), twice the robot's own u²/(2 a_max); the last term covers the age of the measurement and
-the periods until the next search. Two robots whose grown discs overlap, |p_i − p_k| < reach_i + reach_k,
+robot follows it), twice the robot's own u²/(2 a_max); the last term covers the age of the measurement (at
+most ``STALE_S``) and the periods until the next search. Two robots whose grown discs overlap, |p_i − p_k| < reach_i + reach_k,
 are a *measured conflict* (so are a robot's reference disc and another robot's measured disc; two
 references are the shared sections' concern), and one of them gives way (``give_way``, T5):
 
@@ -33,6 +33,9 @@ import numpy as np
 
 CLOSING_TIE = 1e-3
 """m/s: two closing speeds closer than this are a tie (decided by id)."""
+STALE_S = 1.0
+"""s: odometry older than this counts as this old in T4 (a robot that stopped reporting has braked: the
+robot-sim and the ROS 2 adapter brake a robot whose commands stop), so its disc stops growing."""
 MEASURED_SLOTS = 4
 """Searches whose exact odometry is kept (lockstep: the robots of several robot-sims need not be in step)."""
 
