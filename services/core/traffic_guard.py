@@ -11,9 +11,10 @@ and no age: a robot behind its reference is driven on to it):
 
 u²/a_max is the braking distance at half the box (a hold brakes the reference at the bound of T2, and the
 robot follows it), twice the robot's own u²/(2 a_max); the last term covers the age of the measurement (at
-most ``STALE_S``) and the periods until the next search. Two robots whose grown discs overlap, |p_i − p_k| < reach_i + reach_k,
-are a *measured conflict* (so are a robot's reference disc and another robot's measured disc; two
-references are the shared sections' concern), and one of them gives way (``give_way``, T5):
+most ``STALE_S``) and the periods until the next search. Two robots whose grown discs overlap,
+|p_i − p_k| < reach_i + reach_k, are a *measured conflict* (so are a robot's reference disc and another
+robot's measured disc; two references are the shared sections' concern), and one of them gives way
+(``give_way``, T5):
 
 1. a pair already in conflict at the previous search keeps its order;
 2. else a robot the shared sections already hold back (it waits for someone) gives way to one they do not;
