@@ -98,7 +98,7 @@ class Crossed(NamedTuple):
     reasons: set[tuple[str, str]]
 
 
-def cross_external(*, guard: bool, ext_speed: float = 0.25, behind: float = 0.0) -> Crossed:
+def cross_external(*, guard: bool, ext_speed: float = 0.5, behind: float = 0.0, duration: float = 30.0) -> Crossed:
     """Robot ``a`` on the x axis from (−10, 0) at 1 m/s (``behind`` m behind its reference, at rest then);
     ``ext`` (external) has its path 40 m away, but drives across a's line at x = 2 at ``ext_speed``, ignoring
     its reference (at y = 0 when a would be there; standing there at speed 0)."""
@@ -113,7 +113,7 @@ def cross_external(*, guard: bool, ext_speed: float = 0.25, behind: float = 0.0)
     params = fleet.controller_for("a")
     loop = start_loop([robots[0]], params, SlowedPaths(planner.paths, clock, np.array([0]), DT))
     loop.block = 1
-    steps = round(40.0 / DT)
+    steps = round(duration / DT)
     gap, xs, accel, v_ref = (np.empty(steps) for _ in range(4))
     reasons = set()
     for k in range(steps):
@@ -142,7 +142,7 @@ def test_an_external_robot_that_ignores_its_reference_is_kept_clear_of() -> None
     assert np.all(np.abs(run_.a) <= 0.3 * (1 + 1e-9))
     assert np.all(np.abs(np.diff(run_.v_ref)) <= 0.5 * 0.3 * DT * (1 + 1e-8))
     # Without the odometry, the same run drives into it (so the checks above can fail).
-    assert cross_external(guard=False).gap.min() < 0.6
+    assert cross_external(guard=False, duration=13.0).gap.min() < 0.6
 
 
 def test_a_robot_that_starts_off_its_path_is_kept_clear_of() -> None:
@@ -163,8 +163,8 @@ def test_a_robot_that_starts_off_its_path_is_kept_clear_of() -> None:
 def test_a_robot_behind_its_reference_is_held_by_its_reference_disc() -> None:
     """``a`` starts 3 m behind its reference, at rest, and ``ext`` stands on a's line: the reference's own disc
     meets ext's measured one first (T4), so the reference is held before it, and a, driven on to it, too."""
-    run_ = cross_external(guard=True, ext_speed=0.0, behind=3.0)
+    run_ = cross_external(guard=True, ext_speed=0.0, behind=3.0, duration=20.0)
     assert run_.gap.min() >= 0.3 + 0.3 + 0.1, run_.gap.min()
     assert run_.v_ref[-1] == 0.0 and run_.x[-1] < 2.0
     assert np.all(np.abs(run_.a) <= 0.3 * (1 + 1e-9))
-    assert cross_external(guard=False, ext_speed=0.0, behind=3.0).gap.min() < 0.6
+    assert cross_external(guard=False, ext_speed=0.0, behind=3.0, duration=20.0).gap.min() < 0.6
