@@ -416,21 +416,31 @@ class TrafficClock:
         if len(rows) == 0 or n < 2:
             return empty, empty
         x, y, theta, v, t = (column[rows] for column in values)
-        # Points: the measured robots, then every robot's reference (moving at the rate's v_ref).
-        robot = np.concatenate([rows, np.arange(n)])
-        is_ref = np.r_[np.zeros(len(rows), dtype=bool), np.ones(n, dtype=bool)]
-        speed = np.r_[np.maximum(np.abs(v), np.abs(self.v_ref[rows])), np.abs(self.v_ref)]
-        lead = np.r_[np.clip(k * dt - t, 0.0, STALE_S), np.zeros(n)] + ce * dt
-        reach = grown_reach(self.radius[robot], self.config.margin, speed, self.a_max[robot], lead)
-        px, py = np.r_[x, ref.x], np.r_[y, ref.y]
+        margin = self.config.margin
+        speed = np.maximum(np.abs(v), np.abs(self.v_ref[rows]))
+        lead = np.clip(k * dt - t, 0.0, STALE_S) + ce * dt
+        measured_reach = grown_reach(self.radius[rows], margin, speed, self.a_max[rows], lead)
+        ref_speed = np.abs(self.v_ref)
+        ref_reach = grown_reach(self.radius, margin, ref_speed, self.a_max, np.full(n, ce * dt))
+        # A reference disc inside its robot's measured disc adds nothing (u ≥ |v_ref|, so the measured one is
+        # at least as large): only the others, and those of robots not measured, are points of their own.
+        inside = np.zeros(n, dtype=bool)
+        inside[rows] = np.hypot(ref.x[rows] - x, ref.y[rows] - y) <= measured_reach - ref_reach[rows]
+        refs = np.flatnonzero(~inside)
+        # Points: the measured robots, then the references that count (moving at the rate's v_ref).
+        robot = np.concatenate([rows, refs])
+        is_ref = np.r_[np.zeros(len(rows), dtype=bool), np.ones(len(refs), dtype=bool)]
+        reach = np.r_[measured_reach, ref_reach[refs]]
+        px, py = np.r_[x, ref.x[refs]], np.r_[y, ref.y[refs]]
         pairs = shared_sections(px[None, :], py[None, :], reach)
         p, q = pairs.first, pairs.second
         keep = (robot[p] != robot[q]) & ~(is_ref[p] & is_ref[q])
         if not keep.any():
             return empty, empty
         p, q = p[keep], q[keep]
-        p_gives = give_way(p, q, x=px, y=py, theta=np.r_[theta, ref.theta], v=np.r_[v, self.v_ref], robot=robot,
-                           waiting=yields.waits_for >= 0, rank=self.rank, before=self._guard_keys)  # fmt: skip
+        p_gives = give_way(p, q, x=px, y=py, theta=np.r_[theta, ref.theta[refs]], v=np.r_[v, self.v_ref[refs]],
+                           robot=robot, waiting=yields.waits_for >= 0, rank=self.rank,
+                           before=self._guard_keys)  # fmt: skip
         waiter, leader = np.where(p_gives, robot[p], robot[q]), np.where(p_gives, robot[q], robot[p])
         # One order per pair of robots: that of its measured discs if they meet, else of its first pair.
         low, high = np.minimum(waiter, leader), np.maximum(waiter, leader)
