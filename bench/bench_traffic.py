@@ -12,7 +12,9 @@ after the robots reach the crossings:
   handing the clock every robot's odometry once a search (the robots are fed their references as odometry,
   so the discs meet where the references do).
 
-    python bench/bench_traffic.py [--robots 1000] [--steps 500]
+    python bench/bench_traffic.py [--robots 1000] [--steps 500] [--no-odometry]
+
+``--no-odometry`` feeds no odometry: no measured disc, the fleet's state as the shared sections alone make it.
 
 Prints a table (mean, median and p99 per part, ms) and one line of JSON.
 """
@@ -51,9 +53,12 @@ def crossing_lanes(robots: int, mode: str) -> FleetConfig:
     return FleetConfig(name="lanes", robots=specs, traffic=TrafficConfig(mode=mode))  # type: ignore[arg-type]
 
 
+FEED = True
+
+
 def _feed(clock: TrafficClock, k: int) -> float:
     """Every robot's reference of step k as its odometry, in the period before a search; the time it took."""
-    if (k + 1) % clock.config.check_every:
+    if not FEED or (k + 1) % clock.config.check_every:
         return math.nan
     kept = clock._kept[:, k % clock.history]  # x, y, θ, v of step k
     n = kept.shape[1]
@@ -85,7 +90,10 @@ def main() -> None:
     parser.add_argument("--robots", type=int, default=1000)
     parser.add_argument("--steps", type=int, default=500)
     parser.add_argument("--warmup", type=int, default=250, help="steps first run untimed (robots near crossings)")
+    parser.add_argument("--no-odometry", action="store_true", help="no measured discs (the fleet as before them)")
     args = parser.parse_args()
+    global FEED
+    FEED = not args.no_odometry
     off = PlannerLogic(crossing_lanes(args.robots, "off"), epoch=0.0)
     on = PlannerLogic(crossing_lanes(args.robots, "reserve"), epoch=0.0)
     clock = on.traffic
@@ -119,8 +127,9 @@ def main() -> None:
         _feed(clock, k)
     rows["traffic_pass"] = _row(np.array(passes + searches))
     rows["search"] = _row(np.array(searches))
-    rows["measured_discs"] = _row(np.array(discs))
-    rows["observe"] = _row(np.array(observed))
+    if FEED:
+        rows["measured_discs"] = _row(np.array(discs))
+        rows["observe"] = _row(np.array(observed))
     waiting = int(np.count_nonzero(clock.yields.waits_for >= 0))
     print(f"traffic at {args.robots} robots on crossing lanes, {args.steps} steps ({waiting} robots waiting, "
           f"at most {held} held for a measured disc)")  # fmt: skip
