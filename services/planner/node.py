@@ -307,11 +307,16 @@ class Planner(Service):
         it (T4; the same numbers as ``simulate --fleet``), for at most ``SEARCH_WAIT_S``."""
         assert self.odometry is not None
         deadline = time.monotonic() + SEARCH_WAIT_S
+        observed = False
         while True:
             if self.measured is not None:
                 self.measured.take()
             if not self.logic.search_missing(items) or self.stop.is_set():
                 return items
+            if not observed:  # the burst itself may bring it (answer() observes it again: the same values)
+                self.logic.observe_lockstep(items)
+                observed = True
+                continue
             if time.monotonic() > deadline:
                 if not self._told_late:
                     log.warning(
