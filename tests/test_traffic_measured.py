@@ -168,3 +168,23 @@ def test_a_robot_behind_its_reference_is_held_by_its_reference_disc() -> None:
     assert run_.v_ref[-1] == 0.0 and run_.x[-1] < 2.0
     assert np.all(np.abs(run_.a) <= 0.3 * (1 + 1e-9))
     assert cross_external(guard=False, ext_speed=0.0, behind=3.0, duration=20.0).gap.min() < 0.6
+
+
+def test_a_lockstep_search_waits_for_every_simulated_robots_odometry_of_the_period_before_it() -> None:
+    planner = PlannerLogic(fleet_of([on_path("a", -10.0, 0.0, 0.0), on_path("b", 0.0, -10.0, math.pi / 2)]),
+                           epoch=0.0)  # fmt: skip
+    burst = of_messages(ODOMETRY_COLUMNS, [
+        Odometry(robot_id="a", seq=10, stamp=10 * DT, x=-9.8, y=0.0, theta=0.0, v=1.0, omega=0.0)
+    ])  # fmt: skip
+    assert planner.search_missing([burst])  # step 10's search lacks both robots' odometry of step 9
+    planner.answer([of_messages(ODOMETRY_COLUMNS, [
+        Odometry(robot_id=rid, seq=k, stamp=k * DT, x=0.0, y=0.0, theta=0.0, v=1.0, omega=0.0)
+        for k in range(9) for rid in ("a", "b")
+    ])])  # fmt: skip
+    assert planner.search_missing([burst])  # steps 0 … 8 answered: still
+    earlier = of_messages(ODOMETRY_COLUMNS, [
+        Odometry(robot_id="a", seq=8, stamp=8 * DT, x=0.0, y=0.0, theta=0.0, v=1.0, omega=0.0)
+    ])  # fmt: skip
+    assert not planner.search_missing([earlier])  # a burst of step 8 runs no search
+    observe(planner, 9, np.array([-9.8, 0.0]), np.array([0.0, -9.8]), np.array([0.0, 1.5]), np.array([1.0, 1.0]))
+    assert not planner.search_missing([burst])

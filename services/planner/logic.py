@@ -237,8 +237,8 @@ class PlannerLogic:
         if clock is None or not seqs:
             return False
         ce = clock.config.check_every
-        search = (clock.k // ce + 1) * ce  # the next search the clock runs
-        return search <= max(seqs) and not clock.measured_complete(search, self.simulated_rows)
+        search = max(seqs) // ce * ce  # the last search the burst runs
+        return search > clock.k and not clock.measured_complete(search, self.simulated_rows)
 
     def robot_states(self) -> dict[str, PlannerRobot]:
         """Each served robot as the health answer shows it: references published, its mission now (at the
