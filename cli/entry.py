@@ -14,10 +14,21 @@ INTERRUPTED = 130
 """Exit code of a command stopped by SIGINT before it took over its own signals."""
 
 
-def main() -> None:
-    try:
-        from .main import main as run
+SERVICE_COMMANDS = frozenset(("planner", "controller", "robot-sim", "ros2-adapter", "router", "recorder"))
+"""Commands run by the services' own app (``cli/service_main.py``), which imports a third of the CLI."""
 
-        run()
+
+def main() -> None:
+    import sys
+
+    try:
+        if len(sys.argv) > 1 and sys.argv[1] in SERVICE_COMMANDS:
+            from .service_main import app
+
+            app()
+        else:
+            from .main import main as run
+
+            run()
     except KeyboardInterrupt:
         raise SystemExit(INTERRUPTED) from None

@@ -9,7 +9,6 @@ import typer
 
 from ..services.logs.layout import DEFAULT_CHUNK_SIZE
 from ..services.recorder.logic import DEFAULT_DERIVED_RATE
-from ..services.recorder.node import Recorder
 from ..services.runtime.service import run_service
 from ..services.runtime.transport import ZenohOptions
 from .errors import clear_errors
@@ -77,6 +76,8 @@ def recorder(
     """
     with clear_errors():
         config = fleet_from(fleet, flush_interval=flush_interval)
+        from ..services.recorder.node import Recorder  # imported here: a service starts with its own modules only
+
         raise typer.Exit(
             run_service(
                 lambda s: Recorder(

@@ -8,7 +8,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import msgspec
 import typer
@@ -16,11 +16,7 @@ import zenoh
 
 from ..schemas.fleet import FleetConfig
 from ..schemas.messages import is_valid_name
-from ..services.controller.node import Controller
 from ..services.fleet.respawn import read_resume
-from ..services.planner.node import Planner
-from ..services.robot_sim.node import RobotSim
-from ..services.ros2.node import Ros2Adapter
 from ..services.runtime.epoch import DEFAULT_START_DELAY_S, StoppedWaiting, follower_epoch, planner_epoch
 from ..services.runtime.service import Service, run_service
 from ..services.runtime.transport import ZenohOptions
@@ -43,6 +39,10 @@ from .options import (
     robot_list,
 )
 from .zenoh_options import zenoh_connection
+
+if TYPE_CHECKING:
+    from ..services.planner.node import Planner
+    from ..services.robot_sim.node import RobotSim
 
 
 def the_epoch(
@@ -126,6 +126,7 @@ def planner(
         config = fleet_from(fleet)
         ids = robot_list(robots, config)
         senders = sender_list("--odometry-from", odometry_from)
+        from ..services.planner.node import Planner  # each service imports only its own node: a fast start
 
         def build(session: zenoh.Session) -> Planner:
             chosen = epoch
@@ -174,6 +175,8 @@ def controller(
         ids = robot_list(robots, config)
         senders = sender_list("--odometry-from", odometry_from)
         planners = sender_list("--references-from", references_from)
+        from ..services.controller.node import Controller
+
         raise typer.Exit(
             run_service(
                 lambda s: Controller(
@@ -234,6 +237,7 @@ def robot_sim(
         except (OSError, msgspec.DecodeError, msgspec.ValidationError) as exc:
             raise fail(f"--resume {resume}: {exc}") from None
         stop = threading.Event()
+        from ..services.robot_sim.node import RobotSim
 
         def build(session: zenoh.Session) -> RobotSim:
             return RobotSim(
@@ -285,6 +289,8 @@ def ros2_adapter(
             if config.robot(rid).ros2 is None:
                 raise fail(f"--robots: {rid!r} is not a ROS 2 robot (it has no [robots.ros2] table)")
         endpoints = tuple(ros2_connect) if ros2_connect else None
+        from ..services.ros2.node import Ros2Adapter  # rosbags' type stores: only the adapter needs them
+
         raise typer.Exit(
             run_service(
                 lambda s: Ros2Adapter(s, config, robots=ids, ros2_connect=endpoints, name=name or "ros2-adapter"),

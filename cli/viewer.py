@@ -10,7 +10,6 @@ import typer
 from ..services.runtime.service import run_service
 from ..services.runtime.transport import ZenohOptions
 from ..services.viewer.address import DEFAULT_ADDRESS, check_publishing, parse_address
-from ..services.viewer.layout import layout_text
 from ..services.viewer.logic import DEFAULT_VIEW_RATE
 from ..services.viewer.node import Viewer
 from .errors import clear_errors, fail
@@ -101,6 +100,8 @@ def viewer(
     with clear_errors():
         config = fleet_from(fleet)
         if layout is not None:
+            from ..services.viewer.layout import layout_text  # foxglove's layout types: a tenth of a second
+
             layout.write_text(layout_text(config, layout_wire.value))
             typer.echo(f"wrote {layout}: import it in Foxglove (Layouts, Import from file)")
             return

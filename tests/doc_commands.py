@@ -179,7 +179,7 @@ HOW: dict[tuple[str, str], How] = {
         run="zentrack fleet launch docs/examples/fleet.toml --clock lockstep --record run.mcap --duration 5",
         expect=(r"r1", r"r3"), files=("run.mcap",)),
     ("README.md", "zentrack fleet launch --foxglove 8765"): How(
-        run=f"zentrack fleet launch --foxglove 127.0.0.1:{{port}} {SHORT}"),
+        not_run="the same command as docs/foxglove.md's first block, which runs it"),
     ("README.md", "zentrack simulate --fleet docs/examples/fleet.toml --robot r3"): How(expect=(r"r3",)),
     ("README.md", "zentrack fleet launch --restart never"): How(run=f"zentrack fleet launch --restart never {SHORT}"),
     ("README.md", "zentrack log report run.mcap --out report/"): How(

@@ -64,6 +64,15 @@ def test_a_command_not_run_says_why_and_runs_nothing_else() -> None:
             assert entry.run is None and not entry.expect and not entry.files, command
 
 
+def test_a_command_not_run_as_the_same_as_another_pages_is_run_there() -> None:
+    for command in COMMANDS:
+        reason = how(command).not_run or ""
+        if reason.startswith("the same command as "):
+            page = reason.removeprefix("the same command as ").split("'")[0]
+            twins = [c for c in COMMANDS if c.page == page and c.text == command.text]
+            assert twins and all(how(c).not_run is None for c in twins), (command, reason)
+
+
 def test_most_documented_commands_run() -> None:
     run = [c for c in COMMANDS if how(c).not_run is None]
     # The exceptions are the set-up of the suite itself, a robot, and another host: a few, never most.
