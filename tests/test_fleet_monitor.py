@@ -247,3 +247,30 @@ def test_the_clock_the_launcher_knows_pairs_an_outside_robot_stamping_from_0_by_
                                      clock=clock, reference_timeout=TIMEOUT))  # fmt: skip
         assert want is not None and got[str(clock)] == approx_metrics(want, abs=1e-9, rel=0), clock
     assert got["real-time"] != got["None"]  # the guess pairs it by seq: other errors
+
+
+def test_a_tally_that_falls_behind_holds_at_most_its_bound_and_counts_what_it_dropped(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Payloads that come while the tally is a bound's worth behind are dropped and counted (``monitor_behind``),
+    never held: the launcher's memory stays bounded at any load. Once the tally has caught up, it takes again."""
+    monkeypatch.setattr("zentrack.services.fleet.monitor.RAW_LIMIT_BYTES", 20_000)
+    rng = random.Random(3)
+    with loopback_session() as session:
+        monitor = FleetMonitor(session, FLEET, reference_timeout=TIMEOUT)
+        try:
+            sent = 0
+            for k in range(200):  # no ingest: the tally has stalled
+                for key, payload in step_payloads(k, rng):
+                    monitor._received(key, payload)
+                    sent += 1
+            held = len(monitor._raw)
+            assert 0 < held < sent
+            assert sum(len(p) for _, p in monitor._raw) <= 20_000 + max(len(p) for _, p in monitor._raw)
+            assert monitor.counters.rejected["monitor_behind"] == sent - held
+            monitor.ingest()  # caught up: the next step is taken whole
+            for key, payload in step_payloads(200, rng):
+                monitor._received(key, payload)
+            assert len(monitor._raw) == 3 and monitor.counters.rejected["monitor_behind"] == sent - held
+        finally:
+            monitor.close()

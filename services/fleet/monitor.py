@@ -63,6 +63,11 @@ TALLY_KINDS: dict[str, Kind] = {ODOMETRY.kind: "odometry", REFERENCE.kind: "refe
 """The tally's name of each topic kind that enters the metrics."""
 
 
+RAW_LIMIT_BYTES = 256 << 20
+"""The most payload bytes the monitor holds for its tally (256 MB: 10,000 robots at 20 Hz make about 25 MB a
+second, so the tally may fall 10 s behind before anything is dropped). Beyond it, payloads are counted as
+``monitor_behind`` rejections and dropped; the services and the recording are not affected."""
+
 TALLY_INTERVAL_S = 0.2
 """How often the tally thread folds in what came: a few steps at once, each pass's fixed cost shared
 (1,000 robots at 50 Hz: 2.4 ms of CPU a step every 2 steps, 1.7 every 12)."""
@@ -98,6 +103,7 @@ class FleetMonitor:
         self.last_odometry_at: float | None = None
         self._last_odometry: tuple[bool, bytes] | None = None  # (batched, payload)
         self._raw: list[tuple[str, bytes]] = []  # (key, payload) not yet decoded
+        self._raw_bytes = 0  # about the payload bytes in _raw (reset at each swap; a few may be missed)
         self.last_sample_at = time.monotonic()  # of the newest odometry or command
         self.rate_hz = rate_hz
         self._command_paces: dict[str, Pace] = {}  # each controller's command batches, as they come
@@ -131,6 +137,12 @@ class FleetMonitor:
             pace.ran(now)
         elif key.endswith("/cmd"):
             self.last_sample_at = time.monotonic()
+        if self._raw_bytes > RAW_LIMIT_BYTES:
+            # The tally is behind by more than the bound: the payload is counted and dropped, so the launcher's
+            # memory stays bounded whatever the fleet's size or the machine's load (the run's `rejected`).
+            self.counters.reject("monitor_behind", f"{key}: the tally is {self._raw_bytes >> 20} MB behind")
+            return
+        self._raw_bytes += len(payload)
         self._raw.append((key, payload))  # list.append is atomic: no lock on the hot path
 
     def command_rate(self) -> float | None:
@@ -168,6 +180,7 @@ class FleetMonitor:
         """
         with self._tally_lock:
             raw, self._raw = self._raw, []
+            self._raw_bytes = 0
             chunks: list[MessageColumns] = []
             singles: dict[str, list[Any]] = {kind: [] for kind in TALLY_KINDS}
 
