@@ -33,8 +33,8 @@ seconds of commands it measures for ``--seconds``:
   without and with them in the same sitting.
 
 The baseline, measured first in the same run and as long as the window: a
-bare zenoh-python echo between two processes at 50 Hz
-(``bench_fleet.pingpong_floor``); no fleet can miss fewer periods than its
+bare zenoh-python echo between two processes
+at the fleet's rate (``bench_fleet.pingpong_floor``); no fleet can miss fewer periods than its
 answers come late. Prints a table, then one line
 of JSON.
 """
@@ -176,15 +176,21 @@ class MissionLoad:
         return on_reply
 
 
-def robot_sim_periods(session: zenoh.Session, fleet: str) -> tuple[int, int]:
-    """(periods, missed periods) the robot-sim has counted so far, from its health answer."""
-    for reply in session.get(health_key(fleet, "robot-sim", "robot-sim"), timeout=5.0):
-        if reply.ok is not None:
-            health = decode_health(reply.ok.payload.to_bytes())
-            if not isinstance(health, RobotSimHealth):
-                raise RuntimeError(f"a {role_of(health)} answered the robot-sim's health query")
-            return health.performance.periods, health.performance.missed_periods
-    raise RuntimeError("the robot-sim did not answer its health query")
+def robot_sim_periods(session: zenoh.Session, fleet: str, shards: int = 1) -> tuple[int, int]:
+    """(periods, missed periods) the robot-sims have counted so far, summed, from their health answers."""
+    names = ["robot-sim"] if shards == 1 else [f"robot-sim-{i}" for i in range(shards)]
+    periods = missed = 0
+    for name in names:
+        for reply in session.get(health_key(fleet, "robot-sim", name), timeout=5.0):
+            if reply.ok is not None:
+                health = decode_health(reply.ok.payload.to_bytes())
+                if not isinstance(health, RobotSimHealth):
+                    raise RuntimeError(f"a {role_of(health)} answered {name}'s health query")
+                periods, missed = periods + health.performance.periods, missed + health.performance.missed_periods
+                break
+        else:
+            raise RuntimeError(f"{name} did not answer its health query")
+    return periods, missed
 
 
 @contextmanager
@@ -210,13 +216,15 @@ def zentrack_cpu(launcher: int, log_dir: Path) -> dict[str, float | None]:
 
 
 def recorded_all(log_dir: Path) -> dict[str, Any] | None:
-    """Odometry and commands the services sent, against what the recording kept (None: no recorder health)."""
-    health = {name: final_health(log_dir / f"{name}.log") for name in ("robot-sim", "controller", "recorder")}
-    recorder, robot_sim, controller = health["recorder"], health["robot-sim"], health["controller"]
-    if not isinstance(recorder, RecorderHealth) or robot_sim is None or controller is None:
+    """Odometry and commands the services sent (every shard's), against what the recording kept (None: a
+    service's final health is missing)."""
+    recorder = final_health(log_dir / "recorder.log")
+    sims = [final_health(p) for p in sorted(log_dir.glob("robot-sim*.log"))]
+    controllers = [final_health(p) for p in sorted(log_dir.glob("controller*.log"))]
+    if not isinstance(recorder, RecorderHealth) or not sims or not controllers or None in sims + controllers:
         return None
     kept = recorder.recording.recorded
-    sent = {"odom": robot_sim.sent, "cmd": controller.sent}
+    sent = {"odom": sum(h.sent for h in sims if h), "cmd": sum(h.sent for h in controllers if h)}
     got = {kind: int(kept.get(kind, 0)) for kind in sent}
     return {"sent": sent, "recorded": got, "every_message": got == sent}
 
@@ -234,8 +242,10 @@ def measure(
     missions: float = 0.0,
     rate: float = 50.0,
     path: str = "mixed",
+    shards: int = 1,
 ) -> dict[str, Any]:
-    """One fleet run of ``robots`` on ``wire`` at ``rate`` Hz: its figures over the measurement window."""
+    """One fleet run of ``robots`` on ``wire`` at ``rate`` Hz (``--shards`` when ``shards`` > 1): its figures
+    over the measurement window."""
     fleet = generated_fleet(robots=robots, path=path)
     if rate != 1.0 / fleet.controller.dt:
         fleet = msgspec.structs.replace(fleet, controller=msgspec.structs.replace(fleet.controller, dt=1.0 / rate))
@@ -252,6 +262,8 @@ def measure(
         ]  # fmt: skip
         if viewer:
             args += ["--foxglove", f"127.0.0.1:{viewer_port}"]
+        if shards > 1:
+            args += ["--shards", str(shards)]
         if record:
             args += ["--record", str(Path(tmp) / "run.mcap"), "--derived-rate", str(derived_rate)]
         started = time.monotonic()
@@ -287,12 +299,12 @@ def measure(
                 with MissionLoad(session, fleet, missions) as load:
                     time.sleep(warmup)
                     cpu0, periods0, counts0, t0 = (zentrack_cpu(launcher.pid, log_dir),
-                                                   robot_sim_periods(session, fleet.name), counter.snapshot(),
+                                                   robot_sim_periods(session, fleet.name, shards), counter.snapshot(),
                                                    time.monotonic())  # fmt: skip
                     replies0, accepted0 = load.window()
                     time.sleep(seconds)
                     cpu1, periods1, counts1, t1 = (zentrack_cpu(launcher.pid, log_dir),
-                                                   robot_sim_periods(session, fleet.name), counter.snapshot(),
+                                                   robot_sim_periods(session, fleet.name, shards), counter.snapshot(),
                                                    time.monotonic())  # fmt: skip
                     replies1, accepted1 = load.window()
                     latencies = np.array(load.latencies_ms[replies0:replies1])
@@ -310,14 +322,15 @@ def measure(
                 os.killpg(launcher.pid, signal.SIGKILL)
                 launcher.wait()
         recording = recorded_all(log_dir) if record else None
-        planner = final_health(log_dir / "planner.log")
+        planner = final_health(log_dir / ("planner.log" if shards == 1 else "planner-0.log"))
         planner_missions = msgspec.to_builtins(planner.missions) if isinstance(planner, PlannerHealth) else None
     wall = t1 - t0
     per_robot = (counts1 - counts0) / wall
     cpu = {name: (cpu1[name] or 0.0) - (cpu0.get(name) or 0.0) for name in cpu1 if cpu1[name] is not None}
     periods, missed = periods1[0] - periods0[0], periods1[1] - periods0[1]
     return {
-        "wire": wire, "robots": robots, "rate_hz": rate, "first_command_s": first_command_s, "record": record,
+        "wire": wire, "robots": robots, "rate_hz": rate, "shards": shards, "first_command_s": first_command_s,
+        "record": record,
         "scheduling": scheduling, "viewer": viewer,
         "window_s": wall, "recording": recording,
         "commands_per_robot_per_s": {"min": float(per_robot.min()), "mean": float(per_robot.mean())},
@@ -369,8 +382,8 @@ def main() -> None:
     if args.client:
         client_main(args.client)
         return
-    floor = pingpong_floor(seconds=args.floor_seconds or args.seconds)
-    print(f"floor: a bare zenoh-python echo between two processes at 50 Hz misses "
+    floor = pingpong_floor(period=1.0 / args.rate, seconds=args.floor_seconds or args.seconds)
+    print(f"floor: a bare zenoh-python echo between two processes at {args.rate:g} Hz misses "
           f"{100 * floor['missed_fraction']:.2f} % of periods (p50 {floor['p50_ms']:.2f} ms, "
           f"p99 {floor['p99_ms']:.2f} ms)", flush=True)  # fmt: skip
     rows = []
