@@ -236,7 +236,7 @@ def measure(
     seconds: float,
     warmup: float,
     record: bool,
-    derived_rate: float,
+    derived_rate: float | None,
     scheduling: str,
     viewer: bool,
     missions: float = 0.0,
@@ -265,7 +265,9 @@ def measure(
         if shards > 1:
             args += ["--shards", str(shards)]
         if record:
-            args += ["--record", str(Path(tmp) / "run.mcap"), "--derived-rate", str(derived_rate)]
+            args += ["--record", str(Path(tmp) / "run.mcap")]
+            if derived_rate is not None:
+                args += ["--derived-rate", str(derived_rate)]
         started = time.monotonic()
         launcher = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                                     start_new_session=True)  # fmt: skip
@@ -370,7 +372,7 @@ def main() -> None:
     parser.add_argument("--viewer", action="store_true", help="also serve the live view, one client reading it")
     parser.add_argument("--no-record", action="store_true")
     parser.add_argument("--client", help=argparse.SUPPRESS)
-    parser.add_argument("--derived-rate", type=float, default=10.0)
+    parser.add_argument("--derived-rate", type=float, default=None, help="Hz (default: the recorder's own)")
     parser.add_argument(
         "--missions", default="0",
         help="gotos a second sent round the fleet, comma-separated rates to compare (0: none), e.g. 0,100",

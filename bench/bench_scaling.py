@@ -38,7 +38,7 @@ def _ints(text: str) -> list[int]:
 def _run(size: int, rate: float, shards: int, args: argparse.Namespace) -> dict[str, Any]:
     try:
         row = measure(size, "columns", seconds=args.seconds, warmup=args.warmup, record=not args.no_record,
-                      derived_rate=10.0, scheduling="idle", viewer=False, rate=rate, path="line",
+                      derived_rate=None, scheduling="idle", viewer=False, rate=rate, path="line",
                       shards=shards)  # fmt: skip
     except RuntimeError as exc:  # a fleet that never commanded its robots is a result, not a crash of the sweep
         row = {"robots": size, "rate_hz": rate, "shards": shards, "failed": str(exc)[:500]}

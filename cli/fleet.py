@@ -32,7 +32,6 @@ from ..schemas.topics import health_all
 from ..services.core.metrics import TrackingMetrics
 from ..services.fleet.launcher import FleetRun, RunOptions, RunResult, free_tcp_port
 from ..services.fleet.verdict import Thresholds, Verdict, verdict
-from ..services.recorder.logic import DEFAULT_DERIVED_RATE
 from ..services.runtime.service import settle_services
 from ..services.runtime.transport import ZenohOptions, open_session
 from ..services.viewer.address import check_publishing, parse_address, urls
@@ -306,15 +305,16 @@ def launch(
         Path | None, _option(RECORDING, metavar="FILE", help="Record every message to this MCAP file.")
     ] = None,
     derived_rate: Annotated[
-        float,
+        float | None,
         _option(
             RECORDING,
             min=0.0,
             metavar="HZ",
             help="The rate of the recording's derived Foxglove channels, by the messages' stamps (0: every step; "
-            "the raw channels keep every message).",
+            "the raw channels keep every message). Default: 10 Hz, less above 2,000 robots (20,000 robot rows "
+            "a second: 2 Hz at 10,000).",
         ),
-    ] = DEFAULT_DERIVED_RATE,
+    ] = None,
     flush_interval: Annotated[float | None, in_panel(FlushIntervalOption, RECORDING)] = None,
     foxglove: Annotated[
         str | None,

@@ -8,7 +8,6 @@ from typing import Annotated
 import typer
 
 from ..services.logs.layout import DEFAULT_CHUNK_SIZE
-from ..services.recorder.logic import DEFAULT_DERIVED_RATE
 from ..services.runtime.service import run_service
 from ..services.runtime.transport import ZenohOptions
 from .errors import clear_errors
@@ -49,14 +48,15 @@ def recorder(
         ),
     ] = False,
     derived_rate: Annotated[
-        float,
+        float | None,
         typer.Option(
             min=0.0,
             metavar="HZ",
             help="Write the derived channels at this rate, by the messages' stamps (0: every step); "
-            "the raw channels keep every message.",
+            "the raw channels keep every message. Default: 10 Hz, less above 2,000 robots (20,000 robot rows "
+            "a second: 2 Hz at 10,000).",
         ),
-    ] = DEFAULT_DERIVED_RATE,
+    ] = None,
     scheduling: SchedulingOption = None,
     *,
     connection: ZenohOptions,

@@ -42,7 +42,7 @@ from zentrack.schemas.topics import MISSION_STATE, TOPIC_BY_KIND, parse_batch_ke
 from zentrack.services.core.run_record import robot_run
 from zentrack.services.logs.layout import foxglove_schema, paths_topic
 from zentrack.services.logs.reader import McapLog
-from zentrack.services.recorder.logic import FleetRecording
+from zentrack.services.recorder.logic import FleetRecording, default_derived_rate
 from zentrack.services.runtime import columnar
 
 FLEET = "rec"
@@ -587,6 +587,19 @@ def test_derived_rate_keeps_every_raw_message_and_derives_each_window_once(clock
         assert meta["zentrack"].metadata["derived_rate"] == "10.0"
         every_meta = {m.name: m for m in make_reader(io.BytesIO(every_data)).iter_metadata()}
         assert every_meta["zentrack"].metadata["derived_rate"] == "0.0"
+
+
+def test_with_no_rate_given_the_derived_rate_is_10_hz_up_to_2000_robots_then_20000_rows_a_second() -> None:
+    assert [default_derived_rate(n) for n in (1, 1000, 2000, 4000, 10_000, 20_000)] == [10, 10, 10, 5, 2, 1]
+    for robots, rate in ((3, "10.0"), (4000, "5.0")):
+        stream = io.BytesIO()
+        FleetRecording(stream, generated_fleet(robots=robots, path="line"), clock="lockstep").finish()
+        meta = {m.name: m for m in make_reader(io.BytesIO(stream.getvalue())).iter_metadata()}
+        assert meta["zentrack"].metadata["derived_rate"] == rate, robots
+    # A rate given is kept, whatever the fleet's size.
+    given = FleetRecording(io.BytesIO(), generated_fleet(robots=4000, path="line"), clock="lockstep", derived_rate=10)
+    given.finish()
+    assert given.derived_rate == 10
 
 
 def test_derived_rate_is_a_finite_rate() -> None:

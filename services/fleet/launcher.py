@@ -36,7 +36,6 @@ from ...schemas.missions import MissionStatus
 from ...schemas.settings import Clock, Wire
 from ..core.metrics import TrackingMetrics
 from ..logs.errors import LogError
-from ..recorder.logic import DEFAULT_DERIVED_RATE
 from ..runtime.perf_stats import cpu_seconds
 from ..runtime.scheduling import Scheduling
 from ..runtime.service import FINAL_HEALTH
@@ -142,7 +141,7 @@ class RunOptions:
     foxglove_publish: bool = False
     foxglove_publish_any: bool = False
     # Hz of the recording's derived channels (fleet launch --derived-rate; 0: every step).
-    derived_rate: float = DEFAULT_DERIVED_RATE
+    derived_rate: float | None = None
     # Rows of each robot's run the monitor keeps for robot_columns (fleet launch --trace-dir; 0: none, only
     # the metrics), decimated beyond that: the monitor's memory stays bounded however long the run.
     trace_rows: int = 0

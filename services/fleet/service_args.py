@@ -14,7 +14,6 @@ from typing import ClassVar
 import msgspec
 
 from ...schemas.settings import Clock, Wire
-from ..recorder.logic import DEFAULT_DERIVED_RATE
 from ..runtime.epoch import DEFAULT_START_DELAY_S
 from ..runtime.scheduling import Scheduling
 from ..runtime.transport import ZenohOptions
@@ -90,7 +89,7 @@ class RecorderArgs(ServiceArgs, frozen=True, kw_only=True):
 
     out: str
     epoch: float | None = None
-    derived_rate: float = DEFAULT_DERIVED_RATE
+    derived_rate: float | None = None  # None: the recorder's own, by the fleet's size
     scheduling: Scheduling | None = None
 
 

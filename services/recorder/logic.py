@@ -139,7 +139,18 @@ log = logging.getLogger("zentrack.recorder")
 _ODOMETRY, _REFERENCE, _MISSION = ODOMETRY.kind, REFERENCE.kind, MISSION_STATE.kind
 
 DEFAULT_DERIVED_RATE = 10.0
-"""Hz of the derived channels by default (``zentrack recorder --derived-rate``; 0 derives every step)."""
+"""Hz of the derived channels of a fleet of up to 2,000 robots when no rate is given (``--derived-rate``)."""
+
+DERIVED_ROWS_PER_S = 20_000.0
+"""Robot rows a second each derived channel is held to when no rate is given: 10 Hz up to 2,000 robots, then
+less (2 Hz at 10,000). The derived channels are for looking at; at 10,000 robots, 10 Hz of them cost the
+recorder six times what the raw channels do (bench/bench_recorder.py), more than it can spare beside the fleet."""
+
+
+def default_derived_rate(robots: int) -> float:
+    """The derived channels' rate, Hz, for a fleet of ``robots`` when none is given: ``DEFAULT_DERIVED_RATE``,
+    or ``DERIVED_ROWS_PER_S / robots`` when that is less."""
+    return min(DEFAULT_DERIVED_RATE, DERIVED_ROWS_PER_S / max(1, robots))
 
 MAX_BATCH = 20_000
 """Items taken from the queue per pass, so that the flush timer is never starved."""
@@ -212,9 +223,11 @@ class FleetRecording:
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         fsync: bool = False,
         derived: bool = True,
-        derived_rate: float = DEFAULT_DERIVED_RATE,
+        derived_rate: float | None = None,
         epoch: float | None = None,
     ) -> None:
+        if derived_rate is None:  # none given: the fleet's size sets it (``default_derived_rate``)
+            derived_rate = default_derived_rate(len(fleet.robots))
         if not (derived_rate >= 0.0 and math.isfinite(derived_rate)):
             raise ValueError(f"derived_rate must be a finite number of Hz >= 0, got {derived_rate!r}")
         self.fleet = fleet

@@ -26,7 +26,7 @@ from ..runtime.memory import Backlog
 from ..runtime.pacing import BoundedQueue
 from ..runtime.scheduling import Scheduling
 from ..runtime.service import Service
-from .logic import DEFAULT_DERIVED_RATE, MAX_BATCH, FleetRecording, Item
+from .logic import MAX_BATCH, FleetRecording, Item
 
 log = logging.getLogger("zentrack.recorder")
 
@@ -72,7 +72,7 @@ class Recorder(Service):
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         fsync: bool = False,
         derived: bool = True,
-        derived_rate: float = DEFAULT_DERIVED_RATE,
+        derived_rate: float | None = None,
         epoch: float | None = None,
         ask_epoch: bool = False,
         scheduling: Scheduling | None = None,
