@@ -28,6 +28,7 @@ from ..services.logs.reader import McapLog
 from ..services.logs.recover import recover
 from ..services.logs.replay import replay, select_topics
 from ..services.logs.streams import read_streams
+from ..services.logs.traffic_log import Deadlock, RecordedTraffic, recorded_traffic
 from ..services.runtime.transport import ZenohOptions, open_session
 from .errors import clear_errors, fail
 from .options import TableChoice, TableOption
@@ -382,15 +383,33 @@ def report(
             plot_fleet_paths(drawn, title=f"{title} ({log.clock})", out=out / "fleet.png")
             written.append("fleet.png")
         separations = _separations(drawn, fleet.controller.dt)
-        _write_metrics(out, file, fleet, log.clock, rows, separations)
+        traffic = _chosen_traffic(recorded_traffic(log, dt=fleet.controller.dt), {rid for rid, _ in rows})
+        _write_metrics(out, file, fleet, log.clock, rows, separations, traffic)
         shown = [(rid, m) for rid, m in rows if m is not None]
         print_fleet_metrics(shown, title=f"{fleet_title(fleet.name, shown=len(shown), robots=len(fleet.robots))}, "
                             f"from {file.name}", table=table.value)  # fmt: skip
-        shared_space_table(separations, {})
+        shared_space_table(separations, traffic.waits)
+        for line in _deadlock_lines(traffic.deadlocks):
+            typer.echo(line)
         missing = [rid for rid, m in rows if m is None]
         if missing:
             typer.echo(f"No complete control step from: {', '.join(missing)}", err=True)
         typer.echo(f"wrote {', '.join(written)}, metrics.md and metrics.json to {out}")
+
+
+def _chosen_traffic(traffic: RecordedTraffic, chosen: set[str]) -> RecordedTraffic:
+    """The waits of the reported robots, and the deadlocks any of them is in."""
+    waits = {rid: wait for rid, wait in traffic.waits.items() if rid in chosen}
+    return RecordedTraffic(waits, [d for d in traffic.deadlocks if chosen.intersection(d.robots)])
+
+
+def _deadlock_lines(deadlocks: list[Deadlock]) -> list[str]:
+    """Each deadlock as a line: its robots, from when to when (s from the run's origin)."""
+    return [
+        f"deadlock: {', '.join(d.robots)} from {d.from_s:.2f} s to {d.to_s:.2f} s"
+        + ("" if d.resolved else " (still held at the planner's last status)")
+        for d in deadlocks
+    ]
 
 
 def _separations(runs: list[tuple[str, RunColumns]], dt: float) -> dict[str, float]:
@@ -403,11 +422,13 @@ def _separations(runs: list[tuple[str, RunColumns]], dt: float) -> dict[str, flo
 
 def _write_metrics(
     out: Path, file: Path, fleet: FleetConfig, clock: str, rows: list[tuple[str, TrackingMetrics | None]],
-    separations: dict[str, float] | None = None,
+    separations: dict[str, float] | None = None, traffic: RecordedTraffic | None = None,
 ) -> None:  # fmt: skip
     """metrics.json and metrics.md of the reported robots (with each one's ``min_separation_m`` when it
-    came within 10 m of another)."""
+    came within 10 m of another, its ``traffic_wait_s`` when shared space slowed it), and the deadlocks."""
     closest = separations or {}
+    traffic = traffic or RecordedTraffic({}, [])
+    waits = traffic.waits
     summary = {
         "file": str(file),
         "fleet": fleet.name,
@@ -416,15 +437,19 @@ def _write_metrics(
             rid: {
                 **(m if m is not None else {"steps": 0, "status": "no complete control step received"}),
                 **({"min_separation_m": closest[rid]} if rid in closest else {}),
+                **({"traffic_wait_s": waits[rid]} if rid in waits else {}),
             }
             for rid, m in rows
         },
+        "deadlocks": [d.as_json() for d in traffic.deadlocks],
     }
     (out / "metrics.json").write_text(json.dumps(summary, indent=2) + "\n")
     title = fleet_title(fleet.name, shown=len(rows), robots=len(fleet.robots))
     (out / "metrics.md").write_text(
         f"# {title} ({clock})\n\nFrom `{file.name}`; metric definitions as `zentrack simulate --json`; "
-        f"{NOT_SETTLED!r}: outside 5 cm / 0.05 rad at the last step.\n\n" + _markdown(rows)
+        f"{NOT_SETTLED!r}: outside 5 cm / 0.05 rad at the last step.\n\n"
+        + _markdown(rows)
+        + "".join(f"\n{line}\n" for line in _deadlock_lines(traffic.deadlocks))
     )
 
 

@@ -214,10 +214,34 @@ class MissionReply(msgspec.Struct, frozen=True, kw_only=True):
     reason: Annotated[str, Meta(max_length=MAX_REASON, description="why it was refused, for people")] = ""
 
 
+MAX_SECTION_POINTS = 20
+"""A ``TrafficHold``'s drawing of the section its robot waits for has at most this many points."""
+MAX_DEADLOCK_ROBOTS = 100
+"""A ``TrafficHold`` names at most this many robots of its deadlock (a cycle of waits is rarely over 4)."""
+
+
+class TrafficHold(msgspec.Struct, frozen=True, kw_only=True, gc=False):
+    """Why shared space holds a robot back (docs/traffic.md), on its ``MissionStatus``: the robot it waits
+    for, the robots of its deadlock if it is in one, and the section it waits for, to draw it."""
+
+    waits_for: Annotated[RobotId, Meta(description="the robot it waits for (the one that goes first)")]
+    reason: Annotated[str, Meta(max_length=100, description="for people: 'waiting for r7', 'deadlock: waiting for r7'")]
+    deadlock: Annotated[
+        list[RobotId],
+        Meta(max_length=MAX_DEADLOCK_ROBOTS, description="its deadlock's robots, itself too; empty: it only waits"),
+    ] = msgspec.field(default_factory=list)
+    section: Annotated[
+        list[Point],
+        Meta(max_length=MAX_SECTION_POINTS,
+             description="m: points (x, y) along its path from where it stops to the end of the section it waits for"),
+    ] = msgspec.field(default_factory=list)  # fmt: skip
+
+
 class MissionStatus(_Header, frozen=True, kw_only=True, gc=False):
     """A robot's mission as its planner has it, on ``zentrack/<fleet>/<robot>/mission_state``: published
-    when it changes (given, done, cancelled) and answered to a get on that key. ``seq`` is the planner's
-    step, ``stamp`` its time."""
+    when it changes (given, done, cancelled), and when shared space starts or stops holding the robot back
+    (``traffic``, ``traffic_wait_s``), and answered to a get on that key. ``seq`` is the planner's step,
+    ``stamp`` its time."""
 
     mission: Annotated[str, Meta(max_length=64, description="the mission's id; empty for none")] = ""
     kind: Annotated[str, Meta(max_length=32, description="its kind; empty for none")] = ""
@@ -233,6 +257,12 @@ class MissionStatus(_Header, frozen=True, kw_only=True, gc=False):
     ] = msgspec.field(default_factory=list)
     """Its planned path, start to end, evenly spaced (at most ``MAX_PATH_POINTS``): on a put that says a
     mission is queued or active, and in an answer to a get with ``?path``; else empty."""
+    traffic: Annotated[
+        TrafficHold | None, Meta(description="shared space: why it is held back now; null when it is not")
+    ] = None
+    traffic_wait_s: Annotated[
+        float, Meta(ge=0.0, le=1e12, description="s shared space has slowed it so far (its periods at a rate below 1)")
+    ] = 0.0
 
 
 class JournalHeader(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True, tag="header"):

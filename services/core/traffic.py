@@ -62,13 +62,15 @@ def sample_times(path_time: np.ndarray, *, horizon: float) -> tuple[np.ndarray, 
 
 @dataclass(frozen=True)
 class Sections:
-    """The robot pairs (first < second) whose samples come within reach, and each one's first sample
-    index in the shared section."""
+    """The robot pairs (first < second) whose samples come within reach, and each one's first and last
+    sample index in the shared section (the last: where it leaves it, what a display draws to)."""
 
     first: np.ndarray
     second: np.ndarray
     entry_first: np.ndarray
     entry_second: np.ndarray
+    exit_first: np.ndarray
+    exit_second: np.ndarray
 
 
 def shared_sections(x: np.ndarray, y: np.ndarray, reach: np.ndarray) -> Sections:
@@ -82,7 +84,7 @@ def shared_sections(x: np.ndarray, y: np.ndarray, reach: np.ndarray) -> Sections
     samples, robots = x.shape
     empty = np.zeros(0, dtype=np.intp)
     if robots < 2:
-        return Sections(empty, empty, empty, empty)
+        return Sections(empty, empty, empty, empty, empty, empty)
     cell = 2.0 * float(np.max(reach))
     # Points in robot-major order, keyed by (cell, robot, index) in one integer: one sort groups them.
     cx, cy = np.floor(x.T / cell).astype(np.int64).ravel(), np.floor(y.T / cell).astype(np.int64).ravel()
@@ -116,7 +118,7 @@ def shared_sections(x: np.ndarray, y: np.ndarray, reach: np.ndarray) -> Sections
         b_parts.append(np.where(swap, a, b))
     a, b = np.concatenate(a_parts), np.concatenate(b_parts)
     if len(a) == 0:
-        return Sections(empty, empty, empty, empty)
+        return Sections(empty, empty, empty, empty, empty, empty)
     width_a, width_b = rec_hi[a] - rec_lo[a] + 1, rec_hi[b] - rec_lo[b] + 1
     count = width_a * width_b
     pair = np.repeat(np.arange(len(a)), count)
@@ -127,7 +129,7 @@ def shared_sections(x: np.ndarray, y: np.ndarray, reach: np.ndarray) -> Sections
     reach_sum = reach[ia] + reach[ib]
     close = (x[ja, ia] - x[jb, ib]) ** 2 + (y[ja, ia] - y[jb, ib]) ** 2 < reach_sum * reach_sum
     if not np.any(close):
-        return Sections(empty, empty, empty, empty)
+        return Sections(empty, empty, empty, empty, empty, empty)
     ia, ib, ja, jb = ia[close], ib[close], ja[close], jb[close]
     pair_key = ia * robots + ib
     unique, inverse = np.unique(pair_key, return_inverse=True)
@@ -135,7 +137,10 @@ def shared_sections(x: np.ndarray, y: np.ndarray, reach: np.ndarray) -> Sections
     entry_b = np.full(len(unique), samples, dtype=np.int64)
     np.minimum.at(entry_a, inverse, ja)
     np.minimum.at(entry_b, inverse, jb)
-    return Sections(unique // robots, unique % robots, entry_a, entry_b)
+    exit_a, exit_b = np.zeros(len(unique), dtype=np.int64), np.zeros(len(unique), dtype=np.int64)
+    np.maximum.at(exit_a, inverse, ja)
+    np.maximum.at(exit_b, inverse, jb)
+    return Sections(unique // robots, unique % robots, entry_a, entry_b, exit_a, exit_b)
 
 
 def _ranks(count: np.ndarray) -> np.ndarray:
@@ -180,12 +185,22 @@ def rate_interval(
 @dataclass(frozen=True)
 class Yields:
     """Per robot: the path time it must stop by (inf: free), the robot it waits for (−1: none), and
-    whether it is in a deadlock; the fleet's deadlocks (each a list of rows)."""
+    whether it is in a deadlock; the fleet's deadlocks (each a list of rows). ``section_from`` and
+    ``section_to``: the path times on a waiting robot's own path where the section it waits for begins
+    and ends (nan: it waits for none), what the planner publishes for a display."""
 
     stop_at: np.ndarray
     waits_for: np.ndarray
     deadlocked: np.ndarray
     deadlocks: list[list[int]]
+    section_from: np.ndarray
+    section_to: np.ndarray
+
+    @classmethod
+    def free(cls, n: int) -> Yields:
+        """No robot waits."""
+        nan = np.full(n, np.nan)
+        return cls(np.full(n, np.inf), np.full(n, -1, dtype=np.intp), np.zeros(n, dtype=bool), [], nan, nan.copy())
 
 
 def precedence(
@@ -194,11 +209,10 @@ def precedence(
 ) -> Yields:  # fmt: skip
     """Who goes first through each shared section, and where the other stops (the module's rule)."""
     n = len(path_time)
-    stop_at = np.full(n, np.inf)
-    waits_for = np.full(n, -1, dtype=np.intp)
-    deadlocked = np.zeros(n, dtype=bool)
+    free = Yields.free(n)
+    stop_at, waits_for, deadlocked = free.stop_at, free.waits_for, free.deadlocked
     if len(sections.first) == 0:
-        return Yields(stop_at, waits_for, deadlocked, [])
+        return free
     i, k = sections.first, sections.second
 
     def stop_of(rows: np.ndarray, entry: np.ndarray) -> np.ndarray:
@@ -222,16 +236,25 @@ def precedence(
     leader = np.concatenate([first_leader, first_waiter[both]])
     stop = np.where(both, -np.inf, np.where(i_first, stop_k, stop_i))
     stop = np.concatenate([stop, np.full(int(both.sum()), -np.inf)])
+    # Each wait's section on the waiter's own path (its first and last sample in it), for a display.
+    entry_waiter = np.where(i_first, sections.entry_second, sections.entry_first)
+    entry_leader = np.where(i_first, sections.entry_first, sections.entry_second)
+    exit_waiter = np.where(i_first, sections.exit_second, sections.exit_first)
+    exit_leader = np.where(i_first, sections.exit_first, sections.exit_second)
+    entry = np.concatenate([entry_waiter, entry_leader[both]])
+    leave = np.concatenate([exit_waiter, exit_leader[both]])
     order = np.lexsort((leader, stop, waiter))
-    waiter, leader, stop = waiter[order], leader[order], stop[order]
+    waiter, leader, stop, entry, leave = waiter[order], leader[order], stop[order], entry[order], leave[order]
     firsts = np.flatnonzero(np.r_[True, waiter[1:] != waiter[:-1]])
     stop_at[waiter[firsts]] = stop[firsts]
     waits_for[waiter[firsts]] = leader[firsts]
+    free.section_from[waiter[firsts]] = (first_index[waiter[firsts]] + entry[firsts]) * SAMPLE_S
+    free.section_to[waiter[firsts]] = (first_index[waiter[firsts]] + leave[firsts]) * SAMPLE_S
     cycles = waiting_cycles(waiter, leader, n)
     for members in cycles:
         deadlocked[members] = True
         stop_at[members] = -np.inf
-    return Yields(stop_at, waits_for, deadlocked, cycles)
+    return Yields(stop_at, waits_for, deadlocked, cycles, free.section_from, free.section_to)
 
 
 def waiting_cycles(waiter: np.ndarray, leader: np.ndarray, n: int) -> list[list[int]]:
@@ -299,7 +322,7 @@ class TrafficClock:
         self.rate = np.ones(n)
         self.v_ref, self.omega_ref = np.zeros(n), np.zeros(n)
         self.brake = np.ones(n)
-        self.yields = Yields(np.full(n, np.inf), np.full(n, -1, dtype=np.intp), np.zeros(n, dtype=bool), [])
+        self.yields = Yields.free(n)
         self.waited_steps = np.zeros(n, dtype=np.int64)
 
     def path_time(self, k: int) -> np.ndarray:

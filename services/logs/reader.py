@@ -176,6 +176,18 @@ class McapLog:
             return 0.0
         return (self.statistics.message_end_time - self.statistics.message_start_time) / 1e9
 
+    def few_messages(self, topics: Iterable[str]) -> Iterator[LogMessage]:
+        """The messages of a few sparse channels (a robot's mission states), in log time order: the seeking
+        reader reads only the chunks that hold them, by the file's index, not the whole file."""
+        wanted = list(topics)
+        if not wanted:
+            return
+        try:
+            for schema, channel, message in self._reader.iter_messages(topics=wanted, log_time_order=True):
+                yield LogMessage(channel, schema, message)
+        except (McapError, struct.error, ValueError) as exc:
+            raise LogError(f"{self.path}: cannot read on ({exc})") from None
+
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[LogMessage]:
         """Messages in the order they were written (the recorder's receive order).
 

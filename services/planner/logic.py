@@ -27,6 +27,7 @@ import numpy as np
 from ...schemas.fleet import FleetConfig
 from ...schemas.health import PlannerRobot
 from ...schemas.messages import ReferencePosture
+from ...schemas.missions import MissionStatus
 from ...schemas.settings import Wire
 from ..core.mission_plan import State
 from ..core.missions import scripted_book
@@ -35,6 +36,7 @@ from ..core.traffic import fleet_clock, refuse_overlapping_starts
 from ..runtime.columnar import ODOMETRY_COLUMNS
 from ..runtime.fleet_step import VIA_NAMES, FleetStep, RowsOf
 from .missions import PlannerMissions
+from .traffic_status import TrafficStatuses
 
 LEAD_PERIODS = 0.5
 """Real time: the reference of step k (stamped epoch + k dt) goes out half a period early. It is then
@@ -111,6 +113,10 @@ class PlannerLogic:
         """The latest step planned: real time's step k, lockstep's newest odometry seq answered."""
         # Outside robots (``external = true``) read their reference on their own key whatever the wire.
         self.outside_rows = np.array([i for i, s in enumerate(fleet.robots) if s.external], dtype=np.intp)
+        self.told = None
+        """Shared space: the holds told on the served robots' mission_state (traffic_status.py)."""
+        if self.traffic is not None:
+            self.told = TrafficStatuses(self.traffic, self.paths, self.ids, self._served_rows, self.dt)
 
     def references(
         self, rows: np.ndarray, t: np.ndarray, seq: np.ndarray, stamps: np.ndarray, *, wire: Wire
@@ -246,6 +252,19 @@ class PlannerLogic:
         return {
             rid: self.traffic_wait(self.row[rid]) for rid in self.served if self.traffic.waited_steps[self.row[rid]]
         }
+
+    def traffic_statuses(self, *, final: bool = False) -> list[MissionStatus]:
+        """The statuses to put for the served robots whose hold by shared space changed since the last call
+        (``final``: of every robot it slowed, with the time it was slowed: what a planner says as it stops)."""
+        if self.told is None or self.traffic is None:
+            return []
+        rows = self.told.slowed() if final else self.told.changed()
+        step = max(self.traffic.k, 0)
+        return [self.told.attach(self.missions.status(row, step, path=True), row) for row in rows]
+
+    def with_traffic(self, status: MissionStatus) -> MissionStatus:
+        """``status`` with its robot's hold by shared space and the time it was slowed (as is: traffic off)."""
+        return status if self.told is None else self.told.attach(status, self.row[status.robot_id])
 
     def deadlocks(self) -> list[list[str]]:
         """The robots of each deadlock (a cycle of waits; head-on on one line is one of two), by id."""

@@ -159,6 +159,8 @@ class Planner(Service):
             self._refusals.flush()
         if self.planning is not None:
             self.planning.close()  # what was sent is planned, then answered (and journaled) by the replier,
+        # Shared space: each robot's time slowed, said once more as it stops (the recording's last word).
+        self.replier.put(Answers(self.logic.last_step, statuses=self.logic.traffic_statuses(final=True)))
         self.replier.close()  # before the session goes
         super().close()
         if self.journal is not None:
@@ -230,6 +232,8 @@ class Planner(Service):
 
     def _put_statuses(self, statuses: list[MissionStatus]) -> None:
         for status in statuses:
+            if status.traffic is None and not status.traffic_wait_s:  # a mission's change: says its hold too
+                status = self.logic.with_traffic(status)
             self.session.put(MISSION_STATE.key(self.fleet.name, status.robot_id), msgspec.json.encode(status),
                              encoding=JSON)  # fmt: skip
 
@@ -242,7 +246,7 @@ class Planner(Service):
             rows = missions.served if robot_id == "*" else [missions.row[robot_id]] if missions.serves(robot_id) else []
             path = "path" in query.parameters  # ``…/mission_state?path``: with each mission's drawing
             with self._lock:  # not while the planning thread installs a mission
-                statuses = [missions.status(row, step, path=path) for row in sorted(rows)]
+                statuses = [self.logic.with_traffic(missions.status(row, step, path=path)) for row in sorted(rows)]
             for status in statuses:
                 key = MISSION_STATE.key(self.fleet.name, status.robot_id)
                 query.reply(key, msgspec.json.encode(status), encoding=JSON)
@@ -275,7 +279,7 @@ class Planner(Service):
         while sleep_until(logic.send_time(k), self.stop):
             with self._lock:  # the planning thread installs missions between two steps, never within one
                 references = logic.step(k, wire=self.wire)
-                finished = logic.missions.finished(k)
+                finished = logic.missions.finished(k) + logic.traffic_statuses()
             self.replier.put(Answers(k, statuses=finished))
             self.publish(references)
             outside = logic.on_own_keys(references)
@@ -296,3 +300,5 @@ class Planner(Service):
                 self._take_missions(int(min(int(item.seq.min()) for item in items if len(item.seq))))
             for references in self.logic.answer(items):
                 self.publish(references)
+            if items:  # shared space: the robots whose hold changed in this burst's steps
+                self.replier.put(Answers(self.logic.last_step, statuses=self.logic.traffic_statuses()))

@@ -118,6 +118,7 @@ from ..logs.scene import (
     path_end,
     scene_update,
 )
+from ..logs.traffic_scene import traffic_deletions, traffic_entities
 from ..logs.writer import (
     LogWriter,
 )
@@ -232,6 +233,7 @@ class FleetRecording:
         self._routes: dict[str, Route] = {}
         self._batch_routes: dict[str, BatchRoute] = {}
         self._ignored: set[str] = set()
+        self._held: set[str] = set()  # robots whose hold by shared space the scene draws
         self._robots: dict[str, RobotLog] = {}
         for i, spec in enumerate(fleet.robots):
             duration, closed = path_duration(spec, PATH_HORIZON_S)
@@ -620,13 +622,23 @@ class FleetRecording:
 
     def _draw_mission(self, robot_id: str, status: MissionStatus, receive_ns: int) -> None:
         """The robot's mission on the paths scene, as the live view draws it: its goal (and its points) while
-        it is queued or active, deleted when it is done or cancelled."""
+        it is queued or active, deleted when it is done or cancelled; and, while shared space holds the robot
+        back, its disc, why, and the section it waits for (``logs/traffic_scene.py``)."""
         if not self._paths_channel:
             self._write_paths(receive_ns)
         stamp = Time(receive_ns // _NS, receive_ns % _NS)
-        rgb = PALETTE[self._robots[robot_id].index % len(PALETTE)]
+        robot = self._robots[robot_id]
+        rgb = PALETTE[robot.index % len(PALETTE)]
         entity = mission_entity(robot_id, rgb, status, stamp)
         update = SceneUpdate([mission_deletion(robot_id, stamp)], []) if entity is None else SceneUpdate([], [entity])
+        held = traffic_entities(robot_id, self.fleet.robots[robot.index].robot_radius, status, stamp)
+        if robot_id in self._held:
+            update.deletions += traffic_deletions(robot_id, stamp, keep=held)
+        update.entities += held
+        if held:
+            self._held.add(robot_id)
+        else:
+            self._held.discard(robot_id)
         self.writer.add_message(self._paths_channel, receive_ns, receive_ns, self._encoder.encode(update))
         self.derived += 1
 

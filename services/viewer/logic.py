@@ -76,6 +76,7 @@ from ..logs.scene import (
     path_end,
     scene_update,
 )
+from ..logs.traffic_scene import traffic_deletions, traffic_entities
 from ..runtime.fleet_step import FleetStep
 from .fleet_frames import FleetErrors, FleetTransforms, rotation_z, transform
 from .latest import Latest
@@ -209,6 +210,7 @@ class ViewerLogic:
         self._missions: dict[str, MissionStatus] = {}  # each robot's newest mission status
         self._missions_changed: set[str] = set()
         self._mission_cut: dict[str, int] = {}  # the point of each mission's path its reference has reached
+        self._held: set[str] = set()  # robots whose hold by shared space the scene draws (traffic_scene.py)
         self._encode = msgspec.json.Encoder().encode
         ids = [spec.id for spec in fleet.robots]
         count = len(ids)
@@ -247,9 +249,11 @@ class ViewerLogic:
                 elif kind == "status":
                     self._status(robot, message, receive_ns)
                 elif kind == "mission_state":
+                    before = self._missions.get(robot.robot_id)
                     self._missions[robot.robot_id] = message
                     self._missions_changed.add(robot.robot_id)
-                    self._mission_cut[robot.robot_id] = 0
+                    if before is None or (before.mission, before.state) != (message.mission, message.state):
+                        self._mission_cut[robot.robot_id] = 0  # a hold told on the same mission keeps its cut
 
     def take_columns(self, kind: str, at: np.ndarray, columns: FleetStep, *, repeats: bool = False) -> None:
         """Keep a columnar batch of ``kind`` whose entries are the fleet's robots at indices ``at`` (with
@@ -418,7 +422,21 @@ class ViewerLogic:
                 deletions.append(self._encode(mission_deletion(rid, Time.of(now_ns))))
             else:
                 entities.append(self._encode(entity))
+            self._draw_hold(rid, status, Time.of(now_ns), entities, deletions)
         return b'{"deletions":[' + b",".join(deletions) + b'],"entities":[' + b",".join(entities) + b"]}"
+
+    def _draw_hold(self, rid: str, status: MissionStatus, stamp: Time, entities: list[bytes],
+                   deletions: list[bytes]) -> None:  # fmt: skip
+        """A robot shared space holds back, as the recording draws it: its disc and why, the section it
+        waits for; deleted once a status says it goes on."""
+        held = traffic_entities(rid, self.fleet.robots[self.robots[rid].index].robot_radius, status, stamp)
+        if rid in self._held:
+            deletions.extend(self._encode(d) for d in traffic_deletions(rid, stamp, keep=held))
+        entities.extend(self._encode(e) for e in held)
+        if held:
+            self._held.add(rid)
+        else:
+            self._held.discard(rid)
 
     def _reach_of(self, robot: RobotView) -> float:
         """How far from its start a robot's open path is drawn (inf for a closed one: never drawn further)."""
