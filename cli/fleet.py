@@ -88,10 +88,12 @@ class FleetPath(str, Enum):
 
 
 def _fleet(fleet_file: Path | None, robots: int | None, path: FleetPath | None, skip_invalid: bool) -> FleetConfig:
+    from ..services.core.fit import refuse_unfit
     from ..services.core.traffic import refuse_overlapping_starts
 
     fleet = _fleet_of(fleet_file, robots, path, skip_invalid)
     refuse_overlapping_starts(fleet)  # before any process starts: a planner would refuse it alone
+    refuse_unfit(fleet, source=fleet_file)  # with the lines of the robots' tables
     return fleet
 
 

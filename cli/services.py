@@ -17,6 +17,7 @@ import zenoh
 from ..schemas.fleet import FleetConfig
 from ..schemas.messages import is_valid_name
 from ..services.controller.node import Controller
+from ..services.core.fit import refuse_unfit
 from ..services.fleet.respawn import read_resume
 from ..services.planner.node import Planner
 from ..services.robot_sim.node import RobotSim
@@ -124,6 +125,7 @@ def planner(
     """
     with clear_errors():
         config = fleet_from(fleet)
+        refuse_unfit(config, source=fleet)  # the planner would refuse it too, without the tables' lines
         ids = robot_list(robots, config)
         senders = sender_list("--odometry-from", odometry_from)
 

@@ -211,6 +211,10 @@ def _run_fleet_robot(
         flags = ", ".join("--" + name.replace("_", "-") for name in given)
         raise fail(f"{flags}: with --fleet the robot's table and the fleet's [controller] say that; edit the file")
     config = load_fleet(fleet_file)
+    if config.traffic.on:
+        from ..services.core.fit import refuse_unfit
+
+        refuse_unfit(config, source=fleet_file)  # before the loop, with the lines of the robots' tables
     if robot_id is None:
         if plot is not None:
             raise fail("--plot draws one robot: give --robot ID with it")

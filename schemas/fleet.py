@@ -210,6 +210,13 @@ def _toml_places(text: str) -> list[tuple[int, tuple[Segment, ...]]]:
     return places
 
 
+def robot_table_lines(text: str) -> list[int]:
+    """The line of each ``[[robots]]`` table of a fleet file's ``text``, in the order of the robots (empty
+    when its robots are written otherwise, as an inline array)."""
+    return [number for number, place in _toml_places(text) if len(place) == 1 and place[0][0] == "robots"
+            and place[0][1] is not None]  # fmt: skip
+
+
 def _line_of(text: str, path: str) -> int | None:
     """The line of ``text`` a msgspec error path such as ``$.robots[2].ex0`` or
     ``$.robots[1].controller.a_max`` points at: the line of that key, else of the

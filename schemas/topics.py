@@ -92,7 +92,10 @@ MISSION_STATE = Topic(
     schema=MissionStatus,
     publisher="planner (the robot's shard)",
     subscribers="recorder, launcher, `zentrack mission status`",
-    rate="on every change of a robot's mission (given, done, cancelled) or of its hold by shared space; a get on the key answers it",
+    rate=(
+        "on every change of a robot's mission (given, done, cancelled) or of its hold by shared space; "
+        "a get on the key answers it"
+    ),
 )
 
 TOPICS: tuple[Topic, ...] = (ODOMETRY, REFERENCE, COMMAND, STATUS, MISSION_STATE)

@@ -14,6 +14,7 @@ import numpy as np
 from ...schemas.config import ControllerParams, RobotLimits, RobotSpec
 from ...schemas.fleet import FleetConfig
 from .angles import FloatArray
+from .fit import refuse_unfit
 from .missions import scripted_book
 from .paths import RobotPaths
 from .reference_path import ReferenceArrays, ReferencePaths
@@ -53,6 +54,7 @@ def simulate_shared(fleet: FleetConfig, *, duration: float) -> list[tuple[list[R
     params = [controllers[rid] for rid in ids]
     paths = RobotPaths(list(fleet.robots), params)
     scripted_book(paths, ids, params, [s.v_ref for s in fleet.robots], fleet.missions)
+    refuse_unfit(fleet, paths=paths)
     clock = fleet_clock(fleet, paths, params)
     limits = fleet.robot_limits_by_id()
     models = fleet.robot_models()

@@ -29,6 +29,7 @@ from ...schemas.health import PlannerRobot
 from ...schemas.messages import ReferencePosture
 from ...schemas.missions import MissionStatus
 from ...schemas.settings import Wire
+from ..core.fit import refuse_unfit
 from ..core.mission_plan import State
 from ..core.missions import scripted_book
 from ..core.paths import RobotPaths
@@ -97,6 +98,7 @@ class PlannerLogic:
         """Shared space (docs/traffic.md): each robot's progress along its path; None with [traffic] off."""
         # The fleet file's [[missions]], given up front: each takes effect at its step, as in the simulator.
         book = scripted_book(self.paths, self.ids, params, [s.v_ref for s in fleet.robots], fleet.missions)
+        refuse_unfit(fleet, paths=self.paths)  # robots that could never all be where the fleet puts them
         if self.traffic is not None:  # a mission given now starts where the robot's reference is (missions.py)
             book.reference_at = self._reference_at
         self.dt = fleet.controller.dt
