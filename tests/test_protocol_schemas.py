@@ -71,8 +71,12 @@ SAMPLES: dict[str, dict[str, Any]] = {
         "start_step": 12,
         "spec": {"kind": "goto", "speed": 0.5, "append": False, "x": 3.0, "y": 2.0, "theta": 0.5},
         "path": [[1.0, 1.0], [2.0, 1.5], [3.0, 2.0]],
-        "traffic": {"waits_for": "r7", "reason": "deadlock: waiting for r7", "deadlock": ["r-1_a", "r7"],
-                    "section": [[1.0, 1.0], [1.5, 1.0]]},
+        "traffic": {
+            "waits_for": "r7",
+            "reason": "deadlock: waiting for r7",
+            "deadlock": ["r-1_a", "r7"],
+            "section": [[1.0, 1.0], [1.5, 1.0]],
+        },
         "traffic_wait_s": 3.5,
     },
 }
