@@ -42,7 +42,7 @@ class TrafficStatuses:
         self._seen = yields
         leader, deadlocked = yields.waits_for, yields.deadlocked
         moved = (leader[self.rows] != self._leader[self.rows]) | (deadlocked[self.rows] != self._deadlocked[self.rows])
-        rows = self.rows[moved].tolist()
+        rows: list[int] = self.rows[moved].tolist()
         self._leader, self._deadlocked = leader.copy(), deadlocked.copy()
         group_of = {row: group for group in yields.deadlocks for row in group}
         for row in rows:
@@ -91,4 +91,5 @@ class TrafficStatuses:
 
     def slowed(self) -> list[int]:
         """The served rows shared space has slowed at all (what a planner's last statuses tell)."""
-        return self.rows[self.clock.waited_steps[self.rows] > 0].tolist()
+        rows: list[int] = self.rows[self.clock.waited_steps[self.rows] > 0].tolist()
+        return rows
