@@ -8,6 +8,7 @@ import csv
 from collections.abc import Callable
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 from fleet_helpers import read_json, run_cli
@@ -30,6 +31,8 @@ from zentrack.schemas.config import RobotSpec
 from zentrack.schemas.fleet import encode_fleet
 from zentrack.services.core.simulation import TRACE_COLUMNS
 from zentrack.services.core.traffic_simulation import simulate_shared
+from zentrack.services.logs.layout import paths_topic
+from zentrack.services.logs.reader import McapLog
 from zentrack.services.planner.logic import PlannerLogic
 
 pytestmark = pytest.mark.system  # closed loops of seconds each, and a launched fleet
@@ -158,9 +161,24 @@ def test_a_launched_head_on_pair_is_reported_as_a_deadlock(tmp_path: Path) -> No
     # log report finds the same from the recording, step by step.
     report = run_cli("log", "report", str(recording), "--out", str(tmp_path / "report"), timeout=60)
     assert report.returncode == 0, report.stderr
-    reported = read_json(tmp_path / "report" / "metrics.json")["robots"]
+    metrics = read_json(tmp_path / "report" / "metrics.json")
+    reported = metrics["robots"]
     assert reported["a"]["min_separation_m"] == pytest.approx(gap, abs=0.05)
     assert "Shared space: the closest robots" in report.stdout
+    # The recording holds the deadlock, from when to when, and each robot's wait: the planner's last
+    # statuses say what its final health said.
+    (deadlock,) = metrics["deadlocks"]
+    assert deadlock["robots"] == ["a", "b"] and not deadlock["resolved"], deadlock
+    assert 3.0 < deadlock["from_s"] < deadlock["to_s"] <= 12.0 + 0.1, deadlock
+    assert "deadlock: a, b from" in report.stdout
+    for rid in ("a", "b"):
+        assert reported[rid]["traffic_wait_s"] == pytest.approx(summary["robots"][rid]["traffic_wait_s"], abs=0.05)
+    # Its scene draws both robots held, in the deadlock's colour, with why.
+    with McapLog(recording) as log:
+        scene = [msgspec.json.decode(m.message.data) for m in log.few_messages([paths_topic("shared")])]
+    held = {e["id"]: e for update in scene for e in update["entities"] if e["id"].endswith("/traffic")}
+    assert held["a/traffic"]["texts"][0]["text"] == "deadlock: waiting for b"
+    assert held["b/traffic"]["texts"][0]["text"] == "deadlock: waiting for a"
 
 
 @pytest.mark.timeout(120)
