@@ -45,15 +45,17 @@ class TrafficStatuses:
         rows: list[int] = self.rows[moved].tolist()
         self._leader, self._deadlocked = leader.copy(), deadlocked.copy()
         group_of = {row: group for group in yields.deadlocks for row in group}
+        sections = self.sections_of([row for row in rows if leader[row] >= 0])
         for row in rows:
-            hold = self.hold_of(row, group_of.get(row, []))
+            rid = self.ids[row]
+            hold = self.hold_of(row, group_of.get(row, []), sections.get(row, []))
             if hold is None:
-                self.holds.pop(self.ids[row], None)
+                self.holds.pop(rid, None)
             else:
-                self.holds[self.ids[row]] = hold
+                self.holds[rid] = hold
         return rows
 
-    def hold_of(self, row: int, deadlock: Sequence[int]) -> TrafficHold | None:
+    def hold_of(self, row: int, deadlock: Sequence[int], section: list[tuple[float, float]]) -> TrafficHold | None:
         """Robot ``row``'s hold now, on the clock's latest step (None: it waits for no one)."""
         yields = self.clock.yields
         leader = int(yields.waits_for[row])
@@ -62,23 +64,28 @@ class TrafficStatuses:
         reason = f"waiting for {self.ids[leader]}"
         if yields.deadlocked[row]:
             reason = f"deadlock: {reason}"
-        return TrafficHold(
-            waits_for=self.ids[leader], reason=reason,
-            deadlock=[self.ids[r] for r in deadlock[:MAX_DEADLOCK_ROBOTS]], section=self.section_of(row),
-        )  # fmt: skip
+        return TrafficHold(waits_for=self.ids[leader], reason=reason,
+                           deadlock=[self.ids[r] for r in deadlock[:MAX_DEADLOCK_ROBOTS]], section=section)  # fmt: skip
 
-    def section_of(self, row: int) -> list[tuple[float, float]]:
-        """Points along robot ``row``'s path from where it stops (or is, when it stops before that) to where
-        the section it waits for ends: at most ``MAX_SECTION_POINTS``, evenly spaced in path time."""
+    def sections_of(self, rows: list[int]) -> dict[int, list[tuple[float, float]]]:
+        """Points along each waiting robot's path (of ``rows``) from where it stops (or is, when it stops
+        before that) to where the section it waits for ends: at most ``MAX_SECTION_POINTS``, evenly spaced
+        in path time; one lookup of the paths for them all (a search can change many holds at once)."""
         yields = self.clock.yields
-        end = float(yields.section_to[row])
-        if not np.isfinite(end):
-            return []
-        now = float(self.clock.path_time(max(self.clock.k, 0))[row])
-        start = max(now, float(yields.section_from[row]) - SAMPLE_S)  # its stop point: one sample short
-        count = int(min(MAX_SECTION_POINTS, max(2, round((end - start) / SAMPLE_S) + 1)))
-        at = self.paths.at(np.linspace(start, max(end, start), count)[:, None], np.array([row]))
-        return [(float(x), float(y)) for x, y in zip(at.x[:, 0].tolist(), at.y[:, 0].tolist(), strict=True)]
+        picked = np.array([row for row in rows if np.isfinite(yields.section_to[row])], dtype=np.intp)
+        if len(picked) == 0:
+            return {}
+        end = yields.section_to[picked]
+        now = self.clock.path_time(max(self.clock.k, 0))[picked]
+        start = np.minimum(np.maximum(now, yields.section_from[picked] - SAMPLE_S), end)  # one sample short
+        count = np.clip(np.rint((end - start) / SAMPLE_S).astype(np.int64) + 1, 2, MAX_SECTION_POINTS)
+        share = np.minimum(np.arange(MAX_SECTION_POINTS)[:, None] / (count - 1), 1.0)  # past its count: its end
+        at = self.paths.at(start + share * (end - start), picked)
+        x, y = at.x.T.tolist(), at.y.T.tolist()
+        return {
+            int(row): list(zip(x[j][:n], y[j][:n], strict=True))
+            for j, (row, n) in enumerate(zip(picked.tolist(), count.tolist(), strict=True))
+        }
 
     def wait_s(self, row: int) -> float:
         """s robot ``row`` has run slowed (periods at a rate below 1)."""
