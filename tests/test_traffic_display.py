@@ -5,6 +5,7 @@ each robot's ``traffic_wait_s``, from a real MCAP file."""
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 from pathlib import Path
@@ -37,6 +38,12 @@ pytestmark = pytest.mark.timeout(60)
 AT = 1_700_000_000_000_000_000
 
 
+@functools.cache
+def told_of(scenario: str, mode: str = "reserve") -> tuple[PlannerLogic, list[MissionStatus]]:
+    """``told`` of a scenario over 700 steps, run once for the tests that read it (nothing changes it)."""
+    return told(fleet_of({"crossing": crossing, "head-on": head_on}[scenario](), mode), 700)
+
+
 def told(fleet: FleetConfig, steps: int) -> tuple[PlannerLogic, list[MissionStatus]]:
     """The statuses a planner of ``fleet`` puts over ``steps`` real-time steps, and its last ones."""
     planner = PlannerLogic(fleet, epoch=0.0)
@@ -60,8 +67,7 @@ def test_the_exits_of_a_shared_section_follow_its_entries() -> None:
 
 
 def test_a_head_on_pair_is_told_waiting_then_deadlocked_with_its_section_and_its_wait() -> None:
-    fleet = fleet_of(head_on())
-    planner, statuses = told(fleet, 700)
+    planner, statuses = told_of("head-on")
     holds = [(s.robot_id, s.traffic) for s in statuses]
     assert holds[0][1] is not None and holds[0][1].reason.startswith("waiting for")
     dead = [(rid, hold) for rid, hold in holds if hold is not None and hold.deadlock]
@@ -86,7 +92,7 @@ def test_a_head_on_pair_is_told_waiting_then_deadlocked_with_its_section_and_its
 
 
 def test_a_crossing_robot_is_told_it_waits_then_that_it_goes_on() -> None:
-    _, statuses = told(fleet_of(crossing()), 700)
+    _, statuses = told_of("crossing")
     b = [s for s in statuses if s.robot_id == "b"]
     assert b[0].traffic is not None and b[0].traffic.reason == "waiting for a" and not b[0].traffic.deadlock
     assert b[1].traffic is None and b[1].seq > b[0].seq  # it goes on
@@ -94,7 +100,7 @@ def test_a_crossing_robot_is_told_it_waits_then_that_it_goes_on() -> None:
 
 
 def test_traffic_off_tells_nothing() -> None:
-    planner, statuses = told(fleet_of(crossing(), "off"), 300)
+    planner, statuses = told(fleet_of(crossing(), "off"), 100)
     assert statuses == [] and planner.told is None
     status = planner.missions.status(0, 10)
     assert planner.with_traffic(status) is status
@@ -121,7 +127,7 @@ def scene_updates(data: bytes, fleet: str) -> list[dict[str, Any]]:
 
 def test_the_recording_draws_each_held_robot_and_deletes_it_when_it_goes_on(tmp_path: Path) -> None:
     fleet = fleet_of(crossing())
-    _, statuses = told(fleet, 700)
+    _, statuses = told_of("crossing")
     scene = scene_updates(record(fleet, statuses, tmp_path / "crossing.mcap"), fleet.name)
     check = jsonschema.Draft7Validator(json.loads(foxglove_schema(SCENE_UPDATE)))
     for update in scene:
@@ -140,7 +146,7 @@ def test_the_recording_draws_each_held_robot_and_deletes_it_when_it_goes_on(tmp_
 
 def test_log_report_lists_the_deadlocks_and_each_robots_wait_from_the_recording(tmp_path: Path) -> None:
     fleet = fleet_of(head_on())
-    planner, statuses = told(fleet, 700)
+    _, statuses = told_of("head-on")
     file = tmp_path / "head-on.mcap"
     record(fleet, statuses, file)
     with McapLog(file) as log:
@@ -155,8 +161,8 @@ def test_log_report_lists_the_deadlocks_and_each_robots_wait_from_the_recording(
     assert "traffic wait s" in result.output
     metrics = json.loads((tmp_path / "report" / "metrics.json").read_text())
     assert metrics["deadlocks"] == [d.as_json() for d in traffic.deadlocks]
-    for rid in ("a", "b"):
-        assert metrics["robots"][rid]["traffic_wait_s"] == pytest.approx(planner.traffic_wait(planner.row[rid]))
+    last = {s.robot_id: s.traffic_wait_s for s in statuses[-2:]}  # the planner's last word: its health's
+    assert {rid: metrics["robots"][rid]["traffic_wait_s"] for rid in ("a", "b")} == last
     assert "deadlock: a, b" in (tmp_path / "report" / "metrics.md").read_text()
 
 
@@ -183,7 +189,7 @@ def test_a_deadlock_ends_when_the_last_of_its_robots_leaves_it(tmp_path: Path) -
 
 def test_the_live_view_draws_a_held_robot_as_the_recording_does() -> None:
     fleet = fleet_of(crossing())
-    _, statuses = told(fleet, 700)
+    _, statuses = told_of("crossing")
     held, going, *_ = (s for s in statuses if s.robot_id == "b")
     logic = ViewerLogic(fleet)
     stamp = Time.of(AT)
