@@ -16,6 +16,7 @@ import zenoh
 
 from ..schemas.fleet import FleetConfig
 from ..schemas.messages import is_valid_name
+from ..services.core.fit import refuse_unfit
 from ..services.fleet.respawn import read_resume
 from ..services.runtime.epoch import DEFAULT_START_DELAY_S, StoppedWaiting, follower_epoch, planner_epoch
 from ..services.runtime.service import Service, run_service
@@ -124,6 +125,7 @@ def planner(
     """
     with clear_errors():
         config = fleet_from(fleet)
+        refuse_unfit(config, source=fleet)  # the planner would refuse it too, without the tables' lines
         ids = robot_list(robots, config)
         senders = sender_list("--odometry-from", odometry_from)
         from ..services.planner.node import Planner  # each service imports only its own node: a fast start
