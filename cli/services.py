@@ -16,7 +16,6 @@ import zenoh
 
 from ..schemas.fleet import FleetConfig
 from ..schemas.messages import is_valid_name
-from ..services.core.fit import refuse_unfit
 from ..services.fleet.respawn import read_resume
 from ..services.runtime.epoch import DEFAULT_START_DELAY_S, StoppedWaiting, follower_epoch, planner_epoch
 from ..services.runtime.service import Service, run_service
@@ -125,6 +124,8 @@ def planner(
     """
     with clear_errors():
         config = fleet_from(fleet)
+        from ..services.core.fit import refuse_unfit  # the planner's modules: only the planner imports them
+
         refuse_unfit(config, source=fleet)  # the planner would refuse it too, without the tables' lines
         ids = robot_list(robots, config)
         senders = sender_list("--odometry-from", odometry_from)
