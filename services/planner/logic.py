@@ -27,7 +27,9 @@ import numpy as np
 from ...schemas.fleet import FleetConfig
 from ...schemas.health import PlannerRobot
 from ...schemas.messages import ReferencePosture
+from ...schemas.missions import MissionStatus
 from ...schemas.settings import Wire
+from ..core.fit import refuse_unfit
 from ..core.mission_plan import State
 from ..core.missions import scripted_book
 from ..core.paths import RobotPaths
@@ -35,6 +37,7 @@ from ..core.traffic import fleet_clock, refuse_overlapping_starts
 from ..runtime.columnar import ODOMETRY_COLUMNS
 from ..runtime.fleet_step import VIA_NAMES, FleetStep, RowsOf
 from .missions import PlannerMissions
+from .traffic_status import TrafficStatuses
 
 LEAD_PERIODS = 0.5
 """Real time: the reference of step k (stamped epoch + k dt) goes out half a period early. It is then
@@ -95,6 +98,7 @@ class PlannerLogic:
         """Shared space (docs/traffic.md): each robot's progress along its path; None with [traffic] off."""
         # The fleet file's [[missions]], given up front: each takes effect at its step, as in the simulator.
         book = scripted_book(self.paths, self.ids, params, [s.v_ref for s in fleet.robots], fleet.missions)
+        refuse_unfit(fleet, paths=self.paths)  # robots that could never all be where the fleet puts them
         if self.traffic is not None:  # a mission given now starts where the robot's reference is (missions.py)
             book.reference_at = self._reference_at
         self.dt = fleet.controller.dt
@@ -112,6 +116,10 @@ class PlannerLogic:
         # Outside robots (``external = true``) read their reference on their own key whatever the wire.
         self.outside_rows = np.array([i for i, s in enumerate(fleet.robots) if s.external], dtype=np.intp)
         self.simulated_rows = np.array([i for i, s in enumerate(fleet.robots) if s.simulated], dtype=np.intp)
+        self.told = None
+        """Shared space: the holds told on the served robots' mission_state (traffic_status.py)."""
+        if self.traffic is not None:
+            self.told = TrafficStatuses(self.traffic, self.paths, self.ids, self._served_rows, self.dt)
 
     def references(
         self, rows: np.ndarray, t: np.ndarray, seq: np.ndarray, stamps: np.ndarray, *, wire: Wire
@@ -291,6 +299,19 @@ class PlannerLogic:
         return {
             rid: self.traffic_wait(self.row[rid]) for rid in self.served if self.traffic.waited_steps[self.row[rid]]
         }
+
+    def traffic_statuses(self, *, final: bool = False) -> list[MissionStatus]:
+        """The statuses to put for the served robots whose hold by shared space changed since the last call
+        (``final``: of every robot it slowed, with the time it was slowed: what a planner says as it stops)."""
+        if self.told is None or self.traffic is None:
+            return []
+        rows = self.told.slowed() if final else self.told.changed()
+        step = max(self.traffic.k, 0)
+        return [self.told.attach(self.missions.status(row, step, path=True), row) for row in rows]
+
+    def with_traffic(self, status: MissionStatus) -> MissionStatus:
+        """``status`` with its robot's hold by shared space and the time it was slowed (as is: traffic off)."""
+        return status if self.told is None else self.told.attach(status, self.row[status.robot_id])
 
     def deadlocks(self) -> list[list[str]]:
         """The robots of each deadlock (a cycle of waits; head-on on one line is one of two), by id."""

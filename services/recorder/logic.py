@@ -118,6 +118,7 @@ from ..logs.scene import (
     path_end,
     scene_update,
 )
+from ..logs.traffic_scene import traffic_deletions, traffic_entities
 from ..logs.writer import (
     LogWriter,
 )
@@ -139,7 +140,18 @@ log = logging.getLogger("zentrack.recorder")
 _ODOMETRY, _REFERENCE, _MISSION = ODOMETRY.kind, REFERENCE.kind, MISSION_STATE.kind
 
 DEFAULT_DERIVED_RATE = 10.0
-"""Hz of the derived channels by default (``zentrack recorder --derived-rate``; 0 derives every step)."""
+"""Hz of the derived channels of a fleet of up to 2,000 robots when no rate is given (``--derived-rate``)."""
+
+DERIVED_ROWS_PER_S = 20_000.0
+"""Robot rows a second each derived channel is held to when no rate is given: 10 Hz up to 2,000 robots, then
+less (2 Hz at 10,000). The derived channels are for looking at; at 10,000 robots, 10 Hz of them cost the
+recorder six times what the raw channels do (bench/bench_recorder.py), more than it can spare beside the fleet."""
+
+
+def default_derived_rate(robots: int) -> float:
+    """The derived channels' rate, Hz, for a fleet of ``robots`` when none is given: ``DEFAULT_DERIVED_RATE``,
+    or ``DERIVED_ROWS_PER_S / robots`` when that is less."""
+    return min(DEFAULT_DERIVED_RATE, DERIVED_ROWS_PER_S / max(1, robots))
 
 MAX_BATCH = 20_000
 """Items taken from the queue per pass, so that the flush timer is never starved."""
@@ -212,9 +224,11 @@ class FleetRecording:
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         fsync: bool = False,
         derived: bool = True,
-        derived_rate: float = DEFAULT_DERIVED_RATE,
+        derived_rate: float | None = None,
         epoch: float | None = None,
     ) -> None:
+        if derived_rate is None:  # none given: the fleet's size sets it (``default_derived_rate``)
+            derived_rate = default_derived_rate(len(fleet.robots))
         if not (derived_rate >= 0.0 and math.isfinite(derived_rate)):
             raise ValueError(f"derived_rate must be a finite number of Hz >= 0, got {derived_rate!r}")
         self.fleet = fleet
@@ -232,6 +246,7 @@ class FleetRecording:
         self._routes: dict[str, Route] = {}
         self._batch_routes: dict[str, BatchRoute] = {}
         self._ignored: set[str] = set()
+        self._held: set[str] = set()  # robots whose hold by shared space the scene draws
         self._robots: dict[str, RobotLog] = {}
         for i, spec in enumerate(fleet.robots):
             duration, closed = path_duration(spec, PATH_HORIZON_S)
@@ -620,13 +635,23 @@ class FleetRecording:
 
     def _draw_mission(self, robot_id: str, status: MissionStatus, receive_ns: int) -> None:
         """The robot's mission on the paths scene, as the live view draws it: its goal (and its points) while
-        it is queued or active, deleted when it is done or cancelled."""
+        it is queued or active, deleted when it is done or cancelled; and, while shared space holds the robot
+        back, its disc, why, and the section it waits for (``logs/traffic_scene.py``)."""
         if not self._paths_channel:
             self._write_paths(receive_ns)
         stamp = Time(receive_ns // _NS, receive_ns % _NS)
-        rgb = PALETTE[self._robots[robot_id].index % len(PALETTE)]
+        robot = self._robots[robot_id]
+        rgb = PALETTE[robot.index % len(PALETTE)]
         entity = mission_entity(robot_id, rgb, status, stamp)
         update = SceneUpdate([mission_deletion(robot_id, stamp)], []) if entity is None else SceneUpdate([], [entity])
+        held = traffic_entities(robot_id, self.fleet.robots[robot.index].robot_radius, status, stamp)
+        if robot_id in self._held:
+            update.deletions += traffic_deletions(robot_id, stamp, keep=held)
+        update.entities += held
+        if held:
+            self._held.add(robot_id)
+        else:
+            self._held.discard(robot_id)
         self.writer.add_message(self._paths_channel, receive_ns, receive_ns, self._encoder.encode(update))
         self.derived += 1
 
