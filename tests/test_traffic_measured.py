@@ -188,3 +188,45 @@ def test_a_lockstep_search_waits_for_every_simulated_robots_odometry_of_the_peri
     assert not planner.search_missing([earlier])  # a burst of step 8 runs no search
     observe(planner, 9, np.array([-9.8, 0.0]), np.array([0.0, -9.8]), np.array([0.0, 1.5]), np.array([1.0, 1.0]))
     assert not planner.search_missing([burst])
+
+
+def test_robots_on_their_references_are_left_to_the_shared_sections(monkeypatch: pytest.MonkeyPatch) -> None:
+    """T6: in the crossing and the lane grid every robot tracks within margin/2 of its reference, so no measured
+    disc holds anyone, and the robots lose only what the shared sections cost (3.9 s at most in the crossing,
+    against 9.2 s when every pair of measured discs was checked)."""
+    from traffic_scenarios import crossing, lanes
+
+    from zentrack.services.core import traffic_simulation
+
+    clocks: list[TrafficClock] = []
+    made = traffic_simulation.fleet_clock
+
+    def kept(*args: object, **kwargs: object) -> TrafficClock:
+        clocks.append(made(*args, **kwargs))  # type: ignore[arg-type]
+        return clocks[-1]
+
+    monkeypatch.setattr(traffic_simulation, "fleet_clock", kept)
+    for make, duration, most_lost in ((crossing, 40.0, 4.5), (lanes, 90.0, 8.0)):
+        result = run(fleet_of(make()), duration)
+        clock = clocks[-1]
+        assert not clock._guard_log, make.__name__  # no measured conflict was a hold
+        assert clock.lag.max() < most_lost, (make.__name__, clock.lag.max())
+        gap = np.hypot(result.x[:, :, None] - result.x[:, None, :], result.y[:, :, None] - result.y[:, None, :])
+        gap[:, np.arange(gap.shape[1]), np.arange(gap.shape[1])] = np.inf
+        assert gap.min() >= 0.6, make.__name__
+
+
+def test_a_robot_off_its_reference_by_more_than_half_the_margin_is_checked() -> None:
+    """The same two robots at the same places: on their references, not a measured conflict (T6); one of them
+    1 m off its reference, a conflict whose robot closing the gap gives way."""
+    fleet = fleet_of([on_path("a", -3.0, 0.0, 0.0), on_path("b", 0.0, -3.0, math.pi / 2)])
+    for offset, held in ((0.0, False), (1.0, True)):
+        planner = PlannerLogic(fleet, epoch=0.0)
+        clock = planner.traffic
+        assert isinstance(clock, TrafficClock)
+        for k in range(CE):
+            ref_x, ref_y, _, _, _, _, _ = clock._kept_at(k)
+            observe(planner, k, ref_x - np.array([offset, 0.0]), ref_y, np.array([0.0, math.pi / 2]),
+                    np.array([1.0, 1.0]))  # fmt: skip
+        clock._kept_at(CE)
+        assert bool(clock._guard_log) is held, offset

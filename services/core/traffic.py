@@ -45,7 +45,7 @@ from ...schemas.traffic import TrafficConfig
 from .paths import RobotPaths
 from .reference_path import ReferenceArrays
 from .simulation import initial_state
-from .traffic_guard import STALE_S, Measured, give_way, grown_reach
+from .traffic_guard import ON_REFERENCE, STALE_S, Measured, give_way, grown_reach
 
 SAMPLE_S = 0.25
 """s of path time between two samples of a robot's path ahead (25 cm at 1 m/s)."""
@@ -437,12 +437,13 @@ class TrafficClock:
         measured discs, or one's reference disc (``ref``, step k's) and the other's measured disc."""
         empty = np.zeros(0, dtype=np.intp)
         ce, dt, n = self.config.check_every, self.dt, len(self.radius)
-        values, _, known = self.measured.at_search(k, ce)
+        values, exact, known = self.measured.at_search(k, ce)
         rows = np.flatnonzero(known)
         if len(rows) == 0 or n < 2:
             return empty, empty
         x, y, theta, v, t = (column[rows] for column in values)
         margin = self.config.margin
+        on_reference = self._on_reference(k, rows, exact[rows], x, y)
         speed = np.maximum(np.abs(v), np.abs(self.v_ref[rows]))
         lead = np.clip(k * dt - t, 0.0, STALE_S) + ce * dt
         measured_reach = grown_reach(self.radius[rows], margin, speed, self.a_max[rows], lead)
@@ -460,7 +461,10 @@ class TrafficClock:
         px, py = np.r_[x, ref.x[refs]], np.r_[y, ref.y[refs]]
         pairs = shared_sections(px[None, :], py[None, :], reach)
         p, q = pairs.first, pairs.second
-        keep = (robot[p] != robot[q]) & ~(is_ref[p] & is_ref[q])
+        # Two points that are each a reference, or a robot on its reference, are the shared sections' concern
+        # (T6): their references are kept radius + radius + margin apart, so their centres radius + radius.
+        covered = np.r_[on_reference, np.ones(len(refs), dtype=bool)]
+        keep = (robot[p] != robot[q]) & ~(covered[p] & covered[q])
         if not keep.any():
             return empty, empty
         p, q = p[keep], q[keep]
@@ -474,6 +478,16 @@ class TrafficClock:
         pair_key = (low * n + high)[order]
         first = order[np.r_[True, pair_key[1:] != pair_key[:-1]]]
         return waiter[first], leader[first]
+
+    def _on_reference(self, k: int, rows: np.ndarray, exact: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Which robots of ``rows`` were within margin/2 of their reference at step k − 1 (T6), judged on the
+        exact odometry of that step (the same in lockstep and ``simulate --fleet``); False without it."""
+        step = k - 1
+        if step < 0 or step <= self.k - self.history or step > self.k:
+            return np.zeros(len(rows), dtype=bool)
+        kept = self._kept[:, step % self.history]
+        off = np.hypot(kept[0][rows] - x, kept[1][rows] - y)
+        return np.asarray(exact & (off <= ON_REFERENCE * self.config.margin))
 
     def _log(self, k: int, waiter: np.ndarray, leader: np.ndarray) -> None:
         self._guard_log[k] = (waiter, leader)

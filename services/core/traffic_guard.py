@@ -32,6 +32,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+ON_REFERENCE = 0.5
+"""A robot within this share of the margin of its reference (margin/2) is *on its reference* (T6): the shared
+sections keep two references radius + radius + margin apart, so two such robots' discs cannot touch, and the
+measured check leaves the pair to them (it would hold them back for braking distances they never need)."""
 CLOSING_TIE = 1e-3
 """m/s: two closing speeds closer than this are a tie (decided by id)."""
 STALE_S = 1.0
