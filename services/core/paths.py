@@ -16,7 +16,7 @@ import numpy as np
 
 from ...schemas.config import ControllerParams, RobotSpec
 from ...schemas.trajectory import read_trajectory
-from .angles import FloatArray
+from .angles import FloatArray, broadcast_shape
 from .reference_path import ReferenceArrays, ReferencePaths, posture_at
 from .route import BOUNDARY_S, Segments, route_segments, trajectory_segments
 from .segment_table import SegmentTable
@@ -96,29 +96,37 @@ class RobotPaths:
         """p_t, v_t, ω_t of robots ``rows`` (all when None) at path times ``t``: a scalar, one per robot, or a
         grid (T, len(rows))."""
         rows = np.arange(len(self)) if rows is None else rows
-        reference = posture_at(ReferencePaths(*(column[rows] for column in self.arcs)), t)
         if not self.piecewise and not self.missions:
-            return reference
+            return posture_at(ReferencePaths(*(column[rows] for column in self.arcs)), t)
         if self._changed and len(rows) <= FEW_ROWS:
+            reference = posture_at(ReferencePaths(*(column[rows] for column in self.arcs)), t)
             return self._overlaid(reference, t, rows)  # a mission's start state, between two changes
         table = self._segment_table()
-        columns = np.flatnonzero(table.covers(rows))
-        if not len(columns):
-            return reference
-        times = np.broadcast_to(np.asarray(t, dtype=np.float64), reference.x.shape)[..., columns]
-        arc, since = table.arcs_at(np.broadcast_to(rows[columns], times.shape).ravel(), times.ravel())
-        found = arc >= 0
-        if not np.any(found):
-            return reference
-        j, flat = arc[found], table.columns
-        own = posture_at(ReferencePaths(flat["x0"][j], flat["y0"][j], flat["theta0"][j], flat["v"][j],
-                                        flat["omega"][j]), since[found])  # fmt: skip
-        for name in ReferenceArrays._fields:
-            target = getattr(reference, name)
-            block = target[..., columns].reshape(-1)
-            block[found] = getattr(own, name)
-            target[..., columns] = block.reshape(times.shape)
-        return reference
+        covered = table.covers(rows)
+        if not np.any(covered):
+            return posture_at(ReferencePaths(*(column[rows] for column in self.arcs)), t)
+        # Every (time, robot) looked up once, on the table when its robot has layers, else on its plain arc:
+        # posture_at is elementwise, so each element is the number it would be in a whole-fleet call.
+        times = np.asarray(t, dtype=np.float64)
+        shape = broadcast_shape(times, rows.astype(np.float64))
+        flat_t = np.broadcast_to(times, shape).ravel()
+        flat_rows = np.broadcast_to(rows, shape).ravel()
+        arc = np.full(len(flat_t), -1, dtype=np.intp)
+        since = np.empty(len(flat_t))
+        on_table = np.flatnonzero(covered if len(shape) == 1 else np.broadcast_to(covered, shape).ravel())
+        arc[on_table], since[on_table] = table.arcs_at(flat_rows[on_table], flat_t[on_table])
+        out = ReferenceArrays(*(np.empty(len(flat_t)) for _ in ReferenceArrays._fields))
+        plain = np.flatnonzero(arc < 0)
+        if len(plain):
+            own_rows = flat_rows[plain]
+            _put(out, plain, posture_at(ReferencePaths(*(column[own_rows] for column in self.arcs)), flat_t[plain]))
+        found = np.flatnonzero(arc >= 0)
+        if len(found):
+            j, columns = arc[found], table.columns
+            arcs = ReferencePaths(columns["x0"][j], columns["y0"][j], columns["theta0"][j], columns["v"][j],
+                                  columns["omega"][j])  # fmt: skip
+            _put(out, found, posture_at(arcs, since[found]))
+        return ReferenceArrays(*(column.reshape(shape) for column in out))
 
     def _overlaid(self, reference: ReferenceArrays, t: FloatArray | float, rows: np.ndarray) -> ReferenceArrays:
         """``at`` robot by robot, each layer's ``Segments.at`` in turn (what ``SegmentTable`` does for all at
@@ -151,6 +159,11 @@ class RobotPaths:
         missions = self.missions.get(row)
         segments = missions[-1] if missions else self.piecewise.get(row)
         return horizon if segments is None else min(horizon, segments.duration)
+
+
+def _put(out: ReferenceArrays, where: np.ndarray, values: ReferenceArrays) -> None:
+    for column, value in zip(out, values, strict=True):
+        column[where] = value
 
 
 def _overlay(

@@ -19,8 +19,7 @@ they outnumber the used ones.
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -119,27 +118,32 @@ class SegmentTable:
         """
         if self._changed:
             self._refresh()
-        count, base = self.count[rows], self.has_base[rows]
-        # The missions begun by t: a binary search over each robot's mission layers (their starts ascend).
-        starts = self.layer_t[self.matrix[rows]] - BOUNDARY_S  # (n, width): row i's layers' starts
-        lo, every = base.astype(np.intp), np.arange(len(rows))
-        latest = _first_above(lambda k: starts[every, k], lo, count, t) - 1  # the last mission begun, if any
+        base = self.has_base[rows]
+        # The missions begun by t: each robot's mission layers are few and their starts ascend, so the last
+        # begun is its first mission slot plus the number of them begun, less one (no search needed). Each
+        # slot's start per robot (inf where the robot has no mission there), then looked up per query.
+        lo = base.astype(np.intp)
+        latest = lo - 1
+        for k in range(self.matrix.shape[1]):
+            own = (k >= self.has_base) & (k < self.count)
+            start = np.where(own, self.layer_t[self.matrix[:, k]] - BOUNDARY_S, np.inf)
+            latest += start[rows] <= t
         slot = np.where(latest >= lo, latest, np.where(base, 0, -1))
         found = slot >= 0
         arc = np.full(len(rows), -1, dtype=np.intp)
         since = np.zeros(len(rows))
         if not np.any(found):
             return arc, since
-        layer = self.matrix[rows[found], slot[found]]
+        width = self.matrix.shape[1]
+        layer = self.matrix.ravel()[rows[found] * width + slot[found]]
         when = t[found]
         period = self.layer_period[layer]
         repeats = np.isfinite(period) & (when >= 0.0)
         if np.any(repeats):
             when = when.copy()
             when[repeats] = np.mod(when[repeats], period[repeats])
-        first, end = self.layer_start[layer], self.layer_end[layer]
         t0 = self.columns["t0"]
-        j = np.maximum(_first_above(lambda k: t0[k], first, end, when + BOUNDARY_S) - 1, first)
+        j = _last_at_most(t0, self.layer_start[layer], self.layer_end[layer], when + BOUNDARY_S)
         arc[found] = j
         since[found] = when - t0[j]
         return arc, since
@@ -151,20 +155,20 @@ def _grown(column: np.ndarray, capacity: int) -> np.ndarray:
     return grown
 
 
-def _first_above(
-    value_at: Callable[[np.ndarray], np.ndarray], lo: np.ndarray, hi: np.ndarray, bound: np.ndarray
-) -> np.ndarray:
-    """For each i, the first k in [lo[i], hi[i]) whose value is > ``bound[i]`` (hi[i] if none), the values
-    ascending in k: ``searchsorted(..., side="right")`` of every range at once. ``value_at(k)`` gives the
-    values at indices ``k`` (one per i)."""
-    lo, hi = lo.copy(), hi.copy()
-    widest = int(np.max(hi - lo, initial=0))
-    for _ in range(math.ceil(math.log2(widest + 1)) + 1):
-        open_ = lo < hi
-        if not np.any(open_):
-            break
-        mid = np.where(open_, (lo + hi) // 2, lo)
-        below = open_ & (value_at(np.where(open_, mid, np.minimum(mid, hi - 1).clip(0))) <= bound)
-        lo = np.where(below, mid + 1, lo)
-        hi = np.where(open_ & ~below, mid, hi)
-    return lo
+def _last_at_most(values: np.ndarray, lo: np.ndarray, hi: np.ndarray, bound: np.ndarray) -> np.ndarray:
+    """For each i, the last k in [lo[i], hi[i]) with ``values[k]`` ≤ ``bound[i]``, or lo[i] if there is none
+    (each range non-empty, its values ascending): ``max(searchsorted(values[lo:hi], bound, "right") − 1, 0)``
+    of every range at once, as ``Segments.at`` finds its arc.
+
+    A branchless binary search: k moves up by 2^m, 2^(m−1), … 1 wherever the value there (the range's last,
+    if that is nearer) is still ≤ the bound. Five array operations a halving, where a search that narrows
+    both ends of each range takes a dozen; the arcs of a fleet's missions are looked up for every robot
+    each step and for a grid of samples ahead of each in shared space (docs/traffic.md).
+    """
+    k, last = lo.copy(), hi - 1
+    step = 1 << max(int(np.max(hi - lo, initial=1)) - 1, 0).bit_length()
+    while step > 1:
+        step >>= 1
+        candidate = np.minimum(k + step, last)
+        k = np.where(values[candidate] <= bound, candidate, k)
+    return k
