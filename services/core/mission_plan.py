@@ -282,34 +282,52 @@ def _window(speed: float, curvature_range: float, params: ControllerParams) -> f
     return (1.0 + 1e-6) * speed * speed * curvature_range / (RAMP_FRACTION * params.beta_max)
 
 
+class _Ends(NamedTuple):
+    """What a plan at one speed begins and ends with whatever its geometry (the same for all its aims)."""
+
+    head: Arcs
+    head_end: Pose
+    """Where the head ends: the cruise's start."""
+    lead: Pose
+    """Where the cruise's first lead of W/2 ends: its geometry's start."""
+    stop: Arcs
+    stop_length: float
+    """m: the path the stop covers, on a straight line (ω = 0 throughout)."""
+
+
 def _steps(
     start: State, params: ControllerParams, speed: float, geometry: Callable[[Pose], list[Piece]], window: float,
-    ends: tuple[Arcs, Pose, Arcs] | None = None,
+    ends: _Ends | None = None,
 ) -> Arcs:  # fmt: skip
     """Straighten, speed ramp, a lead of W/2, ``geometry`` (its pieces from the pose where the lead ends), a
-    lead of W/2 and the stop: the module's rule, as arcs. ``ends``: the head, the pose where its lead ends
-    and the stop, when already known (``_ends``: the same for every aim of one speed)."""
-    head, lead, stop = ends if ends is not None else _ends(start, params, speed, window)
-    cruise = [(window / 2, 0.0), *geometry(lead), (window / 2, 0.0)]
-    return join(head, _cruise_steps(cruise, speed, window, params.dt), stop)
+    lead of W/2 and the stop: the module's rule, as arcs. ``ends``: the head and the stop, when already
+    known (``_ends``)."""
+    ends = ends if ends is not None else _ends(start, params, speed, window)
+    return join(ends.head, _cruise(ends, geometry, speed, window, params.dt), ends.stop)
 
 
-def _ends(start: State, params: ControllerParams, speed: float, window: float) -> tuple[Arcs, Pose, Arcs]:
-    """What a plan at ``speed`` begins and ends with whatever its geometry: its head, the pose its lead of
-    W/2 ends at, its stop."""
+def _cruise(ends: _Ends, geometry: Callable[[Pose], list[Piece]], speed: float, window: float, dt: float) -> Arcs:
+    """The cruise of a plan: a lead of W/2, ``geometry`` from where it ends, a lead of W/2, at ``speed``."""
+    return _cruise_steps([(window / 2, 0.0), *geometry(ends.lead), (window / 2, 0.0)], speed, window, dt)
+
+
+def _ends(start: State, params: ControllerParams, speed: float, window: float) -> _Ends:
+    """The head of a plan at ``speed``, where it and its lead of W/2 end, and its stop."""
     head = _head(start, params, speed)
-    lead = _ahead(_drive_steps(start.pose, head), window / 2)
-    return head, lead, _cruise_stop(speed, params.dt, RAMP_FRACTION * params.a_max)
+    head_end = _drive_steps(start.pose, head)
+    stop, stop_length = _cruise_stop(speed, params.dt, RAMP_FRACTION * params.a_max)
+    return _Ends(head, head_end, _ahead(head_end, window / 2), stop, stop_length)
 
 
 @functools.lru_cache(maxsize=256)
-def _cruise_stop(speed: float, dt: float, a: float) -> Arcs:
-    """The stop from cruise at ``speed`` on a straight line: the same for every plan at that speed, so made
-    once (a planner gives many missions at its robots' few cruise speeds). Its arrays are never written."""
+def _cruise_stop(speed: float, dt: float, a: float) -> tuple[Arcs, float]:
+    """The stop from cruise at ``speed`` on a straight line, and the length it covers: the same for every plan
+    at that speed, so made once (a planner gives many missions at its robots' few cruise speeds). Its arrays
+    are never written."""
     stop = Arcs.of(braking(speed, 0.0, dt=dt, a=a))
     for column in stop:
         column.flags.writeable = False
-    return stop
+    return stop, float(np.sum(stop.v * stop.d))
 
 
 def _waypoints(points: Sequence[tuple[float, float]], start: State, t_start: float, params: ControllerParams,
@@ -378,17 +396,14 @@ def _aimed(start: State, params: ControllerParams, speed: float, through: Sequen
     radius = radius_for(speed)
     window = _window(speed, 2.0 / radius, params)
     ends = _ends(start, params, speed, window)
-    head, stop = ends[0], ends[2]
-    # The head is the same for every aim: the miss is driven from where it ends.
-    head_end = _drive_steps(start.pose, head)
-    short_by = float(np.sum(stop.d[:-1] * stop.v[:-1])) + window / 2
-    aim = goal
-    steps = Arcs.of([])
+    short_by = ends.stop_length + window / 2
+    cruise = Arcs.of([])
     words: list[str | None] = [None] * (len(through) + 1)  # each leg's word, kept from the first plan
-    for _ in range(AIM_ITERATIONS):
+
+    def geometry_to(aim: Pose) -> Callable[[Pose], list[Piece]]:
         short = Pose(aim.x - short_by * math.cos(goal.theta), aim.y - short_by * math.sin(goal.theta), goal.theta)
 
-        def geometry(here: Pose, short: Pose = short) -> list[Piece]:
+        def geometry(here: Pose) -> list[Piece]:
             pieces: list[Piece] = []
             for leg, pose in enumerate([*through, short]):
                 words[leg], leg_pieces = shortest_path(here, pose, radius, words[leg])
@@ -396,13 +411,72 @@ def _aimed(start: State, params: ControllerParams, speed: float, through: Sequen
                 here = pose
             return pieces
 
-        steps = _steps(start, params, speed, geometry, window, ends)
-        end = _drive_steps(head_end, Arcs(*(column[len(head.d) :] for column in steps)))
+        return geometry
+
+    # The first aim corrects the goal by the turns' offset, predicted from the geometry aimed at the goal
+    # itself (``averaging_offset``): the plan then arrives within ARRIVAL_M as a rule, one plan a speed.
+    leads = (window / 2, 0.0)
+    offset = averaging_offset([leads, *geometry_to(goal)(ends.lead), leads], ends.head_end.theta, speed, window,
+                              params.dt)  # fmt: skip
+    aim = Pose(goal.x - offset[0], goal.y - offset[1], goal.theta)
+    for _ in range(AIM_ITERATIONS):
+        cruise = _cruise(ends, geometry_to(aim), speed, window, params.dt)
+        # The miss, driven from the head's end (the same for every aim) over the cruise; the stop is a
+        # straight line of known length from there.
+        end = _ahead(_drive_steps(ends.head_end, cruise), ends.stop_length)
         miss = (goal.x - end.x, goal.y - end.y)
         if math.hypot(*miss) <= ARRIVAL_M:
             break
         aim = Pose(aim.x + miss[0], aim.y + miss[1], goal.theta)
-    return steps
+    return join(ends.head, cruise, ends.stop)
+
+
+_NODES, _WEIGHTS = np.polynomial.legendre.leggauss(6)
+PREDICTED_CORNERS = 32
+"""A geometry with more joins than this (long waypoints) is aimed without the prediction (the sums grow
+as joins × nodes)."""
+
+
+def averaging_offset(pieces: Sequence[Piece], theta0: float, speed: float, window: float,
+                     dt: float) -> tuple[float, float]:  # fmt: skip
+    """How far (dx, dy) the cruise's end lies from the end of its geometry, from heading ``theta0``: what the
+    averaging of κ over ``window`` and the steps of dt do to the path, predicted without making the steps.
+
+    The averaged heading is θ_W(s) = θ(s) + Σ_j Δκ_j φ(s − b_j), each join b_j (κ steps by Δκ_j) adding
+    φ(u) = (u + W/2)² / (2W) − max(u, 0) for |u| ≤ W/2 (the box average of a kink; 0 outside): the
+    averaging is linear in θ, so overlapping windows add up. Behind the windows both headings agree, so the
+    path's end is moved by ∫ (e^{iθ_W} − e^{iθ}) ds over them (6-point Gauss-Legendre on every stretch
+    between the windows' ends and the joins, where θ_W is a polynomial). The steps run the chords of θ_W
+    between their ends: a step of length h across a window turns with θ_W'' = Δκ / W, which moves the
+    end by i e^{iθ(b_j)} Δκ_j h² / 12 more per join. What is left is of second order in the joins'
+    turns across overlapping windows and in the steps' phase: micrometres.
+    """
+    kept = [(length, k) for length, k in pieces if length > 0.0]
+    if len(kept) < 2 or not window > 0.0:
+        return 0.0, 0.0
+    lengths = np.array([length for length, _ in kept])
+    kappa = np.array([k for _, k in kept])
+    starts = np.concatenate([[0.0], np.cumsum(lengths)[:-1]])
+    turned = theta0 + np.concatenate([[0.0], np.cumsum(kappa * lengths)[:-1]])  # θ at each piece's start
+    joins = np.flatnonzero(kappa[1:] != kappa[:-1]) + 1
+    if not 0 < len(joins) <= PREDICTED_CORNERS:
+        return 0.0, 0.0
+    b, jump, half = starts[joins], kappa[joins] - kappa[joins - 1], window / 2
+    # Every stretch between the windows' ends and the joins (a stretch outside every window adds 0 exactly).
+    edges = np.sort(np.concatenate([b - half, b, b + half]))
+    centre, radius = 0.5 * (edges[1:] + edges[:-1]), 0.5 * (edges[1:] - edges[:-1])
+    s = centre[:, None] + radius[:, None] * _NODES
+    weight = radius[:, None] * _WEIGHTS
+    u = s[..., None] - b
+    phi = np.where(np.abs(u) <= half, (u + half) ** 2 / (2 * window) - np.maximum(u, 0.0), 0.0)
+    shift = phi @ jump
+    j = _piece_at(starts, s)
+    theta = turned[j] + kappa[j] * (s - starts[j])
+    dx = float(np.sum(weight * (np.cos(theta + shift) - np.cos(theta))))
+    dy = float(np.sum(weight * (np.sin(theta + shift) - np.sin(theta))))
+    chord = jump * (speed * dt) ** 2 / 12.0
+    at_join = turned[joins]
+    return dx - float(np.sum(chord * np.sin(at_join))), dy + float(np.sum(chord * np.cos(at_join)))
 
 
 def _ahead(pose: Pose, distance: float) -> Pose:
@@ -411,7 +485,14 @@ def _ahead(pose: Pose, distance: float) -> Pose:
 
 def _cruise_steps(pieces: Sequence[Piece], speed: float, window: float, dt: float) -> Arcs:
     """The pieces at ``speed`` in steps of dt (the last one shorter), each step's ω the speed times the mean
-    over its stretch of path of κ averaged over ``window``: exact, from κ's second integral K₂(s)."""
+    over its stretch of path of κ averaged over ``window``: exact, from κ's second integral K₂(s).
+
+    Only the steps near the pieces' ends are computed one by one (their windows reach a join, the path's
+    start or its end). Between two such stretches κ_W is one piece's κ, so every step there turns at V κ
+    exactly and they all join into one arc of that ω, from the first such step's start to the last one's
+    end, in closed form: a goto's cruise of 5-35 m is some 200 steps near its joins and a few arcs, not
+    1,750 steps gathered into arcs afterwards.
+    """
     pieces = [(length, k) for length, k in pieces if length > 0.0]
     if not pieces:
         return Arcs.of([])
@@ -419,59 +500,85 @@ def _cruise_steps(pieces: Sequence[Piece], speed: float, window: float, dt: floa
     kappa = np.array([k for _, k in pieces])
     starts = np.concatenate([[0.0], np.cumsum(lengths)[:-1]])
     turned = np.concatenate([[0.0], np.cumsum(kappa * lengths)[:-1]])  # K₁ at each piece's start
-    second = np.concatenate([[0.0], np.cumsum(turned * lengths + 0.5 * kappa * lengths**2)[:-1]])  # K₂ there
     total = float(starts[-1] + lengths[-1])
-
-    # Each piece's start, length, K₂ and K₁ at its start, κ: gathered for many lengths in one take.
-    table = np.stack([starts, lengths, second, turned, kappa])
-
-    def k2(at: np.ndarray) -> np.ndarray:
-        """K₂(s) = ∫₀ˢ K₁, K₁(s) = ∫₀ˢ κ: quadratic inside a piece; 0 before the path, linear after it."""
-        start_j, length_j, second_j, turned_j, kappa_j = table[:, _piece_at(starts, at)]
-        u = np.maximum(at, 0.0) - start_j
-        inside = np.minimum(u, length_j)
-        value = second_j + turned_j * inside + 0.5 * kappa_j * inside**2
-        return np.asarray(value + (turned_j + kappa_j * length_j) * np.maximum(u - length_j, 0.0))
-
     step = speed * dt
     count = max(1, math.ceil(total / step - 1e-9))
+    if not window > 0.0:
+        return _plain_steps(starts, lengths, kappa, turned, total, step, count, speed)
+    half = window / 2
+    # The steps from first_near to last_near of every boundary (with two steps to spare; the exact test in
+    # ``_near_omega`` decides), as few ranges: the bounds ascend, so a range that overlaps the one before
+    # extends it.
+    bounds = np.append(starts, total)
+    first_near = np.maximum(np.floor((bounds - half) / step).astype(np.intp) - 2, 0)
+    last_near = np.minimum(np.ceil((bounds + half) / step).astype(np.intp) + 3, count)
+    last_near = np.maximum.accumulate(last_near)
+    opens = np.flatnonzero(np.concatenate([[True], first_near[1:] > last_near[:-1]]))
+    range_lo = first_near[opens]
+    range_hi = np.append(last_near[opens[1:] - 1], last_near[-1])
+    sizes = range_hi - range_lo
+    near = np.repeat(range_lo - np.cumsum(sizes) + sizes, sizes) + np.arange(int(sizes.sum()))
+    a = np.minimum(near * step, total)
+    b = np.where(near + 1 == count, total, np.minimum((near + 1) * step, total))
+    near_d = (b - a) / speed
+    near_omega = _near_omega(a, b, starts, lengths, kappa, turned, total, window, speed)
+    # Between range m and range m + 1: one piece's κ from the step range_hi[m] to the step range_lo[m + 1].
+    gap_a, gap_b = range_hi[:-1] * step, range_lo[1:] * step
+    gap_d = (gap_b - gap_a) / speed
+    gap_omega = speed * kappa[_piece_at(starts, gap_a)]
+    # Interleaved in path order: a gap after the near steps of its range (keys: each step's index).
+    order = np.argsort(np.concatenate([near, range_hi[:-1]]), kind="stable")
+    d = np.concatenate([near_d, gap_d])[order]
+    omega = np.concatenate([near_omega, gap_omega])[order]
+    return _joined(d, omega, speed)
+
+
+def _near_omega(a: np.ndarray, b: np.ndarray, starts: np.ndarray, lengths: np.ndarray, kappa: np.ndarray,
+                turned: np.ndarray, total: float, window: float, speed: float) -> np.ndarray:  # fmt: skip
+    """ω of the cruise steps [a, b] of path: V times the mean of κ_W over the step, (K₂(b + W/2) − K₂(b −
+    W/2) − K₂(a + W/2) + K₂(a − W/2)) / (W (b − a)); a step whose window lies inside one piece turns at V κ
+    exactly (not the rounding of a difference of K₂), so that it joins the arc of that piece's interior."""
+    half = window / 2
+    omega = speed * kappa[_piece_at(starts, a)]
+    lo = np.searchsorted(starts, a - half, side="right") - 1
+    hi = np.searchsorted(starts, b + half, side="left") - 1
+    averaged = np.flatnonzero((lo != hi) | (a - half < 0.0) | (b + half > total))
+    if not len(averaged):
+        return omega
+    a, b = a[averaged], b[averaged]
+    second = np.concatenate([[0.0], np.cumsum(turned * lengths + 0.5 * kappa * lengths**2)[:-1]])  # K₂ there
+    # K₂(s) = ∫₀ˢ K₁, K₁(s) = ∫₀ˢ κ: quadratic inside a piece; 0 before the path, linear after it. At the
+    # four window ends of every such step, in one call.
+    at = np.concatenate([b + half, b - half, a + half, a - half])
+    j = _piece_at(starts, at)
+    u = np.maximum(at, 0.0) - starts[j]
+    inside = np.minimum(u, lengths[j])
+    k2 = second[j] + turned[j] * inside + 0.5 * kappa[j] * inside**2
+    k2 += (turned[j] + kappa[j] * lengths[j]) * np.maximum(u - lengths[j], 0.0)
+    n = len(a)
+    turn = (k2[:n] - k2[n : 2 * n]) / window - (k2[2 * n : 3 * n] - k2[3 * n :]) / window
+    span = b - a
+    omega[averaged] = speed * turn / np.where(span > 0.0, span, 1.0)
+    return omega
+
+
+def _plain_steps(starts: np.ndarray, lengths: np.ndarray, kappa: np.ndarray, turned: np.ndarray, total: float,
+                 step: float, count: int, speed: float) -> Arcs:  # fmt: skip
+    """The steps of pieces of one curvature (no window): each step's ω its heading's change over its time."""
     s = np.minimum(np.arange(count + 1) * step, total)
     s[-1] = total
     spans = np.diff(s)
-    if window > 0.0:
-        # A step whose window lies inside one piece averages that piece's κ alone: its ω is V κ exactly (not
-        # the rounding of a difference of K₂), so the steps of a line or an arc join into one arc. Only the
-        # steps whose window reaches a piece's end, the path's start or its end need K₂: those near a
-        # boundary (with two steps to spare; the exact test below decides).
-        omega = speed * kappa[_piece_at(starts, s[:-1])]
-        bounds = np.append(starts, total)
-        half = window / 2
-        first_near = np.maximum(np.floor((bounds - half) / step).astype(np.intp) - 2, 0)
-        last_near = np.minimum(np.ceil((bounds + half) / step).astype(np.intp) + 3, count)
-        # The steps from first_near to last_near of every boundary, in order, each once (the ranges are
-        # sorted by their starts; a range that overlaps the one before is merged into it).
-        marks = np.zeros(count + 1, dtype=np.intp)
-        np.add.at(marks, first_near, 1)
-        np.add.at(marks, last_near, -1)
-        i = np.flatnonzero(np.cumsum(marks)[:-1] > 0)
-        a, b = s[i], s[i + 1]
-        lo = np.searchsorted(starts, a - window / 2, side="right") - 1
-        hi = np.searchsorted(starts, b + window / 2, side="left") - 1
-        one = (lo == hi) & (a - window / 2 >= 0.0) & (b + window / 2 <= total)
-        averaged = ~one
-        i, a, b = i[averaged], a[averaged], b[averaged]
-        # K₂ at the four window ends of every such step, in one call (the same numbers as four).
-        k2b_hi, k2b_lo, k2a_hi, k2a_lo = np.split(k2(np.concatenate([b + half, b - half, a + half, a - half])), 4)
-        turn = (k2b_hi - k2b_lo) / window - (k2a_hi - k2a_lo) / window
-        omega[i] = speed * turn / np.where(spans[i] > 0.0, spans[i], 1.0)
-    else:
-        j = _piece_at(starts, s)
-        heading = turned[j] + kappa[j] * np.minimum(s - starts[j], lengths[j])
-        omega = speed * np.diff(heading) / np.where(spans > 0.0, spans, 1.0)
-    keep = spans > 0.0
-    omega = omega[keep]
-    d = spans[keep] / speed
-    # Consecutive steps of one ω as one arc (a line is one arc, not one per period).
+    j = _piece_at(starts, s)
+    heading = turned[j] + kappa[j] * np.minimum(s - starts[j], lengths[j])
+    omega = speed * np.diff(heading) / np.where(spans > 0.0, spans, 1.0)
+    return _joined(spans / speed, omega, speed)
+
+
+def _joined(d: np.ndarray, omega: np.ndarray, speed: float) -> Arcs:
+    """Steps of durations ``d`` (those of none left out) at ``speed``, consecutive steps of one ω as one arc
+    (a line is one arc, not one per period)."""
+    keep = d > 0.0
+    d, omega = d[keep], omega[keep]
     first = np.flatnonzero(np.concatenate([[True], omega[1:] != omega[:-1]]))
     return Arcs(np.add.reduceat(d, first), np.full(len(first), speed), omega[first])
 
