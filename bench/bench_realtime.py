@@ -338,9 +338,11 @@ def _missions_text(row: dict[str, Any]) -> str:
     m = row["missions"]
     if m is None:
         return ""
+    p50, p99, top = (f"{m[k]:.1f} ms" if m[k] is not None else "–" for k in ("reply_p50_ms", "reply_p99_ms",
+                                                                              "reply_max_ms"))  # fmt: skip
     return (
         f"; missions {row['missions_per_s']:g}/s: {m['replies_per_s']:.1f} replies/s, "
-        f"reply p50 {m['reply_p50_ms']:.1f} ms p99 {m['reply_p99_ms']:.1f} ms max {m['reply_max_ms']:.1f} ms"
+        f"reply p50 {p50} p99 {p99} max {top}"
         + (f", planned again {m['planner']['replanned']}" if m.get("planner") else "")
     )
 

@@ -386,7 +386,12 @@ def _fastest(start: State, params: ControllerParams, speed: float, through: Sequ
 def _head(start: State, params: ControllerParams, speed: float) -> Arcs:
     """The plan's start: ω ramps to 0 at v held, then v ramps to ``speed`` on a straight line."""
     dt, a, b = params.dt, RAMP_FRACTION * params.a_max, RAMP_FRACTION * params.beta_max
-    return join(Arcs.of(omega_ramp(start.omega, 0.0, start.v, dt=dt, beta=b)), speed_ramp(start.v, speed, dt=dt, a=a))
+    # route.omega_ramp's steps, as columns (the same numbers: each ω_i = ω₀ + (i + ½) / n (0 − ω₀)).
+    n = max(0, math.ceil(abs(start.omega) / (b * dt) - 1e-12))
+    straighten = Arcs(
+        np.full(n, dt), np.full(n, start.v), start.omega + (np.arange(n) + 0.5) / max(n, 1) * -start.omega
+    )
+    return join(straighten, speed_ramp(start.v, speed, dt=dt, a=a))
 
 
 def _aimed(start: State, params: ControllerParams, speed: float, through: Sequence[Pose], goal: Pose) -> Arcs:
@@ -594,12 +599,22 @@ def _arcs(pose: Pose, arcs: Arcs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The start posture of each arc and the end of the last: (x, y, θ) columns of len(arcs) + 1, each arc
     exact (the chord v d sinc(turn/2) along the mid heading, eqs. 10-11)."""
     d, v, w = arcs
+    n = len(d)
     turn = w * d
-    theta = pose.theta + np.concatenate([[0.0], np.cumsum(turn)])
-    chord = v * d * np.sinc(turn / (2 * np.pi))
-    mid = theta[:-1] + turn / 2
-    x = pose.x + np.concatenate([[0.0], np.cumsum(chord * np.cos(mid))])
-    y = pose.y + np.concatenate([[0.0], np.cumsum(chord * np.sin(mid))])
+    half = 0.5 * turn
+    chord = v * d
+    # sinc(turn/2) = sin(half) / half, 1 on a line (the stop, the speed ramps: most arcs of a plan).
+    turning = half != 0.0
+    safe = np.where(turning, half, 1.0)
+    chord *= np.where(turning, np.sin(safe) / safe, 1.0)
+    theta, x, y = np.zeros(n + 1), np.zeros(n + 1), np.zeros(n + 1)
+    np.cumsum(turn, out=theta[1:])
+    theta += pose.theta
+    mid = theta[:-1] + half
+    np.cumsum(chord * np.cos(mid), out=x[1:])
+    np.cumsum(chord * np.sin(mid), out=y[1:])
+    x += pose.x
+    y += pose.y
     return x, y, theta
 
 

@@ -122,8 +122,10 @@ class Planner(Service):
         self.planning: MissionPlanner | None = None
         if clock == "real-time":
             sys.setswitchinterval(SWITCH_INTERVAL_S)  # the loop is not held up by a plan (planning.py)
+            traffic = self.logic.traffic  # planned no further ahead than half the steps its clock keeps
             self.planning = MissionPlanner(self.logic.missions, self._lock, self._computed, self.dt, self.replier,
-                                           journaled=self.journal is not None)  # fmt: skip
+                                           journaled=self.journal is not None,
+                                           max_ahead=traffic.history // 2 if traffic is not None else None)  # fmt: skip
 
     def _open_journal(self, path: Path) -> None:
         """Open the mission journal and give again what it holds (a restart: journal.py)."""

@@ -16,7 +16,8 @@ longer (a busy machine) is made again from a later step, so that the loop
 never computes a step whose mission is half in effect; and the steps ahead
 follow the time plans take (``ahead_for``: twice the slowest of the last
 few), so that a busy machine makes each plan once, a little later, rather
-than each plan many times.
+than each plan many times; never more steps ahead than half the traffic
+clock keeps (``max_ahead``), whose loop would otherwise replay it from step 0.
 Installed missions go to the replier (``replies.py``), which makes them
 durable before it answers.
 
@@ -29,6 +30,7 @@ from __future__ import annotations
 import logging
 import math
 import queue
+import sys
 import threading
 import time
 from collections import deque
@@ -78,8 +80,13 @@ class MissionPlanner:
         dt: float,
         replier: Replier,
         journaled: bool,
+        max_ahead: int | None = None,
     ) -> None:
         self.missions, self.lock, self.last_step, self.dt = missions, lock, last_step, dt
+        self.max_ahead = max_ahead if max_ahead is not None else sys.maxsize
+        """The most steps ahead of the loop a mission is planned from: a traffic clock keeps the last
+        ``history`` steps, and one run further ahead of the loop than that would make the loop's next step
+        replay the clock from step 0 (seconds, on a busy machine, of every robot's references late)."""
         self.recent_s: deque[float] = deque(maxlen=RECENT)
         """How long (wall time) the last plans took, start of planning to install."""
         self.replier, self.journaled = replier, journaled
@@ -111,7 +118,7 @@ class MissionPlanner:
         """Plan and install ``pending`` (or refuse it): what the replier journals, answers and publishes."""
         missions = self.missions
         assert isinstance(pending.handle, zenoh.Query)
-        ahead = ahead_for(self.recent_s, self.dt)
+        ahead = min(ahead_for(self.recent_s, self.dt), self.max_ahead)
         for _ in range(ATTEMPTS):
             began = time.monotonic()
             with self.lock:  # the paths' lookup tables (and the traffic clock) are the loop's: under its lock
@@ -132,7 +139,7 @@ class MissionPlanner:
                     answers.replies.append((pending.handle, reply))
                     return answers
             self.replanned += 1
-            ahead = max(2 * ahead, ahead_for(self.recent_s, self.dt))
+            ahead = min(max(2 * ahead, ahead_for(self.recent_s, self.dt)), self.max_ahead)
         robot_id = missions.book.ids[pending.row]
         answers = Answers(self.last_step())
         refusal = missions.refuse(robot_id, "unplannable", f"planning fell behind the loop {ATTEMPTS} times")
