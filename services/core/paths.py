@@ -115,8 +115,15 @@ class RobotPaths:
         since = np.empty(len(flat_t))
         on_table = np.flatnonzero(covered if len(shape) == 1 else np.broadcast_to(covered, shape).ravel())
         arc[on_table], since[on_table] = table.arcs_at(flat_rows[on_table], flat_t[on_table])
-        out = ReferenceArrays(*(np.empty(len(flat_t)) for _ in ReferenceArrays._fields))
-        plain = np.flatnonzero(arc < 0)
+        if 2 * len(on_table) < len(flat_t):
+            # Mostly plain arcs (a fleet of lines and circles with a few routes): every element on its plain
+            # arc at once, broadcast, then the table's written over those it holds.
+            reference = posture_at(ReferencePaths(*(column[rows] for column in self.arcs)), t)
+            out = ReferenceArrays(*(column.reshape(-1) for column in reference))
+            plain = np.zeros(0, dtype=np.intp)
+        else:
+            out = ReferenceArrays(*(np.empty(len(flat_t)) for _ in ReferenceArrays._fields))
+            plain = np.flatnonzero(arc < 0)
         if len(plain):
             own_rows = flat_rows[plain]
             _put(out, plain, posture_at(ReferencePaths(*(column[own_rows] for column in self.arcs)), flat_t[plain]))
