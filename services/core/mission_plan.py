@@ -111,6 +111,8 @@ class MissionPlan:
         s = self.segments
         if t >= self.done_at:
             return 0.0
+        if t <= float(s.t0[0]):
+            return self.length  # not begun (what a mission's first status says): nothing covered
         durations = np.diff(np.append(s.t0, max(t, float(s.t0[-1]))))
         covered = np.minimum(np.maximum(t - s.t0, 0.0), durations)
         return max(0.0, self.length - float(np.sum(np.abs(s.v) * covered)))
