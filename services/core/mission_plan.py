@@ -21,10 +21,12 @@ one control period to the next stays within ``RAMP_FRACTION`` a_max dt and
 
 The averaging moves the path off its geometry by about κ W²/24 at each turn
 (millimetres at the default turn rate), so the goal a ``goto`` or the last
-point of ``waypoints`` arrives at would be off by a few of those: the plan is
-driven forward, the goal aimed at moved by the miss, and planned again until
-it arrives within ``ARRIVAL_M`` (a few iterations). Points passed on the way
-keep their few millimetres. A goal closer than the speed ramps and the turns
+point of ``waypoints`` arrives at would be off by a few of those. The goal
+aimed at is first moved back by that offset, predicted in closed form from
+the geometry (``averaging_offset``); the plan is driven forward and, while it
+misses by more than ``ARRIVAL_M``, the goal aimed at is moved by the miss and
+the plan made again (one plan as a rule). Points passed on the way keep their
+few millimetres. A goal closer than the speed ramps and the turns
 allow at V would be reached by a detour, so every goto and waypoints mission
 is planned at V, V/2, ... V/32 too, and the one that arrives first is kept.
 
@@ -62,8 +64,9 @@ MIN_RADIUS = 0.5
 """m: the tightest turn a mission's reference takes, whatever its speed."""
 ARRIVAL_M = 8e-5
 """m: how closely the planned reference ends at a goto's goal (or the last waypoint): within the 1e-4 m
-the module promises, with room for the rounding of the plan's final drive. The aiming's second plan
-misses by some 1e-5 m as a rule, so two plans do (a tighter bound costs a third, a quarter of a goto)."""
+the module promises, with room for the rounding of the plan's final drive. A plan aimed by the predicted
+offset misses by under a micrometre as a rule (one in ten by more than 3e-5 m): one plan in a hundred
+is made twice."""
 AIM_ITERATIONS = 12
 SPEED_HALVINGS = 5
 """A plan is tried at V, V/2, ... V/2⁵; the one that arrives first is kept."""
