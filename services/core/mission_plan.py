@@ -549,7 +549,7 @@ def _near_omega(a: np.ndarray, b: np.ndarray, starts: np.ndarray, lengths: np.nd
     W/2) − K₂(a + W/2) + K₂(a − W/2)) / (W (b − a)); a step whose window lies inside one piece turns at V κ
     exactly (not the rounding of a difference of K₂), so that it joins the arc of that piece's interior."""
     half = window / 2
-    omega = speed * kappa[_piece_at(starts, a)]
+    omega: np.ndarray = speed * kappa[_piece_at(starts, a)]
     lo = np.searchsorted(starts, a - half, side="right") - 1
     hi = np.searchsorted(starts, b + half, side="left") - 1
     averaged = np.flatnonzero((lo != hi) | (a - half < 0.0) | (b + half > total))
