@@ -16,6 +16,11 @@ the fleet (goals within 3 m of each robot's start, as ``bench_realtime.py
 * ``encode``: the journal lines and mission states (JSON), as the replier writes and puts them.
 
     python bench/bench_mission_load.py [--robots 1000] [--steps 1500] [--rate 100] [--start-step 1500]
+                                       [--clock wall|cpu]
+
+``--clock cpu`` times the parts by the CPU time of the loop's thread instead of
+the wall clock: on a shared machine, what the planner spends, not what it
+waits for a core.
 
 Prints a table (mean, p99 and max of a step's parts, ms; the planner's share
 of a core at the fleet's rate) and one line of JSON.
@@ -26,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Callable
 from typing import Any
 
 import msgspec
@@ -38,8 +44,10 @@ from zentrack.services.planner.logic import PlannerLogic
 PARTS = ("take", "step", "finished", "encode")
 
 
-def run(robots: int, steps: int, rate: float, start_step: int, seed: int = 7) -> dict[str, Any]:
-    """One run: ``steps`` planner steps from ``start_step``, with ``rate`` gotos a second (0: none)."""
+def run(robots: int, steps: int, rate: float, start_step: int, seed: int = 7,
+        clock: Callable[[], float] = time.perf_counter) -> dict[str, Any]:  # fmt: skip
+    """One run: ``steps`` planner steps from ``start_step``, with ``rate`` gotos a second (0: none), timed by
+    ``clock``."""
     fleet = generated_fleet(robots=robots, path="mixed")
     logic = PlannerLogic(fleet, epoch=0.0)
     missions, dt = logic.missions, logic.dt
@@ -52,7 +60,7 @@ def run(robots: int, steps: int, rate: float, start_step: int, seed: int = 7) ->
         logic.step(k, wire="columns")
     for i in range(steps):
         k = start_step + i
-        t0 = time.perf_counter()
+        t0 = clock()
         owed += per_step
         replies, entries, statuses = [], [], []
         while owed >= 1.0:
@@ -72,14 +80,14 @@ def run(robots: int, steps: int, rate: float, start_step: int, seed: int = 7) ->
                 entries.append(missions.entry_of(reply))
             else:
                 refused += 1
-        t1 = time.perf_counter()
+        t1 = clock()
         logic.step(k, wire="columns")
-        t2 = time.perf_counter()
+        t2 = clock()
         statuses += missions.finished(k)
-        t3 = time.perf_counter()
+        t3 = clock()
         for item in (*entries, *replies, *statuses):
             encode(item)
-        t4 = time.perf_counter()
+        t4 = clock()
         for part, (a, b) in zip(PARTS, ((t0, t1), (t1, t2), (t2, t3), (t3, t4)), strict=True):
             times[part][i] = 1e3 * (b - a)
     total = np.sum(np.stack([times[part] for part in PARTS]), axis=0)
@@ -102,9 +110,12 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1500, help="planner steps in each run (50 Hz: 30 s)")
     parser.add_argument("--rate", type=float, default=100.0, help="gotos a second round the fleet")
     parser.add_argument("--start-step", type=int, default=1500, help="the first step (the robots have moved)")
+    parser.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                        help="time by the wall clock or by the loop thread's CPU time")  # fmt: skip
     args = parser.parse_args()
-    rows = [run(args.robots, args.steps, rate, args.start_step) for rate in (0.0, args.rate)]
-    print(f"{args.robots} robots, {args.steps} steps from step {args.start_step}")
+    clock = time.perf_counter if args.clock == "wall" else time.thread_time
+    rows = [run(args.robots, args.steps, rate, args.start_step, clock=clock) for rate in (0.0, args.rate)]
+    print(f"{args.robots} robots, {args.steps} steps from step {args.start_step}, {args.clock} clock")
     heads = " ".join(f"{name:>16}" for name in (*PARTS, "all"))
     print(f"{'gotos/s':>8} {heads} {'cores':>6} {'ms/goto':>8}")
     for row in rows:
@@ -112,7 +123,8 @@ def main() -> None:
         cells = " ".join(f"{s['mean']:6.3f}/{s['p99']:8.3f}" for s in parts)
         print(f"{row['gotos_per_s']:8.0f} {cells} {row['cores_at_rate']:6.3f} {row['ms_per_goto']:8.3f}")
     print("(each part: mean / p99 of a step, ms; cores: the planner's share of a core at the fleet's rate)")
-    print(json.dumps({"benchmark": "mission_load", "robots": args.robots, "steps": args.steps, "runs": rows}))
+    print(json.dumps({"benchmark": "mission_load", "robots": args.robots, "steps": args.steps, "clock": args.clock,
+                      "runs": rows}))  # fmt: skip
 
 
 if __name__ == "__main__":
