@@ -96,7 +96,7 @@ def run(robots: int, steps: int, rate: float, start_step: int, seed: int = 7,
         "parts_ms": {part: _stats(times[part]) for part in PARTS},
         "step_ms": _stats(total),
         "cores_at_rate": float(np.mean(total)) / 1e3 / dt,
-        "ms_per_goto": float(np.sum(times["take"])) / max(sent, 1),
+        "ms_per_goto": float(np.sum(times["take"])) / sent if sent else None,
     }  # fmt: skip
 
 
@@ -121,7 +121,8 @@ def main() -> None:
     for row in rows:
         parts = [*(row["parts_ms"][p] for p in PARTS), row["step_ms"]]
         cells = " ".join(f"{s['mean']:6.3f}/{s['p99']:8.3f}" for s in parts)
-        print(f"{row['gotos_per_s']:8.0f} {cells} {row['cores_at_rate']:6.3f} {row['ms_per_goto']:8.3f}")
+        per_goto = f"{row['ms_per_goto']:8.3f}" if row["ms_per_goto"] is not None else f"{'–':>8}"
+        print(f"{row['gotos_per_s']:8.0f} {cells} {row['cores_at_rate']:6.3f} {per_goto}")
     print("(each part: mean / p99 of a step, ms; cores: the planner's share of a core at the fleet's rate)")
     print(json.dumps({"benchmark": "mission_load", "robots": args.robots, "steps": args.steps, "clock": args.clock,
                       "runs": rows}))  # fmt: skip
