@@ -153,6 +153,7 @@ def default_derived_rate(robots: int) -> float:
     or ``DERIVED_ROWS_PER_S / robots`` when that is less."""
     return min(DEFAULT_DERIVED_RATE, DERIVED_ROWS_PER_S / max(1, robots))
 
+
 MAX_BATCH = 20_000
 """Items taken from the queue per pass, so that the flush timer is never starved."""
 
