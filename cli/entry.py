@@ -14,21 +14,14 @@ INTERRUPTED = 130
 """Exit code of a command stopped by SIGINT before it took over its own signals."""
 
 
-SERVICE_COMMANDS = frozenset(("planner", "controller", "robot-sim", "ros2-adapter", "router", "recorder"))
-"""Commands run by the services' own app (``cli/service_main.py``), which imports a third of the CLI."""
-
-
 def main() -> None:
     import sys
 
     try:
-        if len(sys.argv) > 1 and sys.argv[1] in SERVICE_COMMANDS:
-            from .service_main import app
+        from .commands import COMMANDS, GROUPS, build
 
-            app()
-        else:
-            from .main import main as run
-
-            run()
+        # The one command named first (its own modules only: cli/commands.py says why), else the whole CLI.
+        first = sys.argv[1] if len(sys.argv) > 1 else None
+        build(first if first in COMMANDS or first in GROUPS else None)()
     except KeyboardInterrupt:
         raise SystemExit(INTERRUPTED) from None

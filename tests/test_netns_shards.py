@@ -124,7 +124,10 @@ def test_a_two_host_sharded_fleet_keeps_each_shard_on_its_host(tmp_path: Path) -
                     "--connect", f"tcp/127.0.0.1:{local}", "--no-multicast-scouting",
                 )  # fmt: skip
 
-            planners = {"host-a": service("host-a", 0, "planner", "--start-delay", str(START_DELAY))}
+            # As docs/scaling.md runs planner i: --odometry-from robot-sim-i (its shard's robots are the ones its
+            # measured discs take in real time, so no other shard's odometry crosses to its host).
+            planners = {"host-a": service("host-a", 0, "planner", "--odometry-from", "robot-sim-0",
+                                          "--start-delay", str(START_DELAY))}  # fmt: skip
             sims, controllers = {}, {}
             for i, host in enumerate(SHARDS):
                 controllers[host] = service(
@@ -132,7 +135,7 @@ def test_a_two_host_sharded_fleet_keeps_each_shard_on_its_host(tmp_path: Path) -
                 )
                 sims[host] = service(host, i, "robot-sim", "--commands-from", f"controller-{i}")
             epoch = epoch_of(planners["host-a"])
-            planners["host-b"] = service("host-b", 1, "planner")  # joins planner-0's epoch over the link
+            planners["host-b"] = service("host-b", 1, "planner", "--odometry-from", "robot-sim-1")  # planner-0's epoch
             assert [epoch_of(p) for p in (planners["host-b"], *sims.values())] == [epoch] * 3
 
             time.sleep(max(0.0, epoch + 1.0 - time.time()))  # every shard's loop is running

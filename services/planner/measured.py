@@ -31,7 +31,7 @@ class MeasuredFeed:
     """Subscriptions of a planner for the measured discs, and what they hold until the loop takes it."""
 
     def __init__(self, session: zenoh.Session, logic: PlannerLogic, fleet: str, *, lockstep: bool,
-                 per_robot: list[str]) -> None:  # fmt: skip
+                 per_robot: list[str], senders: list[str] | None = None) -> None:  # fmt: skip
         self.logic = logic
         self.lockstep = lockstep
         self._decoder = msgspec.json.Decoder(Odometry)
@@ -39,10 +39,16 @@ class MeasuredFeed:
         self._batches: dict[str, bytes] = {}
         self._messages: dict[str, bytes] = {}
         self.refused = 0
-        self.subscribers = [session.declare_subscriber(ODOMETRY_BATCH.all_senders(fleet), self._batch)]
-        if not lockstep:
-            self.subscribers += [session.declare_subscriber(ODOMETRY.key(fleet, rid), self._message)
-                                 for rid in per_robot]  # fmt: skip
+        # Lockstep takes every robot-sim's batches (the search must see what ``simulate --fleet`` sees); real
+        # time only ``senders``' when given: a shard's planner then measures its own shard's robots, and no
+        # other shard's odometry crosses to its host (docs/scaling.md).
+        keys = [ODOMETRY_BATCH.all_senders(fleet)] if lockstep else ODOMETRY_BATCH.keys_from(fleet, senders)
+        self.subscribers = [session.declare_subscriber(key, self._batch) for key in keys]
+        self._per_robot = frozenset(ODOMETRY.key(fleet, rid) for rid in per_robot)
+        if not lockstep and per_robot:
+            # One subscriber for all: a declaration per robot is a resource every received sample pays for
+            # (runtime/transport.py, KeyPublisher).
+            self.subscribers.append(session.declare_subscriber(ODOMETRY.all_robots(fleet), self._message))
 
     def _batch(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -59,7 +65,9 @@ class MeasuredFeed:
             self._queued.put(step if due.all() else step.take(due))
 
     def _message(self, sample: zenoh.Sample) -> None:
-        self._messages[str(sample.key_expr)] = sample.payload.to_bytes()
+        key = str(sample.key_expr)
+        if key in self._per_robot:
+            self._messages[key] = sample.payload.to_bytes()
 
     def _decode(self, key: str, payload: bytes) -> FleetStep | None:
         parsed = parse_batch_key(key)

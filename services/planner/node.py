@@ -118,7 +118,7 @@ class Planner(Service):
         if self.logic.traffic is not None and (clock == "real-time" or robots is not None):
             per_robot = [s.id for s in fleet.robots if wire == "robot" or not s.simulated]
             self.measured = MeasuredFeed(session, self.logic, fleet.name, lockstep=clock == "lockstep",
-                                         per_robot=per_robot)  # fmt: skip
+                                         per_robot=per_robot, senders=odometry_from)  # fmt: skip
             for subscriber in self.measured.subscribers:
                 self.keep(subscriber)
         self._told_late = False
