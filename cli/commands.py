@@ -1,13 +1,10 @@
 """Which module holds each of the ``zentrack`` command's sub-commands, and the app made of some or all of them.
 
-The whole CLI takes about a second to import (figures, logs, the launcher,
-the viewer's layouts, deploy rendering). A command that is run often and
-briefly (``zentrack mission status`` from a script, a service a launcher
-starts) needs a fraction of it, so the entry point (``cli/entry.py``) builds
-the app of the one command its first argument names, and the full app for
-anything else (``--help``, a mistyped name: the full app says what exists).
-The commands are the same functions in either app: their options, help and
-exit codes do not change.
+``cli/main.py`` builds the app of every command. ``build(only=NAME)`` makes the app of one command alone,
+importing only its modules (about a third of the CLI's import time): not used by the entry point yet, because
+services that start that much sooner expose a race at a planner's restart (its first references reach the
+controller before the recorder hears the planner, and the recording then lacks them).
+The commands are the same functions in either app.
 """
 
 from __future__ import annotations

@@ -15,13 +15,10 @@ INTERRUPTED = 130
 
 
 def main() -> None:
-    import sys
 
     try:
-        from .commands import COMMANDS, GROUPS, build
+        from .main import main as run
 
-        # The one command named first (its own modules only: cli/commands.py says why), else the whole CLI.
-        first = sys.argv[1] if len(sys.argv) > 1 else None
-        build(first if first in COMMANDS or first in GROUPS else None)()
+        run()
     except KeyboardInterrupt:
         raise SystemExit(INTERRUPTED) from None
